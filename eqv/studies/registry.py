@@ -1,0 +1,132 @@
+"""The study registry: a study is a named entry (dissertation reference, parameters, a run
+function that measures metrics and checks), not a script.
+
+A study's ``run(params, ctx)`` returns a :class:`StudyResult`. The runner (:func:`eqv.studies.runner.run_study`)
+writes ``results.json`` and ``trajectory.npz`` and prints the side-by-side table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Check:
+    """One pass/fail test of a dissertation claim, measured by the program."""
+
+    name: str
+    passed: bool
+    detail: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "passed": bool(self.passed), "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of the side-by-side table: our measured value next to the dissertation's."""
+
+    quantity: str
+    ours: Any
+    dissertation: Any = None
+    note: str = ""
+
+
+@dataclass
+class StudyResult:
+    """What a study measured.
+
+    Attributes
+    ----------
+    metrics : dict
+        Our measured numbers (JSON-serialisable: floats, ints, lists, nested dicts).
+    reference : dict
+        The dissertation's numbers for the same quantities.
+    checks : list of Check
+        Pass/fail tests of the claims.
+    trajectory : dict of str -> ndarray
+        Signals the dissertation's figures plot; must contain ``t``.
+    rows : list of Row
+        The side-by-side table.
+    """
+
+    metrics: dict[str, Any]
+    reference: dict[str, Any]
+    checks: list[Check]
+    trajectory: dict[str, np.ndarray]
+    rows: list[Row] = field(default_factory=list)
+
+
+@dataclass
+class Context:
+    """What the runner hands to a study: where outputs go and which live sinks to stream to.
+
+    ``sinks`` are recorder sinks (see :mod:`eqv.sim`) the study passes to :func:`eqv.sim.simulate`;
+    ``progress`` says whether to show progress bars.
+    """
+
+    out_dir: Any = None
+    sinks: list[Any] = field(default_factory=list)
+    progress: bool = True
+    sink_factory: Callable[[str], list[Any]] | None = None
+
+    def sinks_for(self, label: str) -> list[Any]:
+        """Live sinks for one simulation run named ``label`` (e.g. ``"mujoco"``, ``"cmg"``)."""
+        if self.sink_factory is None:
+            return list(self.sinks)
+        return list(self.sinks) + list(self.sink_factory(label))
+
+
+@dataclass(frozen=True)
+class Study:
+    """A registered study.
+
+    Attributes
+    ----------
+    name : str
+        CLI name, e.g. ``"mrp-tumble"``.
+    ref : str
+        Dissertation reference, e.g. ``"2.3.4.1, Table 2.1, Fig 2.5, Table 2.2"``.
+    summary : str
+        One line for ``eqv list``.
+    params : dict
+        Default parameters (the dissertation's); ``--set KEY=VALUE`` overrides them.
+    run : callable
+        ``run(params, ctx) -> StudyResult``.
+    figures : tuple of str
+        Dissertation figures the study reproduces (e.g. ``("2.5",)``).
+    """
+
+    name: str
+    ref: str
+    summary: str
+    params: dict[str, Any]
+    run: Callable[[dict[str, Any], Context], StudyResult]
+    figures: tuple[str, ...] = ()
+
+
+REGISTRY: dict[str, Study] = {}
+
+
+def register(study: Study) -> Study:
+    """Add ``study`` to the registry (its name must be new)."""
+    if study.name in REGISTRY:
+        raise ValueError(f"study {study.name!r} is registered twice")
+    REGISTRY[study.name] = study
+    return study
+
+
+def get(name: str) -> Study:
+    """The registered study called ``name``; ValueError listing the known names otherwise."""
+    from eqv.studies import load_all
+
+    load_all()
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown study {name!r}; expected one of: {', '.join(sorted(REGISTRY))}"
+        ) from None

@@ -1,0 +1,204 @@
+"""The MuJoCo bridge: one object that hands a model's dynamics to our code at a state (q, v).
+
+:class:`System` wraps an ``MjModel`` and a private ``MjData``. At a state (q, v) (``qpos``,
+``qvel``) it gives the dense mass matrix M, its time derivative along v, the bias forces
+(Coriolis/centripetal and gravity, MuJoCo's ``qfrc_bias``), the passive (spring, damper) forces,
+potential and kinetic energy, site Jacobians, and for planar chains the map between MuJoCo's
+relative joint angles q and the dissertation's absolute link angles theta = T q
+(forces map as Q_q = T^T Q_theta, masses as M_theta = T^-T M_q T^-1).
+
+In MuJoCo's equations ``M(q) v-dot + c(q, v) = tau`` with ``tau = qfrc_passive + qfrc_applied +
+qfrc_actuator + qfrc_constraint``; for ball/free joints v is a body-frame quasi-velocity, not
+q-dot (positions advance with ``mj_integratePos``).
+
+Pitfalls guarded here: autoreset on bad accelerations is disabled (a blow-up raises instead of
+silently resetting the state), derived quantities are recomputed from the state on every query
+(never read from an RK4 stage), states are checked for shape and finiteness.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from eqv import models as _models
+
+#: Central-difference step for Mdot (notes: 1e-5 is optimal for O(1) velocities, error ~1e-10).
+MDOT_EPS = 1e-5
+
+
+class SimulationError(RuntimeError):
+    """MuJoCo produced a non-finite or huge acceleration (it would have reset the state)."""
+
+
+def _as_model(model: mujoco.MjModel | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
+    if isinstance(model, mujoco.MjModel):
+        if params:
+            raise ValueError("parameters can only be given with a built-in model name")
+        return model
+    if isinstance(model, mujoco.MjSpec):
+        return model.compile()
+    if isinstance(model, (str, os.PathLike)):
+        return _models.load(model, **params)
+    raise TypeError(f"model must be an MjModel, MjSpec, built-in name or MJCF path, got {type(model).__name__}")
+
+
+class System:
+    """A MuJoCo model as a mechanical system queried at states (q, v).
+
+    Parameters
+    ----------
+    model : MjModel, MjSpec, str or path
+        The model, or a built-in model name / MJCF path passed to :func:`eqv.models.load`.
+    **params
+        Built-in model parameters (see :func:`eqv.models.parameters`).
+
+    Notes
+    -----
+    ``autoreset_disabled`` is True: MuJoCo's silent state reset on bad accelerations is switched off
+    on this model, and :meth:`check_warnings` raises :class:`SimulationError` instead.
+    """
+
+    def __init__(self, model: mujoco.MjModel | str | os.PathLike, **params: Any) -> None:
+        self.model = _as_model(model, params)
+        if self.model.nv == 0:
+            raise ValueError("the model has no degrees of freedom (nv = 0); nothing to simulate")
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+        self.autoreset_disabled = True
+        self.data = mujoco.MjData(self.model)
+        self.nq, self.nv = self.model.nq, self.model.nv
+        self.T = _models.theta_map(self.model)
+        self._M = np.zeros((self.nv, self.nv))
+        self._scratch = mujoco.MjData(self.model)
+
+    # ------------------------------------------------------------------ state handling
+    def check_state(self, q: np.ndarray | None = None, v: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Validate shapes and finiteness; returns float arrays."""
+        out = []
+        for name, x, n in (("q", q, self.nq), ("v", v, self.nv)):
+            if x is None:
+                out.append(None)
+                continue
+            arr = np.asarray(x, dtype=float)
+            if arr.shape != (n,):
+                raise ValueError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+            out.append(arr)
+        return out[0], out[1]
+
+    def set_state(self, q: np.ndarray, v: np.ndarray | None = None, *, data: mujoco.MjData | None = None) -> mujoco.MjData:
+        """Write (q, v) into ``data`` (default: the private data) and run ``mj_forward``."""
+        q, v = self.check_state(q, v)
+        d = self.data if data is None else data
+        d.qpos[:] = q
+        d.qvel[:] = 0.0 if v is None else v
+        mujoco.mj_forward(self.model, d)
+        return d
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) of the model's keyframe ``initial`` (or qpos0 and rest)."""
+        return _models.initial_state(self.model)
+
+    def check_warnings(self, data: mujoco.MjData | None = None) -> None:
+        """Raise :class:`SimulationError` if MuJoCo flagged a bad acceleration."""
+        d = self.data if data is None else data
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+            raise SimulationError(f"MuJoCo reported a non-finite or huge acceleration at t = {d.time:.6g}")
+
+    # ------------------------------------------------------------------ dynamics queries
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Dense M(q), shape (nv, nv) (position stage only: kinematics, comPos, makeM)."""
+        q, _ = self.check_state(q, None)
+        d = self._scratch
+        d.qpos[:] = q
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_comPos(self.model, d)
+        mujoco.mj_makeM(self.model, d)
+        M = np.zeros((self.nv, self.nv))
+        mujoco.mj_fullM(self.model, d, M)
+        return M
+
+    def mass_matrix_dot(self, q: np.ndarray, v: np.ndarray, *, eps: float = MDOT_EPS) -> np.ndarray:
+        """dM/dt along v by central differences on the manifold (``mj_integratePos``); error ~1e-10."""
+        q, v = self.check_state(q, v)
+        qp, qm = q.copy(), q.copy()
+        mujoco.mj_integratePos(self.model, qp, v, eps)
+        mujoco.mj_integratePos(self.model, qm, v, -eps)
+        return (self.mass_matrix(qp) - self.mass_matrix(qm)) / (2 * eps)
+
+    def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """MuJoCo's ``qfrc_bias`` c(q, v): Coriolis, centripetal and gravity (no springs)."""
+        return self.set_state(q, v).qfrc_bias.copy()
+
+    def passive(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Spring and damper forces ``qfrc_passive`` (joint stiffness, tendon springs, damping)."""
+        return self.set_state(q, v).qfrc_passive.copy()
+
+    def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """M, bias, passive forces and MuJoCo's acceleration at (q, v) with extra generalised force tau."""
+        q, v = self.check_state(q, v)
+        d = self.data
+        d.qpos[:] = q
+        d.qvel[:] = v
+        d.qfrc_applied[:] = 0.0 if tau is None else np.asarray(tau, float)
+        mujoco.mj_forward(self.model, d)
+        M = np.zeros((self.nv, self.nv))
+        mujoco.mj_fullM(self.model, d, M)
+        out = {"M": M, "bias": d.qfrc_bias.copy(), "passive": d.qfrc_passive.copy(), "qacc": d.qacc.copy(),
+               "constraint": d.qfrc_constraint.copy(), "actuator": d.qfrc_actuator.copy()}
+        d.qfrc_applied[:] = 0.0
+        return out
+
+    def energy(self, q: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+        """(potential, kinetic) energy from ``mj_energyPos`` / ``mj_energyVel`` at (q, v)."""
+        d = self.set_state(q, v)
+        mujoco.mj_energyPos(self.model, d)
+        mujoco.mj_energyVel(self.model, d)
+        return float(d.energy[0]), float(d.energy[1])
+
+    def site_jacobian(self, site: str | int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(jacp, jacr), each (3, nv), of a site at q (world frame)."""
+        sid = site if isinstance(site, int) else mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, site)
+        if sid < 0 or sid >= self.model.nsite:
+            raise ValueError(f"unknown site {site!r}; the model has sites "
+                             f"{[self.model.site(i).name for i in range(self.model.nsite)]}")
+        self.set_state(q, None)
+        jacp, jacr = np.zeros((3, self.nv)), np.zeros((3, self.nv))
+        mujoco.mj_jacSite(self.model, self.data, jacp, jacr, sid)
+        return jacp, jacr
+
+    def site_position(self, site: str, q: np.ndarray) -> np.ndarray:
+        """World position of a site at q."""
+        return self.set_state(q, None).site(site).xpos.copy()
+
+    # ------------------------------------------------------------------ dissertation coordinates
+    def to_theta(self, q: np.ndarray) -> np.ndarray:
+        """Dissertation coordinates theta = T q (leading axes allowed; hinge/slide models only)."""
+        self._require_linear_map()
+        return np.asarray(q, float) @ self.T.T
+
+    def from_theta(self, theta: np.ndarray) -> np.ndarray:
+        """MuJoCo coordinates q = T^-1 theta."""
+        self._require_linear_map()
+        return np.linalg.solve(self.T, np.asarray(theta, float).T).T
+
+    def force_to_q(self, Q_theta: np.ndarray) -> np.ndarray:
+        """Generalised forces in MuJoCo's coordinates, Q_q = T^T Q_theta (power is invariant)."""
+        return np.asarray(Q_theta, float) @ self.T
+
+    def force_to_theta(self, Q_q: np.ndarray) -> np.ndarray:
+        """Generalised forces in theta coordinates, Q_theta = T^-T Q_q."""
+        return np.linalg.solve(self.T.T, np.asarray(Q_q, float).T).T
+
+    def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
+        """M in theta coordinates, T^-T M_q T^-1."""
+        Ti = np.linalg.inv(self.T)
+        return Ti.T @ self.mass_matrix(q) @ Ti
+
+    def _require_linear_map(self) -> None:
+        if self.nq != self.nv or self.T.shape != (self.nv, self.nv):
+            raise ValueError("theta = T q needs a model with only hinge/slide joints and a square theta map")
