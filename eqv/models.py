@@ -472,7 +472,9 @@ def _main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--write", metavar="DIR", nargs="?", const="", help="write models/*.xml (default folder)")
     a = p.parse_args(argv)
     if a.write is not None:
-        for path in write_xml(a.write or None):
+        from eqv import models as registry  # not __main__: other modules register into eqv.models
+
+        for path in registry.write_xml(a.write or None):
             print(path)
 
 

@@ -50,6 +50,22 @@ class Chunk:
     xquat: np.ndarray  # (k, nbody, 4) body-to-world quaternions, scalar first
 
 
+class SwitchedLaw(Protocol):
+    """A controller with branches (e.g. MRP vs shadow MRP feedback) that jump across a surface.
+
+    ``switch_function(q, v)`` (a float or an array) changes sign where the law jumps or kinks
+    (any component: the earliest crossing in a step is located). ``select(q, v)`` fixes the branch
+    from the state at the start of a (sub)step; the law keeps that branch for every Runge-Kutta
+    stage of the step, as an event-located integration keeps one set per segment.
+    """
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
+
+    def switch_function(self, q: np.ndarray, v: np.ndarray) -> float | np.ndarray: ...
+
+    def select(self, q: np.ndarray, v: np.ndarray) -> None: ...
+
+
 class Sink(Protocol):
     """A consumer of recorded chunks (e.g. the Rerun viewer sink in :mod:`viz`)."""
 
@@ -169,6 +185,43 @@ class _Callback:
             d.qfrc_applied[:] = 0.0
 
 
+#: Width (s) to which a crossing of the law's discontinuity is bracketed inside a step.
+DISCONTINUITY_TOL = 1e-13
+
+
+def _step_across(m: mujoco.MjModel, d: mujoco.MjData, dt: float, law: "SwitchedLaw") -> None:
+    """One RK4 step of length dt, split where a component of the law's switch function changes sign."""
+    t_end = d.time + dt
+    t0, q0, v0, a0 = d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy()
+    h_done = 0.0
+    while True:
+        law.select(q0, v0)
+        s0 = np.sign(law.switch_function(q0, v0))
+        h = dt - h_done
+        m.opt.timestep = h
+        try:
+            mujoco.mj_step(m, d)
+            if np.array_equal(np.sign(law.switch_function(d.qpos, d.qvel)), s0) or h <= DISCONTINUITY_TOL:
+                break
+
+            def crossed(x: float) -> bool:
+                d.time, d.qpos[:], d.qvel[:], d.act[:] = t0 + h_done, q0, v0, a0
+                m.opt.timestep = x
+                mujoco.mj_step(m, d)
+                return not np.array_equal(np.sign(law.switch_function(d.qpos, d.qvel)), s0)
+
+            lo, hi = 0.0, h
+            while hi - lo > DISCONTINUITY_TOL:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if crossed(mid) else (mid, hi)
+            crossed(hi)  # on the old branch up to just past the earliest crossing
+        finally:
+            m.opt.timestep = dt
+        h_done += hi
+        t0, q0, v0, a0 = t0 + hi, d.qpos.copy(), d.qvel.copy(), d.act.copy()
+    d.time = t_end
+
+
 def _no_control(nv: int) -> Controller:
     zero = np.zeros(nv)
     return lambda t, q, v: zero
@@ -198,6 +251,11 @@ def simulate(
         The MuJoCo bridge; its model's integrator is set to RK4 and its timestep to ``dt``.
     controller : callable ``(t, q, v) -> tau``, optional
         Generalised force (nv,) added through ``qfrc_applied``; None for an uncontrolled run.
+        A :class:`SwitchedLaw` (one with ``switch_function`` and ``select``) has its jumps located:
+        a fixed RK4 step across a jump of the right-hand side loses two orders of accuracy, so a
+        step whose start and end lie on different sides is split at the crossing (bracketed by
+        bisection to ``DISCONTINUITY_TOL`` s with the old branch), the law switches branch there,
+        and the rest of the step is taken on the new branch.
     t_final : float
         End time (s); the run takes ``round(t_final / dt)`` steps (an integer step counter, since
         MuJoCo's ``d.time`` accumulates rounding).
@@ -244,7 +302,11 @@ def simulate(
     recorder = Recorder(info, sinks)
     cb = _Callback(controller or _no_control(m.nv), m.nv)
 
+    switched = controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
+
     def record(step: int) -> bool:
+        if switched is not None:
+            switched.select(d.qpos, d.qvel)
         if hold:
             cb(m, d)
         mujoco.mj_forward(m, d)  # derived quantities of the new state; calls the controller once
@@ -271,7 +333,10 @@ def simulate(
         while step < nsteps and not stopped:
             if hold:
                 cb(m, d)  # the law at the step's initial state, held over the step
-            mujoco.mj_step(m, d)
+            if switched is None:
+                mujoco.mj_step(m, d)
+            else:
+                _step_across(m, d, dt, switched)
             step += 1
             if cb.error is not None:
                 raise cb.error

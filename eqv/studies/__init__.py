@@ -10,7 +10,7 @@ import importlib
 from eqv.studies.registry import REGISTRY, Check, Context, Row, Study, StudyResult, get, register
 
 #: Study modules, imported by :func:`load_all`. A module that is missing is skipped.
-MODULES = ("chapter2", "optimal", "chapter3", "chapter4")
+MODULES = ("chapter2", "optimal", "chapter3", "feedback", "chapter4")
 
 
 def load_all() -> dict[str, Study]:

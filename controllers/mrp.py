@@ -1,0 +1,166 @@
+"""MRP attitude feedback laws of section 2.3.4 and their linear gain design.
+
+Pure numpy; every law is a function of the attitude error sigma (MRP, short or shadow set as the
+caller's switching dictates), the body rates and the gains, vectorised over leading axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _vec3(name: str, x: np.ndarray) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape[-1:] != (3,):
+        raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
+    return a
+
+
+def _gain_matrix(name: str, P: float | np.ndarray) -> np.ndarray:
+    P = np.asarray(P, dtype=float)
+    if P.ndim <= 1 and P.shape in ((), (3,)):
+        if np.any(~(P > 0)):
+            raise ValueError(f"{name} must be positive, got {P.tolist()}")
+        return np.diag(np.broadcast_to(P, (3,)))
+    if P.shape != (3, 3):
+        raise ValueError(f"{name} must be a scalar, 3 diagonal entries or a 3x3 matrix, got shape {P.shape}")
+    if np.any(np.linalg.eigvalsh(0.5 * (P + P.T)) <= 0):
+        raise ValueError(f"{name} must be positive definite, got {P.tolist()}")
+    return P
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    z = np.zeros_like(w[..., 0])
+    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1),
+                     np.stack([w[..., 2], z, -w[..., 0]], -1),
+                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+
+
+def mrp_tracking(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | np.ndarray, inertia: np.ndarray,
+                 omega_r: np.ndarray | None = None, omega_r_dot: np.ndarray | None = None) -> np.ndarray:
+    """Tracking law (2.70): u = -K sigma - [P] d_omega + [I] omega_r_dot + [omega~][I] omega.
+
+    Parameters
+    ----------
+    sigma : (..., 3)
+        MRP attitude error of the body relative to the reference.
+    omega : (..., 3)
+        Body angular velocity (body frame).
+    K : float
+        Attitude gain (> 0).
+    P : float, (3,) or (3, 3)
+        Rate gain, positive definite.
+    inertia : (3, 3)
+        Body inertia [I].
+    omega_r, omega_r_dot : (..., 3), optional
+        Reference rate and its derivative, body components (default 0).
+    """
+    sigma, omega = _vec3("sigma", sigma), _vec3("omega", omega)
+    I = np.asarray(inertia, float)
+    if I.shape != (3, 3):
+        raise ValueError(f"inertia must be 3x3, got {I.shape}")
+    P = _gain_matrix("P", P)
+    w_r = np.zeros_like(omega) if omega_r is None else _vec3("omega_r", omega_r)
+    wd_r = np.zeros_like(omega) if omega_r_dot is None else _vec3("omega_r_dot", omega_r_dot)
+    d_omega = omega - w_r  # (2.60)
+    Iw = omega @ I.T
+    gyro = np.einsum("...ij,...j->...i", _skew(omega), Iw)
+    return -K * sigma - d_omega @ P.T + wd_r @ I.T + gyro  # (2.70)
+
+
+def mrp_regulator(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | np.ndarray) -> np.ndarray:
+    """Regulation law (2.71) about a stationary reference: u = -K sigma - [P] omega."""
+    sigma, omega = _vec3("sigma", sigma), _vec3("omega", omega)
+    if not (np.isfinite(K) and K >= 0):
+        raise ValueError(f"K must be a non-negative number, got {K!r}")
+    return -K * sigma - omega @ _gain_matrix("P", P).T  # (2.71)
+
+
+def mrp_saturated(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | np.ndarray,
+                  u_max: float | np.ndarray) -> np.ndarray:
+    """Saturated law (2.88): each axis uses (2.87) unless it exceeds u_max_i, then u_max_i sign(u_us_i)."""
+    u_max = np.broadcast_to(np.asarray(u_max, float), (3,))
+    if np.any(~np.isfinite(u_max)) or np.any(u_max <= 0):
+        raise ValueError(f"u_max must be positive, got {u_max.tolist()}")
+    u_us = mrp_regulator(sigma, omega, K=K, P=P)  # (2.87)
+    return np.where(np.abs(u_us) <= u_max, u_us, u_max * np.sign(u_us))  # (2.88)
+
+
+class SaturatedMRP:
+    """The saturated law (2.88) as a law with branches, for integrators that locate its kinks.
+
+    Each axis is either unsaturated (u_i = u_us,i) or saturated (u_i = +-u_max); the kink is where
+    ``switch_function`` = |u_us,i| - u_max changes sign. ``select`` freezes each axis' branch from
+    a state; ``__call__`` evaluates the law on the frozen branches (or on the true branches after
+    ``select`` at the same state, where it equals :func:`mrp_saturated`).
+    """
+
+    def __init__(self, *, K: float, P: float | np.ndarray, u_max: float | np.ndarray) -> None:
+        self.K, self.P = float(K), _gain_matrix("P", P)
+        self.u_max = np.broadcast_to(np.asarray(u_max, float), (3,)).copy()
+        if np.any(~(self.u_max > 0)):
+            raise ValueError(f"u_max must be positive, got {self.u_max.tolist()}")
+        self.mode = np.zeros(3)  # 0 unsaturated, +-1 saturated at +-u_max
+
+    def unsaturated(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        return -self.K * sigma - self.P @ omega  # (2.87)
+
+    def switch_function(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        return np.abs(self.unsaturated(sigma, omega)) - self.u_max
+
+    def select(self, sigma: np.ndarray, omega: np.ndarray) -> None:
+        u = self.unsaturated(sigma, omega)
+        self.mode = np.where(np.abs(u) <= self.u_max, 0.0, np.sign(u))
+
+    def __call__(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        return np.where(self.mode == 0, self.unsaturated(sigma, omega), self.mode * self.u_max)  # (2.88)
+
+
+def mrp_lyapunov(sigma: np.ndarray, omega: np.ndarray, *, K: float, inertia: np.ndarray) -> np.ndarray:
+    """Lyapunov function (2.62) with omega_r = 0: V = 1/2 w^T I w + 2 K log(1 + s^T s)."""
+    sigma, omega = _vec3("sigma", sigma), _vec3("omega", omega)
+    I = np.asarray(inertia, float)
+    return 0.5 * np.einsum("...i,ij,...j->...", omega, I, omega) + 2 * K * np.log1p(np.sum(sigma**2, -1))
+
+
+def mrp_lyapunov_rate(sigma: np.ndarray, omega: np.ndarray, u: np.ndarray, *, K: float) -> np.ndarray:
+    """V-dot along the rigid-body motion with control u and omega_r = 0 (2.86): w^T (u + K sigma)."""
+    sigma, omega, u = _vec3("sigma", sigma), _vec3("omega", omega), _vec3("u", u)
+    return np.sum(omega * (u + K * sigma), -1)  # (2.86)
+
+
+@dataclass(frozen=True)
+class LinearDesign:
+    """Linearised closed-loop response per axis of (2.78) (diagonal [I] and [P]).
+
+    Attributes: roots (3, 2) complex (2.79), natural frequencies omega_n (2.80), damping ratios
+    zeta (2.81), decay times T (2.82), damped frequencies omega_d (2.83).
+    """
+
+    roots: np.ndarray
+    omega_n: np.ndarray
+    zeta: np.ndarray
+    T: np.ndarray
+    omega_d: np.ndarray
+
+
+def linear_design(inertia: np.ndarray, *, K: float, P: np.ndarray) -> LinearDesign:
+    """Predicted decay times and damped frequencies of the linearised loop (2.77)-(2.83).
+
+    Uses the corrected (2.80)/(2.81) of the errata: omega_n = sqrt(K I)/(2 I), zeta = P/sqrt(K I).
+    """
+    I = np.asarray(inertia, float)
+    I = np.diag(I) if I.shape == (3, 3) else I
+    P = np.asarray(P, float)
+    P = np.diag(P) if P.shape == (3, 3) else np.broadcast_to(P, (3,))
+    if I.shape != (3,) or np.any(I <= 0) or np.any(P <= 0) or not K > 0:
+        raise ValueError("linear_design needs three positive inertias, positive P_i and K > 0")
+    disc = np.sqrt((P**2 - K * I).astype(complex))
+    roots = np.stack([-(P + disc) / (2 * I), -(P - disc) / (2 * I)], -1)  # (2.79)
+    omega_n = np.sqrt(K * I) / (2 * I)  # (2.80), corrected
+    zeta = P / np.sqrt(K * I)  # (2.81), corrected
+    T = 2 * I / P  # (2.82)
+    omega_d = np.sqrt(np.maximum(K * I - P**2, 0.0)) / (2 * I)  # (2.83)
+    return LinearDesign(roots, omega_n, zeta, T, omega_d)

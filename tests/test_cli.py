@@ -1,0 +1,57 @@
+"""The `eqv` command: listing, bad input as one-line errors, a short real run writing its files."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from eqv.cli import main
+from eqv.studies import load_all
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "eqv.cli", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_every_registered_study_is_well_formed():
+    studies = load_all()
+    assert {"mrp-tumble", "mrp-saturated"} <= set(studies)
+    for s in studies.values():
+        assert s.name and s.ref and s.summary
+        json.dumps(s.params)
+
+
+def test_list(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "mrp-tumble" in out and "2.3.4.1" in out
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "no-such-study"], "unknown study 'no-such-study'"),
+    (["run", "mrp-tumble", "--set", "K=abc"], "--set K"),
+    (["run", "mrp-tumble", "--set", "nokey=1"], "has no parameter 'nokey'"),
+    (["run", "mrp-tumble", "--set", "sigma0=[1, 2]"], "expected a value like"),
+    (["run", "mrp-tumble", "--set", "K"], "KEY=VALUE"),
+])
+def test_bad_input_is_one_line_without_traceback(args, message):
+    r = _run(*args)
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_short_run_writes_results_and_fails_unmeasurable_checks(tmp_path):
+    """30 s of mrp-tumble is too short to fit the slow axis: the run must say so (exit 1), not pass."""
+    r = _run("run", "mrp-tumble", "--set", "t_final=30", "--out", str(tmp_path), "--no-rerun", "--no-figures")
+    assert r.returncode == 1, r.stderr
+    res = json.loads((tmp_path / "mrp-tumble" / "results.json").read_text())
+    assert {"study", "dissertation_ref", "params", "metrics", "reference", "checks"} <= set(res)
+    assert res["params"]["t_final"] == 30
+    assert any(not c["passed"] for c in res["checks"])
+    traj = np.load(tmp_path / "mrp-tumble" / "trajectory.npz")
+    assert {"t", "sigma", "omega", "u"} <= set(traj.files)
+    assert traj["sigma"].shape == (len(traj["t"]), 3)
+    assert "T_1 measured" in r.stdout

@@ -1,0 +1,102 @@
+"""MRP feedback laws (2.70), (2.71), (2.88), the linear design (2.77)-(2.83) and the Chapter II loop."""
+
+import numpy as np
+import pytest
+
+from controllers.mrp import (SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator,
+                             mrp_saturated, mrp_tracking)
+from eqv import attitude as att
+from eqv.studies import chapter2 as c2
+from eqv.system import System
+
+RNG = np.random.default_rng(11)
+I = np.diag([140.0, 100.0, 80.0])
+K, P = 7.11, np.array([18.67, 2.67, 10.67])
+
+
+def test_linear_design_matches_eigenvalues_of_2_78():
+    d = linear_design(I, K=K, P=P)
+    for i in range(3):
+        A = np.array([[0, 0.25], [-K / I[i, i], -P[i] / I[i, i]]])  # (2.78)
+        ev = np.sort_complex(np.linalg.eigvals(A))
+        assert np.allclose(np.sort_complex(d.roots[i]), ev, atol=1e-14)
+        assert np.isclose(-ev.real[0], 1 / d.T[i], rtol=1e-12)  # (2.82)
+        assert np.isclose(abs(ev.imag[0]), d.omega_d[i], rtol=1e-12)  # (2.83)
+        assert np.isclose(abs(ev[0]), d.omega_n[i], rtol=1e-12)  # (2.80) corrected
+    assert np.allclose(d.T, [14.9973, 74.9064, 14.9953], atol=1e-4)
+
+
+def test_tracking_law_gives_the_linear_closed_loop_2_75():
+    """With (2.70), I d_omega_dot = -P d_omega - K sigma exactly, for any reference motion."""
+    for _ in range(50):
+        s, w, wr, wrd = RNG.normal(size=(4, 3))
+        u = mrp_tracking(s, w, K=K, P=P, inertia=I, omega_r=wr, omega_r_dot=wrd)
+        w_dot = np.linalg.solve(I, -np.cross(w, I @ w) + u)  # (2.59)
+        assert np.allclose(I @ (w_dot - wrd), -np.diag(P) @ (w - wr) - K * s, atol=1e-12)
+
+
+def test_lyapunov_rate_is_the_derivative_of_v():
+    """V-dot (2.86) against a finite difference of V (2.62) along the closed-loop motion."""
+    s, w = np.array([0.3, -0.2, 0.5]), np.array([0.2, 0.4, -0.1])
+    u = mrp_regulator(s, w, K=K, P=P)
+    w_dot = np.linalg.solve(I, -np.cross(w, I @ w) + u)
+    s_dot = att.mrp_rate(s, w)
+    h = 1e-6
+    fd = (mrp_lyapunov(s + h * s_dot, w + h * w_dot, K=K, inertia=I)
+          - mrp_lyapunov(s - h * s_dot, w - h * w_dot, K=K, inertia=I)) / (2 * h)
+    assert np.isclose(fd, mrp_lyapunov_rate(s, w, u, K=K), rtol=1e-8)
+    assert np.isclose(mrp_lyapunov_rate(s, w, u, K=K), -w @ np.diag(P) @ w, rtol=1e-12)  # (2.68)
+
+
+def test_saturated_law_2_88_and_its_branches():
+    law = SaturatedMRP(K=K, P=P, u_max=1.0)
+    for _ in range(200):
+        s, w = RNG.normal(size=3) * 0.5, RNG.normal(size=3) * 0.5
+        u = mrp_saturated(s, w, K=K, P=P, u_max=1.0)
+        u_us = mrp_regulator(s, w, K=K, P=P)
+        assert np.all(np.abs(u) <= 1.0)
+        assert np.allclose(np.where(np.abs(u_us) <= 1, u_us, np.sign(u_us)), u)
+        law.select(s, w)
+        assert np.array_equal(law(s, w), u)
+    with pytest.raises(ValueError, match="u_max"):
+        mrp_saturated(s, w, K=K, P=P, u_max=0.0)
+    with pytest.raises(ValueError, match="positive"):
+        mrp_regulator(s, w, K=K, P=[1.0, -1.0, 1.0])
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        mrp_regulator(np.zeros(4), w, K=K, P=P)
+
+
+def test_loop_sigma_is_the_short_mrp_set():
+    sys_ = System("rigid_body")
+    loop = c2.RigidBodyLoop(sys_, lambda s, w: np.zeros(3))
+    q = att.quat_from_mrp(RNG.normal(size=(500, 3)) * 1.5)
+    q[::2] *= -1  # both hemispheres of the quaternion
+    for qi in q:
+        full = np.r_[0, 0, 0, qi]
+        loop.select(full, np.zeros(6))
+        assert np.allclose(loop.sigma(full), att.mrp_from_quat(qi), atol=1e-13)
+
+
+def test_decay_measurement_recovers_a_damped_sinusoid():
+    t = np.arange(0, 300, 0.1)
+    T_true, wd_true = np.array([15.0, 75.0, 20.0]), np.array([0.09, 0.13, 0.2])
+    sig = np.exp(-t[:, None] / T_true) * np.cos(wd_true * t[:, None] + 0.3)
+    m = c2.measure_decay(t, sig, np.zeros_like(sig), start=0.0)
+    # parabolic refinement of sampled extrema at 0.1 s: 1e-4 relative
+    assert np.allclose(m["T"], T_true, rtol=1e-4)
+    assert np.allclose(m["omega_d"], wd_true, rtol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["mrp-tumble", "mrp-saturated"])
+def test_mujoco_loop_matches_independent_integration(name):
+    """40 s of each study's loop, including shadow switches: MuJoCo RK4 (dt 0.01, steps split at the
+    switch and, for (2.88), at the saturation kinks) vs solve_ivp (rtol 1e-10): 1e-7 (RK4 error ~1e-8)."""
+    from eqv.studies import get
+    from eqv.studies.registry import Context
+
+    params = dict(get(name).params, t_final=40.0)
+    _, arrays, ind = c2._run_loop(params, Context(progress=False))
+    cmp = c2._compare(arrays, ind)
+    assert len(ind["switch_times"]) >= 1
+    assert cmp["max_attitude_difference_rad"] < 1e-7 and cmp["max_omega_difference"] < 1e-7
+    assert c2._switch_count(arrays["sigma"]) == len(ind["switch_times"])

@@ -1,0 +1,79 @@
+"""The MuJoCo bridge: Mdot, bias identity, energies, coordinate maps, guards."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from eqv.system import System
+
+RNG = np.random.default_rng(3)
+
+
+def test_mdot_two_link_analytic_3_60():
+    s = System("two_link")
+    l1, l2 = 0.5, 1 / np.sqrt(2)
+    for _ in range(20):
+        q, v = RNG.uniform(-3, 3, 2), RNG.uniform(-2, 2, 2)
+        th, thd = s.to_theta(q), s.to_theta(v)
+        off = l1 * l2 * np.sin(th[0] - th[1]) * (thd[1] - thd[0])  # (3.60)
+        Ti = np.linalg.inv(s.T)
+        Md_theta = Ti.T @ s.mass_matrix_dot(q, v) @ Ti
+        # central difference with eps = 1e-5: error ~1e-10 (notes, sec. 3)
+        assert np.abs(Md_theta - np.array([[0, off], [off, 0]])).max() < 1e-9
+
+
+def test_bias_is_mdot_v_minus_half_gradient():
+    """qfrc_bias = Mdot v - 1/2 d/dq (v^T M v) for hinge chains (Lagrange); FD tolerance 1e-8."""
+    s = System("three_link")
+    q, v = RNG.uniform(-3, 3, 3), RNG.uniform(-1, 1, 3)
+    grad = np.zeros(3)
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = 1e-5
+        grad[k] = (v @ s.mass_matrix(q + e) @ v - v @ s.mass_matrix(q - e) @ v) / 2e-5
+    assert np.abs(s.bias(q, v) - (s.mass_matrix_dot(q, v) @ v - 0.5 * grad)).max() < 1e-8
+
+
+def test_energy_and_forward_identity():
+    s = System("two_link")
+    q, v = np.array([0.3, -0.7]), np.array([1.2, -0.4])
+    pot, kin = s.energy(q, v)
+    M = s.mass_matrix(q)
+    assert abs(kin - 0.5 * v @ M @ v) < 1e-14
+    hand = s.site_position("hand", q)
+    assert abs(pot - 0.5 * (hand[0] ** 2 + (4 - hand[1]) ** 2)) < 1e-12  # (3.57), K = 1
+    tau = np.array([0.2, -0.1])
+    dyn = s.dynamics(q, v, tau)
+    assert np.allclose(dyn["M"] @ dyn["qacc"] + dyn["bias"], dyn["passive"] + tau, atol=1e-12)
+
+
+def test_force_map_preserves_power():
+    s = System("three_link")
+    Q_theta, v = RNG.normal(size=3), RNG.normal(size=3)
+    assert abs(s.force_to_q(Q_theta) @ v - Q_theta @ s.to_theta(v)) < 1e-13
+    assert np.allclose(s.force_to_theta(s.force_to_q(Q_theta)), Q_theta)
+    assert np.allclose(s.from_theta(s.to_theta(v)), v)
+
+
+def test_ball_and_free_joints_supported():
+    s = System("rigid_body")
+    q, v = s.initial_state()
+    assert s.mass_matrix_dot(q, v).shape == (6, 6)
+    with pytest.raises(ValueError, match="hinge/slide"):
+        s.to_theta(q)
+
+
+def test_bad_input():
+    s = System("two_link")
+    with pytest.raises(ValueError, match=r"shape \(2,\)"):
+        s.mass_matrix(np.zeros(3))
+    with pytest.raises(ValueError, match="finite"):
+        s.bias(np.array([np.nan, 0.0]), np.zeros(2))
+    with pytest.raises(ValueError, match="unknown site"):
+        s.site_jacobian("elbow", np.zeros(2))
+    with pytest.raises(ValueError, match="no degrees of freedom"):
+        System(mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><geom size='1'/></body></worldbody></mujoco>"))
+    with pytest.raises(TypeError):
+        System(3.0)
+    assert s.autoreset_disabled
+    assert s.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_AUTORESET
