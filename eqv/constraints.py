@@ -1,0 +1,275 @@
+"""Pfaffian constraints A(q) w = 0 on the EQV equations (3.38)-(3.56), and the brute-force DAE baseline.
+
+Constraint rows are world-axis components of site velocities, A_q = rows of ``mj_jacSite``'s jacp,
+so ``A_q v`` is the constrained site velocity (for the forked chain, the hand's y-velocity, (3.68)).
+In the velocity coordinates w = T v of :class:`eqv.dynamics.Mechanics`, A_x = A_q T^-1. The time
+derivative ``A-dot`` comes from ``mj_jacDot`` (verified against a central difference of A along v in
+the tests). The constraints are scleronomic (b = 0).
+
+EQV form (x coordinates): B = A_x C^T S^-1 (3.29), Bdot = (Adot_x C^T + A_x Cdot^T - B Sdot) S^-1
+(3.41), a1 = the unconstrained eta-dot (3.43a), a2 = -Bdot eta (3.43b), Delta = B B^T (3.44),
+lambda = Delta^-1 (B a1 - a2) (3.47) and eta-dot = a1 - B^T lambda (3.46). Delta^-1 is either taken
+directly (an m x m solve; "direct") or from eigenfactors of Delta carried as extra states (C_Delta,
+S_Delta) with beta = C_Delta Deltadot C_Delta^T (3.51 with errata), Deltadot = Bdot B^T + B Bdot^T
+(3.52), (3.53)-(3.56) ("eigen"), so that Delta^-1 = C_Delta^T S_Delta^-2 C_Delta (3.49)-(3.50).
+
+Drift: the constraint is enforced at acceleration level, so A w and the site position drift with
+the integration error. Optional Baumgarte stabilisation adds ``-2 alpha (A w) - beta^2 g(q)`` to a2,
+where g is the site-coordinate error from its initial value (these rows are holonomic: a site
+coordinate held fixed); the default is none (alpha = beta = 0), and the studies report the drift.
+
+The DAE baseline integrates (q, v) with ``[[M_x, A_x^T], [A_x, 0]] [w-dot; lambda] = [f_x; -Adot_x w]``
+solved by LU at every evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from eqv import eigenfactors as ef
+from eqv import models as _models
+from eqv.dynamics import Controller, EQVModel, EQVState, Mechanics, eqv_rates
+
+#: Delta = B B^T is declared singular (linearly dependent constraints) below this reciprocal condition.
+DEPENDENCE_TOL = 1e-12
+
+
+class Pfaffian:
+    """Site-velocity constraint rows of a model, in a :class:`Mechanics`' velocity coordinates.
+
+    Parameters
+    ----------
+    mech : Mechanics
+    rows : sequence of (site name, axis index), optional
+        Default: the model's declared rows (:func:`eqv.models.pfaffian_rows`).
+    """
+
+    def __init__(self, mech: Mechanics, rows: Sequence[tuple[str, int]] | None = None) -> None:
+        self.mech = mech
+        m = mech.model
+        rows = list(_models.pfaffian_rows(m) if rows is None else rows)
+        if not rows:
+            raise ValueError("no Pfaffian constraint rows: the model declares none and none were given")
+        self.rows: list[tuple[int, int]] = []
+        for site, axis in rows:
+            sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site) if isinstance(site, str) else int(site)
+            if sid < 0 or sid >= m.nsite:
+                raise ValueError(f"unknown site {site!r}")
+            if axis not in (0, 1, 2):
+                raise ValueError(f"axis must be 0, 1 or 2 (x, y, z), got {axis!r}")
+            self.rows.append((sid, int(axis)))
+        self.m = len(self.rows)
+        self._data = mujoco.MjData(m)
+        self._jp = np.zeros((3, m.nv))
+        self.p0: np.ndarray | None = None
+
+    def evaluate(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A_x, Adot_x, g) at (q, v): rows (m, nv), their time derivative, site coordinates (m,)."""
+        m, d = self.mech.model, self._data
+        d.qpos[:] = q
+        d.qvel[:] = v
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        A = np.empty((self.m, m.nv))
+        Ad = np.empty((self.m, m.nv))
+        g = np.empty(self.m)
+        for r, (sid, axis) in enumerate(self.rows):
+            mujoco.mj_jacSite(m, d, self._jp, None, sid)
+            A[r] = self._jp[axis]
+            mujoco.mj_jacDot(m, d, self._jp, None, d.site_xpos[sid], m.site_bodyid[sid])
+            Ad[r] = self._jp[axis]
+            g[r] = d.site_xpos[sid][axis]
+        if not self.mech.identity:
+            A, Ad = A @ self.mech.Ti, Ad @ self.mech.Ti
+        return A, Ad, g
+
+    def error(self, q: np.ndarray) -> np.ndarray:
+        """Site-coordinate error g(q) - g(q0) (after :meth:`set_reference`)."""
+        _, _, g = self.evaluate(q, np.zeros(self.mech.nv))
+        return g - (self.p0 if self.p0 is not None else 0.0)
+
+    def set_reference(self, q0: np.ndarray) -> None:
+        _, _, self.p0 = self.evaluate(q0, np.zeros(self.mech.nv))
+
+
+def check_independent(Delta: np.ndarray) -> None:
+    """Raise ValueError if Delta = B B^T (or A M^-1 A^T) is singular: linearly dependent constraints."""
+    lam = np.linalg.eigvalsh(Delta)
+    if lam.min() <= DEPENDENCE_TOL * max(lam.max(), np.finfo(float).tiny):
+        raise ValueError(f"the constraints are linearly dependent (eigenvalues of Delta = B B^T: {lam.tolist()})")
+
+
+@dataclass(frozen=True)
+class ConstrainedRates:
+    """Constrained EQV right-hand side at one state."""
+
+    v: np.ndarray
+    eta_dot: np.ndarray
+    C_dot: np.ndarray
+    S_dot: np.ndarray
+    lam: np.ndarray            # (3.47)
+    B: np.ndarray              # (3.29)
+    B_dot: np.ndarray          # (3.41)
+    Delta_dot: np.ndarray      # (3.52)
+    omega: np.ndarray
+    near_equal: bool
+
+
+def constrained_rates(mech: Mechanics, con: Pfaffian, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
+                      tau: np.ndarray | None = None, *, delta_inv: np.ndarray | None = None,
+                      alpha: float = 0.0, beta: float = 0.0, eps: float = ef.OMEGA_EPS,
+                      fallback: np.ndarray | None = None) -> ConstrainedRates:
+    """Constrained eta-dot (3.46) and multipliers (3.47).
+
+    ``delta_inv`` is Delta^-1 from integrated eigenfactors (3.49); None takes it directly (m x m solve).
+    """
+    r = eqv_rates(mech, q, eta, factors, tau, eps=eps, fallback=fallback)
+    A, Ad, g = con.evaluate(q, r.v)
+    S, C = factors.S, factors.C
+    B = (A @ C.T) / S  # (3.29)
+    Bd = (Ad @ C.T + A @ r.C_dot.T - B * r.S_dot) / S  # (3.41)
+    a1 = r.eta_dot  # (3.43a)
+    a2 = -Bd @ eta  # (3.43b)
+    if alpha or beta:
+        err = g - (con.p0 if con.p0 is not None else g)
+        a2 = a2 - 2.0 * alpha * (B @ eta) - beta * beta * err  # Baumgarte
+    Delta = B @ B.T  # (3.44)
+    rhs = B @ a1 - a2
+    if delta_inv is None:
+        check_independent(Delta)
+        lam = np.linalg.solve(Delta, rhs)  # (3.47), Delta^-1 directly
+    else:
+        lam = delta_inv @ rhs  # (3.47) with (3.49)
+    eta_dot = a1 - B.T @ lam  # (3.46) / (3.50)
+    return ConstrainedRates(v=r.v, eta_dot=eta_dot, C_dot=r.C_dot, S_dot=r.S_dot, lam=lam, B=B, B_dot=Bd,
+                            Delta_dot=Bd @ B.T + B @ Bd.T, omega=r.omega, near_equal=r.near_equal)  # (3.52)
+
+
+class ConstrainedEQVModel(EQVModel):
+    """EQV with Pfaffian constraints; state y = [eta, C, S] (+ [C_Delta, S_Delta] for ``delta="eigen"``).
+
+    Parameters
+    ----------
+    mech, controller, eps, resweep : see :class:`eqv.dynamics.EQVModel`
+    con : Pfaffian
+    delta : {"direct", "eigen"}
+        Delta^-1 by an m x m solve (3.46), or from eigenfactors of Delta integrated by (3.51)-(3.56).
+    alpha, beta : float
+        Baumgarte gains (default none).
+    """
+
+    def __init__(self, mech: Mechanics, con: Pfaffian, controller: Controller | None = None, *,
+                 delta: str = "direct", alpha: float = 0.0, beta: float = 0.0, eps: float = ef.OMEGA_EPS,
+                 resweep: bool = True) -> None:
+        super().__init__(mech, controller, eps=eps, resweep=resweep)
+        if delta not in ("direct", "eigen"):
+            raise ValueError(f"delta must be 'direct' or 'eigen', got {delta!r}")
+        self.con, self.delta, self.alpha, self.beta = con, delta, float(alpha), float(beta)
+        self.dlayout = EQVState(con.m)
+        self._nbase = mech.nv * (mech.nv + 2)
+
+    def initial(self, q: np.ndarray, v: np.ndarray, previous: ef.Eigenfactors | None = None) -> np.ndarray:
+        y = super().initial(q, v, previous)
+        self.con.set_reference(q)
+        A, _, _ = self.con.evaluate(q, v)
+        if np.abs(A @ self.mech.to_x(v)).max() > 1e-9 * max(1.0, np.abs(v).max()):
+            raise ValueError(f"the initial velocity violates the constraints: A w = {(A @ self.mech.to_x(v)).tolist()}")
+        if self.delta == "direct":
+            return y
+        eta, F = self.layout.unpack(y)
+        B = (A @ F.C.T) / F.S
+        Delta = B @ B.T
+        check_independent(Delta)
+        return np.concatenate([y, self.dlayout.pack(np.zeros(self.con.m), ef.eigenfactors(Delta))[self.con.m:]])
+
+    def split(self, y: np.ndarray) -> tuple[np.ndarray, ef.Eigenfactors | None]:
+        if self.delta == "direct":
+            return y, None
+        md = self.con.m
+        rest = y[self._nbase:]
+        CD = rest[: md * md].reshape(md, md)
+        SD = rest[md * md:]
+        if not np.all(SD > 0):
+            raise ValueError("S_Delta lost positivity: the constraints became linearly dependent")
+        return y[: self._nbase], ef.Eigenfactors(C=CD, S=SD, lam=SD * SD)
+
+    def crates(self, t: float, q: np.ndarray, y: np.ndarray, *, accepted: bool = False) -> tuple[ConstrainedRates, np.ndarray]:
+        base, DF = self.split(y)
+        eta, F = self.layout.unpack(base)
+        v = self.mech.from_x(ef.velocity_from_eqv(F, eta))
+        dinv = None if DF is None else (DF.C.T / DF.lam) @ DF.C  # (3.49)
+        r = constrained_rates(self.mech, self.con, q, eta, F, self.tau(t, q, v), delta_inv=dinv, alpha=self.alpha,
+                              beta=self.beta, eps=self.eps, fallback=self._fallback(t))
+        if r.near_equal:
+            self._branch_in_step = True
+        if accepted:
+            self._hist = (self._hist + [(t, r.omega)])[-2:]
+        parts = [r.eta_dot, r.C_dot.ravel(), r.S_dot]
+        if DF is not None:
+            beta_m = ef.mu_matrix(DF, r.Delta_dot)  # (3.51) with errata
+            OmD = ef.omega_matrix(DF, beta_m, eps=self.eps)  # (3.53)-(3.54)
+            parts += [ef.cdot(DF, OmD).ravel(), ef.sdot(DF, beta_m)]  # (3.56), (3.55)
+        return r, np.concatenate(parts)
+
+    def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        r, yd = self.crates(t, q, y, accepted=stage == 0)
+        return r.v, yd
+
+    def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
+        base, DF = self.split(y)
+        nb = super().after_step(t, q, base)
+        return nb if DF is None else np.concatenate([nb, y[self._nbase:]])
+
+    def velocity(self, y: np.ndarray) -> np.ndarray:
+        return super().velocity(y[: self._nbase])
+
+    def kinetic(self, y: np.ndarray) -> float:
+        return super().kinetic(y[: self._nbase])
+
+    def delta_factors(self, y: np.ndarray) -> ef.Eigenfactors | None:
+        return self.split(y)[1]
+
+
+class DAEModel:
+    """Brute-force constrained baseline: (q, v) with the augmented system solved by LU per evaluation."""
+
+    def __init__(self, mech: Mechanics, con: Pfaffian, controller: Controller | None = None, *,
+                 alpha: float = 0.0, beta: float = 0.0) -> None:
+        self.mech, self.con, self.controller = mech, con, controller
+        self.alpha, self.beta = float(alpha), float(beta)
+
+    def initial(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        q, v = self.mech.check(q, v)
+        self.con.set_reference(q)
+        return np.array(v, dtype=float)
+
+    def solve(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v-dot, lambda) from [[M_x, A_x^T], [A_x, 0]] [w-dot; lambda] = [f_x; -Adot_x w]."""
+        tau = None if self.controller is None else np.asarray(self.controller(t, q, v), dtype=float)
+        e = self.mech.evaluate(q, v, tau, need_mass=True)
+        A, Ad, g = self.con.evaluate(q, v)
+        w = self.mech.to_x(v)
+        n, mm = self.mech.nv, self.con.m
+        K = np.zeros((n + mm, n + mm))
+        K[:n, :n] = e["M"]
+        K[:n, n:] = A.T
+        K[n:, :n] = A
+        rhs2 = -Ad @ w
+        if self.alpha or self.beta:
+            rhs2 = rhs2 - 2 * self.alpha * (A @ w) - self.beta ** 2 * (g - self.con.p0)
+        sol = np.linalg.solve(K, np.concatenate([e["f"], rhs2]))  # LU
+        return self.mech.from_x(sol[:n]), sol[n:]
+
+    def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        return y, self.solve(t, q, y)[0]
+
+    def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return y
+
+    def velocity(self, y: np.ndarray) -> np.ndarray:
+        return y

@@ -1,0 +1,367 @@
+"""Eigenfactors of a mass matrix, M = C^T S^2 C, and their time derivatives (dissertation 3.2-3.3, App. A).
+
+Conventions (the dissertation's): the rows of ``C`` are the eigenvectors c_i^T (3.14), so
+``M = C^T diag(lam) C`` and ``C C^T = I`` (3.15, see errata); ``S = sqrt(lam)`` (3.16).
+
+Two ways to get the factors of M:
+
+* from scratch (``previous=None``): LAPACK ``eigh``, eigenvalues ascending, each eigenvector's
+  largest-magnitude component positive (the first one on ties). Deterministic, but not continuous
+  along a trajectory (order and sign can jump when eigenvalues cross or near-miss).
+* warm-started (``previous=...``): cyclic Jacobi sweeps (Appendix A) starting from the previous
+  C. Every plane rotation takes the smaller of the two angles that zero the element, so the tracked
+  order and signs stay continuous: eigenvalues that cross keep their labels and simply cross. One
+  sweep is usually enough (quadratic convergence); the sweep count is reported. The sweep kernel is
+  compiled with numba when available (it pays: a Python double loop costs ~50x more for n = 3).
+
+Derivatives along a trajectory (with the errata): mu = C Mdot C^T (3.32); lamdot_i = mu_ii (3.34);
+Sdot = 1/2 Gamma S^-1 (3.36); Omega_ij = mu_ij / (lam_j - lam_i) (3.33) so that Cdot = -Omega C
+(3.31). When |lam_j - lam_i| is below ``eps`` the quotient is not formed and a fallback value (the
+caller's linear extrapolation from the last accepted step, 3.33 second branch, or 0) is used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+try:  # optional compiled kernel
+    import numba as _numba
+except ImportError:  # pragma: no cover - numba is in the venv; keep a pure-numpy fallback
+    _numba = None
+
+#: Off-diagonal level (relative to sqrt(Lambda_ii Lambda_jj)) below which a sweep has converged.
+JACOBI_TOL = 1e-15
+#: Sweeps allowed before a warm start is declared impossible.
+MAX_SWEEPS = 30
+#: Default near-equal threshold for (3.33), relative to the largest eigenvalue.
+OMEGA_EPS = 1e-9
+#: Symmetry tolerance for an input M (relative to max |M|).
+SYM_TOL = 1e-10
+#: Largest rotation (rad) of any eigenvector between ``previous`` and the new factors.
+MAX_ROTATION = np.radians(60.0)
+
+
+@dataclass(frozen=True)
+class Eigenfactors:
+    """Eigenfactors of a symmetric positive-definite M.
+
+    Attributes
+    ----------
+    C : ndarray, (n, n)
+        Rows are the eigenvectors c_i^T: M = C^T S^2 C, C C^T = I (3.14)-(3.15).
+    S : ndarray, (n,)
+        s_i = sqrt(lam_i) (3.16).
+    lam : ndarray, (n,)
+        Eigenvalues lam_i, in the tracked order.
+    sweeps : int
+        Jacobi sweeps used (0 for an ``eigh`` start).
+    """
+
+    C: np.ndarray
+    S: np.ndarray
+    lam: np.ndarray
+    sweeps: int = 0
+
+    @property
+    def n(self) -> int:
+        return self.lam.shape[0]
+
+    def matrix(self) -> np.ndarray:
+        """The reconstruction C^T S^2 C."""
+        return (self.C.T * self.lam) @ self.C
+
+
+# ----------------------------------------------------------------------------- validation
+def check_spd(M: np.ndarray, name: str = "M") -> np.ndarray:
+    """Return M as a float (n, n) array; raise ValueError unless square, finite and symmetric."""
+    A = np.asarray(M, dtype=float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
+        raise ValueError(f"{name} must be a square (n, n) matrix with n >= 1, got shape {A.shape}")
+    if not np.all(np.isfinite(A)):
+        raise ValueError(f"{name} must be finite, got non-finite entries")
+    scale = np.abs(A).max()
+    if np.abs(A - A.T).max() > SYM_TOL * max(scale, np.finfo(float).tiny):
+        raise ValueError(f"{name} must be symmetric (max |M - M^T| = {np.abs(A - A.T).max():.3g}, "
+                         f"max |M| = {scale:.3g})")
+    return A
+
+
+def _check_positive(lam: np.ndarray, name: str) -> None:
+    if not np.all(lam > 0):
+        raise ValueError(f"{name} must be positive definite; smallest eigenvalue {lam.min():.6g}")
+
+
+# ----------------------------------------------------------------------------- Jacobi kernel
+def _jacobi_py(L: np.ndarray, C: np.ndarray, tol: float, max_sweeps: int) -> int:
+    """Cyclic Jacobi on L (in place, symmetric) with rows of C rotated alongside; returns sweeps.
+
+    Returns -1 if ``max_sweeps`` did not converge. Rotation (A.3)-(A.4) in the stable form
+    t = sgn(x) / (|x| + sqrt(x^2 + 1)), x = (L_jj - L_ii) / (2 L_ij): the smaller angle, |angle| <= pi/4.
+    """
+    n = L.shape[0]
+    for sweep in range(max_sweeps + 1):
+        off = 0.0
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                r = abs(L[i, j]) / np.sqrt(abs(L[i, i] * L[j, j]) + 1e-300)
+                if r > off:
+                    off = r
+        if off <= tol:
+            return sweep
+        if sweep == max_sweeps:
+            return -1
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                a = L[i, j]
+                if abs(a) <= max(tol * 1e-3, 1e-17) * np.sqrt(abs(L[i, i] * L[j, j]) + 1e-300):
+                    continue
+                x = (L[j, j] - L[i, i]) / (2.0 * a)
+                t = (1.0 if x >= 0 else -1.0) / (abs(x) + np.sqrt(x * x + 1.0))
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                # L <- P^T L P with P the (i, j) plane rotation (A.6); rows of C: C <- P^T C (A.7)
+                for k in range(n):
+                    lki = L[k, i]
+                    lkj = L[k, j]
+                    L[k, i] = c * lki - s * lkj
+                    L[k, j] = s * lki + c * lkj
+                for k in range(n):
+                    lik = L[i, k]
+                    ljk = L[j, k]
+                    L[i, k] = c * lik - s * ljk
+                    L[j, k] = s * lik + c * ljk
+                L[i, j] = 0.0
+                L[j, i] = 0.0
+                for k in range(n):
+                    cik = C[i, k]
+                    cjk = C[j, k]
+                    C[i, k] = c * cik - s * cjk
+                    C[j, k] = s * cik + c * cjk
+    return -1
+
+
+def _warm_py(M: np.ndarray, C0: np.ndarray, tol: float, max_sweeps: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """(A.5) then the sweeps: returns (C, lam, sweeps) without touching the inputs."""
+    n = M.shape[0]
+    C = C0.copy()
+    L = np.zeros((n, n))
+    for i in range(n):  # L = C M C^T, symmetrised
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(n):
+                ck = 0.0
+                for l in range(n):
+                    ck += M[k, l] * C[j, l]
+                acc += C[i, k] * ck
+            L[i, j] = acc
+            L[j, i] = acc
+    sweeps = _jacobi_kernel(L, C, tol, max_sweeps)
+    lam = np.empty(n)
+    for i in range(n):
+        lam[i] = L[i, i]
+    return C, lam, sweeps
+
+
+if _numba is not None:
+    _jacobi_kernel = _numba.njit(cache=True, nogil=True)(_jacobi_py)
+    _warm_kernel = _numba.njit(cache=True, nogil=True)(_warm_py)
+else:  # pragma: no cover
+    _jacobi_kernel, _warm_kernel = _jacobi_py, _warm_py
+
+
+def jacobi_sweeps(M: np.ndarray, C0: np.ndarray, *, tol: float = JACOBI_TOL,
+                  max_sweeps: int = MAX_SWEEPS) -> tuple[np.ndarray, np.ndarray, int]:
+    """Warm-started Jacobi (Appendix A): returns (C, lam, sweeps) from the estimate C0.
+
+    Lambda_0 = C0 M C0^T (A.5), then cyclic sweeps of plane rotations (A.6)-(A.7) until every
+    |Lambda_ij| <= tol sqrt(Lambda_ii Lambda_jj). No validation (see :func:`eigenfactors`); raises
+    ValueError if ``max_sweeps`` sweeps do not converge.
+    """
+    C, lam, sweeps = _warm_kernel(np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(C0, dtype=float),
+                                  float(tol), int(max_sweeps))  # (A.5)-(A.7)
+    if sweeps < 0:
+        raise ValueError(f"Jacobi sweeps did not converge in {max_sweeps} sweeps; the eigenvectors cannot be "
+                         "continued from the previous factors")
+    return C, lam, int(sweeps)
+
+
+# ----------------------------------------------------------------------------- factors
+def _sign_convention(C: np.ndarray) -> np.ndarray:
+    idx = np.argmax(np.abs(C), axis=1)
+    sgn = np.sign(C[np.arange(C.shape[0]), idx])
+    return C * sgn[:, None]
+
+
+def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps: int | None = None,
+                 max_rotation: float | None = MAX_ROTATION) -> Eigenfactors:
+    """Eigenfactors M = C^T S^2 C (3.14)-(3.16), from scratch or warm-started from ``previous``.
+
+    Parameters
+    ----------
+    M : array_like, (n, n)
+        Symmetric positive-definite matrix.
+    previous : Eigenfactors, optional
+        Factors of a nearby M (the previous step). The new factors come from Jacobi sweeps started at
+        ``previous.C`` (Appendix A) and keep its eigenvector order and signs.
+    sweeps : int, optional
+        With ``previous``: do exactly this many sweeps (e.g. 1, the dissertation's "one sweep") instead
+        of sweeping to convergence; the result is then only as accurate as those sweeps make it.
+    max_rotation : float or None
+        With ``previous``: raise ValueError if any eigenvector turned by more than this angle (rad)
+        from ``previous`` (the step is too large to continue the eigenvectors unambiguously).
+
+    Returns
+    -------
+    Eigenfactors
+
+    Raises
+    ------
+    ValueError
+        M not square, not finite, not symmetric or not positive definite; ``previous`` of the wrong
+        size; warm start not converging or turning too far.
+    """
+    A = check_spd(M)
+    n = A.shape[0]
+    if previous is None:
+        lam, E = np.linalg.eigh(A)
+        _check_positive(lam, "M")
+        C = _sign_convention(np.ascontiguousarray(E.T))
+        return Eigenfactors(C=C, S=np.sqrt(lam), lam=lam, sweeps=0)
+    if not isinstance(previous, Eigenfactors):
+        raise TypeError(f"previous must be an Eigenfactors, got {type(previous).__name__}")
+    if previous.C.shape != (n, n):
+        raise ValueError(f"previous factors are {previous.C.shape[0]}x{previous.C.shape[0]}, M is {n}x{n}")
+    if sweeps is None:
+        C, lam, used = jacobi_sweeps(A, previous.C)
+    else:
+        if int(sweeps) < 1:
+            raise ValueError(f"sweeps must be a positive integer, got {sweeps}")
+        C = np.array(previous.C, dtype=float, order="C")
+        L = C @ A @ C.T
+        L = 0.5 * (L + L.T)
+        _jacobi_kernel(L, C, 0.0, int(sweeps))
+        lam, used = np.diag(L).copy(), int(sweeps)
+    _check_positive(lam, "M")
+    if max_rotation is not None:
+        cosines = np.abs(np.einsum("ij,ij->i", C, previous.C))
+        worst = float(np.arccos(np.clip(cosines.min(), -1.0, 1.0)))
+        if worst > max_rotation:
+            raise ValueError(f"eigenvectors cannot be continued: an eigenvector turned by {np.degrees(worst):.1f} deg "
+                             f"in one update (limit {np.degrees(max_rotation):.1f} deg); use a smaller step")
+    return Eigenfactors(C=C, S=np.sqrt(lam), lam=lam, sweeps=used)
+
+
+def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
+    """Factors from an integrated state (C, S) (no decomposition; lam = S^2)."""
+    C = np.asarray(C, dtype=float)
+    S = np.asarray(S, dtype=float)
+    if C.ndim != 2 or C.shape != (S.shape[0], S.shape[0]) or S.ndim != 1:
+        raise ValueError(f"C must be (n, n) and S (n,), got {C.shape} and {S.shape}")
+    if not (np.all(np.isfinite(C)) and np.all(np.isfinite(S))):
+        raise ValueError("C and S must be finite")
+    if not np.all(S > 0):
+        raise ValueError(f"S must be positive, got min {S.min():.6g}")
+    return Eigenfactors(C=C, S=S, lam=S * S, sweeps=sweeps)
+
+
+# ----------------------------------------------------------------------------- velocities
+def _vec(x: np.ndarray, n: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape[-1:] != (n,):
+        raise ValueError(f"{name} must have last dimension {n}, got shape {a.shape}")
+    return a
+
+
+def eqv_velocity(factors: Eigenfactors, v: np.ndarray) -> np.ndarray:
+    """Eigenfactor quasivelocities eta = S C v (3.18), (3.20); leading axes of v allowed."""
+    v = _vec(v, factors.n, "v")
+    return (v @ factors.C.T) * factors.S  # (3.20)
+
+
+def velocity_from_eqv(factors: Eigenfactors, eta: np.ndarray) -> np.ndarray:
+    """Velocities v = C^T S^-1 eta (3.21); leading axes of eta allowed."""
+    eta = _vec(eta, factors.n, "eta")
+    return (eta / factors.S) @ factors.C  # (3.21)
+
+
+# ----------------------------------------------------------------------------- derivatives
+def mu_matrix(factors: Eigenfactors, Mdot: np.ndarray) -> np.ndarray:
+    """mu = C Mdot C^T, mu_ij = c_i^T Mdot c_j (3.32 with the errata)."""
+    Md = np.asarray(Mdot, dtype=float)
+    if Md.shape != (factors.n, factors.n):
+        raise ValueError(f"Mdot must have shape ({factors.n}, {factors.n}), got {Md.shape}")
+    return factors.C @ Md @ factors.C.T  # (3.32)
+
+
+def near_equal(factors: Eigenfactors, *, eps: float = OMEGA_EPS) -> np.ndarray:
+    """Boolean (n, n) mask of off-diagonal pairs with |lam_j - lam_i| < eps max(lam) (3.33 branch)."""
+    gap = np.abs(factors.lam[None, :] - factors.lam[:, None])
+    mask = gap < eps * factors.lam.max()
+    np.fill_diagonal(mask, False)
+    return mask
+
+
+def omega_matrix(factors: Eigenfactors, mu: np.ndarray, *, eps: float = OMEGA_EPS,
+                 fallback: np.ndarray | None = None) -> np.ndarray:
+    """Skew eigenvector rates Omega with Cdot = -Omega C (3.31), (3.33).
+
+    Omega_ij = mu_ij / (lam_j - lam_i) where |lam_j - lam_i| >= eps max(lam); on near-equal pairs the
+    entry is taken from ``fallback`` (the caller's linear extrapolation, 3.33 second branch), or 0
+    when no fallback is given (the value for eigenvalues that cross with mu_ij = 0, as observed in 3.3).
+    """
+    mu = np.asarray(mu, dtype=float)
+    n = factors.n
+    if mu.shape != (n, n):
+        raise ValueError(f"mu must have shape ({n}, {n}), got {mu.shape}")
+    gap = factors.lam[None, :] - factors.lam[:, None]  # lam_j - lam_i
+    mask = near_equal(factors, eps=eps)
+    safe = np.where(mask | np.eye(n, dtype=bool), 1.0, gap)
+    Om = mu / safe  # (3.33)
+    np.fill_diagonal(Om, 0.0)
+    if mask.any():
+        if fallback is None:
+            Om[mask] = 0.0
+        else:
+            fb = np.asarray(fallback, dtype=float)
+            if fb.shape != (n, n):
+                raise ValueError(f"fallback must have shape ({n}, {n}), got {fb.shape}")
+            Om[mask] = fb[mask]
+    return 0.5 * (Om - Om.T)
+
+
+def lam_dot(mu: np.ndarray) -> np.ndarray:
+    """lamdot_i = mu_ii (3.34)."""
+    return np.diagonal(np.asarray(mu, dtype=float)).copy()  # (3.34)
+
+
+def sdot(factors: Eigenfactors, mu: np.ndarray) -> np.ndarray:
+    """sdot_i = mu_ii / (2 s_i), i.e. [Sdot] = 1/2 [Gamma] [S]^-1 (3.35)-(3.36); returns the diagonal (n,)."""
+    mu = np.asarray(mu, dtype=float)
+    if mu.shape != (factors.n, factors.n):
+        raise ValueError(f"mu must have shape ({factors.n}, {factors.n}), got {mu.shape}")
+    return 0.5 * np.diagonal(mu) / factors.S  # (3.36)
+
+
+def cdot(factors: Eigenfactors, omega: np.ndarray) -> np.ndarray:
+    """Cdot = -Omega C (3.31)."""
+    return -np.asarray(omega, dtype=float) @ factors.C  # (3.31)
+
+
+def align(factors: Eigenfactors, reference: Eigenfactors) -> Eigenfactors:
+    """Reorder and re-sign ``factors`` to best match ``reference`` (largest |c_i . c_ref_j|).
+
+    Used to compare factors from a fresh ``eigh`` with tracked ones ("up to order and sign").
+    """
+    if factors.C.shape != reference.C.shape:
+        raise ValueError("factors and reference must have the same size")
+    from scipy.optimize import linear_sum_assignment
+
+    O = reference.C @ factors.C.T
+    rows, cols = linear_sum_assignment(-np.abs(O))
+    perm = cols[np.argsort(rows)]
+    sgn = np.sign(O[np.arange(len(perm)), perm])
+    sgn[sgn == 0] = 1.0
+    C = factors.C[perm] * sgn[:, None]
+    return Eigenfactors(C=C, S=factors.S[perm], lam=factors.lam[perm], sweeps=factors.sweeps)

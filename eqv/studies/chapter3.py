@@ -1,0 +1,308 @@
+"""Chapter III studies of the EQV formulation itself: ``three-link-eigen``, ``two-link``, ``forked-chain``.
+
+All three integrate the EQV state (q, eta, C, S) of :mod:`eqv.dynamics` (constrained by
+:mod:`eqv.constraints` for the forked chain) in the dissertation's absolute link angles theta = T q,
+on MuJoCo's M, Mdot and forces. Recorded signals are recomputed at the recorded states by one shared
+function (:func:`eqv_signals`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from eqv import constraints as cs
+from eqv import dynamics as dy
+from eqv import eigenfactors as ef
+from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+
+
+# ----------------------------------------------------------------------------- shared helpers
+def eqv_signals(model: dy.EQVModel, sol: dy.Solution) -> dict[str, np.ndarray]:
+    """Signals at the recorded states of an EQV solution.
+
+    Keys: t, q, theta, thetadot, eta, eta_dot, theta_ddot, lam (tracked order), lam_sorted (fresh eigh),
+    omega (n, n), T (1/2 eta^T eta), V, E, factor_error (max |S_int - S_eigh| and |C_int - C_eigh|
+    after matching order and sign).
+    """
+    mech = model.mech
+    out: dict[str, list[Any]] = {k: [] for k in ("q", "theta", "thetadot", "eta", "eta_dot", "theta_ddot", "lam",
+                                                 "lam_sorted", "omega", "T", "V", "factor_error", "lam_multiplier")}
+    constrained = isinstance(model, cs.ConstrainedEQVModel)
+    for t, q, y in zip(sol.t, sol.q, sol.y):
+        base = y[: mech.nv * (mech.nv + 2)]
+        eta, F = model.layout.unpack(base)
+        if constrained:
+            r, yd = model.crates(float(t), q, y)
+            eta_dot, lam_c = r.eta_dot, r.lam
+            n = mech.nv
+            acc = yd[:n]
+            wdot = r.C_dot.T @ (eta / F.S) + F.C.T @ ((acc - r.S_dot * eta / F.S) / F.S)
+            omega = r.omega
+        else:
+            r = model.rates(float(t), q, base)
+            eta_dot, lam_c, omega = r.eta_dot, np.zeros(0), r.omega
+            wdot = r.acceleration(F, eta)
+        fresh = ef.eigenfactors(mech.mass(q))
+        al = ef.align(fresh, F)
+        out["q"].append(q)
+        out["theta"].append(mech.to_x(q) if mech.nq == mech.nv else q)
+        out["thetadot"].append(ef.velocity_from_eqv(F, eta))
+        out["eta"].append(eta)
+        out["eta_dot"].append(eta_dot)
+        out["theta_ddot"].append(wdot)
+        out["lam"].append(F.lam)
+        out["lam_sorted"].append(fresh.lam)
+        out["omega"].append(omega)
+        out["T"].append(0.5 * float(eta @ eta))
+        out["V"].append(mech.potential_energy(q))
+        out["factor_error"].append(max(float(np.abs(al.S - F.S).max()), float(np.abs(al.C - F.C).max())))
+        out["lam_multiplier"].append(lam_c)
+    sig = {k: np.array(v) for k, v in out.items()}
+    sig["t"] = sol.t
+    sig["E"] = sig["T"] + sig["V"]
+    return sig
+
+
+def _local_minima(x: np.ndarray) -> np.ndarray:
+    return np.flatnonzero((x[1:-1] < x[:-2]) & (x[1:-1] <= x[2:])) + 1
+
+
+def _deg(x: Any) -> np.ndarray:
+    return np.radians(np.asarray(x, dtype=float))
+
+
+def _eqv_run(mech: dy.Mechanics, model: dy.EQVModel, params: dict[str, Any]) -> dy.Solution:
+    q0, v0 = mech.system.initial_state()
+    return dy.rk4(model, q0, model.initial(q0, v0), dt=float(params["dt"]), t_final=float(params["t_final"]),
+                  record_every=int(params["record_every"]))
+
+
+# ----------------------------------------------------------------------------- three-link-eigen
+def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Fig 3.1-3.2: eigenvalue near-misses of lambda_2, lambda_3 and spikes of Omega_23."""
+    mech = dy.Mechanics("three_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
+    model = dy.EQVModel(mech)
+    q0, v0 = mech.system.initial_state()
+    tf = float(params["t_final"])
+    sol = dy.integrate_ivp(model, q0, model.initial(q0, v0), t_final=tf, rtol=float(params["rtol"]),
+                           atol=float(params["rtol"]) * 1e-2, t_eval=np.linspace(0.0, tf, int(params["samples"]) + 1))
+    sig = eqv_signals(model, sol)
+    ls = sig["lam_sorted"]
+    # The dissertation numbers eigenvalues from the largest (its lambda_2, lambda_3 are the two smallest,
+    # which near-miss); ours are ascending, so its (2, 3) pair is our (1, 2) (0-based (0, 1)).
+    gap23 = ls[:, 1] - ls[:, 0]
+    gap12 = ls[:, 2] - ls[:, 1]
+    # the tracked (integrated) factors start in ascending order and keep their labels
+    om23 = np.abs(sig["omega"][:, 0, 1])
+    lam = sig["lam"]
+    crossings = int(np.count_nonzero(np.diff(np.sign(lam[:, 1] - lam[:, 0])) != 0))
+    minima = _local_minima(gap23)
+    near = [int(i) for i in minima if gap23[i] < 0.2 * np.median(gap23)]
+    E = sig["E"]
+    metrics = {
+        "min_gap_23": float(gap23.min()),
+        "t_min_gap_23": float(sig["t"][int(np.argmin(gap23))]),
+        "median_gap_23": float(np.median(gap23)),
+        "near_misses_23": len(near),
+        "near_miss_times": [float(sig["t"][i]) for i in near],
+        "min_gap_12": float(gap12.min()),
+        "peak_abs_omega_23": float(om23.max()),
+        "median_abs_omega_23": float(np.median(om23)),
+        "tracked_crossings_23": crossings,
+        "factor_tracking_error": float(sig["factor_error"].max()),
+        "energy_error_rel": float(np.abs(E - E[0]).max() / max(abs(E[0]), 1e-300)),
+        "ivp_evaluations": sol.nfev,
+    }
+    reference = {"near_misses_23": "several in 20 s (Fig 3.2(i))", "min_gap_23": "> 0 (never exactly equal)",
+                 "omega_23": "clear spike at every near-miss (Fig 3.2(ii))"}
+    checks = [
+        Check("eigenvalues never equal", metrics["min_gap_23"] > 0 and metrics["min_gap_12"] > 0,
+              f"min gap of the near-missing pair = {metrics['min_gap_23']:.3e}, of the other pair = {metrics['min_gap_12']:.3e}"),
+        Check("near-misses of lambda_2, lambda_3", metrics["near_misses_23"] >= 1,
+              f"{metrics['near_misses_23']} minima of the gap below 0.2 x its median at t = {metrics['near_miss_times']}"),
+        Check("Omega_23 spikes", metrics["peak_abs_omega_23"] > 10 * metrics["median_abs_omega_23"],
+              f"peak |Omega_23| = {metrics['peak_abs_omega_23']:.3g} vs median {metrics['median_abs_omega_23']:.3g}"),
+        Check("integrated eigenfactors track eig(M(q(t)))", metrics["factor_tracking_error"] < 1e-8,
+              f"max |S - S_eig|, |C - C_eig| = {metrics['factor_tracking_error']:.2e} (tolerance 1e-8)"),
+        Check("tracked lambda_2, lambda_3 do not cross", crossings == 0, f"{crossings} sign changes of lambda3-lambda2"),
+    ]
+    rows = [
+        Row("near-misses lambda2~lambda3 (count)", metrics["near_misses_23"], "several (Fig 3.2)"),
+        Row("min lambda3 - lambda2", f"{metrics['min_gap_23']:.4g}", "> 0, 'never exactly equal'"),
+        Row("peak |Omega_23| (rad/s)", f"{metrics['peak_abs_omega_23']:.4g}", "spikes (Fig 3.2(ii), value not legible)"),
+        Row("eigenfactor tracking error", f"{metrics['factor_tracking_error']:.2e}", "n/a", "integrated (3.31)/(3.36) vs eigh"),
+        Row("relative energy error", f"{metrics['energy_error_rel']:.2e}", "n/a", f"DOP853 rtol={params['rtol']}"),
+    ]
+    traj = {k: sig[k] for k in ("t", "theta", "thetadot", "eta", "lam", "lam_sorted", "omega", "E")}
+    return StudyResult(metrics, reference, checks, traj, rows)
+
+
+# ----------------------------------------------------------------------------- two-link
+def _energy_stats(t: np.ndarray, E: np.ndarray) -> dict[str, float]:
+    dE = E - E[0]
+    slope = float(np.polyfit(t, dE, 1)[0])
+    return {"max_abs": float(np.abs(dE).max()), "final": float(dE[-1]), "drift_per_s": slope,
+            "integral": float(np.trapezoid(np.abs(dE), t))}
+
+
+def _roughness(t: np.ndarray, x: np.ndarray) -> float:
+    """max |dx/dt| / rms(x), over all components (finite differences of the recorded signal)."""
+    d = np.diff(x, axis=0) / np.diff(t)[:, None]
+    return float(np.abs(d).max() / np.sqrt(np.mean(x ** 2)))
+
+
+def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """3.5.1, Table 3.1, Figs 3.3-3.4: snap-through, smoothness of eta-dot, energy error of three methods."""
+    mech = dy.Mechanics("two_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
+    q0, v0 = mech.system.initial_state()
+    dt, tf, rec = float(params["dt"]), float(params["t_final"]), int(params["record_every"])
+    eq = dy.EQVModel(mech)
+    sol = dy.rk4(eq, q0, eq.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
+    sig = eqv_signals(eq, sol)
+    energy = {"eqv": _energy_stats(sig["t"], sig["E"])}
+    hist = {"eqv": sig["E"] - sig["E"][0]}
+    for method in ("spectral", "lu"):
+        bm = dy.BaselineModel(mech, method)
+        s = dy.rk4(bm, q0, bm.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
+        E = np.array([bm.kinetic(v, q) + mech.potential_energy(q) for q, v in zip(s.q, s.y)])
+        energy[method] = _energy_stats(s.t, E)
+        hist[method] = E - E[0]
+    th = sig["theta"]
+    snap = np.abs(np.angle(np.exp(1j * (th[:, 1] - th[:, 0]))))
+    lam = sig["lam"]
+    cross = int(np.count_nonzero(np.diff(np.sign(lam[:, 1] - lam[:, 0])) != 0))
+    metrics = {
+        "energy_error": energy,
+        "roughness_eta_dot": _roughness(sig["t"], sig["eta_dot"]),
+        "roughness_theta_ddot": _roughness(sig["t"], sig["theta_ddot"]),
+        "snap_throughs": int(len([i for i in _local_minima(snap) if snap[i] < math.radians(10)])),
+        "min_abs_theta2_minus_theta1_deg": float(np.degrees(snap.min())),
+        "eigenvalue_crossings": cross,
+        "max_abs_theta2_minus_theta1_deg": float(np.degrees(snap.max())),
+        "gap_at_90deg": float(np.ptp(np.linalg.eigvalsh(mech.mass(mech.system.from_theta(np.radians([0.0, 90.0])))))),
+        "max_abs_omega_12": float(np.abs(sig["omega"][:, 0, 1]).max()),
+        "factor_tracking_error": float(sig["factor_error"].max()),
+    }
+    order = sorted(energy, key=lambda k: energy[k]["max_abs"])
+    metrics["ranking_by_max_energy_error"] = order
+    reference = {"ranking": ["eqv", "spectral", "lu"], "lu": "non-zero offset (drift) after snap-throughs",
+                 "eta_dot": "smoother than theta-ddot through snap-through", "omega_12": 0.0,
+                 "eigenvalues": "equal at |theta2 - theta1| = 90 deg"}
+    checks = [
+        Check("eta-dot smoother than theta-ddot", metrics["roughness_eta_dot"] < metrics["roughness_theta_ddot"],
+              f"max|d/dt|/rms: eta-dot {metrics['roughness_eta_dot']:.3g}, theta-ddot {metrics['roughness_theta_ddot']:.3g}"),
+        Check("snap-through occurs", metrics["snap_throughs"] >= 1,
+              f"{metrics['snap_throughs']} passes with |theta2-theta1| < 10 deg"),
+        Check("Omega_12 = 0 along the motion", metrics["max_abs_omega_12"] < 1e-9,
+              f"max |Omega_12| = {metrics['max_abs_omega_12']:.2e}"),
+        Check("lambda_1 = lambda_2 exactly at |theta2 - theta1| = 90 deg", metrics["gap_at_90deg"] < 1e-10,
+              f"|lambda_2 - lambda_1| = {metrics['gap_at_90deg']:.1e} at theta = (0, 90) deg; the motion reaches "
+              f"max |theta2 - theta1| = {metrics['max_abs_theta2_minus_theta1_deg']:.1f} deg and the tracked "
+              f"eigenvalues cross {cross} times"),
+        Check("EQV has the smallest energy error", order[0] == "eqv",
+              "ranking by max |dE|: " + ", ".join(f"{k} {energy[k]['max_abs']:.2e}" for k in order)),
+        Check("integrated eigenfactors track eig(M(q(t)))", metrics["factor_tracking_error"] < 1e-8,
+              f"{metrics['factor_tracking_error']:.2e} (tolerance 1e-8)"),
+    ]
+    rows = [Row(f"max |dE| {k}", f"{energy[k]['max_abs']:.3e}", {"eqv": "best", "spectral": "middle", "lu": "worst"}[k],
+                f"final {energy[k]['final']:.2e}, drift {energy[k]['drift_per_s']:.1e}/s") for k in ("eqv", "spectral", "lu")]
+    rows += [Row("roughness eta-dot / theta-ddot", f"{metrics['roughness_eta_dot']:.3g} / {metrics['roughness_theta_ddot']:.3g}",
+                 "eta-dot smoother"),
+             Row("eigenvalue crossings, max|Omega_12|", f"{cross}, {metrics['max_abs_omega_12']:.1e}", "cross, 0")]
+    traj = {"t": sig["t"], "theta": th, "thetadot": sig["thetadot"], "theta_ddot": sig["theta_ddot"], "eta": sig["eta"],
+            "eta_dot": sig["eta_dot"], "lam": lam, "omega": sig["omega"],
+            **{f"energy_error_{k}": v for k, v in hist.items()}}
+    return StudyResult(metrics, reference, checks, traj, rows)
+
+
+# ----------------------------------------------------------------------------- forked chain
+def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """3.5.2, Table 3.2, Figs 3.5-3.7: constrained EQV vs the brute-force DAE at equal step."""
+    mech = dy.Mechanics("forked_chain", coords="theta",
+                        theta0=[*_deg(params["theta0_deg"][:2]), float(params["theta0_deg"][2]), *_deg(params["theta0_deg"][3:])])
+    con = cs.Pfaffian(mech)
+    q0, v0 = mech.system.initial_state()
+    dt, tf, rec = float(params["dt"]), float(params["t_final"]), int(params["record_every"])
+    eq = cs.ConstrainedEQVModel(mech, con, delta=str(params["delta"]))
+    sol = dy.rk4(eq, q0, eq.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
+    sig = eqv_signals(eq, sol)
+    dae = cs.DAEModel(mech, con)
+    s2 = dy.rk4(dae, q0, dae.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
+    E2 = np.array([0.5 * mech.to_x(v) @ mech.mass(q) @ mech.to_x(v) + mech.potential_energy(q) for q, v in zip(s2.q, s2.y)])
+    dy_eqv = np.array([abs(con.error(q)[0]) for q in sol.q])
+    dy_dae = np.array([abs(con.error(q)[0]) for q in s2.q])
+    t = sig["t"]
+    iE_eqv = float(np.trapezoid(np.abs(sig["E"] - sig["E"][0]), t))  # (3.69)
+    iE_dae = float(np.trapezoid(np.abs(E2 - E2[0]), s2.t))  # (3.69)
+    # the separate link: the mode whose eigenvector is the theta_4 axis
+    F0 = eq.layout.unpack(sol.y[0][: mech.nv * (mech.nv + 2)])[1]
+    k = int(np.argmax(np.abs(F0.C[:, 3])))
+    lam = sig["lam"]
+    others = [i for i in range(4) if i != k]
+    om = sig["omega"]
+    gaps = [np.abs(lam[:, i] - lam[:, j]).min() for a, i in enumerate(others) for j in others[a + 1:]]
+    # agreement with the DAE at a tight step over the first 10 s
+    metrics = {
+        "separate_mode_index": k,
+        "lambda_separate_variation": float(np.abs(lam[:, k] - lam[0, k]).max()),
+        "lambda_separate": float(lam[0, k]),
+        "max_abs_omega_separate": float(np.abs(om[:, k, :]).max()),
+        "min_gap_two_link_modes": float(min(gaps)),
+        "peak_abs_omega": float(np.abs(om).max()),
+        "max_constraint_error_eqv": float(dy_eqv.max()),
+        "max_constraint_error_dae": float(dy_dae.max()),
+        "energy_integral_eqv": iE_eqv,
+        "energy_integral_dae": iE_dae,
+        "energy_integral_ratio": iE_eqv / iE_dae if iE_dae > 0 else float("inf"),
+        "max_q_difference_eqv_dae": float(np.abs(sol.q - s2.q).max()),
+        "dt": dt,
+        "factor_tracking_error": float(sig["factor_error"].max()),
+    }
+    reference = {"lambda_1": "constant", "omega_1j": 0.0, "near_misses": "among lambda_2..4",
+                 "constraint_error": "EQV ~ brute force at mean step 0.0027 s",
+                 "energy_integral_ratio": "about 10 (EQV one order less accurate)"}
+    checks = [
+        Check("separate link eigenvalue constant", metrics["lambda_separate_variation"] < 1e-9,
+              f"lambda = {metrics['lambda_separate']:.6f}, variation {metrics['lambda_separate_variation']:.1e}"),
+        Check("Omega_1j = 0", metrics["max_abs_omega_separate"] < 1e-9, f"max {metrics['max_abs_omega_separate']:.1e}"),
+        Check("constraint held", max(metrics["max_constraint_error_eqv"], metrics["max_constraint_error_dae"]) < 1e-4,
+              f"max |dy| EQV {metrics['max_constraint_error_eqv']:.2e}, DAE {metrics['max_constraint_error_dae']:.2e}"),
+        Check("EQV and DAE trajectories agree", metrics["max_q_difference_eqv_dae"] < 1e-4,
+              f"max |q_EQV - q_DAE| = {metrics['max_q_difference_eqv_dae']:.2e} at dt = {dt}"),
+    ]
+    rows = [
+        Row("lambda (separate link), variation", f"{metrics['lambda_separate']:.4f}, {metrics['lambda_separate_variation']:.1e}", "constant"),
+        Row("max |Omega_1j|", f"{metrics['max_abs_omega_separate']:.1e}", "0"),
+        Row("min gap among two-link modes", f"{metrics['min_gap_two_link_modes']:.3g}", "near-misses"),
+        Row("max |dy| EQV / DAE", f"{metrics['max_constraint_error_eqv']:.2e} / {metrics['max_constraint_error_dae']:.2e}",
+            "same magnitude", f"RK4, equal step {dt} s, no stabilisation"),
+        Row("int |dE| dt EQV / DAE (3.69)", f"{iE_eqv:.2e} / {iE_dae:.2e} (ratio {metrics['energy_integral_ratio']:.2g})",
+            "EQV ~10x worse", f"over {tf} s"),
+    ]
+    traj = {"t": t, "theta": sig["theta"], "eta": sig["eta"], "lam": lam, "omega": om, "E": sig["E"],
+            "constraint_error_eqv": dy_eqv, "constraint_error_dae": dy_dae, "energy_error_dae": E2 - E2[0],
+            "lambda_constraint": sig["lam_multiplier"]}
+    return StudyResult(metrics, reference, checks, traj, rows)
+
+
+register(Study(
+    name="three-link-eigen", ref="3.3, Fig 3.1-3.2",
+    summary="three-link eigenvalue near-misses of lambda_2, lambda_3 and Omega_23 spikes (EQV-integrated eigenfactors)",
+    params={"K": 0.2, "theta0_deg": [-90.0, -30.0, 0.0], "t_final": 20.0, "rtol": 1e-10, "samples": 4000},
+    run=run_three_link_eigen, figures=("3.2",)))
+
+register(Study(
+    name="two-link", ref="3.5.1, Table 3.1, Figs 3.3-3.4",
+    summary="two-link snap-through: eta-dot vs theta-ddot and energy error of EQV / spectral inverse / LU at fixed RK4 step",
+    params={"K": 1.0, "theta0_deg": [0.0, 60.0], "t_final": 20.0, "dt": 0.005, "record_every": 2},
+    run=run_two_link, figures=("3.3", "3.4")))
+
+register(Study(
+    name="forked-chain", ref="3.5.2, Table 3.2, Figs 3.5-3.7",
+    summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
+    params={"theta0_deg": [30.0, 60.0, 0.0, 135.0], "t_final": 40.0, "dt": 0.0027, "record_every": 10,
+            "delta": "eigen"},
+    run=run_forked_chain, figures=("3.6", "3.7")))

@@ -1,0 +1,640 @@
+"""EQV velocity feedback studies of dissertation 3.6.3 (Tables 3.3-3.5, Figs 3.9-3.11) on MuJoCo.
+
+Three studies, one loop (:func:`eqv.sim.simulate`, RK4, the law evaluated at every stage):
+
+* ``eqv-three-link-large`` (Table 3.3, Fig 3.9): three-link chain without spring, large initial
+  rates; EQV feedback (3.87) against classical theta-dot feedback (3.89).
+* ``eqv-three-link-isolated`` (Table 3.4, Fig 3.10): only link 3 moves initially; the EQV law's
+  link-wise decoupling.
+* ``eqv-rigid-body`` (Table 3.5, Fig 3.11): tumbling rigid body with a fully populated inertia;
+  momentum feedback (3.107) against rate feedback (3.76).
+
+Coordinates. The chains' laws are built in the dissertation's absolute link angles theta = T q:
+M_theta = T^-T M_q T^-1, theta-dot = T v, the law's force Q_theta is applied as Q_q = T^T Q_theta.
+The EQV law (3.87) takes its eigenfactors from M_theta (eqv.eigenfactors, warm-started from the
+previous evaluation so order and signs stay continuous), so eta = S C theta-dot are the
+dissertation's quasivelocities. T = 1/2 eta^T eta = 1/2 v^T M_q v is invariant; eta itself, and a
+per-mode gain, are not (eta_q = R eta_theta with R orthogonal), which is why theta is used. For a
+scalar gain (3.87) equals (3.88) (-P M v is invariant); the studies run (3.87) and record its
+difference from (3.88). The rigid body's EQV law is momentum feedback (3.107)/(3.111) on MuJoCo's
+rotational mass block M[3:6, 3:6] (= the body inertia) with omega = qvel[3:6].
+
+Efforts |Q| are Euclidean norms of Q_theta (link torques, N m) or of the body torque u.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+
+from controllers.velocity import (
+    control_effort,
+    eqv_feedback,
+    eqv_feedback_scalar,
+    match_gain,
+    momentum_feedback,
+    rate_feedback,
+    velocity_feedback,
+)
+from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
+from eqv.sim import Trajectory, simulate
+from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.system import System
+
+LN10 = math.log(10.0)
+
+#: Table 3.5's inertia was lost in the OCR. Our choice: fully populated, positive definite
+#: (eigenvalues 1.28, 7.83, 8.89 kg m^2), with |I omega0| / |omega0| = 6.06 = P^x / P^eta of the
+#: table (2.0 / 0.33), so the table's gains give equal control effort at t0, the study's own rule.
+RIGID_BODY_INERTIA = [[7.0, 3.0, 1.0], [3.0, 4.0, -2.0], [1.0, -2.0, 7.0]]
+
+
+# ----------------------------------------------------------------------------- chain laws
+class ChainLaw:
+    """A velocity-feedback law on a planar chain in absolute link angles, as a MuJoCo controller.
+
+    Parameters
+    ----------
+    system : System
+        A hinge/slide chain with its theta map ``system.T``.
+    kind : {"eqv", "eqv_scalar", "xdot"}
+        ``eqv``: (3.87) from warm-started eigenfactors of M_theta; ``eqv_scalar``: (3.88);
+        ``xdot``: (3.89) on theta-dot.
+    gain : float or ndarray
+        P^eta (scalar, per-mode (n,), or (n, n)) or P^xdot.
+    cancel_potential : bool
+        Add V_x = -qfrc_spring (the model's springs) as (3.87)-(3.89) do.
+
+    Calling it as ``law(t, q, v)`` returns Q_q; :meth:`theta_force` returns Q_theta.
+    """
+
+    def __init__(self, system: System, kind: str, gain: float | np.ndarray, *, cancel_potential: bool = True) -> None:
+        if kind not in ("eqv", "eqv_scalar", "xdot"):
+            raise ValueError(f"kind must be 'eqv', 'eqv_scalar' or 'xdot', got {kind!r}")
+        if kind == "eqv_scalar" and np.ndim(gain) != 0:
+            raise ValueError("kind 'eqv_scalar' (3.88) needs a scalar gain")
+        self.system, self.kind, self.gain = system, kind, gain
+        self.T = system.T
+        self.Ti = np.linalg.inv(self.T)
+        self.previous: Eigenfactors | None = None
+        m = system.model
+        self._springs = cancel_potential and bool(np.any(m.jnt_stiffness) or np.any(m.tendon_stiffness))
+        self._data = mujoco.MjData(m)
+        self.max_sweeps = 0
+
+    def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
+        """M_theta = T^-T M_q T^-1."""
+        return self.Ti.T @ self.system.mass_matrix(q) @ self.Ti
+
+    def potential_gradient_q(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """V_x in q coordinates, -qfrc_spring (position/velocity stages only: no control callback)."""
+        d = self._data
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_fwdPosition(self.system.model, d)
+        mujoco.mj_fwdVelocity(self.system.model, d)
+        return -d.qfrc_spring.copy()
+
+    def factors(self, q: np.ndarray) -> Eigenfactors:
+        """Eigenfactors of M_theta(q), warm-started from the previous call."""
+        f = eigenfactors(self.mass_matrix_theta(q), self.previous)
+        self.previous = f
+        self.max_sweeps = max(self.max_sweeps, f.sweeps)
+        return f
+
+    def theta_force(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The law's Q_theta at (q, v), without the potential term."""
+        thetadot = self.T @ v
+        if self.kind == "eqv":
+            f = self.factors(q)
+            return eqv_feedback(f.C, f.S, thetadot, gain=self.gain)  # (3.87)
+        if self.kind == "eqv_scalar":
+            return eqv_feedback_scalar(self.mass_matrix_theta(q), thetadot, gain=self.gain)  # (3.88)
+        return velocity_feedback(thetadot, gain=self.gain)  # (3.89)
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        Q = self.T.T @ self.theta_force(q, v)  # Q_q = T^T Q_theta
+        if self._springs:
+            Q = Q + self.potential_gradient_q(q, v)
+        return Q
+
+
+def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
+    """Recorded signals of a chain run: theta, theta-dot, eta, Q_theta, |Q|, T, and for an EQV law the
+    relative difference between (3.87) and (3.88) and 1/2 eta^T eta - T."""
+    track: dict[str, Eigenfactors | None] = {"prev": None}
+    TiT = law.Ti.T
+
+    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, d: mujoco.MjData) -> dict[str, Any]:
+        Mth = law.mass_matrix_theta(q)
+        f = eigenfactors(Mth, track["prev"])
+        track["prev"] = f
+        thetadot = law.T @ v
+        eta = eqv_velocity(f, thetadot)
+        Q = TiT @ tau  # Q_theta = T^-T Q_q
+        kin = float(d.energy[1])
+        out = {"theta": law.T @ q, "thetadot": thetadot, "eta": eta, "Q": Q, "effort": float(np.linalg.norm(Q)),
+               "T": kin, "T_eta_err": 0.5 * float(eta @ eta) - kin, "lam": f.lam}
+        if law.kind == "eqv" and np.ndim(law.gain) == 0:
+            Q88 = eqv_feedback_scalar(Mth, thetadot, gain=law.gain)
+            Q87 = eqv_feedback(f.C, f.S, thetadot, gain=law.gain)
+            out["dev_87_88"] = float(np.linalg.norm(Q87 - Q88) / max(np.linalg.norm(Q88), 1e-300))
+        return out
+
+    return signals
+
+
+# ----------------------------------------------------------------------------- analysis helpers
+def log_rate(t: np.ndarray, T: np.ndarray, t0: float = 0.0, t1: float | None = None) -> float:
+    """Least-squares decay rate -d ln T / dt (1/s) over t0 <= t <= t1."""
+    t1 = float(t[-1]) if t1 is None else t1
+    sel = (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
+    if sel.sum() < 2:
+        raise ValueError(f"need at least two samples in [{t0}, {t1}]")
+    slope = np.polyfit(t[sel], np.log(T[sel]), 1)[0]
+    return float(-slope)
+
+
+def exponential_error(t: np.ndarray, T: np.ndarray, rate: float) -> float:
+    """max_t |ln T(t) - (ln T(0) - rate t)|: deviation from T0 exp(-rate t) (relative, for small values)."""
+    return float(np.max(np.abs(np.log(T) - (math.log(T[0]) - rate * t))))
+
+
+def onset_of_linear_decay(t: np.ndarray, y: np.ndarray, final_rate: float, *, window: float = 1.0,
+                          tol: float = 0.1) -> float:
+    """First time after which the local log-decay rate of y (over ``window`` s) stays within ``tol``
+    (relative) of ``final_rate``: where the curve becomes a straight line on a log scale."""
+    dt = float(t[1] - t[0])
+    k = max(1, int(round(window / dt)))
+    ly = np.log(y)
+    local = -(ly[k:] - ly[:-k]) / (t[k:] - t[:-k])
+    bad = np.abs(local - final_rate) > tol * final_rate
+    if not bad.any():
+        return float(t[0])
+    last = int(np.nonzero(bad)[0][-1])
+    return float(t[min(last + 1, len(t) - 1)])
+
+
+def first_crossing(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> float | None:
+    """First time after which a < b holds for the rest of the run (None if never)."""
+    above = a >= b
+    if not above.any():
+        return float(t[0])
+    last = int(np.nonzero(above)[0][-1])
+    return None if last == len(t) - 1 else float(t[last + 1])
+
+
+def _decay_summary(t: np.ndarray, T: np.ndarray, late_from: float) -> dict[str, float]:
+    overall = (math.log10(T[0]) - math.log10(T[-1])) / float(t[-1] - t[0])
+    final = log_rate(t, T, late_from) / LN10
+    return {"decades_per_s_overall": overall, "decades_per_s_final": final, "s_per_decade_final": 1.0 / final,
+            "T0": float(T[0]), "T_final": float(T[-1])}
+
+
+def _f(x: Any) -> Any:
+    """JSON-able floats/lists."""
+    if isinstance(x, dict):
+        return {k: _f(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_f(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
+
+
+# ----------------------------------------------------------------------------- three-link
+def three_link_system(params: dict[str, Any]) -> System:
+    """The spring-free three-link of 3.6.3 at the study's initial state."""
+    return System("three_link", K=0.0, l1=params["l"][0], l2=params["l"][1], l3=params["l"][2],
+                  m1=params["m"][0], m2=params["m"][1], m3=params["m"][2],
+                  theta0=np.radians(params["theta0_deg"]).tolist(),
+                  thetadot0=np.radians(params["thetadot0_deg"]).tolist(), timestep=params["dt"])
+
+
+def run_chain(system: System, kind: str, gain: float | np.ndarray, params: dict[str, Any], ctx: Context | None,
+              label: str) -> Trajectory:
+    """One closed-loop run of a chain law with the recorded signals of :func:`chain_signals`."""
+    law = ChainLaw(system, kind, gain)
+    traj = simulate(system, law, t_final=params["t_final"], dt=params["dt"], signals=chain_signals(law),
+                    sinks=ctx.sinks_for(label) if ctx is not None else (), progress=bool(ctx and ctx.progress),
+                    label=label)
+    traj.signals["max_sweeps"] = np.full(len(traj.t), float(law.max_sweeps))
+    return traj
+
+
+def chain_peak_effort(system: System, kind: str, params: dict[str, Any]) -> Callable[[float], float]:
+    """gain -> max |Q_theta| over the run (for :func:`controllers.velocity.match_gain`). EQV runs use
+    (3.88), equal to (3.87) for a scalar gain (the main runs record the difference)."""
+    kind = "eqv_scalar" if kind == "eqv" else kind
+
+    def peak(gain: float) -> float:
+        law = ChainLaw(system, kind, gain)
+        TiT = law.Ti.T
+        traj = simulate(system, law, t_final=params["t_final"], dt=params["dt"],
+                        signals=lambda t, q, v, tau, d: {"effort": float(np.linalg.norm(TiT @ tau))})
+        return float(traj["effort"].max())
+
+    return peak
+
+
+def _chain_law_metrics(tr: Trajectory, late_from: float) -> dict[str, Any]:
+    t, T, eff = tr.t, tr["T"], tr["effort"]
+    out = _decay_summary(t, T, late_from)
+    out.update({"max_effort": float(eff.max()), "t_max_effort": float(t[int(np.argmax(eff))]),
+                "effort_t0": float(eff[0]), "max_T_eta_err_rel": float(np.max(np.abs(tr["T_eta_err"]) / T)),
+                "max_jacobi_sweeps": int(tr["max_sweeps"][0])})
+    if "dev_87_88" in tr.signals:
+        out["max_rel_diff_3_87_vs_3_88"] = float(tr["dev_87_88"].max())
+    return out
+
+
+def _eqv_exactness(tr: Trajectory, P: float, half_step: Callable[[], Trajectory] | None = None) -> dict[str, float]:
+    """Fitted rate of T vs 2P and the deviation from T0 exp(-2Pt); with ``half_step`` (a rerun at dt/2)
+    also the deviation's reduction factor (~16 for RK4: the deviation is integration error)."""
+    t, T = tr.t, tr["T"]
+    out = {"fitted_rate": log_rate(t, T), "predicted_rate_2P": 2 * P,
+           "rel_rate_error": abs(log_rate(t, T) / (2 * P) - 1), "max_ln_deviation": exponential_error(t, T, 2 * P)}
+    if half_step is not None:
+        h = half_step()
+        out["max_ln_deviation_half_dt"] = exponential_error(h.t, h["T"], 2 * P)
+        out["deviation_reduction_at_half_dt"] = out["max_ln_deviation"] / out["max_ln_deviation_half_dt"]
+    return out
+
+
+def _chain_half_step(system: System, P: float, params: dict[str, Any]) -> Callable[[], Trajectory]:
+    def run() -> Trajectory:
+        law = ChainLaw(system, "eqv_scalar", P)
+        return simulate(system, law, t_final=params["t_final"], dt=params["dt"] / 2,
+                        signals=lambda t, q, v, tau, d: {"T": float(d.energy[1])})
+    return run
+
+
+#: Below this, max |ln T - ln T0 + 2Pt| is at the level of rounding accumulated over ~10^4 steps.
+ROUNDING_FLOOR = 1e-10
+
+
+def _exact_check(exact: dict[str, float], dt: float, tol: float) -> Check:
+    red = exact["deviation_reduction_at_half_dt"]
+    at_floor = exact["max_ln_deviation"] < ROUNDING_FLOOR  # too small for a step-halving test
+    return Check("kinetic energy is T0 exp(-2 P^eta t) to within RK4 integration error (3.98)",
+                 exact["max_ln_deviation"] < tol and (at_floor or 10.0 < red < 24.0),
+                 f"max |ln T - ln T0 + 2Pt| = {exact['max_ln_deviation']:.2e} at dt = {dt} (limit {tol:.0e}), "
+                 f"{exact['max_ln_deviation_half_dt']:.2e} at dt/2 (x{red:.1f} smaller, RK4: ~16"
+                 f"{'; at the rounding floor' if at_floor else ''}); "
+                 f"fitted rate {exact['fitted_rate']:.10f} vs 2P = {exact['predicted_rate_2P']}")
+
+
+def _trajectory(runs: dict[str, Trajectory]) -> dict[str, np.ndarray]:
+    first = next(iter(runs.values()))
+    out: dict[str, np.ndarray] = {"t": first.t}
+    for prefix, tr in runs.items():
+        if len(tr.t) != len(first.t):
+            raise ValueError("runs of one study must share their time grid")
+        for k, v in tr.signals.items():
+            if k in ("max_sweeps", "q", "v", "tau"):
+                continue
+            out[f"{prefix}_{k}"] = v
+        if "thetadot" in tr.signals:  # the dissertation's x-dot (Fig 3.10(i)); viz.figures reads "xdot"
+            out[f"{prefix}_xdot"] = tr.signals["thetadot"]
+    return out
+
+
+#: Limit on max |ln T - ln T0 + 2 P t| for the chains at dt = 0.005: measured 1.2e-7 (large rates,
+#: Table 3.3), shrinking 15x per halving of dt (RK4), so the deviation is integration error.
+EXP_TOL = 1e-6
+
+
+def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.3 / Fig 3.9: large initial rotation, EQV (3.87) vs theta-dot feedback (3.89)."""
+    sys_ = three_link_system(params)
+    Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
+    eqv = run_chain(sys_, "eqv", Pe, params, ctx, "eqv")
+    xd = run_chain(sys_, "xdot", Px, params, ctx, "xdot")
+    me, mx = _chain_law_metrics(eqv, late), _chain_law_metrics(xd, late)
+    exact = _eqv_exactness(eqv, Pe, _chain_half_step(sys_, Pe, params))
+    # the matching rule of 3.6.3, both ways
+    m_eta = match_gain(chain_peak_effort(sys_, "eqv", params), mx["max_effort"], bracket=(0.2, 0.6))
+    m_x = match_gain(chain_peak_effort(sys_, "xdot", params), me["max_effort"], bracket=(1.0, 3.0))
+    eqv_m = run_chain(sys_, "eqv", m_eta.gain, params, None, "eqv_matched")
+    xd_m = run_chain(sys_, "xdot", m_x.gain, params, None, "xdot_matched")
+    mem, mxm = _chain_law_metrics(eqv_m, late), _chain_law_metrics(xd_m, late)
+    t = eqv.t
+    cross = first_crossing(t, eqv["effort"], xd["effort"])
+    frac = None if cross is None else 1.0 - float(np.interp(cross, t, eqv["T"])) / float(eqv["T"][0])
+    onset_T = onset_of_linear_decay(t, xd["T"], mx["decades_per_s_final"] * LN10)
+    onset_Q = onset_of_linear_decay(t, xd["effort"], mx["decades_per_s_final"] * LN10 / 2)
+    onset_Q_eqv = onset_of_linear_decay(t, eqv["effort"], Pe)
+    metrics = {
+        "eqv": me, "xdot": mx, "eqv_exponential": exact,
+        "match_P_eta_for_xdot_peak": {"gain": m_eta.gain, "target": m_eta.target, "peak": m_eta.peak,
+                                      "evaluations": m_eta.evaluations},
+        "match_P_xdot_for_eqv_peak": {"gain": m_x.gain, "target": m_x.target, "peak": m_x.peak,
+                                      "evaluations": m_x.evaluations},
+        "eqv_matched": mem, "xdot_matched": mxm,
+        "final_rate_ratio_eqv_over_xdot": me["decades_per_s_final"] / mx["decades_per_s_final"],
+        "final_rate_ratio_matched_eqv_over_xdot": mem["decades_per_s_final"] / mx["decades_per_s_final"],
+        "final_rate_ratio_eqv_over_matched_xdot": me["decades_per_s_final"] / mxm["decades_per_s_final"],
+        "residual_T_ratio_matched_xdot_over_eqv": mxm["T_final"] / me["T_final"],
+        "t_eqv_effort_below_xdot": cross, "ke_fraction_removed_at_crossing": frac,
+        "xdot_T_linear_onset_s": onset_T, "xdot_effort_linear_onset_s": onset_Q,
+        "eqv_effort_linear_onset_s": onset_Q_eqv,
+        "ke_fraction_removed_at_eqv_effort_linear_onset": 1.0 - float(np.interp(onset_Q_eqv, t, eqv["T"])) / float(eqv["T"][0]),
+    }
+    reference = {"eqv_s_per_decade": 1.5, "xdot_s_per_decade": 5.0, "max_effort_both": 3.5,
+                 "eqv_effort_t0_with_table_gains_errata": 6.9, "eqv_effort_linear_onset_s": 1.0,
+                 "xdot_effort_linear_onset_s": 6.0, "speedup": 3.0, "ke_fraction_removed_at_crossing": 0.9,
+                 "P_eta": Pe, "P_xdot": Px}
+    checks = [
+        _exact_check(exact, params["dt"], EXP_TOL),
+        Check("(3.87) with eigenfactors equals (3.88) for scalar P^eta", me["max_rel_diff_3_87_vs_3_88"] < 1e-10,
+              f"max relative difference {me['max_rel_diff_3_87_vs_3_88']:.1e}"),
+        Check("EQV: one decade of T per ~1.5 s (within 15%)", abs(me["s_per_decade_final"] / 1.5 - 1) < 0.15,
+              f"{me['s_per_decade_final']:.3f} s per decade (= ln10 / (2 P^eta))"),
+        Check("xdot: one decade of T per ~5 s at the end (within 30%)", abs(mx["s_per_decade_final"] / 5 - 1) < 0.3,
+              f"{mx['s_per_decade_final']:.3f} s per decade over t >= {late} s"),
+        Check("EQV final decay ~3x faster than xdot (ratio > 2)", metrics["final_rate_ratio_eqv_over_xdot"] > 2,
+              f"ratio {metrics['final_rate_ratio_eqv_over_xdot']:.3f}"),
+        Check("Table 3.3 erratum: EQV |Q(t0)| = 6.9 N m with the table's gains", abs(me["effort_t0"] - 6.9) < 0.05,
+              f"EQV |Q(t0)| = {me['effort_t0']:.4f} N m; xdot max |Q| = {mx['max_effort']:.4f} N m; text says both ~3.5"),
+        Check("at equal maximum effort the EQV law still decays faster at the end (both matchings)",
+              metrics["final_rate_ratio_matched_eqv_over_xdot"] > 1 and metrics["final_rate_ratio_eqv_over_matched_xdot"] > 1,
+              f"P_eta matched {m_eta.gain:.4f}: ratio {metrics['final_rate_ratio_matched_eqv_over_xdot']:.3f}; "
+              f"P_xdot matched {m_x.gain:.4f}: ratio {metrics['final_rate_ratio_eqv_over_matched_xdot']:.3f}"),
+    ]
+    rows = [
+        Row("EQV fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.98): 2 P^eta"),
+        Row("EQV max |ln T - (ln T0 - 2Pt)|", exact["max_ln_deviation"], 0.0, "RK4 integration error"),
+        Row("EQV s per decade of T", me["s_per_decade_final"], 1.5, "ln10/(2*0.7) = 1.645"),
+        Row("xdot s per decade of T (final)", mx["s_per_decade_final"], 5.0, f"fit over t >= {late} s"),
+        Row("xdot T linear (log) after (s)", onset_T, "a few", "local rate within 10% of final"),
+        Row("xdot |Q| linear (log) after (s)", onset_Q, 6.0, ""),
+        Row("EQV |Q| linear (log) after (s)", onset_Q_eqv, 1.0, "local rate within 10% of P^eta"),
+        Row("EQV max |Q| (N m)", me["max_effort"], 3.5, "erratum: 6.9 at t0 with the table's gains"),
+        Row("xdot max |Q| (N m)", mx["max_effort"], 3.5, f"at t = {mx['t_max_effort']:.2f} s"),
+        Row("KE fraction removed when EQV |Q| < xdot |Q| for good", frac, 0.9, f"t = {cross}"),
+        Row("KE fraction removed when EQV |Q| turns log-linear", metrics["ke_fraction_removed_at_eqv_effort_linear_onset"],
+            0.9, f"t = {onset_Q_eqv:.3f} s"),
+        Row("P_eta matched to xdot peak", m_eta.gain, Pe, f"{m_eta.evaluations} runs"),
+        Row("P_xdot matched to EQV peak", m_x.gain, Px, f"{m_x.evaluations} runs"),
+        Row("final decay ratio EQV/xdot (table gains)", metrics["final_rate_ratio_eqv_over_xdot"], 3.0, ""),
+        Row("final decay ratio, P_eta matched", metrics["final_rate_ratio_matched_eqv_over_xdot"], None, ""),
+        Row("final decay ratio, P_xdot matched", metrics["final_rate_ratio_eqv_over_matched_xdot"], None, ""),
+    ]
+    traj = _trajectory({"eqv": eqv, "xdot": xd})
+    traj.update({"eqv_matched_T": eqv_m["T"], "eqv_matched_effort": eqv_m["effort"],
+                 "xdot_matched_T": xd_m["T"], "xdot_matched_effort": xd_m["effort"]})
+    return StudyResult(_f(metrics), reference, checks, traj, rows)
+
+
+def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.4 / Fig 3.10: only link 3 moves; the EQV law's link-wise decoupling."""
+    sys_ = three_link_system(params)
+    Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
+    eqv = run_chain(sys_, "eqv", Pe, params, ctx, "eqv")
+    xd = run_chain(sys_, "xdot", Px, params, ctx, "xdot")
+    me, mx = _chain_law_metrics(eqv, late), _chain_law_metrics(xd, late)
+    exact = _eqv_exactness(eqv, Pe, _chain_half_step(sys_, Pe, params))
+    m_eta = match_gain(chain_peak_effort(sys_, "eqv", params), mx["max_effort"], bracket=(0.5, 1.0))
+
+    def decoupling(tr: Trajectory) -> dict[str, float]:
+        w, Q = np.abs(tr["thetadot"]).max(axis=0), np.abs(tr["Q"]).max(axis=0)
+        return {"peak_thetadot1_over_3": float(w[0] / w[2]), "peak_thetadot2_over_3": float(w[1] / w[2]),
+                "peak_Q1_over_Q3": float(Q[0] / Q[2]), "peak_Q2_over_Q3": float(Q[1] / Q[2])}
+
+    de, dx = decoupling(eqv), decoupling(xd)
+    t = eqv.t
+    cross = first_crossing(t, eqv["effort"], xd["effort"])
+    frac = None if cross is None else 1.0 - float(np.interp(cross, t, eqv["T"])) / float(eqv["T"][0])
+    # Q_2 / Q_3 of the EQV law decay at one rate (Fig 3.10(iii)): the ratio's spread over the run
+    q23 = eqv["Q"][:, 1] / eqv["Q"][:, 2]
+    metrics = {"eqv": me, "xdot": mx, "eqv_exponential": exact, "eqv_decoupling": de, "xdot_decoupling": dx,
+               "match_P_eta_for_xdot_peak": {"gain": m_eta.gain, "target": m_eta.target, "peak": m_eta.peak,
+                                             "evaluations": m_eta.evaluations},
+               "peak_effort_ratio_eqv_over_xdot": me["max_effort"] / mx["max_effort"],
+               "eqv_Q2_over_Q3_range": [float(q23.min()), float(q23.max())],
+               "t_eqv_effort_below_xdot": cross, "ke_fraction_removed_at_crossing": frac,
+               "final_rate_ratio_eqv_over_xdot": me["decades_per_s_final"] / mx["decades_per_s_final"]}
+    reference = {"P_eta": Pe, "P_xdot": Px, "equal_max_effort": True, "eqv_links_1_2_near_rest": True,
+                 "eqv_Q1_near_zero": True, "ke_fraction_removed_at_crossing": 0.9}
+    ratio_ok = max(de["peak_thetadot1_over_3"], de["peak_thetadot2_over_3"]) < 0.05
+    checks = [
+        _exact_check(exact, params["dt"], EXP_TOL),
+        Check("EQV keeps links 1-2 near rest (peak |thetadot_1,2| < 5% of link 3's)", ratio_ok,
+              f"EQV {de['peak_thetadot1_over_3']:.4f}, {de['peak_thetadot2_over_3']:.4f}; "
+              f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}"),
+        Check("xdot law sets all links moving (peak |thetadot_1,2| > 5% of link 3's)",
+              min(dx["peak_thetadot1_over_3"], dx["peak_thetadot2_over_3"]) > 0.05,
+              f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}"),
+        Check("EQV Q_1 near zero (peak |Q_1| < 5% of peak |Q_3|), xdot Q_1 active",
+              de["peak_Q1_over_Q3"] < 0.05 and dx["peak_Q1_over_Q3"] > 10 * de["peak_Q1_over_Q3"],
+              f"EQV {de['peak_Q1_over_Q3']:.4f}, xdot {dx['peak_Q1_over_Q3']:.4f}"),
+        Check("table gains give equal maximum effort (within 5%)", abs(metrics["peak_effort_ratio_eqv_over_xdot"] - 1) < 0.05,
+              f"EQV {me['max_effort']:.5f} N m, xdot {mx['max_effort']:.5f} N m; matched P_eta = {m_eta.gain:.4f}"),
+    ]
+    rows = [
+        Row("EQV fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.98)"),
+        Row("EQV max |ln T - (ln T0 - 2Pt)|", exact["max_ln_deviation"], 0.0, "RK4 integration error"),
+        Row("EQV peak |thetadot_1| / |thetadot_3|", de["peak_thetadot1_over_3"], "~0", ""),
+        Row("EQV peak |thetadot_2| / |thetadot_3|", de["peak_thetadot2_over_3"], "~0", ""),
+        Row("xdot peak |thetadot_1| / |thetadot_3|", dx["peak_thetadot1_over_3"], "all links move", ""),
+        Row("xdot peak |thetadot_2| / |thetadot_3|", dx["peak_thetadot2_over_3"], "all links move", ""),
+        Row("EQV peak |Q_1| / |Q_3|", de["peak_Q1_over_Q3"], "~0", ""),
+        Row("xdot peak |Q_1| / |Q_3|", dx["peak_Q1_over_Q3"], "active", ""),
+        Row("max |Q| EQV / xdot (N m)", f"{me['max_effort']:.4f} / {mx['max_effort']:.4f}", "equal", ""),
+        Row("P_eta matched to xdot peak", m_eta.gain, Pe, ""),
+        Row("KE fraction removed when EQV |Q| < xdot |Q|", frac, 0.9, f"t = {cross}"),
+        Row("EQV s per decade / xdot s per decade", f"{me['s_per_decade_final']:.3f} / {mx['s_per_decade_final']:.3f}",
+            None, ""),
+    ]
+    return StudyResult(_f(metrics), reference, checks, _trajectory({"eqv": eqv, "xdot": xd}), rows)
+
+
+# ----------------------------------------------------------------------------- rigid body
+class RigidBodyLaw:
+    """Momentum (3.107) or rate (3.76) feedback on MuJoCo's free joint (torque on qvel[3:6] = omega)."""
+
+    def __init__(self, system: System, kind: str, gain: float) -> None:
+        if kind not in ("eqv", "rate"):
+            raise ValueError(f"kind must be 'eqv' (momentum, 3.107) or 'rate' (3.76), got {kind!r}")
+        if system.nv != 6:
+            raise ValueError(f"rigid-body laws need a single free joint (nv = 6), got nv = {system.nv}")
+        self.system, self.kind, self.gain = system, kind, gain
+        self._tau = np.zeros(6)
+
+    def inertia(self, q: np.ndarray) -> np.ndarray:
+        """The rotational block of MuJoCo's M (the body-frame inertia)."""
+        return self.system.mass_matrix(q)[3:6, 3:6]
+
+    def torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        omega = v[3:6]
+        if self.kind == "eqv":
+            return momentum_feedback(self.inertia(q), omega, gain=self.gain)  # (3.107)/(3.111)
+        return rate_feedback(omega, gain=self.gain)  # (3.76)/(3.110)
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        self._tau[3:6] = self.torque(q, v)
+        return self._tau
+
+
+#: Limit on max |ln T - ln T0 + 2 P t| for the rigid body at dt = 0.1 (measured: see results).
+RIGID_EXP_TOL = 1e-4
+
+
+def rigid_body_system(params: dict[str, Any]) -> System:
+    return System("rigid_body", inertia=params["inertia"], sigma0=[0.0, 0.0, 0.0],
+                  omega0=np.radians(params["omega0_deg"]).tolist(), timestep=params["dt"])
+
+
+def run_rigid(system: System, kind: str, gain: float, params: dict[str, Any], ctx: Context | None,
+              label: str) -> Trajectory:
+    law = RigidBodyLaw(system, kind, gain)
+
+    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, d: mujoco.MjData) -> dict[str, Any]:
+        omega, u = v[3:6], tau[3:6]
+        out = {"omega": omega, "omega_norm": float(np.linalg.norm(omega)), "u": u,
+               "effort": float(control_effort(u)), "T": float(d.energy[1])}
+        if kind == "eqv":  # (3.87) from the eigenfactors of I equals (3.107) for a scalar gain
+            f = eigenfactors(law.inertia(q))
+            u87 = eqv_feedback(f.C, f.S, omega, gain=gain)
+            out["eta"] = eqv_velocity(f, omega)
+            out["dev_87_107"] = float(np.linalg.norm(u87 - u) / max(np.linalg.norm(u), 1e-300))
+        return out
+
+    return simulate(system, law, t_final=params["t_final"], dt=params["dt"], signals=signals,
+                    sinks=ctx.sinks_for(label) if ctx is not None else (), progress=bool(ctx and ctx.progress),
+                    label=label)
+
+
+def euler_rate_feedback_reference(I: np.ndarray, omega0: np.ndarray, gain: float, t_eval: np.ndarray) -> np.ndarray:
+    """Independent truth: Euler's equation (3.73) with u = -P omega, scipy solve_ivp (rtol 1e-11)."""
+    from scipy.integrate import solve_ivp
+
+    Iinv = np.linalg.inv(I)
+    sol = solve_ivp(lambda t, w: Iinv @ (-np.cross(w, I @ w) - gain * w), (t_eval[0], t_eval[-1]), omega0,
+                    t_eval=t_eval, rtol=1e-11, atol=1e-13, method="DOP853")
+    return sol.y.T
+
+
+def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.5 / Fig 3.11: momentum feedback (3.107) vs rate feedback (3.76)."""
+    sys_ = rigid_body_system(params)
+    Pe, Px, late = float(params["P_eta"]), float(params["P_x"]), float(params["late_from"])
+    I = np.asarray(params["inertia"], float)
+    q0, v0 = sys_.initial_state()
+    I_mj = sys_.mass_matrix(q0)[3:6, 3:6]
+    eqv = run_rigid(sys_, "eqv", Pe, params, ctx, "eqv")
+    rate = run_rigid(sys_, "rate", Px, params, ctx, "rate")
+
+    def peak(kind: str) -> Callable[[float], float]:
+        return lambda g: float(run_rigid(sys_, kind, g, params, None, "match")["effort"].max())
+
+    m_x = match_gain(peak("rate"), float(eqv["effort"].max()), bracket=(1.0, 3.0))
+    rate_m = run_rigid(sys_, "rate", m_x.gain, params, None, "rate_matched")
+    t = eqv.t
+    exact = _eqv_exactness(eqv, Pe, lambda: run_rigid(sys_, "eqv", Pe, {**params, "dt": params["dt"] / 2}, None, "half"))
+    se, sr, srm = (_decay_summary(t, tr["T"], late) for tr in (eqv, rate, rate_m))
+    ref_w = euler_rate_feedback_reference(I, np.radians(params["omega0_deg"]), Px, t)
+    mj_vs_euler = float(np.abs(rate["omega"] - ref_w).max() / np.abs(ref_w).max())
+    w_cross = first_crossing(t, eqv["omega_norm"], rate["omega_norm"])
+    onset = onset_of_linear_decay(t, rate["T"], sr["decades_per_s_final"] * LN10)
+    ev = np.linalg.eigvalsh(I)
+    endgame = 2 * Px / ev[-1]  # linearised (3.73) with u = -P omega: slowest omega mode P / lam_max(I)
+    endgame_measured = sr["decades_per_s_final"] * LN10
+    sweep = []
+    D = np.diag(np.diag(I))
+    for c in params["coupling_sweep"]:  # I_c = diag(I) + c (I - diag(I)): how the claim depends on coupling
+        Ic = D + float(c) * (I - D)
+        pc = {**params, "inertia": Ic.tolist()}
+        sc = rigid_body_system(pc)
+        e_c = run_rigid(sc, "eqv", Pe, pc, None, "sweep")
+        mc = match_gain(lambda g: float(run_rigid(sc, "rate", g, pc, None, "match")["effort"].max()),
+                        float(e_c["effort"].max()), bracket=(0.5, 4.0))
+        r_c = run_rigid(sc, "rate", mc.gain, pc, None, "sweep")
+        sweep.append({"coupling": float(c), "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
+                      "P_x_matched": mc.gain, "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1])})
+    metrics = {
+        "inertia": I.tolist(), "inertia_eigenvalues": ev.tolist(),
+        "inertia_mujoco_max_abs_diff": float(np.abs(I_mj - I).max()),
+        "eqv_exponential": exact, "eqv": se, "rate": sr, "rate_matched": srm,
+        "max_rel_diff_3_87_vs_3_107": float(eqv["dev_87_107"].max()),
+        "max_effort_eqv": float(eqv["effort"].max()), "max_effort_rate": float(rate["effort"].max()),
+        "effort_t0_eqv": float(eqv["effort"][0]), "effort_t0_rate": float(rate["effort"][0]),
+        "match_P_x_for_eqv_peak": {"gain": m_x.gain, "target": m_x.target, "peak": m_x.peak,
+                                   "evaluations": m_x.evaluations},
+        "residual_T_ratio_rate_over_eqv": sr["T_final"] / se["T_final"],
+        "residual_T_ratio_matched_rate_over_eqv": srm["T_final"] / se["T_final"],
+        "rate_T_linear_onset_s": onset, "t_eqv_omega_below_rate": w_cross,
+        "rate_mujoco_vs_euler_scipy_max_rel": mj_vs_euler,
+        "rate_endgame_T_rate_predicted_2Px_over_lam_max": endgame, "rate_endgame_T_rate_measured": endgame_measured,
+        "coupling_sweep": sweep,
+    }
+    reference = {"P_eta": Pe, "P_x": Px, "inertia": "lost in OCR (digits 5 7 4 3 4 5)",
+                 "residual_T_ratio_rate_over_eqv": "> 100", "rate_T_linear_onset_s": 2.0,
+                 "t_eqv_omega_below_rate": 6.0, "equal_max_effort_at_t0": True}
+    checks = [
+        _exact_check(exact, params["dt"], RIGID_EXP_TOL),
+        Check("residual T of rate feedback > 100x momentum feedback's (table gains)",
+              metrics["residual_T_ratio_rate_over_eqv"] > 100, f"ratio {metrics['residual_T_ratio_rate_over_eqv']:.4g}"),
+        Check("residual T ratio > 100 with the rate gain matched by the equal-effort rule",
+              metrics["residual_T_ratio_matched_rate_over_eqv"] > 100,
+              f"P_x matched = {m_x.gain:.4f}: ratio {metrics['residual_T_ratio_matched_rate_over_eqv']:.4g}"),
+        Check("rate law's endgame T decay rate is 2 P_x / lam_max(I) (linearised Euler equations, within 1%)",
+              bool(abs(endgame_measured / endgame - 1) < 0.01),
+              f"measured {endgame_measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
+              f"The residual ratio at t_f is about exp(t_f (2 P_eta - 2 P_x / lam_max)) times the transient"),
+        Check("equal maximum effort at t0 with the table's gains (within 1%)",
+              abs(metrics["effort_t0_eqv"] / metrics["effort_t0_rate"] - 1) < 0.01,
+              f"{metrics['effort_t0_eqv']:.4f} vs {metrics['effort_t0_rate']:.4f} N m"),
+        Check("MuJoCo's rate-feedback run matches Euler's equations (3.73) (scipy) to RK4 accuracy",
+              mj_vs_euler < 1e-4, f"max relative omega difference {mj_vs_euler:.2e} (RK4 dt = {params['dt']} s; "
+              "limit 1e-4)"),
+    ]
+    rows = [
+        Row("momentum fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.108)"),
+        Row("momentum max |ln T - (ln T0 - 2Pt)|", exact["max_ln_deviation"], 0.0, "RK4 dt = 0.1 error"),
+        Row("residual T ratio rate/momentum", metrics["residual_T_ratio_rate_over_eqv"], "> 100", "table gains"),
+        Row("residual T ratio, P_x matched", metrics["residual_T_ratio_matched_rate_over_eqv"], "> 100",
+            f"P_x = {m_x.gain:.4f}"),
+        Row("P_x matched to momentum peak", m_x.gain, Px, "inertia is our choice"),
+        Row("rate-law T linear (log) after (s)", onset, 2.0, ""),
+        Row("|omega| momentum < rate after (s)", w_cross, 6.0, ""),
+        Row("max |u| momentum / rate (N m)", f"{metrics['max_effort_eqv']:.4f} / {metrics['max_effort_rate']:.4f}",
+            "equal", ""),
+        Row("rate-law endgame T rate (1/s)", endgame_measured, None, f"2 P_x / lam_max = {endgame:.4f}"),
+        *[Row(f"residual T ratio, coupling x{d['coupling']:g}", d["residual_T_ratio_rate_over_eqv"], "> 100 (x1)",
+              f"P_x matched {d['P_x_matched']:.3f}, eig {np.round(d['inertia_eigenvalues'], 2).tolist()}")
+          for d in sweep],
+        Row("inertia (kg m^2)", I.tolist(), "lost", f"eigenvalues {np.round(ev, 3).tolist()}"),
+    ]
+    traj = _trajectory({"eqv": eqv, "rate": rate})
+    traj.update({"rate_matched_T": rate_m["T"], "rate_matched_effort": rate_m["effort"]})
+    return StudyResult(_f(metrics), reference, checks, traj, rows)
+
+
+# ----------------------------------------------------------------------------- registration
+_CHAIN = {"l": [1.0, 1.0, 1.0], "m": [1.0, 1.0, 1.0], "theta0_deg": [-90.0, 30.0, 0.0], "dt": 0.005,
+          "t_final": 15.0, "P_xdot": 1.0, "late_from": 10.0}
+
+register(Study(
+    name="eqv-three-link-large", ref="3.6.3.1, Table 3.3, Fig 3.9",
+    summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
+    params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
+    run=run_large, figures=("3.9",)))
+
+register(Study(
+    name="eqv-three-link-isolated", ref="3.6.3.1, Table 3.4, Fig 3.10",
+    summary="three-link, only link 3 moving: EQV feedback decouples the links",
+    params={**_CHAIN, "thetadot0_deg": [0.0, 0.0, 10.0], "P_eta": 0.72},
+    run=run_isolated, figures=("3.10",)))
+
+register(Study(
+    name="eqv-rigid-body", ref="3.6.3.2, Table 3.5, Fig 3.11",
+    summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
+    params={"inertia": RIGID_BODY_INERTIA, "omega0_deg": [90.0, -70.0, 50.0], "P_eta": 0.33, "P_x": 2.0,
+            "dt": 0.1, "t_final": 15.0, "late_from": 10.0,
+            "coupling_sweep": [0.0, 0.5, 1.0]},
+    run=run_rigid_body, figures=("3.11",)))

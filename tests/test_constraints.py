@@ -1,0 +1,114 @@
+"""Pfaffian constraints (3.38)-(3.56) on the forked chain against the brute-force DAE and identities."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from eqv import constraints as cs
+from eqv import dynamics as dy
+from eqv import eigenfactors as ef
+
+
+@pytest.fixture(scope="module")
+def forked():
+    mech = dy.Mechanics("forked_chain", coords="theta")
+    return mech, cs.Pfaffian(mech)
+
+
+def _consistent_state(mech, con, rng):
+    q = rng.uniform(-2, 2, mech.nq)
+    A, _, _ = con.evaluate(q, np.zeros(mech.nv))
+    w = rng.normal(size=mech.nv)
+    w -= A.T @ np.linalg.solve(A @ A.T, A @ w)  # project onto A w = 0
+    return q, mech.from_x(w)
+
+
+def test_rows_match_3_68_and_adot_matches_finite_differences(forked):
+    # A(theta) = [(l1 + theta3) cos theta1, l2 cos theta2, sin theta1, 0] (3.68); jacDot vs central FD (1e-8)
+    mech, con = forked
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q, v = rng.uniform(-2, 2, 4), rng.normal(size=4)
+        th = mech.T @ q
+        A, Ad, _ = con.evaluate(q, v)
+        exact = [(0.5 + th[2]) * np.cos(th[0]), np.cos(th[1]) / np.sqrt(2), np.sin(th[0]), 0.0]
+        np.testing.assert_allclose(A[0], exact, atol=1e-14)
+        h = 1e-6
+        qp, qm = q.copy(), q.copy()
+        mujoco.mj_integratePos(mech.model, qp, v, h)
+        mujoco.mj_integratePos(mech.model, qm, v, -h)
+        fd = (con.evaluate(qp, v)[0] - con.evaluate(qm, v)[0]) / (2 * h)
+        assert np.abs(fd - Ad).max() < 1e-8
+
+
+def test_constrained_eqv_equals_dae(forked):
+    # eta-dot (3.46) and lambda (3.47) vs [[M, A^T], [A, 0]] solved by LU; both Delta^-1 forms; 1e-10 relative
+    mech, con = forked
+    eq = cs.ConstrainedEQVModel(mech, con)
+    dae = cs.DAEModel(mech, con)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        q, v = _consistent_state(mech, con, rng)
+        tau = rng.normal(size=4)
+        F = ef.eigenfactors(mech.mass(q))
+        eta = ef.eqv_velocity(F, mech.to_x(v))
+        r = cs.constrained_rates(mech, con, q, eta, F, tau)
+        B = r.B
+        D = B @ B.T
+        r2 = cs.constrained_rates(mech, con, q, eta, F, tau, delta_inv=np.linalg.inv(D))
+        dae.controller = lambda t, q_, v_: tau
+        vdot, lam = dae.solve(0.0, q, v)
+        w = ef.velocity_from_eqv(F, eta)
+        wdot = r.C_dot.T @ (eta / F.S) + F.C.T @ ((r.eta_dot - r.S_dot * eta / F.S) / F.S)
+        scale = np.abs(vdot).max()
+        assert np.abs(mech.from_x(wdot) - vdot).max() < 1e-10 * scale
+        np.testing.assert_allclose(r.lam, lam, rtol=1e-10)
+        np.testing.assert_allclose(r2.eta_dot, r.eta_dot, rtol=1e-10, atol=1e-12)
+        assert np.abs(B @ eta).max() < 1e-12  # (3.39) at a consistent state
+    assert eq.con is con
+
+
+def test_ten_seconds_eqv_vs_dae_and_drift(forked):
+    # tight tolerance (DOP853 rtol 1e-11), 10 s, no stabilisation: |dy| < 1e-8, EQV (eigen Delta) and DAE agree to 1e-6
+    mech, con = forked
+    q0, v0 = mech.system.initial_state()
+    eq = cs.ConstrainedEQVModel(mech, con, delta="eigen")
+    te = np.linspace(0, 10, 41)
+    a = dy.integrate_ivp(eq, q0, eq.initial(q0, v0), t_final=10.0, rtol=1e-11, atol=1e-13, t_eval=te)
+    dae = cs.DAEModel(mech, con)
+    b = dy.integrate_ivp(dae, q0, dae.initial(q0, v0), t_final=10.0, rtol=1e-11, atol=1e-13, t_eval=te)
+    assert max(abs(con.error(q)[0]) for q in a.q) < 1e-8
+    assert max(abs(con.error(q)[0]) for q in b.q) < 1e-8
+    assert np.abs(a.q - b.q).max() < 1e-6
+    # Delta's integrated eigenfactors (3.51)-(3.56) track B B^T
+    for q, y in zip(a.q, a.y):
+        base, DF = eq.split(y)
+        eta, F = eq.layout.unpack(base)
+        A, _, _ = con.evaluate(q, np.zeros(4))
+        B = (A @ F.C.T) / F.S
+        assert abs(DF.lam[0] - (B @ B.T)[0, 0]) < 1e-8
+
+
+def test_baumgarte_reduces_drift(forked):
+    mech, con = forked
+    q0, v0 = mech.system.initial_state()
+    errs = []
+    for alpha in (0.0, 5.0):
+        eq = cs.ConstrainedEQVModel(mech, con, alpha=alpha, beta=alpha)
+        s = dy.rk4(eq, q0, eq.initial(q0, v0), dt=0.02, t_final=4.0, record_every=10)
+        errs.append(max(abs(con.error(q)[0]) for q in s.q))
+    assert errs[1] < errs[0]
+
+
+def test_bad_constraints_raise(forked):
+    mech, _ = forked
+    q0, v0 = mech.system.initial_state()
+    dup = cs.Pfaffian(mech, [("hand", 1), ("hand", 1)])
+    with pytest.raises(ValueError, match="linearly dependent"):
+        cs.ConstrainedEQVModel(mech, dup, delta="eigen").initial(q0, v0)
+    with pytest.raises(ValueError, match="unknown site"):
+        cs.Pfaffian(mech, [("elbow", 1)])
+    with pytest.raises(ValueError, match="no Pfaffian"):
+        cs.Pfaffian(dy.Mechanics("two_link"))
+    with pytest.raises(ValueError, match="violates"):
+        cs.ConstrainedEQVModel(mech, cs.Pfaffian(mech)).initial(q0, np.ones(4))
