@@ -88,6 +88,21 @@ def mrp_saturated(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | 
     return np.where(np.abs(u_us) <= u_max, u_us, u_max * np.sign(u_us))  # (2.88)
 
 
+class MRPRegulator:
+    """The regulator (2.71) with gains validated once, for evaluation at every integrator stage.
+
+    ``__call__(sigma, omega)`` equals :func:`mrp_regulator` (tested) for 3-vectors.
+    """
+
+    def __init__(self, *, K: float, P: float | np.ndarray) -> None:
+        if not (np.isfinite(K) and K >= 0):
+            raise ValueError(f"K must be a non-negative number, got {K!r}")
+        self.K, self.P = float(K), _gain_matrix("P", P)
+
+    def __call__(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        return -self.K * sigma - self.P @ omega  # (2.71)
+
+
 class SaturatedMRP:
     """The saturated law (2.88) as a law with branches, for integrators that locate its kinks.
 

@@ -60,10 +60,10 @@ def _set_options(spec: mujoco.MjSpec, timestep: float) -> mujoco.MjSpec:
     return spec
 
 
-def _point_mass(body: mujoco.MjsBody, pos: Sequence[float], mass: float) -> None:
+def _point_mass(body: mujoco.MjsBody, pos: Sequence[float], mass: float, inertia: float = INERTIA_FLOOR) -> None:
     body.mass = float(mass)
     body.ipos = list(map(float, pos))
-    body.inertia = [INERTIA_FLOOR] * 3
+    body.inertia = [float(inertia)] * 3
     body.explicitinertial = True
 
 
@@ -125,6 +125,7 @@ def planar_chain(
     theta0: Sequence[float] | None = None,
     thetadot0: Sequence[float] | None = None,
     joint: str = "hinge",
+    link_inertia: float = INERTIA_FLOOR,
     timestep: float = 0.01,
     name: str = "planar_chain",
 ) -> mujoco.MjSpec:
@@ -141,6 +142,10 @@ def planar_chain(
     joint : {"hinge", "ball"}
         Hinge joints about z (planar, the dissertation's chains) or ball joints (a 3-D chain used
         to test the EQV layer on quaternion coordinates).
+    link_inertia : float
+        Central moment of inertia of each tip mass (all axes). The default is MuJoCo's floor, which
+        makes the point masses of the dissertation; a 3-D ball chain needs a real value, since a
+        point mass has no inertia about its own link and M would be singular to 1e-12.
     """
     lengths = [_positive(f"lengths[{i}]", l) for i, l in enumerate(lengths)]
     n = len(lengths)
@@ -159,7 +164,7 @@ def planar_chain(
             body.add_joint(name=f"j{i + 1}", type=_J.mjJNT_HINGE, axis=[0, 0, 1])
         else:
             body.add_joint(name=f"j{i + 1}", type=_J.mjJNT_BALL)
-        _point_mass(body, [l, 0, 0], m)
+        _point_mass(body, [l, 0, 0], m, _positive("link_inertia", link_inertia))
         _rod(body, [l, 0, 0], _COLORS[i % len(_COLORS)])
         parent = body
     parent.add_site(name="hand", pos=[lengths[-1], 0, 0], size=[0.04, 0, 0])
@@ -284,9 +289,9 @@ def rigid_body(*, inertia: Sequence[float] | Sequence[Sequence[float]] = (140.0,
         tip[axis] = 1.6 * float(half.max())
         body.add_geom(type=_G.mjGEOM_CAPSULE, fromto=[0, 0, 0, *tip], size=[0.02 * float(half.max()), 0, 0],
                       contype=0, conaffinity=0, rgba=color)
-    s2 = float(s0 @ s0)
-    q0 = np.r_[(1 - s2) / (1 + s2), 2 * s0 / (1 + s2)]  # (2.34) inverse: beta from sigma
-    _keyframe(spec, np.r_[0.0, 0.0, 0.0, q0], np.r_[0.0, 0.0, 0.0, w0])
+    from eqv.attitude import quat_from_mrp
+
+    _keyframe(spec, np.r_[0.0, 0.0, 0.0, quat_from_mrp(s0)], np.r_[0.0, 0.0, 0.0, w0])
     return spec
 
 

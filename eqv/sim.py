@@ -173,10 +173,12 @@ class _Callback:
         if self.error is not None:
             return
         try:
-            tau = np.asarray(self.controller(d.time, d.qpos.copy(), d.qvel.copy()), dtype=float)
-            if tau.shape != (self.nv,):
-                raise ValueError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
-            if not np.all(np.isfinite(tau)):
+            tau = self.controller(d.time, d.qpos.copy(), d.qvel.copy())
+            if self.calls == 0 or not isinstance(tau, np.ndarray):
+                tau = np.asarray(tau, dtype=float)
+                if tau.shape != (self.nv,):
+                    raise ValueError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
+            if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
                 raise ValueError(f"controller returned a non-finite force {tau.tolist()} at t = {d.time:.6g}")
             d.qfrc_applied[:] = tau
             self.calls += 1
@@ -301,13 +303,14 @@ def simulate(
     info = RunInfo(label, m, body_names, dt, dt * record_every, nsteps // record_every + 1)
     recorder = Recorder(info, sinks)
     cb = _Callback(controller or _no_control(m.nv), m.nv)
+    install = controller is not None and not hold
 
     switched = controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
 
     def record(step: int) -> bool:
         if switched is not None:
             switched.select(d.qpos, d.qvel)
-        if hold:
+        if not install:
             cb(m, d)
         mujoco.mj_forward(m, d)  # derived quantities of the new state; calls the controller once
         if cb.error is not None:
@@ -326,12 +329,12 @@ def simulate(
 
         bar = tqdm(total=nsteps, desc=label, unit="step", leave=False, mininterval=0.5)
     previous = mujoco.get_mjcb_control()
-    mujoco.set_mjcb_control(None if hold else cb)
+    mujoco.set_mjcb_control(cb if install else None)
     step, stopped = 0, False
     try:
         stopped = record(0)
         while step < nsteps and not stopped:
-            if hold:
+            if hold and controller is not None:
                 cb(m, d)  # the law at the step's initial state, held over the step
             if switched is None:
                 mujoco.mj_step(m, d)
@@ -340,10 +343,10 @@ def simulate(
             step += 1
             if cb.error is not None:
                 raise cb.error
-            system.check_warnings(d)
-            if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-                raise SimulationError(f"state became non-finite at step {step} (t = {step * dt:.6g})")
+            system.check_warnings(d)  # MuJoCo flags non-finite or huge accelerations (autoreset is off)
             if step % record_every == 0 or step == nsteps:
+                if not math.isfinite(d.qpos.sum() + d.qvel.sum()):
+                    raise SimulationError(f"state became non-finite at step {step} (t = {step * dt:.6g})")
                 stopped = record(step)
             if bar is not None and step % 1000 == 0:
                 bar.update(1000)

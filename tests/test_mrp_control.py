@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from controllers.mrp import (SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator,
+from controllers.mrp import (MRPRegulator, SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator,
                              mrp_saturated, mrp_tracking)
 from eqv import attitude as att
 from eqv.studies import chapter2 as c2
@@ -100,3 +100,10 @@ def test_mujoco_loop_matches_independent_integration(name):
     assert len(ind["switch_times"]) >= 1
     assert cmp["max_attitude_difference_rad"] < 1e-7 and cmp["max_omega_difference"] < 1e-7
     assert c2._switch_count(arrays["sigma"]) == len(ind["switch_times"])
+
+
+def test_regulator_object_equals_function():
+    law = MRPRegulator(K=K, P=P)
+    for _ in range(20):
+        s, w = RNG.normal(size=(2, 3))
+        assert np.allclose(law(s, w), mrp_regulator(s, w, K=K, P=P), rtol=0, atol=1e-15)

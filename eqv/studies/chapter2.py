@@ -16,7 +16,7 @@ from typing import Any, Callable
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from controllers.mrp import SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator, mrp_saturated
+from controllers.mrp import MRPRegulator, SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator, mrp_saturated
 from eqv import attitude as att
 from eqv.sim import simulate
 from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
@@ -39,8 +39,7 @@ def _laws(params: dict[str, Any]) -> tuple[Any, Law]:
     if "u_max" in params:
         u_max = float(params["u_max"])
         return SaturatedMRP(K=K, P=P, u_max=u_max), lambda s, w: mrp_saturated(s, w, K=K, P=P, u_max=u_max)
-    law = lambda s, w: mrp_regulator(s, w, K=K, P=P)  # noqa: E731
-    return law, law
+    return MRPRegulator(K=K, P=P), lambda s, w: mrp_regulator(s, w, K=K, P=P)
 
 
 class RigidBodyLoop:
@@ -55,16 +54,19 @@ class RigidBodyLoop:
 
     def __init__(self, system: System, law: Law) -> None:
         self.law, self.tau, self.shadow = law, np.zeros(system.nv), False
+        self._own_switch = getattr(law, "switch_function", None)
+        self._own_select = getattr(law, "select", None)
 
     def switch_function(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         # beta_0 = 0 exactly where |sigma| = 1; plus the law's own kinks (e.g. saturation)
-        own = self.law.switch_function(self.sigma(q), v[3:6]) if hasattr(self.law, "switch_function") else ()
-        return np.r_[q[3], own]
+        if self._own_switch is None:
+            return q[3:4]
+        return np.r_[q[3], self._own_switch(self.sigma(q), v[3:6])]
 
     def select(self, q: np.ndarray, v: np.ndarray) -> None:
         self.shadow = bool(q[3] < 0)
-        if hasattr(self.law, "select"):
-            self.law.select(self.sigma(q), v[3:6])
+        if self._own_select is not None:
+            self._own_select(self.sigma(q), v[3:6])
 
     def sigma(self, q: np.ndarray) -> np.ndarray:
         b0 = q[3]

@@ -1,0 +1,60 @@
+"""Per-step cost of the closed loop (eqv.sim.simulate) relative to a bare mj_step loop, same model.
+
+Run: ``python bench/bench_loop.py``. Prints, per case, the cost of one step in microseconds and its
+ratio to a bare RK4 ``mj_step`` measured side by side in this run (min of 3 repeats).
+"""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from controllers.mrp import SaturatedMRP, mrp_regulator
+from eqv.sim import simulate
+from eqv.studies.chapter2 import RigidBodyLoop
+from eqv.system import System
+
+STEPS = 3000
+
+
+def _bare(system: System) -> float:
+    m, d = system.model, mujoco.MjData(system.model)
+    q, v = system.initial_state()
+    best = np.inf
+    for _ in range(3):
+        d.qpos[:], d.qvel[:] = q, v
+        t0 = time.perf_counter()
+        mujoco.mj_step(m, d, STEPS)
+        best = min(best, (time.perf_counter() - t0) / STEPS)
+    return best
+
+
+def _loop(system: System, controller, record_every: int) -> float:
+    best = np.inf
+    dt = system.model.opt.timestep
+    for _ in range(3):
+        t0 = time.perf_counter()
+        simulate(system, controller, t_final=STEPS * dt, record_every=record_every)
+        best = min(best, (time.perf_counter() - t0) / STEPS)
+    return best
+
+
+def main() -> None:
+    rb = System("rigid_body")
+    K, P = 7.11, np.array([18.67, 2.67, 10.67])
+    cases = [
+        ("rigid_body, no control", rb, None),
+        ("rigid_body, MRP law (2.71) + shadow switch", rb, RigidBodyLoop(rb, lambda s, w: mrp_regulator(s, w, K=K, P=P))),
+        ("rigid_body, saturated law (2.88)", rb, RigidBodyLoop(rb, SaturatedMRP(K=K, P=P, u_max=1.0))),
+        ("three_link, theta-dot damping", System("three_link", K=0.0), lambda t, q, v: -0.5 * v),
+    ]
+    print(f"{'case':48s} {'bare mj_step (us)':>18s} {'loop, record 1/10 (us)':>23s} {'ratio':>7s}")
+    for name, system, ctrl in cases:
+        b, l = _bare(system), _loop(system, ctrl, 10)
+        print(f"{name:48s} {b * 1e6:18.1f} {l * 1e6:23.1f} {l / b:7.1f}")
+
+
+if __name__ == "__main__":
+    main()

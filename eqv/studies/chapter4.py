@@ -1,0 +1,729 @@
+"""Chapter IV studies: VSCMG steering, null motion and the classical CMG baseline (4.3) on MuJoCo.
+
+Every run drives the MuJoCo spacecraft ``spacecraft_vscmg`` (hub free joint, four gimbals, four
+wheels, Table 4.1) through its joint motors: a law gives wheel accelerations ``Omega_dot`` and either
+gimbal accelerations ``gamma_ddot`` (acceleration law (4.83)) or gimbal rates (velocity laws (4.69),
+(4.92), null motions (4.91)); a commanded gimbal rate is realised by a gimbal-rate servo
+``gamma_ddot = k_servo (gamma_dot_cmd - gamma_dot)``. The motor torques that realise the commanded
+accelerations with the hub free come from :meth:`eqv.vscmg.SpacecraftVSCMG.mixed_dynamics` (MuJoCo's
+M and bias; they equal (4.26)/(4.29)). The law is evaluated at every RK4 stage (eqv.sim.simulate).
+
+``vscmg-velocity`` also integrates the dissertation's own velocity-level simulation of 4.3.1
+(:func:`velocity_level_rhs`: (4.38) with the transverse and gimbal inertias neglected, gimbal rates
+and wheel accelerations imposed, fixed-step RK4 on the same grid), so the two can be compared.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from controllers import cmg as cmg_laws
+from controllers import vscmg as laws
+from eqv import attitude as att
+from eqv import models as _models
+from eqv.sim import Trajectory, simulate
+from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.system import System
+from eqv.vscmg import SpacecraftVSCMG, VSCMGParams, VSCMGState, gimbal_frames, total_inertia
+
+# ----------------------------------------------------------------------------- parameters
+TABLE_4_1: dict[str, Any] = {
+    "sigma0": [0.414, 0.3, 0.2],
+    "omega0": [0.01, 0.05, -0.01],
+    "gamma0_deg": [0.0, 0.0, 90.0, -90.0],
+    "gamma_dot0": [0.0, 0.0, 0.0, 0.0],
+    "Omega0": 14.4,
+    "P": [13.13, 13.04, 15.08],
+    "K": 1.70,
+    "K_gd": 1.0,
+    "Ws0": 2.0,
+    "Wg": 1.0,
+    "mu": 1e-9,
+}
+
+#: Numerical settings shared by the chapter's runs (not the dissertation's; chosen and checked here).
+NUMERICS: dict[str, Any] = {
+    "dt": 0.05,  # RK4 step (s); vs dt = 0.01 over 30 s of vscmg-velocity: |d sigma| 2e-7, |d gamma| 1e-4 rad, |d Omega| 3e-4 rad/s
+    "record_every": 2,  # one row per 0.1 s
+    "servo_gain": 20.0,  # gimbal-rate servo bandwidth (1/s); k dt = 1, inside RK4's stability region (2.78)
+    "h_bar": 1.0,  # 1: dimensional delta (4.70) and O (4.73), as in Fig 4.4
+    "wheel_speed_limit": 30.0,  # rad/s, |Omega_i| above it is reported as saturation (never clipped)
+    "delta_tol": 1e-3,  # "delta near 0": delta / (J_s Omega0)^6 below this
+    # Fig 4.3 (the pyramid) is missing from the text. "reference": the spin axes at gamma = 0 of
+    # REFERENCE.md, g_s0 = (0,1,0), (0,-1,0), (-1,0,0), (1,0,0); "mirrored": wheels 3 and 4 reversed,
+    # (1,0,0), (-1,0,0). Both give delta = 0 at gamma0 = (0, 0, 90, -90) deg. Measured: only
+    # "mirrored" reproduces 4.3.1's narrative (the CMG trapped at the singularity, the VSCMG leaving
+    # it after using the RW mode twice, by ~15 s); with "reference" the CMG escapes within 0.5 s.
+    # But with "mirrored" the null motions of 4.3.2 toward (45, 45, -45, -45) do not move at all (the
+    # target is no longer a null-motion direction from gamma = 0), while "reference" reproduces them.
+    # The default is REFERENCE.md's; see the README's study table.
+    "pyramid": "reference",
+}
+
+#: Round-off floor (rad/s) added to the null-motion hub-rate bound (the symmetric null-1 keeps |omega| ~ 1e-17).
+OMEGA_ROUNDOFF = 1e-12
+
+CMG_BASELINE: dict[str, Any] = {"alpha0": 0.01, "O0": 0.01, "dP0": 0.1}
+
+
+# ----------------------------------------------------------------------------- the plant
+@dataclass
+class Plant:
+    """The MuJoCo spacecraft and its bridge, with the effective parameters of the built model."""
+
+    system: System
+    sc: SpacecraftVSCMG
+    params: VSCMGParams
+
+    def __post_init__(self) -> None:
+        self._gs0, self._gt0 = np.array(self.params.g_s0), np.array(self.params.g_t0)
+        self._gg = np.array(self.params.g_g)
+
+    def frames(self, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Row-wise (N, 3) frames g_s, g_t, g_g at ``gamma`` (4.1)-(4.2) (= eqv.vscmg.gimbal_frames, transposed)."""
+        c, s = np.cos(gamma)[:, None], np.sin(gamma)[:, None]
+        return c * self._gs0 + s * self._gt0, c * self._gt0 - s * self._gs0, self._gg  # (4.1), (4.2)
+
+    def initial(self, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray, gamma_dot0: np.ndarray,
+                sigma0: np.ndarray | None = None, omega0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        s0 = np.asarray(p["sigma0"] if sigma0 is None else sigma0, float)
+        w0 = np.asarray(p["omega0"] if omega0 is None else omega0, float)
+        return self.sc.state_to_mujoco(s0, w0, gamma0, gamma_dot0, Omega0)
+
+
+def pyramid_model_params(pyramid: str) -> dict[str, Any]:
+    """Builder parameters of the study's pyramid convention (see ``NUMERICS["pyramid"]``)."""
+    if pyramid == "reference":
+        return {}
+    if pyramid == "mirrored":
+        from eqv.vscmg import pyramid_geometry
+
+        g_g, g_s0 = pyramid_geometry()
+        g_s0 = np.array(g_s0, float)
+        g_s0[2:] *= -1.0
+        return {"gimbal_axes": np.asarray(g_g).tolist(), "spin_axes": g_s0.tolist()}
+    raise ValueError(f"parameter pyramid must be 'reference' or 'mirrored', got {pyramid!r}")
+
+
+def make_plant(model_params: dict[str, Any] | None = None) -> Plant:
+    """Compile ``spacecraft_vscmg`` (optionally with builder parameters) and wrap it."""
+    model = _models.load("spacecraft_vscmg", **(model_params or {}))
+    return Plant(System(model), SpacecraftVSCMG(model), SpacecraftVSCMG(model).params)
+
+
+# ----------------------------------------------------------------------------- laws as state -> command
+@dataclass
+class Command:
+    """What a law asks of the VSCMGs at one state, with the quantities the studies record."""
+
+    Omega_dot: np.ndarray
+    L_r: np.ndarray
+    L_a: np.ndarray
+    delta: float
+    O: float
+    gamma_dot: np.ndarray | None = None  # commanded gimbal rates (velocity-type laws)
+    gamma_ddot: np.ndarray | None = None  # commanded gimbal accelerations (acceleration law)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+Law = Callable[[VSCMGState], Command]
+
+
+def velocity_law(plant: Plant, p: dict[str, Any]) -> Law:
+    """VSCMG velocity steering (4.69) for the regulator L_r (4.61)."""
+    par = plant.params
+    K, P = float(p["K"]), np.asarray(p["P"], float)
+
+    def law(st: VSCMGState) -> Command:
+        gs, gt, gg = plant.frames(st.gamma)
+        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)  # (4.61)
+        c = laws.velocity_steering(gs, gt, gg, par.J_s, st.Omega, st.omega, L_r, Ws0=p["Ws0"], Wg=p["Wg"],
+                                   mu=p["mu"], h_bar=p["h_bar"])
+        return Command(c.Omega_dot, L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot,
+                       extra={"W_s": c.w[:par.N]})
+
+    return law
+
+
+def acceleration_law(plant: Plant, p: dict[str, Any]) -> Law:
+    """VSCMG acceleration steering (4.83), full inertias, K_gd."""
+    par = plant.params
+    K, P = float(p["K"]), np.asarray(p["P"], float)
+
+    def law(st: VSCMGState) -> Command:
+        gs, gt, gg = plant.frames(st.gamma)
+        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)
+        c = laws.acceleration_steering(gs, gt, gg, par.J_s, par.J_t, par.J_g, st.Omega, st.omega, st.gamma_dot,
+                                       L_r, K_gd=p["K_gd"], Ws0=p["Ws0"], Wg=p["Wg"], mu=p["mu"], h_bar=p["h_bar"])
+        # realised torque of the constraint (4.75) with the actual gimbal rates (B gamma_ddot included)
+        B = (gg * par.J_g[:, None]).T
+        L_a = c.Q[:, :par.N] @ c.Omega_dot + c.Q[:, par.N:] @ st.gamma_dot + B @ c.gamma_ddot
+        return Command(c.Omega_dot, L_r, L_a, c.delta, c.O, gamma_ddot=c.gamma_ddot,
+                       extra={"gamma_dot_d": c.eta_dot_d[par.N:]})
+
+    return law
+
+
+def cmg_law(plant: Plant, p: dict[str, Any]) -> Law:
+    """Classical single-gimbal CMG: modified SRSL (4.92)-(4.95), wheel speeds held constant."""
+    par = plant.params
+    K, P = float(p["K"]), np.asarray(p["P"], float)
+
+    def law(st: VSCMGState) -> Command:
+        _, gt, _ = plant.frames(st.gamma)
+        c = cmg_laws.cmg_steering(st.sigma, st.omega, gt, par.J_s, st.Omega, K=K, P=P, alpha0=p["alpha0"],
+                                  O0=p["O0"], dP0=p["dP0"], h_bar=p["h_bar"])
+        return Command(np.zeros(par.N), c.L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot,
+                       extra={"alpha": c.alpha, "dP": c.P[1, 0]})
+
+    return law
+
+
+def null_law(plant: Plant, p: dict[str, Any], Omega_f: np.ndarray, gamma_f: np.ndarray, kind: str) -> Law:
+    """Null motions with the simplified [Q] = [D0 D1] (J_t, J_g neglected), constant [W]; K = P = 0.
+
+    ``kind``: ``"vscmg"`` (4.91), ``"cmg"`` (classical, SR inverse, wheels constant) or ``"rw"``
+    (pure reaction-wheel null motion, gimbals held; Fig 4.12 dashed).
+    """
+    par = plant.params
+    n = par.N
+    w = np.concatenate([np.full(n, float(p["Ws"])), np.full(n, float(p["Wg"]))])
+    zero3 = np.zeros(3)
+
+    def law(st: VSCMGState) -> Command:
+        gs, gt, gg = plant.frames(st.gamma)
+        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, st.Omega, st.omega)
+        delta = laws.singularity_index(m.D1, h_bar=p["h_bar"])
+        if kind == "vscmg":
+            Q = np.hstack([m.D0, m.D1])
+            eta = laws.null_motion(Q, w, st.Omega, st.gamma, Omega_f, gamma_f, k_e=p["k_e"], a_RW=p["a_RW"],
+                                   a_CMG=p["a_CMG"])
+            Od, gd = eta[:n], eta[n:]
+        elif kind == "cmg":
+            D1 = cmg_laws.cmg_D1(gt, par.J_s, st.Omega)
+            Q = np.hstack([m.D0, D1])
+            gd = cmg_laws.cmg_null_motion(D1, st.gamma, gamma_f, k_e=p["k_e"],
+                                          alpha=cmg_laws.srsl_alpha(laws.singularity_index(D1), alpha0=p["alpha0"]))
+            Od = np.zeros(n)
+        elif kind == "rw":
+            Q = np.hstack([m.D0, m.D1])
+            Od, gd = laws.rw_null_motion(m.D0, st.Omega, Omega_f, k_e=p["k_e"]), np.zeros(n)
+        else:
+            raise ValueError(f"null-motion kind must be 'vscmg', 'cmg' or 'rw', got {kind!r}")
+        eta = np.r_[Od, gd]
+        L_a = Q @ eta
+        return Command(Od, zero3, L_a, delta, 0.0, gamma_dot=gd,
+                       extra={"null_residual": float(np.linalg.norm(L_a) / max(np.linalg.norm(Q) * np.linalg.norm(eta), 1e-300))})
+
+    return law
+
+
+# ----------------------------------------------------------------------------- running a law on MuJoCo
+def _gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndarray:
+    if cmd.gamma_ddot is not None:
+        return cmd.gamma_ddot
+    return servo_gain * (cmd.gamma_dot - st.gamma_dot)  # gimbal-rate servo
+
+
+def run_mujoco(plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, p: dict[str, Any], ctx: Context,
+               label: str) -> dict[str, np.ndarray]:
+    """Run ``law`` on the MuJoCo spacecraft; returns the recorded arrays (names of the issue)."""
+    sc, k = plant.sc, float(p["servo_gain"])
+
+    def controller(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        st = sc.read_state(q, v)
+        cmd = law(st)
+        return sc.mixed_dynamics(q, v, _gamma_ddot(cmd, st, k), cmd.Omega_dot).qfrc
+
+    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
+        st = sc.read_state(q, v)
+        cmd = law(st)
+        u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
+        gs, gt, gg = plant.frames(st.gamma)
+        par = plant.params
+        I = total_inertia(par, st.gamma)
+        wd = data.qacc[sc.hub_dofs[3:]]
+        # torque the VSCMGs produce in the sense of the constraint, with the *actual* gimbal rates
+        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, st.Omega, st.omega)
+        row = {"sigma": st.sigma, "omega": st.omega, "gamma": st.gamma, "gamma_dot": st.gamma_dot,
+               "Omega": st.Omega, "L_r": cmd.L_r, "L_a": cmd.L_a, "u_s": u_s, "u_g": u_g,
+               "delta": cmd.delta, "O": cmd.O, "Omega_dot": cmd.Omega_dot,
+               "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
+               "L_a_actual": m.D0 @ cmd.Omega_dot + m.D1 @ st.gamma_dot,
+               "work_rate": laws.work_rate(st.Omega, st.gamma_dot, u_s, u_g),
+               "H_N": sc.angular_momentum(q, v), "T": sc.kinetic_energy(q, v),
+               # momentum split used by the null-motion bound, and the torque on the rigid spacecraft
+               # [I] omega_dot + omega x [I] omega of (4.38) with MuJoCo's omega_dot
+               "h_spin": gs.T @ (par.I_Ws * st.Omega), "h_gimbal": gg.T @ (par.J_g * st.gamma_dot),
+               "hub_torque": I @ wd + np.cross(st.omega, I @ st.omega)}
+        for key, val in cmd.extra.items():
+            row[key] = val
+        return row
+
+    traj: Trajectory = simulate(plant.system, controller, t_final=float(p["t_final"]), q0=q0, v0=v0, dt=float(p["dt"]),
+                                record_every=int(p["record_every"]), signals=signals, sinks=ctx.sinks_for(label),
+                                progress=ctx.progress, label=label)
+    out = {k: v for k, v in traj.arrays().items() if k not in ("q", "v", "tau")}
+    return out
+
+
+def start_state(plant: Plant, law: Law, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray,
+                sigma0: np.ndarray | None = None, omega0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """MuJoCo initial state whose gimbal rates equal the law's commanded rates there (velocity-type laws).
+
+    The velocity-level simulation imposes the gimbal rates; starting the servo at them removes a
+    start-up transient that is an artefact of the servo, not of the law.
+    """
+    n = plant.params.N
+    q, v = plant.initial(p, gamma0, Omega0, np.zeros(n), sigma0, omega0)
+    gd = law(plant.sc.read_state(q, v)).gamma_dot
+    return plant.initial(p, gamma0, Omega0, np.zeros(n) if gd is None else gd, sigma0, omega0)
+
+
+# ----------------------------------------------------------------------------- the velocity-level model
+def velocity_level_rhs(I_s: np.ndarray, Js: np.ndarray, gs: np.ndarray, gt: np.ndarray, gg: np.ndarray,
+                       omega: np.ndarray, Omega: np.ndarray, gamma_dot: np.ndarray, Omega_dot: np.ndarray,
+                       L: np.ndarray | None = None) -> np.ndarray:
+    """omega-dot of (4.38) with J_t = J_g = 0 (section 4.3.1's simplified model), body frame.
+
+    ``[I] = [I_s] + sum J_s g_s g_s^T`` (4.36); ``tau_s = J_s(Omega_dot + gd w_t)``,
+    ``tau_t = J_s (Omega + w_s) gd + J_s Omega w_g``, ``tau_g = -J_s Omega w_t`` (4.37).
+    """
+    ws, wt, wg = gs @ omega, gt @ omega, gg @ omega
+    I = I_s + (gs.T * Js) @ gs  # (4.36), J_t = J_g = 0
+    tau_s = Js * (Omega_dot + gamma_dot * wt)  # (4.37a)
+    tau_t = Js * (Omega + ws) * gamma_dot + Js * Omega * wg  # (4.37b)
+    tau_g = -Js * Omega * wt  # (4.37c)
+    rhs = -np.cross(omega, I @ omega) - gs.T @ tau_s - gt.T @ tau_t - gg.T @ tau_g  # (4.38)
+    if L is not None:
+        rhs = rhs + L
+    return np.linalg.solve(I, rhs)
+
+
+def run_velocity_level(plant: Plant, law: Law, sigma0: np.ndarray, omega0: np.ndarray, gamma0: np.ndarray,
+                       Omega0: np.ndarray, p: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Fixed-step RK4 of the velocity-level model with the law's gimbal rates and wheel accelerations.
+
+    State (sigma, omega, gamma, Omega); sigma switches to the shadow set (2.36) when |sigma| > 1 after
+    a step. Records the same names as :func:`run_mujoco` on the same time grid.
+    """
+    par = plant.params
+    n = par.N
+    I_s, Js = np.asarray(par.I_s), np.asarray(par.J_s)
+    zero = np.zeros(n)
+
+    def evaluate(x: np.ndarray) -> tuple[np.ndarray, Command, np.ndarray]:
+        s, w, g, Om = x[:3], x[3:6], x[6:6 + n], x[6 + n:]
+        st = VSCMGState(s, w, g, zero, Om)
+        cmd = law(st)
+        gs, gt, gg = plant.frames(g)
+        wd = velocity_level_rhs(I_s, Js, gs, gt, gg, w, Om, cmd.gamma_dot, cmd.Omega_dot)
+        return np.concatenate([0.25 * att.mrp_B(s) @ w, wd, cmd.gamma_dot, cmd.Omega_dot]), cmd, wd  # (2.41)
+
+    dt, nsteps, every = float(p["dt"]), int(round(float(p["t_final"]) / float(p["dt"]))), int(p["record_every"])
+    x = np.concatenate([sigma0, omega0, gamma0, Omega0]).astype(float)
+    rows: dict[str, list[np.ndarray]] = {}
+
+    def record(step: int, x: np.ndarray) -> None:
+        f, cmd, wd = evaluate(x)
+        s, w, g, Om = x[:3], x[3:6], x[6:6 + n], x[6 + n:]
+        gs, gt, gg = plant.frames(g)
+        wt = gt @ w
+        u_s = Js * (cmd.Omega_dot + gs @ wd + cmd.gamma_dot * wt)  # (4.26)
+        u_g = -Js * (gs @ w) * wt - Js * Om * wt  # (4.29) with J_t = J_g = 0
+        I = I_s + (gs.T * Js) @ gs
+        vals = {"t": step * dt, "sigma": s, "omega": w, "gamma": g, "gamma_dot": cmd.gamma_dot, "Omega": Om,
+                "L_r": cmd.L_r, "L_a": cmd.L_a, "u_s": u_s, "u_g": u_g, "delta": cmd.delta, "O": cmd.O,
+                "work_rate": laws.work_rate(Om, cmd.gamma_dot, u_s, u_g), "Omega_dot": cmd.Omega_dot,
+                "V": 0.5 * w @ I @ w + 2 * float(p["K"]) * math.log1p(s @ s),  # (4.58)
+                "Vdot_design": -w @ np.diag(np.asarray(p["P"], float)) @ w}  # (4.49)
+        for k_, v_ in vals.items():
+            rows.setdefault(k_, []).append(np.asarray(v_, float))
+
+    record(0, x)
+    for step in range(1, nsteps + 1):
+        k1 = evaluate(x)[0]
+        k2 = evaluate(x + 0.5 * dt * k1)[0]
+        k3 = evaluate(x + 0.5 * dt * k2)[0]
+        k4 = evaluate(x + dt * k3)[0]
+        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if x[:3] @ x[:3] > 1.0:
+            x[:3] = att.mrp_shadow(x[:3])
+        if step % every == 0 or step == nsteps:
+            record(step, x)
+    return {k_: np.stack(v_) for k_, v_ in rows.items()}
+
+
+# ----------------------------------------------------------------------------- metrics helpers
+def intervals(t: np.ndarray, mask: np.ndarray) -> list[list[float]]:
+    """[start, end] time intervals where ``mask`` holds (consecutive recorded rows)."""
+    out: list[list[float]] = []
+    start = None
+    for i, m in enumerate(mask):
+        if m and start is None:
+            start = i
+        if (not m or i == len(mask) - 1) and start is not None:
+            end = i if m else i - 1
+            out.append([float(t[start]), float(t[end])])
+            start = None
+    return out
+
+
+def settle_time(t: np.ndarray, x: np.ndarray, tol: float) -> float | None:
+    """First time after which ``x`` stays below ``tol`` (None if it never does)."""
+    above = np.flatnonzero(x >= tol)
+    if above.size == 0:
+        return float(t[0])
+    if above[-1] == len(t) - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def energy_used(t: np.ndarray, work_rate: np.ndarray) -> float:
+    """Integral of the work rate (4.96) (trapezoid on the recorded grid)."""
+    return float(np.sum(0.5 * (work_rate[1:] + work_rate[:-1]) * np.diff(t)))
+
+
+def _rel_diff(a: np.ndarray, b: np.ndarray, floor: float = 1e-300) -> np.ndarray:
+    return np.linalg.norm(a - b, axis=-1) / np.maximum(np.linalg.norm(b, axis=-1), floor)
+
+
+def _prefixed(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    return {f"{prefix}{k}": v for k, v in arrays.items()}
+
+
+def _saturation_check(name: str, rep: dict[str, Any]) -> Check:
+    if rep["saturated"]:
+        detail = (f"SATURATION: wheel(s) {rep['wheels_over']} exceeded |Omega| <= {rep['limit']:g} rad/s from "
+                  f"t = {rep['first_time']:.2f} s for {rep['time_over_limit']:.2f} s (max {rep['max_abs_Omega']:.3f}); "
+                  "not clipped")
+    else:
+        detail = f"max |Omega| = {rep['max_abs_Omega']:.3f} rad/s <= limit {rep['limit']:g}"
+    return Check(f"{name}: wheel speeds within the limit", not rep["saturated"], detail)
+
+
+def _common(params: dict[str, Any]) -> dict[str, Any]:
+    p = dict(params)
+    for key in ("t_final", "dt", "servo_gain", "h_bar", "wheel_speed_limit"):
+        if not (isinstance(p[key], (int, float)) and math.isfinite(p[key]) and p[key] > 0):
+            raise ValueError(f"parameter {key} must be a positive number, got {p[key]!r}")
+    return p
+
+
+# ----------------------------------------------------------------------------- vscmg-velocity
+def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
+    p = _common(params)
+    plant = make_plant(pyramid_model_params(p["pyramid"]))
+    n = plant.params.N
+    gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
+    Omega0 = np.full(n, float(p["Omega0"]))
+    h_nom = float(plant.params.J_s[0]) * float(p["Omega0"])
+    delta_scale = h_nom**6 / float(p["h_bar"]) ** 2
+
+    # MuJoCo run of the velocity law through the gimbal-rate servo; gimbal rates start at the law's
+    v_law, c_law = velocity_law(plant, p), cmg_law(plant, p)
+    mj = run_mujoco(plant, v_law, *start_state(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg")
+    ideal = run_velocity_level(plant, v_law, np.asarray(p["sigma0"], float), np.asarray(p["omega0"], float),
+                               gamma0, Omega0, p)
+    cm = run_mujoco(plant, c_law, *start_state(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
+
+    t = mj["t"]
+    m: dict[str, Any] = {}
+    for name, r in (("vscmg", mj), ("ideal", ideal), ("cmg", cm)):
+        sn = np.linalg.norm(r["sigma"], axis=1)
+        m[name] = {
+            "final_sigma_norm": float(sn[-1]),
+            "final_omega_norm": float(np.linalg.norm(r["omega"][-1])),
+            "settle_time_sigma_1e-2": settle_time(r["t"], sn, 1e-2),
+            "settle_time_sigma_1e-3": settle_time(r["t"], sn, 1e-3),
+            "max_abs_Lr_minus_La": float(np.max(np.linalg.norm(r["L_r"] - r["L_a"], axis=1))),
+            "max_rel_Lr_minus_La": float(np.max(_rel_diff(r["L_a"], r["L_r"], 1e-12))),
+            "delta_near_zero_intervals": intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]),
+            "max_wheel_speed_excursion": float(np.max(np.abs(r["Omega"] - Omega0))),
+            "final_Omega": r["Omega"][-1].tolist(),
+            "energy_used": energy_used(r["t"], r["work_rate"]),
+            "max_work_rate": float(np.max(r["work_rate"])),
+            "max_gimbal_rate": float(np.max(np.abs(r["gamma_dot"]))),
+            "wheel_saturation": laws.wheel_speed_excursion(r["t"], r["Omega"], p["wheel_speed_limit"]),
+        }
+    # CMG: episodes where it cannot deliver the required torque (|L_r - L_a| > 10 % |L_r|)
+    cm_gap = _rel_diff(cm["L_a"], cm["L_r"], 1e-12)
+    m["cmg"]["torque_shortfall_intervals"] = intervals(cm["t"], cm_gap > 0.1)
+    # VSCMG: realised (commanded) torque vs required; with actual servo gimbal rates
+    m["vscmg"]["max_rel_Lr_minus_La_actual_rates"] = float(np.max(_rel_diff(mj["L_a_actual"], mj["L_r"], 1e-12)))
+    # RW mode: share of the wheel-speed activity spent while delta is near zero
+    near = mj["delta"] / delta_scale < p["delta_tol"]
+    act = np.sum(np.abs(mj["Omega_dot"]), axis=1)
+    dtr = np.diff(t, append=t[-1])
+    total_act = float(np.sum(act * dtr))
+    m["vscmg"]["rw_activity_share_near_singular"] = float(np.sum((act * dtr)[near]) / total_act) if total_act > 0 else 0.0
+    far = ~near
+    # wheel-speed change while away from the singular set (should be small)
+    m["vscmg"]["wheel_speed_change_away_from_singular"] = float(np.sum((act * dtr)[far]))
+    m["vscmg"]["wheel_speed_change_near_singular"] = float(np.sum((act * dtr)[near]))
+    m["vscmg"]["max_wheel_speed_deviation_after_last_singular"] = _after_last(t, near, mj["Omega"])
+    # ideal velocity-level simulation vs MuJoCo
+    m["ideal_vs_mujoco"] = {
+        "max_sigma_diff": float(np.max(np.linalg.norm(ideal["sigma"] - mj["sigma"], axis=1))),
+        "max_omega_diff": float(np.max(np.linalg.norm(ideal["omega"] - mj["omega"], axis=1))),
+        "max_gamma_diff_deg": float(np.degrees(np.max(np.abs(ideal["gamma"] - mj["gamma"])))),
+        "max_Omega_diff": float(np.max(np.abs(ideal["Omega"] - mj["Omega"]))),
+        "max_gamma_dot_servo_lag": float(np.max(np.abs(mj["gamma_dot_cmd"] - mj["gamma_dot"]))),
+    }
+    # Lyapunov rate of the ideal run: V(t) - V(0) against the integral of -omega^T P omega
+    Vd = ideal["Vdot_design"]
+    Vint = np.concatenate([[0.0], np.cumsum(0.5 * (Vd[1:] + Vd[:-1]) * np.diff(ideal["t"]))])
+    m["ideal"]["max_lyapunov_balance_error"] = float(np.max(np.abs(ideal["V"] - ideal["V"][0] - Vint)) / ideal["V"][0])
+    for name, r in (("vscmg", mj), ("cmg", cm)):
+        H = r["H_N"]
+        m[name]["momentum_drift_rel"] = float(np.max(np.linalg.norm(H - H[0], axis=1)) / np.linalg.norm(H[0]))
+    m["delta_scale"] = delta_scale
+    m["delta_at_t0"] = float(mj["delta"][0])
+    m["mujoco_params"] = {"J_s": plant.params.J_s.tolist(), "J_t": plant.params.J_t.tolist(),
+                          "J_g": plant.params.J_g.tolist()}
+
+    ref = {"vscmg_always_produces_Lr": True, "rw_mode_engagements": 2, "delta_zero_at_t0": True,
+           "delta_nonzero_after_s": 18.0, "cmg_delta_zero_after_s": 5.0, "cmg_gimbals_stall_after_s": 6.0,
+           "maneuver_s": 500.0}
+    n_near = len(m["vscmg"]["delta_near_zero_intervals"])
+    checks = [
+        Check("VSCMG realises L_a = L_r", m["vscmg"]["max_rel_Lr_minus_La"] <= 1e-6,
+              f"max |L_r - L_a|/|L_r| = {m['vscmg']['max_rel_Lr_minus_La']:.2e} (bound 1e-6)"),
+        Check("CMG SRSL shows |L_r - L_a| episodes", len(m["cmg"]["torque_shortfall_intervals"]) > 0
+              and m["cmg"]["max_abs_Lr_minus_La"] > 1e3 * m["vscmg"]["max_abs_Lr_minus_La"],
+              f"{len(m['cmg']['torque_shortfall_intervals'])} intervals with |L_r - L_a| > 10 % |L_r|, "
+              f"max {m['cmg']['max_abs_Lr_minus_La']:.3g} N m"),
+        Check("|sigma| < 1e-3 at 500 s (VSCMG on MuJoCo)", m["vscmg"]["final_sigma_norm"] < 1e-3,
+              f"|sigma(tf)| = {m['vscmg']['final_sigma_norm']:.3e}"),
+        Check("delta = 0 at t = 0", abs(m["delta_at_t0"]) < 1e-12 * delta_scale,
+              f"delta(0) = {m['delta_at_t0']:.3e} (scale (J_s Omega0)^6 = {delta_scale:.3g})"),
+        Check("RW mode engages when delta -> 0", m["vscmg"]["rw_activity_share_near_singular"] > 0.5 and n_near >= 1,
+              f"{100 * m['vscmg']['rw_activity_share_near_singular']:.1f} % of int |Omega_dot| dt while "
+              f"delta/(J_s Omega0)^6 < {p['delta_tol']:g}; near-singular intervals {m['vscmg']['delta_near_zero_intervals']}"),
+        Check("wheel speeds stay near 14.4 rad/s away from the singular set",
+              m["vscmg"]["max_wheel_speed_deviation_after_last_singular"] < 0.05 * float(p["Omega0"]),
+              f"after the last near-singular interval the wheel speeds move by at most "
+              f"{m['vscmg']['max_wheel_speed_deviation_after_last_singular']:.3g} rad/s; max excursion over the run "
+              f"{m['vscmg']['max_wheel_speed_excursion']:.3g} rad/s"),
+        _saturation_check("VSCMG", m["vscmg"]["wheel_saturation"]),
+    ]
+    rows = [
+        Row("final |sigma| VSCMG / CMG", f"{m['vscmg']['final_sigma_norm']:.2e} / {m['cmg']['final_sigma_norm']:.2e}",
+            "VSCMG decays as designed; CMG slow"),
+        Row("max |L_r - L_a| VSCMG / CMG (N m)",
+            f"{m['vscmg']['max_abs_Lr_minus_La']:.2e} / {m['cmg']['max_abs_Lr_minus_La']:.3g}", "0 / episodes"),
+        Row("delta ~ 0 intervals (VSCMG)", str(m["vscmg"]["delta_near_zero_intervals"]), "0-~18 s, twice"),
+        Row("delta ~ 0 intervals (CMG)", str(m["cmg"]["delta_near_zero_intervals"][:4]), "after 5 s, stays"),
+        Row("wheel speed excursion (rad/s)", f"{m['vscmg']['max_wheel_speed_excursion']:.3g}", "RW mode used twice"),
+        Row("energy used VSCMG / CMG (J)", f"{m['vscmg']['energy_used']:.3g} / {m['cmg']['energy_used']:.3g}", None),
+        Row("ideal vs MuJoCo max |d sigma|", f"{m['ideal_vs_mujoco']['max_sigma_diff']:.2e}", None,
+            "velocity-level model neglects J_t, J_g and the servo lag"),
+    ]
+    traj = {**{k: v for k, v in mj.items()}, **_prefixed(ideal, "ideal_"), **_prefixed(cm, "cmg_")}
+    return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
+
+
+def _after_last(t: np.ndarray, near: np.ndarray, Omega: np.ndarray) -> float:
+    idx = np.flatnonzero(near)
+    start = 0 if idx.size == 0 else min(idx[-1] + 1, len(t) - 1)
+    return float(np.max(np.abs(Omega[start:] - Omega[start])))
+
+
+# ----------------------------------------------------------------------------- vscmg-acceleration
+def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
+    p = _common(params)
+    plant = make_plant(pyramid_model_params(p["pyramid"]))
+    n = plant.params.N
+    gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
+    Omega0 = np.full(n, float(p["Omega0"]))
+    q0, v0 = plant.initial(p, gamma0, Omega0, np.asarray(p["gamma_dot0"], float))
+    acc = run_mujoco(plant, acceleration_law(plant, p), q0, v0, p, ctx, "vscmg_acc")
+    v_law, c_law = velocity_law(plant, p), cmg_law(plant, p)
+    vel = run_mujoco(plant, v_law, *start_state(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg_vel")
+    cm = run_mujoco(plant, c_law, *start_state(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
+    t = acc["t"]
+    err = np.abs(acc["gamma_dot"] - acc["gamma_dot_d"])
+    peak = float(np.max(np.abs(acc["gamma_dot_d"])))
+    after = t >= float(p["track_after"])
+    m: dict[str, Any] = {
+        "peak_desired_gimbal_rate": peak,
+        "max_tracking_error_after": float(np.max(err[after])),
+        "max_tracking_error_after_rel_peak": float(np.max(err[after]) / peak),
+        "tracking_error_at": {f"{s:g}": float(np.max(err[np.argmin(np.abs(t - s))])) for s in (0.0, 5.0, 10.0, 20.0)},
+        "acc_vs_vel": {
+            "max_gamma_dot_diff_after": float(np.max(np.abs(acc["gamma_dot"] - vel["gamma_dot"])[after])),
+            "max_gamma_diff_deg": float(np.degrees(np.max(np.abs(acc["gamma"] - vel["gamma"])))),
+            "max_sigma_diff": float(np.max(np.linalg.norm(acc["sigma"] - vel["sigma"], axis=1))),
+            "max_Omega_diff": float(np.max(np.abs(acc["Omega"] - vel["Omega"]))),
+        },
+        "final_sigma_norm": {"acc": float(np.linalg.norm(acc["sigma"][-1])), "vel": float(np.linalg.norm(vel["sigma"][-1])),
+                             "cmg": float(np.linalg.norm(cm["sigma"][-1]))},
+        "max_rel_Lr_minus_La_acc": float(np.max(_rel_diff(acc["L_a"], acc["L_r"], 1e-12))),
+        "energy_used": {"acc": energy_used(t, acc["work_rate"]), "vel": energy_used(t, vel["work_rate"]),
+                        "cmg": energy_used(t, cm["work_rate"])},
+        "max_work_rate": {"acc": float(np.max(acc["work_rate"])), "cmg": float(np.max(cm["work_rate"]))},
+        "wheel_saturation": laws.wheel_speed_excursion(t, acc["Omega"], p["wheel_speed_limit"]),
+    }
+    early = t <= 30.0
+    m["work_rate_mean_first_30s"] = {"acc": float(np.mean(acc["work_rate"][early])),
+                                     "cmg": float(np.mean(cm["work_rate"][early]))}
+    m["work_rate_mean_after_100s"] = {"acc": float(np.mean(acc["work_rate"][t >= 100])),
+                                      "cmg": float(np.mean(cm["work_rate"][t >= 100]))}
+    ref = {"gimbal_rates_converge_after_s": "10-20", "K_gd": 1.0}
+    checks = [
+        Check(f"gimbal rates track (4.76) after {p['track_after']:g} s within 5 % of the peak",
+              m["max_tracking_error_after_rel_peak"] <= 0.05,
+              f"max |gd - gd_d| after {p['track_after']:g} s = {m['max_tracking_error_after']:.3g} rad/s = "
+              f"{100 * m['max_tracking_error_after_rel_peak']:.2f} % of peak {peak:.3g} rad/s"),
+        _saturation_check("acceleration law", m["wheel_saturation"]),
+    ]
+    rows = [
+        Row("tracking error after 20 s / peak", f"{100 * m['max_tracking_error_after_rel_peak']:.2f} %", "converged by 10-20 s"),
+        Row("max |gd_acc - gd_vel| after 20 s (rad/s)", f"{m['acc_vs_vel']['max_gamma_dot_diff_after']:.3g}", None),
+        Row("energy used acc / vel / CMG (J)",
+            f"{m['energy_used']['acc']:.3g} / {m['energy_used']['vel']:.3g} / {m['energy_used']['cmg']:.3g}",
+            "VSCMG large near singularity, CMG-like elsewhere"),
+    ]
+    traj = {**acc, **_prefixed(vel, "vel_"), **_prefixed(cm, "cmg_")}
+    return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
+
+
+# ----------------------------------------------------------------------------- null motions
+NULL_CASES: dict[int, dict[str, Any]] = {
+    1: {"gamma0_deg": [0, 0, 0, 0], "a_RW": 0, "a_CMG": 1, "compare": "cmg", "figure": "4.7",
+        "claim": "identical to the CMG null motion; reaches (45, 45, -45, -45)"},
+    2: {"gamma0_deg": [0, 0, 0, 2], "a_RW": 0, "a_CMG": 1, "compare": "cmg", "figure": "4.8",
+        "claim": "VSCMG reaches the target; CMG stops short"},
+    3: {"gamma0_deg": [0, 0, 0, 2], "a_RW": 1, "a_CMG": 1, "compare": None, "figure": "4.9",
+        "claim": "close to the target, not as close as null-2; wheel speeds return toward Omega0"},
+    4: {"gamma0_deg": [0, 0, 0, 20], "a_RW": 0, "a_CMG": 1, "compare": "cmg", "figure": "4.10",
+        "claim": "VSCMG reaches close to the target, CMG does not"},
+    5: {"gamma0_deg": [0, 0, 0, 20], "a_RW": 1, "a_CMG": 1, "compare": None, "figure": "4.11",
+        "claim": "gimbals stall far from the target; wheel speeds stay near Omega0"},
+    6: {"gamma0_deg": [0, 0, 0, 20], "a_RW": 1, "a_CMG": 0, "compare": "rw", "figure": "4.12",
+        "claim": "all wheel speeds reversed after ~60 s; pure RW null motion cannot do it"},
+}
+
+
+def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
+    def run(params: dict[str, Any], ctx: Context) -> StudyResult:
+        p = _common(params)
+        for key in ("a_RW", "a_CMG"):
+            if p[key] not in (0, 1):
+                raise ValueError(f"parameter {key} must be 0 or 1, got {p[key]!r}")
+        plant = make_plant(pyramid_model_params(p["pyramid"]))
+        n = plant.params.N
+        gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
+        Omega0 = np.full(n, float(p["Omega0"]))
+        gamma_f = np.radians(np.asarray(p["gamma_f_deg"], float))
+        Omega_f = Omega0 * float(p["Omega_f_factor"])
+        spec = NULL_CASES[case]
+        results: dict[str, dict[str, np.ndarray]] = {}
+        for kind, label in (("vscmg", "vscmg"), (spec["compare"], spec["compare"])):
+            if kind is None:
+                continue
+            law = null_law(plant, p, Omega_f, gamma_f, kind)
+            results[label] = run_mujoco(plant, law, *start_state(plant, law, p, gamma0, Omega0), p, ctx, label)
+        r = results["vscmg"]
+        t = r["t"]
+        m: dict[str, Any] = {}
+        I_inv_norm = float(np.linalg.norm(np.linalg.inv(np.asarray(plant.params.I_s)), 2))
+        for label, res in results.items():
+            H0 = res["H_N"][0]
+            m[label] = {
+                "final_gamma_deg": np.degrees(res["gamma"][-1]).tolist(),
+                "final_gamma_error_deg": float(np.degrees(np.max(np.abs(res["gamma"][-1] - gamma_f)))),
+                "final_Omega": res["Omega"][-1].tolist(),
+                "final_Omega_error": float(np.max(np.abs(res["Omega"][-1] - Omega_f))),
+                "max_gimbal_rate": float(np.max(np.abs(res["gamma_dot"]))),
+                "max_wheel_torque": float(np.max(np.abs(res["u_s"]))),
+                "max_hub_omega": float(np.max(np.linalg.norm(res["omega"], axis=1))),
+                "max_null_residual": float(np.max(res["null_residual"])),
+                "max_model_torque_norm": float(np.max(np.linalg.norm(res["L_a"], axis=1))),
+                "momentum_drift_rel": float(np.max(np.linalg.norm(res["H_N"] - H0, axis=1)) / max(np.linalg.norm(H0), 1e-12)),
+                # hub-rate bound from momentum conservation, [I] omega = H_B - h_gimbal - h_spin: the null
+                # motion of the simplified [Q] holds h_spin fixed only for the commanded rates (the servo lags)
+                # and ignores the gimbal-frame momentum J_g gd g_g, so |omega| <= |[I]^-1| (|dh_gimbal| + |dh_spin|)
+                "omega_bound_gimbal_term": float(I_inv_norm * np.max(np.linalg.norm(res["h_gimbal"] - res["h_gimbal"][0], axis=1))),
+                "omega_bound_spin_drift_term": float(I_inv_norm * np.max(np.linalg.norm(res["h_spin"] - res["h_spin"][0], axis=1))),
+                "max_hub_torque": float(np.max(np.linalg.norm(res["hub_torque"], axis=1))),
+                "energy_used": energy_used(res["t"], res["work_rate"]),
+                "wheel_saturation": laws.wheel_speed_excursion(res["t"], res["Omega"], p["wheel_speed_limit"]),
+            }
+            m[label]["omega_bound"] = (m[label]["omega_bound_gimbal_term"] + m[label]["omega_bound_spin_drift_term"]
+                                       + OMEGA_ROUNDOFF)
+        checks = [
+            Check("commanded motion lies in the null space of [Q]", m["vscmg"]["max_null_residual"] <= 1e-9,
+                  f"max |[Q] eta_dot| / (|[Q]| |eta_dot|) = {m['vscmg']['max_null_residual']:.2e} (bound 1e-9)"),
+            Check("hub rate within the bound of the terms the simplified [Q] ignores",
+                  m["vscmg"]["max_hub_omega"] <= m["vscmg"]["omega_bound"],
+                  f"max |omega| = {m['vscmg']['max_hub_omega']:.3e} rad/s <= |[I]^-1| (max|d h_gimbal| + max|d h_spin|) = "
+                  f"{m['vscmg']['omega_bound_gimbal_term']:.3e} + {m['vscmg']['omega_bound_spin_drift_term']:.3e} rad/s"),
+            _saturation_check("VSCMG null motion", m["vscmg"]["wheel_saturation"]),
+        ]
+        checks += _null_claim_checks(case, m, results, p)
+        rows = [Row("final gamma (deg) VSCMG", str(np.round(m["vscmg"]["final_gamma_deg"], 2).tolist()),
+                    str(p["gamma_f_deg"]) if p["a_CMG"] else "free (a_CMG = 0)", spec["claim"]),
+                Row("final Omega (rad/s) VSCMG", str(np.round(m["vscmg"]["final_Omega"], 3).tolist()),
+                    str(np.round(Omega_f, 3).tolist()) if p["a_RW"] else "free (a_RW = 0)"),
+                Row("max hub |omega| (rad/s)", f"{m['vscmg']['max_hub_omega']:.2e}", "0 (no torque on the hub)")]
+        if spec["compare"]:
+            o = spec["compare"]
+            rows.append(Row(f"final gamma (deg) {o.upper()}", str(np.round(m[o]["final_gamma_deg"], 2).tolist()), None))
+            rows.append(Row(f"final Omega (rad/s) {o.upper()}", str(np.round(m[o]["final_Omega"], 3).tolist()), None))
+        traj = dict(r)
+        for label, res in results.items():
+            if label != "vscmg":
+                traj.update(_prefixed(res, f"{label}_"))
+        return StudyResult(metrics=m, reference={"claim": spec["claim"], "figure": spec["figure"]}, checks=checks,
+                           trajectory=traj, rows=rows)
+
+    return run
+
+
+def _null_claim_checks(case: int, m: dict[str, Any], results: dict[str, dict[str, np.ndarray]],
+                       p: dict[str, Any]) -> list[Check]:
+    v = m["vscmg"]
+    if case == 1:
+        c = results["cmg"]
+        diff = float(np.max(np.abs(results["vscmg"]["gamma"] - c["gamma"])))
+        return [Check("null-1 equals the CMG null motion", diff < 1e-6 and v["final_gamma_error_deg"] < 1.0,
+                      f"max |gamma_VSCMG - gamma_CMG| = {np.degrees(diff):.2e} deg; final error {v['final_gamma_error_deg']:.3f} deg")]
+    if case in (2, 4):
+        c = m["cmg"]
+        return [Check(f"null-{case}: VSCMG gets closer to the target than the CMG",
+                      v["final_gamma_error_deg"] < c["final_gamma_error_deg"],
+                      f"final max gimbal error VSCMG {v['final_gamma_error_deg']:.2f} deg, CMG {c['final_gamma_error_deg']:.2f} deg")]
+    if case == 5:
+        return [Check("null-5: gimbals stall far from the target", v["final_gamma_error_deg"] > 10.0,
+                      f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg; wheel-speed error {v['final_Omega_error']:.3g} rad/s")]
+    if case == 6:
+        rw = m["rw"]
+        return [Check("null-6: wheel speeds reversed by the VSCMG null motion, not by the pure RW null motion",
+                      v["final_Omega_error"] < 0.05 * float(p["Omega0"]) < rw["final_Omega_error"],
+                      f"final max |Omega - Omega_f| VSCMG {v['final_Omega_error']:.3g}, pure RW {rw['final_Omega_error']:.3g} rad/s")]
+    return []
+
+
+# ----------------------------------------------------------------------------- registration
+_VEL = {**TABLE_4_1, **CMG_BASELINE, **NUMERICS, "t_final": 500.0}
+register(Study(name="vscmg-velocity", ref="4.3.1, Table 4.1, Figs 4.4-4.5",
+               summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
+                       "velocity-level simulation", params=_VEL, run=run_velocity, figures=("4.4", "4.5")))
+register(Study(name="vscmg-acceleration", ref="4.2.4, 4.3.1, Fig 4.6",
+               summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
+               params={**_VEL, "track_after": 20.0}, run=run_acceleration, figures=("4.6",)))
+for _case, _spec in NULL_CASES.items():
+    register(Study(
+        name=f"vscmg-null-{_case}", ref=f"4.3.2, Fig {_spec['figure']}",
+        summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",
+        params={"sigma0": [0.0, 0.0, 0.0], "omega0": [0.0, 0.0, 0.0], "gamma0_deg": _spec["gamma0_deg"],
+                "gamma_f_deg": [45.0, 45.0, -45.0, -45.0], "Omega0": 14.4,
+                "Omega_f_factor": -1.0 if _case == 6 else 1.0, "a_RW": _spec["a_RW"], "a_CMG": _spec["a_CMG"],
+                "k_e": 0.1, "Ws": 2.0, "Wg": 1.0, "K": 0.0, "P": [0.0, 0.0, 0.0], **CMG_BASELINE,
+                **NUMERICS, "t_final": 100.0 if _case == 6 else 60.0},
+        run=run_null(_case), figures=(_spec["figure"],)))

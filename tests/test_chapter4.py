@@ -1,0 +1,106 @@
+"""Tests of eqv/studies/chapter4.py: the velocity-level model, the laws on MuJoCo (short runs), the
+registered studies and their bad-input handling. Long (500 s) runs are the studies themselves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eqv.studies import chapter4 as ch4
+from eqv.studies.registry import REGISTRY, Context
+from eqv.vscmg import VSCMGParams, omega_dot
+
+CTX = Context(progress=False)
+
+
+@pytest.fixture(scope="module")
+def plant() -> ch4.Plant:
+    return ch4.make_plant()
+
+
+def _params(name: str, **over) -> dict:
+    return {**REGISTRY[name].params, **over}
+
+
+def test_registered() -> None:
+    names = {"vscmg-velocity", "vscmg-acceleration", *(f"vscmg-null-{i}" for i in range(1, 7))}
+    assert names <= set(REGISTRY)
+    for n in names:
+        s = REGISTRY[n]
+        assert s.ref.startswith("4.") and s.figures and isinstance(s.params, dict)
+
+
+def test_velocity_level_rhs_is_4_38_without_transverse_and_gimbal_inertia(plant: ch4.Plant) -> None:
+    # the eqv.vscmg model (independently written (4.38)) with J_t = J_g = 1e-13 differs from the J_t = J_g = 0
+    # model by O(1e-13) relative: agreement to 1e-10 shows the velocity-level RHS is (4.38) with those terms dropped
+    rng = np.random.default_rng(3)
+    par = plant.params
+    tiny = VSCMGParams(I_s=par.I_s, g_g=par.g_g, g_s0=par.g_s0, J_s=par.J_s, J_t=1e-13, J_g=1e-13, I_Ws=par.J_s)
+    for _ in range(50):
+        w, g, gd, Om, Od = rng.normal(size=3) * 0.2, rng.uniform(-3, 3, 4), rng.normal(size=4), rng.uniform(5, 20, 4), rng.normal(size=4)
+        ref = omega_dot(tiny, w, g, gd, Om, np.zeros(4), Od)
+        gs, gt, gg = plant.frames(g)
+        ours = ch4.velocity_level_rhs(np.asarray(par.I_s), np.asarray(par.J_s), gs, gt, gg, w, Om, gd, Od)
+        assert np.linalg.norm(ours - ref) < 1e-10 * np.linalg.norm(ref)
+
+
+def test_velocity_level_run_obeys_lyapunov_design(plant: ch4.Plant) -> None:
+    # with J_t = J_g = 0 the regulator constraint gives Vdot = -omega^T P omega exactly (4.58)-(4.61); the
+    # RK4 run (dt 0.02, 5 s) must satisfy V(t) - V(0) = int Vdot dt to the quadrature error (trapezoid, ~1e-7)
+    p = _params("vscmg-velocity", t_final=5.0, dt=0.02, record_every=1)
+    law = ch4.velocity_law(plant, p)
+    r = ch4.run_velocity_level(plant, law, np.array(p["sigma0"]), np.array(p["omega0"]),
+                               np.radians(p["gamma0_deg"]), np.full(4, 14.4), p)
+    Vd = r["Vdot_design"]
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (Vd[1:] + Vd[:-1]) * np.diff(r["t"]))])
+    assert np.max(np.abs(r["V"] - r["V"][0] - integral)) < 1e-6 * r["V"][0]
+    assert r["V"][-1] < 0.95 * r["V"][0]
+    assert np.max(np.linalg.norm(r["L_a"] - r["L_r"], axis=1) / np.linalg.norm(r["L_r"], axis=1)) < 1e-12
+
+
+def test_velocity_law_on_mujoco_short(plant: ch4.Plant) -> None:
+    # 3 s on MuJoCo: the commanded torque equals L_r (weighted pseudo-inverse, 1e-12), no external torque so the
+    # inertial angular momentum is conserved (RK4 at dt 0.01 through the start-up transient: 1e-8 relative; the
+    # studies' dt 0.05 gives ~1e-6, reported as a metric), and MuJoCo stays close to the velocity-level model
+    # (the neglected J_t, J_g and the servo lag: |d sigma| < 1e-2)
+    p = _params("vscmg-velocity", t_final=3.0, dt=0.01, record_every=10)
+    law = ch4.velocity_law(plant, p)
+    q0, v0 = ch4.start_state(plant, law, p, np.radians(p["gamma0_deg"]), np.full(4, 14.4))
+    r = ch4.run_mujoco(plant, law, q0, v0, p, CTX, "vscmg")
+    for k in ("t", "sigma", "omega", "gamma", "gamma_dot", "Omega", "L_r", "L_a", "u_s", "u_g", "delta", "O", "work_rate"):
+        assert k in r and np.all(np.isfinite(r[k]))
+    assert np.max(np.linalg.norm(r["L_a"] - r["L_r"], axis=1) / np.linalg.norm(r["L_r"], axis=1)) < 1e-12
+    H = r["H_N"]
+    assert np.max(np.linalg.norm(H - H[0], axis=1)) < 1e-8 * np.linalg.norm(H[0])
+    ideal = ch4.run_velocity_level(plant, law, np.array(p["sigma0"]), np.array(p["omega0"]),
+                                   np.radians(p["gamma0_deg"]), np.full(4, 14.4), p)
+    assert np.max(np.abs(ideal["sigma"] - r["sigma"])) < 1e-2
+
+
+def test_null_motion_1_equals_cmg_and_stays_in_null_space() -> None:
+    res = REGISTRY["vscmg-null-1"].run(_params("vscmg-null-1", t_final=8.0), CTX)
+    checks = {c.name: c for c in res.checks}
+    assert checks["commanded motion lies in the null space of [Q]"].passed
+    assert res.metrics["vscmg"]["max_null_residual"] < 1e-9
+    assert np.max(np.abs(res.trajectory["gamma"] - res.trajectory["cmg_gamma"])) < 1e-9
+    assert np.max(np.abs(res.trajectory["Omega"] - 14.4)) < 1e-9  # the RW mode is not used
+    assert res.metrics["vscmg"]["max_hub_omega"] <= res.metrics["vscmg"]["omega_bound"]
+
+
+def test_wheel_speed_limit_is_reported_not_clipped() -> None:
+    res = REGISTRY["vscmg-velocity"].run(_params("vscmg-velocity", t_final=1.0, wheel_speed_limit=15.0), CTX)
+    sat = res.metrics["vscmg"]["wheel_saturation"]
+    assert sat["saturated"] and sat["max_abs_Omega"] > 15.0 and sat["first_time"] < 1.0
+    assert np.max(np.abs(res.trajectory["Omega"])) > 15.0  # the law ran on unclipped
+    failed = [c for c in res.checks if not c.passed]
+    assert any("SATURATION" in c.detail for c in failed)
+
+
+@pytest.mark.parametrize("name,over,match", [
+    ("vscmg-velocity", {"dt": -0.1}, "dt"),
+    ("vscmg-velocity", {"wheel_speed_limit": 0.0}, "wheel_speed_limit"),
+    ("vscmg-null-2", {"a_RW": 0.5}, "a_RW"),
+])
+def test_bad_parameters(name: str, over: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        REGISTRY[name].run(_params(name, **over), CTX)
