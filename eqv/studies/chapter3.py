@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from eqv import constraints as cs
@@ -20,6 +21,24 @@ from eqv.studies.registry import Check, Context, Row, Study, StudyResult, regist
 
 
 # ----------------------------------------------------------------------------- shared helpers
+#: Polyline through the point masses of the forked chain for the snapshots of Fig 3.6 ("" is the
+#: shoulder at the origin); a serial chain goes shoulder -> each body's mass in order.
+FORKED_PATH = ("link3", "", "stretch", "link2")
+
+
+def chain_xy(model: mujoco.MjModel, q_hist: np.ndarray, path: tuple[str, ...] | None = None) -> np.ndarray:
+    """Planar (x, y) points of a chain at each recorded q, shape (N, points, 2), for Figs 3.3/3.6."""
+    d = mujoco.MjData(model)
+    names = path or ("",) + tuple(model.body(i).name for i in range(1, model.nbody))
+    out = np.zeros((len(q_hist), len(names), 2))
+    for k, q in enumerate(q_hist):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        for j, name in enumerate(names):
+            out[k, j] = 0.0 if name == "" else d.body(name).xipos[:2]
+    return out
+
+
 def eqv_signals(model: dy.EQVModel, sol: dy.Solution) -> dict[str, np.ndarray]:
     """Signals at the recorded states of an EQV solution.
 
@@ -213,7 +232,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
                  "eta-dot smoother"),
              Row("eigenvalue crossings, max|Omega_12|", f"{cross}, {metrics['max_abs_omega_12']:.1e}", "cross, 0")]
     traj = {"t": sig["t"], "theta": th, "thetadot": sig["thetadot"], "theta_ddot": sig["theta_ddot"], "eta": sig["eta"],
-            "eta_dot": sig["eta_dot"], "lam": lam, "omega": sig["omega"],
+            "eta_dot": sig["eta_dot"], "lam": lam, "omega": sig["omega"], "chain_xy": chain_xy(eq.mech.model, sig["q"]),
             **{f"energy_error_{k}": v for k, v in hist.items()}}
     return StudyResult(metrics, reference, checks, traj, rows)
 
@@ -283,6 +302,7 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
             "EQV ~10x worse", f"over {tf} s"),
     ]
     traj = {"t": t, "theta": sig["theta"], "eta": sig["eta"], "lam": lam, "omega": om, "E": sig["E"],
+            "chain_xy": chain_xy(eq.mech.model, sig["q"], FORKED_PATH),
             "constraint_error_eqv": dy_eqv, "constraint_error_dae": dy_dae, "energy_error_dae": E2 - E2[0],
             "lambda_constraint": sig["lam_multiplier"]}
     return StudyResult(metrics, reference, checks, traj, rows)
@@ -303,6 +323,6 @@ register(Study(
 register(Study(
     name="forked-chain", ref="3.5.2, Table 3.2, Figs 3.5-3.7",
     summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
-    params={"theta0_deg": [30.0, 60.0, 0.0, 135.0], "t_final": 40.0, "dt": 0.0027, "record_every": 10,
+    params={"theta0_deg": [30.0, 60.0, 0.0, 135.0], "t_final": 100.0, "dt": 0.0027, "record_every": 10,
             "delta": "eigen"},
     run=run_forked_chain, figures=("3.6", "3.7")))

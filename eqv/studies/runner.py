@@ -151,19 +151,26 @@ def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun:
             ctx.sink_factory, finish = make_sink_factory(out, name, mode=rerun, url=url)
     header = {"study": study.name, "dissertation_ref": study.ref, "summary": study.summary, "params": params}
     t0 = time.perf_counter()
+
+    def close_recording(trajectory: dict[str, np.ndarray] | None) -> None:
+        if finish is not None:
+            rrd = finish(trajectory)
+            if rrd is not None:
+                echo(f"recording: {rrd}")
+
     try:
         result = study.run(params, ctx)
     except PartialRunError as exc:
+        close_recording(None)
         write_npz(out / "trajectory.partial.npz", exc.partial.arrays())
         (out / "results.json").write_text(json.dumps(_jsonable({**header, "error": str(exc), "metrics": {},
                                                                   "reference": {}, "checks": []}), indent=2))
         raise
-    finally:
-        if finish is not None:
-            rrd = finish()
-            if rrd is not None:
-                echo(f"recording: {rrd}")
+    except BaseException:
+        close_recording(None)
+        raise
     wall = time.perf_counter() - t0
+    close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
     if "t" not in result.trajectory:
         raise ValueError(f"study {name!r} returned a trajectory without 't'")
     write_npz(out / "trajectory.npz", result.trajectory)

@@ -1,0 +1,137 @@
+"""``eqv report DIR``: REPORT.md from every ``DIR/NAME/results.json`` the study runner wrote.
+
+For each study: the dissertation's claim (its reference numbers), our measured numbers side by
+side, each check's pass/fail with its detail, and links to the study's figures and recording.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+_REQUIRED = ("study", "checks")
+
+
+def fmt(value: Any) -> str:
+    """A compact cell: floats to 4 significant digits, lists element-wise, None as a dash."""
+    if value is None:
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(fmt(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {fmt(v)}" for k, v in value.items()) + "}"
+    return str(value).replace("|", "\\|").replace("\n", " ")
+
+
+def _ref_key(res: dict[str, Any]) -> tuple:
+    """Sort by the dissertation section number at the start of ``dissertation_ref`` (e.g. 2.3.4.1)."""
+    m = re.match(r"\s*(\d+(?:\.\d+)*)", str(res.get("dissertation_ref", "")))
+    nums = tuple(int(x) for x in m.group(1).split(".")) if m else (99,)
+    return nums, str(res.get("study", ""))
+
+
+def load_results(runs_dir: Path) -> tuple[list[tuple[Path, dict[str, Any]]], list[str]]:
+    """(directory, results) for every readable ``*/results.json``, plus one line per unreadable one."""
+    found, errors = [], []
+    for f in sorted(Path(runs_dir).glob("*/results.json")):
+        try:
+            res = json.loads(f.read_text())
+            if not isinstance(res, dict) or any(k not in res for k in _REQUIRED):
+                raise ValueError(f"expected an object with keys {list(_REQUIRED)}")
+            found.append((f.parent, res))
+        except (OSError, ValueError) as exc:
+            errors.append(f"{f.parent.name}/results.json could not be read: {exc}")
+    found.sort(key=lambda item: _ref_key(item[1]))
+    return found, errors
+
+
+def _checks(res: dict[str, Any]) -> tuple[int, int]:
+    checks = res.get("checks") or []
+    return sum(bool(c.get("passed")) for c in checks), len(checks)
+
+
+def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
+    name = res.get("study", d.name)
+    rel = d.relative_to(runs_dir).as_posix()
+    ok, n = _checks(res)
+    out = [f"## {name}", ""]
+    if res.get("summary"):
+        out += [fmt(res["summary"]), ""]
+    out += [f"Dissertation: {res.get('dissertation_ref', '—')}. "
+           f"Checks passed: {ok}/{n}. Wall time: {fmt(res.get('wall_time_s'))} s.", ""]
+    if res.get("error"):
+        out += [f"**The run failed**: {fmt(res['error'])}", ""]
+    ref = res.get("reference") or {}
+    if ref:
+        out += ["**The dissertation's claim**", ""]
+        out += [f"- {k}: {fmt(v)}" for k, v in ref.items()]
+        out.append("")
+    rows = res.get("rows") or []
+    if rows:
+        out += ["**Ours next to the dissertation's**", "", "| quantity | ours | dissertation | note |",
+                "|---|---|---|---|"]
+        out += [f"| {fmt(r.get('quantity'))} | {fmt(r.get('ours'))} | {fmt(r.get('dissertation'))} | "
+                f"{fmt(r.get('note') or '')} |" for r in rows]
+        out.append("")
+    elif res.get("metrics"):
+        out += ["**Measured**", ""] + [f"- {k}: {fmt(v)}" for k, v in res["metrics"].items()] + [""]
+    checks = res.get("checks") or []
+    if checks:
+        out += ["**Checks**", "", "| | check | detail |", "|---|---|---|"]
+        out += [f"| {'PASS' if c.get('passed') else '**FAIL**'} | {fmt(c.get('name'))} | {fmt(c.get('detail'))} |"
+                for c in checks]
+        out.append("")
+    listed = [d / f for f in res.get("figures") or [] if (d / f).is_file()]
+    figs = listed or sorted(d.glob("fig*.png"),
+                            key=lambda p: [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p.name)])
+    if figs:
+        out += ["**Figures**", ""] + [f"![{p.stem}]({rel}/{p.name})" for p in figs] + [""]
+    rrd = d / "recording.rrd"
+    if rrd.is_file():
+        out += [f"**Recording**: [{rel}/recording.rrd]({rel}/recording.rrd) "
+                f"({rrd.stat().st_size / 1e6:.1f} MB; open with `eqv view {rel}/recording.rrd`)", ""]
+    params = res.get("params")
+    if params:
+        out += ["<details><summary>parameters</summary>", "", "```json", json.dumps(params, indent=1), "```",
+                "", "</details>", ""]
+    return out
+
+
+def write_report(runs_dir: str | Path) -> Path:
+    """Write ``runs_dir/REPORT.md`` from the ``results.json`` of each study directory; returns its path."""
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        raise ValueError(f"expected a directory of study runs (DIR/NAME/results.json), got {str(runs_dir)!r}")
+    found, errors = load_results(runs_dir)
+    if not found and not errors:
+        raise ValueError(f"no study results in {str(runs_dir)!r}: expected DIR/NAME/results.json (run `eqv run`)")
+    lines = ["# Reproduction report", "",
+             "Schaub (1998), *Novel Coordinates for Nonlinear Multibody Motion with Applications to Spacecraft "
+             "Dynamics and Control*, reproduced on MuJoCo. One section per study: the dissertation's claim, "
+             "our measured numbers, each check, figures and the Rerun recording.", "",
+             "| study | dissertation | checks | status | wall time (s) |", "|---|---|---|---|---|"]
+    for d, res in found:
+        ok, n = _checks(res)
+        anchor = re.sub(r"[^a-z0-9 -]", "", str(res["study"]).lower()).replace(" ", "-")
+        lines.append(f"| [{res['study']}](#{anchor}) | {fmt(res.get('dissertation_ref'))} | {ok}/{n} | "
+                     f"{'**ERROR**' if res.get('error') else 'no checks' if n == 0 else 'PASS' if ok == n else '**FAIL**'} | {fmt(res.get('wall_time_s'))} |")
+    lines.append("")
+    if errors:
+        lines += ["**Unreadable results**", ""] + [f"- {e}" for e in errors] + [""]
+    for d, res in found:
+        lines += _section(d, res, runs_dir)
+    path = runs_dir / "REPORT.md"
+    path.write_text("\n".join(lines).rstrip() + "\n")
+    return path
+
+
+__all__ = ["write_report", "load_results", "fmt"]

@@ -1,0 +1,384 @@
+"""The dissertation's figures, redrawn from a study's trajectory (optional: needs matplotlib).
+
+:data:`FIGURES` maps a study name to its figures; each figure lists its panels in the
+dissertation's order with the quantity, axis label and scale. A panel finds its signals in the
+trajectory dict by exact name or by a ``*`` pattern for a study that compares runs (``"*_T"`` finds
+``eqv_T`` and ``xdot_T``, drawn as separate line styles; a run's time is ``<run>_t`` when present,
+else ``t``). A panel with none of its signals shows a note; a figure with no signal at all is
+skipped (reported by :func:`make_figures` through ``notes``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+WIDTH_IN, HEIGHT_IN, DPI = 10.0, 7.5, 100  # every figure: 1000 x 750 pixels
+PIXELS = (int(WIDTH_IN * DPI), int(HEIGHT_IN * DPI))
+_STYLES = ("-", "--", ":", "-.")
+RUN_NAMES = {"": "", "ind": "scipy", "lin": "linear"}  # legend names of run prefixes
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One panel of a figure.
+
+    ``signals`` are names or ``*`` patterns (``"*_T"``); every one found is drawn, one line style per run. ``transform``:
+    ``""`` as is, ``"deg"`` radians to degrees, ``"ln"`` natural log, ``"log10"``, ``"norm"`` the
+    row norm, ``"log10norm"`` log10 of the row norm. ``kind``: ``"time"`` (vs t), ``"3d"`` (a 3-vector
+    path), ``"snapshots"`` (rows of points (N, P, 2|3) drawn at a few instants, x-y plane).
+    ``offdiag``: for matrix signals draw only the entries above the diagonal (e.g. Omega_ij).
+    ``right`` / ``right_transform``: signals on a second y axis. ``shade``: grey where that signal > 0.
+    ``symbol``: the dissertation's name of the quantity in the legend (``Omega`` for the study's ``omega``).
+    """
+
+    title: str
+    signals: tuple[str, ...]
+    ylabel: str = ""
+    transform: str = ""
+    kind: str = "time"
+    xmax: float | None = None
+    xmin: float | None = None
+    offdiag: bool = False
+    right: tuple[str, ...] = ()
+    right_transform: str = ""
+    right_label: str = ""
+    shade: str | None = None
+    symbol: str = ""  # legend name of the components when it differs from the signal's (Omega for omega)
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    number: str  # "2.5"
+    caption: str
+    panels: tuple[Panel, ...]
+
+    @property
+    def filename(self) -> str:
+        return f"fig{self.number.replace('.', '_')}.png"
+
+
+def _p(*a: Any, **k: Any) -> Panel:
+    return Panel(*a, **k)
+
+
+# Signal names are the studies' (eqv/studies/*.py). A pattern with "*" matches runs compared in one
+# figure, e.g. "*_T" finds eqv_T and xdot_T; the part matched by "*" names the run in the legend.
+# Chapter 4 draws the VSCMG run solid and the CMG (or pure RW) comparison dashed.
+_CMP = ("cmg_", "rw_")
+_GAMMA = _p("gimbal angles gamma", ("gamma",) + tuple(c + "gamma" for c in _CMP), "gamma (deg)", "deg")
+_GDOT = _p("gimbal rates gammadot", ("gamma_dot",) + tuple(c + "gamma_dot" for c in _CMP), "gammadot (rad/s)")
+_WHEEL = _p("RW spin speeds Omega", ("Omega",) + tuple(c + "Omega" for c in _CMP), "Omega (rad/s)")
+_US = _p("RW motor torques u_s", ("u_s",) + tuple(c + "u_s" for c in _CMP), "u_s (N m)")
+
+
+def _runs(name: str, *runs: str) -> tuple[str, ...]:
+    """``name`` (a run's own signal in Rerun) and ``<run>_<name>`` for each compared run (trajectory)."""
+    return (name,) + tuple(f"{r}_{name}" for r in runs)
+
+
+FIGURES: dict[str, tuple[FigureSpec, ...]] = {
+    "mrp-tumble": (FigureSpec("2.5", "MRP Feedback Control Law Simulation Without Control Constraints", (
+        _p("MRP attitude sigma", ("sigma", "ind_sigma"), "sigma"),
+        _p("body angular velocity omega", ("omega", "ind_omega"), "omega (rad/s)"),
+        _p("control torque u", ("u",), "u (N m)"),
+        _p("state error ln eps_i (2.84)", ("eps",), "ln eps_i", "ln"))),),
+    "mrp-saturated": (FigureSpec("2.6", "Saturated MRP Feedback Control Law Simulation", (
+        _p("MRP attitude sigma", ("sigma",), "sigma"),
+        _p("body angular velocity omega", ("omega",), "omega (rad/s)"),
+        _p("control torque u (saturated)", ("u",), "u (N m)"),
+        _p("sigma, first 120 s; grey: Vdot > 0", ("sigma",), "sigma", xmax=120.0, shade="Vdot"))),),
+    "mrp-optimal": (
+        FigureSpec("2.9", "Optimal Results for All Three Cases", (
+            _p("principal angle Phi and |omega|", ("Phi", "*_Phi"), "Phi (deg)", "deg", right=("omega", "*_omega"),
+               right_transform="norm", right_label="|omega| (rad/s)"),
+            _p("optimal control torque u", ("u", "*_u"), "u (N m)"))),
+        FigureSpec("2.10", "Three-Dimensional Illustration of sigma and Lambda_sigma for All Three Cases", (
+            _p("MRP sigma", ("sigma", "*_sigma"), kind="3d"),
+            _p("costate Lambda_sigma", ("lambda_sigma", "*_lambda_sigma", "costate", "*_costate"), kind="3d")))),
+    "three-link-eigen": (FigureSpec("3.2", "Three-Link Manipulator Simulation", (
+        _p("eigenvalues of the system mass matrix", ("lam",), "lambda_i (kg m^2)", symbol="lambda"),
+        _p("eigenvector axis angular velocity Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True,
+           symbol="Omega"))),),
+    "two-link": (
+        FigureSpec("3.3", "Initial Motion of Two-Link System", (
+            _p("link configurations", ("chain_xy",), kind="snapshots"),)),
+        FigureSpec("3.4", "Unconstrained Two-Link Simulation Results", (
+            _p("configuration angles theta", ("theta",), "theta (deg)", "deg"),
+            _p("accelerations thetaddot and EQV rates etadot", ("theta_ddot", "eta_dot"), "thetaddot, etadot"),
+            _p("energy error dE of the three methods", ("energy_error_*",), "dE (J)")))),
+    "forked-chain": (
+        FigureSpec("3.6", "Constrained Multi-Link Motion", (
+            _p("link configurations", ("chain_xy",), kind="snapshots"),)),
+        FigureSpec("3.7", "Constrained Multi-Link Simulation Results", (
+            _p("eigenvalues lambda_i", ("lam",), "lambda_i", symbol="lambda"),
+            _p("eigenaxis angular velocities Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True, symbol="Omega"),
+            _p("constraint error |y(t) - y(t0)|", ("constraint_error_*",), "dy (m)")))),
+    "eqv-three-link-large": (FigureSpec("3.9", "Large Initial Rotation Stabilization", (
+        _p("control magnitude |Q|", _runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+        _p("kinetic energy T", _runs("T", "eqv", "xdot"), "log10 T (J)", "log10"))),),
+    "eqv-three-link-isolated": (FigureSpec("3.10", "Isolated Initial Rotation Stabilization", (
+        _p("joint rates xdot", ("thetadot", "eqv_xdot", "xdot_xdot"), "xdot (deg/s)", "deg"),
+        _p("control magnitude |Q|", _runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+        _p("control components Q_i", _runs("Q", "eqv", "xdot"), "Q_i (N m)"))),),
+    "eqv-rigid-body": (FigureSpec("3.11", "Rigid Body Stabilization", (
+        _p("control magnitude |u|", _runs("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
+        _p("kinetic energy T", _runs("T", "eqv", "rate"), "log10 T (J)", "log10"))),),
+    "vscmg-velocity": (
+        FigureSpec("4.4", "Spacecraft Information of gammadot Based Steering Law", (
+            _p("determinant delta", ("delta", "cmg_delta"), "delta"),
+            _p("orthogonality index O", ("O", "cmg_O"), "O"),
+            _p("MRP attitude sigma", ("sigma", "cmg_sigma"), "sigma"),
+            _p("body angular velocity omega", ("omega", "cmg_omega"), "omega (rad/s)"))),
+        FigureSpec("4.5", "VSCMG Information of gamma Based Steering Law", (
+            _GAMMA, _GDOT, _p("CMG law: required L_r and actual L_a", ("cmg_L_r", "cmg_L_a"), "L (N m)"), _WHEEL))),
+    "vscmg-acceleration": (FigureSpec("4.6", "Gimbal Acceleration Based Steering Law Simulation", (
+        _p("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
+        _p("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
+        _p("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
+        _p("work rate Wdot (4.96)", ("work_rate", "cmg_work_rate"), "Wdot (W)"))),),
+    "vscmg-null-1": (FigureSpec("4.7", "VSCMG Null Motion Simulation No. 1", (
+        _GAMMA, _p("determinant delta", ("delta", "cmg_delta"), "delta"))),),
+    "vscmg-null-2": (FigureSpec("4.8", "VSCMG Null Motion Simulation No. 2", (_GAMMA, _GDOT, _WHEEL, _US)),),
+    "vscmg-null-3": (FigureSpec("4.9", "VSCMG Null Motion Simulation No. 3", (_GAMMA, _WHEEL, _US)),),
+    "vscmg-null-4": (FigureSpec("4.10", "VSCMG Null Motion Simulation No. 4", (_GAMMA, _GDOT, _WHEEL, _US)),),
+    "vscmg-null-5": (FigureSpec("4.11", "VSCMG Null Motion Simulation No. 5", (_GAMMA, _WHEEL)),),
+    "vscmg-null-6": (FigureSpec("4.12", "VSCMG Null Motion Simulation No. 6", (_GAMMA, _GDOT, _WHEEL, _US)),),
+}
+
+
+def available() -> bool:
+    """Whether matplotlib (the ``plots`` extra) is installed."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _match(pattern: str, key: str) -> str | None:
+    """The run a key belongs to under ``pattern`` ("" for an exact name, the "*" part otherwise), or None."""
+    if "*" not in pattern:
+        return "" if key == pattern else None
+    head, _, tail = pattern.partition("*")
+    if len(key) > len(head) + len(tail) and key.startswith(head) and key.endswith(tail):
+        return key[len(head): len(key) - len(tail)]
+    return None
+
+
+def panel_signals(panel: Panel, names: Iterable[str]) -> list[str]:
+    """Names among ``names`` that a panel draws (by its exact names and ``*`` patterns), in panel order."""
+    names = list(names)
+    out: list[str] = []
+    for s in panel.signals + panel.right + ((panel.shade,) if panel.shade else ()):
+        out += [n for n in names if _match(s, n) is not None and n not in out]
+    return out
+
+
+def _series(traj: Mapping[str, np.ndarray], pattern: str) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(run, t, values) for every trajectory entry matching ``pattern`` that has a usable time.
+
+    A run's time is ``<run>_t`` when the trajectory has it with the right length, else ``t``.
+    """
+    out = []
+    for key, val in traj.items():
+        run = _match(pattern, key)
+        if run is None or key == "t" or key.endswith("_t"):
+            continue
+        val = np.asarray(val)
+        if val.dtype.kind not in "fiub" or val.ndim == 0:
+            continue
+        t = traj.get(f"{run}_t") if run else None
+        if t is None or np.shape(t)[:1] != val.shape[:1]:
+            t = traj.get("t")
+        if t is None or np.shape(t)[:1] != val.shape[:1]:
+            continue
+        out.append((run, np.asarray(t, dtype=float), val.astype(float)))
+    return out
+
+
+def _apply(values: np.ndarray, transform: str) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if transform == "":
+            return values
+        if transform == "deg":
+            return np.degrees(values)
+        if transform == "ln":
+            return np.log(np.abs(values))
+        if transform == "log10":
+            return np.log10(np.abs(values))
+        if transform == "norm":
+            return np.linalg.norm(values.reshape(len(values), -1), axis=1)
+        if transform == "log10norm":
+            return np.log10(np.linalg.norm(values.reshape(len(values), -1), axis=1))
+    raise ValueError(f"unknown transform {transform!r}")
+
+
+def _columns(name: str, values: np.ndarray, offdiag: bool) -> list[tuple[str, np.ndarray]]:
+    """Label and column of each plotted component (1-based indices as in the dissertation)."""
+    if values.ndim == 1:
+        return [(name, values)]
+    if values.ndim == 2:
+        return [(f"{name}_{i + 1}", values[:, i]) for i in range(values.shape[1])]
+    if values.ndim == 3:
+        n, m = values.shape[1:]
+        return [(f"{name}_{i + 1}{j + 1}", values[:, i, j]) for i in range(n) for j in range(m)
+                if not offdiag or j > i]
+    return [(f"{name}[{i}]", c) for i, c in enumerate(values.reshape(len(values), -1).T)]
+
+
+_STYLE_NAMES = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot"}
+
+
+def _display(pattern: str, key_run: str) -> str:
+    """Legend name of one series: the run for a pattern, else the signal's own name."""
+    if "*" in pattern:
+        return RUN_NAMES.get(key_run, key_run)
+    return pattern
+
+
+def _draw_time(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> bool:
+    """Lines vs time: colour = component, line style = series (run); the first series' components
+    and one entry per further series go in the legend."""
+    n_series = 0
+    for names, transform, axis in ((panel.signals, panel.transform, ax),
+                                   (panel.right, panel.right_transform, None)):
+        if not names:
+            continue
+        if axis is None:
+            if not any(_series(traj, n) for n in names):
+                continue
+            axis = ax.twinx()
+            axis.set_ylabel(panel.right_label)
+        for name in names:
+            base = panel.symbol or name.replace("*_", "").replace("_*", "")
+            for run, t, v in _series(traj, name):
+                style = _STYLES[n_series % len(_STYLES)]
+                y = _apply(v, transform)
+                cols = _columns(base, y, panel.offdiag)
+                keep = np.ones(len(t), bool)
+                if panel.xmax is not None:
+                    keep &= t <= panel.xmax
+                if panel.xmin is not None:
+                    keep &= t >= panel.xmin
+                for ci, (lab, c) in enumerate(cols):
+                    if n_series == 0:
+                        label = (f"{_display(name, run)}: {lab}" if "*" in name else lab) if len(cols) <= 8 else None
+                    else:
+                        label = f"{_display(name, run)} ({_STYLE_NAMES[style]})" if ci == 0 else None
+                    axis.plot(t[keep], c[keep], style, lw=1.0, color=f"C{ci % 10}", label=label)
+                n_series += 1
+    if panel.shade:
+        for run, t, v in _series(traj, panel.shade)[:1]:
+            pos = v.reshape(len(v), -1)[:, 0] > 0
+            if panel.xmax is not None:
+                pos &= t <= panel.xmax
+            edges = np.flatnonzero(np.diff(np.r_[0, pos.astype(int), 0]))
+            for a, b in zip(edges[::2], edges[1::2]):
+                ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.85", lw=0, zorder=0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(panel.ylabel)
+    if n_series:
+        handles = [h for a in ax.figure.axes if a.bbox.bounds == ax.bbox.bounds for h in a.get_lines()
+                   if not h.get_label().startswith("_")]
+        if handles:
+            ax.legend(handles=handles, fontsize=7, loc="best")
+    return n_series > 0
+
+
+def _draw_3d(fig: Any, slot: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> Any:
+    ax = fig.add_subplot(slot, projection="3d")
+    drawn = False
+    for name in panel.signals:
+        for i, (run, t, v) in enumerate(_series(traj, name)):
+            if v.ndim == 2 and v.shape[1] == 3:
+                ax.plot(v[:, 0], v[:, 1], v[:, 2], _STYLES[i % len(_STYLES)], lw=1.0, label=run or name)
+                drawn = True
+    if drawn:
+        ax.legend(fontsize=7)
+    return ax, drawn
+
+
+def _draw_snapshots(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray], count: int = 12) -> bool:
+    drawn = False
+    for name in panel.signals:
+        for run, t, v in _series(traj, name)[:1]:
+            if v.ndim != 3 or v.shape[2] not in (2, 3):
+                continue
+            idx = np.unique(np.linspace(0, len(t) - 1, count).round().astype(int))
+            for j, k in enumerate(idx):
+                shade = 0.25 + 0.65 * j / max(len(idx) - 1, 1)
+                ax.plot(v[k, :, 0], v[k, :, 1], "o-", color=(0.1, 0.2, shade), lw=1.2, ms=3)
+            drawn = True
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    return drawn
+
+
+def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Path) -> tuple[bool, list[str]]:
+    """Draw one figure to ``path``; returns (written, names of panels without data)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    n = len(spec.panels)
+    rows, cols = (1, 1) if n == 1 else (math.ceil(n / 2), 2) if n != 3 else (3, 1)
+    fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN), dpi=DPI)
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(rows, cols)
+    missing, any_drawn = [], False
+    for i, panel in enumerate(spec.panels):
+        slot = grid[i // cols, i % cols]
+        if panel.kind == "3d":
+            ax, ok = _draw_3d(fig, slot, panel, trajectory)
+        else:
+            ax = fig.add_subplot(slot)
+            ok = _draw_snapshots(ax, panel, trajectory) if panel.kind == "snapshots" else _draw_time(ax, panel, trajectory)
+        ax.set_title(f"({('i', 'ii', 'iii', 'iv', 'v', 'vi')[i]}) {panel.title}", fontsize=9)
+        if not ok:
+            missing.append(panel.title)
+            ax.text(0.5, 0.5, "not recorded: " + ", ".join(panel.signals), transform=ax.transAxes,
+                    ha="center", va="center", fontsize=8, color="0.4")
+        any_drawn |= ok
+    if not any_drawn:
+        return False, missing
+    fig.suptitle(f"Fig. {spec.number}: {spec.caption} (reproduced)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    return True, missing
+
+
+def make_figures(study: str, trajectory: Mapping[str, np.ndarray], metrics: Mapping[str, Any],
+                 out_dir: Path, *, notes: list[str] | None = None) -> list[Path]:
+    """Write the study's figures as PNGs (``fig2_5.png``, ...) into ``out_dir``; returns their paths.
+
+    Without matplotlib returns ``[]`` (see :func:`available`). A figure none of whose signals is in
+    ``trajectory`` is skipped and a note appended to ``notes`` (printed when ``notes`` is None).
+    ``metrics`` is accepted for figures that annotate measured numbers (unused by the current set).
+    """
+    if not isinstance(trajectory, Mapping):
+        raise TypeError(f"trajectory must be a mapping of signal name -> array, got {type(trajectory).__name__}")
+    if not available():
+        return []
+    out: list[Path] = []
+    for spec in FIGURES.get(study, ()):
+        path = Path(out_dir) / spec.filename
+        written, missing = draw_figure(spec, trajectory, path)
+        msg = None
+        if not written:
+            msg = f"{study}: Fig {spec.number} skipped (no signal of {[p.signals for p in spec.panels]} recorded)"
+        elif missing:
+            msg = f"{study}: Fig {spec.number} panels without data: {missing}"
+        if msg:
+            notes.append(msg) if notes is not None else print(msg)
+        if written:
+            out.append(path)
+    return out
+
+
+__all__ = ["FIGURES", "FigureSpec", "Panel", "PIXELS", "available", "make_figures", "panel_signals", "draw_figure"]
