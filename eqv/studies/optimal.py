@@ -1,0 +1,279 @@
+"""Study ``mrp-optimal``: MRP optimal control with the costate switching condition (2.3.5, Table 2.3).
+
+The Table 2.3 problem is solved three ways - the combined set sigma/sigma^S with the costate jump
+(2.121) at every switch, pure sigma and pure sigma^S - from one direct (Euler-parameter) first
+stage, by multiple shooting (see :mod:`eqv.optimal`). Measured: the three optimal costs, the
+largest attitude difference between them, the costate jump against (2.121) both inside the
+switching solution and between the two independent pure solutions, H across the switch (2.125),
+|Lambda_sigma| across it (Corollary 2.1), optimality by finite differences of J(u) in Euler
+parameters, and the single-axis problem (2.126)-(2.136) against its analytic solution.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from eqv import attitude as att
+from eqv import optimal as opt
+from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+
+PARAMS: dict[str, Any] = {
+    "inertia": [0.5, 1.0, 0.7],  # kg m^2, principal axes (Table 2.3)
+    "K1": 2.0,
+    "K2": 10.0,
+    "K3": 1.0,
+    "K4": 5.0,
+    "R": 20.0,
+    "sigma0": [0.87, 0.0, 0.0],
+    "omega0_deg": [80.21, 51.57, 45.84],  # deg/s
+    "tf": 10.0,
+    "penalty": "g",  # (2.92); "G" (2.94) makes the three formulations different problems
+    "c": 1.0,  # switching surface |sigma| = c
+    "nodes": 20,  # multiple-shooting intervals
+    "direct_intervals": 20,  # piecewise-linear control intervals of the direct first stage
+    "gradient_directions": 3,
+    "gradient_eps": 1e-4,
+    "single_axis_phi_deg": [100.0, 300.0],  # phi0, phif of (2.129), through 180 deg
+    "single_axis_c": [1.0, 0.8, 1.5],
+    "n_out": 501,
+}
+
+TOL = {"J_rel": 1e-6, "attitude_rad": 1e-5, "H_jump": 1e-8, "costate_jump": 1e-8, "single_axis": 1e-8,
+       "gradient_rel": 1e-5, "defect": 1e-8}
+
+PAIRS = (("switching", "sigma"), ("switching", "shadow"), ("sigma", "shadow"))
+
+
+def _problem(params: dict[str, Any]) -> opt.OptimalProblem:
+    return opt.OptimalProblem(
+        inertia=np.asarray(params["inertia"], dtype=float),
+        K1=params["K1"], K2=params["K2"], K3=params["K3"], K4=params["K4"], R=params["R"],
+        sigma0=params["sigma0"],
+        omega0=np.deg2rad(np.asarray(params["omega0_deg"], dtype=float)),
+        tf=params["tf"], penalty=params["penalty"], c=params["c"],
+    )
+
+
+def attitude_difference(a: opt.OptimalSolution, b: opt.OptimalSolution) -> float:
+    """Largest rotation angle (rad) between the attitudes of two solutions on their common grid."""
+    return float(np.max(att.attitude_error_angle(att.quat_from_mrp(a.sigma), att.quat_from_mrp(b.sigma))))
+
+
+def independent_costate_jump(sols: dict[str, opt.OptimalSolution]) -> dict[str, float]:
+    """(2.121) between the two independently solved pure formulations at each switch time.
+
+    ``Lambda^S(t1)`` of the pure sigma^S solution against ``[2 s s^T - s^T s I] Lambda(t1)`` of the pure
+    sigma solution; and the switching solution's costate against the pure one of the same set on either
+    side of the switch (the dissertation's Fig 2.10(ii) claim).
+    """
+    pure, shadow, sw = sols["sigma"], sols["shadow"], sols["switching"]
+    err_pred, err_minus, err_plus = 0.0, 0.0, 0.0
+    for ev in sw.switches:
+        zp = pure.state_at(ev.t)
+        zs = shadow.state_at(ev.t)
+        pred = opt.switch_costate(zp[0:3], zp[6:9])  # (2.121)
+        err_pred = max(err_pred, float(np.max(np.abs(zs[6:9] - pred))))
+        err_minus = max(err_minus, float(np.max(np.abs(ev.z_minus[6:9] - zp[6:9]))))
+        err_plus = max(err_plus, float(np.max(np.abs(ev.z_plus[6:9] - zs[6:9]))))
+    # over the whole trajectory: the switching solution equals the pure solution written in the same set
+    k = np.array([sum(1 for e in sw.switches if ti >= e.t) for ti in sw.t])
+    same = np.where((k % 2 == 0)[:, None], pure.lam_sigma, shadow.lam_sigma)
+    return {"pure_pair_vs_2121": err_pred, "switching_minus_vs_pure_sigma": err_minus,
+            "switching_plus_vs_pure_shadow": err_plus,
+            "switching_vs_pure_same_set_max": float(np.max(np.abs(sw.lam_sigma - same)))}
+
+
+def _first_crossing_180(pure: opt.OptimalSolution) -> float:
+    """First time the pure-sigma solution reaches |sigma| = 1 (Phi = 180 deg, (2.37)); nan if never."""
+    from scipy.optimize import brentq
+
+    s2 = np.sum(pure.sigma**2, axis=1) - 1.0
+    i = np.nonzero((s2[:-1] < 0.0) & (s2[1:] >= 0.0))[0]
+    if not i.size:
+        return float("nan")
+    f = lambda t: float(np.sum(pure.state_at(t)[0:3] ** 2) - 1.0)  # noqa: E731
+    return float(brentq(f, pure.t[i[0]], pure.t[i[0] + 1], xtol=1e-14))
+
+
+def single_axis_errors(phi0: float, phif: float, c: float) -> dict[str, Any]:
+    """Numerical single-axis solutions (all formulations) against (2.130)-(2.136)."""
+    p = opt.SingleAxisProblem(phi0, phif, c)
+    out: dict[str, Any] = {"k": p.k, "switch_time_analytic": list(p.switch_times())}
+    worst = 0.0
+    for form in opt.FORMULATIONS:
+        s = opt.solve_single_axis(p, form)
+        a = opt.single_axis_analytic(p, s.t, form)
+        e = {
+            "sigma": float(np.max(np.abs(s.sigma - a["sigma"]))),
+            "u_2130": float(np.max(np.abs(s.u - a["u"]))),
+            "lam_sigma_2133_2134": float(np.max(np.abs(s.lam_sigma - a["lam_sigma"]))),
+            "J": abs(s.J - p.k**2 * p.tf / 6.0),
+        }
+        if s.switches:
+            ev = s.switches[0]
+            sm = float(np.tan(opt._single_axis_phi(p, ev.t) / 4.0))  # analytic sigma(t1-)
+            lam_m = -8.0 * p.k / (p.tf * (1.0 + sm**2))  # (2.133)
+            e["switch_time"] = abs(ev.t - p.switch_times()[0])
+            e["jump_2136"] = abs(float(ev.z_plus[2]) - sm**2 * lam_m)  # (2.136)
+            e["jump_2122_internal"] = ev.costate_jump_error
+        out[form] = e
+        worst = max(worst, *e.values())
+    out["max_error"] = worst
+    return out
+
+
+def run(params: dict[str, Any], ctx: Context) -> StudyResult:
+    t_start = time.perf_counter()
+    problem = _problem(params)
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    direct = opt.solve_direct(problem, intervals=int(params["direct_intervals"]))
+    timing["direct"] = time.perf_counter() - t0
+    sols: dict[str, opt.OptimalSolution] = {}
+    for form in opt.FORMULATIONS:
+        t0 = time.perf_counter()
+        guess = direct if problem.penalty == "g" else opt.solve_direct(
+            problem, intervals=int(params["direct_intervals"]), formulation=form)
+        sols[form] = opt.solve(problem, form, guess=guess, nodes=int(params["nodes"]), n_out=int(params["n_out"]))
+        timing[form] = time.perf_counter() - t0
+    sw = sols["switching"]
+
+    J = {f: s.J for f, s in sols.items()}
+    J_rel = max(abs(J[a] - J[b]) for a, b in PAIRS) / abs(J["switching"])
+    att_diff = {f"{a}-{b}": attitude_difference(sols[a], sols[b]) for a, b in PAIRS}
+    att_max = max(att_diff.values())
+    jump_ind = independent_costate_jump(sols) if sw.switches else {}
+    jump_int = max((e.costate_jump_error for e in sw.switches), default=0.0)
+    H_jump = max((e.H_jump for e in sw.switches), default=0.0)
+    lam_norm_jump = max((e.lam_sigma_norm_jump for e in sw.switches), default=0.0)
+
+    # principal angle, continuous through 180 deg: Phi = 4 atan|sigma| of the pure sigma solution (2.29)
+    Phi = 4.0 * np.arctan(np.linalg.norm(sols["sigma"].sigma, axis=1))
+    t_180 = _first_crossing_180(sols["sigma"])
+
+    t0 = time.perf_counter()
+    grad = opt.gradient_check(sw, n_directions=int(params["gradient_directions"]), eps=float(params["gradient_eps"]))
+    timing["gradient_check"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    phi0, phif = np.deg2rad(np.asarray(params["single_axis_phi_deg"], dtype=float))
+    single = {f"c={c:g}": single_axis_errors(float(phi0), float(phif), float(c)) for c in params["single_axis_c"]}
+    single_max = max(v["max_error"] for v in single.values())
+    timing["single_axis"] = time.perf_counter() - t0
+    timing["total"] = time.perf_counter() - t_start
+
+    idx = np.linspace(0, sw.t.size - 1, 101).round().astype(int)
+    metrics: dict[str, Any] = {
+        "J": J,
+        "J_max_rel_diff": J_rel,
+        "J_direct_first_stage": direct.J,
+        "J_direct_rel_diff": abs(direct.J - J["switching"]) / J["switching"],
+        "attitude_diff_rad": att_diff,
+        "attitude_max_diff_rad": att_max,
+        "switch_times": [e.t for e in sw.switches],
+        "costate_jump_error_2121": jump_int,
+        "costate_jump_independent": jump_ind,
+        "lam_sigma_at_switch": [{"minus": e.z_minus[6:9].tolist(), "plus": e.z_plus[6:9].tolist(),
+                                 "predicted_2121": opt.switch_costate(e.z_minus[0:3], e.z_minus[6:9]).tolist()}
+                                for e in sw.switches],
+        "H_jump_2125": H_jump,
+        "H": {f: float(np.mean(s.H)) for f, s in sols.items()},
+        "H_spread_along_trajectory": {f: float(np.ptp(s.H)) for f, s in sols.items()},
+        "lam_sigma_norm_jump": lam_norm_jump,
+        "Phi_deg": {"initial": float(np.rad2deg(Phi[0])), "max": float(np.rad2deg(Phi.max())),
+                    "final": float(np.rad2deg(Phi[-1])), "t_180_s": t_180},
+        "gradient_check": {"max_relative": grad.max_relative, "relative": list(grad.relative),
+                           "dJ_deps": list(grad.derivatives), "control_term_dJ_deps": list(grad.control_terms),
+                           "eps": float(params["gradient_eps"])},
+        "single_axis": single,
+        "single_axis_max_error": single_max,
+        "u": {"t": sw.t[idx].tolist(), "u": sw.u[idx].tolist()},
+        "u_max_abs": np.max(np.abs(sw.u), axis=0).tolist(),
+        "u_initial": sw.u[0].tolist(),
+        "solver": {
+            "method": "direct L-BFGS (Euler parameters, RK4) then multiple shooting with switch points (DOP853)",
+            "residual": {f: s.residual for f, s in sols.items()},
+            "reintegration_defect": {f: s.defect for f, s in sols.items()},
+            "newton_iterations": {f: s.iterations for f, s in sols.items()},
+            "shooting_intervals": {f: list(s.nodes) for f, s in sols.items()},
+            "direct_iterations": direct.iterations,
+        },
+        "runtime_s": timing,
+    }
+    reference = {
+        "formulations": "sigma/sigma^S, sigma and sigma^S converge to the same optimal trajectory",
+        "Phi": "rotates through Phi = 180 deg",
+        "costate_jump": "Lambda_sigma switches from the pure sigma to the pure sigma^S costate by (2.121)",
+        "H": "continuous across the switch (Theorem 2.2, (2.125))",
+        "lam_sigma_norm": "continuous on sigma^2 = 1 (Corollary 2.1)",
+        "single_axis": "Lambda^S = sigma^2 Lambda (2.136)",
+        "J": None,
+    }
+    same_problem = problem.penalty == "g"
+    note_G = "" if same_problem else " (penalty G: the formulations are different problems)"
+    checks = [
+        Check("all three formulations converged (re-integration defect < 1e-8)",
+              all(s.defect < TOL["defect"] for s in sols.values()),
+              f"defects {', '.join(f'{f} {s.defect:.1e}' for f, s in sols.items())}"),
+        Check("costs agree to 1e-6 relative" + note_G, J_rel < TOL["J_rel"],
+              f"J = {', '.join(f'{f} {v:.12f}' for f, v in J.items())}; max rel diff {J_rel:.2e}"),
+        Check("attitude histories agree to 1e-5 rad" + note_G, att_max < TOL["attitude_rad"],
+              f"max rotation angle between formulations {att_max:.2e} rad"),
+        Check("the optimal maneuver rotates through Phi = 180 deg and switches",
+              bool(Phi.max() > np.pi and sw.switches),
+              f"Phi from {np.rad2deg(Phi[0]):.1f} to max {np.rad2deg(Phi.max()):.1f} deg; switches at "
+              f"{[round(e.t, 4) for e in sw.switches]} s"),
+        Check("H continuous across each switch to 1e-8 (2.125)", bool(sw.switches) and H_jump < TOL["H_jump"],
+              f"max |H+ - H-| = {H_jump:.2e}"),
+        Check("costate jump equals (2.121) to 1e-8",
+              bool(sw.switches) and jump_int < TOL["costate_jump"]
+              and jump_ind.get("pure_pair_vs_2121", np.inf) < TOL["costate_jump"],
+              f"switching solution {jump_int:.2e}; pure sigma^S vs (2.121) of pure sigma "
+              f"{jump_ind.get('pure_pair_vs_2121', float('nan')):.2e}"),
+        Check("single-axis case matches (2.130)-(2.136) to 1e-8 for every c", single_max < TOL["single_axis"],
+              f"max error {single_max:.2e} over c = {list(params['single_axis_c'])}"),
+        Check("dJ/du vanishes to 1e-5 relative (finite differences, Euler parameters)",
+              grad.max_relative < TOL["gradient_rel"],
+              f"relative directional derivatives {[f'{r:.1e}' for r in grad.relative]}"),
+    ]
+    if problem.c == 1.0 and sw.switches:
+        checks.append(Check("|Lambda_sigma| continuous on sigma^2 = 1 (Corollary 2.1)",
+                            lam_norm_jump < TOL["costate_jump"],
+                            f"max ||Lambda+| - |Lambda-|| = {lam_norm_jump:.2e}"))
+    rows = [Row(f"J ({f})", v, "same for all three", "") for f, v in J.items()]
+    rows += [
+        Row("J direct first stage (20 PL intervals)", direct.J, None, "discretisation error of the direct stage"),
+        Row("max attitude difference between formulations (rad)", att_max, "same trajectory"),
+        Row("Phi initial / max / final (deg)", [round(float(np.rad2deg(x)), 3) for x in (Phi[0], Phi.max(), Phi[-1])],
+            "rotates through 180"),
+        Row("switch time(s) (s)", [e.t for e in sw.switches], None, f"|sigma| = {problem.c:g}"),
+        Row("|Lambda+ - (2.121) Lambda-|", jump_int, "0 (2.121)"),
+        Row("pure sigma^S costate vs (2.121) of pure sigma at t1", jump_ind.get("pure_pair_vs_2121"),
+            "0 (Fig 2.10 ii)"),
+        Row("|H+ - H-| at the switch", H_jump, "0 (2.125)"),
+        Row("||Lambda+| - |Lambda-|| at the switch", lam_norm_jump, "0 (Corollary 2.1)"),
+        Row("max relative dJ/d eps (gradient check)", grad.max_relative, "0 (optimality)"),
+        Row("single-axis max error vs (2.130)-(2.136)", single_max, "0 (2.136)"),
+        Row("runtime (s)", timing["total"], None),
+    ]
+    traj: dict[str, np.ndarray] = {"t": sw.t, "Phi": Phi, "Phi_short": att.principal_angle(att.quat_from_mrp(sw.sigma)),
+                                   "omega": sw.omega, "omega_norm": np.linalg.norm(sw.omega, axis=1), "u": sw.u}
+    for f, s in sols.items():
+        traj[f"{f}_sigma"] = s.sigma
+        traj[f"{f}_costate"] = s.lam_sigma
+        traj[f"{f}_H"] = s.H
+    traj["lambda_w"] = sw.lam_omega  # (not "*_omega": the figure pattern for |omega|)
+    return StudyResult(metrics, reference, checks, traj, rows)
+
+
+STUDY = register(Study(
+    name="mrp-optimal",
+    ref="2.3.5, Table 2.3, Figs 2.9-2.10",
+    summary="MRP optimal control, costate switching (2.121): sigma/sigma^S, sigma and sigma^S agree",
+    params=PARAMS,
+    run=run,
+    figures=("2.9", "2.10"),
+))
