@@ -57,7 +57,11 @@ def bench_model(m: mujoco.MjModel, label: str, repeats: int) -> dict[str, float]
         mujoco.mj_comPos(m, dd)
         mujoco.mj_makeM(m, dd)
         mujoco.mj_fullM(m, dd, Mbuf)
-        C, lam, _ = ef._warm_kernel(Mbuf, state["C"], 0.0, 1)
+        if m.nv <= ef.EIGH_ABOVE_N:
+            C, lam, _ = ef._warm_kernel(Mbuf, state["C"], 0.0, 1)  # one warm-started sweep (Appendix A)
+        else:  # eigh re-labelled to the previous factors (what eigenfactors(M, previous) does there)
+            G = ef.eigenfactors(Mbuf, F)
+            C, lam = G.C, G.lam
         S = np.sqrt(lam)
         e = S * (C @ v)  # (3.20)
         return -C.T @ (S * (P * e))  # (3.87) Q = -C^T S P eta

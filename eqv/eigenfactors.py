@@ -41,6 +41,13 @@ OMEGA_EPS = 1e-9
 SYM_TOL = 1e-10
 #: Largest rotation (rad) of any eigenvector between ``previous`` and the new factors.
 MAX_ROTATION = np.radians(60.0)
+#: Above this size a warm start uses LAPACK's eigh and re-labels its eigenvectors to the previous
+#: ones (cheaper than cyclic Jacobi sweeps, which cost O(n^3) each: 38x an RK4 mj_step at n = 64
+#: against 2.4x for eigh, bench/bench_eqv.py), unless two eigenvalues are nearly equal; there the
+#: eigh basis of the near-degenerate pair is arbitrary and the Jacobi sweep keeps it continuous.
+EIGH_ABOVE_N = 16
+#: Relative eigenvalue gap below which the warm start stays with the Jacobi sweep.
+NEAR_EQUAL_GAP = 1e-6
 
 
 @dataclass(frozen=True)
@@ -204,7 +211,8 @@ def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps:
         Symmetric positive-definite matrix.
     previous : Eigenfactors, optional
         Factors of a nearby M (the previous step). The new factors come from Jacobi sweeps started at
-        ``previous.C`` (Appendix A) and keep its eigenvector order and signs.
+        ``previous.C`` (Appendix A) and keep its eigenvector order and signs (for n > ``EIGH_ABOVE_N``
+        with well-separated eigenvalues: from ``eigh``, re-labelled to ``previous``; ``sweeps`` = 0).
     sweeps : int, optional
         With ``previous``: do exactly this many sweeps (e.g. 1, the dissertation's "one sweep") instead
         of sweeping to convergence; the result is then only as accurate as those sweeps make it.
@@ -233,7 +241,16 @@ def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps:
         raise TypeError(f"previous must be an Eigenfactors, got {type(previous).__name__}")
     if previous.C.shape != (n, n):
         raise ValueError(f"previous factors are {previous.C.shape[0]}x{previous.C.shape[0]}, M is {n}x{n}")
-    if sweeps is None:
+    if sweeps is None and n > EIGH_ABOVE_N:
+        lam_e, E = np.linalg.eigh(A)
+        if np.min(np.diff(lam_e) / lam_e[1:]) > NEAR_EQUAL_GAP:
+            _check_positive(lam_e, "M")
+            fresh = align(Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(np.abs(lam_e)), lam=lam_e, sweeps=0),
+                          previous)
+            C, lam, used = fresh.C, fresh.lam, 0
+        else:
+            C, lam, used = jacobi_sweeps(A, previous.C)
+    elif sweeps is None:
         C, lam, used = jacobi_sweeps(A, previous.C)
     else:
         if int(sweeps) < 1:
@@ -359,8 +376,10 @@ def align(factors: Eigenfactors, reference: Eigenfactors) -> Eigenfactors:
     from scipy.optimize import linear_sum_assignment
 
     O = reference.C @ factors.C.T
-    rows, cols = linear_sum_assignment(-np.abs(O))
-    perm = cols[np.argsort(rows)]
+    perm = np.argmax(np.abs(O), axis=1)  # the usual case: each reference vector has one clear match
+    if len(np.unique(perm)) != len(perm):
+        rows, cols = linear_sum_assignment(-np.abs(O))
+        perm = cols[np.argsort(rows)]
     sgn = np.sign(O[np.arange(len(perm)), perm])
     sgn[sgn == 0] = 1.0
     C = factors.C[perm] * sgn[:, None]

@@ -154,3 +154,19 @@ def test_bad_warm_starts_raise():
         ef.eigenfactors(np.eye(2), previous=np.eye(2))
     with pytest.raises(ValueError, match="positive definite"):
         ef.eigenfactors(np.diag([1.0, -2.0]), F)
+
+
+def test_large_warm_start_by_eigh_keeps_labels_and_signs():
+    """n > EIGH_ABOVE_N: eigh re-labelled to the previous factors equals the Jacobi continuation."""
+    rng = np.random.default_rng(5)
+    n = ef.EIGH_ABOVE_N + 8
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    M = Q @ np.diag(np.linspace(1.0, 5.0, n)) @ Q.T
+    F = ef.eigenfactors(M)
+    dM = 1e-3 * rng.normal(size=(n, n))
+    M2 = M + 0.5 * (dM + dM.T)
+    G = ef.eigenfactors(M2, F)
+    C_j, lam_j, _ = ef.jacobi_sweeps(M2, F.C)
+    assert G.sweeps == 0
+    assert np.abs(G.C - C_j).max() < 1e-10 and np.abs(G.lam - lam_j).max() < 1e-12
+    assert np.abs(G.C.T @ np.diag(G.lam) @ G.C - M2).max() < 1e-12 * np.abs(M2).max() * n

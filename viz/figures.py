@@ -127,7 +127,8 @@ FIGURES: dict[str, tuple[FigureSpec, ...]] = {
         _p("control components Q_i", _runs("Q", "eqv", "xdot"), "Q_i (N m)"))),),
     "eqv-rigid-body": (FigureSpec("3.11", "Rigid Body Stabilization", (
         _p("control magnitude |u|", _runs("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
-        _p("kinetic energy T", _runs("T", "eqv", "rate"), "log10 T (J)", "log10"))),),
+        _p("kinetic energy T", _runs("T", "eqv", "rate"), "log10 T (J)", "log10"),
+        _p("body rate magnitude |omega|", _runs("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"))),),
     "vscmg-velocity": (
         FigureSpec("4.4", "Spacecraft Information of gammadot Based Steering Law", (
             _p("determinant delta", ("delta", "cmg_delta"), "delta"),
