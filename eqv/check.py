@@ -5,7 +5,7 @@ joints, v ~ N(0, 1), random applied forces and controls) it reports
 
 * ``acceleration``: max |w-dot(EQV) - qacc(MuJoCo)| / |qacc|, the acceleration implied by the EQV
   right-hand side d/dt (C^T S^-1 eta) against ``mj_forward``;
-* ``non_working``: max |eta^T H| / (|eta| |H|) of the generalised Coriolis term (3.71), (3.83);
+* ``non_working``: max |eta^T H| / (|eta| sum_k |H_k|) of the generalised Coriolis term (3.71), (3.83), H_k its three terms;
 * ``energy``: max |1/2 eta^T eta - T_MuJoCo| / T_MuJoCo;
 * ``reconstruction``: max ||C^T S^2 C - M|| / ||M|| (eigh start and warm Jacobi start);
 * ``orthogonality``: max ||C C^T - I||;
@@ -121,8 +121,11 @@ def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_t
         wdot = r.acceleration(F, eta)
         worst["acceleration"] = max(worst["acceleration"],
                                     float(np.abs(wdot - qacc).max() / max(np.abs(qacc).max(), 1e-300)))
-        H = dy.coriolis_H(mech, q, eta, F)
-        nH = np.linalg.norm(eta) * np.linalg.norm(H)
+        # |eta^T H| relative to |eta| times the size of the terms that make H: H itself can be a small
+        # difference of large terms (the two-link's Omega_12 = 0), and their finite-difference error
+        # (~1e-12 of Mdot) is what eta^T H then measures
+        H, parts = dy.coriolis_H(mech, q, eta, F, terms=True)
+        nH = np.linalg.norm(eta) * max(np.linalg.norm(H), float(parts.sum()))
         if nH > 0:
             worst["non_working"] = max(worst["non_working"], float(abs(eta @ H) / nH))
         worst["energy"] = max(worst["energy"], abs(0.5 * float(eta @ eta) - T_mj) / max(T_mj, 1e-300))

@@ -382,11 +382,13 @@ def eqv_rates_reference(mech: Mechanics, q: np.ndarray, eta: np.ndarray, factors
 
 
 def coriolis_H(mech: Mechanics, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors, *,
-               eps: float = ef.OMEGA_EPS) -> np.ndarray:
+               eps: float = ef.OMEGA_EPS, terms: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Generalised Coriolis term H(x, eta) of (3.70)-(3.71): eta-dot = -H + eps_force.
 
     ``H = S^-1 (Omega S + Sdot) eta - S^-1 C (Mdot_x w - c_v,x)``, c_v the velocity part of MuJoCo's bias
     (for holonomic coordinates Mdot w - c_v = 1/2 w^T dM/dx w, as printed). Non-working: eta^T H = 0 (3.83).
+    With ``terms=True`` also returns the three terms' norms (to judge eta^T H against the size of what
+    cancels in H, which can be far larger than |H|).
     """
     w = ef.velocity_from_eqv(factors, eta)
     v = mech.from_x(w)
@@ -395,7 +397,11 @@ def coriolis_H(mech: Mechanics, q: np.ndarray, eta: np.ndarray, factors: ef.Eige
     mu = ef.mu_matrix(factors, Md)
     Om = ef.omega_matrix(factors, mu, eps=eps)
     S = factors.S
-    return (Om @ (S * eta) + ef.sdot(factors, mu) * eta - factors.C @ (Md @ w - cv)) / S  # (3.71)
+    parts = (Om @ (S * eta) / S, ef.sdot(factors, mu) * eta / S, -factors.C @ (Md @ w - cv) / S)
+    H = parts[0] + parts[1] + parts[2]  # (3.71)
+    if terms:
+        return H, np.array([np.linalg.norm(p) for p in parts])
+    return H
 
 
 def generalized_force_eqv(mech: Mechanics, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
