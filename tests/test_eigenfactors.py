@@ -170,3 +170,37 @@ def test_large_warm_start_by_eigh_keeps_labels_and_signs():
     assert G.sweeps == 0
     assert np.abs(G.C - C_j).max() < 1e-10 and np.abs(G.lam - lam_j).max() < 1e-12
     assert np.abs(G.C.T @ np.diag(G.lam) @ G.C - M2).max() < 1e-12 * np.abs(M2).max() * n
+
+
+def test_near_equal_branch_of_3_33_uses_the_extrapolated_rate():
+    """M(t) = R(t) diag(1, 1 + 1e-12) R(t)^T, R turning at w = 0.7 rad/s: C = R^T, Omega_21 = w exactly.
+
+    The first branch of (3.33), mu_12 / (lam_2 - lam_1), divides the rounding error of a
+    finite-difference Mdot (~5e-13) by the 1e-12 gap and misses Omega by O(0.1); below eps the second
+    branch takes the caller's extrapolated Omega (3.33), here exact, and without one it returns 0.
+    """
+    w, gap = 0.7, 1e-12
+
+    def R(t):
+        c, s = np.cos(w * t), np.sin(w * t)
+        return np.array([[c, -s], [s, c]])
+
+    lam = np.array([1.0, 1.0 + gap])
+    t, h = 0.3, 1e-4
+    M_of = lambda t: R(t) @ np.diag(lam) @ R(t).T  # noqa: E731
+    F = ef.from_arrays(R(t).T, np.sqrt(lam))
+    Md = (M_of(t + h) - M_of(t - h)) / (2 * h)
+    mu = ef.mu_matrix(F, Md)
+    Cdot = ((R(t + h) - R(t - h)) / (2 * h)).T
+    exact = -Cdot @ F.C.T  # Cdot = -Omega C (3.31)
+    assert np.allclose(exact, [[0, -w], [w, 0]], atol=1e-7)
+    assert ef.near_equal(F)[0, 1] and ef.near_equal(F)[1, 0] and not ef.near_equal(F)[0, 0]
+    direct = mu[0, 1] / (lam[1] - lam[0])
+    assert abs(direct - exact[0, 1]) > 1e-2  # the first branch is useless this close
+    assert np.allclose(ef.omega_matrix(F, mu, fallback=exact), exact, atol=1e-12)
+    assert np.allclose(ef.omega_matrix(F, mu), 0.0)
+    # away from the near-equal set the first branch is exact: the same rotation with a gap of 0.5
+    lam2 = np.array([1.0, 1.5])
+    F2 = ef.from_arrays(R(t).T, np.sqrt(lam2))
+    Md2 = (R(t + h) @ np.diag(lam2) @ R(t + h).T - R(t - h) @ np.diag(lam2) @ R(t - h).T) / (2 * h)
+    assert np.allclose(ef.omega_matrix(F2, ef.mu_matrix(F2, Md2)), exact, atol=1e-7)
