@@ -79,14 +79,10 @@ class Plant:
     sc: SpacecraftVSCMG
     params: VSCMGParams
 
-    def __post_init__(self) -> None:
-        self._gs0, self._gt0 = np.array(self.params.g_s0), np.array(self.params.g_t0)
-        self._gg = np.array(self.params.g_g)
-
     def frames(self, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Row-wise (N, 3) frames g_s, g_t, g_g at ``gamma`` (4.1)-(4.2) (= eqv.vscmg.gimbal_frames, transposed)."""
-        c, s = np.cos(gamma)[:, None], np.sin(gamma)[:, None]
-        return c * self._gs0 + s * self._gt0, c * self._gt0 - s * self._gs0, self._gg  # (4.1), (4.2)
+        """Row-wise (N, 3) frames g_s, g_t, g_g at ``gamma`` (4.1)-(4.2): eqv.vscmg.gimbal_frames, transposed."""
+        Gs, Gt, Gg = gimbal_frames(self.params, gamma)
+        return Gs.T, Gt.T, Gg.T
 
     def initial(self, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray, gamma_dot0: np.ndarray,
                 sigma0: np.ndarray | None = None, omega0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
