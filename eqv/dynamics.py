@@ -42,14 +42,11 @@ import numpy as np
 import scipy.linalg
 
 from eqv import eigenfactors as ef
-from eqv.system import System
+from eqv.system import MDOT_STEP, System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 _JNT = mujoco.mjtJoint
-#: Step (along the unit velocity direction) of the five-point Mdot stencil.
-MDOT_STEP = 1e-3
-_FIVE_POINT = ((-1.0, 2.0), (8.0, 1.0), (-8.0, -1.0), (1.0, -2.0))
 
 
 class Mechanics:
@@ -99,7 +96,6 @@ class Mechanics:
         self.identity = bool(np.array_equal(T, np.eye(self.nv)))
         self.data = mujoco.MjData(self.model)
         self._Mbuf = np.zeros((self.nv, self.nv))
-        self._qp = np.zeros(self.nq)
         self._qm = np.zeros(self.nq)
         self._quat = _quaternion_slices(self.model)
 
@@ -125,39 +121,15 @@ class Mechanics:
         return self.system.check_state(q, v)  # shapes and finiteness
 
     def _mass_at(self, q: np.ndarray) -> np.ndarray:
-        m, d = self.model, self.data
-        d.qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_tendon(m, d)
-        mujoco.mj_makeM(m, d)
-        M = np.empty((self.nv, self.nv))
-        mujoco.mj_fullM(m, d, M)
-        return M
+        return self.system._mass_at(q)
 
     def mass(self, q: np.ndarray) -> np.ndarray:
         """M_x(q)."""
         return self.matrix_to_x(self._mass_at(q))
 
     def mass_dot(self, q: np.ndarray, v: np.ndarray, *, h: float = MDOT_STEP) -> np.ndarray:
-        """Mdot_x along the motion with MuJoCo velocity v.
-
-        Five-point central differences of M along the unit direction u = v/|v| on the manifold
-        (``mj_integratePos``), scaled by |v|: error ~1e-12 relative at h = 1e-3 (the 3-point rule of
-        :meth:`System.mass_matrix_dot` gives ~1e-10, which would limit the non-working check).
-        """
-        speed = float(np.linalg.norm(v))
-        if speed == 0.0:
-            return np.zeros((self.nv, self.nv))
-        u = v / speed
-        acc = np.zeros((self.nv, self.nv))
-        for coef, s in _FIVE_POINT:
-            qs = self._qp
-            qs[:] = q
-            mujoco.mj_integratePos(self.model, qs, u, s * h)
-            acc += coef * self._mass_at(qs)
-        Md = acc * (speed / (12.0 * h))
-        return self.matrix_to_x(0.5 * (Md + Md.T))
+        """Mdot_x along the motion with MuJoCo velocity v (:meth:`System.mass_matrix_dot`, ~1e-12)."""
+        return self.matrix_to_x(self.system._mass_dot(np.asarray(q, float), np.asarray(v, float), h))
 
     def evaluate(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None, *,
                  need_mass: bool = False, need_cv: bool = False) -> dict[str, np.ndarray]:

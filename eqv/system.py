@@ -18,6 +18,7 @@ silently resetting the state), derived quantities are recomputed from the state 
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
@@ -26,8 +27,10 @@ import numpy as np
 
 from eqv import models as _models
 
-#: Central-difference step for Mdot (notes: 1e-5 is optimal for O(1) velocities, error ~1e-10).
-MDOT_EPS = 1e-5
+#: Step (along the unit direction of v) of the five-point difference for Mdot: error ~1e-12
+#: relative at 1e-3 (the three-point rule at its best step, 1e-5, gives ~1e-10; notes sec. 3).
+MDOT_STEP = 1e-3
+_FIVE_POINT = ((-1.0, 2.0), (8.0, 1.0), (-8.0, -1.0), (1.0, -2.0))
 
 
 class SimulationError(RuntimeError):
@@ -73,6 +76,7 @@ class System:
         self.T = _models.theta_map(self.model)
         self._M = np.zeros((self.nv, self.nv))
         self._scratch = mujoco.MjData(self.model)
+        self._qs = np.zeros(self.nq)
 
     # ------------------------------------------------------------------ state handling
     def check_state(self, q: np.ndarray | None = None, v: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -111,24 +115,41 @@ class System:
 
     # ------------------------------------------------------------------ dynamics queries
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """Dense M(q), shape (nv, nv) (position stage only: kinematics, comPos, makeM)."""
+        """Dense M(q), shape (nv, nv) (position stage only: kinematics, comPos, tendons, makeM)."""
         q, _ = self.check_state(q, None)
+        return self._mass_at(q)
+
+    def _mass_at(self, q: np.ndarray) -> np.ndarray:
         d = self._scratch
         d.qpos[:] = q
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_comPos(self.model, d)
+        mujoco.mj_tendon(self.model, d)  # tendon armature enters M through the tendon Jacobians
         mujoco.mj_makeM(self.model, d)
-        M = np.zeros((self.nv, self.nv))
+        M = np.empty((self.nv, self.nv))
         mujoco.mj_fullM(self.model, d, M)
         return M
 
-    def mass_matrix_dot(self, q: np.ndarray, v: np.ndarray, *, eps: float = MDOT_EPS) -> np.ndarray:
-        """dM/dt along v by central differences on the manifold (``mj_integratePos``); error ~1e-10."""
+    def mass_matrix_dot(self, q: np.ndarray, v: np.ndarray, *, h: float = MDOT_STEP) -> np.ndarray:
+        """dM/dt along v: five-point central difference of M along u = v/|v| on the manifold
+        (``mj_integratePos``, valid for ball and free joints), scaled by |v|; symmetric, error ~1e-12."""
         q, v = self.check_state(q, v)
-        qp, qm = q.copy(), q.copy()
-        mujoco.mj_integratePos(self.model, qp, v, eps)
-        mujoco.mj_integratePos(self.model, qm, v, -eps)
-        return (self.mass_matrix(qp) - self.mass_matrix(qm)) / (2 * eps)
+        return self._mass_dot(q, v, h)
+
+    def _mass_dot(self, q: np.ndarray, v: np.ndarray, h: float = MDOT_STEP) -> np.ndarray:
+        # unvalidated: for callers that checked the state already (the EQV right-hand side)
+        speed = math.sqrt(float(v @ v))
+        if speed == 0.0:
+            return np.zeros((self.nv, self.nv))
+        u = v / speed
+        acc = np.zeros((self.nv, self.nv))
+        qs = self._qs
+        for coef, step in _FIVE_POINT:
+            qs[:] = q
+            mujoco.mj_integratePos(self.model, qs, u, step * h)
+            acc += coef * self._mass_at(qs)
+        Md = acc * (speed / (12.0 * h))
+        return 0.5 * (Md + Md.T)
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """MuJoCo's ``qfrc_bias`` c(q, v): Coriolis, centripetal and gravity (no springs)."""

@@ -18,8 +18,8 @@ def test_mdot_two_link_analytic_3_60():
         off = l1 * l2 * np.sin(th[0] - th[1]) * (thd[1] - thd[0])  # (3.60)
         Ti = np.linalg.inv(s.T)
         Md_theta = Ti.T @ s.mass_matrix_dot(q, v) @ Ti
-        # central difference with eps = 1e-5: error ~1e-10 (notes, sec. 3)
-        assert np.abs(Md_theta - np.array([[0, off], [off, 0]])).max() < 1e-9
+        # five-point difference at h = 1e-3 along v/|v|: truncation ~h^4 |v| ~ 1e-12
+        assert np.abs(Md_theta - np.array([[0, off], [off, 0]])).max() < 1e-11
 
 
 def test_bias_is_mdot_v_minus_half_gradient():
