@@ -257,10 +257,6 @@ def run_tumble(params: dict[str, Any], ctx: Context) -> StudyResult:
     return StudyResult(metrics, ref, checks, traj, rows)
 
 
-def _tumbles(sigma: np.ndarray) -> int:
-    return _switch_count(sigma)
-
-
 def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
     """mrp-saturated: the saturated law (2.88) with u_max = 1 N m per axis (Fig 2.6)."""
     system, arrays, ind = _run_loop(params, ctx)
@@ -274,7 +270,7 @@ def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
     t_rest = float(t[above[-1] + 1]) if len(above) and above[-1] + 1 < len(t) else float("nan")
     pos = Vdot > 0
     t_vdot_pos = float(np.sum(pos[:-1]) * dt_rec)
-    n_tumbles = _tumbles(sigma)
+    n_tumbles = _switch_count(sigma)  # each tumble passes 180 deg once
     sat_fraction_100 = float(np.mean(sat[t <= 100.0]))
     cmp = _compare(arrays, ind)
     metrics = {
