@@ -29,7 +29,7 @@ def bench_model(m: mujoco.MjModel, label: str, repeats: int) -> dict[str, float]
     rng = np.random.default_rng(0)
     d = mujoco.MjData(m)
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    from eqv.check import random_state
+    from eqv.lab.check import random_state
 
     q, v = random_state(m, rng)
     v *= 0.1

@@ -13,7 +13,7 @@ import numpy as np
 
 from controllers.mrp import SaturatedMRP, mrp_regulator
 from eqv.sim import simulate
-from eqv.studies.chapter2 import RigidBodyLoop
+from eqv.lab.studies.chapter2 import RigidBodyLoop
 from eqv.system import System
 
 STEPS = 3000

@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
         report(f"closed loop, {a.t_final:g} s, record every {every}", base, sink, size)
 
     if not a.skip_study:
-        from eqv.studies import Context, get
+        from eqv.lab.studies import Context, get
 
         study = get("mrp-tumble")
         params = dict(study.params, t_final=a.t_final)

@@ -1,4 +1,4 @@
-"""Velocity (damping) feedback laws of dissertation 3.6 and the gain-matching rule of 3.6.3.
+"""Velocity (damping) feedback laws of dissertation 3.6 (the gain-matching rule of 3.6.3 is in :mod:`eqv.tuning`).
 
 Every law is a pure function of the quantities it needs (numpy only, no simulator):
 
@@ -10,8 +10,6 @@ Every law is a pure function of the quantities it needs (numpy only, no simulato
 * :func:`velocity_feedback` -- classical output velocity feedback (3.89), Q = V_x - P^xdot v.
 * :func:`momentum_feedback` -- rigid-body momentum feedback (3.107), u = -P^omega I omega.
 * :func:`rate_feedback` -- rigid-body rate feedback (3.76), u = -P^omega omega.
-* :func:`match_gain` -- the rule of 3.6.3: choose a law's gain so that its maximum control effort
-  over the run equals a target (another law's maximum for the same initial conditions).
 
 ``V_x`` is the gradient of the potential (``potential_gradient``, default none). In MuJoCo a
 conservative spring force is ``qfrc_passive = -V_x``, so passing ``-qfrc_passive`` cancels it, as
@@ -29,16 +27,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from numbers import Real
-from typing import Callable
 
 import numpy as np
 
 __all__ = [
-    "GainMatch",
     "control_effort",
     "eqv_feedback",
     "eqv_feedback_scalar",
-    "match_gain",
     "momentum_feedback",
     "rate_feedback",
     "velocity_feedback",
@@ -224,104 +219,3 @@ def rate_feedback(omega: np.ndarray, *, gain: float | np.ndarray) -> np.ndarray:
 def control_effort(Q: np.ndarray) -> np.ndarray:
     """Control effort |Q| (Euclidean norm over the last axis), the quantity of Figs 3.9-3.11."""
     return np.linalg.norm(_vector(Q, "Q"), axis=-1)
-
-
-# ----------------------------------------------------------------------------- gain matching
-@dataclass(frozen=True)
-class GainMatch:
-    """Result of :func:`match_gain`.
-
-    Attributes
-    ----------
-    gain : float
-        The gain whose peak effort equals ``target`` (to ``rtol``).
-    peak : float
-        The peak effort at ``gain`` (evaluated, not interpolated).
-    target : float
-        The requested peak effort.
-    evaluations : int
-        Calls of the peak-effort function (each typically one closed-loop run).
-    bracket : tuple of float
-        The bracket the root was found in.
-    """
-
-    gain: float
-    peak: float
-    target: float
-    evaluations: int
-    bracket: tuple[float, float]
-
-
-def match_gain(peak_effort: Callable[[float], float], target: float, *, bracket: tuple[float, float] = (0.1, 10.0),
-               rtol: float = 1e-10, max_expand: int = 40) -> GainMatch:
-    """The gain-matching rule of 3.6.3: solve ``peak_effort(gain) = target`` for ``gain``.
-
-    The dissertation tunes one law's gain "such that the maximum absolute control effort
-    encountered is equal" to the other law's, for the given initial conditions. ``peak_effort`` runs
-    the law with a gain and returns its maximum |Q| over the run; the root is found with scipy's
-    ``brentq`` after widening ``bracket`` geometrically (factor 2, at most ``max_expand`` times)
-    until it straddles the target.
-
-    Parameters
-    ----------
-    peak_effort : callable ``gain -> float``
-        Maximum control effort of the law run with ``gain`` (> 0).
-    target : float
-        The effort to match (> 0).
-    bracket : (float, float)
-        Initial gains ``0 < lo < hi``.
-    rtol : float
-        Relative tolerance on the gain.
-    max_expand : int
-        Bracket widenings allowed.
-
-    Raises
-    ------
-    ValueError
-        Bad target or bracket, a non-finite effort, or no gain found in the widened bracket.
-    """
-    from scipy.optimize import brentq
-
-    if not callable(peak_effort):
-        raise TypeError(f"peak_effort must be a callable gain -> peak effort, got {type(peak_effort).__name__}")
-    target = float(target)
-    if not (math.isfinite(target) and target > 0):
-        raise ValueError(f"target must be a positive finite effort, got {target!r}")
-    lo, hi = (float(b) for b in bracket)
-    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-        raise ValueError(f"bracket must be two gains 0 < lo < hi, got {bracket!r}")
-    calls = 0
-    cache: dict[float, float] = {}
-
-    def f(g: float) -> float:
-        nonlocal calls
-        if g not in cache:
-            calls += 1
-            p = float(peak_effort(g))
-            if not math.isfinite(p):
-                raise ValueError(f"peak_effort({g!r}) returned a non-finite value {p!r}")
-            cache[g] = p
-        return cache[g] - target
-
-    flo, fhi = f(lo), f(hi)
-    for _ in range(max_expand):
-        if flo <= 0 <= fhi or fhi <= 0 <= flo:
-            break
-        if flo > 0 and fhi > 0:  # both too strong: lower the low end (for an increasing effort)
-            hi, fhi = lo, flo
-            lo /= 2.0
-            flo = f(lo)
-        else:
-            lo, flo = hi, fhi
-            hi *= 2.0
-            fhi = f(hi)
-    else:
-        raise ValueError(f"no gain in [{lo:.6g}, {hi:.6g}] reaches the target effort {target:.6g} "
-                         f"(efforts {flo + target:.6g} .. {fhi + target:.6g})")
-    if flo == 0:
-        g = lo
-    elif fhi == 0:
-        g = hi
-    else:
-        g = float(brentq(f, lo, hi, rtol=rtol, xtol=rtol * lo))
-    return GainMatch(gain=g, peak=f(g) + target, target=target, evaluations=calls, bracket=(lo, hi))

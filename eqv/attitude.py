@@ -49,6 +49,8 @@ import numpy.typing as npt
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
+from eqv.errors import InputError, SingularityError
+
 __all__ = [
     "SingularityError",
     "skew",
@@ -95,8 +97,6 @@ SKEW_TOL = 1e-9
 PenaltyKind = Literal["dcm", "quat", "crp", "mrp", "mrp_shadow", "angle"]
 
 
-class SingularityError(ValueError):
-    """A coordinate map was evaluated exactly on its singular set."""
 
 
 # ----------------------------------------------------------------------------------------
@@ -114,13 +114,13 @@ def _as_real(x: npt.ArrayLike, name: str) -> np.ndarray:
 
 def _check_finite(arr: np.ndarray, name: str) -> None:
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values (nan or inf)")
+        raise InputError(f"{name} contains non-finite values (nan or inf)")
 
 
 def _check_vec(x: npt.ArrayLike, name: str, n: int) -> np.ndarray:
     arr = _as_real(x, name)
     if arr.ndim < 1 or arr.shape[-1] != n:
-        raise ValueError(f"{name} must have shape (..., {n}), got {arr.shape}")
+        raise InputError(f"{name} must have shape (..., {n}), got {arr.shape}")
     _check_finite(arr, name)
     return arr
 
@@ -129,7 +129,7 @@ def _check_quat(q: npt.ArrayLike, name: str = "q") -> np.ndarray:
     arr = _check_vec(q, name, 4)
     norm = np.linalg.norm(arr, axis=-1, keepdims=True)
     if np.any(np.abs(norm - 1.0) > QUAT_NORM_TOL):
-        raise ValueError(
+        raise InputError(
             f"{name} must be a unit quaternion of shape (..., 4) (| |q| - 1 | <= {QUAT_NORM_TOL})"
         )
     return arr / norm
@@ -139,9 +139,9 @@ def _check_square(x: npt.ArrayLike, name: str, n: int | None = None) -> np.ndarr
     arr = _as_real(x, name)
     want = f"(..., {n}, {n})" if n is not None else "(..., n, n)"
     if arr.ndim < 2 or arr.shape[-1] != arr.shape[-2] or (n is not None and arr.shape[-1] != n):
-        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+        raise InputError(f"{name} must have shape {want}, got {arr.shape}")
     if arr.shape[-1] == 0:
-        raise ValueError(f"{name} must have shape {want} with n >= 1, got {arr.shape}")
+        raise InputError(f"{name} must have shape {want} with n >= 1, got {arr.shape}")
     _check_finite(arr, name)
     return arr
 
@@ -151,9 +151,9 @@ def _check_proper_orthogonal(x: npt.ArrayLike, name: str, n: int | None = None) 
     m = arr.shape[-1]
     err = np.swapaxes(arr, -1, -2) @ arr - np.eye(m)
     if arr.size and np.max(np.abs(err)) > ORTHO_TOL:
-        raise ValueError(f"{name} must be orthogonal (max|C^T C - I| <= {ORTHO_TOL})")
+        raise InputError(f"{name} must be orthogonal (max|C^T C - I| <= {ORTHO_TOL})")
     if arr.size and np.any(np.linalg.det(arr) <= 0.0):
-        raise ValueError(f"{name} must be proper orthogonal (det = +1)")
+        raise InputError(f"{name} must be proper orthogonal (det = +1)")
     return arr
 
 
@@ -163,9 +163,9 @@ def _check_a(a: float, name: str = "a") -> float:
     arr = _as_real(a, name)
     val = float(arr)
     if not np.isfinite(val):
-        raise ValueError(f"{name} must be finite")
+        raise InputError(f"{name} must be finite")
     if not -1.0 <= val <= 1.0:
-        raise ValueError(f"{name} (projection point) must lie in [-1, 1], got {val}")
+        raise InputError(f"{name} (projection point) must lie in [-1, 1], got {val}")
     return val
 
 
@@ -173,7 +173,7 @@ def _check_axis(axis: int) -> int:
     if isinstance(axis, (bool, np.bool_)) or not isinstance(axis, (int, np.integer)):
         raise TypeError(f"axis must be an int in 0..3, got {axis!r}")
     if not 0 <= int(axis) <= 3:
-        raise ValueError(f"axis must be in 0..3, got {axis}")
+        raise InputError(f"axis must be in 0..3, got {axis}")
     return int(axis)
 
 
@@ -874,7 +874,7 @@ def _orthogonal_sqrt(C: np.ndarray) -> np.ndarray:
                 neg.append(k)
             k += 1
     if len(neg) % 2:
-        raise ValueError("C must be proper orthogonal (odd number of -1 eigenvalues)")
+        raise InputError("C must be proper orthogonal (odd number of -1 eigenvalues)")
     # eigenvalue -1 pairs (theta = pi): rotate by pi/2 in their plane (either sign is a root)
     for i, j in zip(neg[::2], neg[1::2]):
         Tw[i, j], Tw[j, i] = -1.0, 1.0
@@ -929,7 +929,7 @@ def dcm_from_mrp_matrix(S: npt.ArrayLike) -> np.ndarray:
     S = _check_square(S, "S")
     scale = max(1.0, float(np.max(np.abs(S)))) if S.size else 1.0
     if S.size and np.max(np.abs(S + np.swapaxes(S, -1, -2))) > SKEW_TOL * scale:
-        raise ValueError("S must be skew-symmetric, shape (..., n, n)")
+        raise InputError("S must be skew-symmetric, shape (..., n, n)")
     n = S.shape[-1]
     eye = np.eye(n)
     # (2.53): W = (I + S)^-1 (I - S)  (I + S is invertible for every real skew S)
@@ -985,7 +985,7 @@ def penalty_g(x: npt.ArrayLike, kind: PenaltyKind) -> np.ndarray:
         _check_finite(phi, "x")
         # (2.93)
         return np.sin(0.5 * phi) ** 2
-    raise ValueError(
+    raise InputError(
         f"kind must be one of 'dcm', 'quat', 'crp', 'mrp', 'mrp_shadow', 'angle'; got {kind!r}"
     )
 

@@ -33,6 +33,7 @@ import numpy as np
 from eqv import eigenfactors as ef
 from eqv import models as _models
 from eqv.dynamics import Controller, EQVModel, EQVState, Mechanics, eqv_rates
+from eqv.errors import InputError, SimulationError
 
 #: Delta = B B^T is declared singular (linearly dependent constraints) below this reciprocal condition.
 DEPENDENCE_TOL = 1e-12
@@ -53,14 +54,14 @@ class Pfaffian:
         m = mech.model
         rows = list(_models.pfaffian_rows(m) if rows is None else rows)
         if not rows:
-            raise ValueError("no Pfaffian constraint rows: the model declares none and none were given")
+            raise InputError("no Pfaffian constraint rows: the model declares none and none were given")
         self.rows: list[tuple[int, int]] = []
         for site, axis in rows:
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site) if isinstance(site, str) else int(site)
             if sid < 0 or sid >= m.nsite:
-                raise ValueError(f"unknown site {site!r}")
+                raise InputError(f"unknown site {site!r}")
             if axis not in (0, 1, 2):
-                raise ValueError(f"axis must be 0, 1 or 2 (x, y, z), got {axis!r}")
+                raise InputError(f"axis must be 0, 1 or 2 (x, y, z), got {axis!r}")
             self.rows.append((sid, int(axis)))
         self.m = len(self.rows)
         self._data = mujoco.MjData(m)
@@ -101,7 +102,7 @@ def check_independent(Delta: np.ndarray) -> None:
     """Raise ValueError if Delta = B B^T (or A M^-1 A^T) is singular: linearly dependent constraints."""
     lam = np.linalg.eigvalsh(Delta)
     if lam.min() <= DEPENDENCE_TOL * max(lam.max(), np.finfo(float).tiny):
-        raise ValueError(f"the constraints are linearly dependent (eigenvalues of Delta = B B^T: {lam.tolist()})")
+        raise InputError(f"the constraints are linearly dependent (eigenvalues of Delta = B B^T: {lam.tolist()})")
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,7 @@ class ConstrainedEQVModel(EQVModel):
                  resweep: bool = True) -> None:
         super().__init__(mech, controller, eps=eps, resweep=resweep)
         if delta not in ("direct", "eigen"):
-            raise ValueError(f"delta must be 'direct' or 'eigen', got {delta!r}")
+            raise InputError(f"delta must be 'direct' or 'eigen', got {delta!r}")
         self.con, self.delta, self.alpha, self.beta = con, delta, float(alpha), float(beta)
         self.dlayout = EQVState(con.m)
         self._nbase = mech.nv * (mech.nv + 2)
@@ -178,7 +179,7 @@ class ConstrainedEQVModel(EQVModel):
         self.con.set_reference(q)
         A, _, _ = self.con.evaluate(q, v)
         if np.abs(A @ self.mech.to_x(v)).max() > 1e-9 * max(1.0, np.abs(v).max()):
-            raise ValueError(f"the initial velocity violates the constraints: A w = {(A @ self.mech.to_x(v)).tolist()}")
+            raise InputError(f"the initial velocity violates the constraints: A w = {(A @ self.mech.to_x(v)).tolist()}")
         if self.delta == "direct":
             return y
         eta, F = self.layout.unpack(y)
@@ -195,7 +196,7 @@ class ConstrainedEQVModel(EQVModel):
         CD = rest[: md * md].reshape(md, md)
         SD = rest[md * md:]
         if not np.all(SD > 0):
-            raise ValueError("S_Delta lost positivity: the constraints became linearly dependent")
+            raise SimulationError("S_Delta lost positivity: the constraints became linearly dependent")
         return y[: self._nbase], ef.Eigenfactors(C=CD, S=SD, lam=SD * SD)
 
     def crates(self, t: float, q: np.ndarray, y: np.ndarray, *, accepted: bool = False) -> tuple[ConstrainedRates, np.ndarray]:

@@ -43,6 +43,7 @@ import scipy.linalg
 
 from eqv import eigenfactors as ef
 from eqv.system import MDOT_STEP, System
+from eqv.errors import InputError, SimulationError
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -84,13 +85,13 @@ class Mechanics:
             elif coords == "theta":
                 T = self.system.T
             else:
-                raise ValueError(f"coords must be 'q', 'theta' or an (nv, nv) matrix, got {coords!r}")
+                raise InputError(f"coords must be 'q', 'theta' or an (nv, nv) matrix, got {coords!r}")
         else:
             T = np.asarray(coords, dtype=float)
         if T.shape != (self.nv, self.nv) or not np.all(np.isfinite(T)):
-            raise ValueError(f"the coordinate map T must be a finite ({self.nv}, {self.nv}) matrix, got shape {T.shape}")
+            raise InputError(f"the coordinate map T must be a finite ({self.nv}, {self.nv}) matrix, got shape {T.shape}")
         if np.linalg.cond(T) > 1e12:
-            raise ValueError("the coordinate map T must be invertible")
+            raise InputError("the coordinate map T must be invertible")
         self.T = T
         self.Ti = np.linalg.inv(T)  # constant: computed once, not a mass-matrix inverse
         self.identity = bool(np.array_equal(T, np.eye(self.nv)))
@@ -400,7 +401,7 @@ class EQVState:
         C = y[n:n + n * n].reshape(n, n)
         S = y[n + n * n:]
         if not (np.all(np.isfinite(y)) and np.all(S > 0)):
-            raise ValueError("EQV state became non-finite or lost positive S")
+            raise SimulationError("EQV state became non-finite or lost positive S")
         return eta, ef.Eigenfactors(C=C, S=S, lam=S * S, sweeps=0)
 
 
@@ -496,7 +497,7 @@ class BaselineModel:
 
     def __init__(self, mech: Mechanics, method: str, controller: Controller | None = None) -> None:
         if method not in self.METHODS:
-            raise ValueError(f"method must be one of {self.METHODS}, got {method!r}")
+            raise InputError(f"method must be one of {self.METHODS}, got {method!r}")
         self.mech, self.method, self.controller = mech, method, controller
 
     def initial(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -513,7 +514,7 @@ class BaselineModel:
         if self.method == "spectral":
             lam, E = np.linalg.eigh(M)  # C = E^T
             if lam.min() <= 0:
-                raise ValueError(f"M is not positive definite (smallest eigenvalue {lam.min():.3g})")
+                raise InputError(f"M is not positive definite (smallest eigenvalue {lam.min():.3g})")
             wdot = E @ ((E.T @ f) / lam)  # C^T S^-2 C f
         else:
             wdot = scipy.linalg.lu_solve(scipy.linalg.lu_factor(M), f)
@@ -551,9 +552,9 @@ def rk4(model: Any, q0: np.ndarray, y0: np.ndarray, *, dt: float, t_final: float
     (:func:`_rk4_flat`). ``model.after_step`` may modify y after each step.
     """
     if not (np.isfinite(dt) and dt > 0 and np.isfinite(t_final) and t_final > 0):
-        raise ValueError(f"dt and t_final must be positive, got dt={dt!r}, t_final={t_final!r}")
+        raise InputError(f"dt and t_final must be positive, got dt={dt!r}, t_final={t_final!r}")
     if record_every < 1:
-        raise ValueError("record_every must be a positive integer")
+        raise InputError("record_every must be a positive integer")
     mech = model.mech
     m = mech.model
     if mech._quat:
@@ -580,7 +581,7 @@ def rk4(model: Any, q0: np.ndarray, y0: np.ndarray, *, dt: float, t_final: float
         mujoco.mj_integratePos(m, q, (v1 + 2 * v2 + 2 * v3 + v4) / 6.0, dt)
         y = y + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(y))):
-            raise ValueError(f"the state became non-finite at t = {t + dt:.6g}")
+            raise SimulationError(f"the state became non-finite at t = {t + dt:.6g}")
         y = model.after_step(t + dt, q, y)
         if (k + 1) % record_every == 0 or k + 1 == n:
             ts.append(t0 + (k + 1) * dt)
@@ -615,7 +616,7 @@ def _rk4_flat(model: Any, q0: np.ndarray, y0: np.ndarray, *, dt: float, t_final:
         k4 = f(t + dt, z + dt * k3, 3)
         z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         if not np.all(np.isfinite(z)):
-            raise ValueError(f"the state became non-finite at t = {t + dt:.6g}")
+            raise SimulationError(f"the state became non-finite at t = {t + dt:.6g}")
         z[:nq] = mech.normalize(z[:nq])
         z[nq:] = model.after_step(t + dt, z[:nq], z[nq:])
         if (k + 1) % record_every == 0 or k + 1 == n:
@@ -647,7 +648,7 @@ def integrate_ivp(model: Any, q0: np.ndarray, y0: np.ndarray, *, t_final: float,
     z0 = np.concatenate([q0, y0])
     sol = solve_ivp(f, (0.0, t_final), z0, method=method, rtol=rtol, atol=atol, t_eval=t_eval, max_step=max_step)
     if sol.status < 0:
-        raise ValueError(f"solve_ivp failed: {sol.message}")
+        raise SimulationError(f"solve_ivp failed: {sol.message}")
     Z = sol.y.T
     return Solution(sol.t, np.array([mech.normalize(z[:nq]) for z in Z]), Z[:, nq:], int(sol.nfev), int(sol.t.size))
 

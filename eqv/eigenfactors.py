@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from eqv.errors import InputError
 
 try:  # optional compiled kernel
     import numba as _numba
@@ -85,19 +86,19 @@ def check_spd(M: np.ndarray, name: str = "M") -> np.ndarray:
     """Return M as a float (n, n) array; raise ValueError unless square, finite and symmetric."""
     A = np.asarray(M, dtype=float)
     if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
-        raise ValueError(f"{name} must be a square (n, n) matrix with n >= 1, got shape {A.shape}")
+        raise InputError(f"{name} must be a square (n, n) matrix with n >= 1, got shape {A.shape}")
     if not np.all(np.isfinite(A)):
-        raise ValueError(f"{name} must be finite, got non-finite entries")
+        raise InputError(f"{name} must be finite, got non-finite entries")
     scale = np.abs(A).max()
     if np.abs(A - A.T).max() > SYM_TOL * max(scale, np.finfo(float).tiny):
-        raise ValueError(f"{name} must be symmetric (max |M - M^T| = {np.abs(A - A.T).max():.3g}, "
+        raise InputError(f"{name} must be symmetric (max |M - M^T| = {np.abs(A - A.T).max():.3g}, "
                          f"max |M| = {scale:.3g})")
     return A
 
 
 def _check_positive(lam: np.ndarray, name: str) -> None:
     if not np.all(lam > 0):
-        raise ValueError(f"{name} must be positive definite; smallest eigenvalue {lam.min():.6g}")
+        raise InputError(f"{name} must be positive definite; smallest eigenvalue {lam.min():.6g}")
 
 
 # ----------------------------------------------------------------------------- Jacobi kernel
@@ -189,7 +190,7 @@ def jacobi_sweeps(M: np.ndarray, C0: np.ndarray, *, tol: float = JACOBI_TOL,
     C, lam, sweeps = _warm_kernel(np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(C0, dtype=float),
                                   float(tol), int(max_sweeps))  # (A.5)-(A.7)
     if sweeps < 0:
-        raise ValueError(f"Jacobi sweeps did not converge in {max_sweeps} sweeps; the eigenvectors cannot be "
+        raise InputError(f"Jacobi sweeps did not converge in {max_sweeps} sweeps; the eigenvectors cannot be "
                          "continued from the previous factors")
     return C, lam, int(sweeps)
 
@@ -240,7 +241,7 @@ def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps:
     if not isinstance(previous, Eigenfactors):
         raise TypeError(f"previous must be an Eigenfactors, got {type(previous).__name__}")
     if previous.C.shape != (n, n):
-        raise ValueError(f"previous factors are {previous.C.shape[0]}x{previous.C.shape[0]}, M is {n}x{n}")
+        raise InputError(f"previous factors are {previous.C.shape[0]}x{previous.C.shape[0]}, M is {n}x{n}")
     if sweeps is None and n > EIGH_ABOVE_N:
         lam_e, E = np.linalg.eigh(A)
         if np.min(np.diff(lam_e) / lam_e[1:]) > NEAR_EQUAL_GAP:
@@ -254,7 +255,7 @@ def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps:
         C, lam, used = jacobi_sweeps(A, previous.C)
     else:
         if int(sweeps) < 1:
-            raise ValueError(f"sweeps must be a positive integer, got {sweeps}")
+            raise InputError(f"sweeps must be a positive integer, got {sweeps}")
         C = np.array(previous.C, dtype=float, order="C")
         L = C @ A @ C.T
         L = 0.5 * (L + L.T)
@@ -265,7 +266,7 @@ def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps:
         cosines = np.abs(np.einsum("ij,ij->i", C, previous.C))
         worst = float(np.arccos(np.clip(cosines.min(), -1.0, 1.0)))
         if worst > max_rotation:
-            raise ValueError(f"eigenvectors cannot be continued: an eigenvector turned by {np.degrees(worst):.1f} deg "
+            raise InputError(f"eigenvectors cannot be continued: an eigenvector turned by {np.degrees(worst):.1f} deg "
                              f"in one update (limit {np.degrees(max_rotation):.1f} deg); use a smaller step")
     return Eigenfactors(C=C, S=np.sqrt(lam), lam=lam, sweeps=used)
 
@@ -275,11 +276,11 @@ def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
     C = np.asarray(C, dtype=float)
     S = np.asarray(S, dtype=float)
     if C.ndim != 2 or C.shape != (S.shape[0], S.shape[0]) or S.ndim != 1:
-        raise ValueError(f"C must be (n, n) and S (n,), got {C.shape} and {S.shape}")
+        raise InputError(f"C must be (n, n) and S (n,), got {C.shape} and {S.shape}")
     if not (np.all(np.isfinite(C)) and np.all(np.isfinite(S))):
-        raise ValueError("C and S must be finite")
+        raise InputError("C and S must be finite")
     if not np.all(S > 0):
-        raise ValueError(f"S must be positive, got min {S.min():.6g}")
+        raise InputError(f"S must be positive, got min {S.min():.6g}")
     return Eigenfactors(C=C, S=S, lam=S * S, sweeps=sweeps)
 
 
@@ -287,7 +288,7 @@ def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
 def _vec(x: np.ndarray, n: int, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.shape[-1:] != (n,):
-        raise ValueError(f"{name} must have last dimension {n}, got shape {a.shape}")
+        raise InputError(f"{name} must have last dimension {n}, got shape {a.shape}")
     return a
 
 
@@ -308,7 +309,7 @@ def mu_matrix(factors: Eigenfactors, Mdot: np.ndarray) -> np.ndarray:
     """mu = C Mdot C^T, mu_ij = c_i^T Mdot c_j (3.32 with the errata)."""
     Md = np.asarray(Mdot, dtype=float)
     if Md.shape != (factors.n, factors.n):
-        raise ValueError(f"Mdot must have shape ({factors.n}, {factors.n}), got {Md.shape}")
+        raise InputError(f"Mdot must have shape ({factors.n}, {factors.n}), got {Md.shape}")
     return factors.C @ Md @ factors.C.T  # (3.32)
 
 
@@ -331,7 +332,7 @@ def omega_matrix(factors: Eigenfactors, mu: np.ndarray, *, eps: float = OMEGA_EP
     mu = np.asarray(mu, dtype=float)
     n = factors.n
     if mu.shape != (n, n):
-        raise ValueError(f"mu must have shape ({n}, {n}), got {mu.shape}")
+        raise InputError(f"mu must have shape ({n}, {n}), got {mu.shape}")
     gap = factors.lam[None, :] - factors.lam[:, None]  # lam_j - lam_i
     mask = near_equal(factors, eps=eps)
     safe = np.where(mask | np.eye(n, dtype=bool), 1.0, gap)
@@ -343,7 +344,7 @@ def omega_matrix(factors: Eigenfactors, mu: np.ndarray, *, eps: float = OMEGA_EP
         else:
             fb = np.asarray(fallback, dtype=float)
             if fb.shape != (n, n):
-                raise ValueError(f"fallback must have shape ({n}, {n}), got {fb.shape}")
+                raise InputError(f"fallback must have shape ({n}, {n}), got {fb.shape}")
             Om[mask] = fb[mask]
     return 0.5 * (Om - Om.T)
 
@@ -357,7 +358,7 @@ def sdot(factors: Eigenfactors, mu: np.ndarray) -> np.ndarray:
     """sdot_i = mu_ii / (2 s_i), i.e. [Sdot] = 1/2 [Gamma] [S]^-1 (3.35)-(3.36); returns the diagonal (n,)."""
     mu = np.asarray(mu, dtype=float)
     if mu.shape != (factors.n, factors.n):
-        raise ValueError(f"mu must have shape ({factors.n}, {factors.n}), got {mu.shape}")
+        raise InputError(f"mu must have shape ({factors.n}, {factors.n}), got {mu.shape}")
     return 0.5 * np.diagonal(mu) / factors.S  # (3.36)
 
 
@@ -372,7 +373,7 @@ def align(factors: Eigenfactors, reference: Eigenfactors) -> Eigenfactors:
     Used to compare factors from a fresh ``eigh`` with tracked ones ("up to order and sign").
     """
     if factors.C.shape != reference.C.shape:
-        raise ValueError("factors and reference must have the same size")
+        raise InputError("factors and reference must have the same size")
     from scipy.optimize import linear_sum_assignment
 
     O = reference.C @ factors.C.T

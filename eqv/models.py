@@ -33,6 +33,7 @@ from typing import Any, Callable, Sequence
 
 import mujoco
 import numpy as np
+from eqv.errors import InputError
 
 INERTIA_FLOOR = 1e-12
 THETA_MAP = "eqv_theta_map"
@@ -95,23 +96,23 @@ def _theta_map_numeric(spec: mujoco.MjSpec, T: np.ndarray) -> None:
 def _vec(name: str, value: Any, n: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (n,):
-        raise ValueError(f"parameter {name!r} must have {n} entries, got shape {arr.shape}")
+        raise InputError(f"parameter {name!r} must have {n} entries, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"parameter {name!r} must be finite, got {arr.tolist()}")
+        raise InputError(f"parameter {name!r} must be finite, got {arr.tolist()}")
     return arr
 
 
 def _positive(name: str, value: Any) -> float:
     v = float(value)
     if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"parameter {name!r} must be a positive number, got {value!r}")
+        raise InputError(f"parameter {name!r} must be a positive number, got {value!r}")
     return v
 
 
 def _nonneg(name: str, value: Any) -> float:
     v = float(value)
     if not (math.isfinite(v) and v >= 0):
-        raise ValueError(f"parameter {name!r} must be a non-negative number, got {value!r}")
+        raise InputError(f"parameter {name!r} must be a non-negative number, got {value!r}")
     return v
 
 
@@ -150,12 +151,12 @@ def planar_chain(
     lengths = [_positive(f"lengths[{i}]", l) for i, l in enumerate(lengths)]
     n = len(lengths)
     if n < 1:
-        raise ValueError("a chain needs at least one link")
+        raise InputError("a chain needs at least one link")
     masses = [1.0] * n if masses is None else [_positive(f"masses[{i}]", m) for i, m in enumerate(masses)]
     if len(masses) != n:
-        raise ValueError(f"masses must have {n} entries (one per link), got {len(masses)}")
+        raise InputError(f"masses must have {n} entries (one per link), got {len(masses)}")
     if joint not in ("hinge", "ball"):
-        raise ValueError(f"joint must be 'hinge' or 'ball', got {joint!r}")
+        raise InputError(f"joint must be 'hinge' or 'ball', got {joint!r}")
     spec = new_spec(name, timestep=timestep)
     parent = spec.worldbody
     for i, (l, m) in enumerate(zip(lengths, masses)):
@@ -267,10 +268,10 @@ def rigid_body(*, inertia: Sequence[float] | Sequence[Sequence[float]] = (140.0,
     if I.shape == (3,):
         I = np.diag(I)
     if I.shape != (3, 3) or not np.allclose(I, I.T, rtol=0, atol=1e-12 * max(1.0, np.abs(I).max())):
-        raise ValueError(f"inertia must be 3 principal moments or a symmetric 3x3 matrix, got {np.asarray(inertia).tolist()}")
+        raise InputError(f"inertia must be 3 principal moments or a symmetric 3x3 matrix, got {np.asarray(inertia).tolist()}")
     ev = np.linalg.eigvalsh(I)
     if ev[0] <= 0 or ev[0] + ev[1] < ev[2] * (1 - 1e-12):
-        raise ValueError(f"inertia must be positive definite and satisfy the triangle inequality, eigenvalues {ev.tolist()}")
+        raise InputError(f"inertia must be positive definite and satisfy the triangle inequality, eigenvalues {ev.tolist()}")
     mass = _positive("mass", mass)
     s0, w0 = _vec("sigma0", sigma0, 3), _vec("omega0", omega0, 3)
     # The inertial element is parsed from MJCF text: MuJoCo 4.0.1 drops ``iquat`` and
@@ -355,7 +356,7 @@ def model_path(name: str) -> Path:
 def _entry(name: str) -> ModelEntry:
     _load_extra_models()
     if name not in MODELS:
-        raise ValueError(f"unknown model {name!r}; expected one of: {', '.join(sorted(MODELS))} "
+        raise InputError(f"unknown model {name!r}; expected one of: {', '.join(sorted(MODELS))} "
                          "or a path to an MJCF .xml file")
     return MODELS[name]
 
@@ -374,7 +375,7 @@ def spec(name: str, **params: Any) -> mujoco.MjSpec:
     allowed = parameters(name)
     unknown = sorted(set(params) - set(allowed))
     if unknown:
-        raise ValueError(f"model {name!r} has no parameter {', '.join(map(repr, unknown))}; "
+        raise InputError(f"model {name!r} has no parameter {', '.join(map(repr, unknown))}; "
                          f"expected some of: {', '.join(allowed)}")
     return entry.builder(**params)
 
@@ -398,19 +399,19 @@ def load(name_or_path: str | os.PathLike, **params: Any) -> mujoco.MjModel:
     text = os.fspath(name_or_path)
     if text.endswith(".xml") or os.sep in text or Path(text).exists():
         if params:
-            raise ValueError("parameters can only be set on built-in models, not on an MJCF file")
+            raise InputError("parameters can only be set on built-in models, not on an MJCF file")
         path = Path(text)
         if not path.is_file():
-            raise ValueError(f"model file {text!r} does not exist; expected a path to an MJCF .xml file")
+            raise InputError(f"model file {text!r} does not exist; expected a path to an MJCF .xml file")
         try:
             return mujoco.MjModel.from_xml_path(str(path))
         except Exception as exc:  # MuJoCo raises ValueError with the parser's message
-            raise ValueError(f"cannot load MJCF {text!r}: {str(exc).strip()}") from None
+            raise InputError(f"cannot load MJCF {text!r}: {str(exc).strip()}") from None
     s = spec(text, **params)
     try:
         return s.compile()
     except Exception as exc:
-        raise ValueError(f"model {text!r} with {params} does not compile: {str(exc).strip()}") from None
+        raise InputError(f"model {text!r} with {params} does not compile: {str(exc).strip()}") from None
 
 
 def initial_state(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -433,7 +434,7 @@ def theta_map(model: mujoco.MjModel) -> np.ndarray:
     adr, size = model.numeric_adr[nid], model.numeric_size[nid]
     data = np.array(model.numeric_data[adr:adr + size])
     if size % model.nv:
-        raise ValueError(f"custom numeric {THETA_MAP!r} has {size} entries, expected a multiple of nv={model.nv}")
+        raise InputError(f"custom numeric {THETA_MAP!r} has {size} entries, expected a multiple of nv={model.nv}")
     return data.reshape(-1, model.nv)
 
 
@@ -450,9 +451,9 @@ def pfaffian_rows(model: mujoco.MjModel) -> list[tuple[str, int]]:
         try:
             site, axis = fields["site"], "xyz".index(fields["axis"])
         except (KeyError, ValueError):
-            raise ValueError(f"malformed {PFAFFIAN!r} entry {item!r}; expected 'site=NAME axis=x|y|z'") from None
+            raise InputError(f"malformed {PFAFFIAN!r} entry {item!r}; expected 'site=NAME axis=x|y|z'") from None
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site) < 0:
-            raise ValueError(f"{PFAFFIAN!r} names site {site!r}, which the model does not have")
+            raise InputError(f"{PFAFFIAN!r} names site {site!r}, which the model does not have")
         rows.append((site, axis))
     return rows
 

@@ -62,6 +62,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize
 
 from eqv import attitude as att
+from eqv.errors import ConvergenceError, InputError
 
 Array = NDArray[np.float64]
 
@@ -74,8 +75,6 @@ _CS_H = 1e-30  # complex-step size
 _MAX_RHS_CALLS = 5_000  # abort a shooting sweep that has blown up (Newton then backtracks)
 
 
-class ConvergenceError(ValueError):
-    """The boundary-value solver did not converge; the message names the cause."""
 
 
 class _FlowAbort(Exception):
@@ -167,7 +166,7 @@ def _as_spd(value: Any, name: str) -> Array:
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(
+        raise InputError(
             f"{name} must be a positive scalar, 3 diagonal entries or a 3x3 matrix, got {value!r}"
         ) from None
     if a.ndim == 0:
@@ -175,14 +174,14 @@ def _as_spd(value: Any, name: str) -> Array:
     elif a.shape == (3,):
         a = np.diag(a)
     if a.shape != (3, 3):
-        raise ValueError(f"{name} must be a positive scalar, 3 diagonal entries or a 3x3 matrix, got shape {a.shape}")
+        raise InputError(f"{name} must be a positive scalar, 3 diagonal entries or a 3x3 matrix, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+        raise InputError(f"{name} must be finite, got {a.tolist()}")
     if not np.allclose(a, a.T, rtol=1e-12, atol=1e-14):
-        raise ValueError(f"{name} must be symmetric, got {a.tolist()}")
+        raise InputError(f"{name} must be symmetric, got {a.tolist()}")
     eig = np.linalg.eigvalsh(a)
     if eig.min() <= 0.0:
-        raise ValueError(f"{name} must be positive definite, got eigenvalues {eig.tolist()}")
+        raise InputError(f"{name} must be positive definite, got eigenvalues {eig.tolist()}")
     a = a.copy()
     a.setflags(write=False)
     return a
@@ -192,9 +191,9 @@ def _as_positive(value: Any, name: str) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite scalar, got {value!r}") from None
+        raise InputError(f"{name} must be a positive finite scalar, got {value!r}") from None
     if not np.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be a positive finite scalar, got {value!r}")
+        raise InputError(f"{name} must be a positive finite scalar, got {value!r}")
     return v
 
 
@@ -202,11 +201,11 @@ def _as_vec3(value: Any, name: str) -> Array:
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite 3-vector, got {value!r}") from None
+        raise InputError(f"{name} must be a finite 3-vector, got {value!r}") from None
     if a.shape != (3,):
-        raise ValueError(f"{name} must be a 3-vector, got shape {a.shape}")
+        raise InputError(f"{name} must be a 3-vector, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+        raise InputError(f"{name} must be finite, got {a.tolist()}")
     a = a.copy()
     a.setflags(write=False)
     return a
@@ -265,9 +264,9 @@ class OptimalProblem:
         put(self, "tf", _as_positive(self.tf, "tf"))
         put(self, "c", _as_positive(self.c, "c"))
         if self.penalty not in PENALTIES:
-            raise ValueError(f"penalty must be one of {PENALTIES}, got {self.penalty!r}")
+            raise InputError(f"penalty must be one of {PENALTIES}, got {self.penalty!r}")
         if self.penalty == "G" and self.c != 1.0:
-            raise ValueError(
+            raise InputError(
                 f"c must be 1 with penalty 'G' (got c = {self.c}): G = sigma^T sigma is continuous across "
                 "an MRP switch only on |sigma| = 1"
             )
@@ -834,11 +833,11 @@ def solve_direct(
     their switching; ``formulation`` only selects which G expression to use when penalty is "G".
     """
     if int(intervals) != intervals or intervals < 1:
-        raise ValueError(f"intervals must be a positive integer, got {intervals!r}")
+        raise InputError(f"intervals must be a positive integer, got {intervals!r}")
     if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        raise InputError(f"substeps must be a positive integer, got {substeps!r}")
     if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+        raise InputError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     M, sub = int(intervals), int(substeps)
 
     def fg(x: Array) -> tuple[float, Array]:
@@ -1043,11 +1042,11 @@ def _problem_bvp(problem: OptimalProblem, formulation: str) -> _Bvp:
 
 def _check_solver_args(nodes: Any, tol: Any, max_iter: Any) -> None:
     if isinstance(nodes, bool) or int(nodes) != nodes or nodes < 2:
-        raise ValueError(f"nodes must be an integer >= 2, got {nodes!r}")
+        raise InputError(f"nodes must be an integer >= 2, got {nodes!r}")
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0.0):
-        raise ValueError(f"tol must be a positive finite number, got {tol!r}")
+        raise InputError(f"tol must be a positive finite number, got {tol!r}")
     if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
-        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+        raise InputError(f"max_iter must be a positive integer, got {max_iter!r}")
 
 
 def solve(
@@ -1087,20 +1086,20 @@ def solve(
         A returned solution is always a converged one.
     """
     if not isinstance(problem, OptimalProblem):
-        raise ValueError(f"problem must be an OptimalProblem, got {type(problem).__name__}")
+        raise InputError(f"problem must be an OptimalProblem, got {type(problem).__name__}")
     if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+        raise InputError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     _check_solver_args(nodes, tol, max_iter)
     if isinstance(n_out, bool) or int(n_out) != n_out or n_out < 2:
-        raise ValueError(f"n_out must be an integer >= 2, got {n_out!r}")
+        raise InputError(f"n_out must be an integer >= 2, got {n_out!r}")
     if formulation == "shadow" and float(np.dot(problem.sigma0, problem.sigma0)) == 0.0:
-        raise ValueError("sigma0 = 0 has no shadow set (2.36): the 'shadow' formulation is undefined")
+        raise InputError("sigma0 = 0 has no shadow set (2.36): the 'shadow' formulation is undefined")
     if guess is None:
         guess = solve_direct(problem, formulation=formulation if problem.penalty == "G" else "switching")
     elif not isinstance(guess, DirectSolution):
-        raise ValueError(f"guess must be a DirectSolution, got {type(guess).__name__}")
+        raise InputError(f"guess must be a DirectSolution, got {type(guess).__name__}")
     elif not guess.problem.same_as(problem):
-        raise ValueError("guess was computed for a different problem (guess.problem != problem)")
+        raise InputError("guess was computed for a different problem (guess.problem != problem)")
     bvp = _problem_bvp(problem, formulation)
     shot = _shoot(bvp, guess.guess, formulation, int(nodes), float(tol), int(max_iter))
     z = _segments_z(bvp, shot.segments, formulation)
@@ -1143,7 +1142,7 @@ def cost_of_control(
     for G the formulation selects the MRP set, see :func:`_quat_penalty`.
     """
     if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+        raise InputError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
 
     def f(t: float, y: Array) -> Array:
         return _quat_state_rhs(problem, y, np.asarray(u_of_t(t), dtype=float), formulation)
@@ -1209,15 +1208,15 @@ def control_gradient_check(
         Grid on [0, tf] for the L2 norms.
     """
     if isinstance(n_directions, bool) or int(n_directions) != n_directions or n_directions < 1:
-        raise ValueError(f"n_directions must be a positive integer, got {n_directions!r}")
+        raise InputError(f"n_directions must be a positive integer, got {n_directions!r}")
     if not (isinstance(eps, (int, float)) and np.isfinite(eps) and eps > 0.0):
-        raise ValueError(f"eps must be a positive finite number, got {eps!r}")
+        raise InputError(f"eps must be a positive finite number, got {eps!r}")
     t = np.asarray(t, dtype=float)
     u = np.array([control(ti) for ti in t])
     Ru = _matvec(problem.R, u)
     norm_u = float(np.sqrt(np.trapezoid(_dot(u, Ru), t)))
     if not norm_u > 0.0:
-        raise ValueError("control is identically zero on t: the relative gradient check needs |u|_R > 0")
+        raise InputError("control is identically zero on t: the relative gradient check needs |u|_R > 0")
     rng = np.random.default_rng(seed)
     k = np.arange(int(harmonics) + 1)
     derivs, ctrl = [], []
@@ -1274,9 +1273,9 @@ class SingleAxisProblem:
             try:
                 v = float(v)
             except (TypeError, ValueError):
-                raise ValueError(f"{name} must be a finite angle in (-2 pi, 2 pi) rad, got {v!r}") from None
+                raise InputError(f"{name} must be a finite angle in (-2 pi, 2 pi) rad, got {v!r}") from None
             if not (np.isfinite(v) and abs(v) < 2.0 * np.pi):
-                raise ValueError(f"{name} must be a finite angle in (-2 pi, 2 pi) rad, got {v!r}")
+                raise InputError(f"{name} must be a finite angle in (-2 pi, 2 pi) rad, got {v!r}")
             object.__setattr__(self, name, v)
         object.__setattr__(self, "c", _as_positive(self.c, "c"))
         object.__setattr__(self, "tf", _as_positive(self.tf, "tf"))
@@ -1315,7 +1314,7 @@ def single_axis_analytic(problem: SingleAxisProblem, t: ArrayLike, formulation: 
     ``Lambda^S = sigma^2 Lambda`` (2.136). Returns arrays phi, sigma, omega, u, lam_sigma, lam_omega.
     """
     if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+        raise InputError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     t = np.asarray(t, dtype=float)
     k, tf = problem.k, problem.tf
     phi = _single_axis_phi(problem, t)
@@ -1380,12 +1379,12 @@ def solve_single_axis(
 ) -> SingleAxisSolution:
     """Solve the single-axis problem numerically from a crude guess (phi linear in t, zero costates)."""
     if not isinstance(problem, SingleAxisProblem):
-        raise ValueError(f"problem must be a SingleAxisProblem, got {type(problem).__name__}")
+        raise InputError(f"problem must be a SingleAxisProblem, got {type(problem).__name__}")
     if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+        raise InputError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     _check_solver_args(nodes, tol, max_iter)
     if formulation == "shadow" and not (problem.phi0 * problem.phif > 0.0):
-        raise ValueError(
+        raise InputError(
             "the 'shadow' formulation needs phi0 and phif of one sign: sigma^S is singular at phi = 0 (2.38)"
         )
     p, c2 = problem, problem.c**2

@@ -21,7 +21,8 @@ from typing import Any, Callable, Protocol, Sequence
 import mujoco
 import numpy as np
 
-from eqv.system import SimulationError, System
+from eqv.errors import InputError, PartialRunError, SimulationError
+from eqv.system import System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 SignalFn = Callable[[float, np.ndarray, np.ndarray, np.ndarray, mujoco.MjData], dict[str, Any]]
@@ -117,7 +118,7 @@ class Recorder:
 
     def add(self, t: float, signals: dict[str, Any], xpos: np.ndarray, xquat: np.ndarray) -> None:
         if self._t and set(signals) != set(self._sig):
-            raise ValueError(f"signal names changed during the run: {sorted(signals)} vs {sorted(self._sig)}")
+            raise InputError(f"signal names changed during the run: {sorted(signals)} vs {sorted(self._sig)}")
         self._t.append(t)
         for k, v in signals.items():
             self._sig.setdefault(k, []).append(np.array(v, dtype=float))
@@ -154,12 +155,6 @@ class Recorder:
                           complete, stopped_early)
 
 
-class PartialRunError(SimulationError):
-    """A run that failed part-way; ``partial`` holds the trajectory recorded up to the failure."""
-
-    def __init__(self, message: str, partial: Trajectory) -> None:
-        super().__init__(message)
-        self.partial = partial
 
 
 @dataclass
@@ -177,9 +172,9 @@ class _Callback:
             if self.calls == 0 or not isinstance(tau, np.ndarray):
                 tau = np.asarray(tau, dtype=float)
                 if tau.shape != (self.nv,):
-                    raise ValueError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
+                    raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
             if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
-                raise ValueError(f"controller returned a non-finite force {tau.tolist()} at t = {d.time:.6g}")
+                raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {d.time:.6g}")
             d.qfrc_applied[:] = tau
             self.calls += 1
         except BaseException as exc:  # re-raised by the loop after the MuJoCo call returns
@@ -287,11 +282,11 @@ def simulate(
     m, d = system.model, mujoco.MjData(system.model)
     dt = float(m.opt.timestep if dt is None else dt)
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number, got {dt!r}")
+        raise InputError(f"dt must be a positive number, got {dt!r}")
     if not (math.isfinite(t_final) and t_final > 0):
-        raise ValueError(f"t_final must be a positive number, got {t_final!r}")
+        raise InputError(f"t_final must be a positive number, got {t_final!r}")
     if record_every < 1:
-        raise ValueError(f"record_every must be a positive integer, got {record_every!r}")
+        raise InputError(f"record_every must be a positive integer, got {record_every!r}")
     m.opt.timestep = dt
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET

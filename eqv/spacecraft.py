@@ -30,6 +30,7 @@ import numpy as np
 
 from eqv import models as _models
 from eqv.vscmg import HUB_BODY, ROOT_JOINT, VSCMGParams, gimbal_name, pyramid_geometry, wheel_name
+from eqv.errors import InputError
 
 __all__ = ["spacecraft_vscmg", "realisable_split", "GIMBAL_SPIN_INERTIA"]
 
@@ -61,23 +62,23 @@ def realisable_split(J_s: float, J_t: float, J_g: float, I_Ws: float, I_Wt: floa
     tag = f"VSCMG {index}: "
     floor = _models.INERTIA_FLOOR
     if I_Ws <= 0:
-        raise ValueError(tag + f"wheel spin inertia I_Ws must be positive, got {I_Ws!r}")
+        raise InputError(tag + f"wheel spin inertia I_Ws must be positive, got {I_Ws!r}")
     if I_Wt < I_Ws / 2 * (1 - 1e-15):
-        raise ValueError(tag + f"a rigid wheel needs transverse inertia I_Wt >= I_Ws/2 = {I_Ws / 2:g} "
+        raise InputError(tag + f"a rigid wheel needs transverse inertia I_Wt >= I_Ws/2 = {I_Ws / 2:g} "
                          f"(triangle inequality; a thin disk has equality), got I_Wt = {I_Wt!r}")
     gimbal = (J_s - I_Ws, J_t - I_Wt, J_g - I_Wt)
     for name, val, need in (("J_s - I_Ws (gimbal frame about g_s)", gimbal[0], f"J_s >= I_Ws + {floor:g}"),
                             ("J_t - I_Wt (gimbal frame about g_t)", gimbal[1], f"J_t >= I_Wt + {floor:g} = {I_Wt + floor:g}"),
                             ("J_g - I_Wt (gimbal frame about g_g)", gimbal[2], f"J_g >= I_Wt + {floor:g} = {I_Wt + floor:g}")):
         if not val >= floor * (1 - 1e-9):
-            raise ValueError(tag + f"unrealisable inertias: {name} = {val:.6g} must be >= {floor:g} (need {need}); "
+            raise InputError(tag + f"unrealisable inertias: {name} = {val:.6g} must be >= {floor:g} (need {need}); "
                              f"with I_Ws = {I_Ws:g} a rigid wheel has I_Wt >= {I_Ws / 2:g}, so J_t and J_g must "
                              f"exceed {I_Ws / 2:g} (Table 4.1's J_t = 0.04, J_g = 0.03 with J_s = I_Ws = 0.13 "
                              "cannot be built)")
     a, b, c = gimbal
     tol = 1e-12 * max(a, b, c)
     if a + b < c - tol or a + c < b - tol or b + c < a - tol:
-        raise ValueError(tag + f"unrealisable gimbal frame inertia (I_Gs, I_Gt, I_Gg) = ({a:.6g}, {b:.6g}, {c:.6g}) "
+        raise InputError(tag + f"unrealisable gimbal frame inertia (I_Gs, I_Gt, I_Gg) = ({a:.6g}, {b:.6g}, {c:.6g}) "
                          "violates the triangle inequality; in particular |J_t - J_g| must not exceed "
                          f"J_s - I_Ws = {a:.6g} (lower I_Ws or make J_t, J_g closer)")
     return gimbal, (I_Ws, I_Wt, I_Wt)
@@ -160,19 +161,19 @@ def spacecraft_vscmg(
         I = np.diag(I)
     if gimbal_axes is None:
         if spin_axes is not None:
-            raise ValueError("spin_axes can only be given together with gimbal_axes")
+            raise InputError("spin_axes can only be given together with gimbal_axes")
         g_g, g_s0 = pyramid_geometry(theta)
     else:
         g_g = np.asarray(gimbal_axes, dtype=float)
         if g_g.ndim != 2 or g_g.shape[1] != 3:
-            raise ValueError(f"gimbal_axes must have shape (N, 3), got {g_g.shape}")
+            raise InputError(f"gimbal_axes must have shape (N, 3), got {g_g.shape}")
         if spin_axes is None:
             g_s0 = np.array([_perpendicular(a) for a in g_g])
         else:
             g_s0 = np.asarray(spin_axes, dtype=float)
     n = g_g.shape[0]
     if n < 2:
-        raise ValueError(f"a VSCMG cluster needs at least 2 VSCMGs, got N = {n}")
+        raise InputError(f"a VSCMG cluster needs at least 2 VSCMGs, got N = {n}")
     Jsv = _per("J_s", J_s, n)
     Iws = Jsv - GIMBAL_SPIN_INERTIA if I_Ws is None else _per("I_Ws", I_Ws, n)
     Iwt = Iws / 2 if I_Wt is None else _per("I_Wt", I_Wt, n)
@@ -182,7 +183,7 @@ def spacecraft_vscmg(
                                float(Iwt[i]), index=i) for i in range(n)]
     ev = np.linalg.eigvalsh(params.I_s)
     if ev[0] + ev[1] < ev[2] * (1 - 1e-12):
-        raise ValueError(f"I_s violates the triangle inequality of a rigid body, principal moments {ev.tolist()}")
+        raise InputError(f"I_s violates the triangle inequality of a rigid body, principal moments {ev.tolist()}")
     m_hub, m_gimbal, m_wheel = (_models._positive(k, v) for k, v in zip(("hub mass", "gimbal mass", "wheel mass"),
                                                                        _models._vec("masses", masses, 3)))
     gam0 = _models._vec("gamma0", gamma0, n)
@@ -249,9 +250,9 @@ def _per(name: str, value: Any, n: int, *, positive: bool = True) -> np.ndarray:
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be a finite scalar or have {n} entries (one per VSCMG), got {np.asarray(value).tolist()}")
+        raise InputError(f"{name} must be a finite scalar or have {n} entries (one per VSCMG), got {np.asarray(value).tolist()}")
     if positive and np.any(arr <= 0):
-        raise ValueError(f"{name} must be positive, got {arr.tolist()}")
+        raise InputError(f"{name} must be positive, got {arr.tolist()}")
     return arr
 
 
@@ -259,7 +260,7 @@ def _perpendicular(a: np.ndarray) -> np.ndarray:
     a = np.asarray(a, float)
     nrm = np.linalg.norm(a)
     if not np.isfinite(nrm) or nrm == 0:
-        raise ValueError(f"gimbal axis must be a non-zero finite vector, got {a.tolist()}")
+        raise InputError(f"gimbal axis must be a non-zero finite vector, got {a.tolist()}")
     e = np.eye(3)[int(np.argmin(np.abs(a)))]
     p = np.cross(a / nrm, e)
     return p / np.linalg.norm(p)

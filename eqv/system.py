@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 
 from eqv import models as _models
+from eqv.errors import InputError, SimulationError
 
 #: Step (along the unit direction of v) of the five-point difference for Mdot: error ~1e-12
 #: relative at 1e-3 (the three-point rule at its best step, 1e-5, gives ~1e-10; notes sec. 3).
@@ -33,14 +34,12 @@ MDOT_STEP = 1e-3
 _FIVE_POINT = ((-1.0, 2.0), (8.0, 1.0), (-8.0, -1.0), (1.0, -2.0))
 
 
-class SimulationError(RuntimeError):
-    """MuJoCo produced a non-finite or huge acceleration (it would have reset the state)."""
 
 
 def _as_model(model: mujoco.MjModel | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
     if isinstance(model, mujoco.MjModel):
         if params:
-            raise ValueError("parameters can only be given with a built-in model name")
+            raise InputError("parameters can only be given with a built-in model name")
         return model
     if isinstance(model, mujoco.MjSpec):
         return model.compile()
@@ -68,7 +67,7 @@ class System:
     def __init__(self, model: mujoco.MjModel | str | os.PathLike, **params: Any) -> None:
         self.model = _as_model(model, params)
         if self.model.nv == 0:
-            raise ValueError("the model has no degrees of freedom (nv = 0); nothing to simulate")
+            raise InputError("the model has no degrees of freedom (nv = 0); nothing to simulate")
         self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
         self.autoreset_disabled = True
         self.data = mujoco.MjData(self.model)
@@ -88,9 +87,9 @@ class System:
                 continue
             arr = np.asarray(x, dtype=float)
             if arr.shape != (n,):
-                raise ValueError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
+                raise InputError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
             if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+                raise InputError(f"{name} must be finite, got {arr.tolist()}")
             out.append(arr)
         return out[0], out[1]
 
@@ -185,7 +184,7 @@ class System:
         """(jacp, jacr), each (3, nv), of a site at q (world frame)."""
         sid = site if isinstance(site, int) else mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, site)
         if sid < 0 or sid >= self.model.nsite:
-            raise ValueError(f"unknown site {site!r}; the model has sites "
+            raise InputError(f"unknown site {site!r}; the model has sites "
                              f"{[self.model.site(i).name for i in range(self.model.nsite)]}")
         self.set_state(q, None)
         jacp, jacr = np.zeros((3, self.nv)), np.zeros((3, self.nv))
@@ -222,4 +221,4 @@ class System:
 
     def _require_linear_map(self) -> None:
         if self.nq != self.nv or self.T.shape != (self.nv, self.nv):
-            raise ValueError("theta = T q needs a model with only hinge/slide joints and a square theta map")
+            raise InputError("theta = T q needs a model with only hinge/slide joints and a square theta map")

@@ -61,6 +61,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from eqv.errors import InputError
 
 __all__ = [
     "VSCMGParams",
@@ -110,13 +111,13 @@ def _per_gimbal(name: str, value: Any, n: int, *, zero_ok: bool = False) -> np.n
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ValueError(f"{name} must be a scalar or have {n} entries (one per VSCMG), got shape {arr.shape}")
+        raise InputError(f"{name} must be a scalar or have {n} entries (one per VSCMG), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+        raise InputError(f"{name} must be finite, got {arr.tolist()}")
     if zero_ok and np.any(arr < 0):
-        raise ValueError(f"{name} must be non-negative, got {arr.tolist()}")
+        raise InputError(f"{name} must be non-negative, got {arr.tolist()}")
     if not zero_ok and np.any(arr <= 0):
-        raise ValueError(f"{name} must be positive, got {arr.tolist()}")
+        raise InputError(f"{name} must be positive, got {arr.tolist()}")
     arr.setflags(write=False)
     return arr
 
@@ -126,12 +127,12 @@ def _inertia3(name: str, value: Any) -> np.ndarray:
     if I.shape == (3,):
         I = np.diag(I)
     if I.shape != (3, 3) or not np.all(np.isfinite(I)):
-        raise ValueError(f"{name} must be 3 principal moments or a finite 3x3 matrix, got shape {I.shape}")
+        raise InputError(f"{name} must be 3 principal moments or a finite 3x3 matrix, got shape {I.shape}")
     if not np.allclose(I, I.T, rtol=0, atol=1e-12 * max(1.0, np.abs(I).max())):
-        raise ValueError(f"{name} must be symmetric, got {I.tolist()}")
+        raise InputError(f"{name} must be symmetric, got {I.tolist()}")
     I = 0.5 * (I + I.T)
     if np.linalg.eigvalsh(I)[0] <= 0:
-        raise ValueError(f"{name} must be positive definite, eigenvalues {np.linalg.eigvalsh(I).tolist()}")
+        raise InputError(f"{name} must be positive definite, eigenvalues {np.linalg.eigvalsh(I).tolist()}")
     I.setflags(write=False)
     return I
 
@@ -139,12 +140,12 @@ def _inertia3(name: str, value: Any) -> np.ndarray:
 def _axes(name: str, value: Any) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3) (one body-frame unit vector per VSCMG), got {a.shape}")
+        raise InputError(f"{name} must have shape (N, 3) (one body-frame unit vector per VSCMG), got {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite")
+        raise InputError(f"{name} must be finite")
     norms = np.linalg.norm(a, axis=1)
     if np.any(np.abs(norms - 1.0) > AXIS_TOL):
-        raise ValueError(f"{name} must be unit vectors (|g| = 1 to {AXIS_TOL:g}), got norms {norms.tolist()}")
+        raise InputError(f"{name} must be unit vectors (|g| = 1 to {AXIS_TOL:g}), got norms {norms.tolist()}")
     a = a / norms[:, None]
     a.setflags(write=False)
     return a
@@ -194,19 +195,19 @@ class VSCMGParams:
         g_g = _axes("g_g", self.g_g)
         n = g_g.shape[0]
         if n < 2:
-            raise ValueError(f"a VSCMG cluster needs at least 2 VSCMGs, got N = {n}")
+            raise InputError(f"a VSCMG cluster needs at least 2 VSCMGs, got N = {n}")
         g_s0 = _axes("g_s0", self.g_s0)
         if g_s0.shape != g_g.shape:
-            raise ValueError(f"g_s0 must have shape {g_g.shape} like g_g, got {g_s0.shape}")
+            raise InputError(f"g_s0 must have shape {g_g.shape} like g_g, got {g_s0.shape}")
         dots = np.einsum("ij,ij->i", g_g, g_s0)
         if np.any(np.abs(dots) > AXIS_TOL):
-            raise ValueError(f"g_s0 must be perpendicular to g_g (|g_g . g_s0| <= {AXIS_TOL:g}), got {dots.tolist()}")
+            raise InputError(f"g_s0 must be perpendicular to g_g (|g_g . g_s0| <= {AXIS_TOL:g}), got {dots.tolist()}")
         # exact orthogonality (removes the tolerated residue)
         g_s0 = g_s0 - dots[:, None] * g_g
         g_s0 = g_s0 / np.linalg.norm(g_s0, axis=1)[:, None]
         g_s0.setflags(write=False)
         if np.linalg.matrix_rank(g_g, tol=1e-9) < 2:
-            raise ValueError("all gimbal axes are parallel: every spin and transverse axis lies in the plane "
+            raise InputError("all gimbal axes are parallel: every spin and transverse axis lies in the plane "
                              "normal to them, so [Q] = [D0 D] is rank-deficient (rank 2) at every gimbal angle; "
                              "give at least two non-parallel gimbal axes")
         set_(self, "g_g", g_g)
@@ -217,7 +218,7 @@ class VSCMGParams:
         I_Ws = self.J_s if self.I_Ws is None else self.I_Ws
         I_Ws = _per_gimbal("I_Ws (wheel spin inertia)", I_Ws, n)
         if np.any(I_Ws > self.J_s * (1 + 1e-15)):
-            raise ValueError(f"I_Ws must not exceed J_s = I_Gs + I_Ws, got I_Ws={I_Ws.tolist()}, J_s={self.J_s.tolist()}")
+            raise InputError(f"I_Ws must not exceed J_s = I_Gs + I_Ws, got I_Ws={I_Ws.tolist()}, J_s={self.J_s.tolist()}")
         set_(self, "I_Ws", I_Ws)
 
     @property
@@ -261,7 +262,7 @@ def pyramid_geometry(theta: float = np.radians(54.75)) -> tuple[np.ndarray, np.n
     """
     theta = float(theta)
     if not (np.isfinite(theta) and 0 < theta < np.pi / 2):
-        raise ValueError(f"pyramid skew angle theta must be in (0, pi/2) rad, got {theta!r}")
+        raise InputError(f"pyramid skew angle theta must be in (0, pi/2) rad, got {theta!r}")
     c, s = np.cos(theta), np.sin(theta)
     g_g = np.array([[c, 0, s], [-c, 0, s], [0, c, s], [0, -c, s]])
     g_s0 = np.array([[0, 1, 0], [0, -1, 0], [-1, 0, 0], [1, 0, 0]], float)
@@ -272,7 +273,7 @@ def pyramid_geometry(theta: float = np.radians(54.75)) -> tuple[np.ndarray, np.n
 def _per(p: VSCMGParams, name: str, x: npt.ArrayLike) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim == 0 or a.shape[-1] != p.N:
-        raise ValueError(f"{name} must have shape (..., {p.N}) (one entry per VSCMG), got {a.shape}")
+        raise InputError(f"{name} must have shape (..., {p.N}) (one entry per VSCMG), got {a.shape}")
     return a
 
 
@@ -281,7 +282,7 @@ def _vec3(name: str, x: npt.ArrayLike | None) -> np.ndarray:
         return np.zeros(3)
     a = np.asarray(x, dtype=float)
     if a.ndim == 0 or a.shape[-1] != 3:
-        raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
+        raise InputError(f"{name} must have shape (..., 3), got {a.shape}")
     return a
 
 
@@ -388,7 +389,7 @@ def forward_dynamics(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike,
     ``([I_s] + sum((J_s - I_Ws) g_s g_s^T + J_t g_t g_t^T)) omega-dot = rhs``.
     """
     if np.any(p.J_g == 0):
-        raise ValueError("forward_dynamics needs J_g > 0: with J_g = 0 a gimbal torque does not determine the "
+        raise InputError("forward_dynamics needs J_g > 0: with J_g = 0 a gimbal torque does not determine the "
                          "gimbal acceleration (prescribe gimbal rates and use omega_dot instead)")
     w = _vec3("omega", omega)
     Gs, Gt, Gg = gimbal_frames(p, gamma)
@@ -493,7 +494,7 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
     bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, HUB_BODY)
     jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, ROOT_JOINT)
     if bid < 0 or jid < 0 or model.jnt_type[jid] != mujoco.mjtJoint.mjJNT_FREE or model.jnt_bodyid[jid] != bid:
-        raise ValueError(f"expected a body {HUB_BODY!r} with a free joint {ROOT_JOINT!r} (see eqv.spacecraft)")
+        raise InputError(f"expected a body {HUB_BODY!r} with a free joint {ROOT_JOINT!r} (see eqv.spacecraft)")
 
     def body_inertia(b: int, R_hb: np.ndarray) -> np.ndarray:
         Ri = _quat_to_mat(model.body_iquat[b])
@@ -502,7 +503,7 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
     def check_com(b: int, R_hb: np.ndarray, p_hb: np.ndarray, what: str) -> None:
         com = p_hb + R_hb @ model.body_ipos[b]
         if np.linalg.norm(com - model.body_ipos[bid]) > 1e-12:
-            raise ValueError(f"{what} centre of mass {com.tolist()} is not at the hub's {model.body_ipos[bid].tolist()}; "
+            raise InputError(f"{what} centre of mass {com.tolist()} is not at the hub's {model.body_ipos[bid].tolist()}; "
                              "the analytic model (4.36) needs every VSCMG body at the system centre of mass")
 
     I_s = body_inertia(bid, np.eye(3))
@@ -516,9 +517,9 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
                 or model.jnt_bodyid[gj] != gb or model.jnt_bodyid[wj] != wb
                 or model.jnt_type[gj] != mujoco.mjtJoint.mjJNT_HINGE or model.jnt_type[wj] != mujoco.mjtJoint.mjJNT_HINGE
                 or model.body_jntnum[gb] != 1 or model.body_jntnum[wb] != 1):
-            raise ValueError(f"VSCMG {i}: expected hub > {gimbal_name(i)} (one hinge) > {wheel_name(i)} (one hinge)")
+            raise InputError(f"VSCMG {i}: expected hub > {gimbal_name(i)} (one hinge) > {wheel_name(i)} (one hinge)")
         if model.qpos0[model.jnt_qposadr[gj]] != 0:
-            raise ValueError(f"VSCMG {i}: the gimbal joint's reference angle must be 0 (gamma is measured from qpos 0)")
+            raise InputError(f"VSCMG {i}: the gimbal joint's reference angle must be 0 (gamma is measured from qpos 0)")
         R_hg = _quat_to_mat(model.body_quat[gb])
         p_hg = model.body_pos[gb]
         R_hw = R_hg @ _quat_to_mat(model.body_quat[wb])
@@ -534,9 +535,9 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
         IW = F.T @ body_inertia(wb, R_hw) @ F
         scale = max(1.0, float(np.abs(IW).max()))
         if np.abs(IG - np.diag(np.diag(IG))).max() > 1e-12 * scale:
-            raise ValueError(f"VSCMG {i}: gimbal frame inertia is not principal along (g_s, g_t, g_g): {IG.tolist()}")
+            raise InputError(f"VSCMG {i}: gimbal frame inertia is not principal along (g_s, g_t, g_g): {IG.tolist()}")
         if np.abs(IW - np.diag(np.diag(IW))).max() > 1e-12 * scale or abs(IW[1, 1] - IW[2, 2]) > 1e-12 * scale:
-            raise ValueError(f"VSCMG {i}: wheel inertia must be diag(I_Ws, I_Wt, I_Wt) in the gimbal frame, got {IW.tolist()}")
+            raise InputError(f"VSCMG {i}: wheel inertia must be diag(I_Ws, I_Wt, I_Wt) in the gimbal frame, got {IW.tolist()}")
         g_g.append(gg)
         g_s0.append(gs)
         Js.append(IG[0, 0] + IW[0, 0])
@@ -545,7 +546,7 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
         Iws.append(IW[0, 0])
         i += 1
     if i < 2:
-        raise ValueError(f"expected at least 2 VSCMGs named {gimbal_name(0)}, {gimbal_name(1)}, ..., found {i}")
+        raise InputError(f"expected at least 2 VSCMGs named {gimbal_name(0)}, {gimbal_name(1)}, ..., found {i}")
     return VSCMGParams(I_s=I_s, g_g=np.array(g_g), g_s0=np.array(g_s0), J_s=np.array(Js), J_t=np.array(Jt),
                        J_g=np.array(Jg), I_Ws=np.array(Iws))
 
@@ -624,10 +625,10 @@ class SpacecraftVSCMG:
         self.gimbal_qpos = np.array([model.joint(gimbal_name(i)).qposadr[0] for i in range(self.N)])
         self.wheel_qpos = np.array([model.joint(wheel_name(i)).qposadr[0] for i in range(self.N)])
         if self.hub_dofs[0] != 0 or self.root_qpos != 0:
-            raise ValueError("the hub's free joint must be the model's first joint (dofs 0-5)")
+            raise InputError("the hub's free joint must be the model's first joint (dofs 0-5)")
         self.joint_dofs = np.arange(6, model.nv)  # gimbal and wheel dofs in MuJoCo order
         if model.nv != 6 + 2 * self.N:
-            raise ValueError(f"expected nv = 6 + 2N = {6 + 2 * self.N}, got {model.nv}")
+            raise InputError(f"expected nv = 6 + 2N = {6 + 2 * self.N}, got {model.nv}")
         self._d = mujoco.MjData(model)
         self._M = np.zeros((model.nv, model.nv))
 
@@ -635,9 +636,9 @@ class SpacecraftVSCMG:
     def _qv(self, qpos: npt.ArrayLike, qvel: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         q, v = np.asarray(qpos, float), np.asarray(qvel, float)
         if q.shape != (self.model.nq,) or v.shape != (self.model.nv,):
-            raise ValueError(f"qpos/qvel must have shapes ({self.model.nq},)/({self.model.nv},), got {q.shape}/{v.shape}")
+            raise InputError(f"qpos/qvel must have shapes ({self.model.nq},)/({self.model.nv},), got {q.shape}/{v.shape}")
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-            raise ValueError("qpos/qvel must be finite")
+            raise InputError("qpos/qvel must be finite")
         return q, v
 
     def read_state(self, qpos: npt.ArrayLike, qvel: npt.ArrayLike) -> VSCMGState:
@@ -668,7 +669,7 @@ class SpacecraftVSCMG:
                                   ("wheel_angles", np.zeros(n) if wheel_angles is None else wheel_angles, self.wheel_qpos, q)):
             a = np.asarray(x, float)
             if a.shape != (n,):
-                raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+                raise InputError(f"{name} must have shape ({n},), got {a.shape}")
             arr[idx] = a
         return q, v
 
@@ -705,7 +706,7 @@ class SpacecraftVSCMG:
         n = self.N
         gdd, Omd = np.asarray(gamma_ddot, float), np.asarray(Omega_dot, float)
         if gdd.shape != (n,) or Omd.shape != (n,):
-            raise ValueError(f"gamma_ddot and Omega_dot must have shape ({n},), got {gdd.shape}, {Omd.shape}")
+            raise InputError(f"gamma_ddot and Omega_dot must have shape ({n},), got {gdd.shape}, {Omd.shape}")
         d = self._prepare(qpos, qvel)
         M = self._M
         f = np.zeros(self.model.nv)
@@ -725,7 +726,7 @@ class SpacecraftVSCMG:
         n = self.N
         ug, us = np.asarray(u_g, float), np.asarray(u_s, float)
         if ug.shape != (n,) or us.shape != (n,):
-            raise ValueError(f"u_g and u_s must have shape ({n},), got {ug.shape}, {us.shape}")
+            raise InputError(f"u_g and u_s must have shape ({n},), got {ug.shape}, {us.shape}")
         f = np.zeros(self.model.nv)
         f[self.gimbal_dofs], f[self.wheel_dofs] = ug, us
         f[self.hub_dofs[3:]] = _vec3("L", L)
@@ -739,7 +740,7 @@ class SpacecraftVSCMG:
         """
         f = np.asarray(qfrc, float)
         if f.shape != (self.model.nv,):
-            raise ValueError(f"qfrc must have shape ({self.model.nv},), got {f.shape}")
+            raise InputError(f"qfrc must have shape ({self.model.nv},), got {f.shape}")
         d = self._prepare(qpos, qvel)
         rhs = (f + d.qfrc_passive - d.qfrc_bias)[None, :].copy()
         out = np.zeros_like(rhs)

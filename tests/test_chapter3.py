@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from eqv.studies import registry
-from eqv.studies import chapter3  # noqa: F401  (registers)
+from eqv.lab.studies import registry
+from eqv.lab.studies import chapter3  # noqa: F401  (registers)
 
 SHORT = {
     "three-link-eigen": {"t_final": 6.0, "samples": 600},
@@ -40,7 +40,7 @@ def test_chain_xy_points_are_the_point_masses():
     import numpy as np
 
     from eqv import models
-    from eqv.studies.chapter3 import FORKED_PATH, chain_xy
+    from eqv.lab.studies.chapter3 import FORKED_PATH, chain_xy
     from eqv.system import System
 
     s = System("two_link")

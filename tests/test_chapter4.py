@@ -1,4 +1,4 @@
-"""Tests of eqv/studies/chapter4.py: the velocity-level model, the laws on MuJoCo (short runs), the
+"""Tests of eqv/lab/studies/chapter4.py: the velocity-level model, the laws on MuJoCo (short runs), the
 registered studies and their bad-input handling. Long (500 s) runs are the studies themselves."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eqv.studies import chapter4 as ch4
-from eqv.studies.registry import REGISTRY, Context
+from eqv.lab.studies import chapter4 as ch4
+from eqv.lab.studies.registry import REGISTRY, Context
 from eqv.vscmg import VSCMGParams, omega_dot
 
 CTX = Context(progress=False)

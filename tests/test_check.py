@@ -7,7 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from eqv import check, models
+from eqv import models
+from eqv.lab import check
 
 TREE = """<mujoco><option gravity="0 0 -9.81"/><worldbody>
  <geom type="plane" size="5 5 .1"/>

@@ -7,12 +7,12 @@ import sys
 import numpy as np
 import pytest
 
-from eqv.cli import main
-from eqv.studies import load_all
+from eqv.lab.cli import main
+from eqv.lab.studies import load_all
 
 
 def _run(*args):
-    return subprocess.run([sys.executable, "-m", "eqv.cli", *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run([sys.executable, "-m", "eqv.lab.cli", *args], capture_output=True, text=True, timeout=600)
 
 
 def test_every_registered_study_is_well_formed():

@@ -34,7 +34,7 @@ def _models():
 
 
 def _random_state(m, rng):
-    from eqv.check import random_state
+    from eqv.lab.check import random_state
 
     return random_state(m, rng)
 

@@ -1,4 +1,4 @@
-"""Closed-loop tests of the EQV feedback laws on MuJoCo (eqv.studies.feedback) and of the studies.
+"""Closed-loop tests of the EQV feedback laws on MuJoCo (eqv.lab.studies.feedback) and of the studies.
 
 Acceptance (issue 3): with scalar P^eta the kinetic energy follows T0 exp(-2 P^eta t) to within the
 integration error on every chain model (two_link, three_link, forked_chain unconstrained, springs
@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from eqv.sim import simulate
-from eqv.studies import feedback as fb
-from eqv.studies.registry import REGISTRY, Context
+from eqv.lab.studies import feedback as fb
+from eqv.lab.studies.registry import REGISTRY, Context
 from eqv.system import System
 
 CHAINS = {

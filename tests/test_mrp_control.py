@@ -6,7 +6,7 @@ import pytest
 from controllers.mrp import (MRPRegulator, SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator,
                              mrp_saturated, mrp_tracking)
 from eqv import attitude as att
-from eqv.studies import chapter2 as c2
+from eqv.lab.studies import chapter2 as c2
 from eqv.system import System
 
 RNG = np.random.default_rng(11)
@@ -91,8 +91,8 @@ def test_decay_measurement_recovers_a_damped_sinusoid():
 def test_mujoco_loop_matches_independent_integration(name):
     """40 s of each study's loop, including shadow switches: MuJoCo RK4 (dt 0.01, steps split at the
     switch and, for (2.88), at the saturation kinks) vs solve_ivp (rtol 1e-10): 1e-7 (RK4 error ~1e-8)."""
-    from eqv.studies import get
-    from eqv.studies.registry import Context
+    from eqv.lab.studies import get
+    from eqv.lab.studies.registry import Context
 
     params = dict(get(name).params, t_final=40.0)
     _, arrays, ind = c2._run_loop(params, Context(progress=False))

@@ -9,6 +9,7 @@ import pytest
 
 from eqv import attitude as att
 from eqv import optimal as opt
+from eqv.errors import EqvError
 
 RNG = np.random.default_rng(20240607)
 FULL_I = np.array([[0.5, 0.1, 0.05], [0.1, 1.0, 0.02], [0.05, 0.02, 0.7]])
@@ -212,7 +213,7 @@ def test_non_convergence_raises(short):
     P, direct, _ = short
     with pytest.raises(opt.ConvergenceError, match="did not converge in 1 iterations"):
         opt.solve(P, "switching", guess=direct, nodes=10, max_iter=1)
-    assert issubclass(opt.ConvergenceError, ValueError)
+    assert issubclass(opt.ConvergenceError, EqvError) and not issubclass(opt.ConvergenceError, ValueError)  # exit 1, not 2
     # from a useless guess (u = 0 throughout) Newton fails and says so; it never returns a result
     zero = opt.DirectSolution(P, direct.t_nodes, np.zeros_like(direct.u_nodes), np.nan, np.nan, 0)
     with pytest.raises(opt.ConvergenceError):
@@ -276,8 +277,8 @@ def test_bad_solver_arguments(short):
 
 @pytest.fixture(scope="module")
 def study_result():
-    from eqv.studies import get
-    from eqv.studies.registry import Context
+    from eqv.lab.studies import get
+    from eqv.lab.studies.registry import Context
 
     study = get("mrp-optimal")
     return study, study.run(dict(study.params), Context(progress=False))

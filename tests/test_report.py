@@ -1,4 +1,4 @@
-"""eqv.report: REPORT.md from a fake runs directory (results.json as the runner writes them)."""
+"""eqv.lab.report: REPORT.md from a fake runs directory (results.json as the runner writes them)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from eqv.report import fmt, write_report
+from eqv.lab.report import fmt, write_report
 
 
 def _results(study, ref, passed, **extra):

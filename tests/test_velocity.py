@@ -12,15 +12,14 @@ import numpy as np
 import pytest
 
 from controllers.velocity import (
-    GainMatch,
     control_effort,
     eqv_feedback,
     eqv_feedback_scalar,
-    match_gain,
     momentum_feedback,
     rate_feedback,
     velocity_feedback,
 )
+from eqv.tuning import GainMatch, match_gain
 
 RTOL = 1e-12
 

@@ -66,7 +66,7 @@ def _p(*a: Any, **k: Any) -> Panel:
     return Panel(*a, **k)
 
 
-# Signal names are the studies' (eqv/studies/*.py). A pattern with "*" matches runs compared in one
+# Signal names are the studies' (eqv/lab/studies/*.py). A pattern with "*" matches runs compared in one
 # figure, e.g. "*_T" finds eqv_T and xdot_T; the part matched by "*" names the run in the legend.
 # Chapter 4 draws the VSCMG run solid and the CMG (or pure RW) comparison dashed.
 _CMP = ("cmg_", "rw_")

@@ -18,7 +18,7 @@ import numpy as np
 
 from eqv import attitude as att
 from eqv import optimal as opt
-from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 
 PARAMS: dict[str, Any] = {
     "inertia": [0.5, 1.0, 0.7],  # kg m^2, principal axes (Table 2.3)

@@ -19,7 +19,7 @@ from scipy.integrate import solve_ivp
 from controllers.mrp import MRPRegulator, SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator, mrp_saturated
 from eqv import attitude as att
 from eqv.sim import simulate
-from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.system import System
 
 Law = Callable[[np.ndarray, np.ndarray], np.ndarray]

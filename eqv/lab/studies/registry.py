@@ -1,7 +1,7 @@
 """The study registry: a study is a named entry (dissertation reference, parameters, a run
 function that measures metrics and checks), not a script.
 
-A study's ``run(params, ctx)`` returns a :class:`StudyResult`. The runner (:func:`eqv.studies.runner.run_study`)
+A study's ``run(params, ctx)`` returns a :class:`StudyResult`. The runner (:func:`eqv.lab.runner.run_study`)
 writes ``results.json`` and ``trajectory.npz`` and prints the side-by-side table.
 """
 
@@ -121,7 +121,7 @@ def register(study: Study) -> Study:
 
 def get(name: str) -> Study:
     """The registered study called ``name``; ValueError listing the known names otherwise."""
-    from eqv.studies import load_all
+    from eqv.lab.studies import load_all
 
     load_all()
     try:

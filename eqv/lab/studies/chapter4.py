@@ -26,7 +26,7 @@ from controllers import vscmg as laws
 from eqv import attitude as att
 from eqv import models as _models
 from eqv.sim import Trajectory, simulate
-from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.system import System
 from eqv.vscmg import SpacecraftVSCMG, VSCMGParams, VSCMGState, gimbal_frames, total_inertia
 

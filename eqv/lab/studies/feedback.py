@@ -34,15 +34,15 @@ from controllers.velocity import (
     control_effort,
     eqv_feedback,
     eqv_feedback_scalar,
-    match_gain,
     momentum_feedback,
     rate_feedback,
     velocity_feedback,
 )
 from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.sim import Trajectory, simulate
-from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.system import System
+from eqv.tuning import match_gain
 
 LN10 = math.log(10.0)
 
@@ -227,7 +227,7 @@ def run_chain(system: System, kind: str, gain: float | np.ndarray, params: dict[
 
 
 def chain_peak_effort(system: System, kind: str, params: dict[str, Any]) -> Callable[[float], float]:
-    """gain -> max |Q_theta| over the run (for :func:`controllers.velocity.match_gain`). EQV runs use
+    """gain -> max |Q_theta| over the run (for :func:`eqv.tuning.match_gain`). EQV runs use
     (3.88), equal to (3.87) for a scalar gain (the main runs record the difference)."""
     kind = "eqv_scalar" if kind == "eqv" else kind
 

@@ -11,9 +11,11 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from eqv.errors import ConvergenceError, SimulationError
+
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from eqv.studies import load_all
+    from eqv.lab.studies import load_all
 
     studies = load_all()
     width = max(len(n) for n in studies)
@@ -24,15 +26,15 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from eqv.studies import get, load_all
-    from eqv.studies.runner import run_study
+    from eqv.lab.studies import get, load_all
+    from eqv.lab.runner import run_study
 
     names = sorted(load_all()) if args.names == ["all"] else list(args.names)
     for n in names:
         get(n)  # unknown names fail before anything runs
     if args.set and len(names) > 1:
         # keys must exist in every named study
-        from eqv.studies.runner import parse_overrides
+        from eqv.lab.runner import parse_overrides
 
         for n in names:
             parse_overrides(get(n), args.set)
@@ -51,13 +53,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from eqv import check
+    from eqv.lab import check
 
     return check.run(args)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from eqv.report import write_report
+    from eqv.lab.report import write_report
 
     path = write_report(Path(args.dir))
     print(path)
@@ -93,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("check", help="cross-check the EQV layer against MuJoCo on any MJCF model")
     try:
-        from eqv import check
+        from eqv.lab import check
 
         check.configure_parser(sp)
     except ImportError:
@@ -115,16 +117,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"eqv: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("eqv: interrupted", file=sys.stderr)
         return 130
-    except RuntimeError as exc:  # e.g. a simulation that blew up (partial results were written)
-        print(f"eqv: error: {exc}", file=sys.stderr)
+    except (ConvergenceError, SimulationError) as exc:  # a computation failed (partial results were written)
+        print(f"eqv: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
-
+    except (ValueError, TypeError, FileNotFoundError) as exc:  # InputError and the like: the user can fix it
+        print(f"eqv: error: {exc}", file=sys.stderr)
+        return 2
 
 if __name__ == "__main__":
     sys.exit(main())

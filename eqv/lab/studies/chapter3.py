@@ -17,7 +17,7 @@ import numpy as np
 from eqv import constraints as cs
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
-from eqv.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 
 
 # ----------------------------------------------------------------------------- shared helpers

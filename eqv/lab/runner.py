@@ -11,7 +11,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from eqv.sim import PartialRunError
-from eqv.studies.registry import Context, Study, StudyResult, get
+from eqv.lab.studies.registry import Context, Study, StudyResult, get
 
 
 def parse_overrides(study: Study, assignments: Sequence[str]) -> dict[str, Any]:

@@ -1,0 +1,43 @@
+"""The project's exceptions: one base class, and input errors apart from failures of a computation.
+
+- :class:`InputError` (a ``ValueError``): the caller passed something wrong (a shape, a value out of
+  range, an unknown name, a malformed file). The CLI prints one line and exits 2.
+- :class:`SimulationError`: a simulation blew up (non-finite state, MuJoCo's bad-acceleration
+  warning); :class:`PartialRunError` carries the trajectory recorded up to the failure. Exit 1.
+- :class:`ConvergenceError`: an iterative solver (shooting, Newton, a fixed point) did not converge.
+  Exit 1.
+- :class:`SingularityError` (an :class:`InputError`): a coordinate set is evaluated at its
+  singularity (e.g. a CRP at 180 deg); the dissertation's answer is a shadow set.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class EqvError(Exception):
+    """Base class of every exception this project raises on purpose."""
+
+
+class InputError(EqvError, ValueError):
+    """Bad input: what was given and what was expected (CLI exit 2)."""
+
+
+class SingularityError(InputError):
+    """A coordinate set evaluated at (or numerically at) its singularity."""
+
+
+class SimulationError(EqvError, RuntimeError):
+    """A simulation failed: a non-finite state or MuJoCo's bad-acceleration warning (CLI exit 1)."""
+
+
+class PartialRunError(SimulationError):
+    """A run that failed part-way; ``partial`` holds the trajectory recorded up to the failure."""
+
+    def __init__(self, message: str, partial: Any) -> None:
+        super().__init__(message)
+        self.partial = partial
+
+
+class ConvergenceError(EqvError, RuntimeError):
+    """An iterative solver did not converge (CLI exit 1)."""
