@@ -19,6 +19,7 @@ import numpy as np
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
 from eqv import models
+from eqv.system import System
 
 
 def _time(fn, number: int, repeats: int) -> float:
@@ -36,7 +37,7 @@ def bench_model(m: mujoco.MjModel, label: str, repeats: int) -> dict[str, float]
     d.qpos[:], d.qvel[:] = q, v
     n_step = 200
     t_step = _time(lambda: mujoco.mj_step(m, d), n_step, repeats)
-    mech = dy.Mechanics(m)
+    mech = System(m)
     F = ef.eigenfactors(mech.mass(q))
     eta = ef.eqv_velocity(F, v)
     t_rhs = _time(lambda: dy.eqv_rates(mech, q, eta, F), 50, repeats)

@@ -12,8 +12,8 @@ import mujoco
 import numpy as np
 
 from controllers.mrp import SaturatedMRP, mrp_regulator
+from eqv.laws import RigidBodyLoop
 from eqv.sim import simulate
-from eqv.lab.studies.chapter2 import RigidBodyLoop
 from eqv.system import System
 
 STEPS = 3000

@@ -2,7 +2,7 @@
 
 Constraint rows are world-axis components of site velocities, A_q = rows of ``mj_jacSite``'s jacp,
 so ``A_q v`` is the constrained site velocity (for the forked chain, the hand's y-velocity, (3.68)).
-In the velocity coordinates w = T v of :class:`eqv.dynamics.Mechanics`, A_x = A_q T^-1. The time
+In the velocity coordinates w = T v of :class:`eqv.dynamics.System`, A_x = A_q T^-1. The time
 derivative ``A-dot`` comes from ``mj_jacDot`` (verified against a central difference of A along v in
 the tests). The constraints are scleronomic (b = 0).
 
@@ -32,26 +32,27 @@ import numpy as np
 
 from eqv import eigenfactors as ef
 from eqv import models as _models
-from eqv.dynamics import Controller, EQVModel, EQVState, Mechanics, eqv_rates
+from eqv.dynamics import Controller, EQVModel, EQVState, eqv_rates
 from eqv.errors import InputError, SimulationError
+from eqv.system import System
 
 #: Delta = B B^T is declared singular (linearly dependent constraints) below this reciprocal condition.
 DEPENDENCE_TOL = 1e-12
 
 
 class Pfaffian:
-    """Site-velocity constraint rows of a model, in a :class:`Mechanics`' velocity coordinates.
+    """Site-velocity constraint rows of a model, in a :class:`System`' velocity coordinates.
 
     Parameters
     ----------
-    mech : Mechanics
+    system : System
     rows : sequence of (site name, axis index), optional
         Default: the model's declared rows (:func:`eqv.models.pfaffian_rows`).
     """
 
-    def __init__(self, mech: Mechanics, rows: Sequence[tuple[str, int]] | None = None) -> None:
-        self.mech = mech
-        m = mech.model
+    def __init__(self, system: System, rows: Sequence[tuple[str, int]] | None = None) -> None:
+        self.system = system
+        m = system.model
         rows = list(_models.pfaffian_rows(m) if rows is None else rows)
         if not rows:
             raise InputError("no Pfaffian constraint rows: the model declares none and none were given")
@@ -64,38 +65,22 @@ class Pfaffian:
                 raise InputError(f"axis must be 0, 1 or 2 (x, y, z), got {axis!r}")
             self.rows.append((sid, int(axis)))
         self.m = len(self.rows)
-        self._data = mujoco.MjData(m)
-        self._jp = np.zeros((3, m.nv))
         self.p0: np.ndarray | None = None
 
     def evaluate(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A_x, Adot_x, g) at (q, v): rows (m, nv), their time derivative, site coordinates (m,)."""
-        m, d = self.mech.model, self._data
-        d.qpos[:] = q
-        d.qvel[:] = v
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_comVel(m, d)
-        A = np.empty((self.m, m.nv))
-        Ad = np.empty((self.m, m.nv))
-        g = np.empty(self.m)
-        for r, (sid, axis) in enumerate(self.rows):
-            mujoco.mj_jacSite(m, d, self._jp, None, sid)
-            A[r] = self._jp[axis]
-            mujoco.mj_jacDot(m, d, self._jp, None, d.site_xpos[sid], m.site_bodyid[sid])
-            Ad[r] = self._jp[axis]
-            g[r] = d.site_xpos[sid][axis]
-        if not self.mech.identity:
-            A, Ad = A @ self.mech.Ti, Ad @ self.mech.Ti
+        A, Ad, g = self.system.site_rows(self.rows, q, v)
+        if not self.system.identity:
+            A, Ad = A @ self.system.Xi, Ad @ self.system.Xi
         return A, Ad, g
 
     def error(self, q: np.ndarray) -> np.ndarray:
         """Site-coordinate error g(q) - g(q0) (after :meth:`set_reference`)."""
-        _, _, g = self.evaluate(q, np.zeros(self.mech.nv))
+        _, _, g = self.evaluate(q, np.zeros(self.system.nv))
         return g - (self.p0 if self.p0 is not None else 0.0)
 
     def set_reference(self, q0: np.ndarray) -> None:
-        _, _, self.p0 = self.evaluate(q0, np.zeros(self.mech.nv))
+        _, _, self.p0 = self.evaluate(q0, np.zeros(self.system.nv))
 
 
 def check_independent(Delta: np.ndarray) -> None:
@@ -121,7 +106,7 @@ class ConstrainedRates:
     near_equal: bool
 
 
-def constrained_rates(mech: Mechanics, con: Pfaffian, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
+def constrained_rates(system: System, con: Pfaffian, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
                       tau: np.ndarray | None = None, *, delta_inv: np.ndarray | None = None,
                       alpha: float = 0.0, beta: float = 0.0, eps: float = ef.OMEGA_EPS,
                       fallback: np.ndarray | None = None) -> ConstrainedRates:
@@ -129,7 +114,7 @@ def constrained_rates(mech: Mechanics, con: Pfaffian, q: np.ndarray, eta: np.nda
 
     ``delta_inv`` is Delta^-1 from integrated eigenfactors (3.49); None takes it directly (m x m solve).
     """
-    r = eqv_rates(mech, q, eta, factors, tau, eps=eps, fallback=fallback)
+    r = eqv_rates(system, q, eta, factors, tau, eps=eps, fallback=fallback)
     A, Ad, g = con.evaluate(q, r.v)
     S, C = factors.S, factors.C
     B = (A @ C.T) / S  # (3.29)
@@ -156,7 +141,7 @@ class ConstrainedEQVModel(EQVModel):
 
     Parameters
     ----------
-    mech, controller, eps, resweep : see :class:`eqv.dynamics.EQVModel`
+    system, controller, eps, resweep : see :class:`eqv.dynamics.EQVModel`
     con : Pfaffian
     delta : {"direct", "eigen"}
         Delta^-1 by an m x m solve (3.46), or from eigenfactors of Delta integrated by (3.51)-(3.56).
@@ -164,22 +149,22 @@ class ConstrainedEQVModel(EQVModel):
         Baumgarte gains (default none).
     """
 
-    def __init__(self, mech: Mechanics, con: Pfaffian, controller: Controller | None = None, *,
+    def __init__(self, system: System, con: Pfaffian, controller: Controller | None = None, *,
                  delta: str = "direct", alpha: float = 0.0, beta: float = 0.0, eps: float = ef.OMEGA_EPS,
                  resweep: bool = True) -> None:
-        super().__init__(mech, controller, eps=eps, resweep=resweep)
+        super().__init__(system, controller, eps=eps, resweep=resweep)
         if delta not in ("direct", "eigen"):
             raise InputError(f"delta must be 'direct' or 'eigen', got {delta!r}")
         self.con, self.delta, self.alpha, self.beta = con, delta, float(alpha), float(beta)
         self.dlayout = EQVState(con.m)
-        self._nbase = mech.nv * (mech.nv + 2)
+        self._nbase = system.nv * (system.nv + 2)
 
     def initial(self, q: np.ndarray, v: np.ndarray, previous: ef.Eigenfactors | None = None) -> np.ndarray:
         y = super().initial(q, v, previous)
         self.con.set_reference(q)
         A, _, _ = self.con.evaluate(q, v)
-        if np.abs(A @ self.mech.to_x(v)).max() > 1e-9 * max(1.0, np.abs(v).max()):
-            raise InputError(f"the initial velocity violates the constraints: A w = {(A @ self.mech.to_x(v)).tolist()}")
+        if np.abs(A @ self.system.to_x(v)).max() > 1e-9 * max(1.0, np.abs(v).max()):
+            raise InputError(f"the initial velocity violates the constraints: A w = {(A @ self.system.to_x(v)).tolist()}")
         if self.delta == "direct":
             return y
         eta, F = self.layout.unpack(y)
@@ -202,9 +187,9 @@ class ConstrainedEQVModel(EQVModel):
     def crates(self, t: float, q: np.ndarray, y: np.ndarray, *, accepted: bool = False) -> tuple[ConstrainedRates, np.ndarray]:
         base, DF = self.split(y)
         eta, F = self.layout.unpack(base)
-        v = self.mech.from_x(ef.velocity_from_eqv(F, eta))
+        v = self.system.from_x(ef.velocity_from_eqv(F, eta))
         dinv = None if DF is None else (DF.C.T / DF.lam) @ DF.C  # (3.49)
-        r = constrained_rates(self.mech, self.con, q, eta, F, self.tau(t, q, v), delta_inv=dinv, alpha=self.alpha,
+        r = constrained_rates(self.system, self.con, q, eta, F, self.tau(t, q, v), delta_inv=dinv, alpha=self.alpha,
                               beta=self.beta, eps=self.eps, fallback=self._fallback(t))
         if r.near_equal:
             self._branch_in_step = True
@@ -239,23 +224,23 @@ class ConstrainedEQVModel(EQVModel):
 class DAEModel:
     """Brute-force constrained baseline: (q, v) with the augmented system solved by LU per evaluation."""
 
-    def __init__(self, mech: Mechanics, con: Pfaffian, controller: Controller | None = None, *,
+    def __init__(self, system: System, con: Pfaffian, controller: Controller | None = None, *,
                  alpha: float = 0.0, beta: float = 0.0) -> None:
-        self.mech, self.con, self.controller = mech, con, controller
+        self.system, self.con, self.controller = system, con, controller
         self.alpha, self.beta = float(alpha), float(beta)
 
     def initial(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        q, v = self.mech.check(q, v)
+        q, v = self.system.check_state(q, v)
         self.con.set_reference(q)
         return np.array(v, dtype=float)
 
     def solve(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(v-dot, lambda) from [[M_x, A_x^T], [A_x, 0]] [w-dot; lambda] = [f_x; -Adot_x w]."""
         tau = None if self.controller is None else np.asarray(self.controller(t, q, v), dtype=float)
-        e = self.mech.evaluate(q, v, tau, need_mass=True)
+        e = self.system.evaluate(q, v, tau, need_mass=True)
         A, Ad, g = self.con.evaluate(q, v)
-        w = self.mech.to_x(v)
-        n, mm = self.mech.nv, self.con.m
+        w = self.system.to_x(v)
+        n, mm = self.system.nv, self.con.m
         K = np.zeros((n + mm, n + mm))
         K[:n, :n] = e["M"]
         K[:n, n:] = A.T
@@ -264,7 +249,7 @@ class DAEModel:
         if self.alpha or self.beta:
             rhs2 = rhs2 - 2 * self.alpha * (A @ w) - self.beta ** 2 * (g - self.con.p0)
         sol = np.linalg.solve(K, np.concatenate([e["f"], rhs2]))  # LU
-        return self.mech.from_x(sol[:n]), sol[n:]
+        return self.system.from_x(sol[:n]), sol[n:]
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
         return y, self.solve(t, q, y)[0]

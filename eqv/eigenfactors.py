@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from eqv.errors import InputError
 
 try:  # optional compiled kernel

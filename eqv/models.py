@@ -33,6 +33,7 @@ from typing import Any, Callable, Sequence
 
 import mujoco
 import numpy as np
+
 from eqv.errors import InputError
 
 INERTIA_FLOOR = 1e-12
@@ -478,7 +479,9 @@ def _main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--write", metavar="DIR", nargs="?", const="", help="write models/*.xml (default folder)")
     a = p.parse_args(argv)
     if a.write is not None:
-        from eqv import models as registry  # not __main__: other modules register into eqv.models
+        from eqv import (
+            models as registry,  # not __main__: other modules register into eqv.models
+        )
 
         for path in registry.write_xml(a.write or None):
             print(path)

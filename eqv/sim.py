@@ -1,21 +1,34 @@
-"""The one closed-loop simulation loop on MuJoCo, and the recorder with pluggable sinks.
+"""The one simulation loop: MuJoCo plants and ODE models, recorder and sinks, one Trajectory type.
 
-The loop steps MuJoCo's RK4 at the study's step. The controller is evaluated as the
-continuous-time law the dissertation simulates: it is installed as MuJoCo's control callback
-(``mjcb_control``), which MuJoCo calls at each of the four Runge-Kutta stages with the stage's
-state, so the applied generalised force is the law evaluated at every stage, not a value held over
-the step (``hold=True`` gives the zero-order hold of a sampled controller instead).
+Every simulation the project runs goes through :func:`simulate`. What it advances is a *plant*:
 
-Every ``record_every`` steps the state is completed with ``mj_forward`` (MuJoCo's derived quantities
-after an RK4 step belong to the last stage, not to the new state), the controller output at that
-state and the study's named signals are recorded together with every body's pose, and chunks are
-handed to the sinks (files, or the Rerun viewer while the run is going).
+- :class:`MujocoPlant`: a :class:`~eqv.system.System` stepped by MuJoCo's RK4 with a control law
+  evaluated as the continuous-time law the dissertation simulates. The law is installed as MuJoCo's
+  control callback (``mjcb_control``), which MuJoCo calls at each of the four Runge-Kutta stages
+  with the stage's state, so the applied generalised force is the law at every stage, not a value
+  held over the step (``hold=True`` gives the zero-order hold of a sampled controller instead).
+  This module is the only place that touches the process-global ``mujoco.set_mjcb_control``.
+- :class:`ODEPlant`: an ODE model in the form ``rhs(t, q, y, stage) -> (v, y-dot)`` with
+  positions q on MuJoCo's configuration manifold (the EQV equations of motion, constrained EQV, the
+  spectral and LU baselines, the DAE baseline) or without positions (``q`` of size 0: the
+  velocity-level VSCMG model), integrated by fixed-step RK4 (:func:`rk4_step`) or adaptively with
+  ``scipy.integrate.solve_ivp`` (``method="DOP853"`` etc.).
+
+For all plants the loop gives the same things: switch location for laws with jumps or kinks
+(:class:`SwitchedLaw`), a stop condition, a progress bar, recording every ``record_every`` steps
+into a :class:`Trajectory` with ``q``, ``v``, ``tau`` (and ``y`` for ODE models) plus the caller's
+named signals and every body's pose, live sinks fed in chunks (files, the Rerun viewer), and a
+:class:`~eqv.errors.PartialRunError` carrying what was recorded when a run fails.
+
+Integrations that exist to be *independent* of this loop (the references the studies cross-check
+MuJoCo against) live in :mod:`eqv.reference`, and say so.
 """
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
 
 import mujoco
@@ -25,16 +38,58 @@ from eqv.errors import InputError, PartialRunError, SimulationError
 from eqv.system import System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
-SignalFn = Callable[[float, np.ndarray, np.ndarray, np.ndarray, mujoco.MjData], dict[str, Any]]
+SignalFn = Callable[[float, np.ndarray, np.ndarray, np.ndarray, Any], dict[str, Any]]
 StopFn = Callable[[float, np.ndarray, np.ndarray], bool]
+
+#: Names the loop records itself; a signal function may not return them.
+RESERVED_SIGNALS = frozenset({"t", "q", "v", "tau", "y"})
+
+#: Width (s) to which a crossing of the law's discontinuity is bracketed inside a step.
+DISCONTINUITY_TOL = 1e-13
+
+
+# ----------------------------------------------------------------------------- protocols and records
+class SwitchedLaw(Protocol):
+    """A law with branches (e.g. MRP vs shadow MRP feedback) that jump or kink across a surface.
+
+    ``switch_function(q, v)`` (a float or an array) changes sign where the law jumps or kinks
+    (any component: the earliest crossing in a step is located). ``select(q, v)`` fixes the branch
+    from the state at the start of a (sub)step; the law keeps that branch for every Runge-Kutta
+    stage of the step, as an event-located integration keeps one set per segment.
+    """
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
+
+    def switch_function(self, q: np.ndarray, v: np.ndarray) -> float | np.ndarray: ...
+
+    def select(self, q: np.ndarray, v: np.ndarray) -> None: ...
+
+
+class ODEModel(Protocol):
+    """An ODE model the loop integrates: state (q, y), q on the model's configuration manifold.
+
+    ``system`` is the :class:`~eqv.system.System` whose ``mj_integratePos`` advances q (None for a
+    model without positions, ``q`` of size 0). ``rhs(t, q, y, stage)`` returns (v, y-dot); ``stage``
+    is 0..3 for the RK4 stages (0 marks the accepted state at the start of a step) and -1 inside an
+    adaptive integration. ``after_step(t, q, y)`` may replace y after each accepted fixed step.
+    ``velocity(y)`` is MuJoCo's v for the recorded state; ``tau(t, q, v)`` the applied force.
+    """
+
+    system: System | None
+
+    def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray: ...
+
+    def velocity(self, y: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
 class RunInfo:
-    """What a sink learns when a run opens."""
+    """What a sink learns when a run opens (``model`` is None for a model without MuJoCo bodies)."""
 
     label: str
-    model: mujoco.MjModel
+    model: mujoco.MjModel | None
     body_names: tuple[str, ...]
     dt: float
     record_dt: float
@@ -51,22 +106,6 @@ class Chunk:
     xquat: np.ndarray  # (k, nbody, 4) body-to-world quaternions, scalar first
 
 
-class SwitchedLaw(Protocol):
-    """A controller with branches (e.g. MRP vs shadow MRP feedback) that jump across a surface.
-
-    ``switch_function(q, v)`` (a float or an array) changes sign where the law jumps or kinks
-    (any component: the earliest crossing in a step is located). ``select(q, v)`` fixes the branch
-    from the state at the start of a (sub)step; the law keeps that branch for every Runge-Kutta
-    stage of the step, as an event-located integration keeps one set per segment.
-    """
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
-
-    def switch_function(self, q: np.ndarray, v: np.ndarray) -> float | np.ndarray: ...
-
-    def select(self, q: np.ndarray, v: np.ndarray) -> None: ...
-
-
 class Sink(Protocol):
     """A consumer of recorded chunks (e.g. the Rerun viewer sink in :mod:`viz`)."""
 
@@ -79,7 +118,27 @@ class Sink(Protocol):
 
 @dataclass
 class Trajectory:
-    """A recorded run: ``t``, named signals, body poses; ``complete`` is False for a partial run."""
+    """A recorded run, whatever produced it.
+
+    Attributes
+    ----------
+    label : str
+        The run's name (e.g. ``"mujoco"``, ``"eqv"``, ``"cmg"``).
+    t : ndarray (k,)
+        Recorded times.
+    signals : dict of str -> ndarray
+        ``q``, ``v``, ``tau`` (``y`` for ODE models) and the caller's named signals, leading axis = row.
+    xpos, xquat : ndarray (k, nbody, 3|4)
+        Body poses (empty body axis for a model without MuJoCo bodies).
+    steps : int
+        Steps taken (fixed step) or accepted (adaptive).
+    complete : bool
+        False for the partial trajectory of a failed run.
+    stopped_early : bool
+        True when the stop condition ended the run.
+    evaluations : int
+        Right-hand-side (or control-law) evaluations.
+    """
 
     label: str
     t: np.ndarray
@@ -90,6 +149,7 @@ class Trajectory:
     steps: int
     complete: bool = True
     stopped_early: bool = False
+    evaluations: int = 0
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name == "t":
@@ -117,6 +177,7 @@ class Recorder:
             s.open(info)
 
     def add(self, t: float, signals: dict[str, Any], xpos: np.ndarray, xquat: np.ndarray) -> None:
+        """Append one recorded row (the names must stay the same through the run)."""
         if self._t and set(signals) != set(self._sig):
             raise InputError(f"signal names changed during the run: {sorted(signals)} vs {sorted(self._sig)}")
         self._t.append(t)
@@ -132,6 +193,7 @@ class Recorder:
                      np.stack(self._xpos[a:b]), np.stack(self._xquat[a:b]))
 
     def flush(self) -> None:
+        """Hand the rows not yet sent to the sinks."""
         n = len(self._t)
         if n > self._sent and self.sinks:
             chunk = self._slice(self._sent, n)
@@ -140,21 +202,63 @@ class Recorder:
         self._sent = n
 
     def close(self) -> None:
+        """Flush and close every sink."""
         self.flush()
         for s in self.sinks:
             s.close()
 
-    def trajectory(self, steps: int, *, complete: bool, stopped_early: bool = False) -> Trajectory:
+    def trajectory(self, steps: int, *, complete: bool, stopped_early: bool = False,
+                   evaluations: int = 0) -> Trajectory:
+        """The rows recorded so far as a :class:`Trajectory`."""
         n = len(self._t)
         if n == 0:
             nb = len(self.info.body_names)
             return Trajectory(self.info.label, np.zeros(0), {}, np.zeros((0, nb, 3)), np.zeros((0, nb, 4)),
-                              self.info.body_names, steps, complete, stopped_early)
+                              self.info.body_names, steps, complete, stopped_early, evaluations)
         c = self._slice(0, n)
         return Trajectory(self.info.label, c.t, c.signals, c.xpos, c.xquat, self.info.body_names, steps,
-                          complete, stopped_early)
+                          complete, stopped_early, evaluations)
 
 
+@dataclass
+class Observation:
+    """A plant's state completed for recording: (q, v), the applied force, poses, and ``extra``
+    (the ``MjData`` after ``mj_forward`` for MuJoCo plants, the ODE state y for ODE models)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    xpos: np.ndarray
+    xquat: np.ndarray
+    extra: Any
+
+
+# ----------------------------------------------------------------------------- plants
+class Plant(Protocol):
+    """What the loop advances. ``state()`` / ``restore()`` snapshot the full state (for switch
+    location); ``advance(t, h)`` takes one step of length h from time t with the current branch."""
+
+    model: mujoco.MjModel | None
+    law: Any
+    evaluations: int
+
+    def q(self) -> np.ndarray: ...
+
+    def v(self) -> np.ndarray: ...
+
+    def state(self) -> Any: ...
+
+    def restore(self, state: Any) -> None: ...
+
+    def advance(self, t: float, h: float) -> None: ...
+
+    def check(self, t: float) -> None: ...
+
+    def end_split(self, start: Any, dt: float) -> None: ...
+
+    def observe(self, t: float) -> Observation: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -182,41 +286,195 @@ class _Callback:
             d.qfrc_applied[:] = 0.0
 
 
-#: Width (s) to which a crossing of the law's discontinuity is bracketed inside a step.
-DISCONTINUITY_TOL = 1e-13
+class MujocoPlant:
+    """A :class:`System` stepped by MuJoCo's RK4 on a private copy of its model.
 
+    The copy carries the run's step and integrator (the caller's model options are never changed);
+    the law runs at every RK4 stage through ``mjcb_control`` (installed only while stepping), or once
+    per step with ``hold=True``.
+    """
 
-def _step_across(m: mujoco.MjModel, d: mujoco.MjData, dt: float, law: "SwitchedLaw") -> None:
-    """One RK4 step of length dt, split where a component of the law's switch function changes sign."""
-    t_end = d.time + dt
-    t0, q0, v0, a0 = d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy()
-    h_done = 0.0
-    while True:
-        law.select(q0, v0)
-        s0 = np.sign(law.switch_function(q0, v0))
-        h = dt - h_done
+    def __init__(self, system: System, controller: Controller | None, *, dt: float, hold: bool = False) -> None:
+        self.system = system
+        self.model = copy.deepcopy(system.model)
+        self.model.opt.timestep = dt
+        self.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+        self.data = mujoco.MjData(self.model)
+        self.dt, self.hold = dt, hold
+        self.law = controller
+        self._cb = _Callback(controller if controller is not None else _no_control(self.model.nv), self.model.nv)
+        self._install = controller is not None and not hold
+        self._previous: Any = None
+
+    @property
+    def evaluations(self) -> int:
+        return self._cb.calls
+
+    def set(self, q: np.ndarray, v: np.ndarray) -> None:
+        self.data.qpos[:], self.data.qvel[:] = q, v
+
+    def q(self) -> np.ndarray:
+        return self.data.qpos
+
+    def v(self) -> np.ndarray:
+        return self.data.qvel
+
+    def state(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        d = self.data
+        return d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy()
+
+    def restore(self, state: tuple[float, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        d = self.data
+        d.time, d.qpos[:], d.qvel[:], d.act[:] = state
+
+    def end_split(self, start: tuple[float, np.ndarray, np.ndarray, np.ndarray], dt: float) -> None:
+        """After a step split at a switch: the clock at the step's end, not the sum of the pieces."""
+        self.data.time = start[0] + dt
+
+    def open(self) -> None:
+        self._previous = mujoco.get_mjcb_control()
+        mujoco.set_mjcb_control(self._cb if self._install else None)
+
+    def close(self) -> None:
+        mujoco.set_mjcb_control(self._previous)
+
+    def advance(self, t: float, h: float) -> None:
+        m, d = self.model, self.data
+        if self.hold and self.law is not None:
+            self._cb(m, d)  # the law at the step's initial state, held over the step
         m.opt.timestep = h
         try:
             mujoco.mj_step(m, d)
-            if np.array_equal(np.sign(law.switch_function(d.qpos, d.qvel)), s0) or h <= DISCONTINUITY_TOL:
-                break
-
-            def crossed(x: float) -> bool:
-                d.time, d.qpos[:], d.qvel[:], d.act[:] = t0 + h_done, q0, v0, a0
-                m.opt.timestep = x
-                mujoco.mj_step(m, d)
-                return not np.array_equal(np.sign(law.switch_function(d.qpos, d.qvel)), s0)
-
-            lo, hi = 0.0, h
-            while hi - lo > DISCONTINUITY_TOL:
-                mid = 0.5 * (lo + hi)
-                lo, hi = (lo, mid) if crossed(mid) else (mid, hi)
-            crossed(hi)  # on the old branch up to just past the earliest crossing
         finally:
-            m.opt.timestep = dt
-        h_done += hi
-        t0, q0, v0, a0 = t0 + hi, d.qpos.copy(), d.qvel.copy(), d.act.copy()
-    d.time = t_end
+            m.opt.timestep = self.dt
+        if self._cb.error is not None:
+            raise self._cb.error
+
+    def check(self, t: float) -> None:
+        self.system.check_warnings(self.data)  # MuJoCo flags non-finite or huge accelerations (autoreset is off)
+
+    def observe(self, t: float) -> Observation:
+        m, d = self.model, self.data
+        if not self._install:
+            self._cb(m, d)
+        mujoco.mj_forward(m, d)  # derived quantities of the new state; calls the controller once
+        if self._cb.error is not None:
+            raise self._cb.error
+        if not math.isfinite(d.qpos.sum() + d.qvel.sum()):
+            raise SimulationError(f"state became non-finite at t = {t:.6g}")
+        return Observation(d.qpos.copy(), d.qvel.copy(), d.qfrc_applied.copy(), d.xpos, d.xquat, d)
+
+
+def rk4_step(model: ODEModel, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """One classical RK4 step of an :class:`ODEModel` from (t, q, y); returns the new (q, y).
+
+    Hinge/slide models: stage positions ``mj_integratePos(q, sum a_ij v_j, h)`` (= q + sum a_ij v_j h),
+    combined as MuJoCo's own RK4 combines them. Models with ball/free quaternions: RK4 on [qpos, y]
+    with q-dot = 1/2 q (0, omega) and normalisation after the step (stepping quaternions with
+    ``mj_integratePos`` of combined body-frame stage velocities was measured to be only 2nd order,
+    3.9e-6 -> 9.7e-7 on halving dt). Without positions (``q`` of size 0): RK4 on y.
+    """
+    sys_ = model.system
+    if sys_ is not None and sys_.quaternion_addresses:
+        nq = sys_.nq
+
+        def f(tt: float, z: np.ndarray, stage: int) -> np.ndarray:
+            qq = sys_.normalize(z[:nq])
+            vv, yd = model.rhs(tt, qq, z[nq:], stage)
+            return np.concatenate([sys_.qdot(qq, vv), yd])
+
+        z = np.concatenate([q, y])
+        k1 = f(t, z, 0)
+        k2 = f(t + h / 2, z + h / 2 * k1, 1)
+        k3 = f(t + h / 2, z + h / 2 * k2, 2)
+        k4 = f(t + h, z + h * k3, 3)
+        z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return sys_.normalize(z[:nq]), z[nq:]
+    if sys_ is None or q.size == 0:
+        _, k1 = model.rhs(t, q, y, 0)
+        _, k2 = model.rhs(t + h / 2, q, y + h / 2 * k1, 1)
+        _, k3 = model.rhs(t + h / 2, q, y + h / 2 * k2, 2)
+        _, k4 = model.rhs(t + h, q, y + h * k3, 3)
+        return q, y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    m = sys_.model
+    qs = np.empty_like(q)
+    v1, k1 = model.rhs(t, q, y, 0)
+    qs[:] = q
+    mujoco.mj_integratePos(m, qs, v1, h / 2)
+    v2, k2 = model.rhs(t + h / 2, qs, y + h / 2 * k1, 1)
+    qs[:] = q
+    mujoco.mj_integratePos(m, qs, v2, h / 2)
+    v3, k3 = model.rhs(t + h / 2, qs, y + h / 2 * k2, 2)
+    qs[:] = q
+    mujoco.mj_integratePos(m, qs, v3, h)
+    v4, k4 = model.rhs(t + h, qs, y + h * k3, 3)
+    q = q.copy()
+    mujoco.mj_integratePos(m, q, (v1 + 2 * v2 + 2 * v3 + v4) / 6.0, h)
+    return q, y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+class ODEPlant:
+    """An :class:`ODEModel` as a plant: fixed-step RK4 (:func:`rk4_step`) with ``after_step``."""
+
+    def __init__(self, model: ODEModel, q0: np.ndarray, y0: np.ndarray) -> None:
+        self.ode = model
+        self.system = model.system
+        self.model = None if self.system is None else self.system.model
+        self.law = model if (hasattr(model, "switch_function") and hasattr(model, "select")) else None
+        self._q = np.array(q0, dtype=float)
+        self._y = np.array(y0, dtype=float)
+        self.evaluations = 0
+        self._data = None if self.model is None else mujoco.MjData(self.model)
+        self._no_bodies = (np.zeros((0, 3)), np.zeros((0, 4)))
+
+    def q(self) -> np.ndarray:
+        return self._q
+
+    def v(self) -> np.ndarray:
+        return self.ode.velocity(self._y)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._q.copy(), self._y.copy()
+
+    def restore(self, state: tuple[np.ndarray, np.ndarray]) -> None:
+        self._q, self._y = state[0].copy(), state[1].copy()
+
+    def end_split(self, start: tuple[np.ndarray, np.ndarray], dt: float) -> None:
+        pass
+
+    def open(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def advance(self, t: float, h: float) -> None:
+        q, y = rk4_step(self.ode, t, self._q, self._y, h)
+        self.evaluations += 4
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(y))):
+            raise SimulationError(f"the state became non-finite at t = {t + h:.6g}")
+        self._q, self._y = q, self.ode.after_step(t + h, q, y)
+
+    def check(self, t: float) -> None:
+        pass
+
+    def poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Body poses at q (``mj_kinematics``), for recording and the Rerun scene."""
+        if self._data is None:
+            return self._no_bodies
+        self._data.qpos[:] = q
+        mujoco.mj_kinematics(self.model, self._data)
+        return self._data.xpos, self._data.xquat
+
+    def observe(self, t: float) -> Observation:
+        q, y = self._q, self._y
+        v = self.ode.velocity(y)
+        tau_fn = getattr(self.ode, "tau", None)
+        tau = tau_fn(t, q, v) if tau_fn is not None else None
+        tau = np.zeros(len(v)) if tau is None else np.asarray(tau, dtype=float)
+        xpos, xquat = self.poses(q)
+        return Observation(q.copy(), np.array(v, dtype=float), tau, xpos, xquat, y.copy())
 
 
 def _no_control(nv: int) -> Controller:
@@ -224,13 +482,58 @@ def _no_control(nv: int) -> Controller:
     return lambda t, q, v: zero
 
 
+# ----------------------------------------------------------------------------- switch location
+def _step_across(plant: Any, t0: float, dt: float, law: SwitchedLaw) -> None:
+    """One step of length dt, split where a component of the law's switch function changes sign."""
+    start = first = plant.state()
+    h_done = 0.0
+    while True:
+        law.select(plant.q(), plant.v())
+        s0 = np.sign(law.switch_function(plant.q(), plant.v()))
+        h = dt - h_done
+        plant.advance(t0 + h_done, h)
+        if np.array_equal(np.sign(law.switch_function(plant.q(), plant.v())), s0) or h <= DISCONTINUITY_TOL:
+            break
+
+        def crossed(x: float) -> bool:
+            plant.restore(start)
+            plant.advance(t0 + h_done, x)
+            return not np.array_equal(np.sign(law.switch_function(plant.q(), plant.v())), s0)
+
+        lo, hi = 0.0, h
+        while hi - lo > DISCONTINUITY_TOL:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if crossed(mid) else (mid, hi)
+        crossed(hi)  # on the old branch up to just past the earliest crossing
+        h_done += hi
+        start = plant.state()
+    plant.end_split(first, dt)
+
+
+# ----------------------------------------------------------------------------- the loop
+def _validate(t_final: float, dt: float, record_every: int) -> None:
+    if not (math.isfinite(dt) and dt > 0):
+        raise InputError(f"dt must be a positive number, got {dt!r}")
+    if not (math.isfinite(t_final) and t_final > 0):
+        raise InputError(f"t_final must be a positive number, got {t_final!r}")
+    if not isinstance(record_every, (int, np.integer)) or record_every < 1:
+        raise InputError(f"record_every must be a positive integer, got {record_every!r}")
+
+
+def _body_names(model: mujoco.MjModel | None) -> tuple[str, ...]:
+    if model is None:
+        return ()
+    return tuple(model.body(i).name or f"body{i}" for i in range(model.nbody))
+
+
 def simulate(
-    system: System,
+    plant: System | ODEModel,
     controller: Controller | None = None,
     *,
     t_final: float,
     q0: np.ndarray | None = None,
     v0: np.ndarray | None = None,
+    y0: np.ndarray | None = None,
     dt: float | None = None,
     record_every: int = 1,
     signals: SignalFn | None = None,
@@ -239,119 +542,192 @@ def simulate(
     hold: bool = False,
     progress: bool = False,
     label: str = "mujoco",
+    method: str = "rk4",
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+    t_eval: np.ndarray | None = None,
+    max_step: float = math.inf,
 ) -> Trajectory:
-    """Run a closed loop on MuJoCo's RK4 and record it.
+    """Run a simulation and record it: MuJoCo with a control law, or an ODE model.
 
     Parameters
     ----------
-    system : System
-        The MuJoCo bridge; its model's integrator is set to RK4 and its timestep to ``dt``.
+    plant : System or ODEModel
+        A :class:`~eqv.system.System` is stepped by MuJoCo's RK4 (on a private copy of its model)
+        with ``controller``; an :class:`ODEModel` (anything with ``rhs``, ``after_step``,
+        ``velocity``) is integrated by RK4 or, with ``method`` other than ``"rk4"``, by ``solve_ivp``.
     controller : callable ``(t, q, v) -> tau``, optional
-        Generalised force (nv,) added through ``qfrc_applied``; None for an uncontrolled run.
-        A :class:`SwitchedLaw` (one with ``switch_function`` and ``select``) has its jumps located:
-        a fixed RK4 step across a jump of the right-hand side loses two orders of accuracy, so a
-        step whose start and end lie on different sides is split at the crossing (bracketed by
-        bisection to ``DISCONTINUITY_TOL`` s with the old branch), the law switches branch there,
-        and the rest of the step is taken on the new branch.
+        MuJoCo plants: generalised force (nv,) added through ``qfrc_applied``; None for an
+        uncontrolled run. A :class:`SwitchedLaw` (one with ``switch_function`` and ``select``) has
+        its jumps located: a fixed RK4 step across a jump of the right-hand side loses two orders of
+        accuracy, so a step whose start and end lie on different sides is split at the crossing
+        (bracketed by bisection to ``DISCONTINUITY_TOL`` s with the old branch), the law switches
+        branch there, and the rest of the step is taken on the new branch. ODE models carry their
+        own law (an ODE model that is itself a SwitchedLaw has its switches located the same way).
     t_final : float
-        End time (s); the run takes ``round(t_final / dt)`` steps (an integer step counter, since
-        MuJoCo's ``d.time`` accumulates rounding).
+        End time (s); the run takes ``round(t_final / dt)`` steps (an integer step counter).
     q0, v0 : ndarray, optional
-        Initial state (default: the model's ``initial`` keyframe).
+        Initial state (default: the model's ``initial`` keyframe). ODE models: ``q0`` positions
+        (size 0 for a model without them) and, unless ``y0`` is given, ``y0 = model.initial(q0, v0)``.
+    y0 : ndarray, optional
+        ODE models: the initial ODE state.
     dt : float, optional
-        Step (default: the model's timestep).
+        Step (default: the MuJoCo model's timestep; required for ODE models without a System).
     record_every : int
-        Record every k-th step (and the initial state).
-    signals : callable ``(t, q, v, tau, data) -> dict``, optional
-        Named signals to record at each recorded state (``data`` has had ``mj_forward``).
-        ``q``, ``v`` and ``tau`` are always recorded.
+        Record every k-th step (and the initial and final states).
+    signals : callable ``(t, q, v, tau, extra) -> dict``, optional
+        Named signals to record at each recorded state; ``extra`` is the ``MjData`` (after
+        ``mj_forward``) for MuJoCo plants and the ODE state y for ODE models. ``t``, ``q``, ``v``,
+        ``tau`` (and ``y``) are always recorded and may not be returned.
     stop : callable ``(t, q, v) -> bool``, optional
         Ends the run early when it returns True at a recorded state.
     sinks : sequence of Sink
         Live consumers of recorded chunks.
     hold : bool
-        Evaluate the controller once per step and hold it (zero-order hold) instead of at each RK4 stage.
+        MuJoCo plants: evaluate the controller once per step and hold it (zero-order hold).
     progress : bool
         Show a progress bar.
+    label : str
+        The run's name (sinks, messages).
+    method : str
+        ``"rk4"`` (fixed step) or a ``solve_ivp`` method (``"DOP853"``, ``"RK45"``, ...) for ODE models;
+        the adaptive path records at ``t_eval`` (default every ``record_every * dt``) with ``rtol``,
+        ``atol``, ``max_step``, then hands the rows to the recorder and sinks.
 
     Returns
     -------
     Trajectory
-        Raises :class:`PartialRunError` (with ``.partial``) if MuJoCo or the controller fails mid-run.
+        Raises :class:`~eqv.errors.PartialRunError` (with ``.partial``) if the run fails mid-way.
     """
-    m, d = system.model, mujoco.MjData(system.model)
-    dt = float(m.opt.timestep if dt is None else dt)
-    if not (math.isfinite(dt) and dt > 0):
-        raise InputError(f"dt must be a positive number, got {dt!r}")
-    if not (math.isfinite(t_final) and t_final > 0):
-        raise InputError(f"t_final must be a positive number, got {t_final!r}")
-    if record_every < 1:
-        raise InputError(f"record_every must be a positive integer, got {record_every!r}")
-    m.opt.timestep = dt
-    m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-    kq, kv = system.initial_state()
-    q0, v0 = system.check_state(kq if q0 is None else q0, kv if v0 is None else v0)
-    d.qpos[:], d.qvel[:] = q0, v0
+    is_mujoco = isinstance(plant, System)
+    if not is_mujoco and not all(hasattr(plant, a) for a in ("rhs", "after_step", "velocity")):
+        raise InputError(f"simulate needs a System or an ODE model with rhs/after_step/velocity, got {type(plant).__name__}")
+    sys_: System | None = plant if is_mujoco else getattr(plant, "system", None)  # type: ignore[assignment]
+    if dt is None:
+        if sys_ is None:
+            raise InputError("dt is required for an ODE model without a MuJoCo System")
+        dt = float(sys_.model.opt.timestep)
+    dt = float(dt)
+    _validate(t_final, dt, record_every)
+    if method != "rk4" and is_mujoco:
+        raise InputError("MuJoCo plants step with MuJoCo's RK4; adaptive methods are for ODE models")
+    if is_mujoco:
+        kq, kv = plant.initial_state()  # type: ignore[union-attr]
+        q0, v0 = plant.check_state(kq if q0 is None else q0, kv if v0 is None else v0)  # type: ignore[union-attr]
+        p: Any = MujocoPlant(plant, controller, dt=dt, hold=hold)  # type: ignore[arg-type]
+        p.set(q0, v0)
+        switched = controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
+    else:
+        if controller is not None:
+            raise InputError("an ODE model carries its own law; pass controller=None")
+        if q0 is None:
+            if sys_ is None:
+                q0 = np.zeros(0)
+            else:
+                q0, kv = sys_.initial_state()
+                v0 = kv if v0 is None else v0
+        if y0 is None:
+            y0 = plant.initial(q0, v0)  # type: ignore[union-attr]
+        p = ODEPlant(plant, np.asarray(q0, float), np.asarray(y0, float))  # type: ignore[arg-type]
+        switched = p.law
     nsteps = int(round(t_final / dt))
-    body_names = tuple(m.body(i).name or f"body{i}" for i in range(m.nbody))
-    info = RunInfo(label, m, body_names, dt, dt * record_every, nsteps // record_every + 1)
+    if nsteps < 1:
+        raise InputError(f"t_final = {t_final!r} is shorter than one step dt = {dt!r}")
+    names = _body_names(p.model)
+    info = RunInfo(label, p.model, names, dt, dt * record_every, nsteps // record_every + 1)
     recorder = Recorder(info, sinks)
-    cb = _Callback(controller or _no_control(m.nv), m.nv)
-    install = controller is not None and not hold
 
-    switched = controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
-
-    def record(step: int) -> bool:
-        if switched is not None:
-            switched.select(d.qpos, d.qvel)
-        if not install:
-            cb(m, d)
-        mujoco.mj_forward(m, d)  # derived quantities of the new state; calls the controller once
-        if cb.error is not None:
-            raise cb.error
-        t = step * dt
-        q, v, tau = d.qpos.copy(), d.qvel.copy(), d.qfrc_applied.copy()
-        row = {"q": q, "v": v, "tau": tau}
+    def record(t: float, obs: Observation) -> bool:
+        row: dict[str, Any] = {"q": obs.q, "v": obs.v, "tau": obs.tau}
+        if not is_mujoco:
+            row["y"] = obs.extra
         if signals is not None:
-            row.update(signals(t, q, v, tau, d))
-        recorder.add(t, row, d.xpos, d.xquat)
-        return stop is not None and bool(stop(t, q, v))
+            extra = signals(t, obs.q, obs.v, obs.tau, obs.extra)
+            clash = RESERVED_SIGNALS.intersection(extra)
+            if clash:
+                raise InputError(f"signals may not return the loop's own names {sorted(clash)}")
+            row.update(extra)
+        recorder.add(t, row, obs.xpos, obs.xquat)
+        return stop is not None and bool(stop(t, obs.q, obs.v))
+
+    if method != "rk4":
+        return _adaptive(p, recorder, record, label=label, t_final=t_final, dt=dt, record_every=record_every,
+                         method=method, rtol=rtol, atol=atol, t_eval=t_eval, max_step=max_step)
 
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=nsteps, desc=label, unit="step", leave=False, mininterval=0.5)
-    previous = mujoco.get_mjcb_control()
-    mujoco.set_mjcb_control(cb if install else None)
     step, stopped = 0, False
+    p.open()
     try:
-        stopped = record(0)
+        if switched is not None:
+            switched.select(p.q(), p.v())
+        stopped = record(0.0, p.observe(0.0))
         while step < nsteps and not stopped:
-            if hold and controller is not None:
-                cb(m, d)  # the law at the step's initial state, held over the step
+            t = step * dt
             if switched is None:
-                mujoco.mj_step(m, d)
+                p.advance(t, dt)
             else:
-                _step_across(m, d, dt, switched)
+                _step_across(p, t, dt, switched)
             step += 1
-            if cb.error is not None:
-                raise cb.error
-            system.check_warnings(d)  # MuJoCo flags non-finite or huge accelerations (autoreset is off)
+            p.check(step * dt)
             if step % record_every == 0 or step == nsteps:
-                if not math.isfinite(d.qpos.sum() + d.qvel.sum()):
-                    raise SimulationError(f"state became non-finite at step {step} (t = {step * dt:.6g})")
-                stopped = record(step)
+                if switched is not None:
+                    switched.select(p.q(), p.v())
+                stopped = record(step * dt, p.observe(step * dt))
             if bar is not None and step % 1000 == 0:
                 bar.update(1000)
     except Exception as exc:
         recorder.close()
-        partial = recorder.trajectory(step, complete=False)
+        partial = recorder.trajectory(step, complete=False, evaluations=p.evaluations)
         raise PartialRunError(f"{label} run failed at step {step} (t = {step * dt:.6g} s): {exc}", partial) from exc
     finally:
-        mujoco.set_mjcb_control(previous)
+        p.close()
         if bar is not None:
             bar.close()
     recorder.close()
-    return recorder.trajectory(step, complete=True, stopped_early=stopped)
+    return recorder.trajectory(step, complete=True, stopped_early=stopped, evaluations=p.evaluations)
+
+
+def _adaptive(p: ODEPlant, recorder: Recorder, record: Callable[[float, Observation], bool], *, label: str,
+              t_final: float, dt: float, record_every: int, method: str, rtol: float, atol: float,
+              t_eval: np.ndarray | None, max_step: float) -> Trajectory:
+    """``solve_ivp`` of an ODE model over [0, t_final] (quaternions as 4-vectors, normalised inside
+    each evaluation), recorded at ``t_eval``. The (3.33) extrapolation needs accepted steps, which
+    ``solve_ivp`` does not expose: near-equal pairs get Omega_ij = 0 there."""
+    from scipy.integrate import solve_ivp
+
+    ode, sys_ = p.ode, p.system
+    nq = p.q().size
+    quats = sys_ is not None and bool(sys_.quaternion_addresses)
+
+    def f(t: float, z: np.ndarray) -> np.ndarray:
+        q = sys_.normalize(z[:nq]) if quats else z[:nq]  # type: ignore[union-attr]
+        v, yd = ode.rhs(t, q, z[nq:], -1)
+        qd = sys_.qdot(q, v) if sys_ is not None else np.zeros(0)
+        return np.concatenate([qd, yd])
+
+    if t_eval is None:
+        nsteps = int(round(t_final / dt))
+        t_eval = np.array([k * dt for k in range(0, nsteps + 1, record_every)] +
+                          ([nsteps * dt] if nsteps % record_every else []))
+    z0 = np.concatenate([p.q(), p._y])
+    try:
+        sol = solve_ivp(f, (0.0, t_final), z0, method=method, rtol=rtol, atol=atol, t_eval=t_eval, max_step=max_step)
+        if sol.status < 0:
+            raise SimulationError(f"solve_ivp failed: {sol.message}")
+        stopped = False
+        for t, z in zip(sol.t, sol.y.T):
+            q = sys_.normalize(z[:nq]) if quats else z[:nq]  # type: ignore[union-attr]
+            p.restore((q, z[nq:]))
+            if record(float(t), p.observe(float(t))):
+                stopped = True
+                break
+    except Exception as exc:
+        recorder.close()
+        partial = recorder.trajectory(0, complete=False)
+        raise PartialRunError(f"{label} run failed: {exc}", partial) from exc
+    recorder.close()
+    return recorder.trajectory(int(sol.t.size), complete=True, stopped_early=stopped, evaluations=int(sol.nfev))

@@ -29,8 +29,15 @@ import mujoco
 import numpy as np
 
 from eqv import models as _models
-from eqv.vscmg import HUB_BODY, ROOT_JOINT, VSCMGParams, gimbal_name, pyramid_geometry, wheel_name
 from eqv.errors import InputError
+from eqv.vscmg import (
+    HUB_BODY,
+    ROOT_JOINT,
+    VSCMGParams,
+    gimbal_name,
+    pyramid_geometry,
+    wheel_name,
+)
 
 __all__ = ["spacecraft_vscmg", "realisable_split", "GIMBAL_SPIN_INERTIA"]
 

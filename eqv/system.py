@@ -7,6 +7,13 @@ potential and kinetic energy, site Jacobians, and for planar chains the map betw
 relative joint angles q and the dissertation's absolute link angles theta = T q
 (forces map as Q_q = T^T Q_theta, masses as M_theta = T^-T M_q T^-1).
 
+The EQV layer asks it in *velocity coordinates* w = X v with a constant invertible X chosen at
+construction (``coords``: MuJoCo's own, the declared theta map, or any matrix): ``M_x = X^-T M X^-1``
+(:meth:`System.mass`, :meth:`System.mass_dot`), forces ``f_x = X^-T f`` (:meth:`System.evaluate`).
+
+A ``System`` works on its own copy of the model: options it sets (autoreset off, and the
+constraint solver off when asked with ``constraints=False``) never change a caller's ``MjModel``.
+
 In MuJoCo's equations ``M(q) v-dot + c(q, v) = tau`` with ``tau = qfrc_passive + qfrc_applied +
 qfrc_actuator + qfrc_constraint``; for ball/free joints v is a body-frame quasi-velocity, not
 q-dot (positions advance with ``mj_integratePos``).
@@ -18,6 +25,7 @@ silently resetting the state), derived quantities are recomputed from the state 
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from typing import Any
@@ -36,11 +44,17 @@ _FIVE_POINT = ((-1.0, 2.0), (8.0, 1.0), (-8.0, -1.0), (1.0, -2.0))
 
 
 
-def _as_model(model: mujoco.MjModel | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
+_JNT = mujoco.mjtJoint
+
+
+def _as_model(model: mujoco.MjModel | mujoco.MjSpec | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
+    """A private MjModel: a copy of a given MjModel, or compiled from a spec, name or path."""
+    if isinstance(model, System):
+        model = model.model
     if isinstance(model, mujoco.MjModel):
         if params:
             raise InputError("parameters can only be given with a built-in model name")
-        return model
+        return copy.deepcopy(model)
     if isinstance(model, mujoco.MjSpec):
         return model.compile()
     if isinstance(model, (str, os.PathLike)):
@@ -53,29 +67,62 @@ class System:
 
     Parameters
     ----------
-    model : MjModel, MjSpec, str or path
-        The model, or a built-in model name / MJCF path passed to :func:`eqv.models.load`.
+    model : MjModel, MjSpec, System, str or path
+        The model (an ``MjModel`` or another ``System``'s model is copied), or a built-in model
+        name / MJCF path passed to :func:`eqv.models.load`.
+    coords : {"q", "theta"} or ndarray (nv, nv)
+        Velocity coordinates w = X v of the ``*_x`` queries: MuJoCo's (identity), the model's declared
+        theta map (absolute link angles, :func:`eqv.models.theta_map`), or any constant invertible X.
+    constraints : bool
+        False switches MuJoCo's constraint solver off (contacts, equalities, limits) on this System's
+        copy of the model: the EQV layer integrates the unconstrained dynamics and adds Pfaffian
+        constraints itself (:mod:`eqv.constraints`).
     **params
         Built-in model parameters (see :func:`eqv.models.parameters`).
 
     Notes
     -----
     ``autoreset_disabled`` is True: MuJoCo's silent state reset on bad accelerations is switched off
-    on this model, and :meth:`check_warnings` raises :class:`SimulationError` instead.
+    on this System's model, and :meth:`check_warnings` raises :class:`SimulationError` instead.
+    :meth:`evaluate` calls ``mj_kinematics, mj_comPos, mj_tendon, mj_transmission, mj_makeM,
+    mj_fwdVelocity, mj_fwdActuation`` on the private ``data``; ``mj_factorM`` is never called.
+    Actuator activations (``act``) and controls (``ctrl``) are those held in ``data`` (zero by default).
     """
 
-    def __init__(self, model: mujoco.MjModel | str | os.PathLike, **params: Any) -> None:
+    def __init__(self, model: "mujoco.MjModel | mujoco.MjSpec | System | str | os.PathLike", *,
+                 coords: str | np.ndarray = "q", constraints: bool = True, **params: Any) -> None:
         self.model = _as_model(model, params)
         if self.model.nv == 0:
             raise InputError("the model has no degrees of freedom (nv = 0); nothing to simulate")
         self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+        if not constraints:
+            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
         self.autoreset_disabled = True
+        self.constraints = bool(constraints)
         self.data = mujoco.MjData(self.model)
         self.nq, self.nv = self.model.nq, self.model.nv
         self.T = _models.theta_map(self.model)
-        self._M = np.zeros((self.nv, self.nv))
         self._scratch = mujoco.MjData(self.model)
         self._qs = np.zeros(self.nq)
+        self.quaternion_addresses = _quaternion_addresses(self.model)
+        self.X, self.Xi = self._velocity_coordinates(coords)
+        self.identity = bool(np.array_equal(self.X, np.eye(self.nv)))
+
+    def _velocity_coordinates(self, coords: str | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(coords, str):
+            if coords == "q":
+                X = np.eye(self.nv)
+            elif coords == "theta":
+                X = self.T
+            else:
+                raise InputError(f"coords must be 'q', 'theta' or an (nv, nv) matrix, got {coords!r}")
+        else:
+            X = np.asarray(coords, dtype=float)
+        if X.shape != (self.nv, self.nv) or not np.all(np.isfinite(X)):
+            raise InputError(f"the coordinate map X must be a finite ({self.nv}, {self.nv}) matrix, got shape {X.shape}")
+        if np.linalg.cond(X) > 1e12:
+            raise InputError("the coordinate map X must be invertible")
+        return X, np.linalg.inv(X)  # constant: computed once, not a mass-matrix inverse
 
     # ------------------------------------------------------------------ state handling
     def check_state(self, q: np.ndarray | None = None, v: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -195,6 +242,139 @@ class System:
         """World position of a site at q."""
         return self.set_state(q, None).site(site).xpos.copy()
 
+    def site_rows(self, sites: "list[tuple[int, int]]", q: np.ndarray, v: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows of site velocity components and their time derivatives at (q, v), in q coordinates.
+
+        ``sites`` is a list of (site id, world axis index). Returns (A, Adot, g): ``A[r] v`` is the
+        velocity of site r along its axis (``mj_jacSite``), ``Adot[r]`` its derivative along the
+        motion (``mj_jacDot``), ``g[r]`` the site's coordinate along the axis.
+        """
+        m, d = self.model, self._scratch
+        d.qpos[:] = q
+        d.qvel[:] = v
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        A, Ad, g = np.empty((len(sites), m.nv)), np.empty((len(sites), m.nv)), np.empty(len(sites))
+        jp = np.zeros((3, m.nv))
+        for r, (sid, axis) in enumerate(sites):
+            mujoco.mj_jacSite(m, d, jp, None, sid)
+            A[r] = jp[axis]
+            mujoco.mj_jacDot(m, d, jp, None, d.site_xpos[sid], m.site_bodyid[sid])
+            Ad[r] = jp[axis]
+            g[r] = d.site_xpos[sid][axis]
+        return A, Ad, g
+
+    def spring_gradient(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """V_q = -qfrc_spring, the gradient of the model's spring potential (position/velocity stages)."""
+        d = self._scratch
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_fwdPosition(self.model, d)
+        mujoco.mj_fwdVelocity(self.model, d)
+        return -d.qfrc_spring.copy()
+
+    # ------------------------------------------------------------------ velocity coordinates w = X v
+    def to_x(self, v: np.ndarray) -> np.ndarray:
+        """w = X v."""
+        return v if self.identity else self.X @ v
+
+    def from_x(self, w: np.ndarray) -> np.ndarray:
+        """v = X^-1 w."""
+        return w if self.identity else self.Xi @ w
+
+    def force_to_x(self, f: np.ndarray) -> np.ndarray:
+        """f_x = X^-T f (power invariant: f . v = f_x . w)."""
+        return f if self.identity else self.Xi.T @ f
+
+    def matrix_to_x(self, A: np.ndarray) -> np.ndarray:
+        """X^-T A X^-1 for a symmetric form (M, Mdot)."""
+        return A if self.identity else self.Xi.T @ A @ self.Xi
+
+    def mass(self, q: np.ndarray) -> np.ndarray:
+        """M_x(q) = X^-T M(q) X^-1 (unvalidated q: the EQV right-hand side's hot path)."""
+        return self.matrix_to_x(self._mass_at(q))
+
+    def mass_dot(self, q: np.ndarray, v: np.ndarray, *, h: float = MDOT_STEP) -> np.ndarray:
+        """Mdot_x along the motion with MuJoCo velocity v (:meth:`mass_matrix_dot`, ~1e-12)."""
+        return self.matrix_to_x(self._mass_dot(np.asarray(q, float), np.asarray(v, float), h))
+
+    def evaluate(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None, *,
+                 need_mass: bool = False, need_cv: bool = False) -> dict[str, np.ndarray]:
+        """MuJoCo quantities at (q, v) with applied generalised force ``tau`` (q coordinates).
+
+        Returns a dict with ``f`` = X^-T (tau + passive + actuator - bias) (the right-hand side
+        M_x w-dot = f), ``bias``, ``passive``, ``actuator`` (q coordinates), and ``M`` (x coordinates)
+        when ``need_mass``, ``cv`` = X^-T (c(q, v) - c(q, 0)) when ``need_cv``.
+        """
+        m, d = self.model, self.data
+        d.qpos[:] = q
+        d.qvel[:] = v
+        d.qfrc_applied[:] = 0.0 if tau is None else tau
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_tendon(m, d)
+        mujoco.mj_transmission(m, d)
+        out: dict[str, np.ndarray] = {}
+        if need_mass:
+            mujoco.mj_makeM(m, d)
+            M = np.empty((self.nv, self.nv))
+            mujoco.mj_fullM(m, d, M)
+            out["M"] = self.matrix_to_x(M)
+        mujoco.mj_fwdVelocity(m, d)
+        mujoco.mj_fwdActuation(m, d)
+        bias, passive, act = d.qfrc_bias.copy(), d.qfrc_passive.copy(), d.qfrc_actuator.copy()
+        f = d.qfrc_applied + passive + act - bias
+        out.update(f=self.force_to_x(f), bias=bias, passive=passive, actuator=act)
+        if need_cv:
+            g = np.zeros(self.nv)
+            d.qvel[:] = 0.0
+            mujoco.mj_rne(m, d, 0, g)  # c(q, 0): gravity only
+            d.qvel[:] = v
+            out["cv"] = self.force_to_x(bias - g)
+        d.qfrc_applied[:] = 0.0
+        return out
+
+    def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
+        """MuJoCo's kinetic energy (``mj_energyVel``)."""
+        return self.energy(q, v)[1]
+
+    def potential_energy(self, q: np.ndarray) -> float:
+        """MuJoCo's potential energy (springs, gravity; ``mj_energyPos``) at q."""
+        m, d = self.model, self._scratch
+        d.qpos[:] = q
+        d.qvel[:] = 0.0
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_tendon(m, d)
+        mujoco.mj_energyPos(m, d)
+        return float(d.energy[0])
+
+    # ------------------------------------------------------------------ positions on the manifold
+    def normalize(self, q: np.ndarray) -> np.ndarray:
+        """q with its ball/free quaternions normalised (on a copy)."""
+        q = np.array(q, dtype=float)
+        for a in self.quaternion_addresses:
+            q[a:a + 4] /= np.linalg.norm(q[a:a + 4])
+        return q
+
+    def qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """d/dt qpos for qvel v: hinge/slide q-dot = v; quaternions 1/2 q (x) (0, omega_local)."""
+        m = self.model
+        if self.nq == self.nv:
+            return np.array(v, dtype=float)
+        out = np.zeros(self.nq)
+        for j in range(m.njnt):
+            qa, va, jt = m.jnt_qposadr[j], m.jnt_dofadr[j], m.jnt_type[j]
+            if jt == _JNT.mjJNT_FREE:
+                out[qa:qa + 3] = v[va:va + 3]
+                out[qa + 3:qa + 7] = _quat_rate(q[qa + 3:qa + 7], v[va + 3:va + 6])
+            elif jt == _JNT.mjJNT_BALL:
+                out[qa:qa + 4] = _quat_rate(q[qa:qa + 4], v[va:va + 3])
+            else:
+                out[qa] = v[va]
+        return out
+
     # ------------------------------------------------------------------ dissertation coordinates
     def to_theta(self, q: np.ndarray) -> np.ndarray:
         """Dissertation coordinates theta = T q (leading axes allowed; hinge/slide models only)."""
@@ -222,3 +402,21 @@ class System:
     def _require_linear_map(self) -> None:
         if self.nq != self.nv or self.T.shape != (self.nv, self.nv):
             raise InputError("theta = T q needs a model with only hinge/slide joints and a square theta map")
+
+
+def _quat_rate(qu: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """1/2 q (x) (0, w) for a scalar-first quaternion and a body-frame rate."""
+    a, b, c, e = qu
+    x, y, z = w
+    return 0.5 * np.array([-b * x - c * y - e * z, a * x + c * z - e * y, a * y - b * z + e * x, a * z + b * y - c * x])
+
+
+def _quaternion_addresses(model: mujoco.MjModel) -> tuple[int, ...]:
+    """qpos addresses of the ball/free joints' quaternions."""
+    out = []
+    for j in range(model.njnt):
+        if model.jnt_type[j] == _JNT.mjJNT_FREE:
+            out.append(int(model.jnt_qposadr[j]) + 3)
+        elif model.jnt_type[j] == _JNT.mjJNT_BALL:
+            out.append(int(model.jnt_qposadr[j]))
+    return tuple(out)

@@ -61,6 +61,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import numpy.typing as npt
+
 from eqv.errors import InputError
 
 __all__ = [

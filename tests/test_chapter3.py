@@ -5,8 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from eqv.lab.studies import registry
-from eqv.lab.studies import chapter3  # noqa: F401  (registers)
+from eqv.lab.studies import (
+    chapter3,  # noqa: F401  (registers)
+    registry,
+)
 
 SHORT = {
     "three-link-eigen": {"t_final": 6.0, "samples": 600},

@@ -3,8 +3,6 @@
 import argparse
 import json
 
-import mujoco
-import numpy as np
 import pytest
 
 from eqv import models

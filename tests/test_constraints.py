@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 
 from eqv import constraints as cs
-from eqv import dynamics as dy
 from eqv import eigenfactors as ef
+from eqv.sim import simulate
+from eqv.system import System
 
 
 @pytest.fixture(scope="module")
 def forked():
-    mech = dy.Mechanics("forked_chain", coords="theta")
+    mech = System("forked_chain", coords="theta")
     return mech, cs.Pfaffian(mech)
 
 
@@ -71,17 +72,17 @@ def test_constrained_eqv_equals_dae(forked):
 def test_ten_seconds_eqv_vs_dae_and_drift(forked):
     # tight tolerance (DOP853 rtol 1e-11), 10 s, no stabilisation: |dy| < 1e-8, EQV (eigen Delta) and DAE agree to 1e-6
     mech, con = forked
-    q0, v0 = mech.system.initial_state()
+    q0, v0 = mech.initial_state()
     eq = cs.ConstrainedEQVModel(mech, con, delta="eigen")
     te = np.linspace(0, 10, 41)
-    a = dy.integrate_ivp(eq, q0, eq.initial(q0, v0), t_final=10.0, rtol=1e-11, atol=1e-13, t_eval=te)
+    a = simulate(eq, q0=q0, y0=eq.initial(q0, v0), t_final=10.0, dt=10.0, method="DOP853", rtol=1e-11, atol=1e-13, t_eval=te)
     dae = cs.DAEModel(mech, con)
-    b = dy.integrate_ivp(dae, q0, dae.initial(q0, v0), t_final=10.0, rtol=1e-11, atol=1e-13, t_eval=te)
-    assert max(abs(con.error(q)[0]) for q in a.q) < 1e-8
-    assert max(abs(con.error(q)[0]) for q in b.q) < 1e-8
-    assert np.abs(a.q - b.q).max() < 1e-6
+    b = simulate(dae, q0=q0, y0=dae.initial(q0, v0), t_final=10.0, dt=10.0, method="DOP853", rtol=1e-11, atol=1e-13, t_eval=te)
+    assert max(abs(con.error(q)[0]) for q in a["q"]) < 1e-8
+    assert max(abs(con.error(q)[0]) for q in b["q"]) < 1e-8
+    assert np.abs(a["q"] - b["q"]).max() < 1e-6
     # Delta's integrated eigenfactors (3.51)-(3.56) track B B^T
-    for q, y in zip(a.q, a.y):
+    for q, y in zip(a["q"], a["y"]):
         base, DF = eq.split(y)
         eta, F = eq.layout.unpack(base)
         A, _, _ = con.evaluate(q, np.zeros(4))
@@ -91,24 +92,24 @@ def test_ten_seconds_eqv_vs_dae_and_drift(forked):
 
 def test_baumgarte_reduces_drift(forked):
     mech, con = forked
-    q0, v0 = mech.system.initial_state()
+    q0, v0 = mech.initial_state()
     errs = []
     for alpha in (0.0, 5.0):
         eq = cs.ConstrainedEQVModel(mech, con, alpha=alpha, beta=alpha)
-        s = dy.rk4(eq, q0, eq.initial(q0, v0), dt=0.02, t_final=4.0, record_every=10)
-        errs.append(max(abs(con.error(q)[0]) for q in s.q))
+        s = simulate(eq, q0=q0, y0=eq.initial(q0, v0), dt=0.02, t_final=4.0, record_every=10)
+        errs.append(max(abs(con.error(q)[0]) for q in s["q"]))
     assert errs[1] < errs[0]
 
 
 def test_bad_constraints_raise(forked):
     mech, _ = forked
-    q0, v0 = mech.system.initial_state()
+    q0, v0 = mech.initial_state()
     dup = cs.Pfaffian(mech, [("hand", 1), ("hand", 1)])
     with pytest.raises(ValueError, match="linearly dependent"):
         cs.ConstrainedEQVModel(mech, dup, delta="eigen").initial(q0, v0)
     with pytest.raises(ValueError, match="unknown site"):
         cs.Pfaffian(mech, [("elbow", 1)])
     with pytest.raises(ValueError, match="no Pfaffian"):
-        cs.Pfaffian(dy.Mechanics("two_link"))
+        cs.Pfaffian(System("two_link"))
     with pytest.raises(ValueError, match="violates"):
         cs.ConstrainedEQVModel(mech, cs.Pfaffian(mech)).initial(q0, np.ones(4))

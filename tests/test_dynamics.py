@@ -7,6 +7,8 @@ import pytest
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
 from eqv import models
+from eqv.sim import simulate
+from eqv.system import System
 
 TREE = """<mujoco><option gravity="0 0 -9.81"/><worldbody>
  <body name="hub"><freejoint/><inertial pos="0.1 0 0" mass="3" fullinertia="1 0.8 0.6 0.1 0.05 0.02"/>
@@ -43,12 +45,12 @@ def _random_state(m, rng):
 def test_eqv_acceleration_energy_and_H_against_mujoco(name):
     # tolerances: acceleration 1e-8 relative, eta^T H 1e-10 relative, energy 1e-10 relative (issue 3)
     m, coords = _models()[name]
-    mech = dy.Mechanics(m, coords=coords)
+    mech = System(m, coords=coords)
     rng = np.random.default_rng(5)
     for _ in range(3):
         q, v = _random_state(m, rng)
         tau = rng.normal(size=m.nv)
-        dd = mech.system.dynamics(q, v, tau)
+        dd = mech.dynamics(q, v, tau)
         F = ef.eigenfactors(mech.mass(q))
         eta = ef.eqv_velocity(F, mech.to_x(v))
         r = dy.eqv_rates(mech, q, eta, F, tau)
@@ -62,13 +64,13 @@ def test_eqv_acceleration_energy_and_H_against_mujoco(name):
         assert abs(0.5 * eta @ eta - mech.kinetic_energy(q, v)) <= 1e-10 * mech.kinetic_energy(q, v)
         for method in ("spectral", "lu"):
             bm = dy.BaselineModel(mech, method)
-            assert np.abs(bm.acceleration(0.0, q, v) - mech.system.dynamics(q, v)["qacc"]).max() <= \
+            assert np.abs(bm.acceleration(0.0, q, v) - mech.dynamics(q, v)["qacc"]).max() <= \
                 1e-10 * max(1.0, np.abs(dd["qacc"]).max())
 
 
 def test_mass_dot_matches_the_two_link_formula():
     # (3.60) in MuJoCo's relative angles: Mdot = -l1 l2 sin(q2) q2dot [[2, 1], [1, 0]]; five-point FD ~1e-12
-    mech = dy.Mechanics("two_link")
+    mech = System("two_link")
     rng = np.random.default_rng(6)
     l1, l2 = 0.5, 1 / np.sqrt(2)
     for _ in range(20):
@@ -80,15 +82,15 @@ def test_mass_dot_matches_the_two_link_formula():
 def test_ten_second_trajectory_and_tracked_factors():
     # EQV RK4 vs MuJoCo RK4 at dt = 0.005 over 10 s: both O(dt^4); agreement 1e-6 (issue 3). The integrated
     # eigenfactors stay within 1e-8 of eig(M(q(t))) up to order and sign.
-    mech = dy.Mechanics("three_link", coords="theta")
+    mech = System("three_link", coords="theta")
     eq = dy.EQVModel(mech)
-    q0, _ = mech.system.initial_state()
+    q0, _ = mech.initial_state()
     v0 = np.array([0.5, -0.3, 0.2])
-    sol = dy.rk4(eq, q0, eq.initial(q0, v0), dt=0.005, t_final=10.0, record_every=100)
-    ref = dy.mujoco_rk4(mech, q0, v0, dt=0.005, t_final=10.0, record_every=100)
-    assert np.abs(sol.q - ref.q).max() < 1e-6
-    assert np.abs(np.array([eq.velocity(y) for y in sol.y]) - ref.y).max() < 1e-6
-    for q, y in zip(sol.q, sol.y):
+    sol = simulate(eq, q0=q0, y0=eq.initial(q0, v0), dt=0.005, t_final=10.0, record_every=100)
+    ref = simulate(mech, None, q0=q0, v0=v0, dt=0.005, t_final=10.0, record_every=100)
+    assert np.abs(sol["q"] - ref["q"]).max() < 1e-6
+    assert np.abs(np.array([eq.velocity(y) for y in sol["y"]]) - ref["v"]).max() < 1e-6
+    for q, y in zip(sol["q"], sol["y"]):
         _, F = eq.layout.unpack(y)
         al = ef.align(ef.eigenfactors(mech.mass(q)), F)
         assert np.abs(al.S - F.S).max() < 1e-8 and np.abs(al.C - F.C).max() < 1e-8
@@ -98,26 +100,26 @@ def test_solve_ivp_and_rk4_on_a_ball_chain():
     # Against a tight DOP853 run (rtol 1e-11) RK4 must converge at >= 3rd order (error / 8 on halving dt),
     # and agree with MuJoCo's own RK4 to 1e-8 (both 4th order; the first manifold scheme was 2nd order).
     m = ball_chain(3)
-    mech = dy.Mechanics(m)
+    mech = System(m)
     eq = dy.EQVModel(mech)
     rng = np.random.default_rng(7)
     q0, v0 = _random_state(m, rng)
     y0 = eq.initial(q0, v0)
-    b = dy.integrate_ivp(eq, q0, y0, t_final=0.5, rtol=1e-11, atol=1e-12, t_eval=np.array([0.0, 0.5]))
+    b = simulate(eq, q0=q0, y0=y0, t_final=0.5, dt=0.5, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=np.array([0.0, 0.5]))
     dq = np.zeros(m.nv)
     errs = []
     for dt in (0.004, 0.002):
-        a = dy.rk4(eq, q0, y0, dt=dt, t_final=0.5, record_every=10_000)
-        mujoco.mj_differentiatePos(m, dq, 1.0, b.q[-1], a.q[-1])
+        a = simulate(eq, q0=q0, y0=y0, dt=dt, t_final=0.5, record_every=10_000)
+        mujoco.mj_differentiatePos(m, dq, 1.0, b["q"][-1], a["q"][-1])
         errs.append(np.abs(dq).max())
     assert errs[1] < errs[0] / 8 or errs[1] < 1e-10
-    ref = dy.mujoco_rk4(mech, q0, v0, dt=0.002, t_final=0.5, record_every=10_000)
-    mujoco.mj_differentiatePos(m, dq, 1.0, ref.q[-1], a.q[-1])
+    ref = simulate(mech, None, q0=q0, v0=v0, dt=0.002, t_final=0.5, record_every=10_000)
+    mujoco.mj_differentiatePos(m, dq, 1.0, ref["q"][-1], a["q"][-1])
     assert np.abs(dq).max() < 1e-8
 
 
 def test_bad_inputs_raise():
-    mech = dy.Mechanics("two_link")
+    mech = System("two_link")
     eq = dy.EQVModel(mech)
     with pytest.raises(ValueError, match="finite"):
         eq.initial(np.array([np.nan, 0.0]), np.zeros(2))
@@ -125,8 +127,8 @@ def test_bad_inputs_raise():
         eq.initial(np.zeros(3), np.zeros(2))
     empty = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><geom size='1'/></body></worldbody></mujoco>")
     with pytest.raises(ValueError, match="degrees of freedom"):
-        dy.Mechanics(empty)
+        System(empty)
     with pytest.raises(ValueError, match="coords"):
-        dy.Mechanics("two_link", coords="polar")
+        System("two_link", coords="polar")
     with pytest.raises(ValueError, match="method"):
         dy.BaselineModel(mech, "cholesky")

@@ -18,9 +18,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from eqv.sim import simulate
+from eqv import laws, metrics
 from eqv.lab.studies import feedback as fb
 from eqv.lab.studies.registry import REGISTRY, Context
+from eqv.sim import simulate
 from eqv.system import System
 
 CHAINS = {
@@ -30,7 +31,7 @@ CHAINS = {
 }
 
 
-def _energy_run(system: System, law: fb.ChainLaw, dt: float, t_final: float):
+def _energy_run(system: System, law: laws.ChainLaw, dt: float, t_final: float):
     return simulate(system, law, t_final=t_final, dt=dt, signals=lambda t, q, v, tau, d: {"T": float(d.energy[1])})
 
 
@@ -40,8 +41,8 @@ def test_scalar_eqv_energy_is_exponential_on_every_chain(name: str) -> None:
     system = System(name, **CHAINS[name])
     devs = []
     for dt in (0.01, 0.005):
-        tr = _energy_run(system, fb.ChainLaw(system, "eqv", P), dt, 3.0)
-        devs.append(fb.exponential_error(tr.t, tr["T"], 2 * P))
+        tr = _energy_run(system, laws.ChainLaw(system, "eqv", P), dt, 3.0)
+        devs.append(metrics.exponential_error(tr.t, tr["T"], 2 * P))
     assert devs[0] < 1e-6, devs
     assert 12.0 < devs[0] / devs[1] < 20.0, devs  # RK4 truncation error: x16 per halving
 
@@ -49,8 +50,8 @@ def test_scalar_eqv_energy_is_exponential_on_every_chain(name: str) -> None:
 def test_energy_not_exponential_without_potential_term() -> None:
     """Control: the same law without V_x on the sprung two-link is far from exponential."""
     system = System("two_link", **CHAINS["two_link"])
-    tr = _energy_run(system, fb.ChainLaw(system, "eqv", 0.6, cancel_potential=False), 0.01, 3.0)
-    assert fb.exponential_error(tr.t, tr["T"], 1.2) > 1e-2
+    tr = _energy_run(system, laws.ChainLaw(system, "eqv", 0.6, cancel_potential=False), 0.01, 3.0)
+    assert metrics.exponential_error(tr.t, tr["T"], 1.2) > 1e-2
 
 
 def _skewed_sliders() -> System:
@@ -73,7 +74,7 @@ def test_per_mode_gains_exact_on_constant_mass_matrix() -> None:
     M = system.mass_matrix(np.zeros(3))
     assert np.abs(M - np.diag(np.diag(M))).max() > 0.5  # coupled
     p = np.array([0.4, 0.9, 1.5])
-    law = fb.ChainLaw(system, "eqv", p)
+    law = laws.ChainLaw(system, "eqv", p)
     tr = simulate(system, law, t_final=4.0, dt=0.01, q0=np.zeros(3), v0=np.array([1.0, -2.0, 0.5]),
                   signals=fb.chain_signals(law))
     eta = tr["eta"]
@@ -87,7 +88,7 @@ def test_per_mode_gains_on_three_link_decay_at_own_rates() -> None:
     log-rate approaches its own p_i in the endgame; T obeys the Rayleigh bounds (3.99)-(3.102)."""
     system = System("three_link", K=0.0, thetadot0=np.radians([30.0, -20.0, 40.0]).tolist())
     p = np.array([0.6, 0.7, 0.8])  # p_max < 2 p_min: the quadratic coupling decays faster than each mode
-    law = fb.ChainLaw(system, "eqv", p)
+    law = laws.ChainLaw(system, "eqv", p)
     tr = simulate(system, law, t_final=14.0, dt=0.01, signals=fb.chain_signals(law))
     t, eta, T = tr.t, tr["eta"], tr["T"]
 
@@ -111,10 +112,10 @@ def test_per_mode_gains_on_three_link_decay_at_own_rates() -> None:
 def test_chain_law_acts_in_absolute_angles() -> None:
     system = System("three_link", K=0.0)
     q, v = np.array([0.3, -0.5, 1.1]), np.array([0.4, -0.2, 0.9])
-    law = fb.ChainLaw(system, "xdot", 1.0)
+    law = laws.ChainLaw(system, "xdot", 1.0)
     T = system.T
     np.testing.assert_allclose(law(0.0, q, v), T.T @ (-(T @ v)), rtol=1e-14)  # (3.89) on theta-dot
-    eqv = fb.ChainLaw(system, "eqv", 0.7)
+    eqv = laws.ChainLaw(system, "eqv", 0.7)
     Q = eqv(0.0, q, v)
     np.testing.assert_allclose(Q, -0.7 * system.mass_matrix(q) @ v, rtol=1e-12)  # scalar law is invariant
     assert abs(v @ Q + 0.7 * v @ system.mass_matrix(q) @ v) < 1e-12
@@ -124,27 +125,27 @@ def test_rigid_body_law_uses_mujoco_inertia() -> None:
     params = dict(REGISTRY["eqv-rigid-body"].params)
     system = fb.rigid_body_system(params)
     q0, v0 = system.initial_state()
-    law = fb.RigidBodyLaw(system, "eqv", 0.33)
+    law = laws.RigidBodyLaw(system, "eqv", 0.33)
     np.testing.assert_allclose(law.inertia(q0), np.array(params["inertia"]), rtol=0, atol=1e-12)
     tau = law(0.0, q0, v0)
     np.testing.assert_array_equal(tau[:3], 0.0)
     np.testing.assert_allclose(tau[3:], -0.33 * np.array(params["inertia"]) @ v0[3:], rtol=1e-12)
     with pytest.raises(ValueError):
-        fb.RigidBodyLaw(System("two_link"), "eqv", 0.3)
+        laws.RigidBodyLaw(System("two_link"), "eqv", 0.3)
     with pytest.raises(ValueError):
-        fb.ChainLaw(system, "bogus", 1.0)
+        laws.ChainLaw(system, "bogus", 1.0)
 
 
 def test_analysis_helpers() -> None:
     t = np.linspace(0, 5, 501)
     y = 3.0 * np.exp(-0.8 * t)
-    assert abs(fb.log_rate(t, y) - 0.8) < 1e-12
-    assert fb.exponential_error(t, y, 0.8) < 1e-13
+    assert abs(metrics.log_rate(t, y) - 0.8) < 1e-12
+    assert metrics.exponential_error(t, y, 0.8) < 1e-13
     bent = np.where(t < 2, 3.0 * np.exp(-2.0 * t), 3.0 * np.exp(-4.0 + 2 * 0.8 - 0.8 * t))
     # the window [s, s + 0.5] has rate 0.8 + 2.4 (2 - s) for s < 2: within 10% from s = 1.9667 on
-    assert fb.onset_of_linear_decay(t, bent, 0.8, window=0.5) == pytest.approx(1.97, abs=1e-9)
-    assert fb.first_crossing(t, 2 - t, np.ones_like(t)) == pytest.approx(1.01)
-    assert fb.first_crossing(t, 2 + t, np.ones_like(t)) is None
+    assert metrics.onset_of_linear_decay(t, bent, 0.8, window=0.5) == pytest.approx(1.97, abs=1e-9)
+    assert metrics.first_crossing(t, 2 - t, np.ones_like(t)) == pytest.approx(1.01)
+    assert metrics.first_crossing(t, 2 + t, np.ones_like(t)) is None
 
 
 def test_studies_registered_and_rigid_body_runs() -> None:

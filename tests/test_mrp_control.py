@@ -3,9 +3,18 @@
 import numpy as np
 import pytest
 
-from controllers.mrp import (MRPRegulator, SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator,
-                             mrp_saturated, mrp_tracking)
+from controllers.mrp import (
+    MRPRegulator,
+    SaturatedMRP,
+    linear_design,
+    mrp_lyapunov,
+    mrp_lyapunov_rate,
+    mrp_regulator,
+    mrp_saturated,
+    mrp_tracking,
+)
 from eqv import attitude as att
+from eqv import laws, metrics
 from eqv.lab.studies import chapter2 as c2
 from eqv.system import System
 
@@ -68,7 +77,7 @@ def test_saturated_law_2_88_and_its_branches():
 
 def test_loop_sigma_is_the_short_mrp_set():
     sys_ = System("rigid_body")
-    loop = c2.RigidBodyLoop(sys_, lambda s, w: np.zeros(3))
+    loop = laws.RigidBodyLoop(sys_, lambda s, w: np.zeros(3))
     q = att.quat_from_mrp(RNG.normal(size=(500, 3)) * 1.5)
     q[::2] *= -1  # both hemispheres of the quaternion
     for qi in q:
@@ -81,7 +90,7 @@ def test_decay_measurement_recovers_a_damped_sinusoid():
     t = np.arange(0, 300, 0.1)
     T_true, wd_true = np.array([15.0, 75.0, 20.0]), np.array([0.09, 0.13, 0.2])
     sig = np.exp(-t[:, None] / T_true) * np.cos(wd_true * t[:, None] + 0.3)
-    m = c2.measure_decay(t, sig, np.zeros_like(sig), start=0.0)
+    m = metrics.measure_decay(t, sig, np.zeros_like(sig), start=0.0)
     # parabolic refinement of sampled extrema at 0.1 s: 1e-4 relative
     assert np.allclose(m["T"], T_true, rtol=1e-4)
     assert np.allclose(m["omega_d"], wd_true, rtol=1e-4)
@@ -99,7 +108,7 @@ def test_mujoco_loop_matches_independent_integration(name):
     cmp = c2._compare(arrays, ind)
     assert len(ind["switch_times"]) >= 1
     assert cmp["max_attitude_difference_rad"] < 1e-7 and cmp["max_omega_difference"] < 1e-7
-    assert c2._switch_count(arrays["sigma"]) == len(ind["switch_times"])
+    assert metrics.shadow_switch_count(arrays["sigma"]) == len(ind["switch_times"])
 
 
 def test_regulator_object_equals_function():

@@ -19,15 +19,15 @@ Tolerances (and why):
 
 from __future__ import annotations
 
-import numpy as np
 import mujoco
+import numpy as np
 import pytest
 
 from eqv import models
 from eqv import vscmg as V
+from eqv.sim import simulate
 from eqv.spacecraft import spacecraft_vscmg
 from eqv.system import System
-from eqv.sim import simulate
 
 N_SAMPLES = 200
 

@@ -32,6 +32,8 @@ import numpy as np
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
 from eqv import models as _models
+from eqv.sim import simulate
+from eqv.system import System
 
 TOLERANCES = {
     "acceleration": 1e-8,
@@ -97,7 +99,7 @@ def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_t
     if not (traj_time > 0 and traj_dt > 0):
         raise ValueError("--traj-time and --traj-dt must be positive")
     rng = np.random.default_rng(seed)
-    mech = dy.Mechanics(model)
+    mech = System(model)
     m = mech.model
     dref = mujoco.MjData(m)
     worst = {k: 0.0 for k in TOLERANCES}
@@ -144,27 +146,20 @@ def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_t
 
 
 def _trajectory_difference(model: mujoco.MjModel, rng: np.random.Generator, t_final: float, dt: float) -> float:
-    mc = _copy(model)
-    mech = dy.Mechanics(mc, disable_constraints=True)
+    system = System(model, constraints=False)  # a copy: the caller's model keeps its options
+    mc = system.model
     q0, v0 = random_state(mc, rng)
     v0 *= 0.5
-    eq = dy.EQVModel(mech)
-    sol = dy.rk4(eq, q0, eq.initial(q0, v0), dt=dt, t_final=t_final, record_every=10)
-    ref = dy.mujoco_rk4(mech, q0, v0, dt=dt, t_final=t_final, record_every=10)
+    eq = dy.EQVModel(system)
+    sol = simulate(eq, q0=q0, v0=v0, dt=dt, t_final=t_final, record_every=10, label="eqv")
+    ref = simulate(system, None, q0=q0, v0=v0, dt=dt, t_final=t_final, record_every=10)
     dq = np.zeros(mc.nv)
     worst = 0.0
-    vscale = max(1.0, float(np.abs(ref.y).max()))
-    for qa, qb, ya, vb in zip(sol.q, ref.q, sol.y, ref.y):
+    vscale = max(1.0, float(np.abs(ref["v"]).max()))
+    for qa, qb, ya, vb in zip(sol["q"], ref["q"], sol["y"], ref["v"]):
         mujoco.mj_differentiatePos(mc, dq, 1.0, qb, qa)
         worst = max(worst, float(np.abs(dq).max()), float(np.abs(eq.velocity(ya) - vb).max() / vscale))
     return worst
-
-
-def _copy(model: mujoco.MjModel) -> mujoco.MjModel:
-    """An independent copy of an MjModel (options changed on it leave the original alone)."""
-    import copy
-
-    return copy.deepcopy(model)
 
 
 def format_table(name: str, worst: dict[str, float], tol: dict[str, float]) -> str:

@@ -26,8 +26,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from eqv.lab.studies import get, load_all
     from eqv.lab.runner import run_study
+    from eqv.lab.studies import get, load_all
 
     names = sorted(load_all()) if args.names == ["all"] else list(args.names)
     for n in names:

@@ -10,8 +10,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from eqv.sim import PartialRunError
 from eqv.lab.studies.registry import Context, Study, StudyResult, get
+from eqv.sim import PartialRunError
 
 
 def parse_overrides(study: Study, assignments: Sequence[str]) -> dict[str, Any]:

@@ -7,7 +7,16 @@ from __future__ import annotations
 
 import importlib
 
-from eqv.lab.studies.registry import REGISTRY, Check, Context, Row, Study, StudyResult, get, register
+from eqv.lab.studies.registry import (
+    REGISTRY,
+    Check,
+    Context,
+    Row,
+    Study,
+    StudyResult,
+    get,
+    register,
+)
 
 #: Study modules, imported by :func:`load_all`. A module that is missing is skipped.
 MODULES = ("chapter2", "optimal", "chapter3", "feedback", "chapter4")

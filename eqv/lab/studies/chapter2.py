@@ -10,16 +10,25 @@ with rtol 1e-10) and compared with MuJoCo's trajectory.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Callable
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from controllers.mrp import MRPRegulator, SaturatedMRP, linear_design, mrp_lyapunov, mrp_lyapunov_rate, mrp_regulator, mrp_saturated
+from controllers.mrp import (
+    MRPRegulator,
+    SaturatedMRP,
+    linear_design,
+    mrp_lyapunov,
+    mrp_lyapunov_rate,
+    mrp_regulator,
+    mrp_saturated,
+)
 from eqv import attitude as att
-from eqv.sim import simulate
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.laws import RigidBodyLoop
+from eqv.metrics import measure_decay, shadow_switch_count
+from eqv.reference import rigid_body_mrp
+from eqv.sim import simulate
 from eqv.system import System
 
 Law = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -42,82 +51,6 @@ def _laws(params: dict[str, Any]) -> tuple[Any, Law]:
     return MRPRegulator(K=K, P=P), lambda s, w: mrp_regulator(s, w, K=K, P=P)
 
 
-class RigidBodyLoop:
-    """An MRP attitude law as a MuJoCo generalised force on the free joint's rotational dofs.
-
-    sigma is the MRP set of MuJoCo's quaternion beta chosen at the start of each step: the
-    original set beta_i / (1 + beta_0) (2.31) while beta_0 >= 0, the shadow set -beta_i / (1 - beta_0)
-    (2.35) otherwise, so the switch happens where |sigma| crosses 1 and the law keeps one set over
-    every Runge-Kutta stage of a step (the loop splits steps at the switch; see
-    :class:`eqv.sim.SwitchedLaw`). At a step's start this is ``attitude.mrp_from_quat`` (tested).
-    """
-
-    def __init__(self, system: System, law: Law) -> None:
-        self.law, self.tau, self.shadow = law, np.zeros(system.nv), False
-        self._own_switch = getattr(law, "switch_function", None)
-        self._own_select = getattr(law, "select", None)
-
-    def switch_function(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        # beta_0 = 0 exactly where |sigma| = 1; plus the law's own kinks (e.g. saturation)
-        if self._own_switch is None:
-            return q[3:4]
-        return np.r_[q[3], self._own_switch(self.sigma(q), v[3:6])]
-
-    def select(self, q: np.ndarray, v: np.ndarray) -> None:
-        self.shadow = bool(q[3] < 0)
-        if self._own_select is not None:
-            self._own_select(self.sigma(q), v[3:6])
-
-    def sigma(self, q: np.ndarray) -> np.ndarray:
-        b0 = q[3]
-        return -q[4:7] / (1.0 - b0) if self.shadow else q[4:7] / (1.0 + b0)
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        self.tau[3:6] = self.law(self.sigma(q), v[3:6])  # body-frame torque = rotational generalised force
-        return self.tau
-
-
-def independent_loop(inertia: np.ndarray, law: Law, sigma0: np.ndarray, omega0: np.ndarray,
-                     t_eval: np.ndarray, *, rtol: float = 1e-10, atol: float = 1e-12) -> dict[str, np.ndarray]:
-    """The same closed loop by Euler's equations (2.59) + MRP kinematics (2.41) with shadow switching.
-
-    Returns ``sigma``, ``omega`` at ``t_eval`` and the switch times.
-    """
-    I = np.asarray(inertia, float)
-    I_inv = np.linalg.inv(I)
-
-    def rhs(t: float, x: np.ndarray) -> np.ndarray:
-        s, w = x[:3], x[3:]
-        u = law(s, w)
-        return np.r_[0.25 * att.mrp_B(s) @ w,  # (2.41)
-                     I_inv @ (-np.cross(w, I @ w) + u)]  # (2.59)
-
-    def outside(t: float, x: np.ndarray) -> float:
-        return float(x[:3] @ x[:3]) - 1.0
-
-    outside.terminal, outside.direction = True, 1.0
-    x = np.r_[att.mrp_switch(np.asarray(sigma0, float)), omega0]
-    t0, t_end = float(t_eval[0]), float(t_eval[-1])
-    sig, om = np.zeros((len(t_eval), 3)), np.zeros((len(t_eval), 3))
-    switches: list[float] = []
-    while True:
-        sol = solve_ivp(rhs, (t0, t_end), x, method="DOP853", rtol=rtol, atol=atol, events=outside,
-                        dense_output=True)
-        if not sol.success:
-            raise RuntimeError(f"independent integration failed at t = {sol.t[-1]:.6g}: {sol.message}")
-        t1 = float(sol.t[-1])
-        mask = (t_eval >= t0) & (t_eval <= t1)
-        xs = sol.sol(t_eval[mask])
-        sig[mask], om[mask] = xs[:3].T, xs[3:].T
-        if sol.status != 1:
-            break
-        x = sol.y[:, -1].copy()
-        x[:3] = att.mrp_shadow(x[:3])  # (2.36): same attitude, |sigma^S| = 1 / |sigma|
-        switches.append(t1)
-        t0 = t1
-    return {"sigma": sig, "omega": om, "switch_times": np.asarray(switches)}
-
-
 def _run_loop(params: dict[str, Any], ctx: Context) -> tuple[System, dict[str, np.ndarray], dict[str, np.ndarray]]:
     I = np.diag(np.asarray(params["inertia"], float)) if np.ndim(params["inertia"]) == 1 else np.asarray(params["inertia"], float)
     system = System("rigid_body", inertia=params["inertia"], sigma0=params["sigma0"], omega0=params["omega0"],
@@ -136,7 +69,7 @@ def _run_loop(params: dict[str, Any], ctx: Context) -> tuple[System, dict[str, n
                     progress=ctx.progress, label="mujoco")
     arrays = {k: traj[k] for k in ("sigma", "omega", "u", "V", "Vdot", "Phi", "quat")}
     arrays["t"] = traj.t
-    ind = independent_loop(I, plain, np.asarray(params["sigma0"], float), np.asarray(params["omega0"], float), traj.t)
+    ind = rigid_body_mrp(I, plain, np.asarray(params["sigma0"], float), np.asarray(params["omega0"], float), traj.t)
     return system, arrays, ind
 
 
@@ -145,60 +78,6 @@ def _compare(arrays: dict[str, np.ndarray], ind: dict[str, np.ndarray]) -> dict[
     ang = att.attitude_error_angle(arrays["quat"], q_ind)
     return {"max_attitude_difference_rad": float(np.max(ang)),
             "max_omega_difference": float(np.max(np.linalg.norm(arrays["omega"] - ind["omega"], axis=1)))}
-
-
-def _switch_count(sigma: np.ndarray) -> int:
-    # a shadow switch flips sigma from |sigma| = 1 to the antipodal point: a jump of about 2
-    return int(np.sum(np.linalg.norm(np.diff(sigma, axis=0), axis=1) > 1.0))
-
-
-def _extrema(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Local extrema of a sampled signal, refined by a parabola through the three samples."""
-    i = np.where((np.abs(x[1:-1]) >= np.abs(x[:-2])) & (np.abs(x[1:-1]) > np.abs(x[2:]))
-                 & (np.sign(x[1:-1]) == np.sign(x[:-2])) & (np.sign(x[1:-1]) == np.sign(x[2:])))[0] + 1
-    y0, y1, y2 = x[i - 1], x[i], x[i + 1]
-    h = t[1] - t[0]
-    den = y0 - 2 * y1 + y2
-    off = np.where(den != 0, 0.5 * (y0 - y2) / np.where(den != 0, den, 1), 0.0)
-    return t[i] + off * h, y1 - 0.25 * (y0 - y2) * off
-
-
-def _zero_crossings(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    i = np.where(np.sign(x[:-1]) * np.sign(x[1:]) < 0)[0]
-    return t[i] - x[i] * (t[i + 1] - t[i]) / (x[i + 1] - x[i])
-
-
-def measure_decay(t: np.ndarray, sigma: np.ndarray, omega: np.ndarray, *, start: float,
-                  floor: float = 1e-9) -> dict[str, list[float]]:
-    """Measured decay times T_i and damped frequencies w_d,i of the closed loop, per axis.
-
-    Method: in the near-linear regime (t >= ``start``, after the last time |sigma| > 0.2), each
-    sigma_i is a damped sinusoid A exp(-t/T) cos(w_d t + phi). T_i is minus the inverse slope of a
-    least-squares line through ln|sigma_i| at its extrema; w_d,i = pi / (mean spacing of the zero
-    crossings of sigma_i). Extrema below ``floor`` (integration noise) are ignored. For comparison
-    with the dissertation's Fig 2.5(iv), ``T_eps`` is the same fit on ln eps_i, eps_i = sqrt(sigma_i^2 +
-    omega_i^2) (2.84), through its local maxima.
-    """
-    out: dict[str, list[float]] = {"T": [], "omega_d": [], "T_eps": [], "n_extrema": []}
-    keep = t >= start
-    tt = t[keep]
-    for i in range(3):
-        x = sigma[keep, i]
-        te, ye = _extrema(tt, x)
-        ok = np.abs(ye) > floor
-        te, ye = te[ok], ye[ok]
-        slope = np.polyfit(te, np.log(np.abs(ye)), 1)[0] if len(te) >= 2 else np.nan
-        zc = _zero_crossings(tt, x)
-        zc = zc[zc <= (te[-1] if len(te) else tt[-1])]
-        wd = math.pi / np.mean(np.diff(zc)) if len(zc) >= 2 else np.nan
-        eps = np.sqrt(sigma[keep, i] ** 2 + omega[keep, i] ** 2)  # (2.84)
-        pk = np.where((eps[1:-1] > eps[:-2]) & (eps[1:-1] >= eps[2:]) & (eps[1:-1] > floor))[0] + 1
-        slope_eps = np.polyfit(tt[pk], np.log(eps[pk]), 1)[0] if len(pk) >= 2 else np.nan
-        out["T"].append(float(-1 / slope))
-        out["omega_d"].append(float(wd))
-        out["T_eps"].append(float(-1 / slope_eps))
-        out["n_extrema"].append(int(len(te)))
-    return out
 
 
 def _pct(a: float, b: float) -> float:
@@ -214,7 +93,7 @@ def run_tumble(params: dict[str, Any], ctx: Context) -> StudyResult:
     start = float(t[big[-1]]) if len(big) else 0.0
     meas = measure_decay(t, sigma, omega, start=start)
     cmp = _compare(arrays, ind)
-    n_sw = _switch_count(sigma)
+    n_sw = shadow_switch_count(sigma)
     ref = {"T_measured": [14.71, 76.92, 14.71], "T_predicted": [15.00, 75.00, 15.00],
            "omega_d_measured": [0.0938, 0.1326, 0.1343], "omega_d_predicted": [0.0909, 0.1326, 0.1333],
            "tumbles_through_180deg": True}
@@ -270,7 +149,7 @@ def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
     t_rest = float(t[above[-1] + 1]) if len(above) and above[-1] + 1 < len(t) else float("nan")
     pos = Vdot > 0
     t_vdot_pos = float(np.sum(pos[:-1]) * dt_rec)
-    n_tumbles = _switch_count(sigma)  # each tumble passes 180 deg once
+    n_tumbles = shadow_switch_count(sigma)  # each tumble passes 180 deg once
     sat_fraction_100 = float(np.mean(sat[t <= 100.0]))
     cmp = _compare(arrays, ind)
     metrics = {

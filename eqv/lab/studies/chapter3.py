@@ -18,7 +18,9 @@ from eqv import constraints as cs
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
-
+from eqv.metrics import energy_error_stats, local_minima, roughness
+from eqv.sim import Trajectory, simulate
+from eqv.system import System
 
 # ----------------------------------------------------------------------------- shared helpers
 #: Polyline through the point masses of the forked chain for the snapshots of Fig 3.6 ("" is the
@@ -39,18 +41,18 @@ def chain_xy(model: mujoco.MjModel, q_hist: np.ndarray, path: tuple[str, ...] | 
     return out
 
 
-def eqv_signals(model: dy.EQVModel, sol: dy.Solution) -> dict[str, np.ndarray]:
+def eqv_signals(model: dy.EQVModel, sol: Trajectory) -> dict[str, np.ndarray]:
     """Signals at the recorded states of an EQV solution.
 
     Keys: t, q, theta, thetadot, eta, eta_dot, theta_ddot, lam (tracked order), lam_sorted (fresh eigh),
     omega (n, n), T (1/2 eta^T eta), V, E, factor_error (max |S_int - S_eigh| and |C_int - C_eigh|
     after matching order and sign).
     """
-    mech = model.mech
+    mech = model.system
     out: dict[str, list[Any]] = {k: [] for k in ("q", "theta", "thetadot", "eta", "eta_dot", "theta_ddot", "lam",
                                                  "lam_sorted", "omega", "T", "V", "factor_error", "lam_multiplier")}
     constrained = isinstance(model, cs.ConstrainedEQVModel)
-    for t, q, y in zip(sol.t, sol.q, sol.y):
+    for t, q, y in zip(sol.t, sol["q"], sol["y"]):
         base = y[: mech.nv * (mech.nv + 2)]
         eta, F = model.layout.unpack(base)
         if constrained:
@@ -85,29 +87,20 @@ def eqv_signals(model: dy.EQVModel, sol: dy.Solution) -> dict[str, np.ndarray]:
     return sig
 
 
-def _local_minima(x: np.ndarray) -> np.ndarray:
-    return np.flatnonzero((x[1:-1] < x[:-2]) & (x[1:-1] <= x[2:])) + 1
-
-
 def _deg(x: Any) -> np.ndarray:
     return np.radians(np.asarray(x, dtype=float))
-
-
-def _eqv_run(mech: dy.Mechanics, model: dy.EQVModel, params: dict[str, Any]) -> dy.Solution:
-    q0, v0 = mech.system.initial_state()
-    return dy.rk4(model, q0, model.initial(q0, v0), dt=float(params["dt"]), t_final=float(params["t_final"]),
-                  record_every=int(params["record_every"]))
 
 
 # ----------------------------------------------------------------------------- three-link-eigen
 def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     """Fig 3.1-3.2: eigenvalue near-misses of lambda_2, lambda_3 and spikes of Omega_23."""
-    mech = dy.Mechanics("three_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
+    mech = System("three_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
     model = dy.EQVModel(mech)
-    q0, v0 = mech.system.initial_state()
+    q0, v0 = mech.initial_state()
     tf = float(params["t_final"])
-    sol = dy.integrate_ivp(model, q0, model.initial(q0, v0), t_final=tf, rtol=float(params["rtol"]),
-                           atol=float(params["rtol"]) * 1e-2, t_eval=np.linspace(0.0, tf, int(params["samples"]) + 1))
+    sol = simulate(model, q0=q0, v0=v0, t_final=tf, dt=tf, method="DOP853", rtol=float(params["rtol"]),
+                   atol=float(params["rtol"]) * 1e-2, t_eval=np.linspace(0.0, tf, int(params["samples"]) + 1),
+                   sinks=ctx.sinks_for("eqv"), label="eqv")
     sig = eqv_signals(model, sol)
     ls = sig["lam_sorted"]
     # The dissertation numbers eigenvalues from the largest (its lambda_2, lambda_3 are the two smallest,
@@ -118,7 +111,7 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     om23 = np.abs(sig["omega"][:, 0, 1])
     lam = sig["lam"]
     crossings = int(np.count_nonzero(np.diff(np.sign(lam[:, 1] - lam[:, 0])) != 0))
-    minima = _local_minima(gap23)
+    minima = local_minima(gap23)
     near = [int(i) for i in minima if gap23[i] < 0.2 * np.median(gap23)]
     E = sig["E"]
     metrics = {
@@ -133,7 +126,7 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
         "tracked_crossings_23": crossings,
         "factor_tracking_error": float(sig["factor_error"].max()),
         "energy_error_rel": float(np.abs(E - E[0]).max() / max(abs(E[0]), 1e-300)),
-        "ivp_evaluations": sol.nfev,
+        "ivp_evaluations": sol.evaluations,
     }
     reference = {"near_misses_23": "several in 20 s (Fig 3.2(i))", "min_gap_23": "> 0 (never exactly equal)",
                  "omega_23": "clear spike at every near-miss (Fig 3.2(ii))"}
@@ -160,34 +153,23 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 
 # ----------------------------------------------------------------------------- two-link
-def _energy_stats(t: np.ndarray, E: np.ndarray) -> dict[str, float]:
-    dE = E - E[0]
-    slope = float(np.polyfit(t, dE, 1)[0])
-    return {"max_abs": float(np.abs(dE).max()), "final": float(dE[-1]), "drift_per_s": slope,
-            "integral": float(np.trapezoid(np.abs(dE), t))}
-
-
-def _roughness(t: np.ndarray, x: np.ndarray) -> float:
-    """max |dx/dt| / rms(x), over all components (finite differences of the recorded signal)."""
-    d = np.diff(x, axis=0) / np.diff(t)[:, None]
-    return float(np.abs(d).max() / np.sqrt(np.mean(x ** 2)))
 
 
 def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
     """3.5.1, Table 3.1, Figs 3.3-3.4: snap-through, smoothness of eta-dot, energy error of three methods."""
-    mech = dy.Mechanics("two_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
-    q0, v0 = mech.system.initial_state()
+    mech = System("two_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
+    q0, v0 = mech.initial_state()
     dt, tf, rec = float(params["dt"]), float(params["t_final"]), int(params["record_every"])
     eq = dy.EQVModel(mech)
-    sol = dy.rk4(eq, q0, eq.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
+    sol = simulate(eq, q0=q0, v0=v0, dt=dt, t_final=tf, record_every=rec, sinks=ctx.sinks_for("eqv"), label="eqv")
     sig = eqv_signals(eq, sol)
-    energy = {"eqv": _energy_stats(sig["t"], sig["E"])}
+    energy = {"eqv": energy_error_stats(sig["t"], sig["E"])}
     hist = {"eqv": sig["E"] - sig["E"][0]}
     for method in ("spectral", "lu"):
         bm = dy.BaselineModel(mech, method)
-        s = dy.rk4(bm, q0, bm.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
-        E = np.array([bm.kinetic(v, q) + mech.potential_energy(q) for q, v in zip(s.q, s.y)])
-        energy[method] = _energy_stats(s.t, E)
+        s = simulate(bm, q0=q0, v0=v0, dt=dt, t_final=tf, record_every=rec, sinks=ctx.sinks_for(method), label=method)
+        E = np.array([bm.kinetic(v, q) + mech.potential_energy(q) for q, v in zip(s["q"], s["y"])])
+        energy[method] = energy_error_stats(s.t, E)
         hist[method] = E - E[0]
     th = sig["theta"]
     snap = np.abs(np.angle(np.exp(1j * (th[:, 1] - th[:, 0]))))
@@ -195,13 +177,13 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
     cross = int(np.count_nonzero(np.diff(np.sign(lam[:, 1] - lam[:, 0])) != 0))
     metrics = {
         "energy_error": energy,
-        "roughness_eta_dot": _roughness(sig["t"], sig["eta_dot"]),
-        "roughness_theta_ddot": _roughness(sig["t"], sig["theta_ddot"]),
-        "snap_throughs": int(len([i for i in _local_minima(snap) if snap[i] < math.radians(10)])),
+        "roughness_eta_dot": roughness(sig["t"], sig["eta_dot"]),
+        "roughness_theta_ddot": roughness(sig["t"], sig["theta_ddot"]),
+        "snap_throughs": int(len([i for i in local_minima(snap) if snap[i] < math.radians(10)])),
         "min_abs_theta2_minus_theta1_deg": float(np.degrees(snap.min())),
         "eigenvalue_crossings": cross,
         "max_abs_theta2_minus_theta1_deg": float(np.degrees(snap.max())),
-        "gap_at_90deg": float(np.ptp(np.linalg.eigvalsh(mech.mass(mech.system.from_theta(np.radians([0.0, 90.0])))))),
+        "gap_at_90deg": float(np.ptp(np.linalg.eigvalsh(mech.mass(mech.from_theta(np.radians([0.0, 90.0])))))),
         "max_abs_omega_12": float(np.abs(sig["omega"][:, 0, 1]).max()),
         "factor_tracking_error": float(sig["factor_error"].max()),
     }
@@ -232,7 +214,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
                  "eta-dot smoother"),
              Row("eigenvalue crossings, max|Omega_12|", f"{cross}, {metrics['max_abs_omega_12']:.1e}", "cross, 0")]
     traj = {"t": sig["t"], "theta": th, "thetadot": sig["thetadot"], "theta_ddot": sig["theta_ddot"], "eta": sig["eta"],
-            "eta_dot": sig["eta_dot"], "lam": lam, "omega": sig["omega"], "chain_xy": chain_xy(eq.mech.model, sig["q"]),
+            "eta_dot": sig["eta_dot"], "lam": lam, "omega": sig["omega"], "chain_xy": chain_xy(eq.system.model, sig["q"]),
             **{f"energy_error_{k}": v for k, v in hist.items()}}
     return StudyResult(metrics, reference, checks, traj, rows)
 
@@ -240,24 +222,24 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
 # ----------------------------------------------------------------------------- forked chain
 def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     """3.5.2, Table 3.2, Figs 3.5-3.7: constrained EQV vs the brute-force DAE at equal step."""
-    mech = dy.Mechanics("forked_chain", coords="theta",
+    mech = System("forked_chain", coords="theta",
                         theta0=[*_deg(params["theta0_deg"][:2]), float(params["theta0_deg"][2]), *_deg(params["theta0_deg"][3:])])
     con = cs.Pfaffian(mech)
-    q0, v0 = mech.system.initial_state()
+    q0, v0 = mech.initial_state()
     dt, tf, rec = float(params["dt"]), float(params["t_final"]), int(params["record_every"])
     eq = cs.ConstrainedEQVModel(mech, con, delta=str(params["delta"]))
-    sol = dy.rk4(eq, q0, eq.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
+    sol = simulate(eq, q0=q0, v0=v0, dt=dt, t_final=tf, record_every=rec, sinks=ctx.sinks_for("eqv"), label="eqv")
     sig = eqv_signals(eq, sol)
     dae = cs.DAEModel(mech, con)
-    s2 = dy.rk4(dae, q0, dae.initial(q0, v0), dt=dt, t_final=tf, record_every=rec)
-    E2 = np.array([0.5 * mech.to_x(v) @ mech.mass(q) @ mech.to_x(v) + mech.potential_energy(q) for q, v in zip(s2.q, s2.y)])
-    dy_eqv = np.array([abs(con.error(q)[0]) for q in sol.q])
-    dy_dae = np.array([abs(con.error(q)[0]) for q in s2.q])
+    s2 = simulate(dae, q0=q0, v0=v0, dt=dt, t_final=tf, record_every=rec, sinks=ctx.sinks_for("dae"), label="dae")
+    E2 = np.array([0.5 * mech.to_x(v) @ mech.mass(q) @ mech.to_x(v) + mech.potential_energy(q) for q, v in zip(s2["q"], s2["y"])])
+    dy_eqv = np.array([abs(con.error(q)[0]) for q in sol["q"]])
+    dy_dae = np.array([abs(con.error(q)[0]) for q in s2["q"]])
     t = sig["t"]
     iE_eqv = float(np.trapezoid(np.abs(sig["E"] - sig["E"][0]), t))  # (3.69)
     iE_dae = float(np.trapezoid(np.abs(E2 - E2[0]), s2.t))  # (3.69)
     # the separate link: the mode whose eigenvector is the theta_4 axis
-    F0 = eq.layout.unpack(sol.y[0][: mech.nv * (mech.nv + 2)])[1]
+    F0 = eq.layout.unpack(sol["y"][0][: mech.nv * (mech.nv + 2)])[1]
     k = int(np.argmax(np.abs(F0.C[:, 3])))
     lam = sig["lam"]
     others = [i for i in range(4) if i != k]
@@ -276,10 +258,10 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         "energy_integral_eqv": iE_eqv,
         "energy_integral_dae": iE_dae,
         "energy_integral_ratio": iE_eqv / iE_dae if iE_dae > 0 else float("inf"),
-        "max_q_difference_eqv_dae": float(np.abs(sol.q - s2.q).max()),
+        "max_q_difference_eqv_dae": float(np.abs(sol["q"] - s2["q"]).max()),
         # both are integrated with RK4 at the same fixed step, so their difference is bounded by their
         # integration errors, which grow with time: the check uses the issue's 10 s window
-        "max_q_difference_eqv_dae_10s": float(np.abs(sol.q - s2.q)[np.asarray(sol.t) <= 10.0 + 1e-9].max()),
+        "max_q_difference_eqv_dae_10s": float(np.abs(sol["q"] - s2["q"])[np.asarray(sol.t) <= 10.0 + 1e-9].max()),
         "dt": dt,
         "factor_tracking_error": float(sig["factor_error"].max()),
     }
@@ -307,7 +289,7 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
             "EQV ~10x worse", f"over {tf} s"),
     ]
     traj = {"t": t, "theta": sig["theta"], "eta": sig["eta"], "lam": lam, "omega": om, "E": sig["E"],
-            "chain_xy": chain_xy(eq.mech.model, sig["q"], FORKED_PATH),
+            "chain_xy": chain_xy(eq.system.model, sig["q"], FORKED_PATH),
             "constraint_error_eqv": dy_eqv, "constraint_error_dae": dy_dae, "energy_error_dae": E2 - E2[0],
             "lambda_constraint": sig["lam_multiplier"]}
     return StudyResult(metrics, reference, checks, traj, rows)

@@ -25,10 +25,17 @@ from controllers import cmg as cmg_laws
 from controllers import vscmg as laws
 from eqv import attitude as att
 from eqv import models as _models
-from eqv.sim import Trajectory, simulate
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.metrics import energy_used, intervals, settle_time
+from eqv.sim import Trajectory, simulate
 from eqv.system import System
-from eqv.vscmg import SpacecraftVSCMG, VSCMGParams, VSCMGState, gimbal_frames, total_inertia
+from eqv.vscmg import (
+    SpacecraftVSCMG,
+    VSCMGParams,
+    VSCMGState,
+    gimbal_frames,
+    total_inertia,
+)
 
 # ----------------------------------------------------------------------------- parameters
 TABLE_4_1: dict[str, Any] = {
@@ -355,33 +362,6 @@ def run_velocity_level(plant: Plant, law: Law, sigma0: np.ndarray, omega0: np.nd
 
 
 # ----------------------------------------------------------------------------- metrics helpers
-def intervals(t: np.ndarray, mask: np.ndarray) -> list[list[float]]:
-    """[start, end] time intervals where ``mask`` holds (consecutive recorded rows)."""
-    out: list[list[float]] = []
-    start = None
-    for i, m in enumerate(mask):
-        if m and start is None:
-            start = i
-        if (not m or i == len(mask) - 1) and start is not None:
-            end = i if m else i - 1
-            out.append([float(t[start]), float(t[end])])
-            start = None
-    return out
-
-
-def settle_time(t: np.ndarray, x: np.ndarray, tol: float) -> float | None:
-    """First time after which ``x`` stays below ``tol`` (None if it never does)."""
-    above = np.flatnonzero(x >= tol)
-    if above.size == 0:
-        return float(t[0])
-    if above[-1] == len(t) - 1:
-        return None
-    return float(t[above[-1] + 1])
-
-
-def energy_used(t: np.ndarray, work_rate: np.ndarray) -> float:
-    """Integral of the work rate (4.96) (trapezoid on the recorded grid)."""
-    return float(np.sum(0.5 * (work_rate[1:] + work_rate[:-1]) * np.diff(t)))
 
 
 def _rel_diff(a: np.ndarray, b: np.ndarray, floor: float = 1e-300) -> np.ndarray:
@@ -625,7 +605,6 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
             law = null_law(plant, p, Omega_f, gamma_f, kind)
             results[label] = run_mujoco(plant, law, *start_state(plant, law, p, gamma0, Omega0), p, ctx, label)
         r = results["vscmg"]
-        t = r["t"]
         m: dict[str, Any] = {}
         I_inv_norm = float(np.linalg.norm(np.linalg.inv(np.asarray(plant.params.I_s)), 2))
         for label, res in results.items():

@@ -34,12 +34,17 @@ from controllers.velocity import (
     control_effort,
     eqv_feedback,
     eqv_feedback_scalar,
-    momentum_feedback,
-    rate_feedback,
-    velocity_feedback,
 )
 from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.laws import ChainLaw, RigidBodyLaw
+from eqv.metrics import (
+    exponential_error,
+    first_crossing,
+    log_rate,
+    onset_of_linear_decay,
+)
+from eqv.reference import euler_rate_feedback
 from eqv.sim import Trajectory, simulate
 from eqv.system import System
 from eqv.tuning import match_gain
@@ -53,72 +58,6 @@ RIGID_BODY_INERTIA = [[7.0, 3.0, 1.0], [3.0, 4.0, -2.0], [1.0, -2.0, 7.0]]
 
 
 # ----------------------------------------------------------------------------- chain laws
-class ChainLaw:
-    """A velocity-feedback law on a planar chain in absolute link angles, as a MuJoCo controller.
-
-    Parameters
-    ----------
-    system : System
-        A hinge/slide chain with its theta map ``system.T``.
-    kind : {"eqv", "eqv_scalar", "xdot"}
-        ``eqv``: (3.87) from warm-started eigenfactors of M_theta; ``eqv_scalar``: (3.88);
-        ``xdot``: (3.89) on theta-dot.
-    gain : float or ndarray
-        P^eta (scalar, per-mode (n,), or (n, n)) or P^xdot.
-    cancel_potential : bool
-        Add V_x = -qfrc_spring (the model's springs) as (3.87)-(3.89) do.
-
-    Calling it as ``law(t, q, v)`` returns Q_q; :meth:`theta_force` returns Q_theta.
-    """
-
-    def __init__(self, system: System, kind: str, gain: float | np.ndarray, *, cancel_potential: bool = True) -> None:
-        if kind not in ("eqv", "eqv_scalar", "xdot"):
-            raise ValueError(f"kind must be 'eqv', 'eqv_scalar' or 'xdot', got {kind!r}")
-        if kind == "eqv_scalar" and np.ndim(gain) != 0:
-            raise ValueError("kind 'eqv_scalar' (3.88) needs a scalar gain")
-        self.system, self.kind, self.gain = system, kind, gain
-        self.T = system.T
-        self.Ti = np.linalg.inv(self.T)
-        self.previous: Eigenfactors | None = None
-        m = system.model
-        self._springs = cancel_potential and bool(np.any(m.jnt_stiffness) or np.any(m.tendon_stiffness))
-        self._data = mujoco.MjData(m)
-        self.max_sweeps = 0
-
-    def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
-        """M_theta = T^-T M_q T^-1."""
-        return self.Ti.T @ self.system.mass_matrix(q) @ self.Ti
-
-    def potential_gradient_q(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """V_x in q coordinates, -qfrc_spring (position/velocity stages only: no control callback)."""
-        d = self._data
-        d.qpos[:], d.qvel[:] = q, v
-        mujoco.mj_fwdPosition(self.system.model, d)
-        mujoco.mj_fwdVelocity(self.system.model, d)
-        return -d.qfrc_spring.copy()
-
-    def factors(self, q: np.ndarray) -> Eigenfactors:
-        """Eigenfactors of M_theta(q), warm-started from the previous call."""
-        f = eigenfactors(self.mass_matrix_theta(q), self.previous)
-        self.previous = f
-        self.max_sweeps = max(self.max_sweeps, f.sweeps)
-        return f
-
-    def theta_force(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The law's Q_theta at (q, v), without the potential term."""
-        thetadot = self.T @ v
-        if self.kind == "eqv":
-            f = self.factors(q)
-            return eqv_feedback(f.C, f.S, thetadot, gain=self.gain)  # (3.87)
-        if self.kind == "eqv_scalar":
-            return eqv_feedback_scalar(self.mass_matrix_theta(q), thetadot, gain=self.gain)  # (3.88)
-        return velocity_feedback(thetadot, gain=self.gain)  # (3.89)
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        Q = self.T.T @ self.theta_force(q, v)  # Q_q = T^T Q_theta
-        if self._springs:
-            Q = Q + self.potential_gradient_q(q, v)
-        return Q
 
 
 def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
@@ -147,43 +86,6 @@ def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
 
 
 # ----------------------------------------------------------------------------- analysis helpers
-def log_rate(t: np.ndarray, T: np.ndarray, t0: float = 0.0, t1: float | None = None) -> float:
-    """Least-squares decay rate -d ln T / dt (1/s) over t0 <= t <= t1."""
-    t1 = float(t[-1]) if t1 is None else t1
-    sel = (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
-    if sel.sum() < 2:
-        raise ValueError(f"need at least two samples in [{t0}, {t1}]")
-    slope = np.polyfit(t[sel], np.log(T[sel]), 1)[0]
-    return float(-slope)
-
-
-def exponential_error(t: np.ndarray, T: np.ndarray, rate: float) -> float:
-    """max_t |ln T(t) - (ln T(0) - rate t)|: deviation from T0 exp(-rate t) (relative, for small values)."""
-    return float(np.max(np.abs(np.log(T) - (math.log(T[0]) - rate * t))))
-
-
-def onset_of_linear_decay(t: np.ndarray, y: np.ndarray, final_rate: float, *, window: float = 1.0,
-                          tol: float = 0.1) -> float:
-    """First time after which the local log-decay rate of y (over ``window`` s) stays within ``tol``
-    (relative) of ``final_rate``: where the curve becomes a straight line on a log scale."""
-    dt = float(t[1] - t[0])
-    k = max(1, int(round(window / dt)))
-    ly = np.log(y)
-    local = -(ly[k:] - ly[:-k]) / (t[k:] - t[:-k])
-    bad = np.abs(local - final_rate) > tol * final_rate
-    if not bad.any():
-        return float(t[0])
-    last = int(np.nonzero(bad)[0][-1])
-    return float(t[min(last + 1, len(t) - 1)])
-
-
-def first_crossing(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> float | None:
-    """First time after which a < b holds for the rest of the run (None if never)."""
-    above = a >= b
-    if not above.any():
-        return float(t[0])
-    last = int(np.nonzero(above)[0][-1])
-    return None if last == len(t) - 1 else float(t[last + 1])
 
 
 def _decay_summary(t: np.ndarray, T: np.ndarray, late_from: float) -> dict[str, float]:
@@ -454,30 +356,6 @@ def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 
 # ----------------------------------------------------------------------------- rigid body
-class RigidBodyLaw:
-    """Momentum (3.107) or rate (3.76) feedback on MuJoCo's free joint (torque on qvel[3:6] = omega)."""
-
-    def __init__(self, system: System, kind: str, gain: float) -> None:
-        if kind not in ("eqv", "rate"):
-            raise ValueError(f"kind must be 'eqv' (momentum, 3.107) or 'rate' (3.76), got {kind!r}")
-        if system.nv != 6:
-            raise ValueError(f"rigid-body laws need a single free joint (nv = 6), got nv = {system.nv}")
-        self.system, self.kind, self.gain = system, kind, gain
-        self._tau = np.zeros(6)
-
-    def inertia(self, q: np.ndarray) -> np.ndarray:
-        """The rotational block of MuJoCo's M (the body-frame inertia)."""
-        return self.system.mass_matrix(q)[3:6, 3:6]
-
-    def torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        omega = v[3:6]
-        if self.kind == "eqv":
-            return momentum_feedback(self.inertia(q), omega, gain=self.gain)  # (3.107)/(3.111)
-        return rate_feedback(omega, gain=self.gain)  # (3.76)/(3.110)
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        self._tau[3:6] = self.torque(q, v)
-        return self._tau
 
 
 #: Limit on max |ln T - ln T0 + 2 P t| for the rigid body at dt = 0.1 (measured: see results).
@@ -509,16 +387,6 @@ def run_rigid(system: System, kind: str, gain: float, params: dict[str, Any], ct
                     label=label)
 
 
-def euler_rate_feedback_reference(I: np.ndarray, omega0: np.ndarray, gain: float, t_eval: np.ndarray) -> np.ndarray:
-    """Independent truth: Euler's equation (3.73) with u = -P omega, scipy solve_ivp (rtol 1e-11)."""
-    from scipy.integrate import solve_ivp
-
-    Iinv = np.linalg.inv(I)
-    sol = solve_ivp(lambda t, w: Iinv @ (-np.cross(w, I @ w) - gain * w), (t_eval[0], t_eval[-1]), omega0,
-                    t_eval=t_eval, rtol=1e-11, atol=1e-13, method="DOP853")
-    return sol.y.T
-
-
 def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
     """Table 3.5 / Fig 3.11: momentum feedback (3.107) vs rate feedback (3.76)."""
     sys_ = rigid_body_system(params)
@@ -537,7 +405,7 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
     t = eqv.t
     exact = _eqv_exactness(eqv, Pe, lambda: run_rigid(sys_, "eqv", Pe, {**params, "dt": params["dt"] / 2}, None, "half"))
     se, sr, srm = (_decay_summary(t, tr["T"], late) for tr in (eqv, rate, rate_m))
-    ref_w = euler_rate_feedback_reference(I, np.radians(params["omega0_deg"]), Px, t)
+    ref_w = euler_rate_feedback(I, np.radians(params["omega0_deg"]), Px, t)
     mj_vs_euler = float(np.abs(rate["omega"] - ref_w).max() / np.abs(ref_w).max())
     w_cross = first_crossing(t, eqv["omega_norm"], rate["omega_norm"])
     onset = onset_of_linear_decay(t, rate["T"], sr["decades_per_s_final"] * LN10)
