@@ -32,7 +32,7 @@ def test_state_costate_equations_are_hamiltons(penalty):
     P = _problem(penalty=penalty)
     for _ in range(5):
         z = RNG.normal(size=12) * np.r_[np.full(3, 0.8), np.ones(9)]
-        gH = opt._cs_jacobian(lambda zz: opt.hamiltonian(P, zz), z)[0]
+        gH = opt.kernels._cs_jacobian(lambda zz: opt.hamiltonian(P, zz), z)[0]
         f = opt.state_costate_rhs(P, z)
         np.testing.assert_allclose(f[:6], gH[6:], atol=1e-13)
         np.testing.assert_allclose(f[6:], -gH[:6], atol=1e-13)
@@ -44,30 +44,30 @@ def test_state_costate_equations_are_hamiltons(penalty):
 def test_kernels_match_attitude_module():
     s = RNG.normal(size=(6, 3))
     w = RNG.normal(size=(6, 3))
-    np.testing.assert_allclose(opt._shadow(s), att.mrp_shadow(s), rtol=1e-14)
-    np.testing.assert_allclose(0.25 * opt._B_times(s, w), att.mrp_rate(s, w), rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(opt._BT_times(s, w), np.einsum("...ji,...j->...i", att.mrp_B(s), w), atol=1e-13)
-    np.testing.assert_allclose(opt._penalty(s, "g"), att.penalty_g(s, "mrp"), rtol=1e-14)
-    np.testing.assert_allclose(opt._penalty(s, "G"), att.penalty_G(s), rtol=1e-14)
-    np.testing.assert_allclose(opt._quat_from_mrp(s), att.quat_from_mrp(s), rtol=1e-14, atol=1e-16)
+    np.testing.assert_allclose(opt.kernels._shadow(s), att.mrp_shadow(s), rtol=1e-14)
+    np.testing.assert_allclose(0.25 * opt.kernels._B_times(s, w), att.mrp_rate(s, w), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(opt.kernels._BT_times(s, w), np.einsum("...ji,...j->...i", att.mrp_B(s), w), atol=1e-13)
+    np.testing.assert_allclose(opt.kernels._penalty(s, "g"), att.penalty_g(s, "mrp"), rtol=1e-14)
+    np.testing.assert_allclose(opt.kernels._penalty(s, "G"), att.penalty_G(s), rtol=1e-14)
+    np.testing.assert_allclose(opt.kernels._quat_from_mrp(s), att.quat_from_mrp(s), rtol=1e-14, atol=1e-16)
     # g = sin^2(Phi/2) (2.93) = 1 - beta0^2 used by the Euler-parameter stage
     q = att.quat_from_mrp(s)
-    np.testing.assert_allclose(opt._quat_penalty(q, "g", "switching"), att.penalty_g(q, "quat"), atol=1e-15)
+    np.testing.assert_allclose(opt.quaternion._quat_penalty(q, "g", "switching"), att.penalty_g(q, "quat"), atol=1e-15)
 
 
 @pytest.mark.parametrize("kind", ["g", "G"])
 def test_penalty_gradient(kind):
     for _ in range(4):
         s = RNG.normal(size=3)
-        g = opt._cs_jacobian(lambda x: opt._penalty(x, kind), s)[0]
-        np.testing.assert_allclose(opt._penalty_gradient(s, kind), g, atol=1e-14)
+        g = opt.kernels._cs_jacobian(lambda x: opt.kernels._penalty(x, kind), s)[0]
+        np.testing.assert_allclose(opt.kernels._penalty_gradient(s, kind), g, atol=1e-14)
 
 
 def test_costate_switch_is_the_adjoint_coordinate_change():
     """(2.121) = inverse transpose of the Jacobian of (2.36); (2.122) on one axis; the map is an involution."""
     for _ in range(5):
         s, lam = RNG.normal(size=3), RNG.normal(size=3)
-        D = opt._cs_jacobian(opt._shadow, s)  # d sigma^S / d sigma
+        D = opt.kernels._cs_jacobian(opt.kernels._shadow, s)  # d sigma^S / d sigma
         np.testing.assert_allclose(opt.costate_switch_matrix(s), np.linalg.inv(D).T, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(opt.switch_costate(s, lam), np.linalg.inv(D).T @ lam, rtol=1e-12, atol=1e-12)
         z = RNG.normal(size=12)
@@ -95,11 +95,11 @@ def test_quaternion_costate_chain_rule_reproduces_2121():
     """Lambda_sigma from an Euler-parameter costate by the chain rule, in either set, obeys (2.121)."""
     for _ in range(5):
         s, lb = RNG.normal(size=3), RNG.normal(size=4)
-        q = opt._quat_from_mrp(s)
-        ls = opt._dq_dsigma_T_times(s, lb)
+        q = opt.kernels._quat_from_mrp(s)
+        ls = opt.quaternion._dq_dsigma_T_times(s, lb)
         ss = att.mrp_shadow(s)
-        np.testing.assert_allclose(opt._quat_from_mrp(ss), -q, atol=1e-14)  # beta = -q(sigma^S)
-        np.testing.assert_allclose(-opt._dq_dsigma_T_times(ss, lb), opt.switch_costate(s, ls), rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(opt.kernels._quat_from_mrp(ss), -q, atol=1e-14)  # beta = -q(sigma^S)
+        np.testing.assert_allclose(-opt.quaternion._dq_dsigma_T_times(ss, lb), opt.switch_costate(s, ls), rtol=1e-11, atol=1e-12)
 
 
 def test_single_axis_is_the_3d_problem_on_one_axis():
@@ -137,7 +137,7 @@ def test_single_axis_matches_analytic(phi0_deg, phif_deg, c):
             assert len(s.switches) == len(p.switch_times())
             for ev, t1 in zip(s.switches, p.switch_times()):
                 assert abs(ev.t - t1) < 1e-10
-                sm = np.tan(opt._single_axis_phi(p, t1) / 4.0)
+                sm = np.tan(opt.single_axis._single_axis_phi(p, t1) / 4.0)
                 assert abs(abs(ev.z_minus[0]) - c) < 1e-10
                 lam_minus = -8.0 * p.k / (1.0 + sm**2)  # (2.133)
                 assert abs(ev.z_plus[2] - sm**2 * lam_minus) < 1e-8  # (2.136)

@@ -57,74 +57,6 @@ def _problem(params: dict[str, Any]) -> opt.OptimalProblem:
     )
 
 
-def attitude_difference(a: opt.OptimalSolution, b: opt.OptimalSolution) -> float:
-    """Largest rotation angle (rad) between the attitudes of two solutions on their common grid."""
-    return float(np.max(att.attitude_error_angle(att.quat_from_mrp(a.sigma), att.quat_from_mrp(b.sigma))))
-
-
-def independent_costate_jump(sols: dict[str, opt.OptimalSolution]) -> dict[str, float]:
-    """(2.121) between the two independently solved pure formulations at each switch time.
-
-    ``Lambda^S(t1)`` of the pure sigma^S solution against ``[2 s s^T - s^T s I] Lambda(t1)`` of the pure
-    sigma solution; and the switching solution's costate against the pure one of the same set on either
-    side of the switch (the dissertation's Fig 2.10(ii) claim).
-    """
-    pure, shadow, sw = sols["sigma"], sols["shadow"], sols["switching"]
-    err_pred, err_minus, err_plus = 0.0, 0.0, 0.0
-    for ev in sw.switches:
-        zp = pure.state_at(ev.t)
-        zs = shadow.state_at(ev.t)
-        pred = opt.switch_costate(zp[0:3], zp[6:9])  # (2.121)
-        err_pred = max(err_pred, float(np.max(np.abs(zs[6:9] - pred))))
-        err_minus = max(err_minus, float(np.max(np.abs(ev.z_minus[6:9] - zp[6:9]))))
-        err_plus = max(err_plus, float(np.max(np.abs(ev.z_plus[6:9] - zs[6:9]))))
-    # over the whole trajectory: the switching solution equals the pure solution written in the same set
-    k = np.array([sum(1 for e in sw.switches if ti >= e.t) for ti in sw.t])
-    same = np.where((k % 2 == 0)[:, None], pure.lam_sigma, shadow.lam_sigma)
-    return {"pure_pair_vs_2121": err_pred, "switching_minus_vs_pure_sigma": err_minus,
-            "switching_plus_vs_pure_shadow": err_plus,
-            "switching_vs_pure_same_set_max": float(np.max(np.abs(sw.lam_sigma - same)))}
-
-
-def _first_crossing_180(pure: opt.OptimalSolution) -> float:
-    """First time the pure-sigma solution reaches |sigma| = 1 (Phi = 180 deg, (2.37)); nan if never."""
-    from scipy.optimize import brentq
-
-    s2 = np.sum(pure.sigma**2, axis=1) - 1.0
-    i = np.nonzero((s2[:-1] < 0.0) & (s2[1:] >= 0.0))[0]
-    if not i.size:
-        return float("nan")
-    f = lambda t: float(np.sum(pure.state_at(t)[0:3] ** 2) - 1.0)  # noqa: E731
-    return float(brentq(f, pure.t[i[0]], pure.t[i[0] + 1], xtol=1e-14))
-
-
-def single_axis_errors(phi0: float, phif: float, c: float) -> dict[str, Any]:
-    """Numerical single-axis solutions (all formulations) against (2.130)-(2.136)."""
-    p = opt.SingleAxisProblem(phi0, phif, c)
-    out: dict[str, Any] = {"k": p.k, "switch_time_analytic": list(p.switch_times())}
-    worst = 0.0
-    for form in opt.FORMULATIONS:
-        s = opt.solve_single_axis(p, form)
-        a = opt.single_axis_analytic(p, s.t, form)
-        e = {
-            "sigma": float(np.max(np.abs(s.sigma - a["sigma"]))),
-            "u_2130": float(np.max(np.abs(s.u - a["u"]))),
-            "lam_sigma_2133_2134": float(np.max(np.abs(s.lam_sigma - a["lam_sigma"]))),
-            "J": abs(s.J - p.k**2 * p.tf / 6.0),
-        }
-        if s.switches:
-            ev = s.switches[0]
-            sm = float(np.tan(opt._single_axis_phi(p, ev.t) / 4.0))  # analytic sigma(t1-)
-            lam_m = -8.0 * p.k / (p.tf * (1.0 + sm**2))  # (2.133)
-            e["switch_time"] = abs(ev.t - p.switch_times()[0])
-            e["jump_2136"] = abs(float(ev.z_plus[2]) - sm**2 * lam_m)  # (2.136)
-            e["jump_2122_internal"] = ev.costate_jump_error
-        out[form] = e
-        worst = max(worst, *e.values())
-    out["max_error"] = worst
-    return out
-
-
 def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     t_start = time.perf_counter()
     problem = _problem(params)
@@ -143,16 +75,16 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
 
     J = {f: s.J for f, s in sols.items()}
     J_rel = max(abs(J[a] - J[b]) for a, b in PAIRS) / abs(J["switching"])
-    att_diff = {f"{a}-{b}": attitude_difference(sols[a], sols[b]) for a, b in PAIRS}
+    att_diff = {f"{a}-{b}": opt.attitude_difference(sols[a], sols[b]) for a, b in PAIRS}
     att_max = max(att_diff.values())
-    jump_ind = independent_costate_jump(sols) if sw.switches else {}
+    jump_ind = opt.independent_costate_jump(sw, sols["sigma"], sols["shadow"]) if sw.switches else {}
     jump_int = max((e.costate_jump_error for e in sw.switches), default=0.0)
     H_jump = max((e.H_jump for e in sw.switches), default=0.0)
     lam_norm_jump = max((e.lam_sigma_norm_jump for e in sw.switches), default=0.0)
 
     # principal angle, continuous through 180 deg: Phi = 4 atan|sigma| of the pure sigma solution (2.29)
     Phi = 4.0 * np.arctan(np.linalg.norm(sols["sigma"].sigma, axis=1))
-    t_180 = _first_crossing_180(sols["sigma"])
+    t_180 = opt.first_surface_crossing(sols["sigma"], 1.0)  # Phi = 180 deg (2.37)
 
     t0 = time.perf_counter()
     grad = opt.gradient_check(sw, n_directions=int(params["gradient_directions"]), eps=float(params["gradient_eps"]))
@@ -160,7 +92,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
 
     t0 = time.perf_counter()
     phi0, phif = np.deg2rad(np.asarray(params["single_axis_phi_deg"], dtype=float))
-    single = {f"c={c:g}": single_axis_errors(float(phi0), float(phif), float(c)) for c in params["single_axis_c"]}
+    single = {f"c={c:g}": opt.single_axis_errors(float(phi0), float(phif), float(c)) for c in params["single_axis_c"]}
     single_max = max(v["max_error"] for v in single.values())
     timing["single_axis"] = time.perf_counter() - t0
     timing["total"] = time.perf_counter() - t_start
