@@ -41,7 +41,6 @@ def bench_model(m: mujoco.MjModel, label: str, repeats: int) -> dict[str, float]
     F = ef.eigenfactors(mech.mass(q))
     eta = ef.eqv_velocity(F, v)
     t_rhs = _time(lambda: dy.eqv_rates(mech, q, eta, F), 50, repeats)
-    M = mech.mass(q)
     q2 = q.copy()
     mujoco.mj_integratePos(m, q2, v, m.opt.timestep)
     M2 = mech.mass(q2)

@@ -25,7 +25,6 @@ caller's: the scalar laws (3.88)/(3.107) are invariant under a change of general
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from numbers import Real
 
 import numpy as np

@@ -131,7 +131,7 @@ try:
 
     _core = _numba.njit(cache=True, nogil=True)(_core_py)
 except ImportError:  # pragma: no cover
-    _core = _core_py
+    _core = _core_py  # type: ignore[assignment]
 
 
 def eqv_rates(system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,

@@ -31,7 +31,7 @@ from eqv.errors import InputError
 try:  # optional compiled kernel
     import numba as _numba
 except ImportError:  # pragma: no cover - numba is in the venv; keep a pure-numpy fallback
-    _numba = None
+    _numba = None  # type: ignore[assignment]
 
 #: Off-diagonal level (relative to sqrt(Lambda_ii Lambda_jj)) below which a sweep has converged.
 JACOBI_TOL = 1e-15

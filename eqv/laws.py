@@ -114,7 +114,7 @@ class ChainLaw:
             f = self.factors(q)
             return eqv_feedback(f.C, f.S, thetadot, gain=self.gain)  # (3.87)
         if self.kind == "eqv_scalar":
-            return eqv_feedback_scalar(self.mass_matrix_theta(q), thetadot, gain=self.gain)  # (3.88)
+            return eqv_feedback_scalar(self.mass_matrix_theta(q), thetadot, gain=float(self.gain))  # (3.88)
         return velocity_feedback(thetadot, gain=self.gain)  # (3.89)
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -86,7 +86,7 @@ def _hand_spring(spec: mujoco.MjSpec, K: float, anchor: Sequence[float], hand: s
     tendon.wrap_site("anchor")
 
 
-def _keyframe(spec: mujoco.MjSpec, qpos: Sequence[float], qvel: Sequence[float]) -> None:
+def _keyframe(spec: mujoco.MjSpec, qpos: Sequence[float] | np.ndarray, qvel: Sequence[float] | np.ndarray) -> None:
     spec.add_key(name="initial", qpos=list(map(float, qpos)), qvel=list(map(float, qvel)))
 
 

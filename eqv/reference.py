@@ -37,7 +37,8 @@ def rigid_body_mrp(inertia: np.ndarray, law: AttitudeLaw, sigma0: np.ndarray, om
     def outside(t: float, x: np.ndarray) -> float:
         return float(x[:3] @ x[:3]) - 1.0
 
-    outside.terminal, outside.direction = True, 1.0
+    setattr(outside, "terminal", True)  # solve_ivp reads event attributes
+    setattr(outside, "direction", 1.0)
     x = np.r_[att.mrp_switch(np.asarray(sigma0, float)), omega0]
     t0, t_end = float(t_eval[0]), float(t_eval[-1])
     sig, om = np.zeros((len(t_eval), 3)), np.zeros((len(t_eval), 3))

@@ -75,7 +75,8 @@ class ODEModel(Protocol):
     ``velocity(y)`` is MuJoCo's v for the recorded state; ``tau(t, q, v)`` the applied force.
     """
 
-    system: System | None
+    @property
+    def system(self) -> System | None: ...
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -616,7 +617,7 @@ def simulate(
         q0, v0 = plant.check_state(kq if q0 is None else q0, kv if v0 is None else v0)  # type: ignore[union-attr]
         p: Any = MujocoPlant(plant, controller, dt=dt, hold=hold)  # type: ignore[arg-type]
         p.set(q0, v0)
-        switched = controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
+        switched: Any = controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
     else:
         if controller is not None:
             raise InputError("an ODE model carries its own law; pass controller=None")

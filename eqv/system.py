@@ -28,10 +28,11 @@ from __future__ import annotations
 import copy
 import math
 import os
-from typing import Any
+from typing import Any, overload
 
 import mujoco
 import numpy as np
+import numpy.typing as npt
 
 from eqv import models as _models
 from eqv.errors import InputError, SimulationError
@@ -125,20 +126,19 @@ class System:
         return X, np.linalg.inv(X)  # constant: computed once, not a mass-matrix inverse
 
     # ------------------------------------------------------------------ state handling
-    def check_state(self, q: np.ndarray | None = None, v: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Validate shapes and finiteness; returns float arrays."""
-        out = []
-        for name, x, n in (("q", q, self.nq), ("v", v, self.nv)):
-            if x is None:
-                out.append(None)
-                continue
-            arr = np.asarray(x, dtype=float)
-            if arr.shape != (n,):
-                raise InputError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
-            if not np.all(np.isfinite(arr)):
-                raise InputError(f"{name} must be finite, got {arr.tolist()}")
-            out.append(arr)
-        return out[0], out[1]
+    @overload
+    def check_state(self, q: npt.ArrayLike, v: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @overload
+    def check_state(self, q: npt.ArrayLike, v: None = None) -> tuple[np.ndarray, None]: ...
+
+    @overload
+    def check_state(self, q: None, v: npt.ArrayLike) -> tuple[None, np.ndarray]: ...
+
+    def check_state(self, q: npt.ArrayLike | None = None, v: npt.ArrayLike | None = None
+                    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Validate shapes and finiteness of (q, v) (either may be None); returns float arrays."""
+        return _checked("q", q, self.nq), _checked("v", v, self.nv)
 
     def set_state(self, q: np.ndarray, v: np.ndarray | None = None, *, data: mujoco.MjData | None = None) -> mujoco.MjData:
         """Write (q, v) into ``data`` (default: the private data) and run ``mj_forward``."""
@@ -402,6 +402,17 @@ class System:
     def _require_linear_map(self) -> None:
         if self.nq != self.nv or self.T.shape != (self.nv, self.nv):
             raise InputError("theta = T q needs a model with only hinge/slide joints and a square theta map")
+
+
+def _checked(name: str, x: npt.ArrayLike | None, n: int) -> np.ndarray | None:
+    if x is None:
+        return None
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (n,):
+        raise InputError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
 
 
 def _quat_rate(qu: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -59,7 +59,6 @@ def test_constrained_eqv_equals_dae(forked):
         r2 = cs.constrained_rates(mech, con, q, eta, F, tau, delta_inv=np.linalg.inv(D))
         dae.controller = lambda t, q_, v_: tau
         vdot, lam = dae.solve(0.0, q, v)
-        w = ef.velocity_from_eqv(F, eta)
         wdot = r.C_dot.T @ (eta / F.S) + F.C.T @ ((r.eta_dot - r.S_dot * eta / F.S) / F.S)
         scale = np.abs(vdot).max()
         assert np.abs(mech.from_x(wdot) - vdot).max() < 1e-10 * scale

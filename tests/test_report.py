@@ -66,5 +66,5 @@ def test_report_bad_input(tmp_path):
 
 
 def test_fmt():
-    assert fmt(None) == "—" and fmt(True) == "yes" and fmt(0.000123456) == "0.0001235"
+    assert fmt(None) == "—" and fmt(True) == "yes" and fmt(0.000123456) == "1.235e-04" and fmt(0.0123456) == "0.01235"
     assert fmt([1.0, 2, "a|b"]) == "[1, 2, a\\|b]" and fmt(float("nan")) == "nan"

@@ -19,7 +19,7 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 from urllib.parse import urlparse
 
 import numpy as np
@@ -136,6 +136,7 @@ class RerunSink:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self._memory = None
         if self.mode == "file":
+            assert self.path is not None  # file mode always has a path
             self.rec.save(self.path)
         elif self.mode == "memory":
             self._memory = self.rec.memory_recording()
@@ -157,7 +158,7 @@ class RerunSink:
         self._bodies: tuple[str, ...] = ()
         self._styled: set[str] = set()
         self._finished = False
-        self.cameras: dict[str, tuple[np.ndarray, float]] = {}  # label -> model centre, extent
+        self.cameras: dict[str, tuple[Sequence[float], float]] = {}  # label -> model centre, extent
         self.t_end = 0.0  # last simulated time logged
         self._sent_t_end: float | None = None
 
@@ -173,7 +174,7 @@ class RerunSink:
         self.labels.append(label)
         self.signals[label], self.rows[label] = [], 0
         self._bodies = tuple(scene.entity_part(b) for b in info.body_names)
-        self.cameras[label] = (np.array(info.model.stat.center, dtype=float), float(info.model.stat.extent))
+        self.cameras[label] = (np.array(info.model.stat.center, dtype=float).tolist(), float(info.model.stat.extent))
         scene.log_static_scene(self.rec, info.model, f"/world/{label}")
         scene.log_static_sites(self.rec, info.model, f"/world/{label}")
         self._tendons = scene.TendonPaths(info.model)
@@ -313,7 +314,7 @@ class _Labelled:
 
 
 def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str = "file",
-                      url: str | None = None) -> tuple[Callable[[str], list[Any]], Callable[[], Path | None]]:
+                      url: str | None = None) -> tuple[Callable[[str], list[Any]], Callable[[Mapping[str, np.ndarray] | None], Path | None]]:
     """Sinks for the study runner: ``factory(label) -> [sink]`` and ``finish() -> Path | None``.
 
     ``mode``: ``"file"`` writes ``out_dir/recording.rrd``; ``"spawn"`` opens the viewer and also
@@ -329,7 +330,7 @@ def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str 
     url = url or DEFAULT_URL
     state: dict[str, RerunSink | None] = {"sink": None}
     if mode == "none":
-        return (lambda label: []), (lambda: None)
+        return (lambda label: []), (lambda trajectory=None: None)
 
     def resolved() -> str:
         if mode == "spawn":
@@ -350,7 +351,9 @@ def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str 
             m = resolved()
             state["sink"] = (RerunSink(path, study=study) if m == "file"
                              else RerunSink(m, study=study, url=url, save_to=path))
-        return state["sink"]
+        sink = state["sink"]
+        assert sink is not None
+        return sink
 
     def factory(label: str) -> list[Any]:
         return [_Labelled(sink(), label)]

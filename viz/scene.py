@@ -102,7 +102,7 @@ def log_static_scene(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) 
         if arch is None:
             continue
         path = f"{root}/{entity_part(bnames[model.geom_bodyid[g]])}/{entity_part(gnames[g])}"
-        rec.log(path, rr.Transform3D(translation=model.geom_pos[g], quaternion=xyzw(model.geom_quat[g])),
+        rec.log(path, rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=xyzw(model.geom_quat[g]))),
                 static=True)
         rec.log(path, arch, static=True)
         n += 1
@@ -118,7 +118,7 @@ def log_static_sites(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) 
         if rgba[3] <= 0:
             continue
         path = f"{root}/{entity_part(bnames[model.site_bodyid[i]])}/{entity_part(model.site(i).name or f'site{i}')}"
-        rec.log(path, rr.Transform3D(translation=model.site_pos[i], quaternion=xyzw(model.site_quat[i])), static=True)
+        rec.log(path, rr.Transform3D(translation=model.site_pos[i], quaternion=rr.Quaternion(xyzw=xyzw(model.site_quat[i]))), static=True)
         rec.log(path, rr.Ellipsoids3D(half_sizes=[[model.site_size[i][0]] * 3],
                                       colors=[np.clip(np.round(rgba * 255), 0, 255).astype(np.uint8)],
                                       fill_mode=rr.components.FillMode.Solid), static=True)

@@ -127,7 +127,7 @@ def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_t
         # difference of large terms (the two-link's Omega_12 = 0), and their finite-difference error
         # (~1e-12 of Mdot) is what eta^T H then measures
         H, parts = dy.coriolis_H(mech, q, eta, F, terms=True)
-        nH = np.linalg.norm(eta) * max(np.linalg.norm(H), float(parts.sum()))
+        nH = float(np.linalg.norm(eta)) * max(float(np.linalg.norm(H)), float(parts.sum()))
         if nH > 0:
             worst["non_working"] = max(worst["non_working"], float(abs(eta @ H) / nH))
         worst["energy"] = max(worst["energy"], abs(0.5 * float(eta @ eta) - T_mj) / max(T_mj, 1e-300))

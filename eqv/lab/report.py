@@ -7,29 +7,18 @@ side, each check's pass/fail with its detail, and links to the study's figures a
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 from typing import Any
+
+from eqv.lab.format import fmt as _fmt
 
 _REQUIRED = ("study", "checks")
 
 
 def fmt(value: Any) -> str:
-    """A compact cell: floats to 4 significant digits, lists element-wise, None as a dash."""
-    if value is None:
-        return "—"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        return f"{value:.4g}"
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(fmt(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}: {fmt(v)}" for k, v in value.items()) + "}"
-    return str(value).replace("|", "\\|").replace("\n", " ")
+    """A Markdown table cell (:func:`eqv.lab.format.fmt` with Markdown escaping)."""
+    return _fmt(value, markdown=True)
 
 
 def _ref_key(res: dict[str, Any]) -> tuple:

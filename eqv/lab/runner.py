@@ -10,8 +10,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from eqv.errors import PartialRunError
+from eqv.lab.format import fmt as _fmt
 from eqv.lab.studies.registry import Context, Study, StudyResult, get
-from eqv.sim import PartialRunError
 
 
 def parse_overrides(study: Study, assignments: Sequence[str]) -> dict[str, Any]:
@@ -89,23 +90,6 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def _fmt(x: Any) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, (bool, np.bool_)):
-        return str(bool(x))
-    if isinstance(x, (int, np.integer)):
-        return str(int(x))
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        if not math.isfinite(x):
-            return str(x)
-        return f"{x:.4g}" if (x == 0 or 1e-3 <= abs(x) < 1e5) else f"{x:.3e}"
-    if isinstance(x, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_fmt(v) for v in x) + "]"
-    return str(x)
-
-
 def table(result: StudyResult) -> str:
     """The side-by-side table: quantity | ours | dissertation | note, then the checks."""
     rows = [("quantity", "ours", "dissertation", "note")]
@@ -125,7 +109,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
         if a.dtype == object:
             raise ValueError(f"trajectory signal {k!r} is not a numeric array")
         clean[k] = a
-    np.savez_compressed(path, **clean)
+    np.savez_compressed(path, **clean)  # type: ignore[arg-type]  # numpy's stub types **kwds as allow_pickle
 
 
 def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun: str = "file",
@@ -178,8 +162,8 @@ def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun:
     if figures:
         try:
             from viz import figures as figs
-        except ImportError:
-            figs = None
+        except ImportError:  # pragma: no cover - viz ships with the package
+            figs = None  # type: ignore[assignment]
         if figs is not None and figs.available():
             fig_paths = [str(p.name) for p in figs.make_figures(name, result.trajectory, result.metrics, out)]
         elif figs is not None:

@@ -172,12 +172,12 @@ class OptimalProblem:
 
     @cached_property
     def inertia_inv(self) -> Array:
-        return np.linalg.inv(self.inertia)
+        return np.asarray(np.linalg.inv(self.inertia), dtype=np.float64)
 
     @cached_property
     def control_gain(self) -> Array:
         """``[R]^-1 [I]^-1`` of the optimal control (2.104)."""
-        return np.linalg.solve(self.R, self.inertia_inv)
+        return np.asarray(np.linalg.solve(self.R, self.inertia_inv), dtype=np.float64)
 
 
 def optimal_control(problem: OptimalProblem, lam_omega: NDArray) -> NDArray:

@@ -110,8 +110,8 @@ class _Shooter:
             E = Ec[:, 0, :].real
             dE = np.transpose(Ec.imag / _CS_H, (0, 2, 1))  # d end / d start, (N, n, n)
         else:
-            E, dE = self._flow(Z, dt, rtol), None
-        J = np.zeros((self.nx, self.nx)) if jac else None
+            E, dE = self._flow(Z, dt, rtol), np.zeros((0, n, n))  # no Jacobian asked
+        J = np.zeros((self.nx, self.nx)) if jac else np.zeros((0, 0))
         terminal = lambda z: bvp.terminal(z, self.final_shadow)  # noqa: E731
         rows = [np.atleast_1d(bvp.initial(Z[0]))]
         ri = rows[0].size
@@ -146,7 +146,7 @@ class _Shooter:
                     J[ri : ri + r.size, n * self.N + p] += d
             rows.append(r)
             ri += r.size
-        return np.concatenate(rows), J
+        return np.concatenate(rows), (J if jac else None)
 
     def newton(self, x0: Array, tol: float, max_iter: int) -> tuple[Array, float, int]:
         """Damped Newton (Armijo backtracking on |r|_2); returns ``(x, max|r|, iterations)``.
@@ -155,7 +155,9 @@ class _Shooter:
         after that; convergence is declared only on the tight residuals.
         """
         x, rtol = x0.copy(), _RTOL_JAC
-        r, Jm = self.residual(x, _RTOL_JAC, jac=True)
+        r, Jm_ = self.residual(x, _RTOL_JAC, jac=True)
+        assert Jm_ is not None
+        Jm: Array = Jm_
         for it in range(1, max_iter + 1):
             try:
                 dx = np.linalg.solve(Jm, -r)
@@ -183,7 +185,9 @@ class _Shooter:
                 r, _ = self.residual(x, rtol)
             if rtol == _RTOL and np.max(np.abs(r)) < tol:
                 return x, float(np.max(np.abs(r))), it
-            _, Jm = self.residual(x, _RTOL_JAC, jac=True)
+            _, Jm_ = self.residual(x, _RTOL_JAC, jac=True)
+            assert Jm_ is not None
+            Jm = Jm_
         raise ConvergenceError(
             f"Newton did not converge in {max_iter} iterations: max residual {np.max(np.abs(r)):.3e} > tol {tol:.1e}"
         )

@@ -94,7 +94,7 @@ def run_tumble(params: dict[str, Any], ctx: Context) -> StudyResult:
     meas = measure_decay(t, sigma, omega, start=start)
     cmp = _compare(arrays, ind)
     n_sw = shadow_switch_count(sigma)
-    ref = {"T_measured": [14.71, 76.92, 14.71], "T_predicted": [15.00, 75.00, 15.00],
+    ref: dict[str, Any] = {"T_measured": [14.71, 76.92, 14.71], "T_predicted": [15.00, 75.00, 15.00],
            "omega_d_measured": [0.0938, 0.1326, 0.1343], "omega_d_predicted": [0.0909, 0.1326, 0.1333],
            "tumbles_through_180deg": True}
     dev_T = [_pct(a, b) for a, b in zip(meas["T"], lin.T)]

@@ -51,17 +51,16 @@ def eqv_signals(model: dy.EQVModel, sol: Trajectory) -> dict[str, np.ndarray]:
     mech = model.system
     out: dict[str, list[Any]] = {k: [] for k in ("q", "theta", "thetadot", "eta", "eta_dot", "theta_ddot", "lam",
                                                  "lam_sorted", "omega", "T", "V", "factor_error", "lam_multiplier")}
-    constrained = isinstance(model, cs.ConstrainedEQVModel)
     for t, q, y in zip(sol.t, sol["q"], sol["y"]):
         base = y[: mech.nv * (mech.nv + 2)]
         eta, F = model.layout.unpack(base)
-        if constrained:
-            r, yd = model.crates(float(t), q, y)
-            eta_dot, lam_c = r.eta_dot, r.lam
+        if isinstance(model, cs.ConstrainedEQVModel):
+            cr, yd = model.crates(float(t), q, y)
+            eta_dot, lam_c = cr.eta_dot, cr.lam
             n = mech.nv
             acc = yd[:n]
-            wdot = r.C_dot.T @ (eta / F.S) + F.C.T @ ((acc - r.S_dot * eta / F.S) / F.S)
-            omega = r.omega
+            wdot = cr.C_dot.T @ (eta / F.S) + F.C.T @ ((acc - cr.S_dot * eta / F.S) / F.S)
+            omega = cr.omega
         else:
             r = model.rates(float(t), q, base)
             eta_dot, lam_c, omega = r.eta_dot, np.zeros(0), r.omega
@@ -114,7 +113,7 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     minima = local_minima(gap23)
     near = [int(i) for i in minima if gap23[i] < 0.2 * np.median(gap23)]
     E = sig["E"]
-    metrics = {
+    metrics: dict[str, Any] = {
         "min_gap_23": float(gap23.min()),
         "t_min_gap_23": float(sig["t"][int(np.argmin(gap23))]),
         "median_gap_23": float(np.median(gap23)),
@@ -175,7 +174,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
     snap = np.abs(np.angle(np.exp(1j * (th[:, 1] - th[:, 0]))))
     lam = sig["lam"]
     cross = int(np.count_nonzero(np.diff(np.sign(lam[:, 1] - lam[:, 0])) != 0))
-    metrics = {
+    metrics: dict[str, Any] = {
         "energy_error": energy,
         "roughness_eta_dot": roughness(sig["t"], sig["eta_dot"]),
         "roughness_theta_ddot": roughness(sig["t"], sig["theta_ddot"]),
@@ -246,7 +245,7 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     om = sig["omega"]
     gaps = [np.abs(lam[:, i] - lam[:, j]).min() for a, i in enumerate(others) for j in others[a + 1:]]
     # agreement with the DAE at a tight step over the first 10 s
-    metrics = {
+    metrics: dict[str, Any] = {
         "separate_mode_index": k,
         "lambda_separate_variation": float(np.abs(lam[:, k] - lam[0, k]).max()),
         "lambda_separate": float(lam[0, k]),

@@ -77,9 +77,9 @@ def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
         out = {"theta": law.T @ q, "thetadot": thetadot, "eta": eta, "Q": Q, "effort": float(np.linalg.norm(Q)),
                "T": kin, "T_eta_err": 0.5 * float(eta @ eta) - kin, "lam": f.lam}
         if law.kind == "eqv" and np.ndim(law.gain) == 0:
-            Q88 = eqv_feedback_scalar(Mth, thetadot, gain=law.gain)
+            Q88 = eqv_feedback_scalar(Mth, thetadot, gain=float(law.gain))
             Q87 = eqv_feedback(f.C, f.S, thetadot, gain=law.gain)
-            out["dev_87_88"] = float(np.linalg.norm(Q87 - Q88) / max(np.linalg.norm(Q88), 1e-300))
+            out["dev_87_88"] = float(np.linalg.norm(Q87 - Q88) / max(float(np.linalg.norm(Q88)), 1e-300))
         return out
 
     return signals
@@ -379,7 +379,7 @@ def run_rigid(system: System, kind: str, gain: float, params: dict[str, Any], ct
             f = eigenfactors(law.inertia(q))
             u87 = eqv_feedback(f.C, f.S, omega, gain=gain)
             out["eta"] = eqv_velocity(f, omega)
-            out["dev_87_107"] = float(np.linalg.norm(u87 - u) / max(np.linalg.norm(u), 1e-300))
+            out["dev_87_107"] = float(np.linalg.norm(u87 - u) / max(float(np.linalg.norm(u)), 1e-300))
         return out
 
     return simulate(system, law, t_final=params["t_final"], dt=params["dt"], signals=signals,
