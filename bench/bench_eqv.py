@@ -1,4 +1,4 @@
-"""Per-step cost of the EQV layer relative to one RK4 ``mj_step`` on the same model (issue 3, item 8).
+"""Per-step cost of the EQV layer relative to one RK4 ``mj_step`` on the same model.
 
 For planar n-link chains (n = 2 ... 64) and the spacecraft model (if registered) it prints, as ratios
 to RK4 ``mj_step`` measured in the same run (min of repeats, microseconds in brackets):

@@ -1,6 +1,6 @@
 """Stereographic attitude coordinates (Schaub 1998, Chapter II).
 
-Conventions (see ``REFERENCE.md``)
+Conventions (see ``docs/reference.md``)
 ----------------------------------
 * Euler parameters (quaternions) are scalar first, ``beta = (cos Phi/2, e sin Phi/2)``.
 * ``C = [BN]`` maps inertial components into body components,
@@ -408,7 +408,20 @@ def quat_from_mrp(sigma: npt.ArrayLike) -> np.ndarray:
     ndarray, shape (..., 4)
     """
     s = _check_vec(sigma, "sigma", 3)
-    s2 = _dot(s, s)[..., None]
+    with np.errstate(over="ignore"):
+        s2 = _dot(s, s)[..., None]
+    huge = s2 > 1e300  # s^2 overflows (inf) for |sigma| >= ~1.3e154
+    if np.any(huge):
+        # the same attitude from the shadow set sigma^S = -sigma/s^2 (2.36), scaled so nothing overflows:
+        # sigma = m u, sigma^S = -u / (m |u|^2); beta(sigma) = -beta(sigma^S)
+        m = np.max(np.abs(s), axis=-1, keepdims=True)
+        u = s / np.where(huge, m, 1.0)
+        sS = np.where(huge, -u / (np.where(huge, m, 1.0) * _dot(u, u)[..., None]), 0.0)
+        shadow = quat_from_mrp(sS)
+        s = np.where(huge, 0.0, s)
+        s2 = np.where(huge, 0.0, s2)
+        out = np.concatenate([(1.0 - s2) / (1.0 + s2), 2.0 * s / (1.0 + s2)], axis=-1)  # (2.28)
+        return np.where(huge, -shadow, out)
     # (2.28): beta_0 = (1 - s^2)/(1 + s^2), beta_i = 2 sigma_i/(1 + s^2)
     return np.concatenate([(1.0 - s2) / (1.0 + s2), 2.0 * s / (1.0 + s2)], axis=-1)
 

@@ -39,5 +39,14 @@ class PartialRunError(SimulationError):
         self.partial = partial
 
 
+class RunInterrupted(PartialRunError):
+    """A run stopped at a step boundary because a stop was requested (SIGINT, SIGTERM, a caller);
+    ``partial`` holds what was recorded, ``signum`` the signal (0 for a programmatic request)."""
+
+    def __init__(self, message: str, partial: Any, signum: int = 0) -> None:
+        super().__init__(message, partial)
+        self.signum = signum
+
+
 class ConvergenceError(EqvError, RuntimeError):
     """An iterative solver did not converge (CLI exit 1)."""

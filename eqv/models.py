@@ -54,6 +54,8 @@ def new_spec(model_name: str, *, timestep: float = 0.01) -> mujoco.MjSpec:
 
 
 def _set_options(spec: mujoco.MjSpec, timestep: float) -> mujoco.MjSpec:
+    if not (isinstance(timestep, (int, float)) and math.isfinite(timestep) and timestep > 0):
+        raise InputError(f"timestep must be a positive finite number of seconds, got {timestep!r}")
     spec.compiler.degree = False
     spec.option.gravity = [0.0, 0.0, 0.0]
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
@@ -78,6 +80,8 @@ def _rod(body: mujoco.MjsBody, tip: Sequence[float], color: Sequence[float], rad
 
 def _hand_spring(spec: mujoco.MjSpec, K: float, anchor: Sequence[float], hand: str = "hand") -> None:
     """Zero-length linear spring from the site ``hand`` to the world point ``anchor`` (3.57)."""
+    if len(anchor) != 2 or not all(math.isfinite(float(a)) for a in anchor):
+        raise InputError(f"anchor must be two finite coordinates (x, y), got {list(anchor)!r}")
     spec.worldbody.add_site(name="anchor", pos=[float(anchor[0]), float(anchor[1]), 0.0], size=[0.05, 0, 0],
                             rgba=[0.2, 0.2, 0.2, 1])
     tendon = spec.add_tendon(name="hand_spring", stiffness=float(K), springlength=[0.0, 0.0],
@@ -198,7 +202,7 @@ def three_link(*, l1: float = 1.0, l2: float = 1.0, l3: float = 1.0, m1: float =
     """Three-link manipulator of Fig 3.1/3.8 (Table 3.3); M is (3.109).
 
     The Fig 3.1 spring (K = 0.2) is attached as in the two-link (hand to (0, 4) by a zero-length
-    spring; the figure is missing from the text, see REFERENCE.md errata). ``K=0`` removes it, as in
+    spring; the figure is missing from the text, see the errata in docs/reference.md). ``K=0`` removes it, as in
     the feedback studies of 3.6.3.
     """
     return planar_chain([l1, l2, l3], [m1, m2, m3], K=_nonneg("K", K), anchor=anchor, theta0=theta0,

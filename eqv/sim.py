@@ -28,13 +28,16 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import sys
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
 
 import mujoco
 import numpy as np
 
-from eqv.errors import InputError, PartialRunError, SimulationError
+from eqv.errors import InputError, PartialRunError, RunInterrupted, SimulationError
 from eqv.system import System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
@@ -46,6 +49,35 @@ RESERVED_SIGNALS = frozenset({"t", "q", "v", "tau", "y"})
 
 #: Width (s) to which a crossing of the law's discontinuity is bracketed inside a step.
 DISCONTINUITY_TOL = 1e-13
+
+#: Largest recording (bytes) a run may keep in memory; ``EQV_MEMORY_BUDGET`` (bytes) overrides it.
+MEMORY_BUDGET = int(os.environ.get("EQV_MEMORY_BUDGET", 2 * 1024**3))
+
+
+class StopRequest:
+    """A request to stop runs at their next step boundary (set from a signal handler or a thread).
+
+    :func:`simulate` checks it after every step and raises :class:`~eqv.errors.RunInterrupted` with
+    the trajectory recorded so far. ``STOP`` is the process-wide request the CLI's handlers set.
+    """
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signum = 0
+
+    def set(self, signum: int = 0) -> None:
+        self.signum = signum
+        self._event.set()
+
+    def clear(self) -> None:
+        self.signum = 0
+        self._event.clear()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+
+STOP = StopRequest()
 
 
 # ----------------------------------------------------------------------------- protocols and records
@@ -274,10 +306,10 @@ class _Callback:
             return
         try:
             tau = self.controller(d.time, d.qpos.copy(), d.qvel.copy())
-            if self.calls == 0 or not isinstance(tau, np.ndarray):
+            if not isinstance(tau, np.ndarray):
                 tau = np.asarray(tau, dtype=float)
-                if tau.shape != (self.nv,):
-                    raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
+            if tau.shape != (self.nv,):  # never broadcast: a (1,) force on every dof is a bug
+                raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
             if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
                 raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {d.time:.6g}")
             d.qfrc_applied[:] = tau
@@ -543,6 +575,8 @@ def simulate(
     hold: bool = False,
     progress: bool = False,
     label: str = "mujoco",
+    stop_request: StopRequest | None = None,
+    memory_budget: int | None = None,
     method: str = "rk4",
     rtol: float = 1e-10,
     atol: float = 1e-12,
@@ -590,6 +624,13 @@ def simulate(
         Show a progress bar.
     label : str
         The run's name (sinks, messages).
+    stop_request : StopRequest, optional
+        Checked after every step (default: the process-wide :data:`STOP`); when set, the run
+        ends with :class:`~eqv.errors.RunInterrupted` carrying the partial trajectory.
+    memory_budget : int, optional
+        Bytes the recording may take (default :data:`MEMORY_BUDGET`): after the first recorded row
+        the whole recording is estimated and a run that would exceed the budget is refused with
+        :class:`~eqv.errors.InputError` before any step is taken.
     method : str
         ``"rk4"`` (fixed step) or a ``solve_ivp`` method (``"DOP853"``, ``"RK45"``, ...) for ODE models;
         the adaptive path records at ``t_eval`` (default every ``record_every * dt``) with ``rtol``,
@@ -635,8 +676,11 @@ def simulate(
     if nsteps < 1:
         raise InputError(f"t_final = {t_final!r} is shorter than one step dt = {dt!r}")
     names = _body_names(p.model)
-    info = RunInfo(label, p.model, names, dt, dt * record_every, nsteps // record_every + 1)
+    n_records = nsteps // record_every + 1 + (1 if nsteps % record_every else 0)
+    info = RunInfo(label, p.model, names, dt, dt * record_every, n_records)
     recorder = Recorder(info, sinks)
+    request = STOP if stop_request is None else stop_request
+    budget = MEMORY_BUDGET if memory_budget is None else int(memory_budget)
 
     def record(t: float, obs: Observation) -> bool:
         row: dict[str, Any] = {"q": obs.q, "v": obs.v, "tau": obs.tau}
@@ -649,10 +693,13 @@ def simulate(
                 raise InputError(f"signals may not return the loop's own names {sorted(clash)}")
             row.update(extra)
         recorder.add(t, row, obs.xpos, obs.xquat)
+        if len(recorder._t) == 1:
+            _check_budget(row, obs, n_records if method == "rk4" else len(t_eval if t_eval is not None else ()) or n_records,
+                          budget, label)
         return stop is not None and bool(stop(t, obs.q, obs.v))
 
     if method != "rk4":
-        return _adaptive(p, recorder, record, label=label, t_final=t_final, dt=dt, record_every=record_every,
+        return _adaptive(p, recorder, record, request, label=label, t_final=t_final, dt=dt, record_every=record_every,
                          method=method, rtol=rtol, atol=atol, t_eval=t_eval, max_step=max_step)
 
     bar = None
@@ -678,8 +725,25 @@ def simulate(
                 if switched is not None:
                     switched.select(p.q(), p.v())
                 stopped = record(step * dt, p.observe(step * dt))
+            if request.is_set():  # a stop request: keep the state reached, then end the run
+                if not (step % record_every == 0 or step == nsteps):
+                    record(step * dt, p.observe(step * dt))
+                raise RunInterrupted(f"{label} run interrupted at step {step} (t = {step * dt:.6g} s)",
+                                     None, request.signum)
             if bar is not None and step % 1000 == 0:
                 bar.update(1000)
+    except RunInterrupted as exc:
+        recorder.close()
+        exc.partial = recorder.trajectory(step, complete=False, evaluations=p.evaluations)
+        raise
+    except InputError:
+        if step > 0:  # bad input met mid-run (e.g. a law's argument check): keep what was recorded
+            recorder.close()
+            partial = recorder.trajectory(step, complete=False, evaluations=p.evaluations)
+            raise PartialRunError(f"{label} run failed at step {step} (t = {step * dt:.6g} s): "
+                                  f"{sys.exc_info()[1]}", partial) from sys.exc_info()[1]
+        recorder.close()
+        raise
     except Exception as exc:
         recorder.close()
         partial = recorder.trajectory(step, complete=False, evaluations=p.evaluations)
@@ -692,7 +756,18 @@ def simulate(
     return recorder.trajectory(step, complete=True, stopped_early=stopped, evaluations=p.evaluations)
 
 
-def _adaptive(p: ODEPlant, recorder: Recorder, record: Callable[[float, Observation], bool], *, label: str,
+def _check_budget(row: dict[str, Any], obs: Observation, n_records: int, budget: int, label: str) -> None:
+    """Refuse a run whose recording would exceed ``budget`` bytes (estimated from its first row)."""
+    per_row = sum(np.asarray(v, dtype=float).nbytes for v in row.values()) + obs.xpos.nbytes + obs.xquat.nbytes + 8
+    need = per_row * n_records
+    if need > budget:
+        raise InputError(f"{label}: the recording would need {need / 1e9:.3g} GB ({n_records} rows of "
+                         f"{per_row / 1e3:.3g} kB) but the memory budget is {budget / 1e9:.3g} GB; lower t_final "
+                         f"or raise record_every (or set EQV_MEMORY_BUDGET in bytes)")
+
+
+def _adaptive(p: ODEPlant, recorder: Recorder, record: Callable[[float, Observation], bool], request: StopRequest,
+              *, label: str,
               t_final: float, dt: float, record_every: int, method: str, rtol: float, atol: float,
               t_eval: np.ndarray | None, max_step: float) -> Trajectory:
     """``solve_ivp`` of an ODE model over [0, t_final] (quaternions as 4-vectors, normalised inside
@@ -705,6 +780,8 @@ def _adaptive(p: ODEPlant, recorder: Recorder, record: Callable[[float, Observat
     quats = sys_ is not None and bool(sys_.quaternion_addresses)
 
     def f(t: float, z: np.ndarray) -> np.ndarray:
+        if request.is_set():
+            raise RunInterrupted(f"{label} run interrupted at t = {t:.6g} s", None, request.signum)
         q = sys_.normalize(z[:nq]) if quats else z[:nq]  # type: ignore[union-attr]
         v, yd = ode.rhs(t, q, z[nq:], -1)
         qd = sys_.qdot(q, v) if sys_ is not None else np.zeros(0)
@@ -726,6 +803,10 @@ def _adaptive(p: ODEPlant, recorder: Recorder, record: Callable[[float, Observat
             if record(float(t), p.observe(float(t))):
                 stopped = True
                 break
+    except RunInterrupted as exc:
+        recorder.close()
+        exc.partial = recorder.trajectory(0, complete=False)
+        raise
     except Exception as exc:
         recorder.close()
         partial = recorder.trajectory(0, complete=False)

@@ -38,7 +38,7 @@ from eqv import models as _models
 from eqv.errors import InputError, SimulationError
 
 #: Step (along the unit direction of v) of the five-point difference for Mdot: error ~1e-12
-#: relative at 1e-3 (the three-point rule at its best step, 1e-5, gives ~1e-10; notes sec. 3).
+#: relative at 1e-3 (the three-point rule at its best step, 1e-5, gives ~1e-10; docs/mujoco-facts.md sec. 3).
 MDOT_STEP = 1e-3
 _FIVE_POINT = ((-1.0, 2.0), (8.0, 1.0), (-8.0, -1.0), (1.0, -2.0))
 
@@ -138,7 +138,14 @@ class System:
     def check_state(self, q: npt.ArrayLike | None = None, v: npt.ArrayLike | None = None
                     ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Validate shapes and finiteness of (q, v) (either may be None); returns float arrays."""
-        return _checked("q", q, self.nq), _checked("v", v, self.nv)
+        qq = _checked("q", q, self.nq)
+        if qq is not None:
+            for a in self.quaternion_addresses:
+                n = float(np.linalg.norm(qq[a:a + 4]))
+                if n < 1e-9:
+                    raise InputError(f"q[{a}:{a + 4}] is a ball/free joint quaternion of norm {n:.3g}; "
+                                     "expected a unit quaternion (scalar first)")
+        return qq, _checked("v", v, self.nv)
 
     def set_state(self, q: np.ndarray, v: np.ndarray | None = None, *, data: mujoco.MjData | None = None) -> mujoco.MjData:
         """Write (q, v) into ``data`` (default: the private data) and run ``mj_forward``."""

@@ -43,7 +43,7 @@ def _random_state(m, rng):
 
 @pytest.mark.parametrize("name", ["three_link", "forked_chain", "ball_chain_20", "free_tree"])
 def test_eqv_acceleration_energy_and_H_against_mujoco(name):
-    # tolerances: acceleration 1e-8 relative, eta^T H 1e-10 relative, energy 1e-10 relative (issue 3)
+    # tolerances: acceleration 1e-8 relative, eta^T H 1e-10 relative, energy 1e-10 relative
     m, coords = _models()[name]
     mech = System(m, coords=coords)
     rng = np.random.default_rng(5)
@@ -80,7 +80,7 @@ def test_mass_dot_matches_the_two_link_formula():
 
 
 def test_ten_second_trajectory_and_tracked_factors():
-    # EQV RK4 vs MuJoCo RK4 at dt = 0.005 over 10 s: both O(dt^4); agreement 1e-6 (issue 3). The integrated
+    # EQV RK4 vs MuJoCo RK4 at dt = 0.005 over 10 s: both O(dt^4); agreement 1e-6. The integrated
     # eigenfactors stay within 1e-8 of eig(M(q(t))) up to order and sign.
     mech = System("three_link", coords="theta")
     eq = dy.EQVModel(mech)

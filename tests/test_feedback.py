@@ -1,6 +1,6 @@
 """Closed-loop tests of the EQV feedback laws on MuJoCo (eqv.lab.studies.feedback) and of the studies.
 
-Acceptance (issue 3): with scalar P^eta the kinetic energy follows T0 exp(-2 P^eta t) to within the
+Acceptance: with scalar P^eta the kinetic energy follows T0 exp(-2 P^eta t) to within the
 integration error on every chain model (two_link, three_link, forked_chain unconstrained, springs
 cancelled by the V_x term of (3.87)); with per-mode gains each mode decays at its own rate.
 

@@ -9,7 +9,7 @@ import pytest
 from eqv import models
 from eqv.system import System
 
-# MuJoCo needs a positive inertia on each point mass: M_abs - M_text = e * I exactly (notes, sec. 2),
+# MuJoCo needs a positive inertia on each point mass: M_abs - M_text = e * I exactly (docs/mujoco-facts.md, sec. 2),
 # so after removing e the analytic and MuJoCo matrices agree to rounding (1e-12 absolute).
 E = models.INERTIA_FLOOR
 RNG = np.random.default_rng(7)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from eqv.sim import PartialRunError, simulate
+from eqv.errors import InputError, RunInterrupted
+from eqv.sim import PartialRunError, StopRequest, simulate
 from eqv.system import System
 
 
@@ -55,15 +56,21 @@ def test_recording_and_sinks():
     assert tr.xpos.shape == (21, s.model.nbody, 3) and tr.xquat.shape == (21, s.model.nbody, 4)
     assert chunks[-1] == "closed" and sum(len(c.t) for c in chunks[:-1]) == 21
     assert sink.info.body_names[1] == "link1"
-    # energy is conserved to RK4 accuracy (dt 0.01: ~1e-4 relative over 1 s, notes sec. 2)
+    # energy is conserved to RK4 accuracy (dt 0.01: ~1e-4 relative over 1 s, docs/mujoco-facts.md sec. 2)
     assert np.ptp(tr["E"]) / tr["E"][0] < 1e-4
 
 
 def test_controller_errors_and_partial_results():
     s = System("two_link")
-    with pytest.raises(PartialRunError, match="shape") as exc:
+    with pytest.raises(InputError, match="shape"):  # wrong from the start: bad input, nothing ran
         simulate(s, lambda t, q, v: np.zeros(3), t_final=1.0)
-    assert exc.value.partial.complete is False
+
+    def narrows(t, q, v):  # a (1,) force later in the run is never broadcast to every dof
+        return np.zeros(2) if t < 0.3 else np.zeros(1)
+
+    with pytest.raises(PartialRunError, match=r"shape \(2,\), got \(1,\)") as exc:
+        simulate(s, narrows, t_final=1.0, dt=0.01)
+    assert exc.value.partial.complete is False and 25 <= len(exc.value.partial.t) <= 31
 
     def blowup(t, q, v):
         if t > 0.5:
@@ -84,3 +91,40 @@ def test_bad_arguments():
         simulate(s, None, t_final=1.0, dt=0.0)
     with pytest.raises(ValueError, match="shape"):
         simulate(s, None, t_final=1.0, q0=np.zeros(5))
+
+
+def test_stop_request_interrupts_with_the_partial_trajectory():
+    s = System("two_link")
+    req = StopRequest()
+
+    def law(t, q, v):
+        if t > 0.25:
+            req.set(2)
+        return np.zeros(2)
+
+    with pytest.raises(RunInterrupted) as exc:
+        simulate(s, law, t_final=1.0, dt=0.01, stop_request=req)
+    assert exc.value.signum == 2 and not exc.value.partial.complete
+    assert 0.25 <= exc.value.partial.t[-1] <= 0.3
+
+
+def test_memory_budget_refuses_before_the_first_step():
+    s = System("two_link")
+    with pytest.raises(InputError, match="memory budget") as exc:
+        simulate(s, None, t_final=1e6, dt=0.01, memory_budget=10_000_000)
+    assert "record_every" in str(exc.value)
+    tr = simulate(s, None, t_final=1.0, dt=0.01, memory_budget=10_000_000)
+    assert tr.complete
+
+
+def test_reserved_signal_names_and_zero_quaternions():
+    s = System("two_link")
+    with pytest.raises(InputError, match="own names"):
+        simulate(s, None, t_final=0.1, dt=0.01, signals=lambda t, q, v, tau, d: {"q": q})
+    rb = System("rigid_body")
+    q0 = rb.initial_state()[0]
+    q0[3:7] = 0.0
+    with pytest.raises(InputError, match="unit quaternion"):
+        simulate(rb, None, t_final=0.1, q0=q0)
+    with pytest.raises(InputError, match="shorter than one step"):
+        simulate(s, None, t_final=0.001, dt=0.01)
