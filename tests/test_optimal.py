@@ -286,7 +286,7 @@ def study_result():
 
 def test_study_registered(study_result):
     study, _ = study_result
-    assert study.ref == "2.3.5, Table 2.3, Figs 2.9-2.10" and study.figures == ("2.9", "2.10")
+    assert study.ref == "2.3.5, Table 2.3, Figs 2.9-2.10" and tuple(f.number for f in study.figures) == ("2.9", "2.10")
     json.dumps(study.params)
 
 

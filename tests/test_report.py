@@ -27,7 +27,8 @@ def runs(tmp_path):
         (d / "results.json").write_text(json.dumps(_results(name, ref, passed)))
     (tmp_path / "mrp-tumble" / "fig2_5.png").write_bytes(b"png")
     (tmp_path / "mrp-tumble" / "recording.rrd").write_bytes(b"x" * 2_000_000)
-    failed = _results("mrp-saturated", "2.3.4.2, Fig 2.6", [], error="mrp-saturated run failed at step 7")
+    failed = _results("mrp-saturated", "2.3.4.2, Fig 2.6", [], error="mrp-saturated run failed at step 7",
+                      status="failed", t_reached=0.07)
     (tmp_path / "mrp-saturated").mkdir()
     (tmp_path / "mrp-saturated" / "results.json").write_text(json.dumps(failed))
     (tmp_path / "broken").mkdir()
@@ -37,8 +38,9 @@ def runs(tmp_path):
 
 
 def test_report_contents(runs):
-    path = write_report(runs)
+    path, problems = write_report(runs)
     assert path == runs / "REPORT.md"
+    assert len(problems) == 1 and problems[0].startswith("broken/results.json could not be read")
     text = path.read_text()
     # summary table in dissertation order, with pass counts and status
     order = [text.index(f"| [{s}]") for s in ("mrp-tumble", "two-link", "vscmg-velocity")]
@@ -53,8 +55,8 @@ def test_report_contents(runs):
     assert "[mrp-tumble/recording.rrd](mrp-tumble/recording.rrd) (2.0 MB; open with `eqv view mrp-tumble/recording.rrd`)" in text
     assert "broken/results.json could not be read" in text
     assert "no-results" not in text
-    assert "**The run failed**: mrp-saturated run failed at step 7" in text
-    assert "| [mrp-saturated](#mrp-saturated) | 2.3.4.2, Fig 2.6 | 0/0 | **ERROR** |" in text
+    assert "**The run is failed** (reached t = 0.07 s): mrp-saturated run failed at step 7" in text
+    assert "| [mrp-saturated](#mrp-saturated) | 2.3.4.2, Fig 2.6 | 0/0 | **FAILED** |" in text
     assert text.count("## ") == 4
 
 

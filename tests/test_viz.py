@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from eqv.lab.studies import get
 from eqv.sim import simulate
 from eqv.system import System
 from viz import figures, rerun_sink
@@ -220,17 +221,22 @@ def test_view_messages(tmp_path, monkeypatch, capsys):
 
 def test_blueprint_panels_follow_figures():
     sig = {"mujoco": ["q", "sigma", "omega", "u", "V", "eps"]}
-    p = figures.FIGURES["mrp-tumble"][0].panels
+    p = _figs("mrp-tumble")[0].panels
     assert panel_entities(p[0], sig) == ["/plots/mujoco/sigma"]
     assert panel_entities(p[3], sig) == ["/plots/mujoco/eps"]
     two = {"eqv": ["T", "Q"], "xdot": ["T", "Q"]}
-    assert panel_entities(figures.FIGURES["eqv-three-link-large"][0].panels[1], two) == ["/plots/eqv/T", "/plots/xdot/T"]
+    assert panel_entities(_figs("eqv-three-link-large")[0].panels[1], two) == ["/plots/eqv/T", "/plots/xdot/T"]
     two["study"] = ["xdot_T_x", "T_ratio"]  # the study's own trajectory entries: exact names only
-    assert panel_entities(figures.FIGURES["eqv-three-link-large"][0].panels[1], two) == ["/plots/eqv/T", "/plots/xdot/T"]
+    assert panel_entities(_figs("eqv-three-link-large")[0].panels[1], two) == ["/plots/eqv/T", "/plots/xdot/T"]
     assert panel_entities(p[0], {"study": ["ind_sigma"]}) == ["/plots/study/ind_sigma"]
-    for study in ("mrp-tumble", "unknown-study"):
-        bp = study_blueprint(study, sig)
+    for figs in (_figs("mrp-tumble"), ()):
+        bp = study_blueprint(figs, sig)
         assert bp is not None
+
+
+def _figs(study: str):
+    """The figure specs a registered study declares."""
+    return get(study).figures
 
 
 # ----------------------------------------------------------------------------- figures
@@ -247,9 +253,9 @@ def test_figures_pixel_size(tmp_path):
     from PIL import Image
 
     traj = _tumble_like()
-    paths = figures.make_figures("mrp-tumble", traj, {}, tmp_path)
+    paths, _ = figures.make_figures(_figs("mrp-tumble"), traj, tmp_path)
     assert paths == [tmp_path / "fig2_5.png"]
-    paths += figures.make_figures("mrp-saturated", traj, {}, tmp_path)
+    paths += figures.make_figures(_figs("mrp-saturated"), traj, tmp_path)[0]
     assert paths[-1].name == "fig2_6.png"
     for p in paths:
         with Image.open(p) as im:
@@ -259,14 +265,14 @@ def test_figures_pixel_size(tmp_path):
 
 @pytest.mark.skipif(not figures.available(), reason="matplotlib not installed")
 def test_figures_missing_signals_skip_with_note(tmp_path):
-    notes: list[str] = []
     traj = _tumble_like()
-    assert figures.make_figures("vscmg-velocity", traj, {}, tmp_path, notes=notes) == [tmp_path / "fig4_4.png"]
+    made, notes = figures.make_figures(_figs("vscmg-velocity"), traj, tmp_path, study="vscmg-velocity")
+    assert made == [tmp_path / "fig4_4.png"]
     assert any("4.5 skipped" in n for n in notes) and any("4.4 panels without data" in n for n in notes)
-    assert figures.make_figures("no-such-study", traj, {}, tmp_path) == []
-    assert figures.make_figures("mrp-tumble", {"t": np.arange(3.0)}, {}, tmp_path, notes=notes) == []
+    assert figures.make_figures((), traj, tmp_path) == ([], [])
+    assert figures.make_figures(_figs("mrp-tumble"), {"t": np.arange(3.0)}, tmp_path)[0] == []
     with pytest.raises(TypeError, match="mapping"):
-        figures.make_figures("mrp-tumble", [1, 2], {}, tmp_path)
+        figures.make_figures(_figs("mrp-tumble"), [1, 2], tmp_path)  # type: ignore[arg-type]
 
 
 def test_series_prefixed_runs():
@@ -278,12 +284,12 @@ def test_series_prefixed_runs():
     assert [r for r, _, _ in figures._series({"t": t, "energy_error_lu": t}, "energy_error_*")] == ["lu"]
     assert figures._series(traj, "T") == []
     assert np.array_equal(runs["xdot"][0], t * 2) and np.array_equal(runs["eqv"][0], t)
-    assert figures.panel_signals(figures.FIGURES["eqv-three-link-large"][0].panels[1], traj) == ["eqv_T", "xdot_T"]
+    assert figures.panel_signals(_figs("eqv-three-link-large")[0].panels[1], traj) == ["eqv_T", "xdot_T"]
 
 
 def test_figures_unavailable_returns_empty(tmp_path, monkeypatch):
     monkeypatch.setattr(figures, "available", lambda: False)
-    assert figures.make_figures("mrp-tumble", _tumble_like(), {}, tmp_path) == []
+    assert figures.make_figures(_figs("mrp-tumble"), _tumble_like(), tmp_path) == ([], [])
     assert list(tmp_path.iterdir()) == []
 
 
@@ -361,10 +367,10 @@ def test_figures_3d_and_snapshot_panels(tmp_path):
     path3 = np.c_[np.cos(t), np.sin(t), t / 10]
     traj = {"t": t, "mixed_sigma": path3, "sigma_sigma": -path3, "mixed_costate": path3 * 2,
             "mixed_Phi": t, "mixed_omega": path3, "mixed_u": path3}
-    out = figures.make_figures("mrp-optimal", traj, {}, tmp_path)
+    out, _ = figures.make_figures(_figs("mrp-optimal"), traj, tmp_path)
     assert [p.name for p in out] == ["fig2_9.png", "fig2_10.png"]
     chain = np.stack([np.zeros((50, 2)), np.c_[np.cos(t), np.sin(t)], np.c_[np.cos(t) + 1, np.sin(t)]], axis=1)
-    out = figures.make_figures("two-link", {"t": t, "chain_xy": chain}, {}, tmp_path)
+    out, _ = figures.make_figures(_figs("two-link"), {"t": t, "chain_xy": chain}, tmp_path)
     assert [p.name for p in out] == ["fig3_3.png"]
     for p in tmp_path.iterdir():
         with Image.open(p) as im:

@@ -12,7 +12,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import rerun.blueprint as rrb
 
-from viz.figures import FIGURES, Panel, panel_signals
+from viz.figures import FigureSpec, Panel, panel_signals
 from viz.scene import entity_part
 
 #: label under which :func:`viz.rerun_sink.make_sink_factory`'s ``finish(trajectory)`` logs the
@@ -43,11 +43,11 @@ def panel_entities(panel: Panel, signals: Mapping[str, Sequence[str]]) -> list[s
     return out
 
 
-def plot_views(study: str, signals: Mapping[str, Sequence[str]],
+def plot_views(figures: Sequence[FigureSpec], signals: Mapping[str, Sequence[str]],
                t_end: float | None = None) -> list[rrb.TimeSeriesView]:
-    """Time-series views: the study's figure panels, or one per signal name."""
+    """Time-series views: the panels of the study's ``figures``, or one per signal name."""
     views = []
-    for fig in FIGURES.get(study, ()):
+    for fig in figures:
         for i, panel in enumerate(fig.panels):
             if panel.kind != "time":
                 continue
@@ -76,9 +76,9 @@ def _eye(center_extent: tuple[Sequence[float], float] | None) -> rrb.archetypes.
     return rrb.archetypes.EyeControls3D(position=c + 2.2 * e * d, look_target=c, eye_up=[0.0, 0.0, 1.0])
 
 
-def study_blueprint(study: str, signals: Mapping[str, Sequence[str]], t_end: float | None = None,
+def study_blueprint(figures: Sequence[FigureSpec], signals: Mapping[str, Sequence[str]], t_end: float | None = None,
                     cameras: Mapping[str, tuple[Sequence[float], float]] | None = None) -> rrb.Blueprint:
-    """The blueprint of ``study`` for runs ``label -> signal names`` (3D view(s) + plot grid).
+    """The blueprint of a study with ``figures`` for runs ``label -> signal names`` (3D view(s) + plot grid).
 
     ``t_end``: the last simulated time, shown as the plots' x range (default: the viewer's).
     ``cameras``: label -> (centre, extent) of its model (MuJoCo's ``m.stat``) to place the 3D eye.
@@ -90,7 +90,7 @@ def study_blueprint(study: str, signals: Mapping[str, Sequence[str]], t_end: flo
                                                           eye_controls=_eye(cameras.get(lab)))
                                         for lab in labels] or [rrb.Spatial3DView(origin="/world", name="3D")]
     left = spatial[0] if len(spatial) == 1 else rrb.Tabs(*spatial)
-    plots = plot_views(study, signals, t_end)
+    plots = plot_views(figures, signals, t_end)
     layout = left if not plots else rrb.Horizontal(left, rrb.Grid(*plots), column_shares=[2, 3])
     # the time cursor follows the newest data: the end state for a saved file, live while streaming
     return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),

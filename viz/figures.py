@@ -1,7 +1,7 @@
 """The dissertation's figures, redrawn from a study's trajectory (optional: needs matplotlib).
 
-:data:`FIGURES` maps a study name to its figures; each figure lists its panels in the
-dissertation's order with the quantity, axis label and scale. A panel finds its signals in the
+Each study declares its figures (:class:`FigureSpec`, on the study's registry entry); each figure
+lists its panels in the dissertation's order with the quantity, axis label and scale. A panel finds its signals in the
 trajectory dict by exact name or by a ``*`` pattern for a study that compares runs (``"*_T"`` finds
 ``eqv_T`` and ``xdot_T``, drawn as separate line styles; a run's time is ``<run>_t`` when present,
 else ``t``). A panel with none of its signals shows a note; a figure with no signal at all is
@@ -62,94 +62,9 @@ class FigureSpec:
         return f"fig{self.number.replace('.', '_')}.png"
 
 
-def _p(*a: Any, **k: Any) -> Panel:
-    return Panel(*a, **k)
-
-
-# Signal names are the studies' (eqv/lab/studies/*.py). A pattern with "*" matches runs compared in one
-# figure, e.g. "*_T" finds eqv_T and xdot_T; the part matched by "*" names the run in the legend.
-# Chapter 4 draws the VSCMG run solid and the CMG (or pure RW) comparison dashed.
-_CMP = ("cmg_", "rw_")
-_GAMMA = _p("gimbal angles gamma", ("gamma",) + tuple(c + "gamma" for c in _CMP), "gamma (deg)", "deg")
-_GDOT = _p("gimbal rates gammadot", ("gamma_dot",) + tuple(c + "gamma_dot" for c in _CMP), "gammadot (rad/s)")
-_WHEEL = _p("RW spin speeds Omega", ("Omega",) + tuple(c + "Omega" for c in _CMP), "Omega (rad/s)")
-_US = _p("RW motor torques u_s", ("u_s",) + tuple(c + "u_s" for c in _CMP), "u_s (N m)")
-
-
-def _runs(name: str, *runs: str) -> tuple[str, ...]:
+def run_signals(name: str, *runs: str) -> tuple[str, ...]:
     """``name`` (a run's own signal in Rerun) and ``<run>_<name>`` for each compared run (trajectory)."""
     return (name,) + tuple(f"{r}_{name}" for r in runs)
-
-
-FIGURES: dict[str, tuple[FigureSpec, ...]] = {
-    "mrp-tumble": (FigureSpec("2.5", "MRP Feedback Control Law Simulation Without Control Constraints", (
-        _p("MRP attitude sigma", ("sigma", "ind_sigma"), "sigma"),
-        _p("body angular velocity omega", ("omega", "ind_omega"), "omega (rad/s)"),
-        _p("control torque u", ("u",), "u (N m)"),
-        _p("state error ln eps_i (2.84)", ("eps",), "ln eps_i", "ln"))),),
-    "mrp-saturated": (FigureSpec("2.6", "Saturated MRP Feedback Control Law Simulation", (
-        _p("MRP attitude sigma", ("sigma",), "sigma"),
-        _p("body angular velocity omega", ("omega",), "omega (rad/s)"),
-        _p("control torque u (saturated)", ("u",), "u (N m)"),
-        _p("sigma, first 120 s; grey: Vdot > 0", ("sigma",), "sigma", xmax=120.0, shade="Vdot"))),),
-    "mrp-optimal": (
-        FigureSpec("2.9", "Optimal Results for All Three Cases", (
-            _p("principal angle Phi and |omega|", ("Phi", "*_Phi"), "Phi (deg)", "deg", right=("omega", "*_omega"),
-               right_transform="norm", right_label="|omega| (rad/s)"),
-            _p("optimal control torque u", ("u", "*_u"), "u (N m)"))),
-        FigureSpec("2.10", "Three-Dimensional Illustration of sigma and Lambda_sigma for All Three Cases", (
-            _p("MRP sigma", ("sigma", "*_sigma"), kind="3d"),
-            _p("costate Lambda_sigma", ("lambda_sigma", "*_lambda_sigma", "costate", "*_costate"), kind="3d")))),
-    "three-link-eigen": (FigureSpec("3.2", "Three-Link Manipulator Simulation", (
-        _p("eigenvalues of the system mass matrix", ("lam",), "lambda_i (kg m^2)", symbol="lambda"),
-        _p("eigenvector axis angular velocity Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True,
-           symbol="Omega"))),),
-    "two-link": (
-        FigureSpec("3.3", "Initial Motion of Two-Link System", (
-            _p("link configurations", ("chain_xy",), kind="snapshots"),)),
-        FigureSpec("3.4", "Unconstrained Two-Link Simulation Results", (
-            _p("configuration angles theta", ("theta",), "theta (deg)", "deg"),
-            _p("accelerations thetaddot and EQV rates etadot", ("theta_ddot", "eta_dot"), "thetaddot, etadot"),
-            _p("energy error dE of the three methods", ("energy_error_*",), "dE (J)")))),
-    "forked-chain": (
-        FigureSpec("3.6", "Constrained Multi-Link Motion", (
-            _p("link configurations", ("chain_xy",), kind="snapshots"),)),
-        FigureSpec("3.7", "Constrained Multi-Link Simulation Results", (
-            _p("eigenvalues lambda_i", ("lam",), "lambda_i", symbol="lambda"),
-            _p("eigenaxis angular velocities Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True, symbol="Omega"),
-            _p("constraint error |y(t) - y(t0)|", ("constraint_error_*",), "dy (m)")))),
-    "eqv-three-link-large": (FigureSpec("3.9", "Large Initial Rotation Stabilization", (
-        _p("control magnitude |Q|", _runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
-        _p("kinetic energy T", _runs("T", "eqv", "xdot"), "log10 T (J)", "log10"))),),
-    "eqv-three-link-isolated": (FigureSpec("3.10", "Isolated Initial Rotation Stabilization", (
-        _p("joint rates xdot", ("thetadot", "eqv_xdot", "xdot_xdot"), "xdot (deg/s)", "deg"),
-        _p("control magnitude |Q|", _runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
-        _p("control components Q_i", _runs("Q", "eqv", "xdot"), "Q_i (N m)"))),),
-    "eqv-rigid-body": (FigureSpec("3.11", "Rigid Body Stabilization", (
-        _p("control magnitude |u|", _runs("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
-        _p("kinetic energy T", _runs("T", "eqv", "rate"), "log10 T (J)", "log10"),
-        _p("body rate magnitude |omega|", _runs("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"))),),
-    "vscmg-velocity": (
-        FigureSpec("4.4", "Spacecraft Information of gammadot Based Steering Law", (
-            _p("determinant delta", ("delta", "cmg_delta"), "delta"),
-            _p("orthogonality index O", ("O", "cmg_O"), "O"),
-            _p("MRP attitude sigma", ("sigma", "cmg_sigma"), "sigma"),
-            _p("body angular velocity omega", ("omega", "cmg_omega"), "omega (rad/s)"))),
-        FigureSpec("4.5", "VSCMG Information of gamma Based Steering Law", (
-            _GAMMA, _GDOT, _p("CMG law: required L_r and actual L_a", ("cmg_L_r", "cmg_L_a"), "L (N m)"), _WHEEL))),
-    "vscmg-acceleration": (FigureSpec("4.6", "Gimbal Acceleration Based Steering Law Simulation", (
-        _p("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
-        _p("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
-        _p("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
-        _p("work rate Wdot (4.96)", ("work_rate", "cmg_work_rate"), "Wdot (W)"))),),
-    "vscmg-null-1": (FigureSpec("4.7", "VSCMG Null Motion Simulation No. 1", (
-        _GAMMA, _p("determinant delta", ("delta", "cmg_delta"), "delta"))),),
-    "vscmg-null-2": (FigureSpec("4.8", "VSCMG Null Motion Simulation No. 2", (_GAMMA, _GDOT, _WHEEL, _US)),),
-    "vscmg-null-3": (FigureSpec("4.9", "VSCMG Null Motion Simulation No. 3", (_GAMMA, _WHEEL, _US)),),
-    "vscmg-null-4": (FigureSpec("4.10", "VSCMG Null Motion Simulation No. 4", (_GAMMA, _GDOT, _WHEEL, _US)),),
-    "vscmg-null-5": (FigureSpec("4.11", "VSCMG Null Motion Simulation No. 5", (_GAMMA, _WHEEL)),),
-    "vscmg-null-6": (FigureSpec("4.12", "VSCMG Null Motion Simulation No. 6", (_GAMMA, _GDOT, _WHEEL, _US)),),
-}
 
 
 def available() -> bool:
@@ -354,32 +269,34 @@ def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Pa
     return True, missing
 
 
-def make_figures(study: str, trajectory: Mapping[str, np.ndarray], metrics: Mapping[str, Any],
-                 out_dir: Path, *, notes: list[str] | None = None) -> list[Path]:
-    """Write the study's figures as PNGs (``fig2_5.png``, ...) into ``out_dir``; returns their paths.
+def make_figures(specs: Iterable[FigureSpec], trajectory: Mapping[str, np.ndarray], out_dir: Path, *,
+                 study: str = "") -> tuple[list[Path], list[str]]:
+    """Write ``specs`` as PNGs (``fig2_5.png``, ...) into ``out_dir``; returns (paths written, problems).
 
-    Without matplotlib returns ``[]`` (see :func:`available`). A figure none of whose signals is in
-    ``trajectory`` is skipped and a note appended to ``notes`` (printed when ``notes`` is None).
-    ``metrics`` is accepted for figures that annotate measured numbers (unused by the current set).
+    Without matplotlib returns ``([], [])`` (see :func:`available`). A figure none of whose signals
+    is in ``trajectory`` is skipped, a figure that cannot be saved (disk full, read-only) is reported:
+    both as one line each in the problems list, never raised.
     """
     if not isinstance(trajectory, Mapping):
         raise TypeError(f"trajectory must be a mapping of signal name -> array, got {type(trajectory).__name__}")
     if not available():
-        return []
+        return [], []
     out: list[Path] = []
-    for spec in FIGURES.get(study, ()):
+    problems: list[str] = []
+    for spec in specs:
         path = Path(out_dir) / spec.filename
-        written, missing = draw_figure(spec, trajectory, path)
-        msg = None
+        try:
+            written, missing = draw_figure(spec, trajectory, path)
+        except OSError as exc:
+            problems.append(f"{study}: Fig {spec.number} not saved: {exc.strerror or exc}")
+            continue
         if not written:
-            msg = f"{study}: Fig {spec.number} skipped (no signal of {[p.signals for p in spec.panels]} recorded)"
+            problems.append(f"{study}: Fig {spec.number} skipped (no signal of {[p.signals for p in spec.panels]} recorded)")
         elif missing:
-            msg = f"{study}: Fig {spec.number} panels without data: {missing}"
-        if msg:
-            notes.append(msg) if notes is not None else print(msg)
+            problems.append(f"{study}: Fig {spec.number} panels without data: {missing}")
         if written:
             out.append(path)
-    return out
+    return out, problems
 
 
-__all__ = ["FIGURES", "FigureSpec", "Panel", "PIXELS", "available", "make_figures", "panel_signals", "draw_figure"]
+__all__ = ["FigureSpec", "Panel", "PIXELS", "available", "draw_figure", "make_figures", "panel_signals", "run_signals"]

@@ -99,7 +99,9 @@ class RerunSink:
         streams to a running viewer at ``url``; ``"memory"`` keeps the data in memory (tests).
         No fallback here: :func:`make_sink_factory` checks the display and the port first.
     study : str
-        Study name: the recording id (application id ``"eqv"``) and the blueprint's key.
+        Study name: the recording id (application id ``"eqv"``).
+    figures : sequence of viz.figures.FigureSpec
+        The study's figures: the plot views of its blueprint.
     blueprint : rerun blueprint, False or None
         None: the study's blueprint from :mod:`viz.blueprints`, re-sent as runs and signals appear;
         False: none; otherwise this blueprint, sent once.
@@ -114,12 +116,13 @@ class RerunSink:
     times); :meth:`finish` flushes and closes it. A label used twice gets a suffix ``-2``, ``-3``.
     """
 
-    def __init__(self, path_or_mode: str | os.PathLike[str], *, study: str, blueprint: Any = None,
-                 url: str | None = None, save_to: str | os.PathLike[str] | None = None,
+    def __init__(self, path_or_mode: str | os.PathLike[str], *, study: str, figures: Sequence[Any] = (),
+                 blueprint: Any = None, url: str | None = None, save_to: str | os.PathLike[str] | None = None,
                  label: str | None = None) -> None:
         if not isinstance(study, str) or not study:
             raise ValueError(f"study must be a non-empty string, got {study!r}")
         self.study, self.url = study, url or DEFAULT_URL
+        self.figures = tuple(figures)
         self._blueprint_arg, self._forced_label = blueprint, label
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=study)
         self.path: Path | None = None
@@ -266,7 +269,7 @@ class RerunSink:
         from viz.blueprints import study_blueprint
 
         self._sent_t_end = self.t_end
-        self.rec.send_blueprint(study_blueprint(self.study, self.signals, self.t_end, self.cameras), make_active=True,
+        self.rec.send_blueprint(study_blueprint(self.figures, self.signals, self.t_end, self.cameras), make_active=True,
                                 make_default=True)
 
     def _check_live(self) -> None:
@@ -314,7 +317,7 @@ class _Labelled:
 
 
 def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str = "file",
-                      url: str | None = None) -> tuple[Callable[[str], list[Any]], Callable[[Mapping[str, np.ndarray] | None], Path | None]]:
+                      url: str | None = None, figures: Sequence[Any] = ()) -> tuple[Callable[[str], list[Any]], Callable[[Mapping[str, np.ndarray] | None], Path | None]]:
     """Sinks for the study runner: ``factory(label) -> [sink]`` and ``finish() -> Path | None``.
 
     ``mode``: ``"file"`` writes ``out_dir/recording.rrd``; ``"spawn"`` opens the viewer and also
@@ -349,8 +352,8 @@ def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str 
     def sink() -> RerunSink:
         if state["sink"] is None:
             m = resolved()
-            state["sink"] = (RerunSink(path, study=study) if m == "file"
-                             else RerunSink(m, study=study, url=url, save_to=path))
+            state["sink"] = (RerunSink(path, study=study, figures=figures) if m == "file"
+                             else RerunSink(m, study=study, figures=figures, url=url, save_to=path))
         sink = state["sink"]
         assert sink is not None
         return sink

@@ -7,11 +7,15 @@ line ``eqv: error: ...`` and exit 2; a study whose checks fail exits 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Iterator, Sequence
 
-from eqv.errors import ConvergenceError, SimulationError
+from eqv.errors import ConvergenceError, RunInterrupted, SimulationError
+from eqv.lab.rundir import OutputError
+from eqv.sim import STOP
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -41,15 +45,38 @@ def _cmd_run(args: argparse.Namespace) -> int:
     mode = "none" if args.no_rerun else ("spawn" if args.spawn else ("connect" if args.connect is not None else "file"))
     url = args.connect or None
     failed = []
-    for n in names:
-        ok = run_study(n, Path(args.out), overrides=args.set or (), rerun=mode, url=url,
-                       progress=not args.no_progress and sys.stderr.isatty(), figures=not args.no_figures)
-        if not ok:
-            failed.append(n)
+    with _stop_on_signals():
+        for n in names:
+            ok = run_study(n, Path(args.out), overrides=args.set or (), rerun=mode, url=url,
+                           progress=not args.no_progress and sys.stderr.isatty(), figures=not args.no_figures)
+            if not ok:
+                failed.append(n)
+            if STOP.is_set():  # a signal arrived after the study's last step: its results are whole; stop here
+                print(f"eqv: stopped by {signal.Signals(STOP.signum).name} after {n}", file=sys.stderr)
+                return 128 + STOP.signum
     if failed:
         print(f"\nchecks failed in: {', '.join(failed)}", file=sys.stderr)
         return 1
     return 0
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM ask the running simulation to stop at its next step (a second signal stops at
+    once); the runner then writes the partial results with status ``interrupted``."""
+
+    def handler(signum: int, frame: Any) -> None:
+        if STOP.is_set():
+            raise KeyboardInterrupt
+        STOP.set(signum)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    STOP.clear()
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -61,9 +88,11 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from eqv.lab.report import write_report
 
-    path = write_report(Path(args.dir))
+    path, problems = write_report(Path(args.dir))
     print(path)
-    return 0
+    for p in problems:
+        print(f"eqv: {p}", file=sys.stderr)
+    return 1 if problems else 0
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -117,9 +146,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except RunInterrupted as exc:
+        name = signal.Signals(exc.signum).name if exc.signum else "a stop request"
+        t = exc.partial.t[-1] if exc.partial is not None and len(exc.partial.t) else 0.0
+        print(f"eqv: interrupted by {name} at t = {t:.6g} s; partial results kept (status interrupted)",
+              file=sys.stderr)
+        return 128 + (exc.signum or signal.SIGINT)
     except KeyboardInterrupt:
         print("eqv: interrupted", file=sys.stderr)
         return 130
+    except OutputError as exc:
+        print(f"eqv: {exc}", file=sys.stderr)
+        return 1
     except (ConvergenceError, SimulationError) as exc:  # a computation failed (partial results were written)
         print(f"eqv: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

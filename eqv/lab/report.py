@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from eqv.lab.format import fmt as _fmt
+from eqv.lab.rundir import write_text_atomic
 
 _REQUIRED = ("study", "checks")
 
@@ -28,14 +29,30 @@ def _ref_key(res: dict[str, Any]) -> tuple:
     return nums, str(res.get("study", ""))
 
 
+def _validate(res: Any) -> None:
+    """Raise ValueError naming what is malformed in one ``results.json`` document."""
+    if not isinstance(res, dict) or any(k not in res for k in _REQUIRED):
+        raise ValueError(f"expected an object with keys {list(_REQUIRED)}")
+    checks = res.get("checks")
+    if not isinstance(checks, list) or not all(isinstance(c, dict) and {"name", "passed"} <= set(c) for c in checks):
+        raise ValueError("'checks' must be a list of objects with 'name' and 'passed'")
+    rows = res.get("rows", [])
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and "quantity" in r for r in rows):
+        raise ValueError("'rows' must be a list of objects with 'quantity'")
+    for key in ("reference", "metrics", "params"):
+        if key in res and not isinstance(res[key], dict):
+            raise ValueError(f"{key!r} must be an object")
+    if "figures" in res and not isinstance(res["figures"], list):
+        raise ValueError("'figures' must be a list of file names")
+
+
 def load_results(runs_dir: Path) -> tuple[list[tuple[Path, dict[str, Any]]], list[str]]:
     """(directory, results) for every readable ``*/results.json``, plus one line per unreadable one."""
     found, errors = [], []
     for f in sorted(Path(runs_dir).glob("*/results.json")):
         try:
             res = json.loads(f.read_text())
-            if not isinstance(res, dict) or any(k not in res for k in _REQUIRED):
-                raise ValueError(f"expected an object with keys {list(_REQUIRED)}")
+            _validate(res)
             found.append((f.parent, res))
         except (OSError, ValueError) as exc:
             errors.append(f"{f.parent.name}/results.json could not be read: {exc}")
@@ -58,7 +75,10 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     out += [f"Dissertation: {res.get('dissertation_ref', '—')}. "
            f"Checks passed: {ok}/{n}. Wall time: {fmt(res.get('wall_time_s'))} s.", ""]
     if res.get("error"):
-        out += [f"**The run failed**: {fmt(res['error'])}", ""]
+        reached = f" (reached t = {fmt(res['t_reached'])} s)" if res.get("t_reached") is not None else ""
+        out += [f"**The run is {res.get('status', 'failed')}**{reached}: {fmt(res['error'])}", ""]
+    for e in res.get("write_errors") or []:
+        out += [f"- write problem: {fmt(e)}"]
     ref = res.get("reference") or {}
     if ref:
         out += ["**The dissertation's claim**", ""]
@@ -95,8 +115,20 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     return out
 
 
-def write_report(runs_dir: str | Path) -> Path:
-    """Write ``runs_dir/REPORT.md`` from the ``results.json`` of each study directory; returns its path."""
+def _status(res: dict[str, Any]) -> str:
+    ok, n = _checks(res)
+    status = res.get("status", "complete")
+    if status != "complete" or res.get("error"):
+        return f"**{str(status).upper()}**"
+    return "no checks" if n == 0 else "PASS" if ok == n else "**FAIL**"
+
+
+def write_report(runs_dir: str | Path) -> tuple[Path, list[str]]:
+    """Write ``runs_dir/REPORT.md`` from the ``results.json`` of each study directory.
+
+    Returns its path and one line per ``results.json`` that could not be read or is malformed
+    (the report lists them too; the CLI exits 1 when there is any).
+    """
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
         raise ValueError(f"expected a directory of study runs (DIR/NAME/results.json), got {str(runs_dir)!r}")
@@ -112,15 +144,15 @@ def write_report(runs_dir: str | Path) -> Path:
         ok, n = _checks(res)
         anchor = re.sub(r"[^a-z0-9 -]", "", str(res["study"]).lower()).replace(" ", "-")
         lines.append(f"| [{res['study']}](#{anchor}) | {fmt(res.get('dissertation_ref'))} | {ok}/{n} | "
-                     f"{'**ERROR**' if res.get('error') else 'no checks' if n == 0 else 'PASS' if ok == n else '**FAIL**'} | {fmt(res.get('wall_time_s'))} |")
+                     f"{_status(res)} | {fmt(res.get('wall_time_s'))} |")
     lines.append("")
     if errors:
         lines += ["**Unreadable results**", ""] + [f"- {e}" for e in errors] + [""]
     for d, res in found:
         lines += _section(d, res, runs_dir)
     path = runs_dir / "REPORT.md"
-    path.write_text("\n".join(lines).rstrip() + "\n")
-    return path
+    write_text_atomic(path, "\n".join(lines).rstrip() + "\n")
+    return path, errors
 
 
 __all__ = ["write_report", "load_results", "fmt"]

@@ -10,8 +10,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from eqv.errors import PartialRunError
+from eqv.errors import InputError, PartialRunError, RunInterrupted
 from eqv.lab.format import fmt as _fmt
+from eqv.lab.rundir import RunDirectory, describe_os_error, write_text_atomic
 from eqv.lab.studies.registry import Context, Study, StudyResult, get
 
 
@@ -24,11 +25,11 @@ def parse_overrides(study: Study, assignments: Sequence[str]) -> dict[str, Any]:
     params = dict(study.params)
     for item in assignments:
         if "=" not in item:
-            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
         key, raw = item.split("=", 1)
         key = key.strip()
         if key not in params:
-            raise ValueError(f"study {study.name!r} has no parameter {key!r}; expected one of: {', '.join(params)}")
+            raise InputError(f"study {study.name!r} has no parameter {key!r}; expected one of: {', '.join(params)}")
         default = params[key]
         try:
             value = json.loads(raw)
@@ -36,14 +37,14 @@ def parse_overrides(study: Study, assignments: Sequence[str]) -> dict[str, Any]:
             if isinstance(default, str):
                 value = raw
             else:
-                raise ValueError(f"--set {key}: {raw!r} is not a valid value; expected JSON like {json.dumps(default)}") from None
+                raise InputError(f"--set {key}: {raw!r} is not a valid value; expected JSON like {json.dumps(default)}") from None
         params[key] = _coerce(key, value, default)
     return params
 
 
 def _coerce(key: str, value: Any, default: Any) -> Any:
-    def bad() -> ValueError:
-        return ValueError(f"--set {key}: expected a value like {json.dumps(default)}, got {json.dumps(value)}")
+    def bad() -> InputError:
+        return InputError(f"--set {key}: expected a value like {json.dumps(default)}, got {json.dumps(value)}")
 
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -103,77 +104,123 @@ def table(result: StudyResult) -> str:
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write numeric arrays (and string ids) to a compressed ``.npz``; object arrays are refused."""
     clean = {}
     for k, v in arrays.items():
         a = np.asarray(v)
         if a.dtype == object:
-            raise ValueError(f"trajectory signal {k!r} is not a numeric array")
+            raise InputError(f"trajectory signal {k!r} is not a numeric array")
         clean[k] = a
     np.savez_compressed(path, **clean)  # type: ignore[arg-type]  # numpy's stub types **kwds as allow_pickle
+
+
+#: ``results.json`` ``status`` values.
+STATUSES = ("complete", "interrupted", "failed")
+
+
+def _document(header: dict[str, Any], **fields: Any) -> str:
+    return json.dumps(_jsonable({**header, **fields}), indent=2)
 
 
 def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun: str = "file",
               url: str | None = None, progress: bool = True, figures: bool = True,
               echo: Any = print) -> bool:
-    """Run one study and write its outputs to ``out_dir/name``; returns True when every check passed.
+    """Run one study into ``out_dir/name`` under the run-directory contract; True when every check passed.
 
-    A run that fails part-way writes ``trajectory.partial.npz`` and a ``results.json`` with the
-    error before the exception propagates.
+    The run is written into a temporary sibling and replaces ``out_dir/name`` when its files are
+    written (:class:`eqv.lab.rundir.RunDirectory`); ``results.json`` and the trajectory carry the
+    same ``run_id``. A run that fails or is interrupted part-way keeps what it computed: the
+    partial trajectory (``trajectory.partial.npz``) and ``results.json`` with ``status``
+    ``failed`` / ``interrupted``, the error and the time reached; then the exception propagates.
+    A bad parameter (:class:`~eqv.errors.InputError`) leaves the previous run untouched.
+    Write failures of the trajectory or a figure are reported in ``results.json`` (``write_errors``),
+    not fatal; a ``results.json`` that cannot be written raises :class:`~eqv.lab.rundir.OutputError`.
     """
     study = get(name)
     params = parse_overrides(study, overrides)
-    out = Path(out_dir) / name
-    out.mkdir(parents=True, exist_ok=True)
-    ctx = Context(out_dir=out, progress=progress)
-    finish = None
-    if rerun != "none":
-        try:
-            from viz.rerun_sink import make_sink_factory
-        except ImportError as exc:
-            echo(f"note: Rerun recording skipped ({exc})")
-        else:
-            ctx.sink_factory, finish = make_sink_factory(out, name, mode=rerun, url=url)
-    header = {"study": study.name, "dissertation_ref": study.ref, "summary": study.summary, "params": params}
-    t0 = time.perf_counter()
+    study.check_params(params)  # metrics defined for these parameters, or a clear error before anything runs
+    with RunDirectory(Path(out_dir), name) as rd:
+        out = rd.path
+        ctx = Context(out_dir=out, progress=progress)
+        finish = None
+        if rerun != "none":
+            try:
+                from viz.rerun_sink import make_sink_factory
+            except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
+                echo(f"note: Rerun recording skipped ({exc})")
+            else:
+                ctx.sink_factory, finish = make_sink_factory(out, name, mode=rerun, url=url, figures=study.figures)
+        header = {"study": study.name, "dissertation_ref": study.ref, "summary": study.summary, "params": params,
+                  "run_id": rd.run_id}
+        t0 = time.perf_counter()
 
-    def close_recording(trajectory: dict[str, np.ndarray] | None) -> None:
-        if finish is not None:
-            rrd = finish(trajectory)
-            if rrd is not None:
-                echo(f"recording: {rrd}")
+        def close_recording(trajectory: dict[str, np.ndarray] | None) -> None:
+            if finish is not None:
+                rrd = finish(trajectory)
+                if rrd is not None:
+                    echo(f"recording: {Path(out_dir) / name / rrd.name}")
 
-    try:
-        result = study.run(params, ctx)
-    except PartialRunError as exc:
-        close_recording(None)
-        write_npz(out / "trajectory.partial.npz", exc.partial.arrays())
-        (out / "results.json").write_text(json.dumps(_jsonable({**header, "error": str(exc), "metrics": {},
-                                                                  "reference": {}, "checks": []}), indent=2))
-        raise
-    except BaseException:
-        close_recording(None)
-        raise
-    wall = time.perf_counter() - t0
-    close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
-    if "t" not in result.trajectory:
-        raise ValueError(f"study {name!r} returned a trajectory without 't'")
-    write_npz(out / "trajectory.npz", result.trajectory)
-    fig_paths: list[str] = []
-    if figures:
+        def keep_partial(exc: BaseException, status: str, partial: Any) -> None:
+            close_recording(None)
+            write_errors = []
+            t_reached = None
+            if partial is not None and len(partial.t):
+                t_reached = float(partial.t[-1])
+                try:
+                    write_npz(out / "trajectory.partial.npz", {**partial.arrays(), "run_id": np.array(rd.run_id)})
+                except OSError as err:
+                    write_errors.append(describe_os_error(err, Path(out_dir) / name / "trajectory.partial.npz"))
+            write_text_atomic(out / "results.json", _document(
+                header, status=status, error=f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__,
+                t_reached=t_reached, metrics={}, reference={}, checks=[], write_errors=write_errors,
+                wall_time_s=time.perf_counter() - t0))
+            rd.commit()
+
         try:
+            result = study.run(params, ctx)
+        except RunInterrupted as exc:
+            keep_partial(exc, "interrupted", exc.partial)
+            raise
+        except PartialRunError as exc:
+            keep_partial(exc, "failed", exc.partial)
+            raise
+        except InputError:
+            close_recording(None)
+            raise  # nothing ran that is worth keeping; the previous run stays
+        except KeyboardInterrupt as exc:
+            keep_partial(exc, "interrupted", None)
+            raise
+        except Exception as exc:  # e.g. a solver that did not converge
+            keep_partial(exc, "failed", None)
+            raise
+        wall = time.perf_counter() - t0
+        close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
+        if "t" not in result.trajectory:
+            raise InputError(f"study {name!r} returned a trajectory without 't'")
+        write_errors: list[str] = []
+        try:
+            write_npz(out / "trajectory.npz", {**result.trajectory, "run_id": np.array(rd.run_id)})
+        except OSError as err:
+            write_errors.append(describe_os_error(err, Path(out_dir) / name / "trajectory.npz"))
+        fig_paths: list[str] = []
+        if figures and study.figures:
             from viz import figures as figs
-        except ImportError:  # pragma: no cover - viz ships with the package
-            figs = None  # type: ignore[assignment]
-        if figs is not None and figs.available():
-            fig_paths = [str(p.name) for p in figs.make_figures(name, result.trajectory, result.metrics, out)]
-        elif figs is not None:
-            echo("note: figures need matplotlib: pip install 'eqv-testbed[plots]'")
-    doc = {**header, "metrics": result.metrics, "reference": result.reference,
-           "checks": [c.as_dict() for c in result.checks],
-           "rows": [{"quantity": r.quantity, "ours": r.ours, "dissertation": r.dissertation, "note": r.note}
-                    for r in result.rows],
-           "figures": fig_paths, "wall_time_s": wall}
-    (out / "results.json").write_text(json.dumps(_jsonable(doc), indent=2))
+
+            if figs.available():
+                made, errs = figs.make_figures(study.figures, result.trajectory, out, study=name)
+                fig_paths = [p.name for p in made]
+                write_errors += errs
+            else:
+                echo("note: figures need matplotlib: pip install 'eqv-testbed[plots]'")
+        doc = _document(header, status="complete", metrics=result.metrics, reference=result.reference,
+                        checks=[c.as_dict() for c in result.checks],
+                        rows=[{"quantity": r.quantity, "ours": r.ours, "dissertation": r.dissertation, "note": r.note}
+                              for r in result.rows],
+                        figures=fig_paths, write_errors=write_errors, wall_time_s=wall)
+        write_text_atomic(out / "results.json", doc)
+        rd.commit()
+    for e in write_errors:
+        echo(f"eqv: {e}")
     passed = all(c.passed for c in result.checks)
     echo(f"\n== {name} ({study.ref}) - {wall:.1f} s - {'all checks passed' if passed else 'CHECKS FAILED'}")
     echo(table(result))

@@ -30,6 +30,7 @@ from eqv.metrics import measure_decay, shadow_switch_count
 from eqv.reference import rigid_body_mrp
 from eqv.sim import simulate
 from eqv.system import System
+from viz.figures import FigureSpec, Panel
 
 Law = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -185,15 +186,30 @@ def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
     return StudyResult(metrics, ref, checks, traj, rows)
 
 
+# ----------------------------------------------------------------------------- figures
+# The dissertation's figures this module's studies redraw: panels name the recorded signals
+# (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
+FIGURES_MRP_TUMBLE: tuple[FigureSpec, ...] = (FigureSpec("2.5", "MRP Feedback Control Law Simulation Without Control Constraints", (
+        Panel("MRP attitude sigma", ("sigma", "ind_sigma"), "sigma"),
+        Panel("body angular velocity omega", ("omega", "ind_omega"), "omega (rad/s)"),
+        Panel("control torque u", ("u",), "u (N m)"),
+        Panel("state error ln eps_i (2.84)", ("eps",), "ln eps_i", "ln"))),)
+FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (FigureSpec("2.6", "Saturated MRP Feedback Control Law Simulation", (
+        Panel("MRP attitude sigma", ("sigma",), "sigma"),
+        Panel("body angular velocity omega", ("omega",), "omega (rad/s)"),
+        Panel("control torque u (saturated)", ("u",), "u (N m)"),
+        Panel("sigma, first 120 s; grey: Vdot > 0", ("sigma",), "sigma", xmax=120.0, shade="Vdot"))),)
+
+
 register(Study(
     name="mrp-tumble", ref="2.3.4.1, Table 2.1, Fig 2.5, Table 2.2",
     summary="MRP regulator (2.71) stops a tumbling body; decay times/frequencies vs the linear design",
     params={**TABLE_2_1, "dt": 0.01, "t_final": 300.0, "record_every": 10},
-    run=run_tumble, figures=("2.5",)))
+    run=run_tumble, figures=FIGURES_MRP_TUMBLE))
 
 register(Study(
     name="mrp-saturated", ref="2.3.4.2, Fig 2.6",
     summary="saturated MRP law (2.88), u_max = 1 N m: tumbles, saturation, Vdot > 0 intervals",
     params={**TABLE_2_1, "u_max": 1.0, "dt": 0.01, "t_final": 800.0, "record_every": 10,
             "independent_tolerance": 1e-6},
-    run=run_saturated, figures=("2.6",)))
+    run=run_saturated, figures=FIGURES_MRP_SATURATED))

@@ -21,6 +21,7 @@ from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, re
 from eqv.metrics import energy_error_stats, local_minima, roughness
 from eqv.sim import Trajectory, simulate
 from eqv.system import System
+from viz.figures import FigureSpec, Panel
 
 # ----------------------------------------------------------------------------- shared helpers
 #: Polyline through the point masses of the forked chain for the snapshots of Fig 3.6 ("" is the
@@ -294,21 +295,44 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     return StudyResult(metrics, reference, checks, traj, rows)
 
 
+# ----------------------------------------------------------------------------- figures
+# The dissertation's figures this module's studies redraw: panels name the recorded signals
+# (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
+FIGURES_THREE_LINK_EIGEN: tuple[FigureSpec, ...] = (FigureSpec("3.2", "Three-Link Manipulator Simulation", (
+        Panel("eigenvalues of the system mass matrix", ("lam",), "lambda_i (kg m^2)", symbol="lambda"),
+        Panel("eigenvector axis angular velocity Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True,
+           symbol="Omega"))),)
+FIGURES_TWO_LINK: tuple[FigureSpec, ...] = (
+        FigureSpec("3.3", "Initial Motion of Two-Link System", (
+            Panel("link configurations", ("chain_xy",), kind="snapshots"),)),
+        FigureSpec("3.4", "Unconstrained Two-Link Simulation Results", (
+            Panel("configuration angles theta", ("theta",), "theta (deg)", "deg"),
+            Panel("accelerations thetaddot and EQV rates etadot", ("theta_ddot", "eta_dot"), "thetaddot, etadot"),
+            Panel("energy error dE of the three methods", ("energy_error_*",), "dE (J)"))))
+FIGURES_FORKED_CHAIN: tuple[FigureSpec, ...] = (
+        FigureSpec("3.6", "Constrained Multi-Link Motion", (
+            Panel("link configurations", ("chain_xy",), kind="snapshots"),)),
+        FigureSpec("3.7", "Constrained Multi-Link Simulation Results", (
+            Panel("eigenvalues lambda_i", ("lam",), "lambda_i", symbol="lambda"),
+            Panel("eigenaxis angular velocities Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True, symbol="Omega"),
+            Panel("constraint error |y(t) - y(t0)|", ("constraint_error_*",), "dy (m)"))))
+
+
 register(Study(
     name="three-link-eigen", ref="3.3, Fig 3.1-3.2",
     summary="three-link eigenvalue near-misses of lambda_2, lambda_3 and Omega_23 spikes (EQV-integrated eigenfactors)",
     params={"K": 0.2, "theta0_deg": [-90.0, -30.0, 0.0], "t_final": 20.0, "rtol": 1e-10, "samples": 4000},
-    run=run_three_link_eigen, figures=("3.2",)))
+    run=run_three_link_eigen, figures=FIGURES_THREE_LINK_EIGEN))
 
 register(Study(
     name="two-link", ref="3.5.1, Table 3.1, Figs 3.3-3.4",
     summary="two-link snap-through: eta-dot vs theta-ddot and energy error of EQV / spectral inverse / LU at fixed RK4 step",
     params={"K": 1.0, "theta0_deg": [0.0, 60.0], "t_final": 20.0, "dt": 0.005, "record_every": 2},
-    run=run_two_link, figures=("3.3", "3.4")))
+    run=run_two_link, figures=FIGURES_TWO_LINK))
 
 register(Study(
     name="forked-chain", ref="3.5.2, Table 3.2, Figs 3.5-3.7",
     summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
     params={"theta0_deg": [30.0, 60.0, 0.0, 135.0], "t_final": 100.0, "dt": 0.0027, "record_every": 10,
             "delta": "eigen"},
-    run=run_forked_chain, figures=("3.6", "3.7")))
+    run=run_forked_chain, figures=FIGURES_FORKED_CHAIN))

@@ -36,6 +36,7 @@ from eqv.vscmg import (
     gimbal_frames,
     total_inertia,
 )
+from viz.figures import FigureSpec, Panel
 
 # ----------------------------------------------------------------------------- parameters
 TABLE_4_1: dict[str, Any] = {
@@ -684,14 +685,49 @@ def _null_claim_checks(case: int, m: dict[str, Any], results: dict[str, dict[str
     return []
 
 
+
 # ----------------------------------------------------------------------------- registration
 _VEL = {**TABLE_4_1, **CMG_BASELINE, **NUMERICS, "t_final": 500.0}
+
+
+# ----------------------------------------------------------------------------- figures
+# The dissertation's figures this module's studies redraw: panels name the recorded signals
+# (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
+_CMP = ("cmg_", "rw_")
+_GAMMA = Panel("gimbal angles gamma", ("gamma",) + tuple(c + "gamma" for c in _CMP), "gamma (deg)", "deg")
+_GDOT = Panel("gimbal rates gammadot", ("gamma_dot",) + tuple(c + "gamma_dot" for c in _CMP), "gammadot (rad/s)")
+_WHEEL = Panel("RW spin speeds Omega", ("Omega",) + tuple(c + "Omega" for c in _CMP), "Omega (rad/s)")
+_US = Panel("RW motor torques u_s", ("u_s",) + tuple(c + "u_s" for c in _CMP), "u_s (N m)")
+FIGURES_VSCMG_VELOCITY: tuple[FigureSpec, ...] = (
+        FigureSpec("4.4", "Spacecraft Information of gammadot Based Steering Law", (
+            Panel("determinant delta", ("delta", "cmg_delta"), "delta"),
+            Panel("orthogonality index O", ("O", "cmg_O"), "O"),
+            Panel("MRP attitude sigma", ("sigma", "cmg_sigma"), "sigma"),
+            Panel("body angular velocity omega", ("omega", "cmg_omega"), "omega (rad/s)"))),
+        FigureSpec("4.5", "VSCMG Information of gamma Based Steering Law", (
+            _GAMMA, _GDOT, Panel("CMG law: required L_r and actual L_a", ("cmg_L_r", "cmg_L_a"), "L (N m)"), _WHEEL)))
+FIGURES_VSCMG_ACCELERATION: tuple[FigureSpec, ...] = (FigureSpec("4.6", "Gimbal Acceleration Based Steering Law Simulation", (
+        Panel("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
+        Panel("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
+        Panel("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
+        Panel("work rate Wdot (4.96)", ("work_rate", "cmg_work_rate"), "Wdot (W)"))),)
+FIGURES_VSCMG_NULL_1: tuple[FigureSpec, ...] = (FigureSpec("4.7", "VSCMG Null Motion Simulation No. 1", (
+        _GAMMA, Panel("determinant delta", ("delta", "cmg_delta"), "delta"))),)
+FIGURES_VSCMG_NULL_2: tuple[FigureSpec, ...] = (FigureSpec("4.8", "VSCMG Null Motion Simulation No. 2", (_GAMMA, _GDOT, _WHEEL, _US)),)
+FIGURES_VSCMG_NULL_3: tuple[FigureSpec, ...] = (FigureSpec("4.9", "VSCMG Null Motion Simulation No. 3", (_GAMMA, _WHEEL, _US)),)
+FIGURES_VSCMG_NULL_4: tuple[FigureSpec, ...] = (FigureSpec("4.10", "VSCMG Null Motion Simulation No. 4", (_GAMMA, _GDOT, _WHEEL, _US)),)
+FIGURES_VSCMG_NULL_5: tuple[FigureSpec, ...] = (FigureSpec("4.11", "VSCMG Null Motion Simulation No. 5", (_GAMMA, _WHEEL)),)
+FIGURES_VSCMG_NULL_6: tuple[FigureSpec, ...] = (FigureSpec("4.12", "VSCMG Null Motion Simulation No. 6", (_GAMMA, _GDOT, _WHEEL, _US)),)
+NULL_FIGURES = {1: FIGURES_VSCMG_NULL_1, 2: FIGURES_VSCMG_NULL_2, 3: FIGURES_VSCMG_NULL_3, 4: FIGURES_VSCMG_NULL_4,
+                5: FIGURES_VSCMG_NULL_5, 6: FIGURES_VSCMG_NULL_6}
+
+
 register(Study(name="vscmg-velocity", ref="4.3.1, Table 4.1, Figs 4.4-4.5",
                summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
-                       "velocity-level simulation", params=_VEL, run=run_velocity, figures=("4.4", "4.5")))
+                       "velocity-level simulation", params=_VEL, run=run_velocity, figures=FIGURES_VSCMG_VELOCITY))
 register(Study(name="vscmg-acceleration", ref="4.2.4, 4.3.1, Fig 4.6",
                summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
-               params={**_VEL, "track_after": 20.0}, run=run_acceleration, figures=("4.6",)))
+               params={**_VEL, "track_after": 20.0}, run=run_acceleration, figures=FIGURES_VSCMG_ACCELERATION))
 for _case, _spec in NULL_CASES.items():
     register(Study(
         name=f"vscmg-null-{_case}", ref=f"4.3.2, Fig {_spec['figure']}",
@@ -701,4 +737,4 @@ for _case, _spec in NULL_CASES.items():
                 "Omega_f_factor": -1.0 if _case == 6 else 1.0, "a_RW": _spec["a_RW"], "a_CMG": _spec["a_CMG"],
                 "k_e": 0.1, "Ws": 2.0, "Wg": 1.0, "K": 0.0, "P": [0.0, 0.0, 0.0], **CMG_BASELINE,
                 **NUMERICS, "t_final": 100.0 if _case == 6 else 60.0},
-        run=run_null(_case), figures=(_spec["figure"],)))
+        run=run_null(_case), figures=NULL_FIGURES[_case]))

@@ -48,6 +48,7 @@ from eqv.reference import euler_rate_feedback
 from eqv.sim import Trajectory, simulate
 from eqv.system import System
 from eqv.tuning import match_gain
+from viz.figures import FigureSpec, Panel, run_signals
 
 LN10 = math.log(10.0)
 
@@ -487,17 +488,34 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
 _CHAIN = {"l": [1.0, 1.0, 1.0], "m": [1.0, 1.0, 1.0], "theta0_deg": [-90.0, 30.0, 0.0], "dt": 0.005,
           "t_final": 15.0, "P_xdot": 1.0, "late_from": 10.0}
 
+
+# ----------------------------------------------------------------------------- figures
+# The dissertation's figures this module's studies redraw: panels name the recorded signals
+# (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
+FIGURES_EQV_THREE_LINK_LARGE: tuple[FigureSpec, ...] = (FigureSpec("3.9", "Large Initial Rotation Stabilization", (
+        Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+        Panel("kinetic energy T", run_signals("T", "eqv", "xdot"), "log10 T (J)", "log10"))),)
+FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (FigureSpec("3.10", "Isolated Initial Rotation Stabilization", (
+        Panel("joint rates xdot", ("thetadot", "eqv_xdot", "xdot_xdot"), "xdot (deg/s)", "deg"),
+        Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+        Panel("control components Q_i", run_signals("Q", "eqv", "xdot"), "Q_i (N m)"))),)
+FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (FigureSpec("3.11", "Rigid Body Stabilization", (
+        Panel("control magnitude |u|", run_signals("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
+        Panel("kinetic energy T", run_signals("T", "eqv", "rate"), "log10 T (J)", "log10"),
+        Panel("body rate magnitude |omega|", run_signals("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"))),)
+
+
 register(Study(
     name="eqv-three-link-large", ref="3.6.3.1, Table 3.3, Fig 3.9",
     summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
     params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
-    run=run_large, figures=("3.9",)))
+    run=run_large, figures=FIGURES_EQV_THREE_LINK_LARGE))
 
 register(Study(
     name="eqv-three-link-isolated", ref="3.6.3.1, Table 3.4, Fig 3.10",
     summary="three-link, only link 3 moving: EQV feedback decouples the links",
     params={**_CHAIN, "thetadot0_deg": [0.0, 0.0, 10.0], "P_eta": 0.72},
-    run=run_isolated, figures=("3.10",)))
+    run=run_isolated, figures=FIGURES_EQV_THREE_LINK_ISOLATED))
 
 register(Study(
     name="eqv-rigid-body", ref="3.6.3.2, Table 3.5, Fig 3.11",
@@ -505,4 +523,4 @@ register(Study(
     params={"inertia": RIGID_BODY_INERTIA, "omega0_deg": [90.0, -70.0, 50.0], "P_eta": 0.33, "P_x": 2.0,
             "dt": 0.1, "t_final": 15.0, "late_from": 10.0,
             "coupling_sweep": [0.0, 0.5, 1.0]},
-    run=run_rigid_body, figures=("3.11",)))
+    run=run_rigid_body, figures=FIGURES_EQV_RIGID_BODY))

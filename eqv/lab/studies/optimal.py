@@ -19,6 +19,7 @@ import numpy as np
 from eqv import attitude as att
 from eqv import optimal as opt
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from viz.figures import FigureSpec, Panel
 
 PARAMS: dict[str, Any] = {
     "inertia": [0.5, 1.0, 0.7],  # kg m^2, principal axes (Table 2.3)
@@ -201,11 +202,24 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     return StudyResult(metrics, reference, checks, traj, rows)
 
 
+# ----------------------------------------------------------------------------- figures
+# The dissertation's figures this module's studies redraw: panels name the recorded signals
+# (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
+FIGURES_MRP_OPTIMAL: tuple[FigureSpec, ...] = (
+        FigureSpec("2.9", "Optimal Results for All Three Cases", (
+            Panel("principal angle Phi and |omega|", ("Phi", "*_Phi"), "Phi (deg)", "deg", right=("omega", "*_omega"),
+               right_transform="norm", right_label="|omega| (rad/s)"),
+            Panel("optimal control torque u", ("u", "*_u"), "u (N m)"))),
+        FigureSpec("2.10", "Three-Dimensional Illustration of sigma and Lambda_sigma for All Three Cases", (
+            Panel("MRP sigma", ("sigma", "*_sigma"), kind="3d"),
+            Panel("costate Lambda_sigma", ("lambda_sigma", "*_lambda_sigma", "costate", "*_costate"), kind="3d"))))
+
+
 STUDY = register(Study(
     name="mrp-optimal",
     ref="2.3.5, Table 2.3, Figs 2.9-2.10",
     summary="MRP optimal control, costate switching (2.121): sigma/sigma^S, sigma and sigma^S agree",
     params=PARAMS,
     run=run,
-    figures=("2.9", "2.10"),
+    figures=FIGURES_MRP_OPTIMAL,
 ))

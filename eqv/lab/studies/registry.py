@@ -12,6 +12,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from viz.figures import FigureSpec
+
 
 @dataclass(frozen=True)
 class Check:
@@ -96,8 +98,11 @@ class Study:
         Default parameters (the dissertation's); ``--set KEY=VALUE`` overrides them.
     run : callable
         ``run(params, ctx) -> StudyResult``.
-    figures : tuple of str
-        Dissertation figures the study reproduces (e.g. ``("2.5",)``).
+    figures : tuple of viz.figures.FigureSpec
+        The dissertation's figures the study redraws (files and Rerun blueprint panels).
+    requires : callable ``params -> None``, optional
+        Raises :class:`~eqv.errors.InputError` (what is needed, and why) when the parameters would
+        leave a metric undefined or a check vacuous (e.g. a run too short for its decay fit).
     """
 
     name: str
@@ -105,7 +110,13 @@ class Study:
     summary: str
     params: dict[str, Any]
     run: Callable[[dict[str, Any], Context], StudyResult]
-    figures: tuple[str, ...] = ()
+    figures: tuple[FigureSpec, ...] = ()
+    requires: Callable[[dict[str, Any]], None] | None = None
+
+    def check_params(self, params: dict[str, Any]) -> None:
+        """Run :attr:`requires` on ``params`` (a no-op for a study without requirements)."""
+        if self.requires is not None:
+            self.requires(params)
 
 
 REGISTRY: dict[str, Study] = {}
