@@ -21,7 +21,9 @@ def shadow_switch_count(sigma: np.ndarray) -> int:
 
 
 def extrema(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Local extrema of a sampled signal, refined by a parabola through the three samples."""
+    """Local extrema of a sampled signal, refined by a parabola through the three samples (none for < 3 samples)."""
+    if len(t) < 3:
+        return np.zeros(0), np.zeros(0)
     i = np.where((np.abs(x[1:-1]) >= np.abs(x[:-2])) & (np.abs(x[1:-1]) > np.abs(x[2:]))
                  & (np.sign(x[1:-1]) == np.sign(x[:-2])) & (np.sign(x[1:-1]) == np.sign(x[2:])))[0] + 1
     y0, y1, y2 = x[i - 1], x[i], x[i + 1]

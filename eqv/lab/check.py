@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from typing import Any
 
 import mujoco
@@ -32,6 +33,7 @@ import numpy as np
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
 from eqv import models as _models
+from eqv.errors import InputError
 from eqv.sim import simulate
 from eqv.system import System
 
@@ -62,11 +64,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
 def _load(spec: str) -> mujoco.MjModel:
     if os.path.exists(spec) or spec.endswith(".xml"):
         if not os.path.exists(spec):
-            raise ValueError(f"model file {spec!r} does not exist")
+            raise InputError(f"model file {spec!r} does not exist")
         try:
             return mujoco.MjModel.from_xml_path(spec)
         except Exception as exc:
-            raise ValueError(f"cannot load {spec!r}: {str(exc).strip().splitlines()[0]}") from None
+            raise InputError(f"cannot load {spec!r}: {' '.join(str(exc).split())}") from None  # keeps MuJoCo's line number
     return _models.load(spec)
 
 
@@ -93,11 +95,11 @@ def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_t
                traj_dt: float = 1e-3) -> dict[str, Any]:
     """Compute the figures of the check (see the module docstring); returns a JSON-able dict."""
     if model.nv == 0:
-        raise ValueError("the model has no degrees of freedom (nv = 0); nothing to check")
+        raise InputError("the model has no degrees of freedom (nv = 0); nothing to check")
     if states < 1:
-        raise ValueError(f"--states must be a positive integer, got {states}")
+        raise InputError(f"--states must be a positive integer, got {states}")
     if not (traj_time > 0 and traj_dt > 0):
-        raise ValueError("--traj-time and --traj-dt must be positive")
+        raise InputError("--traj-time and --traj-dt must be positive")
     rng = np.random.default_rng(seed)
     mech = System(model)
     m = mech.model
@@ -171,6 +173,14 @@ def format_table(name: str, worst: dict[str, float], tol: dict[str, float]) -> s
 
 def run(args: argparse.Namespace) -> int:
     """Run the check; print the table or JSON; exit code 0 if every figure is within tolerance, else 1."""
+    if args.states < 1:
+        raise InputError(f"--states must be a positive integer, got {args.states}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
+    for opt in ("traj_time", "traj_dt"):
+        v = getattr(args, opt)
+        if not (np.isfinite(v) and v > 0):
+            raise InputError(f"--{opt.replace('_', '-')} must be a positive number of seconds, got {v}")
     model = _load(args.model)
     worst = run_checks(model, states=args.states, seed=args.seed, traj_time=args.traj_time, traj_dt=args.traj_dt)
     tol = {k: float(getattr(args, f"tol_{k}")) for k in TOLERANCES}
@@ -191,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return run(args)
     except ValueError as exc:
-        print(f"error: {exc}")
+        print(f"eqv check: error: {exc}", file=sys.stderr)
         return 2
 
 

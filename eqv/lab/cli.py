@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 from pathlib import Path
@@ -164,6 +165,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError, FileNotFoundError) as exc:  # InputError and the like: the user can fix it
         print(f"eqv: error: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:  # a bug: one line, the traceback only when asked for
+        if os.environ.get("EQV_DEBUG"):
+            raise
+        print(f"eqv: internal error: {type(exc).__name__}: {exc} (set EQV_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -17,7 +17,7 @@ import numpy as np
 from eqv import constraints as cs
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, require
 from eqv.metrics import energy_error_stats, local_minima, roughness
 from eqv.sim import Trajectory, simulate
 from eqv.system import System
@@ -262,6 +262,7 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         # both are integrated with RK4 at the same fixed step, so their difference is bounded by their
         # integration errors, which grow with time: the check uses the 10 s window
         "max_q_difference_eqv_dae_10s": float(np.abs(sol["q"] - s2["q"])[np.asarray(sol.t) <= 10.0 + 1e-9].max()),
+        "agreement_window_s": float(min(10.0, sol.t[-1])),
         "dt": dt,
         "factor_tracking_error": float(sig["factor_error"].max()),
     }
@@ -274,9 +275,9 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         Check("Omega_1j = 0", metrics["max_abs_omega_separate"] < 1e-9, f"max {metrics['max_abs_omega_separate']:.1e}"),
         Check("constraint held", max(metrics["max_constraint_error_eqv"], metrics["max_constraint_error_dae"]) < 1e-4,
               f"max |dy| EQV {metrics['max_constraint_error_eqv']:.2e}, DAE {metrics['max_constraint_error_dae']:.2e}"),
-        Check("EQV and DAE trajectories agree over the first 10 s (RK4, same step)",
+        Check(f"EQV and DAE trajectories agree over the first {metrics['agreement_window_s']:g} s (RK4, same step)",
               metrics["max_q_difference_eqv_dae_10s"] < 1e-4,
-              f"max |q_EQV - q_DAE| = {metrics['max_q_difference_eqv_dae_10s']:.2e} over 10 s, "
+              f"max |q_EQV - q_DAE| = {metrics['max_q_difference_eqv_dae_10s']:.2e} over {metrics['agreement_window_s']:g} s, "
               f"{metrics['max_q_difference_eqv_dae']:.2e} over {tf:g} s, at dt = {dt}"),
     ]
     rows = [
@@ -322,7 +323,10 @@ register(Study(
     name="three-link-eigen", ref="3.3, Fig 3.1-3.2",
     summary="three-link eigenvalue near-misses of lambda_2, lambda_3 and Omega_23 spikes (EQV-integrated eigenfactors)",
     params={"K": 0.2, "theta0_deg": [-90.0, -30.0, 0.0], "t_final": 20.0, "rtol": 1e-10, "samples": 4000},
-    run=run_three_link_eigen, figures=FIGURES_THREE_LINK_EIGEN))
+    run=run_three_link_eigen, figures=FIGURES_THREE_LINK_EIGEN,
+    requires=lambda p: require(int(p["samples"]) >= 10 and float(p["t_final"]) > 0,
+                               f"samples = {p['samples']} and t_final = {p['t_final']} s: the near-miss count and the "
+                               "tracking check need at least 10 recorded states of a positive-length run")))
 
 register(Study(
     name="two-link", ref="3.5.1, Table 3.1, Figs 3.3-3.4",

@@ -25,7 +25,7 @@ from controllers import cmg as cmg_laws
 from controllers import vscmg as laws
 from eqv import attitude as att
 from eqv import models as _models
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
 from eqv.metrics import energy_used, intervals, settle_time
 from eqv.sim import Trajectory, simulate
 from eqv.system import System
@@ -727,7 +727,8 @@ register(Study(name="vscmg-velocity", ref="4.3.1, Table 4.1, Figs 4.4-4.5",
                        "velocity-level simulation", params=_VEL, run=run_velocity, figures=FIGURES_VSCMG_VELOCITY))
 register(Study(name="vscmg-acceleration", ref="4.2.4, 4.3.1, Fig 4.6",
                summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
-               params={**_VEL, "track_after": 20.0}, run=run_acceleration, figures=FIGURES_VSCMG_ACCELERATION))
+               params={**_VEL, "track_after": 20.0}, run=run_acceleration, figures=FIGURES_VSCMG_ACCELERATION,
+               requires=later_window("track_after")))
 for _case, _spec in NULL_CASES.items():
     register(Study(
         name=f"vscmg-null-{_case}", ref=f"4.3.2, Fig {_spec['figure']}",

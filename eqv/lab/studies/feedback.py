@@ -36,7 +36,7 @@ from controllers.velocity import (
     eqv_feedback_scalar,
 )
 from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
 from eqv.laws import ChainLaw, RigidBodyLaw
 from eqv.metrics import (
     exponential_error,
@@ -509,13 +509,13 @@ register(Study(
     name="eqv-three-link-large", ref="3.6.3.1, Table 3.3, Fig 3.9",
     summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
     params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
-    run=run_large, figures=FIGURES_EQV_THREE_LINK_LARGE))
+    run=run_large, figures=FIGURES_EQV_THREE_LINK_LARGE, requires=later_window("late_from")))
 
 register(Study(
     name="eqv-three-link-isolated", ref="3.6.3.1, Table 3.4, Fig 3.10",
     summary="three-link, only link 3 moving: EQV feedback decouples the links",
     params={**_CHAIN, "thetadot0_deg": [0.0, 0.0, 10.0], "P_eta": 0.72},
-    run=run_isolated, figures=FIGURES_EQV_THREE_LINK_ISOLATED))
+    run=run_isolated, figures=FIGURES_EQV_THREE_LINK_ISOLATED, requires=later_window("late_from")))
 
 register(Study(
     name="eqv-rigid-body", ref="3.6.3.2, Table 3.5, Fig 3.11",
@@ -523,4 +523,4 @@ register(Study(
     params={"inertia": RIGID_BODY_INERTIA, "omega0_deg": [90.0, -70.0, 50.0], "P_eta": 0.33, "P_x": 2.0,
             "dt": 0.1, "t_final": 15.0, "late_from": 10.0,
             "coupling_sweep": [0.0, 0.5, 1.0]},
-    run=run_rigid_body, figures=FIGURES_EQV_RIGID_BODY))
+    run=run_rigid_body, figures=FIGURES_EQV_RIGID_BODY, requires=later_window("late_from")))

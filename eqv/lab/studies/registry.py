@@ -12,6 +12,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from eqv.errors import InputError
 from viz.figures import FigureSpec
 
 
@@ -117,6 +118,25 @@ class Study:
         """Run :attr:`requires` on ``params`` (a no-op for a study without requirements)."""
         if self.requires is not None:
             self.requires(params)
+
+
+def require(condition: bool, message: str) -> None:
+    """Raise :class:`~eqv.errors.InputError` with ``message`` unless ``condition`` (for ``Study.requires``)."""
+    if not condition:
+        raise InputError(message)
+
+
+def later_window(start_key: str, *, steps: int = 2) -> Callable[[dict[str, Any]], None]:
+    """A requirement: the run lasts past ``params[start_key]`` by at least ``steps`` steps ``dt`` (a fit or
+    a check over the late part of the run needs samples there)."""
+
+    def check(params: dict[str, Any]) -> None:
+        t0, tf, dt = float(params[start_key]), float(params["t_final"]), float(params["dt"])
+        require(tf >= t0 + steps * dt, f"{start_key} = {t0:g} s must end at least {steps} steps before t_final = "
+                                       f"{tf:g} s: the late-window metrics need samples there (lower {start_key} "
+                                       f"or raise t_final)")
+
+    return check
 
 
 REGISTRY: dict[str, Study] = {}
