@@ -50,7 +50,7 @@ __all__ = [
     "null_projector",
     "null_motion",
     "rw_null_motion",
-    "work_rate",
+    "absolute_work_rate",
     "wheel_speed_excursion",
 ]
 
@@ -169,8 +169,9 @@ def tracking_matrices(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, J
 
 
 def tracking_required_torque(sigma: npt.ArrayLike, omega: npt.ArrayLike, omega_r: npt.ArrayLike,
-                             omega_r_dot: npt.ArrayLike, I: npt.ArrayLike, gs: npt.ArrayLike, gt: npt.ArrayLike,
-                             gg: npt.ArrayLike, Js: npt.ArrayLike, Omega: npt.ArrayLike, *, K: float,
+                             omega_r_dot: npt.ArrayLike, I: npt.ArrayLike,  # noqa: E741  (the dissertation's [I])
+                             gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, Js: npt.ArrayLike,
+                             Omega: npt.ArrayLike, *, K: float,
                              P: npt.ArrayLike, L: npt.ArrayLike | None = None) -> np.ndarray:
     """Required torque of the tracking law (4.54).
 
@@ -306,7 +307,7 @@ class VelocityCommand:
     gamma_dot: np.ndarray
     L_a: np.ndarray  # [Q] eta_dot, the torque the command realises
     delta: float
-    O: float
+    O: float  # noqa: E741  (the dissertation's orthogonality index O, 4.73)
     w: np.ndarray  # diagonal of [W]
     Q: np.ndarray
 
@@ -337,7 +338,7 @@ class AccelerationCommand:
     gamma_ddot: np.ndarray
     eta_dot_d: np.ndarray  # desired (Omega_dot, gamma_dot) of (4.76)
     delta: float
-    O: float
+    O: float  # noqa: E741  (the dissertation's orthogonality index O, 4.73)
     w: np.ndarray
     Q: np.ndarray  # [D0 D] of (4.77)
     D1: np.ndarray
@@ -411,8 +412,13 @@ def rw_null_motion(D0: npt.ArrayLike, Omega: npt.ArrayLike, Omega_f: npt.ArrayLi
     return float(k_e) * (e - np.linalg.pinv(D0) @ (D0 @ e))
 
 
-def work_rate(Omega: npt.ArrayLike, gamma_dot: npt.ArrayLike, u_s: npt.ArrayLike, u_g: npt.ArrayLike) -> np.ndarray:
-    """Work rate ``W_dot = sum |Omega_i u_si| + |gamma_dot_i u_gi|`` (4.96); leading axes are kept."""
+def absolute_work_rate(Omega: npt.ArrayLike, gamma_dot: npt.ArrayLike, u_s: npt.ArrayLike,
+                       u_g: npt.ArrayLike) -> np.ndarray:
+    """Absolute work rate ``W_dot = sum |Omega_i u_si| + |gamma_dot_i u_gi|`` (4.96); leading axes are kept.
+
+    The energy-use measure of the steering comparisons (every motor's power counted as spent, whatever
+    its sign). Not the signed power T-dot of (4.40) (``eqv.vscmg.power``).
+    """
     Om, gd, us, ug = (np.asarray(x, dtype=float) for x in (Omega, gamma_dot, u_s, u_g))
     if not (Om.shape == gd.shape == us.shape == ug.shape):
         raise ValueError(f"Omega, gamma_dot, u_s, u_g must have one shape, got {[Om.shape, gd.shape, us.shape, ug.shape]}")

@@ -1,12 +1,12 @@
 """The MuJoCo spacecraft of Chapter IV: a rigid hub with N variable-speed CMGs.
 
 :func:`spacecraft_vscmg` builds it (registered as the built-in model ``spacecraft_vscmg``);
-:class:`eqv.vscmg.SpacecraftVSCMG` is the bridge to the analytic model of :mod:`eqv.vscmg`, and
+:class:`eqv.vscmg.SpacecraftVSCMG` is the bridge to the analytic model of :mod:`eqv.vscmg.model`, and
 :func:`eqv.vscmg.params_from_model` reads the model's effective parameters back, so the analytic
 model and MuJoCo always use the same J_s, J_t, J_g, I_Ws.
 
-Structure (names are the contract with :mod:`eqv.vscmg`)
--------------------------------------------------------
+Structure (names are the contract with :mod:`eqv.vscmg.bridge`)
+--------------------------------------------------------------
 * body ``hub`` with free joint ``root``: qpos[0:3] position, qpos[3:7] the quaternion beta_BN
   (scalar first, body to world), qvel[0:3] the world-frame velocity of the hub origin, qvel[3:6]
   omega_B/N in **body** components.
@@ -30,14 +30,8 @@ import numpy as np
 
 from eqv import models as _models
 from eqv.errors import InputError
-from eqv.vscmg import (
-    HUB_BODY,
-    ROOT_JOINT,
-    VSCMGParams,
-    gimbal_name,
-    pyramid_geometry,
-    wheel_name,
-)
+from eqv.vscmg.bridge import HUB_BODY, ROOT_JOINT, gimbal_name, wheel_name
+from eqv.vscmg.model import VSCMGParams, pyramid_geometry
 
 __all__ = ["spacecraft_vscmg", "realisable_split", "GIMBAL_SPIN_INERTIA"]
 
@@ -163,9 +157,9 @@ def spacecraft_vscmg(
     -------
     mujoco.MjSpec
     """
-    I = np.asarray(I_s, dtype=float)
-    if I.shape == (3,):
-        I = np.diag(I)
+    I_hub = np.asarray(I_s, dtype=float)
+    if I_hub.shape == (3,):
+        I_hub = np.diag(I_hub)
     if gimbal_axes is None:
         if spin_axes is not None:
             raise InputError("spin_axes can only be given together with gimbal_axes")
@@ -185,7 +179,7 @@ def spacecraft_vscmg(
     Iws = Jsv - GIMBAL_SPIN_INERTIA if I_Ws is None else _per("I_Ws", I_Ws, n)
     Iwt = Iws / 2 if I_Wt is None else _per("I_Wt", I_Wt, n)
     # full validation of axes and inertias by the analytic parameter set (raises ValueError)
-    params = VSCMGParams(I_s=I, g_g=g_g, g_s0=g_s0, J_s=Jsv, J_t=J_t, J_g=J_g, I_Ws=Iws)
+    params = VSCMGParams(I_s=I_hub, g_g=g_g, g_s0=g_s0, J_s=Jsv, J_t=J_t, J_g=J_g, I_Ws=Iws)
     splits = [realisable_split(float(params.J_s[i]), float(params.J_t[i]), float(params.J_g[i]), float(Iws[i]),
                                float(Iwt[i]), index=i) for i in range(n)]
     ev = np.linalg.eigvalsh(params.I_s)

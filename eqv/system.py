@@ -336,8 +336,18 @@ class System:
         return out
 
     def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
-        """MuJoCo's kinetic energy (``mj_energyVel``)."""
-        return self.energy(q, v)[1]
+        """MuJoCo's kinetic energy (``mj_energyVel``) at (q, v).
+
+        Position and velocity stages on the scratch data, no ``mj_forward``: no control callback runs,
+        so it is safe inside a controller and in the signal functions of :func:`eqv.sim.simulate`.
+        """
+        q, v = self.check_state(q, v)
+        m, d = self.model, self._scratch
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_fwdPosition(m, d)
+        mujoco.mj_fwdVelocity(m, d)
+        mujoco.mj_energyVel(m, d)
+        return float(d.energy[1])
 
     def potential_energy(self, q: np.ndarray) -> float:
         """MuJoCo's potential energy (springs, gravity; ``mj_energyPos``) at q."""
@@ -349,6 +359,35 @@ class System:
         mujoco.mj_tendon(m, d)
         mujoco.mj_energyPos(m, d)
         return float(d.energy[0])
+
+    def subtree_angular_momentum(self, body: str | int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Angular momentum of a body's subtree about the subtree's centre of mass, world frame (3,).
+
+        ``mj_subtreeVel`` after the position and velocity kinematics on the scratch data (no
+        ``mj_forward``: safe inside a controller and in signal functions). For the root body of a free
+        floating system it is the inertial angular momentum about the system centre of mass.
+
+        Parameters
+        ----------
+        body : str or int
+            Body name or id.
+        q, v : ndarray, (nq,), (nv,)
+
+        Returns
+        -------
+        ndarray, (3,)
+        """
+        bid = body if isinstance(body, (int, np.integer)) else mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, body)
+        if bid < 0 or bid >= self.model.nbody:
+            raise InputError(f"unknown body {body!r}")
+        q, v = self.check_state(q, v)
+        m, d = self.model, self._scratch
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_subtreeVel(m, d)
+        return d.subtree_angmom[bid].copy()
 
     # ------------------------------------------------------------------ positions on the manifold
     def normalize(self, q: np.ndarray) -> np.ndarray:

@@ -1,25 +1,47 @@
-"""Tests of eqv/lab/studies/chapter4.py: the velocity-level model, the laws on MuJoCo (short runs), the
-registered studies and their bad-input handling. Long (500 s) runs are the studies themselves."""
+"""Tests of the chapter-4 closed loop (eqv.vscmg.closed_loop, eqv.vscmg.velocity_level) and of
+eqv/lab/studies/chapter4.py: the velocity-level model, the laws on MuJoCo (short runs), the registered
+studies and their bad-input handling. Long (500 s) runs are the studies themselves."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from eqv.lab.studies import chapter4 as ch4
+from eqv.lab.studies import chapter4 as ch4  # noqa: F401  (registers the studies)
 from eqv.lab.studies.registry import REGISTRY, Context
-from eqv.vscmg import VSCMGParams, omega_dot
+from eqv.vscmg import (
+    Plant,
+    VSCMGParams,
+    gimbal_frames,
+    make_plant,
+    omega_dot,
+    run_mujoco,
+    run_velocity_level,
+    start_state,
+    velocity_law,
+    velocity_level_rhs,
+)
 
 CTX = Context(progress=False)
 
 
 @pytest.fixture(scope="module")
-def plant() -> ch4.Plant:
-    return ch4.make_plant()
+def plant() -> Plant:
+    return make_plant()
 
 
 def _params(name: str, **over) -> dict:
     return {**REGISTRY[name].params, **over}
+
+
+def _velocity_law(plant: Plant, p: dict):
+    return velocity_law(plant.params, K=p["K"], P=p["P"], Ws0=p["Ws0"], Wg=p["Wg"], mu=p["mu"], h_bar=p["h_bar"])
+
+
+def _velocity_level(plant: Plant, law, p: dict) -> dict:
+    return run_velocity_level(plant.params, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=np.radians(p["gamma0_deg"]),
+                              Omega0=np.full(4, 14.4), t_final=p["t_final"], dt=p["dt"],
+                              record_every=p["record_every"], K=p["K"], P=p["P"])
 
 
 def test_registered() -> None:
@@ -30,7 +52,7 @@ def test_registered() -> None:
         assert s.ref.startswith("4.") and s.figures and isinstance(s.params, dict)
 
 
-def test_velocity_level_rhs_is_4_38_without_transverse_and_gimbal_inertia(plant: ch4.Plant) -> None:
+def test_velocity_level_rhs_is_4_38_without_transverse_and_gimbal_inertia(plant: Plant) -> None:
     # the eqv.vscmg model (independently written (4.38)) with J_t = J_g = 1e-13 differs from the J_t = J_g = 0
     # model by O(1e-13) relative: agreement to 1e-10 shows the velocity-level RHS is (4.38) with those terms dropped
     rng = np.random.default_rng(3)
@@ -39,18 +61,17 @@ def test_velocity_level_rhs_is_4_38_without_transverse_and_gimbal_inertia(plant:
     for _ in range(50):
         w, g, gd, Om, Od = rng.normal(size=3) * 0.2, rng.uniform(-3, 3, 4), rng.normal(size=4), rng.uniform(5, 20, 4), rng.normal(size=4)
         ref = omega_dot(tiny, w, g, gd, Om, np.zeros(4), Od)
-        gs, gt, gg = plant.frames(g)
-        ours = ch4.velocity_level_rhs(np.asarray(par.I_s), np.asarray(par.J_s), gs, gt, gg, w, Om, gd, Od)
+        gs, gt, gg = gimbal_frames(par, g)
+        ours = velocity_level_rhs(np.asarray(par.I_s), np.asarray(par.J_s), gs, gt, gg, w, Om, gd, Od)
         assert np.linalg.norm(ours - ref) < 1e-10 * np.linalg.norm(ref)
 
 
-def test_velocity_level_run_obeys_lyapunov_design(plant: ch4.Plant) -> None:
+def test_velocity_level_run_obeys_lyapunov_design(plant: Plant) -> None:
     # with J_t = J_g = 0 the regulator constraint gives Vdot = -omega^T P omega exactly (4.58)-(4.61); the
     # RK4 run (dt 0.02, 5 s) must satisfy V(t) - V(0) = int Vdot dt to the quadrature error (trapezoid, ~1e-7)
     p = _params("vscmg-velocity", t_final=5.0, dt=0.02, record_every=1)
-    law = ch4.velocity_law(plant, p)
-    r = ch4.run_velocity_level(plant, law, np.array(p["sigma0"]), np.array(p["omega0"]),
-                               np.radians(p["gamma0_deg"]), np.full(4, 14.4), p)
+    law = _velocity_law(plant, p)
+    r = _velocity_level(plant, law, p)
     Vd = r["Vdot_design"]
     integral = np.concatenate([[0.0], np.cumsum(0.5 * (Vd[1:] + Vd[:-1]) * np.diff(r["t"]))])
     assert np.max(np.abs(r["V"] - r["V"][0] - integral)) < 1e-6 * r["V"][0]
@@ -58,22 +79,24 @@ def test_velocity_level_run_obeys_lyapunov_design(plant: ch4.Plant) -> None:
     assert np.max(np.linalg.norm(r["L_a"] - r["L_r"], axis=1) / np.linalg.norm(r["L_r"], axis=1)) < 1e-12
 
 
-def test_velocity_law_on_mujoco_short(plant: ch4.Plant) -> None:
+def test_velocity_law_on_mujoco_short(plant: Plant) -> None:
     # 3 s on MuJoCo: the commanded torque equals L_r (weighted pseudo-inverse, 1e-12), no external torque so the
     # inertial angular momentum is conserved (RK4 at dt 0.01 through the start-up transient: 1e-8 relative; the
     # studies' dt 0.05 gives ~1e-6, reported as a metric), and MuJoCo stays close to the velocity-level model
     # (the neglected J_t, J_g and the servo lag: |d sigma| < 1e-2)
     p = _params("vscmg-velocity", t_final=3.0, dt=0.01, record_every=10)
-    law = ch4.velocity_law(plant, p)
-    q0, v0 = ch4.start_state(plant, law, p, np.radians(p["gamma0_deg"]), np.full(4, 14.4))
-    r = ch4.run_mujoco(plant, law, q0, v0, p, CTX, "vscmg")
-    for k in ("t", "sigma", "omega", "gamma", "gamma_dot", "Omega", "L_r", "L_a", "u_s", "u_g", "delta", "O", "work_rate"):
+    law = _velocity_law(plant, p)
+    q0, v0 = start_state(plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=np.radians(p["gamma0_deg"]),
+                         Omega0=np.full(4, 14.4))
+    r = run_mujoco(plant, law, q0, v0, t_final=p["t_final"], dt=p["dt"], record_every=p["record_every"],
+                   servo_gain=p["servo_gain"], label="vscmg")
+    for k in ("t", "sigma", "omega", "gamma", "gamma_dot", "Omega", "L_r", "L_a", "u_s", "u_g", "delta", "O",
+              "work_rate_abs"):
         assert k in r and np.all(np.isfinite(r[k]))
     assert np.max(np.linalg.norm(r["L_a"] - r["L_r"], axis=1) / np.linalg.norm(r["L_r"], axis=1)) < 1e-12
     H = r["H_N"]
     assert np.max(np.linalg.norm(H - H[0], axis=1)) < 1e-8 * np.linalg.norm(H[0])
-    ideal = ch4.run_velocity_level(plant, law, np.array(p["sigma0"]), np.array(p["omega0"]),
-                                   np.radians(p["gamma0_deg"]), np.full(4, 14.4), p)
+    ideal = _velocity_level(plant, law, p)
     assert np.max(np.abs(ideal["sigma"] - r["sigma"])) < 1e-2
 
 
@@ -104,3 +127,21 @@ def test_wheel_speed_limit_is_reported_not_clipped() -> None:
 def test_bad_parameters(name: str, over: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         REGISTRY[name].run(_params(name, **over), CTX)
+
+
+def test_velocity_level_model_shadow_switch_and_velocity_type_laws(plant: Plant) -> None:
+    from eqv.attitude import mrp_shadow
+    from eqv.vscmg import VelocityLevelModel, acceleration_law
+
+    p = _params("vscmg-velocity")
+    model = VelocityLevelModel(plant.params, _velocity_law(plant, p))
+    y = model.state([0.9, 0.5, 0.0], [0.01, 0.0, 0.0], np.zeros(4), np.full(4, 14.4))
+    y2 = model.after_step(0.0, np.zeros(0), y)
+    assert np.array_equal(y2[:3], mrp_shadow(y[:3])) and np.linalg.norm(y2[:3]) < 1.0  # (2.36) when |sigma| > 1
+    assert np.array_equal(y2[3:], y[3:]) and np.array_equal(y[:3], [0.9, 0.5, 0.0])  # y itself is not changed
+    inside = model.state([0.1, 0.2, 0.3], np.zeros(3), np.zeros(4), np.full(4, 14.4))
+    assert model.after_step(0.0, np.zeros(0), inside) is inside
+    acc = VelocityLevelModel(plant.params, acceleration_law(plant.params, K=1.7, P=[13.13, 13.04, 15.08], K_gd=1.0,
+                                                            Ws0=2.0, Wg=1.0, mu=1e-9))
+    with pytest.raises(ValueError, match="velocity-type"):
+        acc.rhs(0.0, np.zeros(0), inside)

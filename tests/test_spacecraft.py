@@ -101,9 +101,9 @@ def test_positive_gamma_turns_spin_axis_right_handed_about_gimbal_axis():
                                   np.zeros(4), wheel_angles=rng.uniform(-np.pi, np.pi, 4))
         gg, gs = _axes_in_hub(m, _forward(m, q), 4)
         Gs, Gt, Gg = V.gimbal_frames(sc.params, q[sc.gimbal_qpos])
-        np.testing.assert_allclose(gs, Gs.T, atol=1e-14)
-        np.testing.assert_allclose(gg, Gg.T, atol=1e-14)
-        np.testing.assert_allclose(np.cross(gg, gs), Gt.T, atol=1e-14)
+        np.testing.assert_allclose(gs, Gs, atol=1e-14)
+        np.testing.assert_allclose(gg, Gg, atol=1e-14)
+        np.testing.assert_allclose(np.cross(gg, gs), Gt, atol=1e-14)
 
 
 def test_effective_inertias_and_documented_deviation():

@@ -156,9 +156,9 @@ def test_cmg_srsl_and_variable_gain() -> None:
     assert np.linalg.norm(cmd.L_r - cmd.L_a) > 0.5 * abs(cmd.L_r[1])
 
 
-def test_work_rate_and_wheel_excursion() -> None:
+def test_absolute_work_rate_and_wheel_excursion() -> None:
     Om, gd, us, ug = (RNG.normal(size=(5, 4)) for _ in range(4))
-    assert np.allclose(vscmg.work_rate(Om, gd, us, ug), [sum(abs(Om[k] * us[k]) + abs(gd[k] * ug[k])) for k in range(5)])
+    assert np.allclose(vscmg.absolute_work_rate(Om, gd, us, ug), [sum(abs(Om[k] * us[k]) + abs(gd[k] * ug[k])) for k in range(5)])
     t = np.arange(5.0)
     W = np.array([[1, 1], [1, 3], [1, 1], [-4, 1], [1, 1.0]])
     rep = vscmg.wheel_speed_excursion(t, W, 2.0)
@@ -265,7 +265,7 @@ def _random_state(tr: _MuJoCoTruth, rng: np.random.Generator):
 def _frames(p, gamma):
     from eqv.vscmg import gimbal_frames
 
-    return tuple(G.T for G in gimbal_frames(p, gamma))
+    return gimbal_frames(p, gamma)  # rows (N, 3), the layout of controllers.vscmg
 
 
 def test_regulator_constraint_gives_designed_lyapunov_rate_on_mujoco(truth: _MuJoCoTruth) -> None:
@@ -283,16 +283,16 @@ def test_regulator_constraint_gives_designed_lyapunov_rate_on_mujoco(truth: _MuJ
         x = np.linalg.lstsq(np.hstack([mats.D0, mats.B]), L_r - mats.D @ gd, rcond=None)[0]
         Od, gdd = x[:4], x[4:]
         wd = truth.omega_dot(q, v, gdd, Od)
-        I = truth.M(q)[np.ix_(truth.h, truth.h)]
+        I_tot = truth.M(q)[np.ix_(truth.h, truth.h)]
         Id = truth.inertia_dot(q, gd)
-        Vdot = omega @ (I @ wd + 0.5 * Id @ omega + K * sigma)
+        Vdot = omega @ (I_tot @ wd + 0.5 * Id @ omega + K * sigma)
         design = -omega @ P @ omega
-        scale = abs(omega) @ (abs(P) @ abs(omega)) + abs(omega) @ (abs(I) @ abs(wd))
+        scale = abs(omega) @ (abs(P) @ abs(omega)) + abs(omega) @ (abs(I_tot) @ abs(wd))
         worst_ok = max(worst_ok, abs(Vdot - design) / scale)
         # the printed (4.75) sign, [D] = D1 + D2, violates the constraint by O(J_t omega_s gamma_dot)
         x2 = np.linalg.lstsq(np.hstack([mats.D0, mats.B]), L_r - (mats.D1 + mats.D2) @ gd, rcond=None)[0]
         wd2 = truth.omega_dot(q, v, x2[4:], x2[:4])
-        worst_plus = min(worst_plus, abs(omega @ (I @ wd2 + 0.5 * Id @ omega + K * sigma) - design) / scale)
+        worst_plus = min(worst_plus, abs(omega @ (I_tot @ wd2 + 0.5 * Id @ omega + K * sigma) - design) / scale)
     assert worst_ok < 1e-9
     assert worst_plus > 1e-6
 
@@ -308,13 +308,13 @@ def test_tracking_constraint_gives_4_50_on_mujoco(truth: _MuJoCoTruth) -> None:
         wr, wrd = rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.05
         gs, gt, gg = _frames(p, gamma)
         mats = vscmg.tracking_matrices(gs, gt, gg, p.J_s, p.J_t, p.J_g, Om, omega, wr)
-        I = truth.M(q)[np.ix_(truth.h, truth.h)]
-        L_r = vscmg.tracking_required_torque(sigma, omega, wr, wrd, I, gs, gt, gg, p.J_s, Om, K=K, P=P)
+        I_tot = truth.M(q)[np.ix_(truth.h, truth.h)]
+        L_r = vscmg.tracking_required_torque(sigma, omega, wr, wrd, I_tot, gs, gt, gg, p.J_s, Om, K=K, P=P)
         x = np.linalg.lstsq(np.hstack([mats.D0, mats.B]), L_r - mats.D @ gd, rcond=None)[0]
         wd = truth.omega_dot(q, v, x[4:], x[:4])
         Id = truth.inertia_dot(q, gd)
         dw = omega - wr
-        lhs = I @ (wd - wrd)
+        lhs = I_tot @ (wd - wrd)
         rhs = -K * sigma - P @ dw - 0.5 * Id @ dw
         worst = max(worst, np.linalg.norm(lhs - rhs) / (np.linalg.norm(lhs) + np.linalg.norm(P @ dw)))
     assert worst < 1e-9

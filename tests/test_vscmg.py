@@ -1,11 +1,12 @@
-"""The analytic VSCMG spacecraft model (eqv.vscmg) against MuJoCo's multibody spacecraft.
+"""The analytic VSCMG spacecraft model (eqv.vscmg.model) and its bridge (eqv.vscmg.bridge) against MuJoCo's
+multibody spacecraft.
 
 Tolerances (and why):
 * omega-dot, motor torques, mass matrix, angular momentum: 1e-9 relative (acceptance of issue 4);
   both sides are direct linear algebra; measured worst over 200 + 3 x 100 samples: omega-dot 1.2e-13,
   motor torques 1.3e-13, joint accelerations 2.2e-12, (4.36) vs M 1.8e-15, H 9.4e-15.
 * kinetic energy: 1e-12 relative (acceptance); measured 3.1e-15.
-* work rate (4.40): 1e-9 relative to the sum of the |power| terms, against a Richardson-extrapolated
+* power (4.40), the signed work rate T-dot: 1e-9 relative to the sum of the |power| terms, against a Richardson-extrapolated
   central difference of MuJoCo's kinetic energy along MuJoCo's own accelerations (error O(h^4),
   h = 1e-3, measured 7e-11).
 * Euler's equation H-dot = L for the analytic model alone (Table 4.1's J_t, J_g and J_t = J_g = 0,
@@ -98,10 +99,11 @@ def test_pyramid_frames_right_handed_and_rotate_about_gimbal_axis():
     p = V.VSCMGParams.pyramid()
     gamma = np.random.default_rng(1).uniform(-4, 4, (7, 4))
     Gs, Gt, Gg = V.gimbal_frames(p, gamma)
-    assert Gs.shape == (7, 3, 4)
+    assert Gs.shape == Gt.shape == Gg.shape == (7, 4, 3)  # rows: row i = unit vector of VSCMG i
     # orthonormal, g_s x g_t = g_g
-    np.testing.assert_allclose(np.einsum("...in,...in->...n", Gs, Gt), 0, atol=1e-15)
-    np.testing.assert_allclose(np.cross(Gs, Gt, axis=-2), Gg, atol=1e-15)
+    np.testing.assert_allclose(np.einsum("...ni,...ni->...n", Gs, Gt), 0, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(Gs, axis=-1), 1, atol=1e-15)
+    np.testing.assert_allclose(np.cross(Gs, Gt), Gg, atol=1e-15)
     # (4.21)-(4.22): d g_s / d gamma = g_t, d g_t / d gamma = -g_s (central difference, error ~h^2)
     h = 1e-6
     Sp, Tp, _ = V.gimbal_frames(p, gamma + h)
@@ -117,7 +119,7 @@ def test_delta_zero_at_table_gamma0_and_not_at_zero():
     p = V.VSCMGParams.pyramid()
     def delta(gamma):
         _, Gt, _ = V.gimbal_frames(p, gamma)
-        D1 = Gt * (p.J_s * 14.4)
+        D1 = (Gt * (p.J_s * 14.4)[:, None]).T  # [D1] = [... J_s Omega g_t_i ...], 3 x N
         return np.linalg.det(D1 @ D1.T)
     ref = delta(np.zeros(4))
     assert ref > 1e-3
@@ -168,14 +170,14 @@ def test_omega_dot_satisfies_euler_equation_for_any_inertias(J_t, J_g):
     resid = dH + np.cross(w, H0) - L
     scale = np.linalg.norm(dH, axis=1) + np.linalg.norm(np.cross(w, H0), axis=1) + np.linalg.norm(L, axis=1)
     assert (np.linalg.norm(resid, axis=1) / scale).max() < 1e-9
-    # and it is the (4.40) work rate of the (4.26)/(4.29) torques: dT/dt along the same motion
+    # and it is the (4.40) power of the (4.26)/(4.29) torques: dT/dt along the same motion
     ug, us = V.motor_torques(p, w, wd, g, gd, Om, gdd, Omd)
 
     def T(h: float) -> np.ndarray:
         return V.kinetic_energy(p, w + h * wd, g + h * gd, gd + h * gdd, Om + h * Omd)
 
     dT = (4 * (T(h / 2) - T(-h / 2)) / h - (T(h) - T(-h)) / (2 * h)) / 3
-    P = V.work_rate(w, gd, Om, ug, us, L)
+    P = V.power(w, gd, Om, ug, us, L)
     Pscale = np.abs(gd * ug).sum(-1) + np.abs(Om * us).sum(-1) + np.abs((w * L).sum(-1))
     assert (np.abs(dT - P) / Pscale).max() < 1e-9
 
@@ -226,8 +228,8 @@ def test_energy_momentum_mass_matrix_match_mujoco(sc):
             H_N = s.hub_dcm_NB(q) @ V.angular_momentum(p, st.omega, st.gamma, st.gamma_dot, st.Omega)
             assert _rel(s.angular_momentum(q, v), H_N) < 1e-9
             M = s.mass_matrix(q)
-            I = V.total_inertia(p, st.gamma)  # (4.36)
-            assert _rel(M[np.ix_(s.hub_dofs[3:], s.hub_dofs[3:])], I) < 1e-9
+            I_tot = V.total_inertia(p, st.gamma)  # (4.36)
+            assert _rel(M[np.ix_(s.hub_dofs[3:], s.hub_dofs[3:])], I_tot) < 1e-9
             assert _rel(M[np.ix_(idx, idx)], V.mass_matrix(p, st.gamma)) < 1e-9
             # M does not depend on the wheel angles
             q2 = q.copy()
@@ -235,10 +237,9 @@ def test_energy_momentum_mass_matrix_match_mujoco(sc):
             assert np.abs(s.mass_matrix(q2) - M).max() <= 1e-13 * np.abs(M).max()
 
 
-def test_work_rate_4_40_matches_energy_derivative(sc):
+def test_power_4_40_matches_energy_derivative(sc):
     """(4.40) against d/dt of MuJoCo's kinetic energy along MuJoCo's own accelerations (1e-9)."""
     rng = np.random.default_rng(4)
-    p = sc.params
     m = sc.model
     worst = 0.0
     for q, v, st, gdd, Omd, L in _samples(sc, rng, N_SAMPLES // 2):
@@ -255,7 +256,7 @@ def test_work_rate_4_40_matches_energy_derivative(sc):
         d1 = (T(h) - T(-h)) / (2 * h)
         d2 = (T(h / 2) - T(-h / 2)) / h
         Tdot_fd = (4 * d2 - d1) / 3  # Richardson: O(h^4)
-        Tdot = V.work_rate(st.omega, st.gamma_dot, st.Omega, ug, us, L)  # (4.40)
+        Tdot = V.power(st.omega, st.gamma_dot, st.Omega, ug, us, L)  # (4.40)
         scale = np.abs(st.gamma_dot * ug).sum() + np.abs(st.Omega * us).sum() + abs(st.omega @ L)
         worst = max(worst, abs(Tdot - Tdot_fd) / scale)
     assert worst < 1e-9, worst
@@ -288,12 +289,11 @@ def test_long_run_conserves_momentum_and_energy_balance(sc):
     def signals(t, q, v, tau, data):
         st = sc.read_state(q, v)
         T = V.kinetic_energy(p, st.omega, st.gamma, st.gamma_dot, st.Omega)
-        P = V.work_rate(st.omega, st.gamma_dot, st.Omega, tau[sc.gimbal_dofs], tau[sc.wheel_dofs])
+        P = V.power(st.omega, st.gamma_dot, st.Omega, tau[sc.gimbal_dofs], tau[sc.wheel_dofs])
         return {"H": sc.angular_momentum(q, v), "T": T, "P": P, "gd": st.gamma_dot}
 
-    system = System(sc.model)
     dt, tf, every = 0.01, 100.0, 5
-    traj = simulate(system, controller, t_final=tf, dt=dt, record_every=every, signals=signals)
+    traj = simulate(sc.system, controller, t_final=tf, dt=dt, record_every=every, signals=signals)
     H, T, P = traj["H"], traj["T"], traj["P"]
     assert traj.t[-1] == pytest.approx(tf)
     dH = np.abs(np.linalg.norm(H - H[0], axis=1)).max() / np.linalg.norm(H[0])
@@ -344,3 +344,33 @@ def test_bridge_rejects_foreign_models():
         V.SpacecraftVSCMG(models.load("rigid_body"))
     with pytest.raises(TypeError):
         V.SpacecraftVSCMG("spacecraft_vscmg")  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- the bridge is built on a System
+def test_bridge_is_built_on_a_system():
+    system = System("spacecraft_vscmg")
+    sc = V.SpacecraftVSCMG(system)
+    assert sc.system is system and sc.model is system.model
+    assert not any(isinstance(x, mujoco.MjData) for x in vars(sc).values())  # no MjData of its own
+    wrapped = V.SpacecraftVSCMG(models.load("spacecraft_vscmg"))  # an MjModel gets its own System
+    assert isinstance(wrapped.system, System)
+    with pytest.raises(ValueError, match="coords"):
+        V.SpacecraftVSCMG(System("spacecraft_vscmg", coords=2.0 * np.eye(system.nv)))
+
+
+def test_bridge_queries_run_no_control_callback(sc):
+    """The bridge is called inside simulate's control callback and its signal functions: none of its
+    queries may run mj_forward (which calls the process-global mjcb_control)."""
+    calls = []
+    q, v = sc.state_to_mujoco([0.1, 0.2, 0.3], [0.01, 0.02, 0.03], [0.1, 0.2, 0.3, 0.4], np.ones(4), np.full(4, 14.4))
+    previous = mujoco.get_mjcb_control()
+    mujoco.set_mjcb_control(lambda m, d: calls.append(1))
+    try:
+        sc.mixed_dynamics(q, v, np.ones(4), np.ones(4))
+        sc.forward(q, v, np.zeros(sc.model.nv))
+        sc.mass_matrix(q)
+        sc.angular_momentum(q, v)
+        sc.kinetic_energy(q, v)
+    finally:
+        mujoco.set_mjcb_control(previous)
+    assert calls == []

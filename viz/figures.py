@@ -141,7 +141,7 @@ FIGURES: dict[str, tuple[FigureSpec, ...]] = {
         _p("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
         _p("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
         _p("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
-        _p("work rate Wdot (4.96)", ("work_rate", "cmg_work_rate"), "Wdot (W)"))),),
+        _p("absolute work rate Wdot (4.96)", ("work_rate_abs", "cmg_work_rate_abs"), "Wdot (W)"))),),
     "vscmg-null-1": (FigureSpec("4.7", "VSCMG Null Motion Simulation No. 1", (
         _GAMMA, _p("determinant delta", ("delta", "cmg_delta"), "delta"))),),
     "vscmg-null-2": (FigureSpec("4.8", "VSCMG Null Motion Simulation No. 2", (_GAMMA, _GDOT, _WHEEL, _US)),),

@@ -1,40 +1,42 @@
 """Chapter IV studies: VSCMG steering, null motion and the classical CMG baseline (4.3) on MuJoCo.
 
 Every run drives the MuJoCo spacecraft ``spacecraft_vscmg`` (hub free joint, four gimbals, four
-wheels, Table 4.1) through its joint motors: a law gives wheel accelerations ``Omega_dot`` and either
-gimbal accelerations ``gamma_ddot`` (acceleration law (4.83)) or gimbal rates (velocity laws (4.69),
-(4.92), null motions (4.91)); a commanded gimbal rate is realised by a gimbal-rate servo
-``gamma_ddot = k_servo (gamma_dot_cmd - gamma_dot)``. The motor torques that realise the commanded
-accelerations with the hub free come from :meth:`eqv.vscmg.SpacecraftVSCMG.mixed_dynamics` (MuJoCo's
-M and bias; they equal (4.26)/(4.29)). The law is evaluated at every RK4 stage (eqv.sim.simulate).
+wheels, Table 4.1) through its joint motors with a law of :mod:`eqv.vscmg.closed_loop`: wheel
+accelerations ``Omega_dot`` and either gimbal accelerations (acceleration law (4.83)) or gimbal rates
+(velocity laws (4.69), (4.92), null motions (4.91)) realised by a gimbal-rate servo; the motor torques
+come from :meth:`eqv.vscmg.SpacecraftVSCMG.mixed_dynamics` (MuJoCo's M and bias, = (4.26)/(4.29)).
 
 ``vscmg-velocity`` also integrates the dissertation's own velocity-level simulation of 4.3.1
-(:func:`velocity_level_rhs`: (4.38) with the transverse and gimbal inertias neglected, gimbal rates
-and wheel accelerations imposed, fixed-step RK4 on the same grid), so the two can be compared.
-"""
+(:mod:`eqv.vscmg.velocity_level`: (4.38) with the transverse and gimbal inertias neglected, gimbal
+rates and wheel accelerations imposed, fixed-step RK4 on the same grid), so the two can be compared.
 
+This module holds the studies' parameters, builds the laws' gains from them, runs and measures;
+the physics, the laws and the runners are in :mod:`eqv.vscmg`. The recorded ``work_rate_abs`` is the
+absolute work rate (4.96) (:func:`controllers.vscmg.absolute_work_rate`).
+"""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
-from controllers import cmg as cmg_laws
 from controllers import vscmg as laws
-from eqv import attitude as att
-from eqv import models as _models
+from eqv.errors import InputError
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.metrics import energy_used, intervals, settle_time
-from eqv.sim import Trajectory, simulate
-from eqv.system import System
 from eqv.vscmg import (
-    SpacecraftVSCMG,
-    VSCMGParams,
-    VSCMGState,
-    gimbal_frames,
-    total_inertia,
+    Law,
+    Plant,
+    acceleration_law,
+    cmg_law,
+    make_plant,
+    null_law,
+    pyramid_geometry,
+    run_mujoco,
+    run_velocity_level,
+    start_state,
+    velocity_law,
 )
 
 # ----------------------------------------------------------------------------- parameters
@@ -77,288 +79,45 @@ OMEGA_ROUNDOFF = 1e-12
 CMG_BASELINE: dict[str, Any] = {"alpha0": 0.01, "O0": 0.01, "dP0": 0.1}
 
 
-# ----------------------------------------------------------------------------- the plant
-@dataclass
-class Plant:
-    """The MuJoCo spacecraft and its bridge, with the effective parameters of the built model."""
-
-    system: System
-    sc: SpacecraftVSCMG
-    params: VSCMGParams
-
-    def frames(self, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Row-wise (N, 3) frames g_s, g_t, g_g at ``gamma`` (4.1)-(4.2): eqv.vscmg.gimbal_frames, transposed."""
-        Gs, Gt, Gg = gimbal_frames(self.params, gamma)
-        return Gs.T, Gt.T, Gg.T
-
-    def initial(self, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray, gamma_dot0: np.ndarray,
-                sigma0: np.ndarray | None = None, omega0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        s0 = np.asarray(p["sigma0"] if sigma0 is None else sigma0, float)
-        w0 = np.asarray(p["omega0"] if omega0 is None else omega0, float)
-        return self.sc.state_to_mujoco(s0, w0, gamma0, gamma_dot0, Omega0)
-
-
+# ----------------------------------------------------------------------------- model, laws and runs from the params
 def pyramid_model_params(pyramid: str) -> dict[str, Any]:
     """Builder parameters of the study's pyramid convention (see ``NUMERICS["pyramid"]``)."""
     if pyramid == "reference":
         return {}
     if pyramid == "mirrored":
-        from eqv.vscmg import pyramid_geometry
-
         g_g, g_s0 = pyramid_geometry()
         g_s0 = np.array(g_s0, float)
         g_s0[2:] *= -1.0
         return {"gimbal_axes": np.asarray(g_g).tolist(), "spin_axes": g_s0.tolist()}
-    raise ValueError(f"parameter pyramid must be 'reference' or 'mirrored', got {pyramid!r}")
+    raise InputError(f"parameter pyramid must be 'reference' or 'mirrored', got {pyramid!r}")
 
 
-def make_plant(model_params: dict[str, Any] | None = None) -> Plant:
-    """Compile ``spacecraft_vscmg`` (optionally with builder parameters) and wrap it."""
-    model = _models.load("spacecraft_vscmg", **(model_params or {}))
-    return Plant(System(model), SpacecraftVSCMG(model), SpacecraftVSCMG(model).params)
+def _velocity_law(plant: Plant, p: dict[str, Any]) -> Law:
+    return velocity_law(plant.params, K=p["K"], P=p["P"], Ws0=p["Ws0"], Wg=p["Wg"], mu=p["mu"], h_bar=p["h_bar"])
 
 
-# ----------------------------------------------------------------------------- laws as state -> command
-@dataclass
-class Command:
-    """What a law asks of the VSCMGs at one state, with the quantities the studies record."""
-
-    Omega_dot: np.ndarray
-    L_r: np.ndarray
-    L_a: np.ndarray
-    delta: float
-    O: float
-    gamma_dot: np.ndarray | None = None  # commanded gimbal rates (velocity-type laws)
-    gamma_ddot: np.ndarray | None = None  # commanded gimbal accelerations (acceleration law)
-    extra: dict[str, Any] = field(default_factory=dict)
+def _acceleration_law(plant: Plant, p: dict[str, Any]) -> Law:
+    return acceleration_law(plant.params, K=p["K"], P=p["P"], K_gd=p["K_gd"], Ws0=p["Ws0"], Wg=p["Wg"], mu=p["mu"],
+                            h_bar=p["h_bar"])
 
 
-Law = Callable[[VSCMGState], Command]
+def _cmg_law(plant: Plant, p: dict[str, Any]) -> Law:
+    return cmg_law(plant.params, K=p["K"], P=p["P"], alpha0=p["alpha0"], O0=p["O0"], dP0=p["dP0"], h_bar=p["h_bar"])
 
 
-def velocity_law(plant: Plant, p: dict[str, Any]) -> Law:
-    """VSCMG velocity steering (4.69) for the regulator L_r (4.61)."""
-    par = plant.params
-    K, P = float(p["K"]), np.asarray(p["P"], float)
-
-    def law(st: VSCMGState) -> Command:
-        gs, gt, gg = plant.frames(st.gamma)
-        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)  # (4.61)
-        c = laws.velocity_steering(gs, gt, gg, par.J_s, st.Omega, st.omega, L_r, Ws0=p["Ws0"], Wg=p["Wg"],
-                                   mu=p["mu"], h_bar=p["h_bar"])
-        return Command(c.Omega_dot, L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot,
-                       extra={"W_s": c.w[:par.N]})
-
-    return law
+def _null_law(plant: Plant, p: dict[str, Any], Omega_f: np.ndarray, gamma_f: np.ndarray, kind: str) -> Law:
+    return null_law(plant.params, kind=kind, Omega_f=Omega_f, gamma_f=gamma_f, Ws=p["Ws"], Wg=p["Wg"], k_e=p["k_e"],
+                    a_RW=p["a_RW"], a_CMG=p["a_CMG"], alpha0=p["alpha0"], h_bar=p["h_bar"])
 
 
-def acceleration_law(plant: Plant, p: dict[str, Any]) -> Law:
-    """VSCMG acceleration steering (4.83), full inertias, K_gd."""
-    par = plant.params
-    K, P = float(p["K"]), np.asarray(p["P"], float)
-
-    def law(st: VSCMGState) -> Command:
-        gs, gt, gg = plant.frames(st.gamma)
-        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)
-        c = laws.acceleration_steering(gs, gt, gg, par.J_s, par.J_t, par.J_g, st.Omega, st.omega, st.gamma_dot,
-                                       L_r, K_gd=p["K_gd"], Ws0=p["Ws0"], Wg=p["Wg"], mu=p["mu"], h_bar=p["h_bar"])
-        # realised torque of the constraint (4.75) with the actual gimbal rates (B gamma_ddot included)
-        B = (gg * par.J_g[:, None]).T
-        L_a = c.Q[:, :par.N] @ c.Omega_dot + c.Q[:, par.N:] @ st.gamma_dot + B @ c.gamma_ddot
-        return Command(c.Omega_dot, L_r, L_a, c.delta, c.O, gamma_ddot=c.gamma_ddot,
-                       extra={"gamma_dot_d": c.eta_dot_d[par.N:]})
-
-    return law
+def _start(plant: Plant, law: Law, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return start_state(plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=gamma0, Omega0=Omega0)
 
 
-def cmg_law(plant: Plant, p: dict[str, Any]) -> Law:
-    """Classical single-gimbal CMG: modified SRSL (4.92)-(4.95), wheel speeds held constant."""
-    par = plant.params
-    K, P = float(p["K"]), np.asarray(p["P"], float)
-
-    def law(st: VSCMGState) -> Command:
-        _, gt, _ = plant.frames(st.gamma)
-        c = cmg_laws.cmg_steering(st.sigma, st.omega, gt, par.J_s, st.Omega, K=K, P=P, alpha0=p["alpha0"],
-                                  O0=p["O0"], dP0=p["dP0"], h_bar=p["h_bar"])
-        return Command(np.zeros(par.N), c.L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot,
-                       extra={"alpha": c.alpha, "dP": c.P[1, 0]})
-
-    return law
-
-
-def null_law(plant: Plant, p: dict[str, Any], Omega_f: np.ndarray, gamma_f: np.ndarray, kind: str) -> Law:
-    """Null motions with the simplified [Q] = [D0 D1] (J_t, J_g neglected), constant [W]; K = P = 0.
-
-    ``kind``: ``"vscmg"`` (4.91), ``"cmg"`` (classical, SR inverse, wheels constant) or ``"rw"``
-    (pure reaction-wheel null motion, gimbals held; Fig 4.12 dashed).
-    """
-    par = plant.params
-    n = par.N
-    w = np.concatenate([np.full(n, float(p["Ws"])), np.full(n, float(p["Wg"]))])
-    zero3 = np.zeros(3)
-
-    def law(st: VSCMGState) -> Command:
-        gs, gt, gg = plant.frames(st.gamma)
-        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, st.Omega, st.omega)
-        delta = laws.singularity_index(m.D1, h_bar=p["h_bar"])
-        if kind == "vscmg":
-            Q = np.hstack([m.D0, m.D1])
-            eta = laws.null_motion(Q, w, st.Omega, st.gamma, Omega_f, gamma_f, k_e=p["k_e"], a_RW=p["a_RW"],
-                                   a_CMG=p["a_CMG"])
-            Od, gd = eta[:n], eta[n:]
-        elif kind == "cmg":
-            D1 = cmg_laws.cmg_D1(gt, par.J_s, st.Omega)
-            Q = np.hstack([m.D0, D1])
-            gd = cmg_laws.cmg_null_motion(D1, st.gamma, gamma_f, k_e=p["k_e"],
-                                          alpha=cmg_laws.srsl_alpha(laws.singularity_index(D1), alpha0=p["alpha0"]))
-            Od = np.zeros(n)
-        elif kind == "rw":
-            Q = np.hstack([m.D0, m.D1])
-            Od, gd = laws.rw_null_motion(m.D0, st.Omega, Omega_f, k_e=p["k_e"]), np.zeros(n)
-        else:
-            raise ValueError(f"null-motion kind must be 'vscmg', 'cmg' or 'rw', got {kind!r}")
-        eta = np.r_[Od, gd]
-        L_a = Q @ eta
-        return Command(Od, zero3, L_a, delta, 0.0, gamma_dot=gd,
-                       extra={"null_residual": float(np.linalg.norm(L_a) / max(np.linalg.norm(Q) * np.linalg.norm(eta), 1e-300))})
-
-    return law
-
-
-# ----------------------------------------------------------------------------- running a law on MuJoCo
-def _gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndarray:
-    if cmd.gamma_ddot is not None:
-        return cmd.gamma_ddot
-    return servo_gain * (cmd.gamma_dot - st.gamma_dot)  # gimbal-rate servo
-
-
-def run_mujoco(plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, p: dict[str, Any], ctx: Context,
-               label: str) -> dict[str, np.ndarray]:
-    """Run ``law`` on the MuJoCo spacecraft; returns the recorded arrays (names of the issue)."""
-    sc, k = plant.sc, float(p["servo_gain"])
-
-    def controller(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        st = sc.read_state(q, v)
-        cmd = law(st)
-        return sc.mixed_dynamics(q, v, _gamma_ddot(cmd, st, k), cmd.Omega_dot).qfrc
-
-    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
-        st = sc.read_state(q, v)
-        cmd = law(st)
-        u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
-        gs, gt, gg = plant.frames(st.gamma)
-        par = plant.params
-        I = total_inertia(par, st.gamma)
-        wd = data.qacc[sc.hub_dofs[3:]]
-        # torque the VSCMGs produce in the sense of the constraint, with the *actual* gimbal rates
-        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, st.Omega, st.omega)
-        row = {"sigma": st.sigma, "omega": st.omega, "gamma": st.gamma, "gamma_dot": st.gamma_dot,
-               "Omega": st.Omega, "L_r": cmd.L_r, "L_a": cmd.L_a, "u_s": u_s, "u_g": u_g,
-               "delta": cmd.delta, "O": cmd.O, "Omega_dot": cmd.Omega_dot,
-               "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
-               "L_a_actual": m.D0 @ cmd.Omega_dot + m.D1 @ st.gamma_dot,
-               "work_rate": laws.work_rate(st.Omega, st.gamma_dot, u_s, u_g),
-               "H_N": sc.angular_momentum(q, v), "T": sc.kinetic_energy(q, v),
-               # momentum split used by the null-motion bound, and the torque on the rigid spacecraft
-               # [I] omega_dot + omega x [I] omega of (4.38) with MuJoCo's omega_dot
-               "h_spin": gs.T @ (par.I_Ws * st.Omega), "h_gimbal": gg.T @ (par.J_g * st.gamma_dot),
-               "hub_torque": I @ wd + np.cross(st.omega, I @ st.omega)}
-        for key, val in cmd.extra.items():
-            row[key] = val
-        return row
-
-    traj: Trajectory = simulate(plant.system, controller, t_final=float(p["t_final"]), q0=q0, v0=v0, dt=float(p["dt"]),
-                                record_every=int(p["record_every"]), signals=signals, sinks=ctx.sinks_for(label),
-                                progress=ctx.progress, label=label)
-    out = {k: v for k, v in traj.arrays().items() if k not in ("q", "v", "tau")}
-    return out
-
-
-def start_state(plant: Plant, law: Law, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray,
-                sigma0: np.ndarray | None = None, omega0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """MuJoCo initial state whose gimbal rates equal the law's commanded rates there (velocity-type laws).
-
-    The velocity-level simulation imposes the gimbal rates; starting the servo at them removes a
-    start-up transient that is an artefact of the servo, not of the law.
-    """
-    n = plant.params.N
-    q, v = plant.initial(p, gamma0, Omega0, np.zeros(n), sigma0, omega0)
-    gd = law(plant.sc.read_state(q, v)).gamma_dot
-    return plant.initial(p, gamma0, Omega0, np.zeros(n) if gd is None else gd, sigma0, omega0)
-
-
-# ----------------------------------------------------------------------------- the velocity-level model
-def velocity_level_rhs(I_s: np.ndarray, Js: np.ndarray, gs: np.ndarray, gt: np.ndarray, gg: np.ndarray,
-                       omega: np.ndarray, Omega: np.ndarray, gamma_dot: np.ndarray, Omega_dot: np.ndarray,
-                       L: np.ndarray | None = None) -> np.ndarray:
-    """omega-dot of (4.38) with J_t = J_g = 0 (section 4.3.1's simplified model), body frame.
-
-    ``[I] = [I_s] + sum J_s g_s g_s^T`` (4.36); ``tau_s = J_s(Omega_dot + gd w_t)``,
-    ``tau_t = J_s (Omega + w_s) gd + J_s Omega w_g``, ``tau_g = -J_s Omega w_t`` (4.37).
-    """
-    ws, wt, wg = gs @ omega, gt @ omega, gg @ omega
-    I = I_s + (gs.T * Js) @ gs  # (4.36), J_t = J_g = 0
-    tau_s = Js * (Omega_dot + gamma_dot * wt)  # (4.37a)
-    tau_t = Js * (Omega + ws) * gamma_dot + Js * Omega * wg  # (4.37b)
-    tau_g = -Js * Omega * wt  # (4.37c)
-    rhs = -np.cross(omega, I @ omega) - gs.T @ tau_s - gt.T @ tau_t - gg.T @ tau_g  # (4.38)
-    if L is not None:
-        rhs = rhs + L
-    return np.linalg.solve(I, rhs)
-
-
-def run_velocity_level(plant: Plant, law: Law, sigma0: np.ndarray, omega0: np.ndarray, gamma0: np.ndarray,
-                       Omega0: np.ndarray, p: dict[str, Any]) -> dict[str, np.ndarray]:
-    """Fixed-step RK4 of the velocity-level model with the law's gimbal rates and wheel accelerations.
-
-    State (sigma, omega, gamma, Omega); sigma switches to the shadow set (2.36) when |sigma| > 1 after
-    a step. Records the same names as :func:`run_mujoco` on the same time grid.
-    """
-    par = plant.params
-    n = par.N
-    I_s, Js = np.asarray(par.I_s), np.asarray(par.J_s)
-    zero = np.zeros(n)
-
-    def evaluate(x: np.ndarray) -> tuple[np.ndarray, Command, np.ndarray]:
-        s, w, g, Om = x[:3], x[3:6], x[6:6 + n], x[6 + n:]
-        st = VSCMGState(s, w, g, zero, Om)
-        cmd = law(st)
-        gs, gt, gg = plant.frames(g)
-        wd = velocity_level_rhs(I_s, Js, gs, gt, gg, w, Om, cmd.gamma_dot, cmd.Omega_dot)
-        return np.concatenate([0.25 * att.mrp_B(s) @ w, wd, cmd.gamma_dot, cmd.Omega_dot]), cmd, wd  # (2.41)
-
-    dt, nsteps, every = float(p["dt"]), int(round(float(p["t_final"]) / float(p["dt"]))), int(p["record_every"])
-    x = np.concatenate([sigma0, omega0, gamma0, Omega0]).astype(float)
-    rows: dict[str, list[np.ndarray]] = {}
-
-    def record(step: int, x: np.ndarray) -> None:
-        f, cmd, wd = evaluate(x)
-        s, w, g, Om = x[:3], x[3:6], x[6:6 + n], x[6 + n:]
-        gs, gt, gg = plant.frames(g)
-        wt = gt @ w
-        u_s = Js * (cmd.Omega_dot + gs @ wd + cmd.gamma_dot * wt)  # (4.26)
-        u_g = -Js * (gs @ w) * wt - Js * Om * wt  # (4.29) with J_t = J_g = 0
-        I = I_s + (gs.T * Js) @ gs
-        vals = {"t": step * dt, "sigma": s, "omega": w, "gamma": g, "gamma_dot": cmd.gamma_dot, "Omega": Om,
-                "L_r": cmd.L_r, "L_a": cmd.L_a, "u_s": u_s, "u_g": u_g, "delta": cmd.delta, "O": cmd.O,
-                "work_rate": laws.work_rate(Om, cmd.gamma_dot, u_s, u_g), "Omega_dot": cmd.Omega_dot,
-                "V": 0.5 * w @ I @ w + 2 * float(p["K"]) * math.log1p(s @ s),  # (4.58)
-                "Vdot_design": -w @ np.diag(np.asarray(p["P"], float)) @ w}  # (4.49)
-        for k_, v_ in vals.items():
-            rows.setdefault(k_, []).append(np.asarray(v_, float))
-
-    record(0, x)
-    for step in range(1, nsteps + 1):
-        k1 = evaluate(x)[0]
-        k2 = evaluate(x + 0.5 * dt * k1)[0]
-        k3 = evaluate(x + 0.5 * dt * k2)[0]
-        k4 = evaluate(x + dt * k3)[0]
-        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if x[:3] @ x[:3] > 1.0:
-            x[:3] = att.mrp_shadow(x[:3])
-        if step % every == 0 or step == nsteps:
-            record(step, x)
-    return {k_: np.stack(v_) for k_, v_ in rows.items()}
+def _run(plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, p: dict[str, Any], ctx: Context,
+         label: str) -> dict[str, np.ndarray]:
+    return run_mujoco(plant, law, q0, v0, t_final=p["t_final"], dt=p["dt"], record_every=p["record_every"],
+                      servo_gain=p["servo_gain"], sinks=ctx.sinks_for(label), progress=ctx.progress, label=label)
 
 
 # ----------------------------------------------------------------------------- metrics helpers
@@ -386,7 +145,7 @@ def _common(params: dict[str, Any]) -> dict[str, Any]:
     p = dict(params)
     for key in ("t_final", "dt", "servo_gain", "h_bar", "wheel_speed_limit"):
         if not (isinstance(p[key], (int, float)) and math.isfinite(p[key]) and p[key] > 0):
-            raise ValueError(f"parameter {key} must be a positive number, got {p[key]!r}")
+            raise InputError(f"parameter {key} must be a positive number, got {p[key]!r}")
     return p
 
 
@@ -401,11 +160,12 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     delta_scale = h_nom**6 / float(p["h_bar"]) ** 2
 
     # MuJoCo run of the velocity law through the gimbal-rate servo; gimbal rates start at the law's
-    v_law, c_law = velocity_law(plant, p), cmg_law(plant, p)
-    mj = run_mujoco(plant, v_law, *start_state(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg")
-    ideal = run_velocity_level(plant, v_law, np.asarray(p["sigma0"], float), np.asarray(p["omega0"], float),
-                               gamma0, Omega0, p)
-    cm = run_mujoco(plant, c_law, *start_state(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
+    v_law, c_law = _velocity_law(plant, p), _cmg_law(plant, p)
+    mj = _run(plant, v_law, *_start(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg")
+    ideal = run_velocity_level(plant.params, v_law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=gamma0,
+                               Omega0=Omega0, t_final=p["t_final"], dt=p["dt"], record_every=p["record_every"],
+                               K=p["K"], P=p["P"], label="ideal")
+    cm = _run(plant, c_law, *_start(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
 
     t = mj["t"]
     m: dict[str, Any] = {}
@@ -421,8 +181,8 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
             "delta_near_zero_intervals": intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]),
             "max_wheel_speed_excursion": float(np.max(np.abs(r["Omega"] - Omega0))),
             "final_Omega": r["Omega"][-1].tolist(),
-            "energy_used": energy_used(r["t"], r["work_rate"]),
-            "max_work_rate": float(np.max(r["work_rate"])),
+            "energy_used": energy_used(r["t"], r["work_rate_abs"]),
+            "max_work_rate": float(np.max(r["work_rate_abs"])),
             "max_gimbal_rate": float(np.max(np.abs(r["gamma_dot"]))),
             "wheel_saturation": laws.wheel_speed_excursion(r["t"], r["Omega"], p["wheel_speed_limit"]),
         }
@@ -516,11 +276,12 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
     n = plant.params.N
     gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
     Omega0 = np.full(n, float(p["Omega0"]))
-    q0, v0 = plant.initial(p, gamma0, Omega0, np.asarray(p["gamma_dot0"], float))
-    acc = run_mujoco(plant, acceleration_law(plant, p), q0, v0, p, ctx, "vscmg_acc")
-    v_law, c_law = velocity_law(plant, p), cmg_law(plant, p)
-    vel = run_mujoco(plant, v_law, *start_state(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg_vel")
-    cm = run_mujoco(plant, c_law, *start_state(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
+    q0, v0 = plant.sc.state_to_mujoco(np.asarray(p["sigma0"], float), np.asarray(p["omega0"], float), gamma0,
+                                      np.asarray(p["gamma_dot0"], float), Omega0)
+    acc = _run(plant, _acceleration_law(plant, p), q0, v0, p, ctx, "vscmg_acc")
+    v_law, c_law = _velocity_law(plant, p), _cmg_law(plant, p)
+    vel = _run(plant, v_law, *_start(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg_vel")
+    cm = _run(plant, c_law, *_start(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
     t = acc["t"]
     err = np.abs(acc["gamma_dot"] - acc["gamma_dot_d"])
     peak = float(np.max(np.abs(acc["gamma_dot_d"])))
@@ -539,16 +300,16 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
         "final_sigma_norm": {"acc": float(np.linalg.norm(acc["sigma"][-1])), "vel": float(np.linalg.norm(vel["sigma"][-1])),
                              "cmg": float(np.linalg.norm(cm["sigma"][-1]))},
         "max_rel_Lr_minus_La_acc": float(np.max(_rel_diff(acc["L_a"], acc["L_r"], 1e-12))),
-        "energy_used": {"acc": energy_used(t, acc["work_rate"]), "vel": energy_used(t, vel["work_rate"]),
-                        "cmg": energy_used(t, cm["work_rate"])},
-        "max_work_rate": {"acc": float(np.max(acc["work_rate"])), "cmg": float(np.max(cm["work_rate"]))},
+        "energy_used": {"acc": energy_used(t, acc["work_rate_abs"]), "vel": energy_used(t, vel["work_rate_abs"]),
+                        "cmg": energy_used(t, cm["work_rate_abs"])},
+        "max_work_rate": {"acc": float(np.max(acc["work_rate_abs"])), "cmg": float(np.max(cm["work_rate_abs"]))},
         "wheel_saturation": laws.wheel_speed_excursion(t, acc["Omega"], p["wheel_speed_limit"]),
     }
     early = t <= 30.0
-    m["work_rate_mean_first_30s"] = {"acc": float(np.mean(acc["work_rate"][early])),
-                                     "cmg": float(np.mean(cm["work_rate"][early]))}
-    m["work_rate_mean_after_100s"] = {"acc": float(np.mean(acc["work_rate"][t >= 100])),
-                                      "cmg": float(np.mean(cm["work_rate"][t >= 100]))}
+    m["work_rate_mean_first_30s"] = {"acc": float(np.mean(acc["work_rate_abs"][early])),
+                                     "cmg": float(np.mean(cm["work_rate_abs"][early]))}
+    m["work_rate_mean_after_100s"] = {"acc": float(np.mean(acc["work_rate_abs"][t >= 100])),
+                                      "cmg": float(np.mean(cm["work_rate_abs"][t >= 100]))}
     ref = {"gimbal_rates_converge_after_s": "10-20", "K_gd": 1.0}
     checks = [
         Check(f"gimbal rates track (4.76) after {p['track_after']:g} s within 5 % of the peak",
@@ -590,7 +351,7 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
         p = _common(params)
         for key in ("a_RW", "a_CMG"):
             if p[key] not in (0, 1):
-                raise ValueError(f"parameter {key} must be 0 or 1, got {p[key]!r}")
+                raise InputError(f"parameter {key} must be 0 or 1, got {p[key]!r}")
         plant = make_plant(pyramid_model_params(p["pyramid"]))
         n = plant.params.N
         gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
@@ -602,8 +363,8 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
         for kind, label in (("vscmg", "vscmg"), (spec["compare"], spec["compare"])):
             if kind is None:
                 continue
-            law = null_law(plant, p, Omega_f, gamma_f, kind)
-            results[label] = run_mujoco(plant, law, *start_state(plant, law, p, gamma0, Omega0), p, ctx, label)
+            law = _null_law(plant, p, Omega_f, gamma_f, kind)
+            results[label] = _run(plant, law, *_start(plant, law, p, gamma0, Omega0), p, ctx, label)
         r = results["vscmg"]
         m: dict[str, Any] = {}
         I_inv_norm = float(np.linalg.norm(np.linalg.inv(np.asarray(plant.params.I_s)), 2))
@@ -626,7 +387,7 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
                 "omega_bound_gimbal_term": float(I_inv_norm * np.max(np.linalg.norm(res["h_gimbal"] - res["h_gimbal"][0], axis=1))),
                 "omega_bound_spin_drift_term": float(I_inv_norm * np.max(np.linalg.norm(res["h_spin"] - res["h_spin"][0], axis=1))),
                 "max_hub_torque": float(np.max(np.linalg.norm(res["hub_torque"], axis=1))),
-                "energy_used": energy_used(res["t"], res["work_rate"]),
+                "energy_used": energy_used(res["t"], res["work_rate_abs"]),
                 "wheel_saturation": laws.wheel_speed_excursion(res["t"], res["Omega"], p["wheel_speed_limit"]),
             }
             m[label]["omega_bound"] = (m[label]["omega_bound_gimbal_term"] + m[label]["omega_bound_spin_drift_term"]

@@ -1,0 +1,355 @@
+"""VSCMG steering laws closed around the MuJoCo spacecraft (Schaub 1998, 4.2-4.3).
+
+A *law* maps the dissertation's state (:class:`~eqv.vscmg.model.VSCMGState`) to a :class:`Command`:
+wheel accelerations ``Omega_dot`` and either gimbal accelerations ``gamma_ddot`` (acceleration law
+(4.83)) or gimbal rates ``gamma_dot`` (velocity laws (4.69), (4.92), null motions (4.91)). The law
+factories take the analytic parameters and explicit gains; the same law drives the MuJoCo spacecraft
+(:func:`run_mujoco`) and the velocity-level model of 4.3.1 (:mod:`eqv.vscmg.velocity_level`).
+
+On MuJoCo a commanded gimbal rate is realised by a gimbal-rate servo
+``gamma_ddot = k_servo (gamma_dot_cmd - gamma_dot)``; the motor torques that realise the commanded
+accelerations with the hub free come from :meth:`SpacecraftVSCMG.mixed_dynamics` (MuJoCo's M and
+bias; they equal (4.26)/(4.29)). The law is evaluated at every RK4 stage (:func:`eqv.sim.simulate`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from controllers import cmg as cmg_laws
+from controllers import vscmg as laws
+from eqv.errors import InputError
+from eqv.sim import Sink, simulate
+from eqv.system import System
+from eqv.vscmg.bridge import SpacecraftVSCMG
+from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames, total_inertia
+
+__all__ = [
+    "Plant",
+    "make_plant",
+    "Command",
+    "Law",
+    "velocity_law",
+    "acceleration_law",
+    "cmg_law",
+    "null_law",
+    "NULL_MOTION_KINDS",
+    "start_state",
+    "servo_gamma_ddot",
+    "run_mujoco",
+]
+
+#: Null-motion laws of :func:`null_law`.
+NULL_MOTION_KINDS = ("vscmg", "cmg", "rw")
+
+
+# ----------------------------------------------------------------------------- the plant
+@dataclass(frozen=True)
+class Plant:
+    """The MuJoCo spacecraft: its bridge (built on the one :class:`~eqv.system.System`) and parameters.
+
+    Attributes
+    ----------
+    sc : SpacecraftVSCMG
+        The bridge; ``system`` and ``params`` are its System and effective parameters.
+    """
+
+    sc: SpacecraftVSCMG
+
+    @property
+    def system(self) -> System:
+        """The System that :func:`eqv.sim.simulate` steps (and the bridge queries)."""
+        return self.sc.system
+
+    @property
+    def params(self) -> VSCMGParams:
+        """The effective parameters of the built model (:func:`~eqv.vscmg.bridge.params_from_model`)."""
+        return self.sc.params
+
+
+def make_plant(model_params: dict[str, Any] | None = None) -> Plant:
+    """Compile the built-in ``spacecraft_vscmg`` (optionally with builder parameters) and wrap it.
+
+    Parameters
+    ----------
+    model_params : dict, optional
+        Parameters of :func:`eqv.spacecraft.spacecraft_vscmg` (e.g. ``gimbal_axes``, ``spin_axes``).
+    """
+    return Plant(SpacecraftVSCMG(System("spacecraft_vscmg", **(model_params or {}))))
+
+
+# ----------------------------------------------------------------------------- laws as state -> command
+@dataclass
+class Command:
+    """What a law asks of the VSCMGs at one state, with the quantities the studies record.
+
+    Attributes
+    ----------
+    Omega_dot : (N,)
+        Commanded wheel accelerations.
+    L_r, L_a : (3,)
+        Required torque and the torque the command realises in the sense of the constraint.
+    delta, O : float
+        Singularity index (4.70) and orthogonality index (4.73).
+    gamma_dot, gamma_ddot : (N,) or None
+        Commanded gimbal rates (velocity-type laws) or accelerations (acceleration law).
+    extra : dict
+        Law-specific signals to record.
+    """
+
+    Omega_dot: np.ndarray
+    L_r: np.ndarray
+    L_a: np.ndarray
+    delta: float
+    O: float  # noqa: E741  (the dissertation's orthogonality index O, 4.73)
+    gamma_dot: np.ndarray | None = None  # commanded gimbal rates (velocity-type laws)
+    gamma_ddot: np.ndarray | None = None  # commanded gimbal accelerations (acceleration law)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+Law = Callable[[VSCMGState], Command]
+
+
+def velocity_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, Ws0: npt.ArrayLike, Wg: npt.ArrayLike,
+                 mu: float, h_bar: float = 1.0) -> Law:
+    """VSCMG velocity steering (4.69) for the regulator L_r = K sigma + [P] omega (4.61).
+
+    Parameters
+    ----------
+    params : VSCMGParams
+    K : float
+        Attitude gain.
+    P : array_like, (3,)
+        Diagonal of the rate gain [P].
+    Ws0, Wg : float or (N,)
+        Wheel-mode and gimbal-mode weights of [W] (4.72).
+    mu : float
+        Weight decay W_s = W_s0 exp(-mu delta) (4.72).
+    h_bar : float
+        Momentum scale of delta (4.71) and O (4.74); 1 gives the dimensional indices.
+    """
+    n, Js = params.N, params.J_s
+    K, P = float(K), np.asarray(P, float)
+
+    def law(st: VSCMGState) -> Command:
+        gs, gt, gg = gimbal_frames(params, st.gamma)
+        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)  # (4.61)
+        c = laws.velocity_steering(gs, gt, gg, Js, st.Omega, st.omega, L_r, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar)
+        return Command(c.Omega_dot, L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot, extra={"W_s": c.w[:n]})
+
+    return law
+
+
+def acceleration_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, K_gd: float, Ws0: npt.ArrayLike,
+                     Wg: npt.ArrayLike, mu: float, h_bar: float = 1.0) -> Law:
+    """VSCMG acceleration steering (4.83) with the full inertias J_s, J_t, J_g.
+
+    Parameters
+    ----------
+    params : VSCMGParams
+    K, P, Ws0, Wg, mu, h_bar
+        As in :func:`velocity_law`.
+    K_gd : float
+        Gimbal-rate tracking gain of (4.83).
+    """
+    n, Js, Jt, Jg = params.N, params.J_s, params.J_t, params.J_g
+    K, P = float(K), np.asarray(P, float)
+
+    def law(st: VSCMGState) -> Command:
+        gs, gt, gg = gimbal_frames(params, st.gamma)
+        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)  # (4.61)
+        c = laws.acceleration_steering(gs, gt, gg, Js, Jt, Jg, st.Omega, st.omega, st.gamma_dot,
+                                       L_r, K_gd=K_gd, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar)
+        # realised torque of the constraint (4.75) with the actual gimbal rates (B gamma_ddot included)
+        B = (gg * Jg[:, None]).T  # (4.62d)
+        L_a = c.Q[:, :n] @ c.Omega_dot + c.Q[:, n:] @ st.gamma_dot + B @ c.gamma_ddot  # (4.75)
+        return Command(c.Omega_dot, L_r, L_a, c.delta, c.O, gamma_ddot=c.gamma_ddot,
+                       extra={"gamma_dot_d": c.eta_dot_d[n:]})
+
+    return law
+
+
+def cmg_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, alpha0: float, O0: float, dP0: float,
+            h_bar: float = 1.0) -> Law:
+    """Classical single-gimbal CMG: modified SRSL (4.92)-(4.95), wheel speeds held constant.
+
+    Parameters
+    ----------
+    params : VSCMGParams
+    K, P, h_bar
+        As in :func:`velocity_law`.
+    alpha0 : float
+        SR parameter scale, alpha = alpha0 exp(-delta) (4.93).
+    O0, dP0 : float
+        Orthogonality threshold and skew gain of the variable rate gain (4.94)-(4.95).
+    """
+    n, Js = params.N, params.J_s
+    K, P = float(K), np.asarray(P, float)
+
+    def law(st: VSCMGState) -> Command:
+        _, gt, _ = gimbal_frames(params, st.gamma)
+        c = cmg_laws.cmg_steering(st.sigma, st.omega, gt, Js, st.Omega, K=K, P=P, alpha0=alpha0,
+                                  O0=O0, dP0=dP0, h_bar=h_bar)
+        return Command(np.zeros(n), c.L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot,
+                       extra={"alpha": c.alpha, "dP": c.P[1, 0]})
+
+    return law
+
+
+def null_law(params: VSCMGParams, *, kind: str, Omega_f: npt.ArrayLike, gamma_f: npt.ArrayLike, Ws: float,
+             Wg: float, k_e: float, a_RW: float, a_CMG: float, alpha0: float, h_bar: float = 1.0) -> Law:
+    """Null motions with the simplified [Q] = [D0 D1] (J_t, J_g neglected), constant [W]; no attitude feedback.
+
+    Parameters
+    ----------
+    params : VSCMGParams
+    kind : {"vscmg", "cmg", "rw"}
+        ``"vscmg"``: the VSCMG null motion (4.91); ``"cmg"``: the classical CMG null motion (SR
+        inverse, wheels constant); ``"rw"``: the pure reaction-wheel null motion (gimbals held; Fig
+        4.12 dashed).
+    Omega_f, gamma_f : array_like, (N,)
+        Preferred wheel speeds and gimbal angles (4.85).
+    Ws, Wg : float
+        Constant wheel-mode and gimbal-mode weights of [W].
+    k_e : float
+        Null-motion gain (4.91).
+    a_RW, a_CMG : {0, 1}
+        Select the preferred wheel speeds / gimbal angles (4.86).
+    alpha0 : float
+        SR parameter scale of the CMG null motion, alpha = alpha0 exp(-delta) (4.93).
+    h_bar : float
+        Momentum scale of the recorded delta (4.71).
+    """
+    if kind not in NULL_MOTION_KINDS:
+        raise InputError(f"null-motion kind must be 'vscmg', 'cmg' or 'rw', got {kind!r}")
+    n, Js = params.N, params.J_s
+    Omega_f, gamma_f = np.asarray(Omega_f, float), np.asarray(gamma_f, float)
+    w = np.concatenate([np.full(n, float(Ws)), np.full(n, float(Wg))])
+    zero3 = np.zeros(3)
+
+    def law(st: VSCMGState) -> Command:
+        gs, gt, gg = gimbal_frames(params, st.gamma)
+        m = laws.regulator_matrices(gs, gt, gg, Js, 0.0, 0.0, st.Omega, st.omega)
+        delta = laws.singularity_index(m.D1, h_bar=h_bar)  # (4.70)
+        if kind == "vscmg":
+            Q = np.hstack([m.D0, m.D1])  # (4.66)
+            eta = laws.null_motion(Q, w, st.Omega, st.gamma, Omega_f, gamma_f, k_e=k_e, a_RW=a_RW, a_CMG=a_CMG)
+            Od, gd = eta[:n], eta[n:]
+        elif kind == "cmg":
+            D1 = cmg_laws.cmg_D1(gt, Js, st.Omega)
+            Q = np.hstack([m.D0, D1])
+            gd = cmg_laws.cmg_null_motion(D1, st.gamma, gamma_f, k_e=k_e,
+                                          alpha=cmg_laws.srsl_alpha(laws.singularity_index(D1), alpha0=alpha0))
+            Od = np.zeros(n)
+        else:  # "rw"
+            Q = np.hstack([m.D0, m.D1])
+            Od, gd = laws.rw_null_motion(m.D0, st.Omega, Omega_f, k_e=k_e), np.zeros(n)
+        eta = np.r_[Od, gd]
+        L_a = Q @ eta
+        return Command(Od, zero3, L_a, delta, 0.0, gamma_dot=gd,
+                       extra={"null_residual": float(np.linalg.norm(L_a) / max(np.linalg.norm(Q) * np.linalg.norm(eta), 1e-300))})
+
+    return law
+
+
+# ----------------------------------------------------------------------------- running a law on MuJoCo
+def start_state(plant: Plant, law: Law, *, sigma0: npt.ArrayLike, omega0: npt.ArrayLike, gamma0: npt.ArrayLike,
+                Omega0: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """MuJoCo initial state whose gimbal rates equal the law's commanded rates there (velocity-type laws).
+
+    The velocity-level simulation imposes the gimbal rates; starting the servo at them removes a
+    start-up transient that is an artefact of the servo, not of the law. For a law without commanded
+    rates (the acceleration law) the gimbals start at rest.
+
+    Returns
+    -------
+    qpos, qvel : ndarray
+    """
+    sc, n = plant.sc, plant.params.N
+    s0, w0 = np.asarray(sigma0, float), np.asarray(omega0, float)
+    q, v = sc.state_to_mujoco(s0, w0, gamma0, np.zeros(n), Omega0)
+    gd = law(sc.read_state(q, v)).gamma_dot
+    return sc.state_to_mujoco(s0, w0, gamma0, np.zeros(n) if gd is None else gd, Omega0)
+
+
+def servo_gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndarray:
+    """Gimbal accelerations of a command: its own (acceleration law) or the gimbal-rate servo's.
+
+    ``gamma_ddot = k_servo (gamma_dot_cmd - gamma_dot)`` for commanded gimbal rates.
+    """
+    if cmd.gamma_ddot is not None:
+        return cmd.gamma_ddot
+    return servo_gain * (cmd.gamma_dot - st.gamma_dot)  # gimbal-rate servo
+
+
+def run_mujoco(plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, *, t_final: float, dt: float,
+               record_every: int, servo_gain: float, sinks: Sequence[Sink] = (), progress: bool = False,
+               label: str = "mujoco") -> dict[str, np.ndarray]:
+    """Run ``law`` on the MuJoCo spacecraft with :func:`eqv.sim.simulate`; returns the recorded signals.
+
+    Parameters
+    ----------
+    plant : Plant
+    law : Law
+    q0, v0 : ndarray
+        Initial MuJoCo state (e.g. :func:`start_state`).
+    t_final, dt : float
+        End time and RK4 step (s).
+    record_every : int
+        Record every k-th step.
+    servo_gain : float
+        Gimbal-rate servo bandwidth k_servo (1/s) for velocity-type laws.
+    sinks : sequence of Sink
+        Live consumers of the recorded rows.
+    progress : bool
+        Show a progress bar.
+    label : str
+        The run's name.
+
+    Returns
+    -------
+    dict of str -> ndarray
+        ``t`` and the signals: ``sigma, omega, gamma, gamma_dot, Omega`` (state), ``L_r, L_a, delta, O,
+        Omega_dot, gamma_dot_cmd`` (the command), ``u_s, u_g`` (motor torques), ``L_a_actual``
+        ([D0] Omega_dot + [D1] gamma_dot with the actual rates), ``work_rate_abs`` (4.96), ``H_N``
+        (inertial angular momentum, world frame), ``T`` (kinetic energy), ``h_spin``, ``h_gimbal``
+        (VSCMG momentum split, body frame), ``hub_torque`` ([I] omega_dot + omega x [I] omega of (4.38)
+        with MuJoCo's omega_dot) and the law's ``extra`` signals.
+    """
+    sc, par, k = plant.sc, plant.params, float(servo_gain)
+
+    def controller(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        st = sc.read_state(q, v)
+        cmd = law(st)
+        return sc.mixed_dynamics(q, v, servo_gamma_ddot(cmd, st, k), cmd.Omega_dot).qfrc
+
+    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
+        st = sc.read_state(q, v)
+        cmd = law(st)
+        u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
+        gs, gt, gg = gimbal_frames(par, st.gamma)
+        I_tot = total_inertia(par, st.gamma)  # (4.36)
+        wd = data.qacc[sc.hub_dofs[3:]]
+        # torque the VSCMGs produce in the sense of the constraint, with the *actual* gimbal rates
+        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, st.Omega, st.omega)
+        row = {"sigma": st.sigma, "omega": st.omega, "gamma": st.gamma, "gamma_dot": st.gamma_dot,
+               "Omega": st.Omega, "L_r": cmd.L_r, "L_a": cmd.L_a, "u_s": u_s, "u_g": u_g,
+               "delta": cmd.delta, "O": cmd.O, "Omega_dot": cmd.Omega_dot,
+               "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
+               "L_a_actual": m.D0 @ cmd.Omega_dot + m.D1 @ st.gamma_dot,
+               "work_rate_abs": laws.absolute_work_rate(st.Omega, st.gamma_dot, u_s, u_g),  # (4.96)
+               "H_N": sc.angular_momentum(q, v), "T": sc.kinetic_energy(q, v),
+               # momentum split used by the null-motion bound, and the torque on the rigid spacecraft
+               # [I] omega_dot + omega x [I] omega of (4.38) with MuJoCo's omega_dot
+               "h_spin": gs.T @ (par.I_Ws * st.Omega), "h_gimbal": gg.T @ (par.J_g * st.gamma_dot),
+               "hub_torque": I_tot @ wd + np.cross(st.omega, I_tot @ st.omega)}
+        row.update(cmd.extra)
+        return row
+
+    traj = simulate(plant.system, controller, t_final=float(t_final), q0=q0, v0=v0, dt=float(dt),
+                    record_every=int(record_every), signals=signals, sinks=sinks, progress=progress, label=label)
+    return {k_: v_ for k_, v_ in traj.arrays().items() if k_ not in ("q", "v", "tau")}
