@@ -67,8 +67,16 @@ def bench_model(m: mujoco.MjModel, label: str, repeats: int) -> dict[str, float]
         return -C.T @ (S * (P * e))  # (3.87) Q = -C^T S P eta
 
     t_ctrl = _time(control, 200, repeats)
-    return {"model": label, "nv": m.nv, "mj_step_us": t_step, "rhs": t_rhs / t_step, "eigh": t_eigh / t_step,
-            "sweep": t_sweep / t_step, "control": t_ctrl / t_step, "control_us": t_ctrl}
+    return {
+        "model": label,
+        "nv": m.nv,
+        "mj_step_us": t_step,
+        "rhs": t_rhs / t_step,
+        "eigh": t_eigh / t_step,
+        "sweep": t_sweep / t_step,
+        "control": t_ctrl / t_step,
+        "control_us": t_ctrl,
+    }
 
 
 def main() -> None:
@@ -87,8 +95,10 @@ def main() -> None:
     print("| model | nv | RK4 mj_step (us) | EQV rhs | eigh | 1 Jacobi sweep | EQV control update (us) |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['model']} | {r['nv']} | {r['mj_step_us']:.2f} | {r['rhs']:.2f}x | {r['eigh']:.2f}x | "
-              f"{r['sweep']:.2f}x | {r['control']:.2f}x ({r['control_us']:.2f}) |")
+        print(
+            f"| {r['model']} | {r['nv']} | {r['mj_step_us']:.2f} | {r['rhs']:.2f}x | {r['eigh']:.2f}x | "
+            f"{r['sweep']:.2f}x | {r['control']:.2f}x ({r['control_us']:.2f}) |"
+        )
 
 
 if __name__ == "__main__":

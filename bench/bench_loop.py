@@ -46,7 +46,11 @@ def main() -> None:
     K, P = 7.11, np.array([18.67, 2.67, 10.67])
     cases = [
         ("rigid_body, no control", rb, None),
-        ("rigid_body, MRP law (2.71) + shadow switch", rb, RigidBodyLoop(rb, lambda s, w: mrp_regulator(s, w, K=K, P=P))),
+        (
+            "rigid_body, MRP law (2.71) + shadow switch",
+            rb,
+            RigidBodyLoop(rb, lambda s, w: mrp_regulator(s, w, K=K, P=P)),
+        ),
         ("rigid_body, saturated law (2.88)", rb, RigidBodyLoop(rb, SaturatedMRP(K=K, P=P, u_max=1.0))),
         ("three_link, theta-dot damping", System("three_link", K=0.0), lambda t, q, v: -0.5 * v),
     ]

@@ -53,8 +53,15 @@ def loop_once(sinks: list[Any], *, t_final: float, record_every: int) -> None:
 
     def signals(t, q, v, u6, data):
         s, w, u = att.mrp_from_quat(q[3:7]), v[3:6], u6[3:6]
-        return {"sigma": s, "omega": w, "u": u, "quat": q[3:7], "V": mrp_lyapunov(s, w, K=K, inertia=I),
-                "Vdot": mrp_lyapunov_rate(s, w, u, K=K), "Phi": att.principal_angle(q[3:7])}
+        return {
+            "sigma": s,
+            "omega": w,
+            "u": u,
+            "quat": q[3:7],
+            "V": mrp_lyapunov(s, w, K=K, inertia=I),
+            "Vdot": mrp_lyapunov_rate(s, w, u, K=K),
+            "Phi": att.principal_angle(q[3:7]),
+        }
 
     simulate(system, controller, t_final=t_final, dt=0.01, record_every=record_every, signals=signals, sinks=sinks)
 
@@ -73,6 +80,7 @@ def main(argv: list[str] | None = None) -> None:
             factory, finish = make_sink_factory(tmp / tag, "mrp-tumble", mode="file")
             run(factory)
             finish()
+
         return go
 
     print(f"{'case':<46} {'no sink (s)':>11} {'rerun (s)':>10} {'ratio':>6} {'rrd (MB)':>9}", flush=True)
@@ -81,6 +89,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{name:<46} {base:>11.3f} {sink:>10.3f} {sink / base:>6.3f} {size:>9.2f}", flush=True)
 
     for every in sorted({a.record_every, 1}, reverse=True):
+
         def loop(factory: Callable[[str], list[Any]] | None, every: int = every) -> None:
             loop_once(factory("mujoco") if factory else [], t_final=a.t_final, record_every=every)
 

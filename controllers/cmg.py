@@ -79,17 +79,30 @@ class CMGCommand:
     P: np.ndarray  # the gain matrix (4.94) used
 
 
-def cmg_steering(sigma: npt.ArrayLike, omega: npt.ArrayLike, gt: npt.ArrayLike, Js: npt.ArrayLike,
-                 Omega: npt.ArrayLike, *, K: float, P: npt.ArrayLike, alpha0: float, O0: float, dP0: float,
-                 h_bar: float = 1.0, L: npt.ArrayLike | None = None) -> CMGCommand:
+def cmg_steering(
+    sigma: npt.ArrayLike,
+    omega: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    Js: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    *,
+    K: float,
+    P: npt.ArrayLike,
+    alpha0: float,
+    O0: float,
+    dP0: float,
+    h_bar: float = 1.0,
+    L: npt.ArrayLike | None = None,
+) -> CMGCommand:
     """Oh and Vadali's modified SRSL (4.92)-(4.95) for the regulator ``L_r = K sigma + [P] omega + L`` (4.61).
 
     ``delta`` (4.70) and ``O`` (4.73) use ``h_bar`` (1: dimensional, as in Fig 4.4).
     """
     D1 = cmg_D1(gt, Js, Omega)
     delta = singularity_index(D1, h_bar=h_bar)
-    O = orthogonality_index(D1, regulator_required_torque(sigma, omega, K=K, P=np.diag(np.asarray(P, float)), L=L),
-                            h_bar=h_bar)
+    O = orthogonality_index(
+        D1, regulator_required_torque(sigma, omega, K=K, P=np.diag(np.asarray(P, float)), L=L), h_bar=h_bar
+    )
     Pm = variable_gain(P, O, O0=O0, dP0=dP0)
     L_r = regulator_required_torque(sigma, omega, K=K, P=Pm, L=L)
     alpha = srsl_alpha(delta, alpha0=alpha0)
@@ -97,8 +110,9 @@ def cmg_steering(sigma: npt.ArrayLike, omega: npt.ArrayLike, gt: npt.ArrayLike, 
     return CMGCommand(gd, L_r, D1 @ gd, delta, O, alpha, Pm)
 
 
-def cmg_null_motion(D1: npt.ArrayLike, gamma: npt.ArrayLike, gamma_f: npt.ArrayLike, *, k_e: float,
-                    alpha: float) -> np.ndarray:
+def cmg_null_motion(
+    D1: npt.ArrayLike, gamma: npt.ArrayLike, gamma_f: npt.ArrayLike, *, k_e: float, alpha: float
+) -> np.ndarray:
     """Classical CMG null motion ``gamma_dot = k_e ([I] - [D1]^T([D1][D1]^T + alpha I)^{-1}[D1])(gamma_f - gamma)``.
 
     The SR inverse (``alpha > 0``) replaces the inverse near singular gimbal sets (section 4.2.5), at
@@ -114,4 +128,3 @@ def cmg_null_motion(D1: npt.ArrayLike, gamma: npt.ArrayLike, gamma_f: npt.ArrayL
         return float(k_e) * (e - D1.T @ np.linalg.solve(A, D1 @ e))
     except np.linalg.LinAlgError:
         raise ValueError("[D1][D1]^T + alpha I is singular: use alpha > 0 for the CMG null motion") from None
-

@@ -33,13 +33,26 @@ def _gain_matrix(name: str, P: float | np.ndarray) -> np.ndarray:
 
 def _skew(w: np.ndarray) -> np.ndarray:
     z = np.zeros_like(w[..., 0])
-    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1),
-                     np.stack([w[..., 2], z, -w[..., 0]], -1),
-                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+    return np.stack(
+        [
+            np.stack([z, -w[..., 2], w[..., 1]], -1),
+            np.stack([w[..., 2], z, -w[..., 0]], -1),
+            np.stack([-w[..., 1], w[..., 0], z], -1),
+        ],
+        -2,
+    )
 
 
-def mrp_tracking(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | np.ndarray, inertia: np.ndarray,
-                 omega_r: np.ndarray | None = None, omega_r_dot: np.ndarray | None = None) -> np.ndarray:
+def mrp_tracking(
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    *,
+    K: float,
+    P: float | np.ndarray,
+    inertia: np.ndarray,
+    omega_r: np.ndarray | None = None,
+    omega_r_dot: np.ndarray | None = None,
+) -> np.ndarray:
     """Tracking law (2.70): u = -K sigma - [P] d_omega + [I] omega_r_dot + [omega~][I] omega.
 
     Parameters
@@ -78,8 +91,9 @@ def mrp_regulator(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | 
     return -K * sigma - omega @ _gain_matrix("P", P).T  # (2.71)
 
 
-def mrp_saturated(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | np.ndarray,
-                  u_max: float | np.ndarray) -> np.ndarray:
+def mrp_saturated(
+    sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | np.ndarray, u_max: float | np.ndarray
+) -> np.ndarray:
     """Saturated law (2.88): each axis uses (2.87) unless it exceeds u_max_i, then u_max_i sign(u_us_i)."""
     u_max = np.broadcast_to(np.asarray(u_max, float), (3,))
     if np.any(~np.isfinite(u_max)) or np.any(u_max <= 0):

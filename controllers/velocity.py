@@ -96,8 +96,10 @@ def _gain(gain: object, n: int, name: str = "gain", *, scalar_only: bool = False
     if P.shape == (n, n):
         _check_spd(P, name)
         return P
-    raise ValueError(f"{name} must be a positive scalar, a ({n},) vector of per-mode gains or a "
-                     f"({n}, {n}) positive-definite matrix, got shape {P.shape}")
+    raise ValueError(
+        f"{name} must be a positive scalar, a ({n},) vector of per-mode gains or a "
+        f"({n}, {n}) positive-definite matrix, got shape {P.shape}"
+    )
 
 
 def _apply(gain: float | np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -115,8 +117,14 @@ def _add_potential(Q: np.ndarray, potential_gradient: object | None, n: int) -> 
 
 
 # ----------------------------------------------------------------------------- laws
-def eqv_feedback(C: np.ndarray, S: np.ndarray, v: np.ndarray, *, gain: float | np.ndarray,
-                 potential_gradient: np.ndarray | None = None) -> np.ndarray:
+def eqv_feedback(
+    C: np.ndarray,
+    S: np.ndarray,
+    v: np.ndarray,
+    *,
+    gain: float | np.ndarray,
+    potential_gradient: np.ndarray | None = None,
+) -> np.ndarray:
     """EQV velocity feedback (3.87): Q = V_x - C^T S P^eta eta, eta = S C v.
 
     Parameters
@@ -149,8 +157,9 @@ def eqv_feedback(C: np.ndarray, S: np.ndarray, v: np.ndarray, *, gain: float | n
     return _add_potential(Q, potential_gradient, n)
 
 
-def eqv_feedback_scalar(M: np.ndarray, v: np.ndarray, *, gain: float,
-                        potential_gradient: np.ndarray | None = None) -> np.ndarray:
+def eqv_feedback_scalar(
+    M: np.ndarray, v: np.ndarray, *, gain: float, potential_gradient: np.ndarray | None = None
+) -> np.ndarray:
     """Scalar EQV feedback (3.88): Q = V_x - P^eta M v (momentum-like; no eigenfactors).
 
     Parameters
@@ -172,8 +181,9 @@ def eqv_feedback_scalar(M: np.ndarray, v: np.ndarray, *, gain: float,
     return _add_potential(Q, potential_gradient, n)
 
 
-def velocity_feedback(v: np.ndarray, *, gain: float | np.ndarray,
-                      potential_gradient: np.ndarray | None = None) -> np.ndarray:
+def velocity_feedback(
+    v: np.ndarray, *, gain: float | np.ndarray, potential_gradient: np.ndarray | None = None
+) -> np.ndarray:
     """Classical velocity feedback (3.89): Q = V_x - P^xdot v.
 
     ``v`` are the velocities of the coordinates the law is designed in (the dissertation uses the

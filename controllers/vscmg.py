@@ -61,10 +61,17 @@ RANK_TOL = 1e-12
 # ----------------------------------------------------------------------------- input checks
 def check_frames(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate three (N, 3) gimbal-frame arrays (N >= 2) and return them as float arrays."""
-    if (type(gs) is np.ndarray and type(gt) is np.ndarray and type(gg) is np.ndarray and gs.ndim == 2
-            and gs.shape[1] == 3 and gs.shape[0] >= 2 and gs.shape == gt.shape == gg.shape
-            and gs.dtype == gt.dtype == gg.dtype == np.float64
-            and math.isfinite(float(gs.sum() + gt.sum() + gg.sum()))):
+    if (
+        type(gs) is np.ndarray
+        and type(gt) is np.ndarray
+        and type(gg) is np.ndarray
+        and gs.ndim == 2
+        and gs.shape[1] == 3
+        and gs.shape[0] >= 2
+        and gs.shape == gt.shape == gg.shape
+        and gs.dtype == gt.dtype == gg.dtype == np.float64
+        and math.isfinite(float(gs.sum() + gt.sum() + gg.sum()))
+    ):
         return gs, gt, gg  # fast path for the simulation loop: already valid float arrays
     out = []
     for name, g in (("gs", gs), ("gt", gt), ("gg", gg)):
@@ -97,7 +104,9 @@ def _per_vscmg(x: npt.ArrayLike, name: str, n: int, *, positive: bool = False, n
     if not np.isfinite(a).all():
         raise ValueError(f"{name} must be finite, got {a.tolist()}")
     if positive and lo <= 0:
-        raise ValueError(f"{name} must be positive (a VSCMG with zero wheel inertia produces no torque), got {a.tolist()}")
+        raise ValueError(
+            f"{name} must be positive (a VSCMG with zero wheel inertia produces no torque), got {a.tolist()}"
+        )
     if nonneg and lo < 0:
         raise ValueError(f"{name} must be non-negative, got {a.tolist()}")
     return a
@@ -138,15 +147,25 @@ class StabilityMatrices:
     D: np.ndarray
 
 
-def frame_rates(omega: npt.ArrayLike, gs: np.ndarray, gt: np.ndarray, gg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def frame_rates(
+    omega: npt.ArrayLike, gs: np.ndarray, gt: np.ndarray, gg: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gimbal-frame components ``(omega_s, omega_t, omega_g)`` of ``omega``, each (N,).  # (4.18)"""
     w = _vec3(omega, "omega")
     return gs @ w, gt @ w, gg @ w  # (4.18)
 
 
-def tracking_matrices(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, Js: npt.ArrayLike, Jt: npt.ArrayLike,
-                      Jg: npt.ArrayLike, Omega: npt.ArrayLike, omega: npt.ArrayLike,
-                      omega_r: npt.ArrayLike) -> StabilityMatrices:
+def tracking_matrices(
+    gs: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    gg: npt.ArrayLike,
+    Js: npt.ArrayLike,
+    Jt: npt.ArrayLike,
+    Jg: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    omega: npt.ArrayLike,
+    omega_r: npt.ArrayLike,
+) -> StabilityMatrices:
     """Matrices of the tracking stability constraint (4.52)-(4.53), ``[D] = D1 - D2 + D3 + D4``.
 
     ``omega_r`` is the reference angular velocity in body components (4.43).
@@ -168,11 +187,22 @@ def tracking_matrices(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, J
     return StabilityMatrices(D0, D1, D2, D3, D4, B, D1 - D2 + D3 + D4)  # (4.53)
 
 
-def tracking_required_torque(sigma: npt.ArrayLike, omega: npt.ArrayLike, omega_r: npt.ArrayLike,
-                             omega_r_dot: npt.ArrayLike, I: npt.ArrayLike,  # noqa: E741  (the dissertation's [I])
-                             gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, Js: npt.ArrayLike,
-                             Omega: npt.ArrayLike, *, K: float,
-                             P: npt.ArrayLike, L: npt.ArrayLike | None = None) -> np.ndarray:
+def tracking_required_torque(
+    sigma: npt.ArrayLike,
+    omega: npt.ArrayLike,
+    omega_r: npt.ArrayLike,
+    omega_r_dot: npt.ArrayLike,
+    I: npt.ArrayLike,  # noqa: E741  (the dissertation's [I])
+    gs: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    gg: npt.ArrayLike,
+    Js: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    *,
+    K: float,
+    P: npt.ArrayLike,
+    L: npt.ArrayLike | None = None,
+) -> np.ndarray:
     """Required torque of the tracking law (4.54).
 
     ``I`` is the total inertia (4.36) at the current gimbal angles; ``omega_r``, ``omega_r_dot`` the
@@ -191,13 +221,27 @@ def tracking_required_torque(sigma: npt.ArrayLike, omega: npt.ArrayLike, omega_r
     _, wt, wg = frame_rates(w, gs, gt, gg)
     Lext = np.zeros(3) if L is None else _vec3(L, "L")
     h = Js * Om
-    return (float(K) * s + _gain3(P) @ dw + Lext - np.cross(w, Im @ w) - Im @ _vec3(omega_r_dot, "omega_r_dot")
-            - (h * wg) @ gt + (h * wt) @ gg)  # (4.54)
+    return (
+        float(K) * s
+        + _gain3(P) @ dw
+        + Lext
+        - np.cross(w, Im @ w)
+        - Im @ _vec3(omega_r_dot, "omega_r_dot")
+        - (h * wg) @ gt
+        + (h * wt) @ gg
+    )  # (4.54)
 
 
-def regulator_matrices(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, Js: npt.ArrayLike,
-                       Jt: npt.ArrayLike, Jg: npt.ArrayLike, Omega: npt.ArrayLike,
-                       omega: npt.ArrayLike) -> StabilityMatrices:
+def regulator_matrices(
+    gs: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    gg: npt.ArrayLike,
+    Js: npt.ArrayLike,
+    Jt: npt.ArrayLike,
+    Jg: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    omega: npt.ArrayLike,
+) -> StabilityMatrices:
     """Matrices of the regulator stability constraint (4.62)-(4.63), ``[D] = D1 - D2``.
 
     This ``[D]`` is also the one of the acceleration steering law (4.75) (erratum: ``D1 - D2``).
@@ -218,8 +262,9 @@ def regulator_matrices(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, 
     return StabilityMatrices(D0, D1, D2, zero, zero, B, D1 - D2)  # (4.63)
 
 
-def regulator_required_torque(sigma: npt.ArrayLike, omega: npt.ArrayLike, *, K: float, P: npt.ArrayLike,
-                              L: npt.ArrayLike | None = None) -> np.ndarray:
+def regulator_required_torque(
+    sigma: npt.ArrayLike, omega: npt.ArrayLike, *, K: float, P: npt.ArrayLike, L: npt.ArrayLike | None = None
+) -> np.ndarray:
     """Required torque of the regulator ``L_r = K sigma + [P] omega + L``.  # (4.61)
 
     ``P`` may be a scalar, a (3,) diagonal or a full (3, 3) matrix (e.g. the variable gain (4.94)).
@@ -269,8 +314,11 @@ def steering_weights(delta: float, n: int, *, Ws0: npt.ArrayLike, Wg: npt.ArrayL
 def _det3(A: np.ndarray) -> float:
     """Determinant of a 3 x 3 matrix by cofactors (cheaper than np.linalg.det in the simulation loop)."""
     a = A.tolist()
-    return (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
-            + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]))
+    return (
+        a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+        - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+        + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
+    )
 
 
 def _qwq_inverse_times(Q: np.ndarray, w: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -283,7 +331,8 @@ def _qwq_inverse_times(Q: np.ndarray, w: np.ndarray, rhs: np.ndarray) -> np.ndar
         ev = np.linalg.eigvalsh(A)
         raise ValueError(
             "[Q][W][Q]^T is singular: [Q] (or its weighted columns) is rank-deficient; the gimbal axes "
-            f"must not all be parallel and at least 3 weighted columns must span 3-D space (eigenvalues {ev.tolist()})")
+            f"must not all be parallel and at least 3 weighted columns must span 3-D space (eigenvalues {ev.tolist()})"
+        )
     return np.linalg.solve(A, rhs)
 
 
@@ -312,9 +361,20 @@ class VelocityCommand:
     Q: np.ndarray
 
 
-def velocity_steering(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, Js: npt.ArrayLike,
-                      Omega: npt.ArrayLike, omega: npt.ArrayLike, L_r: npt.ArrayLike, *, Ws0: npt.ArrayLike,
-                      Wg: npt.ArrayLike, mu: float, h_bar: float = 1.0) -> VelocityCommand:
+def velocity_steering(
+    gs: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    gg: npt.ArrayLike,
+    Js: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    omega: npt.ArrayLike,
+    L_r: npt.ArrayLike,
+    *,
+    Ws0: npt.ArrayLike,
+    Wg: npt.ArrayLike,
+    mu: float,
+    h_bar: float = 1.0,
+) -> VelocityCommand:
     """Velocity-based VSCMG steering (4.64)-(4.72) with ``[Q] = [D0 D1]`` of (4.62) (J_t, J_g neglected).
 
     ``delta`` (4.70)/(4.71) and ``O`` (4.73)/(4.74) use ``h_bar`` (1 gives the dimensional indices).
@@ -326,8 +386,9 @@ def velocity_steering(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, J
     delta = singularity_index(mats.D1, h_bar=h_bar)
     w = steering_weights(delta, n, Ws0=Ws0, Wg=Wg, mu=mu)
     eta_dot = weighted_min_norm(Q, w, L_r)  # (4.69)
-    return VelocityCommand(eta_dot[:n], eta_dot[n:], Q @ eta_dot, delta,
-                           orthogonality_index(mats.D1, L_r, h_bar=h_bar), w, Q)
+    return VelocityCommand(
+        eta_dot[:n], eta_dot[n:], Q @ eta_dot, delta, orthogonality_index(mats.D1, L_r, h_bar=h_bar), w, Q
+    )
 
 
 @dataclass(frozen=True)
@@ -344,10 +405,24 @@ class AccelerationCommand:
     D1: np.ndarray
 
 
-def acceleration_steering(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike, Js: npt.ArrayLike,
-                          Jt: npt.ArrayLike, Jg: npt.ArrayLike, Omega: npt.ArrayLike, omega: npt.ArrayLike,
-                          gamma_dot: npt.ArrayLike, L_r: npt.ArrayLike, *, K_gd: float, Ws0: npt.ArrayLike,
-                          Wg: npt.ArrayLike, mu: float, h_bar: float = 1.0) -> AccelerationCommand:
+def acceleration_steering(
+    gs: npt.ArrayLike,
+    gt: npt.ArrayLike,
+    gg: npt.ArrayLike,
+    Js: npt.ArrayLike,
+    Jt: npt.ArrayLike,
+    Jg: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    omega: npt.ArrayLike,
+    gamma_dot: npt.ArrayLike,
+    L_r: npt.ArrayLike,
+    *,
+    K_gd: float,
+    Ws0: npt.ArrayLike,
+    Wg: npt.ArrayLike,
+    mu: float,
+    h_bar: float = 1.0,
+) -> AccelerationCommand:
     """Acceleration-based VSCMG steering (4.75)-(4.83) with ``[Q] = [D0 D]``, ``[D] = D1 - D2`` (erratum).
 
     Returns ``Omega_dot`` and ``gamma_ddot = K_gd (gamma_dot_d - gamma_dot)`` (4.83); ``eta_dot_d`` is
@@ -363,8 +438,16 @@ def acceleration_steering(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLik
     delta = singularity_index(mats.D1, h_bar=h_bar)
     w = steering_weights(delta, n, Ws0=Ws0, Wg=Wg, mu=mu)
     eta_d = weighted_min_norm(Q, w, L_r)  # (4.76)
-    return AccelerationCommand(eta_d[:n], float(K_gd) * (eta_d[n:] - gd), eta_d, delta,  # (4.83)
-                               orthogonality_index(mats.D1, L_r, h_bar=h_bar), w, Q, mats.D1)
+    return AccelerationCommand(
+        eta_d[:n],
+        float(K_gd) * (eta_d[n:] - gd),
+        eta_d,
+        delta,  # (4.83)
+        orthogonality_index(mats.D1, L_r, h_bar=h_bar),
+        w,
+        Q,
+        mats.D1,
+    )
 
 
 # ----------------------------------------------------------------------------- null motion
@@ -377,9 +460,18 @@ def null_projector(Q: npt.ArrayLike, w: npt.ArrayLike) -> np.ndarray:
     return np.eye(Q.shape[1]) - w[:, None] * (Q.T @ _qwq_inverse_times(Q, w, Q))  # (4.84)
 
 
-def null_motion(Q: npt.ArrayLike, w: npt.ArrayLike, Omega: npt.ArrayLike, gamma: npt.ArrayLike,
-                Omega_f: npt.ArrayLike, gamma_f: npt.ArrayLike, *, k_e: float, a_RW: float,
-                a_CMG: float) -> np.ndarray:
+def null_motion(
+    Q: npt.ArrayLike,
+    w: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    gamma: npt.ArrayLike,
+    Omega_f: npt.ArrayLike,
+    gamma_f: npt.ArrayLike,
+    *,
+    k_e: float,
+    a_RW: float,
+    a_CMG: float,
+) -> np.ndarray:
     """VSCMG null motion ``eta_dot = k_e [tau][A](eta_f - eta)`` (4.85)-(4.91); returns (Omega_dot, gamma_dot).
 
     ``a_RW``, ``a_CMG`` select the preferred wheel speeds / gimbal angles (4.86) (each 0 or 1).
@@ -393,8 +485,12 @@ def null_motion(Q: npt.ArrayLike, w: npt.ArrayLike, Omega: npt.ArrayLike, gamma:
             raise ValueError(f"{name} must be 0 or 1, got {a!r}")
     if not k_e > 0:
         raise ValueError(f"k_e must be positive, got {k_e}")
-    e = np.concatenate([a_RW * (_per_vscmg(Omega_f, "Omega_f", n) - _per_vscmg(Omega, "Omega", n)),
-                        a_CMG * (_per_vscmg(gamma_f, "gamma_f", n) - _per_vscmg(gamma, "gamma", n))])  # (4.85)
+    e = np.concatenate(
+        [
+            a_RW * (_per_vscmg(Omega_f, "Omega_f", n) - _per_vscmg(Omega, "Omega", n)),
+            a_CMG * (_per_vscmg(gamma_f, "gamma_f", n) - _per_vscmg(gamma, "gamma", n)),
+        ]
+    )  # (4.85)
     return float(k_e) * (null_projector(Q, w) @ e)  # (4.91)
 
 
@@ -412,8 +508,9 @@ def rw_null_motion(D0: npt.ArrayLike, Omega: npt.ArrayLike, Omega_f: npt.ArrayLi
     return float(k_e) * (e - np.linalg.pinv(D0) @ (D0 @ e))
 
 
-def absolute_work_rate(Omega: npt.ArrayLike, gamma_dot: npt.ArrayLike, u_s: npt.ArrayLike,
-                       u_g: npt.ArrayLike) -> np.ndarray:
+def absolute_work_rate(
+    Omega: npt.ArrayLike, gamma_dot: npt.ArrayLike, u_s: npt.ArrayLike, u_g: npt.ArrayLike
+) -> np.ndarray:
     """Absolute work rate ``W_dot = sum |Omega_i u_si| + |gamma_dot_i u_gi|`` (4.96); leading axes are kept.
 
     The energy-use measure of the steering comparisons (every motor's power counted as spent, whatever
@@ -421,11 +518,15 @@ def absolute_work_rate(Omega: npt.ArrayLike, gamma_dot: npt.ArrayLike, u_s: npt.
     """
     Om, gd, us, ug = (np.asarray(x, dtype=float) for x in (Omega, gamma_dot, u_s, u_g))
     if not (Om.shape == gd.shape == us.shape == ug.shape):
-        raise ValueError(f"Omega, gamma_dot, u_s, u_g must have one shape, got {[Om.shape, gd.shape, us.shape, ug.shape]}")
+        raise ValueError(
+            f"Omega, gamma_dot, u_s, u_g must have one shape, got {[Om.shape, gd.shape, us.shape, ug.shape]}"
+        )
     return np.sum(np.abs(Om * us) + np.abs(gd * ug), axis=-1)  # (4.96)
 
 
-def wheel_speed_excursion(t: npt.ArrayLike, Omega: npt.ArrayLike, limit: float) -> dict[str, float | int | bool | None]:
+def wheel_speed_excursion(
+    t: npt.ArrayLike, Omega: npt.ArrayLike, limit: float
+) -> dict[str, float | int | bool | list[int] | None]:
     """Saturation report for wheel-speed histories ``Omega`` (k, N) against ``|Omega| <= limit``.
 
     Nothing is clipped: the report says whether, when first and for how long (sum of the recorded

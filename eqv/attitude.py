@@ -97,8 +97,6 @@ SKEW_TOL = 1e-9
 PenaltyKind = Literal["dcm", "quat", "crp", "mrp", "mrp_shadow", "angle"]
 
 
-
-
 # ----------------------------------------------------------------------------------------
 # input checking
 # ----------------------------------------------------------------------------------------
@@ -129,9 +127,7 @@ def _check_quat(q: npt.ArrayLike, name: str = "q") -> np.ndarray:
     arr = _check_vec(q, name, 4)
     norm = np.linalg.norm(arr, axis=-1, keepdims=True)
     if np.any(np.abs(norm - 1.0) > QUAT_NORM_TOL):
-        raise InputError(
-            f"{name} must be a unit quaternion of shape (..., 4) (| |q| - 1 | <= {QUAT_NORM_TOL})"
-        )
+        raise InputError(f"{name} must be a unit quaternion of shape (..., 4) (| |q| - 1 | <= {QUAT_NORM_TOL})")
     return arr / norm
 
 
@@ -197,9 +193,7 @@ def _matvec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _skew(v: np.ndarray) -> np.ndarray:
     z = np.zeros_like(v[..., 0])
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack(
-        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2
-    )
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
 
 
 def _outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -303,11 +297,7 @@ def dcm_from_quat(q: npt.ArrayLike) -> np.ndarray:
     b0, bv = q[..., 0], q[..., 1:]
     eye = np.eye(3)
     # C = (b0^2 - bv.bv) I + 2 bv bv^T - 2 b0 [bv~]
-    return (
-        (b0**2 - _dot(bv, bv))[..., None, None] * eye
-        + 2.0 * _outer(bv, bv)
-        - 2.0 * b0[..., None, None] * _skew(bv)
-    )
+    return (b0**2 - _dot(bv, bv))[..., None, None] * eye + 2.0 * _outer(bv, bv) - 2.0 * b0[..., None, None] * _skew(bv)
 
 
 def quat_from_dcm(C: npt.ArrayLike) -> np.ndarray:
@@ -998,9 +988,7 @@ def penalty_g(x: npt.ArrayLike, kind: PenaltyKind) -> np.ndarray:
         _check_finite(phi, "x")
         # (2.93)
         return np.sin(0.5 * phi) ** 2
-    raise InputError(
-        f"kind must be one of 'dcm', 'quat', 'crp', 'mrp', 'mrp_shadow', 'angle'; got {kind!r}"
-    )
+    raise InputError(f"kind must be one of 'dcm', 'quat', 'crp', 'mrp', 'mrp_shadow', 'angle'; got {kind!r}")
 
 
 def penalty_G(sigma: npt.ArrayLike) -> np.ndarray:

@@ -98,18 +98,28 @@ class ConstrainedRates:
     eta_dot: np.ndarray
     C_dot: np.ndarray
     S_dot: np.ndarray
-    lam: np.ndarray            # (3.47)
-    B: np.ndarray              # (3.29)
-    B_dot: np.ndarray          # (3.41)
-    Delta_dot: np.ndarray      # (3.52)
+    lam: np.ndarray  # (3.47)
+    B: np.ndarray  # (3.29)
+    B_dot: np.ndarray  # (3.41)
+    Delta_dot: np.ndarray  # (3.52)
     omega: np.ndarray
     near_equal: bool
 
 
-def constrained_rates(system: System, con: Pfaffian, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
-                      tau: np.ndarray | None = None, *, delta_inv: np.ndarray | None = None,
-                      alpha: float = 0.0, beta: float = 0.0, eps: float = ef.OMEGA_EPS,
-                      fallback: np.ndarray | None = None) -> ConstrainedRates:
+def constrained_rates(
+    system: System,
+    con: Pfaffian,
+    q: np.ndarray,
+    eta: np.ndarray,
+    factors: ef.Eigenfactors,
+    tau: np.ndarray | None = None,
+    *,
+    delta_inv: np.ndarray | None = None,
+    alpha: float = 0.0,
+    beta: float = 0.0,
+    eps: float = ef.OMEGA_EPS,
+    fallback: np.ndarray | None = None,
+) -> ConstrainedRates:
     """Constrained eta-dot (3.46) and multipliers (3.47).
 
     ``delta_inv`` is Delta^-1 from integrated eigenfactors (3.49); None takes it directly (m x m solve).
@@ -132,8 +142,18 @@ def constrained_rates(system: System, con: Pfaffian, q: np.ndarray, eta: np.ndar
     else:
         lam = delta_inv @ rhs  # (3.47) with (3.49)
     eta_dot = a1 - B.T @ lam  # (3.46) / (3.50)
-    return ConstrainedRates(v=r.v, eta_dot=eta_dot, C_dot=r.C_dot, S_dot=r.S_dot, lam=lam, B=B, B_dot=Bd,
-                            Delta_dot=Bd @ B.T + B @ Bd.T, omega=r.omega, near_equal=r.near_equal)  # (3.52)
+    return ConstrainedRates(
+        v=r.v,
+        eta_dot=eta_dot,
+        C_dot=r.C_dot,
+        S_dot=r.S_dot,
+        lam=lam,
+        B=B,
+        B_dot=Bd,
+        Delta_dot=Bd @ B.T + B @ Bd.T,
+        omega=r.omega,
+        near_equal=r.near_equal,
+    )  # (3.52)
 
 
 class ConstrainedEQVModel(EQVModel):
@@ -149,9 +169,18 @@ class ConstrainedEQVModel(EQVModel):
         Baumgarte gains (default none).
     """
 
-    def __init__(self, system: System, con: Pfaffian, controller: Controller | None = None, *,
-                 delta: str = "direct", alpha: float = 0.0, beta: float = 0.0, eps: float = ef.OMEGA_EPS,
-                 resweep: bool = True) -> None:
+    def __init__(
+        self,
+        system: System,
+        con: Pfaffian,
+        controller: Controller | None = None,
+        *,
+        delta: str = "direct",
+        alpha: float = 0.0,
+        beta: float = 0.0,
+        eps: float = ef.OMEGA_EPS,
+        resweep: bool = True,
+    ) -> None:
         super().__init__(system, controller, eps=eps, resweep=resweep)
         if delta not in ("direct", "eigen"):
             raise InputError(f"delta must be 'direct' or 'eigen', got {delta!r}")
@@ -164,33 +193,48 @@ class ConstrainedEQVModel(EQVModel):
         self.con.set_reference(q)
         A, _, _ = self.con.evaluate(q, v)
         if np.abs(A @ self.system.to_x(v)).max() > 1e-9 * max(1.0, np.abs(v).max()):
-            raise InputError(f"the initial velocity violates the constraints: A w = {(A @ self.system.to_x(v)).tolist()}")
+            raise InputError(
+                f"the initial velocity violates the constraints: A w = {(A @ self.system.to_x(v)).tolist()}"
+            )
         if self.delta == "direct":
             return y
         eta, F = self.layout.unpack(y)
         B = (A @ F.C.T) / F.S
         Delta = B @ B.T
         check_independent(Delta)
-        return np.concatenate([y, self.dlayout.pack(np.zeros(self.con.m), ef.eigenfactors(Delta))[self.con.m:]])
+        return np.concatenate([y, self.dlayout.pack(np.zeros(self.con.m), ef.eigenfactors(Delta))[self.con.m :]])
 
     def split(self, y: np.ndarray) -> tuple[np.ndarray, ef.Eigenfactors | None]:
         if self.delta == "direct":
             return y, None
         md = self.con.m
-        rest = y[self._nbase:]
+        rest = y[self._nbase :]
         CD = rest[: md * md].reshape(md, md)
-        SD = rest[md * md:]
+        SD = rest[md * md :]
         if not np.all(SD > 0):
             raise SimulationError("S_Delta lost positivity: the constraints became linearly dependent")
         return y[: self._nbase], ef.Eigenfactors(C=CD, S=SD, lam=SD * SD)
 
-    def crates(self, t: float, q: np.ndarray, y: np.ndarray, *, accepted: bool = False) -> tuple[ConstrainedRates, np.ndarray]:
+    def crates(
+        self, t: float, q: np.ndarray, y: np.ndarray, *, accepted: bool = False
+    ) -> tuple[ConstrainedRates, np.ndarray]:
         base, DF = self.split(y)
         eta, F = self.layout.unpack(base)
         v = self.system.from_x(ef.velocity_from_eqv(F, eta))
         dinv = None if DF is None else (DF.C.T / DF.lam) @ DF.C  # (3.49)
-        r = constrained_rates(self.system, self.con, q, eta, F, self.tau(t, q, v), delta_inv=dinv, alpha=self.alpha,
-                              beta=self.beta, eps=self.eps, fallback=self._fallback(t))
+        r = constrained_rates(
+            self.system,
+            self.con,
+            q,
+            eta,
+            F,
+            self.tau(t, q, v),
+            delta_inv=dinv,
+            alpha=self.alpha,
+            beta=self.beta,
+            eps=self.eps,
+            fallback=self._fallback(t),
+        )
         if r.near_equal:
             self._branch_in_step = True
         if accepted:
@@ -209,7 +253,7 @@ class ConstrainedEQVModel(EQVModel):
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         base, DF = self.split(y)
         nb = super().after_step(t, q, base)
-        return nb if DF is None else np.concatenate([nb, y[self._nbase:]])
+        return nb if DF is None else np.concatenate([nb, y[self._nbase :]])
 
     def velocity(self, y: np.ndarray) -> np.ndarray:
         return super().velocity(y[: self._nbase])
@@ -224,8 +268,15 @@ class ConstrainedEQVModel(EQVModel):
 class DAEModel:
     """Brute-force constrained baseline: (q, v) with the augmented system solved by LU per evaluation."""
 
-    def __init__(self, system: System, con: Pfaffian, controller: Controller | None = None, *,
-                 alpha: float = 0.0, beta: float = 0.0) -> None:
+    def __init__(
+        self,
+        system: System,
+        con: Pfaffian,
+        controller: Controller | None = None,
+        *,
+        alpha: float = 0.0,
+        beta: float = 0.0,
+    ) -> None:
         self.system, self.con, self.controller = system, con, controller
         self.alpha, self.beta = float(alpha), float(beta)
 
@@ -247,7 +298,7 @@ class DAEModel:
         K[n:, :n] = A
         rhs2 = -Ad @ w
         if self.alpha or self.beta:
-            rhs2 = rhs2 - 2 * self.alpha * (A @ w) - self.beta ** 2 * (g - self.con.p0)
+            rhs2 = rhs2 - 2 * self.alpha * (A @ w) - self.beta**2 * (g - self.con.p0)
         sol = np.linalg.solve(K, np.concatenate([e["f"], rhs2]))  # LU
         return self.system.from_x(sol[:n]), sol[n:]
 

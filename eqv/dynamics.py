@@ -54,16 +54,16 @@ _JNT = mujoco.mjtJoint
 class EQVRates:
     """Everything the EQV right-hand side computes at one state (x coordinates unless noted)."""
 
-    v: np.ndarray          # MuJoCo velocity (q coordinates), the position rate
-    w: np.ndarray          # x-velocity C^T S^-1 eta (3.21)
-    eta_dot: np.ndarray    # (3.37)
-    C_dot: np.ndarray      # (3.31)
-    S_dot: np.ndarray      # (3.36)
-    omega: np.ndarray      # (3.33)
-    mu: np.ndarray         # (3.32)
-    f: np.ndarray          # generalised force f_x = T^-T (tau - c)
-    Mdot: np.ndarray       # Mdot_x
-    near_equal: bool       # the (3.33) near-equal branch was used
+    v: np.ndarray  # MuJoCo velocity (q coordinates), the position rate
+    w: np.ndarray  # x-velocity C^T S^-1 eta (3.21)
+    eta_dot: np.ndarray  # (3.37)
+    C_dot: np.ndarray  # (3.31)
+    S_dot: np.ndarray  # (3.36)
+    omega: np.ndarray  # (3.33)
+    mu: np.ndarray  # (3.32)
+    f: np.ndarray  # generalised force f_x = T^-T (tau - c)
+    Mdot: np.ndarray  # Mdot_x
+    near_equal: bool  # the (3.33) near-equal branch was used
 
     def acceleration(self, factors: ef.Eigenfactors, eta: np.ndarray) -> np.ndarray:
         """w-dot implied by the EQV rates: d/dt (C^T S^-1 eta) = Cdot^T S^-1 eta - C^T S^-2 Sdot eta + C^T S^-1 eta-dot."""
@@ -71,8 +71,16 @@ class EQVRates:
         return self.C_dot.T @ (eta / S) + factors.C.T @ ((self.eta_dot - self.S_dot * eta / S) / S)
 
 
-def _core_py(C: np.ndarray, S: np.ndarray, Md: np.ndarray, f: np.ndarray, eta: np.ndarray, eps: float,
-             fallback: np.ndarray, has_fallback: bool):
+def _core_py(
+    C: np.ndarray,
+    S: np.ndarray,
+    Md: np.ndarray,
+    f: np.ndarray,
+    eta: np.ndarray,
+    eps: float,
+    fallback: np.ndarray,
+    has_fallback: bool,
+):
     """Fused (3.21), (3.31)-(3.37): returns (w, eta_dot, C_dot, S_dot, Omega, mu, near_equal)."""
     n = S.shape[0]
     w = np.zeros(n)
@@ -134,9 +142,16 @@ except ImportError:  # pragma: no cover
     _core = _core_py  # type: ignore[assignment]
 
 
-def eqv_rates(system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
-              tau: np.ndarray | None = None, *, eps: float = ef.OMEGA_EPS,
-              fallback: np.ndarray | None = None) -> EQVRates:
+def eqv_rates(
+    system: System,
+    q: np.ndarray,
+    eta: np.ndarray,
+    factors: ef.Eigenfactors,
+    tau: np.ndarray | None = None,
+    *,
+    eps: float = ef.OMEGA_EPS,
+    fallback: np.ndarray | None = None,
+) -> EQVRates:
     """The EQV right-hand side (3.21), (3.31)-(3.37) at (q, eta, C, S) with applied force tau (q coordinates).
 
     The algebra after the MuJoCo evaluations is one compiled kernel (numba); the tests check it
@@ -148,16 +163,29 @@ def eqv_rates(system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenf
     v = system.from_x(w0)
     Md = system.mass_dot(q, v)
     f = system.evaluate(q, v, tau)["f"]
-    w, eta_dot, Cd, Sd, Om, mu, near = _core(np.ascontiguousarray(C), np.ascontiguousarray(S), Md, f, eta,
-                                             float(eps), np.zeros((S.size, S.size)) if fallback is None
-                                             else np.ascontiguousarray(fallback, dtype=float),
-                                             fallback is not None)
+    w, eta_dot, Cd, Sd, Om, mu, near = _core(
+        np.ascontiguousarray(C),
+        np.ascontiguousarray(S),
+        Md,
+        f,
+        eta,
+        float(eps),
+        np.zeros((S.size, S.size)) if fallback is None else np.ascontiguousarray(fallback, dtype=float),
+        fallback is not None,
+    )
     return EQVRates(v=v, w=w, eta_dot=eta_dot, C_dot=Cd, S_dot=Sd, omega=Om, mu=mu, f=f, Mdot=Md, near_equal=bool(near))
 
 
-def eqv_rates_reference(system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
-                        tau: np.ndarray | None = None, *, eps: float = ef.OMEGA_EPS,
-                        fallback: np.ndarray | None = None) -> EQVRates:
+def eqv_rates_reference(
+    system: System,
+    q: np.ndarray,
+    eta: np.ndarray,
+    factors: ef.Eigenfactors,
+    tau: np.ndarray | None = None,
+    *,
+    eps: float = ef.OMEGA_EPS,
+    fallback: np.ndarray | None = None,
+) -> EQVRates:
     """Same as :func:`eqv_rates` with the plain numpy functions of :mod:`eqv.eigenfactors` (for tests)."""
     w = ef.velocity_from_eqv(factors, eta)  # (3.21)
     v = system.from_x(w)
@@ -169,12 +197,29 @@ def eqv_rates_reference(system: System, q: np.ndarray, eta: np.ndarray, factors:
     Sd = ef.sdot(factors, mu)  # (3.36)
     S = factors.S
     eta_dot = (factors.C @ (f + Md @ w) - Om @ (S * eta) - Sd * eta) / S  # (3.37)
-    return EQVRates(v=v, w=w, eta_dot=eta_dot, C_dot=ef.cdot(factors, Om), S_dot=Sd, omega=Om, mu=mu, f=f,
-                    Mdot=Md, near_equal=bool(mask.any()))
+    return EQVRates(
+        v=v,
+        w=w,
+        eta_dot=eta_dot,
+        C_dot=ef.cdot(factors, Om),
+        S_dot=Sd,
+        omega=Om,
+        mu=mu,
+        f=f,
+        Mdot=Md,
+        near_equal=bool(mask.any()),
+    )
 
 
-def coriolis_H(system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors, *,
-               eps: float = ef.OMEGA_EPS, terms: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+def coriolis_H(
+    system: System,
+    q: np.ndarray,
+    eta: np.ndarray,
+    factors: ef.Eigenfactors,
+    *,
+    eps: float = ef.OMEGA_EPS,
+    terms: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Generalised Coriolis term H(x, eta) of (3.70)-(3.71): eta-dot = -H + eps_force.
 
     ``H = S^-1 (Omega S + Sdot) eta - S^-1 C (Mdot_x w - c_v,x)``, c_v the velocity part of MuJoCo's bias
@@ -196,8 +241,9 @@ def coriolis_H(system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigen
     return H
 
 
-def generalized_force_eqv(system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors,
-                          tau: np.ndarray | None = None) -> np.ndarray:
+def generalized_force_eqv(
+    system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors, tau: np.ndarray | None = None
+) -> np.ndarray:
     """Forcing term (3.72): S^-1 C (tau + passive + actuator - gravity), x coordinates."""
     v = system.from_x(ef.velocity_from_eqv(factors, eta))
     e = system.evaluate(q, v, tau, need_cv=True)
@@ -217,8 +263,8 @@ class EQVState:
     def unpack(self, y: np.ndarray) -> tuple[np.ndarray, ef.Eigenfactors]:
         n = self.n
         eta = y[:n]
-        C = y[n:n + n * n].reshape(n, n)
-        S = y[n + n * n:]
+        C = y[n : n + n * n].reshape(n, n)
+        S = y[n + n * n :]
         if not (np.all(np.isfinite(y)) and np.all(S > 0)):
             raise SimulationError("EQV state became non-finite or lost positive S")
         return eta, ef.Eigenfactors(C=C, S=S, lam=S * S, sweeps=0)
@@ -240,8 +286,9 @@ class EQVModel:
         M(q) from the integrated C and recompute eta so that v is unchanged (3.33 text).
     """
 
-    def __init__(self, system: System, controller: Controller | None = None, *, eps: float = ef.OMEGA_EPS,
-                 resweep: bool = True) -> None:
+    def __init__(
+        self, system: System, controller: Controller | None = None, *, eps: float = ef.OMEGA_EPS, resweep: bool = True
+    ) -> None:
         self.system = system
         self.controller = controller
         self.eps = float(eps)

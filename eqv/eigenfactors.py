@@ -92,8 +92,9 @@ def check_spd(M: np.ndarray, name: str = "M") -> np.ndarray:
         raise InputError(f"{name} must be finite, got non-finite entries")
     scale = np.abs(A).max()
     if np.abs(A - A.T).max() > SYM_TOL * max(scale, np.finfo(float).tiny):
-        raise InputError(f"{name} must be symmetric (max |M - M^T| = {np.abs(A - A.T).max():.3g}, "
-                         f"max |M| = {scale:.3g})")
+        raise InputError(
+            f"{name} must be symmetric (max |M - M^T| = {np.abs(A - A.T).max():.3g}, max |M| = {scale:.3g})"
+        )
     return A
 
 
@@ -180,19 +181,23 @@ else:  # pragma: no cover
     _jacobi_kernel, _warm_kernel = _jacobi_py, _warm_py
 
 
-def jacobi_sweeps(M: np.ndarray, C0: np.ndarray, *, tol: float = JACOBI_TOL,
-                  max_sweeps: int = MAX_SWEEPS) -> tuple[np.ndarray, np.ndarray, int]:
+def jacobi_sweeps(
+    M: np.ndarray, C0: np.ndarray, *, tol: float = JACOBI_TOL, max_sweeps: int = MAX_SWEEPS
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Warm-started Jacobi (Appendix A): returns (C, lam, sweeps) from the estimate C0.
 
     Lambda_0 = C0 M C0^T (A.5), then cyclic sweeps of plane rotations (A.6)-(A.7) until every
     |Lambda_ij| <= tol sqrt(Lambda_ii Lambda_jj). No validation (see :func:`eigenfactors`); raises
     ValueError if ``max_sweeps`` sweeps do not converge.
     """
-    C, lam, sweeps = _warm_kernel(np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(C0, dtype=float),
-                                  float(tol), int(max_sweeps))  # (A.5)-(A.7)
+    C, lam, sweeps = _warm_kernel(
+        np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(C0, dtype=float), float(tol), int(max_sweeps)
+    )  # (A.5)-(A.7)
     if sweeps < 0:
-        raise InputError(f"Jacobi sweeps did not converge in {max_sweeps} sweeps; the eigenvectors cannot be "
-                         "continued from the previous factors")
+        raise InputError(
+            f"Jacobi sweeps did not converge in {max_sweeps} sweeps; the eigenvectors cannot be "
+            "continued from the previous factors"
+        )
     return C, lam, int(sweeps)
 
 
@@ -203,8 +208,13 @@ def _sign_convention(C: np.ndarray) -> np.ndarray:
     return C * sgn[:, None]
 
 
-def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps: int | None = None,
-                 max_rotation: float | None = MAX_ROTATION) -> Eigenfactors:
+def eigenfactors(
+    M: np.ndarray,
+    previous: Eigenfactors | None = None,
+    *,
+    sweeps: int | None = None,
+    max_rotation: float | None = MAX_ROTATION,
+) -> Eigenfactors:
     """Eigenfactors M = C^T S^2 C (3.14)-(3.16), from scratch or warm-started from ``previous``.
 
     Parameters
@@ -247,8 +257,9 @@ def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps:
         lam_e, E = np.linalg.eigh(A)
         if np.min(np.diff(lam_e) / lam_e[1:]) > NEAR_EQUAL_GAP:
             _check_positive(lam_e, "M")
-            fresh = align(Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(np.abs(lam_e)), lam=lam_e, sweeps=0),
-                          previous)
+            fresh = align(
+                Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(np.abs(lam_e)), lam=lam_e, sweeps=0), previous
+            )
             C, lam, used = fresh.C, fresh.lam, 0
         else:
             C, lam, used = jacobi_sweeps(A, previous.C)
@@ -267,8 +278,10 @@ def eigenfactors(M: np.ndarray, previous: Eigenfactors | None = None, *, sweeps:
         cosines = np.abs(np.einsum("ij,ij->i", C, previous.C))
         worst = float(np.arccos(np.clip(cosines.min(), -1.0, 1.0)))
         if worst > max_rotation:
-            raise InputError(f"eigenvectors cannot be continued: an eigenvector turned by {np.degrees(worst):.1f} deg "
-                             f"in one update (limit {np.degrees(max_rotation):.1f} deg); use a smaller step")
+            raise InputError(
+                f"eigenvectors cannot be continued: an eigenvector turned by {np.degrees(worst):.1f} deg "
+                f"in one update (limit {np.degrees(max_rotation):.1f} deg); use a smaller step"
+            )
     return Eigenfactors(C=C, S=np.sqrt(lam), lam=lam, sweeps=used)
 
 
@@ -322,8 +335,9 @@ def near_equal(factors: Eigenfactors, *, eps: float = OMEGA_EPS) -> np.ndarray:
     return mask
 
 
-def omega_matrix(factors: Eigenfactors, mu: np.ndarray, *, eps: float = OMEGA_EPS,
-                 fallback: np.ndarray | None = None) -> np.ndarray:
+def omega_matrix(
+    factors: Eigenfactors, mu: np.ndarray, *, eps: float = OMEGA_EPS, fallback: np.ndarray | None = None
+) -> np.ndarray:
     """Skew eigenvector rates Omega with Cdot = -Omega C (3.31), (3.33).
 
     Omega_ij = mu_ij / (lam_j - lam_i) where |lam_j - lam_i| >= eps max(lam); on near-equal pairs the

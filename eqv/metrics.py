@@ -24,8 +24,15 @@ def extrema(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Local extrema of a sampled signal, refined by a parabola through the three samples (none for < 3 samples)."""
     if len(t) < 3:
         return np.zeros(0), np.zeros(0)
-    i = np.where((np.abs(x[1:-1]) >= np.abs(x[:-2])) & (np.abs(x[1:-1]) > np.abs(x[2:]))
-                 & (np.sign(x[1:-1]) == np.sign(x[:-2])) & (np.sign(x[1:-1]) == np.sign(x[2:])))[0] + 1
+    i = (
+        np.where(
+            (np.abs(x[1:-1]) >= np.abs(x[:-2]))
+            & (np.abs(x[1:-1]) > np.abs(x[2:]))
+            & (np.sign(x[1:-1]) == np.sign(x[:-2]))
+            & (np.sign(x[1:-1]) == np.sign(x[2:]))
+        )[0]
+        + 1
+    )
     y0, y1, y2 = x[i - 1], x[i], x[i + 1]
     h = t[1] - t[0]
     den = y0 - 2 * y1 + y2
@@ -38,8 +45,9 @@ def zero_crossings(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     return t[i] - x[i] * (t[i + 1] - t[i]) / (x[i + 1] - x[i])
 
 
-def measure_decay(t: np.ndarray, sigma: np.ndarray, omega: np.ndarray, *, start: float,
-                  floor: float = 1e-9) -> dict[str, list[float]]:
+def measure_decay(
+    t: np.ndarray, sigma: np.ndarray, omega: np.ndarray, *, start: float, floor: float = 1e-9
+) -> dict[str, list[float]]:
     """Measured decay times T_i and damped frequencies w_d,i of the closed loop, per axis.
 
     Method: in the near-linear regime (t >= ``start``, after the last time |sigma| > 0.2), each
@@ -86,8 +94,9 @@ def exponential_error(t: np.ndarray, T: np.ndarray, rate: float) -> float:
     return float(np.max(np.abs(np.log(T) - (math.log(T[0]) - rate * t))))
 
 
-def onset_of_linear_decay(t: np.ndarray, y: np.ndarray, final_rate: float, *, window: float = 1.0,
-                          tol: float = 0.1) -> float:
+def onset_of_linear_decay(
+    t: np.ndarray, y: np.ndarray, final_rate: float, *, window: float = 1.0, tol: float = 0.1
+) -> float:
     """First time after which the local log-decay rate of y (over ``window`` s) stays within ``tol``
     (relative) of ``final_rate``: where the curve becomes a straight line on a log scale."""
     dt = float(t[1] - t[0])
@@ -142,14 +151,18 @@ def energy_used(t: np.ndarray, work_rate: np.ndarray) -> float:
 def energy_error_stats(t: np.ndarray, E: np.ndarray) -> dict[str, float]:
     dE = E - E[0]
     slope = float(np.polyfit(t, dE, 1)[0])
-    return {"max_abs": float(np.abs(dE).max()), "final": float(dE[-1]), "drift_per_s": slope,
-            "integral": float(np.trapezoid(np.abs(dE), t))}
+    return {
+        "max_abs": float(np.abs(dE).max()),
+        "final": float(dE[-1]),
+        "drift_per_s": slope,
+        "integral": float(np.trapezoid(np.abs(dE), t)),
+    }
 
 
 def roughness(t: np.ndarray, x: np.ndarray) -> float:
     """max |dx/dt| / rms(x), over all components (finite differences of the recorded signal)."""
     d = np.diff(x, axis=0) / np.diff(t)[:, None]
-    return float(np.abs(d).max() / np.sqrt(np.mean(x ** 2)))
+    return float(np.abs(d).max() / np.sqrt(np.mean(x**2)))
 
 
 def local_minima(x: np.ndarray) -> np.ndarray:

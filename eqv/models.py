@@ -72,20 +72,34 @@ def _point_mass(body: mujoco.MjsBody, pos: Sequence[float], mass: float, inertia
 
 
 def _rod(body: mujoco.MjsBody, tip: Sequence[float], color: Sequence[float], radius: float = 0.03) -> None:
-    body.add_geom(type=_G.mjGEOM_CAPSULE, fromto=[0, 0, 0, *map(float, tip)], size=[radius, 0, 0],
-                  contype=0, conaffinity=0, rgba=list(color))
-    body.add_geom(type=_G.mjGEOM_SPHERE, pos=list(map(float, tip)), size=[2 * radius, 0, 0],
-                  contype=0, conaffinity=0, rgba=list(color))
+    body.add_geom(
+        type=_G.mjGEOM_CAPSULE,
+        fromto=[0, 0, 0, *map(float, tip)],
+        size=[radius, 0, 0],
+        contype=0,
+        conaffinity=0,
+        rgba=list(color),
+    )
+    body.add_geom(
+        type=_G.mjGEOM_SPHERE,
+        pos=list(map(float, tip)),
+        size=[2 * radius, 0, 0],
+        contype=0,
+        conaffinity=0,
+        rgba=list(color),
+    )
 
 
 def _hand_spring(spec: mujoco.MjSpec, K: float, anchor: Sequence[float], hand: str = "hand") -> None:
     """Zero-length linear spring from the site ``hand`` to the world point ``anchor`` (3.57)."""
     if len(anchor) != 2 or not all(math.isfinite(float(a)) for a in anchor):
         raise InputError(f"anchor must be two finite coordinates (x, y), got {list(anchor)!r}")
-    spec.worldbody.add_site(name="anchor", pos=[float(anchor[0]), float(anchor[1]), 0.0], size=[0.05, 0, 0],
-                            rgba=[0.2, 0.2, 0.2, 1])
-    tendon = spec.add_tendon(name="hand_spring", stiffness=float(K), springlength=[0.0, 0.0],
-                             rgba=[0.5, 0.5, 0.5, 1], width=0.01)
+    spec.worldbody.add_site(
+        name="anchor", pos=[float(anchor[0]), float(anchor[1]), 0.0], size=[0.05, 0, 0], rgba=[0.2, 0.2, 0.2, 1]
+    )
+    tendon = spec.add_tendon(
+        name="hand_spring", stiffness=float(K), springlength=[0.0, 0.0], rgba=[0.5, 0.5, 0.5, 1], width=0.01
+    )
     tendon.wrap_site(hand)
     tendon.wrap_site("anchor")
 
@@ -186,34 +200,79 @@ def planar_chain(
     return spec
 
 
-def two_link(*, l1: float = 0.5, l2: float = 1 / math.sqrt(2), m1: float = 1.0, m2: float = 1.0,
-             K: float = 1.0, anchor: Sequence[float] = (0.0, 4.0),
-             theta0: Sequence[float] = (0.0, math.radians(60.0)), thetadot0: Sequence[float] = (0.0, 0.0),
-             timestep: float = 0.01) -> mujoco.MjSpec:
+def two_link(
+    *,
+    l1: float = 0.5,
+    l2: float = 1 / math.sqrt(2),
+    m1: float = 1.0,
+    m2: float = 1.0,
+    K: float = 1.0,
+    anchor: Sequence[float] = (0.0, 4.0),
+    theta0: Sequence[float] = (0.0, math.radians(60.0)),
+    thetadot0: Sequence[float] = (0.0, 0.0),
+    timestep: float = 0.01,
+) -> mujoco.MjSpec:
     """Two-link manipulator of 3.5.1 (Table 3.1), hand spring to (0, 4); M is (3.59)."""
-    return planar_chain([l1, l2], [m1, m2], K=_nonneg("K", K), anchor=anchor, theta0=theta0,
-                        thetadot0=thetadot0, timestep=timestep, name="two_link")
+    return planar_chain(
+        [l1, l2],
+        [m1, m2],
+        K=_nonneg("K", K),
+        anchor=anchor,
+        theta0=theta0,
+        thetadot0=thetadot0,
+        timestep=timestep,
+        name="two_link",
+    )
 
 
-def three_link(*, l1: float = 1.0, l2: float = 1.0, l3: float = 1.0, m1: float = 1.0, m2: float = 1.0,
-               m3: float = 1.0, K: float = 0.2, anchor: Sequence[float] = (0.0, 4.0),
-               theta0: Sequence[float] = (math.radians(-90.0), math.radians(-30.0), 0.0),
-               thetadot0: Sequence[float] = (0.0, 0.0, 0.0), timestep: float = 0.005) -> mujoco.MjSpec:
+def three_link(
+    *,
+    l1: float = 1.0,
+    l2: float = 1.0,
+    l3: float = 1.0,
+    m1: float = 1.0,
+    m2: float = 1.0,
+    m3: float = 1.0,
+    K: float = 0.2,
+    anchor: Sequence[float] = (0.0, 4.0),
+    theta0: Sequence[float] = (math.radians(-90.0), math.radians(-30.0), 0.0),
+    thetadot0: Sequence[float] = (0.0, 0.0, 0.0),
+    timestep: float = 0.005,
+) -> mujoco.MjSpec:
     """Three-link manipulator of Fig 3.1/3.8 (Table 3.3); M is (3.109).
 
     The Fig 3.1 spring (K = 0.2) is attached as in the two-link (hand to (0, 4) by a zero-length
     spring; the figure is missing from the text, see the errata in docs/reference.md). ``K=0`` removes it, as in
     the feedback studies of 3.6.3.
     """
-    return planar_chain([l1, l2, l3], [m1, m2, m3], K=_nonneg("K", K), anchor=anchor, theta0=theta0,
-                        thetadot0=thetadot0, timestep=timestep, name="three_link")
+    return planar_chain(
+        [l1, l2, l3],
+        [m1, m2, m3],
+        K=_nonneg("K", K),
+        anchor=anchor,
+        theta0=theta0,
+        thetadot0=thetadot0,
+        timestep=timestep,
+        name="three_link",
+    )
 
 
-def forked_chain(*, l1: float = 0.5, l2: float = 1 / math.sqrt(2), l3: float = 1.5, m1: float = 1.0,
-                 m2: float = 1.0, m3: float = 1.0, K1: float = 1.0, K2: float = 1.0, K3: float = 0.5,
-                 anchor: Sequence[float] = (0.0, 4.0),
-                 theta0: Sequence[float] = (math.radians(30.0), math.radians(60.0), 0.0, math.radians(135.0)),
-                 thetadot0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), timestep: float = 0.01) -> mujoco.MjSpec:
+def forked_chain(
+    *,
+    l1: float = 0.5,
+    l2: float = 1 / math.sqrt(2),
+    l3: float = 1.5,
+    m1: float = 1.0,
+    m2: float = 1.0,
+    m3: float = 1.0,
+    K1: float = 1.0,
+    K2: float = 1.0,
+    K3: float = 0.5,
+    anchor: Sequence[float] = (0.0, 4.0),
+    theta0: Sequence[float] = (math.radians(30.0), math.radians(60.0), 0.0, math.radians(135.0)),
+    thetadot0: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+    timestep: float = 0.01,
+) -> mujoco.MjSpec:
     """Semi-flexible forked chain of 3.5.2 (Fig 3.5, Table 3.2); M is (3.67).
 
     Coordinates theta = (theta_1, theta_2, theta_3, theta_4): absolute angle of the stretching first
@@ -229,8 +288,9 @@ def forked_chain(*, l1: float = 0.5, l2: float = 1 / math.sqrt(2), l3: float = 1
     link1 = spec.worldbody.add_body(name="link1")
     link1.add_joint(name="j1", type=_J.mjJNT_HINGE, axis=[0, 0, 1])
     _point_mass(link1, [0, 0, 0], INERTIA_FLOOR)  # the rod is massless; MuJoCo needs mass > 0
-    link1.add_geom(type=_G.mjGEOM_CAPSULE, fromto=[0, 0, 0, l1, 0, 0], size=[0.03, 0, 0], contype=0,
-                   conaffinity=0, rgba=_COLORS[0])
+    link1.add_geom(
+        type=_G.mjGEOM_CAPSULE, fromto=[0, 0, 0, l1, 0, 0], size=[0.03, 0, 0], contype=0, conaffinity=0, rgba=_COLORS[0]
+    )
     slider = link1.add_body(name="stretch", pos=[l1, 0, 0])
     slider.add_joint(name="s1", type=_J.mjJNT_SLIDE, axis=[1, 0, 0], stiffness=K1, springref=0.0)
     _point_mass(slider, [0, 0, 0], m1)
@@ -260,9 +320,14 @@ def forked_chain(*, l1: float = 0.5, l2: float = 1 / math.sqrt(2), l3: float = 1
     return spec
 
 
-def rigid_body(*, inertia: Sequence[float] | Sequence[Sequence[float]] = (140.0, 100.0, 80.0),
-               mass: float = 1.0, sigma0: Sequence[float] = (0.6, -0.4, 0.2),
-               omega0: Sequence[float] = (0.7, 0.2, -0.15), timestep: float = 0.01) -> mujoco.MjSpec:
+def rigid_body(
+    *,
+    inertia: Sequence[float] | Sequence[Sequence[float]] = (140.0, 100.0, 80.0),
+    mass: float = 1.0,
+    sigma0: Sequence[float] = (0.6, -0.4, 0.2),
+    omega0: Sequence[float] = (0.7, 0.2, -0.15),
+    timestep: float = 0.01,
+) -> mujoco.MjSpec:
     """Free-floating rigid body (Table 2.1 inertia by default; a full 3x3 inertia for Table 3.5).
 
     ``sigma0`` is the initial MRP attitude sigma_BN, ``omega0`` the body rates (rad/s, body frame),
@@ -273,10 +338,14 @@ def rigid_body(*, inertia: Sequence[float] | Sequence[Sequence[float]] = (140.0,
     if I.shape == (3,):
         I = np.diag(I)
     if I.shape != (3, 3) or not np.allclose(I, I.T, rtol=0, atol=1e-12 * max(1.0, np.abs(I).max())):
-        raise InputError(f"inertia must be 3 principal moments or a symmetric 3x3 matrix, got {np.asarray(inertia).tolist()}")
+        raise InputError(
+            f"inertia must be 3 principal moments or a symmetric 3x3 matrix, got {np.asarray(inertia).tolist()}"
+        )
     ev = np.linalg.eigvalsh(I)
     if ev[0] <= 0 or ev[0] + ev[1] < ev[2] * (1 - 1e-12):
-        raise InputError(f"inertia must be positive definite and satisfy the triangle inequality, eigenvalues {ev.tolist()}")
+        raise InputError(
+            f"inertia must be positive definite and satisfy the triangle inequality, eigenvalues {ev.tolist()}"
+        )
     mass = _positive("mass", mass)
     s0, w0 = _vec("sigma0", sigma0, 3), _vec("omega0", omega0, 3)
     # The inertial element is parsed from MJCF text: MuJoCo 4.0.1 drops ``iquat`` and
@@ -284,7 +353,8 @@ def rigid_body(*, inertia: Sequence[float] | Sequence[Sequence[float]] = (140.0,
     full = " ".join(repr(float(x)) for x in (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]))
     spec = mujoco.MjSpec.from_string(
         '<mujoco model="rigid_body"><worldbody><body name="body"><freejoint name="root" align="false"/>'
-        f'<inertial pos="0 0 0" mass="{mass!r}" fullinertia="{full}"/></body></worldbody></mujoco>')
+        f'<inertial pos="0 0 0" mass="{mass!r}" fullinertia="{full}"/></body></worldbody></mujoco>'
+    )
     _set_options(spec, timestep)
     body = spec.body("body")
     # a box whose uniform-density inertia ratios resemble I (visual only)
@@ -293,8 +363,14 @@ def rigid_body(*, inertia: Sequence[float] | Sequence[Sequence[float]] = (140.0,
     for axis, color in enumerate(([1, 0, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1])):
         tip = [0.0, 0.0, 0.0]
         tip[axis] = 1.6 * float(half.max())
-        body.add_geom(type=_G.mjGEOM_CAPSULE, fromto=[0, 0, 0, *tip], size=[0.02 * float(half.max()), 0, 0],
-                      contype=0, conaffinity=0, rgba=color)
+        body.add_geom(
+            type=_G.mjGEOM_CAPSULE,
+            fromto=[0, 0, 0, *tip],
+            size=[0.02 * float(half.max()), 0, 0],
+            contype=0,
+            conaffinity=0,
+            rgba=color,
+        )
     from eqv.attitude import quat_from_mrp
 
     _keyframe(spec, np.r_[0.0, 0.0, 0.0, quat_from_mrp(s0)], np.r_[0.0, 0.0, 0.0, w0])
@@ -361,8 +437,9 @@ def model_path(name: str) -> Path:
 def _entry(name: str) -> ModelEntry:
     _load_extra_models()
     if name not in MODELS:
-        raise InputError(f"unknown model {name!r}; expected one of: {', '.join(sorted(MODELS))} "
-                         "or a path to an MJCF .xml file")
+        raise InputError(
+            f"unknown model {name!r}; expected one of: {', '.join(sorted(MODELS))} or a path to an MJCF .xml file"
+        )
     return MODELS[name]
 
 
@@ -380,8 +457,9 @@ def spec(name: str, **params: Any) -> mujoco.MjSpec:
     allowed = parameters(name)
     unknown = sorted(set(params) - set(allowed))
     if unknown:
-        raise InputError(f"model {name!r} has no parameter {', '.join(map(repr, unknown))}; "
-                         f"expected some of: {', '.join(allowed)}")
+        raise InputError(
+            f"model {name!r} has no parameter {', '.join(map(repr, unknown))}; expected some of: {', '.join(allowed)}"
+        )
     return entry.builder(**params)
 
 
@@ -437,7 +515,7 @@ def theta_map(model: mujoco.MjModel) -> np.ndarray:
     if nid < 0:
         return np.eye(model.nv)
     adr, size = model.numeric_adr[nid], model.numeric_size[nid]
-    data = np.array(model.numeric_data[adr:adr + size])
+    data = np.array(model.numeric_data[adr : adr + size])
     if size % model.nv:
         raise InputError(f"custom numeric {THETA_MAP!r} has {size} entries, expected a multiple of nv={model.nv}")
     return data.reshape(-1, model.nv)
@@ -449,7 +527,7 @@ def pfaffian_rows(model: mujoco.MjModel) -> list[tuple[str, int]]:
     if tid < 0:
         return []
     adr, size = model.text_adr[tid], model.text_size[tid]
-    raw = bytes(model.text_data[adr:adr + size]).split(b"\0")[0].decode()
+    raw = bytes(model.text_data[adr : adr + size]).split(b"\0")[0].decode()
     rows = []
     for item in filter(None, (s.strip() for s in raw.split(";"))):
         fields = dict(kv.split("=", 1) for kv in item.split())

@@ -19,8 +19,16 @@ from eqv.errors import SimulationError
 AttitudeLaw = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def rigid_body_mrp(inertia: np.ndarray, law: AttitudeLaw, sigma0: np.ndarray, omega0: np.ndarray,
-                     t_eval: np.ndarray, *, rtol: float = 1e-10, atol: float = 1e-12) -> dict[str, np.ndarray]:
+def rigid_body_mrp(
+    inertia: np.ndarray,
+    law: AttitudeLaw,
+    sigma0: np.ndarray,
+    omega0: np.ndarray,
+    t_eval: np.ndarray,
+    *,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> dict[str, np.ndarray]:
     """The same closed loop by Euler's equations (2.59) + MRP kinematics (2.41) with shadow switching.
 
     Returns ``sigma``, ``omega`` at ``t_eval`` and the switch times.
@@ -31,8 +39,10 @@ def rigid_body_mrp(inertia: np.ndarray, law: AttitudeLaw, sigma0: np.ndarray, om
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
         s, w = x[:3], x[3:]
         u = law(s, w)
-        return np.r_[0.25 * att.mrp_B(s) @ w,  # (2.41)
-                     I_inv @ (-np.cross(w, I @ w) + u)]  # (2.59)
+        return np.r_[
+            0.25 * att.mrp_B(s) @ w,  # (2.41)
+            I_inv @ (-np.cross(w, I @ w) + u),
+        ]  # (2.59)
 
     def outside(t: float, x: np.ndarray) -> float:
         return float(x[:3] @ x[:3]) - 1.0
@@ -44,8 +54,7 @@ def rigid_body_mrp(inertia: np.ndarray, law: AttitudeLaw, sigma0: np.ndarray, om
     sig, om = np.zeros((len(t_eval), 3)), np.zeros((len(t_eval), 3))
     switches: list[float] = []
     while True:
-        sol = solve_ivp(rhs, (t0, t_end), x, method="DOP853", rtol=rtol, atol=atol, events=outside,
-                        dense_output=True)
+        sol = solve_ivp(rhs, (t0, t_end), x, method="DOP853", rtol=rtol, atol=atol, events=outside, dense_output=True)
         if not sol.success:
             raise SimulationError(f"independent integration failed at t = {sol.t[-1]:.6g}: {sol.message}")
         t1 = float(sol.t[-1])
@@ -66,6 +75,13 @@ def euler_rate_feedback(I: np.ndarray, omega0: np.ndarray, gain: float, t_eval: 
     from scipy.integrate import solve_ivp
 
     Iinv = np.linalg.inv(I)
-    sol = solve_ivp(lambda t, w: Iinv @ (-np.cross(w, I @ w) - gain * w), (t_eval[0], t_eval[-1]), omega0,
-                    t_eval=t_eval, rtol=1e-11, atol=1e-13, method="DOP853")
+    sol = solve_ivp(
+        lambda t, w: Iinv @ (-np.cross(w, I @ w) - gain * w),
+        (t_eval[0], t_eval[-1]),
+        omega0,
+        t_eval=t_eval,
+        rtol=1e-11,
+        atol=1e-13,
+        method="DOP853",
+    )
     return sol.y.T

@@ -222,8 +222,12 @@ class Recorder:
             self.flush()
 
     def _slice(self, a: int, b: int) -> Chunk:
-        return Chunk(np.asarray(self._t[a:b]), {k: np.stack(v[a:b]) for k, v in self._sig.items()},
-                     np.stack(self._xpos[a:b]), np.stack(self._xquat[a:b]))
+        return Chunk(
+            np.asarray(self._t[a:b]),
+            {k: np.stack(v[a:b]) for k, v in self._sig.items()},
+            np.stack(self._xpos[a:b]),
+            np.stack(self._xquat[a:b]),
+        )
 
     def flush(self) -> None:
         """Hand the rows not yet sent to the sinks."""
@@ -240,17 +244,38 @@ class Recorder:
         for s in self.sinks:
             s.close()
 
-    def trajectory(self, steps: int, *, complete: bool, stopped_early: bool = False,
-                   evaluations: int = 0) -> Trajectory:
+    def trajectory(
+        self, steps: int, *, complete: bool, stopped_early: bool = False, evaluations: int = 0
+    ) -> Trajectory:
         """The rows recorded so far as a :class:`Trajectory`."""
         n = len(self._t)
         if n == 0:
             nb = len(self.info.body_names)
-            return Trajectory(self.info.label, np.zeros(0), {}, np.zeros((0, nb, 3)), np.zeros((0, nb, 4)),
-                              self.info.body_names, steps, complete, stopped_early, evaluations)
+            return Trajectory(
+                self.info.label,
+                np.zeros(0),
+                {},
+                np.zeros((0, nb, 3)),
+                np.zeros((0, nb, 4)),
+                self.info.body_names,
+                steps,
+                complete,
+                stopped_early,
+                evaluations,
+            )
         c = self._slice(0, n)
-        return Trajectory(self.info.label, c.t, c.signals, c.xpos, c.xquat, self.info.body_names, steps,
-                          complete, stopped_early, evaluations)
+        return Trajectory(
+            self.info.label,
+            c.t,
+            c.signals,
+            c.xpos,
+            c.xquat,
+            self.info.body_names,
+            steps,
+            complete,
+            stopped_early,
+            evaluations,
+        )
 
 
 @dataclass
@@ -643,7 +668,9 @@ def simulate(
     """
     is_mujoco = isinstance(plant, System)
     if not is_mujoco and not all(hasattr(plant, a) for a in ("rhs", "after_step", "velocity")):
-        raise InputError(f"simulate needs a System or an ODE model with rhs/after_step/velocity, got {type(plant).__name__}")
+        raise InputError(
+            f"simulate needs a System or an ODE model with rhs/after_step/velocity, got {type(plant).__name__}"
+        )
     sys_: System | None = plant if is_mujoco else getattr(plant, "system", None)  # type: ignore[assignment]
     if dt is None:
         if sys_ is None:
@@ -658,7 +685,9 @@ def simulate(
         q0, v0 = plant.check_state(kq if q0 is None else q0, kv if v0 is None else v0)  # type: ignore[union-attr]
         p: Any = MujocoPlant(plant, controller, dt=dt, hold=hold)  # type: ignore[arg-type]
         p.set(q0, v0)
-        switched: Any = controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
+        switched: Any = (
+            controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
+        )
     else:
         if controller is not None:
             raise InputError("an ODE model carries its own law; pass controller=None")
@@ -694,13 +723,31 @@ def simulate(
             row.update(extra)
         recorder.add(t, row, obs.xpos, obs.xquat)
         if len(recorder._t) == 1:
-            _check_budget(row, obs, n_records if method == "rk4" else len(t_eval if t_eval is not None else ()) or n_records,
-                          budget, label)
+            _check_budget(
+                row,
+                obs,
+                n_records if method == "rk4" else len(t_eval if t_eval is not None else ()) or n_records,
+                budget,
+                label,
+            )
         return stop is not None and bool(stop(t, obs.q, obs.v))
 
     if method != "rk4":
-        return _adaptive(p, recorder, record, request, label=label, t_final=t_final, dt=dt, record_every=record_every,
-                         method=method, rtol=rtol, atol=atol, t_eval=t_eval, max_step=max_step)
+        return _adaptive(
+            p,
+            recorder,
+            record,
+            request,
+            label=label,
+            t_final=t_final,
+            dt=dt,
+            record_every=record_every,
+            method=method,
+            rtol=rtol,
+            atol=atol,
+            t_eval=t_eval,
+            max_step=max_step,
+        )
 
     bar = None
     if progress:
@@ -728,8 +775,9 @@ def simulate(
             if request.is_set():  # a stop request: keep the state reached, then end the run
                 if not (step % record_every == 0 or step == nsteps):
                     record(step * dt, p.observe(step * dt))
-                raise RunInterrupted(f"{label} run interrupted at step {step} (t = {step * dt:.6g} s)",
-                                     None, request.signum)
+                raise RunInterrupted(
+                    f"{label} run interrupted at step {step} (t = {step * dt:.6g} s)", None, request.signum
+                )
             if bar is not None and step % 1000 == 0:
                 bar.update(1000)
     except RunInterrupted as exc:
@@ -740,8 +788,9 @@ def simulate(
         if step > 0:  # bad input met mid-run (e.g. a law's argument check): keep what was recorded
             recorder.close()
             partial = recorder.trajectory(step, complete=False, evaluations=p.evaluations)
-            raise PartialRunError(f"{label} run failed at step {step} (t = {step * dt:.6g} s): "
-                                  f"{sys.exc_info()[1]}", partial) from sys.exc_info()[1]
+            raise PartialRunError(
+                f"{label} run failed at step {step} (t = {step * dt:.6g} s): {sys.exc_info()[1]}", partial
+            ) from sys.exc_info()[1]
         recorder.close()
         raise
     except Exception as exc:
@@ -761,15 +810,29 @@ def _check_budget(row: dict[str, Any], obs: Observation, n_records: int, budget:
     per_row = sum(np.asarray(v, dtype=float).nbytes for v in row.values()) + obs.xpos.nbytes + obs.xquat.nbytes + 8
     need = per_row * n_records
     if need > budget:
-        raise InputError(f"{label}: the recording would need {need / 1e9:.3g} GB ({n_records} rows of "
-                         f"{per_row / 1e3:.3g} kB) but the memory budget is {budget / 1e9:.3g} GB; lower t_final "
-                         f"or raise record_every (or set EQV_MEMORY_BUDGET in bytes)")
+        raise InputError(
+            f"{label}: the recording would need {need / 1e9:.3g} GB ({n_records} rows of "
+            f"{per_row / 1e3:.3g} kB) but the memory budget is {budget / 1e9:.3g} GB; lower t_final "
+            f"or raise record_every (or set EQV_MEMORY_BUDGET in bytes)"
+        )
 
 
-def _adaptive(p: ODEPlant, recorder: Recorder, record: Callable[[float, Observation], bool], request: StopRequest,
-              *, label: str,
-              t_final: float, dt: float, record_every: int, method: str, rtol: float, atol: float,
-              t_eval: np.ndarray | None, max_step: float) -> Trajectory:
+def _adaptive(
+    p: ODEPlant,
+    recorder: Recorder,
+    record: Callable[[float, Observation], bool],
+    request: StopRequest,
+    *,
+    label: str,
+    t_final: float,
+    dt: float,
+    record_every: int,
+    method: str,
+    rtol: float,
+    atol: float,
+    t_eval: np.ndarray | None,
+    max_step: float,
+) -> Trajectory:
     """``solve_ivp`` of an ODE model over [0, t_final] (quaternions as 4-vectors, normalised inside
     each evaluation), recorded at ``t_eval``. The (3.33) extrapolation needs accepted steps, which
     ``solve_ivp`` does not expose: near-equal pairs get Omega_ij = 0 there."""
@@ -789,8 +852,9 @@ def _adaptive(p: ODEPlant, recorder: Recorder, record: Callable[[float, Observat
 
     if t_eval is None:
         nsteps = int(round(t_final / dt))
-        t_eval = np.array([k * dt for k in range(0, nsteps + 1, record_every)] +
-                          ([nsteps * dt] if nsteps % record_every else []))
+        t_eval = np.array(
+            [k * dt for k in range(0, nsteps + 1, record_every)] + ([nsteps * dt] if nsteps % record_every else [])
+        )
     z0 = np.concatenate([p.q(), p._y])
     try:
         sol = solve_ivp(f, (0.0, t_final), z0, method=method, rtol=rtol, atol=atol, t_eval=t_eval, max_step=max_step)

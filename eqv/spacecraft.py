@@ -43,8 +43,9 @@ _J = mujoco.mjtJoint
 _G = mujoco.mjtGeom
 
 
-def realisable_split(J_s: float, J_t: float, J_g: float, I_Ws: float, I_Wt: float, *, index: int = 0
-                     ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+def realisable_split(
+    J_s: float, J_t: float, J_g: float, I_Ws: float, I_Wt: float, *, index: int = 0
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """Split VSCMG inertias into a rigid gimbal frame and a rigid, axisymmetric wheel.
 
     Gimbal frame ``(I_Gs, I_Gt, I_Gg) = (J_s - I_Ws, J_t - I_Wt, J_g - I_Wt)``, wheel
@@ -65,23 +66,31 @@ def realisable_split(J_s: float, J_t: float, J_g: float, I_Ws: float, I_Wt: floa
     if I_Ws <= 0:
         raise InputError(tag + f"wheel spin inertia I_Ws must be positive, got {I_Ws!r}")
     if I_Wt < I_Ws / 2 * (1 - 1e-15):
-        raise InputError(tag + f"a rigid wheel needs transverse inertia I_Wt >= I_Ws/2 = {I_Ws / 2:g} "
-                         f"(triangle inequality; a thin disk has equality), got I_Wt = {I_Wt!r}")
+        raise InputError(
+            tag + f"a rigid wheel needs transverse inertia I_Wt >= I_Ws/2 = {I_Ws / 2:g} "
+            f"(triangle inequality; a thin disk has equality), got I_Wt = {I_Wt!r}"
+        )
     gimbal = (J_s - I_Ws, J_t - I_Wt, J_g - I_Wt)
-    for name, val, need in (("J_s - I_Ws (gimbal frame about g_s)", gimbal[0], f"J_s >= I_Ws + {floor:g}"),
-                            ("J_t - I_Wt (gimbal frame about g_t)", gimbal[1], f"J_t >= I_Wt + {floor:g} = {I_Wt + floor:g}"),
-                            ("J_g - I_Wt (gimbal frame about g_g)", gimbal[2], f"J_g >= I_Wt + {floor:g} = {I_Wt + floor:g}")):
+    for name, val, need in (
+        ("J_s - I_Ws (gimbal frame about g_s)", gimbal[0], f"J_s >= I_Ws + {floor:g}"),
+        ("J_t - I_Wt (gimbal frame about g_t)", gimbal[1], f"J_t >= I_Wt + {floor:g} = {I_Wt + floor:g}"),
+        ("J_g - I_Wt (gimbal frame about g_g)", gimbal[2], f"J_g >= I_Wt + {floor:g} = {I_Wt + floor:g}"),
+    ):
         if not val >= floor * (1 - 1e-9):
-            raise InputError(tag + f"unrealisable inertias: {name} = {val:.6g} must be >= {floor:g} (need {need}); "
-                             f"with I_Ws = {I_Ws:g} a rigid wheel has I_Wt >= {I_Ws / 2:g}, so J_t and J_g must "
-                             f"exceed {I_Ws / 2:g} (Table 4.1's J_t = 0.04, J_g = 0.03 with J_s = I_Ws = 0.13 "
-                             "cannot be built)")
+            raise InputError(
+                tag + f"unrealisable inertias: {name} = {val:.6g} must be >= {floor:g} (need {need}); "
+                f"with I_Ws = {I_Ws:g} a rigid wheel has I_Wt >= {I_Ws / 2:g}, so J_t and J_g must "
+                f"exceed {I_Ws / 2:g} (Table 4.1's J_t = 0.04, J_g = 0.03 with J_s = I_Ws = 0.13 "
+                "cannot be built)"
+            )
     a, b, c = gimbal
     tol = 1e-12 * max(a, b, c)
     if a + b < c - tol or a + c < b - tol or b + c < a - tol:
-        raise InputError(tag + f"unrealisable gimbal frame inertia (I_Gs, I_Gt, I_Gg) = ({a:.6g}, {b:.6g}, {c:.6g}) "
-                         "violates the triangle inequality; in particular |J_t - J_g| must not exceed "
-                         f"J_s - I_Ws = {a:.6g} (lower I_Ws or make J_t, J_g closer)")
+        raise InputError(
+            tag + f"unrealisable gimbal frame inertia (I_Gs, I_Gt, I_Gg) = ({a:.6g}, {b:.6g}, {c:.6g}) "
+            "violates the triangle inequality; in particular |J_t - J_g| must not exceed "
+            f"J_s - I_Ws = {a:.6g} (lower I_Ws or make J_t, J_g closer)"
+        )
     return gimbal, (I_Ws, I_Wt, I_Wt)
 
 
@@ -179,14 +188,20 @@ def spacecraft_vscmg(
     Iws = Jsv - GIMBAL_SPIN_INERTIA if I_Ws is None else _per("I_Ws", I_Ws, n)
     Iwt = Iws / 2 if I_Wt is None else _per("I_Wt", I_Wt, n)
     # full validation of axes and inertias by the analytic parameter set (raises ValueError)
-    params = VSCMGParams(I_s=I_hub, g_g=g_g, g_s0=g_s0, J_s=Jsv, J_t=J_t, J_g=J_g, I_Ws=Iws)
-    splits = [realisable_split(float(params.J_s[i]), float(params.J_t[i]), float(params.J_g[i]), float(Iws[i]),
-                               float(Iwt[i]), index=i) for i in range(n)]
+    params = VSCMGParams(I_s=I_hub, g_g=g_g, g_s0=g_s0, J_s=Jsv, J_t=J_t, J_g=J_g, I_Ws=Iws)  # type: ignore[arg-type]  # scalars broadcast in __post_init__
+    splits = [
+        realisable_split(
+            float(params.J_s[i]), float(params.J_t[i]), float(params.J_g[i]), float(Iws[i]), float(Iwt[i]), index=i
+        )
+        for i in range(n)
+    ]
     ev = np.linalg.eigvalsh(params.I_s)
     if ev[0] + ev[1] < ev[2] * (1 - 1e-12):
         raise InputError(f"I_s violates the triangle inequality of a rigid body, principal moments {ev.tolist()}")
-    m_hub, m_gimbal, m_wheel = (_models._positive(k, v) for k, v in zip(("hub mass", "gimbal mass", "wheel mass"),
-                                                                       _models._vec("masses", masses, 3)))
+    m_hub, m_gimbal, m_wheel = (
+        _models._positive(k, v)
+        for k, v in zip(("hub mass", "gimbal mass", "wheel mass"), _models._vec("masses", masses, 3))
+    )
     gam0 = _models._vec("gamma0", gamma0, n)
     gd0 = np.zeros(n) if gamma_dot0 is None else _models._vec("gamma_dot0", gamma_dot0, n)
     Om0 = _per("Omega0", Omega0, n, positive=False)
@@ -199,12 +214,16 @@ def spacecraft_vscmg(
     if np.count_nonzero(Ih - np.diag(np.diag(Ih))) == 0:  # keep the given axes order (no re-sorting)
         inertia = 'diaginertia="' + " ".join(repr(float(x)) for x in np.diag(Ih)) + '"'
     else:
-        inertia = 'fullinertia="' + " ".join(repr(float(x)) for x in (Ih[0, 0], Ih[1, 1], Ih[2, 2], Ih[0, 1],
-                                                                      Ih[0, 2], Ih[1, 2])) + '"'
+        inertia = (
+            'fullinertia="'
+            + " ".join(repr(float(x)) for x in (Ih[0, 0], Ih[1, 1], Ih[2, 2], Ih[0, 1], Ih[0, 2], Ih[1, 2]))
+            + '"'
+        )
     spec = mujoco.MjSpec.from_string(
         f'<mujoco model="spacecraft_vscmg"><worldbody><body name="{HUB_BODY}">'
         f'<freejoint name="{ROOT_JOINT}" align="false"/>'
-        f'<inertial pos="0 0 0" mass="{m_hub!r}" {inertia}/></body></worldbody></mujoco>')
+        f'<inertial pos="0 0 0" mass="{m_hub!r}" {inertia}/></body></worldbody></mujoco>'
+    )
     _models._set_options(spec, timestep)
     hub = spec.body(HUB_BODY)
     size = 0.5 * np.sqrt(np.maximum(np.trace(Ih) / 2 - np.diag(Ih), 1e-6) * 3 / 100.0)  # visual only
@@ -220,21 +239,48 @@ def spacecraft_vscmg(
         color = _models._COLORS[i % len(_models._COLORS)]
         # visual only (contype 0, explicit inertial): the gimbal axis and a disk on it at r_vis;
         # the disk is drawn on the gimbal (the wheel itself sits at the centre of mass)
-        gim.add_geom(type=_G.mjGEOM_CAPSULE, fromto=[0, 0, 0, 0, 0, r_vis], size=[0.01 * r_vis, 0, 0],
-                     contype=0, conaffinity=0, rgba=color)
-        gim.add_geom(type=_G.mjGEOM_CYLINDER, pos=[0, 0, r_vis], quat=[math.sqrt(0.5), 0, math.sqrt(0.5), 0],
-                     size=[0.25 * r_vis, 0.03 * r_vis, 0], contype=0, conaffinity=0, rgba=color)
+        gim.add_geom(
+            type=_G.mjGEOM_CAPSULE,
+            fromto=[0, 0, 0, 0, 0, r_vis],
+            size=[0.01 * r_vis, 0, 0],
+            contype=0,
+            conaffinity=0,
+            rgba=color,
+        )
+        gim.add_geom(
+            type=_G.mjGEOM_CYLINDER,
+            pos=[0, 0, r_vis],
+            quat=[math.sqrt(0.5), 0, math.sqrt(0.5), 0],
+            size=[0.25 * r_vis, 0.03 * r_vis, 0],
+            contype=0,
+            conaffinity=0,
+            rgba=color,
+        )
         whl = gim.add_body(name=wheel_name(i), pos=[0, 0, 0])
         whl.add_joint(name=wheel_name(i), type=_J.mjJNT_HINGE, axis=[1, 0, 0])
         whl.mass, whl.ipos, whl.inertia, whl.explicitinertial = m_wheel, [0, 0, 0], [IWs, IWt, IWt], True
-        whl.add_geom(type=_G.mjGEOM_BOX, pos=[0, 0, 0], size=[0.005 * r_vis, 0.2 * r_vis, 0.01 * r_vis],
-                     contype=0, conaffinity=0, rgba=color)
+        whl.add_geom(
+            type=_G.mjGEOM_BOX,
+            pos=[0, 0, 0],
+            size=[0.005 * r_vis, 0.2 * r_vis, 0.01 * r_vis],
+            contype=0,
+            conaffinity=0,
+            rgba=color,
+        )
     for i in range(n):
-        spec.add_actuator(name=f"{gimbal_name(i)}_motor", target=gimbal_name(i),
-                          trntype=mujoco.mjtTrn.mjTRN_JOINT, gear=[1, 0, 0, 0, 0, 0])
+        spec.add_actuator(
+            name=f"{gimbal_name(i)}_motor",
+            target=gimbal_name(i),
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            gear=[1, 0, 0, 0, 0, 0],
+        )
     for i in range(n):
-        spec.add_actuator(name=f"{wheel_name(i)}_motor", target=wheel_name(i),
-                          trntype=mujoco.mjtTrn.mjTRN_JOINT, gear=[1, 0, 0, 0, 0, 0])
+        spec.add_actuator(
+            name=f"{wheel_name(i)}_motor",
+            target=wheel_name(i),
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            gear=[1, 0, 0, 0, 0, 0],
+        )
     ss = float(s0 @ s0)
     quat = np.r_[(1 - ss) / (1 + ss), 2 * s0 / (1 + ss)]  # (2.28): beta from sigma
     qpos = [0.0, 0.0, 0.0, *quat]
@@ -251,7 +297,9 @@ def _per(name: str, value: Any, n: int, *, positive: bool = True) -> np.ndarray:
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise InputError(f"{name} must be a finite scalar or have {n} entries (one per VSCMG), got {np.asarray(value).tolist()}")
+        raise InputError(
+            f"{name} must be a finite scalar or have {n} entries (one per VSCMG), got {np.asarray(value).tolist()}"
+        )
     if positive and np.any(arr <= 0):
         raise InputError(f"{name} must be positive, got {arr.tolist()}")
     return arr
@@ -267,5 +315,8 @@ def _perpendicular(a: np.ndarray) -> np.ndarray:
     return p / np.linalg.norm(p)
 
 
-_models.register_model("spacecraft_vscmg", spacecraft_vscmg,
-                       "rigid spacecraft with 4 VSCMGs in a pyramid, Table 4.1 (J_t = J_g = 0.066, see docstring)")
+_models.register_model(
+    "spacecraft_vscmg",
+    spacecraft_vscmg,
+    "rigid spacecraft with 4 VSCMGs in a pyramid, Table 4.1 (J_t = J_g = 0.066, see docstring)",
+)

@@ -43,8 +43,6 @@ MDOT_STEP = 1e-3
 _FIVE_POINT = ((-1.0, 2.0), (8.0, 1.0), (-8.0, -1.0), (1.0, -2.0))
 
 
-
-
 _JNT = mujoco.mjtJoint
 
 
@@ -90,8 +88,14 @@ class System:
     Actuator activations (``act``) and controls (``ctrl``) are those held in ``data`` (zero by default).
     """
 
-    def __init__(self, model: "mujoco.MjModel | mujoco.MjSpec | System | str | os.PathLike", *,
-                 coords: str | np.ndarray = "q", constraints: bool = True, **params: Any) -> None:
+    def __init__(
+        self,
+        model: "mujoco.MjModel | mujoco.MjSpec | System | str | os.PathLike",
+        *,
+        coords: str | np.ndarray = "q",
+        constraints: bool = True,
+        **params: Any,
+    ) -> None:
         self.model = _as_model(model, params)
         if self.model.nv == 0:
             raise InputError("the model has no degrees of freedom (nv = 0); nothing to simulate")
@@ -120,7 +124,9 @@ class System:
         else:
             X = np.asarray(coords, dtype=float)
         if X.shape != (self.nv, self.nv) or not np.all(np.isfinite(X)):
-            raise InputError(f"the coordinate map X must be a finite ({self.nv}, {self.nv}) matrix, got shape {X.shape}")
+            raise InputError(
+                f"the coordinate map X must be a finite ({self.nv}, {self.nv}) matrix, got shape {X.shape}"
+            )
         if np.linalg.cond(X) > 1e12:
             raise InputError("the coordinate map X must be invertible")
         return X, np.linalg.inv(X)  # constant: computed once, not a mass-matrix inverse
@@ -135,19 +141,24 @@ class System:
     @overload
     def check_state(self, q: None, v: npt.ArrayLike) -> tuple[None, np.ndarray]: ...
 
-    def check_state(self, q: npt.ArrayLike | None = None, v: npt.ArrayLike | None = None
-                    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def check_state(
+        self, q: npt.ArrayLike | None = None, v: npt.ArrayLike | None = None
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Validate shapes and finiteness of (q, v) (either may be None); returns float arrays."""
         qq = _checked("q", q, self.nq)
         if qq is not None:
             for a in self.quaternion_addresses:
-                n = float(np.linalg.norm(qq[a:a + 4]))
+                n = float(np.linalg.norm(qq[a : a + 4]))
                 if n < 1e-9:
-                    raise InputError(f"q[{a}:{a + 4}] is a ball/free joint quaternion of norm {n:.3g}; "
-                                     "expected a unit quaternion (scalar first)")
+                    raise InputError(
+                        f"q[{a}:{a + 4}] is a ball/free joint quaternion of norm {n:.3g}; "
+                        "expected a unit quaternion (scalar first)"
+                    )
         return qq, _checked("v", v, self.nv)
 
-    def set_state(self, q: np.ndarray, v: np.ndarray | None = None, *, data: mujoco.MjData | None = None) -> mujoco.MjData:
+    def set_state(
+        self, q: np.ndarray, v: np.ndarray | None = None, *, data: mujoco.MjData | None = None
+    ) -> mujoco.MjData:
         """Write (q, v) into ``data`` (default: the private data) and run ``mj_forward``."""
         q, v = self.check_state(q, v)
         d = self.data if data is None else data
@@ -222,8 +233,14 @@ class System:
         mujoco.mj_forward(self.model, d)
         M = np.zeros((self.nv, self.nv))
         mujoco.mj_fullM(self.model, d, M)
-        out = {"M": M, "bias": d.qfrc_bias.copy(), "passive": d.qfrc_passive.copy(), "qacc": d.qacc.copy(),
-               "constraint": d.qfrc_constraint.copy(), "actuator": d.qfrc_actuator.copy()}
+        out = {
+            "M": M,
+            "bias": d.qfrc_bias.copy(),
+            "passive": d.qfrc_passive.copy(),
+            "qacc": d.qacc.copy(),
+            "constraint": d.qfrc_constraint.copy(),
+            "actuator": d.qfrc_actuator.copy(),
+        }
         d.qfrc_applied[:] = 0.0
         return out
 
@@ -238,8 +255,10 @@ class System:
         """(jacp, jacr), each (3, nv), of a site at q (world frame)."""
         sid = site if isinstance(site, int) else mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, site)
         if sid < 0 or sid >= self.model.nsite:
-            raise InputError(f"unknown site {site!r}; the model has sites "
-                             f"{[self.model.site(i).name for i in range(self.model.nsite)]}")
+            raise InputError(
+                f"unknown site {site!r}; the model has sites "
+                f"{[self.model.site(i).name for i in range(self.model.nsite)]}"
+            )
         self.set_state(q, None)
         jacp, jacr = np.zeros((3, self.nv)), np.zeros((3, self.nv))
         mujoco.mj_jacSite(self.model, self.data, jacp, jacr, sid)
@@ -249,8 +268,9 @@ class System:
         """World position of a site at q."""
         return self.set_state(q, None).site(site).xpos.copy()
 
-    def site_rows(self, sites: "list[tuple[int, int]]", q: np.ndarray, v: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def site_rows(
+        self, sites: "list[tuple[int, int]]", q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows of site velocity components and their time derivatives at (q, v), in q coordinates.
 
         ``sites`` is a list of (site id, world axis index). Returns (A, Adot, g): ``A[r] v`` is the
@@ -306,8 +326,15 @@ class System:
         """Mdot_x along the motion with MuJoCo velocity v (:meth:`mass_matrix_dot`, ~1e-12)."""
         return self.matrix_to_x(self._mass_dot(np.asarray(q, float), np.asarray(v, float), h))
 
-    def evaluate(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None, *,
-                 need_mass: bool = False, need_cv: bool = False) -> dict[str, np.ndarray]:
+    def evaluate(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        tau: np.ndarray | None = None,
+        *,
+        need_mass: bool = False,
+        need_cv: bool = False,
+    ) -> dict[str, np.ndarray]:
         """MuJoCo quantities at (q, v) with applied generalised force ``tau`` (q coordinates).
 
         Returns a dict with ``f`` = X^-T (tau + passive + actuator - bias) (the right-hand side
@@ -384,7 +411,11 @@ class System:
         -------
         ndarray, (3,)
         """
-        bid = body if isinstance(body, (int, np.integer)) else mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, body)
+        bid = (
+            body
+            if isinstance(body, (int, np.integer))
+            else mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, body)
+        )
         if bid < 0 or bid >= self.model.nbody:
             raise InputError(f"unknown body {body!r}")
         q, v = self.check_state(q, v)
@@ -401,7 +432,7 @@ class System:
         """q with its ball/free quaternions normalised (on a copy)."""
         q = np.array(q, dtype=float)
         for a in self.quaternion_addresses:
-            q[a:a + 4] /= np.linalg.norm(q[a:a + 4])
+            q[a : a + 4] /= np.linalg.norm(q[a : a + 4])
         return q
 
     def qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -413,10 +444,10 @@ class System:
         for j in range(m.njnt):
             qa, va, jt = m.jnt_qposadr[j], m.jnt_dofadr[j], m.jnt_type[j]
             if jt == _JNT.mjJNT_FREE:
-                out[qa:qa + 3] = v[va:va + 3]
-                out[qa + 3:qa + 7] = _quat_rate(q[qa + 3:qa + 7], v[va + 3:va + 6])
+                out[qa : qa + 3] = v[va : va + 3]
+                out[qa + 3 : qa + 7] = _quat_rate(q[qa + 3 : qa + 7], v[va + 3 : va + 6])
             elif jt == _JNT.mjJNT_BALL:
-                out[qa:qa + 4] = _quat_rate(q[qa:qa + 4], v[va:va + 3])
+                out[qa : qa + 4] = _quat_rate(q[qa : qa + 4], v[va : va + 3])
             else:
                 out[qa] = v[va]
         return out

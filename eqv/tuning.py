@@ -37,8 +37,14 @@ class GainMatch:
     bracket: tuple[float, float]
 
 
-def match_gain(peak_effort: Callable[[float], float], target: float, *, bracket: tuple[float, float] = (0.1, 10.0),
-               rtol: float = 1e-10, max_expand: int = 40) -> GainMatch:
+def match_gain(
+    peak_effort: Callable[[float], float],
+    target: float,
+    *,
+    bracket: tuple[float, float] = (0.1, 10.0),
+    rtol: float = 1e-10,
+    max_expand: int = 40,
+) -> GainMatch:
     """The gain-matching rule of 3.6.3: solve ``peak_effort(gain) = target`` for ``gain``.
 
     The dissertation tunes one law's gain "such that the maximum absolute control effort
@@ -101,8 +107,10 @@ def match_gain(peak_effort: Callable[[float], float], target: float, *, bracket:
             hi *= 2.0
             fhi = f(hi)
     else:
-        raise InputError(f"no gain in [{lo:.6g}, {hi:.6g}] reaches the target effort {target:.6g} "
-                         f"(efforts {flo + target:.6g} .. {fhi + target:.6g})")
+        raise InputError(
+            f"no gain in [{lo:.6g}, {hi:.6g}] reaches the target effort {target:.6g} "
+            f"(efforts {flo + target:.6g} .. {fhi + target:.6g})"
+        )
     if flo == 0:
         g = lo
     elif fhi == 0:

@@ -253,14 +253,21 @@ def test_dcm_from_mrp_matches_2_34(quats):
     s1, s2, s3 = s.T
     S = 1 - (s * s).sum(-1)
     # (2.34) as printed (the "..." columns filled in from the third column)
-    M = np.stack(
-        [
-            np.stack([4 * (s1**2 - s2**2 - s3**2) + S**2, 8 * s1 * s2 + 4 * s3 * S, 8 * s1 * s3 - 4 * s2 * S], -1),
-            np.stack([8 * s2 * s1 - 4 * s3 * S, 4 * (-(s1**2) + s2**2 - s3**2) + S**2, 8 * s2 * s3 + 4 * s1 * S], -1),
-            np.stack([8 * s3 * s1 + 4 * s2 * S, 8 * s3 * s2 - 4 * s1 * S, 4 * (-(s1**2) - s2**2 + s3**2) + S**2], -1),
-        ],
-        -2,
-    ) / ((1 + (s * s).sum(-1)) ** 2)[:, None, None]
+    M = (
+        np.stack(
+            [
+                np.stack([4 * (s1**2 - s2**2 - s3**2) + S**2, 8 * s1 * s2 + 4 * s3 * S, 8 * s1 * s3 - 4 * s2 * S], -1),
+                np.stack(
+                    [8 * s2 * s1 - 4 * s3 * S, 4 * (-(s1**2) + s2**2 - s3**2) + S**2, 8 * s2 * s3 + 4 * s1 * S], -1
+                ),
+                np.stack(
+                    [8 * s3 * s1 + 4 * s2 * S, 8 * s3 * s2 - 4 * s1 * S, 4 * (-(s1**2) - s2**2 + s3**2) + S**2], -1
+                ),
+            ],
+            -2,
+        )
+        / ((1 + (s * s).sum(-1)) ** 2)[:, None, None]
+    )
     close(A.dcm_from_mrp(s), M)
 
 

@@ -39,9 +39,19 @@ def _velocity_law(plant: Plant, p: dict):
 
 
 def _velocity_level(plant: Plant, law, p: dict) -> dict:
-    return run_velocity_level(plant.params, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=np.radians(p["gamma0_deg"]),
-                              Omega0=np.full(4, 14.4), t_final=p["t_final"], dt=p["dt"],
-                              record_every=p["record_every"], K=p["K"], P=p["P"])
+    return run_velocity_level(
+        plant.params,
+        law,
+        sigma0=p["sigma0"],
+        omega0=p["omega0"],
+        gamma0=np.radians(p["gamma0_deg"]),
+        Omega0=np.full(4, 14.4),
+        t_final=p["t_final"],
+        dt=p["dt"],
+        record_every=p["record_every"],
+        K=p["K"],
+        P=p["P"],
+    )
 
 
 def test_registered() -> None:
@@ -59,7 +69,13 @@ def test_velocity_level_rhs_is_4_38_without_transverse_and_gimbal_inertia(plant:
     par = plant.params
     tiny = VSCMGParams(I_s=par.I_s, g_g=par.g_g, g_s0=par.g_s0, J_s=par.J_s, J_t=1e-13, J_g=1e-13, I_Ws=par.J_s)
     for _ in range(50):
-        w, g, gd, Om, Od = rng.normal(size=3) * 0.2, rng.uniform(-3, 3, 4), rng.normal(size=4), rng.uniform(5, 20, 4), rng.normal(size=4)
+        w, g, gd, Om, Od = (
+            rng.normal(size=3) * 0.2,
+            rng.uniform(-3, 3, 4),
+            rng.normal(size=4),
+            rng.uniform(5, 20, 4),
+            rng.normal(size=4),
+        )
         ref = omega_dot(tiny, w, g, gd, Om, np.zeros(4), Od)
         gs, gt, gg = gimbal_frames(par, g)
         ours = velocity_level_rhs(np.asarray(par.I_s), np.asarray(par.J_s), gs, gt, gg, w, Om, gd, Od)
@@ -86,12 +102,35 @@ def test_velocity_law_on_mujoco_short(plant: Plant) -> None:
     # (the neglected J_t, J_g and the servo lag: |d sigma| < 1e-2)
     p = _params("vscmg-velocity", t_final=3.0, dt=0.01, record_every=10)
     law = _velocity_law(plant, p)
-    q0, v0 = start_state(plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=np.radians(p["gamma0_deg"]),
-                         Omega0=np.full(4, 14.4))
-    r = run_mujoco(plant, law, q0, v0, t_final=p["t_final"], dt=p["dt"], record_every=p["record_every"],
-                   servo_gain=p["servo_gain"], label="vscmg")
-    for k in ("t", "sigma", "omega", "gamma", "gamma_dot", "Omega", "L_r", "L_a", "u_s", "u_g", "delta", "O",
-              "work_rate_abs"):
+    q0, v0 = start_state(
+        plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=np.radians(p["gamma0_deg"]), Omega0=np.full(4, 14.4)
+    )
+    r = run_mujoco(
+        plant,
+        law,
+        q0,
+        v0,
+        t_final=p["t_final"],
+        dt=p["dt"],
+        record_every=p["record_every"],
+        servo_gain=p["servo_gain"],
+        label="vscmg",
+    )
+    for k in (
+        "t",
+        "sigma",
+        "omega",
+        "gamma",
+        "gamma_dot",
+        "Omega",
+        "L_r",
+        "L_a",
+        "u_s",
+        "u_g",
+        "delta",
+        "O",
+        "work_rate_abs",
+    ):
         assert k in r and np.all(np.isfinite(r[k]))
     assert np.max(np.linalg.norm(r["L_a"] - r["L_r"], axis=1) / np.linalg.norm(r["L_r"], axis=1)) < 1e-12
     H = r["H_N"]
@@ -119,11 +158,14 @@ def test_wheel_speed_limit_is_reported_not_clipped() -> None:
     assert any("SATURATION" in c.detail for c in failed)
 
 
-@pytest.mark.parametrize("name,over,match", [
-    ("vscmg-velocity", {"dt": -0.1}, "dt"),
-    ("vscmg-velocity", {"wheel_speed_limit": 0.0}, "wheel_speed_limit"),
-    ("vscmg-null-2", {"a_RW": 0.5}, "a_RW"),
-])
+@pytest.mark.parametrize(
+    "name,over,match",
+    [
+        ("vscmg-velocity", {"dt": -0.1}, "dt"),
+        ("vscmg-velocity", {"wheel_speed_limit": 0.0}, "wheel_speed_limit"),
+        ("vscmg-null-2", {"a_RW": 0.5}, "a_RW"),
+    ],
+)
 def test_bad_parameters(name: str, over: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         REGISTRY[name].run(_params(name, **over), CTX)
@@ -141,7 +183,8 @@ def test_velocity_level_model_shadow_switch_and_velocity_type_laws(plant: Plant)
     assert np.array_equal(y2[3:], y[3:]) and np.array_equal(y[:3], [0.9, 0.5, 0.0])  # y itself is not changed
     inside = model.state([0.1, 0.2, 0.3], np.zeros(3), np.zeros(4), np.full(4, 14.4))
     assert model.after_step(0.0, np.zeros(0), inside) is inside
-    acc = VelocityLevelModel(plant.params, acceleration_law(plant.params, K=1.7, P=[13.13, 13.04, 15.08], K_gd=1.0,
-                                                            Ws0=2.0, Wg=1.0, mu=1e-9))
+    acc = VelocityLevelModel(
+        plant.params, acceleration_law(plant.params, K=1.7, P=[13.13, 13.04, 15.08], K_gd=1.0, Ws0=2.0, Wg=1.0, mu=1e-9)
+    )
     with pytest.raises(ValueError, match="velocity-type"):
         acc.rhs(0.0, np.zeros(0), inside)

@@ -23,8 +23,11 @@ TREE = """<mujoco><option gravity="0 0 -9.81"/><worldbody>
 def _args(model, **kw):
     p = argparse.ArgumentParser()
     check.configure_parser(p)
-    argv = [model] + sum(([f"--{k.replace('_', '-')}", str(v)] for k, v in kw.items() if v is not True), []) + \
-        [f"--{k}" for k, v in kw.items() if v is True]
+    argv = (
+        [model]
+        + sum(([f"--{k.replace('_', '-')}", str(v)] for k, v in kw.items() if v is not True), [])
+        + [f"--{k}" for k, v in kw.items() if v is True]
+    )
     return p.parse_args(argv)
 
 

@@ -29,13 +29,16 @@ def test_list(capsys):
     assert "mrp-tumble" in out and "2.3.4.1" in out
 
 
-@pytest.mark.parametrize("args, message", [
-    (["run", "no-such-study"], "unknown study 'no-such-study'"),
-    (["run", "mrp-tumble", "--set", "K=abc"], "--set K"),
-    (["run", "mrp-tumble", "--set", "nokey=1"], "has no parameter 'nokey'"),
-    (["run", "mrp-tumble", "--set", "sigma0=[1, 2]"], "expected a value like"),
-    (["run", "mrp-tumble", "--set", "K"], "KEY=VALUE"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", "no-such-study"], "unknown study 'no-such-study'"),
+        (["run", "mrp-tumble", "--set", "K=abc"], "--set K"),
+        (["run", "mrp-tumble", "--set", "nokey=1"], "has no parameter 'nokey'"),
+        (["run", "mrp-tumble", "--set", "sigma0=[1, 2]"], "expected a value like"),
+        (["run", "mrp-tumble", "--set", "K"], "KEY=VALUE"),
+    ],
+)
 def test_bad_input_is_one_line_without_traceback(args, message):
     r = _run(*args)
     assert r.returncode == 2

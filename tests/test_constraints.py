@@ -74,9 +74,13 @@ def test_ten_seconds_eqv_vs_dae_and_drift(forked):
     q0, v0 = mech.initial_state()
     eq = cs.ConstrainedEQVModel(mech, con, delta="eigen")
     te = np.linspace(0, 10, 41)
-    a = simulate(eq, q0=q0, y0=eq.initial(q0, v0), t_final=10.0, dt=10.0, method="DOP853", rtol=1e-11, atol=1e-13, t_eval=te)
+    a = simulate(
+        eq, q0=q0, y0=eq.initial(q0, v0), t_final=10.0, dt=10.0, method="DOP853", rtol=1e-11, atol=1e-13, t_eval=te
+    )
     dae = cs.DAEModel(mech, con)
-    b = simulate(dae, q0=q0, y0=dae.initial(q0, v0), t_final=10.0, dt=10.0, method="DOP853", rtol=1e-11, atol=1e-13, t_eval=te)
+    b = simulate(
+        dae, q0=q0, y0=dae.initial(q0, v0), t_final=10.0, dt=10.0, method="DOP853", rtol=1e-11, atol=1e-13, t_eval=te
+    )
     assert max(abs(con.error(q)[0]) for q in a["q"]) < 1e-8
     assert max(abs(con.error(q)[0]) for q in b["q"]) < 1e-8
     assert np.abs(a["q"] - b["q"]).max() < 1e-6

@@ -64,8 +64,9 @@ def test_eqv_acceleration_energy_and_H_against_mujoco(name):
         assert abs(0.5 * eta @ eta - mech.kinetic_energy(q, v)) <= 1e-10 * mech.kinetic_energy(q, v)
         for method in ("spectral", "lu"):
             bm = dy.BaselineModel(mech, method)
-            assert np.abs(bm.acceleration(0.0, q, v) - mech.dynamics(q, v)["qacc"]).max() <= \
-                1e-10 * max(1.0, np.abs(dd["qacc"]).max())
+            assert np.abs(bm.acceleration(0.0, q, v) - mech.dynamics(q, v)["qacc"]).max() <= 1e-10 * max(
+                1.0, np.abs(dd["qacc"]).max()
+            )
 
 
 def test_mass_dot_matches_the_two_link_formula():
@@ -105,7 +106,9 @@ def test_solve_ivp_and_rk4_on_a_ball_chain():
     rng = np.random.default_rng(7)
     q0, v0 = _random_state(m, rng)
     y0 = eq.initial(q0, v0)
-    b = simulate(eq, q0=q0, y0=y0, t_final=0.5, dt=0.5, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=np.array([0.0, 0.5]))
+    b = simulate(
+        eq, q0=q0, y0=y0, t_final=0.5, dt=0.5, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=np.array([0.0, 0.5])
+    )
     dq = np.zeros(m.nv)
     errs = []
     for dt in (0.004, 0.002):

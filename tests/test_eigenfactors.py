@@ -30,7 +30,7 @@ def test_reconstruction_and_orthogonality_against_scipy():
         assert np.linalg.norm(F.matrix() - M) / np.linalg.norm(M) < 1e-12
         assert np.linalg.norm(F.C @ F.C.T - np.eye(n)) < 1e-12
         np.testing.assert_allclose(F.lam, scipy.linalg.eigh(M, eigvals_only=True), rtol=1e-12)
-        np.testing.assert_allclose(F.S ** 2, F.lam, rtol=1e-15)
+        np.testing.assert_allclose(F.S**2, F.lam, rtol=1e-15)
         assert np.all(np.diff(F.lam) >= 0)
         idx = np.argmax(np.abs(F.C), axis=1)
         assert np.all(F.C[np.arange(n), idx] > 0)
@@ -126,16 +126,19 @@ def test_eqv_velocity_round_trip_and_energy():
     v = rng.normal(size=(7, 4))
     eta = ef.eqv_velocity(F, v)
     np.testing.assert_allclose(ef.velocity_from_eqv(F, eta), v, atol=1e-13)
-    np.testing.assert_allclose(0.5 * (eta ** 2).sum(-1), 0.5 * np.einsum("ki,ij,kj->k", v, M, v), rtol=1e-13)
+    np.testing.assert_allclose(0.5 * (eta**2).sum(-1), 0.5 * np.einsum("ki,ij,kj->k", v, M, v), rtol=1e-13)
 
 
-@pytest.mark.parametrize("M, msg", [
-    (np.array([[1.0, 0.1], [0.0, 1.0]]), "symmetric"),
-    (np.array([[1.0, 2.0], [2.0, 1.0]]), "positive definite"),
-    (np.array([[1.0, np.nan], [np.nan, 1.0]]), "finite"),
-    (np.ones(3), "square"),
-    (np.ones((2, 3)), "square"),
-])
+@pytest.mark.parametrize(
+    "M, msg",
+    [
+        (np.array([[1.0, 0.1], [0.0, 1.0]]), "symmetric"),
+        (np.array([[1.0, 2.0], [2.0, 1.0]]), "positive definite"),
+        (np.array([[1.0, np.nan], [np.nan, 1.0]]), "finite"),
+        (np.ones(3), "square"),
+        (np.ones((2, 3)), "square"),
+    ],
+)
 def test_bad_matrices_raise(M, msg):
     with pytest.raises(ValueError, match=msg):
         ef.eigenfactors(M)

@@ -29,8 +29,12 @@ CLI = [sys.executable, "-m", "eqv.lab.cli"]
 
 
 def _start(out: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([*CLI, "run", "mrp-saturated", "--out", str(out), "--no-progress", "--no-figures", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [*CLI, "run", "mrp-saturated", "--out", str(out), "--no-progress", "--no-figures", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_for_simulation(out: Path, proc: subprocess.Popen[str], timeout: float = 60.0) -> None:
@@ -75,14 +79,21 @@ def test_a_kill_at_any_moment_leaves_the_previous_or_the_new_run(tmp_path):
     """SIGKILL at several moments of runs over an earlier complete run: the directory always holds one
     whole run (results.json and trajectory.npz with the same run_id, status complete), never a mix."""
     out = tmp_path
-    first = subprocess.run([*CLI, "run", "mrp-tumble", "--out", str(out), "--no-progress", "--no-figures"],
-                           capture_output=True, text=True, timeout=300)
+    first = subprocess.run(
+        [*CLI, "run", "mrp-tumble", "--out", str(out), "--no-progress", "--no-figures"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert first.returncode == 0, first.stderr
     d = out / "mrp-tumble"
     ids = {_results(d)["run_id"]}
     for delay in (0.5, 2.0, 3.5, 5.0):
-        proc = subprocess.Popen([*CLI, "run", "mrp-tumble", "--out", str(out), "--no-progress"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [*CLI, "run", "mrp-tumble", "--out", str(out), "--no-progress"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         time.sleep(delay)
         proc.kill()
         proc.wait()
@@ -93,8 +104,12 @@ def test_a_kill_at_any_moment_leaves_the_previous_or_the_new_run(tmp_path):
         names = {p.name for p in d.iterdir()}
         assert names <= {"results.json", "trajectory.npz", "recording.rrd", "fig2_5.png"}
     # the next writer cleans up what the killed ones left
-    again = subprocess.run([*CLI, "run", "mrp-tumble", "--out", str(out), "--no-progress", "--no-figures",
-                            "--no-rerun"], capture_output=True, text=True, timeout=300)
+    again = subprocess.run(
+        [*CLI, "run", "mrp-tumble", "--out", str(out), "--no-progress", "--no-figures", "--no-rerun"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert again.returncode == 0, again.stderr
     assert not list(out.glob(".mrp-tumble.tmp-*")) and not (out / ".mrp-tumble.old").exists()
     assert {p.name for p in d.iterdir()} == {"results.json", "trajectory.npz"}  # no stale figure or recording
@@ -103,8 +118,12 @@ def test_a_kill_at_any_moment_leaves_the_previous_or_the_new_run(tmp_path):
 def test_second_writer_stops_at_once_naming_the_holder(tmp_path):
     proc = _start(tmp_path)
     _wait_for_simulation(tmp_path, proc)
-    second = subprocess.run([*CLI, "run", "mrp-saturated", "--out", str(tmp_path), "--no-progress"],
-                            capture_output=True, text=True, timeout=60)
+    second = subprocess.run(
+        [*CLI, "run", "mrp-saturated", "--out", str(tmp_path), "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=60)
     assert second.returncode == 2
@@ -160,7 +179,9 @@ def test_write_failures_are_reported_not_fatal(tmp_path, monkeypatch, capsys):
     ok = run_study("eqv-rigid-body", tmp_path, rerun="none", progress=False, figures=False, echo=print)
     res = _results(tmp_path / "eqv-rigid-body")
     assert res["status"] == "complete" and res["metrics"]
-    assert res["write_errors"] == [f"cannot write {tmp_path / 'eqv-rigid-body' / 'trajectory.npz'}: no space left on the device"]
+    assert res["write_errors"] == [
+        f"cannot write {tmp_path / 'eqv-rigid-body' / 'trajectory.npz'}: no space left on the device"
+    ]
     assert "no space left" in capsys.readouterr().out
     assert isinstance(ok, bool)
 
@@ -168,8 +189,9 @@ def test_write_failures_are_reported_not_fatal(tmp_path, monkeypatch, capsys):
 def test_unwritable_outputs_get_one_line(tmp_path):
     f = tmp_path / "a_file"
     f.write_text("x")
-    out = subprocess.run([*CLI, "run", "eqv-rigid-body", "--out", str(f), "--no-progress"], capture_output=True,
-                         text=True, timeout=120)
+    out = subprocess.run(
+        [*CLI, "run", "eqv-rigid-body", "--out", str(f), "--no-progress"], capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.strip().startswith("eqv: error: cannot write") and len(out.stderr.strip().splitlines()) == 1
 
@@ -187,8 +209,11 @@ def test_results_json_that_cannot_be_written_is_one_line(tmp_path, monkeypatch):
 
 
 def test_report_names_unreadable_results_and_exits_1(tmp_path):
-    for name, text in (("a", "{not json"), ("b", json.dumps({"study": "b", "checks": "oops"})),
-                       ("c", json.dumps({"study": "c", "checks": [], "rows": [1, 2]}))):
+    for name, text in (
+        ("a", "{not json"),
+        ("b", json.dumps({"study": "b", "checks": "oops"})),
+        ("c", json.dumps({"study": "c", "checks": [], "rows": [1, 2]})),
+    ):
         (tmp_path / name).mkdir()
         (tmp_path / name / "results.json").write_text(text)
     out = subprocess.run([*CLI, "report", str(tmp_path)], capture_output=True, text=True, timeout=60)

@@ -63,8 +63,7 @@ def _skewed_sliders() -> System:
     for i, axis in enumerate(([1, 0, 0], [1, 1, 0], [1, 0.5, 1])):
         body = parent.add_body(name=f"b{i}")
         body.add_joint(name=f"s{i}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0], mass=1.0 + i,
-                      contype=0, conaffinity=0)
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0], mass=1.0 + i, contype=0, conaffinity=0)
         parent = body
     return System(spec.compile())
 
@@ -75,8 +74,9 @@ def test_per_mode_gains_exact_on_constant_mass_matrix() -> None:
     assert np.abs(M - np.diag(np.diag(M))).max() > 0.5  # coupled
     p = np.array([0.4, 0.9, 1.5])
     law = laws.ChainLaw(system, "eqv", p)
-    tr = simulate(system, law, t_final=4.0, dt=0.01, q0=np.zeros(3), v0=np.array([1.0, -2.0, 0.5]),
-                  signals=fb.chain_signals(law))
+    tr = simulate(
+        system, law, t_final=4.0, dt=0.01, q0=np.zeros(3), v0=np.array([1.0, -2.0, 0.5]), signals=fb.chain_signals(law)
+    )
     eta = tr["eta"]
     expected = eta[0] * np.exp(-np.outer(tr.t, p))
     # RK4 at p dt <= 0.015: relative error ~ (p dt)^4 t / 120 < 1e-9
@@ -104,7 +104,7 @@ def test_per_mode_gains_on_three_link_decay_at_own_rates() -> None:
     assert np.all(T <= T[0] * np.exp(-2 * p.min() * t) * (1 + 1e-9))
     assert np.all(T >= T[0] * np.exp(-2 * p.max() * t) * (1 - 1e-9))
     # power identity (3.86): dT/dt = -eta^T P eta, checked by the trapezoid rule (error O(dt^2))
-    rhs = -(eta ** 2 * p).sum(axis=1)
+    rhs = -(eta**2 * p).sum(axis=1)
     integral = np.concatenate([[0.0], np.cumsum(0.5 * (rhs[1:] + rhs[:-1]) * np.diff(t))])
     assert np.abs(T - T[0] - integral).max() < 1e-4 * T[0]
 

@@ -60,10 +60,12 @@ def test_viz_does_not_import_the_application(path: Path) -> None:
 def test_importing_the_library_loads_no_application_module() -> None:
     names = [".".join(p.relative_to(ROOT).with_suffix("").parts) for p in _library_files()]
     names = [n[: -len(".__init__")] if n.endswith(".__init__") else n for n in names]
-    code = ("import importlib, sys\n"
-            f"for n in {names!r}: importlib.import_module(n)\n"
-            "bad = sorted(m for m in sys.modules if m.startswith('eqv.lab') or m.split('.')[0] == 'viz')\n"
-            "print(','.join(bad))\n")
+    code = (
+        "import importlib, sys\n"
+        f"for n in {names!r}: importlib.import_module(n)\n"
+        "bad = sorted(m for m in sys.modules if m.startswith('eqv.lab') or m.split('.')[0] == 'viz')\n"
+        "print(','.join(bad))\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "", f"importing the library loaded: {out.stdout.strip()}"

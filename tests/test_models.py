@@ -39,7 +39,7 @@ def test_three_link_mass_matrix_3_109():
         M = np.zeros((3, 3))
         for i in range(3):
             for j in range(3):
-                M[i, j] = m[max(i, j):].sum() * l[i] * l[j] * math.cos(th[i] - th[j])  # (3.109)
+                M[i, j] = m[max(i, j) :].sum() * l[i] * l[j] * math.cos(th[i] - th[j])  # (3.109)
         assert np.abs(_M_abs(s, q) - M - E * np.eye(3)).max() < 1e-12
 
 
@@ -50,10 +50,14 @@ def test_forked_chain_mass_matrix_3_67():
         q = np.r_[RNG.uniform(-np.pi, np.pi), RNG.uniform(-0.3, 0.3), RNG.uniform(-np.pi, np.pi, 2)]
         th = s.to_theta(q)
         L1, c, sn = l1 + th[2], math.cos(th[0] - th[1]), math.sin(th[0] - th[1])
-        M = np.array([[(m1 + m2) * L1**2, m2 * L1 * l2 * c, 0, 0],
-                      [m2 * L1 * l2 * c, m2 * l2**2, m2 * l2 * sn, 0],
-                      [0, m2 * l2 * sn, m1 + m2, 0],
-                      [0, 0, 0, m3 * l3**2]])  # (3.67)
+        M = np.array(
+            [
+                [(m1 + m2) * L1**2, m2 * L1 * l2 * c, 0, 0],
+                [m2 * L1 * l2 * c, m2 * l2**2, m2 * l2 * sn, 0],
+                [0, m2 * l2 * sn, m1 + m2, 0],
+                [0, 0, 0, m3 * l3**2],
+            ]
+        )  # (3.67)
         # the stretch is a translation (no inertia floor); theta_1 turns two bodies (the massless
         # rod, floor mass e at the shoulder, and the stretching tip), theta_2 and theta_4 one each
         floor = E * np.diag([2.0, 1.0, 0.0, 1.0])
@@ -65,14 +69,20 @@ def test_forked_chain_springs_3_65():
     q = np.array([0.3, 0.1, 0.5, 2.0])
     th = s.to_theta(q)
     hand = s.site_position("hand", q)
-    V = 0.5 * 1.0 * th[2] ** 2 + 0.5 * 1.0 * (hand[0] ** 2 + (4 - hand[1]) ** 2) + 0.5 * 0.5 * (th[3] - th[0] - math.pi / 2) ** 2
+    V = (
+        0.5 * 1.0 * th[2] ** 2
+        + 0.5 * 1.0 * (hand[0] ** 2 + (4 - hand[1]) ** 2)
+        + 0.5 * 0.5 * (th[3] - th[0] - math.pi / 2) ** 2
+    )
     assert abs(s.energy(q, np.zeros(4))[0] - V) < 1e-12
     assert models.pfaffian_rows(s.model) == [("hand", 1)]
     # constraint row (3.68) in theta coordinates from the site Jacobian
     jacp, _ = s.site_jacobian("hand", q)
     A_theta = s.force_to_theta(jacp[1])
     L1 = 0.5 + th[2]
-    assert np.allclose(A_theta, [L1 * math.cos(th[0]), math.sqrt(0.5) * math.cos(th[1]), math.sin(th[0]), 0], atol=1e-12)
+    assert np.allclose(
+        A_theta, [L1 * math.cos(th[0]), math.sqrt(0.5) * math.cos(th[1]), math.sin(th[0]), 0], atol=1e-12
+    )
 
 
 def test_rigid_body_full_inertia_and_initial_state():

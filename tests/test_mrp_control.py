@@ -51,8 +51,10 @@ def test_lyapunov_rate_is_the_derivative_of_v():
     w_dot = np.linalg.solve(I, -np.cross(w, I @ w) + u)
     s_dot = att.mrp_rate(s, w)
     h = 1e-6
-    fd = (mrp_lyapunov(s + h * s_dot, w + h * w_dot, K=K, inertia=I)
-          - mrp_lyapunov(s - h * s_dot, w - h * w_dot, K=K, inertia=I)) / (2 * h)
+    fd = (
+        mrp_lyapunov(s + h * s_dot, w + h * w_dot, K=K, inertia=I)
+        - mrp_lyapunov(s - h * s_dot, w - h * w_dot, K=K, inertia=I)
+    ) / (2 * h)
     assert np.isclose(fd, mrp_lyapunov_rate(s, w, u, K=K), rtol=1e-8)
     assert np.isclose(mrp_lyapunov_rate(s, w, u, K=K), -w @ np.diag(P) @ w, rtol=1e-12)  # (2.68)
 

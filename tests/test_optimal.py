@@ -99,7 +99,9 @@ def test_quaternion_costate_chain_rule_reproduces_2121():
         ls = opt.quaternion._dq_dsigma_T_times(s, lb)
         ss = att.mrp_shadow(s)
         np.testing.assert_allclose(opt.kernels._quat_from_mrp(ss), -q, atol=1e-14)  # beta = -q(sigma^S)
-        np.testing.assert_allclose(-opt.quaternion._dq_dsigma_T_times(ss, lb), opt.switch_costate(s, ls), rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(
+            -opt.quaternion._dq_dsigma_T_times(ss, lb), opt.switch_costate(s, ls), rtol=1e-11, atol=1e-12
+        )
 
 
 def test_single_axis_is_the_3d_problem_on_one_axis():
@@ -120,8 +122,16 @@ def test_single_axis_is_the_3d_problem_on_one_axis():
 
 @pytest.mark.parametrize(
     "phi0_deg, phif_deg, c",
-    [(100, 300, 1.0), (100, 300, 0.5), (100, 300, 0.8), (100, 300, 1.5), (100, 300, 3.0), (100, 300, 5.0),
-     (-60, -250, 1.0), (-60, -250, 0.7)],
+    [
+        (100, 300, 1.0),
+        (100, 300, 0.5),
+        (100, 300, 0.8),
+        (100, 300, 1.5),
+        (100, 300, 3.0),
+        (100, 300, 5.0),
+        (-60, -250, 1.0),
+        (-60, -250, 0.7),
+    ],
 )
 def test_single_axis_matches_analytic(phi0_deg, phif_deg, c):
     p = opt.SingleAxisProblem(np.deg2rad(phi0_deg), np.deg2rad(phif_deg), c)
@@ -190,8 +200,9 @@ def test_short_problem_three_formulations(short):
 def test_guess_is_consistent_in_both_sets(short):
     _, direct, _ = short
     for t in (0.0, 0.7, 2.9):
-        np.testing.assert_allclose(direct.guess(t, True), opt.switch_map(direct.guess(t, False)),
-                                   rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(
+            direct.guess(t, True), opt.switch_map(direct.guess(t, False)), rtol=1e-10, atol=1e-10
+        )
 
 
 def test_gradient_check_has_teeth(short):
@@ -213,7 +224,9 @@ def test_non_convergence_raises(short):
     P, direct, _ = short
     with pytest.raises(opt.ConvergenceError, match="did not converge in 1 iterations"):
         opt.solve(P, "switching", guess=direct, nodes=10, max_iter=1)
-    assert issubclass(opt.ConvergenceError, EqvError) and not issubclass(opt.ConvergenceError, ValueError)  # exit 1, not 2
+    assert issubclass(opt.ConvergenceError, EqvError) and not issubclass(
+        opt.ConvergenceError, ValueError
+    )  # exit 1, not 2
     # from a useless guess (u = 0 throughout) Newton fails and says so; it never returns a result
     zero = opt.DirectSolution(P, direct.t_nodes, np.zeros_like(direct.u_nodes), np.nan, np.nan, 0)
     with pytest.raises(opt.ConvergenceError):
@@ -230,13 +243,24 @@ def test_non_convergence_raises(short):
 @pytest.mark.parametrize(
     "kw, match",
     [
-        (dict(K1=0.0), "K1"), (dict(K3=-1.0), "K3"), (dict(K1=np.nan), "K1"), (dict(R=0.0), "R"),
-        (dict(K2=np.diag([1.0, -1.0, 1.0])), "K2"), (dict(K4=[[1, 2, 0], [0, 1, 0], [0, 0, 1]]), "K4"),
-        (dict(inertia=[0.5, -1.0, 0.7]), "inertia"), (dict(inertia=np.ones((2, 2))), "inertia"),
-        (dict(tf=0.0), "tf"), (dict(tf=-1.0), "tf"), (dict(tf=np.inf), "tf"),
-        (dict(sigma0=[np.nan, 0, 0]), "sigma0"), (dict(sigma0=[0.1, 0.2]), "sigma0"),
-        (dict(omega0=[0, np.inf, 0]), "omega0"), (dict(omega0="fast"), "omega0"),
-        (dict(penalty="h"), "penalty"), (dict(c=0.0), "c"), (dict(penalty="G", c=1.5), "c must be 1"),
+        (dict(K1=0.0), "K1"),
+        (dict(K3=-1.0), "K3"),
+        (dict(K1=np.nan), "K1"),
+        (dict(R=0.0), "R"),
+        (dict(K2=np.diag([1.0, -1.0, 1.0])), "K2"),
+        (dict(K4=[[1, 2, 0], [0, 1, 0], [0, 0, 1]]), "K4"),
+        (dict(inertia=[0.5, -1.0, 0.7]), "inertia"),
+        (dict(inertia=np.ones((2, 2))), "inertia"),
+        (dict(tf=0.0), "tf"),
+        (dict(tf=-1.0), "tf"),
+        (dict(tf=np.inf), "tf"),
+        (dict(sigma0=[np.nan, 0, 0]), "sigma0"),
+        (dict(sigma0=[0.1, 0.2]), "sigma0"),
+        (dict(omega0=[0, np.inf, 0]), "omega0"),
+        (dict(omega0="fast"), "omega0"),
+        (dict(penalty="h"), "penalty"),
+        (dict(c=0.0), "c"),
+        (dict(penalty="G", c=1.5), "c must be 1"),
     ],
 )
 def test_bad_problem_data(kw, match):
@@ -314,8 +338,17 @@ def test_study_trajectory(study_result):
     _, res = study_result
     tr = res.trajectory
     n = tr["t"].size
-    for key in ("Phi", "omega", "u", "switching_sigma", "sigma_sigma", "shadow_sigma",
-                "switching_costate", "sigma_costate", "shadow_costate"):
+    for key in (
+        "Phi",
+        "omega",
+        "u",
+        "switching_sigma",
+        "sigma_sigma",
+        "shadow_sigma",
+        "switching_costate",
+        "sigma_costate",
+        "shadow_costate",
+    ):
         assert tr[key].shape[0] == n, key
     assert np.all(np.linalg.norm(tr["switching_sigma"], axis=1) <= 1.0 + 1e-9)  # combined set stays in the unit sphere
     assert np.max(np.linalg.norm(tr["sigma_sigma"], axis=1)) > 1.0

@@ -10,25 +10,39 @@ from eqv.lab.report import fmt, write_report
 
 
 def _results(study, ref, passed, **extra):
-    return {"study": study, "dissertation_ref": ref, "params": {"K": 7.11, "P": [18.67, 2.67, 10.67]},
-            "metrics": {"T_measured": [14.8123, 75.1, 14.8]}, "reference": {"T_measured": [14.71, 76.92, 14.71]},
-            "checks": [{"name": f"check {i}", "passed": p, "detail": f"detail {i}"} for i, p in enumerate(passed)],
-            "rows": [{"quantity": "T_1 measured (s)", "ours": 14.8123456, "dissertation": 14.71, "note": "pred 15"}],
-            "wall_time_s": 1.234, **extra}
+    return {
+        "study": study,
+        "dissertation_ref": ref,
+        "params": {"K": 7.11, "P": [18.67, 2.67, 10.67]},
+        "metrics": {"T_measured": [14.8123, 75.1, 14.8]},
+        "reference": {"T_measured": [14.71, 76.92, 14.71]},
+        "checks": [{"name": f"check {i}", "passed": p, "detail": f"detail {i}"} for i, p in enumerate(passed)],
+        "rows": [{"quantity": "T_1 measured (s)", "ours": 14.8123456, "dissertation": 14.71, "note": "pred 15"}],
+        "wall_time_s": 1.234,
+        **extra,
+    }
 
 
 @pytest.fixture
 def runs(tmp_path):
-    for name, ref, passed in (("two-link", "3.5.1, Table 3.1", [True, False]),
-                              ("mrp-tumble", "2.3.4.1, Table 2.1, Fig 2.5", [True, True]),
-                              ("vscmg-velocity", "4.3.1, Table 4.1", [True])):
+    for name, ref, passed in (
+        ("two-link", "3.5.1, Table 3.1", [True, False]),
+        ("mrp-tumble", "2.3.4.1, Table 2.1, Fig 2.5", [True, True]),
+        ("vscmg-velocity", "4.3.1, Table 4.1", [True]),
+    ):
         d = tmp_path / name
         d.mkdir()
         (d / "results.json").write_text(json.dumps(_results(name, ref, passed)))
     (tmp_path / "mrp-tumble" / "fig2_5.png").write_bytes(b"png")
     (tmp_path / "mrp-tumble" / "recording.rrd").write_bytes(b"x" * 2_000_000)
-    failed = _results("mrp-saturated", "2.3.4.2, Fig 2.6", [], error="mrp-saturated run failed at step 7",
-                      status="failed", t_reached=0.07)
+    failed = _results(
+        "mrp-saturated",
+        "2.3.4.2, Fig 2.6",
+        [],
+        error="mrp-saturated run failed at step 7",
+        status="failed",
+        t_reached=0.07,
+    )
     (tmp_path / "mrp-saturated").mkdir()
     (tmp_path / "mrp-saturated" / "results.json").write_text(json.dumps(failed))
     (tmp_path / "broken").mkdir()
@@ -52,7 +66,10 @@ def test_report_contents(runs):
     assert "| **FAIL** | check 1 | detail 1 |" in text
     assert "- T_measured: [14.71, 76.92, 14.71]" in text
     assert "![fig2_5](mrp-tumble/fig2_5.png)" in text
-    assert "[mrp-tumble/recording.rrd](mrp-tumble/recording.rrd) (2.0 MB; open with `eqv view mrp-tumble/recording.rrd`)" in text
+    assert (
+        "[mrp-tumble/recording.rrd](mrp-tumble/recording.rrd) (2.0 MB; open with `eqv view mrp-tumble/recording.rrd`)"
+        in text
+    )
     assert "broken/results.json could not be read" in text
     assert "no-results" not in text
     assert "**The run is failed** (reached t = 0.07 s): mrp-saturated run failed at step 7" in text

@@ -50,8 +50,15 @@ def test_recording_and_sinks():
             chunks.append("closed")
 
     sink = Sink()
-    tr = simulate(s, None, t_final=1.0, dt=0.01, record_every=5, sinks=[sink],
-                  signals=lambda t, q, v, tau, d: {"E": d.energy.sum()})
+    tr = simulate(
+        s,
+        None,
+        t_final=1.0,
+        dt=0.01,
+        record_every=5,
+        sinks=[sink],
+        signals=lambda t, q, v, tau, d: {"E": d.energy.sum()},
+    )
     assert tr.t.shape == (21,) and np.allclose(tr.t, np.arange(21) * 0.05)
     assert tr.xpos.shape == (21, s.model.nbody, 3) and tr.xquat.shape == (21, s.model.nbody, 4)
     assert chunks[-1] == "closed" and sum(len(c.t) for c in chunks[:-1]) == 21

@@ -97,8 +97,14 @@ def test_positive_gamma_turns_spin_axis_right_handed_about_gimbal_axis():
     sc = V.SpacecraftVSCMG(m)
     rng = np.random.default_rng(5)
     for _ in range(20):
-        q, _ = sc.state_to_mujoco(rng.uniform(-0.5, 0.5, 3), np.zeros(3), rng.uniform(-np.pi, np.pi, 4), np.zeros(4),
-                                  np.zeros(4), wheel_angles=rng.uniform(-np.pi, np.pi, 4))
+        q, _ = sc.state_to_mujoco(
+            rng.uniform(-0.5, 0.5, 3),
+            np.zeros(3),
+            rng.uniform(-np.pi, np.pi, 4),
+            np.zeros(4),
+            np.zeros(4),
+            wheel_angles=rng.uniform(-np.pi, np.pi, 4),
+        )
         gg, gs = _axes_in_hub(m, _forward(m, q), 4)
         Gs, Gt, Gg = V.gimbal_frames(sc.params, q[sc.gimbal_qpos])
         np.testing.assert_allclose(gs, Gs, atol=1e-14)
@@ -114,10 +120,16 @@ def test_effective_inertias_and_documented_deviation():
     np.testing.assert_allclose(p.J_g, 0.066, rtol=1e-14)
     # the builder's split: thin-disk wheel, light gimbal frame
     m = models.load("spacecraft_vscmg")
-    np.testing.assert_allclose(m.body_inertia[m.body("wheel0").id], [0.13 - 1e-12, (0.13 - 1e-12) / 2, (0.13 - 1e-12) / 2])
+    np.testing.assert_allclose(
+        m.body_inertia[m.body("wheel0").id], [0.13 - 1e-12, (0.13 - 1e-12) / 2, (0.13 - 1e-12) / 2]
+    )
     # (I_Gs is J_s - I_Ws in floating point: 1e-12 up to the cancellation error ~ 1e-17)
-    np.testing.assert_allclose(m.body_inertia[m.body("gimbal0").id], [1e-12, 0.066 - 0.065 + 5e-13, 0.066 - 0.065 + 5e-13],
-                               rtol=1e-12, atol=1e-16)
+    np.testing.assert_allclose(
+        m.body_inertia[m.body("gimbal0").id],
+        [1e-12, 0.066 - 0.065 + 5e-13, 0.066 - 0.065 + 5e-13],
+        rtol=1e-12,
+        atol=1e-16,
+    )
 
 
 def test_table_inertias_are_unrealisable_with_clear_error():

@@ -101,8 +101,9 @@ def test_acceleration_steering_is_4_83() -> None:
     gs, gt, gg = pyramid(RNG.uniform(-np.pi, np.pi, 4))
     Om, omega, gd = RNG.uniform(10, 20, 4), RNG.normal(size=3) * 0.1, RNG.normal(size=4) * 0.1
     L_r = RNG.normal(size=3)
-    cmd = vscmg.acceleration_steering(gs, gt, gg, 0.13, 0.04, 0.03, Om, omega, gd, L_r, K_gd=1.0, Ws0=2.0,
-                                      Wg=1.0, mu=1e-9)
+    cmd = vscmg.acceleration_steering(
+        gs, gt, gg, 0.13, 0.04, 0.03, Om, omega, gd, L_r, K_gd=1.0, Ws0=2.0, Wg=1.0, mu=1e-9
+    )
     ws = gs @ omega
     D = (gt * (0.13 * (Om + ws) - 0.04 * ws)[:, None]).T  # [D1] - [D2] of (4.62)
     Q = np.hstack([(0.13 * gs).T, D])
@@ -151,14 +152,26 @@ def test_cmg_srsl_and_variable_gain() -> None:
     assert np.allclose(P, [[13.13, -0.05, 0.05], [0.05, 13.04, -0.05], [-0.05, 0.05, 15.08]])
     assert np.array_equal(cmg.variable_gain([1, 2, 3], 0.02, O0=0.01, dP0=0.1), np.diag([1.0, 2, 3]))
     # at the singular start the SRSL cannot realise the torque normal to the transverse plane
-    cmd = cmg.cmg_steering([0.414, 0.3, 0.2], [0.01, 0.05, -0.01], pyramid(GAMMA0)[1], 0.13, np.full(4, 14.4),
-                           K=1.7, P=[13.13, 13.04, 15.08], alpha0=0.01, O0=0.01, dP0=0.1)
+    cmd = cmg.cmg_steering(
+        [0.414, 0.3, 0.2],
+        [0.01, 0.05, -0.01],
+        pyramid(GAMMA0)[1],
+        0.13,
+        np.full(4, 14.4),
+        K=1.7,
+        P=[13.13, 13.04, 15.08],
+        alpha0=0.01,
+        O0=0.01,
+        dP0=0.1,
+    )
     assert np.linalg.norm(cmd.L_r - cmd.L_a) > 0.5 * abs(cmd.L_r[1])
 
 
 def test_absolute_work_rate_and_wheel_excursion() -> None:
     Om, gd, us, ug = (RNG.normal(size=(5, 4)) for _ in range(4))
-    assert np.allclose(vscmg.absolute_work_rate(Om, gd, us, ug), [sum(abs(Om[k] * us[k]) + abs(gd[k] * ug[k])) for k in range(5)])
+    assert np.allclose(
+        vscmg.absolute_work_rate(Om, gd, us, ug), [sum(abs(Om[k] * us[k]) + abs(gd[k] * ug[k])) for k in range(5)]
+    )
     t = np.arange(5.0)
     W = np.array([[1, 1], [1, 3], [1, 1], [-4, 1], [1, 1.0]])
     rep = vscmg.wheel_speed_excursion(t, W, 2.0)
@@ -181,11 +194,13 @@ def test_bad_input() -> None:
     gsp = np.stack([np.cos(ang), np.sin(ang), 0 * ang], 1)
     gtp = np.cross(np.tile(z, (4, 1)), gsp)
     with pytest.raises(ValueError, match="rank-deficient"):
-        vscmg.velocity_steering(gsp, gtp, np.tile(z, (4, 1)), 0.13, np.full(4, 14.4), np.zeros(3), [1.0, 0, 0],
-                                Ws0=2.0, Wg=1.0, mu=1e-9)
+        vscmg.velocity_steering(
+            gsp, gtp, np.tile(z, (4, 1)), 0.13, np.full(4, 14.4), np.zeros(3), [1.0, 0, 0], Ws0=2.0, Wg=1.0, mu=1e-9
+        )
     with pytest.raises(ValueError, match="a_RW"):
-        vscmg.null_motion(np.ones((3, 8)), np.ones(8), np.ones(4), np.ones(4), np.ones(4), np.ones(4),
-                          k_e=0.1, a_RW=0.5, a_CMG=1)
+        vscmg.null_motion(
+            np.ones((3, 8)), np.ones(8), np.ones(4), np.ones(4), np.ones(4), np.ones(4), k_e=0.1, a_RW=0.5, a_CMG=1
+        )
     with pytest.raises(ValueError, match="limit"):
         vscmg.wheel_speed_excursion([0.0], [[1.0, 1.0]], 0.0)
     with pytest.raises(ValueError, match="P must"):

@@ -86,18 +86,20 @@ def test_eqv_batched_matches_loop() -> None:
     batched = eqv_feedback(C, S, vs, gain=P)
     loop = np.stack([eqv_feedback(C[k], S[k], vs[k], gain=P) for k in range(8)])
     np.testing.assert_allclose(batched, loop, rtol=1e-14, atol=1e-14)
-    np.testing.assert_allclose(eqv_feedback_scalar(Ms, vs, gain=0.3),
-                               np.stack([-0.3 * Ms[k] @ vs[k] for k in range(8)]), rtol=0, atol=1e-14 * 0.3 * np.abs(Ms).max())
+    np.testing.assert_allclose(
+        eqv_feedback_scalar(Ms, vs, gain=0.3),
+        np.stack([-0.3 * Ms[k] @ vs[k] for k in range(8)]),
+        rtol=0,
+        atol=1e-14 * 0.3 * np.abs(Ms).max(),
+    )
 
 
 def test_potential_gradient_is_added() -> None:
     rng = np.random.default_rng(5)
     M, v, Vx = _spd(rng, 3), rng.normal(size=3), rng.normal(size=3)
     C, S = _factors(M)
-    np.testing.assert_allclose(eqv_feedback(C, S, v, gain=0.4, potential_gradient=Vx),
-                               Vx - 0.4 * M @ v, rtol=RTOL)
-    np.testing.assert_allclose(eqv_feedback_scalar(M, v, gain=0.4, potential_gradient=Vx), Vx - 0.4 * M @ v,
-                               rtol=RTOL)
+    np.testing.assert_allclose(eqv_feedback(C, S, v, gain=0.4, potential_gradient=Vx), Vx - 0.4 * M @ v, rtol=RTOL)
+    np.testing.assert_allclose(eqv_feedback_scalar(M, v, gain=0.4, potential_gradient=Vx), Vx - 0.4 * M @ v, rtol=RTOL)
     np.testing.assert_allclose(velocity_feedback(v, gain=2.0, potential_gradient=Vx), Vx - 2.0 * v, rtol=RTOL)
 
 
@@ -150,7 +152,7 @@ def test_match_gain_linear_and_nonlinear() -> None:
     assert isinstance(m, GainMatch)
     assert abs(m.gain - 2.3) <= 1e-9 * 2.3 and abs(m.peak - 6.9) <= 1e-8
     # nonlinear, increasing; root outside the initial bracket (needs widening upwards)
-    f = lambda g: g ** 2 + np.sqrt(g)  # noqa: E731
+    f = lambda g: g**2 + np.sqrt(g)  # noqa: E731
     m = match_gain(f, 1000.0, bracket=(0.5, 1.0))
     exact = __import__("scipy.optimize", fromlist=["brentq"]).brentq(lambda g: f(g) - 1000.0, 1.0, 100.0, xtol=1e-14)
     assert abs(m.gain - exact) <= 1e-9 * exact

@@ -36,8 +36,14 @@ def recorded(tmp_path_factory):
     factory, finish = make_sink_factory(out, "viz-test", mode="file")
     two = System("two_link")
     runs = {
-        "eqv": simulate(two, lambda t, q, v: -0.5 * v + 0.2 * np.sin(t), t_final=1.0, record_every=3,
-                        signals=_signals, sinks=factory("eqv")),
+        "eqv": simulate(
+            two,
+            lambda t, q, v: -0.5 * v + 0.2 * np.sin(t),
+            t_final=1.0,
+            record_every=3,
+            signals=_signals,
+            sinks=factory("eqv"),
+        ),
         "xdot": simulate(two, lambda t, q, v: -0.2 * v, t_final=0.5, signals=_signals, sinks=factory("xdot")),
     }
     body = System("rigid_body")
@@ -244,8 +250,15 @@ def _tumble_like(n: int = 400) -> dict[str, np.ndarray]:
     t = np.linspace(0, 300, n)
     sigma = np.c_[np.exp(-t / 15) * np.cos(0.09 * t), 0.3 * np.exp(-t / 75), -np.exp(-t / 15) * np.sin(0.13 * t)]
     omega = np.gradient(sigma, t, axis=0)
-    return {"t": t, "sigma": sigma, "omega": omega, "u": -sigma - omega, "V": (sigma**2).sum(1),
-            "Vdot": np.sin(t / 10), "eps": np.sqrt(sigma**2 + omega**2)}
+    return {
+        "t": t,
+        "sigma": sigma,
+        "omega": omega,
+        "u": -sigma - omega,
+        "V": (sigma**2).sum(1),
+        "Vdot": np.sin(t / 10),
+        "eps": np.sqrt(sigma**2 + omega**2),
+    }
 
 
 @pytest.mark.skipif(not figures.available(), reason="matplotlib not installed")
@@ -336,8 +349,9 @@ def test_finish_logs_study_trajectory(tmp_path):
     factory, finish = make_sink_factory(tmp_path / "a", "s")
     traj = simulate(System("two_link"), None, t_final=0.1, sinks=factory("mujoco"))
     eps = np.abs(traj["v"]).sum(1)
-    path = finish({"t": traj.t, "q": traj["q"], "mujoco_v": traj["v"], "eps": eps,
-                   "label": np.array(["x"] * len(traj.t))})
+    path = finish(
+        {"t": traj.t, "q": traj["q"], "mujoco_v": traj["v"], "eps": eps, "label": np.array(["x"] * len(traj.t))}
+    )
     data = read_rrd(path)
     assert np.array_equal(data["/plots/study/eps"]["Scalars:scalars"][:, 0], eps)
     assert not {"/plots/study/q", "/plots/study/mujoco_v", "/plots/study/label"} & set(data)
@@ -365,8 +379,15 @@ def test_figures_3d_and_snapshot_panels(tmp_path):
 
     t = np.linspace(0, 10, 50)
     path3 = np.c_[np.cos(t), np.sin(t), t / 10]
-    traj = {"t": t, "mixed_sigma": path3, "sigma_sigma": -path3, "mixed_costate": path3 * 2,
-            "mixed_Phi": t, "mixed_omega": path3, "mixed_u": path3}
+    traj = {
+        "t": t,
+        "mixed_sigma": path3,
+        "sigma_sigma": -path3,
+        "mixed_costate": path3 * 2,
+        "mixed_Phi": t,
+        "mixed_omega": path3,
+        "mixed_u": path3,
+    }
     out, _ = figures.make_figures(_figs("mrp-optimal"), traj, tmp_path)
     assert [p.name for p in out] == ["fig2_9.png", "fig2_10.png"]
     chain = np.stack([np.zeros((50, 2)), np.c_[np.cos(t), np.sin(t)], np.c_[np.cos(t) + 1, np.sin(t)]], axis=1)

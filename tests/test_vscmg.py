@@ -60,8 +60,18 @@ def _general(rng: np.random.Generator, n: int) -> V.SpacecraftVSCMG:
     I_Gs = rng.uniform(0.01, 0.03, n)
     I_Gt = rng.uniform(0.02, 0.04, n)
     I_Gg = I_Gt + rng.uniform(-0.5, 0.5, n) * I_Gs
-    m = _model(I_s=I_s, gimbal_axes=g, spin_axes=s, J_s=I_Ws + I_Gs, I_Ws=I_Ws, I_Wt=I_Wt, J_t=I_Wt + I_Gt,
-               J_g=I_Wt + I_Gg, gamma0=np.zeros(n), Omega0=10.0)
+    m = _model(
+        I_s=I_s,
+        gimbal_axes=g,
+        spin_axes=s,
+        J_s=I_Ws + I_Gs,
+        I_Ws=I_Ws,
+        I_Wt=I_Wt,
+        J_t=I_Wt + I_Gt,
+        J_g=I_Wt + I_Gg,
+        gamma0=np.zeros(n),
+        Omega0=10.0,
+    )
     return V.SpacecraftVSCMG(m)
 
 
@@ -73,8 +83,9 @@ def _samples(sc: V.SpacecraftVSCMG, rng: np.random.Generator, k: int):
         gamma = rng.uniform(-np.pi, np.pi, n)
         gd = rng.normal(size=n)
         Om = rng.uniform(-100, 100, n)
-        q, v = sc.state_to_mujoco(sigma, omega, gamma, gd, Om, wheel_angles=rng.uniform(-np.pi, np.pi, n),
-                                  velocity=rng.normal(size=3))
+        q, v = sc.state_to_mujoco(
+            sigma, omega, gamma, gd, Om, wheel_angles=rng.uniform(-np.pi, np.pi, n), velocity=rng.normal(size=3)
+        )
         yield q, v, sc.read_state(q, v), rng.normal(size=n), rng.normal(size=n) * 3, rng.normal(size=3)
 
 
@@ -82,7 +93,9 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / max(np.linalg.norm(b), 1e-300))
 
 
-def _mujoco_qacc(model: mujoco.MjModel, q: np.ndarray, v: np.ndarray, u_g, u_s, L_B, sc: V.SpacecraftVSCMG) -> np.ndarray:
+def _mujoco_qacc(
+    model: mujoco.MjModel, q: np.ndarray, v: np.ndarray, u_g, u_s, L_B, sc: V.SpacecraftVSCMG
+) -> np.ndarray:
     """Independent MuJoCo forward dynamics: motors through ctrl, L as a world-frame xfrc_applied torque."""
     d = mujoco.MjData(model)
     d.qpos[:], d.qvel[:] = q, v
@@ -117,10 +130,12 @@ def test_pyramid_frames_right_handed_and_rotate_about_gimbal_axis():
 
 def test_delta_zero_at_table_gamma0_and_not_at_zero():
     p = V.VSCMGParams.pyramid()
+
     def delta(gamma):
         _, Gt, _ = V.gimbal_frames(p, gamma)
         D1 = (Gt * (p.J_s * 14.4)[:, None]).T  # [D1] = [... J_s Omega g_t_i ...], 3 x N
         return np.linalg.det(D1 @ D1.T)
+
     ref = delta(np.zeros(4))
     assert ref > 1e-3
     assert abs(delta(np.radians([0, 0, 90, -90]))) < 1e-14 * ref
@@ -131,7 +146,12 @@ def test_analytic_identities_random():
     rng = np.random.default_rng(2)
     p = V.VSCMGParams.pyramid(J_t=0.04, J_g=0.03)  # Table 4.1's inertias (analytic model only)
     k = 50
-    w, g, gd, Om = rng.normal(size=(k, 3)), rng.normal(size=(k, 4)), rng.normal(size=(k, 4)), rng.normal(size=(k, 4)) * 50
+    w, g, gd, Om = (
+        rng.normal(size=(k, 3)),
+        rng.normal(size=(k, 4)),
+        rng.normal(size=(k, 4)),
+        rng.normal(size=(k, 4)) * 50,
+    )
     x = np.concatenate([w, gd, Om], axis=1)
     M = V.mass_matrix(p, g)
     np.testing.assert_allclose(V.kinetic_energy(p, w, g, gd, Om), 0.5 * np.einsum("ki,kij,kj->k", x, M, x), rtol=1e-13)
@@ -157,7 +177,12 @@ def test_omega_dot_satisfies_euler_equation_for_any_inertias(J_t, J_g):
     rng = np.random.default_rng(6)
     p = V.VSCMGParams.pyramid(J_t=J_t, J_g=J_g)
     k = 100
-    w, g, gd, Om = rng.normal(size=(k, 3)), rng.normal(size=(k, 4)), rng.normal(size=(k, 4)), rng.uniform(-50, 50, (k, 4))
+    w, g, gd, Om = (
+        rng.normal(size=(k, 3)),
+        rng.normal(size=(k, 4)),
+        rng.normal(size=(k, 4)),
+        rng.uniform(-50, 50, (k, 4)),
+    )
     gdd, Omd, L = rng.normal(size=(k, 4)), rng.normal(size=(k, 4)), rng.normal(size=(k, 3))
     wd = V.omega_dot(p, w, g, gd, Om, gdd, Omd, L)
 
@@ -196,12 +221,16 @@ def test_equations_of_motion_and_motor_torques_match_mujoco(sc, which):
         # MuJoCo forward dynamics under the analytic motor torques: the commanded accelerations and (4.38)'s omega-dot
         qacc = _mujoco_qacc(s.model, q, v, ug, us, L, s)
         worst["omega_dot"] = max(worst["omega_dot"], _rel(qacc[s.hub_dofs[3:]], wd))
-        worst["joint_acc"] = max(worst["joint_acc"], _rel(np.r_[qacc[s.gimbal_dofs], qacc[s.wheel_dofs]], np.r_[gdd, Omd]))
+        worst["joint_acc"] = max(
+            worst["joint_acc"], _rel(np.r_[qacc[s.gimbal_dofs], qacc[s.wheel_dofs]], np.r_[gdd, Omd])
+        )
         # the analytic forward dynamics from motor torques, and the bridge's forward, give MuJoCo's qacc
         wd_f, gdd_f, Omd_f = V.forward_dynamics(p, st.omega, st.gamma, st.gamma_dot, st.Omega, ug, us, L)
-        worst["forward"] = max(worst["forward"], _rel(np.r_[wd_f, gdd_f, Omd_f],
-                                                      np.r_[qacc[3:6], qacc[s.gimbal_dofs], qacc[s.wheel_dofs]]),
-                               _rel(s.forward(q, v, s.joint_force(ug, us, L=L)), qacc))
+        worst["forward"] = max(
+            worst["forward"],
+            _rel(np.r_[wd_f, gdd_f, Omd_f], np.r_[qacc[3:6], qacc[s.gimbal_dofs], qacc[s.wheel_dofs]]),
+            _rel(s.forward(q, v, s.joint_force(ug, us, L=L)), qacc),
+        )
         # mixed forward/inverse dynamics (MuJoCo's M and bias, hub free) gives the same torques
         mx = s.mixed_dynamics(q, v, gdd, Omd, L=L)
         worst["u"] = max(worst["u"], _rel(np.r_[mx.u_g, mx.u_s], np.r_[ug, us]), _rel(mx.omega_dot, wd))

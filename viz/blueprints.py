@@ -24,8 +24,11 @@ def _axis(t_end: float | None) -> rrb.archetypes.TimeAxis | None:
     # the whole run on the x axis (the viewer's default is a window around the time cursor)
     if t_end is None or not t_end > 0:
         return None
-    return rrb.archetypes.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
-                                                            end=rrb.TimeRangeBoundary.absolute(seconds=t_end)))
+    return rrb.archetypes.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seconds=0.0), end=rrb.TimeRangeBoundary.absolute(seconds=t_end)
+        )
+    )
 
 
 def _plot(name: str, contents: list[str], t_end: float | None) -> rrb.TimeSeriesView:
@@ -43,8 +46,9 @@ def panel_entities(panel: Panel, signals: Mapping[str, Sequence[str]]) -> list[s
     return out
 
 
-def plot_views(figures: Sequence[FigureSpec], signals: Mapping[str, Sequence[str]],
-               t_end: float | None = None) -> list[rrb.TimeSeriesView]:
+def plot_views(
+    figures: Sequence[FigureSpec], signals: Mapping[str, Sequence[str]], t_end: float | None = None
+) -> list[rrb.TimeSeriesView]:
     """Time-series views: the panels of the study's ``figures``, or one per signal name."""
     views = []
     for fig in figures:
@@ -62,8 +66,10 @@ def plot_views(figures: Sequence[FigureSpec], signals: Mapping[str, Sequence[str
     names: list[str] = []
     for label_names in signals.values():
         names += [n for n in label_names if n not in names]
-    return [_plot(n, [f"/plots/{entity_part(lab)}/{entity_part(n)}" for lab, ns in signals.items() if n in ns], t_end)
-            for n in names]
+    return [
+        _plot(n, [f"/plots/{entity_part(lab)}/{entity_part(n)}" for lab, ns in signals.items() if n in ns], t_end)
+        for n in names
+    ]
 
 
 def _eye(center_extent: tuple[Sequence[float], float] | None) -> rrb.archetypes.EyeControls3D | None:
@@ -76,8 +82,12 @@ def _eye(center_extent: tuple[Sequence[float], float] | None) -> rrb.archetypes.
     return rrb.archetypes.EyeControls3D(position=c + 2.2 * e * d, look_target=c, eye_up=[0.0, 0.0, 1.0])
 
 
-def study_blueprint(figures: Sequence[FigureSpec], signals: Mapping[str, Sequence[str]], t_end: float | None = None,
-                    cameras: Mapping[str, tuple[Sequence[float], float]] | None = None) -> rrb.Blueprint:
+def study_blueprint(
+    figures: Sequence[FigureSpec],
+    signals: Mapping[str, Sequence[str]],
+    t_end: float | None = None,
+    cameras: Mapping[str, tuple[Sequence[float], float]] | None = None,
+) -> rrb.Blueprint:
     """The blueprint of a study with ``figures`` for runs ``label -> signal names`` (3D view(s) + plot grid).
 
     ``t_end``: the last simulated time, shown as the plots' x range (default: the viewer's).
@@ -86,15 +96,20 @@ def study_blueprint(figures: Sequence[FigureSpec], signals: Mapping[str, Sequenc
     cameras = cameras or {}
     # one 3D view per simulation run (the study's own trajectory entries have no scene)
     labels = [lab for lab in signals if lab != STUDY_LABEL and (not cameras or lab in cameras)]
-    spatial: list[rrb.Spatial3DView] = [rrb.Spatial3DView(origin=f"/world/{entity_part(lab)}", name=f"3D {lab}",
-                                                          eye_controls=_eye(cameras.get(lab)))
-                                        for lab in labels] or [rrb.Spatial3DView(origin="/world", name="3D")]
+    spatial: list[rrb.Spatial3DView] = [
+        rrb.Spatial3DView(origin=f"/world/{entity_part(lab)}", name=f"3D {lab}", eye_controls=_eye(cameras.get(lab)))
+        for lab in labels
+    ] or [rrb.Spatial3DView(origin="/world", name="3D")]
     left = spatial[0] if len(spatial) == 1 else rrb.Tabs(*spatial)
     plots = plot_views(figures, signals, t_end)
     layout = left if not plots else rrb.Horizontal(left, rrb.Grid(*plots), column_shares=[2, 3])
     # the time cursor follows the newest data: the end state for a saved file, live while streaming
-    return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                         rrb.TimePanel(state="collapsed", timeline="sim_time", play_state="following"))
+    return rrb.Blueprint(
+        layout,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="sim_time", play_state="following"),
+    )
 
 
 def _roman(i: int) -> str:

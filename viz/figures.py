@@ -82,7 +82,7 @@ def _match(pattern: str, key: str) -> str | None:
         return "" if key == pattern else None
     head, _, tail = pattern.partition("*")
     if len(key) > len(head) + len(tail) and key.startswith(head) and key.endswith(tail):
-        return key[len(head): len(key) - len(tail)]
+        return key[len(head) : len(key) - len(tail)]
     return None
 
 
@@ -142,8 +142,7 @@ def _columns(name: str, values: np.ndarray, offdiag: bool) -> list[tuple[str, np
         return [(f"{name}_{i + 1}", values[:, i]) for i in range(values.shape[1])]
     if values.ndim == 3:
         n, m = values.shape[1:]
-        return [(f"{name}_{i + 1}{j + 1}", values[:, i, j]) for i in range(n) for j in range(m)
-                if not offdiag or j > i]
+        return [(f"{name}_{i + 1}{j + 1}", values[:, i, j]) for i in range(n) for j in range(m) if not offdiag or j > i]
     return [(f"{name}[{i}]", c) for i, c in enumerate(values.reshape(len(values), -1).T)]
 
 
@@ -161,8 +160,7 @@ def _draw_time(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> bool:
     """Lines vs time: colour = component, line style = series (run); the first series' components
     and one entry per further series go in the legend."""
     n_series = 0
-    for names, transform, axis in ((panel.signals, panel.transform, ax),
-                                   (panel.right, panel.right_transform, None)):
+    for names, transform, axis in ((panel.signals, panel.transform, ax), (panel.right, panel.right_transform, None)):
         if not names:
             continue
         if axis is None:
@@ -199,8 +197,13 @@ def _draw_time(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> bool:
     ax.set_xlabel("time (s)")
     ax.set_ylabel(panel.ylabel)
     if n_series:
-        handles = [h for a in ax.figure.axes if a.bbox.bounds == ax.bbox.bounds for h in a.get_lines()
-                   if not h.get_label().startswith("_")]
+        handles = [
+            h
+            for a in ax.figure.axes
+            if a.bbox.bounds == ax.bbox.bounds
+            for h in a.get_lines()
+            if not h.get_label().startswith("_")
+        ]
         if handles:
             ax.legend(handles=handles, fontsize=7, loc="best")
     return n_series > 0
@@ -253,12 +256,24 @@ def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Pa
             ax, ok = _draw_3d(fig, slot, panel, trajectory)
         else:
             ax = fig.add_subplot(slot)
-            ok = _draw_snapshots(ax, panel, trajectory) if panel.kind == "snapshots" else _draw_time(ax, panel, trajectory)
+            ok = (
+                _draw_snapshots(ax, panel, trajectory)
+                if panel.kind == "snapshots"
+                else _draw_time(ax, panel, trajectory)
+            )
         ax.set_title(f"({('i', 'ii', 'iii', 'iv', 'v', 'vi')[i]}) {panel.title}", fontsize=9)
         if not ok:
             missing.append(panel.title)
-            ax.text(0.5, 0.5, "not recorded: " + ", ".join(panel.signals), transform=ax.transAxes,
-                    ha="center", va="center", fontsize=8, color="0.4")
+            ax.text(
+                0.5,
+                0.5,
+                "not recorded: " + ", ".join(panel.signals),
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="0.4",
+            )
         any_drawn |= ok
     if not any_drawn:
         return False, missing
@@ -269,8 +284,9 @@ def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Pa
     return True, missing
 
 
-def make_figures(specs: Iterable[FigureSpec], trajectory: Mapping[str, np.ndarray], out_dir: Path, *,
-                 study: str = "") -> tuple[list[Path], list[str]]:
+def make_figures(
+    specs: Iterable[FigureSpec], trajectory: Mapping[str, np.ndarray], out_dir: Path, *, study: str = ""
+) -> tuple[list[Path], list[str]]:
     """Write ``specs`` as PNGs (``fig2_5.png``, ...) into ``out_dir``; returns (paths written, problems).
 
     Without matplotlib returns ``([], [])`` (see :func:`available`). A figure none of whose signals
@@ -291,7 +307,9 @@ def make_figures(specs: Iterable[FigureSpec], trajectory: Mapping[str, np.ndarra
             problems.append(f"{study}: Fig {spec.number} not saved: {exc.strerror or exc}")
             continue
         if not written:
-            problems.append(f"{study}: Fig {spec.number} skipped (no signal of {[p.signals for p in spec.panels]} recorded)")
+            problems.append(
+                f"{study}: Fig {spec.number} skipped (no signal of {[p.signals for p in spec.panels]} recorded)"
+            )
         elif missing:
             problems.append(f"{study}: Fig {spec.number} panels without data: {missing}")
         if written:

@@ -116,9 +116,17 @@ class RerunSink:
     times); :meth:`finish` flushes and closes it. A label used twice gets a suffix ``-2``, ``-3``.
     """
 
-    def __init__(self, path_or_mode: str | os.PathLike[str], *, study: str, figures: Sequence[Any] = (),
-                 blueprint: Any = None, url: str | None = None, save_to: str | os.PathLike[str] | None = None,
-                 label: str | None = None) -> None:
+    def __init__(
+        self,
+        path_or_mode: str | os.PathLike[str],
+        *,
+        study: str,
+        figures: Sequence[Any] = (),
+        blueprint: Any = None,
+        url: str | None = None,
+        save_to: str | os.PathLike[str] | None = None,
+        label: str | None = None,
+    ) -> None:
         if not isinstance(study, str) or not study:
             raise ValueError(f"study must be a non-empty string, got {study!r}")
         self.study, self.url = study, url or DEFAULT_URL
@@ -145,8 +153,12 @@ class RerunSink:
             self._memory = self.rec.memory_recording()
         else:
             if self.mode == "spawn":
-                rr.spawn(port=urlparse(self.url.replace("rerun+", "", 1)).port or 9876, connect=False,
-                         executable_path=viewer_executable(), recording=self.rec)
+                rr.spawn(
+                    port=urlparse(self.url.replace("rerun+", "", 1)).port or 9876,
+                    connect=False,
+                    executable_path=viewer_executable(),
+                    recording=self.rec,
+                )
             sinks: list[Any] = [rr.GrpcSink(self.url)]
             if self.path is not None:
                 sinks.append(rr.FileSink(self.path))
@@ -197,8 +209,11 @@ class RerunSink:
         if xpos.shape[:2] != (k, len(self._bodies)):
             raise ValueError(f"chunk poses must have shape ({k}, {len(self._bodies)}, 3), got {xpos.shape}")
         for b, body in enumerate(self._bodies):
-            self.rec.send_columns(f"/world/{label}/{body}", indexes=tc,
-                                  columns=rr.Transform3D.columns(translation=xpos[:, b], quaternion=quat[:, b]))
+            self.rec.send_columns(
+                f"/world/{label}/{body}",
+                indexes=tc,
+                columns=rr.Transform3D.columns(translation=xpos[:, b], quaternion=quat[:, b]),
+            )
         self._tendons.log(self.rec, f"/world/{label}", tc, xpos, np.asarray(chunk.xquat, dtype=float), self._styled)
         self.t_end = max(self.t_end, float(t[-1]))
         new = self.log_signals(label, t, chunk.signals, _time=tc)
@@ -214,8 +229,9 @@ class RerunSink:
         self.rec.flush()
 
     # ------------------------------------------------------------------ extras
-    def log_signals(self, label: str, t: np.ndarray, signals: Mapping[str, np.ndarray], *,
-                    _time: list[Any] | None = None) -> bool:
+    def log_signals(
+        self, label: str, t: np.ndarray, signals: Mapping[str, np.ndarray], *, _time: list[Any] | None = None
+    ) -> bool:
         """Log named signals (leading axis = rows of ``t``) under ``/plots/<label>/``.
 
         Returns True when a signal appeared for the first time. Usable without a simulation run,
@@ -252,10 +268,19 @@ class RerunSink:
         if "t" not in arrays:
             raise ValueError("trajectory must contain 't'")
         t = np.asarray(arrays["t"], dtype=float)
-        seen = ({n for names in self.signals.values() for n in names}
-                | {f"{lab}_{n}" for lab, names in self.signals.items() for n in names}) if only_new else set()
-        sig = {k: v for k, v in arrays.items() if k != "t" and k not in seen and np.shape(v)[:1] == t.shape
-               and np.asarray(v).dtype.kind in "fiub"}
+        seen = (
+            (
+                {n for names in self.signals.values() for n in names}
+                | {f"{lab}_{n}" for lab, names in self.signals.items() for n in names}
+            )
+            if only_new
+            else set()
+        )
+        sig = {
+            k: v
+            for k, v in arrays.items()
+            if k != "t" and k not in seen and np.shape(v)[:1] == t.shape and np.asarray(v).dtype.kind in "fiub"
+        }
         if not sig:
             return []
         if len(t):
@@ -269,8 +294,9 @@ class RerunSink:
         from viz.blueprints import study_blueprint
 
         self._sent_t_end = self.t_end
-        self.rec.send_blueprint(study_blueprint(self.figures, self.signals, self.t_end, self.cameras), make_active=True,
-                                make_default=True)
+        self.rec.send_blueprint(
+            study_blueprint(self.figures, self.signals, self.t_end, self.cameras), make_active=True, make_default=True
+        )
 
     def _check_live(self) -> None:
         if self._finished:
@@ -316,8 +342,14 @@ class _Labelled:
         self.sink.close()
 
 
-def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str = "file",
-                      url: str | None = None, figures: Sequence[Any] = ()) -> tuple[Callable[[str], list[Any]], Callable[[Mapping[str, np.ndarray] | None], Path | None]]:
+def make_sink_factory(
+    out_dir: str | os.PathLike[str],
+    study: str,
+    *,
+    mode: str = "file",
+    url: str | None = None,
+    figures: Sequence[Any] = (),
+) -> tuple[Callable[[str], list[Any]], Callable[[Mapping[str, np.ndarray] | None], Path | None]]:
     """Sinks for the study runner: ``factory(label) -> [sink]`` and ``finish() -> Path | None``.
 
     ``mode``: ``"file"`` writes ``out_dir/recording.rrd``; ``"spawn"`` opens the viewer and also
@@ -338,8 +370,11 @@ def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str 
     def resolved() -> str:
         if mode == "spawn":
             if not has_display():
-                print(f"rerun: no display (DISPLAY/WAYLAND_DISPLAY unset); writing {path} instead "
-                      f"(open it later with `eqv view {path}`)", file=sys.stderr)
+                print(
+                    f"rerun: no display (DISPLAY/WAYLAND_DISPLAY unset); writing {path} instead "
+                    f"(open it later with `eqv view {path}`)",
+                    file=sys.stderr,
+                )
                 return "file"
             if viewer_executable() is None:
                 print(f"rerun: viewer binary not found; writing {path} instead", file=sys.stderr)
@@ -352,8 +387,11 @@ def make_sink_factory(out_dir: str | os.PathLike[str], study: str, *, mode: str 
     def sink() -> RerunSink:
         if state["sink"] is None:
             m = resolved()
-            state["sink"] = (RerunSink(path, study=study, figures=figures) if m == "file"
-                             else RerunSink(m, study=study, figures=figures, url=url, save_to=path))
+            state["sink"] = (
+                RerunSink(path, study=study, figures=figures)
+                if m == "file"
+                else RerunSink(m, study=study, figures=figures, url=url, save_to=path)
+            )
         sink = state["sink"]
         assert sink is not None
         return sink
@@ -388,8 +426,11 @@ def view(path: str | os.PathLike[str]) -> int:
         print(f"eqv view: no recording at {p}", file=sys.stderr)
         return 1
     if not has_display():
-        print(f"eqv view: no display (DISPLAY/WAYLAND_DISPLAY unset); copy {p} to a machine with a display "
-              f"and run `rerun {p}`", file=sys.stderr)
+        print(
+            f"eqv view: no display (DISPLAY/WAYLAND_DISPLAY unset); copy {p} to a machine with a display "
+            f"and run `rerun {p}`",
+            file=sys.stderr,
+        )
         return 1
     exe = viewer_executable()
     if exe is None:

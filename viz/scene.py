@@ -70,11 +70,13 @@ def geom_archetype(model: mujoco.MjModel, g: int) -> Any | None:
         return rr.Ellipsoids3D(half_sizes=[size], colors=[color], fill_mode=solid)
     if kind == _G.mjGEOM_CAPSULE:
         # a Rerun capsule runs from its translation along +z for `length`; MuJoCo's is centred
-        return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[[0.0, 0.0, -size[1]]],
-                             colors=[color])
+        return rr.Capsules3D(
+            lengths=[2 * size[1]], radii=[size[0]], translations=[[0.0, 0.0, -size[1]]], colors=[color]
+        )
     if kind == _G.mjGEOM_CYLINDER:
-        return rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], centers=[[0.0, 0.0, 0.0]], colors=[color],
-                              fill_mode=solid)
+        return rr.Cylinders3D(
+            lengths=[2 * size[1]], radii=[size[0]], centers=[[0.0, 0.0, 0.0]], colors=[color], fill_mode=solid
+        )
     if kind == _G.mjGEOM_PLANE:
         hx = size[0] if size[0] > 0 else _PLANE_HALF
         hy = size[1] if size[1] > 0 else _PLANE_HALF
@@ -83,8 +85,11 @@ def geom_archetype(model: mujoco.MjModel, g: int) -> Any | None:
         mesh = int(model.geom_dataid[g])
         va, vn = int(model.mesh_vertadr[mesh]), int(model.mesh_vertnum[mesh])
         fa, fn = int(model.mesh_faceadr[mesh]), int(model.mesh_facenum[mesh])
-        return rr.Mesh3D(vertex_positions=np.asarray(model.mesh_vert[va:va + vn]),
-                         triangle_indices=np.asarray(model.mesh_face[fa:fa + fn]), albedo_factor=color)
+        return rr.Mesh3D(
+            vertex_positions=np.asarray(model.mesh_vert[va : va + vn]),
+            triangle_indices=np.asarray(model.mesh_face[fa : fa + fn]),
+            albedo_factor=color,
+        )
     return None
 
 
@@ -102,8 +107,11 @@ def log_static_scene(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) 
         if arch is None:
             continue
         path = f"{root}/{entity_part(bnames[model.geom_bodyid[g]])}/{entity_part(gnames[g])}"
-        rec.log(path, rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=xyzw(model.geom_quat[g]))),
-                static=True)
+        rec.log(
+            path,
+            rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=xyzw(model.geom_quat[g]))),
+            static=True,
+        )
         rec.log(path, arch, static=True)
         n += 1
     return n
@@ -118,10 +126,20 @@ def log_static_sites(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) 
         if rgba[3] <= 0:
             continue
         path = f"{root}/{entity_part(bnames[model.site_bodyid[i]])}/{entity_part(model.site(i).name or f'site{i}')}"
-        rec.log(path, rr.Transform3D(translation=model.site_pos[i], quaternion=rr.Quaternion(xyzw=xyzw(model.site_quat[i]))), static=True)
-        rec.log(path, rr.Ellipsoids3D(half_sizes=[[model.site_size[i][0]] * 3],
-                                      colors=[np.clip(np.round(rgba * 255), 0, 255).astype(np.uint8)],
-                                      fill_mode=rr.components.FillMode.Solid), static=True)
+        rec.log(
+            path,
+            rr.Transform3D(translation=model.site_pos[i], quaternion=rr.Quaternion(xyzw=xyzw(model.site_quat[i]))),
+            static=True,
+        )
+        rec.log(
+            path,
+            rr.Ellipsoids3D(
+                half_sizes=[[model.site_size[i][0]] * 3],
+                colors=[np.clip(np.round(rgba * 255), 0, 255).astype(np.uint8)],
+                fill_mode=rr.components.FillMode.Solid,
+            ),
+            static=True,
+        )
         n += 1
     return n
 
@@ -142,21 +160,28 @@ class TendonPaths:
         self.tendons: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float]] = []
         for t in range(model.ntendon):
             adr, num = int(model.tendon_adr[t]), int(model.tendon_num[t])
-            kinds = model.wrap_type[adr:adr + num]
+            kinds = model.wrap_type[adr : adr + num]
             if num < 2 or np.any(kinds != mujoco.mjtWrap.mjWRAP_SITE):
                 continue
-            sites = model.wrap_objid[adr:adr + num]
+            sites = model.wrap_objid[adr : adr + num]
             rgba = np.clip(np.round(model.tendon_rgba[t] * 255), 0, 255).astype(np.uint8)
-            self.tendons.append((entity_part(model.tendon(t).name or f"tendon{t}"), model.site_bodyid[sites].copy(),
-                                 model.site_pos[sites].copy(), rgba, float(model.tendon_width[t])))
+            self.tendons.append(
+                (
+                    entity_part(model.tendon(t).name or f"tendon{t}"),
+                    model.site_bodyid[sites].copy(),
+                    model.site_pos[sites].copy(),
+                    rgba,
+                    float(model.tendon_width[t]),
+                )
+            )
 
     def points(self, xpos: np.ndarray, xquat: np.ndarray) -> dict[str, np.ndarray]:
         """name -> (k, n_sites, 3) world points of each tendon, from body poses (k, nbody, 3|4)."""
-        return {name: xpos[:, bodies] + rotate(xquat[:, bodies], local)
-                for name, bodies, local, _, _ in self.tendons}
+        return {name: xpos[:, bodies] + rotate(xquat[:, bodies], local) for name, bodies, local, _, _ in self.tendons}
 
-    def log(self, rec: rr.RecordingStream, root: str, time: list, xpos: np.ndarray, xquat: np.ndarray,
-            styled: set[str]) -> None:
+    def log(
+        self, rec: rr.RecordingStream, root: str, time: list, xpos: np.ndarray, xquat: np.ndarray, styled: set[str]
+    ) -> None:
         """Log one chunk of tendon lines under ``root/_tendons`` (style static once per entity)."""
         k = len(xpos)
         for (name, _, _, rgba, width), pts in zip(self.tendons, self.points(xpos, xquat).values()):
@@ -164,5 +189,6 @@ class TendonPaths:
             if path not in styled:
                 rec.log(path, rr.LineStrips3D.from_fields(colors=[rgba], radii=[width]), static=True)
                 styled.add(path)
-            rec.send_columns(path, indexes=time,
-                             columns=rr.LineStrips3D.columns(strips=list(pts)).partition(np.ones(k, dtype=int)))
+            rec.send_columns(
+                path, indexes=time, columns=rr.LineStrips3D.columns(strips=list(pts)).partition(np.ones(k, dtype=int))
+            )

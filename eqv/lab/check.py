@@ -57,8 +57,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--traj-time", type=float, default=1.0, help="length (s) of the trajectory comparison")
     p.add_argument("--traj-dt", type=float, default=1e-3, help="RK4 step (s) of the trajectory comparison")
     for key, tol in TOLERANCES.items():
-        p.add_argument(f"--tol-{key.replace('_', '-')}", type=float, default=tol, dest=f"tol_{key}",
-                       help=f"tolerance on {key}")
+        p.add_argument(
+            f"--tol-{key.replace('_', '-')}", type=float, default=tol, dest=f"tol_{key}", help=f"tolerance on {key}"
+        )
 
 
 def _load(spec: str) -> mujoco.MjModel:
@@ -68,7 +69,9 @@ def _load(spec: str) -> mujoco.MjModel:
         try:
             return mujoco.MjModel.from_xml_path(spec)
         except Exception as exc:
-            raise InputError(f"cannot load {spec!r}: {' '.join(str(exc).split())}") from None  # keeps MuJoCo's line number
+            raise InputError(
+                f"cannot load {spec!r}: {' '.join(str(exc).split())}"
+            ) from None  # keeps MuJoCo's line number
     return _models.load(spec)
 
 
@@ -78,21 +81,25 @@ def random_state(model: mujoco.MjModel, rng: np.random.Generator) -> tuple[np.nd
     for j in range(model.njnt):
         a, jt = model.jnt_qposadr[j], model.jnt_type[j]
         if jt == mujoco.mjtJoint.mjJNT_FREE:
-            q[a:a + 3] += rng.uniform(-1, 1, 3)
+            q[a : a + 3] += rng.uniform(-1, 1, 3)
             u = rng.normal(size=4)
-            q[a + 3:a + 7] = u / np.linalg.norm(u)
+            q[a + 3 : a + 7] = u / np.linalg.norm(u)
         elif jt == mujoco.mjtJoint.mjJNT_BALL:
             u = rng.normal(size=4)
-            q[a:a + 4] = u / np.linalg.norm(u)
+            q[a : a + 4] = u / np.linalg.norm(u)
         else:
-            lo, hi = (model.jnt_range[j] if model.jnt_limited[j] else
-                      ((-np.pi, np.pi) if jt == mujoco.mjtJoint.mjJNT_HINGE else (-1.0, 1.0)))
+            lo, hi = (
+                model.jnt_range[j]
+                if model.jnt_limited[j]
+                else ((-np.pi, np.pi) if jt == mujoco.mjtJoint.mjJNT_HINGE else (-1.0, 1.0))
+            )
             q[a] = rng.uniform(lo, hi) if model.jnt_limited[j] else q[a] + rng.uniform(lo, hi)
     return q, rng.normal(size=model.nv)
 
 
-def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_time: float = 1.0,
-               traj_dt: float = 1e-3) -> dict[str, Any]:
+def run_checks(
+    model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_time: float = 1.0, traj_dt: float = 1e-3
+) -> dict[str, Any]:
     """Compute the figures of the check (see the module docstring); returns a JSON-able dict."""
     if model.nv == 0:
         raise InputError("the model has no degrees of freedom (nv = 0); nothing to check")
@@ -123,8 +130,9 @@ def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_t
         eta = ef.eqv_velocity(F, v)
         r = dy.eqv_rates(mech, q, eta, F, tau + dref.qfrc_constraint)
         wdot = r.acceleration(F, eta)
-        worst["acceleration"] = max(worst["acceleration"],
-                                    float(np.abs(wdot - qacc).max() / max(np.abs(qacc).max(), 1e-300)))
+        worst["acceleration"] = max(
+            worst["acceleration"], float(np.abs(wdot - qacc).max() / max(np.abs(qacc).max(), 1e-300))
+        )
         # |eta^T H| relative to |eta| times the size of the terms that make H: H itself can be a small
         # difference of large terms (the two-link's Omega_12 = 0), and their finite-difference error
         # (~1e-12 of Mdot) is what eta^T H then measures
@@ -139,10 +147,10 @@ def run_checks(model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_t
         G = ef.eigenfactors(mech.mass(q2), F, max_rotation=None)
         M2 = mech.mass(q2)
         for X, MM in ((F, M), (G, M2)):
-            worst["reconstruction"] = max(worst["reconstruction"],
-                                          float(np.linalg.norm(X.matrix() - MM) / np.linalg.norm(MM)))
-            worst["orthogonality"] = max(worst["orthogonality"],
-                                         float(np.linalg.norm(X.C @ X.C.T - np.eye(m.nv))))
+            worst["reconstruction"] = max(
+                worst["reconstruction"], float(np.linalg.norm(X.matrix() - MM) / np.linalg.norm(MM))
+            )
+            worst["orthogonality"] = max(worst["orthogonality"], float(np.linalg.norm(X.C @ X.C.T - np.eye(m.nv))))
     worst["trajectory"] = _trajectory_difference(model, rng, traj_time, traj_dt)
     return worst
 
@@ -186,9 +194,22 @@ def run(args: argparse.Namespace) -> int:
     tol = {k: float(getattr(args, f"tol_{k}")) for k in TOLERANCES}
     passed = {k: bool(worst[k] <= tol[k]) for k in worst}
     if args.json:
-        print(json.dumps({"model": str(args.model), "nq": model.nq, "nv": model.nv, "states": args.states,
-                          "seed": args.seed, "figures": worst, "tolerances": tol, "passed": passed,
-                          "ok": all(passed.values())}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "model": str(args.model),
+                    "nq": model.nq,
+                    "nv": model.nv,
+                    "states": args.states,
+                    "seed": args.seed,
+                    "figures": worst,
+                    "tolerances": tol,
+                    "passed": passed,
+                    "ok": all(passed.values()),
+                },
+                indent=2,
+            )
+        )
     else:
         print(format_table(str(args.model), worst, tol))
     return 0 if all(passed.values()) else 1

@@ -48,8 +48,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     failed = []
     with _stop_on_signals():
         for n in names:
-            ok = run_study(n, Path(args.out), overrides=args.set or (), rerun=mode, url=url,
-                           progress=not args.no_progress and sys.stderr.isatty(), figures=not args.no_figures)
+            ok = run_study(
+                n,
+                Path(args.out),
+                overrides=args.set or (),
+                rerun=mode,
+                url=url,
+                progress=not args.no_progress and sys.stderr.isatty(),
+                figures=not args.no_figures,
+            )
             if not ok:
                 failed.append(n)
             if STOP.is_set():  # a signal arrived after the study's last step: its results are whole; stop here
@@ -112,12 +119,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("run", help="run studies and write DIR/NAME/{results.json,trajectory.npz,recording.rrd}")
     sp.add_argument("names", nargs="+", metavar="NAME", help="study names (see `eqv list`) or `all`")
     sp.add_argument("--out", default="runs", metavar="DIR", help="output folder (default: runs)")
-    sp.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="override a study parameter (JSON value), repeatable")
+    sp.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a study parameter (JSON value), repeatable"
+    )
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true", help="also open the Rerun viewer (falls back to the file)")
-    g.add_argument("--connect", nargs="?", const="", metavar="URL",
-                   help="stream to a running Rerun viewer (default rerun+http://127.0.0.1:9876/proxy)")
+    g.add_argument(
+        "--connect",
+        nargs="?",
+        const="",
+        metavar="URL",
+        help="stream to a running Rerun viewer (default rerun+http://127.0.0.1:9876/proxy)",
+    )
     g.add_argument("--no-rerun", action="store_true", help="do not write a Rerun recording")
     sp.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
     sp.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -150,8 +163,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RunInterrupted as exc:
         name = signal.Signals(exc.signum).name if exc.signum else "a stop request"
         t = exc.partial.t[-1] if exc.partial is not None and len(exc.partial.t) else 0.0
-        print(f"eqv: interrupted by {name} at t = {t:.6g} s; partial results kept (status interrupted)",
-              file=sys.stderr)
+        print(
+            f"eqv: interrupted by {name} at t = {t:.6g} s; partial results kept (status interrupted)", file=sys.stderr
+        )
         return 128 + (exc.signum or signal.SIGINT)
     except KeyboardInterrupt:
         print("eqv: interrupted", file=sys.stderr)
@@ -170,6 +184,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"eqv: internal error: {type(exc).__name__}: {exc} (set EQV_DEBUG=1 for the traceback)", file=sys.stderr)
         return 1
+
 
 if __name__ == "__main__":
     sys.exit(main())

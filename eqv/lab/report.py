@@ -72,8 +72,11 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     out = [f"## {name}", ""]
     if res.get("summary"):
         out += [fmt(res["summary"]), ""]
-    out += [f"Dissertation: {res.get('dissertation_ref', '—')}. "
-           f"Checks passed: {ok}/{n}. Wall time: {fmt(res.get('wall_time_s'))} s.", ""]
+    out += [
+        f"Dissertation: {res.get('dissertation_ref', '—')}. "
+        f"Checks passed: {ok}/{n}. Wall time: {fmt(res.get('wall_time_s'))} s.",
+        "",
+    ]
     if res.get("error"):
         reached = f" (reached t = {fmt(res['t_reached'])} s)" if res.get("t_reached") is not None else ""
         out += [f"**The run is {res.get('status', 'failed')}**{reached}: {fmt(res['error'])}", ""]
@@ -86,32 +89,53 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
         out.append("")
     rows = res.get("rows") or []
     if rows:
-        out += ["**Ours next to the dissertation's**", "", "| quantity | ours | dissertation | note |",
-                "|---|---|---|---|"]
-        out += [f"| {fmt(r.get('quantity'))} | {fmt(r.get('ours'))} | {fmt(r.get('dissertation'))} | "
-                f"{fmt(r.get('note') or '')} |" for r in rows]
+        out += [
+            "**Ours next to the dissertation's**",
+            "",
+            "| quantity | ours | dissertation | note |",
+            "|---|---|---|---|",
+        ]
+        out += [
+            f"| {fmt(r.get('quantity'))} | {fmt(r.get('ours'))} | {fmt(r.get('dissertation'))} | "
+            f"{fmt(r.get('note') or '')} |"
+            for r in rows
+        ]
         out.append("")
     elif res.get("metrics"):
         out += ["**Measured**", ""] + [f"- {k}: {fmt(v)}" for k, v in res["metrics"].items()] + [""]
     checks = res.get("checks") or []
     if checks:
         out += ["**Checks**", "", "| | check | detail |", "|---|---|---|"]
-        out += [f"| {'PASS' if c.get('passed') else '**FAIL**'} | {fmt(c.get('name'))} | {fmt(c.get('detail'))} |"
-                for c in checks]
+        out += [
+            f"| {'PASS' if c.get('passed') else '**FAIL**'} | {fmt(c.get('name'))} | {fmt(c.get('detail'))} |"
+            for c in checks
+        ]
         out.append("")
     listed = [d / f for f in res.get("figures") or [] if (d / f).is_file()]
-    figs = listed or sorted(d.glob("fig*.png"),
-                            key=lambda p: [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p.name)])
+    figs = listed or sorted(
+        d.glob("fig*.png"), key=lambda p: [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p.name)]
+    )
     if figs:
         out += ["**Figures**", ""] + [f"![{p.stem}]({rel}/{p.name})" for p in figs] + [""]
     rrd = d / "recording.rrd"
     if rrd.is_file():
-        out += [f"**Recording**: [{rel}/recording.rrd]({rel}/recording.rrd) "
-                f"({rrd.stat().st_size / 1e6:.1f} MB; open with `eqv view {rel}/recording.rrd`)", ""]
+        out += [
+            f"**Recording**: [{rel}/recording.rrd]({rel}/recording.rrd) "
+            f"({rrd.stat().st_size / 1e6:.1f} MB; open with `eqv view {rel}/recording.rrd`)",
+            "",
+        ]
     params = res.get("params")
     if params:
-        out += ["<details><summary>parameters</summary>", "", "```json", json.dumps(params, indent=1), "```",
-                "", "</details>", ""]
+        out += [
+            "<details><summary>parameters</summary>",
+            "",
+            "```json",
+            json.dumps(params, indent=1),
+            "```",
+            "",
+            "</details>",
+            "",
+        ]
     return out
 
 
@@ -135,16 +159,23 @@ def write_report(runs_dir: str | Path) -> tuple[Path, list[str]]:
     found, errors = load_results(runs_dir)
     if not found and not errors:
         raise ValueError(f"no study results in {str(runs_dir)!r}: expected DIR/NAME/results.json (run `eqv run`)")
-    lines = ["# Reproduction report", "",
-             "Schaub (1998), *Novel Coordinates for Nonlinear Multibody Motion with Applications to Spacecraft "
-             "Dynamics and Control*, reproduced on MuJoCo. One section per study: the dissertation's claim, "
-             "our measured numbers, each check, figures and the Rerun recording.", "",
-             "| study | dissertation | checks | status | wall time (s) |", "|---|---|---|---|---|"]
+    lines = [
+        "# Reproduction report",
+        "",
+        "Schaub (1998), *Novel Coordinates for Nonlinear Multibody Motion with Applications to Spacecraft "
+        "Dynamics and Control*, reproduced on MuJoCo. One section per study: the dissertation's claim, "
+        "our measured numbers, each check, figures and the Rerun recording.",
+        "",
+        "| study | dissertation | checks | status | wall time (s) |",
+        "|---|---|---|---|---|",
+    ]
     for d, res in found:
         ok, n = _checks(res)
         anchor = re.sub(r"[^a-z0-9 -]", "", str(res["study"]).lower()).replace(" ", "-")
-        lines.append(f"| [{res['study']}](#{anchor}) | {fmt(res.get('dissertation_ref'))} | {ok}/{n} | "
-                     f"{_status(res)} | {fmt(res.get('wall_time_s'))} |")
+        lines.append(
+            f"| [{res['study']}](#{anchor}) | {fmt(res.get('dissertation_ref'))} | {ok}/{n} | "
+            f"{_status(res)} | {fmt(res.get('wall_time_s'))} |"
+        )
     lines.append("")
     if errors:
         lines += ["**Unreadable results**", ""] + [f"- {e}" for e in errors] + [""]

@@ -39,9 +39,14 @@ class OutputError(EqvError, RuntimeError):
 
 def describe_os_error(exc: OSError, path: Path | str) -> str:
     """One line naming the path and the cause of a failed write."""
-    causes = {errno.ENOSPC: "no space left on the device", errno.EROFS: "the file system is read-only",
-              errno.EACCES: "permission denied", errno.ENOTDIR: "a parent of it is a file, not a directory",
-              errno.EEXIST: "it exists and is not a directory", errno.EDQUOT: "disk quota exceeded"}
+    causes = {
+        errno.ENOSPC: "no space left on the device",
+        errno.EROFS: "the file system is read-only",
+        errno.EACCES: "permission denied",
+        errno.ENOTDIR: "a parent of it is a file, not a directory",
+        errno.EEXIST: "it exists and is not a directory",
+        errno.EDQUOT: "disk quota exceeded",
+    }
     cause = causes.get(exc.errno or 0, exc.strerror or str(exc))
     return f"cannot write {path}: {cause}"
 
@@ -106,11 +111,21 @@ class RunDirectory:
             except OSError:
                 holder = os.read(fd, 4096).decode(errors="replace").strip() or "another process"
                 os.close(fd)
-                raise InputError(f"{self.final} is being written by {holder}; wait for it to finish or choose "
-                                 f"another --out") from None
+                raise InputError(
+                    f"{self.final} is being written by {holder}; wait for it to finish or choose another --out"
+                ) from None
         os.ftruncate(fd, 0)
-        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                                 "started": time.strftime("%Y-%m-%d %H:%M:%S"), "run_id": self.run_id}).encode())
+        os.write(
+            fd,
+            json.dumps(
+                {
+                    "pid": os.getpid(),
+                    "host": socket.gethostname(),
+                    "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+                    "run_id": self.run_id,
+                }
+            ).encode(),
+        )
         self._lock_fd = fd
 
     def _release(self) -> None:
@@ -161,8 +176,9 @@ class RunDirectory:
         self.committed = True
         return self.final
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         try:
             if not self.committed:
                 shutil.rmtree(self.path, ignore_errors=True)

@@ -37,7 +37,9 @@ def parse_overrides(study: Study, assignments: Sequence[str]) -> dict[str, Any]:
             if isinstance(default, str):
                 value = raw
             else:
-                raise InputError(f"--set {key}: {raw!r} is not a valid value; expected JSON like {json.dumps(default)}") from None
+                raise InputError(
+                    f"--set {key}: {raw!r} is not a valid value; expected JSON like {json.dumps(default)}"
+                ) from None
         params[key] = _coerce(key, value, default)
     return params
 
@@ -122,9 +124,17 @@ def _document(header: dict[str, Any], **fields: Any) -> str:
     return json.dumps(_jsonable({**header, **fields}), indent=2)
 
 
-def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun: str = "file",
-              url: str | None = None, progress: bool = True, figures: bool = True,
-              echo: Any = print) -> bool:
+def run_study(
+    name: str,
+    out_dir: Path,
+    *,
+    overrides: Sequence[str] = (),
+    rerun: str = "file",
+    url: str | None = None,
+    progress: bool = True,
+    figures: bool = True,
+    echo: Any = print,
+) -> bool:
     """Run one study into ``out_dir/name`` under the run-directory contract; True when every check passed.
 
     The run is written into a temporary sibling and replaces ``out_dir/name`` when its files are
@@ -150,8 +160,13 @@ def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun:
                 echo(f"note: Rerun recording skipped ({exc})")
             else:
                 ctx.sink_factory, finish = make_sink_factory(out, name, mode=rerun, url=url, figures=study.figures)
-        header = {"study": study.name, "dissertation_ref": study.ref, "summary": study.summary, "params": params,
-                  "run_id": rd.run_id}
+        header = {
+            "study": study.name,
+            "dissertation_ref": study.ref,
+            "summary": study.summary,
+            "params": params,
+            "run_id": rd.run_id,
+        }
         t0 = time.perf_counter()
 
         def close_recording(trajectory: dict[str, np.ndarray] | None) -> None:
@@ -170,10 +185,20 @@ def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun:
                     write_npz(out / "trajectory.partial.npz", {**partial.arrays(), "run_id": np.array(rd.run_id)})
                 except OSError as err:
                     write_errors.append(describe_os_error(err, Path(out_dir) / name / "trajectory.partial.npz"))
-            write_text_atomic(out / "results.json", _document(
-                header, status=status, error=f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__,
-                t_reached=t_reached, metrics={}, reference={}, checks=[], write_errors=write_errors,
-                wall_time_s=time.perf_counter() - t0))
+            write_text_atomic(
+                out / "results.json",
+                _document(
+                    header,
+                    status=status,
+                    error=f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__,
+                    t_reached=t_reached,
+                    metrics={},
+                    reference={},
+                    checks=[],
+                    write_errors=write_errors,
+                    wall_time_s=time.perf_counter() - t0,
+                ),
+            )
             rd.commit()
 
         try:
@@ -212,11 +237,20 @@ def run_study(name: str, out_dir: Path, *, overrides: Sequence[str] = (), rerun:
                 write_errors += errs
             else:
                 echo("note: figures need matplotlib: pip install 'eqv-testbed[plots]'")
-        doc = _document(header, status="complete", metrics=result.metrics, reference=result.reference,
-                        checks=[c.as_dict() for c in result.checks],
-                        rows=[{"quantity": r.quantity, "ours": r.ours, "dissertation": r.dissertation, "note": r.note}
-                              for r in result.rows],
-                        figures=fig_paths, write_errors=write_errors, wall_time_s=wall)
+        doc = _document(
+            header,
+            status="complete",
+            metrics=result.metrics,
+            reference=result.reference,
+            checks=[c.as_dict() for c in result.checks],
+            rows=[
+                {"quantity": r.quantity, "ours": r.ours, "dissertation": r.dissertation, "note": r.note}
+                for r in result.rows
+            ],
+            figures=fig_paths,
+            write_errors=write_errors,
+            wall_time_s=wall,
+        )
         write_text_atomic(out / "results.json", doc)
         rd.commit()
     for e in write_errors:

@@ -72,7 +72,6 @@ Modules
     the single-axis problem, analytic and numerical.
 """
 
-
 from eqv.errors import ConvergenceError, InputError
 from eqv.optimal.checks import (
     GradientCheck,

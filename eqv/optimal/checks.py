@@ -145,8 +145,15 @@ def control_gradient_check(
 
 def gradient_check(solution: OptimalSolution, n_directions: int = 3, eps: float = 1e-4, seed: int = 0) -> GradientCheck:
     """:func:`control_gradient_check` at a solution's optimal control (2.104)."""
-    return control_gradient_check(solution.problem, solution.control_at, solution.t, solution.formulation,
-                                  n_directions=n_directions, eps=eps, seed=seed)
+    return control_gradient_check(
+        solution.problem,
+        solution.control_at,
+        solution.t,
+        solution.formulation,
+        n_directions=n_directions,
+        eps=eps,
+        seed=seed,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -212,9 +219,12 @@ def independent_costate_jump(
     # over the whole trajectory: the switching solution equals the pure solution written in the same set
     k = np.array([sum(1 for e in sw.switches if ti >= e.t) for ti in sw.t])
     same = np.where((k % 2 == 0)[:, None], pure.lam_sigma, shadow.lam_sigma)
-    return {"pure_pair_vs_2121": err_pred, "switching_minus_vs_pure_sigma": err_minus,
-            "switching_plus_vs_pure_shadow": err_plus,
-            "switching_vs_pure_same_set_max": float(np.max(np.abs(sw.lam_sigma - same)))}
+    return {
+        "pure_pair_vs_2121": err_pred,
+        "switching_minus_vs_pure_sigma": err_minus,
+        "switching_plus_vs_pure_shadow": err_plus,
+        "switching_vs_pure_same_set_max": float(np.max(np.abs(sw.lam_sigma - same))),
+    }
 
 
 def first_surface_crossing(solution: OptimalSolution, c: float = 1.0) -> float:

@@ -127,13 +127,25 @@ def solve_direct(
         J, G = _direct_cost_and_gradient(problem, x.reshape(M + 1, 3), sub, formulation)
         return (J, G.ravel()) if np.isfinite(J) and np.all(np.isfinite(G)) else (1e300, np.zeros_like(x))
 
-    res = minimize(fg, np.zeros(3 * (M + 1)), jac=True, method="L-BFGS-B",
-                   options=dict(maxiter=int(max_iter), gtol=1e-8, ftol=1e-13))
+    res = minimize(
+        fg,
+        np.zeros(3 * (M + 1)),
+        jac=True,
+        method="L-BFGS-B",
+        options=dict(maxiter=int(max_iter), gtol=1e-8, ftol=1e-13),
+    )
     J, G = _direct_cost_and_gradient(problem, res.x.reshape(M + 1, 3), sub, formulation)
     if not np.isfinite(J):
         raise ConvergenceError("the direct stage diverged (non-finite cost)")
-    return DirectSolution(problem, np.linspace(0.0, problem.tf, M + 1), res.x.reshape(M + 1, 3), J,
-                          float(np.max(np.abs(G))), int(res.nit), formulation)
+    return DirectSolution(
+        problem,
+        np.linspace(0.0, problem.tf, M + 1),
+        res.x.reshape(M + 1, 3),
+        J,
+        float(np.max(np.abs(G))),
+        int(res.nit),
+        formulation,
+    )
 
 
 def _guess_from_direct(problem: OptimalProblem, direct: DirectSolution) -> Callable[[float, bool], Array]:

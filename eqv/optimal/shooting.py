@@ -170,8 +170,10 @@ class _Shooter:
                     nt = float(np.linalg.norm(rt))
                 except ConvergenceError:
                     rt, nt = None, np.inf
-                if rt is not None and np.all(np.isfinite(rt)) and (
-                    nt <= (1.0 - 1e-4 * alpha) * n0 or (rtol == _RTOL and np.max(np.abs(rt)) < tol)
+                if (
+                    rt is not None
+                    and np.all(np.isfinite(rt))
+                    and (nt <= (1.0 - 1e-4 * alpha) * n0 or (rtol == _RTOL and np.max(np.abs(rt)) < tol))
                 ):
                     break
                 alpha *= 0.5
@@ -226,8 +228,9 @@ def _reintegrate(bvp: _Bvp, sh: _Shooter, x: Array) -> tuple[float, float, list,
     for k in range(sh.N):
         p = int(sh.phase[k])
         a, b = float(tn[k]), float(tn[k] + dt[k])
-        sol = solve_ivp(f, (a, b), np.concatenate((Z[k], [0.0])), method="DOP853", rtol=_RTOL, atol=_RTOL,
-                        dense_output=True)
+        sol = solve_ivp(
+            f, (a, b), np.concatenate((Z[k], [0.0])), method="DOP853", rtol=_RTOL, atol=_RTOL, dense_output=True
+        )
         if not sol.success:
             raise ConvergenceError(f"re-integration of shooting interval {k} failed: {sol.message}")
         end = sol.y[:n, -1]

@@ -149,8 +149,13 @@ class SingleAxisSolution:
 
 
 def solve_single_axis(
-    problem: SingleAxisProblem, formulation: str = "switching", *, nodes: int = 8, tol: float = 1e-11,
-    max_iter: int = 30, n_out: int = 201,
+    problem: SingleAxisProblem,
+    formulation: str = "switching",
+    *,
+    nodes: int = 8,
+    tol: float = 1e-11,
+    max_iter: int = 30,
+    n_out: int = 201,
 ) -> SingleAxisSolution:
     """Solve the single-axis problem numerically from a crude guess (phi linear in t, zero costates)."""
     if not isinstance(problem, SingleAxisProblem):
@@ -198,5 +203,6 @@ def solve_single_axis(
     t = np.linspace(0.0, p.tf, int(n_out))
     sw = _switch_events(bvp, shot)
     zz = np.array([z(ti, _phase_is_shadow(formulation, sum(1 for s in sw if ti >= s.t))) for ti in t])
-    return SingleAxisSolution(formulation, t, zz[:, 0], zz[:, 1], zz[:, 2], zz[:, 3], -zz[:, 3], shot.J, sw,
-                              shot.residual, shot.defect)
+    return SingleAxisSolution(
+        formulation, t, zz[:, 0], zz[:, 1], zz[:, 2], zz[:, 3], -zz[:, 3], shot.J, sw, shot.residual, shot.defect
+    )

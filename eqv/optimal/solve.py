@@ -184,8 +184,20 @@ def solve(
     z = _segments_z(bvp, shot.segments, formulation)
     t = np.linspace(0.0, problem.tf, int(n_out))
     switches = _switch_events(bvp, shot)
-    sol = OptimalSolution(problem, formulation, shot.J, t, *(np.empty((0, 3)),) * 5, np.empty(0), switches,
-                          shot.residual, shot.defect, shot.iterations, shot.npp, z)
+    sol = OptimalSolution(
+        problem,
+        formulation,
+        shot.J,
+        t,
+        *(np.empty((0, 3)),) * 5,
+        np.empty(0),
+        switches,
+        shot.residual,
+        shot.defect,
+        shot.iterations,
+        shot.npp,
+        z,
+    )
     zz = sol.state_at(t)
     return OptimalSolution(
         problem=problem,

@@ -96,8 +96,10 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
     def check_com(b: int, R_hb: np.ndarray, p_hb: np.ndarray, what: str) -> None:
         com = p_hb + R_hb @ model.body_ipos[b]
         if np.linalg.norm(com - model.body_ipos[bid]) > 1e-12:
-            raise InputError(f"{what} centre of mass {com.tolist()} is not at the hub's {model.body_ipos[bid].tolist()}; "
-                             "the analytic model (4.36) needs every VSCMG body at the system centre of mass")
+            raise InputError(
+                f"{what} centre of mass {com.tolist()} is not at the hub's {model.body_ipos[bid].tolist()}; "
+                "the analytic model (4.36) needs every VSCMG body at the system centre of mass"
+            )
 
     I_s = body_inertia(bid, np.eye(3))
     g_g, g_s0, Js, Jt, Jg, Iws = [], [], [], [], [], []
@@ -106,10 +108,19 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
         wb = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, wheel_name(i))
         gj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, gimbal_name(i))
         wj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, wheel_name(i))
-        if (wb < 0 or gj < 0 or wj < 0 or model.body_parentid[gb] != bid or model.body_parentid[wb] != gb
-                or model.jnt_bodyid[gj] != gb or model.jnt_bodyid[wj] != wb
-                or model.jnt_type[gj] != mujoco.mjtJoint.mjJNT_HINGE or model.jnt_type[wj] != mujoco.mjtJoint.mjJNT_HINGE
-                or model.body_jntnum[gb] != 1 or model.body_jntnum[wb] != 1):
+        if (
+            wb < 0
+            or gj < 0
+            or wj < 0
+            or model.body_parentid[gb] != bid
+            or model.body_parentid[wb] != gb
+            or model.jnt_bodyid[gj] != gb
+            or model.jnt_bodyid[wj] != wb
+            or model.jnt_type[gj] != mujoco.mjtJoint.mjJNT_HINGE
+            or model.jnt_type[wj] != mujoco.mjtJoint.mjJNT_HINGE
+            or model.body_jntnum[gb] != 1
+            or model.body_jntnum[wb] != 1
+        ):
             raise InputError(f"VSCMG {i}: expected hub > {gimbal_name(i)} (one hinge) > {wheel_name(i)} (one hinge)")
         if model.qpos0[model.jnt_qposadr[gj]] != 0:
             raise InputError(f"VSCMG {i}: the gimbal joint's reference angle must be 0 (gamma is measured from qpos 0)")
@@ -130,7 +141,9 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
         if np.abs(IG - np.diag(np.diag(IG))).max() > 1e-12 * scale:
             raise InputError(f"VSCMG {i}: gimbal frame inertia is not principal along (g_s, g_t, g_g): {IG.tolist()}")
         if np.abs(IW - np.diag(np.diag(IW))).max() > 1e-12 * scale or abs(IW[1, 1] - IW[2, 2]) > 1e-12 * scale:
-            raise InputError(f"VSCMG {i}: wheel inertia must be diag(I_Ws, I_Wt, I_Wt) in the gimbal frame, got {IW.tolist()}")
+            raise InputError(
+                f"VSCMG {i}: wheel inertia must be diag(I_Ws, I_Wt, I_Wt) in the gimbal frame, got {IW.tolist()}"
+            )
         g_g.append(gg)
         g_s0.append(gs)
         Js.append(IG[0, 0] + IW[0, 0])
@@ -140,8 +153,15 @@ def params_from_model(model: mujoco.MjModel) -> VSCMGParams:
         i += 1
     if i < 2:
         raise InputError(f"expected at least 2 VSCMGs named {gimbal_name(0)}, {gimbal_name(1)}, ..., found {i}")
-    return VSCMGParams(I_s=I_s, g_g=np.array(g_g), g_s0=np.array(g_s0), J_s=np.array(Js), J_t=np.array(Jt),
-                       J_g=np.array(Jg), I_Ws=np.array(Iws))
+    return VSCMGParams(
+        I_s=I_s,
+        g_g=np.array(g_g),
+        g_s0=np.array(g_s0),
+        J_s=np.array(Js),
+        J_t=np.array(Jt),
+        J_g=np.array(Jg),
+        I_Ws=np.array(Iws),
+    )
 
 
 @dataclass(frozen=True)
@@ -201,7 +221,9 @@ class SpacecraftVSCMG:
         if isinstance(system, mujoco.MjModel):
             system = System(system)
         if not isinstance(system, System):
-            raise TypeError(f"system must be an eqv.system.System or a compiled mujoco.MjModel, got {type(system).__name__}")
+            raise TypeError(
+                f"system must be an eqv.system.System or a compiled mujoco.MjModel, got {type(system).__name__}"
+            )
         if not system.identity:
             raise InputError("the bridge needs a System in MuJoCo's velocity coordinates (coords='q')")
         self.system = system
@@ -241,17 +263,30 @@ class SpacecraftVSCMG:
             sigma (the short MRP set of the hub quaternion qpos[3:7]), omega (body), gamma, gamma-dot, Omega.
         """
         q, v = self.system.check_state(qpos, qvel)
-        beta = q[self.root_qpos + 3:self.root_qpos + 7]
+        beta = q[self.root_qpos + 3 : self.root_qpos + 7]
         beta = beta / np.linalg.norm(beta)
         if beta[0] < 0:
             beta = -beta  # the same attitude; the short MRP set has |sigma| <= 1
-        return VSCMGState(sigma=beta[1:] / (1.0 + beta[0]), omega=v[3:6].copy(),  # (2.27)
-                          gamma=q[self.gimbal_qpos], gamma_dot=v[self.gimbal_dofs], Omega=v[self.wheel_dofs])
+        return VSCMGState(
+            sigma=beta[1:] / (1.0 + beta[0]),
+            omega=v[3:6].copy(),  # (2.27)
+            gamma=q[self.gimbal_qpos],
+            gamma_dot=v[self.gimbal_dofs],
+            Omega=v[self.wheel_dofs],
+        )
 
-    def state_to_mujoco(self, sigma: npt.ArrayLike, omega: npt.ArrayLike, gamma: npt.ArrayLike,
-                        gamma_dot: npt.ArrayLike, Omega: npt.ArrayLike, *, wheel_angles: npt.ArrayLike | None = None,
-                        position: npt.ArrayLike = (0.0, 0.0, 0.0), velocity: npt.ArrayLike = (0.0, 0.0, 0.0)
-                        ) -> tuple[np.ndarray, np.ndarray]:
+    def state_to_mujoco(
+        self,
+        sigma: npt.ArrayLike,
+        omega: npt.ArrayLike,
+        gamma: npt.ArrayLike,
+        gamma_dot: npt.ArrayLike,
+        Omega: npt.ArrayLike,
+        *,
+        wheel_angles: npt.ArrayLike | None = None,
+        position: npt.ArrayLike = (0.0, 0.0, 0.0),
+        velocity: npt.ArrayLike = (0.0, 0.0, 0.0),
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(qpos, qvel) from the dissertation's state.
 
         Parameters
@@ -268,13 +303,16 @@ class SpacecraftVSCMG:
 
         n = self.N
         q, v = np.zeros(self.model.nq), np.zeros(self.model.nv)
-        q[self.root_qpos:self.root_qpos + 3] = np.asarray(position, float)
-        q[self.root_qpos + 3:self.root_qpos + 7] = quat_from_mrp(np.asarray(sigma, float))
+        q[self.root_qpos : self.root_qpos + 3] = np.asarray(position, float)
+        q[self.root_qpos + 3 : self.root_qpos + 7] = quat_from_mrp(np.asarray(sigma, float))
         v[self.hub_dofs[:3]] = np.asarray(velocity, float)
         v[self.hub_dofs[3:]] = _vec3("omega", omega)
-        for name, x, idx, arr in (("gamma", gamma, self.gimbal_qpos, q), ("gamma_dot", gamma_dot, self.gimbal_dofs, v),
-                                  ("Omega", Omega, self.wheel_dofs, v),
-                                  ("wheel_angles", np.zeros(n) if wheel_angles is None else wheel_angles, self.wheel_qpos, q)):
+        for name, x, idx, arr in (
+            ("gamma", gamma, self.gimbal_qpos, q),
+            ("gamma_dot", gamma_dot, self.gimbal_dofs, v),
+            ("Omega", Omega, self.wheel_dofs, v),
+            ("wheel_angles", np.zeros(n) if wheel_angles is None else wheel_angles, self.wheel_qpos, q),
+        ):
             a = np.asarray(x, float)
             if a.shape != (n,):
                 raise InputError(f"{name} must have shape ({n},), got {a.shape}")
@@ -282,8 +320,15 @@ class SpacecraftVSCMG:
         return q, v
 
     # ---------------------------------------------------------------- dynamics through the System
-    def mixed_dynamics(self, qpos: npt.ArrayLike, qvel: npt.ArrayLike, gamma_ddot: npt.ArrayLike,
-                       Omega_dot: npt.ArrayLike, *, L: npt.ArrayLike | None = None) -> MixedDynamics:
+    def mixed_dynamics(
+        self,
+        qpos: npt.ArrayLike,
+        qvel: npt.ArrayLike,
+        gamma_ddot: npt.ArrayLike,
+        Omega_dot: npt.ArrayLike,
+        *,
+        L: npt.ArrayLike | None = None,
+    ) -> MixedDynamics:
         """Motor torques that realise commanded gimbal and wheel accelerations, hub free (MuJoCo's M, bias).
 
         Partition the dofs into hub (h, free: its generalised force is the external load) and joints
@@ -320,8 +365,7 @@ class SpacecraftVSCMG:
         # hub dofs 0:6 free, joint dofs 6:nv prescribed
         a[:6] = np.linalg.solve(M[:6, :6], f[:6] + net[:6] - M[:6, 6:] @ a[6:])
         f[6:] = M[6:, :6] @ a[:6] + M[6:, 6:] @ a[6:] - net[6:]
-        return MixedDynamics(u_g=f[self.gimbal_dofs], u_s=f[self.wheel_dofs],
-                             omega_dot=a[3:6].copy(), qacc=a, qfrc=f)
+        return MixedDynamics(u_g=f[self.gimbal_dofs], u_s=f[self.wheel_dofs], omega_dot=a[3:6].copy(), qacc=a, qfrc=f)
 
     def joint_force(self, u_g: npt.ArrayLike, u_s: npt.ArrayLike, *, L: npt.ArrayLike | None = None) -> np.ndarray:
         """The (nv,) generalised force (for ``qfrc_applied``) of motor torques u_g, u_s and hub torque L (body)."""
@@ -349,18 +393,18 @@ class SpacecraftVSCMG:
 
     def mass_matrix(self, qpos: npt.ArrayLike) -> np.ndarray:
         """MuJoCo's dense M (nv, nv) at ``qpos``."""
-        return self.system.mass_matrix(qpos)
+        return self.system.mass_matrix(np.asarray(qpos, dtype=float))
 
     def angular_momentum(self, qpos: npt.ArrayLike, qvel: npt.ArrayLike) -> np.ndarray:
         """MuJoCo's inertial angular momentum about the system centre of mass, world frame: H_N (mj_subtreeVel)."""
-        return self.system.subtree_angular_momentum(self.hub_body, qpos, qvel)
+        return self.system.subtree_angular_momentum(self.hub_body, np.asarray(qpos, float), np.asarray(qvel, float))
 
     def hub_dcm_NB(self, qpos: npt.ArrayLike) -> np.ndarray:
         """[NB] of the hub (body to world) from qpos."""
         q = np.asarray(qpos, float)
-        quat = q[self.root_qpos + 3:self.root_qpos + 7]
+        quat = q[self.root_qpos + 3 : self.root_qpos + 7]
         return _quat_to_mat(quat / np.linalg.norm(quat))
 
     def kinetic_energy(self, qpos: npt.ArrayLike, qvel: npt.ArrayLike) -> float:
         """MuJoCo's kinetic energy (mj_energyVel), translation of the hub included."""
-        return self.system.kinetic_energy(qpos, qvel)
+        return self.system.kinetic_energy(np.asarray(qpos, float), np.asarray(qvel, float))

@@ -114,8 +114,16 @@ class Command:
 Law = Callable[[VSCMGState], Command]
 
 
-def velocity_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, Ws0: npt.ArrayLike, Wg: npt.ArrayLike,
-                 mu: float, h_bar: float = 1.0) -> Law:
+def velocity_law(
+    params: VSCMGParams,
+    *,
+    K: float,
+    P: npt.ArrayLike,
+    Ws0: npt.ArrayLike,
+    Wg: npt.ArrayLike,
+    mu: float,
+    h_bar: float = 1.0,
+) -> Law:
     """VSCMG velocity steering (4.69) for the regulator L_r = K sigma + [P] omega (4.61).
 
     Parameters
@@ -144,8 +152,17 @@ def velocity_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, Ws0: npt.Ar
     return law
 
 
-def acceleration_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, K_gd: float, Ws0: npt.ArrayLike,
-                     Wg: npt.ArrayLike, mu: float, h_bar: float = 1.0) -> Law:
+def acceleration_law(
+    params: VSCMGParams,
+    *,
+    K: float,
+    P: npt.ArrayLike,
+    K_gd: float,
+    Ws0: npt.ArrayLike,
+    Wg: npt.ArrayLike,
+    mu: float,
+    h_bar: float = 1.0,
+) -> Law:
     """VSCMG acceleration steering (4.83) with the full inertias J_s, J_t, J_g.
 
     Parameters
@@ -162,19 +179,22 @@ def acceleration_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, K_gd: f
     def law(st: VSCMGState) -> Command:
         gs, gt, gg = gimbal_frames(params, st.gamma)
         L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)  # (4.61)
-        c = laws.acceleration_steering(gs, gt, gg, Js, Jt, Jg, st.Omega, st.omega, st.gamma_dot,
-                                       L_r, K_gd=K_gd, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar)
+        c = laws.acceleration_steering(
+            gs, gt, gg, Js, Jt, Jg, st.Omega, st.omega, st.gamma_dot, L_r, K_gd=K_gd, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar
+        )
         # realised torque of the constraint (4.75) with the actual gimbal rates (B gamma_ddot included)
         B = (gg * Jg[:, None]).T  # (4.62d)
         L_a = c.Q[:, :n] @ c.Omega_dot + c.Q[:, n:] @ st.gamma_dot + B @ c.gamma_ddot  # (4.75)
-        return Command(c.Omega_dot, L_r, L_a, c.delta, c.O, gamma_ddot=c.gamma_ddot,
-                       extra={"gamma_dot_d": c.eta_dot_d[n:]})
+        return Command(
+            c.Omega_dot, L_r, L_a, c.delta, c.O, gamma_ddot=c.gamma_ddot, extra={"gamma_dot_d": c.eta_dot_d[n:]}
+        )
 
     return law
 
 
-def cmg_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, alpha0: float, O0: float, dP0: float,
-            h_bar: float = 1.0) -> Law:
+def cmg_law(
+    params: VSCMGParams, *, K: float, P: npt.ArrayLike, alpha0: float, O0: float, dP0: float, h_bar: float = 1.0
+) -> Law:
     """Classical single-gimbal CMG: modified SRSL (4.92)-(4.95), wheel speeds held constant.
 
     Parameters
@@ -192,16 +212,30 @@ def cmg_law(params: VSCMGParams, *, K: float, P: npt.ArrayLike, alpha0: float, O
 
     def law(st: VSCMGState) -> Command:
         _, gt, _ = gimbal_frames(params, st.gamma)
-        c = cmg_laws.cmg_steering(st.sigma, st.omega, gt, Js, st.Omega, K=K, P=P, alpha0=alpha0,
-                                  O0=O0, dP0=dP0, h_bar=h_bar)
-        return Command(np.zeros(n), c.L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot,
-                       extra={"alpha": c.alpha, "dP": c.P[1, 0]})
+        c = cmg_laws.cmg_steering(
+            st.sigma, st.omega, gt, Js, st.Omega, K=K, P=P, alpha0=alpha0, O0=O0, dP0=dP0, h_bar=h_bar
+        )
+        return Command(
+            np.zeros(n), c.L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot, extra={"alpha": c.alpha, "dP": c.P[1, 0]}
+        )
 
     return law
 
 
-def null_law(params: VSCMGParams, *, kind: str, Omega_f: npt.ArrayLike, gamma_f: npt.ArrayLike, Ws: float,
-             Wg: float, k_e: float, a_RW: float, a_CMG: float, alpha0: float, h_bar: float = 1.0) -> Law:
+def null_law(
+    params: VSCMGParams,
+    *,
+    kind: str,
+    Omega_f: npt.ArrayLike,
+    gamma_f: npt.ArrayLike,
+    Ws: float,
+    Wg: float,
+    k_e: float,
+    a_RW: float,
+    a_CMG: float,
+    alpha0: float,
+    h_bar: float = 1.0,
+) -> Law:
     """Null motions with the simplified [Q] = [D0 D1] (J_t, J_g neglected), constant [W]; no attitude feedback.
 
     Parameters
@@ -242,23 +276,41 @@ def null_law(params: VSCMGParams, *, kind: str, Omega_f: npt.ArrayLike, gamma_f:
         elif kind == "cmg":
             D1 = cmg_laws.cmg_D1(gt, Js, st.Omega)
             Q = np.hstack([m.D0, D1])
-            gd = cmg_laws.cmg_null_motion(D1, st.gamma, gamma_f, k_e=k_e,
-                                          alpha=cmg_laws.srsl_alpha(laws.singularity_index(D1), alpha0=alpha0))
+            gd = cmg_laws.cmg_null_motion(
+                D1, st.gamma, gamma_f, k_e=k_e, alpha=cmg_laws.srsl_alpha(laws.singularity_index(D1), alpha0=alpha0)
+            )
             Od = np.zeros(n)
         else:  # "rw"
             Q = np.hstack([m.D0, m.D1])
             Od, gd = laws.rw_null_motion(m.D0, st.Omega, Omega_f, k_e=k_e), np.zeros(n)
         eta = np.r_[Od, gd]
         L_a = Q @ eta
-        return Command(Od, zero3, L_a, delta, 0.0, gamma_dot=gd,
-                       extra={"null_residual": float(np.linalg.norm(L_a) / max(np.linalg.norm(Q) * np.linalg.norm(eta), 1e-300))})
+        return Command(
+            Od,
+            zero3,
+            L_a,
+            delta,
+            0.0,
+            gamma_dot=gd,
+            extra={
+                "null_residual": float(np.linalg.norm(L_a))
+                / max(float(np.linalg.norm(Q) * np.linalg.norm(eta)), 1e-300)
+            },
+        )
 
     return law
 
 
 # ----------------------------------------------------------------------------- running a law on MuJoCo
-def start_state(plant: Plant, law: Law, *, sigma0: npt.ArrayLike, omega0: npt.ArrayLike, gamma0: npt.ArrayLike,
-                Omega0: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def start_state(
+    plant: Plant,
+    law: Law,
+    *,
+    sigma0: npt.ArrayLike,
+    omega0: npt.ArrayLike,
+    gamma0: npt.ArrayLike,
+    Omega0: npt.ArrayLike,
+) -> tuple[np.ndarray, np.ndarray]:
     """MuJoCo initial state whose gimbal rates equal the law's commanded rates there (velocity-type laws).
 
     The velocity-level simulation imposes the gimbal rates; starting the servo at them removes a
@@ -286,9 +338,20 @@ def servo_gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndar
     return servo_gain * (cmd.gamma_dot - st.gamma_dot)  # gimbal-rate servo
 
 
-def run_mujoco(plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, *, t_final: float, dt: float,
-               record_every: int, servo_gain: float, sinks: Sequence[Sink] = (), progress: bool = False,
-               label: str = "mujoco") -> dict[str, np.ndarray]:
+def run_mujoco(
+    plant: Plant,
+    law: Law,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    *,
+    t_final: float,
+    dt: float,
+    record_every: int,
+    servo_gain: float,
+    sinks: Sequence[Sink] = (),
+    progress: bool = False,
+    label: str = "mujoco",
+) -> dict[str, np.ndarray]:
     """Run ``law`` on the MuJoCo spacecraft with :func:`eqv.sim.simulate`; returns the recorded signals.
 
     Parameters
@@ -336,20 +399,44 @@ def run_mujoco(plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, *, t_fina
         wd = data.qacc[sc.hub_dofs[3:]]
         # torque the VSCMGs produce in the sense of the constraint, with the *actual* gimbal rates
         m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, st.Omega, st.omega)
-        row = {"sigma": st.sigma, "omega": st.omega, "gamma": st.gamma, "gamma_dot": st.gamma_dot,
-               "Omega": st.Omega, "L_r": cmd.L_r, "L_a": cmd.L_a, "u_s": u_s, "u_g": u_g,
-               "delta": cmd.delta, "O": cmd.O, "Omega_dot": cmd.Omega_dot,
-               "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
-               "L_a_actual": m.D0 @ cmd.Omega_dot + m.D1 @ st.gamma_dot,
-               "work_rate_abs": laws.absolute_work_rate(st.Omega, st.gamma_dot, u_s, u_g),  # (4.96)
-               "H_N": sc.angular_momentum(q, v), "T": sc.kinetic_energy(q, v),
-               # momentum split used by the null-motion bound, and the torque on the rigid spacecraft
-               # [I] omega_dot + omega x [I] omega of (4.38) with MuJoCo's omega_dot
-               "h_spin": gs.T @ (par.I_Ws * st.Omega), "h_gimbal": gg.T @ (par.J_g * st.gamma_dot),
-               "hub_torque": I_tot @ wd + np.cross(st.omega, I_tot @ st.omega)}
+        row = {
+            "sigma": st.sigma,
+            "omega": st.omega,
+            "gamma": st.gamma,
+            "gamma_dot": st.gamma_dot,
+            "Omega": st.Omega,
+            "L_r": cmd.L_r,
+            "L_a": cmd.L_a,
+            "u_s": u_s,
+            "u_g": u_g,
+            "delta": cmd.delta,
+            "O": cmd.O,
+            "Omega_dot": cmd.Omega_dot,
+            "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
+            "L_a_actual": m.D0 @ cmd.Omega_dot + m.D1 @ st.gamma_dot,
+            "work_rate_abs": laws.absolute_work_rate(st.Omega, st.gamma_dot, u_s, u_g),  # (4.96)
+            "H_N": sc.angular_momentum(q, v),
+            "T": sc.kinetic_energy(q, v),
+            # momentum split used by the null-motion bound, and the torque on the rigid spacecraft
+            # [I] omega_dot + omega x [I] omega of (4.38) with MuJoCo's omega_dot
+            "h_spin": gs.T @ (par.I_Ws * st.Omega),
+            "h_gimbal": gg.T @ (par.J_g * st.gamma_dot),
+            "hub_torque": I_tot @ wd + np.cross(st.omega, I_tot @ st.omega),
+        }
         row.update(cmd.extra)
         return row
 
-    traj = simulate(plant.system, controller, t_final=float(t_final), q0=q0, v0=v0, dt=float(dt),
-                    record_every=int(record_every), signals=signals, sinks=sinks, progress=progress, label=label)
+    traj = simulate(
+        plant.system,
+        controller,
+        t_final=float(t_final),
+        q0=q0,
+        v0=v0,
+        dt=float(dt),
+        record_every=int(record_every),
+        signals=signals,
+        sinks=sinks,
+        progress=progress,
+        label=label,
+    )
     return {k_: v_ for k_, v_ in traj.arrays().items() if k_ not in ("q", "v", "tau")}

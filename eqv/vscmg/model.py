@@ -163,7 +163,7 @@ class VSCMGParams:
     J_s: np.ndarray
     J_t: np.ndarray
     J_g: np.ndarray
-    I_Ws: np.ndarray = field(default=None)  # type: ignore[assignment]
+    I_Ws: np.ndarray = field(default=None)  # type: ignore[arg-type]  # None: J_s (set in __post_init__)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -183,9 +183,11 @@ class VSCMGParams:
         g_s0 = g_s0 / np.linalg.norm(g_s0, axis=1)[:, None]
         g_s0.setflags(write=False)
         if np.linalg.matrix_rank(g_g, tol=1e-9) < 2:
-            raise InputError("all gimbal axes are parallel: every spin and transverse axis lies in the plane "
-                             "normal to them, so [Q] = [D0 D] is rank-deficient (rank 2) at every gimbal angle; "
-                             "give at least two non-parallel gimbal axes")
+            raise InputError(
+                "all gimbal axes are parallel: every spin and transverse axis lies in the plane "
+                "normal to them, so [Q] = [D0 D] is rank-deficient (rank 2) at every gimbal angle; "
+                "give at least two non-parallel gimbal axes"
+            )
         set_(self, "g_g", g_g)
         set_(self, "g_s0", g_s0)
         set_(self, "J_s", _per_gimbal("J_s", self.J_s, n))
@@ -194,7 +196,9 @@ class VSCMGParams:
         I_Ws = self.J_s if self.I_Ws is None else self.I_Ws
         I_Ws = _per_gimbal("I_Ws (wheel spin inertia)", I_Ws, n)
         if np.any(I_Ws > self.J_s * (1 + 1e-15)):
-            raise InputError(f"I_Ws must not exceed J_s = I_Gs + I_Ws, got I_Ws={I_Ws.tolist()}, J_s={self.J_s.tolist()}")
+            raise InputError(
+                f"I_Ws must not exceed J_s = I_Gs + I_Ws, got I_Ws={I_Ws.tolist()}, J_s={self.J_s.tolist()}"
+            )
         set_(self, "I_Ws", I_Ws)
 
     @property
@@ -208,8 +212,16 @@ class VSCMGParams:
         return np.cross(self.g_g, self.g_s0)
 
     @classmethod
-    def pyramid(cls, *, I_s: Any = (86.215, 85.070, 113.565), theta: float = np.radians(54.75),
-                J_s: Any = 0.13, J_t: Any = 0.04, J_g: Any = 0.03, I_Ws: Any = None) -> "VSCMGParams":
+    def pyramid(
+        cls,
+        *,
+        I_s: Any = (86.215, 85.070, 113.565),
+        theta: float = np.radians(54.75),
+        J_s: Any = 0.13,
+        J_t: Any = 0.04,
+        J_g: Any = 0.03,
+        I_Ws: Any = None,
+    ) -> "VSCMGParams":
         """The four-VSCMG pyramid of Table 4.1 (defaults: the table's values, see :func:`pyramid_geometry`).
 
         Note the table's J_t, J_g cannot be built as rigid bodies with J_s = I_Ws (see
@@ -308,8 +320,9 @@ def gimbal_frames(p: VSCMGParams, gamma: npt.ArrayLike) -> tuple[np.ndarray, np.
     return gs, gt, gg
 
 
-def frame_rates(omega: npt.ArrayLike, gs: np.ndarray, gt: np.ndarray, gg: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def frame_rates(
+    omega: npt.ArrayLike, gs: np.ndarray, gt: np.ndarray, gg: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projections omega_s, omega_t, omega_g of omega on each gimbal frame, each (..., N).
 
     Parameters
@@ -329,13 +342,23 @@ def total_inertia(p: VSCMGParams, gamma: npt.ArrayLike) -> np.ndarray:
     """
     gs, gt, gg = gimbal_frames(p, gamma)
     # (4.36)
-    return (p.I_s + np.einsum("...ni,n,...nj->...ij", gs, p.J_s, gs) + np.einsum("...ni,n,...nj->...ij", gt, p.J_t, gt)
-            + np.einsum("...ni,n,...nj->...ij", gg, p.J_g, gg))
+    return (
+        p.I_s
+        + np.einsum("...ni,n,...nj->...ij", gs, p.J_s, gs)
+        + np.einsum("...ni,n,...nj->...ij", gt, p.J_t, gt)
+        + np.einsum("...ni,n,...nj->...ij", gg, p.J_g, gg)
+    )
 
 
-def effective_torques(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike,
-                      Omega: npt.ArrayLike, gamma_ddot: npt.ArrayLike, Omega_dot: npt.ArrayLike
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def effective_torques(
+    p: VSCMGParams,
+    omega: npt.ArrayLike,
+    gamma: npt.ArrayLike,
+    gamma_dot: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    gamma_ddot: npt.ArrayLike,
+    Omega_dot: npt.ArrayLike,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Effective torques tau_s, tau_t, tau_g of (4.37) (general I_Ws form of (4.32)), each (..., N)."""
     gd, Om = _per(p, "gamma_dot", gamma_dot), _per(p, "Omega", Omega)
     gdd, Omd = _per(p, "gamma_ddot", gamma_ddot), _per(p, "Omega_dot", Omega_dot)
@@ -348,9 +371,16 @@ def effective_torques(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike
     return tau_s, tau_t, tau_g
 
 
-def omega_dot(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike,
-              Omega: npt.ArrayLike, gamma_ddot: npt.ArrayLike, Omega_dot: npt.ArrayLike,
-              L: npt.ArrayLike | None = None) -> np.ndarray:
+def omega_dot(
+    p: VSCMGParams,
+    omega: npt.ArrayLike,
+    gamma: npt.ArrayLike,
+    gamma_dot: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    gamma_ddot: npt.ArrayLike,
+    Omega_dot: npt.ArrayLike,
+    L: npt.ArrayLike | None = None,
+) -> np.ndarray:
     """Hub angular acceleration from the equations of motion (4.38), body frame, (..., 3).
 
     Parameters
@@ -369,14 +399,26 @@ def omega_dot(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_
     gs, gt, gg = gimbal_frames(p, gamma)
     ts, tt, tg = effective_torques(p, w, gamma, gamma_dot, Omega, gamma_ddot, Omega_dot)
     Iw = np.einsum("...ij,...j->...i", I_tot, w)
-    rhs = (-np.cross(w, Iw) - np.einsum("...ni,...n->...i", gs, ts) - np.einsum("...ni,...n->...i", gt, tt)
-           - np.einsum("...ni,...n->...i", gg, tg) + _vec3("L", L))  # (4.38)
+    rhs = (
+        -np.cross(w, Iw)
+        - np.einsum("...ni,...n->...i", gs, ts)
+        - np.einsum("...ni,...n->...i", gt, tt)
+        - np.einsum("...ni,...n->...i", gg, tg)
+        + _vec3("L", L)
+    )  # (4.38)
     return np.linalg.solve(I_tot, rhs[..., None])[..., 0]
 
 
-def motor_torques(p: VSCMGParams, omega: npt.ArrayLike, omega_dot: npt.ArrayLike, gamma: npt.ArrayLike,
-                  gamma_dot: npt.ArrayLike, Omega: npt.ArrayLike, gamma_ddot: npt.ArrayLike,
-                  Omega_dot: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def motor_torques(
+    p: VSCMGParams,
+    omega: npt.ArrayLike,
+    omega_dot: npt.ArrayLike,
+    gamma: npt.ArrayLike,
+    gamma_dot: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    gamma_ddot: npt.ArrayLike,
+    Omega_dot: npt.ArrayLike,
+) -> tuple[np.ndarray, np.ndarray]:
     """Gimbal and wheel motor torques (u_g (4.29), u_s (4.26)), each (..., N).
 
     ``omega_dot`` is the hub's angular acceleration (e.g. from :func:`omega_dot`).
@@ -391,9 +433,16 @@ def motor_torques(p: VSCMGParams, omega: npt.ArrayLike, omega_dot: npt.ArrayLike
     return u_g, u_s
 
 
-def forward_dynamics(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike,
-                     Omega: npt.ArrayLike, u_g: npt.ArrayLike, u_s: npt.ArrayLike,
-                     L: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def forward_dynamics(
+    p: VSCMGParams,
+    omega: npt.ArrayLike,
+    gamma: npt.ArrayLike,
+    gamma_dot: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    u_g: npt.ArrayLike,
+    u_s: npt.ArrayLike,
+    L: npt.ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Accelerations (omega-dot, gamma-ddot, Omega-dot) produced by motor torques u_g, u_s.
 
     Eliminates gamma-ddot and Omega-dot from (4.38) with (4.26) and (4.29):
@@ -402,22 +451,29 @@ def forward_dynamics(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike,
     ``([I_s] + sum((J_s - I_Ws) g_s g_s^T + J_t g_t g_t^T)) omega-dot = rhs``.
     """
     if np.any(p.J_g == 0):
-        raise InputError("forward_dynamics needs J_g > 0: with J_g = 0 a gimbal torque does not determine the "
-                         "gimbal acceleration (prescribe gimbal rates and use omega_dot instead)")
+        raise InputError(
+            "forward_dynamics needs J_g > 0: with J_g = 0 a gimbal torque does not determine the "
+            "gimbal acceleration (prescribe gimbal rates and use omega_dot instead)"
+        )
     w = _vec3("omega", omega)
     gs, gt, gg = gimbal_frames(p, gamma)
     ws, wt, wg = frame_rates(w, gs, gt, gg)
     gd, Om = _per(p, "gamma_dot", gamma_dot), _per(p, "Omega", Omega)
     ug, us = _per(p, "u_g", u_g), _per(p, "u_s", u_s)
     Js, Jt, Jg, Iw = p.J_s, p.J_t, p.J_g, p.I_Ws
-    A = (p.I_s + np.einsum("...ni,n,...nj->...ij", gs, Js - Iw, gs) + np.einsum("...ni,n,...nj->...ij", gt, Jt, gt))
+    A = p.I_s + np.einsum("...ni,n,...nj->...ij", gs, Js - Iw, gs) + np.einsum("...ni,n,...nj->...ij", gt, Jt, gt)
     I_tot = total_inertia(p, gamma)
     Iw_w = np.einsum("...ij,...j->...i", I_tot, w)
     ts = (Js - Iw) * gd * wt + us - (Jt - Jg) * wt * gd  # (4.37a) with (4.26) substituted
     tt = (Js * ws + Iw * Om) * gd - (Jt + Jg) * ws * gd + Iw * Om * wg  # (4.37b)
     tg = ug + (Js - Jt) * ws * wt  # (4.37c) with (4.29) substituted
-    rhs = (-np.cross(w, Iw_w) - np.einsum("...ni,...n->...i", gs, ts) - np.einsum("...ni,...n->...i", gt, tt)
-           - np.einsum("...ni,...n->...i", gg, tg) + _vec3("L", L))
+    rhs = (
+        -np.cross(w, Iw_w)
+        - np.einsum("...ni,...n->...i", gs, ts)
+        - np.einsum("...ni,...n->...i", gt, tt)
+        - np.einsum("...ni,...n->...i", gg, tg)
+        + _vec3("L", L)
+    )
     wd = np.linalg.solve(A, rhs[..., None])[..., 0]
     wds, _, wdg = frame_rates(wd, gs, gt, gg)
     Omd = us / Iw - wds - gd * wt  # (4.26)
@@ -425,8 +481,9 @@ def forward_dynamics(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike,
     return wd, gdd, Omd
 
 
-def angular_momentum(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike,
-                     Omega: npt.ArrayLike) -> np.ndarray:
+def angular_momentum(
+    p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike, Omega: npt.ArrayLike
+) -> np.ndarray:
     """Total angular momentum about the system centre of mass, body components (4.10)-(4.17), (..., 3).
 
     ``H = [I] omega + sum_i (J_g gd g_g + I_Ws Omega g_s)``.
@@ -434,12 +491,16 @@ def angular_momentum(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike,
     w = _vec3("omega", omega)
     gs, _, gg = gimbal_frames(p, gamma)
     gd, Om = _per(p, "gamma_dot", gamma_dot), _per(p, "Omega", Omega)
-    return (np.einsum("...ij,...j->...i", total_inertia(p, gamma), w) + np.einsum("...ni,...n->...i", gg, p.J_g * gd)
-            + np.einsum("...ni,...n->...i", gs, p.I_Ws * Om))  # (4.15) + (4.17)
+    return (
+        np.einsum("...ij,...j->...i", total_inertia(p, gamma), w)
+        + np.einsum("...ni,...n->...i", gg, p.J_g * gd)
+        + np.einsum("...ni,...n->...i", gs, p.I_Ws * Om)
+    )  # (4.15) + (4.17)
 
 
-def kinetic_energy(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike,
-                   Omega: npt.ArrayLike) -> np.ndarray:
+def kinetic_energy(
+    p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike, Omega: npt.ArrayLike
+) -> np.ndarray:
     """Rotational kinetic energy (4.39), shape (...).
 
     General form: ``1/2 w^T I_s w + 1/2 sum((J_s - I_Ws) w_s^2 + I_Ws (Omega + w_s)^2 + J_t w_t^2
@@ -450,12 +511,19 @@ def kinetic_energy(p: VSCMGParams, omega: npt.ArrayLike, gamma: npt.ArrayLike, g
     ws, wt, wg = frame_rates(w, gs, gt, gg)
     gd, Om = _per(p, "gamma_dot", gamma_dot), _per(p, "Omega", Omega)
     hub = 0.5 * np.einsum("...i,ij,...j->...", w, p.I_s, w)
-    return hub + 0.5 * ((p.J_s - p.I_Ws) * ws**2 + p.I_Ws * (Om + ws) ** 2 + p.J_t * wt**2
-                        + p.J_g * (wg + gd) ** 2).sum(-1)  # (4.39)
+    return hub + 0.5 * (
+        (p.J_s - p.I_Ws) * ws**2 + p.I_Ws * (Om + ws) ** 2 + p.J_t * wt**2 + p.J_g * (wg + gd) ** 2
+    ).sum(-1)  # (4.39)
 
 
-def power(omega: npt.ArrayLike, gamma_dot: npt.ArrayLike, Omega: npt.ArrayLike, u_g: npt.ArrayLike,
-          u_s: npt.ArrayLike, L: npt.ArrayLike | None = None) -> np.ndarray:
+def power(
+    omega: npt.ArrayLike,
+    gamma_dot: npt.ArrayLike,
+    Omega: npt.ArrayLike,
+    u_g: npt.ArrayLike,
+    u_s: npt.ArrayLike,
+    L: npt.ArrayLike | None = None,
+) -> np.ndarray:
     """Signed power into the system, the kinetic-energy rate T-dot of (4.40), shape (...).
 
     ``T-dot = sum_i (gd_i u_g_i + Omega_i u_s_i) + omega . L``: positive when the motors and the
@@ -474,7 +542,9 @@ def power(omega: npt.ArrayLike, gamma_dot: npt.ArrayLike, Omega: npt.ArrayLike, 
         External torque on the spacecraft, body frame (default 0).
     """
     w = _vec3("omega", omega)
-    pw = (np.asarray(gamma_dot, float) * np.asarray(u_g, float) + np.asarray(Omega, float) * np.asarray(u_s, float)).sum(-1)
+    pw = (
+        np.asarray(gamma_dot, float) * np.asarray(u_g, float) + np.asarray(Omega, float) * np.asarray(u_s, float)
+    ).sum(-1)
     return pw + (w * _vec3("L", L)).sum(-1)  # (4.40)
 
 
@@ -489,10 +559,10 @@ def mass_matrix(p: VSCMGParams, gamma: npt.ArrayLike) -> np.ndarray:
     I_tot = total_inertia(p, gamma)
     M = np.zeros(I_tot.shape[:-2] + (3 + 2 * n, 3 + 2 * n))
     M[..., :3, :3] = I_tot
-    M[..., :3, 3:3 + n] = _columns(gg) * p.J_g
-    M[..., :3, 3 + n:] = _columns(gs) * p.I_Ws
-    M[..., 3:3 + n, :3] = np.swapaxes(M[..., :3, 3:3 + n], -1, -2)
-    M[..., 3 + n:, :3] = np.swapaxes(M[..., :3, 3 + n:], -1, -2)
-    M[..., 3:3 + n, 3:3 + n] = np.diag(p.J_g)
-    M[..., 3 + n:, 3 + n:] = np.diag(p.I_Ws)
+    M[..., :3, 3 : 3 + n] = _columns(gg) * p.J_g
+    M[..., :3, 3 + n :] = _columns(gs) * p.I_Ws
+    M[..., 3 : 3 + n, :3] = np.swapaxes(M[..., :3, 3 : 3 + n], -1, -2)
+    M[..., 3 + n :, :3] = np.swapaxes(M[..., :3, 3 + n :], -1, -2)
+    M[..., 3 : 3 + n, 3 : 3 + n] = np.diag(p.J_g)
+    M[..., 3 + n :, 3 + n :] = np.diag(p.I_Ws)
     return M

@@ -27,9 +27,18 @@ from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames
 __all__ = ["velocity_level_rhs", "VelocityLevelModel", "run_velocity_level"]
 
 
-def velocity_level_rhs(I_s: np.ndarray, Js: np.ndarray, gs: np.ndarray, gt: np.ndarray, gg: np.ndarray,
-                       omega: np.ndarray, Omega: np.ndarray, gamma_dot: np.ndarray, Omega_dot: np.ndarray,
-                       L: np.ndarray | None = None) -> np.ndarray:
+def velocity_level_rhs(
+    I_s: np.ndarray,
+    Js: np.ndarray,
+    gs: np.ndarray,
+    gt: np.ndarray,
+    gg: np.ndarray,
+    omega: np.ndarray,
+    Omega: np.ndarray,
+    gamma_dot: np.ndarray,
+    Omega_dot: np.ndarray,
+    L: np.ndarray | None = None,
+) -> np.ndarray:
     """omega-dot of (4.38) with J_t = J_g = 0 (section 4.3.1's simplified model), body frame.
 
     ``[I] = [I_s] + sum J_s g_s g_s^T`` (4.36); ``tau_s = J_s(Omega_dot + gd w_t)``,
@@ -87,18 +96,22 @@ class VelocityLevelModel:
         self.L = None if L is None else np.asarray(L, float)
         self._zero = np.zeros(self.N)
 
-    def state(self, sigma: npt.ArrayLike, omega: npt.ArrayLike, gamma: npt.ArrayLike, Omega: npt.ArrayLike) -> np.ndarray:
+    def state(
+        self, sigma: npt.ArrayLike, omega: npt.ArrayLike, gamma: npt.ArrayLike, Omega: npt.ArrayLike
+    ) -> np.ndarray:
         """The ODE state y = (sigma, omega, gamma, Omega)."""
         y = np.concatenate([sigma, omega, gamma, Omega]).astype(float)
         if y.shape != (6 + 2 * self.N,):
-            raise InputError(f"sigma, omega (3 each) and gamma, Omega ({self.N} each) give a state of length "
-                             f"{6 + 2 * self.N}, got {y.shape}")
+            raise InputError(
+                f"sigma, omega (3 each) and gamma, Omega ({self.N} each) give a state of length "
+                f"{6 + 2 * self.N}, got {y.shape}"
+            )
         return y
 
     def split(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(sigma, omega, gamma, Omega) views of y."""
         n = self.N
-        return y[:3], y[3:6], y[6:6 + n], y[6 + n:]
+        return y[:3], y[3:6], y[6 : 6 + n], y[6 + n :]
 
     def evaluate(self, y: np.ndarray) -> tuple[np.ndarray, Command, np.ndarray]:
         """(y-dot, the law's command, omega-dot) at y; the law sees the imposed gimbal rates as 0."""
@@ -130,10 +143,22 @@ class VelocityLevelModel:
         return np.zeros(3) if self.L is None else self.L
 
 
-def run_velocity_level(params: VSCMGParams, law: Law, *, sigma0: npt.ArrayLike, omega0: npt.ArrayLike,
-                       gamma0: npt.ArrayLike, Omega0: npt.ArrayLike, t_final: float, dt: float, record_every: int,
-                       K: float, P: npt.ArrayLike, progress: bool = False,
-                       label: str = "velocity_level") -> dict[str, np.ndarray]:
+def run_velocity_level(
+    params: VSCMGParams,
+    law: Law,
+    *,
+    sigma0: npt.ArrayLike,
+    omega0: npt.ArrayLike,
+    gamma0: npt.ArrayLike,
+    Omega0: npt.ArrayLike,
+    t_final: float,
+    dt: float,
+    record_every: int,
+    K: float,
+    P: npt.ArrayLike,
+    progress: bool = False,
+    label: str = "velocity_level",
+) -> dict[str, np.ndarray]:
     """Fixed-step RK4 (:func:`eqv.sim.simulate`) of the velocity-level model driven by ``law``.
 
     Parameters
@@ -169,21 +194,43 @@ def run_velocity_level(params: VSCMGParams, law: Law, *, sigma0: npt.ArrayLike, 
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, y: Any) -> dict[str, Any]:
         _, cmd, wd = model.evaluate(y)
+        assert cmd.gamma_dot is not None  # the model refuses laws without gimbal rates
         s, w, g, Om = model.split(y)
         gs, gt, gg = gimbal_frames(params, g)
         wt = gt @ w
         u_s = Js * (cmd.Omega_dot + gs @ wd + cmd.gamma_dot * wt)  # (4.26)
         u_g = -Js * (gs @ w) * wt - Js * Om * wt  # (4.29) with J_t = J_g = 0
         I_tot = I_s + (gs.T * Js) @ gs  # (4.36)
-        return {"sigma": s, "omega": w, "gamma": g, "gamma_dot": cmd.gamma_dot, "Omega": Om,
-                "L_r": cmd.L_r, "L_a": cmd.L_a, "u_s": u_s, "u_g": u_g, "delta": cmd.delta, "O": cmd.O,
-                "work_rate_abs": laws.absolute_work_rate(Om, cmd.gamma_dot, u_s, u_g),  # (4.96)
-                "Omega_dot": cmd.Omega_dot,
-                "V": 0.5 * w @ I_tot @ w + 2 * K * math.log1p(s @ s),  # (4.58)
-                "Vdot_design": -w @ Pm @ w}  # (4.49)
+        return {
+            "sigma": s,
+            "omega": w,
+            "gamma": g,
+            "gamma_dot": cmd.gamma_dot,
+            "Omega": Om,
+            "L_r": cmd.L_r,
+            "L_a": cmd.L_a,
+            "u_s": u_s,
+            "u_g": u_g,
+            "delta": cmd.delta,
+            "O": cmd.O,
+            "work_rate_abs": laws.absolute_work_rate(Om, cmd.gamma_dot, u_s, u_g),  # (4.96)
+            "Omega_dot": cmd.Omega_dot,
+            "V": 0.5 * w @ I_tot @ w + 2 * K * math.log1p(s @ s),  # (4.58)
+            "Vdot_design": -w @ Pm @ w,
+        }  # (4.49)
 
-    y0 = model.state(np.asarray(sigma0, float), np.asarray(omega0, float), np.asarray(gamma0, float),
-                     np.asarray(Omega0, float))
-    traj = simulate(model, t_final=float(t_final), q0=np.zeros(0), y0=y0, dt=float(dt), record_every=int(record_every),
-                    signals=signals, progress=progress, label=label)
+    y0 = model.state(
+        np.asarray(sigma0, float), np.asarray(omega0, float), np.asarray(gamma0, float), np.asarray(Omega0, float)
+    )
+    traj = simulate(
+        model,
+        t_final=float(t_final),
+        q0=np.zeros(0),
+        y0=y0,
+        dt=float(dt),
+        record_every=int(record_every),
+        signals=signals,
+        progress=progress,
+        label=label,
+    )
     return {k: v for k, v in traj.arrays().items() if k not in ("q", "v", "tau", "y")}

@@ -53,21 +53,40 @@ def _laws(params: dict[str, Any]) -> tuple[Any, Law]:
 
 
 def _run_loop(params: dict[str, Any], ctx: Context) -> tuple[System, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    I = np.diag(np.asarray(params["inertia"], float)) if np.ndim(params["inertia"]) == 1 else np.asarray(params["inertia"], float)
-    system = System("rigid_body", inertia=params["inertia"], sigma0=params["sigma0"], omega0=params["omega0"],
-                    timestep=params["dt"])
+    I = (
+        np.diag(np.asarray(params["inertia"], float))
+        if np.ndim(params["inertia"]) == 1
+        else np.asarray(params["inertia"], float)
+    )
+    system = System(
+        "rigid_body", inertia=params["inertia"], sigma0=params["sigma0"], omega0=params["omega0"], timestep=params["dt"]
+    )
     law, plain = _laws(params)
     K = float(params["K"])
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
         s, w, u = att.mrp_from_quat(q[3:7]), v[3:6], tau[3:6]
-        return {"sigma": s, "omega": w, "u": u, "quat": q[3:7],
-                "V": mrp_lyapunov(s, w, K=K, inertia=I), "Vdot": mrp_lyapunov_rate(s, w, u, K=K),
-                "Phi": att.principal_angle(q[3:7])}
+        return {
+            "sigma": s,
+            "omega": w,
+            "u": u,
+            "quat": q[3:7],
+            "V": mrp_lyapunov(s, w, K=K, inertia=I),
+            "Vdot": mrp_lyapunov_rate(s, w, u, K=K),
+            "Phi": att.principal_angle(q[3:7]),
+        }
 
-    traj = simulate(system, RigidBodyLoop(system, law), t_final=params["t_final"], dt=params["dt"],
-                    record_every=params["record_every"], signals=signals, sinks=ctx.sinks_for("mujoco"),
-                    progress=ctx.progress, label="mujoco")
+    traj = simulate(
+        system,
+        RigidBodyLoop(system, law),
+        t_final=params["t_final"],
+        dt=params["dt"],
+        record_every=params["record_every"],
+        signals=signals,
+        sinks=ctx.sinks_for("mujoco"),
+        progress=ctx.progress,
+        label="mujoco",
+    )
     arrays = {k: traj[k] for k in ("sigma", "omega", "u", "V", "Vdot", "Phi", "quat")}
     arrays["t"] = traj.t
     ind = rigid_body_mrp(I, plain, np.asarray(params["sigma0"], float), np.asarray(params["omega0"], float), traj.t)
@@ -77,8 +96,10 @@ def _run_loop(params: dict[str, Any], ctx: Context) -> tuple[System, dict[str, n
 def _compare(arrays: dict[str, np.ndarray], ind: dict[str, np.ndarray]) -> dict[str, float]:
     q_ind = att.quat_from_mrp(ind["sigma"])
     ang = att.attitude_error_angle(arrays["quat"], q_ind)
-    return {"max_attitude_difference_rad": float(np.max(ang)),
-            "max_omega_difference": float(np.max(np.linalg.norm(arrays["omega"] - ind["omega"], axis=1)))}
+    return {
+        "max_attitude_difference_rad": float(np.max(ang)),
+        "max_omega_difference": float(np.max(np.linalg.norm(arrays["omega"] - ind["omega"], axis=1))),
+    }
 
 
 def _pct(a: float, b: float) -> float:
@@ -95,42 +116,72 @@ def run_tumble(params: dict[str, Any], ctx: Context) -> StudyResult:
     meas = measure_decay(t, sigma, omega, start=start)
     cmp = _compare(arrays, ind)
     n_sw = shadow_switch_count(sigma)
-    ref: dict[str, Any] = {"T_measured": [14.71, 76.92, 14.71], "T_predicted": [15.00, 75.00, 15.00],
-           "omega_d_measured": [0.0938, 0.1326, 0.1343], "omega_d_predicted": [0.0909, 0.1326, 0.1333],
-           "tumbles_through_180deg": True}
+    ref: dict[str, Any] = {
+        "T_measured": [14.71, 76.92, 14.71],
+        "T_predicted": [15.00, 75.00, 15.00],
+        "omega_d_measured": [0.0938, 0.1326, 0.1343],
+        "omega_d_predicted": [0.0909, 0.1326, 0.1333],
+        "tumbles_through_180deg": True,
+    }
     dev_T = [_pct(a, b) for a, b in zip(meas["T"], lin.T)]
     dev_w = [_pct(a, b) for a, b in zip(meas["omega_d"], lin.omega_d)]
     metrics = {
-        "T_measured": meas["T"], "T_predicted": lin.T.tolist(), "T_percent_difference": dev_T,
+        "T_measured": meas["T"],
+        "T_predicted": lin.T.tolist(),
+        "T_percent_difference": dev_T,
         "T_eps_fit": meas["T_eps"],
-        "omega_d_measured": meas["omega_d"], "omega_d_predicted": lin.omega_d.tolist(),
-        "omega_d_percent_difference": dev_w, "omega_n_predicted": lin.omega_n.tolist(),
-        "zeta_predicted": lin.zeta.tolist(), "fit_window_start_s": start, "extrema_used": meas["n_extrema"],
-        "shadow_switches": n_sw, "independent_switch_times_s": ind["switch_times"].tolist(),
+        "omega_d_measured": meas["omega_d"],
+        "omega_d_predicted": lin.omega_d.tolist(),
+        "omega_d_percent_difference": dev_w,
+        "omega_n_predicted": lin.omega_n.tolist(),
+        "zeta_predicted": lin.zeta.tolist(),
+        "fit_window_start_s": start,
+        "extrema_used": meas["n_extrema"],
+        "shadow_switches": n_sw,
+        "independent_switch_times_s": ind["switch_times"].tolist(),
         "max_principal_angle_deg": float(np.degrees(arrays["Phi"].max())),
         "max_abs_u": float(np.abs(arrays["u"]).max()),
         **cmp,
     }
     checks = [
-        Check("decay times within 4 % of the linear prediction", bool(np.all(np.abs(dev_T) <= 4.0)),
-              f"percent differences {np.round(dev_T, 2).tolist()}"),
-        Check("damped frequencies within 4 % of the linear prediction", bool(np.all(np.abs(dev_w) <= 4.0)),
-              f"percent differences {np.round(dev_w, 2).tolist()}"),
-        Check("tumbles through 180 deg and switches to the shadow set", n_sw >= 1,
-              f"{n_sw} switch(es); max principal angle {metrics['max_principal_angle_deg']:.2f} deg"),
-        Check("MuJoCo agrees with the independent integration to 1e-6",
-              cmp["max_attitude_difference_rad"] <= 1e-6 and cmp["max_omega_difference"] <= 1e-6,
-              f"attitude {cmp['max_attitude_difference_rad']:.2e} rad, omega {cmp['max_omega_difference']:.2e} rad/s"),
+        Check(
+            "decay times within 4 % of the linear prediction",
+            bool(np.all(np.abs(dev_T) <= 4.0)),
+            f"percent differences {np.round(dev_T, 2).tolist()}",
+        ),
+        Check(
+            "damped frequencies within 4 % of the linear prediction",
+            bool(np.all(np.abs(dev_w) <= 4.0)),
+            f"percent differences {np.round(dev_w, 2).tolist()}",
+        ),
+        Check(
+            "tumbles through 180 deg and switches to the shadow set",
+            n_sw >= 1,
+            f"{n_sw} switch(es); max principal angle {metrics['max_principal_angle_deg']:.2f} deg",
+        ),
+        Check(
+            "MuJoCo agrees with the independent integration to 1e-6",
+            cmp["max_attitude_difference_rad"] <= 1e-6 and cmp["max_omega_difference"] <= 1e-6,
+            f"attitude {cmp['max_attitude_difference_rad']:.2e} rad, omega {cmp['max_omega_difference']:.2e} rad/s",
+        ),
     ]
     rows = []
     for i in range(3):
         rows.append(Row(f"T_{i + 1} measured (s)", meas["T"][i], ref["T_measured"][i], f"prediction {lin.T[i]:.3f}"))
     for i in range(3):
-        rows.append(Row(f"w_d{i + 1} measured (rad/s)", meas["omega_d"][i], ref["omega_d_measured"][i],
-                        f"prediction {lin.omega_d[i]:.4f}"))
-    rows += [Row("shadow switches", n_sw, ">= 1 (tumble through 180 deg)"),
-             Row("max |MuJoCo - independent| attitude (rad)", cmp["max_attitude_difference_rad"], None),
-             Row("max |MuJoCo - independent| omega (rad/s)", cmp["max_omega_difference"], None)]
+        rows.append(
+            Row(
+                f"w_d{i + 1} measured (rad/s)",
+                meas["omega_d"][i],
+                ref["omega_d_measured"][i],
+                f"prediction {lin.omega_d[i]:.4f}",
+            )
+        )
+    rows += [
+        Row("shadow switches", n_sw, ">= 1 (tumble through 180 deg)"),
+        Row("max |MuJoCo - independent| attitude (rad)", cmp["max_attitude_difference_rad"], None),
+        Row("max |MuJoCo - independent| omega (rad/s)", cmp["max_omega_difference"], None),
+    ]
     traj = {k: v for k, v in arrays.items()}
     traj["eps"] = np.sqrt(sigma**2 + omega**2)
     traj["ind_sigma"], traj["ind_omega"] = ind["sigma"], ind["omega"]
@@ -154,33 +205,55 @@ def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
     sat_fraction_100 = float(np.mean(sat[t <= 100.0]))
     cmp = _compare(arrays, ind)
     metrics = {
-        "tumbles": n_tumbles, "time_control_leaves_saturation_s": t_sat_end,
-        "fraction_saturated_first_100s": sat_fraction_100, "time_with_Vdot_positive_s": t_vdot_pos,
-        "time_error_below_1e-3_s": t_rest, "final_sigma_norm": float(np.linalg.norm(sigma[-1])),
-        "final_omega_norm": float(np.linalg.norm(omega[-1])), "max_abs_u": float(np.abs(u).max()),
-        "independent_switch_times_s": ind["switch_times"].tolist(), **cmp,
+        "tumbles": n_tumbles,
+        "time_control_leaves_saturation_s": t_sat_end,
+        "fraction_saturated_first_100s": sat_fraction_100,
+        "time_with_Vdot_positive_s": t_vdot_pos,
+        "time_error_below_1e-3_s": t_rest,
+        "final_sigma_norm": float(np.linalg.norm(sigma[-1])),
+        "final_omega_norm": float(np.linalg.norm(omega[-1])),
+        "max_abs_u": float(np.abs(u).max()),
+        "independent_switch_times_s": ind["switch_times"].tolist(),
+        **cmp,
     }
-    ref = {"tumbles": "about five", "saturated": "controls mostly saturated for the first ~100 s",
-           "Vdot_positive": "intervals with Vdot > 0 while rotating toward 180 deg", "comes_to_rest": True}
+    ref = {
+        "tumbles": "about five",
+        "saturated": "controls mostly saturated for the first ~100 s",
+        "Vdot_positive": "intervals with Vdot > 0 while rotating toward 180 deg",
+        "comes_to_rest": True,
+    }
     tol_ind = float(params["independent_tolerance"])
     checks = [
-        Check("|u_i| <= u_max throughout", bool(np.abs(u).max() <= u_max * (1 + 1e-12)),
-              f"max |u_i| = {np.abs(u).max():.12g} N m"),
-        Check("comes to rest: |sigma| + |omega| < 1e-3 within the run", bool(np.isfinite(t_rest)),
-              f"below 1e-3 from t = {t_rest:.1f} s; final {err[-1]:.2e}"),
-        Check("tumbles several times before rest (dissertation: about five)", 3 <= n_tumbles <= 7,
-              f"{n_tumbles} tumbles through 180 deg (shadow switches)"),
+        Check(
+            "|u_i| <= u_max throughout",
+            bool(np.abs(u).max() <= u_max * (1 + 1e-12)),
+            f"max |u_i| = {np.abs(u).max():.12g} N m",
+        ),
+        Check(
+            "comes to rest: |sigma| + |omega| < 1e-3 within the run",
+            bool(np.isfinite(t_rest)),
+            f"below 1e-3 from t = {t_rest:.1f} s; final {err[-1]:.2e}",
+        ),
+        Check(
+            "tumbles several times before rest (dissertation: about five)",
+            3 <= n_tumbles <= 7,
+            f"{n_tumbles} tumbles through 180 deg (shadow switches)",
+        ),
         Check("intervals with Vdot > 0 exist", t_vdot_pos > 0, f"total {t_vdot_pos:.1f} s with Vdot > 0"),
-        Check(f"MuJoCo agrees with the independent integration to {tol_ind:g}",
-              cmp["max_attitude_difference_rad"] <= tol_ind and cmp["max_omega_difference"] <= tol_ind,
-              f"attitude {cmp['max_attitude_difference_rad']:.2e} rad, omega {cmp['max_omega_difference']:.2e} rad/s"),
+        Check(
+            f"MuJoCo agrees with the independent integration to {tol_ind:g}",
+            cmp["max_attitude_difference_rad"] <= tol_ind and cmp["max_omega_difference"] <= tol_ind,
+            f"attitude {cmp['max_attitude_difference_rad']:.2e} rad, omega {cmp['max_omega_difference']:.2e} rad/s",
+        ),
     ]
-    rows = [Row("tumbles before rest", n_tumbles, "about five"),
-            Row("control leaves saturation (s)", t_sat_end, "~100"),
-            Row("fraction of first 100 s saturated", sat_fraction_100, "mostly"),
-            Row("time with Vdot > 0 (s)", t_vdot_pos, "> 0 (intervals)"),
-            Row("|sigma| + |omega| < 1e-3 from (s)", t_rest, None),
-            Row("max |MuJoCo - independent| attitude (rad)", cmp["max_attitude_difference_rad"], None)]
+    rows = [
+        Row("tumbles before rest", n_tumbles, "about five"),
+        Row("control leaves saturation (s)", t_sat_end, "~100"),
+        Row("fraction of first 100 s saturated", sat_fraction_100, "mostly"),
+        Row("time with Vdot > 0 (s)", t_vdot_pos, "> 0 (intervals)"),
+        Row("|sigma| + |omega| < 1e-3 from (s)", t_rest, None),
+        Row("max |MuJoCo - independent| attitude (rad)", cmp["max_attitude_difference_rad"], None),
+    ]
     traj = dict(arrays)
     traj["ind_sigma"], traj["ind_omega"] = ind["sigma"], ind["omega"]
     return StudyResult(metrics, ref, checks, traj, rows)
@@ -189,27 +262,57 @@ def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
 # ----------------------------------------------------------------------------- figures
 # The dissertation's figures this module's studies redraw: panels name the recorded signals
 # (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
-FIGURES_MRP_TUMBLE: tuple[FigureSpec, ...] = (FigureSpec("2.5", "MRP Feedback Control Law Simulation Without Control Constraints", (
-        Panel("MRP attitude sigma", ("sigma", "ind_sigma"), "sigma"),
-        Panel("body angular velocity omega", ("omega", "ind_omega"), "omega (rad/s)"),
-        Panel("control torque u", ("u",), "u (N m)"),
-        Panel("state error ln eps_i (2.84)", ("eps",), "ln eps_i", "ln"))),)
-FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (FigureSpec("2.6", "Saturated MRP Feedback Control Law Simulation", (
-        Panel("MRP attitude sigma", ("sigma",), "sigma"),
-        Panel("body angular velocity omega", ("omega",), "omega (rad/s)"),
-        Panel("control torque u (saturated)", ("u",), "u (N m)"),
-        Panel("sigma, first 120 s; grey: Vdot > 0", ("sigma",), "sigma", xmax=120.0, shade="Vdot"))),)
+FIGURES_MRP_TUMBLE: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "2.5",
+        "MRP Feedback Control Law Simulation Without Control Constraints",
+        (
+            Panel("MRP attitude sigma", ("sigma", "ind_sigma"), "sigma"),
+            Panel("body angular velocity omega", ("omega", "ind_omega"), "omega (rad/s)"),
+            Panel("control torque u", ("u",), "u (N m)"),
+            Panel("state error ln eps_i (2.84)", ("eps",), "ln eps_i", "ln"),
+        ),
+    ),
+)
+FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "2.6",
+        "Saturated MRP Feedback Control Law Simulation",
+        (
+            Panel("MRP attitude sigma", ("sigma",), "sigma"),
+            Panel("body angular velocity omega", ("omega",), "omega (rad/s)"),
+            Panel("control torque u (saturated)", ("u",), "u (N m)"),
+            Panel("sigma, first 120 s; grey: Vdot > 0", ("sigma",), "sigma", xmax=120.0, shade="Vdot"),
+        ),
+    ),
+)
 
 
-register(Study(
-    name="mrp-tumble", ref="2.3.4.1, Table 2.1, Fig 2.5, Table 2.2",
-    summary="MRP regulator (2.71) stops a tumbling body; decay times/frequencies vs the linear design",
-    params={**TABLE_2_1, "dt": 0.01, "t_final": 300.0, "record_every": 10},
-    run=run_tumble, figures=FIGURES_MRP_TUMBLE))
+register(
+    Study(
+        name="mrp-tumble",
+        ref="2.3.4.1, Table 2.1, Fig 2.5, Table 2.2",
+        summary="MRP regulator (2.71) stops a tumbling body; decay times/frequencies vs the linear design",
+        params={**TABLE_2_1, "dt": 0.01, "t_final": 300.0, "record_every": 10},
+        run=run_tumble,
+        figures=FIGURES_MRP_TUMBLE,
+    )
+)
 
-register(Study(
-    name="mrp-saturated", ref="2.3.4.2, Fig 2.6",
-    summary="saturated MRP law (2.88), u_max = 1 N m: tumbles, saturation, Vdot > 0 intervals",
-    params={**TABLE_2_1, "u_max": 1.0, "dt": 0.01, "t_final": 800.0, "record_every": 10,
-            "independent_tolerance": 1e-6},
-    run=run_saturated, figures=FIGURES_MRP_SATURATED))
+register(
+    Study(
+        name="mrp-saturated",
+        ref="2.3.4.2, Fig 2.6",
+        summary="saturated MRP law (2.88), u_max = 1 N m: tumbles, saturation, Vdot > 0 intervals",
+        params={
+            **TABLE_2_1,
+            "u_max": 1.0,
+            "dt": 0.01,
+            "t_final": 800.0,
+            "record_every": 10,
+            "independent_tolerance": 1e-6,
+        },
+        run=run_saturated,
+        figures=FIGURES_MRP_SATURATED,
+    )
+)

@@ -50,8 +50,24 @@ def eqv_signals(model: dy.EQVModel, sol: Trajectory) -> dict[str, np.ndarray]:
     after matching order and sign).
     """
     mech = model.system
-    out: dict[str, list[Any]] = {k: [] for k in ("q", "theta", "thetadot", "eta", "eta_dot", "theta_ddot", "lam",
-                                                 "lam_sorted", "omega", "T", "V", "factor_error", "lam_multiplier")}
+    out: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "q",
+            "theta",
+            "thetadot",
+            "eta",
+            "eta_dot",
+            "theta_ddot",
+            "lam",
+            "lam_sorted",
+            "omega",
+            "T",
+            "V",
+            "factor_error",
+            "lam_multiplier",
+        )
+    }
     for t, q, y in zip(sol.t, sol["q"], sol["y"]):
         base = y[: mech.nv * (mech.nv + 2)]
         eta, F = model.layout.unpack(base)
@@ -98,9 +114,19 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     model = dy.EQVModel(mech)
     q0, v0 = mech.initial_state()
     tf = float(params["t_final"])
-    sol = simulate(model, q0=q0, v0=v0, t_final=tf, dt=tf, method="DOP853", rtol=float(params["rtol"]),
-                   atol=float(params["rtol"]) * 1e-2, t_eval=np.linspace(0.0, tf, int(params["samples"]) + 1),
-                   sinks=ctx.sinks_for("eqv"), label="eqv")
+    sol = simulate(
+        model,
+        q0=q0,
+        v0=v0,
+        t_final=tf,
+        dt=tf,
+        method="DOP853",
+        rtol=float(params["rtol"]),
+        atol=float(params["rtol"]) * 1e-2,
+        t_eval=np.linspace(0.0, tf, int(params["samples"]) + 1),
+        sinks=ctx.sinks_for("eqv"),
+        label="eqv",
+    )
     sig = eqv_signals(model, sol)
     ls = sig["lam_sorted"]
     # The dissertation numbers eigenvalues from the largest (its lambda_2, lambda_3 are the two smallest,
@@ -128,24 +154,48 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
         "energy_error_rel": float(np.abs(E - E[0]).max() / max(abs(E[0]), 1e-300)),
         "ivp_evaluations": sol.evaluations,
     }
-    reference = {"near_misses_23": "several in 20 s (Fig 3.2(i))", "min_gap_23": "> 0 (never exactly equal)",
-                 "omega_23": "clear spike at every near-miss (Fig 3.2(ii))"}
+    reference = {
+        "near_misses_23": "several in 20 s (Fig 3.2(i))",
+        "min_gap_23": "> 0 (never exactly equal)",
+        "omega_23": "clear spike at every near-miss (Fig 3.2(ii))",
+    }
     checks = [
-        Check("eigenvalues never equal", metrics["min_gap_23"] > 0 and metrics["min_gap_12"] > 0,
-              f"min gap of the near-missing pair = {metrics['min_gap_23']:.3e}, of the other pair = {metrics['min_gap_12']:.3e}"),
-        Check("near-misses of lambda_2, lambda_3", metrics["near_misses_23"] >= 1,
-              f"{metrics['near_misses_23']} minima of the gap below 0.2 x its median at t = {metrics['near_miss_times']}"),
-        Check("Omega_23 spikes", metrics["peak_abs_omega_23"] > 10 * metrics["median_abs_omega_23"],
-              f"peak |Omega_23| = {metrics['peak_abs_omega_23']:.3g} vs median {metrics['median_abs_omega_23']:.3g}"),
-        Check("integrated eigenfactors track eig(M(q(t)))", metrics["factor_tracking_error"] < 1e-8,
-              f"max |S - S_eig|, |C - C_eig| = {metrics['factor_tracking_error']:.2e} (tolerance 1e-8)"),
-        Check("tracked lambda_2, lambda_3 do not cross", crossings == 0, f"{crossings} sign changes of lambda3-lambda2"),
+        Check(
+            "eigenvalues never equal",
+            metrics["min_gap_23"] > 0 and metrics["min_gap_12"] > 0,
+            f"min gap of the near-missing pair = {metrics['min_gap_23']:.3e}, of the other pair = {metrics['min_gap_12']:.3e}",
+        ),
+        Check(
+            "near-misses of lambda_2, lambda_3",
+            metrics["near_misses_23"] >= 1,
+            f"{metrics['near_misses_23']} minima of the gap below 0.2 x its median at t = {metrics['near_miss_times']}",
+        ),
+        Check(
+            "Omega_23 spikes",
+            metrics["peak_abs_omega_23"] > 10 * metrics["median_abs_omega_23"],
+            f"peak |Omega_23| = {metrics['peak_abs_omega_23']:.3g} vs median {metrics['median_abs_omega_23']:.3g}",
+        ),
+        Check(
+            "integrated eigenfactors track eig(M(q(t)))",
+            metrics["factor_tracking_error"] < 1e-8,
+            f"max |S - S_eig|, |C - C_eig| = {metrics['factor_tracking_error']:.2e} (tolerance 1e-8)",
+        ),
+        Check(
+            "tracked lambda_2, lambda_3 do not cross", crossings == 0, f"{crossings} sign changes of lambda3-lambda2"
+        ),
     ]
     rows = [
         Row("near-misses lambda2~lambda3 (count)", metrics["near_misses_23"], "several (Fig 3.2)"),
         Row("min lambda3 - lambda2", f"{metrics['min_gap_23']:.4g}", "> 0, 'never exactly equal'"),
-        Row("peak |Omega_23| (rad/s)", f"{metrics['peak_abs_omega_23']:.4g}", "spikes (Fig 3.2(ii), value not legible)"),
-        Row("eigenfactor tracking error", f"{metrics['factor_tracking_error']:.2e}", "n/a", "integrated (3.31)/(3.36) vs eigh"),
+        Row(
+            "peak |Omega_23| (rad/s)", f"{metrics['peak_abs_omega_23']:.4g}", "spikes (Fig 3.2(ii), value not legible)"
+        ),
+        Row(
+            "eigenfactor tracking error",
+            f"{metrics['factor_tracking_error']:.2e}",
+            "n/a",
+            "integrated (3.31)/(3.36) vs eigh",
+        ),
         Row("relative energy error", f"{metrics['energy_error_rel']:.2e}", "n/a", f"DOP853 rtol={params['rtol']}"),
     ]
     traj = {k: sig[k] for k in ("t", "theta", "thetadot", "eta", "lam", "lam_sorted", "omega", "E")}
@@ -189,41 +239,87 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
     }
     order = sorted(energy, key=lambda k: energy[k]["max_abs"])
     metrics["ranking_by_max_energy_error"] = order
-    reference = {"ranking": ["eqv", "spectral", "lu"], "lu": "non-zero offset (drift) after snap-throughs",
-                 "eta_dot": "smoother than theta-ddot through snap-through", "omega_12": 0.0,
-                 "eigenvalues": "equal at |theta2 - theta1| = 90 deg"}
+    reference = {
+        "ranking": ["eqv", "spectral", "lu"],
+        "lu": "non-zero offset (drift) after snap-throughs",
+        "eta_dot": "smoother than theta-ddot through snap-through",
+        "omega_12": 0.0,
+        "eigenvalues": "equal at |theta2 - theta1| = 90 deg",
+    }
     checks = [
-        Check("eta-dot smoother than theta-ddot", metrics["roughness_eta_dot"] < metrics["roughness_theta_ddot"],
-              f"max|d/dt|/rms: eta-dot {metrics['roughness_eta_dot']:.3g}, theta-ddot {metrics['roughness_theta_ddot']:.3g}"),
-        Check("snap-through occurs", metrics["snap_throughs"] >= 1,
-              f"{metrics['snap_throughs']} passes with |theta2-theta1| < 10 deg"),
-        Check("Omega_12 = 0 along the motion", metrics["max_abs_omega_12"] < 1e-9,
-              f"max |Omega_12| = {metrics['max_abs_omega_12']:.2e}"),
-        Check("lambda_1 = lambda_2 exactly at |theta2 - theta1| = 90 deg", metrics["gap_at_90deg"] < 1e-10,
-              f"|lambda_2 - lambda_1| = {metrics['gap_at_90deg']:.1e} at theta = (0, 90) deg; the motion reaches "
-              f"max |theta2 - theta1| = {metrics['max_abs_theta2_minus_theta1_deg']:.1f} deg and the tracked "
-              f"eigenvalues cross {cross} times"),
-        Check("EQV has the smallest energy error", order[0] == "eqv",
-              "ranking by max |dE|: " + ", ".join(f"{k} {energy[k]['max_abs']:.2e}" for k in order)),
-        Check("integrated eigenfactors track eig(M(q(t)))", metrics["factor_tracking_error"] < 1e-8,
-              f"{metrics['factor_tracking_error']:.2e} (tolerance 1e-8)"),
+        Check(
+            "eta-dot smoother than theta-ddot",
+            metrics["roughness_eta_dot"] < metrics["roughness_theta_ddot"],
+            f"max|d/dt|/rms: eta-dot {metrics['roughness_eta_dot']:.3g}, theta-ddot {metrics['roughness_theta_ddot']:.3g}",
+        ),
+        Check(
+            "snap-through occurs",
+            metrics["snap_throughs"] >= 1,
+            f"{metrics['snap_throughs']} passes with |theta2-theta1| < 10 deg",
+        ),
+        Check(
+            "Omega_12 = 0 along the motion",
+            metrics["max_abs_omega_12"] < 1e-9,
+            f"max |Omega_12| = {metrics['max_abs_omega_12']:.2e}",
+        ),
+        Check(
+            "lambda_1 = lambda_2 exactly at |theta2 - theta1| = 90 deg",
+            metrics["gap_at_90deg"] < 1e-10,
+            f"|lambda_2 - lambda_1| = {metrics['gap_at_90deg']:.1e} at theta = (0, 90) deg; the motion reaches "
+            f"max |theta2 - theta1| = {metrics['max_abs_theta2_minus_theta1_deg']:.1f} deg and the tracked "
+            f"eigenvalues cross {cross} times",
+        ),
+        Check(
+            "EQV has the smallest energy error",
+            order[0] == "eqv",
+            "ranking by max |dE|: " + ", ".join(f"{k} {energy[k]['max_abs']:.2e}" for k in order),
+        ),
+        Check(
+            "integrated eigenfactors track eig(M(q(t)))",
+            metrics["factor_tracking_error"] < 1e-8,
+            f"{metrics['factor_tracking_error']:.2e} (tolerance 1e-8)",
+        ),
     ]
-    rows = [Row(f"max |dE| {k}", f"{energy[k]['max_abs']:.3e}", {"eqv": "best", "spectral": "middle", "lu": "worst"}[k],
-                f"final {energy[k]['final']:.2e}, drift {energy[k]['drift_per_s']:.1e}/s") for k in ("eqv", "spectral", "lu")]
-    rows += [Row("roughness eta-dot / theta-ddot", f"{metrics['roughness_eta_dot']:.3g} / {metrics['roughness_theta_ddot']:.3g}",
-                 "eta-dot smoother"),
-             Row("eigenvalue crossings, max|Omega_12|", f"{cross}, {metrics['max_abs_omega_12']:.1e}", "cross, 0")]
-    traj = {"t": sig["t"], "theta": th, "thetadot": sig["thetadot"], "theta_ddot": sig["theta_ddot"], "eta": sig["eta"],
-            "eta_dot": sig["eta_dot"], "lam": lam, "omega": sig["omega"], "chain_xy": chain_xy(eq.system.model, sig["q"]),
-            **{f"energy_error_{k}": v for k, v in hist.items()}}
+    rows = [
+        Row(
+            f"max |dE| {k}",
+            f"{energy[k]['max_abs']:.3e}",
+            {"eqv": "best", "spectral": "middle", "lu": "worst"}[k],
+            f"final {energy[k]['final']:.2e}, drift {energy[k]['drift_per_s']:.1e}/s",
+        )
+        for k in ("eqv", "spectral", "lu")
+    ]
+    rows += [
+        Row(
+            "roughness eta-dot / theta-ddot",
+            f"{metrics['roughness_eta_dot']:.3g} / {metrics['roughness_theta_ddot']:.3g}",
+            "eta-dot smoother",
+        ),
+        Row("eigenvalue crossings, max|Omega_12|", f"{cross}, {metrics['max_abs_omega_12']:.1e}", "cross, 0"),
+    ]
+    traj = {
+        "t": sig["t"],
+        "theta": th,
+        "thetadot": sig["thetadot"],
+        "theta_ddot": sig["theta_ddot"],
+        "eta": sig["eta"],
+        "eta_dot": sig["eta_dot"],
+        "lam": lam,
+        "omega": sig["omega"],
+        "chain_xy": chain_xy(eq.system.model, sig["q"]),
+        **{f"energy_error_{k}": v for k, v in hist.items()},
+    }
     return StudyResult(metrics, reference, checks, traj, rows)
 
 
 # ----------------------------------------------------------------------------- forked chain
 def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     """3.5.2, Table 3.2, Figs 3.5-3.7: constrained EQV vs the brute-force DAE at equal step."""
-    mech = System("forked_chain", coords="theta",
-                        theta0=[*_deg(params["theta0_deg"][:2]), float(params["theta0_deg"][2]), *_deg(params["theta0_deg"][3:])])
+    mech = System(
+        "forked_chain",
+        coords="theta",
+        theta0=[*_deg(params["theta0_deg"][:2]), float(params["theta0_deg"][2]), *_deg(params["theta0_deg"][3:])],
+    )
     con = cs.Pfaffian(mech)
     q0, v0 = mech.initial_state()
     dt, tf, rec = float(params["dt"]), float(params["t_final"]), int(params["record_every"])
@@ -232,7 +328,9 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     sig = eqv_signals(eq, sol)
     dae = cs.DAEModel(mech, con)
     s2 = simulate(dae, q0=q0, v0=v0, dt=dt, t_final=tf, record_every=rec, sinks=ctx.sinks_for("dae"), label="dae")
-    E2 = np.array([0.5 * mech.to_x(v) @ mech.mass(q) @ mech.to_x(v) + mech.potential_energy(q) for q, v in zip(s2["q"], s2["y"])])
+    E2 = np.array(
+        [0.5 * mech.to_x(v) @ mech.mass(q) @ mech.to_x(v) + mech.potential_energy(q) for q, v in zip(s2["q"], s2["y"])]
+    )
     dy_eqv = np.array([abs(con.error(q)[0]) for q in sol["q"]])
     dy_dae = np.array([abs(con.error(q)[0]) for q in s2["q"]])
     t = sig["t"]
@@ -244,7 +342,7 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     lam = sig["lam"]
     others = [i for i in range(4) if i != k]
     om = sig["omega"]
-    gaps = [np.abs(lam[:, i] - lam[:, j]).min() for a, i in enumerate(others) for j in others[a + 1:]]
+    gaps = [np.abs(lam[:, i] - lam[:, j]).min() for a, i in enumerate(others) for j in others[a + 1 :]]
     # agreement with the DAE at a tight step over the first 10 s
     metrics: dict[str, Any] = {
         "separate_mode_index": k,
@@ -266,77 +364,160 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         "dt": dt,
         "factor_tracking_error": float(sig["factor_error"].max()),
     }
-    reference = {"lambda_1": "constant", "omega_1j": 0.0, "near_misses": "among lambda_2..4",
-                 "constraint_error": "EQV ~ brute force at mean step 0.0027 s",
-                 "energy_integral_ratio": "about 10 (EQV one order less accurate)"}
+    reference = {
+        "lambda_1": "constant",
+        "omega_1j": 0.0,
+        "near_misses": "among lambda_2..4",
+        "constraint_error": "EQV ~ brute force at mean step 0.0027 s",
+        "energy_integral_ratio": "about 10 (EQV one order less accurate)",
+    }
     checks = [
-        Check("separate link eigenvalue constant", metrics["lambda_separate_variation"] < 1e-9,
-              f"lambda = {metrics['lambda_separate']:.6f}, variation {metrics['lambda_separate_variation']:.1e}"),
+        Check(
+            "separate link eigenvalue constant",
+            metrics["lambda_separate_variation"] < 1e-9,
+            f"lambda = {metrics['lambda_separate']:.6f}, variation {metrics['lambda_separate_variation']:.1e}",
+        ),
         Check("Omega_1j = 0", metrics["max_abs_omega_separate"] < 1e-9, f"max {metrics['max_abs_omega_separate']:.1e}"),
-        Check("constraint held", max(metrics["max_constraint_error_eqv"], metrics["max_constraint_error_dae"]) < 1e-4,
-              f"max |dy| EQV {metrics['max_constraint_error_eqv']:.2e}, DAE {metrics['max_constraint_error_dae']:.2e}"),
-        Check(f"EQV and DAE trajectories agree over the first {metrics['agreement_window_s']:g} s (RK4, same step)",
-              metrics["max_q_difference_eqv_dae_10s"] < 1e-4,
-              f"max |q_EQV - q_DAE| = {metrics['max_q_difference_eqv_dae_10s']:.2e} over {metrics['agreement_window_s']:g} s, "
-              f"{metrics['max_q_difference_eqv_dae']:.2e} over {tf:g} s, at dt = {dt}"),
+        Check(
+            "constraint held",
+            max(metrics["max_constraint_error_eqv"], metrics["max_constraint_error_dae"]) < 1e-4,
+            f"max |dy| EQV {metrics['max_constraint_error_eqv']:.2e}, DAE {metrics['max_constraint_error_dae']:.2e}",
+        ),
+        Check(
+            f"EQV and DAE trajectories agree over the first {metrics['agreement_window_s']:g} s (RK4, same step)",
+            metrics["max_q_difference_eqv_dae_10s"] < 1e-4,
+            f"max |q_EQV - q_DAE| = {metrics['max_q_difference_eqv_dae_10s']:.2e} over {metrics['agreement_window_s']:g} s, "
+            f"{metrics['max_q_difference_eqv_dae']:.2e} over {tf:g} s, at dt = {dt}",
+        ),
     ]
     rows = [
-        Row("lambda (separate link), variation", f"{metrics['lambda_separate']:.4f}, {metrics['lambda_separate_variation']:.1e}", "constant"),
+        Row(
+            "lambda (separate link), variation",
+            f"{metrics['lambda_separate']:.4f}, {metrics['lambda_separate_variation']:.1e}",
+            "constant",
+        ),
         Row("max |Omega_1j|", f"{metrics['max_abs_omega_separate']:.1e}", "0"),
         Row("min gap among two-link modes", f"{metrics['min_gap_two_link_modes']:.3g}", "near-misses"),
-        Row("max |dy| EQV / DAE", f"{metrics['max_constraint_error_eqv']:.2e} / {metrics['max_constraint_error_dae']:.2e}",
-            "same magnitude", f"RK4, equal step {dt} s, no stabilisation"),
-        Row("int |dE| dt EQV / DAE (3.69)", f"{iE_eqv:.2e} / {iE_dae:.2e} (ratio {metrics['energy_integral_ratio']:.2g})",
-            "EQV ~10x worse", f"over {tf} s"),
+        Row(
+            "max |dy| EQV / DAE",
+            f"{metrics['max_constraint_error_eqv']:.2e} / {metrics['max_constraint_error_dae']:.2e}",
+            "same magnitude",
+            f"RK4, equal step {dt} s, no stabilisation",
+        ),
+        Row(
+            "int |dE| dt EQV / DAE (3.69)",
+            f"{iE_eqv:.2e} / {iE_dae:.2e} (ratio {metrics['energy_integral_ratio']:.2g})",
+            "EQV ~10x worse",
+            f"over {tf} s",
+        ),
     ]
-    traj = {"t": t, "theta": sig["theta"], "eta": sig["eta"], "lam": lam, "omega": om, "E": sig["E"],
-            "chain_xy": chain_xy(eq.system.model, sig["q"], FORKED_PATH),
-            "constraint_error_eqv": dy_eqv, "constraint_error_dae": dy_dae, "energy_error_dae": E2 - E2[0],
-            "lambda_constraint": sig["lam_multiplier"]}
+    traj = {
+        "t": t,
+        "theta": sig["theta"],
+        "eta": sig["eta"],
+        "lam": lam,
+        "omega": om,
+        "E": sig["E"],
+        "chain_xy": chain_xy(eq.system.model, sig["q"], FORKED_PATH),
+        "constraint_error_eqv": dy_eqv,
+        "constraint_error_dae": dy_dae,
+        "energy_error_dae": E2 - E2[0],
+        "lambda_constraint": sig["lam_multiplier"],
+    }
     return StudyResult(metrics, reference, checks, traj, rows)
 
 
 # ----------------------------------------------------------------------------- figures
 # The dissertation's figures this module's studies redraw: panels name the recorded signals
 # (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
-FIGURES_THREE_LINK_EIGEN: tuple[FigureSpec, ...] = (FigureSpec("3.2", "Three-Link Manipulator Simulation", (
-        Panel("eigenvalues of the system mass matrix", ("lam",), "lambda_i (kg m^2)", symbol="lambda"),
-        Panel("eigenvector axis angular velocity Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True,
-           symbol="Omega"))),)
+FIGURES_THREE_LINK_EIGEN: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "3.2",
+        "Three-Link Manipulator Simulation",
+        (
+            Panel("eigenvalues of the system mass matrix", ("lam",), "lambda_i (kg m^2)", symbol="lambda"),
+            Panel(
+                "eigenvector axis angular velocity Omega_ij",
+                ("omega",),
+                "Omega_ij (rad/s)",
+                offdiag=True,
+                symbol="Omega",
+            ),
+        ),
+    ),
+)
 FIGURES_TWO_LINK: tuple[FigureSpec, ...] = (
-        FigureSpec("3.3", "Initial Motion of Two-Link System", (
-            Panel("link configurations", ("chain_xy",), kind="snapshots"),)),
-        FigureSpec("3.4", "Unconstrained Two-Link Simulation Results", (
+    FigureSpec(
+        "3.3", "Initial Motion of Two-Link System", (Panel("link configurations", ("chain_xy",), kind="snapshots"),)
+    ),
+    FigureSpec(
+        "3.4",
+        "Unconstrained Two-Link Simulation Results",
+        (
             Panel("configuration angles theta", ("theta",), "theta (deg)", "deg"),
             Panel("accelerations thetaddot and EQV rates etadot", ("theta_ddot", "eta_dot"), "thetaddot, etadot"),
-            Panel("energy error dE of the three methods", ("energy_error_*",), "dE (J)"))))
+            Panel("energy error dE of the three methods", ("energy_error_*",), "dE (J)"),
+        ),
+    ),
+)
 FIGURES_FORKED_CHAIN: tuple[FigureSpec, ...] = (
-        FigureSpec("3.6", "Constrained Multi-Link Motion", (
-            Panel("link configurations", ("chain_xy",), kind="snapshots"),)),
-        FigureSpec("3.7", "Constrained Multi-Link Simulation Results", (
+    FigureSpec(
+        "3.6", "Constrained Multi-Link Motion", (Panel("link configurations", ("chain_xy",), kind="snapshots"),)
+    ),
+    FigureSpec(
+        "3.7",
+        "Constrained Multi-Link Simulation Results",
+        (
             Panel("eigenvalues lambda_i", ("lam",), "lambda_i", symbol="lambda"),
-            Panel("eigenaxis angular velocities Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True, symbol="Omega"),
-            Panel("constraint error |y(t) - y(t0)|", ("constraint_error_*",), "dy (m)"))))
+            Panel(
+                "eigenaxis angular velocities Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True, symbol="Omega"
+            ),
+            Panel("constraint error |y(t) - y(t0)|", ("constraint_error_*",), "dy (m)"),
+        ),
+    ),
+)
 
 
-register(Study(
-    name="three-link-eigen", ref="3.3, Fig 3.1-3.2",
-    summary="three-link eigenvalue near-misses of lambda_2, lambda_3 and Omega_23 spikes (EQV-integrated eigenfactors)",
-    params={"K": 0.2, "theta0_deg": [-90.0, -30.0, 0.0], "t_final": 20.0, "rtol": 1e-10, "samples": 4000},
-    run=run_three_link_eigen, figures=FIGURES_THREE_LINK_EIGEN,
-    requires=lambda p: require(int(p["samples"]) >= 10 and float(p["t_final"]) > 0,
-                               f"samples = {p['samples']} and t_final = {p['t_final']} s: the near-miss count and the "
-                               "tracking check need at least 10 recorded states of a positive-length run")))
+register(
+    Study(
+        name="three-link-eigen",
+        ref="3.3, Fig 3.1-3.2",
+        summary="three-link eigenvalue near-misses of lambda_2, lambda_3 and Omega_23 spikes (EQV-integrated eigenfactors)",
+        params={"K": 0.2, "theta0_deg": [-90.0, -30.0, 0.0], "t_final": 20.0, "rtol": 1e-10, "samples": 4000},
+        run=run_three_link_eigen,
+        figures=FIGURES_THREE_LINK_EIGEN,
+        requires=lambda p: require(
+            int(p["samples"]) >= 10 and float(p["t_final"]) > 0,
+            f"samples = {p['samples']} and t_final = {p['t_final']} s: the near-miss count and the "
+            "tracking check need at least 10 recorded states of a positive-length run",
+        ),
+    )
+)
 
-register(Study(
-    name="two-link", ref="3.5.1, Table 3.1, Figs 3.3-3.4",
-    summary="two-link snap-through: eta-dot vs theta-ddot and energy error of EQV / spectral inverse / LU at fixed RK4 step",
-    params={"K": 1.0, "theta0_deg": [0.0, 60.0], "t_final": 20.0, "dt": 0.005, "record_every": 2},
-    run=run_two_link, figures=FIGURES_TWO_LINK))
+register(
+    Study(
+        name="two-link",
+        ref="3.5.1, Table 3.1, Figs 3.3-3.4",
+        summary="two-link snap-through: eta-dot vs theta-ddot and energy error of EQV / spectral inverse / LU at fixed RK4 step",
+        params={"K": 1.0, "theta0_deg": [0.0, 60.0], "t_final": 20.0, "dt": 0.005, "record_every": 2},
+        run=run_two_link,
+        figures=FIGURES_TWO_LINK,
+    )
+)
 
-register(Study(
-    name="forked-chain", ref="3.5.2, Table 3.2, Figs 3.5-3.7",
-    summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
-    params={"theta0_deg": [30.0, 60.0, 0.0, 135.0], "t_final": 100.0, "dt": 0.0027, "record_every": 10,
-            "delta": "eigen"},
-    run=run_forked_chain, figures=FIGURES_FORKED_CHAIN))
+register(
+    Study(
+        name="forked-chain",
+        ref="3.5.2, Table 3.2, Figs 3.5-3.7",
+        summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
+        params={
+            "theta0_deg": [30.0, 60.0, 0.0, 135.0],
+            "t_final": 100.0,
+            "dt": 0.0027,
+            "record_every": 10,
+            "delta": "eigen",
+        },
+        run=run_forked_chain,
+        figures=FIGURES_FORKED_CHAIN,
+    )
+)

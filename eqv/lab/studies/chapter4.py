@@ -14,6 +14,7 @@ This module holds the studies' parameters, builds the laws' gains from them, run
 the physics, the laws and the runners are in :mod:`eqv.vscmg`. The recorded ``work_rate_abs`` is the
 absolute work rate (4.96) (:func:`controllers.vscmg.absolute_work_rate`).
 """
+
 from __future__ import annotations
 
 import math
@@ -98,8 +99,9 @@ def _velocity_law(plant: Plant, p: dict[str, Any]) -> Law:
 
 
 def _acceleration_law(plant: Plant, p: dict[str, Any]) -> Law:
-    return acceleration_law(plant.params, K=p["K"], P=p["P"], K_gd=p["K_gd"], Ws0=p["Ws0"], Wg=p["Wg"], mu=p["mu"],
-                            h_bar=p["h_bar"])
+    return acceleration_law(
+        plant.params, K=p["K"], P=p["P"], K_gd=p["K_gd"], Ws0=p["Ws0"], Wg=p["Wg"], mu=p["mu"], h_bar=p["h_bar"]
+    )
 
 
 def _cmg_law(plant: Plant, p: dict[str, Any]) -> Law:
@@ -107,18 +109,43 @@ def _cmg_law(plant: Plant, p: dict[str, Any]) -> Law:
 
 
 def _null_law(plant: Plant, p: dict[str, Any], Omega_f: np.ndarray, gamma_f: np.ndarray, kind: str) -> Law:
-    return null_law(plant.params, kind=kind, Omega_f=Omega_f, gamma_f=gamma_f, Ws=p["Ws"], Wg=p["Wg"], k_e=p["k_e"],
-                    a_RW=p["a_RW"], a_CMG=p["a_CMG"], alpha0=p["alpha0"], h_bar=p["h_bar"])
+    return null_law(
+        plant.params,
+        kind=kind,
+        Omega_f=Omega_f,
+        gamma_f=gamma_f,
+        Ws=p["Ws"],
+        Wg=p["Wg"],
+        k_e=p["k_e"],
+        a_RW=p["a_RW"],
+        a_CMG=p["a_CMG"],
+        alpha0=p["alpha0"],
+        h_bar=p["h_bar"],
+    )
 
 
-def _start(plant: Plant, law: Law, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _start(
+    plant: Plant, law: Law, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     return start_state(plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=gamma0, Omega0=Omega0)
 
 
-def _run(plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, p: dict[str, Any], ctx: Context,
-         label: str) -> dict[str, np.ndarray]:
-    return run_mujoco(plant, law, q0, v0, t_final=p["t_final"], dt=p["dt"], record_every=p["record_every"],
-                      servo_gain=p["servo_gain"], sinks=ctx.sinks_for(label), progress=ctx.progress, label=label)
+def _run(
+    plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, p: dict[str, Any], ctx: Context, label: str
+) -> dict[str, np.ndarray]:
+    return run_mujoco(
+        plant,
+        law,
+        q0,
+        v0,
+        t_final=p["t_final"],
+        dt=p["dt"],
+        record_every=p["record_every"],
+        servo_gain=p["servo_gain"],
+        sinks=ctx.sinks_for(label),
+        progress=ctx.progress,
+        label=label,
+    )
 
 
 # ----------------------------------------------------------------------------- metrics helpers
@@ -134,9 +161,11 @@ def _prefixed(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarra
 
 def _saturation_check(name: str, rep: dict[str, Any]) -> Check:
     if rep["saturated"]:
-        detail = (f"SATURATION: wheel(s) {rep['wheels_over']} exceeded |Omega| <= {rep['limit']:g} rad/s from "
-                  f"t = {rep['first_time']:.2f} s for {rep['time_over_limit']:.2f} s (max {rep['max_abs_Omega']:.3f}); "
-                  "not clipped")
+        detail = (
+            f"SATURATION: wheel(s) {rep['wheels_over']} exceeded |Omega| <= {rep['limit']:g} rad/s from "
+            f"t = {rep['first_time']:.2f} s for {rep['time_over_limit']:.2f} s (max {rep['max_abs_Omega']:.3f}); "
+            "not clipped"
+        )
     else:
         detail = f"max |Omega| = {rep['max_abs_Omega']:.3f} rad/s <= limit {rep['limit']:g}"
     return Check(f"{name}: wheel speeds within the limit", not rep["saturated"], detail)
@@ -163,9 +192,20 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     # MuJoCo run of the velocity law through the gimbal-rate servo; gimbal rates start at the law's
     v_law, c_law = _velocity_law(plant, p), _cmg_law(plant, p)
     mj = _run(plant, v_law, *_start(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg")
-    ideal = run_velocity_level(plant.params, v_law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=gamma0,
-                               Omega0=Omega0, t_final=p["t_final"], dt=p["dt"], record_every=p["record_every"],
-                               K=p["K"], P=p["P"], label="ideal")
+    ideal = run_velocity_level(
+        plant.params,
+        v_law,
+        sigma0=p["sigma0"],
+        omega0=p["omega0"],
+        gamma0=gamma0,
+        Omega0=Omega0,
+        t_final=p["t_final"],
+        dt=p["dt"],
+        record_every=p["record_every"],
+        K=p["K"],
+        P=p["P"],
+        label="ideal",
+    )
     cm = _run(plant, c_law, *_start(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
 
     t = mj["t"]
@@ -197,7 +237,9 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     act = np.sum(np.abs(mj["Omega_dot"]), axis=1)
     dtr = np.diff(t, append=t[-1])
     total_act = float(np.sum(act * dtr))
-    m["vscmg"]["rw_activity_share_near_singular"] = float(np.sum((act * dtr)[near]) / total_act) if total_act > 0 else 0.0
+    m["vscmg"]["rw_activity_share_near_singular"] = (
+        float(np.sum((act * dtr)[near]) / total_act) if total_act > 0 else 0.0
+    )
     far = ~near
     # wheel-speed change while away from the singular set (should be small)
     m["vscmg"]["wheel_speed_change_away_from_singular"] = float(np.sum((act * dtr)[far]))
@@ -220,45 +262,81 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
         m[name]["momentum_drift_rel"] = float(np.max(np.linalg.norm(H - H[0], axis=1)) / np.linalg.norm(H[0]))
     m["delta_scale"] = delta_scale
     m["delta_at_t0"] = float(mj["delta"][0])
-    m["mujoco_params"] = {"J_s": plant.params.J_s.tolist(), "J_t": plant.params.J_t.tolist(),
-                          "J_g": plant.params.J_g.tolist()}
+    m["mujoco_params"] = {
+        "J_s": plant.params.J_s.tolist(),
+        "J_t": plant.params.J_t.tolist(),
+        "J_g": plant.params.J_g.tolist(),
+    }
 
-    ref = {"vscmg_always_produces_Lr": True, "rw_mode_engagements": 2, "delta_zero_at_t0": True,
-           "delta_nonzero_after_s": 18.0, "cmg_delta_zero_after_s": 5.0, "cmg_gimbals_stall_after_s": 6.0,
-           "maneuver_s": 500.0}
+    ref = {
+        "vscmg_always_produces_Lr": True,
+        "rw_mode_engagements": 2,
+        "delta_zero_at_t0": True,
+        "delta_nonzero_after_s": 18.0,
+        "cmg_delta_zero_after_s": 5.0,
+        "cmg_gimbals_stall_after_s": 6.0,
+        "maneuver_s": 500.0,
+    }
     n_near = len(m["vscmg"]["delta_near_zero_intervals"])
     checks = [
-        Check("VSCMG realises L_a = L_r", m["vscmg"]["max_rel_Lr_minus_La"] <= 1e-6,
-              f"max |L_r - L_a|/|L_r| = {m['vscmg']['max_rel_Lr_minus_La']:.2e} (bound 1e-6)"),
-        Check("CMG SRSL shows |L_r - L_a| episodes", len(m["cmg"]["torque_shortfall_intervals"]) > 0
-              and m["cmg"]["max_abs_Lr_minus_La"] > 1e3 * m["vscmg"]["max_abs_Lr_minus_La"],
-              f"{len(m['cmg']['torque_shortfall_intervals'])} intervals with |L_r - L_a| > 10 % |L_r|, "
-              f"max {m['cmg']['max_abs_Lr_minus_La']:.3g} N m"),
-        Check("|sigma| < 1e-3 at 500 s (VSCMG on MuJoCo)", m["vscmg"]["final_sigma_norm"] < 1e-3,
-              f"|sigma(tf)| = {m['vscmg']['final_sigma_norm']:.3e}"),
-        Check("delta = 0 at t = 0", abs(m["delta_at_t0"]) < 1e-12 * delta_scale,
-              f"delta(0) = {m['delta_at_t0']:.3e} (scale (J_s Omega0)^6 = {delta_scale:.3g})"),
-        Check("RW mode engages when delta -> 0", m["vscmg"]["rw_activity_share_near_singular"] > 0.5 and n_near >= 1,
-              f"{100 * m['vscmg']['rw_activity_share_near_singular']:.1f} % of int |Omega_dot| dt while "
-              f"delta/(J_s Omega0)^6 < {p['delta_tol']:g}; near-singular intervals {m['vscmg']['delta_near_zero_intervals']}"),
-        Check("wheel speeds stay near 14.4 rad/s away from the singular set",
-              m["vscmg"]["max_wheel_speed_deviation_after_last_singular"] < 0.05 * float(p["Omega0"]),
-              f"after the last near-singular interval the wheel speeds move by at most "
-              f"{m['vscmg']['max_wheel_speed_deviation_after_last_singular']:.3g} rad/s; max excursion over the run "
-              f"{m['vscmg']['max_wheel_speed_excursion']:.3g} rad/s"),
+        Check(
+            "VSCMG realises L_a = L_r",
+            m["vscmg"]["max_rel_Lr_minus_La"] <= 1e-6,
+            f"max |L_r - L_a|/|L_r| = {m['vscmg']['max_rel_Lr_minus_La']:.2e} (bound 1e-6)",
+        ),
+        Check(
+            "CMG SRSL shows |L_r - L_a| episodes",
+            len(m["cmg"]["torque_shortfall_intervals"]) > 0
+            and m["cmg"]["max_abs_Lr_minus_La"] > 1e3 * m["vscmg"]["max_abs_Lr_minus_La"],
+            f"{len(m['cmg']['torque_shortfall_intervals'])} intervals with |L_r - L_a| > 10 % |L_r|, "
+            f"max {m['cmg']['max_abs_Lr_minus_La']:.3g} N m",
+        ),
+        Check(
+            "|sigma| < 1e-3 at 500 s (VSCMG on MuJoCo)",
+            m["vscmg"]["final_sigma_norm"] < 1e-3,
+            f"|sigma(tf)| = {m['vscmg']['final_sigma_norm']:.3e}",
+        ),
+        Check(
+            "delta = 0 at t = 0",
+            abs(m["delta_at_t0"]) < 1e-12 * delta_scale,
+            f"delta(0) = {m['delta_at_t0']:.3e} (scale (J_s Omega0)^6 = {delta_scale:.3g})",
+        ),
+        Check(
+            "RW mode engages when delta -> 0",
+            m["vscmg"]["rw_activity_share_near_singular"] > 0.5 and n_near >= 1,
+            f"{100 * m['vscmg']['rw_activity_share_near_singular']:.1f} % of int |Omega_dot| dt while "
+            f"delta/(J_s Omega0)^6 < {p['delta_tol']:g}; near-singular intervals {m['vscmg']['delta_near_zero_intervals']}",
+        ),
+        Check(
+            "wheel speeds stay near 14.4 rad/s away from the singular set",
+            m["vscmg"]["max_wheel_speed_deviation_after_last_singular"] < 0.05 * float(p["Omega0"]),
+            f"after the last near-singular interval the wheel speeds move by at most "
+            f"{m['vscmg']['max_wheel_speed_deviation_after_last_singular']:.3g} rad/s; max excursion over the run "
+            f"{m['vscmg']['max_wheel_speed_excursion']:.3g} rad/s",
+        ),
         _saturation_check("VSCMG", m["vscmg"]["wheel_saturation"]),
     ]
     rows = [
-        Row("final |sigma| VSCMG / CMG", f"{m['vscmg']['final_sigma_norm']:.2e} / {m['cmg']['final_sigma_norm']:.2e}",
-            "VSCMG decays as designed; CMG slow"),
-        Row("max |L_r - L_a| VSCMG / CMG (N m)",
-            f"{m['vscmg']['max_abs_Lr_minus_La']:.2e} / {m['cmg']['max_abs_Lr_minus_La']:.3g}", "0 / episodes"),
+        Row(
+            "final |sigma| VSCMG / CMG",
+            f"{m['vscmg']['final_sigma_norm']:.2e} / {m['cmg']['final_sigma_norm']:.2e}",
+            "VSCMG decays as designed; CMG slow",
+        ),
+        Row(
+            "max |L_r - L_a| VSCMG / CMG (N m)",
+            f"{m['vscmg']['max_abs_Lr_minus_La']:.2e} / {m['cmg']['max_abs_Lr_minus_La']:.3g}",
+            "0 / episodes",
+        ),
         Row("delta ~ 0 intervals (VSCMG)", str(m["vscmg"]["delta_near_zero_intervals"]), "0-~18 s, twice"),
         Row("delta ~ 0 intervals (CMG)", str(m["cmg"]["delta_near_zero_intervals"][:4]), "after 5 s, stays"),
         Row("wheel speed excursion (rad/s)", f"{m['vscmg']['max_wheel_speed_excursion']:.3g}", "RW mode used twice"),
         Row("energy used VSCMG / CMG (J)", f"{m['vscmg']['energy_used']:.3g} / {m['cmg']['energy_used']:.3g}", None),
-        Row("ideal vs MuJoCo max |d sigma|", f"{m['ideal_vs_mujoco']['max_sigma_diff']:.2e}", None,
-            "velocity-level model neglects J_t, J_g and the servo lag"),
+        Row(
+            "ideal vs MuJoCo max |d sigma|",
+            f"{m['ideal_vs_mujoco']['max_sigma_diff']:.2e}",
+            None,
+            "velocity-level model neglects J_t, J_g and the servo lag",
+        ),
     ]
     traj = {**{k: v for k, v in mj.items()}, **_prefixed(ideal, "ideal_"), **_prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
@@ -277,8 +355,13 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
     n = plant.params.N
     gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
     Omega0 = np.full(n, float(p["Omega0"]))
-    q0, v0 = plant.sc.state_to_mujoco(np.asarray(p["sigma0"], float), np.asarray(p["omega0"], float), gamma0,
-                                      np.asarray(p["gamma_dot0"], float), Omega0)
+    q0, v0 = plant.sc.state_to_mujoco(
+        np.asarray(p["sigma0"], float),
+        np.asarray(p["omega0"], float),
+        gamma0,
+        np.asarray(p["gamma_dot0"], float),
+        Omega0,
+    )
     acc = _run(plant, _acceleration_law(plant, p), q0, v0, p, ctx, "vscmg_acc")
     v_law, c_law = _velocity_law(plant, p), _cmg_law(plant, p)
     vel = _run(plant, v_law, *_start(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg_vel")
@@ -298,33 +381,51 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
             "max_sigma_diff": float(np.max(np.linalg.norm(acc["sigma"] - vel["sigma"], axis=1))),
             "max_Omega_diff": float(np.max(np.abs(acc["Omega"] - vel["Omega"]))),
         },
-        "final_sigma_norm": {"acc": float(np.linalg.norm(acc["sigma"][-1])), "vel": float(np.linalg.norm(vel["sigma"][-1])),
-                             "cmg": float(np.linalg.norm(cm["sigma"][-1]))},
+        "final_sigma_norm": {
+            "acc": float(np.linalg.norm(acc["sigma"][-1])),
+            "vel": float(np.linalg.norm(vel["sigma"][-1])),
+            "cmg": float(np.linalg.norm(cm["sigma"][-1])),
+        },
         "max_rel_Lr_minus_La_acc": float(np.max(_rel_diff(acc["L_a"], acc["L_r"], 1e-12))),
-        "energy_used": {"acc": energy_used(t, acc["work_rate_abs"]), "vel": energy_used(t, vel["work_rate_abs"]),
-                        "cmg": energy_used(t, cm["work_rate_abs"])},
+        "energy_used": {
+            "acc": energy_used(t, acc["work_rate_abs"]),
+            "vel": energy_used(t, vel["work_rate_abs"]),
+            "cmg": energy_used(t, cm["work_rate_abs"]),
+        },
         "max_work_rate": {"acc": float(np.max(acc["work_rate_abs"])), "cmg": float(np.max(cm["work_rate_abs"]))},
         "wheel_saturation": laws.wheel_speed_excursion(t, acc["Omega"], p["wheel_speed_limit"]),
     }
     early = t <= 30.0
-    m["work_rate_mean_first_30s"] = {"acc": float(np.mean(acc["work_rate_abs"][early])),
-                                     "cmg": float(np.mean(cm["work_rate_abs"][early]))}
-    m["work_rate_mean_after_100s"] = {"acc": float(np.mean(acc["work_rate_abs"][t >= 100])),
-                                      "cmg": float(np.mean(cm["work_rate_abs"][t >= 100]))}
+    m["work_rate_mean_first_30s"] = {
+        "acc": float(np.mean(acc["work_rate_abs"][early])),
+        "cmg": float(np.mean(cm["work_rate_abs"][early])),
+    }
+    m["work_rate_mean_after_100s"] = {
+        "acc": float(np.mean(acc["work_rate_abs"][t >= 100])),
+        "cmg": float(np.mean(cm["work_rate_abs"][t >= 100])),
+    }
     ref = {"gimbal_rates_converge_after_s": "10-20", "K_gd": 1.0}
     checks = [
-        Check(f"gimbal rates track (4.76) after {p['track_after']:g} s within 5 % of the peak",
-              m["max_tracking_error_after_rel_peak"] <= 0.05,
-              f"max |gd - gd_d| after {p['track_after']:g} s = {m['max_tracking_error_after']:.3g} rad/s = "
-              f"{100 * m['max_tracking_error_after_rel_peak']:.2f} % of peak {peak:.3g} rad/s"),
+        Check(
+            f"gimbal rates track (4.76) after {p['track_after']:g} s within 5 % of the peak",
+            m["max_tracking_error_after_rel_peak"] <= 0.05,
+            f"max |gd - gd_d| after {p['track_after']:g} s = {m['max_tracking_error_after']:.3g} rad/s = "
+            f"{100 * m['max_tracking_error_after_rel_peak']:.2f} % of peak {peak:.3g} rad/s",
+        ),
         _saturation_check("acceleration law", m["wheel_saturation"]),
     ]
     rows = [
-        Row("tracking error after 20 s / peak", f"{100 * m['max_tracking_error_after_rel_peak']:.2f} %", "converged by 10-20 s"),
+        Row(
+            "tracking error after 20 s / peak",
+            f"{100 * m['max_tracking_error_after_rel_peak']:.2f} %",
+            "converged by 10-20 s",
+        ),
         Row("max |gd_acc - gd_vel| after 20 s (rad/s)", f"{m['acc_vs_vel']['max_gamma_dot_diff_after']:.3g}", None),
-        Row("energy used acc / vel / CMG (J)",
+        Row(
+            "energy used acc / vel / CMG (J)",
             f"{m['energy_used']['acc']:.3g} / {m['energy_used']['vel']:.3g} / {m['energy_used']['cmg']:.3g}",
-            "VSCMG large near singularity, CMG-like elsewhere"),
+            "VSCMG large near singularity, CMG-like elsewhere",
+        ),
     ]
     traj = {**acc, **_prefixed(vel, "vel_"), **_prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
@@ -332,18 +433,54 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 # ----------------------------------------------------------------------------- null motions
 NULL_CASES: dict[int, dict[str, Any]] = {
-    1: {"gamma0_deg": [0, 0, 0, 0], "a_RW": 0, "a_CMG": 1, "compare": "cmg", "figure": "4.7",
-        "claim": "identical to the CMG null motion; reaches (45, 45, -45, -45)"},
-    2: {"gamma0_deg": [0, 0, 0, 2], "a_RW": 0, "a_CMG": 1, "compare": "cmg", "figure": "4.8",
-        "claim": "VSCMG reaches the target; CMG stops short"},
-    3: {"gamma0_deg": [0, 0, 0, 2], "a_RW": 1, "a_CMG": 1, "compare": None, "figure": "4.9",
-        "claim": "close to the target, not as close as null-2; wheel speeds return toward Omega0"},
-    4: {"gamma0_deg": [0, 0, 0, 20], "a_RW": 0, "a_CMG": 1, "compare": "cmg", "figure": "4.10",
-        "claim": "VSCMG reaches close to the target, CMG does not"},
-    5: {"gamma0_deg": [0, 0, 0, 20], "a_RW": 1, "a_CMG": 1, "compare": None, "figure": "4.11",
-        "claim": "gimbals stall far from the target; wheel speeds stay near Omega0"},
-    6: {"gamma0_deg": [0, 0, 0, 20], "a_RW": 1, "a_CMG": 0, "compare": "rw", "figure": "4.12",
-        "claim": "all wheel speeds reversed after ~60 s; pure RW null motion cannot do it"},
+    1: {
+        "gamma0_deg": [0, 0, 0, 0],
+        "a_RW": 0,
+        "a_CMG": 1,
+        "compare": "cmg",
+        "figure": "4.7",
+        "claim": "identical to the CMG null motion; reaches (45, 45, -45, -45)",
+    },
+    2: {
+        "gamma0_deg": [0, 0, 0, 2],
+        "a_RW": 0,
+        "a_CMG": 1,
+        "compare": "cmg",
+        "figure": "4.8",
+        "claim": "VSCMG reaches the target; CMG stops short",
+    },
+    3: {
+        "gamma0_deg": [0, 0, 0, 2],
+        "a_RW": 1,
+        "a_CMG": 1,
+        "compare": None,
+        "figure": "4.9",
+        "claim": "close to the target, not as close as null-2; wheel speeds return toward Omega0",
+    },
+    4: {
+        "gamma0_deg": [0, 0, 0, 20],
+        "a_RW": 0,
+        "a_CMG": 1,
+        "compare": "cmg",
+        "figure": "4.10",
+        "claim": "VSCMG reaches close to the target, CMG does not",
+    },
+    5: {
+        "gamma0_deg": [0, 0, 0, 20],
+        "a_RW": 1,
+        "a_CMG": 1,
+        "compare": None,
+        "figure": "4.11",
+        "claim": "gimbals stall far from the target; wheel speeds stay near Omega0",
+    },
+    6: {
+        "gamma0_deg": [0, 0, 0, 20],
+        "a_RW": 1,
+        "a_CMG": 0,
+        "compare": "rw",
+        "figure": "4.12",
+        "claim": "all wheel speeds reversed after ~60 s; pure RW null motion cannot do it",
+    },
 }
 
 
@@ -381,33 +518,54 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
                 "max_hub_omega": float(np.max(np.linalg.norm(res["omega"], axis=1))),
                 "max_null_residual": float(np.max(res["null_residual"])),
                 "max_model_torque_norm": float(np.max(np.linalg.norm(res["L_a"], axis=1))),
-                "momentum_drift_rel": float(np.max(np.linalg.norm(res["H_N"] - H0, axis=1)) / max(np.linalg.norm(H0), 1e-12)),
+                "momentum_drift_rel": float(
+                    np.max(np.linalg.norm(res["H_N"] - H0, axis=1)) / max(np.linalg.norm(H0), 1e-12)
+                ),
                 # hub-rate bound from momentum conservation, [I] omega = H_B - h_gimbal - h_spin: the null
                 # motion of the simplified [Q] holds h_spin fixed only for the commanded rates (the servo lags)
                 # and ignores the gimbal-frame momentum J_g gd g_g, so |omega| <= |[I]^-1| (|dh_gimbal| + |dh_spin|)
-                "omega_bound_gimbal_term": float(I_inv_norm * np.max(np.linalg.norm(res["h_gimbal"] - res["h_gimbal"][0], axis=1))),
-                "omega_bound_spin_drift_term": float(I_inv_norm * np.max(np.linalg.norm(res["h_spin"] - res["h_spin"][0], axis=1))),
+                "omega_bound_gimbal_term": float(
+                    I_inv_norm * np.max(np.linalg.norm(res["h_gimbal"] - res["h_gimbal"][0], axis=1))
+                ),
+                "omega_bound_spin_drift_term": float(
+                    I_inv_norm * np.max(np.linalg.norm(res["h_spin"] - res["h_spin"][0], axis=1))
+                ),
                 "max_hub_torque": float(np.max(np.linalg.norm(res["hub_torque"], axis=1))),
                 "energy_used": energy_used(res["t"], res["work_rate_abs"]),
                 "wheel_saturation": laws.wheel_speed_excursion(res["t"], res["Omega"], p["wheel_speed_limit"]),
             }
-            m[label]["omega_bound"] = (m[label]["omega_bound_gimbal_term"] + m[label]["omega_bound_spin_drift_term"]
-                                       + OMEGA_ROUNDOFF)
+            m[label]["omega_bound"] = (
+                m[label]["omega_bound_gimbal_term"] + m[label]["omega_bound_spin_drift_term"] + OMEGA_ROUNDOFF
+            )
         checks = [
-            Check("commanded motion lies in the null space of [Q]", m["vscmg"]["max_null_residual"] <= 1e-9,
-                  f"max |[Q] eta_dot| / (|[Q]| |eta_dot|) = {m['vscmg']['max_null_residual']:.2e} (bound 1e-9)"),
-            Check("hub rate within the bound of the terms the simplified [Q] ignores",
-                  m["vscmg"]["max_hub_omega"] <= m["vscmg"]["omega_bound"],
-                  f"max |omega| = {m['vscmg']['max_hub_omega']:.3e} rad/s <= |[I]^-1| (max|d h_gimbal| + max|d h_spin|) = "
-                  f"{m['vscmg']['omega_bound_gimbal_term']:.3e} + {m['vscmg']['omega_bound_spin_drift_term']:.3e} rad/s"),
+            Check(
+                "commanded motion lies in the null space of [Q]",
+                m["vscmg"]["max_null_residual"] <= 1e-9,
+                f"max |[Q] eta_dot| / (|[Q]| |eta_dot|) = {m['vscmg']['max_null_residual']:.2e} (bound 1e-9)",
+            ),
+            Check(
+                "hub rate within the bound of the terms the simplified [Q] ignores",
+                m["vscmg"]["max_hub_omega"] <= m["vscmg"]["omega_bound"],
+                f"max |omega| = {m['vscmg']['max_hub_omega']:.3e} rad/s <= |[I]^-1| (max|d h_gimbal| + max|d h_spin|) = "
+                f"{m['vscmg']['omega_bound_gimbal_term']:.3e} + {m['vscmg']['omega_bound_spin_drift_term']:.3e} rad/s",
+            ),
             _saturation_check("VSCMG null motion", m["vscmg"]["wheel_saturation"]),
         ]
         checks += _null_claim_checks(case, m, results, p)
-        rows = [Row("final gamma (deg) VSCMG", str(np.round(m["vscmg"]["final_gamma_deg"], 2).tolist()),
-                    str(p["gamma_f_deg"]) if p["a_CMG"] else "free (a_CMG = 0)", spec["claim"]),
-                Row("final Omega (rad/s) VSCMG", str(np.round(m["vscmg"]["final_Omega"], 3).tolist()),
-                    str(np.round(Omega_f, 3).tolist()) if p["a_RW"] else "free (a_RW = 0)"),
-                Row("max hub |omega| (rad/s)", f"{m['vscmg']['max_hub_omega']:.2e}", "0 (no torque on the hub)")]
+        rows = [
+            Row(
+                "final gamma (deg) VSCMG",
+                str(np.round(m["vscmg"]["final_gamma_deg"], 2).tolist()),
+                str(p["gamma_f_deg"]) if p["a_CMG"] else "free (a_CMG = 0)",
+                spec["claim"],
+            ),
+            Row(
+                "final Omega (rad/s) VSCMG",
+                str(np.round(m["vscmg"]["final_Omega"], 3).tolist()),
+                str(np.round(Omega_f, 3).tolist()) if p["a_RW"] else "free (a_RW = 0)",
+            ),
+            Row("max hub |omega| (rad/s)", f"{m['vscmg']['max_hub_omega']:.2e}", "0 (no torque on the hub)"),
+        ]
         if spec["compare"]:
             o = spec["compare"]
             rows.append(Row(f"final gamma (deg) {o.upper()}", str(np.round(m[o]["final_gamma_deg"], 2).tolist()), None))
@@ -416,35 +574,58 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
         for label, res in results.items():
             if label != "vscmg":
                 traj.update(_prefixed(res, f"{label}_"))
-        return StudyResult(metrics=m, reference={"claim": spec["claim"], "figure": spec["figure"]}, checks=checks,
-                           trajectory=traj, rows=rows)
+        return StudyResult(
+            metrics=m,
+            reference={"claim": spec["claim"], "figure": spec["figure"]},
+            checks=checks,
+            trajectory=traj,
+            rows=rows,
+        )
 
     return run
 
 
-def _null_claim_checks(case: int, m: dict[str, Any], results: dict[str, dict[str, np.ndarray]],
-                       p: dict[str, Any]) -> list[Check]:
+def _null_claim_checks(
+    case: int, m: dict[str, Any], results: dict[str, dict[str, np.ndarray]], p: dict[str, Any]
+) -> list[Check]:
     v = m["vscmg"]
     if case == 1:
         c = results["cmg"]
         diff = float(np.max(np.abs(results["vscmg"]["gamma"] - c["gamma"])))
-        return [Check("null-1 equals the CMG null motion", diff < 1e-6 and v["final_gamma_error_deg"] < 1.0,
-                      f"max |gamma_VSCMG - gamma_CMG| = {np.degrees(diff):.2e} deg; final error {v['final_gamma_error_deg']:.3f} deg")]
+        return [
+            Check(
+                "null-1 equals the CMG null motion",
+                diff < 1e-6 and v["final_gamma_error_deg"] < 1.0,
+                f"max |gamma_VSCMG - gamma_CMG| = {np.degrees(diff):.2e} deg; final error {v['final_gamma_error_deg']:.3f} deg",
+            )
+        ]
     if case in (2, 4):
         c = m["cmg"]
-        return [Check(f"null-{case}: VSCMG gets closer to the target than the CMG",
-                      v["final_gamma_error_deg"] < c["final_gamma_error_deg"],
-                      f"final max gimbal error VSCMG {v['final_gamma_error_deg']:.2f} deg, CMG {c['final_gamma_error_deg']:.2f} deg")]
+        return [
+            Check(
+                f"null-{case}: VSCMG gets closer to the target than the CMG",
+                v["final_gamma_error_deg"] < c["final_gamma_error_deg"],
+                f"final max gimbal error VSCMG {v['final_gamma_error_deg']:.2f} deg, CMG {c['final_gamma_error_deg']:.2f} deg",
+            )
+        ]
     if case == 5:
-        return [Check("null-5: gimbals stall far from the target", v["final_gamma_error_deg"] > 10.0,
-                      f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg; wheel-speed error {v['final_Omega_error']:.3g} rad/s")]
+        return [
+            Check(
+                "null-5: gimbals stall far from the target",
+                v["final_gamma_error_deg"] > 10.0,
+                f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg; wheel-speed error {v['final_Omega_error']:.3g} rad/s",
+            )
+        ]
     if case == 6:
         rw = m["rw"]
-        return [Check("null-6: wheel speeds reversed by the VSCMG null motion, not by the pure RW null motion",
-                      v["final_Omega_error"] < 0.05 * float(p["Omega0"]) < rw["final_Omega_error"],
-                      f"final max |Omega - Omega_f| VSCMG {v['final_Omega_error']:.3g}, pure RW {rw['final_Omega_error']:.3g} rad/s")]
+        return [
+            Check(
+                "null-6: wheel speeds reversed by the VSCMG null motion, not by the pure RW null motion",
+                v["final_Omega_error"] < 0.05 * float(p["Omega0"]) < rw["final_Omega_error"],
+                f"final max |Omega - Omega_f| VSCMG {v['final_Omega_error']:.3g}, pure RW {rw['final_Omega_error']:.3g} rad/s",
+            )
+        ]
     return []
-
 
 
 # ----------------------------------------------------------------------------- registration
@@ -460,43 +641,113 @@ _GDOT = Panel("gimbal rates gammadot", ("gamma_dot",) + tuple(c + "gamma_dot" fo
 _WHEEL = Panel("RW spin speeds Omega", ("Omega",) + tuple(c + "Omega" for c in _CMP), "Omega (rad/s)")
 _US = Panel("RW motor torques u_s", ("u_s",) + tuple(c + "u_s" for c in _CMP), "u_s (N m)")
 FIGURES_VSCMG_VELOCITY: tuple[FigureSpec, ...] = (
-        FigureSpec("4.4", "Spacecraft Information of gammadot Based Steering Law", (
+    FigureSpec(
+        "4.4",
+        "Spacecraft Information of gammadot Based Steering Law",
+        (
             Panel("determinant delta", ("delta", "cmg_delta"), "delta"),
             Panel("orthogonality index O", ("O", "cmg_O"), "O"),
             Panel("MRP attitude sigma", ("sigma", "cmg_sigma"), "sigma"),
-            Panel("body angular velocity omega", ("omega", "cmg_omega"), "omega (rad/s)"))),
-        FigureSpec("4.5", "VSCMG Information of gamma Based Steering Law", (
-            _GAMMA, _GDOT, Panel("CMG law: required L_r and actual L_a", ("cmg_L_r", "cmg_L_a"), "L (N m)"), _WHEEL)))
-FIGURES_VSCMG_ACCELERATION: tuple[FigureSpec, ...] = (FigureSpec("4.6", "Gimbal Acceleration Based Steering Law Simulation", (
-        Panel("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
-        Panel("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
-        Panel("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
-        Panel("absolute work rate Wdot (4.96)", ("work_rate_abs", "cmg_work_rate_abs"), "Wdot (W)"))),)
-FIGURES_VSCMG_NULL_1: tuple[FigureSpec, ...] = (FigureSpec("4.7", "VSCMG Null Motion Simulation No. 1", (
-        _GAMMA, Panel("determinant delta", ("delta", "cmg_delta"), "delta"))),)
-FIGURES_VSCMG_NULL_2: tuple[FigureSpec, ...] = (FigureSpec("4.8", "VSCMG Null Motion Simulation No. 2", (_GAMMA, _GDOT, _WHEEL, _US)),)
-FIGURES_VSCMG_NULL_3: tuple[FigureSpec, ...] = (FigureSpec("4.9", "VSCMG Null Motion Simulation No. 3", (_GAMMA, _WHEEL, _US)),)
-FIGURES_VSCMG_NULL_4: tuple[FigureSpec, ...] = (FigureSpec("4.10", "VSCMG Null Motion Simulation No. 4", (_GAMMA, _GDOT, _WHEEL, _US)),)
-FIGURES_VSCMG_NULL_5: tuple[FigureSpec, ...] = (FigureSpec("4.11", "VSCMG Null Motion Simulation No. 5", (_GAMMA, _WHEEL)),)
-FIGURES_VSCMG_NULL_6: tuple[FigureSpec, ...] = (FigureSpec("4.12", "VSCMG Null Motion Simulation No. 6", (_GAMMA, _GDOT, _WHEEL, _US)),)
-NULL_FIGURES = {1: FIGURES_VSCMG_NULL_1, 2: FIGURES_VSCMG_NULL_2, 3: FIGURES_VSCMG_NULL_3, 4: FIGURES_VSCMG_NULL_4,
-                5: FIGURES_VSCMG_NULL_5, 6: FIGURES_VSCMG_NULL_6}
+            Panel("body angular velocity omega", ("omega", "cmg_omega"), "omega (rad/s)"),
+        ),
+    ),
+    FigureSpec(
+        "4.5",
+        "VSCMG Information of gamma Based Steering Law",
+        (_GAMMA, _GDOT, Panel("CMG law: required L_r and actual L_a", ("cmg_L_r", "cmg_L_a"), "L (N m)"), _WHEEL),
+    ),
+)
+FIGURES_VSCMG_ACCELERATION: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "4.6",
+        "Gimbal Acceleration Based Steering Law Simulation",
+        (
+            Panel("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
+            Panel("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
+            Panel("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
+            Panel("absolute work rate Wdot (4.96)", ("work_rate_abs", "cmg_work_rate_abs"), "Wdot (W)"),
+        ),
+    ),
+)
+FIGURES_VSCMG_NULL_1: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "4.7",
+        "VSCMG Null Motion Simulation No. 1",
+        (_GAMMA, Panel("determinant delta", ("delta", "cmg_delta"), "delta")),
+    ),
+)
+FIGURES_VSCMG_NULL_2: tuple[FigureSpec, ...] = (
+    FigureSpec("4.8", "VSCMG Null Motion Simulation No. 2", (_GAMMA, _GDOT, _WHEEL, _US)),
+)
+FIGURES_VSCMG_NULL_3: tuple[FigureSpec, ...] = (
+    FigureSpec("4.9", "VSCMG Null Motion Simulation No. 3", (_GAMMA, _WHEEL, _US)),
+)
+FIGURES_VSCMG_NULL_4: tuple[FigureSpec, ...] = (
+    FigureSpec("4.10", "VSCMG Null Motion Simulation No. 4", (_GAMMA, _GDOT, _WHEEL, _US)),
+)
+FIGURES_VSCMG_NULL_5: tuple[FigureSpec, ...] = (
+    FigureSpec("4.11", "VSCMG Null Motion Simulation No. 5", (_GAMMA, _WHEEL)),
+)
+FIGURES_VSCMG_NULL_6: tuple[FigureSpec, ...] = (
+    FigureSpec("4.12", "VSCMG Null Motion Simulation No. 6", (_GAMMA, _GDOT, _WHEEL, _US)),
+)
+NULL_FIGURES = {
+    1: FIGURES_VSCMG_NULL_1,
+    2: FIGURES_VSCMG_NULL_2,
+    3: FIGURES_VSCMG_NULL_3,
+    4: FIGURES_VSCMG_NULL_4,
+    5: FIGURES_VSCMG_NULL_5,
+    6: FIGURES_VSCMG_NULL_6,
+}
 
 
-register(Study(name="vscmg-velocity", ref="4.3.1, Table 4.1, Figs 4.4-4.5",
-               summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
-                       "velocity-level simulation", params=_VEL, run=run_velocity, figures=FIGURES_VSCMG_VELOCITY))
-register(Study(name="vscmg-acceleration", ref="4.2.4, 4.3.1, Fig 4.6",
-               summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
-               params={**_VEL, "track_after": 20.0}, run=run_acceleration, figures=FIGURES_VSCMG_ACCELERATION,
-               requires=later_window("track_after")))
+register(
+    Study(
+        name="vscmg-velocity",
+        ref="4.3.1, Table 4.1, Figs 4.4-4.5",
+        summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
+        "velocity-level simulation",
+        params=_VEL,
+        run=run_velocity,
+        figures=FIGURES_VSCMG_VELOCITY,
+    )
+)
+register(
+    Study(
+        name="vscmg-acceleration",
+        ref="4.2.4, 4.3.1, Fig 4.6",
+        summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
+        params={**_VEL, "track_after": 20.0},
+        run=run_acceleration,
+        figures=FIGURES_VSCMG_ACCELERATION,
+        requires=later_window("track_after"),
+    )
+)
 for _case, _spec in NULL_CASES.items():
-    register(Study(
-        name=f"vscmg-null-{_case}", ref=f"4.3.2, Fig {_spec['figure']}",
-        summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",
-        params={"sigma0": [0.0, 0.0, 0.0], "omega0": [0.0, 0.0, 0.0], "gamma0_deg": _spec["gamma0_deg"],
-                "gamma_f_deg": [45.0, 45.0, -45.0, -45.0], "Omega0": 14.4,
-                "Omega_f_factor": -1.0 if _case == 6 else 1.0, "a_RW": _spec["a_RW"], "a_CMG": _spec["a_CMG"],
-                "k_e": 0.1, "Ws": 2.0, "Wg": 1.0, "K": 0.0, "P": [0.0, 0.0, 0.0], **CMG_BASELINE,
-                **NUMERICS, "t_final": 100.0 if _case == 6 else 60.0},
-        run=run_null(_case), figures=NULL_FIGURES[_case]))
+    register(
+        Study(
+            name=f"vscmg-null-{_case}",
+            ref=f"4.3.2, Fig {_spec['figure']}",
+            summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",
+            params={
+                "sigma0": [0.0, 0.0, 0.0],
+                "omega0": [0.0, 0.0, 0.0],
+                "gamma0_deg": _spec["gamma0_deg"],
+                "gamma_f_deg": [45.0, 45.0, -45.0, -45.0],
+                "Omega0": 14.4,
+                "Omega_f_factor": -1.0 if _case == 6 else 1.0,
+                "a_RW": _spec["a_RW"],
+                "a_CMG": _spec["a_CMG"],
+                "k_e": 0.1,
+                "Ws": 2.0,
+                "Wg": 1.0,
+                "K": 0.0,
+                "P": [0.0, 0.0, 0.0],
+                **CMG_BASELINE,
+                **NUMERICS,
+                "t_final": 100.0 if _case == 6 else 60.0,
+            },
+            run=run_null(_case),
+            figures=NULL_FIGURES[_case],
+        )
+    )

@@ -75,8 +75,16 @@ def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
         eta = eqv_velocity(f, thetadot)
         Q = TiT @ tau  # Q_theta = T^-T Q_q
         kin = float(d.energy[1])
-        out = {"theta": law.T @ q, "thetadot": thetadot, "eta": eta, "Q": Q, "effort": float(np.linalg.norm(Q)),
-               "T": kin, "T_eta_err": 0.5 * float(eta @ eta) - kin, "lam": f.lam}
+        out = {
+            "theta": law.T @ q,
+            "thetadot": thetadot,
+            "eta": eta,
+            "Q": Q,
+            "effort": float(np.linalg.norm(Q)),
+            "T": kin,
+            "T_eta_err": 0.5 * float(eta @ eta) - kin,
+            "lam": f.lam,
+        }
         if law.kind == "eqv" and np.ndim(law.gain) == 0:
             Q88 = eqv_feedback_scalar(Mth, thetadot, gain=float(law.gain))
             Q87 = eqv_feedback(f.C, f.S, thetadot, gain=law.gain)
@@ -92,8 +100,13 @@ def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
 def _decay_summary(t: np.ndarray, T: np.ndarray, late_from: float) -> dict[str, float]:
     overall = (math.log10(T[0]) - math.log10(T[-1])) / float(t[-1] - t[0])
     final = log_rate(t, T, late_from) / LN10
-    return {"decades_per_s_overall": overall, "decades_per_s_final": final, "s_per_decade_final": 1.0 / final,
-            "T0": float(T[0]), "T_final": float(T[-1])}
+    return {
+        "decades_per_s_overall": overall,
+        "decades_per_s_final": final,
+        "s_per_decade_final": 1.0 / final,
+        "T0": float(T[0]),
+        "T_final": float(T[-1]),
+    }
 
 
 def _f(x: Any) -> Any:
@@ -112,19 +125,36 @@ def _f(x: Any) -> Any:
 # ----------------------------------------------------------------------------- three-link
 def three_link_system(params: dict[str, Any]) -> System:
     """The spring-free three-link of 3.6.3 at the study's initial state."""
-    return System("three_link", K=0.0, l1=params["l"][0], l2=params["l"][1], l3=params["l"][2],
-                  m1=params["m"][0], m2=params["m"][1], m3=params["m"][2],
-                  theta0=np.radians(params["theta0_deg"]).tolist(),
-                  thetadot0=np.radians(params["thetadot0_deg"]).tolist(), timestep=params["dt"])
+    return System(
+        "three_link",
+        K=0.0,
+        l1=params["l"][0],
+        l2=params["l"][1],
+        l3=params["l"][2],
+        m1=params["m"][0],
+        m2=params["m"][1],
+        m3=params["m"][2],
+        theta0=np.radians(params["theta0_deg"]).tolist(),
+        thetadot0=np.radians(params["thetadot0_deg"]).tolist(),
+        timestep=params["dt"],
+    )
 
 
-def run_chain(system: System, kind: str, gain: float | np.ndarray, params: dict[str, Any], ctx: Context | None,
-              label: str) -> Trajectory:
+def run_chain(
+    system: System, kind: str, gain: float | np.ndarray, params: dict[str, Any], ctx: Context | None, label: str
+) -> Trajectory:
     """One closed-loop run of a chain law with the recorded signals of :func:`chain_signals`."""
     law = ChainLaw(system, kind, gain)
-    traj = simulate(system, law, t_final=params["t_final"], dt=params["dt"], signals=chain_signals(law),
-                    sinks=ctx.sinks_for(label) if ctx is not None else (), progress=bool(ctx and ctx.progress),
-                    label=label)
+    traj = simulate(
+        system,
+        law,
+        t_final=params["t_final"],
+        dt=params["dt"],
+        signals=chain_signals(law),
+        sinks=ctx.sinks_for(label) if ctx is not None else (),
+        progress=bool(ctx and ctx.progress),
+        label=label,
+    )
     traj.signals["max_sweeps"] = np.full(len(traj.t), float(law.max_sweeps))
     return traj
 
@@ -137,8 +167,13 @@ def chain_peak_effort(system: System, kind: str, params: dict[str, Any]) -> Call
     def peak(gain: float) -> float:
         law = ChainLaw(system, kind, gain)
         TiT = law.Ti.T
-        traj = simulate(system, law, t_final=params["t_final"], dt=params["dt"],
-                        signals=lambda t, q, v, tau, d: {"effort": float(np.linalg.norm(TiT @ tau))})
+        traj = simulate(
+            system,
+            law,
+            t_final=params["t_final"],
+            dt=params["dt"],
+            signals=lambda t, q, v, tau, d: {"effort": float(np.linalg.norm(TiT @ tau))},
+        )
         return float(traj["effort"].max())
 
     return peak
@@ -147,9 +182,15 @@ def chain_peak_effort(system: System, kind: str, params: dict[str, Any]) -> Call
 def _chain_law_metrics(tr: Trajectory, late_from: float) -> dict[str, Any]:
     t, T, eff = tr.t, tr["T"], tr["effort"]
     out = _decay_summary(t, T, late_from)
-    out.update({"max_effort": float(eff.max()), "t_max_effort": float(t[int(np.argmax(eff))]),
-                "effort_t0": float(eff[0]), "max_T_eta_err_rel": float(np.max(np.abs(tr["T_eta_err"]) / T)),
-                "max_jacobi_sweeps": int(tr["max_sweeps"][0])})
+    out.update(
+        {
+            "max_effort": float(eff.max()),
+            "t_max_effort": float(t[int(np.argmax(eff))]),
+            "effort_t0": float(eff[0]),
+            "max_T_eta_err_rel": float(np.max(np.abs(tr["T_eta_err"]) / T)),
+            "max_jacobi_sweeps": int(tr["max_sweeps"][0]),
+        }
+    )
     if "dev_87_88" in tr.signals:
         out["max_rel_diff_3_87_vs_3_88"] = float(tr["dev_87_88"].max())
     return out
@@ -159,8 +200,12 @@ def _eqv_exactness(tr: Trajectory, P: float, half_step: Callable[[], Trajectory]
     """Fitted rate of T vs 2P and the deviation from T0 exp(-2Pt); with ``half_step`` (a rerun at dt/2)
     also the deviation's reduction factor (~16 for RK4: the deviation is integration error)."""
     t, T = tr.t, tr["T"]
-    out = {"fitted_rate": log_rate(t, T), "predicted_rate_2P": 2 * P,
-           "rel_rate_error": abs(log_rate(t, T) / (2 * P) - 1), "max_ln_deviation": exponential_error(t, T, 2 * P)}
+    out = {
+        "fitted_rate": log_rate(t, T),
+        "predicted_rate_2P": 2 * P,
+        "rel_rate_error": abs(log_rate(t, T) / (2 * P) - 1),
+        "max_ln_deviation": exponential_error(t, T, 2 * P),
+    }
     if half_step is not None:
         h = half_step()
         out["max_ln_deviation_half_dt"] = exponential_error(h.t, h["T"], 2 * P)
@@ -171,8 +216,14 @@ def _eqv_exactness(tr: Trajectory, P: float, half_step: Callable[[], Trajectory]
 def _chain_half_step(system: System, P: float, params: dict[str, Any]) -> Callable[[], Trajectory]:
     def run() -> Trajectory:
         law = ChainLaw(system, "eqv_scalar", P)
-        return simulate(system, law, t_final=params["t_final"], dt=params["dt"] / 2,
-                        signals=lambda t, q, v, tau, d: {"T": float(d.energy[1])})
+        return simulate(
+            system,
+            law,
+            t_final=params["t_final"],
+            dt=params["dt"] / 2,
+            signals=lambda t, q, v, tau, d: {"T": float(d.energy[1])},
+        )
+
     return run
 
 
@@ -183,12 +234,14 @@ ROUNDING_FLOOR = 1e-10
 def _exact_check(exact: dict[str, float], dt: float, tol: float) -> Check:
     red = exact["deviation_reduction_at_half_dt"]
     at_floor = exact["max_ln_deviation"] < ROUNDING_FLOOR  # too small for a step-halving test
-    return Check("kinetic energy is T0 exp(-2 P^eta t) to within RK4 integration error (3.98)",
-                 exact["max_ln_deviation"] < tol and (at_floor or 10.0 < red < 24.0),
-                 f"max |ln T - ln T0 + 2Pt| = {exact['max_ln_deviation']:.2e} at dt = {dt} (limit {tol:.0e}), "
-                 f"{exact['max_ln_deviation_half_dt']:.2e} at dt/2 (x{red:.1f} smaller, RK4: ~16"
-                 f"{'; at the rounding floor' if at_floor else ''}); "
-                 f"fitted rate {exact['fitted_rate']:.10f} vs 2P = {exact['predicted_rate_2P']}")
+    return Check(
+        "kinetic energy is T0 exp(-2 P^eta t) to within RK4 integration error (3.98)",
+        exact["max_ln_deviation"] < tol and (at_floor or 10.0 < red < 24.0),
+        f"max |ln T - ln T0 + 2Pt| = {exact['max_ln_deviation']:.2e} at dt = {dt} (limit {tol:.0e}), "
+        f"{exact['max_ln_deviation_half_dt']:.2e} at dt/2 (x{red:.1f} smaller, RK4: ~16"
+        f"{'; at the rounding floor' if at_floor else ''}); "
+        f"fitted rate {exact['fitted_rate']:.10f} vs 2P = {exact['predicted_rate_2P']}",
+    )
 
 
 def _trajectory(runs: dict[str, Trajectory]) -> dict[str, np.ndarray]:
@@ -232,41 +285,81 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
     onset_Q = onset_of_linear_decay(t, xd["effort"], mx["decades_per_s_final"] * LN10 / 2)
     onset_Q_eqv = onset_of_linear_decay(t, eqv["effort"], Pe)
     metrics = {
-        "eqv": me, "xdot": mx, "eqv_exponential": exact,
-        "match_P_eta_for_xdot_peak": {"gain": m_eta.gain, "target": m_eta.target, "peak": m_eta.peak,
-                                      "evaluations": m_eta.evaluations},
-        "match_P_xdot_for_eqv_peak": {"gain": m_x.gain, "target": m_x.target, "peak": m_x.peak,
-                                      "evaluations": m_x.evaluations},
-        "eqv_matched": mem, "xdot_matched": mxm,
+        "eqv": me,
+        "xdot": mx,
+        "eqv_exponential": exact,
+        "match_P_eta_for_xdot_peak": {
+            "gain": m_eta.gain,
+            "target": m_eta.target,
+            "peak": m_eta.peak,
+            "evaluations": m_eta.evaluations,
+        },
+        "match_P_xdot_for_eqv_peak": {
+            "gain": m_x.gain,
+            "target": m_x.target,
+            "peak": m_x.peak,
+            "evaluations": m_x.evaluations,
+        },
+        "eqv_matched": mem,
+        "xdot_matched": mxm,
         "final_rate_ratio_eqv_over_xdot": me["decades_per_s_final"] / mx["decades_per_s_final"],
         "final_rate_ratio_matched_eqv_over_xdot": mem["decades_per_s_final"] / mx["decades_per_s_final"],
         "final_rate_ratio_eqv_over_matched_xdot": me["decades_per_s_final"] / mxm["decades_per_s_final"],
         "residual_T_ratio_matched_xdot_over_eqv": mxm["T_final"] / me["T_final"],
-        "t_eqv_effort_below_xdot": cross, "ke_fraction_removed_at_crossing": frac,
-        "xdot_T_linear_onset_s": onset_T, "xdot_effort_linear_onset_s": onset_Q,
+        "t_eqv_effort_below_xdot": cross,
+        "ke_fraction_removed_at_crossing": frac,
+        "xdot_T_linear_onset_s": onset_T,
+        "xdot_effort_linear_onset_s": onset_Q,
         "eqv_effort_linear_onset_s": onset_Q_eqv,
-        "ke_fraction_removed_at_eqv_effort_linear_onset": 1.0 - float(np.interp(onset_Q_eqv, t, eqv["T"])) / float(eqv["T"][0]),
+        "ke_fraction_removed_at_eqv_effort_linear_onset": 1.0
+        - float(np.interp(onset_Q_eqv, t, eqv["T"])) / float(eqv["T"][0]),
     }
-    reference = {"eqv_s_per_decade": 1.5, "xdot_s_per_decade": 5.0, "max_effort_both": 3.5,
-                 "eqv_effort_t0_with_table_gains_errata": 6.9, "eqv_effort_linear_onset_s": 1.0,
-                 "xdot_effort_linear_onset_s": 6.0, "speedup": 3.0, "ke_fraction_removed_at_crossing": 0.9,
-                 "P_eta": Pe, "P_xdot": Px}
+    reference = {
+        "eqv_s_per_decade": 1.5,
+        "xdot_s_per_decade": 5.0,
+        "max_effort_both": 3.5,
+        "eqv_effort_t0_with_table_gains_errata": 6.9,
+        "eqv_effort_linear_onset_s": 1.0,
+        "xdot_effort_linear_onset_s": 6.0,
+        "speedup": 3.0,
+        "ke_fraction_removed_at_crossing": 0.9,
+        "P_eta": Pe,
+        "P_xdot": Px,
+    }
     checks = [
         _exact_check(exact, params["dt"], EXP_TOL),
-        Check("(3.87) with eigenfactors equals (3.88) for scalar P^eta", me["max_rel_diff_3_87_vs_3_88"] < 1e-10,
-              f"max relative difference {me['max_rel_diff_3_87_vs_3_88']:.1e}"),
-        Check("EQV: one decade of T per ~1.5 s (within 15%)", abs(me["s_per_decade_final"] / 1.5 - 1) < 0.15,
-              f"{me['s_per_decade_final']:.3f} s per decade (= ln10 / (2 P^eta))"),
-        Check("xdot: one decade of T per ~5 s at the end (within 30%)", abs(mx["s_per_decade_final"] / 5 - 1) < 0.3,
-              f"{mx['s_per_decade_final']:.3f} s per decade over t >= {late} s"),
-        Check("EQV final decay ~3x faster than xdot (ratio > 2)", metrics["final_rate_ratio_eqv_over_xdot"] > 2,
-              f"ratio {metrics['final_rate_ratio_eqv_over_xdot']:.3f}"),
-        Check("Table 3.3 erratum: EQV |Q(t0)| = 6.9 N m with the table's gains", abs(me["effort_t0"] - 6.9) < 0.05,
-              f"EQV |Q(t0)| = {me['effort_t0']:.4f} N m; xdot max |Q| = {mx['max_effort']:.4f} N m; text says both ~3.5"),
-        Check("at equal maximum effort the EQV law still decays faster at the end (both matchings)",
-              metrics["final_rate_ratio_matched_eqv_over_xdot"] > 1 and metrics["final_rate_ratio_eqv_over_matched_xdot"] > 1,
-              f"P_eta matched {m_eta.gain:.4f}: ratio {metrics['final_rate_ratio_matched_eqv_over_xdot']:.3f}; "
-              f"P_xdot matched {m_x.gain:.4f}: ratio {metrics['final_rate_ratio_eqv_over_matched_xdot']:.3f}"),
+        Check(
+            "(3.87) with eigenfactors equals (3.88) for scalar P^eta",
+            me["max_rel_diff_3_87_vs_3_88"] < 1e-10,
+            f"max relative difference {me['max_rel_diff_3_87_vs_3_88']:.1e}",
+        ),
+        Check(
+            "EQV: one decade of T per ~1.5 s (within 15%)",
+            abs(me["s_per_decade_final"] / 1.5 - 1) < 0.15,
+            f"{me['s_per_decade_final']:.3f} s per decade (= ln10 / (2 P^eta))",
+        ),
+        Check(
+            "xdot: one decade of T per ~5 s at the end (within 30%)",
+            abs(mx["s_per_decade_final"] / 5 - 1) < 0.3,
+            f"{mx['s_per_decade_final']:.3f} s per decade over t >= {late} s",
+        ),
+        Check(
+            "EQV final decay ~3x faster than xdot (ratio > 2)",
+            metrics["final_rate_ratio_eqv_over_xdot"] > 2,
+            f"ratio {metrics['final_rate_ratio_eqv_over_xdot']:.3f}",
+        ),
+        Check(
+            "Table 3.3 erratum: EQV |Q(t0)| = 6.9 N m with the table's gains",
+            abs(me["effort_t0"] - 6.9) < 0.05,
+            f"EQV |Q(t0)| = {me['effort_t0']:.4f} N m; xdot max |Q| = {mx['max_effort']:.4f} N m; text says both ~3.5",
+        ),
+        Check(
+            "at equal maximum effort the EQV law still decays faster at the end (both matchings)",
+            metrics["final_rate_ratio_matched_eqv_over_xdot"] > 1
+            and metrics["final_rate_ratio_eqv_over_matched_xdot"] > 1,
+            f"P_eta matched {m_eta.gain:.4f}: ratio {metrics['final_rate_ratio_matched_eqv_over_xdot']:.3f}; "
+            f"P_xdot matched {m_x.gain:.4f}: ratio {metrics['final_rate_ratio_eqv_over_matched_xdot']:.3f}",
+        ),
     ]
     rows = [
         Row("EQV fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.98): 2 P^eta"),
@@ -279,8 +372,12 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("EQV max |Q| (N m)", me["max_effort"], 3.5, "erratum: 6.9 at t0 with the table's gains"),
         Row("xdot max |Q| (N m)", mx["max_effort"], 3.5, f"at t = {mx['t_max_effort']:.2f} s"),
         Row("KE fraction removed when EQV |Q| < xdot |Q| for good", frac, 0.9, f"t = {cross}"),
-        Row("KE fraction removed when EQV |Q| turns log-linear", metrics["ke_fraction_removed_at_eqv_effort_linear_onset"],
-            0.9, f"t = {onset_Q_eqv:.3f} s"),
+        Row(
+            "KE fraction removed when EQV |Q| turns log-linear",
+            metrics["ke_fraction_removed_at_eqv_effort_linear_onset"],
+            0.9,
+            f"t = {onset_Q_eqv:.3f} s",
+        ),
         Row("P_eta matched to xdot peak", m_eta.gain, Pe, f"{m_eta.evaluations} runs"),
         Row("P_xdot matched to EQV peak", m_x.gain, Px, f"{m_x.evaluations} runs"),
         Row("final decay ratio EQV/xdot (table gains)", metrics["final_rate_ratio_eqv_over_xdot"], 3.0, ""),
@@ -288,8 +385,14 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("final decay ratio, P_xdot matched", metrics["final_rate_ratio_eqv_over_matched_xdot"], None, ""),
     ]
     traj = _trajectory({"eqv": eqv, "xdot": xd})
-    traj.update({"eqv_matched_T": eqv_m["T"], "eqv_matched_effort": eqv_m["effort"],
-                 "xdot_matched_T": xd_m["T"], "xdot_matched_effort": xd_m["effort"]})
+    traj.update(
+        {
+            "eqv_matched_T": eqv_m["T"],
+            "eqv_matched_effort": eqv_m["effort"],
+            "xdot_matched_T": xd_m["T"],
+            "xdot_matched_effort": xd_m["effort"],
+        }
+    )
     return StudyResult(_f(metrics), reference, checks, traj, rows)
 
 
@@ -305,8 +408,12 @@ def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
 
     def decoupling(tr: Trajectory) -> dict[str, float]:
         w, Q = np.abs(tr["thetadot"]).max(axis=0), np.abs(tr["Q"]).max(axis=0)
-        return {"peak_thetadot1_over_3": float(w[0] / w[2]), "peak_thetadot2_over_3": float(w[1] / w[2]),
-                "peak_Q1_over_Q3": float(Q[0] / Q[2]), "peak_Q2_over_Q3": float(Q[1] / Q[2])}
+        return {
+            "peak_thetadot1_over_3": float(w[0] / w[2]),
+            "peak_thetadot2_over_3": float(w[1] / w[2]),
+            "peak_Q1_over_Q3": float(Q[0] / Q[2]),
+            "peak_Q2_over_Q3": float(Q[1] / Q[2]),
+        }
 
     de, dx = decoupling(eqv), decoupling(xd)
     t = eqv.t
@@ -314,29 +421,56 @@ def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
     frac = None if cross is None else 1.0 - float(np.interp(cross, t, eqv["T"])) / float(eqv["T"][0])
     # Q_2 / Q_3 of the EQV law decay at one rate (Fig 3.10(iii)): the ratio's spread over the run
     q23 = eqv["Q"][:, 1] / eqv["Q"][:, 2]
-    metrics = {"eqv": me, "xdot": mx, "eqv_exponential": exact, "eqv_decoupling": de, "xdot_decoupling": dx,
-               "match_P_eta_for_xdot_peak": {"gain": m_eta.gain, "target": m_eta.target, "peak": m_eta.peak,
-                                             "evaluations": m_eta.evaluations},
-               "peak_effort_ratio_eqv_over_xdot": me["max_effort"] / mx["max_effort"],
-               "eqv_Q2_over_Q3_range": [float(q23.min()), float(q23.max())],
-               "t_eqv_effort_below_xdot": cross, "ke_fraction_removed_at_crossing": frac,
-               "final_rate_ratio_eqv_over_xdot": me["decades_per_s_final"] / mx["decades_per_s_final"]}
-    reference = {"P_eta": Pe, "P_xdot": Px, "equal_max_effort": True, "eqv_links_1_2_near_rest": True,
-                 "eqv_Q1_near_zero": True, "ke_fraction_removed_at_crossing": 0.9}
+    metrics = {
+        "eqv": me,
+        "xdot": mx,
+        "eqv_exponential": exact,
+        "eqv_decoupling": de,
+        "xdot_decoupling": dx,
+        "match_P_eta_for_xdot_peak": {
+            "gain": m_eta.gain,
+            "target": m_eta.target,
+            "peak": m_eta.peak,
+            "evaluations": m_eta.evaluations,
+        },
+        "peak_effort_ratio_eqv_over_xdot": me["max_effort"] / mx["max_effort"],
+        "eqv_Q2_over_Q3_range": [float(q23.min()), float(q23.max())],
+        "t_eqv_effort_below_xdot": cross,
+        "ke_fraction_removed_at_crossing": frac,
+        "final_rate_ratio_eqv_over_xdot": me["decades_per_s_final"] / mx["decades_per_s_final"],
+    }
+    reference = {
+        "P_eta": Pe,
+        "P_xdot": Px,
+        "equal_max_effort": True,
+        "eqv_links_1_2_near_rest": True,
+        "eqv_Q1_near_zero": True,
+        "ke_fraction_removed_at_crossing": 0.9,
+    }
     ratio_ok = max(de["peak_thetadot1_over_3"], de["peak_thetadot2_over_3"]) < 0.05
     checks = [
         _exact_check(exact, params["dt"], EXP_TOL),
-        Check("EQV keeps links 1-2 near rest (peak |thetadot_1,2| < 5% of link 3's)", ratio_ok,
-              f"EQV {de['peak_thetadot1_over_3']:.4f}, {de['peak_thetadot2_over_3']:.4f}; "
-              f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}"),
-        Check("xdot law sets all links moving (peak |thetadot_1,2| > 5% of link 3's)",
-              min(dx["peak_thetadot1_over_3"], dx["peak_thetadot2_over_3"]) > 0.05,
-              f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}"),
-        Check("EQV Q_1 near zero (peak |Q_1| < 5% of peak |Q_3|), xdot Q_1 active",
-              de["peak_Q1_over_Q3"] < 0.05 and dx["peak_Q1_over_Q3"] > 10 * de["peak_Q1_over_Q3"],
-              f"EQV {de['peak_Q1_over_Q3']:.4f}, xdot {dx['peak_Q1_over_Q3']:.4f}"),
-        Check("table gains give equal maximum effort (within 5%)", abs(metrics["peak_effort_ratio_eqv_over_xdot"] - 1) < 0.05,
-              f"EQV {me['max_effort']:.5f} N m, xdot {mx['max_effort']:.5f} N m; matched P_eta = {m_eta.gain:.4f}"),
+        Check(
+            "EQV keeps links 1-2 near rest (peak |thetadot_1,2| < 5% of link 3's)",
+            ratio_ok,
+            f"EQV {de['peak_thetadot1_over_3']:.4f}, {de['peak_thetadot2_over_3']:.4f}; "
+            f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}",
+        ),
+        Check(
+            "xdot law sets all links moving (peak |thetadot_1,2| > 5% of link 3's)",
+            min(dx["peak_thetadot1_over_3"], dx["peak_thetadot2_over_3"]) > 0.05,
+            f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}",
+        ),
+        Check(
+            "EQV Q_1 near zero (peak |Q_1| < 5% of peak |Q_3|), xdot Q_1 active",
+            de["peak_Q1_over_Q3"] < 0.05 and dx["peak_Q1_over_Q3"] > 10 * de["peak_Q1_over_Q3"],
+            f"EQV {de['peak_Q1_over_Q3']:.4f}, xdot {dx['peak_Q1_over_Q3']:.4f}",
+        ),
+        Check(
+            "table gains give equal maximum effort (within 5%)",
+            abs(metrics["peak_effort_ratio_eqv_over_xdot"] - 1) < 0.05,
+            f"EQV {me['max_effort']:.5f} N m, xdot {mx['max_effort']:.5f} N m; matched P_eta = {m_eta.gain:.4f}",
+        ),
     ]
     rows = [
         Row("EQV fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.98)"),
@@ -350,8 +484,12 @@ def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("max |Q| EQV / xdot (N m)", f"{me['max_effort']:.4f} / {mx['max_effort']:.4f}", "equal", ""),
         Row("P_eta matched to xdot peak", m_eta.gain, Pe, ""),
         Row("KE fraction removed when EQV |Q| < xdot |Q|", frac, 0.9, f"t = {cross}"),
-        Row("EQV s per decade / xdot s per decade", f"{me['s_per_decade_final']:.3f} / {mx['s_per_decade_final']:.3f}",
-            None, ""),
+        Row(
+            "EQV s per decade / xdot s per decade",
+            f"{me['s_per_decade_final']:.3f} / {mx['s_per_decade_final']:.3f}",
+            None,
+            "",
+        ),
     ]
     return StudyResult(_f(metrics), reference, checks, _trajectory({"eqv": eqv, "xdot": xd}), rows)
 
@@ -364,18 +502,29 @@ RIGID_EXP_TOL = 1e-4
 
 
 def rigid_body_system(params: dict[str, Any]) -> System:
-    return System("rigid_body", inertia=params["inertia"], sigma0=[0.0, 0.0, 0.0],
-                  omega0=np.radians(params["omega0_deg"]).tolist(), timestep=params["dt"])
+    return System(
+        "rigid_body",
+        inertia=params["inertia"],
+        sigma0=[0.0, 0.0, 0.0],
+        omega0=np.radians(params["omega0_deg"]).tolist(),
+        timestep=params["dt"],
+    )
 
 
-def run_rigid(system: System, kind: str, gain: float, params: dict[str, Any], ctx: Context | None,
-              label: str) -> Trajectory:
+def run_rigid(
+    system: System, kind: str, gain: float, params: dict[str, Any], ctx: Context | None, label: str
+) -> Trajectory:
     law = RigidBodyLaw(system, kind, gain)
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, d: mujoco.MjData) -> dict[str, Any]:
         omega, u = v[3:6], tau[3:6]
-        out = {"omega": omega, "omega_norm": float(np.linalg.norm(omega)), "u": u,
-               "effort": float(control_effort(u)), "T": float(d.energy[1])}
+        out = {
+            "omega": omega,
+            "omega_norm": float(np.linalg.norm(omega)),
+            "u": u,
+            "effort": float(control_effort(u)),
+            "T": float(d.energy[1]),
+        }
         if kind == "eqv":  # (3.87) from the eigenfactors of I equals (3.107) for a scalar gain
             f = eigenfactors(law.inertia(q))
             u87 = eqv_feedback(f.C, f.S, omega, gain=gain)
@@ -383,9 +532,16 @@ def run_rigid(system: System, kind: str, gain: float, params: dict[str, Any], ct
             out["dev_87_107"] = float(np.linalg.norm(u87 - u) / max(float(np.linalg.norm(u)), 1e-300))
         return out
 
-    return simulate(system, law, t_final=params["t_final"], dt=params["dt"], signals=signals,
-                    sinks=ctx.sinks_for(label) if ctx is not None else (), progress=bool(ctx and ctx.progress),
-                    label=label)
+    return simulate(
+        system,
+        law,
+        t_final=params["t_final"],
+        dt=params["dt"],
+        signals=signals,
+        sinks=ctx.sinks_for(label) if ctx is not None else (),
+        progress=bool(ctx and ctx.progress),
+        label=label,
+    )
 
 
 def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
@@ -404,7 +560,9 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
     m_x = match_gain(peak("rate"), float(eqv["effort"].max()), bracket=(1.0, 3.0))
     rate_m = run_rigid(sys_, "rate", m_x.gain, params, None, "rate_matched")
     t = eqv.t
-    exact = _eqv_exactness(eqv, Pe, lambda: run_rigid(sys_, "eqv", Pe, {**params, "dt": params["dt"] / 2}, None, "half"))
+    exact = _eqv_exactness(
+        eqv, Pe, lambda: run_rigid(sys_, "eqv", Pe, {**params, "dt": params["dt"] / 2}, None, "half")
+    )
     se, sr, srm = (_decay_summary(t, tr["T"], late) for tr in (eqv, rate, rate_m))
     ref_w = euler_rate_feedback(I, np.radians(params["omega0_deg"]), Px, t)
     mj_vs_euler = float(np.abs(rate["omega"] - ref_w).max() / np.abs(ref_w).max())
@@ -420,63 +578,115 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
         pc = {**params, "inertia": Ic.tolist()}
         sc = rigid_body_system(pc)
         e_c = run_rigid(sc, "eqv", Pe, pc, None, "sweep")
-        mc = match_gain(lambda g: float(run_rigid(sc, "rate", g, pc, None, "match")["effort"].max()),
-                        float(e_c["effort"].max()), bracket=(0.5, 4.0))
+        mc = match_gain(
+            lambda g: float(run_rigid(sc, "rate", g, pc, None, "match")["effort"].max()),
+            float(e_c["effort"].max()),
+            bracket=(0.5, 4.0),
+        )
         r_c = run_rigid(sc, "rate", mc.gain, pc, None, "sweep")
-        sweep.append({"coupling": float(c), "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
-                      "P_x_matched": mc.gain, "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1])})
+        sweep.append(
+            {
+                "coupling": float(c),
+                "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
+                "P_x_matched": mc.gain,
+                "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1]),
+            }
+        )
     metrics = {
-        "inertia": I.tolist(), "inertia_eigenvalues": ev.tolist(),
+        "inertia": I.tolist(),
+        "inertia_eigenvalues": ev.tolist(),
         "inertia_mujoco_max_abs_diff": float(np.abs(I_mj - I).max()),
-        "eqv_exponential": exact, "eqv": se, "rate": sr, "rate_matched": srm,
+        "eqv_exponential": exact,
+        "eqv": se,
+        "rate": sr,
+        "rate_matched": srm,
         "max_rel_diff_3_87_vs_3_107": float(eqv["dev_87_107"].max()),
-        "max_effort_eqv": float(eqv["effort"].max()), "max_effort_rate": float(rate["effort"].max()),
-        "effort_t0_eqv": float(eqv["effort"][0]), "effort_t0_rate": float(rate["effort"][0]),
-        "match_P_x_for_eqv_peak": {"gain": m_x.gain, "target": m_x.target, "peak": m_x.peak,
-                                   "evaluations": m_x.evaluations},
+        "max_effort_eqv": float(eqv["effort"].max()),
+        "max_effort_rate": float(rate["effort"].max()),
+        "effort_t0_eqv": float(eqv["effort"][0]),
+        "effort_t0_rate": float(rate["effort"][0]),
+        "match_P_x_for_eqv_peak": {
+            "gain": m_x.gain,
+            "target": m_x.target,
+            "peak": m_x.peak,
+            "evaluations": m_x.evaluations,
+        },
         "residual_T_ratio_rate_over_eqv": sr["T_final"] / se["T_final"],
         "residual_T_ratio_matched_rate_over_eqv": srm["T_final"] / se["T_final"],
-        "rate_T_linear_onset_s": onset, "t_eqv_omega_below_rate": w_cross,
+        "rate_T_linear_onset_s": onset,
+        "t_eqv_omega_below_rate": w_cross,
         "rate_mujoco_vs_euler_scipy_max_rel": mj_vs_euler,
-        "rate_endgame_T_rate_predicted_2Px_over_lam_max": endgame, "rate_endgame_T_rate_measured": endgame_measured,
+        "rate_endgame_T_rate_predicted_2Px_over_lam_max": endgame,
+        "rate_endgame_T_rate_measured": endgame_measured,
         "coupling_sweep": sweep,
     }
-    reference = {"P_eta": Pe, "P_x": Px, "inertia": "lost in OCR (digits 5 7 4 3 4 5)",
-                 "residual_T_ratio_rate_over_eqv": "> 100", "rate_T_linear_onset_s": 2.0,
-                 "t_eqv_omega_below_rate": 6.0, "equal_max_effort_at_t0": True}
+    reference = {
+        "P_eta": Pe,
+        "P_x": Px,
+        "inertia": "lost in OCR (digits 5 7 4 3 4 5)",
+        "residual_T_ratio_rate_over_eqv": "> 100",
+        "rate_T_linear_onset_s": 2.0,
+        "t_eqv_omega_below_rate": 6.0,
+        "equal_max_effort_at_t0": True,
+    }
     checks = [
         _exact_check(exact, params["dt"], RIGID_EXP_TOL),
-        Check("residual T of rate feedback > 100x momentum feedback's (table gains)",
-              metrics["residual_T_ratio_rate_over_eqv"] > 100, f"ratio {metrics['residual_T_ratio_rate_over_eqv']:.4g}"),
-        Check("residual T ratio > 100 with the rate gain matched by the equal-effort rule",
-              metrics["residual_T_ratio_matched_rate_over_eqv"] > 100,
-              f"P_x matched = {m_x.gain:.4f}: ratio {metrics['residual_T_ratio_matched_rate_over_eqv']:.4g}"),
-        Check("rate law's endgame T decay rate is 2 P_x / lam_max(I) (linearised Euler equations, within 1%)",
-              bool(abs(endgame_measured / endgame - 1) < 0.01),
-              f"measured {endgame_measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
-              f"The residual ratio at t_f is about exp(t_f (2 P_eta - 2 P_x / lam_max)) times the transient"),
-        Check("equal maximum effort at t0 with the table's gains (within 1%)",
-              abs(metrics["effort_t0_eqv"] / metrics["effort_t0_rate"] - 1) < 0.01,
-              f"{metrics['effort_t0_eqv']:.4f} vs {metrics['effort_t0_rate']:.4f} N m"),
-        Check("MuJoCo's rate-feedback run matches Euler's equations (3.73) (scipy) to RK4 accuracy",
-              mj_vs_euler < 1e-4, f"max relative omega difference {mj_vs_euler:.2e} (RK4 dt = {params['dt']} s; "
-              "limit 1e-4)"),
+        Check(
+            "residual T of rate feedback > 100x momentum feedback's (table gains)",
+            metrics["residual_T_ratio_rate_over_eqv"] > 100,
+            f"ratio {metrics['residual_T_ratio_rate_over_eqv']:.4g}",
+        ),
+        Check(
+            "residual T ratio > 100 with the rate gain matched by the equal-effort rule",
+            metrics["residual_T_ratio_matched_rate_over_eqv"] > 100,
+            f"P_x matched = {m_x.gain:.4f}: ratio {metrics['residual_T_ratio_matched_rate_over_eqv']:.4g}",
+        ),
+        Check(
+            "rate law's endgame T decay rate is 2 P_x / lam_max(I) (linearised Euler equations, within 1%)",
+            bool(abs(endgame_measured / endgame - 1) < 0.01),
+            f"measured {endgame_measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
+            f"The residual ratio at t_f is about exp(t_f (2 P_eta - 2 P_x / lam_max)) times the transient",
+        ),
+        Check(
+            "equal maximum effort at t0 with the table's gains (within 1%)",
+            abs(metrics["effort_t0_eqv"] / metrics["effort_t0_rate"] - 1) < 0.01,
+            f"{metrics['effort_t0_eqv']:.4f} vs {metrics['effort_t0_rate']:.4f} N m",
+        ),
+        Check(
+            "MuJoCo's rate-feedback run matches Euler's equations (3.73) (scipy) to RK4 accuracy",
+            mj_vs_euler < 1e-4,
+            f"max relative omega difference {mj_vs_euler:.2e} (RK4 dt = {params['dt']} s; limit 1e-4)",
+        ),
     ]
     rows = [
         Row("momentum fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.108)"),
         Row("momentum max |ln T - (ln T0 - 2Pt)|", exact["max_ln_deviation"], 0.0, "RK4 dt = 0.1 error"),
         Row("residual T ratio rate/momentum", metrics["residual_T_ratio_rate_over_eqv"], "> 100", "table gains"),
-        Row("residual T ratio, P_x matched", metrics["residual_T_ratio_matched_rate_over_eqv"], "> 100",
-            f"P_x = {m_x.gain:.4f}"),
+        Row(
+            "residual T ratio, P_x matched",
+            metrics["residual_T_ratio_matched_rate_over_eqv"],
+            "> 100",
+            f"P_x = {m_x.gain:.4f}",
+        ),
         Row("P_x matched to momentum peak", m_x.gain, Px, "inertia is our choice"),
         Row("rate-law T linear (log) after (s)", onset, 2.0, ""),
         Row("|omega| momentum < rate after (s)", w_cross, 6.0, ""),
-        Row("max |u| momentum / rate (N m)", f"{metrics['max_effort_eqv']:.4f} / {metrics['max_effort_rate']:.4f}",
-            "equal", ""),
+        Row(
+            "max |u| momentum / rate (N m)",
+            f"{metrics['max_effort_eqv']:.4f} / {metrics['max_effort_rate']:.4f}",
+            "equal",
+            "",
+        ),
         Row("rate-law endgame T rate (1/s)", endgame_measured, None, f"2 P_x / lam_max = {endgame:.4f}"),
-        *[Row(f"residual T ratio, coupling x{d['coupling']:g}", d["residual_T_ratio_rate_over_eqv"], "> 100 (x1)",
-              f"P_x matched {d['P_x_matched']:.3f}, eig {np.round(d['inertia_eigenvalues'], 2).tolist()}")
-          for d in sweep],
+        *[
+            Row(
+                f"residual T ratio, coupling x{d['coupling']:g}",
+                d["residual_T_ratio_rate_over_eqv"],
+                "> 100 (x1)",
+                f"P_x matched {d['P_x_matched']:.3f}, eig {np.round(d['inertia_eigenvalues'], 2).tolist()}",
+            )
+            for d in sweep
+        ],
         Row("inertia (kg m^2)", I.tolist(), "lost", f"eigenvalues {np.round(ev, 3).tolist()}"),
     ]
     traj = _trajectory({"eqv": eqv, "rate": rate})
@@ -485,42 +695,100 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 
 # ----------------------------------------------------------------------------- registration
-_CHAIN = {"l": [1.0, 1.0, 1.0], "m": [1.0, 1.0, 1.0], "theta0_deg": [-90.0, 30.0, 0.0], "dt": 0.005,
-          "t_final": 15.0, "P_xdot": 1.0, "late_from": 10.0}
+_CHAIN = {
+    "l": [1.0, 1.0, 1.0],
+    "m": [1.0, 1.0, 1.0],
+    "theta0_deg": [-90.0, 30.0, 0.0],
+    "dt": 0.005,
+    "t_final": 15.0,
+    "P_xdot": 1.0,
+    "late_from": 10.0,
+}
 
 
 # ----------------------------------------------------------------------------- figures
 # The dissertation's figures this module's studies redraw: panels name the recorded signals
 # (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
-FIGURES_EQV_THREE_LINK_LARGE: tuple[FigureSpec, ...] = (FigureSpec("3.9", "Large Initial Rotation Stabilization", (
-        Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
-        Panel("kinetic energy T", run_signals("T", "eqv", "xdot"), "log10 T (J)", "log10"))),)
-FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (FigureSpec("3.10", "Isolated Initial Rotation Stabilization", (
-        Panel("joint rates xdot", ("thetadot", "eqv_xdot", "xdot_xdot"), "xdot (deg/s)", "deg"),
-        Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
-        Panel("control components Q_i", run_signals("Q", "eqv", "xdot"), "Q_i (N m)"))),)
-FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (FigureSpec("3.11", "Rigid Body Stabilization", (
-        Panel("control magnitude |u|", run_signals("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
-        Panel("kinetic energy T", run_signals("T", "eqv", "rate"), "log10 T (J)", "log10"),
-        Panel("body rate magnitude |omega|", run_signals("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"))),)
+FIGURES_EQV_THREE_LINK_LARGE: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "3.9",
+        "Large Initial Rotation Stabilization",
+        (
+            Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+            Panel("kinetic energy T", run_signals("T", "eqv", "xdot"), "log10 T (J)", "log10"),
+        ),
+    ),
+)
+FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "3.10",
+        "Isolated Initial Rotation Stabilization",
+        (
+            Panel("joint rates xdot", ("thetadot", "eqv_xdot", "xdot_xdot"), "xdot (deg/s)", "deg"),
+            Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+            Panel("control components Q_i", run_signals("Q", "eqv", "xdot"), "Q_i (N m)"),
+        ),
+    ),
+)
+FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "3.11",
+        "Rigid Body Stabilization",
+        (
+            Panel("control magnitude |u|", run_signals("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
+            Panel("kinetic energy T", run_signals("T", "eqv", "rate"), "log10 T (J)", "log10"),
+            Panel(
+                "body rate magnitude |omega|",
+                run_signals("omega_norm", "eqv", "rate"),
+                "log10 |omega| (rad/s)",
+                "log10",
+            ),
+        ),
+    ),
+)
 
 
-register(Study(
-    name="eqv-three-link-large", ref="3.6.3.1, Table 3.3, Fig 3.9",
-    summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
-    params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
-    run=run_large, figures=FIGURES_EQV_THREE_LINK_LARGE, requires=later_window("late_from")))
+register(
+    Study(
+        name="eqv-three-link-large",
+        ref="3.6.3.1, Table 3.3, Fig 3.9",
+        summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
+        params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
+        run=run_large,
+        figures=FIGURES_EQV_THREE_LINK_LARGE,
+        requires=later_window("late_from"),
+    )
+)
 
-register(Study(
-    name="eqv-three-link-isolated", ref="3.6.3.1, Table 3.4, Fig 3.10",
-    summary="three-link, only link 3 moving: EQV feedback decouples the links",
-    params={**_CHAIN, "thetadot0_deg": [0.0, 0.0, 10.0], "P_eta": 0.72},
-    run=run_isolated, figures=FIGURES_EQV_THREE_LINK_ISOLATED, requires=later_window("late_from")))
+register(
+    Study(
+        name="eqv-three-link-isolated",
+        ref="3.6.3.1, Table 3.4, Fig 3.10",
+        summary="three-link, only link 3 moving: EQV feedback decouples the links",
+        params={**_CHAIN, "thetadot0_deg": [0.0, 0.0, 10.0], "P_eta": 0.72},
+        run=run_isolated,
+        figures=FIGURES_EQV_THREE_LINK_ISOLATED,
+        requires=later_window("late_from"),
+    )
+)
 
-register(Study(
-    name="eqv-rigid-body", ref="3.6.3.2, Table 3.5, Fig 3.11",
-    summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
-    params={"inertia": RIGID_BODY_INERTIA, "omega0_deg": [90.0, -70.0, 50.0], "P_eta": 0.33, "P_x": 2.0,
-            "dt": 0.1, "t_final": 15.0, "late_from": 10.0,
-            "coupling_sweep": [0.0, 0.5, 1.0]},
-    run=run_rigid_body, figures=FIGURES_EQV_RIGID_BODY, requires=later_window("late_from")))
+register(
+    Study(
+        name="eqv-rigid-body",
+        ref="3.6.3.2, Table 3.5, Fig 3.11",
+        summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
+        params={
+            "inertia": RIGID_BODY_INERTIA,
+            "omega0_deg": [90.0, -70.0, 50.0],
+            "P_eta": 0.33,
+            "P_x": 2.0,
+            "dt": 0.1,
+            "t_final": 15.0,
+            "late_from": 10.0,
+            "coupling_sweep": [0.0, 0.5, 1.0],
+        },
+        run=run_rigid_body,
+        figures=FIGURES_EQV_RIGID_BODY,
+        requires=later_window("late_from"),
+    )
+)

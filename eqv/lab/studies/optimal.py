@@ -42,8 +42,15 @@ PARAMS: dict[str, Any] = {
     "n_out": 501,
 }
 
-TOL = {"J_rel": 1e-6, "attitude_rad": 1e-5, "H_jump": 1e-8, "costate_jump": 1e-8, "single_axis": 1e-8,
-       "gradient_rel": 1e-5, "defect": 1e-8}
+TOL = {
+    "J_rel": 1e-6,
+    "attitude_rad": 1e-5,
+    "H_jump": 1e-8,
+    "costate_jump": 1e-8,
+    "single_axis": 1e-8,
+    "gradient_rel": 1e-5,
+    "defect": 1e-8,
+}
 
 PAIRS = (("switching", "sigma"), ("switching", "shadow"), ("sigma", "shadow"))
 
@@ -51,10 +58,16 @@ PAIRS = (("switching", "sigma"), ("switching", "shadow"), ("sigma", "shadow"))
 def _problem(params: dict[str, Any]) -> opt.OptimalProblem:
     return opt.OptimalProblem(
         inertia=np.asarray(params["inertia"], dtype=float),
-        K1=params["K1"], K2=params["K2"], K3=params["K3"], K4=params["K4"], R=params["R"],
+        K1=params["K1"],
+        K2=params["K2"],
+        K3=params["K3"],
+        K4=params["K4"],
+        R=params["R"],
         sigma0=params["sigma0"],
         omega0=np.deg2rad(np.asarray(params["omega0_deg"], dtype=float)),
-        tf=params["tf"], penalty=params["penalty"], c=params["c"],
+        tf=params["tf"],
+        penalty=params["penalty"],
+        c=params["c"],
     )
 
 
@@ -68,8 +81,11 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     sols: dict[str, opt.OptimalSolution] = {}
     for form in opt.FORMULATIONS:
         t0 = time.perf_counter()
-        guess = direct if problem.penalty == "g" else opt.solve_direct(
-            problem, intervals=int(params["direct_intervals"]), formulation=form)
+        guess = (
+            direct
+            if problem.penalty == "g"
+            else opt.solve_direct(problem, intervals=int(params["direct_intervals"]), formulation=form)
+        )
         sols[form] = opt.solve(problem, form, guess=guess, nodes=int(params["nodes"]), n_out=int(params["n_out"]))
         timing[form] = time.perf_counter() - t0
     sw = sols["switching"]
@@ -109,18 +125,31 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         "switch_times": [e.t for e in sw.switches],
         "costate_jump_error_2121": jump_int,
         "costate_jump_independent": jump_ind,
-        "lam_sigma_at_switch": [{"minus": e.z_minus[6:9].tolist(), "plus": e.z_plus[6:9].tolist(),
-                                 "predicted_2121": opt.switch_costate(e.z_minus[0:3], e.z_minus[6:9]).tolist()}
-                                for e in sw.switches],
+        "lam_sigma_at_switch": [
+            {
+                "minus": e.z_minus[6:9].tolist(),
+                "plus": e.z_plus[6:9].tolist(),
+                "predicted_2121": opt.switch_costate(e.z_minus[0:3], e.z_minus[6:9]).tolist(),
+            }
+            for e in sw.switches
+        ],
         "H_jump_2125": H_jump,
         "H": {f: float(np.mean(s.H)) for f, s in sols.items()},
         "H_spread_along_trajectory": {f: float(np.ptp(s.H)) for f, s in sols.items()},
         "lam_sigma_norm_jump": lam_norm_jump,
-        "Phi_deg": {"initial": float(np.rad2deg(Phi[0])), "max": float(np.rad2deg(Phi.max())),
-                    "final": float(np.rad2deg(Phi[-1])), "t_180_s": t_180},
-        "gradient_check": {"max_relative": grad.max_relative, "relative": list(grad.relative),
-                           "dJ_deps": list(grad.derivatives), "control_term_dJ_deps": list(grad.control_terms),
-                           "eps": float(params["gradient_eps"])},
+        "Phi_deg": {
+            "initial": float(np.rad2deg(Phi[0])),
+            "max": float(np.rad2deg(Phi.max())),
+            "final": float(np.rad2deg(Phi[-1])),
+            "t_180_s": t_180,
+        },
+        "gradient_check": {
+            "max_relative": grad.max_relative,
+            "relative": list(grad.relative),
+            "dJ_deps": list(grad.derivatives),
+            "control_term_dJ_deps": list(grad.control_terms),
+            "eps": float(params["gradient_eps"]),
+        },
         "single_axis": single,
         "single_axis_max_error": single_max,
         "u": {"t": sw.t[idx].tolist(), "u": sw.u[idx].tolist()},
@@ -148,52 +177,87 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     same_problem = problem.penalty == "g"
     note_G = "" if same_problem else " (penalty G: the formulations are different problems)"
     checks = [
-        Check("all three formulations converged (re-integration defect < 1e-8)",
-              all(s.defect < TOL["defect"] for s in sols.values()),
-              f"defects {', '.join(f'{f} {s.defect:.1e}' for f, s in sols.items())}"),
-        Check("costs agree to 1e-6 relative" + note_G, J_rel < TOL["J_rel"],
-              f"J = {', '.join(f'{f} {v:.12f}' for f, v in J.items())}; max rel diff {J_rel:.2e}"),
-        Check("attitude histories agree to 1e-5 rad" + note_G, att_max < TOL["attitude_rad"],
-              f"max rotation angle between formulations {att_max:.2e} rad"),
-        Check("the optimal maneuver rotates through Phi = 180 deg and switches",
-              bool(Phi.max() > np.pi and sw.switches),
-              f"Phi from {np.rad2deg(Phi[0]):.1f} to max {np.rad2deg(Phi.max()):.1f} deg; switches at "
-              f"{[round(e.t, 4) for e in sw.switches]} s"),
-        Check("H continuous across each switch to 1e-8 (2.125)", bool(sw.switches) and H_jump < TOL["H_jump"],
-              f"max |H+ - H-| = {H_jump:.2e}"),
-        Check("costate jump equals (2.121) to 1e-8",
-              bool(sw.switches) and jump_int < TOL["costate_jump"]
-              and jump_ind.get("pure_pair_vs_2121", np.inf) < TOL["costate_jump"],
-              f"switching solution {jump_int:.2e}; pure sigma^S vs (2.121) of pure sigma "
-              f"{jump_ind.get('pure_pair_vs_2121', float('nan')):.2e}"),
-        Check("single-axis case matches (2.130)-(2.136) to 1e-8 for every c", single_max < TOL["single_axis"],
-              f"max error {single_max:.2e} over c = {list(params['single_axis_c'])}"),
-        Check("dJ/du vanishes to 1e-5 relative (finite differences, Euler parameters)",
-              grad.max_relative < TOL["gradient_rel"],
-              f"relative directional derivatives {[f'{r:.1e}' for r in grad.relative]}"),
+        Check(
+            "all three formulations converged (re-integration defect < 1e-8)",
+            all(s.defect < TOL["defect"] for s in sols.values()),
+            f"defects {', '.join(f'{f} {s.defect:.1e}' for f, s in sols.items())}",
+        ),
+        Check(
+            "costs agree to 1e-6 relative" + note_G,
+            J_rel < TOL["J_rel"],
+            f"J = {', '.join(f'{f} {v:.12f}' for f, v in J.items())}; max rel diff {J_rel:.2e}",
+        ),
+        Check(
+            "attitude histories agree to 1e-5 rad" + note_G,
+            att_max < TOL["attitude_rad"],
+            f"max rotation angle between formulations {att_max:.2e} rad",
+        ),
+        Check(
+            "the optimal maneuver rotates through Phi = 180 deg and switches",
+            bool(Phi.max() > np.pi and sw.switches),
+            f"Phi from {np.rad2deg(Phi[0]):.1f} to max {np.rad2deg(Phi.max()):.1f} deg; switches at "
+            f"{[round(e.t, 4) for e in sw.switches]} s",
+        ),
+        Check(
+            "H continuous across each switch to 1e-8 (2.125)",
+            bool(sw.switches) and H_jump < TOL["H_jump"],
+            f"max |H+ - H-| = {H_jump:.2e}",
+        ),
+        Check(
+            "costate jump equals (2.121) to 1e-8",
+            bool(sw.switches)
+            and jump_int < TOL["costate_jump"]
+            and jump_ind.get("pure_pair_vs_2121", np.inf) < TOL["costate_jump"],
+            f"switching solution {jump_int:.2e}; pure sigma^S vs (2.121) of pure sigma "
+            f"{jump_ind.get('pure_pair_vs_2121', float('nan')):.2e}",
+        ),
+        Check(
+            "single-axis case matches (2.130)-(2.136) to 1e-8 for every c",
+            single_max < TOL["single_axis"],
+            f"max error {single_max:.2e} over c = {list(params['single_axis_c'])}",
+        ),
+        Check(
+            "dJ/du vanishes to 1e-5 relative (finite differences, Euler parameters)",
+            grad.max_relative < TOL["gradient_rel"],
+            f"relative directional derivatives {[f'{r:.1e}' for r in grad.relative]}",
+        ),
     ]
     if problem.c == 1.0 and sw.switches:
-        checks.append(Check("|Lambda_sigma| continuous on sigma^2 = 1 (Corollary 2.1)",
-                            lam_norm_jump < TOL["costate_jump"],
-                            f"max ||Lambda+| - |Lambda-|| = {lam_norm_jump:.2e}"))
+        checks.append(
+            Check(
+                "|Lambda_sigma| continuous on sigma^2 = 1 (Corollary 2.1)",
+                lam_norm_jump < TOL["costate_jump"],
+                f"max ||Lambda+| - |Lambda-|| = {lam_norm_jump:.2e}",
+            )
+        )
     rows = [Row(f"J ({f})", v, "same for all three", "") for f, v in J.items()]
     rows += [
         Row("J direct first stage (20 PL intervals)", direct.J, None, "discretisation error of the direct stage"),
         Row("max attitude difference between formulations (rad)", att_max, "same trajectory"),
-        Row("Phi initial / max / final (deg)", [round(float(np.rad2deg(x)), 3) for x in (Phi[0], Phi.max(), Phi[-1])],
-            "rotates through 180"),
+        Row(
+            "Phi initial / max / final (deg)",
+            [round(float(np.rad2deg(x)), 3) for x in (Phi[0], Phi.max(), Phi[-1])],
+            "rotates through 180",
+        ),
         Row("switch time(s) (s)", [e.t for e in sw.switches], None, f"|sigma| = {problem.c:g}"),
         Row("|Lambda+ - (2.121) Lambda-|", jump_int, "0 (2.121)"),
-        Row("pure sigma^S costate vs (2.121) of pure sigma at t1", jump_ind.get("pure_pair_vs_2121"),
-            "0 (Fig 2.10 ii)"),
+        Row(
+            "pure sigma^S costate vs (2.121) of pure sigma at t1", jump_ind.get("pure_pair_vs_2121"), "0 (Fig 2.10 ii)"
+        ),
         Row("|H+ - H-| at the switch", H_jump, "0 (2.125)"),
         Row("||Lambda+| - |Lambda-|| at the switch", lam_norm_jump, "0 (Corollary 2.1)"),
         Row("max relative dJ/d eps (gradient check)", grad.max_relative, "0 (optimality)"),
         Row("single-axis max error vs (2.130)-(2.136)", single_max, "0 (2.136)"),
         Row("runtime (s)", timing["total"], None),
     ]
-    traj: dict[str, np.ndarray] = {"t": sw.t, "Phi": Phi, "Phi_short": att.principal_angle(att.quat_from_mrp(sw.sigma)),
-                                   "omega": sw.omega, "omega_norm": np.linalg.norm(sw.omega, axis=1), "u": sw.u}
+    traj: dict[str, np.ndarray] = {
+        "t": sw.t,
+        "Phi": Phi,
+        "Phi_short": att.principal_angle(att.quat_from_mrp(sw.sigma)),
+        "omega": sw.omega,
+        "omega_norm": np.linalg.norm(sw.omega, axis=1),
+        "u": sw.u,
+    }
     for f, s in sols.items():
         traj[f"{f}_sigma"] = s.sigma
         traj[f"{f}_costate"] = s.lam_sigma
@@ -206,20 +270,40 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
 # The dissertation's figures this module's studies redraw: panels name the recorded signals
 # (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
 FIGURES_MRP_OPTIMAL: tuple[FigureSpec, ...] = (
-        FigureSpec("2.9", "Optimal Results for All Three Cases", (
-            Panel("principal angle Phi and |omega|", ("Phi", "*_Phi"), "Phi (deg)", "deg", right=("omega", "*_omega"),
-               right_transform="norm", right_label="|omega| (rad/s)"),
-            Panel("optimal control torque u", ("u", "*_u"), "u (N m)"))),
-        FigureSpec("2.10", "Three-Dimensional Illustration of sigma and Lambda_sigma for All Three Cases", (
+    FigureSpec(
+        "2.9",
+        "Optimal Results for All Three Cases",
+        (
+            Panel(
+                "principal angle Phi and |omega|",
+                ("Phi", "*_Phi"),
+                "Phi (deg)",
+                "deg",
+                right=("omega", "*_omega"),
+                right_transform="norm",
+                right_label="|omega| (rad/s)",
+            ),
+            Panel("optimal control torque u", ("u", "*_u"), "u (N m)"),
+        ),
+    ),
+    FigureSpec(
+        "2.10",
+        "Three-Dimensional Illustration of sigma and Lambda_sigma for All Three Cases",
+        (
             Panel("MRP sigma", ("sigma", "*_sigma"), kind="3d"),
-            Panel("costate Lambda_sigma", ("lambda_sigma", "*_lambda_sigma", "costate", "*_costate"), kind="3d"))))
+            Panel("costate Lambda_sigma", ("lambda_sigma", "*_lambda_sigma", "costate", "*_costate"), kind="3d"),
+        ),
+    ),
+)
 
 
-STUDY = register(Study(
-    name="mrp-optimal",
-    ref="2.3.5, Table 2.3, Figs 2.9-2.10",
-    summary="MRP optimal control, costate switching (2.121): sigma/sigma^S, sigma and sigma^S agree",
-    params=PARAMS,
-    run=run,
-    figures=FIGURES_MRP_OPTIMAL,
-))
+STUDY = register(
+    Study(
+        name="mrp-optimal",
+        ref="2.3.5, Table 2.3, Figs 2.9-2.10",
+        summary="MRP optimal control, costate switching (2.121): sigma/sigma^S, sigma and sigma^S agree",
+        params=PARAMS,
+        run=run,
+        figures=FIGURES_MRP_OPTIMAL,
+    )
+)

@@ -132,9 +132,12 @@ def later_window(start_key: str, *, steps: int = 2) -> Callable[[dict[str, Any]]
 
     def check(params: dict[str, Any]) -> None:
         t0, tf, dt = float(params[start_key]), float(params["t_final"]), float(params["dt"])
-        require(tf >= t0 + steps * dt, f"{start_key} = {t0:g} s must end at least {steps} steps before t_final = "
-                                       f"{tf:g} s: the late-window metrics need samples there (lower {start_key} "
-                                       f"or raise t_final)")
+        require(
+            tf >= t0 + steps * dt,
+            f"{start_key} = {t0:g} s must end at least {steps} steps before t_final = "
+            f"{tf:g} s: the late-window metrics need samples there (lower {start_key} "
+            f"or raise t_final)",
+        )
 
     return check
 
@@ -158,6 +161,4 @@ def get(name: str) -> Study:
     try:
         return REGISTRY[name]
     except KeyError:
-        raise ValueError(
-            f"unknown study {name!r}; expected one of: {', '.join(sorted(REGISTRY))}"
-        ) from None
+        raise ValueError(f"unknown study {name!r}; expected one of: {', '.join(sorted(REGISTRY))}") from None
