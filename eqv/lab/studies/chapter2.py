@@ -291,6 +291,7 @@ FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="mrp-tumble",
+        quick={"t_final": 40.0},
         ref="2.3.4.1, Table 2.1, Fig 2.5, Table 2.2",
         summary="MRP regulator (2.71) stops a tumbling body; decay times/frequencies vs the linear design",
         params={**TABLE_2_1, "dt": 0.01, "t_final": 300.0, "record_every": 10},
@@ -302,6 +303,7 @@ register(
 register(
     Study(
         name="mrp-saturated",
+        quick={"t_final": 40.0},
         ref="2.3.4.2, Fig 2.6",
         summary="saturated MRP law (2.88), u_max = 1 N m: tumbles, saturation, Vdot > 0 intervals",
         params={

@@ -481,6 +481,7 @@ FIGURES_FORKED_CHAIN: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="three-link-eigen",
+        quick={"t_final": 2.0, "samples": 200},
         ref="3.3, Fig 3.1-3.2",
         summary="three-link eigenvalue near-misses of lambda_2, lambda_3 and Omega_23 spikes (EQV-integrated eigenfactors)",
         params={"K": 0.2, "theta0_deg": [-90.0, -30.0, 0.0], "t_final": 20.0, "rtol": 1e-10, "samples": 4000},
@@ -497,6 +498,7 @@ register(
 register(
     Study(
         name="two-link",
+        quick={"t_final": 2.0},
         ref="3.5.1, Table 3.1, Figs 3.3-3.4",
         summary="two-link snap-through: eta-dot vs theta-ddot and energy error of EQV / spectral inverse / LU at fixed RK4 step",
         params={"K": 1.0, "theta0_deg": [0.0, 60.0], "t_final": 20.0, "dt": 0.005, "record_every": 2},
@@ -508,6 +510,7 @@ register(
 register(
     Study(
         name="forked-chain",
+        quick={"t_final": 1.0},
         ref="3.5.2, Table 3.2, Figs 3.5-3.7",
         summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
         params={

@@ -704,6 +704,7 @@ NULL_FIGURES = {
 register(
     Study(
         name="vscmg-velocity",
+        quick={"t_final": 5.0},
         ref="4.3.1, Table 4.1, Figs 4.4-4.5",
         summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
         "velocity-level simulation",
@@ -715,6 +716,7 @@ register(
 register(
     Study(
         name="vscmg-acceleration",
+        quick={"t_final": 22.0},
         ref="4.2.4, 4.3.1, Fig 4.6",
         summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
         params={**_VEL, "track_after": 20.0},
@@ -727,6 +729,7 @@ for _case, _spec in NULL_CASES.items():
     register(
         Study(
             name=f"vscmg-null-{_case}",
+            quick={"t_final": 4.0},
             ref=f"4.3.2, Fig {_spec['figure']}",
             summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",
             params={

@@ -751,6 +751,7 @@ FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="eqv-three-link-large",
+        quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.3, Fig 3.9",
         summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
         params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
@@ -763,6 +764,7 @@ register(
 register(
     Study(
         name="eqv-three-link-isolated",
+        quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.4, Fig 3.10",
         summary="three-link, only link 3 moving: EQV feedback decouples the links",
         params={**_CHAIN, "thetadot0_deg": [0.0, 0.0, 10.0], "P_eta": 0.72},
@@ -775,6 +777,7 @@ register(
 register(
     Study(
         name="eqv-rigid-body",
+        quick={"t_final": 5.0, "late_from": 3.0},
         ref="3.6.3.2, Table 3.5, Fig 3.11",
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
         params={

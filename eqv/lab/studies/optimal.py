@@ -300,6 +300,7 @@ FIGURES_MRP_OPTIMAL: tuple[FigureSpec, ...] = (
 STUDY = register(
     Study(
         name="mrp-optimal",
+        quick={"nodes": 10},
         ref="2.3.5, Table 2.3, Figs 2.9-2.10",
         summary="MRP optimal control, costate switching (2.121): sigma/sigma^S, sigma and sigma^S agree",
         params=PARAMS,

@@ -101,6 +101,9 @@ class Study:
         ``run(params, ctx) -> StudyResult``.
     figures : tuple of viz.figures.FigureSpec
         The dissertation's figures the study redraws (files and Rerun blueprint panels).
+    quick : dict
+        Parameter overrides for a short run (seconds) that still records every signal the figures
+        and rows name: the registry contract test runs each study with them.
     requires : callable ``params -> None``, optional
         Raises :class:`~eqv.errors.InputError` (what is needed, and why) when the parameters would
         leave a metric undefined or a check vacuous (e.g. a run too short for its decay fit).
@@ -112,6 +115,7 @@ class Study:
     params: dict[str, Any]
     run: Callable[[dict[str, Any], Context], StudyResult]
     figures: tuple[FigureSpec, ...] = ()
+    quick: dict[str, Any] = field(default_factory=dict)
     requires: Callable[[dict[str, Any]], None] | None = None
 
     def check_params(self, params: dict[str, Any]) -> None:

@@ -1,0 +1,65 @@
+"""The registry contract: every registered study is well formed, and a short run of each (its ``quick``
+parameters) produces every signal its figures name, finite-or-None metrics, and well-formed rows and checks.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+from eqv.lab.runner import _jsonable, parse_overrides
+from eqv.lab.studies import Check, Context, Row, StudyResult, load_all
+from viz.figures import FigureSpec, panel_signals
+
+STUDIES = load_all()
+
+
+def test_registry_is_well_formed():
+    assert len(STUDIES) == 17
+    for name, s in STUDIES.items():
+        assert s.name == name and s.ref and s.summary and callable(s.run)
+        assert s.figures and all(isinstance(f, FigureSpec) for f in s.figures), name
+        assert set(s.quick) <= set(s.params), (
+            f"{name}: quick overrides unknown parameters {set(s.quick) - set(s.params)}"
+        )
+        s.check_params(dict(s.params))  # the defaults meet the study's own requirements
+        s.check_params({**s.params, **s.quick})  # and so do the short run's
+
+
+def _flat(x, key=""):
+    if isinstance(x, dict):
+        for k, v in x.items():
+            yield from _flat(v, f"{key}.{k}")
+    elif isinstance(x, (list, tuple)):
+        for i, v in enumerate(x):
+            yield from _flat(v, f"{key}[{i}]")
+    else:
+        yield key, x
+
+
+@pytest.mark.parametrize("name", sorted(STUDIES))
+def test_short_run_produces_what_the_study_declares(name):
+    study = STUDIES[name]
+    params = parse_overrides(study, [f"{k}={json.dumps(v)}" for k, v in study.quick.items()])
+    t0 = time.perf_counter()
+    result = study.run(params, Context(progress=False))
+    wall = time.perf_counter() - t0
+    assert isinstance(result, StudyResult)
+    traj = result.trajectory
+    assert "t" in traj and np.ndim(traj["t"]) == 1 and len(traj["t"]) >= 2
+    for fig in study.figures:
+        for panel in fig.panels:
+            found = panel_signals(panel, [k for k in traj if k != "t"])
+            assert found, (
+                f"{name}: Fig {fig.number} panel {panel.title!r} finds none of {panel.signals} in the trajectory"
+            )
+    doc = json.loads(json.dumps(_jsonable(result.metrics)))  # JSON-able; NaN/inf become None ("not measured")
+    for key, value in _flat(doc):
+        assert value is None or isinstance(value, (bool, int, str)) or math.isfinite(value), (name, key)
+    assert result.checks and all(isinstance(c, Check) and isinstance(c.passed, bool) for c in result.checks)
+    assert all(isinstance(r, Row) and r.quantity for r in result.rows)
+    assert wall < 60, f"{name}: the quick run took {wall:.1f} s"
