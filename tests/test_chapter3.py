@@ -25,7 +25,7 @@ def test_study_runs_and_its_checks_pass(name):
     json.dumps(res.metrics)
     json.dumps(res.reference)
     assert "t" in res.trajectory and all(np.all(np.isfinite(v)) for v in res.trajectory.values())
-    failed = [c for c in res.checks if not c.passed]
+    failed = [c for c in res.checks if c.kind == "verification" and not c.passed]  # claims are about the defaults
     if name == "three-link-eigen":  # the first near-miss is at 4.6 s; all claims hold on 6 s
         assert not failed, failed
     elif name == "two-link":

@@ -58,3 +58,34 @@ def test_short_run_writes_results_and_fails_unmeasurable_checks(tmp_path):
     assert {"t", "sigma", "omega", "u"} <= set(traj.files)
     assert traj["sigma"].shape == (len(traj["t"]), 3)
     assert "T_1 measured" in r.stdout
+
+
+def test_exit_codes_follow_verifications_and_expected_claims(tmp_path):
+    """Exit 0 when every verification passes and every claim has its expected status (eqv-rigid-body has
+    claims expected *not reproduced*); exit 1 for a changed claim or a failed verification."""
+    ok = _run("run", "eqv-rigid-body", "--out", str(tmp_path), "--no-rerun", "--no-figures")
+    assert ok.returncode == 0, ok.stderr
+    res = json.loads((tmp_path / "eqv-rigid-body" / "results.json").read_text())
+    claims = [c for c in res["checks"] if c["kind"] == "claim"]
+    assert any(c["status"] == "not reproduced" == c["expected"] and c["why"] for c in claims)
+    assert res["verdict"] == {"verifications_failed": [], "claims_changed": []}
+    # a claim that changes status: the rate gain that gives a residual ratio > 100 (not expected)
+    changed = _run("run", "eqv-rigid-body", "--set", "P_x=1.0", "--out", str(tmp_path), "--no-rerun", "--no-figures")
+    assert changed.returncode == 1 and "CHANGED: claim reproduced, expected not reproduced" in changed.stdout
+    assert json.loads((tmp_path / "eqv-rigid-body" / "results.json").read_text())["verdict"]["claims_changed"]
+    # a verification that fails: MuJoCo against the independent integration at an impossible tolerance
+    failed = _run(
+        "run",
+        "mrp-saturated",
+        "--set",
+        "t_final=50",
+        "--set",
+        "independent_tolerance=1e-15",
+        "--out",
+        str(tmp_path),
+        "--no-rerun",
+        "--no-figures",
+    )
+    assert failed.returncode == 1 and "[FAIL] MuJoCo agrees with the independent integration" in failed.stdout
+    verdict = json.loads((tmp_path / "mrp-saturated" / "results.json").read_text())["verdict"]
+    assert verdict["verifications_failed"] == ["MuJoCo agrees with the independent integration to 1e-15"]

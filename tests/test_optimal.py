@@ -316,7 +316,7 @@ def test_study_registered(study_result):
 
 def test_study_acceptance(study_result):
     _, res = study_result
-    failed = [f"{c.name}: {c.detail}" for c in res.checks if not c.passed]
+    failed = [f"{c.name}: {c.detail}" for c in res.checks if not c.ok]
     assert not failed, failed
     m = res.metrics
     J = list(m["J"].values())

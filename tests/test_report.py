@@ -74,7 +74,53 @@ def test_report_contents(runs):
     assert "no-results" not in text
     assert "**The run is failed** (reached t = 0.07 s): mrp-saturated run failed at step 7" in text
     assert "| [mrp-saturated](#mrp-saturated) | 2.3.4.2, Fig 2.6 | 0/0 | **FAILED** |" in text
-    assert text.count("## ") == 4
+    assert text.count("## ") == 5  # the studies table and four study sections (no claims: no claims table)
+
+
+def test_claims_table_and_changed_claims(tmp_path):
+    claims = [
+        {
+            "name": "tumbles",
+            "kind": "claim",
+            "passed": True,
+            "status": "reproduced",
+            "expected": "reproduced",
+            "ref": "Fig 2.5",
+            "detail": "1 switch",
+            "why": "",
+        },
+        {
+            "name": "drift",
+            "kind": "claim",
+            "passed": False,
+            "status": "not reproduced",
+            "expected": "not reproduced",
+            "ref": "Table 3.1",
+            "detail": "equal",
+            "why": "same ODE",
+        },
+        {
+            "name": "ratio",
+            "kind": "claim",
+            "passed": True,
+            "status": "reproduced",
+            "expected": "not reproduced",
+            "ref": "Fig 3.11",
+            "detail": "ratio 120",
+            "why": "inertia lost",
+        },
+    ]
+    res = _results("two-link", "3.5.1", [True])
+    res["checks"] += claims
+    (tmp_path / "two-link").mkdir()
+    (tmp_path / "two-link" / "results.json").write_text(json.dumps(res))
+    text = write_report(tmp_path)[0].read_text()
+    head = text[: text.index("## Studies")]
+    assert "## Claims of the dissertation" in head
+    assert "| two-link | tumbles | Fig 2.5 | 1 switch | reproduced |  |" in head
+    assert "| two-link | drift | Table 3.1 | equal | not reproduced | same ODE |" in head
+    assert "| **CHANGED: reproduced** (expected not reproduced) | inertia lost |" in head
+    assert "| [two-link](#two-link) | 3.5.1 | 3/4 | **FAIL** |" in text
 
 
 def test_report_bad_input(tmp_path):

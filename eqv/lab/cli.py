@@ -63,7 +63,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 print(f"eqv: stopped by {signal.Signals(STOP.signum).name} after {n}", file=sys.stderr)
                 return 128 + STOP.signum
     if failed:
-        print(f"\nchecks failed in: {', '.join(failed)}", file=sys.stderr)
+        print(f"\na verification failed or a claim changed its status in: {', '.join(failed)}", file=sys.stderr)
         return 1
     return 0
 

@@ -60,11 +60,6 @@ def load_results(runs_dir: Path) -> tuple[list[tuple[Path, dict[str, Any]]], lis
     return found, errors
 
 
-def _checks(res: dict[str, Any]) -> tuple[int, int]:
-    checks = res.get("checks") or []
-    return sum(bool(c.get("passed")) for c in checks), len(checks)
-
-
 def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     name = res.get("study", d.name)
     rel = d.relative_to(runs_dir).as_posix()
@@ -104,11 +99,24 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     elif res.get("metrics"):
         out += ["**Measured**", ""] + [f"- {k}: {fmt(v)}" for k, v in res["metrics"].items()] + [""]
     checks = res.get("checks") or []
-    if checks:
-        out += ["**Checks**", "", "| | check | detail |", "|---|---|---|"]
+    ver = [c for c in checks if c.get("kind", "verification") == "verification"]
+    cla = [c for c in checks if c.get("kind") == "claim"]
+    if ver:
+        out += ["**Verifications** (our implementation)", "", "| | verification | detail |", "|---|---|---|"]
         out += [
             f"| {'PASS' if c.get('passed') else '**FAIL**'} | {fmt(c.get('name'))} | {fmt(c.get('detail'))} |"
-            for c in checks
+            for c in ver
+        ]
+        out.append("")
+    if cla:
+        out += [
+            "**Claims** (the dissertation's statements, measured)",
+            "",
+            "| status | claim | reference | our measurement |",
+            "|---|---|---|---|",
+        ]
+        out += [
+            f"| {_claim_status(c)} | {fmt(c.get('name'))} | {fmt(c.get('ref'))} | {fmt(c.get('detail'))} |" for c in cla
         ]
         out.append("")
     listed = [d / f for f in res.get("figures") or [] if (d / f).is_file()]
@@ -139,12 +147,52 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     return out
 
 
+def _claim_status(c: dict[str, Any]) -> str:
+    status, expected = c.get("status", "?"), c.get("expected", "reproduced")
+    return str(status) if status == expected else f"**CHANGED: {status}** (expected {expected})"
+
+
+def _is_ok(c: dict[str, Any]) -> bool:
+    if c.get("kind", "verification") == "verification":
+        return bool(c.get("passed"))
+    return c.get("status") == c.get("expected", "reproduced")
+
+
+def _claims_table(found: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+    """One table of every claim of every study: claim, reference, our measurement, status, why."""
+    lines = [
+        "## Claims of the dissertation",
+        "",
+        "Each claim is a statement of the dissertation measured by our program: *reproduced*, *not "
+        "reproduced* or *not evaluable*; each study declares the status it expects, with the reason when "
+        "that is not *reproduced*. A claim whose status changes is marked CHANGED (and `eqv run` exits 1).",
+        "",
+        "| study | claim | reference | our measurement | status | why |",
+        "|---|---|---|---|---|---|",
+    ]
+    n = 0
+    for _, res in found:
+        for c in res.get("checks") or []:
+            if c.get("kind") == "claim":
+                n += 1
+                lines.append(
+                    f"| {fmt(res.get('study'))} | {fmt(c.get('name'))} | {fmt(c.get('ref'))} | "
+                    f"{fmt(c.get('detail'))} | {_claim_status(c)} | {fmt(c.get('why') or '')} |"
+                )
+    return lines + [""] if n else []
+
+
 def _status(res: dict[str, Any]) -> str:
     ok, n = _checks(res)
     status = res.get("status", "complete")
     if status != "complete" or res.get("error"):
         return f"**{str(status).upper()}**"
     return "no checks" if n == 0 else "PASS" if ok == n else "**FAIL**"
+
+
+def _checks(res: dict[str, Any]) -> tuple[int, int]:
+    checks = res.get("checks") or []
+    return sum(_is_ok(c) for c in checks), len(checks)
 
 
 def write_report(runs_dir: str | Path) -> tuple[Path, list[str]]:
@@ -163,10 +211,16 @@ def write_report(runs_dir: str | Path) -> tuple[Path, list[str]]:
         "# Reproduction report",
         "",
         "Schaub (1998), *Novel Coordinates for Nonlinear Multibody Motion with Applications to Spacecraft "
-        "Dynamics and Control*, reproduced on MuJoCo. One section per study: the dissertation's claim, "
-        "our measured numbers, each check, figures and the Rerun recording.",
+        "Dynamics and Control*, reproduced on MuJoCo. First every claim of the dissertation with our "
+        "measurement and its status; then one section per study: the dissertation's numbers next to ours, "
+        "the verifications of our implementation, the claims, figures and the Rerun recording.",
         "",
-        "| study | dissertation | checks | status | wall time (s) |",
+    ]
+    lines += _claims_table(found)
+    lines += [
+        "## Studies",
+        "",
+        "| study | dissertation | verifications and claims as expected | status | wall time (s) |",
         "|---|---|---|---|---|",
     ]
     for d, res in found:

@@ -101,8 +101,19 @@ def table(result: StudyResult) -> str:
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     for c in result.checks:
-        lines.append(f"[{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.detail}")
+        lines.append(f"[{check_tag(c)}] {c.name}: {c.detail}")
+        if c.kind == "claim" and c.why:
+            lines.append(f"      expected {c.expected}: {c.why}")
     return "\n".join(lines)
+
+
+def check_tag(c: Any) -> str:
+    """Console tag of a verification (PASS / FAIL) or a claim (its status; CHANGED when unexpected)."""
+    if c.kind == "verification":
+        return "PASS" if c.passed else "FAIL"
+    if c.ok:
+        return f"claim {c.status}"
+    return f"CHANGED: claim {c.status}, expected {c.expected}"
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -135,7 +146,9 @@ def run_study(
     figures: bool = True,
     echo: Any = print,
 ) -> bool:
-    """Run one study into ``out_dir/name`` under the run-directory contract; True when every check passed.
+    """Run one study into ``out_dir/name`` under the run-directory contract.
+
+    Returns True when every verification passed and every claim has the status the study expects.
 
     The run is written into a temporary sibling and replaces ``out_dir/name`` when its files are
     written (:class:`eqv.lab.rundir.RunDirectory`); ``results.json`` and the trajectory carry the
@@ -243,6 +256,10 @@ def run_study(
             metrics=result.metrics,
             reference=result.reference,
             checks=[c.as_dict() for c in result.checks],
+            verdict={
+                "verifications_failed": [c.name for c in result.checks if c.kind == "verification" and not c.passed],
+                "claims_changed": [c.name for c in result.checks if c.kind == "claim" and not c.ok],
+            },
             rows=[
                 {"quantity": r.quantity, "ours": r.ours, "dissertation": r.dissertation, "note": r.note}
                 for r in result.rows
@@ -255,7 +272,15 @@ def run_study(
         rd.commit()
     for e in write_errors:
         echo(f"eqv: {e}")
-    passed = all(c.passed for c in result.checks)
-    echo(f"\n== {name} ({study.ref}) - {wall:.1f} s - {'all checks passed' if passed else 'CHECKS FAILED'}")
+    passed = all(c.ok for c in result.checks)
+    n_claims = sum(c.kind == "claim" for c in result.checks)
+    failed = sum(c.kind == "verification" and not c.passed for c in result.checks)
+    changed = sum(c.kind == "claim" and not c.ok for c in result.checks)
+    verdict = (
+        "every verification passed, every claim as expected"
+        if passed
+        else f"{failed} verification(s) FAILED, {changed} claim(s) CHANGED"
+    )
+    echo(f"\n== {name} ({study.ref}) - {wall:.1f} s - {verdict} ({n_claims} claims)")
     echo(table(result))
     return passed

@@ -24,7 +24,7 @@ from controllers.mrp import (
     mrp_saturated,
 )
 from eqv import attitude as att
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
 from eqv.laws import RigidBodyLoop
 from eqv.metrics import measure_decay, shadow_switch_count
 from eqv.reference import rigid_body_mrp
@@ -102,6 +102,12 @@ def _compare(arrays: dict[str, np.ndarray], ind: dict[str, np.ndarray]) -> dict[
     }
 
 
+def _unmeasured(values: Any) -> str:
+    if np.all(np.isfinite(values)):
+        return ""
+    return " (not evaluable: the run ends before the near-linear regime has two extrema on every axis; raise t_final)"
+
+
 def _pct(a: float, b: float) -> float:
     return 100.0 * (a - b) / b
 
@@ -144,20 +150,23 @@ def run_tumble(params: dict[str, Any], ctx: Context) -> StudyResult:
         **cmp,
     }
     checks = [
-        Check(
+        claim(
             "decay times within 4 % of the linear prediction",
-            bool(np.all(np.abs(dev_T) <= 4.0)),
-            f"percent differences {np.round(dev_T, 2).tolist()}",
+            None if not np.all(np.isfinite(dev_T)) else bool(np.all(np.abs(dev_T) <= 4.0)),
+            f"percent differences {np.round(dev_T, 2).tolist()}" + _unmeasured(dev_T),
+            ref="2.3.4.1, Table 2.2",
         ),
-        Check(
+        claim(
             "damped frequencies within 4 % of the linear prediction",
-            bool(np.all(np.abs(dev_w) <= 4.0)),
-            f"percent differences {np.round(dev_w, 2).tolist()}",
+            None if not np.all(np.isfinite(dev_w)) else bool(np.all(np.abs(dev_w) <= 4.0)),
+            f"percent differences {np.round(dev_w, 2).tolist()}" + _unmeasured(dev_w),
+            ref="2.3.4.1, Table 2.2",
         ),
-        Check(
+        claim(
             "tumbles through 180 deg and switches to the shadow set",
             n_sw >= 1,
             f"{n_sw} switch(es); max principal angle {metrics['max_principal_angle_deg']:.2f} deg",
+            ref="2.3.4.1, Fig 2.5",
         ),
         Check(
             "MuJoCo agrees with the independent integration to 1e-6",
@@ -229,21 +238,35 @@ def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
             bool(np.abs(u).max() <= u_max * (1 + 1e-12)),
             f"max |u_i| = {np.abs(u).max():.12g} N m",
         ),
-        Check(
+        claim(
             "comes to rest: |sigma| + |omega| < 1e-3 within the run",
             bool(np.isfinite(t_rest)),
             f"below 1e-3 from t = {t_rest:.1f} s; final {err[-1]:.2e}",
+            ref="2.3.4.2, Fig 2.6",
         ),
-        Check(
+        claim(
             "tumbles several times before rest (dissertation: about five)",
             3 <= n_tumbles <= 7,
             f"{n_tumbles} tumbles through 180 deg (shadow switches)",
+            ref="2.3.4.2, Fig 2.6",
         ),
-        Check("intervals with Vdot > 0 exist", t_vdot_pos > 0, f"total {t_vdot_pos:.1f} s with Vdot > 0"),
+        claim(
+            "intervals with Vdot > 0 exist",
+            t_vdot_pos > 0,
+            f"total {t_vdot_pos:.1f} s with Vdot > 0",
+            ref="2.3.4.2, Fig 2.6",
+        ),
         Check(
             f"MuJoCo agrees with the independent integration to {tol_ind:g}",
             cmp["max_attitude_difference_rad"] <= tol_ind and cmp["max_omega_difference"] <= tol_ind,
             f"attitude {cmp['max_attitude_difference_rad']:.2e} rad, omega {cmp['max_omega_difference']:.2e} rad/s",
+        ),
+        claim(
+            "controls mostly saturated for the first ~100 s",
+            sat_fraction_100 > 0.5,
+            f"all three controls saturated for {100 * sat_fraction_100:.0f} % of the first 100 s; the last saturated "
+            f"sample at {t_sat_end} s",
+            ref="2.3.4.2, Fig 2.6",
         ),
     ]
     rows = [

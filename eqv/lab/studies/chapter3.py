@@ -17,7 +17,7 @@ import numpy as np
 from eqv import constraints as cs
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, require
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require
 from eqv.metrics import energy_error_stats, local_minima, roughness
 from eqv.sim import Trajectory, simulate
 from eqv.system import System
@@ -160,20 +160,23 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
         "omega_23": "clear spike at every near-miss (Fig 3.2(ii))",
     }
     checks = [
-        Check(
+        claim(
             "eigenvalues never equal",
             metrics["min_gap_23"] > 0 and metrics["min_gap_12"] > 0,
             f"min gap of the near-missing pair = {metrics['min_gap_23']:.3e}, of the other pair = {metrics['min_gap_12']:.3e}",
+            ref="3.3, Fig 3.2",
         ),
-        Check(
+        claim(
             "near-misses of lambda_2, lambda_3",
             metrics["near_misses_23"] >= 1,
             f"{metrics['near_misses_23']} minima of the gap below 0.2 x its median at t = {metrics['near_miss_times']}",
+            ref="3.3, Fig 3.2(i)",
         ),
-        Check(
+        claim(
             "Omega_23 spikes",
             metrics["peak_abs_omega_23"] > 10 * metrics["median_abs_omega_23"],
             f"peak |Omega_23| = {metrics['peak_abs_omega_23']:.3g} vs median {metrics['median_abs_omega_23']:.3g}",
+            ref="3.3, Fig 3.2(ii)",
         ),
         Check(
             "integrated eigenfactors track eig(M(q(t)))",
@@ -238,6 +241,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
         "factor_tracking_error": float(sig["factor_error"].max()),
     }
     order = sorted(energy, key=lambda k: energy[k]["max_abs"])
+    lu_over_spectral = energy["lu"]["max_abs"] / max(energy["spectral"]["max_abs"], 1e-300)
     metrics["ranking_by_max_energy_error"] = order
     reference = {
         "ranking": ["eqv", "spectral", "lu"],
@@ -247,32 +251,37 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
         "eigenvalues": "equal at |theta2 - theta1| = 90 deg",
     }
     checks = [
-        Check(
+        claim(
             "eta-dot smoother than theta-ddot",
             metrics["roughness_eta_dot"] < metrics["roughness_theta_ddot"],
             f"max|d/dt|/rms: eta-dot {metrics['roughness_eta_dot']:.3g}, theta-ddot {metrics['roughness_theta_ddot']:.3g}",
+            ref="3.5.1, Fig 3.4",
         ),
-        Check(
+        claim(
             "snap-through occurs",
             metrics["snap_throughs"] >= 1,
             f"{metrics['snap_throughs']} passes with |theta2-theta1| < 10 deg",
+            ref="3.5.1, Fig 3.3",
         ),
-        Check(
+        claim(
             "Omega_12 = 0 along the motion",
             metrics["max_abs_omega_12"] < 1e-9,
             f"max |Omega_12| = {metrics['max_abs_omega_12']:.2e}",
+            ref="3.5.1, (3.60)-(3.62)",
         ),
-        Check(
+        claim(
             "lambda_1 = lambda_2 exactly at |theta2 - theta1| = 90 deg",
             metrics["gap_at_90deg"] < 1e-10,
             f"|lambda_2 - lambda_1| = {metrics['gap_at_90deg']:.1e} at theta = (0, 90) deg; the motion reaches "
             f"max |theta2 - theta1| = {metrics['max_abs_theta2_minus_theta1_deg']:.1f} deg and the tracked "
             f"eigenvalues cross {cross} times",
+            ref="3.5.1",
         ),
-        Check(
+        claim(
             "EQV has the smallest energy error",
             order[0] == "eqv",
             "ranking by max |dE|: " + ", ".join(f"{k} {energy[k]['max_abs']:.2e}" for k in order),
+            ref="3.5.1, Table 3.1",
         ),
         Check(
             "integrated eigenfactors track eig(M(q(t)))",
@@ -309,6 +318,19 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
         "chain_xy": chain_xy(eq.system.model, sig["q"]),
         **{f"energy_error_{k}": v for k, v in hist.items()},
     }
+    checks.append(
+        claim(
+            "energy error: spectral inverse next, LU worst (drifting)",
+            lu_over_spectral > 1.5,
+            f"max |dE| spectral {energy['spectral']['max_abs']:.2e}, LU {energy['lu']['max_abs']:.2e} J "
+            f"(LU / spectral = {lu_over_spectral:.6f}); drift spectral {energy['spectral']['drift_per_s']:.2e}, "
+            f"LU {energy['lu']['drift_per_s']:.2e} J/s",
+            ref="3.5.1, Table 3.1",
+            expected="not reproduced",
+            why="the spectral inverse and LU integrate the same (q, q-dot) ODE with the same M and forces, so "
+            "they agree to round-off: the dissertation's LU drift is not a property of the method",
+        )
+    )
     return StudyResult(metrics, reference, checks, traj, rows)
 
 
@@ -372,12 +394,18 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         "energy_integral_ratio": "about 10 (EQV one order less accurate)",
     }
     checks = [
-        Check(
+        claim(
             "separate link eigenvalue constant",
             metrics["lambda_separate_variation"] < 1e-9,
             f"lambda = {metrics['lambda_separate']:.6f}, variation {metrics['lambda_separate_variation']:.1e}",
+            ref="3.5.2, Fig 3.7",
         ),
-        Check("Omega_1j = 0", metrics["max_abs_omega_separate"] < 1e-9, f"max {metrics['max_abs_omega_separate']:.1e}"),
+        claim(
+            "Omega_1j = 0",
+            metrics["max_abs_omega_separate"] < 1e-9,
+            f"max {metrics['max_abs_omega_separate']:.1e}",
+            ref="3.5.2, Fig 3.7",
+        ),
         Check(
             "constraint held",
             max(metrics["max_constraint_error_eqv"], metrics["max_constraint_error_dae"]) < 1e-4,
@@ -424,6 +452,29 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         "energy_error_dae": E2 - E2[0],
         "lambda_constraint": sig["lam_multiplier"],
     }
+    ratio_dy = metrics["max_constraint_error_eqv"] / max(metrics["max_constraint_error_dae"], 1e-300)
+    checks += [
+        claim(
+            "constraint error of EQV about that of the brute-force DAE at equal step",
+            1 / 3 <= ratio_dy <= 3,
+            f"max |dy| EQV {metrics['max_constraint_error_eqv']:.2e} vs DAE {metrics['max_constraint_error_dae']:.2e} m "
+            f"(ratio {ratio_dy:.3g}; 'about' read as within a factor of 3)",
+            ref="3.5.2, Fig 3.7",
+            expected="not reproduced",
+            why="at the same fixed RK4 step the DAE solves the constraint exactly at every stage while EQV "
+            "integrates it (no stabilisation): its drift is integration error, larger by ~40 here",
+        ),
+        claim(
+            "EQV energy error about 10x the brute force's",
+            10 / 3 <= metrics["energy_integral_ratio"] <= 30,
+            f"energy integral (3.69) EQV / DAE = {metrics['energy_integral_ratio']:.3g} "
+            "('about 10' read as within a factor of 3)",
+            ref="3.5.2, (3.69)",
+            expected="not reproduced",
+            why="measured 33 over the dissertation's 100 s at its mean step 0.0027 s (fixed here; its runs were "
+            "variable-step), just outside the reading; the ordering (EQV worse) holds",
+        ),
+    ]
     return StudyResult(metrics, reference, checks, traj, rows)
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from controllers import vscmg as laws
 from eqv.errors import InputError
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register
 from eqv.metrics import energy_used, intervals, settle_time
 from eqv.vscmg import (
     Law,
@@ -279,40 +279,50 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     }
     n_near = len(m["vscmg"]["delta_near_zero_intervals"])
     checks = [
-        Check(
+        claim(
             "VSCMG realises L_a = L_r",
             m["vscmg"]["max_rel_Lr_minus_La"] <= 1e-6,
             f"max |L_r - L_a|/|L_r| = {m['vscmg']['max_rel_Lr_minus_La']:.2e} (bound 1e-6)",
+            ref="4.3.1, Fig 4.4",
         ),
-        Check(
+        claim(
             "CMG SRSL shows |L_r - L_a| episodes",
             len(m["cmg"]["torque_shortfall_intervals"]) > 0
             and m["cmg"]["max_abs_Lr_minus_La"] > 1e3 * m["vscmg"]["max_abs_Lr_minus_La"],
             f"{len(m['cmg']['torque_shortfall_intervals'])} intervals with |L_r - L_a| > 10 % |L_r|, "
             f"max {m['cmg']['max_abs_Lr_minus_La']:.3g} N m",
+            ref="4.3.1, Fig 4.5",
         ),
-        Check(
+        claim(
             "|sigma| < 1e-3 at 500 s (VSCMG on MuJoCo)",
             m["vscmg"]["final_sigma_norm"] < 1e-3,
             f"|sigma(tf)| = {m['vscmg']['final_sigma_norm']:.3e}",
+            ref="4.3.1, Fig 4.4",
         ),
-        Check(
+        claim(
             "delta = 0 at t = 0",
             abs(m["delta_at_t0"]) < 1e-12 * delta_scale,
             f"delta(0) = {m['delta_at_t0']:.3e} (scale (J_s Omega0)^6 = {delta_scale:.3g})",
+            ref="4.3.1",
         ),
-        Check(
+        claim(
             "RW mode engages when delta -> 0",
             m["vscmg"]["rw_activity_share_near_singular"] > 0.5 and n_near >= 1,
             f"{100 * m['vscmg']['rw_activity_share_near_singular']:.1f} % of int |Omega_dot| dt while "
             f"delta/(J_s Omega0)^6 < {p['delta_tol']:g}; near-singular intervals {m['vscmg']['delta_near_zero_intervals']}",
+            ref="4.3.1, Figs 4.4-4.5",
+            expected="not reproduced",
+            why="with docs/reference.md's pyramid the weights (4.72) stay at W_s0 (mu delta < 1e-7) and the CMG escapes the singular set within 0.4 s, so delta never returns to ~0 for the RW mode to engage",
         ),
-        Check(
+        claim(
             "wheel speeds stay near 14.4 rad/s away from the singular set",
             m["vscmg"]["max_wheel_speed_deviation_after_last_singular"] < 0.05 * float(p["Omega0"]),
             f"after the last near-singular interval the wheel speeds move by at most "
             f"{m['vscmg']['max_wheel_speed_deviation_after_last_singular']:.3g} rad/s; max excursion over the run "
             f"{m['vscmg']['max_wheel_speed_excursion']:.3g} rad/s",
+            ref="4.3.1, Fig 4.5",
+            expected="not reproduced",
+            why="the RW columns carry ~1 % of Q W Q^T (|D0| = J_s against |D1| ~ J_s Omega), and the wheels drift by the mode split the fixed weights give",
         ),
         _saturation_check("VSCMG", m["vscmg"]["wheel_saturation"]),
     ]
@@ -338,6 +348,20 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
             "velocity-level model neglects J_t, J_g and the servo lag",
         ),
     ]
+    cmg_near = m["cmg"]["delta_near_zero_intervals"]
+    cmg_trapped_s = sum(b - a for a, b in cmg_near if b >= 5.0)
+    checks.append(
+        claim(
+            "classical CMG SRSL stays trapped near the singular set (after ~5 s), slow convergence",
+            cmg_trapped_s > 0.5 * (float(p["t_final"]) - 5.0) and m["cmg"]["final_sigma_norm"] > 1e-3,
+            f"CMG delta ~ 0 intervals {cmg_near[:4]} ({cmg_trapped_s:.1f} s after 5 s); final |sigma| "
+            f"{m['cmg']['final_sigma_norm']:.2e}",
+            ref="4.3.1, Figs 4.4-4.5",
+            expected="not reproduced",
+            why="with docs/reference.md's pyramid the CMG leaves the singular set within 0.1 s and converges "
+            "like the VSCMG; with pyramid=mirrored it is trapped (delta ~ 0 from 4 s, |sigma(500 s)| = 0.039)",
+        )
+    )
     traj = {**{k: v for k, v in mj.items()}, **_prefixed(ideal, "ideal_"), **_prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
 
@@ -406,11 +430,12 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
     }
     ref = {"gimbal_rates_converge_after_s": "10-20", "K_gd": 1.0}
     checks = [
-        Check(
+        claim(
             f"gimbal rates track (4.76) after {p['track_after']:g} s within 5 % of the peak",
             m["max_tracking_error_after_rel_peak"] <= 0.05,
             f"max |gd - gd_d| after {p['track_after']:g} s = {m['max_tracking_error_after']:.3g} rad/s = "
             f"{100 * m['max_tracking_error_after_rel_peak']:.2f} % of peak {peak:.3g} rad/s",
+            ref="4.2.4, Fig 4.6",
         ),
         _saturation_check("acceleration law", m["wheel_saturation"]),
     ]
@@ -593,36 +618,62 @@ def _null_claim_checks(
         c = results["cmg"]
         diff = float(np.max(np.abs(results["vscmg"]["gamma"] - c["gamma"])))
         return [
-            Check(
+            claim(
                 "null-1 equals the CMG null motion",
                 diff < 1e-6 and v["final_gamma_error_deg"] < 1.0,
                 f"max |gamma_VSCMG - gamma_CMG| = {np.degrees(diff):.2e} deg; final error {v['final_gamma_error_deg']:.3f} deg",
+                ref="4.3.2, Fig 4.7",
             )
         ]
     if case in (2, 4):
         c = m["cmg"]
         return [
-            Check(
+            claim(
                 f"null-{case}: VSCMG gets closer to the target than the CMG",
                 v["final_gamma_error_deg"] < c["final_gamma_error_deg"],
                 f"final max gimbal error VSCMG {v['final_gamma_error_deg']:.2f} deg, CMG {c['final_gamma_error_deg']:.2f} deg",
+                ref=f"4.3.2, Fig {'4.8' if case == 2 else '4.10'}",
+            ),
+            claim(
+                f"null-{case}: the VSCMG null motion reaches (very close to) the target",
+                v["final_gamma_error_deg"] < 5.0,
+                f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg at {float(p['t_final']):g} s ('very close' "
+                "read as < 5 deg)",
+                ref=f"4.3.2, Fig {'4.8' if case == 2 else '4.10'}",
+                expected="reproduced" if case == 2 else "not reproduced",
+                why=""
+                if case == 2
+                else "from gamma = (0, 0, 0, 20) deg with a_RW = 0 the gimbals are still 22 deg "
+                "from the target at 60 s; the text gives no number and the cause is not identified",
+            ),
+        ]
+    if case == 3:
+        return [
+            claim(
+                "null-3: with a_RW = 1 the gimbals reach the target and the wheels return to their speed",
+                v["final_gamma_error_deg"] < 5.0 and v["final_Omega_error"] < 0.01 * float(p["Omega0"]),
+                f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg (< 5 asked), wheel speeds "
+                f"{np.round(v['final_Omega'], 3).tolist()} rad/s",
+                ref="4.3.2, Fig 4.9",
             )
         ]
     if case == 5:
         return [
-            Check(
+            claim(
                 "null-5: gimbals stall far from the target",
                 v["final_gamma_error_deg"] > 10.0,
                 f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg; wheel-speed error {v['final_Omega_error']:.3g} rad/s",
+                ref="4.3.2, Fig 4.11",
             )
         ]
     if case == 6:
         rw = m["rw"]
         return [
-            Check(
+            claim(
                 "null-6: wheel speeds reversed by the VSCMG null motion, not by the pure RW null motion",
                 v["final_Omega_error"] < 0.05 * float(p["Omega0"]) < rw["final_Omega_error"],
                 f"final max |Omega - Omega_f| VSCMG {v['final_Omega_error']:.3g}, pure RW {rw['final_Omega_error']:.3g} rad/s",
+                ref="4.3.2, Fig 4.12",
             )
         ]
     return []

@@ -36,7 +36,8 @@ from controllers.velocity import (
     eqv_feedback_scalar,
 )
 from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
+from eqv.lab.format import fmt
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register
 from eqv.laws import ChainLaw, RigidBodyLaw
 from eqv.metrics import (
     exponential_error,
@@ -234,13 +235,14 @@ ROUNDING_FLOOR = 1e-10
 def _exact_check(exact: dict[str, float], dt: float, tol: float) -> Check:
     red = exact["deviation_reduction_at_half_dt"]
     at_floor = exact["max_ln_deviation"] < ROUNDING_FLOOR  # too small for a step-halving test
-    return Check(
+    return claim(
         "kinetic energy is T0 exp(-2 P^eta t) to within RK4 integration error (3.98)",
         exact["max_ln_deviation"] < tol and (at_floor or 10.0 < red < 24.0),
         f"max |ln T - ln T0 + 2Pt| = {exact['max_ln_deviation']:.2e} at dt = {dt} (limit {tol:.0e}), "
         f"{exact['max_ln_deviation_half_dt']:.2e} at dt/2 (x{red:.1f} smaller, RK4: ~16"
         f"{'; at the rounding floor' if at_floor else ''}); "
         f"fitted rate {exact['fitted_rate']:.10f} vs 2P = {exact['predicted_rate_2P']}",
+        ref="(3.86), (3.98), Figs 3.9-3.11",
     )
 
 
@@ -333,20 +335,23 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
             me["max_rel_diff_3_87_vs_3_88"] < 1e-10,
             f"max relative difference {me['max_rel_diff_3_87_vs_3_88']:.1e}",
         ),
-        Check(
+        claim(
             "EQV: one decade of T per ~1.5 s (within 15%)",
             abs(me["s_per_decade_final"] / 1.5 - 1) < 0.15,
             f"{me['s_per_decade_final']:.3f} s per decade (= ln10 / (2 P^eta))",
+            ref="3.6.3.1, Fig 3.9",
         ),
-        Check(
+        claim(
             "xdot: one decade of T per ~5 s at the end (within 30%)",
             abs(mx["s_per_decade_final"] / 5 - 1) < 0.3,
             f"{mx['s_per_decade_final']:.3f} s per decade over t >= {late} s",
+            ref="3.6.3.1, Fig 3.9",
         ),
-        Check(
+        claim(
             "EQV final decay ~3x faster than xdot (ratio > 2)",
             metrics["final_rate_ratio_eqv_over_xdot"] > 2,
             f"ratio {metrics['final_rate_ratio_eqv_over_xdot']:.3f}",
+            ref="3.6.3.1, Fig 3.9",
         ),
         Check(
             "Table 3.3 erratum: EQV |Q(t0)| = 6.9 N m with the table's gains",
@@ -384,6 +389,17 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("final decay ratio, P_eta matched", metrics["final_rate_ratio_matched_eqv_over_xdot"], None, ""),
         Row("final decay ratio, P_xdot matched", metrics["final_rate_ratio_eqv_over_matched_xdot"], None, ""),
     ]
+    checks.append(
+        claim(
+            "both laws reach a maximum control effort of about 3.5 N m",
+            abs(me["max_effort"] / 3.5 - 1) < 0.15 and abs(mx["max_effort"] / 3.5 - 1) < 0.15,
+            f"max |Q|: EQV {me['max_effort']:.3g}, xdot {mx['max_effort']:.3g} N m (within 15 % of 3.5 asked)",
+            ref="3.6.3.1, Table 3.3",
+            expected="not reproduced",
+            why="with Table 3.3's gains the EQV law's |Q| is 6.9 N m at t0 (an erratum of the text; "
+            "docs/reference.md): the table's gains do not give equal efforts",
+        )
+    )
     traj = _trajectory({"eqv": eqv, "xdot": xd})
     traj.update(
         {
@@ -450,26 +466,30 @@ def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
     ratio_ok = max(de["peak_thetadot1_over_3"], de["peak_thetadot2_over_3"]) < 0.05
     checks = [
         _exact_check(exact, params["dt"], EXP_TOL),
-        Check(
+        claim(
             "EQV keeps links 1-2 near rest (peak |thetadot_1,2| < 5% of link 3's)",
             ratio_ok,
             f"EQV {de['peak_thetadot1_over_3']:.4f}, {de['peak_thetadot2_over_3']:.4f}; "
             f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}",
+            ref="3.6.3.1, Table 3.4, Fig 3.10",
         ),
-        Check(
+        claim(
             "xdot law sets all links moving (peak |thetadot_1,2| > 5% of link 3's)",
             min(dx["peak_thetadot1_over_3"], dx["peak_thetadot2_over_3"]) > 0.05,
             f"xdot {dx['peak_thetadot1_over_3']:.4f}, {dx['peak_thetadot2_over_3']:.4f}",
+            ref="3.6.3.1, Fig 3.10",
         ),
-        Check(
+        claim(
             "EQV Q_1 near zero (peak |Q_1| < 5% of peak |Q_3|), xdot Q_1 active",
             de["peak_Q1_over_Q3"] < 0.05 and dx["peak_Q1_over_Q3"] > 10 * de["peak_Q1_over_Q3"],
             f"EQV {de['peak_Q1_over_Q3']:.4f}, xdot {dx['peak_Q1_over_Q3']:.4f}",
+            ref="3.6.3.1, Fig 3.10",
         ),
-        Check(
+        claim(
             "table gains give equal maximum effort (within 5%)",
             abs(metrics["peak_effort_ratio_eqv_over_xdot"] - 1) < 0.05,
             f"EQV {me['max_effort']:.5f} N m, xdot {mx['max_effort']:.5f} N m; matched P_eta = {m_eta.gain:.4f}",
+            ref="3.6.3.1, Table 3.4",
         ),
     ]
     rows = [
@@ -631,15 +651,21 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
     }
     checks = [
         _exact_check(exact, params["dt"], RIGID_EXP_TOL),
-        Check(
+        claim(
             "residual T of rate feedback > 100x momentum feedback's (table gains)",
             metrics["residual_T_ratio_rate_over_eqv"] > 100,
             f"ratio {metrics['residual_T_ratio_rate_over_eqv']:.4g}",
+            ref="3.6.3.2, Fig 3.11",
+            expected="not reproduced",
+            why="Table 3.5's inertia is lost in the OCR; with the chosen [[7,3,1],[3,4,-2],[1,-2,7]] the rate law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) times a transient (17.5): > 100 needs lambda_max > ~11",
         ),
-        Check(
+        claim(
             "residual T ratio > 100 with the rate gain matched by the equal-effort rule",
             metrics["residual_T_ratio_matched_rate_over_eqv"] > 100,
             f"P_x matched = {m_x.gain:.4f}: ratio {metrics['residual_T_ratio_matched_rate_over_eqv']:.4g}",
+            ref="3.6.3.2, Fig 3.11",
+            expected="not reproduced",
+            why="Table 3.5's inertia is lost in the OCR; with the chosen [[7,3,1],[3,4,-2],[1,-2,7]] the rate law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) times a transient (17.5): > 100 needs lambda_max > ~11",
         ),
         Check(
             "rate law's endgame T decay rate is 2 P_x / lam_max(I) (linearised Euler equations, within 1%)",
@@ -691,6 +717,28 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
     ]
     traj = _trajectory({"eqv": eqv, "rate": rate})
     traj.update({"rate_matched_T": rate_m["T"], "rate_matched_effort": rate_m["effort"]})
+    why_inertia = (
+        "Table 3.5's inertia is lost in the OCR (docs/reference.md); these times depend on it, and the "
+        "chosen [[7,3,1],[3,4,-2],[1,-2,7]] was fixed before running"
+    )
+    checks += [
+        claim(
+            "the rate law's T becomes exponential only after about 2 s",
+            None if onset is None else abs(onset / 2.0 - 1) <= 0.3,
+            f"log-linear from t = {fmt(onset)} s ('about' read as within 30 %)",
+            ref="3.6.3.2, Fig 3.11",
+            expected="not reproduced",
+            why=why_inertia,
+        ),
+        claim(
+            "|omega| under the momentum law is smaller only after about 6 s",
+            None if w_cross is None else abs(w_cross / 6.0 - 1) <= 0.3,
+            f"momentum |omega| < rate |omega| from t = {fmt(w_cross)} s ('about' read as within 30 %)",
+            ref="3.6.3.2, Fig 3.11",
+            expected="not reproduced",
+            why=why_inertia,
+        ),
+    ]
     return StudyResult(_f(metrics), reference, checks, traj, rows)
 
 

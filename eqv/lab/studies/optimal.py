@@ -18,7 +18,7 @@ import numpy as np
 
 from eqv import attitude as att
 from eqv import optimal as opt
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
 from viz.figures import FigureSpec, Panel
 
 PARAMS: dict[str, Any] = {
@@ -182,39 +182,45 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
             all(s.defect < TOL["defect"] for s in sols.values()),
             f"defects {', '.join(f'{f} {s.defect:.1e}' for f, s in sols.items())}",
         ),
-        Check(
+        claim(
             "costs agree to 1e-6 relative" + note_G,
             J_rel < TOL["J_rel"],
             f"J = {', '.join(f'{f} {v:.12f}' for f, v in J.items())}; max rel diff {J_rel:.2e}",
+            ref="2.3.5, Table 2.3",
         ),
-        Check(
+        claim(
             "attitude histories agree to 1e-5 rad" + note_G,
             att_max < TOL["attitude_rad"],
             f"max rotation angle between formulations {att_max:.2e} rad",
+            ref="2.3.5, Figs 2.9-2.10",
         ),
-        Check(
+        claim(
             "the optimal maneuver rotates through Phi = 180 deg and switches",
             bool(Phi.max() > np.pi and sw.switches),
             f"Phi from {np.rad2deg(Phi[0]):.1f} to max {np.rad2deg(Phi.max()):.1f} deg; switches at "
             f"{[round(e.t, 4) for e in sw.switches]} s",
+            ref="2.3.5, Fig 2.9",
         ),
-        Check(
+        claim(
             "H continuous across each switch to 1e-8 (2.125)",
             bool(sw.switches) and H_jump < TOL["H_jump"],
             f"max |H+ - H-| = {H_jump:.2e}",
+            ref="Theorem 2.2, (2.125)",
         ),
-        Check(
+        claim(
             "costate jump equals (2.121) to 1e-8",
             bool(sw.switches)
             and jump_int < TOL["costate_jump"]
             and jump_ind.get("pure_pair_vs_2121", np.inf) < TOL["costate_jump"],
             f"switching solution {jump_int:.2e}; pure sigma^S vs (2.121) of pure sigma "
             f"{jump_ind.get('pure_pair_vs_2121', float('nan')):.2e}",
+            ref="(2.121)",
         ),
-        Check(
+        claim(
             "single-axis case matches (2.130)-(2.136) to 1e-8 for every c",
             single_max < TOL["single_axis"],
             f"max error {single_max:.2e} over c = {list(params['single_axis_c'])}",
+            ref="(2.130)-(2.136)",
         ),
         Check(
             "dJ/du vanishes to 1e-5 relative (finite differences, Euler parameters)",
@@ -224,10 +230,11 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     ]
     if problem.c == 1.0 and sw.switches:
         checks.append(
-            Check(
+            claim(
                 "|Lambda_sigma| continuous on sigma^2 = 1 (Corollary 2.1)",
                 lam_norm_jump < TOL["costate_jump"],
                 f"max ||Lambda+| - |Lambda-|| = {lam_norm_jump:.2e}",
+                ref="Corollary 2.1",
             )
         )
     rows = [Row(f"J ({f})", v, "same for all three", "") for f, v in J.items()]

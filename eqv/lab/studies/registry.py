@@ -15,17 +15,67 @@ import numpy as np
 from eqv.errors import InputError
 from viz.figures import FigureSpec
 
+#: Statuses of a claim: the dissertation's statement holds in our measurement, does not, or cannot be
+#: measured with these parameters (the run does not reach what the claim is about).
+CLAIM_STATUSES = ("reproduced", "not reproduced", "not evaluable")
+
 
 @dataclass(frozen=True)
 class Check:
-    """One pass/fail test of a dissertation claim, measured by the program."""
+    """A verification or a claim, measured by the program.
+
+    A *verification* (``kind="verification"``) proves our implementation (an identity, MuJoCo against
+    an independent integration, a bound, a convergence order): it must pass. A *claim*
+    (``kind="claim"``, made with :func:`claim`) is a statement of the dissertation, measured: its
+    ``status`` is ``reproduced``, ``not reproduced`` or ``not evaluable``, and the study declares the
+    status it ``expected`` (with ``why`` when that is not ``reproduced``), like a strict expected failure.
+    """
 
     name: str
-    passed: bool
+    passed: bool | None
     detail: str
+    kind: str = "verification"
+    ref: str = ""
+    expected: str = "reproduced"
+    why: str = ""
+
+    @property
+    def status(self) -> str:
+        """``passed`` / ``failed`` for a verification; the claim status for a claim."""
+        if self.kind == "verification":
+            return "passed" if self.passed else "failed"
+        return "not evaluable" if self.passed is None else "reproduced" if self.passed else "not reproduced"
+
+    @property
+    def ok(self) -> bool:
+        """A verification passed, or a claim has the status the study expects."""
+        return bool(self.passed) if self.kind == "verification" else self.status == self.expected
 
     def as_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "passed": bool(self.passed), "detail": self.detail}
+        out: dict[str, Any] = {
+            "name": self.name,
+            "kind": self.kind,
+            "passed": self.passed,
+            "status": self.status,
+            "detail": self.detail,
+        }
+        if self.kind == "claim":
+            out.update(ref=self.ref, expected=self.expected, why=self.why, changed=not self.ok)
+        return out
+
+
+def claim(
+    name: str, holds: bool | None, detail: str, *, ref: str, expected: str = "reproduced", why: str = ""
+) -> Check:
+    """A claim of the dissertation (see :class:`Check`): ``holds`` None when it is not evaluable.
+
+    ``expected`` is the status the study declares (``reproduced`` unless a reason, ``why``, is known).
+    """
+    if expected not in CLAIM_STATUSES:
+        raise ValueError(f"expected must be one of {CLAIM_STATUSES}, got {expected!r}")
+    if expected != "reproduced" and not why:
+        raise ValueError(f"claim {name!r}: an expected status {expected!r} needs its reason (why)")
+    return Check(name, None if holds is None else bool(holds), detail, "claim", ref, expected, why)
 
 
 @dataclass(frozen=True)
@@ -49,7 +99,7 @@ class StudyResult:
     reference : dict
         The dissertation's numbers for the same quantities.
     checks : list of Check
-        Pass/fail tests of the claims.
+        Verifications and claims (see :class:`Check`).
     trajectory : dict of str -> ndarray
         Signals the dissertation's figures plot; must contain ``t``.
     rows : list of Row
