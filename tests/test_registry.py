@@ -64,3 +64,10 @@ def test_short_run_produces_what_the_study_declares(name):
     assert all(isinstance(c.passed, bool) for c in result.checks if c.kind == "verification")
     assert all(isinstance(r, Row) and r.quantity for r in result.rows)
     assert wall < 60, f"{name}: the quick run took {wall:.1f} s"
+
+
+def test_every_parameter_has_units_and_meaning():
+    from eqv.lab.studies.registry import describe_param
+
+    missing = sorted({k for s in STUDIES.values() for k in s.params if not describe_param(k)})
+    assert not missing, f"parameters without an entry in registry.PARAMETERS: {missing}"

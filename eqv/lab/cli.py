@@ -8,20 +8,31 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import signal
 import sys
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-from eqv.errors import ConvergenceError, RunInterrupted, SimulationError
+from eqv.errors import ConvergenceError, InputError, RunInterrupted, SimulationError
+from eqv.lab.executor import default_workers
 from eqv.lab.rundir import OutputError
 from eqv.sim import STOP
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from eqv.lab.studies import load_all
+    from eqv.lab.studies import get, load_all
+    from eqv.lab.studies.registry import describe_param
 
+    if args.study:
+        s = get(args.study)
+        print(f"{s.name}  [{s.ref}]  {s.summary}\n")
+        print("parameters (what --set, --grid and --random accept):")
+        width = max(len(k) for k in s.params)
+        for k, v in s.params.items():
+            print(f"  {k.ljust(width)}  = {json.dumps(v)}  {describe_param(k)}")
+        return 0
     studies = load_all()
     width = max(len(n) for n in studies)
     for name in sorted(studies):
@@ -45,6 +56,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             parse_overrides(get(n), args.set)
     mode = "none" if args.no_rerun else ("spawn" if args.spawn else ("connect" if args.connect is not None else "file"))
     url = args.connect or None
+    workers = min(args.workers or default_workers(), len(names))
+    if workers > 1:
+        return _run_parallel(names, args, mode, url, workers)
     failed = []
     with _stop_on_signals():
         for n in names:
@@ -69,14 +83,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 @contextlib.contextmanager
-def _stop_on_signals() -> Iterator[None]:
+def _stop_on_signals(forward: Any = None) -> Iterator[None]:
     """SIGINT and SIGTERM ask the running simulation to stop at its next step (a second signal stops at
-    once); the runner then writes the partial results with status ``interrupted``."""
+    once); the runner then writes the partial results with status ``interrupted``. ``forward(signum)``
+    passes the signal on (to worker processes that did not receive it themselves)."""
 
     def handler(signum: int, frame: Any) -> None:
         if STOP.is_set():
             raise KeyboardInterrupt
         STOP.set(signum)
+        if forward is not None and signum == signal.SIGTERM:
+            forward(signum)
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     STOP.clear()
@@ -85,6 +102,115 @@ def _stop_on_signals() -> Iterator[None]:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: str | None, workers: int) -> int:
+    """Studies in worker processes; each study's console output printed whole, in the order of ``names``."""
+    from tqdm import tqdm
+
+    from eqv.lab.executor import Executor
+    from eqv.lab.runner import run_study_task
+
+    tasks = [(run_study_task, (n, str(args.out), list(args.set or ()), mode, url, not args.no_figures)) for n in names]
+    results: dict[str, dict[str, Any]] = {}
+    printed = 0
+    codes: list[int] = []
+    failed: list[str] = []
+    bar = tqdm(total=len(names), desc="studies", unit="study", disable=args.no_progress or not sys.stderr.isatty())
+    with Executor(workers=workers, on_signal="stop") as ex, _stop_on_signals(forward=ex.signal_workers):
+        for res in ex.map_unordered(tasks, stop=STOP):
+            results[res["name"]] = res
+            bar.update(1)
+            while printed < len(names) and names[printed] in results:  # stable order, each study whole
+                r = results[names[printed]]
+                if r["output"]:
+                    bar.write(r["output"])
+                if r["error"]:
+                    bar.write(f"eqv: {r['name']}: {r['error']}", file=sys.stderr)
+                    codes.append(r["exit"])
+                elif not r["ok"]:
+                    failed.append(r["name"])
+                printed += 1
+    bar.close()
+    interrupted = [c for c in codes if c > 128]
+    if interrupted or STOP.is_set():
+        return interrupted[0] if interrupted else 128 + STOP.signum
+    if codes:
+        return max(codes)
+    if failed:
+        print(f"\na verification failed or a claim changed its status in: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from eqv.lab import sweep
+
+    if args.spec:
+        spec = sweep.SweepSpec.from_file(_spec_path(args.spec))
+        if args.study and args.study != spec.study:
+            raise InputError(f"the spec is a sweep of {spec.study!r}, not {args.study!r}")
+    else:
+        if not args.study:
+            raise InputError("eqv sweep needs a STUDY or --spec FILE")
+        grid = {}
+        for k, v in sweep.parse_assignments(args.grid or [], "--grid").items():
+            try:
+                grid[k] = json.loads(v)
+            except json.JSONDecodeError:
+                raise InputError(f"--grid {k}: {v!r} is not a JSON list") from None
+        fixed = {}
+        for k, v in sweep.parse_assignments(args.set or [], "--set").items():
+            try:
+                fixed[k] = json.loads(v)
+            except json.JSONDecodeError:
+                fixed[k] = v
+        rows = sweep.read_rows(args.rows_from) if args.rows_from else []
+        spec = sweep.SweepSpec(
+            study=args.study,
+            fixed=fixed,
+            grid=grid,
+            random=sweep.parse_assignments(args.random or [], "--random"),
+            samples=args.samples,
+            seed=args.seed,
+            rows=rows,
+        )
+    with _stop_on_signals():
+        table = sweep.run(
+            spec,
+            args.out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            keep_trajectories=args.keep_trajectories,
+            progress=not args.no_progress and sys.stderr.isatty(),
+        )
+    status = table.column("status").to_pylist() if table.num_rows else []
+    print(
+        f"{args.out}: {len(status)} runs ({status.count('ok')} ok, {status.count('failed')} failed, "
+        f"{status.count('error')} errors)"
+    )
+    if STOP.is_set():
+        return 128 + STOP.signum
+    return 0
+
+
+def _spec_path(spec: str) -> Path:
+    """A spec file, or the name of a sweep shipped in sweeps/ (``three-link-eqv-vs-rate``)."""
+    p = Path(spec)
+    if p.exists():
+        return p
+    shipped = Path(__file__).resolve().parents[2] / "sweeps" / f"{spec}.json"
+    if shipped.exists():
+        return shipped
+    raise InputError(f"--spec {spec!r}: no such file, and no shipped sweep of that name in sweeps/")
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from eqv.lab.compare import compare
+
+    print(compare(args.dir, by=args.by or (), figures=not args.no_figures))
+    return 0
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -113,7 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="eqv", description="Schaub (1998) studies on MuJoCo: run, check, report, view")
     sub = p.add_subparsers(dest="command", required=True)
 
-    sp = sub.add_parser("list", help="list the registered studies")
+    sp = sub.add_parser("list", help="list the registered studies, or one study's parameters")
+    sp.add_argument("study", nargs="?", metavar="STUDY", help="show this study's parameters, defaults and meaning")
     sp.set_defaults(func=_cmd_list)
 
     sp = sub.add_parser("run", help="run studies and write DIR/NAME/{results.json,trajectory.npz,recording.rrd}")
@@ -134,7 +261,44 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-rerun", action="store_true", help="do not write a Rerun recording")
     sp.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
     sp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    sp.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run studies in N worker processes (default: all cores; 1: in this process)",
+    )
     sp.set_defaults(func=_cmd_run)
+
+    sp = sub.add_parser("sweep", help="run a study over a parameter space into DIR/runs.parquet")
+    sp.add_argument("study", nargs="?", metavar="STUDY", help="the study (see `eqv list`)")
+    sp.add_argument("--out", required=True, metavar="DIR", help="sweep folder (runs.parquet, parts/, sweep.json)")
+    sp.add_argument("--spec", metavar="FILE", help="a sweep spec (JSON) or the name of one in sweeps/")
+    sp.add_argument("--grid", action="append", metavar="KEY=JSON_LIST", help="grid values (cartesian product)")
+    sp.add_argument(
+        "--random",
+        action="append",
+        metavar="KEY=DIST",
+        help="Monte Carlo: uniform(a,b), normal(mu,sigma), loguniform(a,b), inertia(lo,hi), mrp_uniform, quat_uniform",
+    )
+    sp.add_argument("--samples", type=int, default=1, help="draws per grid point with --random")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    sp.add_argument("--from", dest="rows_from", metavar="FILE", help="rows of parameters (CSV, Parquet, JSON)")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="a fixed override, as in eqv run")
+    sp.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="local worker processes (default: all cores)"
+    )
+    sp.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask cluster (tcp://host:8786)")
+    sp.add_argument("--resume", action="store_true", help="finish an interrupted sweep without redoing runs")
+    sp.add_argument("--keep-trajectories", action="store_true", help="also keep every run's trajectory (Parquet)")
+    sp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sp.set_defaults(func=_cmd_sweep)
+
+    sp = sub.add_parser("compare", help="write DIR/COMPARE.md (and figures) from a sweep")
+    sp.add_argument("dir", metavar="DIR")
+    sp.add_argument("--by", action="append", metavar="KEY", help="group by this parameter (repeatable)")
+    sp.add_argument("--no-figures", action="store_true", help="no PNG figures")
+    sp.set_defaults(func=_cmd_compare)
 
     sp = sub.add_parser("check", help="cross-check the EQV layer against MuJoCo on any MJCF model")
     try:

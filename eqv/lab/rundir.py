@@ -78,6 +78,51 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), str(b))
 
 
+class DirectoryLock:
+    """An exclusive ``fcntl.flock`` on ``path`` (created if missing) holding the writer's pid, host and start.
+
+    :meth:`acquire` fails at once with :class:`~eqv.errors.InputError` naming the holder; the kernel
+    releases the lock when the holding process dies, so a crashed writer never blocks the next one.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._fd: int | None = None
+
+    def acquire(self, *, what: str, run_id: str = "") -> None:
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise InputError(describe_os_error(exc, self.path.parent)) from None
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.read(fd, 4096).decode(errors="replace").strip() or "another process"
+                os.close(fd)
+                raise InputError(
+                    f"{what} is being written by {holder}; wait for it to finish or choose another --out"
+                ) from None
+        os.ftruncate(fd, 0)
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "run_id": run_id,
+        }
+        os.write(fd, json.dumps(info).encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            try:
+                os.ftruncate(self._fd, 0)
+            except OSError:
+                pass
+            os.close(self._fd)  # closing releases the flock
+            self._fd = None
+
+
 class RunDirectory:
     """Context manager for writing one run into ``parent/name`` under the contract above.
 
@@ -92,50 +137,21 @@ class RunDirectory:
         self.run_id = run_id or new_run_id()
         self.path = self.parent / f".{name}.tmp-{self.run_id}"
         self._old = self.parent / f".{name}.old"
-        self._lock_path = self.parent / f".{name}.lock"
-        self._lock_fd: int | None = None
+        self._lock = DirectoryLock(self.parent / f".{name}.lock")
         self.committed = False
 
     # ------------------------------------------------------------------ locking
     def _acquire(self) -> None:
         try:
             self.parent.mkdir(parents=True, exist_ok=True)
-            if not self.parent.is_dir():
-                raise InputError(f"--out {self.parent} is not a directory")
-            fd = os.open(self._lock_path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
             raise InputError(describe_os_error(exc, self.parent)) from None
-        if fcntl is not None:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                holder = os.read(fd, 4096).decode(errors="replace").strip() or "another process"
-                os.close(fd)
-                raise InputError(
-                    f"{self.final} is being written by {holder}; wait for it to finish or choose another --out"
-                ) from None
-        os.ftruncate(fd, 0)
-        os.write(
-            fd,
-            json.dumps(
-                {
-                    "pid": os.getpid(),
-                    "host": socket.gethostname(),
-                    "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-                    "run_id": self.run_id,
-                }
-            ).encode(),
-        )
-        self._lock_fd = fd
+        if not self.parent.is_dir():
+            raise InputError(f"--out {self.parent} is not a directory")
+        self._lock.acquire(what=str(self.final), run_id=self.run_id)
 
     def _release(self) -> None:
-        if self._lock_fd is not None:
-            try:
-                os.ftruncate(self._lock_fd, 0)
-            except OSError:
-                pass
-            os.close(self._lock_fd)  # closing releases the flock
-            self._lock_fd = None
+        self._lock.release()
 
     def _recover(self) -> None:
         """Undo what a crashed writer left: a parked old directory without a final one, temporaries."""

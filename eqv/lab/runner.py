@@ -284,3 +284,43 @@ def run_study(
     echo(f"\n== {name} ({study.ref}) - {wall:.1f} s - {verdict} ({n_claims} claims)")
     echo(table(result))
     return passed
+
+
+def run_study_task(
+    name: str, out_dir: str, overrides: Sequence[str], rerun: str, url: str | None, figures: bool
+) -> dict[str, Any]:
+    """:func:`run_study` in a worker process with its console output kept whole (for ``eqv run --workers``).
+
+    Returns ``{"name", "ok", "output", "error", "exit"}``: ``exit`` is the code the CLI would give for
+    an exception (1 failure, 2 bad input, 128 + signal for an interrupt), 0 when the study ran.
+    """
+    from eqv.errors import ConvergenceError, SimulationError
+    from eqv.lab.rundir import OutputError
+
+    lines: list[str] = []
+    out: dict[str, Any] = {"name": name, "ok": False, "output": "", "error": None, "exit": 0}
+    try:
+        out["ok"] = run_study(
+            name,
+            Path(out_dir),
+            overrides=overrides,
+            rerun=rerun,
+            url=url,
+            progress=False,
+            figures=figures,
+            echo=lambda *a: lines.append(" ".join(str(x) for x in a)),
+        )
+    except RunInterrupted as exc:
+        t = exc.partial.t[-1] if exc.partial is not None and len(exc.partial.t) else 0.0
+        out.update(
+            error=f"interrupted at t = {t:.6g} s; partial results kept (status interrupted)",
+            exit=128 + (exc.signum or 2),
+        )
+    except (ConvergenceError, SimulationError, OutputError) as exc:
+        out.update(error=f"{type(exc).__name__}: {exc}", exit=1)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        out.update(error=f"error: {exc}", exit=2)
+    except Exception as exc:  # a bug: one line
+        out.update(error=f"internal error: {type(exc).__name__}: {exc}", exit=1)
+    out["output"] = "\n".join(lines)
+    return out

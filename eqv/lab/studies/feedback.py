@@ -673,10 +673,11 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             f"measured {endgame_measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
             f"The residual ratio at t_f is about exp(t_f (2 P_eta - 2 P_x / lam_max)) times the transient",
         ),
-        Check(
+        claim(
             "equal maximum effort at t0 with the table's gains (within 1%)",
             abs(metrics["effort_t0_eqv"] / metrics["effort_t0_rate"] - 1) < 0.01,
-            f"{metrics['effort_t0_eqv']:.4f} vs {metrics['effort_t0_rate']:.4f} N m",
+            f"{metrics['effort_t0_eqv']:.4f} vs {metrics['effort_t0_rate']:.4f} N m (the inertia is our choice)",
+            ref="3.6.3.2, Table 3.5",
         ),
         Check(
             "MuJoCo's rate-feedback run matches Euler's equations (3.73) (scipy) to RK4 accuracy",

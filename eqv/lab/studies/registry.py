@@ -174,6 +174,76 @@ class Study:
             self.requires(params)
 
 
+#: Units and meaning of the studies' parameters (``eqv list STUDY``); names follow the dissertation.
+PARAMETERS: dict[str, str] = {
+    "inertia": "kg m^2: body inertia [I] (principal moments, or the full 3x3 matrix)",
+    "sigma0": "initial MRP attitude sigma(0) (2.31)",
+    "omega0": "rad/s: initial body angular velocity omega(0)",
+    "omega0_deg": "deg/s: initial body angular velocity omega(0)",
+    "P": "N m s: rate gains [P] (diagonal) of (2.71) / (4.61)",
+    "K": "N m: MRP attitude gain K of (2.71) / (4.61); for the chains, the spring stiffness",
+    "u_max": "N m: control saturation per axis of (2.88)",
+    "dt": "s: fixed RK4 step",
+    "t_final": "s: simulated time",
+    "tf": "s: final time of the optimal control problem",
+    "record_every": "steps between recorded states",
+    "independent_tolerance": "rad, rad/s: agreement asked of MuJoCo against the independent integration",
+    "K1": "terminal attitude weight of (2.102)",
+    "K2": "terminal rate weight of (2.102)",
+    "K3": "running attitude weight of (2.102)",
+    "K4": "running rate weight of (2.102)",
+    "R": "control weight [R] of (2.102)",
+    "penalty": "attitude penalty: g (2.92) or G (2.94)",
+    "c": "MRP switching surface |sigma| = c of the optimal control (2.121)",
+    "nodes": "multiple-shooting intervals",
+    "direct_intervals": "intervals of the direct (L-BFGS) first guess",
+    "gradient_directions": "random directions of the dJ/du check",
+    "gradient_eps": "finite-difference step of the dJ/du check",
+    "n_out": "recorded samples of the optimal trajectory",
+    "l": "m: link lengths",
+    "m": "kg: link (tip) masses",
+    "theta0_deg": "deg: initial absolute link angles theta(0)",
+    "thetadot0_deg": "deg/s: initial link rates",
+    "rtol": "relative tolerance of the adaptive (solve_ivp) integration",
+    "samples": "recorded states",
+    "delta": "treatment of the constraint matrix Delta: eigen (3.51)-(3.56) or direct",
+    "P_eta": "1/s: EQV feedback gain P^eta of (3.87) / (3.107)",
+    "P_xdot": "N m s: rate gain of the theta-dot law (3.89)",
+    "P_x": "N m s: rate gain of (3.76)",
+    "late_from": "s: start of the late window of the decay-rate fits",
+    "coupling_sweep": "scalings of the inertia's off-diagonal terms for the residual-T sensitivity",
+    "Omega0": "rad/s: initial wheel speed",
+    "Ws0": "weight W_s0 of the RW modes (4.72)",
+    "Wg": "weight W_g of the gimbals",
+    "mu": "RW-mode weight decay mu of (4.72)",
+    "K_gd": "1/s: gimbal-rate gain of the acceleration law (4.83)",
+    "alpha0": "SR-inverse gain alpha_0 of the CMG law (4.93) (not given in the text)",
+    "O0": "orthogonality threshold O_0 of (4.94)",
+    "dP0": "dither amplitude of (4.95)",
+    "servo_gain": "1/s: gimbal-rate servo on MuJoCo",
+    "h_bar": "N m s: momentum scale of the singularity index",
+    "wheel_speed_limit": "rad/s: wheel-speed limit (reported, never clipped)",
+    "delta_tol": "threshold below which delta counts as ~0",
+    "pyramid": "pyramid convention: reference or mirrored",
+    "track_after": "s: start of the window where (4.76) tracking is judged",
+    "gamma0_deg": "deg: initial gimbal angles",
+    "gamma_f_deg": "deg: target gimbal angles of the null motion",
+    "Omega_f_factor": "target wheel speeds as a multiple of Omega0",
+    "a_RW": "weight of the wheel-speed target (4.91)",
+    "a_CMG": "weight of the gimbal-angle target (4.91)",
+    "k_e": "1/s: null-motion gain k_e of (4.91)",
+    "Ws": "weight W_s of the RW modes in the null motion",
+    "gamma_dot0": "rad/s: initial gimbal rates",
+    "single_axis_c": "switching surfaces c of the single-axis check (2.130)-(2.136)",
+    "single_axis_phi_deg": "deg: initial and final angles of the single-axis check",
+}
+
+
+def describe_param(key: str) -> str:
+    """Units and meaning of a study parameter ('' when the glossary has none)."""
+    return PARAMETERS.get(key, "")
+
+
 def require(condition: bool, message: str) -> None:
     """Raise :class:`~eqv.errors.InputError` with ``message`` unless ``condition`` (for ``Study.requires``)."""
     if not condition:

@@ -1,0 +1,571 @@
+"""Sweeps: a study run over a parameter space, in parallel, into a Parquet run table that survives faults.
+
+A :class:`SweepSpec` names a study and its parameter space: fixed overrides (``--set``), a cartesian
+grid (``--grid KEY=JSON_LIST``), Monte Carlo draws (``--random KEY=DIST`` with ``samples`` and
+``seed``) and explicit rows (``--from FILE``: CSV, Parquet or JSON). Every run is the study's own run
+with those parameters, so every row has the study's metrics, verifications and claims.
+
+Runs are cut into chunks; each chunk is one task for an executor (:mod:`eqv.lab.executor`: local
+worker processes by default, a Dask cluster with ``scheduler``). Each finished chunk is written as a
+part file ``DIR/parts/part-NNNNNN.parquet`` (atomically), so a crash loses at most the chunks in
+flight; ``resume`` skips the runs already in parts; SIGINT stops submitting, lets the running chunks
+finish and keeps everything written. ``DIR/runs.parquet`` is the whole table, ``DIR/sweep.json``
+the spec, package versions, git revision and host.
+
+Distributions of ``--random``: ``uniform(a, b)``, ``normal(mu, sigma)``, ``loguniform(a, b)``
+(vector parameters element-wise), ``mrp_uniform`` / ``quat_uniform`` (attitudes uniform on SO(3)
+as short-set MRPs or scalar-first quaternions), ``inertia(lo, hi)`` (a physical rigid-body inertia:
+principal moments in [lo, hi] meeting the triangle inequality, randomly rotated; a 3-vector
+parameter gets the principal moments only).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import platform
+import re
+import signal
+import socket
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from eqv.errors import InputError
+from eqv.lab.rundir import DirectoryLock, OutputError, describe_os_error, write_text_atomic
+
+#: Columns every run row has, before the parameters (``p.<key>``) and metrics (``m.<path>``).
+BASE_COLUMNS = (
+    "run_id",
+    "seed",
+    "overrides",
+    "status",
+    "error",
+    "wall_time_s",
+    "verifications_failed",
+    "failed_checks",
+    "claims_changed",
+)
+
+_DIST = re.compile(
+    r"^\s*(uniform|normal|loguniform|inertia)\s*\(\s*([^,]+)\s*,\s*([^)]+)\s*\)\s*$|"
+    r"^\s*(mrp_uniform|quat_uniform)\s*$"
+)
+
+
+# ----------------------------------------------------------------------------- the spec
+@dataclass(frozen=True)
+class SweepSpec:
+    """A study and its parameter space (see the module docstring).
+
+    ``rows`` are explicit parameter sets; ``grid`` their cartesian product; with ``random`` each grid
+    point (or each row, or the defaults) is repeated ``samples`` times with fresh draws.
+    """
+
+    study: str
+    fixed: dict[str, Any] = field(default_factory=dict)
+    grid: dict[str, list[Any]] = field(default_factory=dict)
+    random: dict[str, str] = field(default_factory=dict)
+    samples: int = 1
+    seed: int = 0
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    chunk: int = 0  # runs per task; 0: chosen from the number of runs and workers
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str]) -> SweepSpec:
+        """A spec from a JSON file (keys as the dataclass fields; ``from`` names a rows file beside it)."""
+        p = Path(path)
+        try:
+            doc = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise InputError(f"sweep spec {str(p)!r} does not exist") from None
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"sweep spec {str(p)!r} is not valid JSON: {exc}") from None
+        if not isinstance(doc, dict) or "study" not in doc:
+            raise InputError(f"sweep spec {str(p)!r} must be a JSON object with at least 'study'")
+        unknown = set(doc) - {
+            "study",
+            "fixed",
+            "grid",
+            "random",
+            "samples",
+            "seed",
+            "rows",
+            "chunk",
+            "from",
+            "description",
+            "question",
+        }
+        if unknown:
+            raise InputError(f"sweep spec {str(p)!r} has unknown keys {sorted(unknown)}")
+        rows = list(doc.get("rows", []))
+        if "from" in doc:
+            rows += read_rows(p.parent / doc["from"])
+        return cls(
+            study=doc["study"],
+            fixed=dict(doc.get("fixed", {})),
+            grid=dict(doc.get("grid", {})),
+            random=dict(doc.get("random", {})),
+            samples=int(doc.get("samples", 1)),
+            seed=int(doc.get("seed", 0)),
+            rows=rows,
+            chunk=int(doc.get("chunk", 0)),
+        )
+
+
+def read_rows(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """Parameter rows from a CSV, Parquet or JSON (a list of objects) file."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"--from {str(p)!r} does not exist")
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".json":
+            rows = json.loads(p.read_text())
+            if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+                raise InputError(f"--from {str(p)!r}: expected a JSON list of objects")
+            return rows
+        if suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            return pq.read_table(p).to_pylist()
+        if suffix == ".csv":
+            import csv
+
+            with open(p, newline="") as f:
+                out = []
+                for r in csv.DictReader(f):
+                    out.append({k: _csv_value(v) for k, v in r.items()})
+                return out
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"--from {str(p)!r} could not be read: {exc}") from None
+    raise InputError(f"--from {str(p)!r}: expected a .csv, .parquet or .json file")
+
+
+def _csv_value(v: str) -> Any:
+    try:
+        return json.loads(v)
+    except json.JSONDecodeError:
+        return v
+
+
+def parse_assignments(items: Sequence[str], option: str) -> dict[str, str]:
+    """``KEY=VALUE`` strings to a dict (VALUE kept as text), with the option named in errors."""
+    out: dict[str, str] = {}
+    for item in items:
+        if "=" not in item:
+            raise InputError(f"{option} expects KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v
+    return out
+
+
+def _draw(dist: str, default: Any, rng: np.random.Generator, key: str) -> Any:
+    m = _DIST.match(dist)
+    if not m:
+        raise InputError(
+            f"--random {key}: {dist!r} is not a distribution; expected uniform(a, b), normal(mu, sigma), "
+            "loguniform(a, b), inertia(lo, hi), mrp_uniform or quat_uniform"
+        )
+    shape = np.shape(default)
+    if m.group(4):
+        from scipy.spatial.transform import Rotation
+
+        q = Rotation.random(random_state=rng).as_quat(scalar_first=True)
+        q = q if q[0] >= 0 else -q  # the short set: |sigma| <= 1
+        value = q[1:] / (1.0 + q[0]) if m.group(4) == "mrp_uniform" else q
+        if np.shape(value) != shape:
+            raise InputError(f"--random {key}={dist}: the parameter has shape {shape}, the draw {np.shape(value)}")
+        return value.tolist()
+    name = m.group(1)
+    try:
+        a, b = float(m.group(2)), float(m.group(3))
+    except ValueError:
+        raise InputError(f"--random {key}: the arguments of {dist!r} must be numbers") from None
+    if name == "inertia":
+        return _random_inertia(a, b, shape, rng, key)
+    if name in ("uniform", "loguniform") and not a < b:
+        raise InputError(f"--random {key}: {name}(a, b) needs a < b, got {dist!r}")
+    if name == "loguniform" and a <= 0:
+        raise InputError(f"--random {key}: loguniform(a, b) needs 0 < a, got {dist!r}")
+    if name == "normal" and b < 0:
+        raise InputError(f"--random {key}: normal(mu, sigma) needs sigma >= 0, got {dist!r}")
+    if name == "uniform":
+        x = rng.uniform(a, b, size=shape)
+    elif name == "normal":
+        x = rng.normal(a, b, size=shape)
+    else:
+        x = np.exp(rng.uniform(math.log(a), math.log(b), size=shape))
+    if isinstance(default, int) and not isinstance(default, bool):
+        return int(round(float(x)))
+    return x.tolist() if shape else float(x)
+
+
+def _random_inertia(lo: float, hi: float, shape: tuple[int, ...], rng: np.random.Generator, key: str) -> Any:
+    """Principal moments uniform in [lo, hi] meeting the triangle inequality, randomly rotated."""
+    if not 0 < lo < hi:
+        raise InputError(f"--random {key}: inertia(lo, hi) needs 0 < lo < hi")
+    for _ in range(1000):
+        J = np.sort(rng.uniform(lo, hi, 3))
+        if J[0] + J[1] >= J[2]:  # a rigid body's principal moments
+            break
+    else:  # pragma: no cover - lo/hi > 1/2 always works; narrow bands are found quickly
+        raise InputError(f"--random {key}: no physical inertia found in [{lo}, {hi}]")
+    if shape == (3,):
+        return J.tolist()
+    if shape != (3, 3):
+        raise InputError(
+            f"--random {key}=inertia(...) needs a 3-vector or 3x3 parameter, the default has shape {shape}"
+        )
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.random(random_state=rng).as_matrix()
+    I = R @ np.diag(J) @ R.T
+    return (0.5 * (I + I.T)).tolist()
+
+
+def expand(spec: SweepSpec) -> list[dict[str, Any]]:
+    """The runs of ``spec``: ``[{"run_id", "seed", "params"}]`` with every parameter checked like ``--set``.
+
+    Unknown keys and bad values raise :class:`~eqv.errors.InputError` before anything runs.
+    """
+    from eqv.lab.runner import parse_overrides
+    from eqv.lab.studies import get
+
+    study = get(spec.study)
+    for opt, keys in (("--set", spec.fixed), ("--grid", spec.grid), ("--random", spec.random)):
+        for k in keys:
+            if k not in study.params:
+                raise InputError(
+                    f"{opt} {k}: study {study.name!r} has no parameter {k!r}; expected one of: "
+                    f"{', '.join(study.params)}"
+                )
+    for k, grid_values in spec.grid.items():
+        if not isinstance(grid_values, list) or not grid_values:
+            raise InputError(f"--grid {k}: expected a non-empty JSON list, got {grid_values!r}")
+    if spec.samples < 1:
+        raise InputError(f"--samples must be a positive integer, got {spec.samples}")
+    if spec.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {spec.seed}")
+    bases = spec.rows or [{}]
+    grid_keys = list(spec.grid)
+    points = [dict(zip(grid_keys, combo)) for combo in itertools.product(*(spec.grid[k] for k in grid_keys))]
+    reps = spec.samples if spec.random else 1
+    seeds = np.random.SeedSequence(spec.seed).spawn(len(bases) * len(points) * reps)
+    runs = []
+    for i, (base, point, rep) in enumerate(itertools.product(bases, points, range(reps))):
+        unknown = set(base) - set(study.params)
+        if unknown:
+            raise InputError(f"--from row {i}: study {study.name!r} has no parameters {sorted(unknown)}")
+        seed = int(seeds[i].generate_state(1)[0])
+        rng = np.random.default_rng(seed)
+        values: dict[str, Any] = {**base, **spec.fixed, **point}
+        for k, dist in spec.random.items():
+            values[k] = _draw(dist, study.params[k], rng, k)
+        params = parse_overrides(study, [f"{k}={json.dumps(v)}" for k, v in values.items()])
+        study.check_params(params)
+        runs.append({"run_id": i, "seed": seed, "params": params, "set": values})
+    return runs
+
+
+# ----------------------------------------------------------------------------- one chunk (runs in a worker)
+def _flatten(x: Any, prefix: str, out: dict[str, Any]) -> None:
+    if isinstance(x, dict):
+        for k, v in x.items():
+            _flatten(v, f"{prefix}.{k}" if prefix else str(k), out)
+    elif isinstance(x, (list, tuple)) and x and all(isinstance(v, (int, float, bool, type(None))) for v in x):
+        out[prefix] = [None if v is None else float(v) for v in x]
+    elif isinstance(x, (list, tuple)):
+        out[prefix] = json.dumps(x)
+    elif isinstance(x, bool) or x is None or isinstance(x, str):
+        out[prefix] = x
+    elif isinstance(x, (int, float, np.integer, np.floating)):
+        v = float(x)
+        out[prefix] = v if math.isfinite(v) else None
+    else:
+        out[prefix] = str(x)
+
+
+def run_chunk(study_name: str, runs: list[dict[str, Any]], traj_dir: str | None = None) -> list[dict[str, Any]]:
+    """Run ``runs`` of ``study_name`` one after another; one row per run (an exception is a row too)."""
+    from eqv.lab.studies import Context, get
+
+    study = get(study_name)
+    rows = []
+    for r in runs:
+        row: dict[str, Any] = {
+            "run_id": r["run_id"],
+            "seed": r["seed"],
+            "status": "ok",
+            "error": None,
+            "verifications_failed": 0,
+            "failed_checks": [],
+            "claims_changed": [],
+        }
+        row["overrides"] = json.dumps(r.get("set", {}), separators=(",", ":"))  # what differs from the defaults
+        for k, v in r["params"].items():
+            _flatten(v, f"p.{k}", row)
+        t0 = time.perf_counter()
+        try:
+            res = study.run(r["params"], Context(progress=False))
+        except Exception as exc:  # a run that raises is a row with status error, never the end of the sweep
+            row.update(status="error", error=f"{type(exc).__name__}: {exc}")
+        else:
+            for k, v in res.metrics.items():
+                _flatten(v, f"m.{k}", row)
+            failed = [c.name for c in res.checks if c.kind == "verification" and not c.passed]
+            row["verifications_failed"] = len(failed)
+            row["failed_checks"] = failed
+            row["claims_changed"] = [c.name for c in res.checks if c.kind == "claim" and not c.ok]
+            for c in res.checks:
+                row[f"{'v' if c.kind == 'verification' else 'c'}.{c.name}"] = c.status
+            row["status"] = "failed" if failed else "ok"
+            if traj_dir is not None:
+                write_trajectory(Path(traj_dir), r["run_id"], res.trajectory)
+        row["wall_time_s"] = time.perf_counter() - t0
+        rows.append(row)
+    return rows
+
+
+def write_trajectory(root: Path, run_id: int, traj: dict[str, np.ndarray]) -> None:
+    """One run's trajectory as ``root/run_id=N/part.parquet`` (Hive-partitioned; wide, components flattened)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    t = np.asarray(traj["t"], float)
+    cols: dict[str, Any] = {"t": t}
+    for k, v in traj.items():
+        a = np.asarray(v)
+        if k == "t" or a.dtype.kind not in "fiub" or a.ndim == 0 or a.shape[0] != t.shape[0]:
+            continue
+        flat = a.reshape(a.shape[0], -1).astype(float)
+        if flat.shape[1] == 1:
+            cols[k] = flat[:, 0]
+        else:
+            for j in range(flat.shape[1]):
+                cols[f"{k}[{j}]"] = flat[:, j]
+    d = root / f"run_id={run_id}"
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = d / f".part.parquet.tmp-{os.getpid()}"
+    pq.write_table(pa.table(cols), tmp, compression="zstd")
+    os.replace(tmp, d / "part.parquet")
+
+
+# ----------------------------------------------------------------------------- the table
+def _write_part(parts: Path, rows: list[dict[str, Any]]) -> Path:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    first = min(r["run_id"] for r in rows)
+    path = parts / f"part-{first:06d}.parquet"
+    tmp = parts / f".{path.name}.tmp-{os.getpid()}"
+    try:
+        pq.write_table(pa.Table.from_pylist(_uniform(rows)), tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(describe_os_error(exc, path)) from None
+    return path
+
+
+def _uniform(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    return [{k: r.get(k) for k in keys} for r in rows]
+
+
+def read_table(out_dir: str | os.PathLike[str]) -> Any:
+    """The run table of a sweep directory (``runs.parquet``, or the part files of an unfinished sweep)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    d = Path(out_dir)
+    if (d / "runs.parquet").exists():
+        return pq.read_table(d / "runs.parquet")
+    parts = sorted((d / "parts").glob("part-*.parquet"))
+    if not parts:
+        raise InputError(f"{str(d)!r} holds no sweep results (expected runs.parquet or parts/part-*.parquet)")
+    return _concat([pq.read_table(p) for p in parts], pa)
+
+
+def _concat(tables: list[Any], pa: Any) -> Any:
+    if not tables:
+        return pa.table({})
+    return pa.concat_tables(tables, promote_options="permissive").sort_by("run_id")
+
+
+def _done_ids(parts: Path) -> set[int]:
+    import pyarrow.parquet as pq
+
+    done: set[int] = set()
+    for p in sorted(parts.glob("part-*.parquet")):
+        try:
+            done.update(int(i) for i in pq.read_table(p, columns=["run_id"]).column("run_id").to_pylist())
+        except Exception:  # a part that cannot be read is redone
+            p.unlink(missing_ok=True)
+    return done
+
+
+def environment() -> dict[str, Any]:
+    """Package versions, git revision (when there is one) and host, for ``sweep.json``."""
+    from importlib import metadata
+
+    versions: dict[str, str | None] = {}
+    for pkg in ("eqv-testbed", "mujoco", "numpy", "scipy", "pyarrow", "distributed"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    rev = None
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).resolve().parent
+        )
+        rev = out.stdout.strip() or None if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {
+        "versions": versions,
+        "git_revision": rev,
+        "host": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+    }
+
+
+# ----------------------------------------------------------------------------- running a sweep
+def run(
+    spec: SweepSpec,
+    out_dir: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    keep_trajectories: bool = False,
+    progress: bool = True,
+    echo: Any = print,
+) -> Any:
+    """Run a sweep into ``out_dir`` and return its run table (a ``pyarrow.Table``, one row per run).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The study and its parameter space.
+    out_dir : path
+        ``runs.parquet``, ``parts/``, ``sweep.json`` (and ``trajectories/`` with ``keep_trajectories``).
+    workers : int, optional
+        Local worker processes (default: all cores).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``): the same sweep on a cluster; failed
+        tasks are retried and a lost worker's tasks rerun elsewhere.
+    resume : bool
+        Finish an interrupted sweep of the same spec: runs already in ``parts/`` are not redone.
+    """
+    from eqv.lab.executor import Executor
+    from eqv.sim import STOP
+
+    runs = expand(spec)
+    d = Path(out_dir)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(describe_os_error(exc, d)) from None
+    lock = DirectoryLock(d / ".sweep.lock")
+    lock.acquire(what=str(d))
+    try:
+        meta_path, parts = d / "sweep.json", d / "parts"
+        doc = {
+            "spec": spec.as_dict(),
+            "runs": len(runs),
+            "environment": environment(),
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        }
+        if meta_path.exists():
+            old = json.loads(meta_path.read_text())
+            if not resume:
+                raise InputError(f"{str(d)!r} already holds a sweep; use --resume to finish it or choose another --out")
+            if old.get("spec") != spec.as_dict():
+                raise InputError(f"--resume: the spec differs from the one in {str(meta_path)!r}")
+        elif resume and parts.exists():
+            raise InputError(f"--resume: {str(d)!r} has parts but no sweep.json")
+        parts.mkdir(exist_ok=True)
+        write_text_atomic(meta_path, json.dumps(doc, indent=2, default=str))
+        done = _done_ids(parts) if resume else set()
+        todo = [r for r in runs if r["run_id"] not in done]
+        if done:
+            echo(f"resuming: {len(done)} of {len(runs)} runs already done")
+        traj_dir = str(d / "trajectories") if keep_trajectories else None
+        with Executor(workers=workers, scheduler=scheduler) as ex:
+            size = spec.chunk or max(1, min(32, math.ceil(len(todo) / (4 * ex.workers)))) if todo else 1
+            chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
+            tasks = [(run_chunk, (spec.study, [_plain(r) for r in c], traj_dir)) for c in chunks]
+            n_ok = n_bad = 0
+            bar = None
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=len(runs), initial=len(done), desc=f"sweep {spec.study}", unit="run")
+            for rows in ex.map_unordered(tasks, stop=STOP):
+                _write_part(parts, rows)
+                n_ok += sum(r["status"] == "ok" for r in rows)
+                n_bad += sum(r["status"] != "ok" for r in rows)
+                if bar is not None:
+                    bar.update(len(rows))
+                    bar.set_postfix(ok=n_ok, failed=n_bad)
+            if bar is not None:
+                bar.close()
+        table = read_table_parts(parts)
+        if STOP.is_set():
+            echo(
+                f"sweep stopped by {signal.Signals(STOP.signum).name}: {table.num_rows} of {len(runs)} runs kept in "
+                f"{parts}; finish with --resume"
+            )
+            return table
+        _write_table(d / "runs.parquet", table)
+        return table
+    finally:
+        lock.release()
+
+
+def read_table_parts(parts: Path) -> Any:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    return _concat([pq.read_table(p) for p in sorted(parts.glob("part-*.parquet"))], pa)
+
+
+def _write_table(path: Path, table: Any) -> None:
+    import pyarrow.parquet as pq
+
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(describe_os_error(exc, path)) from None
+
+
+def _plain(r: dict[str, Any]) -> dict[str, Any]:
+    return {"run_id": r["run_id"], "seed": r["seed"], "params": r["params"], "set": r["set"]}
+
+
+def rerun_command(study: str, row: dict[str, Any]) -> str:
+    """The ``eqv run`` command that reruns one sweep row alone (its overrides of the defaults)."""
+    import shlex
+
+    sets = json.loads(row.get("overrides") or "{}")
+    args = " ".join(
+        f"--set {shlex.quote(f'{k}={json.dumps(v, separators=(chr(44), chr(58)))}')}" for k, v in sets.items()
+    )
+    return f"eqv run {study} {args}".rstrip()

@@ -1,0 +1,271 @@
+"""Sweeps: parameter spaces, rows equal to single runs, part files, resume after SIGINT, a Dask cluster
+that loses a worker, and bad input as one-line errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from eqv.errors import InputError
+from eqv.lab import sweep
+from eqv.lab.runner import run_study
+
+CLI = [sys.executable, "-m", "eqv.lab.cli"]
+
+
+def test_expand_grid_random_rows_and_validation(tmp_path):
+    spec = sweep.SweepSpec(
+        "mrp-tumble",
+        fixed={"t_final": 20.0},
+        grid={"K": [5.0, 7.11]},
+        random={"sigma0": "mrp_uniform", "inertia": "inertia(50, 150)"},
+        samples=3,
+        seed=4,
+    )
+    runs = sweep.expand(spec)
+    assert len(runs) == 6 and [r["run_id"] for r in runs] == list(range(6))
+    for r in runs:
+        p = r["params"]
+        assert p["t_final"] == 20.0 and p["K"] in (5.0, 7.11)
+        assert np.linalg.norm(p["sigma0"]) <= 1.0
+        J = np.sort(p["inertia"])
+        assert 50 <= J[0] and J[2] <= 150 and J[0] + J[1] >= J[2]
+    assert sweep.expand(spec) == runs  # seeded: the same draws again
+    assert len({json.dumps(r["params"]["sigma0"]) for r in runs}) == 6
+    full = sweep.expand(sweep.SweepSpec("eqv-rigid-body", random={"inertia": "inertia(2, 9)"}, samples=5))
+    for r in full:
+        I = np.array(r["params"]["inertia"])
+        lam = np.linalg.eigvalsh(I)
+        assert np.allclose(I, I.T) and lam[0] > 0 and lam[0] + lam[1] >= lam[2] - 1e-12
+    rows = tmp_path / "rows.csv"
+    rows.write_text("K,t_final\n5.0,20.0\n6.0,30.0\n")
+    assert [r["params"]["K"] for r in sweep.expand(sweep.SweepSpec("mrp-tumble", rows=sweep.read_rows(rows)))] == [
+        5.0,
+        6.0,
+    ]
+    for bad, match in [
+        (dict(grid={"nope": [1]}), "has no parameter 'nope'"),
+        (dict(grid={"K": []}), "non-empty JSON list"),
+        (dict(grid={"K": ["a"]}), "expected a value like"),
+        (dict(random={"K": "gauss(1, 2)"}), "not a distribution"),
+        (dict(random={"K": "uniform(2, 1)"}), "a < b"),
+        (dict(random={"K": "mrp_uniform"}), "shape"),
+        (dict(random={"K": "uniform(0, 1)"}, samples=0), "--samples"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            sweep.expand(sweep.SweepSpec("mrp-tumble", **bad))
+
+
+def _metrics(res: dict) -> dict:
+    out: dict = {}
+    sweep._flatten(res["metrics"], "m", out)
+    return out
+
+
+def test_rows_equal_single_runs(tmp_path):
+    """Each row of a grid sweep equals the metrics of the single `eqv run` with the same values (1e-9)."""
+    spec = sweep.SweepSpec("mrp-tumble", grid={"K": [5.0, 7.11, 9.0], "t_final": [40.0, 60.0]})
+    table = sweep.run(spec, tmp_path / "sw", workers=2, progress=False, echo=lambda *a: None)
+    rows = table.to_pylist()
+    assert [r["run_id"] for r in rows] == list(range(6)) and all(r["status"] != "error" for r in rows)
+    for r in rows[::2]:  # three of the six alone
+        d = tmp_path / f"single{r['run_id']}"
+        run_study(
+            "mrp-tumble",
+            d,
+            overrides=[f"K={r['p.K']}", f"t_final={r['p.t_final']}"],
+            rerun="none",
+            progress=False,
+            figures=False,
+            echo=lambda *a: None,
+        )
+        single = _metrics(json.loads((d / "mrp-tumble" / "results.json").read_text()))
+        for k, v in single.items():
+            w = r.get(k)
+            if isinstance(v, float) and "runtime" not in k:
+                assert w == pytest.approx(v, rel=1e-9, abs=1e-300) or (math.isnan(v) and w is None), k
+    assert (tmp_path / "sw" / "runs.parquet").exists()
+    meta = json.loads((tmp_path / "sw" / "sweep.json").read_text())
+    assert meta["spec"]["grid"]["K"] == [5.0, 7.11, 9.0] and meta["environment"]["versions"]["mujoco"]
+    with pytest.raises(InputError, match="already holds a sweep"):
+        sweep.run(spec, tmp_path / "sw", workers=1, progress=False)
+
+
+def test_an_error_is_a_row_not_the_end(tmp_path, monkeypatch):
+    spec = sweep.SweepSpec("eqv-rigid-body", grid={"P_x": [2.0, -1.0]}, fixed={"t_final": 4.0, "late_from": 2.0})
+    table = sweep.run(spec, tmp_path, workers=1, progress=False, keep_trajectories=True)
+    rows = table.to_pylist()
+    assert [r["status"] for r in rows] == ["ok", "error"] and "gain" in rows[1]["error"]
+    traj = pq.read_table(tmp_path / "trajectories" / "run_id=0" / "part.parquet")
+    assert "t" in traj.column_names and "eqv_T" in traj.column_names
+
+
+def _sweep_cmd(out: Path, *extra: str) -> list[str]:
+    return [
+        *CLI,
+        "sweep",
+        "mrp-tumble",
+        "--out",
+        str(out),
+        "--grid",
+        f"K={json.dumps(list(np.linspace(4, 9, 40).round(3)))}",
+        "--set",
+        "t_final=8.0",
+        "--no-progress",
+        *extra,
+    ]
+
+
+def test_sigint_then_resume_loses_and_duplicates_nothing(tmp_path):
+    out = tmp_path / "sw"
+    spec_file = tmp_path / "spec.json"
+    spec_file.write_text(
+        json.dumps(
+            {
+                "study": "mrp-tumble",
+                "grid": {"K": list(np.linspace(4, 9, 40).round(3))},
+                "fixed": {"t_final": 8.0},
+                "chunk": 1,
+            }
+        )
+    )
+    proc = subprocess.Popen(
+        [*CLI, "sweep", "--spec", str(spec_file), "--out", str(out), "--workers", "2", "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    t0 = time.time()
+    while len(list((out / "parts").glob("part-*.parquet"))) < 5 and time.time() - t0 < 120:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    kept = sweep.read_table(out).column("run_id").to_pylist()
+    assert 5 <= len(kept) < 40 and len(set(kept)) == len(kept)
+    assert not (out / "runs.parquet").exists()
+    again = subprocess.run(
+        [*CLI, "sweep", "--spec", str(spec_file), "--out", str(out), "--resume", "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert again.returncode == 0, again.stderr
+    assert f"resuming: {len(kept)} of 40 runs already done" in again.stdout
+    ids = pq.read_table(out / "runs.parquet").column("run_id").to_pylist()
+    assert ids == list(range(40))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_dask_cluster_losing_a_worker_loses_no_runs(tmp_path):
+    pytest.importorskip("distributed")
+    port = _free_port()
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    sched = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "distributed.cli.dask_scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--no-dashboard",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
+    addr = f"tcp://127.0.0.1:{port}"
+    workers = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "distributed.cli.dask_worker",
+                addr,
+                "--nthreads",
+                "1",
+                "--nworkers",
+                "1",
+                "--no-nanny",
+                "--no-dashboard",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
+        for _ in range(2)
+    ]
+    try:
+        from distributed import Client
+
+        t0 = time.time()
+        while True:
+            try:
+                with Client(addr, timeout="2s") as c:
+                    if len(c.scheduler_info()["workers"]) == 2:
+                        break
+            except OSError:
+                pass
+            assert time.time() - t0 < 60, "the Dask cluster did not start"
+            time.sleep(0.2)
+        out = tmp_path / "sw"
+        spec = tmp_path / "spec.json"
+        spec.write_text(
+            json.dumps(
+                {
+                    "study": "mrp-tumble",
+                    "grid": {"K": list(np.linspace(4, 9, 64).round(4))},
+                    "fixed": {"t_final": 6.0},
+                    "chunk": 1,
+                }
+            )
+        )
+        proc = subprocess.Popen(
+            [*CLI, "sweep", "--spec", str(spec), "--out", str(out), "--scheduler", addr, "--no-progress"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        t0 = time.time()
+        while len(list((out / "parts").glob("part-*.parquet"))) < 10 and time.time() - t0 < 120:
+            time.sleep(0.05)
+        workers[0].kill()  # a worker lost mid-sweep
+        stdout, stderr = proc.communicate(timeout=300)
+        assert proc.returncode == 0, stderr
+        rows = pq.read_table(out / "runs.parquet").to_pylist()
+        assert [r["run_id"] for r in rows] == list(range(64))
+        assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows if r["status"] != "ok"][:3]
+    finally:
+        for p in [*workers, sched]:
+            p.kill()
+            p.wait()
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    for args, match in [
+        (["sweep", "mrp-tumble", "--out", str(tmp_path / "a"), "--grid", "nokey=[1]"], "has no parameter 'nokey'"),
+        (["sweep", "mrp-tumble", "--out", str(tmp_path / "b"), "--grid", "K=5"], "non-empty JSON list"),
+        (["sweep", "mrp-tumble", "--out", str(tmp_path / "c"), "--random", "K=beta(1,2)"], "not a distribution"),
+        (["sweep", "--spec", "no-such-sweep", "--out", str(tmp_path / "d")], "no shipped sweep"),
+        (["compare", str(tmp_path)], "holds no sweep results"),
+    ]:
+        r = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and match in r.stderr and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
