@@ -34,7 +34,7 @@ RK4 on the configuration manifold, or ``solve_ivp``), with the same recorder and
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import mujoco
 import numpy as np
@@ -395,3 +395,49 @@ class BaselineModel:
     def kinetic(self, y: np.ndarray, q: np.ndarray) -> float:
         w = self.system.to_x(y)
         return 0.5 * float(w @ self.system.mass(q) @ w)
+
+
+# ----------------------------------------------------------------------------- Euler's equations
+class EulerEquations:
+    """Euler's equations of a rigid body (3.73), [I] omega-dot = -omega x [I] omega + u, as an ODE model.
+
+    State y = omega (body frame); no positions (``system`` is None, q of size 0). ``law(omega)`` is the
+    body torque u. The dissertation integrates Fig 3.11 this way (RK4 at 0.1 s), with no attitude.
+
+    Parameters
+    ----------
+    inertia : array_like (3, 3)
+        Symmetric positive-definite [I] (kg m^2).
+    law : callable ``omega -> u``
+        Body torque (N m).
+    """
+
+    system = None
+
+    def __init__(self, inertia: Any, law: Callable[[np.ndarray], np.ndarray]) -> None:
+        I = np.asarray(inertia, dtype=float)
+        if I.shape != (3, 3) or not np.all(np.isfinite(I)) or not np.allclose(I, I.T, rtol=0, atol=1e-12):
+            raise InputError(f"inertia must be a finite symmetric 3x3 matrix, got {I.tolist()}")
+        if np.linalg.eigvalsh(I)[0] <= 0:
+            raise InputError(f"inertia must be positive definite, eigenvalues {np.linalg.eigvalsh(I).tolist()}")
+        self.I, self.I_inv, self.law = I, np.linalg.inv(I), law
+
+    def initial(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.asarray(v, dtype=float).copy()
+
+    def velocity(self, y: np.ndarray) -> np.ndarray:
+        return y
+
+    def tau(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.asarray(self.law(v), dtype=float)
+
+    def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        u = self.law(y)
+        return np.zeros(0), self.I_inv @ (-np.cross(y, self.I @ y) + u)  # (3.73)
+
+    def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return y
+
+    def kinetic(self, y: np.ndarray) -> float:
+        """T = 1/2 omega^T [I] omega."""
+        return 0.5 * float(y @ self.I @ y)

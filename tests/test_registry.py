@@ -19,7 +19,7 @@ STUDIES = load_all()
 
 
 def test_registry_is_well_formed():
-    assert len(STUDIES) == 17
+    assert len(STUDIES) == 18
     for name, s in STUDIES.items():
         assert s.name == name and s.ref and s.summary and callable(s.run)
         assert s.figures and all(isinstance(f, FigureSpec) for f in s.figures), name
@@ -71,3 +71,14 @@ def test_every_parameter_has_units_and_meaning():
 
     missing = sorted({k for s in STUDIES.values() for k in s.params if not describe_param(k)})
     assert not missing, f"parameters without an entry in registry.PARAMETERS: {missing}"
+
+
+def test_table35_rows_file_is_the_enumeration():
+    """sweeps/table35-readings.rows.json is exactly table35_readings() (no stale data shipped)."""
+    from pathlib import Path
+
+    from eqv.lab.studies.feedback import table35_readings
+
+    rows = json.loads((Path(__file__).resolve().parents[1] / "sweeps" / "table35-readings.rows.json").read_text())
+    assert rows == table35_readings() and len(rows) == 180
+    assert len({json.dumps(r["inertia"]) for r in rows}) == 180

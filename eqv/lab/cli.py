@@ -209,7 +209,11 @@ def _spec_path(spec: str) -> Path:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from eqv.lab.compare import compare
 
-    print(compare(args.dir, by=args.by or (), figures=not args.no_figures))
+    print(
+        compare(
+            args.dir, by=args.by or (), metrics=args.metric or (), figures=not args.no_figures, every_run=args.every_run
+        )
+    )
     return 0
 
 
@@ -297,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("compare", help="write DIR/COMPARE.md (and figures) from a sweep")
     sp.add_argument("dir", metavar="DIR")
     sp.add_argument("--by", action="append", metavar="KEY", help="group by this parameter (repeatable)")
+    sp.add_argument("--metric", action="append", metavar="NAME", help="only metrics starting with NAME (repeatable)")
+    sp.add_argument("--every-run", action="store_true", help="also a table with one row per run")
     sp.add_argument("--no-figures", action="store_true", help="no PNG figures")
     sp.set_defaults(func=_cmd_compare)
 

@@ -35,14 +35,29 @@ def _numeric_columns(rows: list[dict[str, Any]], prefix: str) -> list[str]:
     return cols
 
 
+def _column(row: dict[str, Any], key: str) -> str:
+    """A grouping key: a parameter (``p.KEY``), else a metric (``m.KEY``)."""
+    return f"p.{key}" if f"p.{key}" in row else f"m.{key}"
+
+
 def _group_key(row: dict[str, Any], by: Sequence[str]) -> tuple[Any, ...]:
-    return tuple(json.dumps(row.get(f"p.{k}")) for k in by)
+    return tuple(json.dumps(row.get(_column(row, k))) for k in by)
 
 
 def compare(
-    out_dir: str | Path, *, by: Sequence[str] = (), metrics: Sequence[str] = (), figures: bool = True, worst: int = 5
+    out_dir: str | Path,
+    *,
+    by: Sequence[str] = (),
+    metrics: Sequence[str] = (),
+    figures: bool = True,
+    worst: int = 5,
+    every_run: bool = False,
 ) -> Path:
-    """Write ``out_dir/COMPARE.md`` (and ``compare_*.png`` with matplotlib) from the sweep in ``out_dir``."""
+    """Write ``out_dir/COMPARE.md`` (and ``compare_*.png`` with matplotlib) from the sweep in ``out_dir``.
+
+    ``metrics``: only metrics whose names start with these; ``every_run``: also one table row per run
+    (its overrides, status, every claim's status and the first ``metrics``).
+    """
     d = Path(out_dir)
     table = read_table(d)
     rows = table.to_pylist()
@@ -51,9 +66,9 @@ def compare(
     if not rows:
         raise InputError(f"{str(d)!r}: the sweep has no finished runs")
     for k in by:
-        if f"p.{k}" not in rows[0]:
+        if f"p.{k}" not in rows[0] and f"m.{k}" not in rows[0]:
             params = sorted(c[2:] for c in rows[0] if c.startswith("p."))
-            raise InputError(f"--by {k}: not a parameter of the sweep; expected one of: {', '.join(params)}")
+            raise InputError(f"--by {k}: not a parameter or metric of the sweep; parameters: {', '.join(params)}")
     mcols = [c for c in _numeric_columns(rows, "m.") if not metrics or any(c[2:].startswith(m) for m in metrics)]
     vcols = sorted({k for r in rows for k in r if k.startswith("v.")})
     ccols = sorted({k for r in rows for k in r if k.startswith("c.")})
@@ -63,7 +78,10 @@ def compare(
     lines = [f"# Sweep of `{study}`: {len(rows)} runs", ""]
     spec = meta.get("spec") or {}
     if spec:
-        lines += ["```json", json.dumps(spec, indent=1), "```", ""]
+        shown = {k: v for k, v in spec.items() if v not in ({}, [], 0) or k == "seed"}
+        if len(spec.get("rows") or []) > 5:
+            shown["rows"] = f"{len(spec['rows'])} parameter rows"
+        lines += ["```json", json.dumps(shown, indent=1), "```", ""]
     status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "error")}
     lines += [f"Runs: {status['ok']} ok, {status['failed']} with a failed verification, {status['error']} errors.", ""]
     for key, grp in sorted(groups.items()):
@@ -97,6 +115,22 @@ def compare(
                     ]
                     lines.append(f"| {_f(c[2:])} | " + " | ".join(f"{s:.1%}" for s in share) + " |")
             lines.append("")
+    if every_run:
+        show = mcols[:6]
+        lines += [
+            "## Every run",
+            "",
+            "| run | overrides | status | "
+            + " | ".join(_f(c[2:]) for c in ccols)
+            + "".join(f" | {_f(c[2:])}" for c in show)
+            + " |",
+            "|" + "---|" * (3 + len(ccols) + len(show)),
+        ]
+        for r in rows:
+            cells = [str(r["run_id"]), f"`{r.get('overrides') or ''}`", r["status"]]
+            cells += [str(r.get(c) or "—") for c in ccols] + [_f(r.get(c)) for c in show]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
     fig_names: list[str] = []
     if figures:
         fig_names = _figures(d, rows, mcols, spec)

@@ -34,8 +34,12 @@ from controllers.velocity import (
     control_effort,
     eqv_feedback,
     eqv_feedback_scalar,
+    momentum_feedback,
+    rate_feedback,
 )
+from eqv.dynamics import EulerEquations
 from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
+from eqv.errors import PartialRunError
 from eqv.lab.format import fmt
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register
 from eqv.laws import ChainLaw, RigidBodyLaw
@@ -841,6 +845,230 @@ register(
         },
         run=run_rigid_body,
         figures=FIGURES_EQV_RIGID_BODY,
+        requires=later_window("late_from"),
+    )
+)
+
+
+# ----------------------------------------------------------------------------- Table 3.5 on Euler's equations
+#: The digits that survive of Table 3.5's inertia in the OCR'd text, in their printed order.
+TABLE_3_5_DIGITS = (5.0, 7.0, 4.0, 3.0, 4.0, 5.0)
+
+
+def table35_readings() -> list[dict[str, Any]]:
+    """Every reading of the surviving digits as the six independent entries of a symmetric [I].
+
+    The entries are taken in the order (I11, I22, I33, I12, I13, I23); every distinct assignment of the
+    six digits to them (permutations, duplicates removed: 6! / (2! 2!) = 180). Signs are not read
+    (the OCR keeps no minus sign). Returns rows ``{"inertia": 3x3 list}`` for ``eqv sweep --from``.
+    """
+    import itertools
+
+    seen: set[tuple[float, ...]] = set()
+    rows = []
+    for perm in itertools.permutations(TABLE_3_5_DIGITS):
+        if perm in seen:
+            continue
+        seen.add(perm)
+        a, b, c, d, e, f = perm
+        rows.append({"inertia": [[a, d, e], [d, b, f], [e, f, c]]})
+    return rows
+
+
+def inertia_kind(I: np.ndarray) -> tuple[bool, bool]:
+    """(positive definite, physical): a rigid body's principal moments also meet the triangle inequality."""
+    lam = np.linalg.eigvalsh(I)
+    pd = bool(lam[0] > 0)
+    return pd, bool(pd and lam[0] + lam[1] >= lam[2] * (1 - 1e-12))
+
+
+def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.5's claims on Euler's equations (3.73), RK4 at the dissertation's 0.1 s, for one inertia."""
+    I = np.asarray(params["inertia"], float)
+    Pe, Px, tf, dt = float(params["P_eta"]), float(params["P_x"]), float(params["t_final"]), float(params["dt"])
+    w0 = np.radians(np.asarray(params["omega0_deg"], float))
+    symmetric = bool(np.allclose(I, I.T))
+    pd, physical = inertia_kind(0.5 * (I + I.T)) if symmetric else (False, False)
+    metrics: dict[str, Any] = {
+        "positive_definite": pd,
+        "physical": physical,
+        "symmetric": symmetric,
+        "eigenvalues": np.linalg.eigvalsh(0.5 * (I + I.T)).tolist(),
+    }
+    traj: dict[str, np.ndarray] = {"t": np.array([0.0, tf])}
+    why_pd = "the reading is not positive definite: no kinetic energy, no claim to evaluate"
+    if not pd:
+        checks = [claim(name, None, why_pd, ref=ref, expected="not evaluable", why=why_pd) for name, ref in _T35_CLAIMS]
+        return StudyResult(metrics, _T35_REFERENCE, checks, traj, [Row("positive definite", False, "yes")])
+
+    def integrate(kind: str, step: float) -> Trajectory:
+        law = (lambda w: momentum_feedback(I, w, gain=Pe)) if kind == "eqv" else (lambda w: rate_feedback(w, gain=Px))
+        model = EulerEquations(I, law)
+
+        def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, y: Any) -> dict[str, Any]:
+            return {"T": model.kinetic(y), "omega_norm": float(np.linalg.norm(y)), "effort": float(np.linalg.norm(tau))}
+
+        return simulate(
+            model,
+            q0=np.zeros(0),
+            y0=w0,
+            dt=step,
+            t_final=tf,
+            label=kind,
+            sinks=ctx.sinks_for(kind) if step == dt else (),
+            signals=signals,
+        )
+
+    runs = {}
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            runs = {kind: integrate(kind, dt) for kind in ("eqv", "rate")}
+    except PartialRunError as exc:  # RK4 at the dissertation's step diverges for a stiff reading
+        stiff = Px * dt / float(np.linalg.eigvalsh(I)[0])
+        why = (
+            f"RK4 at dt = {dt:g} s diverges for this reading (P_x dt / lambda_min = {stiff:.3g}; RK4 is stable "
+            f"below ~2.8): {exc}"
+        )
+        metrics["diverges_at_dt"] = True
+        checks = [
+            claim(name, None, why, ref=ref, expected="not evaluable", why="the reading is stiff at dt")
+            for name, ref in _T35_CLAIMS
+        ]
+        return StudyResult(_f(metrics), _T35_REFERENCE, checks, traj, [Row("RK4 stable at dt", False, "yes")])
+    metrics["diverges_at_dt"] = False
+    half, quarter = integrate("eqv", dt / 2), integrate("eqv", dt / 4)
+    t = runs["eqv"].t
+    Te, Tr = runs["eqv"]["T"], runs["rate"]["T"]
+    exp_err = exponential_error(t, Te, 2 * Pe)  # (3.98): T = T0 exp(-2 P t) exactly, up to RK4 error
+    exp_err_half = exponential_error(half.t, half["T"], 2 * Pe)
+    exp_err_quarter = exponential_error(quarter.t, quarter["T"], 2 * Pe)
+    order_ratio = exp_err_half / max(exp_err_quarter, 1e-300)  # dt/2 -> dt/4: nearer the asymptotic regime
+    ratio = float(Tr[-1] / Te[-1])
+    effort_ratio = float(runs["eqv"]["effort"].max() / runs["rate"]["effort"].max())
+    sr = _decay_summary(t, Tr, min(float(params["late_from"]), 0.7 * tf))
+    onset = onset_of_linear_decay(t, Tr, sr["decades_per_s_final"] * LN10)
+    w_cross = first_crossing(t, runs["eqv"]["omega_norm"], runs["rate"]["omega_norm"])
+    metrics.update(
+        residual_T_ratio_rate_over_eqv=ratio,
+        max_effort_ratio_eqv_over_rate=effort_ratio,
+        max_effort_eqv=float(runs["eqv"]["effort"].max()),
+        max_effort_rate=float(runs["rate"]["effort"].max()),
+        rate_T_log_linear_after_s=onset,
+        omega_eqv_below_rate_after_s=w_cross,
+        eqv_max_ln_deviation=exp_err,
+        eqv_max_ln_deviation_half_dt=exp_err_half,
+        eqv_max_ln_deviation_quarter_dt=exp_err_quarter,
+    )
+    expected = T35_EXPECTED if np.allclose(I, np.asarray(T35_DEFAULT_INERTIA)) else {}
+    holds = {
+        "equal maximum effort with the table's gains (within 5 %)": abs(effort_ratio - 1) <= 0.05,
+        "residual T of rate feedback > 100x momentum feedback's at 15 s": ratio > 100,
+        "|omega| under the momentum law smaller only after about 6 s": None
+        if w_cross is None
+        else abs(w_cross / 6 - 1) <= 0.3,
+        "the rate law's T exponential only after about 2 s": None if onset is None else abs(onset / 2 - 1) <= 0.3,
+    }
+    detail = {
+        "equal maximum effort with the table's gains (within 5 %)": f"max |u| momentum / rate = {effort_ratio:.4f}",
+        "residual T of rate feedback > 100x momentum feedback's at 15 s": f"T_rate / T_momentum at {tf:g} s = {ratio:.4g}",
+        "|omega| under the momentum law smaller only after about 6 s": f"from t = {fmt(w_cross)} s ('about': within 30 %)",
+        "the rate law's T exponential only after about 2 s": f"log-linear from t = {fmt(onset)} s ('about': within 30 %)",
+    }
+    # the deviation from (3.98) is integration error: it falls with dt (RK4: ~16x per halving once asymptotic;
+    # stiff readings, lambda_min ~ 0.1, are not there yet at 0.1 s: their claims at dt carry that error)
+    converged = exp_err_quarter < 1e-12 or exp_err_quarter < exp_err_half < exp_err
+    checks = [
+        Check(
+            "momentum feedback: T = T0 exp(-2 P^eta t) (3.98) up to integration error (falls with dt)",
+            converged,
+            f"max |ln T - ln T0 + 2 P t| = {exp_err:.2e} at dt = {dt:g} s, {exp_err_half:.2e} at dt/2, "
+            f"{exp_err_quarter:.2e} at dt/4 (x{order_ratio:.1f} from dt/2 to dt/4; RK4: ~16)",
+        )
+    ]
+    for name, ref in _T35_CLAIMS:
+        exp_status, why = expected.get(name, ("reproduced", ""))
+        checks.append(claim(name, holds[name], detail[name], ref=ref, expected=exp_status, why=why))
+    for kind, tr in runs.items():
+        for k in ("T", "omega_norm", "effort"):
+            traj[f"{kind}_{k}"] = tr[k]
+    traj["t"] = t
+    rows = [
+        Row("inertia eigenvalues", np.round(metrics["eigenvalues"], 4).tolist(), "lost (digits 5 7 4 3 4 5)"),
+        Row("physical (triangle inequality)", physical, "yes"),
+        Row("residual T ratio rate/momentum", ratio, "> 100"),
+        Row("max |u| ratio", effort_ratio, 1.0),
+        Row("|omega| momentum < rate after (s)", w_cross, 6.0),
+        Row("rate-law T log-linear after (s)", onset, 2.0),
+    ]
+    return StudyResult(_f(metrics), _T35_REFERENCE, checks, traj, rows)
+
+
+#: The default reading of Table 3.5 and the statuses its claims are expected to have (with why).
+#: Chosen from the sweep ``sweeps/table35-readings.json`` (docs/table-3.5-readings.md): of the 180 readings
+#: 27 are positive definite, none is physical, and this one reproduces the most claims (3 of 4, the only one
+#: with equal efforts at t0). The earlier choice, the physical [[7,3,1],[3,4,-2],[1,-2,7]] that the MuJoCo
+#: study ``eqv-rigid-body`` keeps, is the named alternative ``--set inertia=[[7,3,1],[3,4,-2],[1,-2,7]]``.
+T35_DEFAULT_INERTIA = [[5.0, 3.0, 5.0], [3.0, 4.0, 4.0], [5.0, 4.0, 7.0]]
+T35_ALTERNATIVES = {"table-3.5-best-reading": T35_DEFAULT_INERTIA, "physical-choice": RIGID_BODY_INERTIA}
+T35_EXPECTED: dict[str, tuple[str, str]] = {
+    "the rate law's T exponential only after about 2 s": (
+        "not reproduced",
+        "with the best reading of the lost inertia the rate law's T is log-linear from 0.9 s; no positive-definite "
+        "reading meets all four claims (docs/table-3.5-readings.md)",
+    ),
+}
+
+_T35_CLAIMS = (
+    ("equal maximum effort with the table's gains (within 5 %)", "3.6.3.2, Table 3.5"),
+    ("residual T of rate feedback > 100x momentum feedback's at 15 s", "3.6.3.2, Fig 3.11"),
+    ("|omega| under the momentum law smaller only after about 6 s", "3.6.3.2, Fig 3.11"),
+    ("the rate law's T exponential only after about 2 s", "3.6.3.2, Fig 3.11"),
+)
+_T35_REFERENCE = {
+    "inertia": "lost in the OCR (digits 5 7 4 3 4 5)",
+    "P_eta": 0.33,
+    "P_x": 2.0,
+    "dt": 0.1,
+    "residual_T_ratio": "> 100",
+    "omega_crossing_s": "about 6",
+    "rate_T_exponential_after_s": "about 2",
+}
+
+FIGURES_EQV_RIGID_BODY_EULER: tuple[FigureSpec, ...] = (
+    FigureSpec(
+        "3.11",
+        "Rigid Body Stabilization (Euler's equations (3.73), RK4 at 0.1 s)",
+        (
+            Panel("control magnitude |u|", run_signals("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
+            Panel("kinetic energy T", run_signals("T", "eqv", "rate"), "log10 T (J)", "log10"),
+            Panel(
+                "body rate magnitude |omega|",
+                run_signals("omega_norm", "eqv", "rate"),
+                "log10 |omega| (rad/s)",
+                "log10",
+            ),
+        ),
+    ),
+)
+
+
+register(
+    Study(
+        name="eqv-rigid-body-euler",
+        quick={"t_final": 5.0, "late_from": 3.0},
+        ref="3.6.3.2, Table 3.5, Fig 3.11 (Euler's equations)",
+        summary="Table 3.5's claims for one reading of the lost inertia, on Euler's equations (3.73) with RK4 at 0.1 s",
+        params={
+            "inertia": T35_DEFAULT_INERTIA,
+            "omega0_deg": [90.0, -70.0, 50.0],
+            "P_eta": 0.33,
+            "P_x": 2.0,
+            "dt": 0.1,
+            "t_final": 15.0,
+            "late_from": 10.0,
+        },
+        run=run_rigid_body_euler,
+        figures=FIGURES_EQV_RIGID_BODY_EULER,
         requires=later_window("late_from"),
     )
 )
