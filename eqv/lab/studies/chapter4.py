@@ -348,22 +348,52 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
             "velocity-level model neglects J_t, J_g and the servo lag",
         ),
     ]
-    cmg_near = m["cmg"]["delta_near_zero_intervals"]
-    cmg_trapped_s = sum(b - a for a, b in cmg_near if b >= 5.0)
-    checks.append(
-        claim(
-            "classical CMG SRSL stays trapped near the singular set (after ~5 s), slow convergence",
-            cmg_trapped_s > 0.5 * (float(p["t_final"]) - 5.0) and m["cmg"]["final_sigma_norm"] > 1e-3,
-            f"CMG delta ~ 0 intervals {cmg_near[:4]} ({cmg_trapped_s:.1f} s after 5 s); final |sigma| "
-            f"{m['cmg']['final_sigma_norm']:.2e}",
-            ref="4.3.1, Figs 4.4-4.5",
-            expected="not reproduced",
-            why="with docs/reference.md's pyramid the CMG leaves the singular set within 0.1 s and converges "
-            "like the VSCMG; with pyramid=mirrored it is trapped (delta ~ 0 from 4 s, |sigma(500 s)| = 0.039)",
-        )
+    checks += narrative_claims(
+        m["vscmg"]["delta_near_zero_intervals"],
+        m["cmg"]["delta_near_zero_intervals"],
+        m["cmg"]["final_sigma_norm"],
+        float(p["t_final"]),
+        "velocity law (4.69)",
     )
     traj = {**{k: v for k, v in mj.items()}, **_prefixed(ideal, "ideal_"), **_prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
+
+
+_NARRATIVE_WHY = (
+    "with docs/reference.md's pyramid delta is ~0 only at the start ([0, 0.4] s) and the CMG leaves the singular "
+    "set within 0.1 s and converges like the VSCMG; with pyramid=mirrored the narrative appears (docs/cmg-trapping.md)"
+)
+
+
+def narrative_claims(
+    vscmg_near: list[list[float]], cmg_near: list[list[float]], cmg_final_sigma: float, t_final: float, law: str
+) -> list[Check]:
+    """The narrative of Figs 4.4-4.5 as claims: delta ~ 0 at the start, non-zero for a few seconds, back to ~0
+    (the RW mode used twice) until about 18 s; the classical CMG trapped near the singular set after about 5 s.
+
+    ``*_near`` are the [start, end] intervals where delta / (J_s Omega0)^6 is below the study's tolerance.
+    """
+    twice = len(vscmg_near) >= 2 and vscmg_near[0][0] == 0.0 and abs(vscmg_near[-1][1] / 18.0 - 1) <= 0.3
+    trapped_s = sum(b - max(a, 5.0) for a, b in cmg_near if b >= 5.0)
+    trapped = trapped_s > 0.5 * (t_final - 5.0) and cmg_final_sigma > 1e-3
+    return [
+        claim(
+            f"{law}: delta ~ 0 at t0, non-zero for a few seconds, back to ~0 (RW mode used twice) until about 18 s",
+            twice,
+            f"VSCMG delta ~ 0 intervals {vscmg_near[:4]} ('about 18 s': the last ends within 30 %)",
+            ref="4.3.1, Figs 4.4-4.5",
+            expected="not reproduced",
+            why=_NARRATIVE_WHY,
+        ),
+        claim(
+            f"{law}: the classical CMG SRSL stays trapped near the singular set after about 5 s, slow convergence",
+            trapped,
+            f"CMG delta ~ 0 intervals {cmg_near[:4]} ({trapped_s:.1f} s after 5 s); final |sigma| {cmg_final_sigma:.2e}",
+            ref="4.3.1, Figs 4.4-4.5",
+            expected="not reproduced",
+            why=_NARRATIVE_WHY,
+        ),
+    ]
 
 
 def _after_last(t: np.ndarray, near: np.ndarray, Omega: np.ndarray) -> float:
@@ -428,6 +458,11 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
         "acc": float(np.mean(acc["work_rate_abs"][t >= 100])),
         "cmg": float(np.mean(cm["work_rate_abs"][t >= 100])),
     }
+    h_nom = float(np.asarray(plant.params.J_s)[0]) * float(p["Omega0"])
+    delta_scale = h_nom**6 / float(p["h_bar"]) ** 2
+    m["delta_near_zero_intervals"] = {
+        k: intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]) for k, r in (("acc", acc), ("cmg", cm))
+    }
     ref = {"gimbal_rates_converge_after_s": "10-20", "K_gd": 1.0}
     checks = [
         claim(
@@ -438,6 +473,13 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
             ref="4.2.4, Fig 4.6",
         ),
         _saturation_check("acceleration law", m["wheel_saturation"]),
+        *narrative_claims(
+            m["delta_near_zero_intervals"]["acc"],
+            m["delta_near_zero_intervals"]["cmg"],
+            m["final_sigma_norm"]["cmg"],
+            float(p["t_final"]),
+            "acceleration law (4.83)",
+        ),
     ]
     rows = [
         Row(
