@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import signal
@@ -150,6 +151,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         spec = sweep.SweepSpec.from_file(_spec_path(args.spec))
         if args.study and args.study != spec.study:
             raise InputError(f"the spec is a sweep of {spec.study!r}, not {args.study!r}")
+        if args.samples is not None:  # e.g. a short look at a large Monte Carlo spec
+            spec = dataclasses.replace(spec, samples=args.samples)
     else:
         if not args.study:
             raise InputError("eqv sweep needs a STUDY or --spec FILE")
@@ -285,7 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=DIST",
         help="Monte Carlo: uniform(a,b), normal(mu,sigma), loguniform(a,b), inertia(lo,hi), mrp_uniform, quat_uniform",
     )
-    sp.add_argument("--samples", type=int, default=1, help="draws per grid point with --random")
+    sp.add_argument("--samples", type=int, default=None, help="draws per grid point with --random (overrides a spec's)")
     sp.add_argument("--seed", type=int, default=0, help="seed of the draws")
     sp.add_argument("--from", dest="rows_from", metavar="FILE", help="rows of parameters (CSV, Parquet, JSON)")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="a fixed override, as in eqv run")

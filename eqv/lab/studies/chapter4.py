@@ -230,6 +230,9 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     # CMG: episodes where it cannot deliver the required torque (|L_r - L_a| > 10 % |L_r|)
     cm_gap = _rel_diff(cm["L_a"], cm["L_r"], 1e-12)
     m["cmg"]["torque_shortfall_intervals"] = intervals(cm["t"], cm_gap > 0.1)
+    m["cmg"]["longest_torque_shortfall_s"] = max(
+        (b - a for a, b in m["cmg"]["torque_shortfall_intervals"]), default=0.0
+    )
     # VSCMG: realised (commanded) torque vs required; with actual servo gimbal rates
     m["vscmg"]["max_rel_Lr_minus_La_actual_rates"] = float(np.max(_rel_diff(mj["L_a_actual"], mj["L_r"], 1e-12)))
     # RW mode: share of the wheel-speed activity spent while delta is near zero

@@ -1072,3 +1072,65 @@ register(
         requires=later_window("late_from"),
     )
 )
+
+
+# ----------------------------------------------------------------------------- the comparison, for sweeps
+def run_compare(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """EQV feedback (3.87) against theta-dot feedback (3.89) from one initial state, table gains, no matching:
+    the two decay rates, the efforts, and whether the dissertation's ordering (EQV faster) holds."""
+    sys_ = three_link_system(params)
+    Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
+    eqv = run_chain(sys_, "eqv", Pe, params, ctx, "eqv")
+    xd = run_chain(sys_, "xdot", Px, params, ctx, "xdot")
+    me, mx = _chain_law_metrics(eqv, late), _chain_law_metrics(xd, late)
+    exp_err = exponential_error(eqv.t, eqv["T"], 2 * Pe)
+    ratio = me["decades_per_s_final"] / mx["decades_per_s_final"]
+    metrics = {
+        "eqv": me,
+        "xdot": mx,
+        "final_rate_ratio_eqv_over_xdot": ratio,
+        "eqv_max_ln_deviation": exp_err,
+        "eqv_faster": bool(ratio > 1),
+    }
+    checks = [
+        Check(
+            "EQV kinetic energy T0 exp(-2 P^eta t) (3.86) to 1e-6 at dt (RK4)",
+            exp_err < EXP_TOL,
+            f"max |ln T - ln T0 + 2 P t| = {exp_err:.2e}",
+        ),
+        claim(
+            "EQV feedback decays T faster than theta-dot feedback at the end (table gains)",
+            ratio > 1,
+            f"final decades/s EQV {me['decades_per_s_final']:.3g}, theta-dot {mx['decades_per_s_final']:.3g}",
+            ref="3.6.3.1, Fig 3.9",
+        ),
+    ]
+    rows = [
+        Row(
+            "s per decade EQV / theta-dot",
+            f"{me['s_per_decade_final']:.3g} / {mx['s_per_decade_final']:.3g}",
+            "1.5 / 5",
+        ),
+        Row("max |Q| EQV / theta-dot (N m)", f"{me['max_effort']:.3g} / {mx['max_effort']:.3g}", "3.5 / 3.5"),
+    ]
+    return StudyResult(
+        _f(metrics),
+        {"eqv_s_per_decade": 1.5, "xdot_s_per_decade": 5.0},
+        checks,
+        _trajectory({"eqv": eqv, "xdot": xd}),
+        rows,
+    )
+
+
+register(
+    Study(
+        name="eqv-three-link-compare",
+        quick={"t_final": 2.0, "late_from": 1.0},
+        ref="3.6.3.1, Table 3.3, Fig 3.9 (for sweeps)",
+        summary="EQV (3.87) vs theta-dot (3.89) feedback from one initial state, table gains: the comparison to sweep",
+        params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
+        run=run_compare,
+        figures=FIGURES_EQV_THREE_LINK_LARGE,
+        requires=later_window("late_from"),
+    )
+)
