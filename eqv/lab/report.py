@@ -158,6 +158,12 @@ def _is_ok(c: dict[str, Any]) -> bool:
     return c.get("status") == c.get("expected", "reproduced")
 
 
+def _evidence(c: dict[str, Any]) -> str:
+    """Links to the sweep (and its summary) behind a claim's verdict, relative to the repository."""
+    links = [e.strip() for e in str(c.get("evidence") or "").split(",") if e.strip()]
+    return " ".join(f"[{Path(e).name}]({e})" for e in links)
+
+
 def _claims_table(found: list[tuple[Path, dict[str, Any]]]) -> list[str]:
     """One table of every claim of every study: claim, reference, our measurement, status, why."""
     lines = [
@@ -167,8 +173,8 @@ def _claims_table(found: list[tuple[Path, dict[str, Any]]]) -> list[str]:
         "reproduced* or *not evaluable*; each study declares the status it expects, with the reason when "
         "that is not *reproduced*. A claim whose status changes is marked CHANGED (and `eqv run` exits 1).",
         "",
-        "| study | claim | reference | our measurement | status | why |",
-        "|---|---|---|---|---|---|",
+        "| study | claim | reference | our measurement | status | why | evidence |",
+        "|---|---|---|---|---|---|---|",
     ]
     n = 0
     for _, res in found:
@@ -177,7 +183,7 @@ def _claims_table(found: list[tuple[Path, dict[str, Any]]]) -> list[str]:
                 n += 1
                 lines.append(
                     f"| {fmt(res.get('study'))} | {fmt(c.get('name'))} | {fmt(c.get('ref'))} | "
-                    f"{fmt(c.get('detail'))} | {_claim_status(c)} | {fmt(c.get('why') or '')} |"
+                    f"{fmt(c.get('detail'))} | {_claim_status(c)} | {fmt(c.get('why') or '')} | {_evidence(c)} |"
                 )
     return lines + [""] if n else []
 

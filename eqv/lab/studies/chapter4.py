@@ -362,6 +362,9 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
 
 
+_NARRATIVE_EVIDENCE = (
+    "sweeps/vscmg-alpha0-pyramid.json, sweeps/vscmg-acceleration-alpha0-pyramid.json, docs/cmg-trapping.md"
+)
 _NARRATIVE_WHY = (
     "with docs/reference.md's pyramid delta is ~0 only at the start ([0, 0.4] s) and the CMG leaves the singular "
     "set within 0.1 s and converges like the VSCMG; with pyramid=mirrored the narrative appears (docs/cmg-trapping.md)"
@@ -387,6 +390,7 @@ def narrative_claims(
             ref="4.3.1, Figs 4.4-4.5",
             expected="not reproduced",
             why=_NARRATIVE_WHY,
+            evidence=_NARRATIVE_EVIDENCE,
         ),
         claim(
             f"{law}: the classical CMG SRSL stays trapped near the singular set after about 5 s, slow convergence",
@@ -395,6 +399,7 @@ def narrative_claims(
             ref="4.3.1, Figs 4.4-4.5",
             expected="not reproduced",
             why=_NARRATIVE_WHY,
+            evidence=_NARRATIVE_EVIDENCE,
         ),
     ]
 

@@ -661,7 +661,10 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             f"ratio {metrics['residual_T_ratio_rate_over_eqv']:.4g}",
             ref="3.6.3.2, Fig 3.11",
             expected="not reproduced",
-            why="Table 3.5's inertia is lost in the OCR; with the chosen [[7,3,1],[3,4,-2],[1,-2,7]] the rate law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) times a transient (17.5): > 100 needs lambda_max > ~11",
+            why="Table 3.5's inertia is lost in the OCR; with the chosen physical [[7,3,1],[3,4,-2],[1,-2,7]] the rate "
+            "law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) "
+            "times a transient (17.5): > 100 needs lambda_max > ~11; no reading of the surviving digits is physical",
+            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
         ),
         claim(
             "residual T ratio > 100 with the rate gain matched by the equal-effort rule",
@@ -669,7 +672,10 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             f"P_x matched = {m_x.gain:.4f}: ratio {metrics['residual_T_ratio_matched_rate_over_eqv']:.4g}",
             ref="3.6.3.2, Fig 3.11",
             expected="not reproduced",
-            why="Table 3.5's inertia is lost in the OCR; with the chosen [[7,3,1],[3,4,-2],[1,-2,7]] the rate law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) times a transient (17.5): > 100 needs lambda_max > ~11",
+            why="Table 3.5's inertia is lost in the OCR; with the chosen physical [[7,3,1],[3,4,-2],[1,-2,7]] the rate "
+            "law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) "
+            "times a transient (17.5): > 100 needs lambda_max > ~11; no reading of the surviving digits is physical",
+            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
         ),
         Check(
             "rate law's endgame T decay rate is 2 P_x / lam_max(I) (linearised Euler equations, within 1%)",
@@ -734,6 +740,7 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             ref="3.6.3.2, Fig 3.11",
             expected="not reproduced",
             why=why_inertia,
+            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
         ),
         claim(
             "|omega| under the momentum law is smaller only after about 6 s",
@@ -742,6 +749,7 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             ref="3.6.3.2, Fig 3.11",
             expected="not reproduced",
             why=why_inertia,
+            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
         ),
     ]
     return StudyResult(_f(metrics), reference, checks, traj, rows)
@@ -987,7 +995,17 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
     ]
     for name, ref in _T35_CLAIMS:
         exp_status, why = expected.get(name, ("reproduced", ""))
-        checks.append(claim(name, holds[name], detail[name], ref=ref, expected=exp_status, why=why))
+        checks.append(
+            claim(
+                name,
+                holds[name],
+                detail[name],
+                ref=ref,
+                expected=exp_status,
+                why=why,
+                evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
+            )
+        )
     for kind, tr in runs.items():
         for k in ("T", "omega_norm", "effort"):
             traj[f"{kind}_{k}"] = tr[k]

@@ -38,6 +38,7 @@ class Check:
     ref: str = ""
     expected: str = "reproduced"
     why: str = ""
+    evidence: str = ""  # the sweep (and its summary) that supports the verdict, e.g. "sweeps/x.json, docs/x.md"
 
     @property
     def status(self) -> str:
@@ -60,12 +61,19 @@ class Check:
             "detail": self.detail,
         }
         if self.kind == "claim":
-            out.update(ref=self.ref, expected=self.expected, why=self.why, changed=not self.ok)
+            out.update(ref=self.ref, expected=self.expected, why=self.why, evidence=self.evidence, changed=not self.ok)
         return out
 
 
 def claim(
-    name: str, holds: bool | None, detail: str, *, ref: str, expected: str = "reproduced", why: str = ""
+    name: str,
+    holds: bool | None,
+    detail: str,
+    *,
+    ref: str,
+    expected: str = "reproduced",
+    why: str = "",
+    evidence: str = "",
 ) -> Check:
     """A claim of the dissertation (see :class:`Check`): ``holds`` None when it is not evaluable.
 
@@ -75,7 +83,7 @@ def claim(
         raise ValueError(f"expected must be one of {CLAIM_STATUSES}, got {expected!r}")
     if expected != "reproduced" and not why:
         raise ValueError(f"claim {name!r}: an expected status {expected!r} needs its reason (why)")
-    return Check(name, None if holds is None else bool(holds), detail, "claim", ref, expected, why)
+    return Check(name, None if holds is None else bool(holds), detail, "claim", ref, expected, why, evidence)
 
 
 @dataclass(frozen=True)
