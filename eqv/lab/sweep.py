@@ -284,7 +284,9 @@ def _flatten(x: Any, prefix: str, out: dict[str, Any]) -> None:
     if isinstance(x, dict):
         for k, v in x.items():
             _flatten(v, f"{prefix}.{k}" if prefix else str(k), out)
-    elif isinstance(x, (list, tuple)) and x and all(isinstance(v, (int, float, bool, type(None))) for v in x):
+    elif isinstance(x, (list, tuple)) and not x:
+        out[prefix] = None  # an empty list: nothing measured (its element type is unknown)
+    elif isinstance(x, (list, tuple)) and all(isinstance(v, (int, float, bool, type(None))) for v in x):
         out[prefix] = [None if v is None else float(v) for v in x]
     elif isinstance(x, (list, tuple)):
         out[prefix] = json.dumps(x)
@@ -400,8 +402,24 @@ def read_table(out_dir: str | os.PathLike[str]) -> Any:
 
 
 def _concat(tables: list[Any], pa: Any) -> Any:
+    """One table from part tables; a column whose type differs between parts becomes JSON text."""
     if not tables:
         return pa.table({})
+    types: dict[str, set[Any]] = {}
+    for t in tables:
+        for f in t.schema:
+            if not pa.types.is_null(f.type):
+                types.setdefault(f.name, set()).add(f.type)
+    mixed = {name for name, ts in types.items() if len(ts) > 1}
+    if mixed:
+        fixed = []
+        for t in tables:
+            for name in mixed & set(t.column_names):
+                col = t.column(name).to_pylist()
+                text = [None if v is None else (v if isinstance(v, str) else json.dumps(v)) for v in col]
+                t = t.set_column(t.column_names.index(name), name, pa.array(text, type=pa.string()))
+            fixed.append(t)
+        tables = fixed
     return pa.concat_tables(tables, promote_options="permissive").sort_by("run_id")
 
 

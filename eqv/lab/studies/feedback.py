@@ -1052,20 +1052,12 @@ _T35_REFERENCE = {
     "rate_T_exponential_after_s": "about 2",
 }
 
+#: Fig 3.11's panels, here drawn from Euler's equations (3.73) integrated with RK4 at 0.1 s.
 FIGURES_EQV_RIGID_BODY_EULER: tuple[FigureSpec, ...] = (
     FigureSpec(
         "3.11",
         "Rigid Body Stabilization (Euler's equations (3.73), RK4 at 0.1 s)",
-        (
-            Panel("control magnitude |u|", run_signals("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
-            Panel("kinetic energy T", run_signals("T", "eqv", "rate"), "log10 T (J)", "log10"),
-            Panel(
-                "body rate magnitude |omega|",
-                run_signals("omega_norm", "eqv", "rate"),
-                "log10 |omega| (rad/s)",
-                "log10",
-            ),
-        ),
+        FIGURES_EQV_RIGID_BODY[0].panels,
     ),
 )
 
