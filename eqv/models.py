@@ -34,6 +34,7 @@ from typing import Any, Callable, Sequence
 import mujoco
 import numpy as np
 
+from eqv import validate as V
 from eqv.errors import InputError
 
 INERTIA_FLOOR = 1e-12
@@ -112,29 +113,6 @@ def _theta_map_numeric(spec: mujoco.MjSpec, T: np.ndarray) -> None:
     spec.add_numeric(name=THETA_MAP, data=list(map(float, np.asarray(T, float).ravel())))
 
 
-def _vec(name: str, value: Any, n: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (n,):
-        raise InputError(f"parameter {name!r} must have {n} entries, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"parameter {name!r} must be finite, got {arr.tolist()}")
-    return arr
-
-
-def _positive(name: str, value: Any) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise InputError(f"parameter {name!r} must be a positive number, got {value!r}")
-    return v
-
-
-def _nonneg(name: str, value: Any) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v >= 0):
-        raise InputError(f"parameter {name!r} must be a non-negative number, got {value!r}")
-    return v
-
-
 # ----------------------------------------------------------------------------- builders
 def planar_chain(
     lengths: Sequence[float],
@@ -167,11 +145,11 @@ def planar_chain(
         makes the point masses of the dissertation; a 3-D ball chain needs a real value, since a
         point mass has no inertia about its own link and M would be singular to 1e-12.
     """
-    lengths = [_positive(f"lengths[{i}]", l) for i, l in enumerate(lengths)]
+    lengths = [V.positive(l, f"parameter 'lengths[{i}]'") for i, l in enumerate(lengths)]
     n = len(lengths)
     if n < 1:
         raise InputError("a chain needs at least one link")
-    masses = [1.0] * n if masses is None else [_positive(f"masses[{i}]", m) for i, m in enumerate(masses)]
+    masses = [1.0] * n if masses is None else [V.positive(m, f"parameter 'masses[{i}]'") for i, m in enumerate(masses)]
     if len(masses) != n:
         raise InputError(f"masses must have {n} entries (one per link), got {len(masses)}")
     if joint not in ("hinge", "ball"):
@@ -184,17 +162,17 @@ def planar_chain(
             body.add_joint(name=f"j{i + 1}", type=_J.mjJNT_HINGE, axis=[0, 0, 1])
         else:
             body.add_joint(name=f"j{i + 1}", type=_J.mjJNT_BALL)
-        _point_mass(body, [l, 0, 0], m, _positive("link_inertia", link_inertia))
+        _point_mass(body, [l, 0, 0], m, V.positive(link_inertia, "parameter 'link_inertia'"))
         _rod(body, [l, 0, 0], _COLORS[i % len(_COLORS)])
         parent = body
     parent.add_site(name="hand", pos=[lengths[-1], 0, 0], size=[0.04, 0, 0])
     if K > 0:
-        _hand_spring(spec, _positive("K", K), anchor)
+        _hand_spring(spec, V.positive(K, "parameter 'K'"), anchor)
     if joint == "hinge":
         T = np.tril(np.ones((n, n)))  # absolute angles: theta_i = q_1 + ... + q_i
         _theta_map_numeric(spec, T)
-        th0 = np.zeros(n) if theta0 is None else _vec("theta0", theta0, n)
-        thd0 = np.zeros(n) if thetadot0 is None else _vec("thetadot0", thetadot0, n)
+        th0 = np.zeros(n) if theta0 is None else V.vector(theta0, "parameter 'theta0'", n)
+        thd0 = np.zeros(n) if thetadot0 is None else V.vector(thetadot0, "parameter 'thetadot0'", n)
         Tinv = np.linalg.inv(T)
         _keyframe(spec, Tinv @ th0, Tinv @ thd0)
     return spec
@@ -216,7 +194,7 @@ def two_link(
     return planar_chain(
         [l1, l2],
         [m1, m2],
-        K=_nonneg("K", K),
+        K=V.nonnegative(K, "parameter 'K'"),
         anchor=anchor,
         theta0=theta0,
         thetadot0=thetadot0,
@@ -248,7 +226,7 @@ def three_link(
     return planar_chain(
         [l1, l2, l3],
         [m1, m2, m3],
-        K=_nonneg("K", K),
+        K=V.nonnegative(K, "parameter 'K'"),
         anchor=anchor,
         theta0=theta0,
         thetadot0=thetadot0,
@@ -281,9 +259,9 @@ def forked_chain(
     the hand to ``anchor`` (zero length), K3 torsional on theta_4 - theta_1 - pi/2 (a fixed tendon).
     The hand's horizontal-motion constraint y-dot = 0 (3.68) is declared as ``eqv_pfaffian``.
     """
-    l1, l2, l3 = (_positive(k, v) for k, v in (("l1", l1), ("l2", l2), ("l3", l3)))
-    m1, m2, m3 = (_positive(k, v) for k, v in (("m1", m1), ("m2", m2), ("m3", m3)))
-    K1, K2, K3 = (_nonneg(k, v) for k, v in (("K1", K1), ("K2", K2), ("K3", K3)))
+    l1, l2, l3 = (V.positive(v, f"parameter {k!r}") for k, v in (("l1", l1), ("l2", l2), ("l3", l3)))
+    m1, m2, m3 = (V.positive(v, f"parameter {k!r}") for k, v in (("m1", m1), ("m2", m2), ("m3", m3)))
+    K1, K2, K3 = (V.nonnegative(v, f"parameter {k!r}") for k, v in (("K1", K1), ("K2", K2), ("K3", K3)))
     spec = new_spec("forked_chain", timestep=timestep)
     link1 = spec.worldbody.add_body(name="link1")
     link1.add_joint(name="j1", type=_J.mjJNT_HINGE, axis=[0, 0, 1])
@@ -314,7 +292,7 @@ def forked_chain(
     T = np.array([[1, 0, 0, 0], [1, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], float)
     _theta_map_numeric(spec, T)
     spec.add_text(name=PFAFFIAN, data="site=hand axis=y")
-    th0, thd0 = _vec("theta0", theta0, 4), _vec("thetadot0", thetadot0, 4)
+    th0, thd0 = V.vector(theta0, "parameter 'theta0'", 4), V.vector(thetadot0, "parameter 'thetadot0'", 4)
     Tinv = np.linalg.inv(T)
     _keyframe(spec, Tinv @ th0, Tinv @ thd0)
     return spec
@@ -346,8 +324,8 @@ def rigid_body(
         raise InputError(
             f"inertia must be positive definite and satisfy the triangle inequality, eigenvalues {ev.tolist()}"
         )
-    mass = _positive("mass", mass)
-    s0, w0 = _vec("sigma0", sigma0, 3), _vec("omega0", omega0, 3)
+    mass = V.positive(mass, "parameter 'mass'")
+    s0, w0 = V.vector(sigma0, "parameter 'sigma0'", 3), V.vector(omega0, "parameter 'omega0'", 3)
     # The inertial element is parsed from MJCF text: MuJoCo 4.0.1 drops ``iquat`` and
     # ``fullinertia`` set on an MjsBody programmatically (body_iquat compiles to identity).
     full = " ".join(repr(float(x)) for x in (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]))

@@ -23,12 +23,13 @@ Structure (names are the contract with :mod:`eqv.vscmg.bridge`)
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Sequence
 
 import mujoco
 import numpy as np
 
 from eqv import models as _models
+from eqv import validate as V
 from eqv.errors import InputError
 from eqv.vscmg.bridge import HUB_BODY, ROOT_JOINT, gimbal_name, wheel_name
 from eqv.vscmg.model import VSCMGParams, pyramid_geometry
@@ -184,9 +185,9 @@ def spacecraft_vscmg(
     n = g_g.shape[0]
     if n < 2:
         raise InputError(f"a VSCMG cluster needs at least 2 VSCMGs, got N = {n}")
-    Jsv = _per("J_s", J_s, n)
-    Iws = Jsv - GIMBAL_SPIN_INERTIA if I_Ws is None else _per("I_Ws", I_Ws, n)
-    Iwt = Iws / 2 if I_Wt is None else _per("I_Wt", I_Wt, n)
+    Jsv = V.per_element(J_s, "J_s", n, what="VSCMG")
+    Iws = Jsv - GIMBAL_SPIN_INERTIA if I_Ws is None else V.per_element(I_Ws, "I_Ws", n, what="VSCMG")
+    Iwt = Iws / 2 if I_Wt is None else V.per_element(I_Wt, "I_Wt", n, what="VSCMG")
     # full validation of axes and inertias by the analytic parameter set (raises ValueError)
     params = VSCMGParams(I_s=I_hub, g_g=g_g, g_s0=g_s0, J_s=Jsv, J_t=J_t, J_g=J_g, I_Ws=Iws)  # type: ignore[arg-type]  # scalars broadcast in __post_init__
     splits = [
@@ -199,14 +200,14 @@ def spacecraft_vscmg(
     if ev[0] + ev[1] < ev[2] * (1 - 1e-12):
         raise InputError(f"I_s violates the triangle inequality of a rigid body, principal moments {ev.tolist()}")
     m_hub, m_gimbal, m_wheel = (
-        _models._positive(k, v)
-        for k, v in zip(("hub mass", "gimbal mass", "wheel mass"), _models._vec("masses", masses, 3))
+        V.positive(v, f"parameter {k!r}")
+        for k, v in zip(("hub mass", "gimbal mass", "wheel mass"), V.vector(masses, "parameter 'masses'", 3))
     )
-    gam0 = _models._vec("gamma0", gamma0, n)
-    gd0 = np.zeros(n) if gamma_dot0 is None else _models._vec("gamma_dot0", gamma_dot0, n)
-    Om0 = _per("Omega0", Omega0, n, positive=False)
-    s0, w0 = _models._vec("sigma0", sigma0, 3), _models._vec("omega0", omega0, 3)
-    timestep = _models._positive("timestep", timestep)
+    gam0 = V.vector(gamma0, "parameter 'gamma0'", n)
+    gd0 = np.zeros(n) if gamma_dot0 is None else V.vector(gamma_dot0, "parameter 'gamma_dot0'", n)
+    Om0 = V.per_element(Omega0, "Omega0", n, positive=False, what="VSCMG")
+    s0, w0 = V.vector(sigma0, "parameter 'sigma0'", 3), V.vector(omega0, "parameter 'omega0'", 3)
+    timestep = V.positive(timestep, "parameter 'timestep'")
 
     # hub: parsed from text so a full 3x3 inertia keeps its principal frame (MuJoCo 4.0.1 drops
     # fullinertia/iquat set on an MjsBody programmatically, see eqv.models.rigid_body)
@@ -290,19 +291,6 @@ def spacecraft_vscmg(
         qvel += [float(gd0[i]), float(Om0[i])]
     _models._keyframe(spec, qpos, qvel)
     return spec
-
-
-def _per(name: str, value: Any, n: int, *, positive: bool = True) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise InputError(
-            f"{name} must be a finite scalar or have {n} entries (one per VSCMG), got {np.asarray(value).tolist()}"
-        )
-    if positive and np.any(arr <= 0):
-        raise InputError(f"{name} must be positive, got {arr.tolist()}")
-    return arr
 
 
 def _perpendicular(a: np.ndarray) -> np.ndarray:

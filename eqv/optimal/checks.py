@@ -17,12 +17,12 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from eqv import attitude as att
+from eqv import validate as V
 from eqv.errors import ConvergenceError, InputError
 from eqv.optimal.kernels import Array, _dot, _matvec
 from eqv.optimal.problem import (
     FORMULATIONS,
     OptimalProblem,
-    _as_positive,
     switch_costate,
 )
 from eqv.optimal.quaternion import _quat_state_rhs, _quat_terminal
@@ -245,7 +245,7 @@ def first_surface_crossing(solution: OptimalSolution, c: float = 1.0) -> float:
     float
         The crossing time (s), or nan if |sigma| never crosses c upward on the grid.
     """
-    c2 = _as_positive(c, "c") ** 2
+    c2 = V.positive(c, "c") ** 2
     s2 = np.sum(solution.sigma**2, axis=1) - c2
     i = np.nonzero((s2[:-1] < 0.0) & (s2[1:] >= 0.0))[0]
     if not i.size:

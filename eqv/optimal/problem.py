@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from eqv import validate as V
 from eqv.errors import InputError
 from eqv.optimal.kernels import (
     Array,
@@ -30,56 +31,6 @@ from eqv.optimal.kernels import (
 
 FORMULATIONS: tuple[str, ...] = ("switching", "sigma", "shadow")
 PENALTIES: tuple[str, ...] = ("g", "G")
-
-
-def _as_spd(value: Any, name: str) -> Array:
-    """A positive scalar (times the identity), 3 diagonal entries or a symmetric positive-definite 3x3."""
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(
-            f"{name} must be a positive scalar, 3 diagonal entries or a 3x3 matrix, got {value!r}"
-        ) from None
-    if a.ndim == 0:
-        a = a * np.eye(3)
-    elif a.shape == (3,):
-        a = np.diag(a)
-    if a.shape != (3, 3):
-        raise InputError(f"{name} must be a positive scalar, 3 diagonal entries or a 3x3 matrix, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name} must be finite, got {a.tolist()}")
-    if not np.allclose(a, a.T, rtol=1e-12, atol=1e-14):
-        raise InputError(f"{name} must be symmetric, got {a.tolist()}")
-    eig = np.linalg.eigvalsh(a)
-    if eig.min() <= 0.0:
-        raise InputError(f"{name} must be positive definite, got eigenvalues {eig.tolist()}")
-    a = a.copy()
-    a.setflags(write=False)
-    return a
-
-
-def _as_positive(value: Any, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a positive finite scalar, got {value!r}") from None
-    if not np.isfinite(v) or v <= 0.0:
-        raise InputError(f"{name} must be a positive finite scalar, got {value!r}")
-    return v
-
-
-def _as_vec3(value: Any, name: str) -> Array:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a finite 3-vector, got {value!r}") from None
-    if a.shape != (3,):
-        raise InputError(f"{name} must be a 3-vector, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name} must be finite, got {a.tolist()}")
-    a = a.copy()
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,16 +75,16 @@ class OptimalProblem:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
-        put(self, "inertia", _as_spd(self.inertia, "inertia"))
-        put(self, "K1", _as_positive(self.K1, "K1"))
-        put(self, "K3", _as_positive(self.K3, "K3"))
-        put(self, "K2", _as_spd(self.K2, "K2"))
-        put(self, "K4", _as_spd(self.K4, "K4"))
-        put(self, "R", _as_spd(self.R, "R"))
-        put(self, "sigma0", _as_vec3(self.sigma0, "sigma0"))
-        put(self, "omega0", _as_vec3(self.omega0, "omega0"))
-        put(self, "tf", _as_positive(self.tf, "tf"))
-        put(self, "c", _as_positive(self.c, "c"))
+        put(self, "inertia", _frozen(V.spd3(self.inertia, "inertia")))
+        put(self, "K1", V.positive(self.K1, "K1"))
+        put(self, "K3", V.positive(self.K3, "K3"))
+        put(self, "K2", _frozen(V.spd3(self.K2, "K2")))
+        put(self, "K4", _frozen(V.spd3(self.K4, "K4")))
+        put(self, "R", _frozen(V.spd3(self.R, "R")))
+        put(self, "sigma0", _frozen(V.vector(self.sigma0, "sigma0", 3)))
+        put(self, "omega0", _frozen(V.vector(self.omega0, "omega0", 3)))
+        put(self, "tf", V.positive(self.tf, "tf"))
+        put(self, "c", V.positive(self.c, "c"))
         if self.penalty not in PENALTIES:
             raise InputError(f"penalty must be one of {PENALTIES}, got {self.penalty!r}")
         if self.penalty == "G" and self.c != 1.0:
@@ -178,6 +129,13 @@ class OptimalProblem:
     def control_gain(self) -> Array:
         """``[R]^-1 [I]^-1`` of the optimal control (2.104)."""
         return np.asarray(np.linalg.solve(self.R, self.inertia_inv), dtype=np.float64)
+
+
+def _frozen(a: np.ndarray) -> Array:
+    """A read-only copy (the problem is frozen)."""
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
 
 
 def optimal_control(problem: OptimalProblem, lam_omega: NDArray) -> NDArray:

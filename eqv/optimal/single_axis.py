@@ -8,9 +8,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from eqv import validate as V
 from eqv.errors import InputError
 from eqv.optimal.kernels import Array
-from eqv.optimal.problem import FORMULATIONS, _as_positive
+from eqv.optimal.problem import FORMULATIONS
 from eqv.optimal.shooting import (
     SwitchEvent,
     _Bvp,
@@ -52,8 +53,8 @@ class SingleAxisProblem:
             if not (np.isfinite(v) and abs(v) < 2.0 * np.pi):
                 raise InputError(f"{name} must be a finite angle in (-2 pi, 2 pi) rad, got {v!r}")
             object.__setattr__(self, name, v)
-        object.__setattr__(self, "c", _as_positive(self.c, "c"))
-        object.__setattr__(self, "tf", _as_positive(self.tf, "tf"))
+        object.__setattr__(self, "c", V.positive(self.c, "c"))
+        object.__setattr__(self, "tf", V.positive(self.tf, "tf"))
 
     @classmethod
     def from_mrp(cls, sigma0: float, sigmaf: float, c: float = 1.0, tf: float = 1.0) -> "SingleAxisProblem":
