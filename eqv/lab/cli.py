@@ -174,7 +174,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             fixed=fixed,
             grid=grid,
             random=sweep.parse_assignments(args.random or [], "--random"),
-            samples=args.samples,
+            samples=args.samples or 1,
             seed=args.seed,
             rows=rows,
         )
