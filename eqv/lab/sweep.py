@@ -408,7 +408,8 @@ def _concat(tables: list[Any], pa: Any) -> Any:
     types: dict[str, set[Any]] = {}
     for t in tables:
         for f in t.schema:
-            if not pa.types.is_null(f.type):
+            empty = pa.types.is_null(f.type) or (pa.types.is_list(f.type) and pa.types.is_null(f.type.value_type))
+            if not empty:  # a column that is all null (or lists of nothing) takes any type
                 types.setdefault(f.name, set()).add(f.type)
     mixed = {name for name, ts in types.items() if len(ts) > 1}
     if mixed:

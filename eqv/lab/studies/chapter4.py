@@ -372,7 +372,13 @@ _NARRATIVE_WHY = (
 
 
 def narrative_claims(
-    vscmg_near: list[list[float]], cmg_near: list[list[float]], cmg_final_sigma: float, t_final: float, law: str
+    vscmg_near: list[list[float]],
+    cmg_near: list[list[float]],
+    cmg_final_sigma: float,
+    t_final: float,
+    law: str,
+    *,
+    twice_expected: str = "not reproduced",
 ) -> list[Check]:
     """The narrative of Figs 4.4-4.5 as claims: delta ~ 0 at the start, non-zero for a few seconds, back to ~0
     (the RW mode used twice) until about 18 s; the classical CMG trapped near the singular set after about 5 s.
@@ -388,8 +394,8 @@ def narrative_claims(
             twice,
             f"VSCMG delta ~ 0 intervals {vscmg_near[:4]} ('about 18 s': the last ends within 30 %)",
             ref="4.3.1, Figs 4.4-4.5",
-            expected="not reproduced",
-            why=_NARRATIVE_WHY,
+            expected=twice_expected,
+            why="" if twice_expected == "reproduced" else _NARRATIVE_WHY,
             evidence=_NARRATIVE_EVIDENCE,
         ),
         claim(
@@ -487,6 +493,7 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
             m["final_sigma_norm"]["cmg"],
             float(p["t_final"]),
             "acceleration law (4.83)",
+            twice_expected="reproduced",  # docs/cmg-trapping.md: delta ~ 0 at 0-1.5 s, 12.2-12.3 s, 14.8-16.1 s
         ),
     ]
     rows = [
