@@ -102,19 +102,61 @@ def mrp_saturated(
     return np.where(np.abs(u_us) <= u_max, u_us, u_max * np.sign(u_us))  # (2.88)
 
 
+def _run_gains(K: float | np.ndarray, P: float | np.ndarray, per_run: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Gains for batched evaluation: K (), P (3, 3) shared, or K (B,), P (B, 3, 3) per run."""
+    if not per_run:
+        if not (np.isfinite(K) and K >= 0):
+            raise ValueError(f"K must be a non-negative number, got {K!r}")
+        return np.asarray(float(K)), _gain_matrix("P", P)
+    Kb = np.asarray(K, dtype=float)
+    if Kb.ndim != 1 or not np.all(np.isfinite(Kb) & (Kb >= 0)):
+        raise ValueError(f"per-run K must be a (B,) array of non-negative numbers, got shape {Kb.shape}")
+    Pb = np.asarray(P, dtype=float)
+    if Pb.ndim == 0 or Pb.shape == (3,) or Pb.shape == (3, 3):
+        Pb = np.broadcast_to(_gain_matrix("P", Pb), (Kb.size, 3, 3)).copy()
+    elif Pb.shape == (Kb.size,):
+        Pb = np.stack([_gain_matrix("P", p) for p in Pb])
+    elif Pb.shape == (Kb.size, 3):
+        Pb = np.stack([_gain_matrix("P", p) for p in Pb])
+    elif Pb.shape == (Kb.size, 3, 3):
+        Pb = np.stack([_gain_matrix("P", p) for p in Pb])
+    else:
+        raise ValueError(f"per-run P must be (B,), (B, 3) or (B, 3, 3) for B = {Kb.size}, got {Pb.shape}")
+    return Kb, Pb
+
+
+def _regulate(K: np.ndarray, P: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """-K sigma - [P] omega on (k, 3) rows, the product written out (same rounding for any k)."""  # (2.71)
+    w0, w1, w2 = omega[:, 0:1], omega[:, 1:2], omega[:, 2:3]
+    Pw = w0 * P[..., 0] + w1 * P[..., 1] + w2 * P[..., 2]
+    return -K * sigma - Pw
+
+
 class MRPRegulator:
     """The regulator (2.71) with gains validated once, for evaluation at every integrator stage.
 
-    ``__call__(sigma, omega)`` equals :func:`mrp_regulator` (tested) for 3-vectors.
+    ``__call__(sigma, omega)`` equals :func:`mrp_regulator` (tested) for 3-vectors. ``batch(sigma,
+    omega, ids)`` evaluates (k, 3) rows of the runs ``ids``; with ``per_run=True`` K is (B,) and P
+    (B,), (B, 3) or (B, 3, 3): each run its own gains.
     """
 
-    def __init__(self, *, K: float, P: float | np.ndarray) -> None:
-        if not (np.isfinite(K) and K >= 0):
-            raise ValueError(f"K must be a non-negative number, got {K!r}")
-        self.K, self.P = float(K), _gain_matrix("P", P)
+    def __init__(self, *, K: float | np.ndarray, P: float | np.ndarray, per_run: bool = False) -> None:
+        self.per_run = per_run
+        self._Kb, self._Pb = _run_gains(K, P, per_run)
+        if not per_run:
+            self.K, self.P = float(K), self._Pb
+
+    def start(self, n: int) -> None:
+        if self.per_run and self._Kb.size != n:
+            raise ValueError(f"per-run gains for {self._Kb.size} runs, batch of {n}")
 
     def __call__(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
         return -self.K * sigma - self.P @ omega  # (2.71)
+
+    def batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        if self.per_run:
+            return _regulate(self._Kb[ids][:, None], self._Pb[ids], sigma, omega)  # (2.71)
+        return _regulate(self._Kb, self._Pb, sigma, omega)  # (2.71)
 
 
 class SaturatedMRP:
@@ -123,15 +165,28 @@ class SaturatedMRP:
     Each axis is either unsaturated (u_i = u_us,i) or saturated (u_i = +-u_max); the kink is where
     ``switch_function`` = |u_us,i| - u_max changes sign. ``select`` freezes each axis' branch from
     a state; ``__call__`` evaluates the law on the frozen branches (or on the true branches after
-    ``select`` at the same state, where it equals :func:`mrp_saturated`).
+    ``select`` at the same state, where it equals :func:`mrp_saturated`). The ``*_batch`` methods do
+    the same for (k, 3) rows of runs ``ids``, each run with its own branches (after ``start(n)``);
+    ``per_run=True`` gives per-run K (B,), P and u_max (B,) or (B, 3).
     """
 
-    def __init__(self, *, K: float, P: float | np.ndarray, u_max: float | np.ndarray) -> None:
-        self.K, self.P = float(K), _gain_matrix("P", P)
-        self.u_max = np.broadcast_to(np.asarray(u_max, float), (3,)).copy()
-        if np.any(~(self.u_max > 0)):
-            raise ValueError(f"u_max must be positive, got {self.u_max.tolist()}")
+    def __init__(
+        self, *, K: float | np.ndarray, P: float | np.ndarray, u_max: float | np.ndarray, per_run: bool = False
+    ) -> None:
+        self.per_run = per_run
+        self._Kb, self._Pb = _run_gains(K, P, per_run)
+        if per_run:
+            um = np.asarray(u_max, dtype=float)
+            um = np.broadcast_to(um[:, None] if um.ndim == 1 else um, (self._Kb.size, 3)).copy()
+            self._ub = um
+        else:
+            self.K, self.P = float(K), self._Pb
+            self._ub = np.broadcast_to(np.asarray(u_max, float), (3,)).copy()
+            self.u_max = self._ub
+        if np.any(~(self._ub > 0)):
+            raise ValueError(f"u_max must be positive, got {self._ub.tolist()}")
         self.mode = np.zeros(3)  # 0 unsaturated, +-1 saturated at +-u_max
+        self.modes = np.zeros((0, 3))  # per run, after start(n)
 
     def unsaturated(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
         return -self.K * sigma - self.P @ omega  # (2.87)
@@ -145,6 +200,30 @@ class SaturatedMRP:
 
     def __call__(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
         return np.where(self.mode == 0, self.unsaturated(sigma, omega), self.mode * self.u_max)  # (2.88)
+
+    # batched: per-run branches
+    def start(self, n: int) -> None:
+        if self.per_run and self._Kb.size != n:
+            raise ValueError(f"per-run gains for {self._Kb.size} runs, batch of {n}")
+        self.modes = np.zeros((n, 3))
+
+    def _unsat(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.per_run:
+            return _regulate(self._Kb[ids][:, None], self._Pb[ids], sigma, omega), self._ub[ids]  # (2.87)
+        return _regulate(self._Kb, self._Pb, sigma, omega), self._ub  # (2.87)
+
+    def switch_batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        u, um = self._unsat(sigma, omega, ids)
+        return np.abs(u) - um
+
+    def select_batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> None:
+        u, um = self._unsat(sigma, omega, ids)
+        self.modes[ids] = np.where(np.abs(u) <= um, 0.0, np.sign(u))
+
+    def batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        u, um = self._unsat(sigma, omega, ids)
+        mode = self.modes[ids]
+        return np.where(mode == 0, u, mode * um)  # (2.88)
 
 
 def mrp_lyapunov(sigma: np.ndarray, omega: np.ndarray, *, K: float, inertia: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ The laws themselves stay pure numpy functions in :mod:`controllers`; an adapter 
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -19,9 +19,22 @@ from controllers.velocity import (
     rate_feedback,
     velocity_feedback,
 )
-from eqv.eigenfactors import Eigenfactors, eigenfactors
+from eqv.eigenfactors import (
+    EIGH_ABOVE_N,
+    JACOBI_TOL,
+    MAX_ROTATION,
+    MAX_SWEEPS,
+    Eigenfactors,
+    _warm_kernel,  # the compiled sweep kernel of Appendix A
+    eigenfactors,
+)
 from eqv.errors import InputError
 from eqv.system import System
+
+try:  # batched warm starts: one compiled loop over the runs
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None  # type: ignore[assignment]
 
 AttitudeLaw = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -38,6 +51,7 @@ class RigidBodyLoop:
 
     def __init__(self, system: System, law: AttitudeLaw) -> None:
         self.law, self.tau, self.shadow = law, np.zeros(system.nv), False
+        self._batched: Any = law  # the attitude law's batched face (switch_batch, select_batch, batch)
         self._own_switch = getattr(law, "switch_function", None)
         self._own_select = getattr(law, "select", None)
 
@@ -59,6 +73,57 @@ class RigidBodyLoop:
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         self.tau[3:6] = self.law(self.sigma(q), v[3:6])  # body-frame torque = rotational generalised force
         return self.tau
+
+    # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
+    def start(self, n: int) -> None:
+        """Per-run shadow flags for n runs (and the attitude law's own per-run state)."""
+        self.shadows = np.zeros(n, dtype=bool)
+        if self._own_switch is not None and not hasattr(self.law, "switch_batch"):
+            raise InputError("a batched run needs the attitude law's switch_batch/select_batch (e.g. SaturatedMRP)")
+        if hasattr(self.law, "start"):
+            self._batched.start(n)
+
+    def sigma_batch(self, q: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """(k, 3) MRPs of the runs ids on their selected sets (2.31)/(2.35)."""
+        b0 = q[:, 3:4]
+        qv = q[:, 4:7]
+        return np.where(self.shadows[ids][:, None], -qv / (1.0 - b0), qv / (1.0 + b0))
+
+    def switch_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        if self._own_switch is None:
+            return q[:, 3:4]
+        return np.column_stack([q[:, 3], self._batched.switch_batch(self.sigma_batch(q, ids), v[:, 3:6], ids)])
+
+    def select_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> None:
+        self.shadows[ids] = q[:, 3] < 0
+        if self._own_select is not None:
+            self._batched.select_batch(self.sigma_batch(q, ids), v[:, 3:6], ids)
+
+    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: object) -> np.ndarray:
+        sigma, omega = self.sigma_batch(q, ids), v[:, 3:6]
+        u = self._batched.batch(sigma, omega, ids) if hasattr(self.law, "batch") else self.law(sigma, omega)
+        tau = np.zeros((len(ids), v.shape[1]))
+        tau[:, 3:6] = u  # body-frame torque = rotational generalised force
+        return tau
+
+
+def _warm_batch_py(
+    M: np.ndarray, C0: np.ndarray, tol: float, max_sweeps: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Warm-started Jacobi (Appendix A) of k matrices: (C (k, n, n), lam (k, n), sweeps (k,))."""
+    k, n = M.shape[0], M.shape[1]
+    C = np.empty((k, n, n))
+    lam = np.empty((k, n))
+    sweeps = np.empty(k, dtype=np.int64)
+    for r in range(k):
+        c, lm, sw = _warm_kernel(M[r], C0[r], tol, max_sweeps)  # (A.5)-(A.7)
+        C[r] = c
+        lam[r] = lm
+        sweeps[r] = sw
+    return C, lam, sweeps
+
+
+_warm_batch = _numba.njit(cache=True, nogil=True)(_warm_batch_py) if _numba is not None else _warm_batch_py
 
 
 class ChainLaw:
@@ -123,6 +188,67 @@ class ChainLaw:
             Q = Q + self.potential_gradient_q(q, v)
         return Q
 
+    # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
+    @property
+    def needs(self) -> tuple[str, ...]:
+        """MjData fields the batched law reads at each stage: M (not for 3.89), qfrc_spring with springs."""
+        out = () if self.kind == "xdot" else ("M",)
+        return out + (("qfrc_spring",) if self._springs else ())
+
+    def start(self, n: int) -> None:
+        """Per-run warm starts for n runs (factors from ``eigh`` at each run's first evaluation)."""
+        k = self.T.shape[0]
+        self.previous_C = np.zeros((n, k, k))
+        self.have_previous = np.zeros(n, dtype=bool)
+        self.run_sweeps = np.zeros(n, dtype=np.int64)
+
+    def factors_batch(self, M_theta: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C (k, n, n), S (k, n)) of M_theta (k, n, n), warm-started per run from its previous factors."""
+        have = self.have_previous[ids]
+        k, n = M_theta.shape[0], M_theta.shape[1]
+        C = np.empty((k, n, n))
+        lam = np.empty((k, n))
+        if n > EIGH_ABOVE_N or not have.all():  # first evaluations (and large n): the single-run code
+            for r in range(k):
+                i = ids[r]
+                prev = Eigenfactors(self.previous_C[i], np.ones(n), np.ones(n)) if self.have_previous[i] else None
+                f = eigenfactors(M_theta[r], prev)
+                C[r], lam[r] = f.C, f.lam
+                self.run_sweeps[i] = max(self.run_sweeps[i], f.sweeps)
+        else:
+            C0 = self.previous_C[ids]
+            C, lam, sw = _warm_batch(np.ascontiguousarray(M_theta), C0, JACOBI_TOL, MAX_SWEEPS)  # (A.5)-(A.7)
+            if np.any(sw < 0) or np.any(lam <= 0):
+                bad = ids[(sw < 0) | np.any(lam <= 0, axis=1)]
+                raise InputError(f"the eigenvectors cannot be continued for runs {bad.tolist()}")
+            worst = np.arccos(np.clip(np.abs(np.einsum("kij,kij->ki", C, C0)).min(axis=1), -1.0, 1.0))
+            if np.any(worst > MAX_ROTATION):
+                raise InputError(
+                    f"eigenvectors cannot be continued for runs {ids[worst > MAX_ROTATION].tolist()}: an "
+                    f"eigenvector turned by more than {np.degrees(MAX_ROTATION):.1f} deg in one update"
+                )
+            np.maximum.at(self.run_sweeps, ids, sw)
+        self.previous_C[ids] = C
+        self.have_previous[ids] = True
+        self.max_sweeps = max(self.max_sweeps, int(self.run_sweeps[ids].max()))
+        return C, np.sqrt(lam)
+
+    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        thetadot = v @ self.T.T  # theta-dot = T q-dot
+        if self.kind == "xdot":
+            Qt = velocity_feedback(thetadot, gain=self.gain)  # (3.89)
+        else:
+            Mt = self.Ti.T @ data.M @ self.Ti  # M_theta = T^-T M_q T^-1
+            if self.kind == "eqv":
+                C, S = self.factors_batch(Mt, ids)
+                Qt = eqv_feedback(C, S, thetadot, gain=self.gain)  # (3.87)
+            else:
+                Qt = eqv_feedback_scalar(Mt, thetadot, gain=float(self.gain))  # (3.88)
+        Q = Qt @ self.T  # Q_q = T^T Q_theta
+        if self._springs:
+            Q = Q - data.qfrc_spring  # V_x = -qfrc_spring
+        return Q
+
 
 class RigidBodyLaw:
     """Momentum (3.107) or rate (3.76) feedback on MuJoCo's free joint (torque on qvel[3:6] = omega)."""
@@ -148,3 +274,20 @@ class RigidBodyLaw:
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         self._tau[3:6] = self.torque(q, v)
         return self._tau
+
+    # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
+    @property
+    def needs(self) -> tuple[str, ...]:
+        return ("M",) if self.kind == "eqv" else ()
+
+    def start(self, n: int) -> None:
+        pass
+
+    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        omega = v[:, 3:6]
+        tau = np.zeros((len(ids), 6))
+        if self.kind == "eqv":
+            tau[:, 3:6] = momentum_feedback(data.M[:, 3:6, 3:6], omega, gain=self.gain)  # (3.107)
+        else:
+            tau[:, 3:6] = rate_feedback(omega, gain=self.gain)  # (3.76)
+        return tau

@@ -38,6 +38,7 @@ import mujoco
 import numpy as np
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted, SimulationError
+from eqv.lie import rk_correct, rk_final, rk_stage
 from eqv.system import System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
@@ -171,6 +172,8 @@ class Trajectory:
         True when the stop condition ended the run.
     evaluations : int
         Right-hand-side (or control-law) evaluations.
+    error : str or None
+        Why a run of a batch failed (None for a run that did not fail).
     """
 
     label: str
@@ -183,6 +186,7 @@ class Trajectory:
     complete: bool = True
     stopped_early: bool = False
     evaluations: int = 0
+    error: str | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name == "t":
@@ -568,6 +572,1200 @@ def _step_across(plant: Any, t0: float, dt: float, law: SwitchedLaw) -> None:
     plant.end_split(first, dt)
 
 
+# ----------------------------------------------------------------------------- batched MuJoCo runs
+# MuJoCo 4's RK4 tableau (mj_RungeKutta): stage weights A, nodes C, combination weights B.
+_RK4_C = (0.5, 0.5, 1.0)
+_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+#: Recording keys of the body poses (never a signal name).
+_XPOS, _XQUAT = " xpos", " xquat"
+
+#: MjData fields a law may ask for at each stage (``needs``) that the position stage computes;
+#: any other field is computed by the position and velocity stages (e.g. ``qfrc_bias``, ``qfrc_spring``).
+POSITION_FIELDS = frozenset({"M", "xpos", "xquat", "xmat", "site_xpos", "ten_length", "subtree_com"})
+
+#: Derived fields a batched recording binds by default (more are bound on first use by ``signals``).
+RECORD_FIELDS = ("xpos", "xquat", "energy", "qacc")
+
+
+class BatchLaw(Protocol):
+    """A law evaluated on many runs at once: arrays with a leading run axis.
+
+    ``start(n)`` sizes per-run state (branches, warm starts) for ``n`` runs. ``batch(t, q, v, ids,
+    data)`` returns the generalised forces (k, nv) of the runs ``ids`` (k,) at times ``t`` (k,) and
+    states ``q`` (k, nq), ``v`` (k, nv); ``data`` holds the MjData fields named in the law's optional
+    ``needs`` attribute (e.g. ``("M", "qfrc_bias")``), computed by MuJoCo at the same states (``M``
+    dense, (k, nv, nv)), or is None. A law with jumps or kinks also has ``switch_batch(q, v, ids)``
+    (k, m) and ``select_batch(q, v, ids)``, the batched :class:`SwitchedLaw`.
+    """
+
+    def start(self, n: int) -> None: ...
+
+    def batch(
+        self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: "StageData | None"
+    ) -> np.ndarray: ...
+
+
+class StageData:
+    """MjData fields at the states of one law evaluation, leading axis = run (``M`` dense (k, nv, nv))."""
+
+    def __init__(self, fields: dict[str, np.ndarray]) -> None:
+        self.__dict__.update(fields)
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        raise AttributeError(f"{name!r} was not computed for the law: add it to the law's `needs`")
+
+
+def _is_batch_law(law: Any) -> bool:
+    return hasattr(law, "batch") and hasattr(law, "start")
+
+
+def _is_switched(law: Any, batch: bool) -> bool:
+    if batch:
+        return hasattr(law, "switch_batch") and hasattr(law, "select_batch")
+    return hasattr(law, "switch_function") and hasattr(law, "select")
+
+
+class _ScalarLaws:
+    """Per-run scalar laws ``(t, q, v) -> tau`` (and :class:`SwitchedLaw` methods) as a batch law.
+
+    One law object per run (a run's branches and warm starts live in its own object); for B = 1 it
+    calls the law exactly as the single-run loop always has.
+    """
+
+    def __init__(self, laws: Sequence[Any], nv: int) -> None:
+        self.laws = list(laws)
+        self.nv = nv
+        self.needs: tuple[str, ...] = ()
+        self.switched = all(_is_switched(law, False) for law in self.laws)
+
+    def start(self, n: int) -> None:
+        if n != len(self.laws):
+            raise InputError(f"{len(self.laws)} scalar laws given for {n} runs; give one law per run or a batch law")
+
+    def _one(self, law: Any, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        tau = law(t, q, v)
+        if not isinstance(tau, np.ndarray):
+            tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.nv,):  # never broadcast: a (1,) force on every dof is a bug
+            raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
+        return tau
+
+    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        if len(ids) == 1:
+            return self._one(self.laws[ids[0]], float(t[0]), q[0], v[0])[None, :]
+        return np.stack([self._one(self.laws[i], float(t[k]), q[k], v[k]) for k, i in enumerate(ids)])
+
+    def switch_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        return np.stack(
+            [np.atleast_1d(np.asarray(self.laws[i].switch_function(q[k], v[k]), float)) for k, i in enumerate(ids)]
+        )
+
+    def select_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> None:
+        for k, i in enumerate(ids):
+            self.laws[i].select(q[k], v[k])
+
+
+_NO_ROWS = np.zeros((0, 0))
+
+
+class _Layout:
+    """Where a model's joints sit in qpos/qvel, for MuJoCo's ``mj_integratePos`` and the RKMK correction."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        lin_q: list[int] = []
+        lin_v: list[int] = []
+        self.quats: list[tuple[int, int]] = []  # (qpos address of a quaternion, dof address of its rates)
+        J = mujoco.mjtJoint
+        for j in range(model.njnt):
+            qa, va, jt = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]), model.jnt_type[j]
+            if jt == J.mjJNT_FREE:
+                lin_q += [qa, qa + 1, qa + 2]
+                lin_v += [va, va + 1, va + 2]
+                self.quats.append((qa + 3, va + 3))
+            elif jt == J.mjJNT_BALL:
+                self.quats.append((qa, va))
+            else:
+                lin_q.append(qa)
+                lin_v.append(va)
+        self.nq, self.nv = model.nq, model.nv
+        self.lin_q, self.lin_v = np.array(lin_q, int), np.array(lin_v, int)
+        self.lin = np.array([lin_q, lin_v], dtype=np.int64).reshape(2, -1)
+        self.quat = np.array(self.quats, dtype=np.int64).reshape(-1, 2).T.copy()
+        self.plain = not self.quats and lin_q == list(range(self.nq)) and lin_v == list(range(self.nv))
+        self.lin_slice = (
+            (slice(lin_q[0], lin_q[-1] + 1), slice(lin_v[0], lin_v[-1] + 1))
+            if lin_q and lin_q == list(range(lin_q[0], lin_q[-1] + 1)) and lin_v == list(range(lin_v[0], lin_v[-1] + 1))
+            else None
+        )
+
+
+def _dense_index(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of MuJoCo's sparse lower-triangular M (``MjData.M``) in the dense (nv, nv) matrix."""
+    rows = np.repeat(np.arange(model.nv), model.M_rownnz)
+    return rows, np.asarray(model.M_colind, int)
+
+
+def _dense_M(sparse: np.ndarray, index: tuple[np.ndarray, np.ndarray], nv: int) -> np.ndarray:
+    rows, cols = index
+    M = np.empty((sparse.shape[0], nv, nv))
+    M[:, rows, cols] = sparse
+    M[:, cols, rows] = sparse
+    return M
+
+
+class _DataEngine:
+    """MuJoCo evaluations of one simulation on one MjData (B = 1: no batch overhead).
+
+    A stage of a law that reads MjData runs ``mj_fwdPosition`` (and ``mj_fwdVelocity``), the law, then
+    ``mj_forwardSkip`` from there: the same work as one ``mj_forward`` with a control callback.
+    """
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+        self.data = d = mujoco.MjData(model)
+        self.qpos, self.qvel = d.qpos[None, :], d.qvel[None, :]
+        self.qfrc, self.qacc = d.qfrc_applied[None, :], d.qacc[None, :]
+        self._index = _dense_index(model)
+        self._staged = int(mujoco.mjtStage.mjSTAGE_NONE)
+        self._bad = mujoco.mjtWarning.mjWARN_BADQACC
+
+    def set(self, ids: np.ndarray, full: bool, q: np.ndarray, v: np.ndarray) -> None:
+        self.qpos[:] = q
+        self.qvel[:] = v
+
+    def stage(self, ids: np.ndarray, full: bool, needs: Sequence[str]) -> StageData:
+        m, d = self.model, self.data
+        mujoco.mj_fwdPosition(m, d)
+        self._staged = int(mujoco.mjtStage.mjSTAGE_POS)
+        if not POSITION_FIELDS.issuperset(needs):
+            mujoco.mj_fwdVelocity(m, d)
+            self._staged = int(mujoco.mjtStage.mjSTAGE_VEL)
+        out = {}
+        for name in needs:
+            out[name] = _dense_M(d.M[None, :], self._index, m.nv) if name == "M" else getattr(d, name)[None, ...].copy()
+        return StageData(out)
+
+    def accel(self, ids: np.ndarray, full: bool, tau: np.ndarray, sensors: bool = False) -> np.ndarray:
+        self.qfrc[:] = tau
+        if sensors:
+            mujoco.mj_forward(self.model, self.data)
+        else:
+            mujoco.mj_forwardSkip(self.model, self.data, self._staged, 1)
+        self._staged = int(mujoco.mjtStage.mjSTAGE_NONE)
+        return self.qacc.copy()
+
+    def warm(self, ids: np.ndarray, full: bool, acc: np.ndarray) -> None:
+        self.data.qacc_warmstart[:] = acc[0]
+
+    def failed(self, ids: np.ndarray) -> list[tuple[int, str]]:
+        if self.data.warning[self._bad].number > 0:
+            return [(int(ids[0]), f"MuJoCo reported a non-finite or huge acceleration at t = {self.data.time:.6g}")]
+        return []
+
+    def fields(self, ids: np.ndarray) -> Any:
+        return self.data
+
+    def poses(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.xpos[None], self.data.xquat[None]
+
+    def model_of(self, i: int) -> mujoco.MjModel:
+        return self.model
+
+    def close(self) -> None:
+        pass
+
+
+class _BatchFields:
+    """Bound MjData fields of the recorded runs, (k, ...) each; a field not yet bound is bound on first
+    use and the recorded runs are forwarded again to fill it."""
+
+    def __init__(self, engine: "_BatchEngine", ids: np.ndarray, full: bool) -> None:
+        self._engine, self._ids, self._full = engine, ids, full
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        eng = self._engine
+        if name not in eng.bound:
+            eng.bound[name] = eng.batch.bind(name)
+            eng.batch.forward(None if self._full else self._ids)
+        arr = eng.bound[name]
+        return arr if self._full else arr[self._ids]
+
+
+class _BatchEngine:
+    """MuJoCo evaluations of B simulations in a ``mujoco.batch.Batch`` (its thread pool, per-run models).
+
+    Parameters
+    ----------
+    model : MjModel
+        The runs' model (a private copy with the run's step and flags).
+    n : int
+        Number of simulations.
+    nthread : int
+        Batch threads (0: all cores).
+    needs : sequence of str
+        MjData fields the law reads at each stage (bound before the first call).
+    model_fields : dict of str -> ndarray (n, ...), optional
+        Per-run values of MjModel fields (``Batch.expand``), then ``mj_setConst`` per run.
+    models : sequence of MjModel, optional
+        One model per run of the same sizes (``Batch.set_models``), for dispersions of fields that
+        cannot be expanded.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        n: int,
+        nthread: int,
+        needs: Sequence[str],
+        model_fields: dict[str, np.ndarray] | None,
+        models: Sequence[mujoco.MjModel] | None,
+    ) -> None:
+        from mujoco import batch as mjbatch
+
+        self.model = model
+        self.batch = b = mjbatch.Batch(model, n, nthread=nthread)
+        self.errors = mjbatch.SimulationError
+        if models is not None:
+            b.set_models(list(models))
+        if model_fields:
+            for name, values in model_fields.items():
+                try:
+                    target = b.expand(name)
+                except ValueError as exc:
+                    raise InputError(f"model field {name!r} cannot be given per run: {exc}") from None
+                vals = np.asarray(values, dtype=target.dtype)
+                if vals.shape != target.shape:
+                    raise InputError(
+                        f"model field {name!r} needs per-run values of shape {target.shape}, got {vals.shape}"
+                    )
+                target[...] = vals
+            b.set_const()
+        self.qpos, self.qvel, self.qfrc = b.bind("qpos"), b.bind("qvel"), b.bind("qfrc_applied")
+        self.qacc = b.bind("qacc")
+        self.warmstart = b.bind("qacc_warmstart")
+        self.bound: dict[str, np.ndarray] = {name: b.bind(name) for name in RECORD_FIELDS}
+        self.needs = tuple(needs)
+        for name in self.needs:
+            self.bound[name if name != "M" else "M"] = b.bind(name)
+        self._stage = (
+            int(mujoco.mjtStage.mjSTAGE_POS)
+            if POSITION_FIELDS.issuperset(self.needs)
+            else int(mujoco.mjtStage.mjSTAGE_VEL)
+        )
+        self._index = _dense_index(model)
+        self._bad = int(mujoco.mjtWarning.mjWARN_BADQACC)
+        self._failed: dict[int, str] = {}
+
+    def set(self, ids: np.ndarray, full: bool, q: np.ndarray, v: np.ndarray) -> None:
+        if full:
+            self.qpos[:] = q
+            self.qvel[:] = v
+        else:
+            self.qpos[ids] = q
+            self.qvel[ids] = v
+
+    def _call(self, fn: Callable[..., None], ids: np.ndarray, full: bool, **kw: Any) -> None:
+        try:
+            fn(None if full else ids, **kw)
+        except self.errors as exc:  # the other simulations finished; remember which failed
+            for i in exc.ids:
+                self._failed.setdefault(int(i), self.batch.error(int(i)) or str(exc))
+
+    def stage(self, ids: np.ndarray, full: bool, needs: Sequence[str]) -> StageData:
+        self._call(self.batch.forward, ids, full, stage=self._stage)
+        out = {}
+        for name in needs:
+            raw = self.bound[name] if full else self.bound[name][ids]
+            out[name] = _dense_M(raw, self._index, self.model.nv) if name == "M" else raw
+        return StageData(out)
+
+    def accel(self, ids: np.ndarray, full: bool, tau: np.ndarray, sensors: bool = False) -> np.ndarray:
+        if full:
+            self.qfrc[:] = tau
+        else:
+            self.qfrc[ids] = tau
+        self._call(self.batch.forward, ids, full)
+        return self.qacc.copy() if full else self.qacc[ids]
+
+    def warm(self, ids: np.ndarray, full: bool, acc: np.ndarray) -> None:
+        if full:
+            self.warmstart[:] = acc
+        else:
+            self.warmstart[ids] = acc
+
+    def failed(self, ids: np.ndarray) -> list[tuple[int, str]]:
+        w = self.batch.warning
+        bad = w[ids, self._bad, 1] > 0
+        out = [(int(i), "MuJoCo reported a non-finite or huge acceleration") for i in ids[bad]]
+        if self._failed:
+            out += [(i, f"MuJoCo raised: {msg}") for i, msg in self._failed.items()]
+            self._failed = {}
+        return out
+
+    def fields(self, ids: np.ndarray) -> Any:
+        return _BatchFields(self, ids, len(ids) == self.batch.nsim)
+
+    def poses(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xpos, xquat = self.bound["xpos"], self.bound["xquat"]
+        if len(ids) == self.batch.nsim:
+            return xpos, xquat
+        return xpos[ids], xquat[ids]
+
+    def model_of(self, i: int) -> mujoco.MjModel:
+        return self.batch.get_model(i)
+
+    def close(self) -> None:
+        pass
+
+
+class _OneRun:
+    """One run on one MjData with a scalar law: the hand RK4 on (nq,), (nv,) states with MuJoCo's own
+    ``mj_integratePos``, for the single-run loop (:func:`simulate`). It is a plant of
+    :func:`_step_across`, so one run's switches are located exactly as they always were."""
+
+    def __init__(self, plant: "BatchPlant", law: Any) -> None:
+        self.plant = plant
+        eng: _DataEngine = plant.engine
+        self.m, self.d = eng.model, eng.data
+        d = self.d
+        self.qpos, self.qvel, self.qfrc, self.qacc = d.qpos, d.qvel, d.qfrc_applied, d.qacc
+        self.law = law
+        self.nv = plant.nv
+        self.hold = plant.hold
+        self.quat_dofs = np.array([va for _, va in plant.layout.quats], dtype=np.int64)
+        self.plain = plant.layout.plain
+        self.q0 = plant.q[0]
+        self.v0 = plant.v[0]
+        self.evaluations = 0
+        self._warning = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+
+    def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q, v = self.q0, self.v0
+        if switched:
+            law.select(q, v)
+        self.qpos[:] = q
+        self.qvel[:] = v
+        if self.law is None:
+            self.qfrc[:] = 0.0
+        else:
+            self.evaluate(t, q, v)
+        self.d.time = t
+        mujoco.mj_forward(self.m, self.d)
+        return q[None, :], v[None, :], self.qfrc.copy()[None, :]
+
+    def check(self, t: float) -> None:
+        if self._warning.number > 0:
+            raise SimulationError(f"MuJoCo reported a non-finite or huge acceleration at t = {t:.6g}")
+
+    # plant protocol of _step_across
+    def q(self) -> np.ndarray:
+        return self.q0
+
+    def v(self) -> np.ndarray:
+        return self.v0
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.q0, self.v0  # states are never changed in place
+
+    def restore(self, state: tuple[np.ndarray, np.ndarray]) -> None:
+        self.q0, self.v0 = state
+
+    def end_split(self, start: Any, dt: float) -> None:
+        pass
+
+    def evaluate(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The law's force at (t, q, v), checked and put in qfrc_applied."""
+        tau = self.law(t, q, v)
+        if not isinstance(tau, np.ndarray):
+            tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.nv,):  # never broadcast: a (1,) force on every dof is a bug
+            raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
+        if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
+            raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {t:.6g}")
+        self.qfrc[:] = tau
+        self.evaluations += 1
+        return tau
+
+    def accel(self, t: float, q: np.ndarray, v: np.ndarray, first: bool = False) -> np.ndarray:
+        self.qpos[:] = q
+        self.qvel[:] = v
+        if self.law is not None and (first or not self.hold):
+            self.evaluate(t, q, v)
+        mujoco.mj_forwardSkip(self.m, self.d, 0, 1)
+        return self.qacc.copy()
+
+    def integrate(self, q0: np.ndarray, dv: np.ndarray, h: float) -> np.ndarray:
+        if self.plain:
+            return q0 + dv * h
+        q = q0.copy()
+        mujoco.mj_integratePos(self.m, q, dv, h)
+        return q
+
+    def correct(self, v: np.ndarray, dv: np.ndarray, h: float) -> np.ndarray:
+        return v if not self.quat_dofs.size else rk_correct(v, dv, h, self.quat_dofs)
+
+    def advance(self, t0: float, h: float) -> None:
+        """One MuJoCo 4 RK4 step (mj_RungeKutta with rkCorrectVel) of length h from the current state."""
+        q0, v0 = self.q0, self.v0
+        integrate, correct, accel = self.integrate, self.correct, self.accel
+        F0 = accel(t0, q0, v0, True)
+        dv = 0.5 * v0
+        v1 = v0 + (0.5 * F0) * h
+        F1 = accel(t0 + 0.5 * h, integrate(q0, dv, h), v1)
+        c1 = correct(v1, dv, h)
+        dv = 0.5 * c1
+        v2 = v0 + (0.5 * F1) * h
+        F2 = accel(t0 + 0.5 * h, integrate(q0, dv, h), v2)
+        c2 = correct(v2, dv, h)
+        v3 = v0 + F2 * h
+        F3 = accel(t0 + h, integrate(q0, c2, h), v3)
+        c3 = correct(v3, c2, h)
+        b0, b1, b2, b3 = _RK4_B
+        if self.plant._warm:
+            self.d.qacc_warmstart[:] = F3
+        self.q0 = integrate(q0, v0 * b0 + c1 * b1 + c2 * b2 + c3 * b3, h)
+        self.v0 = v0 + (F0 * b0 + F1 * b1 + F2 * b2 + F3 * b3) * h
+
+
+class BatchPlant:
+    """B runs of a :class:`System` stepped by MuJoCo 4's RK4 written out by hand, the law at every stage.
+
+    Each step is :func:`mujoco.mj_RungeKutta` (tableau, ``mj_integratePos`` stage positions, the RKMK
+    velocity correction ``rkCorrectVel`` of ball/free joints, :mod:`eqv.lie`) on arrays with a leading
+    run axis; every stage is one MuJoCo forward of the runs concerned (a ``mujoco.batch.Batch`` call,
+    or ``mj_forward`` on one ``MjData`` for a single run) with the law's generalised force in
+    ``qfrc_applied``. No process-global callback is involved, so plants in different threads are
+    independent. A run that fails (non-finite state or force, MuJoCo's bad-acceleration warning, a law
+    raising) is dropped from the stepping with its message; the others go on.
+    """
+
+    def __init__(
+        self,
+        system: System,
+        law: Any,
+        n: int,
+        *,
+        dt: float,
+        hold: bool = False,
+        threads: int = 1,
+        model_fields: dict[str, np.ndarray] | None = None,
+        models: Sequence[mujoco.MjModel] | None = None,
+        engine: str = "auto",
+    ) -> None:
+        self.system = system
+        self.model = copy.deepcopy(system.model)
+        self.model.opt.timestep = dt
+        self.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+        self.n, self.nq, self.nv = n, self.model.nq, self.model.nv
+        self.dt, self.hold = dt, hold
+        self.layout = _Layout(self.model)
+        self.law = law
+        self.switched = law is not None and (law.switched if isinstance(law, _ScalarLaws) else _is_switched(law, True))
+        self.needs: tuple[str, ...] = tuple(getattr(law, "needs", ()) or ()) if law is not None else ()
+        use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
+        if use_data:
+            if n != 1:
+                raise InputError("the single-MjData engine runs one simulation")
+            if models is not None:
+                self.model = copy.deepcopy(models[0])
+                self.model.opt.timestep = dt
+                self.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+                self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+            self.engine: Any = _DataEngine(self.model)
+            if model_fields:
+                for name, values in model_fields.items():
+                    target = getattr(self.model, name, None)
+                    if not isinstance(target, np.ndarray):
+                        raise InputError(f"model field {name!r} is not an MjModel array")
+                    target[...] = np.asarray(values)[0]
+                mujoco.mj_setConst(self.model, self.engine.data)
+        else:
+            run_models = None
+            if models is not None:
+                run_models = []
+                for mm in models:
+                    c = copy.deepcopy(mm)
+                    c.opt.timestep = dt
+                    c.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+                    c.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+                    run_models.append(c)
+            self.engine = _BatchEngine(self.model, n, threads, self.needs, model_fields, run_models)
+        self.q = np.zeros((n, self.nq))
+        self.v = np.zeros((n, self.nv))
+        self.evaluations = np.zeros(n, dtype=np.int64)
+        self._held: np.ndarray | None = None
+        self._fail: dict[int, BaseException] = {}
+        self._held_sub: np.ndarray | None = None
+        self._zero = np.zeros((n, self.nv))
+        self._dts = np.full(n, float(dt))
+        self._one: _OneRun | None = None
+        self._scalar: Any = None
+        if isinstance(self.engine, _DataEngine) and (
+            law is None or (isinstance(law, _ScalarLaws) and len(law.laws) == 1)
+        ):
+            self._scalar = None if law is None else law.laws[0]
+            self._one = _OneRun(self, self._scalar)
+        m = self.model
+        self._warm = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT) and bool(
+            m.neq or np.any(m.jnt_limited) or np.any(m.tendon_limited) or np.any(m.geom_contype & m.geom_conaffinity)
+        )
+
+    # -------------------------------------------------------------- one law evaluation and one forward
+    def _law(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        """The law's forces for runs ids; a run whose law raises or returns a non-finite force fails
+        (its force is zero for the rest of the step, which is then discarded)."""
+        law = self.law
+        try:
+            tau = np.asarray(law.batch(t, q, v, ids, data), dtype=float)
+        except Exception as exc:
+            tau = np.zeros((len(ids), self.nv))
+            if len(ids) == 1:
+                self._fail.setdefault(int(ids[0]), exc)
+            else:
+                for k, i in enumerate(ids):  # find the runs that raise; the others keep their forces
+                    sub = None if data is None else StageData({f: a[k : k + 1] for f, a in data.__dict__.items()})
+                    try:
+                        tau[k] = law.batch(t[k : k + 1], q[k : k + 1], v[k : k + 1], ids[k : k + 1], sub)[0]
+                    except Exception as e:
+                        self._fail.setdefault(int(i), e)
+        if tau.shape != (len(ids), self.nv):
+            raise InputError(f"the law must return forces of shape ({len(ids)}, {self.nv}), got {tau.shape}")
+        s = tau.sum(axis=1)
+        if not np.isfinite(s).all():  # a NaN or inf entry makes the sum non-finite
+            for r in np.flatnonzero(~np.isfinite(s)):
+                self._fail.setdefault(
+                    int(ids[r]),
+                    SimulationError(f"controller returned a non-finite force {tau[r].tolist()} at t = {t[r]:.6g}"),
+                )
+            tau = np.where(np.isfinite(s)[:, None], tau, 0.0)
+        self.evaluations[ids] += 1
+        return tau
+
+    def _accel(
+        self, ids: np.ndarray, full: bool, t: np.ndarray, q: np.ndarray, v: np.ndarray, first: bool = False
+    ) -> np.ndarray:
+        eng = self.engine
+        eng.set(ids, full, q, v)
+        if self.law is None:
+            tau = self._zero[: len(ids)]
+        elif self.hold and not first:
+            tau = self._held if full else self._held_sub  # type: ignore[assignment]
+        else:
+            data = eng.stage(ids, full, self.needs) if self.needs else None
+            tau = self._law(t, q, v, ids, data)
+            if self.hold:
+                self._held, self._held_sub = tau, tau
+        return eng.accel(ids, full, tau)
+
+    def rk4(
+        self, ids: np.ndarray, full: bool, q0: np.ndarray, v0: np.ndarray, t0: Any, h: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One MuJoCo 4 RK4 step of length h (float, or (k,) per run) of the runs ids from (q0, v0) at t0.
+
+        The stages of ``mj_RungeKutta``: X_i = X_0 '+' h sum_j A_ij X_j, stage velocities corrected by
+        ``rkCorrectVel`` before they enter the position sums, then the B-weighted combination
+        (:func:`eqv.lie.rk_stage`, :func:`eqv.lie.rk_final`).
+        """
+        lay = self.layout
+        k = len(ids)
+        hr = self._dts[:k] if not isinstance(h, np.ndarray) else h
+        t0 = np.broadcast_to(np.asarray(t0, dtype=float), (k,))
+        th = t0 + 0.5 * hr
+        F0 = self._accel(ids, full, t0, q0, v0, first=True)
+        c0, dv1, q1, v1 = rk_stage(q0, v0, v0, _NO_ROWS, F0, 0.5, hr, lay.lin, lay.quat)
+        F1 = self._accel(ids, full, th, q1, v1)
+        c1, dv2, q2, v2 = rk_stage(q0, v0, v1, dv1, F1, 0.5, hr, lay.lin, lay.quat)
+        F2 = self._accel(ids, full, th, q2, v2)
+        c2, dv3, q3, v3 = rk_stage(q0, v0, v2, dv2, F2, 1.0, hr, lay.lin, lay.quat)
+        F3 = self._accel(ids, full, t0 + hr, q3, v3)
+        if self._warm:  # MuJoCo 4 warm-starts the next step's constraint solve from the last stage
+            self.engine.warm(ids, full, F3)
+        return rk_final(q0, v0, c1, c2, v3, dv3, F0, F1, F2, F3, hr, lay.lin, lay.quat)
+
+    # -------------------------------------------------------------- state, steps, records
+    def set_state(self, q: np.ndarray, v: np.ndarray) -> None:
+        self.q = np.array(q, dtype=float).reshape(self.n, self.nq)
+        self.v = np.array(v, dtype=float).reshape(self.n, self.nv)
+        if self._one is not None:
+            self._one.q0, self._one.v0 = self.q[0].copy(), self.v[0].copy()
+
+    def take_failures(self) -> dict[int, Any]:
+        out, self._fail = self._fail, {}
+        return out
+
+    def step(self, ids: np.ndarray, t0: float, dt: float, switched: bool) -> None:
+        """Advance the runs ids by one step dt from t0 (splitting it at the law's switches for the runs
+        that cross one); failures are collected for :meth:`take_failures`."""
+        one = self._one
+        if one is not None:  # one run, scalar law: errors propagate to the single-run loop
+            if switched:
+                _step_across(one, t0, dt, self._scalar)
+            else:
+                one.advance(t0, dt)
+            one.check(t0 + dt)
+            self.q, self.v = one.q0[None, :], one.v0[None, :]
+            return
+        full = len(ids) == self.n
+        q0 = self.q if full else self.q[ids]
+        v0 = self.v if full else self.v[ids]
+        if switched:
+            q1, v1 = self._step_switched(ids, full, q0, v0, t0, dt)
+        else:
+            q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)
+        for i, msg in self.engine.failed(ids):
+            self._fail.setdefault(i, SimulationError(msg))
+        s = q1.sum(axis=1) + v1.sum(axis=1)
+        if not np.isfinite(s).all():
+            for k in np.flatnonzero(~np.isfinite(s)):
+                self._fail.setdefault(int(ids[k]), SimulationError(f"the state became non-finite at t = {t0 + dt:.6g}"))
+        if full:
+            self.q, self.v = q1, v1
+        else:
+            q, v = self.q.copy(), self.v.copy()
+            q[ids], v[ids] = q1, v1
+            self.q, self.v = q, v
+
+    def _step_switched(
+        self, ids: np.ndarray, full: bool, q0: np.ndarray, v0: np.ndarray, t0: float, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        law = self.law
+        law.select_batch(q0, v0, ids)
+        s0 = np.sign(law.switch_batch(q0, v0, ids))
+        q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)
+        s1 = np.sign(law.switch_batch(q1, v1, ids))
+        cross = ~np.all(s1 == s0, axis=1)
+        if not cross.any():
+            return q1, v1
+        k = np.flatnonzero(cross)  # only the runs that cross a switch in this step split it
+        qk, vk = self._split(ids[k], q0[k], v0[k], s0[k], t0, dt)
+        q1, v1 = q1.copy(), v1.copy()
+        q1[k], v1[k] = qk, vk
+        return q1, v1
+
+    def _split(
+        self, ids: np.ndarray, q: np.ndarray, v: np.ndarray, s0: np.ndarray, t0: float, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The runs ids cross a switch within the step: bisect each crossing (to DISCONTINUITY_TOL s, on
+        the old branch), switch branch there, take the rest of the step; vectorised over the runs, each
+        with its own bracket, as :func:`_step_across` does for one run."""
+        law, rk4 = self.law, self.rk4
+        n = len(ids)
+        done = np.zeros(n)
+        q, v, s0 = q.copy(), v.copy(), s0.copy()
+        q_out, v_out = np.empty_like(q), np.empty_like(v)
+        pending = np.ones(n, dtype=bool)
+        first = True
+        while pending.any():
+            o = np.flatnonzero(pending)
+            if not first:
+                law.select_batch(q[o], v[o], ids[o])
+                s0[o] = np.sign(law.switch_batch(q[o], v[o], ids[o]))
+                h = dt - done[o]
+                qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], h)
+                same = np.all(np.sign(law.switch_batch(qa, va, ids[o])) == s0[o], axis=1) | (h <= DISCONTINUITY_TOL)
+                fin = o[same]
+                q_out[fin], v_out[fin] = qa[same], va[same]
+                pending[fin] = False
+                o = o[~same]
+                if not o.size:
+                    break
+            first = False
+            lo, hi = np.zeros(o.size), dt - done[o]
+            while True:
+                wide = hi - lo > DISCONTINUITY_TOL
+                if not wide.any():
+                    break
+                w = o[wide]
+                mid = 0.5 * (lo[wide] + hi[wide])
+                qa, va = rk4(ids[w], False, q[w], v[w], t0 + done[w], mid)
+                crossed = ~np.all(np.sign(law.switch_batch(qa, va, ids[w])) == s0[w], axis=1)
+                lo[wide] = np.where(crossed, lo[wide], mid)
+                hi[wide] = np.where(crossed, mid, hi[wide])
+            qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], hi)  # on the old branch just past the crossing
+            done[o] += hi
+            q[o], v[o] = qa, va
+        return q_out, v_out
+
+    def observe(self, ids: np.ndarray, t: float, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, v, tau) of the runs ids at a recorded state, after a full forward (derived fields, energy)."""
+        if self._one is not None:
+            return self._one.observe(t, self._scalar, switched)
+        full = len(ids) == self.n
+        q = self.q if full else self.q[ids]
+        v = self.v if full else self.v[ids]
+        if switched:
+            self.law.select_batch(q, v, ids)
+        eng = self.engine
+        eng.set(ids, full, q, v)
+        if self.law is None:
+            tau = self._zero[: len(ids)]
+        else:
+            data = eng.stage(ids, full, self.needs) if self.needs else None
+            tau = self._law(np.full(len(ids), t), q, v, ids, data)
+            if self.hold:
+                self._held, self._held_sub = tau, tau
+        eng.accel(ids, full, tau, sensors=True)
+        return q, v, np.array(tau, dtype=float)
+
+
+class _BatchRecorder:
+    """Preallocated recording of B runs: (n_records, B, ...) arrays, one row count per run, sinks per run."""
+
+    def __init__(
+        self,
+        n: int,
+        n_records: int,
+        infos: list[RunInfo],
+        sinks: dict[int, list[Sink]],
+        budget: int,
+        chunk_size: int = 512,
+    ) -> None:
+        self.n, self.n_records, self.infos, self.sinks = n, n_records, infos, sinks
+        self.budget, self.chunk_size = budget, chunk_size
+        self.t = np.zeros(n_records)
+        self.arrays: dict[str, np.ndarray] = {}
+        self.rows = np.zeros(n, dtype=np.int64)
+        self._sent = np.zeros(n, dtype=np.int64)
+        self._r = 0
+        for i, ss in sinks.items():
+            for s in ss:
+                s.open(infos[i])
+
+    def add(self, t: float, ids: np.ndarray, row: dict[str, np.ndarray]) -> None:
+        r = self._r
+        if r == 0:
+            per_row = sum(np.asarray(a, dtype=float).nbytes for a in row.values()) * self.n // max(len(ids), 1) + 8
+            need = per_row * self.n_records
+            if need > self.budget:
+                label = self.infos[0].label if self.n == 1 else f"{self.infos[0].label} (batch of {self.n})"
+                raise InputError(
+                    f"{label}: the recording would need {need / 1e9:.3g} GB ({self.n_records} rows of "
+                    f"{per_row / 1e3:.3g} kB) but the memory budget is {self.budget / 1e9:.3g} GB; lower t_final "
+                    f"or raise record_every (or set EQV_MEMORY_BUDGET in bytes)"
+                )
+            for k, a in row.items():
+                a = np.asarray(a, dtype=float)
+                self.arrays[k] = np.zeros((self.n_records, self.n, *a.shape[1:]))
+        elif set(row) != set(self.arrays):
+            raise InputError(f"signal names changed during the run: {sorted(row)} vs {sorted(self.arrays)}")
+        self.t[r] = t
+        full = len(ids) == self.n
+        for k, a in row.items():
+            if full:
+                self.arrays[k][r] = a
+            else:
+                self.arrays[k][r, ids] = a
+        self.rows[ids] = r + 1
+        self._r = r + 1
+        for i in self.sinks:
+            if self.rows[i] - self._sent[i] >= self.chunk_size:
+                self.flush(i)
+
+    def flush(self, i: int) -> None:
+        a, b = int(self._sent[i]), int(self.rows[i])
+        if b > a and self.sinks.get(i):
+            sig = {k: v[a:b, i] for k, v in self.arrays.items() if k not in (_XPOS, _XQUAT)}
+            chunk = Chunk(self.t[a:b].copy(), sig, self.arrays[_XPOS][a:b, i], self.arrays[_XQUAT][a:b, i])
+            for s in self.sinks[i]:
+                s.write(chunk)
+        self._sent[i] = b
+
+    def close(self) -> None:
+        for i, ss in self.sinks.items():
+            self.flush(i)
+            for s in ss:
+                s.close()
+        self.sinks = {}
+
+    def trajectory(
+        self, i: int, steps: int, *, complete: bool, stopped: bool, evaluations: int, error: str | None
+    ) -> Trajectory:
+        k = int(self.rows[i])
+        info = self.infos[i]
+        nb = len(info.body_names)
+        if not self.arrays:
+            return Trajectory(
+                info.label,
+                np.zeros(0),
+                {},
+                np.zeros((0, nb, 3)),
+                np.zeros((0, nb, 4)),
+                info.body_names,
+                steps,
+                complete,
+                stopped,
+                evaluations,
+                error,
+            )
+        sig = {name: a[:k, i] for name, a in self.arrays.items() if name not in (_XPOS, _XQUAT)}
+        return Trajectory(
+            info.label,
+            self.t[:k].copy(),
+            sig,
+            self.arrays[_XPOS][:k, i],
+            self.arrays[_XQUAT][:k, i],
+            info.body_names,
+            steps,
+            complete,
+            stopped,
+            evaluations,
+            error,
+        )
+
+
+def _batch_loop(
+    plant: BatchPlant,
+    recorder: _BatchRecorder,
+    *,
+    nsteps: int,
+    dt: float,
+    record_every: int,
+    signals: Callable[..., dict[str, Any]] | None,
+    stop: Callable[..., Any] | None,
+    single: bool,
+    request: StopRequest,
+    label: str,
+    progress: bool,
+) -> tuple[list[Trajectory], dict[int, tuple[int, BaseException]], BaseException | None]:
+    """The stepping loop of MuJoCo runs (one or many): steps, switches, records, stops, failures.
+
+    Returns the trajectories, the failures {run: (completed steps, exception)} and the exception that
+    ended the whole loop early (a stop request, or an error in the caller's signal/stop functions).
+    """
+    n = plant.n
+    switched = plant.switched
+    active = np.arange(n)
+    steps = np.zeros(n, dtype=np.int64)
+    stopped = np.zeros(n, dtype=bool)
+    failures: dict[int, tuple[int, BaseException]] = {}
+    engine = plant.engine
+
+    def fail(fails: dict[int, Any], step: int) -> np.ndarray:
+        for i, exc in fails.items():
+            failures.setdefault(i, (step, exc if isinstance(exc, BaseException) else SimulationError(str(exc))))
+        return np.array(sorted(fails), dtype=int)
+
+    def record(step: int, ids: np.ndarray) -> np.ndarray:
+        """Record the runs ids at step; returns the runs that go on (not failed, not stopped)."""
+        t = step * dt
+        q, v, tau = plant.observe(ids, t, switched)
+        bad = plant.take_failures()
+        s = q.sum(axis=1) + v.sum(axis=1)
+        for k in np.flatnonzero(~np.isfinite(s)):
+            bad.setdefault(int(ids[k]), SimulationError(f"state became non-finite at t = {t:.6g}"))
+        ok = np.ones(len(ids), dtype=bool)
+        if bad:
+            ok = ~np.isin(ids, fail(bad, step))
+        xpos, xquat = engine.poses(ids)
+        row: dict[str, Any] = {"q": q, "v": v, "tau": tau}
+        if signals is not None:
+            if single:
+                extra = signals(t, q[0], v[0], tau[0], engine.fields(ids))
+                vals = {name: np.asarray(x, dtype=float)[None] for name, x in extra.items()}
+            else:
+                extra = signals(t, q, v, tau, engine.fields(ids))
+                vals = {name: np.asarray(x, dtype=float) for name, x in extra.items()}
+                for name, x in vals.items():
+                    if x.shape[:1] != (len(ids),):
+                        raise InputError(
+                            f"batched signal {name!r} must have a leading run axis of {len(ids)}, got {x.shape}"
+                        )
+            clash = RESERVED_SIGNALS.intersection(extra)
+            if clash:
+                raise InputError(f"signals may not return the loop's own names {sorted(clash)}")
+            row.update(vals)
+        row[_XPOS], row[_XQUAT] = xpos, xquat
+        if not ok.all():
+            row = {k: np.asarray(x)[ok] for k, x in row.items()}
+            ids, q, v = ids[ok], q[ok], v[ok]
+        if len(ids):
+            recorder.add(t, ids, row)
+        if stop is not None and len(ids):
+            if single:
+                halt = np.array([bool(stop(t, q[0], v[0]))])
+            else:
+                halt = np.asarray(stop(t, q, v), dtype=bool).reshape(len(ids))
+            stopped[ids[halt]] = True
+            ids = ids[~halt]
+        return ids
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=nsteps, desc=label, unit="step", leave=False, mininterval=0.5)
+    step = 0
+    ended: BaseException | None = None
+    try:
+        active = record(0, active)
+        while step < nsteps and active.size:
+            plant.step(active, step * dt, dt, switched)
+            step += 1
+            bad = plant.take_failures()
+            if bad:
+                gone = fail(bad, step - 1)
+                active = active[~np.isin(active, gone)]
+            steps[active] = step
+            if active.size and (step % record_every == 0 or step == nsteps):
+                active = record(step, active)
+            if request.is_set():  # a stop request: keep the states reached, then end the runs
+                if active.size and not (step % record_every == 0 or step == nsteps):
+                    record(step, active)
+                ended = RunInterrupted(
+                    f"{label} run interrupted at step {step} (t = {step * dt:.6g} s)", None, request.signum
+                )
+                break
+            if bar is not None and step % 1000 == 0:
+                bar.update(1000)
+    except Exception as exc:  # an error of the caller's signal or stop function: ends every run
+        ended = exc
+    finally:
+        recorder.close()
+        if bar is not None:
+            bar.close()
+    out = []
+    for i in range(n):
+        f = failures.get(i)
+        done = ended is None and f is None
+        out.append(
+            recorder.trajectory(
+                i,
+                int(f[0]) if f is not None else int(steps[i]),
+                complete=done,
+                stopped=bool(stopped[i]),
+                evaluations=int(plant.evaluations[i]) + (plant._one.evaluations if plant._one is not None else 0),
+                error=None if f is None else str(f[1]),
+            )
+        )
+    return out, failures, ended
+
+
+def _batched_states(system: System, n: int | None, q0: Any, v0: Any) -> tuple[int, np.ndarray, np.ndarray]:
+    """(B, q0 (B, nq), v0 (B, nv)) from batched or single initial states (default: the keyframe)."""
+    kq, kv = system.initial_state()
+    qs = None if q0 is None else np.asarray(q0, dtype=float)
+    vs = None if v0 is None else np.asarray(v0, dtype=float)
+    sizes = {a.shape[0] for a in (qs, vs) if a is not None and a.ndim == 2}
+    if n is None:
+        if len(sizes) > 1:
+            raise InputError(f"q0 and v0 have different numbers of runs: {sorted(sizes)}")
+        n = sizes.pop() if sizes else 1
+    if sizes and sizes != {n}:
+        raise InputError(f"initial states for {sorted(sizes)} runs given for a batch of {n}")
+    qs = np.broadcast_to(kq if qs is None else qs, (n, system.nq)) if qs is None or qs.ndim == 1 else qs
+    vs = np.broadcast_to(kv if vs is None else vs, (n, system.nv)) if vs is None or vs.ndim == 1 else vs
+    if qs.shape != (n, system.nq) or vs.shape != (n, system.nv):
+        raise InputError(f"q0 must be (B, {system.nq}) and v0 (B, {system.nv}), got {qs.shape} and {vs.shape}")
+    qs, vs = np.array(qs, dtype=float), np.array(vs, dtype=float)
+    for i in range(n):
+        qs[i], vs[i] = system.check_state(qs[i], vs[i])
+    return n, qs, vs
+
+
+def _prepare_law(controller: Any, n: int, nv: int, prefer_scalar: bool) -> Any:  # noqa: C901
+    """The batch law the plant evaluates: the controller's own batch methods, or its scalar call."""
+    if controller is None:
+        return None
+    if isinstance(controller, (list, tuple)):
+        law: Any = _ScalarLaws(controller, nv)
+    elif _is_batch_law(controller) and not (prefer_scalar and n == 1 and callable(controller)):
+        law = controller
+    elif n == 1 and callable(controller):
+        law = _ScalarLaws([controller], nv)
+    else:
+        raise InputError(
+            "a batch of runs needs a batch law (with start/batch methods, e.g. eqv.laws.RigidBodyLoop) "
+            "or a list of one scalar law per run"
+        )
+    law.start(n)
+    return law
+
+
+def _sinks_by_run(sinks: Any, n: int) -> dict[int, list[Sink]]:
+    if isinstance(sinks, dict):
+        out = {int(i): list(ss) for i, ss in sinks.items()}
+        bad = [i for i in out if not 0 <= i < n]
+        if bad:
+            raise InputError(f"sinks given for runs {bad} of a batch of {n}")
+        return out
+    return {0: list(sinks)} if sinks else {}
+
+
+def _mujoco_runs(
+    system: System,
+    controller: Any,
+    *,
+    n: int | None,
+    single: bool,
+    t_final: float,
+    q0: Any,
+    v0: Any,
+    dt: float | None,
+    record_every: int,
+    signals: Callable[..., dict[str, Any]] | None,
+    stop: Callable[..., Any] | None,
+    sinks: Any,
+    hold: bool,
+    progress: bool,
+    label: str,
+    stop_request: StopRequest | None,
+    memory_budget: int | None,
+    threads: int,
+    model_fields: dict[str, np.ndarray] | None,
+    models: Sequence[mujoco.MjModel] | None,
+    engine: str,
+) -> tuple[list[Trajectory], dict[int, tuple[int, BaseException]], BaseException | None]:
+    dt = float(system.model.opt.timestep if dt is None else dt)
+    _validate(t_final, dt, record_every)
+    nsteps = int(round(t_final / dt))
+    if nsteps < 1:
+        raise InputError(f"t_final = {t_final!r} is shorter than one step dt = {dt!r}")
+    n, qs, vs = _batched_states(system, n, q0, v0)
+    if models is not None and len(models) != n:
+        raise InputError(f"{len(models)} models given for {n} runs")
+    law = _prepare_law(controller, n, system.nv, prefer_scalar=single)
+    plant = BatchPlant(
+        system, law, n, dt=dt, hold=hold, threads=threads, model_fields=model_fields, models=models, engine=engine
+    )
+    plant.set_state(qs, vs)
+    names = _body_names(plant.model)
+    n_records = nsteps // record_every + 1 + (1 if nsteps % record_every else 0)
+    labels = [label] if n == 1 else [f"{label}[{i}]" for i in range(n)]
+    by_run = _sinks_by_run(sinks, n)
+    infos = [
+        RunInfo(
+            labels[i],
+            plant.model if i not in by_run or n == 1 else plant.engine.model_of(i),
+            names,
+            dt,
+            dt * record_every,
+            n_records,
+        )
+        for i in range(n)
+    ]
+    budget = MEMORY_BUDGET if memory_budget is None else int(memory_budget)
+    recorder = _BatchRecorder(n, n_records, infos, by_run, budget)
+    try:
+        return _batch_loop(
+            plant,
+            recorder,
+            nsteps=nsteps,
+            dt=dt,
+            record_every=record_every,
+            signals=signals,
+            stop=stop,
+            single=single,
+            request=STOP if stop_request is None else stop_request,
+            label=label,
+            progress=progress,
+        )
+    finally:
+        plant.engine.close()
+
+
+def simulate_batch(
+    system: System,
+    controller: Any = None,
+    *,
+    t_final: float,
+    q0: np.ndarray | None = None,
+    v0: np.ndarray | None = None,
+    n: int | None = None,
+    dt: float | None = None,
+    record_every: int = 1,
+    signals: Callable[..., dict[str, Any]] | None = None,
+    stop: Callable[..., Any] | None = None,
+    sinks: Sequence[Sink] | dict[int, Sequence[Sink]] = (),
+    hold: bool = False,
+    progress: bool = False,
+    label: str = "mujoco",
+    stop_request: StopRequest | None = None,
+    memory_budget: int | None = None,
+    threads: int = 1,
+    model_fields: dict[str, np.ndarray] | None = None,
+    models: Sequence[mujoco.MjModel] | None = None,
+) -> list[Trajectory]:
+    """Run B closed-loop MuJoCo simulations together (the loop of :func:`simulate`, batched).
+
+    The runs share the model (up to ``model_fields`` / ``models`` dispersions), the step and the
+    recording times; each has its own initial state, law parameters and branches, switch crossings
+    (only the runs that cross a switch in a step split it), stop and failure. Every run equals the same
+    run alone (``simulate_batch`` with B = 1, or :func:`simulate`) to rounding.
+
+    Parameters
+    ----------
+    system : System
+        The model.
+    controller : batch law, list of scalar laws, or scalar law (B = 1)
+        A :class:`BatchLaw` (``start``/``batch``, optionally ``needs`` and ``switch_batch``/
+        ``select_batch``; e.g. :class:`eqv.laws.RigidBodyLoop`, :class:`eqv.laws.ChainLaw`), one
+        scalar law ``(t, q, v) -> tau`` per run, or None.
+    t_final, dt, record_every, hold, progress, label, stop_request, memory_budget
+        As in :func:`simulate`.
+    q0, v0 : ndarray (B, nq), (B, nv) or (nq,), (nv,), optional
+        Initial states (a single state is used for every run; default the ``initial`` keyframe).
+    n : int, optional
+        Number of runs B when neither q0 nor v0 has a run axis.
+    signals : callable ``(t, q, v, tau, fields) -> dict``, optional
+        Called with (k, ...) arrays of the k runs recorded at t; ``fields`` gives their MjData fields
+        after ``mj_forward`` by attribute (``fields.energy`` (k, 2), ``fields.qacc`` ...). Values need a
+        leading axis of k.
+    stop : callable ``(t, q, v) -> (k,) bool``, optional
+        Ends the runs for which it is True at a recorded state.
+    sinks : sequence of Sink, or dict run -> sequence of Sink
+        Live consumers: a sequence streams run 0, a dict the runs it names.
+    threads : int
+        Threads of the ``mujoco.batch.Batch`` (0: all cores).
+    model_fields : dict of str -> ndarray (B, ...), optional
+        Per-run MjModel fields (``Batch.expand``: ``body_mass``, ``body_inertia``, ``jnt_stiffness``,
+        ``body_pos`` ...), then ``mj_setConst`` per run.
+    models : sequence of MjModel, optional
+        One model of the same sizes per run (``Batch.set_models``; e.g. compiled with other lengths).
+
+    Returns
+    -------
+    list of Trajectory
+        One per run; a failed run's is partial (``complete`` False, ``error`` its message), a stopped
+        run's has ``stopped_early``. Raises :class:`~eqv.errors.RunInterrupted` (``partial`` = the list)
+        on a stop request.
+    """
+    if not isinstance(system, System):
+        raise InputError(f"simulate_batch needs a System, got {type(system).__name__}")
+    trajs, _, ended = _mujoco_runs(
+        system,
+        controller,
+        n=n,
+        single=False,
+        t_final=t_final,
+        q0=q0,
+        v0=v0,
+        dt=dt,
+        record_every=record_every,
+        signals=signals,
+        stop=stop,
+        sinks=sinks,
+        hold=hold,
+        progress=progress,
+        label=label,
+        stop_request=stop_request,
+        memory_budget=memory_budget,
+        threads=threads,
+        model_fields=model_fields,
+        models=models,
+        engine="auto",
+    )
+    if isinstance(ended, RunInterrupted):
+        ended.partial = trajs
+        raise ended
+    if ended is not None:
+        if isinstance(ended, InputError) and not any(len(tr.t) > 1 for tr in trajs):
+            raise ended
+        raise PartialRunError(f"{label} batch failed: {ended}", trajs) from ended
+    return trajs
+
+
 # ----------------------------------------------------------------------------- the loop
 def _validate(t_final: float, dt: float, record_every: int) -> None:
     if not (math.isfinite(dt) and dt > 0):
@@ -582,6 +1780,40 @@ def _body_names(model: mujoco.MjModel | None) -> tuple[str, ...]:
     if model is None:
         return ()
     return tuple(model.body(i).name or f"body{i}" for i in range(model.nbody))
+
+
+def _single_mujoco_run(system: System, controller: Any, *, label: str, **kw: Any) -> Trajectory:
+    """One MuJoCo run through the batched loop (B = 1), with the single-run errors of :func:`simulate`."""
+    for name in ("q0", "v0"):
+        x = kw[name]
+        if x is not None and np.ndim(x) != 1:
+            raise InputError(f"{name} must be one state of shape ({system.nq if name == 'q0' else system.nv},)")
+    trajs, failures, ended = _mujoco_runs(
+        system,
+        controller,
+        n=1,
+        single=True,
+        label=label,
+        threads=1,
+        model_fields=None,
+        models=None,
+        engine="auto",
+        **kw,
+    )
+    tr = trajs[0]
+    if isinstance(ended, RunInterrupted):
+        ended.partial = tr
+        raise ended
+    if 0 in failures and ended is None:
+        step, ended = failures[0]
+    else:
+        step = tr.steps
+    if ended is None:
+        return tr
+    if isinstance(ended, InputError) and step == 0:
+        raise ended
+    dt = float(system.model.opt.timestep if kw["dt"] is None else kw["dt"])
+    raise PartialRunError(f"{label} run failed at step {step} (t = {step * dt:.6g} s): {ended}", tr) from ended
 
 
 def simulate(
@@ -607,6 +1839,7 @@ def simulate(
     atol: float = 1e-12,
     t_eval: np.ndarray | None = None,
     max_step: float = math.inf,
+    engine: str = "rk4",
 ) -> Trajectory:
     """Run a simulation and record it: MuJoCo with a control law, or an ODE model.
 
@@ -660,6 +1893,11 @@ def simulate(
         ``"rk4"`` (fixed step) or a ``solve_ivp`` method (``"DOP853"``, ``"RK45"``, ...) for ODE models;
         the adaptive path records at ``t_eval`` (default every ``record_every * dt``) with ``rtol``,
         ``atol``, ``max_step``, then hands the rows to the recorder and sinks.
+    engine : {"rk4", "callback"}
+        MuJoCo plants: ``"rk4"`` (default) steps MuJoCo 4's RK4 written out in :class:`BatchPlant`
+        (the batched loop with one run: the law evaluated at each stage without any process-global
+        state, so runs in different threads are independent); ``"callback"`` is the legacy path
+        (``mj_step`` with the law installed as the process-global ``mjcb_control``; not thread-safe).
 
     Returns
     -------
@@ -667,6 +1905,28 @@ def simulate(
         Raises :class:`~eqv.errors.PartialRunError` (with ``.partial``) if the run fails mid-way.
     """
     is_mujoco = isinstance(plant, System)
+    if engine not in ("rk4", "callback"):
+        raise InputError(f"engine must be 'rk4' or 'callback', got {engine!r}")
+    if is_mujoco and engine == "rk4":
+        if method != "rk4":
+            raise InputError("MuJoCo plants step with MuJoCo's RK4; adaptive methods are for ODE models")
+        return _single_mujoco_run(
+            plant,  # type: ignore[arg-type]
+            controller,
+            t_final=t_final,
+            q0=q0,
+            v0=v0,
+            dt=dt,
+            record_every=record_every,
+            signals=signals,
+            stop=stop,
+            sinks=sinks,
+            hold=hold,
+            progress=progress,
+            label=label,
+            stop_request=stop_request,
+            memory_budget=memory_budget,
+        )
     if not is_mujoco and not all(hasattr(plant, a) for a in ("rhs", "after_step", "velocity")):
         raise InputError(
             f"simulate needs a System or an ODE model with rhs/after_step/velocity, got {type(plant).__name__}"
