@@ -127,9 +127,16 @@ def _run_gains(K: float | np.ndarray, P: float | np.ndarray, per_run: bool) -> t
 
 def _regulate(K: np.ndarray, P: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """-K sigma - [P] omega on (k, 3) rows, the product written out (same rounding for any k)."""  # (2.71)
+    if P.ndim == 1:  # a shared diagonal [P]: P_ii omega_i, as P @ omega rounds it
+        return -K * sigma - omega * P
     w0, w1, w2 = omega[:, 0:1], omega[:, 1:2], omega[:, 2:3]
     Pw = w0 * P[..., 0] + w1 * P[..., 1] + w2 * P[..., 2]
     return -K * sigma - Pw
+
+
+def _batch_gain(P: np.ndarray) -> np.ndarray:
+    """The diagonal of a diagonal (3, 3) [P] (elementwise products), else [P] itself."""
+    return np.diag(P).copy() if P.ndim == 2 and np.array_equal(P, np.diag(np.diag(P))) else P
 
 
 class MRPRegulator:
@@ -145,6 +152,7 @@ class MRPRegulator:
         self._Kb, self._Pb = _run_gains(K, P, per_run)
         if not per_run:
             self.K, self.P = float(K), self._Pb
+            self._Pb = _batch_gain(self._Pb)
 
     def start(self, n: int) -> None:
         if self.per_run and self._Kb.size != n:
@@ -181,6 +189,7 @@ class SaturatedMRP:
             self._ub = um
         else:
             self.K, self.P = float(K), self._Pb
+            self._Pb = _batch_gain(self._Pb)
             self._ub = np.broadcast_to(np.asarray(u_max, float), (3,)).copy()
             self.u_max = self._ub
         if np.any(~(self._ub > 0)):

@@ -78,6 +78,7 @@ class RigidBodyLoop:
     def start(self, n: int) -> None:
         """Per-run shadow flags for n runs (and the attitude law's own per-run state)."""
         self.shadows = np.zeros(n, dtype=bool)
+        self._sign = np.ones((n, 1))  # +1 original set, -1 shadow set
         if self._own_switch is not None and not hasattr(self.law, "switch_batch"):
             raise InputError("a batched run needs the attitude law's switch_batch/select_batch (e.g. SaturatedMRP)")
         if hasattr(self.law, "start"):
@@ -85,9 +86,8 @@ class RigidBodyLoop:
 
     def sigma_batch(self, q: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """(k, 3) MRPs of the runs ids on their selected sets (2.31)/(2.35)."""
-        b0 = q[:, 3:4]
-        qv = q[:, 4:7]
-        return np.where(self.shadows[ids][:, None], -qv / (1.0 - b0), qv / (1.0 + b0))
+        sg = self._sign[ids]
+        return (sg * q[:, 4:7]) / (1.0 + sg * q[:, 3:4])  # +-q_v / (1 +- b0), the same rounding as (2.31)/(2.35)
 
     def switch_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> np.ndarray:
         if self._own_switch is None:
@@ -96,6 +96,7 @@ class RigidBodyLoop:
 
     def select_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> None:
         self.shadows[ids] = q[:, 3] < 0
+        self._sign[ids, 0] = np.where(q[:, 3] < 0, -1.0, 1.0)
         if self._own_select is not None:
             self._batched.select_batch(self.sigma_batch(q, ids), v[:, 3:6], ids)
 

@@ -708,7 +708,7 @@ def _dense_index(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
 
 def _dense_M(sparse: np.ndarray, index: tuple[np.ndarray, np.ndarray], nv: int) -> np.ndarray:
     rows, cols = index
-    M = np.empty((sparse.shape[0], nv, nv))
+    M = np.zeros((sparse.shape[0], nv, nv))
     M[:, rows, cols] = sparse
     M[:, cols, rows] = sparse
     return M
@@ -856,6 +856,8 @@ class _BatchEngine:
         self._index = _dense_index(model)
         self._bad = int(mujoco.mjtWarning.mjWARN_BADQACC)
         self._failed: dict[int, str] = {}
+        self._acc = int(mujoco.mjtStage.mjSTAGE_ACC)
+        self._raw = getattr(b, "_b", None)  # the C batch: ids validated here once, not at every call
 
     def set(self, ids: np.ndarray, full: bool, q: np.ndarray, v: np.ndarray) -> None:
         if full:
@@ -865,15 +867,26 @@ class _BatchEngine:
             self.qpos[ids] = q
             self.qvel[ids] = v
 
-    def _call(self, fn: Callable[..., None], ids: np.ndarray, full: bool, **kw: Any) -> None:
+    def _forward(self, ids: np.ndarray, full: bool, stage: int) -> None:
+        """``Batch.forward`` on the runs ids (already sorted, unique, in range: passed to the C call
+        directly); the simulations MuJoCo failed in are remembered, the others finished."""
+        sel = None if full else ids.astype(np.int32)
+        if self._raw is not None:
+            nfail = self._raw.forward(sel, stage)
+            if nfail:
+                status = self.batch.status
+                rows = np.arange(self.batch.nsim) if sel is None else sel
+                for i in rows[status[rows] != 0]:
+                    self._failed.setdefault(int(i), self.batch.error(int(i)))
+            return
         try:
-            fn(None if full else ids, **kw)
-        except self.errors as exc:  # the other simulations finished; remember which failed
+            self.batch.forward(sel, stage=stage)
+        except self.errors as exc:
             for i in exc.ids:
                 self._failed.setdefault(int(i), self.batch.error(int(i)) or str(exc))
 
     def stage(self, ids: np.ndarray, full: bool, needs: Sequence[str]) -> StageData:
-        self._call(self.batch.forward, ids, full, stage=self._stage)
+        self._forward(ids, full, self._stage)
         out = {}
         for name in needs:
             raw = self.bound[name] if full else self.bound[name][ids]
@@ -885,7 +898,7 @@ class _BatchEngine:
             self.qfrc[:] = tau
         else:
             self.qfrc[ids] = tau
-        self._call(self.batch.forward, ids, full)
+        self._forward(ids, full, self._acc)
         return self.qacc.copy() if full else self.qacc[ids]
 
     def warm(self, ids: np.ndarray, full: bool, acc: np.ndarray) -> None:
@@ -1100,6 +1113,7 @@ class BatchPlant:
         self._held_sub: np.ndarray | None = None
         self._zero = np.zeros((n, self.nv))
         self._dts = np.full(n, float(dt))
+        self._zeros_t = np.zeros(n)
         self._one: _OneRun | None = None
         self._scalar: Any = None
         if isinstance(self.engine, _DataEngine) and (
@@ -1171,7 +1185,7 @@ class BatchPlant:
         lay = self.layout
         k = len(ids)
         hr = self._dts[:k] if not isinstance(h, np.ndarray) else h
-        t0 = np.broadcast_to(np.asarray(t0, dtype=float), (k,))
+        t0 = t0 + self._zeros_t[:k]
         th = t0 + 0.5 * hr
         F0 = self._accel(ids, full, t0, q0, v0, first=True)
         c0, dv1, q1, v1 = rk_stage(q0, v0, v0, _NO_ROWS, F0, 0.5, hr, lay.lin, lay.quat)
@@ -1235,7 +1249,7 @@ class BatchPlant:
         s0 = np.sign(law.switch_batch(q0, v0, ids))
         q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)
         s1 = np.sign(law.switch_batch(q1, v1, ids))
-        cross = ~np.all(s1 == s0, axis=1)
+        cross = ~np.all(s1 == s0, axis=1) & np.isfinite(q1.sum(axis=1) + v1.sum(axis=1))  # a blown-up run fails
         if not cross.any():
             return q1, v1
         k = np.flatnonzero(cross)  # only the runs that cross a switch in this step split it
@@ -1265,6 +1279,7 @@ class BatchPlant:
                 h = dt - done[o]
                 qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], h)
                 same = np.all(np.sign(law.switch_batch(qa, va, ids[o])) == s0[o], axis=1) | (h <= DISCONTINUITY_TOL)
+                same |= ~np.isfinite(qa.sum(axis=1) + va.sum(axis=1))
                 fin = o[same]
                 q_out[fin], v_out[fin] = qa[same], va[same]
                 pending[fin] = False

@@ -41,6 +41,7 @@ __all__ = [
     "start_state",
     "servo_gamma_ddot",
     "run_mujoco",
+    "VelocitySteeringLoop",
 ]
 
 #: Null-motion laws of :func:`null_law`.
@@ -440,3 +441,88 @@ def run_mujoco(
         label=label,
     )
     return {k_: v_ for k_, v_ in traj.arrays().items() if k_ not in ("q", "v", "tau")}
+
+
+# ----------------------------------------------------------------------------- batched velocity steering
+class VelocitySteeringLoop:
+    """VSCMG velocity steering (4.69) with the gimbal-rate servo, as a batch law of
+    :func:`eqv.sim.simulate_batch` (and a scalar law ``(t, q, v) -> tau``).
+
+    At each stage, for every run: the dissertation's state from MuJoCo's (short MRP set of the hub
+    quaternion), the regulator's required torque (4.61), [Q] = [D0 D1] (4.62), the singularity index
+    (4.70) and weights (4.72), the weighted minimum-norm command (4.69), the servo
+    ``gamma_ddot = k (gamma_dot_cmd - gamma_dot)``, and the motor torques that realise the commanded
+    accelerations with the hub free, from MuJoCo's M, bias and passive forces at the same state (the
+    mixed dynamics of :meth:`SpacecraftVSCMG.mixed_dynamics`), all as numpy over the run axis (one
+    batched 3x3 and one 6x6 solve per stage).
+
+    Parameters
+    ----------
+    plant : Plant
+    K, P, Ws0, Wg, mu, h_bar
+        As in :func:`velocity_law`.
+    servo_gain : float
+        k_servo (1/s).
+    """
+
+    needs = ("M", "qfrc_bias", "qfrc_passive")
+
+    def __init__(
+        self,
+        plant: Plant,
+        *,
+        K: float,
+        P: npt.ArrayLike,
+        Ws0: npt.ArrayLike,
+        Wg: npt.ArrayLike,
+        mu: float,
+        servo_gain: float,
+        h_bar: float = 1.0,
+    ) -> None:
+        sc, par = plant.sc, plant.params
+        self.sc, self.params = sc, par
+        self.n = par.N
+        self.K, self.P = float(K), np.broadcast_to(np.asarray(P, float), (3,)).copy()
+        self.Ws0 = np.broadcast_to(np.asarray(Ws0, float), (self.n,)).copy()
+        self.Wg = np.broadcast_to(np.asarray(Wg, float), (self.n,)).copy()
+        self.mu, self.k_servo, self.h_bar = float(mu), float(servo_gain), float(h_bar)
+        self._scalar = velocity_law(par, K=K, P=P, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar)
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The single-run law (the closure :func:`run_mujoco` builds), for comparison and B = 1."""
+        st = self.sc.read_state(q, v)
+        cmd = self._scalar(st)
+        return self.sc.mixed_dynamics(q, v, servo_gamma_ddot(cmd, st, self.k_servo), cmd.Omega_dot).qfrc
+
+    def start(self, n: int) -> None:
+        pass
+
+    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        sc, par, N = self.sc, self.params, self.n
+        beta = q[:, 3:7] / np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+        beta = np.where(beta[:, :1] < 0, -beta, beta)  # the short MRP set, |sigma| <= 1
+        sigma = beta[:, 1:] / (1.0 + beta[:, :1])  # (2.31)
+        omega = v[:, 3:6]
+        gamma, gamma_dot, Omega = q[:, sc.gimbal_qpos], v[:, sc.gimbal_dofs], v[:, sc.wheel_dofs]
+        gs, gt, _ = gimbal_frames(par, gamma)  # (k, N, 3)
+        L_r = self.K * sigma + self.P * omega  # (4.61)
+        ws = np.einsum("kij,kj->ki", gs, omega)  # (4.18)
+        D0 = np.swapaxes(gs, 1, 2) * par.J_s  # (4.62a)
+        D1 = np.swapaxes(gt, 1, 2) * (par.J_s * (Omega + ws))[:, None, :]  # (4.62b)
+        Q = np.concatenate([D0, D1], axis=2)  # (4.66)
+        delta = np.linalg.det(D1 @ np.swapaxes(D1, 1, 2)) / self.h_bar**2  # (4.70), (4.71)
+        w = np.concatenate([self.Ws0 * np.exp(-self.mu * delta)[:, None], np.broadcast_to(self.Wg, (len(ids), N))], 1)
+        A = (Q * w[:, None, :]) @ np.swapaxes(Q, 1, 2)
+        eta = w * np.einsum("kji,kj->ki", Q, np.linalg.solve(A, L_r[:, :, None])[:, :, 0])  # (4.69)
+        Omega_dot, gd_cmd = eta[:, :N], eta[:, N:]
+        gamma_ddot = self.k_servo * (gd_cmd - gamma_dot)  # gimbal-rate servo
+        # mixed dynamics with MuJoCo's M, bias, passive: hub (0:6) free, gimbal/wheel accelerations prescribed
+        M = data.M
+        a = np.zeros_like(v)
+        a[:, sc.gimbal_dofs], a[:, sc.wheel_dofs] = gamma_ddot, Omega_dot
+        net = data.qfrc_passive - data.qfrc_bias
+        rhs = net[:, :6] - np.einsum("kij,kj->ki", M[:, :6, 6:], a[:, 6:])
+        a[:, :6] = np.linalg.solve(M[:, :6, :6], rhs[:, :, None])[:, :, 0]
+        f = np.zeros_like(v)
+        f[:, 6:] = np.einsum("kij,kj->ki", M[:, 6:, :], a) - net[:, 6:]
+        return f

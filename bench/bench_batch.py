@@ -1,0 +1,179 @@
+"""Cost of batched closed-loop runs per environment-step, relative to a bare mj_step on the same model.
+
+Run: ``python bench/bench_batch.py [--json] [--quick]``. For B = 1, 16, 256, 1024 and one thread / all
+cores, each case runs ``eqv.sim.simulate_batch`` (B = 1: ``eqv.sim.simulate``, the single-run path
+the studies take, with the law's scalar face) and divides the wall time per run per step by a bare
+single-thread RK4 ``mj_step`` of the same model measured in the same run (min of 3 repeats). Fewer
+steps for large B keep the whole run to about a minute or two.
+
+Cases: the rigid body with the MRP regulator (2.71) and shadow-set switch location, and with the
+saturated law (2.88) (kinks located too), from Table 2.1's tumble with dispersed initial states; the
+spring-free three-link with EQV feedback (3.87), factors warm-started per run; the spacecraft with
+VSCMG velocity steering (4.69) and the gimbal-rate servo (Table 4.1, dispersed rates).
+
+``--json`` prints ``{"cases": [{"case", "B", "threads", "ratio", "us_per_env_step", "bare_us"}, ...]}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import time
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+
+from controllers.mrp import MRPRegulator, SaturatedMRP
+from eqv import attitude as att
+from eqv.laws import ChainLaw, RigidBodyLoop
+from eqv.sim import simulate, simulate_batch
+from eqv.system import System
+from eqv.vscmg.closed_loop import VelocitySteeringLoop, make_plant, start_state, velocity_law
+
+SIZES = (1, 16, 256, 1024)
+ENV_STEPS = 512_000  # runs x steps of one measurement: 2000 steps (20 s of the tumble) up to B = 256
+MAX_STEPS = 2000
+RECORD_EVERY = 10
+#: Fewer steps for the costlier spacecraft (dt = 0.05 s: 500 steps are 25 s of the manoeuvre).
+STEP_SCALE = {"spacecraft": 0.25}
+
+
+def _bare(model: mujoco.MjModel, q: np.ndarray, v: np.ndarray, dt: float, steps: int = 2000) -> float:
+    """Seconds per bare single-thread RK4 mj_step of a copy of model at step dt (min of 3)."""
+    model = copy.deepcopy(model)
+    model.opt.timestep = dt
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    d = mujoco.MjData(model)
+    best = np.inf
+    for _ in range(3):
+        d.qpos[:], d.qvel[:] = q, v
+        t0 = time.perf_counter()
+        mujoco.mj_step(model, d, steps)
+        best = min(best, (time.perf_counter() - t0) / steps)
+    return best
+
+
+Case = Callable[[int], tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]]
+
+
+def _rigid(saturated: bool) -> Case:
+    rb = System("rigid_body")
+    K, P = 7.11, [18.67, 2.67, 10.67]
+
+    def law() -> Any:
+        inner = SaturatedMRP(K=K, P=P, u_max=1.0) if saturated else MRPRegulator(K=K, P=P)
+        return RigidBodyLoop(rb, inner)
+
+    def make(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]:
+        rng = np.random.default_rng(0)  # Table 2.1's tumble, dispersed
+        sig = np.array([0.6, -0.4, 0.2]) + 0.05 * rng.standard_normal((n, 3))
+        q = np.zeros((n, 7))
+        q[:, 3:7] = [att.quat_from_mrp(s) for s in sig]
+        v = np.zeros((n, 6))
+        v[:, 3:6] = np.array([0.7, 0.2, -0.15]) + 0.05 * rng.standard_normal((n, 3))
+        return rb, law, q, v, 0.01
+
+    return make
+
+
+def _three_link(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]:
+    tl = System("three_link", K=0.0)
+    rng = np.random.default_rng(1)
+    q = tl.initial_state()[0] + 0.2 * rng.standard_normal((n, 3))
+    v = 0.5 * rng.standard_normal((n, 3))
+    return tl, lambda: ChainLaw(tl, "eqv", 0.5), q, v, 0.005
+
+
+def _spacecraft(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]:
+    from eqv.lab.studies.chapter4 import NUMERICS, TABLE_4_1, pyramid_model_params  # parameters only
+
+    p = TABLE_4_1
+    plant = make_plant(pyramid_model_params(NUMERICS["pyramid"]))
+    gains = {k: p[k] for k in ("K", "P", "Ws0", "Wg", "mu")}
+    q0, v0 = start_state(
+        plant,
+        velocity_law(plant.params, **gains),
+        sigma0=p["sigma0"],
+        omega0=p["omega0"],
+        gamma0=np.radians(p["gamma0_deg"]),
+        Omega0=np.full(4, p["Omega0"]),
+    )
+    rng = np.random.default_rng(2)
+    v = np.tile(v0, (n, 1))
+    v[:, 3:6] += 0.005 * rng.standard_normal((n, 3))
+    law = lambda: VelocitySteeringLoop(plant, servo_gain=NUMERICS["servo_gain"], **gains)  # noqa: E731
+    return plant.system, law, np.tile(q0, (n, 1)), v, float(NUMERICS["dt"])
+
+
+CASES: dict[str, Case] = {
+    "rigid body, MRP regulator (2.71) + shadow switch": _rigid(False),
+    "rigid body, saturated law (2.88) + kinks": _rigid(True),
+    "three-link, EQV feedback (3.87), warm-started factors": _three_link,
+    "spacecraft, VSCMG velocity steering (4.69)": _spacecraft,
+}
+
+
+def _measure(case: str, n: int, threads: int) -> tuple[float, float]:
+    """(seconds per run-step, bare mj_step seconds) of one case."""
+    system, law, q, v, dt = CASES[case](n)
+    scale = next((f for key, f in STEP_SCALE.items() if key in case), 1.0)
+    steps = int(scale * min(MAX_STEPS, max(50, ENV_STEPS // n)))
+    model = system.model
+    bare = _bare(model, q[0], v[0], dt)
+    if n == 1:
+        simulate(system, law(), t_final=5 * dt, q0=q[0], v0=v[0], dt=dt)  # compile / warm up
+        t0 = time.perf_counter()
+        simulate(system, law(), t_final=steps * dt, q0=q[0], v0=v[0], dt=dt, record_every=RECORD_EVERY)
+    else:
+        simulate_batch(system, law(), t_final=5 * dt, q0=q[:2], v0=v[:2], dt=dt)
+        t0 = time.perf_counter()
+        trs = simulate_batch(
+            system, law(), t_final=steps * dt, q0=q, v0=v, dt=dt, record_every=RECORD_EVERY, threads=threads
+        )
+        if not all(tr.complete for tr in trs):
+            raise RuntimeError(f"{case}: a run failed: {next(tr.error for tr in trs if not tr.complete)}")
+    return (time.perf_counter() - t0) / (steps * n), bare
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("--quick", action="store_true", help="B = 1 and 256 only")
+    ap.add_argument("--case", default="", help="only the cases whose name contains this text")
+    ap.add_argument("--sizes", default="", help="comma-separated batch sizes (default 1,16,256,1024)")
+    args = ap.parse_args()
+    sizes = (1, 256) if args.quick else SIZES
+    if args.sizes:
+        sizes = tuple(int(x) for x in args.sizes.split(","))
+    cores = os.cpu_count() or 1
+    rows = []
+    for case in [c for c in CASES if args.case in c]:
+        for n in sizes:
+            for threads in (1,) if n == 1 else (1, 0):
+                per, bare = _measure(case, n, threads)
+                rows.append(
+                    {
+                        "case": case,
+                        "B": n,
+                        "threads": 1 if threads == 1 else cores,
+                        "ratio": round(per / bare, 3),
+                        "us_per_env_step": round(per * 1e6, 2),
+                        "bare_us": round(bare * 1e6, 2),
+                    }
+                )
+                if not args.json:
+                    r = rows[-1]
+                    print(
+                        f"{case:55s} B={n:5d} threads={r['threads']}: {r['us_per_env_step']:8.2f} us/env-step, "
+                        f"bare {r['bare_us']:6.2f} us, ratio {r['ratio']:5.2f}",
+                        flush=True,
+                    )
+    if args.json:
+        print(json.dumps({"cases": rows}))
+
+
+if __name__ == "__main__":
+    main()

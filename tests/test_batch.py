@@ -1,0 +1,305 @@
+"""Batched closed loops: MuJoCo 4's RK4 by hand, runs of a batch equal to the same runs alone, per-run
+switches, dispersions, stops and failures, and no process-global state (two threads)."""
+
+import ctypes
+import os
+import threading
+
+import mujoco
+import numpy as np
+import pytest
+
+from controllers.mrp import MRPRegulator, SaturatedMRP
+from eqv import attitude as att
+from eqv import lie
+from eqv.errors import InputError
+from eqv.laws import ChainLaw, RigidBodyLoop
+from eqv.sim import simulate, simulate_batch
+from eqv.system import System
+
+K, P = 7.11, np.array([18.67, 2.67, 10.67])
+
+
+def _diff(a, b, keys=("q", "v", "tau")):
+    return max(float(np.abs(a[k] - b[k]).max()) for k in keys)
+
+
+def _tumbles(n, seed=0, spread=0.25):
+    """Rigid-body states around Table 2.1's tumble (they cross |sigma| = 1 at different steps)."""
+    rng = np.random.default_rng(seed)
+    q = np.zeros((n, 7))
+    q[:, 3:7] = [att.quat_from_mrp(s) for s in np.array([0.6, -0.4, 0.2]) + spread * rng.standard_normal((n, 3))]
+    v = np.zeros((n, 6))
+    v[:, 3:6] = np.array([0.7, 0.2, -0.15]) + spread * rng.standard_normal((n, 3))
+    return q, v
+
+
+# ----------------------------------------------------------------------------- eqv.lie
+def _qmul(a, b):
+    return np.r_[a[0] * b[0] - a[1:] @ b[1:], a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])]
+
+
+def test_deriv_expmap_is_the_rotation_vector_rate():
+    """q(t) = exp(r(t)) with body rate omega, q(t + e) = q(t) exp(e omega): r-dot = dexp^-1_{-r}(omega),
+    checked by central differences (and angles beyond pi are wrapped to the same rotation)."""
+    rng = np.random.default_rng(3)
+    eps = 1e-6
+    for _ in range(20):
+        r = rng.standard_normal(3)
+        r *= rng.choice([1e-3, 0.5, 2.0, 3.0]) / np.linalg.norm(r)
+        w = rng.standard_normal(3)
+        q = lie.quat_exp(r)
+        rp = lie.quat_log(_qmul(q, lie.quat_exp(eps * w)))
+        rm = lie.quat_log(_qmul(q, lie.quat_exp(-eps * w)))
+        fd = (rp - rm) / (2 * eps)
+        assert np.abs(lie.deriv_expmap(r, w) - fd).max() < 1e-7
+    r = np.array([0.0, 0.0, 2.5])
+    wrapped = r * (1 - 2 * np.pi / 2.5)  # the same rotation, angle - 2 pi
+    assert np.allclose(lie.deriv_expmap(r * (1 + 2 * np.pi / 2.5), w), lie.deriv_expmap(r, w), atol=1e-12)
+    assert np.allclose(lie.deriv_expmap(wrapped, w), lie.deriv_expmap(r, w), atol=1e-12)
+
+
+def test_lie_kernels_match_mujoco():
+    """quat_integrate = mj_integratePos of a free joint (to rounding); deriv_expmap = libmujoco's
+    mju_derivExpmap; the compiled row kernels equal the numpy functions."""
+    m = System("rigid_body").model
+    rng = np.random.default_rng(4)
+    lib = ctypes.CDLL(os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}"))
+    ptr = ctypes.POINTER(ctypes.c_double)
+    for _ in range(50):
+        q = np.zeros(7)
+        q[3:] = rng.standard_normal(4)
+        q[3:] /= np.linalg.norm(q[3:])
+        v = rng.standard_normal(6)
+        ref = q.copy()
+        mujoco.mj_integratePos(m, ref, v, 0.01)
+        assert np.abs(lie.quat_integrate(q[3:], v[3:], 0.01) - ref[3:]).max() < 1e-15
+        r, w, out = rng.standard_normal(3) * 2, rng.standard_normal(3), np.zeros(3)
+        lib.mju_derivExpmap(out.ctypes.data_as(ptr), r.ctypes.data_as(ptr), w.ctypes.data_as(ptr))
+        assert np.abs(lie.deriv_expmap(r, w) - out).max() < 1e-14
+        dv = rng.standard_normal((1, 6))
+        assert (
+            np.abs(lie.rk_correct(v, dv[0], 0.01, np.array([3]))[3:] - lie.deriv_expmap(0.01 * dv[0, 3:], v[3:])).max()
+            < 1e-15
+        )
+
+
+# ----------------------------------------------------------------------------- the hand RK4
+def test_hand_rk4_is_mujocos_rk4():
+    """Uncontrolled tumble: the hand RK4 (one run, and a batch) equals mj_step's RK4 (free joint: the
+    RKMK velocity correction included; without it the difference would be ~5e-7)."""
+    rb = System("rigid_body")
+    q, v = _tumbles(3, seed=1, spread=0.5)
+    ref = [simulate(rb, None, t_final=2.0, q0=q[i], v0=v[i], engine="callback") for i in range(3)]
+    one = simulate(rb, None, t_final=2.0, q0=q[0], v0=v[0])
+    assert _diff(one, ref[0]) == 0.0  # MuJoCo's own mj_integratePos on the single-run path
+    for tr, r in zip(simulate_batch(rb, None, t_final=2.0, q0=q, v0=v), ref):
+        assert _diff(tr, r) < 1e-13
+
+
+def test_single_run_equals_the_callback_path_with_switches():
+    rb = System("rigid_body")
+    law = lambda: RigidBodyLoop(rb, SaturatedMRP(K=K, P=P, u_max=1.0))  # noqa: E731
+    a = simulate(rb, law(), t_final=20.0, record_every=10)
+    b = simulate(rb, law(), t_final=20.0, record_every=10, engine="callback")
+    assert _diff(a, b) == 0.0 and a.evaluations == b.evaluations
+
+
+# ----------------------------------------------------------------------------- batch == alone
+@pytest.mark.parametrize("saturated", [False, True])
+def test_batched_mrp_runs_equal_the_runs_alone(saturated):
+    """Runs crossing the shadow surface (and saturation kinks) at different steps, per-run gains."""
+    rb = System("rigid_body")
+    n = 6
+    q, v = _tumbles(n, seed=2)
+    Ks = K * (1 + 0.2 * np.arange(n) / n)
+    Ps = P * (1 + 0.1 * np.arange(n)[:, None] / n)
+
+    def inner(i=None):
+        if i is None:
+            if saturated:
+                return SaturatedMRP(K=Ks, P=Ps, u_max=np.full(n, 1.0), per_run=True)
+            return MRPRegulator(K=Ks, P=Ps, per_run=True)
+        return SaturatedMRP(K=Ks[i], P=Ps[i], u_max=1.0) if saturated else MRPRegulator(K=Ks[i], P=Ps[i])
+
+    batch = simulate_batch(rb, RigidBodyLoop(rb, inner()), t_final=10.0, q0=q, v0=v, record_every=5)
+    crossings = set()
+    for i, tr in enumerate(batch):
+        alone = simulate(rb, RigidBodyLoop(rb, inner(i)), t_final=10.0, q0=q[i], v0=v[i], record_every=5)
+        assert tr.complete and _diff(tr, alone) < 1e-12
+        sig = np.array([att.mrp_from_quat(x) for x in tr["q"][:, 3:7]])
+        crossings.add(int(np.argmax(tr["q"][:, 3] < 0)) if np.any(tr["q"][:, 3] < 0) else -1)
+        assert np.all(np.linalg.norm(sig, axis=1) <= 1 + 1e-12)
+    assert len(crossings - {-1}) >= 3  # the runs switch at different steps
+
+
+def test_chain_eqv_batch_with_dispersed_masses_equals_alone():
+    """EQV feedback (3.87) with factors warm-started per run; per-run link masses (Batch.expand)."""
+    tl = System("three_link", K=0.0)
+    n = 4
+    rng = np.random.default_rng(5)
+    q = tl.initial_state()[0] + 0.2 * rng.standard_normal((n, 3))
+    v = 0.5 * rng.standard_normal((n, 3))
+    mass = np.tile(tl.model.body_mass, (n, 1))
+    mass[:, 1:] *= 1 + 0.3 * rng.random((n, 3))
+    law = ChainLaw(tl, "eqv", 0.5)
+    batch = simulate_batch(tl, law, t_final=1.0, q0=q, v0=v, model_fields={"body_mass": mass}, record_every=5)
+    for i, tr in enumerate(batch):
+        one = simulate_batch(
+            tl,
+            ChainLaw(tl, "eqv", 0.5),
+            t_final=1.0,
+            q0=q[i],
+            v0=v[i],
+            model_fields={"body_mass": mass[i : i + 1]},
+            record_every=5,
+        )[0]
+        edited = System(tl)
+        edited.model.body_mass[:] = mass[i]
+        mujoco.mj_setConst(edited.model, mujoco.MjData(edited.model))
+        alone = simulate(edited, ChainLaw(edited, "eqv", 0.5), t_final=1.0, q0=q[i], v0=v[i], record_every=5)
+        assert _diff(tr, one) == 0.0 and _diff(tr, alone) < 1e-12
+    assert law.max_sweeps >= 1
+
+
+def test_vscmg_velocity_steering_batch_equals_alone():
+    from eqv.lab.studies.chapter4 import NUMERICS, TABLE_4_1, pyramid_model_params
+    from eqv.vscmg.closed_loop import VelocitySteeringLoop, make_plant, start_state, velocity_law
+
+    p = TABLE_4_1
+    plant = make_plant(pyramid_model_params(NUMERICS["pyramid"]))
+    gains = {k: p[k] for k in ("K", "P", "Ws0", "Wg", "mu")}
+    q0, v0 = start_state(
+        plant,
+        velocity_law(plant.params, **gains),
+        sigma0=p["sigma0"],
+        omega0=p["omega0"],
+        gamma0=np.radians(p["gamma0_deg"]),
+        Omega0=np.full(4, p["Omega0"]),
+    )
+    n = 3
+    V = np.tile(v0, (n, 1))
+    V[:, 3:6] += 0.01 * np.random.default_rng(6).standard_normal((n, 3))
+    law = VelocitySteeringLoop(plant, servo_gain=NUMERICS["servo_gain"], **gains)
+    kw = dict(t_final=3.0, dt=0.05, record_every=2)
+    batch = simulate_batch(plant.system, law, q0=np.tile(q0, (n, 1)), v0=V, **kw)
+    for i, tr in enumerate(batch):
+        alone = simulate(plant.system, law, q0=q0, v0=V[i], **kw)  # the scalar law (run_mujoco's)
+        assert tr.complete and _diff(tr, alone) < 1e-12
+
+
+# ----------------------------------------------------------------------------- failures, stops, sinks
+def test_a_run_that_blows_up_fails_alone_and_the_others_finish():
+    rb = System("rigid_body")
+    q, v = _tumbles(4, seed=7)
+    v[2, 3:6] = 1e200  # overflows in the first stages
+    law = RigidBodyLoop(rb, MRPRegulator(K=K, P=P))
+    trs = simulate_batch(rb, law, t_final=3.0, q0=q, v0=v, record_every=10)
+    assert not trs[2].complete and trs[2].error and len(trs[2].t) <= 1
+    for i in (0, 1, 3):
+        alone = simulate(rb, RigidBodyLoop(rb, MRPRegulator(K=K, P=P)), t_final=3.0, q0=q[i], v0=v[i], record_every=10)
+        assert trs[i].complete and trs[i].error is None and _diff(trs[i], alone) < 1e-12
+
+
+def test_a_law_that_raises_for_one_run_fails_that_run_only():
+    tl = System("three_link", K=0.0)
+    q = np.tile(tl.initial_state()[0], (3, 1))
+    v = np.array([[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0]])
+
+    class Picky:
+        def start(self, n):
+            pass
+
+        def batch(self, t, q, v, ids, data):
+            if np.any((ids == 1) & (t > 0.5)):
+                raise ValueError("run 1 refuses")
+            return -0.5 * v
+
+    trs = simulate_batch(tl, Picky(), t_final=1.0, q0=q, v0=v, record_every=10)
+    assert [tr.complete for tr in trs] == [True, False, True]
+    assert "refuses" in trs[1].error and 0.4 < trs[1].t[-1] <= 0.5 + 1e-12
+    assert trs[0].t[-1] == pytest.approx(1.0)
+
+
+def test_per_run_stops_and_sinks():
+    rb = System("rigid_body")
+    q, v = _tumbles(3, seed=8, spread=0.1)
+    v[:, 3:6] *= np.array([[1.0], [0.2], [0.05]])
+    chunks = []
+
+    class Sink:
+        def open(self, info):
+            self.info = info
+
+        def write(self, chunk):
+            chunks.append(chunk)
+
+        def close(self):
+            chunks.append(None)
+
+    sink = Sink()
+    trs = simulate_batch(
+        rb,
+        RigidBodyLoop(rb, MRPRegulator(K=K, P=P)),
+        t_final=10.0,
+        q0=q,
+        v0=v,
+        record_every=10,
+        stop=lambda t, q, v: np.linalg.norm(v[:, 3:6], axis=1) < 0.1,
+        signals=lambda t, q, v, tau, f: {"T": f.energy[:, 1], "w": np.linalg.norm(v[:, 3:6], axis=1)},
+        sinks={1: [sink]},
+    )
+    assert all(tr.complete for tr in trs) and trs[2].stopped_early and not trs[0].stopped_early
+    assert len(trs[2].t) < len(trs[1].t) <= len(trs[0].t)
+    assert sink.info.label == "mujoco[1]" and chunks[-1] is None
+    streamed = np.concatenate([c.t for c in chunks[:-1]])
+    assert np.array_equal(streamed, trs[1].t) and np.array_equal(
+        chunks[0].signals["w"], trs[1]["w"][: len(chunks[0].t)]
+    )
+    alone = simulate(
+        rb,
+        RigidBodyLoop(rb, MRPRegulator(K=K, P=P)),
+        t_final=10.0,
+        q0=q[1],
+        v0=v[1],
+        record_every=10,
+        signals=lambda t, q, v, tau, d: {"T": d.energy[1]},
+    )
+    assert np.abs(alone["T"][: len(trs[1].t)] - trs[1]["T"]).max() < 1e-12
+
+
+def test_batch_input_errors():
+    rb = System("rigid_body")
+    with pytest.raises(InputError, match="batch law"):
+        simulate_batch(rb, lambda t, q, v: np.zeros(6), t_final=0.1, n=2)
+    with pytest.raises(InputError, match="per-run values"):
+        simulate_batch(rb, None, t_final=0.1, n=2, model_fields={"body_mass": np.ones((3, 2))})
+
+
+# ----------------------------------------------------------------------------- threads
+def test_two_threads_give_the_results_of_two_sequential_runs():
+    """No process-global callback: two simulate calls (and two batches) at once in two threads."""
+    rb, tl = System("rigid_body"), System("three_link", K=0.0)
+    q, v = _tumbles(3, seed=9)
+
+    def job_a():
+        return simulate(rb, RigidBodyLoop(rb, SaturatedMRP(K=K, P=P, u_max=1.0)), t_final=5.0, record_every=10)
+
+    def job_b():
+        return simulate(tl, lambda t, q, v: -0.5 * v, t_final=2.0, record_every=10)
+
+    def job_c():
+        return simulate_batch(rb, RigidBodyLoop(rb, MRPRegulator(K=K, P=P)), t_final=3.0, q0=q, v0=v, record_every=10)
+
+    seq = [job_a(), job_b(), job_c()]
+    out: dict[int, object] = {}
+    threads = [
+        threading.Thread(target=lambda k=k, f=f: out.__setitem__(k, f())) for k, f in enumerate((job_a, job_b, job_c))
+    ]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert _diff(out[0], seq[0]) == 0.0 and _diff(out[1], seq[1]) == 0.0
+    assert all(_diff(a, b) == 0.0 for a, b in zip(out[2], seq[2]))
+    assert mujoco.get_mjcb_control() is None
