@@ -1041,6 +1041,21 @@ class _OneRun:
         self.v0 = v0 + (F0 * b0 + F1 * b1 + F2 * b2 + F3 * b3) * h
 
 
+def _may_constrain(m: mujoco.MjModel) -> bool:
+    """Whether the constraint solver can act (equalities, limits, contacts not disabled)."""
+    if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT:
+        return False
+    return bool(
+        m.neq or np.any(m.jnt_limited) or np.any(m.tendon_limited) or np.any(m.geom_contype & m.geom_conaffinity)
+    )
+
+
+def _smooth_acc(data: Any, tau: np.ndarray) -> np.ndarray:
+    """qacc = M^-1 (qfrc_passive - qfrc_bias + tau): mj_fwdAcceleration without actuators or constraints."""
+    rhs = data.qfrc_passive - data.qfrc_bias + tau
+    return np.linalg.solve(data.M, rhs[:, :, None])[:, :, 0]
+
+
 class BatchPlant:
     """B runs of a :class:`System` stepped by MuJoCo 4's RK4 written out by hand, the law at every stage.
 
@@ -1077,6 +1092,17 @@ class BatchPlant:
         self.law = law
         self.switched = law is not None and (law.switched if isinstance(law, _ScalarLaws) else _is_switched(law, True))
         self.needs: tuple[str, ...] = tuple(getattr(law, "needs", ()) or ()) if law is not None else ()
+        m0 = self.model
+        # a law that reads MjData at each stage already has M, bias and passive forces from the position
+        # and velocity stages: without actuators or constraints, qacc = M^-1 (passive - bias + tau)
+        # (mj_fwdAcceleration) is one batched solve instead of a second full forward
+        quiet_actuators = m0.na == 0 and not (
+            np.any(m0.actuator_biastype) or np.any(m0.actuator_dyntype) or np.any(m0.actuator_damping)
+        )  # with ctrl = 0 (never written here) they apply no force
+        self._smooth = bool(self.needs) and quiet_actuators and not _may_constrain(m0)
+        self._fields = (
+            tuple(dict.fromkeys(self.needs + ("M", "qfrc_bias", "qfrc_passive"))) if self._smooth else self.needs
+        )
         use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
         if use_data:
             if n != 1:
@@ -1104,7 +1130,7 @@ class BatchPlant:
                     c.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
                     c.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
                     run_models.append(c)
-            self.engine = _BatchEngine(self.model, n, threads, self.needs, model_fields, run_models)
+            self.engine = _BatchEngine(self.model, n, threads, self._fields, model_fields, run_models)
         self.q = np.zeros((n, self.nq))
         self.v = np.zeros((n, self.nv))
         self.evaluations = np.zeros(n, dtype=np.int64)
@@ -1121,10 +1147,7 @@ class BatchPlant:
         ):
             self._scalar = None if law is None else law.laws[0]
             self._one = _OneRun(self, self._scalar)
-        m = self.model
-        self._warm = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT) and bool(
-            m.neq or np.any(m.jnt_limited) or np.any(m.tendon_limited) or np.any(m.geom_contype & m.geom_conaffinity)
-        )
+        self._warm = _may_constrain(self.model)
 
     # -------------------------------------------------------------- one law evaluation and one forward
     def _law(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
@@ -1166,11 +1189,15 @@ class BatchPlant:
             tau = self._zero[: len(ids)]
         elif self.hold and not first:
             tau = self._held if full else self._held_sub  # type: ignore[assignment]
+            if self._smooth:
+                return _smooth_acc(eng.stage(ids, full, self._fields), tau)
         else:
-            data = eng.stage(ids, full, self.needs) if self.needs else None
+            data = eng.stage(ids, full, self._fields) if self.needs else None
             tau = self._law(t, q, v, ids, data)
             if self.hold:
                 self._held, self._held_sub = tau, tau
+            if self._smooth:
+                return _smooth_acc(data, tau)
         return eng.accel(ids, full, tau)
 
     def rk4(
@@ -1317,7 +1344,7 @@ class BatchPlant:
         if self.law is None:
             tau = self._zero[: len(ids)]
         else:
-            data = eng.stage(ids, full, self.needs) if self.needs else None
+            data = eng.stage(ids, full, self._fields) if self.needs else None
             tau = self._law(np.full(len(ids), t), q, v, ids, data)
             if self.hold:
                 self._held, self._held_sub = tau, tau
