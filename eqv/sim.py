@@ -1273,62 +1273,113 @@ class BatchPlant:
     ) -> tuple[np.ndarray, np.ndarray]:
         law = self.law
         law.select_batch(q0, v0, ids)
-        s0 = np.sign(law.switch_batch(q0, v0, ids))
+        f0 = law.switch_batch(q0, v0, ids)
+        s0 = np.sign(f0)
         q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)
-        s1 = np.sign(law.switch_batch(q1, v1, ids))
-        cross = ~np.all(s1 == s0, axis=1) & np.isfinite(q1.sum(axis=1) + v1.sum(axis=1))  # a blown-up run fails
+        f1 = law.switch_batch(q1, v1, ids)
+        cross = ~np.all(np.sign(f1) == s0, axis=1) & np.isfinite(
+            q1.sum(axis=1) + v1.sum(axis=1)
+        )  # a blown-up run fails
         if not cross.any():
             return q1, v1
         k = np.flatnonzero(cross)  # only the runs that cross a switch in this step split it
-        qk, vk = self._split(ids[k], q0[k], v0[k], s0[k], t0, dt)
+        qk, vk = self._split(ids[k], q0[k], v0[k], s0[k], f0[k], f1[k], t0, dt)
         q1, v1 = q1.copy(), v1.copy()
         q1[k], v1[k] = qk, vk
         return q1, v1
 
     def _split(
-        self, ids: np.ndarray, q: np.ndarray, v: np.ndarray, s0: np.ndarray, t0: float, dt: float
+        self,
+        ids: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
+        s0: np.ndarray,
+        f0: np.ndarray,
+        f1: np.ndarray,
+        t0: float,
+        dt: float,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The runs ids cross a switch within the step: bisect each crossing (to DISCONTINUITY_TOL s, on
-        the old branch), switch branch there, take the rest of the step; vectorised over the runs, each
-        with its own bracket, as :func:`_step_across` does for one run."""
+        """The runs ids cross a switch within the step: bracket each run's earliest crossing to
+        DISCONTINUITY_TOL s on the old branch (:meth:`_bracket`), switch branch there and take the rest
+        of the step, as :func:`_step_across` does for one run; vectorised over the runs."""
         law, rk4 = self.law, self.rk4
         n = len(ids)
         done = np.zeros(n)
         q, v, s0 = q.copy(), v.copy(), s0.copy()
         q_out, v_out = np.empty_like(q), np.empty_like(v)
         pending = np.ones(n, dtype=bool)
-        first = True
-        while pending.any():
-            o = np.flatnonzero(pending)
-            if not first:
-                law.select_batch(q[o], v[o], ids[o])
-                s0[o] = np.sign(law.switch_batch(q[o], v[o], ids[o]))
-                h = dt - done[o]
-                qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], h)
-                same = np.all(np.sign(law.switch_batch(qa, va, ids[o])) == s0[o], axis=1) | (h <= DISCONTINUITY_TOL)
-                same |= ~np.isfinite(qa.sum(axis=1) + va.sum(axis=1))
-                fin = o[same]
-                q_out[fin], v_out[fin] = qa[same], va[same]
-                pending[fin] = False
-                o = o[~same]
-                if not o.size:
-                    break
-            first = False
-            lo, hi = np.zeros(o.size), dt - done[o]
-            while True:
-                wide = hi - lo > DISCONTINUITY_TOL
-                if not wide.any():
-                    break
-                w = o[wide]
-                mid = 0.5 * (lo[wide] + hi[wide])
-                qa, va = rk4(ids[w], False, q[w], v[w], t0 + done[w], mid)
-                crossed = ~np.all(np.sign(law.switch_batch(qa, va, ids[w])) == s0[w], axis=1)
-                lo[wide] = np.where(crossed, lo[wide], mid)
-                hi[wide] = np.where(crossed, mid, hi[wide])
+        o = np.arange(n)
+        fs, fe = f0, f1
+        while True:
+            hi = self._bracket(ids[o], q[o], v[o], s0[o], fs, fe, t0 + done[o], dt - done[o])
             qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], hi)  # on the old branch just past the crossing
             done[o] += hi
             q[o], v[o] = qa, va
-        return q_out, v_out
+            law.select_batch(q[o], v[o], ids[o])
+            fs = law.switch_batch(q[o], v[o], ids[o])
+            s0[o] = np.sign(fs)
+            h = dt - done[o]
+            qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], h)
+            fe = law.switch_batch(qa, va, ids[o])
+            same = np.all(np.sign(fe) == s0[o], axis=1) | (h <= DISCONTINUITY_TOL)
+            same |= ~np.isfinite(qa.sum(axis=1) + va.sum(axis=1))
+            fin = o[same]
+            q_out[fin], v_out[fin] = qa[same], va[same]
+            pending[fin] = False
+            if not pending.any():
+                return q_out, v_out
+            fs, fe = fs[~same], fe[~same]
+            o = o[~same]
+
+    def _bracket(
+        self,
+        ids: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
+        s0: np.ndarray,
+        f_lo: np.ndarray,
+        f_hi: np.ndarray,
+        t0: np.ndarray,
+        h: np.ndarray,
+    ) -> np.ndarray:
+        """Sub-step lengths hi (k,) just past each run's earliest crossing within h: the crossing is
+        bracketed as [lo, hi] with hi - lo <= DISCONTINUITY_TOL, no sign change at lo and one at hi.
+
+        The bracket shrinks by the Illinois variant of regula falsi on g = min_j s0_j f_j (negative
+        exactly where a component's sign differs from s0), nudged to land within TOL/2 of a bracket end
+        once close, and by bisection where that stalls or a switch value was exactly zero at the start;
+        a handful of sub-steps instead of ~37 bisections per crossing.
+        """
+        law, rk4, tol = self.law, self.rk4, DISCONTINUITY_TOL
+        lo, hi = np.zeros(len(ids)), np.array(h, dtype=float)
+        g_lo = np.min(s0 * f_lo, axis=1)
+        g_hi = np.min(s0 * f_hi, axis=1)
+        secant = (g_lo > 0) & np.all(s0 != 0, axis=1) & np.isfinite(g_hi)
+        side = np.zeros(len(ids))
+        slow = np.zeros(len(ids), dtype=np.int64)
+        while True:
+            wide = hi - lo > tol
+            if not wide.any():
+                return hi
+            w = np.flatnonzero(wide)
+            a, b, ga, gb = lo[w], hi[w], g_lo[w], g_hi[w]
+            mid = 0.5 * (a + b)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = (a * gb - b * ga) / (gb - ga)
+            ok = secant[w] & (slow[w] < 2) & np.isfinite(x)
+            x = np.where(ok, np.clip(x, a + 0.5 * tol, b - 0.5 * tol), mid)
+            qa, va = rk4(ids[w], False, q[w], v[w], t0[w], x)
+            f = law.switch_batch(qa, va, ids[w])
+            crossed = ~np.all(np.sign(f) == s0[w], axis=1)
+            g = np.min(s0[w] * f, axis=1)
+            hi[w] = np.where(crossed, x, b)
+            lo[w] = np.where(crossed, a, x)
+            g_hi[w] = np.where(crossed, g, gb)
+            g_lo[w] = np.where(crossed, np.where(side[w] < 0, 0.5 * ga, ga), g)  # Illinois: halve the kept end
+            g_hi[w] = np.where(~crossed & (side[w] > 0), 0.5 * g_hi[w], g_hi[w])
+            side[w] = np.where(crossed, -1.0, 1.0)
+            shrunk = (hi[w] - lo[w]) <= 0.5 * (b - a)
+            slow[w] = np.where(shrunk, 0, np.where(ok, slow[w] + 1, 0))
 
     def observe(self, ids: np.ndarray, t: float, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, v, tau) of the runs ids at a recorded state, after a full forward (derived fields, energy)."""
