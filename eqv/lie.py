@@ -320,3 +320,37 @@ def _rk_correct(v: np.ndarray, dv: np.ndarray, h: float, quat_dofs: np.ndarray) 
 
 
 rk_correct: Any = _rk_correct if _numba is None else _numba.njit(cache=True, nogil=True)(_rk_correct)
+
+
+def _rk_plain_stage(i: int, W: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, h: float) -> None:
+    """Stage i (1..4) of mj_RungeKutta for a model of hinge/slide joints only (qpos = X0 + h dX), in place.
+
+    ``W`` rows: 0 q0, 1 v0, 2-5 the stage accelerations F0..F3, 6-8 the stage velocities v1..v3 (the
+    RKMK correction is the identity here). ``qacc`` holds F_{i-1} from the forward just done; stages
+    1-3 write the next stage's state into ``qpos``/``qvel``; stage 4 forms the step (B weights,
+    mj_advance) into W rows 0-1 and ``qpos``/``qvel``.
+    """
+    nv = qvel.shape[0]
+    for j in range(nv):
+        W[1 + i, j] = qacc[j]
+    if i < 4:
+        a = 1.0 if i == 3 else 0.5
+        src = 1 if i == 1 else 4 + i  # v0, v1, v2
+        for j in range(nv):
+            dv = a * W[src, j]
+            qpos[j] = W[0, j] + dv * h
+            vs = W[1, j] + (a * W[1 + i, j]) * h
+            W[5 + i, j] = vs
+            qvel[j] = vs
+        return
+    b0, b1, b2, b3 = 1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0
+    for j in range(nv):
+        dX = W[1, j] * b0 + W[6, j] * b1 + W[7, j] * b2 + W[8, j] * b3
+        dA = W[2, j] * b0 + W[3, j] * b1 + W[4, j] * b2 + W[5, j] * b3
+        q = W[0, j] + dX * h
+        v = W[1, j] + dA * h
+        W[0, j], W[1, j] = q, v
+        qpos[j], qvel[j] = q, v
+
+
+rk_plain_stage: Any = _rk_plain_stage if _numba is None else _numba.njit(cache=True, nogil=True)(_rk_plain_stage)

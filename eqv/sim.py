@@ -38,7 +38,7 @@ import mujoco
 import numpy as np
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted, SimulationError
-from eqv.lie import rk_correct, rk_final, rk_stage
+from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.system import System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
@@ -952,6 +952,8 @@ class _OneRun:
         self.v0 = plant.v[0]
         self.evaluations = 0
         self._warning = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        self.nq = plant.nq
+        self._W = np.zeros((9, max(plant.nq, plant.nv)))
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, v = self.q0, self.v0
@@ -1018,8 +1020,42 @@ class _OneRun:
     def correct(self, v: np.ndarray, dv: np.ndarray, h: float) -> np.ndarray:
         return v if not self.quat_dofs.size else rk_correct(v, dv, h, self.quat_dofs)
 
+    def _advance_free(self, h: float) -> None:
+        """An uncontrolled step: ``mj_step`` (RK4) on the private model, which equals the hand RK4."""
+        m, d = self.m, self.d
+        self.qpos[:] = self.q0
+        self.qvel[:] = self.v0
+        self.qfrc[:] = 0.0
+        m.opt.timestep = h
+        try:
+            mujoco.mj_step(m, d)
+        finally:
+            m.opt.timestep = self.plant.dt
+        self.q0, self.v0 = self.qpos.copy(), self.qvel.copy()
+
+    def _advance_plain(self, t0: float, h: float) -> None:
+        """The step of a hinge/slide model: the stage arithmetic in one compiled call per stage
+        (:func:`eqv.lie.rk_plain_stage`), reading qacc and writing qpos/qvel of the MjData in place."""
+        W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
+        m, d, law, fwd = self.m, self.d, self.law, mujoco.mj_forwardSkip
+        W[0, : self.nq] = self.q0
+        W[1, : self.nv] = self.v0
+        qpos[:] = self.q0
+        qvel[:] = self.v0
+        hold = self.hold
+        for i, t in ((1, t0), (2, t0 + 0.5 * h), (3, t0 + 0.5 * h), (4, t0 + h)):
+            if law is not None and (i == 1 or not hold):
+                self.evaluate(t, qpos.copy(), qvel.copy())
+            fwd(m, d, 0, 1)
+            rk_plain_stage(i, W, qpos, qvel, qacc, h)
+        self.q0, self.v0 = qpos.copy(), qvel.copy()
+
     def advance(self, t0: float, h: float) -> None:
         """One MuJoCo 4 RK4 step (mj_RungeKutta with rkCorrectVel) of length h from the current state."""
+        if self.law is None:  # nothing to evaluate at the stages: MuJoCo's own RK4 is the same step
+            return self._advance_free(h)
+        if self.plain and not self.plant._warm:
+            return self._advance_plain(t0, h)
         q0, v0 = self.q0, self.v0
         integrate, correct, accel = self.integrate, self.correct, self.accel
         F0 = accel(t0, q0, v0, True)

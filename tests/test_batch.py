@@ -91,7 +91,8 @@ def test_hand_rk4_is_mujocos_rk4():
     rb = System("rigid_body")
     q, v = _tumbles(3, seed=1, spread=0.5)
     ref = [simulate(rb, None, t_final=2.0, q0=q[i], v0=v[i], engine="callback") for i in range(3)]
-    one = simulate(rb, None, t_final=2.0, q0=q[0], v0=v[0])
+    zero = np.zeros(6)
+    one = simulate(rb, lambda t, q, v: zero, t_final=2.0, q0=q[0], v0=v[0])  # a law: the hand RK4 runs
     assert _diff(one, ref[0]) == 0.0  # MuJoCo's own mj_integratePos on the single-run path
     for tr, r in zip(simulate_batch(rb, None, t_final=2.0, q0=q, v0=v), ref):
         assert _diff(tr, r) < 1e-13
