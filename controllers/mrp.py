@@ -231,7 +231,7 @@ class SaturatedMRP:
 
     def batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> np.ndarray:
         u, um = self._unsat(sigma, omega, ids)
-        mode = self.modes[ids]
+        mode = self.modes if len(ids) == len(self.modes) else self.modes[ids]
         return np.where(mode == 0, u, mode * um)  # (2.88)
 
 

@@ -86,7 +86,7 @@ class RigidBodyLoop:
 
     def sigma_batch(self, q: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """(k, 3) MRPs of the runs ids on their selected sets (2.31)/(2.35)."""
-        sg = self._sign[ids]
+        sg = self._sign if len(ids) == len(self._sign) else self._sign[ids]
         return (sg * q[:, 4:7]) / (1.0 + sg * q[:, 3:4])  # +-q_v / (1 +- b0), the same rounding as (2.31)/(2.35)
 
     def switch_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> np.ndarray:

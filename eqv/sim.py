@@ -1,13 +1,21 @@
-"""The one simulation loop: MuJoCo plants and ODE models, recorder and sinks, one Trajectory type.
+"""The one simulation loop: MuJoCo plants (one run or a batch) and ODE models, recorder and sinks, one Trajectory type.
 
-Every simulation the project runs goes through :func:`simulate`. What it advances is a *plant*:
+Every simulation the project runs goes through :func:`simulate` (one run) or :func:`simulate_batch`
+(B runs at once, the same loop). What it advances is a *plant*:
 
-- :class:`MujocoPlant`: a :class:`~eqv.system.System` stepped by MuJoCo's RK4 with a control law
-  evaluated as the continuous-time law the dissertation simulates. The law is installed as MuJoCo's
-  control callback (``mjcb_control``), which MuJoCo calls at each of the four Runge-Kutta stages
-  with the stage's state, so the applied generalised force is the law at every stage, not a value
-  held over the step (``hold=True`` gives the zero-order hold of a sampled controller instead).
-  This module is the only place that touches the process-global ``mujoco.set_mjcb_control``.
+- :class:`BatchPlant`: B runs of a :class:`~eqv.system.System` stepped by MuJoCo 4's RK4 written out
+  by hand (``mj_RungeKutta``: tableau, ``mj_integratePos`` stage positions, the RKMK velocity
+  correction ``rkCorrectVel`` of ball/free joints, :mod:`eqv.lie`), with the control law evaluated at
+  each of the four stages with the stage's state, as the continuous-time law the dissertation
+  simulates (``hold=True`` gives the zero-order hold of a sampled controller instead). Each stage is
+  one MuJoCo forward: ``mj_forward``-equivalent calls on one ``MjData`` for a single run (which
+  reproduce ``mj_step`` with the law as ``mjcb_control`` to the bit), one ``mujoco.batch.Batch`` call
+  for a batch (its thread pool, per-run model fields). No process-global state is touched, so runs
+  in different threads are independent.
+- :class:`MujocoPlant`: the legacy single-run path (``simulate(..., engine="callback")``): ``mj_step``
+  with the law installed as MuJoCo's process-global control callback (``mjcb_control``). Not
+  thread-safe; kept to compare against. This module is the only place that touches
+  ``mujoco.set_mjcb_control``.
 - :class:`ODEPlant`: an ODE model in the form ``rhs(t, q, y, stage) -> (v, y-dot)`` with
   positions q on MuJoCo's configuration manifold (the EQV equations of motion, constrained EQV, the
   spectral and LU baselines, the DAE baseline) or without positions (``q`` of size 0: the
@@ -1213,7 +1221,10 @@ class BatchPlant:
                     SimulationError(f"controller returned a non-finite force {tau[r].tolist()} at t = {t[r]:.6g}"),
                 )
             tau = np.where(np.isfinite(s)[:, None], tau, 0.0)
-        self.evaluations[ids] += 1
+        if len(ids) == self.n:
+            self.evaluations += 1
+        else:
+            self.evaluations[ids] += 1
         return tau
 
     def _accel(
