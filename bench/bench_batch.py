@@ -34,7 +34,7 @@ from eqv.system import System
 from eqv.vscmg.closed_loop import VelocitySteeringLoop, make_plant, start_state, velocity_law
 
 SIZES = (1, 16, 256, 1024)
-ENV_STEPS = 512_000  # runs x steps of one measurement: 2000 steps (20 s of the tumble) up to B = 256
+ENV_STEPS = 300_000  # runs x steps of one measurement: 2000 steps (20 s of the tumble) up to B = 150
 MAX_STEPS = 2000
 RECORD_EVERY = 10
 #: Fewer steps for the costlier spacecraft (dt = 0.05 s: 500 steps are 25 s of the manoeuvre).
