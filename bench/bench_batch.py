@@ -3,8 +3,10 @@
 Run: ``python bench/bench_batch.py [--json] [--quick]``. For B = 1, 16, 256, 1024 and one thread / all
 cores, each case runs ``eqv.sim.simulate_batch`` (B = 1: ``eqv.sim.simulate``, the single-run path
 the studies take, with the law's scalar face) and divides the wall time per run per step by a bare
-single-thread RK4 ``mj_step`` of the same model measured in the same run (min of 3 repeats). Fewer
-steps for large B keep the whole run to about a minute or two.
+single-thread RK4 ``mj_step`` of the same model measured in the same run (min of 5 repeats). On a
+shared machine wall time measures the neighbours too, so one-thread rows compare CPU times of this
+process (``time.process_time``) and all-core rows the loop's wall time with the bare CPU time. Fewer
+steps for large B keep the whole run to about two minutes.
 
 Cases: the rigid body with the MRP regulator (2.71) and shadow-set switch location, and with the
 saturated law (2.88) (kinks located too), from Table 2.1's tumble with dispersed initial states; the
@@ -48,11 +50,11 @@ def _bare(model: mujoco.MjModel, q: np.ndarray, v: np.ndarray, dt: float, steps:
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
     d = mujoco.MjData(model)
     best = np.inf
-    for _ in range(3):
+    for _ in range(5):
         d.qpos[:], d.qvel[:] = q, v
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         mujoco.mj_step(model, d, steps)
-        best = min(best, (time.perf_counter() - t0) / steps)
+        best = min(best, (time.process_time() - t0) / steps)
     return best
 
 
@@ -116,8 +118,14 @@ CASES: dict[str, Case] = {
 }
 
 
+def _clock(threads: int) -> Callable[[], float]:
+    """CPU time of this process for one thread (what the run costs, whatever else the shared machine
+    runs), wall time with the batch's thread pool (what the threads buy)."""
+    return time.process_time if threads == 1 else time.perf_counter
+
+
 def _measure(case: str, n: int, threads: int) -> tuple[float, float]:
-    """(seconds per run-step, bare mj_step seconds) of one case."""
+    """(seconds per run-step, bare mj_step CPU seconds) of one case."""
     system, law, q, v, dt = CASES[case](n)
     scale = next((f for key, f in STEP_SCALE.items() if key in case), 1.0)
     steps = int(scale * min(MAX_STEPS, max(50, ENV_STEPS // n)))
@@ -125,17 +133,19 @@ def _measure(case: str, n: int, threads: int) -> tuple[float, float]:
     bare = _bare(model, q[0], v[0], dt)
     if n == 1:
         simulate(system, law(), t_final=5 * dt, q0=q[0], v0=v[0], dt=dt)  # compile / warm up
-        t0 = time.perf_counter()
+        clock = _clock(1)
+        t0 = clock()
         simulate(system, law(), t_final=steps * dt, q0=q[0], v0=v[0], dt=dt, record_every=RECORD_EVERY)
     else:
         simulate_batch(system, law(), t_final=5 * dt, q0=q[:2], v0=v[:2], dt=dt)
-        t0 = time.perf_counter()
+        clock = _clock(threads)
+        t0 = clock()
         trs = simulate_batch(
             system, law(), t_final=steps * dt, q0=q, v0=v, dt=dt, record_every=RECORD_EVERY, threads=threads
         )
         if not all(tr.complete for tr in trs):
             raise RuntimeError(f"{case}: a run failed: {next(tr.error for tr in trs if not tr.complete)}")
-    return (time.perf_counter() - t0) / (steps * n), bare
+    return (clock() - t0) / (steps * n), bare
 
 
 def main() -> None:

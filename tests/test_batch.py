@@ -190,7 +190,8 @@ def test_vscmg_velocity_steering_batch_equals_alone():
 
 
 # ----------------------------------------------------------------------------- failures, stops, sinks
-def test_a_run_that_blows_up_fails_alone_and_the_others_finish():
+def test_a_run_that_blows_up_fails_alone_and_the_others_finish(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT in the working directory
     rb = System("rigid_body")
     q, v = _tumbles(4, seed=7)
     v[2, 3:6] = 1e200  # overflows in the first stages
