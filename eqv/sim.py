@@ -1404,6 +1404,7 @@ class BatchPlant:
         secant = (g_lo > 0) & np.all(s0 != 0, axis=1) & np.isfinite(g_hi)
         side = np.zeros(len(ids))
         slow = np.zeros(len(ids), dtype=np.int64)
+        last = np.full(len(ids), np.nan)
         while True:
             wide = hi - lo > tol
             if not wide.any():
@@ -1414,7 +1415,11 @@ class BatchPlant:
             with np.errstate(divide="ignore", invalid="ignore"):
                 x = (a * gb - b * ga) / (gb - ga)
             ok = secant[w] & (slow[w] < 2) & np.isfinite(x)
-            x = np.where(ok, np.clip(x, a + 0.5 * tol, b - 0.5 * tol), mid)
+            # converged onto one end: step 0.9 TOL past it, so that the bracket closes at the next update
+            near = ok & (np.abs(x - last[w]) < 0.5 * tol)
+            x = np.where(near, np.where(side[w] < 0, last[w] - 0.9 * tol, last[w] + 0.9 * tol), x)
+            x = np.where(ok, np.clip(x, a + 0.05 * tol, b - 0.05 * tol), mid)
+            last[w] = x
             qa, va = rk4(ids[w], False, q[w], v[w], t0[w], x)
             f = law.switch_batch(qa, va, ids[w])
             crossed = ~np.all(np.sign(f) == s0[w], axis=1)
