@@ -181,7 +181,7 @@ class ConstrainedEQVModel(EQVModel):
         eps: float = ef.OMEGA_EPS,
         resweep: bool = True,
     ) -> None:
-        super().__init__(system, controller, eps=eps, resweep=resweep)
+        super().__init__(system, controller, eps=eps, resweep=resweep, guard=False)  # y carries Delta's factors too
         if delta not in ("direct", "eigen"):
             raise InputError(f"delta must be 'direct' or 'eigen', got {delta!r}")
         self.con, self.delta, self.alpha, self.beta = con, delta, float(alpha), float(beta)

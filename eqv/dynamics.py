@@ -270,6 +270,28 @@ class EQVState:
         return eta, ef.Eigenfactors(C=C, S=S, lam=S * S, sweeps=0)
 
 
+#: Factor residual (:func:`eqv.eigenfactors.factor_residual`) above which the integrated (C, S) are
+#: re-factorised from M(q) after a step (a continuity-preserving warm start, w kept). It only stops the
+#: drift (near-repeated eigenvalues amplify the RK4 stage error of C by |Mdot| / gap, and the residual
+#: then doubles every ~10 ms on the 12-link capsule ball chain); the two-link study stays below it.
+REFACTOR_RESIDUAL = 1e-8
+#: Residual above which a step is rejected and taken again in velocity form (:meth:`EQVModel.velocity_step`);
+#: non-finite states, lost positive S and failed warm starts are rejected too.
+REJECT_RESIDUAL = 1e-6
+#: Stage-error amplification (:meth:`EQVModel.conditioning`) above which a guarded step is taken in
+#: velocity form. Measured on the 12-link capsule ball chain (gaps 1e-7 max(lam)): amplification 0.02
+#: costs 2e-9 in v per step of the integrated (3.31)-(3.37) (2e-6 over 1000 steps); the two-link study
+#: (Omega = 0) is at 0, and the other EQV studies take no guarded steps.
+AMPLIFICATION_MAX = 1e-3
+#: Largest eigenvector turn h max|Omega_ij| (rad) an integrated step takes (RK4 turns a vector by h Omega
+#: with a relative error ~(h Omega)^5 / 120: 2e-10 at 0.03); beyond it the step is taken in velocity form.
+ROTATION_MAX = 0.03
+
+
+class _Unresolved(Exception):
+    """Raised inside a guarded step whose first stage shows an eigenvector turn beyond ROTATION_MAX."""
+
+
 class EQVModel:
     """EQV equations of motion of a MuJoCo model: state (q, eta, C, S), right-hand side, helpers.
 
@@ -284,20 +306,49 @@ class EQVModel:
     resweep : bool
         After a step that used the near-equal branch, replace (C, S) by a warm Jacobi sweep of
         M(q) from the integrated C and recompute eta so that v is unchanged (3.33 text).
+    guard : bool
+        Guard the fixed steps (:meth:`step`). A step whose first stage shows an eigenvector turn
+        h |Omega| above :data:`ROTATION_MAX` or a stage-error amplification above
+        :data:`AMPLIFICATION_MAX` (:meth:`conditioning`: nearly repeated eigenvalues that move) is taken
+        in velocity form (:meth:`velocity_step`). Otherwise the integrated factors are compared with
+        M(q) after the step: above :data:`REFACTOR_RESIDUAL` they are re-factorised (order and signs
+        continued, w kept), above :data:`REJECT_RESIDUAL` (or non-finite) the step
+        is taken again in velocity form.
+
+    Notes
+    -----
+    Counters (:meth:`stats`): ``branch_steps`` steps that used the (3.33) near-equal branch,
+    ``resweeps`` its re-sweeps, ``refactorisations`` residual-triggered re-factorisations,
+    ``unresolved_steps`` (ill-conditioned) and ``rejected_steps`` (failed) steps, ``velocity_steps``
+    both together; ``min_gap`` the smallest relative eigenvalue gap (:func:`eqv.eigenfactors.min_gap`)
+    met at the start of a guarded step.
     """
 
     def __init__(
-        self, system: System, controller: Controller | None = None, *, eps: float = ef.OMEGA_EPS, resweep: bool = True
+        self,
+        system: System,
+        controller: Controller | None = None,
+        *,
+        eps: float = ef.OMEGA_EPS,
+        resweep: bool = True,
+        guard: bool = True,
     ) -> None:
         self.system = system
         self.controller = controller
         self.eps = float(eps)
         self.resweep = resweep
+        self.guard = guard
         self.layout = EQVState(system.nv)
         self.branch_steps = 0
         self.resweeps = 0
+        self.refactorisations = 0
+        self.rejected_steps = 0
+        self.velocity_steps = 0
+        self.min_gap = float("inf")
+        self.unresolved_steps = 0
         self._hist: list[tuple[float, np.ndarray]] = []
         self._branch_in_step = False
+        self._h: float | None = None  # the step length inside a guarded step
 
     def initial(self, q: np.ndarray, v: np.ndarray, previous: ef.Eigenfactors | None = None) -> np.ndarray:
         """y0 from (q, v): factors of M_x(q) (eigh, or warm from ``previous``) and eta = S C w."""
@@ -333,9 +384,31 @@ class EQVModel:
         return r
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """(v, y-dot) for :func:`rk4`."""
+        """(v, y-dot) for :func:`rk4`. Inside a guarded step the first stage also judges the step
+        (:meth:`conditioning`) and gives it up to the velocity form when it is ill-conditioned."""
         r = self.rates(t, q, y, accepted=stage == 0)
+        if stage == 0 and self._h is not None:
+            turn, amp = self.conditioning(r, self.layout.unpack(y)[1], self._h)
+            if turn > ROTATION_MAX or amp > AMPLIFICATION_MAX:
+                raise _Unresolved(f"eigenvector turn {turn:.2g} rad, stage-error amplification {amp:.2g}")
         return r.v, np.concatenate([r.eta_dot, r.C_dot.ravel(), r.S_dot])
+
+    def conditioning(self, r: EQVRates, factors: ef.Eigenfactors, h: float) -> tuple[float, float]:
+        """(h max|Omega_ij|, h^3 max|Omega|^2 max|mu| / min gap) of a step of h from the rates r.
+
+        The first is the largest eigenvector turn in the step; the second how much the step magnifies
+        the RK4 stage error of C: a stage value of C is off the eigenvectors of M(q) by ~(h |Omega|)^2,
+        through mu_ij = c_i^T Mdot c_j (3.32) that error reaches Omega_ij = mu_ij / (lam_j - lam_i) (3.33)
+        divided by the gap, and the step error by another h. Pairs on the near-equal branch (3.33) do not
+        divide and are left out of the gap.
+        """
+        lam = factors.lam
+        om = float(np.abs(r.omega).max())
+        gap = np.abs(lam[None, :] - lam[:, None])
+        off = ~np.eye(lam.size, dtype=bool) & (gap >= self.eps * lam.max())
+        if not off.any():
+            return h * om, 0.0
+        return h * om, h**3 * om * om * float(np.abs(r.mu).max()) / float(gap[off].min())
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Hook after an accepted step: Jacobi re-sweep when the near-equal branch was used."""
@@ -349,11 +422,113 @@ class EQVModel:
         self.resweeps += 1
         return self.layout.pack(ef.eqv_velocity(G, w), G)
 
+    # guarded fixed steps
+    def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """One fixed RK4 step (:func:`eqv.sim.rk4_step`, then :meth:`after_step`), guarded (see ``guard``)."""
+        from eqv.sim import rk4_step
+
+        if not self.guard:
+            q1, y1 = rk4_step(self, t, q, y, h)
+            return q1, self.after_step(t + h, q1, y1)
+        return self._guarded(t, q, y, h)
+
+    def _guarded(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        from eqv.sim import rk4_step
+
+        F0 = self.layout.unpack(y)[1]
+        self.min_gap = min(self.min_gap, ef.min_gap(F0))
+        residual = float("inf")
+        self._h = h
+        try:
+            q1, y1 = rk4_step(self, t, q, y, h)
+            y1 = self.after_step(t + h, q1, y1)
+            residual = ef.factor_residual(self.layout.unpack(y1)[1], self.system.mass(q1))
+        except _Unresolved:
+            self.unresolved_steps += 1
+        except (SimulationError, InputError, np.linalg.LinAlgError):
+            self.rejected_steps += 1
+        finally:
+            self._h, self._branch_in_step = None, False
+        if residual <= REJECT_RESIDUAL:
+            if residual > REFACTOR_RESIDUAL:
+                y1 = self.refactor(q1, y1)
+            return q1, y1
+        if np.isfinite(residual):
+            self.rejected_steps += 1
+        return self.velocity_step(t, q, y, h)
+
+    def refactor(self, q: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Replace the integrated (C, S) by factors of M_x(q) continued from them; keep w (eta' = S' C' w).
+
+        Keeping w (not the momentum C^T S eta) leaves the trajectory as integrated: on cheetah.xml, whose
+        factors drift past 1e-9 in every step, keeping p instead moved v by 3e-6 in 1 s.
+        """
+        eta, F = self.layout.unpack(y)
+        G = ef.refactor(self.system.mass(q), F, eps=self.eps)
+        self.refactorisations += 1
+        self._hist = []  # the (3.33) extrapolation restarts in the new basis
+        return self.layout.pack(ef.eqv_velocity(G, ef.velocity_from_eqv(F, eta)), G)
+
+    def velocity_step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step of (q, w) with w-dot = M_x^-1 f_x (= C^T S^-2 C f_x, 3.5.1; by a Cholesky solve at
+        each stage), then factors of M_x(q) continued from y's (:func:`eqv.eigenfactors.refactor`) and
+        eta = S C w (3.18).
+
+        The fallback of a step the integrated (3.31)-(3.37) cannot resolve: the eigenvector rotation Omega
+        (3.33) is not integrated, so eigenvalues that (nearly) meet inside the step cost nothing, and the
+        variables are MuJoCo's (a velocity form, p = M w, would leave RK4's error in p amplified by
+        M^-1 in w: 7e-7 in 50 steps on the 12-link capsule chain, cond(M) = 1e5).
+        """
+        from eqv.sim import rk4_step
+
+        eta, F = self.layout.unpack(y)
+        q1, w1 = rk4_step(_VelocityForm(self), t, q, ef.velocity_from_eqv(F, eta), h)
+        G = ef.refactor(self.system.mass(q1), F, eps=self.eps)
+        self.velocity_steps += 1
+        self._hist = []  # the (3.33) extrapolation restarts in the new basis
+        return q1, self.layout.pack(ef.eqv_velocity(G, w1), G)
+
+    def stats(self) -> dict[str, float | int]:
+        """The counters of the near-equal and guard handling (see the class notes)."""
+        return {
+            "min_gap": self.min_gap,
+            "branch_steps": self.branch_steps,
+            "resweeps": self.resweeps,
+            "refactorisations": self.refactorisations,
+            "unresolved_steps": self.unresolved_steps,
+            "rejected_steps": self.rejected_steps,
+            "velocity_steps": self.velocity_steps,
+        }
+
     # energies
     def kinetic(self, y: np.ndarray) -> float:
         """1/2 eta^T eta."""
         eta = y[: self.system.nv]
         return 0.5 * float(eta @ eta)
+
+
+class _VelocityForm:
+    """(q, w) dynamics of an EQV model for :meth:`EQVModel.velocity_step`: w-dot = M_x^-1 f_x."""
+
+    def __init__(self, model: EQVModel) -> None:
+        self.model = model
+        self.system = model.system
+
+    def rhs(self, t: float, q: np.ndarray, w: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        sys_ = self.system
+        v = sys_.from_x(w)
+        e = sys_.evaluate(q, v, self.model.tau(t, q, v), need_mass=True)
+        try:
+            cf = scipy.linalg.cho_factor(e["M"], check_finite=False)
+        except np.linalg.LinAlgError:
+            raise SimulationError("M is not positive definite") from None
+        return v, scipy.linalg.cho_solve(cf, e["f"], check_finite=False)  # = C^T S^-2 C f
+
+    def after_step(self, t: float, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return w
+
+    def velocity(self, w: np.ndarray) -> np.ndarray:
+        return self.system.from_x(w)
 
 
 class BaselineModel:

@@ -285,6 +285,69 @@ def eigenfactors(
     return Eigenfactors(C=C, S=np.sqrt(lam), lam=lam, sweeps=used)
 
 
+def factor_residual(factors: Eigenfactors, M: np.ndarray) -> float:
+    """How far integrated factors are from factoring M: the largest relative entry of C M C^T - Lambda.
+
+    ``max(|L_ij| / sqrt(L_ii L_jj) (i != j), |L_ii - lam_i| / lam_i, |C C^T - I|)`` with L = C M C^T
+    (A.5): the Jacobi convergence measure of a warm start from these factors, plus the diagonal and
+    orthogonality drift. In the energy norm a residual r changes the velocity w = C^T S^-1 eta by a
+    relative r at most (first order), so it bounds what integrating (3.31), (3.36) has lost.
+    """
+    C, lam = factors.C, factors.lam
+    L = C @ M @ C.T
+    d = np.abs(np.diagonal(L))
+    scale = np.sqrt(np.outer(d, d)) + np.finfo(float).tiny
+    off = np.abs(L) / scale
+    np.fill_diagonal(off, 0.0)
+    diag = np.abs(np.diagonal(L) - lam) / np.abs(lam)
+    orth = np.abs(C @ C.T - np.eye(C.shape[0])).max()
+    out = max(float(off.max()), float(diag.max()), float(orth))
+    return out if np.isfinite(out) else float("inf")
+
+
+def min_gap(factors: Eigenfactors) -> float:
+    """Smallest eigenvalue gap |lam_j - lam_i| / max(lam) of the factors (inf for n = 1)."""
+    lam = np.sort(factors.lam)
+    if lam.size < 2:
+        return float("inf")
+    return float(np.diff(lam).min() / lam[-1])
+
+
+def refactor(M: np.ndarray, previous: Eigenfactors, *, eps: float = OMEGA_EPS) -> Eigenfactors:
+    """Factors of M(q) continued from ``previous``: the same order and signs, degenerate blocks aligned.
+
+    A warm start (Jacobi sweeps from ``previous.C``, :func:`eigenfactors`; for n > ``EIGH_ABOVE_N``
+    ``eigh`` re-labelled by :func:`align`) keeps every eigenvector's label and sign. Inside a cluster of eigenvalues
+    closer than ``eps`` (the near-equal pairs of 3.33; exactly repeated eigenvalues of
+    symmetric bodies) any orthonormal basis factors M to within the gap (so "closer" is relative to the
+    pair's own eigenvalue here: the rotation then costs at most a relative ``eps``), and a warm start may turn the
+    basis by up to 45 deg from round-off alone; there the basis is rotated back to the one nearest to
+    ``previous`` (orthogonal Procrustes), so the factors stay continuous in the cluster too.
+    """
+    if M.shape[0] > EIGH_ABOVE_N:  # eigh re-labelled: the clusters are aligned below either way
+        lam_e, E = np.linalg.eigh(check_spd(M))
+        _check_positive(lam_e, "M")
+        G = align(Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(lam_e), lam=lam_e), previous)
+    else:
+        G = eigenfactors(M, previous, max_rotation=None)
+    lam = G.lam
+    order = np.argsort(lam)
+    C = G.C.copy()
+    start = 0
+    for k in range(1, order.size + 1):
+        if k == order.size or lam[order[k]] - lam[order[k - 1]] >= eps * lam[order[k]]:
+            if k - start > 1:
+                idx = order[start:k]
+                U, _, Vt = np.linalg.svd(previous.C[idx] @ C[idx].T)
+                C[idx] = (U @ Vt) @ C[idx]  # nearest rotation of the cluster to the previous rows
+            start = k
+    if np.array_equal(C, G.C):
+        return G
+    L = C @ M @ C.T
+    lam2 = np.diagonal(L).copy()
+    return Eigenfactors(C=C, S=np.sqrt(lam2), lam=lam2, sweeps=G.sweeps)
+
+
 def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
     """Factors from an integrated state (C, S) (no decomposition; lam = S^2)."""
     C = np.asarray(C, dtype=float)

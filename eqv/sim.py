@@ -473,7 +473,8 @@ def rk4_step(model: ODEModel, t: float, q: np.ndarray, y: np.ndarray, h: float) 
 
 
 class ODEPlant:
-    """An :class:`ODEModel` as a plant: fixed-step RK4 (:func:`rk4_step`) with ``after_step``."""
+    """An :class:`ODEModel` as a plant: fixed-step RK4 (:func:`rk4_step`) with ``after_step``, or the
+    model's own ``step(t, q, y, h) -> (q, y)`` when it has one (which then calls ``after_step`` itself)."""
 
     def __init__(self, model: ODEModel, q0: np.ndarray, y0: np.ndarray) -> None:
         self.ode = model
@@ -508,11 +509,15 @@ class ODEPlant:
         pass
 
     def advance(self, t: float, h: float) -> None:
-        q, y = rk4_step(self.ode, t, self._q, self._y, h)
+        step = getattr(self.ode, "step", None)
+        if step is not None:  # the model's own fixed step (rk4_step and after_step, e.g. guarded)
+            q, y = step(t, self._q, self._y, h)
+        else:
+            q, y = rk4_step(self.ode, t, self._q, self._y, h)
         self.evaluations += 4
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(y))):
             raise SimulationError(f"the state became non-finite at t = {t + h:.6g}")
-        self._q, self._y = q, self.ode.after_step(t + h, q, y)
+        self._q, self._y = q, (y if step is not None else self.ode.after_step(t + h, q, y))
 
     def check(self, t: float) -> None:
         pass

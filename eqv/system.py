@@ -110,6 +110,7 @@ class System:
         self._scratch = mujoco.MjData(self.model)
         self._qs = np.zeros(self.nq)
         self.quaternion_addresses = _quaternion_addresses(self.model)
+        self._qdot_maps = _qdot_maps(self.model)
         self.X, self.Xi = self._velocity_coordinates(coords)
         self.identity = bool(np.array_equal(self.X, np.eye(self.nv)))
 
@@ -437,19 +438,19 @@ class System:
 
     def qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """d/dt qpos for qvel v: hinge/slide q-dot = v; quaternions 1/2 q (x) (0, omega_local)."""
-        m = self.model
         if self.nq == self.nv:
             return np.array(v, dtype=float)
-        out = np.zeros(self.nq)
-        for j in range(m.njnt):
-            qa, va, jt = m.jnt_qposadr[j], m.jnt_dofadr[j], m.jnt_type[j]
-            if jt == _JNT.mjJNT_FREE:
-                out[qa : qa + 3] = v[va : va + 3]
-                out[qa + 3 : qa + 7] = _quat_rate(q[qa + 3 : qa + 7], v[va + 3 : va + 6])
-            elif jt == _JNT.mjJNT_BALL:
-                out[qa : qa + 4] = _quat_rate(q[qa : qa + 4], v[va : va + 3])
-            else:
-                out[qa] = v[va]
+        lin_q, lin_v, quat_q, quat_v = self._qdot_maps
+        out = np.empty(self.nq)
+        out[lin_q] = v[lin_v]
+        if quat_q.size:
+            Q = q[quat_q]  # (k, 4) scalar-first quaternions
+            W = v[quat_v]  # (k, 3) body-frame rates
+            a, b, c, e = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
+            x, y, z = W[:, 0], W[:, 1], W[:, 2]
+            out[quat_q] = 0.5 * np.stack(
+                [-b * x - c * y - e * z, a * x + c * z - e * y, a * y - b * z + e * x, a * z + b * y - c * x], axis=1
+            )
         return out
 
     # ------------------------------------------------------------------ dissertation coordinates
@@ -497,6 +498,30 @@ def _quat_rate(qu: np.ndarray, w: np.ndarray) -> np.ndarray:
     a, b, c, e = qu
     x, y, z = w
     return 0.5 * np.array([-b * x - c * y - e * z, a * x + c * z - e * y, a * y - b * z + e * x, a * z + b * y - c * x])
+
+
+def _qdot_maps(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Index maps for :meth:`System.qdot`: (qpos, dof) of the linear coordinates (hinge, slide, free
+    position), and (k, 4) qpos / (k, 3) dof indices of the quaternions and their body rates."""
+    lin_q: list[int] = []
+    lin_v: list[int] = []
+    quat_q: list[list[int]] = []
+    quat_v: list[list[int]] = []
+    for j in range(model.njnt):
+        qa, va, jt = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]), model.jnt_type[j]
+        if jt == _JNT.mjJNT_FREE:
+            lin_q += [qa, qa + 1, qa + 2]
+            lin_v += [va, va + 1, va + 2]
+            quat_q.append([qa + 3, qa + 4, qa + 5, qa + 6])
+            quat_v.append([va + 3, va + 4, va + 5])
+        elif jt == _JNT.mjJNT_BALL:
+            quat_q.append([qa, qa + 1, qa + 2, qa + 3])
+            quat_v.append([va, va + 1, va + 2])
+        else:
+            lin_q.append(qa)
+            lin_v.append(va)
+    as_int = lambda x, w: np.array(x, dtype=int).reshape(-1, w) if w else np.array(x, dtype=int)  # noqa: E731
+    return as_int(lin_q, 0), as_int(lin_v, 0), as_int(quat_q, 4), as_int(quat_v, 3)
 
 
 def _quaternion_addresses(model: mujoco.MjModel) -> tuple[int, ...]:

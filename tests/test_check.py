@@ -3,6 +3,7 @@
 import argparse
 import json
 
+import mujoco
 import pytest
 
 from eqv import models
@@ -58,6 +59,9 @@ def test_json_output_and_exit_codes(capsys, tmp_path):
     assert check.run(_args(str(path), states=2, traj_time=0.05, json=True)) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["ok"] and set(out["figures"]) == set(check.TOLERANCES) and out["nv"] == 11
+    traj = out["trajectory"]  # item 6: smallest gap, branches / re-factorisations, observed order
+    for key in ("min_gap", "branch_steps", "refactorisations", "velocity_steps", "order", "dt", "time"):
+        assert key in traj, key
     # an impossible tolerance must fail with exit code 1
     assert check.run(_args(str(path), states=2, traj_time=0.05, tol_energy=0.0, json=True)) == 1
     assert json.loads(capsys.readouterr().out)["passed"]["energy"] is False
@@ -73,9 +77,30 @@ def test_bad_input(tmp_path):
     empty = tmp_path / "empty.xml"
     empty.write_text("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
     with pytest.raises(ValueError, match="degrees of freedom"):
-        check.run(_args(str(empty)))
+        check.run_checks(mujoco.MjModel.from_xml_path(str(empty)))
     with pytest.raises(ValueError, match="states"):
         check.run_checks(models.load("two_link"), states=0)
+
+
+def test_a_model_without_dofs_is_reported_not_failed(capsys, tmp_path):
+    empty = tmp_path / "empty.xml"
+    empty.write_text("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+    assert check.run(_args(str(empty))) == 0
+    assert "no degrees of freedom (nv = 0); nothing to check" in capsys.readouterr().out
+    assert check.run(_args(str(empty), json=True)) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] and out["nv"] == 0 and "nothing to check" in out["skipped"]
+
+
+def test_non_working_floor_passes_constant_mass_matrices():
+    # a pendulum about a fixed axis: M is constant, the three terms of H (3.71) are round-off, and their
+    # ratio (1/3 before the floor) must not fail the check; a ball chain keeps the relative judgement
+    pend = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><joint type='hinge' axis='0 1 0'/>"
+        "<geom type='capsule' fromto='0 0 0 0 0 -.5' size='.05'/></body></worldbody></mujoco>"
+    )
+    worst = check.run_checks(pend, states=5, seed=3, traj_time=0.05)
+    assert worst["non_working"] <= check.TOLERANCES["non_working"], worst
 
 
 def test_help_shows_tolerance_defaults():

@@ -33,9 +33,9 @@ import numpy as np
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
 from eqv import models as _models
-from eqv.errors import InputError
+from eqv.errors import InputError, SimulationError
 from eqv.sim import simulate
-from eqv.system import System
+from eqv.system import MDOT_STEP, System
 
 TOLERANCES = {
     "acceleration": 1e-8,
@@ -75,6 +75,58 @@ def _load(spec: str) -> mujoco.MjModel:
     return _models.load(spec)
 
 
+#: Scale of the non-working floor: the round-off bound of the five-point Mdot (System.MDOT_STEP),
+#: 1.5 eps |M| |v| / h, divided by the non-working tolerance (see :func:`non_working_floor`).
+NON_WORKING_FLOOR = 1.5 * np.finfo(float).eps / MDOT_STEP / TOLERANCES["non_working"]
+#: RK4 step of the trajectory comparison times the model's fastest rate (:func:`stiffness_rate`): at
+#: 0.2 RK4 resolves the stiffest mode (fish.xml, rate 1.8e3/s: 2.6e-3 at dt = 1e-3, 1e-7 here).
+STIFF_STEP = 0.2
+#: Most RK4 steps of the trajectory comparison (at the finer step of the order measurement: twice this).
+MAX_TRAJ_STEPS = 1000
+#: Growth of a perturbation of v0 (MuJoCo's own RK4, twice) at which the comparison stops: beyond it two
+#: correct integrations that differ by round-off (1e-13 per step: LU vs MuJoCo's LDL) part by > 1e-7.
+SENSITIVITY_LIMIT = 1e5
+
+
+def non_working_floor(M: np.ndarray, v: np.ndarray, eta: np.ndarray, F: ef.Eigenfactors) -> float:
+    """Absolute floor of the size of H's terms in the non-working figure: what round-off alone makes of them.
+
+    The five-point Mdot carries round-off up to ~1.5 eps |M| |v| / h (h = ``MDOT_STEP``), and H's terms
+    are Mdot-sized times |eta| / min(lam). Where M is constant all three terms of H (3.71) vanish and
+    eta^T H / (|eta| sum |H_k|) is a ratio of round-off terms (1/3 on pendulum.xml); against this floor
+    divided by the tolerance such round-off passes, while models whose terms are larger than 1e-3 of
+    |M| |v| |eta| / min(lam) are judged by the terms as before.
+    """
+    return float(NON_WORKING_FLOOR * np.linalg.norm(M) * np.linalg.norm(v) * np.linalg.norm(eta) / F.lam.min())
+
+
+def stiffness_rate(system: System, q: np.ndarray, v: np.ndarray) -> float:
+    """Largest |eigenvalue| of MuJoCo's linearised dynamics d(q, v)/dt at (q, v) (central differences of
+    ``qacc``, ``mj_forward``), 1/s: the rate an explicit RK4 step must resolve."""
+    m = system.model
+    d = mujoco.MjData(m)
+    nv = m.nv
+
+    def acc(qq: np.ndarray, vv: np.ndarray) -> np.ndarray:
+        d.qpos[:], d.qvel[:] = qq, vv
+        mujoco.mj_forward(m, d)
+        return d.qacc.copy()
+
+    A = np.zeros((2 * nv, 2 * nv))
+    A[:nv, nv:] = np.eye(nv)
+    step = 1e-6
+    for k in range(nv):
+        e = np.zeros(nv)
+        e[k] = step
+        qp, qm = q.copy(), q.copy()
+        mujoco.mj_integratePos(m, qp, e, 1.0)
+        mujoco.mj_integratePos(m, qm, -e, 1.0)
+        A[nv:, k] = (acc(qp, v) - acc(qm, v)) / (2 * step)
+        A[nv:, nv + k] = (acc(q, v + e) - acc(q, v - e)) / (2 * step)
+    ev = np.linalg.eigvals(A)
+    return float(np.abs(ev).max()) if np.all(np.isfinite(ev)) else float("inf")
+
+
 def random_state(model: mujoco.MjModel, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """A random (qpos, qvel): hinge/slide in their range (or +-pi / +-1 m), random unit quaternions."""
     q = model.qpos0.copy()
@@ -99,8 +151,15 @@ def random_state(model: mujoco.MjModel, rng: np.random.Generator) -> tuple[np.nd
 
 def run_checks(
     model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_time: float = 1.0, traj_dt: float = 1e-3
+) -> dict[str, float]:
+    """The figures of the check (see the module docstring): {figure: worst value}."""
+    return check_model(model, states=states, seed=seed, traj_time=traj_time, traj_dt=traj_dt)["figures"]
+
+
+def check_model(
+    model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_time: float = 1.0, traj_dt: float = 1e-3
 ) -> dict[str, Any]:
-    """Compute the figures of the check (see the module docstring); returns a JSON-able dict."""
+    """The figures and the trajectory details (:func:`trajectory_comparison`); a JSON-able dict."""
     if model.nv == 0:
         raise InputError("the model has no degrees of freedom (nv = 0); nothing to check")
     if states < 1:
@@ -137,7 +196,8 @@ def run_checks(
         # difference of large terms (the two-link's Omega_12 = 0), and their finite-difference error
         # (~1e-12 of Mdot) is what eta^T H then measures
         H, parts = dy.coriolis_H(mech, q, eta, F, terms=True)
-        nH = float(np.linalg.norm(eta)) * max(float(np.linalg.norm(H)), float(parts.sum()))
+        ne = float(np.linalg.norm(eta))
+        nH = ne * max(float(np.linalg.norm(H)), float(parts.sum()), non_working_floor(M, v, eta, F))
         if nH > 0:
             worst["non_working"] = max(worst["non_working"], float(abs(eta @ H) / nH))
         worst["energy"] = max(worst["energy"], abs(0.5 * float(eta @ eta) - T_mj) / max(T_mj, 1e-300))
@@ -151,31 +211,97 @@ def run_checks(
                 worst["reconstruction"], float(np.linalg.norm(X.matrix() - MM) / np.linalg.norm(MM))
             )
             worst["orthogonality"] = max(worst["orthogonality"], float(np.linalg.norm(X.C @ X.C.T - np.eye(m.nv))))
-    worst["trajectory"] = _trajectory_difference(model, rng, traj_time, traj_dt)
-    return worst
+    traj = trajectory_comparison(model, rng, traj_time, traj_dt)
+    worst["trajectory"] = traj.pop("difference")
+    return {"figures": worst, "trajectory": traj}
 
 
-def _trajectory_difference(model: mujoco.MjModel, rng: np.random.Generator, t_final: float, dt: float) -> float:
+def _records(sol: Any, eq: dy.EQVModel | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    v = np.array([eq.velocity(y) for y in sol["y"]]) if eq is not None else sol["v"]
+    return sol["t"], sol["q"], v
+
+
+def trajectory_comparison(model: mujoco.MjModel, rng: np.random.Generator, t_final: float, dt: float) -> dict[str, Any]:
+    """EQV-integrated RK4 against MuJoCo's RK4 from one random state, at a step and at half of it.
+
+    The step is ``dt`` or ``STIFF_STEP / rate`` for the model's fastest rate (:func:`stiffness_rate`), if
+    smaller; the length ``t_final`` or ``MAX_TRAJ_STEPS`` steps, if shorter, or up to the time at which
+    MuJoCo's own trajectory has magnified a 1e-9 change of v0 by ``SENSITIVITY_LIMIT`` (chaotic motion,
+    where any two correct integrations part). The difference is max |q_EQV - q_MuJoCo| (manifold
+    difference) and |v_EQV - v_MuJoCo| / max(1, max |v|) over the records; ``order`` is log2 of its ratio
+    at the step and at half the step (4 for RK4 truncation; None when both are at round-off).
+    """
     system = System(model, constraints=False)  # a copy: the caller's model keeps its options
     mc = system.model
     q0, v0 = random_state(mc, rng)
     v0 *= 0.5
-    eq = dy.EQVModel(system)
-    sol = simulate(eq, q0=q0, v0=v0, dt=dt, t_final=t_final, record_every=10, label="eqv")
-    ref = simulate(system, None, q0=q0, v0=v0, dt=dt, t_final=t_final, record_every=10)
+    rate = stiffness_rate(system, q0, v0)
+    h = min(dt, STIFF_STEP / rate) if rate > 0 else dt
+    T = min(t_final, MAX_TRAJ_STEPS * h)
+    every = max(1, int(round(T / h)) // 100)
+    ref = simulate(system, None, q0=q0, v0=v0, dt=h, t_final=T, record_every=every)
+    dv = rng.normal(size=mc.nv)
+    dv *= 1e-9 * max(1.0, float(np.abs(v0).max())) / np.linalg.norm(dv)
+    pert = simulate(system, None, q0=q0, v0=v0 + dv, dt=h, t_final=T, record_every=every)
     dq = np.zeros(mc.nv)
-    worst = 0.0
-    vscale = max(1.0, float(np.abs(ref["v"]).max()))
-    for qa, qb, ya, vb in zip(sol["q"], ref["q"], sol["y"], ref["v"]):
+    growth = []
+    for qa, qb, va, vb in zip(pert["q"], ref["q"], pert["v"], ref["v"]):
         mujoco.mj_differentiatePos(mc, dq, 1.0, qb, qa)
-        worst = max(worst, float(np.abs(dq).max()), float(np.abs(eq.velocity(ya) - vb).max() / vscale))
-    return worst
+        growth.append(max(float(np.abs(dq).max()), float(np.abs(va - vb).max())) / 1e-9)
+    beyond = [i for i, g in enumerate(growth) if g > SENSITIVITY_LIMIT]
+    if beyond:
+        T = max(float(ref["t"][max(beyond[0] - 1, 1)]), h)
+    T = round(T / h) * h
+    out: dict[str, Any] = {"dt": h, "time": T, "stiffness_rate": rate, "sensitivity": max(growth[: len(growth)])}
+    diffs = []
+    for hh in (h, h / 2):
+        rec = max(1, int(round(T / hh)) // 100)
+        eq = dy.EQVModel(system)
+        try:
+            sol = simulate(eq, q0=q0, v0=v0, dt=hh, t_final=T, record_every=rec, label="eqv")
+        except SimulationError as exc:
+            out["error"] = f"the EQV run failed: {' '.join(str(exc).split())}"
+            diffs.append(float("inf"))
+            break
+        mj = simulate(system, None, q0=q0, v0=v0, dt=hh, t_final=T, record_every=rec)
+        worst = 0.0
+        _, qs, vs = _records(sol, eq)
+        vscale = max(1.0, float(np.abs(mj["v"]).max()))
+        for qa, qb, va, vb in zip(qs, mj["q"], vs, mj["v"]):
+            mujoco.mj_differentiatePos(mc, dq, 1.0, qb, qa)
+            worst = max(worst, float(np.abs(dq).max()), float(np.abs(va - vb).max()) / vscale)
+        diffs.append(worst)
+        if hh == h:
+            out.update(eq.stats())
+    out["difference"] = diffs[0]
+    out["difference_half_dt"] = diffs[1] if len(diffs) > 1 else None
+    floor = 1e-13 * max(1.0, float(np.abs(ref["v"]).max()))
+    out["order"] = (
+        float(np.log2(diffs[0] / diffs[1])) if len(diffs) > 1 and diffs[1] > floor and np.isfinite(diffs[0]) else None
+    )
+    if out.get("min_gap") == float("inf"):
+        out["min_gap"] = None
+    return out
 
 
-def format_table(name: str, worst: dict[str, float], tol: dict[str, float]) -> str:
+def format_table(name: str, worst: dict[str, float], tol: dict[str, float], traj: dict[str, Any] | None = None) -> str:
     lines = [f"eqv check {name}", f"{'figure':<16} {'max':>11} {'tolerance':>11}  result", "-" * 48]
     for k, val in worst.items():
-        lines.append(f"{k:<16} {val:11.3e} {tol[k]:11.1e}  {'ok' if val <= tol[k] else 'FAIL'}")
+        extra = ""
+        if k == "trajectory" and traj is not None:
+            order = traj.get("order")
+            extra = f"  order {order:.1f}" if order is not None else "  order n/a (round-off)"
+        lines.append(f"{k:<16} {val:11.3e} {tol[k]:11.1e}  {'ok' if val <= tol[k] else 'FAIL'}{extra}")
+    if traj is not None:
+        gap = traj.get("min_gap")
+        lines.append(
+            f"trajectory: {traj['time']:.4g} s at dt = {traj['dt']:.3g} s (fastest rate {traj['stiffness_rate']:.3g}/s); "
+            f"smallest eigenvalue gap {gap if gap is None else f'{gap:.2e}'} max(lam); "
+            f"near-equal branch steps {traj.get('branch_steps', 0)}, re-factorisations {traj.get('refactorisations', 0)}, "
+            f"velocity-form steps {traj.get('velocity_steps', 0)}"
+        )
+        if "error" in traj:
+            lines.append(traj["error"])
     return "\n".join(lines)
 
 
@@ -190,7 +316,15 @@ def run(args: argparse.Namespace) -> int:
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"--{opt.replace('_', '-')} must be a positive number of seconds, got {v}")
     model = _load(args.model)
-    worst = run_checks(model, states=args.states, seed=args.seed, traj_time=args.traj_time, traj_dt=args.traj_dt)
+    if model.nv == 0:
+        msg = "the model has no degrees of freedom (nv = 0); nothing to check"
+        if args.json:
+            print(json.dumps({"model": str(args.model), "nq": model.nq, "nv": 0, "ok": True, "skipped": msg}, indent=2))
+        else:
+            print(f"eqv check {args.model}: {msg}")
+        return 0
+    report = check_model(model, states=args.states, seed=args.seed, traj_time=args.traj_time, traj_dt=args.traj_dt)
+    worst, traj = report["figures"], report["trajectory"]
     tol = {k: float(getattr(args, f"tol_{k}")) for k in TOLERANCES}
     passed = {k: bool(worst[k] <= tol[k]) for k in worst}
     if args.json:
@@ -203,6 +337,7 @@ def run(args: argparse.Namespace) -> int:
                     "states": args.states,
                     "seed": args.seed,
                     "figures": worst,
+                    "trajectory": traj,
                     "tolerances": tol,
                     "passed": passed,
                     "ok": all(passed.values()),
@@ -211,7 +346,7 @@ def run(args: argparse.Namespace) -> int:
             )
         )
     else:
-        print(format_table(str(args.model), worst, tol))
+        print(format_table(str(args.model), worst, tol, traj))
     return 0 if all(passed.values()) else 1
 
 
