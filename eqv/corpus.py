@@ -106,7 +106,7 @@ def generated() -> dict[str, str]:
 
 
 def _suite_members(names: Sequence[str]) -> list[str]:
-    return [n for n in names if "/suite/" in n and not n.endswith((".py", ".png", ".amc", "/"))]
+    return [n for n in names if "/suite/" in n and not n.endswith((".py", "/")) and "/suite/demos/" not in n]
 
 
 def dm_control_suite(target: str | os.PathLike, source: str | os.PathLike | None = None) -> list[Path]:

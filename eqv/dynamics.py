@@ -103,16 +103,12 @@ def _core_py(
                 acc += C[i, k] * MC[k, j]
             mu[i, j] = acc
             mu[j, i] = acc
-    lmax = 0.0
-    for i in range(n):
-        if S[i] * S[i] > lmax:
-            lmax = S[i] * S[i]
     Om = np.zeros((n, n))
     near = False
     for i in range(n):  # (3.33)
         for j in range(i + 1, n):
             gap = S[j] * S[j] - S[i] * S[i]
-            if abs(gap) < eps * lmax:
+            if abs(gap) < eps * max(S[i] * S[i], S[j] * S[j]):
                 near = True
                 o = 0.5 * (fallback[i, j] - fallback[j, i]) if has_fallback else 0.0
             else:
@@ -302,7 +298,7 @@ class EQVModel:
     controller : callable (t, q, v) -> tau, optional
         Applied generalised force in MuJoCo's q coordinates.
     eps : float
-        Near-equal eigenvalue threshold of (3.33), relative to the largest eigenvalue.
+        Near-equal eigenvalue threshold of (3.33), relative to the larger eigenvalue of the pair.
     resweep : bool
         After a step that used the near-equal branch, replace (C, S) by a warm Jacobi sweep of
         M(q) from the integrated C and recompute eta so that v is unchanged (3.33 text).
@@ -323,6 +319,9 @@ class EQVModel:
     both together; ``min_gap`` the smallest relative eigenvalue gap (:func:`eqv.eigenfactors.min_gap`)
     met at the start of a guarded step.
     """
+
+    #: Ball/free-joint orientations advance as MuJoCo 4's RK4 advances them (:func:`eqv.sim.rk4_step`).
+    rkmk = True
 
     def __init__(
         self,
@@ -405,7 +404,7 @@ class EQVModel:
         lam = factors.lam
         om = float(np.abs(r.omega).max())
         gap = np.abs(lam[None, :] - lam[:, None])
-        off = ~np.eye(lam.size, dtype=bool) & (gap >= self.eps * lam.max())
+        off = ~np.eye(lam.size, dtype=bool) & (gap >= self.eps * np.maximum(lam[None, :], lam[:, None]))
         if not off.any():
             return h * om, 0.0
         return h * om, h**3 * om * om * float(np.abs(r.mu).max()) / float(gap[off].min())
@@ -509,6 +508,8 @@ class EQVModel:
 
 class _VelocityForm:
     """(q, w) dynamics of an EQV model for :meth:`EQVModel.velocity_step`: w-dot = M_x^-1 f_x."""
+
+    rkmk = True
 
     def __init__(self, model: EQVModel) -> None:
         self.model = model

@@ -37,7 +37,7 @@ except ImportError:  # pragma: no cover - numba is in the venv; keep a pure-nump
 JACOBI_TOL = 1e-15
 #: Sweeps allowed before a warm start is declared impossible.
 MAX_SWEEPS = 30
-#: Default near-equal threshold for (3.33), relative to the largest eigenvalue.
+#: Default near-equal threshold for (3.33), relative to the larger eigenvalue of the pair.
 OMEGA_EPS = 1e-9
 #: Symmetry tolerance for an input M (relative to max |M|).
 SYM_TOL = 1e-10
@@ -199,6 +199,52 @@ def jacobi_sweeps(
             "continued from the previous factors"
         )
     return C, lam, int(sweeps)
+
+
+def rotation_sweeps(
+    M: np.ndarray, C0: np.ndarray, *, iterations: int | None = None, tol: float = 1e-13, max_iterations: int = 12
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Warm start by simultaneous plane rotations: all (A.3)-(A.4) angles of a sweep at once, in matrix form.
+
+    Each iteration forms Lambda = C M C^T (A.5), the skew matrix X of the smaller angles
+    X_ij = 1/2 atan(2 L_ij / (L_jj - L_ii)) (|X_ij| <= pi/4, = L_ij / (L_jj - L_ii) to first order), and
+    C <- R C with R = I - X + X^2 / 2 made orthogonal by one Newton-Schulz step R (3 I - R^T R) / 2: six
+    BLAS products instead of a cyclic sweep's n^2 / 2 rotations, so ~30x cheaper at n = 64, and, like a
+    sweep from a near-diagonal start, quadratically convergent. ``iterations`` fixes the count (the
+    dissertation's "one sweep" is ``iterations=1``); otherwise it runs until max |X| <= ``tol`` and
+    raises ValueError after ``max_iterations``. Returns (C, lam, iterations).
+    """
+    C = np.array(C0, dtype=float)
+    n = C.shape[0]
+    eye = np.eye(n)
+    count = 0
+    limit = int(iterations) if iterations is not None else int(max_iterations)
+    while True:
+        L = C @ M @ C.T
+        L = 0.5 * (L + L.T)
+        d = np.diagonal(L).copy()
+        if count >= limit:
+            break
+        off = L - np.diag(d)
+        D = d[None, :] - d[:, None]  # L_jj - L_ii
+        with np.errstate(divide="ignore", invalid="ignore"):
+            X = 0.5 * np.arctan2(2.0 * off, D)  # (A.3): the smaller angle
+        X = np.where(D < 0, X - np.copysign(np.pi / 2, X) * (np.abs(X) > np.pi / 4), X)
+        X = 0.5 * (X - X.T)
+        np.fill_diagonal(X, 0.0)
+        step = float(np.abs(X).max())
+        if iterations is None and step <= tol:
+            break
+        R = eye - X + 0.5 * (X @ X)
+        R = R @ (1.5 * eye - 0.5 * (R.T @ R))  # Newton-Schulz: orthogonal to O(|X|^6)
+        C = R @ C  # (A.7) for all pairs at once
+        count += 1
+    if iterations is None and count >= limit:
+        raise InputError(
+            f"simultaneous rotations did not converge in {max_iterations} iterations; the eigenvectors "
+            "cannot be continued from the previous factors"
+        )
+    return C, d, count
 
 
 # ----------------------------------------------------------------------------- factors
@@ -391,9 +437,15 @@ def mu_matrix(factors: Eigenfactors, Mdot: np.ndarray) -> np.ndarray:
 
 
 def near_equal(factors: Eigenfactors, *, eps: float = OMEGA_EPS) -> np.ndarray:
-    """Boolean (n, n) mask of off-diagonal pairs with |lam_j - lam_i| < eps max(lam) (3.33 branch)."""
-    gap = np.abs(factors.lam[None, :] - factors.lam[:, None])
-    mask = gap < eps * factors.lam.max()
+    """Boolean (n, n) mask of off-diagonal pairs with |lam_j - lam_i| < eps max(lam_i, lam_j) (3.33 branch).
+
+    Relative to the pair, not to max(lam): on dog.xml (cond(M) = 5e5) a max(lam)-relative threshold put
+    pairs of small eigenvalues 1e-3 apart (relative to themselves) on the branch, and dropping their
+    Omega_ij cost 8.5e-8 in the accelerations.
+    """
+    lam = factors.lam
+    gap = np.abs(lam[None, :] - lam[:, None])
+    mask = gap < eps * np.maximum(lam[None, :], lam[:, None])
     np.fill_diagonal(mask, False)
     return mask
 
@@ -403,7 +455,7 @@ def omega_matrix(
 ) -> np.ndarray:
     """Skew eigenvector rates Omega with Cdot = -Omega C (3.31), (3.33).
 
-    Omega_ij = mu_ij / (lam_j - lam_i) where |lam_j - lam_i| >= eps max(lam); on near-equal pairs the
+    Omega_ij = mu_ij / (lam_j - lam_i) where |lam_j - lam_i| >= eps max(lam_i, lam_j); on near-equal pairs the
     entry is taken from ``fallback`` (the caller's linear extrapolation, 3.33 second branch), or 0
     when no fallback is given (the value for eigenvalues that cross with mu_ij = 0, as observed in 3.3).
     """

@@ -431,9 +431,16 @@ def rk4_step(model: ODEModel, t: float, q: np.ndarray, y: np.ndarray, h: float) 
     combined as MuJoCo's own RK4 combines them. Models with ball/free quaternions: RK4 on [qpos, y]
     with q-dot = 1/2 q (0, omega) and normalisation after the step (stepping quaternions with
     ``mj_integratePos`` of combined body-frame stage velocities was measured to be only 2nd order,
-    3.9e-6 -> 9.7e-7 on halving dt). Without positions (``q`` of size 0): RK4 on y.
+    3.9e-6 -> 9.7e-7 on halving dt). A model with ``rkmk = True`` (the EQV models) steps quaternions as
+    MuJoCo 4's RK4 does instead (:func:`eqv.manifold.rk4_rkmk`, Runge-Kutta-Munthe-Kaas): both are 4th
+    order, but only this one follows MuJoCo's RK4 to round-off (the flat scheme differed by 1.3e-4 in 1 s
+    on a 12-link capsule ball chain). Without positions (``q`` of size 0): RK4 on y.
     """
     sys_ = model.system
+    if sys_ is not None and sys_.quaternion_addresses and getattr(model, "rkmk", False):
+        from eqv.manifold import rk4_rkmk
+
+        return rk4_rkmk(model, sys_.model, sys_._qdot_maps[3], t, q, y, h)
     if sys_ is not None and sys_.quaternion_addresses:
         nq = sys_.nq
 

@@ -275,7 +275,7 @@ def trajectory_comparison(model: mujoco.MjModel, rng: np.random.Generator, t_fin
             out.update(eq.stats())
     out["difference"] = diffs[0]
     out["difference_half_dt"] = diffs[1] if len(diffs) > 1 else None
-    floor = 1e-13 * max(1.0, float(np.abs(ref["v"]).max()))
+    floor = 1e-13 * max(1.0, out["sensitivity"]) * max(1.0, float(np.abs(ref["v"]).max()))  # magnified round-off
     out["order"] = (
         float(np.log2(diffs[0] / diffs[1])) if len(diffs) > 1 and diffs[1] > floor and np.isfinite(diffs[0]) else None
     )

@@ -1,0 +1,96 @@
+"""`eqv check` on a corpus: every model of dm_control's ``suite/`` and generated families.
+
+The suite is read from dm_control's wheel (``EQV_DM_CONTROL``, set by .ci/run after ``pip download
+--no-deps dm-control``) or an installed dm_control; without either the test fails in CI and is skipped
+with its reason elsewhere (pytest ``-rs`` prints it). Tolerances are the CLI's; the test uses fewer states
+and shorter trajectories than the CLI defaults (CI time): 3 states and 0.05 s (stiff models: the
+check's own 1000-step cap, e.g. 1.4 ms on stacker.xml; 3 ms for nv > 60), against 20 states and 1 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import mujoco
+import pytest
+
+from eqv import corpus
+from eqv.lab import check
+
+STATES, TRAJ_TIME = 3, 0.05
+
+
+def _passes(model: mujoco.MjModel, traj_time: float = TRAJ_TIME, states: int = STATES) -> None:
+    report = check.check_model(model, states=states, seed=0, traj_time=traj_time)
+    worst = report["figures"]
+    bad = {k: v for k, v in worst.items() if not v <= check.TOLERANCES[k]}
+    assert not bad, f"{bad} (trajectory: {report['trajectory']})"
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory):
+    try:
+        return corpus.dm_control_suite(tmp_path_factory.mktemp("dm_control_suite"))
+    except ValueError as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"the corpus test needs dm_control's suite in CI: {exc}")
+        pytest.skip(str(exc))
+
+
+SUITE = [
+    "acrobot",
+    "ball_in_cup",
+    "cartpole",
+    "cheetah",
+    "dog",
+    "finger",
+    "fish",
+    "hopper",
+    "humanoid",
+    "humanoid_CMU",
+    "lqr",
+    "manipulator",
+    "pendulum",
+    "point_mass",
+    "quadruped",
+    "reacher",
+    "stacker",
+    "swimmer",
+    "walker",
+]
+
+
+def test_the_suite_is_complete(suite):
+    # a model added to (or dropped from) dm_control's suite must show up here, not pass unseen
+    assert sorted(p.stem for p in suite) == sorted(SUITE)
+
+
+@pytest.mark.parametrize("name", SUITE)
+def test_dm_control_suite_model_passes(suite, name):
+    path = next(p for p in suite if p.stem == name)
+    model = mujoco.MjModel.from_xml_path(str(path))
+    if model.nv == 0:  # lqr.xml is a template: its bodies are added by dm_control at run time
+        p = argparse.ArgumentParser()
+        check.configure_parser(p)
+        assert check.run(p.parse_args([str(path)])) == 0  # the CLI reports it and exits 0
+        return
+    _passes(model, traj_time=0.003 if model.nv > 60 else TRAJ_TIME)  # dog, humanoid_CMU: ~100 steps
+
+
+@pytest.mark.parametrize("n", range(2, 21))
+def test_capsule_ball_chains_pass(n):
+    # axisymmetric links: eigenvalues of M nearly repeated everywhere (gaps ~1e-7 max(lam) at n = 12)
+    _passes(mujoco.MjModel.from_xml_string(corpus.capsule_ball_chain(n)), states=2)
+
+
+@pytest.mark.parametrize("name", [k for k in corpus.generated() if not k.startswith("capsule")])
+def test_generated_trees_and_tendon_models_pass(name):
+    _passes(mujoco.MjModel.from_xml_string(corpus.generated()[name]))
+
+
+def test_twelve_link_chain_past_its_old_blow_up():
+    # the issue's case: 9e-7 after 0.01 s and non-finite after 0.3 s before (`eqv check` passes 1 s now)
+    report = check.check_model(mujoco.MjModel.from_xml_string(corpus.capsule_ball_chain(12)), states=1, traj_time=0.4)
+    assert report["figures"]["trajectory"] <= check.TOLERANCES["trajectory"], report["trajectory"]
+    assert report["trajectory"]["min_gap"] < 1e-6  # it does meet nearly repeated eigenvalues
