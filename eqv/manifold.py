@@ -62,8 +62,8 @@ def rk4_rkmk(
     K.append(np.asarray(k0, dtype=float))
     qs = np.empty_like(q)
     for i, row in enumerate(_RK4_A, start=1):
-        u = sum(a * Vj for a, Vj in zip(row, V))
-        ys = y + h * sum(a * Kj for a, Kj in zip(row, K))
+        u = _combine(row, V)
+        ys = y + h * _combine(row, K)
         qs[:] = q
         mujoco.mj_integratePos(m, qs, u, h)
         vi, ki = model.rhs(t + _RK4_C[i] * h, qs.copy(), ys, i)
@@ -73,5 +73,12 @@ def rk4_rkmk(
         V.append(Vi)
         K.append(np.asarray(ki, dtype=float))
     q1 = np.array(q, dtype=float)
-    mujoco.mj_integratePos(m, q1, sum(b * Vj for b, Vj in zip(_RK4_B, V)), h)
-    return q1, y + h * sum(b * Kj for b, Kj in zip(_RK4_B, K))
+    mujoco.mj_integratePos(m, q1, _combine(_RK4_B, V), h)
+    return q1, y + h * _combine(_RK4_B, K)
+
+
+def _combine(weights: tuple[float, ...], vectors: list[np.ndarray]) -> np.ndarray:
+    out = weights[0] * vectors[0]
+    for a, x in zip(weights[1:], vectors[1:]):
+        out = out + a * x
+    return out
