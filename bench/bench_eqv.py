@@ -5,21 +5,27 @@ to RK4 ``mj_step`` measured in the same run (min of repeats, microseconds in bra
 the EQV right-hand side; ``eigh`` and one warm-started Jacobi sweep; one EQV feedback control update
 (M from MuJoCo, warm Jacobi factors, eta = S C v, Q = -C^T S P eta, i.e. (3.87) with scalar P).
 
-Run: ``PYTHONPATH=. python bench/bench_eqv.py [--repeats R]``. Not a test.
+Run: ``PYTHONPATH=. python bench/bench_eqv.py [--repeats R] [--json]``. Not a test. ``--json`` prints
+``{"rows": [{"model", "nv", "update_ratio", "rhs_ratio"}, ...]}`` (and the other ratios).
 """
 
 from __future__ import annotations
 
-import argparse
-import timeit
+import os
 
-import mujoco
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: one BLAS thread (as the eqv package sets)
 
-from eqv import dynamics as dy
-from eqv import eigenfactors as ef
-from eqv import models
-from eqv.system import System
+import argparse  # noqa: E402
+import json  # noqa: E402
+import timeit  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from eqv import dynamics as dy  # noqa: E402
+from eqv import eigenfactors as ef  # noqa: E402
+from eqv import models  # noqa: E402
+from eqv.system import System  # noqa: E402
 
 
 def _time(fn, number: int, repeats: int) -> float:
@@ -59,9 +65,8 @@ def bench_model(m: mujoco.MjModel, label: str, repeats: int) -> dict[str, float]
         mujoco.mj_fullM(m, dd, Mbuf)
         if m.nv <= ef.EIGH_ABOVE_N:
             C, lam, _ = ef._warm_kernel(Mbuf, state["C"], 0.0, 1)  # one warm-started sweep (Appendix A)
-        else:  # eigh re-labelled to the previous factors (what eigenfactors(M, previous) does there)
-            G = ef.eigenfactors(Mbuf, F)
-            C, lam = G.C, G.lam
+        else:  # one iteration of simultaneous rotations (the matrix form of one sweep)
+            C, lam, _ = ef.rotation_sweeps(Mbuf, state["C"], iterations=1)
         S = np.sqrt(lam)
         e = S * (C @ v)  # (3.20)
         return -C.T @ (S * (P * e))  # (3.87) Q = -C^T S P eta
@@ -83,6 +88,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--sizes", type=int, nargs="*", default=[2, 4, 8, 16, 32, 64])
+    p.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = p.parse_args()
     rows = []
     for n in args.sizes:
@@ -92,6 +98,12 @@ def main() -> None:
         rows.append(bench_model(models.load("spacecraft_vscmg"), "spacecraft_vscmg", args.repeats))
     except (ValueError, KeyError, FileNotFoundError) as exc:
         print(f"note: spacecraft_vscmg not available ({str(exc).splitlines()[0][:80]}); skipped")
+    if args.json:
+        out = [
+            {"model": r["model"], "nv": r["nv"], "update_ratio": r["control"], "rhs_ratio": r["rhs"], **r} for r in rows
+        ]
+        print(json.dumps({"rows": out}, indent=2))
+        return
     print("| model | nv | RK4 mj_step (us) | EQV rhs | eigh | 1 Jacobi sweep | EQV control update (us) |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:

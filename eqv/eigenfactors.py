@@ -43,10 +43,9 @@ OMEGA_EPS = 1e-9
 SYM_TOL = 1e-10
 #: Largest rotation (rad) of any eigenvector between ``previous`` and the new factors.
 MAX_ROTATION = np.radians(60.0)
-#: Above this size a warm start uses LAPACK's eigh and re-labels its eigenvectors to the previous
-#: ones (cheaper than cyclic Jacobi sweeps, which cost O(n^3) each: 38x an RK4 mj_step at n = 64
-#: against 2.4x for eigh, bench/bench_eqv.py), unless two eigenvalues are nearly equal; there the
-#: eigh basis of the near-degenerate pair is arbitrary and the Jacobi sweep keeps it continuous.
+#: Above this size a warm start uses simultaneous rotations (:func:`rotation_sweeps`, six BLAS products
+#: per iteration) instead of cyclic Jacobi sweeps, which cost O(n^3) each in scalar rotations (38x an RK4
+#: mj_step at n = 64); if they do not converge, LAPACK's eigh re-labelled to the previous factors.
 EIGH_ABOVE_N = 16
 #: Relative eigenvalue gap below which the warm start stays with the Jacobi sweep.
 NEAR_EQUAL_GAP = 1e-6
@@ -300,15 +299,19 @@ def eigenfactors(
     if previous.C.shape != (n, n):
         raise InputError(f"previous factors are {previous.C.shape[0]}x{previous.C.shape[0]}, M is {n}x{n}")
     if sweeps is None and n > EIGH_ABOVE_N:
-        lam_e, E = np.linalg.eigh(A)
-        if np.min(np.diff(lam_e) / lam_e[1:]) > NEAR_EQUAL_GAP:
-            _check_positive(lam_e, "M")
-            fresh = align(
-                Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(np.abs(lam_e)), lam=lam_e, sweeps=0), previous
-            )
-            C, lam, used = fresh.C, fresh.lam, 0
-        else:
-            C, lam, used = jacobi_sweeps(A, previous.C)
+        try:  # simultaneous rotations from previous.C: a few BLAS products (cheaper than eigh or a sweep)
+            C, lam, _ = rotation_sweeps(A, previous.C)
+            used = 0
+        except InputError:  # a large turn: eigh re-labelled, or sweeps where eigh's pair basis is arbitrary
+            lam_e, E = np.linalg.eigh(A)
+            if np.min(np.diff(lam_e) / lam_e[1:]) > NEAR_EQUAL_GAP:
+                _check_positive(lam_e, "M")
+                fresh = align(
+                    Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(np.abs(lam_e)), lam=lam_e, sweeps=0), previous
+                )
+                C, lam, used = fresh.C, fresh.lam, 0
+            else:
+                C, lam, used = jacobi_sweeps(A, previous.C)
     elif sweeps is None:
         C, lam, used = jacobi_sweeps(A, previous.C)
     else:
