@@ -71,6 +71,11 @@ class EQVRates:
         return self.C_dot.T @ (eta / S) + factors.C.T @ ((self.eta_dot - self.S_dot * eta / S) / S)
 
 
+#: Above this size the EQV kernel forms mu = C Mdot C^T (3.32) by BLAS products instead of loops (the
+#: studies' models, n <= 6, keep the loops and their round-off).
+BLAS_ABOVE_N = 16
+
+
 def _core_py(
     C: np.ndarray,
     S: np.ndarray,
@@ -88,21 +93,25 @@ def _core_py(
         a = eta[i] / S[i]
         for k in range(n):
             w[k] += C[i, k] * a
-    MC = np.zeros((n, n))  # Md C^T
-    for k in range(n):
-        for j in range(n):
-            acc = 0.0
-            for l in range(n):
-                acc += Md[k, l] * C[j, l]
-            MC[k, j] = acc
     mu = np.zeros((n, n))  # (3.32) C Md C^T
-    for i in range(n):
-        for j in range(i, n):
-            acc = 0.0
-            for k in range(n):
-                acc += C[i, k] * MC[k, j]
-            mu[i, j] = acc
-            mu[j, i] = acc
+    if n > BLAS_ABOVE_N:  # two BLAS products (the loops below cost ~10x more at n = 64)
+        mu = np.dot(C, np.dot(Md, C.T))
+        mu = 0.5 * (mu + mu.T)
+    else:
+        MC = np.zeros((n, n))  # Md C^T
+        for k in range(n):
+            for j in range(n):
+                acc = 0.0
+                for l in range(n):
+                    acc += Md[k, l] * C[j, l]
+                MC[k, j] = acc
+        for i in range(n):
+            for j in range(i, n):
+                acc = 0.0
+                for k in range(n):
+                    acc += C[i, k] * MC[k, j]
+                mu[i, j] = acc
+                mu[j, i] = acc
     Om = np.zeros((n, n))
     near = False
     for i in range(n):  # (3.33)
