@@ -135,3 +135,58 @@ def test_bad_inputs_raise():
         System("two_link", coords="polar")
     with pytest.raises(ValueError, match="method"):
         dy.BaselineModel(mech, "cholesky")
+
+
+def test_rkmk_stages_follow_mujocos_rk4_on_free_and_ball_joints():
+    # MuJoCo 4's RK4 corrects ball/free stage velocities by dexp^-1 (RKMK); eqv.manifold does the same, so
+    # the EQV model (rkmk = True) and MuJoCo's RK4 part only by round-off, where the flat quaternion RK4
+    # was 4th order too but differed by 1.3e-4 in 1 s on a 12-link capsule ball chain
+    from eqv.manifold import dexp_inv, rk4_rkmk
+
+    r, w = np.array([[0.3, -0.2, 0.5]]), np.array([[1.0, 2.0, -0.5]])
+    # dexp^-1 inverts dexp: d/ds exp(r + s dexp^-1(w)) at s = 0 equals exp(r) (0, w)
+    q0 = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(q0, r[0] / np.linalg.norm(r[0]), np.linalg.norm(r[0]))
+    u = dexp_inv(r, w)[0]
+    qa, qb = np.zeros(4), np.zeros(4)
+    for qq, sgn in ((qa, 1), (qb, -1)):
+        rr = r[0] + sgn * 1e-6 * u
+        mujoco.mju_axisAngle2Quat(qq, rr / np.linalg.norm(rr), np.linalg.norm(rr))
+    rate = (qa - qb) / 2e-6
+    expect = np.zeros(4)
+    mujoco.mju_mulQuat(expect, q0, np.r_[0.0, w[0]])
+    np.testing.assert_allclose(rate, 0.5 * expect, atol=1e-8)
+    m = mujoco.MjModel.from_xml_string(TREE)
+    mech = System(m)
+    bm = dy.BaselineModel(mech, "lu")
+    rng = np.random.default_rng(3)
+    q, v = _random_state(m, rng)
+    m.opt.integrator, m.opt.timestep = mujoco.mjtIntegrator.mjINT_RK4, 2e-3
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = q, v
+    for k in range(100):
+        q, v = rk4_rkmk(bm, m, mech._qdot_maps[3], k * 2e-3, q, v, 2e-3)
+        mujoco.mj_step(m, d)
+    dq = np.zeros(m.nv)
+    mujoco.mj_differentiatePos(m, dq, 1.0, d.qpos, q)
+    assert np.abs(dq).max() < 1e-12 and np.abs(v - d.qvel).max() < 1e-11
+
+
+def test_guarded_steps_take_a_nearly_degenerate_chain_in_velocity_form():
+    # capsule links: eigenvalue gaps ~1e-7 max(lam); the integrated (3.31)-(3.36) are ill-conditioned there
+    from eqv import corpus
+
+    m = mujoco.MjModel.from_xml_string(corpus.capsule_ball_chain(8))
+    mech = System(m, constraints=False)
+    rng = np.random.default_rng(4)
+    q0, v0 = _random_state(m, rng)
+    eq = dy.EQVModel(mech)
+    sol = simulate(eq, q0=q0, v0=v0, dt=1e-3, t_final=0.1, record_every=100)
+    ref = simulate(mech, None, q0=q0, v0=v0, dt=1e-3, t_final=0.1, record_every=100)
+    dq = np.zeros(m.nv)
+    mujoco.mj_differentiatePos(m, dq, 1.0, ref["q"][-1], sol["q"][-1])
+    assert np.abs(dq).max() < 1e-9 and np.abs(eq.velocity(sol["y"][-1]) - ref["v"][-1]).max() < 1e-9
+    st = eq.stats()
+    assert st["velocity_steps"] > 0 and st["min_gap"] < 1e-5
+    _, F = eq.layout.unpack(sol["y"][-1])
+    assert ef.factor_residual(F, mech.mass(sol["q"][-1])) < 1e-8  # factors continued from M(q)

@@ -207,3 +207,43 @@ def test_near_equal_branch_of_3_33_uses_the_extrapolated_rate():
     F2 = ef.from_arrays(R(t).T, np.sqrt(lam2))
     Md2 = (R(t + h) @ np.diag(lam2) @ R(t + h).T - R(t - h) @ np.diag(lam2) @ R(t - h).T) / (2 * h)
     assert np.allclose(ef.omega_matrix(F2, ef.mu_matrix(F2, Md2)), exact, atol=1e-7)
+
+
+def test_rotation_sweeps_continue_labels_and_signs_like_jacobi():
+    # simultaneous rotations (the BLAS warm start above EIGH_ABOVE_N) reach the Jacobi continuation
+    rng = np.random.default_rng(11)
+    for n in (20, 40):
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        M = Q @ np.diag(np.linspace(1.0, 5.0, n)) @ Q.T
+        F = ef.eigenfactors(M)
+        dM = 1e-3 * rng.normal(size=(n, n))
+        M2 = M + 0.5 * (dM + dM.T)
+        C, lam, k = ef.rotation_sweeps(M2, F.C)
+        C_j, lam_j, _ = ef.jacobi_sweeps(M2, F.C)
+        assert k <= 6 and np.abs(C - C_j).max() < 1e-9 and np.abs(lam - lam_j).max() < 1e-11
+        G = ef.eigenfactors(M2, F)  # the n > EIGH_ABOVE_N warm start uses them
+        assert np.abs(G.C - C_j).max() < 1e-9
+
+
+def test_refactor_keeps_a_repeated_eigenspace_continuous_and_residual_measures_drift():
+    # a triple eigenvalue (a free sphere's inertia) at every configuration: any basis of the eigenspace
+    # factors M; refactor keeps the one nearest to the previous factors (Procrustes), not a 45-deg turn
+    rng = np.random.default_rng(12)
+    Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    lam = np.array([1.0, 2.0, 2.0, 2.0, 3.0, 4.0])
+    M = Q @ np.diag(lam) @ Q.T
+    F = ef.eigenfactors(M)
+    G = ef.refactor(M, F)
+    assert np.abs(G.C - F.C).max() < 1e-12
+    assert ef.factor_residual(G, M) < 1e-14
+    drift = ef.Eigenfactors(C=F.C, S=F.S * (1 + 1e-7), lam=F.lam * (1 + 2e-7))
+    assert 1e-7 < ef.factor_residual(drift, M) < 3e-7
+    assert ef.min_gap(F) < 1e-14 and ef.min_gap(ef.eigenfactors(np.diag([1.0, 3.0]))) == 2.0 / 3.0
+
+
+def test_near_equal_is_relative_to_the_pair():
+    # eigenvalues 1e-5 and 1.001e-5 under a largest one of 1e5: far apart for the pair (a 1e-3 gap),
+    # not a (3.33) branch pair; a max(lam)-relative threshold had put them on the branch
+    F = ef.eigenfactors(np.diag([1e-5, 1.001e-5, 1e5]))
+    assert not ef.near_equal(F).any()
+    assert ef.near_equal(ef.eigenfactors(np.diag([1.0, 1.0 + 1e-12, 3.0])))[0, 1]
