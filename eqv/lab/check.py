@@ -76,8 +76,8 @@ def _load(spec: str) -> mujoco.MjModel:
 
 
 #: Scale of the non-working floor: the round-off bound of the five-point Mdot (System.MDOT_STEP),
-#: 1.5 eps |M| |v| / h, divided by the non-working tolerance (see :func:`non_working_floor`).
-NON_WORKING_FLOOR = 1.5 * np.finfo(float).eps / MDOT_STEP / TOLERANCES["non_working"]
+#: 1.5 eps |M| |v| / h, over the non-working tolerance, with a margin of 10 (see :func:`non_working_floor`).
+NON_WORKING_FLOOR = 10 * 1.5 * np.finfo(float).eps / MDOT_STEP / TOLERANCES["non_working"]
 #: RK4 step of the trajectory comparison times the model's fastest rate (:func:`stiffness_rate`): at
 #: 0.2 RK4 resolves the stiffest mode (fish.xml, rate 1.8e3/s: 2.6e-3 at dt = 1e-3, 1e-7 here).
 STIFF_STEP = 0.2
@@ -92,10 +92,11 @@ def non_working_floor(M: np.ndarray, v: np.ndarray, eta: np.ndarray, F: ef.Eigen
     """Absolute floor of the size of H's terms in the non-working figure: what round-off alone makes of them.
 
     The five-point Mdot carries round-off up to ~1.5 eps |M| |v| / h (h = ``MDOT_STEP``), and H's terms
-    are Mdot-sized times |eta| / min(lam). Where M is constant all three terms of H (3.71) vanish and
-    eta^T H / (|eta| sum |H_k|) is a ratio of round-off terms (1/3 on pendulum.xml); against this floor
-    divided by the tolerance such round-off passes, while models whose terms are larger than 1e-3 of
-    |M| |v| |eta| / min(lam) are judged by the terms as before.
+    are Mdot-sized times |eta| / min(lam), while eta^T H carries at most |w|^2 |dMdot| <= |eta|^2 |dMdot| /
+    min(lam) of it. Where M is constant all three terms of H (3.71) vanish and eta^T H / (|eta| sum |H_k|)
+    is a ratio of round-off terms (1/3 on pendulum.xml); against this floor (the bound over the tolerance,
+    times 10: a single-dof pendulum reaches the bound) such round-off stays below a tenth of the tolerance,
+    while models whose terms exceed 3e-2 |M| |v| |eta| / min(lam) are judged by the terms as before.
     """
     return float(NON_WORKING_FLOOR * np.linalg.norm(M) * np.linalg.norm(v) * np.linalg.norm(eta) / F.lam.min())
 
