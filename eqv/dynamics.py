@@ -288,9 +288,29 @@ REJECT_RESIDUAL = 1e-6
 #: costs 2e-9 in v per step of the integrated (3.31)-(3.37) (2e-6 over 1000 steps); the two-link study
 #: (Omega = 0) is at 0, and the other EQV studies take no guarded steps.
 AMPLIFICATION_MAX = 1e-3
+#: Largest truncation estimate (:meth:`EQVModel.conditioning`) an integrated step takes: ~the relative
+#: error it leaves in v (a trajectory of 1000 steps then stays within 1e-6).
+TRUNCATION_MAX = 1e-9
 #: Largest eigenvector turn h max|Omega_ij| (rad) an integrated step takes (RK4 turns a vector by h Omega
 #: with a relative error ~(h Omega)^5 / 120: 2e-10 at 0.03); beyond it the step is taken in velocity form.
 ROTATION_MAX = 0.03
+
+
+#: Pair-relative eigenvalue gap |lam_j - lam_i| / max(lam_i, lam_j) below which a step whose eigenvectors
+#: turn (h max|Omega| > TURN_FLOOR) is taken in velocity form. Omega_ij = mu_ij / gap (3.33) then varies on
+#: the gap's own time scale and RK4's error in eta and C exceeds the a-priori estimates: a 2-link capsule
+#: ball chain near a gap of 4e-4 left 1.3e-7 in v per step of 1e-3 s, and checking each step against the
+#: velocity form to 1e-11 still left 1e-6 in 1 s. The two-link study (Omega = 0, eigenvalues that cross)
+#: does not turn and keeps the integrated equations.
+CLOSE_GAP = 1e-2
+#: Eigenvector turn per step below which the eigenvectors count as fixed (the two-link: |Omega_12| < 3e-12).
+TURN_FLOOR = 1e-9
+
+
+def _closest_pair(lam: np.ndarray) -> float:
+    """Smallest |lam_j - lam_i| / max(lam_i, lam_j) (inf for one eigenvalue)."""
+    s = np.sort(lam)
+    return float((np.diff(s) / s[1:]).min()) if s.size > 1 else float("inf")
 
 
 class _Unresolved(Exception):
@@ -396,27 +416,36 @@ class EQVModel:
         (:meth:`conditioning`) and gives it up to the velocity form when it is ill-conditioned."""
         r = self.rates(t, q, y, accepted=stage == 0)
         if stage == 0 and self._h is not None:
-            turn, amp = self.conditioning(r, self.layout.unpack(y)[1], self._h)
-            if turn > ROTATION_MAX or amp > AMPLIFICATION_MAX:
-                raise _Unresolved(f"eigenvector turn {turn:.2g} rad, stage-error amplification {amp:.2g}")
+            F = self.layout.unpack(y)[1]
+            turn, amp, est = self.conditioning(r, F, self._h)
+            close = turn > TURN_FLOOR and _closest_pair(F.lam) < CLOSE_GAP
+            if close or turn > ROTATION_MAX or amp > AMPLIFICATION_MAX or est > TRUNCATION_MAX:
+                raise _Unresolved(f"eigenvector turn {turn:.2g} rad, amplification {amp:.2g}, truncation {est:.2g}")
         return r.v, np.concatenate([r.eta_dot, r.C_dot.ravel(), r.S_dot])
 
-    def conditioning(self, r: EQVRates, factors: ef.Eigenfactors, h: float) -> tuple[float, float]:
-        """(h max|Omega_ij|, h^3 max|Omega|^2 max|mu| / min gap) of a step of h from the rates r.
+    def conditioning(self, r: EQVRates, factors: ef.Eigenfactors, h: float) -> tuple[float, float, float]:
+        """(turn, amplification, truncation) of a step of h from the rates r (pairs off the (3.33) branch).
 
-        The first is the largest eigenvector turn in the step; the second how much the step magnifies
-        the RK4 stage error of C: a stage value of C is off the eigenvectors of M(q) by ~(h |Omega|)^2,
-        through mu_ij = c_i^T Mdot c_j (3.32) that error reaches Omega_ij = mu_ij / (lam_j - lam_i) (3.33)
-        divided by the gap, and the step error by another h. Pairs on the near-equal branch (3.33) do not
-        divide and are left out of the gap.
+        ``turn`` = h max|Omega_ij|, the largest eigenvector turn in the step. ``amplification`` =
+        h^3 max|Omega|^2 max|mu| / min gap: a stage value of C is off the eigenvectors of M(q) by
+        ~(h |Omega|)^2, through mu_ij = c_i^T Mdot c_j (3.32) that error reaches Omega_ij = mu_ij /
+        (lam_j - lam_i) (3.33) divided by the gap, and the step error by another h. ``truncation`` =
+        max h |Omega_ij| (h |mu_ii - mu_jj| / |lam_j - lam_i|)^4: Omega_ij changes on the time scale of its
+        gap, gap / |d gap/dt| (3.34), and RK4 turns eta and C with an error of the 4th power of h over it
+        (measured on a 2-link capsule ball chain near a gap of 4e-4: one-step error in v 1.3e-7 at
+        h = 1e-3, ~h^5.2).
         """
         lam = factors.lam
-        om = float(np.abs(r.omega).max())
+        Om = np.abs(r.omega)
+        om = float(Om.max())
         gap = np.abs(lam[None, :] - lam[:, None])
         off = ~np.eye(lam.size, dtype=bool) & (gap >= self.eps * np.maximum(lam[None, :], lam[:, None]))
         if not off.any():
-            return h * om, 0.0
-        return h * om, h**3 * om * om * float(np.abs(r.mu).max()) / float(gap[off].min())
+            return h * om, 0.0, 0.0
+        d = np.diagonal(r.mu)
+        rate = h * np.abs(d[None, :] - d[:, None])[off] / gap[off]
+        est = float((h * Om[off] * rate**4).max())
+        return h * om, h**3 * om * om * float(np.abs(r.mu).max()) / float(gap[off].min()), est
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Hook after an accepted step: Jacobi re-sweep when the near-equal branch was used."""

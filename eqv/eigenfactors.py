@@ -238,6 +238,8 @@ def rotation_sweeps(
         R = R @ (1.5 * eye - 0.5 * (R.T @ R))  # Newton-Schulz: orthogonal to O(|X|^6)
         C = R @ C  # (A.7) for all pairs at once
         count += 1
+    if count:  # one Newton-Schulz step on C itself: C C^T = I to round-off (the products drift by ~1e-12)
+        C = (1.5 * eye - 0.5 * (C @ C.T)) @ C
     if iterations is None and count >= limit:
         raise InputError(
             f"simultaneous rotations did not converge in {max_iterations} iterations; the eigenvectors "
