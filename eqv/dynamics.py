@@ -275,14 +275,11 @@ class EQVState:
         return eta, ef.Eigenfactors(C=C, S=S, lam=S * S, sweeps=0)
 
 
-#: Factor residual (:func:`eqv.eigenfactors.factor_residual`) above which the integrated (C, S) are
-#: re-factorised from M(q) after a step (a continuity-preserving warm start, w kept). It only stops the
-#: drift (near-repeated eigenvalues amplify the RK4 stage error of C by |Mdot| / gap, and the residual
-#: then doubles every ~10 ms on the 12-link capsule ball chain); the two-link study stays below it.
+#: Factor residual (:func:`eqv.eigenfactors.factor_residual`) after an integrated step above which the
+#: step is taken again in velocity form (and the next VELOCITY_RUN steps too): the factors drift, which
+#: near-repeated eigenvalues cause (they amplify the RK4 stage error of C by |Mdot| / gap; the residual
+#: doubled every ~10 ms on the 12-link capsule ball chain). The two-link study stays below it.
 REFACTOR_RESIDUAL = 1e-8
-#: Residual above which a step is rejected and taken again in velocity form (:meth:`EQVModel.velocity_step`);
-#: non-finite states, lost positive S and failed warm starts are rejected too.
-REJECT_RESIDUAL = 1e-6
 #: Stage-error amplification (:meth:`EQVModel.conditioning`) above which a guarded step is taken in
 #: velocity form. Measured on the 12-link capsule ball chain (gaps 1e-7 max(lam)): amplification 0.02
 #: costs 2e-9 in v per step of the integrated (3.31)-(3.37) (2e-6 over 1000 steps); the two-link study
@@ -299,10 +296,14 @@ ROTATION_MAX = 0.03
 #: Pair-relative eigenvalue gap |lam_j - lam_i| / max(lam_i, lam_j) below which a step whose eigenvectors
 #: turn (h max|Omega| > TURN_FLOOR) is taken in velocity form. Omega_ij = mu_ij / gap (3.33) then varies on
 #: the gap's own time scale and RK4's error in eta and C exceeds the a-priori estimates: a 2-link capsule
-#: ball chain near a gap of 4e-4 left 1.3e-7 in v per step of 1e-3 s, and checking each step against the
-#: velocity form to 1e-11 still left 1e-6 in 1 s. The two-link study (Omega = 0, eigenvalues that cross)
-#: does not turn and keeps the integrated equations.
-CLOSE_GAP = 1e-2
+#: ball chain near a gap of 4e-4 left 1.3e-7 in v per step of 1e-3 s; with 1e-2 here the 3- and 5-link
+#: chains still parted from MuJoCo by 3e-6 and 4e-5 in 1 s (sensitivity 60 and 2e3), with 1e-1 by <= 1e-8.
+#: The two-link study (Omega = 0, eigenvalues that cross) does not turn and keeps the integrated equations.
+CLOSE_GAP = 1e-1
+#: Steps taken in velocity form after an ill-conditioned one before the integrated equations are tried
+#: again. Switching costs accuracy (cheetah.xml, alternating the two forms step by step: 2.2e-6 in 1 s,
+#: against 4e-8 and 2e-9 for either alone, and only 3rd order), so the guard switches rarely.
+VELOCITY_RUN = 100
 #: Eigenvector turn per step below which the eigenvectors count as fixed (the two-link: |Omega_12| < 3e-12).
 TURN_FLOOR = 1e-9
 
@@ -332,13 +333,14 @@ class EQVModel:
         After a step that used the near-equal branch, replace (C, S) by a warm Jacobi sweep of
         M(q) from the integrated C and recompute eta so that v is unchanged (3.33 text).
     guard : bool
-        Guard the fixed steps (:meth:`step`). A step whose first stage shows an eigenvector turn
-        h |Omega| above :data:`ROTATION_MAX` or a stage-error amplification above
-        :data:`AMPLIFICATION_MAX` (:meth:`conditioning`: nearly repeated eigenvalues that move) is taken
-        in velocity form (:meth:`velocity_step`). Otherwise the integrated factors are compared with
-        M(q) after the step: above :data:`REFACTOR_RESIDUAL` they are re-factorised (order and signs
-        continued, w kept), above :data:`REJECT_RESIDUAL` (or non-finite) the step
-        is taken again in velocity form.
+        Guard the fixed steps (:meth:`step`). A step whose first stage shows eigenvectors that turn
+        (h |Omega| > :data:`TURN_FLOOR`) with two eigenvalues closer than :data:`CLOSE_GAP` (relative to
+        the pair), an eigenvector turn above :data:`ROTATION_MAX`, or a stage-error amplification or
+        truncation estimate above :data:`AMPLIFICATION_MAX`, :data:`TRUNCATION_MAX` (:meth:`conditioning`)
+        is taken in velocity form (:meth:`velocity_step`), and so are the next :data:`VELOCITY_RUN` steps;
+        so is a step after which the integrated factors are off M(q) by more than
+        :data:`REFACTOR_RESIDUAL`, or that fails (non-finite, lost positive S). Each velocity-form step
+        ends with factors of M(q) continued in order and sign (:func:`eqv.eigenfactors.refactor`).
 
     Notes
     -----
@@ -377,6 +379,7 @@ class EQVModel:
         self._hist: list[tuple[float, np.ndarray]] = []
         self._branch_in_step = False
         self._h: float | None = None  # the step length inside a guarded step
+        self._velocity_left = 0  # guarded steps still to take in velocity form
 
     def initial(self, q: np.ndarray, v: np.ndarray, previous: ef.Eigenfactors | None = None) -> np.ndarray:
         """y0 from (q, v): factors of M_x(q) (eigh, or warm from ``previous``) and eta = S C w."""
@@ -474,6 +477,9 @@ class EQVModel:
 
         F0 = self.layout.unpack(y)[1]
         self.min_gap = min(self.min_gap, ef.min_gap(F0))
+        if self._velocity_left > 0:  # stay in velocity form for a while: every switch costs accuracy
+            self._velocity_left -= 1
+            return self.velocity_step(t, q, y, h)
         residual = float("inf")
         self._h = h
         try:
@@ -482,16 +488,16 @@ class EQVModel:
             residual = ef.factor_residual(self.layout.unpack(y1)[1], self.system.mass(q1))
         except _Unresolved:
             self.unresolved_steps += 1
+            self._velocity_left = VELOCITY_RUN - 1
         except (SimulationError, InputError, np.linalg.LinAlgError):
             self.rejected_steps += 1
         finally:
             self._h, self._branch_in_step = None, False
-        if residual <= REJECT_RESIDUAL:
-            if residual > REFACTOR_RESIDUAL:
-                y1 = self.refactor(q1, y1)
+        if residual <= REFACTOR_RESIDUAL:
             return q1, y1
-        if np.isfinite(residual):
+        if np.isfinite(residual):  # the factors drift: the integrated equations are losing accuracy here
             self.rejected_steps += 1
+        self._velocity_left = VELOCITY_RUN - 1
         return self.velocity_step(t, q, y, h)
 
     def refactor(self, q: np.ndarray, y: np.ndarray) -> np.ndarray:
