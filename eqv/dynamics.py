@@ -71,6 +71,11 @@ class EQVRates:
         return self.C_dot.T @ (eta / S) + factors.C.T @ ((self.eta_dot - self.S_dot * eta / S) / S)
 
 
+#: Above this size the EQV kernel forms mu = C Mdot C^T (3.32) by BLAS products instead of loops (the
+#: studies' models, n <= 6, keep the loops and their round-off).
+BLAS_ABOVE_N = 16
+
+
 def _core_py(
     C: np.ndarray,
     S: np.ndarray,
@@ -88,31 +93,31 @@ def _core_py(
         a = eta[i] / S[i]
         for k in range(n):
             w[k] += C[i, k] * a
-    MC = np.zeros((n, n))  # Md C^T
-    for k in range(n):
-        for j in range(n):
-            acc = 0.0
-            for l in range(n):
-                acc += Md[k, l] * C[j, l]
-            MC[k, j] = acc
     mu = np.zeros((n, n))  # (3.32) C Md C^T
-    for i in range(n):
-        for j in range(i, n):
-            acc = 0.0
-            for k in range(n):
-                acc += C[i, k] * MC[k, j]
-            mu[i, j] = acc
-            mu[j, i] = acc
-    lmax = 0.0
-    for i in range(n):
-        if S[i] * S[i] > lmax:
-            lmax = S[i] * S[i]
+    if n > BLAS_ABOVE_N:  # two BLAS products (the loops below cost ~10x more at n = 64)
+        mu = np.dot(C, np.dot(Md, C.T))
+        mu = 0.5 * (mu + mu.T)
+    else:
+        MC = np.zeros((n, n))  # Md C^T
+        for k in range(n):
+            for j in range(n):
+                acc = 0.0
+                for l in range(n):
+                    acc += Md[k, l] * C[j, l]
+                MC[k, j] = acc
+        for i in range(n):
+            for j in range(i, n):
+                acc = 0.0
+                for k in range(n):
+                    acc += C[i, k] * MC[k, j]
+                mu[i, j] = acc
+                mu[j, i] = acc
     Om = np.zeros((n, n))
     near = False
     for i in range(n):  # (3.33)
         for j in range(i + 1, n):
             gap = S[j] * S[j] - S[i] * S[i]
-            if abs(gap) < eps * lmax:
+            if abs(gap) < eps * max(S[i] * S[i], S[j] * S[j]):
                 near = True
                 o = 0.5 * (fallback[i, j] - fallback[j, i]) if has_fallback else 0.0
             else:
@@ -270,6 +275,49 @@ class EQVState:
         return eta, ef.Eigenfactors(C=C, S=S, lam=S * S, sweeps=0)
 
 
+#: Factor residual (:func:`eqv.eigenfactors.factor_residual`) after an integrated step above which the
+#: step is taken again in velocity form (and the next VELOCITY_RUN steps too): the factors drift, which
+#: near-repeated eigenvalues cause (they amplify the RK4 stage error of C by |Mdot| / gap; the residual
+#: doubled every ~10 ms on the 12-link capsule ball chain). The two-link study stays below it.
+REFACTOR_RESIDUAL = 1e-8
+#: Stage-error amplification (:meth:`EQVModel.conditioning`) above which a guarded step is taken in
+#: velocity form. Measured on the 12-link capsule ball chain (gaps 1e-7 max(lam)): amplification 0.02
+#: costs 2e-9 in v per step of the integrated (3.31)-(3.37) (2e-6 over 1000 steps); the two-link study
+#: (Omega = 0) is at 0, and the other EQV studies take no guarded steps.
+AMPLIFICATION_MAX = 1e-3
+#: Largest truncation estimate (:meth:`EQVModel.conditioning`) an integrated step takes: ~the relative
+#: error it leaves in v (a trajectory of 1000 steps then stays within 1e-6).
+TRUNCATION_MAX = 1e-9
+#: Largest eigenvector turn h max|Omega_ij| (rad) an integrated step takes (RK4 turns a vector by h Omega
+#: with a relative error ~(h Omega)^5 / 120: 2e-10 at 0.03); beyond it the step is taken in velocity form.
+ROTATION_MAX = 0.03
+
+
+#: Pair-relative eigenvalue gap |lam_j - lam_i| / max(lam_i, lam_j) below which a step whose eigenvectors
+#: turn (h max|Omega| > TURN_FLOOR) is taken in velocity form. Omega_ij = mu_ij / gap (3.33) then varies on
+#: the gap's own time scale and RK4's error in eta and C exceeds the a-priori estimates: a 2-link capsule
+#: ball chain near a gap of 4e-4 left 1.3e-7 in v per step of 1e-3 s; with 1e-2 here the 3- and 5-link
+#: chains still parted from MuJoCo by 3e-6 and 4e-5 in 1 s (sensitivity 60 and 2e3), with 1e-1 by <= 1e-8.
+#: The two-link study (Omega = 0, eigenvalues that cross) does not turn and keeps the integrated equations.
+CLOSE_GAP = 1e-1
+#: Steps taken in velocity form after an ill-conditioned one before the integrated equations are tried
+#: again. Switching costs accuracy (cheetah.xml, alternating the two forms step by step: 2.2e-6 in 1 s,
+#: against 4e-8 and 2e-9 for either alone, and only 3rd order), so the guard switches rarely.
+VELOCITY_RUN = 100
+#: Eigenvector turn per step below which the eigenvectors count as fixed (the two-link: |Omega_12| < 3e-12).
+TURN_FLOOR = 1e-9
+
+
+def _closest_pair(lam: np.ndarray) -> float:
+    """Smallest |lam_j - lam_i| / max(lam_i, lam_j) (inf for one eigenvalue)."""
+    s = np.sort(lam)
+    return float((np.diff(s) / s[1:]).min()) if s.size > 1 else float("inf")
+
+
+class _Unresolved(Exception):
+    """Raised inside a guarded step whose first stage shows an eigenvector turn beyond ROTATION_MAX."""
+
+
 class EQVModel:
     """EQV equations of motion of a MuJoCo model: state (q, eta, C, S), right-hand side, helpers.
 
@@ -280,24 +328,58 @@ class EQVModel:
     controller : callable (t, q, v) -> tau, optional
         Applied generalised force in MuJoCo's q coordinates.
     eps : float
-        Near-equal eigenvalue threshold of (3.33), relative to the largest eigenvalue.
+        Near-equal eigenvalue threshold of (3.33), relative to the larger eigenvalue of the pair.
     resweep : bool
         After a step that used the near-equal branch, replace (C, S) by a warm Jacobi sweep of
         M(q) from the integrated C and recompute eta so that v is unchanged (3.33 text).
+    guard : bool
+        Guard the fixed steps (:meth:`step`). A step whose first stage shows eigenvectors that turn
+        (h |Omega| > :data:`TURN_FLOOR`) with two eigenvalues closer than :data:`CLOSE_GAP` (relative to
+        the pair), an eigenvector turn above :data:`ROTATION_MAX`, or a stage-error amplification or
+        truncation estimate above :data:`AMPLIFICATION_MAX`, :data:`TRUNCATION_MAX` (:meth:`conditioning`)
+        is taken in velocity form (:meth:`velocity_step`), and so are the next :data:`VELOCITY_RUN` steps;
+        so is a step after which the integrated factors are off M(q) by more than
+        :data:`REFACTOR_RESIDUAL`, or that fails (non-finite, lost positive S). Each velocity-form step
+        ends with factors of M(q) continued in order and sign (:func:`eqv.eigenfactors.refactor`).
+
+    Notes
+    -----
+    Counters (:meth:`stats`): ``branch_steps`` steps that used the (3.33) near-equal branch,
+    ``resweeps`` its re-sweeps, ``refactorisations`` residual-triggered re-factorisations,
+    ``unresolved_steps`` (ill-conditioned) and ``rejected_steps`` (failed) steps, ``velocity_steps``
+    both together; ``min_gap`` the smallest relative eigenvalue gap (:func:`eqv.eigenfactors.min_gap`)
+    met at the start of a guarded step.
     """
 
+    #: Ball/free-joint orientations advance as MuJoCo 4's RK4 advances them (:func:`eqv.sim.rk4_step`).
+    rkmk = True
+
     def __init__(
-        self, system: System, controller: Controller | None = None, *, eps: float = ef.OMEGA_EPS, resweep: bool = True
+        self,
+        system: System,
+        controller: Controller | None = None,
+        *,
+        eps: float = ef.OMEGA_EPS,
+        resweep: bool = True,
+        guard: bool = True,
     ) -> None:
         self.system = system
         self.controller = controller
         self.eps = float(eps)
         self.resweep = resweep
+        self.guard = guard
         self.layout = EQVState(system.nv)
         self.branch_steps = 0
         self.resweeps = 0
+        self.refactorisations = 0
+        self.rejected_steps = 0
+        self.velocity_steps = 0
+        self.min_gap = float("inf")
+        self.unresolved_steps = 0
         self._hist: list[tuple[float, np.ndarray]] = []
         self._branch_in_step = False
+        self._h: float | None = None  # the step length inside a guarded step
+        self._velocity_left = 0  # guarded steps still to take in velocity form
 
     def initial(self, q: np.ndarray, v: np.ndarray, previous: ef.Eigenfactors | None = None) -> np.ndarray:
         """y0 from (q, v): factors of M_x(q) (eigh, or warm from ``previous``) and eta = S C w."""
@@ -333,9 +415,40 @@ class EQVModel:
         return r
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """(v, y-dot) for :func:`rk4`."""
+        """(v, y-dot) for :func:`rk4`. Inside a guarded step the first stage also judges the step
+        (:meth:`conditioning`) and gives it up to the velocity form when it is ill-conditioned."""
         r = self.rates(t, q, y, accepted=stage == 0)
+        if stage == 0 and self._h is not None:
+            F = self.layout.unpack(y)[1]
+            turn, amp, est = self.conditioning(r, F, self._h)
+            close = turn > TURN_FLOOR and _closest_pair(F.lam) < CLOSE_GAP
+            if close or turn > ROTATION_MAX or amp > AMPLIFICATION_MAX or est > TRUNCATION_MAX:
+                raise _Unresolved(f"eigenvector turn {turn:.2g} rad, amplification {amp:.2g}, truncation {est:.2g}")
         return r.v, np.concatenate([r.eta_dot, r.C_dot.ravel(), r.S_dot])
+
+    def conditioning(self, r: EQVRates, factors: ef.Eigenfactors, h: float) -> tuple[float, float, float]:
+        """(turn, amplification, truncation) of a step of h from the rates r (pairs off the (3.33) branch).
+
+        ``turn`` = h max|Omega_ij|, the largest eigenvector turn in the step. ``amplification`` =
+        h^3 max|Omega|^2 max|mu| / min gap: a stage value of C is off the eigenvectors of M(q) by
+        ~(h |Omega|)^2, through mu_ij = c_i^T Mdot c_j (3.32) that error reaches Omega_ij = mu_ij /
+        (lam_j - lam_i) (3.33) divided by the gap, and the step error by another h. ``truncation`` =
+        max h |Omega_ij| (h |mu_ii - mu_jj| / |lam_j - lam_i|)^4: Omega_ij changes on the time scale of its
+        gap, gap / |d gap/dt| (3.34), and RK4 turns eta and C with an error of the 4th power of h over it
+        (measured on a 2-link capsule ball chain near a gap of 4e-4: one-step error in v 1.3e-7 at
+        h = 1e-3, ~h^5.2).
+        """
+        lam = factors.lam
+        Om = np.abs(r.omega)
+        om = float(Om.max())
+        gap = np.abs(lam[None, :] - lam[:, None])
+        off = ~np.eye(lam.size, dtype=bool) & (gap >= self.eps * np.maximum(lam[None, :], lam[:, None]))
+        if not off.any():
+            return h * om, 0.0, 0.0
+        d = np.diagonal(r.mu)
+        rate = h * np.abs(d[None, :] - d[:, None])[off] / gap[off]
+        est = float((h * Om[off] * rate**4).max())
+        return h * om, h**3 * om * om * float(np.abs(r.mu).max()) / float(gap[off].min()), est
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Hook after an accepted step: Jacobi re-sweep when the near-equal branch was used."""
@@ -349,11 +462,118 @@ class EQVModel:
         self.resweeps += 1
         return self.layout.pack(ef.eqv_velocity(G, w), G)
 
+    # guarded fixed steps
+    def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """One fixed RK4 step (:func:`eqv.sim.rk4_step`, then :meth:`after_step`), guarded (see ``guard``)."""
+        from eqv.sim import rk4_step
+
+        if not self.guard:
+            q1, y1 = rk4_step(self, t, q, y, h)
+            return q1, self.after_step(t + h, q1, y1)
+        return self._guarded(t, q, y, h)
+
+    def _guarded(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        from eqv.sim import rk4_step
+
+        F0 = self.layout.unpack(y)[1]
+        self.min_gap = min(self.min_gap, ef.min_gap(F0))
+        if self._velocity_left > 0:  # stay in velocity form for a while: every switch costs accuracy
+            self._velocity_left -= 1
+            return self.velocity_step(t, q, y, h)
+        residual = float("inf")
+        self._h = h
+        try:
+            q1, y1 = rk4_step(self, t, q, y, h)
+            y1 = self.after_step(t + h, q1, y1)
+            residual = ef.factor_residual(self.layout.unpack(y1)[1], self.system.mass(q1))
+        except _Unresolved:
+            self.unresolved_steps += 1
+            self._velocity_left = VELOCITY_RUN - 1
+        except (SimulationError, InputError, np.linalg.LinAlgError):
+            self.rejected_steps += 1
+        finally:
+            self._h, self._branch_in_step = None, False
+        if residual <= REFACTOR_RESIDUAL:
+            return q1, y1
+        if np.isfinite(residual):  # the factors drift: the integrated equations are losing accuracy here
+            self.rejected_steps += 1
+        self._velocity_left = VELOCITY_RUN - 1
+        return self.velocity_step(t, q, y, h)
+
+    def refactor(self, q: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Replace the integrated (C, S) by factors of M_x(q) continued from them; keep w (eta' = S' C' w).
+
+        Keeping w (not the momentum C^T S eta) leaves the trajectory as integrated: on cheetah.xml, whose
+        factors drift past 1e-9 in every step, keeping p instead moved v by 3e-6 in 1 s.
+        """
+        eta, F = self.layout.unpack(y)
+        G = ef.refactor(self.system.mass(q), F, eps=self.eps)
+        self.refactorisations += 1
+        self._hist = []  # the (3.33) extrapolation restarts in the new basis
+        return self.layout.pack(ef.eqv_velocity(G, ef.velocity_from_eqv(F, eta)), G)
+
+    def velocity_step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step of (q, w) with w-dot = M_x^-1 f_x (= C^T S^-2 C f_x, 3.5.1; by a Cholesky solve at
+        each stage), then factors of M_x(q) continued from y's (:func:`eqv.eigenfactors.refactor`) and
+        eta = S C w (3.18).
+
+        The fallback of a step the integrated (3.31)-(3.37) cannot resolve: the eigenvector rotation Omega
+        (3.33) is not integrated, so eigenvalues that (nearly) meet inside the step cost nothing, and the
+        variables are MuJoCo's (a velocity form, p = M w, would leave RK4's error in p amplified by
+        M^-1 in w: 7e-7 in 50 steps on the 12-link capsule chain, cond(M) = 1e5).
+        """
+        from eqv.sim import rk4_step
+
+        eta, F = self.layout.unpack(y)
+        q1, w1 = rk4_step(_VelocityForm(self), t, q, ef.velocity_from_eqv(F, eta), h)
+        G = ef.refactor(self.system.mass(q1), F, eps=self.eps)
+        self.velocity_steps += 1
+        self._hist = []  # the (3.33) extrapolation restarts in the new basis
+        return q1, self.layout.pack(ef.eqv_velocity(G, w1), G)
+
+    def stats(self) -> dict[str, float | int]:
+        """The counters of the near-equal and guard handling (see the class notes)."""
+        return {
+            "min_gap": self.min_gap,
+            "branch_steps": self.branch_steps,
+            "resweeps": self.resweeps,
+            "refactorisations": self.refactorisations,
+            "unresolved_steps": self.unresolved_steps,
+            "rejected_steps": self.rejected_steps,
+            "velocity_steps": self.velocity_steps,
+        }
+
     # energies
     def kinetic(self, y: np.ndarray) -> float:
         """1/2 eta^T eta."""
         eta = y[: self.system.nv]
         return 0.5 * float(eta @ eta)
+
+
+class _VelocityForm:
+    """(q, w) dynamics of an EQV model for :meth:`EQVModel.velocity_step`: w-dot = M_x^-1 f_x."""
+
+    rkmk = True
+
+    def __init__(self, model: EQVModel) -> None:
+        self.model = model
+        self.system = model.system
+
+    def rhs(self, t: float, q: np.ndarray, w: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        sys_ = self.system
+        v = sys_.from_x(w)
+        e = sys_.evaluate(q, v, self.model.tau(t, q, v), need_mass=True)
+        try:
+            cf = scipy.linalg.cho_factor(e["M"], check_finite=False)
+        except np.linalg.LinAlgError:
+            raise SimulationError("M is not positive definite") from None
+        return v, scipy.linalg.cho_solve(cf, e["f"], check_finite=False)  # = C^T S^-2 C f
+
+    def after_step(self, t: float, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return w
+
+    def velocity(self, w: np.ndarray) -> np.ndarray:
+        return self.system.from_x(w)
 
 
 class BaselineModel:

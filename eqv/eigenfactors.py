@@ -37,16 +37,15 @@ except ImportError:  # pragma: no cover - numba is in the venv; keep a pure-nump
 JACOBI_TOL = 1e-15
 #: Sweeps allowed before a warm start is declared impossible.
 MAX_SWEEPS = 30
-#: Default near-equal threshold for (3.33), relative to the largest eigenvalue.
+#: Default near-equal threshold for (3.33), relative to the larger eigenvalue of the pair.
 OMEGA_EPS = 1e-9
 #: Symmetry tolerance for an input M (relative to max |M|).
 SYM_TOL = 1e-10
 #: Largest rotation (rad) of any eigenvector between ``previous`` and the new factors.
 MAX_ROTATION = np.radians(60.0)
-#: Above this size a warm start uses LAPACK's eigh and re-labels its eigenvectors to the previous
-#: ones (cheaper than cyclic Jacobi sweeps, which cost O(n^3) each: 38x an RK4 mj_step at n = 64
-#: against 2.4x for eigh, bench/bench_eqv.py), unless two eigenvalues are nearly equal; there the
-#: eigh basis of the near-degenerate pair is arbitrary and the Jacobi sweep keeps it continuous.
+#: Above this size a warm start uses simultaneous rotations (:func:`rotation_sweeps`, six BLAS products
+#: per iteration) instead of cyclic Jacobi sweeps, which cost O(n^3) each in scalar rotations (38x an RK4
+#: mj_step at n = 64); if they do not converge, LAPACK's eigh re-labelled to the previous factors.
 EIGH_ABOVE_N = 16
 #: Relative eigenvalue gap below which the warm start stays with the Jacobi sweep.
 NEAR_EQUAL_GAP = 1e-6
@@ -201,6 +200,54 @@ def jacobi_sweeps(
     return C, lam, int(sweeps)
 
 
+def rotation_sweeps(
+    M: np.ndarray, C0: np.ndarray, *, iterations: int | None = None, tol: float = 1e-13, max_iterations: int = 12
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Warm start by simultaneous plane rotations: all (A.3)-(A.4) angles of a sweep at once, in matrix form.
+
+    Each iteration forms Lambda = C M C^T (A.5), the skew matrix X of the smaller angles
+    X_ij = 1/2 atan(2 L_ij / (L_jj - L_ii)) (|X_ij| <= pi/4, = L_ij / (L_jj - L_ii) to first order), and
+    C <- R C with R = I - X + X^2 / 2 made orthogonal by one Newton-Schulz step R (3 I - R^T R) / 2: six
+    BLAS products instead of a cyclic sweep's n^2 / 2 rotations, so ~30x cheaper at n = 64, and, like a
+    sweep from a near-diagonal start, quadratically convergent. ``iterations`` fixes the count (the
+    dissertation's "one sweep" is ``iterations=1``); otherwise it runs until max |X| <= ``tol`` and
+    raises ValueError after ``max_iterations``. Returns (C, lam, iterations).
+    """
+    C = np.array(C0, dtype=float)
+    n = C.shape[0]
+    eye = np.eye(n)
+    count = 0
+    limit = int(iterations) if iterations is not None else int(max_iterations)
+    while True:
+        L = C @ M @ C.T
+        L = 0.5 * (L + L.T)
+        d = np.diagonal(L).copy()
+        if count >= limit:
+            break
+        off = L - np.diag(d)
+        D = d[None, :] - d[:, None]  # L_jj - L_ii
+        with np.errstate(divide="ignore", invalid="ignore"):
+            X = 0.5 * np.arctan2(2.0 * off, D)  # (A.3): the smaller angle
+        X = np.where(D < 0, X - np.copysign(np.pi / 2, X) * (np.abs(X) > np.pi / 4), X)
+        X = 0.5 * (X - X.T)
+        np.fill_diagonal(X, 0.0)
+        step = float(np.abs(X).max())
+        if iterations is None and step <= tol:
+            break
+        R = eye - X + 0.5 * (X @ X)
+        R = R @ (1.5 * eye - 0.5 * (R.T @ R))  # Newton-Schulz: orthogonal to O(|X|^6)
+        C = R @ C  # (A.7) for all pairs at once
+        count += 1
+    if count:  # one Newton-Schulz step on C itself: C C^T = I to round-off (the products drift by ~1e-12)
+        C = (1.5 * eye - 0.5 * (C @ C.T)) @ C
+    if iterations is None and count >= limit:
+        raise InputError(
+            f"simultaneous rotations did not converge in {max_iterations} iterations; the eigenvectors "
+            "cannot be continued from the previous factors"
+        )
+    return C, d, count
+
+
 # ----------------------------------------------------------------------------- factors
 def _sign_convention(C: np.ndarray) -> np.ndarray:
     idx = np.argmax(np.abs(C), axis=1)
@@ -254,15 +301,19 @@ def eigenfactors(
     if previous.C.shape != (n, n):
         raise InputError(f"previous factors are {previous.C.shape[0]}x{previous.C.shape[0]}, M is {n}x{n}")
     if sweeps is None and n > EIGH_ABOVE_N:
-        lam_e, E = np.linalg.eigh(A)
-        if np.min(np.diff(lam_e) / lam_e[1:]) > NEAR_EQUAL_GAP:
-            _check_positive(lam_e, "M")
-            fresh = align(
-                Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(np.abs(lam_e)), lam=lam_e, sweeps=0), previous
-            )
-            C, lam, used = fresh.C, fresh.lam, 0
-        else:
-            C, lam, used = jacobi_sweeps(A, previous.C)
+        try:  # simultaneous rotations from previous.C: a few BLAS products (cheaper than eigh or a sweep)
+            C, lam, _ = rotation_sweeps(A, previous.C)
+            used = 0
+        except InputError:  # a large turn: eigh re-labelled, or sweeps where eigh's pair basis is arbitrary
+            lam_e, E = np.linalg.eigh(A)
+            if np.min(np.diff(lam_e) / lam_e[1:]) > NEAR_EQUAL_GAP:
+                _check_positive(lam_e, "M")
+                fresh = align(
+                    Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(np.abs(lam_e)), lam=lam_e, sweeps=0), previous
+                )
+                C, lam, used = fresh.C, fresh.lam, 0
+            else:
+                C, lam, used = jacobi_sweeps(A, previous.C)
     elif sweeps is None:
         C, lam, used = jacobi_sweeps(A, previous.C)
     else:
@@ -283,6 +334,69 @@ def eigenfactors(
                 f"in one update (limit {np.degrees(max_rotation):.1f} deg); use a smaller step"
             )
     return Eigenfactors(C=C, S=np.sqrt(lam), lam=lam, sweeps=used)
+
+
+def factor_residual(factors: Eigenfactors, M: np.ndarray) -> float:
+    """How far integrated factors are from factoring M: the largest relative entry of C M C^T - Lambda.
+
+    ``max(|L_ij| / sqrt(L_ii L_jj) (i != j), |L_ii - lam_i| / lam_i, |C C^T - I|)`` with L = C M C^T
+    (A.5): the Jacobi convergence measure of a warm start from these factors, plus the diagonal and
+    orthogonality drift. In the energy norm a residual r changes the velocity w = C^T S^-1 eta by a
+    relative r at most (first order), so it bounds what integrating (3.31), (3.36) has lost.
+    """
+    C, lam = factors.C, factors.lam
+    L = C @ M @ C.T
+    d = np.abs(np.diagonal(L))
+    scale = np.sqrt(np.outer(d, d)) + np.finfo(float).tiny
+    off = np.abs(L) / scale
+    np.fill_diagonal(off, 0.0)
+    diag = np.abs(np.diagonal(L) - lam) / np.abs(lam)
+    orth = np.abs(C @ C.T - np.eye(C.shape[0])).max()
+    out = max(float(off.max()), float(diag.max()), float(orth))
+    return out if np.isfinite(out) else float("inf")
+
+
+def min_gap(factors: Eigenfactors) -> float:
+    """Smallest eigenvalue gap |lam_j - lam_i| / max(lam) of the factors (inf for n = 1)."""
+    lam = np.sort(factors.lam)
+    if lam.size < 2:
+        return float("inf")
+    return float(np.diff(lam).min() / lam[-1])
+
+
+def refactor(M: np.ndarray, previous: Eigenfactors, *, eps: float = OMEGA_EPS) -> Eigenfactors:
+    """Factors of M(q) continued from ``previous``: the same order and signs, degenerate blocks aligned.
+
+    A warm start (Jacobi sweeps from ``previous.C``, :func:`eigenfactors`; for n > ``EIGH_ABOVE_N``
+    ``eigh`` re-labelled by :func:`align`) keeps every eigenvector's label and sign. Inside a cluster of eigenvalues
+    closer than ``eps`` (the near-equal pairs of 3.33; exactly repeated eigenvalues of
+    symmetric bodies) any orthonormal basis factors M to within the gap (so "closer" is relative to the
+    pair's own eigenvalue here: the rotation then costs at most a relative ``eps``), and a warm start may turn the
+    basis by up to 45 deg from round-off alone; there the basis is rotated back to the one nearest to
+    ``previous`` (orthogonal Procrustes), so the factors stay continuous in the cluster too.
+    """
+    if M.shape[0] > EIGH_ABOVE_N:  # eigh re-labelled: the clusters are aligned below either way
+        lam_e, E = np.linalg.eigh(check_spd(M))
+        _check_positive(lam_e, "M")
+        G = align(Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(lam_e), lam=lam_e), previous)
+    else:
+        G = eigenfactors(M, previous, max_rotation=None)
+    lam = G.lam
+    order = np.argsort(lam)
+    C = G.C.copy()
+    start = 0
+    for k in range(1, order.size + 1):
+        if k == order.size or lam[order[k]] - lam[order[k - 1]] >= eps * lam[order[k]]:
+            if k - start > 1:
+                idx = order[start:k]
+                U, _, Vt = np.linalg.svd(previous.C[idx] @ C[idx].T)
+                C[idx] = (U @ Vt) @ C[idx]  # nearest rotation of the cluster to the previous rows
+            start = k
+    if np.array_equal(C, G.C):
+        return G
+    L = C @ M @ C.T
+    lam2 = np.diagonal(L).copy()
+    return Eigenfactors(C=C, S=np.sqrt(lam2), lam=lam2, sweeps=G.sweeps)
 
 
 def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
@@ -328,9 +442,15 @@ def mu_matrix(factors: Eigenfactors, Mdot: np.ndarray) -> np.ndarray:
 
 
 def near_equal(factors: Eigenfactors, *, eps: float = OMEGA_EPS) -> np.ndarray:
-    """Boolean (n, n) mask of off-diagonal pairs with |lam_j - lam_i| < eps max(lam) (3.33 branch)."""
-    gap = np.abs(factors.lam[None, :] - factors.lam[:, None])
-    mask = gap < eps * factors.lam.max()
+    """Boolean (n, n) mask of off-diagonal pairs with |lam_j - lam_i| < eps max(lam_i, lam_j) (3.33 branch).
+
+    Relative to the pair, not to max(lam): on dog.xml (cond(M) = 5e5) a max(lam)-relative threshold put
+    pairs of small eigenvalues 1e-3 apart (relative to themselves) on the branch, and dropping their
+    Omega_ij cost 8.5e-8 in the accelerations.
+    """
+    lam = factors.lam
+    gap = np.abs(lam[None, :] - lam[:, None])
+    mask = gap < eps * np.maximum(lam[None, :], lam[:, None])
     np.fill_diagonal(mask, False)
     return mask
 
@@ -340,7 +460,7 @@ def omega_matrix(
 ) -> np.ndarray:
     """Skew eigenvector rates Omega with Cdot = -Omega C (3.31), (3.33).
 
-    Omega_ij = mu_ij / (lam_j - lam_i) where |lam_j - lam_i| >= eps max(lam); on near-equal pairs the
+    Omega_ij = mu_ij / (lam_j - lam_i) where |lam_j - lam_i| >= eps max(lam_i, lam_j); on near-equal pairs the
     entry is taken from ``fallback`` (the caller's linear extrapolation, 3.33 second branch), or 0
     when no fallback is given (the value for eigenvalues that cross with mu_ij = 0, as observed in 3.3).
     """

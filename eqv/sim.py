@@ -443,9 +443,16 @@ def rk4_step(model: ODEModel, t: float, q: np.ndarray, y: np.ndarray, h: float) 
     combined as MuJoCo's own RK4 combines them. Models with ball/free quaternions: RK4 on [qpos, y]
     with q-dot = 1/2 q (0, omega) and normalisation after the step (stepping quaternions with
     ``mj_integratePos`` of combined body-frame stage velocities was measured to be only 2nd order,
-    3.9e-6 -> 9.7e-7 on halving dt). Without positions (``q`` of size 0): RK4 on y.
+    3.9e-6 -> 9.7e-7 on halving dt). A model with ``rkmk = True`` (the EQV models) steps quaternions as
+    MuJoCo 4's RK4 does instead (:func:`eqv.manifold.rk4_rkmk`, Runge-Kutta-Munthe-Kaas): both are 4th
+    order, but only this one follows MuJoCo's RK4 to round-off (the flat scheme differed by 1.3e-4 in 1 s
+    on a 12-link capsule ball chain). Without positions (``q`` of size 0): RK4 on y.
     """
     sys_ = model.system
+    if sys_ is not None and sys_.quaternion_addresses and getattr(model, "rkmk", False):
+        from eqv.manifold import rk4_rkmk
+
+        return rk4_rkmk(model, sys_.model, sys_._qdot_maps[3], t, q, y, h)
     if sys_ is not None and sys_.quaternion_addresses:
         nq = sys_.nq
 
@@ -485,7 +492,8 @@ def rk4_step(model: ODEModel, t: float, q: np.ndarray, y: np.ndarray, h: float) 
 
 
 class ODEPlant:
-    """An :class:`ODEModel` as a plant: fixed-step RK4 (:func:`rk4_step`) with ``after_step``."""
+    """An :class:`ODEModel` as a plant: fixed-step RK4 (:func:`rk4_step`) with ``after_step``, or the
+    model's own ``step(t, q, y, h) -> (q, y)`` when it has one (which then calls ``after_step`` itself)."""
 
     def __init__(self, model: ODEModel, q0: np.ndarray, y0: np.ndarray) -> None:
         self.ode = model
@@ -520,11 +528,15 @@ class ODEPlant:
         pass
 
     def advance(self, t: float, h: float) -> None:
-        q, y = rk4_step(self.ode, t, self._q, self._y, h)
+        step = getattr(self.ode, "step", None)
+        if step is not None:  # the model's own fixed step (rk4_step and after_step, e.g. guarded)
+            q, y = step(t, self._q, self._y, h)
+        else:
+            q, y = rk4_step(self.ode, t, self._q, self._y, h)
         self.evaluations += 4
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(y))):
             raise SimulationError(f"the state became non-finite at t = {t + h:.6g}")
-        self._q, self._y = q, self.ode.after_step(t + h, q, y)
+        self._q, self._y = q, (y if step is not None else self.ode.after_step(t + h, q, y))
 
     def check(self, t: float) -> None:
         pass
