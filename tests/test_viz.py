@@ -396,3 +396,23 @@ def test_figures_3d_and_snapshot_panels(tmp_path):
     for p in tmp_path.iterdir():
         with Image.open(p) as im:
             assert im.size == figures.PIXELS
+
+
+def test_sink_streams_an_ode_model_without_bodies():
+    """An ODE model with no MuJoCo model (Euler's equations) streams its plots; no scene, no error."""
+    from eqv.dynamics import EulerEquations
+    from eqv.sim import simulate
+
+    sink = RerunSink("memory", study="euler")
+    model = EulerEquations(np.diag([1.0, 2.0, 3.0]), lambda w: -0.5 * w)
+    tr = simulate(
+        model,
+        q0=np.zeros(0),
+        y0=np.array([0.3, -0.2, 0.1]),
+        dt=0.1,
+        t_final=2.0,
+        sinks=[sink],
+        signals=lambda t, q, v, tau, y: {"T": model.kinetic(y)},
+    )
+    sink.finish()
+    assert tr.complete and tr.xpos.shape == (21, 0, 3) and sink.rows[sink.labels[0]] == 21

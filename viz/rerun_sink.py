@@ -189,6 +189,9 @@ class RerunSink:
         self.labels.append(label)
         self.signals[label], self.rows[label] = [], 0
         self._bodies = tuple(scene.entity_part(b) for b in info.body_names)
+        if info.model is None:  # an ODE model without MuJoCo bodies (e.g. Euler's equations): plots only
+            self._tendons = None
+            return
         self.cameras[label] = (np.array(info.model.stat.center, dtype=float).tolist(), float(info.model.stat.extent))
         scene.log_static_scene(self.rec, info.model, f"/world/{label}")
         scene.log_static_sites(self.rec, info.model, f"/world/{label}")
@@ -214,7 +217,8 @@ class RerunSink:
                 indexes=tc,
                 columns=rr.Transform3D.columns(translation=xpos[:, b], quaternion=quat[:, b]),
             )
-        self._tendons.log(self.rec, f"/world/{label}", tc, xpos, np.asarray(chunk.xquat, dtype=float), self._styled)
+        if self._tendons is not None:
+            self._tendons.log(self.rec, f"/world/{label}", tc, xpos, np.asarray(chunk.xquat, dtype=float), self._styled)
         self.t_end = max(self.t_end, float(t[-1]))
         new = self.log_signals(label, t, chunk.signals, _time=tc)
         self.rows[label] += k
