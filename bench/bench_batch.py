@@ -1,8 +1,8 @@
 """Cost of batched closed-loop runs per environment-step, relative to a bare mj_step on the same model.
 
 Run: ``python bench/bench_batch.py [--json] [--quick]``. For B = 1, 16, 256, 1024 and one thread / all
-cores, each case runs ``eqv.sim.simulate_batch`` (B = 1: ``eqv.sim.simulate``, the single-run path
-the studies take, with the law's scalar face) and divides the wall time per run per step by a bare
+cores, each case runs ``eqv.sim.simulate_batch`` (and, for B = 1, also ``eqv.sim.simulate``, the
+single-run path the studies take, with the law's scalar face: ``path`` says which) and divides the wall time per run per step by a bare
 single-thread RK4 ``mj_step`` of the same model measured in the same run (min of 5 repeats). On a
 shared machine wall time measures the neighbours too, so one-thread rows compare CPU times of this
 process (``time.process_time``) and all-core rows the loop's wall time with the bare CPU time. Fewer
@@ -13,7 +13,7 @@ saturated law (2.88) (kinks located too), from Table 2.1's tumble with dispersed
 spring-free three-link with EQV feedback (3.87), factors warm-started per run; the spacecraft with
 VSCMG velocity steering (4.69) and the gimbal-rate servo (Table 4.1, dispersed rates).
 
-``--json`` prints ``{"cases": [{"case", "B", "threads", "ratio", "us_per_env_step", "bare_us"}, ...]}``.
+``--json`` prints ``{"cases": [{"case", "B", "path", "threads", "ratio", "us_per_env_step", "bare_us"}, ...]}``.
 """
 
 from __future__ import annotations
@@ -124,14 +124,14 @@ def _clock(threads: int) -> Callable[[], float]:
     return time.process_time if threads == 1 else time.perf_counter
 
 
-def _measure(case: str, n: int, threads: int) -> tuple[float, float]:
-    """(seconds per run-step, bare mj_step CPU seconds) of one case."""
+def _measure(case: str, n: int, threads: int, single: bool) -> tuple[float, float]:
+    """(seconds per run-step, bare mj_step CPU seconds) of one case; ``single``: :func:`simulate`."""
     system, law, q, v, dt = CASES[case](n)
     scale = next((f for key, f in STEP_SCALE.items() if key in case), 1.0)
     steps = int(scale * min(MAX_STEPS, max(50, ENV_STEPS // n)))
     model = system.model
     bare = _bare(model, q[0], v[0], dt)
-    if n == 1:
+    if single:
         simulate(system, law(), t_final=5 * dt, q0=q[0], v0=v[0], dt=dt)  # compile / warm up
         clock = _clock(1)
         t0 = clock()
@@ -162,12 +162,13 @@ def main() -> None:
     rows = []
     for case in [c for c in CASES if args.case in c]:
         for n in sizes:
-            for threads in (1,) if n == 1 else (1, 0):
-                per, bare = _measure(case, n, threads)
+            for threads, single in ((1, True), (1, False)) if n == 1 else ((1, False), (0, False)):
+                per, bare = _measure(case, n, threads, single)
                 rows.append(
                     {
                         "case": case,
                         "B": n,
+                        "path": "simulate" if single else "simulate_batch",
                         "threads": 1 if threads == 1 else cores,
                         "ratio": round(per / bare, 3),
                         "us_per_env_step": round(per * 1e6, 2),
@@ -177,7 +178,7 @@ def main() -> None:
                 if not args.json:
                     r = rows[-1]
                     print(
-                        f"{case:55s} B={n:5d} threads={r['threads']}: {r['us_per_env_step']:8.2f} us/env-step, "
+                        f"{case:55s} B={n:5d} {r['path']:14s} threads={r['threads']}: {r['us_per_env_step']:8.2f} us/env-step, "
                         f"bare {r['bare_us']:6.2f} us, ratio {r['ratio']:5.2f}",
                         flush=True,
                     )
