@@ -305,3 +305,25 @@ def test_two_threads_give_the_results_of_two_sequential_runs():
     assert _diff(out[0], seq[0]) == 0.0 and _diff(out[1], seq[1]) == 0.0
     assert all(_diff(a, b) == 0.0 for a, b in zip(out[2], seq[2]))
     assert mujoco.get_mjcb_control() is None
+
+
+def test_per_run_lengths_and_spring_constants_equal_alone():
+    """Dispersions the batch cannot expand (link lengths: one compiled model per run, Batch.set_models)
+    and ones it can (the hand spring's stiffness, Batch.expand)."""
+    base = System("three_link")  # with the tendon spring, cancelled by the law's V_x
+    n = 3
+    q = np.tile(base.initial_state()[0], (n, 1))
+    v = np.zeros((n, 3))
+    v[:, 0] = [0.1, 0.2, 0.3]
+    systems = [System("three_link", l1=a, l2=b) for a, b in ((1.0, 1.0), (1.1, 0.9), (0.8, 1.2))]
+    kw = dict(t_final=0.5, record_every=5)
+    trs = simulate_batch(base, ChainLaw(base, "eqv", 0.5), q0=q, v0=v, models=[s.model for s in systems], **kw)
+    for i, s in enumerate(systems):
+        assert _diff(trs[i], simulate(s, ChainLaw(s, "eqv", 0.5), q0=q[i], v0=v[i], **kw)) < 1e-12
+    ks = base.model.tendon_stiffness * np.array([[1.0], [2.0], [0.5]])
+    trs = simulate_batch(base, ChainLaw(base, "eqv", 0.5), q0=q, v0=v, model_fields={"tendon_stiffness": ks}, **kw)
+    for i in range(n):
+        s = System(base)
+        s.model.tendon_stiffness[:] = ks[i]
+        mujoco.mj_setConst(s.model, mujoco.MjData(s.model))
+        assert _diff(trs[i], simulate(s, ChainLaw(s, "eqv", 0.5), q0=q[i], v0=v[i], **kw)) < 1e-12
