@@ -46,7 +46,7 @@ import mujoco
 import numpy as np
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted, SimulationError
-from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
+from eqv.lie import _correct_into, rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.system import System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
@@ -940,6 +940,106 @@ class _BatchEngine:
         pass
 
 
+# ----------------------------------------------------------------------------- single-run stage kernel
+def _mujoco_c() -> Any:
+    """libmujoco's ``mj_forwardSkip`` and ``mj_integratePos`` through ctypes (for a compiled stage
+    kernel that calls MuJoCo without a Python round trip), or None where the library is not found."""
+    import ctypes
+
+    folder = os.path.dirname(mujoco.__file__)
+    names = [n for n in os.listdir(folder) if n.startswith("libmujoco") and (".so" in n or n.endswith(".dylib"))]
+    for name in sorted(names, key=len, reverse=True):
+        try:
+            lib = ctypes.CDLL(os.path.join(folder, name))
+            fwd, ipos = lib.mj_forwardSkip, lib.mj_integratePos
+        except (OSError, AttributeError):
+            continue
+        fwd.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
+        fwd.restype = None
+        ipos.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double]
+        ipos.restype = None
+        return fwd, ipos
+    return None
+
+
+def _correct_one(out: np.ndarray, v: np.ndarray, dv: np.ndarray, va: int, h: float) -> None:
+    """``rkCorrectVel`` of one joint on 1-D rows, with the arithmetic of :func:`eqv.lie.rk_correct`."""
+    tmp = np.empty((3, v.shape[0]))
+    for j in range(v.shape[0]):
+        tmp[0, j] = out[j]
+        tmp[1, j] = v[j]
+        tmp[2, j] = dv[j]
+    o = tmp[0:1]
+    _correct_into(o, 0, va, tmp[1:2], tmp[2:3], h)
+    for j in range(3):
+        out[va + j] = o[0, va + j]
+
+
+def _one_stage_kernel() -> Any:
+    """The compiled RK4 stage of :class:`_OneRun` for models with ball/free joints: the arithmetic of
+    :meth:`_OneRun.advance` and MuJoCo's own ``mj_forwardSkip`` / ``mj_integratePos`` (through
+    ctypes, on this run's MjData) in one call, the law evaluated in Python between the calls. None
+    without numba or the C library (then the numpy stage is used)."""
+    try:
+        import numba
+    except ImportError:  # pragma: no cover
+        return None
+    c = _mujoco_c()
+    if c is None:  # pragma: no cover
+        return None
+    mj_fwd, mj_ipos = c
+    correct = numba.njit(inline="always")(_correct_one)
+    b0, b1, b2, b3 = _RK4_B
+
+    def stage(
+        i: int,
+        W: np.ndarray,
+        qpos: np.ndarray,
+        qvel: np.ndarray,
+        qacc: np.ndarray,
+        h: float,
+        m: int,
+        d: int,
+        quat_dofs: np.ndarray,
+    ) -> None:
+        # W rows: 0 q0, 1 v0, 2-5 F0..F3, 6-8 corrected stage velocities c1..c3, 9 the position
+        # increment rate dX of the next stage (or of the step), 10 the stage velocity
+        nq, nv = qpos.shape[0], qvel.shape[0]
+        mj_fwd(m, d, 0, 1)  # F_i at the stage state, the law's force already in qfrc_applied
+        for j in range(nv):
+            W[2 + i, j] = qacc[j]
+        if i > 0:  # rkCorrectVel of the stage velocity just evaluated
+            for j in range(nv):
+                W[5 + i, j] = W[10, j]
+            for k in range(quat_dofs.shape[0]):
+                correct(W[5 + i], W[10], W[9], quat_dofs[k], h)
+        if i < 3:
+            a = 1.0 if i == 2 else 0.5
+            src = 1 if i == 0 else 5 + i
+            for j in range(nv):
+                W[9, j] = a * W[src, j]
+                vs = W[1, j] + (a * W[2 + i, j]) * h
+                W[10, j] = vs
+                qvel[j] = vs
+        else:
+            for j in range(nv):
+                W[9, j] = W[1, j] * b0 + W[6, j] * b1 + W[7, j] * b2 + W[8, j] * b3
+                v = W[1, j] + (W[2, j] * b0 + W[3, j] * b1 + W[4, j] * b2 + W[5, j] * b3) * h
+                W[1, j] = v
+                qvel[j] = v
+        for j in range(nq):
+            qpos[j] = W[0, j]
+        mj_ipos(m, qpos.ctypes.data, W[9].ctypes.data, h)
+        if i == 3:
+            for j in range(nq):
+                W[0, j] = qpos[j]
+
+    return numba.njit(nogil=True)(stage)
+
+
+_ONE_STAGE: Any = "unset"
+
+
 class _OneRun:
     """One run on one MjData with a scalar law: the hand RK4 on (nq,), (nv,) states with MuJoCo's own
     ``mj_integratePos``, for the single-run loop (:func:`simulate`). It is a plant of
@@ -961,7 +1061,8 @@ class _OneRun:
         self.evaluations = 0
         self._warning = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         self.nq = plant.nq
-        self._W = np.zeros((9, max(plant.nq, plant.nv)))
+        self._W = np.zeros((11, max(plant.nq, plant.nv)))
+        self._maddr, self._daddr = int(self.m._address), int(self.d._address)
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, v = self.q0, self.v0
@@ -1058,12 +1159,35 @@ class _OneRun:
             rk_plain_stage(i, W, qpos, qvel, qacc, h)
         self.q0, self.v0 = qpos.copy(), qvel.copy()
 
+    def _advance_fused(self, kern: Any, t0: float, h: float) -> None:
+        """The step with each stage's arithmetic and MuJoCo calls in one compiled call (the law between)."""
+        W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
+        W[0, : self.nq] = self.q0
+        W[1, : self.nv] = self.v0
+        qpos[:] = self.q0
+        qvel[:] = self.v0
+        hold = self.hold
+        m, d, quat = self._maddr, self._daddr, self.quat_dofs
+        hh = t0 + 0.5 * h
+        for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
+            if i == 0 or not hold:
+                self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
+            kern(i, W, qpos, qvel, qacc, h, m, d, quat)
+        if self.plant._warm:
+            self.d.qacc_warmstart[:] = W[5, : self.nv]
+        self.q0, self.v0 = qpos.copy(), qvel.copy()
+
     def advance(self, t0: float, h: float) -> None:
         """One MuJoCo 4 RK4 step (mj_RungeKutta with rkCorrectVel) of length h from the current state."""
         if self.law is None:  # nothing to evaluate at the stages: MuJoCo's own RK4 is the same step
             return self._advance_free(h)
         if self.plain and not self.plant._warm:
             return self._advance_plain(t0, h)
+        global _ONE_STAGE
+        if isinstance(_ONE_STAGE, str):
+            _ONE_STAGE = _one_stage_kernel()
+        if _ONE_STAGE is not None and not self.plain:
+            return self._advance_fused(_ONE_STAGE, t0, h)
         q0, v0 = self.q0, self.v0
         integrate, correct, accel = self.integrate, self.correct, self.accel
         F0 = accel(t0, q0, v0, True)
