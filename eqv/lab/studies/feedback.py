@@ -62,6 +62,16 @@ LN10 = math.log(10.0)
 #: table (2.0 / 0.33), so the table's gains give equal control effort at t0, the study's own rule.
 RIGID_BODY_INERTIA = [[7.0, 3.0, 1.0], [3.0, 4.0, -2.0], [1.0, -2.0, 7.0]]
 
+#: Table 3.5 without its lost inertia: initial rates, gains, the RK4 step and the run (and our late window).
+TABLE_3_5: dict[str, Any] = {
+    "omega0_deg": [90.0, -70.0, 50.0],
+    "P_eta": 0.33,
+    "P_x": 2.0,
+    "dt": 0.1,
+    "t_final": 15.0,
+    "late_from": 10.0,
+}
+
 
 # ----------------------------------------------------------------------------- chain laws
 
@@ -843,12 +853,7 @@ register(
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
         params={
             "inertia": RIGID_BODY_INERTIA,
-            "omega0_deg": [90.0, -70.0, 50.0],
-            "P_eta": 0.33,
-            "P_x": 2.0,
-            "dt": 0.1,
-            "t_final": 15.0,
-            "late_from": 10.0,
+            **TABLE_3_5,
             "coupling_sweep": [0.0, 0.5, 1.0],
         },
         run=run_rigid_body,
@@ -1068,15 +1073,7 @@ register(
         quick={"t_final": 5.0, "late_from": 3.0},
         ref="3.6.3.2, Table 3.5, Fig 3.11 (Euler's equations)",
         summary="Table 3.5's claims for one reading of the lost inertia, on Euler's equations (3.73) with RK4 at 0.1 s",
-        params={
-            "inertia": T35_DEFAULT_INERTIA,
-            "omega0_deg": [90.0, -70.0, 50.0],
-            "P_eta": 0.33,
-            "P_x": 2.0,
-            "dt": 0.1,
-            "t_final": 15.0,
-            "late_from": 10.0,
-        },
+        params={"inertia": T35_DEFAULT_INERTIA, **TABLE_3_5},
         run=run_rigid_body_euler,
         figures=FIGURES_EQV_RIGID_BODY_EULER,
         requires=later_window("late_from"),
