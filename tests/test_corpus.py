@@ -33,8 +33,8 @@ def suite(tmp_path_factory):
     try:
         return corpus.dm_control_suite(tmp_path_factory.mktemp("dm_control_suite"))
     except ValueError as exc:
-        if os.environ.get("CI"):
-            pytest.fail(f"the corpus test needs dm_control's suite in CI: {exc}")
+        if os.environ.get("CI") or os.environ.get("EQV_DM_CONTROL"):  # asked for (as .ci/run does): it must be there
+            pytest.fail(f"the corpus test could not read dm_control's suite: {exc}")
         pytest.skip(str(exc))
 
 

@@ -16,9 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-from eqv.errors import ConvergenceError, InputError, RunInterrupted, SimulationError
+from eqv.errors import InputError
 from eqv.lab.executor import default_workers
-from eqv.lab.rundir import OutputError
 from eqv.sim import STOP
 
 
@@ -333,30 +332,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except RunInterrupted as exc:
-        name = signal.Signals(exc.signum).name if exc.signum else "a stop request"
-        t = exc.partial.t[-1] if exc.partial is not None and len(exc.partial.t) else 0.0
-        print(
-            f"eqv: interrupted by {name} at t = {t:.6g} s; partial results kept (status interrupted)", file=sys.stderr
-        )
-        return 128 + (exc.signum or signal.SIGINT)
-    except KeyboardInterrupt:
-        print("eqv: interrupted", file=sys.stderr)
-        return 130
-    except OutputError as exc:
-        print(f"eqv: {exc}", file=sys.stderr)
-        return 1
-    except (ConvergenceError, SimulationError) as exc:  # a computation failed (partial results were written)
-        print(f"eqv: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
-    except (ValueError, TypeError, FileNotFoundError) as exc:  # InputError and the like: the user can fix it
-        print(f"eqv: error: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # a bug: one line, the traceback only when asked for
-        if os.environ.get("EQV_DEBUG"):
+    except (Exception, KeyboardInterrupt) as exc:
+        from eqv.lab.runner import describe_failure
+
+        message, code, internal = describe_failure(exc)
+        if internal and os.environ.get("EQV_DEBUG"):
             raise
-        print(f"eqv: internal error: {type(exc).__name__}: {exc} (set EQV_DEBUG=1 for the traceback)", file=sys.stderr)
-        return 1
+        print(f"eqv: {message}" + (" (set EQV_DEBUG=1 for the traceback)" if internal else ""), file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

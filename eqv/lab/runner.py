@@ -294,9 +294,6 @@ def run_study_task(
     Returns ``{"name", "ok", "output", "error", "exit"}``: ``exit`` is the code the CLI would give for
     an exception (1 failure, 2 bad input, 128 + signal for an interrupt), 0 when the study ran.
     """
-    from eqv.errors import ConvergenceError, SimulationError
-    from eqv.lab.rundir import OutputError
-
     lines: list[str] = []
     out: dict[str, Any] = {"name": name, "ok": False, "output": "", "error": None, "exit": 0}
     try:
@@ -310,17 +307,38 @@ def run_study_task(
             figures=figures,
             echo=lambda *a: lines.append(" ".join(str(x) for x in a)),
         )
-    except RunInterrupted as exc:
-        t = exc.partial.t[-1] if exc.partial is not None and len(exc.partial.t) else 0.0
-        out.update(
-            error=f"interrupted at t = {t:.6g} s; partial results kept (status interrupted)",
-            exit=128 + (exc.signum or 2),
-        )
-    except (ConvergenceError, SimulationError, OutputError) as exc:
-        out.update(error=f"{type(exc).__name__}: {exc}", exit=1)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        out.update(error=f"error: {exc}", exit=2)
-    except Exception as exc:  # a bug: one line
-        out.update(error=f"internal error: {type(exc).__name__}: {exc}", exit=1)
+    except Exception as exc:
+        message, code, _ = describe_failure(exc)
+        out.update(error=message, exit=code)
     out["output"] = "\n".join(lines)
     return out
+
+
+def describe_failure(exc: BaseException) -> tuple[str, int, bool]:
+    """The one line, the exit code and whether it is a bug, for an exception that ended a command.
+
+    Interrupts 128 + signal; a failed computation or write 1; bad input 2; anything else is a bug
+    (exit 1, ``internal`` True). The CLI and the ``eqv run --workers`` tasks both use it.
+    """
+    import signal
+
+    from eqv.errors import ConvergenceError, SimulationError
+    from eqv.lab.rundir import OutputError
+
+    if isinstance(exc, RunInterrupted):
+        name = signal.Signals(exc.signum).name if exc.signum else "a stop request"
+        t = exc.partial.t[-1] if exc.partial is not None and len(exc.partial.t) else 0.0
+        return (
+            f"interrupted by {name} at t = {t:.6g} s; partial results kept (status interrupted)",
+            128 + (exc.signum or signal.SIGINT),
+            False,
+        )
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted", 130, False
+    if isinstance(exc, OutputError):
+        return str(exc), 1, False
+    if isinstance(exc, (ConvergenceError, SimulationError)):  # a computation failed (partial results were written)
+        return f"{type(exc).__name__}: {exc}", 1, False
+    if isinstance(exc, (ValueError, TypeError, FileNotFoundError)):  # InputError and the like: the user can fix it
+        return f"error: {exc}", 2, False
+    return f"internal error: {type(exc).__name__}: {exc}", 1, True

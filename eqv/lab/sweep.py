@@ -389,16 +389,14 @@ def _uniform(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def read_table(out_dir: str | os.PathLike[str]) -> Any:
     """The run table of a sweep directory (``runs.parquet``, or the part files of an unfinished sweep)."""
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     d = Path(out_dir)
     if (d / "runs.parquet").exists():
         return pq.read_table(d / "runs.parquet")
-    parts = sorted((d / "parts").glob("part-*.parquet"))
-    if not parts:
+    if not any((d / "parts").glob("part-*.parquet")):
         raise InputError(f"{str(d)!r} holds no sweep results (expected runs.parquet or parts/part-*.parquet)")
-    return _concat([pq.read_table(p) for p in parts], pa)
+    return read_table_parts(d / "parts")
 
 
 def _concat(tables: list[Any], pa: Any) -> Any:
@@ -558,6 +556,7 @@ def run(
 
 
 def read_table_parts(parts: Path) -> Any:
+    """One table from the part files in ``parts`` (sorted by run_id)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
