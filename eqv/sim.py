@@ -786,6 +786,9 @@ class _DataEngine:
     def fields(self, ids: np.ndarray) -> Any:
         return self.data
 
+    def batch_fields(self, ids: np.ndarray) -> "_OneFields":
+        return _OneFields(self.data, ids, self._index)
+
     def poses(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.data.xpos[None], self.data.xquat[None]
 
@@ -796,12 +799,34 @@ class _DataEngine:
         pass
 
 
+class _OneFields:
+    """The MjData fields of one run as the batched signals see them: a leading run axis of 1, ``ids``
+    and the dense ``mass_matrix``."""
+
+    def __init__(self, data: mujoco.MjData, ids: np.ndarray, index: tuple[np.ndarray, np.ndarray]) -> None:
+        self._data, self.ids, self._index = data, ids, index
+
+    @property
+    def mass_matrix(self) -> np.ndarray:
+        """Dense M, (1, nv, nv)."""
+        return _dense_M(self._data.M[None], self._index, self._data.qvel.shape[0])
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        return np.asarray(getattr(self._data, name))[None]
+
+
 class _BatchFields:
     """Bound MjData fields of the recorded runs, (k, ...) each; a field not yet bound is bound on first
-    use and the recorded runs are forwarded again to fill it."""
+    use and the recorded runs are forwarded again to fill it. ``ids`` are the runs' indices in the batch
+    (for per-run state such as warm starts) and ``mass_matrix`` their dense M, (k, nv, nv)."""
 
     def __init__(self, engine: "_BatchEngine", ids: np.ndarray, full: bool) -> None:
         self._engine, self._ids, self._full = engine, ids, full
+        self.ids = ids
+
+    @property
+    def mass_matrix(self) -> np.ndarray:
+        return _dense_M(self.__getattr__("M"), self._engine._index, self._engine.model.nv)
 
     def __getattr__(self, name: str) -> np.ndarray:
         eng = self._engine
@@ -938,6 +963,9 @@ class _BatchEngine:
 
     def fields(self, ids: np.ndarray) -> Any:
         return _BatchFields(self, ids, len(ids) == self.batch.nsim)
+
+    def batch_fields(self, ids: np.ndarray) -> Any:
+        return self.fields(ids)
 
     def poses(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         xpos, xquat = self.bound["xpos"], self.bound["xquat"]
@@ -1736,31 +1764,25 @@ def _batch_loop(
         s = q.sum(axis=1) + v.sum(axis=1)
         for k in np.flatnonzero(~np.isfinite(s)):
             bad.setdefault(int(ids[k]), SimulationError(f"state became non-finite at t = {t:.6g}"))
-        ok = np.ones(len(ids), dtype=bool)
         if bad:
             ok = ~np.isin(ids, fail(bad, step))
-        xpos, xquat = engine.poses(ids)
+            ids, q, v, tau = ids[ok], q[ok], v[ok], tau[ok]
         row: dict[str, Any] = {"q": q, "v": v, "tau": tau}
-        if signals is not None:
+        if signals is not None and len(ids):
             if single:
                 extra = signals(t, q[0], v[0], tau[0], engine.fields(ids))
                 vals = {name: np.asarray(x, dtype=float)[None] for name, x in extra.items()}
             else:
-                extra = signals(t, q, v, tau, engine.fields(ids))
-                vals = {name: np.asarray(x, dtype=float) for name, x in extra.items()}
-                for name, x in vals.items():
-                    if x.shape[:1] != (len(ids),):
-                        raise InputError(
-                            f"batched signal {name!r} must have a leading run axis of {len(ids)}, got {x.shape}"
-                        )
-            clash = RESERVED_SIGNALS.intersection(extra)
+                vals, keep, errors = _batch_signals(signals, t, q, v, tau, ids, engine)
+                if errors:  # the runs whose signals raise fail; the others are recorded
+                    fail(errors, step)
+                    ids, q, v = ids[keep], q[keep], v[keep]
+                    row = {k: x[keep] for k, x in row.items()}
+            clash = RESERVED_SIGNALS.intersection(vals)
             if clash:
                 raise InputError(f"signals may not return the loop's own names {sorted(clash)}")
             row.update(vals)
-        row[_XPOS], row[_XQUAT] = xpos, xquat
-        if not ok.all():
-            row = {k: np.asarray(x)[ok] for k, x in row.items()}
-            ids, q, v = ids[ok], q[ok], v[ok]
+        row[_XPOS], row[_XQUAT] = engine.poses(ids)
         if len(ids):
             recorder.add(t, ids, row)
         if stop is not None and len(ids):
@@ -1991,8 +2013,9 @@ def simulate_batch(
         Number of runs B when neither q0 nor v0 has a run axis.
     signals : callable ``(t, q, v, tau, fields) -> dict``, optional
         Called with (k, ...) arrays of the k runs recorded at t; ``fields`` gives their MjData fields
-        after ``mj_forward`` by attribute (``fields.energy`` (k, 2), ``fields.qacc`` ...). Values need a
-        leading axis of k.
+        after ``mj_forward`` by attribute (``fields.energy`` (k, 2), ``fields.qacc`` ...), their dense
+        mass matrices (``fields.mass_matrix``, (k, nv, nv)) and their indices in the batch
+        (``fields.ids``, for per-run state). Values need a leading axis of k.
     stop : callable ``(t, q, v) -> (k,) bool``, optional
         Ends the runs for which it is True at a recorded state.
     sinks : sequence of Sink, or dict run -> sequence of Sink
@@ -2045,6 +2068,52 @@ def simulate_batch(
             raise ended
         raise PartialRunError(f"{label} batch failed: {ended}", trajs) from ended
     return trajs
+
+
+def _batch_signals(
+    signals: Callable[..., dict[str, Any]],
+    t: float,
+    q: np.ndarray,
+    v: np.ndarray,
+    tau: np.ndarray,
+    ids: np.ndarray,
+    engine: Any,
+) -> tuple[dict[str, np.ndarray], np.ndarray, dict[int, BaseException]]:
+    """The batched signals of the runs ids: (values, kept rows, {run: exception}). When the call raises,
+    the runs are called one at a time and the ones that raise fail alone; when every run raises, the
+    error is the caller's and propagates."""
+
+    def call(rows: np.ndarray | slice) -> dict[str, np.ndarray]:
+        k = ids[rows]
+        extra = signals(t, q[rows], v[rows], tau[rows], engine.batch_fields(k))
+        vals = {name: np.asarray(x, dtype=float) for name, x in extra.items()}
+        for name, x in vals.items():
+            if x.shape[:1] != (len(k),):
+                raise InputError(f"batched signal {name!r} must have a leading run axis of {len(k)}, got {x.shape}")
+        return vals
+
+    try:
+        return call(slice(None)), np.ones(len(ids), dtype=bool), {}
+    except InputError as exc:
+        if "leading run axis" in str(exc) or len(ids) == 1:
+            raise
+        first: BaseException = exc
+    except Exception as exc:
+        if len(ids) == 1:
+            raise
+        first = exc
+    parts: list[dict[str, np.ndarray]] = []
+    keep = np.zeros(len(ids), dtype=bool)
+    errors: dict[int, BaseException] = {}
+    for r in range(len(ids)):
+        try:
+            parts.append(call(slice(r, r + 1)))
+            keep[r] = True
+        except Exception as e:
+            errors[int(ids[r])] = e
+    if not parts:
+        raise first
+    return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}, keep, errors
 
 
 # ----------------------------------------------------------------------------- the loop

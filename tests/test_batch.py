@@ -12,7 +12,7 @@ import pytest
 from controllers.mrp import MRPRegulator, SaturatedMRP
 from eqv import attitude as att
 from eqv import lie
-from eqv.errors import InputError
+from eqv.errors import InputError, PartialRunError
 from eqv.laws import ChainLaw, RigidBodyLoop
 from eqv.sim import simulate, simulate_batch
 from eqv.system import System
@@ -221,6 +221,43 @@ def test_a_law_that_raises_for_one_run_fails_that_run_only():
     assert [tr.complete for tr in trs] == [True, False, True]
     assert "refuses" in trs[1].error and 0.4 < trs[1].t[-1] <= 0.5 + 1e-12
     assert trs[0].t[-1] == pytest.approx(1.0)
+
+
+def test_batched_signals_see_run_ids_and_dense_mass_matrices_and_fail_alone():
+    """Batched signals get each recorded run's index and dense M (equal to System.mass at that state, 1e-12),
+    for B = 1 (one MjData) and B = 3 (the batch); a run whose signals raise fails alone, and an error of
+    every run is the caller's and propagates."""
+    tl = System("three_link", K=0.0)
+    q = np.tile(tl.initial_state()[0], (3, 1)) + np.array([[0.0], [0.3], [-0.2]])
+    v = np.array([[0.1, 0.0, 0.0], [0.2, -0.1, 0.0], [0.3, 0.0, 0.1]])
+    seen = []
+
+    def signals(t, q, v, tau, fields):
+        seen.append(fields.ids.copy())
+        err = max(float(np.abs(M - tl.mass(qi)).max()) for M, qi in zip(fields.mass_matrix, q))
+        assert fields.mass_matrix.shape == (len(q), 3, 3) and err < 1e-12
+        if t > 0.45 and np.any(fields.ids == 2):
+            raise ValueError("signal of run 2 refuses")
+        return {"T": fields.energy[:, 1]}
+
+    law = ChainLaw(tl, "xdot", 0.5)
+    (one,) = simulate_batch(tl, law, t_final=0.3, q0=q[:1], v0=v[:1], record_every=10, signals=signals)
+    assert one.complete and one["T"].shape == (len(one.t),) and all(ids.tolist() == [0] for ids in seen)
+    seen.clear()
+    trs = simulate_batch(tl, ChainLaw(tl, "xdot", 0.5), t_final=1.0, q0=q, v0=v, record_every=10, signals=signals)
+    assert [tr.complete for tr in trs] == [True, True, False] and "refuses" in trs[2].error
+    assert trs[2].t[-1] == pytest.approx(0.45) and trs[0].t[-1] == pytest.approx(1.0)
+    assert seen[0].tolist() == [0, 1, 2] and [2] in [s.tolist() for s in seen]  # the retry of one run at a time
+    assert seen[-1].tolist() == [0, 1]
+    for i in (0, 1):
+        alone = simulate(tl, ChainLaw(tl, "xdot", 0.5), t_final=1.0, q0=q[i], v0=v[i], record_every=10)
+        assert _diff(trs[i], alone) < 1e-12
+
+    def broken(t, q, v, tau, fields):
+        raise KeyError("a bug in the caller's signals")
+
+    with pytest.raises(PartialRunError, match="a bug"):
+        simulate_batch(tl, ChainLaw(tl, "xdot", 0.5), t_final=0.1, q0=q, v0=v, signals=broken)
 
 
 def test_per_run_stops_and_sinks():

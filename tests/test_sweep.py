@@ -74,8 +74,9 @@ def _metrics(res: dict) -> dict:
 
 
 def test_rows_equal_single_runs(tmp_path):
-    """Each row of a grid sweep equals the metrics of the single `eqv run` with the same values (1e-9)."""
-    spec = sweep.SweepSpec("mrp-tumble", grid={"K": [5.0, 7.11, 9.0], "t_final": [40.0, 60.0]})
+    """Each row of the issue's grid sweep (K x t_final = 300, 400 s) equals the metrics of the single
+    `eqv run` with the same values (1e-9)."""
+    spec = sweep.SweepSpec("mrp-tumble", grid={"K": [5.0, 7.11, 9.0], "t_final": [300.0, 400.0]})
     table = sweep.run(spec, tmp_path / "sw", workers=2, progress=False, echo=lambda *a: None)
     rows = table.to_pylist()
     assert [r["run_id"] for r in rows] == list(range(6)) and all(r["status"] != "error" for r in rows)
@@ -100,6 +101,32 @@ def test_rows_equal_single_runs(tmp_path):
     assert meta["spec"]["grid"]["K"] == [5.0, 7.11, 9.0] and meta["environment"]["versions"]["mujoco"]
     with pytest.raises(InputError, match="already holds a sweep"):
         sweep.run(spec, tmp_path / "sw", workers=1, progress=False)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the blown-up run's signals overflow before it is failed
+def test_batched_study_rows_equal_single_runs_and_a_blow_up_is_one_error_row(tmp_path, monkeypatch):
+    """A study with a batched run function (eqv-three-link-compare) runs a chunk's runs in one batch:
+    each row equals the single `eqv run` (1e-9), and a run that blows up is an error row while the
+    runs of its batch finish."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
+    rates = [[93.0, -110.0, -73.0], [40.0, 10.0, -20.0], [1e5, -1e5, 1e5], [-60.0, 80.0, 5.0]]
+    spec = sweep.SweepSpec(
+        "eqv-three-link-compare",
+        fixed={"t_final": 2.0, "late_from": 1.0},
+        rows=[{"thetadot0_deg": r} for r in rates],
+    )
+    rows = sweep.run(spec, tmp_path / "sw", workers=1, progress=False, echo=lambda *a: None).to_pylist()
+    assert [r["status"] for r in rows] == ["ok", "ok", "error", "ok"]
+    assert "non-finite" in rows[2]["error"] or "cannot be continued" in rows[2]["error"]
+    for r in (rows[0], rows[3]):
+        d = tmp_path / f"single{r['run_id']}"
+        sets = [f"thetadot0_deg={json.dumps(rates[r['run_id']])}", "t_final=2.0", "late_from=1.0"]
+        run_study("eqv-three-link-compare", d, overrides=sets, rerun="none", progress=False, figures=False)
+        single = _metrics(json.loads((d / "eqv-three-link-compare" / "results.json").read_text()))
+        assert single
+        for k, v in single.items():
+            if isinstance(v, float) and "runtime" not in k:
+                assert r.get(k) == pytest.approx(v, rel=1e-9, abs=1e-300), k
 
 
 def test_an_error_is_a_row_not_the_end(tmp_path, monkeypatch):

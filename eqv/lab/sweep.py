@@ -299,45 +299,76 @@ def _flatten(x: Any, prefix: str, out: dict[str, Any]) -> None:
         out[prefix] = str(x)
 
 
+def _row(r: dict[str, Any]) -> dict[str, Any]:
+    """A run's row before it runs: ids, status ok, its parameters as ``p.`` columns."""
+    row: dict[str, Any] = {
+        "run_id": r["run_id"],
+        "seed": r["seed"],
+        "status": "ok",
+        "error": None,
+        "verifications_failed": 0,
+        "failed_checks": [],
+        "claims_changed": [],
+    }
+    row["overrides"] = json.dumps(r.get("set", {}), separators=(",", ":"))  # what differs from the defaults
+    for k, v in r["params"].items():
+        _flatten(v, f"p.{k}", row)
+    return row
+
+
+def _finish(row: dict[str, Any], res: Any, run_id: int, traj_dir: str | None) -> None:
+    """Fill ``row`` from a run's StudyResult, or from the exception that ended it (status error)."""
+    if isinstance(res, Exception):  # a run that raises is a row with status error, never the end of the sweep
+        row.update(status="error", error=f"{type(res).__name__}: {res}")
+        return
+    for k, v in res.metrics.items():
+        _flatten(v, f"m.{k}", row)
+    failed = [c.name for c in res.checks if c.kind == "verification" and not c.passed]
+    row["verifications_failed"] = len(failed)
+    row["failed_checks"] = failed
+    row["claims_changed"] = [c.name for c in res.checks if c.kind == "claim" and not c.ok]
+    for c in res.checks:
+        row[f"{'v' if c.kind == 'verification' else 'c'}.{c.name}"] = c.status
+    row["status"] = "failed" if failed else "ok"
+    if traj_dir is not None:
+        write_trajectory(Path(traj_dir), run_id, res.trajectory)
+
+
 def run_chunk(study_name: str, runs: list[dict[str, Any]], traj_dir: str | None = None) -> list[dict[str, Any]]:
-    """Run ``runs`` of ``study_name`` one after another; one row per run (an exception is a row too)."""
+    """Run ``runs`` of ``study_name``; one row per run (an exception is a row too).
+
+    A study with a batched run function (``Study.run_batch``) runs the chunk's runs that share their
+    other parameters in one batch (its ``batch_over`` parameters differ); each row's wall time is then
+    the batch's divided by its runs. Other studies run one run after another.
+    """
     from eqv.lab.studies import Context, get
 
     study = get(study_name)
-    rows = []
+    rows = {r["run_id"]: _row(r) for r in runs}
+    if study.run_batch is not None:
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for r in runs:
+            groups.setdefault(study.batch_key(r["params"]), []).append(r)
+        for group in groups.values():
+            t0 = time.perf_counter()
+            try:
+                results: list[Any] = list(study.run_batch([r["params"] for r in group], Context(progress=False)))
+            except Exception as exc:  # the batch as a whole raised: every run of it is an error row
+                results = [exc] * len(group)
+            wall = (time.perf_counter() - t0) / len(group)
+            for r, res in zip(group, results):
+                _finish(rows[r["run_id"]], res, r["run_id"], traj_dir)
+                rows[r["run_id"]]["wall_time_s"] = wall
+        return [rows[r["run_id"]] for r in runs]
     for r in runs:
-        row: dict[str, Any] = {
-            "run_id": r["run_id"],
-            "seed": r["seed"],
-            "status": "ok",
-            "error": None,
-            "verifications_failed": 0,
-            "failed_checks": [],
-            "claims_changed": [],
-        }
-        row["overrides"] = json.dumps(r.get("set", {}), separators=(",", ":"))  # what differs from the defaults
-        for k, v in r["params"].items():
-            _flatten(v, f"p.{k}", row)
         t0 = time.perf_counter()
         try:
             res = study.run(r["params"], Context(progress=False))
-        except Exception as exc:  # a run that raises is a row with status error, never the end of the sweep
-            row.update(status="error", error=f"{type(exc).__name__}: {exc}")
-        else:
-            for k, v in res.metrics.items():
-                _flatten(v, f"m.{k}", row)
-            failed = [c.name for c in res.checks if c.kind == "verification" and not c.passed]
-            row["verifications_failed"] = len(failed)
-            row["failed_checks"] = failed
-            row["claims_changed"] = [c.name for c in res.checks if c.kind == "claim" and not c.ok]
-            for c in res.checks:
-                row[f"{'v' if c.kind == 'verification' else 'c'}.{c.name}"] = c.status
-            row["status"] = "failed" if failed else "ok"
-            if traj_dir is not None:
-                write_trajectory(Path(traj_dir), r["run_id"], res.trajectory)
-        row["wall_time_s"] = time.perf_counter() - t0
-        rows.append(row)
-    return rows
+        except Exception as exc:
+            res = exc
+        _finish(rows[r["run_id"]], res, r["run_id"], traj_dir)
+        rows[r["run_id"]]["wall_time_s"] = time.perf_counter() - t0
+    return [rows[r["run_id"]] for r in runs]
 
 
 def write_trajectory(root: Path, run_id: int, traj: dict[str, np.ndarray]) -> None:
@@ -462,6 +493,14 @@ def environment() -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- running a sweep
+def _chunk_size(n: int, workers: int, batched: bool) -> int:
+    """Runs per task: a few tasks per worker (balance, little lost to a crash); for a batched study
+    up to 128 runs a task, so one batch amortises the loop's per-step work over many runs."""
+    if n == 0:
+        return 1
+    return max(1, min(128 if batched else 32, math.ceil(n / ((2 if batched else 4) * workers))))
+
+
 def run(
     spec: SweepSpec,
     out_dir: str | os.PathLike[str],
@@ -490,6 +529,7 @@ def run(
         Finish an interrupted sweep of the same spec: runs already in ``parts/`` are not redone.
     """
     from eqv.lab.executor import Executor
+    from eqv.lab.studies import get
     from eqv.sim import STOP
 
     runs = expand(spec)
@@ -524,7 +564,7 @@ def run(
             echo(f"resuming: {len(done)} of {len(runs)} runs already done")
         traj_dir = str(d / "trajectories") if keep_trajectories else None
         with Executor(workers=workers, scheduler=scheduler) as ex:
-            size = spec.chunk or max(1, min(32, math.ceil(len(todo) / (4 * ex.workers)))) if todo else 1
+            size = spec.chunk or _chunk_size(len(todo), ex.workers, get(spec.study).run_batch is not None)
             chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
             tasks = [(run_chunk, (spec.study, [_plain(r) for r in c], traj_dir)) for c in chunks]
             n_ok = n_bad = 0

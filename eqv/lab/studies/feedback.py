@@ -39,7 +39,7 @@ from controllers.velocity import (
 )
 from eqv.dynamics import EulerEquations
 from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
-from eqv.errors import PartialRunError
+from eqv.errors import PartialRunError, RunInterrupted
 from eqv.lab.format import fmt
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register
 from eqv.laws import ChainLaw, RigidBodyLaw
@@ -50,7 +50,7 @@ from eqv.metrics import (
     onset_of_linear_decay,
 )
 from eqv.reference import euler_rate_feedback
-from eqv.sim import Trajectory, simulate
+from eqv.sim import Trajectory, simulate, simulate_batch
 from eqv.system import System
 from eqv.tuning import match_gain
 from viz.figures import FigureSpec, Panel, run_signals
@@ -107,6 +107,77 @@ def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
         return out
 
     return signals
+
+
+def chain_signals_batch(law: ChainLaw, n: int) -> Callable[..., dict[str, Any]]:
+    """The signals of :func:`chain_signals` for n runs recorded together (``simulate_batch``): the
+    eigenfactors of each run's M_theta warm-started from that run's previous record."""
+    tracker = ChainLaw(law.system, "eqv", 1.0)  # factors only: its own warm starts, apart from the law's
+    tracker.start(n)
+    T, Ti = law.T, law.Ti
+    scalar_eqv = law.kind == "eqv" and np.ndim(law.gain) == 0
+
+    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, fields: Any) -> dict[str, Any]:
+        Mth = Ti.T @ fields.mass_matrix @ Ti  # M_theta = T^-T M_q T^-1
+        C, S = tracker.factors_batch(Mth, fields.ids)
+        thetadot = v @ T.T
+        eta = np.einsum("kij,kj->ki", C, thetadot) * S  # (3.20)
+        Q = tau @ Ti  # Q_theta = T^-T Q_q
+        kin = fields.energy[:, 1]
+        out = {
+            "theta": q @ T.T,
+            "thetadot": thetadot,
+            "eta": eta,
+            "Q": Q,
+            "effort": np.linalg.norm(Q, axis=1),
+            "T": kin,
+            "T_eta_err": 0.5 * np.einsum("ki,ki->k", eta, eta) - kin,
+            "lam": S**2,
+        }
+        if scalar_eqv:
+            Q88 = eqv_feedback_scalar(Mth, thetadot, gain=float(law.gain))
+            Q87 = eqv_feedback(C, S, thetadot, gain=law.gain)
+            out["dev_87_88"] = np.linalg.norm(Q87 - Q88, axis=1) / np.maximum(np.linalg.norm(Q88, axis=1), 1e-300)
+        return out
+
+    return signals
+
+
+def run_chains(
+    system: System,
+    kind: str,
+    gain: float | np.ndarray,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    params: dict[str, Any],
+    ctx: Context | None,
+    label: str,
+) -> list[Trajectory]:
+    """Closed-loop runs of one chain law from B initial states together (``simulate_batch``), with the
+    signals of :func:`chain_signals_batch`; a run that fails is a partial trajectory (``complete`` False)."""
+    law = ChainLaw(system, kind, gain)
+    try:
+        trajs = simulate_batch(
+            system,
+            law,
+            t_final=params["t_final"],
+            dt=params["dt"],
+            q0=q0,
+            v0=v0,
+            signals=chain_signals_batch(law, len(q0)),
+            sinks=ctx.sinks_for(label) if ctx is not None else (),
+            progress=bool(ctx and ctx.progress),
+            label=label,
+        )
+    except RunInterrupted as exc:  # a stop request: the runner keeps a single run's partial trajectory
+        if len(q0) == 1 and isinstance(exc.partial, list):
+            exc.partial = exc.partial[0]
+        raise
+    except PartialRunError as exc:  # an error that ended the whole batch: every run is partial
+        trajs = list(exc.partial)
+    for i, tr in enumerate(trajs):
+        tr.signals["max_sweeps"] = np.full(len(tr.t), float(law.run_sweeps[i]))
+    return trajs
 
 
 # ----------------------------------------------------------------------------- analysis helpers
@@ -1082,13 +1153,9 @@ register(
 
 
 # ----------------------------------------------------------------------------- the comparison, for sweeps
-def run_compare(params: dict[str, Any], ctx: Context) -> StudyResult:
-    """EQV feedback (3.87) against theta-dot feedback (3.89) from one initial state, table gains, no matching:
-    the two decay rates, the efforts, and whether the dissertation's ordering (EQV faster) holds."""
-    sys_ = three_link_system(params)
-    Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
-    eqv = run_chain(sys_, "eqv", Pe, params, ctx, "eqv")
-    xd = run_chain(sys_, "xdot", Px, params, ctx, "xdot")
+def _compare_result(eqv: Trajectory, xd: Trajectory, params: dict[str, Any]) -> StudyResult:
+    """Metrics, checks and rows of one comparison run from its two trajectories."""
+    Pe, late = float(params["P_eta"]), float(params["late_from"])
     me, mx = _chain_law_metrics(eqv, late), _chain_law_metrics(xd, late)
     exp_err = exponential_error(eqv.t, eqv["T"], 2 * Pe)
     ratio = me["decades_per_s_final"] / mx["decades_per_s_final"]
@@ -1129,6 +1196,42 @@ def run_compare(params: dict[str, Any], ctx: Context) -> StudyResult:
     )
 
 
+def run_compare_batch(runs: list[dict[str, Any]], ctx: Context) -> list[StudyResult | Exception]:
+    """EQV feedback (3.87) against theta-dot feedback (3.89), table gains, no matching, for runs that
+    differ only in their initial state (:attr:`Study.batch_over`): each law's runs in one batch.
+
+    Returns one result per run, or the exception that ended that run (a run that fails does not end
+    the others)."""
+    systems = [three_link_system(p) for p in runs]
+    states = [s.initial_state() for s in systems]
+    q0 = np.array([q for q, _ in states])
+    v0 = np.array([v for _, v in states])
+    p0 = runs[0]
+    eqv = run_chains(systems[0], "eqv", float(p0["P_eta"]), q0, v0, p0, ctx, "eqv")
+    xd = run_chains(systems[0], "xdot", float(p0["P_xdot"]), q0, v0, p0, ctx, "xdot")
+    out: list[StudyResult | Exception] = []
+    for p, e, x in zip(runs, eqv, xd):
+        bad = next((tr for tr in (e, x) if not tr.complete), None)
+        if bad is not None:
+            out.append(PartialRunError(f"{bad.label} run failed: {bad.error}", bad))
+            continue
+        try:
+            out.append(_compare_result(e, x, p))
+        except Exception as exc:  # a metric undefined for this run is this run's error only
+            out.append(exc)
+    return out
+
+
+def run_compare(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """EQV feedback (3.87) against theta-dot feedback (3.89) from one initial state, table gains, no matching:
+    the two decay rates, the efforts, and whether the dissertation's ordering (EQV faster) holds
+    (:func:`run_compare_batch` with one run, so a sweep's batched rows equal single runs)."""
+    (res,) = run_compare_batch([params], ctx)
+    if isinstance(res, Exception):
+        raise res
+    return res
+
+
 register(
     Study(
         name="eqv-three-link-compare",
@@ -1137,6 +1240,8 @@ register(
         summary="EQV (3.87) vs theta-dot (3.89) feedback from one initial state, table gains: the comparison to sweep",
         params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
         run=run_compare,
+        run_batch=run_compare_batch,
+        batch_over=("theta0_deg", "thetadot0_deg"),
         figures=FIGURES_EQV_THREE_LINK_LARGE,
         requires=later_window("late_from"),
     )

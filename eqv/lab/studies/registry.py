@@ -7,6 +7,7 @@ writes ``results.json`` and ``trajectory.npz`` and prints the side-by-side table
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -165,6 +166,12 @@ class Study:
     requires : callable ``params -> None``, optional
         Raises :class:`~eqv.errors.InputError` (what is needed, and why) when the parameters would
         leave a metric undefined or a check vacuous (e.g. a run too short for its decay fit).
+    run_batch : callable, optional
+        ``run_batch(list of params, ctx) -> list of (StudyResult or Exception)``: many runs at once on
+        the batched loop (sweeps use it), one result or the exception that ended it per run. The runs
+        of one call differ only in the parameters of :attr:`batch_over`.
+    batch_over : tuple of str
+        The parameters that may differ within one :attr:`run_batch` call (initial states, typically).
     """
 
     name: str
@@ -175,6 +182,12 @@ class Study:
     figures: tuple[FigureSpec, ...] = ()
     quick: dict[str, Any] = field(default_factory=dict)
     requires: Callable[[dict[str, Any]], None] | None = None
+    run_batch: Callable[[list[dict[str, Any]], Context], list[StudyResult | Exception]] | None = None
+    batch_over: tuple[str, ...] = ()
+
+    def batch_key(self, params: dict[str, Any]) -> str:
+        """Runs with equal keys can share one :attr:`run_batch` call (their other parameters agree)."""
+        return json.dumps({k: v for k, v in params.items() if k not in self.batch_over}, sort_keys=True, default=str)
 
     def check_params(self, params: dict[str, Any]) -> None:
         """Run :attr:`requires` on ``params`` (a no-op for a study without requirements)."""
