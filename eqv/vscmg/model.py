@@ -200,6 +200,10 @@ class VSCMGParams:
                 f"I_Ws must not exceed J_s = I_Gs + I_Ws, got I_Ws={I_Ws.tolist()}, J_s={self.J_s.tolist()}"
             )
         set_(self, "I_Ws", I_Ws)
+        g_t0 = np.cross(g_g, g_s0)  # computed once: the frames (4.1), (4.2) read it at every evaluation
+        g_t0.setflags(write=False)
+        set_(self, "_g_t0", g_t0)
+        set_(self, "_gg", {})  # gimbal_frames' read-only g_g rows per batch shape
 
     @property
     def N(self) -> int:
@@ -209,7 +213,7 @@ class VSCMGParams:
     @property
     def g_t0(self) -> np.ndarray:
         """Transverse axes at gamma = 0, ``g_t0 = g_g x g_s0`` (N, 3)."""
-        return np.cross(self.g_g, self.g_s0)
+        return self._g_t0  # type: ignore[attr-defined, no-any-return]  # set in __post_init__
 
     @classmethod
     def pyramid(
@@ -316,7 +320,13 @@ def gimbal_frames(p: VSCMGParams, gamma: npt.ArrayLike) -> tuple[np.ndarray, np.
     # g_g does not turn with gamma. Built as the transpose of a C-ordered [G_g] copy: the memory layout
     # (hence the BLAS rounding of products such as gg @ omega) of the frames the chapter-4 results were
     # produced with, so they stay bit-for-bit reproducible
-    gg = _rows(np.broadcast_to(_rows(p.g_g), gs.shape[:-2] + (3, p.N)).copy())
+    batch = gs.shape[:-2]
+    gg = p._gg.get(batch)  # type: ignore[attr-defined]
+    if gg is None:
+        gg = _rows(np.broadcast_to(_rows(p.g_g), batch + (3, p.N)).copy())
+        gg.setflags(write=False)  # shared by every call with this batch shape
+        if len(p._gg) < 8:  # type: ignore[attr-defined]
+            p._gg[batch] = gg  # type: ignore[attr-defined]
     return gs, gt, gg
 
 
