@@ -213,7 +213,7 @@ class VSCMGParams:
     @property
     def g_t0(self) -> np.ndarray:
         """Transverse axes at gamma = 0, ``g_t0 = g_g x g_s0`` (N, 3)."""
-        return self._g_t0  # type: ignore[attr-defined, no-any-return]  # set in __post_init__
+        return self._g_t0  # type: ignore[attr-defined]  # set in __post_init__
 
     @classmethod
     def pyramid(
