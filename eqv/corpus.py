@@ -1,4 +1,4 @@
-"""Model corpus for ``eqv check``: generated MJCF families and dm_control's ``suite/`` models.
+"""Model corpus for ``eqv check``: generated MJCF families, dm_control's ``suite/`` and gymnasium's models.
 
 Generated families (MJCF text, compiled by MuJoCo as any user file):
 
@@ -9,10 +9,10 @@ Generated families (MJCF text, compiled by MuJoCo as any user file):
 * :func:`tendon_model` - fixed and spatial tendons with stiffness, damping and armature, joint armature,
   motor, position and velocity actuators (with activation), contacts and joint limits.
 
-dm_control's suite (Apache-2.0) is read from an installed ``dm_control`` distribution or from its wheel
-(a zip) without importing it: :func:`dm_control_suite` extracts ``suite/*.xml`` with the files they
-include (``common/``, ``dog_assets/``) to a folder. ``python -m eqv.corpus --write DIR [--wheel WHL]``
-writes the generated families (and the suite) to DIR.
+Model collections read from a package's distribution or from its wheel (a zip), without importing it
+(:func:`collection_models`): dm_control's ``suite/*.xml`` (Apache-2.0) with the files they include
+(``common/``, ``dog_assets/``), and gymnasium's ``envs/mujoco/assets/*.xml`` (MIT). ``python -m
+eqv.corpus --write DIR [--wheel WHL ...]`` writes the generated families (and the collections) to DIR.
 """
 
 from __future__ import annotations
@@ -20,13 +20,32 @@ from __future__ import annotations
 import argparse
 import os
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 from eqv.errors import InputError
 
+
+@dataclass(frozen=True)
+class Collection:
+    """Where a package keeps its MJCF models: ``env`` names its wheel or model folder, ``dist`` the
+    distribution to look in otherwise, ``folder`` the models' folder inside it (the files they include
+    sit below it), ``skip`` sub-folders that are not models."""
+
+    env: str
+    dist: str
+    folder: str
+    skip: tuple[str, ...] = ()
+
+
+#: The collections :func:`collection_models` reads.
+COLLECTIONS = {
+    "dm_control": Collection("EQV_DM_CONTROL", "dm_control", "dm_control/suite", skip=("demos/",)),
+    "gymnasium": Collection("EQV_GYMNASIUM", "gymnasium", "gymnasium/envs/mujoco/assets"),
+}
 #: Environment variable naming a dm_control wheel or an extracted ``suite`` folder.
-SUITE_ENV = "EQV_DM_CONTROL"
+SUITE_ENV = COLLECTIONS["dm_control"].env
 
 
 def capsule_ball_chain(n: int, *, length: float = 0.3, radius: float = 0.04, damping: float = 0.0) -> str:
@@ -105,60 +124,82 @@ def generated() -> dict[str, str]:
     return out
 
 
-def _suite_members(names: Sequence[str]) -> list[str]:
-    return [n for n in names if "/suite/" in n and not n.endswith((".py", "/")) and "/suite/demos/" not in n]
+def _members(names: Sequence[str], c: Collection) -> list[str]:
+    """Files of the collection's folder (and below it) among zip member names."""
+    marker = "/" + c.folder.split("/", 1)[1] + "/"  # e.g. /suite/: the wheel's top folder is the package
+    out = []
+    for n in names:
+        if marker not in n or n.endswith((".py", "/")):
+            continue
+        rel = n.split(marker, 1)[1]
+        if not rel.startswith(c.skip):
+            out.append(n)
+    return out
 
 
-def dm_control_suite(target: str | os.PathLike, source: str | os.PathLike | None = None) -> list[Path]:
-    """Extract dm_control's ``suite`` models (and the files they include) to ``target``; return the models.
+def collection_models(name: str, target: str | os.PathLike, source: str | os.PathLike | None = None) -> list[Path]:
+    """Extract a collection's models (and the files they include) to ``target``; return the models.
 
-    ``source``: a dm_control wheel (.whl), an extracted ``suite`` folder, or None for the environment
-    variable ``EQV_DM_CONTROL`` and then an installed ``dm_control`` distribution (its files, not imported).
+    Parameters
+    ----------
+    name : str
+        A key of :data:`COLLECTIONS` (``"dm_control"``, ``"gymnasium"``).
+    target : path
+        Folder to extract to (a folder source is used in place).
+    source : path, optional
+        The package's wheel (.whl) or its extracted models folder; None: the collection's environment
+        variable, then an installed distribution of the package (its files, not imported).
 
     Raises
     ------
-    ValueError
-        No source found, or a source without ``suite/*.xml``.
+    InputError
+        An unknown collection, no source found, or a source without models.
     """
-    src = source if source is not None else os.environ.get(SUITE_ENV)
+    if name not in COLLECTIONS:
+        raise InputError(f"unknown model collection {name!r}; expected one of {sorted(COLLECTIONS)}")
+    c = COLLECTIONS[name]
+    src = source if source is not None else os.environ.get(c.env)
     target = Path(target)
     if src is None:
         try:
             from importlib import metadata
 
-            dist = metadata.distribution("dm_control")
+            dist = metadata.distribution(c.dist)
         except Exception:  # PackageNotFoundError, or a broken install
             raise InputError(
-                f"dm_control's suite not found: set {SUITE_ENV} to a dm_control wheel or suite folder "
-                "(pip download --no-deps dm-control), or install dm_control"
+                f"{name}'s models not found: set {c.env} to a {name} wheel or its models folder "
+                f"(pip download --no-deps {c.dist.replace('_', '-')}), or install {c.dist}"
             ) from None
-        files = [str(f) for f in (dist.files or [])]
-        suite = _suite_members(["/" + f for f in files])
-        if not suite:
-            raise InputError("the installed dm_control distribution lists no suite/*.xml")
-        src = Path(str(dist.locate_file("dm_control/suite")))
+        if not _members(["/" + str(f) for f in (dist.files or [])], c):
+            raise InputError(f"the installed {c.dist} distribution lists no {c.folder}/*.xml")
+        src = Path(str(dist.locate_file(c.folder)))
     src = Path(src)
     if src.is_file():
+        marker = "/" + c.folder.split("/", 1)[1] + "/"
         with zipfile.ZipFile(src) as z:
-            members = _suite_members(["/" + n for n in z.namelist()])
-            for m in members:
-                rel = m.split("/suite/", 1)[1]
-                out = target / rel
+            for m in _members(["/" + n for n in z.namelist()], c):
+                out = target / m.split(marker, 1)[1]
                 out.parent.mkdir(parents=True, exist_ok=True)
                 out.write_bytes(z.read(m[1:]))
-        suite_dir = target
+        folder = target
     elif src.is_dir():
-        suite_dir = src
+        folder = src
     else:
-        raise InputError(f"{src} is neither a dm_control wheel nor a suite folder")
-    models = sorted(suite_dir.glob("*.xml"))
+        raise InputError(f"{src} is neither a {name} wheel nor a models folder")
+    models = sorted(folder.glob("*.xml"))
     if not models:
-        raise InputError(f"no suite/*.xml in {src}")
+        raise InputError(f"no {c.folder}/*.xml in {src}")
     return models
 
 
-def write(directory: str | os.PathLike, wheel: str | os.PathLike | None = None) -> list[Path]:
-    """Write the generated corpus to ``directory`` (and dm_control's suite under ``directory/suite``)."""
+def dm_control_suite(target: str | os.PathLike, source: str | os.PathLike | None = None) -> list[Path]:
+    """dm_control's ``suite`` models: :func:`collection_models` ``("dm_control", ...)``."""
+    return collection_models("dm_control", target, source)
+
+
+def write(directory: str | os.PathLike, wheels: Sequence[str | os.PathLike] = ()) -> list[Path]:
+    """Write the generated corpus to ``directory``, and each wheel's collection (dm_control or gymnasium,
+    told by the wheel's name) under ``directory/<collection>``."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -166,15 +207,18 @@ def write(directory: str | os.PathLike, wheel: str | os.PathLike | None = None) 
         p = d / f"{name}.xml"
         p.write_text(text)
         paths.append(p)
-    if wheel is not None:
-        paths += dm_control_suite(d / "suite", wheel)
+    for wheel in wheels:
+        which = next((k for k in COLLECTIONS if Path(wheel).name.startswith(k)), None)
+        if which is None:
+            raise InputError(f"{wheel}: not a wheel of {sorted(COLLECTIONS)}")
+        paths += collection_models(which, d / which, wheel)
     return paths
 
 
 def _main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m eqv.corpus", description=__doc__.splitlines()[0])
     p.add_argument("--write", metavar="DIR", required=True, help="folder to write the MJCF files to")
-    p.add_argument("--wheel", help="a dm_control wheel (or suite folder) to extract too")
+    p.add_argument("--wheel", action="append", default=[], help="a dm_control or gymnasium wheel to extract too")
     a = p.parse_args(argv)
     for path in write(a.write, a.wheel):
         print(path)

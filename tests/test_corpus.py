@@ -1,8 +1,9 @@
-"""`eqv check` on a corpus: every model of dm_control's ``suite/`` and generated families.
+"""`eqv check` on a corpus: every model of dm_control's ``suite/`` and of gymnasium's MuJoCo
+environments, and generated families.
 
-The suite is read from dm_control's wheel (``EQV_DM_CONTROL``, set by .ci/run after ``pip download
---no-deps dm-control``) or an installed dm_control; without either the test fails in CI and is skipped
-with its reason elsewhere (pytest ``-rs`` prints it). Tolerances are the CLI's; the test uses fewer states
+The collections are read from the packages' wheels (``EQV_DM_CONTROL``, ``EQV_GYMNASIUM``, set by
+.ci/run after ``pip download --no-deps``) or installed distributions; without either a collection's
+tests fail in CI and are skipped with their reason elsewhere (pytest ``-rs`` prints it). Tolerances are the CLI's; the test uses fewer states
 and shorter trajectories than the CLI defaults (CI time): 3 states and 0.05 s (stiff models: the
 check's own 1000-step cap, e.g. 1.4 ms on stacker.xml; 3 ms for nv > 60), against 20 states and 1 s.
 """
@@ -28,14 +29,23 @@ def _passes(model: mujoco.MjModel, traj_time: float = TRAJ_TIME, states: int = S
     assert not bad, f"{bad} (trajectory: {report['trajectory']})"
 
 
+def _collection(name: str, tmp_path_factory) -> list:
+    try:
+        return corpus.collection_models(name, tmp_path_factory.mktemp(name))
+    except ValueError as exc:
+        if os.environ.get("CI") or os.environ.get(corpus.COLLECTIONS[name].env):  # asked for (as .ci/run does)
+            pytest.fail(f"the corpus test could not read {name}'s models: {exc}")
+        pytest.skip(str(exc))
+
+
 @pytest.fixture(scope="module")
 def suite(tmp_path_factory):
-    try:
-        return corpus.dm_control_suite(tmp_path_factory.mktemp("dm_control_suite"))
-    except ValueError as exc:
-        if os.environ.get("CI") or os.environ.get("EQV_DM_CONTROL"):  # asked for (as .ci/run does): it must be there
-            pytest.fail(f"the corpus test could not read dm_control's suite: {exc}")
-        pytest.skip(str(exc))
+    return _collection("dm_control", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def gymnasium(tmp_path_factory):
+    return _collection("gymnasium", tmp_path_factory)
 
 
 SUITE = [
@@ -76,6 +86,34 @@ def test_dm_control_suite_model_passes(suite, name):
         assert check.run(p.parse_args([str(path)])) == 0  # the CLI reports it and exits 0
         return
     _passes(model, traj_time=0.003 if model.nv > 60 else TRAJ_TIME)  # dog, humanoid_CMU: ~100 steps
+
+
+GYMNASIUM = [
+    "ant",
+    "half_cheetah",
+    "hopper",
+    "humanoid",
+    "humanoidstandup",
+    "inverted_double_pendulum",
+    "inverted_pendulum",
+    "point",
+    "pusher",
+    "pusher_v5",
+    "reacher",
+    "swimmer",
+    "walker2d",
+    "walker2d_v5",
+]
+
+
+def test_the_gymnasium_models_are_complete(gymnasium):
+    assert sorted(p.stem for p in gymnasium) == sorted(GYMNASIUM)
+
+
+@pytest.mark.parametrize("name", GYMNASIUM)
+def test_gymnasium_model_passes(gymnasium, name):
+    path = next(p for p in gymnasium if p.stem == name)
+    _passes(mujoco.MjModel.from_xml_path(str(path)))
 
 
 @pytest.mark.parametrize("n", range(2, 21))
