@@ -21,7 +21,7 @@ import pytest
 from eqv import laws, metrics
 from eqv.lab.studies import feedback as fb
 from eqv.lab.studies.registry import REGISTRY, Context
-from eqv.sim import simulate
+from eqv.sim import simulate, simulate_batch
 from eqv.system import System
 
 CHAINS = {
@@ -74,8 +74,14 @@ def test_per_mode_gains_exact_on_constant_mass_matrix() -> None:
     assert np.abs(M - np.diag(np.diag(M))).max() > 0.5  # coupled
     p = np.array([0.4, 0.9, 1.5])
     law = laws.ChainLaw(system, "eqv", p)
-    tr = simulate(
-        system, law, t_final=4.0, dt=0.01, q0=np.zeros(3), v0=np.array([1.0, -2.0, 0.5]), signals=fb.chain_signals(law)
+    (tr,) = simulate_batch(
+        system,
+        law,
+        t_final=4.0,
+        dt=0.01,
+        q0=np.zeros(3),
+        v0=np.array([1.0, -2.0, 0.5]),
+        signals=fb.chain_signals(law, 1),
     )
     eta = tr["eta"]
     expected = eta[0] * np.exp(-np.outer(tr.t, p))
@@ -89,7 +95,7 @@ def test_per_mode_gains_on_three_link_decay_at_own_rates() -> None:
     system = System("three_link", K=0.0, thetadot0=np.radians([30.0, -20.0, 40.0]).tolist())
     p = np.array([0.6, 0.7, 0.8])  # p_max < 2 p_min: the quadratic coupling decays faster than each mode
     law = laws.ChainLaw(system, "eqv", p)
-    tr = simulate(system, law, t_final=14.0, dt=0.01, signals=fb.chain_signals(law))
+    (tr,) = simulate_batch(system, law, t_final=14.0, dt=0.01, signals=fb.chain_signals(law, 1), n=1)
     t, eta, T = tr.t, tr["eta"], tr["T"]
 
     def rate_errors(a: float, b: float) -> np.ndarray:

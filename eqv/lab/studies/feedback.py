@@ -38,7 +38,7 @@ from controllers.velocity import (
     rate_feedback,
 )
 from eqv.dynamics import EulerEquations
-from eqv.eigenfactors import Eigenfactors, eigenfactors, eqv_velocity
+from eqv.eigenfactors import eigenfactors, eqv_velocity
 from eqv.errors import PartialRunError, RunInterrupted
 from eqv.lab.format import fmt
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register
@@ -76,42 +76,11 @@ TABLE_3_5: dict[str, Any] = {
 # ----------------------------------------------------------------------------- chain laws
 
 
-def chain_signals(law: ChainLaw) -> Callable[..., dict[str, Any]]:
-    """Recorded signals of a chain run: theta, theta-dot, eta, Q_theta, |Q|, T, and for an EQV law the
-    relative difference between (3.87) and (3.88) and 1/2 eta^T eta - T."""
-    track: dict[str, Eigenfactors | None] = {"prev": None}
-    TiT = law.Ti.T
-
-    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, d: mujoco.MjData) -> dict[str, Any]:
-        Mth = law.mass_matrix_theta(q)
-        f = eigenfactors(Mth, track["prev"])
-        track["prev"] = f
-        thetadot = law.T @ v
-        eta = eqv_velocity(f, thetadot)
-        Q = TiT @ tau  # Q_theta = T^-T Q_q
-        kin = float(d.energy[1])
-        out = {
-            "theta": law.T @ q,
-            "thetadot": thetadot,
-            "eta": eta,
-            "Q": Q,
-            "effort": float(np.linalg.norm(Q)),
-            "T": kin,
-            "T_eta_err": 0.5 * float(eta @ eta) - kin,
-            "lam": f.lam,
-        }
-        if law.kind == "eqv" and np.ndim(law.gain) == 0:
-            Q88 = eqv_feedback_scalar(Mth, thetadot, gain=float(law.gain))
-            Q87 = eqv_feedback(f.C, f.S, thetadot, gain=law.gain)
-            out["dev_87_88"] = float(np.linalg.norm(Q87 - Q88) / max(float(np.linalg.norm(Q88)), 1e-300))
-        return out
-
-    return signals
-
-
-def chain_signals_batch(law: ChainLaw, n: int) -> Callable[..., dict[str, Any]]:
-    """The signals of :func:`chain_signals` for n runs recorded together (``simulate_batch``): the
-    eigenfactors of each run's M_theta warm-started from that run's previous record."""
+def chain_signals(law: ChainLaw, n: int) -> Callable[..., dict[str, Any]]:
+    """Recorded signals of n chain runs recorded together (``simulate_batch``): theta, theta-dot, eta,
+    Q_theta, |Q|, T, 1/2 eta^T eta - T, the eigenvalues, and for an EQV law with a scalar gain the
+    relative difference between (3.87) and (3.88). The eigenfactors of each run's M_theta are
+    warm-started from that run's previous record."""
     tracker = ChainLaw(law.system, "eqv", 1.0)  # factors only: its own warm starts, apart from the law's
     tracker.start(n)
     T, Ti = law.T, law.Ti
@@ -154,7 +123,7 @@ def run_chains(
     label: str,
 ) -> list[Trajectory]:
     """Closed-loop runs of one chain law from B initial states together (``simulate_batch``), with the
-    signals of :func:`chain_signals_batch`; a run that fails is a partial trajectory (``complete`` False)."""
+    signals of :func:`chain_signals`; a run that fails is a partial trajectory (``complete`` False)."""
     law = ChainLaw(system, kind, gain)
     try:
         trajs = simulate_batch(
@@ -164,7 +133,7 @@ def run_chains(
             dt=params["dt"],
             q0=q0,
             v0=v0,
-            signals=chain_signals_batch(law, len(q0)),
+            signals=chain_signals(law, len(q0)),
             sinks=ctx.sinks_for(label) if ctx is not None else (),
             progress=bool(ctx and ctx.progress),
             label=label,
@@ -229,20 +198,12 @@ def three_link_system(params: dict[str, Any]) -> System:
 def run_chain(
     system: System, kind: str, gain: float | np.ndarray, params: dict[str, Any], ctx: Context | None, label: str
 ) -> Trajectory:
-    """One closed-loop run of a chain law with the recorded signals of :func:`chain_signals`."""
-    law = ChainLaw(system, kind, gain)
-    traj = simulate(
-        system,
-        law,
-        t_final=params["t_final"],
-        dt=params["dt"],
-        signals=chain_signals(law),
-        sinks=ctx.sinks_for(label) if ctx is not None else (),
-        progress=bool(ctx and ctx.progress),
-        label=label,
-    )
-    traj.signals["max_sweeps"] = np.full(len(traj.t), float(law.max_sweeps))
-    return traj
+    """One closed-loop run of a chain law from the system's initial state (:func:`run_chains` with one run)."""
+    q0, v0 = system.initial_state()
+    (tr,) = run_chains(system, kind, gain, q0[None], v0[None], params, ctx, label)
+    if not tr.complete:
+        raise PartialRunError(f"{label} run failed: {tr.error}", tr)
+    return tr
 
 
 def chain_peak_effort(system: System, kind: str, params: dict[str, Any]) -> Callable[[float], float]:
