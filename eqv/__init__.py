@@ -2,7 +2,8 @@
 
 Subpackages: :mod:`eqv.attitude` (stereographic attitude coordinates), :mod:`eqv.models`
 (the dissertation's MJCF models), :mod:`eqv.system` (the MuJoCo bridge), :mod:`eqv.sim`
-(the closed-loop simulation loop and recorder), :mod:`eqv.lab` (the application: studies, runner, CLI, report).
+(the closed-loop simulation loop and recorder: a package, one module per concept, listed in its
+docstring), :mod:`eqv.lab` (the application: studies, runner, CLI, report).
 """
 
 import os as _os

@@ -1,5 +1,6 @@
 """The layers: the library (eqv outside eqv.lab) imports nothing of the application or of viz;
-controllers/ is a leaf that needs numpy only; viz/ does not reach into the application.
+controllers/ is a leaf that needs numpy only; viz/ does not reach into the application; inside the
+simulation package eqv.sim each module imports only the ones below it (no cycles).
 
 Checked twice: statically (every import statement of every module, including the ones inside
 functions) and dynamically (importing every library module in a fresh interpreter loads no module
@@ -69,3 +70,36 @@ def test_importing_the_library_loads_no_application_module() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "", f"importing the library loaded: {out.stdout.strip()}"
+
+
+#: The modules of eqv.sim, lowest first: each may import only the ones before it (the package's
+#: ``__init__`` re-exports them all).
+SIM_LAYERS = (
+    "stops",
+    "records",
+    "switching",
+    "plants",
+    "engines",
+    "kernel",
+    "batch_law",
+    "batch",
+    "batch_loop",
+    "adaptive",
+    "loop",
+)
+
+
+def test_the_sim_layers_list_every_module() -> None:
+    found = {p.stem for p in (ROOT / "eqv" / "sim").glob("*.py")} - {"__init__"}
+    assert found == set(SIM_LAYERS), f"eqv/sim modules not in SIM_LAYERS or gone: {sorted(found ^ set(SIM_LAYERS))}"
+
+
+@pytest.mark.parametrize("name", SIM_LAYERS)
+def test_sim_modules_import_only_lower_ones(name: str) -> None:
+    path = ROOT / "eqv" / "sim" / f"{name}.py"
+    lower = {f"eqv.sim.{m}" for m in SIM_LAYERS[: SIM_LAYERS.index(name)]}
+    used = {m for m in _imports(path) if m == "eqv.sim" or m.startswith("eqv.sim.")}
+    bad = sorted(m for m in used if m not in lower and ".".join(m.split(".")[:3]) not in lower)
+    assert not bad, f"eqv/sim/{name}.py imports {bad}; it may import only {sorted(lower)}"
+    relative = [n for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.ImportFrom) and n.level]
+    assert not relative, f"eqv/sim/{name}.py: use absolute imports (eqv.sim.<module>), as the layering check reads them"

@@ -1,0 +1,564 @@
+"""The MuJoCo plant: :class:`BatchPlant`, B runs of a :class:`~eqv.system.System` stepped by MuJoCo 4's
+RK4 written out by hand with the law at every stage (per-run switch location included), and
+:class:`_OneRun`, its single-run path on one ``MjData`` with a scalar law.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any, Sequence
+
+import mujoco
+import numpy as np
+
+from eqv.errors import InputError, SimulationError
+from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
+from eqv.sim.batch_law import _ScalarLaws
+from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
+from eqv.sim.kernel import _RK4_B, _one_stage_kernel
+from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
+from eqv.system import System
+
+_NO_ROWS = np.zeros((0, 0))
+
+_ONE_STAGE: Any = "unset"
+
+
+class _OneRun:
+    """One run on one MjData with a scalar law: the hand RK4 on (nq,), (nv,) states with MuJoCo's own
+    ``mj_integratePos``, for the single-run loop (:func:`simulate`). It is a plant of
+    :func:`_step_across`, so one run's switches are located exactly as they always were."""
+
+    def __init__(self, plant: "BatchPlant", law: Any) -> None:
+        self.plant = plant
+        eng: _DataEngine = plant.engine
+        self.m, self.d = eng.model, eng.data
+        d = self.d
+        self.qpos, self.qvel, self.qfrc, self.qacc = d.qpos, d.qvel, d.qfrc_applied, d.qacc
+        self.law = law
+        self.nv = plant.nv
+        self.hold = plant.hold
+        self.quat_dofs = np.array([va for _, va in plant.layout.quats], dtype=np.int64)
+        self.plain = plant.layout.plain
+        self.q0 = plant.q[0]
+        self.v0 = plant.v[0]
+        self.evaluations = 0
+        self._warning = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        self.nq = plant.nq
+        self._W = np.zeros((11, max(plant.nq, plant.nv)))
+        self._maddr, self._daddr = int(self.m._address), int(self.d._address)
+
+    def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q, v = self.q0, self.v0
+        if switched:
+            law.select(q, v)
+        self.qpos[:] = q
+        self.qvel[:] = v
+        if self.law is None:
+            self.qfrc[:] = 0.0
+        else:
+            self.evaluate(t, q, v)
+        self.d.time = t
+        mujoco.mj_forward(self.m, self.d)
+        return q[None, :], v[None, :], self.qfrc.copy()[None, :]
+
+    def check(self, t: float) -> None:
+        if self._warning.number > 0:
+            raise SimulationError(f"MuJoCo reported a non-finite or huge acceleration at t = {t:.6g}")
+
+    # plant protocol of _step_across
+    def q(self) -> np.ndarray:
+        return self.q0
+
+    def v(self) -> np.ndarray:
+        return self.v0
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.q0, self.v0  # states are never changed in place
+
+    def restore(self, state: tuple[np.ndarray, np.ndarray]) -> None:
+        self.q0, self.v0 = state
+
+    def end_split(self, start: Any, dt: float) -> None:
+        pass
+
+    def evaluate(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The law's force at (t, q, v), checked and put in qfrc_applied."""
+        tau = self.law(t, q, v)
+        if not isinstance(tau, np.ndarray):
+            tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.nv,):  # never broadcast: a (1,) force on every dof is a bug
+            raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
+        if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
+            raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {t:.6g}")
+        self.qfrc[:] = tau
+        self.evaluations += 1
+        return tau
+
+    def accel(self, t: float, q: np.ndarray, v: np.ndarray, first: bool = False) -> np.ndarray:
+        self.qpos[:] = q
+        self.qvel[:] = v
+        if self.law is not None and (first or not self.hold):
+            self.evaluate(t, q, v)
+        mujoco.mj_forwardSkip(self.m, self.d, 0, 1)
+        return self.qacc.copy()
+
+    def integrate(self, q0: np.ndarray, dv: np.ndarray, h: float) -> np.ndarray:
+        if self.plain:
+            return q0 + dv * h
+        q = q0.copy()
+        mujoco.mj_integratePos(self.m, q, dv, h)
+        return q
+
+    def correct(self, v: np.ndarray, dv: np.ndarray, h: float) -> np.ndarray:
+        return v if not self.quat_dofs.size else rk_correct(v, dv, h, self.quat_dofs)
+
+    def _advance_free(self, h: float) -> None:
+        """An uncontrolled step: ``mj_step`` (RK4) on the private model, which equals the hand RK4."""
+        m, d = self.m, self.d
+        self.qpos[:] = self.q0
+        self.qvel[:] = self.v0
+        self.qfrc[:] = 0.0
+        m.opt.timestep = h
+        try:
+            mujoco.mj_step(m, d)
+        finally:
+            m.opt.timestep = self.plant.dt
+        self.q0, self.v0 = self.qpos.copy(), self.qvel.copy()
+
+    def _advance_plain(self, t0: float, h: float) -> None:
+        """The step of a hinge/slide model: the stage arithmetic in one compiled call per stage
+        (:func:`eqv.lie.rk_plain_stage`), reading qacc and writing qpos/qvel of the MjData in place."""
+        W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
+        m, d, law, fwd = self.m, self.d, self.law, mujoco.mj_forwardSkip
+        W[0, : self.nq] = self.q0
+        W[1, : self.nv] = self.v0
+        qpos[:] = self.q0
+        qvel[:] = self.v0
+        hold = self.hold
+        for i, t in ((1, t0), (2, t0 + 0.5 * h), (3, t0 + 0.5 * h), (4, t0 + h)):
+            if law is not None and (i == 1 or not hold):
+                self.evaluate(t, qpos.copy(), qvel.copy())
+            fwd(m, d, 0, 1)
+            rk_plain_stage(i, W, qpos, qvel, qacc, h)
+        self.q0, self.v0 = qpos.copy(), qvel.copy()
+
+    def _advance_fused(self, kern: Any, t0: float, h: float) -> None:
+        """The step with each stage's arithmetic and MuJoCo calls in one compiled call (the law between)."""
+        W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
+        W[0, : self.nq] = self.q0
+        W[1, : self.nv] = self.v0
+        qpos[:] = self.q0
+        qvel[:] = self.v0
+        hold = self.hold
+        m, d, quat = self._maddr, self._daddr, self.quat_dofs
+        hh = t0 + 0.5 * h
+        for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
+            if i == 0 or not hold:
+                self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
+            kern(i, W, qpos, qvel, qacc, h, m, d, quat)
+        if self.plant._warm:
+            self.d.qacc_warmstart[:] = W[5, : self.nv]
+        self.q0, self.v0 = qpos.copy(), qvel.copy()
+
+    def advance(self, t0: float, h: float) -> None:
+        """One MuJoCo 4 RK4 step (mj_RungeKutta with rkCorrectVel) of length h from the current state."""
+        if self.law is None:  # nothing to evaluate at the stages: MuJoCo's own RK4 is the same step
+            return self._advance_free(h)
+        if self.plain and not self.plant._warm:
+            return self._advance_plain(t0, h)
+        global _ONE_STAGE
+        if isinstance(_ONE_STAGE, str):
+            _ONE_STAGE = _one_stage_kernel()
+        if _ONE_STAGE is not None and not self.plain:
+            return self._advance_fused(_ONE_STAGE, t0, h)
+        q0, v0 = self.q0, self.v0
+        integrate, correct, accel = self.integrate, self.correct, self.accel
+        F0 = accel(t0, q0, v0, True)
+        dv = 0.5 * v0
+        v1 = v0 + (0.5 * F0) * h
+        F1 = accel(t0 + 0.5 * h, integrate(q0, dv, h), v1)
+        c1 = correct(v1, dv, h)
+        dv = 0.5 * c1
+        v2 = v0 + (0.5 * F1) * h
+        F2 = accel(t0 + 0.5 * h, integrate(q0, dv, h), v2)
+        c2 = correct(v2, dv, h)
+        v3 = v0 + F2 * h
+        F3 = accel(t0 + h, integrate(q0, c2, h), v3)
+        c3 = correct(v3, c2, h)
+        b0, b1, b2, b3 = _RK4_B
+        if self.plant._warm:
+            self.d.qacc_warmstart[:] = F3
+        self.q0 = integrate(q0, v0 * b0 + c1 * b1 + c2 * b2 + c3 * b3, h)
+        self.v0 = v0 + (F0 * b0 + F1 * b1 + F2 * b2 + F3 * b3) * h
+
+
+def _may_constrain(m: mujoco.MjModel) -> bool:
+    """Whether the constraint solver can act (equalities, limits, contacts not disabled)."""
+    if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT:
+        return False
+    return bool(
+        m.neq or np.any(m.jnt_limited) or np.any(m.tendon_limited) or np.any(m.geom_contype & m.geom_conaffinity)
+    )
+
+
+def _smooth_acc(data: Any, tau: np.ndarray) -> np.ndarray:
+    """qacc = M^-1 (qfrc_passive - qfrc_bias + tau): mj_fwdAcceleration without actuators or constraints."""
+    rhs = data.qfrc_passive - data.qfrc_bias + tau
+    return np.linalg.solve(data.M, rhs[:, :, None])[:, :, 0]
+
+
+class BatchPlant:
+    """B runs of a :class:`System` stepped by MuJoCo 4's RK4 written out by hand, the law at every stage.
+
+    Each step is :func:`mujoco.mj_RungeKutta` (tableau, ``mj_integratePos`` stage positions, the RKMK
+    velocity correction ``rkCorrectVel`` of ball/free joints, :mod:`eqv.lie`) on arrays with a leading
+    run axis; every stage is one MuJoCo forward of the runs concerned (a ``mujoco.batch.Batch`` call,
+    or ``mj_forward`` on one ``MjData`` for a single run) with the law's generalised force in
+    ``qfrc_applied``. No process-global callback is involved, so plants in different threads are
+    independent. A run that fails (non-finite state or force, MuJoCo's bad-acceleration warning, a law
+    raising) is dropped from the stepping with its message; the others go on.
+    """
+
+    def __init__(
+        self,
+        system: System,
+        law: Any,
+        n: int,
+        *,
+        dt: float,
+        hold: bool = False,
+        threads: int = 1,
+        model_fields: dict[str, np.ndarray] | None = None,
+        models: Sequence[mujoco.MjModel] | None = None,
+        engine: str = "auto",
+    ) -> None:
+        self.system = system
+        self.model = copy.deepcopy(system.model)
+        self.model.opt.timestep = dt
+        self.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+        self.n, self.nq, self.nv = n, self.model.nq, self.model.nv
+        self.dt, self.hold = dt, hold
+        self.layout = _Layout(self.model)
+        self.law = law
+        self.switched = law is not None and (law.switched if isinstance(law, _ScalarLaws) else _is_switched(law, True))
+        self.needs: tuple[str, ...] = tuple(getattr(law, "needs", ()) or ()) if law is not None else ()
+        m0 = self.model
+        # a law that reads MjData at each stage already has M, bias and passive forces from the position
+        # and velocity stages: without actuators or constraints, qacc = M^-1 (passive - bias + tau)
+        # (mj_fwdAcceleration) is one batched solve instead of a second full forward
+        quiet_actuators = m0.na == 0 and not (
+            np.any(m0.actuator_biastype) or np.any(m0.actuator_dyntype) or np.any(m0.actuator_damping)
+        )  # with ctrl = 0 (never written here) they apply no force
+        self._smooth = bool(self.needs) and quiet_actuators and not _may_constrain(m0)
+        self._fields = (
+            tuple(dict.fromkeys(self.needs + ("M", "qfrc_bias", "qfrc_passive"))) if self._smooth else self.needs
+        )
+        use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
+        if use_data:
+            if n != 1:
+                raise InputError("the single-MjData engine runs one simulation")
+            if models is not None:
+                self.model = copy.deepcopy(models[0])
+                self.model.opt.timestep = dt
+                self.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+                self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+            self.engine: Any = _DataEngine(self.model)
+            if model_fields:
+                for name, values in model_fields.items():
+                    target = getattr(self.model, name, None)
+                    if not isinstance(target, np.ndarray):
+                        raise InputError(f"model field {name!r} is not an MjModel array")
+                    target[...] = np.asarray(values)[0]
+                mujoco.mj_setConst(self.model, self.engine.data)
+        else:
+            run_models = None
+            if models is not None:
+                run_models = []
+                for mm in models:
+                    c = copy.deepcopy(mm)
+                    c.opt.timestep = dt
+                    c.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+                    c.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+                    run_models.append(c)
+            self.engine = _BatchEngine(self.model, n, threads, self._fields, model_fields, run_models)
+        self.q = np.zeros((n, self.nq))
+        self.v = np.zeros((n, self.nv))
+        self.evaluations = np.zeros(n, dtype=np.int64)
+        self._held: np.ndarray | None = None
+        self._fail: dict[int, BaseException] = {}
+        self._held_sub: np.ndarray | None = None
+        self._zero = np.zeros((n, self.nv))
+        self._dts = np.full(n, float(dt))
+        self._zeros_t = np.zeros(n)
+        self._one: _OneRun | None = None
+        self._scalar: Any = None
+        if isinstance(self.engine, _DataEngine) and (
+            law is None or (isinstance(law, _ScalarLaws) and len(law.laws) == 1)
+        ):
+            self._scalar = None if law is None else law.laws[0]
+            self._one = _OneRun(self, self._scalar)
+        self._warm = _may_constrain(self.model)
+
+    # -------------------------------------------------------------- one law evaluation and one forward
+    def _law(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        """The law's forces for runs ids; a run whose law raises or returns a non-finite force fails
+        (its force is zero for the rest of the step, which is then discarded)."""
+        law = self.law
+        try:
+            tau = np.asarray(law.batch(t, q, v, ids, data), dtype=float)
+        except Exception as exc:
+            tau = np.zeros((len(ids), self.nv))
+            if len(ids) == 1:
+                self._fail.setdefault(int(ids[0]), exc)
+            else:
+                for k, i in enumerate(ids):  # find the runs that raise; the others keep their forces
+                    sub = None if data is None else StageData({f: a[k : k + 1] for f, a in data.__dict__.items()})
+                    try:
+                        tau[k] = law.batch(t[k : k + 1], q[k : k + 1], v[k : k + 1], ids[k : k + 1], sub)[0]
+                    except Exception as e:
+                        self._fail.setdefault(int(i), e)
+        if tau.shape != (len(ids), self.nv):
+            raise InputError(f"the law must return forces of shape ({len(ids)}, {self.nv}), got {tau.shape}")
+        s = tau.sum(axis=1)
+        if not np.isfinite(s).all():  # a NaN or inf entry makes the sum non-finite
+            for r in np.flatnonzero(~np.isfinite(s)):
+                self._fail.setdefault(
+                    int(ids[r]),
+                    SimulationError(f"controller returned a non-finite force {tau[r].tolist()} at t = {t[r]:.6g}"),
+                )
+            tau = np.where(np.isfinite(s)[:, None], tau, 0.0)
+        if len(ids) == self.n:
+            self.evaluations += 1
+        else:
+            self.evaluations[ids] += 1
+        return tau
+
+    def _accel(
+        self, ids: np.ndarray, full: bool, t: np.ndarray, q: np.ndarray, v: np.ndarray, first: bool = False
+    ) -> np.ndarray:
+        eng = self.engine
+        eng.set(ids, full, q, v)
+        if self.law is None:
+            tau = self._zero[: len(ids)]
+        elif self.hold and not first:
+            tau = self._held if full else self._held_sub  # type: ignore[assignment]
+            if self._smooth:
+                return _smooth_acc(eng.stage(ids, full, self._fields), tau)
+        else:
+            data = eng.stage(ids, full, self._fields) if self.needs else None
+            tau = self._law(t, q, v, ids, data)
+            if self.hold:
+                self._held, self._held_sub = tau, tau
+            if self._smooth:
+                return _smooth_acc(data, tau)
+        return eng.accel(ids, full, tau)
+
+    def rk4(
+        self, ids: np.ndarray, full: bool, q0: np.ndarray, v0: np.ndarray, t0: Any, h: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One MuJoCo 4 RK4 step of length h (float, or (k,) per run) of the runs ids from (q0, v0) at t0.
+
+        The stages of ``mj_RungeKutta``: X_i = X_0 '+' h sum_j A_ij X_j, stage velocities corrected by
+        ``rkCorrectVel`` before they enter the position sums, then the B-weighted combination
+        (:func:`eqv.lie.rk_stage`, :func:`eqv.lie.rk_final`).
+        """
+        lay = self.layout
+        k = len(ids)
+        hr = self._dts[:k] if not isinstance(h, np.ndarray) else h
+        t0 = t0 + self._zeros_t[:k]
+        th = t0 + 0.5 * hr
+        F0 = self._accel(ids, full, t0, q0, v0, first=True)
+        c0, dv1, q1, v1 = rk_stage(q0, v0, v0, _NO_ROWS, F0, 0.5, hr, lay.lin, lay.quat)
+        F1 = self._accel(ids, full, th, q1, v1)
+        c1, dv2, q2, v2 = rk_stage(q0, v0, v1, dv1, F1, 0.5, hr, lay.lin, lay.quat)
+        F2 = self._accel(ids, full, th, q2, v2)
+        c2, dv3, q3, v3 = rk_stage(q0, v0, v2, dv2, F2, 1.0, hr, lay.lin, lay.quat)
+        F3 = self._accel(ids, full, t0 + hr, q3, v3)
+        if self._warm:  # MuJoCo 4 warm-starts the next step's constraint solve from the last stage
+            self.engine.warm(ids, full, F3)
+        return rk_final(q0, v0, c1, c2, v3, dv3, F0, F1, F2, F3, hr, lay.lin, lay.quat)
+
+    # -------------------------------------------------------------- state, steps, records
+    def set_state(self, q: np.ndarray, v: np.ndarray) -> None:
+        self.q = np.array(q, dtype=float).reshape(self.n, self.nq)
+        self.v = np.array(v, dtype=float).reshape(self.n, self.nv)
+        if self._one is not None:
+            self._one.q0, self._one.v0 = self.q[0].copy(), self.v[0].copy()
+
+    def take_failures(self) -> dict[int, Any]:
+        out, self._fail = self._fail, {}
+        return out
+
+    def step(self, ids: np.ndarray, t0: float, dt: float, switched: bool) -> None:
+        """Advance the runs ids by one step dt from t0 (splitting it at the law's switches for the runs
+        that cross one); failures are collected for :meth:`take_failures`."""
+        one = self._one
+        if one is not None:  # one run, scalar law: errors propagate to the single-run loop
+            if switched:
+                _step_across(one, t0, dt, self._scalar)
+            else:
+                one.advance(t0, dt)
+            one.check(t0 + dt)
+            self.q, self.v = one.q0[None, :], one.v0[None, :]
+            return
+        full = len(ids) == self.n
+        q0 = self.q if full else self.q[ids]
+        v0 = self.v if full else self.v[ids]
+        if switched:
+            q1, v1 = self._step_switched(ids, full, q0, v0, t0, dt)
+        else:
+            q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)
+        for i, msg in self.engine.failed(ids):
+            self._fail.setdefault(i, SimulationError(msg))
+        s = q1.sum(axis=1) + v1.sum(axis=1)
+        if not np.isfinite(s).all():
+            for k in np.flatnonzero(~np.isfinite(s)):
+                self._fail.setdefault(int(ids[k]), SimulationError(f"the state became non-finite at t = {t0 + dt:.6g}"))
+        if full:
+            self.q, self.v = q1, v1
+        else:
+            q, v = self.q.copy(), self.v.copy()
+            q[ids], v[ids] = q1, v1
+            self.q, self.v = q, v
+
+    def _step_switched(
+        self, ids: np.ndarray, full: bool, q0: np.ndarray, v0: np.ndarray, t0: float, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        law = self.law
+        law.select_batch(q0, v0, ids)
+        f0 = law.switch_batch(q0, v0, ids)
+        s0 = np.sign(f0)
+        q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)
+        f1 = law.switch_batch(q1, v1, ids)
+        cross = ~np.all(np.sign(f1) == s0, axis=1) & np.isfinite(
+            q1.sum(axis=1) + v1.sum(axis=1)
+        )  # a blown-up run fails
+        if not cross.any():
+            return q1, v1
+        k = np.flatnonzero(cross)  # only the runs that cross a switch in this step split it
+        qk, vk = self._split(ids[k], q0[k], v0[k], s0[k], f0[k], f1[k], t0, dt)
+        q1, v1 = q1.copy(), v1.copy()
+        q1[k], v1[k] = qk, vk
+        return q1, v1
+
+    def _split(
+        self,
+        ids: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
+        s0: np.ndarray,
+        f0: np.ndarray,
+        f1: np.ndarray,
+        t0: float,
+        dt: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The runs ids cross a switch within the step: bracket each run's earliest crossing to
+        DISCONTINUITY_TOL s on the old branch (:meth:`_bracket`), switch branch there and take the rest
+        of the step, as :func:`_step_across` does for one run; vectorised over the runs."""
+        law, rk4 = self.law, self.rk4
+        n = len(ids)
+        done = np.zeros(n)
+        q, v, s0 = q.copy(), v.copy(), s0.copy()
+        q_out, v_out = np.empty_like(q), np.empty_like(v)
+        pending = np.ones(n, dtype=bool)
+        o = np.arange(n)
+        fs, fe = f0, f1
+        while True:
+            hi = self._bracket(ids[o], q[o], v[o], s0[o], fs, fe, t0 + done[o], dt - done[o])
+            qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], hi)  # on the old branch just past the crossing
+            done[o] += hi
+            q[o], v[o] = qa, va
+            law.select_batch(q[o], v[o], ids[o])
+            fs = law.switch_batch(q[o], v[o], ids[o])
+            s0[o] = np.sign(fs)
+            h = dt - done[o]
+            qa, va = rk4(ids[o], False, q[o], v[o], t0 + done[o], h)
+            fe = law.switch_batch(qa, va, ids[o])
+            same = np.all(np.sign(fe) == s0[o], axis=1) | (h <= DISCONTINUITY_TOL)
+            same |= ~np.isfinite(qa.sum(axis=1) + va.sum(axis=1))
+            fin = o[same]
+            q_out[fin], v_out[fin] = qa[same], va[same]
+            pending[fin] = False
+            if not pending.any():
+                return q_out, v_out
+            fs, fe = fs[~same], fe[~same]
+            o = o[~same]
+
+    def _bracket(
+        self,
+        ids: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
+        s0: np.ndarray,
+        f_lo: np.ndarray,
+        f_hi: np.ndarray,
+        t0: np.ndarray,
+        h: np.ndarray,
+    ) -> np.ndarray:
+        """Sub-step lengths hi (k,) just past each run's earliest crossing within h: the crossing is
+        bracketed as [lo, hi] with hi - lo <= DISCONTINUITY_TOL, no sign change at lo and one at hi.
+
+        The bracket shrinks by the Illinois variant of regula falsi on g = min_j s0_j f_j (negative
+        exactly where a component's sign differs from s0), nudged to land within TOL/2 of a bracket end
+        once close, and by bisection where that stalls or a switch value was exactly zero at the start;
+        a handful of sub-steps instead of ~37 bisections per crossing.
+        """
+        law, rk4, tol = self.law, self.rk4, DISCONTINUITY_TOL
+        lo, hi = np.zeros(len(ids)), np.array(h, dtype=float)
+        g_lo = np.min(s0 * f_lo, axis=1)
+        g_hi = np.min(s0 * f_hi, axis=1)
+        secant = (g_lo > 0) & np.all(s0 != 0, axis=1) & np.isfinite(g_hi)
+        side = np.zeros(len(ids))
+        slow = np.zeros(len(ids), dtype=np.int64)
+        last = np.full(len(ids), np.nan)
+        while True:
+            wide = hi - lo > tol
+            if not wide.any():
+                return hi
+            w = np.flatnonzero(wide)
+            a, b, ga, gb = lo[w], hi[w], g_lo[w], g_hi[w]
+            mid = 0.5 * (a + b)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = (a * gb - b * ga) / (gb - ga)
+            ok = secant[w] & (slow[w] < 2) & np.isfinite(x)
+            # converged onto one end: step 0.9 TOL past it, so that the bracket closes at the next update
+            near = ok & (np.abs(x - last[w]) < 0.5 * tol)
+            x = np.where(near, np.where(side[w] < 0, last[w] - 0.9 * tol, last[w] + 0.9 * tol), x)
+            x = np.where(ok, np.clip(x, a + 0.05 * tol, b - 0.05 * tol), mid)
+            last[w] = x
+            qa, va = rk4(ids[w], False, q[w], v[w], t0[w], x)
+            f = law.switch_batch(qa, va, ids[w])
+            crossed = ~np.all(np.sign(f) == s0[w], axis=1)
+            g = np.min(s0[w] * f, axis=1)
+            hi[w] = np.where(crossed, x, b)
+            lo[w] = np.where(crossed, a, x)
+            g_hi[w] = np.where(crossed, g, gb)
+            g_lo[w] = np.where(crossed, np.where(side[w] < 0, 0.5 * ga, ga), g)  # Illinois: halve the kept end
+            g_hi[w] = np.where(~crossed & (side[w] > 0), 0.5 * g_hi[w], g_hi[w])
+            side[w] = np.where(crossed, -1.0, 1.0)
+            shrunk = (hi[w] - lo[w]) <= 0.5 * (b - a)
+            slow[w] = np.where(shrunk, 0, np.where(ok, slow[w] + 1, 0))
+
+    def observe(self, ids: np.ndarray, t: float, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, v, tau) of the runs ids at a recorded state, after a full forward (derived fields, energy)."""
+        if self._one is not None:
+            return self._one.observe(t, self._scalar, switched)
+        full = len(ids) == self.n
+        q = self.q if full else self.q[ids]
+        v = self.v if full else self.v[ids]
+        if switched:
+            self.law.select_batch(q, v, ids)
+        eng = self.engine
+        eng.set(ids, full, q, v)
+        if self.law is None:
+            tau = self._zero[: len(ids)]
+        else:
+            data = eng.stage(ids, full, self._fields) if self.needs else None
+            tau = self._law(np.full(len(ids), t), q, v, ids, data)
+            if self.hold:
+                self._held, self._held_sub = tau, tau
+        eng.accel(ids, full, tau, sensors=True)
+        return q, v, np.array(tau, dtype=float)
