@@ -235,7 +235,7 @@ class _BatchEngine:
         self.bound: dict[str, np.ndarray] = {name: b.bind(name) for name in RECORD_FIELDS}
         self.needs = tuple(needs)
         for name in self.needs:
-            self.bound[name if name != "M" else "M"] = b.bind(name)
+            self.bound[name] = b.bind(name)
         self._stage = (
             int(mujoco.mjtStage.mjSTAGE_POS)
             if POSITION_FIELDS.issuperset(self.needs)

@@ -14,8 +14,7 @@ import numpy as np
 from eqv.lie import _correct_into
 
 # ----------------------------------------------------------------------------- single-run stage kernel
-# MuJoCo 4's RK4 tableau (mj_RungeKutta): stage weights A, nodes C, combination weights B.
-_RK4_C = (0.5, 0.5, 1.0)
+# MuJoCo 4's RK4 combination weights B (mj_RungeKutta; the stage nodes 0.5, 0.5, 1 are in the kernel).
 _RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
 
