@@ -154,8 +154,8 @@ def test_wheel_speed_limit_is_reported_not_clipped() -> None:
     sat = res.metrics["vscmg"]["wheel_saturation"]
     assert sat["saturated"] and sat["max_abs_Omega"] > 15.0 and sat["first_time"] < 1.0
     assert np.max(np.abs(res.trajectory["Omega"])) > 15.0  # the law ran on unclipped
-    failed = [c for c in res.checks if not c.ok]
-    assert any("SATURATION" in c.detail for c in failed)
+    exceeded = [c for c in res.checks if c.kind == "limit" and c.status == "exceeded"]
+    assert exceeded and all("SATURATION" in c.detail and c.ok for c in exceeded)  # reported, not a failure
 
 
 @pytest.mark.parametrize(

@@ -60,7 +60,9 @@ def test_short_run_produces_what_the_study_declares(name):
     doc = json.loads(json.dumps(_jsonable(result.metrics)))  # JSON-able; NaN/inf become None ("not measured")
     for key, value in _flat(doc):
         assert value is None or isinstance(value, (bool, int, str)) or math.isfinite(value), (name, key)
-    assert result.checks and all(isinstance(c, Check) and c.kind in ("verification", "claim") for c in result.checks)
+    assert result.checks and all(
+        isinstance(c, Check) and c.kind in ("verification", "claim", "limit") for c in result.checks
+    )
     assert all(isinstance(c.passed, bool) for c in result.checks if c.kind == "verification")
     assert all(isinstance(r, Row) and r.quantity for r in result.rows)
     assert wall < 60, f"{name}: the quick run took {wall:.1f} s"

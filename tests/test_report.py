@@ -123,6 +123,24 @@ def test_claims_table_and_changed_claims(tmp_path):
     assert "| [two-link](#two-link) | 3.5.1 | 3/4 | **FAIL** |" in text
 
 
+def test_an_exceeded_limit_is_listed_and_does_not_fail_the_study(tmp_path):
+    res = _results("vscmg-velocity", "4.3.1", [True])
+    res["checks"].append(
+        {
+            "name": "vscmg: wheel speeds within the limit",
+            "kind": "limit",
+            "passed": False,
+            "status": "exceeded",
+            "detail": "SATURATION: wheel(s) [3] exceeded",
+        }
+    )
+    (tmp_path / "vscmg-velocity").mkdir()
+    (tmp_path / "vscmg-velocity" / "results.json").write_text(json.dumps(res))
+    text = write_report(tmp_path)[0].read_text()
+    assert "| exceeded | vscmg: wheel speeds within the limit | SATURATION: wheel(s) [3] exceeded |" in text
+    assert "| [vscmg-velocity](#vscmg-velocity) | 4.3.1 | 2/2 | PASS |" in text
+
+
 def test_report_bad_input(tmp_path):
     with pytest.raises(ValueError, match="directory"):
         write_report(tmp_path / "missing")

@@ -296,3 +296,23 @@ def test_cli_errors_are_one_line(tmp_path):
     ]:
         r = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and match in r.stderr and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+
+
+def test_a_row_has_a_column_per_check_kind_and_an_exceeded_limit_is_ok():
+    from eqv.lab.studies.registry import Check, StudyResult, claim, limit
+
+    res = StudyResult(
+        {"x": 1.0},
+        {},
+        [
+            Check("identity", True, "1e-15"),
+            claim("tumbles", False, "0", ref="Fig 2.5", expected="not reproduced", why="a reason"),
+            limit("wheel speeds within the limit", False, "SATURATION"),
+        ],
+        {},
+    )
+    row = sweep._row({"run_id": 0, "seed": 0, "params": {"K": 1.0}})
+    sweep._finish(row, res, 0, None)
+    assert row["v.identity"] == "passed" and row["c.tumbles"] == "not reproduced"
+    assert row["l.wheel speeds within the limit"] == "exceeded" and row["status"] == "ok"
+    assert row["m.x"] == 1.0 and row["failed_checks"] == [] and row["claims_changed"] == []

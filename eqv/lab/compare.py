@@ -72,6 +72,7 @@ def compare(
     mcols = [c for c in _numeric_columns(rows, "m.") if not metrics or any(c[2:].startswith(m) for m in metrics)]
     vcols = sorted({k for r in rows for k in r if k.startswith("v.")})
     ccols = sorted({k for r in rows for k in r if k.startswith("c.")})
+    lcols = sorted({k for r in rows for k in r if k.startswith("l.")})
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault(_group_key(r, by), []).append(r)
@@ -104,6 +105,13 @@ def compare(
                 seen = [r.get(c) for r in grp if r.get(c) is not None]
                 if seen:
                     lines.append(f"| {_f(c[2:])} | {sum(v == 'passed' for v in seen) / len(seen):.1%} |")
+            lines.append("")
+        if lcols:
+            lines += ["| limit | within |", "|---|---|"]
+            for c in lcols:
+                seen = [r.get(c) for r in grp if r.get(c) is not None]
+                if seen:
+                    lines.append(f"| {_f(c[2:])} | {sum(v == 'within' for v in seen) / len(seen):.1%} |")
             lines.append("")
         if ccols:
             lines += ["| claim | reproduced | not reproduced | not evaluable |", "|---|---|---|---|"]

@@ -101,6 +101,7 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     checks = res.get("checks") or []
     ver = [c for c in checks if c.get("kind", "verification") == "verification"]
     cla = [c for c in checks if c.get("kind") == "claim"]
+    lim = [c for c in checks if c.get("kind") == "limit"]
     if ver:
         out += ["**Verifications** (our implementation)", "", "| | verification | detail |", "|---|---|---|"]
         out += [
@@ -118,6 +119,15 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
         out += [
             f"| {_claim_status(c)} | {fmt(c.get('name'))} | {fmt(c.get('ref'))} | {fmt(c.get('detail'))} |" for c in cla
         ]
+        out.append("")
+    if lim:
+        out += [
+            "**Limits** (physical limits we assume; reported, never a failure)",
+            "",
+            "| status | limit | detail |",
+            "|---|---|---|",
+        ]
+        out += [f"| {fmt(c.get('status'))} | {fmt(c.get('name'))} | {fmt(c.get('detail'))} |" for c in lim]
         out.append("")
     listed = [d / f for f in res.get("figures") or [] if (d / f).is_file()]
     figs = listed or sorted(
@@ -153,6 +163,8 @@ def _claim_status(c: dict[str, Any]) -> str:
 
 
 def _is_ok(c: dict[str, Any]) -> bool:
+    if c.get("kind") == "limit":
+        return True
     if c.get("kind", "verification") == "verification":
         return bool(c.get("passed"))
     return c.get("status") == c.get("expected", "reproduced")

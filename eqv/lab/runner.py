@@ -108,9 +108,12 @@ def table(result: StudyResult) -> str:
 
 
 def check_tag(c: Any) -> str:
-    """Console tag of a verification (PASS / FAIL) or a claim (its status; CHANGED when unexpected)."""
+    """Console tag of a verification (PASS / FAIL), a claim (its status; CHANGED when unexpected) or a
+    limit (within / exceeded)."""
     if c.kind == "verification":
         return "PASS" if c.passed else "FAIL"
+    if c.kind == "limit":
+        return f"limit {c.status}"
     if c.ok:
         return f"claim {c.status}"
     return f"CHANGED: claim {c.status}, expected {c.expected}"

@@ -318,6 +318,8 @@ def _row(r: dict[str, Any]) -> dict[str, Any]:
 
 def _finish(row: dict[str, Any], res: Any, run_id: int, traj_dir: str | None) -> None:
     """Fill ``row`` from a run's StudyResult, or from the exception that ended it (status error)."""
+    from eqv.lab.studies.registry import CHECK_KINDS
+
     if isinstance(res, Exception):  # a run that raises is a row with status error, never the end of the sweep
         row.update(status="error", error=f"{type(res).__name__}: {res}")
         return
@@ -328,7 +330,7 @@ def _finish(row: dict[str, Any], res: Any, run_id: int, traj_dir: str | None) ->
     row["failed_checks"] = failed
     row["claims_changed"] = [c.name for c in res.checks if c.kind == "claim" and not c.ok]
     for c in res.checks:
-        row[f"{'v' if c.kind == 'verification' else 'c'}.{c.name}"] = c.status
+        row[f"{CHECK_KINDS[c.kind]}.{c.name}"] = c.status
     row["status"] = "failed" if failed else "ok"
     if traj_dir is not None:
         write_trajectory(Path(traj_dir), run_id, res.trajectory)

@@ -24,7 +24,7 @@ import numpy as np
 
 from controllers import vscmg as laws
 from eqv.errors import InputError
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, limit, register
 from eqv.metrics import energy_used, intervals, settle_time
 from eqv.vscmg import (
     Law,
@@ -168,7 +168,7 @@ def _saturation_check(name: str, rep: dict[str, Any]) -> Check:
         )
     else:
         detail = f"max |Omega| = {rep['max_abs_Omega']:.3f} rad/s <= limit {rep['limit']:g}"
-    return Check(f"{name}: wheel speeds within the limit", not rep["saturated"], detail)
+    return limit(f"{name}: wheel speeds within the limit", not rep["saturated"], detail)
 
 
 def _common(params: dict[str, Any]) -> dict[str, Any]:
@@ -468,9 +468,9 @@ def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
         "acc": float(np.mean(acc["work_rate_abs"][early])),
         "cmg": float(np.mean(cm["work_rate_abs"][early])),
     }
+    late = t >= 100.0  # empty for a run shorter than 100 s: not measured (None), not a NaN
     m["work_rate_mean_after_100s"] = {
-        "acc": float(np.mean(acc["work_rate_abs"][t >= 100])),
-        "cmg": float(np.mean(cm["work_rate_abs"][t >= 100])),
+        k: float(np.mean(r["work_rate_abs"][late])) if late.any() else None for k, r in (("acc", acc), ("cmg", cm))
     }
     h_nom = float(np.asarray(plant.params.J_s)[0]) * float(p["Omega0"])
     delta_scale = h_nom**6 / float(p["h_bar"]) ** 2

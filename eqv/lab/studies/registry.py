@@ -23,13 +23,16 @@ CLAIM_STATUSES = ("reproduced", "not reproduced", "not evaluable")
 
 @dataclass(frozen=True)
 class Check:
-    """A verification or a claim, measured by the program.
+    """A verification, a claim or a limit, measured by the program.
 
     A *verification* (``kind="verification"``) proves our implementation (an identity, MuJoCo against
     an independent integration, a bound, a convergence order): it must pass. A *claim*
     (``kind="claim"``, made with :func:`claim`) is a statement of the dissertation, measured: its
     ``status`` is ``reproduced``, ``not reproduced`` or ``not evaluable``, and the study declares the
     status it ``expected`` (with ``why`` when that is not ``reproduced``), like a strict expected failure.
+    A *limit* (``kind="limit"``, made with :func:`limit`) reports whether a run stayed within a physical
+    limit that is an assumption of ours, not of the dissertation (the wheel-speed limit): status
+    ``within`` or ``exceeded``; it says something about the run, not about our code, so it never fails one.
     """
 
     name: str
@@ -46,11 +49,15 @@ class Check:
         """``passed`` / ``failed`` for a verification; the claim status for a claim."""
         if self.kind == "verification":
             return "passed" if self.passed else "failed"
+        if self.kind == "limit":
+            return "within" if self.passed else "exceeded"
         return "not evaluable" if self.passed is None else "reproduced" if self.passed else "not reproduced"
 
     @property
     def ok(self) -> bool:
-        """A verification passed, or a claim has the status the study expects."""
+        """A verification passed, a claim has the status the study expects; a limit is always ok."""
+        if self.kind == "limit":
+            return True
         return bool(self.passed) if self.kind == "verification" else self.status == self.expected
 
     def as_dict(self) -> dict[str, Any]:
@@ -85,6 +92,15 @@ def claim(
     if expected != "reproduced" and not why:
         raise ValueError(f"claim {name!r}: an expected status {expected!r} needs its reason (why)")
     return Check(name, None if holds is None else bool(holds), detail, "claim", ref, expected, why, evidence)
+
+
+def limit(name: str, within: bool, detail: str) -> Check:
+    """A limit of ours (see :class:`Check`): whether the run stayed ``within`` it; reported, never a failure."""
+    return Check(name, bool(within), detail, "limit")
+
+
+#: The kinds of :class:`Check` and their column prefixes in a sweep's run table.
+CHECK_KINDS = {"verification": "v", "claim": "c", "limit": "l"}
 
 
 @dataclass(frozen=True)
