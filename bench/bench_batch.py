@@ -19,14 +19,13 @@ VSCMG velocity steering (4.69) and the gimbal-rate servo (Table 4.1, dispersed r
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import time
 from typing import Any, Callable
 
-import mujoco
 import numpy as np
+from common import bare_step
 
 from controllers.mrp import MRPRegulator, SaturatedMRP
 from eqv import attitude as att
@@ -41,21 +40,6 @@ MAX_STEPS = 2000
 RECORD_EVERY = 10
 #: Fewer steps for the costlier spacecraft (dt = 0.05 s: 500 steps are 25 s of the manoeuvre).
 STEP_SCALE = {"spacecraft": 0.25}
-
-
-def _bare(model: mujoco.MjModel, q: np.ndarray, v: np.ndarray, dt: float, steps: int = 2000) -> float:
-    """Seconds per bare single-thread RK4 mj_step of a copy of model at step dt (min of 3)."""
-    model = copy.deepcopy(model)
-    model.opt.timestep = dt
-    model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    d = mujoco.MjData(model)
-    best = np.inf
-    for _ in range(5):
-        d.qpos[:], d.qvel[:] = q, v
-        t0 = time.process_time()
-        mujoco.mj_step(model, d, steps)
-        best = min(best, (time.process_time() - t0) / steps)
-    return best
 
 
 Case = Callable[[int], tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]]
@@ -130,7 +114,7 @@ def _measure(case: str, n: int, threads: int, single: bool) -> tuple[float, floa
     scale = next((f for key, f in STEP_SCALE.items() if key in case), 1.0)
     steps = int(scale * min(MAX_STEPS, max(50, ENV_STEPS // n)))
     model = system.model
-    bare = _bare(model, q[0], v[0], dt)
+    bare = bare_step(model, q[0], v[0], dt=dt)
     if single:
         simulate(system, law(), t_final=5 * dt, q0=q[0], v0=v[0], dt=dt)  # compile / warm up
         clock = _clock(1)

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import time
 
-import mujoco
 import numpy as np
+from common import bare_step
 
 from controllers.mrp import SaturatedMRP, mrp_regulator
 from eqv.laws import RigidBodyLoop
@@ -20,15 +20,8 @@ STEPS = 3000
 
 
 def _bare(system: System) -> float:
-    m, d = system.model, mujoco.MjData(system.model)
     q, v = system.initial_state()
-    best = np.inf
-    for _ in range(3):
-        d.qpos[:], d.qvel[:] = q, v
-        t0 = time.perf_counter()
-        mujoco.mj_step(m, d, STEPS)
-        best = min(best, (time.perf_counter() - t0) / STEPS)
-    return best
+    return bare_step(system.model, q, v, steps=STEPS, repeats=3, clock=time.perf_counter)
 
 
 def _loop(system: System, controller, record_every: int) -> float:

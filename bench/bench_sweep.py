@@ -22,15 +22,14 @@ process otherwise) by a bare single-thread RK4 ``mj_step`` of the three-link (CP
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import tempfile
 import time
 from typing import Any
 
-import mujoco
 import numpy as np
+from common import bare_step
 
 from eqv.lab import sweep
 from eqv.lab.studies import Context, get
@@ -38,22 +37,13 @@ from eqv.lab.studies import Context, get
 STUDY = "eqv-three-link-compare"
 
 
-def bare_step(steps: int = 2000) -> float:
-    """CPU seconds of one bare RK4 mj_step of the spring-free three-link at the study's step (min of 5)."""
+def bare_three_link() -> float:
+    """CPU seconds of one bare RK4 mj_step of the spring-free three-link at the study's step."""
     from eqv.lab.studies.feedback import three_link_system
 
     system = three_link_system(get(STUDY).params)
-    model = copy.deepcopy(system.model)
-    model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    d = mujoco.MjData(model)
     q, v = system.initial_state()
-    best = np.inf
-    for _ in range(5):
-        d.qpos[:], d.qvel[:] = q, v
-        t0 = time.process_time()
-        mujoco.mj_step(model, d, steps)
-        best = min(best, (time.process_time() - t0) / steps)
-    return best
+    return bare_step(system.model, q, v)
 
 
 def env_steps_per_run() -> int:
@@ -87,7 +77,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args()
     study = get(STUDY)
-    bare = bare_step()
+    bare = bare_three_link()
     cores = os.cpu_count() or 1
     rows = []
 

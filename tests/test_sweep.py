@@ -118,6 +118,13 @@ def test_batched_study_rows_equal_single_runs_and_a_blow_up_is_one_error_row(tmp
     rows = sweep.run(spec, tmp_path / "sw", workers=1, progress=False, echo=lambda *a: None).to_pylist()
     assert [r["status"] for r in rows] == ["ok", "ok", "error", "ok"]
     assert "non-finite" in rows[2]["error"] or "cannot be continued" in rows[2]["error"]
+    from eqv.lab.compare import compare
+
+    text = compare(tmp_path / "sw").read_text()  # COMPARE.md: statuses, share tables, the run to look at
+    assert "Runs: 3 ok, 0 with a failed verification, 1 errors." in text
+    assert "| EQV kinetic energy T0 exp(-2 P^eta t) (3.86) to 1e-6 at dt (RK4) | 100.0% |" in text
+    assert "| claim | reproduced | not reproduced | not evaluable |" in text
+    assert "| 2 | error |" in text and "eqv run eqv-three-link-compare --set" in text
     for r in (rows[0], rows[3]):
         d = tmp_path / f"single{r['run_id']}"
         sets = [f"thetadot0_deg={json.dumps(rates[r['run_id']])}", "t_final=2.0", "late_from=1.0"]

@@ -40,6 +40,23 @@ def _column(row: dict[str, Any], key: str) -> str:
     return f"p.{key}" if f"p.{key}" in row else f"m.{key}"
 
 
+def _share_table(grp: list[dict[str, Any]], cols: list[str], kind: str, statuses: tuple[str, ...]) -> list[str]:
+    """Markdown rows: per check column, the share of the group's runs with each status."""
+    if not cols:
+        return []
+    head = "pass rate" if statuses == ("passed",) else " | ".join(statuses)
+    lines = [f"| {kind} | {head} |", "|---|" + "---|" * len(statuses)]
+    for c in cols:
+        seen = [r.get(c) for r in grp if r.get(c) is not None]
+        if seen:
+            lines.append(
+                f"| {_f(c[2:])} | "
+                + " | ".join(f"{sum(v == s for v in seen) / len(seen):.1%}" for s in statuses)
+                + " |"
+            )
+    return lines + [""]
+
+
 def _group_key(row: dict[str, Any], by: Sequence[str]) -> tuple[Any, ...]:
     return tuple(json.dumps(row.get(_column(row, k))) for k in by)
 
@@ -99,30 +116,12 @@ def compare(
                     q10, q50, q90 = np.quantile(vals, [0.1, 0.5, 0.9])
                     lines.append(f"| {c[2:]} | {_f(float(q50))} | {_f(float(q10))} | {_f(float(q90))} | {vals.size} |")
             lines.append("")
-        if vcols:
-            lines += ["| verification | pass rate |", "|---|---|"]
-            for c in vcols:
-                seen = [r.get(c) for r in grp if r.get(c) is not None]
-                if seen:
-                    lines.append(f"| {_f(c[2:])} | {sum(v == 'passed' for v in seen) / len(seen):.1%} |")
-            lines.append("")
-        if lcols:
-            lines += ["| limit | within |", "|---|---|"]
-            for c in lcols:
-                seen = [r.get(c) for r in grp if r.get(c) is not None]
-                if seen:
-                    lines.append(f"| {_f(c[2:])} | {sum(v == 'within' for v in seen) / len(seen):.1%} |")
-            lines.append("")
-        if ccols:
-            lines += ["| claim | reproduced | not reproduced | not evaluable |", "|---|---|---|---|"]
-            for c in ccols:
-                seen = [r.get(c) for r in grp if r.get(c) is not None]
-                if seen:
-                    share = [
-                        sum(v == s for v in seen) / len(seen) for s in ("reproduced", "not reproduced", "not evaluable")
-                    ]
-                    lines.append(f"| {_f(c[2:])} | " + " | ".join(f"{s:.1%}" for s in share) + " |")
-            lines.append("")
+        for cols, kind, statuses in (
+            (vcols, "verification", ("passed",)),
+            (lcols, "limit", ("within",)),
+            (ccols, "claim", ("reproduced", "not reproduced", "not evaluable")),
+        ):
+            lines += _share_table(grp, cols, kind, statuses)
     if every_run:
         show = mcols[:6]
         lines += [
