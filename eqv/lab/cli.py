@@ -32,6 +32,11 @@ def _cmd_list(args: argparse.Namespace) -> int:
         width = max(len(k) for k in s.params)
         for k, v in s.params.items():
             print(f"  {k.ljust(width)}  = {json.dumps(v)}  {describe_param(k)}")
+        if s.run_batch is not None:
+            print(
+                f"\nsweeps run this study's runs in batches: runs that differ only in {', '.join(s.batch_over)} "
+                "share one batched simulation"
+            )
         return 0
     studies = load_all()
     width = max(len(n) for n in studies)
