@@ -161,7 +161,10 @@ def _sweep_cmd(out: Path, *extra: str) -> list[str]:
     ]
 
 
-def test_sigint_then_resume_loses_and_duplicates_nothing(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_sigint_then_resume_loses_and_duplicates_nothing(tmp_path, workers):
+    """With worker processes the running chunks finish; in this process (1 worker) the running run is
+    interrupted and left for --resume, never kept as an error row."""
     out = tmp_path / "sw"
     spec_file = tmp_path / "spec.json"
     spec_file.write_text(
@@ -175,7 +178,7 @@ def test_sigint_then_resume_loses_and_duplicates_nothing(tmp_path):
         )
     )
     proc = subprocess.Popen(
-        [*CLI, "sweep", "--spec", str(spec_file), "--out", str(out), "--workers", "2", "--no-progress"],
+        [*CLI, "sweep", "--spec", str(spec_file), "--out", str(out), "--workers", str(workers), "--no-progress"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -197,8 +200,9 @@ def test_sigint_then_resume_loses_and_duplicates_nothing(tmp_path):
     )
     assert again.returncode == 0, again.stderr
     assert f"resuming: {len(kept)} of 40 runs already done" in again.stdout
-    ids = pq.read_table(out / "runs.parquet").column("run_id").to_pylist()
-    assert ids == list(range(40))
+    table = pq.read_table(out / "runs.parquet")
+    assert table.column("run_id").to_pylist() == list(range(40))
+    assert set(table.column("status").to_pylist()) == {"ok"}  # no interrupted run kept as a row
 
 
 def _free_port() -> int:

@@ -37,7 +37,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from eqv.errors import InputError
+from eqv.errors import InputError, RunInterrupted
 from eqv.lab.rundir import DirectoryLock, OutputError, describe_os_error, write_text_atomic
 
 #: Columns every run row has, before the parameters (``p.<key>``) and metrics (``m.<path>``).
@@ -337,40 +337,53 @@ def _finish(row: dict[str, Any], res: Any, run_id: int, traj_dir: str | None) ->
 
 
 def run_chunk(study_name: str, runs: list[dict[str, Any]], traj_dir: str | None = None) -> list[dict[str, Any]]:
-    """Run ``runs`` of ``study_name``; one row per run (an exception is a row too).
+    """Run ``runs`` of ``study_name``; one row per finished run (an exception is a row too).
 
     A study with a batched run function (``Study.run_batch``) runs the chunk's runs that share their
     other parameters in one batch (its ``batch_over`` parameters differ); each row's wall time is then
-    the batch's divided by its runs. Other studies run one run after another.
+    the batch's divided by its runs. Other studies run one run after another. A stop request in this
+    process (SIGINT when the sweep runs here, ``workers=1``) interrupts the running run: the runs
+    finished before it are returned, the interrupted and the unstarted ones are left for ``--resume``
+    (an interrupted run is never a row).
     """
     from eqv.lab.studies import Context, get
 
     study = get(study_name)
     rows = {r["run_id"]: _row(r) for r in runs}
-    if study.run_batch is not None:
-        groups: dict[str, list[dict[str, Any]]] = {}
-        for r in runs:
-            groups.setdefault(study.batch_key(r["params"]), []).append(r)
-        for group in groups.values():
-            t0 = time.perf_counter()
-            try:
-                results: list[Any] = list(study.run_batch([r["params"] for r in group], Context(progress=False)))
-            except Exception as exc:  # the batch as a whole raised: every run of it is an error row
-                results = [exc] * len(group)
-            wall = (time.perf_counter() - t0) / len(group)
-            for r, res in zip(group, results):
+    finished: list[int] = []
+    try:
+        if study.run_batch is not None:
+            groups: dict[str, list[dict[str, Any]]] = {}
+            for r in runs:
+                groups.setdefault(study.batch_key(r["params"]), []).append(r)
+            for group in groups.values():
+                t0 = time.perf_counter()
+                try:
+                    results: list[Any] = list(study.run_batch([r["params"] for r in group], Context(progress=False)))
+                except RunInterrupted:
+                    raise
+                except Exception as exc:  # the batch as a whole raised: every run of it is an error row
+                    results = [exc] * len(group)
+                wall = (time.perf_counter() - t0) / len(group)
+                for r, res in zip(group, results):
+                    _finish(rows[r["run_id"]], res, r["run_id"], traj_dir)
+                    rows[r["run_id"]]["wall_time_s"] = wall
+                    finished.append(r["run_id"])
+        else:
+            for r in runs:
+                t0 = time.perf_counter()
+                try:
+                    res = study.run(r["params"], Context(progress=False))
+                except RunInterrupted:
+                    raise
+                except Exception as exc:
+                    res = exc
                 _finish(rows[r["run_id"]], res, r["run_id"], traj_dir)
-                rows[r["run_id"]]["wall_time_s"] = wall
-        return [rows[r["run_id"]] for r in runs]
-    for r in runs:
-        t0 = time.perf_counter()
-        try:
-            res = study.run(r["params"], Context(progress=False))
-        except Exception as exc:
-            res = exc
-        _finish(rows[r["run_id"]], res, r["run_id"], traj_dir)
-        rows[r["run_id"]]["wall_time_s"] = time.perf_counter() - t0
-    return [rows[r["run_id"]] for r in runs]
+                rows[r["run_id"]]["wall_time_s"] = time.perf_counter() - t0
+                finished.append(r["run_id"])
+    except RunInterrupted:
+        pass  # a stop request: keep what finished; the sweep loop stops submitting (STOP is set)
+    return [rows[i] for i in finished]
 
 
 def write_trajectory(root: Path, run_id: int, traj: dict[str, np.ndarray]) -> None:
@@ -576,6 +589,8 @@ def run(
 
                 bar = tqdm(total=len(runs), initial=len(done), desc=f"sweep {spec.study}", unit="run")
             for rows in ex.map_unordered(tasks, stop=STOP):
+                if not rows:  # a chunk interrupted before its first run finished
+                    continue
                 _write_part(parts, rows)
                 n_ok += sum(r["status"] == "ok" for r in rows)
                 n_bad += sum(r["status"] != "ok" for r in rows)

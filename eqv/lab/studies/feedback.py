@@ -968,6 +968,8 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
     try:
         with np.errstate(over="ignore", invalid="ignore"):
             runs = {kind: integrate(kind, dt) for kind in ("eqv", "rate")}
+    except RunInterrupted:
+        raise
     except PartialRunError as exc:  # RK4 at the dissertation's step diverges for a stiff reading
         stiff = Px * dt / float(np.linalg.eigvalsh(I)[0])
         why = (
