@@ -109,6 +109,17 @@ def _stop_on_signals(forward: Any = None) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def _expected_cost(name: str, out: Path) -> float:
+    """Seconds a study is expected to take, for scheduling only: its last run's wall time in ``out``, else
+    the study's ``cost`` hint."""
+    from eqv.lab.studies import get
+
+    try:
+        return float(json.loads((out / name / "results.json").read_text())["wall_time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return get(name).cost
+
+
 def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: str | None, workers: int) -> int:
     """Studies in worker processes; each study's console output printed whole, in the order of ``names``."""
     from tqdm import tqdm
@@ -116,7 +127,8 @@ def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: st
     from eqv.lab.executor import Executor
     from eqv.lab.runner import run_study_task
 
-    tasks = [(run_study_task, (n, str(args.out), list(args.set or ()), mode, url, not args.no_figures)) for n in names]
+    order = sorted(names, key=lambda n: -_expected_cost(n, Path(args.out)))  # longest first: a short makespan
+    tasks = [(run_study_task, (n, str(args.out), list(args.set or ()), mode, url, not args.no_figures)) for n in order]
     results: dict[str, dict[str, Any]] = {}
     printed = 0
     codes: list[int] = []

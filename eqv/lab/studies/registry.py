@@ -188,6 +188,9 @@ class Study:
         of one call differ only in the parameters of :attr:`batch_over`.
     batch_over : tuple of str
         The parameters that may differ within one :attr:`run_batch` call (initial states, typically).
+    cost : float
+        About how many seconds a run takes on a 2-core laptop-class machine: only for scheduling
+        parallel runs (``eqv run all`` starts the longest first); no result depends on it.
     """
 
     name: str
@@ -200,6 +203,7 @@ class Study:
     requires: Callable[[dict[str, Any]], None] | None = None
     run_batch: Callable[[list[dict[str, Any]], Context], list[StudyResult | Exception]] | None = None
     batch_over: tuple[str, ...] = ()
+    cost: float = 5.0
 
     def batch_key(self, params: dict[str, Any]) -> str:
         """Runs with equal keys can share one :attr:`run_batch` call (their other parameters agree)."""
