@@ -96,7 +96,7 @@ def mrp_saturated(
 ) -> np.ndarray:
     """Saturated law (2.88): each axis uses (2.87) unless it exceeds u_max_i, then u_max_i sign(u_us_i)."""
     u_max = np.broadcast_to(np.asarray(u_max, float), (3,))
-    if np.any(~np.isfinite(u_max)) or np.any(u_max <= 0):
+    if np.any(~np.isfinite(u_max)) or (u_max <= 0).any():
         raise ValueError(f"u_max must be positive, got {u_max.tolist()}")
     u_us = mrp_regulator(sigma, omega, K=K, P=P)  # (2.87)
     return np.where(np.abs(u_us) <= u_max, u_us, u_max * np.sign(u_us))  # (2.88)
@@ -272,7 +272,7 @@ def linear_design(inertia: np.ndarray, *, K: float, P: np.ndarray) -> LinearDesi
     I = np.diag(I) if I.shape == (3, 3) else I
     P = np.asarray(P, float)
     P = np.diag(P) if P.shape == (3, 3) else np.broadcast_to(P, (3,))
-    if I.shape != (3,) or np.any(I <= 0) or np.any(P <= 0) or not K > 0:
+    if I.shape != (3,) or (I <= 0).any() or (P <= 0).any() or not K > 0:
         raise ValueError("linear_design needs three positive inertias, positive P_i and K > 0")
     disc = np.sqrt((P**2 - K * I).astype(complex))
     roots = np.stack([-(P + disc) / (2 * I), -(P - disc) / (2 * I)], -1)  # (2.79)

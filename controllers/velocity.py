@@ -47,7 +47,7 @@ def _array(x: object, name: str) -> np.ndarray:
         a = np.asarray(x, dtype=float)
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be a numeric array, got {type(x).__name__}") from None
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name} must be finite, got non-finite entries")
     return a
 
@@ -90,7 +90,7 @@ def _gain(gain: object, n: int, name: str = "gain", *, scalar_only: bool = False
     if scalar_only:
         raise ValueError(f"{name} must be a positive scalar for this law, got an array of shape {P.shape}")
     if P.shape == (n,):
-        if not np.all(P > 0):
+        if not (P > 0).all():
             raise ValueError(f"per-mode {name} must be positive, got {P.tolist()}")
         return P
     if P.shape == (n, n):
@@ -149,7 +149,7 @@ def eqv_feedback(
     n = v.shape[-1]
     C = _square(C, "C", n)
     S = _vector(S, "S", n)
-    if not np.all(S > 0):
+    if not (S > 0).all():
         raise ValueError(f"S must be positive (square roots of the eigenvalues of M), got min {S.min():.6g}")
     P = _gain(gain, n, "gain")
     eta = S * np.einsum("...ij,...j->...i", C, v)  # (3.20)

@@ -84,7 +84,7 @@ def check_frames(gs: npt.ArrayLike, gt: npt.ArrayLike, gg: npt.ArrayLike) -> tup
         raise ValueError(f"gs, gt, gg must have the same number of rows, got {[o.shape[0] for o in out]}")
     if n < 2:
         raise ValueError(f"a VSCMG cluster needs at least 2 VSCMGs, got N = {n}")
-    if not all(np.all(np.isfinite(o)) for o in out):
+    if not all(np.isfinite(o).all() for o in out):
         raise ValueError("gimbal frames must be finite")
     return out[0], out[1], out[2]
 

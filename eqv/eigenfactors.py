@@ -87,7 +87,7 @@ def check_spd(M: np.ndarray, name: str = "M") -> np.ndarray:
     A = np.asarray(M, dtype=float)
     if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
         raise InputError(f"{name} must be a square (n, n) matrix with n >= 1, got shape {A.shape}")
-    if not np.all(np.isfinite(A)):
+    if not np.isfinite(A).all():
         raise InputError(f"{name} must be finite, got non-finite entries")
     scale = np.abs(A).max()
     if np.abs(A - A.T).max() > SYM_TOL * max(scale, np.finfo(float).tiny):
@@ -98,7 +98,7 @@ def check_spd(M: np.ndarray, name: str = "M") -> np.ndarray:
 
 
 def _check_positive(lam: np.ndarray, name: str) -> None:
-    if not np.all(lam > 0):
+    if not (lam > 0).all():
         raise InputError(f"{name} must be positive definite; smallest eigenvalue {lam.min():.6g}")
 
 
@@ -405,9 +405,9 @@ def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
     S = np.asarray(S, dtype=float)
     if C.ndim != 2 or C.shape != (S.shape[0], S.shape[0]) or S.ndim != 1:
         raise InputError(f"C must be (n, n) and S (n,), got {C.shape} and {S.shape}")
-    if not (np.all(np.isfinite(C)) and np.all(np.isfinite(S))):
+    if not (np.isfinite(C).all() and np.isfinite(S).all()):
         raise InputError("C and S must be finite")
-    if not np.all(S > 0):
+    if not (S > 0).all():
         raise InputError(f"S must be positive, got min {S.min():.6g}")
     return Eigenfactors(C=C, S=S, lam=S * S, sweeps=sweeps)
 

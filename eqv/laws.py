@@ -219,11 +219,11 @@ class ChainLaw:
         else:
             C0 = self.previous_C[ids]
             C, lam, sw = _warm_batch(np.ascontiguousarray(M_theta), C0, JACOBI_TOL, MAX_SWEEPS)  # (A.5)-(A.7)
-            if np.any(sw < 0) or np.any(lam <= 0):
+            if (sw < 0).any() or (lam <= 0).any():
                 bad = ids[(sw < 0) | np.any(lam <= 0, axis=1)]
                 raise InputError(f"the eigenvectors cannot be continued for runs {bad.tolist()}")
             worst = np.arccos(np.clip(np.abs(np.einsum("kij,kij->ki", C, C0)).min(axis=1), -1.0, 1.0))
-            if np.any(worst > MAX_ROTATION):
+            if (worst > MAX_ROTATION).any():
                 raise InputError(
                     f"eigenvectors cannot be continued for runs {ids[worst > MAX_ROTATION].tolist()}: an "
                     f"eigenvector turned by more than {np.degrees(MAX_ROTATION):.1f} deg in one update"

@@ -124,7 +124,7 @@ class System:
                 raise InputError(f"coords must be 'q', 'theta' or an (nv, nv) matrix, got {coords!r}")
         else:
             X = np.asarray(coords, dtype=float)
-        if X.shape != (self.nv, self.nv) or not np.all(np.isfinite(X)):
+        if X.shape != (self.nv, self.nv) or not np.isfinite(X).all():
             raise InputError(
                 f"the coordinate map X must be a finite ({self.nv}, {self.nv}) matrix, got shape {X.shape}"
             )
@@ -488,7 +488,7 @@ def _checked(name: str, x: npt.ArrayLike | None, n: int) -> np.ndarray | None:
     arr = np.asarray(x, dtype=float)
     if arr.shape != (n,):
         raise InputError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 

@@ -88,11 +88,11 @@ def _per_gimbal(name: str, value: Any, n: int, *, zero_ok: bool = False) -> np.n
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
         raise InputError(f"{name} must be a scalar or have {n} entries (one per VSCMG), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{name} must be finite, got {arr.tolist()}")
-    if zero_ok and np.any(arr < 0):
+    if zero_ok and (arr < 0).any():
         raise InputError(f"{name} must be non-negative, got {arr.tolist()}")
-    if not zero_ok and np.any(arr <= 0):
+    if not zero_ok and (arr <= 0).any():
         raise InputError(f"{name} must be positive, got {arr.tolist()}")
     arr.setflags(write=False)
     return arr
@@ -102,7 +102,7 @@ def _inertia3(name: str, value: Any) -> np.ndarray:
     A = np.asarray(value, dtype=float)
     if A.shape == (3,):
         A = np.diag(A)
-    if A.shape != (3, 3) or not np.all(np.isfinite(A)):
+    if A.shape != (3, 3) or not np.isfinite(A).all():
         raise InputError(f"{name} must be 3 principal moments or a finite 3x3 matrix, got shape {A.shape}")
     if not np.allclose(A, A.T, rtol=0, atol=1e-12 * max(1.0, np.abs(A).max())):
         raise InputError(f"{name} must be symmetric, got {A.tolist()}")
@@ -117,7 +117,7 @@ def _axes(name: str, value: Any) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.ndim != 2 or a.shape[1] != 3:
         raise InputError(f"{name} must have shape (N, 3) (one body-frame unit vector per VSCMG), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise InputError(f"{name} must be finite")
     norms = np.linalg.norm(a, axis=1)
     if np.any(np.abs(norms - 1.0) > AXIS_TOL):
@@ -460,7 +460,7 @@ def forward_dynamics(
     ``gamma-ddot = (u_g + (J_s - J_t) w_s w_t + I_Ws Omega w_t)/J_g - g_g.omega-dot``, leaving
     ``([I_s] + sum((J_s - I_Ws) g_s g_s^T + J_t g_t g_t^T)) omega-dot = rhs``.
     """
-    if np.any(p.J_g == 0):
+    if (p.J_g == 0).any():
         raise InputError(
             "forward_dynamics needs J_g > 0: with J_g = 0 a gimbal torque does not determine the "
             "gimbal acceleration (prescribe gimbal rates and use omega_dot instead)"
