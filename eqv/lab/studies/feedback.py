@@ -312,14 +312,23 @@ def _trajectory(runs: dict[str, Trajectory]) -> dict[str, np.ndarray]:
 EXP_TOL = 1e-6
 
 
-def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
-    """Table 3.3 / Fig 3.9: large initial rotation, EQV (3.87) vs theta-dot feedback (3.89)."""
+def _table_gain_runs(
+    params: dict[str, Any], ctx: Context
+) -> tuple[System, Trajectory, Trajectory, dict[str, Any], dict[str, Any], dict[str, float]]:
+    """The three-link studies' runs at the table's gains: (system, EQV run, theta-dot run, their metrics,
+    the EQV run's exactness against T0 exp(-2 P^eta t) with its step-halving rerun)."""
     sys_ = three_link_system(params)
     Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
     eqv = run_chain(sys_, "eqv", Pe, params, ctx, "eqv")
     xd = run_chain(sys_, "xdot", Px, params, ctx, "xdot")
     me, mx = _chain_law_metrics(eqv, late), _chain_law_metrics(xd, late)
-    exact = _eqv_exactness(eqv, Pe, _chain_half_step(sys_, Pe, params))
+    return sys_, eqv, xd, me, mx, _eqv_exactness(eqv, Pe, _chain_half_step(sys_, Pe, params))
+
+
+def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.3 / Fig 3.9: large initial rotation, EQV (3.87) vs theta-dot feedback (3.89)."""
+    sys_, eqv, xd, me, mx, exact = _table_gain_runs(params, ctx)
+    Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
     # the matching rule of 3.6.3, both ways
     m_eta = match_gain(chain_peak_effort(sys_, "eqv", params), mx["max_effort"], bracket=(0.2, 0.6))
     m_x = match_gain(chain_peak_effort(sys_, "xdot", params), me["max_effort"], bracket=(1.0, 3.0))
@@ -460,12 +469,8 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
     """Table 3.4 / Fig 3.10: only link 3 moves; the EQV law's link-wise decoupling."""
-    sys_ = three_link_system(params)
-    Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
-    eqv = run_chain(sys_, "eqv", Pe, params, ctx, "eqv")
-    xd = run_chain(sys_, "xdot", Px, params, ctx, "xdot")
-    me, mx = _chain_law_metrics(eqv, late), _chain_law_metrics(xd, late)
-    exact = _eqv_exactness(eqv, Pe, _chain_half_step(sys_, Pe, params))
+    sys_, eqv, xd, me, mx, exact = _table_gain_runs(params, ctx)
+    Pe, Px = float(params["P_eta"]), float(params["P_xdot"])
     m_eta = match_gain(chain_peak_effort(sys_, "eqv", params), mx["max_effort"], bracket=(0.5, 1.0))
 
     def decoupling(tr: Trajectory) -> dict[str, float]:
