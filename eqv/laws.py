@@ -196,6 +196,10 @@ class ChainLaw:
         out = () if self.kind == "xdot" else ("M",)
         return out + (("qfrc_spring",) if self._springs else ())
 
+    def sweeps_of(self, run: int) -> int:
+        """Most Jacobi sweeps one evaluation of a run took (its batch index; a single run: 0)."""
+        return int(self.run_sweeps[run]) if hasattr(self, "run_sweeps") else self.max_sweeps
+
     def start(self, n: int) -> None:
         """Per-run warm starts for n runs (factors from ``eigh`` at each run's first evaluation)."""
         k = self.T.shape[0]

@@ -136,6 +136,30 @@ def test_batched_study_rows_equal_single_runs_and_a_blow_up_is_one_error_row(tmp
                 assert r.get(k) == pytest.approx(v, rel=1e-9, abs=1e-300), k
 
 
+@pytest.mark.parametrize("study", ["mrp-tumble", "mrp-saturated"])
+def test_batched_mrp_rows_equal_single_runs(tmp_path, study):
+    """Chapter 2's studies batch their runs over the initial state (the shadow switches and saturation
+    kinks fall at different steps in each run): every row equals the single run to 1e-9 relative, or
+    1e-12 absolute for metrics that are themselves differences of trajectories (MuJoCo against the
+    independent integration, ~1e-11): a batched run equals the run alone to 1e-12, not bit for bit."""
+    states = [
+        ([0.6, -0.4, 0.2], [0.7, 0.2, -0.15]),
+        ([0.1, 0.5, -0.3], [-0.4, 0.3, 0.6]),
+        ([0.0, 0.0, 0.9], [0.2, 0.0, 0.0]),
+    ]
+    spec = sweep.SweepSpec(study, fixed={"t_final": 40.0}, rows=[{"sigma0": s0, "omega0": w0} for s0, w0 in states])
+    rows = sweep.run(spec, tmp_path / "sw", workers=1, progress=False, echo=lambda *a: None).to_pylist()
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    for r, (s0, w0) in zip(rows, states):
+        d = tmp_path / f"single{r['run_id']}"
+        sets = [f"sigma0={json.dumps(s0)}", f"omega0={json.dumps(w0)}", "t_final=40.0"]
+        run_study(study, d, overrides=sets, rerun="none", progress=False, figures=False, echo=lambda *a: None)
+        single = _metrics(json.loads((d / study / "results.json").read_text()))
+        for k, v in single.items():
+            if isinstance(v, float) and "runtime" not in k:
+                assert r.get(k) == pytest.approx(v, rel=1e-9, abs=1e-12) or (math.isnan(v) and r.get(k) is None), k
+
+
 def test_an_error_is_a_row_not_the_end(tmp_path, monkeypatch):
     spec = sweep.SweepSpec("eqv-rigid-body", grid={"P_x": [2.0, -1.0]}, fixed={"t_final": 4.0, "late_from": 2.0})
     table = sweep.run(spec, tmp_path, workers=1, progress=False, keep_trajectories=True)

@@ -76,13 +76,15 @@ class _ScalarLaws:
             self.laws[i].select(q[k], v[k])
 
 
-def _prepare_law(controller: Any, n: int, nv: int, prefer_scalar: bool) -> Any:  # noqa: C901
-    """The batch law the plant evaluates: the controller's own batch methods, or its scalar call."""
+def _prepare_law(controller: Any, n: int, nv: int, own_model: bool) -> Any:
+    """The batch law the plant evaluates: the controller's own batch methods, or its scalar call. One run
+    on the system's own model (``own_model``: no per-run model) calls a law with both faces through its
+    scalar face, the single-run path; a scalar face reads the system's model, not a dispersed one."""
     if controller is None:
         return None
     if isinstance(controller, (list, tuple)):
         law: Any = _ScalarLaws(controller, nv)
-    elif _is_batch_law(controller) and not (prefer_scalar and n == 1 and callable(controller)):
+    elif _is_batch_law(controller) and not (own_model and n == 1 and callable(controller)):
         law = controller
     elif n == 1 and callable(controller):
         law = _ScalarLaws([controller], nv)

@@ -106,7 +106,7 @@ def _mujoco_runs(
     n, qs, vs = _batched_states(system, n, q0, v0)
     if models is not None and len(models) != n:
         raise InputError(f"{len(models)} models given for {n} runs")
-    law = _prepare_law(controller, n, system.nv, prefer_scalar=single)
+    law = _prepare_law(controller, n, system.nv, own_model=model_fields is None and models is None)
     plant = BatchPlant(
         system, law, n, dt=dt, hold=hold, threads=threads, model_fields=model_fields, models=models, engine=engine
     )
@@ -182,7 +182,9 @@ def simulate_batch(
     controller : batch law, list of scalar laws, or scalar law (B = 1)
         A :class:`BatchLaw` (``start``/``batch``, optionally ``needs`` and ``switch_batch``/
         ``select_batch``; e.g. :class:`eqv.laws.RigidBodyLoop`, :class:`eqv.laws.ChainLaw`), one
-        scalar law ``(t, q, v) -> tau`` per run, or None.
+        scalar law ``(t, q, v) -> tau`` per run, or None. With B = 1 (and no per-run model) a law that
+        has both faces is evaluated through its scalar face, on the single-run path of
+        :func:`simulate`: B = 1 costs what a single run costs and equals it bit for bit.
     t_final, dt, record_every, hold, progress, label, stop_request, memory_budget
         As in :func:`simulate`.
     q0, v0 : ndarray (B, nq), (B, nv) or (nq,), (nv,), optional

@@ -24,11 +24,12 @@ from controllers.mrp import (
     mrp_saturated,
 )
 from eqv import attitude as att
+from eqv.errors import PartialRunError, RunInterrupted
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
 from eqv.laws import RigidBodyLoop
 from eqv.metrics import measure_decay, shadow_switch_count
 from eqv.reference import rigid_body_mrp
-from eqv.sim import simulate
+from eqv.sim import simulate_batch
 from eqv.system import System
 from viz.figures import FigureSpec, Panel
 
@@ -52,45 +53,100 @@ def _laws(params: dict[str, Any]) -> tuple[Any, Law]:
     return MRPRegulator(K=K, P=P), lambda s, w: mrp_regulator(s, w, K=K, P=P)
 
 
-def _run_loop(params: dict[str, Any], ctx: Context) -> tuple[System, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    I = (
-        np.diag(np.asarray(params["inertia"], float))
-        if np.ndim(params["inertia"]) == 1
-        else np.asarray(params["inertia"], float)
-    )
-    system = System(
-        "rigid_body", inertia=params["inertia"], sigma0=params["sigma0"], omega0=params["omega0"], timestep=params["dt"]
-    )
-    law, plain = _laws(params)
-    K = float(params["K"])
+def _inertia(params: dict[str, Any]) -> np.ndarray:
+    I = params["inertia"]
+    return np.diag(np.asarray(I, float)) if np.ndim(I) == 1 else np.asarray(I, float)
+
+
+Loop = tuple[dict[str, np.ndarray], dict[str, np.ndarray]]
+
+
+def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exception]:
+    """The MuJoCo closed loops of runs that differ only in their initial state (``sigma0``, ``omega0``),
+    in one batch, each with its independent integration: (recorded arrays, independent solution) per
+    run, or the exception that ended that run."""
+    p0 = runs[0]
+    I = _inertia(p0)
+    systems = [
+        System("rigid_body", inertia=p["inertia"], sigma0=p["sigma0"], omega0=p["omega0"], timestep=p["dt"])
+        for p in runs
+    ]
+    states = [s.initial_state() for s in systems]
+    law, plain = _laws(p0)
+    K = float(p0["K"])
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
-        s, w, u = att.mrp_from_quat(q[3:7]), v[3:6], tau[3:6]
+        s, w, u = att.mrp_from_quat(q[:, 3:7]), v[:, 3:6], tau[:, 3:6]
         return {
             "sigma": s,
             "omega": w,
             "u": u,
-            "quat": q[3:7],
+            "quat": q[:, 3:7],
             "V": mrp_lyapunov(s, w, K=K, inertia=I),
             "Vdot": mrp_lyapunov_rate(s, w, u, K=K),
-            "Phi": att.principal_angle(q[3:7]),
+            "Phi": att.principal_angle(q[:, 3:7]),
         }
 
-    traj = simulate(
-        system,
-        RigidBodyLoop(system, law),
-        t_final=params["t_final"],
-        dt=params["dt"],
-        record_every=params["record_every"],
-        signals=signals,
-        sinks=ctx.sinks_for("mujoco"),
-        progress=ctx.progress,
-        label="mujoco",
-    )
-    arrays = {k: traj[k] for k in ("sigma", "omega", "u", "V", "Vdot", "Phi", "quat")}
-    arrays["t"] = traj.t
-    ind = rigid_body_mrp(I, plain, np.asarray(params["sigma0"], float), np.asarray(params["omega0"], float), traj.t)
-    return system, arrays, ind
+    try:
+        trajs = simulate_batch(
+            systems[0],
+            RigidBodyLoop(systems[0], law),
+            q0=np.array([q for q, _ in states]),
+            v0=np.array([v for _, v in states]),
+            t_final=p0["t_final"],
+            dt=p0["dt"],
+            record_every=p0["record_every"],
+            signals=signals,
+            sinks=ctx.sinks_for("mujoco"),
+            progress=ctx.progress,
+            label="mujoco",
+        )
+    except RunInterrupted as exc:  # the runner keeps a single run's partial trajectory
+        if len(runs) == 1 and isinstance(exc.partial, list):
+            exc.partial = exc.partial[0]
+        raise
+    out: list[Loop | Exception] = []
+    for p, traj in zip(runs, trajs):
+        if not traj.complete:
+            out.append(PartialRunError(f"{traj.label} run failed: {traj.error}", traj))
+            continue
+        arrays = {k: traj[k] for k in ("sigma", "omega", "u", "V", "Vdot", "Phi", "quat")}
+        arrays["t"] = traj.t
+        sigma0, omega0 = np.asarray(p["sigma0"], float), np.asarray(p["omega0"], float)
+        out.append((arrays, rigid_body_mrp(I, plain, sigma0, omega0, traj.t)))
+    return out
+
+
+def _batched(result: Callable[[dict[str, Any], Loop], StudyResult]) -> Callable[..., list[StudyResult | Exception]]:
+    """A study's batched run from its result function: the loops of the runs together, then each run's result."""
+
+    def run_batch(runs: list[dict[str, Any]], ctx: Context) -> list[StudyResult | Exception]:
+        out: list[StudyResult | Exception] = []
+        for p, loop in zip(runs, _run_loops(runs, ctx)):
+            if isinstance(loop, Exception):
+                out.append(loop)
+                continue
+            try:
+                out.append(result(p, loop))
+            except Exception as exc:  # a metric undefined for this run is this run's error only
+                out.append(exc)
+        return out
+
+    return run_batch
+
+
+def _single(
+    run_batch: Callable[..., list[StudyResult | Exception]],
+) -> Callable[[dict[str, Any], Context], StudyResult]:
+    """The single run of a batched study: its batched run with one run (a sweep's rows are the same code)."""
+
+    def run(params: dict[str, Any], ctx: Context) -> StudyResult:
+        (res,) = run_batch([params], ctx)
+        if isinstance(res, Exception):
+            raise res
+        return res
+
+    return run
 
 
 def _compare(arrays: dict[str, np.ndarray], ind: dict[str, np.ndarray]) -> dict[str, float]:
@@ -112,9 +168,9 @@ def _pct(a: float, b: float) -> float:
     return 100.0 * (a - b) / b
 
 
-def run_tumble(params: dict[str, Any], ctx: Context) -> StudyResult:
+def tumble_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     """mrp-tumble: decay times and damped frequencies of (2.71) vs the linear design (Table 2.2)."""
-    system, arrays, ind = _run_loop(params, ctx)
+    arrays, ind = loop
     t, sigma, omega = arrays["t"], arrays["sigma"], arrays["omega"]
     lin = linear_design(np.asarray(params["inertia"], float), K=float(params["K"]), P=np.asarray(params["P"], float))
     big = np.where(np.linalg.norm(sigma, axis=1) > 0.2)[0]
@@ -197,9 +253,9 @@ def run_tumble(params: dict[str, Any], ctx: Context) -> StudyResult:
     return StudyResult(metrics, ref, checks, traj, rows)
 
 
-def run_saturated(params: dict[str, Any], ctx: Context) -> StudyResult:
+def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     """mrp-saturated: the saturated law (2.88) with u_max = 1 N m per axis (Fig 2.6)."""
-    system, arrays, ind = _run_loop(params, ctx)
+    arrays, ind = loop
     t, sigma, omega, u, Vdot = (arrays[k] for k in ("t", "sigma", "omega", "u", "Vdot"))
     u_max = float(params["u_max"])
     dt_rec = float(t[1] - t[0])
@@ -297,6 +353,11 @@ FIGURES_MRP_TUMBLE: tuple[FigureSpec, ...] = (
         ),
     ),
 )
+run_tumble_batch = _batched(tumble_result)
+run_tumble = _single(run_tumble_batch)
+run_saturated_batch = _batched(saturated_result)
+run_saturated = _single(run_saturated_batch)
+
 FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (
     FigureSpec(
         "2.6",
@@ -319,6 +380,8 @@ register(
         summary="MRP regulator (2.71) stops a tumbling body; decay times/frequencies vs the linear design",
         params={**TABLE_2_1, "dt": 0.01, "t_final": 300.0, "record_every": 10},
         run=run_tumble,
+        run_batch=run_tumble_batch,
+        batch_over=("sigma0", "omega0"),
         figures=FIGURES_MRP_TUMBLE,
     )
 )
@@ -339,6 +402,8 @@ register(
             "independent_tolerance": 1e-6,
         },
         run=run_saturated,
+        run_batch=run_saturated_batch,
+        batch_over=("sigma0", "omega0"),
         figures=FIGURES_MRP_SATURATED,
     )
 )

@@ -145,7 +145,7 @@ def run_chains(
     except PartialRunError as exc:  # an error that ended the whole batch: every run is partial
         trajs = list(exc.partial)
     for i, tr in enumerate(trajs):
-        tr.signals["max_sweeps"] = np.full(len(tr.t), float(law.run_sweeps[i]))
+        tr.signals["max_sweeps"] = np.full(len(tr.t), float(law.sweeps_of(i)))
     return trajs
 
 
