@@ -25,7 +25,7 @@ from controllers.mrp import (
 )
 from eqv import attitude as att
 from eqv.errors import PartialRunError, RunInterrupted
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, single_run
 from eqv.laws import RigidBodyLoop
 from eqv.metrics import measure_decay, shadow_switch_count
 from eqv.reference import rigid_body_mrp
@@ -133,20 +133,6 @@ def _batched(result: Callable[[dict[str, Any], Loop], StudyResult]) -> Callable[
         return out
 
     return run_batch
-
-
-def _single(
-    run_batch: Callable[..., list[StudyResult | Exception]],
-) -> Callable[[dict[str, Any], Context], StudyResult]:
-    """The single run of a batched study: its batched run with one run (a sweep's rows are the same code)."""
-
-    def run(params: dict[str, Any], ctx: Context) -> StudyResult:
-        (res,) = run_batch([params], ctx)
-        if isinstance(res, Exception):
-            raise res
-        return res
-
-    return run
 
 
 def _compare(arrays: dict[str, np.ndarray], ind: dict[str, np.ndarray]) -> dict[str, float]:
@@ -354,9 +340,9 @@ FIGURES_MRP_TUMBLE: tuple[FigureSpec, ...] = (
     ),
 )
 run_tumble_batch = _batched(tumble_result)
-run_tumble = _single(run_tumble_batch)
+run_tumble = single_run(run_tumble_batch)
 run_saturated_batch = _batched(saturated_result)
-run_saturated = _single(run_saturated_batch)
+run_saturated = single_run(run_saturated_batch)
 
 FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (
     FigureSpec(

@@ -41,7 +41,7 @@ from eqv.dynamics import EulerEquations
 from eqv.eigenfactors import eigenfactors, eqv_velocity
 from eqv.errors import PartialRunError, RunInterrupted
 from eqv.lab.format import fmt
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register, single_run
 from eqv.laws import ChainLaw, RigidBodyLaw
 from eqv.metrics import (
     exponential_error,
@@ -1192,14 +1192,7 @@ def run_compare_batch(runs: list[dict[str, Any]], ctx: Context) -> list[StudyRes
     return out
 
 
-def run_compare(params: dict[str, Any], ctx: Context) -> StudyResult:
-    """EQV feedback (3.87) against theta-dot feedback (3.89) from one initial state, table gains, no matching:
-    the two decay rates, the efforts, and whether the dissertation's ordering (EQV faster) holds
-    (:func:`run_compare_batch` with one run, so a sweep's batched rows equal single runs)."""
-    (res,) = run_compare_batch([params], ctx)
-    if isinstance(res, Exception):
-        raise res
-    return res
+run_compare = single_run(run_compare_batch)
 
 
 register(

@@ -310,6 +310,22 @@ def later_window(start_key: str, *, steps: int = 2) -> Callable[[dict[str, Any]]
 REGISTRY: dict[str, Study] = {}
 
 
+def single_run(
+    run_batch: Callable[[list[dict[str, Any]], Context], list[StudyResult | Exception]],
+) -> Callable[[dict[str, Any], Context], StudyResult]:
+    """A batched study's single run: its batched run with one run, so a sweep's rows and ``eqv run``
+    are the same code (the run's exception is raised)."""
+
+    def run(params: dict[str, Any], ctx: Context) -> StudyResult:
+        (res,) = run_batch([params], ctx)
+        if isinstance(res, Exception):
+            raise res
+        return res
+
+    run.__doc__ = run_batch.__doc__
+    return run
+
+
 def register(study: Study) -> Study:
     """Add ``study`` to the registry (its name must be new)."""
     if study.name in REGISTRY:
