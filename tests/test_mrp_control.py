@@ -106,7 +106,9 @@ def test_mujoco_loop_matches_independent_integration(name):
     from eqv.lab.studies.registry import Context
 
     params = dict(get(name).params, t_final=40.0)
-    _, arrays, ind = c2._run_loop(params, Context(progress=False))
+    (loop,) = c2._run_loops([params], Context(progress=False))
+    assert not isinstance(loop, Exception)
+    arrays, ind = loop
     cmp = c2._compare(arrays, ind)
     assert len(ind["switch_times"]) >= 1
     assert cmp["max_attitude_difference_rad"] < 1e-7 and cmp["max_omega_difference"] < 1e-7

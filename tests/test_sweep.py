@@ -106,8 +106,9 @@ def test_rows_equal_single_runs(tmp_path):
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the blown-up run's signals overflow before it is failed
 def test_batched_study_rows_equal_single_runs_and_a_blow_up_is_one_error_row(tmp_path, monkeypatch):
     """A study with a batched run function (eqv-three-link-compare) runs a chunk's runs in one batch:
-    each row equals the single `eqv run` (1e-9), and a run that blows up is an error row while the
-    runs of its batch finish."""
+    each row equals the single `eqv run` (1e-9 relative, or 1e-12 absolute for the round-off measures
+    such as max_T_eta_err_rel ~5e-14: a batched run equals the run alone to 1e-12, not bit for bit),
+    and a run that blows up is an error row while the runs of its batch finish."""
     monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     rates = [[93.0, -110.0, -73.0], [40.0, 10.0, -20.0], [1e5, -1e5, 1e5], [-60.0, 80.0, 5.0]]
     spec = sweep.SweepSpec(
@@ -133,7 +134,7 @@ def test_batched_study_rows_equal_single_runs_and_a_blow_up_is_one_error_row(tmp
         assert single
         for k, v in single.items():
             if isinstance(v, float) and "runtime" not in k:
-                assert r.get(k) == pytest.approx(v, rel=1e-9, abs=1e-300), k
+                assert r.get(k) == pytest.approx(v, rel=1e-9, abs=1e-12), k
 
 
 @pytest.mark.parametrize("study", ["mrp-tumble", "mrp-saturated"])
