@@ -157,6 +157,7 @@ class ChainLaw:
         m = system.model
         self._springs = cancel_potential and bool(np.any(m.jnt_stiffness) or np.any(m.tendon_stiffness))
         self.max_sweeps = 0
+        self.run_sweeps = np.zeros(0, dtype=np.int64)  # per run of a batch (sized by start); empty: scalar face
 
     def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
         """M_theta = T^-T M_q T^-1."""
@@ -198,7 +199,7 @@ class ChainLaw:
 
     def sweeps_of(self, run: int) -> int:
         """Most Jacobi sweeps one evaluation of a run took (its batch index; a single run: 0)."""
-        return int(self.run_sweeps[run]) if hasattr(self, "run_sweeps") else self.max_sweeps
+        return int(self.run_sweeps[run]) if self.run_sweeps.size else self.max_sweeps
 
     def start(self, n: int) -> None:
         """Per-run warm starts for n runs (factors from ``eigh`` at each run's first evaluation)."""

@@ -220,10 +220,10 @@ def run_study(
         try:
             result = study.run(params, ctx)
         except RunInterrupted as exc:
-            keep_partial(exc, "interrupted", exc.partial)
+            keep_partial(exc, "interrupted", _one_run(exc))
             raise
         except PartialRunError as exc:
-            keep_partial(exc, "failed", exc.partial)
+            keep_partial(exc, "failed", _one_run(exc))
             raise
         except InputError:
             close_recording(None)
@@ -287,6 +287,14 @@ def run_study(
     echo(f"\n== {name} ({study.ref}) - {wall:.1f} s - {verdict} ({n_claims} claims)")
     echo(table(result))
     return passed
+
+
+def _one_run(exc: PartialRunError) -> Any:
+    """The partial trajectory of a study's run; a batch of one (``simulate_batch`` raises with the list
+    of its runs' partial trajectories) becomes that run's, in the exception too (its message reads it)."""
+    if isinstance(exc.partial, list):
+        exc.partial = exc.partial[0] if len(exc.partial) == 1 else None
+    return exc.partial
 
 
 def run_study_task(

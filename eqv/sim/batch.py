@@ -6,7 +6,6 @@ RK4 written out by hand with the law at every stage (per-run switch location inc
 from __future__ import annotations
 
 import copy
-import math
 from typing import Any, Sequence
 
 import mujoco
@@ -17,6 +16,7 @@ from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.sim.batch_law import _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
 from eqv.sim.kernel import _RK4_B, _one_stage_kernel
+from eqv.sim.plants import checked_force
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
 from eqv.system import System
 
@@ -85,13 +85,7 @@ class _OneRun:
 
     def evaluate(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The law's force at (t, q, v), checked and put in qfrc_applied."""
-        tau = self.law(t, q, v)
-        if not isinstance(tau, np.ndarray):
-            tau = np.asarray(tau, dtype=float)
-        if tau.shape != (self.nv,):  # never broadcast: a (1,) force on every dof is a bug
-            raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
-        if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
-            raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {t:.6g}")
+        tau = checked_force(self.law(t, q, v), self.nv, t)
         self.qfrc[:] = tau
         self.evaluations += 1
         return tau

@@ -150,33 +150,34 @@ def _batch_signals(
     error is the caller's and propagates."""
 
     def call(rows: np.ndarray | slice) -> dict[str, np.ndarray]:
-        k = ids[rows]
-        extra = signals(t, q[rows], v[rows], tau[rows], engine.batch_fields(k))
-        vals = {name: np.asarray(x, dtype=float) for name, x in extra.items()}
+        extra = signals(t, q[rows], v[rows], tau[rows], engine.batch_fields(ids[rows]))
+        return {name: np.asarray(x, dtype=float) for name, x in extra.items()}
+
+    def shaped(vals: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
         for name, x in vals.items():
-            if x.shape[:1] != (len(k),):
-                raise InputError(f"batched signal {name!r} must have a leading run axis of {len(k)}, got {x.shape}")
+            if x.shape[:1] != (k,):
+                raise InputError(f"batched signal {name!r} must have a leading run axis of {k}, got {x.shape}")
         return vals
 
     try:
-        return call(slice(None)), np.ones(len(ids), dtype=bool), {}
-    except InputError as exc:
-        if "leading run axis" in str(exc) or len(ids) == 1:
-            raise
-        first: BaseException = exc
+        every = call(slice(None))
     except Exception as exc:
         if len(ids) == 1:
             raise
-        first = exc
+        first: BaseException = exc
+    else:
+        return shaped(every, len(ids)), np.ones(len(ids), dtype=bool), {}
     parts: list[dict[str, np.ndarray]] = []
     keep = np.zeros(len(ids), dtype=bool)
     errors: dict[int, BaseException] = {}
     for r in range(len(ids)):
         try:
-            parts.append(call(slice(r, r + 1)))
-            keep[r] = True
+            one = call(slice(r, r + 1))
         except Exception as e:
             errors[int(ids[r])] = e
+            continue
+        parts.append(shaped(one, 1))  # a wrong shape is the caller's error, not the run's
+        keep[r] = True
     if not parts:
         raise first
     return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}, keep, errors

@@ -21,6 +21,18 @@ from eqv.system import System
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 
+def checked_force(tau: Any, nv: int, t: float) -> np.ndarray:
+    """A single-run law's force as an (nv,) float array; a wrong shape is an InputError (never
+    broadcast: a (1,) force on every dof is a bug), a non-finite entry a SimulationError."""
+    if not isinstance(tau, np.ndarray):
+        tau = np.asarray(tau, dtype=float)
+    if tau.shape != (nv,):
+        raise InputError(f"controller must return a generalised force of shape ({nv},), got {tau.shape}")
+    if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
+        raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {t:.6g}")
+    return tau
+
+
 class ODEModel(Protocol):
     """An ODE model the loop integrates: state (q, y), q on the model's configuration manifold.
 
@@ -80,14 +92,7 @@ class _Callback:
         if self.error is not None:
             return
         try:
-            tau = self.controller(d.time, d.qpos.copy(), d.qvel.copy())
-            if not isinstance(tau, np.ndarray):
-                tau = np.asarray(tau, dtype=float)
-            if tau.shape != (self.nv,):  # never broadcast: a (1,) force on every dof is a bug
-                raise InputError(f"controller must return a generalised force of shape ({self.nv},), got {tau.shape}")
-            if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
-                raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {d.time:.6g}")
-            d.qfrc_applied[:] = tau
+            d.qfrc_applied[:] = checked_force(self.controller(d.time, d.qpos.copy(), d.qvel.copy()), self.nv, d.time)
             self.calls += 1
         except BaseException as exc:  # re-raised by the loop after the MuJoCo call returns
             self.error = exc

@@ -273,33 +273,14 @@ class _BatchRecorder:
         k = int(self.rows[i])
         info = self.infos[i]
         nb = len(info.body_names)
-        if not self.arrays:
-            return Trajectory(
-                info.label,
-                np.zeros(0),
-                {},
-                np.zeros((0, nb, 3)),
-                np.zeros((0, nb, 4)),
-                info.body_names,
-                steps,
-                complete,
-                stopped,
-                evaluations,
-                error,
-            )
-        sig = {name: a[:k, i] for name, a in self.arrays.items() if name not in (_XPOS, _XQUAT)}
+        if self.arrays:
+            t = self.t[:k].copy()
+            sig = {name: a[:k, i] for name, a in self.arrays.items() if name not in (_XPOS, _XQUAT)}
+            xpos, xquat = self.arrays[_XPOS][:k, i], self.arrays[_XQUAT][:k, i]
+        else:  # nothing recorded
+            t, sig, xpos, xquat = np.zeros(0), {}, np.zeros((0, nb, 3)), np.zeros((0, nb, 4))
         return Trajectory(
-            info.label,
-            self.t[:k].copy(),
-            sig,
-            self.arrays[_XPOS][:k, i],
-            self.arrays[_XQUAT][:k, i],
-            info.body_names,
-            steps,
-            complete,
-            stopped,
-            evaluations,
-            error,
+            info.label, t, sig, xpos, xquat, info.body_names, steps, complete, stopped, evaluations, error
         )
 
 

@@ -24,8 +24,18 @@ from controllers.mrp import (
     mrp_saturated,
 )
 from eqv import attitude as att
-from eqv.errors import PartialRunError, RunInterrupted
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, single_run
+from eqv.lab.studies.registry import (
+    Check,
+    Context,
+    Row,
+    Study,
+    StudyResult,
+    claim,
+    failed_run,
+    register,
+    results_per_run,
+    single_run,
+)
 from eqv.laws import RigidBodyLoop
 from eqv.metrics import measure_decay, shadow_switch_count
 from eqv.reference import rigid_body_mrp
@@ -87,28 +97,23 @@ def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exceptio
             "Phi": att.principal_angle(q[:, 3:7]),
         }
 
-    try:
-        trajs = simulate_batch(
-            systems[0],
-            RigidBodyLoop(systems[0], law),
-            q0=np.array([q for q, _ in states]),
-            v0=np.array([v for _, v in states]),
-            t_final=p0["t_final"],
-            dt=p0["dt"],
-            record_every=p0["record_every"],
-            signals=signals,
-            sinks=ctx.sinks_for("mujoco"),
-            progress=ctx.progress,
-            label="mujoco",
-        )
-    except RunInterrupted as exc:  # the runner keeps a single run's partial trajectory
-        if len(runs) == 1 and isinstance(exc.partial, list):
-            exc.partial = exc.partial[0]
-        raise
+    trajs = simulate_batch(
+        systems[0],
+        RigidBodyLoop(systems[0], law),
+        q0=np.array([q for q, _ in states]),
+        v0=np.array([v for _, v in states]),
+        t_final=p0["t_final"],
+        dt=p0["dt"],
+        record_every=p0["record_every"],
+        signals=signals,
+        sinks=ctx.sinks_for("mujoco"),
+        progress=ctx.progress,
+        label="mujoco",
+    )
     out: list[Loop | Exception] = []
     for p, traj in zip(runs, trajs):
         if not traj.complete:
-            out.append(PartialRunError(f"{traj.label} run failed: {traj.error}", traj))
+            out.append(failed_run(traj))
             continue
         arrays = {k: traj[k] for k in ("sigma", "omega", "u", "V", "Vdot", "Phi", "quat")}
         arrays["t"] = traj.t
@@ -121,16 +126,7 @@ def _batched(result: Callable[[dict[str, Any], Loop], StudyResult]) -> Callable[
     """A study's batched run from its result function: the loops of the runs together, then each run's result."""
 
     def run_batch(runs: list[dict[str, Any]], ctx: Context) -> list[StudyResult | Exception]:
-        out: list[StudyResult | Exception] = []
-        for p, loop in zip(runs, _run_loops(runs, ctx)):
-            if isinstance(loop, Exception):
-                out.append(loop)
-                continue
-            try:
-                out.append(result(p, loop))
-            except Exception as exc:  # a metric undefined for this run is this run's error only
-                out.append(exc)
-        return out
+        return results_per_run(runs, _run_loops(runs, ctx), result)
 
     return run_batch
 

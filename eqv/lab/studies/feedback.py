@@ -41,7 +41,19 @@ from eqv.dynamics import EulerEquations
 from eqv.eigenfactors import eigenfactors, eqv_velocity
 from eqv.errors import PartialRunError, RunInterrupted
 from eqv.lab.format import fmt
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, register, single_run
+from eqv.lab.studies.registry import (
+    Check,
+    Context,
+    Row,
+    Study,
+    StudyResult,
+    claim,
+    failed_run,
+    later_window,
+    register,
+    results_per_run,
+    single_run,
+)
 from eqv.laws import ChainLaw, RigidBodyLaw
 from eqv.metrics import (
     exponential_error,
@@ -138,9 +150,7 @@ def run_chains(
             progress=bool(ctx and ctx.progress),
             label=label,
         )
-    except RunInterrupted as exc:  # a stop request: the runner keeps a single run's partial trajectory
-        if len(q0) == 1 and isinstance(exc.partial, list):
-            exc.partial = exc.partial[0]
+    except RunInterrupted:  # a stop request ends the runs (the runner keeps the partial trajectory)
         raise
     except PartialRunError as exc:  # an error that ended the whole batch: every run is partial
         trajs = list(exc.partial)
@@ -202,7 +212,7 @@ def run_chain(
     q0, v0 = system.initial_state()
     (tr,) = run_chains(system, kind, gain, q0[None], v0[None], params, ctx, label)
     if not tr.complete:
-        raise PartialRunError(f"{label} run failed: {tr.error}", tr)
+        raise failed_run(tr)
     return tr
 
 
@@ -1179,17 +1189,10 @@ def run_compare_batch(runs: list[dict[str, Any]], ctx: Context) -> list[StudyRes
     p0 = runs[0]
     eqv = run_chains(systems[0], "eqv", float(p0["P_eta"]), q0, v0, p0, ctx, "eqv")
     xd = run_chains(systems[0], "xdot", float(p0["P_xdot"]), q0, v0, p0, ctx, "xdot")
-    out: list[StudyResult | Exception] = []
-    for p, e, x in zip(runs, eqv, xd):
-        bad = next((tr for tr in (e, x) if not tr.complete), None)
-        if bad is not None:
-            out.append(PartialRunError(f"{bad.label} run failed: {bad.error}", bad))
-            continue
-        try:
-            out.append(_compare_result(e, x, p))
-        except Exception as exc:  # a metric undefined for this run is this run's error only
-            out.append(exc)
-    return out
+    outcomes = [
+        next((failed_run(tr) for tr in pair if not tr.complete), pair) for pair in zip(eqv, xd)
+    ]  # a run's two trajectories, or the error of the first that failed
+    return results_per_run(runs, outcomes, lambda p, pair: _compare_result(pair[0], pair[1], p))
 
 
 run_compare = single_run(run_compare_batch)

@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from eqv.errors import InputError
+from eqv.errors import InputError, PartialRunError
 from viz.figures import FigureSpec
 
 #: Statuses of a claim: the dissertation's statement holds in our measurement, does not, or cannot be
@@ -324,6 +324,28 @@ def single_run(
 
     run.__doc__ = run_batch.__doc__
     return run
+
+
+def failed_run(traj: Any) -> PartialRunError:
+    """The error of a run of a batch that did not complete (``complete`` False), with its partial trajectory."""
+    return PartialRunError(f"{traj.label} run failed: {traj.error}", traj)
+
+
+def results_per_run(
+    runs: list[dict[str, Any]], outcomes: list[Any], result: Callable[[dict[str, Any], Any], StudyResult]
+) -> list[StudyResult | Exception]:
+    """A batched run's results: ``result(params, outcome)`` per run, where an outcome that is an exception
+    stays that run's, and a result that raises (a metric undefined for that run) is that run's error only."""
+    out: list[StudyResult | Exception] = []
+    for p, outcome in zip(runs, outcomes):
+        if isinstance(outcome, Exception):
+            out.append(outcome)
+            continue
+        try:
+            out.append(result(p, outcome))
+        except Exception as exc:
+            out.append(exc)
+    return out
 
 
 def register(study: Study) -> Study:
