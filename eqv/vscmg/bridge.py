@@ -15,6 +15,7 @@ Example
 -------
 >>> from eqv import models
 >>> from eqv.system import System
+from eqv.vscmg import kernels
 >>> from eqv.vscmg import SpacecraftVSCMG, omega_dot
 >>> sc = SpacecraftVSCMG(System("spacecraft_vscmg"))
 >>> q, v = models.initial_state(sc.model)
@@ -36,6 +37,7 @@ import numpy.typing as npt
 
 from eqv.errors import InputError
 from eqv.system import System
+from eqv.vscmg import kernels
 from eqv.vscmg.model import VSCMGParams, VSCMGState, _vec3
 
 __all__ = [
@@ -263,16 +265,13 @@ class SpacecraftVSCMG:
             sigma (the short MRP set of the hub quaternion qpos[3:7]), omega (body), gamma, gamma-dot, Omega.
         """
         q, v = self.system.check_state(qpos, qvel)
-        beta = q[self.root_qpos + 3 : self.root_qpos + 7]
-        beta = beta / np.linalg.norm(beta)
-        if beta[0] < 0:
-            beta = -beta  # the same attitude; the short MRP set has |sigma| <= 1
+        return self.state_of(q, v)
+
+    def state_of(self, q: np.ndarray, v: np.ndarray) -> VSCMGState:
+        """:meth:`read_state` without its checks, for the float (nq,), (nv,) states the loop produces."""
+        sigma, omega = kernels.hub_state(q, v)  # the short MRP set (|sigma| <= 1) of qpos[3:7], (2.27)
         return VSCMGState(
-            sigma=beta[1:] / (1.0 + beta[0]),
-            omega=v[3:6].copy(),  # (2.27)
-            gamma=q[self.gimbal_qpos],
-            gamma_dot=v[self.gimbal_dofs],
-            Omega=v[self.wheel_dofs],
+            sigma=sigma, omega=omega, gamma=q[self.gimbal_qpos], gamma_dot=v[self.gimbal_dofs], Omega=v[self.wheel_dofs]
         )
 
     def state_to_mujoco(
@@ -354,18 +353,23 @@ class SpacecraftVSCMG:
         if gdd.shape != (n,) or Omd.shape != (n,):
             raise InputError(f"gamma_ddot and Omega_dot must have shape ({n},), got {gdd.shape}, {Omd.shape}")
         q, v = self.system.check_state(qpos, qvel)
-        ev = self.system.evaluate(q, v, need_mass=True)  # position/velocity stages, no mj_forward
-        M = ev["M"]
-        f = np.zeros(self.model.nv)
-        if L is not None:
-            f[3:6] = _vec3("L", L)  # free-joint rotational generalised force = body-frame torque
-        a = np.zeros(self.model.nv)
-        a[self.gimbal_dofs], a[self.wheel_dofs] = gdd, Omd
-        net = ev["passive"] - ev["bias"]
-        # hub dofs 0:6 free, joint dofs 6:nv prescribed
-        a[:6] = np.linalg.solve(M[:6, :6], f[:6] + net[:6] - M[:6, 6:] @ a[6:])
-        f[6:] = M[6:, :6] @ a[:6] + M[6:, 6:] @ a[6:] - net[6:]
+        f, a = self.motor_forces(q, v, gdd, Omd, None if L is None else _vec3("L", L))
         return MixedDynamics(u_g=f[self.gimbal_dofs], u_s=f[self.wheel_dofs], omega_dot=a[3:6].copy(), qacc=a, qfrc=f)
+
+    def motor_forces(
+        self, q: np.ndarray, v: np.ndarray, gdd: np.ndarray, Omd: np.ndarray, L: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(qfrc, qacc)`` of :meth:`mixed_dynamics` without its checks, for the loop's float states and
+        (N,) accelerations (``L`` a (3,) float array or None)."""
+        ev = self.system.evaluate(q, v, need_mass=True)  # position/velocity stages, no mj_forward
+        net = ev["passive"] - ev["bias"]
+        if L is not None:
+            net[3:6] += L  # free-joint rotational generalised force = body-frame torque
+        # hub dofs 0:6 free, joint dofs 6:nv prescribed
+        f, a = kernels.mixed_qfrc(ev["M"], net, self.gimbal_dofs, self.wheel_dofs, gdd, Omd)
+        if L is not None:
+            f[3:6] = L
+        return f, a
 
     def joint_force(self, u_g: npt.ArrayLike, u_s: npt.ArrayLike, *, L: npt.ArrayLike | None = None) -> np.ndarray:
         """The (nv,) generalised force (for ``qfrc_applied``) of motor torques u_g, u_s and hub torque L (body)."""

@@ -14,6 +14,7 @@ bias; they equal (4.26)/(4.29)). The law is evaluated at every RK4 stage (:func:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -25,6 +26,7 @@ from controllers import vscmg as laws
 from eqv.errors import InputError
 from eqv.sim import Sink, simulate
 from eqv.system import System
+from eqv.vscmg import kernels
 from eqv.vscmg.bridge import SpacecraftVSCMG
 from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames, total_inertia
 
@@ -141,16 +143,30 @@ def velocity_law(
     h_bar : float
         Momentum scale of delta (4.71) and O (4.74); 1 gives the dimensional indices.
     """
-    n, Js = params.N, params.J_s
-    K, P = float(K), np.asarray(P, float)
+    n, Js, gs0, gt0 = params.N, params.J_s, params.g_s0, params.g_t0
+    K, Pm, w0, wg, mu_, hb = _steering_gains(n, K, P, Ws0, Wg, mu, h_bar)
 
     def law(st: VSCMGState) -> Command:
-        gs, gt, gg = gimbal_frames(params, st.gamma)
-        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)  # (4.61)
-        c = laws.velocity_steering(gs, gt, gg, Js, st.Omega, st.omega, L_r, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar)
-        return Command(c.Omega_dot, L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot, extra={"W_s": c.w[:n]})
+        # the compiled face of laws.regulator_required_torque and laws.velocity_steering (4.61), (4.69)
+        Od, gd, L_r, L_a, delta, O, W_s = kernels.velocity_command(
+            gs0, gt0, Js, K, Pm, w0, wg, mu_, hb, st.sigma, st.omega, st.gamma, st.Omega
+        )
+        return Command(Od, L_r, L_a, delta, O, gamma_dot=gd, extra={"W_s": W_s})
 
     return law
+
+
+def _steering_gains(
+    n: int, K: float, P: npt.ArrayLike, Ws0: npt.ArrayLike, Wg: npt.ArrayLike, mu: float, h_bar: float
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """The steering laws' gains, validated once: K, the (3, 3) [P], W_s0 and W_g (N,), mu, h_bar."""
+    if not mu >= 0:
+        raise InputError(f"mu must be non-negative, got {mu}")
+    if not (float(h_bar) > 0 and math.isfinite(float(h_bar))):
+        raise InputError(f"h_bar must be a positive number, got {h_bar}")
+    w0 = laws._per_vscmg(Ws0, "Ws0", n, nonneg=True)
+    wg = laws._per_vscmg(Wg, "Wg", n, nonneg=True)
+    return float(K), np.ascontiguousarray(laws._gain3(P), dtype=float), w0, wg, float(mu), float(h_bar)
 
 
 def acceleration_law(
@@ -175,20 +191,19 @@ def acceleration_law(
         Gimbal-rate tracking gain of (4.83).
     """
     n, Js, Jt, Jg = params.N, params.J_s, params.J_t, params.J_g
-    K, P = float(K), np.asarray(P, float)
+    gs0, gt0, gg = params.g_s0, params.g_t0, np.ascontiguousarray(params.g_g, dtype=float)
+    K, Pm, w0, wg, mu_, hb = _steering_gains(n, K, P, Ws0, Wg, mu, h_bar)
+    if not K_gd > 0:
+        raise InputError(f"K_gd must be positive, got {K_gd}")
+    kgd = float(K_gd)
 
     def law(st: VSCMGState) -> Command:
-        gs, gt, gg = gimbal_frames(params, st.gamma)
-        L_r = laws.regulator_required_torque(st.sigma, st.omega, K=K, P=P)  # (4.61)
-        c = laws.acceleration_steering(
-            gs, gt, gg, Js, Jt, Jg, st.Omega, st.omega, st.gamma_dot, L_r, K_gd=K_gd, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar
+        # the compiled face of laws.acceleration_steering (4.83); L_a is the realised torque of the
+        # constraint (4.75) with the actual gimbal rates ([B] gamma_ddot included)
+        Od, gdd, L_r, L_a, delta, O, gd_d = kernels.acceleration_command(
+            gs0, gt0, gg, Js, Jt, Jg, K, Pm, kgd, w0, wg, mu_, hb, st.sigma, st.omega, st.gamma, st.gamma_dot, st.Omega
         )
-        # realised torque of the constraint (4.75) with the actual gimbal rates (B gamma_ddot included)
-        B = (gg * Jg[:, None]).T  # (4.62d)
-        L_a = c.Q[:, :n] @ c.Omega_dot + c.Q[:, n:] @ st.gamma_dot + B @ c.gamma_ddot  # (4.75)
-        return Command(
-            c.Omega_dot, L_r, L_a, c.delta, c.O, gamma_ddot=c.gamma_ddot, extra={"gamma_dot_d": c.eta_dot_d[n:]}
-        )
+        return Command(Od, L_r, L_a, delta, O, gamma_ddot=gdd, extra={"gamma_dot_d": gd_d})
 
     return law
 
@@ -208,17 +223,20 @@ def cmg_law(
     O0, dP0 : float
         Orthogonality threshold and skew gain of the variable rate gain (4.94)-(4.95).
     """
-    n, Js = params.N, params.J_s
-    K, P = float(K), np.asarray(P, float)
+    n, Js, gs0, gt0 = params.N, params.J_s, params.g_s0, params.g_t0
+    Pd = np.asarray(P, float)
+    if Pd.shape != (3,):
+        raise InputError(f"P must be the (3,) diagonal of the nominal gain, got shape {Pd.shape}")
+    if not (O0 > 0 and alpha0 >= 0 and float(h_bar) > 0):
+        raise InputError(f"O0 and h_bar must be positive and alpha0 non-negative, got {O0}, {h_bar}, {alpha0}")
+    K, a0, o0, dp0, hb = float(K), float(alpha0), float(O0), float(dP0), float(h_bar)
 
     def law(st: VSCMGState) -> Command:
-        _, gt, _ = gimbal_frames(params, st.gamma)
-        c = cmg_laws.cmg_steering(
-            st.sigma, st.omega, gt, Js, st.Omega, K=K, P=P, alpha0=alpha0, O0=O0, dP0=dP0, h_bar=h_bar
+        # the compiled face of cmg_laws.cmg_steering (4.92)-(4.95)
+        gd, L_r, L_a, delta, O, alpha, dP = kernels.cmg_command(
+            gs0, gt0, Js, K, Pd, a0, o0, dp0, hb, st.sigma, st.omega, st.gamma, st.Omega
         )
-        return Command(
-            np.zeros(n), c.L_r, c.L_a, c.delta, c.O, gamma_dot=c.gamma_dot, extra={"alpha": c.alpha, "dP": c.P[1, 0]}
-        )
+        return Command(np.zeros(n), L_r, L_a, delta, O, gamma_dot=gd, extra={"alpha": alpha, "dP": dP})
 
     return law
 
@@ -387,12 +405,12 @@ def run_mujoco(
     sc, par, k = plant.sc, plant.params, float(servo_gain)
 
     def controller(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        st = sc.read_state(q, v)
+        st = sc.state_of(q, v)  # the loop's states: finite float arrays (a non-finite force fails the run)
         cmd = law(st)
-        return sc.mixed_dynamics(q, v, servo_gamma_ddot(cmd, st, k), cmd.Omega_dot).qfrc
+        return sc.motor_forces(q, v, servo_gamma_ddot(cmd, st, k), cmd.Omega_dot)[0]
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
-        st = sc.read_state(q, v)
+        st = sc.state_of(q, v)
         cmd = law(st)
         u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
         gs, gt, gg = gimbal_frames(par, st.gamma)

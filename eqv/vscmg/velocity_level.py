@@ -21,6 +21,7 @@ from controllers import vscmg as laws
 from eqv import attitude as att
 from eqv.errors import InputError
 from eqv.sim import simulate
+from eqv.vscmg import kernels
 from eqv.vscmg.closed_loop import Command, Law
 from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames
 
@@ -95,6 +96,9 @@ class VelocityLevelModel:
         self.I_s, self.Js = np.asarray(params.I_s), np.asarray(params.J_s)
         self.L = None if L is None else np.asarray(L, float)
         self._zero = np.zeros(self.N)
+        self._frames = (np.ascontiguousarray(params.g_s0, float), params.g_t0, np.ascontiguousarray(params.g_g, float))
+        self._I_s = np.ascontiguousarray(self.I_s, float)
+        self._L = np.zeros(3) if self.L is None else np.ascontiguousarray(self.L.reshape(3))
 
     def state(
         self, sigma: npt.ArrayLike, omega: npt.ArrayLike, gamma: npt.ArrayLike, Omega: npt.ArrayLike
@@ -119,9 +123,11 @@ class VelocityLevelModel:
         cmd = self.law(VSCMGState(s, w, g, self._zero, Om))
         if cmd.gamma_dot is None:
             raise InputError("the velocity-level model needs a velocity-type law (a command with gamma_dot)")
-        gs, gt, gg = gimbal_frames(self.params, g)
-        wd = velocity_level_rhs(self.I_s, self.Js, gs, gt, gg, w, Om, cmd.gamma_dot, cmd.Omega_dot, self.L)
-        return np.concatenate([0.25 * att.mrp_B(s) @ w, wd, cmd.gamma_dot, cmd.Omega_dot]), cmd, wd  # (2.41)
+        # the compiled face of velocity_level_rhs and (2.41)
+        sd, wd = kernels.velocity_level_rates(
+            self._I_s, *self._frames, self.Js, s, w, g, Om, cmd.gamma_dot, cmd.Omega_dot, self._L
+        )
+        return np.concatenate([sd, wd, cmd.gamma_dot, cmd.Omega_dot]), cmd, wd
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(omega, y-dot) at y."""

@@ -1,0 +1,382 @@
+"""Compiled faces of the VSCMG laws for the simulation loop (numba; numpy where numba is absent).
+
+The laws of :mod:`eqv.vscmg.closed_loop` run at every RK4 stage of a 500 s study: 40 000 evaluations
+per run. The reference formulas are the validated numpy functions of :mod:`controllers.vscmg` and
+:mod:`controllers.cmg`; the kernels here compute the same quantities from the raw state in one
+compiled call, without validation (the law factories validate their parameters once, the loop checks
+its states), and the tests hold them to the reference at 1e-12 relative. Each kernel returns the
+command's arrays; :mod:`eqv.vscmg.closed_loop` wraps them into a :class:`~eqv.vscmg.closed_loop.Command`.
+
+Frames are rows, as in :func:`eqv.vscmg.model.gimbal_frames`: ``g_s0``, ``g_t0``, ``g_g`` are (N, 3).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from controllers.vscmg import RANK_TOL
+
+try:  # numba is a core dependency; the numpy fallback keeps an install without it working
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None
+
+__all__ = [
+    "frames",
+    "velocity_command",
+    "acceleration_command",
+    "cmg_command",
+    "mixed_qfrc",
+    "hub_state",
+    "velocity_level_rates",
+]
+
+_SINGULAR = (
+    "[Q][W][Q]^T is singular: [Q] (or its weighted columns) is rank-deficient; the gimbal axes must not "
+    "all be parallel and at least 3 weighted columns must span 3-D space"
+)
+
+
+def _frames(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Spin and transverse axes (N, 3) at gimbal angles ``gamma``.  # (4.1), (4.2)"""
+    n = gamma.shape[0]
+    gs, gt = np.empty((n, 3)), np.empty((n, 3))
+    for i in range(n):
+        c, s = math.cos(gamma[i]), math.sin(gamma[i])
+        for k in range(3):
+            gs[i, k] = c * g_s0[i, k] + s * g_t0[i, k]  # (4.1)
+            gt[i, k] = -s * g_s0[i, k] + c * g_t0[i, k]  # (4.2)
+    return gs, gt
+
+
+def _det3(A: np.ndarray) -> float:
+    return (
+        A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+        - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+        + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])
+    )
+
+
+def _gram(D: np.ndarray) -> np.ndarray:
+    """``D D^T`` (3, 3) of a (3, m) matrix."""
+    G = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(3):
+            s = 0.0
+            for j in range(D.shape[1]):
+                s += D[a, j] * D[b, j]
+            G[a, b] = s
+    return G
+
+
+def _orthogonality(D1: np.ndarray, L_r: np.ndarray, h_bar: float) -> float:
+    """``O = |[D1]^T L_r|^2 / (h_bar^2 |L_r|^2)``, 0 for ``L_r = 0``.  # (4.73), (4.74)"""
+    n2 = L_r[0] * L_r[0] + L_r[1] * L_r[1] + L_r[2] * L_r[2]
+    if n2 == 0.0:
+        return 0.0
+    p2 = 0.0
+    for j in range(D1.shape[1]):
+        p = D1[0, j] * L_r[0] + D1[1, j] * L_r[1] + D1[2, j] * L_r[2]
+        p2 += p * p
+    return p2 / (n2 * h_bar * h_bar)
+
+
+def _min_norm(Q: np.ndarray, w: np.ndarray, L_r: np.ndarray) -> np.ndarray:
+    """``[W][Q]^T ([Q][W][Q]^T)^{-1} L_r``; ValueError when [Q][W][Q]^T is singular.  # (4.69)"""
+    m = Q.shape[1]
+    A = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(3):
+            s = 0.0
+            for j in range(m):
+                s += Q[a, j] * w[j] * Q[b, j]
+            A[a, b] = s
+    tr = A[0, 0] + A[1, 1] + A[2, 2]
+    if not (tr > 0 and _det3(A) > RANK_TOL * tr**3):
+        raise ValueError(_SINGULAR)
+    y = np.linalg.solve(A, L_r)
+    eta = np.empty(m)
+    for j in range(m):
+        eta[j] = w[j] * (Q[0, j] * y[0] + Q[1, j] * y[1] + Q[2, j] * y[2])  # (4.69)
+    return eta
+
+
+def _regulator_torque(K: float, P: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """``L_r = K sigma + [P] omega`` with a (3, 3) gain.  # (4.61)"""
+    L = np.empty(3)
+    for a in range(3):
+        L[a] = K * sigma[a] + (P[a, 0] * omega[0] + P[a, 1] * omega[1] + P[a, 2] * omega[2])
+    return L
+
+
+def _times(Q: np.ndarray, x: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """``Q[:, lo:hi] @ x`` (3,)."""
+    out = np.zeros(3)
+    for a in range(3):
+        s = 0.0
+        for j in range(lo, hi):
+            s += Q[a, j] * x[j - lo]
+        out[a] = s
+    return out
+
+
+def _regulator_Q(
+    gs: np.ndarray, gt: np.ndarray, Js: np.ndarray, Jt: np.ndarray, Omega: np.ndarray, omega: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``[Q] = [D0  D1 - D2]`` (3, 2N) and ``[D1]`` of the regulator matrices.  # (4.62), (4.63)"""
+    n = gs.shape[0]
+    Q, D1 = np.empty((3, 2 * n)), np.empty((3, n))
+    for i in range(n):
+        ws = gs[i, 0] * omega[0] + gs[i, 1] * omega[1] + gs[i, 2] * omega[2]  # (4.18)
+        d1 = Js[i] * (Omega[i] + ws)  # (4.62b)
+        d2 = Jt[i] * ws  # (4.62c)
+        for a in range(3):
+            Q[a, i] = gs[i, a] * Js[i]  # (4.62a)
+            D1[a, i] = gt[i, a] * d1
+            Q[a, n + i] = gt[i, a] * d1 - gt[i, a] * d2  # (4.63)
+    return Q, D1
+
+
+def _steering(
+    Q: np.ndarray, D1: np.ndarray, L_r: np.ndarray, Ws0: np.ndarray, Wg: np.ndarray, mu: float, h_bar: float
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """``eta_dot`` of (4.69) with the weights (4.72), the weights, delta (4.70) and O (4.73)."""
+    n = D1.shape[1]
+    delta = _det3(_gram(D1)) / (h_bar * h_bar)  # (4.70), (4.71)
+    w = np.empty(2 * n)
+    e = math.exp(-mu * delta)
+    for i in range(n):
+        w[i] = Ws0[i] * e  # (4.72)
+        w[n + i] = Wg[i]
+    return _min_norm(Q, w, L_r), w, delta, _orthogonality(D1, L_r, h_bar)
+
+
+def _velocity_command(
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    Js: np.ndarray,
+    K: float,
+    P: np.ndarray,
+    Ws0: np.ndarray,
+    Wg: np.ndarray,
+    mu: float,
+    h_bar: float,
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray]:
+    """Velocity steering (4.69) of the regulator (4.61) with [Q] = [D0 D1] (J_t, J_g neglected).
+
+    Returns ``(Omega_dot, gamma_dot, L_r, L_a, delta, O, W_s)``.
+    """
+    n = gamma.shape[0]
+    gs, gt = _frames(g_s0, g_t0, gamma)
+    L_r = _regulator_torque(K, P, sigma, omega)  # (4.61)
+    Q, D1 = _regulator_Q(gs, gt, Js, np.zeros(n), Omega, omega)  # (4.66)
+    eta, w, delta, O = _steering(Q, D1, L_r, Ws0, Wg, mu, h_bar)
+    return eta[:n].copy(), eta[n:].copy(), L_r, _times(Q, eta, 0, 2 * n), delta, O, w[:n].copy()
+
+
+def _acceleration_command(
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    g_g: np.ndarray,
+    Js: np.ndarray,
+    Jt: np.ndarray,
+    Jg: np.ndarray,
+    K: float,
+    P: np.ndarray,
+    K_gd: float,
+    Ws0: np.ndarray,
+    Wg: np.ndarray,
+    mu: float,
+    h_bar: float,
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    gamma_dot: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray]:
+    """Acceleration steering (4.83) with [Q] = [D0 D], [D] = D1 - D2 (erratum).
+
+    Returns ``(Omega_dot, gamma_ddot, L_r, L_a, delta, O, gamma_dot_d)``; ``L_a`` is the torque of the
+    constraint (4.75) with the actual gimbal rates and ``[B] gamma_ddot``.
+    """
+    n = gamma.shape[0]
+    gs, gt = _frames(g_s0, g_t0, gamma)
+    L_r = _regulator_torque(K, P, sigma, omega)  # (4.61)
+    Q, D1 = _regulator_Q(gs, gt, Js, Jt, Omega, omega)  # (4.77)
+    eta, _, delta, O = _steering(Q, D1, L_r, Ws0, Wg, mu, h_bar)  # (4.76)
+    Omega_dot, gdd = eta[:n].copy(), np.empty(n)
+    for i in range(n):
+        gdd[i] = K_gd * (eta[n + i] - gamma_dot[i])  # (4.83)
+    L_a = _times(Q, Omega_dot, 0, n) + _times(Q, gamma_dot, n, 2 * n)
+    for a in range(3):
+        for i in range(n):
+            L_a[a] += g_g[i, a] * Jg[i] * gdd[i]  # [B] gamma_ddot, (4.62d), (4.75)
+    return Omega_dot, gdd, L_r, L_a, delta, O, eta[n:].copy()
+
+
+def _cmg_command(
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    Js: np.ndarray,
+    K: float,
+    P: np.ndarray,
+    alpha0: float,
+    O0: float,
+    dP0: float,
+    h_bar: float,
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float, float]:
+    """Oh and Vadali's modified SRSL (4.92)-(4.95) for the regulator (4.61); ``P`` the (3,) nominal diagonal.
+
+    Returns ``(gamma_dot, L_r, L_a, delta, O, alpha, dP)``.
+    """
+    n = gamma.shape[0]
+    _, gt = _frames(g_s0, g_t0, gamma)
+    D1 = np.empty((3, n))
+    for i in range(n):
+        h = Js[i] * Omega[i]
+        for a in range(3):
+            D1[a, i] = gt[i, a] * h  # classical [D1]
+    G = _gram(D1)
+    delta = _det3(G) / (h_bar * h_bar)  # (4.70), (4.71)
+    L0 = np.empty(3)
+    for a in range(3):
+        L0[a] = K * sigma[a] + P[a] * omega[a]  # (4.61) with the nominal gain
+    O = _orthogonality(D1, L0, h_bar)  # (4.73)
+    dP = dP0 * (O0 - O) / O0 if O < O0 else 0.0  # (4.95)
+    Pm = np.empty((3, 3))  # (4.94)
+    Pm[0, 0], Pm[0, 1], Pm[0, 2] = P[0], -dP, dP
+    Pm[1, 0], Pm[1, 1], Pm[1, 2] = dP, P[1], -dP
+    Pm[2, 0], Pm[2, 1], Pm[2, 2] = -dP, dP, P[2]
+    L_r = _regulator_torque(K, Pm, sigma, omega)
+    alpha = alpha0 * math.exp(-delta)  # (4.93)
+    for a in range(3):
+        G[a, a] += alpha
+    y = np.linalg.solve(G, L_r)
+    gd = np.empty(n)
+    for i in range(n):
+        gd[i] = D1[0, i] * y[0] + D1[1, i] * y[1] + D1[2, i] * y[2]  # (4.92)
+    return gd, L_r, _times(D1, gd, 0, n), delta, O, alpha, dP
+
+
+def _mixed_qfrc(
+    M: np.ndarray, net: np.ndarray, gimbal_dofs: np.ndarray, wheel_dofs: np.ndarray, gdd: np.ndarray, Omd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Motor forces of prescribed gimbal/wheel accelerations with the hub (dofs 0-5) free and unloaded.
+
+    ``qacc_h = M_hh^-1 (net_h - M_hj qacc_j)``, ``f_j = M_jh qacc_h + M_jj qacc_j - net_j`` with
+    ``net = passive - bias``. Returns ``(qfrc, qacc)``, each (nv,).
+    """
+    nv = net.shape[0]
+    a = np.zeros(nv)
+    for i in range(gdd.shape[0]):
+        a[gimbal_dofs[i]] = gdd[i]
+        a[wheel_dofs[i]] = Omd[i]
+    r = np.empty(6)
+    for h in range(6):
+        s = net[h]
+        for j in range(6, nv):
+            s -= M[h, j] * a[j]
+        r[h] = s
+    a[:6] = np.linalg.solve(M[:6, :6].copy(), r)
+    f = np.zeros(nv)
+    for j in range(6, nv):
+        s = 0.0
+        for k in range(nv):
+            s += M[j, k] * a[k]
+        f[j] = s - net[j]
+    return f, a
+
+
+def _hub_state(q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The short MRP set (2.31) of the hub quaternion ``q[3:7]`` (|sigma| <= 1) and omega = ``v[3:6]``."""
+    nb = math.sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6])
+    b0 = q[3] / nb
+    sgn = -1.0 if b0 < 0 else 1.0  # the same attitude; the short set
+    sigma = np.empty(3)
+    for k in range(3):
+        sigma[k] = (sgn * q[4 + k] / nb) / (1.0 + sgn * b0)  # (2.31)
+    return sigma, v[3:6].copy()
+
+
+def _velocity_level_rates(
+    I_s: np.ndarray,
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    g_g: np.ndarray,
+    Js: np.ndarray,
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    Omega: np.ndarray,
+    gamma_dot: np.ndarray,
+    Omega_dot: np.ndarray,
+    L: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(sigma_dot, omega_dot)`` of section 4.3.1's model: (4.38) with J_t = J_g = 0, and (2.41)."""
+    n = gamma.shape[0]
+    gs, gt = _frames(g_s0, g_t0, gamma)
+    I_tot = I_s.copy()
+    rhs = L.copy()
+    for i in range(n):
+        ws = gs[i, 0] * omega[0] + gs[i, 1] * omega[1] + gs[i, 2] * omega[2]
+        wt = gt[i, 0] * omega[0] + gt[i, 1] * omega[1] + gt[i, 2] * omega[2]
+        wg = g_g[i, 0] * omega[0] + g_g[i, 1] * omega[1] + g_g[i, 2] * omega[2]
+        tau_s = Js[i] * (Omega_dot[i] + gamma_dot[i] * wt)  # (4.37a)
+        tau_t = Js[i] * (Omega[i] + ws) * gamma_dot[i] + Js[i] * Omega[i] * wg  # (4.37b)
+        tau_g = -Js[i] * Omega[i] * wt  # (4.37c)
+        for a in range(3):
+            rhs[a] -= gs[i, a] * tau_s + gt[i, a] * tau_t + g_g[i, a] * tau_g
+            for b in range(3):
+                I_tot[a, b] += Js[i] * gs[i, a] * gs[i, b]  # (4.36), J_t = J_g = 0
+    Iw = np.empty(3)
+    for a in range(3):
+        Iw[a] = I_tot[a, 0] * omega[0] + I_tot[a, 1] * omega[1] + I_tot[a, 2] * omega[2]
+    rhs[0] -= omega[1] * Iw[2] - omega[2] * Iw[1]  # - omega x [I] omega, (4.38)
+    rhs[1] -= omega[2] * Iw[0] - omega[0] * Iw[2]
+    rhs[2] -= omega[0] * Iw[1] - omega[1] * Iw[0]
+    s2 = sigma[0] * sigma[0] + sigma[1] * sigma[1] + sigma[2] * sigma[2]
+    sw = sigma[0] * omega[0] + sigma[1] * omega[1] + sigma[2] * omega[2]
+    sd = np.empty(3)
+    cr = (
+        sigma[1] * omega[2] - sigma[2] * omega[1],
+        sigma[2] * omega[0] - sigma[0] * omega[2],
+        sigma[0] * omega[1] - sigma[1] * omega[0],
+    )
+    for a in range(3):
+        sd[a] = 0.25 * ((1.0 - s2) * omega[a] + 2.0 * cr[a] + 2.0 * sigma[a] * sw)  # (2.41)
+    return sd, np.linalg.solve(I_tot, rhs)
+
+
+def _compile(f: Any) -> Any:
+    return f if _numba is None else _numba.njit(cache=True, nogil=True)(f)
+
+
+if _numba is not None:
+    _frames = _numba.njit(cache=True, inline="always")(_frames)
+    _det3 = _numba.njit(cache=True, inline="always")(_det3)
+    _gram = _numba.njit(cache=True, inline="always")(_gram)
+    _orthogonality = _numba.njit(cache=True)(_orthogonality)
+    _min_norm = _numba.njit(cache=True)(_min_norm)
+    _regulator_torque = _numba.njit(cache=True, inline="always")(_regulator_torque)
+    _times = _numba.njit(cache=True, inline="always")(_times)
+    _regulator_Q = _numba.njit(cache=True)(_regulator_Q)
+    _steering = _numba.njit(cache=True)(_steering)
+
+frames = _frames
+velocity_command = _compile(_velocity_command)
+acceleration_command = _compile(_acceleration_command)
+cmg_command = _compile(_cmg_command)
+mixed_qfrc = _compile(_mixed_qfrc)
+hub_state = _compile(_hub_state)
+velocity_level_rates = _compile(_velocity_level_rates)

@@ -1,0 +1,174 @@
+"""The compiled faces of the VSCMG laws (:mod:`eqv.vscmg.kernels`) against the validated numpy
+reference functions of :mod:`controllers.vscmg`, :mod:`controllers.cmg` and :mod:`eqv.vscmg`, at
+random states: 1e-12 relative (the kernels sum in another order than BLAS)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers import cmg as cmg_laws
+from controllers import vscmg as laws
+from eqv import attitude as att
+from eqv.vscmg import kernels
+from eqv.vscmg.closed_loop import acceleration_law, cmg_law, make_plant, velocity_law
+from eqv.vscmg.model import VSCMGState, gimbal_frames
+from eqv.vscmg.velocity_level import velocity_level_rhs
+
+TOL = 1e-12
+
+
+def _close(a: object, b: object, tol: float = TOL) -> None:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    scale = max(float(np.max(np.abs(b), initial=0.0)), 1e-300)
+    assert float(np.max(np.abs(a - b), initial=0.0)) <= tol * scale, (a, b)
+
+
+@pytest.fixture(scope="module")
+def plant():  # type: ignore[no-untyped-def]
+    return make_plant()
+
+
+def _states(n: int, count: int = 25, seed: int = 3):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        yield (
+            rng.normal(size=3) * 0.4,
+            rng.normal(size=3) * 0.2,
+            rng.uniform(-np.pi, np.pi, n),
+            rng.normal(size=n) * 0.3,
+            14.4 + rng.normal(size=n),
+        )
+
+
+def test_velocity_command_matches_reference(plant) -> None:  # type: ignore[no-untyped-def]
+    par = plant.params
+    P, K = np.array([13.13, 13.04, 15.08]), 1.7
+    law = velocity_law(par, K=K, P=P, Ws0=2.0, Wg=1.0, mu=1e-3, h_bar=2.0)
+    for s, w, g, _, Om in _states(par.N):
+        gs, gt, gg = gimbal_frames(par, g)
+        L_r = laws.regulator_required_torque(s, w, K=K, P=P)
+        ref = laws.velocity_steering(gs, gt, gg, par.J_s, Om, w, L_r, Ws0=2.0, Wg=1.0, mu=1e-3, h_bar=2.0)
+        cmd = law(VSCMGState(s, w, g, np.zeros(par.N), Om))
+        for a, b in ((cmd.Omega_dot, ref.Omega_dot), (cmd.gamma_dot, ref.gamma_dot), (cmd.L_r, L_r)):
+            _close(a, b)
+        _close(cmd.L_a, ref.L_a)
+        _close(cmd.delta, ref.delta)
+        _close(cmd.O, ref.O)
+        _close(cmd.extra["W_s"], ref.w[: par.N])
+
+
+def test_acceleration_command_matches_reference(plant) -> None:  # type: ignore[no-untyped-def]
+    par = plant.params
+    P, K = np.array([13.13, 13.04, 15.08]), 1.7
+    law = acceleration_law(par, K=K, P=P, K_gd=1.3, Ws0=2.0, Wg=1.0, mu=1e-3)
+    for s, w, g, gd, Om in _states(par.N):
+        gs, gt, gg = gimbal_frames(par, g)
+        L_r = laws.regulator_required_torque(s, w, K=K, P=P)
+        ref = laws.acceleration_steering(
+            gs, gt, gg, par.J_s, par.J_t, par.J_g, Om, w, gd, L_r, K_gd=1.3, Ws0=2.0, Wg=1.0, mu=1e-3
+        )
+        n = par.N
+        L_a = ref.Q[:, :n] @ ref.Omega_dot + ref.Q[:, n:] @ gd + (gg * par.J_g[:, None]).T @ ref.gamma_ddot  # (4.75)
+        cmd = law(VSCMGState(s, w, g, gd, Om))
+        _close(cmd.Omega_dot, ref.Omega_dot)
+        _close(cmd.gamma_ddot, ref.gamma_ddot)
+        _close(cmd.extra["gamma_dot_d"], ref.eta_dot_d[n:])
+        _close(cmd.L_r, L_r)
+        _close(cmd.L_a, L_a)
+        _close(cmd.delta, ref.delta)
+        _close(cmd.O, ref.O)
+
+
+@pytest.mark.parametrize("O0", [0.5, 1e6])  # the variable gain (4.95) off and on
+def test_cmg_command_matches_reference(plant, O0: float) -> None:  # type: ignore[no-untyped-def]
+    par = plant.params
+    P = np.array([13.13, 13.04, 15.08])
+    law = cmg_law(par, K=1.7, P=P, alpha0=0.01, O0=O0, dP0=3.0, h_bar=1.5)
+    for s, w, g, _, Om in _states(par.N):
+        _, gt, _ = gimbal_frames(par, g)
+        ref = cmg_laws.cmg_steering(s, w, gt, par.J_s, Om, K=1.7, P=P, alpha0=0.01, O0=O0, dP0=3.0, h_bar=1.5)
+        cmd = law(VSCMGState(s, w, g, np.zeros(par.N), Om))
+        _close(cmd.gamma_dot, ref.gamma_dot)
+        _close(cmd.L_r, ref.L_r)
+        _close(cmd.L_a, ref.L_a)
+        _close(cmd.delta, ref.delta)
+        _close(cmd.O, ref.O)
+        _close(cmd.extra["alpha"], ref.alpha)
+        _close(cmd.extra["dP"], ref.P[1, 0])
+        assert np.all(cmd.Omega_dot == 0.0)
+
+
+def test_singular_weighted_Q_raises(plant) -> None:  # type: ignore[no-untyped-def]
+    par = plant.params
+    law = velocity_law(par, K=1.0, P=1.0, Ws0=0.0, Wg=0.0, mu=0.0)  # every column weighted 0
+    with pytest.raises(ValueError, match="singular"):
+        law(VSCMGState(np.full(3, 0.1), np.full(3, 0.1), np.zeros(par.N), np.zeros(par.N), np.full(par.N, 14.4)))
+
+
+def test_law_parameters_are_checked_once(plant) -> None:  # type: ignore[no-untyped-def]
+    par = plant.params
+    with pytest.raises(ValueError, match="mu"):
+        velocity_law(par, K=1.0, P=1.0, Ws0=1.0, Wg=1.0, mu=-1.0)
+    with pytest.raises(ValueError, match="Ws0"):
+        velocity_law(par, K=1.0, P=1.0, Ws0=-1.0, Wg=1.0, mu=0.0)
+    with pytest.raises(ValueError, match="K_gd"):
+        acceleration_law(par, K=1.0, P=1.0, K_gd=0.0, Ws0=1.0, Wg=1.0, mu=0.0)
+    with pytest.raises(ValueError, match="diagonal"):
+        cmg_law(par, K=1.0, P=np.eye(3), alpha0=0.0, O0=1.0, dP0=0.0)
+
+
+def test_mixed_qfrc_matches_dense_solve() -> None:
+    rng = np.random.default_rng(5)
+    nv, n = 14, 4
+    A = rng.normal(size=(nv, nv))
+    M = A @ A.T + nv * np.eye(nv)
+    net = rng.normal(size=nv)
+    gd, wd = np.arange(6, 10), np.arange(10, 14)
+    gdd, Omd = rng.normal(size=n), rng.normal(size=n)
+    f, a = kernels.mixed_qfrc(M, net, gd, wd, gdd, Omd)
+    a_ref = np.zeros(nv)
+    a_ref[gd], a_ref[wd] = gdd, Omd
+    a_ref[:6] = np.linalg.solve(M[:6, :6], net[:6] - M[:6, 6:] @ a_ref[6:])
+    _close(a, a_ref)
+    _close(f[6:], M[6:] @ a_ref - net[6:])
+    assert np.all(f[:6] == 0.0)
+    _close(M @ a, net + f)  # the hub is free (no generalised force), the joints get f
+
+
+def test_hub_state_is_the_short_mrp_set() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        q = np.zeros(14)
+        q[3:7] = rng.normal(size=4) * rng.uniform(0.5, 2.0)
+        v = rng.normal(size=13)
+        sigma, omega = kernels.hub_state(q, v)
+        _close(sigma, att.mrp_from_quat(q[3:7] / np.linalg.norm(q[3:7])))
+        assert float(sigma @ sigma) <= 1.0 + 1e-15
+        assert np.all(omega == v[3:6])
+
+
+def test_velocity_level_rates_match_reference(plant) -> None:  # type: ignore[no-untyped-def]
+    par = plant.params
+    rng = np.random.default_rng(11)
+    for s, w, g, gd, Om in _states(par.N):
+        Od, L = rng.normal(size=par.N), rng.normal(size=3)
+        gs, gt, gg = gimbal_frames(par, g)
+        ref = velocity_level_rhs(np.asarray(par.I_s), par.J_s, gs, gt, gg, w, Om, gd, Od, L)
+        sd, wd = kernels.velocity_level_rates(
+            np.asarray(par.I_s, float),
+            par.g_s0,
+            par.g_t0,
+            np.ascontiguousarray(par.g_g),
+            par.J_s,
+            s,
+            w,
+            g,
+            Om,
+            gd,
+            Od,
+            L,
+        )
+        _close(wd, ref)
+        _close(sd, 0.25 * att.mrp_B(s) @ w)  # (2.41)
