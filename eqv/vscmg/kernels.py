@@ -22,7 +22,7 @@ from controllers.vscmg import RANK_TOL
 try:  # numba is a core dependency; the numpy fallback keeps an install without it working
     import numba as _numba
 except ImportError:  # pragma: no cover
-    _numba = None
+    _numba = None  # type: ignore[assignment]
 
 __all__ = [
     "frames",
