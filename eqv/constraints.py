@@ -32,7 +32,7 @@ import numpy as np
 
 from eqv import eigenfactors as ef
 from eqv import models as _models
-from eqv.dynamics import Controller, EQVModel, EQVState, eqv_rates
+from eqv.dynamics import Controller, EQVModel, EQVState, _core, eqv_rates
 from eqv.errors import InputError, SimulationError
 from eqv.system import System
 
@@ -156,6 +156,108 @@ def constrained_rates(
     )  # (3.52)
 
 
+def _constrained_py(
+    C: np.ndarray,
+    S: np.ndarray,
+    eta: np.ndarray,
+    Md: np.ndarray,
+    f: np.ndarray,
+    A: np.ndarray,
+    Ad: np.ndarray,
+    err: np.ndarray,
+    alpha: float,
+    beta: float,
+    CD: np.ndarray,
+    SD: np.ndarray,
+    eps: float,
+    fallback: np.ndarray,
+    has_fallback: bool,
+):
+    """Fused (3.21), (3.31)-(3.37) and (3.29), (3.41)-(3.56) after the MuJoCo evaluations: the
+    compiled face of :func:`constrained_rates` (with Delta's eigenfactors ``CD``, ``SD``; ``SD`` of
+    size 0 takes Delta^-1 by a solve). Returns ``(w, eta_dot, C_dot, S_dot, Omega, near, lam, B, B_dot,
+    Delta_dot, CD_dot, SD_dot, dependent)``."""
+    n, mc = S.shape[0], A.shape[0]
+    w, a1, Cd, Sd, Om, _, near = _core(C, S, Md, f, eta, eps, fallback, has_fallback)
+    B, Bd = np.empty((mc, n)), np.empty((mc, n))
+    for r in range(mc):  # (3.29), (3.41)
+        for i in range(n):
+            ac, adc, acd = 0.0, 0.0, 0.0
+            for k in range(n):
+                ac += A[r, k] * C[i, k]
+                adc += Ad[r, k] * C[i, k]
+                acd += A[r, k] * Cd[i, k]
+            B[r, i] = ac / S[i]
+            Bd[r, i] = (adc + acd - B[r, i] * Sd[i]) / S[i]
+    rhs, Be = np.empty(mc), np.empty(mc)
+    for r in range(mc):
+        b1, bde, be = 0.0, 0.0, 0.0
+        for i in range(n):
+            b1 += B[r, i] * a1[i]
+            bde += Bd[r, i] * eta[i]
+            be += B[r, i] * eta[i]
+        a2 = -bde  # (3.43b)
+        if alpha != 0.0 or beta != 0.0:
+            a2 = a2 - 2.0 * alpha * be - beta * beta * err[r]  # Baumgarte
+        rhs[r] = b1 - a2
+        Be[r] = be
+    Delta, Dd = np.empty((mc, mc)), np.empty((mc, mc))
+    for r in range(mc):  # (3.44), (3.52)
+        for c in range(mc):
+            dd, ddot = 0.0, 0.0
+            for i in range(n):
+                dd += B[r, i] * B[c, i]
+                ddot += Bd[r, i] * B[c, i] + B[r, i] * Bd[c, i]
+            Delta[r, c] = dd
+            Dd[r, c] = ddot
+    dependent = False
+    md = SD.shape[0]
+    CDd, SDd = np.zeros((md, md)), np.zeros(md)
+    if md == 0:
+        ev = np.linalg.eigvalsh(Delta)
+        dependent = ev[0] <= DEPENDENCE_TOL * max(ev[-1], 2.2250738585072014e-308)
+        lam = np.linalg.solve(Delta, rhs) if not dependent else np.zeros(mc)  # (3.47)
+    else:
+        lam = np.zeros(mc)
+        for r in range(mc):  # (3.47) with Delta^-1 = C_D^T S_D^-2 C_D (3.49)
+            acc = 0.0
+            for c in range(mc):
+                dinv = 0.0
+                for k in range(md):
+                    dinv += CD[k, r] / (SD[k] * SD[k]) * CD[k, c]
+                acc += dinv * rhs[c]
+            lam[r] = acc
+        bm = CD @ Dd @ CD.T  # (3.51) with errata
+        OmD = np.zeros((md, md))
+        for i in range(md):  # (3.53)-(3.54), 0 on near-equal pairs
+            for j in range(i + 1, md):
+                li, lj = SD[i] * SD[i], SD[j] * SD[j]
+                gap = lj - li
+                if abs(gap) < eps * max(li, lj):
+                    continue
+                oij, oji = bm[i, j] / gap, bm[j, i] / (li - lj)
+                OmD[i, j] = 0.5 * (oij - oji)
+                OmD[j, i] = 0.5 * (oji - oij)
+        CDd = -OmD @ CD  # (3.56)
+        for i in range(md):
+            SDd[i] = 0.5 * bm[i, i] / SD[i]  # (3.55)
+    eta_dot = np.empty(n)
+    for i in range(n):  # (3.46) / (3.50)
+        acc = a1[i]
+        for r in range(mc):
+            acc -= B[r, i] * lam[r]
+        eta_dot[i] = acc
+    return w, eta_dot, Cd, Sd, Om, near, lam, B, Bd, Dd, CDd, SDd, dependent
+
+
+try:
+    import numba as _numba
+
+    _constrained = _numba.njit(cache=True, nogil=True)(_constrained_py)
+except ImportError:  # pragma: no cover
+    _constrained = _constrained_py  # type: ignore[assignment]
+
+
 class ConstrainedEQVModel(EQVModel):
     """EQV with Pfaffian constraints; state y = [eta, C, S] (+ [C_Delta, S_Delta] for ``delta="eigen"``).
 
@@ -187,6 +289,8 @@ class ConstrainedEQVModel(EQVModel):
         self.con, self.delta, self.alpha, self.beta = con, delta, float(alpha), float(beta)
         self.dlayout = EQVState(con.m)
         self._nbase = system.nv * (system.nv + 2)
+        self._no_delta, self._no_delta_s = np.zeros((0, 0)), np.zeros(0)  # "direct": no factors of Delta
+        self._no_fallback = np.zeros((system.nv, system.nv))
 
     def initial(self, q: np.ndarray, v: np.ndarray, previous: ef.Eigenfactors | None = None) -> np.ndarray:
         y = super().initial(q, v, previous)
@@ -218,32 +322,48 @@ class ConstrainedEQVModel(EQVModel):
     def crates(
         self, t: float, q: np.ndarray, y: np.ndarray, *, accepted: bool = False
     ) -> tuple[ConstrainedRates, np.ndarray]:
+        """The constrained rates at (q, y) and y-dot: MuJoCo's Mdot_x, f_x, A_x, Adot_x, then the algebra
+        of :func:`constrained_rates` and (3.51)-(3.56) in one compiled call (``_constrained``)."""
         base, DF = self.split(y)
         eta, F = self.layout.unpack(base)
-        v = self.system.from_x(ef.velocity_from_eqv(F, eta))
-        dinv = None if DF is None else (DF.C.T / DF.lam) @ DF.C  # (3.49)
-        r = constrained_rates(
-            self.system,
-            self.con,
-            q,
-            eta,
-            F,
-            self.tau(t, q, v),
-            delta_inv=dinv,
-            alpha=self.alpha,
-            beta=self.beta,
-            eps=self.eps,
-            fallback=self._fallback(t),
+        system, con = self.system, self.con
+        C = np.ascontiguousarray(F.C)
+        v = system.from_x((eta / F.S) @ C)  # (3.21)
+        Md = system.mass_dot(q, v)
+        f = system.evaluate(q, v, self.tau(t, q, v))["f"]
+        A, Ad, g = con.evaluate(q, v)
+        err = g - (con.p0 if con.p0 is not None else g)
+        fb = self._fallback(t)
+        CD, SD = (self._no_delta, self._no_delta_s) if DF is None else (np.ascontiguousarray(DF.C), DF.S)
+        w, eta_dot, Cd, Sd, Om, near, lam, B, Bd, Dd, CDd, SDd, dependent = _constrained(
+            C,
+            np.ascontiguousarray(F.S),
+            np.ascontiguousarray(eta),
+            Md,
+            f,
+            A,
+            Ad,
+            err,
+            self.alpha,
+            self.beta,
+            CD,
+            np.ascontiguousarray(SD),
+            float(self.eps),
+            self._no_fallback if fb is None else np.ascontiguousarray(fb, dtype=float),
+            fb is not None,
+        )
+        if dependent:
+            check_independent(B @ B.T)  # raises, with Delta's eigenvalues
+        r = ConstrainedRates(
+            v=v, eta_dot=eta_dot, C_dot=Cd, S_dot=Sd, lam=lam, B=B, B_dot=Bd, Delta_dot=Dd, omega=Om, near_equal=near
         )
         if r.near_equal:
             self._branch_in_step = True
         if accepted:
             self._hist = (self._hist + [(t, r.omega)])[-2:]
-        parts = [r.eta_dot, r.C_dot.ravel(), r.S_dot]
+        parts = [eta_dot, Cd.ravel(), Sd]
         if DF is not None:
-            beta_m = ef.mu_matrix(DF, r.Delta_dot)  # (3.51) with errata
-            OmD = ef.omega_matrix(DF, beta_m, eps=self.eps)  # (3.53)-(3.54)
-            parts += [ef.cdot(DF, OmD).ravel(), ef.sdot(DF, beta_m)]  # (3.56), (3.55)
+            parts += [CDd.ravel(), SDd]
         return r, np.concatenate(parts)
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:

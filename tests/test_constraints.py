@@ -116,3 +116,49 @@ def test_bad_constraints_raise(forked):
         cs.Pfaffian(System("two_link"))
     with pytest.raises(ValueError, match="violates"):
         cs.ConstrainedEQVModel(mech, cs.Pfaffian(mech)).initial(q0, np.ones(4))
+
+
+@pytest.mark.parametrize("delta", ["direct", "eigen"])
+@pytest.mark.parametrize("baumgarte", [(0.0, 0.0), (2.0, 3.0)])
+def test_compiled_rates_match_the_reference(forked, delta, baumgarte):
+    # ConstrainedEQVModel.crates (one compiled call after MuJoCo's) against constrained_rates and the
+    # numpy eigenfactor functions for Delta's factors (3.51)-(3.56): 1e-12 relative
+    mech, con = forked
+    alpha, beta = baumgarte
+    eq = cs.ConstrainedEQVModel(mech, con, delta=delta, alpha=alpha, beta=beta)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q, v = _consistent_state(mech, con, rng)
+        y = eq.initial(q, v)
+        q1 = q + 1e-3 * rng.normal(size=q.size)  # away from the reference: the Baumgarte error is non-zero
+        r, yd = eq.crates(0.0, q1, y)
+        base, DF = eq.split(y)
+        eta, F = eq.layout.unpack(base)
+        dinv = None if DF is None else (DF.C.T / DF.lam) @ DF.C  # (3.49)
+        ref = cs.constrained_rates(mech, con, q1, eta, F, None, delta_inv=dinv, alpha=alpha, beta=beta)
+        parts = [ref.eta_dot, ref.C_dot.ravel(), ref.S_dot]
+        if DF is not None:
+            bm = ef.mu_matrix(DF, ref.Delta_dot)  # (3.51)
+            parts += [ef.cdot(DF, ef.omega_matrix(DF, bm)).ravel(), ef.sdot(DF, bm)]
+        ref_yd = np.concatenate(parts)
+        assert yd.shape == ref_yd.shape
+        assert np.abs(yd - ref_yd).max() <= 1e-12 * np.abs(ref_yd).max()
+        for a, b in ((r.lam, ref.lam), (r.B, ref.B), (r.B_dot, ref.B_dot), (r.Delta_dot, ref.Delta_dot)):
+            assert np.abs(a - b).max() <= 1e-12 * max(np.abs(b).max(), 1e-300)
+        assert r.near_equal == ref.near_equal
+
+
+def test_compiled_rates_refuse_dependent_constraints(forked):
+    mech, _ = forked
+    con = cs.Pfaffian(mech)
+    con.rows = con.rows + con.rows  # the same row twice: Delta = B B^T singular
+    con.m = len(con.rows)
+    eq = cs.ConstrainedEQVModel(mech, cs.Pfaffian(mech))
+    eq.con = con
+    rng = np.random.default_rng(2)
+    q, v = _consistent_state(mech, cs.Pfaffian(mech), rng)
+    y = eq.initial(q, v)
+    eq.con = con
+    con.set_reference(q)
+    with pytest.raises(ValueError, match="linearly dependent"):
+        eq.crates(0.0, q, y)
