@@ -172,3 +172,37 @@ def test_velocity_level_rates_match_reference(plant) -> None:  # type: ignore[no
         )
         _close(wd, ref)
         _close(sd, 0.25 * att.mrp_B(s) @ w)  # (2.41)
+
+
+@pytest.mark.parametrize("kind", ["vscmg", "cmg", "rw"])
+def test_null_command_matches_reference(plant, kind: str) -> None:  # type: ignore[no-untyped-def]
+    from eqv.vscmg.closed_loop import null_law
+
+    par = plant.params
+    n = par.N
+    Om_f, g_f = np.full(n, 12.0), np.radians([40.0, -30.0, 20.0, 10.0])
+    kw = dict(Ws=2.0, Wg=1.0, k_e=0.7, a_RW=1, a_CMG=1, alpha0=0.02, h_bar=1.5)
+    law = null_law(par, kind=kind, Omega_f=Om_f, gamma_f=g_f, **kw)  # type: ignore[arg-type]
+    w = np.r_[np.full(n, 2.0), np.full(n, 1.0)]
+    for s, om, g, _, Om in _states(n):
+        gs, gt, gg = gimbal_frames(par, g)
+        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, Om, om)
+        if kind == "vscmg":
+            Q = np.hstack([m.D0, m.D1])
+            eta = laws.null_motion(Q, w, Om, g, Om_f, g_f, k_e=0.7, a_RW=1, a_CMG=1)
+        elif kind == "cmg":
+            D1 = cmg_laws.cmg_D1(gt, par.J_s, Om)
+            Q = np.hstack([m.D0, D1])
+            alpha = cmg_laws.srsl_alpha(laws.singularity_index(D1), alpha0=0.02)
+            eta = np.r_[np.zeros(n), cmg_laws.cmg_null_motion(D1, g, g_f, k_e=0.7, alpha=alpha)]
+        else:
+            Q = np.hstack([m.D0, m.D1])
+            eta = np.r_[laws.rw_null_motion(m.D0, Om, Om_f, k_e=0.7), np.zeros(n)]
+        cmd = law(VSCMGState(s, om, g, np.zeros(n), Om))
+        _close(np.r_[cmd.Omega_dot, cmd.gamma_dot], eta)
+        _close(
+            cmd.L_a, Q @ eta, tol=1e-12 * np.linalg.norm(Q) * np.linalg.norm(eta) / max(np.abs(Q @ eta).max(), 1e-300)
+        )
+        _close(cmd.delta, laws.singularity_index(m.D1, h_bar=1.5))
+        ref_res = np.linalg.norm(Q @ eta) / (np.linalg.norm(Q) * np.linalg.norm(eta))
+        assert abs(cmd.extra["null_residual"] - ref_res) <= 1e-12

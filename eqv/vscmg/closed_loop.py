@@ -21,7 +21,6 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from controllers import cmg as cmg_laws
 from controllers import vscmg as laws
 from eqv.errors import InputError
 from eqv.sim import Sink, simulate
@@ -279,43 +278,25 @@ def null_law(
     """
     if kind not in NULL_MOTION_KINDS:
         raise InputError(f"null-motion kind must be 'vscmg', 'cmg' or 'rw', got {kind!r}")
-    n, Js = params.N, params.J_s
-    Omega_f, gamma_f = np.asarray(Omega_f, float), np.asarray(gamma_f, float)
+    for name, a in (("a_RW", a_RW), ("a_CMG", a_CMG)):
+        if a not in (0, 1):
+            raise InputError(f"{name} must be 0 or 1, got {a!r}")
+    if not k_e > 0:
+        raise InputError(f"k_e must be positive, got {k_e}")
+    n, Js, gs0, gt0 = params.N, params.J_s, params.g_s0, params.g_t0
+    code = kernels.NULL_KINDS.index(kind)
+    Om_f = laws._per_vscmg(Omega_f, "Omega_f", n)
+    g_f = laws._per_vscmg(gamma_f, "gamma_f", n)
     w = np.concatenate([np.full(n, float(Ws)), np.full(n, float(Wg))])
+    consts = (float(k_e), float(a_RW), float(a_CMG), float(alpha0), float(h_bar))
     zero3 = np.zeros(3)
 
     def law(st: VSCMGState) -> Command:
-        gs, gt, gg = gimbal_frames(params, st.gamma)
-        m = laws.regulator_matrices(gs, gt, gg, Js, 0.0, 0.0, st.Omega, st.omega)
-        delta = laws.singularity_index(m.D1, h_bar=h_bar)  # (4.70)
-        if kind == "vscmg":
-            Q = np.hstack([m.D0, m.D1])  # (4.66)
-            eta = laws.null_motion(Q, w, st.Omega, st.gamma, Omega_f, gamma_f, k_e=k_e, a_RW=a_RW, a_CMG=a_CMG)
-            Od, gd = eta[:n], eta[n:]
-        elif kind == "cmg":
-            D1 = cmg_laws.cmg_D1(gt, Js, st.Omega)
-            Q = np.hstack([m.D0, D1])
-            gd = cmg_laws.cmg_null_motion(
-                D1, st.gamma, gamma_f, k_e=k_e, alpha=cmg_laws.srsl_alpha(laws.singularity_index(D1), alpha0=alpha0)
-            )
-            Od = np.zeros(n)
-        else:  # "rw"
-            Q = np.hstack([m.D0, m.D1])
-            Od, gd = laws.rw_null_motion(m.D0, st.Omega, Omega_f, k_e=k_e), np.zeros(n)
-        eta = np.r_[Od, gd]
-        L_a = Q @ eta
-        return Command(
-            Od,
-            zero3,
-            L_a,
-            delta,
-            0.0,
-            gamma_dot=gd,
-            extra={
-                "null_residual": float(np.linalg.norm(L_a))
-                / max(float(np.linalg.norm(Q) * np.linalg.norm(eta)), 1e-300)
-            },
+        # the compiled face of laws.null_motion (4.91), cmg_laws.cmg_null_motion and laws.rw_null_motion
+        Od, gd, L_a, delta, residual = kernels.null_command(
+            code, gs0, gt0, Js, w, Om_f, g_f, *consts, st.omega, st.gamma, st.Omega
         )
+        return Command(Od, zero3, L_a, delta, 0.0, gamma_dot=gd, extra={"null_residual": residual})
 
     return law
 

@@ -32,6 +32,8 @@ __all__ = [
     "mixed_qfrc",
     "hub_state",
     "velocity_level_rates",
+    "null_command",
+    "NULL_KINDS",
 ]
 
 _SINGULAR = (
@@ -358,6 +360,86 @@ def _velocity_level_rates(
     return sd, np.linalg.solve(I_tot, rhs)
 
 
+#: Null-motion kinds of :func:`null_command` (the order of :data:`eqv.vscmg.closed_loop.NULL_MOTION_KINDS`).
+NULL_KINDS = ("vscmg", "cmg", "rw")
+
+
+def _null_command(
+    kind: int,
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    Js: np.ndarray,
+    w: np.ndarray,
+    Omega_f: np.ndarray,
+    gamma_f: np.ndarray,
+    k_e: float,
+    a_RW: float,
+    a_CMG: float,
+    alpha0: float,
+    h_bar: float,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """Null motion of kind ``NULL_KINDS[kind]`` with [Q] = [D0 D1] (J_t, J_g neglected) and constant [W].
+
+    ``"vscmg"``: ``eta_dot = k_e [tau] [A] (eta_f - eta)`` (4.84)-(4.91); ``"cmg"``: the classical CMG
+    null motion with the SR inverse, ``alpha = alpha0 exp(-delta(D1_cmg))`` (4.93), wheels constant;
+    ``"rw"``: ``Omega_dot = k_e ([I] - [D0]^+ [D0])(Omega_f - Omega)``, gimbals held. Returns
+    ``(Omega_dot, gamma_dot, L_a, delta, null_residual)`` with ``L_a = [Q] eta_dot`` and the residual
+    ``|L_a| / (|Q|_F |eta_dot|)``.
+    """
+    n = gamma.shape[0]
+    gs, gt = _frames(g_s0, g_t0, gamma)
+    Q, D1 = _regulator_Q(gs, gt, Js, np.zeros(n), Omega, omega)  # (4.62), (4.66)
+    delta = _det3(_gram(D1)) / (h_bar * h_bar)  # (4.70), (4.71)
+    Od, gd = np.zeros(n), np.zeros(n)
+    if kind == 0:
+        e = np.empty(2 * n)  # (4.85)
+        for i in range(n):
+            e[i] = a_RW * (Omega_f[i] - Omega[i])
+            e[n + i] = a_CMG * (gamma_f[i] - gamma[i])
+        Qe = _times(Q, e, 0, 2 * n)
+        p = _min_norm(Q, w, Qe)  # [W][Q]^T ([Q][W][Q]^T)^-1 [Q] e
+        for i in range(n):
+            Od[i] = k_e * (e[i] - p[i])  # (4.84), (4.91)
+            gd[i] = k_e * (e[n + i] - p[n + i])
+    elif kind == 1:
+        for i in range(n):
+            h = Js[i] * Omega[i]
+            for a in range(3):
+                Q[a, n + i] = gt[i, a] * h  # the classical CMG [D1]
+        Dc = Q[:, n:].copy()
+        G = _gram(Dc)
+        alpha = alpha0 * math.exp(-_det3(G))  # (4.93), delta of the CMG matrix (h_bar = 1)
+        for a in range(3):
+            G[a, a] += alpha
+        eg = np.empty(n)
+        for i in range(n):
+            eg[i] = gamma_f[i] - gamma[i]
+        y = np.linalg.solve(G, _times(Dc, eg, 0, n))
+        for i in range(n):
+            gd[i] = k_e * (eg[i] - (Dc[0, i] * y[0] + Dc[1, i] * y[1] + Dc[2, i] * y[2]))
+    else:
+        D0 = Q[:, :n].copy()
+        eo = np.empty(n)
+        for i in range(n):
+            eo[i] = Omega_f[i] - Omega[i]
+        corr = np.linalg.pinv(D0) @ _times(D0, eo, 0, n)
+        for i in range(n):
+            Od[i] = k_e * (eo[i] - corr[i])
+    eta = np.concatenate((Od, gd))
+    L_a = _times(Q, eta, 0, 2 * n)
+    qn, en = 0.0, 0.0
+    for a in range(3):
+        for j in range(2 * n):
+            qn += Q[a, j] * Q[a, j]
+    for j in range(2 * n):
+        en += eta[j] * eta[j]
+    la = math.sqrt(L_a[0] * L_a[0] + L_a[1] * L_a[1] + L_a[2] * L_a[2])
+    return Od, gd, L_a, delta, la / max(math.sqrt(qn) * math.sqrt(en), 1e-300)
+
+
 def _compile(f: Any) -> Any:
     return f if _numba is None else _numba.njit(cache=True, nogil=True)(f)
 
@@ -380,3 +462,4 @@ cmg_command = _compile(_cmg_command)
 mixed_qfrc = _compile(_mixed_qfrc)
 hub_state = _compile(_hub_state)
 velocity_level_rates = _compile(_velocity_level_rates)
+null_command = _compile(_null_command)
