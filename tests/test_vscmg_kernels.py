@@ -206,3 +206,23 @@ def test_null_command_matches_reference(plant, kind: str) -> None:  # type: igno
         _close(cmd.delta, laws.singularity_index(m.D1, h_bar=1.5))
         ref_res = np.linalg.norm(Q @ eta) / (np.linalg.norm(Q) * np.linalg.norm(eta))
         assert abs(cmd.extra["null_residual"] - ref_res) <= 1e-12
+
+
+def test_recorded_terms_match_reference(plant) -> None:  # type: ignore[no-untyped-def]
+    from eqv.vscmg.model import total_inertia
+
+    par = plant.params
+    rng = np.random.default_rng(13)
+    for _, w, g, gd, Om in _states(par.N):
+        Od, wd = rng.normal(size=par.N), rng.normal(size=3)
+        gs, gt, gg = gimbal_frames(par, g)
+        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, Om, w)
+        I_tot = total_inertia(par, g)
+        L_act, h_s, h_g, tq = kernels.recorded_terms(
+            np.asarray(par.I_s, float), par.g_s0, par.g_t0, np.ascontiguousarray(par.g_g), par.J_s, par.J_t,
+            par.J_g, par.I_Ws, w, g, gd, Om, Od, wd,
+        )  # fmt: skip
+        _close(L_act, m.D0 @ Od + m.D1 @ gd)
+        _close(h_s, gs.T @ (par.I_Ws * Om))
+        _close(h_g, gg.T @ (par.J_g * gd))
+        _close(tq, I_tot @ wd + np.cross(w, I_tot @ w))

@@ -27,7 +27,7 @@ from eqv.sim import Sink, simulate
 from eqv.system import System
 from eqv.vscmg import kernels
 from eqv.vscmg.bridge import SpacecraftVSCMG
-from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames, total_inertia
+from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames
 
 __all__ = [
     "Plant",
@@ -384,6 +384,16 @@ def run_mujoco(
         with MuJoCo's omega_dot) and the law's ``extra`` signals.
     """
     sc, par, k = plant.sc, plant.params, float(servo_gain)
+    frames = (
+        np.ascontiguousarray(par.I_s, dtype=float),
+        par.g_s0,
+        par.g_t0,
+        np.ascontiguousarray(par.g_g, dtype=float),
+        par.J_s,
+        par.J_t,
+        par.J_g,
+        par.I_Ws,
+    )
 
     def controller(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         st = sc.state_of(q, v)  # the loop's states: finite float arrays (a non-finite force fails the run)
@@ -394,11 +404,12 @@ def run_mujoco(
         st = sc.state_of(q, v)
         cmd = law(st)
         u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
-        gs, gt, gg = gimbal_frames(par, st.gamma)
-        I_tot = total_inertia(par, st.gamma)  # (4.36)
-        wd = data.qacc[sc.hub_dofs[3:]]
-        # torque the VSCMGs produce in the sense of the constraint, with the *actual* gimbal rates
-        m = laws.regulator_matrices(gs, gt, gg, par.J_s, 0.0, 0.0, st.Omega, st.omega)
+        # with the *actual* gimbal rates: the torque the VSCMGs produce in the sense of the constraint;
+        # the momentum split of the null-motion bound; [I] omega_dot + omega x [I] omega of (4.38) with
+        # MuJoCo's omega_dot (the compiled face of regulator_matrices, gimbal_frames and total_inertia)
+        L_act, h_spin, h_gimbal, hub_torque = kernels.recorded_terms(
+            *frames, st.omega, st.gamma, st.gamma_dot, st.Omega, cmd.Omega_dot, data.qacc[3:6].copy()
+        )
         row = {
             "sigma": st.sigma,
             "omega": st.omega,
@@ -413,15 +424,13 @@ def run_mujoco(
             "O": cmd.O,
             "Omega_dot": cmd.Omega_dot,
             "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
-            "L_a_actual": m.D0 @ cmd.Omega_dot + m.D1 @ st.gamma_dot,
+            "L_a_actual": L_act,
             "work_rate_abs": laws.absolute_work_rate(st.Omega, st.gamma_dot, u_s, u_g),  # (4.96)
             "H_N": sc.angular_momentum(q, v),
             "T": sc.kinetic_energy(q, v),
-            # momentum split used by the null-motion bound, and the torque on the rigid spacecraft
-            # [I] omega_dot + omega x [I] omega of (4.38) with MuJoCo's omega_dot
-            "h_spin": gs.T @ (par.I_Ws * st.Omega),
-            "h_gimbal": gg.T @ (par.J_g * st.gamma_dot),
-            "hub_torque": I_tot @ wd + np.cross(st.omega, I_tot @ st.omega),
+            "h_spin": h_spin,
+            "h_gimbal": h_gimbal,
+            "hub_torque": hub_torque,
         }
         row.update(cmd.extra)
         return row

@@ -33,6 +33,7 @@ __all__ = [
     "hub_state",
     "velocity_level_rates",
     "null_command",
+    "recorded_terms",
     "NULL_KINDS",
 ]
 
@@ -360,6 +361,51 @@ def _velocity_level_rates(
     return sd, np.linalg.solve(I_tot, rhs)
 
 
+def _recorded_terms(
+    I_s: np.ndarray,
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    g_g: np.ndarray,
+    Js: np.ndarray,
+    Jt: np.ndarray,
+    Jg: np.ndarray,
+    I_Ws: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    gamma_dot: np.ndarray,
+    Omega: np.ndarray,
+    Omega_dot: np.ndarray,
+    omega_dot: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The recorded torques and momenta of :func:`eqv.vscmg.closed_loop.run_mujoco` at one state.
+
+    Returns ``(L_a_actual, h_spin, h_gimbal, hub_torque)``: ``[D0] Omega_dot + [D1] gamma_dot`` of the
+    regulator matrices with J_t = J_g = 0 (4.62), ``[G_s] I_Ws Omega``, ``[G_g] J_g gamma_dot`` and
+    ``[I] omega_dot + omega x [I] omega`` with the total inertia (4.36) (the torque of (4.38)).
+    """
+    n = gamma.shape[0]
+    gs, gt = _frames(g_s0, g_t0, gamma)
+    L_a, h_s, h_g = np.zeros(3), np.zeros(3), np.zeros(3)
+    I_tot = I_s.copy()
+    for i in range(n):
+        ws = gs[i, 0] * omega[0] + gs[i, 1] * omega[1] + gs[i, 2] * omega[2]  # (4.18)
+        d1 = Js[i] * (Omega[i] + ws)  # (4.62b)
+        for a in range(3):
+            L_a[a] += gs[i, a] * Js[i] * Omega_dot[i] + gt[i, a] * d1 * gamma_dot[i]  # (4.62a), (4.62b)
+            h_s[a] += gs[i, a] * I_Ws[i] * Omega[i]
+            h_g[a] += g_g[i, a] * Jg[i] * gamma_dot[i]
+            for b in range(3):  # (4.36)
+                I_tot[a, b] += Js[i] * gs[i, a] * gs[i, b] + Jt[i] * gt[i, a] * gt[i, b] + Jg[i] * g_g[i, a] * g_g[i, b]
+    Iw, tq = np.empty(3), np.empty(3)
+    for a in range(3):
+        Iw[a] = I_tot[a, 0] * omega[0] + I_tot[a, 1] * omega[1] + I_tot[a, 2] * omega[2]
+        tq[a] = I_tot[a, 0] * omega_dot[0] + I_tot[a, 1] * omega_dot[1] + I_tot[a, 2] * omega_dot[2]
+    tq[0] += omega[1] * Iw[2] - omega[2] * Iw[1]
+    tq[1] += omega[2] * Iw[0] - omega[0] * Iw[2]
+    tq[2] += omega[0] * Iw[1] - omega[1] * Iw[0]
+    return L_a, h_s, h_g, tq
+
+
 #: Null-motion kinds of :func:`null_command` (the order of :data:`eqv.vscmg.closed_loop.NULL_MOTION_KINDS`).
 NULL_KINDS = ("vscmg", "cmg", "rw")
 
@@ -463,3 +509,4 @@ mixed_qfrc = _compile(_mixed_qfrc)
 hub_state = _compile(_hub_state)
 velocity_level_rates = _compile(_velocity_level_rates)
 null_command = _compile(_null_command)
+recorded_terms = _compile(_recorded_terms)
