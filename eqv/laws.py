@@ -59,7 +59,7 @@ class RigidBodyLoop:
         # beta_0 = 0 exactly where |sigma| = 1; plus the law's own kinks (e.g. saturation)
         if self._own_switch is None:
             return q[3:4]
-        return np.r_[q[3], self._own_switch(self.sigma(q), v[3:6])]
+        return np.concatenate((q[3:4], self._own_switch(self.sigma(q), v[3:6])))
 
     def select(self, q: np.ndarray, v: np.ndarray) -> None:
         self.shadow = bool(q[3] < 0)

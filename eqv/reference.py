@@ -39,10 +39,12 @@ def rigid_body_mrp(
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
         s, w = x[:3], x[3:]
         u = law(s, w)
-        return np.r_[
-            0.25 * att.mrp_B(s) @ w,  # (2.41)
-            I_inv @ (-np.cross(w, I @ w) + u),
-        ]  # (2.59)
+        return np.concatenate(
+            (
+                0.25 * att.mrp_B(s) @ w,  # (2.41)
+                I_inv @ (-np.cross(w, I @ w) + u),
+            )
+        )  # (2.59)
 
     def outside(t: float, x: np.ndarray) -> float:
         return float(x[:3] @ x[:3]) - 1.0
