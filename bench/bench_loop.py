@@ -1,7 +1,9 @@
 """Per-step cost of the closed loop (eqv.sim.simulate) relative to a bare mj_step loop, same model.
 
 Run: ``python bench/bench_loop.py``. Prints, per case, the cost of one step in microseconds and its
-ratio to a bare RK4 ``mj_step`` measured side by side in this run (min of 3 repeats).
+ratio to a bare RK4 ``mj_step`` measured side by side in this run (min of 3 repeats). The library's
+laws (``MRPRegulator``, ``SaturatedMRP``) have compiled faces: a step is one compiled call; a law
+given as a Python function is called at every stage.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import time
 import numpy as np
 from common import bare_step
 
-from controllers.mrp import SaturatedMRP, mrp_regulator
+from controllers.mrp import MRPRegulator, SaturatedMRP, mrp_regulator
 from eqv.laws import RigidBodyLoop
 from eqv.sim import simulate
 from eqv.system import System
@@ -39,8 +41,9 @@ def main() -> None:
     K, P = 7.11, np.array([18.67, 2.67, 10.67])
     cases = [
         ("rigid_body, no control", rb, None),
+        ("rigid_body, MRP law (2.71) + shadow switch", rb, RigidBodyLoop(rb, MRPRegulator(K=K, P=P))),
         (
-            "rigid_body, MRP law (2.71) + shadow switch",
+            "rigid_body, (2.71) as a Python function",
             rb,
             RigidBodyLoop(rb, lambda s, w: mrp_regulator(s, w, K=K, P=P)),
         ),

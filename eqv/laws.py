@@ -12,6 +12,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from controllers.mrp import MRPRegulator, SaturatedMRP
 from controllers.velocity import (
     eqv_feedback,
     eqv_feedback_scalar,
@@ -74,6 +75,18 @@ class RigidBodyLoop:
         self.tau[3:6] = self.law(self.sigma(q), v[3:6])  # body-frame torque = rotational generalised force
         return self.tau
 
+    def compiled(self) -> tuple[Any, tuple[Any, ...]] | None:
+        """The compiled face of this law on its selected branches, ``(force, args)`` for
+        :func:`eqv.sim.kernel.fused_step_kernel`: the regulator (2.71) and the saturated law (2.88)
+        (the same arithmetic as ``__call__``: bitwise equal for a diagonal [P]); None for other laws."""
+        law: Any = self.law
+        if _attitude_force is None or type(law) not in (MRPRegulator, SaturatedMRP) or law.per_run:
+            return None
+        sat = type(law) is SaturatedMRP
+        mode = law.mode if sat else _NO_MODE
+        u_max = law.u_max if sat else _NO_MODE
+        return _attitude_force, (-1.0 if self.shadow else 1.0, float(law.K), law.P, mode, u_max, sat)
+
     # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
     def start(self, n: int) -> None:
         """Per-run shadow flags for n runs (and the attitude law's own per-run state)."""
@@ -125,6 +138,24 @@ def _warm_batch_py(
 
 
 _warm_batch = _numba.njit(cache=True, nogil=True)(_warm_batch_py) if _numba is not None else _warm_batch_py
+
+
+def _attitude_force_py(args: tuple[Any, ...], t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    """RigidBodyLoop's force with the regulator (2.71) or the saturated law (2.88) on frozen branches."""
+    sign, K, P, mode, u_max, saturated = args
+    b0 = q[3]
+    for j in range(out.shape[0]):
+        out[j] = 0.0
+    for k in range(3):
+        s = q[4 + k] / (1.0 + b0) if sign > 0 else -q[4 + k] / (1.0 - b0)  # (2.31) / (2.35)
+        u = -K * s - (P[k, 0] * v[3] + P[k, 1] * v[4] + P[k, 2] * v[5])  # (2.71), (2.87)
+        if saturated and mode[k] != 0:
+            u = mode[k] * u_max[k]  # (2.88)
+        out[3 + k] = u
+
+
+_NO_MODE = np.zeros(3)
+_attitude_force: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_force_py)
 
 
 class ChainLaw:

@@ -364,3 +364,59 @@ def test_per_run_lengths_and_spring_constants_equal_alone():
         s.model.tendon_stiffness[:] = ks[i]
         mujoco.mj_setConst(s.model, mujoco.MjData(s.model))
         assert _diff(trs[i], simulate(s, ChainLaw(s, "eqv", 0.5), q0=q[i], v0=v[i], **kw)) < 1e-12
+
+
+# ----------------------------------------------------------------------------- a law's compiled face
+class _NoFace(RigidBodyLoop):
+    """The same law without its compiled face: the law evaluated in Python at every stage."""
+
+    def compiled(self):  # type: ignore[override]
+        return None
+
+
+@pytest.mark.parametrize("saturated", [False, True])
+def test_compiled_face_equals_the_python_law(saturated):
+    rb = System("rigid_body")
+    rng = np.random.default_rng(8)
+    for Pm, exact in ((P, True), (np.array([[18.0, 1.0, -2.0], [1.0, 3.0, 0.5], [-2.0, 0.5, 11.0]]), False)):
+        law = RigidBodyLoop(rb, SaturatedMRP(K=K, P=Pm, u_max=1.0) if saturated else MRPRegulator(K=K, P=Pm))
+        for _ in range(20):
+            q, v = np.zeros(7), rng.normal(size=6)
+            q[3:7] = rng.normal(size=4)
+            q[3:7] /= np.linalg.norm(q[3:7])
+            law.select(q, v)  # the shadow set where beta_0 < 0, the saturated axes
+            fn, args = law.compiled()
+            out = np.full(6, np.nan)
+            fn(args, 0.0, q, v, out)
+            ref = law(0.0, q, v)
+            if exact:  # a diagonal [P]: the same rounding
+                assert np.array_equal(out, ref)
+            else:
+                assert np.abs(out - ref).max() <= 1e-14 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("saturated", [False, True])
+def test_runs_with_the_compiled_face_equal_the_python_law(saturated):
+    rb = System("rigid_body")
+    q, v = _tumbles(3, seed=5)
+
+    def inner():
+        return SaturatedMRP(K=K, P=P, u_max=1.0) if saturated else MRPRegulator(K=K, P=P)
+
+    crossed = 0
+    for i in range(3):
+        a = simulate(rb, RigidBodyLoop(rb, inner()), t_final=8.0, q0=q[i], v0=v[i], record_every=5)
+        b = simulate(rb, _NoFace(rb, inner()), t_final=8.0, q0=q[i], v0=v[i], record_every=5)
+        assert _diff(a, b) == 0.0 and a.evaluations == b.evaluations
+        crossed += bool(np.any(a["q"][:, 3] < 0))
+    assert crossed  # a run crossed to the shadow set
+
+
+def test_a_non_finite_compiled_force_fails_the_run():
+    rb = System("rigid_body")
+    law = RigidBodyLoop(rb, MRPRegulator(K=K, P=P))
+    law.law.K = float("nan")  # type: ignore[attr-defined]
+    q, v = _tumbles(1)
+    with pytest.raises(PartialRunError, match="non-finite force") as e:
+        simulate(rb, law, t_final=1.0, q0=q[0], v0=v[0])
+    assert not e.value.partial.complete

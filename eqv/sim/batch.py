@@ -15,7 +15,7 @@ from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.sim.batch_law import _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
-from eqv.sim.kernel import _RK4_B, _one_stage_kernel
+from eqv.sim.kernel import _RK4_B, _one_stage_kernel, fused_step_kernel
 from eqv.sim.plants import checked_force
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
 from eqv.system import System
@@ -48,6 +48,8 @@ class _OneRun:
         self.nq = plant.nq
         self._W = np.zeros((11, max(plant.nq, plant.nv)))
         self._maddr, self._daddr = int(self.m._address), int(self.d._address)
+        # a law's compiled face: () -> (njit force(args, t, qpos, qvel, qfrc), args) or None
+        self._face: Any = getattr(law, "compiled", None)
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, v = self.q0, self.v0
@@ -139,7 +141,8 @@ class _OneRun:
         self.q0, self.v0 = qpos.copy(), qvel.copy()
 
     def _advance_fused(self, kern: Any, t0: float, h: float) -> None:
-        """The step with each stage's arithmetic and MuJoCo calls in one compiled call (the law between)."""
+        """The step with each stage's arithmetic and MuJoCo calls in one compiled call (the law between),
+        or the whole step in one call where the law has a compiled face (``law.compiled()``)."""
         W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
         W[0, : self.nq] = self.q0
         W[1, : self.nv] = self.v0
@@ -147,11 +150,21 @@ class _OneRun:
         qvel[:] = self.v0
         hold = self.hold
         m, d, quat = self._maddr, self._daddr, self.quat_dofs
-        hh = t0 + 0.5 * h
-        for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
-            if i == 0 or not hold:
-                self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
-            kern(i, W, qpos, qvel, qacc, h, m, d, quat)
+        face = self._face() if self._face is not None else None
+        step = None if face is None else fused_step_kernel(face[0])
+        if step is not None:
+            assert face is not None
+            bad = step(W, qpos, qvel, qacc, self.qfrc, h, t0, hold, m, d, quat, face[1])
+            if bad >= 0:
+                t = t0 if bad == 0 else (t0 + h if bad == 3 else t0 + 0.5 * h)
+                raise SimulationError(f"controller returned a non-finite force {self.qfrc.tolist()} at t = {t:.6g}")
+            self.evaluations += 1 if hold else 4
+        else:
+            hh = t0 + 0.5 * h
+            for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
+                if i == 0 or not hold:
+                    self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
+                kern(i, W, qpos, qvel, qacc, h, m, d, quat)
         if self.plant._warm:
             self.d.qacc_warmstart[:] = W[5, : self.nv]
         self.q0, self.v0 = qpos.copy(), qvel.copy()

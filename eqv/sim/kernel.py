@@ -112,3 +112,54 @@ def _one_stage_kernel() -> Any:
                 W[0, j] = qpos[j]
 
     return numba.njit(nogil=True)(stage)
+
+
+# ----------------------------------------------------------------------------- a law's compiled face
+_FUSED: dict[Any, Any] = {}
+
+
+def fused_step_kernel(force: Any) -> Any:
+    """One whole RK4 step of a single run with a law's compiled face ``force(args, t, qpos, qvel, qfrc)``
+    (an ``njit`` function writing the generalised force into ``qfrc``) evaluated at the stages, and
+    the stage arithmetic and MuJoCo calls of :func:`_one_stage_kernel`: one compiled call per step.
+    Returns -1, or the stage whose force was non-finite. None without numba or the C library.
+    Compiled once per face and process (the ctypes calls are not cacheable)."""
+    if force in _FUSED:
+        return _FUSED[force]
+    stage = _one_stage_kernel()
+    if stage is None:  # pragma: no cover
+        _FUSED[force] = None
+        return None
+    import math
+
+    import numba
+
+    def step(
+        W: np.ndarray,
+        qpos: np.ndarray,
+        qvel: np.ndarray,
+        qacc: np.ndarray,
+        qfrc: np.ndarray,
+        h: float,
+        t0: float,
+        hold: bool,
+        m: int,
+        d: int,
+        quat_dofs: np.ndarray,
+        args: Any,
+    ) -> int:
+        hh = t0 + 0.5 * h
+        for i in range(4):
+            if i == 0 or not hold:
+                force(args, t0 if i == 0 else (t0 + h if i == 3 else hh), qpos, qvel, qfrc)
+                s = 0.0
+                for j in range(qfrc.shape[0]):
+                    s += qfrc[j]
+                if not math.isfinite(s):
+                    return i
+            stage(i, W, qpos, qvel, qacc, h, m, d, quat_dofs)
+        return -1
+
+    kern = numba.njit(nogil=True)(step)
+    _FUSED[force] = kern
+    return kern
