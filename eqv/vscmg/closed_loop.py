@@ -498,9 +498,9 @@ class VelocitySteeringLoop:
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The single-run law (the closure :func:`run_mujoco` builds), for comparison and B = 1."""
-        st = self.sc.read_state(q, v)
+        st = self.sc.state_of(q, v)
         cmd = self._scalar(st)
-        return self.sc.mixed_dynamics(q, v, servo_gamma_ddot(cmd, st, self.k_servo), cmd.Omega_dot).qfrc
+        return self.sc.motor_forces(q, v, servo_gamma_ddot(cmd, st, self.k_servo), cmd.Omega_dot)[0]
 
     def start(self, n: int) -> None:
         pass
