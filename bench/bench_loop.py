@@ -1,6 +1,6 @@
 """Per-step cost of the closed loop (eqv.sim.simulate) relative to a bare mj_step loop, same model.
 
-Run: ``python bench/bench_loop.py``. Prints, per case, the cost of one step in microseconds and its
+Run: ``python bench/bench_loop.py`` (``--json``: the same as one JSON object). Prints, per case, the cost of one step in microseconds and its
 ratio to a bare RK4 ``mj_step`` measured side by side in this run (min of 3 repeats). The library's
 laws (``MRPRegulator``, ``SaturatedMRP``) have compiled faces: a step is one compiled call; a law
 given as a Python function is called at every stage.
@@ -8,6 +8,8 @@ given as a Python function is called at every stage.
 
 from __future__ import annotations
 
+import argparse
+import json
 import time
 
 import numpy as np
@@ -50,10 +52,19 @@ def main() -> None:
         ("rigid_body, saturated law (2.88)", rb, RigidBodyLoop(rb, SaturatedMRP(K=K, P=P, u_max=1.0))),
         ("three_link, theta-dot damping", System("three_link", K=0.0), lambda t, q, v: -0.5 * v),
     ]
-    print(f"{'case':48s} {'bare mj_step (us)':>18s} {'loop, record 1/10 (us)':>23s} {'ratio':>7s}")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    as_json = parser.parse_args().json
+    rows = []
+    if not as_json:
+        print(f"{'case':48s} {'bare mj_step (us)':>18s} {'loop, record 1/10 (us)':>23s} {'ratio':>7s}")
     for name, system, ctrl in cases:
         b, l = _bare(system), _loop(system, ctrl, 10)
-        print(f"{name:48s} {b * 1e6:18.1f} {l * 1e6:23.1f} {l / b:7.1f}")
+        rows.append({"case": name, "bare_us": b * 1e6, "loop_us": l * 1e6, "ratio": l / b})
+        if not as_json:
+            print(f"{name:48s} {b * 1e6:18.1f} {l * 1e6:23.1f} {l / b:7.1f}")
+    if as_json:
+        print(json.dumps({"cases": rows}))
 
 
 if __name__ == "__main__":
