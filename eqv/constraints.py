@@ -189,7 +189,7 @@ def _constrained_py(
                 acd += A[r, k] * Cd[i, k]
             B[r, i] = ac / S[i]
             Bd[r, i] = (adc + acd - B[r, i] * Sd[i]) / S[i]
-    rhs, Be = np.empty(mc), np.empty(mc)
+    rhs = np.empty(mc)
     for r in range(mc):
         b1, bde, be = 0.0, 0.0, 0.0
         for i in range(n):
@@ -200,7 +200,6 @@ def _constrained_py(
         if alpha != 0.0 or beta != 0.0:
             a2 = a2 - 2.0 * alpha * be - beta * beta * err[r]  # Baumgarte
         rhs[r] = b1 - a2
-        Be[r] = be
     Delta, Dd = np.empty((mc, mc)), np.empty((mc, mc))
     for r in range(mc):  # (3.44), (3.52)
         for c in range(mc):

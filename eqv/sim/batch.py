@@ -49,7 +49,7 @@ class _OneRun:
         self._W = np.zeros((11, max(plant.nq, plant.nv)))
         self._maddr, self._daddr = int(self.m._address), int(self.d._address)
         # a law's compiled face: () -> (njit force(args, t, qpos, qvel, qfrc), args) or None
-        self._face: Any = getattr(law, "compiled", None)
+        self._face: Any = getattr(law, "compiled", lambda: None)
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, v = self.q0, self.v0
@@ -150,10 +150,9 @@ class _OneRun:
         qvel[:] = self.v0
         hold = self.hold
         m, d, quat = self._maddr, self._daddr, self.quat_dofs
-        face = self._face() if self._face is not None else None
+        face: Any = self._face()
         step = None if face is None else fused_step_kernel(face[0])
         if step is not None:
-            assert face is not None
             bad = step(W, qpos, qvel, qacc, self.qfrc, h, t0, hold, m, d, quat, face[1])
             if bad >= 0:
                 t = t0 if bad == 0 else (t0 + h if bad == 3 else t0 + 0.5 * h)

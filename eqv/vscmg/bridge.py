@@ -15,7 +15,6 @@ Example
 -------
 >>> from eqv import models
 >>> from eqv.system import System
-from eqv.vscmg import kernels
 >>> from eqv.vscmg import SpacecraftVSCMG, omega_dot
 >>> sc = SpacecraftVSCMG(System("spacecraft_vscmg"))
 >>> q, v = models.initial_state(sc.model)

@@ -25,7 +25,6 @@ except ImportError:  # pragma: no cover
     _numba = None  # type: ignore[assignment]
 
 __all__ = [
-    "frames",
     "velocity_command",
     "acceleration_command",
     "cmg_command",
@@ -501,7 +500,6 @@ if _numba is not None:
     _regulator_Q = _numba.njit(cache=True)(_regulator_Q)
     _steering = _numba.njit(cache=True)(_steering)
 
-frames = _frames
 velocity_command = _compile(_velocity_command)
 acceleration_command = _compile(_acceleration_command)
 cmg_command = _compile(_cmg_command)

@@ -93,12 +93,12 @@ class VelocityLevelModel:
     def __init__(self, params: VSCMGParams, law: Law, L: npt.ArrayLike | None = None) -> None:
         self.params, self.law = params, law
         self.N = params.N
-        self.I_s, self.Js = np.asarray(params.I_s), np.asarray(params.J_s)
-        self.L = None if L is None else np.asarray(L, float)
+        self.I_s, self.Js = np.ascontiguousarray(params.I_s, dtype=float), np.asarray(params.J_s)
+        self.L = np.zeros(3) if L is None else np.array(L, dtype=float)
+        if self.L.shape != (3,):
+            raise InputError(f"L must be a (3,) body-frame torque, got shape {self.L.shape}")
         self._zero = np.zeros(self.N)
         self._frames = (np.ascontiguousarray(params.g_s0, float), params.g_t0, np.ascontiguousarray(params.g_g, float))
-        self._I_s = np.ascontiguousarray(self.I_s, float)
-        self._L = np.zeros(3) if self.L is None else np.ascontiguousarray(self.L.reshape(3))
 
     def state(
         self, sigma: npt.ArrayLike, omega: npt.ArrayLike, gamma: npt.ArrayLike, Omega: npt.ArrayLike
@@ -125,7 +125,7 @@ class VelocityLevelModel:
             raise InputError("the velocity-level model needs a velocity-type law (a command with gamma_dot)")
         # the compiled face of velocity_level_rhs and (2.41)
         sd, wd = kernels.velocity_level_rates(
-            self._I_s, *self._frames, self.Js, s, w, g, Om, cmd.gamma_dot, cmd.Omega_dot, self._L
+            self.I_s, *self._frames, self.Js, s, w, g, Om, cmd.gamma_dot, cmd.Omega_dot, self.L
         )
         return np.concatenate([sd, wd, cmd.gamma_dot, cmd.Omega_dot]), cmd, wd
 
@@ -146,7 +146,7 @@ class VelocityLevelModel:
 
     def tau(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The external torque on the hub (body frame)."""
-        return np.zeros(3) if self.L is None else self.L
+        return self.L
 
 
 def run_velocity_level(
