@@ -2,11 +2,12 @@
 
 Run: ``python bench/bench_batch.py [--json] [--quick]``. For B = 1, 16, 256, 1024 and one thread / all
 cores, each case runs ``eqv.sim.simulate_batch`` (and, for B = 1, also ``eqv.sim.simulate``, the
-single-run path the studies take, with the law's scalar face: ``path`` says which) and divides the wall time per run per step by a bare
-single-thread RK4 ``mj_step`` of the same model measured in the same run (min of 5 repeats). On a
-shared machine wall time measures the neighbours too, so one-thread rows compare CPU times of this
-process (``time.process_time``) and all-core rows the loop's wall time with the bare CPU time. Fewer
-steps for large B keep the whole run to about two minutes.
+single-run path the studies take, with the law's scalar face: ``path`` says which) and divides the time
+per run per step by a bare single-thread RK4 ``mj_step`` of the same model, measured side by side:
+three rounds of (bare, the case, bare), the ratio the median over rounds (each bare time the min of
+3 x 1000 steps). On a shared machine wall time measures the neighbours too, so one-thread rows
+compare CPU times of this process (``time.process_time``) and all-core rows the loop's wall time
+with the bare CPU time. Fewer steps for large B keep the whole run to a few minutes.
 
 Cases: the rigid body with the MRP regulator (2.71) and shadow-set switch location, and with the
 saturated law (2.88) (kinks located too), from Table 2.1's tumble with dispersed initial states; the
@@ -38,6 +39,7 @@ SIZES = (1, 16, 256, 1024)
 ENV_STEPS = 300_000  # runs x steps of one measurement: 2000 steps (20 s of the tumble) up to B = 150
 MAX_STEPS = 2000
 RECORD_EVERY = 10
+ROUNDS = 3  # side-by-side rounds of (bare, case, bare) per row
 #: Fewer steps for the costlier spacecraft (dt = 0.05 s: 500 steps are 25 s of the manoeuvre).
 STEP_SCALE = {"spacecraft": 0.25}
 
@@ -108,28 +110,40 @@ def _clock(threads: int) -> Callable[[], float]:
     return time.process_time if threads == 1 else time.perf_counter
 
 
-def _measure(case: str, n: int, threads: int, single: bool) -> tuple[float, float]:
-    """(seconds per run-step, bare mj_step CPU seconds) of one case; ``single``: :func:`simulate`."""
+def _measure(case: str, n: int, threads: int, single: bool) -> tuple[float, float, float]:
+    """(seconds per run-step, bare mj_step CPU seconds, ratio) of one case; ``single``: :func:`simulate`.
+
+    The machine's speed drifts by tens of percent within a minute, so the case and the bare step are
+    measured side by side in ROUNDS rounds (bare, the case, bare again; each round a third of the
+    steps): the ratio is the median over rounds of the case's time over the mean of the round's two
+    bare times, and the times reported are medians too."""
     system, law, q, v, dt = CASES[case](n)
     scale = next((f for key, f in STEP_SCALE.items() if key in case), 1.0)
-    steps = int(scale * min(MAX_STEPS, max(50, ENV_STEPS // n)))
+    steps = max(20, int(scale * min(MAX_STEPS, max(50, ENV_STEPS // n))) // ROUNDS)
     model = system.model
-    bare = bare_step(model, q[0], v[0], dt=dt)
     if single:
         simulate(system, law(), t_final=5 * dt, q0=q[0], v0=v[0], dt=dt)  # compile / warm up
-        clock = _clock(1)
-        t0 = clock()
-        simulate(system, law(), t_final=steps * dt, q0=q[0], v0=v[0], dt=dt, record_every=RECORD_EVERY)
     else:
-        simulate_batch(system, law(), t_final=5 * dt, q0=q[:2], v0=v[:2], dt=dt)
-        clock = _clock(threads)
+        simulate_batch(system, law(), t_final=5 * dt, q0=q[:2], v0=v[:2], dt=dt, threads=threads)
+    clock = _clock(1 if single else threads)
+    pers, bares, ratios = [], [], []
+    for _ in range(ROUNDS):
+        before = bare_step(model, q[0], v[0], dt=dt, steps=1000, repeats=3)
         t0 = clock()
-        trs = simulate_batch(
-            system, law(), t_final=steps * dt, q0=q, v0=v, dt=dt, record_every=RECORD_EVERY, threads=threads
-        )
-        if not all(tr.complete for tr in trs):
-            raise RuntimeError(f"{case}: a run failed: {next(tr.error for tr in trs if not tr.complete)}")
-    return (clock() - t0) / (steps * n), bare
+        if single:
+            simulate(system, law(), t_final=steps * dt, q0=q[0], v0=v[0], dt=dt, record_every=RECORD_EVERY)
+        else:
+            trs = simulate_batch(
+                system, law(), t_final=steps * dt, q0=q, v0=v, dt=dt, record_every=RECORD_EVERY, threads=threads
+            )
+            if not all(tr.complete for tr in trs):
+                raise RuntimeError(f"{case}: a run failed: {next(tr.error for tr in trs if not tr.complete)}")
+        per = (clock() - t0) / (steps * n)
+        bare = 0.5 * (before + bare_step(model, q[0], v[0], dt=dt, steps=1000, repeats=3))
+        pers.append(per)
+        bares.append(bare)
+        ratios.append(per / bare)
+    return float(np.median(pers)), float(np.median(bares)), float(np.median(ratios))
 
 
 def main() -> None:
@@ -147,14 +161,14 @@ def main() -> None:
     for case in [c for c in CASES if args.case in c]:
         for n in sizes:
             for threads, single in ((1, True), (1, False)) if n == 1 else ((1, False), (0, False)):
-                per, bare = _measure(case, n, threads, single)
+                per, bare, ratio = _measure(case, n, threads, single)
                 rows.append(
                     {
                         "case": case,
                         "B": n,
                         "path": "simulate" if single else "simulate_batch",
                         "threads": 1 if threads == 1 else cores,
-                        "ratio": round(per / bare, 3),
+                        "ratio": round(ratio, 3),
                         "us_per_env_step": round(per * 1e6, 2),
                         "bare_us": round(bare * 1e6, 2),
                     }

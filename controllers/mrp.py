@@ -139,6 +139,14 @@ def _batch_gain(P: np.ndarray) -> np.ndarray:
     return np.diag(P).copy() if P.ndim == 2 and np.array_equal(P, np.diag(np.diag(P))) else P
 
 
+def _gains_of_runs(law: "MRPRegulator | SaturatedMRP", n: int) -> tuple[np.ndarray, np.ndarray]:
+    if law.per_run:
+        if law._Kb.size != n:
+            raise ValueError(f"per-run gains for {law._Kb.size} runs, batch of {n}")
+        return law._Kb.copy(), law._Pb.copy()
+    return np.full(n, law.K), np.broadcast_to(law.P, (n, 3, 3)).copy()
+
+
 class MRPRegulator:
     """The regulator (2.71) with gains validated once, for evaluation at every integrator stage.
 
@@ -157,6 +165,10 @@ class MRPRegulator:
     def start(self, n: int) -> None:
         if self.per_run and self._Kb.size != n:
             raise ValueError(f"per-run gains for {self._Kb.size} runs, batch of {n}")
+
+    def run_gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each run's gains as arrays, K (n,) and [P] (n, 3, 3) (shared gains repeated)."""
+        return _gains_of_runs(self, n)
 
     def __call__(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
         return -self.K * sigma - self.P @ omega  # (2.71)
@@ -215,6 +227,14 @@ class SaturatedMRP:
         if self.per_run and self._Kb.size != n:
             raise ValueError(f"per-run gains for {self._Kb.size} runs, batch of {n}")
         self.modes = np.zeros((n, 3))
+
+    def run_gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each run's gains as arrays, K (n,) and [P] (n, 3, 3) (shared gains repeated)."""
+        return _gains_of_runs(self, n)
+
+    def run_limits(self, n: int) -> np.ndarray:
+        """Each run's u_max, (n, 3)."""
+        return self._ub.copy() if self.per_run else np.broadcast_to(self._ub, (n, 3)).copy()
 
     def _unsat(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.per_run:

@@ -87,15 +87,35 @@ class RigidBodyLoop:
         u_max = law.u_max if sat else _NO_MODE
         return _attitude_force, (-1.0 if self.shadow else 1.0, float(law.K), law.P, mode, u_max, sat)
 
+    def compiled_batch(self) -> tuple[Any, Any, Any, tuple[Any, ...]] | None:
+        """The compiled face of this law for the runs of a batch (after :meth:`start`), ``(force, switch,
+        select, args)`` for :func:`eqv.sim.kernel.fused_batch_kernel`: run r's force on its selected
+        set and branches (the arithmetic of :meth:`compiled`), its switch function and its branch
+        selection (those of :meth:`switch_batch` and :meth:`select_batch`), on the live per-run
+        arrays in ``args`` that both faces read and write; None for other laws."""
+        law: Any = self.law
+        if _attitude_force_runs is None or type(law) not in (MRPRegulator, SaturatedMRP):
+            return None
+        n = len(self._sign)
+        sat = type(law) is SaturatedMRP
+        K, P = law.run_gains(n)
+        modes = law.modes if sat else np.zeros((n, 3))
+        u_max = law.run_limits(n) if sat else np.zeros((n, 3))
+        return _attitude_force_runs, _attitude_switch_runs, _attitude_select_runs, (self._sign, K, P, modes, u_max, sat)
+
     # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
     def start(self, n: int) -> None:
-        """Per-run shadow flags for n runs (and the attitude law's own per-run state)."""
-        self.shadows = np.zeros(n, dtype=bool)
+        """Per-run MRP sets for n runs (and the attitude law's own per-run state)."""
         self._sign = np.ones((n, 1))  # +1 original set, -1 shadow set
         if self._own_switch is not None and not hasattr(self.law, "switch_batch"):
             raise InputError("a batched run needs the attitude law's switch_batch/select_batch (e.g. SaturatedMRP)")
         if hasattr(self.law, "start"):
             self._batched.start(n)
+
+    @property
+    def shadows(self) -> np.ndarray:
+        """(n,) whether each run of a batch is on the shadow set."""
+        return self._sign[:, 0] < 0
 
     def sigma_batch(self, q: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """(k, 3) MRPs of the runs ids on their selected sets (2.31)/(2.35)."""
@@ -108,7 +128,6 @@ class RigidBodyLoop:
         return np.column_stack([q[:, 3], self._batched.switch_batch(self.sigma_batch(q, ids), v[:, 3:6], ids)])
 
     def select_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> None:
-        self.shadows[ids] = q[:, 3] < 0
         self._sign[ids, 0] = np.where(q[:, 3] < 0, -1.0, 1.0)
         if self._own_select is not None:
             self._batched.select_batch(self.sigma_batch(q, ids), v[:, 3:6], ids)
@@ -140,9 +159,18 @@ def _warm_batch_py(
 _warm_batch = _numba.njit(cache=True, nogil=True)(_warm_batch_py) if _numba is not None else _warm_batch_py
 
 
-def _attitude_force_py(args: tuple[Any, ...], t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+def _mrp_torque_py(
+    sign: float,
+    K: float,
+    P: np.ndarray,
+    mode: np.ndarray,
+    u_max: np.ndarray,
+    saturated: bool,
+    q: np.ndarray,
+    v: np.ndarray,
+    out: np.ndarray,
+) -> None:
     """RigidBodyLoop's force with the regulator (2.71) or the saturated law (2.88) on frozen branches."""
-    sign, K, P, mode, u_max, saturated = args
     b0 = q[3]
     for j in range(out.shape[0]):
         out[j] = 0.0
@@ -154,8 +182,54 @@ def _attitude_force_py(args: tuple[Any, ...], t: float, q: np.ndarray, v: np.nda
         out[3 + k] = u
 
 
+_mrp_torque: Any = _mrp_torque_py if _numba is None else _numba.njit(cache=True, nogil=True)(_mrp_torque_py)
+
+
+def _attitude_force_py(args: tuple[Any, ...], t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    """The single-run face: args = (sign, K, [P], mode (3,), u_max (3,), saturated)."""
+    sign, K, P, mode, u_max, saturated = args
+    _mrp_torque(sign, K, P, mode, u_max, saturated, q, v, out)
+
+
+def _attitude_switch_runs_py(args: tuple[Any, ...], r: int, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> int:
+    """The batch face of :meth:`RigidBodyLoop.switch_batch`, run r: beta_0, then the kinks of (2.88)."""
+    sign, K, P, mode, u_max, saturated = args
+    out[0] = q[3]
+    if not saturated:
+        return 1
+    sg = sign[r, 0]
+    for k in range(3):
+        s = (sg * q[4 + k]) / (1.0 + sg * q[3])  # (2.31) / (2.35)
+        u = -K[r] * s - (P[r, k, 0] * v[3] + P[r, k, 1] * v[4] + P[r, k, 2] * v[5])  # (2.87)
+        out[1 + k] = abs(u) - u_max[r, k]
+    return 4
+
+
+def _attitude_select_runs_py(args: tuple[Any, ...], r: int, q: np.ndarray, v: np.ndarray) -> None:
+    """The batch face of :meth:`RigidBodyLoop.select_batch`, run r: the MRP set, then (2.88)'s branches."""
+    sign, K, P, mode, u_max, saturated = args
+    sg = -1.0 if q[3] < 0 else 1.0
+    sign[r, 0] = sg
+    if saturated:
+        for k in range(3):
+            s = (sg * q[4 + k]) / (1.0 + sg * q[3])  # (2.31) / (2.35)
+            u = -K[r] * s - (P[r, k, 0] * v[3] + P[r, k, 1] * v[4] + P[r, k, 2] * v[5])  # (2.87)
+            mode[r, k] = 0.0 if abs(u) <= u_max[r, k] else (1.0 if u > 0 else (-1.0 if u < 0 else 0.0))
+
+
+def _attitude_force_runs_py(
+    args: tuple[Any, ...], r: int, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray
+) -> None:
+    """The batch face, run r: args = (sign (n, 1), K (n,), [P] (n, 3, 3), modes (n, 3), u_max (n, 3), saturated)."""
+    sign, K, P, mode, u_max, saturated = args
+    _mrp_torque(sign[r, 0], K[r], P[r], mode[r], u_max[r], saturated, q, v, out)
+
+
 _NO_MODE = np.zeros(3)
 _attitude_force: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_force_py)
+_attitude_force_runs: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_force_runs_py)
+_attitude_switch_runs: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_switch_runs_py)
+_attitude_select_runs: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_select_runs_py)
 
 
 class ChainLaw:

@@ -15,7 +15,7 @@ from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.sim.batch_law import _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
-from eqv.sim.kernel import _RK4_B, _one_stage_kernel, fused_step_kernel
+from eqv.sim.kernel import _RK4_B, _one_stage_kernel, fused_batch_kernel, fused_step_kernel
 from eqv.sim.plants import checked_force
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
 from eqv.system import System
@@ -200,6 +200,84 @@ class _OneRun:
         self.v0 = v0 + (F0 * b0 + F1 * b1 + F2 * b2 + F3 * b3) * h
 
 
+class _CompiledRuns:
+    """The steps of a batch's runs with the law's compiled batch face (``law.compiled_batch()``), switch
+    location included: the runs split into one chunk per thread, each chunk one call of
+    :func:`eqv.sim.kernel.fused_batch_kernel` on the thread's own MjData (numba releases the GIL)."""
+
+    def __init__(self, plant: "BatchPlant", kern: Any, args: Any, threads: int) -> None:
+        import os
+
+        eng: _BatchEngine = plant.engine
+        self.kern, self.args = kern, args
+        self.models, model_of = eng.models_of_runs()  # kept alive: the kernel holds their addresses
+        self.addrs = np.array([int(mm._address) for mm in self.models], dtype=np.int64)
+        self.model_of = np.asarray(model_of, dtype=np.int64)
+        self.threads = max(1, min(threads if threads > 0 else (os.cpu_count() or 1), plant.n))
+        self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.threads)]
+        warm = plant._warm
+        warmstart = eng.warmstart if warm else np.zeros((0, 0))
+        self.mj = [
+            (int(d._address), d.qpos, d.qvel, d.qacc, d.qfrc_applied, d.qacc_warmstart, warmstart, warm)
+            for d in self.datas
+        ]
+        self.work = [np.zeros((11, max(plant.nq, plant.nv))) for _ in range(self.threads)]
+        self.quat = np.array([va for _, va in plant.layout.quats], dtype=np.int64)
+        self.hold = plant.hold
+        self.nv = plant.nv
+
+    def _chunk(
+        self, c: int, sl: slice, switched: bool, inputs: tuple[np.ndarray, ...], out: tuple[np.ndarray, ...]
+    ) -> None:
+        rows, Q, V, H, T0 = (x[sl] for x in inputs)
+        Qo, Vo, F, bad, evals = (x[sl] for x in out)
+        self.kern(
+            rows, Q, V, H, T0, self.hold, switched, DISCONTINUITY_TOL, self.addrs, self.model_of, self.mj[c],
+            self.work[c], self.quat, self.args, Qo, Vo, F, bad, evals,
+        )  # fmt: skip
+
+    def steps(
+        self, ids: np.ndarray, q0: np.ndarray, v0: np.ndarray, t0: float, dt: float, switched: bool
+    ) -> tuple[np.ndarray, ...]:
+        """(q1, v1, F, bad, evals) of the runs ids after one step dt from t0 (split at the law's switches
+        with ``switched``); see the kernel."""
+        k = len(ids)
+        rows = np.ascontiguousarray(ids, dtype=np.int64)
+        Q, V = np.ascontiguousarray(q0), np.ascontiguousarray(v0)
+        inputs = (rows, Q, V, np.full(k, float(dt)), np.full(k, float(t0)))
+        out = (np.empty_like(Q), np.empty_like(V), np.zeros((k, self.nv)), np.empty(k, np.int64), np.empty(k, np.int64))
+        nt = min(self.threads, max(1, k // _ROWS_PER_THREAD))  # a few runs: one thread
+        if nt == 1:
+            self._chunk(0, slice(None), switched, inputs, out)
+        else:
+            cuts = np.linspace(0, k, nt + 1).astype(int)
+            pool = _pool(nt - 1)
+            futures = [
+                pool.submit(self._chunk, c, slice(cuts[c], cuts[c + 1]), switched, inputs, out) for c in range(1, nt)
+            ]
+            self._chunk(0, slice(cuts[0], cuts[1]), switched, inputs, out)
+            for f in futures:
+                f.result()
+        return out
+
+
+_POOL: Any = None
+#: Fewest runs a thread of the compiled steps takes (a chunk of ~32 rigid-body steps is ~0.3 ms,
+#: ten times the cost of handing it to a pool thread).
+_ROWS_PER_THREAD = 32
+
+
+def _pool(workers: int) -> Any:
+    """The process's thread pool for compiled chunks (grown on demand; chunks of different batches
+    never share an MjData, so batches in different threads may use it at once)."""
+    global _POOL
+    from concurrent.futures import ThreadPoolExecutor
+
+    if _POOL is None or _POOL._max_workers < workers:
+        _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="eqv-batch")
+    return _POOL
+
+
 def _may_constrain(m: mujoco.MjModel) -> bool:
     """Whether the constraint solver can act (equalities, limits, contacts not disabled)."""
     if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT:
@@ -262,6 +340,12 @@ class BatchPlant:
         self._fields = (
             tuple(dict.fromkeys(self.needs + ("M", "qfrc_bias", "qfrc_passive"))) if self._smooth else self.needs
         )
+        # the law's compiled batch face (one that reads nothing but q and v): the steps of
+        # _CompiledRuns on their own threads; the Batch then only forwards the recorded states
+        get_face = getattr(law, "compiled_batch", None) if law is not None and not self.needs else None
+        face = get_face() if get_face is not None else None
+        kern = None if face is None else fused_batch_kernel(*face[:3])
+        compiled = None if face is None or kern is None else (kern, face[3])
         use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
         if use_data:
             if n != 1:
@@ -289,7 +373,8 @@ class BatchPlant:
                     c.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
                     c.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
                     run_models.append(c)
-            self.engine = _BatchEngine(self.model, n, threads, self._fields, model_fields, run_models)
+            nthread = 1 if compiled is not None else threads
+            self.engine = _BatchEngine(self.model, n, nthread, self._fields, model_fields, run_models)
         self.q = np.zeros((n, self.nq))
         self.v = np.zeros((n, self.nv))
         self.evaluations = np.zeros(n, dtype=np.int64)
@@ -307,6 +392,9 @@ class BatchPlant:
             self._scalar = None if law is None else law.laws[0]
             self._one = _OneRun(self, self._scalar)
         self._warm = _may_constrain(self.model)
+        self._compiled = None
+        if compiled is not None and isinstance(self.engine, _BatchEngine):
+            self._compiled = _CompiledRuns(self, compiled[0], compiled[1], threads)
 
     # -------------------------------------------------------------- one law evaluation and one forward
     def _law(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
@@ -387,6 +475,25 @@ class BatchPlant:
             self.engine.warm(ids, full, F3)
         return rk_final(q0, v0, c1, c2, v3, dv3, F0, F1, F2, F3, hr, lay.lin, lay.quat)
 
+    def _steps_compiled(
+        self, ids: np.ndarray, q0: np.ndarray, v0: np.ndarray, t0: float, dt: float, switched: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The step of the runs ids by the law's compiled batch face (:class:`_CompiledRuns`)."""
+        assert self._compiled is not None
+        q1, v1, F, bad, evals = self._compiled.steps(ids, q0, v0, t0, dt, switched)
+        if len(ids) == self.n:
+            self.evaluations += evals
+        else:
+            self.evaluations[ids] += evals
+        if bad.max() < 0:
+            return q1, v1
+        for k in np.flatnonzero(bad >= 0):
+            self._fail.setdefault(
+                int(ids[k]),
+                SimulationError(f"controller returned a non-finite force {F[k].tolist()} near t = {t0:.6g}"),
+            )
+        return q1, v1
+
     # -------------------------------------------------------------- state, steps, records
     def set_state(self, q: np.ndarray, v: np.ndarray) -> None:
         self.q = np.array(q, dtype=float).reshape(self.n, self.nq)
@@ -413,7 +520,9 @@ class BatchPlant:
         full = len(ids) == self.n
         q0 = self.q if full else self.q[ids]
         v0 = self.v if full else self.v[ids]
-        if switched:
+        if self._compiled is not None:
+            q1, v1 = self._steps_compiled(ids, q0, v0, t0, dt, switched)
+        elif switched:
             q1, v1 = self._step_switched(ids, full, q0, v0, t0, dt)
         else:
             q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)

@@ -214,6 +214,8 @@ class _BatchEngine:
         self.model = model
         self.batch = b = mjbatch.Batch(model, n, nthread=nthread)
         self.errors = mjbatch.SimulationError
+        self.run_models = None if models is None else list(models)
+        self._dispersed = bool(model_fields)
         if models is not None:
             b.set_models(list(models))
         if model_fields:
@@ -318,6 +320,16 @@ class _BatchEngine:
 
     def model_of(self, i: int) -> mujoco.MjModel:
         return self.batch.get_model(i)
+
+    def models_of_runs(self) -> tuple[list[mujoco.MjModel], np.ndarray]:
+        """The models the runs are simulated on and each run's index into them: the shared model, the
+        caller's per-run models, or each run's model with its per-run fields (materialised)."""
+        n = self.batch.nsim
+        if self.run_models is not None:
+            return self.run_models, np.arange(n)
+        if self._dispersed:
+            return [self.batch.get_model(i) for i in range(n)], np.arange(n)
+        return [self.model], np.zeros(n, dtype=np.int64)
 
     def close(self) -> None:
         pass
