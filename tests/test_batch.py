@@ -420,3 +420,111 @@ def test_a_non_finite_compiled_force_fails_the_run():
     with pytest.raises(PartialRunError, match="non-finite force") as e:
         simulate(rb, law, t_final=1.0, q0=q[0], v0=v[0])
     assert not e.value.partial.complete
+
+
+# ----------------------------------------------------------------------------- a law's compiled batch face
+class _NoBatchFace(RigidBodyLoop):
+    """The same law without its compiled batch face: the batch steps by Batch.forward, the law in numpy."""
+
+    def compiled_batch(self):  # type: ignore[override]
+        return None
+
+
+@pytest.mark.parametrize("saturated", [False, True])
+def test_compiled_batch_face_equals_the_batched_numpy_law(saturated):
+    """force, switch function and branch selection of the batch face against batch / switch_batch /
+    select_batch: bitwise for a diagonal [P] (shared gains), to 1e-14 for a full one and per-run gains."""
+    rb = System("rigid_body")
+    rng = np.random.default_rng(9)
+    n = 5
+    full = np.array([[18.0, 1.0, -2.0], [1.0, 3.0, 0.5], [-2.0, 0.5, 11.0]])
+    cases = ((dict(K=K, P=P), True), (dict(K=K, P=full), False))
+    cases += ((dict(K=K * (1 + 0.1 * np.arange(n)), P=P * (1 + 0.1 * np.arange(n))[:, None], per_run=True), False),)
+    for gains, exact in cases:
+        if saturated:
+            um = np.full(n, 1.0) if gains.get("per_run") else 1.0
+            inner = SaturatedMRP(u_max=um, **gains)
+        else:
+            inner = MRPRegulator(**gains)
+        law = RigidBodyLoop(rb, inner)
+        law.start(n)
+        for _ in range(10):
+            q, v = np.zeros((n, 7)), rng.normal(size=(n, 6))
+            q[:, 3:7] = rng.normal(size=(n, 4))
+            q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+            ids = np.arange(n)
+            law.select_batch(q, v, ids)
+            ref_tau = law.batch(np.zeros(n), q, v, ids, None)
+            ref_f = law.switch_batch(q, v, ids)
+            force, switch, select, args = law.compiled_batch()
+            sign_ref, modes_ref = args[0].copy(), args[3].copy()
+            args[0][:] = 0.0  # the faces' selection must write them again
+            if saturated:
+                args[3][:] = 7.0
+            tau, f = np.full((n, 6), np.nan), np.full((n, 8), np.nan)
+            for r in range(n):
+                select(args, r, q[r], v[r])
+                m = switch(args, r, q[r], v[r], f[r])
+                force(args, r, 0.0, q[r], v[r], tau[r])
+                assert m == ref_f.shape[1]
+            assert np.array_equal(args[0], sign_ref) and np.array_equal(args[3], modes_ref)
+            tol = 0.0 if exact else 1e-14
+            assert np.abs(tau - ref_tau).max() <= tol * np.abs(ref_tau).max()
+            assert np.abs(f[:, : ref_f.shape[1]] - ref_f).max() <= tol * np.abs(ref_f).max()
+
+
+@pytest.mark.parametrize("saturated", [False, True])
+def test_compiled_batch_runs_equal_the_numpy_batch_and_two_threads_equal_one(saturated):
+    """The compiled steps (switches located in the kernel) against the batch stepped by Batch.forward with
+    the numpy law, to 1e-13 (the two integrate positions with different rounding, so a bracket may take
+    other sub-steps); two threads give the one-thread result bitwise, with the same evaluations."""
+    rb = System("rigid_body")
+    q, v = _tumbles(70, seed=10)  # enough runs for two thread chunks
+
+    def inner():
+        return SaturatedMRP(K=K, P=P, u_max=1.0) if saturated else MRPRegulator(K=K, P=P)
+
+    kw = dict(t_final=6.0, q0=q, v0=v, record_every=5)
+    one = simulate_batch(rb, RigidBodyLoop(rb, inner()), threads=1, **kw)
+    two = simulate_batch(rb, RigidBodyLoop(rb, inner()), threads=2, **kw)
+    ref = simulate_batch(rb, _NoBatchFace(rb, inner()), threads=1, **kw)
+    crossed = 0
+    for a, b, c in zip(one, two, ref):
+        assert a.complete and _diff(a, b) == 0.0 and a.evaluations == b.evaluations
+        assert _diff(a, c) < 1e-13
+        crossed += bool(np.any(a["q"][:, 3] < 0))
+    assert crossed >= 10
+
+
+def test_compiled_batch_with_dispersed_inertias_and_a_failing_run():
+    """Per-run inertias (Batch.expand, the runs' own models in the kernel) equal separately edited models
+    run alone; a run whose gain is NaN fails with the non-finite force, the others finish."""
+    rb = System("rigid_body")
+    n = 3
+    q, v = _tumbles(n, seed=11)
+    inertia = rb.model.body_inertia[1] * np.array([[1.0], [1.3], [0.7]])
+    fields = {"body_inertia": np.repeat(rb.model.body_inertia[None], n, axis=0)}
+    fields["body_inertia"][:, 1] = inertia
+    Ks = np.array([K, K, np.nan])
+    with pytest.raises(ValueError):
+        MRPRegulator(K=Ks, P=P, per_run=True)  # the gains are checked: make the NaN appear after
+    law = MRPRegulator(K=np.full(n, K), P=P, per_run=True)
+    trs = simulate_batch(rb, RigidBodyLoop(rb, law), t_final=3.0, q0=q, v0=v, record_every=10, model_fields=fields)
+    for i in range(n):
+        s = System(rb)
+        s.model.body_inertia[1] = inertia[i]
+        mujoco.mj_setConst(s.model, mujoco.MjData(s.model))
+        alone = simulate(s, RigidBodyLoop(s, MRPRegulator(K=K, P=P)), t_final=3.0, q0=q[i], v0=v[i], record_every=10)
+        assert trs[i].complete and _diff(trs[i], alone) < 1e-12
+    law2 = MRPRegulator(K=np.full(n, K), P=P, per_run=True)
+    loop = RigidBodyLoop(rb, law2)
+    original = loop.compiled_batch
+
+    def poisoned():
+        face = original()
+        face[3][1][2] = np.nan  # run 2's K, in the face's own per-run array
+        return face
+
+    loop.compiled_batch = poisoned  # type: ignore[method-assign]
+    trs = simulate_batch(rb, loop, t_final=1.0, q0=q, v0=v, record_every=10)
+    assert [tr.complete for tr in trs] == [True, True, False] and "non-finite force" in trs[2].error
