@@ -8,6 +8,7 @@ The laws themselves stay pure numpy functions in :mod:`controllers`; an adapter 
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable
 
 import numpy as np
@@ -75,33 +76,31 @@ class RigidBodyLoop:
         self.tau[3:6] = self.law(self.sigma(q), v[3:6])  # body-frame torque = rotational generalised force
         return self.tau
 
-    def compiled(self) -> tuple[Any, tuple[Any, ...]] | None:
-        """The compiled face of this law on its selected branches, ``(force, args)`` for
-        :func:`eqv.sim.kernel.fused_step_kernel`: the regulator (2.71) and the saturated law (2.88)
-        (the same arithmetic as ``__call__``: bitwise equal for a diagonal [P]); None for other laws."""
-        law: Any = self.law
-        if _attitude_force is None or type(law) not in (MRPRegulator, SaturatedMRP) or law.per_run:
-            return None
-        sat = type(law) is SaturatedMRP
-        mode = law.mode if sat else _NO_MODE
-        u_max = law.u_max if sat else _NO_MODE
-        return _attitude_force, (-1.0 if self.shadow else 1.0, float(law.K), law.P, mode, u_max, sat)
-
-    def compiled_batch(self) -> tuple[Any, Any, Any, tuple[Any, ...]] | None:
+    def compiled_batch(self) -> tuple[Any, Any, Any, np.ndarray] | None:
         """The compiled face of this law for the runs of a batch (after :meth:`start`), ``(force, switch,
-        select, args)`` for :func:`eqv.sim.kernel.fused_batch_kernel`: run r's force on its selected
-        set and branches (the arithmetic of :meth:`compiled`), its switch function and its branch
-        selection (those of :meth:`switch_batch` and :meth:`select_batch`), on the live per-run
-        arrays in ``args`` that both faces read and write; None for other laws."""
+        select, rows)`` for :func:`eqv.sim.kernel.fused_batch_kernel`: C functions of
+        :data:`eqv.sim.kernel.FACE_SIGNATURES` for run r's force on its selected set and branches (the
+        arithmetic of ``__call__`` and :meth:`batch`: bitwise equal for a diagonal [P]), its switch
+        function and its branch selection (those of :meth:`switch_batch` and :meth:`select_batch`), and
+        the runs' parameter rows (n, 18): sign, K, [P] row-major, the (2.88) branch of each axis, u_max,
+        saturated. A single run is stepped by this face too (its records by ``__call__``). None for
+        other laws."""
         law: Any = self.law
-        if _attitude_force_runs is None or type(law) not in (MRPRegulator, SaturatedMRP):
+        face = _batch_face()
+        if face is None or type(law) not in (MRPRegulator, SaturatedMRP):
             return None
         n = len(self._sign)
         sat = type(law) is SaturatedMRP
         K, P = law.run_gains(n)
-        modes = law.modes if sat else np.zeros((n, 3))
-        u_max = law.run_limits(n) if sat else np.zeros((n, 3))
-        return _attitude_force_runs, _attitude_switch_runs, _attitude_select_runs, (self._sign, K, P, modes, u_max, sat)
+        rows = np.zeros((n, _ROW))
+        rows[:, 0] = self._sign[:, 0]
+        rows[:, 1] = K
+        rows[:, 2:11] = P.reshape(n, 9)
+        if sat:
+            rows[:, 11:14] = law.modes
+            rows[:, 14:17] = law.run_limits(n)
+            rows[:, 17] = 1.0
+        return (*face, rows)
 
     # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
     def start(self, n: int) -> None:
@@ -170,66 +169,79 @@ def _mrp_torque_py(
     v: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """RigidBodyLoop's force with the regulator (2.71) or the saturated law (2.88) on frozen branches."""
+    """RigidBodyLoop's force with the regulator (2.71) or the saturated law (2.88) on frozen branches
+    ([P] row-major, (9,))."""
     b0 = q[3]
     for j in range(out.shape[0]):
         out[j] = 0.0
     for k in range(3):
         s = q[4 + k] / (1.0 + b0) if sign > 0 else -q[4 + k] / (1.0 - b0)  # (2.31) / (2.35)
-        u = -K * s - (P[k, 0] * v[3] + P[k, 1] * v[4] + P[k, 2] * v[5])  # (2.71), (2.87)
+        u = -K * s - (P[3 * k] * v[3] + P[3 * k + 1] * v[4] + P[3 * k + 2] * v[5])  # (2.71), (2.87)
         if saturated and mode[k] != 0:
             u = mode[k] * u_max[k]  # (2.88)
         out[3 + k] = u
 
 
-_mrp_torque: Any = _mrp_torque_py if _numba is None else _numba.njit(cache=True, nogil=True)(_mrp_torque_py)
+def _unsaturated_py(row: np.ndarray, sg: float, k: int, q: np.ndarray, v: np.ndarray) -> float:
+    """Axis k of (2.87) on the MRP set sg, a batch-face row: the arithmetic of RigidBodyLoop.sigma_batch
+    and MRPRegulator.batch."""
+    s = (sg * q[4 + k]) / (1.0 + sg * q[3])  # (2.31) / (2.35)
+    return -row[1] * s - (row[2 + 3 * k] * v[3] + row[3 + 3 * k] * v[4] + row[4 + 3 * k] * v[5])  # (2.87)
 
 
-def _attitude_force_py(args: tuple[Any, ...], t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
-    """The single-run face: args = (sign, K, [P], mode (3,), u_max (3,), saturated)."""
-    sign, K, P, mode, u_max, saturated = args
-    _mrp_torque(sign, K, P, mode, u_max, saturated, q, v, out)
+#: Width of a RigidBodyLoop batch-face row: sign, K, [P] (9, row-major), mode (3), u_max (3), saturated.
+_ROW = 18
 
 
-def _attitude_switch_runs_py(args: tuple[Any, ...], r: int, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> int:
-    """The batch face of :meth:`RigidBodyLoop.switch_batch`, run r: beta_0, then the kinks of (2.88)."""
-    sign, K, P, mode, u_max, saturated = args
+def _attitude_force_row_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, out_p: Any) -> None:
+    """The batch face's force (eqv.sim.kernel.FACE_SIGNATURES) of a RigidBodyLoop row."""
+    row = _numba.carray(row_p, (_ROW,), np.float64)
+    q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
+    out = _numba.carray(out_p, (nv,), np.float64)
+    _mrp_torque(row[0], row[1], row[2:11], row[11:14], row[14:17], row[17] != 0.0, q, v, out)
+
+
+def _attitude_switch_row_py(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any, out_p: Any) -> int:
+    """The batch face's switch function of :meth:`RigidBodyLoop.switch_batch`: beta_0, then the kinks of (2.88)."""
+    row = _numba.carray(row_p, (_ROW,), np.float64)
+    q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
+    out = _numba.carray(out_p, (4,), np.float64)
     out[0] = q[3]
-    if not saturated:
+    if row[17] == 0.0:
         return 1
-    sg = sign[r, 0]
     for k in range(3):
-        s = (sg * q[4 + k]) / (1.0 + sg * q[3])  # (2.31) / (2.35)
-        u = -K[r] * s - (P[r, k, 0] * v[3] + P[r, k, 1] * v[4] + P[r, k, 2] * v[5])  # (2.87)
-        out[1 + k] = abs(u) - u_max[r, k]
+        out[1 + k] = abs(_unsaturated(row, row[0], k, q, v)) - row[14 + k]
     return 4
 
 
-def _attitude_select_runs_py(args: tuple[Any, ...], r: int, q: np.ndarray, v: np.ndarray) -> None:
-    """The batch face of :meth:`RigidBodyLoop.select_batch`, run r: the MRP set, then (2.88)'s branches."""
-    sign, K, P, mode, u_max, saturated = args
+def _attitude_select_row_py(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any) -> None:
+    """The batch face's selection of :meth:`RigidBodyLoop.select_batch`: the MRP set, then (2.88)'s branches."""
+    row = _numba.carray(row_p, (_ROW,), np.float64)
+    q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
     sg = -1.0 if q[3] < 0 else 1.0
-    sign[r, 0] = sg
-    if saturated:
+    row[0] = sg
+    if row[17] != 0.0:
         for k in range(3):
-            s = (sg * q[4 + k]) / (1.0 + sg * q[3])  # (2.31) / (2.35)
-            u = -K[r] * s - (P[r, k, 0] * v[3] + P[r, k, 1] * v[4] + P[r, k, 2] * v[5])  # (2.87)
-            mode[r, k] = 0.0 if abs(u) <= u_max[r, k] else (1.0 if u > 0 else (-1.0 if u < 0 else 0.0))
+            u = _unsaturated(row, sg, k, q, v)
+            row[11 + k] = 0.0 if abs(u) <= row[14 + k] else (1.0 if u > 0 else (-1.0 if u < 0 else 0.0))
 
 
-def _attitude_force_runs_py(
-    args: tuple[Any, ...], r: int, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray
-) -> None:
-    """The batch face, run r: args = (sign (n, 1), K (n,), [P] (n, 3, 3), modes (n, 3), u_max (n, 3), saturated)."""
-    sign, K, P, mode, u_max, saturated = args
-    _mrp_torque(sign[r, 0], K[r], P[r], mode[r], u_max[r], saturated, q, v, out)
+if _numba is not None:
+    _mrp_torque = _numba.njit(cache=True, nogil=True)(_mrp_torque_py)
+    _unsaturated = _numba.njit(cache=True, nogil=True)(_unsaturated_py)
 
 
-_NO_MODE = np.zeros(3)
-_attitude_force: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_force_py)
-_attitude_force_runs: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_force_runs_py)
-_attitude_switch_runs: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_switch_runs_py)
-_attitude_select_runs: Any = None if _numba is None else _numba.njit(cache=True, nogil=True)(_attitude_select_runs_py)
+@functools.lru_cache(maxsize=1)
+def _batch_face() -> tuple[Any, Any, Any] | None:
+    """RigidBodyLoop's batch face, the ctypes functions (force, switch, select) of C functions compiled
+    (and cached on disk) on first use; None without numba."""
+    if _numba is None:
+        return None
+    from eqv.sim.kernel import FACE_SIGNATURES as sig
+
+    fns = (("force", _attitude_force_row_py), ("switch", _attitude_switch_row_py), ("select", _attitude_select_row_py))
+    force, switch, select = (_numba.cfunc(sig[name], cache=True)(fn).ctypes for name, fn in fns)
+    return force, switch, select
 
 
 class ChainLaw:

@@ -99,11 +99,16 @@ def test_hand_rk4_is_mujocos_rk4():
 
 
 def test_single_run_equals_the_callback_path_with_switches():
+    """The single run (stepped by the law's compiled batch face, kinks bracketed by the Illinois
+    iteration) against the legacy mjcb_control path (bisection): the same trajectory to 1e-12, in
+    fewer law evaluations; without the compiled face the hand RK4 is the callback path bit for bit."""
     rb = System("rigid_body")
     law = lambda: RigidBodyLoop(rb, SaturatedMRP(K=K, P=P, u_max=1.0))  # noqa: E731
     a = simulate(rb, law(), t_final=20.0, record_every=10)
     b = simulate(rb, law(), t_final=20.0, record_every=10, engine="callback")
-    assert _diff(a, b) == 0.0 and a.evaluations == b.evaluations
+    c = simulate(rb, _NoBatchFace(rb, SaturatedMRP(K=K, P=P, u_max=1.0)), t_final=20.0, record_every=10)
+    assert _diff(a, b) < 1e-12 and a.evaluations < b.evaluations
+    assert _diff(c, b) == 0.0 and c.evaluations == b.evaluations
 
 
 # ----------------------------------------------------------------------------- batch == alone
@@ -366,37 +371,19 @@ def test_per_run_lengths_and_spring_constants_equal_alone():
         assert _diff(trs[i], simulate(s, ChainLaw(s, "eqv", 0.5), q0=q[i], v0=v[i], **kw)) < 1e-12
 
 
-# ----------------------------------------------------------------------------- a law's compiled face
-class _NoFace(RigidBodyLoop):
-    """The same law without its compiled face: the law evaluated in Python at every stage."""
+# ----------------------------------------------------------------------------- a law's compiled batch face
+class _NoBatchFace(RigidBodyLoop):
+    """The same law without its compiled batch face: the batch steps by Batch.forward and a single run by
+    the hand RK4, the law in numpy / Python at every stage."""
 
-    def compiled(self):  # type: ignore[override]
+    def compiled_batch(self):  # type: ignore[override]
         return None
 
 
 @pytest.mark.parametrize("saturated", [False, True])
-def test_compiled_face_equals_the_python_law(saturated):
-    rb = System("rigid_body")
-    rng = np.random.default_rng(8)
-    for Pm, exact in ((P, True), (np.array([[18.0, 1.0, -2.0], [1.0, 3.0, 0.5], [-2.0, 0.5, 11.0]]), False)):
-        law = RigidBodyLoop(rb, SaturatedMRP(K=K, P=Pm, u_max=1.0) if saturated else MRPRegulator(K=K, P=Pm))
-        for _ in range(20):
-            q, v = np.zeros(7), rng.normal(size=6)
-            q[3:7] = rng.normal(size=4)
-            q[3:7] /= np.linalg.norm(q[3:7])
-            law.select(q, v)  # the shadow set where beta_0 < 0, the saturated axes
-            fn, args = law.compiled()
-            out = np.full(6, np.nan)
-            fn(args, 0.0, q, v, out)
-            ref = law(0.0, q, v)
-            if exact:  # a diagonal [P]: the same rounding
-                assert np.array_equal(out, ref)
-            else:
-                assert np.abs(out - ref).max() <= 1e-14 * np.abs(ref).max()
-
-
-@pytest.mark.parametrize("saturated", [False, True])
-def test_runs_with_the_compiled_face_equal_the_python_law(saturated):
+def test_single_runs_with_the_compiled_face_equal_the_python_law(saturated):
+    """A single run stepped whole by the compiled face (switches located in the kernel) against the
+    Python law at every stage (switches bisected by _step_across): 1e-12 over runs that cross."""
     rb = System("rigid_body")
     q, v = _tumbles(3, seed=5)
 
@@ -406,8 +393,8 @@ def test_runs_with_the_compiled_face_equal_the_python_law(saturated):
     crossed = 0
     for i in range(3):
         a = simulate(rb, RigidBodyLoop(rb, inner()), t_final=8.0, q0=q[i], v0=v[i], record_every=5)
-        b = simulate(rb, _NoFace(rb, inner()), t_final=8.0, q0=q[i], v0=v[i], record_every=5)
-        assert _diff(a, b) == 0.0 and a.evaluations == b.evaluations
+        b = simulate(rb, _NoBatchFace(rb, inner()), t_final=8.0, q0=q[i], v0=v[i], record_every=5)
+        assert _diff(a, b) < 1e-12
         crossed += bool(np.any(a["q"][:, 3] < 0))
     assert crossed  # a run crossed to the shadow set
 
@@ -420,14 +407,6 @@ def test_a_non_finite_compiled_force_fails_the_run():
     with pytest.raises(PartialRunError, match="non-finite force") as e:
         simulate(rb, law, t_final=1.0, q0=q[0], v0=v[0])
     assert not e.value.partial.complete
-
-
-# ----------------------------------------------------------------------------- a law's compiled batch face
-class _NoBatchFace(RigidBodyLoop):
-    """The same law without its compiled batch face: the batch steps by Batch.forward, the law in numpy."""
-
-    def compiled_batch(self):  # type: ignore[override]
-        return None
 
 
 @pytest.mark.parametrize("saturated", [False, True])
@@ -456,18 +435,21 @@ def test_compiled_batch_face_equals_the_batched_numpy_law(saturated):
             law.select_batch(q, v, ids)
             ref_tau = law.batch(np.zeros(n), q, v, ids, None)
             ref_f = law.switch_batch(q, v, ids)
-            force, switch, select, args = law.compiled_batch()
-            sign_ref, modes_ref = args[0].copy(), args[3].copy()
-            args[0][:] = 0.0  # the faces' selection must write them again
+            force, switch, select, rows = law.compiled_batch()
+            sign_ref = law._sign[:, 0].copy()
+            modes_ref = law.law.modes.copy() if saturated else np.zeros((n, 3))
+            rows[:, 0] = 0.0  # the faces' selection must write them again
             if saturated:
-                args[3][:] = 7.0
+                rows[:, 11:14] = 7.0
             tau, f = np.full((n, 6), np.nan), np.full((n, 8), np.nan)
             for r in range(n):
-                select(args, r, q[r], v[r])
-                m = switch(args, r, q[r], v[r], f[r])
-                force(args, r, 0.0, q[r], v[r], tau[r])
+                ptr = rows[r].ctypes.data
+                qp, vp = q[r].ctypes.data, v[r].ctypes.data
+                select(ptr, 7, 6, qp, vp)
+                m = switch(ptr, 7, 6, qp, vp, f[r].ctypes.data)
+                force(ptr, 0.0, 7, 6, qp, vp, tau[r].ctypes.data)
                 assert m == ref_f.shape[1]
-            assert np.array_equal(args[0], sign_ref) and np.array_equal(args[3], modes_ref)
+            assert np.array_equal(rows[:, 0], sign_ref) and np.array_equal(rows[:, 11:14], modes_ref)
             tol = 0.0 if exact else 1e-14
             assert np.abs(tau - ref_tau).max() <= tol * np.abs(ref_tau).max()
             assert np.abs(f[:, : ref_f.shape[1]] - ref_f).max() <= tol * np.abs(ref_f).max()
@@ -477,7 +459,8 @@ def test_compiled_batch_face_equals_the_batched_numpy_law(saturated):
 def test_compiled_batch_runs_equal_the_numpy_batch_and_two_threads_equal_one(saturated):
     """The compiled steps (switches located in the kernel) against the batch stepped by Batch.forward with
     the numpy law, to 1e-13 (the two integrate positions with different rounding, so a bracket may take
-    other sub-steps); two threads give the one-thread result bitwise, with the same evaluations."""
+    other sub-steps); two threads give the one-thread result bitwise, with the same evaluations, and so
+    does each run stepped alone."""
     rb = System("rigid_body")
     q, v = _tumbles(70, seed=10)  # enough runs for two thread chunks
 
@@ -494,6 +477,9 @@ def test_compiled_batch_runs_equal_the_numpy_batch_and_two_threads_equal_one(sat
         assert _diff(a, c) < 1e-13
         crossed += bool(np.any(a["q"][:, 3] < 0))
     assert crossed >= 10
+    for i in range(3):  # a single run is stepped by the same kernel: bit for bit
+        alone = simulate(rb, RigidBodyLoop(rb, inner()), t_final=6.0, q0=q[i], v0=v[i], record_every=5)
+        assert _diff(one[i], alone) == 0.0 and one[i].evaluations == alone.evaluations
 
 
 def test_compiled_batch_with_dispersed_inertias_and_a_failing_run():
@@ -522,9 +508,40 @@ def test_compiled_batch_with_dispersed_inertias_and_a_failing_run():
 
     def poisoned():
         face = original()
-        face[3][1][2] = np.nan  # run 2's K, in the face's own per-run array
+        face[3][2, 1] = np.nan  # run 2's K, in the face's own per-run rows
         return face
 
     loop.compiled_batch = poisoned  # type: ignore[method-assign]
     trs = simulate_batch(rb, loop, t_final=1.0, q0=q, v0=v, record_every=10)
     assert [tr.complete for tr in trs] == [True, True, False] and "non-finite force" in trs[2].error
+
+
+def test_compiled_steps_between_records_keep_per_run_failure_steps():
+    """The compiled face takes the steps between two records in one call; a run whose force turns
+    non-finite inside such a call fails at that step (its partial recording ends at the record before),
+    and the others go on, equal to their runs alone."""
+    rb = System("rigid_body")
+    n = 3
+    q, v = _tumbles(n, seed=12)
+    loop = RigidBodyLoop(rb, MRPRegulator(K=K, P=P))
+    original = loop.compiled_batch
+    rows = []
+
+    def keep():
+        face = original()
+        rows.append(face[3])
+        return face
+
+    loop.compiled_batch = keep  # type: ignore[method-assign]
+
+    def signals(t, q, v, tau, fields):
+        if t >= 0.5 - 1e-12:
+            rows[0][1, 1] = np.nan  # run 1's K from the step after t = 0.5
+        return {}
+
+    trs = simulate_batch(rb, loop, t_final=2.0, q0=q, v0=v, record_every=10, signals=signals)
+    assert [tr.complete for tr in trs] == [True, False, True] and "non-finite force" in trs[1].error
+    assert trs[1].steps == 50 and trs[1].t[-1] == pytest.approx(0.5)
+    for i in (0, 2):
+        alone = simulate(rb, RigidBodyLoop(rb, MRPRegulator(K=K, P=P)), t_final=2.0, q0=q[i], v0=v[i], record_every=10)
+        assert trs[i].steps == 200 and _diff(trs[i], alone) < 1e-12

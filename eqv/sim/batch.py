@@ -13,9 +13,9 @@ import numpy as np
 
 from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
-from eqv.sim.batch_law import _ScalarLaws
+from eqv.sim.batch_law import _is_batch_law, _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
-from eqv.sim.kernel import _RK4_B, _one_stage_kernel, fused_batch_kernel, fused_step_kernel
+from eqv.sim.kernel import _RK4_B, _one_stage_kernel, fused_batch_kernel
 from eqv.sim.plants import checked_force
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
 from eqv.system import System
@@ -48,8 +48,6 @@ class _OneRun:
         self.nq = plant.nq
         self._W = np.zeros((11, max(plant.nq, plant.nv)))
         self._maddr, self._daddr = int(self.m._address), int(self.d._address)
-        # a law's compiled face: () -> (njit force(args, t, qpos, qvel, qfrc), args) or None
-        self._face: Any = getattr(law, "compiled", lambda: None)
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, v = self.q0, self.v0
@@ -141,8 +139,8 @@ class _OneRun:
         self.q0, self.v0 = qpos.copy(), qvel.copy()
 
     def _advance_fused(self, kern: Any, t0: float, h: float) -> None:
-        """The step with each stage's arithmetic and MuJoCo calls in one compiled call (the law between),
-        or the whole step in one call where the law has a compiled face (``law.compiled()``)."""
+        """The step with each stage's arithmetic and MuJoCo calls in one compiled call, the law between
+        (a law with a compiled face is stepped whole by :class:`_CompiledRuns` instead)."""
         W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
         W[0, : self.nq] = self.q0
         W[1, : self.nv] = self.v0
@@ -150,20 +148,11 @@ class _OneRun:
         qvel[:] = self.v0
         hold = self.hold
         m, d, quat = self._maddr, self._daddr, self.quat_dofs
-        face: Any = self._face()
-        step = None if face is None else fused_step_kernel(face[0])
-        if step is not None:
-            bad = step(W, qpos, qvel, qacc, self.qfrc, h, t0, hold, m, d, quat, face[1])
-            if bad >= 0:
-                t = t0 if bad == 0 else (t0 + h if bad == 3 else t0 + 0.5 * h)
-                raise SimulationError(f"controller returned a non-finite force {self.qfrc.tolist()} at t = {t:.6g}")
-            self.evaluations += 1 if hold else 4
-        else:
-            hh = t0 + 0.5 * h
-            for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
-                if i == 0 or not hold:
-                    self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
-                kern(i, W, qpos, qvel, qacc, h, m, d, quat)
+        hh = t0 + 0.5 * h
+        for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
+            if i == 0 or not hold:
+                self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
+            kern(i, W, qpos, qvel, qacc, h, m, d, quat)
         if self.plant._warm:
             self.d.qacc_warmstart[:] = W[5, : self.nv]
         self.q0, self.v0 = qpos.copy(), qvel.copy()
@@ -205,11 +194,12 @@ class _CompiledRuns:
     location included: the runs split into one chunk per thread, each chunk one call of
     :func:`eqv.sim.kernel.fused_batch_kernel` on the thread's own MjData (numba releases the GIL)."""
 
-    def __init__(self, plant: "BatchPlant", kern: Any, args: Any, threads: int) -> None:
+    def __init__(self, plant: "BatchPlant", kern: Any, face: Any, threads: int) -> None:
         import os
 
-        eng: _BatchEngine = plant.engine
-        self.kern, self.args = kern, args
+        eng: _BatchEngine | _DataEngine = plant.engine
+        self.kern, (fwd, ipos) = kern
+        self.face = face  # force, switch, select (C functions) and the runs' parameter rows
         self.models, model_of = eng.models_of_runs()  # kept alive: the kernel holds their addresses
         self.addrs = np.array([int(mm._address) for mm in self.models], dtype=np.int64)
         self.model_of = np.asarray(model_of, dtype=np.int64)
@@ -218,7 +208,7 @@ class _CompiledRuns:
         warm = plant._warm
         warmstart = eng.warmstart if warm else np.zeros((0, 0))
         self.mj = [
-            (int(d._address), d.qpos, d.qvel, d.qacc, d.qfrc_applied, d.qacc_warmstart, warmstart, warm)
+            (int(d._address), d.qpos, d.qvel, d.qacc, d.qfrc_applied, d.qacc_warmstart, warmstart, warm, fwd, ipos)
             for d in self.datas
         ]
         self.work = [np.zeros((11, max(plant.nq, plant.nv))) for _ in range(self.threads)]
@@ -227,35 +217,37 @@ class _CompiledRuns:
         self.nv = plant.nv
 
     def _chunk(
-        self, c: int, sl: slice, switched: bool, inputs: tuple[np.ndarray, ...], out: tuple[np.ndarray, ...]
+        self, c: int, sl: slice, inputs: tuple[np.ndarray, ...], when: tuple[Any, ...], out: tuple[np.ndarray, ...]
     ) -> None:
-        rows, Q, V, H, T0 = (x[sl] for x in inputs)
-        Qo, Vo, F, bad, evals = (x[sl] for x in out)
+        rows, Q, V = (x[sl] for x in inputs)
+        step0, nsteps, dt, switched = when
+        Qo, Vo, F, bad, evals, done = (x[sl] for x in out)
         self.kern(
-            rows, Q, V, H, T0, self.hold, switched, DISCONTINUITY_TOL, self.addrs, self.model_of, self.mj[c],
-            self.work[c], self.quat, self.args, Qo, Vo, F, bad, evals,
+            *self.face, rows, Q, V, int(step0), int(nsteps), float(dt), self.hold, bool(switched), DISCONTINUITY_TOL,
+            self.addrs, self.model_of, self.mj[c], self.work[c], self.quat, Qo, Vo, F, bad, evals, done,
         )  # fmt: skip
 
     def steps(
-        self, ids: np.ndarray, q0: np.ndarray, v0: np.ndarray, t0: float, dt: float, switched: bool
+        self, ids: np.ndarray, q0: np.ndarray, v0: np.ndarray, step0: int, nsteps: int, dt: float, switched: bool
     ) -> tuple[np.ndarray, ...]:
-        """(q1, v1, F, bad, evals) of the runs ids after one step dt from t0 (split at the law's switches
-        with ``switched``); see the kernel."""
+        """(q, v, F, bad, evals, done) of the runs ids after nsteps steps dt from step step0 (each split at
+        the law's switches with ``switched``); a run stops at its first failure. See the kernel."""
         k = len(ids)
         rows = np.ascontiguousarray(ids, dtype=np.int64)
-        Q, V = np.ascontiguousarray(q0), np.ascontiguousarray(v0)
-        inputs = (rows, Q, V, np.full(k, float(dt)), np.full(k, float(t0)))
-        out = (np.empty_like(Q), np.empty_like(V), np.zeros((k, self.nv)), np.empty(k, np.int64), np.empty(k, np.int64))
+        inputs = (rows, np.ascontiguousarray(q0), np.ascontiguousarray(v0))
+        when = (step0, nsteps, dt, switched)
+        out: tuple[np.ndarray, ...] = (np.empty_like(inputs[1]), np.empty_like(inputs[2]), np.zeros((k, self.nv)))
+        out += (np.empty(k, np.int64), np.empty(k, np.int64), np.empty(k, np.int64))
         nt = min(self.threads, max(1, k // _ROWS_PER_THREAD))  # a few runs: one thread
         if nt == 1:
-            self._chunk(0, slice(None), switched, inputs, out)
+            self._chunk(0, slice(None), inputs, when, out)
         else:
             cuts = np.linspace(0, k, nt + 1).astype(int)
             pool = _pool(nt - 1)
             futures = [
-                pool.submit(self._chunk, c, slice(cuts[c], cuts[c + 1]), switched, inputs, out) for c in range(1, nt)
+                pool.submit(self._chunk, c, slice(cuts[c], cuts[c + 1]), inputs, when, out) for c in range(1, nt)
             ]
-            self._chunk(0, slice(cuts[0], cuts[1]), switched, inputs, out)
+            self._chunk(0, slice(cuts[0], cuts[1]), inputs, when, out)
             for f in futures:
                 f.result()
         return out
@@ -342,10 +334,17 @@ class BatchPlant:
         )
         # the law's compiled batch face (one that reads nothing but q and v): the steps of
         # _CompiledRuns on their own threads; the Batch then only forwards the recorded states
-        get_face = getattr(law, "compiled_batch", None) if law is not None and not self.needs else None
+        face_law = law
+        if isinstance(law, _ScalarLaws) and len(law.laws) == 1 and _is_batch_law(law.laws[0]):
+            face_law = law.laws[0]  # one run: the law's batch face steps it, its scalar face records it
+        get_face = None
+        if face_law is not None and not getattr(face_law, "needs", ()):
+            get_face = getattr(face_law, "compiled_batch", None)
+        if get_face is not None and face_law is not law:
+            face_law.start(1)
         face = get_face() if get_face is not None else None
-        kern = None if face is None else fused_batch_kernel(*face[:3])
-        compiled = None if face is None or kern is None else (kern, face[3])
+        kern = None if face is None else fused_batch_kernel()
+        compiled = None if face is None or kern is None else (kern, face)
         use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
         if use_data:
             if n != 1:
@@ -380,6 +379,7 @@ class BatchPlant:
         self.evaluations = np.zeros(n, dtype=np.int64)
         self._held: np.ndarray | None = None
         self._fail: dict[int, BaseException] = {}
+        self._fail_at: dict[int, int] = {}
         self._held_sub: np.ndarray | None = None
         self._zero = np.zeros((n, self.nv))
         self._dts = np.full(n, float(dt))
@@ -392,9 +392,7 @@ class BatchPlant:
             self._scalar = None if law is None else law.laws[0]
             self._one = _OneRun(self, self._scalar)
         self._warm = _may_constrain(self.model)
-        self._compiled = None
-        if compiled is not None and isinstance(self.engine, _BatchEngine):
-            self._compiled = _CompiledRuns(self, compiled[0], compiled[1], threads)
+        self._compiled = None if compiled is None else _CompiledRuns(self, compiled[0], compiled[1], threads)
 
     # -------------------------------------------------------------- one law evaluation and one forward
     def _law(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
@@ -475,24 +473,46 @@ class BatchPlant:
             self.engine.warm(ids, full, F3)
         return rk_final(q0, v0, c1, c2, v3, dv3, F0, F1, F2, F3, hr, lay.lin, lay.quat)
 
-    def _steps_compiled(
-        self, ids: np.ndarray, q0: np.ndarray, v0: np.ndarray, t0: float, dt: float, switched: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The step of the runs ids by the law's compiled batch face (:class:`_CompiledRuns`)."""
+    @property
+    def multi_step(self) -> bool:
+        """Whether :meth:`advance` takes many steps in one call (a law with a compiled batch face)."""
+        return self._compiled is not None
+
+    def advance(self, ids: np.ndarray, step0: int, nsteps: int, dt: float, switched: bool) -> None:
+        """Advance the runs ids by nsteps steps dt from step step0 in one compiled call (the law's
+        compiled batch face, :class:`_CompiledRuns`): a run stops at its first failure, collected for
+        :meth:`take_failures` with the steps it completed (:meth:`take_failure_steps`)."""
         assert self._compiled is not None
-        q1, v1, F, bad, evals = self._compiled.steps(ids, q0, v0, t0, dt, switched)
-        if len(ids) == self.n:
+        full = len(ids) == self.n
+        q0 = self.q if full else self.q[ids]
+        v0 = self.v if full else self.v[ids]
+        q1, v1, F, bad, evals, done = self._compiled.steps(ids, q0, v0, step0, nsteps, dt, switched)
+        if full:
             self.evaluations += evals
+            self.q, self.v = q1, v1
         else:
             self.evaluations[ids] += evals
+            q, v = self.q.copy(), self.v.copy()
+            q[ids], v[ids] = q1, v1
+            self.q, self.v = q, v
+        if self._one is not None:  # stepped by the compiled face, recorded by the scalar one
+            self._one.q0, self._one.v0 = self.q[0], self.v[0]
         if bad.max() < 0:
-            return q1, v1
+            return
         for k in np.flatnonzero(bad >= 0):
-            self._fail.setdefault(
-                int(ids[k]),
-                SimulationError(f"controller returned a non-finite force {F[k].tolist()} near t = {t0:.6g}"),
-            )
-        return q1, v1
+            i, at = int(ids[k]), step0 + int(done[k])
+            t = at * dt
+            if bad[k] == 4:
+                msg = f"the state became non-finite at t = {t + dt:.6g}"
+            else:
+                msg = f"controller returned a non-finite force {F[k].tolist()} in the step from t = {t:.6g}"
+            self._fail.setdefault(i, SimulationError(msg))
+            self._fail_at.setdefault(i, at)
+
+    def take_failure_steps(self) -> dict[int, int]:
+        """The completed steps of the runs that failed inside :meth:`advance` (others: the current step)."""
+        out, self._fail_at = self._fail_at, {}
+        return out
 
     # -------------------------------------------------------------- state, steps, records
     def set_state(self, q: np.ndarray, v: np.ndarray) -> None:
@@ -520,9 +540,7 @@ class BatchPlant:
         full = len(ids) == self.n
         q0 = self.q if full else self.q[ids]
         v0 = self.v if full else self.v[ids]
-        if self._compiled is not None:
-            q1, v1 = self._steps_compiled(ids, q0, v0, t0, dt, switched)
-        elif switched:
+        if switched:
             q1, v1 = self._step_switched(ids, full, q0, v0, t0, dt)
         else:
             q1, v1 = self.rk4(ids, full, q0, v0, t0, dt)

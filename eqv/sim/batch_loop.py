@@ -42,9 +42,10 @@ def _batch_loop(
     failures: dict[int, tuple[int, BaseException]] = {}
     engine = plant.engine
 
-    def fail(fails: dict[int, Any], step: int) -> np.ndarray:
+    def fail(fails: dict[int, Any], step: int, at: dict[int, int] | None = None) -> np.ndarray:
         for i, exc in fails.items():
-            failures.setdefault(i, (step, exc if isinstance(exc, BaseException) else SimulationError(str(exc))))
+            done = step if at is None else at.get(i, step)
+            failures.setdefault(i, (done, exc if isinstance(exc, BaseException) else SimulationError(str(exc))))
         return np.array(sorted(fails), dtype=int)
 
     def record(step: int, ids: np.ndarray) -> np.ndarray:
@@ -90,16 +91,21 @@ def _batch_loop(
         from tqdm import tqdm
 
         bar = tqdm(total=nsteps, desc=label, unit="step", leave=False, mininterval=0.5)
-    step = 0
+    step = shown = 0
     ended: BaseException | None = None
     try:
         active = record(0, active)
         while step < nsteps and active.size:
-            plant.step(active, step * dt, dt, switched)
-            step += 1
+            if plant.multi_step:  # the steps up to the next record in one compiled call
+                chunk = min(record_every - step % record_every, nsteps - step)
+                plant.advance(active, step, chunk, dt, switched)
+            else:
+                chunk = 1
+                plant.step(active, step * dt, dt, switched)
+            step += chunk
             bad = plant.take_failures()
             if bad:
-                gone = fail(bad, step - 1)
+                gone = fail(bad, step - 1, plant.take_failure_steps())
                 active = active[~np.isin(active, gone)]
             steps[active] = step
             if active.size and (step % record_every == 0 or step == nsteps):
@@ -111,8 +117,9 @@ def _batch_loop(
                     f"{label} run interrupted at step {step} (t = {step * dt:.6g} s)", None, request.signum
                 )
                 break
-            if bar is not None and step % 1000 == 0:
-                bar.update(1000)
+            if bar is not None and step - shown >= 1000:
+                bar.update(step - shown)
+                shown = step
     except Exception as exc:  # an error of the caller's signal or stop function: ends every run
         ended = exc
     finally:

@@ -92,6 +92,11 @@ class _DataEngine:
         self._index = _dense_index(model)
         self._staged = int(mujoco.mjtStage.mjSTAGE_NONE)
         self._bad = mujoco.mjtWarning.mjWARN_BADQACC
+        self.warmstart = d.qacc_warmstart[None, :]
+
+    def models_of_runs(self) -> tuple[list[mujoco.MjModel], np.ndarray]:
+        """The run's model, and its index into the list."""
+        return [self.model], np.zeros(1, dtype=np.int64)
 
     def set(self, ids: np.ndarray, full: bool, q: np.ndarray, v: np.ndarray) -> None:
         self.qpos[:] = q
