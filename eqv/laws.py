@@ -193,7 +193,7 @@ def _unsaturated_py(row: np.ndarray, sg: float, k: int, q: np.ndarray, v: np.nda
 _ROW = 18
 
 
-def _attitude_force_row_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, out_p: Any) -> None:
+def _attitude_force_row_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
     """The batch face's force (eqv.sim.kernel.FACE_SIGNATURES) of a RigidBodyLoop row."""
     row = _numba.carray(row_p, (_ROW,), np.float64)
     q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
@@ -229,6 +229,75 @@ def _attitude_select_row_py(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any) ->
 if _numba is not None:
     _mrp_torque = _numba.njit(cache=True, nogil=True)(_mrp_torque_py)
     _unsaturated = _numba.njit(cache=True, nogil=True)(_unsaturated_py)
+
+
+def _chain_xdot_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face's force of ChainLaw (3.89): Q_q = T^T (-P^xdot theta-dot), theta-dot = T q-dot."""
+    row = _numba.carray(row_p, (2 * nv * nv + 1,), np.float64)
+    v, out = _numba.carray(v_p, (nv,), np.float64), _numba.carray(out_p, (nv,), np.float64)
+    T, G = row[: nv * nv], row[nv * nv : 2 * nv * nv]
+    td = np.zeros(nv)
+    for i in range(nv):
+        for j in range(nv):
+            td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    Qt = np.zeros(nv)
+    for i in range(nv):
+        for j in range(nv):
+            Qt[i] += G[i * nv + j] * td[j]
+    _to_q(T, -Qt, out)  # Q_theta = -P^xdot theta-dot (3.89)
+
+
+def _chain_scalar_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face's force of ChainLaw (3.88): Q_q = T^T (-P^eta M_theta theta-dot),
+    M_theta = T^-T M_q T^-1 (the products in ChainLaw's order)."""
+    row = _numba.carray(row_p, (2 * nv * nv + 1,), np.float64)
+    v, out = _numba.carray(v_p, (nv,), np.float64), _numba.carray(out_p, (nv,), np.float64)
+    M = _numba.carray(M_p, (nv, nv), np.float64)
+    T, Ti, g = row[: nv * nv], row[nv * nv : 2 * nv * nv], row[2 * nv * nv]
+    td = np.zeros(nv)
+    for i in range(nv):
+        for j in range(nv):
+            td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    A = np.zeros((nv, nv))
+    for i in range(nv):
+        for k in range(nv):
+            for j in range(nv):
+                A[i, j] += Ti[k * nv + i] * M[k, j]  # T^-T M_q
+    Mt = np.zeros((nv, nv))
+    for i in range(nv):
+        for k in range(nv):
+            for j in range(nv):
+                Mt[i, j] += A[i, k] * Ti[k * nv + j]  # (T^-T M_q) T^-1
+    Qt = np.zeros(nv)
+    for i in range(nv):
+        for j in range(nv):
+            Qt[i] += Mt[i, j] * td[j]
+    _to_q(T, -g * Qt, out)  # Q_theta = -P^eta M_theta theta-dot (3.88)
+
+
+def _to_q_py(T: np.ndarray, Qt: np.ndarray, out: np.ndarray) -> None:
+    """out = T^T Q_theta (T row-major, (nv^2,))."""
+    nv = out.shape[0]
+    for j in range(nv):
+        out[j] = 0.0
+    for i in range(nv):
+        for j in range(nv):
+            out[j] += T[i * nv + j] * Qt[i]  # Q_q = T^T Q_theta
+
+
+if _numba is not None:
+    _to_q = _numba.njit(cache=True, nogil=True)(_to_q_py)
+
+
+@functools.lru_cache(maxsize=2)
+def _chain_face(kind: str) -> Any:
+    """ChainLaw's batch-face force of (3.89) or (3.88), a ctypes function compiled (and cached) on first use."""
+    if _numba is None or kind == "eqv":
+        return None
+    from eqv.sim.kernel import FACE_SIGNATURES as sig
+
+    fn = _chain_xdot_force_py if kind == "xdot" else _chain_scalar_force_py
+    return _numba.cfunc(sig["force"], cache=True)(fn).ctypes
 
 
 @functools.lru_cache(maxsize=1)
@@ -275,6 +344,34 @@ class ChainLaw:
         self._springs = cancel_potential and bool(np.any(m.jnt_stiffness) or np.any(m.tendon_stiffness))
         self.max_sweeps = 0
         self.run_sweeps = np.zeros(0, dtype=np.int64)  # per run of a batch (sized by start); empty: scalar face
+
+    @property
+    def face_reads_M(self) -> bool:
+        """Whether the compiled batch face reads the mass matrix ((3.88))."""
+        return self.kind == "eqv_scalar"
+
+    def compiled_batch(self) -> tuple[Any, Any, Any, np.ndarray] | None:
+        """The compiled batch face (:func:`eqv.sim.kernel.fused_batch_kernel`) of (3.89) and (3.88)
+        without springs: ``(force, switch, select, rows)``, rows (n, 2 nv^2 + 1) = T, then P^xdot as a
+        full matrix (3.89) or T^-1 and the scalar P^eta (3.88), row-major; the kernel gives (3.88) M
+        at each stage. None for (3.87), whose warm-started eigenfactors are not compiled."""
+        from eqv.sim.kernel import no_switches
+
+        face, none = _chain_face(self.kind), no_switches()
+        if self._springs or face is None or none is None:
+            return None
+        nv = self.T.shape[0]
+        n = len(self.previous_C)
+        g = np.asarray(self.gain, dtype=float)
+        rows = np.zeros((n, 2 * nv * nv + 1))
+        rows[:, : nv * nv] = self.T.reshape(-1)
+        if self.kind == "xdot":
+            G = g * np.eye(nv) if g.ndim == 0 else (np.diag(g) if g.ndim == 1 else g)
+            rows[:, nv * nv : 2 * nv * nv] = G.reshape(-1)
+        else:
+            rows[:, nv * nv : 2 * nv * nv] = self.Ti.reshape(-1)
+            rows[:, -1] = float(g)
+        return (face, *none, rows)
 
     def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
         """M_theta = T^-T M_q T^-1."""

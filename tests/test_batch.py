@@ -447,7 +447,7 @@ def test_compiled_batch_face_equals_the_batched_numpy_law(saturated):
                 qp, vp = q[r].ctypes.data, v[r].ctypes.data
                 select(ptr, 7, 6, qp, vp)
                 m = switch(ptr, 7, 6, qp, vp, f[r].ctypes.data)
-                force(ptr, 0.0, 7, 6, qp, vp, tau[r].ctypes.data)
+                force(ptr, 0.0, 7, 6, qp, vp, 0, tau[r].ctypes.data)  # M: not read
                 assert m == ref_f.shape[1]
             assert np.array_equal(rows[:, 0], sign_ref) and np.array_equal(rows[:, 11:14], modes_ref)
             tol = 0.0 if exact else 1e-14
@@ -545,3 +545,38 @@ def test_compiled_steps_between_records_keep_per_run_failure_steps():
     for i in (0, 2):
         alone = simulate(rb, RigidBodyLoop(rb, MRPRegulator(K=K, P=P)), t_final=2.0, q0=q[i], v0=v[i], record_every=10)
         assert trs[i].steps == 200 and _diff(trs[i], alone) < 1e-12
+
+
+def test_chain_faces_equal_the_python_law():
+    """ChainLaw's batch faces of (3.89) (it reads only q-dot) and (3.88) (the kernel gives it M from
+    mj_fwdPosition / mj_fullM): single runs stepped by the compiled kernel against the Python law at
+    every stage (bitwise for (3.89) with scalar and per-mode gains, 1e-14 for a full matrix and for
+    (3.88)), and batches against their runs alone; (3.87) has no face."""
+
+    class NoFace(ChainLaw):
+        def compiled_batch(self):  # type: ignore[override]
+            return None
+
+    tl = System("three_link", K=0.0)
+    q0, v0 = tl.initial_state()
+    v0 = v0 + np.array([0.5, -0.3, 0.2])
+    full = np.array([[1.0, 0.2, 0.0], [0.2, 0.8, 0.1], [0.0, 0.1, 0.6]])
+    cases = [("xdot", 0.7, 0.0), ("xdot", np.array([0.5, 0.7, 0.9]), 0.0), ("xdot", full, 1e-14)]
+    for kind, gain, tol in cases + [("eqv_scalar", 0.7, 1e-14)]:
+        law = ChainLaw(tl, kind, gain)
+        law.start(1)
+        assert law.compiled_batch() is not None
+        a = simulate(tl, ChainLaw(tl, kind, gain), t_final=3.0, q0=q0, v0=v0, record_every=3)
+        b = simulate(tl, NoFace(tl, kind, gain), t_final=3.0, q0=q0, v0=v0, record_every=3)
+        assert _diff(a, b) <= tol * max(1.0, float(np.abs(b["tau"]).max())) and a.evaluations == b.evaluations
+    law = ChainLaw(tl, "eqv", 0.5)
+    law.start(1)
+    assert law.compiled_batch() is None
+    rng = np.random.default_rng(13)
+    q = q0 + 0.2 * rng.standard_normal((4, 3))
+    v = 0.5 * rng.standard_normal((4, 3))
+    for kind in ("xdot", "eqv_scalar"):
+        trs = simulate_batch(tl, ChainLaw(tl, kind, 0.7), t_final=2.0, q0=q, v0=v, record_every=4)
+        for i, tr in enumerate(trs):
+            alone = simulate(tl, ChainLaw(tl, kind, 0.7), t_final=2.0, q0=q[i], v0=v[i], record_every=4)
+            assert tr.complete and _diff(tr, alone) < 1e-12

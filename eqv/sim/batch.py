@@ -194,11 +194,11 @@ class _CompiledRuns:
     location included: the runs split into one chunk per thread, each chunk one call of
     :func:`eqv.sim.kernel.fused_batch_kernel` on the thread's own MjData (numba releases the GIL)."""
 
-    def __init__(self, plant: "BatchPlant", kern: Any, face: Any, threads: int) -> None:
+    def __init__(self, plant: "BatchPlant", kern: Any, face: Any, reads_M: bool, threads: int) -> None:
         import os
 
         eng: _BatchEngine | _DataEngine = plant.engine
-        self.kern, (fwd, ipos) = kern
+        self.kern, (fwd, ipos, fwdpos, fullM) = kern
         self.face = face  # force, switch, select (C functions) and the runs' parameter rows
         self.models, model_of = eng.models_of_runs()  # kept alive: the kernel holds their addresses
         self.addrs = np.array([int(mm._address) for mm in self.models], dtype=np.int64)
@@ -209,6 +209,7 @@ class _CompiledRuns:
         warmstart = eng.warmstart if warm else np.zeros((0, 0))
         self.mj = [
             (int(d._address), d.qpos, d.qvel, d.qacc, d.qfrc_applied, d.qacc_warmstart, warmstart, warm, fwd, ipos)
+            + (reads_M, fwdpos, fullM, np.zeros((plant.nv, plant.nv)))
             for d in self.datas
         ]
         self.work = [np.zeros((11, max(plant.nq, plant.nv))) for _ in range(self.threads)]
@@ -332,19 +333,21 @@ class BatchPlant:
         self._fields = (
             tuple(dict.fromkeys(self.needs + ("M", "qfrc_bias", "qfrc_passive"))) if self._smooth else self.needs
         )
-        # the law's compiled batch face (one that reads nothing but q and v): the steps of
+        # the law's compiled batch face (one that reads nothing but q, v and perhaps M): the steps of
         # _CompiledRuns on their own threads; the Batch then only forwards the recorded states
         face_law = law
         if isinstance(law, _ScalarLaws) and len(law.laws) == 1 and _is_batch_law(law.laws[0]):
             face_law = law.laws[0]  # one run: the law's batch face steps it, its scalar face records it
         get_face = None
-        if face_law is not None and not getattr(face_law, "needs", ()):
+        reads_M = bool(getattr(face_law, "face_reads_M", False))
+        needs = tuple(getattr(face_law, "needs", ()) or ())
+        if face_law is not None and needs in ((), ("M",) if reads_M else ()):  # the kernel gives q, v, M
             get_face = getattr(face_law, "compiled_batch", None)
         if get_face is not None and face_law is not law:
             face_law.start(1)
         face = get_face() if get_face is not None else None
         kern = None if face is None else fused_batch_kernel()
-        compiled = None if face is None or kern is None else (kern, face)
+        compiled = None if face is None or kern is None else (kern, face, reads_M)
         use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
         if use_data:
             if n != 1:
@@ -392,7 +395,7 @@ class BatchPlant:
             self._scalar = None if law is None else law.laws[0]
             self._one = _OneRun(self, self._scalar)
         self._warm = _may_constrain(self.model)
-        self._compiled = None if compiled is None else _CompiledRuns(self, compiled[0], compiled[1], threads)
+        self._compiled = None if compiled is None else _CompiledRuns(self, *compiled, threads)
 
     # -------------------------------------------------------------- one law evaluation and one forward
     def _law(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:

@@ -42,6 +42,25 @@ def _mujoco_c() -> Any:
     return None
 
 
+@functools.lru_cache(maxsize=1)
+def _mujoco_position() -> Any:
+    """libmujoco's ``mj_fwdPosition`` and ``mj_fullM`` (MuJoCo 4: ``mj_fullM(m, d, dst)``) through
+    ctypes, for batch faces that read the mass matrix; None where the library is not found."""
+    import ctypes
+
+    if _mujoco_c() is None:  # pragma: no cover
+        return None
+    folder = os.path.dirname(mujoco.__file__)
+    names = [n for n in os.listdir(folder) if n.startswith("libmujoco") and (".so" in n or n.endswith(".dylib"))]
+    lib = ctypes.CDLL(os.path.join(folder, sorted(names, key=len, reverse=True)[0]))
+    pos, full = lib.mj_fwdPosition, lib.mj_fullM
+    pos.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    pos.restype = None
+    full.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    full.restype = None
+    return pos, full
+
+
 def _correct_one(out: np.ndarray, v: np.ndarray, dv: np.ndarray, va: int, h: float) -> None:
     """``rkCorrectVel`` of one joint on 1-D rows, with the arithmetic of :func:`eqv.lie.rk_correct`."""
     tmp = np.empty((3, v.shape[0]))
@@ -67,15 +86,17 @@ def _stage_py(
     quat_dofs: np.ndarray,
     fwd: Any,
     ipos: Any,
+    skip: int = 0,
 ) -> None:
     """Stage i of MuJoCo 4's RK4 on one MjData (addresses m, d): ``fwd`` = libmujoco's
-    ``mj_forwardSkip`` evaluates F_i (the law's force already in qfrc_applied), then the stage
-    arithmetic of :meth:`_OneRun.advance` and ``ipos`` = ``mj_integratePos`` place the next stage."""
+    ``mj_forwardSkip`` evaluates F_i (the law's force already in qfrc_applied; ``skip`` = mjSTAGE_POS
+    when the position stage was just computed for the law), then the stage arithmetic of
+    :meth:`_OneRun.advance` and ``ipos`` = ``mj_integratePos`` place the next stage."""
     # W rows: 0 q0, 1 v0, 2-5 F0..F3, 6-8 corrected stage velocities c1..c3, 9 the position
     # increment rate dX of the next stage (or of the step), 10 the stage velocity
     b0, b1, b2, b3 = 1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0  # _RK4_B
     nq, nv = qpos.shape[0], qvel.shape[0]
-    fwd(m, d, 0, 1)  # F_i at the stage state, the law's force already in qfrc_applied
+    fwd(m, d, skip, 1)  # F_i at the stage state, the law's force already in qfrc_applied
     for j in range(nv):
         W[2 + i, j] = qacc[j]
     if i > 0:  # rkCorrectVel of the stage velocity just evaluated
@@ -147,14 +168,34 @@ MAX_SWITCHES = 8
 
 #: C signatures of a law's batch face (``numba.cfunc``; ``row`` points at run r's row of the law's
 #: per-run parameters, float64, which ``select`` may write; q, v, out are float64 arrays of nq, nv):
-#: ``force(row, t, nq, nv, q, v, out)`` writes the generalised force on the run's selected branches,
+#: ``force(row, t, nq, nv, q, v, M, out)`` writes the generalised force on the run's selected branches
+#: (``M``: the dense mass matrix at q, nv x nv, for a face that reads it, else not to be read),
 #: ``switch(row, nq, nv, q, v, out) -> m`` the m <= MAX_SWITCHES components of its switch function,
 #: ``select(row, nq, nv, q, v)`` selects its branches at (q, v).
 FACE_SIGNATURES = {
-    "force": "void(voidptr, float64, int64, int64, voidptr, voidptr, voidptr)",
+    "force": "void(voidptr, float64, int64, int64, voidptr, voidptr, voidptr, voidptr)",
     "switch": "int64(voidptr, int64, int64, voidptr, voidptr, voidptr)",
     "select": "void(voidptr, int64, int64, voidptr, voidptr)",
 }
+
+
+def _no_switch_py(row: Any, nq: int, nv: int, q: Any, v: Any, out: Any) -> int:
+    """The switch function of a law without switches (never called: such a law is not ``switched``)."""
+    return 0
+
+
+def _no_select_py(row: Any, nq: int, nv: int, q: Any, v: Any) -> None:
+    """The branch selection of a law without switches."""
+
+
+@functools.lru_cache(maxsize=1)
+def no_switches() -> tuple[Any, Any] | None:
+    """(switch, select) C functions for a batch face without switches; None without numba."""
+    if _numba is None:  # pragma: no cover
+        return None
+    switch = _numba.cfunc(FACE_SIGNATURES["switch"], cache=True)(_no_switch_py)
+    select = _numba.cfunc(FACE_SIGNATURES["select"], cache=True)(_no_select_py)
+    return switch.ctypes, select.ctypes
 
 
 def _one_py(
@@ -176,7 +217,7 @@ def _one_py(
 ) -> int:
     """One RK4 step of run r from (q0, v0) into (qo, vo), the law's force (``force``, its parameter
     row at address ``row``) at the stages; returns -1, or the stage of a non-finite force (in fo)."""
-    d, qpos, qvel, qacc, qfrc, qwarm, warmstart, warm, fwd, ipos = mj
+    d, qpos, qvel, qacc, qfrc, qwarm, warmstart, warm, fwd, ipos, needs_M, fwdpos, fullM, Mbuf = mj
     nq, nv = qpos.shape[0], qvel.shape[0]
     for j in range(nq):
         W[0, j] = q0[j]
@@ -188,9 +229,14 @@ def _one_py(
             qwarm[j] = warmstart[r, j]
     out = -1
     for i in range(4):
+        skip = 0
         if i == 0 or not hold:
             t = t0 if i == 0 else (t0 + h if i == 3 else t0 + 0.5 * h)
-            force(row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, qfrc.ctypes.data)
+            if needs_M:  # the position stage, M for the law; the stage's forward skips it
+                fwdpos(m, d)
+                fullM(m, d, Mbuf.ctypes.data)
+                skip = 1  # mjSTAGE_POS
+            force(row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, Mbuf.ctypes.data, qfrc.ctypes.data)
             s = 0.0
             for j in range(nv):
                 s += qfrc[j]
@@ -199,7 +245,7 @@ def _one_py(
                 for j in range(nv):
                     fo[j] = qfrc[j]
                 break
-        _stage(i, W, qpos, qvel, qacc, h, m, d, quat_dofs, fwd, ipos)
+        _stage(i, W, qpos, qvel, qacc, h, m, d, quat_dofs, fwd, ipos, skip)
     for j in range(nq):
         qo[j] = W[0, j]
     for j in range(nv):
@@ -422,7 +468,8 @@ def fused_batch_kernel() -> Any:
     :data:`FACE_SIGNATURES`), ``params`` (n, width) its per-run rows. For each run of ``rows`` the
     state is loaded into one MjData (``mj`` = its address, qpos, qvel, qacc, qfrc_applied,
     qacc_warmstart views, the runs' warm starts (n, nv), whether to use them, and libmujoco's
-    ``mj_forwardSkip`` / ``mj_integratePos``) and stepped by :func:`_stage_py`; with ``switched``, a step
+    ``mj_forwardSkip`` / ``mj_integratePos``, whether the face reads M, ``mj_fwdPosition`` / ``mj_fullM``
+    and an (nv, nv) buffer for it) and stepped by :func:`_stage_py`; with ``switched``, a step
     in which a switch component changes sign is split at the earliest crossing, bracketed to ``tol``
     by the same Illinois iteration as :meth:`~eqv.sim.batch.BatchPlant._bracket` (the same arithmetic,
     run by run). Each run has its step length and start time, and its model (``models[model_of[r]]``,
@@ -431,10 +478,10 @@ def fused_batch_kernel() -> Any:
     non-finite (then ``F[k]`` is that force); ``evals[k]`` counts the law's evaluations.
 
     Everything it calls is an argument typed by its signature, so the kernel is compiled once and
-    cached on disk. Returns ``(steps, (mj_forwardSkip, mj_integratePos))``, or None without numba or
-    the C library.
+    cached on disk. Returns ``(steps, (mj_forwardSkip, mj_integratePos, mj_fwdPosition, mj_fullM))``,
+    or None without numba or the C library.
     """
-    c = _mujoco_c()
-    if _steps is None or c is None:  # pragma: no cover
+    c, p = _mujoco_c(), _mujoco_position()
+    if _steps is None or c is None or p is None:  # pragma: no cover
         return None
-    return _steps, c
+    return _steps, (*c, *p)
