@@ -2,8 +2,9 @@
 
 Run: ``python bench/bench_loop.py`` (``--json``: the same as one JSON object). Prints, per case, the cost of one step in microseconds and its
 ratio to a bare RK4 ``mj_step`` measured side by side in this run (min of 3 repeats). The library's
-laws (``MRPRegulator``, ``SaturatedMRP``) have compiled faces: a step is one compiled call; a law
-given as a Python function is called at every stage.
+laws with compiled batch faces (``RigidBodyLoop`` with ``MRPRegulator`` / ``SaturatedMRP``, ``ChainLaw``
+(3.89) and (3.88)) are stepped in one compiled call between two records; (3.87) and a law given as a
+Python function are called at every stage.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 from common import bare_step
 
 from controllers.mrp import MRPRegulator, SaturatedMRP, mrp_regulator
-from eqv.laws import RigidBodyLoop
+from eqv.laws import ChainLaw, RigidBodyLoop
 from eqv.sim import simulate
 from eqv.system import System
 
@@ -39,7 +40,7 @@ def _loop(system: System, controller, record_every: int) -> float:
 
 
 def main() -> None:
-    rb = System("rigid_body")
+    rb, tl = System("rigid_body"), System("three_link", K=0.0)
     K, P = 7.11, np.array([18.67, 2.67, 10.67])
     cases = [
         ("rigid_body, no control", rb, None),
@@ -50,19 +51,22 @@ def main() -> None:
             RigidBodyLoop(rb, lambda s, w: mrp_regulator(s, w, K=K, P=P)),
         ),
         ("rigid_body, saturated law (2.88)", rb, RigidBodyLoop(rb, SaturatedMRP(K=K, P=P, u_max=1.0))),
-        ("three_link, theta-dot damping", System("three_link", K=0.0), lambda t, q, v: -0.5 * v),
+        ("three_link, theta-dot damping (3.89) ChainLaw", tl, ChainLaw(tl, "xdot", 0.5)),
+        ("three_link, scalar EQV damping (3.88) ChainLaw", tl, ChainLaw(tl, "eqv_scalar", 0.5)),
+        ("three_link, EQV damping (3.87) ChainLaw", tl, ChainLaw(tl, "eqv", 0.5)),
+        ("three_link, q-dot damping as a Python lambda", tl, lambda t, q, v: -0.5 * v),
     ]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
     as_json = parser.parse_args().json
     rows = []
     if not as_json:
-        print(f"{'case':48s} {'bare mj_step (us)':>18s} {'loop, record 1/10 (us)':>23s} {'ratio':>7s}")
+        print(f"{'case':52s} {'bare mj_step (us)':>18s} {'loop, record 1/10 (us)':>23s} {'ratio':>7s}")
     for name, system, ctrl in cases:
         b, l = _bare(system), _loop(system, ctrl, 10)
         rows.append({"case": name, "bare_us": b * 1e6, "loop_us": l * 1e6, "ratio": l / b})
         if not as_json:
-            print(f"{name:48s} {b * 1e6:18.1f} {l * 1e6:23.1f} {l / b:7.1f}")
+            print(f"{name:52s} {b * 1e6:18.1f} {l * 1e6:23.1f} {l / b:7.1f}")
     if as_json:
         print(json.dumps({"cases": rows}))
 
