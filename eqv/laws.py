@@ -258,6 +258,78 @@ def _chain_scalar_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p
     for i in range(nv):
         for j in range(nv):
             td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    Mt = _theta_mass(Ti, M)
+    Qt = np.zeros(nv)
+    for i in range(nv):
+        for j in range(nv):
+            Qt[i] += Mt[i, j] * td[j]
+    _to_q(T, -g * Qt, out)  # Q_theta = -P^eta M_theta theta-dot (3.88)
+
+
+def _chain_eqv_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face's force of ChainLaw (3.87): the run's factors of M_theta warm-started from its
+    last evaluation (A.5)-(A.7), eta = S C theta-dot (3.20), Q_theta = -C^T S P^eta eta, Q_q = T^T Q_theta;
+    a failed warm start writes its error code and a NaN force."""
+    n2 = nv * nv
+    row = _numba.carray(row_p, (4 * n2 + 3,), np.float64)
+    v, out = _numba.carray(v_p, (nv,), np.float64), _numba.carray(out_p, (nv,), np.float64)
+    M = _numba.carray(M_p, (nv, nv), np.float64)
+    T, Ti, G, Cp = row[:n2], row[n2 : 2 * n2], row[2 * n2 : 3 * n2], row[3 * n2 : 4 * n2]
+    td = np.zeros(nv)
+    for i in range(nv):
+        for j in range(nv):
+            td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    Mt = _theta_mass(Ti, M)
+    C0 = np.empty((nv, nv))
+    for i in range(nv):
+        for j in range(nv):
+            C0[i, j] = Cp[i * nv + j]
+    C, lam, sweeps = _warm_kernel(Mt, C0, JACOBI_TOL, MAX_SWEEPS)  # (A.5)-(A.7)
+    worst = 1.0
+    for i in range(nv):
+        c = 0.0
+        for j in range(nv):
+            c += C[i, j] * C0[i, j]
+        worst = min(worst, abs(c))
+    code = 0.0
+    if sweeps < 0:
+        code = 1.0
+    elif not lam.min() > 0:
+        code = 2.0
+    elif np.arccos(min(max(worst, -1.0), 1.0)) > MAX_ROTATION:
+        code = 3.0
+    if code != 0.0:
+        row[4 * n2 + 2] = code
+        for j in range(nv):
+            out[j] = np.nan
+        return
+    S = np.sqrt(lam)
+    Pe = np.zeros(nv)
+    eta = np.zeros(nv)
+    for i in range(nv):
+        acc = 0.0
+        for j in range(nv):
+            acc += C[i, j] * td[j]
+        eta[i] = S[i] * acc  # (3.20)
+    for i in range(nv):
+        for j in range(nv):
+            Pe[i] += G[i * nv + j] * eta[j]
+    Qt = np.zeros(nv)
+    for i in range(nv):
+        acc = 0.0
+        for j in range(nv):
+            acc += C[j, i] * (S[j] * Pe[j])
+        Qt[i] = -acc  # (3.87)
+    for i in range(nv):
+        for j in range(nv):
+            Cp[i * nv + j] = C[i, j]
+    row[4 * n2 + 1] = max(row[4 * n2 + 1], float(sweeps))
+    _to_q(T, Qt, out)
+
+
+def _theta_mass_py(Ti: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """M_theta = (T^-T M_q) T^-1 (T^-1 row-major, (nv^2,)), in ChainLaw's order of products."""
+    nv = M.shape[0]
     A = np.zeros((nv, nv))
     for i in range(nv):
         for k in range(nv):
@@ -268,11 +340,7 @@ def _chain_scalar_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p
         for k in range(nv):
             for j in range(nv):
                 Mt[i, j] += A[i, k] * Ti[k * nv + j]  # (T^-T M_q) T^-1
-    Qt = np.zeros(nv)
-    for i in range(nv):
-        for j in range(nv):
-            Qt[i] += Mt[i, j] * td[j]
-    _to_q(T, -g * Qt, out)  # Q_theta = -P^eta M_theta theta-dot (3.88)
+    return Mt
 
 
 def _to_q_py(T: np.ndarray, Qt: np.ndarray, out: np.ndarray) -> None:
@@ -287,16 +355,23 @@ def _to_q_py(T: np.ndarray, Qt: np.ndarray, out: np.ndarray) -> None:
 
 if _numba is not None:
     _to_q = _numba.njit(cache=True, nogil=True)(_to_q_py)
+    _theta_mass = _numba.njit(cache=True, nogil=True)(_theta_mass_py)
 
 
-@functools.lru_cache(maxsize=2)
+def _chain_width(kind: str, nv: int) -> int:
+    """Width of a ChainLaw batch-face row."""
+    return 4 * nv * nv + 3 if kind == "eqv" else 2 * nv * nv + 1
+
+
+@functools.lru_cache(maxsize=3)
 def _chain_face(kind: str) -> Any:
-    """ChainLaw's batch-face force of (3.89) or (3.88), a ctypes function compiled (and cached) on first use."""
-    if _numba is None or kind == "eqv":
+    """ChainLaw's batch-face force of (3.87), (3.88) or (3.89), a ctypes function compiled (and cached) on
+    first use."""
+    if _numba is None:
         return None
     from eqv.sim.kernel import FACE_SIGNATURES as sig
 
-    fn = _chain_xdot_force_py if kind == "xdot" else _chain_scalar_force_py
+    fn = {"xdot": _chain_xdot_force_py, "eqv_scalar": _chain_scalar_force_py, "eqv": _chain_eqv_force_py}[kind]
     return _numba.cfunc(sig["force"], cache=True)(fn).ctypes
 
 
@@ -344,34 +419,62 @@ class ChainLaw:
         self._springs = cancel_potential and bool(np.any(m.jnt_stiffness) or np.any(m.tendon_stiffness))
         self.max_sweeps = 0
         self.run_sweeps = np.zeros(0, dtype=np.int64)  # per run of a batch (sized by start); empty: scalar face
+        self._face_rows: np.ndarray | None = None
 
     @property
     def face_reads_M(self) -> bool:
-        """Whether the compiled batch face reads the mass matrix ((3.88))."""
-        return self.kind == "eqv_scalar"
+        """Whether the compiled batch face reads the mass matrix ((3.87), (3.88))."""
+        return self.kind != "xdot"
 
     def compiled_batch(self) -> tuple[Any, Any, Any, np.ndarray] | None:
-        """The compiled batch face (:func:`eqv.sim.kernel.fused_batch_kernel`) of (3.89) and (3.88)
-        without springs: ``(force, switch, select, rows)``, rows (n, 2 nv^2 + 1) = T, then P^xdot as a
-        full matrix (3.89) or T^-1 and the scalar P^eta (3.88), row-major; the kernel gives (3.88) M
-        at each stage. None for (3.87), whose warm-started eigenfactors are not compiled."""
+        """The compiled batch face (:func:`eqv.sim.kernel.fused_batch_kernel`) of (3.87)-(3.89) without
+        springs: ``(force, switch, select, rows)``, rows row-major: T, then P^xdot as a full matrix
+        (3.89); T^-1 and the scalar P^eta (3.88); T^-1, P^eta as a full matrix, the run's factors C
+        (warm-started at every evaluation by the sweeps of Appendix A, primed by :meth:`prime_face`),
+        and the most sweeps, an error code (3.87). The kernel gives (3.87) and (3.88) M at each stage.
+        None for (3.87) above ``EIGH_ABOVE_N`` dofs (its warm start is not a cyclic sweep)."""
         from eqv.sim.kernel import no_switches
 
         face, none = _chain_face(self.kind), no_switches()
-        if self._springs or face is None or none is None:
-            return None
         nv = self.T.shape[0]
-        n = len(self.previous_C)
+        if self._springs or face is None or none is None or (self.kind == "eqv" and nv > EIGH_ABOVE_N):
+            return None
+        n, n2 = len(self.previous_C), nv * nv
         g = np.asarray(self.gain, dtype=float)
-        rows = np.zeros((n, 2 * nv * nv + 1))
-        rows[:, : nv * nv] = self.T.reshape(-1)
+        G = g * np.eye(nv) if g.ndim == 0 else (np.diag(g) if g.ndim == 1 else g)
+        rows = np.zeros((n, _chain_width(self.kind, nv)))
+        rows[:, :n2] = self.T.reshape(-1)
         if self.kind == "xdot":
-            G = g * np.eye(nv) if g.ndim == 0 else (np.diag(g) if g.ndim == 1 else g)
-            rows[:, nv * nv : 2 * nv * nv] = G.reshape(-1)
-        else:
-            rows[:, nv * nv : 2 * nv * nv] = self.Ti.reshape(-1)
+            rows[:, n2 : 2 * n2] = G.reshape(-1)
+        elif self.kind == "eqv_scalar":
+            rows[:, n2 : 2 * n2] = self.Ti.reshape(-1)
             rows[:, -1] = float(g)
+        else:
+            rows[:, n2 : 2 * n2] = self.Ti.reshape(-1)
+            rows[:, 2 * n2 : 3 * n2] = G.reshape(-1)
+        self._face_rows = rows
         return (face, *none, rows)
+
+    def prime_face(self, rows: np.ndarray, q: np.ndarray) -> None:
+        """(3.87): each run's first factors, ``eigh`` of M_theta at its initial state (q (n, nq)), as the
+        first evaluation of the Python law takes them; the face warm-starts from there."""
+        if self.kind != "eqv":
+            return
+        n2 = self.T.shape[0] ** 2
+        for r in range(len(rows)):
+            rows[r, 3 * n2 : 4 * n2] = eigenfactors(self.mass_matrix_theta(q[r])).C.reshape(-1)
+
+    def face_failure(self, row: np.ndarray) -> str | None:
+        """Why (3.87)'s face failed for a run (its row's error code), or None."""
+        if self.kind != "eqv":
+            return None
+        code = int(row[-1])
+        return {
+            1: f"Jacobi sweeps did not converge in {MAX_SWEEPS} sweeps; the eigenvectors cannot be continued",
+            2: "the eigenvalues of M_theta are not all positive (M not positive definite, or non-finite factors)",
+            3: f"eigenvectors cannot be continued: an eigenvector turned by more than "
+            f"{np.degrees(MAX_ROTATION):.1f} deg in one update; use a smaller step",
+        }.get(code)
 
     def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
         """M_theta = T^-T M_q T^-1."""
@@ -412,8 +515,13 @@ class ChainLaw:
         return out + (("qfrc_spring",) if self._springs else ())
 
     def sweeps_of(self, run: int) -> int:
-        """Most Jacobi sweeps one evaluation of a run took (its batch index; a single run: 0)."""
-        return int(self.run_sweeps[run]) if self.run_sweeps.size else self.max_sweeps
+        """Most Jacobi sweeps one evaluation of a run took along its steps (its batch index; a single
+        run: 0): the compiled face's count where it stepped the run (the recorded states' evaluations
+        warm-start from the previous record instead and are not counted), else the Python faces'."""
+        rows = self._face_rows
+        if rows is not None and self.kind == "eqv":
+            return int(rows[run, -2])
+        return int(self.run_sweeps[run]) if self.run_sweeps.size > 1 else self.max_sweeps
 
     def start(self, n: int) -> None:
         """Per-run warm starts for n runs (factors from ``eigh`` at each run's first evaluation)."""

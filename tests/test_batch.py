@@ -551,7 +551,7 @@ def test_chain_faces_equal_the_python_law():
     """ChainLaw's batch faces of (3.89) (it reads only q-dot) and (3.88) (the kernel gives it M from
     mj_fwdPosition / mj_fullM): single runs stepped by the compiled kernel against the Python law at
     every stage (bitwise for (3.89) with scalar and per-mode gains, 1e-14 for a full matrix and for
-    (3.88)), and batches against their runs alone; (3.87) has no face."""
+    (3.88)), and batches against their runs alone."""
 
     class NoFace(ChainLaw):
         def compiled_batch(self):  # type: ignore[override]
@@ -569,14 +569,49 @@ def test_chain_faces_equal_the_python_law():
         a = simulate(tl, ChainLaw(tl, kind, gain), t_final=3.0, q0=q0, v0=v0, record_every=3)
         b = simulate(tl, NoFace(tl, kind, gain), t_final=3.0, q0=q0, v0=v0, record_every=3)
         assert _diff(a, b) <= tol * max(1.0, float(np.abs(b["tau"]).max())) and a.evaluations == b.evaluations
-    law = ChainLaw(tl, "eqv", 0.5)
-    law.start(1)
-    assert law.compiled_batch() is None
     rng = np.random.default_rng(13)
     q = q0 + 0.2 * rng.standard_normal((4, 3))
     v = 0.5 * rng.standard_normal((4, 3))
-    for kind in ("xdot", "eqv_scalar"):
+    for kind in ("xdot", "eqv_scalar", "eqv"):
         trs = simulate_batch(tl, ChainLaw(tl, kind, 0.7), t_final=2.0, q0=q, v0=v, record_every=4)
         for i, tr in enumerate(trs):
             alone = simulate(tl, ChainLaw(tl, kind, 0.7), t_final=2.0, q0=q[i], v0=v[i], record_every=4)
             assert tr.complete and _diff(tr, alone) < 1e-12
+
+
+@pytest.mark.parametrize("gain", [0.7, np.array([0.4, 0.7, 1.0])])
+def test_chain_eqv_face_equals_the_python_law(gain):
+    """(3.87)'s face warm-starts each run's factors at every stage in the kernel (its first factors from
+    eigh at the initial state, as the Python law's); the Python law's chain of warm starts also passes
+    through the recorded states, so the factors differ by the sweeps' tolerance (1e-15) and the runs
+    by 1e-12 over 10 s, with the same most sweeps per evaluation."""
+
+    class NoFace(ChainLaw):
+        def compiled_batch(self):  # type: ignore[override]
+            return None
+
+    tl = System("three_link", K=0.0)
+    q0, v0 = tl.initial_state()
+    v0 = v0 + np.array([0.5, -0.3, 0.2])
+    a_law, b_law = ChainLaw(tl, "eqv", gain), NoFace(tl, "eqv", gain)
+    a = simulate(tl, a_law, t_final=10.0, q0=q0, v0=v0, record_every=10)
+    b = simulate(tl, b_law, t_final=10.0, q0=q0, v0=v0, record_every=10)
+    assert _diff(a, b) < 1e-12 and a.evaluations == b.evaluations
+    assert a_law.sweeps_of(0) == b_law.sweeps_of(0) >= 1
+
+
+def test_chain_eqv_face_reports_a_warm_start_that_fails():
+    """A run whose factors cannot be continued (here: primed non-finite) fails with the reason, alone."""
+
+    class Twisted(ChainLaw):
+        def prime_face(self, rows, q):  # type: ignore[override]
+            super().prime_face(rows, q)
+            rows[1, 27:36] = np.nan  # run 1's factors C
+
+    tl = System("three_link", K=0.0)
+    q0, v0 = tl.initial_state()
+    q = np.tile(q0, (3, 1))
+    v = np.tile(v0, (3, 1)) + np.array([[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    trs = simulate_batch(tl, Twisted(tl, "eqv", 0.5), t_final=0.5, q0=q, v0=v, record_every=5)
+    assert [tr.complete for tr in trs] == [True, False, True]
+    assert "eigenvalues of M_theta are not all positive" in trs[1].error and trs[1].steps == 0

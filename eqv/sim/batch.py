@@ -348,6 +348,7 @@ class BatchPlant:
         face = get_face() if get_face is not None else None
         kern = None if face is None else fused_batch_kernel()
         compiled = None if face is None or kern is None else (kern, face, reads_M)
+        self._face_law = face_law if compiled is not None else None
         use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
         if use_data:
             if n != 1:
@@ -505,8 +506,11 @@ class BatchPlant:
         for k in np.flatnonzero(bad >= 0):
             i, at = int(ids[k]), step0 + int(done[k])
             t = at * dt
+            why = getattr(self._face_law, "face_failure", lambda row: None)(self._compiled.face[3][i])
             if bad[k] == 4:
                 msg = f"the state became non-finite at t = {t + dt:.6g}"
+            elif why:
+                msg = f"{why} (in the step from t = {t:.6g})"
             else:
                 msg = f"controller returned a non-finite force {F[k].tolist()} in the step from t = {t:.6g}"
             self._fail.setdefault(i, SimulationError(msg))
@@ -521,6 +525,9 @@ class BatchPlant:
     def set_state(self, q: np.ndarray, v: np.ndarray) -> None:
         self.q = np.array(q, dtype=float).reshape(self.n, self.nq)
         self.v = np.array(v, dtype=float).reshape(self.n, self.nv)
+        prime = getattr(self._face_law, "prime_face", None)
+        if prime is not None and self._compiled is not None:  # a face with state from the initial states
+            prime(self._compiled.face[3], self.q)
         if self._one is not None:
             self._one.q0, self._one.v0 = self.q[0].copy(), self.v[0].copy()
 
