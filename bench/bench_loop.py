@@ -1,7 +1,8 @@
 """Per-step cost of the closed loop (eqv.sim.simulate) relative to a bare mj_step loop, same model.
 
 Run: ``python bench/bench_loop.py`` (``--json``: the same as one JSON object). Prints, per case, the cost of one step in microseconds and its
-ratio to a bare RK4 ``mj_step`` measured side by side in this run (min of 3 repeats). The library's
+ratio to a bare RK4 ``mj_step`` measured side by side: the median over three rounds of (bare, loop,
+bare) of the loop's time over the mean of the two bare times (each the min of 3 repeats). The library's
 laws with compiled batch faces (``RigidBodyLoop`` with ``MRPRegulator`` / ``SaturatedMRP``, ``ChainLaw``
 (3.89) and (3.88)) are stepped in one compiled call between two records; (3.87) and a law given as a
 Python function are called at every stage.
@@ -24,19 +25,34 @@ from eqv.system import System
 STEPS = 3000
 
 
+ROUNDS = 3  # side-by-side rounds of (bare, loop, bare) per case
+
+
 def _bare(system: System) -> float:
     q, v = system.initial_state()
     return bare_step(system.model, q, v, steps=STEPS, repeats=3, clock=time.perf_counter)
 
 
 def _loop(system: System, controller, record_every: int) -> float:
-    best = np.inf
     dt = system.model.opt.timestep
-    for _ in range(3):
-        t0 = time.perf_counter()
-        simulate(system, controller, t_final=STEPS * dt, record_every=record_every)
-        best = min(best, (time.perf_counter() - t0) / STEPS)
-    return best
+    t0 = time.perf_counter()
+    simulate(system, controller, t_final=STEPS * dt, record_every=record_every)
+    return (time.perf_counter() - t0) / STEPS
+
+
+def _measure(system: System, controller, record_every: int) -> tuple[float, float, float]:
+    """(bare, loop, ratio): medians over ROUNDS rounds of (bare, loop, bare), the ratio of each round's
+    loop to the mean of its two bare times (the machine's speed drifts between measurements)."""
+    _loop(system, controller, record_every)  # warm up (compiled faces load from numba's cache)
+    bares, loops, ratios = [], [], []
+    for _ in range(ROUNDS):
+        before = _bare(system)
+        loop = _loop(system, controller, record_every)
+        bare = 0.5 * (before + _bare(system))
+        bares.append(bare)
+        loops.append(loop)
+        ratios.append(loop / bare)
+    return float(np.median(bares)), float(np.median(loops)), float(np.median(ratios))
 
 
 def main() -> None:
@@ -63,10 +79,10 @@ def main() -> None:
     if not as_json:
         print(f"{'case':52s} {'bare mj_step (us)':>18s} {'loop, record 1/10 (us)':>23s} {'ratio':>7s}")
     for name, system, ctrl in cases:
-        b, l = _bare(system), _loop(system, ctrl, 10)
-        rows.append({"case": name, "bare_us": b * 1e6, "loop_us": l * 1e6, "ratio": l / b})
+        b, l, r = _measure(system, ctrl, 10)
+        rows.append({"case": name, "bare_us": b * 1e6, "loop_us": l * 1e6, "ratio": r})
         if not as_json:
-            print(f"{name:52s} {b * 1e6:18.1f} {l * 1e6:23.1f} {l / b:7.1f}")
+            print(f"{name:52s} {b * 1e6:18.1f} {l * 1e6:23.1f} {r:7.1f}", flush=True)
     if as_json:
         print(json.dumps({"cases": rows}))
 

@@ -417,7 +417,7 @@ class ChainLaw:
         self.previous: Eigenfactors | None = None
         m = system.model
         self._springs = cancel_potential and bool(np.any(m.jnt_stiffness) or np.any(m.tendon_stiffness))
-        self.max_sweeps = 0
+        self._sweeps = 0  # most sweeps of the Python faces' evaluations
         self.run_sweeps = np.zeros(0, dtype=np.int64)  # per run of a batch (sized by start); empty: scalar face
         self._face_rows: np.ndarray | None = None
 
@@ -488,7 +488,7 @@ class ChainLaw:
         """Eigenfactors of M_theta(q), warm-started from the previous call."""
         f = eigenfactors(self.mass_matrix_theta(q), self.previous)
         self.previous = f
-        self.max_sweeps = max(self.max_sweeps, f.sweeps)
+        self._sweeps = max(self._sweeps, f.sweeps)
         return f
 
     def theta_force(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -514,14 +514,20 @@ class ChainLaw:
         out = () if self.kind == "xdot" else ("M",)
         return out + (("qfrc_spring",) if self._springs else ())
 
+    @property
+    def max_sweeps(self) -> int:
+        """Most Jacobi sweeps any evaluation took, over every run (Python faces and the compiled one)."""
+        rows = self._face_rows
+        face = int(rows[:, -2].max()) if rows is not None and self.kind == "eqv" and len(rows) else 0
+        return max(self._sweeps, face)
+
     def sweeps_of(self, run: int) -> int:
-        """Most Jacobi sweeps one evaluation of a run took along its steps (its batch index; a single
-        run: 0): the compiled face's count where it stepped the run (the recorded states' evaluations
-        warm-start from the previous record instead and are not counted), else the Python faces'."""
+        """Most Jacobi sweeps one evaluation of a run took (its batch index; a single run: 0): the
+        compiled face's count where it stepped and recorded the run, else the Python faces'."""
         rows = self._face_rows
         if rows is not None and self.kind == "eqv":
             return int(rows[run, -2])
-        return int(self.run_sweeps[run]) if self.run_sweeps.size > 1 else self.max_sweeps
+        return int(self.run_sweeps[run]) if self.run_sweeps.size > 1 else self._sweeps
 
     def start(self, n: int) -> None:
         """Per-run warm starts for n runs (factors from ``eigh`` at each run's first evaluation)."""
@@ -558,7 +564,7 @@ class ChainLaw:
             np.maximum.at(self.run_sweeps, ids, sw)
         self.previous_C[ids] = C
         self.have_previous[ids] = True
-        self.max_sweeps = max(self.max_sweeps, int(self.run_sweeps[ids].max()))
+        self._sweeps = max(self._sweeps, int(self.run_sweeps[ids].max()))
         return C, np.sqrt(lam)
 
     def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:

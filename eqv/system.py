@@ -34,6 +34,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from eqv import mjc
 from eqv import models as _models
 from eqv.errors import InputError, SimulationError
 
@@ -44,6 +45,71 @@ _FIVE_POINT = ((-1.0, 2.0), (8.0, 1.0), (-8.0, -1.0), (1.0, -2.0))
 
 
 _JNT = mujoco.mjtJoint
+
+
+def _mass_dot_py(
+    m: int,
+    d: int,
+    qpos: np.ndarray,
+    q: np.ndarray,
+    u: np.ndarray,
+    speed: float,
+    h: float,
+    qs: np.ndarray,
+    out: np.ndarray,
+    integrate: int,
+    kinematics: int,
+    com_pos: int,
+    tendon: int,
+    make_M: int,
+    full_M: int,
+) -> None:
+    """:meth:`System._mass_dot` after its speed and direction: the five-point derivative of M along u,
+    each M by libmujoco's position-stage functions on the scratch MjData (``qpos`` its view), the
+    arithmetic of the numpy path (acc += coef M, then (acc speed / 12 h) symmetrised)."""
+    nv = out.shape[0]
+    acc = np.zeros((nv, nv))
+    M = np.empty((nv, nv))
+    for p in range(4):
+        coef = -1.0 if p == 0 else (8.0 if p == 1 else (-8.0 if p == 2 else 1.0))  # _FIVE_POINT
+        step = 2.0 if p == 0 else (1.0 if p == 1 else (-1.0 if p == 2 else -2.0))
+        qs[:] = q
+        mjc.call_pppd(integrate, m, qs.ctypes.data, u.ctypes.data, step * h)
+        qpos[:] = qs
+        mjc.call_pp(kinematics, m, d)
+        mjc.call_pp(com_pos, m, d)
+        mjc.call_pp(tendon, m, d)  # tendon armature enters M through the tendon Jacobians
+        mjc.call_pp(make_M, m, d)
+        mjc.call_ppp(full_M, m, d, M.ctypes.data)
+        for i in range(nv):
+            for j in range(nv):
+                acc[i, j] += coef * M[i, j]
+    scale = speed / (12.0 * h)
+    for i in range(nv):
+        for j in range(nv):
+            out[i, j] = acc[i, j] * scale
+    for i in range(nv):
+        for j in range(i + 1, nv):
+            s = 0.5 * (out[i, j] + out[j, i])
+            out[i, j] = s
+            out[j, i] = s
+    for i in range(nv):
+        out[i, i] = 0.5 * (out[i, i] + out[i, i])
+
+
+try:  # compiled, with libmujoco's functions as arguments (cached on disk)
+    import numba as _numba
+
+    _mass_dot_kernel: Any = _numba.njit(cache=True, nogil=True)(_mass_dot_py)
+except ImportError:  # pragma: no cover
+    _mass_dot_kernel = None
+
+
+def _MDOT_FUNCTIONS() -> tuple[int, ...] | None:
+    """The libmujoco functions of :func:`_mass_dot_py` (addresses), or None without numba or the library."""
+    if _mass_dot_kernel is None:  # pragma: no cover
+        return None
+    return mjc.addresses("mj_integratePos", "mj_kinematics", "mj_comPos", "mj_tendon", "mj_makeM", "mj_fullM")
 
 
 def _as_model(model: mujoco.MjModel | mujoco.MjSpec | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
@@ -207,6 +273,15 @@ class System:
         if speed == 0.0:
             return np.zeros((self.nv, self.nv))
         u = v / speed
+        fns = _MDOT_FUNCTIONS()
+        if fns is not None:  # the four M evaluations in one compiled call, the same arithmetic
+            Md = np.empty((self.nv, self.nv))
+            d = self._scratch
+            _mass_dot_kernel(
+                int(self.model._address), int(d._address), d.qpos, np.ascontiguousarray(q, dtype=float), u,
+                float(speed), float(h), self._qs, Md, *fns,
+            )  # fmt: skip
+            return Md
         acc = np.zeros((self.nv, self.nv))
         qs = self._qs
         for coef, step in _FIVE_POINT:

@@ -11,11 +11,12 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 
+from eqv import mjc
 from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.sim.batch_law import _is_batch_law, _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
-from eqv.sim.kernel import _RK4_B, _one_stage_kernel, fused_batch_kernel
+from eqv.sim.kernel import _RK4_B, _one_stage_kernel, forces_kernel, fused_batch_kernel
 from eqv.sim.plants import checked_force
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
 from eqv.system import System
@@ -199,7 +200,8 @@ class _CompiledRuns:
 
         eng: _BatchEngine | _DataEngine = plant.engine
         self.kern, (fwd, ipos, fwdpos, fullM) = kern
-        self.face = face  # force, switch, select (C functions) and the runs' parameter rows
+        # force, switch, select (their addresses) and the runs' parameter rows
+        self.face = (*(mjc.address(f) for f in face[:3]), face[3])
         self.models, model_of = eng.models_of_runs()  # kept alive: the kernel holds their addresses
         self.addrs = np.array([int(mm._address) for mm in self.models], dtype=np.int64)
         self.model_of = np.asarray(model_of, dtype=np.int64)
@@ -220,13 +222,27 @@ class _CompiledRuns:
     def _chunk(
         self, c: int, sl: slice, inputs: tuple[np.ndarray, ...], when: tuple[Any, ...], out: tuple[np.ndarray, ...]
     ) -> None:
-        rows, Q, V = (x[sl] for x in inputs)
+        if sl.start is None and sl.stop is None:  # the whole call on this thread: no views
+            rows, Q, V = inputs
+            Qo, Vo, F, bad, evals, done = out
+        else:
+            rows, Q, V = (x[sl] for x in inputs)
+            Qo, Vo, F, bad, evals, done = (x[sl] for x in out)
         step0, nsteps, dt, switched = when
-        Qo, Vo, F, bad, evals, done = (x[sl] for x in out)
         self.kern(
             *self.face, rows, Q, V, int(step0), int(nsteps), float(dt), self.hold, bool(switched), DISCONTINUITY_TOL,
             self.addrs, self.model_of, self.mj[c], self.work[c], self.quat, Qo, Vo, F, bad, evals, done,
         )  # fmt: skip
+
+    def forces(self, ids: np.ndarray, t: float, q: np.ndarray, v: np.ndarray, switched: bool) -> np.ndarray:
+        """The law's forces (k, nv) of the runs ids at a recorded state (:func:`eqv.sim.kernel._forces_py`)."""
+        force, _, select, rows = self.face
+        out = np.empty((len(ids), self.nv))
+        forces_kernel(
+            force, select, rows, np.ascontiguousarray(ids, dtype=np.int64), float(t), np.ascontiguousarray(q),
+            np.ascontiguousarray(v), bool(switched), self.addrs, self.model_of, self.mj[0], out,
+        )  # fmt: skip
+        return out
 
     def steps(
         self, ids: np.ndarray, q0: np.ndarray, v0: np.ndarray, step0: int, nsteps: int, dt: float, switched: bool
@@ -516,6 +532,36 @@ class BatchPlant:
             self._fail.setdefault(i, SimulationError(msg))
             self._fail_at.setdefault(i, at)
 
+    def _observe_compiled(self, ids: np.ndarray, t: float, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`observe` with the law's batch face: its forces at the recorded states in one compiled
+        call (a non-finite one fails its run), then the forward of the recorded runs."""
+        assert self._compiled is not None
+        full = len(ids) == self.n
+        q = self.q if full else self.q[ids]
+        v = self.v if full else self.v[ids]
+        tau = self._compiled.forces(ids, t, q, v, switched)
+        if full:
+            self.evaluations += 1
+        else:
+            self.evaluations[ids] += 1
+        s = tau.sum(axis=1)
+        if not np.isfinite(s).all():
+            why = getattr(self._face_law, "face_failure", lambda row: None)
+            for k in np.flatnonzero(~np.isfinite(s)):
+                i = int(ids[k])
+                msg = why(self._compiled.face[3][i]) or f"controller returned a non-finite force {tau[k].tolist()}"
+                self._fail.setdefault(i, SimulationError(f"{msg} at t = {t:.6g}"))
+            tau = np.where(np.isfinite(s)[:, None], tau, 0.0)
+        one = self._one
+        if one is not None:
+            one.qpos[:], one.qvel[:], one.qfrc[:] = q[0], v[0], tau[0]
+            one.d.time = t
+            mujoco.mj_forward(one.m, one.d)
+        else:
+            self.engine.set(ids, full, q, v)
+            self.engine.accel(ids, full, tau, sensors=True)
+        return q, v, tau
+
     def take_failure_steps(self) -> dict[int, int]:
         """The completed steps of the runs that failed inside :meth:`advance` (others: the current step)."""
         out, self._fail_at = self._fail_at, {}
@@ -687,6 +733,8 @@ class BatchPlant:
 
     def observe(self, ids: np.ndarray, t: float, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, v, tau) of the runs ids at a recorded state, after a full forward (derived fields, energy)."""
+        if self._compiled is not None:
+            return self._observe_compiled(ids, t, switched)
         if self._one is not None:
             return self._one.observe(t, self._scalar, switched)
         full = len(ids) == self.n

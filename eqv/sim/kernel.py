@@ -1,18 +1,17 @@
-"""The compiled RK4 stage of a single run with ball/free joints: MuJoCo 4's RK4 tableau, libmujoco's
-``mj_forwardSkip`` / ``mj_integratePos`` through ctypes and the numba kernel that calls them
-(used by :class:`eqv.sim.batch._OneRun`).
+"""Compiled stepping: MuJoCo 4's RK4 stage on one MjData with libmujoco's ``mj_forwardSkip`` /
+``mj_integratePos`` through ctypes (:mod:`eqv.mjc`; used by :class:`eqv.sim.batch._OneRun`), and the
+steps of many runs with a law's batch face (:func:`fused_batch_kernel`, :func:`forces_kernel`).
 """
 
 from __future__ import annotations
 
 import functools
 import math
-import os
 from typing import Any
 
-import mujoco
 import numpy as np
 
+from eqv import mjc
 from eqv.lie import _correct_into
 
 # ----------------------------------------------------------------------------- single-run stage kernel
@@ -20,45 +19,14 @@ from eqv.lie import _correct_into
 _RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
 
-@functools.lru_cache(maxsize=1)
 def _mujoco_c() -> Any:
-    """libmujoco's ``mj_forwardSkip`` and ``mj_integratePos`` through ctypes (for a compiled stage
-    kernel that calls MuJoCo without a Python round trip), or None where the library is not found."""
-    import ctypes
-
-    folder = os.path.dirname(mujoco.__file__)
-    names = [n for n in os.listdir(folder) if n.startswith("libmujoco") and (".so" in n or n.endswith(".dylib"))]
-    for name in sorted(names, key=len, reverse=True):
-        try:
-            lib = ctypes.CDLL(os.path.join(folder, name))
-            fwd, ipos = lib.mj_forwardSkip, lib.mj_integratePos
-        except (OSError, AttributeError):
-            continue
-        fwd.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
-        fwd.restype = None
-        ipos.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double]
-        ipos.restype = None
-        return fwd, ipos
-    return None
+    """The addresses of libmujoco's ``mj_forwardSkip`` and ``mj_integratePos``, or None."""
+    return mjc.addresses("mj_forwardSkip", "mj_integratePos")
 
 
-@functools.lru_cache(maxsize=1)
 def _mujoco_position() -> Any:
-    """libmujoco's ``mj_fwdPosition`` and ``mj_fullM`` (MuJoCo 4: ``mj_fullM(m, d, dst)``) through
-    ctypes, for batch faces that read the mass matrix; None where the library is not found."""
-    import ctypes
-
-    if _mujoco_c() is None:  # pragma: no cover
-        return None
-    folder = os.path.dirname(mujoco.__file__)
-    names = [n for n in os.listdir(folder) if n.startswith("libmujoco") and (".so" in n or n.endswith(".dylib"))]
-    lib = ctypes.CDLL(os.path.join(folder, sorted(names, key=len, reverse=True)[0]))
-    pos, full = lib.mj_fwdPosition, lib.mj_fullM
-    pos.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    pos.restype = None
-    full.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    full.restype = None
-    return pos, full
+    """The addresses of libmujoco's ``mj_fwdPosition`` and ``mj_fullM``, for batch faces that read M; or None."""
+    return mjc.addresses("mj_fwdPosition", "mj_fullM")
 
 
 def _correct_one(out: np.ndarray, v: np.ndarray, dv: np.ndarray, va: int, h: float) -> None:
@@ -84,19 +52,19 @@ def _stage_py(
     m: int,
     d: int,
     quat_dofs: np.ndarray,
-    fwd: Any,
-    ipos: Any,
+    fwd: int,
+    ipos: int,
     skip: int = 0,
 ) -> None:
     """Stage i of MuJoCo 4's RK4 on one MjData (addresses m, d): ``fwd`` = libmujoco's
-    ``mj_forwardSkip`` evaluates F_i (the law's force already in qfrc_applied; ``skip`` = mjSTAGE_POS
+    ``mj_forwardSkip`` (its address, as ``ipos``) evaluates F_i (the law's force already in qfrc_applied; ``skip`` = mjSTAGE_POS
     when the position stage was just computed for the law), then the stage arithmetic of
     :meth:`_OneRun.advance` and ``ipos`` = ``mj_integratePos`` place the next stage."""
     # W rows: 0 q0, 1 v0, 2-5 F0..F3, 6-8 corrected stage velocities c1..c3, 9 the position
     # increment rate dX of the next stage (or of the step), 10 the stage velocity
     b0, b1, b2, b3 = 1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0  # _RK4_B
     nq, nv = qpos.shape[0], qvel.shape[0]
-    fwd(m, d, skip, 1)  # F_i at the stage state, the law's force already in qfrc_applied
+    mjc.call_ppii(fwd, m, d, skip, 1)  # F_i at the stage state, the law's force already in qfrc_applied
     for j in range(nv):
         W[2 + i, j] = qacc[j]
     if i > 0:  # rkCorrectVel of the stage velocity just evaluated
@@ -120,7 +88,7 @@ def _stage_py(
             qvel[j] = v
     for j in range(nq):
         qpos[j] = W[0, j]
-    ipos(m, qpos.ctypes.data, W[9].ctypes.data, h)
+    mjc.call_pppd(ipos, m, qpos.ctypes.data, W[9].ctypes.data, h)
     if i == 3:
         for j in range(nq):
             W[0, j] = qpos[j]
@@ -171,7 +139,8 @@ MAX_SWITCHES = 8
 #: ``force(row, t, nq, nv, q, v, M, out)`` writes the generalised force on the run's selected branches
 #: (``M``: the dense mass matrix at q, nv x nv, for a face that reads it, else not to be read),
 #: ``switch(row, nq, nv, q, v, out) -> m`` the m <= MAX_SWITCHES components of its switch function,
-#: ``select(row, nq, nv, q, v)`` selects its branches at (q, v).
+#: ``select(row, nq, nv, q, v)`` selects its branches at (q, v). The kernels call them by address
+#: (:func:`eqv.mjc.call_force` and its siblings).
 FACE_SIGNATURES = {
     "force": "void(voidptr, float64, int64, int64, voidptr, voidptr, voidptr, voidptr)",
     "switch": "int64(voidptr, int64, int64, voidptr, voidptr, voidptr)",
@@ -233,10 +202,12 @@ def _one_py(
         if i == 0 or not hold:
             t = t0 if i == 0 else (t0 + h if i == 3 else t0 + 0.5 * h)
             if needs_M:  # the position stage, M for the law; the stage's forward skips it
-                fwdpos(m, d)
-                fullM(m, d, Mbuf.ctypes.data)
+                mjc.call_pp(fwdpos, m, d)
+                mjc.call_ppp(fullM, m, d, Mbuf.ctypes.data)
                 skip = 1  # mjSTAGE_POS
-            force(row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, Mbuf.ctypes.data, qfrc.ctypes.data)
+            mjc.call_force(
+                force, row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, Mbuf.ctypes.data, qfrc.ctypes.data
+            )
             s = 0.0
             for j in range(nv):
                 s += qfrc[j]
@@ -376,13 +347,13 @@ def _step_py(
     if not switched:
         return _one(force, row, r, qc, vc, h, t0, hold, m, mj, W, quat_dofs, qa, va, Fk), per
     # BatchPlant._step_switched, for run r
-    select(row, nq, nv, qc.ctypes.data, vc.ctypes.data)
-    nf = switch(row, nq, nv, qc.ctypes.data, vc.ctypes.data, f0.ctypes.data)
+    mjc.call_select(select, row, nq, nv, qc.ctypes.data, vc.ctypes.data)
+    nf = mjc.call_switch(switch, row, nq, nv, qc.ctypes.data, vc.ctypes.data, f0.ctypes.data)
     _signs(f0, nf, s0)
     b = _one(force, row, r, qc, vc, h, t0, hold, m, mj, W, quat_dofs, qa, va, Fk)
     n_ev = per
     if b < 0:
-        switch(row, nq, nv, qa.ctypes.data, va.ctypes.data, f1.ctypes.data)
+        mjc.call_switch(switch, row, nq, nv, qa.ctypes.data, va.ctypes.data, f1.ctypes.data)
         if not _same_signs(f1, s0, nf) and math.isfinite(qa.sum() + va.sum()):
             # BatchPlant._split: bracket the earliest crossing, switch branch, take the rest
             done = 0.0
@@ -409,7 +380,7 @@ def _step_py(
                     last = x
                     b = _one(force, row, r, qc, vc, x, tb, hold, m, mj, W, quat_dofs, qa, va, Fk)
                     n_ev += per
-                    switch(row, nq, nv, qa.ctypes.data, va.ctypes.data, f.ctypes.data)
+                    mjc.call_switch(switch, row, nq, nv, qa.ctypes.data, va.ctypes.data, f.ctypes.data)
                     crossed = not _same_signs(f, s0, nf)
                     g = _min_product(s0, f, nf)
                     if crossed:
@@ -432,18 +403,55 @@ def _step_py(
                 vc[:] = va
                 if b >= 0:
                     break
-                select(row, nq, nv, qc.ctypes.data, vc.ctypes.data)
-                switch(row, nq, nv, qc.ctypes.data, vc.ctypes.data, fs.ctypes.data)
+                mjc.call_select(select, row, nq, nv, qc.ctypes.data, vc.ctypes.data)
+                mjc.call_switch(switch, row, nq, nv, qc.ctypes.data, vc.ctypes.data, fs.ctypes.data)
                 _signs(fs, nf, s0)
                 hr = h - done
                 b = _one(force, row, r, qc, vc, hr, t0 + done, hold, m, mj, W, quat_dofs, qa, va, Fk)
                 n_ev += per
                 if b >= 0:
                     break
-                switch(row, nq, nv, qa.ctypes.data, va.ctypes.data, fe.ctypes.data)
+                mjc.call_switch(switch, row, nq, nv, qa.ctypes.data, va.ctypes.data, fe.ctypes.data)
                 if _same_signs(fe, s0, nf) or hr <= tol or not math.isfinite(qa.sum() + va.sum()):
                     break
     return b, n_ev
+
+
+def _forces_py(
+    force: Any,
+    select: Any,
+    params: np.ndarray,
+    rows: np.ndarray,
+    t: float,
+    Q: np.ndarray,
+    V: np.ndarray,
+    switched: bool,
+    models: np.ndarray,
+    model_of: np.ndarray,
+    mj: Any,
+    out: np.ndarray,
+) -> None:
+    """The law's forces (out, (k, nv)) of the runs ``rows`` at (t, Q, V), on the branches selected there
+    (with ``switched``): the evaluation of a recorded state, which continues each run's face state (e.g.
+    warm-started factors) as the stages' evaluations do."""
+    d, qpos, qvel, _, qfrc, _, _, _, _, _, needs_M, fwdpos, fullM, Mbuf = mj
+    nq, nv = qpos.shape[0], qvel.shape[0]
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        row = params[r].ctypes.data
+        m = models[model_of[r]]
+        for j in range(nq):
+            qpos[j] = Q[k, j]
+        for j in range(nv):
+            qvel[j] = V[k, j]
+        if switched:
+            mjc.call_select(select, row, nq, nv, qpos.ctypes.data, qvel.ctypes.data)
+        if needs_M:
+            mjc.call_pp(fwdpos, m, d)
+            mjc.call_ppp(fullM, m, d, Mbuf.ctypes.data)
+        mjc.call_force(force, row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, Mbuf.ctypes.data, qfrc.ctypes.data)
+        for j in range(nv):
+            out[k, j] = qfrc[j]
 
 
 if _numba is not None:
@@ -454,8 +462,9 @@ if _numba is not None:
     _min_product = _numba.njit(**_kw)(_min_product_py)
     _step = _numba.njit(**_kw)(_step_py)
     _steps: Any = _numba.njit(**_kw)(_steps_py)
+    forces_kernel: Any = _numba.njit(**_kw)(_forces_py)
 else:  # pragma: no cover
-    _steps = None
+    _steps = forces_kernel = None
 
 
 def fused_batch_kernel() -> Any:

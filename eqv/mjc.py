@@ -1,0 +1,120 @@
+"""libmujoco's C functions through ctypes, for compiled (numba) kernels that call MuJoCo without a
+Python round trip: a kernel takes them as arguments, typed by their C signatures, so numba caches it
+on disk (a ctypes function referenced as a global would be an address baked into the code).
+
+Pointers are passed as integers (``MjModel._address``, ``MjData._address``, ``array.ctypes.data``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import os
+from typing import Any
+
+import mujoco
+
+_P, _I, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+
+#: name -> argument types (every function returns void).
+SIGNATURES: dict[str, list[Any]] = {
+    "mj_forwardSkip": [_P, _P, _I, _I],  # (m, d, skipstage, skipsensor)
+    "mj_integratePos": [_P, _P, _P, _D],  # (m, qpos, qvel, dt)
+    "mj_fwdPosition": [_P, _P],
+    "mj_fullM": [_P, _P, _P],  # MuJoCo 4: (m, d, dst)
+    "mj_kinematics": [_P, _P],
+    "mj_comPos": [_P, _P],
+    "mj_tendon": [_P, _P],
+    "mj_makeM": [_P, _P],
+}
+
+
+@functools.lru_cache(maxsize=1)
+def _library() -> Any:
+    folder = os.path.dirname(mujoco.__file__)
+    names = [n for n in os.listdir(folder) if n.startswith("libmujoco") and (".so" in n or n.endswith(".dylib"))]
+    for name in sorted(names, key=len, reverse=True):
+        try:
+            lib = ctypes.CDLL(os.path.join(folder, name))
+            for fn in SIGNATURES:
+                getattr(lib, fn)
+        except (OSError, AttributeError):
+            continue
+        return lib
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def functions(*names: str) -> tuple[Any, ...] | None:
+    """The named functions of libmujoco (keys of :data:`SIGNATURES`) as ctypes functions, or None where
+    the library is not found."""
+    lib = _library()
+    if lib is None:  # pragma: no cover
+        return None
+    out = []
+    for name in names:
+        fn = getattr(lib, name)
+        fn.argtypes = SIGNATURES[name]
+        fn.restype = None
+        out.append(fn)
+    return tuple(out)
+
+
+def address(fn: Any) -> int:
+    """The address of a ctypes function (a libmujoco function, or a ``numba.cfunc``'s ``.ctypes``)."""
+    return int(ctypes.cast(fn, ctypes.c_void_p).value or 0)
+
+
+@functools.lru_cache(maxsize=None)
+def addresses(*names: str) -> tuple[int, ...] | None:
+    """The addresses of the named libmujoco functions (for the callers below), or None."""
+    fns = functions(*names)
+    return None if fns is None else tuple(address(f) for f in fns)
+
+
+# ----------------------------------------------------------------------------- calls from compiled code
+def _caller(ret: str, params: str) -> Any:
+    """A numba intrinsic ``call(addr, *args)`` that calls the C function at ``addr`` with arguments of the
+    kinds ``params`` (p: pointer, passed as an integer; i: int; l: int64; d: double), returning void
+    (``ret`` = "v") or int64 ("l"). The address is a run-time value, so a kernel using it is cached."""
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    ll = {"i": ir.IntType(32), "l": ir.IntType(64), "d": ir.DoubleType()}
+    nb = {"i": types.int32, "l": types.int64, "d": types.float64}
+
+    def typer(typingctx: Any, addr: Any, *args: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
+            i8p = ir.IntType(8).as_pointer()
+            fnty = ir.FunctionType(
+                ir.VoidType() if ret == "v" else ir.IntType(64), [i8p if k == "p" else ll[k] for k in params]
+            )
+            fn = builder.inttoptr(llargs[0], fnty.as_pointer())
+            vals = [
+                builder.inttoptr(v, i8p) if k == "p" else context.cast(builder, v, t, nb[k])
+                for k, v, t in zip(params, llargs[1:], signature.args[1:])
+            ]
+            out = builder.call(fn, vals)
+            return context.get_dummy_value() if ret == "v" else out
+
+        return (types.void if ret == "v" else types.int64)(addr, *args), codegen
+
+    names = ", ".join(f"a{k}" for k in range(len(params)))
+    scope: dict[str, Any] = {"typer": typer}
+    exec(f"def call(typingctx, addr, {names}):\n    return typer(typingctx, addr, {names})", scope)  # fixed arity
+    return intrinsic(scope["call"])
+
+
+try:
+    import numba as _numba  # noqa: F401  (the callers are numba intrinsics)
+
+    call_pp = _caller("v", "pp")  # (m, d): mj_kinematics, mj_comPos, mj_tendon, mj_makeM, mj_fwdPosition
+    call_ppp = _caller("v", "ppp")  # mj_fullM(m, d, dst)
+    call_ppii = _caller("v", "ppii")  # mj_forwardSkip(m, d, skipstage, skipsensor)
+    call_pppd = _caller("v", "pppd")  # mj_integratePos(m, qpos, qvel, dt)
+    call_force = _caller("v", "pdllpppp")  # a batch face's force(row, t, nq, nv, q, v, M, out)
+    call_switch = _caller("l", "pllppp")  # switch(row, nq, nv, q, v, out) -> m
+    call_select = _caller("v", "pllpp")  # select(row, nq, nv, q, v)
+except ImportError:  # pragma: no cover
+    pass
