@@ -547,15 +547,18 @@ def test_compiled_steps_between_records_keep_per_run_failure_steps():
         assert trs[i].steps == 200 and _diff(trs[i], alone) < 1e-12
 
 
+class _NoChainFace(ChainLaw):
+    """The same chain law without its compiled batch face: the law in Python at every stage."""
+
+    def compiled_batch(self):  # type: ignore[override]
+        return None
+
+
 def test_chain_faces_equal_the_python_law():
     """ChainLaw's batch faces of (3.89) (it reads only q-dot) and (3.88) (the kernel gives it M from
     mj_fwdPosition / mj_fullM): single runs stepped by the compiled kernel against the Python law at
     every stage (bitwise for (3.89) with scalar and per-mode gains, 1e-14 for a full matrix and for
     (3.88)), and batches against their runs alone."""
-
-    class NoFace(ChainLaw):
-        def compiled_batch(self):  # type: ignore[override]
-            return None
 
     tl = System("three_link", K=0.0)
     q0, v0 = tl.initial_state()
@@ -567,7 +570,7 @@ def test_chain_faces_equal_the_python_law():
         law.start(1)
         assert law.compiled_batch() is not None
         a = simulate(tl, ChainLaw(tl, kind, gain), t_final=3.0, q0=q0, v0=v0, record_every=3)
-        b = simulate(tl, NoFace(tl, kind, gain), t_final=3.0, q0=q0, v0=v0, record_every=3)
+        b = simulate(tl, _NoChainFace(tl, kind, gain), t_final=3.0, q0=q0, v0=v0, record_every=3)
         assert _diff(a, b) <= tol * max(1.0, float(np.abs(b["tau"]).max())) and a.evaluations == b.evaluations
     rng = np.random.default_rng(13)
     q = q0 + 0.2 * rng.standard_normal((4, 3))
@@ -586,14 +589,10 @@ def test_chain_eqv_face_equals_the_python_law(gain):
     through the recorded states, so the factors differ by the sweeps' tolerance (1e-15) and the runs
     by 1e-12 over 10 s, with the same most sweeps per evaluation."""
 
-    class NoFace(ChainLaw):
-        def compiled_batch(self):  # type: ignore[override]
-            return None
-
     tl = System("three_link", K=0.0)
     q0, v0 = tl.initial_state()
     v0 = v0 + np.array([0.5, -0.3, 0.2])
-    a_law, b_law = ChainLaw(tl, "eqv", gain), NoFace(tl, "eqv", gain)
+    a_law, b_law = ChainLaw(tl, "eqv", gain), _NoChainFace(tl, "eqv", gain)
     a = simulate(tl, a_law, t_final=10.0, q0=q0, v0=v0, record_every=10)
     b = simulate(tl, b_law, t_final=10.0, q0=q0, v0=v0, record_every=10)
     assert _diff(a, b) < 1e-12 and a.evaluations == b.evaluations

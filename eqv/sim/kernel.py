@@ -112,22 +112,7 @@ def _one_stage_kernel() -> Any:
     c = _mujoco_c()
     if _numba is None or c is None:  # pragma: no cover
         return None
-    mj_fwd, mj_ipos = c
-
-    def stage(
-        i: int,
-        W: np.ndarray,
-        qpos: np.ndarray,
-        qvel: np.ndarray,
-        qacc: np.ndarray,
-        h: float,
-        m: int,
-        d: int,
-        quat_dofs: np.ndarray,
-    ) -> None:
-        _stage(i, W, qpos, qvel, qacc, h, m, d, quat_dofs, mj_fwd, mj_ipos)
-
-    return _numba.njit(nogil=True)(stage)
+    return functools.partial(_stage, fwd=c[0], ipos=c[1])
 
 
 # ----------------------------------------------------------------------------- a law's batch face
