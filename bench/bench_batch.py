@@ -2,7 +2,7 @@
 
 Run: ``python bench/bench_batch.py [--json] [--quick]``. For B = 1, 16, 256, 1024 and one thread / all
 cores, each case runs ``eqv.sim.simulate_batch`` (and, for B = 1, also ``eqv.sim.simulate``, the
-single-run path the studies take, with the law's scalar face: ``path`` says which) and divides the time
+single-run path the studies take: ``path`` says which) and divides the time
 per run per step by a bare single-thread RK4 ``mj_step`` of the same model, measured side by side:
 three rounds of (bare, the case, bare), the ratio the median over rounds (each bare time the min of
 3 x 1000 steps). On a shared machine wall time measures the neighbours too, so one-thread rows

@@ -353,7 +353,7 @@ class BatchPlant:
         # _CompiledRuns on their own threads; the Batch then only forwards the recorded states
         face_law = law
         if isinstance(law, _ScalarLaws) and len(law.laws) == 1 and _is_batch_law(law.laws[0]):
-            face_law = law.laws[0]  # one run: the law's batch face steps it, its scalar face records it
+            face_law = law.laws[0]  # one run: the law's batch face steps and records it
         get_face = None
         reads_M = bool(getattr(face_law, "face_reads_M", False))
         needs = tuple(getattr(face_law, "needs", ()) or ())

@@ -184,7 +184,8 @@ def simulate_batch(
         ``select_batch``; e.g. :class:`eqv.laws.RigidBodyLoop`, :class:`eqv.laws.ChainLaw`), one
         scalar law ``(t, q, v) -> tau`` per run, or None. With B = 1 (and no per-run model) a law that
         has both faces is evaluated through its scalar face, on the single-run path of
-        :func:`simulate`: B = 1 costs what a single run costs and equals it bit for bit.
+        :func:`simulate`: B = 1 costs what a single run costs and equals it bit for bit. A law with a
+        compiled batch face (``compiled_batch``) is stepped and recorded by that face on both paths.
     t_final, dt, record_every, hold, progress, label, stop_request, memory_budget
         As in :func:`simulate`.
     q0, v0 : ndarray (B, nq), (B, nv) or (nq,), (nv,), optional
