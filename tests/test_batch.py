@@ -94,6 +94,8 @@ def test_hand_rk4_is_mujocos_rk4():
     zero = np.zeros(6)
     one = simulate(rb, lambda t, q, v: zero, t_final=2.0, q0=q[0], v0=v[0])  # a law: the hand RK4 runs
     assert _diff(one, ref[0]) == 0.0  # MuJoCo's own mj_integratePos on the single-run path
+    free = simulate(rb, None, t_final=2.0, q0=q[0], v0=v[0], record_every=7)  # mj_step(m, d, k) between records
+    assert _diff(free, simulate(rb, None, t_final=2.0, q0=q[0], v0=v[0], record_every=7, engine="callback")) == 0.0
     for tr, r in zip(simulate_batch(rb, None, t_final=2.0, q0=q, v0=v), ref):
         assert _diff(tr, r) < 1e-13
 

@@ -22,6 +22,27 @@ def test_mdot_two_link_analytic_3_60():
         assert np.abs(Md_theta - np.array([[0, off], [off, 0]])).max() < 1e-11
 
 
+@pytest.mark.parametrize("name", ["two_link", "forked_chain", "three_link", "rigid_body", "spacecraft_vscmg"])
+def test_compiled_mdot_equals_the_numpy_path(name, monkeypatch):
+    """The five-point Mdot in one compiled call (libmujoco's position-stage functions by address) is
+    the numpy path's arithmetic: bitwise equal, on hinge chains, a tendon model and free joints."""
+    import eqv.system as system_module
+
+    s = System(name)
+    rng = np.random.default_rng(7)
+    q0, _ = s.initial_state()
+    for _ in range(5):
+        q = q0.copy()
+        mujoco.mj_integratePos(s.model, q, 0.3 * rng.standard_normal(s.nv), 1.0)
+        v = rng.standard_normal(s.nv)
+        fast = s.mass_matrix_dot(q, v)
+        with monkeypatch.context() as mp:
+            mp.setattr(system_module, "_MDOT_FUNCTIONS", lambda: None)
+            ref = s.mass_matrix_dot(q, v)
+        assert np.array_equal(fast, ref)
+    assert system_module._MDOT_FUNCTIONS() is not None  # the compiled path ran
+
+
 def test_bias_is_mdot_v_minus_half_gradient():
     """qfrc_bias = Mdot v - 1/2 d/dq (v^T M v) for hinge chains (Lagrange); FD tolerance 1e-8."""
     s = System("three_link")

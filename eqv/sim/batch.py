@@ -109,15 +109,16 @@ class _OneRun:
     def correct(self, v: np.ndarray, dv: np.ndarray, h: float) -> np.ndarray:
         return v if not self.quat_dofs.size else rk_correct(v, dv, h, self.quat_dofs)
 
-    def _advance_free(self, h: float) -> None:
-        """An uncontrolled step: ``mj_step`` (RK4) on the private model, which equals the hand RK4."""
+    def _advance_free(self, h: float, nsteps: int = 1) -> None:
+        """Uncontrolled steps: ``mj_step`` (RK4) on the private model, which equals the hand RK4 (nsteps
+        in one call: the same as one call per step, the state being MuJoCo's own in between)."""
         m, d = self.m, self.d
         self.qpos[:] = self.q0
         self.qvel[:] = self.v0
         self.qfrc[:] = 0.0
         m.opt.timestep = h
         try:
-            mujoco.mj_step(m, d)
+            mujoco.mj_step(m, d, nsteps)
         finally:
             m.opt.timestep = self.plant.dt
         self.q0, self.v0 = self.qpos.copy(), self.qvel.copy()
@@ -495,14 +496,20 @@ class BatchPlant:
 
     @property
     def multi_step(self) -> bool:
-        """Whether :meth:`advance` takes many steps in one call (a law with a compiled batch face)."""
-        return self._compiled is not None
+        """Whether :meth:`advance` takes many steps in one call: a law with a compiled batch face, or a
+        single run without a law (MuJoCo's own RK4)."""
+        return self._compiled is not None or (self._one is not None and self.law is None)
 
     def advance(self, ids: np.ndarray, step0: int, nsteps: int, dt: float, switched: bool) -> None:
         """Advance the runs ids by nsteps steps dt from step step0 in one compiled call (the law's
         compiled batch face, :class:`_CompiledRuns`): a run stops at its first failure, collected for
         :meth:`take_failures` with the steps it completed (:meth:`take_failure_steps`)."""
-        assert self._compiled is not None
+        if self._compiled is None:  # one run without a law: nsteps of mj_step in one call
+            assert self._one is not None
+            self._one._advance_free(dt, nsteps)
+            self._one.check(step0 * dt + nsteps * dt)
+            self.q, self.v = self._one.q0[None, :], self._one.v0[None, :]
+            return
         full = len(ids) == self.n
         q0 = self.q if full else self.q[ids]
         v0 = self.v if full else self.v[ids]
