@@ -236,10 +236,7 @@ def _chain_xdot_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: 
     row = _numba.carray(row_p, (2 * nv * nv + 1,), np.float64)
     v, out = _numba.carray(v_p, (nv,), np.float64), _numba.carray(out_p, (nv,), np.float64)
     T, G = row[: nv * nv], row[nv * nv : 2 * nv * nv]
-    td = np.zeros(nv)
-    for i in range(nv):
-        for j in range(nv):
-            td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    td = _theta_dot(T, v)
     Qt = np.zeros(nv)
     for i in range(nv):
         for j in range(nv):
@@ -254,10 +251,7 @@ def _chain_scalar_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p
     v, out = _numba.carray(v_p, (nv,), np.float64), _numba.carray(out_p, (nv,), np.float64)
     M = _numba.carray(M_p, (nv, nv), np.float64)
     T, Ti, g = row[: nv * nv], row[nv * nv : 2 * nv * nv], row[2 * nv * nv]
-    td = np.zeros(nv)
-    for i in range(nv):
-        for j in range(nv):
-            td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    td = _theta_dot(T, v)
     Mt = _theta_mass(Ti, M)
     Qt = np.zeros(nv)
     for i in range(nv):
@@ -275,10 +269,7 @@ def _chain_eqv_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: A
     v, out = _numba.carray(v_p, (nv,), np.float64), _numba.carray(out_p, (nv,), np.float64)
     M = _numba.carray(M_p, (nv, nv), np.float64)
     T, Ti, G, Cp = row[:n2], row[n2 : 2 * n2], row[2 * n2 : 3 * n2], row[3 * n2 : 4 * n2]
-    td = np.zeros(nv)
-    for i in range(nv):
-        for j in range(nv):
-            td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    td = _theta_dot(T, v)
     Mt = _theta_mass(Ti, M)
     C0 = np.empty((nv, nv))
     for i in range(nv):
@@ -343,6 +334,16 @@ def _theta_mass_py(Ti: np.ndarray, M: np.ndarray) -> np.ndarray:
     return Mt
 
 
+def _theta_dot_py(T: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """theta-dot = T q-dot (T row-major, (nv^2,))."""
+    nv = v.shape[0]
+    td = np.zeros(nv)
+    for i in range(nv):
+        for j in range(nv):
+            td[i] += T[i * nv + j] * v[j]  # theta-dot = T q-dot
+    return td
+
+
 def _to_q_py(T: np.ndarray, Qt: np.ndarray, out: np.ndarray) -> None:
     """out = T^T Q_theta (T row-major, (nv^2,))."""
     nv = out.shape[0]
@@ -355,6 +356,7 @@ def _to_q_py(T: np.ndarray, Qt: np.ndarray, out: np.ndarray) -> None:
 
 if _numba is not None:
     _to_q = _numba.njit(cache=True, nogil=True)(_to_q_py)
+    _theta_dot = _numba.njit(cache=True, nogil=True)(_theta_dot_py)
     _theta_mass = _numba.njit(cache=True, nogil=True)(_theta_mass_py)
 
 

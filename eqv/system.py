@@ -88,13 +88,11 @@ def _mass_dot_py(
     for i in range(nv):
         for j in range(nv):
             out[i, j] = acc[i, j] * scale
-    for i in range(nv):
+    for i in range(nv):  # 0.5 (Md + Md^T); on the diagonal 0.5 (x + x) = x exactly
         for j in range(i + 1, nv):
             s = 0.5 * (out[i, j] + out[j, i])
             out[i, j] = s
             out[j, i] = s
-    for i in range(nv):
-        out[i, i] = 0.5 * (out[i, i] + out[i, i])
 
 
 try:  # compiled, with libmujoco's functions as arguments (cached on disk)

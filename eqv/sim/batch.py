@@ -529,7 +529,7 @@ class BatchPlant:
         for k in np.flatnonzero(bad >= 0):
             i, at = int(ids[k]), step0 + int(done[k])
             t = at * dt
-            why = getattr(self._face_law, "face_failure", lambda row: None)(self._compiled.face[3][i])
+            why = self._face_failure(i)
             if bad[k] == 4:
                 msg = f"the state became non-finite at t = {t + dt:.6g}"
             elif why:
@@ -538,6 +538,11 @@ class BatchPlant:
                 msg = f"controller returned a non-finite force {F[k].tolist()} in the step from t = {t:.6g}"
             self._fail.setdefault(i, SimulationError(msg))
             self._fail_at.setdefault(i, at)
+
+    def _face_failure(self, run: int) -> str | None:
+        """Why the batch face failed for a run (the law's ``face_failure`` of its row), or None."""
+        why = getattr(self._face_law, "face_failure", None)
+        return None if why is None or self._compiled is None else why(self._compiled.face[3][run])
 
     def _observe_compiled(self, ids: np.ndarray, t: float, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`observe` with the law's batch face: its forces at the recorded states in one compiled
@@ -553,10 +558,9 @@ class BatchPlant:
             self.evaluations[ids] += 1
         s = tau.sum(axis=1)
         if not np.isfinite(s).all():
-            why = getattr(self._face_law, "face_failure", lambda row: None)
             for k in np.flatnonzero(~np.isfinite(s)):
                 i = int(ids[k])
-                msg = why(self._compiled.face[3][i]) or f"controller returned a non-finite force {tau[k].tolist()}"
+                msg = self._face_failure(i) or f"controller returned a non-finite force {tau[k].tolist()}"
                 self._fail.setdefault(i, SimulationError(f"{msg} at t = {t:.6g}"))
             tau = np.where(np.isfinite(s)[:, None], tau, 0.0)
         one = self._one
