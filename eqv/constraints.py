@@ -25,16 +25,17 @@ solved by LU at every evaluation.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import mujoco
 import numpy as np
 
 from eqv import eigenfactors as ef
+from eqv import mjc
 from eqv import models as _models
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, eqv_rates
 from eqv.errors import InputError, SimulationError
-from eqv.system import System
+from eqv.system import MDOT_STEP, System, _forces_kernel, _mass_dot_kernel, _site_rows_kernel
 
 #: Delta = B B^T is declared singular (linearly dependent constraints) below this reciprocal condition.
 DEPENDENCE_TOL = 1e-12
@@ -81,6 +82,21 @@ class Pfaffian:
 
     def set_reference(self, q0: np.ndarray) -> None:
         _, _, self.p0 = self.evaluate(q0, np.zeros(self.system.nv))
+
+    def kernel_rows(self) -> np.ndarray:
+        """The rows for the compiled kernels: (m, 3) int64 of (site id, axis, site's body id)."""
+        bodies = self.system.model.site_bodyid
+        return np.array([(sid, axis, bodies[sid]) for sid, axis in self.rows], dtype=np.int64).reshape(-1, 3)
+
+
+def _compiled_context(system: System, controller: Any, con: Pfaffian) -> tuple[Any, ...] | None:
+    """(context, X, Xi, identity, rows, p0) for the compiled steps, or None where they do not apply: a
+    controller (a Python call per stage), ball/free joints (rk4_step's other schemes), no reference yet."""
+    ctx = system.kernel_context()
+    if ctx is None or controller is not None or system.quaternion_addresses or con.p0 is None:
+        return None
+    s = system
+    return ctx, np.ascontiguousarray(s.X), np.ascontiguousarray(s.Xi), s.identity, con.kernel_rows(), con.p0
 
 
 def check_independent(Delta: np.ndarray) -> None:
@@ -257,6 +273,217 @@ except ImportError:  # pragma: no cover
     _constrained = _constrained_py  # type: ignore[assignment]
 
 
+# ----------------------------------------------------------------------------- compiled RK4 steps
+# The fixed RK4 step of :func:`eqv.sim.rk4_step` (hinge/slide models) with the right-hand sides of
+# ConstrainedEQVModel and DAEModel, MuJoCo's evaluations included, in one compiled call per step
+# (System.kernel_context). The products are numpy's (np.dot: the same BLAS calls), so a step is
+# the Python path's step bit for bit (tested). Error codes: 1 S_Delta lost positivity, 2 the EQV
+# state non-finite or S lost positivity, 3 linearly dependent constraints.
+_SD_LOST, _S_LOST, _DEPENDENT = 1, 2, 3
+
+try:
+    _jit: Any = _numba.njit(cache=True, nogil=True)
+except NameError:  # pragma: no cover  (no numba: the Python functions, never called by the models)
+    _jit = lambda fn: fn  # noqa: E731
+
+
+@_jit
+def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """numpy's ``A @ x``: its matmul takes one dot product for a single row, gemv otherwise (they round
+    differently; np.dot of a matrix always takes gemv)."""
+    if A.shape[0] == 1:
+        out = np.empty(1)
+        out[0] = np.dot(A[0].copy(), x)
+        return out
+    return np.dot(A, x)
+
+
+@_jit
+def _stage_input(
+    fns: np.ndarray, m: int, q: np.ndarray, y: np.ndarray, v: np.ndarray, k: np.ndarray, c: float,
+    qs: np.ndarray, ys: np.ndarray,
+) -> None:  # fmt: skip
+    """An RK4 stage's state: qs = mj_integratePos(q, v, c), ys = y + c k."""
+    qs[:] = q
+    mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, qs.ctypes.data, v.ctypes.data, c)
+    for i in range(y.shape[0]):
+        ys[i] = y[i] + c * k[i]
+
+
+@_jit
+def _combine(
+    fns: np.ndarray, m: int, q: np.ndarray, y: np.ndarray, V: np.ndarray, K: np.ndarray, h: float,
+    q1: np.ndarray, y1: np.ndarray,
+) -> None:  # fmt: skip
+    """The RK4 step's end: q1 = mj_integratePos(q, (v1 + 2 v2 + 2 v3 + v4) / 6, h), y1 = y + h/6 (k1 + ...)."""
+    vbar = np.empty(V.shape[1])
+    for i in range(V.shape[1]):
+        vbar[i] = (V[0, i] + 2 * V[1, i] + 2 * V[2, i] + V[3, i]) / 6.0
+    q1[:] = q
+    mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, q1.ctypes.data, vbar.ctypes.data, h)
+    c = h / 6.0
+    for i in range(y.shape[0]):
+        y1[i] = y[i] + c * (K[0, i] + 2 * K[1, i] + 2 * K[2, i] + K[3, i])
+
+
+@_jit
+def _rows(ctx: Any, q: np.ndarray, v: np.ndarray, Xi: np.ndarray, ident: bool, sites: np.ndarray, jp: np.ndarray):
+    """Pfaffian.evaluate compiled: (A_x, Adot_x, g) at (q, v) on the scratch data."""
+    mc, nv = sites.shape[0], v.shape[0]
+    A, Ad, g = np.empty((mc, nv)), np.empty((mc, nv)), np.empty(mc)
+    _site_rows_kernel(ctx[0], ctx[2], ctx[4], ctx[5], q, v, sites, jp, A, Ad, g)
+    if not ident:
+        A, Ad = np.dot(A, Xi), np.dot(Ad, Xi)
+    return A, Ad, g
+
+
+@_jit
+def _crates(
+    ctx: Any, t: float, q: np.ndarray, y: np.ndarray, n: int, md: int, Xi: np.ndarray, ident: bool,
+    sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, eps: float, Oh: np.ndarray, th: np.ndarray,
+    nh: int, hdot: float, scratch_q: np.ndarray, jp: np.ndarray,
+):  # fmt: skip
+    """ConstrainedEQVModel.crates compiled (no controller): (v, y-dot, Omega, near, error code)."""
+    m, d, s, dv, sv, fns = ctx
+    nb = n * (n + 2)
+    none = (np.zeros(n), np.zeros(y.shape[0]), np.zeros((n, n)), False)
+    CD, SD = np.zeros((0, 0)), np.zeros(0)
+    if md > 0:
+        CD = y[nb : nb + md * md].copy().reshape(md, md)
+        SD = y[nb + md * md :].copy()
+        for i in range(md):
+            if not SD[i] > 0:
+                return none[0], none[1], none[2], False, _SD_LOST
+    for i in range(nb):
+        if not np.isfinite(y[i]):
+            return none[0], none[1], none[2], False, _S_LOST
+    eta = y[:n].copy()
+    C = y[n : n + n * n].copy().reshape(n, n)
+    S = y[n + n * n : nb].copy()
+    for i in range(n):
+        if not S[i] > 0:
+            return none[0], none[1], none[2], False, _S_LOST
+    v = np.dot(eta / S, C)  # (3.21)
+    if not ident:
+        v = np.dot(Xi, v)
+    Md = np.zeros((n, n))  # System.mass_dot
+    speed = np.sqrt(np.dot(v, v))
+    if speed != 0.0:
+        _mass_dot_kernel(
+            m, s, sv[0], q, v / speed, speed, hdot, scratch_q, Md, fns[mjc.INTEGRATE_POS], fns[mjc.KINEMATICS],
+            fns[mjc.COM_POS], fns[mjc.TENDON], fns[mjc.MAKE_M], fns[mjc.FULL_M],
+        )  # fmt: skip
+    f = np.empty(n)
+    _forces_kernel(m, d, dv, fns, q, v, np.zeros(n), False, Md, f)  # System.evaluate(q, v)["f"]
+    if not ident:
+        Md = np.dot(np.dot(Xi.T, Md), Xi)
+        f = np.dot(Xi.T, f)
+    A, Ad, g = _rows(ctx, q, v, Xi, ident, sites, jp)
+    err = g - p0
+    fb = np.zeros((n, n))  # EQVModel._fallback(t)
+    if nh == 1:
+        fb = Oh[1].copy()
+    elif nh == 2:
+        t0, t1 = th[0], th[1]
+        fb = Oh[1].copy() if t1 == t0 else Oh[1] + (Oh[1] - Oh[0]) / (t1 - t0) * (t - t1)
+    w, eta_dot, Cd, Sd, Om, near, lam, B, Bd, Dd, CDd, SDd, dependent = _constrained(
+        C, S, eta, Md, f, A, Ad, err, alpha, beta, CD, SD, eps, fb, nh > 0
+    )
+    yd = np.empty(y.shape[0])
+    yd[:n] = eta_dot
+    yd[n : n + n * n] = Cd.ravel()
+    yd[n + n * n : nb] = Sd
+    if md > 0:
+        yd[nb : nb + md * md] = CDd.ravel()
+        yd[nb + md * md :] = SDd
+    return v, yd, Om, near, _DEPENDENT if dependent else 0
+
+
+@_jit
+def _constrained_step(
+    ctx: Any, t: float, q: np.ndarray, y: np.ndarray, h: float, n: int, md: int, Xi: np.ndarray, ident: bool,
+    sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, eps: float, Oh: np.ndarray, th: np.ndarray,
+    nh: int, hdot: float, q1: np.ndarray, y1: np.ndarray, om0: np.ndarray,
+) -> tuple[int, bool]:  # fmt: skip
+    """One RK4 step of ConstrainedEQVModel (rk4_step's stages and combination). ``Oh``, ``th`` hold the
+    (3.33) extrapolation's last ``nh`` accepted (t, Omega) in their last rows; stage 0's Omega is
+    appended (and written to ``om0``). Returns (error code, whether a stage took the near-equal branch)."""
+    fns, m = ctx[5], ctx[0]
+    V, K = np.empty((4, q.shape[0])), np.empty((4, y.shape[0]))
+    qs, ys = q.copy(), y.copy()
+    scratch_q, jp = np.empty(q.shape[0]), np.zeros((3, q.shape[0]))
+    near_any = False
+    for st in range(4):
+        c = 0.0 if st == 0 else (h if st == 3 else 0.5 * h)
+        if st > 0:
+            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], h / 2 if st < 3 else h, qs, ys)
+        v, yd, Om, near, code = _crates(
+            ctx, t + c, qs, ys, n, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, scratch_q, jp
+        )
+        if code != 0:
+            return code, near_any
+        near_any = near_any or near
+        if st == 0:  # the accepted state: its Omega joins the extrapolation (EQVModel.rates)
+            Oh[0] = Oh[1]
+            th[0] = th[1]
+            Oh[1] = Om
+            th[1] = t
+            nh = min(nh + 1, 2)
+            om0[:, :] = Om
+        V[st] = v
+        K[st] = yd
+    _combine(fns, m, q, y, V, K, h, q1, y1)
+    return 0, near_any
+
+
+@_jit
+def _dae_rhs(
+    ctx: Any, q: np.ndarray, v: np.ndarray, X: np.ndarray, Xi: np.ndarray, ident: bool, sites: np.ndarray,
+    p0: np.ndarray, alpha: float, beta: float, jp: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """DAEModel.solve compiled (no controller): v-dot of [[M_x, A_x^T], [A_x, 0]] [w-dot; lambda] = [f_x; -Adot_x w]."""
+    m, d, s, dv, sv, fns = ctx
+    n, mm = v.shape[0], sites.shape[0]
+    M, f = np.empty((n, n)), np.empty(n)
+    _forces_kernel(m, d, dv, fns, q, v, np.zeros(n), True, M, f)
+    w = v
+    if not ident:
+        M = np.dot(np.dot(Xi.T, M), Xi)
+        f = np.dot(Xi.T, f)
+        w = np.dot(X, v)
+    A, Ad, g = _rows(ctx, q, v, Xi, ident, sites, jp)
+    K = np.zeros((n + mm, n + mm))
+    K[:n, :n] = M
+    K[:n, n:] = A.T
+    K[n:, :n] = A
+    rhs2 = _mv(-Ad, w)
+    if alpha != 0.0 or beta != 0.0:
+        rhs2 = rhs2 - 2 * alpha * _mv(A, w) - beta**2 * (g - p0)
+    b = np.empty(n + mm)
+    b[:n] = f
+    b[n:] = rhs2
+    sol = np.linalg.solve(K, b)  # LU
+    return np.dot(Xi, sol[:n].copy()) if not ident else sol[:n].copy()
+
+
+@_jit
+def _dae_step(
+    ctx: Any, q: np.ndarray, y: np.ndarray, h: float, X: np.ndarray, Xi: np.ndarray, ident: bool,
+    sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, q1: np.ndarray, y1: np.ndarray,
+) -> None:  # fmt: skip
+    """One RK4 step of DAEModel (state (q, v); rk4_step's stages and combination)."""
+    fns, m = ctx[5], ctx[0]
+    V, K = np.empty((4, q.shape[0])), np.empty((4, y.shape[0]))
+    qs, ys = q.copy(), y.copy()
+    jp = np.zeros((3, q.shape[0]))
+    for st in range(4):
+        if st > 0:
+            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], h / 2 if st < 3 else h, qs, ys)
+        V[st] = ys
+        K[st] = _dae_rhs(ctx, qs, ys, X, Xi, ident, sites, p0, alpha, beta, jp)
+    _combine(fns, m, q, y, V, K, h, q1, y1)
+
+
 class ConstrainedEQVModel(EQVModel):
     """EQV with Pfaffian constraints; state y = [eta, C, S] (+ [C_Delta, S_Delta] for ``delta="eigen"``).
 
@@ -369,6 +596,30 @@ class ConstrainedEQVModel(EQVModel):
         r, yd = self.crates(t, q, y, accepted=stage == 0)
         return r.v, yd
 
+    def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """One fixed RK4 step, then :meth:`after_step`: in one compiled call (``_constrained_step``, bit for
+        bit the Python path's step) where it applies (:func:`_compiled_context`). A step the kernel cannot
+        finish is taken again by the Python path, which raises its error."""
+        fixed = _compiled_context(self.system, self.controller, self.con)
+        if fixed is None:
+            return super().step(t, q, y, h)
+        ctx, _, Xi, ident, rows, p0 = fixed
+        n, md = self.system.nv, (0 if self.delta == "direct" else self.con.m)
+        Oh, th = np.zeros((2, n, n)), np.zeros(2)
+        for i, (ti, Oi) in enumerate(self._hist[-2:]):  # in the last rows
+            Oh[2 - len(self._hist) + i], th[2 - len(self._hist) + i] = Oi, ti
+        q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
+        q1, y1, om0 = np.empty_like(q), np.empty_like(y), np.empty((n, n))
+        code, near = _constrained_step(
+            ctx, float(t), q, y, float(h), n, md, Xi, ident, rows, p0, self.alpha, self.beta, self.eps, Oh, th,
+            len(self._hist), MDOT_STEP, q1, y1, om0,
+        )  # fmt: skip
+        if code != 0:
+            return super().step(t, q, y, h)
+        self._hist = (self._hist + [(t, om0)])[-2:]
+        self._branch_in_step = self._branch_in_step or near
+        return q1, self.after_step(t + h, q1, y1)
+
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         base, DF = self.split(y)
         nb = super().after_step(t, q, base)
@@ -423,6 +674,20 @@ class DAEModel:
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
         return y, self.solve(t, q, y)[0]
+
+    def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """One fixed RK4 step (:func:`eqv.sim.rk4_step`): in one compiled call (``_dae_step``, bit for bit
+        the Python path's step) where it applies (:func:`_compiled_context`)."""
+        fixed = _compiled_context(self.system, self.controller, self.con)
+        if fixed is None:
+            from eqv.sim import rk4_step
+
+            return rk4_step(self, t, q, y, h)
+        ctx, X, Xi, ident, rows, p0 = fixed
+        q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
+        q1, y1 = np.empty_like(q), np.empty_like(y)
+        _dae_step(ctx, q, y, float(h), X, Xi, ident, rows, p0, self.alpha, self.beta, q1, y1)
+        return q1, y1
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         return y

@@ -13,6 +13,7 @@ import os
 from typing import Any
 
 import mujoco
+import numpy as np
 
 _P, _I, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
 
@@ -26,7 +27,21 @@ SIGNATURES: dict[str, list[Any]] = {
     "mj_comPos": [_P, _P],
     "mj_tendon": [_P, _P],
     "mj_makeM": [_P, _P],
+    "mj_transmission": [_P, _P],
+    "mj_fwdVelocity": [_P, _P],
+    "mj_fwdActuation": [_P, _P],
+    "mj_comVel": [_P, _P],
+    "mj_jacSite": [_P, _P, _P, _P, _I],  # (m, d, jacp, jacr, site)
+    "mj_jacDot": [_P, _P, _P, _P, _P, _I],  # (m, d, jacp, jacr, point, body)
 }
+#: Index of each function in :func:`table` (compile-time constants in the kernels that use the table).
+IX = {name: i for i, name in enumerate(SIGNATURES)}
+INTEGRATE_POS, KINEMATICS, COM_POS, TENDON, MAKE_M, FULL_M = (
+    IX[k] for k in ("mj_integratePos", "mj_kinematics", "mj_comPos", "mj_tendon", "mj_makeM", "mj_fullM")
+)
+TRANSMISSION, FWD_VELOCITY, FWD_ACTUATION, COM_VEL, JAC_SITE, JAC_DOT = (
+    IX[k] for k in ("mj_transmission", "mj_fwdVelocity", "mj_fwdActuation", "mj_comVel", "mj_jacSite", "mj_jacDot")
+)
 
 
 @functools.lru_cache(maxsize=1)
@@ -72,6 +87,18 @@ def addresses(*names: str) -> tuple[int, ...] | None:
     return None if fns is None else tuple(address(f) for f in fns)
 
 
+@functools.lru_cache(maxsize=1)
+def _table() -> np.ndarray | None:
+    found = addresses(*SIGNATURES)
+    return None if found is None else np.array(found, dtype=np.int64)
+
+
+def table() -> np.ndarray | None:
+    """Every function of :data:`SIGNATURES` by address, in its order (:data:`IX`), as an int64 array:
+    one argument for a kernel that calls many of them (None where the library is not found)."""
+    return _table()
+
+
 # ----------------------------------------------------------------------------- calls from compiled code
 def _caller(ret: str, params: str) -> Any:
     """A numba intrinsic ``call(addr, *args)`` that calls the C function at ``addr`` with arguments of the
@@ -113,6 +140,8 @@ try:
     call_ppp = _caller("v", "ppp")  # mj_fullM(m, d, dst)
     call_ppii = _caller("v", "ppii")  # mj_forwardSkip(m, d, skipstage, skipsensor)
     call_pppd = _caller("v", "pppd")  # mj_integratePos(m, qpos, qvel, dt)
+    call_ppppi = _caller("v", "ppppi")  # mj_jacSite(m, d, jacp, jacr, site)
+    call_pppppi = _caller("v", "pppppi")  # mj_jacDot(m, d, jacp, jacr, point, body)
     call_force = _caller("v", "pdllpppp")  # a batch face's force(row, t, nq, nv, q, v, M, out)
     call_switch = _caller("l", "pllppp")  # switch(row, nq, nv, q, v, out) -> m
     call_select = _caller("v", "pllpp")  # select(row, nq, nv, q, v)

@@ -110,6 +110,59 @@ def _MDOT_FUNCTIONS() -> tuple[int, ...] | None:
     return mjc.addresses("mj_integratePos", "mj_kinematics", "mj_comPos", "mj_tendon", "mj_makeM", "mj_fullM")
 
 
+def _forces_py(
+    m: int, d: int, dv: Any, fns: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.ndarray, need_mass: bool,
+    M: np.ndarray, f: np.ndarray,
+) -> None:  # fmt: skip
+    """:meth:`System.evaluate` compiled: f = tau + passive + actuator - bias at (q, v) (q coordinates), and
+    M when ``need_mass``, by the same libmujoco calls on the MjData at ``d`` whose arrays are ``dv`` =
+    (qpos, qvel, qfrc_applied, qfrc_bias, qfrc_passive, qfrc_actuator); ``fns`` is :func:`eqv.mjc.table`."""
+    qpos, qvel, applied, bias, passive, act = dv
+    qpos[:] = q
+    qvel[:] = v
+    applied[:] = tau
+    mjc.call_pp(fns[mjc.KINEMATICS], m, d)
+    mjc.call_pp(fns[mjc.COM_POS], m, d)
+    mjc.call_pp(fns[mjc.TENDON], m, d)
+    mjc.call_pp(fns[mjc.TRANSMISSION], m, d)
+    if need_mass:
+        mjc.call_pp(fns[mjc.MAKE_M], m, d)
+        mjc.call_ppp(fns[mjc.FULL_M], m, d, M.ctypes.data)
+    mjc.call_pp(fns[mjc.FWD_VELOCITY], m, d)
+    mjc.call_pp(fns[mjc.FWD_ACTUATION], m, d)
+    for i in range(f.shape[0]):
+        f[i] = applied[i] + passive[i] + act[i] - bias[i]
+    applied[:] = 0.0
+
+
+def _site_rows_py(
+    m: int, d: int, sv: Any, fns: np.ndarray, q: np.ndarray, v: np.ndarray, sites: np.ndarray, jp: np.ndarray,
+    A: np.ndarray, Ad: np.ndarray, g: np.ndarray,
+) -> None:  # fmt: skip
+    """:meth:`System.site_rows` compiled, on the MjData at ``d`` whose arrays are ``sv`` = (qpos, qvel,
+    site_xpos raveled); ``sites`` rows are (site id, axis, body id), ``jp`` a (3, nv) scratch."""
+    qpos, qvel, site_xpos = sv
+    qpos[:] = q
+    qvel[:] = v
+    mjc.call_pp(fns[mjc.KINEMATICS], m, d)
+    mjc.call_pp(fns[mjc.COM_POS], m, d)
+    mjc.call_pp(fns[mjc.COM_VEL], m, d)
+    for r in range(sites.shape[0]):
+        sid, axis, body = sites[r, 0], sites[r, 1], sites[r, 2]
+        mjc.call_ppppi(fns[mjc.JAC_SITE], m, d, jp.ctypes.data, 0, sid)
+        A[r, :] = jp[axis]
+        mjc.call_pppppi(fns[mjc.JAC_DOT], m, d, jp.ctypes.data, 0, site_xpos[3 * sid :].ctypes.data, body)
+        Ad[r, :] = jp[axis]
+        g[r] = site_xpos[3 * sid + axis]
+
+
+try:
+    _forces_kernel: Any = _numba.njit(cache=True, nogil=True)(_forces_py)
+    _site_rows_kernel: Any = _numba.njit(cache=True, nogil=True)(_site_rows_py)
+except NameError:  # pragma: no cover  (no numba)
+    _forces_kernel = _site_rows_kernel = None
+
+
 def _as_model(model: mujoco.MjModel | mujoco.MjSpec | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
     """A private MjModel: a copy of a given MjModel, or compiled from a spec, name or path."""
     if isinstance(model, System):
@@ -173,6 +226,7 @@ class System:
         self.T = _models.theta_map(self.model)
         self._scratch = mujoco.MjData(self.model)
         self._qs = np.zeros(self.nq)
+        self._context: tuple[Any, ...] | None = None  # kernel_context(), built on first use
         self.quaternion_addresses = _quaternion_addresses(self.model)
         self._qdot_maps = _qdot_maps(self.model)
         self.X, self.Xi = self._velocity_coordinates(coords)
@@ -288,6 +342,20 @@ class System:
             acc += coef * self._mass_at(qs)
         Md = acc * (speed / (12.0 * h))
         return 0.5 * (Md + Md.T)
+
+    def kernel_context(self) -> tuple[Any, ...] | None:
+        """What a compiled kernel needs to query this System without Python: ``(m, d, s, dv, sv, fns)``,
+        the addresses of the model, the private data and the scratch data, the data's arrays (qpos, qvel,
+        qfrc_applied, qfrc_bias, qfrc_passive, qfrc_actuator) and the scratch's (qpos, qvel, site_xpos
+        raveled) as views, and :func:`eqv.mjc.table`. None without numba or the library."""
+        if _forces_kernel is None or mjc.table() is None:  # pragma: no cover
+            return None
+        if self._context is None:
+            d, s = self.data, self._scratch
+            dv = (d.qpos, d.qvel, d.qfrc_applied, d.qfrc_bias, d.qfrc_passive, d.qfrc_actuator)
+            sv = (s.qpos, s.qvel, s.site_xpos.reshape(-1))
+            self._context = (int(self.model._address), int(d._address), int(s._address), dv, sv, mjc.table())
+        return self._context
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """MuJoCo's ``qfrc_bias`` c(q, v): Coriolis, centripetal and gravity (no springs)."""

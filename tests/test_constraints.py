@@ -162,3 +162,75 @@ def test_compiled_rates_refuse_dependent_constraints(forked):
     con.set_reference(q)
     with pytest.raises(ValueError, match="linearly dependent"):
         eq.crates(0.0, q, y)
+
+
+def _python_step(model, t, q, y, h):
+    """The Python path of a model's fixed step: rk4_step (stage by stage through rhs), then after_step."""
+    from eqv.sim import rk4_step
+
+    q1, y1 = rk4_step(model, t, q, y, h)
+    return q1, model.after_step(t + h, q1, y1)
+
+
+@pytest.mark.parametrize("coords", ["theta", "q"])
+@pytest.mark.parametrize("case", ["direct", "eigen", "eigen-baumgarte", "eigen-near", "dae", "dae-baumgarte"])
+def test_compiled_steps_are_the_python_steps_bit_for_bit(coords, case):
+    # ConstrainedEQVModel.step and DAEModel.step (one compiled call per RK4 step, MuJoCo's evaluations
+    # included) against rk4_step + after_step through the Python rhs, over 200 steps: the same bits.
+    # "near" makes every pair near-equal (eps = 10): the (3.33) fallback extrapolates Omega from the
+    # accepted states and every step ends with a re-sweep.
+    mech = System("forked_chain", coords=coords)
+    con = cs.Pfaffian(mech)
+    q0, v0 = mech.initial_state()
+    gains = {"alpha": 2.0, "beta": 3.0} if case.endswith("baumgarte") else {}
+    make = (
+        (lambda: cs.DAEModel(mech, con, **gains))
+        if case.startswith("dae")
+        else (
+            lambda: cs.ConstrainedEQVModel(
+                mech, con, delta=case.split("-")[0], eps=10.0 if case.endswith("near") else ef.OMEGA_EPS, **gains
+            )
+        )
+    )
+    fast, slow = make(), make()
+    y0 = fast.initial(q0, v0)
+    slow.initial(q0, v0)
+    assert cs._compiled_context(mech, None, con) is not None  # the compiled steps apply
+    qa, ya, qb, yb = q0, y0, q0, y0
+    for k in range(200):
+        t = k * 0.01
+        qa, ya = fast.step(t, qa, ya, 0.01)
+        qb, yb = _python_step(slow, t, qb, yb, 0.01)
+        assert np.array_equal(qa, qb) and np.array_equal(ya, yb), f"step {k}"
+    if case.endswith("near"):
+        assert fast.branch_steps == slow.branch_steps == 200
+        assert all(ta == tb and np.array_equal(Oa, Ob) for (ta, Oa), (tb, Ob) in zip(fast._hist, slow._hist))
+
+
+def test_compiled_step_failure_is_the_python_error(forked):
+    # a step the kernel cannot finish (here S_Delta <= 0) is taken again by the Python path: its error
+    mech, con = forked
+    q0, v0 = mech.initial_state()
+    eq = cs.ConstrainedEQVModel(mech, con, delta="eigen")
+    y = eq.initial(q0, v0)
+    y[-1] = -y[-1]
+    with pytest.raises(cs.SimulationError, match="S_Delta lost positivity"):
+        eq.step(0.0, q0, y, 0.01)
+    y = eq.initial(q0, v0)
+    y[mech.nv * (mech.nv + 1)] = np.nan  # S_1
+    with pytest.raises(cs.SimulationError, match="non-finite or lost positive S"):
+        eq.step(0.0, q0, y, 0.01)
+
+
+def test_compiled_steps_do_not_apply_with_a_controller(forked):
+    # a controller is a Python call per stage: the models take the Python path (and its result)
+    mech, con = forked
+    q0, v0 = mech.initial_state()
+    law = lambda t, q, v: -0.5 * v  # noqa: E731
+    assert cs._compiled_context(mech, law, con) is None
+    eq, ref = cs.ConstrainedEQVModel(mech, con, law), cs.ConstrainedEQVModel(mech, con, law)
+    y0 = eq.initial(q0, v0)
+    ref.initial(q0, v0)
+    qa, ya = eq.step(0.0, q0, y0, 0.01)
+    qb, yb = _python_step(ref, 0.0, q0, y0, 0.01)
+    assert np.array_equal(qa, qb) and np.array_equal(ya, yb)
