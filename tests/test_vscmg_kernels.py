@@ -226,3 +226,69 @@ def test_recorded_terms_match_reference(plant) -> None:  # type: ignore[no-untyp
         _close(h_s, gs.T @ (par.I_Ws * Om))
         _close(h_g, gg.T @ (par.J_g * gd))
         _close(tq, I_tot @ wd + np.cross(w, I_tot @ w))
+
+
+def _loop_laws(plant):  # type: ignore[no-untyped-def]
+    from eqv.lab.studies.chapter4 import TABLE_4_1 as p
+    from eqv.vscmg.closed_loop import null_law
+
+    par = plant.params
+    gains = {k: p[k] for k in ("K", "P", "Ws0", "Wg", "mu")}
+    return {
+        "velocity": velocity_law(par, **gains),
+        "acceleration": acceleration_law(par, K_gd=1.0, **gains),
+        "cmg": cmg_law(par, K=p["K"], P=p["P"], alpha0=0.01, O0=0.2, dP0=1.0),
+        "null": null_law(
+            par,
+            kind="cmg",
+            Omega_f=np.full(par.N, 14.4),
+            gamma_f=np.zeros(par.N),
+            Ws=1.0,
+            Wg=1.0,
+            k_e=0.5,
+            a_RW=1,
+            a_CMG=1,
+            alpha0=0.01,
+        ),  # fmt: skip
+    }
+
+
+@pytest.mark.parametrize("kind", kernels.FACE_KINDS)
+def test_steering_face_is_the_scalar_law_bit_for_bit(plant, kind) -> None:  # type: ignore[no-untyped-def]
+    # SteeringLoop's compiled batch face (law, servo and mixed dynamics in one C function, M, qfrc_bias and
+    # qfrc_passive from the kernel) against the same loop called from Python at every stage (a lambda has
+    # no face): the same bits over 300 steps, single run and in a batch of two
+    from eqv.lab.studies.chapter4 import NUMERICS
+    from eqv.lab.studies.chapter4 import TABLE_4_1 as p
+    from eqv.sim import simulate, simulate_batch
+    from eqv.vscmg.closed_loop import SteeringLoop, start_state
+
+    law = _loop_laws(plant)[kind]
+    q0, v0 = start_state(
+        plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=np.radians(p["gamma0_deg"]),
+        Omega0=np.full(plant.params.N, p["Omega0"]),
+    )  # fmt: skip
+    loop = SteeringLoop(plant, law, NUMERICS["servo_gain"])
+    assert loop.compiled_batch() is not None
+    kw = dict(t_final=3.0, dt=0.01, record_every=5)
+    fast = simulate(plant.system, loop, q0=q0, v0=v0, **kw)
+    slow = simulate(plant.system, lambda t, q, v: loop(t, q, v), q0=q0, v0=v0, **kw)
+    for key in ("q", "v", "tau"):
+        assert np.array_equal(fast[key], slow[key]), key
+    V = np.stack([v0, v0 + 1e-3])
+    pair = simulate_batch(plant.system, loop, q0=np.stack([q0, q0]), v0=V, **kw)
+    assert np.array_equal(pair[0]["q"], fast["q"])
+    alone = simulate(plant.system, lambda t, q, v: loop(t, q, v), q0=q0, v0=V[1], **kw)
+    assert np.array_equal(pair[1]["v"], alone["v"])
+
+
+def test_steering_face_failure_names_the_singular_matrix(plant) -> None:  # type: ignore[no-untyped-def]
+    # every column weighted 0: [Q][W][Q]^T = 0 at the first stage; the face cannot raise, so it flags its
+    # row and returns NaN, and the run fails with the reason
+    from eqv.sim import simulate
+    from eqv.vscmg.closed_loop import SteeringLoop
+
+    law = velocity_law(plant.params, K=1.0, P=1.0, Ws0=0.0, Wg=0.0, mu=0.0)
+    q0, v0 = plant.sc.state_to_mujoco(np.zeros(3), np.zeros(3), np.zeros(4), np.zeros(4), np.full(4, 10.0))
+    with pytest.raises(Exception, match="singular"):
+        simulate(plant.system, SteeringLoop(plant, law, 10.0), q0=q0, v0=v0, t_final=0.1, dt=0.01)

@@ -16,7 +16,15 @@ from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.sim.batch_law import _is_batch_law, _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
-from eqv.sim.kernel import _RK4_B, _one_stage_kernel, forces_kernel, fused_batch_kernel
+from eqv.sim.kernel import (
+    _RK4_B,
+    READS_DYNAMICS,
+    READS_M,
+    READS_NOTHING,
+    _one_stage_kernel,
+    forces_kernel,
+    fused_batch_kernel,
+)
 from eqv.sim.plants import checked_force
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
 from eqv.system import System
@@ -196,11 +204,11 @@ class _CompiledRuns:
     location included: the runs split into one chunk per thread, each chunk one call of
     :func:`eqv.sim.kernel.fused_batch_kernel` on the thread's own MjData (numba releases the GIL)."""
 
-    def __init__(self, plant: "BatchPlant", kern: Any, face: Any, reads_M: bool, threads: int) -> None:
+    def __init__(self, plant: "BatchPlant", kern: Any, face: Any, reads: int, threads: int) -> None:
         import os
 
         eng: _BatchEngine | _DataEngine = plant.engine
-        self.kern, (fwd, ipos, fwdpos, fullM) = kern
+        self.kern, (fwd, ipos, fwdpos, fullM, fwdvel) = kern
         # force, switch, select (their addresses) and the runs' parameter rows
         self.face = (*(mjc.address(f) for f in face[:3]), face[3])
         self.models, model_of = eng.models_of_runs()  # kept alive: the kernel holds their addresses
@@ -212,7 +220,7 @@ class _CompiledRuns:
         warmstart = eng.warmstart if warm else np.zeros((0, 0))
         self.mj = [
             (int(d._address), d.qpos, d.qvel, d.qacc, d.qfrc_applied, d.qacc_warmstart, warmstart, warm, fwd, ipos)
-            + (reads_M, fwdpos, fullM, np.zeros((plant.nv, plant.nv)))
+            + (reads, fwdpos, fullM, np.zeros(plant.nv * (plant.nv + 2)), fwdvel, d.qfrc_bias, d.qfrc_passive)
             for d in self.datas
         ]
         self.work = [np.zeros((11, max(plant.nq, plant.nv))) for _ in range(self.threads)]
@@ -270,6 +278,14 @@ class _CompiledRuns:
                 f.result()
         return out
 
+
+#: The MjData fields a batch face is given at each stage, by what it reads (a law whose ``needs`` are
+#: among them can be stepped by its face).
+_FACE_GIVES: dict[int, tuple[str, ...]] = {
+    READS_NOTHING: (),
+    READS_M: ("M",),
+    READS_DYNAMICS: ("M", "qfrc_bias", "qfrc_passive"),
+}
 
 _POOL: Any = None
 #: Fewest runs a thread of the compiled steps takes (a chunk of ~32 rigid-body steps is ~0.3 ms,
@@ -350,21 +366,26 @@ class BatchPlant:
         self._fields = (
             tuple(dict.fromkeys(self.needs + ("M", "qfrc_bias", "qfrc_passive"))) if self._smooth else self.needs
         )
-        # the law's compiled batch face (one that reads nothing but q, v and perhaps M): the steps of
-        # _CompiledRuns on their own threads; the Batch then only forwards the recorded states
+        # the law's compiled batch face (one that reads nothing but q, v and perhaps M, or M and the bias
+        # and passive forces): the steps of _CompiledRuns on their own threads; the Batch then only
+        # forwards the recorded states
         face_law = law
         if isinstance(law, _ScalarLaws) and len(law.laws) == 1 and _is_batch_law(law.laws[0]):
             face_law = law.laws[0]  # one run: the law's batch face steps and records it
         get_face = None
-        reads_M = bool(getattr(face_law, "face_reads_M", False))
-        needs = tuple(getattr(face_law, "needs", ()) or ())
-        if face_law is not None and needs in ((), ("M",) if reads_M else ()):  # the kernel gives q, v, M
+        reads = (
+            READS_DYNAMICS
+            if getattr(face_law, "face_reads_dynamics", False)
+            else (READS_M if getattr(face_law, "face_reads_M", False) else READS_NOTHING)
+        )
+        needs = set(getattr(face_law, "needs", ()) or ())
+        if face_law is not None and needs <= set(_FACE_GIVES[reads]):  # what the kernel gives the face
             get_face = getattr(face_law, "compiled_batch", None)
         if get_face is not None and face_law is not law:
             face_law.start(1)
         face = get_face() if get_face is not None else None
         kern = None if face is None else fused_batch_kernel()
-        compiled = None if face is None or kern is None else (kern, face, reads_M)
+        compiled = None if face is None or kern is None else (kern, face, reads)
         self._face_law = face_law if compiled is not None else None
         use_data = engine == "data" or (engine == "auto" and n == 1 and models is None and threads == 1)
         if use_data:

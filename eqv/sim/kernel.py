@@ -25,8 +25,9 @@ def _mujoco_c() -> Any:
 
 
 def _mujoco_position() -> Any:
-    """The addresses of libmujoco's ``mj_fwdPosition`` and ``mj_fullM``, for batch faces that read M; or None."""
-    return mjc.addresses("mj_fwdPosition", "mj_fullM")
+    """The addresses of libmujoco's ``mj_fwdPosition``, ``mj_fullM`` and ``mj_fwdVelocity``, for batch
+    faces that read M (and the bias and passive forces); or None."""
+    return mjc.addresses("mj_fwdPosition", "mj_fullM", "mj_fwdVelocity")
 
 
 def _correct_one(out: np.ndarray, v: np.ndarray, dv: np.ndarray, va: int, h: float) -> None:
@@ -122,7 +123,8 @@ MAX_SWITCHES = 8
 #: C signatures of a law's batch face (``numba.cfunc``; ``row`` points at run r's row of the law's
 #: per-run parameters, float64, which ``select`` may write; q, v, out are float64 arrays of nq, nv):
 #: ``force(row, t, nq, nv, q, v, M, out)`` writes the generalised force on the run's selected branches
-#: (``M``: the dense mass matrix at q, nv x nv, for a face that reads it, else not to be read),
+#: (``M``: for a face that reads it, the dense mass matrix at q, nv x nv row-major, followed for a face
+#: that reads the dynamics by MuJoCo's qfrc_bias and qfrc_passive there, nv each; else not to be read),
 #: ``switch(row, nq, nv, q, v, out) -> m`` the m <= MAX_SWITCHES components of its switch function,
 #: ``select(row, nq, nv, q, v)`` selects its branches at (q, v). The kernels call them by address
 #: (:func:`eqv.mjc.call_force` and its siblings).
@@ -152,6 +154,30 @@ def no_switches() -> tuple[Any, Any] | None:
     return switch.ctypes, select.ctypes
 
 
+#: What a batch face reads besides (q, v) (``face_reads_M``, ``face_reads_dynamics`` of the law):
+#: nothing, M, or M with MuJoCo's qfrc_bias and qfrc_passive.
+READS_NOTHING, READS_M, READS_DYNAMICS = 0, 1, 2
+
+
+def _face_inputs_py(mj: Any, m: int) -> int:
+    """Evaluate what the face reads at the MjData's state into its buffer (mj[-4]): M (nv x nv, row-major;
+    ``mj_fwdPosition``, ``mj_fullM``), then qfrc_bias and qfrc_passive (nv each; ``mj_fwdVelocity``) for
+    READS_DYNAMICS. Returns the stage the step's ``mj_forwardSkip`` may skip (mjSTAGE_POS / mjSTAGE_VEL)."""
+    d, reads, fwdpos, fullM, Mbuf, fwdvel, bias, passive = mj[0], mj[10], mj[11], mj[12], mj[13], mj[14], mj[15], mj[16]
+    if reads == READS_NOTHING:
+        return 0
+    mjc.call_pp(fwdpos, m, d)
+    mjc.call_ppp(fullM, m, d, Mbuf.ctypes.data)
+    if reads == READS_M:
+        return 1  # mjSTAGE_POS
+    mjc.call_pp(fwdvel, m, d)
+    nv = bias.shape[0]
+    for j in range(nv):
+        Mbuf[nv * nv + j] = bias[j]
+        Mbuf[nv * nv + nv + j] = passive[j]
+    return 2  # mjSTAGE_VEL
+
+
 def _one_py(
     force: Any,
     row: int,
@@ -171,7 +197,8 @@ def _one_py(
 ) -> int:
     """One RK4 step of run r from (q0, v0) into (qo, vo), the law's force (``force``, its parameter
     row at address ``row``) at the stages; returns -1, or the stage of a non-finite force (in fo)."""
-    d, qpos, qvel, qacc, qfrc, qwarm, warmstart, warm, fwd, ipos, needs_M, fwdpos, fullM, Mbuf = mj
+    d, qpos, qvel, qacc, qfrc, qwarm, warmstart, warm, fwd, ipos = mj[:10]
+    Mbuf = mj[13]
     nq, nv = qpos.shape[0], qvel.shape[0]
     for j in range(nq):
         W[0, j] = q0[j]
@@ -186,10 +213,7 @@ def _one_py(
         skip = 0
         if i == 0 or not hold:
             t = t0 if i == 0 else (t0 + h if i == 3 else t0 + 0.5 * h)
-            if needs_M:  # the position stage, M for the law; the stage's forward skips it
-                mjc.call_pp(fwdpos, m, d)
-                mjc.call_ppp(fullM, m, d, Mbuf.ctypes.data)
-                skip = 1  # mjSTAGE_POS
+            skip = _face_inputs(mj, m)  # M (bias, passive) for the law; the stage's forward skips their stages
             mjc.call_force(
                 force, row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, Mbuf.ctypes.data, qfrc.ctypes.data
             )
@@ -419,7 +443,7 @@ def _forces_py(
     """The law's forces (out, (k, nv)) of the runs ``rows`` at (t, Q, V), on the branches selected there
     (with ``switched``): the evaluation of a recorded state, which continues each run's face state (e.g.
     warm-started factors) as the stages' evaluations do."""
-    d, qpos, qvel, _, qfrc, _, _, _, _, _, needs_M, fwdpos, fullM, Mbuf = mj
+    qpos, qvel, qfrc, Mbuf = mj[1], mj[2], mj[4], mj[13]
     nq, nv = qpos.shape[0], qvel.shape[0]
     for k in range(rows.shape[0]):
         r = rows[k]
@@ -431,9 +455,7 @@ def _forces_py(
             qvel[j] = V[k, j]
         if switched:
             mjc.call_select(select, row, nq, nv, qpos.ctypes.data, qvel.ctypes.data)
-        if needs_M:
-            mjc.call_pp(fwdpos, m, d)
-            mjc.call_ppp(fullM, m, d, Mbuf.ctypes.data)
+        _face_inputs(mj, m)
         mjc.call_force(force, row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, Mbuf.ctypes.data, qfrc.ctypes.data)
         for j in range(nv):
             out[k, j] = qfrc[j]
@@ -441,6 +463,7 @@ def _forces_py(
 
 if _numba is not None:
     _kw: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
+    _face_inputs = _numba.njit(**_kw)(_face_inputs_py)
     _one = _numba.njit(**_kw)(_one_py)
     _signs = _numba.njit(**_kw)(_signs_py)
     _same_signs = _numba.njit(**_kw)(_same_signs_py)
@@ -462,8 +485,9 @@ def fused_batch_kernel() -> Any:
     :data:`FACE_SIGNATURES`), ``params`` (n, width) its per-run rows. For each run of ``rows`` the
     state is loaded into one MjData (``mj`` = its address, qpos, qvel, qacc, qfrc_applied,
     qacc_warmstart views, the runs' warm starts (n, nv), whether to use them, and libmujoco's
-    ``mj_forwardSkip`` / ``mj_integratePos``, whether the face reads M, ``mj_fwdPosition`` / ``mj_fullM``
-    and an (nv, nv) buffer for it) and stepped by :func:`_stage_py`; with ``switched``, a step
+    ``mj_forwardSkip`` / ``mj_integratePos``, what the face reads (READS_*), ``mj_fwdPosition`` / ``mj_fullM``,
+    a buffer of nv * nv + 2 nv for M, bias and passive forces, ``mj_fwdVelocity`` and the qfrc_bias and
+    qfrc_passive views) and stepped by :func:`_stage_py`; with ``switched``, a step
     in which a switch component changes sign is split at the earliest crossing, bracketed to ``tol``
     by the same Illinois iteration as :meth:`~eqv.sim.batch.BatchPlant._bracket` (the same arithmetic,
     run by run). Each run has its step length and start time, and its model (``models[model_of[r]]``,
@@ -472,7 +496,7 @@ def fused_batch_kernel() -> Any:
     non-finite (then ``F[k]`` is that force); ``evals[k]`` counts the law's evaluations.
 
     Everything it calls is an argument typed by its signature, so the kernel is compiled once and
-    cached on disk. Returns ``(steps, (mj_forwardSkip, mj_integratePos, mj_fwdPosition, mj_fullM))``,
+    cached on disk. Returns ``(steps, (mj_forwardSkip, mj_integratePos, mj_fwdPosition, mj_fullM, mj_fwdVelocity))``,
     or None without numba or the C library.
     """
     c, p = _mujoco_c(), _mujoco_position()

@@ -42,6 +42,8 @@ __all__ = [
     "start_state",
     "servo_gamma_ddot",
     "run_mujoco",
+    "SteeringLaw",
+    "SteeringLoop",
     "VelocitySteeringLoop",
 ]
 
@@ -116,6 +118,30 @@ class Command:
 Law = Callable[[VSCMGState], Command]
 
 
+class SteeringLaw:
+    """A law of the factories below: ``law(state) -> Command``, with its parameters also packed for the
+    compiled batch face (:func:`eqv.vscmg.kernels.steering_face`, through :class:`SteeringLoop`).
+
+    Parameters
+    ----------
+    command : callable VSCMGState -> Command
+    kind : str
+        One of :data:`eqv.vscmg.kernels.FACE_KINDS`.
+    params : sequence of float or array
+        The law's parameters in the face's order (frames g_s0, g_t0, J_s first).
+    null_code : int
+        The null-motion kind (``kernels.NULL_KINDS`` index) of a ``"null"`` law.
+    """
+
+    def __init__(self, command: Callable[[VSCMGState], Command], kind: str, params: Sequence[Any], null_code: int = 0):
+        self.command = command
+        self.kind, self.null_code = kernels.FACE_KINDS.index(kind), int(null_code)
+        self.params = np.concatenate([np.asarray(p, dtype=float).ravel() for p in params])
+
+    def __call__(self, st: VSCMGState) -> Command:
+        return self.command(st)
+
+
 def velocity_law(
     params: VSCMGParams,
     *,
@@ -152,7 +178,7 @@ def velocity_law(
         )
         return Command(Od, L_r, L_a, delta, O, gamma_dot=gd, extra={"W_s": W_s})
 
-    return law
+    return SteeringLaw(law, "velocity", (gs0, gt0, Js, K, Pm, w0, wg, mu_, hb))
 
 
 def _steering_gains(
@@ -204,7 +230,7 @@ def acceleration_law(
         )
         return Command(Od, L_r, L_a, delta, O, gamma_ddot=gdd, extra={"gamma_dot_d": gd_d})
 
-    return law
+    return SteeringLaw(law, "acceleration", (gs0, gt0, Js, gg, Jt, Jg, K, Pm, kgd, w0, wg, mu_, hb))
 
 
 def cmg_law(
@@ -237,7 +263,7 @@ def cmg_law(
         )
         return Command(np.zeros(n), L_r, L_a, delta, O, gamma_dot=gd, extra={"alpha": alpha, "dP": dP})
 
-    return law
+    return SteeringLaw(law, "cmg", (gs0, gt0, Js, K, Pd, a0, o0, dp0, hb))
 
 
 def null_law(
@@ -298,7 +324,7 @@ def null_law(
         )
         return Command(Od, zero3, L_a, delta, 0.0, gamma_dot=gd, extra={"null_residual": residual})
 
-    return law
+    return SteeringLaw(law, "null", (gs0, gt0, Js, w, Om_f, g_f, *consts), null_code=code)
 
 
 # ----------------------------------------------------------------------------- running a law on MuJoCo
@@ -395,10 +421,7 @@ def run_mujoco(
         par.I_Ws,
     )
 
-    def controller(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        st = sc.state_of(q, v)  # the loop's states: finite float arrays (a non-finite force fails the run)
-        cmd = law(st)
-        return sc.motor_forces(q, v, servo_gamma_ddot(cmd, st, k), cmd.Omega_dot)[0]
+    controller = SteeringLoop(plant, law, k)
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
         st = sc.state_of(q, v)
@@ -451,8 +474,66 @@ def run_mujoco(
     return {k_: v_ for k_, v_ in traj.arrays().items() if k_ not in ("q", "v", "tau")}
 
 
+# ----------------------------------------------------------------------------- laws as MuJoCo controllers
+class SteeringLoop:
+    """A law closed around the MuJoCo spacecraft: the gimbal-rate servo (:func:`servo_gamma_ddot`) and the
+    motor torques of the mixed dynamics (:meth:`SpacecraftVSCMG.motor_forces`) at each RK4 stage.
+
+    Called as ``loop(t, q, v)`` it is the scalar law :func:`run_mujoco` steps; as a batch law
+    (``start``/``batch``) it evaluates the runs one by one. A :class:`SteeringLaw` has a compiled batch
+    face (:meth:`compiled_batch`: the same arithmetic in one C function, with M, qfrc_bias and
+    qfrc_passive from the kernel), which steps and records single runs and batches alike.
+
+    Parameters
+    ----------
+    plant : Plant
+    law : Law
+    servo_gain : float
+        k_servo (1/s).
+    """
+
+    needs: tuple[str, ...] = ()
+    #: The compiled face reads M, qfrc_bias and qfrc_passive (:data:`eqv.sim.kernel.READS_DYNAMICS`).
+    face_reads_dynamics = True
+
+    def __init__(self, plant: Plant, law: Law, servo_gain: float) -> None:
+        self.sc, self.law, self.k_servo = plant.sc, law, float(servo_gain)
+        self._n = 1
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        st = self.sc.state_of(q, v)  # the loop's states: finite float arrays (a non-finite force fails the run)
+        cmd = self.law(st)
+        return self.sc.motor_forces(q, v, servo_gamma_ddot(cmd, st, self.k_servo), cmd.Omega_dot)[0]
+
+    def start(self, n: int) -> None:
+        self._n = int(n)
+
+    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        ts = np.broadcast_to(np.asarray(t, dtype=float), (len(ids),))
+        return np.array([self(float(ts[i]), q[i], v[i]) for i in range(len(ids))]).reshape(len(ids), -1)
+
+    def compiled_batch(self) -> tuple[Any, Any, Any, np.ndarray] | None:
+        """``(force, switch, select, rows)`` for :func:`eqv.sim.kernel.fused_batch_kernel`: the C function
+        :func:`eqv.vscmg.kernels.steering_face` (no switches) and the runs' rows
+        (:func:`eqv.vscmg.kernels.face_row`); None for a law that is not a :class:`SteeringLaw`."""
+        from eqv.sim.kernel import no_switches
+
+        face, none, law = kernels.steering_face(), no_switches(), self.law
+        if face is None or none is None or not isinstance(law, SteeringLaw):
+            return None
+        sc = self.sc
+        row = kernels.face_row(
+            law.kind, law.null_code, law.params, self.k_servo, (sc.gimbal_qpos, sc.gimbal_dofs, sc.wheel_dofs)
+        )
+        return (face, *none, np.tile(row, (self._n, 1)))
+
+    def face_failure(self, row: np.ndarray) -> str | None:
+        """Why the compiled face failed for a run (its row), or None."""
+        return kernels.face_failure(row)
+
+
 # ----------------------------------------------------------------------------- batched velocity steering
-class VelocitySteeringLoop:
+class VelocitySteeringLoop(SteeringLoop):
     """VSCMG velocity steering (4.69) with the gimbal-rate servo, as a batch law of
     :func:`eqv.sim.simulate_batch` (and a scalar law ``(t, q, v) -> tau``).
 
@@ -462,7 +543,8 @@ class VelocitySteeringLoop:
     ``gamma_ddot = k (gamma_dot_cmd - gamma_dot)``, and the motor torques that realise the commanded
     accelerations with the hub free, from MuJoCo's M, bias and passive forces at the same state (the
     mixed dynamics of :meth:`SpacecraftVSCMG.mixed_dynamics`), all as numpy over the run axis (one
-    batched 3x3 and one 6x6 solve per stage).
+    batched 3x3 and one 6x6 solve per stage). Where numba is present the runs are stepped by the compiled
+    face of :class:`SteeringLoop` instead (the scalar law's arithmetic); :meth:`batch` is the numpy path.
 
     Parameters
     ----------
@@ -473,7 +555,7 @@ class VelocitySteeringLoop:
         k_servo (1/s).
     """
 
-    needs = ("M", "qfrc_bias", "qfrc_passive")
+    needs = ("M", "qfrc_bias", "qfrc_passive")  # the numpy batch; the compiled face reads the same
 
     def __init__(
         self,
@@ -487,23 +569,13 @@ class VelocitySteeringLoop:
         servo_gain: float,
         h_bar: float = 1.0,
     ) -> None:
-        sc, par = plant.sc, plant.params
-        self.sc, self.params = sc, par
-        self.n = par.N
+        par = plant.params
+        super().__init__(plant, velocity_law(par, K=K, P=P, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar), servo_gain)
+        self.params, self.n = par, par.N
         self.K, self.P = float(K), np.broadcast_to(np.asarray(P, float), (3,)).copy()
         self.Ws0 = np.broadcast_to(np.asarray(Ws0, float), (self.n,)).copy()
         self.Wg = np.broadcast_to(np.asarray(Wg, float), (self.n,)).copy()
-        self.mu, self.k_servo, self.h_bar = float(mu), float(servo_gain), float(h_bar)
-        self._scalar = velocity_law(par, K=K, P=P, Ws0=Ws0, Wg=Wg, mu=mu, h_bar=h_bar)
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The single-run law (the closure :func:`run_mujoco` builds), for comparison and B = 1."""
-        st = self.sc.state_of(q, v)
-        cmd = self._scalar(st)
-        return self.sc.motor_forces(q, v, servo_gamma_ddot(cmd, st, self.k_servo), cmd.Omega_dot)[0]
-
-    def start(self, n: int) -> None:
-        pass
+        self.mu, self.h_bar = float(mu), float(h_bar)
 
     def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
         sc, par, N = self.sc, self.params, self.n

@@ -12,6 +12,7 @@ Frames are rows, as in :func:`eqv.vscmg.model.gimbal_frames`: ``g_s0``, ``g_t0``
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -34,6 +35,10 @@ __all__ = [
     "null_command",
     "recorded_terms",
     "NULL_KINDS",
+    "FACE_KINDS",
+    "face_row",
+    "face_failure",
+    "steering_face",
 ]
 
 _SINGULAR = (
@@ -508,3 +513,104 @@ hub_state = _compile(_hub_state)
 velocity_level_rates = _compile(_velocity_level_rates)
 null_command = _compile(_null_command)
 recorded_terms = _compile(_recorded_terms)
+
+
+# ----------------------------------------------------------------------------- the laws' batch face
+#: Law kinds of a face row (the factories of :mod:`eqv.vscmg.closed_loop`).
+FACE_KINDS = ("velocity", "acceleration", "cmg", "null")
+#: Head of a face row: width, kind, N, servo gain, null-motion code, error flag.
+FACE_HEAD = 6
+
+
+def face_row(
+    kind: int, null_code: int, law_params: np.ndarray, servo_gain: float, dofs: tuple[np.ndarray, ...]
+) -> np.ndarray:
+    """One run's row of :func:`steering_face`: the head, the gimbal qpos / gimbal dof / wheel dof indices
+    (N each), then the law's packed parameters (frames g_s0, g_t0 (N, 3), J_s, and its gains)."""
+    n = len(dofs[0])
+    body = np.concatenate([np.asarray(x, dtype=float).ravel() for x in (*dofs, law_params)])
+    head = np.array([FACE_HEAD + body.size, kind, n, float(servo_gain), null_code, 0.0])
+    return np.concatenate([head, body])
+
+
+def face_failure(row: np.ndarray) -> str | None:
+    """Why :func:`steering_face` failed for a run (its row's error flag), or None."""
+    return f"{_SINGULAR} (or another singular solve), in the law's compiled face" if row[5] != 0.0 else None
+
+
+def _take(row: np.ndarray, o: int, k: int) -> np.ndarray:
+    return row[o : o + k].copy()
+
+
+if _numba is not None:
+    _take = _numba.njit(cache=True, inline="always")(_take)
+
+
+def _steering_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face's force of a steering law with the gimbal-rate servo and the mixed dynamics: the
+    arithmetic of :class:`eqv.vscmg.closed_loop.SteeringLoop` called as a scalar law (``state_of``, the
+    law's compiled command, ``servo_gamma_ddot``, ``motor_forces`` with M, qfrc_bias and qfrc_passive from
+    the kernel). A law that raises (a singular [Q][W][Q]^T) sets the row's error flag and a NaN force."""
+    width = int(_numba.carray(row_p, (FACE_HEAD,), np.float64)[0])
+    row = _numba.carray(row_p, (width,), np.float64)
+    q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
+    buf, out = _numba.carray(M_p, (nv * (nv + 2),), np.float64), _numba.carray(out_p, (nv,), np.float64)
+    kind, n, k, code = int(row[1]), int(row[2]), row[3], int(row[4])
+    M = buf[: nv * nv].copy().reshape((nv, nv))
+    net = np.empty(nv)
+    for j in range(nv):
+        net[j] = buf[nv * nv + nv + j] - buf[nv * nv + j]  # passive - bias
+    o = FACE_HEAD
+    gq = _take(row, o, n).astype(np.int64)
+    gdof = _take(row, o + n, n).astype(np.int64)
+    wdof = _take(row, o + 2 * n, n).astype(np.int64)
+    o += 3 * n
+    gs0, gt0 = _take(row, o, 3 * n).reshape((n, 3)), _take(row, o + 3 * n, 3 * n).reshape((n, 3))
+    Js = _take(row, o + 6 * n, n)
+    o += 7 * n
+    sigma, omega = hub_state(q, v)
+    gamma, gamma_dot, Omega = q[gq], v[gdof], v[wdof]
+    try:
+        if kind == 0:  # velocity_law (4.69)
+            P, w0, wg = _take(row, o + 1, 9).reshape((3, 3)), _take(row, o + 10, n), _take(row, o + 10 + n, n)
+            mu, hb = row[o + 10 + 2 * n], row[o + 11 + 2 * n]
+            res = velocity_command(gs0, gt0, Js, row[o], P, w0, wg, mu, hb, sigma, omega, gamma, Omega)
+            Od, gdd = res[0], k * (res[1] - gamma_dot)  # servo_gamma_ddot
+        elif kind == 1:  # acceleration_law (4.83)
+            gg, Jt, Jg = _take(row, o, 3 * n).reshape((n, 3)), _take(row, o + 3 * n, n), _take(row, o + 4 * n, n)
+            o += 5 * n
+            P, kgd = _take(row, o + 1, 9).reshape((3, 3)), row[o + 10]
+            w0, wg, mu, hb = _take(row, o + 11, n), _take(row, o + 11 + n, n), row[o + 11 + 2 * n], row[o + 12 + 2 * n]
+            res2 = acceleration_command(
+                gs0, gt0, gg, Js, Jt, Jg, row[o], P, kgd, w0, wg, mu, hb, sigma, omega, gamma, gamma_dot, Omega
+            )
+            Od, gdd = res2[0], res2[1]
+        elif kind == 2:  # cmg_law (4.92)-(4.95), wheel speeds held
+            Pd = _take(row, o + 1, 3)
+            res3 = cmg_command(
+                gs0, gt0, Js, row[o], Pd, row[o + 4], row[o + 5], row[o + 6], row[o + 7], sigma, omega, gamma, Omega
+            )
+            Od, gdd = np.zeros(n), k * (res3[0] - gamma_dot)
+        else:  # null_law (4.91)
+            w, Om_f, g_f = _take(row, o, 2 * n), _take(row, o + 2 * n, n), _take(row, o + 3 * n, n)
+            c = row[o + 4 * n : o + 4 * n + 5]
+            res4 = null_command(code, gs0, gt0, Js, w, Om_f, g_f, c[0], c[1], c[2], c[3], c[4], omega, gamma, Omega)
+            Od, gdd = res4[0], k * (res4[1] - gamma_dot)
+        f, _ = mixed_qfrc(M, net, gdof, wdof, gdd, Od)
+        for j in range(nv):
+            out[j] = f[j]
+    except Exception:  # noqa: BLE001  (a C function cannot raise: the kernel fails the run by the NaN)
+        row[5] = 1.0
+        for j in range(nv):
+            out[j] = np.nan
+
+
+@functools.lru_cache(maxsize=1)
+def steering_face() -> Any:
+    """The steering laws' batch-face force (a ctypes function, compiled and cached on first use), or None
+    without numba. It reads M, qfrc_bias and qfrc_passive (``face_reads_dynamics``)."""
+    if _numba is None:  # pragma: no cover
+        return None
+    from eqv.sim.kernel import FACE_SIGNATURES
+
+    return _numba.cfunc(FACE_SIGNATURES["force"], cache=True)(_steering_force_py).ctypes
