@@ -371,7 +371,7 @@ register(
 register(
     Study(
         name="mrp-saturated",
-        cost=19.0,  # s on the 2-core development machine (scheduling only)
+        cost=5.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 40.0},
         ref="2.3.4.2, Fig 2.6",
         summary="saturated MRP law (2.88), u_max = 1 N m: tumbles, saturation, Vdot > 0 intervals",

@@ -549,7 +549,7 @@ register(
 register(
     Study(
         name="two-link",
-        cost=8.0,  # s on the 2-core development machine (scheduling only)
+        cost=6.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 2.0},
         ref="3.5.1, Table 3.1, Figs 3.3-3.4",
         summary="two-link snap-through: eta-dot vs theta-ddot and energy error of EQV / spectral inverse / LU at fixed RK4 step",
@@ -562,7 +562,7 @@ register(
 register(
     Study(
         name="forked-chain",
-        cost=38.0,  # s on the 2-core development machine (scheduling only)
+        cost=8.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 1.0},
         ref="3.5.2, Table 3.2, Figs 3.5-3.7",
         summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",

@@ -812,7 +812,7 @@ NULL_FIGURES = {
 register(
     Study(
         name="vscmg-velocity",
-        cost=45.0,  # s on the 2-core development machine (scheduling only)
+        cost=9.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 5.0},
         ref="4.3.1, Table 4.1, Figs 4.4-4.5",
         summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
@@ -825,7 +825,7 @@ register(
 register(
     Study(
         name="vscmg-acceleration",
-        cost=45.0,  # s on the 2-core development machine (scheduling only)
+        cost=7.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 22.0},
         ref="4.2.4, 4.3.1, Fig 4.6",
         summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
@@ -839,7 +839,7 @@ for _case, _spec in NULL_CASES.items():
     register(
         Study(
             name=f"vscmg-null-{_case}",
-            cost=12.0 if _case == 6 else 5.0,  # s on the 2-core development machine (scheduling only)
+            cost=1.0 if _case == 6 else 0.5,  # s on the 2-core development machine (scheduling only)
             quick={"t_final": 4.0},
             ref=f"4.3.2, Fig {_spec['figure']}",
             summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",

@@ -869,7 +869,7 @@ FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="eqv-three-link-large",
-        cost=18.0,  # s on the 2-core development machine (scheduling only)
+        cost=8.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.3, Fig 3.9",
         summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
@@ -883,7 +883,7 @@ register(
 register(
     Study(
         name="eqv-three-link-isolated",
-        cost=10.0,  # s on the 2-core development machine (scheduling only)
+        cost=4.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.4, Fig 3.10",
         summary="three-link, only link 3 moving: EQV feedback decouples the links",
