@@ -33,9 +33,9 @@ import numpy as np
 from eqv import eigenfactors as ef
 from eqv import mjc
 from eqv import models as _models
-from eqv.dynamics import Controller, EQVModel, EQVState, _core, eqv_rates
+from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
 from eqv.errors import InputError, SimulationError
-from eqv.system import MDOT_STEP, System, _forces_kernel, _mass_dot_kernel, _site_rows_kernel
+from eqv.system import MDOT_STEP, System, _forces_kernel, _site_rows_kernel
 
 #: Delta = B B^T is declared singular (linearly dependent constraints) below this reciprocal condition.
 DEPENDENCE_TOL = 1e-12
@@ -341,10 +341,9 @@ def _rows(ctx: Any, q: np.ndarray, v: np.ndarray, Xi: np.ndarray, ident: bool, s
 def _crates(
     ctx: Any, t: float, q: np.ndarray, y: np.ndarray, n: int, md: int, Xi: np.ndarray, ident: bool,
     sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, eps: float, Oh: np.ndarray, th: np.ndarray,
-    nh: int, hdot: float, scratch_q: np.ndarray, jp: np.ndarray,
+    nh: int, hdot: float, jp: np.ndarray,
 ):  # fmt: skip
     """ConstrainedEQVModel.crates compiled (no controller): (v, y-dot, Omega, near, error code)."""
-    m, d, s, dv, sv, fns = ctx
     nb = n * (n + 2)
     none = (np.zeros(n), np.zeros(y.shape[0]), np.zeros((n, n)), False)
     CD, SD = np.zeros((0, 0)), np.zeros(0)
@@ -363,21 +362,7 @@ def _crates(
     for i in range(n):
         if not S[i] > 0:
             return none[0], none[1], none[2], False, _S_LOST
-    v = np.dot(eta / S, C)  # (3.21)
-    if not ident:
-        v = np.dot(Xi, v)
-    Md = np.zeros((n, n))  # System.mass_dot
-    speed = np.sqrt(np.dot(v, v))
-    if speed != 0.0:
-        _mass_dot_kernel(
-            m, s, sv[0], q, v / speed, speed, hdot, scratch_q, Md, fns[mjc.INTEGRATE_POS], fns[mjc.KINEMATICS],
-            fns[mjc.COM_POS], fns[mjc.TENDON], fns[mjc.MAKE_M], fns[mjc.FULL_M],
-        )  # fmt: skip
-    f = np.empty(n)
-    _forces_kernel(m, d, dv, fns, q, v, np.zeros(n), False, Md, f)  # System.evaluate(q, v)["f"]
-    if not ident:
-        Md = np.dot(np.dot(Xi.T, Md), Xi)
-        f = np.dot(Xi.T, f)
+    v, Md, f = _terms(ctx, q, eta, C, S, np.zeros(n), Xi, ident, hdot)  # (3.21), Mdot_x, f_x
     A, Ad, g = _rows(ctx, q, v, Xi, ident, sites, jp)
     err = g - p0
     fb = np.zeros((n, n))  # EQVModel._fallback(t)
@@ -411,14 +396,14 @@ def _constrained_step(
     fns, m = ctx[5], ctx[0]
     V, K = np.empty((4, q.shape[0])), np.empty((4, y.shape[0]))
     qs, ys = q.copy(), y.copy()
-    scratch_q, jp = np.empty(q.shape[0]), np.zeros((3, q.shape[0]))
+    jp = np.zeros((3, q.shape[0]))
     near_any = False
     for st in range(4):
         c = 0.0 if st == 0 else (h if st == 3 else 0.5 * h)
         if st > 0:
             _stage_input(fns, m, q, y, V[st - 1], K[st - 1], h / 2 if st < 3 else h, qs, ys)
         v, yd, Om, near, code = _crates(
-            ctx, t + c, qs, ys, n, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, scratch_q, jp
+            ctx, t + c, qs, ys, n, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
         )
         if code != 0:
             return code, near_any

@@ -33,16 +33,16 @@ RK4 on the configuration manifold, or ``solve_ivp``), with the same recorder and
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import mujoco
 import numpy as np
 import scipy.linalg
 
 from eqv import eigenfactors as ef
+from eqv import mjc
 from eqv.errors import InputError, SimulationError
-from eqv.system import System
+from eqv.system import MDOT_STEP, System, _forces_kernel, _mass_dot_kernel
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -50,9 +50,9 @@ _JNT = mujoco.mjtJoint
 
 
 # ----------------------------------------------------------------------------- EQV right-hand side
-@dataclass(frozen=True)
-class EQVRates:
-    """Everything the EQV right-hand side computes at one state (x coordinates unless noted)."""
+class EQVRates(NamedTuple):
+    """Everything the EQV right-hand side computes at one state (x coordinates unless noted); immutable
+    (a named tuple: built in a third of a frozen dataclass's time, on the right-hand side's hot path)."""
 
     v: np.ndarray  # MuJoCo velocity (q coordinates), the position rate
     w: np.ndarray  # x-velocity C^T S^-1 eta (3.21)
@@ -139,12 +139,53 @@ def _core_py(
     return w, eta_dot, Cd, Sd, Om, mu, near
 
 
+def _terms_py(
+    ctx: Any, q: np.ndarray, eta: np.ndarray, C: np.ndarray, S: np.ndarray, tau: np.ndarray, Xi: np.ndarray,
+    ident: bool, hdot: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The MuJoCo terms of the EQV right-hand side at (q, eta, C, S), compiled (System.kernel_context):
+    v = X^-1 C^T S^-1 eta (3.21), Mdot_x (System.mass_dot) and f_x (System.evaluate(q, v, tau)["f"]),
+    with numpy's products (np.dot: the same BLAS calls), so bit for bit the Python path's."""
+    m, d, s, dv, sv, fns = ctx
+    n = S.shape[0]
+    v = np.dot(eta / S, C)  # (3.21)
+    if not ident:
+        v = np.dot(Xi, v)
+    Md = np.zeros((n, n))
+    speed = np.sqrt(np.dot(v, v))
+    if speed != 0.0:
+        _mass_dot_kernel(
+            m, s, sv[0], q, v / speed, speed, hdot, np.empty(q.shape[0]), Md, fns[mjc.INTEGRATE_POS],
+            fns[mjc.KINEMATICS], fns[mjc.COM_POS], fns[mjc.TENDON], fns[mjc.MAKE_M], fns[mjc.FULL_M],
+        )  # fmt: skip
+    f = np.empty(n)
+    _forces_kernel(m, d, dv, fns, q, v, tau, False, Md, f)
+    if not ident:
+        Md = np.dot(np.dot(Xi.T, Md), Xi)
+        f = np.dot(Xi.T, f)
+    return v, Md, f
+
+
+def _rates_py(
+    ctx: Any, q: np.ndarray, eta: np.ndarray, C: np.ndarray, S: np.ndarray, tau: np.ndarray, Xi: np.ndarray,
+    ident: bool, hdot: float, eps: float, fallback: np.ndarray, has_fallback: bool,
+):  # fmt: skip
+    """:func:`eqv_rates` in one compiled call: :func:`_terms_py`, then :func:`_core_py`. Returns
+    (v, w, eta_dot, C_dot, S_dot, Omega, mu, f, Mdot, near_equal)."""
+    v, Md, f = _terms(ctx, q, eta, C, S, tau, Xi, ident, hdot)
+    w, eta_dot, Cd, Sd, Om, mu, near = _core(C, S, Md, f, eta, eps, fallback, has_fallback)
+    return v, w, eta_dot, Cd, Sd, Om, mu, f, Md, near
+
+
 try:
     import numba as _numba
 
     _core = _numba.njit(cache=True, nogil=True)(_core_py)
+    _terms: Any = _numba.njit(cache=True, nogil=True)(_terms_py)
+    _rates: Any = _numba.njit(cache=True, nogil=True)(_rates_py)
 except ImportError:  # pragma: no cover
     _core = _core_py  # type: ignore[assignment]
+    _terms = _rates = None
 
 
 def eqv_rates(
@@ -162,22 +203,21 @@ def eqv_rates(
     The algebra after the MuJoCo evaluations is one compiled kernel (numba); the tests check it
     against the numpy functions of :mod:`eqv.eigenfactors`.
     """
-    C, S = factors.C, factors.S
+    C, S = np.ascontiguousarray(factors.C), np.ascontiguousarray(factors.S)
     eta = np.ascontiguousarray(eta, dtype=float)
-    w0 = (eta / S) @ C
-    v = system.from_x(w0)
+    fb = np.zeros((S.size, S.size)) if fallback is None else np.ascontiguousarray(fallback, dtype=float)
+    ctx = system.kernel_context()
+    if ctx is not None:  # one compiled call, MuJoCo's evaluations included (the same bits)
+        t = np.zeros(system.nv) if tau is None else np.ascontiguousarray(tau, dtype=float)
+        q = np.ascontiguousarray(q, dtype=float)
+        v, w, eta_dot, Cd, Sd, Om, mu, f, Md, near = _rates(
+            ctx, q, eta, C, S, t, system.Xi, system.identity, MDOT_STEP, float(eps), fb, fallback is not None
+        )
+        return EQVRates(v, w, eta_dot, Cd, Sd, Om, mu, f, Md, bool(near))
+    v = system.from_x((eta / S) @ C)
     Md = system.mass_dot(q, v)
     f = system.evaluate(q, v, tau)["f"]
-    w, eta_dot, Cd, Sd, Om, mu, near = _core(
-        np.ascontiguousarray(C),
-        np.ascontiguousarray(S),
-        Md,
-        f,
-        eta,
-        float(eps),
-        np.zeros((S.size, S.size)) if fallback is None else np.ascontiguousarray(fallback, dtype=float),
-        fallback is not None,
-    )
+    w, eta_dot, Cd, Sd, Om, mu, near = _core(C, S, Md, f, eta, float(eps), fb, fallback is not None)
     return EQVRates(v=v, w=w, eta_dot=eta_dot, C_dot=Cd, S_dot=Sd, omega=Om, mu=mu, f=f, Mdot=Md, near_equal=bool(near))
 
 
