@@ -53,9 +53,10 @@ def _batch_loop(
         t = step * dt
         q, v, tau = plant.observe(ids, t, switched)
         bad = plant.take_failures()
-        s = q.sum(axis=1) + v.sum(axis=1)
-        for k in np.flatnonzero(~np.isfinite(s)):
-            bad.setdefault(int(ids[k]), SimulationError(f"state became non-finite at t = {t:.6g}"))
+        finite = np.isfinite(q.sum(axis=1) + v.sum(axis=1))
+        if not finite.all():
+            for k in np.flatnonzero(~finite):
+                bad.setdefault(int(ids[k]), SimulationError(f"state became non-finite at t = {t:.6g}"))
         if bad:
             ok = ~np.isin(ids, fail(bad, step))
             ids, q, v, tau = ids[ok], q[ok], v[ok], tau[ok]
