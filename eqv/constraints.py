@@ -276,8 +276,9 @@ except ImportError:  # pragma: no cover
 # ----------------------------------------------------------------------------- compiled RK4 steps
 # The fixed RK4 step of :func:`eqv.sim.rk4_step` (hinge/slide models) with the right-hand sides of
 # ConstrainedEQVModel and DAEModel, MuJoCo's evaluations included, in one compiled call per step
-# (System.kernel_context). The products are numpy's (np.dot: the same BLAS calls), so a step is
-# the Python path's step bit for bit (tested). Error codes: 1 S_Delta lost positivity, 2 the EQV
+# (System.kernel_context). The products are numpy's (np.dot: the same BLAS routines), so a step is
+# the Python path's step to round-off (tested to 1e-13; the same bits on the development machine, where
+# numba's OpenBLAS, scipy's, rounds as numpy's does). Error codes: 1 S_Delta lost positivity, 2 the EQV
 # state non-finite or S lost positivity, 3 linearly dependent constraints.
 _SD_LOST, _S_LOST, _DEPENDENT = 1, 2, 3
 
@@ -582,8 +583,8 @@ class ConstrainedEQVModel(EQVModel):
         return r.v, yd
 
     def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """One fixed RK4 step, then :meth:`after_step`: in one compiled call (``_constrained_step``, bit for
-        bit the Python path's step) where it applies (:func:`_compiled_context`). A step the kernel cannot
+        """One fixed RK4 step, then :meth:`after_step`: in one compiled call (``_constrained_step``, the
+        Python path's step to round-off) where it applies (:func:`_compiled_context`). A step the kernel cannot
         finish is taken again by the Python path, which raises its error."""
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
@@ -661,8 +662,8 @@ class DAEModel:
         return y, self.solve(t, q, y)[0]
 
     def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """One fixed RK4 step (:func:`eqv.sim.rk4_step`): in one compiled call (``_dae_step``, bit for bit
-        the Python path's step) where it applies (:func:`_compiled_context`)."""
+        """One fixed RK4 step (:func:`eqv.sim.rk4_step`): in one compiled call (``_dae_step``, the Python
+        path's step to round-off) where it applies (:func:`_compiled_context`)."""
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
             from eqv.sim import rk4_step

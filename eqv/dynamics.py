@@ -145,7 +145,8 @@ def _terms_py(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The MuJoCo terms of the EQV right-hand side at (q, eta, C, S), compiled (System.kernel_context):
     v = X^-1 C^T S^-1 eta (3.21), Mdot_x (System.mass_dot) and f_x (System.evaluate(q, v, tau)["f"]),
-    with numpy's products (np.dot: the same BLAS calls), so bit for bit the Python path's."""
+    with numpy's products (np.dot: the same BLAS routines), so the Python path's to round-off (the same
+    bits where numba's BLAS, scipy's OpenBLAS, rounds as numpy's)."""
     m, d, s, dv, sv, fns = ctx
     n = S.shape[0]
     v = np.dot(eta / S, C)  # (3.21)
@@ -207,7 +208,7 @@ def eqv_rates(
     eta = np.ascontiguousarray(eta, dtype=float)
     fb = np.zeros((S.size, S.size)) if fallback is None else np.ascontiguousarray(fallback, dtype=float)
     ctx = system.kernel_context()
-    if ctx is not None:  # one compiled call, MuJoCo's evaluations included (the same bits)
+    if ctx is not None:  # one compiled call, MuJoCo's evaluations included
         t = np.zeros(system.nv) if tau is None else np.ascontiguousarray(tau, dtype=float)
         q = np.ascontiguousarray(q, dtype=float)
         v, w, eta_dot, Cd, Sd, Om, mu, f, Md, near = _rates(

@@ -174,11 +174,15 @@ def _python_step(model, t, q, y, h):
 
 @pytest.mark.parametrize("coords", ["theta", "q"])
 @pytest.mark.parametrize("case", ["direct", "eigen", "eigen-baumgarte", "eigen-near", "dae", "dae-baumgarte"])
-def test_compiled_steps_are_the_python_steps_bit_for_bit(coords, case):
+def test_compiled_steps_are_the_python_steps(coords, case):
     # ConstrainedEQVModel.step and DAEModel.step (one compiled call per RK4 step, MuJoCo's evaluations
-    # included) against rk4_step + after_step through the Python rhs, over 200 steps: the same bits.
-    # "near" makes every pair near-equal (eps = 10): the (3.33) fallback extrapolates Omega from the
-    # accepted states and every step ends with a re-sweep.
+    # included) against rk4_step + after_step through the Python rhs, over 200 steps: 1e-13 relative to
+    # the state's size at every step. They use numpy's products (np.dot: the same BLAS routines as @), and
+    # on the development machine they are the same bits (the forked-chain metrics are bitwise unchanged);
+    # numba calls scipy's OpenBLAS and numpy its own (0.3.30 and 0.3.31 there), whose kernels may round
+    # differently on another CPU, so the test allows round-off. "near" makes every pair near-equal
+    # (eps = 10): the (3.33) fallback extrapolates Omega from the accepted states and every step ends
+    # with a re-sweep.
     mech = System("forked_chain", coords=coords)
     con = cs.Pfaffian(mech)
     q0, v0 = mech.initial_state()
@@ -201,10 +205,12 @@ def test_compiled_steps_are_the_python_steps_bit_for_bit(coords, case):
         t = k * 0.01
         qa, ya = fast.step(t, qa, ya, 0.01)
         qb, yb = _python_step(slow, t, qb, yb, 0.01)
-        assert np.array_equal(qa, qb) and np.array_equal(ya, yb), f"step {k}"
+        assert np.abs(qa - qb).max() <= 1e-13 * max(1.0, np.abs(qb).max()), f"step {k}"
+        assert np.abs(ya - yb).max() <= 1e-13 * max(1.0, np.abs(yb).max()), f"step {k}"
     if case.endswith("near"):
         assert fast.branch_steps == slow.branch_steps == 200
-        assert all(ta == tb and np.array_equal(Oa, Ob) for (ta, Oa), (tb, Ob) in zip(fast._hist, slow._hist))
+        for (ta, Oa), (tb, Ob) in zip(fast._hist, slow._hist):
+            assert ta == tb and np.abs(Oa - Ob).max() <= 1e-12 * max(1.0, np.abs(Ob).max())
 
 
 def test_compiled_step_failure_is_the_python_error(forked):
