@@ -35,7 +35,7 @@ from eqv import mjc
 from eqv import models as _models
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
 from eqv.errors import InputError, SimulationError
-from eqv.system import MDOT_STEP, System, _forces_kernel, _site_rows_kernel
+from eqv.system import MDOT_STEP, System, _forces_kernel, _site_rows_kernel, _unpack_context
 
 #: Delta = B B^T is declared singular (linearly dependent constraints) below this reciprocal condition.
 DEPENDENCE_TOL = 1e-12
@@ -332,7 +332,8 @@ def _rows(ctx: Any, q: np.ndarray, v: np.ndarray, Xi: np.ndarray, ident: bool, s
     """Pfaffian.evaluate compiled: (A_x, Adot_x, g) at (q, v) on the scratch data."""
     mc, nv = sites.shape[0], v.shape[0]
     A, Ad, g = np.empty((mc, nv)), np.empty((mc, nv)), np.empty(mc)
-    _site_rows_kernel(ctx[0], ctx[2], ctx[4], ctx[5], q, v, sites, jp, A, Ad, g)
+    m, _, s, _, sv, fns = _unpack_context(ctx)
+    _site_rows_kernel(m, s, sv, fns, q, v, sites, jp, A, Ad, g)
     if not ident:
         A, Ad = np.dot(A, Xi), np.dot(Ad, Xi)
     return A, Ad, g
@@ -394,7 +395,7 @@ def _constrained_step(
     """One RK4 step of ConstrainedEQVModel (rk4_step's stages and combination). ``Oh``, ``th`` hold the
     (3.33) extrapolation's last ``nh`` accepted (t, Omega) in their last rows; stage 0's Omega is
     appended (and written to ``om0``). Returns (error code, whether a stage took the near-equal branch)."""
-    fns, m = ctx[5], ctx[0]
+    m, fns = ctx[0], ctx[15:]
     V, K = np.empty((4, q.shape[0])), np.empty((4, y.shape[0]))
     qs, ys = q.copy(), y.copy()
     jp = np.zeros((3, q.shape[0]))
@@ -428,7 +429,7 @@ def _dae_rhs(
     p0: np.ndarray, alpha: float, beta: float, jp: np.ndarray,
 ) -> np.ndarray:  # fmt: skip
     """DAEModel.solve compiled (no controller): v-dot of [[M_x, A_x^T], [A_x, 0]] [w-dot; lambda] = [f_x; -Adot_x w]."""
-    m, d, s, dv, sv, fns = ctx
+    m, d, s, dv, sv, fns = _unpack_context(ctx)
     n, mm = v.shape[0], sites.shape[0]
     M, f = np.empty((n, n)), np.empty(n)
     _forces_kernel(m, d, dv, fns, q, v, np.zeros(n), True, M, f)
@@ -458,7 +459,7 @@ def _dae_step(
     sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, q1: np.ndarray, y1: np.ndarray,
 ) -> None:  # fmt: skip
     """One RK4 step of DAEModel (state (q, v); rk4_step's stages and combination)."""
-    fns, m = ctx[5], ctx[0]
+    m, fns = ctx[0], ctx[15:]
     V, K = np.empty((4, q.shape[0])), np.empty((4, y.shape[0]))
     qs, ys = q.copy(), y.copy()
     jp = np.zeros((3, q.shape[0]))

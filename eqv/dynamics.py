@@ -42,7 +42,7 @@ import scipy.linalg
 from eqv import eigenfactors as ef
 from eqv import mjc
 from eqv.errors import InputError, SimulationError
-from eqv.system import MDOT_STEP, System, _forces_kernel, _mass_dot_kernel
+from eqv.system import MDOT_STEP, System, _forces_kernel, _mass_dot_kernel, _unpack_context
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -147,7 +147,7 @@ def _terms_py(
     v = X^-1 C^T S^-1 eta (3.21), Mdot_x (System.mass_dot) and f_x (System.evaluate(q, v, tau)["f"]),
     with numpy's products (np.dot: the same BLAS routines), so the Python path's to round-off (the same
     bits where numba's BLAS, scipy's OpenBLAS, rounds as numpy's)."""
-    m, d, s, dv, sv, fns = ctx
+    m, d, s, dv, sv, fns = _unpack_context(ctx)
     n = S.shape[0]
     v = np.dot(eta / S, C)  # (3.21)
     if not ident:

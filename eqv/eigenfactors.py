@@ -22,6 +22,7 @@ caller's linear extrapolation from the last accepted step, 3.33 second branch, o
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,8 +44,8 @@ OMEGA_EPS = 1e-9
 SYM_TOL = 1e-10
 #: Largest rotation (rad) of any eigenvector between ``previous`` and the new factors.
 MAX_ROTATION = np.radians(60.0)
-#: Above this size a warm start uses simultaneous rotations (:func:`rotation_sweeps`, six BLAS products
-#: per iteration) instead of cyclic Jacobi sweeps, which cost O(n^3) each in scalar rotations (38x an RK4
+#: Above this size a warm start uses simultaneous rotations (:func:`rotation_sweeps`, seven BLAS
+#: products for one iteration) instead of cyclic Jacobi sweeps, which cost O(n^3) each in scalar rotations (38x an RK4
 #: mj_step at n = 64); if they do not converge, LAPACK's eigh re-labelled to the previous factors.
 EIGH_ABOVE_N = 16
 #: Relative eigenvalue gap below which the warm start stays with the Jacobi sweep.
@@ -155,15 +156,19 @@ def _warm_py(M: np.ndarray, C0: np.ndarray, tol: float, max_sweeps: int) -> tupl
     """(A.5) then the sweeps: returns (C, lam, sweeps) without touching the inputs."""
     n = M.shape[0]
     C = C0.copy()
+    MC = np.empty((n, n))  # M C^T, each entry summed once (O(n^3), not O(n^4))
+    for k in range(n):
+        for j in range(n):
+            ck = 0.0
+            for l in range(n):
+                ck += M[k, l] * C[j, l]
+            MC[k, j] = ck
     L = np.zeros((n, n))
     for i in range(n):  # L = C M C^T, symmetrised
         for j in range(i, n):
             acc = 0.0
             for k in range(n):
-                ck = 0.0
-                for l in range(n):
-                    ck += M[k, l] * C[j, l]
-                acc += C[i, k] * ck
+                acc += C[i, k] * MC[k, j]
             L[i, j] = acc
             L[j, i] = acc
     sweeps = _jacobi_kernel(L, C, tol, max_sweeps)
@@ -200,6 +205,68 @@ def jacobi_sweeps(
     return C, lam, int(sweeps)
 
 
+def _half_angle(o: float, D: float) -> float:
+    """One entry of the (A.3) angle matrix before antisymmetrisation: 1/2 atan2(2 o, D), the smaller
+    angle (|x| <= pi/4 after the D < 0 correction). For |2 o| <= 1e-3 D (a warm start's near-diagonal
+    pairs) the series z - z^3/3 + z^5/5 - z^7/7 of atan z, z = 2 o / D, whose remainder z^9/9 is below
+    round-off, replaces the libm call (~30 ns each, n^2 of them per iteration)."""
+    y = 2.0 * o
+    if D > 0.0 and abs(y) <= 1e-3 * D:
+        z = y / D
+        z2 = z * z
+        return 0.5 * (z * (1.0 - z2 * (1.0 / 3.0 - z2 * (0.2 - z2 / 7.0))))
+    x = 0.5 * math.atan2(y, D)
+    if D < 0.0 and abs(x) > 0.25 * math.pi:
+        x -= math.copysign(0.5 * math.pi, x)
+    return x
+
+
+def _rotations_py(
+    M: np.ndarray, C0: np.ndarray, limit: int, fixed: bool, tol: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The iterations of :func:`rotation_sweeps`: (C, lam, iterations); iterations = -1 when a
+    tolerance-driven run did not converge, or when the rotations turned too far to be made orthogonal."""
+    n = C0.shape[0]
+    C = C0.copy()
+    X = np.zeros((n, n))
+    count = 0
+    while True:
+        CM = np.dot(C, M)
+        if count >= limit:
+            break
+        L = np.dot(CM, C.T)  # (A.5)
+        step = 0.0
+        for i in range(n):  # X = 1/2 (X - X^T) of the (A.3) angles, entry by entry
+            for j in range(i + 1, n):
+                o = 0.5 * (L[i, j] + L[j, i])
+                D = L[j, j] - L[i, i]
+                x = 0.5 * (_half_angle(o, D) - _half_angle(o, -D))
+                X[i, j] = x
+                X[j, i] = -x
+                step = max(step, abs(x))
+        if not fixed and step <= tol:
+            break
+        Y = np.dot(X, C)
+        C = C - Y + 0.5 * np.dot(X, Y)  # R C with R = I - X + X^2 / 2, all pairs at once (A.7)
+        E = np.dot(C, C.T)
+        drift = 0.0  # ||C C^T - I||_F >= its 2-norm
+        for i in range(n):
+            for j in range(n):
+                e = E[i, j] - (1.0 if i == j else 0.0)
+                drift += e * e
+        if not drift < 0.25:  # turns too large for the series (R^T R = I + X^4 / 4) to be orthogonalised
+            return C0.copy(), np.zeros(n), -1
+        C = 1.5 * C - 0.5 * np.dot(E, C)  # Newton-Schulz: C C^T = I to O(|X|^8)
+        count += 1
+    lam = np.empty(n)
+    for i in range(n):  # diag(C M C^T) with the final C
+        acc = 0.0
+        for k in range(n):
+            acc += CM[i, k] * C[i, k]
+        lam[i] = acc
+    return C, lam, count if fixed or count < limit else -1
+
+
 def rotation_sweeps(
     M: np.ndarray, C0: np.ndarray, *, iterations: int | None = None, tol: float = 1e-13, max_iterations: int = 12
 ) -> tuple[np.ndarray, np.ndarray, int]:
@@ -207,45 +274,34 @@ def rotation_sweeps(
 
     Each iteration forms Lambda = C M C^T (A.5), the skew matrix X of the smaller angles
     X_ij = 1/2 atan(2 L_ij / (L_jj - L_ii)) (|X_ij| <= pi/4, = L_ij / (L_jj - L_ii) to first order), and
-    C <- R C with R = I - X + X^2 / 2 made orthogonal by one Newton-Schulz step R (3 I - R^T R) / 2: six
-    BLAS products instead of a cyclic sweep's n^2 / 2 rotations, so ~30x cheaper at n = 64, and, like a
-    sweep from a near-diagonal start, quadratically convergent. ``iterations`` fixes the count (the
-    dissertation's "one sweep" is ``iterations=1``); otherwise it runs until max |X| <= ``tol`` and
-    raises ValueError after ``max_iterations``. Returns (C, lam, iterations).
+    C <- R C with R = I - X + X^2 / 2 (two products, X C and X (X C)), made orthogonal by one
+    Newton-Schulz step on C, C (3 I - C^T C) / 2 (two more): with (A.5) and the final eigenvalues
+    diag(C M C^T), seven BLAS products for one iteration instead of a sweep's n^2 / 2 scalar rotations,
+    and, like a sweep from a near-diagonal start, quadratically convergent. Compiled (numba), so the
+    products are the whole cost. ``iterations`` fixes the count (the dissertation's "one sweep" is
+    ``iterations=1``); otherwise it runs until max |X| <= ``tol`` and raises ValueError after
+    ``max_iterations``, or when one iteration's turns are too large for its orthogonalisation
+    (||C C^T - I||_F >= 0.5 before the Newton-Schulz step, which then converges: the singular values
+    of C lie in (0.7, 1.23)). Returns (C, lam, iterations).
     """
-    C = np.array(C0, dtype=float)
-    n = C.shape[0]
-    eye = np.eye(n)
-    count = 0
+    fixed = iterations is not None
     limit = int(iterations) if iterations is not None else int(max_iterations)
-    while True:
-        L = C @ M @ C.T
-        L = 0.5 * (L + L.T)
-        d = np.diagonal(L).copy()
-        if count >= limit:
-            break
-        off = L - np.diag(d)
-        D = d[None, :] - d[:, None]  # L_jj - L_ii
-        with np.errstate(divide="ignore", invalid="ignore"):
-            X = 0.5 * np.arctan2(2.0 * off, D)  # (A.3): the smaller angle
-        X = np.where(D < 0, X - np.copysign(np.pi / 2, X) * (np.abs(X) > np.pi / 4), X)
-        X = 0.5 * (X - X.T)
-        np.fill_diagonal(X, 0.0)
-        step = float(np.abs(X).max())
-        if iterations is None and step <= tol:
-            break
-        R = eye - X + 0.5 * (X @ X)
-        R = R @ (1.5 * eye - 0.5 * (R.T @ R))  # Newton-Schulz: orthogonal to O(|X|^6)
-        C = R @ C  # (A.7) for all pairs at once
-        count += 1
-    if count:  # one Newton-Schulz step on C itself: C C^T = I to round-off (the products drift by ~1e-12)
-        C = (1.5 * eye - 0.5 * (C @ C.T)) @ C
-    if iterations is None and count >= limit:
+    C, lam, count = _rotations(
+        np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(C0, dtype=float), limit, fixed, float(tol)
+    )
+    if count < 0:
         raise InputError(
-            f"simultaneous rotations did not converge in {max_iterations} iterations; the eigenvectors "
-            "cannot be continued from the previous factors"
+            f"simultaneous rotations did not converge in {limit} iterations (or turned too far to stay "
+            "orthogonal); the eigenvectors cannot be continued from the previous factors"
         )
-    return C, d, count
+    return C, lam, int(count)
+
+
+if _numba is not None:
+    _half_angle = _numba.njit(cache=True, inline="always")(_half_angle)
+    _rotations = _numba.njit(cache=True, nogil=True)(_rotations_py)
+else:  # pragma: no cover
+    _rotations = _rotations_py
 
 
 # ----------------------------------------------------------------------------- factors

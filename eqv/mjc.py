@@ -133,8 +133,31 @@ def _caller(ret: str, params: str) -> Any:
     return intrinsic(scope["call"])
 
 
+def _pointer_intrinsic() -> Any:
+    """A numba intrinsic ``f64_pointer(addr)``: the int64 address as a ``float64*`` (for ``numba.carray``)."""
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    def f64_pointer(typingctx: Any, addr: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
+            return builder.inttoptr(llargs[0], ir.DoubleType().as_pointer())
+
+        return types.CPointer(types.float64)(addr), codegen
+
+    return intrinsic(f64_pointer)
+
+
+def _doubles_py(addr: int, n: int) -> Any:
+    """The n doubles at ``addr`` as a 1-D array (a view, in compiled code)."""
+    return _numba.carray(f64_pointer(addr), (n,))
+
+
 try:
-    import numba as _numba  # noqa: F401  (the callers are numba intrinsics)
+    import numba as _numba  # (the callers are numba intrinsics)
+
+    f64_pointer = _pointer_intrinsic()
+    doubles = _numba.njit(cache=True, inline="always")(_doubles_py)
 
     call_pp = _caller("v", "pp")  # (m, d): mj_kinematics, mj_comPos, mj_tendon, mj_makeM, mj_fwdPosition
     call_ppp = _caller("v", "ppp")  # mj_fullM(m, d, dst)

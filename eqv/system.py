@@ -156,11 +156,25 @@ def _site_rows_py(
         g[r] = site_xpos[3 * sid + axis]
 
 
+def _unpack_context_py(ctx: np.ndarray) -> tuple[Any, ...]:
+    """:meth:`System.kernel_context` inside a kernel: ``(m, d, s, dv, sv, fns)``, the data's arrays dv =
+    (qpos, qvel, qfrc_applied, qfrc_bias, qfrc_passive, qfrc_actuator) and the scratch's sv = (qpos,
+    qvel, site_xpos raveled) as views, and the function table."""
+    nq, nv = ctx[3], ctx[4]
+    dv = (
+        mjc.doubles(ctx[6], nq), mjc.doubles(ctx[7], nv), mjc.doubles(ctx[8], nv), mjc.doubles(ctx[9], nv),
+        mjc.doubles(ctx[10], nv), mjc.doubles(ctx[11], nv),
+    )  # fmt: skip
+    sv = (mjc.doubles(ctx[12], nq), mjc.doubles(ctx[13], nv), mjc.doubles(ctx[14], 3 * ctx[5]))
+    return ctx[0], ctx[1], ctx[2], dv, sv, ctx[15:]
+
+
 try:
+    _unpack_context: Any = _numba.njit(cache=True, inline="always")(_unpack_context_py)
     _forces_kernel: Any = _numba.njit(cache=True, nogil=True)(_forces_py)
     _site_rows_kernel: Any = _numba.njit(cache=True, nogil=True)(_site_rows_py)
 except NameError:  # pragma: no cover  (no numba)
-    _forces_kernel = _site_rows_kernel = None
+    _unpack_context = _forces_kernel = _site_rows_kernel = None
 
 
 def _as_model(model: mujoco.MjModel | mujoco.MjSpec | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
@@ -226,7 +240,7 @@ class System:
         self.T = _models.theta_map(self.model)
         self._scratch = mujoco.MjData(self.model)
         self._qs = np.zeros(self.nq)
-        self._context: tuple[Any, ...] | None = None  # kernel_context(), built on first use
+        self._context: np.ndarray | None = None  # kernel_context(), built on first use
         self.quaternion_addresses = _quaternion_addresses(self.model)
         self._qdot_maps = _qdot_maps(self.model)
         self.X, self.Xi = self._velocity_coordinates(coords)
@@ -343,18 +357,23 @@ class System:
         Md = acc * (speed / (12.0 * h))
         return 0.5 * (Md + Md.T)
 
-    def kernel_context(self) -> tuple[Any, ...] | None:
-        """What a compiled kernel needs to query this System without Python: ``(m, d, s, dv, sv, fns)``,
-        the addresses of the model, the private data and the scratch data, the data's arrays (qpos, qvel,
-        qfrc_applied, qfrc_bias, qfrc_passive, qfrc_actuator) and the scratch's (qpos, qvel, site_xpos
-        raveled) as views, and :func:`eqv.mjc.table`. None without numba or the library."""
+    def kernel_context(self) -> np.ndarray | None:
+        """What a compiled kernel needs to query this System without Python, as one int64 array (one
+        argument: a tuple of views costs ~1.5 us of numba dispatch per call): the addresses of the model,
+        the private data and the scratch data, nq, nv, nsite, the addresses of the data's qpos, qvel,
+        qfrc_applied, qfrc_bias, qfrc_passive, qfrc_actuator and of the scratch's qpos, qvel, site_xpos,
+        then :func:`eqv.mjc.table`. Kernels read it with ``_unpack_context``. None without numba or the
+        library. The addresses stay valid while this System lives (it owns both MjData)."""
         if _forces_kernel is None or mjc.table() is None:  # pragma: no cover
             return None
         if self._context is None:
-            d, s = self.data, self._scratch
-            dv = (d.qpos, d.qvel, d.qfrc_applied, d.qfrc_bias, d.qfrc_passive, d.qfrc_actuator)
-            sv = (s.qpos, s.qvel, s.site_xpos.reshape(-1))
-            self._context = (int(self.model._address), int(d._address), int(s._address), dv, sv, mjc.table())
+            m, d, s = self.model, self.data, self._scratch
+            arrays: tuple[Any, ...] = (d.qpos, d.qvel, d.qfrc_applied, d.qfrc_bias, d.qfrc_passive, d.qfrc_actuator)
+            arrays += (s.qpos, s.qvel, s.site_xpos)
+            head = [int(m._address), int(d._address), int(s._address), m.nq, m.nv, m.nsite]
+            table = mjc.table()
+            assert table is not None
+            self._context = np.concatenate([np.array(head + [a.ctypes.data for a in arrays], np.int64), table])
         return self._context
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:

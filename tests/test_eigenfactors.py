@@ -247,3 +247,19 @@ def test_near_equal_is_relative_to_the_pair():
     F = ef.eigenfactors(np.diag([1e-5, 1.001e-5, 1e5]))
     assert not ef.near_equal(F).any()
     assert ef.near_equal(ef.eigenfactors(np.diag([1.0, 1.0 + 1e-12, 3.0])))[0, 1]
+
+
+def test_rotation_sweeps_refuse_turns_too_large_to_orthogonalise():
+    # from an unrelated basis the angles reach pi/4 and R = I - X + X^2/2 is far from orthogonal: the
+    # iteration says so (InputError) instead of letting Newton-Schulz diverge to NaN, and the warm start
+    # of eigenfactors falls back to eigh re-labelled to the previous factors
+    rng = np.random.default_rng(5)
+    n = 24
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    M = Q @ np.diag(np.linspace(1.0, 9.0, n)) @ Q.T
+    far, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    with pytest.raises(ValueError, match="cannot be continued"):
+        ef.rotation_sweeps(M, far)
+    G = ef.eigenfactors(M, ef.Eigenfactors(C=far, S=np.ones(n), lam=np.ones(n)), max_rotation=None)
+    assert np.all(np.isfinite(G.C)) and ef.factor_residual(G, M) < 1e-12
+    assert np.abs(G.C @ G.C.T - np.eye(n)).max() < 1e-12
