@@ -190,10 +190,14 @@ def test_vscmg_velocity_steering_batch_equals_alone():
     V[:, 3:6] += 0.01 * np.random.default_rng(6).standard_normal((n, 3))
     law = VelocitySteeringLoop(plant, servo_gain=NUMERICS["servo_gain"], **gains)
     kw = dict(t_final=3.0, dt=0.05, record_every=2)
-    batch = simulate_batch(plant.system, law, q0=np.tile(q0, (n, 1)), v0=V, **kw)
+    batch = simulate_batch(plant.system, law, q0=np.tile(q0, (n, 1)), v0=V, **kw)  # the compiled face
+    numpy_law = VelocitySteeringLoop(plant, servo_gain=NUMERICS["servo_gain"], **gains)
+    numpy_law.compiled_batch = lambda: None  # type: ignore[method-assign]  (the numpy batch of (4.69))
+    by_numpy = simulate_batch(plant.system, numpy_law, q0=np.tile(q0, (n, 1)), v0=V, **kw)
     for i, tr in enumerate(batch):
-        alone = simulate(plant.system, law, q0=q0, v0=V[i], **kw)  # the scalar law (run_mujoco's)
+        alone = simulate(plant.system, lambda t, q, v: law(t, q, v), q0=q0, v0=V[i], **kw)  # run_mujoco's law
         assert tr.complete and _diff(tr, alone) < 1e-12
+        assert by_numpy[i].complete and _diff(by_numpy[i], alone) < 1e-12
 
 
 # ----------------------------------------------------------------------------- failures, stops, sinks

@@ -280,6 +280,11 @@ def test_steering_face_is_the_scalar_law_bit_for_bit(plant, kind) -> None:  # ty
     assert np.array_equal(pair[0]["q"], fast["q"])
     alone = simulate(plant.system, lambda t, q, v: loop(t, q, v), q0=q0, v0=V[1], **kw)
     assert np.array_equal(pair[1]["v"], alone["v"])
+    plain = SteeringLoop(plant, law, NUMERICS["servo_gain"])  # without its face: batch() runs by run
+    plain.compiled_batch = lambda: None  # type: ignore[method-assign]
+    by_runs = simulate_batch(plant.system, plain, q0=np.stack([q0, q0]), v0=V, **kw)
+    for key in ("q", "v", "tau"):
+        assert np.abs(by_runs[1][key] - alone[key]).max() <= 1e-12 * max(1.0, np.abs(alone[key]).max()), key
 
 
 def test_steering_face_failure_names_the_singular_matrix(plant) -> None:  # type: ignore[no-untyped-def]
