@@ -93,25 +93,11 @@ def _core_py(
         a = eta[i] / S[i]
         for k in range(n):
             w[k] += C[i, k] * a
-    mu = np.zeros((n, n))  # (3.32) C Md C^T
-    if n > BLAS_ABOVE_N:  # two BLAS products (the loops below cost ~10x more at n = 64)
-        mu = np.dot(C, np.dot(Md, C.T))
+    if n > BLAS_ABOVE_N:  # two BLAS products (the loops cost ~10x more at n = 64)
+        mu = np.dot(C, np.dot(Md, C.T))  # (3.32) C Md C^T
         mu = 0.5 * (mu + mu.T)
     else:
-        MC = np.zeros((n, n))  # Md C^T
-        for k in range(n):
-            for j in range(n):
-                acc = 0.0
-                for l in range(n):
-                    acc += Md[k, l] * C[j, l]
-                MC[k, j] = acc
-        for i in range(n):
-            for j in range(i, n):
-                acc = 0.0
-                for k in range(n):
-                    acc += C[i, k] * MC[k, j]
-                mu[i, j] = acc
-                mu[j, i] = acc
+        mu = ef._congruence(C, Md)  # (3.32) C Md C^T
     Om = np.zeros((n, n))
     near = False
     for i in range(n):  # (3.33)

@@ -152,25 +152,33 @@ def _jacobi_py(L: np.ndarray, C: np.ndarray, tol: float, max_sweeps: int) -> int
     return -1
 
 
+def _congruence_py(C: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """C A C^T by loops in a fixed order, its upper triangle mirrored (exactly symmetric): (A.5) and the
+    mu of (3.32). A C^T first, each entry summed once (O(n^3))."""
+    n = C.shape[0]
+    AC = np.empty((n, n))
+    for k in range(n):
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += A[k, l] * C[j, l]
+            AC[k, j] = acc
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(n):
+                acc += C[i, k] * AC[k, j]
+            L[i, j] = acc
+            L[j, i] = acc
+    return L
+
+
 def _warm_py(M: np.ndarray, C0: np.ndarray, tol: float, max_sweeps: int) -> tuple[np.ndarray, np.ndarray, int]:
     """(A.5) then the sweeps: returns (C, lam, sweeps) without touching the inputs."""
     n = M.shape[0]
     C = C0.copy()
-    MC = np.empty((n, n))  # M C^T, each entry summed once (O(n^3), not O(n^4))
-    for k in range(n):
-        for j in range(n):
-            ck = 0.0
-            for l in range(n):
-                ck += M[k, l] * C[j, l]
-            MC[k, j] = ck
-    L = np.zeros((n, n))
-    for i in range(n):  # L = C M C^T, symmetrised
-        for j in range(i, n):
-            acc = 0.0
-            for k in range(n):
-                acc += C[i, k] * MC[k, j]
-            L[i, j] = acc
-            L[j, i] = acc
+    L = _congruence(C, M)  # (A.5)
     sweeps = _jacobi_kernel(L, C, tol, max_sweeps)
     lam = np.empty(n)
     for i in range(n):
@@ -179,10 +187,11 @@ def _warm_py(M: np.ndarray, C0: np.ndarray, tol: float, max_sweeps: int) -> tupl
 
 
 if _numba is not None:
+    _congruence = _numba.njit(cache=True, nogil=True)(_congruence_py)
     _jacobi_kernel = _numba.njit(cache=True, nogil=True)(_jacobi_py)
     _warm_kernel = _numba.njit(cache=True, nogil=True)(_warm_py)
 else:  # pragma: no cover
-    _jacobi_kernel, _warm_kernel = _jacobi_py, _warm_py
+    _congruence, _jacobi_kernel, _warm_kernel = _congruence_py, _jacobi_py, _warm_py
 
 
 def jacobi_sweeps(
