@@ -366,7 +366,7 @@ class System:
         library. The addresses stay valid while this System lives (it owns both MjData)."""
         if _forces_kernel is None or mjc.table() is None:  # pragma: no cover
             return None
-        if self._context is None:
+        if self._context is None or self._context[1] != self.data._address:  # (a copied System rebuilds it)
             m, d, s = self.model, self.data, self._scratch
             arrays: tuple[Any, ...] = (d.qpos, d.qvel, d.qfrc_applied, d.qfrc_bias, d.qfrc_passive, d.qfrc_actuator)
             arrays += (s.qpos, s.qvel, s.site_xpos)

@@ -98,3 +98,25 @@ def test_bad_input():
         System(3.0)
     assert s.autoreset_disabled
     assert s.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_AUTORESET
+
+
+def test_kernel_context_follows_a_copied_system():
+    # the context holds the addresses of the System's own MjData: a deep copy (new MjData) rebuilds it,
+    # so compiled queries of the copy never touch the original's data
+    import copy
+
+    from eqv import dynamics as dy
+    from eqv import eigenfactors as ef
+
+    s = System("three_link")
+    ctx = s.kernel_context()
+    if ctx is None:  # pragma: no cover  (no numba)
+        pytest.skip("numba or libmujoco not available")
+    c = copy.deepcopy(s)
+    assert c.kernel_context()[1] == c.data._address != ctx[1]
+    q, v = s.initial_state()
+    v = v + 0.3
+    F = ef.eigenfactors(s.mass(q))
+    eta = ef.eqv_velocity(F, s.to_x(v))
+    a, b = dy.eqv_rates(s, q, eta, F), dy.eqv_rates(c, q, eta, F)
+    assert np.array_equal(a.eta_dot, b.eta_dot) and np.array_equal(a.Mdot, b.Mdot)
