@@ -142,6 +142,12 @@ class SteeringLaw:
         return self.command(st)
 
 
+def _own(*arrays: Any) -> tuple[np.ndarray, ...]:
+    """Writable C-contiguous float copies of the (read-only) parameter arrays a law's kernels take: the
+    compiled face passes writable arrays, so the kernels then compile for one signature, not two."""
+    return tuple(np.array(a, dtype=float, order="C") for a in arrays)
+
+
 def velocity_law(
     params: VSCMGParams,
     *,
@@ -168,7 +174,7 @@ def velocity_law(
     h_bar : float
         Momentum scale of delta (4.71) and O (4.74); 1 gives the dimensional indices.
     """
-    n, Js, gs0, gt0 = params.N, params.J_s, params.g_s0, params.g_t0
+    n, (Js, gs0, gt0) = params.N, _own(params.J_s, params.g_s0, params.g_t0)
     K, Pm, w0, wg, mu_, hb = _steering_gains(n, K, P, Ws0, Wg, mu, h_bar)
 
     def law(st: VSCMGState) -> Command:
@@ -215,8 +221,8 @@ def acceleration_law(
     K_gd : float
         Gimbal-rate tracking gain of (4.83).
     """
-    n, Js, Jt, Jg = params.N, params.J_s, params.J_t, params.J_g
-    gs0, gt0, gg = params.g_s0, params.g_t0, np.ascontiguousarray(params.g_g, dtype=float)
+    n, (Js, Jt, Jg) = params.N, _own(params.J_s, params.J_t, params.J_g)
+    gs0, gt0, gg = _own(params.g_s0, params.g_t0, params.g_g)
     K, Pm, w0, wg, mu_, hb = _steering_gains(n, K, P, Ws0, Wg, mu, h_bar)
     if not K_gd > 0:
         raise InputError(f"K_gd must be positive, got {K_gd}")
@@ -248,7 +254,7 @@ def cmg_law(
     O0, dP0 : float
         Orthogonality threshold and skew gain of the variable rate gain (4.94)-(4.95).
     """
-    n, Js, gs0, gt0 = params.N, params.J_s, params.g_s0, params.g_t0
+    n, (Js, gs0, gt0) = params.N, _own(params.J_s, params.g_s0, params.g_t0)
     Pd = np.asarray(P, float)
     if Pd.shape != (3,):
         raise InputError(f"P must be the (3,) diagonal of the nominal gain, got shape {Pd.shape}")
@@ -309,7 +315,7 @@ def null_law(
             raise InputError(f"{name} must be 0 or 1, got {a!r}")
     if not k_e > 0:
         raise InputError(f"k_e must be positive, got {k_e}")
-    n, Js, gs0, gt0 = params.N, params.J_s, params.g_s0, params.g_t0
+    n, (Js, gs0, gt0) = params.N, _own(params.J_s, params.g_s0, params.g_t0)
     code = kernels.NULL_KINDS.index(kind)
     Om_f = laws._per_vscmg(Omega_f, "Omega_f", n)
     g_f = laws._per_vscmg(gamma_f, "gamma_f", n)
