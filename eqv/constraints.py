@@ -67,6 +67,7 @@ class Pfaffian:
             self.rows.append((sid, int(axis)))
         self.m = len(self.rows)
         self.p0: np.ndarray | None = None
+        self._kernel_rows: tuple[tuple[tuple[int, int], ...], np.ndarray] | None = None
 
     def evaluate(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A_x, Adot_x, g) at (q, v): rows (m, nv), their time derivative, site coordinates (m,)."""
@@ -84,9 +85,14 @@ class Pfaffian:
         _, _, self.p0 = self.evaluate(q0, np.zeros(self.system.nv))
 
     def kernel_rows(self) -> np.ndarray:
-        """The rows for the compiled kernels: (m, 3) int64 of (site id, axis, site's body id)."""
-        bodies = self.system.model.site_bodyid
-        return np.array([(sid, axis, bodies[sid]) for sid, axis in self.rows], dtype=np.int64).reshape(-1, 3)
+        """The rows for the compiled kernels: (m, 3) int64 of (site id, axis, site's body id), built once
+        per set of rows (the compiled steps ask at every step)."""
+        key = tuple(self.rows)
+        if self._kernel_rows is None or self._kernel_rows[0] != key:
+            bodies = self.system.model.site_bodyid
+            rows = np.array([(sid, axis, bodies[sid]) for sid, axis in key], dtype=np.int64).reshape(-1, 3)
+            self._kernel_rows = (key, rows)
+        return self._kernel_rows[1]
 
 
 def _compiled_context(system: System, controller: Any, con: Pfaffian) -> tuple[Any, ...] | None:
@@ -95,8 +101,7 @@ def _compiled_context(system: System, controller: Any, con: Pfaffian) -> tuple[A
     ctx = system.kernel_context()
     if ctx is None or controller is not None or system.quaternion_addresses or con.p0 is None:
         return None
-    s = system
-    return ctx, np.ascontiguousarray(s.X), np.ascontiguousarray(s.Xi), s.identity, con.kernel_rows(), con.p0
+    return ctx, system.X, system.Xi, system.identity, con.kernel_rows(), con.p0
 
 
 def check_independent(Delta: np.ndarray) -> None:
@@ -401,9 +406,9 @@ def _constrained_step(
     jp = np.zeros((3, q.shape[0]))
     near_any = False
     for st in range(4):
-        c = 0.0 if st == 0 else (h if st == 3 else 0.5 * h)
+        c = 0.0 if st == 0 else (h if st == 3 else 0.5 * h)  # the stage's node (h / 2 = 0.5 h exactly)
         if st > 0:
-            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], h / 2 if st < 3 else h, qs, ys)
+            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], c, qs, ys)
         v, yd, Om, near, code = _crates(
             ctx, t + c, qs, ys, n, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
         )
@@ -465,7 +470,7 @@ def _dae_step(
     jp = np.zeros((3, q.shape[0]))
     for st in range(4):
         if st > 0:
-            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], h / 2 if st < 3 else h, qs, ys)
+            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], h if st == 3 else 0.5 * h, qs, ys)
         V[st] = ys
         K[st] = _dae_rhs(ctx, qs, ys, X, Xi, ident, sites, p0, alpha, beta, jp)
     _combine(fns, m, q, y, V, K, h, q1, y1)

@@ -40,7 +40,6 @@ import numpy as np
 import scipy.linalg
 
 from eqv import eigenfactors as ef
-from eqv import mjc
 from eqv.errors import InputError, SimulationError
 from eqv.system import MDOT_STEP, System, _forces_kernel, _mass_dot_kernel, _unpack_context
 
@@ -141,10 +140,7 @@ def _terms_py(
     Md = np.zeros((n, n))
     speed = np.sqrt(np.dot(v, v))
     if speed != 0.0:
-        _mass_dot_kernel(
-            m, s, sv[0], q, v / speed, speed, hdot, np.empty(q.shape[0]), Md, fns[mjc.INTEGRATE_POS],
-            fns[mjc.KINEMATICS], fns[mjc.COM_POS], fns[mjc.TENDON], fns[mjc.MAKE_M], fns[mjc.FULL_M],
-        )  # fmt: skip
+        _mass_dot_kernel(m, s, sv[0], q, v / speed, speed, hdot, np.empty(q.shape[0]), Md, fns)
     f = np.empty(n)
     _forces_kernel(m, d, dv, fns, q, v, tau, False, Md, f)
     if not ident:

@@ -45,8 +45,9 @@ SYM_TOL = 1e-10
 #: Largest rotation (rad) of any eigenvector between ``previous`` and the new factors.
 MAX_ROTATION = np.radians(60.0)
 #: Above this size a warm start uses simultaneous rotations (:func:`rotation_sweeps`, seven BLAS
-#: products for one iteration) instead of cyclic Jacobi sweeps, which cost O(n^3) each in scalar rotations (38x an RK4
-#: mj_step at n = 64); if they do not converge, LAPACK's eigh re-labelled to the previous factors.
+#: products for one iteration) instead of cyclic Jacobi sweeps, whose n^2 / 2 scalar rotations cost
+#: O(n^3) each sweep (3.3x an RK4 mj_step at n = 64, against 1.4x for the whole warm-started control
+#: update); if they do not converge, LAPACK's eigh re-labelled to the previous factors.
 EIGH_ABOVE_N = 16
 #: Relative eigenvalue gap below which the warm start stays with the Jacobi sweep.
 NEAR_EQUAL_GAP = 1e-6

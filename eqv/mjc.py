@@ -42,6 +42,7 @@ INTEGRATE_POS, KINEMATICS, COM_POS, TENDON, MAKE_M, FULL_M = (
 TRANSMISSION, FWD_VELOCITY, FWD_ACTUATION, COM_VEL, JAC_SITE, JAC_DOT = (
     IX[k] for k in ("mj_transmission", "mj_fwdVelocity", "mj_fwdActuation", "mj_comVel", "mj_jacSite", "mj_jacDot")
 )
+FORWARD_SKIP, FWD_POSITION = IX["mj_forwardSkip"], IX["mj_fwdPosition"]
 
 
 @functools.lru_cache(maxsize=1)
@@ -80,17 +81,10 @@ def address(fn: Any) -> int:
     return int(ctypes.cast(fn, ctypes.c_void_p).value or 0)
 
 
-@functools.lru_cache(maxsize=None)
-def addresses(*names: str) -> tuple[int, ...] | None:
-    """The addresses of the named libmujoco functions (for the callers below), or None."""
-    fns = functions(*names)
-    return None if fns is None else tuple(address(f) for f in fns)
-
-
 @functools.lru_cache(maxsize=1)
 def _table() -> np.ndarray | None:
-    found = addresses(*SIGNATURES)
-    return None if found is None else np.array(found, dtype=np.int64)
+    found = functions(*SIGNATURES)
+    return None if found is None else np.array([address(f) for f in found], dtype=np.int64)
 
 
 def table() -> np.ndarray | None:

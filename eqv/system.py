@@ -57,30 +57,25 @@ def _mass_dot_py(
     h: float,
     qs: np.ndarray,
     out: np.ndarray,
-    integrate: int,
-    kinematics: int,
-    com_pos: int,
-    tendon: int,
-    make_M: int,
-    full_M: int,
+    fns: np.ndarray,
 ) -> None:
     """:meth:`System._mass_dot` after its speed and direction: the five-point derivative of M along u,
-    each M by libmujoco's position-stage functions on the scratch MjData (``qpos`` its view), the
-    arithmetic of the numpy path (acc += coef M, then (acc speed / 12 h) symmetrised)."""
+    each M by libmujoco's position-stage functions (``fns``: :func:`eqv.mjc.table`) on the scratch
+    MjData (``qpos`` its view), the arithmetic of the numpy path (acc += coef M, then (acc speed / 12 h)
+    symmetrised)."""
     nv = out.shape[0]
     acc = np.zeros((nv, nv))
     M = np.empty((nv, nv))
     for p in range(4):
-        coef = -1.0 if p == 0 else (8.0 if p == 1 else (-8.0 if p == 2 else 1.0))  # _FIVE_POINT
-        step = 2.0 if p == 0 else (1.0 if p == 1 else (-1.0 if p == 2 else -2.0))
+        coef, step = _FIVE_POINT[p]
         qs[:] = q
-        mjc.call_pppd(integrate, m, qs.ctypes.data, u.ctypes.data, step * h)
+        mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, qs.ctypes.data, u.ctypes.data, step * h)
         qpos[:] = qs
-        mjc.call_pp(kinematics, m, d)
-        mjc.call_pp(com_pos, m, d)
-        mjc.call_pp(tendon, m, d)  # tendon armature enters M through the tendon Jacobians
-        mjc.call_pp(make_M, m, d)
-        mjc.call_ppp(full_M, m, d, M.ctypes.data)
+        mjc.call_pp(fns[mjc.KINEMATICS], m, d)
+        mjc.call_pp(fns[mjc.COM_POS], m, d)
+        mjc.call_pp(fns[mjc.TENDON], m, d)  # tendon armature enters M through the tendon Jacobians
+        mjc.call_pp(fns[mjc.MAKE_M], m, d)
+        mjc.call_ppp(fns[mjc.FULL_M], m, d, M.ctypes.data)
         for i in range(nv):
             for j in range(nv):
                 acc[i, j] += coef * M[i, j]
@@ -101,13 +96,6 @@ try:  # compiled, with libmujoco's functions as arguments (cached on disk)
     _mass_dot_kernel: Any = _numba.njit(cache=True, nogil=True)(_mass_dot_py)
 except ImportError:  # pragma: no cover
     _mass_dot_kernel = None
-
-
-def _MDOT_FUNCTIONS() -> tuple[int, ...] | None:
-    """The libmujoco functions of :func:`_mass_dot_py` (addresses), or None without numba or the library."""
-    if _mass_dot_kernel is None:  # pragma: no cover
-        return None
-    return mjc.addresses("mj_integratePos", "mj_kinematics", "mj_comPos", "mj_tendon", "mj_makeM", "mj_fullM")
 
 
 def _forces_py(
@@ -262,7 +250,8 @@ class System:
             )
         if np.linalg.cond(X) > 1e12:
             raise InputError("the coordinate map X must be invertible")
-        return X, np.linalg.inv(X)  # constant: computed once, not a mass-matrix inverse
+        # constant: computed once, not a mass-matrix inverse; C-contiguous, as compiled kernels take them
+        return np.ascontiguousarray(X), np.linalg.inv(X)
 
     # ------------------------------------------------------------------ state handling
     @overload
@@ -339,13 +328,13 @@ class System:
         if speed == 0.0:
             return np.zeros((self.nv, self.nv))
         u = v / speed
-        fns = _MDOT_FUNCTIONS()
+        fns = None if _mass_dot_kernel is None else mjc.table()
         if fns is not None:  # the four M evaluations in one compiled call, the same arithmetic
             Md = np.empty((self.nv, self.nv))
             d = self._scratch
             _mass_dot_kernel(
                 int(self.model._address), int(d._address), d.qpos, np.ascontiguousarray(q, dtype=float), u,
-                float(speed), float(h), self._qs, Md, *fns,
+                float(speed), float(h), self._qs, Md, fns,
             )  # fmt: skip
             return Md
         acc = np.zeros((self.nv, self.nv))

@@ -4,6 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from eqv import mjc
 from eqv.system import System
 
 RNG = np.random.default_rng(3)
@@ -37,10 +38,10 @@ def test_compiled_mdot_equals_the_numpy_path(name, monkeypatch):
         v = rng.standard_normal(s.nv)
         fast = s.mass_matrix_dot(q, v)
         with monkeypatch.context() as mp:
-            mp.setattr(system_module, "_MDOT_FUNCTIONS", lambda: None)
+            mp.setattr(system_module, "_mass_dot_kernel", None)
             ref = s.mass_matrix_dot(q, v)
         assert np.array_equal(fast, ref)
-    assert system_module._MDOT_FUNCTIONS() is not None  # the compiled path ran
+    assert system_module._mass_dot_kernel is not None and mjc.table() is not None  # the compiled path ran
 
 
 def test_bias_is_mdot_v_minus_half_gradient():
@@ -110,8 +111,7 @@ def test_kernel_context_follows_a_copied_system():
 
     s = System("three_link")
     ctx = s.kernel_context()
-    if ctx is None:  # pragma: no cover  (no numba)
-        pytest.skip("numba or libmujoco not available")
+    assert ctx is not None  # numba is a core dependency and libmujoco ships with mujoco
     c = copy.deepcopy(s)
     assert c.kernel_context()[1] == c.data._address != ctx[1]
     q, v = s.initial_state()

@@ -577,13 +577,13 @@ class BatchPlant:
             self.evaluations += 1
         else:
             self.evaluations[ids] += 1
-        s = tau.sum(axis=1)
-        if not np.isfinite(s).all():
-            for k in np.flatnonzero(~np.isfinite(s)):
+        finite = np.isfinite(tau.sum(axis=1))
+        if not finite.all():
+            for k in np.flatnonzero(~finite):
                 i = int(ids[k])
                 msg = self._face_failure(i) or f"controller returned a non-finite force {tau[k].tolist()}"
                 self._fail.setdefault(i, SimulationError(f"{msg} at t = {t:.6g}"))
-            tau = np.where(np.isfinite(s)[:, None], tau, 0.0)
+            tau = np.where(finite[:, None], tau, 0.0)
         one = self._one
         if one is not None:
             one.qpos[:], one.qvel[:], one.qfrc[:] = q[0], v[0], tau[0]

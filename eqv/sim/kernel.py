@@ -19,15 +19,10 @@ from eqv.lie import _correct_into
 _RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
 
-def _mujoco_c() -> Any:
-    """The addresses of libmujoco's ``mj_forwardSkip`` and ``mj_integratePos``, or None."""
-    return mjc.addresses("mj_forwardSkip", "mj_integratePos")
-
-
-def _mujoco_position() -> Any:
-    """The addresses of libmujoco's ``mj_fwdPosition``, ``mj_fullM`` and ``mj_fwdVelocity``, for batch
-    faces that read M (and the bias and passive forces); or None."""
-    return mjc.addresses("mj_fwdPosition", "mj_fullM", "mj_fwdVelocity")
+def _mujoco_functions(*ix: int) -> tuple[int, ...] | None:
+    """The addresses of libmujoco functions (indices into :func:`eqv.mjc.table`), or None."""
+    table = mjc.table()
+    return None if table is None else tuple(int(table[i]) for i in ix)
 
 
 def _correct_one(out: np.ndarray, v: np.ndarray, dv: np.ndarray, va: int, h: float) -> None:
@@ -110,7 +105,7 @@ def _one_stage_kernel() -> Any:
     ``stage(i, W, qpos, qvel, qacc, h, m, d, quat_dofs)``: :func:`_stage_py` with libmujoco's
     ``mj_forwardSkip`` / ``mj_integratePos`` (through ctypes, on this run's MjData), the law evaluated
     in Python between the calls. None without numba or the C library (then the numpy stage is used)."""
-    c = _mujoco_c()
+    c = _mujoco_functions(mjc.FORWARD_SKIP, mjc.INTEGRATE_POS)
     if _numba is None or c is None:  # pragma: no cover
         return None
     return functools.partial(_stage, fwd=c[0], ipos=c[1])
@@ -499,7 +494,7 @@ def fused_batch_kernel() -> Any:
     cached on disk. Returns ``(steps, (mj_forwardSkip, mj_integratePos, mj_fwdPosition, mj_fullM, mj_fwdVelocity))``,
     or None without numba or the C library.
     """
-    c, p = _mujoco_c(), _mujoco_position()
-    if _steps is None or c is None or p is None:  # pragma: no cover
+    fns = _mujoco_functions(mjc.FORWARD_SKIP, mjc.INTEGRATE_POS, mjc.FWD_POSITION, mjc.FULL_M, mjc.FWD_VELOCITY)
+    if _steps is None or fns is None:  # pragma: no cover
         return None
-    return _steps, (*c, *p)
+    return _steps, fns
