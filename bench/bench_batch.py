@@ -10,7 +10,8 @@ compare CPU times of this process (``time.process_time``) and all-core rows the 
 with the bare CPU time. Fewer steps for large B keep the whole run to a few minutes.
 
 Cases: the rigid body with the MRP regulator (2.71) and shadow-set switch location, and with the
-saturated law (2.88) (kinks located too), from Table 2.1's tumble with dispersed initial states; the
+saturated law (2.88) (kinks located too), from Table 2.1's tumble with dispersed initial states, and
+(2.71) written as a user's plain numpy law ``law(t, s)`` (no compiled face: the numpy path); the
 spring-free three-link with EQV feedback (3.87), factors warm-started per run; the spacecraft with
 VSCMG velocity steering (4.69) and the gimbal-rate servo (Table 4.1, dispersed rates).
 
@@ -67,6 +68,34 @@ def _rigid(saturated: bool) -> Case:
     return make
 
 
+class _UserMRP:
+    """(2.71) as a user writes it: ``law(t, s)`` in numpy on the runs' states, with the shadow-set switch
+    (no compiled face, no adapter)."""
+
+    def __init__(self, K: float, P: Any) -> None:
+        self.K, self.P = K, np.asarray(P, dtype=float)
+
+    def start(self, n: int) -> None:
+        self.sign = np.ones((n, 1))
+
+    def __call__(self, t: np.ndarray, s: Any) -> np.ndarray:
+        sg = self.sign[s.ids]
+        tau = np.zeros_like(s.v)
+        tau[:, 3:6] = -self.K * (sg * s.q[:, 4:7]) / (1.0 + sg * s.q[:, 3:4]) - self.P * s.v[:, 3:6]  # (2.71)
+        return tau
+
+    def switch(self, s: Any) -> np.ndarray:
+        return s.q[:, 3]  # |sigma| = 1 where beta_0 = 0
+
+    def select(self, s: Any) -> None:
+        self.sign[s.ids, 0] = np.where(s.q[:, 3] < 0, -1.0, 1.0)
+
+
+def _user_rigid(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]:
+    rb, _, q, v, dt = _rigid(False)(n)
+    return rb, lambda: _UserMRP(7.11, [18.67, 2.67, 10.67]), q, v, dt
+
+
 def _three_link(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]:
     tl = System("three_link", K=0.0)
     rng = np.random.default_rng(1)
@@ -99,6 +128,7 @@ def _spacecraft(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarr
 CASES: dict[str, Case] = {
     "rigid body, MRP regulator (2.71) + shadow switch": _rigid(False),
     "rigid body, saturated law (2.88) + kinks": _rigid(True),
+    "rigid body, a user's numpy law(t, s) (2.71) + shadow switch": _user_rigid,
     "three-link, EQV feedback (3.87), warm-started factors": _three_link,
     "spacecraft, VSCMG velocity steering (4.69)": _spacecraft,
 }

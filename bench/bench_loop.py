@@ -71,6 +71,7 @@ def main() -> None:
         ("three_link, scalar EQV damping (3.88) ChainLaw", tl, ChainLaw(tl, "eqv_scalar", 0.5)),
         ("three_link, EQV damping (3.87) ChainLaw", tl, ChainLaw(tl, "eqv", 0.5)),
         ("three_link, q-dot damping as a Python lambda", tl, lambda t, q, v: -0.5 * v),
+        ("three_link, q-dot damping as a user's law(t, s)", tl, lambda t, s: -0.5 * s.v),
     ]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")

@@ -6,7 +6,8 @@ Runs, with and without the file sink (``DIR/recording.rrd``, as ``eqv run`` writ
    signals sigma, omega, u, V, Vdot, Phi, quat), 300 s at dt = 0.01, recording every k-th step;
 2. the whole ``mrp-tumble`` study (loop + independent scipy integration + metrics), if registered.
 
-Prints the wall times (min of ``--repeats`` alternating runs, after a warm-up) and the ratios measured in this one run.
+Prints the rerun-sdk version, the wall times (min of ``--repeats`` alternating runs, after a warm-up) and the
+ratios measured in this one run.
 Usage: ``PYTHONPATH=. python bench/bench_rerun.py [--record-every 10] [--repeats 3]``
 """
 
@@ -83,6 +84,9 @@ def main(argv: list[str] | None = None) -> None:
 
         return go
 
+    import rerun
+
+    print(f"rerun-sdk {rerun.__version__}", flush=True)
     print(f"{'case':<46} {'no sink (s)':>11} {'rerun (s)':>10} {'ratio':>6} {'rrd (MB)':>9}", flush=True)
 
     def report(name: str, base: float, sink: float, size: float) -> None:

@@ -334,7 +334,8 @@ def _combine(
 
 @_jit
 def _rows(ctx: Any, q: np.ndarray, v: np.ndarray, Xi: np.ndarray, ident: bool, sites: np.ndarray, jp: np.ndarray):
-    """Pfaffian.evaluate compiled: (A_x, Adot_x, g) at (q, v) on the scratch data."""
+    """Pfaffian.evaluate compiled: (A_x, Adot_x, g) at (q, v) on the scratch data (System.site_rows'
+    MuJoCo calls: mj_fwdPosition, mj_fwdVelocity, then mj_jacSite / mj_jacDot per row)."""
     mc, nv = sites.shape[0], v.shape[0]
     A, Ad, g = np.empty((mc, nv)), np.empty((mc, nv)), np.empty(mc)
     m, _, s, _, sv, fns = _unpack_context(ctx)

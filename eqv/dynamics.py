@@ -129,9 +129,10 @@ def _terms_py(
     ident: bool, hdot: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The MuJoCo terms of the EQV right-hand side at (q, eta, C, S), compiled (System.kernel_context):
-    v = X^-1 C^T S^-1 eta (3.21), Mdot_x (System.mass_dot) and f_x (System.evaluate(q, v, tau)["f"]),
-    with numpy's products (np.dot: the same BLAS routines), so the Python path's to round-off (the same
-    bits where numba's BLAS, scipy's OpenBLAS, rounds as numpy's)."""
+    v = X^-1 C^T S^-1 eta (3.21), Mdot_x (System.mass_dot: mj_fwdPosition, mj_fullM per M) and f_x
+    (System.evaluate(q, v, tau)["f"]: mj_fwdPosition, mj_fwdVelocity, mj_fwdActuation), with numpy's
+    products (np.dot: the same BLAS routines), so the Python path's to round-off (the same bits where
+    numba's BLAS, scipy's OpenBLAS, rounds as numpy's)."""
     m, d, s, dv, sv, fns = _unpack_context(ctx)
     n = S.shape[0]
     v = np.dot(eta / S, C)  # (3.21)

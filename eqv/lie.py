@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from eqv.rk4 import B as _B
+
 #: MuJoCo's mjMINVAL: below it a norm counts as zero.
 MINVAL = 1e-15
 
@@ -279,7 +281,7 @@ def _rk_final(
     for r in range(k):
         for j in range(quat.shape[1]):
             _correct_into(c3, r, quat[1, j], v3, dv3, h[r])
-    b0, b1, b2, b3 = 1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0
+    b0, b1, b2, b3 = _B  # the weights of eqv.rk4 (compile-time constants)
     dX = np.empty((k, nv))
     qn = np.empty((k, nq))
     vn = np.empty((k, nv))
@@ -343,7 +345,7 @@ def _rk_plain_stage(i: int, W: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, q
             W[5 + i, j] = vs
             qvel[j] = vs
         return
-    b0, b1, b2, b3 = 1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0
+    b0, b1, b2, b3 = _B  # the weights of eqv.rk4 (compile-time constants)
     for j in range(nv):
         dX = W[1, j] * b0 + W[6, j] * b1 + W[7, j] * b2 + W[8, j] * b3
         dA = W[2, j] * b0 + W[3, j] * b1 + W[4, j] * b2 + W[5, j] * b3

@@ -16,9 +16,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-_RK4_A = ((0.5,), (0.0, 0.5), (0.0, 0.0, 1.0))
-_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
-_RK4_C = (0.0, 0.5, 0.5, 1.0)
+from eqv import rk4
 
 
 def dexp_inv(rot: np.ndarray, vel: np.ndarray) -> np.ndarray:
@@ -61,24 +59,17 @@ def rk4_rkmk(
     V.append(np.array(v0, dtype=float))
     K.append(np.asarray(k0, dtype=float))
     qs = np.empty_like(q)
-    for i, row in enumerate(_RK4_A, start=1):
-        u = _combine(row, V)
-        ys = y + h * _combine(row, K)
+    for i, row in enumerate(rk4.A, start=1):
+        u = rk4.combine(row, V)
+        ys = y + h * rk4.combine(row, K)
         qs[:] = q
         mujoco.mj_integratePos(m, qs, u, h)
-        vi, ki = model.rhs(t + _RK4_C[i] * h, qs.copy(), ys, i)
+        vi, ki = model.rhs(t + rk4.C[i] * h, qs.copy(), ys, i)
         Vi = np.array(vi, dtype=float)
         if rot_dofs.size:
             Vi[rot_dofs] = dexp_inv(h * u[rot_dofs], Vi[rot_dofs])  # rkCorrectVel
         V.append(Vi)
         K.append(np.asarray(ki, dtype=float))
     q1 = np.array(q, dtype=float)
-    mujoco.mj_integratePos(m, q1, _combine(_RK4_B, V), h)
-    return q1, y + h * _combine(_RK4_B, K)
-
-
-def _combine(weights: tuple[float, ...], vectors: list[np.ndarray]) -> np.ndarray:
-    out = weights[0] * vectors[0]
-    for a, x in zip(weights[1:], vectors[1:]):
-        out = out + a * x
-    return out
+    mujoco.mj_integratePos(m, q1, rk4.combine(rk4.B, V), h)
+    return q1, y + h * rk4.combine(rk4.B, K)

@@ -60,9 +60,9 @@ def _mass_dot_py(
     fns: np.ndarray,
 ) -> None:
     """:meth:`System._mass_dot` after its speed and direction: the five-point derivative of M along u,
-    each M by libmujoco's position-stage functions (``fns``: :func:`eqv.mjc.table`) on the scratch
-    MjData (``qpos`` its view), the arithmetic of the numpy path (acc += coef M, then (acc speed / 12 h)
-    symmetrised)."""
+    each M by libmujoco's ``mj_fwdPosition`` and ``mj_fullM`` (``fns``: :func:`eqv.mjc.table`), as
+    :meth:`System._mass_at`, on the scratch MjData (``qpos`` its view), the arithmetic of the numpy path
+    (acc += coef M, then (acc speed / 12 h) symmetrised)."""
     nv = out.shape[0]
     acc = np.zeros((nv, nv))
     M = np.empty((nv, nv))
@@ -71,10 +71,7 @@ def _mass_dot_py(
         qs[:] = q
         mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, qs.ctypes.data, u.ctypes.data, step * h)
         qpos[:] = qs
-        mjc.call_pp(fns[mjc.KINEMATICS], m, d)
-        mjc.call_pp(fns[mjc.COM_POS], m, d)
-        mjc.call_pp(fns[mjc.TENDON], m, d)  # tendon armature enters M through the tendon Jacobians
-        mjc.call_pp(fns[mjc.MAKE_M], m, d)
+        mjc.call_pp(fns[mjc.FWD_POSITION], m, d)  # MuJoCo's position stage (M included)
         mjc.call_ppp(fns[mjc.FULL_M], m, d, M.ctypes.data)
         for i in range(nv):
             for j in range(nv):
@@ -103,18 +100,15 @@ def _forces_py(
     M: np.ndarray, f: np.ndarray,
 ) -> None:  # fmt: skip
     """:meth:`System.evaluate` compiled: f = tau + passive + actuator - bias at (q, v) (q coordinates), and
-    M when ``need_mass``, by the same libmujoco calls on the MjData at ``d`` whose arrays are ``dv`` =
-    (qpos, qvel, qfrc_applied, qfrc_bias, qfrc_passive, qfrc_actuator); ``fns`` is :func:`eqv.mjc.table`."""
+    M when ``need_mass``, by the same libmujoco calls (``mj_fwdPosition``, ``mj_fullM``, ``mj_fwdVelocity``,
+    ``mj_fwdActuation``) on the MjData at ``d`` whose arrays are ``dv`` = (qpos, qvel, qfrc_applied,
+    qfrc_bias, qfrc_passive, qfrc_actuator); ``fns`` is :func:`eqv.mjc.table`."""
     qpos, qvel, applied, bias, passive, act = dv
     qpos[:] = q
     qvel[:] = v
     applied[:] = tau
-    mjc.call_pp(fns[mjc.KINEMATICS], m, d)
-    mjc.call_pp(fns[mjc.COM_POS], m, d)
-    mjc.call_pp(fns[mjc.TENDON], m, d)
-    mjc.call_pp(fns[mjc.TRANSMISSION], m, d)
+    mjc.call_pp(fns[mjc.FWD_POSITION], m, d)
     if need_mass:
-        mjc.call_pp(fns[mjc.MAKE_M], m, d)
         mjc.call_ppp(fns[mjc.FULL_M], m, d, M.ctypes.data)
     mjc.call_pp(fns[mjc.FWD_VELOCITY], m, d)
     mjc.call_pp(fns[mjc.FWD_ACTUATION], m, d)
@@ -127,14 +121,14 @@ def _site_rows_py(
     m: int, d: int, sv: Any, fns: np.ndarray, q: np.ndarray, v: np.ndarray, sites: np.ndarray, jp: np.ndarray,
     A: np.ndarray, Ad: np.ndarray, g: np.ndarray,
 ) -> None:  # fmt: skip
-    """:meth:`System.site_rows` compiled, on the MjData at ``d`` whose arrays are ``sv`` = (qpos, qvel,
-    site_xpos raveled); ``sites`` rows are (site id, axis, body id), ``jp`` a (3, nv) scratch."""
+    """:meth:`System.site_rows` compiled (``mj_fwdPosition``, ``mj_fwdVelocity``, then ``mj_jacSite`` and
+    ``mj_jacDot`` per row), on the MjData at ``d`` whose arrays are ``sv`` = (qpos, qvel, site_xpos
+    raveled); ``sites`` rows are (site id, axis, body id), ``jp`` a (3, nv) scratch."""
     qpos, qvel, site_xpos = sv
     qpos[:] = q
     qvel[:] = v
-    mjc.call_pp(fns[mjc.KINEMATICS], m, d)
-    mjc.call_pp(fns[mjc.COM_POS], m, d)
-    mjc.call_pp(fns[mjc.COM_VEL], m, d)
+    mjc.call_pp(fns[mjc.FWD_POSITION], m, d)
+    mjc.call_pp(fns[mjc.FWD_VELOCITY], m, d)  # cvel and cdof_dot for mj_jacDot
     for r in range(sites.shape[0]):
         sid, axis, body = sites[r, 0], sites[r, 1], sites[r, 2]
         mjc.call_ppppi(fns[mjc.JAC_SITE], m, d, jp.ctypes.data, 0, sid)
@@ -202,8 +196,11 @@ class System:
     -----
     ``autoreset_disabled`` is True: MuJoCo's silent state reset on bad accelerations is switched off
     on this System's model, and :meth:`check_warnings` raises :class:`SimulationError` instead.
-    :meth:`evaluate` calls ``mj_kinematics, mj_comPos, mj_tendon, mj_transmission, mj_makeM,
-    mj_fwdVelocity, mj_fwdActuation`` on the private ``data``; ``mj_factorM`` is never called.
+    The queries call MuJoCo's own stage functions, never a replay of their steps: M is
+    ``mj_fwdPosition`` then ``mj_fullM`` (on the scratch data), :meth:`evaluate` ``mj_fwdPosition,
+    mj_fwdVelocity, mj_fwdActuation`` on the private ``data`` (no ``mj_forward``: no control callback,
+    no constraint solve), :meth:`site_rows` ``mj_fwdPosition, mj_fwdVelocity``; the compiled kernels
+    (:meth:`kernel_context`) call the same functions through :mod:`eqv.mjc`.
     Actuator activations (``act``) and controls (``ctrl``) are those held in ``data`` (zero by default).
     """
 
@@ -229,6 +226,7 @@ class System:
         self._scratch = mujoco.MjData(self.model)
         self._qs = np.zeros(self.nq)
         self._context: np.ndarray | None = None  # kernel_context(), built on first use
+        self._context_for = 0  # id() of the MjData it was built for (a deep copy has new ones)
         self.quaternion_addresses = _quaternion_addresses(self.model)
         self._qdot_maps = _qdot_maps(self.model)
         self.X, self.Xi = self._velocity_coordinates(coords)
@@ -301,17 +299,14 @@ class System:
 
     # ------------------------------------------------------------------ dynamics queries
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """Dense M(q), shape (nv, nv) (position stage only: kinematics, comPos, tendons, makeM)."""
+        """Dense M(q), shape (nv, nv) (the position stage ``mj_fwdPosition``, then ``mj_fullM``)."""
         q, _ = self.check_state(q, None)
         return self._mass_at(q)
 
     def _mass_at(self, q: np.ndarray) -> np.ndarray:
         d = self._scratch
         d.qpos[:] = q
-        mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_comPos(self.model, d)
-        mujoco.mj_tendon(self.model, d)  # tendon armature enters M through the tendon Jacobians
-        mujoco.mj_makeM(self.model, d)
+        mujoco.mj_fwdPosition(self.model, d)  # MuJoCo's position stage, whatever it takes to make M
         M = np.empty((self.nv, self.nv))
         mujoco.mj_fullM(self.model, d, M)
         return M
@@ -329,11 +324,11 @@ class System:
             return np.zeros((self.nv, self.nv))
         u = v / speed
         fns = None if _mass_dot_kernel is None else mjc.table()
-        if fns is not None:  # the four M evaluations in one compiled call, the same arithmetic
+        ctx = None if fns is None else self.kernel_context()
+        if ctx is not None and fns is not None:  # the four M evaluations in one compiled call, the same arithmetic
             Md = np.empty((self.nv, self.nv))
-            d = self._scratch
             _mass_dot_kernel(
-                int(self.model._address), int(d._address), d.qpos, np.ascontiguousarray(q, dtype=float), u,
+                int(ctx[0]), int(ctx[2]), self._scratch.qpos, np.ascontiguousarray(q, dtype=float), u,
                 float(speed), float(h), self._qs, Md, fns,
             )  # fmt: skip
             return Md
@@ -351,18 +346,20 @@ class System:
         argument: a tuple of views costs ~1.5 us of numba dispatch per call): the addresses of the model,
         the private data and the scratch data, nq, nv, nsite, the addresses of the data's qpos, qvel,
         qfrc_applied, qfrc_bias, qfrc_passive, qfrc_actuator and of the scratch's qpos, qvel, site_xpos,
-        then :func:`eqv.mjc.table`. Kernels read it with ``_unpack_context``. None without numba or the
-        library. The addresses stay valid while this System lives (it owns both MjData)."""
-        if _forces_kernel is None or mjc.table() is None:  # pragma: no cover
+        then :func:`eqv.mjc.table`. Kernels read it with ``_unpack_context``. None without numba or where
+        :mod:`eqv.mjc`'s first-use check failed (then every query takes the public Python API). The
+        addresses (:func:`eqv.mjc.model_pointer`, :func:`eqv.mjc.data_pointer`) stay valid while this
+        System lives (it owns both MjData)."""
+        table = None if _forces_kernel is None else mjc.table()
+        if table is None:
             return None
-        if self._context is None or self._context[1] != self.data._address:  # (a copied System rebuilds it)
+        if self._context is None or self._context_for != id(self.data):  # (a copied System rebuilds it)
             m, d, s = self.model, self.data, self._scratch
             arrays: tuple[Any, ...] = (d.qpos, d.qvel, d.qfrc_applied, d.qfrc_bias, d.qfrc_passive, d.qfrc_actuator)
             arrays += (s.qpos, s.qvel, s.site_xpos)
-            head = [int(m._address), int(d._address), int(s._address), m.nq, m.nv, m.nsite]
-            table = mjc.table()
-            assert table is not None
+            head = [mjc.model_pointer(m), mjc.data_pointer(d), mjc.data_pointer(s), m.nq, m.nv, m.nsite]
             self._context = np.concatenate([np.array(head + [a.ctypes.data for a in arrays], np.int64), table])
+            self._context_for = id(d)
         return self._context
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -430,9 +427,8 @@ class System:
         m, d = self.model, self._scratch
         d.qpos[:] = q
         d.qvel[:] = v
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_comVel(m, d)
+        mujoco.mj_fwdPosition(m, d)
+        mujoco.mj_fwdVelocity(m, d)  # cvel and cdof_dot for mj_jacDot
         A, Ad, g = np.empty((len(sites), m.nv)), np.empty((len(sites), m.nv)), np.empty(len(sites))
         jp = np.zeros((3, m.nv))
         for r, (sid, axis) in enumerate(sites):
@@ -495,13 +491,9 @@ class System:
         d.qpos[:] = q
         d.qvel[:] = v
         d.qfrc_applied[:] = 0.0 if tau is None else tau
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_tendon(m, d)
-        mujoco.mj_transmission(m, d)
+        mujoco.mj_fwdPosition(m, d)
         out: dict[str, np.ndarray] = {}
         if need_mass:
-            mujoco.mj_makeM(m, d)
             M = np.empty((self.nv, self.nv))
             mujoco.mj_fullM(m, d, M)
             out["M"] = self.matrix_to_x(M)

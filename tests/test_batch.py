@@ -2,7 +2,6 @@
 switches, dispersions, stops and failures, and no process-global state (two threads)."""
 
 import ctypes
-import os
 import threading
 
 import mujoco
@@ -11,7 +10,7 @@ import pytest
 
 from controllers.mrp import MRPRegulator, SaturatedMRP
 from eqv import attitude as att
-from eqv import lie
+from eqv import lie, mjc
 from eqv.errors import InputError, PartialRunError
 from eqv.laws import ChainLaw, RigidBodyLoop
 from eqv.sim import simulate, simulate_batch
@@ -64,8 +63,9 @@ def test_lie_kernels_match_mujoco():
     mju_derivExpmap; the compiled row kernels equal the numpy functions."""
     m = System("rigid_body").model
     rng = np.random.default_rng(4)
-    lib = ctypes.CDLL(os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}"))
     ptr = ctypes.POINTER(ctypes.c_double)
+    deriv_expmap = mjc.internal_function("mju_derivExpmap", [ptr, ptr, ptr])  # exported, not in mujoco.h
+    assert deriv_expmap is not None
     for _ in range(50):
         q = np.zeros(7)
         q[3:] = rng.standard_normal(4)
@@ -75,7 +75,7 @@ def test_lie_kernels_match_mujoco():
         mujoco.mj_integratePos(m, ref, v, 0.01)
         assert np.abs(lie.quat_integrate(q[3:], v[3:], 0.01) - ref[3:]).max() < 1e-15
         r, w, out = rng.standard_normal(3) * 2, rng.standard_normal(3), np.zeros(3)
-        lib.mju_derivExpmap(out.ctypes.data_as(ptr), r.ctypes.data_as(ptr), w.ctypes.data_as(ptr))
+        deriv_expmap(out.ctypes.data_as(ptr), r.ctypes.data_as(ptr), w.ctypes.data_as(ptr))
         assert np.abs(lie.deriv_expmap(r, w) - out).max() < 1e-14
         dv = rng.standard_normal((1, 6))
         assert (

@@ -68,10 +68,14 @@ def test_signal_stops_at_the_next_step_and_keeps_the_partial_run(tmp_path, sig, 
     part = np.load(d / "trajectory.partial.npz")
     assert str(part["run_id"]) == res["run_id"] and part["t"][-1] == pytest.approx(res["t_reached"])
     assert not (d / "trajectory.npz").exists()
-    # the recording was closed properly: it has its footer (store() refuses a file without one)
+    # the recording was closed properly: it has its footer (rerun 0.47's RrdReader.store(), the
+    # LazyStore read from the footer's manifest, raises on a file without one) and its chunks
+    import rerun_bindings
     from rerun.chunk import RrdReader
 
-    assert RrdReader(str(d / "recording.rrd")).store() is not None
+    assert rerun_bindings.check_for_rrd_footer(str(d / "recording.rrd"))
+    store = RrdReader(str(d / "recording.rrd")).store()
+    assert len(store) > 0 and "/world/mujoco/body" in store.schema().entity_paths()
     assert not list(tmp_path.glob(".mrp-saturated.tmp-*"))
 
 

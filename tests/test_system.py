@@ -25,7 +25,7 @@ def test_mdot_two_link_analytic_3_60():
 
 @pytest.mark.parametrize("name", ["two_link", "forked_chain", "three_link", "rigid_body", "spacecraft_vscmg"])
 def test_compiled_mdot_equals_the_numpy_path(name, monkeypatch):
-    """The five-point Mdot in one compiled call (libmujoco's position-stage functions by address) is
+    """The five-point Mdot in one compiled call (libmujoco's mj_fwdPosition / mj_fullM by address) is
     the numpy path's arithmetic: bitwise equal, on hinge chains, a tendon model and free joints."""
     import eqv.system as system_module
 
@@ -113,7 +113,7 @@ def test_kernel_context_follows_a_copied_system():
     ctx = s.kernel_context()
     assert ctx is not None  # numba is a core dependency and libmujoco ships with mujoco
     c = copy.deepcopy(s)
-    assert c.kernel_context()[1] == c.data._address != ctx[1]
+    assert c.kernel_context()[1] == mjc.data_pointer(c.data) != ctx[1]
     q, v = s.initial_state()
     v = v + 0.3
     F = ef.eigenfactors(s.mass(q))

@@ -1,7 +1,9 @@
 """viz: the Rerun sink read back from its .rrd, the sink factory's fallbacks, blueprints, figures.
 
-The recordings are read back with ``rerun.chunk.RrdReader`` (via :func:`viz.rerun_sink.read_rrd`)
-and compared with the trajectory that :func:`eqv.sim.simulate` returned for the same run.
+The recordings are read back with rerun-sdk 0.47's ``rerun.chunk.RrdReader``: its chunk stream (via
+:func:`viz.rerun_sink.read_rrd`), its ``LazyStore`` (``store()``, which needs the file's footer:
+``schema()``) and its blueprint stores, and compared with the trajectory that
+:func:`eqv.sim.simulate` returned for the same run.
 Tolerances: Rerun stores translations and quaternions as float32, so poses are compared with
 the float32-rounded trajectory exactly (``astype(float32)``); scalars are float64 and compared
 exactly; ``sim_time`` is integer ns, compared with ``round(t * 1e9)`` exactly.
@@ -15,6 +17,7 @@ import time
 import mujoco
 import numpy as np
 import pytest
+import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from eqv.lab.studies import get
@@ -56,10 +59,22 @@ def test_file_written_with_footer(recorded):
     import rerun_bindings
     from rerun.chunk import RrdReader
 
-    path, _, _ = recorded
+    path, runs, _ = recorded
     assert path.name == "recording.rrd" and path.is_file()
     assert rerun_bindings.check_for_rrd_footer(str(path))
-    assert [r.recording_id for r in RrdReader(str(path)).recordings()] == ["viz-test"]
+    reader = RrdReader(str(path))
+    assert [(r.application_id, r.recording_id) for r in reader.recordings()] == [("eqv", "viz-test")]
+    # the LazyStore of the footer's manifest: every body's pose and every signal, on sim_time
+    schema = reader.store().schema()
+    assert "sim_time" in [c.name for c in schema.index_columns()]
+    static = {(c.entity_path, c.component): c.is_static for c in schema.component_columns()}
+    for label, traj in runs.items():
+        for body in traj.body_names:
+            assert static[(f"/world/{label}/{body}", "Transform3D:translation")] is False
+            assert static[(f"/world/{label}/{body}", "Transform3D:quaternion")] is False
+        for name in traj.signals:
+            assert static[(f"/plots/{label}/{name}", "Scalars:scalars")] is False
+            assert static[(f"/plots/{label}/{name}", "SeriesLines:names")] is True
 
 
 def test_poses_per_body_per_step(recorded):
@@ -180,7 +195,7 @@ def _closed_port() -> int:
 
 
 def test_connect_without_server_falls_back(tmp_path, capsys):
-    url = f"rerun+http://127.0.0.1:{_closed_port()}/proxy"
+    url = f"rerun+http://127.0.0.1:{_closed_port()}/relay"
     factory, finish = make_sink_factory(tmp_path, "c", mode="connect", url=url)
     t0 = time.perf_counter()
     simulate(System("two_link"), None, t_final=0.05, sinks=factory("mujoco"))
@@ -194,8 +209,10 @@ def test_port_open_probe():
     with socket.socket() as srv:
         srv.bind(("127.0.0.1", 0))
         srv.listen(1)
-        assert rerun_sink.port_open(f"rerun+http://127.0.0.1:{srv.getsockname()[1]}/proxy")
-    assert not rerun_sink.port_open(f"rerun+http://127.0.0.1:{_closed_port()}/proxy")
+        assert rerun_sink.port_open(f"rerun+http://127.0.0.1:{srv.getsockname()[1]}/relay")
+        assert rerun_sink.port_open(f"rerun+http://127.0.0.1:{srv.getsockname()[1]}/proxy")  # 0.41's path
+    assert not rerun_sink.port_open(f"rerun+http://127.0.0.1:{_closed_port()}/relay")
+    assert rerun_sink.DEFAULT_URL == "rerun+http://127.0.0.1:9876/relay"
     with pytest.raises(ValueError, match="URL"):
         rerun_sink.port_open("not a url")
 
@@ -225,6 +242,71 @@ def test_view_messages(tmp_path, monkeypatch, capsys):
     assert "no display" in capsys.readouterr().err
 
 
+class _FakeViewer:
+    """Stands in for ``rr.Viewer``: records the control calls :func:`viz.rerun_sink.view` makes."""
+
+    calls: list = []
+    fail: str | None = None  # "open" or "set_time": raise there as the gRPC client does
+
+    @classmethod
+    def spawn(cls, **kwargs):
+        cls.calls.append(("spawn", kwargs))
+        return cls()
+
+    def open(self, url):
+        self.calls.append(("open", url))
+        if self.fail == "open":
+            raise ConnectionError("gRPC error (Unimplemented)\n- metadata: {}")
+
+    def set_time(self, timeline, **kwargs):
+        self.calls.append(("set_time", timeline, kwargs))
+        if self.fail == "set_time":
+            raise RuntimeError("Expected a set_time_cursor response, got {}")
+
+
+@pytest.mark.parametrize(
+    "fail, held", [(None, False), (None, True), ("open", True), ("open", False), ("set_time", False)]
+)
+def test_view_opens_at_the_end_through_the_viewer_api(tmp_path, monkeypatch, capsys, fail, held):
+    """With a display, ``eqv view`` starts (or finds) a viewer, opens the file and sets sim_time to
+    "following" (0.47: no play state in the blueprint). A held port that does not answer gets a new
+    viewer of its own (exit 0); a viewer started here that does not answer is an error (exit 1); a
+    refused cursor leaves the file shown from t = 0 (exit 0); each with one line on stderr."""
+    exe = tmp_path / "rerun"
+    exe.write_text("")
+    f = tmp_path / "run" / "recording.rrd"
+    f.parent.mkdir()
+    f.write_bytes(b"")
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setenv("RERUN_CLI_PATH", str(exe))
+    monkeypatch.setattr(_FakeViewer, "calls", [])
+    monkeypatch.setattr(_FakeViewer, "fail", fail)
+    monkeypatch.setattr(rerun_sink.rr, "Viewer", _FakeViewer)
+    started: list = []
+    monkeypatch.setattr(rerun_sink.subprocess, "Popen", lambda args, **kw: started.append(args))
+    probed: list = []
+    monkeypatch.setattr(rerun_sink, "port_open", lambda url: probed.append(url) or held)
+    rc = rerun_sink.view(f.parent, port=9877)
+    assert probed == ["rerun+http://127.0.0.1:9877/relay"]
+    spawn = ("spawn", {"port": 9877, "executable_path": str(exe), "detach_process": True, "hide_welcome_screen": True})
+    following = ("set_time", "sim_time", {"play_state": "following"})
+    err = capsys.readouterr().err
+    if fail is None:
+        assert rc == 0 and _FakeViewer.calls == [spawn, ("open", str(f.resolve())), following]
+        assert started == [] and err == ""
+    elif fail == "open" and held:
+        assert rc == 0 and _FakeViewer.calls == [spawn, ("open", str(f.resolve()))]
+        assert started == [[str(exe), "--new", str(f.resolve())]]
+        assert err.count("\n") == 1 and "no Rerun viewer answers on port 9877 (gRPC error (Unimplemented))" in err
+    elif fail == "open":
+        assert rc == 1 and _FakeViewer.calls == [spawn, ("open", str(f.resolve()))] and started == []
+        assert err.count("\n") == 1 and "did not start (gRPC error (Unimplemented))" in err
+    else:
+        assert rc == 0
+        assert _FakeViewer.calls == [spawn, ("open", str(f.resolve())), following]
+        assert started == [] and err.count("\n") == 1 and "from t = 0" in err
+
+
 def test_blueprint_panels_follow_figures():
     sig = {"mujoco": ["q", "sigma", "omega", "u", "V", "eps"]}
     p = _figs("mrp-tumble")[0].panels
@@ -243,6 +325,44 @@ def test_blueprint_panels_follow_figures():
 def _figs(study: str):
     """The figure specs a registered study declares."""
     return get(study).figures
+
+
+def _last_blueprint(reader):
+    """The chunks of the blueprint store sent last (latest ``log_time``): each ``send_blueprint`` is
+    a store of its own, and ``RrdReader.blueprints()`` does not list them in the order sent."""
+    import pyarrow as pa
+
+    stores = [reader.stream(store=bp).to_chunks() for bp in reader.blueprints()]
+    assert len(stores) >= 2  # re-sent as runs and signals appeared
+
+    def sent(chunks):
+        return max(int(c.to_record_batch().column("log_time").cast(pa.int64()).to_numpy().max()) for c in chunks)
+
+    return max(stores, key=sent)
+
+
+def test_saved_blueprint_has_every_run_and_signal(recorded):
+    """The last blueprint store in the file (sent by ``finish``): a 3D view per run at /world/<label>,
+    one plot per signal (the test study has no figures), the time panel collapsed on sim_time."""
+    from rerun.chunk import RrdReader
+
+    path, runs, _ = recorded
+    views, panel = [], {}
+    for c in _last_blueprint(RrdReader(str(path))):
+        rb = c.to_record_batch()
+        cells = {n: rb.column(n).to_pylist()[-1] for n in rb.schema.names if ":" in n}
+        if "ViewBlueprint:class_identifier" in cells:
+            views.append(
+                tuple(cells[f"ViewBlueprint:{k}"][0] for k in ("class_identifier", "display_name", "space_origin"))
+            )
+        if c.entity_path == "/time_panel":
+            panel = cells
+    assert sorted(v for v in views if v[0] == "3D") == sorted(("3D", f"3D {lab}", f"/world/{lab}") for lab in runs)
+    names = {n for traj in runs.values() for n in traj.signals}
+    assert sorted(v[1] for v in views if v[0] == "TimeSeries") == sorted(names)
+    assert {v[2] for v in views if v[0] == "TimeSeries"} == {"/plots"}
+    assert panel["TimePanelBlueprint:timeline"] == ["sim_time"]
+    assert panel["TimePanelBlueprint:state"] == [rrb.components.PanelState.Collapsed.value]
 
 
 # ----------------------------------------------------------------------------- figures

@@ -13,6 +13,7 @@ import numpy as np
 import rerun.blueprint as rrb
 
 from viz.figures import FigureSpec, Panel, panel_signals
+from viz.rerun_sink import TIMELINE
 from viz.scene import entity_part
 
 #: label under which :func:`viz.rerun_sink.make_sink_factory`'s ``finish(trajectory)`` logs the
@@ -103,12 +104,14 @@ def study_blueprint(
     left = spatial[0] if len(spatial) == 1 else rrb.Tabs(*spatial)
     plots = plot_views(figures, signals, t_end)
     layout = left if not plots else rrb.Horizontal(left, rrb.Grid(*plots), column_shares=[2, 3])
-    # the time cursor follows the newest data: the end state for a saved file, live while streaming
+    # Rerun 0.47's TimePanel has no play state any more (0.41's `play_state="following"`): the viewer
+    # follows a live stream by itself, and `viz.rerun_sink.view` sets "following" for a saved file
+    # through the viewer's control API (`rr.Viewer.set_time`)
     return rrb.Blueprint(
         layout,
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline="sim_time", play_state="following"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
     )
 
 

@@ -9,6 +9,10 @@ Entity paths (``<label>`` is the run's label, e.g. ``mujoco``, ``eqv``, ``xdot``
 Timeline ``sim_time``: simulated time as an integer-nanosecond duration (``round(t * 1e9)``; the
 float path of ``rr.TimeColumn`` truncates). Everything is logged with ``send_columns``, one call
 per entity per chunk.
+
+Written for rerun-sdk 0.47: viewers listen at ``rerun+http://HOST:PORT/relay`` (0.41's ``/proxy``
+is still accepted), and the time cursor's play state is no longer part of a blueprint but a command
+to a running viewer (:func:`view` sends it).
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from viz import scene
 
 APPLICATION_ID = "eqv"
 TIMELINE = "sim_time"
-DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/relay"
+VIEWER_PORT = 9876  # the port of DEFAULT_URL: where `eqv view` looks for, or starts, a viewer
 MODES = ("file", "spawn", "connect", "none")
 
 
@@ -78,7 +83,7 @@ def has_display() -> bool:
 
 
 def port_open(url: str, timeout: float = 0.5) -> bool:
-    """Whether the host:port of a ``rerun+http://host:port/proxy`` URL accepts TCP connections."""
+    """Whether the host:port of a ``rerun+http://host:port/relay`` URL accepts TCP connections."""
     u = urlparse(url.replace("rerun+", "", 1))
     if not u.hostname or not u.port:
         raise ValueError(f"expected a URL like {DEFAULT_URL!r}, got {url!r}")
@@ -106,7 +111,7 @@ class RerunSink:
         None: the study's blueprint from :mod:`viz.blueprints`, re-sent as runs and signals appear;
         False: none; otherwise this blueprint, sent once.
     url : str, optional
-        Viewer URL for ``"connect"`` and ``"spawn"`` (default ``rerun+http://127.0.0.1:9876/proxy``).
+        Viewer URL for ``"connect"`` and ``"spawn"`` (default ``rerun+http://127.0.0.1:9876/relay``).
     save_to : path, optional
         Also write this ``.rrd`` file in ``"spawn"`` / ``"connect"`` mode.
     label : str, optional
@@ -207,8 +212,7 @@ class RerunSink:
         if k == 0:
             return
         tc = [time_column(t)]
-        xpos = np.asarray(chunk.xpos, dtype=float)
-        quat = scene.xyzw(chunk.xquat)
+        xpos, quat = scene.body_transforms(chunk.xpos, chunk.xquat)
         if xpos.shape[:2] != (k, len(self._bodies)):
             raise ValueError(f"chunk poses must have shape ({k}, {len(self._bodies)}, 3), got {xpos.shape}")
         for b, body in enumerate(self._bodies):
@@ -359,7 +363,7 @@ def make_sink_factory(
     ``mode``: ``"file"`` writes ``out_dir/recording.rrd``; ``"spawn"`` opens the viewer and also
     writes the file (falls back to the file alone, with a one-line message, when no display is set
     or the viewer binary is missing); ``"connect"`` streams to ``url`` (default
-    ``rerun+http://127.0.0.1:9876/proxy``) and writes the file, after checking that the port accepts
+    ``rerun+http://127.0.0.1:9876/relay``) and writes the file, after checking that the port accepts
     connections (else the file alone, with a message); ``"none"`` logs nothing.
     The recording is created at the first ``factory`` call, or by ``finish(trajectory)`` (see there).
     """
@@ -418,10 +422,31 @@ def make_sink_factory(
     return factory, finish
 
 
-def view(path: str | os.PathLike[str]) -> int:
-    """Open a saved recording in the native viewer (``eqv view PATH``); returns an exit code.
+def view(path: str | os.PathLike[str], *, port: int = VIEWER_PORT) -> int:
+    """Open a saved recording in the native viewer (``eqv view PATH``) at its end state; returns an exit code.
 
-    Without a display or viewer binary it prints a one-line message and returns 1 (no blocking).
+    Parameters
+    ----------
+    path : path
+        A ``.rrd`` file, or a run directory holding ``recording.rrd``.
+    port : int
+        The viewer's port: a viewer already listening there shows the recording, else one is
+        started there (detached: it outlives this process).
+
+    Returns
+    -------
+    int
+        0 when a viewer shows the recording; 1 (with one line on stderr) when there is no such file,
+        no display or no viewer binary (without blocking), or when the viewer started does not come up.
+
+    Notes
+    -----
+    Rerun 0.41 took the time cursor's play state from the blueprint; 0.47 has no such blueprint
+    field and plays a saved file from t = 0. So the viewer is started and driven through its control
+    API (``rr.Viewer``): open the file, then ``set_time("sim_time", play_state="following")``, which
+    puts the cursor at the last recorded time. If ``port`` is held by something that does not answer
+    the control API (e.g. a relay without a viewer), a new viewer on a free port opens the file, from
+    t = 0; if the viewer does not take the cursor, it still shows the file. Either way one line says so.
     """
     p = Path(path)
     if p.is_dir():
@@ -440,8 +465,32 @@ def view(path: str | os.PathLike[str]) -> int:
     if exe is None:
         print("eqv view: Rerun viewer binary not found (install rerun-sdk)", file=sys.stderr)
         return 1
-    subprocess.Popen([exe, str(p)], start_new_session=True)
+    target = str(p.resolve())
+    held = port_open(f"rerun+http://127.0.0.1:{port}/relay")  # then spawn() starts no viewer but uses it
+    try:
+        viewer = rr.Viewer.spawn(port=port, executable_path=exe, detach_process=True, hide_welcome_screen=True)
+        viewer.open(target)
+    except (OSError, RuntimeError) as exc:
+        if not held:  # the viewer started here does not answer: it did not come up (e.g. a bad DISPLAY)
+            print(f"eqv view: the Rerun viewer did not start ({_first_line(exc)}); try `rerun {p}`", file=sys.stderr)
+            return 1
+        print(  # the port is held by something that is not a viewer, e.g. a relay
+            f"eqv view: no Rerun viewer answers on port {port} ({_first_line(exc)}); a new viewer plays {p} from t = 0",
+            file=sys.stderr,
+        )
+        subprocess.Popen([exe, "--new", target], start_new_session=True)
+        return 0
+    try:
+        viewer.set_time(TIMELINE, play_state="following")
+    except (OSError, RuntimeError) as exc:
+        print(f"eqv view: the viewer plays {p} from t = 0 ({_first_line(exc)})", file=sys.stderr)
     return 0
+
+
+def _first_line(exc: BaseException) -> str:
+    """An exception's message, first line only (gRPC errors append their metadata)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def read_rrd(path: str | os.PathLike[str]) -> dict[str, dict[str, np.ndarray]]:

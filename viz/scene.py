@@ -10,10 +10,28 @@ Entity scheme (shared by :mod:`viz.rerun_sink` and the blueprints)::
 
 Bodies sit side by side under ``/world/<label>`` (not nested as in the kinematic tree), because the
 recorder gives world-frame poses (``d.xpos``, ``d.xquat``).
+
+Why not ``rerun.mjcf`` (Rerun 0.47's MJCF loader, ``MjcfTree``): checked on rerun-sdk 0.47.0,
+
+* it loads a file (``MjcfTree.from_file_path``), and a sink gets an ``MjModel`` (``RunInfo.model``)
+  that the built-in models compile from ``MjSpec`` builders with the study's parameters (the drawn
+  sizes of the rigid body and the spacecraft follow the study's inertias). MuJoCo cannot write an
+  ``MjModel`` back to MJCF: ``mj_saveLastXML`` raises "No XML model loaded" for a spec-compiled
+  model, and "incompatible models in CopyBack" once some other XML was loaded; ``MjSpec.to_xml``
+  needs the spec, which neither ``RunInfo`` nor ``System`` keeps;
+* it poses bodies from joint values through its own kinematics, in float32 (the values of
+  ``MjcfJoint.compute_transform`` are float32-rounded): chained in float64, its transforms are
+  1.7e-8 to 1.2e-7 from MuJoCo's ``xpos`` / ``xmat`` on the five shipped models at random states,
+  while the recorder hands MuJoCo's own poses (held to ``d.xpos`` / ``d.xquat`` at 1e-12 by
+  ``tests/test_scene_poses.py``). Its batch face ``compute_joint_transform_batches`` takes one value
+  per joint, so not the free and ball joints (the rigid body, the spacecraft's hub);
+* it draws geoms only, in named transform frames (``CoordinateFrame`` and ``/tf_static``,
+  experimental in 0.47), not the sites and tendons drawn here.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
@@ -93,55 +111,123 @@ def geom_archetype(model: mujoco.MjModel, g: int) -> Any | None:
     return None
 
 
-def log_static_scene(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) -> int:
-    """Log every visible geom of ``model`` once (static) under ``root`` (e.g. ``/world/mujoco``).
+@dataclass(frozen=True)
+class StaticPart:
+    """A geom or site as the scene draws it, before it is logged.
 
-    Returns the number of geoms logged. Geoms with zero alpha are skipped.
+    Attributes
+    ----------
+    path : str
+        Entity path below the run's root: ``<body>/<geom>`` or ``<body>/<site>``.
+    body : int
+        MuJoCo id of the body it is attached to (the parent entity ``<body>`` moves with it).
+    translation : ndarray (3,)
+        Its position in the body frame (``geom_pos`` / ``site_pos``), float64.
+    quaternion_xyzw : ndarray (4,)
+        Its orientation in the body frame (``geom_quat`` / ``site_quat``), scalar last, float64.
+    shape : rerun archetype
+        What is drawn in its own frame.
+
+    Rerun stores ``translation`` and ``quaternion_xyzw`` as float32; these are the float64 values
+    the scene hands to it.
     """
+
+    path: str
+    body: int
+    translation: np.ndarray
+    quaternion_xyzw: np.ndarray
+    shape: Any
+
+
+def geom_parts(model: mujoco.MjModel) -> list[StaticPart]:
+    """Every visible geom of ``model`` (nonzero alpha, a type :func:`geom_archetype` draws)."""
     bnames, gnames = body_names(model), geom_names(model)
-    n = 0
+    parts = []
     for g in range(model.ngeom):
         if model.geom_rgba[g][3] <= 0:
             continue
         arch = geom_archetype(model, g)
         if arch is None:
             continue
-        path = f"{root}/{entity_part(bnames[model.geom_bodyid[g]])}/{entity_part(gnames[g])}"
-        rec.log(
-            path,
-            rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=xyzw(model.geom_quat[g]))),
-            static=True,
+        b = int(model.geom_bodyid[g])
+        parts.append(
+            StaticPart(
+                f"{entity_part(bnames[b])}/{entity_part(gnames[g])}",
+                b,
+                np.array(model.geom_pos[g], dtype=float),
+                xyzw(model.geom_quat[g]),
+                arch,
+            )
         )
-        rec.log(path, arch, static=True)
-        n += 1
-    return n
+    return parts
 
 
-def log_static_sites(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) -> int:
-    """Log every visible site of ``model`` once (static) as a small sphere under its body."""
+def site_parts(model: mujoco.MjModel) -> list[StaticPart]:
+    """Every visible site of ``model`` (nonzero alpha), as a small sphere of the site's size."""
     bnames = body_names(model)
-    n = 0
+    parts = []
     for i in range(model.nsite):
         rgba = model.site_rgba[i]
         if rgba[3] <= 0:
             continue
-        path = f"{root}/{entity_part(bnames[model.site_bodyid[i]])}/{entity_part(model.site(i).name or f'site{i}')}"
+        b = int(model.site_bodyid[i])
+        shape = rr.Ellipsoids3D(
+            half_sizes=[[model.site_size[i][0]] * 3],
+            colors=[np.clip(np.round(rgba * 255), 0, 255).astype(np.uint8)],
+            fill_mode=rr.components.FillMode.Solid,
+        )
+        path = f"{entity_part(bnames[b])}/{entity_part(model.site(i).name or f'site{i}')}"
+        parts.append(StaticPart(path, b, np.array(model.site_pos[i], dtype=float), xyzw(model.site_quat[i]), shape))
+    return parts
+
+
+def log_static(rec: rr.RecordingStream, parts: list[StaticPart], root: str) -> int:
+    """Log ``parts`` once (static) under ``root``: each one's pose in its body frame and its shape.
+
+    Returns the number of parts logged.
+    """
+    for part in parts:
+        path = f"{root}/{part.path}"
         rec.log(
             path,
-            rr.Transform3D(translation=model.site_pos[i], quaternion=rr.Quaternion(xyzw=xyzw(model.site_quat[i]))),
+            rr.Transform3D(translation=part.translation, quaternion=rr.Quaternion(xyzw=part.quaternion_xyzw)),
             static=True,
         )
-        rec.log(
-            path,
-            rr.Ellipsoids3D(
-                half_sizes=[[model.site_size[i][0]] * 3],
-                colors=[np.clip(np.round(rgba * 255), 0, 255).astype(np.uint8)],
-                fill_mode=rr.components.FillMode.Solid,
-            ),
-            static=True,
-        )
-        n += 1
-    return n
+        rec.log(path, part.shape, static=True)
+    return len(parts)
+
+
+def log_static_scene(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) -> int:
+    """Log every visible geom of ``model`` once (static) under ``root`` (e.g. ``/world/mujoco``).
+
+    Returns the number of geoms logged. Geoms with zero alpha are skipped.
+    """
+    return log_static(rec, geom_parts(model), root)
+
+
+def log_static_sites(rec: rr.RecordingStream, model: mujoco.MjModel, root: str) -> int:
+    """Log every visible site of ``model`` once (static) as a small sphere under its body."""
+    return log_static(rec, site_parts(model), root)
+
+
+def body_transforms(xpos: np.ndarray, xquat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The body poses as the scene logs them: translations (k, nbody, 3) and xyzw quaternions (k, nbody, 4).
+
+    Parameters
+    ----------
+    xpos, xquat : array_like (k, nbody, 3), (k, nbody, 4)
+        World positions of the body frames and body-to-world quaternions, scalar first (MuJoCo's
+        ``d.xpos``, ``d.xquat``), one row per recorded step.
+
+    Returns
+    -------
+    translation, quaternion_xyzw : ndarray
+        float64, for ``rr.Transform3D.columns`` of entity ``<root>/<body>`` (Rerun stores them as float32).
+    """
+    p, q = np.asarray(xpos, dtype=float), np.asarray(xquat, dtype=float)
+    if p.ndim != 3 or p.shape[2] != 3 or q.shape != p.shape[:2] + (4,):
+        raise ValueError(f"expected poses (k, nbody, 3) and (k, nbody, 4), got {p.shape} and {q.shape}")
+    return p, xyzw(q)
 
 
 def rotate(quat_wxyz: np.ndarray, vec: np.ndarray) -> np.ndarray:

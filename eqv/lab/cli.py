@@ -279,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="?",
         const="",
         metavar="URL",
-        help="stream to a running Rerun viewer (default rerun+http://127.0.0.1:9876/proxy)",
+        help="stream to a running Rerun viewer (default rerun+http://127.0.0.1:9876/relay)",
     )
     g.add_argument("--no-rerun", action="store_true", help="do not write a Rerun recording")
     sp.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
@@ -338,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("dir", metavar="DIR")
     sp.set_defaults(func=_cmd_report)
 
-    sp = sub.add_parser("view", help="open a saved Rerun recording")
+    sp = sub.add_parser("view", help="open a saved Rerun recording, its time cursor at the end")
     sp.add_argument("path", metavar="PATH")
     sp.set_defaults(func=_cmd_view)
     return p

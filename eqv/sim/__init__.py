@@ -42,7 +42,8 @@ The package, one module per concept (each imports only the ones above it):
 - :mod:`eqv.sim.engines`: MuJoCo evaluations on one ``MjData`` or a ``mujoco.batch.Batch``,
   :class:`StageData`, dense M, the joint layout.
 - :mod:`eqv.sim.kernel`: MuJoCo 4's RK4 tableau and the compiled single-run stage kernel (ctypes, numba).
-- :mod:`eqv.sim.batch_law`: the :class:`BatchLaw` protocol and scalar laws as a batch law.
+- :mod:`eqv.sim.batch_law`: the law interface: :class:`Law` ``law(t, s)`` of the runs' :class:`State`,
+  the :class:`BatchLaw` protocol and scalar laws ``(t, q, v)`` as a batch law.
 - :mod:`eqv.sim.batch`: :class:`BatchPlant` (the hand-written RK4, B runs) and its single-run path.
 - :mod:`eqv.sim.batch_loop`: the stepping loop of MuJoCo runs (records, stops, per-run failures).
 - :mod:`eqv.sim.adaptive`: ``solve_ivp`` integration of ODE models.
@@ -57,7 +58,7 @@ compiled stage kernel, built on first use).
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted, SimulationError
 from eqv.sim.batch import BatchPlant
-from eqv.sim.batch_law import BatchLaw
+from eqv.sim.batch_law import BatchLaw, Law, State
 from eqv.sim.engines import POSITION_FIELDS, RECORD_FIELDS, StageData
 from eqv.sim.loop import MEMORY_BUDGET, SignalFn, StopFn, simulate, simulate_batch
 from eqv.sim.plants import Controller, MujocoPlant, ODEModel, ODEPlant, Plant, rk4_step
@@ -72,6 +73,7 @@ __all__ = [
     "Controller",
     "DISCONTINUITY_TOL",
     "InputError",
+    "Law",
     "MEMORY_BUDGET",
     "MujocoPlant",
     "ODEModel",
@@ -90,6 +92,7 @@ __all__ = [
     "SimulationError",
     "Sink",
     "StageData",
+    "State",
     "StopFn",
     "StopRequest",
     "SwitchedLaw",

@@ -56,7 +56,7 @@ class _OneRun:
         self._warning = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         self.nq = plant.nq
         self._W = np.zeros((11, max(plant.nq, plant.nv)))
-        self._maddr, self._daddr = int(self.m._address), int(self.d._address)
+        self._pointers: tuple[int, int] | None = None  # (mjModel*, mjData*) for the compiled stage, on first use
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, v = self.q0, self.v0
@@ -157,7 +157,9 @@ class _OneRun:
         qpos[:] = self.q0
         qvel[:] = self.v0
         hold = self.hold
-        m, d, quat = self._maddr, self._daddr, self.quat_dofs
+        if self._pointers is None:
+            self._pointers = (mjc.model_pointer(self.m), mjc.data_pointer(self.d))
+        (m, d), quat = self._pointers, self.quat_dofs
         hh = t0 + 0.5 * h
         for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
             if i == 0 or not hold:
@@ -210,16 +212,16 @@ class _CompiledRuns:
         eng: _BatchEngine | _DataEngine = plant.engine
         self.kern, (fwd, ipos, fwdpos, fullM, fwdvel) = kern
         # force, switch, select (their addresses) and the runs' parameter rows
-        self.face = (*(mjc.address(f) for f in face[:3]), face[3])
+        self.face: tuple[Any, ...] = (*(mjc.address(f) for f in face[:3]), face[3])
         self.models, model_of = eng.models_of_runs()  # kept alive: the kernel holds their addresses
-        self.addrs = np.array([int(mm._address) for mm in self.models], dtype=np.int64)
+        self.addrs = np.array([mjc.model_pointer(mm) for mm in self.models], dtype=np.int64)
         self.model_of = np.asarray(model_of, dtype=np.int64)
         self.threads = max(1, min(threads if threads > 0 else (os.cpu_count() or 1), plant.n))
         self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.threads)]
         warm = plant._warm
         warmstart = eng.warmstart if warm else np.zeros((0, 0))
         self.mj = [
-            (int(d._address), d.qpos, d.qvel, d.qacc, d.qfrc_applied, d.qacc_warmstart, warmstart, warm, fwd, ipos)
+            (mjc.data_pointer(d), d.qpos, d.qvel, d.qacc, d.qfrc_applied, d.qacc_warmstart, warmstart, warm, fwd, ipos)
             + (reads, fwdpos, fullM, np.zeros(plant.nv * (plant.nv + 2)), fwdvel, d.qfrc_bias, d.qfrc_passive)
             for d in self.datas
         ]

@@ -1,11 +1,13 @@
-"""The law interface of the MuJoCo loop: the :class:`BatchLaw` protocol (arrays with a leading run
-axis), per-run scalar laws as a batch law (:class:`_ScalarLaws`), and the choice between them
-(:func:`_prepare_law`).
+"""The law interface of the MuJoCo loop: a law ``law(t, s)`` of the runs' :class:`State` on leading
+batch axes (:class:`Law`; the shape a user writes), the :class:`BatchLaw` protocol it is adapted to
+(arrays with a leading run axis), per-run scalar laws ``(t, q, v)`` as a batch law
+(:class:`_ScalarLaws`), and the choice between them (:func:`_prepare_law`).
 """
 
 from __future__ import annotations
 
-from typing import Any, Protocol, Sequence
+import inspect
+from typing import Any, NamedTuple, Protocol, Sequence
 
 import numpy as np
 
@@ -34,6 +36,135 @@ class BatchLaw(Protocol):
 
 def _is_batch_law(law: Any) -> bool:
     return hasattr(law, "batch") and hasattr(law, "start")
+
+
+class State(NamedTuple):
+    """The states of k runs at one law evaluation (an RK4 stage, or a recorded state), leading axis = run.
+
+    Attributes
+    ----------
+    q, v : ndarray (k, nq), (k, nv)
+        Generalised positions (MuJoCo's qpos: quaternions scalar first) and velocities.
+    ids : ndarray (k,)
+        The runs' indices in the batch (0 for a single run): for per-run gains or per-run law state.
+    data : StageData or None
+        MuJoCo's quantities at these states that the law names in its ``needs`` (e.g. ``("M",
+        "qfrc_bias")``), computed by the same forward that evaluates the stage; read them as
+        attributes of the state (``s.M`` (k, nv, nv) dense, ``s.qfrc_bias`` (k, nv)).
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    ids: np.ndarray
+    data: StageData | None = None
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        if name.startswith("__") or self.data is None:
+            raise AttributeError(f"{name!r} is not part of the state: name it in the law's `needs`")
+        return getattr(self.data, name)
+
+
+class Law(Protocol):
+    """A law of the MuJoCo loop as a user writes it: ``law(t, s) -> tau``.
+
+    ``t`` (k,) and ``s`` (:class:`State`) hold k runs on a leading axis; the law returns their
+    generalised forces (k, nv), added through ``qfrc_applied`` at every RK4 stage. One function serves a
+    single run (k = 1) and a batch (k = B), with no compiled code. Optional attributes:
+
+    - ``needs``: MjData fields the law reads from ``s`` (``"M"``, ``"qfrc_bias"`` ...);
+    - ``switch(s) -> (k,) or (k, m)``: a function that changes sign where the law jumps or kinks; the loop
+      splits a run's step at the earliest crossing (as for :class:`~eqv.sim.SwitchedLaw`);
+    - ``select(s)``: fixes the law's branches from the states at the start of each (sub)step, so that
+      every stage of the step uses one branch.
+    """
+
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray: ...
+
+
+def _is_state_law(law: Any) -> bool:
+    """Whether ``law`` is called ``law(t, s)`` (two positional parameters without defaults)."""
+    if not callable(law) or _is_batch_law(law):
+        return False
+    try:
+        params = list(inspect.signature(law).parameters.values())
+    except (TypeError, ValueError):
+        return False
+    positional = [
+        p
+        for p in params
+        if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and p.default is inspect.Parameter.empty
+    ]
+    return len(positional) == 2 and not any(p.kind is p.VAR_POSITIONAL for p in params)
+
+
+class _StateLaws:
+    """A :class:`Law` ``law(t, s)`` as a batch law: the loop's (t, q, v, ids, data) become a :class:`State`."""
+
+    def __init__(self, law: Any, nv: int) -> None:
+        self.law, self.nv = law, nv
+        self.needs: tuple[str, ...] = tuple(getattr(law, "needs", ()) or ())
+        self._switch = getattr(law, "switch", None)
+        self._select = getattr(law, "select", None)
+        if self._switch is not None:  # the batched SwitchedLaw methods of the plant
+            self.switch_batch = self._switch_batch
+            self.select_batch = self._select_batch
+
+    def start(self, n: int) -> None:
+        start = getattr(self.law, "start", None)
+        if start is not None:
+            start(n)
+
+    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+        tau = self.law(t, State(q, v, ids, data))
+        if not isinstance(tau, np.ndarray):
+            tau = np.asarray(tau, dtype=float)
+        if tau.shape != (len(ids), self.nv):  # never broadcast: a (nv,) force for k runs is a bug
+            raise InputError(
+                f"the law must return forces of shape ({len(ids)}, {self.nv}) for {len(ids)} runs, got {tau.shape}"
+            )
+        return tau
+
+    def _switch_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        out = np.asarray(self._switch(State(q, v, ids)), dtype=float)  # type: ignore[misc, type-var]
+        return out.reshape(len(ids), -1)
+
+    def _select_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> None:
+        if self._select is not None:
+            self._select(State(q, v, ids))
+
+
+class _OneStateLaw:
+    """A :class:`Law` of one run as a scalar law ``(t, q, v) -> tau`` (with the :class:`SwitchedLaw`
+    methods when it has ``switch``), for the single-run path: the law sees k = 1 rows."""
+
+    _IDS = np.zeros(1, dtype=np.int64)
+
+    def __init__(self, law: Any) -> None:
+        self.law = law
+        self._t = np.zeros(1)
+        if getattr(law, "switch", None) is not None:
+            self.switch_function = self._switch_function
+            self.select = self._select
+
+    def _state(self, q: np.ndarray, v: np.ndarray) -> State:
+        return State(q[None, :], v[None, :], self._IDS)
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        self._t[0] = t
+        tau = self.law(self._t, self._state(q, v))
+        if not isinstance(tau, np.ndarray):
+            tau = np.asarray(tau, dtype=float)
+        if tau.shape != (1, v.shape[0]):  # never broadcast: a (nv,) force for k runs is a bug
+            raise InputError(f"the law must return forces of shape (1, {v.shape[0]}) for 1 run, got {tau.shape}")
+        return tau[0]
+
+    def _switch_function(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.asarray(self.law.switch(self._state(q, v)), dtype=float).reshape(-1)
+
+    def _select(self, q: np.ndarray, v: np.ndarray) -> None:
+        select = getattr(self.law, "select", None)
+        if select is not None:
+            select(self._state(q, v))
 
 
 class _ScalarLaws:
@@ -84,14 +215,22 @@ def _prepare_law(controller: Any, n: int, nv: int, own_model: bool) -> Any:
         return None
     if isinstance(controller, (list, tuple)):
         law: Any = _ScalarLaws(controller, nv)
+    elif _is_state_law(controller):
+        if own_model and n == 1 and not getattr(controller, "needs", ()):
+            law = _ScalarLaws([_OneStateLaw(controller)], nv)  # the single-run path (one MjData)
+            start = getattr(controller, "start", None)
+            if start is not None:
+                start(1)
+        else:
+            law = _StateLaws(controller, nv)
     elif _is_batch_law(controller) and not (own_model and n == 1 and callable(controller)):
         law = controller
     elif n == 1 and callable(controller):
         law = _ScalarLaws([controller], nv)
     else:
         raise InputError(
-            "a batch of runs needs a batch law (with start/batch methods, e.g. eqv.laws.RigidBodyLoop) "
-            "or a list of one scalar law per run"
+            "a batch of runs needs a law law(t, s) of the runs' states (eqv.sim.Law), a batch law (with "
+            "start/batch methods, e.g. eqv.laws.RigidBodyLoop) or a list of one scalar law per run"
         )
     law.start(n)
     return law

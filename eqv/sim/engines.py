@@ -252,7 +252,6 @@ class _BatchEngine:
         self._bad = int(mujoco.mjtWarning.mjWARN_BADQACC)
         self._failed: dict[int, str] = {}
         self._acc = int(mujoco.mjtStage.mjSTAGE_ACC)
-        self._raw = getattr(b, "_b", None)  # the C batch: ids validated here once, not at every call
 
     def set(self, ids: np.ndarray, full: bool, q: np.ndarray, v: np.ndarray) -> None:
         if full:
@@ -263,17 +262,9 @@ class _BatchEngine:
             self.qvel[ids] = v
 
     def _forward(self, ids: np.ndarray, full: bool, stage: int) -> None:
-        """``Batch.forward`` on the runs ids (already sorted, unique, in range: passed to the C call
-        directly); the simulations MuJoCo failed in are remembered, the others finished."""
+        """The public ``Batch.forward(ids, stage=...)`` on the runs ids (None: all); the simulations MuJoCo
+        failed in (``SimulationError.ids``) are remembered, the others finished."""
         sel = None if full else ids.astype(np.int32)
-        if self._raw is not None:
-            nfail = self._raw.forward(sel, stage)
-            if nfail:
-                status = self.batch.status
-                rows = np.arange(self.batch.nsim) if sel is None else sel
-                for i in rows[status[rows] != 0]:
-                    self._failed.setdefault(int(i), self.batch.error(int(i)))
-            return
         try:
             self.batch.forward(sel, stage=stage)
         except self.errors as exc:
