@@ -35,6 +35,9 @@ from eqv import mjc
 from eqv import models as _models
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
 from eqv.errors import InputError, SimulationError
+from eqv.rk4 import A_SUB as _RK4_A
+from eqv.rk4 import B as _RK4_B
+from eqv.rk4 import C as _RK4_C
 from eqv.system import MDOT_STEP, System, _forces_kernel, _site_rows_kernel, _unpack_context
 
 #: Delta = B B^T is declared singular (linearly dependent constraints) below this reciprocal condition.
@@ -321,15 +324,16 @@ def _combine(
     fns: np.ndarray, m: int, q: np.ndarray, y: np.ndarray, V: np.ndarray, K: np.ndarray, h: float,
     q1: np.ndarray, y1: np.ndarray,
 ) -> None:  # fmt: skip
-    """The RK4 step's end: q1 = mj_integratePos(q, (v1 + 2 v2 + 2 v3 + v4) / 6, h), y1 = y + h/6 (k1 + ...)."""
+    """The RK4 step's end (eqv.rk4's weights and rounding): q1 = mj_integratePos(q, sum_i V_i b_i, h),
+    y1 = y + (sum_i K_i b_i) h."""
+    b0, b1, b2, b3 = _RK4_B
     vbar = np.empty(V.shape[1])
     for i in range(V.shape[1]):
-        vbar[i] = (V[0, i] + 2 * V[1, i] + 2 * V[2, i] + V[3, i]) / 6.0
+        vbar[i] = V[0, i] * b0 + V[1, i] * b1 + V[2, i] * b2 + V[3, i] * b3
     q1[:] = q
     mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, q1.ctypes.data, vbar.ctypes.data, h)
-    c = h / 6.0
     for i in range(y.shape[0]):
-        y1[i] = y[i] + c * (K[0, i] + 2 * K[1, i] + 2 * K[2, i] + K[3, i])
+        y1[i] = y[i] + (K[0, i] * b0 + K[1, i] * b1 + K[2, i] * b2 + K[3, i] * b3) * h
 
 
 @_jit
@@ -407,7 +411,7 @@ def _constrained_step(
     jp = np.zeros((3, q.shape[0]))
     near_any = False
     for st in range(4):
-        c = 0.0 if st == 0 else (h if st == 3 else 0.5 * h)  # the stage's node (h / 2 = 0.5 h exactly)
+        c = _RK4_C[st] * h  # the stage's node (eqv.rk4; c_i = a_{i,i-1}, so also its position increment)
         if st > 0:
             _stage_input(fns, m, q, y, V[st - 1], K[st - 1], c, qs, ys)
         v, yd, Om, near, code = _crates(
@@ -471,7 +475,7 @@ def _dae_step(
     jp = np.zeros((3, q.shape[0]))
     for st in range(4):
         if st > 0:
-            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], h if st == 3 else 0.5 * h, qs, ys)
+            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], _RK4_A[st - 1] * h, qs, ys)
         V[st] = ys
         K[st] = _dae_rhs(ctx, qs, ys, X, Xi, ident, sites, p0, alpha, beta, jp)
     _combine(fns, m, q, y, V, K, h, q1, y1)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from eqv.rk4 import A_SUB as _A
 from eqv.rk4 import B as _B
 
 #: MuJoCo's mjMINVAL: below it a norm counts as zero.
@@ -336,7 +337,7 @@ def _rk_plain_stage(i: int, W: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, q
     for j in range(nv):
         W[1 + i, j] = qacc[j]
     if i < 4:
-        a = 1.0 if i == 3 else 0.5
+        a = _A[i - 1]  # eqv.rk4's a_{i,i-1}
         src = 1 if i == 1 else 4 + i  # v0, v1, v2
         for j in range(nv):
             dv = a * W[src, j]

@@ -19,6 +19,9 @@ import numpy as np
 A: tuple[tuple[float, ...], ...] = ((0.5,), (0.0, 0.5), (0.0, 0.0, 1.0))
 B: tuple[float, float, float, float] = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 C: tuple[float, float, float, float] = (0.0, 0.5, 0.5, 1.0)
+#: The non-zero a_ij of the classical tableau, a_{i+1, i} (i = 0, 1, 2): the sub-diagonal of :data:`A`,
+#: for compiled stages that index it.
+A_SUB: tuple[float, float, float] = (A[0][0], A[1][1], A[2][2])
 
 X = TypeVar("X", np.ndarray, complex, float)
 
@@ -35,7 +38,7 @@ def step(f: Callable[[int, X], X], z: X, h: float) -> X:
     """One classical RK4 step of z' = f: ``f(i, z_i)`` is the rate at stage i (0..3, node ``C[i]``), whose
     state is ``z_i = z + (a_i h) k_{i-1}``; returns ``z + h (k1 b1 + ... + k4 b4)``."""
     k1 = f(0, z)
-    k2 = f(1, z + (A[0][0] * h) * k1)
-    k3 = f(2, z + (A[1][1] * h) * k2)
-    k4 = f(3, z + (A[2][2] * h) * k3)
+    k2 = f(1, z + (A_SUB[0] * h) * k1)
+    k3 = f(2, z + (A_SUB[1] * h) * k2)
+    k4 = f(3, z + (A_SUB[2] * h) * k3)
     return z + combine(B, (k1, k2, k3, k4)) * h

@@ -17,6 +17,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
 from eqv import attitude as att
+from eqv import rk4
 from eqv.errors import ConvergenceError, InputError
 from eqv.optimal.kernels import _CS_H, Array
 from eqv.optimal.problem import FORMULATIONS, OptimalProblem
@@ -94,11 +95,8 @@ def _direct_cost_and_gradient(
         for k in range(substeps):
             a0, a1 = k / substeps, (k + 1) / substeps
             u0, uh, u1 = u_at(j, a0), u_at(j, 0.5 * (a0 + a1)), u_at(j, a1)
-            k1 = _quat_state_rhs(problem, y, u0, formulation)
-            k2 = _quat_state_rhs(problem, y + 0.5 * dt * k1, uh, formulation)
-            k3 = _quat_state_rhs(problem, y + 0.5 * dt * k2, uh, formulation)
-            k4 = _quat_state_rhs(problem, y + dt * k3, u1, formulation)
-            y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)  # classical RK4
+            us = (u0, uh, uh, u1)  # the control at the stage nodes (linear between the intervals' ends)
+            y = rk4.step(lambda i, z: _quat_state_rhs(problem, z, us[i], formulation), y, dt)
     Jc = _quat_terminal(problem, y, formulation)
     return float(Jc[0].real), (Jc[1:].imag / _CS_H).reshape(M + 1, 3)
 

@@ -11,13 +11,12 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 
-from eqv import mjc
+from eqv import mjc, rk4
 from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
 from eqv.sim.batch_law import _is_batch_law, _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
 from eqv.sim.kernel import (
-    _RK4_B,
     READS_DYNAMICS,
     READS_M,
     READS_NOTHING,
@@ -141,7 +140,7 @@ class _OneRun:
         qpos[:] = self.q0
         qvel[:] = self.v0
         hold = self.hold
-        for i, t in ((1, t0), (2, t0 + 0.5 * h), (3, t0 + 0.5 * h), (4, t0 + h)):
+        for i, t in ((1, t0), (2, t0 + rk4.C[1] * h), (3, t0 + rk4.C[2] * h), (4, t0 + h)):
             if law is not None and (i == 1 or not hold):
                 self.evaluate(t, qpos.copy(), qvel.copy())
             fwd(m, d, 0, 1)
@@ -160,7 +159,7 @@ class _OneRun:
         if self._pointers is None:
             self._pointers = (mjc.model_pointer(self.m), mjc.data_pointer(self.d))
         (m, d), quat = self._pointers, self.quat_dofs
-        hh = t0 + 0.5 * h
+        hh = t0 + rk4.C[1] * h
         for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
             if i == 0 or not hold:
                 self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
@@ -182,19 +181,20 @@ class _OneRun:
             return self._advance_fused(_ONE_STAGE, t0, h)
         q0, v0 = self.q0, self.v0
         integrate, correct, accel = self.integrate, self.correct, self.accel
+        (a1, a2, a3), (_, n1, n2, n3), (b0, b1, b2, b3) = rk4.A_SUB, rk4.C, rk4.B  # the one tableau
         F0 = accel(t0, q0, v0, True)
-        dv = 0.5 * v0
-        v1 = v0 + (0.5 * F0) * h
-        F1 = accel(t0 + 0.5 * h, integrate(q0, dv, h), v1)
+        dv = a1 * v0
+        v1 = v0 + (a1 * F0) * h
+        F1 = accel(t0 + n1 * h, integrate(q0, dv, h), v1)
         c1 = correct(v1, dv, h)
-        dv = 0.5 * c1
-        v2 = v0 + (0.5 * F1) * h
-        F2 = accel(t0 + 0.5 * h, integrate(q0, dv, h), v2)
+        dv = a2 * c1
+        v2 = v0 + (a2 * F1) * h
+        F2 = accel(t0 + n2 * h, integrate(q0, dv, h), v2)
         c2 = correct(v2, dv, h)
-        v3 = v0 + F2 * h
-        F3 = accel(t0 + h, integrate(q0, c2, h), v3)
-        c3 = correct(v3, c2, h)
-        b0, b1, b2, b3 = _RK4_B
+        dv = a3 * c2
+        v3 = v0 + (a3 * F2) * h
+        F3 = accel(t0 + n3 * h, integrate(q0, dv, h), v3)
+        c3 = correct(v3, dv, h)
         if self.plant._warm:
             self.d.qacc_warmstart[:] = F3
         self.q0 = integrate(q0, v0 * b0 + c1 * b1 + c2 * b2 + c3 * b3, h)
@@ -505,14 +505,14 @@ class BatchPlant:
         k = len(ids)
         hr = self._dts[:k] if not isinstance(h, np.ndarray) else h
         t0 = t0 + self._zeros_t[:k]
-        th = t0 + 0.5 * hr
+        (a1, a2, a3), (_, n1, n2, n3) = rk4.A_SUB, rk4.C  # the one tableau
         F0 = self._accel(ids, full, t0, q0, v0, first=True)
-        c0, dv1, q1, v1 = rk_stage(q0, v0, v0, _NO_ROWS, F0, 0.5, hr, lay.lin, lay.quat)
-        F1 = self._accel(ids, full, th, q1, v1)
-        c1, dv2, q2, v2 = rk_stage(q0, v0, v1, dv1, F1, 0.5, hr, lay.lin, lay.quat)
-        F2 = self._accel(ids, full, th, q2, v2)
-        c2, dv3, q3, v3 = rk_stage(q0, v0, v2, dv2, F2, 1.0, hr, lay.lin, lay.quat)
-        F3 = self._accel(ids, full, t0 + hr, q3, v3)
+        c0, dv1, q1, v1 = rk_stage(q0, v0, v0, _NO_ROWS, F0, a1, hr, lay.lin, lay.quat)
+        F1 = self._accel(ids, full, t0 + n1 * hr, q1, v1)
+        c1, dv2, q2, v2 = rk_stage(q0, v0, v1, dv1, F1, a2, hr, lay.lin, lay.quat)
+        F2 = self._accel(ids, full, t0 + n2 * hr, q2, v2)
+        c2, dv3, q3, v3 = rk_stage(q0, v0, v2, dv2, F2, a3, hr, lay.lin, lay.quat)
+        F3 = self._accel(ids, full, t0 + n3 * hr, q3, v3)
         if self._warm:  # MuJoCo 4 warm-starts the next step's constraint solve from the last stage
             self.engine.warm(ids, full, F3)
         return rk_final(q0, v0, c1, c2, v3, dv3, F0, F1, F2, F3, hr, lay.lin, lay.quat)

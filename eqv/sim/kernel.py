@@ -13,10 +13,11 @@ import numpy as np
 
 from eqv import mjc
 from eqv.lie import _correct_into
+from eqv.rk4 import A_SUB as _RK4_A
+from eqv.rk4 import B as _RK4_B
+from eqv.rk4 import C as _RK4_C
 
 # ----------------------------------------------------------------------------- single-run stage kernel
-# MuJoCo 4's RK4 combination weights B (mj_RungeKutta; the stage nodes 0.5, 0.5, 1 are in the kernel).
-_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
 
 def _mujoco_functions(*ix: int) -> tuple[int, ...] | None:
@@ -58,7 +59,7 @@ def _stage_py(
     :meth:`_OneRun.advance` and ``ipos`` = ``mj_integratePos`` place the next stage."""
     # W rows: 0 q0, 1 v0, 2-5 F0..F3, 6-8 corrected stage velocities c1..c3, 9 the position
     # increment rate dX of the next stage (or of the step), 10 the stage velocity
-    b0, b1, b2, b3 = 1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0  # _RK4_B
+    b0, b1, b2, b3 = _RK4_B  # eqv.rk4's weights (compile-time constants)
     nq, nv = qpos.shape[0], qvel.shape[0]
     mjc.call_ppii(fwd, m, d, skip, 1)  # F_i at the stage state, the law's force already in qfrc_applied
     for j in range(nv):
@@ -69,7 +70,7 @@ def _stage_py(
         for k in range(quat_dofs.shape[0]):
             _correct(W[5 + i], W[10], W[9], quat_dofs[k], h)
     if i < 3:
-        a = 1.0 if i == 2 else 0.5
+        a = _RK4_A[i]
         src = 1 if i == 0 else 5 + i
         for j in range(nv):
             W[9, j] = a * W[src, j]
@@ -207,7 +208,7 @@ def _one_py(
     for i in range(4):
         skip = 0
         if i == 0 or not hold:
-            t = t0 if i == 0 else (t0 + h if i == 3 else t0 + 0.5 * h)
+            t = t0 + _RK4_C[i] * h  # the stage's node (eqv.rk4)
             skip = _face_inputs(mj, m)  # M (bias, passive) for the law; the stage's forward skips their stages
             mjc.call_force(
                 force, row, t, nq, nv, qpos.ctypes.data, qvel.ctypes.data, Mbuf.ctypes.data, qfrc.ctypes.data

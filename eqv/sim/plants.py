@@ -14,6 +14,7 @@ from typing import Any, Callable, Protocol
 import mujoco
 import numpy as np
 
+from eqv import rk4
 from eqv.errors import InputError, SimulationError
 from eqv.sim.records import Observation
 from eqv.system import System
@@ -199,39 +200,31 @@ def rk4_step(model: ODEModel, t: float, q: np.ndarray, y: np.ndarray, h: float) 
     if sys_ is not None and sys_.quaternion_addresses:
         nq = sys_.nq
 
-        def f(tt: float, z: np.ndarray, stage: int) -> np.ndarray:
+        def f(i: int, z: np.ndarray) -> np.ndarray:
             qq = sys_.normalize(z[:nq])
-            vv, yd = model.rhs(tt, qq, z[nq:], stage)
+            vv, yd = model.rhs(t + rk4.C[i] * h, qq, z[nq:], i)
             return np.concatenate([sys_.qdot(qq, vv), yd])
 
-        z = np.concatenate([q, y])
-        k1 = f(t, z, 0)
-        k2 = f(t + h / 2, z + h / 2 * k1, 1)
-        k3 = f(t + h / 2, z + h / 2 * k2, 2)
-        k4 = f(t + h, z + h * k3, 3)
-        z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        z = rk4.step(f, np.concatenate([q, y]), h)
         return sys_.normalize(z[:nq]), z[nq:]
     if sys_ is None or q.size == 0:
-        _, k1 = model.rhs(t, q, y, 0)
-        _, k2 = model.rhs(t + h / 2, q, y + h / 2 * k1, 1)
-        _, k3 = model.rhs(t + h / 2, q, y + h / 2 * k2, 2)
-        _, k4 = model.rhs(t + h, q, y + h * k3, 3)
-        return q, y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return q, rk4.step(lambda i, yy: model.rhs(t + rk4.C[i] * h, q, yy, i)[1], y, h)
     m = sys_.model
     qs = np.empty_like(q)
-    v1, k1 = model.rhs(t, q, y, 0)
-    qs[:] = q
-    mujoco.mj_integratePos(m, qs, v1, h / 2)
-    v2, k2 = model.rhs(t + h / 2, qs, y + h / 2 * k1, 1)
-    qs[:] = q
-    mujoco.mj_integratePos(m, qs, v2, h / 2)
-    v3, k3 = model.rhs(t + h / 2, qs, y + h / 2 * k2, 2)
-    qs[:] = q
-    mujoco.mj_integratePos(m, qs, v3, h)
-    v4, k4 = model.rhs(t + h, qs, y + h * k3, 3)
+    V: list[np.ndarray] = []
+
+    def g(i: int, yy: np.ndarray) -> np.ndarray:  # stage positions mj_integratePos(q, a_i v_{i-1}, h)
+        qs[:] = q
+        if i > 0:
+            mujoco.mj_integratePos(m, qs, V[-1], rk4.A_SUB[i - 1] * h)
+        vi, ki = model.rhs(t + rk4.C[i] * h, qs, yy, i)
+        V.append(vi)
+        return ki
+
+    y1 = rk4.step(g, y, h)
     q = q.copy()
-    mujoco.mj_integratePos(m, q, (v1 + 2 * v2 + 2 * v3 + v4) / 6.0, h)
-    return q, y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    mujoco.mj_integratePos(m, q, rk4.combine(rk4.B, V), h)
+    return q, y1
 
 
 class ODEPlant:
