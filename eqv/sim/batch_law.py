@@ -133,6 +133,9 @@ class _StateLaws:
             self._select(State(q, v, ids))
 
 
+_new_state = tuple.__new__
+
+
 class _OneStateLaw:
     """A :class:`Law` of one run as a scalar law ``(t, q, v) -> tau`` (with the :class:`SwitchedLaw`
     methods when it has ``switch``), for the single-run path: the law sees k = 1 rows."""
@@ -147,16 +150,16 @@ class _OneStateLaw:
             self.select = self._select
 
     def _state(self, q: np.ndarray, v: np.ndarray) -> State:
-        return State(q[None, :], v[None, :], self._IDS)
+        return _new_state(State, (q[None], v[None], self._IDS, None))  # State(...) without its Python __new__
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         self._t[0] = t
         tau = self.law(self._t, self._state(q, v))
         if not isinstance(tau, np.ndarray):
             tau = np.asarray(tau, dtype=float)
-        if tau.shape != (1, v.shape[0]):  # never broadcast: a (nv,) force for k runs is a bug
+        if tau.ndim != 2 or tau.shape[0] != 1:  # never broadcast: a (nv,) force for k runs is a bug
             raise InputError(f"the law must return forces of shape (1, {v.shape[0]}) for 1 run, got {tau.shape}")
-        return tau[0]
+        return tau[0]  # (nv,), checked by the single-run path
 
     def _switch_function(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         return np.asarray(self.law.switch(self._state(q, v)), dtype=float).reshape(-1)

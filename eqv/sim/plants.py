@@ -21,6 +21,8 @@ from eqv.system import System
 
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper (half the cost on a few entries)
+
 
 def checked_force(tau: Any, nv: int, t: float) -> np.ndarray:
     """A single-run law's force as an (nv,) float array; a wrong shape is an InputError (never
@@ -29,7 +31,7 @@ def checked_force(tau: Any, nv: int, t: float) -> np.ndarray:
         tau = np.asarray(tau, dtype=float)
     if tau.shape != (nv,):
         raise InputError(f"controller must return a generalised force of shape ({nv},), got {tau.shape}")
-    if not math.isfinite(tau.sum()):  # a NaN or inf entry makes the sum non-finite
+    if not math.isfinite(_sum(tau)):  # a NaN or inf entry makes the sum non-finite
         raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {t:.6g}")
     return tau
 
