@@ -17,8 +17,16 @@ matrices ``(..., 3, 3)`` (``(..., n, n)`` for the extended Cayley transform).
 
 Input checking
 --------------
-* Non-numeric (or complex) input raises ``TypeError``; a wrong trailing shape or a non-finite
-  entry raises ``ValueError`` naming the argument and the expected shape.
+* Every bad argument raises :class:`~eqv.errors.InputError` (a ``ValueError``) naming the argument
+  and what was expected. Non-numeric or complex input (never reduced to its real part) raises
+  :class:`~eqv.validate.InputTypeError`, an ``InputError`` that is also a ``TypeError``; integer
+  arrays are cast to float. A wrong trailing shape or a non-finite entry raises ``InputError``.
+* Finite input of any size gives the finite, correct value, or ``InputError`` when that value does
+  not exist in float64: huge MRPs and stereographic parameters are evaluated from the scaled vector
+  (the shadow set (2.36) for MRPs beyond the unit sphere, which is the same attitude), so the DCM,
+  quaternion and penalties of ``sigma = (1e200, 0, 0)`` are exact; quantities that grow without bound
+  (``B(sigma) ~ sigma^2``, ``G = sigma^T sigma``, rates of huge inputs) raise ``InputError`` when they
+  overflow, never ``inf``/``nan``.
 * Quaternion inputs must have unit norm to within ``1e-6``; they are renormalised.
   DCM inputs must be proper orthogonal to within ``1e-6`` (``|C^T C - I|_max`` and ``det > 0``).
 
@@ -50,6 +58,7 @@ import scipy.linalg
 from scipy.spatial.transform import Rotation
 
 from eqv.errors import InputError, SingularityError
+from eqv.validate import InputTypeError
 
 __all__ = [
     "SingularityError",
@@ -104,9 +113,9 @@ def _as_real(x: npt.ArrayLike, name: str) -> np.ndarray:
     try:
         arr = np.asarray(x)
     except Exception as exc:  # pragma: no cover - exotic objects
-        raise TypeError(f"{name} must be a real numeric array") from exc
+        raise InputTypeError(f"{name} must be a real numeric array") from exc
     if arr.dtype.kind not in "biuf":
-        raise TypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+        raise InputTypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
     return arr.astype(np.float64, copy=False)
 
 
@@ -145,17 +154,19 @@ def _check_square(x: npt.ArrayLike, name: str, n: int | None = None) -> np.ndarr
 def _check_proper_orthogonal(x: npt.ArrayLike, name: str, n: int | None = None) -> np.ndarray:
     arr = _check_square(x, name, n)
     m = arr.shape[-1]
-    err = np.swapaxes(arr, -1, -2) @ arr - np.eye(m)
-    if arr.size and np.max(np.abs(err)) > ORTHO_TOL:
-        raise InputError(f"{name} must be orthogonal (max|C^T C - I| <= {ORTHO_TOL})")
-    if arr.size and np.any(np.linalg.det(arr) <= 0.0):
-        raise InputError(f"{name} must be proper orthogonal (det = +1)")
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: inf or nan, refused below
+        err = np.swapaxes(arr, -1, -2) @ arr - np.eye(m)
+        # "not <=": a nan (inf - inf of huge entries) must not pass
+        if arr.size and not np.max(np.abs(err)) <= ORTHO_TOL:
+            raise InputError(f"{name} must be orthogonal (max|C^T C - I| <= {ORTHO_TOL})")
+        if arr.size and not np.all(np.linalg.det(arr) > 0.0):
+            raise InputError(f"{name} must be proper orthogonal (det = +1)")
     return arr
 
 
 def _check_a(a: float, name: str = "a") -> float:
     if isinstance(a, (bool, np.bool_)) or np.ndim(a) != 0:
-        raise TypeError(f"{name} must be a real scalar")
+        raise InputTypeError(f"{name} must be a real scalar, got {a!r}")
     arr = _as_real(a, name)
     val = float(arr)
     if not np.isfinite(val):
@@ -167,7 +178,7 @@ def _check_a(a: float, name: str = "a") -> float:
 
 def _check_axis(axis: int) -> int:
     if isinstance(axis, (bool, np.bool_)) or not isinstance(axis, (int, np.integer)):
-        raise TypeError(f"axis must be an int in 0..3, got {axis!r}")
+        raise InputTypeError(f"axis must be an int in 0..3, got {axis!r}")
     if not 0 <= int(axis) <= 3:
         raise InputError(f"axis must be in 0..3, got {axis}")
     return int(axis)
@@ -180,6 +191,31 @@ def _divide(num: np.ndarray, den: np.ndarray, condition: str) -> np.ndarray:
     if not np.all(np.isfinite(out)):
         raise SingularityError(f"singular attitude coordinates: {condition}")
     return out
+
+
+def _finite_result(out: np.ndarray, what: str) -> np.ndarray:
+    """``out``, or :class:`InputError` if finite input made it overflow (the value does not exist in float64)."""
+    if not np.all(np.isfinite(out)):
+        raise InputError(f"{what} overflows float64 for this input (no finite value exists)")
+    return out
+
+
+def _scale(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, t)`` with ``v = u / t``, ``t = 1 / max(1, max|v_i|)`` (shape (..., 1)): ``u`` has entries in
+    [-1, 1], so ``u.u`` and ``t^2`` cannot overflow. For ``max|v_i| <= 1``, ``t = 1`` and ``u = v``
+    exactly."""
+    k = np.maximum(1.0, np.max(np.abs(v), axis=-1, keepdims=True)) if v.size else np.ones(v.shape[:-1] + (1,))
+    return v / k, 1.0 / k
+
+
+def _mrp_shadow_scaled(s: np.ndarray) -> np.ndarray:
+    """``-sigma / sigma^2`` (2.36) from the vector scaled by its largest entry (no overflow or loss of
+    precision in ``sigma^2`` for huge or tiny sigma); ``inf``/``nan`` where ``sigma = 0`` or the shadow
+    set overflows."""
+    m = np.max(np.abs(s), axis=-1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        u = s / m
+        return -u / (m * _dot(u, u)[..., None])
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -253,9 +289,10 @@ def quat_multiply(q1: npt.ArrayLike, q2: npt.ArrayLike) -> np.ndarray:
     a0, av = a[..., :1], a[..., 1:]
     b0, bv = b[..., :1], b[..., 1:]
     # Hamilton product b * a: scalar b0 a0 - bv.av, vector b0 av + a0 bv + bv x av
-    s = b0 * a0 - _dot(bv, av)[..., None]
-    v = b0 * av + a0 * bv + np.cross(bv, av)
-    return np.concatenate([s, v], axis=-1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        s = b0 * a0 - _dot(bv, av)[..., None]
+        v = b0 * av + a0 * bv + np.cross(bv, av)
+    return _finite_result(np.concatenate([s, v], axis=-1), "the product q1 (x) q2")
 
 
 def quat_rate(q: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
@@ -276,9 +313,10 @@ def quat_rate(q: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
     w = _check_vec(omega, "omega", 3)
     b0, bv = q[..., :1], q[..., 1:]
     # (2.11): beta_dot = 1/2 [[-bv^T], [b0 I + [bv~]]] omega
-    s = -0.5 * _dot(bv, w)[..., None]
-    v = 0.5 * (b0 * w + np.cross(bv, w))
-    return np.concatenate([s, v], axis=-1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        s = -0.5 * _dot(bv, w)[..., None]
+        v = 0.5 * (b0 * w + np.cross(bv, w))
+    return _finite_result(np.concatenate([s, v], axis=-1), "beta_dot for this omega")
 
 
 def dcm_from_quat(q: npt.ArrayLike) -> np.ndarray:
@@ -406,7 +444,8 @@ def quat_from_mrp(sigma: npt.ArrayLike) -> np.ndarray:
         # sigma = m u, sigma^S = -u / (m |u|^2); beta(sigma) = -beta(sigma^S)
         m = np.max(np.abs(s), axis=-1, keepdims=True)
         u = s / np.where(huge, m, 1.0)
-        sS = np.where(huge, -u / (np.where(huge, m, 1.0) * _dot(u, u)[..., None]), 0.0)
+        with np.errstate(over="ignore"):  # m u.u of |sigma| ~ 1e308: inf, a shadow set of 0 (to 1e-308)
+            sS = np.where(huge, -u / (np.where(huge, m, 1.0) * _dot(u, u)[..., None]), 0.0)
         shadow = quat_from_mrp(sS)
         s = np.where(huge, 0.0, s)
         s2 = np.where(huge, 0.0, s2)
@@ -433,8 +472,11 @@ def mrp_shadow(sigma: npt.ArrayLike) -> np.ndarray:
         If any ``sigma == 0`` (the shadow of the zero rotation is at infinity).
     """
     s = _check_vec(sigma, "sigma", 3)
-    # (2.36): sigma^S = -sigma / sigma^2
-    return _divide(-s, _dot(s, s)[..., None], "sigma = 0 has no finite shadow set, (2.36)")
+    # (2.36): sigma^S = -sigma / sigma^2, with sigma scaled by its largest entry (huge and tiny sigma)
+    out = _mrp_shadow_scaled(s)
+    if not np.all(np.isfinite(out)):
+        raise SingularityError("sigma = 0 (or numerically 0) has no finite shadow set, (2.36)")
+    return out
 
 
 def mrp_switch(sigma: npt.ArrayLike) -> np.ndarray:
@@ -450,10 +492,10 @@ def mrp_switch(sigma: npt.ArrayLike) -> np.ndarray:
         With ``|sigma| <= 1``.
     """
     s = _check_vec(sigma, "sigma", 3)
-    s2 = _dot(s, s)[..., None]
-    long = s2 > 1.0
-    # (2.36) applied only where sigma^2 > 1 (never divides by zero)
-    return np.where(long, -s / np.where(long, s2, 1.0), s)
+    with np.errstate(over="ignore"):
+        long = _dot(s, s)[..., None] > 1.0  # (an overflowing sigma^2 is inf: long)
+    # (2.36) applied only where sigma^2 > 1 (never divides by zero), scaled (no overflow for huge sigma)
+    return np.where(long, _mrp_shadow_scaled(np.where(long, s, 1.0)), s)
 
 
 def dcm_from_mrp(sigma: npt.ArrayLike) -> np.ndarray:
@@ -468,6 +510,11 @@ def dcm_from_mrp(sigma: npt.ArrayLike) -> np.ndarray:
     ndarray, shape (..., 3, 3)
     """
     s = _check_vec(sigma, "sigma", 3)
+    with np.errstate(over="ignore"):
+        long = _dot(s, s)[..., None] > 1.0
+    # (2.35) holds for the original and the shadow set: where |sigma| > 1 it is evaluated at the shadow
+    # set sigma^S = -sigma / sigma^2 (2.36), |sigma^S| < 1, so no product overflows for huge sigma
+    s = np.where(long, _mrp_shadow_scaled(np.where(long, s, 1.0)), s)
     s2 = _dot(s, s)[..., None, None]
     st = _skew(s)
     # (2.35): C = I + (8 [s~]^2 - 4 (1 - s^2) [s~]) / (1 + s^2)^2
@@ -503,9 +550,11 @@ def mrp_B(sigma: npt.ArrayLike) -> np.ndarray:
     ndarray, shape (..., 3, 3)
     """
     s = _check_vec(sigma, "sigma", 3)
-    s2 = _dot(s, s)[..., None, None]
-    # (2.41)
-    return (1.0 - s2) * np.eye(3) + 2.0 * _skew(s) + 2.0 * _outer(s, s)
+    with np.errstate(over="ignore", invalid="ignore"):
+        s2 = _dot(s, s)[..., None, None]
+        # (2.41)
+        B = (1.0 - s2) * np.eye(3) + 2.0 * _skew(s) + 2.0 * _outer(s, s)
+    return _finite_result(B, "B(sigma) ~ sigma^2 (use the short set, mrp_switch)")
 
 
 def mrp_rate(sigma: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
@@ -524,7 +573,9 @@ def mrp_rate(sigma: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
     B = mrp_B(sigma)
     w = _check_vec(omega, "omega", 3)
     # (2.41)
-    return 0.25 * _matvec(B, w)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = 0.25 * _matvec(B, w)
+    return _finite_result(out, "sigma_dot = B(sigma) omega / 4")
 
 
 def omega_from_mrp_rate(sigma: npt.ArrayLike, sigma_dot: npt.ArrayLike) -> np.ndarray:
@@ -543,10 +594,22 @@ def omega_from_mrp_rate(sigma: npt.ArrayLike, sigma_dot: npt.ArrayLike) -> np.nd
     """
     s = _check_vec(sigma, "sigma", 3)
     sd = _check_vec(sigma_dot, "sigma_dot", 3)
-    B = mrp_B(s)
-    s2 = _dot(s, s)[..., None]
-    # (2.48): omega = 4/(1+s^2)^2 [(1-s^2) I - 2[s~] + 2 s s^T] sigma_dot
-    return 4.0 / (1.0 + s2) ** 2 * _matvec(np.swapaxes(B, -1, -2), sd)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        long = _dot(s, s)[..., None] > 1.0
+        if np.any(long):
+            # (2.48) holds for the shadow set too: where |sigma| > 1 use sigma^S = -sigma/s^2 (2.36) and its
+            # rate d/dt(-sigma/s^2) = (-sigma_dot + 2 u (u . sigma_dot) / u.u) / (m^2 u.u), sigma = m u (scaled)
+            m = np.where(long, np.max(np.abs(s), axis=-1, keepdims=True), 1.0)
+            u = s / m
+            uu = _dot(u, u)[..., None]
+            sd_shadow = (-sd + 2.0 * u * _dot(u, sd)[..., None] / uu) / m / (m * uu)
+            s = np.where(long, -u / (m * uu), s)
+            sd = np.where(long, sd_shadow, sd)
+        B = mrp_B(s)
+        s2 = _dot(s, s)[..., None]
+        # (2.48): omega = 4/(1+s^2)^2 [(1-s^2) I - 2[s~] + 2 s s^T] sigma_dot
+        out = 4.0 / (1.0 + s2) ** 2 * _matvec(np.swapaxes(B, -1, -2), sd)
+    return _finite_result(out, "omega from sigma_dot")
 
 
 def mrp_shadow_rate(sigma: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
@@ -571,15 +634,26 @@ def mrp_shadow_rate(sigma: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
     """
     s = _check_vec(sigma, "sigma", 3)
     w = _check_vec(omega, "omega", 3)
-    sd = mrp_rate(s, w)
-    s2 = _dot(s, s)[..., None]
-    sw = _dot(s, w)[..., None]
-    # (2.42)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        out = -sd / s2 + 0.5 * (1.0 + s2) / s2**2 * s * sw
-    if not np.all(np.isfinite(out)):
+        long = _dot(s, s)[..., None] > 1.0
+        # |sigma| > 1: the shadow set obeys the same kinematics (2.41), sigma^S_dot = B(sigma^S) omega / 4,
+        # with |sigma^S| < 1 (no overflow for huge sigma)
+        sS = _mrp_shadow_scaled(np.where(long, s, 1.0))
+        sS2 = _dot(sS, sS)[..., None, None]
+        BS = (1.0 - sS2) * np.eye(3) + 2.0 * _skew(sS) + 2.0 * _outer(sS, sS)
+        out_long = 0.25 * _matvec(BS, w)
+        # |sigma| <= 1: (2.42) with sigma = m u scaled by its largest entry (no underflow of s^4 for tiny
+        # sigma): sigma^S_dot = (-sigma_dot + (1 + s^2) u (u . omega) / (2 u.u)) / (m^2 u.u)
+        short = np.where(long, 0.0, s)
+        sd = 0.25 * _matvec(mrp_B(short), w)
+        m = np.max(np.abs(short), axis=-1, keepdims=True)
+        u = short / m
+        uu = _dot(u, u)[..., None]
+        s2 = _dot(short, short)[..., None]
+        out_short = (-sd + 0.5 * (1.0 + s2) * u * _dot(u, w)[..., None] / uu) / m / (m * uu)
+    if not np.all(np.isfinite(np.where(long, 0.0, out_short))) and not np.all(np.isfinite(_mrp_shadow_scaled(s))):
         raise SingularityError("sigma = 0 has no finite shadow set, (2.42)")
-    return out
+    return _finite_result(np.where(long, out_long, out_short), "the shadow MRP rate")
 
 
 # ----------------------------------------------------------------------------------------
@@ -618,9 +692,10 @@ def quat_from_crp(crp: npt.ArrayLike) -> np.ndarray:
     ndarray, shape (..., 4)
     """
     g = _check_vec(crp, "crp", 3)
-    b0 = 1.0 / np.sqrt(1.0 + _dot(g, g))[..., None]
-    # (2.7) with a = 0
-    return np.concatenate([b0, g * b0], axis=-1)
+    u, t = _scale(g)  # g = u / t: no overflow of q.q for huge CRPs
+    r = 1.0 / np.sqrt(t * t + _dot(u, u)[..., None])
+    # (2.7) with a = 0: b0 = 1/sqrt(1 + q.q), bv = q b0 (numerator and denominator divided by max(1, |q|_inf))
+    return np.concatenate([t * r, u * r], axis=-1)
 
 
 def dcm_from_crp(crp: npt.ArrayLike) -> np.ndarray:
@@ -635,9 +710,11 @@ def dcm_from_crp(crp: npt.ArrayLike) -> np.ndarray:
     ndarray, shape (..., 3, 3)
     """
     g = _check_vec(crp, "crp", 3)
-    g2 = _dot(g, g)[..., None, None]
+    u, t = _scale(g)  # g = u / t: numerator and denominator divided by max(1, |q|_inf)^2 (huge CRPs)
+    t2 = (t * t)[..., None]
+    u2 = _dot(u, u)[..., None, None]
     # (2.22): C = ((1 - q^2) I + 2 q q^T - 2 [q~]) / (1 + q^2)
-    return ((1.0 - g2) * np.eye(3) + 2.0 * _outer(g, g) - 2.0 * _skew(g)) / (1.0 + g2)
+    return ((t2 - u2) * np.eye(3) + 2.0 * _outer(u, u) - 2.0 * t[..., None] * _skew(u)) / (t2 + u2)
 
 
 def crp_from_dcm(C: npt.ArrayLike) -> np.ndarray:
@@ -679,21 +756,35 @@ def _sp_forward(q: np.ndarray, axis: int, a: float, eq: str) -> np.ndarray:
 
 
 def _sp_inverse(xi: np.ndarray, axis: int, a: float, lower: bool) -> np.ndarray:
+    # xi = u / t scaled by max(1, |xi|_inf), numerators and denominators divided by its square (huge xi)
+    xi, t = _scale(xi)
     x2 = _dot(xi, xi)[..., None]
-    r = np.sqrt(1.0 + x2 * (1.0 - a * a))
+    t2 = t * t
+    r = np.hypot(t, np.sqrt(x2 * (1.0 - a * a)))  # sqrt(t^2 + x2 (1 - a^2)), exact for a subnormal t^2
     sgn = -1.0 if lower else 1.0
     # (2.7): beta_k = (a xi^2 +- r)/(1 + xi^2), beta_rest = xi (-a +- r)/(1 + xi^2)
-    bk = (a * x2 + sgn * r) / (1.0 + x2)
-    rest = xi * (sgn * r - a) / (1.0 + x2)
+    bk = (a * x2 + sgn * r * t) / (t2 + x2)
+    rest = xi * (sgn * r - a * t) / (t2 + x2)
     return np.concatenate([rest[..., :axis], bk, rest[..., axis:]], axis=-1)
 
 
 def _sp_shadow(xi: np.ndarray, a: float, lower: bool, eq: str) -> np.ndarray:
-    x2 = _dot(xi, xi)[..., None]
-    r = np.sqrt(1.0 + x2 * (1.0 - a * a))
     sgn = -1.0 if lower else 1.0
+    if abs(a) == 1.0 and sgn * a < 0:  # MRPs (a = -1) or shadow MRPs (a = +1, lower): (2.9) is -xi / xi^2
+        out = _mrp_shadow_scaled(xi)  # (2.36), scaled: no underflow of xi^2 for tiny xi
+        if not np.all(np.isfinite(out)):
+            raise SingularityError(f"singular attitude coordinates: {eq}")
+        return out
+    xi, t = _scale(xi)  # as in _sp_inverse
+    x2 = _dot(xi, xi)[..., None]
+    r = np.hypot(t, np.sqrt(x2 * (1.0 - a * a)))
     # (2.9): xi^S = xi (-a + r) / (a + 2 a xi^2 + r)   [upper root; r -> -r for the lower root]
-    return _divide(xi * (sgn * r - a), a + 2.0 * a * x2 + sgn * r, eq)
+    # r and |a| nearly cancel for small xi in sgn r - a (sgn a > 0) or in a + sgn r (sgn a < 0); there
+    # sgn (r - |a|) = sgn (1 - a^2)(1 + xi^2) / (r + |a|) (r^2 = 1 + xi^2 (1 - a^2)), exact for a = +-1
+    stable = sgn * (1.0 - a * a) * (t * t + x2) / (r + abs(a) * t)
+    num = xi * (stable if sgn * a > 0 else sgn * r - a * t)
+    den = (t * stable if sgn * a < 0 else a * t * t + sgn * r * t) + 2.0 * a * x2
+    return _divide(num, den, eq)
 
 
 def sp_from_quat(q: npt.ArrayLike, a: float) -> np.ndarray:
@@ -938,7 +1029,7 @@ def dcm_from_mrp_matrix(S: npt.ArrayLike) -> np.ndarray:
     # (2.53): W = (I + S)^-1 (I - S)  (I + S is invertible for every real skew S)
     W = np.linalg.solve(eye + S, np.broadcast_to(eye, S.shape) - S)
     # (2.55): C = W^2
-    return W @ W
+    return _finite_result(W @ W, "C(S)")
 
 
 # ----------------------------------------------------------------------------------------
@@ -965,7 +1056,7 @@ def penalty_g(x: npt.ArrayLike, kind: PenaltyKind) -> np.ndarray:
         In ``[0, 1]``.
     """
     if not isinstance(kind, str):
-        raise TypeError(f"kind must be a str, got {type(kind).__name__}")
+        raise InputTypeError(f"kind must be a str, got {type(kind).__name__}")
     if kind == "dcm":
         C = _check_proper_orthogonal(x, "x", 3)
         # (2.91)
@@ -975,14 +1066,15 @@ def penalty_g(x: npt.ArrayLike, kind: PenaltyKind) -> np.ndarray:
         # (2.91) with tr C = 4 b0^2 - 1:  g = 1 - b0^2 = bv.bv
         return _dot(b[..., 1:], b[..., 1:])
     if kind == "crp":
-        g = _check_vec(x, "x", 3)
-        g2 = _dot(g, g)
-        return g2 / (1.0 + g2)
+        u, t = _scale(_check_vec(x, "x", 3))  # q = u / t (huge CRPs)
+        g2 = _dot(u, u)
+        return g2 / ((t * t)[..., 0] + g2)
     if kind in ("mrp", "mrp_shadow"):
-        s = _check_vec(x, "x", 3)
-        s2 = _dot(s, s)
-        # (2.92)
-        return 4.0 * s2 / (1.0 + s2) ** 2
+        u, t = _scale(_check_vec(x, "x", 3))  # sigma = u / t (huge MRPs)
+        s2 = _dot(u, u)
+        t2 = (t * t)[..., 0]
+        # (2.92), numerator and denominator divided by max(1, |sigma|_inf)^4
+        return 4.0 * t2 * s2 / (t2 + s2) ** 2
     if kind == "angle":
         phi = _as_real(x, "x")
         _check_finite(phi, "x")
@@ -1004,4 +1096,6 @@ def penalty_G(sigma: npt.ArrayLike) -> np.ndarray:
     """
     s = _check_vec(sigma, "sigma", 3)
     # (2.94)
-    return _dot(s, s)
+    with np.errstate(over="ignore"):
+        G = _dot(s, s)
+    return _finite_result(G, "G = sigma^T sigma (use the short set, mrp_switch)")

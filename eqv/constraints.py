@@ -552,8 +552,8 @@ class ConstrainedEQVModel(EQVModel):
         system, con = self.system, self.con
         C = np.ascontiguousarray(F.C)
         v = system.from_x((eta / F.S) @ C)  # (3.21)
-        Md = system.mass_dot(q, v)
-        f = system.evaluate(q, v, self.tau(t, q, v))["f"]
+        Md = system._mass_dot_x(q, v)  # a stage's state: unchecked (a blow-up is the loop's SimulationError)
+        f = system._evaluate(q, v, self.tau(t, q, v))["f"]
         A, Ad, g = con.evaluate(q, v)
         err = g - (con.p0 if con.p0 is not None else g)
         fb = self._fallback(t)
@@ -655,7 +655,7 @@ class DAEModel:
     def solve(self, t: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(v-dot, lambda) from [[M_x, A_x^T], [A_x, 0]] [w-dot; lambda] = [f_x; -Adot_x w]."""
         tau = None if self.controller is None else np.asarray(self.controller(t, q, v), dtype=float)
-        e = self.system.evaluate(q, v, tau, need_mass=True)
+        e = self.system._evaluate(q, v, tau, need_mass=True)  # a stage's state: unchecked
         A, Ad, g = self.con.evaluate(q, v)
         w = self.system.to_x(v)
         n, mm = self.system.nv, self.con.m

@@ -27,6 +27,13 @@ Baselines on the same M and bias (state (q, v)): "spectral inverse" (3.5.1 metho
 ``w-dot = C^T S^-2 C f_x`` with fresh ``eigh`` factors at every evaluation, and "brute force" (method 3)
 ``w-dot = LU-solve(M_x, f_x)``.
 
+Input checking: the public functions (:func:`eqv_rates`, :func:`eqv_rates_reference`,
+:func:`coriolis_H`, :func:`generalized_force_eqv`) and the models' ``initial`` refuse a wrong shape, a
+nan or inf entry or complex input in q, eta, tau, fallback or the factors (:class:`~eqv.errors.InputError`
+naming the argument) instead of returning nan. The models' stage functions (``rhs``, ``rates``) take
+the unchecked paths (``_eqv_rates``, ``System._evaluate``): their states are checked by the integrator
+(:meth:`EQVState.unpack`, the loop's finiteness check), which reports a blow-up as a SimulationError.
+
 The models here are :class:`eqv.sim.ODEModel` s: :func:`eqv.sim.simulate` integrates them (fixed-step
 RK4 on the configuration manifold, or ``solve_ivp``), with the same recorder and sinks as MuJoCo runs.
 """
@@ -40,6 +47,7 @@ import numpy as np
 import scipy.linalg
 
 from eqv import eigenfactors as ef
+from eqv import validate as V
 from eqv.errors import InputError, SimulationError
 from eqv.system import MDOT_STEP, System, _forces_kernel, _mass_dot_kernel, _unpack_context
 
@@ -185,8 +193,46 @@ def eqv_rates(
     """The EQV right-hand side (3.21), (3.31)-(3.37) at (q, eta, C, S) with applied force tau (q coordinates).
 
     The algebra after the MuJoCo evaluations is one compiled kernel (numba); the tests check it
-    against the numpy functions of :mod:`eqv.eigenfactors`.
+    against the numpy functions of :mod:`eqv.eigenfactors`. q, eta, factors, tau and fallback are
+    checked (InputError); :class:`EQVModel`'s stages call the unchecked ``_eqv_rates``.
     """
+    q, eta, factors, tau, fallback = _checked_eqv_args(system, q, eta, factors, tau, fallback)
+    return _eqv_rates(system, q, eta, factors, tau, eps=eps, fallback=fallback)
+
+
+def _checked_eqv_args(
+    system: System,
+    q: Any,
+    eta: Any,
+    factors: Any,
+    tau: Any = None,
+    fallback: Any = None,
+) -> tuple[np.ndarray, np.ndarray, ef.Eigenfactors, np.ndarray | None, np.ndarray | None]:
+    """The public EQV functions' arguments, checked: finite real q (nq,), eta (nv,), tau (nv,) or None,
+    factors of size nv, fallback (nv, nv) or None."""
+    if not isinstance(system, System):
+        raise V.InputTypeError(f"system must be a System, got {type(system).__name__}")
+    q, _ = system.check_state(q, None)
+    eta = V.state(eta, "eta", system.nv)
+    factors = ef._check_factors(factors)
+    if factors.n != system.nv:
+        raise InputError(f"factors are {factors.n}x{factors.n}, the system has nv = {system.nv}")
+    if fallback is not None:
+        fallback = ef._square(fallback, "fallback", system.nv)
+    return q, eta, factors, system.check_tau(tau), fallback
+
+
+def _eqv_rates(
+    system: System,
+    q: np.ndarray,
+    eta: np.ndarray,
+    factors: ef.Eigenfactors,
+    tau: np.ndarray | None = None,
+    *,
+    eps: float = ef.OMEGA_EPS,
+    fallback: np.ndarray | None = None,
+) -> EQVRates:
+    """:func:`eqv_rates` unchecked (the stages of :class:`EQVModel`)."""
     C, S = np.ascontiguousarray(factors.C), np.ascontiguousarray(factors.S)
     eta = np.ascontiguousarray(eta, dtype=float)
     fb = np.zeros((S.size, S.size)) if fallback is None else np.ascontiguousarray(fallback, dtype=float)
@@ -199,8 +245,8 @@ def eqv_rates(
         )
         return EQVRates(v, w, eta_dot, Cd, Sd, Om, mu, f, Md, bool(near))
     v = system.from_x((eta / S) @ C)
-    Md = system.mass_dot(q, v)
-    f = system.evaluate(q, v, tau)["f"]
+    Md = system._mass_dot_x(q, v)
+    f = system._evaluate(q, v, tau)["f"]
     w, eta_dot, Cd, Sd, Om, mu, near = _core(C, S, Md, f, eta, float(eps), fb, fallback is not None)
     return EQVRates(v=v, w=w, eta_dot=eta_dot, C_dot=Cd, S_dot=Sd, omega=Om, mu=mu, f=f, Mdot=Md, near_equal=bool(near))
 
@@ -216,10 +262,11 @@ def eqv_rates_reference(
     fallback: np.ndarray | None = None,
 ) -> EQVRates:
     """Same as :func:`eqv_rates` with the plain numpy functions of :mod:`eqv.eigenfactors` (for tests)."""
+    q, eta, factors, tau, fallback = _checked_eqv_args(system, q, eta, factors, tau, fallback)
     w = ef.velocity_from_eqv(factors, eta)  # (3.21)
     v = system.from_x(w)
-    Md = system.mass_dot(q, v)
-    f = system.evaluate(q, v, tau)["f"]
+    Md = system._mass_dot_x(q, v)
+    f = system._evaluate(q, v, tau)["f"]
     mu = ef.mu_matrix(factors, Md)  # (3.32)
     mask = ef.near_equal(factors, eps=eps)
     Om = ef.omega_matrix(factors, mu, eps=eps, fallback=fallback)  # (3.33)
@@ -256,10 +303,11 @@ def coriolis_H(
     With ``terms=True`` also returns the three terms' norms (to judge eta^T H against the size of what
     cancels in H, which can be far larger than |H|).
     """
+    q, eta, factors, _, _ = _checked_eqv_args(system, q, eta, factors)
     w = ef.velocity_from_eqv(factors, eta)
     v = system.from_x(w)
-    Md = system.mass_dot(q, v)
-    cv = system.evaluate(q, v, None, need_cv=True)["cv"]
+    Md = system._mass_dot_x(q, v)
+    cv = system._evaluate(q, v, None, need_cv=True)["cv"]
     mu = ef.mu_matrix(factors, Md)
     Om = ef.omega_matrix(factors, mu, eps=eps)
     S = factors.S
@@ -274,8 +322,9 @@ def generalized_force_eqv(
     system: System, q: np.ndarray, eta: np.ndarray, factors: ef.Eigenfactors, tau: np.ndarray | None = None
 ) -> np.ndarray:
     """Forcing term (3.72): S^-1 C (tau + passive + actuator - gravity), x coordinates."""
+    q, eta, factors, tau, _ = _checked_eqv_args(system, q, eta, factors, tau)
     v = system.from_x(ef.velocity_from_eqv(factors, eta))
-    e = system.evaluate(q, v, tau, need_cv=True)
+    e = system._evaluate(q, v, tau, need_cv=True)
     return factors.C @ (e["f"] + e["cv"]) / factors.S  # (3.72)
 
 
@@ -408,12 +457,12 @@ class EQVModel:
     def initial(self, q: np.ndarray, v: np.ndarray, previous: ef.Eigenfactors | None = None) -> np.ndarray:
         """y0 from (q, v): factors of M_x(q) (eigh, or warm from ``previous``) and eta = S C w."""
         q, v = self.system.check_state(q, v)
-        F = ef.eigenfactors(self.system.mass(q), previous)
+        F = ef.eigenfactors(self.system._mass_x(q), previous)
         return self.layout.pack(ef.eqv_velocity(F, self.system.to_x(v)), F)
 
     def velocity(self, y: np.ndarray) -> np.ndarray:
         eta, F = self.layout.unpack(y)
-        return self.system.from_x(ef.velocity_from_eqv(F, eta))
+        return self.system.from_x(ef._velocity_from_eqv(F, eta))
 
     def tau(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
         return None if self.controller is None else np.asarray(self.controller(t, q, v), dtype=float)
@@ -430,8 +479,8 @@ class EQVModel:
 
     def rates(self, t: float, q: np.ndarray, y: np.ndarray, *, accepted: bool = False) -> EQVRates:
         eta, F = self.layout.unpack(y)
-        v = self.system.from_x(ef.velocity_from_eqv(F, eta))
-        r = eqv_rates(self.system, q, eta, F, self.tau(t, q, v), eps=self.eps, fallback=self._fallback(t))
+        v = self.system.from_x(ef._velocity_from_eqv(F, eta))
+        r = _eqv_rates(self.system, q, eta, F, self.tau(t, q, v), eps=self.eps, fallback=self._fallback(t))
         if r.near_equal:
             self._branch_in_step = True
         if accepted:
@@ -482,7 +531,7 @@ class EQVModel:
         self.branch_steps += 1
         eta, F = self.layout.unpack(y)
         w = ef.velocity_from_eqv(F, eta)
-        G = ef.eigenfactors(self.system.mass(q), F)
+        G = ef.eigenfactors(self.system._mass_x(q), F)
         self.resweeps += 1
         return self.layout.pack(ef.eqv_velocity(G, w), G)
 
@@ -509,7 +558,7 @@ class EQVModel:
         try:
             q1, y1 = rk4_step(self, t, q, y, h)
             y1 = self.after_step(t + h, q1, y1)
-            residual = ef.factor_residual(self.layout.unpack(y1)[1], self.system.mass(q1))
+            residual = ef.factor_residual(self.layout.unpack(y1)[1], self.system._mass_x(q1))
         except _Unresolved:
             self.unresolved_steps += 1
             self._velocity_left = VELOCITY_RUN - 1
@@ -531,7 +580,7 @@ class EQVModel:
         factors drift past 1e-9 in every step, keeping p instead moved v by 3e-6 in 1 s.
         """
         eta, F = self.layout.unpack(y)
-        G = ef.refactor(self.system.mass(q), F, eps=self.eps)
+        G = ef.refactor(self.system._mass_x(q), F, eps=self.eps)
         self.refactorisations += 1
         self._hist = []  # the (3.33) extrapolation restarts in the new basis
         return self.layout.pack(ef.eqv_velocity(G, ef.velocity_from_eqv(F, eta)), G)
@@ -550,7 +599,7 @@ class EQVModel:
 
         eta, F = self.layout.unpack(y)
         q1, w1 = rk4_step(_VelocityForm(self), t, q, ef.velocity_from_eqv(F, eta), h)
-        G = ef.refactor(self.system.mass(q1), F, eps=self.eps)
+        G = ef.refactor(self.system._mass_x(q1), F, eps=self.eps)
         self.velocity_steps += 1
         self._hist = []  # the (3.33) extrapolation restarts in the new basis
         return q1, self.layout.pack(ef.eqv_velocity(G, w1), G)
@@ -586,7 +635,7 @@ class _VelocityForm:
     def rhs(self, t: float, q: np.ndarray, w: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
         sys_ = self.system
         v = sys_.from_x(w)
-        e = sys_.evaluate(q, v, self.model.tau(t, q, v), need_mass=True)
+        e = sys_._evaluate(q, v, self.model.tau(t, q, v), need_mass=True)
         try:
             cf = scipy.linalg.cho_factor(e["M"], check_finite=False)
         except np.linalg.LinAlgError:
@@ -619,7 +668,7 @@ class BaselineModel:
 
     def acceleration(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         tau = None if self.controller is None else np.asarray(self.controller(t, q, v), dtype=float)
-        e = self.system.evaluate(q, v, tau, need_mass=True)
+        e = self.system._evaluate(q, v, tau, need_mass=True)
         M, f = e["M"], e["f"]
         if self.method == "spectral":
             lam, E = np.linalg.eigh(M)  # C = E^T
@@ -638,7 +687,7 @@ class BaselineModel:
 
     def kinetic(self, y: np.ndarray, q: np.ndarray) -> float:
         w = self.system.to_x(y)
-        return 0.5 * float(w @ self.system.mass(q) @ w)
+        return 0.5 * float(w @ self.system._mass_x(q) @ w)
 
 
 # ----------------------------------------------------------------------------- Euler's equations
@@ -667,7 +716,7 @@ class EulerEquations:
         self.I, self.I_inv, self.law = I, np.linalg.inv(I), law
 
     def initial(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return np.asarray(v, dtype=float).copy()
+        return V.finite_array(v, "v", (3,)).copy()
 
     def velocity(self, y: np.ndarray) -> np.ndarray:
         return y

@@ -18,6 +18,12 @@ Derivatives along a trajectory (with the errata): mu = C Mdot C^T (3.32); lamdot
 Sdot = 1/2 Gamma S^-1 (3.36); Omega_ij = mu_ij / (lam_j - lam_i) (3.33) so that Cdot = -Omega C
 (3.31). When |lam_j - lam_i| is below ``eps`` the quotient is not formed and a fallback value (the
 caller's linear extrapolation from the last accepted step, 3.33 second branch, or 0) is used.
+
+Input checking: every public function refuses complex input (the factors are of real symmetric mass
+matrices; a complex Hermitian M is never reduced to its real part) with
+:class:`~eqv.validate.InputTypeError`, casts integer arrays to float, and refuses non-finite entries,
+wrong shapes and malformed factors with :class:`~eqv.errors.InputError` naming the argument. The compiled
+kernels and the EQV right-hand side's per-stage calls (``_velocity_from_eqv``) are not checked.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eqv import validate as V
 from eqv.errors import InputError
 
 try:  # optional compiled kernel
@@ -85,12 +92,8 @@ class Eigenfactors:
 
 # ----------------------------------------------------------------------------- validation
 def check_spd(M: np.ndarray, name: str = "M") -> np.ndarray:
-    """Return M as a float (n, n) array; raise ValueError unless square, finite and symmetric."""
-    A = np.asarray(M, dtype=float)
-    if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
-        raise InputError(f"{name} must be a square (n, n) matrix with n >= 1, got shape {A.shape}")
-    if not np.isfinite(A).all():
-        raise InputError(f"{name} must be finite, got non-finite entries")
+    """Return M as a float (n, n) array; raise InputError unless real, square, finite and symmetric."""
+    A = _square(M, name)
     scale = np.abs(A).max()
     if np.abs(A - A.T).max() > SYM_TOL * max(scale, np.finfo(float).tiny):
         raise InputError(
@@ -99,7 +102,55 @@ def check_spd(M: np.ndarray, name: str = "M") -> np.ndarray:
     return A
 
 
+def _square(M: object, name: str, n: int | None = None) -> np.ndarray:
+    """A real, finite, square (n, n) float array (no symmetry check)."""
+    A = V.real_array(M, name)
+    if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0 or (n is not None and A.shape[0] != n):
+        want = f"({n}, {n})" if n is not None else "square (n, n) matrix with n >= 1"
+        raise InputError(f"{name} must be a {want}, got shape {A.shape}")
+    if not V.finite(A):
+        raise InputError(f"{name} must be finite, got non-finite entries")
+    return A
+
+
+def _check_factors(factors: object, name: str = "factors") -> "Eigenfactors":
+    """An :class:`Eigenfactors` with real finite (n, n) C, positive finite (n,) S and lam."""
+    if not isinstance(factors, Eigenfactors):
+        raise V.InputTypeError(f"{name} must be an Eigenfactors, got {type(factors).__name__}")
+    C, S, lam = factors.C, factors.S, factors.lam
+    if (  # the fast path (about a microsecond): float64 arrays of the right shapes, Python sums and minima
+        type(C) is np.ndarray
+        and type(S) is np.ndarray
+        and type(lam) is np.ndarray
+        and C.dtype.char == "d"
+        and S.dtype.char == "d"
+        and lam.dtype.char == "d"
+        and S.ndim == 1
+        and 0 < S.shape[0] <= 8
+        and C.shape == (S.shape[0], S.shape[0])
+        and lam.shape == S.shape
+    ):
+        s, ll = S.tolist(), lam.tolist()
+        if min(s) > 0.0 and min(ll) > 0.0 and math.isfinite(sum(s) + sum(ll) + sum(C.ravel().tolist())):
+            return factors
+    C = V.real_array(factors.C, f"{name}.C")
+    S = V.real_array(factors.S, f"{name}.S")
+    lam = V.real_array(factors.lam, f"{name}.lam")
+    n = S.shape[0] if S.ndim == 1 else -1
+    if n < 1 or C.shape != (n, n) or lam.shape != (n,):
+        raise InputError(f"{name} must have C (n, n), S (n,) and lam (n,), got {C.shape}, {S.shape}, {lam.shape}")
+    if not (V.finite(C) and V.finite(S) and V.finite(lam)):
+        raise InputError(f"{name} must be finite (C, S and lam), got non-finite entries")
+    if not ((S > 0).all() and (lam > 0).all()):
+        raise InputError(f"{name} must have positive S and lam, got min S {S.min():.6g}")
+    if C is factors.C and S is factors.S and lam is factors.lam:
+        return factors
+    return Eigenfactors(C=C, S=S, lam=lam, sweeps=factors.sweeps)
+
+
 def _check_positive(lam: np.ndarray, name: str) -> None:
+    if not np.isfinite(lam).all():
+        raise InputError(f"{name}: the eigensolver overflowed (entries too large for float64); scale {name}")
     if not (lam > 0).all():
         raise InputError(f"{name} must be positive definite; smallest eigenvalue {lam.min():.6g}")
 
@@ -201,9 +252,17 @@ def jacobi_sweeps(
     """Warm-started Jacobi (Appendix A): returns (C, lam, sweeps) from the estimate C0.
 
     Lambda_0 = C0 M C0^T (A.5), then cyclic sweeps of plane rotations (A.6)-(A.7) until every
-    |Lambda_ij| <= tol sqrt(Lambda_ii Lambda_jj). No validation (see :func:`eigenfactors`); raises
-    ValueError if ``max_sweeps`` sweeps do not converge.
+    |Lambda_ij| <= tol sqrt(Lambda_ii Lambda_jj). M and C0 must be real, finite and (n, n) (no symmetry
+    check, see :func:`eigenfactors`); raises InputError if ``max_sweeps`` sweeps do not converge.
     """
+    A = _square(M, "M")
+    return _jacobi_sweeps(A, _square(C0, "C0", A.shape[0]), tol=tol, max_sweeps=max_sweeps)
+
+
+def _jacobi_sweeps(
+    M: np.ndarray, C0: np.ndarray, *, tol: float = JACOBI_TOL, max_sweeps: int = MAX_SWEEPS
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`jacobi_sweeps` on checked input."""
     C, lam, sweeps = _warm_kernel(
         np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(C0, dtype=float), float(tol), int(max_sweeps)
     )  # (A.5)-(A.7)
@@ -292,8 +351,18 @@ def rotation_sweeps(
     ``iterations=1``); otherwise it runs until max |X| <= ``tol`` and raises ValueError after
     ``max_iterations``, or when one iteration's turns are too large for its orthogonalisation
     (||C C^T - I||_F >= 0.5 before the Newton-Schulz step, which then converges: the singular values
-    of C lie in (0.7, 1.23)). Returns (C, lam, iterations).
+    of C lie in (0.7, 1.23)). Returns (C, lam, iterations). M and C0 must be real, finite and (n, n).
     """
+    A = _square(M, "M")
+    return _rotation_sweeps(
+        A, _square(C0, "C0", A.shape[0]), iterations=iterations, tol=tol, max_iterations=max_iterations
+    )
+
+
+def _rotation_sweeps(
+    M: np.ndarray, C0: np.ndarray, *, iterations: int | None = None, tol: float = 1e-13, max_iterations: int = 12
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`rotation_sweeps` on checked input."""
     fixed = iterations is not None
     limit = int(iterations) if iterations is not None else int(max_iterations)
     C, lam, count = _rotations(
@@ -362,13 +431,12 @@ def eigenfactors(
         _check_positive(lam, "M")
         C = _sign_convention(np.ascontiguousarray(E.T))
         return Eigenfactors(C=C, S=np.sqrt(lam), lam=lam, sweeps=0)
-    if not isinstance(previous, Eigenfactors):
-        raise TypeError(f"previous must be an Eigenfactors, got {type(previous).__name__}")
+    previous = _check_factors(previous, "previous")
     if previous.C.shape != (n, n):
         raise InputError(f"previous factors are {previous.C.shape[0]}x{previous.C.shape[0]}, M is {n}x{n}")
     if sweeps is None and n > EIGH_ABOVE_N:
         try:  # simultaneous rotations from previous.C: a few BLAS products (cheaper than eigh or a sweep)
-            C, lam, _ = rotation_sweeps(A, previous.C)
+            C, lam, _ = _rotation_sweeps(A, previous.C)
             used = 0
         except InputError:  # a large turn: eigh re-labelled, or sweeps where eigh's pair basis is arbitrary
             lam_e, E = np.linalg.eigh(A)
@@ -379,9 +447,9 @@ def eigenfactors(
                 )
                 C, lam, used = fresh.C, fresh.lam, 0
             else:
-                C, lam, used = jacobi_sweeps(A, previous.C)
+                C, lam, used = _jacobi_sweeps(A, previous.C)
     elif sweeps is None:
-        C, lam, used = jacobi_sweeps(A, previous.C)
+        C, lam, used = _jacobi_sweeps(A, previous.C)
     else:
         if int(sweeps) < 1:
             raise InputError(f"sweeps must be a positive integer, got {sweeps}")
@@ -410,6 +478,8 @@ def factor_residual(factors: Eigenfactors, M: np.ndarray) -> float:
     orthogonality drift. In the energy norm a residual r changes the velocity w = C^T S^-1 eta by a
     relative r at most (first order), so it bounds what integrating (3.31), (3.36) has lost.
     """
+    factors = _check_factors(factors)
+    M = _square(M, "M", factors.n)
     C, lam = factors.C, factors.lam
     L = C @ M @ C.T
     d = np.abs(np.diagonal(L))
@@ -424,7 +494,7 @@ def factor_residual(factors: Eigenfactors, M: np.ndarray) -> float:
 
 def min_gap(factors: Eigenfactors) -> float:
     """Smallest eigenvalue gap |lam_j - lam_i| / max(lam) of the factors (inf for n = 1)."""
-    lam = np.sort(factors.lam)
+    lam = np.sort(_check_factors(factors).lam)
     if lam.size < 2:
         return float("inf")
     return float(np.diff(lam).min() / lam[-1])
@@ -441,8 +511,10 @@ def refactor(M: np.ndarray, previous: Eigenfactors, *, eps: float = OMEGA_EPS) -
     basis by up to 45 deg from round-off alone; there the basis is rotated back to the one nearest to
     ``previous`` (orthogonal Procrustes), so the factors stay continuous in the cluster too.
     """
+    M = check_spd(M)
+    previous = _check_factors(previous, "previous")
     if M.shape[0] > EIGH_ABOVE_N:  # eigh re-labelled: the clusters are aligned below either way
-        lam_e, E = np.linalg.eigh(check_spd(M))
+        lam_e, E = np.linalg.eigh(M)
         _check_positive(lam_e, "M")
         G = align(Eigenfactors(C=np.ascontiguousarray(E.T), S=np.sqrt(lam_e), lam=lam_e), previous)
     else:
@@ -467,8 +539,8 @@ def refactor(M: np.ndarray, previous: Eigenfactors, *, eps: float = OMEGA_EPS) -
 
 def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
     """Factors from an integrated state (C, S) (no decomposition; lam = S^2)."""
-    C = np.asarray(C, dtype=float)
-    S = np.asarray(S, dtype=float)
+    C = V.real_array(C, "C")
+    S = V.real_array(S, "S")
     if C.ndim != 2 or C.shape != (S.shape[0], S.shape[0]) or S.ndim != 1:
         raise InputError(f"C must be (n, n) and S (n,), got {C.shape} and {S.shape}")
     if not (np.isfinite(C).all() and np.isfinite(S).all()):
@@ -480,30 +552,36 @@ def from_arrays(C: np.ndarray, S: np.ndarray, sweeps: int = 0) -> Eigenfactors:
 
 # ----------------------------------------------------------------------------- velocities
 def _vec(x: np.ndarray, n: int, name: str) -> np.ndarray:
-    a = np.asarray(x, dtype=float)
-    if a.shape[-1:] != (n,):
-        raise InputError(f"{name} must have last dimension {n}, got shape {a.shape}")
-    return a
+    return V.finite_array(x, name, last=n)
 
 
 def eqv_velocity(factors: Eigenfactors, v: np.ndarray) -> np.ndarray:
     """Eigenfactor quasivelocities eta = S C v (3.18), (3.20); leading axes of v allowed."""
+    factors = _check_factors(factors)
     v = _vec(v, factors.n, "v")
     return (v @ factors.C.T) * factors.S  # (3.20)
 
 
 def velocity_from_eqv(factors: Eigenfactors, eta: np.ndarray) -> np.ndarray:
     """Velocities v = C^T S^-1 eta (3.21); leading axes of eta allowed."""
-    eta = _vec(eta, factors.n, "eta")
+    factors = _check_factors(factors)
+    return _velocity_from_eqv(factors, _vec(eta, factors.n, "eta"))
+
+
+def _velocity_from_eqv(factors: Eigenfactors, eta: np.ndarray) -> np.ndarray:
+    """:func:`velocity_from_eqv` unchecked (the EQV right-hand side's stages: their state is checked)."""
     return (eta / factors.S) @ factors.C  # (3.21)
 
 
 # ----------------------------------------------------------------------------- derivatives
 def mu_matrix(factors: Eigenfactors, Mdot: np.ndarray) -> np.ndarray:
     """mu = C Mdot C^T, mu_ij = c_i^T Mdot c_j (3.32 with the errata)."""
-    Md = np.asarray(Mdot, dtype=float)
+    factors = _check_factors(factors)
+    Md = V.real_array(Mdot, "Mdot")
     if Md.shape != (factors.n, factors.n):
         raise InputError(f"Mdot must have shape ({factors.n}, {factors.n}), got {Md.shape}")
+    if not V.finite(Md):
+        raise InputError("Mdot must be finite, got non-finite entries")
     return factors.C @ Md @ factors.C.T  # (3.32)
 
 
@@ -514,7 +592,7 @@ def near_equal(factors: Eigenfactors, *, eps: float = OMEGA_EPS) -> np.ndarray:
     pairs of small eigenvalues 1e-3 apart (relative to themselves) on the branch, and dropping their
     Omega_ij cost 8.5e-8 in the accelerations.
     """
-    lam = factors.lam
+    lam = _check_factors(factors).lam
     gap = np.abs(lam[None, :] - lam[:, None])
     mask = gap < eps * np.maximum(lam[None, :], lam[:, None])
     np.fill_diagonal(mask, False)
@@ -530,42 +608,39 @@ def omega_matrix(
     entry is taken from ``fallback`` (the caller's linear extrapolation, 3.33 second branch), or 0
     when no fallback is given (the value for eigenvalues that cross with mu_ij = 0, as observed in 3.3).
     """
-    mu = np.asarray(mu, dtype=float)
+    factors = _check_factors(factors)
     n = factors.n
-    if mu.shape != (n, n):
-        raise InputError(f"mu must have shape ({n}, {n}), got {mu.shape}")
+    mu = _square(mu, "mu", n)
+    fb = None if fallback is None else _square(fallback, "fallback", n)
     gap = factors.lam[None, :] - factors.lam[:, None]  # lam_j - lam_i
     mask = near_equal(factors, eps=eps)
     safe = np.where(mask | np.eye(n, dtype=bool), 1.0, gap)
     Om = mu / safe  # (3.33)
     np.fill_diagonal(Om, 0.0)
     if mask.any():
-        if fallback is None:
+        if fb is None:
             Om[mask] = 0.0
         else:
-            fb = np.asarray(fallback, dtype=float)
-            if fb.shape != (n, n):
-                raise InputError(f"fallback must have shape ({n}, {n}), got {fb.shape}")
             Om[mask] = fb[mask]
     return 0.5 * (Om - Om.T)
 
 
 def lam_dot(mu: np.ndarray) -> np.ndarray:
     """lamdot_i = mu_ii (3.34)."""
-    return np.diagonal(np.asarray(mu, dtype=float)).copy()  # (3.34)
+    return np.diagonal(_square(mu, "mu")).copy()  # (3.34)
 
 
 def sdot(factors: Eigenfactors, mu: np.ndarray) -> np.ndarray:
     """sdot_i = mu_ii / (2 s_i), i.e. [Sdot] = 1/2 [Gamma] [S]^-1 (3.35)-(3.36); returns the diagonal (n,)."""
-    mu = np.asarray(mu, dtype=float)
-    if mu.shape != (factors.n, factors.n):
-        raise InputError(f"mu must have shape ({factors.n}, {factors.n}), got {mu.shape}")
+    factors = _check_factors(factors)
+    mu = _square(mu, "mu", factors.n)
     return 0.5 * np.diagonal(mu) / factors.S  # (3.36)
 
 
 def cdot(factors: Eigenfactors, omega: np.ndarray) -> np.ndarray:
     """Cdot = -Omega C (3.31)."""
-    return -np.asarray(omega, dtype=float) @ factors.C  # (3.31)
+    factors = _check_factors(factors)
+    return -_square(omega, "omega", factors.n) @ factors.C  # (3.31)
 
 
 def align(factors: Eigenfactors, reference: Eigenfactors) -> Eigenfactors:
@@ -573,6 +648,8 @@ def align(factors: Eigenfactors, reference: Eigenfactors) -> Eigenfactors:
 
     Used to compare factors from a fresh ``eigh`` with tracked ones ("up to order and sign").
     """
+    factors = _check_factors(factors)
+    reference = _check_factors(reference, "reference")
     if factors.C.shape != reference.C.shape:
         raise InputError("factors and reference must have the same size")
     from scipy.optimize import linear_sum_assignment

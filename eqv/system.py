@@ -20,7 +20,13 @@ q-dot (positions advance with ``mj_integratePos``).
 
 Pitfalls guarded here: autoreset on bad accelerations is disabled (a blow-up raises instead of
 silently resetting the state), derived quantities are recomputed from the state on every query
-(never read from an RK4 stage), states are checked for shape and finiteness.
+(never read from an RK4 stage), states are checked for shape and finiteness: every public query
+taking q, v (or tau) refuses a wrong shape, a nan or inf entry (:class:`~eqv.errors.InputError` naming
+the argument) and complex input (:class:`~eqv.validate.InputTypeError`); integer arrays are cast to
+float. The check costs well under a microsecond for small models (:func:`eqv.validate.state`). The
+velocity-coordinate maps (:meth:`System.to_x` and friends), :meth:`System.normalize`,
+:meth:`System.qdot` and the private ``_evaluate``, ``_mass_x``, ``_mass_dot_x`` are the unchecked
+primitives of the right-hand sides' stages (whose states the integrators check).
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import numpy.typing as npt
 
 from eqv import mjc
 from eqv import models as _models
+from eqv import validate as V
 from eqv.errors import InputError, SimulationError
 
 #: Step (along the unit direction of v) of the five-point difference for Mdot: error ~1e-12
@@ -264,17 +271,21 @@ class System:
     def check_state(
         self, q: npt.ArrayLike | None = None, v: npt.ArrayLike | None = None
     ) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Validate shapes and finiteness of (q, v) (either may be None); returns float arrays."""
-        qq = _checked("q", q, self.nq)
-        if qq is not None:
+        """Validate shapes and finiteness of (q, v) (either may be None); returns float arrays.
+
+        Refuses (InputError naming the argument) a wrong shape, a nan or inf entry, complex input
+        (:class:`~eqv.validate.InputTypeError`) and a ball/free quaternion of zero norm."""
+        qq = None if q is None else V.state(q, "q", self.nq)
+        if qq is not None and self.quaternion_addresses:
+            x = qq.tolist()
             for a in self.quaternion_addresses:
-                n = float(np.linalg.norm(qq[a : a + 4]))
-                if n < 1e-9:
+                n2 = x[a] * x[a] + x[a + 1] * x[a + 1] + x[a + 2] * x[a + 2] + x[a + 3] * x[a + 3]
+                if n2 < 1e-18:  # norm below 1e-9
                     raise InputError(
-                        f"q[{a}:{a + 4}] is a ball/free joint quaternion of norm {n:.3g}; "
+                        f"q[{a}:{a + 4}] is a ball/free joint quaternion of norm {math.sqrt(n2):.3g}; "
                         "expected a unit quaternion (scalar first)"
                     )
-        return qq, _checked("v", v, self.nv)
+        return qq, (None if v is None else V.state(v, "v", self.nv))
 
     def set_state(
         self, q: np.ndarray, v: np.ndarray | None = None, *, data: mujoco.MjData | None = None
@@ -373,10 +384,11 @@ class System:
     def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """M, bias, passive forces and MuJoCo's acceleration at (q, v) with extra generalised force tau."""
         q, v = self.check_state(q, v)
+        tau = self.check_tau(tau)
         d = self.data
         d.qpos[:] = q
         d.qvel[:] = v
-        d.qfrc_applied[:] = 0.0 if tau is None else np.asarray(tau, float)
+        d.qfrc_applied[:] = 0.0 if tau is None else tau
         mujoco.mj_forward(self.model, d)
         M = np.zeros((self.nv, self.nv))
         mujoco.mj_fullM(self.model, d, M)
@@ -424,6 +436,7 @@ class System:
         velocity of site r along its axis (``mj_jacSite``), ``Adot[r]`` its derivative along the
         motion (``mj_jacDot``), ``g[r]`` the site's coordinate along the axis.
         """
+        q, v = self.check_state(q, v)
         m, d = self.model, self._scratch
         d.qpos[:] = q
         d.qvel[:] = v
@@ -441,6 +454,7 @@ class System:
 
     def spring_gradient(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """V_q = -qfrc_spring, the gradient of the model's spring potential (position/velocity stages)."""
+        q, v = self.check_state(q, v)
         d = self._scratch
         d.qpos[:], d.qvel[:] = q, v
         mujoco.mj_fwdPosition(self.model, d)
@@ -465,12 +479,26 @@ class System:
         return A if self.identity else self.Xi.T @ A @ self.Xi
 
     def mass(self, q: np.ndarray) -> np.ndarray:
-        """M_x(q) = X^-T M(q) X^-1 (unvalidated q: the EQV right-hand side's hot path)."""
+        """M_x(q) = X^-T M(q) X^-1 (q checked, :meth:`check_state`; ``_mass_x`` is the unchecked one)."""
+        q, _ = self.check_state(q, None)
+        return self.matrix_to_x(self._mass_at(q))
+
+    def _mass_x(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`mass` unchecked (for callers whose state is checked already)."""
         return self.matrix_to_x(self._mass_at(q))
 
     def mass_dot(self, q: np.ndarray, v: np.ndarray, *, h: float = MDOT_STEP) -> np.ndarray:
         """Mdot_x along the motion with MuJoCo velocity v (:meth:`mass_matrix_dot`, ~1e-12)."""
+        q, v = self.check_state(q, v)
+        return self.matrix_to_x(self._mass_dot(q, v, h))
+
+    def _mass_dot_x(self, q: np.ndarray, v: np.ndarray, h: float = MDOT_STEP) -> np.ndarray:
+        """:meth:`mass_dot` unchecked (the right-hand sides' stages)."""
         return self.matrix_to_x(self._mass_dot(np.asarray(q, float), np.asarray(v, float), h))
+
+    def check_tau(self, tau: npt.ArrayLike | None) -> np.ndarray | None:
+        """A generalised force: None, or finite real of shape (nv,) (InputError naming ``tau`` otherwise)."""
+        return None if tau is None else V.state(tau, "tau", self.nv)
 
     def evaluate(
         self,
@@ -485,8 +513,22 @@ class System:
 
         Returns a dict with ``f`` = X^-T (tau + passive + actuator - bias) (the right-hand side
         M_x w-dot = f), ``bias``, ``passive``, ``actuator`` (q coordinates), and ``M`` (x coordinates)
-        when ``need_mass``, ``cv`` = X^-T (c(q, v) - c(q, 0)) when ``need_cv``.
+        when ``need_mass``, ``cv`` = X^-T (c(q, v) - c(q, 0)) when ``need_cv``. q, v and tau are checked
+        (``_evaluate`` is the unchecked one, for the right-hand sides' stages).
         """
+        q, v = self.check_state(q, v)
+        return self._evaluate(q, v, self.check_tau(tau), need_mass=need_mass, need_cv=need_cv)
+
+    def _evaluate(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        tau: np.ndarray | None = None,
+        *,
+        need_mass: bool = False,
+        need_cv: bool = False,
+    ) -> dict[str, np.ndarray]:
+        """:meth:`evaluate` unchecked (the right-hand sides' stages, whose states the loop checks)."""
         m, d = self.model, self.data
         d.qpos[:] = q
         d.qvel[:] = v
@@ -527,6 +569,7 @@ class System:
 
     def potential_energy(self, q: np.ndarray) -> float:
         """MuJoCo's potential energy (springs, gravity; ``mj_energyPos``) at q."""
+        q, _ = self.check_state(q, None)
         m, d = self.model, self._scratch
         d.qpos[:] = q
         d.qvel[:] = 0.0
@@ -598,20 +641,20 @@ class System:
     def to_theta(self, q: np.ndarray) -> np.ndarray:
         """Dissertation coordinates theta = T q (leading axes allowed; hinge/slide models only)."""
         self._require_linear_map()
-        return np.asarray(q, float) @ self.T.T
+        return V.finite_array(q, "q", last=self.nv) @ self.T.T
 
     def from_theta(self, theta: np.ndarray) -> np.ndarray:
         """MuJoCo coordinates q = T^-1 theta."""
         self._require_linear_map()
-        return np.linalg.solve(self.T, np.asarray(theta, float).T).T
+        return np.linalg.solve(self.T, V.finite_array(theta, "theta", last=self.nv).T).T
 
     def force_to_q(self, Q_theta: np.ndarray) -> np.ndarray:
         """Generalised forces in MuJoCo's coordinates, Q_q = T^T Q_theta (power is invariant)."""
-        return np.asarray(Q_theta, float) @ self.T
+        return V.finite_array(Q_theta, "Q_theta", last=self.T.shape[0]) @ self.T
 
     def force_to_theta(self, Q_q: np.ndarray) -> np.ndarray:
         """Generalised forces in theta coordinates, Q_theta = T^-T Q_q."""
-        return np.linalg.solve(self.T.T, np.asarray(Q_q, float).T).T
+        return np.linalg.solve(self.T.T, V.finite_array(Q_q, "Q_q", last=self.T.shape[1]).T).T
 
     def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
         """M in theta coordinates, T^-T M_q T^-1."""
@@ -621,17 +664,6 @@ class System:
     def _require_linear_map(self) -> None:
         if self.nq != self.nv or self.T.shape != (self.nv, self.nv):
             raise InputError("theta = T q needs a model with only hinge/slide joints and a square theta map")
-
-
-def _checked(name: str, x: npt.ArrayLike | None, n: int) -> np.ndarray | None:
-    if x is None:
-        return None
-    arr = np.asarray(x, dtype=float)
-    if arr.shape != (n,):
-        raise InputError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise InputError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
 
 
 def _quat_rate(qu: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -12,6 +12,16 @@ import numpy as np
 from eqv.errors import InputError
 
 
+class InputTypeError(InputError, TypeError):
+    """An argument of the wrong kind (complex, a string, an object array where real numbers are expected):
+    an :class:`~eqv.errors.InputError` that is also the ``TypeError`` such input has always raised."""
+
+
+def _refuse_complex(value: Any, name: str) -> None:
+    if np.iscomplexobj(value):
+        raise InputTypeError(f"{name} must be real numbers, got complex numbers")
+
+
 def positive(value: Any, name: str) -> float:
     """A positive finite number."""
     try:
@@ -36,6 +46,7 @@ def nonnegative(value: Any, name: str) -> float:
 
 def vector(value: Any, name: str, n: int) -> np.ndarray:
     """A finite float vector of ``n`` entries (a copy)."""
+    _refuse_complex(value, name)
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -49,6 +60,7 @@ def vector(value: Any, name: str, n: int) -> np.ndarray:
 
 def per_element(value: Any, name: str, n: int, *, positive: bool = True, what: str = "element") -> np.ndarray:
     """A scalar (broadcast) or ``n`` finite entries, one per ``what``; positive unless ``positive=False``."""
+    _refuse_complex(value, name)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -68,6 +80,7 @@ def per_element(value: Any, name: str, n: int, *, positive: bool = True, what: s
 
 def spd3(value: Any, name: str) -> np.ndarray:
     """A positive scalar (times the identity), 3 diagonal entries or a symmetric positive-definite 3x3."""
+    _refuse_complex(value, name)
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -88,3 +101,74 @@ def spd3(value: Any, name: str) -> np.ndarray:
     if eig.min() <= 0.0:
         raise InputError(f"{name} must be positive definite, got eigenvalues {eig.tolist()}")
     return a.copy()
+
+
+#: Sizes up to which :func:`finite` sums a Python list (cheaper than ``np.isfinite(a).all()`` there).
+_SMALL = 32
+
+
+def real_array(value: Any, name: str) -> np.ndarray:
+    """``value`` as a float64 array (no copy when it is one); integer and boolean arrays are cast.
+
+    Complex input is refused (never silently reduced to its real part), as are strings and objects:
+    :class:`InputTypeError` naming the argument."""
+    if type(value) is np.ndarray and value.dtype.char == "d":
+        return value
+    try:
+        arr = np.asarray(value)
+    except Exception:
+        raise InputTypeError(f"{name} must be an array of real numbers, got {type(value).__name__}") from None
+    if arr.dtype.kind not in "biuf":
+        what = "complex numbers" if arr.dtype.kind == "c" else f"dtype {arr.dtype}"
+        raise InputTypeError(f"{name} must be real numbers (float or int), got {what}")
+    return arr.astype(np.float64, copy=False)
+
+
+def finite(arr: np.ndarray) -> bool:
+    """True iff every entry of the float array ``arr`` is finite (cheap for small arrays: a Python sum is
+    finite only when every term is; an overflowing sum of finite terms falls through to the exact test)."""
+    if arr.size <= _SMALL and math.isfinite(sum(arr.reshape(-1).tolist())):
+        return True
+    return bool(np.isfinite(arr).all())
+
+
+def state(value: Any, name: str, n: int) -> np.ndarray:
+    """A finite real vector of shape ``(n,)`` (float64, not copied when it is one already).
+
+    The fast path (a float64 array of the right shape whose Python sum is finite) costs a few tenths of
+    a microsecond: the check of every public query taking a state."""
+    if (
+        type(value) is np.ndarray
+        and value.shape == (n,)
+        and value.dtype.char == "d"
+        and n <= _SMALL
+        and math.isfinite(sum(value.tolist()))
+    ):
+        return value
+    arr = real_array(value, name)
+    if arr.shape != (n,):
+        raise InputError(f"{name} must have shape ({n},) for this model, got {arr.shape}")
+    if not finite(arr):
+        raise InputError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def finite_array(value: Any, name: str, shape: tuple[int, ...] | None = None, *, last: int | None = None) -> np.ndarray:
+    """A finite real array (float64), of exactly ``shape`` or with last dimension ``last`` when given."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype.char == "d"
+        and (shape is None or value.shape == shape)
+        and (last is None or value.shape[-1:] == (last,))
+        and value.size <= _SMALL
+        and math.isfinite(sum(value.reshape(-1).tolist()))
+    ):
+        return value
+    arr = real_array(value, name)
+    if shape is not None and arr.shape != shape:
+        raise InputError(f"{name} must have shape {shape}, got {arr.shape}")
+    if last is not None and arr.shape[-1:] != (last,):
+        raise InputError(f"{name} must have last dimension {last}, got shape {arr.shape}")
+    if not finite(arr):
+        raise InputError(f"{name} must be finite (no nan or inf entries)")
+    return arr

@@ -188,8 +188,9 @@ def _sweep_cmd(out: Path, *extra: str) -> list[str]:
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_sigint_then_resume_loses_and_duplicates_nothing(tmp_path, workers):
-    """With worker processes the running chunks finish; in this process (1 worker) the running run is
-    interrupted and left for --resume, never kept as an error row."""
+    """The first SIGINT stops the running runs at their next step (in worker processes too: the signal is
+    forwarded); an interrupted run is left for --resume, never kept as an error row, and --resume gives
+    every row once."""
     out = tmp_path / "sw"
     spec_file = tmp_path / "spec.json"
     spec_file.write_text(

@@ -91,13 +91,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _stop_on_signals(forward: Any = None) -> Iterator[None]:
     """SIGINT and SIGTERM ask the running simulation to stop at its next step (a second signal stops at
     once); the runner then writes the partial results with status ``interrupted``. ``forward(signum)``
-    passes the signal on (to worker processes that did not receive it themselves)."""
+    passes the first signal on at once (to worker processes, which stop their running study at its next
+    step: a ``kill -INT`` or ``kill -TERM`` reaches the parent alone)."""
 
     def handler(signum: int, frame: Any) -> None:
         if STOP.is_set():
             raise KeyboardInterrupt
         STOP.set(signum)
-        if forward is not None and signum == signal.SIGTERM:
+        if forward is not None:
             forward(signum)
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -148,6 +149,16 @@ def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: st
                 elif not r["ok"]:
                     failed.append(r["name"])
                 printed += 1
+    if STOP.is_set():  # a stop skipped some studies: print the others' output (the interrupted ones) anyway
+        for n in names[printed:]:
+            if n not in results:
+                continue
+            r = results[n]
+            if r["output"]:
+                bar.write(r["output"])
+            if r["error"]:
+                bar.write(f"eqv: {r['name']}: {r['error']}", file=sys.stderr)
+                codes.append(r["exit"])
     bar.close()
     interrupted = [c for c in codes if c > 128]
     if interrupted or STOP.is_set():

@@ -7,8 +7,10 @@ directory parked as ``DIR/.NAME.old`` (restored by the next writer if a crash fe
 after a crash at any moment ``DIR/NAME`` holds the previous run or the new one, never a mix and
 never a stale file of an earlier run; leftovers of a crashed writer are removed by the next one.
 
-``DIR/.NAME.lock`` (``fcntl.flock``, released by the kernel when the process dies) makes a second
-writer stop at once with a message naming the holder (its pid, host and start time).
+``DIR/.NAME.lock`` (``fcntl.flock``, released by the kernel when the process dies, not shared with
+forked children) makes a second writer stop at once with a message naming the holder (its pid, host
+and start time); a lock still held for a process that is gone (by orphans of a killed writer, or
+naming a pid now reused) is taken over with a one-line note (:class:`DirectoryLock`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import json
 import os
 import shutil
 import socket
+import sys
 import time
 import uuid
 from pathlib import Path
@@ -78,42 +81,208 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), str(b))
 
 
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """State letter and start time (clock ticks after boot) of ``pid`` from ``/proc/PID/stat``; None
+    where there is no such file (not Linux, or no such process)."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text.rsplit(")", 1)[-1].split()  # after the command name, which may hold spaces
+    try:
+        return fields[0], int(fields[19])
+    except (IndexError, ValueError):  # pragma: no cover - a malformed stat line
+        return None
+
+
+def _holder_gone(info: dict[str, object]) -> str | None:
+    """Why the process a lock file names no longer holds it ("no longer running", "pid now belongs to
+    another process"), or None when it is alive or cannot be checked (no pid, another host)."""
+    pid = info.get("pid")
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid <= 0 or info.get("host") != socket.gethostname():
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return "no longer running"
+    except PermissionError:  # alive, another user's
+        pass
+    except OSError:  # pragma: no cover - e.g. Windows without such a process
+        return "no longer running"
+    stat = _proc_stat(pid)
+    if stat is not None and stat[0] in ("Z", "X"):
+        return "no longer running"
+    recorded = info.get("start_ticks")
+    if stat is not None and isinstance(recorded, int) and recorded != stat[1]:
+        return "pid now belongs to another process"
+    return None
+
+
+#: Locks held by this process; a forked child closes (never unlocks) its copies, so only their taker holds them.
+_HELD: set[DirectoryLock] = set()
+
+
+def _forget_locks_in_child() -> None:
+    for lock in list(_HELD):
+        if lock._fd is not None:
+            try:
+                os.close(lock._fd)  # the parent's descriptor keeps the flock; this child no longer shares it
+            except OSError:
+                pass
+            lock._fd = None
+    _HELD.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_locks_in_child)
+
+
 class DirectoryLock:
     """An exclusive ``fcntl.flock`` on ``path`` (created if missing) holding the writer's pid, host and start.
 
-    :meth:`acquire` fails at once with :class:`~eqv.errors.InputError` naming the holder; the kernel
-    releases the lock when the holding process dies, so a crashed writer never blocks the next one.
+    The kernel releases the lock when the holding process dies, and forked children (worker processes)
+    do not share it, so a crashed writer never blocks the next one. :meth:`acquire` checks a lock that
+    is held: if the process its file names is dead, or alive with another start time than the one
+    recorded (a reused pid; ``/proc/PID/stat``), the lock is stale (e.g. still shared by orphans of the
+    dead writer) and is taken over, with a one-line note on stderr: a new lock file replaces it
+    atomically, under an flock of the directory so that two takers cannot both win. A live holder
+    (or one on another host) makes :meth:`acquire` fail at once with :class:`~eqv.errors.InputError`
+    naming it and the command that shows it. Without ``fcntl`` (Windows) there is no lock.
     """
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._fd: int | None = None
 
-    def acquire(self, *, what: str, run_id: str = "") -> None:
-        try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise InputError(describe_os_error(exc, self.path.parent)) from None
-        if fcntl is not None:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                holder = os.read(fd, 4096).decode(errors="replace").strip() or "another process"
-                os.close(fd)
-                raise InputError(
-                    f"{what} is being written by {holder}; wait for it to finish or choose another --out"
-                ) from None
-        os.ftruncate(fd, 0)
+    def _info(self, run_id: str) -> bytes:
+        stat = _proc_stat(os.getpid())
         info = {
             "pid": os.getpid(),
             "host": socket.gethostname(),
             "started": time.strftime("%Y-%m-%d %H:%M:%S"),
             "run_id": run_id,
+            "start_ticks": None if stat is None else stat[1],
         }
-        os.write(fd, json.dumps(info).encode())
+        return json.dumps(info).encode()
+
+    def _open(self) -> int:
+        try:
+            return os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise InputError(describe_os_error(exc, self.path.parent)) from None
+
+    def _try_lock(self, fd: int) -> str:
+        """flock ``fd``: "ours", "held" (by another open file) or "replaced" (locked, but ``path`` names
+        another file now: a taker replaced it)."""
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return "held"
+        try:
+            st, cur = os.fstat(fd), os.stat(self.path)
+        except OSError:  # removed meanwhile
+            return "replaced"
+        return "ours" if (st.st_dev, st.st_ino) == (cur.st_dev, cur.st_ino) else "replaced"
+
+    @staticmethod
+    def _holder(fd: int) -> tuple[str, dict[str, object]]:
+        os.lseek(fd, 0, os.SEEK_SET)
+        text = os.read(fd, 4096).decode(errors="replace").strip()
+        try:
+            info = json.loads(text)
+        except ValueError:
+            info = None
+        return text or "another process", info if isinstance(info, dict) else {}
+
+    @staticmethod
+    def _refuse(what: str, holder: str, info: dict[str, object]) -> InputError:
+        pid = info.get("pid")
+        check = f" (see it with: ps -o pid,lstart,args -p {pid})" if isinstance(pid, int) else ""
+        return InputError(f"{what} is being written by {holder}; wait for it to finish or choose another --out{check}")
+
+    def acquire(self, *, what: str, run_id: str = "") -> None:
+        fd = self._open()
+        if fcntl is not None:
+            fd = self._lock_or_take_over(fd, what)
+        try:
+            os.ftruncate(fd, 0)
+            os.lseek(fd, 0, os.SEEK_SET)
+            os.write(fd, self._info(run_id))
+        except OSError as exc:
+            os.close(fd)
+            raise InputError(describe_os_error(exc, self.path)) from None
         self._fd = fd
+        _HELD.add(self)
+
+    def _lock_or_take_over(self, fd: int, what: str) -> int:
+        """The locked descriptor of ``path`` (``fd``, or a new one when the file at ``path`` changed or a
+        stale lock was taken over); every other descriptor is closed, on errors too."""
+        for _ in range(5):
+            state = self._try_lock(fd)
+            if state == "ours":
+                return fd
+            if state == "held":
+                holder, info = self._holder(fd)
+                if _holder_gone(info) is None:
+                    os.close(fd)
+                    raise self._refuse(what, holder, info)
+            os.close(fd)
+            taken = self._take_over(what) if state == "held" else None
+            if taken is not None:
+                return taken
+            fd = self._open()  # the file at path changed: look again
+        raise InputError(f"{what}: the lock {self.path} keeps changing hands; try again")
+
+    def _take_over(self, what: str) -> int | None:
+        """Under an flock of the directory (one taker at a time): if the file at ``path`` is still held for
+        a process that is gone, put a new locked file in its place (one rename) and return its descriptor;
+        the lock's descriptor if it was freed meanwhile; None if the file at ``path`` changed."""
+        try:
+            dfd = os.open(self.path.parent, os.O_RDONLY)
+        except OSError as exc:
+            raise InputError(describe_os_error(exc, self.path.parent)) from None
+        try:
+            deadline = time.monotonic() + 2.0
+            while True:
+                try:
+                    fcntl.flock(dfd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() > deadline:
+                        raise InputError(f"{what}: another process is taking over the lock {self.path}") from None
+                    time.sleep(0.02)
+                except OSError:  # pragma: no cover - a file system without directory locks: no guard
+                    break
+            fd = self._open()
+            state = self._try_lock(fd)
+            if state == "ours":  # freed meanwhile: an ordinary acquisition
+                return fd
+            holder, info = self._holder(fd)
+            os.close(fd)
+            if state == "replaced":
+                return None
+            why = _holder_gone(info)
+            if why is None:  # another taker won
+                raise self._refuse(what, holder, info)
+            new = self.path.with_name(f"{self.path.name}.{os.getpid()}.new")
+            try:
+                nfd = os.open(new, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+            except OSError as exc:
+                raise InputError(describe_os_error(exc, new)) from None
+            try:
+                fcntl.flock(nfd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                os.rename(new, self.path)
+            except OSError as exc:
+                os.close(nfd)
+                new.unlink(missing_ok=True)
+                raise InputError(describe_os_error(exc, self.path)) from None
+            print(f"eqv: note: took over the stale lock {self.path} of pid {info.get('pid')} ({why})", file=sys.stderr)
+            return nfd
+        finally:
+            os.close(dfd)  # releases the directory's flock
 
     def release(self) -> None:
+        _HELD.discard(self)
         if self._fd is not None:
             try:
                 os.ftruncate(self._fd, 0)

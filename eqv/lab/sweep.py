@@ -8,8 +8,10 @@ with those parameters, so every row has the study's metrics, verifications and c
 Runs are cut into chunks; each chunk is one task for an executor (:mod:`eqv.lab.executor`: local
 worker processes by default, a Dask cluster with ``scheduler``). Each finished chunk is written as a
 part file ``DIR/parts/part-NNNNNN.parquet`` (atomically), so a crash loses at most the chunks in
-flight; ``resume`` skips the runs already in parts; SIGINT stops submitting, lets the running chunks
-finish and keeps everything written. ``DIR/runs.parquet`` is the whole table, ``DIR/sweep.json``
+flight; ``resume`` skips the runs already in parts; SIGINT / SIGTERM stop submitting and reach the
+workers, whose running chunks stop at their next step and return the runs they finished (kept; the
+interrupted ones are left for ``resume``). Workers die with the sweep's process, however it dies, and
+do not hold its lock (``DIR/.sweep.lock``; a lock left for a dead process is taken over). ``DIR/runs.parquet`` is the whole table, ``DIR/sweep.json``
 the spec, package versions, git revision and host.
 
 Distributions of ``--random``: ``uniform(a, b)``, ``normal(mu, sigma)``, ``loguniform(a, b)``
@@ -578,7 +580,7 @@ def run(
         if done:
             echo(f"resuming: {len(done)} of {len(runs)} runs already done")
         traj_dir = str(d / "trajectories") if keep_trajectories else None
-        with Executor(workers=workers, scheduler=scheduler) as ex:
+        with Executor(workers=workers, scheduler=scheduler, on_signal="stop") as ex:
             size = spec.chunk or _chunk_size(len(todo), ex.workers, get(spec.study).run_batch is not None)
             chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
             tasks = [(run_chunk, (spec.study, [_plain(r) for r in c], traj_dir)) for c in chunks]

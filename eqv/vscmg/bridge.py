@@ -360,7 +360,7 @@ class SpacecraftVSCMG:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(qfrc, qacc)`` of :meth:`mixed_dynamics` without its checks, for the loop's float states and
         (N,) accelerations (``L`` a (3,) float array or None)."""
-        ev = self.system.evaluate(q, v, need_mass=True)  # position/velocity stages, no mj_forward
+        ev = self.system._evaluate(q, v, need_mass=True)  # position/velocity stages, no mj_forward; unchecked
         net = ev["passive"] - ev["bias"]
         if L is not None:
             net[3:6] += L  # free-joint rotational generalised force = body-frame torque
