@@ -23,6 +23,11 @@ class InputError(EqvError, ValueError):
     """Bad input: what was given and what was expected (CLI exit 2)."""
 
 
+class InputTypeError(InputError, TypeError):
+    """An argument of the wrong kind (complex, a string, an object array where real numbers are expected):
+    an :class:`InputError` that is also the ``TypeError`` such input has always raised."""
+
+
 class SingularityError(InputError):
     """A coordinate set evaluated at (or numerically at) its singularity."""
 

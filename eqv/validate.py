@@ -9,12 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from eqv.errors import InputError
-
-
-class InputTypeError(InputError, TypeError):
-    """An argument of the wrong kind (complex, a string, an object array where real numbers are expected):
-    an :class:`~eqv.errors.InputError` that is also the ``TypeError`` such input has always raised."""
+from eqv.errors import InputError, InputTypeError  # noqa: F401 (re-exported: V.InputTypeError)
 
 
 def _refuse_complex(value: Any, name: str) -> None:
