@@ -573,9 +573,7 @@ class System:
         m, d = self.model, self._scratch
         d.qpos[:] = q
         d.qvel[:] = 0.0
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_tendon(m, d)
+        mujoco.mj_fwdPosition(m, d)  # MuJoCo's own position stage (not a replay of its steps)
         mujoco.mj_energyPos(m, d)
         return float(d.energy[0])
 
@@ -606,9 +604,8 @@ class System:
         q, v = self.check_state(q, v)
         m, d = self.model, self._scratch
         d.qpos[:], d.qvel[:] = q, v
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_comVel(m, d)
+        mujoco.mj_fwdPosition(m, d)  # MuJoCo's own position and velocity stages (not a replay of their steps)
+        mujoco.mj_fwdVelocity(m, d)
         mujoco.mj_subtreeVel(m, d)
         return d.subtree_angmom[bid].copy()
 
