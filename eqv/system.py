@@ -334,9 +334,9 @@ class System:
         if speed == 0.0:
             return np.zeros((self.nv, self.nv))
         u = v / speed
-        fns = None if _mass_dot_kernel is None else mjc.table()
-        ctx = None if fns is None else self.kernel_context()
-        if ctx is not None and fns is not None:  # the four M evaluations in one compiled call, the same arithmetic
+        ctx = None if _mass_dot_kernel is None else self.kernel_context()  # None where eqv.mjc's check failed
+        if ctx is not None:  # the four M evaluations in one compiled call, the same arithmetic
+            fns = mjc.table()
             Md = np.empty((self.nv, self.nv))
             _mass_dot_kernel(
                 int(ctx[0]), int(ctx[2]), self._scratch.qpos, np.ascontiguousarray(q, dtype=float), u,
@@ -481,7 +481,7 @@ class System:
     def mass(self, q: np.ndarray) -> np.ndarray:
         """M_x(q) = X^-T M(q) X^-1 (q checked, :meth:`check_state`; ``_mass_x`` is the unchecked one)."""
         q, _ = self.check_state(q, None)
-        return self.matrix_to_x(self._mass_at(q))
+        return self._mass_x(q)
 
     def _mass_x(self, q: np.ndarray) -> np.ndarray:
         """:meth:`mass` unchecked (for callers whose state is checked already)."""
@@ -490,7 +490,7 @@ class System:
     def mass_dot(self, q: np.ndarray, v: np.ndarray, *, h: float = MDOT_STEP) -> np.ndarray:
         """Mdot_x along the motion with MuJoCo velocity v (:meth:`mass_matrix_dot`, ~1e-12)."""
         q, v = self.check_state(q, v)
-        return self.matrix_to_x(self._mass_dot(q, v, h))
+        return self._mass_dot_x(q, v, h)
 
     def _mass_dot_x(self, q: np.ndarray, v: np.ndarray, h: float = MDOT_STEP) -> np.ndarray:
         """:meth:`mass_dot` unchecked (the right-hand sides' stages)."""

@@ -119,6 +119,17 @@ def real_array(value: Any, name: str) -> np.ndarray:
     return arr.astype(np.float64, copy=False)
 
 
+def _small_finite_float(value: Any) -> bool:
+    """The checks' fast path: a float64 ndarray of at most ``_SMALL`` entries whose Python sum is finite
+    (which it is only when every entry is, barring an overflow of the sum, left to the exact test)."""
+    return (
+        type(value) is np.ndarray
+        and value.dtype.char == "d"
+        and value.size <= _SMALL
+        and math.isfinite(sum(value.reshape(-1).tolist()))
+    )
+
+
 def finite(arr: np.ndarray) -> bool:
     """True iff every entry of the float array ``arr`` is finite (cheap for small arrays: a Python sum is
     finite only when every term is; an overflowing sum of finite terms falls through to the exact test)."""
@@ -132,13 +143,7 @@ def state(value: Any, name: str, n: int) -> np.ndarray:
 
     The fast path (a float64 array of the right shape whose Python sum is finite) costs a few tenths of
     a microsecond: the check of every public query taking a state."""
-    if (
-        type(value) is np.ndarray
-        and value.shape == (n,)
-        and value.dtype.char == "d"
-        and n <= _SMALL
-        and math.isfinite(sum(value.tolist()))
-    ):
+    if type(value) is np.ndarray and value.shape == (n,) and _small_finite_float(value):
         return value
     arr = real_array(value, name)
     if arr.shape != (n,):
@@ -152,11 +157,9 @@ def finite_array(value: Any, name: str, shape: tuple[int, ...] | None = None, *,
     """A finite real array (float64), of exactly ``shape`` or with last dimension ``last`` when given."""
     if (
         type(value) is np.ndarray
-        and value.dtype.char == "d"
         and (shape is None or value.shape == shape)
         and (last is None or value.shape[-1:] == (last,))
-        and value.size <= _SMALL
-        and math.isfinite(sum(value.reshape(-1).tolist()))
+        and _small_finite_float(value)
     ):
         return value
     arr = real_array(value, name)

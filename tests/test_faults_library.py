@@ -52,15 +52,19 @@ def rotation_of_crp(q: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(e * 2.0 * math.atan(math.hypot(*q))).as_matrix().T
 
 
+def _sp_decimal(xi: list[float], a: float, lower: bool) -> tuple[list[Decimal], Decimal, Decimal, Decimal, int]:
+    """(xi, a, xi^2, sqrt(1 + xi^2 (1 - a^2)), the branch sign) as decimals (call in an 800-digit context)."""
+    x = [Decimal(v) for v in xi]
+    ad = Decimal(a)
+    x2 = sum(v * v for v in x)
+    return x, ad, x2, (1 + x2 * (1 - ad * ad)).sqrt(), -1 if lower else 1
+
+
 def sp_inverse_decimal(xi: list[float], a: float, lower: bool) -> np.ndarray:
     """(2.7) in 800-digit decimal arithmetic (1 + xi^2 exact for |xi| in 1e-300..1e300)."""
     with localcontext() as ctx:
         ctx.prec = 800
-        x = [Decimal(v) for v in xi]
-        ad = Decimal(a)
-        x2 = sum(v * v for v in x)
-        r = (1 + x2 * (1 - ad * ad)).sqrt()
-        sgn = -1 if lower else 1
+        x, ad, x2, r, sgn = _sp_decimal(xi, a, lower)
         b0 = (ad * x2 + sgn * r) / (1 + x2)
         rest = [v * (sgn * r - ad) / (1 + x2) for v in x]
         return np.array([float(b0)] + [float(v) for v in rest])
@@ -70,11 +74,7 @@ def sp_shadow_decimal(xi: list[float], a: float, lower: bool) -> np.ndarray:
     """(2.9) in 800-digit decimal arithmetic."""
     with localcontext() as ctx:
         ctx.prec = 800
-        x = [Decimal(v) for v in xi]
-        ad = Decimal(a)
-        x2 = sum(v * v for v in x)
-        r = (1 + x2 * (1 - ad * ad)).sqrt()
-        sgn = -1 if lower else 1
+        x, ad, x2, r, sgn = _sp_decimal(xi, a, lower)
         den = ad + 2 * ad * x2 + sgn * r
         return np.array([float(v * (sgn * r - ad) / den) for v in x])
 

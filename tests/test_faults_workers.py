@@ -104,6 +104,31 @@ def _end(proc: subprocess.Popen[str], timeout: float | None = None) -> str:
     return err
 
 
+def _kill_parent(proc: subprocess.Popen[str]) -> list[int]:
+    """The parent's worker pids, then SIGKILL of the parent (reaped)."""
+    try:
+        return _workers(proc)
+    finally:
+        proc.kill()
+        _end(proc)
+
+
+def _signal_parent(proc: subprocess.Popen[str], sig: int, workers: list[int], what: str) -> str:
+    """Send ``sig`` to the parent alone (as ``kill -INT PID`` does) and return its stderr once it has
+    exited, which must be within 10 s; past 15 s everything is killed and the test fails with ``what``."""
+    t0 = time.time()
+    proc.send_signal(sig)
+    try:
+        err = _end(proc, timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _end(proc)
+        _kill(workers)
+        raise AssertionError(f"{what}: the parent still ran 15 s after the signal") from None
+    assert time.time() - t0 < 10
+    return err
+
+
 # ----------------------------------------------------------------------------- the parent dies
 def test_sigkill_of_a_sweep_ends_its_workers_and_frees_the_lock(tmp_path, capfd):
     out = tmp_path / "sw"
@@ -111,11 +136,7 @@ def test_sigkill_of_a_sweep_ends_its_workers_and_frees_the_lock(tmp_path, capfd)
         [*CLI, "sweep", "mrp-tumble", "--out", str(out), "--workers", "2", "--grid", "K=[5, 6, 7, 8]", *LONG]
         + ["--no-progress"]
     )
-    try:
-        workers = _workers(proc)
-    finally:
-        proc.kill()
-        _end(proc)
+    workers = _kill_parent(proc)
     _gone_within(workers, 5.0)
     lock = DirectoryLock(out / ".sweep.lock")
     lock.acquire(what=str(out))  # the kernel freed it: no orphan shares it, no take-over needed
@@ -125,11 +146,7 @@ def test_sigkill_of_a_sweep_ends_its_workers_and_frees_the_lock(tmp_path, capfd)
 
 def test_sigkill_of_eqv_run_ends_its_workers_which_keep_their_partial_runs(tmp_path):
     proc = _popen([*RUN, "--out", str(tmp_path), *LONG])
-    try:
-        workers = _workers(proc)
-    finally:
-        proc.kill()
-        _end(proc)
+    workers = _kill_parent(proc)
     _gone_within(workers, 5.0)
     for name in ("mrp-saturated", "mrp-tumble"):  # each orphan stopped its study at the next step
         res = _results(tmp_path / name)
@@ -143,16 +160,7 @@ def test_sigkill_of_eqv_run_ends_its_workers_which_keep_their_partial_runs(tmp_p
 def test_a_signal_to_the_parent_of_eqv_run_stops_its_workers_at_their_next_step(tmp_path, sig, code):
     proc = _popen([*RUN, "--out", str(tmp_path), *LONG])
     workers = _workers(proc)
-    t0 = time.time()
-    proc.send_signal(sig)  # the parent alone, as `kill -INT PID` does
-    try:
-        err = _end(proc, timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        _end(proc)
-        _kill(workers)
-        raise AssertionError(f"{sig.name} was not forwarded: the parent still ran 15 s later") from None
-    assert time.time() - t0 < 10
+    err = _signal_parent(proc, sig, workers, f"{sig.name} was not forwarded")
     assert proc.returncode == code, err
     assert "Traceback" not in err
     for name in ("mrp-saturated", "mrp-tumble"):
@@ -176,16 +184,7 @@ def test_sigint_to_a_sweep_stops_its_running_chunks_and_keeps_the_finished_runs(
         assert proc.poll() is None, _end(proc)
         time.sleep(0.05)
     workers = _workers(proc)
-    t0 = time.time()
-    proc.send_signal(signal.SIGINT)
-    try:
-        err = _end(proc, timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        _end(proc)
-        _kill(workers)
-        raise AssertionError("the running chunks did not stop: the sweep still ran 15 s after SIGINT") from None
-    assert time.time() - t0 < 10
+    err = _signal_parent(proc, signal.SIGINT, workers, "the running chunks did not stop")
     assert proc.returncode == 130, err
     from eqv.lab import sweep
 

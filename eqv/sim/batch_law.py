@@ -145,6 +145,7 @@ class _OneStateLaw:
     def __init__(self, law: Any) -> None:
         self.law = law
         self._t = np.zeros(1)
+        self._select_fn = getattr(law, "select", None)
         if getattr(law, "switch", None) is not None:
             self.switch_function = self._switch_function
             self.select = self._select
@@ -165,9 +166,8 @@ class _OneStateLaw:
         return np.asarray(self.law.switch(self._state(q, v)), dtype=float).reshape(-1)
 
     def _select(self, q: np.ndarray, v: np.ndarray) -> None:
-        select = getattr(self.law, "select", None)
-        if select is not None:
-            select(self._state(q, v))
+        if self._select_fn is not None:
+            self._select_fn(self._state(q, v))
 
 
 class _ScalarLaws:
