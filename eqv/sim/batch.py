@@ -14,7 +14,7 @@ import numpy as np
 from eqv import mjc, rk4
 from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
-from eqv.sim.batch_law import _is_batch_law, _ScalarLaws
+from eqv.sim.batch_law import State, _is_batch_law, _new_state, _OneStateLaw, _ScalarLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
 from eqv.sim.kernel import (
     READS_DYNAMICS,
@@ -24,11 +24,12 @@ from eqv.sim.kernel import (
     forces_kernel,
     fused_batch_kernel,
 )
-from eqv.sim.plants import checked_force
+from eqv.sim.plants import checked_force, finite_sum
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
 from eqv.system import System
 
 _NO_ROWS = np.zeros((0, 0))
+_ONE_ID = np.zeros(1, dtype=np.int64)  # the ids of a single run
 
 _ONE_STAGE: Any = "unset"
 
@@ -56,6 +57,10 @@ class _OneRun:
         self.nq = plant.nq
         self._W = np.zeros((11, max(plant.nq, plant.nv)))
         self._pointers: tuple[int, int] | None = None  # (mjModel*, mjData*) for the compiled stage, on first use
+        self.stepped = 0  # the steps :meth:`run` completed
+        if isinstance(law, _OneStateLaw):  # a law(t, s): called directly at every stage
+            self._user, self._t, self._shape = law.law, np.zeros(1), (1, self.nv)
+            self.evaluate = self._evaluate_state  # type: ignore[method-assign]
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q, v = self.q0, self.v0
@@ -98,6 +103,37 @@ class _OneRun:
         self.evaluations += 1
         return tau
 
+    def _evaluate_state(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:meth:`evaluate` of a law ``law(t, s)`` (:class:`~eqv.sim.Law`), called on one row directly
+        (the checks of :class:`_OneStateLaw` and :func:`checked_force` in one place)."""
+        self._t[0] = t
+        tau = self._user(self._t, _new_state(State, (q[None], v[None], _ONE_ID, None)))
+        if type(tau) is not np.ndarray:
+            tau = np.asarray(tau, dtype=float)
+        if tau.shape != self._shape:  # never broadcast: a (nv,) force for k runs is a bug
+            raise InputError(f"the law must return forces of shape {self._shape} for 1 run, got {tau.shape}")
+        if not finite_sum(tau):
+            raise SimulationError(f"controller returned a non-finite force {tau[0].tolist()} at t = {t:.6g}")
+        self.qfrc[:] = tau[0]
+        self.evaluations += 1
+        return tau[0]
+
+    def run(self, step0: int, nsteps: int, dt: float, law: Any) -> int:
+        """nsteps steps dt from step step0 (each split at the law's switches when ``law`` is a switched
+        law, else None), checked after each; returns nsteps, or raises with :attr:`stepped` the steps
+        completed. Step i starts at t = i dt, as the loop's one-step path has it."""
+        advance, check = self.advance, self.check
+        for k in range(nsteps):
+            self.stepped = k
+            t = (step0 + k) * dt
+            if law is None:
+                advance(t, dt)
+            else:
+                _step_across(self, t, dt, law)
+            check(t + dt)
+        self.stepped = nsteps
+        return nsteps
+
     def accel(self, t: float, q: np.ndarray, v: np.ndarray, first: bool = False) -> np.ndarray:
         self.qpos[:] = q
         self.qvel[:] = v
@@ -134,15 +170,14 @@ class _OneRun:
         """The step of a hinge/slide model: the stage arithmetic in one compiled call per stage
         (:func:`eqv.lie.rk_plain_stage`), reading qacc and writing qpos/qvel of the MjData in place."""
         W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
-        m, d, law, fwd = self.m, self.d, self.law, mujoco.mj_forwardSkip
-        W[0, : self.nq] = self.q0
-        W[1, : self.nv] = self.v0
-        qpos[:] = self.q0
-        qvel[:] = self.v0
-        hold = self.hold
-        for i, t in ((1, t0), (2, t0 + rk4.C[1] * h), (3, t0 + rk4.C[2] * h), (4, t0 + h)):
-            if law is not None and (i == 1 or not hold):
-                self.evaluate(t, qpos.copy(), qvel.copy())
+        m, d, evaluate, fwd = self.m, self.d, self.evaluate, mujoco.mj_forwardSkip
+        W[0, : self.nq] = qpos[:] = self.q0
+        W[1, : self.nv] = qvel[:] = self.v0
+        every = self.law is not None and not self.hold
+        _, n1, n2, n3 = rk4.C
+        for i, t in ((1, t0), (2, t0 + n1 * h), (3, t0 + n2 * h), (4, t0 + n3 * h)):
+            if i == 1 or every:
+                evaluate(t, qpos.copy(), qvel.copy())
             fwd(m, d, 0, 1)
             rk_plain_stage(i, W, qpos, qvel, qacc, h)
         self.q0, self.v0 = qpos.copy(), qvel.copy()
@@ -430,6 +465,7 @@ class BatchPlant:
         self._zeros_t = np.zeros(n)
         self._one: _OneRun | None = None
         self._scalar: Any = None
+        self.stepped = 0  # the steps the last :meth:`advance` completed (when it raised)
         if isinstance(self.engine, _DataEngine) and (
             law is None or (isinstance(law, _ScalarLaws) and len(law.laws) == 1)
         ):
@@ -521,17 +557,26 @@ class BatchPlant:
     def multi_step(self) -> bool:
         """Whether :meth:`advance` takes many steps in one call: a law with a compiled batch face, or a
         single run without a law (MuJoCo's own RK4)."""
-        return self._compiled is not None or (self._one is not None and self.law is None)
+        return self._compiled is not None or self._one is not None
 
     def advance(self, ids: np.ndarray, step0: int, nsteps: int, dt: float, switched: bool) -> None:
         """Advance the runs ids by nsteps steps dt from step step0 in one compiled call (the law's
         compiled batch face, :class:`_CompiledRuns`): a run stops at its first failure, collected for
         :meth:`take_failures` with the steps it completed (:meth:`take_failure_steps`)."""
-        if self._compiled is None:  # one run without a law: nsteps of mj_step in one call
-            assert self._one is not None
-            self._one._advance_free(dt, nsteps)
-            self._one.check(step0 * dt + nsteps * dt)
-            self.q, self.v = self._one.q0[None, :], self._one.v0[None, :]
+        self.stepped = 0
+        one = self._one
+        if self._compiled is None:  # one run: nsteps of mj_step in one call without a law, else a loop
+            assert one is not None
+            if one.law is None:
+                one._advance_free(dt, nsteps)
+                one.check(step0 * dt + nsteps * dt)
+            else:
+                try:  # errors propagate to the single-run loop, with the steps completed
+                    one.run(step0, nsteps, dt, self._scalar if switched else None)
+                finally:
+                    self.stepped = one.stepped
+                    self.q, self.v = one.q0[None, :], one.v0[None, :]
+            self.q, self.v = one.q0[None, :], one.v0[None, :]
             return
         full = len(ids) == self.n
         q0 = self.q if full else self.q[ids]

@@ -14,6 +14,9 @@ from eqv.sim.batch import BatchPlant
 from eqv.sim.records import _XPOS, _XQUAT, RESERVED_SIGNALS, Trajectory, _BatchRecorder
 from eqv.sim.stops import StopRequest
 
+#: Most steps between two checks of the stop request (the steps between records are taken in one call).
+_CHUNK = 256
+
 
 def _batch_loop(
     plant: BatchPlant,
@@ -98,8 +101,12 @@ def _batch_loop(
         active = record(0, active)
         while step < nsteps and active.size:
             if plant.multi_step:  # the steps up to the next record in one compiled call
-                chunk = min(record_every - step % record_every, nsteps - step)
-                plant.advance(active, step, chunk, dt, switched)
+                chunk = min(record_every - step % record_every, nsteps - step, _CHUNK)
+                try:
+                    plant.advance(active, step, chunk, dt, switched)
+                except Exception:  # a single run's law raised: the steps it completed count
+                    steps[active] = step + plant.stepped
+                    raise
             else:
                 chunk = 1
                 plant.step(active, step * dt, dt, switched)

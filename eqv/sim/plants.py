@@ -24,6 +24,14 @@ Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 _sum = np.add.reduce  # ndarray.sum without its Python wrapper (half the cost on a few entries)
 
 
+def finite_sum(x: np.ndarray) -> bool:
+    """Whether every entry of x is finite, by its sum (a NaN or inf entry makes the sum non-finite):
+    on a few entries Python's sum of the list is three times faster than any numpy reduction."""
+    if x.size > 64:
+        return math.isfinite(float(_sum(x.ravel())))
+    return math.isfinite(sum(x.tolist() if x.ndim == 1 else x.ravel().tolist()))
+
+
 def checked_force(tau: Any, nv: int, t: float) -> np.ndarray:
     """A single-run law's force as an (nv,) float array; a wrong shape is an InputError (never
     broadcast: a (1,) force on every dof is a bug), a non-finite entry a SimulationError."""
@@ -31,7 +39,7 @@ def checked_force(tau: Any, nv: int, t: float) -> np.ndarray:
         tau = np.asarray(tau, dtype=float)
     if tau.shape != (nv,):
         raise InputError(f"controller must return a generalised force of shape ({nv},), got {tau.shape}")
-    if not math.isfinite(_sum(tau)):  # a NaN or inf entry makes the sum non-finite
+    if not finite_sum(tau):
         raise SimulationError(f"controller returned a non-finite force {tau.tolist()} at t = {t:.6g}")
     return tau
 
