@@ -6,7 +6,7 @@ caller's switching dictates), the body rates and the gains, vectorised over lead
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -139,120 +139,131 @@ def _batch_gain(P: np.ndarray) -> np.ndarray:
     return np.diag(P).copy() if P.ndim == 2 and np.array_equal(P, np.diag(np.diag(P))) else P
 
 
-def _gains_of_runs(law: "MRPRegulator | SaturatedMRP", n: int) -> tuple[np.ndarray, np.ndarray]:
-    if law.per_run:
-        if law._Kb.size != n:
-            raise ValueError(f"per-run gains for {law._Kb.size} runs, batch of {n}")
-        return law._Kb.copy(), law._Pb.copy()
-    return np.full(n, law.K), np.broadcast_to(law.P, (n, 3, 3)).copy()
+def _rows(sigma: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """sigma, omega (..., 3) as (k, 3) rows, and the leading shape to give back."""
+    sigma, omega = _vec3("sigma", sigma), _vec3("omega", omega)
+    if sigma.ndim == 2 and sigma.shape == omega.shape:  # rows already (a loop's stage)
+        return sigma, omega, sigma.shape[:1]
+    lead = np.broadcast_shapes(sigma.shape, omega.shape)[:-1]
+    return np.broadcast_to(sigma, lead + (3,)).reshape(-1, 3), np.broadcast_to(omega, lead + (3,)).reshape(-1, 3), lead
 
 
-class MRPRegulator:
-    """The regulator (2.71) with gains validated once, for evaluation at every integrator stage.
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _MRPGains:
+    """K and [P] of (2.71)/(2.87), validated once: shared, or one set per run (``per_run``)."""
 
-    ``__call__(sigma, omega)`` equals :func:`mrp_regulator` (tested) for 3-vectors. ``batch(sigma,
-    omega, ids)`` evaluates (k, 3) rows of the runs ``ids``; with ``per_run=True`` K is (B,) and P
-    (B,), (B, 3) or (B, 3, 3): each run its own gains.
-    """
+    K: float | np.ndarray
+    P: float | np.ndarray
+    per_run: bool = False
+    Kb: np.ndarray = field(init=False, repr=False, compare=False)
+    Pb: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __init__(self, *, K: float | np.ndarray, P: float | np.ndarray, per_run: bool = False) -> None:
-        self.per_run = per_run
-        self._Kb, self._Pb = _run_gains(K, P, per_run)
-        if not per_run:
-            self.K, self.P = float(K), self._Pb
-            self._Pb = _batch_gain(self._Pb)
+    def __post_init__(self) -> None:
+        Kb, Pb = _run_gains(self.K, self.P, self.per_run)
+        object.__setattr__(self, "Kb", Kb)
+        object.__setattr__(self, "Pb", Pb if self.per_run else _batch_gain(Pb))
 
-    def start(self, n: int) -> None:
-        if self.per_run and self._Kb.size != n:
-            raise ValueError(f"per-run gains for {self._Kb.size} runs, batch of {n}")
+    def _gains(self, k: int, runs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        if not self.per_run:
+            return self.Kb, self.Pb
+        if runs is None:
+            if k != self.Kb.size:
+                raise ValueError(f"per-run gains for {self.Kb.size} runs, {k} states given without their runs")
+            return self.Kb[:, None], self.Pb
+        return self.Kb[runs][:, None], self.Pb[runs]
+
+    def _regulated(self, sigma: np.ndarray, omega: np.ndarray, runs: np.ndarray | None) -> np.ndarray:
+        s, w, lead = _rows(sigma, omega)
+        K, P = self._gains(len(s), runs)
+        return _regulate(K, P, s, w).reshape(lead + (3,))  # (2.71), (2.87)
 
     def run_gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Each run's gains as arrays, K (n,) and [P] (n, 3, 3) (shared gains repeated)."""
-        return _gains_of_runs(self, n)
-
-    def __call__(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        return -self.K * sigma - self.P @ omega  # (2.71)
-
-    def batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> np.ndarray:
         if self.per_run:
-            return _regulate(self._Kb[ids][:, None], self._Pb[ids], sigma, omega)  # (2.71)
-        return _regulate(self._Kb, self._Pb, sigma, omega)  # (2.71)
+            if self.Kb.size != n:
+                raise ValueError(f"per-run gains for {self.Kb.size} runs, batch of {n}")
+            return self.Kb.copy(), self.Pb.copy()
+        P = np.diag(self.Pb) if self.Pb.ndim == 1 else self.Pb
+        return np.full(n, float(self.Kb)), np.broadcast_to(P, (n, 3, 3)).copy()
 
 
-class SaturatedMRP:
-    """The saturated law (2.88) as a law with branches, for integrators that locate its kinks.
+@dataclass(frozen=True, kw_only=True, eq=False)
+class MRPRegulator(_MRPGains):
+    """The regulator (2.71) u = -K sigma - [P] omega, its gains validated once: shared, or one set per run.
 
-    Each axis is either unsaturated (u_i = u_us,i) or saturated (u_i = +-u_max); the kink is where
-    ``switch_function`` = |u_us,i| - u_max changes sign. ``select`` freezes each axis' branch from
-    a state; ``__call__`` evaluates the law on the frozen branches (or on the true branches after
-    ``select`` at the same state, where it equals :func:`mrp_saturated`). The ``*_batch`` methods do
-    the same for (k, 3) rows of runs ``ids``, each run with its own branches (after ``start(n)``);
-    ``per_run=True`` gives per-run K (B,), P and u_max (B,) or (B, 3).
+    Parameters
+    ----------
+    K : float, or (B,) with ``per_run``
+        Attitude gain (>= 0).
+    P : float, (3,) or (3, 3); with ``per_run`` also (B,), (B, 3) or (B, 3, 3)
+        Rate gain, positive definite.
+    per_run : bool
+        Whether the gains have a leading run axis of B.
+
+    ``law(sigma, omega)`` is (2.71) on (..., 3) arrays (equal to :func:`mrp_regulator`, tested);
+    ``law(sigma, omega, runs)`` on (k, 3) rows, row r with the gains of run ``runs[r]``.
     """
 
-    def __init__(
-        self, *, K: float | np.ndarray, P: float | np.ndarray, u_max: float | np.ndarray, per_run: bool = False
-    ) -> None:
-        self.per_run = per_run
-        self._Kb, self._Pb = _run_gains(K, P, per_run)
-        if per_run:
-            um = np.asarray(u_max, dtype=float)
-            um = np.broadcast_to(um[:, None] if um.ndim == 1 else um, (self._Kb.size, 3)).copy()
-            self._ub = um
+    def __call__(self, sigma: np.ndarray, omega: np.ndarray, runs: np.ndarray | None = None) -> np.ndarray:
+        return self._regulated(sigma, omega, runs)  # (2.71)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SaturatedMRP(_MRPGains):
+    """The gains of the saturated law (2.88): each axis is (2.87) unless |u_us,i| > u_max,i, then
+    u_max,i sign(u_us,i). Shared gains, or one set per run (``per_run``: u_max (B,) or (B, 3)).
+
+    The law is pure: ``law(sigma, omega[, runs])`` equals :func:`mrp_saturated`; a loop that locates the
+    kinks (where :meth:`kinks` changes sign) freezes each axis' branch with :meth:`branches` at the
+    start of a step and evaluates :meth:`on_branches` at its stages (:class:`eqv.laws.RigidBodyLoop`).
+    """
+
+    u_max: float | np.ndarray
+    ub: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        um = np.asarray(self.u_max, dtype=float)
+        if self.per_run:
+            um = np.broadcast_to(um[:, None] if um.ndim == 1 else um, (self.Kb.size, 3)).copy()
         else:
-            self.K, self.P = float(K), self._Pb
-            self._Pb = _batch_gain(self._Pb)
-            self._ub = np.broadcast_to(np.asarray(u_max, float), (3,)).copy()
-            self.u_max = self._ub
-        if np.any(~(self._ub > 0)):
-            raise ValueError(f"u_max must be positive, got {self._ub.tolist()}")
-        self.mode = np.zeros(3)  # 0 unsaturated, +-1 saturated at +-u_max
-        self.modes = np.zeros((0, 3))  # per run, after start(n)
+            um = np.broadcast_to(um, (3,)).copy()
+        if np.any(~(um > 0)) or not np.isfinite(um).all():
+            raise ValueError(f"u_max must be positive, got {um.tolist()}")
+        object.__setattr__(self, "ub", um)
 
-    def unsaturated(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        return -self.K * sigma - self.P @ omega  # (2.87)
-
-    def switch_function(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        return np.abs(self.unsaturated(sigma, omega)) - self.u_max
-
-    def select(self, sigma: np.ndarray, omega: np.ndarray) -> None:
-        u = self.unsaturated(sigma, omega)
-        self.mode = np.where(np.abs(u) <= self.u_max, 0.0, np.sign(u))
-
-    def __call__(self, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        return np.where(self.mode == 0, self.unsaturated(sigma, omega), self.mode * self.u_max)  # (2.88)
-
-    # batched: per-run branches
-    def start(self, n: int) -> None:
-        if self.per_run and self._Kb.size != n:
-            raise ValueError(f"per-run gains for {self._Kb.size} runs, batch of {n}")
-        self.modes = np.zeros((n, 3))
-
-    def run_gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Each run's gains as arrays, K (n,) and [P] (n, 3, 3) (shared gains repeated)."""
-        return _gains_of_runs(self, n)
+    def limits(self, k: int, runs: np.ndarray | None = None) -> np.ndarray:
+        """u_max of k rows: (3,) shared, or (k, 3) of the runs ``runs``."""
+        if not self.per_run:
+            return self.ub
+        return self.ub if runs is None else self.ub[runs]
 
     def run_limits(self, n: int) -> np.ndarray:
         """Each run's u_max, (n, 3)."""
-        return self._ub.copy() if self.per_run else np.broadcast_to(self._ub, (n, 3)).copy()
+        return self.ub.copy() if self.per_run else np.broadcast_to(self.ub, (n, 3)).copy()
 
-    def _unsat(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.per_run:
-            return _regulate(self._Kb[ids][:, None], self._Pb[ids], sigma, omega), self._ub[ids]  # (2.87)
-        return _regulate(self._Kb, self._Pb, sigma, omega), self._ub  # (2.87)
+    def unsaturated(self, sigma: np.ndarray, omega: np.ndarray, runs: np.ndarray | None = None) -> np.ndarray:
+        """(2.87) on (k, 3) rows."""
+        return self._regulated(sigma, omega, runs)  # (2.87)
 
-    def switch_batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        u, um = self._unsat(sigma, omega, ids)
-        return np.abs(u) - um
+    def kinks(self, sigma: np.ndarray, omega: np.ndarray, runs: np.ndarray | None = None) -> np.ndarray:
+        """|u_us,i| - u_max,i: changes sign where axis i enters or leaves saturation."""
+        return np.abs(self.unsaturated(sigma, omega, runs)) - self.limits(len(sigma), runs)
 
-    def select_batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> None:
-        u, um = self._unsat(sigma, omega, ids)
-        self.modes[ids] = np.where(np.abs(u) <= um, 0.0, np.sign(u))
+    def branches(self, sigma: np.ndarray, omega: np.ndarray, runs: np.ndarray | None = None) -> np.ndarray:
+        """Each axis' branch at (sigma, omega): 0 unsaturated, +-1 saturated at +-u_max."""
+        u = self.unsaturated(sigma, omega, runs)
+        return np.where(np.abs(u) <= self.limits(len(sigma), runs), 0.0, np.sign(u))
 
-    def batch(self, sigma: np.ndarray, omega: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        u, um = self._unsat(sigma, omega, ids)
-        mode = self.modes if len(ids) == len(self.modes) else self.modes[ids]
-        return np.where(mode == 0, u, mode * um)  # (2.88)
+    def on_branches(
+        self, sigma: np.ndarray, omega: np.ndarray, modes: np.ndarray, runs: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(2.88) with each axis on the given branch (``modes`` of :meth:`branches`)."""
+        u = self.unsaturated(sigma, omega, runs)
+        return np.where(modes == 0, u, modes * self.limits(len(sigma), runs))  # (2.88)
+
+    def __call__(self, sigma: np.ndarray, omega: np.ndarray, runs: np.ndarray | None = None) -> np.ndarray:
+        return self.on_branches(sigma, omega, self.branches(sigma, omega, runs), runs)  # (2.88)
 
 
 def mrp_lyapunov(sigma: np.ndarray, omega: np.ndarray, *, K: float, inertia: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ from eqv.eigenfactors import (
     eigenfactors,
 )
 from eqv.errors import InputError
+from eqv.sim.batch_law import State
 from eqv.system import System
 
 try:  # batched warm starts: one compiled loop over the runs
@@ -42,101 +43,111 @@ AttitudeLaw = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class RigidBodyLoop:
-    """An MRP attitude law as a MuJoCo generalised force on the free joint's rotational dofs.
+    """An MRP attitude law as a law ``law(t, s)`` (:class:`eqv.sim.Law`) on the free joint's rotational dofs.
 
-    sigma is the MRP set of MuJoCo's quaternion beta chosen at the start of each step: the
+    Parameters
+    ----------
+    system : System
+        A model with one free joint (qpos[3:7] its quaternion, qvel[3:6] the body rates).
+    law : MRPRegulator, SaturatedMRP or callable (sigma, omega) -> u
+        The attitude law of :mod:`controllers.mrp`, or any function of (k, 3) MRPs and body rates
+        returning (k, 3) body-frame torques.
+
+    Each run's sigma is the MRP set of MuJoCo's quaternion beta chosen at the start of each step: the
     original set beta_i / (1 + beta_0) (2.31) while beta_0 >= 0, the shadow set -beta_i / (1 - beta_0)
-    (2.35) otherwise, so the switch happens where |sigma| crosses 1 and the law keeps one set over
-    every Runge-Kutta stage of a step (the loop splits steps at the switch; see
-    :class:`eqv.sim.SwitchedLaw`). At a step's start this is ``attitude.mrp_from_quat`` (tested).
+    (2.35) otherwise. The switch function is beta_0 (zero exactly where |sigma| = 1), plus the kinks of
+    (2.88) for a :class:`~controllers.mrp.SaturatedMRP`, whose branches are frozen per run at the start
+    of each step (:meth:`select`); the loop splits a run's step at the earliest crossing, so every
+    Runge-Kutta stage of a step uses one set and one branch per axis. At a step's start sigma is
+    ``attitude.mrp_from_quat`` (tested). The law's compiled variant for MRPRegulator / SaturatedMRP is
+    :meth:`compiled_batch`, tested bitwise against this numpy law.
     """
 
-    def __init__(self, system: System, law: AttitudeLaw) -> None:
-        self.law, self.tau, self.shadow = law, np.zeros(system.nv), False
-        self._batched: Any = law  # the attitude law's batched face (switch_batch, select_batch, batch)
-        self._own_switch = getattr(law, "switch_function", None)
-        self._own_select = getattr(law, "select", None)
+    needs: tuple[str, ...] = ()
 
-    def switch_function(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        # beta_0 = 0 exactly where |sigma| = 1; plus the law's own kinks (e.g. saturation)
-        if self._own_switch is None:
-            return q[3:4]
-        return np.concatenate((q[3:4], self._own_switch(self.sigma(q), v[3:6])))
+    def __init__(self, system: System, law: AttitudeLaw | MRPRegulator | SaturatedMRP) -> None:
+        if system.nq < 7 or system.nv < 6:
+            raise InputError(f"an attitude law needs a free joint (nq >= 7, nv >= 6), got nq = {system.nq}")
+        self.law, self.nv = law, system.nv
+        self._saturated = isinstance(law, SaturatedMRP)
+        self._per_run = bool(getattr(law, "per_run", False)) and isinstance(law, (MRPRegulator, SaturatedMRP))
+        if self._saturated:
+            self.switch = self._switch_saturated  # type: ignore[method-assign]
+        self.start(1)
 
-    def select(self, q: np.ndarray, v: np.ndarray) -> None:
-        self.shadow = bool(q[3] < 0)
-        if self._own_select is not None:
-            self._own_select(self.sigma(q), v[3:6])
-
-    def sigma(self, q: np.ndarray) -> np.ndarray:
-        b0 = q[3]
-        return -q[4:7] / (1.0 - b0) if self.shadow else q[4:7] / (1.0 + b0)
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        self.tau[3:6] = self.law(self.sigma(q), v[3:6])  # body-frame torque = rotational generalised force
-        return self.tau
-
-    def compiled_batch(self) -> tuple[Any, Any, Any, np.ndarray] | None:
-        """The compiled face of this law for the runs of a batch (after :meth:`start`), ``(force, switch,
-        select, rows)`` for :func:`eqv.sim.kernel.fused_batch_kernel`: C functions of
-        :data:`eqv.sim.kernel.FACE_SIGNATURES` for run r's force on its selected set and branches (the
-        arithmetic of ``__call__`` and :meth:`batch`: bitwise equal for a diagonal [P]), its switch
-        function and its branch selection (those of :meth:`switch_batch` and :meth:`select_batch`), and
-        the runs' parameter rows (n, 18): sign, K, [P] row-major, the (2.88) branch of each axis, u_max,
-        saturated. A single run is stepped by this face too (its records by ``__call__``). None for
-        other laws."""
-        law: Any = self.law
-        face = _batch_face()
-        if face is None or type(law) not in (MRPRegulator, SaturatedMRP):
-            return None
-        n = len(self._sign)
-        sat = type(law) is SaturatedMRP
-        K, P = law.run_gains(n)
-        rows = np.zeros((n, _ROW))
-        rows[:, 0] = self._sign[:, 0]
-        rows[:, 1] = K
-        rows[:, 2:11] = P.reshape(n, 9)
-        if sat:
-            rows[:, 11:14] = law.modes
-            rows[:, 14:17] = law.run_limits(n)
-            rows[:, 17] = 1.0
-        return (*face, rows)
-
-    # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
     def start(self, n: int) -> None:
-        """Per-run MRP sets for n runs (and the attitude law's own per-run state)."""
+        """Per-run MRP sets (and (2.88)'s branches) for n runs."""
+        runs = getattr(self.law, "runs", None) if self._per_run else None
+        if runs is not None and runs != n:
+            raise InputError(f"per-run gains for {runs} runs, batch of {n}")
         self._sign = np.ones((n, 1))  # +1 original set, -1 shadow set
-        if self._own_switch is not None and not hasattr(self.law, "switch_batch"):
-            raise InputError("a batched run needs the attitude law's switch_batch/select_batch (e.g. SaturatedMRP)")
-        if hasattr(self.law, "start"):
-            self._batched.start(n)
+        self._modes = np.zeros((n, 3))  # (2.88): 0 unsaturated, +-1 saturated
 
     @property
     def shadows(self) -> np.ndarray:
         """(n,) whether each run of a batch is on the shadow set."""
         return self._sign[:, 0] < 0
 
-    def sigma_batch(self, q: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """(k, 3) MRPs of the runs ids on their selected sets (2.31)/(2.35)."""
+    def sigma(self, q: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """(k, 3) MRPs of the runs ids (states q (k, nq)) on their selected sets (2.31)/(2.35)."""
         sg = self._sign if len(ids) == len(self._sign) else self._sign[ids]
         return (sg * q[:, 4:7]) / (1.0 + sg * q[:, 3:4])  # +-q_v / (1 +- b0), the same rounding as (2.31)/(2.35)
 
-    def switch_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        if self._own_switch is None:
-            return q[:, 3:4]
-        return np.column_stack([q[:, 3], self._batched.switch_batch(self.sigma_batch(q, ids), v[:, 3:6], ids)])
+    def switch(self, s: State) -> np.ndarray:
+        """beta_0 of each run: zero where |sigma| = 1."""
+        return s.q[:, 3:4]
 
-    def select_batch(self, q: np.ndarray, v: np.ndarray, ids: np.ndarray) -> None:
-        self._sign[ids, 0] = np.where(q[:, 3] < 0, -1.0, 1.0)
-        if self._own_select is not None:
-            self._batched.select_batch(self.sigma_batch(q, ids), v[:, 3:6], ids)
+    def _switch_saturated(self, s: State) -> np.ndarray:
+        law: Any = self.law
+        runs = s.ids if self._per_run else None
+        return np.column_stack([s.q[:, 3], law.kinks(self.sigma(s.q, s.ids), s.v[:, 3:6], runs)])
 
-    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: object) -> np.ndarray:
-        sigma, omega = self.sigma_batch(q, ids), v[:, 3:6]
-        u = self._batched.batch(sigma, omega, ids) if hasattr(self.law, "batch") else self.law(sigma, omega)
-        tau = np.zeros((len(ids), v.shape[1]))
+    def select(self, s: State) -> None:
+        """Each run's MRP set (and (2.88)'s branches) from its state at the start of a (sub)step."""
+        self._sign[s.ids, 0] = np.where(s.q[:, 3] < 0, -1.0, 1.0)
+        if self._saturated:
+            law: Any = self.law
+            runs = s.ids if self._per_run else None
+            self._modes[s.ids] = law.branches(self.sigma(s.q, s.ids), s.v[:, 3:6], runs)
+
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
+        ids = s.ids
+        sigma, omega = self.sigma(s.q, ids), s.v[:, 3:6]
+        law: Any = self.law
+        if self._saturated:
+            modes = self._modes if len(ids) == len(self._modes) else self._modes[ids]
+            u = law.on_branches(sigma, omega, modes, ids if self._per_run else None)  # (2.88)
+        elif self._per_run:
+            u = law(sigma, omega, ids)  # (2.71)
+        else:
+            u = law(sigma, omega)
+        tau = np.zeros((len(ids), self.nv))
         tau[:, 3:6] = u  # body-frame torque = rotational generalised force
         return tau
+
+    def compiled_batch(self) -> tuple[Any, Any, Any, np.ndarray] | None:
+        """The compiled variant of this law for the runs of a batch (after :meth:`start`), ``(force, switch,
+        select, rows)`` for :func:`eqv.sim.kernel.fused_batch_kernel`: C functions of
+        :data:`eqv.sim.kernel.FACE_SIGNATURES` for run r's force on its selected set and branches (the
+        arithmetic of ``__call__``: bitwise equal for a diagonal [P]), its switch function and its branch
+        selection (those of :meth:`switch` and :meth:`select`), and the runs' parameter rows (n, 18):
+        sign, K, [P] row-major, the (2.88) branch of each axis, u_max, saturated. A single run is stepped
+        by this variant too. None for other laws."""
+        law: Any = self.law
+        face = _batch_face()
+        if face is None or type(law) not in (MRPRegulator, SaturatedMRP):
+            return None
+        n = len(self._sign)
+        K, P = law.run_gains(n)
+        rows = np.zeros((n, _ROW))
+        rows[:, 0] = self._sign[:, 0]
+        rows[:, 1] = K
+        rows[:, 2:11] = P.reshape(n, 9)
+        if self._saturated:
+            rows[:, 11:14] = self._modes
+            rows[:, 14:17] = law.run_limits(n)
+            rows[:, 17] = 1.0
+        return (*face, rows)
 
 
 def _warm_batch_py(
@@ -405,7 +416,9 @@ class ChainLaw:
     cancel_potential : bool
         Add V_x = -qfrc_spring (the model's springs) as (3.87)-(3.89) do.
 
-    Calling it as ``law(t, q, v)`` returns Q_q; :meth:`theta_force` returns Q_theta.
+    A law ``law(t, s)`` (:class:`eqv.sim.Law`) of k runs: Q_q (k, nv) from s.q, s.v and MuJoCo's M
+    (``needs``), each run's eigenfactors warm-started from its previous evaluation. Its compiled
+    variant is :meth:`compiled_batch`.
     """
 
     def __init__(self, system: System, kind: str, gain: float | np.ndarray, *, cancel_potential: bool = True) -> None:
@@ -416,12 +429,11 @@ class ChainLaw:
         self.system, self.kind, self.gain = system, kind, gain
         self.T = system.T
         self.Ti = np.linalg.inv(self.T)
-        self.previous: Eigenfactors | None = None
         m = system.model
         self._springs = cancel_potential and bool(np.any(m.jnt_stiffness) or np.any(m.tendon_stiffness))
-        self._sweeps = 0  # most sweeps of the Python faces' evaluations
-        self.run_sweeps = np.zeros(0, dtype=np.int64)  # per run of a batch (sized by start); empty: scalar face
+        self._sweeps = 0  # most sweeps of the numpy law's evaluations
         self._face_rows: np.ndarray | None = None
+        self.start(1)
 
     @property
     def face_reads_M(self) -> bool:
@@ -479,40 +491,12 @@ class ChainLaw:
         }.get(code)
 
     def mass_matrix_theta(self, q: np.ndarray) -> np.ndarray:
-        """M_theta = T^-T M_q T^-1."""
+        """M_theta = T^-T M_q T^-1 at one state q (nq,)."""
         return self.Ti.T @ self.system.mass_matrix(q) @ self.Ti
 
-    def potential_gradient_q(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """V_x in q coordinates, -qfrc_spring (position/velocity stages only: no control callback)."""
-        return self.system.spring_gradient(q, v)
-
-    def factors(self, q: np.ndarray) -> Eigenfactors:
-        """Eigenfactors of M_theta(q), warm-started from the previous call."""
-        f = eigenfactors(self.mass_matrix_theta(q), self.previous)
-        self.previous = f
-        self._sweeps = max(self._sweeps, f.sweeps)
-        return f
-
-    def theta_force(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The law's Q_theta at (q, v), without the potential term."""
-        thetadot = self.T @ v
-        if self.kind == "eqv":
-            f = self.factors(q)
-            return eqv_feedback(f.C, f.S, thetadot, gain=self.gain)  # (3.87)
-        if self.kind == "eqv_scalar":
-            return eqv_feedback_scalar(self.mass_matrix_theta(q), thetadot, gain=float(self.gain))  # (3.88)
-        return velocity_feedback(thetadot, gain=self.gain)  # (3.89)
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        Q = self.T.T @ self.theta_force(q, v)  # Q_q = T^T Q_theta
-        if self._springs:
-            Q = Q + self.potential_gradient_q(q, v)
-        return Q
-
-    # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
     @property
     def needs(self) -> tuple[str, ...]:
-        """MjData fields the batched law reads at each stage: M (not for 3.89), qfrc_spring with springs."""
+        """MjData fields the law reads at each stage: M (not for 3.89), qfrc_spring with springs."""
         out = () if self.kind == "xdot" else ("M",)
         return out + (("qfrc_spring",) if self._springs else ())
 
@@ -525,11 +509,11 @@ class ChainLaw:
 
     def sweeps_of(self, run: int) -> int:
         """Most Jacobi sweeps one evaluation of a run took (its batch index; a single run: 0): the
-        compiled face's count where it stepped and recorded the run, else the Python faces'."""
+        compiled variant's count where it stepped and recorded the run, else the numpy law's."""
         rows = self._face_rows
         if rows is not None and self.kind == "eqv":
             return int(rows[run, -2])
-        return int(self.run_sweeps[run]) if self.run_sweeps.size > 1 else self._sweeps
+        return int(self.run_sweeps[run])
 
     def start(self, n: int) -> None:
         """Per-run warm starts for n runs (factors from ``eigh`` at each run's first evaluation)."""
@@ -569,25 +553,26 @@ class ChainLaw:
         self._sweeps = max(self._sweeps, int(self.run_sweeps[ids].max()))
         return C, np.sqrt(lam)
 
-    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
-        thetadot = v @ self.T.T  # theta-dot = T q-dot
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
+        thetadot = s.v @ self.T.T  # theta-dot = T q-dot
         if self.kind == "xdot":
             Qt = velocity_feedback(thetadot, gain=self.gain)  # (3.89)
         else:
-            Mt = self.Ti.T @ data.M @ self.Ti  # M_theta = T^-T M_q T^-1
+            Mt = self.Ti.T @ s.M @ self.Ti  # M_theta = T^-T M_q T^-1
             if self.kind == "eqv":
-                C, S = self.factors_batch(Mt, ids)
+                C, S = self.factors_batch(Mt, s.ids)
                 Qt = eqv_feedback(C, S, thetadot, gain=self.gain)  # (3.87)
             else:
                 Qt = eqv_feedback_scalar(Mt, thetadot, gain=float(self.gain))  # (3.88)
         Q = Qt @ self.T  # Q_q = T^T Q_theta
         if self._springs:
-            Q = Q - data.qfrc_spring  # V_x = -qfrc_spring
+            Q = Q - s.qfrc_spring  # V_x = -qfrc_spring
         return Q
 
 
 class RigidBodyLaw:
-    """Momentum (3.107) or rate (3.76) feedback on MuJoCo's free joint (torque on qvel[3:6] = omega)."""
+    """Momentum (3.107) or rate (3.76) feedback on MuJoCo's free joint (torque on qvel[3:6] = omega), a law
+    ``law(t, s)`` (:class:`eqv.sim.Law`); (3.107) reads the body inertia from MuJoCo's M (``needs``)."""
 
     def __init__(self, system: System, kind: str, gain: float) -> None:
         if kind not in ("eqv", "rate"):
@@ -595,35 +580,17 @@ class RigidBodyLaw:
         if system.nv != 6:
             raise InputError(f"rigid-body laws need a single free joint (nv = 6), got nv = {system.nv}")
         self.system, self.kind, self.gain = system, kind, gain
-        self._tau = np.zeros(6)
+        self.needs: tuple[str, ...] = ("M",) if kind == "eqv" else ()
 
     def inertia(self, q: np.ndarray) -> np.ndarray:
-        """The rotational block of MuJoCo's M (the body-frame inertia)."""
+        """The rotational block of MuJoCo's M (the body-frame inertia) at one state q (7,)."""
         return self.system.mass_matrix(q)[3:6, 3:6]
 
-    def torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        omega = v[3:6]
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
+        omega = s.v[:, 3:6]
+        tau = np.zeros((len(s.ids), 6))
         if self.kind == "eqv":
-            return momentum_feedback(self.inertia(q), omega, gain=self.gain)  # (3.107)/(3.111)
-        return rate_feedback(omega, gain=self.gain)  # (3.76)/(3.110)
-
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        self._tau[3:6] = self.torque(q, v)
-        return self._tau
-
-    # ------------------------------------------------------------------ batched (eqv.sim.simulate_batch)
-    @property
-    def needs(self) -> tuple[str, ...]:
-        return ("M",) if self.kind == "eqv" else ()
-
-    def start(self, n: int) -> None:
-        pass
-
-    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
-        omega = v[:, 3:6]
-        tau = np.zeros((len(ids), 6))
-        if self.kind == "eqv":
-            tau[:, 3:6] = momentum_feedback(data.M[:, 3:6, 3:6], omega, gain=self.gain)  # (3.107)
+            tau[:, 3:6] = momentum_feedback(s.M[:, 3:6, 3:6], omega, gain=self.gain)  # (3.107)
         else:
             tau[:, 3:6] = rate_feedback(omega, gain=self.gain)  # (3.76)
         return tau

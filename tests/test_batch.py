@@ -13,7 +13,7 @@ from eqv import attitude as att
 from eqv import lie, mjc
 from eqv.errors import InputError, PartialRunError
 from eqv.laws import ChainLaw, RigidBodyLoop
-from eqv.sim import simulate, simulate_batch
+from eqv.sim import State, simulate, simulate_batch
 from eqv.system import System
 
 K, P = 7.11, np.array([18.67, 2.67, 10.67])
@@ -408,7 +408,7 @@ def test_single_runs_with_the_compiled_face_equal_the_python_law(saturated):
 def test_a_non_finite_compiled_force_fails_the_run():
     rb = System("rigid_body")
     law = RigidBodyLoop(rb, MRPRegulator(K=K, P=P))
-    law.law.K = float("nan")  # type: ignore[attr-defined]
+    object.__setattr__(law.law, "Kb", np.asarray(float("nan")))  # past the gains' validation: a fault
     q, v = _tumbles(1)
     with pytest.raises(PartialRunError, match="non-finite force") as e:
         simulate(rb, law, t_final=1.0, q0=q[0], v0=v[0])
@@ -417,8 +417,8 @@ def test_a_non_finite_compiled_force_fails_the_run():
 
 @pytest.mark.parametrize("saturated", [False, True])
 def test_compiled_batch_face_equals_the_batched_numpy_law(saturated):
-    """force, switch function and branch selection of the batch face against batch / switch_batch /
-    select_batch: bitwise for a diagonal [P] (shared gains), to 1e-14 for a full one and per-run gains."""
+    """force, switch function and branch selection of the compiled variant against the numpy law's
+    __call__ / switch / select: bitwise for a diagonal [P] (shared gains), to 1e-14 for a full one and per-run gains."""
     rb = System("rigid_body")
     rng = np.random.default_rng(9)
     n = 5
@@ -438,12 +438,12 @@ def test_compiled_batch_face_equals_the_batched_numpy_law(saturated):
             q[:, 3:7] = rng.normal(size=(n, 4))
             q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
             ids = np.arange(n)
-            law.select_batch(q, v, ids)
-            ref_tau = law.batch(np.zeros(n), q, v, ids, None)
-            ref_f = law.switch_batch(q, v, ids)
+            law.select(State(q, v, ids))
+            ref_tau = law(np.zeros(n), State(q, v, ids))
+            ref_f = law.switch(State(q, v, ids))
             force, switch, select, rows = law.compiled_batch()
             sign_ref = law._sign[:, 0].copy()
-            modes_ref = law.law.modes.copy() if saturated else np.zeros((n, 3))
+            modes_ref = law._modes.copy() if saturated else np.zeros((n, 3))
             rows[:, 0] = 0.0  # the faces' selection must write them again
             if saturated:
                 rows[:, 11:14] = 7.0

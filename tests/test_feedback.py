@@ -21,7 +21,7 @@ import pytest
 from eqv import laws, metrics
 from eqv.lab.studies import feedback as fb
 from eqv.lab.studies.registry import REGISTRY, Context
-from eqv.sim import simulate, simulate_batch
+from eqv.sim import StageData, State, simulate, simulate_batch
 from eqv.system import System
 
 CHAINS = {
@@ -119,10 +119,11 @@ def test_chain_law_acts_in_absolute_angles() -> None:
     system = System("three_link", K=0.0)
     q, v = np.array([0.3, -0.5, 1.1]), np.array([0.4, -0.2, 0.9])
     law = laws.ChainLaw(system, "xdot", 1.0)
-    T = system.T
-    np.testing.assert_allclose(law(0.0, q, v), T.T @ (-(T @ v)), rtol=1e-14)  # (3.89) on theta-dot
+    T, M = system.T, system.mass_matrix(q)
+    s = State(q[None], v[None], np.zeros(1, dtype=int), StageData({"M": M[None]}))
+    np.testing.assert_allclose(law(np.zeros(1), s)[0], T.T @ (-(T @ v)), rtol=1e-14)  # (3.89) on theta-dot
     eqv = laws.ChainLaw(system, "eqv", 0.7)
-    Q = eqv(0.0, q, v)
+    Q = eqv(np.zeros(1), s)[0]
     np.testing.assert_allclose(Q, -0.7 * system.mass_matrix(q) @ v, rtol=1e-12)  # scalar law is invariant
     assert abs(v @ Q + 0.7 * v @ system.mass_matrix(q) @ v) < 1e-12
 
@@ -133,7 +134,8 @@ def test_rigid_body_law_uses_mujoco_inertia() -> None:
     q0, v0 = system.initial_state()
     law = laws.RigidBodyLaw(system, "eqv", 0.33)
     np.testing.assert_allclose(law.inertia(q0), np.array(params["inertia"]), rtol=0, atol=1e-12)
-    tau = law(0.0, q0, v0)
+    M = system.mass_matrix(q0)
+    tau = law(np.zeros(1), State(q0[None], v0[None], np.zeros(1, dtype=int), StageData({"M": M[None]})))[0]
     np.testing.assert_array_equal(tau[:3], 0.0)
     np.testing.assert_allclose(tau[3:], -0.33 * np.array(params["inertia"]) @ v0[3:], rtol=1e-12)
     with pytest.raises(ValueError):

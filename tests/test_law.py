@@ -61,7 +61,7 @@ def test_recognised_by_signature() -> None:
     assert _is_state_law(UserMRP(K, P))
     assert not _is_state_law(lambda t, q, v: v)
     assert _is_state_law(lambda t, s, gain=1.0: s.v)  # a parameter with a default leaves it (t, s)
-    assert not _is_state_law(RigidBodyLoop(System("rigid_body"), MRPRegulator(K=K, P=P)))
+    assert _is_state_law(RigidBodyLoop(System("rigid_body"), MRPRegulator(K=K, P=P)))  # the library's laws too
 
 
 def test_state_law_single_run_equals_scalar_law_bitwise() -> None:

@@ -16,6 +16,7 @@ from controllers.mrp import (
 from eqv import attitude as att
 from eqv import laws, metrics
 from eqv.lab.studies import chapter2 as c2
+from eqv.sim import State
 from eqv.system import System
 
 RNG = np.random.default_rng(11)
@@ -67,8 +68,10 @@ def test_saturated_law_2_88_and_its_branches():
         u_us = mrp_regulator(s, w, K=K, P=P)
         assert np.all(np.abs(u) <= 1.0)
         assert np.allclose(np.where(np.abs(u_us) <= 1, u_us, np.sign(u_us)), u)
-        law.select(s, w)
         assert np.array_equal(law(s, w), u)
+        modes = law.branches(s, w)  # frozen branches give the law where they are the true ones
+        assert np.array_equal(law.on_branches(s, w, modes), u)
+        assert np.array_equal(modes != 0, law.kinks(s, w) > 0)
     with pytest.raises(ValueError, match="u_max"):
         mrp_saturated(s, w, K=K, P=P, u_max=0.0)
     with pytest.raises(ValueError, match="positive"):
@@ -82,10 +85,11 @@ def test_loop_sigma_is_the_short_mrp_set():
     loop = laws.RigidBodyLoop(sys_, lambda s, w: np.zeros(3))
     q = att.quat_from_mrp(RNG.normal(size=(500, 3)) * 1.5)
     q[::2] *= -1  # both hemispheres of the quaternion
-    for qi in q:
-        full = np.r_[0, 0, 0, qi]
-        loop.select(full, np.zeros(6))
-        assert np.allclose(loop.sigma(full), att.mrp_from_quat(qi), atol=1e-13)
+    full = np.column_stack([np.zeros((len(q), 3)), q])
+    ids = np.arange(len(q))
+    loop.start(len(q))
+    loop.select(State(full, np.zeros((len(q), 6)), ids))
+    assert np.allclose(loop.sigma(full, ids), att.mrp_from_quat(q), rtol=0, atol=1e-13)
 
 
 def test_decay_measurement_recovers_a_damped_sinusoid():

@@ -210,6 +210,17 @@ class _ScalarLaws:
             self.laws[i].select(q[k], v[k])
 
 
+def _one_run_law(controller: Any) -> Any:
+    """A law of one run as the legacy plant calls it, ``(t, q, v) -> tau`` (with the :class:`SwitchedLaw`
+    methods when it switches): a law(t, s) through :class:`_OneStateLaw` (started for one run)."""
+    if not _is_state_law(controller):
+        return controller
+    start = getattr(controller, "start", None)
+    if start is not None:
+        start(1)
+    return _OneStateLaw(controller)
+
+
 def _prepare_law(controller: Any, n: int, nv: int, own_model: bool) -> Any:
     """The batch law the plant evaluates: the controller's own batch methods, or its scalar call. One run
     on the system's own model (``own_model``: no per-run model) calls a law with both faces through its
@@ -220,10 +231,7 @@ def _prepare_law(controller: Any, n: int, nv: int, own_model: bool) -> Any:
         law: Any = _ScalarLaws(controller, nv)
     elif _is_state_law(controller):
         if own_model and n == 1 and not getattr(controller, "needs", ()):
-            law = _ScalarLaws([_OneStateLaw(controller)], nv)  # the single-run path (one MjData)
-            start = getattr(controller, "start", None)
-            if start is not None:
-                start(1)
+            law = _ScalarLaws([_one_run_law(controller)], nv)  # the single-run path (one MjData)
         else:
             law = _StateLaws(controller, nv)
     elif _is_batch_law(controller) and not (own_model and n == 1 and callable(controller)):

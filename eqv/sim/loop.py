@@ -16,7 +16,7 @@ import numpy as np
 from eqv.errors import InputError, PartialRunError, RunInterrupted
 from eqv.sim.adaptive import _adaptive
 from eqv.sim.batch import BatchPlant
-from eqv.sim.batch_law import _prepare_law
+from eqv.sim.batch_law import Law, _one_run_law, _prepare_law
 from eqv.sim.batch_loop import _batch_loop
 from eqv.sim.plants import Controller, MujocoPlant, ODEModel, ODEPlant
 from eqv.sim.records import (
@@ -179,13 +179,13 @@ def simulate_batch(
     ----------
     system : System
         The model.
-    controller : batch law, list of scalar laws, or scalar law (B = 1)
-        A :class:`BatchLaw` (``start``/``batch``, optionally ``needs`` and ``switch_batch``/
-        ``select_batch``; e.g. :class:`eqv.laws.RigidBodyLoop`, :class:`eqv.laws.ChainLaw`), one
-        scalar law ``(t, q, v) -> tau`` per run, or None. With B = 1 (and no per-run model) a law that
-        has both faces is evaluated through its scalar face, on the single-run path of
-        :func:`simulate`: B = 1 costs what a single run costs and equals it bit for bit. A law with a
-        compiled batch face (``compiled_batch``) is stepped and recorded by that face on both paths.
+    controller : Law, optional
+        A law ``law(t, s)`` of the runs' states (:class:`~eqv.sim.Law`; the laws of :mod:`eqv.laws`
+        are such laws), evaluated on the k runs of a stage at once with per-run state by ``s.ids``;
+        or one plain function ``(t, q, v) -> tau`` per run (a list); or None. A law with a compiled
+        variant (``compiled_batch``, e.g. :class:`eqv.laws.RigidBodyLoop` with the MRP laws) is
+        stepped and recorded by it; with B = 1 (and no per-run model) the runs take the single-run
+        path of :func:`simulate`: B = 1 costs what a single run costs and equals it bit for bit.
     t_final, dt, record_every, hold, progress, label, stop_request, memory_budget
         As in :func:`simulate`.
     q0, v0 : ndarray (B, nq), (B, nv) or (nq,), (nv,), optional
@@ -297,7 +297,7 @@ def _single_mujoco_run(system: System, controller: Any, *, label: str, **kw: Any
 
 def simulate(
     plant: System | ODEModel,
-    controller: Controller | None = None,
+    controller: Law | Controller | None = None,
     *,
     t_final: float,
     q0: np.ndarray | None = None,
@@ -328,14 +328,17 @@ def simulate(
         A :class:`~eqv.system.System` is stepped by MuJoCo's RK4 (on a private copy of its model)
         with ``controller``; an :class:`ODEModel` (anything with ``rhs``, ``after_step``,
         ``velocity``) is integrated by RK4 or, with ``method`` other than ``"rk4"``, by ``solve_ivp``.
-    controller : callable ``(t, q, v) -> tau``, optional
-        MuJoCo plants: generalised force (nv,) added through ``qfrc_applied``; None for an
-        uncontrolled run. A :class:`SwitchedLaw` (one with ``switch_function`` and ``select``) has
-        its jumps located: a fixed RK4 step across a jump of the right-hand side loses two orders of
-        accuracy, so a step whose start and end lie on different sides is split at the crossing
-        (bracketed by bisection to ``DISCONTINUITY_TOL`` s with the old branch), the law switches
-        branch there, and the rest of the step is taken on the new branch. ODE models carry their
-        own law (an ODE model that is itself a SwitchedLaw has its switches located the same way).
+    controller : Law, optional
+        MuJoCo plants: a law ``law(t, s)`` (:class:`~eqv.sim.Law`: ``t`` (1,), ``s.q`` (1, nq), ``s.v``
+        (1, nv), the fields it ``needs``) returning the generalised force (1, nv) added through
+        ``qfrc_applied`` (the library's laws in :mod:`eqv.laws` are such laws); a plain function
+        ``(t, q, v) -> tau`` (nv,) is also accepted; None for an uncontrolled run. A law with a
+        ``switch`` (and ``select``) has its jumps located: a fixed RK4 step across a jump of the
+        right-hand side loses two orders of accuracy, so a step whose start and end lie on different
+        sides is split at the crossing (bracketed by bisection to ``DISCONTINUITY_TOL`` s with the old
+        branch), the law switches branch there, and the rest of the step is taken on the new branch.
+        ODE models carry their own law (an ODE model that is a :class:`SwitchedLaw` has its switches
+        located the same way).
     t_final : float
         End time (s); the run takes ``round(t_final / dt)`` steps (an integer step counter).
     q0, v0 : ndarray, optional
@@ -362,8 +365,8 @@ def simulate(
     label : str
         The run's name (sinks, messages).
     stop_request : StopRequest, optional
-        Checked after every step (default: the process-wide :data:`STOP`); when set, the run
-        ends with :class:`~eqv.errors.RunInterrupted` carrying the partial trajectory.
+        Checked between steps, at least every 256 steps and at every record (default: the
+        process-wide :data:`STOP`); when set, the run ends with :class:`~eqv.errors.RunInterrupted` carrying the partial trajectory.
     memory_budget : int, optional
         Bytes the recording may take (default :data:`MEMORY_BUDGET`): after the first recorded row
         the whole recording is estimated and a run that would exceed the budget is refused with
@@ -422,11 +425,10 @@ def simulate(
     if is_mujoco:
         kq, kv = plant.initial_state()  # type: ignore[union-attr]
         q0, v0 = plant.check_state(kq if q0 is None else q0, kv if v0 is None else v0)  # type: ignore[union-attr]
-        p: Any = MujocoPlant(plant, controller, dt=dt, hold=hold)  # type: ignore[arg-type]
+        one = _one_run_law(controller)
+        p: Any = MujocoPlant(plant, one, dt=dt, hold=hold)  # type: ignore[arg-type]
         p.set(q0, v0)
-        switched: Any = (
-            controller if (hasattr(controller, "switch_function") and hasattr(controller, "select")) else None
-        )
+        switched: Any = one if (hasattr(one, "switch_function") and hasattr(one, "select")) else None
     else:
         if controller is not None:
             raise InputError("an ODE model carries its own law; pass controller=None")
