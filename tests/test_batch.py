@@ -172,7 +172,7 @@ def test_chain_eqv_batch_with_dispersed_masses_equals_alone():
 
 def test_vscmg_velocity_steering_batch_equals_alone():
     from eqv.lab.studies.chapter4 import NUMERICS, TABLE_4_1, pyramid_model_params
-    from eqv.vscmg.closed_loop import VelocitySteeringLoop, make_plant, start_state, velocity_law
+    from eqv.vscmg.closed_loop import SteeringLoop, VelocitySteeringLoop, make_plant, start_state, velocity_law
 
     p = TABLE_4_1
     plant = make_plant(pyramid_model_params(NUMERICS["pyramid"]))
@@ -195,7 +195,7 @@ def test_vscmg_velocity_steering_batch_equals_alone():
     numpy_law.compiled_batch = lambda: None  # type: ignore[method-assign]  (the numpy batch of (4.69))
     by_numpy = simulate_batch(plant.system, numpy_law, q0=np.tile(q0, (n, 1)), v0=V, **kw)
     for i, tr in enumerate(batch):
-        alone = simulate(plant.system, lambda t, q, v: law(t, q, v), q0=q0, v0=V[i], **kw)  # run_mujoco's law
+        alone = simulate(plant.system, lambda t, s: SteeringLoop.__call__(law, t, s), q0=q0, v0=V[i], **kw)  # kernels
         assert tr.complete and _diff(tr, alone) < 1e-12
         assert by_numpy[i].complete and _diff(by_numpy[i], alone) < 1e-12
 

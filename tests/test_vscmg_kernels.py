@@ -11,7 +11,7 @@ from controllers import cmg as cmg_laws
 from controllers import vscmg as laws
 from eqv import attitude as att
 from eqv.vscmg import kernels
-from eqv.vscmg.closed_loop import acceleration_law, cmg_law, make_plant, velocity_law
+from eqv.vscmg.closed_loop import acceleration_law, cmg_law, make_plant, rows_of, velocity_law
 from eqv.vscmg.model import VSCMGState, gimbal_frames
 from eqv.vscmg.velocity_level import velocity_level_rhs
 
@@ -50,7 +50,7 @@ def test_velocity_command_matches_reference(plant) -> None:  # type: ignore[no-u
         gs, gt, gg = gimbal_frames(par, g)
         L_r = laws.regulator_required_torque(s, w, K=K, P=P)
         ref = laws.velocity_steering(gs, gt, gg, par.J_s, Om, w, L_r, Ws0=2.0, Wg=1.0, mu=1e-3, h_bar=2.0)
-        cmd = law(VSCMGState(s, w, g, np.zeros(par.N), Om))
+        cmd = law(np.zeros(1), rows_of(VSCMGState(s, w, g, np.zeros(par.N), Om))).row(0)
         for a, b in ((cmd.Omega_dot, ref.Omega_dot), (cmd.gamma_dot, ref.gamma_dot), (cmd.L_r, L_r)):
             _close(a, b)
         _close(cmd.L_a, ref.L_a)
@@ -71,7 +71,7 @@ def test_acceleration_command_matches_reference(plant) -> None:  # type: ignore[
         )
         n = par.N
         L_a = ref.Q[:, :n] @ ref.Omega_dot + ref.Q[:, n:] @ gd + (gg * par.J_g[:, None]).T @ ref.gamma_ddot  # (4.75)
-        cmd = law(VSCMGState(s, w, g, gd, Om))
+        cmd = law(np.zeros(1), rows_of(VSCMGState(s, w, g, gd, Om))).row(0)
         _close(cmd.Omega_dot, ref.Omega_dot)
         _close(cmd.gamma_ddot, ref.gamma_ddot)
         _close(cmd.extra["gamma_dot_d"], ref.eta_dot_d[n:])
@@ -89,7 +89,7 @@ def test_cmg_command_matches_reference(plant, O0: float) -> None:  # type: ignor
     for s, w, g, _, Om in _states(par.N):
         _, gt, _ = gimbal_frames(par, g)
         ref = cmg_laws.cmg_steering(s, w, gt, par.J_s, Om, K=1.7, P=P, alpha0=0.01, O0=O0, dP0=3.0, h_bar=1.5)
-        cmd = law(VSCMGState(s, w, g, np.zeros(par.N), Om))
+        cmd = law(np.zeros(1), rows_of(VSCMGState(s, w, g, np.zeros(par.N), Om))).row(0)
         _close(cmd.gamma_dot, ref.gamma_dot)
         _close(cmd.L_r, ref.L_r)
         _close(cmd.L_a, ref.L_a)
@@ -104,7 +104,14 @@ def test_singular_weighted_Q_raises(plant) -> None:  # type: ignore[no-untyped-d
     par = plant.params
     law = velocity_law(par, K=1.0, P=1.0, Ws0=0.0, Wg=0.0, mu=0.0)  # every column weighted 0
     with pytest.raises(ValueError, match="singular"):
-        law(VSCMGState(np.full(3, 0.1), np.full(3, 0.1), np.zeros(par.N), np.zeros(par.N), np.full(par.N, 14.4)))
+        law(
+            np.zeros(1),
+            rows_of(
+                VSCMGState(np.full(3, 0.1), np.full(3, 0.1), np.zeros(par.N), np.zeros(par.N), np.full(par.N, 14.4))
+            ),
+        )
+    with pytest.raises(ValueError, match="k runs"):  # a steering law takes states with a leading run axis
+        law(np.zeros(1), VSCMGState(np.full(3, 0.1), np.full(3, 0.1), np.zeros(par.N), np.zeros(par.N), np.ones(par.N)))
 
 
 def test_law_parameters_are_checked_once(plant) -> None:  # type: ignore[no-untyped-def]
@@ -198,7 +205,7 @@ def test_null_command_matches_reference(plant, kind: str) -> None:  # type: igno
         else:
             Q = np.hstack([m.D0, m.D1])
             eta = np.r_[laws.rw_null_motion(m.D0, Om, Om_f, k_e=0.7), np.zeros(n)]
-        cmd = law(VSCMGState(s, om, g, np.zeros(n), Om))
+        cmd = law(np.zeros(1), rows_of(VSCMGState(s, om, g, np.zeros(n), Om))).row(0)
         _close(np.r_[cmd.Omega_dot, cmd.gamma_dot], eta)
         _close(
             cmd.L_a, Q @ eta, tol=1e-12 * np.linalg.norm(Q) * np.linalg.norm(eta) / max(np.abs(Q @ eta).max(), 1e-300)
@@ -256,7 +263,7 @@ def _loop_laws(plant):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("kind", kernels.FACE_KINDS)
 def test_steering_face_is_the_scalar_law_bit_for_bit(plant, kind) -> None:  # type: ignore[no-untyped-def]
     # SteeringLoop's compiled batch face (law, servo and mixed dynamics in one C function, M, qfrc_bias and
-    # qfrc_passive from the kernel) against the same loop called from Python at every stage (a lambda has
+    # qfrc_passive from the kernel) against the same loop called from numpy at every stage (a lambda has
     # no face): the same bits over 300 steps, single run and in a batch of two
     from eqv.lab.studies.chapter4 import NUMERICS
     from eqv.lab.studies.chapter4 import TABLE_4_1 as p
@@ -272,15 +279,15 @@ def test_steering_face_is_the_scalar_law_bit_for_bit(plant, kind) -> None:  # ty
     assert loop.compiled_batch() is not None
     kw = dict(t_final=3.0, dt=0.01, record_every=5)
     fast = simulate(plant.system, loop, q0=q0, v0=v0, **kw)
-    slow = simulate(plant.system, lambda t, q, v: loop(t, q, v), q0=q0, v0=v0, **kw)
+    slow = simulate(plant.system, lambda t, s: loop(t, s), q0=q0, v0=v0, **kw)
     for key in ("q", "v", "tau"):
         assert np.array_equal(fast[key], slow[key]), key
     V = np.stack([v0, v0 + 1e-3])
     pair = simulate_batch(plant.system, loop, q0=np.stack([q0, q0]), v0=V, **kw)
     assert np.array_equal(pair[0]["q"], fast["q"])
-    alone = simulate(plant.system, lambda t, q, v: loop(t, q, v), q0=q0, v0=V[1], **kw)
+    alone = simulate(plant.system, lambda t, s: loop(t, s), q0=q0, v0=V[1], **kw)
     assert np.array_equal(pair[1]["v"], alone["v"])
-    plain = SteeringLoop(plant, law, NUMERICS["servo_gain"])  # without its face: batch() runs by run
+    plain = SteeringLoop(plant, law, NUMERICS["servo_gain"])  # without its face: the numpy law, run by run
     plain.compiled_batch = lambda: None  # type: ignore[method-assign]
     by_runs = simulate_batch(plant.system, plain, q0=np.stack([q0, q0]), v0=V, **kw)
     for key in ("q", "v", "tau"):

@@ -1,10 +1,13 @@
 """VSCMG steering laws closed around the MuJoCo spacecraft (Schaub 1998, 4.2-4.3).
 
-A *law* maps the dissertation's state (:class:`~eqv.vscmg.model.VSCMGState`) to a :class:`Command`:
-wheel accelerations ``Omega_dot`` and either gimbal accelerations ``gamma_ddot`` (acceleration law
-(4.83)) or gimbal rates ``gamma_dot`` (velocity laws (4.69), (4.92), null motions (4.91)). The law
-factories take the analytic parameters and explicit gains; the same law drives the MuJoCo spacecraft
-(:func:`run_mujoco`) and the velocity-level model of 4.3.1 (:mod:`eqv.vscmg.velocity_level`).
+A *steering law* is the law interface of the loop (:class:`eqv.sim.Law`) for the VSCMGs: ``law(t, st)``
+maps times ``t`` (k,) and the dissertation's states of k runs (:class:`~eqv.vscmg.model.VSCMGState`,
+leading axis = run) to a :class:`Command` of k rows: wheel accelerations ``Omega_dot`` and either
+gimbal accelerations ``gamma_ddot`` (acceleration law (4.83)) or gimbal rates ``gamma_dot`` (velocity
+laws (4.69), (4.92), null motions (4.91)). The law factories take the analytic parameters and explicit
+gains; the same law drives the MuJoCo spacecraft (:class:`SteeringLoop`, :func:`run_mujoco`) and the
+velocity-level model of 4.3.1 (:mod:`eqv.vscmg.velocity_level`), and a user's numpy law of the same
+shape runs in both.
 
 On MuJoCo a commanded gimbal rate is realised by a gimbal-rate servo
 ``gamma_ddot = k_servo (gamma_dot_cmd - gamma_dot)``; the motor torques that realise the commanded
@@ -23,7 +26,7 @@ import numpy.typing as npt
 
 from controllers import vscmg as laws
 from eqv.errors import InputError
-from eqv.sim import Sink, simulate
+from eqv.sim import Sink, State, simulate
 from eqv.system import System
 from eqv.vscmg import kernels
 from eqv.vscmg.bridge import SpacecraftVSCMG
@@ -89,42 +92,92 @@ def make_plant(model_params: dict[str, Any] | None = None) -> Plant:
 # ----------------------------------------------------------------------------- laws as state -> command
 @dataclass
 class Command:
-    """What a law asks of the VSCMGs at one state, with the quantities the studies record.
+    """What a law asks of the VSCMGs at k states (leading axis = run), with the quantities the studies record.
 
     Attributes
     ----------
-    Omega_dot : (N,)
+    Omega_dot : (k, N)
         Commanded wheel accelerations.
-    L_r, L_a : (3,)
+    L_r, L_a : (k, 3)
         Required torque and the torque the command realises in the sense of the constraint.
-    delta, O : float
+    delta, O : (k,)
         Singularity index (4.70) and orthogonality index (4.73).
-    gamma_dot, gamma_ddot : (N,) or None
+    gamma_dot, gamma_ddot : (k, N) or None
         Commanded gimbal rates (velocity-type laws) or accelerations (acceleration law).
     extra : dict
-        Law-specific signals to record.
+        Law-specific signals to record, leading axis k.
+
+    The factories' per-state kernels fill one state's command (no leading axis); :func:`_stack` puts
+    rows together and :meth:`row` takes one out.
     """
 
     Omega_dot: np.ndarray
     L_r: np.ndarray
     L_a: np.ndarray
-    delta: float
-    O: float  # noqa: E741  (the dissertation's orthogonality index O, 4.73)
+    delta: np.ndarray | float
+    O: np.ndarray | float  # noqa: E741  (the dissertation's orthogonality index O, 4.73)
     gamma_dot: np.ndarray | None = None  # commanded gimbal rates (velocity-type laws)
     gamma_ddot: np.ndarray | None = None  # commanded gimbal accelerations (acceleration law)
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def row(self, i: int) -> "Command":
+        """The command of run i (fields without the leading axis)."""
+        return Command(
+            self.Omega_dot[i],
+            self.L_r[i],
+            self.L_a[i],
+            np.asarray(self.delta)[i],
+            np.asarray(self.O)[i],
+            None if self.gamma_dot is None else self.gamma_dot[i],
+            None if self.gamma_ddot is None else self.gamma_ddot[i],
+            {k: np.asarray(x)[i] for k, x in self.extra.items()},
+        )
 
-Law = Callable[[VSCMGState], Command]
+
+def _stack(cmds: Sequence[Command]) -> Command:
+    """One command of k rows from k one-state commands."""
+
+    def rows(xs: Sequence[Any]) -> Any:
+        return None if xs[0] is None else np.stack([np.asarray(x, dtype=float) for x in xs])
+
+    c0 = cmds[0]
+    return Command(
+        rows([c.Omega_dot for c in cmds]),
+        rows([c.L_r for c in cmds]),
+        rows([c.L_a for c in cmds]),
+        rows([c.delta for c in cmds]),
+        rows([c.O for c in cmds]),
+        rows([c.gamma_dot for c in cmds]),
+        rows([c.gamma_ddot for c in cmds]),
+        {k: rows([c.extra[k] for c in cmds]) for k in c0.extra},
+    )
+
+
+def states_of(st: VSCMGState) -> list[VSCMGState]:
+    """The one-state VSCMGStates of a state of k rows."""
+    return [
+        VSCMGState(st.sigma[r], st.omega[r], st.gamma[r], st.gamma_dot[r], st.Omega[r]) for r in range(len(st.sigma))
+    ]
+
+
+def rows_of(*states: VSCMGState) -> VSCMGState:
+    """One VSCMGState of k rows from k one-state VSCMGStates."""
+    return VSCMGState(*(np.stack([getattr(x, f) for x in states]) for f in VSCMGState.__dataclass_fields__))
+
+
+#: A steering law ``law(t, st) -> Command`` of k runs (leading axis = run; see the module docstring).
+Law = Callable[[np.ndarray, VSCMGState], Command]
 
 
 class SteeringLaw:
-    """A law of the factories below: ``law(state) -> Command``, with its parameters also packed for the
-    compiled batch face (:func:`eqv.vscmg.kernels.steering_face`, through :class:`SteeringLoop`).
+    """A law of the factories below: ``law(t, st) -> Command`` of k runs, each row by the law's compiled
+    per-state kernel, with its parameters also packed for the compiled variant of the closed loop
+    (:func:`eqv.vscmg.kernels.steering_face`, through :class:`SteeringLoop`).
 
     Parameters
     ----------
     command : callable VSCMGState -> Command
+        The command at one state (fields without a leading axis).
     kind : str
         One of :data:`eqv.vscmg.kernels.FACE_KINDS`.
     params : sequence of float or array
@@ -138,8 +191,10 @@ class SteeringLaw:
         self.kind, self.null_code = kernels.FACE_KINDS.index(kind), int(null_code)
         self.params = np.concatenate([np.asarray(p, dtype=float).ravel() for p in params])
 
-    def __call__(self, st: VSCMGState) -> Command:
-        return self.command(st)
+    def __call__(self, t: np.ndarray, st: VSCMGState) -> Command:
+        if np.ndim(st.sigma) != 2:
+            raise InputError(f"a steering law takes states of k runs, sigma (k, 3); got shape {np.shape(st.sigma)}")
+        return _stack([self.command(one) for one in states_of(st)])
 
 
 def _own(*arrays: Any) -> tuple[np.ndarray, ...]:
@@ -356,8 +411,8 @@ def start_state(
     sc, n = plant.sc, plant.params.N
     s0, w0 = np.asarray(sigma0, float), np.asarray(omega0, float)
     q, v = sc.state_to_mujoco(s0, w0, gamma0, np.zeros(n), Omega0)
-    gd = law(sc.read_state(q, v)).gamma_dot
-    return sc.state_to_mujoco(s0, w0, gamma0, np.zeros(n) if gd is None else gd, Omega0)
+    gd = law(np.zeros(1), rows_of(sc.read_state(q, v))).gamma_dot
+    return sc.state_to_mujoco(s0, w0, gamma0, np.zeros(n) if gd is None else gd[0], Omega0)
 
 
 def servo_gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndarray:
@@ -429,9 +484,12 @@ def run_mujoco(
 
     controller = SteeringLoop(plant, law, k)
 
+    t1 = np.zeros(1)
+
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
         st = sc.state_of(q, v)
-        cmd = law(st)
+        t1[0] = t
+        cmd = law(t1, rows_of(st)).row(0)
         u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
         # with the *actual* gimbal rates: the torque the VSCMGs produce in the sense of the constraint;
         # the momentum split of the null-motion bound; [I] omega_dot + omega x [I] omega of (4.38) with
@@ -482,12 +540,11 @@ def run_mujoco(
 
 # ----------------------------------------------------------------------------- laws as MuJoCo controllers
 class SteeringLoop:
-    """A law closed around the MuJoCo spacecraft: the gimbal-rate servo (:func:`servo_gamma_ddot`) and the
-    motor torques of the mixed dynamics (:meth:`SpacecraftVSCMG.motor_forces`) at each RK4 stage.
-
-    Called as ``loop(t, q, v)`` it is the scalar law :func:`run_mujoco` steps; as a batch law
-    (``start``/``batch``) it evaluates the runs one by one. A :class:`SteeringLaw` has a compiled batch
-    face (:meth:`compiled_batch`: the same arithmetic in one C function, with M, qfrc_bias and
+    """A steering law closed around the MuJoCo spacecraft, a law ``loop(t, s)`` of the MuJoCo plant
+    (:class:`eqv.sim.Law`): each run's dissertation state, the steering law's command for the k runs at
+    once, the gimbal-rate servo (:func:`servo_gamma_ddot`) and the motor torques of the mixed dynamics
+    (:meth:`SpacecraftVSCMG.motor_forces`), at each RK4 stage. A :class:`SteeringLaw` has a compiled
+    variant (:meth:`compiled_batch`: the same arithmetic in one C function, with M, qfrc_bias and
     qfrc_passive from the kernel), which steps and records single runs and batches alike.
 
     Parameters
@@ -506,17 +563,15 @@ class SteeringLoop:
         self.sc, self.law, self.k_servo = plant.sc, law, float(servo_gain)
         self._n = 1
 
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        st = self.sc.state_of(q, v)  # the loop's states: finite float arrays (a non-finite force fails the run)
-        cmd = self.law(st)
-        return self.sc.motor_forces(q, v, servo_gamma_ddot(cmd, st, self.k_servo), cmd.Omega_dot)[0]
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
+        q, v, sc = s.q, s.v, self.sc
+        ones = [sc.state_of(q[r], v[r]) for r in range(len(q))]  # finite float states (a non-finite force fails)
+        cmd = self.law(t, rows_of(*ones))
+        gdd = servo_gamma_ddot(cmd, rows_of(*ones), self.k_servo)
+        return np.stack([sc.motor_forces(q[r], v[r], gdd[r], cmd.Omega_dot[r])[0] for r in range(len(q))])
 
     def start(self, n: int) -> None:
         self._n = int(n)
-
-    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
-        ts = np.broadcast_to(np.asarray(t, dtype=float), (len(ids),))
-        return np.array([self(float(ts[i]), q[i], v[i]) for i in range(len(ids))]).reshape(len(ids), -1)
 
     def compiled_batch(self) -> tuple[Any, Any, Any, np.ndarray] | None:
         """``(force, switch, select, rows)`` for :func:`eqv.sim.kernel.fused_batch_kernel`: the C function
@@ -540,8 +595,8 @@ class SteeringLoop:
 
 # ----------------------------------------------------------------------------- batched velocity steering
 class VelocitySteeringLoop(SteeringLoop):
-    """VSCMG velocity steering (4.69) with the gimbal-rate servo, as a batch law of
-    :func:`eqv.sim.simulate_batch` (and a scalar law ``(t, q, v) -> tau``).
+    """VSCMG velocity steering (4.69) with the gimbal-rate servo written out in numpy over the runs, a law
+    ``loop(t, s)`` (:class:`eqv.sim.Law`) that reads MuJoCo's M, bias and passive forces (``needs``).
 
     At each stage, for every run: the dissertation's state from MuJoCo's (short MRP set of the hub
     quaternion), the regulator's required torque (4.61), [Q] = [D0 D1] (4.62), the singularity index
@@ -550,7 +605,7 @@ class VelocitySteeringLoop(SteeringLoop):
     accelerations with the hub free, from MuJoCo's M, bias and passive forces at the same state (the
     mixed dynamics of :meth:`SpacecraftVSCMG.mixed_dynamics`), all as numpy over the run axis (one
     batched 3x3 and one 6x6 solve per stage). Where numba is present the runs are stepped by the compiled
-    face of :class:`SteeringLoop` instead (the scalar law's arithmetic); :meth:`batch` is the numpy path.
+    face of :class:`SteeringLoop` instead (the per-state kernels' arithmetic); ``__call__`` is the numpy path.
 
     Parameters
     ----------
@@ -583,8 +638,9 @@ class VelocitySteeringLoop(SteeringLoop):
         self.Wg = np.broadcast_to(np.asarray(Wg, float), (self.n,)).copy()
         self.mu, self.h_bar = float(mu), float(h_bar)
 
-    def batch(self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: Any) -> np.ndarray:
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
         sc, par, N = self.sc, self.params, self.n
+        q, v, ids, data = s.q, s.v, s.ids, s
         beta = q[:, 3:7] / np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
         beta = np.where(beta[:, :1] < 0, -beta, beta)  # the short MRP set, |sigma| <= 1
         sigma = beta[:, 1:] / (1.0 + beta[:, :1])  # (2.31)

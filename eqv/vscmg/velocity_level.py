@@ -22,7 +22,7 @@ from eqv import attitude as att
 from eqv.errors import InputError
 from eqv.sim import simulate
 from eqv.vscmg import kernels
-from eqv.vscmg.closed_loop import Command, Law
+from eqv.vscmg.closed_loop import Command, Law, rows_of
 from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames
 
 __all__ = ["velocity_level_rhs", "VelocityLevelModel", "run_velocity_level"]
@@ -98,6 +98,7 @@ class VelocityLevelModel:
         if self.L.shape != (3,):
             raise InputError(f"L must be a (3,) body-frame torque, got shape {self.L.shape}")
         self._zero = np.zeros(self.N)
+        self._t = np.zeros(1)
         self._frames = (np.ascontiguousarray(params.g_s0, float), params.g_t0, np.ascontiguousarray(params.g_g, float))
 
     def state(
@@ -117,10 +118,11 @@ class VelocityLevelModel:
         n = self.N
         return y[:3], y[3:6], y[6 : 6 + n], y[6 + n :]
 
-    def evaluate(self, y: np.ndarray) -> tuple[np.ndarray, Command, np.ndarray]:
-        """(y-dot, the law's command, omega-dot) at y; the law sees the imposed gimbal rates as 0."""
+    def evaluate(self, y: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, Command, np.ndarray]:
+        """(y-dot, the law's command, omega-dot) at y and time t; the law sees the imposed gimbal rates as 0."""
         s, w, g, Om = self.split(y)
-        cmd = self.law(VSCMGState(s, w, g, self._zero, Om))
+        self._t[0] = t
+        cmd = self.law(self._t, rows_of(VSCMGState(s, w, g, self._zero, Om))).row(0)
         if cmd.gamma_dot is None:
             raise InputError("the velocity-level model needs a velocity-type law (a command with gamma_dot)")
         # the compiled face of velocity_level_rhs and (2.41)
@@ -131,7 +133,7 @@ class VelocityLevelModel:
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(omega, y-dot) at y."""
-        return y[3:6], self.evaluate(y)[0]
+        return y[3:6], self.evaluate(y, t)[0]
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Switch sigma to the shadow set (2.36) when |sigma| > 1."""
@@ -199,7 +201,7 @@ def run_velocity_level(
     K, Pm = float(K), np.diag(np.asarray(P, float))
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, y: Any) -> dict[str, Any]:
-        _, cmd, wd = model.evaluate(y)
+        _, cmd, wd = model.evaluate(y, t)
         assert cmd.gamma_dot is not None  # the model refuses laws without gimbal rates
         s, w, g, Om = model.split(y)
         gs, gt, gg = gimbal_frames(params, g)
