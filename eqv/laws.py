@@ -213,7 +213,7 @@ def _attitude_force_row_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p
 
 
 def _attitude_switch_row_py(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any, out_p: Any) -> int:
-    """The batch face's switch function of :meth:`RigidBodyLoop.switch_batch`: beta_0, then the kinks of (2.88)."""
+    """The batch face's switch function of :meth:`RigidBodyLoop.switch`: beta_0, then the kinks of (2.88)."""
     row = _numba.carray(row_p, (_ROW,), np.float64)
     q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
     out = _numba.carray(out_p, (4,), np.float64)
@@ -226,7 +226,7 @@ def _attitude_switch_row_py(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any, ou
 
 
 def _attitude_select_row_py(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any) -> None:
-    """The batch face's selection of :meth:`RigidBodyLoop.select_batch`: the MRP set, then (2.88)'s branches."""
+    """The batch face's selection of :meth:`RigidBodyLoop.select`: the MRP set, then (2.88)'s branches."""
     row = _numba.carray(row_p, (_ROW,), np.float64)
     q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
     sg = -1.0 if q[3] < 0 else 1.0

@@ -219,16 +219,12 @@ def test_a_law_that_raises_for_one_run_fails_that_run_only():
     q = np.tile(tl.initial_state()[0], (3, 1))
     v = np.array([[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0]])
 
-    class Picky:
-        def start(self, n):
-            pass
+    def picky(t, s):
+        if np.any((s.ids == 1) & (t > 0.5)):
+            raise ValueError("run 1 refuses")
+        return -0.5 * s.v
 
-        def batch(self, t, q, v, ids, data):
-            if np.any((ids == 1) & (t > 0.5)):
-                raise ValueError("run 1 refuses")
-            return -0.5 * v
-
-    trs = simulate_batch(tl, Picky(), t_final=1.0, q0=q, v0=v, record_every=10)
+    trs = simulate_batch(tl, picky, t_final=1.0, q0=q, v0=v, record_every=10)
     assert [tr.complete for tr in trs] == [True, False, True]
     assert "refuses" in trs[1].error and 0.4 < trs[1].t[-1] <= 0.5 + 1e-12
     assert trs[0].t[-1] == pytest.approx(1.0)
@@ -320,7 +316,7 @@ def test_per_run_stops_and_sinks():
 
 def test_batch_input_errors():
     rb = System("rigid_body")
-    with pytest.raises(InputError, match="batch law"):
+    with pytest.raises(InputError, match=r"law\(t, s\) of the runs. states"):
         simulate_batch(rb, lambda t, q, v: np.zeros(6), t_final=0.1, n=2)
     with pytest.raises(InputError, match="per-run values"):
         simulate_batch(rb, None, t_final=0.1, n=2, model_fields={"body_mass": np.ones((3, 2))})

@@ -19,7 +19,7 @@ from eqv import dynamics as dy
 from eqv import eigenfactors as ef
 from eqv import mjc
 from eqv import models as registry
-from eqv.sim import simulate
+from eqv.sim import State, simulate
 from eqv.sim.kernel import FACE_SIGNATURES, no_switches
 from eqv.system import System, _forces_kernel, _site_rows_kernel
 
@@ -275,9 +275,9 @@ def _probe_force_py(row_p, t, nq, nv, q_p, v_p, M_p, out_p):
 
 
 class _ProbeLaw:
-    """A law with a compiled batch face that reads M, qfrc_bias and qfrc_passive. Called as ``law(t, q,
-    v)`` (``face=False``: the face disabled) it evaluates the same C function on M from ``mj_fwdPosition``
-    / ``mj_fullM`` and the forces from ``mj_fwdVelocity`` through the Python bindings."""
+    """A law with a compiled variant that reads M, qfrc_bias and qfrc_passive. Called as ``law(t, s)``
+    (``face=False``: the variant disabled) it evaluates the same C function, row by row, on M from
+    ``mj_fwdPosition`` / ``mj_fullM`` and the forces from ``mj_fwdVelocity`` through the Python bindings."""
 
     needs: tuple[str, ...] = ()
     face_reads_dynamics = True
@@ -291,7 +291,10 @@ class _ProbeLaw:
         self.buf = np.zeros(self.nv * (self.nv + 2))
         self.rows = self.row[None, :]
 
-    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
+        return np.array([self.one(float(t[i]), s.q[i], s.v[i]) for i in range(len(s.ids))])
+
+    def one(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         m, d, nv = self.m, self.d, self.nv
         d.qpos[:], d.qvel[:] = q, v
         mujoco.mj_fwdPosition(m, d)
@@ -308,10 +311,6 @@ class _ProbeLaw:
 
     def start(self, n: int) -> None:
         self.rows = np.tile(self.row, (n, 1))
-
-    def batch(self, t, q, v, ids, data) -> np.ndarray:
-        ts = np.broadcast_to(np.asarray(t, dtype=float), (len(ids),))
-        return np.array([self(float(ts[i]), q[i], v[i]) for i in range(len(ids))])
 
     def compiled_batch(self):
         return (self.force, *no_switches(), self.rows) if self.face else None

@@ -42,8 +42,8 @@ The package, one module per concept (each imports only the ones above it):
 - :mod:`eqv.sim.engines`: MuJoCo evaluations on one ``MjData`` or a ``mujoco.batch.Batch``,
   :class:`StageData`, dense M, the joint layout.
 - :mod:`eqv.sim.kernel`: MuJoCo 4's RK4 tableau and the compiled single-run stage kernel (ctypes, numba).
-- :mod:`eqv.sim.batch_law`: the law interface: :class:`Law` ``law(t, s)`` of the runs' :class:`State`,
-  the :class:`BatchLaw` protocol and scalar laws ``(t, q, v)`` as a batch law.
+- :mod:`eqv.sim.batch_law`: the law interface: :class:`Law` ``law(t, s)`` of the runs' :class:`State`
+  (every law's shape), and its adapters to the plant (plain functions ``(t, q, v)`` of one run too).
 - :mod:`eqv.sim.batch`: :class:`BatchPlant` (the hand-written RK4, B runs) and its single-run path.
 - :mod:`eqv.sim.batch_loop`: the stepping loop of MuJoCo runs (records, stops, per-run failures).
 - :mod:`eqv.sim.adaptive`: ``solve_ivp`` integration of ODE models.
@@ -58,7 +58,7 @@ compiled stage kernel, built on first use).
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted, SimulationError
 from eqv.sim.batch import BatchPlant
-from eqv.sim.batch_law import BatchLaw, Law, State
+from eqv.sim.batch_law import Law, State
 from eqv.sim.engines import POSITION_FIELDS, RECORD_FIELDS, StageData
 from eqv.sim.loop import MEMORY_BUDGET, SignalFn, StopFn, simulate, simulate_batch
 from eqv.sim.plants import Controller, MujocoPlant, ODEModel, ODEPlant, Plant, rk4_step
@@ -67,7 +67,6 @@ from eqv.sim.stops import STOP, StopRequest
 from eqv.sim.switching import DISCONTINUITY_TOL, SwitchedLaw
 
 __all__ = [
-    "BatchLaw",
     "BatchPlant",
     "Chunk",
     "Controller",

@@ -14,7 +14,7 @@ import numpy as np
 from eqv import mjc, rk4
 from eqv.errors import InputError, SimulationError
 from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
-from eqv.sim.batch_law import State, _is_batch_law, _new_state, _OneStateLaw, _ScalarLaws, _StateLaws
+from eqv.sim.batch_law import State, _new_state, _OneStateLaw, _ScalarLaws, _StateLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
 from eqv.sim.kernel import (
     READS_DYNAMICS,
@@ -406,13 +406,9 @@ class BatchPlant:
         # the law's compiled batch face (one that reads nothing but q, v and perhaps M, or M and the bias
         # and passive forces): the steps of _CompiledRuns on their own threads; the Batch then only
         # forwards the recorded states
-        face_law, restart = law, False
-        if isinstance(law, _ScalarLaws) and len(law.laws) == 1:
-            inner = law.laws[0]
-            if isinstance(inner, _OneStateLaw):  # one run of a law(t, s) (started by _prepare_law)
-                face_law = inner.law
-            elif _is_batch_law(inner):  # one run: the law's batch face steps and records it
-                face_law, restart = inner, True
+        face_law = law  # the law whose compiled variant may step the runs (started by _prepare_law)
+        if isinstance(law, _ScalarLaws) and len(law.laws) == 1 and isinstance(law.laws[0], _OneStateLaw):
+            face_law = law.laws[0].law  # one run of a law(t, s)
         elif isinstance(law, _StateLaws):
             face_law = law.law
         get_face = None
@@ -424,8 +420,6 @@ class BatchPlant:
         needs = set(getattr(face_law, "needs", ()) or ())
         if face_law is not None and needs <= set(_FACE_GIVES[reads]):  # what the kernel gives the face
             get_face = getattr(face_law, "compiled_batch", None)
-        if get_face is not None and restart:
-            face_law.start(1)
         face = get_face() if get_face is not None else None
         kern = None if face is None else fused_batch_kernel()
         compiled = None if face is None or kern is None else (kern, face, reads)

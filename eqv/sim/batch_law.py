@@ -1,7 +1,8 @@
 """The law interface of the MuJoCo loop: a law ``law(t, s)`` of the runs' :class:`State` on leading
-batch axes (:class:`Law`; the shape a user writes), the :class:`BatchLaw` protocol it is adapted to
-(arrays with a leading run axis), per-run scalar laws ``(t, q, v)`` as a batch law
-(:class:`_ScalarLaws`), and the choice between them (:func:`_prepare_law`).
+batch axes (:class:`Law`: the one shape of every law, the library's and a user's), and its adapters to
+the plant's private batch protocol (:class:`_BatchLaw`): :class:`_StateLaws` (k runs),
+:class:`_OneStateLaw` (the single-run path), and plain functions ``(t, q, v)`` of one run each
+(:class:`_ScalarLaws`), chosen by :func:`_prepare_law`.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from eqv.sim.engines import StageData
 from eqv.sim.switching import _is_switched
 
 
-class BatchLaw(Protocol):
-    """A law evaluated on many runs at once: arrays with a leading run axis.
+class _BatchLaw(Protocol):
+    """What the plant evaluates (the adapters below; not a shape a law is written in): arrays with a
+    leading run axis.
 
     ``start(n)`` sizes per-run state (branches, warm starts) for ``n`` runs. ``batch(t, q, v, ids,
     data)`` returns the generalised forces (k, nv) of the runs ``ids`` (k,) at times ``t`` (k,) and
@@ -32,10 +34,6 @@ class BatchLaw(Protocol):
     def batch(
         self, t: np.ndarray, q: np.ndarray, v: np.ndarray, ids: np.ndarray, data: "StageData | None"
     ) -> np.ndarray: ...
-
-
-def _is_batch_law(law: Any) -> bool:
-    return hasattr(law, "batch") and hasattr(law, "start")
 
 
 class State(NamedTuple):
@@ -83,7 +81,7 @@ class Law(Protocol):
 
 def _is_state_law(law: Any) -> bool:
     """Whether ``law`` is called ``law(t, s)`` (two positional parameters without defaults)."""
-    if not callable(law) or _is_batch_law(law):
+    if not callable(law):
         return False
     try:
         params = list(inspect.signature(law).parameters.values())
@@ -234,14 +232,12 @@ def _prepare_law(controller: Any, n: int, nv: int, own_model: bool) -> Any:
             law = _ScalarLaws([_one_run_law(controller)], nv)  # the single-run path (one MjData)
         else:
             law = _StateLaws(controller, nv)
-    elif _is_batch_law(controller) and not (own_model and n == 1 and callable(controller)):
-        law = controller
     elif n == 1 and callable(controller):
         law = _ScalarLaws([controller], nv)
     else:
         raise InputError(
-            "a batch of runs needs a law law(t, s) of the runs' states (eqv.sim.Law), a batch law (with "
-            "start/batch methods, e.g. eqv.laws.RigidBodyLoop) or a list of one scalar law per run"
+            "a batch of runs needs a law law(t, s) of the runs' states (eqv.sim.Law, e.g. eqv.laws.RigidBodyLoop) "
+            "or a list of one plain function (t, q, v) -> tau per run"
         )
     law.start(n)
     return law
