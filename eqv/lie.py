@@ -17,9 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from eqv.rk4 import A_SUB as _A
-from eqv.rk4 import B as _B
-
 #: MuJoCo's mjMINVAL: below it a norm counts as zero.
 MINVAL = 1e-15
 
@@ -164,34 +161,6 @@ def quat_log(quat: np.ndarray) -> np.ndarray:
 # qpos address of each ball/free quaternion and the dof address of its angular rates.
 
 
-def _quat_integrate_into(out: np.ndarray, r: int, qa: int, q0: np.ndarray, dv: np.ndarray, va: int, h: float) -> None:
-    """``mju_quatIntegrate`` of row r: out[r, qa:qa+4] = normalised q0[r, qa:qa+4] times exp(h dv / 2)."""
-    w0, w1, w2 = dv[r, va], dv[r, va + 1], dv[r, va + 2]
-    nw = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    if nw < MINVAL:
-        x0, x1, x2 = 1.0, 0.0, 0.0
-    else:
-        inv = 1.0 / nw
-        x0, x1, x2 = w0 * inv, w1 * inv, w2 * inv
-    angle = h * nw
-    if angle == 0:
-        c, b1, b2, b3 = 1.0, 0.0, 0.0, 0.0
-    else:
-        s = np.sin(angle * 0.5)
-        c, b1, b2, b3 = np.cos(angle * 0.5), x0 * s, x1 * s, x2 * s
-    a0, a1, a2, a3 = q0[r, qa], q0[r, qa + 1], q0[r, qa + 2], q0[r, qa + 3]
-    nq = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
-    if nq < MINVAL:
-        a0, a1, a2, a3 = 1.0, 0.0, 0.0, 0.0
-    elif abs(nq - 1.0) > MINVAL:
-        inv = 1.0 / nq
-        a0, a1, a2, a3 = a0 * inv, a1 * inv, a2 * inv, a3 * inv
-    out[r, qa] = (a0 * c - a1 * b1) + (-a2 * b2 - a3 * b3)
-    out[r, qa + 1] = (a0 * b1 + a1 * c) + (a2 * b3 - a3 * b2)
-    out[r, qa + 2] = (a0 * b2 - a1 * b3) + (a2 * c + a3 * b1)
-    out[r, qa + 3] = (a0 * b3 + a1 * b2) + (-a2 * b1 + a3 * c)
-
-
 def _correct_into(out: np.ndarray, r: int, va: int, v: np.ndarray, dv: np.ndarray, h: float) -> None:
     """``rkCorrectVel`` of row r: out[r, va:va+3] = deriv_expmap(h dv[r, va:va+3], v[r, va:va+3])."""
     r0, r1, r2 = h * dv[r, va], h * dv[r, va + 1], h * dv[r, va + 2]
@@ -222,93 +191,11 @@ def _correct_into(out: np.ndarray, r: int, va: int, v: np.ndarray, dv: np.ndarra
     out[r, va + 2] = w2 + 0.5 * c2 + c * d2
 
 
-def _rk_stage(
-    q0: np.ndarray,
-    v0: np.ndarray,
-    vprev: np.ndarray,
-    dvprev: np.ndarray,
-    Fprev: np.ndarray,
-    a: float,
-    h: np.ndarray,
-    lin: np.ndarray,
-    quat: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Stage i of mj_RungeKutta from stage i-1: returns (c_prev, dv, q_i, v_i).
-
-    c_prev = rkCorrectVel(v_{i-1}, dv_{i-1}) (v0 itself for i = 1: pass dvprev of size 0),
-    dv = a c_prev, q_i = mj_integratePos(q0, dv, h), v_i = v0 + (a F_{i-1}) h.
-    """
-    k, nq = q0.shape
-    nv = v0.shape[1]
-    c = vprev.copy()
-    if dvprev.shape[0] > 0:
-        for r in range(k):
-            for j in range(quat.shape[1]):
-                _correct_into(c, r, quat[1, j], vprev, dvprev, h[r])
-    dv = np.empty((k, nv))
-    qs = np.empty((k, nq))
-    vs = np.empty((k, nv))
-    for r in range(k):
-        hr = h[r]
-        for j in range(nv):
-            dv[r, j] = a * c[r, j]
-            vs[r, j] = v0[r, j] + (a * Fprev[r, j]) * hr
-        for j in range(lin.shape[1]):
-            qs[r, lin[0, j]] = q0[r, lin[0, j]] + dv[r, lin[1, j]] * hr
-        for j in range(quat.shape[1]):
-            _quat_integrate_into(qs, r, quat[0, j], q0, dv, quat[1, j], hr)
-    return c, dv, qs, vs
-
-
-def _rk_final(
-    q0: np.ndarray,
-    v0: np.ndarray,
-    c1: np.ndarray,
-    c2: np.ndarray,
-    v3: np.ndarray,
-    dv3: np.ndarray,
-    F0: np.ndarray,
-    F1: np.ndarray,
-    F2: np.ndarray,
-    F3: np.ndarray,
-    h: np.ndarray,
-    lin: np.ndarray,
-    quat: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The B-weighted combination of mj_RungeKutta and mj_advance: returns (q_new, v_new)."""
-    k, nq = q0.shape
-    nv = v0.shape[1]
-    c3 = v3.copy()
-    for r in range(k):
-        for j in range(quat.shape[1]):
-            _correct_into(c3, r, quat[1, j], v3, dv3, h[r])
-    b0, b1, b2, b3 = _B  # the weights of eqv.rk4 (compile-time constants)
-    dX = np.empty((k, nv))
-    qn = np.empty((k, nq))
-    vn = np.empty((k, nv))
-    for r in range(k):
-        hr = h[r]
-        for j in range(nv):
-            dX[r, j] = v0[r, j] * b0 + c1[r, j] * b1 + c2[r, j] * b2 + c3[r, j] * b3
-            dA = F0[r, j] * b0 + F1[r, j] * b1 + F2[r, j] * b2 + F3[r, j] * b3
-            vn[r, j] = v0[r, j] + dA * hr
-        for j in range(lin.shape[1]):
-            qn[r, lin[0, j]] = q0[r, lin[0, j]] + dX[r, lin[1, j]] * hr
-        for j in range(quat.shape[1]):
-            _quat_integrate_into(qn, r, quat[0, j], q0, dX, quat[1, j], hr)
-    return qn, vn
-
-
-rk_stage: Any = _rk_stage
-rk_final: Any = _rk_final
 _numba: Any
 try:  # compiled row kernels (numba is a declared optional dependency, installed in the project venv)
     import numba as _numba
 
-    _quat_integrate_into = _numba.njit(cache=True, inline="always")(_quat_integrate_into)
     _correct_into = _numba.njit(cache=True, inline="always")(_correct_into)
-    rk_stage = _numba.njit(cache=True, nogil=True)(_rk_stage)
-    rk_final = _numba.njit(cache=True, nogil=True)(_rk_final)
 except ImportError:  # pragma: no cover - pure-Python fallback
     _numba = None
 
@@ -323,37 +210,3 @@ def _rk_correct(v: np.ndarray, dv: np.ndarray, h: float, quat_dofs: np.ndarray) 
 
 
 rk_correct: Any = _rk_correct if _numba is None else _numba.njit(cache=True, nogil=True)(_rk_correct)
-
-
-def _rk_plain_stage(i: int, W: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray, h: float) -> None:
-    """Stage i (1..4) of mj_RungeKutta for a model of hinge/slide joints only (qpos = X0 + h dX), in place.
-
-    ``W`` rows: 0 q0, 1 v0, 2-5 the stage accelerations F0..F3, 6-8 the stage velocities v1..v3 (the
-    RKMK correction is the identity here). ``qacc`` holds F_{i-1} from the forward just done; stages
-    1-3 write the next stage's state into ``qpos``/``qvel``; stage 4 forms the step (B weights,
-    mj_advance) into W rows 0-1 and ``qpos``/``qvel``.
-    """
-    nv = qvel.shape[0]
-    for j in range(nv):
-        W[1 + i, j] = qacc[j]
-    if i < 4:
-        a = _A[i - 1]  # eqv.rk4's a_{i,i-1}
-        src = 1 if i == 1 else 4 + i  # v0, v1, v2
-        for j in range(nv):
-            dv = a * W[src, j]
-            qpos[j] = W[0, j] + dv * h
-            vs = W[1, j] + (a * W[1 + i, j]) * h
-            W[5 + i, j] = vs
-            qvel[j] = vs
-        return
-    b0, b1, b2, b3 = _B  # the weights of eqv.rk4 (compile-time constants)
-    for j in range(nv):
-        dX = W[1, j] * b0 + W[6, j] * b1 + W[7, j] * b2 + W[8, j] * b3
-        dA = W[2, j] * b0 + W[3, j] * b1 + W[4, j] * b2 + W[5, j] * b3
-        q = W[0, j] + dX * h
-        v = W[1, j] + dA * h
-        W[0, j], W[1, j] = q, v
-        qpos[j], qvel[j] = q, v
-
-
-rk_plain_stage: Any = _rk_plain_stage if _numba is None else _numba.njit(cache=True, nogil=True)(_rk_plain_stage)

@@ -86,8 +86,8 @@ def test_lie_kernels_match_mujoco():
 
 # ----------------------------------------------------------------------------- the hand RK4
 def test_hand_rk4_is_mujocos_rk4():
-    """Uncontrolled tumble: the hand RK4 (one run, and a batch) equals mj_step's RK4 (free joint: the
-    RKMK velocity correction included; without it the difference would be ~5e-7)."""
+    """Uncontrolled tumble: the hand RK4 (one run, and a batch) equals mj_step's RK4 bit for bit (free joint:
+    the RKMK velocity correction included; without it the difference would be ~5e-7)."""
     rb = System("rigid_body")
     q, v = _tumbles(3, seed=1, spread=0.5)
     ref = [simulate(rb, None, t_final=2.0, q0=q[i], v0=v[i], engine="callback") for i in range(3)]
@@ -97,7 +97,7 @@ def test_hand_rk4_is_mujocos_rk4():
     free = simulate(rb, None, t_final=2.0, q0=q[0], v0=v[0], record_every=7)  # mj_step(m, d, k) between records
     assert _diff(free, simulate(rb, None, t_final=2.0, q0=q[0], v0=v[0], record_every=7, engine="callback")) == 0.0
     for tr, r in zip(simulate_batch(rb, None, t_final=2.0, q0=q, v0=v), ref):
-        assert _diff(tr, r) < 1e-13
+        assert _diff(tr, r) == 0.0  # the batch's rows take the single run's compiled stage: bit for bit
 
 
 def test_single_run_equals_the_callback_path_with_switches():

@@ -81,7 +81,7 @@ def _fake_package(tmp_path, monkeypatch, *, library: str | None, edit=None):
     if library is not None:
         os.symlink(os.path.realpath(LIBRARY), tmp_path / library)
     monkeypatch.setattr(mjc, "package_folder", lambda: str(tmp_path))
-    monkeypatch.setattr(sim_batch, "_ONE_STAGE", "unset")  # the stage kernel is chosen afresh, then restored
+    monkeypatch.setattr(sim_batch, "_STAGES", "unset")  # the stage kernels are chosen afresh, then restored
     mjc.reset()
 
 
@@ -330,7 +330,7 @@ def test_rk4_steps_of_a_batch_face_are_the_public_path_bitwise(name, monkeypatch
     monkeypatch.setattr(sim_batch, "fused_batch_kernel", lambda: built.append(kernel()) or built[-1])
     fast = simulate(s, _ProbeLaw(s, face=True), **kw)
     assert len(built) == 1 and built[0] is not None  # the face stepped the run
-    monkeypatch.setattr(sim_batch, "_ONE_STAGE", None)  # the numpy stage: mujoco.mj_forwardSkip / mj_integratePos
+    monkeypatch.setattr(sim_batch, "_STAGES", None)  # the numpy stage: mujoco.mj_forwardSkip / mj_integratePos
     slow = simulate(s, _ProbeLaw(s, face=False), **kw)
     assert len(fast["t"]) == len(slow["t"]) == 11
     for key in ("q", "v", "tau"):
@@ -377,7 +377,7 @@ def test_the_fallback_gives_the_compiled_results(tmp_path, monkeypatch, fresh_ch
     )  # fmt: skip
     with pytest.warns(RuntimeWarning, match="mj_fwdPosition"):
         slow, compiled = run()
-    assert not compiled and mjc.table() is None and sim_batch._ONE_STAGE is None
+    assert not compiled and mjc.table() is None and sim_batch._STAGES is None
     for key in ("Mdot", "face"):
         assert np.array_equal(fast[key], slow[key]), key
     for key in ("rates", "constrained"):  # compiled EQV algebra vs numpy's: tests/test_dynamics, test_constraints

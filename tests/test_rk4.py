@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from eqv import rk4
-from eqv.lie import rk_final
+from eqv import mjc, rk4
+from eqv.sim import kernel
+from eqv.system import System
 
 
 def test_linear_ode_gives_the_rk4_polynomial() -> None:
@@ -38,16 +39,26 @@ def test_time_dependent_rate_sees_the_stage_nodes() -> None:
     assert abs(y1 - simpson) <= 1e-15
 
 
-def test_compiled_plant_combination_is_the_tableau() -> None:
-    """eqv.lie.rk_final (the MuJoCo plant's step, compiled) combines hinge-joint stages with rk4.B bit for bit."""
+def test_compiled_plant_stage_is_the_tableau() -> None:
+    """eqv.sim.kernel's compiled stage (the MuJoCo plant's one compiled RK4, mj_integratePos through ctypes)
+    on a hinge chain: each stage's state and the step's end are eqv.rk4's A and B combinations, bit for bit."""
+    stages = kernel.stage_kernels()
+    assert stages is not None
+    step = stages[0]
+    m = System("three_link").model
     rng = np.random.default_rng(0)
-    k, n = 3, 4
-    q0, v0 = rng.standard_normal((k, n)), rng.standard_normal((k, n))
-    c1, c2, v3 = (rng.standard_normal((k, n)) for _ in range(3))
-    F = [rng.standard_normal((k, n)) for _ in range(4)]
-    h = np.full(k, 0.01)
-    lin = np.array([np.arange(n), np.arange(n)], dtype=np.int64)
-    quat = np.zeros((2, 0), dtype=np.int64)
-    qn, vn = rk_final(q0, v0, c1, c2, v3, np.zeros((k, n)), *F, h, lin, quat)
-    assert np.array_equal(vn, v0 + rk4.combine(rk4.B, F) * h[:, None])
-    assert np.array_equal(qn, q0 + rk4.combine(rk4.B, [v0, c1, c2, v3]) * h[:, None])
+    n, h = m.nv, 0.01
+    q0, v0 = rng.standard_normal(n), rng.standard_normal(n)
+    F = [rng.standard_normal(n) for _ in range(4)]
+    W = np.zeros((11, n))
+    W[0], W[1] = q0, v0
+    qpos, qvel = q0.copy(), v0.copy()
+    vs = [v0]
+    for i in range(4):
+        step(i, W, qpos, qvel, F[i].copy(), h, mjc.model_pointer(m), np.zeros(0, dtype=np.int64))
+        if i < 3:
+            assert np.array_equal(qvel, v0 + (rk4.A_SUB[i] * F[i]) * h)
+            assert np.array_equal(qpos, q0 + (rk4.A_SUB[i] * vs[-1]) * h)
+            vs.append(qvel.copy())
+    assert np.array_equal(qvel, v0 + rk4.combine(rk4.B, F) * h)
+    assert np.array_equal(qpos, q0 + rk4.combine(rk4.B, vs) * h)

@@ -41,7 +41,8 @@ The package, one module per concept (each imports only the ones above it):
   :class:`MujocoPlant` (``engine="callback"``).
 - :mod:`eqv.sim.engines`: MuJoCo evaluations on one ``MjData`` or a ``mujoco.batch.Batch``,
   :class:`StageData`, dense M, the joint layout.
-- :mod:`eqv.sim.kernel`: MuJoCo 4's RK4 tableau and the compiled single-run stage kernel (ctypes, numba).
+- :mod:`eqv.sim.kernel`: the compiled RK4 stage of the MuJoCo plant (one run or the rows of a batch; ctypes, numba)
+  and the steps of many runs with a law's compiled variant.
 - :mod:`eqv.sim.batch_law`: the law interface: :class:`Law` ``law(t, s)`` of the runs' :class:`State`
   (every law's shape), and its adapters to the plant (plain functions ``(t, q, v)`` of one run too).
 - :mod:`eqv.sim.batch`: :class:`BatchPlant` (the hand-written RK4, B runs) and its single-run path.
@@ -52,7 +53,7 @@ The package, one module per concept (each imports only the ones above it):
 
 The public names are imported here (``from eqv.sim import simulate, Trajectory, STOP, ...``); the
 private helpers live in their modules only. A module attribute that is read at call time must be
-changed where it is read: ``eqv.sim.loop.MEMORY_BUDGET``, ``eqv.sim.batch._ONE_STAGE`` (the
+changed where it is read: ``eqv.sim.loop.MEMORY_BUDGET``, ``eqv.sim.batch._STAGES`` (the
 compiled stage kernel, built on first use).
 """
 

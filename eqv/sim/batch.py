@@ -13,16 +13,16 @@ import numpy as np
 
 from eqv import mjc, rk4
 from eqv.errors import InputError, SimulationError
-from eqv.lie import rk_correct, rk_final, rk_plain_stage, rk_stage
+from eqv.lie import rk_correct
 from eqv.sim.batch_law import State, _new_state, _OneStateLaw, _ScalarLaws, _StateLaws
 from eqv.sim.engines import StageData, _BatchEngine, _DataEngine, _Layout
 from eqv.sim.kernel import (
     READS_DYNAMICS,
     READS_M,
     READS_NOTHING,
-    _one_stage_kernel,
     forces_kernel,
     fused_batch_kernel,
+    stage_kernels,
 )
 from eqv.sim.plants import checked_force, finite_sum
 from eqv.sim.switching import DISCONTINUITY_TOL, _is_switched, _step_across
@@ -31,7 +31,7 @@ from eqv.system import System
 _NO_ROWS = np.zeros((0, 0))
 _ONE_ID = np.zeros(1, dtype=np.int64)  # the ids of a single run
 
-_ONE_STAGE: Any = "unset"
+_STAGES: Any = "unset"  # eqv.sim.kernel.stage_kernels(), on first use
 
 
 class _OneRun:
@@ -166,55 +166,38 @@ class _OneRun:
             m.opt.timestep = self.plant.dt
         self.q0, self.v0 = self.qpos.copy(), self.qvel.copy()
 
-    def _advance_plain(self, t0: float, h: float) -> None:
-        """The step of a hinge/slide model: the stage arithmetic in one compiled call per stage
-        (:func:`eqv.lie.rk_plain_stage`), reading qacc and writing qpos/qvel of the MjData in place."""
+    def _advance_compiled(self, stages: Any, t0: float, h: float) -> None:
+        """The step with each stage's arithmetic in one compiled call (:func:`eqv.sim.kernel.stage_kernels`,
+        the MuJoCo plant's one compiled RK4), the forward by ``mj_forwardSkip`` and the law between (a
+        law with a compiled variant is stepped whole by :class:`_CompiledRuns` instead)."""
         W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
-        m, d, evaluate, fwd = self.m, self.d, self.evaluate, mujoco.mj_forwardSkip
+        m, d, evaluate, fwd, step = self.m, self.d, self.evaluate, mujoco.mj_forwardSkip, stages[0]
         W[0, : self.nq] = qpos[:] = self.q0
         W[1, : self.nv] = qvel[:] = self.v0
-        every = self.law is not None and not self.hold
-        _, n1, n2, n3 = rk4.C
-        for i, t in ((1, t0), (2, t0 + n1 * h), (3, t0 + n2 * h), (4, t0 + n3 * h)):
-            if i == 1 or every:
-                evaluate(t, qpos.copy(), qvel.copy())
-            fwd(m, d, 0, 1)
-            rk_plain_stage(i, W, qpos, qvel, qacc, h)
-        self.q0, self.v0 = qpos.copy(), qvel.copy()
-
-    def _advance_fused(self, kern: Any, t0: float, h: float) -> None:
-        """The step with each stage's arithmetic and MuJoCo calls in one compiled call, the law between
-        (a law with a compiled face is stepped whole by :class:`_CompiledRuns` instead)."""
-        W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
-        W[0, : self.nq] = self.q0
-        W[1, : self.nv] = self.v0
-        qpos[:] = self.q0
-        qvel[:] = self.v0
-        hold = self.hold
         if self._pointers is None:
             self._pointers = (mjc.model_pointer(self.m), mjc.data_pointer(self.d))
-        (m, d), quat = self._pointers, self.quat_dofs
-        hh = t0 + rk4.C[1] * h
-        for i, t in ((0, t0), (1, hh), (2, hh), (3, t0 + h)):
-            if i == 0 or not hold:
-                self.evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
-            kern(i, W, qpos, qvel, qacc, h, m, d, quat)
+        mp, quat = self._pointers[0], self.quat_dofs
+        every = not self.hold
+        _, n1, n2, n3 = rk4.C
+        for i, t in ((0, t0), (1, t0 + n1 * h), (2, t0 + n2 * h), (3, t0 + n3 * h)):
+            if i == 0 or every:
+                evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
+            fwd(m, d, 0, 1)
+            step(i, W, qpos, qvel, qacc, h, mp, quat)
         if self.plant._warm:
-            self.d.qacc_warmstart[:] = W[5, : self.nv]
+            d.qacc_warmstart[:] = W[5, : self.nv]
         self.q0, self.v0 = qpos.copy(), qvel.copy()
 
     def advance(self, t0: float, h: float) -> None:
         """One MuJoCo 4 RK4 step (mj_RungeKutta with rkCorrectVel) of length h from the current state."""
         if self.law is None:  # nothing to evaluate at the stages: MuJoCo's own RK4 is the same step
             return self._advance_free(h)
-        if self.plain and not self.plant._warm:
-            return self._advance_plain(t0, h)
-        global _ONE_STAGE
-        if isinstance(_ONE_STAGE, str):
-            _ONE_STAGE = _one_stage_kernel()
-        if _ONE_STAGE is not None and not self.plain:
-            return self._advance_fused(_ONE_STAGE, t0, h)
-        q0, v0 = self.q0, self.v0
+        global _STAGES
+        if isinstance(_STAGES, str):
+            _STAGES = stage_kernels()
+        if _STAGES is not None:
+            return self._advance_compiled(_STAGES, t0, h)
+        q0, v0 = self.q0, self.v0  # the numpy reference of the compiled stages
         integrate, correct, accel = self.integrate, self.correct, self.accel
         (a1, a2, a3), (_, n1, n2, n3), (b0, b1, b2, b3) = rk4.A_SUB, rk4.C, rk4.B  # the one tableau
         F0 = accel(t0, q0, v0, True)
@@ -472,6 +455,8 @@ class BatchPlant:
             self._scalar = None if law is None else law.laws[0]
             self._one = _OneRun(self, self._scalar)
         self._warm = _may_constrain(self.model)
+        self._mp: int | None = None  # the model's address for the compiled stages, on first use
+        self._quat_dofs = np.array([va for _, va in self.layout.quats], dtype=np.int64)
         self._compiled = None if compiled is None else _CompiledRuns(self, *compiled, threads)
 
     # -------------------------------------------------------------- one law evaluation and one forward
@@ -534,24 +519,72 @@ class BatchPlant:
         """One MuJoCo 4 RK4 step of length h (float, or (k,) per run) of the runs ids from (q0, v0) at t0.
 
         The stages of ``mj_RungeKutta``: X_i = X_0 '+' h sum_j A_ij X_j, stage velocities corrected by
-        ``rkCorrectVel`` before they enter the position sums, then the B-weighted combination
-        (:func:`eqv.lie.rk_stage`, :func:`eqv.lie.rk_final`).
+        ``rkCorrectVel`` before they enter the position sums, then the B-weighted combination: each
+        stage's arithmetic for every run in one compiled call (:func:`eqv.sim.kernel.stage_kernels`, the
+        arithmetic of a run stepped alone, so a run of a batch is the run alone bit for bit), or the
+        numpy reference (:meth:`_rk4_reference`) without the compiled stages.
         """
-        lay = self.layout
+        global _STAGES
+        if isinstance(_STAGES, str):
+            _STAGES = stage_kernels()
         k = len(ids)
         hr = self._dts[:k] if not isinstance(h, np.ndarray) else h
         t0 = t0 + self._zeros_t[:k]
-        (a1, a2, a3), (_, n1, n2, n3) = rk4.A_SUB, rk4.C  # the one tableau
-        F0 = self._accel(ids, full, t0, q0, v0, first=True)
-        c0, dv1, q1, v1 = rk_stage(q0, v0, v0, _NO_ROWS, F0, a1, hr, lay.lin, lay.quat)
-        F1 = self._accel(ids, full, t0 + n1 * hr, q1, v1)
-        c1, dv2, q2, v2 = rk_stage(q0, v0, v1, dv1, F1, a2, hr, lay.lin, lay.quat)
-        F2 = self._accel(ids, full, t0 + n2 * hr, q2, v2)
-        c2, dv3, q3, v3 = rk_stage(q0, v0, v2, dv2, F2, a3, hr, lay.lin, lay.quat)
-        F3 = self._accel(ids, full, t0 + n3 * hr, q3, v3)
+        if _STAGES is None:
+            return self._rk4_reference(ids, full, q0, v0, t0, hr)
+        rows = _STAGES[1]
+        if self._mp is None:
+            self._mp = mjc.model_pointer(self.model)  # mj_integratePos reads the joints: one for every run
+        nq, nv = self.nq, self.nv
+        W = np.zeros((k, 11, max(nq, nv)))
+        W[:, 0, :nq], W[:, 1, :nv] = q0, v0
+        Q, V = np.array(q0, dtype=float, order="C"), np.array(v0, dtype=float, order="C")
+        quat = self._quat_dofs
+        for i, c in enumerate(rk4.C):  # the one tableau
+            F = self._accel(ids, full, t0 + c * hr, Q.copy(), V.copy(), first=i == 0)
+            rows(
+                i, W, Q, V, np.ascontiguousarray(F, dtype=float), np.ascontiguousarray(hr, dtype=float), self._mp, quat
+            )
         if self._warm:  # MuJoCo 4 warm-starts the next step's constraint solve from the last stage
+            self.engine.warm(ids, full, W[:, 5, :nv])
+        return Q, V
+
+    def _rk4_reference(
+        self, ids: np.ndarray, full: bool, q0: np.ndarray, v0: np.ndarray, t0: np.ndarray, hr: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`rk4` in numpy (``mujoco.mj_integratePos`` per run): the arithmetic of
+        :meth:`_OneRun.advance`'s numpy reference on rows."""
+        m, quat = self.model, self._quat_dofs
+        (a1, a2, a3), (_, n1, n2, n3), (b0, b1, b2, b3) = rk4.A_SUB, rk4.C, rk4.B  # the one tableau
+        h = hr[:, None]
+
+        def integrate(q: np.ndarray, dv: np.ndarray) -> np.ndarray:
+            out = np.array(q, dtype=float)
+            for r in range(len(out)):
+                mujoco.mj_integratePos(m, out[r], dv[r], float(hr[r]))
+            return out
+
+        def correct(v: np.ndarray, dv: np.ndarray) -> np.ndarray:
+            if not quat.size:
+                return v
+            return np.stack([rk_correct(v[r], dv[r], float(hr[r]), quat) for r in range(len(v))])
+
+        F0 = self._accel(ids, full, t0, q0, v0, first=True)
+        dv = a1 * v0
+        v1 = v0 + (a1 * F0) * h
+        F1 = self._accel(ids, full, t0 + n1 * hr, integrate(q0, dv), v1)
+        c1 = correct(v1, dv)
+        dv = a2 * c1
+        v2 = v0 + (a2 * F1) * h
+        F2 = self._accel(ids, full, t0 + n2 * hr, integrate(q0, dv), v2)
+        c2 = correct(v2, dv)
+        dv = a3 * c2
+        v3 = v0 + (a3 * F2) * h
+        F3 = self._accel(ids, full, t0 + n3 * hr, integrate(q0, dv), v3)
+        c3 = correct(v3, dv)
+        if self._warm:
             self.engine.warm(ids, full, F3)
-        return rk_final(q0, v0, c1, c2, v3, dv3, F0, F1, F2, F3, hr, lay.lin, lay.quat)
+        return integrate(q0, v0 * b0 + c1 * b1 + c2 * b2 + c3 * b3), v0 + (F0 * b0 + F1 * b1 + F2 * b2 + F3 * b3) * h
 
     @property
     def multi_step(self) -> bool:

@@ -1,6 +1,8 @@
-"""Compiled stepping: MuJoCo 4's RK4 stage on one MjData with libmujoco's ``mj_forwardSkip`` /
-``mj_integratePos`` through ctypes (:mod:`eqv.mjc`; used by :class:`eqv.sim.batch._OneRun`), and the
-steps of many runs with a law's batch face (:func:`fused_batch_kernel`, :func:`forces_kernel`).
+"""Compiled stepping: the one compiled implementation of MuJoCo 4's RK4 for the MuJoCo plant, the stage
+arithmetic :func:`_stage_step_py` with libmujoco's ``mj_integratePos`` through ctypes (:mod:`eqv.mjc`),
+called for a single run and for the rows of a batch (:func:`stage_kernels`, used by
+:mod:`eqv.sim.batch`), and with ``mj_forwardSkip`` before it in the steps of many runs with a law's
+compiled variant (:func:`fused_batch_kernel`, :func:`forces_kernel`).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def _correct_one(out: np.ndarray, v: np.ndarray, dv: np.ndarray, va: int, h: flo
         out[va + j] = o[0, va + j]
 
 
-def _stage_py(
+def _stage_step_py(
     i: int,
     W: np.ndarray,
     qpos: np.ndarray,
@@ -47,21 +49,22 @@ def _stage_py(
     qacc: np.ndarray,
     h: float,
     m: int,
-    d: int,
     quat_dofs: np.ndarray,
-    fwd: int,
     ipos: int,
-    skip: int = 0,
 ) -> None:
-    """Stage i of MuJoCo 4's RK4 on one MjData (addresses m, d): ``fwd`` = libmujoco's
-    ``mj_forwardSkip`` (its address, as ``ipos``) evaluates F_i (the law's force already in qfrc_applied; ``skip`` = mjSTAGE_POS
-    when the position stage was just computed for the law), then the stage arithmetic of
-    :meth:`_OneRun.advance` and ``ipos`` = ``mj_integratePos`` place the next stage."""
-    # W rows: 0 q0, 1 v0, 2-5 F0..F3, 6-8 corrected stage velocities c1..c3, 9 the position
-    # increment rate dX of the next stage (or of the step), 10 the stage velocity
+    """Stage i (0..3) of MuJoCo 4's RK4 once F_i is in ``qacc``: the one compiled implementation of the
+    MuJoCo plant's RK4 (every compiled path, single runs and batches, calls it). F_i is stored, the stage
+    velocity just evaluated is corrected (``rkCorrectVel``, :func:`eqv.lie.rk_correct`'s arithmetic), and
+    the next stage's state (i < 3), or the step's end (i = 3, the B weights and ``mj_advance``), is
+    written into ``qpos`` / ``qvel``, positions by libmujoco's ``mj_integratePos`` (address ``ipos``,
+    model address ``m``). The arithmetic is :meth:`eqv.sim.batch._OneRun.advance`'s (the numpy reference).
+
+    ``W`` rows: 0 q0, 1 v0, 2-5 F0..F3, 6-8 the corrected stage velocities c1..c3, 9 the position
+    increment rate dX of the next stage (or of the step), 10 the stage velocity; at i = 3 rows 0-1 become
+    the step's end state.
+    """
     b0, b1, b2, b3 = _RK4_B  # eqv.rk4's weights (compile-time constants)
     nq, nv = qpos.shape[0], qvel.shape[0]
-    mjc.call_ppii(fwd, m, d, skip, 1)  # F_i at the stage state, the law's force already in qfrc_applied
     for j in range(nv):
         W[2 + i, j] = qacc[j]
     if i > 0:  # rkCorrectVel of the stage velocity just evaluated
@@ -91,25 +94,57 @@ def _stage_py(
             W[0, j] = qpos[j]
 
 
+def _stage_py(
+    i: int,
+    W: np.ndarray,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    qacc: np.ndarray,
+    h: float,
+    m: int,
+    d: int,
+    quat_dofs: np.ndarray,
+    fwd: int,
+    ipos: int,
+    skip: int = 0,
+) -> None:
+    """Stage i of MuJoCo 4's RK4 on one MjData (addresses m, d): ``fwd`` = libmujoco's ``mj_forwardSkip``
+    (its address, as ``ipos``) evaluates F_i (the law's force already in qfrc_applied; ``skip`` =
+    mjSTAGE_POS when the position stage was just computed for the law), then :func:`_stage_step_py`."""
+    mjc.call_ppii(fwd, m, d, skip, 1)  # F_i at the stage state, the law's force already in qfrc_applied
+    _stage_step(i, W, qpos, qvel, qacc, h, m, quat_dofs, ipos)
+
+
+def _rows_stage_py(
+    i: int, W: np.ndarray, Q: np.ndarray, V: np.ndarray, F: np.ndarray, h: np.ndarray, m: int,
+    quat_dofs: np.ndarray, ipos: int,
+) -> None:  # fmt: skip
+    """:func:`_stage_step_py` of k runs (rows of W (k, 11, n), Q (k, nq), V (k, nv), F (k, nv), h (k,)),
+    for the batch engine's stages (:meth:`eqv.sim.batch.BatchPlant.rk4`): each run as it is stepped alone."""
+    for r in range(Q.shape[0]):
+        _stage_step(i, W[r], Q[r], V[r], F[r], h[r], m, quat_dofs, ipos)
+
+
 try:  # libmujoco's functions are arguments (typed by signature), so the kernels are cached on disk
     import numba as _numba
 
     _correct = _numba.njit(cache=True, inline="always")(_correct_one)
+    _stage_step: Any = _numba.njit(cache=True, nogil=True)(_stage_step_py)
     _stage: Any = _numba.njit(cache=True, nogil=True)(_stage_py)
+    _rows_stage: Any = _numba.njit(cache=True, nogil=True)(_rows_stage_py)
 except ImportError:  # pragma: no cover
     _numba = None  # type: ignore[assignment]
-    _stage = None
+    _stage = _stage_step = _rows_stage = None
 
 
-def _one_stage_kernel() -> Any:
-    """The compiled RK4 stage of :class:`_OneRun` for models with ball/free joints,
-    ``stage(i, W, qpos, qvel, qacc, h, m, d, quat_dofs)``: :func:`_stage_py` with libmujoco's
-    ``mj_forwardSkip`` / ``mj_integratePos`` (through ctypes, on this run's MjData), the law evaluated
-    in Python between the calls. None without numba or the C library (then the numpy stage is used)."""
-    c = _mujoco_functions(mjc.FORWARD_SKIP, mjc.INTEGRATE_POS)
+def stage_kernels() -> tuple[Any, Any] | None:
+    """The compiled stage arithmetic ``step(i, W, qpos, qvel, qacc, h, m, quat_dofs)`` of one run
+    (:func:`_stage_step_py`) and ``rows(i, W, Q, V, F, h, m, quat_dofs)`` of k runs, with libmujoco's
+    ``mj_integratePos``; None without numba or the C library (then the numpy reference is used)."""
+    c = _mujoco_functions(mjc.INTEGRATE_POS)
     if _numba is None or c is None:  # pragma: no cover
         return None
-    return functools.partial(_stage, fwd=c[0], ipos=c[1])
+    return functools.partial(_stage_step, ipos=c[0]), functools.partial(_rows_stage, ipos=c[0])
 
 
 # ----------------------------------------------------------------------------- a law's batch face
