@@ -47,6 +47,13 @@ TOLERANCES = {
 }
 
 
+#: Most random states a check may take (each costs a few milliseconds to tens of milliseconds, growing
+#: with nv^3: up to about an hour at the cap); a larger check is several with other --seed values.
+MAX_STATES = 100_000
+#: Checks of at least this many states show a progress bar (on a terminal).
+PROGRESS_FROM = 200
+
+
 def configure_parser(p: argparse.ArgumentParser) -> None:
     """Add ``MODEL`` and the options (tolerance defaults shown in --help)."""
     p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
@@ -157,14 +164,31 @@ def run_checks(
     return check_model(model, states=states, seed=seed, traj_time=traj_time, traj_dt=traj_dt)["figures"]
 
 
+def _check_states(states: Any) -> None:
+    if isinstance(states, bool) or not isinstance(states, (int, np.integer)) or not 1 <= states <= MAX_STATES:
+        raise InputError(
+            f"--states must be an integer from 1 to {MAX_STATES:,} (a larger check is several runs with other "
+            f"--seed values), got {states}"
+        )
+
+
 def check_model(
-    model: mujoco.MjModel, *, states: int = 20, seed: int = 0, traj_time: float = 1.0, traj_dt: float = 1e-3
+    model: mujoco.MjModel,
+    *,
+    states: int = 20,
+    seed: int = 0,
+    traj_time: float = 1.0,
+    traj_dt: float = 1e-3,
+    progress: bool = False,
 ) -> dict[str, Any]:
-    """The figures and the trajectory details (:func:`trajectory_comparison`); a JSON-able dict."""
+    """The figures and the trajectory details (:func:`trajectory_comparison`); a JSON-able dict.
+
+    ``states`` is at most :data:`MAX_STATES`; ``progress`` shows a bar over the states (from
+    :data:`PROGRESS_FROM` of them).
+    """
     if model.nv == 0:
         raise InputError("the model has no degrees of freedom (nv = 0); nothing to check")
-    if states < 1:
-        raise InputError(f"--states must be a positive integer, got {states}")
+    _check_states(states)
     if not (traj_time > 0 and traj_dt > 0):
         raise InputError("--traj-time and --traj-dt must be positive")
     rng = np.random.default_rng(seed)
@@ -172,7 +196,9 @@ def check_model(
     m = mech.model
     dref = mujoco.MjData(m)
     worst = {k: 0.0 for k in TOLERANCES}
-    for _ in range(states):
+    from tqdm import tqdm
+
+    for _ in tqdm(range(states), desc="states", unit="state", disable=not progress or states < PROGRESS_FROM):
         q, v = random_state(m, rng)
         tau = rng.normal(size=m.nv)
         ctrl = rng.uniform(-1, 1, m.nu)
@@ -308,14 +334,17 @@ def format_table(name: str, worst: dict[str, float], tol: dict[str, float], traj
 
 def run(args: argparse.Namespace) -> int:
     """Run the check; print the table or JSON; exit code 0 if every figure is within tolerance, else 1."""
-    if args.states < 1:
-        raise InputError(f"--states must be a positive integer, got {args.states}")
+    _check_states(args.states)
     if args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer, got {args.seed}")
     for opt in ("traj_time", "traj_dt"):
         v = getattr(args, opt)
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"--{opt.replace('_', '-')} must be a positive number of seconds, got {v}")
+    tol = {k: float(getattr(args, f"tol_{k}")) for k in TOLERANCES}
+    for k, v in tol.items():
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"--tol-{k.replace('_', '-')} must be a non-negative finite number, got {v}")
     model = _load(args.model)
     if model.nv == 0:
         msg = "the model has no degrees of freedom (nv = 0); nothing to check"
@@ -324,9 +353,15 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(f"eqv check {args.model}: {msg}")
         return 0
-    report = check_model(model, states=args.states, seed=args.seed, traj_time=args.traj_time, traj_dt=args.traj_dt)
+    report = check_model(
+        model,
+        states=args.states,
+        seed=args.seed,
+        traj_time=args.traj_time,
+        traj_dt=args.traj_dt,
+        progress=not args.json and sys.stderr.isatty(),
+    )
     worst, traj = report["figures"], report["trajectory"]
-    tol = {k: float(getattr(args, f"tol_{k}")) for k in TOLERANCES}
     passed = {k: bool(worst[k] <= tol[k]) for k in worst}
     if args.json:
         print(

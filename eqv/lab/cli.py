@@ -46,10 +46,18 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_count(value: int | None, option: str, what: str, *, minimum: int = 1) -> None:
+    """A count option (``--workers``, ``--samples``, ``--seed``): an integer at least ``minimum`` (when given)."""
+    if value is not None and value < minimum:
+        kind = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        raise InputError(f"{option} must be {kind} ({what}), got {value}")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from eqv.lab.runner import run_study
     from eqv.lab.studies import get, load_all
 
+    _check_count(args.workers, "--workers", "worker processes; 1 runs the studies in this process")
     names = sorted(load_all()) if args.names == ["all"] else list(args.names)
     for n in names:
         get(n)  # unknown names fail before anything runs
@@ -172,8 +180,11 @@ def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: st
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from eqv.lab import sweep
+    from eqv.lab import schema, sweep
 
+    _check_count(args.workers, "--workers", "local worker processes")
+    _check_count(args.samples, "--samples", "draws per grid point")
+    _check_count(args.seed, "--seed", "the seed of the draws", minimum=0)
     if args.spec:
         spec = sweep.SweepSpec.from_file(_spec_path(args.spec))
         if args.study and args.study != spec.study:
@@ -186,15 +197,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         grid = {}
         for k, v in sweep.parse_assignments(args.grid or [], "--grid").items():
             try:
-                grid[k] = json.loads(v)
-            except json.JSONDecodeError:
-                raise InputError(f"--grid {k}: {v!r} is not a JSON list") from None
+                grid[k] = schema.loads(v, f"--grid {k}")
+            except InputError:
+                raise InputError(f"--grid {k}: {v!r} is not a JSON list of values") from None
         fixed = {}
         for k, v in sweep.parse_assignments(args.set or [], "--set").items():
             try:
-                fixed[k] = json.loads(v)
-            except json.JSONDecodeError:
-                fixed[k] = v
+                fixed[k] = schema.loads(v, f"--set {k}")
+            except InputError:
+                fixed[k] = v  # a bare word: a string parameter's value (the schema checks it)
         rows = sweep.read_rows(args.rows_from) if args.rows_from else []
         spec = sweep.SweepSpec(
             study=args.study,

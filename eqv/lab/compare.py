@@ -19,7 +19,7 @@ import numpy as np
 from eqv.errors import InputError
 from eqv.lab.format import fmt as _fmt
 from eqv.lab.rundir import write_text_atomic
-from eqv.lab.sweep import read_table, rerun_command
+from eqv.lab.sweep import read_manifest, read_table, rerun_command
 
 
 def _f(x: Any) -> str:
@@ -78,7 +78,7 @@ def compare(
     d = Path(out_dir)
     table = read_table(d)
     rows = table.to_pylist()
-    meta = json.loads((d / "sweep.json").read_text()) if (d / "sweep.json").exists() else {}
+    meta = read_manifest(d / "sweep.json") if (d / "sweep.json").exists() else {}
     study = (meta.get("spec") or {}).get("study", "?")
     if not rows:
         raise InputError(f"{str(d)!r}: the sweep has no finished runs")

@@ -13,67 +13,8 @@ import numpy as np
 from eqv.errors import InputError, PartialRunError, RunInterrupted
 from eqv.lab.format import fmt as _fmt
 from eqv.lab.rundir import RunDirectory, describe_os_error, write_text_atomic
-from eqv.lab.studies.registry import Context, Study, StudyResult, get
-
-
-def parse_overrides(study: Study, assignments: Sequence[str]) -> dict[str, Any]:
-    """Parse ``KEY=VALUE`` strings against the study's parameters.
-
-    VALUE is JSON (``0.5``, ``[1, 2, 3]``, ``true``) or a bare word for string parameters. The key
-    must exist and the value must have the default's kind (number, list of the same length, ...).
-    """
-    params = dict(study.params)
-    for item in assignments:
-        if "=" not in item:
-            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
-        key, raw = item.split("=", 1)
-        key = key.strip()
-        if key not in params:
-            raise InputError(f"study {study.name!r} has no parameter {key!r}; expected one of: {', '.join(params)}")
-        default = params[key]
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            if isinstance(default, str):
-                value = raw
-            else:
-                raise InputError(
-                    f"--set {key}: {raw!r} is not a valid value; expected JSON like {json.dumps(default)}"
-                ) from None
-        params[key] = _coerce(key, value, default)
-    return params
-
-
-def _coerce(key: str, value: Any, default: Any) -> Any:
-    def bad() -> InputError:
-        return InputError(f"--set {key}: expected a value like {json.dumps(default)}, got {json.dumps(value)}")
-
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise bad()
-        return value
-    if isinstance(default, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise bad()
-        if isinstance(default, int) and not isinstance(value, int):
-            raise bad()
-        return value
-    if isinstance(default, list):
-        arr = np.asarray(value, dtype=object)
-        if arr.shape != np.asarray(default, dtype=object).shape:
-            raise bad()
-        try:
-            num = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise bad() from None
-        if not np.all(np.isfinite(num)):
-            raise bad()
-        return value
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise bad()
-        return value
-    return value
+from eqv.lab.schema import parse_overrides
+from eqv.lab.studies.registry import Context, StudyResult, get
 
 
 def _jsonable(x: Any) -> Any:
@@ -336,6 +277,8 @@ def describe_failure(exc: BaseException) -> tuple[str, int, bool]:
     from eqv.errors import ConvergenceError, SimulationError
     from eqv.lab.rundir import OutputError
 
+    if isinstance(exc, RunInterrupted) and exc.partial is None and str(exc):  # stopped before any run
+        return str(exc), 128 + (exc.signum or signal.SIGINT), False
     if isinstance(exc, RunInterrupted):
         name = signal.Signals(exc.signum).name if exc.signum else "a stop request"
         t = exc.partial.t[-1] if exc.partial is not None and len(exc.partial.t) else 0.0

@@ -28,7 +28,6 @@ import json
 import math
 import os
 import platform
-import re
 import signal
 import socket
 import subprocess
@@ -40,6 +39,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from eqv.errors import InputError, RunInterrupted
+from eqv.lab import schema
 from eqv.lab.rundir import DirectoryLock, OutputError, describe_os_error, write_text_atomic
 
 #: Columns every run row has, before the parameters (``p.<key>``) and metrics (``m.<path>``).
@@ -55,10 +55,9 @@ BASE_COLUMNS = (
     "claims_changed",
 )
 
-_DIST = re.compile(
-    r"^\s*(uniform|normal|loguniform|inertia)\s*\(\s*([^,]+)\s*,\s*([^)]+)\s*\)\s*$|"
-    r"^\s*(mrp_uniform|quat_uniform)\s*$"
-)
+#: Most runs a sweep may have. Its runs are expanded in memory before the first is submitted (about
+#: 2 kB and 15 us each for mrp-tumble here: 2 GB and 15 s at the cap); a larger study is several sweeps.
+MAX_RUNS = 1_000_000
 
 
 # ----------------------------------------------------------------------------- the spec
@@ -67,7 +66,8 @@ class SweepSpec:
     """A study and its parameter space (see the module docstring).
 
     ``rows`` are explicit parameter sets; ``grid`` their cartesian product; with ``random`` each grid
-    point (or each row, or the defaults) is repeated ``samples`` times with fresh draws.
+    point (or each row, or the defaults) is repeated ``samples`` times with fresh draws. ``source`` is
+    the spec file it was read from ('' for a spec built from the CLI's options), for messages only.
     """
 
     study: str
@@ -78,49 +78,38 @@ class SweepSpec:
     seed: int = 0
     rows: list[dict[str, Any]] = field(default_factory=list)
     chunk: int = 0  # runs per task; 0: chosen from the number of runs and workers
+    source: str = field(default="", compare=False, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The spec's fields (``source`` left out: the same spec read from another path is the same sweep)."""
+        out = asdict(self)
+        del out["source"]
+        return out
 
     @classmethod
     def from_file(cls, path: str | os.PathLike[str]) -> SweepSpec:
-        """A spec from a JSON file (keys as the dataclass fields; ``from`` names a rows file beside it)."""
+        """A spec from a JSON file (keys as the dataclass fields; ``from`` names a rows file beside it),
+        checked by :func:`eqv.lab.schema.check_spec_fields`: every error names the file and the key."""
         p = Path(path)
-        try:
-            doc = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"sweep spec {str(p)!r} does not exist") from None
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"sweep spec {str(p)!r} is not valid JSON: {exc}") from None
-        if not isinstance(doc, dict) or "study" not in doc:
-            raise InputError(f"sweep spec {str(p)!r} must be a JSON object with at least 'study'")
-        unknown = set(doc) - {
-            "study",
-            "fixed",
-            "grid",
-            "random",
-            "samples",
-            "seed",
-            "rows",
-            "chunk",
-            "from",
-            "description",
-            "question",
-        }
-        if unknown:
-            raise InputError(f"sweep spec {str(p)!r} has unknown keys {sorted(unknown)}")
+        doc = schema.load_file(p, "sweep spec")
+        if not isinstance(doc, dict):
+            raise InputError(
+                f"sweep spec {str(p)!r} must be a JSON object with at least 'study', got {type(doc).__name__}"
+            )
+        schema.check_spec_fields(doc, str(p))
         rows = list(doc.get("rows", []))
         if "from" in doc:
             rows += read_rows(p.parent / doc["from"])
         return cls(
             study=doc["study"],
-            fixed=dict(doc.get("fixed", {})),
-            grid=dict(doc.get("grid", {})),
-            random=dict(doc.get("random", {})),
-            samples=int(doc.get("samples", 1)),
-            seed=int(doc.get("seed", 0)),
+            fixed=doc.get("fixed", {}),
+            grid=doc.get("grid", {}),
+            random=doc.get("random", {}),
+            samples=doc.get("samples", 1),
+            seed=doc.get("seed", 0),
             rows=rows,
-            chunk=int(doc.get("chunk", 0)),
+            chunk=doc.get("chunk", 0),
+            source=str(p),
         )
 
 
@@ -132,7 +121,7 @@ def read_rows(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     suffix = p.suffix.lower()
     try:
         if suffix == ".json":
-            rows = json.loads(p.read_text())
+            rows = schema.load_file(p, "--from")
             if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
                 raise InputError(f"--from {str(p)!r}: expected a JSON list of objects")
             return rows
@@ -169,55 +158,38 @@ def parse_assignments(items: Sequence[str], option: str) -> dict[str, str]:
         if "=" not in item:
             raise InputError(f"{option} expects KEY=VALUE, got {item!r}")
         k, v = item.split("=", 1)
+        if k.strip() in out:
+            raise InputError(f"{option} {k.strip()} is given twice ({out[k.strip()]!r} and {v!r}); give it once")
         out[k.strip()] = v
     return out
 
 
-def _draw(dist: str, default: Any, rng: np.random.Generator, key: str) -> Any:
-    m = _DIST.match(dist)
-    if not m:
-        raise InputError(
-            f"--random {key}: {dist!r} is not a distribution; expected uniform(a, b), normal(mu, sigma), "
-            "loguniform(a, b), inertia(lo, hi), mrp_uniform or quat_uniform"
-        )
-    shape = np.shape(default)
-    if m.group(4):
+def _draw(dist: schema.Distribution, rng: np.random.Generator, key: str) -> Any:
+    """One draw of a checked distribution (:func:`eqv.lab.schema.parse_distribution`)."""
+    shape = dist.shape
+    if dist.name in ("mrp_uniform", "quat_uniform"):
         from scipy.spatial.transform import Rotation
 
         q = Rotation.random(random_state=rng).as_quat(scalar_first=True)
         q = q if q[0] >= 0 else -q  # the short set: |sigma| <= 1
-        value = q[1:] / (1.0 + q[0]) if m.group(4) == "mrp_uniform" else q
-        if np.shape(value) != shape:
-            raise InputError(f"--random {key}={dist}: the parameter has shape {shape}, the draw {np.shape(value)}")
+        value = q[1:] / (1.0 + q[0]) if dist.name == "mrp_uniform" else q
         return value.tolist()
-    name = m.group(1)
-    try:
-        a, b = float(m.group(2)), float(m.group(3))
-    except ValueError:
-        raise InputError(f"--random {key}: the arguments of {dist!r} must be numbers") from None
-    if name == "inertia":
+    a, b = dist.a, dist.b
+    if dist.name == "inertia":
         return _random_inertia(a, b, shape, rng, key)
-    if name in ("uniform", "loguniform") and not a < b:
-        raise InputError(f"--random {key}: {name}(a, b) needs a < b, got {dist!r}")
-    if name == "loguniform" and a <= 0:
-        raise InputError(f"--random {key}: loguniform(a, b) needs 0 < a, got {dist!r}")
-    if name == "normal" and b < 0:
-        raise InputError(f"--random {key}: normal(mu, sigma) needs sigma >= 0, got {dist!r}")
-    if name == "uniform":
+    if dist.name == "uniform":
         x = rng.uniform(a, b, size=shape)
-    elif name == "normal":
+    elif dist.name == "normal":
         x = rng.normal(a, b, size=shape)
     else:
         x = np.exp(rng.uniform(math.log(a), math.log(b), size=shape))
-    if isinstance(default, int) and not isinstance(default, bool):
+    if dist.integer:
         return int(round(float(x)))
     return x.tolist() if shape else float(x)
 
 
 def _random_inertia(lo: float, hi: float, shape: tuple[int, ...], rng: np.random.Generator, key: str) -> Any:
     """Principal moments uniform in [lo, hi] meeting the triangle inequality, randomly rotated."""
-    if not 0 < lo < hi:
-        raise InputError(f"--random {key}: inertia(lo, hi) needs 0 < lo < hi")
     for _ in range(1000):
         J = np.sort(rng.uniform(lo, hi, 3))
         if J[0] + J[1] >= J[2]:  # a rigid body's principal moments
@@ -226,10 +198,6 @@ def _random_inertia(lo: float, hi: float, shape: tuple[int, ...], rng: np.random
         raise InputError(f"--random {key}: no physical inertia found in [{lo}, {hi}]")
     if shape == (3,):
         return J.tolist()
-    if shape != (3, 3):
-        raise InputError(
-            f"--random {key}=inertia(...) needs a 3-vector or 3x3 parameter, the default has shape {shape}"
-        )
     from scipy.spatial.transform import Rotation
 
     R = Rotation.random(random_state=rng).as_matrix()
@@ -237,47 +205,96 @@ def _random_inertia(lo: float, hi: float, shape: tuple[int, ...], rng: np.random
     return (0.5 * (I + I.T)).tolist()
 
 
-def expand(spec: SweepSpec) -> list[dict[str, Any]]:
-    """The runs of ``spec``: ``[{"run_id", "seed", "params"}]`` with every parameter checked like ``--set``.
-
-    Unknown keys and bad values raise :class:`~eqv.errors.InputError` before anything runs.
-    """
-    from eqv.lab.runner import parse_overrides
-    from eqv.lab.studies import get
-
-    study = get(spec.study)
-    for opt, keys in (("--set", spec.fixed), ("--grid", spec.grid), ("--random", spec.random)):
-        for k in keys:
-            if k not in study.params:
-                raise InputError(
-                    f"{opt} {k}: study {study.name!r} has no parameter {k!r}; expected one of: "
-                    f"{', '.join(study.params)}"
-                )
-    for k, grid_values in spec.grid.items():
-        if not isinstance(grid_values, list) or not grid_values:
-            raise InputError(f"--grid {k}: expected a non-empty JSON list, got {grid_values!r}")
-    if spec.samples < 1:
-        raise InputError(f"--samples must be a positive integer, got {spec.samples}")
-    if spec.seed < 0:
-        raise InputError(f"--seed must be a non-negative integer, got {spec.seed}")
-    bases = spec.rows or [{}]
-    grid_keys = list(spec.grid)
-    points = [dict(zip(grid_keys, combo)) for combo in itertools.product(*(spec.grid[k] for k in grid_keys))]
+def count_runs(spec: SweepSpec) -> int:
+    """The number of runs of ``spec`` (rows times grid points times samples), without expanding them."""
     reps = spec.samples if spec.random else 1
-    seeds = np.random.SeedSequence(spec.seed).spawn(len(bases) * len(points) * reps)
+    return max(len(spec.rows), 1) * math.prod(len(v) for v in spec.grid.values()) * reps
+
+
+def expand(spec: SweepSpec, *, progress: bool = False) -> list[dict[str, Any]]:
+    """The runs of ``spec``: ``[{"run_id", "seed", "params", "set"}]``, every value checked by the schema.
+
+    The spec's fields, its keys (unknown, or both fixed and swept), every fixed, grid and row value,
+    the distributions and every draw are checked (:mod:`eqv.lab.schema`), and the study's requirements
+    for each run (``Study.check_params``), before anything runs: an :class:`~eqv.errors.InputError`
+    naming the spec file (or the CLI option) and the field. A spec of more than :data:`MAX_RUNS` runs
+    is refused before any is expanded; a stop request (SIGINT, SIGTERM) ends a long expansion with
+    :class:`~eqv.errors.RunInterrupted` (nothing has been written then).
+    """
+    from eqv.lab.studies import get
+    from eqv.sim import STOP
+
+    src = spec.source
+    schema.check_spec_fields(spec.as_dict(), src)
+    study = get(spec.study)
+    schema.check_conflicts(spec.fixed, spec.grid, spec.random, spec.rows, src)
+    name = schema.field_name
+    fixed = {k: schema.parameter(name(src, "fixed", k), study, k, v) for k, v in spec.fixed.items()}
+    grid = {
+        k: [schema.parameter(f"{name(src, 'grid', k)}[{i}]", study, k, v) for i, v in enumerate(values)]
+        for k, values in spec.grid.items()
+    }
+    for k in spec.random:
+        schema.parameter(name(src, "random", k), study, k, study.params.get(k))  # an unknown key
+    dists = {
+        k: schema.parse_distribution(name(src, "random", k), d, k, study.params[k]) for k, d in spec.random.items()
+    }
+    bases = [
+        {k: schema.parameter(f"{name(src, 'rows', i)}: {k}", study, k, v) for k, v in row.items()}
+        for i, row in enumerate(spec.rows)
+    ] or [{}]
+    total = count_runs(spec)
+    if total > MAX_RUNS:
+        sizes = " x ".join(
+            [
+                *(f"{len(v)} {k}" for k, v in spec.grid.items()),
+                *([f"{len(spec.rows)} rows"] if spec.rows else []),
+                *([f"{spec.samples} samples"] if spec.random else []),
+            ]
+        )
+        raise InputError(
+            f"the sweep would have {total:,} runs ({sizes}), more than the {MAX_RUNS:,} a sweep may have "
+            f"(its runs are expanded in memory first); lower --samples or the grid, or split it into several sweeps"
+        )
+    reps = spec.samples if spec.random else 1
+    keys = list(grid)
+    bar = None
+    if progress and total >= 20_000:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=f"expanding {spec.study}", unit="run", leave=False, mininterval=0.5)
     runs = []
-    for i, (base, point, rep) in enumerate(itertools.product(bases, points, range(reps))):
-        unknown = set(base) - set(study.params)
-        if unknown:
-            raise InputError(f"--from row {i}: study {study.name!r} has no parameters {sorted(unknown)}")
-        seed = int(seeds[i].generate_state(1)[0])
-        rng = np.random.default_rng(seed)
-        values: dict[str, Any] = {**base, **spec.fixed, **point}
-        for k, dist in spec.random.items():
-            values[k] = _draw(dist, study.params[k], rng, k)
-        params = parse_overrides(study, [f"{k}={json.dumps(v)}" for k, v in values.items()])
-        study.check_params(params)
-        runs.append({"run_id": i, "seed": seed, "params": params, "set": values})
+    try:
+        points = [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+        for i, (base, point, _) in enumerate(itertools.product(bases, points, range(reps))):
+            if i % 1024 == 0:
+                if STOP.is_set():
+                    raise RunInterrupted(
+                        f"interrupted by {signal.Signals(STOP.signum).name} while expanding the sweep's runs "
+                        f"({i:,} of {total:,}); nothing was run or written",
+                        None,
+                        STOP.signum,
+                    )
+                if bar is not None:
+                    bar.update(i - bar.n)
+            # SeedSequence(seed).spawn(n)[i], without making the n children first
+            seed = int(np.random.SeedSequence(spec.seed, spawn_key=(i,)).generate_state(1)[0])
+            values: dict[str, Any] = {**base, **fixed, **point}
+            if dists:
+                rng = np.random.default_rng(seed)
+                for k, dist in dists.items():
+                    values[k] = schema.parameter(f"{name(src, 'random', k)} (run {i})", study, k, _draw(dist, rng, k))
+            params = {**study.params, **values}
+            try:
+                study.check_params(params)
+            except InputError as exc:
+                shown = json.dumps(values, separators=(",", ":"))
+                shown = shown if len(shown) <= 160 else shown[:157] + "..."
+                raise InputError(f"{f'sweep spec {src!r}' if src else 'the sweep'}: run {i} {shown}: {exc}") from None
+            runs.append({"run_id": i, "seed": seed, "params": params, "set": values})
+    finally:
+        if bar is not None:
+            bar.close()
     return runs
 
 
@@ -549,7 +566,7 @@ def run(
     from eqv.lab.studies import get
     from eqv.sim import STOP
 
-    runs = expand(spec)
+    runs = expand(spec, progress=progress)
     d = Path(out_dir)
     try:
         d.mkdir(parents=True, exist_ok=True)
@@ -566,15 +583,19 @@ def run(
             "started": time.strftime("%Y-%m-%d %H:%M:%S"),
         }
         if meta_path.exists():
-            old = json.loads(meta_path.read_text())
+            old = read_manifest(meta_path)
             if not resume:
                 raise InputError(f"{str(d)!r} already holds a sweep; use --resume to finish it or choose another --out")
-            if old.get("spec") != spec.as_dict():
+            if old["spec"] != spec.as_dict():
                 raise InputError(f"--resume: the spec differs from the one in {str(meta_path)!r}")
-        elif resume and parts.exists():
-            raise InputError(f"--resume: {str(d)!r} has parts but no sweep.json")
+        elif (d / "runs.parquet").exists() or any(parts.glob("part-*.parquet")):
+            found = "runs.parquet" if (d / "runs.parquet").exists() else "parts/part-*.parquet"
+            raise InputError(
+                f"{str(d)!r} holds {found} but no sweep.json: not a sweep this command can "
+                f"{'resume' if resume else 'write into'} (its manifest is missing); choose another --out"
+            )
+        write_text_atomic(meta_path, json.dumps(doc, indent=2, default=str))  # the manifest first: it names the dir
         parts.mkdir(exist_ok=True)
-        write_text_atomic(meta_path, json.dumps(doc, indent=2, default=str))
         done = _done_ids(parts) if resume else set()
         todo = [r for r in runs if r["run_id"] not in done]
         if done:
@@ -612,6 +633,15 @@ def run(
         return table
     finally:
         lock.release()
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """A sweep's ``sweep.json``: a JSON object with its ``spec`` (an object); an unreadable or malformed
+    manifest is an :class:`~eqv.errors.InputError` naming the file."""
+    doc = schema.load_file(path, "the sweep manifest")
+    if not isinstance(doc, dict) or not isinstance(doc.get("spec"), dict):
+        raise InputError(f"the sweep manifest {str(path)!r} must be a JSON object with the sweep's 'spec'")
+    return doc
 
 
 def read_table_parts(parts: Path) -> Any:

@@ -13,6 +13,7 @@ from typing import Any, Callable, Sequence
 import mujoco
 import numpy as np
 
+from eqv import validate as V
 from eqv.errors import InputError, PartialRunError, RunInterrupted
 from eqv.sim.adaptive import _adaptive
 from eqv.sim.batch import BatchPlant
@@ -29,6 +30,8 @@ from eqv.sim.records import (
     _BatchRecorder,
     _body_names,
     _check_budget,
+    check_recording,
+    count,
 )
 from eqv.sim.stops import STOP, StopRequest
 from eqv.sim.switching import _step_across
@@ -38,8 +41,13 @@ SignalFn = Callable[[float, np.ndarray, np.ndarray, np.ndarray, Any], dict[str, 
 
 StopFn = Callable[[float, np.ndarray, np.ndarray], bool]
 
-#: Largest recording (bytes) a run may keep in memory; ``EQV_MEMORY_BUDGET`` (bytes) overrides it.
+#: Largest recording (bytes) a run may keep in memory; ``EQV_MEMORY_BUDGET`` (bytes) overrides it. Half
+#: the memory available when a run starts caps it too (:mod:`eqv.sim.records`).
 MEMORY_BUDGET = int(os.environ.get("EQV_MEMORY_BUDGET", 2 * 1024**3))
+
+#: Most steps a run may take: more is hours of computing even at a microsecond a step (and a t_final /
+#: dt of 1e302 would never end); refused up front naming t_final, dt and the count.
+MAX_STEPS = 10**10
 
 
 def _batched_states(system: System, n: int | None, q0: Any, v0: Any) -> tuple[int, np.ndarray, np.ndarray]:
@@ -99,11 +107,19 @@ def _mujoco_runs(
     engine: str,
 ) -> tuple[list[Trajectory], dict[int, tuple[int, BaseException]], BaseException | None]:
     dt = float(system.model.opt.timestep if dt is None else dt)
-    _validate(t_final, dt, record_every)
-    nsteps = int(round(t_final / dt))
-    if nsteps < 1:
-        raise InputError(f"t_final = {t_final!r} is shorter than one step dt = {dt!r}")
+    nsteps, n_records = _steps(t_final, dt, record_every)
     n, qs, vs = _batched_states(system, n, q0, v0)
+    budget = MEMORY_BUDGET if memory_budget is None else int(memory_budget)
+    floor = n * (8 * (system.nq + 2 * system.nv) + 56 * system.model.nbody) + 8  # t, q, v, tau, body poses
+    check_recording(
+        label if n == 1 else f"{label} (batch of {n})",
+        n_records,
+        floor,
+        budget,
+        run=_run_words(nsteps, t_final, dt, record_every),
+        floor=True,
+    )
+    _check_steps(nsteps, t_final, dt)
     if models is not None and len(models) != n:
         raise InputError(f"{len(models)} models given for {n} runs")
     law = _prepare_law(controller, n, system.nv, own_model=model_fields is None and models is None)
@@ -112,7 +128,6 @@ def _mujoco_runs(
     )
     plant.set_state(qs, vs)
     names = _body_names(plant.model)
-    n_records = nsteps // record_every + 1 + (1 if nsteps % record_every else 0)
     labels = [label] if n == 1 else [f"{label}[{i}]" for i in range(n)]
     by_run = _sinks_by_run(sinks, n)
     infos = [
@@ -126,7 +141,6 @@ def _mujoco_runs(
         )
         for i in range(n)
     ]
-    budget = MEMORY_BUDGET if memory_budget is None else int(memory_budget)
     recorder = _BatchRecorder(n, n_records, infos, by_run, budget)
     try:
         return _batch_loop(
@@ -252,13 +266,36 @@ def simulate_batch(
 
 
 # ----------------------------------------------------------------------------- the loop
-def _validate(t_final: float, dt: float, record_every: int) -> None:
+def _steps(t_final: float, dt: float, record_every: int) -> tuple[int, int]:
+    """(steps, recorded samples) of a run, checked: positive finite ``t_final`` and ``dt``, a positive
+    integer ``record_every``, at least one and at most :data:`MAX_STEPS` steps (messages name both
+    ``t_final`` and ``dt`` and the step count)."""
     if not (math.isfinite(dt) and dt > 0):
         raise InputError(f"dt must be a positive number, got {dt!r}")
     if not (math.isfinite(t_final) and t_final > 0):
         raise InputError(f"t_final must be a positive number, got {t_final!r}")
-    if not isinstance(record_every, (int, np.integer)) or record_every < 1:
+    if not isinstance(record_every, (int, np.integer)) or isinstance(record_every, bool) or record_every < 1:
         raise InputError(f"record_every must be a positive integer, got {record_every!r}")
+    ratio = t_final / dt
+    if not math.isfinite(ratio):
+        _check_steps(ratio, t_final, dt)
+    nsteps = int(round(ratio))
+    if nsteps < 1:
+        raise InputError(f"t_final = {t_final!r} is shorter than one step dt = {dt!r}")
+    return nsteps, nsteps // record_every + 1 + (1 if nsteps % record_every else 0)
+
+
+def _check_steps(nsteps: float, t_final: float, dt: float) -> None:
+    """Refuse a run of more than :data:`MAX_STEPS` steps (after its recording's size: that message says more)."""
+    if not nsteps <= MAX_STEPS:
+        raise InputError(
+            f"t_final = {t_final:g} s at dt = {dt:g} s is {nsteps:.3g} steps, more than the {MAX_STEPS:.0e} a run may "
+            f"take (hours even at a microsecond a step); raise dt or lower t_final"
+        )
+
+
+def _run_words(nsteps: int, t_final: float, dt: float, record_every: int) -> str:
+    return f"{count(nsteps)} steps of dt = {dt:g} s to t_final = {t_final:g} s, recorded every {record_every}"
 
 
 def _single_mujoco_run(system: System, controller: Any, *, label: str, **kw: Any) -> Trajectory:
@@ -416,7 +453,10 @@ def simulate(
             raise InputError("dt is required for an ODE model without a MuJoCo System")
         dt = float(sys_.model.opt.timestep)
     dt = float(dt)
-    _validate(t_final, dt, record_every)
+    nsteps, n_records = _steps(t_final, dt, record_every)
+    if method != "rk4":
+        V.positive(rtol, "rtol")
+        V.positive(atol, "atol")
     if method != "rk4" and is_mujoco:
         raise InputError("MuJoCo plants step with MuJoCo's RK4; adaptive methods are for ODE models")
     if is_mujoco:
@@ -440,15 +480,19 @@ def simulate(
             y0 = plant.initial(q0, v0)  # type: ignore[union-attr]
         p = ODEPlant(plant, np.asarray(q0, float), np.asarray(y0, float))  # type: ignore[arg-type]
         switched = p.law
-    nsteps = int(round(t_final / dt))
-    if nsteps < 1:
-        raise InputError(f"t_final = {t_final!r} is shorter than one step dt = {dt!r}")
     names = _body_names(p.model)
-    n_records = nsteps // record_every + 1 + (1 if nsteps % record_every else 0)
     info = RunInfo(label, p.model, names, dt, dt * record_every, n_records)
+    budget = MEMORY_BUDGET if memory_budget is None else int(memory_budget)
+    n_kept = n_records if method == "rk4" or t_eval is None else len(t_eval)
+    floor = 8 * (1 + p.q().size + 2 * p.v().size) + 56 * len(names)  # t, q, v, tau, body poses
+    if n_kept == n_records:
+        check_recording(label, n_kept, floor, budget, run=_run_words(nsteps, t_final, dt, record_every), floor=True)
+    else:
+        run = f"{count(n_kept)} times in t_eval"
+        check_recording(label, n_kept, floor, budget, run=run, floor=True, lower="record fewer times (t_eval)")
+    _check_steps(nsteps if method == "rk4" else 0, t_final, dt)
     recorder = Recorder(info, sinks)
     request = STOP if stop_request is None else stop_request
-    budget = MEMORY_BUDGET if memory_budget is None else int(memory_budget)
 
     def record(t: float, obs: Observation) -> bool:
         row: dict[str, Any] = {"q": obs.q, "v": obs.v, "tau": obs.tau}
@@ -465,7 +509,7 @@ def simulate(
             _check_budget(
                 row,
                 obs,
-                n_records if method == "rk4" else len(t_eval if t_eval is not None else ()) or n_records,
+                n_kept,
                 budget,
                 label,
             )

@@ -1,10 +1,21 @@
 """What a run records and hands on: :class:`Trajectory` (the one result type), the :class:`Sink`
 protocol with :class:`RunInfo` and :class:`Chunk`, the :class:`Recorder` of a single run and the
 preallocated recorder of a batch, and the memory-budget checks of both.
+
+The memory rule (:func:`check_recording`): a run's recording (all the runs of a batch together) may
+take at most the memory budget, which is the smaller of ``memory_budget`` (the argument of
+:func:`~eqv.sim.simulate`; default ``EQV_MEMORY_BUDGET`` bytes, else 2 GiB) and half the memory
+available when the run starts (``MemAvailable`` of ``/proc/meminfo``; where there is none, half the
+physical memory, ``os.sysconf``). A run is checked twice: before anything is allocated, from the
+samples it will record (``t_final``, ``dt``, ``record_every``) and a floor of a sample's size (its
+time, q, v, tau and body poses), and after its first recorded sample, from that sample's real size
+(the study's signals included). Either refusal is an :class:`~eqv.errors.InputError` with the
+estimate, the budget and how to lower the estimate.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
 
@@ -225,14 +236,8 @@ class _BatchRecorder:
         r = self._r
         if r == 0:
             per_row = sum(np.asarray(a, dtype=float).nbytes for a in row.values()) * self.n // max(len(ids), 1) + 8
-            need = per_row * self.n_records
-            if need > self.budget:
-                label = self.infos[0].label if self.n == 1 else f"{self.infos[0].label} (batch of {self.n})"
-                raise InputError(
-                    f"{label}: the recording would need {need / 1e9:.3g} GB ({self.n_records} rows of "
-                    f"{per_row / 1e3:.3g} kB) but the memory budget is {self.budget / 1e9:.3g} GB; lower t_final "
-                    f"or raise record_every (or set EQV_MEMORY_BUDGET in bytes)"
-                )
+            label = self.infos[0].label if self.n == 1 else f"{self.infos[0].label} (batch of {self.n})"
+            check_recording(label, self.n_records, per_row, self.budget)
             for k, a in row.items():
                 a = np.asarray(a, dtype=float)
                 self.arrays[k] = np.zeros((self.n_records, self.n, *a.shape[1:]))
@@ -290,13 +295,73 @@ def _body_names(model: mujoco.MjModel | None) -> tuple[str, ...]:
     return tuple(model.body(i).name or f"body{i}" for i in range(model.nbody))
 
 
+def count(n: int) -> str:
+    """A count for a message: ``30,001``; in powers of ten from 1e15 (``3e+302``)."""
+    return f"{n:,}" if n < 10**15 else f"{float(n):.3g}"
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now: ``MemAvailable`` of ``/proc/meminfo``, else the physical memory
+    (``os.sysconf``), else None (nothing known)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):  # pragma: no cover - not POSIX
+        return None
+
+
+#: Recordings up to this size (bytes) are within the budget without reading the available memory.
+_SMALL_RECORDING = 64 * 1024**2
+
+
+def effective_budget(budget: int) -> tuple[int, str]:
+    """The bytes a recording may take under the memory rule (module docstring), and how it was set."""
+    avail = available_memory()
+    if avail is not None and avail // 2 < budget:
+        return avail // 2, f"half the {avail / 1e9:.3g} GB of memory available"
+    return budget, "EQV_MEMORY_BUDGET or memory_budget"
+
+
+#: How a refused recording is made smaller (:func:`check_recording`), for a fixed-step run.
+LOWER_FIXED_STEP = "lower t_final, or raise dt or record_every"
+
+
+def check_recording(
+    label: str,
+    n_records: int,
+    per_row: int,
+    budget: int,
+    *,
+    run: str = "",
+    floor: bool = False,
+    lower: str = LOWER_FIXED_STEP,
+) -> None:
+    """Refuse a recording of ``n_records`` samples of ``per_row`` bytes (all runs) over the memory budget.
+
+    ``run`` says where the count comes from (steps, t_final, dt, record_every), ``lower`` how to make it
+    smaller; ``floor`` marks ``per_row`` as a lower bound (the check made before anything is allocated).
+    """
+    need = per_row * n_records
+    if need <= min(budget, _SMALL_RECORDING):  # the common case: no look at the system's memory
+        return
+    limit, why = effective_budget(budget)
+    if need <= limit:
+        return
+    at_least = "at least " if floor else ""
+    raise InputError(
+        f"{label}: the recording would need {at_least}{need / 1e9:.3g} GB ({count(n_records)} samples of {at_least}"
+        f"{per_row / 1e3:.3g} kB{'; ' + run if run else ''}) but the memory budget is {limit / 1e9:.3g} GB ({why}); "
+        f"{lower} (or set EQV_MEMORY_BUDGET in bytes)"
+    )
+
+
 def _check_budget(row: dict[str, Any], obs: Observation, n_records: int, budget: int, label: str) -> None:
     """Refuse a run whose recording would exceed ``budget`` bytes (estimated from its first row)."""
     per_row = sum(np.asarray(v, dtype=float).nbytes for v in row.values()) + obs.xpos.nbytes + obs.xquat.nbytes + 8
-    need = per_row * n_records
-    if need > budget:
-        raise InputError(
-            f"{label}: the recording would need {need / 1e9:.3g} GB ({n_records} rows of "
-            f"{per_row / 1e3:.3g} kB) but the memory budget is {budget / 1e9:.3g} GB; lower t_final "
-            f"or raise record_every (or set EQV_MEMORY_BUDGET in bytes)"
-        )
+    check_recording(label, n_records, per_row, budget)

@@ -17,7 +17,7 @@ import numpy as np
 from eqv import constraints as cs
 from eqv import dynamics as dy
 from eqv import eigenfactors as ef
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
 from eqv.metrics import energy_error_stats, local_minima, roughness
 from eqv.sim import Trajectory, simulate
 from eqv.system import System
@@ -538,11 +538,6 @@ register(
         params={"K": 0.2, "theta0_deg": [-90.0, -30.0, 0.0], "t_final": 20.0, "rtol": 1e-10, "samples": 4000},
         run=run_three_link_eigen,
         figures=FIGURES_THREE_LINK_EIGEN,
-        requires=lambda p: require(
-            int(p["samples"]) >= 10 and float(p["t_final"]) > 0,
-            f"samples = {p['samples']} and t_final = {p['t_final']} s: the near-miss count and the "
-            "tracking check need at least 10 recorded states of a positive-length run",
-        ),
     )
 )
 

@@ -1128,6 +1128,7 @@ register(
         run=run_rigid_body_euler,
         figures=FIGURES_EQV_RIGID_BODY_EULER,
         requires=later_window("late_from"),
+        param_kinds={"inertia": "matrix3"},  # every reading, definite or not: the study classifies them
     )
 )
 

@@ -8,6 +8,7 @@ writes ``results.json`` and ``trajectory.npz`` and prints the side-by-side table
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -191,6 +192,9 @@ class Study:
     cost : float
         About how many seconds a run takes on a 2-core laptop-class machine: only for scheduling
         parallel runs (``eqv run all`` starts the longest first); no result depends on it.
+    param_kinds : dict of str -> str
+        Kinds of parameters other than the schema's (:mod:`eqv.lab.schema`), e.g. ``{"inertia":
+        "matrix3"}``: any finite 3x3 matrix, for a study that classifies readings of an inertia itself.
     """
 
     name: str
@@ -204,13 +208,16 @@ class Study:
     run_batch: Callable[[list[dict[str, Any]], Context], list[StudyResult | Exception]] | None = None
     batch_over: tuple[str, ...] = ()
     cost: float = 5.0
+    param_kinds: dict[str, str] = field(default_factory=dict)
 
     def batch_key(self, params: dict[str, Any]) -> str:
         """Runs with equal keys can share one :attr:`run_batch` call (their other parameters agree)."""
         return json.dumps({k: v for k, v in params.items() if k not in self.batch_over}, sort_keys=True, default=str)
 
     def check_params(self, params: dict[str, Any]) -> None:
-        """Run :attr:`requires` on ``params`` (a no-op for a study without requirements)."""
+        """Check that a run with ``params`` records enough samples (:func:`check_sampling`), then run
+        :attr:`requires` (the study's own requirements)."""
+        check_sampling(params)
         if self.requires is not None:
             self.requires(params)
 
@@ -291,16 +298,56 @@ def require(condition: bool, message: str) -> None:
         raise InputError(message)
 
 
+#: Fewest samples a run may record (the initial and final states included). Every metric of a study is
+#: measured on the recorded samples: a peak, a decay fit, a count of switches or extrema; with fewer than
+#: this they would be computed (and their checks pass or fail) from a handful of points, e.g. two with
+#: ``record_every`` larger than the run. The studies' own requirements (``Study.requires``) ask for more
+#: where a metric needs it.
+MIN_SAMPLES = 10
+
+
+def recorded_samples(t_final: float, dt: float, record_every: int) -> int:
+    """Samples a fixed-step run records: every ``record_every``-th of ``round(t_final / dt)`` steps, and
+    the initial and final states (as :func:`eqv.sim.simulate` does)."""
+    steps = round(t_final / dt)
+    return steps // record_every + 1 + (1 if steps % record_every else 0)
+
+
+def check_sampling(params: dict[str, Any]) -> None:
+    """Refuse parameters with which a run would record fewer than :data:`MIN_SAMPLES` samples: a
+    fixed-step run (``t_final``, ``dt``, ``record_every``) or a run with ``samples`` / ``n_out``
+    recorded states; names the parameters, the count and how to raise it."""
+    if all(k in params for k in ("t_final", "dt", "record_every")):
+        tf, dt, rec = float(params["t_final"]), float(params["dt"]), int(params["record_every"])
+        if not (dt > 0 and rec > 0 and math.isfinite(tf / dt)):
+            return  # not a run at all: the simulation refuses it, naming t_final and dt
+        n = recorded_samples(tf, dt, rec)
+        if n < MIN_SAMPLES:
+            steps = round(tf / dt)
+            most = max(1, steps // (MIN_SAMPLES - 1))
+            raise InputError(
+                f"record_every = {rec} records {n} samples of a run of {steps} steps (t_final = {tf:g} s at dt = "
+                f"{dt:g} s); a run must record at least {MIN_SAMPLES} for its metrics: lower record_every to at "
+                f"most {most} or raise t_final"
+            )
+    for key in ("samples", "n_out"):
+        if key in params and int(params[key]) < MIN_SAMPLES:
+            raise InputError(
+                f"{key} = {params[key]}: a run must record at least {MIN_SAMPLES} samples for its metrics; raise {key}"
+            )
+
+
 def later_window(start_key: str, *, steps: int = 2) -> Callable[[dict[str, Any]], None]:
-    """A requirement: the run lasts past ``params[start_key]`` by at least ``steps`` steps ``dt`` (a fit or
-    a check over the late part of the run needs samples there)."""
+    """A requirement: the run lasts past ``params[start_key]`` by at least ``steps`` recorded samples
+    (``dt`` times ``record_every`` apart): a fit or a check over the late part of the run needs them."""
 
     def check(params: dict[str, Any]) -> None:
         t0, tf, dt = float(params[start_key]), float(params["t_final"]), float(params["dt"])
+        interval = dt * int(params.get("record_every", 1))
         require(
-            tf >= t0 + steps * dt,
-            f"{start_key} = {t0:g} s must end at least {steps} steps before t_final = "
-            f"{tf:g} s: the late-window metrics need samples there (lower {start_key} "
+            tf >= t0 + steps * interval,
+            f"{start_key} = {t0:g} s must end at least {steps} recorded samples ({steps * interval:g} s) before "
+            f"t_final = {tf:g} s: the late-window metrics need samples there (lower {start_key} "
             f"or raise t_final)",
         )
 
