@@ -568,6 +568,7 @@ def run(
 
     runs = expand(spec, progress=progress)
     d = Path(out_dir)
+    _recognise(d, spec, resume)  # before anything is written into d (the lock file included)
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -582,18 +583,7 @@ def run(
             "environment": environment(),
             "started": time.strftime("%Y-%m-%d %H:%M:%S"),
         }
-        if meta_path.exists():
-            old = read_manifest(meta_path)
-            if not resume:
-                raise InputError(f"{str(d)!r} already holds a sweep; use --resume to finish it or choose another --out")
-            if old["spec"] != spec.as_dict():
-                raise InputError(f"--resume: the spec differs from the one in {str(meta_path)!r}")
-        elif (d / "runs.parquet").exists() or any(parts.glob("part-*.parquet")):
-            found = "runs.parquet" if (d / "runs.parquet").exists() else "parts/part-*.parquet"
-            raise InputError(
-                f"{str(d)!r} holds {found} but no sweep.json: not a sweep this command can "
-                f"{'resume' if resume else 'write into'} (its manifest is missing); choose another --out"
-            )
+        _recognise(d, spec, resume)  # again under the lock: another sweep may have started meanwhile
         write_text_atomic(meta_path, json.dumps(doc, indent=2, default=str))  # the manifest first: it names the dir
         parts.mkdir(exist_ok=True)
         done = _done_ids(parts) if resume else set()
@@ -633,6 +623,24 @@ def run(
         return table
     finally:
         lock.release()
+
+
+def _recognise(d: Path, spec: SweepSpec, resume: bool) -> None:
+    """Refuse an output directory that is not this sweep's: one holding another sweep (unless resuming
+    the same spec), a malformed manifest, or a run table or parts without a manifest (``sweep.json``)."""
+    meta_path, parts = d / "sweep.json", d / "parts"
+    if meta_path.exists():
+        old = read_manifest(meta_path)
+        if not resume:
+            raise InputError(f"{str(d)!r} already holds a sweep; use --resume to finish it or choose another --out")
+        if old["spec"] != spec.as_dict():
+            raise InputError(f"--resume: the spec differs from the one in {str(meta_path)!r}")
+    elif (d / "runs.parquet").exists() or any(parts.glob("part-*.parquet")):
+        found = "runs.parquet" if (d / "runs.parquet").exists() else "parts/part-*.parquet"
+        raise InputError(
+            f"{str(d)!r} holds {found} but no sweep.json: not a sweep this command can "
+            f"{'resume' if resume else 'write into'} (its manifest is missing); choose another --out"
+        )
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
