@@ -18,7 +18,32 @@ Distributions of ``--random``: ``uniform(a, b)``, ``normal(mu, sigma)``, ``logun
 (vector parameters element-wise), ``mrp_uniform`` / ``quat_uniform`` (attitudes uniform on SO(3)
 as short-set MRPs or scalar-first quaternions), ``inertia(lo, hi)`` (a physical rigid-body inertia:
 principal moments in [lo, hi] meeting the triangle inequality, randomly rotated; a 3-vector
-parameter gets the principal moments only).
+parameter gets the principal moments only). Their arguments are finite numbers (``uniform(a, b)``
+and ``loguniform`` need a < b, ``loguniform`` and ``inertia`` 0 < a, ``normal`` sigma >= 0).
+
+A spec file is a JSON object::
+
+    {"study": "mrp-tumble",                     # required: a registered study
+     "fixed": {"t_final": 400.0},               # --set: values for every run
+     "grid": {"K": [5.0, 7.11]},                # --grid: non-empty lists, their cartesian product
+     "random": {"omega0": "uniform(-1, 1)"},    # --random: distributions, drawn per run
+     "samples": 100, "seed": 1,                 # draws per grid point (positive), their seed (>= 0)
+     "rows": [{"sigma0": [0.1, 0, 0]}],         # explicit parameter sets (objects)
+     "from": "rows.csv",                        # more rows, from a file beside the spec
+     "chunk": 0,                                # runs per task (>= 0; 0: chosen)
+     "description": "...", "question": "..."}
+
+Every spec, read from a file or built from the options, is checked by one schema
+(:mod:`eqv.lab.schema`) before anything runs or is written: unknown keys, a key given twice in one
+JSON object, NaN / Infinity, fields of the wrong type (``samples: 2.7``, ``chunk: -1``, ``grid`` as
+a list of pairs), a parameter both fixed and swept (or swept by two of grid, random and rows), a
+value that is not what the parameter takes (its default's kind and shape, its range: positive
+``dt``, ``t_final``, ``record_every``, ``rtol`` in (0, 1), ...) and a draw outside the parameter's range
+are refused, naming the file (or the option) and the field. So are a run that would record fewer
+than ``MIN_SAMPLES`` samples (:mod:`eqv.lab.studies.registry`) and a sweep of more than
+:data:`MAX_RUNS` runs, before any run is expanded; a long expansion answers SIGINT. An output
+directory is recognised by its manifest ``sweep.json`` before anything is written into it: a
+directory holding a run table or parts without one, or a malformed manifest, is refused.
 """
 
 from __future__ import annotations
@@ -56,7 +81,8 @@ BASE_COLUMNS = (
 )
 
 #: Most runs a sweep may have. Its runs are expanded in memory before the first is submitted (about
-#: 2 kB and 15 us each for mrp-tumble here: 2 GB and 15 s at the cap); a larger study is several sweeps.
+#: 2.5 kB and 40-80 us each for mrp-tumble on the 2-core development machine: 2.5 GB and about a minute at
+#: the cap, with a progress bar); a larger study is several sweeps.
 MAX_RUNS = 1_000_000
 
 

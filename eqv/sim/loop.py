@@ -402,9 +402,12 @@ def simulate(
         Checked after every step (default: the process-wide :data:`STOP`); when set, the run
         ends with :class:`~eqv.errors.RunInterrupted` carrying the partial trajectory.
     memory_budget : int, optional
-        Bytes the recording may take (default :data:`MEMORY_BUDGET`): after the first recorded row
-        the whole recording is estimated and a run that would exceed the budget is refused with
-        :class:`~eqv.errors.InputError` before any step is taken.
+        Bytes the recording may take (default :data:`MEMORY_BUDGET`; never more than half the memory
+        available, :mod:`eqv.sim.records`): before anything is allocated (from the samples to record
+        and a floor of their size) and again after the first recorded row (from its real size) the
+        whole recording is estimated, and a run that would exceed the budget is refused with
+        :class:`~eqv.errors.InputError` naming the estimate and what to lower, before any step is
+        taken. A run of more than :data:`MAX_STEPS` steps is refused the same way.
     method : str
         ``"rk4"`` (fixed step) or a ``solve_ivp`` method (``"DOP853"``, ``"RK45"``, ...) for ODE models;
         the adaptive path records at ``t_eval`` (default every ``record_every * dt``) with ``rtol``,
