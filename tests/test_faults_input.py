@@ -228,7 +228,7 @@ def test_duplicate_keys_nan_and_bad_json_in_a_spec_are_refused(tmp_path, capsys,
         (["--random", "K=uniform(0,inf)", "--samples", "2"], ["--random K", "finite"]),
         (["--grid", "K=[1]", "--workers", "0"], ["--workers must be a positive integer", "got 0"]),
         (["--grid", "K=[1]", "--workers", "-1"], ["--workers must be a positive integer", "got -1"]),
-        (["--random", "K=uniform(1,2)", "--samples", "0"], ["--samples must be a positive integer", "got 0"]),
+        (["--random", "K=uniform(1,2)", "--samples", "0"], ["--samples: expected a positive integer, got 0"]),
         (["--grid", "record_every=[100000000]"], ["record_every = 100000000 records 2 samples"]),
     ],
 )

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from eqv.errors import InputError
-from eqv.lab.executor import default_workers
+from eqv.lab.executor import check_workers, default_workers
 from eqv.sim import STOP
 
 
@@ -46,18 +46,11 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_count(value: int | None, option: str, what: str, *, minimum: int = 1) -> None:
-    """A count option (``--workers``, ``--samples``, ``--seed``): an integer at least ``minimum`` (when given)."""
-    if value is not None and value < minimum:
-        kind = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
-        raise InputError(f"{option} must be {kind} ({what}), got {value}")
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     from eqv.lab.runner import run_study
     from eqv.lab.studies import get, load_all
 
-    _check_count(args.workers, "--workers", "worker processes; 1 runs the studies in this process")
+    check_workers(args.workers)
     names = sorted(load_all()) if args.names == ["all"] else list(args.names)
     for n in names:
         get(n)  # unknown names fail before anything runs
@@ -182,9 +175,7 @@ def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: st
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from eqv.lab import schema, sweep
 
-    _check_count(args.workers, "--workers", "local worker processes")
-    _check_count(args.samples, "--samples", "draws per grid point")
-    _check_count(args.seed, "--seed", "the seed of the draws", minimum=0)
+    check_workers(args.workers)
     if args.spec:
         spec = sweep.SweepSpec.from_file(_spec_path(args.spec))
         if args.study and args.study != spec.study:
@@ -212,7 +203,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             fixed=fixed,
             grid=grid,
             random=sweep.parse_assignments(args.random or [], "--random"),
-            samples=args.samples or 1,
+            samples=1 if args.samples is None else args.samples,
             seed=args.seed,
             rows=rows,
         )

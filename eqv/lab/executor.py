@@ -137,6 +137,12 @@ def _run_task(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
             os._exit(128 + signal.SIGTERM)
 
 
+def check_workers(workers: int | None) -> None:
+    """Refuse a number of local worker processes below one (None: the default, all cores)."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InputError(f"--workers must be a positive integer (worker processes), got {workers}")
+
+
 def default_workers() -> int:
     """All the cores this process may use."""
     try:
@@ -161,8 +167,7 @@ class Executor:
     """
 
     def __init__(self, *, workers: int | None = None, scheduler: str | None = None, on_signal: str = "stop") -> None:
-        if workers is not None and workers < 1:
-            raise InputError(f"--workers must be a positive integer, got {workers}")
+        check_workers(workers)
         if on_signal not in ("ignore", "stop"):
             raise ValueError(f"on_signal must be 'ignore' or 'stop', got {on_signal!r}")
         self.scheduler = scheduler

@@ -588,10 +588,11 @@ def run(
     resume : bool
         Finish an interrupted sweep of the same spec: runs already in ``parts/`` are not redone.
     """
-    from eqv.lab.executor import Executor
+    from eqv.lab.executor import Executor, check_workers
     from eqv.lab.studies import get
     from eqv.sim import STOP
 
+    check_workers(workers)  # before anything is expanded or written
     runs = expand(spec, progress=progress)
     d = Path(out_dir)
     _recognise(d, spec, resume)  # before anything is written into d (the lock file included)
