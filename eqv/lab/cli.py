@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from eqv.errors import InputError
-from eqv.lab.executor import default_workers
+from eqv.lab.executor import check_workers, default_workers
 from eqv.sim import STOP
 
 
@@ -50,6 +50,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from eqv.lab.runner import run_study
     from eqv.lab.studies import get, load_all
 
+    check_workers(args.workers)
     names = sorted(load_all()) if args.names == ["all"] else list(args.names)
     for n in names:
         get(n)  # unknown names fail before anything runs
@@ -172,8 +173,9 @@ def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: st
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from eqv.lab import sweep
+    from eqv.lab import schema, sweep
 
+    check_workers(args.workers)
     if args.spec:
         spec = sweep.SweepSpec.from_file(_spec_path(args.spec))
         if args.study and args.study != spec.study:
@@ -186,22 +188,22 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         grid = {}
         for k, v in sweep.parse_assignments(args.grid or [], "--grid").items():
             try:
-                grid[k] = json.loads(v)
-            except json.JSONDecodeError:
-                raise InputError(f"--grid {k}: {v!r} is not a JSON list") from None
+                grid[k] = schema.loads(v, f"--grid {k}")
+            except InputError:
+                raise InputError(f"--grid {k}: {v!r} is not a JSON list of values") from None
         fixed = {}
         for k, v in sweep.parse_assignments(args.set or [], "--set").items():
             try:
-                fixed[k] = json.loads(v)
-            except json.JSONDecodeError:
-                fixed[k] = v
+                fixed[k] = schema.loads(v, f"--set {k}")
+            except InputError:
+                fixed[k] = v  # a bare word: a string parameter's value (the schema checks it)
         rows = sweep.read_rows(args.rows_from) if args.rows_from else []
         spec = sweep.SweepSpec(
             study=args.study,
             fixed=fixed,
             grid=grid,
             random=sweep.parse_assignments(args.random or [], "--random"),
-            samples=args.samples or 1,
+            samples=1 if args.samples is None else args.samples,
             seed=args.seed,
             rows=rows,
         )
