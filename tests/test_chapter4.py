@@ -146,7 +146,7 @@ def test_null_motion_1_equals_cmg_and_stays_in_null_space() -> None:
     assert res.metrics["vscmg"]["max_null_residual"] < 1e-9
     assert np.max(np.abs(res.trajectory["gamma"] - res.trajectory["cmg_gamma"])) < 1e-9
     assert np.max(np.abs(res.trajectory["Omega"] - 14.4)) < 1e-9  # the RW mode is not used
-    assert res.metrics["vscmg"]["max_hub_omega"] <= res.metrics["vscmg"]["omega_bound"]
+    assert res.metrics["vscmg"]["max_hub_omega_rad_s"] <= res.metrics["vscmg"]["omega_bound_rad_s"]
 
 
 def test_wheel_speed_limit_is_reported_not_clipped() -> None:

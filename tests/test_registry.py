@@ -19,7 +19,7 @@ STUDIES = load_all()
 
 
 def test_registry_is_well_formed():
-    assert len(STUDIES) == 19
+    assert len(STUDIES) == 20
     for name, s in STUDIES.items():
         assert s.name == name and s.ref and s.summary and callable(s.run)
         assert s.figures and all(isinstance(f, FigureSpec) for f in s.figures), name

@@ -15,6 +15,9 @@ Modules
     runner :func:`run_mujoco`.
 :mod:`eqv.vscmg.velocity_level`
     The velocity-level model of 4.3.1 (J_t = J_g = 0) as an ODE model of :func:`eqv.sim.simulate`.
+:mod:`eqv.vscmg.pyramid`
+    The readings of the missing pyramid figure (Fig 4.3): :class:`PyramidReading`, :func:`reading`,
+    :func:`all_readings`, :func:`physical_key`.
 
 Gimbal frames are rows everywhere, as in :mod:`controllers.vscmg`: ``gs, gt, gg`` of shape
 ``(..., N, 3)``, row i the body-frame unit vector of VSCMG i. The work rate (4.96) of the steering
@@ -60,6 +63,7 @@ from eqv.vscmg.model import (
     pyramid_geometry,
     total_inertia,
 )
+from eqv.vscmg.pyramid import PyramidReading, all_readings, physical_key, reading
 from eqv.vscmg.velocity_level import (
     VelocityLevelModel,
     run_velocity_level,
@@ -103,6 +107,11 @@ __all__ = [
     "start_state",
     "servo_gamma_ddot",
     "run_mujoco",
+    # pyramid readings
+    "PyramidReading",
+    "all_readings",
+    "reading",
+    "physical_key",
     # velocity-level model
     "velocity_level_rhs",
     "VelocityLevelModel",

@@ -8,7 +8,7 @@ from eqv.lab.studies.registry import REGISTRY, Check, Context, Row, Study, Study
 
 def load_all() -> dict[str, Study]:
     """Every registered study (importing the study modules registers them)."""
-    from eqv.lab.studies import chapter2, chapter3, chapter4, feedback, optimal  # noqa: F401
+    from eqv.lab.studies import chapter2, chapter3, chapter4, feedback, optimal, pyramid_score  # noqa: F401
 
     return REGISTRY
 

@@ -11,7 +11,11 @@ come from :meth:`eqv.vscmg.SpacecraftVSCMG.mixed_dynamics` (MuJoCo's M and bias,
 rates and wheel accelerations imposed, fixed-step RK4 on the same grid), so the two can be compared.
 
 This module holds the studies' parameters, builds the laws' gains from them, runs and measures;
-the physics, the laws and the runners are in :mod:`eqv.vscmg`. The recorded ``work_rate_abs`` is the
+the physics, the laws and the runners are in :mod:`eqv.vscmg`. The studies' claims are the statements of
+4.3.1-4.3.2 of :mod:`eqv.lab.studies.chapter4_text`, measured on the runs that show them
+(:class:`TextRuns`: a study makes the other scenarios' runs a statement compares with, e.g. null-3 against
+null-2, or the null motions' RW torques against the CMG run of 4.3.1). The pyramid is a reading of
+:mod:`eqv.vscmg.pyramid` (Fig 4.3 is missing); the default is the one ``vscmg-pyramid-score`` favours. The recorded ``work_rate_abs`` is the
 absolute work rate (4.96) (:func:`controllers.vscmg.absolute_work_rate`).
 """
 
@@ -24,7 +28,19 @@ import numpy as np
 
 from controllers import vscmg as laws
 from eqv.errors import InputError
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, limit, register
+from eqv.lab.studies import chapter4_text as text
+from eqv.lab.studies.registry import (
+    REGISTRY,
+    Check,
+    Context,
+    Row,
+    Study,
+    StudyResult,
+    claim,
+    later_window,
+    limit,
+    register,
+)
 from eqv.metrics import energy_used, intervals, settle_time
 from eqv.vscmg import (
     Law,
@@ -33,12 +49,13 @@ from eqv.vscmg import (
     cmg_law,
     make_plant,
     null_law,
-    pyramid_geometry,
     run_mujoco,
     run_velocity_level,
     start_state,
+    total_inertia,
     velocity_law,
 )
+from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel
 
 # ----------------------------------------------------------------------------- parameters
@@ -64,15 +81,9 @@ NUMERICS: dict[str, Any] = {
     "h_bar": 1.0,  # 1: dimensional delta (4.70) and O (4.73), as in Fig 4.4
     "wheel_speed_limit": 30.0,  # rad/s, |Omega_i| above it is reported as saturation (never clipped)
     "delta_tol": 1e-3,  # "delta near 0": delta / (J_s Omega0)^6 below this
-    # Fig 4.3 (the pyramid) is missing from the text. "reference": the spin axes at gamma = 0 of
-    # REFERENCE.md, g_s0 = (0,1,0), (0,-1,0), (-1,0,0), (1,0,0); "mirrored": wheels 3 and 4 reversed,
-    # (1,0,0), (-1,0,0). Both give delta = 0 at gamma0 = (0, 0, 90, -90) deg. Measured: only
-    # "mirrored" reproduces 4.3.1's narrative (the CMG trapped at the singularity, the VSCMG leaving
-    # it after using the RW mode twice, by ~15 s); with "reference" the CMG escapes within 0.5 s.
-    # But with "mirrored" the null motions of 4.3.2 toward (45, 45, -45, -45) do not move at all (the
-    # target is no longer a null-motion direction from gamma = 0), while "reference" reproduces them.
-    # The default is REFERENCE.md's; see the README's study table.
-    "pyramid": "reference",
+    # Fig 4.3 (the pyramid) is missing from the text: the reading of eqv.vscmg.pyramid that scores best
+    # against the statements of 4.3.1-4.3.2 (vscmg-pyramid-score, docs/pyramid.md)
+    "pyramid": "axis-lh-++++",
 }
 
 #: Round-off floor (rad/s) added to the null-motion hub-rate bound (the symmetric null-1 keeps |omega| ~ 1e-17).
@@ -83,15 +94,8 @@ CMG_BASELINE: dict[str, Any] = {"alpha0": 0.01, "O0": 0.01, "dP0": 0.1}
 
 # ----------------------------------------------------------------------------- model, laws and runs from the params
 def pyramid_model_params(pyramid: str) -> dict[str, Any]:
-    """Builder parameters of the study's pyramid convention (see ``NUMERICS["pyramid"]``)."""
-    if pyramid == "reference":
-        return {}
-    if pyramid == "mirrored":
-        g_g, g_s0 = pyramid_geometry()
-        g_s0 = np.array(g_s0, float)
-        g_s0[2:] *= -1.0
-        return {"gimbal_axes": np.asarray(g_g).tolist(), "spin_axes": g_s0.tolist()}
-    raise InputError(f"parameter pyramid must be 'reference' or 'mirrored', got {pyramid!r}")
+    """Builder parameters of a pyramid reading (:func:`eqv.vscmg.pyramid.reading`: a name or an alias)."""
+    return reading(pyramid).model_params()
 
 
 def _velocity_law(plant: Plant, p: dict[str, Any]) -> Law:
@@ -131,8 +135,9 @@ def _start(
 
 
 def _run(
-    plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, p: dict[str, Any], ctx: Context, label: str
+    plant: Plant, law: Law, q0: np.ndarray, v0: np.ndarray, p: dict[str, Any], ctx: Context, label: str | None
 ) -> dict[str, np.ndarray]:
+    """Run ``law`` on MuJoCo; ``label`` names the live recording (None: no sinks, the run is not streamed)."""
     return run_mujoco(
         plant,
         law,
@@ -142,9 +147,9 @@ def _run(
         dt=p["dt"],
         record_every=p["record_every"],
         servo_gain=p["servo_gain"],
-        sinks=ctx.sinks_for(label),
-        progress=ctx.progress,
-        label=label,
+        sinks=ctx.sinks_for(label) if label is not None else (),
+        progress=ctx.progress and label is not None,
+        label=label or "aux",
     )
 
 
@@ -179,22 +184,234 @@ def _common(params: dict[str, Any]) -> dict[str, Any]:
     return p
 
 
+# ----------------------------------------------------------------------------- the runs of the text's statements
+#: The 4.3.1 studies share Table 4.1's parameters (and so their runs).
+_SECTION_431 = ("vscmg-velocity", "vscmg-acceleration")
+
+
+def _scenario_study(run: str) -> str:
+    """The study whose parameters a run of :class:`eqv.lab.studies.chapter4_text.Runs` uses."""
+    if run in ("vel", "cmg"):
+        return "vscmg-velocity"
+    if run == "acc":
+        return "vscmg-acceleration"
+    return f"vscmg-null-{run[4]}"
+
+
+def _lyapunov(plant: Plant, p: dict[str, Any], r: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The regulator's Lyapunov function V (4.58) with the total inertia (4.36) and its design rate
+    ``-omega^T [P] omega`` (4.49) along a recorded run."""
+    s, w = r["sigma"], r["omega"]
+    I_tot = total_inertia(plant.params, r["gamma"])
+    V = 0.5 * np.einsum("ti,tij,tj->t", w, I_tot, w) + 2 * float(p["K"]) * np.log1p(np.sum(s * s, axis=1))
+    return {"V": V, "Vdot_design": -np.sum(np.asarray(p["P"], float) * w * w, axis=1)}
+
+
+class TextRuns:
+    """The runs of one pyramid reading that the statements of :mod:`~eqv.lab.studies.chapter4_text` are
+    measured on, made on demand and kept.
+
+    Parameters
+    ----------
+    pyramid : str
+        A reading of :mod:`eqv.vscmg.pyramid`.
+    ctx : Context
+    own : (study name, params), optional
+        The calling study and its parameters: its own runs (a 4.3.1 study: all of 4.3.1's) use them; the
+        others use their study's registered parameters with this pyramid.
+    t_final_scale : float
+        Shortens the runs of the registered parameters (their ``t_final`` times this; 1: as registered).
+    """
+
+    def __init__(
+        self, pyramid: str, ctx: Context, own: tuple[str, dict[str, Any]] | None = None, *, t_final_scale: float = 1.0
+    ) -> None:
+        self.pyramid, self.ctx, self.own, self.scale = pyramid, ctx, own, float(t_final_scale)
+        self.plant = make_plant(pyramid_model_params(pyramid))
+        self.done: dict[str, dict[str, np.ndarray]] = {}
+
+    def params(self, study: str) -> dict[str, Any]:
+        """The parameters a run of ``study``'s scenario uses."""
+        if self.own is not None:
+            name, p = self.own
+            if study == name or (study in _SECTION_431 and name in _SECTION_431):
+                return p
+        p = REGISTRY[study].params
+        return _common({**p, "pyramid": self.pyramid, "t_final": self.scale * float(p["t_final"])})
+
+    def targets(self, run: str) -> tuple[np.ndarray, np.ndarray]:
+        """Preferred wheel speeds (rad/s) and gimbal angles (rad) of a null-motion run."""
+        p = self.params(_scenario_study(run))
+        n = self.plant.params.N
+        return np.full(n, float(p["Omega0"])) * float(p["Omega_f_factor"]), np.radians(
+            np.asarray(p["gamma_f_deg"], float)
+        )
+
+    def get(self, run: str, label: str | None = None) -> dict[str, np.ndarray]:
+        """The recorded run ``run`` (``vel``, ``cmg``, ``acc``, ``null<k>``, ``null<k>_cmg``, ``null6_rw``);
+        ``label`` names its live recording (None: not streamed)."""
+        if run not in self.done:
+            self.done[run] = self._make(run, label)
+        return self.done[run]
+
+    def _make(self, run: str, label: str | None) -> dict[str, np.ndarray]:
+        plant = self.plant
+        p = self.params(_scenario_study(run))
+        n = plant.params.N
+        gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
+        Omega0 = np.full(n, float(p["Omega0"]))
+        if run == "acc":
+            law = _acceleration_law(plant, p)
+            q0, v0 = plant.sc.state_to_mujoco(
+                np.asarray(p["sigma0"], float),
+                np.asarray(p["omega0"], float),
+                gamma0,
+                np.asarray(p["gamma_dot0"], float),
+                Omega0,
+            )
+        else:
+            if run == "vel":
+                law = _velocity_law(plant, p)
+            elif run == "cmg":
+                law = _cmg_law(plant, p)
+            else:
+                kind = run.split("_")[1] if "_" in run else "vscmg"
+                law = _null_law(plant, p, *self.targets(run), kind)
+            q0, v0 = _start(plant, law, p, gamma0, Omega0)
+        r = _run(plant, law, q0, v0, p, self.ctx, label)
+        if run in ("vel", "acc"):
+            r.update(_lyapunov(plant, p, r))
+        return r
+
+    def bundle(self, runs: tuple[str, ...] | list[str]) -> text.Runs:
+        """A :class:`~eqv.lab.studies.chapter4_text.Runs` of ``runs`` (made now if needed) with every scenario's
+        angles and targets."""
+        base = self.own[1] if self.own is not None else self.params("vscmg-velocity")
+        R = text.Runs(
+            params=self.plant.params,
+            Omega0=float(base["Omega0"]),
+            delta_tol=float(base["delta_tol"]),
+            h_bar=float(base["h_bar"]),
+            runs={k: self.get(k) for k in runs},
+        )
+        R.gamma0["vel"] = np.radians(np.asarray(self.params("vscmg-velocity")["gamma0_deg"], float))
+        for k in NULL_CASES:
+            key = f"null{k}"
+            R.gamma0[key] = np.radians(np.asarray(self.params(f"vscmg-null-{k}")["gamma0_deg"], float))
+            R.Omega_f[key], R.gamma_f[key] = self.targets(key)
+        return R
+
+
+# ----------------------------------------------------------------------------- claims: the text's statements
+#: The statements of chapter4_text each study declares as its claims.
+VELOCITY_CLAIMS = (
+    "delta-zero-at-gamma0",
+    "vscmg-delta-zero-until-18s",
+    "rw-mode-twice",
+    "wheels-constant-away",
+    "cmg-delta-zero-from-5s",
+    "cmg-O-zero-vscmg-O-not",
+    "cmg-rates-zero-after-6s",
+    "cmg-approaches-slowly",
+    "vscmg-decays-as-designed",
+    "cmg-torque-short",
+    "vscmg-torque-equals-Lr",
+)
+ACCELERATION_CLAIMS = (
+    "acc-rates-differ-initially",
+    "acc-approaches-vel",
+    "rw-energy-large-near-singular",
+    "energy-comparable-to-cmg-away",
+)
+NULL_CLAIMS: dict[int, tuple[str, ...]] = {
+    1: ("momentum-zero-null-1", "null-1-delta-zero-11s", "null-1-reaches", "null-1-identical-to-cmg"),
+    2: (
+        "momentum-nonzero-null-2",
+        "null-2-close-cmg-short",
+        "null-2-rates-small",
+        "null-2-wheels-minimal",
+        "null-2-torques-cmg-level",
+    ),
+    3: ("null-3-close-not-as-close", "null-3-wheels-return", "null-3-torques-same-order"),
+    4: (
+        "null-4-close-cmg-not",
+        "null-4-rates-small",
+        "null-4-wheels-more",
+        "null-4-wheels-effective",
+        "null-4-torques-cmg-level",
+    ),
+    5: ("momentum-change-null-5", "null-5-stall-far", "null-5-wheels-close"),
+    6: (
+        "null-6-reversed-60s",
+        "null-6-rw-cannot",
+        "null-6-end-angles",
+        "null-6-rates-feasible",
+        "null-6-torques-stronger",
+    ),
+}
+
+#: Why a statement is not reproduced under the default pyramid (measured: vscmg-pyramid-score, docs/pyramid.md).
+NOT_REPRODUCED: dict[str, str] = {
+    "cmg-rates-zero-after-6s": "the CMG's gimbal rates stay below 0.03 rad/s (1 % of their 2.9 rad/s peak) from 6 to "
+    "20 s and below 0.12 rad/s to 100 s, as the text says, but the SRSL with the variable [P] (4.94)-(4.95) makes "
+    "bursts of up to 0.31 rad/s at 100-200 s of the 500 s run (alpha0 = 0.01; the text gives no alpha0 and no time "
+    "axis for Fig 4.5)",
+    "vscmg-torque-equals-Lr": "on MuJoCo the gimbal rates are the servo's (k = 20/s), which lag the commanded ones: "
+    "the realised [D0] Omega_dot + [D1] gammadot is off L_r by 4.5 % of max |L_r| (2.3 % with k = 40/s, 0.95 % with "
+    "k = 100/s and dt = 0.01 s); the text's velocity-level simulation imposes the rates, where L_a = L_r is the "
+    "identity of the weighted pseudo-inverse (a verification here)",
+    "energy-comparable-to-cmg-away": "mu delta < 1e-7 keeps W_s = W_s0 = 2 (4.72), so the RW modes keep working away "
+    "from the singularity: from 16.6 to 100 s the acceleration law uses 9.7 J (9.6 J in the wheels) against the "
+    "CMG's 0.30 J (32x); over 16.6-500 s the trapped CMG's gimbal bursts at 100-200 s (40 J) make the ratio 0.23",
+    "null-4-close-cmg-not": "from gamma = (0, 0, 0, 20) deg with a_RW = 0 the VSCMG's gimbals end 12.2 deg from the "
+    "target at 60 s (9.8 deg at 100 s, 8.7 deg at 200 s; the CMG 50.2 deg): closer than the CMG, as the text says, "
+    "but not 'very close' (< 5 deg); the cause is not identified",
+}
+
+
+def _needs(keys: tuple[str, ...]) -> list[str]:
+    return sorted({k for key in keys for k in text.statement(key).needs})
+
+
+def text_claims(keys: tuple[str, ...], R: text.Runs, pyramid: str) -> list[Check]:
+    """The claims of the statements ``keys`` measured on ``R``; under the default pyramid a statement of
+    :data:`NOT_REPRODUCED` is declared ``not reproduced`` with its reason."""
+    out = []
+    for key in keys:
+        st = text.statement(key)
+        res = text.evaluate(st, R)
+        holds, detail = (None, f"not evaluable: needs runs {st.needs}") if res is None else res
+        why = NOT_REPRODUCED.get(key, "") if reading(pyramid) == reading(NUMERICS["pyramid"]) else ""
+        out.append(
+            claim(
+                f'"{st.quote}"',
+                holds,
+                f"{detail} [criterion: {st.criterion}]",
+                ref=st.ref,
+                expected="not reproduced" if why else "reproduced",
+                why=why,
+                evidence="docs/pyramid.md" if why else "",
+            )
+        )
+    return out
+
+
 # ----------------------------------------------------------------------------- vscmg-velocity
 def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     p = _common(params)
-    plant = make_plant(pyramid_model_params(p["pyramid"]))
+    tr = TextRuns(p["pyramid"], ctx, own=("vscmg-velocity", p))
+    plant = tr.plant
     n = plant.params.N
     gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
     Omega0 = np.full(n, float(p["Omega0"]))
-    h_nom = float(plant.params.J_s[0]) * float(p["Omega0"])
-    delta_scale = h_nom**6 / float(p["h_bar"]) ** 2
-
-    # MuJoCo run of the velocity law through the gimbal-rate servo; gimbal rates start at the law's
-    v_law, c_law = _velocity_law(plant, p), _cmg_law(plant, p)
-    mj = _run(plant, v_law, *_start(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg")
+    # MuJoCo runs of the velocity law (through the gimbal-rate servo, gimbal rates start at the law's) and
+    # of the CMG law; the velocity-level simulation of the dissertation
+    mj, cm = tr.get("vel", "vscmg"), tr.get("cmg", "cmg")
+    R = tr.bundle(_needs(VELOCITY_CLAIMS))
+    delta_scale = R.delta_scale
     ideal = run_velocity_level(
         plant.params,
-        v_law,
+        _velocity_law(plant, p),
         sigma0=p["sigma0"],
         omega0=p["omega0"],
         gamma0=gamma0,
@@ -206,7 +423,6 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
         P=p["P"],
         label="ideal",
     )
-    cm = _run(plant, c_law, *_start(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
 
     t = mj["t"]
     m: dict[str, Any] = {}
@@ -214,27 +430,32 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
         sn = np.linalg.norm(r["sigma"], axis=1)
         m[name] = {
             "final_sigma_norm": float(sn[-1]),
-            "final_omega_norm": float(np.linalg.norm(r["omega"][-1])),
-            "settle_time_sigma_1e-2": settle_time(r["t"], sn, 1e-2),
-            "settle_time_sigma_1e-3": settle_time(r["t"], sn, 1e-3),
-            "max_abs_Lr_minus_La": float(np.max(np.linalg.norm(r["L_r"] - r["L_a"], axis=1))),
+            "final_omega_norm_rad_s": float(np.linalg.norm(r["omega"][-1])),
+            "settle_time_sigma_1e-2_s": settle_time(r["t"], sn, 1e-2),
+            "settle_time_sigma_1e-3_s": settle_time(r["t"], sn, 1e-3),
+            "max_abs_Lr_minus_La_Nm": float(np.max(np.linalg.norm(r["L_r"] - r["L_a"], axis=1))),
             "max_rel_Lr_minus_La": float(np.max(_rel_diff(r["L_a"], r["L_r"], 1e-12))),
-            "delta_near_zero_intervals": intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]),
-            "max_wheel_speed_excursion": float(np.max(np.abs(r["Omega"] - Omega0))),
-            "final_Omega": r["Omega"][-1].tolist(),
-            "energy_used": energy_used(r["t"], r["work_rate_abs"]),
-            "max_work_rate": float(np.max(r["work_rate_abs"])),
-            "max_gimbal_rate": float(np.max(np.abs(r["gamma_dot"]))),
+            "delta_near_zero_intervals_s": intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]),
+            "max_wheel_speed_excursion_rad_s": float(np.max(np.abs(r["Omega"] - Omega0))),
+            "final_Omega_rad_s": r["Omega"][-1].tolist(),
+            "energy_used_J": energy_used(r["t"], r["work_rate_abs"]),
+            "max_work_rate_W": float(np.max(r["work_rate_abs"])),
+            "max_gimbal_rate_rad_s": float(np.max(np.abs(r["gamma_dot"]))),
+            "max_wheel_torque_Nm": float(np.max(np.abs(r["u_s"]))),
             "wheel_saturation": laws.wheel_speed_excursion(r["t"], r["Omega"], p["wheel_speed_limit"]),
         }
     # CMG: episodes where it cannot deliver the required torque (|L_r - L_a| > 10 % |L_r|)
     cm_gap = _rel_diff(cm["L_a"], cm["L_r"], 1e-12)
-    m["cmg"]["torque_shortfall_intervals"] = intervals(cm["t"], cm_gap > 0.1)
+    m["cmg"]["torque_shortfall_intervals_s"] = intervals(cm["t"], cm_gap > 0.1)
     m["cmg"]["longest_torque_shortfall_s"] = max(
-        (b - a for a, b in m["cmg"]["torque_shortfall_intervals"]), default=0.0
+        (b - a for a, b in m["cmg"]["torque_shortfall_intervals_s"]), default=0.0
     )
-    # VSCMG: realised (commanded) torque vs required; with actual servo gimbal rates
-    m["vscmg"]["max_rel_Lr_minus_La_actual_rates"] = float(np.max(_rel_diff(mj["L_a_actual"], mj["L_r"], 1e-12)))
+    # VSCMG on MuJoCo: the torque realised with the servo's gimbal rates, and the torque on the hub, vs L_r
+    peak = float(np.max(np.linalg.norm(mj["L_r"], axis=1)))
+    m["vscmg"]["max_Lr_Nm"] = peak
+    m["vscmg"]["max_abs_La_realised_minus_Lr_Nm"] = float(np.max(np.linalg.norm(mj["L_a_actual"] - mj["L_r"], axis=1)))
+    m["vscmg"]["max_abs_hub_torque_plus_Lr_Nm"] = float(np.max(np.linalg.norm(mj["hub_torque"] + mj["L_r"], axis=1)))
+    m["vscmg"]["lyapunov_balance_error"] = text.lyapunov_balance(mj)
     # RW mode: share of the wheel-speed activity spent while delta is near zero
     near = mj["delta"] / delta_scale < p["delta_tol"]
     act = np.sum(np.abs(mj["Omega_dot"]), axis=1)
@@ -243,28 +464,24 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
     m["vscmg"]["rw_activity_share_near_singular"] = (
         float(np.sum((act * dtr)[near]) / total_act) if total_act > 0 else 0.0
     )
-    far = ~near
-    # wheel-speed change while away from the singular set (should be small)
-    m["vscmg"]["wheel_speed_change_away_from_singular"] = float(np.sum((act * dtr)[far]))
-    m["vscmg"]["wheel_speed_change_near_singular"] = float(np.sum((act * dtr)[near]))
-    m["vscmg"]["max_wheel_speed_deviation_after_last_singular"] = _after_last(t, near, mj["Omega"])
+    m["vscmg"]["wheel_speed_change_away_from_singular_rad_s"] = float(np.sum((act * dtr)[~near]))
+    m["vscmg"]["wheel_speed_change_near_singular_rad_s"] = float(np.sum((act * dtr)[near]))
+    m["vscmg"]["max_wheel_speed_deviation_after_last_singular_rad_s"] = _after_last(t, near, mj["Omega"])
     # ideal velocity-level simulation vs MuJoCo
     m["ideal_vs_mujoco"] = {
         "max_sigma_diff": float(np.max(np.linalg.norm(ideal["sigma"] - mj["sigma"], axis=1))),
-        "max_omega_diff": float(np.max(np.linalg.norm(ideal["omega"] - mj["omega"], axis=1))),
+        "max_omega_diff_rad_s": float(np.max(np.linalg.norm(ideal["omega"] - mj["omega"], axis=1))),
         "max_gamma_diff_deg": float(np.degrees(np.max(np.abs(ideal["gamma"] - mj["gamma"])))),
-        "max_Omega_diff": float(np.max(np.abs(ideal["Omega"] - mj["Omega"]))),
-        "max_gamma_dot_servo_lag": float(np.max(np.abs(mj["gamma_dot_cmd"] - mj["gamma_dot"]))),
+        "max_Omega_diff_rad_s": float(np.max(np.abs(ideal["Omega"] - mj["Omega"]))),
+        "max_gamma_dot_servo_lag_rad_s": float(np.max(np.abs(mj["gamma_dot_cmd"] - mj["gamma_dot"]))),
     }
-    # Lyapunov rate of the ideal run: V(t) - V(0) against the integral of -omega^T P omega
-    Vd = ideal["Vdot_design"]
-    Vint = np.concatenate([[0.0], np.cumsum(0.5 * (Vd[1:] + Vd[:-1]) * np.diff(ideal["t"]))])
-    m["ideal"]["max_lyapunov_balance_error"] = float(np.max(np.abs(ideal["V"] - ideal["V"][0] - Vint)) / ideal["V"][0])
+    m["ideal"]["lyapunov_balance_error"] = text.lyapunov_balance(ideal)
     for name, r in (("vscmg", mj), ("cmg", cm)):
         H = r["H_N"]
         m[name]["momentum_drift_rel"] = float(np.max(np.linalg.norm(H - H[0], axis=1)) / np.linalg.norm(H[0]))
-    m["delta_scale"] = delta_scale
-    m["delta_at_t0"] = float(mj["delta"][0])
+    m["delta_scale_Nms6"] = delta_scale
+    m["delta_at_t0_Nms6"] = float(mj["delta"][0])
+    m["pyramid"] = reading(p["pyramid"]).name
     m["mujoco_params"] = {
         "J_s": plant.params.J_s.tolist(),
         "J_t": plant.params.J_t.tolist(),
@@ -280,70 +497,49 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
         "cmg_gimbals_stall_after_s": 6.0,
         "maneuver_s": 500.0,
     }
-    n_near = len(m["vscmg"]["delta_near_zero_intervals"])
     checks = [
-        claim(
-            "VSCMG realises L_a = L_r",
-            m["vscmg"]["max_rel_Lr_minus_La"] <= 1e-6,
-            f"max |L_r - L_a|/|L_r| = {m['vscmg']['max_rel_Lr_minus_La']:.2e} (bound 1e-6)",
-            ref="4.3.1, Fig 4.4",
+        Check(
+            "weighted pseudo-inverse: the commanded [D0] Omega_dot + [D1] gammadot_cmd equals L_r (4.69)",
+            m["vscmg"]["max_rel_Lr_minus_La"] <= 1e-9 and m["ideal"]["max_rel_Lr_minus_La"] <= 1e-9,
+            f"max |L_a - L_r| / |L_r| = {m['vscmg']['max_rel_Lr_minus_La']:.2e} (MuJoCo commands), "
+            f"{m['ideal']['max_rel_Lr_minus_La']:.2e} (velocity-level model) (bound 1e-9): an identity of the "
+            "weighted pseudo-inverse, it proves our algebra",
         ),
-        claim(
-            "CMG SRSL shows |L_r - L_a| episodes",
-            len(m["cmg"]["torque_shortfall_intervals"]) > 0
-            and m["cmg"]["max_abs_Lr_minus_La"] > 1e3 * m["vscmg"]["max_abs_Lr_minus_La"],
-            f"{len(m['cmg']['torque_shortfall_intervals'])} intervals with |L_r - L_a| > 10 % |L_r|, "
-            f"max {m['cmg']['max_abs_Lr_minus_La']:.3g} N m",
-            ref="4.3.1, Fig 4.5",
+        Check(
+            "velocity-level model: V - V(0) = int -omega^T P omega dt (4.49)",
+            m["ideal"]["lyapunov_balance_error"] <= 1e-4,
+            f"max |V - V(0) - int Vdot_design dt| = {m['ideal']['lyapunov_balance_error']:.2e} V(0) (bound 1e-4: "
+            "trapezoid on the 0.1 s record)",
         ),
-        claim(
-            "|sigma| < 1e-3 at 500 s (VSCMG on MuJoCo)",
-            m["vscmg"]["final_sigma_norm"] < 1e-3,
-            f"|sigma(tf)| = {m['vscmg']['final_sigma_norm']:.3e}",
-            ref="4.3.1, Fig 4.4",
-        ),
-        claim(
-            "delta = 0 at t = 0",
-            abs(m["delta_at_t0"]) < 1e-12 * delta_scale,
-            f"delta(0) = {m['delta_at_t0']:.3e} (scale (J_s Omega0)^6 = {delta_scale:.3g})",
-            ref="4.3.1",
-        ),
-        claim(
-            "RW mode engages when delta -> 0",
-            m["vscmg"]["rw_activity_share_near_singular"] > 0.5 and n_near >= 1,
-            f"{100 * m['vscmg']['rw_activity_share_near_singular']:.1f} % of int |Omega_dot| dt while "
-            f"delta/(J_s Omega0)^6 < {p['delta_tol']:g}; near-singular intervals {m['vscmg']['delta_near_zero_intervals']}",
-            ref="4.3.1, Figs 4.4-4.5",
-            expected="not reproduced",
-            why="with docs/reference.md's pyramid the weights (4.72) stay at W_s0 (mu delta < 1e-7) and the CMG escapes the singular set within 0.4 s, so delta never returns to ~0 for the RW mode to engage",
-        ),
-        claim(
-            "wheel speeds stay near 14.4 rad/s away from the singular set",
-            m["vscmg"]["max_wheel_speed_deviation_after_last_singular"] < 0.05 * float(p["Omega0"]),
-            f"after the last near-singular interval the wheel speeds move by at most "
-            f"{m['vscmg']['max_wheel_speed_deviation_after_last_singular']:.3g} rad/s; max excursion over the run "
-            f"{m['vscmg']['max_wheel_speed_excursion']:.3g} rad/s",
-            ref="4.3.1, Fig 4.5",
-            expected="not reproduced",
-            why="the RW columns carry ~1 % of Q W Q^T (|D0| = J_s against |D1| ~ J_s Omega), and the wheels drift by the mode split the fixed weights give",
-        ),
+        *text_claims(VELOCITY_CLAIMS, R, p["pyramid"]),
         _saturation_check("VSCMG", m["vscmg"]["wheel_saturation"]),
     ]
+    v, c = m["vscmg"], m["cmg"]
     rows = [
+        Row("pyramid reading", m["pyramid"], "Fig 4.3 missing", "docs/pyramid.md"),
         Row(
             "final |sigma| VSCMG / CMG",
-            f"{m['vscmg']['final_sigma_norm']:.2e} / {m['cmg']['final_sigma_norm']:.2e}",
+            f"{v['final_sigma_norm']:.2e} / {c['final_sigma_norm']:.2e}",
             "VSCMG decays as designed; CMG slow",
         ),
         Row(
-            "max |L_r - L_a| VSCMG / CMG (N m)",
-            f"{m['vscmg']['max_abs_Lr_minus_La']:.2e} / {m['cmg']['max_abs_Lr_minus_La']:.3g}",
-            "0 / episodes",
+            "max |L_a - L_r| VSCMG realised / CMG (N m)",
+            f"{v['max_abs_La_realised_minus_Lr_Nm']:.3g} / {c['max_abs_Lr_minus_La_Nm']:.3g}",
+            "0 / several segments",
+            f"max |L_r| = {peak:.3g} N m",
         ),
-        Row("delta ~ 0 intervals (VSCMG)", str(m["vscmg"]["delta_near_zero_intervals"]), "0-~18 s, twice"),
-        Row("delta ~ 0 intervals (CMG)", str(m["cmg"]["delta_near_zero_intervals"][:4]), "after 5 s, stays"),
-        Row("wheel speed excursion (rad/s)", f"{m['vscmg']['max_wheel_speed_excursion']:.3g}", "RW mode used twice"),
-        Row("energy used VSCMG / CMG (J)", f"{m['vscmg']['energy_used']:.3g} / {m['cmg']['energy_used']:.3g}", None),
+        Row("delta ~ 0 intervals, VSCMG (s)", str(v["delta_near_zero_intervals_s"][:4]), "0-~18 s, twice"),
+        Row("delta ~ 0 intervals, CMG (s)", str(c["delta_near_zero_intervals_s"][:4]), "from 5 s on"),
+        Row(
+            "delta(0) ((N m s)^6)", f"{m['delta_at_t0_Nms6']:.2e}", "0", f"(J_s Omega0)^6 = {delta_scale:.3g} (N m s)^6"
+        ),
+        Row("wheel speed excursion (rad/s)", f"{v['max_wheel_speed_excursion_rad_s']:.3g}", "RW mode used twice"),
+        Row(
+            "max RW motor torque VSCMG / CMG (N m)",
+            f"{v['max_wheel_torque_Nm']:.3g} / {c['max_wheel_torque_Nm']:.3g}",
+            None,
+        ),
+        Row("energy used VSCMG / CMG (J)", f"{v['energy_used_J']:.3g} / {c['energy_used_J']:.3g}", None),
         Row(
             "ideal vs MuJoCo max |d sigma|",
             f"{m['ideal_vs_mujoco']['max_sigma_diff']:.2e}",
@@ -351,63 +547,8 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
             "velocity-level model neglects J_t, J_g and the servo lag",
         ),
     ]
-    checks += narrative_claims(
-        m["vscmg"]["delta_near_zero_intervals"],
-        m["cmg"]["delta_near_zero_intervals"],
-        m["cmg"]["final_sigma_norm"],
-        float(p["t_final"]),
-        "velocity law (4.69)",
-    )
-    traj = {**{k: v for k, v in mj.items()}, **_prefixed(ideal, "ideal_"), **_prefixed(cm, "cmg_")}
+    traj = {**{k: v_ for k, v_ in mj.items()}, **_prefixed(ideal, "ideal_"), **_prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
-
-
-_NARRATIVE_EVIDENCE = (
-    "sweeps/vscmg-alpha0-pyramid.json, sweeps/vscmg-acceleration-alpha0-pyramid.json, docs/cmg-trapping.md"
-)
-_NARRATIVE_WHY = (
-    "with docs/reference.md's pyramid delta is ~0 only at the start ([0, 0.4] s) and the CMG leaves the singular "
-    "set within 0.1 s and converges like the VSCMG; with pyramid=mirrored the narrative appears (docs/cmg-trapping.md)"
-)
-
-
-def narrative_claims(
-    vscmg_near: list[list[float]],
-    cmg_near: list[list[float]],
-    cmg_final_sigma: float,
-    t_final: float,
-    law: str,
-    *,
-    twice_expected: str = "not reproduced",
-) -> list[Check]:
-    """The narrative of Figs 4.4-4.5 as claims: delta ~ 0 at the start, non-zero for a few seconds, back to ~0
-    (the RW mode used twice) until about 18 s; the classical CMG trapped near the singular set after about 5 s.
-
-    ``*_near`` are the [start, end] intervals where delta / (J_s Omega0)^6 is below the study's tolerance.
-    """
-    twice = len(vscmg_near) >= 2 and vscmg_near[0][0] == 0.0 and abs(vscmg_near[-1][1] / 18.0 - 1) <= 0.3
-    trapped_s = sum(b - max(a, 5.0) for a, b in cmg_near if b >= 5.0)
-    trapped = trapped_s > 0.5 * (t_final - 5.0) and cmg_final_sigma > 1e-3
-    return [
-        claim(
-            f"{law}: delta ~ 0 at t0, non-zero for a few seconds, back to ~0 (RW mode used twice) until about 18 s",
-            twice,
-            f"VSCMG delta ~ 0 intervals {vscmg_near[:4]} ('about 18 s': the last ends within 30 %)",
-            ref="4.3.1, Figs 4.4-4.5",
-            expected=twice_expected,
-            why="" if twice_expected == "reproduced" else _NARRATIVE_WHY,
-            evidence=_NARRATIVE_EVIDENCE,
-        ),
-        claim(
-            f"{law}: the classical CMG SRSL stays trapped near the singular set after about 5 s, slow convergence",
-            trapped,
-            f"CMG delta ~ 0 intervals {cmg_near[:4]} ({trapped_s:.1f} s after 5 s); final |sigma| {cmg_final_sigma:.2e}",
-            ref="4.3.1, Figs 4.4-4.5",
-            expected="not reproduced",
-            why=_NARRATIVE_WHY,
-            evidence=_NARRATIVE_EVIDENCE,
-        ),
-    ]
 
 
 def _after_last(t: np.ndarray, near: np.ndarray, Omega: np.ndarray) -> float:
@@ -419,95 +560,74 @@ def _after_last(t: np.ndarray, near: np.ndarray, Omega: np.ndarray) -> float:
 # ----------------------------------------------------------------------------- vscmg-acceleration
 def run_acceleration(params: dict[str, Any], ctx: Context) -> StudyResult:
     p = _common(params)
-    plant = make_plant(pyramid_model_params(p["pyramid"]))
-    n = plant.params.N
-    gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
-    Omega0 = np.full(n, float(p["Omega0"]))
-    q0, v0 = plant.sc.state_to_mujoco(
-        np.asarray(p["sigma0"], float),
-        np.asarray(p["omega0"], float),
-        gamma0,
-        np.asarray(p["gamma_dot0"], float),
-        Omega0,
-    )
-    acc = _run(plant, _acceleration_law(plant, p), q0, v0, p, ctx, "vscmg_acc")
-    v_law, c_law = _velocity_law(plant, p), _cmg_law(plant, p)
-    vel = _run(plant, v_law, *_start(plant, v_law, p, gamma0, Omega0), p, ctx, "vscmg_vel")
-    cm = _run(plant, c_law, *_start(plant, c_law, p, gamma0, Omega0), p, ctx, "cmg")
+    tr = TextRuns(p["pyramid"], ctx, own=("vscmg-acceleration", p))
+    acc, vel, cm = tr.get("acc", "vscmg_acc"), tr.get("vel", "vscmg_vel"), tr.get("cmg", "cmg")
+    R = tr.bundle(_needs(ACCELERATION_CLAIMS))
     t = acc["t"]
     err = np.abs(acc["gamma_dot"] - acc["gamma_dot_d"])
     peak = float(np.max(np.abs(acc["gamma_dot_d"])))
     after = t >= float(p["track_after"])
     m: dict[str, Any] = {
-        "peak_desired_gimbal_rate": peak,
-        "max_tracking_error_after": float(np.max(err[after])),
+        "pyramid": reading(p["pyramid"]).name,
+        "peak_desired_gimbal_rate_rad_s": peak,
+        "max_tracking_error_after_rad_s": float(np.max(err[after])),
         "max_tracking_error_after_rel_peak": float(np.max(err[after]) / peak),
-        "tracking_error_at": {f"{s:g}": float(np.max(err[np.argmin(np.abs(t - s))])) for s in (0.0, 5.0, 10.0, 20.0)},
+        "tracking_error_at_rad_s": {
+            f"{s:g}": float(np.max(err[np.argmin(np.abs(t - s))])) for s in (0.0, 5.0, 10.0, 20.0)
+        },
         "acc_vs_vel": {
-            "max_gamma_dot_diff_after": float(np.max(np.abs(acc["gamma_dot"] - vel["gamma_dot"])[after])),
+            "max_gamma_dot_diff_after_rad_s": float(np.max(np.abs(acc["gamma_dot"] - vel["gamma_dot"])[after])),
+            "velocity_law_peak_gamma_dot_rad_s": float(np.max(np.abs(vel["gamma_dot"]))),
             "max_gamma_diff_deg": float(np.degrees(np.max(np.abs(acc["gamma"] - vel["gamma"])))),
             "max_sigma_diff": float(np.max(np.linalg.norm(acc["sigma"] - vel["sigma"], axis=1))),
-            "max_Omega_diff": float(np.max(np.abs(acc["Omega"] - vel["Omega"]))),
+            "max_Omega_diff_rad_s": float(np.max(np.abs(acc["Omega"] - vel["Omega"]))),
         },
         "final_sigma_norm": {
-            "acc": float(np.linalg.norm(acc["sigma"][-1])),
-            "vel": float(np.linalg.norm(vel["sigma"][-1])),
-            "cmg": float(np.linalg.norm(cm["sigma"][-1])),
+            k: float(np.linalg.norm(r["sigma"][-1])) for k, r in (("acc", acc), ("vel", vel), ("cmg", cm))
         },
         "max_rel_Lr_minus_La_acc": float(np.max(_rel_diff(acc["L_a"], acc["L_r"], 1e-12))),
-        "energy_used": {
-            "acc": energy_used(t, acc["work_rate_abs"]),
-            "vel": energy_used(t, vel["work_rate_abs"]),
-            "cmg": energy_used(t, cm["work_rate_abs"]),
-        },
-        "max_work_rate": {"acc": float(np.max(acc["work_rate_abs"])), "cmg": float(np.max(cm["work_rate_abs"]))},
+        "energy_used_J": {k: energy_used(t, r["work_rate_abs"]) for k, r in (("acc", acc), ("vel", vel), ("cmg", cm))},
+        "max_work_rate_W": {"acc": float(np.max(acc["work_rate_abs"])), "cmg": float(np.max(cm["work_rate_abs"]))},
+        "max_wheel_torque_Nm": {k: float(np.max(np.abs(r["u_s"]))) for k, r in (("acc", acc), ("cmg", cm))},
         "wheel_saturation": laws.wheel_speed_excursion(t, acc["Omega"], p["wheel_speed_limit"]),
+        "lyapunov_balance_error_acc": text.lyapunov_balance(acc),
     }
     early = t <= 30.0
-    m["work_rate_mean_first_30s"] = {
+    m["work_rate_mean_first_30s_W"] = {
         "acc": float(np.mean(acc["work_rate_abs"][early])),
         "cmg": float(np.mean(cm["work_rate_abs"][early])),
     }
     late = t >= 100.0  # empty for a run shorter than 100 s: not measured (None), not a NaN
-    m["work_rate_mean_after_100s"] = {
+    m["work_rate_mean_after_100s_W"] = {
         k: float(np.mean(r["work_rate_abs"][late])) if late.any() else None for k, r in (("acc", acc), ("cmg", cm))
     }
-    h_nom = float(np.asarray(plant.params.J_s)[0]) * float(p["Omega0"])
-    delta_scale = h_nom**6 / float(p["h_bar"]) ** 2
-    m["delta_near_zero_intervals"] = {
-        k: intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]) for k, r in (("acc", acc), ("cmg", cm))
-    }
+    m["delta_near_zero_intervals_s"] = {k: R.near_zero(k) for k in ("acc", "cmg")}
     ref = {"gimbal_rates_converge_after_s": "10-20", "K_gd": 1.0}
     checks = [
-        claim(
-            f"gimbal rates track (4.76) after {p['track_after']:g} s within 5 % of the peak",
+        Check(
+            f"acceleration law: gimbal rates follow its own target (4.76) after {p['track_after']:g} s within 5 % of the peak",
             m["max_tracking_error_after_rel_peak"] <= 0.05,
-            f"max |gd - gd_d| after {p['track_after']:g} s = {m['max_tracking_error_after']:.3g} rad/s = "
-            f"{100 * m['max_tracking_error_after_rel_peak']:.2f} % of peak {peak:.3g} rad/s",
-            ref="4.2.4, Fig 4.6",
+            f"max |gd - gd_d| after {p['track_after']:g} s = {m['max_tracking_error_after_rad_s']:.3g} rad/s = "
+            f"{100 * m['max_tracking_error_after_rel_peak']:.2f} % of peak {peak:.3g} rad/s (the design of (4.83): "
+            "a check of our law, not the text's claim, which compares with the velocity-law run)",
         ),
+        *text_claims(ACCELERATION_CLAIMS, R, p["pyramid"]),
         _saturation_check("acceleration law", m["wheel_saturation"]),
-        *narrative_claims(
-            m["delta_near_zero_intervals"]["acc"],
-            m["delta_near_zero_intervals"]["cmg"],
-            m["final_sigma_norm"]["cmg"],
-            float(p["t_final"]),
-            "acceleration law (4.83)",
-            twice_expected="reproduced",  # docs/cmg-trapping.md: delta ~ 0 at 0-1.5 s, 12.2-12.3 s, 14.8-16.1 s
-        ),
     ]
     rows = [
+        Row("pyramid reading", m["pyramid"], "Fig 4.3 missing", "docs/pyramid.md"),
         Row(
-            "tracking error after 20 s / peak",
-            f"{100 * m['max_tracking_error_after_rel_peak']:.2f} %",
-            "converged by 10-20 s",
+            "max |gd_acc - gd_vel| after 20 s (rad/s)",
+            f"{m['acc_vs_vel']['max_gamma_dot_diff_after_rad_s']:.3g}",
+            "approaches after 10-20 s",
+            f"velocity-law peak {m['acc_vs_vel']['velocity_law_peak_gamma_dot_rad_s']:.3g} rad/s",
         ),
-        Row("max |gd_acc - gd_vel| after 20 s (rad/s)", f"{m['acc_vs_vel']['max_gamma_dot_diff_after']:.3g}", None),
         Row(
             "energy used acc / vel / CMG (J)",
-            f"{m['energy_used']['acc']:.3g} / {m['energy_used']['vel']:.3g} / {m['energy_used']['cmg']:.3g}",
+            " / ".join(f"{m['energy_used_J'][k]:.3g}" for k in ("acc", "vel", "cmg")),
             "VSCMG large near singularity, CMG-like elsewhere",
         ),
+        Row("delta ~ 0 intervals, acceleration law (s)", str(m["delta_near_zero_intervals_s"]["acc"][:4]), None),
     ]
     traj = {**acc, **_prefixed(vel, "vel_"), **_prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=ref, checks=checks, trajectory=traj, rows=rows)
@@ -572,86 +692,88 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
         for key in ("a_RW", "a_CMG"):
             if p[key] not in (0, 1):
                 raise InputError(f"parameter {key} must be 0 or 1, got {p[key]!r}")
-        plant = make_plant(pyramid_model_params(p["pyramid"]))
-        n = plant.params.N
-        gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
-        Omega0 = np.full(n, float(p["Omega0"]))
-        gamma_f = np.radians(np.asarray(p["gamma_f_deg"], float))
-        Omega_f = Omega0 * float(p["Omega_f_factor"])
         spec = NULL_CASES[case]
-        results: dict[str, dict[str, np.ndarray]] = {}
-        for kind, label in (("vscmg", "vscmg"), (spec["compare"], spec["compare"])):
-            if kind is None:
-                continue
-            law = _null_law(plant, p, Omega_f, gamma_f, kind)
-            results[label] = _run(plant, law, *_start(plant, law, p, gamma0, Omega0), p, ctx, label)
+        tr = TextRuns(p["pyramid"], ctx, own=(f"vscmg-null-{case}", p))
+        plant = tr.plant
+        Omega_f, gamma_f = tr.targets(f"null{case}")
+        results = {"vscmg": tr.get(f"null{case}", "vscmg")}
+        if spec["compare"]:
+            results[spec["compare"]] = tr.get(f"null{case}_{spec['compare']}", spec["compare"])
+        R = tr.bundle(sorted(set(_needs(NULL_CLAIMS[case])) | {f"null{case}"}))
         r = results["vscmg"]
-        m: dict[str, Any] = {}
+        m: dict[str, Any] = {"pyramid": reading(p["pyramid"]).name}
         I_inv_norm = float(np.linalg.norm(np.linalg.inv(np.asarray(plant.params.I_s)), 2))
         for label, res in results.items():
             H0 = res["H_N"][0]
             m[label] = {
                 "final_gamma_deg": np.degrees(res["gamma"][-1]).tolist(),
                 "final_gamma_error_deg": float(np.degrees(np.max(np.abs(res["gamma"][-1] - gamma_f)))),
-                "final_Omega": res["Omega"][-1].tolist(),
-                "final_Omega_error": float(np.max(np.abs(res["Omega"][-1] - Omega_f))),
-                "max_gimbal_rate": float(np.max(np.abs(res["gamma_dot"]))),
-                "max_wheel_torque": float(np.max(np.abs(res["u_s"]))),
-                "max_hub_omega": float(np.max(np.linalg.norm(res["omega"], axis=1))),
+                "final_Omega_rad_s": res["Omega"][-1].tolist(),
+                "final_Omega_error_rad_s": float(np.max(np.abs(res["Omega"][-1] - Omega_f))),
+                "max_gimbal_rate_rad_s": float(np.max(np.abs(res["gamma_dot"]))),
+                "max_wheel_torque_Nm": float(np.max(np.abs(res["u_s"]))),
+                "max_hub_omega_rad_s": float(np.max(np.linalg.norm(res["omega"], axis=1))),
                 "max_null_residual": float(np.max(res["null_residual"])),
-                "max_model_torque_norm": float(np.max(np.linalg.norm(res["L_a"], axis=1))),
+                "max_model_torque_norm_Nm": float(np.max(np.linalg.norm(res["L_a"], axis=1))),
                 "momentum_drift_rel": float(
                     np.max(np.linalg.norm(res["H_N"] - H0, axis=1)) / max(np.linalg.norm(H0), 1e-12)
                 ),
                 # hub-rate bound from momentum conservation, [I] omega = H_B - h_gimbal - h_spin: the null
                 # motion of the simplified [Q] holds h_spin fixed only for the commanded rates (the servo lags)
                 # and ignores the gimbal-frame momentum J_g gd g_g, so |omega| <= |[I]^-1| (|dh_gimbal| + |dh_spin|)
-                "omega_bound_gimbal_term": float(
+                "omega_bound_gimbal_term_rad_s": float(
                     I_inv_norm * np.max(np.linalg.norm(res["h_gimbal"] - res["h_gimbal"][0], axis=1))
                 ),
-                "omega_bound_spin_drift_term": float(
+                "omega_bound_spin_drift_term_rad_s": float(
                     I_inv_norm * np.max(np.linalg.norm(res["h_spin"] - res["h_spin"][0], axis=1))
                 ),
-                "max_hub_torque": float(np.max(np.linalg.norm(res["hub_torque"], axis=1))),
-                "energy_used": energy_used(res["t"], res["work_rate_abs"]),
+                "max_hub_torque_Nm": float(np.max(np.linalg.norm(res["hub_torque"], axis=1))),
+                "energy_used_J": energy_used(res["t"], res["work_rate_abs"]),
                 "wheel_saturation": laws.wheel_speed_excursion(res["t"], res["Omega"], p["wheel_speed_limit"]),
             }
-            m[label]["omega_bound"] = (
-                m[label]["omega_bound_gimbal_term"] + m[label]["omega_bound_spin_drift_term"] + OMEGA_ROUNDOFF
+            m[label]["omega_bound_rad_s"] = (
+                m[label]["omega_bound_gimbal_term_rad_s"]
+                + m[label]["omega_bound_spin_drift_term_rad_s"]
+                + OMEGA_ROUNDOFF
             )
+        v = m["vscmg"]
         checks = [
             Check(
                 "commanded motion lies in the null space of [Q]",
-                m["vscmg"]["max_null_residual"] <= 1e-9,
-                f"max |[Q] eta_dot| / (|[Q]| |eta_dot|) = {m['vscmg']['max_null_residual']:.2e} (bound 1e-9)",
+                v["max_null_residual"] <= 1e-9,
+                f"max |[Q] eta_dot| / (|[Q]| |eta_dot|) = {v['max_null_residual']:.2e} (bound 1e-9)",
             ),
             Check(
                 "hub rate within the bound of the terms the simplified [Q] ignores",
-                m["vscmg"]["max_hub_omega"] <= m["vscmg"]["omega_bound"],
-                f"max |omega| = {m['vscmg']['max_hub_omega']:.3e} rad/s <= |[I]^-1| (max|d h_gimbal| + max|d h_spin|) = "
-                f"{m['vscmg']['omega_bound_gimbal_term']:.3e} + {m['vscmg']['omega_bound_spin_drift_term']:.3e} rad/s",
+                v["max_hub_omega_rad_s"] <= v["omega_bound_rad_s"],
+                f"max |omega| = {v['max_hub_omega_rad_s']:.3e} rad/s <= |[I]^-1| (max|d h_gimbal| + max|d h_spin|) = "
+                f"{v['omega_bound_gimbal_term_rad_s']:.3e} + {v['omega_bound_spin_drift_term_rad_s']:.3e} rad/s",
             ),
-            _saturation_check("VSCMG null motion", m["vscmg"]["wheel_saturation"]),
+            *text_claims(NULL_CLAIMS[case], R, p["pyramid"]),
+            _saturation_check("VSCMG null motion", v["wheel_saturation"]),
         ]
-        checks += _null_claim_checks(case, m, results, p)
         rows = [
+            Row("pyramid reading", m["pyramid"], "Fig 4.3 missing", "docs/pyramid.md"),
             Row(
                 "final gamma (deg) VSCMG",
-                str(np.round(m["vscmg"]["final_gamma_deg"], 2).tolist()),
+                str(np.round(v["final_gamma_deg"], 2).tolist()),
                 str(p["gamma_f_deg"]) if p["a_CMG"] else "free (a_CMG = 0)",
                 spec["claim"],
             ),
             Row(
                 "final Omega (rad/s) VSCMG",
-                str(np.round(m["vscmg"]["final_Omega"], 3).tolist()),
+                str(np.round(v["final_Omega_rad_s"], 3).tolist()),
                 str(np.round(Omega_f, 3).tolist()) if p["a_RW"] else "free (a_RW = 0)",
             ),
-            Row("max hub |omega| (rad/s)", f"{m['vscmg']['max_hub_omega']:.2e}", "0 (no torque on the hub)"),
+            Row("max RW motor torque u_s (N m) VSCMG", f"{v['max_wheel_torque_Nm']:.3g}", "CMG RW feedback level"),
+            Row("max hub |omega| (rad/s)", f"{v['max_hub_omega_rad_s']:.2e}", "0 (no torque on the hub)"),
         ]
         if spec["compare"]:
             o = spec["compare"]
             rows.append(Row(f"final gamma (deg) {o.upper()}", str(np.round(m[o]["final_gamma_deg"], 2).tolist()), None))
-            rows.append(Row(f"final Omega (rad/s) {o.upper()}", str(np.round(m[o]["final_Omega"], 3).tolist()), None))
+            rows.append(
+                Row(f"final Omega (rad/s) {o.upper()}", str(np.round(m[o]["final_Omega_rad_s"], 3).tolist()), None)
+            )
         traj = dict(r)
         for label, res in results.items():
             if label != "vscmg":
@@ -665,75 +787,6 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
         )
 
     return run
-
-
-def _null_claim_checks(
-    case: int, m: dict[str, Any], results: dict[str, dict[str, np.ndarray]], p: dict[str, Any]
-) -> list[Check]:
-    v = m["vscmg"]
-    if case == 1:
-        c = results["cmg"]
-        diff = float(np.max(np.abs(results["vscmg"]["gamma"] - c["gamma"])))
-        return [
-            claim(
-                "null-1 equals the CMG null motion",
-                diff < 1e-6 and v["final_gamma_error_deg"] < 1.0,
-                f"max |gamma_VSCMG - gamma_CMG| = {np.degrees(diff):.2e} deg; final error {v['final_gamma_error_deg']:.3f} deg",
-                ref="4.3.2, Fig 4.7",
-            )
-        ]
-    if case in (2, 4):
-        c = m["cmg"]
-        return [
-            claim(
-                f"null-{case}: VSCMG gets closer to the target than the CMG",
-                v["final_gamma_error_deg"] < c["final_gamma_error_deg"],
-                f"final max gimbal error VSCMG {v['final_gamma_error_deg']:.2f} deg, CMG {c['final_gamma_error_deg']:.2f} deg",
-                ref=f"4.3.2, Fig {'4.8' if case == 2 else '4.10'}",
-            ),
-            claim(
-                f"null-{case}: the VSCMG null motion reaches (very close to) the target",
-                v["final_gamma_error_deg"] < 5.0,
-                f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg at {float(p['t_final']):g} s ('very close' "
-                "read as < 5 deg)",
-                ref=f"4.3.2, Fig {'4.8' if case == 2 else '4.10'}",
-                expected="reproduced" if case == 2 else "not reproduced",
-                why=""
-                if case == 2
-                else "from gamma = (0, 0, 0, 20) deg with a_RW = 0 the gimbals are still 22 deg "
-                "from the target at 60 s; the text gives no number and the cause is not identified",
-            ),
-        ]
-    if case == 3:
-        return [
-            claim(
-                "null-3: with a_RW = 1 the gimbals reach the target and the wheels return to their speed",
-                v["final_gamma_error_deg"] < 5.0 and v["final_Omega_error"] < 0.01 * float(p["Omega0"]),
-                f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg (< 5 asked), wheel speeds "
-                f"{np.round(v['final_Omega'], 3).tolist()} rad/s",
-                ref="4.3.2, Fig 4.9",
-            )
-        ]
-    if case == 5:
-        return [
-            claim(
-                "null-5: gimbals stall far from the target",
-                v["final_gamma_error_deg"] > 10.0,
-                f"final max gimbal error {v['final_gamma_error_deg']:.2f} deg; wheel-speed error {v['final_Omega_error']:.3g} rad/s",
-                ref="4.3.2, Fig 4.11",
-            )
-        ]
-    if case == 6:
-        rw = m["rw"]
-        return [
-            claim(
-                "null-6: wheel speeds reversed by the VSCMG null motion, not by the pure RW null motion",
-                v["final_Omega_error"] < 0.05 * float(p["Omega0"]) < rw["final_Omega_error"],
-                f"final max |Omega - Omega_f| VSCMG {v['final_Omega_error']:.3g}, pure RW {rw['final_Omega_error']:.3g} rad/s",
-                ref="4.3.2, Fig 4.12",
-            )
-        ]
-    return []
 
 
 # ----------------------------------------------------------------------------- registration
@@ -839,7 +892,8 @@ for _case, _spec in NULL_CASES.items():
     register(
         Study(
             name=f"vscmg-null-{_case}",
-            cost=1.0 if _case == 6 else 0.5,  # s on the 2-core development machine (scheduling only)
+            # s on the 2-core development machine (scheduling only); 2, 4, 6 also run 4.3.1's CMG maneuver
+            cost={1: 1.0, 2: 3.0, 3: 1.0, 4: 4.0, 5: 1.0, 6: 3.0}[_case],
             quick={"t_final": 4.0},
             ref=f"4.3.2, Fig {_spec['figure']}",
             summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",
