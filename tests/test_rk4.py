@@ -44,7 +44,7 @@ def test_compiled_plant_stage_is_the_tableau() -> None:
     on a hinge chain: each stage's state and the step's end are eqv.rk4's A and B combinations, bit for bit."""
     stages = kernel.stage_kernels()
     assert stages is not None
-    step = stages[0]
+    step, _, ipos = stages
     m = System("three_link").model
     rng = np.random.default_rng(0)
     n, h = m.nv, 0.01
@@ -55,7 +55,7 @@ def test_compiled_plant_stage_is_the_tableau() -> None:
     qpos, qvel = q0.copy(), v0.copy()
     vs = [v0]
     for i in range(4):
-        step(i, W, qpos, qvel, F[i].copy(), h, mjc.model_pointer(m), np.zeros(0, dtype=np.int64))
+        step(i, W, qpos, qvel, F[i].copy(), h, mjc.model_pointer(m), np.zeros(0, dtype=np.int64), ipos)
         if i < 3:
             assert np.array_equal(qvel, v0 + (rk4.A_SUB[i] * F[i]) * h)
             assert np.array_equal(qpos, q0 + (rk4.A_SUB[i] * vs[-1]) * h)

@@ -171,7 +171,7 @@ class _OneRun:
         the MuJoCo plant's one compiled RK4), the forward by ``mj_forwardSkip`` and the law between (a
         law with a compiled variant is stepped whole by :class:`_CompiledRuns` instead)."""
         W, qpos, qvel, qacc = self._W, self.qpos, self.qvel, self.qacc
-        m, d, evaluate, fwd, step = self.m, self.d, self.evaluate, mujoco.mj_forwardSkip, stages[0]
+        m, d, evaluate, fwd, (step, _, ipos) = self.m, self.d, self.evaluate, mujoco.mj_forwardSkip, stages
         W[0, : self.nq] = qpos[:] = self.q0
         W[1, : self.nv] = qvel[:] = self.v0
         if self._pointers is None:
@@ -183,7 +183,7 @@ class _OneRun:
             if i == 0 or every:
                 evaluate(t, qpos.copy(), qvel.copy())  # the law's force into qfrc_applied
             fwd(m, d, 0, 1)
-            step(i, W, qpos, qvel, qacc, h, mp, quat)
+            step(i, W, qpos, qvel, qacc, h, mp, quat, ipos)
         if self.plant._warm:
             d.qacc_warmstart[:] = W[5, : self.nv]
         self.q0, self.v0 = qpos.copy(), qvel.copy()
@@ -532,7 +532,7 @@ class BatchPlant:
         t0 = t0 + self._zeros_t[:k]
         if _STAGES is None:
             return self._rk4_reference(ids, full, q0, v0, t0, hr)
-        rows = _STAGES[1]
+        _, rows, ipos = _STAGES
         if self._mp is None:
             self._mp = mjc.model_pointer(self.model)  # mj_integratePos reads the joints: one for every run
         nq, nv = self.nq, self.nv
@@ -542,9 +542,8 @@ class BatchPlant:
         quat = self._quat_dofs
         for i, c in enumerate(rk4.C):  # the one tableau
             F = self._accel(ids, full, t0 + c * hr, Q.copy(), V.copy(), first=i == 0)
-            rows(
-                i, W, Q, V, np.ascontiguousarray(F, dtype=float), np.ascontiguousarray(hr, dtype=float), self._mp, quat
-            )
+            F = np.ascontiguousarray(F, dtype=float)
+            rows(i, W, Q, V, F, np.ascontiguousarray(hr, dtype=float), self._mp, quat, ipos)
         if self._warm:  # MuJoCo 4 warm-starts the next step's constraint solve from the last stage
             self.engine.warm(ids, full, W[:, 5, :nv])
         return Q, V

@@ -137,14 +137,15 @@ except ImportError:  # pragma: no cover
     _stage = _stage_step = _rows_stage = None
 
 
-def stage_kernels() -> tuple[Any, Any] | None:
-    """The compiled stage arithmetic ``step(i, W, qpos, qvel, qacc, h, m, quat_dofs)`` of one run
-    (:func:`_stage_step_py`) and ``rows(i, W, Q, V, F, h, m, quat_dofs)`` of k runs, with libmujoco's
-    ``mj_integratePos``; None without numba or the C library (then the numpy reference is used)."""
+def stage_kernels() -> tuple[Any, Any, int] | None:
+    """The compiled stage arithmetic ``step(i, W, qpos, qvel, qacc, h, m, quat_dofs, ipos)`` of one run
+    (:func:`_stage_step_py`), ``rows(i, W, Q, V, F, h, m, quat_dofs, ipos)`` of k runs, and ``ipos``,
+    the address of libmujoco's ``mj_integratePos`` they take (passed by the caller: a partial would
+    cost a Python call per stage); None without numba or the C library (then the numpy reference)."""
     c = _mujoco_functions(mjc.INTEGRATE_POS)
     if _numba is None or c is None:  # pragma: no cover
         return None
-    return functools.partial(_stage_step, ipos=c[0]), functools.partial(_rows_stage, ipos=c[0])
+    return _stage_step, _rows_stage, c[0]
 
 
 # ----------------------------------------------------------------------------- a law's batch face
