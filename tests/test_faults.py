@@ -106,7 +106,7 @@ def test_a_kill_at_any_moment_leaves_the_previous_or_the_new_run(tmp_path):
         assert str(np.load(d / "trajectory.npz")["run_id"]) == res["run_id"]
         ids.add(res["run_id"])
         names = {p.name for p in d.iterdir()}
-        assert names <= {"results.json", "trajectory.npz", "recording.rrd", "fig2_5.png"}
+        assert names <= {"results.json", "trajectory.npz", "recording.rrd", "fig2_5.png", "manifest.json"}
     # the next writer cleans up what the killed ones left
     again = subprocess.run(
         [*CLI, "run", "mrp-tumble", "--out", str(out), "--no-progress", "--no-figures", "--no-rerun"],
@@ -116,7 +116,11 @@ def test_a_kill_at_any_moment_leaves_the_previous_or_the_new_run(tmp_path):
     )
     assert again.returncode == 0, again.stderr
     assert not list(out.glob(".mrp-tumble.tmp-*")) and not (out / ".mrp-tumble.old").exists()
-    assert {p.name for p in d.iterdir()} == {"results.json", "trajectory.npz"}  # no stale figure or recording
+    assert {p.name for p in d.iterdir()} == {
+        "results.json",
+        "trajectory.npz",
+        "manifest.json",
+    }  # no stale figure or recording
 
 
 def test_second_writer_stops_at_once_naming_the_holder(tmp_path):

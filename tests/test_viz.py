@@ -234,7 +234,7 @@ def test_factory_none_and_bad_input(tmp_path):
 def test_view_messages(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    assert rerun_sink.view(tmp_path / "missing.rrd") == 1
+    assert rerun_sink.view(tmp_path / "missing.rrd") == 2  # a missing input: exit 2, as everywhere
     assert "no recording" in capsys.readouterr().err
     f = tmp_path / "recording.rrd"
     f.write_bytes(b"")

@@ -17,6 +17,7 @@ to a running viewer (:func:`view` sends it).
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import socket
@@ -36,6 +37,41 @@ TIMELINE = "sim_time"
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/relay"
 VIEWER_PORT = 9876  # the port of DEFAULT_URL: where `eqv view` looks for, or starts, a viewer
 MODES = ("file", "spawn", "connect", "none")
+
+#: Seconds a flush of a recording file may go without the file growing before its writer is taken for
+#: stopped (rerun-sdk 0.47's flush waits forever for a file writer that stopped on a write error).
+FLUSH_STALL = 5.0
+
+
+class RecordingError(OSError):
+    """A recording could not be written whole: Rerun's file writer stopped (a full disk, the file size
+    limit); the file holds what was written before. ``strerror`` is the cause, ``filename`` the file."""
+
+
+class _Abandoned(rr.RecordingStream):
+    """A recording stream whose file writer stopped. It is never flushed, disconnected or cleaned up
+    again: in rerun-sdk 0.47 each of these (``RecordingStream.__del__`` disconnects orphaned streams,
+    the at-exit shutdown flushes them) waits forever for the stopped writer. Held in
+    :data:`_ABANDONED` until the process ends."""
+
+    def __del__(self) -> None:
+        pass
+
+
+_ABANDONED: list[rr.RecordingStream] = []
+
+
+def _abandon(rec: rr.RecordingStream) -> None:
+    rec.__class__ = _Abandoned
+    _ABANDONED.append(rec)
+    rr.unregister_shutdown()
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return -1
 
 
 def time_column(t: np.ndarray) -> rr.TimeColumn:
@@ -119,6 +155,11 @@ class RerunSink:
 
     The stream stays open across ``open``/``close`` pairs (a study calls ``simulate`` several
     times); :meth:`finish` flushes and closes it. A label used twice gets a suffix ``-2``, ``-3``.
+
+    A recording file that cannot be written (Rerun's writer stops on a full disk or the file size
+    limit) does not end the run: :attr:`error` says why, nothing more is logged, the stream is never
+    flushed or closed again (either would wait forever for the stopped writer), and :meth:`finish`
+    raises :class:`RecordingError`.
     """
 
     def __init__(
@@ -178,6 +219,7 @@ class RerunSink:
         self._bodies: tuple[str, ...] = ()
         self._styled: set[str] = set()
         self._finished = False
+        self.error: str | None = None  # why the recording could not be written (then nothing more is logged)
         self.cameras: dict[str, tuple[Sequence[float], float]] = {}  # label -> model centre, extent
         self.t_end = 0.0  # last simulated time logged
         self._sent_t_end: float | None = None
@@ -186,6 +228,8 @@ class RerunSink:
     def open(self, info: Any) -> None:
         """Start a run: pick its label, log its geoms (static) under ``/world/<label>``."""
         self._check_live()
+        if self.error is not None:
+            return
         base = scene.entity_part(self._forced_label or info.label)
         label, k = base, 2
         while label in self.labels:
@@ -205,6 +249,8 @@ class RerunSink:
     def write(self, chunk: Any) -> None:
         """Log one chunk: a Transform3D per body per row and every signal as scalars."""
         self._check_live()
+        if self.error is not None:
+            return
         if self._label is None:
             raise RuntimeError("RerunSink.write called before open")
         label, t = self._label, np.asarray(chunk.t, dtype=float)
@@ -234,7 +280,29 @@ class RerunSink:
         if self._finished:
             return
         self._label = None
-        self.rec.flush()
+        self._flush()
+
+    def _flush(self) -> None:
+        """Flush the stream into its sinks. With a file, a flush that fails, or that does not make the file
+        grow for FLUSH_STALL s, means Rerun's writer stopped: :attr:`error` is set (see the class)."""
+        if self.error is not None:
+            return
+        if self.path is None:  # memory, or a viewer without a file
+            self.rec.flush()
+            return
+        size = _size(self.path)
+        while True:
+            try:
+                self.rec.flush(timeout_sec=FLUSH_STALL)
+                return
+            except RuntimeError as exc:  # the writer stopped, or the flush timed out
+                grown = _size(self.path)
+                if grown > size:  # still writing: a slow disk, wait on
+                    size = grown
+                    continue
+                self.error = f"Rerun's file writer stopped ({exc})"
+                _abandon(self.rec)
+                return
 
     # ------------------------------------------------------------------ extras
     def log_signals(
@@ -246,6 +314,8 @@ class RerunSink:
         e.g. for a study's own integration.
         """
         self._check_live()
+        if self.error is not None:
+            return False
         t = np.asarray(t, dtype=float)
         tc = _time or [time_column(t)]
         label = scene.entity_part(label)
@@ -275,6 +345,8 @@ class RerunSink:
         """
         if "t" not in arrays:
             raise ValueError("trajectory must contain 't'")
+        if self.error is not None:
+            return []
         t = np.asarray(arrays["t"], dtype=float)
         seen = (
             (
@@ -318,16 +390,31 @@ class RerunSink:
         return bytes(self._memory.drain_as_bytes())
 
     def finish(self) -> Path | None:
-        """Flush and close the recording (writes the file footer); returns the .rrd path, if any."""
+        """Flush and close the recording (writes the file footer); returns the .rrd path, if any.
+
+        Raises :class:`RecordingError` when the file could not be written whole (:attr:`error`, or a
+        file without its footer); the stream is closed either way.
+        """
         if not self._finished:
-            if self._blueprint_arg is None and self.labels and self._sent_t_end != self.t_end:
+            if self.error is None and self._blueprint_arg is None and self.labels and self._sent_t_end != self.t_end:
                 self._send_blueprint()  # the final layout: every run, the whole time range
+            self._flush()
             self._finished = True
-            if self.mode != "memory":
+            if self.error is None and self.mode != "memory":
                 self.rec.disconnect()
-            else:
-                self.rec.flush()
+                if self.path is not None and not _has_footer(self.path):
+                    self.error = "the file is truncated (no footer)"
+        if self.error is not None:
+            raise RecordingError(errno.EIO, self.error, str(self.path))
         return self.path
+
+
+def _has_footer(path: Path) -> bool:
+    """Whether an .rrd file ends with its footer (False for a truncated file)."""
+    import rerun_bindings
+
+    check = getattr(rerun_bindings, "check_for_rrd_footer", None)
+    return True if check is None else bool(check(str(path)))
 
 
 class _Labelled:
@@ -357,6 +444,7 @@ def make_sink_factory(
     mode: str = "file",
     url: str | None = None,
     figures: Sequence[Any] = (),
+    final_dir: str | os.PathLike[str] | None = None,
 ) -> tuple[Callable[[str], list[Any]], Callable[[Mapping[str, np.ndarray] | None], Path | None]]:
     """Sinks for the study runner: ``factory(label) -> [sink]`` and ``finish() -> Path | None``.
 
@@ -365,11 +453,15 @@ def make_sink_factory(
     or the viewer binary is missing); ``"connect"`` streams to ``url`` (default
     ``rerun+http://127.0.0.1:9876/relay``) and writes the file, after checking that the port accepts
     connections (else the file alone, with a message); ``"none"`` logs nothing.
-    The recording is created at the first ``factory`` call, or by ``finish(trajectory)`` (see there).
+    The recording is created at the first ``factory`` call, or by ``finish(trajectory)`` (see there),
+    which raises :class:`RecordingError` when the file could not be written whole.
+    ``final_dir``: where the run directory will be once committed (the study runner writes into a
+    temporary one); the messages name the recording there.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     path = Path(out_dir) / "recording.rrd"
+    shown = Path(final_dir) / path.name if final_dir is not None else path
     url = url or DEFAULT_URL
     state: dict[str, RerunSink | None] = {"sink": None}
     if mode == "none":
@@ -379,16 +471,16 @@ def make_sink_factory(
         if mode == "spawn":
             if not has_display():
                 print(
-                    f"rerun: no display (DISPLAY/WAYLAND_DISPLAY unset); writing {path} instead "
-                    f"(open it later with `eqv view {path}`)",
+                    f"rerun: no display (DISPLAY/WAYLAND_DISPLAY unset); writing {shown} instead "
+                    f"(open it later with `eqv view {shown}`)",
                     file=sys.stderr,
                 )
                 return "file"
             if viewer_executable() is None:
-                print(f"rerun: viewer binary not found; writing {path} instead", file=sys.stderr)
+                print(f"rerun: viewer binary not found; writing {shown} instead", file=sys.stderr)
                 return "file"
         if mode == "connect" and not port_open(url):
-            print(f"rerun: no viewer listening at {url}; writing {path} instead", file=sys.stderr)
+            print(f"rerun: no viewer listening at {url}; writing {shown} instead", file=sys.stderr)
             return "file"
         return mode
 
@@ -436,8 +528,9 @@ def view(path: str | os.PathLike[str], *, port: int = VIEWER_PORT) -> int:
     Returns
     -------
     int
-        0 when a viewer shows the recording; 1 (with one line on stderr) when there is no such file,
-        no display or no viewer binary (without blocking), or when the viewer started does not come up.
+        0 when a viewer shows the recording; 2 (with one line on stderr) when there is no such file (bad
+        input, as everywhere in the CLI); 1 (one line) when there is no display or no viewer binary
+        (without blocking), or when the viewer started does not come up.
 
     Notes
     -----
@@ -452,8 +545,11 @@ def view(path: str | os.PathLike[str], *, port: int = VIEWER_PORT) -> int:
     if p.is_dir():
         p = p / "recording.rrd"
     if not p.is_file():
-        print(f"eqv view: no recording at {p}", file=sys.stderr)
-        return 1
+        print(
+            f"eqv view: no recording at {p}: expected a .rrd file or a run directory holding recording.rrd",
+            file=sys.stderr,
+        )
+        return 2
     if not has_display():
         print(
             f"eqv view: no display (DISPLAY/WAYLAND_DISPLAY unset); copy {p} to a machine with a display "

@@ -72,7 +72,8 @@ def compare(
 ) -> Path:
     """Write ``out_dir/COMPARE.md`` (and ``compare_*.png`` with matplotlib) from the sweep in ``out_dir``.
 
-    ``metrics``: only metrics whose names start with these; ``every_run``: also one table row per run
+    ``metrics``: only metrics whose names start with these (a prefix no metric has raises
+    :class:`~eqv.errors.InputError` listing the metrics); ``every_run``: also one table row per run
     (its overrides, status, every claim's status and the first ``metrics``).
     """
     d = Path(out_dir)
@@ -86,7 +87,14 @@ def compare(
         if f"p.{k}" not in rows[0] and f"m.{k}" not in rows[0]:
             params = sorted(c[2:] for c in rows[0] if c.startswith("p."))
             raise InputError(f"--by {k}: not a parameter or metric of the sweep; parameters: {', '.join(params)}")
-    mcols = [c for c in _numeric_columns(rows, "m.") if not metrics or any(c[2:].startswith(m) for m in metrics)]
+    all_metrics = _numeric_columns(rows, "m.")
+    unknown = [m for m in metrics if not any(c[2:].startswith(m) for c in all_metrics)]
+    if unknown:
+        raise InputError(
+            f"--metric {', '.join(unknown)}: no metric of the sweep starts with "
+            f"{'it' if len(unknown) == 1 else 'them'}; metrics: {', '.join(c[2:] for c in all_metrics) or '(none)'}"
+        )
+    mcols = [c for c in all_metrics if not metrics or any(c[2:].startswith(m) for m in metrics)]
     vcols = sorted({k for r in rows for k in r if k.startswith("v.")})
     ccols = sorted({k for r in rows for k in r if k.startswith("c.")})
     lcols = sorted({k for r in rows for k in r if k.startswith("l.")})

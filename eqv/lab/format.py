@@ -30,6 +30,10 @@ def fmt(value: Any, *, markdown: bool = False) -> str:
     if isinstance(value, (list, tuple, np.ndarray)):
         return "[" + ", ".join(fmt(v, markdown=markdown) for v in value) + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}: {fmt(v, markdown=markdown)}" for k, v in value.items()) + "}"
+        return (
+            "{"
+            + ", ".join(f"{fmt(str(k), markdown=markdown)}: {fmt(v, markdown=markdown)}" for k, v in value.items())
+            + "}"
+        )
     text = str(value)
-    return text.replace("|", "\\|").replace("\n", " ") if markdown else text
+    return text.replace("|", "\\|").replace("\r", " ").replace("\n", " ") if markdown else text

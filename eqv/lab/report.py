@@ -2,6 +2,16 @@
 
 For each study: the dissertation's claim (its reference numbers), our measured numbers side by
 side, each check's pass/fail with its detail, and links to the study's figures and recording.
+
+Nothing is shown that was not checked. Each run directory is verified against its
+``manifest.json`` (every file present with the SHA-256 written at commit; ``results.json``, the
+manifest and the trajectory with one ``run_id``; :func:`eqv.lab.manifest.verify`): a run whose files
+are missing, changed or from another run is listed with those problems and none of its numbers,
+checks or figures (status FILES CHANGED); a run written before manifests is shown, marked
+*unverified (no manifest)*. Hidden directories (a writer's ``.NAME.tmp-*``) are not studies; a run
+that did not complete kept beside a complete one (``NAME.STATUS-RUNID``) is listed under that
+study. A ``results.json`` that cannot be read (malformed, nested too deeply) is named and the other
+studies are reported. Names and text are escaped for Markdown.
 """
 
 from __future__ import annotations
@@ -10,9 +20,11 @@ import json
 import re
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
+from eqv.lab import manifest
 from eqv.lab.format import fmt as _fmt
-from eqv.lab.rundir import write_text_atomic
+from eqv.lab.rundir import ATTEMPT, write_text_atomic
 
 _REQUIRED = ("study", "checks")
 
@@ -20,6 +32,23 @@ _REQUIRED = ("study", "checks")
 def fmt(value: Any) -> str:
     """A Markdown table cell (:func:`eqv.lab.format.fmt` with Markdown escaping)."""
     return _fmt(value, markdown=True)
+
+
+def md_name(value: Any) -> str:
+    """A name (a study, a file) for a heading, a link text or a cell: one line, every Markdown
+    metacharacter escaped, so that it reads as the name and adds no structure."""
+    text = " ".join(str(value).split())
+    return re.sub(r"([\\`*{}\[\]<>()#+!|~])", r"\\\1", text)  # not "_": intraword, it is no emphasis
+
+
+def _code(value: Any) -> str:
+    """Text for inside a code span: one line, no backtick (which would end it)."""
+    return " ".join(str(value).split()).replace("`", "'")
+
+
+def _link(path: str) -> str:
+    """A relative link target (percent-encoded: spaces and parentheses cannot end it early)."""
+    return quote(path)
 
 
 def _ref_key(res: dict[str, Any]) -> tuple:
@@ -33,6 +62,8 @@ def _validate(res: Any) -> None:
     """Raise ValueError naming what is malformed in one ``results.json`` document."""
     if not isinstance(res, dict) or any(k not in res for k in _REQUIRED):
         raise ValueError(f"expected an object with keys {list(_REQUIRED)}")
+    if not isinstance(res["study"], str):
+        raise ValueError("'study' must be a string")
     checks = res.get("checks")
     if not isinstance(checks, list) or not all(isinstance(c, dict) and {"name", "passed"} <= set(c) for c in checks):
         raise ValueError("'checks' must be a list of objects with 'name' and 'passed'")
@@ -42,36 +73,82 @@ def _validate(res: Any) -> None:
     for key in ("reference", "metrics", "params"):
         if key in res and not isinstance(res[key], dict):
             raise ValueError(f"{key!r} must be an object")
-    if "figures" in res and not isinstance(res["figures"], list):
+    if "figures" in res and not (isinstance(res["figures"], list) and all(isinstance(f, str) for f in res["figures"])):
         raise ValueError("'figures' must be a list of file names")
+    if "write_errors" in res and not isinstance(res["write_errors"], list):
+        raise ValueError("'write_errors' must be a list")
+
+
+def _read(f: Path) -> dict[str, Any]:
+    """One ``results.json``, checked; ``ValueError`` / ``OSError`` naming what is wrong."""
+    try:
+        res = json.loads(f.read_text())
+    except RecursionError:
+        raise ValueError("nested too deeply to be a study's results") from None
+    _validate(res)
+    return res
+
+
+def _is_study_dir(d: Path) -> bool:
+    """A study's run directory: not hidden (a writer's temporary), not a run kept beside one."""
+    return d.is_dir() and not d.name.startswith(".") and ATTEMPT.match(d.name) is None
 
 
 def load_results(runs_dir: Path) -> tuple[list[tuple[Path, dict[str, Any]]], list[str]]:
-    """(directory, results) for every readable ``*/results.json``, plus one line per unreadable one."""
+    """(directory, results) for every readable ``NAME/results.json`` of a study directory (not a hidden
+    one, not a run kept beside one), plus one line per unreadable one."""
     found, errors = [], []
     for f in sorted(Path(runs_dir).glob("*/results.json")):
+        if not _is_study_dir(f.parent):
+            continue
         try:
-            res = json.loads(f.read_text())
-            _validate(res)
-            found.append((f.parent, res))
+            found.append((f.parent, _read(f)))
         except (OSError, ValueError) as exc:
             errors.append(f"{f.parent.name}/results.json could not be read: {exc}")
     found.sort(key=lambda item: _ref_key(item[1]))
     return found, errors
 
 
-def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
-    name = res.get("study", d.name)
+def _attempts(runs_dir: Path) -> dict[str, list[str]]:
+    """Per study directory name, one Markdown line per run kept beside it (``NAME.STATUS-RUNID``)."""
+    out: dict[str, list[str]] = {}
+    for d in sorted(p for p in Path(runs_dir).iterdir() if p.is_dir()):
+        m = ATTEMPT.match(d.name)
+        if m is None:
+            continue
+        try:
+            res = _read(d / "results.json")
+            error = res.get("error") or "; ".join(str(e) for e in res.get("write_errors") or [])
+        except (OSError, ValueError) as exc:
+            error = f"results.json could not be read: {exc}"
+        why = f": {fmt(str(error)[:200])}" if error else ""
+        out.setdefault(m.group("name"), []).append(
+            f"- [{md_name(d.name)}]({_link(d.name)}/) ({m.group('status')}{why})"
+        )
+    return out
+
+
+def _section(d: Path, res: dict[str, Any], runs_dir: Path, v: manifest.Verification, attempts: list[str]) -> list[str]:
     rel = d.relative_to(runs_dir).as_posix()
     ok, n = _checks(res)
-    out = [f"## {name}", ""]
+    out = [f"## {md_name(res['study'])}", ""]
+    if attempts:
+        out += ["Runs that did not complete, kept beside this one:", ""] + attempts + [""]
+    if not v.trusted:
+        out += [
+            "**The files of this run do not match what was committed**, so none of its numbers, checks or "
+            f"figures are shown; rerun it (`eqv run {_code(res['study'])}`):",
+            "",
+        ]
+        return out + [f"- {fmt(p)}" for p in v.problems] + [""]
     if res.get("summary"):
         out += [fmt(res["summary"]), ""]
     out += [
-        f"Dissertation: {res.get('dissertation_ref', '—')}. "
-        f"Checks passed: {ok}/{n}. Wall time: {fmt(res.get('wall_time_s'))} s.",
+        f"Dissertation: {fmt(res.get('dissertation_ref', '—'))}. "
+        f"Checks passed: {ok}/{n}. Wall time: {fmt(res.get('wall_time_s'))} s. Files: {v.summary()}.",
         "",
     ]
+    out += [f"- note: {fmt(note)}" for note in v.notes] + ([""] if v.notes else [])
     if res.get("error"):
         reached = f" (reached t = {fmt(res['t_reached'])} s)" if res.get("t_reached") is not None else ""
         out += [f"**The run is {res.get('status', 'failed')}**{reached}: {fmt(res['error'])}", ""]
@@ -80,7 +157,7 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
     ref = res.get("reference") or {}
     if ref:
         out += ["**The dissertation's claim**", ""]
-        out += [f"- {k}: {fmt(v)}" for k, v in ref.items()]
+        out += [f"- {fmt(k)}: {fmt(value)}" for k, value in ref.items()]
         out.append("")
     rows = res.get("rows") or []
     if rows:
@@ -97,7 +174,7 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
         ]
         out.append("")
     elif res.get("metrics"):
-        out += ["**Measured**", ""] + [f"- {k}: {fmt(v)}" for k, v in res["metrics"].items()] + [""]
+        out += ["**Measured**", ""] + [f"- {fmt(k)}: {fmt(value)}" for k, value in res["metrics"].items()] + [""]
     checks = res.get("checks") or []
     ver = [c for c in checks if c.get("kind", "verification") == "verification"]
     cla = [c for c in checks if c.get("kind") == "claim"]
@@ -129,17 +206,22 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path) -> list[str]:
         ]
         out += [f"| {fmt(c.get('status'))} | {fmt(c.get('name'))} | {fmt(c.get('detail'))} |" for c in lim]
         out.append("")
-    listed = [d / f for f in res.get("figures") or [] if (d / f).is_file()]
+
+    def checked(f: str) -> bool:  # a file of the run: committed with it (or no manifest to say)
+        return (d / f).is_file() and (not v.manifest or f in v.listed)
+
+    listed = [d / f for f in res.get("figures") or [] if checked(f)]
     figs = listed or sorted(
-        d.glob("fig*.png"), key=lambda p: [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p.name)]
+        (p for p in d.glob("fig*.png") if checked(p.name)),
+        key=lambda p: [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p.name)],
     )
     if figs:
-        out += ["**Figures**", ""] + [f"![{p.stem}]({rel}/{p.name})" for p in figs] + [""]
+        out += ["**Figures**", ""] + [f"![{md_name(p.stem)}]({_link(f'{rel}/{p.name}')})" for p in figs] + [""]
     rrd = d / "recording.rrd"
-    if rrd.is_file():
+    if checked(rrd.name):
         out += [
-            f"**Recording**: [{rel}/recording.rrd]({rel}/recording.rrd) "
-            f"({rrd.stat().st_size / 1e6:.1f} MB; open with `eqv view {rel}/recording.rrd`)",
+            f"**Recording**: [{md_name(rel)}/recording.rrd]({_link(rel)}/recording.rrd) "
+            f"({rrd.stat().st_size / 1e6:.1f} MB; open with `eqv view {_code(rel)}/recording.rrd`)",
             "",
         ]
     params = res.get("params")
@@ -176,7 +258,7 @@ def _evidence(c: dict[str, Any]) -> str:
     return " ".join(f"[{Path(e).name}]({e})" for e in links)
 
 
-def _claims_table(found: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+def _claims_table(found: list[tuple[Path, dict[str, Any]]], untrusted: list[str]) -> list[str]:
     """One table of every claim of every study: claim, reference, our measurement, status, why."""
     lines = [
         "## Claims of the dissertation",
@@ -194,13 +276,21 @@ def _claims_table(found: list[tuple[Path, dict[str, Any]]]) -> list[str]:
             if c.get("kind") == "claim":
                 n += 1
                 lines.append(
-                    f"| {fmt(res.get('study'))} | {fmt(c.get('name'))} | {fmt(c.get('ref'))} | "
+                    f"| {md_name(res['study'])} | {fmt(c.get('name'))} | {fmt(c.get('ref'))} | "
                     f"{fmt(c.get('detail'))} | {_claim_status(c)} | {fmt(c.get('why') or '')} | {_evidence(c)} |"
                 )
+    if untrusted:
+        lines += [
+            "",
+            f"Not shown: the claims of {', '.join(md_name(u) for u in untrusted)} (files changed after the run).",
+        ]
+        n += 1
     return lines + [""] if n else []
 
 
-def _status(res: dict[str, Any]) -> str:
+def _status(res: dict[str, Any], v: manifest.Verification) -> str:
+    if not v.trusted:
+        return "**FILES CHANGED**"
     ok, n = _checks(res)
     status = res.get("status", "complete")
     if status != "complete" or res.get("error"):
@@ -216,46 +306,67 @@ def _checks(res: dict[str, Any]) -> tuple[int, int]:
 def write_report(runs_dir: str | Path) -> tuple[Path, list[str]]:
     """Write ``runs_dir/REPORT.md`` from the ``results.json`` of each study directory.
 
-    Returns its path and one line per ``results.json`` that could not be read or is malformed
-    (the report lists them too; the CLI exits 1 when there is any).
+    Returns its path and one line per problem: a ``results.json`` that could not be read or is
+    malformed, a run whose files do not match its manifest (the report lists them too; the CLI exits
+    1 when there is any).
     """
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
         raise ValueError(f"expected a directory of study runs (DIR/NAME/results.json), got {str(runs_dir)!r}")
-    found, errors = load_results(runs_dir)
-    if not found and not errors:
+    loaded, errors = load_results(runs_dir)
+    attempts = _attempts(runs_dir)
+    if not loaded and not errors and not attempts:
         raise ValueError(f"no study results in {str(runs_dir)!r}: expected DIR/NAME/results.json (run `eqv run`)")
+    found: list[tuple[Path, dict[str, Any], manifest.Verification]] = []
+    for d, res in loaded:
+        try:
+            v = manifest.verify(d, res)
+        except OSError as exc:
+            v = manifest.Verification(manifest=True, problems=[f"its files cannot be read: {exc}"])
+        found.append((d, res, v))
+        errors += [f"{d.name}: {p}" for p in v.problems]
+    trusted = [(d, res) for d, res, v in found if v.trusted]
     lines = [
         "# Reproduction report",
         "",
         "Schaub (1998), *Novel Coordinates for Nonlinear Multibody Motion with Applications to Spacecraft "
         "Dynamics and Control*, reproduced on MuJoCo. First every claim of the dissertation with our "
         "measurement and its status; then one section per study: the dissertation's numbers next to ours, "
-        "the verifications of our implementation, the claims, figures and the Rerun recording.",
+        "the verifications of our implementation, the claims, figures and the Rerun recording. Each run's "
+        "files are checked against the SHA-256 written when it was committed (column *files*).",
         "",
     ]
-    lines += _claims_table(found)
+    lines += _claims_table(trusted, [str(res["study"]) for _, res, v in found if not v.trusted])
     lines += [
         "## Studies",
         "",
-        "| study | dissertation | verifications and claims as expected | status | wall time (s) |",
-        "|---|---|---|---|---|",
+        "| study | dissertation | verifications and claims as expected | status | wall time (s) | files |",
+        "|---|---|---|---|---|---|",
     ]
-    for d, res in found:
+    for d, res, v in found:
         ok, n = _checks(res)
-        anchor = re.sub(r"[^a-z0-9 -]", "", str(res["study"]).lower()).replace(" ", "-")
+        anchor = re.sub(r"[^a-z0-9 -]", "", " ".join(res["study"].split()).lower()).replace(" ", "-")
+        counts = f"{ok}/{n}" if v.trusted else "—"
         lines.append(
-            f"| [{res['study']}](#{anchor}) | {fmt(res.get('dissertation_ref'))} | {ok}/{n} | "
-            f"{_status(res)} | {fmt(res.get('wall_time_s'))} |"
+            f"| [{md_name(res['study'])}](#{anchor}) | {fmt(res.get('dissertation_ref'))} | {counts} | "
+            f"{_status(res, v)} | {fmt(res.get('wall_time_s')) if v.trusted else '—'} | {fmt(v.summary())} |"
         )
     lines.append("")
+    sections: list[str] = []
+    for d, res, v in found:
+        try:
+            sections += _section(d, res, runs_dir, v, attempts.pop(d.name, []))
+        except (TypeError, ValueError, AttributeError, KeyError, RecursionError) as exc:  # one run, not the report
+            errors.append(f"{d.name}/results.json could not be reported: {type(exc).__name__}: {exc}")
     if errors:
-        lines += ["**Unreadable results**", ""] + [f"- {e}" for e in errors] + [""]
-    for d, res in found:
-        lines += _section(d, res, runs_dir)
+        lines += ["**Problems**", ""] + [f"- {fmt(e)}" for e in errors] + [""]
+    if attempts:
+        lines += ["**Runs that did not complete** (no complete run of their study here)", ""]
+        lines += [line for name_ in sorted(attempts) for line in attempts[name_]] + [""]
+    lines += sections
     path = runs_dir / "REPORT.md"
     write_text_atomic(path, "\n".join(lines).rstrip() + "\n")
     return path, errors
 
 
-__all__ = ["write_report", "load_results", "fmt"]
+__all__ = ["write_report", "load_results", "fmt", "md_name"]

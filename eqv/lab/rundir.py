@@ -7,6 +7,13 @@ directory parked as ``DIR/.NAME.old`` (restored by the next writer if a crash fe
 after a crash at any moment ``DIR/NAME`` holds the previous run or the new one, never a mix and
 never a stale file of an earlier run; leftovers of a crashed writer are removed by the next one.
 
+A run that does not complete (failed, interrupted, or with a file it could not write) never replaces a
+complete one (:func:`eqv.lab.manifest.holds_whole_run`): it is committed beside it, as
+``DIR/NAME.STATUS-RUNID`` (``mrp-tumble.failed-20261215T201500-1a2b3c4d``; STATUS ``failed``,
+``interrupted`` or ``incomplete``), and kept there; where ``DIR/NAME`` holds no complete run it takes
+its place as before. ``DIR/NAME`` that is a symbolic link, or not a directory, is refused before the
+run starts (the swap would replace the link, not the run it points to).
+
 ``DIR/.NAME.lock`` (``fcntl.flock``, released by the kernel when the process dies, not shared with
 forked children) makes a second writer stop at once with a message naming the holder (its pid, host
 and start time); a lock still held for a process that is gone (by orphans of a killed writer, or
@@ -20,6 +27,7 @@ import ctypes.util
 import errno
 import json
 import os
+import re
 import shutil
 import socket
 import sys
@@ -29,6 +37,7 @@ from pathlib import Path
 from types import TracebackType
 
 from eqv.errors import EqvError, InputError
+from eqv.lab import manifest
 
 try:
     import fcntl
@@ -49,6 +58,7 @@ def describe_os_error(exc: OSError, path: Path | str) -> str:
         errno.ENOTDIR: "a parent of it is a file, not a directory",
         errno.EEXIST: "it exists and is not a directory",
         errno.EDQUOT: "disk quota exceeded",
+        errno.EFBIG: "the file size limit was reached (ulimit -f)",
     }
     cause = causes.get(exc.errno or 0, exc.strerror or str(exc))
     return f"cannot write {path}: {cause}"
@@ -57,6 +67,26 @@ def describe_os_error(exc: OSError, path: Path | str) -> str:
 def new_run_id() -> str:
     """A unique id for one run: UTC time and random hex (``20261215T201500-1a2b3c4d``)."""
     return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:8]
+
+
+#: ``NAME.STATUS-RUNID``: a run that did not complete, kept beside the complete run ``NAME``.
+ATTEMPT = re.compile(r"^(?P<name>.+)\.(?P<status>failed|interrupted|incomplete)-(?P<run_id>[^/]+)$")
+
+
+def attempt_name(name: str, status: str, run_id: str) -> str:
+    """The directory name of a run of ``name`` that did not complete (``status``), kept beside it."""
+    return f"{name}.{status}-{run_id}"
+
+
+def _remove(path: Path) -> None:
+    """Remove a directory tree, a file or a symbolic link (never what a link points to); errors ignored."""
+    if path.is_symlink() or path.is_file():
+        try:
+            path.unlink()
+        except OSError:
+            pass
+    else:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 _RENAME_EXCHANGE = 2
@@ -308,6 +338,7 @@ class RunDirectory:
         self._old = self.parent / f".{name}.old"
         self._lock = DirectoryLock(self.parent / f".{name}.lock")
         self.committed = False
+        self.kept_beside = False
 
     # ------------------------------------------------------------------ locking
     def _acquire(self) -> None:
@@ -327,33 +358,59 @@ class RunDirectory:
         if self._old.exists() and not self.final.exists():
             os.rename(self._old, self.final)
         elif self._old.exists():
-            shutil.rmtree(self._old, ignore_errors=True)
+            _remove(self._old)
         for stale in self.parent.glob(f".{self.name}.tmp-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+            _remove(stale)
 
     # ------------------------------------------------------------------ the protocol
     def __enter__(self) -> RunDirectory:
         self._acquire()
         try:
             self._recover()
+            self._check_final()
             self.path.mkdir()
         except OSError as exc:
             self._release()
             raise InputError(describe_os_error(exc, self.path)) from None
+        except InputError:
+            self._release()
+            raise
         return self
 
-    def commit(self) -> Path:
-        """Replace ``parent/name`` by the run written into :attr:`path`; returns the final path."""
+    def _check_final(self) -> None:
+        """Refuse a ``parent/name`` that the commit could not replace as a run: a symbolic link (the swap
+        would move the link and leave the run it points to) or something that is not a directory."""
+        if self.final.is_symlink():
+            raise InputError(
+                f"{self.final} is a symbolic link (to {os.readlink(self.final)}); eqv run replaces DIR/NAME "
+                "as a whole: remove the link, or set --out to the directory that holds its target"
+            )
+        if self.final.exists() and not self.final.is_dir():
+            raise InputError(f"cannot write {self.final}: it exists and is not a directory")
+
+    def commit(self, *, whole: bool = True, status: str = "failed") -> Path:
+        """Commit the run written into :attr:`path` and return where it now is.
+
+        A ``whole`` run (complete, every file written) replaces ``parent/name``; so does one that is not
+        whole when ``parent/name`` holds no complete run. Otherwise the run is kept beside the complete
+        one, as ``parent/NAME.STATUS-RUNID`` (``status``: ``failed``, ``interrupted`` or ``incomplete``),
+        and :attr:`kept_beside` is set.
+        """
         try:
+            if not whole and manifest.holds_whole_run(self.final):
+                beside = self.parent / attempt_name(self.name, status, self.run_id)
+                os.rename(self.path, beside)
+                self.committed, self.kept_beside = True, True
+                return beside
             if self.final.exists() or self.final.is_symlink():
-                if self.final.is_dir() and _exchange(self.path, self.final):
-                    shutil.rmtree(self.path, ignore_errors=True)  # the previous run, now at the temporary name
+                if self.final.is_symlink() or not self.final.is_dir():  # appeared after the check at the start
+                    raise OutputError(f"cannot write {self.final}: it exists and is not a directory of runs")
+                if _exchange(self.path, self.final):
+                    _remove(self.path)  # the previous run, now at the temporary name
                 else:
-                    if not self.final.is_dir():
-                        raise OutputError(f"cannot write {self.final}: it exists and is not a directory")
                     os.rename(self.final, self._old)
                     os.rename(self.path, self.final)
-                    shutil.rmtree(self._old, ignore_errors=True)
+                    _remove(self._old)
             else:
                 os.rename(self.path, self.final)
         except OSError as exc:
@@ -366,7 +423,7 @@ class RunDirectory:
     ) -> None:
         try:
             if not self.committed:
-                shutil.rmtree(self.path, ignore_errors=True)
+                _remove(self.path)
         finally:
             self._release()
 

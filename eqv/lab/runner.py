@@ -11,8 +11,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted
+from eqv.lab import manifest
 from eqv.lab.format import fmt as _fmt
-from eqv.lab.rundir import RunDirectory, describe_os_error, write_text_atomic
+from eqv.lab.rundir import OutputError, RunDirectory, describe_os_error, write_text_atomic
 from eqv.lab.studies.registry import Context, Study, StudyResult, get
 
 
@@ -153,18 +154,25 @@ def run_study(
 
     Returns True when every verification passed and every claim has the status the study expects.
 
-    The run is written into a temporary sibling and replaces ``out_dir/name`` when its files are
-    written (:class:`eqv.lab.rundir.RunDirectory`); ``results.json`` and the trajectory carry the
-    same ``run_id``. A run that fails or is interrupted part-way keeps what it computed: the
+    The run is written into a temporary sibling and committed when its files are written
+    (:class:`eqv.lab.rundir.RunDirectory`), its last file ``manifest.json`` listing every file with
+    its SHA-256 (:mod:`eqv.lab.manifest`); ``results.json``, the manifest and the trajectory carry
+    the same ``run_id``. A run that fails or is interrupted part-way keeps what it computed: the
     partial trajectory (``trajectory.partial.npz``) and ``results.json`` with ``status``
     ``failed`` / ``interrupted``, the error and the time reached; then the exception propagates.
-    A bad parameter (:class:`~eqv.errors.InputError`) leaves the previous run untouched.
-    Write failures of the trajectory or a figure are reported in ``results.json`` (``write_errors``),
-    not fatal; a ``results.json`` that cannot be written raises :class:`~eqv.lab.rundir.OutputError`.
+    Write failures of the trajectory, a figure or the recording are reported in ``results.json``
+    (``write_errors``). A run that does not complete (failed, interrupted, or with a write failure)
+    never replaces a complete run: it is kept beside it as ``out_dir/NAME.STATUS-RUNID``, with one
+    line saying so (and, for a write failure, :class:`~eqv.lab.rundir.OutputError` once the table
+    is printed); where there was no complete run it takes ``out_dir/name``.
+    A bad parameter (:class:`~eqv.errors.InputError`) leaves the previous run untouched; a
+    ``results.json`` or manifest that cannot be written raises :class:`~eqv.lab.rundir.OutputError`
+    and leaves it untouched too.
     """
     study = get(name)
     params = parse_overrides(study, overrides)
     study.check_params(params)  # metrics defined for these parameters, or a clear error before anything runs
+    final = Path(out_dir) / name
     with RunDirectory(Path(out_dir), name) as rd:
         out = rd.path
         ctx = Context(out_dir=out, progress=progress)
@@ -175,32 +183,54 @@ def run_study(
             except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
                 echo(f"note: Rerun recording skipped ({exc})")
             else:
-                ctx.sink_factory, finish = make_sink_factory(out, name, mode=rerun, url=url, figures=study.figures)
+                ctx.sink_factory, finish = make_sink_factory(
+                    out, name, mode=rerun, url=url, figures=study.figures, final_dir=final
+                )
         header = {
             "study": study.name,
             "dissertation_ref": study.ref,
             "summary": study.summary,
             "params": params,
             "run_id": rd.run_id,
+            "manifest": manifest.NAME,  # a reader flags this run if the file is missing
         }
         t0 = time.perf_counter()
+        write_errors: list[str] = []
 
         def close_recording(trajectory: dict[str, np.ndarray] | None) -> None:
             if finish is not None:
-                rrd = finish(trajectory)
-                if rrd is not None:
-                    echo(f"recording: {Path(out_dir) / name / rrd.name}")
+                try:
+                    finish(trajectory)
+                except OSError as err:  # the recording could not be written whole (viz.rerun_sink.RecordingError)
+                    write_errors.append(describe_os_error(err, final / "recording.rrd"))
+
+        def commit(status: str) -> Path:
+            """Write the manifest and commit: in place, or beside the complete run for a run not whole."""
+            whole = status == "complete" and not write_errors
+            previous = _run_id(final)
+            try:
+                manifest.write(out, run_id=rd.run_id, status=status, whole=whole)
+            except OSError as err:
+                raise OutputError(describe_os_error(err, final / manifest.NAME)) from None
+            label = "incomplete" if status == "complete" else status  # complete, but a file was not written
+            where = rd.commit(whole=whole, status=label)
+            if rd.kept_beside:
+                echo(
+                    f"eqv: this run did not complete ({label}); it is kept in {where}, and {final} still holds the complete run {previous}"
+                )
+            if (where / "recording.rrd").is_file():
+                echo(f"recording: {where / 'recording.rrd'}")
+            return where
 
         def keep_partial(exc: BaseException, status: str, partial: Any) -> None:
             close_recording(None)
-            write_errors = []
             t_reached = None
             if partial is not None and len(partial.t):
                 t_reached = float(partial.t[-1])
                 try:
                     write_npz(out / "trajectory.partial.npz", {**partial.arrays(), "run_id": np.array(rd.run_id)})
                 except OSError as err:
-                    write_errors.append(describe_os_error(err, Path(out_dir) / name / "trajectory.partial.npz"))
+                    write_errors.append(describe_os_error(err, final / "trajectory.partial.npz"))
             write_text_atomic(
                 out / "results.json",
                 _document(
@@ -215,7 +245,7 @@ def run_study(
                     wall_time_s=time.perf_counter() - t0,
                 ),
             )
-            rd.commit()
+            commit(status)
 
         try:
             result = study.run(params, ctx)
@@ -231,18 +261,17 @@ def run_study(
         except KeyboardInterrupt as exc:
             keep_partial(exc, "interrupted", None)
             raise
-        except Exception as exc:  # e.g. a solver that did not converge
+        except Exception as exc:  # e.g. a solver that did not converge, or memory
             keep_partial(exc, "failed", None)
             raise
         wall = time.perf_counter() - t0
         close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
         if "t" not in result.trajectory:
             raise InputError(f"study {name!r} returned a trajectory without 't'")
-        write_errors: list[str] = []
         try:
             write_npz(out / "trajectory.npz", {**result.trajectory, "run_id": np.array(rd.run_id)})
         except OSError as err:
-            write_errors.append(describe_os_error(err, Path(out_dir) / name / "trajectory.npz"))
+            write_errors.append(describe_os_error(err, final / "trajectory.npz"))
         fig_paths: list[str] = []
         if figures and study.figures:
             from viz import figures as figs
@@ -272,7 +301,7 @@ def run_study(
             wall_time_s=wall,
         )
         write_text_atomic(out / "results.json", doc)
-        rd.commit()
+        where = commit("complete")
     for e in write_errors:
         echo(f"eqv: {e}")
     passed = all(c.ok for c in result.checks)
@@ -286,7 +315,18 @@ def run_study(
     )
     echo(f"\n== {name} ({study.ref}) - {wall:.1f} s - {verdict} ({n_claims} claims)")
     echo(table(result))
+    if where != final:
+        raise OutputError(f"{name}: a file could not be written; the run is kept in {where}, {final} is unchanged")
     return passed
+
+
+def _run_id(run_dir: Path) -> str:
+    """The ``run_id`` in ``run_dir/results.json``, for messages ("?" when unreadable)."""
+    try:
+        doc = json.loads((run_dir / "results.json").read_text())
+        return str(doc["run_id"])
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        return "?"
 
 
 def _one_run(exc: PartialRunError) -> Any:
@@ -334,7 +374,6 @@ def describe_failure(exc: BaseException) -> tuple[str, int, bool]:
     import signal
 
     from eqv.errors import ConvergenceError, SimulationError
-    from eqv.lab.rundir import OutputError
 
     if isinstance(exc, RunInterrupted):
         name = signal.Signals(exc.signum).name if exc.signum else "a stop request"

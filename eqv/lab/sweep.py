@@ -571,8 +571,13 @@ def run(
                 raise InputError(f"{str(d)!r} already holds a sweep; use --resume to finish it or choose another --out")
             if old.get("spec") != spec.as_dict():
                 raise InputError(f"--resume: the spec differs from the one in {str(meta_path)!r}")
-        elif resume and parts.exists():
-            raise InputError(f"--resume: {str(d)!r} has parts but no sweep.json")
+        else:  # a sweep directory is recognised by its sweep.json: without one, refuse to write over a table
+            foreign = [n for n in ("runs.parquet", "parts", "trajectories") if (d / n).exists()]
+            if foreign:
+                raise InputError(
+                    f"{str(d)!r} holds {', '.join(foreign)} but no sweep.json, so it is not a sweep eqv can "
+                    "resume or add to; choose another --out (or move those files away)"
+                )
         parts.mkdir(exist_ok=True)
         write_text_atomic(meta_path, json.dumps(doc, indent=2, default=str))
         done = _done_ids(parts) if resume else set()
