@@ -117,22 +117,11 @@ def _limit_file_size(nbytes: int):
 
 
 def test_ulimit_f_keeps_the_complete_run_and_the_incomplete_one_beside(tmp_path):
-    """``ulimit -f`` below the recording's size: Rerun's file writer stops (EFBIG). The run ends (no
-    hang on the stopped writer), exits 1 naming the recording, and is kept beside the complete run."""
+    """``ulimit -f`` below the recording's size (~225 kB): Rerun's file writer stops (EFBIG). The run ends
+    (no hang on the stopped writer), exits 1 naming the recording, and is kept beside the complete run."""
     res = _complete_run(tmp_path)
     t0 = time.time()
-    out = _cli(
-        "run",
-        "mrp-tumble",
-        "--out",
-        str(tmp_path),
-        "--set",
-        "t_final=40",
-        "--no-progress",
-        "--no-figures",
-        timeout=240,
-        preexec_fn=_limit_file_size(200_000),
-    )
+    out = _cli("run", "mrp-tumble", "--out", str(tmp_path), *SHORT, timeout=240, preexec_fn=_limit_file_size(100_000))
     assert time.time() - t0 < 120
     assert out.returncode == 1, out.stderr
     assert "Traceback" not in out.stderr and "internal error" not in out.stderr

@@ -255,7 +255,7 @@ def _is_ok(c: dict[str, Any]) -> bool:
 def _evidence(c: dict[str, Any]) -> str:
     """Links to the sweep (and its summary) behind a claim's verdict, relative to the repository."""
     links = [e.strip() for e in str(c.get("evidence") or "").split(",") if e.strip()]
-    return " ".join(f"[{Path(e).name}]({e})" for e in links)
+    return " ".join(f"[{md_name(Path(e).name)}]({_link(e)})" for e in links)
 
 
 def _claims_table(found: list[tuple[Path, dict[str, Any]]], untrusted: list[str]) -> list[str]:
