@@ -135,6 +135,61 @@ def test_ulimit_f_keeps_the_complete_run_and_the_incomplete_one_beside(tmp_path)
     _no_temporaries(tmp_path)
 
 
+def _sink(tmp_path: Path, flush) -> object:
+    """A file RerunSink whose stream's flush is ``flush(timeout_sec)`` and whose disconnect must not be
+    called (it would wait forever for a stopped writer)."""
+    from viz.rerun_sink import RerunSink
+
+    sink = RerunSink(tmp_path / "recording.rrd", study="s")
+    sink.rec.flush = flush  # type: ignore[method-assign]
+
+    def never(*a, **k):
+        raise AssertionError("disconnect called on a recording whose writer stopped")
+
+    sink.rec.disconnect = never  # type: ignore[method-assign]
+    return sink
+
+
+def test_a_flush_that_makes_no_progress_abandons_the_recording_without_blocking(tmp_path):
+    """Rerun's flush on a writer that stopped mid-command times out (it would wait forever without a
+    timeout): the recording is abandoned, never flushed or closed again, and finish raises."""
+    from viz import rerun_sink
+
+    calls: list[float] = []
+
+    def stalled(*, timeout_sec=None):
+        calls.append(timeout_sec)
+        raise RuntimeError("Flush timed out - not all log messages were sent")
+
+    sink = _sink(tmp_path, stalled)
+    sink.close()
+    assert calls == [rerun_sink.FLUSH_STALL] and sink.error.startswith("Rerun's file writer stopped (Flush timed out")
+    sink.close()  # abandoned: no second flush
+    assert len(calls) == 1
+    with pytest.raises(rerun_sink.RecordingError) as info:
+        sink.finish()
+    assert info.value.filename == str(tmp_path / "recording.rrd") and "file writer stopped" in info.value.strerror
+    assert isinstance(sink.rec, rerun_sink._Abandoned) and sink.rec in rerun_sink._ABANDONED
+
+
+def test_a_slow_flush_that_still_writes_is_waited_for(tmp_path):
+    grow = tmp_path / "recording.rrd"
+    state = {"n": 0}
+
+    def slow(*, timeout_sec=None):
+        state["n"] += 1
+        if state["n"] < 3:  # timed out, but the file grew meanwhile
+            with open(grow, "ab") as f:
+                f.write(b"x" * 1000)
+            raise RuntimeError("Flush timed out - not all log messages were sent")
+
+    sink = _sink(tmp_path, slow)
+    sink.close()
+    assert state["n"] == 3 and sink.error is None
+    del sink.rec.flush, sink.rec.disconnect  # the stream's own again (the file has our bytes: not finished)
+    sink.rec.disconnect()
+
+
 def test_a_trajectory_that_cannot_be_written_does_not_replace_the_complete_run(tmp_path, monkeypatch):
     from eqv.lab import runner
 

@@ -414,7 +414,12 @@ def _has_footer(path: Path) -> bool:
     import rerun_bindings
 
     check = getattr(rerun_bindings, "check_for_rrd_footer", None)
-    return True if check is None else bool(check(str(path)))
+    if check is None:  # pragma: no cover - a rerun-sdk without the check
+        return True
+    try:
+        return bool(check(str(path)))
+    except (OSError, RuntimeError):  # gone, or unreadable: not a whole recording
+        return False
 
 
 class _Labelled:
