@@ -133,6 +133,11 @@ def test_ulimit_f_keeps_the_complete_run_and_the_incomplete_one_beside(tmp_path)
     assert f"the run is kept in {kept}, {tmp_path / 'mrp-tumble'} is unchanged" in out.stderr
     assert not manifest.holds_whole_run(kept) and manifest.verify(kept, new).trusted
     _no_temporaries(tmp_path)
+    shutil.rmtree(tmp_path / "mrp-tumble")  # no complete run now: the report shows the kept one as incomplete
+    kept.rename(tmp_path / "mrp-tumble")
+    assert "(**INCOMPLETE**: a file was not written) |" in _studies_row(
+        write_report(tmp_path)[0].read_text(), "mrp-tumble"
+    )
 
 
 def _sink(tmp_path: Path, flush) -> object:

@@ -295,7 +295,8 @@ def _status(res: dict[str, Any], v: manifest.Verification) -> str:
     status = res.get("status", "complete")
     if status != "complete" or res.get("error"):
         return f"**{str(status).upper()}**"
-    return "no checks" if n == 0 else "PASS" if ok == n else "**FAIL**"
+    verdict = "no checks" if n == 0 else "PASS" if ok == n else "**FAIL**"
+    return f"{verdict} (**INCOMPLETE**: a file was not written)" if res.get("write_errors") else verdict
 
 
 def _checks(res: dict[str, Any]) -> tuple[int, int]:

@@ -326,8 +326,10 @@ class RunDirectory:
     """Context manager for writing one run into ``parent/name`` under the contract above.
 
     Use ``with RunDirectory(parent, name) as rd:`` then write files into ``rd.path`` (the
-    temporary directory) and call ``rd.commit()``. Leaving the block without ``commit`` removes the
-    temporary directory and leaves ``parent/name`` as it was.
+    temporary directory) and call ``rd.commit()`` (``rd.commit(whole=False, status=...)`` for a run
+    that did not complete: kept beside a complete ``parent/name``). Leaving the block without
+    ``commit`` removes the temporary directory and leaves ``parent/name`` as it was. Entering refuses
+    (:class:`~eqv.errors.InputError`) a ``parent/name`` that is a symbolic link or not a directory.
     """
 
     def __init__(self, parent: str | os.PathLike[str], name: str, *, run_id: str | None = None) -> None:

@@ -216,7 +216,8 @@ def run_study(
             where = rd.commit(whole=whole, status=label)
             if rd.kept_beside:
                 echo(
-                    f"eqv: this run did not complete ({label}); it is kept in {where}, and {final} still holds the complete run {previous}"
+                    f"eqv: this run did not complete ({label}); it is kept in {where}, "
+                    f"and {final} still holds the complete run {previous}"
                 )
             if (where / "recording.rrd").is_file():
                 echo(f"recording: {where / 'recording.rrd'}")
