@@ -633,4 +633,13 @@ def read_rrd(path: str | os.PathLike[str]) -> dict[str, dict[str, np.ndarray]]:
     return res
 
 
-__all__ = ["RerunSink", "make_sink_factory", "view", "read_rrd", "time_column", "DEFAULT_URL", "TIMELINE"]
+__all__ = [
+    "RerunSink",
+    "RecordingError",
+    "make_sink_factory",
+    "view",
+    "read_rrd",
+    "time_column",
+    "DEFAULT_URL",
+    "TIMELINE",
+]
