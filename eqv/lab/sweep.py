@@ -662,8 +662,14 @@ def _recognise(d: Path, spec: SweepSpec, resume: bool) -> None:
             raise InputError(f"{str(d)!r} already holds a sweep; use --resume to finish it or choose another --out")
         if old["spec"] != spec.as_dict():
             raise InputError(f"--resume: the spec differs from the one in {str(meta_path)!r}")
-    elif (d / "runs.parquet").exists() or any(parts.glob("part-*.parquet")):
-        found = "runs.parquet" if (d / "runs.parquet").exists() else "parts/part-*.parquet"
+    elif (d / "runs.parquet").exists() or any(parts.glob("part-*.parquet")) or (d / "trajectories").exists():
+        found = next(
+            n for n, there in (
+                ("runs.parquet", (d / "runs.parquet").exists()),
+                ("parts/part-*.parquet", any(parts.glob("part-*.parquet"))),
+                ("trajectories/", True),
+            ) if there
+        )  # fmt: skip
         raise InputError(
             f"{str(d)!r} holds {found} but no sweep.json: not a sweep this command can "
             f"{'resume' if resume else 'write into'} (its manifest is missing); choose another --out"
