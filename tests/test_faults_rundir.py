@@ -310,7 +310,7 @@ def test_a_sweep_into_a_directory_with_a_table_but_no_sweep_json_is_refused(tmp_
         "(its manifest is missing); choose another --out"
     )
     assert (d / "runs.parquet").read_bytes() == before
-    assert sorted(p.name for p in d.iterdir()) == [".sweep.lock", "runs.parquet"]
+    assert sorted(p.name for p in d.iterdir()) == ["runs.parquet"]  # nothing written, not even the lock
 
 
 # ----------------------------------------------------------------------------- class 5: the report checks
