@@ -41,7 +41,7 @@ from eqv.lab.studies.registry import (
     limit,
     register,
 )
-from eqv.metrics import energy_used, intervals, settle_time
+from eqv.metrics import energy_used, settle_time
 from eqv.vscmg import (
     Law,
     Plant,
@@ -435,7 +435,7 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
             "settle_time_sigma_1e-3_s": settle_time(r["t"], sn, 1e-3),
             "max_abs_Lr_minus_La_Nm": float(np.max(np.linalg.norm(r["L_r"] - r["L_a"], axis=1))),
             "max_rel_Lr_minus_La": float(np.max(_rel_diff(r["L_a"], r["L_r"], 1e-12))),
-            "delta_near_zero_intervals_s": intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]),
+            "delta_near_zero_intervals_s": text.rounded_intervals(r["t"], r["delta"] / delta_scale < p["delta_tol"]),
             "max_wheel_speed_excursion_rad_s": float(np.max(np.abs(r["Omega"] - Omega0))),
             "final_Omega_rad_s": r["Omega"][-1].tolist(),
             "energy_used_J": energy_used(r["t"], r["work_rate_abs"]),
@@ -446,7 +446,7 @@ def run_velocity(params: dict[str, Any], ctx: Context) -> StudyResult:
         }
     # CMG: episodes where it cannot deliver the required torque (|L_r - L_a| > 10 % |L_r|)
     cm_gap = _rel_diff(cm["L_a"], cm["L_r"], 1e-12)
-    m["cmg"]["torque_shortfall_intervals_s"] = intervals(cm["t"], cm_gap > 0.1)
+    m["cmg"]["torque_shortfall_intervals_s"] = text.rounded_intervals(cm["t"], cm_gap > 0.1)
     m["cmg"]["longest_torque_shortfall_s"] = max(
         (b - a for a, b in m["cmg"]["torque_shortfall_intervals_s"]), default=0.0
     )

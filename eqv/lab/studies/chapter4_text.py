@@ -103,7 +103,7 @@ class Runs:
     def near_zero(self, run: str) -> list[list[float]]:
         """Intervals (s) where the run's delta is zero in the sense of ``delta_tol``."""
         r = self.runs[run]
-        return intervals(r["t"], r["delta"] / self.delta_scale < self.delta_tol)
+        return rounded_intervals(r["t"], r["delta"] / self.delta_scale < self.delta_tol)
 
     def cluster_momentum(self, gamma: np.ndarray, Omega: np.ndarray | None = None) -> np.ndarray:
         """The VSCMG cluster momentum (N m s) with hub and gimbals at rest: sum I_Ws Omega g_s."""
@@ -113,6 +113,11 @@ class Runs:
 
 
 Outcome = tuple[bool, str]
+
+
+def rounded_intervals(t: np.ndarray, mask: np.ndarray) -> list[list[float]]:
+    """:func:`eqv.metrics.intervals` to the ms (the record grid's 0.1 s steps print as 4.3, not 4.300000000000001)."""
+    return [[round(a, 3), round(b, 3)] for a, b in intervals(t, mask)]
 
 
 @dataclass(frozen=True)
@@ -295,7 +300,7 @@ def _vscmg_decays_as_designed(R: Runs) -> Outcome:
 def _cmg_torque_short(R: Runs) -> Outcome:
     r = R.runs["cmg"]
     gap = np.linalg.norm(r["L_r"] - r["L_a"], axis=1) > 0.1 * np.linalg.norm(r["L_r"], axis=1)
-    segs = intervals(r["t"], gap)
+    segs = rounded_intervals(r["t"], gap)
     return len(
         segs
     ) > 0, f"{len(segs)} segments with |L_r - L_a| > 10 % |L_r| ({sum(b - a for a, b in segs):.1f} s in all)"
