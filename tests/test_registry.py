@@ -84,3 +84,16 @@ def test_table35_rows_file_is_the_enumeration():
     rows = json.loads((Path(__file__).resolve().parents[1] / "sweeps" / "table35-readings.rows.json").read_text())
     assert rows == table35_readings() and len(rows) == 180
     assert len({json.dumps(r["inertia"]) for r in rows}) == 180
+
+
+def test_run_all_leaves_out_the_on_demand_studies(tmp_path, capsys, monkeypatch):
+    """`eqv run all` runs every study but the on-demand ones (minutes each), and names what it left out."""
+    from eqv.lab import cli, runner
+
+    ran: list[str] = []
+    monkeypatch.setattr(runner, "run_study", lambda name, *a, **k: ran.append(name) or True)
+    on_demand = sorted(n for n, s in STUDIES.items() if s.on_demand)
+    assert on_demand == ["vscmg-pyramid-score"]
+    cli.main(["run", "all", "--out", str(tmp_path), "--no-rerun", "--workers", "1"])
+    assert sorted(ran) == sorted(set(STUDIES) - set(on_demand))
+    assert "leaves out vscmg-pyramid-score" in capsys.readouterr().err

@@ -42,7 +42,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
     width = max(len(n) for n in studies)
     for name in sorted(studies):
         s = studies[name]
-        print(f"{name.ljust(width)}  [{s.ref}]  {s.summary}")
+        tag = "  (on demand: not in 'all')" if s.on_demand else ""
+        print(f"{name.ljust(width)}  [{s.ref}]  {s.summary}{tag}")
     return 0
 
 
@@ -51,7 +52,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from eqv.lab.studies import get, load_all
 
     check_workers(args.workers)
-    names = sorted(load_all()) if args.names == ["all"] else list(args.names)
+    if args.names == ["all"]:
+        studies = load_all()
+        names = sorted(n for n, s in studies.items() if not s.on_demand)
+        for n in sorted(set(studies) - set(names)):
+            print(f"eqv: 'all' leaves out {n} (about {studies[n].cost / 60:.0f} min): run it by name", file=sys.stderr)
+    else:
+        names = list(args.names)
     for n in names:
         get(n)  # unknown names fail before anything runs
     if args.set and len(names) > 1:

@@ -152,6 +152,7 @@ register(
     Study(
         name="vscmg-pyramid-score",
         cost=600.0,  # s on the 2-core development machine (scheduling only): 504-671 s measured
+        on_demand=True,  # 64 readings x the Chapter IV runs: eqv run vscmg-pyramid-score
         quick={"readings": "reference,axis-lh-++++", "t_final_scale": 0.1},
         ref="4.3.1, 4.3.2, Fig 4.3 (missing), Table 4.1",
         summary="every reading of the missing pyramid figure scored against the statements of 4.3.1-4.3.2",

@@ -192,6 +192,9 @@ class Study:
     cost : float
         About how many seconds a run takes on a 2-core laptop-class machine: only for scheduling
         parallel runs (``eqv run all`` starts the longest first); no result depends on it.
+    on_demand : bool
+        A study that re-runs others over modelling choices (minutes, not seconds): ``eqv run all`` leaves
+        it out and says so; ``eqv run NAME`` runs it.
     param_kinds : dict of str -> str
         Kinds of parameters other than the schema's (:mod:`eqv.lab.schema`), e.g. ``{"inertia":
         "matrix3"}``: any finite 3x3 matrix, for a study that classifies readings of an inertia itself.
@@ -209,6 +212,7 @@ class Study:
     batch_over: tuple[str, ...] = ()
     cost: float = 5.0
     param_kinds: dict[str, str] = field(default_factory=dict)
+    on_demand: bool = False
 
     def batch_key(self, params: dict[str, Any]) -> str:
         """Runs with equal keys can share one :attr:`run_batch` call (their other parameters agree)."""
