@@ -4,6 +4,7 @@ import argparse
 import json
 
 import mujoco
+import numpy as np
 import pytest
 
 from eqv import models
@@ -108,3 +109,26 @@ def test_help_shows_tolerance_defaults():
     check.configure_parser(p)
     h = p.format_help()
     assert "--tol-acceleration" in h and "1e-08" in h and "--states" in h
+
+
+def test_a_diverging_mujoco_reference_keeps_the_other_figures(capsys, monkeypatch):
+    """When MuJoCo's own reference run diverges, the check reports the state figures it computed and fails
+    the trajectory figure naming why (it used to abort and lose them)."""
+    from eqv.errors import SimulationError
+    from eqv.system import System
+
+    real = check.simulate
+
+    def diverging(plant, *a, **k):
+        if isinstance(plant, System):
+            raise SimulationError("MuJoCo reported a non-finite or huge acceleration at t = 0.01")
+        return real(plant, *a, **k)
+
+    monkeypatch.setattr(check, "simulate", diverging)
+    report = check.check_model(System("two_link").model, states=3, traj_time=0.05)
+    figures, traj = report["figures"], report["trajectory"]
+    assert figures["trajectory"] == float("inf") and "reference run failed" in traj["error"]
+    assert all(np.isfinite(v) and v < check.TOLERANCES[k] for k, v in figures.items() if k != "trajectory")
+    assert check.main(["two_link", "--states", "3", "--traj-time", "0.05"]) == 1
+    out = capsys.readouterr().out
+    assert "trajectory" in out and "FAIL" in out and "reference run failed" in out

@@ -266,10 +266,13 @@ def trajectory_comparison(model: mujoco.MjModel, rng: np.random.Generator, t_fin
     h = min(dt, STIFF_STEP / rate) if rate > 0 else dt
     T = min(t_final, MAX_TRAJ_STEPS * h)
     every = max(1, int(round(T / h)) // 100)
-    ref = simulate(system, None, q0=q0, v0=v0, dt=h, t_final=T, record_every=every)
     dv = rng.normal(size=mc.nv)
     dv *= 1e-9 * max(1.0, float(np.abs(v0).max())) / np.linalg.norm(dv)
-    pert = simulate(system, None, q0=q0, v0=v0 + dv, dt=h, t_final=T, record_every=every)
+    try:
+        ref = simulate(system, None, q0=q0, v0=v0, dt=h, t_final=T, record_every=every)
+        pert = simulate(system, None, q0=q0, v0=v0 + dv, dt=h, t_final=T, record_every=every)
+    except SimulationError as exc:  # MuJoCo's own run diverged: nothing to compare against; the rest stands
+        return _no_reference(exc, h, T, rate)
     dq = np.zeros(mc.nv)
     growth = []
     for qa, qb, va, vb in zip(pert["q"], ref["q"], pert["v"], ref["v"]):
@@ -290,7 +293,12 @@ def trajectory_comparison(model: mujoco.MjModel, rng: np.random.Generator, t_fin
             out["error"] = f"the EQV run failed: {' '.join(str(exc).split())}"
             diffs.append(float("inf"))
             break
-        mj = simulate(system, None, q0=q0, v0=v0, dt=hh, t_final=T, record_every=rec)
+        try:
+            mj = simulate(system, None, q0=q0, v0=v0, dt=hh, t_final=T, record_every=rec)
+        except SimulationError as exc:
+            out["error"] = f"MuJoCo's reference run failed: {' '.join(str(exc).split())}"
+            diffs.append(float("inf"))
+            break
         worst = 0.0
         _, qs, vs = _records(sol, eq)
         vscale = max(1.0, float(np.abs(mj["v"]).max()))
@@ -309,6 +317,20 @@ def trajectory_comparison(model: mujoco.MjModel, rng: np.random.Generator, t_fin
     if out.get("min_gap") == float("inf"):
         out["min_gap"] = None
     return out
+
+
+def _no_reference(exc: BaseException, h: float, T: float, rate: float) -> dict[str, Any]:
+    """The trajectory figure when MuJoCo's own reference run fails: infinite (a FAIL), with the reason."""
+    return {
+        "dt": h,
+        "time": T,
+        "stiffness_rate": rate,
+        "sensitivity": None,
+        "difference": float("inf"),
+        "difference_half_dt": None,
+        "order": None,
+        "error": f"MuJoCo's reference run failed: {' '.join(str(exc).split())}",
+    }
 
 
 def format_table(name: str, worst: dict[str, float], tol: dict[str, float], traj: dict[str, Any] | None = None) -> str:
