@@ -124,3 +124,34 @@ def test_regulator_object_equals_function():
     for _ in range(20):
         s, w = RNG.normal(size=(2, 3))
         assert np.allclose(law(s, w), mrp_regulator(s, w, K=K, P=P), rtol=0, atol=1e-15)
+
+
+def test_third_derivative_of_v_2_74_erratum():
+    """(2.74)/(4.57) erratum: at delta-omega = 0, V''' = -2 K^2 sigma^T [I]^-T [P] [I]^-1 sigma (the print lacks
+    the 2 and, in (2.74), puts [I] for [I]^-1). A central 4-point difference of V (2.62) along a motion of
+    the closed loop (2.59) + (2.71), integrated by solve_ivp from omega = 0 both ways in time, against it."""
+    from scipy.integrate import solve_ivp
+
+    In = np.array([[140.0, 10.0, -5.0], [10.0, 100.0, 8.0], [-5.0, 8.0, 80.0]])
+    Pm = np.array([[18.0, 2.0, -1.0], [2.0, 6.0, 1.5], [-1.0, 1.5, 10.0]])
+    s0 = np.array([0.3, -0.2, 0.5])
+
+    def f(_t, z):
+        s, w = z[:3], z[3:]
+        u = mrp_regulator(s, w, K=K, P=Pm)
+        return np.concatenate([att.mrp_rate(s, w), np.linalg.solve(In, -np.cross(w, In @ w) + u)])
+
+    h = 0.02
+    z0 = np.concatenate([s0, np.zeros(3)])
+    ts = {+1: [h, 2 * h], -1: [-h, -2 * h]}
+    V = {0.0: float(mrp_lyapunov(s0, np.zeros(3), K=K, inertia=In))}
+    for sign, times in ts.items():
+        sol = solve_ivp(f, (0.0, times[-1]), z0, t_eval=times, method="DOP853", rtol=1e-13, atol=1e-15)
+        for t, z in zip(sol.t, sol.y.T, strict=True):
+            V[float(t)] = float(mrp_lyapunov(z[:3], z[3:], K=K, inertia=In))
+    fd = (V[2 * h] - 2 * V[h] + 2 * V[-h] - V[-2 * h]) / (2 * h**3)  # V''' + O(h^2)
+    Ii = np.linalg.inv(In)
+    corrected = -2 * K**2 * s0 @ Ii.T @ Pm @ Ii @ s0
+    assert np.isclose(fd, corrected, rtol=1e-5)
+    for printed in (-(K**2) * s0 @ Ii @ Pm @ In @ s0, -(K**2) * s0 @ Ii.T @ Pm @ Ii @ s0):  # (2.74), (4.57)
+        assert not np.isclose(fd, printed, rtol=0.1)

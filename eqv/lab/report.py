@@ -17,6 +17,7 @@ studies are reported. Names and text are escaped for Markdown.
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -252,13 +253,19 @@ def _is_ok(c: dict[str, Any]) -> bool:
     return c.get("status") == c.get("expected", "reproduced")
 
 
-def _evidence(c: dict[str, Any]) -> str:
-    """Links to the sweep (and its summary) behind a claim's verdict, relative to the repository."""
+REPOSITORY = Path(__file__).resolve().parents[2]
+"""The repository root: a claim's ``evidence`` (e.g. ``sweeps/x.json``) is a path relative to it."""
+
+
+def _evidence(c: dict[str, Any], runs_dir: Path) -> str:
+    """Links to the sweep (and its summary) behind a claim's verdict: the ``evidence`` paths are relative to
+    the repository, the links relative to the report in ``runs_dir`` (wherever that is)."""
     links = [e.strip() for e in str(c.get("evidence") or "").split(",") if e.strip()]
-    return " ".join(f"[{md_name(Path(e).name)}]({_link(e)})" for e in links)
+    base = Path(os.path.relpath(REPOSITORY, Path(runs_dir).resolve()))
+    return " ".join(f"[{md_name(Path(e).name)}]({_link((base / e).as_posix())})" for e in links)
 
 
-def _claims_table(found: list[tuple[Path, dict[str, Any]]], untrusted: list[str]) -> list[str]:
+def _claims_table(found: list[tuple[Path, dict[str, Any]]], untrusted: list[str], runs_dir: Path) -> list[str]:
     """One table of every claim of every study: claim, reference, our measurement, status, why."""
     lines = [
         "## Claims of the dissertation",
@@ -277,7 +284,7 @@ def _claims_table(found: list[tuple[Path, dict[str, Any]]], untrusted: list[str]
                 n += 1
                 lines.append(
                     f"| {md_name(res['study'])} | {fmt(c.get('name'))} | {fmt(c.get('ref'))} | "
-                    f"{fmt(c.get('detail'))} | {_claim_status(c)} | {fmt(c.get('why') or '')} | {_evidence(c)} |"
+                    f"{fmt(c.get('detail'))} | {_claim_status(c)} | {fmt(c.get('why') or '')} | {_evidence(c, runs_dir)} |"
                 )
     if untrusted:
         lines += [
@@ -337,7 +344,7 @@ def write_report(runs_dir: str | Path) -> tuple[Path, list[str]]:
         "files are checked against the SHA-256 written when it was committed (column *files*).",
         "",
     ]
-    lines += _claims_table(trusted, [str(res["study"]) for _, res, v in found if not v.trusted])
+    lines += _claims_table(trusted, [str(res["study"]) for _, res, v in found if not v.trusted], runs_dir)
     lines += [
         "## Studies",
         "",
