@@ -208,6 +208,15 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
 # ----------------------------------------------------------------------------- two-link
 
 
+def _two_link_gap(theta: np.ndarray) -> np.ndarray:
+    """lambda_2 - lambda_1 of the mass matrix (3.59) with Table 3.1's links at each row of ``theta`` (N, 2),
+    in closed form: sqrt((a - d)^2 + 4 b^2), a = (m1 + m2) l1^2, d = m2 l2^2, b = m2 l1 l2 cos(theta1 - theta2)."""
+    m1, m2, l1, l2 = 1.0, 1.0, 0.5, 1 / math.sqrt(2)  # Table 3.1
+    a, d = (m1 + m2) * l1**2, m2 * l2**2
+    b = m2 * l1 * l2 * np.cos(theta[:, 0] - theta[:, 1])
+    return np.sqrt((a - d) ** 2 + 4 * b**2)
+
+
 def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
     """3.5.1, Table 3.1, Figs 3.3-3.4: snap-through, smoothness of eta-dot, energy error of three methods."""
     mech = System("two_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
@@ -228,6 +237,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
     snap = np.abs(np.angle(np.exp(1j * (th[:, 1] - th[:, 0]))))
     lam = sig["lam"]
     cross = int(np.count_nonzero(np.diff(np.sign(lam[:, 1] - lam[:, 0])) != 0))
+    gap = sig["lam_sorted"][:, 1] - sig["lam_sorted"][:, 0]  # eig(M(q(t))) of MuJoCo's M along the motion
     metrics: dict[str, Any] = {
         "energy_error": energy,
         "roughness_eta_dot": roughness(sig["t"], sig["eta_dot"]),
@@ -237,6 +247,9 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
         "eigenvalue_crossings": cross,
         "max_abs_theta2_minus_theta1_deg": float(np.degrees(snap.max())),
         "gap_at_90deg": float(np.ptp(np.linalg.eigvalsh(mech.mass(mech.from_theta(np.radians([0.0, 90.0])))))),
+        "min_eigenvalue_gap_along_motion": float(gap.min()),
+        "t_min_eigenvalue_gap": float(sig["t"][int(np.argmin(gap))]),
+        "eigenvalue_gap_formula_error": float(np.abs(gap - _two_link_gap(th)).max()),
         "max_abs_omega_12": float(np.abs(sig["omega"][:, 0, 1]).max()),
         "factor_tracking_error": float(sig["factor_error"].max()),
     }
@@ -248,7 +261,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
         "lu": "non-zero offset (drift) after snap-throughs",
         "eta_dot": "smoother than theta-ddot through snap-through",
         "omega_12": 0.0,
-        "eigenvalues": "equal at |theta2 - theta1| = 90 deg",
+        "eigenvalues": "equal at |theta2 - theta1| = 90 deg; the case illustrates crossing eigenvalues",
     }
     checks = [
         claim(
@@ -270,18 +283,33 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
             ref="3.5.1, (3.60)-(3.62)",
         ),
         claim(
-            "lambda_1 = lambda_2 exactly at |theta2 - theta1| = 90 deg",
+            "geometric condition: lambda_1 = lambda_2 at |theta2 - theta1| = 90 deg",
             metrics["gap_at_90deg"] < 1e-10,
-            f"|lambda_2 - lambda_1| = {metrics['gap_at_90deg']:.1e} at theta = (0, 90) deg; the motion reaches "
-            f"max |theta2 - theta1| = {metrics['max_abs_theta2_minus_theta1_deg']:.1f} deg and the tracked "
-            f"eigenvalues cross {cross} times",
+            f"|lambda_2 - lambda_1| of MuJoCo's M at theta = (0, 90) deg = {metrics['gap_at_90deg']:.1e}",
             ref="3.5.1",
+        ),
+        Check(
+            "eigenvalue gap of MuJoCo's M along the motion equals that of (3.59)",
+            metrics["eigenvalue_gap_formula_error"] < 1e-9,
+            f"max |(lambda_2 - lambda_1) - gap of (3.59)| = {metrics['eigenvalue_gap_formula_error']:.1e} (tolerance 1e-9)",
+        ),
+        claim(
+            "lambda_1 = lambda_2 along the motion (the case illustrates crossing eigenvalues)",
+            cross >= 1 or metrics["min_eigenvalue_gap_along_motion"] < 1e-6,
+            f"along the simulated motion: max |theta2 - theta1| = {metrics['max_abs_theta2_minus_theta1_deg']:.1f} "
+            f"deg, min lambda_2 - lambda_1 of eig(M(q(t))) = {metrics['min_eigenvalue_gap_along_motion']:.3f} at "
+            f"t = {metrics['t_min_eigenvalue_gap']:.2f} s, {cross} sign changes of the tracked lambda_2 - lambda_1",
+            ref="3.5.1",
+            expected="not reproduced",
+            why="from Table 3.1's initial state (theta = (0, 60) deg, at rest) the motion never reaches the "
+            "geometric condition |theta2 - theta1| = 90 deg, so the eigenvalues of M along it stay apart; the "
+            "crossing is a property of M(theta), not of this motion",
         ),
         claim(
             "EQV has the smallest energy error",
             order[0] == "eqv",
             "ranking by max |dE|: " + ", ".join(f"{k} {energy[k]['max_abs']:.2e}" for k in order),
-            ref="3.5.1, Table 3.1",
+            ref="3.5.1, Fig 3.4(iii)",
         ),
         Check(
             "integrated eigenfactors track eig(M(q(t)))",
@@ -305,6 +333,11 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
             "eta-dot smoother",
         ),
         Row("eigenvalue crossings, max|Omega_12|", f"{cross}, {metrics['max_abs_omega_12']:.1e}", "cross, 0"),
+        Row(
+            "min lambda_2 - lambda_1 along the motion, max |theta2 - theta1|",
+            f"{metrics['min_eigenvalue_gap_along_motion']:.3f}, {metrics['max_abs_theta2_minus_theta1_deg']:.1f} deg",
+            "0 at 90 deg (crossing)",
+        ),
     ]
     traj = {
         "t": sig["t"],
@@ -325,7 +358,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
             f"max |dE| spectral {energy['spectral']['max_abs']:.2e}, LU {energy['lu']['max_abs']:.2e} J "
             f"(LU / spectral = {lu_over_spectral:.6f}); drift spectral {energy['spectral']['drift_per_s']:.2e}, "
             f"LU {energy['lu']['drift_per_s']:.2e} J/s",
-            ref="3.5.1, Table 3.1",
+            ref="3.5.1, Fig 3.4(iii)",
             expected="not reproduced",
             why="the spectral inverse and LU integrate the same (q, q-dot) ODE with the same M and forces, so "
             "they agree to round-off: the dissertation's LU drift is not a property of the method",
