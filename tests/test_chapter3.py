@@ -59,3 +59,16 @@ def test_chain_xy_points_are_the_point_masses():
     assert np.allclose(xy[0, 3], f.site_position("hand", np.array([0.2, 0.1, 0.4, 2.0]))[:2], atol=1e-15)
     assert np.isclose(np.linalg.norm(xy[0, 0]), 1.5)  # the third link's tip, l3 = 1.5
     assert models.pfaffian_rows(f.model)
+
+
+def test_three_link_never_equal_claim_fails_when_the_sampling_cannot_resolve_the_near_misses():
+    """The claim compares each sampled minimum of lambda3 - lambda2 with how far it could fall between samples;
+    at 0.5 s samples it cannot exclude a crossing (not reproduced), at 0.005 s it can."""
+    st = registry.REGISTRY["three-link-eigen"]
+    verdict = {}
+    for samples in (12, 1200):
+        res = st.run({**st.params, "t_final": 6.0, "samples": samples}, registry.Context(progress=False))
+        (c,) = [c for c in res.checks if c.name == "eigenvalues never equal"]
+        verdict[samples] = (c.status, res.metrics["min_gap_over_resolution"])
+    assert verdict[12][0] == "not reproduced" and verdict[12][1] <= 1, verdict
+    assert verdict[1200][0] == "reproduced" and verdict[1200][1] > 1, verdict

@@ -108,6 +108,38 @@ def _deg(x: Any) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- three-link-eigen
+RESOLUTION_WINDOW = 5  # samples either side of a sampled minimum over which the gap's rate is bounded
+
+
+def _gap_resolution(model: dy.EQVModel, sol: Trajectory, gap: np.ndarray, minima: np.ndarray) -> dict[str, float]:
+    """Whether the sampling resolves every near-miss of lambda_2, lambda_3 as a non-zero gap.
+
+    Between samples dt apart the gap g = lambda3 - lambda2 can fall below a sampled minimum g_i by at most
+    dt/2 x max |g-dot| near it, g-dot being the difference of the tracked pair's eigenvalue rates mu_ii (3.34)
+    (the tracked and the sorted pair are the same while they do not cross, a check of the study). A crossing between samples would give g_i <= that bound; the returned ratio g_i / bound is the
+    smallest over the sampled minima (> 1: no crossing can hide between the samples).
+    """
+    mech = model.system
+    rate = np.empty(len(sol.t))
+    for k, (t, q, y) in enumerate(zip(sol.t, sol["q"], sol["y"])):
+        mu = model.rates(float(t), q, y[: mech.nv * (mech.nv + 2)]).mu
+        rate[k] = mu[1, 1] - mu[0, 0]
+    dt = float(np.diff(sol.t).max())
+    best = {"ratio": math.inf, "gap": math.nan, "bound": math.nan, "t": math.nan}
+    for i in minima:
+        w = slice(max(i - RESOLUTION_WINDOW, 0), i + RESOLUTION_WINDOW + 1)
+        bound = 0.5 * dt * float(np.abs(rate[w]).max())
+        ratio = float(gap[i]) / bound if bound > 0 else math.inf
+        if ratio < best["ratio"]:
+            best = {"ratio": ratio, "gap": float(gap[i]), "bound": bound, "t": float(sol.t[i])}
+    return {
+        "min_gap_over_resolution": best["ratio"],
+        "gap_at_worst_minimum": best["gap"],
+        "resolution_at_worst_minimum": best["bound"],
+        "t_worst_minimum": best["t"],
+    }
+
+
 def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     """Fig 3.1-3.2: eigenvalue near-misses of lambda_2, lambda_3 and spikes of Omega_23."""
     mech = System("three_link", coords="theta", K=float(params["K"]), theta0=list(_deg(params["theta0_deg"])))
@@ -139,6 +171,7 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     crossings = int(np.count_nonzero(np.diff(np.sign(lam[:, 1] - lam[:, 0])) != 0))
     minima = local_minima(gap23)
     near = [int(i) for i in minima if gap23[i] < 0.2 * np.median(gap23)]
+    resolution = _gap_resolution(model, sol, gap23, minima)
     E = sig["E"]
     metrics: dict[str, Any] = {
         "min_gap_23": float(gap23.min()),
@@ -147,6 +180,7 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
         "near_misses_23": len(near),
         "near_miss_times": [float(sig["t"][i]) for i in near],
         "min_gap_12": float(gap12.min()),
+        **resolution,
         "peak_abs_omega_23": float(om23.max()),
         "median_abs_omega_23": float(np.median(om23)),
         "tracked_crossings_23": crossings,
@@ -157,13 +191,18 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     reference = {
         "near_misses_23": "several in 20 s (Fig 3.2(i))",
         "min_gap_23": "> 0 (never exactly equal)",
+        "min_gap_over_resolution": "> 1 (every near-miss resolved as a non-zero gap)",
         "omega_23": "clear spike at every near-miss (Fig 3.2(ii))",
     }
     checks = [
         claim(
             "eigenvalues never equal",
-            metrics["min_gap_23"] > 0 and metrics["min_gap_12"] > 0,
-            f"min gap of the near-missing pair = {metrics['min_gap_23']:.3e}, of the other pair = {metrics['min_gap_12']:.3e}",
+            metrics["min_gap_over_resolution"] > 1,
+            f"at each of the {len(minima)} local minima of the sampled gap lambda3 - lambda2, the gap against the "
+            "most it could fall between samples (dt/2 x max |lambdadot_3 - lambdadot_2| of (3.34) within 5 samples): "
+            f"smallest ratio {metrics['min_gap_over_resolution']:.2f} (gap {metrics['gap_at_worst_minimum']:.3e} vs "
+            f"bound {metrics['resolution_at_worst_minimum']:.3e} at t = {metrics['t_worst_minimum']:.3f} s); "
+            f"min gap of the other pair = {metrics['min_gap_12']:.3e}",
             ref="3.3, Fig 3.2",
         ),
         claim(
