@@ -155,3 +155,17 @@ def test_third_derivative_of_v_2_74_erratum():
     assert np.isclose(fd, corrected, rtol=1e-5)
     for printed in (-(K**2) * s0 @ Ii @ Pm @ In @ s0, -(K**2) * s0 @ Ii.T @ Pm @ Ii @ s0):  # (2.74), (4.57)
         assert not np.isclose(fd, printed, rtol=0.1)
+
+
+def test_toward_180_reads_the_growth_of_the_mrp_norm():
+    """mrp-saturated's 'Vdot > 0 while rotating toward 180 deg': |sigma| growing (Phi -> 180 deg) is True,
+    shrinking is False, and the samples next to a shadow switch (sigma -> -sigma/|sigma|^2) are False."""
+    t = np.linspace(0.0, 2.0, 21)
+    e = np.array([0.6, 0.0, 0.8])
+    phi = np.where(t <= 1.0, np.radians(100 + 70 * t), np.radians(170 + 70 * (t - 1.0)))  # passes 180 deg
+    short = np.where(phi <= np.pi, phi, phi - 2 * np.pi)  # the short set switches at 180 deg
+    sigma = np.tan(short / 4)[:, None] * e
+    out = c2._toward_180(t, sigma)
+    k = int(np.argmax(short < 0))  # first sample after the switch
+    assert out[1 : k - 1].all() and not out[k - 1 : k + 1].any() and not out[k + 1 : -1].any()
+    assert not out[0] and not out[-1]

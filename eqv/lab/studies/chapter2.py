@@ -235,13 +235,27 @@ def tumble_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     return StudyResult(metrics, ref, checks, traj, rows)
 
 
+def _toward_180(t: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Per sample: the body rotates toward the upside-down orientation (Phi -> 180 deg), i.e. the norm of the
+    short-set MRP (tan(Phi/4)) increases, by a central difference of the recorded sigma; False at a sample next to
+    a shadow switch (where the difference straddles the jump of |sigma| from 1 to 1)."""
+    n = np.linalg.norm(sigma, axis=1)
+    out = np.zeros(len(t), dtype=bool)
+    d = (n[2:] - n[:-2]) / (t[2:] - t[:-2])
+    jump = np.abs(sigma[2:] - sigma[:-2]).max(axis=1) > 0.5  # a switch sends sigma to -sigma
+    out[1:-1] = (d > 0) & ~jump
+    return out
+
+
 def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     """mrp-saturated: the saturated law (2.88) with u_max = 1 N m per axis (Fig 2.6)."""
     arrays, ind = loop
     t, sigma, omega, u, Vdot = (arrays[k] for k in ("t", "sigma", "omega", "u", "Vdot"))
     u_max = float(params["u_max"])
     dt_rec = float(t[1] - t[0])
-    sat = np.any(np.abs(u) >= u_max * (1 - 1e-12), axis=1)
+    sat_axes = np.abs(u) >= u_max * (1 - 1e-12)
+    sat = np.any(sat_axes, axis=1)
+    first_100 = t <= 100.0
     t_sat_end = float(t[np.where(sat)[0][-1]]) if sat.any() else 0.0
     err = np.linalg.norm(sigma, axis=1) + np.linalg.norm(omega, axis=1)
     above = np.where(err >= 1e-3)[0]
@@ -249,12 +263,19 @@ def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     pos = Vdot > 0
     t_vdot_pos = float(np.sum(pos[:-1]) * dt_rec)
     n_tumbles = shadow_switch_count(sigma)  # each tumble passes 180 deg once
-    sat_fraction_100 = float(np.mean(sat[t <= 100.0]))
+    sat_fraction_100 = float(np.mean(sat[first_100]))
+    all_fraction_100 = float(np.mean(np.all(sat_axes, axis=1)[first_100]))
+    axis_fraction_100 = [float(f) for f in np.mean(sat_axes[first_100], axis=0)]
+    toward = _toward_180(t, sigma)
+    vdot_toward = float(np.mean(toward[pos])) if pos.any() else float("nan")
     cmp = _compare(arrays, ind)
     metrics = {
         "tumbles": n_tumbles,
         "time_control_leaves_saturation_s": t_sat_end,
         "fraction_saturated_first_100s": sat_fraction_100,
+        "fraction_all_three_saturated_first_100s": all_fraction_100,
+        "fraction_each_axis_saturated_first_100s": axis_fraction_100,
+        "fraction_Vdot_positive_time_rotating_toward_180deg": vdot_toward,
         "time_with_Vdot_positive_s": t_vdot_pos,
         "time_error_below_1e-3_s": t_rest,
         "final_sigma_norm": float(np.linalg.norm(sigma[-1])),
@@ -267,6 +288,7 @@ def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
         "tumbles": "about five",
         "saturated": "controls mostly saturated for the first ~100 s",
         "Vdot_positive": "intervals with Vdot > 0 while rotating toward 180 deg",
+        "fraction_Vdot_positive_time_rotating_toward_180deg": "all (Vdot > 0 while rotating toward 180 deg)",
         "comes_to_rest": True,
     }
     tol_ind = float(params["independent_tolerance"])
@@ -289,10 +311,12 @@ def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
             ref="2.3.4.2, Fig 2.6",
         ),
         claim(
-            "intervals with Vdot > 0 exist",
-            t_vdot_pos > 0,
-            f"total {t_vdot_pos:.1f} s with Vdot > 0",
-            ref="2.3.4.2, Fig 2.6",
+            "Vdot > 0 while rotating toward 180 deg",
+            t_vdot_pos > 0 and vdot_toward > 0.9,
+            f"total {t_vdot_pos:.1f} s with Vdot > 0, of which {100 * vdot_toward:.1f} % with |sigma| increasing "
+            "(a central difference of the recorded short-set MRP, away from shadow switches: Phi growing toward "
+            "180 deg); needs > 90 %",
+            ref="2.3.4.2, Fig 2.6(iv)",
         ),
         Check(
             f"MuJoCo agrees with the independent integration to {tol_ind:g}",
@@ -301,16 +325,20 @@ def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
         ),
         claim(
             "controls mostly saturated for the first ~100 s",
-            sat_fraction_100 > 0.5,
-            f"all three controls saturated for {100 * sat_fraction_100:.0f} % of the first 100 s; the last saturated "
-            f"sample at {t_sat_end} s",
-            ref="2.3.4.2, Fig 2.6",
+            all_fraction_100 > 0.5,
+            f"all three controls saturated for {100 * all_fraction_100:.0f} % of the first 100 s (at least one: "
+            f"{100 * sat_fraction_100:.0f} %; each axis: "
+            + ", ".join(f"{100 * f:.0f} %" for f in axis_fraction_100)
+            + f"); the last saturated sample at {t_sat_end} s",
+            ref="2.3.4.2, Fig 2.6(iii)",
         ),
     ]
     rows = [
         Row("tumbles before rest", n_tumbles, "about five"),
         Row("control leaves saturation (s)", t_sat_end, "~100"),
-        Row("fraction of first 100 s saturated", sat_fraction_100, "mostly"),
+        Row("fraction of first 100 s all three saturated", all_fraction_100, "mostly"),
+        Row("fraction of first 100 s at least one saturated", sat_fraction_100, None),
+        Row("fraction of Vdot > 0 time rotating toward 180 deg", vdot_toward, "all (while rotating toward 180 deg)"),
         Row("time with Vdot > 0 (s)", t_vdot_pos, "> 0 (intervals)"),
         Row("|sigma| + |omega| < 1e-3 from (s)", t_rest, None),
         Row("max |MuJoCo - independent| attitude (rad)", cmp["max_attitude_difference_rad"], None),
