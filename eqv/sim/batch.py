@@ -6,6 +6,7 @@ RK4 written out by hand with the law at every stage (per-run switch location inc
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any, Sequence
 
 import mujoco
@@ -59,7 +60,7 @@ class _OneRun:
         self._pointers: tuple[int, int] | None = None  # (mjModel*, mjData*) for the compiled stage, on first use
         self.stepped = 0  # the steps :meth:`run` completed
         if isinstance(law, _OneStateLaw):  # a law(t, s): called directly at every stage
-            self._user, self._t, self._shape = law.law, np.zeros(1), (1, self.nv)
+            self._user, self._t, self._shape, self._few = law.law, np.zeros(1), (1, self.nv), self.nv <= 64
             self.evaluate = self._evaluate_state  # type: ignore[method-assign]
 
     def observe(self, t: float, law: Any, switched: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -96,14 +97,12 @@ class _OneRun:
     def end_split(self, start: Any, dt: float) -> None:
         pass
 
-    def evaluate(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def evaluate(self, t: float, q: np.ndarray, v: np.ndarray) -> None:
         """The law's force at (t, q, v), checked and put in qfrc_applied."""
-        tau = checked_force(self.law(t, q, v), self.nv, t)
-        self.qfrc[:] = tau
+        self.qfrc[:] = checked_force(self.law(t, q, v), self.nv, t)
         self.evaluations += 1
-        return tau
 
-    def _evaluate_state(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def _evaluate_state(self, t: float, q: np.ndarray, v: np.ndarray) -> None:
         """:meth:`evaluate` of a law ``law(t, s)`` (:class:`~eqv.sim.Law`), called on one row directly
         (the checks of :class:`_OneStateLaw` and :func:`checked_force` in one place)."""
         self._t[0] = t
@@ -112,11 +111,12 @@ class _OneRun:
             tau = np.asarray(tau, dtype=float)
         if tau.shape != self._shape:  # never broadcast: a (nv,) force for k runs is a bug
             raise InputError(f"the law must return forces of shape {self._shape} for 1 run, got {tau.shape}")
-        if not finite_sum(tau):
+        if not (
+            math.isfinite(sum(tau.tolist()[0])) if self._few else finite_sum(tau)
+        ):  # NaN/inf make the sum non-finite
             raise SimulationError(f"controller returned a non-finite force {tau[0].tolist()} at t = {t:.6g}")
-        self.qfrc[:] = tau[0]
+        self.qfrc[:] = tau  # (1, nv) into (nv,)
         self.evaluations += 1
-        return tau[0]
 
     def run(self, step0: int, nsteps: int, dt: float, law: Any) -> int:
         """nsteps steps dt from step step0 (each split at the law's switches when ``law`` is a switched
