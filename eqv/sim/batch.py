@@ -111,9 +111,8 @@ class _OneRun:
             tau = np.asarray(tau, dtype=float)
         if tau.shape != self._shape:  # never broadcast: a (nv,) force for k runs is a bug
             raise InputError(f"the law must return forces of shape {self._shape} for 1 run, got {tau.shape}")
-        if not (
-            math.isfinite(sum(tau.tolist()[0])) if self._few else finite_sum(tau)
-        ):  # NaN/inf make the sum non-finite
+        finite = math.isfinite(sum(tau.tolist()[0])) if self._few else finite_sum(tau)  # NaN/inf: sum not finite
+        if not finite:
             raise SimulationError(f"controller returned a non-finite force {tau[0].tolist()} at t = {t:.6g}")
         self.qfrc[:] = tau  # (1, nv) into (nv,)
         self.evaluations += 1
@@ -536,7 +535,7 @@ class BatchPlant:
         if self._mp is None:
             self._mp = mjc.model_pointer(self.model)  # mj_integratePos reads the joints: one for every run
         nq, nv = self.nq, self.nv
-        W = np.zeros((k, 11, max(nq, nv)))
+        W = np.empty((k, 11, max(nq, nv)))  # every entry the stages read is written first
         W[:, 0, :nq], W[:, 1, :nv] = q0, v0
         Q, V = np.array(q0, dtype=float, order="C"), np.array(v0, dtype=float, order="C")
         quat = self._quat_dofs
