@@ -4,8 +4,12 @@
   range, an unknown name, a malformed file). The CLI prints one line and exits 2.
 - :class:`SimulationError`: a simulation blew up (non-finite state, MuJoCo's bad-acceleration
   warning); :class:`PartialRunError` carries the trajectory recorded up to the failure. Exit 1.
+- :class:`RunInterrupted`: a run stopped on request (SIGINT, SIGTERM, a caller). Not a failure and not
+  a :class:`SimulationError`: ``except PartialRunError`` does not catch it. It carries ``partial`` too.
+  Exit 128 + the signal.
 - :class:`ConvergenceError`: an iterative solver (shooting, Newton, a fixed point) did not converge.
   Exit 1.
+- Anything else that reaches the CLI is a bug: exit 1 with ``internal error:`` and its type.
 - :class:`SingularityError` (an :class:`InputError`): a coordinate set is evaluated at its
   singularity (e.g. a CRP at 180 deg); the dissertation's answer is a shadow set.
 """
@@ -44,12 +48,16 @@ class PartialRunError(SimulationError):
         self.partial = partial
 
 
-class RunInterrupted(PartialRunError):
+class RunInterrupted(EqvError):
     """A run stopped at a step boundary because a stop was requested (SIGINT, SIGTERM, a caller);
-    ``partial`` holds what was recorded, ``signum`` the signal (0 for a programmatic request)."""
+    ``partial`` holds what was recorded, ``signum`` the signal (0 for a programmatic request).
+
+    An interruption is not a failure: it is neither a :class:`SimulationError` nor a
+    :class:`PartialRunError`, so handlers of failed runs do not catch it."""
 
     def __init__(self, message: str, partial: Any, signum: int = 0) -> None:
-        super().__init__(message, partial)
+        super().__init__(message)
+        self.partial = partial
         self.signum = signum
 
 

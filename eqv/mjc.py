@@ -37,6 +37,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from eqv.errors import InputTypeError
+
 _P, _I, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
 
 #: name -> argument types (every function returns void), as the kernels call them.
@@ -329,7 +331,7 @@ def table() -> np.ndarray | None:
 # ----------------------------------------------------------------------------- the structs' addresses
 def _pointer(obj: Any, cls: type, fields: tuple[str, str]) -> int:
     if not isinstance(obj, cls):
-        raise TypeError(f"expected a {cls.__name__}, got {type(obj).__name__}")
+        raise InputTypeError(f"expected a {cls.__name__}, got {type(obj).__name__}")
     why = unavailable()
     if why is not None:
         raise RuntimeError(f"libmujoco is not used ({why})")

@@ -43,7 +43,7 @@ import numpy.typing as npt
 from eqv import mjc
 from eqv import models as _models
 from eqv import validate as V
-from eqv.errors import InputError, SimulationError
+from eqv.errors import InputError, InputTypeError, SimulationError
 
 #: Step (along the unit direction of v) of the five-point difference for Mdot: error ~1e-12
 #: relative at 1e-3 (the three-point rule at its best step, 1e-5, gives ~1e-10; docs/mujoco-facts.md sec. 3).
@@ -178,7 +178,7 @@ def _as_model(model: mujoco.MjModel | mujoco.MjSpec | str | os.PathLike, params:
         return model.compile()
     if isinstance(model, (str, os.PathLike)):
         return _models.load(model, **params)
-    raise TypeError(f"model must be an MjModel, MjSpec, built-in name or MJCF path, got {type(model).__name__}")
+    raise InputTypeError(f"model must be an MjModel, MjSpec, built-in name or MJCF path, got {type(model).__name__}")
 
 
 class System:

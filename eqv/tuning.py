@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from eqv.errors import InputError
+from eqv.errors import InputError, InputTypeError
 
 __all__ = ["GainMatch", "match_gain"]
 
@@ -74,7 +74,7 @@ def match_gain(
     from scipy.optimize import brentq
 
     if not callable(peak_effort):
-        raise TypeError(f"peak_effort must be a callable gain -> peak effort, got {type(peak_effort).__name__}")
+        raise InputTypeError(f"peak_effort must be a callable gain -> peak effort, got {type(peak_effort).__name__}")
     target = float(target)
     if not (math.isfinite(target) and target > 0):
         raise InputError(f"target must be a positive finite effort, got {target!r}")

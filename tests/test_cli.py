@@ -89,3 +89,33 @@ def test_exit_codes_follow_verifications_and_expected_claims(tmp_path):
     assert failed.returncode == 1 and "[FAIL] MuJoCo agrees with the independent integration" in failed.stdout
     verdict = json.loads((tmp_path / "mrp-saturated" / "results.json").read_text())["verdict"]
     assert verdict["verifications_failed"] == ["MuJoCo agrees with the independent integration to 1e-15"]
+
+
+def test_a_bug_is_an_internal_error_not_bad_input(tmp_path, monkeypatch, capsys):
+    """Only the project's InputError exits 2: a ValueError from deep inside a study is a bug (exit 1)."""
+    import dataclasses
+
+    from eqv.lab.studies.registry import REGISTRY
+
+    load_all()
+    study = REGISTRY["mrp-tumble"]
+
+    def broken(params, ctx):
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setitem(REGISTRY, "mrp-tumble", dataclasses.replace(study, run=broken))
+    code = main(["run", "mrp-tumble", "--out", str(tmp_path), "--no-rerun", "--no-figures", "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "internal error: ValueError: operands could not be broadcast together" in err
+
+
+def test_interruption_is_not_a_simulation_failure():
+    from eqv.errors import EqvError, PartialRunError, RunInterrupted, SimulationError
+    from eqv.lab.runner import describe_failure
+
+    exc = RunInterrupted("stopped", None, 15)
+    assert isinstance(exc, EqvError) and not isinstance(exc, (SimulationError, PartialRunError))
+    assert describe_failure(exc)[1] == 128 + 15
+    assert describe_failure(ValueError("x"))[1:] == (1, True)
+    assert describe_failure(KeyError("x"))[1:] == (1, True)

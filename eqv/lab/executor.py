@@ -169,7 +169,7 @@ class Executor:
     def __init__(self, *, workers: int | None = None, scheduler: str | None = None, on_signal: str = "stop") -> None:
         check_workers(workers)
         if on_signal not in ("ignore", "stop"):
-            raise ValueError(f"on_signal must be 'ignore' or 'stop', got {on_signal!r}")
+            raise InputError(f"on_signal must be 'ignore' or 'stop', got {on_signal!r}")
         self.scheduler = scheduler
         self._on_signal = on_signal
         self._client: Any = None

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from eqv.errors import InputError
+
 NAME = "manifest.json"
 FORMAT = 1
 
@@ -76,13 +78,13 @@ def read(run_dir: Path) -> dict[str, Any] | None:
     try:
         doc = json.loads(path.read_text())
     except RecursionError:
-        raise ValueError(f"{NAME} is nested too deeply") from None
+        raise InputError(f"{NAME} is nested too deeply") from None
     files = doc.get("files") if isinstance(doc, dict) else None
     if not isinstance(files, dict) or not all(
         isinstance(v, dict) and isinstance(v.get("sha256"), str) and isinstance(v.get("bytes"), int)
         for v in files.values()
     ):
-        raise ValueError(f"{NAME}: expected an object with 'files' mapping names to their 'bytes' and 'sha256'")
+        raise InputError(f"{NAME}: expected an object with 'files' mapping names to their 'bytes' and 'sha256'")
     return doc
 
 
@@ -111,7 +113,7 @@ def run_id_of(path: Path) -> str | None:
         with np.load(path, allow_pickle=False) as z:
             return str(z["run_id"]) if "run_id" in z.files else None
     except zipfile.BadZipFile as exc:
-        raise ValueError(f"not an .npz file ({exc})") from None
+        raise InputError(f"not an .npz file ({exc})") from None
 
 
 @dataclass

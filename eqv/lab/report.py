@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+from eqv.errors import InputError
 from eqv.lab import manifest
 from eqv.lab.format import fmt as _fmt
 from eqv.lab.rundir import ATTEMPT, write_text_atomic
@@ -62,22 +63,22 @@ def _ref_key(res: dict[str, Any]) -> tuple:
 def _validate(res: Any) -> None:
     """Raise ValueError naming what is malformed in one ``results.json`` document."""
     if not isinstance(res, dict) or any(k not in res for k in _REQUIRED):
-        raise ValueError(f"expected an object with keys {list(_REQUIRED)}")
+        raise InputError(f"expected an object with keys {list(_REQUIRED)}")
     if not isinstance(res["study"], str):
-        raise ValueError("'study' must be a string")
+        raise InputError("'study' must be a string")
     checks = res.get("checks")
     if not isinstance(checks, list) or not all(isinstance(c, dict) and {"name", "passed"} <= set(c) for c in checks):
-        raise ValueError("'checks' must be a list of objects with 'name' and 'passed'")
+        raise InputError("'checks' must be a list of objects with 'name' and 'passed'")
     rows = res.get("rows", [])
     if not isinstance(rows, list) or not all(isinstance(r, dict) and "quantity" in r for r in rows):
-        raise ValueError("'rows' must be a list of objects with 'quantity'")
+        raise InputError("'rows' must be a list of objects with 'quantity'")
     for key in ("reference", "metrics", "params"):
         if key in res and not isinstance(res[key], dict):
-            raise ValueError(f"{key!r} must be an object")
+            raise InputError(f"{key!r} must be an object")
     if "figures" in res and not (isinstance(res["figures"], list) and all(isinstance(f, str) for f in res["figures"])):
-        raise ValueError("'figures' must be a list of file names")
+        raise InputError("'figures' must be a list of file names")
     if "write_errors" in res and not isinstance(res["write_errors"], list):
-        raise ValueError("'write_errors' must be a list")
+        raise InputError("'write_errors' must be a list")
 
 
 def _read(f: Path) -> dict[str, Any]:
@@ -85,7 +86,7 @@ def _read(f: Path) -> dict[str, Any]:
     try:
         res = json.loads(f.read_text())
     except RecursionError:
-        raise ValueError("nested too deeply to be a study's results") from None
+        raise InputError("nested too deeply to be a study's results") from None
     _validate(res)
     return res
 
@@ -320,11 +321,11 @@ def write_report(runs_dir: str | Path) -> tuple[Path, list[str]]:
     """
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
-        raise ValueError(f"expected a directory of study runs (DIR/NAME/results.json), got {str(runs_dir)!r}")
+        raise InputError(f"expected a directory of study runs (DIR/NAME/results.json), got {str(runs_dir)!r}")
     loaded, errors = load_results(runs_dir)
     attempts = _attempts(runs_dir)
     if not loaded and not errors and not attempts:
-        raise ValueError(f"no study results in {str(runs_dir)!r}: expected DIR/NAME/results.json (run `eqv run`)")
+        raise InputError(f"no study results in {str(runs_dir)!r}: expected DIR/NAME/results.json (run `eqv run`)")
     found: list[tuple[Path, dict[str, Any], manifest.Verification]] = []
     for d, res in loaded:
         try:

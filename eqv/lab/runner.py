@@ -271,7 +271,7 @@ def _run_id(run_dir: Path) -> str:
         return "?"
 
 
-def _one_run(exc: PartialRunError) -> Any:
+def _one_run(exc: PartialRunError | RunInterrupted) -> Any:
     """The partial trajectory of a study's run; a batch of one (``simulate_batch`` raises with the list
     of its runs' partial trajectories) becomes that run's, in the exception too (its message reads it)."""
     if isinstance(exc.partial, list):
@@ -310,8 +310,8 @@ def run_study_task(
 def describe_failure(exc: BaseException) -> tuple[str, int, bool]:
     """The one line, the exit code and whether it is a bug, for an exception that ended a command.
 
-    Interrupts 128 + signal; a failed computation or write 1; bad input 2; anything else is a bug
-    (exit 1, ``internal`` True). The CLI and the ``eqv run --workers`` tasks both use it.
+    Interrupts 128 + signal; a failed computation or write 1; bad input (an :class:`InputError`) 2;
+    anything else, a ``ValueError`` from deep inside included, is a bug (exit 1, ``internal`` True). The CLI and the ``eqv run --workers`` tasks both use it.
     """
     import signal
 
@@ -333,6 +333,6 @@ def describe_failure(exc: BaseException) -> tuple[str, int, bool]:
         return str(exc), 1, False
     if isinstance(exc, (ConvergenceError, SimulationError)):  # a computation failed (partial results were written)
         return f"{type(exc).__name__}: {exc}", 1, False
-    if isinstance(exc, (ValueError, TypeError, FileNotFoundError)):  # InputError and the like: the user can fix it
+    if isinstance(exc, InputError):  # the project's input errors: the user can fix them
         return f"error: {exc}", 2, False
     return f"internal error: {type(exc).__name__}: {exc}", 1, True

@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from eqv.errors import InputError
+from eqv.errors import InputError, InputTypeError
 from eqv.system import System
 from eqv.vscmg import kernels
 from eqv.vscmg.model import VSCMGParams, VSCMGState, _vec3
@@ -222,7 +222,7 @@ class SpacecraftVSCMG:
         if isinstance(system, mujoco.MjModel):
             system = System(system)
         if not isinstance(system, System):
-            raise TypeError(
+            raise InputTypeError(
                 f"system must be an eqv.system.System or a compiled mujoco.MjModel, got {type(system).__name__}"
             )
         if not system.identity:

@@ -39,7 +39,7 @@ from controllers.velocity import (
 )
 from eqv.dynamics import EulerEquations
 from eqv.eigenfactors import eigenfactors, eqv_velocity
-from eqv.errors import PartialRunError, RunInterrupted
+from eqv.errors import PartialRunError
 from eqv.lab.format import fmt
 from eqv.lab.studies.registry import (
     Check,
@@ -150,8 +150,6 @@ def run_chains(
             progress=bool(ctx and ctx.progress),
             label=label,
         )
-    except RunInterrupted:  # a stop request ends the runs (the runner keeps the partial trajectory)
-        raise
     except PartialRunError as exc:  # an error that ended the whole batch: every run is partial
         trajs = list(exc.partial)
     for i, tr in enumerate(trajs):
@@ -985,8 +983,6 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
     try:
         with np.errstate(over="ignore", invalid="ignore"):
             runs = {kind: integrate(kind, dt) for kind in ("eqv", "rate")}
-    except RunInterrupted:
-        raise
     except PartialRunError as exc:  # RK4 at the dissertation's step diverges for a stiff reading
         stiff = Px * dt / float(np.linalg.eigvalsh(I)[0])
         why = (

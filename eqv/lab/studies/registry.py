@@ -417,4 +417,4 @@ def get(name: str) -> Study:
     try:
         return REGISTRY[name]
     except KeyError:
-        raise ValueError(f"unknown study {name!r}; expected one of: {', '.join(sorted(REGISTRY))}") from None
+        raise InputError(f"unknown study {name!r}; expected one of: {', '.join(sorted(REGISTRY))}") from None
