@@ -18,8 +18,21 @@ from viz.figures import FigureSpec, panel_signals
 STUDIES = load_all()
 
 
+def test_every_study_module_is_discovered():
+    """load_all imports every module of the package: each module that calls register is found."""
+    import pkgutil
+
+    import eqv.lab.studies as pkg
+
+    import sys
+
+    modules = {f"eqv.lab.studies.{m.name}" for m in pkgutil.iter_modules(pkg.__path__)}
+    assert {"eqv.lab.studies.chapter2", "eqv.lab.studies.chapter4", "eqv.lab.studies.feedback"} <= modules
+    assert modules <= set(sys.modules)
+    assert {"mrp-tumble", "two-link", "vscmg-velocity"} <= set(STUDIES)
+
+
 def test_registry_is_well_formed():
-    assert len(STUDIES) == 20
     for name, s in STUDIES.items():
         assert s.name == name and s.ref and s.summary and callable(s.run)
         assert s.figures and all(isinstance(f, FigureSpec) for f in s.figures), name

@@ -1,15 +1,19 @@
-"""Registered studies, one module per dissertation chapter (Chapter III has two: the EQV layer and
-its feedback laws). Importing this package imports every study module, which registers its studies."""
+"""Registered studies. Every module of this package is a study module: importing it registers its
+studies, and :func:`load_all` imports them all (discovery; no hand-kept module list)."""
 
 from __future__ import annotations
+
+import importlib
+import pkgutil
 
 from eqv.lab.studies.registry import REGISTRY, Check, Context, Row, Study, StudyResult, get, register
 
 
 def load_all() -> dict[str, Study]:
-    """Every registered study (importing the study modules registers them)."""
-    from eqv.lab.studies import chapter2, chapter3, chapter4, feedback, optimal, pyramid_score  # noqa: F401
-
+    """Every registered study: imports each module of this package, which registers its studies."""
+    for info in pkgutil.iter_modules(__path__):
+        if info.name != "registry":
+            importlib.import_module(f"{__name__}.{info.name}")
     return REGISTRY
 
 
