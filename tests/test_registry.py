@@ -21,10 +21,9 @@ STUDIES = load_all()
 def test_every_study_module_is_discovered():
     """load_all imports every module of the package: each module that calls register is found."""
     import pkgutil
+    import sys
 
     import eqv.lab.studies as pkg
-
-    import sys
 
     modules = {f"eqv.lab.studies.{m.name}" for m in pkgutil.iter_modules(pkg.__path__)}
     assert {"eqv.lab.studies.chapter2", "eqv.lab.studies.chapter4", "eqv.lab.studies.feedback"} <= modules
