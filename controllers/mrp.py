@@ -31,6 +31,11 @@ def _gain_matrix(name: str, P: float | np.ndarray) -> np.ndarray:
     return P
 
 
+def gain_matrix(P: float | np.ndarray) -> np.ndarray:
+    """A rate gain [P] (scalar, 3 diagonal entries or 3x3) as a validated positive-definite 3x3 matrix."""
+    return _gain_matrix("P", P)
+
+
 def _skew(w: np.ndarray) -> np.ndarray:
     z = np.zeros_like(w[..., 0])
     return np.stack(
@@ -77,10 +82,31 @@ def mrp_tracking(
     P = _gain_matrix("P", P)
     w_r = np.zeros_like(omega) if omega_r is None else _vec3("omega_r", omega_r)
     wd_r = np.zeros_like(omega) if omega_r_dot is None else _vec3("omega_r_dot", omega_r_dot)
-    d_omega = omega - w_r  # (2.60)
-    Iw = omega @ I.T
-    gyro = np.einsum("...ij,...j->...i", _skew(omega), Iw)
-    return -K * sigma - d_omega @ P.T + wd_r @ I.T + gyro  # (2.70)
+    return tracking_torque(sigma, omega, w_r, wd_r, K=float(K), P=P, inertia=I)  # (2.70)
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b on (..., 3) arrays, written out (np.cross's axis handling costs more than the product)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
+def tracking_torque(
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    omega_r: np.ndarray,
+    omega_r_dot: np.ndarray,
+    *,
+    K: float,
+    P: np.ndarray,
+    inertia: np.ndarray,
+) -> np.ndarray:
+    """(2.70) on validated arguments ((..., 3) vectors, [P] and [I] 3x3): the arithmetic of
+    :func:`mrp_tracking`, for a loop that validates its gains once."""
+    d_omega = omega - omega_r  # (2.60)
+    gyro = cross3(omega, omega @ inertia.T)
+    return -K * sigma - d_omega @ P.T + omega_r_dot @ inertia.T + gyro  # (2.70)
 
 
 def mrp_regulator(sigma: np.ndarray, omega: np.ndarray, *, K: float, P: float | np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from controllers.mrp import MRPRegulator, SaturatedMRP
+from controllers.mrp import MRPRegulator, SaturatedMRP, gain_matrix, tracking_torque
 from controllers.velocity import (
     eqv_feedback,
     eqv_feedback_scalar,
@@ -33,6 +33,7 @@ from eqv.eigenfactors import (
 from eqv.errors import InputError
 from eqv.sim.batch_law import State
 from eqv.system import System
+from eqv.trajectories import SlewingReference, relative_tracking_state
 
 try:  # batched warm starts: one compiled loop over the runs
     import numba as _numba
@@ -148,6 +149,65 @@ class RigidBodyLoop:
             rows[:, 14:17] = law.run_limits(n)
             rows[:, 17] = 1.0
         return (*face, rows)
+
+
+class TrackingLoop:
+    """The MRP tracking law (2.70) as a law ``law(t, s)`` on a free joint, following a moving reference.
+
+    Parameters
+    ----------
+    system : System
+        A model with one free joint (qpos[3:7] its quaternion beta_{B/N}, qvel[3:6] the body rates).
+    reference : SlewingReference
+        The reference attitude sigma_r(t) with omega_r(t), omega_r-dot(t).
+    K : float
+        Attitude gain (> 0).
+    P : float, (3,) or (3, 3)
+        Rate gain, positive definite.
+    inertia : (3, 3)
+        The body inertia [I] the law uses (the model's, for exact cancellation of (2.59)).
+
+    At each evaluation sigma is the short set of sigma_{B/R} (|sigma| <= 1), omega_r and omega_r-dot
+    are the reference's in body components (:func:`eqv.trajectories.relative_tracking_state`). The
+    law jumps where |sigma_{B/R}| = 1; the loop's switch functions see states but not times, so that
+    jump is *not* located: a run whose tracking error passes 180 deg is stepped across it (its
+    agreement with the independent error integration then shows the RK4 error of that step).
+    """
+
+    needs: tuple[str, ...] = ()
+
+    def __init__(
+        self,
+        system: System,
+        reference: SlewingReference,
+        *,
+        K: float,
+        P: float | np.ndarray,
+        inertia: np.ndarray,
+    ) -> None:
+        if system.nq < 7 or system.nv < 6:
+            raise InputError(f"a tracking law needs a free joint (nq >= 7, nv >= 6), got nq = {system.nq}")
+        if not (np.isfinite(K) and K > 0):
+            raise InputError(f"K must be a positive number, got {K!r}")
+        I = np.asarray(inertia, float)
+        if I.shape != (3, 3) or not np.all(np.isfinite(I)):
+            raise InputError(f"inertia must be a finite 3x3 matrix, got shape {I.shape}")
+        try:
+            Pm = gain_matrix(P)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        self.system, self.reference, self.nv = system, reference, system.nv
+        self.K, self.P, self.inertia = float(K), Pm, I
+
+    def errors(self, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        """sigma_{B/R}, omega_r, omega_r-dot (body components) and delta omega of rows (t (k,), q, v)."""
+        return relative_tracking_state(q[:, 3:7], v[:, 3:6], self.reference, np.asarray(t, float))
+
+    def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
+        sigma, w_r, wd_r, _ = self.errors(t, s.q, s.v)
+        tau = np.zeros((len(s.q), self.nv))
+        tau[:, 3:6] = tracking_torque(sigma, s.v[:, 3:6], w_r, wd_r, K=self.K, P=self.P, inertia=self.inertia)  # (2.70)
+        return tau
 
 
 def _warm_batch_py(

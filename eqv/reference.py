@@ -28,8 +28,13 @@ def rigid_body_mrp(
     *,
     rtol: float = 1e-10,
     atol: float = 1e-12,
+    gyroscopic: bool = True,
 ) -> dict[str, np.ndarray]:
     """The same closed loop by Euler's equations (2.59) + MRP kinematics (2.41) with shadow switching.
+
+    With ``gyroscopic=False`` the rates obey [I] omega-dot = u without the term -[omega~][I] omega: with
+    ``law`` = -K sigma - [P] omega this is the tracking error dynamics (2.75) with (2.61) (``omega`` then
+    stands for delta omega), which no reference trajectory enters.
 
     Returns ``sigma``, ``omega`` at ``t_eval`` and the switch times.
     """
@@ -39,12 +44,13 @@ def rigid_body_mrp(
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
         s, w = x[:3], x[3:]
         u = law(s, w)
+        gyro = np.cross(w, I @ w) if gyroscopic else 0.0
         return np.concatenate(
             (
-                0.25 * att.mrp_B(s) @ w,  # (2.41)
-                I_inv @ (-np.cross(w, I @ w) + u),
+                0.25 * att.mrp_B(s) @ w,  # (2.41), (2.61)
+                I_inv @ (-gyro + u),
             )
-        )  # (2.59)
+        )  # (2.59), (2.75)
 
     def outside(t: float, x: np.ndarray) -> float:
         return float(x[:3] @ x[:3]) - 1.0

@@ -1,0 +1,109 @@
+"""The studies of issue 24's uncovered sections: mrp-tracking (2.70), mrp-saturated-stability (2.89)-(2.90),
+eqv-matrix-gains ((3.87), (3.99)-(3.106)), and the library pieces they added."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.mrp import mrp_tracking, tracking_torque
+from eqv import attitude as att
+from eqv.errors import InputError
+from eqv.lab.studies import Context, load_all
+from eqv.trajectories import SlewingReference, omega_from_mrp_rates, relative_tracking_state
+
+STUDIES = load_all()
+REF = SlewingReference(amplitude=[0.6, 0.9, 0.4], frequency=[0.7, 0.3, 1.1], phase=[0.1, 1.0, 2.0], offset=[0.2, 0, 0])
+
+
+def test_reference_rates_match_finite_differences():
+    """omega_r of (2.48) against -C-dot C^T of the DCM (2.35), omega_r-dot against the difference of omega_r:
+    central differences at h = 1e-5 (truncation ~1e-10, round-off ~1e-11); |sigma_r| passes 1 here."""
+    t = np.linspace(0.0, 20.0, 401)
+    h = 1e-5
+    C = REF.dcm(t)
+    W = -np.einsum("...ij,...kj->...ik", (REF.dcm(t + h) - REF.dcm(t - h)) / (2 * h), C)
+    _, w, wd = REF.omega(t)
+    assert np.abs(np.linalg.norm(REF.sigma(t), axis=1)).max() > 1.0
+    np.testing.assert_allclose(w, np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], -1), atol=1e-8)
+    np.testing.assert_allclose(wd, (REF.omega(t + h)[1] - REF.omega(t - h)[1]) / (2 * h), atol=1e-7)
+
+
+def test_omega_from_mrp_rates_is_the_library_inverse_kinematics():
+    rng = np.random.default_rng(3)
+    s, sd, sdd = rng.normal(size=(3, 50, 3)) * 0.5
+    w, _ = omega_from_mrp_rates(s, sd, sdd)
+    np.testing.assert_allclose(w, att.omega_from_mrp_rate(s, sd), rtol=1e-13, atol=1e-14)  # (2.48)
+    np.testing.assert_allclose(att.mrp_rate(s, w), sd, rtol=1e-12, atol=1e-13)  # (2.41) inverts it
+
+
+def test_relative_state_against_the_attitude_module():
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w = rng.normal(size=(20, 3))
+    t = rng.uniform(0, 10, 20)
+    sigma, w_r, wd_r, dw = relative_tracking_state(q, w, REF, t)
+    q_BR = att.quat_multiply(q, att.quat_conjugate(REF.quat(t)))
+    C = att.dcm_from_quat(q_BR)
+    _, wR, wdR = REF.omega(t)
+    np.testing.assert_allclose(sigma, att.mrp_from_quat(q_BR), atol=1e-14)
+    np.testing.assert_allclose(w_r, np.einsum("kij,kj->ki", C, wR), atol=1e-14)
+    np.testing.assert_allclose(wd_r, np.einsum("kij,kj->ki", C, wdR) - np.cross(w, w_r), atol=1e-14)
+    np.testing.assert_allclose(dw, w - w_r, atol=0)
+    assert np.all(np.linalg.norm(sigma, axis=1) <= 1 + 1e-15)
+
+
+def test_tracking_torque_is_mrp_tracking():
+    rng = np.random.default_rng(5)
+    s, w, wr, wdr = rng.normal(size=(4, 7, 3))
+    I = np.array([[10.0, 1, 0.5], [1, 8, 0.2], [0.5, 0.2, 6]])
+    P = np.diag([2.0, 3, 4])
+    a = mrp_tracking(s, w, K=1.5, P=P, inertia=I, omega_r=wr, omega_r_dot=wdr)
+    np.testing.assert_allclose(tracking_torque(s, w, wr, wdr, K=1.5, P=P, inertia=I), a, rtol=0, atol=0)
+    gyro = np.cross(w, w @ I.T)
+    np.testing.assert_allclose(a, -1.5 * s - (w - wr) @ P.T + wdr @ I.T + gyro, atol=1e-12)  # (2.70)
+
+
+def test_reference_refuses_bad_parameters():
+    with pytest.raises(InputError, match="amplitude"):
+        SlewingReference(amplitude=[1.0, 2.0])
+    with pytest.raises(InputError, match="frequency"):
+        SlewingReference(frequency=[np.nan, 0, 0])
+
+
+def test_tracking_study_quick_run():
+    """The short run: every verification passes; the V and (2.75) claims are reproduced; the decay-time fit
+    needs the full 300 s (not evaluable at 40 s)."""
+    st = STUDIES["mrp-tracking"]
+    res = st.run({**st.params, **st.quick}, Context(progress=False))
+    by = {c.name: c for c in res.checks}
+    assert all(c.passed for c in res.checks if c.kind == "verification"), [c.detail for c in res.checks]
+    statuses = [c.status for c in res.checks if c.kind == "claim"]
+    assert statuses == ["reproduced", "reproduced", "not evaluable"]
+    assert res.metrics["shadow_switches"] == 0 and len(by) == len(res.checks)
+
+
+def test_tracking_study_refuses_a_long_initial_error():
+    st = STUDIES["mrp-tracking"]
+    with pytest.raises(InputError, match="short set"):
+        st.check_params({**st.params, "sigma0": [1.0, 0.5, 0.0]})
+
+
+def test_tracking_checks_can_fail_on_a_wrong_reference_derivative(monkeypatch):
+    """With omega_r-dot taken in the reference frame (no - omega x omega_r term) the law is not (2.70): the
+    agreement with the error dynamics and the (2.75) claim fail."""
+    import eqv.laws as laws
+
+    real = laws.relative_tracking_state
+
+    def wrong(q, w, ref, t):
+        sigma, w_r, wd_r, dw = real(q, w, ref, t)
+        return sigma, w_r, wd_r + np.cross(w, w_r), dw
+
+    monkeypatch.setattr(laws, "relative_tracking_state", wrong)
+    st = STUDIES["mrp-tracking"]
+    res = st.run({**st.params, **st.quick, "ref_frequency": [0.3, 0.4, 0.2]}, Context(progress=False))
+    by = {c.name.split(" ")[0]: c for c in res.checks}
+    assert not by["MuJoCo's"].passed
+    assert by["the"].status == "not reproduced"
