@@ -107,3 +107,24 @@ def test_tracking_checks_can_fail_on_a_wrong_reference_derivative(monkeypatch):
     by = {c.name.split(" ")[0]: c for c in res.checks}
     assert not by["MuJoCo's"].passed
     assert by["the"].status == "not reproduced"
+
+
+def test_saturated_stability_quick_run():
+    """The short run: verifications pass; (2.90) holds for K_below and is violated for K_above; the end-state
+    claims need the run to leave saturation (not evaluable at 40 s)."""
+    st = STUDIES["mrp-saturated-stability"]
+    res = st.run({**st.params, **st.quick}, Context(progress=False))
+    assert all(c.passed for c in res.checks if c.kind == "verification"), [c.detail for c in res.checks]
+    statuses = [c.status for c in res.checks if c.kind == "claim"]
+    assert statuses == ["reproduced", "reproduced", "not evaluable", "not evaluable"]
+    assert {"K0_V", "below_V", "above_V", "t"} <= set(res.trajectory)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [({"K_below": 1.5}, "K_below"), ({"K_above": 1.0}, "K_above"), ({"rest_ratio": 2.0}, "rest_ratio")],
+)
+def test_saturated_stability_refuses_gains_on_the_wrong_side(change, match):
+    st = STUDIES["mrp-saturated-stability"]
+    with pytest.raises(InputError, match=match):
+        st.check_params({**st.params, **change})
