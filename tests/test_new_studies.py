@@ -128,3 +128,35 @@ def test_saturated_stability_refuses_gains_on_the_wrong_side(change, match):
     st = STUDIES["mrp-saturated-stability"]
     with pytest.raises(InputError, match=match):
         st.check_params({**st.params, **change})
+
+
+def test_eqv_matrix_gains_quick_run():
+    """The short run: the identity (3.86) and the per-mode forcing (3.85) hold; the bounds (3.99)-(3.101) and
+    (3.106) are measured; the endgame claims need T below 1e-3 T(0) at late_from (not evaluable at 3 s)."""
+    st = STUDIES["eqv-matrix-gains"]
+    res = st.run({**st.params, **st.quick}, Context(progress=False))
+    assert all(c.passed for c in res.checks if c.kind == "verification"), [c.detail for c in res.checks]
+    statuses = [c.status for c in res.checks if c.kind == "claim"]
+    assert statuses == ["reproduced", "not evaluable", "not evaluable", "reproduced", "not evaluable"]
+    assert {"modes_T", "matrix_T", "xdot_T", "xdot_large_T", "modes_eta"} <= set(res.trajectory)
+
+
+def test_step_rates_of_an_exponential():
+    from eqv.lab.studies.eqv_gains import step_rates
+
+    t = np.linspace(0.0, 2.0, 41)
+    np.testing.assert_allclose(step_rates(t, 3.0 * np.exp(-2 * 0.7 * t)), 0.7, rtol=1e-13)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"P_eta_matrix": [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "P_eta_matrix"),
+        ({"P_eta_modes": [0.4, -0.1, 1.0]}, "P_eta_modes"),
+        ({"P_xdot_large": 0.0}, "P_xdot_large"),
+    ],
+)
+def test_eqv_matrix_gains_refuses_bad_gains(change, match):
+    st = STUDIES["eqv-matrix-gains"]
+    with pytest.raises(InputError, match=match):
+        st.check_params({**st.params, **change})
