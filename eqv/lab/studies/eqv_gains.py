@@ -42,12 +42,15 @@ from eqv.metrics import log_rate
 from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel, run_signals
 
-#: Slack of the stepwise bounds: ln(T_k+1 / T_k) is RK4's to ~1e-10 over a step at dt = 0.01 (the chain
+#: Slack of the stepwise bounds: ln(T_k+1 / T_k) is RK4's to ~1e-10 over a sample interval at dt = 0.01 (the chain
 #: studies measure max |ln T - ln T0 + 2 P t| = 1.2e-7 over 3000 steps at dt = 0.005).
 BOUND_SLACK = 1e-9
-#: RK4's global error in T at dt = 0.01: the chain studies measure 1.2e-7 in ln T at dt = 0.005 over 15 s,
-#: 16x per doubling of the step; the identity (3.86) on the recorded states carries it.
-IDENTITY_TOL = 2e-5
+#: The identity (3.86) on the recorded samples carries the quadrature error of Simpson's rule (the integrand
+#: eta^T P eta turns fast where eigenvalues nearly meet): 3.5e-5 of T(0) at the default 0.02 s sampling, 25x
+#: more on every other sample; RK4's own error in T is far below (1.2e-7 in ln T at dt = 0.005, Table 3.3).
+IDENTITY_TOL = 1e-4
+#: The quadrature error must shrink at least this much from every other sample to every sample.
+IDENTITY_CONVERGENCE = 4.0
 #: The late window is the "endgame" (t grown "sufficiently large") when T has fallen below this fraction of
 #: T(0) at its start: the quadratic coupling H is then small against the linear feedback.
 ENDGAME = 1e-3
@@ -78,11 +81,16 @@ def step_rates(t: np.ndarray, T: np.ndarray) -> np.ndarray:
     return -np.diff(np.log(T)) / (2 * np.diff(t))
 
 
-def _identity_error(tr: Trajectory, P: np.ndarray) -> float:
-    """max |T(t) - T(0) + int_0^t eta^T [P] eta dt| / T(0) (3.86), Simpson's rule on the samples."""
-    eta, T = tr["eta"], tr["T"]
+def _identity_errors(tr: Trajectory, P: np.ndarray) -> tuple[float, float]:
+    """max |T(t) - T(0) + int_0^t eta^T [P] eta dt| / T(0) (3.86), Simpson's rule on the samples, and the same
+    on every other sample (to show the difference is the quadrature's)."""
+    eta, T, t = tr["eta"], tr["T"], tr.t
     Td = -np.einsum("ki,ij,kj->k", eta, P, eta)  # (3.86)
-    return float(np.max(np.abs(T - T[0] - cumulative_simpson(Td, x=tr.t, initial=0.0))) / T[0])
+
+    def err(k: int) -> float:
+        return float(np.max(np.abs(T[::k] - T[0] - cumulative_simpson(Td[::k], x=t[::k], initial=0.0))) / T[0])
+
+    return err(1), err(2)
 
 
 def _modal_forcing_error(system: Any, tr: Trajectory, P: np.ndarray) -> float:
@@ -132,7 +140,7 @@ def _eqv_metrics(system: Any, tr: Trajectory, gain: Any, late_from: float) -> di
         "max_step_rate": float(r.max()),
         "late_rate_half": log_rate(tr.t, tr["T"], late_from) / 2,
         "endgame": _endgame(tr, late_from),
-        "identity_error": _identity_error(tr, P),
+        **dict(zip(("identity_error", "identity_error_every_other"), _identity_errors(tr, P))),
         "modal_forcing_error": _modal_forcing_error(system, tr, P),
         "mode_rates": _mode_rates(tr, late_from),
     }
@@ -167,10 +175,18 @@ def _eqv_checks(m: dict[str, dict[str, Any]], p_modes: np.ndarray) -> list[Check
     expected = np.minimum(p_modes, 2 * pmin)
     return [
         Check(
-            f"T(t) - T(0) equals -int eta^T [P^eta] eta dt (3.86) to {IDENTITY_TOL:g} of T(0) in both EQV runs",
-            max(a["identity_error"], b["identity_error"]) <= IDENTITY_TOL,
-            f"per-mode {a['identity_error']:.1e}, matrix {b['identity_error']:.1e} (T MuJoCo's, eta from factors of "
-            "its M; Simpson's rule)",
+            f"T(t) - T(0) equals -int eta^T [P^eta] eta dt (3.86) in both EQV runs, to {IDENTITY_TOL:g} of T(0) and "
+            f"converging with the sampling (>= {IDENTITY_CONVERGENCE:g}x from every other sample to every sample)",
+            all(
+                r["identity_error"] <= IDENTITY_TOL
+                and r["identity_error_every_other"] >= IDENTITY_CONVERGENCE * r["identity_error"]
+                for r in (a, b)
+            ),
+            "; ".join(
+                f"{k}: {r['identity_error']:.1e} ({r['identity_error_every_other']:.1e} on every other sample)"
+                for k, r in (("per-mode", a), ("matrix", b))
+            )
+            + " (T MuJoCo's, eta from factors of its M; Simpson's rule)",
         ),
         Check(
             "per-mode forcing eps = S^-1 C Q equals -[P^eta] eta (3.85) to 1e-10 in both EQV runs",
@@ -270,6 +286,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("P^xdot = 1 run: late rate of T / 2", m["xdot"]["late_rate_half"], "exponential in the endgame"),
     ]
     traj = _trajectory(runs)
+    traj["modes_abs_eta"] = np.abs(runs["modes"]["eta"])
     for label, tr in runs.items():
         traj[f"{label}_step_rate"] = np.r_[step_rates(tr.t, tr["T"]), np.nan]
     ref = {
@@ -299,7 +316,7 @@ FIGURES: tuple[FigureSpec, ...] = (
         "EQV feedback (3.87) with matrix gains and the bounds (3.99)-(3.106) (no figure in the dissertation)",
         (
             Panel("kinetic energy T of each run", ("*_T",), "log10 T (J)", "log10"),
-            Panel("per-mode run: quasivelocities eta_i", ("modes_eta",), "eta"),
+            Panel("per-mode run: |eta_i| (slopes p_i, or 2 p_min)", ("modes_abs_eta",), "log10 |eta_i|", "log10"),
             Panel("-T-dot / 2T over each step", ("*_step_rate",), "1/s"),
             Panel(
                 "control magnitude |Q|",
@@ -325,6 +342,7 @@ register(
             "P_eta_matrix": P_ETA_MATRIX,
             "P_xdot_large": 6.0,
             "dt": 0.01,
+            "record_every": 2,
             "t_final": 30.0,
             "late_from": 20.0,
         },

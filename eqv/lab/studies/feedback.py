@@ -135,7 +135,8 @@ def run_chains(
     label: str,
 ) -> list[Trajectory]:
     """Closed-loop runs of one chain law from B initial states together (``simulate_batch``), with the
-    signals of :func:`chain_signals`; a run that fails is a partial trajectory (``complete`` False)."""
+    signals of :func:`chain_signals` every ``params["record_every"]`` steps (default 1); a run that fails is a
+    partial trajectory (``complete`` False)."""
     law = ChainLaw(system, kind, gain)
     try:
         trajs = simulate_batch(
@@ -143,6 +144,7 @@ def run_chains(
             law,
             t_final=params["t_final"],
             dt=params["dt"],
+            record_every=int(params.get("record_every", 1)),
             q0=q0,
             v0=v0,
             signals=chain_signals(law, len(q0)),

@@ -217,7 +217,7 @@ register(
             "K_above": 2.0,
             "rest_ratio": 1e-4,
             "dt": 0.05,
-            "t_final": 200.0,
+            "t_final": 150.0,
             "record_every": 2,
             "independent_tolerance": 1e-6,
         },

@@ -154,7 +154,7 @@ def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exceptio
 
 def _lyapunov_identity(t: np.ndarray, V: np.ndarray, Vdot: np.ndarray) -> float:
     """max_k |V(t_k) - V(0) - int_0^t_k V-dot dt| / V(0), the integral by Simpson's rule on the samples
-    (error ~ h^4 |V^(5)|: about 1e-9 of V(0) at the default 0.1 s sampling)."""
+    (error ~ h^4 |V^(5)|: about 2e-7 of V(0) at the default 0.2 s sampling)."""
     from scipy.integrate import cumulative_simpson
 
     integral = cumulative_simpson(Vdot, x=t, initial=0.0)
@@ -301,7 +301,7 @@ FIGURES: tuple[FigureSpec, ...] = (
             Panel("rate error delta omega", ("delta_omega", "ind_delta_omega"), "delta omega (rad/s)"),
             Panel("reference sigma_r and its rate omega_r (body)", ("sigma_r", "omega_r"), "sigma_r, omega_r"),
             Panel("control torque u", ("u",), "u (N m)"),
-            Panel("Lyapunov function V (2.62)", ("V",), "V", "ln"),
+            Panel("Lyapunov function V (2.62)", ("V",), "ln V", "ln"),
         ),
     ),
 )
@@ -321,7 +321,7 @@ register(
             "ref_frequency": [0.05, 0.08, 0.03],
             "ref_phase": [0.0, 1.0, 2.0],
             "ref_offset": [0.0, 0.0, 0.0],
-            "dt": 0.1,
+            "dt": 0.2,
             "t_final": 300.0,
             "record_every": 1,
             "independent_tolerance": 1e-6,
