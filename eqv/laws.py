@@ -33,7 +33,7 @@ from eqv.eigenfactors import (
 from eqv.errors import InputError
 from eqv.sim.batch_law import State
 from eqv.system import System
-from eqv.trajectories import SlewingReference, relative_tracking_state
+from eqv.trajectories import SlewingReference, relative_quat, relative_tracking_state
 
 try:  # batched warm starts: one compiled loop over the runs
     import numba as _numba
@@ -167,11 +167,14 @@ class TrackingLoop:
     inertia : (3, 3)
         The body inertia [I] the law uses (the model's, for exact cancellation of (2.59)).
 
-    At each evaluation sigma is the short set of sigma_{B/R} (|sigma| <= 1), omega_r and omega_r-dot
-    are the reference's in body components (:func:`eqv.trajectories.relative_tracking_state`). The
-    law jumps where |sigma_{B/R}| = 1; the loop's switch functions see states but not times, so that
-    jump is *not* located: a run whose tracking error passes 180 deg is stepped across it (its
-    agreement with the independent error integration then shows the RK4 error of that step).
+    sigma is sigma_{B/R} on each run's MRP set, chosen at the start of each (sub)step as the short set
+    (:meth:`select`), so every Runge-Kutta stage of a step uses one set; omega_r and omega_r-dot are the
+    reference's in body components (:func:`eqv.trajectories.relative_tracking_state`). The law jumps
+    where |sigma_{B/R}| = 1, i.e. where beta_0 of beta_{B/R} is zero: that is the switch function, located
+    by the loop like RigidBodyLoop's. The loop hands :meth:`switch` and :meth:`select` states without
+    their times, and the reference depends on time: each run's time is the one of its latest law
+    evaluation, the last Runge-Kutta stage of the (sub)step whose end state is then tested (the stage of
+    a step from t to t + h is evaluated at t + h), or the recorded state's own.
     """
 
     needs: tuple[str, ...] = ()
@@ -198,13 +201,35 @@ class TrackingLoop:
             raise InputError(str(exc)) from None
         self.system, self.reference, self.nv = system, reference, system.nv
         self.K, self.P, self.inertia = float(K), Pm, I
+        self.start(1)
+
+    def start(self, n: int) -> None:
+        """Per-run MRP sets (all the original set) and latest evaluation times (0) for n runs."""
+        self._sign = np.ones((n, 1))
+        self._t = np.zeros(n)
 
     def errors(self, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
-        """sigma_{B/R}, omega_r, omega_r-dot (body components) and delta omega of rows (t (k,), q, v)."""
+        """sigma_{B/R} (short set), omega_r, omega_r-dot (body components) and delta omega of rows
+        (t (k,), q, v)."""
         return relative_tracking_state(q[:, 3:7], v[:, 3:6], self.reference, np.asarray(t, float))
 
+    def _beta0(self, s: State) -> np.ndarray:
+        """beta_0 of beta_{B/R} of the runs s.ids at their latest evaluation times, (k, 1)."""
+        return relative_quat(s.q[:, 3:7], self.reference, self._t[s.ids])[:, :1]
+
+    def switch(self, s: State) -> np.ndarray:
+        """beta_0 of beta_{B/R}: zero where |sigma_{B/R}| = 1."""
+        return self._beta0(s)
+
+    def select(self, s: State) -> None:
+        """Each run's MRP set from its state at the start of a (sub)step: the short set there."""
+        self._sign[s.ids] = np.where(self._beta0(s) < 0, -1.0, 1.0)
+
     def __call__(self, t: np.ndarray, s: State) -> np.ndarray:
-        sigma, w_r, wd_r, _ = self.errors(t, s.q, s.v)
+        tt = np.broadcast_to(np.asarray(t, float), (len(s.q),))
+        self._t[s.ids] = tt
+        sign = self._sign if len(s.ids) == len(self._sign) else self._sign[s.ids]
+        sigma, w_r, wd_r, _ = relative_tracking_state(s.q[:, 3:7], s.v[:, 3:6], self.reference, tt, sign)
         tau = np.zeros((len(s.q), self.nv))
         tau[:, 3:6] = tracking_torque(sigma, s.v[:, 3:6], w_r, wd_r, K=self.K, P=self.P, inertia=self.inertia)  # (2.70)
         return tau

@@ -167,3 +167,30 @@ def roughness(t: np.ndarray, x: np.ndarray) -> float:
 
 def local_minima(x: np.ndarray) -> np.ndarray:
     return np.flatnonzero((x[1:-1] < x[:-2]) & (x[1:-1] <= x[2:])) + 1
+
+
+def rate_identity_errors(t: np.ndarray, F: np.ndarray, Fdot: np.ndarray) -> tuple[float, float]:
+    """How well a recorded quantity F follows its recorded rate: max |F(t) - F(0) - int_0^t Fdot dt| / |F(0)|
+    with the integral by Simpson's rule on every sample, and the same on every other sample.
+
+    The difference is the quadrature's error when the second number is several times the first (Simpson's
+    rule: 16x for a smooth rate, 4x or more across a kink of it), and not a failure of the identity.
+    """
+    from scipy.integrate import cumulative_simpson
+
+    def err(k: int) -> float:
+        integral = cumulative_simpson(Fdot[::k], x=t[::k], initial=0.0)
+        return float(np.max(np.abs(F[::k] - F[0] - integral)) / abs(F[0]))
+
+    return err(1), err(2)
+
+
+#: Below this an identity's error is rounding, too small for the convergence test of :func:`identity_holds`.
+IDENTITY_FLOOR = 1e-10
+
+
+def identity_holds(errors: tuple[float, float], tol: float, *, convergence: float = 4.0) -> bool:
+    """Verdict on :func:`rate_identity_errors`: the error on every sample is within ``tol`` and is the
+    quadrature's (``convergence`` times smaller than on every other sample), or at the rounding floor."""
+    fine, coarse = errors
+    return bool(fine <= IDENTITY_FLOOR or (fine <= tol and coarse >= convergence * fine))

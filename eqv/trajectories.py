@@ -119,8 +119,19 @@ class SlewingReference:
         return att.dcm_from_mrp(self.sigma(t))
 
 
+def relative_quat(q_BN: np.ndarray, reference: SlewingReference, t: np.ndarray) -> np.ndarray:
+    """Euler parameters beta_{B/R} of [BR] = [BN][NR] at times t, (k, 4) (the sign that follows from
+    beta_{B/N} and the reference's beta_0 >= 0)."""
+    s_R = reference.sigma(t)
+    return _compose_conj(np.asarray(q_BN, float), _quat_from_mrp(s_R))
+
+
 def relative_tracking_state(
-    q_BN: np.ndarray, omega: np.ndarray, reference: SlewingReference, t: np.ndarray
+    q_BN: np.ndarray,
+    omega: np.ndarray,
+    reference: SlewingReference,
+    t: np.ndarray,
+    sign: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The body's tracking errors relative to the reference at times t (rows of k runs or samples).
 
@@ -133,19 +144,23 @@ def relative_tracking_state(
     reference : SlewingReference
     t : (k,)
         Times.
+    sign : (k, 1), optional
+        The MRP set of each row: +1 the original set beta_i / (1 + beta_0) (2.27), -1 the shadow set
+        -beta_i / (1 - beta_0) (2.35) of beta_{B/R}; default the short set (|sigma| <= 1).
 
     Returns
     -------
     sigma, omega_r, omega_r_dot, delta_omega : (k, 3)
-        The short-set MRP sigma_{B/R} (|sigma| <= 1), the reference rate in body components [BR] omega_r,
+        The MRP sigma_{B/R} on the chosen set, the reference rate in body components [BR] omega_r,
         its body-frame derivative [BR] omega_r-dot^R - omega x omega_r^B (the omega_r-dot of (2.70)), and
         delta omega (2.60).
     """
     s_R, w_R, wd_R = reference.omega(t)
     q_RN = _quat_from_mrp(s_R)
     q_BR = _compose_conj(np.asarray(q_BN, float), q_RN)  # [BR] = [BN][NR]
-    sign = np.where(q_BR[..., :1] < 0, -1.0, 1.0)  # the short set, |sigma| <= 1 (2.37)
-    sigma = sign * q_BR[..., 1:] / (1.0 + sign * q_BR[..., :1])  # (2.27)
+    if sign is None:
+        sign = np.where(q_BR[..., :1] < 0, -1.0, 1.0)  # the short set, |sigma| <= 1 (2.37)
+    sigma = sign * q_BR[..., 1:] / (1.0 + sign * q_BR[..., :1])  # (2.27) / (2.35)
     w_r = _rotate(q_BR, w_R)
     wd_r = _rotate(q_BR, wd_R) - cross3(omega, w_r)  # body-frame derivative of [BR] omega_r
     return sigma, w_r, wd_r, omega - w_r  # (2.60)

@@ -81,7 +81,20 @@ def test_tracking_study_quick_run():
     assert all(c.passed for c in res.checks if c.kind == "verification"), [c.detail for c in res.checks]
     statuses = [c.status for c in res.checks if c.kind == "claim"]
     assert statuses == ["reproduced", "reproduced", "not evaluable"]
-    assert res.metrics["shadow_switches"] == 0 and len(by) == len(res.checks)
+    assert res.metrics["shadow_switches"] == 1 and len(by) == len(res.checks)  # through 180 deg, located
+
+
+def test_tracking_switch_is_located(monkeypatch):
+    """Table 2.1's initial error tumbles through 180 deg relative to the reference: with the switch located
+    MuJoCo's error follows the independent error dynamics to 1e-7; stepped across unlocated, to 1e-2 only."""
+    import eqv.laws as laws
+
+    st = STUDIES["mrp-tracking"]
+    params = {**st.params, **st.quick}
+    located = st.run(params, Context(progress=False)).metrics["max_sigma_difference_independent"]
+    monkeypatch.setattr(laws.TrackingLoop, "switch", lambda self, s: np.ones((len(s.q), 1)))
+    unlocated = st.run(params, Context(progress=False)).metrics["max_sigma_difference_independent"]
+    assert located < 1e-6 < 1e-3 < unlocated
 
 
 def test_tracking_study_refuses_a_long_initial_error():
@@ -97,8 +110,8 @@ def test_tracking_checks_can_fail_on_a_wrong_reference_derivative(monkeypatch):
 
     real = laws.relative_tracking_state
 
-    def wrong(q, w, ref, t):
-        sigma, w_r, wd_r, dw = real(q, w, ref, t)
+    def wrong(q, w, ref, t, sign=None):
+        sigma, w_r, wd_r, dw = real(q, w, ref, t, sign)
         return sigma, w_r, wd_r + np.cross(w, w_r), dw
 
     monkeypatch.setattr(laws, "relative_tracking_state", wrong)

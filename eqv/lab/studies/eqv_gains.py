@@ -22,7 +22,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.integrate import cumulative_simpson
 
 from eqv.eigenfactors import eigenfactors
 from eqv.lab.studies.feedback import _CHAIN, _trajectory, run_chain, three_link_system
@@ -38,7 +37,7 @@ from eqv.lab.studies.registry import (
     require,
 )
 from eqv.laws import ChainLaw
-from eqv.metrics import log_rate
+from eqv.metrics import identity_holds, log_rate, rate_identity_errors
 from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel, run_signals
 
@@ -84,13 +83,8 @@ def step_rates(t: np.ndarray, T: np.ndarray) -> np.ndarray:
 def _identity_errors(tr: Trajectory, P: np.ndarray) -> tuple[float, float]:
     """max |T(t) - T(0) + int_0^t eta^T [P] eta dt| / T(0) (3.86), Simpson's rule on the samples, and the same
     on every other sample (to show the difference is the quadrature's)."""
-    eta, T, t = tr["eta"], tr["T"], tr.t
-    Td = -np.einsum("ki,ij,kj->k", eta, P, eta)  # (3.86)
-
-    def err(k: int) -> float:
-        return float(np.max(np.abs(T[::k] - T[0] - cumulative_simpson(Td[::k], x=t[::k], initial=0.0))) / T[0])
-
-    return err(1), err(2)
+    eta = tr["eta"]
+    return rate_identity_errors(tr.t, tr["T"], -np.einsum("ki,ij,kj->k", eta, P, eta))  # (3.86)
 
 
 def _modal_forcing_error(system: Any, tr: Trajectory, P: np.ndarray) -> float:
@@ -178,8 +172,11 @@ def _eqv_checks(m: dict[str, dict[str, Any]], p_modes: np.ndarray) -> list[Check
             f"T(t) - T(0) equals -int eta^T [P^eta] eta dt (3.86) in both EQV runs, to {IDENTITY_TOL:g} of T(0) and "
             f"converging with the sampling (>= {IDENTITY_CONVERGENCE:g}x from every other sample to every sample)",
             all(
-                r["identity_error"] <= IDENTITY_TOL
-                and r["identity_error_every_other"] >= IDENTITY_CONVERGENCE * r["identity_error"]
+                identity_holds(
+                    (r["identity_error"], r["identity_error_every_other"]),
+                    IDENTITY_TOL,
+                    convergence=IDENTITY_CONVERGENCE,
+                )
                 for r in (a, b)
             ),
             "; ".join(

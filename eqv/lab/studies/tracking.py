@@ -5,7 +5,9 @@ the stationary case (Table 2.1: "the reference trajectory is set to be the zero 
 Here the ``rigid_body`` model follows a slewing reference (:class:`eqv.trajectories.SlewingReference`,
 each MRP of sigma_{R/N} a sinusoid: a choice of ours, its parameters ``ref_*`` sweepable) with
 Table 2.1's inertia and gains. The initial state is given as the tracking error (sigma_{B/R}(0),
-delta omega(0)); the body's own state follows from the reference at t = 0.
+delta omega(0)), by default Table 2.1's sigma0 and omega0, so the error tumbles through 180 deg
+relative to the moving reference and switches to the shadow set once (located by the loop,
+:class:`eqv.laws.TrackingLoop`); the body's own state follows from the reference at t = 0.
 
 Verifications: the generator (omega_r against the finite difference of the reference DCM, omega_r-dot
 against the finite difference of omega_r), the Lyapunov identity (2.68) integrated along the run, and
@@ -37,7 +39,7 @@ from eqv.lab.studies.registry import (
     single_run,
 )
 from eqv.laws import TrackingLoop
-from eqv.metrics import measure_decay, shadow_switch_count
+from eqv.metrics import identity_holds, measure_decay, rate_identity_errors, shadow_switch_count
 from eqv.reference import rigid_body_mrp
 from eqv.sim import simulate_batch
 from eqv.system import System
@@ -48,6 +50,9 @@ from viz.figures import FigureSpec, Panel
 #: (< 1e-10 for these slow references) and round-off ~1e-16 / h = 1e-12.
 GENERATOR_STEP = 1e-4
 GENERATOR_TOL = 1e-8
+#: The identity (2.68) on the recorded samples (between shadow switches) carries Simpson's quadrature error:
+#: about 2e-7 of V(0) at the default 0.2 s sampling.
+IDENTITY_TOL = 1e-5
 
 
 def reference_of(params: dict[str, Any]) -> SlewingReference:
@@ -152,24 +157,32 @@ def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exceptio
     return out
 
 
-def _lyapunov_identity(t: np.ndarray, V: np.ndarray, Vdot: np.ndarray) -> float:
-    """max_k |V(t_k) - V(0) - int_0^t_k V-dot dt| / V(0), the integral by Simpson's rule on the samples
-    (error ~ h^4 |V^(5)|: about 2e-7 of V(0) at the default 0.2 s sampling)."""
-    from scipy.integrate import cumulative_simpson
-
-    integral = cumulative_simpson(Vdot, x=t, initial=0.0)
-    return float(np.max(np.abs(V - V[0] - integral)) / V[0])
+def _lyapunov_identity(t: np.ndarray, sigma: np.ndarray, V: np.ndarray, Vdot: np.ndarray) -> tuple[float, float]:
+    """:func:`eqv.metrics.rate_identity_errors` of V and its closed-form rate (2.68) on each stretch between
+    shadow switches (V-dot kinks where sigma jumps, which a quadrature across the switch does not resolve),
+    relative to V(0): the largest on every sample and on every other sample."""
+    cuts = np.flatnonzero(np.linalg.norm(np.diff(sigma, axis=0), axis=1) > 1.0) + 1
+    fine, coarse = 0.0, 0.0
+    for seg in np.split(np.arange(len(t)), cuts):
+        if len(seg) < 5:
+            continue
+        f, c = rate_identity_errors(t[seg], V[seg], Vdot[seg])  # (2.68)
+        scale = float(V[seg[0]] / V[0])
+        fine, coarse = max(fine, f * scale), max(coarse, c * scale)
+    return fine, coarse
 
 
 def _linearity_residual(
     t: np.ndarray, sigma: np.ndarray, dw: np.ndarray, I: np.ndarray, K: float, P: np.ndarray
 ) -> float:
     """max |[I] d/dt(delta omega) + [P] delta omega + K sigma| / max |[I] d/dt(delta omega)| (2.75), the
-    derivative a central difference of the recorded delta omega (interior samples)."""
+    derivative a central difference of the recorded delta omega (interior samples; not next to a shadow
+    switch, where sigma jumps to -sigma and so does d/dt(delta omega))."""
     ddw = (dw[2:] - dw[:-2]) / (t[2:, None] - t[:-2, None])
+    keep = np.abs(sigma[2:] - sigma[:-2]).max(axis=1) < 0.5
     lhs = ddw @ I.T
     res = lhs + dw[1:-1] @ P.T + K * sigma[1:-1]
-    return float(np.max(np.abs(res)) / np.max(np.abs(lhs)))
+    return float(np.max(np.abs(res[keep])) / np.max(np.abs(lhs[keep])))
 
 
 def tracking_result(params: dict[str, Any], loop: Loop) -> StudyResult:
@@ -180,7 +193,7 @@ def tracking_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     P = np.diag(np.asarray(params["P"], float)) if np.ndim(params["P"]) == 1 else np.asarray(params["P"], float)
     ref = reference_of(params)
     gen = generator_errors(ref, t)
-    lyap = _lyapunov_identity(t, V, arrays["Vdot_closed_form"])
+    lyap = _lyapunov_identity(t, sigma, V, arrays["Vdot_closed_form"])
     dV = np.diff(V)
     V_rise = float(max(np.max(dV), 0.0) / V[0])
     lin_res = _linearity_residual(t, sigma, dw, I, K, P)
@@ -195,7 +208,9 @@ def tracking_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     tol = float(params["independent_tolerance"])
     metrics = {
         **gen,
-        "lyapunov_identity_max_relative_error": lyap,
+        "lyapunov_identity_max_relative_error": lyap[0],
+        "lyapunov_identity_every_other_sample": lyap[1],
+        "lyapunov_identity_holds": identity_holds(lyap, IDENTITY_TOL),
         "V_largest_rise_relative": V_rise,
         "V_final_over_V0": float(V[-1] / V[0]),
         "linearity_residual_relative": lin_res,
@@ -244,9 +259,11 @@ def _tracking_checks(params: dict[str, Any], m: dict[str, Any], tol: float) -> l
             f"(|omega_r| up to {m['omega_r_max']:.3g} rad/s)",
         ),
         Check(
-            "V(t) - V(0) equals the integral of the closed-form V-dot (2.68) to 1e-6 of V(0)",
-            m["lyapunov_identity_max_relative_error"] <= 1e-6,
-            f"largest difference {m['lyapunov_identity_max_relative_error']:.2e} of V(0) (Simpson's rule on the samples)",
+            f"V(t) - V(0) equals the integral of the closed-form V-dot (2.68): to {IDENTITY_TOL:g} of V(0), shrinking "
+            "with the sampling (Simpson's rule: >= 4x from every other sample to every sample)",
+            m["lyapunov_identity_holds"],
+            f"largest difference {m['lyapunov_identity_max_relative_error']:.2e} of V(0) "
+            f"({m['lyapunov_identity_every_other_sample']:.2e} on every other sample)",
         ),
         Check(
             f"MuJoCo's tracking error equals the error dynamics (2.61) + (2.75) integrated independently to {tol:g}",
@@ -316,7 +333,7 @@ register(
         params={
             **TABLE_2_1,
             "sigma0": [0.6, -0.4, 0.2],
-            "delta_omega0": [0.0, 0.0, 0.0],
+            "delta_omega0": [0.7, 0.2, -0.15],
             "ref_amplitude": [0.3, 0.2, 0.25],
             "ref_frequency": [0.05, 0.08, 0.03],
             "ref_phase": [0.0, 1.0, 2.0],
