@@ -19,6 +19,11 @@ from eqv.errors import SimulationError
 AttitudeLaw = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two (3,) vectors, written out (np.cross costs more than the product at this size)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def rigid_body_mrp(
     inertia: np.ndarray,
     law: AttitudeLaw,
@@ -44,13 +49,10 @@ def rigid_body_mrp(
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
         s, w = x[:3], x[3:]
         u = law(s, w)
-        gyro = np.cross(w, I @ w) if gyroscopic else 0.0
-        return np.concatenate(
-            (
-                0.25 * att.mrp_B(s) @ w,  # (2.41), (2.61)
-                I_inv @ (-gyro + u),
-            )
-        )  # (2.59), (2.75)
+        out = np.empty(6)
+        out[:3] = 0.25 * ((1.0 - s @ s) * w + 2.0 * _cross(s, w) + 2.0 * (s @ w) * s)  # (2.41), (2.61)
+        out[3:] = I_inv @ ((u - _cross(w, I @ w)) if gyroscopic else u)  # (2.59), (2.75)
+        return out
 
     def outside(t: float, x: np.ndarray) -> float:
         return float(x[:3] @ x[:3]) - 1.0

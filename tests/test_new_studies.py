@@ -173,3 +173,42 @@ def test_eqv_matrix_gains_refuses_bad_gains(change, match):
     st = STUDIES["eqv-matrix-gains"]
     with pytest.raises(InputError, match=match):
         st.check_params({**st.params, **change})
+
+
+def test_error_dynamics_without_gyroscopic_term_is_linear_in_the_rates():
+    """rigid_body_mrp(gyroscopic=False) with K = 0: [I] omega-dot = -[P] omega, so omega(t) = expm(-I^-1 P t) omega0."""
+    from scipy.linalg import expm
+
+    from eqv.reference import rigid_body_mrp
+
+    I = np.array([[10.0, 1.0, 0.5], [1.0, 8.0, 0.2], [0.5, 0.2, 6.0]])
+    P = np.diag([2.0, 3.0, 1.0])
+    w0 = np.array([0.3, -0.2, 0.4])
+    t = np.linspace(0.0, 10.0, 11)
+    out = rigid_body_mrp(I, lambda s, w: -P @ w, np.zeros(3), w0, t, gyroscopic=False)
+    A = -np.linalg.solve(I, P)
+    np.testing.assert_allclose(out["omega"], np.array([expm(A * tk) @ w0 for tk in t]), atol=1e-10)
+
+
+def test_rate_identity_errors_and_verdict():
+    from eqv.metrics import identity_holds, rate_identity_errors
+
+    t = np.linspace(0.0, 4.0, 81)
+    F, Fd = np.exp(-t) * np.cos(3 * t), -np.exp(-t) * (np.cos(3 * t) + 3 * np.sin(3 * t))
+    fine, coarse = rate_identity_errors(t, F, Fd)
+    assert fine < 1e-4 and coarse > 8 * fine  # Simpson's rule: ~16x per halving of the spacing
+    assert identity_holds((fine, coarse), 1e-3)
+    assert not identity_holds(rate_identity_errors(t, F, 1.01 * Fd), 1e-3)  # a wrong rate does not converge
+    assert identity_holds((1e-12, 1e-12), 1e-6)  # at the rounding floor
+
+
+def test_tracking_batch_equals_single_runs():
+    from eqv.lab.studies.tracking import _run_batch
+
+    st = STUDIES["mrp-tracking"]
+    a = {**st.params, **st.quick}
+    b = {**a, "sigma0": [0.1, 0.3, -0.2], "delta_omega0": [0.0, 0.05, 0.0]}
+    both = _run_batch([a, b], Context(progress=False))
+    for p, res in zip((a, b), both):
+        (alone,) = _run_batch([p], Context(progress=False))
+        np.testing.assert_allclose(res.trajectory["sigma"], alone.trajectory["sigma"], rtol=0, atol=1e-12)
