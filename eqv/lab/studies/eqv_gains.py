@@ -328,7 +328,7 @@ FIGURES: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="eqv-matrix-gains",
-        cost=6.0,
+        cost=3.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 3.0, "late_from": 2.0},
         ref="3.6.1-3.6.2, (3.85)-(3.87), (3.99)-(3.106)",
         summary="three-link: EQV feedback (3.87) with per-mode and matrix gains, bounds (3.99)-(3.106)",

@@ -195,7 +195,7 @@ FIGURES: tuple[FigureSpec, ...] = (
         "saturated-stability",
         "Saturated MRP law (2.88) at K = 0, K <= u_max and K > u_max (no figure in the dissertation)",
         (
-            Panel("Lyapunov function V (2.62) of each run", ("*_V",), "V", "ln"),
+            Panel("Lyapunov function V (2.62) of each run", ("*_V",), "ln V", "ln"),
             Panel("V-dot (2.86) of each run", ("*_Vdot",), "V-dot"),
             Panel("body angular velocity omega", ("*_omega",), "omega (rad/s)"),
             Panel("control torque u", ("*_u",), "u (N m)"),
@@ -206,7 +206,7 @@ FIGURES: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="mrp-saturated-stability",
-        cost=7.0,
+        cost=3.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 40.0},
         ref="2.3.4.2, (2.86)-(2.90)",
         summary="saturated MRP law (2.88): V-dot <= 0 for K <= u_max (2.90), violations above it, K = 0 detumbling",
