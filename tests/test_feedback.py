@@ -179,3 +179,50 @@ def test_isolated_study_short_run() -> None:
     assert m["eqv"]["max_T_eta_err_rel"] < 1e-10  # 1/2 eta^T eta = MuJoCo's kinetic energy
     for k in ("t", "eqv_theta", "eqv_thetadot", "eqv_eta", "eqv_Q", "eqv_T", "xdot_Q", "xdot_T", "xdot_thetadot"):
         assert k in res.trajectory
+
+
+def _mass_3_109(theta: np.ndarray) -> np.ndarray:
+    """(3.109) with unit masses and lengths: the dissertation's M(theta) of the three-link, written out."""
+    c = np.cos
+    t1, t2, t3 = theta
+    return np.array(
+        [
+            [3.0, 2 * c(t2 - t1), c(t3 - t1)],
+            [2 * c(t2 - t1), 2.0, c(t3 - t2)],
+            [c(t3 - t1), c(t3 - t2), 1.0],
+        ]
+    )
+
+
+def test_large_study_runs_both_sign_readings() -> None:
+    """Table 3.3's x-dot(t0) "[93 - 110 - 73]" is run under both readings; the EQV law's |Q(t0)| of each is
+    P^eta |M(x0) x-dot0| from (3.109) written out here (independent of MuJoCo and of the study): 6.92 N m with
+    the minus signs, 3.73 N m with dashes. Tolerance 1e-9: MuJoCo's M against the closed form is exact to
+    rounding, the study's |Q| is (3.87) from eigenfactors, equal to (3.88) to ~1e-12."""
+    st = REGISTRY["eqv-three-link-large"]
+    res = st.run(dict(st.params, t_final=1.5, late_from=1.0), Context(progress=False))
+    by = res.metrics["by_reading"]
+    assert list(by) == ["xdot0 = [93, -110, -73] deg/s", "xdot0 = [93, 110, 73] deg/s"]
+    x0 = np.radians(st.params["theta0_deg"])
+    for reading, m in zip(("thetadot0_deg", "thetadot0_alt_deg"), by.values()):
+        xdot0 = np.radians(st.params[reading])
+        expected = st.params["P_eta"] * np.linalg.norm(_mass_3_109(x0) @ xdot0)
+        assert m["eqv"]["effort_t0"] == pytest.approx(expected, rel=1e-9)
+    assert [round(m["eqv"]["effort_t0"], 2) for m in by.values()] == [6.92, 3.73]
+    claims = {c.name: c for c in res.checks if c.kind == "claim"}
+    assert all(c.detail.count("xdot0 = ") == 2 for c in claims.values())  # every claim reports both readings
+    assert not any("6.9 N m" in c.name for c in res.checks)  # |Q(t0)| is a measured row, not a verification
+
+
+def test_claim_over_readings() -> None:
+    from eqv.errors import InputError
+    from eqv.lab.studies.registry import claim_over
+
+    both = {"a": (True, "1"), "b": (True, "2")}
+    assert claim_over("x", both, ref="r").status == "reproduced"
+    assert claim_over("x", {"a": (False, "1"), "b": (False, "2")}, ref="r", expected="not reproduced", why="w").ok
+    mixed = claim_over("x", {"a": (True, "1"), "b": (False, "2")}, ref="r", expected="not evaluable", why="w")
+    assert mixed.status == "not evaluable" and mixed.ok and mixed.detail == "a: yes, 1; b: no, 2"
+    assert claim_over("x", {"a": (True, "1"), "b": (None, "2")}, ref="r").status == "not evaluable"
+    with pytest.raises(InputError, match="no readings"):
+        claim_over("x", {}, ref="r")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -93,6 +93,41 @@ def claim(
     if expected != "reproduced" and not why:
         raise ValueError(f"claim {name!r}: an expected status {expected!r} needs its reason (why)")
     return Check(name, None if holds is None else bool(holds), detail, "claim", ref, expected, why, evidence)
+
+
+def claim_over(
+    name: str,
+    outcomes: Mapping[str, tuple[bool | None, str]],
+    *,
+    ref: str,
+    expected: str = "reproduced",
+    why: str = "",
+    evidence: str = "",
+) -> Check:
+    """A claim measured under each of several readings of a lost or ambiguous parameter (see :func:`claim`).
+
+    Parameters
+    ----------
+    name : str
+        The dissertation's statement.
+    outcomes : mapping of reading -> (holds, detail)
+        The claim measured under each reading (``holds`` None: not evaluable under that reading).
+    ref, expected, why, evidence
+        As for :func:`claim`.
+
+    Returns
+    -------
+    Check
+        Reproduced when every reading reproduces it, not reproduced when none does, and not evaluable
+        when the outcome hangs on the reading; the detail lists every reading's outcome.
+    """
+    if not outcomes:
+        raise InputError(f"claim {name!r}: no readings to measure it under (expected at least one)")
+    verdicts = {None if h is None else bool(h) for h, _ in outcomes.values()}
+    holds = verdicts.pop() if len(verdicts) == 1 else None
+    word = {True: "yes", False: "no", None: "n/e"}
+    detail = "; ".join(f"{label}: {word[None if h is None else bool(h)]}, {d}" for label, (h, d) in outcomes.items())
+    return claim(name, holds, detail, ref=ref, expected=expected, why=why, evidence=evidence)
 
 
 def limit(name: str, within: bool, detail: str) -> Check:
@@ -256,6 +291,7 @@ PARAMETERS: dict[str, str] = {
     "m": "kg: link (tip) masses",
     "theta0_deg": "deg: initial absolute link angles theta(0)",
     "thetadot0_deg": "deg/s: initial link rates",
+    "thetadot0_alt_deg": "deg/s: the other reading of the initial link rates (Table 3.3's signs: dashes, not minus signs)",
     "rtol": "relative tolerance of the adaptive (solve_ivp) integration",
     "samples": "recorded states",
     "delta": "treatment of the constraint matrix Delta: eigen (3.51)-(3.56) or direct",
