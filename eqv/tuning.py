@@ -7,9 +7,11 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
+
 from eqv.errors import InputError, InputTypeError
 
-__all__ = ["GainMatch", "match_gain"]
+__all__ = ["GainMatch", "match_gain", "match_gains"]
 
 
 @dataclass(frozen=True)
@@ -118,3 +120,61 @@ def match_gain(
     else:
         g = float(brentq(f, lo, hi, rtol=rtol, xtol=rtol * lo))
     return GainMatch(gain=g, peak=f(g) + target, target=target, evaluations=calls, bracket=(lo, hi))
+
+
+def match_gains(
+    peak_efforts: Callable[[np.ndarray], np.ndarray],
+    targets: np.ndarray,
+    *,
+    bracket: tuple[float, float] = (0.1, 10.0),
+    rtol: float = 1e-10,
+) -> np.ndarray:
+    """The matching rule of :func:`match_gain` for n runs at once: one gain per run, by bisection in log gain.
+
+    Parameters
+    ----------
+    peak_efforts : callable ``gains (n,) -> peaks (n,)``
+        Maximum control effort of each run with its own gain (typically one batched integration).
+    targets : array_like, (n,)
+        The efforts to match (> 0).
+    bracket : (float, float)
+        Gains ``0 < lo < hi`` that straddle every target (the efforts must rise with the gain across it).
+    rtol : float
+        Relative tolerance on the gains.
+
+    Returns
+    -------
+    ndarray, (n,)
+        Gains whose peak efforts equal the targets.
+
+    Raises
+    ------
+    InputError
+        Bad targets or bracket, non-finite efforts, or a target outside the efforts at the bracket's ends.
+    """
+    goal = np.asarray(targets, dtype=float)
+    if goal.ndim != 1 or not (np.all(np.isfinite(goal)) and np.all(goal > 0)):
+        raise InputError(f"targets must be a 1-D array of positive finite efforts, got {targets!r}")
+    lo, hi = (float(b) for b in bracket)
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise InputError(f"bracket must be two gains 0 < lo < hi, got {bracket!r}")
+
+    def excess(g: np.ndarray) -> np.ndarray:
+        p = np.asarray(peak_efforts(g), dtype=float)
+        if p.shape != goal.shape or not np.all(np.isfinite(p)):
+            raise InputError(f"peak_efforts must return {goal.shape} finite efforts, got {p!r}")
+        return p - goal
+
+    a, b = np.full(goal.shape, math.log(lo)), np.full(goal.shape, math.log(hi))
+    fa, fb = excess(np.exp(a)), excess(np.exp(b))
+    bad = ~((fa <= 0) & (fb >= 0))
+    if bad.any():
+        raise InputError(
+            f"the bracket [{lo:.6g}, {hi:.6g}] does not straddle the targets of runs {np.nonzero(bad)[0].tolist()} "
+            "(efforts must rise from below to above each target)"
+        )
+    for _ in range(int(math.ceil(math.log2((b[0] - a[0]) / rtol))) + 1):
+        mid = 0.5 * (a + b)
+        below = excess(np.exp(mid)) <= 0
+        a, b = np.where(below, mid, a), np.where(below, b, mid)
+    return np.exp(0.5 * (a + b))

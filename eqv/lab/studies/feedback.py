@@ -40,6 +40,7 @@ from controllers.velocity import (
 from eqv.dynamics import EulerEquations
 from eqv.eigenfactors import eigenfactors, eqv_velocity
 from eqv.errors import PartialRunError
+from eqv.inertia import euler_feedback_runs, physical_inertias
 from eqv.lab.format import fmt
 from eqv.lab.studies.registry import (
     Check,
@@ -65,7 +66,7 @@ from eqv.metrics import (
 from eqv.reference import euler_rate_feedback
 from eqv.sim import Trajectory, simulate, simulate_batch
 from eqv.system import System
-from eqv.tuning import match_gain
+from eqv.tuning import match_gain, match_gains
 from viz.figures import FigureSpec, Panel, run_signals
 
 LN10 = math.log(10.0)
@@ -735,8 +736,11 @@ def run_rigid(
     )
 
 
-def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
-    """Table 3.5 / Fig 3.11: momentum feedback (3.107) vs rate feedback (3.76)."""
+def _rigid_measure(
+    params: dict[str, Any], ctx: Context
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Trajectory], list[dict[str, Any]]]:
+    """The MuJoCo runs of Table 3.5 / Fig 3.11 for the chosen inertia: (metrics, reference, the runs ``eqv``,
+    ``rate``, ``rate_matched``, the coupling sweep)."""
     sys_ = rigid_body_system(params)
     Pe, Px, late = float(params["P_eta"]), float(params["P_x"]), float(params["late_from"])
     I = np.asarray(params["inertia"], float)
@@ -762,27 +766,7 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
     ev = np.linalg.eigvalsh(I)
     endgame = 2 * Px / ev[-1]  # linearised (3.73) with u = -P omega: slowest omega mode P / lam_max(I)
     endgame_measured = sr["decades_per_s_final"] * LN10
-    sweep = []
-    D = np.diag(np.diag(I))
-    for c in params["coupling_sweep"]:  # I_c = diag(I) + c (I - diag(I)): how the claim depends on coupling
-        Ic = D + float(c) * (I - D)
-        pc = {**params, "inertia": Ic.tolist()}
-        sc = rigid_body_system(pc)
-        e_c = run_rigid(sc, "eqv", Pe, pc, None, "sweep")
-        mc = match_gain(
-            lambda g: float(run_rigid(sc, "rate", g, pc, None, "match")["effort"].max()),
-            float(e_c["effort"].max()),
-            bracket=(0.5, 4.0),
-        )
-        r_c = run_rigid(sc, "rate", mc.gain, pc, None, "sweep")
-        sweep.append(
-            {
-                "coupling": float(c),
-                "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
-                "P_x_matched": mc.gain,
-                "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1]),
-            }
-        )
+    sweep = _coupling_sweep(params)
     metrics = {
         "inertia": I.tolist(),
         "inertia_eigenvalues": ev.tolist(),
@@ -820,68 +804,229 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
         "t_eqv_omega_below_rate": 6.0,
         "equal_max_effort_at_t0": True,
     }
-    checks = [
-        _exact_check(exact, params["dt"], RIGID_EXP_TOL),
-        claim(
+    return metrics, reference, {"eqv": eqv, "rate": rate, "rate_matched": rate_m}, sweep
+
+
+def _coupling_sweep(params: dict[str, Any]) -> list[dict[str, Any]]:
+    """I_c = diag(I) + c (I - diag(I)) for the sweep's c, the rate gain matched: how the ratio hangs on coupling."""
+    I = np.asarray(params["inertia"], float)
+    Pe = float(params["P_eta"])
+    sweep = []
+    D = np.diag(np.diag(I))
+    for c in params["coupling_sweep"]:  # I_c = diag(I) + c (I - diag(I)): how the claim depends on coupling
+        Ic = D + float(c) * (I - D)
+        pc = {**params, "inertia": Ic.tolist()}
+        sc = rigid_body_system(pc)
+        e_c = run_rigid(sc, "eqv", Pe, pc, None, "sweep")
+        mc = match_gain(
+            lambda g: float(run_rigid(sc, "rate", g, pc, None, "match")["effort"].max()),
+            float(e_c["effort"].max()),
+            bracket=(0.5, 4.0),
+        )
+        r_c = run_rigid(sc, "rate", mc.gain, pc, None, "sweep")
+        sweep.append(
+            {
+                "coupling": float(c),
+                "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
+                "P_x_matched": mc.gain,
+                "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1]),
+            }
+        )
+    return sweep
+
+
+#: Bracket of the rate gain for the batched matching of the search (RK4 at 0.1 s stays stable for the
+#: smallest principal moment 0.5: P_x dt / J_min <= 1.6 < 2.8).
+SEARCH_RATE_GAINS = (0.1, 8.0)
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _rigid_search(params: dict[str, Any], chosen: np.ndarray) -> dict[str, Any]:
+    """The constrained physical search for Table 3.5's lost inertia (:mod:`eqv.inertia`).
+
+    Run 0 is the chosen inertia (to hold the batched integration to the MuJoCo runs), runs 1..n are
+    ``search_samples`` physical inertias (positive principal moments in ``search_moments`` kg m^2 meeting the
+    triangle inequality, randomly turned: fully populated). Euler's equations (3.73), RK4 at the table's step,
+    both laws at the table's gains. The *features* the text states about the motion select the found set:
+    residual-T ratio > 100 at t_f and the |omega| crossing at about 6 s (within 30 %). On the found set (and
+    run 0) the equal-effort rule is applied too (:func:`eqv.tuning.match_gains`)."""
+    I = np.concatenate(
+        [
+            chosen[None],
+            physical_inertias(
+                int(params["search_samples"]), moments=tuple(params["search_moments"]), seed=int(params["search_seed"])
+            ),
+        ]
+    )
+    w0 = np.radians(np.asarray(params["omega0_deg"], float))
+    Pe, Px, late = float(params["P_eta"]), float(params["P_x"]), float(params["late_from"])
+    step = {"dt": float(params["dt"]), "t_final": float(params["t_final"])}
+    e = euler_feedback_runs(I, w0, kind="momentum", gain=Pe, **step)
+    r = euler_feedback_runs(I, w0, kind="rate", gain=Px, **step)
+    w_e, w_r = np.linalg.norm(e.omega, axis=2), np.linalg.norm(r.omega, axis=2)
+    ratio = r.T[:, -1] / e.T[:, -1]
+    cross = np.array([_nan(first_crossing(e.t, a, b)) for a, b in zip(w_e, w_r)])
+    found = (ratio > 100) & (np.abs(cross / 6.0 - 1) <= 0.3)
+    found[0] = False  # the chosen inertia is reported apart
+    idx = np.concatenate([[0], np.nonzero(found)[0]])
+    onset = np.array([onset_of_linear_decay(r.t, r.T[k], log_rate(r.t, r.T[k], late)) for k in idx])
+    target = e.effort[idx].max(axis=1)
+    gains = match_gains(
+        lambda g: euler_feedback_runs(I[idx], w0, kind="rate", gain=g, **step).effort.max(axis=1),
+        target,
+        bracket=SEARCH_RATE_GAINS,
+    )
+    r_m = euler_feedback_runs(I[idx], w0, kind="rate", gain=gains, **step)
+    return {
+        "inertia": I,
+        "eigenvalues": np.linalg.eigvalsh(I),
+        "omega_eqv": e.omega[0],
+        "omega_rate": r.omega[0],
+        "ratio": ratio,
+        "cross": cross,
+        "found": found,
+        "found_index": idx[1:],
+        "effort_t0_ratio": e.effort[idx, 0] / r.effort[idx, 0],
+        "onset": onset,
+        "P_x_matched": gains,
+        "matched_ratio": r_m.T[:, -1] / e.T[idx, -1],
+    }
+
+
+def _range(x: np.ndarray, f: str = ".3g") -> str:
+    x = x[np.isfinite(x)]
+    return "none" if x.size == 0 else f"{x.min():{f}} .. {x.max():{f}}"
+
+
+def _searched_claim(
+    name: str, chosen: tuple[bool | None, str], over: np.ndarray, detail: str, *, ref: str, why: str
+) -> Check:
+    """A claim that hangs on Table 3.5's lost inertia: its outcome for the chosen inertia and over the inertias
+    of the search (``over``: one outcome each). Reproduced (not reproduced) only if every one of them and the
+    chosen inertia agree; otherwise not evaluable, with the range of outcomes in the detail."""
+    outcomes = {bool(chosen[0]) if chosen[0] is not None else None, *(bool(o) for o in over)}
+    holds = outcomes.pop() if len(outcomes) == 1 and over.size else None
+    text = f"chosen inertia: {chosen[1]}; {detail}: {int(np.sum(over))} of {over.size} meet it"
+    return claim(name, holds, text, ref=ref, expected="not evaluable", why=why, evidence=T35_EVIDENCE)
+
+
+T35_EVIDENCE = "sweeps/table35-readings.json, docs/table-3.5-readings.md"
+_WHY_INERTIA = (
+    "Table 3.5's inertia is lost in the OCR; [[7,3,1],[3,4,-2],[1,-2,7]] is our choice, and over physical "
+    "inertias (principal moments in the searched range, triangle inequality) the outcome goes both ways"
+)
+
+
+def _rigid_claims(m: dict[str, Any], s: dict[str, Any], params: dict[str, Any]) -> list[Check]:
+    """The claims of 3.6.3.2 that hang on the lost inertia, each for the chosen inertia and over the search."""
+    n, fi = len(s["ratio"]) - 1, s["found_index"]
+    lo, hi = params["search_moments"]
+    space = f"{n} physical inertias (principal moments {lo:g}-{hi:g} kg m^2)"
+    found = f"the {len(fi)} of them with both stated features (T ratio > 100, |omega| crossing 4.2-7.8 s)"
+    on, mr, er = s["onset"], s["matched_ratio"], s["effort_t0_ratio"]
+    ref11 = "3.6.3.2, Fig 3.11"
+    rows = (
+        (
             "residual T of rate feedback > 100x momentum feedback's (table gains)",
-            metrics["residual_T_ratio_rate_over_eqv"] > 100,
-            f"ratio {metrics['residual_T_ratio_rate_over_eqv']:.4g}",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why="Table 3.5's inertia is lost in the OCR; with the chosen physical [[7,3,1],[3,4,-2],[1,-2,7]] the rate "
-            "law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) "
-            "times a transient (17.5): > 100 needs lambda_max > ~11; no reading of the surviving digits is physical",
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
+            (s["ratio"][0] > 100, f"ratio {s['ratio'][0]:.4g}"),
+            s["ratio"][1:] > 100,
+            f"{space}, ratio {_range(s['ratio'][1:])}",
         ),
-        claim(
+        (
+            "|omega| under the momentum law is smaller only after about 6 s",
+            (_about(_none(s["cross"][0]), 6.0), f"crossing at t = {fmt(_none(s['cross'][0]))} s"),
+            np.abs(s["cross"][1:] / 6.0 - 1) <= 0.3,
+            f"{space}, crossing {_range(s['cross'][1:])} s",
+        ),
+        (
+            "equal maximum effort at t0 with the table's gains (within 1%)",
+            (abs(er[0] - 1) < 0.01, f"|u_eqv(t0)| / |u_rate(t0)| = {er[0]:.4f}"),
+            np.abs(er[1:] - 1) < 0.01,
+            f"{found}, ratio {_range(er[1:])}",
+        ),
+        (
+            "the rate law's T becomes exponential only after about 2 s",
+            (_about(float(on[0]), 2.0), f"log-linear from t = {on[0]:.3g} s"),
+            np.abs(on[1:] / 2.0 - 1) <= 0.3,
+            f"{found}, onset {_range(on[1:])} s",
+        ),
+        (
             "residual T ratio > 100 with the rate gain matched by the equal-effort rule",
-            metrics["residual_T_ratio_matched_rate_over_eqv"] > 100,
-            f"P_x matched = {m_x.gain:.4f}: ratio {metrics['residual_T_ratio_matched_rate_over_eqv']:.4g}",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why="Table 3.5's inertia is lost in the OCR; with the chosen physical [[7,3,1],[3,4,-2],[1,-2,7]] the rate "
-            "law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) "
-            "times a transient (17.5): > 100 needs lambda_max > ~11; no reading of the surviving digits is physical",
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
+            (
+                mr[0] > 100,
+                f"P_x matched {m['match_P_x_for_eqv_peak']['gain']:.4f}: ratio {m['residual_T_ratio_matched_rate_over_eqv']:.4g}",
+            ),
+            mr[1:] > 100,
+            f"{found}, P_x matched {_range(s['P_x_matched'][1:])}, ratio {_range(mr[1:])}",
         ),
+    )
+    ref = {0: ref11, 1: ref11, 2: "3.6.3.2, Table 3.5", 3: ref11, 4: ref11}
+    return [_searched_claim(nm, ch, ov, d, ref=ref[i], why=_WHY_INERTIA) for i, (nm, ch, ov, d) in enumerate(rows)]
+
+
+def _none(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+def _rigid_verifications(m: dict[str, Any], s: dict[str, Any], params: dict[str, Any]) -> list[Check]:
+    """The checks of our code in the rigid-body study: (3.98), MuJoCo against scipy and against the search's
+    batched integration, the endgame rate, the batched matching against the MuJoCo one."""
+    endgame, measured = m["rate_endgame_T_rate_predicted_2Px_over_lam_max"], m["rate_endgame_T_rate_measured"]
+    g_mj, g_batch = m["match_P_x_for_eqv_peak"]["gain"], float(s["P_x_matched"][0])
+    Pe = float(params["P_eta"])
+    return [
+        _exact_check(m["eqv_exponential"], params["dt"], RIGID_EXP_TOL),
         Check(
             "rate law's endgame T decay rate is 2 P_x / lam_max(I) (linearised Euler equations, within 1%)",
-            bool(abs(endgame_measured / endgame - 1) < 0.01),
-            f"measured {endgame_measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
+            bool(abs(measured / endgame - 1) < 0.01),
+            f"measured {measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
             f"The residual ratio at t_f is about exp(t_f (2 P_eta - 2 P_x / lam_max)) times the transient",
-        ),
-        claim(
-            "equal maximum effort at t0 with the table's gains (within 1%)",
-            abs(metrics["effort_t0_eqv"] / metrics["effort_t0_rate"] - 1) < 0.01,
-            f"{metrics['effort_t0_eqv']:.4f} vs {metrics['effort_t0_rate']:.4f} N m (the inertia is our choice)",
-            ref="3.6.3.2, Table 3.5",
         ),
         Check(
             "MuJoCo's rate-feedback run matches Euler's equations (3.73) (scipy) to RK4 accuracy",
-            mj_vs_euler < 1e-4,
-            f"max relative omega difference {mj_vs_euler:.2e} (RK4 dt = {params['dt']} s; limit 1e-4)",
+            m["rate_mujoco_vs_euler_scipy_max_rel"] < 1e-4,
+            f"max relative omega difference {m['rate_mujoco_vs_euler_scipy_max_rel']:.2e} (RK4 dt = {params['dt']} s; "
+            "limit 1e-4)",
+        ),
+        Check(
+            "the search's batched Euler RK4 (eqv.inertia) is MuJoCo's run for the chosen inertia (omega to 1e-12 rad/s)",
+            max(m["search_vs_mujoco_omega_max_abs"].values()) < 1e-12,
+            ", ".join(f"{k}: {v:.1e}" for k, v in m["search_vs_mujoco_omega_max_abs"].items()),
+        ),
+        Check(
+            "the search's batched matching (eqv.tuning.match_gains) gives MuJoCo's matched P_x (to 1e-8 relative)",
+            abs(g_batch / g_mj - 1) < 1e-8,
+            f"match_gains {g_batch:.12f}, match_gain on MuJoCo {g_mj:.12f}",
         ),
     ]
-    rows = [
-        Row("momentum fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.108)"),
-        Row("momentum max |ln T - (ln T0 - 2Pt)|", exact["max_ln_deviation"], 0.0, "RK4 dt = 0.1 error"),
-        Row("residual T ratio rate/momentum", metrics["residual_T_ratio_rate_over_eqv"], "> 100", "table gains"),
+
+
+def _rigid_rows(m: dict[str, Any], s: dict[str, Any], sweep: list[dict[str, Any]], params: dict[str, Any]) -> list[Row]:
+    Pe, I = float(params["P_eta"]), np.asarray(params["inertia"], float)
+    fi = s["found_index"]
+    ev_found = s["eigenvalues"][fi]
+    return [
+        Row("momentum fitted T decay rate (1/s)", m["eqv_exponential"]["fitted_rate"], 2 * Pe, "(3.108)"),
+        Row("momentum max |ln T - (ln T0 - 2Pt)|", m["eqv_exponential"]["max_ln_deviation"], 0.0, "RK4 dt = 0.1"),
+        Row("residual T ratio rate/momentum", m["residual_T_ratio_rate_over_eqv"], "> 100", "chosen inertia"),
         Row(
             "residual T ratio, P_x matched",
-            metrics["residual_T_ratio_matched_rate_over_eqv"],
+            m["residual_T_ratio_matched_rate_over_eqv"],
             "> 100",
-            f"P_x = {m_x.gain:.4f}",
+            f"P_x = {m['match_P_x_for_eqv_peak']['gain']:.4f}",
         ),
-        Row("P_x matched to momentum peak", m_x.gain, Px, "inertia is our choice"),
-        Row("rate-law T linear (log) after (s)", onset, 2.0, ""),
-        Row("|omega| momentum < rate after (s)", w_cross, 6.0, ""),
+        Row("rate-law T linear (log) after (s)", m["rate_T_linear_onset_s"], 2.0, "chosen inertia"),
+        Row("|omega| momentum < rate after (s)", m["t_eqv_omega_below_rate"], 6.0, "chosen inertia"),
         Row(
             "max |u| momentum / rate (N m)",
-            f"{metrics['max_effort_eqv']:.4f} / {metrics['max_effort_rate']:.4f}",
+            f"{m['max_effort_eqv']:.4f} / {m['max_effort_rate']:.4f}",
             "equal",
             "",
         ),
-        Row("rate-law endgame T rate (1/s)", endgame_measured, None, f"2 P_x / lam_max = {endgame:.4f}"),
+        Row("rate-law endgame T rate (1/s)", m["rate_endgame_T_rate_measured"], None, "2 P_x / lam_max"),
         *[
             Row(
                 f"residual T ratio, coupling x{d['coupling']:g}",
@@ -891,35 +1036,51 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             )
             for d in sweep
         ],
-        Row("inertia (kg m^2)", I.tolist(), "lost", f"eigenvalues {np.round(ev, 3).tolist()}"),
+        Row("inertia (kg m^2)", I.tolist(), "lost", f"eigenvalues {np.round(m['inertia_eigenvalues'], 3).tolist()}"),
+        Row("physical inertias searched", len(s["ratio"]) - 1, None, f"moments {params['search_moments']} kg m^2"),
+        Row("... with T ratio > 100", int(np.sum(s["ratio"][1:] > 100)), None, f"ratio {_range(s['ratio'][1:])}"),
+        Row("... with both stated features", len(fi), "exists", "T ratio > 100, |omega| crossing 4.2-7.8 s"),
+        Row("their principal moments, smallest", _range(ev_found[:, 0]), None, "kg m^2"),
+        Row("their principal moments, largest", _range(ev_found[:, 2]), None, "kg m^2"),
+        Row("their |u_eqv(t0)| / |u_rate(t0)|", _range(s["effort_t0_ratio"][1:]), 1.0, "table gains"),
+        Row("their rate-law T log-linear after (s)", _range(s["onset"][1:]), 2.0, ""),
+        Row("their residual T ratio, P_x matched", _range(s["matched_ratio"][1:]), "> 100", ""),
     ]
-    traj = _trajectory({"eqv": eqv, "rate": rate})
-    traj.update({"rate_matched_T": rate_m["T"], "rate_matched_effort": rate_m["effort"]})
-    why_inertia = (
-        "Table 3.5's inertia is lost in the OCR (docs/reference.md); these times depend on it, and the "
-        "chosen [[7,3,1],[3,4,-2],[1,-2,7]] was fixed before running"
-    )
-    checks += [
-        claim(
-            "the rate law's T becomes exponential only after about 2 s",
-            None if onset is None else abs(onset / 2.0 - 1) <= 0.3,
-            f"log-linear from t = {fmt(onset)} s ('about' read as within 30 %)",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why=why_inertia,
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
-        ),
-        claim(
-            "|omega| under the momentum law is smaller only after about 6 s",
-            None if w_cross is None else abs(w_cross / 6.0 - 1) <= 0.3,
-            f"momentum |omega| < rate |omega| from t = {fmt(w_cross)} s ('about' read as within 30 %)",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why=why_inertia,
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
-        ),
-    ]
-    return StudyResult(_f(metrics), reference, checks, traj, rows)
+
+
+def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.5 / Fig 3.11: momentum feedback (3.107) vs rate feedback (3.76) for the chosen inertia (MuJoCo),
+    and the claims that hang on the lost inertia over a constrained physical search (:func:`_rigid_search`)."""
+    metrics, reference, runs, sweep = _rigid_measure(params, ctx)
+    s = _rigid_search(params, np.asarray(params["inertia"], float))
+    metrics["search_vs_mujoco_omega_max_abs"] = {
+        "momentum": float(np.abs(s["omega_eqv"] - runs["eqv"]["omega"]).max()),
+        "rate": float(np.abs(s["omega_rate"] - runs["rate"]["omega"]).max()),
+    }
+    fi = s["found_index"]
+    metrics["search"] = {
+        "samples": len(s["ratio"]) - 1,
+        "moments_kg_m2": list(params["search_moments"]),
+        "with_T_ratio_over_100": int(np.sum(s["ratio"][1:] > 100)),
+        "with_omega_crossing_about_6_s": int(np.sum(np.abs(s["cross"][1:] / 6.0 - 1) <= 0.3)),
+        "found": [
+            {
+                "inertia": s["inertia"][k].tolist(),
+                "principal_moments": s["eigenvalues"][k].tolist(),
+                "residual_T_ratio": float(s["ratio"][k]),
+                "omega_crossing_s": float(s["cross"][k]),
+                "effort_t0_ratio_eqv_over_rate": float(s["effort_t0_ratio"][j + 1]),
+                "rate_T_linear_onset_s": float(s["onset"][j + 1]),
+                "P_x_matched": float(s["P_x_matched"][j + 1]),
+                "residual_T_ratio_matched": float(s["matched_ratio"][j + 1]),
+            }
+            for j, k in enumerate(fi)
+        ],
+    }
+    checks = _rigid_verifications(metrics, s, params) + _rigid_claims(metrics, s, params)
+    traj = _trajectory({"eqv": runs["eqv"], "rate": runs["rate"]})
+    traj.update({"rate_matched_T": runs["rate_matched"]["T"], "rate_matched_effort": runs["rate_matched"]["effort"]})
+    return StudyResult(_f(metrics), reference, checks, traj, _rigid_rows(metrics, s, sweep, params))
 
 
 # ----------------------------------------------------------------------------- registration
@@ -1012,13 +1173,16 @@ register(
 register(
     Study(
         name="eqv-rigid-body",
-        quick={"t_final": 5.0, "late_from": 3.0},
+        quick={"t_final": 5.0, "late_from": 3.0, "search_samples": 200},
         ref="3.6.3.2, Table 3.5, Fig 3.11",
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
         params={
             "inertia": RIGID_BODY_INERTIA,
             **TABLE_3_5,
             "coupling_sweep": [0.0, 0.5, 1.0],
+            "search_samples": 2000,
+            "search_moments": [0.5, 20.0],
+            "search_seed": 0,
         },
         run=run_rigid_body,
         figures=FIGURES_EQV_RIGID_BODY,
