@@ -590,6 +590,24 @@ class ConstrainedEQVModel(EQVModel):
         return r, np.concatenate(parts)
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(v, y-dot) at (q, y); ``stage`` 0 is an accepted state (its Omega joins the (3.33) extrapolation).
+        An adaptive integration's evaluation (``stage`` -1) takes one compiled call (``_crates``, the Python
+        path to round-off) where it applies; anything the kernel refuses is evaluated again in Python."""
+        fixed = _compiled_context(self.system, self.controller, self.con) if stage == -1 else None
+        if fixed is not None:
+            ctx, _, Xi, ident, rows, p0 = fixed
+            n, md = self.system.nv, (0 if self.delta == "direct" else self.con.m)
+            Oh, th = np.zeros((2, n, n)), np.zeros(2)
+            for i, (ti, Oi) in enumerate(self._hist[-2:]):  # in the last rows
+                Oh[2 - len(self._hist) + i], th[2 - len(self._hist) + i] = Oi, ti
+            q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
+            v, yd, _, near, code = _crates(
+                ctx, float(t), q, y, n, md, Xi, ident, rows, p0, self.alpha, self.beta, self.eps, Oh, th,
+                len(self._hist), MDOT_STEP, np.zeros((3, q.shape[0])),
+            )  # fmt: skip
+            if code == 0:
+                self._branch_in_step = self._branch_in_step or near
+                return v, yd
         r, yd = self.crates(t, q, y, accepted=stage == 0)
         return r.v, yd
 
@@ -670,6 +688,13 @@ class DAEModel:
         return self.system.from_x(sol[:n]), sol[n:]
 
     def rhs(self, t: float, q: np.ndarray, y: np.ndarray, stage: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(v, v-dot) at (q, v): an adaptive integration's evaluation (``stage`` -1) in one compiled call
+        (``_dae_rhs``, :meth:`solve` to round-off) where it applies."""
+        fixed = _compiled_context(self.system, self.controller, self.con) if stage == -1 else None
+        if fixed is not None:
+            ctx, X, Xi, ident, rows, p0 = fixed
+            q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
+            return y, _dae_rhs(ctx, q, y, X, Xi, ident, rows, p0, self.alpha, self.beta, np.zeros((3, q.shape[0])))
         return y, self.solve(t, q, y)[0]
 
     def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:

@@ -240,3 +240,25 @@ def test_compiled_steps_do_not_apply_with_a_controller(forked):
     qa, ya = eq.step(0.0, q0, y0, 0.01)
     qb, yb = _python_step(ref, 0.0, q0, y0, 0.01)
     assert np.array_equal(qa, qb) and np.array_equal(ya, yb)
+
+
+@pytest.mark.parametrize("delta", ["direct", "eigen"])
+def test_adaptive_evaluations_are_the_python_path(forked, delta):
+    # an adaptive integration's evaluation (stage -1) takes one compiled call (_crates, _dae_rhs); it is the
+    # Python path (crates / solve) to round-off: 1e-13 relative, at states off the constraint
+    mech, con = forked
+    rng = np.random.default_rng(9)
+    eq = cs.ConstrainedEQVModel(mech, con, delta=delta, alpha=1.0, beta=2.0)
+    dae = cs.DAEModel(mech, con, alpha=1.0, beta=2.0)
+    for _ in range(4):
+        q, v = _consistent_state(mech, con, rng)
+        y = eq.initial(q, v)
+        dae.initial(q, v)
+        q1 = q + 1e-3 * rng.normal(size=q.size)
+        v_c, yd_c = eq.rhs(0.3, q1, y, -1)
+        r, yd_py = eq.crates(0.3, q1, y)
+        assert np.abs(v_c - r.v).max() <= 1e-13 * np.abs(r.v).max()
+        assert np.abs(yd_c - yd_py).max() <= 1e-13 * np.abs(yd_py).max()
+        _, a_c = dae.rhs(0.3, q1, v, -1)
+        a_py = dae.solve(0.3, q1, v)[0]
+        assert np.abs(a_c - a_py).max() <= 1e-13 * np.abs(a_py).max()

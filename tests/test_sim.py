@@ -135,3 +135,32 @@ def test_reserved_signal_names_and_zero_quaternions():
         simulate(rb, None, t_final=0.1, q0=q0)
     with pytest.raises(InputError, match="shorter than one step"):
         simulate(s, None, t_final=0.001, dt=0.01)
+
+
+def test_adaptive_records_are_solve_ivps_and_count_the_accepted_steps():
+    """The adaptive path steps scipy's solver as solve_ivp does: the rows at t_eval are solve_ivp's (to
+    rounding, 1e-14) and ``steps`` is the number of accepted steps (solve_ivp's step times without t_eval)."""
+    from scipy.integrate import solve_ivp
+
+    from eqv.dynamics import EulerEquations
+    from eqv.errors import InputError
+
+    I = np.array([[3.0, 0.2, 0.1], [0.2, 2.0, -0.3], [0.1, -0.3, 1.5]])
+    model = EulerEquations(I, lambda w: -0.4 * w)
+    w0 = np.array([1.0, -0.5, 0.3])
+    t_eval = np.linspace(0.0, 4.0, 41)
+    for method in ("RK23", "DOP853"):
+        tr = simulate(
+            model, q0=np.zeros(0), y0=w0, dt=4.0, t_final=4.0, method=method, rtol=1e-8, atol=1e-10, t_eval=t_eval
+        )
+        Iinv = np.linalg.inv(I)
+
+        def f(t, w):
+            return Iinv @ (-np.cross(w, I @ w) - 0.4 * w)
+
+        ref = solve_ivp(f, (0.0, 4.0), w0, method=method, rtol=1e-8, atol=1e-10, t_eval=t_eval)
+        free = solve_ivp(f, (0.0, 4.0), w0, method=method, rtol=1e-8, atol=1e-10)
+        assert np.abs(tr["y"] - ref.y.T).max() < 1e-14
+        assert tr.steps == len(free.t) - 1 and tr.evaluations == ref.nfev  # dense output counted as solve_ivp counts it
+    with pytest.raises(InputError, match="solve_ivp method"):
+        simulate(model, q0=np.zeros(0), y0=w0, dt=4.0, t_final=4.0, method="Euler")

@@ -1,5 +1,9 @@
-"""ODE models integrated adaptively: ``scipy.integrate.solve_ivp`` on the state (q, y), recorded at
-``t_eval`` (``simulate(..., method="DOP853")`` etc.).
+"""ODE models integrated adaptively: a ``scipy.integrate`` solver (``solve_ivp``'s methods) on the state
+(q, y), recorded at ``t_eval`` (``simulate(..., method="DOP853")`` etc.).
+
+The solver is stepped here as ``solve_ivp`` steps it (each accepted step's dense output evaluated at the
+``t_eval`` points it covers, so the rows are ``solve_ivp``'s), which also counts the accepted steps:
+the trajectory's ``steps`` (its mean step is ``t_final / steps``) and ``evaluations`` (right-hand sides).
 """
 
 from __future__ import annotations
@@ -8,10 +12,49 @@ from typing import Callable
 
 import numpy as np
 
-from eqv.errors import PartialRunError, RunInterrupted, SimulationError
+from eqv.errors import InputError, PartialRunError, RunInterrupted, SimulationError
 from eqv.sim.plants import ODEPlant
 from eqv.sim.records import Observation, Recorder, Trajectory
 from eqv.sim.stops import StopRequest
+
+
+def solver_class(method: str) -> type:
+    """The ``scipy.integrate`` solver class of a ``solve_ivp`` method name (``"RK23"``, ``"DOP853"``, ...)."""
+    import scipy.integrate as si
+
+    cls = getattr(si, str(method), None)
+    if not (isinstance(cls, type) and issubclass(cls, si.OdeSolver) and cls is not si.OdeSolver):
+        raise InputError(f"method must be a solve_ivp method (RK23, RK45, DOP853, Radau, BDF, LSODA), got {method!r}")
+    return cls
+
+
+def _solve(
+    f: Callable[[float, np.ndarray], np.ndarray],
+    z0: np.ndarray,
+    t_final: float,
+    t_eval: np.ndarray,
+    *,
+    method: str,
+    rtol: float,
+    atol: float,
+    max_step: float,
+) -> tuple[list[tuple[float, np.ndarray]], int, int]:
+    """``solve_ivp(f, (0, t_final), z0, method, t_eval=...)`` stepped by hand: the rows at ``t_eval``, the
+    number of accepted steps and of right-hand-side evaluations."""
+    solver = solver_class(method)(f, 0.0, z0, t_final, rtol=rtol, atol=atol, max_step=max_step)
+    rows: list[tuple[float, np.ndarray]] = []
+    k, steps = 0, 0
+    while solver.status == "running":
+        message = solver.step()
+        if solver.status == "failed":
+            raise SimulationError(f"{method} failed at t = {solver.t:.6g}: {message}")
+        steps += 1
+        j = int(np.searchsorted(t_eval, solver.t, side="right"))
+        if j > k:  # the t_eval points this step covers, from its dense output (as solve_ivp)
+            dense = solver.dense_output()
+            rows += [(float(te), dense(te)) for te in t_eval[k:j]]
+            k = j
+    return rows, steps, int(solver.nfev)
 
 
 def _adaptive(
@@ -30,10 +73,9 @@ def _adaptive(
     t_eval: np.ndarray | None,
     max_step: float,
 ) -> Trajectory:
-    """``solve_ivp`` of an ODE model over [0, t_final] (quaternions as 4-vectors, normalised inside
-    each evaluation), recorded at ``t_eval``. The (3.33) extrapolation needs accepted steps, which
-    ``solve_ivp`` does not expose: near-equal pairs get Omega_ij = 0 there."""
-    from scipy.integrate import solve_ivp
+    """An adaptive integration of an ODE model over [0, t_final] (quaternions as 4-vectors, normalised
+    inside each evaluation), recorded at ``t_eval`` (:func:`_solve`). The (3.33) extrapolation needs
+    accepted steps, which the right-hand side does not see: near-equal pairs get Omega_ij = 0 there."""
 
     ode, sys_ = p.ode, p.system
     nq = p.q().size
@@ -53,12 +95,11 @@ def _adaptive(
             [k * dt for k in range(0, nsteps + 1, record_every)] + ([nsteps * dt] if nsteps % record_every else [])
         )
     z0 = np.concatenate([p.q(), p._y])
+    solver_class(method)  # a bad method name is the caller's error, not a failed run
     try:
-        sol = solve_ivp(f, (0.0, t_final), z0, method=method, rtol=rtol, atol=atol, t_eval=t_eval, max_step=max_step)
-        if sol.status < 0:
-            raise SimulationError(f"solve_ivp failed: {sol.message}")
+        rows, steps, nfev = _solve(f, z0, t_final, t_eval, method=method, rtol=rtol, atol=atol, max_step=max_step)
         stopped = False
-        for t, z in zip(sol.t, sol.y.T):
+        for t, z in rows:
             q = sys_.normalize(z[:nq]) if quats else z[:nq]  # type: ignore[union-attr]
             p.restore((q, z[nq:]))
             if record(float(t), p.observe(float(t))):
@@ -73,4 +114,4 @@ def _adaptive(
         partial = recorder.trajectory(0, complete=False)
         raise PartialRunError(f"{label} run failed: {exc}", partial) from exc
     recorder.close()
-    return recorder.trajectory(int(sol.t.size), complete=True, stopped_early=stopped, evaluations=int(sol.nfev))
+    return recorder.trajectory(steps, complete=True, stopped_early=stopped, evaluations=nfev)

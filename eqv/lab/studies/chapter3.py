@@ -407,6 +407,145 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 
 # ----------------------------------------------------------------------------- forked chain
+#: The dissertation's mean integration step of 3.5.2 (its variable-step RK3/4, "setup such that the average
+#: integration step size was about 0.0027 seconds for each method").
+FORKED_MEAN_STEP = 0.0027
+_WHY_DRIFT = (
+    "neither the DAE nor EQV is stabilised: both enforce only the acceleration-level constraint "
+    "(A x-ddot + A-dot x-dot = 0 in the augmented solve, (3.46) in EQV), so in both the position constraint "
+    "drifts by integration error; at an equal mean step EQV's drift is the larger (it integrates the eigenfactors "
+    "too): measured 40x at fixed RK4, 1.4e4x with RK23, the dissertation's variable-step RK3/4"
+)
+_WHY_ENERGY = (
+    "the ordering holds (EQV worse) but not the size: 33 at fixed RK4 over the dissertation's 100 s at its mean "
+    "step 0.0027 s, 9.2e3 with RK23 at that mean step; 'about 10' is read as within a factor of 3"
+)
+#: Expected statuses (and why) of the forked chain's error claims, per integrator: (constraint, energy).
+FORKED_EXPECTED: dict[str, tuple[tuple[str, str], tuple[str, str]]] = {
+    "RK4, fixed step 0.0027 s": (("not reproduced", _WHY_DRIFT), ("not reproduced", _WHY_ENERGY)),
+    "RK23, mean step 0.0027 s": (("not reproduced", _WHY_DRIFT), ("not reproduced", _WHY_ENERGY)),
+}
+
+
+def _dae_energy(mech: System, tr: Trajectory) -> np.ndarray:
+    """E = T + V along a DAE run (state (q, v))."""
+    return np.array(
+        [0.5 * mech.to_x(v) @ mech.mass(q) @ mech.to_x(v) + mech.potential_energy(q) for q, v in zip(tr["q"], tr["y"])]
+    )
+
+
+def _forked_rk23(
+    mech: System, con: cs.Pfaffian, q0: np.ndarray, v0: np.ndarray, params: dict[str, Any]
+) -> dict[str, Any]:
+    """Constrained EQV and the brute-force DAE integrated as the dissertation did: a variable-step 3rd/4th order
+    Runge-Kutta pair (scipy's RK23, Bogacki-Shampine), each method's tolerance (``rk23_rtol_eqv``,
+    ``rk23_rtol_dae``; atol = rtol) set so that its mean step over the run is about 0.0027 s. Returns the
+    measured mean steps and the constraint and energy errors of both."""
+    tf, rec = float(params["t_final"]), int(params["record_every"])
+    t_eval = np.linspace(0.0, tf, int(round(tf / (FORKED_MEAN_STEP * rec))) + 1)
+    out: dict[str, Any] = {}
+    for kind in ("eqv", "dae"):
+        rtol = float(params[f"rk23_rtol_{kind}"])
+        model = (
+            cs.ConstrainedEQVModel(mech, con, delta=str(params["delta"])) if kind == "eqv" else cs.DAEModel(mech, con)
+        )
+        tr = simulate(model, q0=q0, v0=v0, dt=tf, t_final=tf, method="RK23", rtol=rtol, atol=rtol, t_eval=t_eval)
+        if isinstance(model, cs.ConstrainedEQVModel):  # T = 1/2 eta^T eta (3.22)
+            E = np.array([model.kinetic(y) + mech.potential_energy(q) for q, y in zip(tr["q"], tr["y"])])
+        else:
+            E = _dae_energy(mech, tr)
+        dy = np.array([abs(con.error(q)[0]) for q in tr["q"]])
+        out[kind] = {
+            "rtol": rtol,
+            "steps": int(tr.steps),
+            "mean_step": tf / tr.steps,
+            "evaluations": int(tr.evaluations),
+            "max_constraint_error": float(dy.max()),
+            "energy_integral": float(np.trapezoid(np.abs(E - E[0]), tr.t)),  # (3.69)
+        }
+    out["constraint_error_ratio"] = out["eqv"]["max_constraint_error"] / max(out["dae"]["max_constraint_error"], 1e-300)
+    out["energy_integral_ratio"] = out["eqv"]["energy_integral"] / max(out["dae"]["energy_integral"], 1e-300)
+    return out
+
+
+def _forked_rk23_rows(rk: dict[str, Any]) -> list[Row]:
+    e, d = rk["eqv"], rk["dae"]
+    return [
+        Row(
+            "RK23 mean step EQV / DAE (s)",
+            f"{e['mean_step']:.5f} / {d['mean_step']:.5f}",
+            FORKED_MEAN_STEP,
+            f"rtol = atol = {e['rtol']:.3g} / {d['rtol']:.3g}; {e['steps']} / {d['steps']} steps",
+        ),
+        Row(
+            "RK23 max |dy| EQV / DAE",
+            f"{e['max_constraint_error']:.2e} / {d['max_constraint_error']:.2e} (ratio {rk['constraint_error_ratio']:.3g})",
+            "same magnitude",
+            "variable step, no stabilisation",
+        ),
+        Row(
+            "RK23 int |dE| dt EQV / DAE (3.69)",
+            f"{e['energy_integral']:.2e} / {d['energy_integral']:.2e} (ratio {rk['energy_integral_ratio']:.2g})",
+            "EQV ~10x worse",
+            "",
+        ),
+    ]
+
+
+def _forked_rk23_checks(rk: dict[str, Any], params: dict[str, Any]) -> list[Check]:
+    """The variable-step runs are set up as the dissertation's: each method's mean step is 0.0027 s (within 5 %)."""
+    means = {k: rk[k]["mean_step"] for k in ("eqv", "dae")}
+    return [
+        Check(
+            "RK23 runs at the dissertation's mean step 0.0027 s (within 5 %, each method)",
+            all(abs(m / FORKED_MEAN_STEP - 1) <= 0.05 for m in means.values()) or float(params["t_final"]) < 100.0,
+            f"mean step EQV {means['eqv']:.5f} s (rtol {rk['eqv']['rtol']:.3g}), DAE {means['dae']:.5f} s "
+            f"(rtol {rk['dae']['rtol']:.3g}) over {params['t_final']:g} s (the tolerances are set for the 100 s run)",
+        )
+    ]
+
+
+def _forked_error_claims(m: dict[str, Any], rk: dict[str, Any], dt: float) -> list[Check]:
+    """The constraint- and energy-error claims of 3.5.2 at both integrators: fixed RK4 at 0.0027 s and the
+    dissertation's variable-step RK3/4 (RK23) at a mean step of 0.0027 s."""
+    fixed_dy = m["max_constraint_error_eqv"] / max(m["max_constraint_error_dae"], 1e-300)
+    runs = {
+        f"RK4, fixed step {dt:g} s": (
+            fixed_dy,
+            m["max_constraint_error_eqv"],
+            m["max_constraint_error_dae"],
+            m["energy_integral_ratio"],
+        ),
+        "RK23, mean step 0.0027 s": (
+            rk["constraint_error_ratio"],
+            rk["eqv"]["max_constraint_error"],
+            rk["dae"]["max_constraint_error"],
+            rk["energy_integral_ratio"],
+        ),
+    }
+    out = []
+    for label, (r_dy, e_dy, d_dy, r_E) in runs.items():
+        out += [
+            claim(
+                f"constraint error of EQV about that of the brute-force DAE at equal mean step ({label})",
+                1 / 3 <= r_dy <= 3,
+                f"max |dy| EQV {e_dy:.2e} vs DAE {d_dy:.2e} m (ratio {r_dy:.3g}; 'about' read as within a factor of 3)",
+                ref="3.5.2, Fig 3.7",
+                expected=FORKED_EXPECTED[label][0][0],
+                why=FORKED_EXPECTED[label][0][1],
+            ),
+            claim(
+                f"EQV energy error about 10x the brute force's ({label})",
+                10 / 3 <= r_E <= 30,
+                f"energy integral (3.69) EQV / DAE = {r_E:.3g} ('about 10' read as within a factor of 3)",
+                ref="3.5.2, (3.69)",
+                expected=FORKED_EXPECTED[label][1][0],
+                why=FORKED_EXPECTED[label][1][1],
+            ),
+        ]
+    return out
+
+
 def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     """3.5.2, Table 3.2, Figs 3.5-3.7: constrained EQV vs the brute-force DAE at equal step."""
     mech = System(
@@ -422,14 +561,13 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     sig = eqv_signals(eq, sol)
     dae = cs.DAEModel(mech, con)
     s2 = simulate(dae, q0=q0, v0=v0, dt=dt, t_final=tf, record_every=rec, sinks=ctx.sinks_for("dae"), label="dae")
-    E2 = np.array(
-        [0.5 * mech.to_x(v) @ mech.mass(q) @ mech.to_x(v) + mech.potential_energy(q) for q, v in zip(s2["q"], s2["y"])]
-    )
+    E2 = _dae_energy(mech, s2)
     dy_eqv = np.array([abs(con.error(q)[0]) for q in sol["q"]])
     dy_dae = np.array([abs(con.error(q)[0]) for q in s2["q"]])
     t = sig["t"]
     iE_eqv = float(np.trapezoid(np.abs(sig["E"] - sig["E"][0]), t))  # (3.69)
     iE_dae = float(np.trapezoid(np.abs(E2 - E2[0]), s2.t))  # (3.69)
+    rk23 = _forked_rk23(mech, con, q0, v0, params)
     # the separate link: the mode whose eigenvector is the theta_4 axis
     F0 = eq.layout.unpack(sol["y"][0][: mech.nv * (mech.nv + 2)])[1]
     k = int(np.argmax(np.abs(F0.C[:, 3])))
@@ -457,6 +595,7 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         "agreement_window_s": float(min(10.0, sol.t[-1])),
         "dt": dt,
         "factor_tracking_error": float(sig["factor_error"].max()),
+        "rk23": rk23,
     }
     reference = {
         "lambda_1": "constant",
@@ -524,29 +663,9 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         "energy_error_dae": E2 - E2[0],
         "lambda_constraint": sig["lam_multiplier"],
     }
-    ratio_dy = metrics["max_constraint_error_eqv"] / max(metrics["max_constraint_error_dae"], 1e-300)
-    checks += [
-        claim(
-            "constraint error of EQV about that of the brute-force DAE at equal step",
-            1 / 3 <= ratio_dy <= 3,
-            f"max |dy| EQV {metrics['max_constraint_error_eqv']:.2e} vs DAE {metrics['max_constraint_error_dae']:.2e} m "
-            f"(ratio {ratio_dy:.3g}; 'about' read as within a factor of 3)",
-            ref="3.5.2, Fig 3.7",
-            expected="not reproduced",
-            why="at the same fixed RK4 step the DAE solves the constraint exactly at every stage while EQV "
-            "integrates it (no stabilisation): its drift is integration error, larger by ~40 here",
-        ),
-        claim(
-            "EQV energy error about 10x the brute force's",
-            10 / 3 <= metrics["energy_integral_ratio"] <= 30,
-            f"energy integral (3.69) EQV / DAE = {metrics['energy_integral_ratio']:.3g} "
-            "('about 10' read as within a factor of 3)",
-            ref="3.5.2, (3.69)",
-            expected="not reproduced",
-            why="measured 33 over the dissertation's 100 s at its mean step 0.0027 s (fixed here; its runs were "
-            "variable-step), just outside the reading; the ordering (EQV worse) holds",
-        ),
-    ]
+    rows += _forked_rk23_rows(rk23)
+    checks += _forked_rk23_checks(rk23, params)
+    checks += _forked_error_claims(metrics, rk23, dt)
     return StudyResult(metrics, reference, checks, traj, rows)
 
 
@@ -629,7 +748,7 @@ register(
 register(
     Study(
         name="forked-chain",
-        cost=8.5,  # s on the 2-core development machine (scheduling only)
+        cost=22.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 1.0},
         ref="3.5.2, Table 3.2, Figs 3.5-3.7",
         summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
@@ -639,6 +758,8 @@ register(
             "dt": 0.0027,
             "record_every": 10,
             "delta": "eigen",
+            "rk23_rtol_eqv": 1.3e-9,
+            "rk23_rtol_dae": 1.25e-9,
         },
         run=run_forked_chain,
         figures=FIGURES_FORKED_CHAIN,

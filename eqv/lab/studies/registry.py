@@ -299,6 +299,8 @@ PARAMETERS: dict[str, str] = {
     "P_xdot": "N m s: rate gain of the theta-dot law (3.89)",
     "P_x": "N m s: rate gain of (3.76)",
     "late_from": "s: start of the late window of the decay-rate fits",
+    "rk23_rtol_eqv": "rtol = atol of the constrained EQV run with RK23 (set for the dissertation's mean step 0.0027 s)",
+    "rk23_rtol_dae": "rtol = atol of the brute-force DAE run with RK23 (set for the dissertation's mean step 0.0027 s)",
     "search_samples": "number of random physical inertias of the search for Table 3.5's lost inertia",
     "search_moments": "kg m^2: range of the principal moments of the search's inertias",
     "search_seed": "seed of the search's random inertias",
