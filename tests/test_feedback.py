@@ -226,3 +226,43 @@ def test_claim_over_readings() -> None:
     assert claim_over("x", {"a": (True, "1"), "b": (None, "2")}, ref="r").status == "not evaluable"
     with pytest.raises(InputError, match="no readings"):
         claim_over("x", {}, ref="r")
+
+
+def test_rigid_body_search_finds_inertias_with_both_stated_features() -> None:
+    """eqv-rigid-body's physical search: every inertia it reports as found is physical and, run again here
+    through the one loop (Euler's equations (3.73) as an ODE model, RK4 at the table's 0.1 s), has the residual-T
+    ratio > 100 and the |omega| crossing within 4.2-7.8 s; the claims that hang on the inertia are not evaluable."""
+    from controllers.velocity import momentum_feedback, rate_feedback
+    from eqv.dynamics import EulerEquations
+
+    st = REGISTRY["eqv-rigid-body"]
+    p = dict(st.params, coupling_sweep=[1.0])
+    res = st.run(p, Context(progress=False))
+    found = res.metrics["search"]["found"]
+    assert found and res.metrics["search"]["samples"] == p["search_samples"]
+    w0 = np.radians(p["omega0_deg"])
+    for f in found[:3]:
+        I = np.array(f["inertia"])
+        J = np.linalg.eigvalsh(I)
+        assert J[0] > 0 and J[0] + J[1] >= J[2] and 0.5 <= J[0] and J[2] <= 20.0
+        runs = {}
+        for kind, law in (
+            ("eqv", lambda w: momentum_feedback(I, w, gain=p["P_eta"])),
+            ("rate", lambda w: rate_feedback(w, gain=p["P_x"])),
+        ):
+            model = EulerEquations(I, law)
+            runs[kind] = simulate(
+                model,
+                q0=np.zeros(0),
+                y0=w0,
+                dt=p["dt"],
+                t_final=p["t_final"],
+                signals=lambda t, q, v, tau, y, model=model: {"T": model.kinetic(y), "w": float(np.linalg.norm(y))},
+            )
+        ratio = runs["rate"]["T"][-1] / runs["eqv"]["T"][-1]
+        above = np.nonzero(runs["eqv"]["w"] >= runs["rate"]["w"])[0]
+        cross = runs["eqv"].t[above[-1] + 1]
+        assert ratio > 100 and ratio == pytest.approx(f["residual_T_ratio"], rel=1e-9)
+        assert 4.2 <= cross <= 7.8 and cross == pytest.approx(f["omega_crossing_s"], abs=1e-9)
+    statuses = {c.name: c.status for c in res.checks if c.kind == "claim"}
+    assert sum(s == "not evaluable" for s in statuses.values()) == 5

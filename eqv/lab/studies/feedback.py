@@ -873,13 +873,7 @@ def _rigid_search(params: dict[str, Any], chosen: np.ndarray) -> dict[str, Any]:
     found[0] = False  # the chosen inertia is reported apart
     idx = np.concatenate([[0], np.nonzero(found)[0]])
     onset = np.array([onset_of_linear_decay(r.t, r.T[k], log_rate(r.t, r.T[k], late)) for k in idx])
-    target = e.effort[idx].max(axis=1)
-    gains = match_gains(
-        lambda g: euler_feedback_runs(I[idx], w0, kind="rate", gain=g, **step).effort.max(axis=1),
-        target,
-        bracket=SEARCH_RATE_GAINS,
-    )
-    r_m = euler_feedback_runs(I[idx], w0, kind="rate", gain=gains, **step)
+    gains, matched_ratio = _search_matching(I[idx], w0, e.effort[idx].max(axis=1), e.T[idx, -1], step)
     return {
         "inertia": I,
         "eigenvalues": np.linalg.eigvalsh(I),
@@ -892,8 +886,28 @@ def _rigid_search(params: dict[str, Any], chosen: np.ndarray) -> dict[str, Any]:
         "effort_t0_ratio": e.effort[idx, 0] / r.effort[idx, 0],
         "onset": onset,
         "P_x_matched": gains,
-        "matched_ratio": r_m.T[:, -1] / e.T[idx, -1],
+        "matched_ratio": matched_ratio,
     }
+
+
+def _search_matching(
+    I: np.ndarray, w0: np.ndarray, target: np.ndarray, T_eqv_final: np.ndarray, step: dict[str, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The equal-effort rule on the search's runs: P_x whose peak |u| is the momentum law's, and the residual-T
+    ratio then; NaN for a run whose target lies outside the efforts at :data:`SEARCH_RATE_GAINS`' ends."""
+
+    def peaks(sel: np.ndarray, g: Any) -> np.ndarray:
+        return euler_feedback_runs(I[sel], w0, kind="rate", gain=g, **step).effort.max(axis=1)
+
+    every = np.arange(len(I))
+    lo, hi = (peaks(every, g) for g in SEARCH_RATE_GAINS)
+    ok = np.nonzero((lo <= target) & (hi >= target))[0]
+    gains, ratio = np.full(len(I), math.nan), np.full(len(I), math.nan)
+    if ok.size:
+        gains[ok] = match_gains(lambda g: peaks(ok, g), target[ok], bracket=SEARCH_RATE_GAINS)
+        r_m = euler_feedback_runs(I[ok], w0, kind="rate", gain=gains[ok], **step)
+        ratio[ok] = r_m.T[:, -1] / T_eqv_final[ok]
+    return gains, ratio
 
 
 def _range(x: np.ndarray, f: str = ".3g") -> str:
@@ -959,8 +973,9 @@ def _rigid_claims(m: dict[str, Any], s: dict[str, Any], params: dict[str, Any]) 
                 mr[0] > 100,
                 f"P_x matched {m['match_P_x_for_eqv_peak']['gain']:.4f}: ratio {m['residual_T_ratio_matched_rate_over_eqv']:.4g}",
             ),
-            mr[1:] > 100,
-            f"{found}, P_x matched {_range(s['P_x_matched'][1:])}, ratio {_range(mr[1:])}",
+            mr[1:][np.isfinite(mr[1:])] > 100,
+            f"{found} and matched in P_x {SEARCH_RATE_GAINS} ({int(np.isfinite(mr[1:]).sum())}), "
+            f"P_x matched {_range(s['P_x_matched'][1:])}, ratio {_range(mr[1:])}",
         ),
     )
     ref = {0: ref11, 1: ref11, 2: "3.6.3.2, Table 3.5", 3: ref11, 4: ref11}
