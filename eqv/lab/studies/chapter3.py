@@ -493,14 +493,17 @@ def _forked_rk23_rows(rk: dict[str, Any]) -> list[Row]:
 
 
 def _forked_rk23_checks(rk: dict[str, Any], params: dict[str, Any]) -> list[Check]:
-    """The variable-step runs are set up as the dissertation's: each method's mean step is 0.0027 s (within 5 %)."""
+    """The variable-step runs are set up as the dissertation's: each method's mean step is 0.0027 s (within 5 %).
+    The tolerances are set for the dissertation's 100 s run; a shorter run only reports its mean steps (rows)."""
+    if float(params["t_final"]) < 100.0:
+        return []
     means = {k: rk[k]["mean_step"] for k in ("eqv", "dae")}
     return [
         Check(
             "RK23 runs at the dissertation's mean step 0.0027 s (within 5 %, each method)",
-            all(abs(m / FORKED_MEAN_STEP - 1) <= 0.05 for m in means.values()) or float(params["t_final"]) < 100.0,
+            all(abs(m / FORKED_MEAN_STEP - 1) <= 0.05 for m in means.values()),
             f"mean step EQV {means['eqv']:.5f} s (rtol {rk['eqv']['rtol']:.3g}), DAE {means['dae']:.5f} s "
-            f"(rtol {rk['dae']['rtol']:.3g}) over {params['t_final']:g} s (the tolerances are set for the 100 s run)",
+            f"(rtol {rk['dae']['rtol']:.3g}) over {params['t_final']:g} s",
         )
     ]
 
