@@ -179,3 +179,90 @@ def test_isolated_study_short_run() -> None:
     assert m["eqv"]["max_T_eta_err_rel"] < 1e-10  # 1/2 eta^T eta = MuJoCo's kinetic energy
     for k in ("t", "eqv_theta", "eqv_thetadot", "eqv_eta", "eqv_Q", "eqv_T", "xdot_Q", "xdot_T", "xdot_thetadot"):
         assert k in res.trajectory
+
+
+def _mass_3_109(theta: np.ndarray) -> np.ndarray:
+    """(3.109) with unit masses and lengths: the dissertation's M(theta) of the three-link, written out."""
+    c = np.cos
+    t1, t2, t3 = theta
+    return np.array(
+        [
+            [3.0, 2 * c(t2 - t1), c(t3 - t1)],
+            [2 * c(t2 - t1), 2.0, c(t3 - t2)],
+            [c(t3 - t1), c(t3 - t2), 1.0],
+        ]
+    )
+
+
+def test_large_study_runs_both_sign_readings() -> None:
+    """Table 3.3's x-dot(t0) "[93 - 110 - 73]" is run under both readings; the EQV law's |Q(t0)| of each is
+    P^eta |M(x0) x-dot0| from (3.109) written out here (independent of MuJoCo and of the study): 6.92 N m with
+    the minus signs, 3.73 N m with dashes. Tolerance 1e-9: MuJoCo's M against the closed form is exact to
+    rounding, the study's |Q| is (3.87) from eigenfactors, equal to (3.88) to ~1e-12."""
+    st = REGISTRY["eqv-three-link-large"]
+    res = st.run(dict(st.params, t_final=1.5, late_from=1.0), Context(progress=False))
+    by = res.metrics["by_reading"]
+    assert list(by) == ["xdot0 = [93, -110, -73] deg/s", "xdot0 = [93, 110, 73] deg/s"]
+    x0 = np.radians(st.params["theta0_deg"])
+    for reading, m in zip(("thetadot0_deg", "thetadot0_alt_deg"), by.values()):
+        xdot0 = np.radians(st.params[reading])
+        expected = st.params["P_eta"] * np.linalg.norm(_mass_3_109(x0) @ xdot0)
+        assert m["eqv"]["effort_t0"] == pytest.approx(expected, rel=1e-9)
+    assert [round(m["eqv"]["effort_t0"], 2) for m in by.values()] == [6.92, 3.73]
+    claims = {c.name: c for c in res.checks if c.kind == "claim"}
+    assert all(c.detail.count("xdot0 = ") == 2 for c in claims.values())  # every claim reports both readings
+    assert not any("6.9 N m" in c.name for c in res.checks)  # |Q(t0)| is a measured row, not a verification
+
+
+def test_claim_over_readings() -> None:
+    from eqv.errors import InputError
+    from eqv.lab.studies.registry import claim_over
+
+    both = {"a": (True, "1"), "b": (True, "2")}
+    assert claim_over("x", both, ref="r").status == "reproduced"
+    assert claim_over("x", {"a": (False, "1"), "b": (False, "2")}, ref="r", expected="not reproduced", why="w").ok
+    mixed = claim_over("x", {"a": (True, "1"), "b": (False, "2")}, ref="r", expected="not evaluable", why="w")
+    assert mixed.status == "not evaluable" and mixed.ok and mixed.detail == "a: yes, 1; b: no, 2"
+    assert claim_over("x", {"a": (True, "1"), "b": (None, "2")}, ref="r").status == "not evaluable"
+    with pytest.raises(InputError, match="no readings"):
+        claim_over("x", {}, ref="r")
+
+
+def test_rigid_body_search_finds_inertias_with_both_stated_features() -> None:
+    """eqv-rigid-body's physical search: every inertia it reports as found is physical and, run again here
+    through the one loop (Euler's equations (3.73) as an ODE model, RK4 at the table's 0.1 s), has the residual-T
+    ratio > 100 and the |omega| crossing within 4.2-7.8 s; the claims that hang on the inertia are not evaluable."""
+    from controllers.velocity import momentum_feedback, rate_feedback
+    from eqv.dynamics import EulerEquations
+
+    st = REGISTRY["eqv-rigid-body"]
+    p = dict(st.params, coupling_sweep=[1.0])
+    res = st.run(p, Context(progress=False))
+    found = res.metrics["search"]["found"]
+    assert found and res.metrics["search"]["samples"] == p["search_samples"]
+    w0 = np.radians(p["omega0_deg"])
+    for f in found[:3]:
+        I = np.array(f["inertia"])
+        J = np.linalg.eigvalsh(I)
+        assert J[0] > 0 and J[0] + J[1] >= J[2] and 0.5 <= J[0] and J[2] <= 20.0
+        runs = {}
+        for kind, law in (
+            ("eqv", lambda w: momentum_feedback(I, w, gain=p["P_eta"])),
+            ("rate", lambda w: rate_feedback(w, gain=p["P_x"])),
+        ):
+            model = EulerEquations(I, law)
+            runs[kind] = simulate(
+                model,
+                q0=np.zeros(0),
+                y0=w0,
+                dt=p["dt"],
+                t_final=p["t_final"],
+                signals=lambda t, q, v, tau, y, model=model: {"T": model.kinetic(y), "w": float(np.linalg.norm(y))},
+            )
+        ratio = runs["rate"]["T"][-1] / runs["eqv"]["T"][-1]
+        above = np.nonzero(runs["eqv"]["w"] >= runs["rate"]["w"])[0]
+        cross = runs["eqv"].t[above[-1] + 1]
+        assert ratio > 100 and ratio == pytest.approx(f["residual_T_ratio"], rel=1e-9)
+        assert 4.2 <= cross <= 7.8 and cross == pytest.approx(f["omega_crossing_s"], abs=1e-9)
+    statuses = {c.name: c.status for c in res.checks if c.kind == "claim"}
+    assert sum(s == "not evaluable" for s in statuses.values()) == 5

@@ -40,6 +40,7 @@ from controllers.velocity import (
 from eqv.dynamics import EulerEquations
 from eqv.eigenfactors import eigenfactors, eqv_velocity
 from eqv.errors import PartialRunError
+from eqv.inertia import euler_feedback_runs, physical_inertias
 from eqv.lab.format import fmt
 from eqv.lab.studies.registry import (
     Check,
@@ -48,6 +49,7 @@ from eqv.lab.studies.registry import (
     Study,
     StudyResult,
     claim,
+    claim_over,
     failed_run,
     later_window,
     register,
@@ -64,7 +66,7 @@ from eqv.metrics import (
 from eqv.reference import euler_rate_feedback
 from eqv.sim import Trajectory, simulate, simulate_batch
 from eqv.system import System
-from eqv.tuning import match_gain
+from eqv.tuning import match_gain, match_gains
 from viz.figures import FigureSpec, Panel, run_signals
 
 LN10 = math.log(10.0)
@@ -288,18 +290,25 @@ def _chain_half_step(system: System, P: float, params: dict[str, Any]) -> Callab
 ROUNDING_FLOOR = 1e-10
 
 
-def _exact_check(exact: dict[str, float], dt: float, tol: float) -> Check:
+EXACT_CLAIM = "kinetic energy is T0 exp(-2 P^eta t) to within RK4 integration error (3.98)"
+
+
+def _exact_outcome(exact: dict[str, float], dt: float, tol: float) -> tuple[bool, str]:
+    """(holds, detail) of :data:`EXACT_CLAIM`: the deviation is below ``tol`` and falls ~16x per halving of dt."""
     red = exact["deviation_reduction_at_half_dt"]
     at_floor = exact["max_ln_deviation"] < ROUNDING_FLOOR  # too small for a step-halving test
-    return claim(
-        "kinetic energy is T0 exp(-2 P^eta t) to within RK4 integration error (3.98)",
+    return (
         exact["max_ln_deviation"] < tol and (at_floor or 10.0 < red < 24.0),
         f"max |ln T - ln T0 + 2Pt| = {exact['max_ln_deviation']:.2e} at dt = {dt} (limit {tol:.0e}), "
         f"{exact['max_ln_deviation_half_dt']:.2e} at dt/2 (x{red:.1f} smaller, RK4: ~16"
         f"{'; at the rounding floor' if at_floor else ''}); "
         f"fitted rate {exact['fitted_rate']:.10f} vs 2P = {exact['predicted_rate_2P']}",
-        ref="(3.86), (3.98), Figs 3.9-3.11",
     )
+
+
+def _exact_check(exact: dict[str, float], dt: float, tol: float) -> Check:
+    holds, detail = _exact_outcome(exact, dt, tol)
+    return claim(EXACT_CLAIM, holds, detail, ref="(3.86), (3.98), Figs 3.9-3.11")
 
 
 def _trajectory(runs: dict[str, Trajectory]) -> dict[str, np.ndarray]:
@@ -335,136 +344,239 @@ def _table_gain_runs(
     return sys_, eqv, xd, me, mx, _eqv_exactness(eqv, Pe, _chain_half_step(sys_, Pe, params))
 
 
-def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
-    """Table 3.3 / Fig 3.9: large initial rotation, EQV (3.87) vs theta-dot feedback (3.89)."""
-    sys_, eqv, xd, me, mx, exact = _table_gain_runs(params, ctx)
-    Pe, Px, late = float(params["P_eta"]), float(params["P_xdot"]), float(params["late_from"])
-    # the matching rule of 3.6.3, both ways
+#: Table 3.3 prints x-dot(t0) as "[93 - 110 - 73]" deg/s, and the OCR renders minus signs and dashes alike.
+#: The text admits two readings: both dashes are minus signs ([93, -110, -73], ``thetadot0_deg``, the run
+#: the figure draws) or both are separators ([93, 110, 73], ``thetadot0_alt_deg``). A mixed reading would
+#: need a separator in one gap and none in the other (the table's x(t0), "[-90 30 0]", has none): not admitted.
+LARGE_READINGS = ("thetadot0_deg", "thetadot0_alt_deg")
+
+
+def _reading_label(xdot0: Any) -> str:
+    return "xdot0 = [" + ", ".join(f"{float(x):g}" for x in xdot0) + "] deg/s"
+
+
+def _large_reading_runs(params: dict[str, Any], ctx: Context) -> list[tuple[str, System, Trajectory, Trajectory]]:
+    """Both laws at the table's gains under each reading of x-dot(t0) (:data:`LARGE_READINGS`), each law's
+    readings in one batch; the first reading's runs go to the sinks. Returns (label, system, EQV run,
+    theta-dot run) per distinct reading."""
+    readings = {_reading_label(params[k]): params[k] for k in LARGE_READINGS}  # equal readings run once
+    systems = [three_link_system({**params, "thetadot0_deg": r}) for r in readings.values()]
+    states = [s.initial_state() for s in systems]
+    q0, v0 = np.array([q for q, _ in states]), np.array([v for _, v in states])
+    eqv = run_chains(systems[0], "eqv", float(params["P_eta"]), q0, v0, params, ctx, "eqv")
+    xd = run_chains(systems[0], "xdot", float(params["P_xdot"]), q0, v0, params, ctx, "xdot")
+    for tr in (*eqv, *xd):
+        if not tr.complete:
+            raise failed_run(tr)
+    return list(zip(readings, systems, eqv, xd))
+
+
+def _match_both(
+    sys_: System, me: dict[str, Any], mx: dict[str, Any], params: dict[str, Any]
+) -> tuple[dict[str, Any], Trajectory, Trajectory]:
+    """The matching rule of 3.6.3 both ways for one reading: P^eta matched to the theta-dot law's peak |Q|,
+    P^xdot matched to the EQV law's; their metrics and the two matched runs."""
+    late = float(params["late_from"])
     m_eta = match_gain(chain_peak_effort(sys_, "eqv", params), mx["max_effort"], bracket=(0.2, 0.6))
     m_x = match_gain(chain_peak_effort(sys_, "xdot", params), me["max_effort"], bracket=(1.0, 3.0))
     eqv_m = run_chain(sys_, "eqv", m_eta.gain, params, None, "eqv_matched")
     xd_m = run_chain(sys_, "xdot", m_x.gain, params, None, "xdot_matched")
     mem, mxm = _chain_law_metrics(eqv_m, late), _chain_law_metrics(xd_m, late)
+    out = {
+        f"match_{name}": {"gain": m.gain, "target": m.target, "peak": m.peak, "evaluations": m.evaluations}
+        for name, m in (("P_eta_for_xdot_peak", m_eta), ("P_xdot_for_eqv_peak", m_x))
+    }
+    out.update(
+        eqv_matched=mem,
+        xdot_matched=mxm,
+        final_rate_ratio_matched_eqv_over_xdot=mem["decades_per_s_final"] / mx["decades_per_s_final"],
+        final_rate_ratio_eqv_over_matched_xdot=me["decades_per_s_final"] / mxm["decades_per_s_final"],
+        residual_T_ratio_matched_xdot_over_eqv=mxm["T_final"] / me["T_final"],
+    )
+    return out, eqv_m, xd_m
+
+
+def _large_measure(
+    sys_: System, eqv: Trajectory, xd: Trajectory, params: dict[str, Any]
+) -> tuple[dict[str, Any], Trajectory, Trajectory]:
+    """Every measured statement of Table 3.3 / Fig 3.9 for one reading of x-dot(t0): the laws' metrics, the
+    EQV run's exactness (with its step-halving rerun), both matchings, the effort crossing and the
+    log-linear onsets; and the two matched runs."""
+    Pe, late = float(params["P_eta"]), float(params["late_from"])
+    me, mx = _chain_law_metrics(eqv, late), _chain_law_metrics(xd, late)
+    matched, eqv_m, xd_m = _match_both(sys_, me, mx, params)
     t = eqv.t
     cross = first_crossing(t, eqv["effort"], xd["effort"])
-    frac = None if cross is None else 1.0 - float(np.interp(cross, t, eqv["T"])) / float(eqv["T"][0])
-    onset_T = onset_of_linear_decay(t, xd["T"], mx["decades_per_s_final"] * LN10)
-    onset_Q = onset_of_linear_decay(t, xd["effort"], mx["decades_per_s_final"] * LN10 / 2)
     onset_Q_eqv = onset_of_linear_decay(t, eqv["effort"], Pe)
     metrics = {
         "eqv": me,
         "xdot": mx,
-        "eqv_exponential": exact,
-        "match_P_eta_for_xdot_peak": {
-            "gain": m_eta.gain,
-            "target": m_eta.target,
-            "peak": m_eta.peak,
-            "evaluations": m_eta.evaluations,
-        },
-        "match_P_xdot_for_eqv_peak": {
-            "gain": m_x.gain,
-            "target": m_x.target,
-            "peak": m_x.peak,
-            "evaluations": m_x.evaluations,
-        },
-        "eqv_matched": mem,
-        "xdot_matched": mxm,
+        "eqv_exponential": _eqv_exactness(eqv, Pe, _chain_half_step(sys_, Pe, params)),
+        **matched,
         "final_rate_ratio_eqv_over_xdot": me["decades_per_s_final"] / mx["decades_per_s_final"],
-        "final_rate_ratio_matched_eqv_over_xdot": mem["decades_per_s_final"] / mx["decades_per_s_final"],
-        "final_rate_ratio_eqv_over_matched_xdot": me["decades_per_s_final"] / mxm["decades_per_s_final"],
-        "residual_T_ratio_matched_xdot_over_eqv": mxm["T_final"] / me["T_final"],
         "t_eqv_effort_below_xdot": cross,
-        "ke_fraction_removed_at_crossing": frac,
-        "xdot_T_linear_onset_s": onset_T,
-        "xdot_effort_linear_onset_s": onset_Q,
+        "ke_fraction_removed_at_crossing": None
+        if cross is None
+        else 1.0 - float(np.interp(cross, t, eqv["T"])) / float(eqv["T"][0]),
+        "xdot_T_linear_onset_s": onset_of_linear_decay(t, xd["T"], mx["decades_per_s_final"] * LN10),
+        "xdot_effort_linear_onset_s": onset_of_linear_decay(t, xd["effort"], mx["decades_per_s_final"] * LN10 / 2),
         "eqv_effort_linear_onset_s": onset_Q_eqv,
         "ke_fraction_removed_at_eqv_effort_linear_onset": 1.0
         - float(np.interp(onset_Q_eqv, t, eqv["T"])) / float(eqv["T"][0]),
     }
+    return metrics, eqv_m, xd_m
+
+
+def _about(value: float | None, target: float) -> bool | None:
+    """'about target', read as within 30 % (the convention of this module's 'about' claims)."""
+    return None if value is None else abs(value / target - 1) <= 0.3
+
+
+def _large_outcomes(m: dict[str, Any], dt: float) -> dict[str, tuple[bool | None, str]]:
+    """Each claim of :data:`LARGE_CLAIMS` measured under one reading: (holds, detail)."""
+    me, mx = m["eqv"], m["xdot"]
+    ratio = m["final_rate_ratio_eqv_over_xdot"]
+    r_eta, r_x = m["final_rate_ratio_matched_eqv_over_xdot"], m["final_rate_ratio_eqv_over_matched_xdot"]
+    oe, ox = m["eqv_effort_linear_onset_s"], m["xdot_effort_linear_onset_s"]
+    names = [c[0] for c in LARGE_CLAIMS]
+    values = [
+        _exact_outcome(m["eqv_exponential"], dt, EXP_TOL),
+        (abs(me["s_per_decade_final"] / 1.5 - 1) < 0.15, f"{me['s_per_decade_final']:.3f} s per decade of T"),
+        (abs(mx["s_per_decade_final"] / 5 - 1) < 0.3, f"{mx['s_per_decade_final']:.3f} s per decade of T"),
+        (ratio > 2, f"final decay-rate ratio {ratio:.3f}"),
+        (
+            abs(me["max_effort"] / 3.5 - 1) < 0.15 and abs(mx["max_effort"] / 3.5 - 1) < 0.15,
+            f"max |Q| EQV {me['max_effort']:.3f} (t = {me['t_max_effort']:.2f} s), xdot {mx['max_effort']:.3f} "
+            f"N m (t = {mx['t_max_effort']:.2f} s)",
+        ),
+        (
+            r_eta > 1 and r_x > 1,
+            f"P_eta matched {m['match_P_eta_for_xdot_peak']['gain']:.4f}: ratio {r_eta:.3f}; "
+            f"P_xdot matched {m['match_P_xdot_for_eqv_peak']['gain']:.4f}: ratio {r_x:.3f}",
+        ),
+        (_about(oe, 1.0), f"EQV |Q| log-linear from t = {fmt(oe)} s"),
+        (_about(ox, 6.0), f"xdot |Q| log-linear from t = {fmt(ox)} s"),
+    ]
+    return dict(zip(names, values))
+
+
+_WHY_EFFORT = (
+    "neither reading of Table 3.3's x-dot(t0) gives the table's gains equal efforts near 3.5 N m: with the minus "
+    "signs the EQV law's |Q| is 6.92 N m at t0 and the xdot law's peak 5.47; with dashes 3.73 at t0 and 2.82"
+)
+#: Table 3.3 / Fig 3.9's claims: (statement, where, expected status over the readings, why). The tolerances are
+#: those fixed before the sign readings were run; 'about' is within 30 %.
+LARGE_CLAIMS: tuple[tuple[str, str, str, str], ...] = (
+    (EXACT_CLAIM, "(3.86), (3.98), Figs 3.9-3.11", "reproduced", ""),
+    ("EQV: one decade of T per ~1.5 s (within 15%)", "3.6.3.1, Fig 3.9", "reproduced", ""),
+    ("xdot: one decade of T per ~5 s at the end (within 30%)", "3.6.3.1, Fig 3.9", "reproduced", ""),
+    ("EQV final decay ~3x faster than xdot (ratio > 2)", "3.6.3.1, Fig 3.9", "reproduced", ""),
+    ("both laws reach a maximum control effort of about 3.5 N m", "3.6.3.1, Table 3.3", "not reproduced", _WHY_EFFORT),
+    (
+        "for a given maximum control effort the EQV law has the larger final decay rate (both matchings)",
+        "3.6.3.1, Fig 3.9",
+        "reproduced",
+        "",
+    ),
+    (
+        "the EQV law's |Q| decays log-linearly after only about 1 s",
+        "3.6.3.1, Fig 3.9(i)",
+        "not reproduced",
+        "the onset (local log rate of |Q| within 10 % of P^eta) is 1.35 s with the minus signs and 0.42 s with "
+        "dashes: both outside 'about 1 s'",
+    ),
+    (
+        "the xdot law's |Q| decays log-linearly only after about 6 s",
+        "3.6.3.1, Fig 3.9(i)",
+        "not evaluable",
+        "it hangs on the lost signs of x-dot(t0): the onset is 9.84 s with the minus signs, 6.24 s with dashes",
+    ),
+)
+
+
+def _per_reading_row(
+    quantity: str,
+    per: dict[str, dict[str, Any]],
+    get: Callable[[dict[str, Any]], Any],
+    dissertation: Any,
+    note: str = "",
+) -> Row:
+    """One side-by-side row holding a quantity under every reading, ``a / b`` in the readings' order."""
+    return Row(quantity, " / ".join(fmt(get(m)) for m in per.values()), dissertation, note)
+
+
+def _large_rows(per: dict[str, dict[str, Any]], Pe: float, late: float) -> list[Row]:
+    labels = " / ".join(per)
+    g: dict[str, tuple[Callable[[dict[str, Any]], Any], Any, str]] = {
+        "EQV fitted T decay rate (1/s)": (lambda m: m["eqv_exponential"]["fitted_rate"], 2 * Pe, "(3.98): 2 P^eta"),
+        "EQV max |ln T - (ln T0 - 2Pt)|": (lambda m: m["eqv_exponential"]["max_ln_deviation"], 0.0, "RK4 error"),
+        "EQV s per decade of T": (lambda m: m["eqv"]["s_per_decade_final"], 1.5, "ln10/(2*0.7) = 1.645"),
+        "xdot s per decade of T (final)": (lambda m: m["xdot"]["s_per_decade_final"], 5.0, f"fit over t >= {late} s"),
+        "xdot T linear (log) after (s)": (lambda m: m["xdot_T_linear_onset_s"], "a few", "local rate within 10%"),
+        "xdot |Q| linear (log) after (s)": (lambda m: m["xdot_effort_linear_onset_s"], 6.0, ""),
+        "EQV |Q| linear (log) after (s)": (lambda m: m["eqv_effort_linear_onset_s"], 1.0, "local rate vs P^eta"),
+        "EQV |Q(t0)| (N m)": (lambda m: m["eqv"]["effort_t0"], None, "table gains"),
+        "EQV max |Q| (N m)": (lambda m: m["eqv"]["max_effort"], 3.5, ""),
+        "xdot max |Q| (N m)": (lambda m: m["xdot"]["max_effort"], 3.5, ""),
+        "t of xdot max |Q| (s)": (lambda m: m["xdot"]["t_max_effort"], None, ""),
+        "KE fraction removed when EQV |Q| < xdot |Q| for good": (
+            lambda m: m["ke_fraction_removed_at_crossing"],
+            0.9,
+            "",
+        ),
+        "t of that crossing (s)": (lambda m: m["t_eqv_effort_below_xdot"], None, ""),
+        "KE fraction removed when EQV |Q| turns log-linear": (
+            lambda m: m["ke_fraction_removed_at_eqv_effort_linear_onset"],
+            0.9,
+            "",
+        ),
+        "P_eta matched to xdot peak": (lambda m: m["match_P_eta_for_xdot_peak"]["gain"], Pe, ""),
+        "P_xdot matched to EQV peak": (lambda m: m["match_P_xdot_for_eqv_peak"]["gain"], 1.0, ""),
+        "final decay ratio EQV/xdot (table gains)": (lambda m: m["final_rate_ratio_eqv_over_xdot"], 3.0, ""),
+        "final decay ratio, P_eta matched": (lambda m: m["final_rate_ratio_matched_eqv_over_xdot"], None, ""),
+        "final decay ratio, P_xdot matched": (lambda m: m["final_rate_ratio_eqv_over_matched_xdot"], None, ""),
+    }
+    rows = [Row("x-dot(t0) readings (deg/s)", labels.replace("xdot0 = ", ""), "[93 - 110 - 73]", "minus or dash")]
+    return rows + [_per_reading_row(q, per, f, d, n) for q, (f, d, n) in g.items()]
+
+
+def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.3 / Fig 3.9: large initial rotation, EQV (3.87) vs theta-dot feedback (3.89), under each reading
+    of the table's x-dot(t0) signs (:data:`LARGE_READINGS`); the figure draws the first reading."""
+    Pe, late = float(params["P_eta"]), float(params["late_from"])
+    per: dict[str, dict[str, Any]] = {}
+    matched: dict[str, tuple[Trajectory, Trajectory]] = {}
+    runs = _large_reading_runs(params, ctx)
+    for label, sys_, eqv, xd in runs:
+        per[label], *pair = _large_measure(sys_, eqv, xd, params)
+        matched[label] = (pair[0], pair[1])
+    outcomes = {label: _large_outcomes(m, float(params["dt"])) for label, m in per.items()}
+    dev = {label: m["eqv"]["max_rel_diff_3_87_vs_3_88"] for label, m in per.items()}
+    checks = [
+        Check(
+            "(3.87) with eigenfactors equals (3.88) for scalar P^eta (every reading)",
+            max(dev.values()) < 1e-10,
+            "; ".join(f"{label}: max relative difference {d:.1e}" for label, d in dev.items()),
+        )
+    ]
+    checks += [
+        claim_over(name, {label: o[name] for label, o in outcomes.items()}, ref=ref, expected=exp, why=why)
+        for name, ref, exp, why in LARGE_CLAIMS
+    ]
     reference = {
+        "thetadot0_deg_printed": "[93 - 110 - 73]",
         "eqv_s_per_decade": 1.5,
         "xdot_s_per_decade": 5.0,
         "max_effort_both": 3.5,
-        "eqv_effort_t0_with_table_gains_errata": 6.9,
         "eqv_effort_linear_onset_s": 1.0,
         "xdot_effort_linear_onset_s": 6.0,
         "speedup": 3.0,
         "ke_fraction_removed_at_crossing": 0.9,
         "P_eta": Pe,
-        "P_xdot": Px,
+        "P_xdot": float(params["P_xdot"]),
     }
-    checks = [
-        _exact_check(exact, params["dt"], EXP_TOL),
-        Check(
-            "(3.87) with eigenfactors equals (3.88) for scalar P^eta",
-            me["max_rel_diff_3_87_vs_3_88"] < 1e-10,
-            f"max relative difference {me['max_rel_diff_3_87_vs_3_88']:.1e}",
-        ),
-        claim(
-            "EQV: one decade of T per ~1.5 s (within 15%)",
-            abs(me["s_per_decade_final"] / 1.5 - 1) < 0.15,
-            f"{me['s_per_decade_final']:.3f} s per decade (= ln10 / (2 P^eta))",
-            ref="3.6.3.1, Fig 3.9",
-        ),
-        claim(
-            "xdot: one decade of T per ~5 s at the end (within 30%)",
-            abs(mx["s_per_decade_final"] / 5 - 1) < 0.3,
-            f"{mx['s_per_decade_final']:.3f} s per decade over t >= {late} s",
-            ref="3.6.3.1, Fig 3.9",
-        ),
-        claim(
-            "EQV final decay ~3x faster than xdot (ratio > 2)",
-            metrics["final_rate_ratio_eqv_over_xdot"] > 2,
-            f"ratio {metrics['final_rate_ratio_eqv_over_xdot']:.3f}",
-            ref="3.6.3.1, Fig 3.9",
-        ),
-        Check(
-            "Table 3.3 erratum: EQV |Q(t0)| = 6.9 N m with the table's gains",
-            abs(me["effort_t0"] - 6.9) < 0.05,
-            f"EQV |Q(t0)| = {me['effort_t0']:.4f} N m; xdot max |Q| = {mx['max_effort']:.4f} N m; text says both ~3.5",
-        ),
-        Check(
-            "at equal maximum effort the EQV law still decays faster at the end (both matchings)",
-            metrics["final_rate_ratio_matched_eqv_over_xdot"] > 1
-            and metrics["final_rate_ratio_eqv_over_matched_xdot"] > 1,
-            f"P_eta matched {m_eta.gain:.4f}: ratio {metrics['final_rate_ratio_matched_eqv_over_xdot']:.3f}; "
-            f"P_xdot matched {m_x.gain:.4f}: ratio {metrics['final_rate_ratio_eqv_over_matched_xdot']:.3f}",
-        ),
-    ]
-    rows = [
-        Row("EQV fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.98): 2 P^eta"),
-        Row("EQV max |ln T - (ln T0 - 2Pt)|", exact["max_ln_deviation"], 0.0, "RK4 integration error"),
-        Row("EQV s per decade of T", me["s_per_decade_final"], 1.5, "ln10/(2*0.7) = 1.645"),
-        Row("xdot s per decade of T (final)", mx["s_per_decade_final"], 5.0, f"fit over t >= {late} s"),
-        Row("xdot T linear (log) after (s)", onset_T, "a few", "local rate within 10% of final"),
-        Row("xdot |Q| linear (log) after (s)", onset_Q, 6.0, ""),
-        Row("EQV |Q| linear (log) after (s)", onset_Q_eqv, 1.0, "local rate within 10% of P^eta"),
-        Row("EQV max |Q| (N m)", me["max_effort"], 3.5, "erratum: 6.9 at t0 with the table's gains"),
-        Row("xdot max |Q| (N m)", mx["max_effort"], 3.5, f"at t = {mx['t_max_effort']:.2f} s"),
-        Row("KE fraction removed when EQV |Q| < xdot |Q| for good", frac, 0.9, f"t = {cross}"),
-        Row(
-            "KE fraction removed when EQV |Q| turns log-linear",
-            metrics["ke_fraction_removed_at_eqv_effort_linear_onset"],
-            0.9,
-            f"t = {onset_Q_eqv:.3f} s",
-        ),
-        Row("P_eta matched to xdot peak", m_eta.gain, Pe, f"{m_eta.evaluations} runs"),
-        Row("P_xdot matched to EQV peak", m_x.gain, Px, f"{m_x.evaluations} runs"),
-        Row("final decay ratio EQV/xdot (table gains)", metrics["final_rate_ratio_eqv_over_xdot"], 3.0, ""),
-        Row("final decay ratio, P_eta matched", metrics["final_rate_ratio_matched_eqv_over_xdot"], None, ""),
-        Row("final decay ratio, P_xdot matched", metrics["final_rate_ratio_eqv_over_matched_xdot"], None, ""),
-    ]
-    checks.append(
-        claim(
-            "both laws reach a maximum control effort of about 3.5 N m",
-            abs(me["max_effort"] / 3.5 - 1) < 0.15 and abs(mx["max_effort"] / 3.5 - 1) < 0.15,
-            f"max |Q|: EQV {me['max_effort']:.3g}, xdot {mx['max_effort']:.3g} N m (within 15 % of 3.5 asked)",
-            ref="3.6.3.1, Table 3.3",
-            expected="not reproduced",
-            why="with Table 3.3's gains the EQV law's |Q| is 6.9 N m at t0 (an erratum of the text; "
-            "docs/reference.md): the table's gains do not give equal efforts",
-        )
-    )
+    first, _, eqv, xd = runs[0]
+    eqv_m, xd_m = matched[first]
     traj = _trajectory({"eqv": eqv, "xdot": xd})
     traj.update(
         {
@@ -474,7 +586,8 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
             "xdot_matched_effort": xd_m["effort"],
         }
     )
-    return StudyResult(_f(metrics), reference, checks, traj, rows)
+    metrics = {"readings": list(per), "by_reading": per}
+    return StudyResult(_f(metrics), reference, checks, traj, _large_rows(per, Pe, late))
 
 
 def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
@@ -625,8 +738,11 @@ def run_rigid(
     )
 
 
-def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
-    """Table 3.5 / Fig 3.11: momentum feedback (3.107) vs rate feedback (3.76)."""
+def _rigid_measure(
+    params: dict[str, Any], ctx: Context
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Trajectory], list[dict[str, Any]]]:
+    """The MuJoCo runs of Table 3.5 / Fig 3.11 for the chosen inertia: (metrics, reference, the runs ``eqv``,
+    ``rate``, ``rate_matched``, the coupling sweep)."""
     sys_ = rigid_body_system(params)
     Pe, Px, late = float(params["P_eta"]), float(params["P_x"]), float(params["late_from"])
     I = np.asarray(params["inertia"], float)
@@ -652,27 +768,7 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
     ev = np.linalg.eigvalsh(I)
     endgame = 2 * Px / ev[-1]  # linearised (3.73) with u = -P omega: slowest omega mode P / lam_max(I)
     endgame_measured = sr["decades_per_s_final"] * LN10
-    sweep = []
-    D = np.diag(np.diag(I))
-    for c in params["coupling_sweep"]:  # I_c = diag(I) + c (I - diag(I)): how the claim depends on coupling
-        Ic = D + float(c) * (I - D)
-        pc = {**params, "inertia": Ic.tolist()}
-        sc = rigid_body_system(pc)
-        e_c = run_rigid(sc, "eqv", Pe, pc, None, "sweep")
-        mc = match_gain(
-            lambda g: float(run_rigid(sc, "rate", g, pc, None, "match")["effort"].max()),
-            float(e_c["effort"].max()),
-            bracket=(0.5, 4.0),
-        )
-        r_c = run_rigid(sc, "rate", mc.gain, pc, None, "sweep")
-        sweep.append(
-            {
-                "coupling": float(c),
-                "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
-                "P_x_matched": mc.gain,
-                "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1]),
-            }
-        )
+    sweep = _coupling_sweep(params)
     metrics = {
         "inertia": I.tolist(),
         "inertia_eigenvalues": ev.tolist(),
@@ -710,68 +806,244 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
         "t_eqv_omega_below_rate": 6.0,
         "equal_max_effort_at_t0": True,
     }
-    checks = [
-        _exact_check(exact, params["dt"], RIGID_EXP_TOL),
-        claim(
+    return metrics, reference, {"eqv": eqv, "rate": rate, "rate_matched": rate_m}, sweep
+
+
+def _coupling_sweep(params: dict[str, Any]) -> list[dict[str, Any]]:
+    """I_c = diag(I) + c (I - diag(I)) for the sweep's c, the rate gain matched: how the ratio hangs on coupling."""
+    I = np.asarray(params["inertia"], float)
+    Pe = float(params["P_eta"])
+    sweep = []
+    D = np.diag(np.diag(I))
+    for c in params["coupling_sweep"]:  # I_c = diag(I) + c (I - diag(I)): how the claim depends on coupling
+        Ic = D + float(c) * (I - D)
+        pc = {**params, "inertia": Ic.tolist()}
+        sc = rigid_body_system(pc)
+        e_c = run_rigid(sc, "eqv", Pe, pc, None, "sweep")
+        mc = match_gain(
+            lambda g: float(run_rigid(sc, "rate", g, pc, None, "match")["effort"].max()),
+            float(e_c["effort"].max()),
+            bracket=(0.5, 4.0),
+        )
+        r_c = run_rigid(sc, "rate", mc.gain, pc, None, "sweep")
+        sweep.append(
+            {
+                "coupling": float(c),
+                "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
+                "P_x_matched": mc.gain,
+                "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1]),
+            }
+        )
+    return sweep
+
+
+#: Bracket of the rate gain for the batched matching of the search (RK4 at 0.1 s stays stable for the
+#: smallest principal moment 0.5: P_x dt / J_min <= 1.6 < 2.8).
+SEARCH_RATE_GAINS = (0.1, 8.0)
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _rigid_search(params: dict[str, Any], chosen: np.ndarray) -> dict[str, Any]:
+    """The constrained physical search for Table 3.5's lost inertia (:mod:`eqv.inertia`).
+
+    Run 0 is the chosen inertia (to hold the batched integration to the MuJoCo runs), runs 1..n are
+    ``search_samples`` physical inertias (positive principal moments in ``search_moments`` kg m^2 meeting the
+    triangle inequality, randomly turned: fully populated). Euler's equations (3.73), RK4 at the table's step,
+    both laws at the table's gains. The *features* the text states about the motion select the found set:
+    residual-T ratio > 100 at t_f and the |omega| crossing at about 6 s (within 30 %). On the found set (and
+    run 0) the equal-effort rule is applied too (:func:`eqv.tuning.match_gains`)."""
+    I = np.concatenate(
+        [
+            chosen[None],
+            physical_inertias(
+                int(params["search_samples"]), moments=tuple(params["search_moments"]), seed=int(params["search_seed"])
+            ),
+        ]
+    )
+    w0 = np.radians(np.asarray(params["omega0_deg"], float))
+    Pe, Px, late = float(params["P_eta"]), float(params["P_x"]), float(params["late_from"])
+    step = {"dt": float(params["dt"]), "t_final": float(params["t_final"])}
+    e = euler_feedback_runs(I, w0, kind="momentum", gain=Pe, **step)
+    r = euler_feedback_runs(I, w0, kind="rate", gain=Px, **step)
+    w_e, w_r = np.linalg.norm(e.omega, axis=2), np.linalg.norm(r.omega, axis=2)
+    ratio = r.T[:, -1] / e.T[:, -1]
+    cross = np.array([_nan(first_crossing(e.t, a, b)) for a, b in zip(w_e, w_r)])
+    found = (ratio > 100) & (np.abs(cross / 6.0 - 1) <= 0.3)
+    found[0] = False  # the chosen inertia is reported apart
+    idx = np.concatenate([[0], np.nonzero(found)[0]])
+    onset = np.array([onset_of_linear_decay(r.t, r.T[k], log_rate(r.t, r.T[k], late)) for k in idx])
+    gains, matched_ratio = _search_matching(I[idx], w0, e.effort[idx].max(axis=1), e.T[idx, -1], step)
+    return {
+        "inertia": I,
+        "eigenvalues": np.linalg.eigvalsh(I),
+        "omega_eqv": e.omega[0],
+        "omega_rate": r.omega[0],
+        "ratio": ratio,
+        "cross": cross,
+        "found": found,
+        "found_index": idx[1:],
+        "effort_t0_ratio": e.effort[idx, 0] / r.effort[idx, 0],
+        "onset": onset,
+        "P_x_matched": gains,
+        "matched_ratio": matched_ratio,
+    }
+
+
+def _search_matching(
+    I: np.ndarray, w0: np.ndarray, target: np.ndarray, T_eqv_final: np.ndarray, step: dict[str, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The equal-effort rule on the search's runs: P_x whose peak |u| is the momentum law's, and the residual-T
+    ratio then; NaN for a run whose target lies outside the efforts at :data:`SEARCH_RATE_GAINS`' ends."""
+
+    def peaks(sel: np.ndarray, g: Any) -> np.ndarray:
+        return euler_feedback_runs(I[sel], w0, kind="rate", gain=g, **step).effort.max(axis=1)
+
+    every = np.arange(len(I))
+    lo, hi = (peaks(every, g) for g in SEARCH_RATE_GAINS)
+    ok = np.nonzero((lo <= target) & (hi >= target))[0]
+    gains, ratio = np.full(len(I), math.nan), np.full(len(I), math.nan)
+    if ok.size:
+        gains[ok] = match_gains(lambda g: peaks(ok, g), target[ok], bracket=SEARCH_RATE_GAINS)
+        r_m = euler_feedback_runs(I[ok], w0, kind="rate", gain=gains[ok], **step)
+        ratio[ok] = r_m.T[:, -1] / T_eqv_final[ok]
+    return gains, ratio
+
+
+def _range(x: np.ndarray, f: str = ".3g") -> str:
+    x = x[np.isfinite(x)]
+    return "none" if x.size == 0 else f"{x.min():{f}} .. {x.max():{f}}"
+
+
+def _searched_claim(
+    name: str, chosen: tuple[bool | None, str], over: np.ndarray, detail: str, *, ref: str, why: str
+) -> Check:
+    """A claim that hangs on Table 3.5's lost inertia: its outcome for the chosen inertia and over the inertias
+    of the search (``over``: one outcome each). Reproduced (not reproduced) only if every one of them and the
+    chosen inertia agree; otherwise not evaluable, with the range of outcomes in the detail."""
+    outcomes = {bool(chosen[0]) if chosen[0] is not None else None, *(bool(o) for o in over)}
+    holds = outcomes.pop() if len(outcomes) == 1 and over.size else None
+    text = f"chosen inertia: {chosen[1]}; {detail}: {int(np.sum(over))} of {over.size} meet it"
+    return claim(name, holds, text, ref=ref, expected="not evaluable", why=why, evidence=T35_EVIDENCE)
+
+
+T35_EVIDENCE = "sweeps/table35-readings.json, docs/table-3.5-readings.md"
+_WHY_INERTIA = (
+    "Table 3.5's inertia is lost in the OCR; [[7,3,1],[3,4,-2],[1,-2,7]] is our choice, and over physical "
+    "inertias (principal moments in the searched range, triangle inequality) the outcome goes both ways"
+)
+
+
+def _rigid_claims(m: dict[str, Any], s: dict[str, Any], params: dict[str, Any]) -> list[Check]:
+    """The claims of 3.6.3.2 that hang on the lost inertia, each for the chosen inertia and over the search."""
+    n, fi = len(s["ratio"]) - 1, s["found_index"]
+    lo, hi = params["search_moments"]
+    space = f"{n} physical inertias (principal moments {lo:g}-{hi:g} kg m^2)"
+    found = f"the {len(fi)} of them with both stated features (T ratio > 100, |omega| crossing 4.2-7.8 s)"
+    on, mr, er = s["onset"], s["matched_ratio"], s["effort_t0_ratio"]
+    ref11 = "3.6.3.2, Fig 3.11"
+    rows = (
+        (
             "residual T of rate feedback > 100x momentum feedback's (table gains)",
-            metrics["residual_T_ratio_rate_over_eqv"] > 100,
-            f"ratio {metrics['residual_T_ratio_rate_over_eqv']:.4g}",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why="Table 3.5's inertia is lost in the OCR; with the chosen physical [[7,3,1],[3,4,-2],[1,-2,7]] the rate "
-            "law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) "
-            "times a transient (17.5): > 100 needs lambda_max > ~11; no reading of the surviving digits is physical",
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
+            (s["ratio"][0] > 100, f"ratio {s['ratio'][0]:.4g}"),
+            s["ratio"][1:] > 100,
+            f"{space}, ratio {_range(s['ratio'][1:])}",
         ),
-        claim(
+        (
+            "|omega| under the momentum law is smaller only after about 6 s",
+            (_about(_none(s["cross"][0]), 6.0), f"crossing at t = {fmt(_none(s['cross'][0]))} s"),
+            np.abs(s["cross"][1:] / 6.0 - 1) <= 0.3,
+            f"{space}, crossing {_range(s['cross'][1:])} s",
+        ),
+        (
+            "equal maximum effort at t0 with the table's gains (within 1%)",
+            (abs(er[0] - 1) < 0.01, f"|u_eqv(t0)| / |u_rate(t0)| = {er[0]:.4f}"),
+            np.abs(er[1:] - 1) < 0.01,
+            f"{found}, ratio {_range(er[1:])}",
+        ),
+        (
+            "the rate law's T becomes exponential only after about 2 s",
+            (_about(float(on[0]), 2.0), f"log-linear from t = {on[0]:.3g} s"),
+            np.abs(on[1:] / 2.0 - 1) <= 0.3,
+            f"{found}, onset {_range(on[1:])} s",
+        ),
+        (
             "residual T ratio > 100 with the rate gain matched by the equal-effort rule",
-            metrics["residual_T_ratio_matched_rate_over_eqv"] > 100,
-            f"P_x matched = {m_x.gain:.4f}: ratio {metrics['residual_T_ratio_matched_rate_over_eqv']:.4g}",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why="Table 3.5's inertia is lost in the OCR; with the chosen physical [[7,3,1],[3,4,-2],[1,-2,7]] the rate "
-            "law's final decay rate is 2 P_x / lambda_max = 0.450, so the ratio at 15 s is ~exp(15 (0.66 - 0.45)) "
-            "times a transient (17.5): > 100 needs lambda_max > ~11; no reading of the surviving digits is physical",
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
+            (
+                mr[0] > 100,
+                f"P_x matched {m['match_P_x_for_eqv_peak']['gain']:.4f}: ratio {m['residual_T_ratio_matched_rate_over_eqv']:.4g}",
+            ),
+            mr[1:][np.isfinite(mr[1:])] > 100,
+            f"{found} and matched in P_x {SEARCH_RATE_GAINS} ({int(np.isfinite(mr[1:]).sum())}), "
+            f"P_x matched {_range(s['P_x_matched'][1:])}, ratio {_range(mr[1:])}",
         ),
+    )
+    ref = {0: ref11, 1: ref11, 2: "3.6.3.2, Table 3.5", 3: ref11, 4: ref11}
+    return [_searched_claim(nm, ch, ov, d, ref=ref[i], why=_WHY_INERTIA) for i, (nm, ch, ov, d) in enumerate(rows)]
+
+
+def _none(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+def _rigid_verifications(m: dict[str, Any], s: dict[str, Any], params: dict[str, Any]) -> list[Check]:
+    """The checks of our code in the rigid-body study: (3.98), MuJoCo against scipy and against the search's
+    batched integration, the endgame rate, the batched matching against the MuJoCo one."""
+    endgame, measured = m["rate_endgame_T_rate_predicted_2Px_over_lam_max"], m["rate_endgame_T_rate_measured"]
+    g_mj, g_batch = m["match_P_x_for_eqv_peak"]["gain"], float(s["P_x_matched"][0])
+    Pe = float(params["P_eta"])
+    return [
+        _exact_check(m["eqv_exponential"], params["dt"], RIGID_EXP_TOL),
         Check(
             "rate law's endgame T decay rate is 2 P_x / lam_max(I) (linearised Euler equations, within 1%)",
-            bool(abs(endgame_measured / endgame - 1) < 0.01),
-            f"measured {endgame_measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
+            bool(abs(measured / endgame - 1) < 0.01),
+            f"measured {measured:.5f} 1/s vs {endgame:.5f}; momentum feedback: 2 P_eta = {2 * Pe}. "
             f"The residual ratio at t_f is about exp(t_f (2 P_eta - 2 P_x / lam_max)) times the transient",
-        ),
-        claim(
-            "equal maximum effort at t0 with the table's gains (within 1%)",
-            abs(metrics["effort_t0_eqv"] / metrics["effort_t0_rate"] - 1) < 0.01,
-            f"{metrics['effort_t0_eqv']:.4f} vs {metrics['effort_t0_rate']:.4f} N m (the inertia is our choice)",
-            ref="3.6.3.2, Table 3.5",
         ),
         Check(
             "MuJoCo's rate-feedback run matches Euler's equations (3.73) (scipy) to RK4 accuracy",
-            mj_vs_euler < 1e-4,
-            f"max relative omega difference {mj_vs_euler:.2e} (RK4 dt = {params['dt']} s; limit 1e-4)",
+            m["rate_mujoco_vs_euler_scipy_max_rel"] < 1e-4,
+            f"max relative omega difference {m['rate_mujoco_vs_euler_scipy_max_rel']:.2e} (RK4 dt = {params['dt']} s; "
+            "limit 1e-4)",
+        ),
+        Check(
+            "the search's batched Euler RK4 (eqv.inertia) is MuJoCo's run for the chosen inertia (omega to 1e-12 rad/s)",
+            max(m["search_vs_mujoco_omega_max_abs"].values()) < 1e-12,
+            ", ".join(f"{k}: {v:.1e}" for k, v in m["search_vs_mujoco_omega_max_abs"].items()),
+        ),
+        Check(
+            "the search's batched matching (eqv.tuning.match_gains) gives MuJoCo's matched P_x (to 1e-8 relative)",
+            abs(g_batch / g_mj - 1) < 1e-8,
+            f"match_gains {g_batch:.12f}, match_gain on MuJoCo {g_mj:.12f}",
         ),
     ]
-    rows = [
-        Row("momentum fitted T decay rate (1/s)", exact["fitted_rate"], 2 * Pe, "(3.108)"),
-        Row("momentum max |ln T - (ln T0 - 2Pt)|", exact["max_ln_deviation"], 0.0, "RK4 dt = 0.1 error"),
-        Row("residual T ratio rate/momentum", metrics["residual_T_ratio_rate_over_eqv"], "> 100", "table gains"),
+
+
+def _rigid_rows(m: dict[str, Any], s: dict[str, Any], sweep: list[dict[str, Any]], params: dict[str, Any]) -> list[Row]:
+    Pe, I = float(params["P_eta"]), np.asarray(params["inertia"], float)
+    fi = s["found_index"]
+    ev_found = s["eigenvalues"][fi]
+    return [
+        Row("momentum fitted T decay rate (1/s)", m["eqv_exponential"]["fitted_rate"], 2 * Pe, "(3.108)"),
+        Row("momentum max |ln T - (ln T0 - 2Pt)|", m["eqv_exponential"]["max_ln_deviation"], 0.0, "RK4 dt = 0.1"),
+        Row("residual T ratio rate/momentum", m["residual_T_ratio_rate_over_eqv"], "> 100", "chosen inertia"),
         Row(
             "residual T ratio, P_x matched",
-            metrics["residual_T_ratio_matched_rate_over_eqv"],
+            m["residual_T_ratio_matched_rate_over_eqv"],
             "> 100",
-            f"P_x = {m_x.gain:.4f}",
+            f"P_x = {m['match_P_x_for_eqv_peak']['gain']:.4f}",
         ),
-        Row("P_x matched to momentum peak", m_x.gain, Px, "inertia is our choice"),
-        Row("rate-law T linear (log) after (s)", onset, 2.0, ""),
-        Row("|omega| momentum < rate after (s)", w_cross, 6.0, ""),
+        Row("rate-law T linear (log) after (s)", m["rate_T_linear_onset_s"], 2.0, "chosen inertia"),
+        Row("|omega| momentum < rate after (s)", m["t_eqv_omega_below_rate"], 6.0, "chosen inertia"),
         Row(
             "max |u| momentum / rate (N m)",
-            f"{metrics['max_effort_eqv']:.4f} / {metrics['max_effort_rate']:.4f}",
+            f"{m['max_effort_eqv']:.4f} / {m['max_effort_rate']:.4f}",
             "equal",
             "",
         ),
-        Row("rate-law endgame T rate (1/s)", endgame_measured, None, f"2 P_x / lam_max = {endgame:.4f}"),
+        Row("rate-law endgame T rate (1/s)", m["rate_endgame_T_rate_measured"], None, "2 P_x / lam_max"),
         *[
             Row(
                 f"residual T ratio, coupling x{d['coupling']:g}",
@@ -781,35 +1053,51 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             )
             for d in sweep
         ],
-        Row("inertia (kg m^2)", I.tolist(), "lost", f"eigenvalues {np.round(ev, 3).tolist()}"),
+        Row("inertia (kg m^2)", I.tolist(), "lost", f"eigenvalues {np.round(m['inertia_eigenvalues'], 3).tolist()}"),
+        Row("physical inertias searched", len(s["ratio"]) - 1, None, f"moments {params['search_moments']} kg m^2"),
+        Row("... with T ratio > 100", int(np.sum(s["ratio"][1:] > 100)), None, f"ratio {_range(s['ratio'][1:])}"),
+        Row("... with both stated features", len(fi), "exists", "T ratio > 100, |omega| crossing 4.2-7.8 s"),
+        Row("their principal moments, smallest", _range(ev_found[:, 0]), None, "kg m^2"),
+        Row("their principal moments, largest", _range(ev_found[:, 2]), None, "kg m^2"),
+        Row("their |u_eqv(t0)| / |u_rate(t0)|", _range(s["effort_t0_ratio"][1:]), 1.0, "table gains"),
+        Row("their rate-law T log-linear after (s)", _range(s["onset"][1:]), 2.0, ""),
+        Row("their residual T ratio, P_x matched", _range(s["matched_ratio"][1:]), "> 100", ""),
     ]
-    traj = _trajectory({"eqv": eqv, "rate": rate})
-    traj.update({"rate_matched_T": rate_m["T"], "rate_matched_effort": rate_m["effort"]})
-    why_inertia = (
-        "Table 3.5's inertia is lost in the OCR (docs/reference.md); these times depend on it, and the "
-        "chosen [[7,3,1],[3,4,-2],[1,-2,7]] was fixed before running"
-    )
-    checks += [
-        claim(
-            "the rate law's T becomes exponential only after about 2 s",
-            None if onset is None else abs(onset / 2.0 - 1) <= 0.3,
-            f"log-linear from t = {fmt(onset)} s ('about' read as within 30 %)",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why=why_inertia,
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
-        ),
-        claim(
-            "|omega| under the momentum law is smaller only after about 6 s",
-            None if w_cross is None else abs(w_cross / 6.0 - 1) <= 0.3,
-            f"momentum |omega| < rate |omega| from t = {fmt(w_cross)} s ('about' read as within 30 %)",
-            ref="3.6.3.2, Fig 3.11",
-            expected="not reproduced",
-            why=why_inertia,
-            evidence="sweeps/table35-readings.json, docs/table-3.5-readings.md",
-        ),
-    ]
-    return StudyResult(_f(metrics), reference, checks, traj, rows)
+
+
+def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """Table 3.5 / Fig 3.11: momentum feedback (3.107) vs rate feedback (3.76) for the chosen inertia (MuJoCo),
+    and the claims that hang on the lost inertia over a constrained physical search (:func:`_rigid_search`)."""
+    metrics, reference, runs, sweep = _rigid_measure(params, ctx)
+    s = _rigid_search(params, np.asarray(params["inertia"], float))
+    metrics["search_vs_mujoco_omega_max_abs"] = {
+        "momentum": float(np.abs(s["omega_eqv"] - runs["eqv"]["omega"]).max()),
+        "rate": float(np.abs(s["omega_rate"] - runs["rate"]["omega"]).max()),
+    }
+    fi = s["found_index"]
+    metrics["search"] = {
+        "samples": len(s["ratio"]) - 1,
+        "moments_kg_m2": list(params["search_moments"]),
+        "with_T_ratio_over_100": int(np.sum(s["ratio"][1:] > 100)),
+        "with_omega_crossing_about_6_s": int(np.sum(np.abs(s["cross"][1:] / 6.0 - 1) <= 0.3)),
+        "found": [
+            {
+                "inertia": s["inertia"][k].tolist(),
+                "principal_moments": s["eigenvalues"][k].tolist(),
+                "residual_T_ratio": float(s["ratio"][k]),
+                "omega_crossing_s": float(s["cross"][k]),
+                "effort_t0_ratio_eqv_over_rate": float(s["effort_t0_ratio"][j + 1]),
+                "rate_T_linear_onset_s": float(s["onset"][j + 1]),
+                "P_x_matched": float(s["P_x_matched"][j + 1]),
+                "residual_T_ratio_matched": float(s["matched_ratio"][j + 1]),
+            }
+            for j, k in enumerate(fi)
+        ],
+    }
+    checks = _rigid_verifications(metrics, s, params) + _rigid_claims(metrics, s, params)
+    traj = _trajectory({"eqv": runs["eqv"], "rate": runs["rate"]})
+    traj.update({"rate_matched_T": runs["rate_matched"]["T"], "rate_matched_effort": runs["rate_matched"]["effort"]})
+    return StudyResult(_f(metrics), reference, checks, traj, _rigid_rows(metrics, s, sweep, params))
 
 
 # ----------------------------------------------------------------------------- registration
@@ -869,11 +1157,16 @@ FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="eqv-three-link-large",
-        cost=8.0,  # s on the 2-core development machine (scheduling only)
+        cost=12.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.3, Fig 3.9",
         summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
-        params={**_CHAIN, "thetadot0_deg": [93.0, -110.0, -73.0], "P_eta": 0.7},
+        params={
+            **_CHAIN,
+            "thetadot0_deg": [93.0, -110.0, -73.0],
+            "thetadot0_alt_deg": [93.0, 110.0, 73.0],
+            "P_eta": 0.7,
+        },
         run=run_large,
         figures=FIGURES_EQV_THREE_LINK_LARGE,
         requires=later_window("late_from"),
@@ -897,13 +1190,16 @@ register(
 register(
     Study(
         name="eqv-rigid-body",
-        quick={"t_final": 5.0, "late_from": 3.0},
+        quick={"t_final": 5.0, "late_from": 3.0, "search_samples": 200},
         ref="3.6.3.2, Table 3.5, Fig 3.11",
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
         params={
             "inertia": RIGID_BODY_INERTIA,
             **TABLE_3_5,
             "coupling_sweep": [0.0, 0.5, 1.0],
+            "search_samples": 2000,
+            "search_moments": [0.5, 20.0],
+            "search_seed": 0,
         },
         run=run_rigid_body,
         figures=FIGURES_EQV_RIGID_BODY,
