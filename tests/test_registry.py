@@ -81,10 +81,36 @@ def test_short_run_produces_what_the_study_declares(name):
 
 
 def test_every_parameter_has_units_and_meaning():
+    missing = sorted({f"{s.name}.{k}" for s in STUDIES.values() for k in s.params if not s.describe(k)})
+    assert not missing, f"parameters without units and meaning (param(...) or registry.PARAMETERS): {missing}"
+
+
+def test_a_parameter_dataclass_carries_its_units_meaning_and_dissertation_value():
+    from dataclasses import dataclass
+
+    from eqv.errors import InputError
+    from eqv.lab.studies.registry import Study, param
+
+    @dataclass(frozen=True)
+    class P:
+        gain: float = param(0.5, "1/s: damping gain", dissertation=0.7)
+        theta0_deg: list = param([10.0, 20.0], "deg: initial angles")
+        t_final: float = param(5.0, "")
+
+    s = Study("x", "ref", "summary", P(), lambda p, c: None)  # type: ignore[arg-type,return-value]
+    assert s.params == {"gain": 0.5, "theta0_deg": [10.0, 20.0], "t_final": 5.0}
+    assert s.describe("gain") == "1/s: damping gain (dissertation: 0.7)"
+    assert s.describe("theta0_deg") == "deg: initial angles"
+    assert s.describe("t_final") == describe_shared("t_final") != ""  # falls back to the shared glossary
+    assert P().theta0_deg is not P().theta0_deg  # a mutable default is copied per instance
+    with pytest.raises(InputError, match="params must be a dict or a dataclass"):
+        Study("y", "ref", "summary", [1, 2], lambda p, c: None)  # type: ignore[arg-type,return-value]
+
+
+def describe_shared(key):
     from eqv.lab.studies.registry import describe_param
 
-    missing = sorted({k for s in STUDIES.values() for k in s.params if not describe_param(k)})
-    assert not missing, f"parameters without an entry in registry.PARAMETERS: {missing}"
+    return describe_param(key)
 
 
 def test_table35_rows_file_is_the_enumeration():

@@ -23,7 +23,6 @@ from eqv.sim import STOP
 
 def _cmd_list(args: argparse.Namespace) -> int:
     from eqv.lab.studies import get, load_all
-    from eqv.lab.studies.registry import describe_param
 
     if args.study:
         s = get(args.study)
@@ -31,7 +30,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
         print("parameters (what --set, --grid and --random accept):")
         width = max(len(k) for k in s.params)
         for k, v in s.params.items():
-            print(f"  {k.ljust(width)}  = {json.dumps(v)}  {describe_param(k)}")
+            print(f"  {k.ljust(width)}  = {json.dumps(v)}  {s.describe(k)}")
         if s.run_batch is not None:
             print(
                 f"\nsweeps run this study's runs in batches: runs that differ only in {', '.join(s.batch_over)} "

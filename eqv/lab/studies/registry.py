@@ -7,6 +7,8 @@ writes ``results.json`` and ``trajectory.npz`` and prints the side-by-side table
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -206,8 +208,10 @@ class Study:
         Dissertation reference, e.g. ``"2.3.4.1, Table 2.1, Fig 2.5, Table 2.2"``.
     summary : str
         One line for ``eqv list``.
-    params : dict
-        Default parameters (the dissertation's); ``--set KEY=VALUE`` overrides them.
+    params : dict or a dataclass instance
+        Default parameters (the dissertation's); ``--set KEY=VALUE`` overrides them. A (frozen)
+        dataclass instance whose fields are :func:`param` carries each parameter's units, meaning and
+        the dissertation's value with it (``eqv list NAME`` shows them); it is stored as its dict.
     run : callable
         ``run(params, ctx) -> StudyResult``.
     figures : tuple of viz.figures.FigureSpec
@@ -233,6 +237,9 @@ class Study:
     param_kinds : dict of str -> str
         Kinds of parameters other than the schema's (:mod:`eqv.lab.schema`), e.g. ``{"inertia":
         "matrix3"}``: any finite 3x3 matrix, for a study that classifies readings of an inertia itself.
+    param_docs : dict of str -> str
+        Units and meaning of the study's own parameters (filled from a parameter dataclass's
+        :func:`param` fields); :meth:`describe` falls back to the shared glossary :data:`PARAMETERS`.
     """
 
     name: str
@@ -248,6 +255,24 @@ class Study:
     cost: float = 5.0
     param_kinds: dict[str, str] = field(default_factory=dict)
     on_demand: bool = False
+    param_docs: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        params: Any = self.params
+        if isinstance(params, type) and dataclasses.is_dataclass(params):
+            params = params()
+        if dataclasses.is_dataclass(params) and not isinstance(params, type):
+            docs = {f.name: _field_doc(f) for f in dataclasses.fields(params)}
+            object.__setattr__(self, "params", dataclasses.asdict(params))
+            object.__setattr__(self, "param_docs", {**{k: d for k, d in docs.items() if d}, **self.param_docs})
+        elif not isinstance(params, dict):
+            raise InputError(
+                f"study {self.name!r}: params must be a dict or a dataclass instance, got {type(params).__name__}"
+            )
+
+    def describe(self, key: str) -> str:
+        """Units and meaning of parameter ``key`` (the study's own, else the shared glossary; '' if none)."""
+        return self.param_docs.get(key) or PARAMETERS.get(key, "")
 
     def batch_key(self, params: dict[str, Any]) -> str:
         """Runs with equal keys can share one :attr:`run_batch` call (their other parameters agree)."""
@@ -346,8 +371,32 @@ PARAMETERS: dict[str, str] = {
 
 
 def describe_param(key: str) -> str:
-    """Units and meaning of a study parameter ('' when the glossary has none)."""
+    """Units and meaning of a parameter in the shared glossary ('' when it has none); a study's own
+    parameters are described by :meth:`Study.describe`."""
     return PARAMETERS.get(key, "")
+
+
+def param(default: Any, doc: str, *, dissertation: Any = None) -> Any:
+    """A field of a study's parameter dataclass: its default, ``doc`` (units, then meaning: ``"rad/s:
+    initial body rates"``) and the dissertation's value where the text gives one (shown by ``eqv list``).
+
+    Examples
+    --------
+    >>> @dataclass(frozen=True)
+    ... class Params:
+    ...     gain: float = param(0.5, "1/s: damping gain c of tau = -c M q-dot", dissertation=0.5)
+    """
+    meta = {"doc": doc, "dissertation": dissertation}
+    if isinstance(default, (list, dict)):  # a mutable default: each instance gets its own copy
+        return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _field_doc(f: dataclasses.Field[Any]) -> str:
+    doc = str(f.metadata.get("doc", ""))
+    if f.metadata.get("dissertation") is not None:
+        doc += f" (dissertation: {json.dumps(f.metadata['dissertation'], default=str)})"
+    return doc
 
 
 def require(condition: bool, message: str) -> None:
