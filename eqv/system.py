@@ -381,11 +381,25 @@ class System:
         """Spring and damper forces ``qfrc_passive`` (joint stiffness, tendon springs, damping)."""
         return self.set_state(q, v).qfrc_passive.copy()
 
-    def dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """M, bias, passive forces and MuJoCo's acceleration at (q, v) with extra generalised force tau."""
+    def dynamics(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        tau: np.ndarray | None = None,
+        *,
+        ctrl: np.ndarray | None = None,
+        act: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """M, bias, passive forces and MuJoCo's acceleration at (q, v) with extra generalised force tau
+        (``mj_forward``). ``ctrl`` / ``act`` set the actuators' controls and activations (kept on the
+        System's data for later queries); the default leaves them as they are."""
         q, v = self.check_state(q, v)
         tau = self.check_tau(tau)
         d = self.data
+        if ctrl is not None:
+            d.ctrl[:] = ctrl
+        if act is not None:
+            d.act[:] = act
         d.qpos[:] = q
         d.qvel[:] = v
         d.qfrc_applied[:] = 0.0 if tau is None else tau
@@ -609,7 +623,28 @@ class System:
         mujoco.mj_subtreeVel(m, d)
         return d.subtree_angmom[bid].copy()
 
+    def body_com_positions(self, q: np.ndarray) -> np.ndarray:
+        """World positions of the bodies' centres of mass (``xipos``, (nbody, 3)) at q (``mj_kinematics``)."""
+        q, _ = self.check_state(q)
+        d = self._scratch
+        d.qpos[:] = q
+        mujoco.mj_kinematics(self.model, d)
+        return d.xipos.copy()
+
     # ------------------------------------------------------------------ positions on the manifold
+    def integrate(self, q: np.ndarray, v: np.ndarray, h: float = 1.0) -> np.ndarray:
+        """The position reached from q moving at qvel ``v`` for time ``h`` (``mj_integratePos``, on a copy)."""
+        out = np.array(q, dtype=float)
+        mujoco.mj_integratePos(self.model, out, np.asarray(v, dtype=float), float(h))
+        return out
+
+    def difference(self, q_to: np.ndarray, q_from: np.ndarray) -> np.ndarray:
+        """The qvel that takes ``q_from`` to ``q_to`` in unit time (``mj_differentiatePos``): q_to - q_from
+        for hinges and slides, the rotation vector of the relative rotation for ball and free joints."""
+        out = np.zeros(self.nv)
+        mujoco.mj_differentiatePos(self.model, out, 1.0, np.asarray(q_from, dtype=float), np.asarray(q_to, dtype=float))
+        return out
+
     def normalize(self, q: np.ndarray) -> np.ndarray:
         """q with its ball/free quaternions normalised (on a copy)."""
         q = np.array(q, dtype=float)

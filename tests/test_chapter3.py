@@ -47,14 +47,14 @@ def test_chain_xy_points_are_the_point_masses():
 
     s = System("two_link")
     q = np.array([[0.3, 0.9], [-1.0, 2.0]])
-    xy = chain_xy(s.model, q)
+    xy = chain_xy(s, q)
     for k in range(2):
         th = s.to_theta(q[k])
         elbow = 0.5 * np.array([math.cos(th[0]), math.sin(th[0])])
         assert np.allclose(xy[k, 0], 0) and np.allclose(xy[k, 1], elbow, atol=1e-15)
         assert np.allclose(xy[k, 2], s.site_position("hand", q[k])[:2], atol=1e-15)
     f = System("forked_chain")
-    xy = chain_xy(f.model, np.array([[0.2, 0.1, 0.4, 2.0]]), FORKED_PATH)
+    xy = chain_xy(f, np.array([[0.2, 0.1, 0.4, 2.0]]), FORKED_PATH)
     assert xy.shape == (1, 4, 2) and np.allclose(xy[0, 1], 0)
     assert np.allclose(xy[0, 3], f.site_position("hand", np.array([0.2, 0.1, 0.4, 2.0]))[:2], atol=1e-15)
     assert np.isclose(np.linalg.norm(xy[0, 0]), 1.5)  # the third link's tip, l3 = 1.5

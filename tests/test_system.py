@@ -120,3 +120,46 @@ def test_kernel_context_follows_a_copied_system():
     eta = ef.eqv_velocity(F, s.to_x(v))
     a, b = dy.eqv_rates(s, q, eta, F), dy.eqv_rates(c, q, eta, F)
     assert np.array_equal(a.eta_dot, b.eta_dot) and np.array_equal(a.Mdot, b.Mdot)
+
+
+def test_integrate_and_difference_are_inverse_and_match_the_joint_kinematics():
+    """System.integrate / difference (mj_integratePos / mj_differentiatePos): hinges add v h; a free joint
+    moves its quaternion by exp(omega h / 2) in the body frame (scipy); difference undoes integrate."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    chain = System("three_link")
+    q, v = rng.normal(size=3), rng.normal(size=3)
+    np.testing.assert_allclose(chain.integrate(q, v, 0.3), q + 0.3 * v, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(chain.difference(q + 0.3 * v, q), 0.3 * v, rtol=0, atol=1e-15)
+    body = System("rigid_body")
+    q = body.model.qpos0.copy()
+    q[3:7] = Rotation.random(random_state=4).as_quat(scalar_first=True)
+    v = rng.normal(size=6)
+    q1 = body.integrate(q, v, 0.2)
+    R0 = Rotation.from_quat(q[3:7], scalar_first=True)
+    R1 = R0 * Rotation.from_rotvec(0.2 * v[3:6])  # body-frame angular velocity
+    assert (
+        min(
+            np.abs(q1[3:7] - R1.as_quat(scalar_first=True)).max(), np.abs(q1[3:7] + R1.as_quat(scalar_first=True)).max()
+        )
+        < 1e-12
+    )
+    np.testing.assert_allclose(q1[:3], q[:3] + 0.2 * v[:3], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(body.difference(q1, q), 0.2 * v, rtol=0, atol=1e-12)
+    q_before = q.copy()
+    body.integrate(q, v, 1.0)
+    assert np.array_equal(q, q_before)
+
+
+def test_body_com_positions_are_mujocos_xipos():
+    import mujoco
+
+    rng = np.random.default_rng(5)
+    for name in ("two_link", "forked_chain"):
+        s = System(name)
+        q = rng.normal(size=s.nq)
+        d = mujoco.MjData(s.model)
+        d.qpos[:] = q
+        mujoco.mj_forward(s.model, d)
+        assert np.array_equal(s.body_com_positions(q), d.xipos)

@@ -111,14 +111,10 @@ def non_working_floor(M: np.ndarray, v: np.ndarray, eta: np.ndarray, F: ef.Eigen
 def stiffness_rate(system: System, q: np.ndarray, v: np.ndarray) -> float:
     """Largest |eigenvalue| of MuJoCo's linearised dynamics d(q, v)/dt at (q, v) (central differences of
     ``qacc``, ``mj_forward``), 1/s: the rate an explicit RK4 step must resolve."""
-    m = system.model
-    d = mujoco.MjData(m)
-    nv = m.nv
+    nv = system.nv
 
     def acc(qq: np.ndarray, vv: np.ndarray) -> np.ndarray:
-        d.qpos[:], d.qvel[:] = qq, vv
-        mujoco.mj_forward(m, d)
-        return d.qacc.copy()
+        return system.dynamics(qq, vv)["qacc"]
 
     A = np.zeros((2 * nv, 2 * nv))
     A[:nv, nv:] = np.eye(nv)
@@ -126,9 +122,7 @@ def stiffness_rate(system: System, q: np.ndarray, v: np.ndarray) -> float:
     for k in range(nv):
         e = np.zeros(nv)
         e[k] = step
-        qp, qm = q.copy(), q.copy()
-        mujoco.mj_integratePos(m, qp, e, 1.0)
-        mujoco.mj_integratePos(m, qm, -e, 1.0)
+        qp, qm = system.integrate(q, e), system.integrate(q, -e)
         A[nv:, k] = (acc(qp, v) - acc(qm, v)) / (2 * step)
         A[nv:, nv + k] = (acc(q, v + e) - acc(q, v - e)) / (2 * step)
     ev = np.linalg.eigvals(A)
@@ -194,7 +188,6 @@ def check_model(
     rng = np.random.default_rng(seed)
     mech = System(model)
     m = mech.model
-    dref = mujoco.MjData(m)
     worst = {k: 0.0 for k in TOLERANCES}
     from tqdm import tqdm
 
@@ -203,18 +196,11 @@ def check_model(
         tau = rng.normal(size=m.nv)
         ctrl = rng.uniform(-1, 1, m.nu)
         act = rng.uniform(0, 1, m.na)
-        for d in (dref, mech.data):
-            d.ctrl[:] = ctrl
-            d.act[:] = act
-        dref.qpos[:], dref.qvel[:], dref.qfrc_applied[:] = q, v, tau
-        mujoco.mj_forward(m, dref)
-        mujoco.mj_energyVel(m, dref)
-        qacc, T_mj = dref.qacc.copy(), float(dref.energy[1])
-        M = np.empty((m.nv, m.nv))
-        mujoco.mj_fullM(m, dref, M)
+        ref = mech.dynamics(q, v, tau, ctrl=ctrl, act=act)  # MuJoCo's mj_forward: the reference
+        qacc, M, T_mj = ref["qacc"], ref["M"], mech.kinetic_energy(q, v)
         F = ef.eigenfactors(M)
         eta = ef.eqv_velocity(F, v)
-        r = dy.eqv_rates(mech, q, eta, F, tau + dref.qfrc_constraint)
+        r = dy.eqv_rates(mech, q, eta, F, tau + ref["constraint"])
         wdot = r.acceleration(F, eta)
         worst["acceleration"] = max(
             worst["acceleration"], float(np.abs(wdot - qacc).max() / max(np.abs(qacc).max(), 1e-300))
@@ -229,8 +215,7 @@ def check_model(
             worst["non_working"] = max(worst["non_working"], float(abs(eta @ H) / nH))
         worst["energy"] = max(worst["energy"], abs(0.5 * float(eta @ eta) - T_mj) / max(T_mj, 1e-300))
         # warm start from the factors of a nearby configuration
-        q2 = q.copy()
-        mujoco.mj_integratePos(m, q2, rng.normal(size=m.nv), 1e-3)
+        q2 = mech.integrate(q, rng.normal(size=m.nv), 1e-3)
         G = ef.eigenfactors(mech.mass(q2), F, max_rotation=None)
         M2 = mech.mass(q2)
         for X, MM in ((F, M), (G, M2)):
@@ -273,10 +258,9 @@ def trajectory_comparison(model: mujoco.MjModel, rng: np.random.Generator, t_fin
         pert = simulate(system, None, q0=q0, v0=v0 + dv, dt=h, t_final=T, record_every=every)
     except SimulationError as exc:  # MuJoCo's own run diverged: nothing to compare against; the rest stands
         return _no_reference(exc, h, T, rate)
-    dq = np.zeros(mc.nv)
     growth = []
     for qa, qb, va, vb in zip(pert["q"], ref["q"], pert["v"], ref["v"]):
-        mujoco.mj_differentiatePos(mc, dq, 1.0, qb, qa)
+        dq = system.difference(qa, qb)
         growth.append(max(float(np.abs(dq).max()), float(np.abs(va - vb).max())) / 1e-9)
     beyond = [i for i, g in enumerate(growth) if g > SENSITIVITY_LIMIT]
     if beyond:
@@ -303,7 +287,7 @@ def trajectory_comparison(model: mujoco.MjModel, rng: np.random.Generator, t_fin
         _, qs, vs = _records(sol, eq)
         vscale = max(1.0, float(np.abs(mj["v"]).max()))
         for qa, qb, va, vb in zip(qs, mj["q"], vs, mj["v"]):
-            mujoco.mj_differentiatePos(mc, dq, 1.0, qb, qa)
+            dq = system.difference(qa, qb)
             worst = max(worst, float(np.abs(dq).max()), float(np.abs(va - vb).max()) / vscale)
         diffs.append(worst)
         if hh == h:

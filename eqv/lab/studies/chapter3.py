@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from eqv import constraints as cs
@@ -29,16 +28,16 @@ from viz.figures import FigureSpec, Panel
 FORKED_PATH = ("link3", "", "stretch", "link2")
 
 
-def chain_xy(model: mujoco.MjModel, q_hist: np.ndarray, path: tuple[str, ...] | None = None) -> np.ndarray:
+def chain_xy(system: System, q_hist: np.ndarray, path: tuple[str, ...] | None = None) -> np.ndarray:
     """Planar (x, y) points of a chain at each recorded q, shape (N, points, 2), for Figs 3.3/3.6."""
-    d = mujoco.MjData(model)
+    model = system.model
     names = path or ("",) + tuple(model.body(i).name for i in range(1, model.nbody))
+    ids = [None if name == "" else model.body(name).id for name in names]
     out = np.zeros((len(q_hist), len(names), 2))
     for k, q in enumerate(q_hist):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(model, d)
-        for j, name in enumerate(names):
-            out[k, j] = 0.0 if name == "" else d.body(name).xipos[:2]
+        com = system.body_com_positions(q)
+        for j, b in enumerate(ids):
+            out[k, j] = 0.0 if b is None else com[b, :2]
     return out
 
 
@@ -387,7 +386,7 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
         "eta_dot": sig["eta_dot"],
         "lam": lam,
         "omega": sig["omega"],
-        "chain_xy": chain_xy(eq.system.model, sig["q"]),
+        "chain_xy": chain_xy(eq.system, sig["q"]),
         **{f"energy_error_{k}": v for k, v in hist.items()},
     }
     checks.append(
@@ -660,7 +659,7 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
         "lam": lam,
         "omega": om,
         "E": sig["E"],
-        "chain_xy": chain_xy(eq.system.model, sig["q"], FORKED_PATH),
+        "chain_xy": chain_xy(eq.system, sig["q"], FORKED_PATH),
         "constraint_error_eqv": dy_eqv,
         "constraint_error_dae": dy_dae,
         "energy_error_dae": E2 - E2[0],
