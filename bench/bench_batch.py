@@ -13,7 +13,8 @@ Cases: the rigid body with the MRP regulator (2.71) and shadow-set switch locati
 saturated law (2.88) (kinks located too), from Table 2.1's tumble with dispersed initial states, and
 (2.71) written as a user's plain numpy law ``law(t, s)`` (no compiled face: the numpy path); the
 spring-free three-link with EQV feedback (3.87), factors warm-started per run; the spacecraft with
-VSCMG velocity steering (4.69) and the gimbal-rate servo (Table 4.1, dispersed rates).
+VSCMG velocity steering (4.69), acceleration steering (4.83) or the classical CMG SRSL (4.92)-(4.95) and
+the gimbal-rate servo (Table 4.1, dispersed rates).
 
 ``--json`` prints ``{"cases": [{"case", "B", "path", "threads", "ratio", "us_per_env_step", "bare_us"}, ...]}``.
 """
@@ -34,7 +35,15 @@ from eqv import attitude as att
 from eqv.laws import ChainLaw, RigidBodyLoop
 from eqv.sim import simulate, simulate_batch
 from eqv.system import System
-from eqv.vscmg.closed_loop import VelocitySteeringLoop, make_plant, start_state, velocity_law
+from eqv.vscmg.closed_loop import (
+    SteeringLoop,
+    VelocitySteeringLoop,
+    acceleration_law,
+    cmg_law,
+    make_plant,
+    start_state,
+    velocity_law,
+)
 
 SIZES = (1, 16, 256, 1024)
 ENV_STEPS = 300_000  # runs x steps of one measurement: 2000 steps (20 s of the tumble) up to B = 150
@@ -104,25 +113,43 @@ def _three_link(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarr
     return tl, lambda: ChainLaw(tl, "eqv", 0.5), q, v, 0.005
 
 
-def _spacecraft(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]:
-    from eqv.lab.studies.chapter4 import NUMERICS, TABLE_4_1, pyramid_model_params  # parameters only
+def _spacecraft(kind: str) -> Case:
+    """The Table 4.1 spacecraft with dispersed initial rates under a steering law: ``velocity`` (4.69)
+    (:class:`VelocitySteeringLoop`), ``acceleration`` (4.83) or ``cmg`` (the CMG SRSL (4.92)-(4.95)),
+    the last two through :class:`SteeringLoop` (its compiled face where numba is present)."""
 
-    p = TABLE_4_1
-    plant = make_plant(pyramid_model_params(NUMERICS["pyramid"]))
-    gains = {k: p[k] for k in ("K", "P", "Ws0", "Wg", "mu")}
-    q0, v0 = start_state(
-        plant,
-        velocity_law(plant.params, **gains),
-        sigma0=p["sigma0"],
-        omega0=p["omega0"],
-        gamma0=np.radians(p["gamma0_deg"]),
-        Omega0=np.full(4, p["Omega0"]),
-    )
-    rng = np.random.default_rng(2)
-    v = np.tile(v0, (n, 1))
-    v[:, 3:6] += 0.005 * rng.standard_normal((n, 3))
-    law = lambda: VelocitySteeringLoop(plant, servo_gain=NUMERICS["servo_gain"], **gains)  # noqa: E731
-    return plant.system, law, np.tile(q0, (n, 1)), v, float(NUMERICS["dt"])
+    def case(n: int) -> tuple[System, Callable[[], Any], np.ndarray, np.ndarray, float]:
+        from eqv.lab.studies.chapter4 import CMG_BASELINE, NUMERICS, TABLE_4_1, pyramid_model_params
+
+        p = {**TABLE_4_1, **CMG_BASELINE, **NUMERICS}
+        plant = make_plant(pyramid_model_params(NUMERICS["pyramid"]))
+        gains = {k: p[k] for k in ("K", "P", "Ws0", "Wg", "mu")}
+        laws = {
+            "velocity": lambda: velocity_law(plant.params, **gains),
+            "acceleration": lambda: acceleration_law(plant.params, **gains, K_gd=p["K_gd"], h_bar=p["h_bar"]),
+            "cmg": lambda: cmg_law(
+                plant.params, K=p["K"], P=p["P"], alpha0=p["alpha0"], O0=p["O0"], dP0=p["dP0"], h_bar=p["h_bar"]
+            ),
+        }
+        q0, v0 = start_state(
+            plant,
+            laws[kind](),
+            sigma0=p["sigma0"],
+            omega0=p["omega0"],
+            gamma0=np.radians(p["gamma0_deg"]),
+            Omega0=np.full(4, p["Omega0"]),
+        )
+        rng = np.random.default_rng(2)
+        v = np.tile(v0, (n, 1))
+        v[:, 3:6] += 0.005 * rng.standard_normal((n, 3))
+        k_servo = NUMERICS["servo_gain"]
+        if kind == "velocity":
+            law = lambda: VelocitySteeringLoop(plant, servo_gain=k_servo, **gains)  # noqa: E731
+        else:
+            law = lambda: SteeringLoop(plant, laws[kind](), servo_gain=k_servo)  # noqa: E731
+        return plant.system, law, np.tile(q0, (n, 1)), v, float(NUMERICS["dt"])
+
+    return case
 
 
 CASES: dict[str, Case] = {
@@ -130,7 +157,9 @@ CASES: dict[str, Case] = {
     "rigid body, saturated law (2.88) + kinks": _rigid(True),
     "rigid body, a user's numpy law(t, s) (2.71) + shadow switch": _user_rigid,
     "three-link, EQV feedback (3.87), warm-started factors": _three_link,
-    "spacecraft, VSCMG velocity steering (4.69)": _spacecraft,
+    "spacecraft, VSCMG velocity steering (4.69)": _spacecraft("velocity"),
+    "spacecraft, VSCMG acceleration steering (4.83)": _spacecraft("acceleration"),
+    "spacecraft, CMG SRSL (4.92)-(4.95)": _spacecraft("cmg"),
 }
 
 
