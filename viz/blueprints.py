@@ -117,3 +117,20 @@ def study_blueprint(
 
 def _roman(i: int) -> str:
     return ("i", "ii", "iii", "iv", "v", "vi", "vii", "viii")[i - 1] if 1 <= i <= 8 else str(i)
+
+
+def compare_blueprint(
+    figures: Sequence[FigureSpec], signals: Mapping[str, Sequence[str]], t_end: float | None = None
+) -> rrb.Blueprint:
+    """The blueprint of a sweep's selected runs (label ``run-<id>`` -> signal names): one plot per panel
+    of the study's ``figures`` (or per signal), each overlaying that signal of every run, next to the
+    text ``/selection`` (why each run was chosen)."""
+    plots = plot_views(figures, signals, t_end)
+    text = rrb.TextDocumentView(origin="/selection", name="selected runs")
+    layout = rrb.Horizontal(rrb.Grid(*plots), text, column_shares=[4, 1]) if plots else text
+    return rrb.Blueprint(
+        layout,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
+    )

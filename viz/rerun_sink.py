@@ -519,13 +519,14 @@ def make_sink_factory(
     return factory, finish
 
 
-def view(path: str | os.PathLike[str], *, port: int = VIEWER_PORT) -> int:
+def view(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], *, port: int = VIEWER_PORT) -> int:
     """Open a saved recording in the native viewer (``eqv view PATH``) at its end state; returns an exit code.
 
     Parameters
     ----------
-    path : path
-        A ``.rrd`` file, or a run directory holding ``recording.rrd``.
+    path : path, or a sequence of paths
+        A ``.rrd`` file, or a run directory holding ``recording.rrd``; several are opened in one
+        viewer, the last one shown.
     port : int
         The viewer's port: a viewer already listening there shows the recording, else one is
         started there (detached: it outlives this process).
@@ -546,15 +547,16 @@ def view(path: str | os.PathLike[str], *, port: int = VIEWER_PORT) -> int:
     the control API (e.g. a relay without a viewer), a new viewer on a free port opens the file, from
     t = 0; if the viewer does not take the cursor, it still shows the file. Either way one line says so.
     """
-    p = Path(path)
-    if p.is_dir():
-        p = p / "recording.rrd"
-    if not p.is_file():
-        print(
-            f"eqv view: no recording at {p}: expected a .rrd file or a run directory holding recording.rrd",
-            file=sys.stderr,
-        )
-        return 2
+    paths = [Path(x) for x in ([path] if isinstance(path, (str, os.PathLike)) else path)]
+    paths = [x / "recording.rrd" if x.is_dir() else x for x in paths]
+    for p in paths:
+        if not p.is_file():
+            print(
+                f"eqv view: no recording at {p}: expected a .rrd file or a run directory holding recording.rrd",
+                file=sys.stderr,
+            )
+            return 2
+    p = paths[-1]
     if not has_display():
         print(
             f"eqv view: no display (DISPLAY/WAYLAND_DISPLAY unset); copy {p} to a machine with a display "
@@ -566,11 +568,12 @@ def view(path: str | os.PathLike[str], *, port: int = VIEWER_PORT) -> int:
     if exe is None:
         print("eqv view: Rerun viewer binary not found (install rerun-sdk)", file=sys.stderr)
         return 1
-    target = str(p.resolve())
+    targets = [str(x.resolve()) for x in paths]
     held = port_open(f"rerun+http://127.0.0.1:{port}/relay")  # then spawn() starts no viewer but uses it
     try:
         viewer = rr.Viewer.spawn(port=port, executable_path=exe, detach_process=True, hide_welcome_screen=True)
-        viewer.open(target)
+        for target in targets:
+            viewer.open(target)
     except (OSError, RuntimeError) as exc:
         if not held:  # the viewer started here does not answer: it did not come up (e.g. a bad DISPLAY)
             print(f"eqv view: the Rerun viewer did not start ({_first_line(exc)}); try `rerun {p}`", file=sys.stderr)
@@ -579,7 +582,7 @@ def view(path: str | os.PathLike[str], *, port: int = VIEWER_PORT) -> int:
             f"eqv view: no Rerun viewer answers on port {port} ({_first_line(exc)}); a new viewer plays {p} from t = 0",
             file=sys.stderr,
         )
-        subprocess.Popen([exe, "--new", target], start_new_session=True)
+        subprocess.Popen([exe, "--new", *targets], start_new_session=True)
         return 0
     try:
         viewer.set_time(TIMELINE, play_state="following")

@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -214,6 +215,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             seed=args.seed,
             rows=rows,
         )
+    view, live = _live_view(args, spec)
     with _stop_on_signals():
         table = sweep.run(
             spec,
@@ -223,15 +225,53 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             resume=args.resume,
             keep_trajectories=args.keep_trajectories,
             progress=not args.no_progress and sys.stderr.isatty(),
+            view=view,
         )
-    status = table.column("status").to_pylist() if table.num_rows else []
-    print(
-        f"{args.out}: {len(status)} runs ({status.count('ok')} ok, {status.count('failed')} failed, "
-        f"{status.count('error')} errors)"
-    )
+        status = table.column("status").to_pylist() if table.num_rows else []
+        print(
+            f"{args.out}: {len(status)} runs ({status.count('ok')} ok, {status.count('failed')} failed, "
+            f"{status.count('error')} errors)"
+        )
+        if live and not STOP.is_set() and args.serve:  # the relay and web viewer live in this process
+            print("rerun: the sweep is done; the web viewer stays up until Ctrl-C", flush=True)
+            while not STOP.is_set():
+                time.sleep(0.2)
+            live[0].shutdown()
+            return 0
     if STOP.is_set():
         return 128 + STOP.signum
     return 0
+
+
+def _live_view(args: argparse.Namespace, spec: Any) -> tuple[Any, list[Any]]:
+    """The ``view`` of :func:`eqv.lab.sweep.run` for ``--spawn``/``--connect``/``--serve``/``--record``
+    (None without), and a list that holds the view once made."""
+    mode = (
+        "spawn"
+        if args.spawn
+        else "connect"
+        if args.connect is not None
+        else "serve"
+        if args.serve
+        else "file"
+        if args.record
+        else None
+    )
+    if mode is None:
+        if args.view_metric:
+            raise InputError("--view-metric needs a live view: --spawn, --connect, --serve or --record")
+        return None, []
+    from eqv.lab.sweep_rerun import live_view
+
+    where = {"bind": args.bind, "grpc_port": args.grpc_port, "web_port": args.web_port} if mode == "serve" else {}
+    make = live_view(spec, args.out, mode, url=args.connect or None, metric=args.view_metric, **where)
+    live: list[Any] = []
+
+    def view() -> Any:
+        live.append(make())
+        return live[-1]
+
+    return view, live
 
 
 def _spec_path(spec: str) -> Path:
@@ -248,6 +288,23 @@ def _spec_path(spec: str) -> Path:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from eqv.lab.compare import compare
 
+    if args.recordings:
+        from eqv.lab.sweep_rerun import parse_run_ids, write_recordings
+
+        if args.metric and len(args.metric) > 1:
+            raise InputError("--recordings chooses runs by one --metric; give it once")
+        paths = write_recordings(
+            args.dir,
+            metric=(args.metric or [None])[0],
+            run_ids=parse_run_ids(args.runs or []),
+            better=args.better,
+        )
+        for p in paths:
+            print(p)
+        print(f"open them with: eqv view {args.dir}")
+        return 0
+    if args.runs:
+        raise InputError("--runs names the runs of --recordings")
     print(
         compare(
             args.dir, by=args.by or (), metrics=args.metric or (), figures=not args.no_figures, every_run=args.every_run
@@ -275,7 +332,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from viz.rerun_sink import view
 
-    return int(view(Path(args.path)) or 0)
+    p = Path(args.path)
+    if p.is_dir() and (p / "sweep.json").is_file():  # a sweep: its live view and its selected runs
+        from eqv.lab.sweep_rerun import recording_paths
+
+        paths = recording_paths(p)
+        if not paths:
+            raise InputError(
+                f"{str(p)!r} holds no recordings: write them with `eqv compare {p} --recordings` "
+                f"(or run the sweep with --record)"
+            )
+        return int(view(paths) or 0)
+    return int(view(p) or 0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -335,6 +403,21 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--resume", action="store_true", help="finish an interrupted sweep without redoing runs")
     sp.add_argument("--keep-trajectories", action="store_true", help="also keep every run's trajectory (Parquet)")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--spawn", action="store_true", help="live view: open the Rerun viewer (also writes DIR/sweep.rrd)")
+    g.add_argument(
+        "--connect",
+        nargs="?",
+        const="",
+        metavar="URL",
+        help="live view: stream to a running Rerun viewer (default rerun+http://127.0.0.1:9876/relay)",
+    )
+    g.add_argument("--serve", action="store_true", help="live view: serve a web viewer and print its address")
+    g.add_argument("--record", action="store_true", help="live view: write DIR/sweep.rrd only")
+    sp.add_argument("--view-metric", metavar="NAME", help="the live view's metric (scatter, distributions)")
+    sp.add_argument("--bind", default="0.0.0.0", metavar="IP", help="--serve: address to listen on (default 0.0.0.0)")
+    sp.add_argument("--web-port", type=int, default=9090, metavar="PORT", help="--serve: web viewer port (9090)")
+    sp.add_argument("--grpc-port", type=int, default=9876, metavar="PORT", help="--serve: Rerun relay port (9876)")
     sp.set_defaults(func=_cmd_sweep)
 
     sp = sub.add_parser("compare", help="write DIR/COMPARE.md (and figures) from a sweep")
@@ -343,6 +426,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--metric", action="append", metavar="NAME", help="only metrics starting with NAME (repeatable)")
     sp.add_argument("--every-run", action="store_true", help="also a table with one row per run")
     sp.add_argument("--no-figures", action="store_true", help="no PNG figures")
+    sp.add_argument(
+        "--recordings",
+        action="store_true",
+        help="write DIR/recordings/: best, median and worst run per law for --metric (or --runs), rerun if not kept",
+    )
+    sp.add_argument("--runs", action="append", metavar="IDS", help="--recordings: these run ids (3,7; repeatable)")
+    sp.add_argument(
+        "--better", choices=("lower", "higher"), default="lower", help="--recordings: which values of --metric are best"
+    )
     sp.set_defaults(func=_cmd_compare)
 
     sp = sub.add_parser("check", help="cross-check the EQV layer against MuJoCo on any MJCF model")
@@ -358,8 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("dir", metavar="DIR")
     sp.set_defaults(func=_cmd_report)
 
-    sp = sub.add_parser("view", help="open a saved Rerun recording, its time cursor at the end")
-    sp.add_argument("path", metavar="PATH")
+    sp = sub.add_parser("view", help="open a saved Rerun recording (or a sweep folder's), its time cursor at the end")
+    sp.add_argument("path", metavar="PATH", help="a .rrd file, a run directory, or a sweep folder")
     sp.set_defaults(func=_cmd_view)
     return p
 

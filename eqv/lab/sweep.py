@@ -431,13 +431,11 @@ def run_chunk(study_name: str, runs: list[dict[str, Any]], traj_dir: str | None 
     return [rows[i] for i in finished]
 
 
-def write_trajectory(root: Path, run_id: int, traj: dict[str, np.ndarray]) -> None:
-    """One run's trajectory as ``root/run_id=N/part.parquet`` (Hive-partitioned; wide, components flattened)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
+def flat_trajectory(traj: dict[str, Any]) -> dict[str, np.ndarray]:
+    """A trajectory dict as flat float columns: ``t``, each signal with ``len(t)`` rows as ``name`` (one
+    component) or ``name[j]`` (components of the row flattened, row-major)."""
     t = np.asarray(traj["t"], float)
-    cols: dict[str, Any] = {"t": t}
+    cols: dict[str, np.ndarray] = {"t": t}
     for k, v in traj.items():
         a = np.asarray(v)
         if k == "t" or a.dtype.kind not in "fiub" or a.ndim == 0 or a.shape[0] != t.shape[0]:
@@ -448,6 +446,15 @@ def write_trajectory(root: Path, run_id: int, traj: dict[str, np.ndarray]) -> No
         else:
             for j in range(flat.shape[1]):
                 cols[f"{k}[{j}]"] = flat[:, j]
+    return cols
+
+
+def write_trajectory(root: Path, run_id: int, traj: dict[str, np.ndarray]) -> None:
+    """One run's trajectory as ``root/run_id=N/part.parquet`` (Hive-partitioned; wide, components flattened)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = flat_trajectory(traj)
     d = root / f"run_id={run_id}"
     d.mkdir(parents=True, exist_ok=True)
     tmp = d / f".part.parquet.tmp-{os.getpid()}"
@@ -571,6 +578,7 @@ def run(
     keep_trajectories: bool = False,
     progress: bool = True,
     echo: Any = print,
+    view: Any = None,
 ) -> Any:
     """Run a sweep into ``out_dir`` and return its run table (a ``pyarrow.Table``, one row per run).
 
@@ -587,6 +595,10 @@ def run(
         tasks are retried and a lost worker's tasks rerun elsewhere.
     resume : bool
         Finish an interrupted sweep of the same spec: runs already in ``parts/`` are not redone.
+    view : callable, optional
+        ``view() -> v`` with ``v.add(rows)`` and ``v.close()``: a live view of the rows as they are
+        collected here (:mod:`eqv.lab.sweep_rerun`); made once the directory is this sweep's (locked,
+        manifest written), handed the rows of a resumed sweep's earlier runs first, closed at the end.
     """
     from eqv.lab.executor import Executor, check_workers
     from eqv.lab.studies import get
@@ -618,6 +630,9 @@ def run(
         if done:
             echo(f"resuming: {len(done)} of {len(runs)} runs already done")
         traj_dir = str(d / "trajectories") if keep_trajectories else None
+        live = view() if view is not None else None
+        if live is not None and done:
+            live.add(read_table_parts(parts).to_pylist())
         with Executor(workers=workers, scheduler=scheduler, on_signal="stop") as ex:
             size = spec.chunk or _chunk_size(len(todo), ex.workers, get(spec.study).run_batch is not None)
             chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
@@ -632,6 +647,8 @@ def run(
                 if not rows:  # a chunk interrupted before its first run finished
                     continue
                 _write_part(parts, rows)
+                if live is not None:
+                    live.add(rows)
                 n_ok += sum(r["status"] == "ok" for r in rows)
                 n_bad += sum(r["status"] != "ok" for r in rows)
                 if bar is not None:
@@ -639,6 +656,8 @@ def run(
                     bar.set_postfix(ok=n_ok, failed=n_bad)
             if bar is not None:
                 bar.close()
+        if live is not None:
+            live.close()
         table = read_table_parts(parts)
         if STOP.is_set():
             echo(
