@@ -16,7 +16,13 @@ ratio divides the core-seconds per environment-step (wall x cores for the sweep,
 process otherwise) by a bare single-thread RK4 ``mj_step`` of the three-link (CPU time, min of 5).
 
 ``--json`` prints ``{"rows": [{"path", "runs", "cores", "runs_per_s", "env_steps_per_s", "ratio"}, ...],
-"bare_us": ...}``.
+"bare_us": ..., "live_view": {...}}``.
+
+The live view (``eqv sweep --record``, :mod:`eqv.lab.sweep_rerun`): the same sweep of ``--view-runs``
+runs (default 200) with the view logging to a file sink and without, alternating, min of
+``--view-repeats`` (default 2) wall times each; ``live_view`` holds both, their ratio (target: at most
+1.10), the parent process's CPU seconds (where the view's logging runs) and the recording's size.
+``--view-only`` skips the throughput rows.
 """
 
 from __future__ import annotations
@@ -69,13 +75,53 @@ def row(path: str, runs: int, cores: int, seconds: float, bare: float) -> dict[s
     }
 
 
+def live_view_overhead(runs: int, repeats: int) -> dict[str, Any]:
+    """Wall and parent CPU seconds of one sweep with and without the live view (file sink), min of ``repeats``."""
+    from eqv.lab.sweep_rerun import live_view
+
+    spec = sweep.SweepSpec(study=STUDY, random={"thetadot0_deg": "uniform(-120, 120)"}, samples=runs, seed=1)
+    wall: dict[str, list[float]] = {"without": [], "with": []}
+    cpu: dict[str, list[float]] = {"without": [], "with": []}
+    size = 0
+    for _ in range(repeats):
+        for mode in ("without", "with"):
+            with tempfile.TemporaryDirectory() as tmp:
+                view = live_view(spec, tmp, "file", echo=lambda *a: None) if mode == "with" else None
+                t0, c0 = time.perf_counter(), time.process_time()
+                table = sweep.run(spec, tmp, progress=False, echo=lambda *a: None, view=view)
+                wall[mode].append(time.perf_counter() - t0)
+                cpu[mode].append(time.process_time() - c0)
+                if mode == "with":
+                    size = os.path.getsize(os.path.join(tmp, "sweep.rrd"))
+            ok = sum(s == "ok" for s in table.column("status").to_pylist())
+            if ok != runs:
+                raise SystemExit(f"bench_sweep: only {ok} of {runs} runs ok")
+    return {
+        "runs": runs,
+        "repeats": repeats,
+        "without_s": round(min(wall["without"]), 3),
+        "with_s": round(min(wall["with"]), 3),
+        "ratio": round(min(wall["with"]) / min(wall["without"]), 4),
+        "parent_cpu_without_s": round(min(cpu["without"]), 3),
+        "parent_cpu_with_s": round(min(cpu["with"]), 3),
+        "rrd_bytes": size,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=256, help="runs of the sweep (default 256)")
     ap.add_argument("--batch", type=int, default=64, help="runs of the in-process batch (default 64)")
     ap.add_argument("--single", type=int, default=4, help="single runs one after another (default 4)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("--view-runs", type=int, default=200, help="runs of the live-view comparison (default 200)")
+    ap.add_argument("--view-repeats", type=int, default=2, help="repeats of the live-view comparison (default 2)")
+    ap.add_argument("--view-only", action="store_true", help="only the live-view comparison")
     args = ap.parse_args()
+    if args.view_only:
+        live = live_view_overhead(args.view_runs, args.view_repeats)
+        print(json.dumps({"live_view": live}) if args.json else _live_text(live))
+        return
     study = get(STUDY)
     bare = bare_three_link()
     cores = os.cpu_count() or 1
@@ -100,9 +146,10 @@ def main() -> None:
     if ok != args.runs:
         raise SystemExit(f"bench_sweep: only {ok} of {args.runs} runs ok")
     rows.append(row("sweep", args.runs, cores, wall, bare))
+    live = live_view_overhead(args.view_runs, args.view_repeats)
 
     if args.json:
-        print(json.dumps({"rows": rows, "bare_us": round(bare * 1e6, 3)}))
+        print(json.dumps({"rows": rows, "bare_us": round(bare * 1e6, 3), "live_view": live}))
         return
     print(f"bare RK4 mj_step, three-link: {bare * 1e6:.2f} us; {env_steps_per_run()} env-steps per run")
     for r in rows:
@@ -113,6 +160,15 @@ def main() -> None:
     single = next(r for r in rows if r["path"] == "single")
     batch = next(r for r in rows if r["path"] == "batch")
     print(f"batched vs single runs, one core: {batch['runs_per_s'] / single['runs_per_s']:.1f}x the runs/s")
+    print(_live_text(live))
+
+
+def _live_text(live: dict[str, Any]) -> str:
+    return (
+        f"live view (file sink), {live['runs']} runs, min of {live['repeats']}: {live['with_s']:.2f} s vs "
+        f"{live['without_s']:.2f} s without, ratio {live['ratio']:.3f} (target <= 1.10); parent CPU "
+        f"{live['parent_cpu_with_s']:.2f} s vs {live['parent_cpu_without_s']:.2f} s; sweep.rrd {live['rrd_bytes'] / 1e6:.1f} MB"
+    )
 
 
 if __name__ == "__main__":

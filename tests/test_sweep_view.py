@@ -201,3 +201,34 @@ def test_a_table_column_of_vectors_and_scalars() -> None:
     assert vals is not None and vals.shape == (4, 2)
     assert np.array_equal(vals[0], [1.0, 2.0]) and np.isnan(vals[1]).all() and vals[2, 0] == 3.0
     assert sweep_view.column_values(rows, "c") is None
+
+
+def test_eqv_view_of_a_sweep_folder(swept: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    from eqv.lab.sweep_rerun import recording_paths
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "sweep.json").write_text((swept / "sweep.json").read_text())
+    assert main(["view", str(bare)]) == 2  # a sweep folder without recordings: what to run first
+    assert "eqv compare" in capsys.readouterr().err
+    assert recording_paths(swept)[0] == swept / "sweep.rrd"
+    assert main(["view", str(swept)]) == 1  # no display: one line, no viewer started
+    assert "no display" in capsys.readouterr().err
+    assert main(["compare", str(swept), "--view"]) == 2  # --view goes with --recordings
+
+
+def test_pick_the_worst_and_the_median_of_one_law(swept: Path) -> None:
+    rows = pq.read_table(swept / "runs.parquet").to_pylist()
+    col = "m.xdot.s_per_decade_final"
+    order = sorted(rows, key=lambda r: r[col])
+    chosen = select_runs(rows, metric="xdot.s_per_decade_final", picks=["worst", "median"])
+    assert [(r["run_id"], why.split(" ")[0]) for r, why in chosen] == [
+        (order[2]["run_id"], "median"),
+        (order[-1]["run_id"], "worst"),
+    ]
+    higher = select_runs(rows, metric="xdot.s_per_decade_final", picks=["worst"], better="higher")
+    assert [r["run_id"] for r, _ in higher] == [order[0]["run_id"]]
+    with pytest.raises(InputError, match="--pick"):
+        select_runs(rows, picks=["typical"])

@@ -456,7 +456,7 @@ def open_live_view(
         rec.set_sinks(rr.GrpcSink(url), *files)
     else:
         rec.set_sinks(rr.RelayServerSink(bind, grpc_port), *files)
-        relay = f"rerun+http://{_host(bind)}:{grpc_port}/proxy"
+        relay = f"rerun+http://{_host(bind)}:{grpc_port}/relay"  # as RecordingStream.serve_relay gives it
         rr.serve_web_viewer(bind_ip=bind, web_port=web_port, open_browser=False, connect_to=relay)
         echo(f"rerun: web viewer at http://{_host(bind)}:{web_port}/?url={quote(relay, safe='')}")
         echo(f"rerun: native viewer: rerun --connect {relay}")

@@ -298,13 +298,19 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             metric=(args.metric or [None])[0],
             run_ids=parse_run_ids(args.runs or []),
             better=args.better,
+            picks=[w.strip() for w in (args.pick or "best,median,worst").split(",")],
         )
         for p in paths:
             print(p)
+        if args.view:
+            from viz.rerun_sink import view
+
+            return int(view(paths) or 0)
         print(f"open them with: eqv view {args.dir}")
         return 0
-    if args.runs:
-        raise InputError("--runs names the runs of --recordings")
+    extra = [o for o, given in (("--runs", args.runs), ("--view", args.view), ("--pick", args.pick)) if given]
+    if extra:
+        raise InputError(f"{extra[0]} goes with --recordings")
     print(
         compare(
             args.dir, by=args.by or (), metrics=args.metric or (), figures=not args.no_figures, every_run=args.every_run
@@ -432,6 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="write DIR/recordings/: best, median and worst run per law for --metric (or --runs), rerun if not kept",
     )
     sp.add_argument("--runs", action="append", metavar="IDS", help="--recordings: these run ids (3,7; repeatable)")
+    sp.add_argument("--pick", metavar="WHICH", help="--recordings: some of best,median,worst (default all three)")
+    sp.add_argument("--view", action="store_true", help="--recordings: then open them in the viewer (as eqv view DIR)")
     sp.add_argument(
         "--better", choices=("lower", "higher"), default="lower", help="--recordings: which values of --metric are best"
     )

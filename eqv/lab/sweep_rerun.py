@@ -76,11 +76,20 @@ def live_view(
 
 
 # ----------------------------------------------------------------------------- choosing runs
+PICKS = ("best", "median", "worst")
+
+
 def select_runs(
-    rows: list[dict[str, Any]], *, metric: str | None = None, run_ids: Sequence[int] = (), better: str = "lower"
+    rows: list[dict[str, Any]],
+    *,
+    metric: str | None = None,
+    run_ids: Sequence[int] = (),
+    better: str = "lower",
+    picks: Sequence[str] = PICKS,
 ) -> list[tuple[dict[str, Any], str]]:
-    """The runs to show: ``run_ids`` if given, else the best, the median and the worst run of each law
-    for ``metric`` (``better``: ``lower`` or ``higher`` values are better). Returns (row, why) pairs.
+    """The runs to show: ``run_ids`` if given, else the best, the median and the worst run (``picks``)
+    of each law for ``metric`` (``better``: ``lower`` or ``higher`` values are better). Returns (row,
+    why) pairs.
 
     ``metric`` is a name of :func:`viz.sweep_view.law_metrics` (``s_per_decade_final``, shared by the
     laws ``eqv`` and ``xdot``), or a whole column without ``m.``; default the first metric the laws share.
@@ -98,6 +107,9 @@ def select_runs(
         return [(by_id[i], f"run {i}, named") for i in dict.fromkeys(run_ids)]
     if better not in ("lower", "higher"):
         raise InputError(f"--better must be 'lower' or 'higher', got {better!r}")
+    bad = [p for p in picks if p not in PICKS]
+    if bad or not picks:
+        raise InputError(f"--pick expects some of {', '.join(PICKS)} (comma-separated), got {', '.join(picks)!r}")
     cols = [k for r in rows for k, v in r.items() if k.startswith("m.") and _num(v)]
     groups = law_metrics(list(dict.fromkeys(cols)))
     if not groups:
@@ -115,6 +127,8 @@ def select_runs(
         best, worst = (vals[0], vals[-1]) if better == "lower" else (vals[-1], vals[0])
         median = vals[(len(vals) - 1) // 2]
         for what, (v, i) in (("best", best), ("median", median), ("worst", worst)):
+            if what not in picks:
+                continue
             chosen.setdefault(i, []).append(
                 f"{what} {law} {metric} = {v:.4g}" if law != "all" else f"{what} {metric} = {v:.4g}"
             )
@@ -169,6 +183,7 @@ def write_recordings(
     metric: str | None = None,
     run_ids: Sequence[int] = (),
     better: str = "lower",
+    picks: Sequence[str] = PICKS,
     echo: Callable[[str], Any] = print,
 ) -> list[Path]:
     """``eqv compare DIR --recordings``: the selected runs (:func:`select_runs`) as recordings in
@@ -181,7 +196,7 @@ def write_recordings(
         raise InputError(f"{str(d)!r} is not a sweep folder (no sweep.json)")
     spec = SweepSpec(**{k: v for k, v in read_manifest(d / "sweep.json")["spec"].items() if k != "source"})
     rows = read_table(d).to_pylist()
-    chosen = select_runs(rows, metric=metric, run_ids=run_ids, better=better)
+    chosen = select_runs(rows, metric=metric, run_ids=run_ids, better=better, picks=picks)
     runs = None if all((d / "trajectories" / f"run_id={r['run_id']}").is_dir() for r, _ in chosen) else expand(spec)
     signals, lines = [], ["| run | why | rerun alone |", "|---|---|---|"]
     for row, why in chosen:
