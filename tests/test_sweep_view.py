@@ -13,6 +13,7 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from rerun.chunk import RrdReader
@@ -88,6 +89,27 @@ def test_the_live_view_holds_the_run_table(swept: Path) -> None:
     pts = df["/sweep/scatter/thetadot0_deg\\[0\\]/eqv:Points2D:positions"]  # 2D y is down: -metric
     want = np.array([[by_id[i]["p.thetadot0_deg"][0], -by_id[i]["m.eqv.decades_per_s_overall"]] for i in ids])
     assert np.allclose(np.array([p[0] for p in pts]), want, rtol=1e-6)  # Rerun stores positions as float32
+    # the last blueprint sent (latest log_time): its 2D bounds, stretched to the data, hold every point
+    rd = RrdReader(str(swept / "sweep.rrd"))
+    sent = []
+    for store in rd.blueprints():
+        views = [c.to_record_batch() for c in rd.stream(store=store).to_chunks()]
+        views = [rb for rb in views if "VisualBounds2D:range" in rb.schema.names]
+        if views:
+            t = max(rb.column("log_time").cast(pa.int64())[0].as_py() for rb in views)
+            sent.append((t, [rb.column("VisualBounds2D:range")[0][0].as_py() for rb in views]))
+    bounds = max(sent, key=lambda x: x[0])[1]
+    assert len(bounds) == 3  # one view per component of the swept thetadot0_deg
+    for j in range(3):
+        for law in ("eqv", "xdot"):
+            p = np.array([v[0] for v in df[f"/sweep/scatter/thetadot0_deg\\[{j}\\]/{law}:Points2D:positions"]])
+            assert any(
+                b["x_range"][0] <= p[:, 0].min()
+                and p[:, 0].max() <= b["x_range"][1]
+                and b["y_range"][0] <= p[:, 1].min()
+                and p[:, 1].max() <= b["y_range"][1]
+                for b in bounds
+            ), (j, law)
     hist = _frame(swept / "sweep.rrd", "finished", "/sweep/dist/xdot")["/sweep/dist/xdot:BarChart:values"]
     assert sum(hist[-1][0]["buffer"]) == len(rows)  # the last histogram counts every run
 

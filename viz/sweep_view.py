@@ -368,8 +368,8 @@ def live_blueprint(
     scatter = [
         rrb.Spatial2DView(
             origin=root,
-            name=f"{metric} (up) vs {root.rsplit('/', 1)[-1]}",
-            visual_bounds=rrb.VisualBounds2D(x_range=xr, y_range=(-yr[1], -yr[0]), fit="stretch"),
+            name=f"{metric} (up) vs {root.rsplit('/', 1)[-1].replace(chr(92), '')}",
+            visual_bounds=rrb.VisualBounds2D(x_range=xr, y_range=yr, fit="stretch"),  # of (x, -metric)
             time_ranges=every,
         )
         for root, (xr, yr) in bounds.items()
