@@ -303,7 +303,7 @@ def test_dask_cluster_losing_a_worker_loses_no_runs(tmp_path):
             )
         )
         proc = subprocess.Popen(
-            [*CLI, "sweep", "--spec", str(spec), "--out", str(out), "--scheduler", addr, "--no-progress"],
+            [*CLI, "sweep", "--spec", str(spec), "--out", str(out), "--scheduler", addr, "--no-progress", "--record"],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -317,6 +317,16 @@ def test_dask_cluster_losing_a_worker_loses_no_runs(tmp_path):
         rows = pq.read_table(out / "runs.parquet").to_pylist()
         assert [r["run_id"] for r in rows] == list(range(64))
         assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows if r["status"] != "ok"][:3]
+        # the live view, logged by this process as the cluster's results came in, holds every run once
+        from rerun.chunk import RrdReader
+
+        ids = [
+            int(v[0])
+            for c in RrdReader(str(out / "sweep.rrd")).stream().to_chunks()
+            if c.entity_path == "/sweep/run_id" and "finished" in c.to_record_batch().schema.names
+            for v in c.to_record_batch().column("Scalars:scalars").to_pylist()
+        ]
+        assert sorted(ids) == list(range(64))
     finally:
         for p in [*workers, sched]:
             p.kill()

@@ -254,3 +254,42 @@ def test_pick_the_worst_and_the_median_of_one_law(swept: Path) -> None:
     assert [r["run_id"] for r, _ in higher] == [order[0]["run_id"]]
     with pytest.raises(InputError, match="--pick"):
         select_runs(rows, picks=["typical"])
+
+
+def test_eqv_sweep_serve_keeps_the_web_viewer_up_until_ctrl_c(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    web, grpc = _free_port(), _free_port()
+    out = tmp_path / "served"
+    args = ["sweep", "mrp-tumble", "--grid", "K=[5.0,7.0]", "--set", "t_final=6.0", "--out", str(out)]
+    args += ["--workers", "1", "--no-progress", "--serve", "--bind", "127.0.0.1"]
+    args += ["--web-port", str(web), "--grpc-port", str(grpc)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "eqv.lab.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        lines: list[str] = []
+        t0 = time.time()
+        while not any("stays up until Ctrl-C" in x for x in lines):
+            line = proc.stdout.readline() if proc.stdout else ""
+            assert line or proc.poll() is None, (lines, proc.stderr.read() if proc.stderr else "")
+            lines.append(line)
+            assert time.time() - t0 < 240, lines
+        address = next(x for x in lines if "web viewer at" in x).split(" at ", 1)[1].strip()
+        with urllib.request.urlopen(address, timeout=10) as page:
+            assert page.status == 200
+        assert any("2 runs (2 ok" in x for x in lines)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    from viz.rerun_sink import _has_footer
+
+    assert _has_footer(out / "sweep.rrd")  # closed on Ctrl-C
+    df = _frame(out / "sweep.rrd", "finished", "/sweep/run_id")
+    assert sorted(v[0] for v in df["/sweep/run_id:Scalars:scalars"]) == [0.0, 1.0]
