@@ -218,11 +218,17 @@ def test_serve_prints_a_web_viewer_address_that_answers(tmp_path: Path) -> None:
 
 
 def test_a_table_column_of_vectors_and_scalars() -> None:
-    rows = [{"a": [1.0, 2.0]}, {"a": None}, {"a": 3}, {"b": 1}]
+    rows = [{"a": [1.0, 2.0]}, {"a": None}, {"a": 3}, {"b": 1}, {"a": ["x", "y", "z"]}]
     vals = sweep_view.column_values(rows, "a")
-    assert vals is not None and vals.shape == (4, 2)
+    assert vals is not None and vals.shape == (5, 2) and np.isnan(vals[4]).all()
     assert np.array_equal(vals[0], [1.0, 2.0]) and np.isnan(vals[1]).all() and vals[2, 0] == 3.0
     assert sweep_view.column_values(rows, "c") is None
+    groups = sweep_view.law_metrics(["run_id", "m.eqv.T", "m.xdot.T", "m.eqv.only", "m.ratio", "p.K"])
+    assert groups == {
+        "T": {"eqv": "m.eqv.T", "xdot": "m.xdot.T"},
+        "eqv.only": {"all": "m.eqv.only"},
+        "ratio": {"all": "m.ratio"},
+    }
 
 
 def test_eqv_view_of_a_sweep_folder(swept: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
@@ -293,3 +299,17 @@ def test_eqv_sweep_serve_keeps_the_web_viewer_up_until_ctrl_c(tmp_path: Path) ->
     assert _has_footer(out / "sweep.rrd")  # closed on Ctrl-C
     df = _frame(out / "sweep.rrd", "finished", "/sweep/run_id")
     assert sorted(v[0] for v in df["/sweep/run_id:Scalars:scalars"]) == [0.0, 1.0]
+
+
+def test_a_resumed_sweep_logs_the_earlier_runs_first(swept: Path, tmp_path: Path) -> None:
+    d = tmp_path / "sw"
+    shutil.copytree(swept, d)
+    (d / "sweep.rrd").unlink()
+    (d / "runs.parquet").unlink()
+    (d / "parts" / sorted(p.name for p in (d / "parts").glob("part-*.parquet"))[-1]).unlink()  # a chunk lost
+    table = sweep.run(
+        SPEC, d, workers=1, progress=False, resume=True, echo=lambda *a: None, view=live_view(SPEC, d, "file")
+    )
+    df = _frame(d / "sweep.rrd", "finished", "/sweep/run_id")
+    assert sorted(int(v[0]) for v in df["/sweep/run_id:Scalars:scalars"]) == table.column("run_id").to_pylist()
+    assert table.num_rows == 5

@@ -81,7 +81,7 @@ def law_metrics(columns: Sequence[str]) -> dict[str, dict[str, str]]:
     out: dict[str, dict[str, str]] = {}
     grouped = {col for laws in by_rest.values() if len(laws) >= 2 for col in laws.values()}
     for c in columns:
-        if not c.startswith("m.") or c in out.get(c[2:], {}).values():
+        if not c.startswith("m."):
             continue
         if c in grouped:
             head, _, rest = c[2:].partition(".")
@@ -115,7 +115,8 @@ def column_values(rows: Sequence[Mapping[str, Any]], key: str) -> np.ndarray | N
     for i, r in enumerate(rows):
         v = r.get(key)
         if isinstance(v, (list, tuple)):
-            out[i, : len(v)] = [_number(x) for x in v]
+            vals = [_number(x) for x in v][:width]
+            out[i, : len(vals)] = vals
         else:
             out[i, 0] = _number(v)
     return out

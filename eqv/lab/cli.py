@@ -387,6 +387,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.set_defaults(func=_cmd_run)
 
+    _add_sweep_parser(sub)
+    _add_compare_parser(sub)
+
+    sp = sub.add_parser("check", help="cross-check the EQV layer against MuJoCo on any MJCF model")
+    try:
+        from eqv.lab import check
+
+        check.configure_parser(sp)
+    except ImportError:
+        sp.add_argument("model")
+    sp.set_defaults(func=_cmd_check)
+
+    sp = sub.add_parser("report", help="write DIR/REPORT.md from the studies run into DIR")
+    sp.add_argument("dir", metavar="DIR")
+    sp.set_defaults(func=_cmd_report)
+
+    sp = sub.add_parser("view", help="open a saved Rerun recording (or a sweep folder's), its time cursor at the end")
+    sp.add_argument("path", metavar="PATH", help="a .rrd file, a run directory, or a sweep folder")
+    sp.set_defaults(func=_cmd_view)
+    return p
+
+
+def _add_sweep_parser(sub: Any) -> None:
+    """``eqv sweep``: the spec, the engine, the live view."""
     sp = sub.add_parser("sweep", help="run a study over a parameter space into DIR/runs.parquet")
     sp.add_argument("study", nargs="?", metavar="STUDY", help="the study (see `eqv list`)")
     sp.add_argument("--out", required=True, metavar="DIR", help="sweep folder (runs.parquet, parts/, sweep.json)")
@@ -426,6 +450,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--grpc-port", type=int, default=9876, metavar="PORT", help="--serve: Rerun relay port (9876)")
     sp.set_defaults(func=_cmd_sweep)
 
+
+def _add_compare_parser(sub: Any) -> None:
+    """``eqv compare``: COMPARE.md, or the selected runs as recordings."""
     sp = sub.add_parser("compare", help="write DIR/COMPARE.md (and figures) from a sweep")
     sp.add_argument("dir", metavar="DIR")
     sp.add_argument("--by", action="append", metavar="KEY", help="group by this parameter (repeatable)")
@@ -444,24 +471,6 @@ def build_parser() -> argparse.ArgumentParser:
         "--better", choices=("lower", "higher"), default="lower", help="--recordings: which values of --metric are best"
     )
     sp.set_defaults(func=_cmd_compare)
-
-    sp = sub.add_parser("check", help="cross-check the EQV layer against MuJoCo on any MJCF model")
-    try:
-        from eqv.lab import check
-
-        check.configure_parser(sp)
-    except ImportError:
-        sp.add_argument("model")
-    sp.set_defaults(func=_cmd_check)
-
-    sp = sub.add_parser("report", help="write DIR/REPORT.md from the studies run into DIR")
-    sp.add_argument("dir", metavar="DIR")
-    sp.set_defaults(func=_cmd_report)
-
-    sp = sub.add_parser("view", help="open a saved Rerun recording (or a sweep folder's), its time cursor at the end")
-    sp.add_argument("path", metavar="PATH", help="a .rrd file, a run directory, or a sweep folder")
-    sp.set_defaults(func=_cmd_view)
-    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -637,25 +637,12 @@ def run(
             size = spec.chunk or _chunk_size(len(todo), ex.workers, get(spec.study).run_batch is not None)
             chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
             tasks = [(run_chunk, (spec.study, [_plain(r) for r in c], traj_dir)) for c in chunks]
-            n_ok = n_bad = 0
             bar = None
             if progress:
                 from tqdm import tqdm
 
                 bar = tqdm(total=len(runs), initial=len(done), desc=f"sweep {spec.study}", unit="run")
-            for rows in ex.map_unordered(tasks, stop=STOP):
-                if not rows:  # a chunk interrupted before its first run finished
-                    continue
-                _write_part(parts, rows)
-                if live is not None:
-                    live.add(rows)
-                n_ok += sum(r["status"] == "ok" for r in rows)
-                n_bad += sum(r["status"] != "ok" for r in rows)
-                if bar is not None:
-                    bar.update(len(rows))
-                    bar.set_postfix(ok=n_ok, failed=n_bad)
-            if bar is not None:
-                bar.close()
+            _collect(ex.map_unordered(tasks, stop=STOP), parts, live, bar)
         if live is not None:
             live.close()
         table = read_table_parts(parts)
@@ -669,6 +656,25 @@ def run(
         return table
     finally:
         lock.release()
+
+
+def _collect(results: Any, parts: Path, live: Any, bar: Any) -> None:
+    """Each finished chunk's rows (as they come, from local workers or a cluster) into a part file,
+    then to the live view and the progress bar."""
+    n_ok = n_bad = 0
+    for rows in results:
+        if not rows:  # a chunk interrupted before its first run finished
+            continue
+        _write_part(parts, rows)
+        if live is not None:
+            live.add(rows)
+        n_ok += sum(r["status"] == "ok" for r in rows)
+        n_bad += sum(r["status"] != "ok" for r in rows)
+        if bar is not None:
+            bar.update(len(rows))
+            bar.set_postfix(ok=n_ok, failed=n_bad)
+    if bar is not None:
+        bar.close()
 
 
 def _recognise(d: Path, spec: SweepSpec, resume: bool) -> None:
