@@ -114,6 +114,16 @@ def test_the_live_view_holds_the_run_table(swept: Path) -> None:
     assert sum(hist[-1][0]["buffer"]) == len(rows)  # the last histogram counts every run
 
 
+def test_an_unknown_view_metric_is_said_once(capsys) -> None:
+    view = sweep_view.open_live_view("memory", study="demo", name="t", params=["p.K"], metric="nope", interval=0.0)
+    for i in range(3):
+        view.add([{"run_id": i, "status": "ok", "p.K": float(i), "m.x": 1.0}])
+    err = capsys.readouterr().err
+    assert err.count("--view-metric nope is not a metric of the sweep; metrics: x") == 1
+    assert view.finished == 3  # the rows are logged all the same
+    view.shutdown()
+
+
 def test_rows_are_logged_at_most_once_per_interval() -> None:
     now = [0.0]
     view = sweep_view.open_live_view(

@@ -161,6 +161,7 @@ class SweepView:
         self.interval, self._clock = float(interval), clock
         self._pending: list[Mapping[str, Any]] = []
         self.keep_open = False  # close() leaves the recording open (served, or in memory)
+        self._warned = False
         self.memory: Any = None  # the memory sink of a "memory" view
         self._last = -math.inf
         self.finished = 0
@@ -266,6 +267,12 @@ class SweepView:
 
     def _view_metric(self, groups: Mapping[str, Mapping[str, str]]) -> str | None:
         if self.metric is not None:
+            if self.metric not in groups and groups and not self._warned:
+                self._warned = True  # once: the sweep goes on, without scatter and distributions
+                print(
+                    f"rerun: --view-metric {self.metric} is not a metric of the sweep; metrics: {', '.join(groups)}",
+                    file=sys.stderr,
+                )
             return self.metric if self.metric in groups else None
         shared = [m for m, laws in groups.items() if ALL_LAWS not in laws]
         first = shared or list(groups)
