@@ -177,6 +177,9 @@ def test_selected_runs_as_recordings_equal_their_single_runs(swept: Path, tmp_pa
     assert np.array_equal(got[:, 0], sig["xdot_T"])
     assert f"/plots/run-{worst_xdot}/xdot_T:Scalars:scalars" in both
     assert RrdReader(str(d / "recordings" / "compare.rrd")).recordings()[0].recording_id == "compare"
+    # another selection replaces the files of the first (eqv view DIR opens every one)
+    assert main(["compare", str(d), "--recordings", "--runs", str(kept)]) == 0
+    assert sorted(p.name for p in (d / "recordings").glob("*.rrd")) == ["compare.rrd", f"run-{kept}.rrd"]
 
 
 def test_swept_params_and_input_errors(swept: Path) -> None:
@@ -189,6 +192,17 @@ def test_swept_params_and_input_errors(swept: Path) -> None:
     assert [r["run_id"] for r, _ in select_runs(rows, run_ids=[3, 1, 3])] == [3, 1]
     assert main(["compare", str(swept), "--recordings", "--runs", "x"]) == 2
     assert main(["sweep", STUDY, "--out", str(swept.parent / "z"), "--view-metric", "T"]) == 2
+
+
+def test_an_error_run_is_refused_with_its_command(swept: Path, tmp_path: Path, capsys) -> None:
+    d = tmp_path / "sw"
+    shutil.copytree(swept, d)
+    table = pq.read_table(d / "runs.parquet")
+    status = table.column("status").to_pylist()
+    status[1] = "error"
+    pq.write_table(table.set_column(table.column_names.index("status"), "status", pa.array(status)), d / "runs.parquet")
+    assert main(["compare", str(d), "--recordings", "--runs", "1"]) == 2
+    assert f"run it alone with `eqv run {STUDY} --set" in capsys.readouterr().err
 
 
 def _free_port() -> int:

@@ -197,6 +197,14 @@ def write_recordings(
     spec = SweepSpec(**{k: v for k, v in read_manifest(d / "sweep.json")["spec"].items() if k != "source"})
     rows = read_table(d).to_pylist()
     chosen = select_runs(rows, metric=metric, run_ids=run_ids, better=better, picks=picks)
+    for row, _ in chosen:
+        if row["status"] == "error":
+            raise InputError(
+                f"run {row['run_id']} ended with an error ({row.get('error')}): it has no trajectory to show; "
+                f"run it alone with `{rerun_command(spec.study, row)}`"
+            )
+    for old in (d / RECORDINGS).glob("*.rrd"):  # an earlier selection's: `eqv view DIR` opens them all
+        old.unlink()
     runs = None if all((d / "trajectories" / f"run_id={r['run_id']}").is_dir() for r, _ in chosen) else expand(spec)
     signals, lines = [], ["| run | why | rerun alone |", "|---|---|---|"]
     for row, why in chosen:
