@@ -61,18 +61,19 @@ def test_short_run_writes_results_and_fails_unmeasurable_checks(tmp_path):
 
 
 def test_exit_codes_follow_verifications_and_expected_claims(tmp_path):
-    """Exit 0 when every verification passes and every claim has its expected status (eqv-rigid-body has
-    claims expected *not reproduced*); exit 1 for a changed claim or a failed verification."""
-    ok = _run("run", "eqv-rigid-body", "--out", str(tmp_path), "--no-rerun", "--no-figures")
+    """Exit 0 when every verification passes and every claim has its expected status (eqv-rigid-body-euler
+    has a claim expected *not reproduced*); exit 1 for a changed claim or a failed verification."""
+    name = "eqv-rigid-body-euler"
+    ok = _run("run", name, "--out", str(tmp_path), "--no-rerun", "--no-figures")
     assert ok.returncode == 0, ok.stderr
-    res = json.loads((tmp_path / "eqv-rigid-body" / "results.json").read_text())
+    res = json.loads((tmp_path / name / "results.json").read_text())
     claims = [c for c in res["checks"] if c["kind"] == "claim"]
     assert any(c["status"] == "not reproduced" == c["expected"] and c["why"] for c in claims)
     assert res["verdict"] == {"verifications_failed": [], "claims_changed": []}
-    # a claim that changes status: the rate gain that gives a residual ratio > 100 (not expected)
-    changed = _run("run", "eqv-rigid-body", "--set", "P_x=1.0", "--out", str(tmp_path), "--no-rerun", "--no-figures")
-    assert changed.returncode == 1 and "CHANGED: claim reproduced, expected not reproduced" in changed.stdout
-    assert json.loads((tmp_path / "eqv-rigid-body" / "results.json").read_text())["verdict"]["claims_changed"]
+    # claims that change status: another rate gain (the equal-effort and onset statements move)
+    changed = _run("run", name, "--set", "P_x=1.0", "--out", str(tmp_path), "--no-rerun", "--no-figures")
+    assert changed.returncode == 1 and "CHANGED: claim not reproduced, expected reproduced" in changed.stdout
+    assert json.loads((tmp_path / name / "results.json").read_text())["verdict"]["claims_changed"]
     # a verification that fails: MuJoCo against the independent integration at an impossible tolerance
     failed = _run(
         "run",
