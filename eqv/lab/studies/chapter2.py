@@ -31,15 +31,14 @@ from eqv.lab.studies.registry import (
     Study,
     StudyResult,
     claim,
-    failed_run,
     register,
     results_per_run,
+    simulate_runs,
     single_run,
 )
 from eqv.laws import RigidBodyLoop
 from eqv.metrics import measure_decay, shadow_switch_count
 from eqv.reference import rigid_body_mrp
-from eqv.sim import simulate_batch
 from eqv.system import System
 from viz.figures import FigureSpec, Panel
 
@@ -97,26 +96,22 @@ def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exceptio
             "Phi": att.principal_angle(q[:, 3:7]),
         }
 
-    trajs = simulate_batch(
+    runs_out = simulate_runs(
         systems[0],
         RigidBodyLoop(systems[0], law),
-        q0=np.array([q for q, _ in states]),
-        v0=np.array([v for _, v in states]),
-        t_final=p0["t_final"],
-        dt=p0["dt"],
-        record_every=p0["record_every"],
+        np.array([q for q, _ in states]),
+        np.array([v for _, v in states]),
+        p0,
+        ctx,
         signals=signals,
-        sinks=ctx.sinks_for("mujoco"),
-        progress=ctx.progress,
-        label="mujoco",
+        keys=("sigma", "omega", "u", "V", "Vdot", "Phi", "quat"),
     )
     out: list[Loop | Exception] = []
-    for p, traj in zip(runs, trajs):
-        if not traj.complete:
-            out.append(failed_run(traj))
+    for p, res in zip(runs, runs_out):
+        if isinstance(res, Exception):
+            out.append(res)
             continue
-        arrays = {k: traj[k] for k in ("sigma", "omega", "u", "V", "Vdot", "Phi", "quat")}
-        arrays["t"] = traj.t
+        arrays, traj = res
         sigma0, omega0 = np.asarray(p["sigma0"], float), np.asarray(p["omega0"], float)
         out.append((arrays, rigid_body_mrp(I, plain, sigma0, omega0, traj.t)))
     return out

@@ -485,6 +485,39 @@ def failed_run(traj: Any) -> PartialRunError:
     return PartialRunError(f"{traj.label} run failed: {traj.error}", traj)
 
 
+def simulate_runs(
+    system: Any,
+    law: Any,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    params: dict[str, Any],
+    ctx: Context,
+    *,
+    signals: Callable[..., dict[str, Any]],
+    keys: tuple[str, ...],
+    label: str = "mujoco",
+) -> list[tuple[dict[str, np.ndarray], Any] | PartialRunError]:
+    """The runs of a batched study in one :func:`eqv.sim.simulate_batch` (``t_final``, ``dt`` and
+    ``record_every`` from ``params``, streamed to ``ctx``'s sinks for ``label``): per run, its recorded
+    signals ``keys`` with ``t`` and its Trajectory, or the error of a run that did not complete."""
+    from eqv.sim import simulate_batch
+
+    trajs = simulate_batch(
+        system,
+        law,
+        q0=q0,
+        v0=v0,
+        t_final=params["t_final"],
+        dt=params["dt"],
+        record_every=params["record_every"],
+        signals=signals,
+        sinks=ctx.sinks_for(label),
+        progress=ctx.progress,
+        label=label,
+    )
+    return [({**{k: tr[k] for k in keys}, "t": tr.t}, tr) if tr.complete else failed_run(tr) for tr in trajs]
+
+
 def results_per_run(
     runs: list[dict[str, Any]], outcomes: list[Any], result: Callable[[dict[str, Any], Any], StudyResult]
 ) -> list[StudyResult | Exception]:

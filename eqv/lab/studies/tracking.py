@@ -32,16 +32,15 @@ from eqv.lab.studies.registry import (
     Study,
     StudyResult,
     claim,
-    failed_run,
     register,
     require,
     results_per_run,
+    simulate_runs,
     single_run,
 )
 from eqv.laws import TrackingLoop
 from eqv.metrics import identity_holds, measure_decay, rate_identity_errors, shadow_switch_count
 from eqv.reference import rigid_body_mrp
-from eqv.sim import simulate_batch
 from eqv.system import System
 from eqv.trajectories import SlewingReference
 from viz.figures import FigureSpec, Panel
@@ -125,27 +124,22 @@ def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exceptio
 
     q0 = np.array([s.initial_state()[0] for s in systems])
     v0 = np.array([s.initial_state()[1] for s in systems])
-    trajs = simulate_batch(
+    runs_out = simulate_runs(
         systems[0],
         law,
-        q0=q0,
-        v0=v0,
-        t_final=p0["t_final"],
-        dt=p0["dt"],
-        record_every=p0["record_every"],
+        q0,
+        v0,
+        p0,
+        ctx,
         signals=signals,
-        sinks=ctx.sinks_for("mujoco"),
-        progress=ctx.progress,
-        label="mujoco",
+        keys=("sigma", "delta_omega", "omega", "omega_r", "u", "sigma_r", "V", "Vdot_closed_form"),
     )
     out: list[Loop | Exception] = []
-    for p, traj in zip(runs, trajs):
-        if not traj.complete:
-            out.append(failed_run(traj))
+    for p, res in zip(runs, runs_out):
+        if isinstance(res, Exception):
+            out.append(res)
             continue
-        arrays = {k: traj[k] for k in ("sigma", "delta_omega", "omega", "omega_r", "u", "sigma_r", "V")}
-        arrays["Vdot_closed_form"] = traj["Vdot_closed_form"]
-        arrays["t"] = traj.t
+        arrays, traj = res
 
         def error_law(s: np.ndarray, w: np.ndarray) -> np.ndarray:
             return -K * s - Pm @ w  # (2.75): [I] delta omega-dot = -[P] delta omega - K sigma
