@@ -90,6 +90,10 @@ __all__ = [
     "asp_from_quat",
     "quat_from_asp",
     "asp_shadow",
+    "asp_rate",
+    "eta_B",
+    "eta_rate",
+    "dcm_from_eta",
     "mrp_matrix_from_dcm",
     "dcm_from_mrp_matrix",
     "penalty_g",
@@ -939,6 +943,125 @@ def asp_shadow(xi: npt.ArrayLike, axis: int, a: float, *, lower: bool = False) -
     _check_axis(axis)
     a = _check_a(a)
     return _sp_shadow(x, a, bool(lower), "beta_axis = -a: shadow set singular, (2.9)")
+
+
+def asp_rate(xi: npt.ArrayLike, omega: npt.ArrayLike, axis: int, a: float, *, lower: bool = False) -> np.ndarray:
+    """Rates of any (symmetric or asymmetric) stereographic parameters, from (2.5) and (2.11).
+
+    ``xi = beta_rest / (beta_axis - a)`` differentiated along the Euler parameter kinematics
+    (2.11): ``xi_dot = (beta_rest_dot - xi beta_axis_dot) / (beta_axis - a)`` (the "very lengthy"
+    general form of 2.1, evaluated through the quaternion rather than written out).
+
+    Parameters
+    ----------
+    xi : array_like, shape (..., 3)
+    omega : array_like, shape (..., 3)
+        Body angular velocity [rad/s].
+    axis : int in 0..3
+        Eliminated Euler parameter (see :func:`asp_from_quat`).
+    a : float in [-1, 1]
+    lower : bool, default False
+        Which pre-image of ``xi`` is meant (see :func:`quat_from_asp`).
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+    """
+    x = _check_vec(xi, "xi", 3)
+    w = _check_vec(omega, "omega", 3)
+    k = _check_axis(axis)
+    a = _check_a(a)
+    b = _sp_inverse(x, k, a, bool(lower))
+    bd = quat_rate(b, w)  # (2.11)
+    rest = [j for j in range(4) if j != k]
+    # d/dt of (2.5) with beta_0 and beta_axis swapped
+    num = bd[..., rest] - x * bd[..., k : k + 1]
+    return _divide(num, b[..., k : k + 1] - a, f"beta_{k} = a, (2.14)")
+
+
+def eta_B(eta: npt.ArrayLike) -> np.ndarray:
+    """The kinematics matrix of the asymmetric set eta (2.137): ``eta_dot = 1/4 B(eta) omega`` (2.140).
+
+    Derived from (2.137) and (2.11); the printed (2.140) has garbled entries (``docs/reference.md``),
+    rows 2 and 3 read ``2(eta_2 eta_3 + eta_1)``, ``(-1 + eta_1^2 - eta_2^2 + eta_3^2)`` and
+    ``2(eta_1 - eta_2 eta_3)`` here.
+
+    Parameters
+    ----------
+    eta : array_like, shape (..., 3)
+        ``(beta_0, beta_2, beta_3) / (beta_1 + 1)``.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    e = _check_vec(eta, "eta", 3)
+    e1, e2, e3 = e[..., 0], e[..., 1], e[..., 2]
+    with np.errstate(over="ignore", invalid="ignore"):
+        q1, q2, q3 = e1 * e1, e2 * e2, e3 * e3
+        # (2.140), entries derived from (2.137) and (2.11)
+        rows = [
+            [-1.0 - q1 + q2 + q3, 2.0 * (e1 * e3 - e2), -2.0 * (e1 * e2 + e3)],
+            [2.0 * (e3 - e1 * e2), 2.0 * (e2 * e3 + e1), -1.0 + q1 - q2 + q3],
+            [-2.0 * (e1 * e3 + e2), 1.0 - q1 - q2 + q3, 2.0 * (e1 - e2 * e3)],
+        ]
+        B = np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+    return _finite_result(B, "B(eta) ~ eta^2 (use the shadow set, asp_shadow)")
+
+
+def eta_rate(eta: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
+    """Rates ``eta_dot = 1/4 B(eta) omega`` of the asymmetric set eta (2.140).
+
+    Parameters
+    ----------
+    eta : array_like, shape (..., 3)
+    omega : array_like, shape (..., 3)
+        Body angular velocity [rad/s]; leading axes broadcast with ``eta``.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+    """
+    B = eta_B(eta)
+    w = _check_vec(omega, "omega", 3)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = 0.25 * _matvec(B, w)  # (2.140)
+    return _finite_result(out, "eta_dot = B(eta) omega / 4")
+
+
+def dcm_from_eta(eta: npt.ArrayLike) -> np.ndarray:
+    """Direction cosine matrix ``[BN]`` of the asymmetric set eta (2.141), ``Sigma = 1 - eta^T eta``.
+
+    Derived from (2.137) and the quaternion DCM; the printed (2.141) has ``4 eta_1 Sigma`` in entry
+    (1, 2) (``4 eta_2 Sigma`` here) and ``+ Sigma^2`` on the diagonal entries (2, 2) and (3, 3)
+    (``- Sigma^2`` here: at ``eta = 0``, a 180 deg rotation about b1, they are -1).
+
+    Parameters
+    ----------
+    eta : array_like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    e = _check_vec(eta, "eta", 3)
+    e, t = _scale(e)  # eta / t with t = max(1, |eta|_inf): numerator and denominator scale as t^4
+    e1, e2, e3 = e[..., 0], e[..., 1], e[..., 2]
+    t1 = t[..., 0]
+    t2 = t1 * t1
+    S = t2 - _dot(e, e)  # Sigma t^2
+    q1, q2, q3 = e1 * e1, e2 * e2, e3 * e3
+    p12, p13, p23 = 8 * e1 * e2 * t2, 8 * e1 * e3 * t2, 8 * e2 * e3 * t2
+    s1, s2, s3 = 4 * e1 * S * t1, 4 * e2 * S * t1, 4 * e3 * S * t1
+    # (2.141) times t^4, entries derived from (2.137)
+    rows = [
+        [4 * (q1 - q2 - q3) * t2 + S * S, p13 + s2, -p12 + s3],
+        [-p13 + s2, 4 * (q1 + q2 - q3) * t2 - S * S, p23 + s1],
+        [p12 + s3, p23 - s1, 4 * (q1 - q2 + q3) * t2 - S * S],
+    ]
+    C = np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+    D = (t2 + _dot(e, e))[..., None, None]
+    return C / (D * D)
 
 
 # ----------------------------------------------------------------------------------------

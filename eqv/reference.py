@@ -14,7 +14,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from eqv import attitude as att
-from eqv.errors import SimulationError
+from eqv.errors import InputError, SimulationError
 
 AttitudeLaw = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -54,14 +54,33 @@ def rigid_body_mrp(
         out[3:] = I_inv @ ((u - _cross(w, I @ w)) if gyroscopic else u)  # (2.59), (2.75)
         return out
 
+    x0 = np.r_[att.mrp_switch(np.asarray(sigma0, float)), omega0]
+    sig, om, switches, _ = _switched_attitude(rhs, x0, t_eval, 1.0, att.mrp_shadow, rtol, atol)  # (2.36)
+    return {"sigma": sig, "omega": om, "switch_times": switches}
+
+
+def _switched_attitude(
+    rhs: Callable[[float, np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    t_eval: np.ndarray,
+    switch_norm: float,
+    shadow: Callable[[np.ndarray], np.ndarray],
+    rtol: float,
+    atol: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Integrate ``x = (attitude coordinates, omega)`` by DOP853, replacing the coordinates by their shadow
+    set whenever their norm reaches ``switch_norm`` (a terminal event): the coordinates and omega at
+    ``t_eval``, the switch times, and per sample the number of switches made so far."""
+
     def outside(t: float, x: np.ndarray) -> float:
-        return float(x[:3] @ x[:3]) - 1.0
+        return float(x[:3] @ x[:3]) - switch_norm**2
 
     setattr(outside, "terminal", True)  # solve_ivp reads event attributes
     setattr(outside, "direction", 1.0)
-    x = np.r_[att.mrp_switch(np.asarray(sigma0, float)), omega0]
+    x = np.array(x0, float)
     t0, t_end = float(t_eval[0]), float(t_eval[-1])
-    sig, om = np.zeros((len(t_eval), 3)), np.zeros((len(t_eval), 3))
+    att_, om = np.zeros((len(t_eval), 3)), np.zeros((len(t_eval), 3))
+    count = np.zeros(len(t_eval), dtype=int)
     switches: list[float] = []
     while True:
         sol = solve_ivp(rhs, (t0, t_end), x, method="DOP853", rtol=rtol, atol=atol, events=outside, dense_output=True)
@@ -70,14 +89,62 @@ def rigid_body_mrp(
         t1 = float(sol.t[-1])
         mask = (t_eval >= t0) & (t_eval <= t1)
         xs = sol.sol(t_eval[mask])
-        sig[mask], om[mask] = xs[:3].T, xs[3:].T
+        att_[mask], om[mask] = xs[:3].T, xs[3:].T
+        count[mask] = len(switches)
         if sol.status != 1:
             break
         x = sol.y[:, -1].copy()
-        x[:3] = att.mrp_shadow(x[:3])  # (2.36): same attitude, |sigma^S| = 1 / |sigma|
+        x[:3] = shadow(x[:3])  # same attitude
         switches.append(t1)
         t0 = t1
-    return {"sigma": sig, "omega": om, "switch_times": np.asarray(switches)}
+    return att_, om, np.asarray(switches), count
+
+
+def rigid_body_eta(
+    inertia: np.ndarray,
+    eta0: np.ndarray,
+    omega0: np.ndarray,
+    t_eval: np.ndarray,
+    *,
+    switch_norm: float = 2.0,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> dict[str, np.ndarray]:
+    """The torque-free rigid body by Euler's equations (2.59) and the asymmetric-set kinematics (2.140).
+
+    ``eta`` is replaced by its shadow set (2.139) whenever ``|eta|`` reaches ``switch_norm`` (> 1, so that
+    a body whose ``|eta|`` stays near 1 never chatters between the sets).
+
+    Returns ``eta``, ``omega`` at ``t_eval``, the switch times and ``sign``: per sample +1 where ``eta`` is
+    the projection of the initial quaternion's continuation, -1 where it is that of its negative.
+    """
+    if not switch_norm > 1.0:
+        raise InputError(f"switch_norm must exceed 1 (|eta^S| = 1 / |eta|), got {switch_norm!r}")
+    I = np.asarray(inertia, float)
+    I_inv = np.linalg.inv(I)
+
+    def rhs(t: float, x: np.ndarray) -> np.ndarray:
+        e, w = x[:3], x[3:]
+        out = np.empty(6)
+        # (2.140) by the chain rule through the quaternion: beta from (2.137) inverted, beta-dot (2.11),
+        # eta-dot = (beta_r-dot - eta beta_1-dot) / (1 + beta_1), r = 0, 2, 3 (not eqv.attitude.eta_B)
+        d = 1.0 + e @ e
+        b0, b1, b2, b3 = 2.0 * e[0] / d, (2.0 - d) / d, 2.0 * e[1] / d, 2.0 * e[2] / d
+        bd0 = -0.5 * (b1 * w[0] + b2 * w[1] + b3 * w[2])
+        bd1 = 0.5 * (b0 * w[0] - b3 * w[1] + b2 * w[2])
+        bd2 = 0.5 * (b3 * w[0] + b0 * w[1] - b1 * w[2])
+        bd3 = 0.5 * (-b2 * w[0] + b1 * w[1] + b0 * w[2])
+        out[:3] = (np.array([bd0, bd2, bd3]) - e * bd1) * (0.5 * d)
+        out[3:] = I_inv @ -_cross(w, I @ w)  # (2.59), u = 0
+        return out
+
+    x0 = np.r_[np.asarray(eta0, float), omega0]
+    eta, om, switches, count = _switched_attitude(rhs, x0, t_eval, switch_norm, _eta_shadow, rtol, atol)
+    return {"eta": eta, "omega": om, "switch_times": switches, "sign": np.where(count % 2, -1.0, 1.0)}
+
+
+def _eta_shadow(eta: np.ndarray) -> np.ndarray:
+    return -eta / float(eta @ eta)  # (2.139)
 
 
 def euler_rate_feedback(I: np.ndarray, omega0: np.ndarray, gain: float, t_eval: np.ndarray) -> np.ndarray:
