@@ -18,14 +18,26 @@ written through the quaternion, switching to the shadow set (2.139) at |eta| = `
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 from scipy.spatial.transform import Rotation
 
 from eqv import attitude as att
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, failed_run, register, require
+from eqv.lab.studies.registry import (
+    Check,
+    Context,
+    Row,
+    Study,
+    StudyResult,
+    claim,
+    failed_run,
+    param,
+    register,
+    require,
+)
 from eqv.metrics import shadow_switch_count
 from eqv.reference import rigid_body_eta
 from eqv.sim import simulate_batch
@@ -36,6 +48,23 @@ from viz.figures import FigureSpec, Panel
 RUNS = ("spin", "b1_plus", "b1_minus")
 #: Identities of the coordinate maps along the motion (rounding of a few operations on O(1) numbers).
 IDENTITY_TOL = 1e-10
+
+
+@dataclass(frozen=True)
+class Params:
+    """asp-spinning-body's parameters (the runs are ours: section 2.4 has no example)."""
+
+    inertia: list = param([140.0, 100.0, 80.0], "kg m^2: principal moments of the body (Table 2.1's)")
+    sigma0: list = param([0.0, 0.0, 0.0], "initial MRP attitude sigma(0) (2.31) of every run")
+    omega_spin: list = param([0.05, 0.1, 1.2], "rad/s: initial body rates of the torque-free spin off b1")
+    omega_b1: float = param(1.0, "rad/s: spin rate of the torque-free runs about +b1 and -b1")
+    dt: float = param(0.01, "s: fixed RK4 step")
+    t_final: float = param(13.0, "s: simulated time (past the +540 deg singularity of the +b1 run)")
+    record_every: int = param(1, "steps between recorded states")
+    switch_norm: float = param(
+        2.0, "|eta| at which the independent integration switches to the shadow set (2.139); 'no switching' below it"
+    )
+    independent_tolerance: float = param(1e-6, "rad/s, 1: agreement asked of MuJoCo against the eta integration")
 
 
 def _omega0(params: dict[str, Any], label: str) -> list[float]:
@@ -297,17 +326,7 @@ register(
         quick={"t_final": 10.0, "omega_b1": 1.0},
         ref="2.4, (2.137)-(2.141)",
         summary="asymmetric SPs eta (2.137): singular only about b1 (+540 / -180 deg), no switching for a spin off b1",
-        params={
-            "inertia": [140.0, 100.0, 80.0],
-            "sigma0": [0.0, 0.0, 0.0],
-            "omega_spin": [0.05, 0.1, 1.2],
-            "omega_b1": 1.0,
-            "dt": 0.01,
-            "t_final": 13.0,
-            "record_every": 1,
-            "switch_norm": 2.0,
-            "independent_tolerance": 1e-6,
-        },
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=run,
         figures=FIGURES,
         requires=_requires,
