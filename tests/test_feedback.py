@@ -265,4 +265,5 @@ def test_rigid_body_search_finds_inertias_with_both_stated_features() -> None:
         assert ratio > 100 and ratio == pytest.approx(f["residual_T_ratio"], rel=1e-9)
         assert 4.2 <= cross <= 7.8 and cross == pytest.approx(f["omega_crossing_s"], abs=1e-9)
     statuses = {c.name: c.status for c in res.checks if c.kind == "claim"}
-    assert sum(s == "not evaluable" for s in statuses.values()) == 5
+    # the five claims that hang on the lost inertia, and the near-diagonal one (no near-diagonal entry here)
+    assert sum(s == "not evaluable" for s in statuses.values()) == 6

@@ -135,3 +135,32 @@ def test_asp_study_refuses_bad_parameters():
         st.requires({**st.params, "t_final": 5.0})
     with pytest.raises(InputError, match="omega_spin"):
         st.requires({**st.params, "omega_spin": [1.0, 0.0, 0.0]})
+
+
+# ----------------------------------------------------------------------------------------
+# the end of 3.6.3.2: near-diagonal inertia, both laws "almost identical" (eqv-rigid-body)
+def test_near_diagonal_factor_is_one_only_for_equal_moments():
+    """For [I] = J 1 the matched rate gain is P_eta J and the laws coincide (factor 1 to the matching's
+    tolerance); for diag(4, 7, 7) they differ per axis although nothing is coupled."""
+    from eqv.lab.studies import feedback as F
+
+    p = {**STUDIES["eqv-rigid-body"].params, "near_diagonal_samples": 3}
+    iso = F._near_diagonal_search(p, 5.0 * np.eye(3))
+    assert iso["factor"][0] == pytest.approx(1.0, abs=1e-8)
+    assert iso["P_x_matched"][0] == pytest.approx(p["P_eta"] * 5.0, rel=1e-9)
+    spread = F._near_diagonal_search(p, np.diag([4.0, 7.0, 7.0]))
+    assert spread["factor"][0] > 2.0 and np.all(np.isfinite(spread["factor"]))
+
+
+def test_rigid_body_near_diagonal_claim():
+    st = STUDIES["eqv-rigid-body"]
+    res = st.run({**st.params, **st.quick}, Context(progress=False))
+    by = {c.name: c for c in res.checks}
+    v = by["the near-diagonal search's batched Euler RK4 and matching give the MuJoCo sweep's T factor (to 1e-6)"]
+    assert v.passed, v.detail
+    c = by["near-diagonal [I]: the eta (momentum) and x-dot (rate) laws perform almost identically"]
+    assert c.kind == "claim" and c.expected == "not evaluable" and c.passed is None
+    nd = res.metrics["near_diagonal"]
+    assert nd["max_T_factor_range"][0] < 2.0 < nd["max_T_factor_range"][1]
+    sweep = {d["coupling"]: d["max_T_factor_between_laws"] for d in res.metrics["coupling_sweep"]}
+    assert sweep[0.0] < sweep[1.0]  # the coupling is part of the gap, not all of it

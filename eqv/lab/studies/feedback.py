@@ -829,12 +829,48 @@ def _coupling_sweep(params: dict[str, Any]) -> list[dict[str, Any]]:
         sweep.append(
             {
                 "coupling": float(c),
+                "inertia": Ic.tolist(),
                 "inertia_eigenvalues": np.linalg.eigvalsh(Ic).tolist(),
                 "P_x_matched": mc.gain,
                 "residual_T_ratio_rate_over_eqv": float(r_c["T"][-1] / e_c["T"][-1]),
+                "max_T_factor_between_laws": _T_factor(r_c["T"], e_c["T"]),
             }
         )
     return sweep
+
+
+def _T_factor(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """exp(max_t |ln(T_a(t) / T_b(t))|): the largest factor between two runs' kinetic energies along the motion."""
+    return float(np.exp(np.max(np.abs(np.log(T_a / T_b)), axis=-1)))
+
+
+#: "Almost identically" read as: the two laws' kinetic energies within this factor at every instant (gains
+#: matched by the equal-effort rule), fixed before any run.
+NEAR_DIAGONAL_T_FACTOR = 2.0
+#: The coupling sweep's entries up to this scaling of the off-diagonal terms count as near-diagonal.
+NEAR_DIAGONAL_COUPLING = 0.1
+
+
+def _near_diagonal_search(params: dict[str, Any], chosen: np.ndarray) -> dict[str, np.ndarray]:
+    """The two laws on diagonal inertias (:mod:`eqv.inertia`'s principal moments, unturned), the rate gain
+    matched by the equal-effort rule: per inertia the largest factor between their kinetic energies along the
+    motion (NaN where the matching bracket misses the target). Run 0 is ``chosen`` (the coupling sweep's most
+    nearly diagonal inertia, to hold the batch to its MuJoCo runs)."""
+    n = int(params["near_diagonal_samples"])
+    J = np.linalg.eigvalsh(
+        physical_inertias(n, moments=tuple(params["search_moments"]), seed=int(params["search_seed"]) + 1)
+    )
+    I = np.concatenate([chosen[None], np.einsum("ki,ij->kij", J, np.eye(3))])
+    w0 = np.radians(np.asarray(params["omega0_deg"], float))
+    step = {"dt": float(params["dt"]), "t_final": float(params["t_final"])}
+    e = euler_feedback_runs(I, w0, kind="momentum", gain=float(params["P_eta"]), **step)
+    gains, _, T_rate = _search_matching(I, w0, e.effort.max(axis=1), e.T[:, -1], step)
+    factor = np.full(len(I), math.nan)
+    ok = np.isfinite(gains)
+    if ok.any():
+        factor[ok] = np.exp(np.max(np.abs(np.log(T_rate[ok] / e.T[ok])), axis=1))
+    spread = np.linalg.eigvalsh(I)
+    return {"factor": factor, "P_x_matched": gains, "moment_spread": spread[:, 2] / spread[:, 0]}
 
 
 #: Bracket of the rate gain for the batched matching of the search (RK4 at 0.1 s stays stable for the
@@ -875,7 +911,7 @@ def _rigid_search(params: dict[str, Any], chosen: np.ndarray) -> dict[str, Any]:
     found[0] = False  # the chosen inertia is reported apart
     idx = np.concatenate([[0], np.nonzero(found)[0]])
     onset = np.array([onset_of_linear_decay(r.t, r.T[k], log_rate(r.t, r.T[k], late)) for k in idx])
-    gains, matched_ratio = _search_matching(I[idx], w0, e.effort[idx].max(axis=1), e.T[idx, -1], step)
+    gains, matched_ratio, _ = _search_matching(I[idx], w0, e.effort[idx].max(axis=1), e.T[idx, -1], step)
     return {
         "inertia": I,
         "eigenvalues": np.linalg.eigvalsh(I),
@@ -894,9 +930,10 @@ def _rigid_search(params: dict[str, Any], chosen: np.ndarray) -> dict[str, Any]:
 
 def _search_matching(
     I: np.ndarray, w0: np.ndarray, target: np.ndarray, T_eqv_final: np.ndarray, step: dict[str, float]
-) -> tuple[np.ndarray, np.ndarray]:
-    """The equal-effort rule on the search's runs: P_x whose peak |u| is the momentum law's, and the residual-T
-    ratio then; NaN for a run whose target lies outside the efforts at :data:`SEARCH_RATE_GAINS`' ends."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The equal-effort rule on the search's runs: P_x whose peak |u| is the momentum law's, the residual-T
+    ratio then and the matched runs' T histories; NaN for a run whose target lies outside the efforts at
+    :data:`SEARCH_RATE_GAINS`' ends."""
 
     def peaks(sel: np.ndarray, g: Any) -> np.ndarray:
         return euler_feedback_runs(I[sel], w0, kind="rate", gain=g, **step).effort.max(axis=1)
@@ -905,11 +942,13 @@ def _search_matching(
     lo, hi = (peaks(every, g) for g in SEARCH_RATE_GAINS)
     ok = np.nonzero((lo <= target) & (hi >= target))[0]
     gains, ratio = np.full(len(I), math.nan), np.full(len(I), math.nan)
+    T = np.full((len(I), int(round(step["t_final"] / step["dt"])) + 1), math.nan)
     if ok.size:
         gains[ok] = match_gains(lambda g: peaks(ok, g), target[ok], bracket=SEARCH_RATE_GAINS)
         r_m = euler_feedback_runs(I[ok], w0, kind="rate", gain=gains[ok], **step)
         ratio[ok] = r_m.T[:, -1] / T_eqv_final[ok]
-    return gains, ratio
+        T[ok] = r_m.T
+    return gains, ratio, T
 
 
 def _range(x: np.ndarray, f: str = ".3g") -> str:
@@ -984,6 +1023,59 @@ def _rigid_claims(m: dict[str, Any], s: dict[str, Any], params: dict[str, Any]) 
     return [_searched_claim(nm, ch, ov, d, ref=ref[i], why=_WHY_INERTIA) for i, (nm, ch, ov, d) in enumerate(rows)]
 
 
+def _nearest_diagonal(sweep: list[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The coupling sweep's most nearly diagonal entry and its most coupled one."""
+    by = sorted(sweep, key=lambda d: d["coupling"])
+    return by[0], by[-1]
+
+
+def _near_diagonal_checks(
+    sweep: list[dict[str, Any]], nd: dict[str, np.ndarray], params: dict[str, Any]
+) -> list[Check]:
+    """The end of 3.6.3.2: with [I] near-diagonal "the eta and x-dot control laws perform almost identically".
+    Measured on the coupling sweep's MuJoCo runs (the two laws' kinetic energies along the motion, gains matched)
+    and over diagonal physical inertias (:func:`_near_diagonal_search`)."""
+    near, full = _nearest_diagonal(sweep)
+    f0, fb = near["max_T_factor_between_laws"], float(nd["factor"][0])
+    over, spread = nd["factor"][1:], nd["moment_spread"][1:]
+    met = over[np.isfinite(over)] <= NEAR_DIAGONAL_T_FACTOR
+    lo, hi = params["search_moments"]
+    eig = np.round(near["inertia_eigenvalues"], 3).tolist()
+    chosen = (
+        f0 <= NEAR_DIAGONAL_T_FACTOR if near["coupling"] <= NEAR_DIAGONAL_COUPLING else None,
+        ("" if near["coupling"] <= NEAR_DIAGONAL_COUPLING else "not near-diagonal (no sweep entry <= x0.1), ")
+        + f"diag(I) + {near['coupling']:g} (I - diag(I)) (moments {eig}), P_x matched {near['P_x_matched']:.4f}: the "
+        f"two laws' T differ by up to x{f0:.3g} along the MuJoCo runs (x{full['max_T_factor_between_laws']:.3g} at "
+        f"coupling x{full['coupling']:g})",
+    )
+    small = np.isfinite(over) & (spread <= 1.2)
+    detail = (
+        f"{over.size} diagonal physical inertias (moments {lo:g}-{hi:g} kg m^2, {int(np.isfinite(over).sum())} matched "
+        f"in P_x {SEARCH_RATE_GAINS}), factor {_range(over)}; with moment spread lambda_max / lambda_min <= 1.2: "
+        f"{_range(over[small])} ({int(small.sum())}); 'almost identically' read as T within x{NEAR_DIAGONAL_T_FACTOR:g}"
+    )
+    why = (
+        "Table 3.5's inertia is lost and the text gives no near-diagonal one; for a diagonal [I] the laws still differ "
+        "per axis (momentum: omega_i decays at P_eta; rate: at P_x / I_i), so the outcome hangs on the spread of the "
+        "principal moments, not only on the coupling"
+    )
+    return [
+        Check(
+            "the near-diagonal search's batched Euler RK4 and matching give the MuJoCo sweep's T factor (to 1e-6)",
+            bool(abs(fb / f0 - 1) < 1e-6),
+            f"batched x{fb:.9g}, MuJoCo x{f0:.9g} (coupling x{near['coupling']:g})",
+        ),
+        _searched_claim(
+            "near-diagonal [I]: the eta (momentum) and x-dot (rate) laws perform almost identically",
+            chosen,
+            met,
+            detail,
+            ref="3.6.3.2, end",
+            why=why,
+        ),
+    ]
+
+
 def _none(x: float) -> float | None:
     return None if not math.isfinite(x) else float(x)
 
@@ -1053,6 +1145,15 @@ def _rigid_rows(m: dict[str, Any], s: dict[str, Any], sweep: list[dict[str, Any]
             )
             for d in sweep
         ],
+        *[
+            Row(
+                f"largest T factor between the laws, coupling x{d['coupling']:g}",
+                d["max_T_factor_between_laws"],
+                f"~1 (near-diagonal, x{NEAR_DIAGONAL_T_FACTOR:g})" if d is _nearest_diagonal(sweep)[0] else None,
+                "along the MuJoCo runs, P_x matched",
+            )
+            for d in sweep
+        ],
         Row("inertia (kg m^2)", I.tolist(), "lost", f"eigenvalues {np.round(m['inertia_eigenvalues'], 3).tolist()}"),
         Row("physical inertias searched", len(s["ratio"]) - 1, None, f"moments {params['search_moments']} kg m^2"),
         Row("... with T ratio > 100", int(np.sum(s["ratio"][1:] > 100)), None, f"ratio {_range(s['ratio'][1:])}"),
@@ -1094,7 +1195,19 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
             for j, k in enumerate(fi)
         ],
     }
-    checks = _rigid_verifications(metrics, s, params) + _rigid_claims(metrics, s, params)
+    nd = _near_diagonal_search(params, np.asarray(_nearest_diagonal(sweep)[0]["inertia"], float))
+    metrics["near_diagonal"] = {
+        "samples": len(nd["factor"]) - 1,
+        "max_T_factor_range": [float(np.nanmin(nd["factor"][1:])), float(np.nanmax(nd["factor"][1:]))],
+        "with_T_within_factor": int(np.sum(nd["factor"][1:] <= NEAR_DIAGONAL_T_FACTOR)),
+        "matched": int(np.isfinite(nd["factor"][1:]).sum()),
+        "batched_T_factor_nearest_sweep_inertia": float(nd["factor"][0]),
+    }
+    checks = (
+        _rigid_verifications(metrics, s, params)
+        + _rigid_claims(metrics, s, params)
+        + _near_diagonal_checks(sweep, nd, params)
+    )
     traj = _trajectory({"eqv": runs["eqv"], "rate": runs["rate"]})
     traj.update({"rate_matched_T": runs["rate_matched"]["T"], "rate_matched_effort": runs["rate_matched"]["effort"]})
     return StudyResult(_f(metrics), reference, checks, traj, _rigid_rows(metrics, s, sweep, params))
@@ -1190,7 +1303,7 @@ register(
 register(
     Study(
         name="eqv-rigid-body",
-        quick={"t_final": 5.0, "late_from": 3.0, "search_samples": 200},
+        quick={"t_final": 5.0, "late_from": 3.0, "search_samples": 200, "near_diagonal_samples": 50},
         ref="3.6.3.2, Table 3.5, Fig 3.11",
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
         params={
@@ -1198,6 +1311,7 @@ register(
             **TABLE_3_5,
             "coupling_sweep": [0.0, 0.5, 1.0],
             "search_samples": 2000,
+            "near_diagonal_samples": 200,
             "search_moments": [0.5, 20.0],
             "search_seed": 0,
         },

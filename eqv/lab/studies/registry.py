@@ -340,6 +340,7 @@ PARAMETERS: dict[str, str] = {
     "search_samples": "number of random physical inertias of the search for Table 3.5's lost inertia",
     "search_moments": "kg m^2: range of the principal moments of the search's inertias",
     "search_seed": "seed of the search's random inertias",
+    "near_diagonal_samples": "number of random diagonal physical inertias of the near-diagonal claim (3.6.3.2, end)",
     "coupling_sweep": "scalings of the inertia's off-diagonal terms for the residual-T sensitivity",
     "Omega0": "rad/s: initial wheel speed",
     "Ws0": "weight W_s0 of the RW modes (4.72)",
