@@ -120,6 +120,22 @@ def test_asp_study_quick_run():
         assert name in res.trajectory
 
 
+def test_fig_2_7_signals_along_the_b1_spin():
+    """Fig 2.7 is drawn from the +b1 spin: g (2.91) and G (2.94) exist and follow sin^2(Phi/2), tan^2(Phi/4)
+    at Phi = omega_b1 t (the spin rate is constant about a principal axis), written out here."""
+    st = STUDIES["asp-spinning-body"]
+    (fig,) = [f for f in st.figures if f.number == "2.7"]
+    res = _run()
+    tr = res.trajectory
+    for panel in fig.panels:
+        for name in panel.signals:
+            assert name in tr, name
+    phi = st.params["omega_b1"] * tr["t"]
+    np.testing.assert_allclose(tr["b1_plus_g"], np.sin(phi / 2) ** 2, atol=1e-12)
+    np.testing.assert_allclose(tr["b1_plus_G"], np.tan(np.angle(np.exp(1j * phi)) / 4) ** 2, atol=1e-12)
+    assert 0.99 < tr["b1_plus_G"].max() <= 1.0 and tr["b1_plus_g"].max() <= 1.0
+
+
 def test_asp_study_claim_fails_for_a_spin_near_b1():
     """A spin close to b1 approaches (2.138): |eta| passes the switching norm and the claim is not reproduced."""
     res = _run(omega_spin=[1.0, 0.02, 0.01])

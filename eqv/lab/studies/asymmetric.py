@@ -83,6 +83,8 @@ def _signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any)
         "eta": eta,
         "eta_norm": np.linalg.norm(eta, axis=1),
         "sigma": att.mrp_from_quat(quat),
+        "g": att.penalty_g(att.dcm_from_quat(quat), "dcm"),  # (2.91)
+        "G": att.penalty_G(att.mrp_from_quat(quat)),  # (2.94), short-set MRPs
     }
 
 
@@ -116,7 +118,7 @@ def _simulate(params: dict[str, Any], ctx: Context) -> dict[str, dict[str, np.nd
     for k, traj in zip(RUNS, trajs):
         if not traj.complete:
             raise failed_run(traj)
-        out[k] = {name: traj[name] for name in ("quat", "omega", "eta", "eta_norm", "sigma")}
+        out[k] = {name: traj[name] for name in ("quat", "omega", "eta", "eta_norm", "sigma", "g", "G")}
         out[k]["t"] = traj.t
     return out
 
@@ -188,10 +190,31 @@ def _b1_metrics(a: dict[str, np.ndarray]) -> dict[str, Any]:
     }
 
 
+def _penalties(a: dict[str, np.ndarray]) -> dict[str, float]:
+    """Fig 2.7 along the +b1 spin: g (2.91) of MuJoCo's DCM and G (2.94) of the short-set MRPs against (2.93)
+    sin^2(Phi/2) and (2.95) tan^2(Phi/4) at the rotation angle Phi = integral of the recorded omega_1 (wrapped
+    to [-180, 180] deg for G, the short set)."""
+    phi = cumulative_trapezoid(a["omega"][:, 0], a["t"], initial=0.0)
+    wrapped = np.angle(np.exp(1j * phi))
+    return {
+        "g_2_91_vs_2_93": float(np.abs(a["g"] - np.sin(phi / 2) ** 2).max()),
+        "G_2_94_vs_2_95": float(np.abs(a["G"] - np.tan(wrapped / 4) ** 2).max()),
+        "max_g": float(a["g"].max()),
+        "max_G": float(a["G"].max()),
+    }
+
+
 def _verifications(m: dict[str, Any], tol: float) -> list[Check]:
-    ids, ind = m["identities"], m["independent"]
+    ids, ind, pen = m["identities"], m["independent"], m["penalties_b1_plus"]
     worst = {k: max(r[k] for r in ids.values()) for k in next(iter(ids.values()))}
     return [
+        Check(
+            f"Fig 2.7: g (2.91) of MuJoCo's DCM is sin^2(Phi/2) (2.93) and G (2.94) of the short-set MRPs is "
+            f"tan^2(Phi/4) (2.95) along the +b1 spin, Phi the integral of omega_1, to {IDENTITY_TOL:g}",
+            pen["g_2_91_vs_2_93"] <= IDENTITY_TOL and pen["G_2_94_vs_2_95"] <= IDENTITY_TOL,
+            f"g {pen['g_2_91_vs_2_93']:.1e}, G {pen['G_2_94_vs_2_95']:.1e}; both reach {pen['max_g']:.6f} / "
+            f"{pen['max_G']:.6f} near 180 deg (sampled) and fall again: bounded by 1 (2.3.5)",
+        ),
         Check(
             f"DCM (2.141) of MuJoCo's eta equals scipy's Rotation of MuJoCo's quaternion to {IDENTITY_TOL:g}",
             worst["dcm_2_141_vs_scipy"] <= IDENTITY_TOL,
@@ -262,12 +285,13 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         "b1_plus": _b1_metrics(runs["b1_plus"]),
         "b1_minus": _b1_metrics(runs["b1_minus"]),
         "identities": {k: _identities(a) for k, a in runs.items()},
+        "penalties_b1_plus": _penalties(runs["b1_plus"]),
         "independent": {k: _independent(params, a) for k, a in runs.items()},
     }
     checks = _verifications(m, float(params["independent_tolerance"])) + _claims(m, float(params["switch_norm"]))
     traj: dict[str, np.ndarray] = {"t": runs["spin"]["t"]}
     for k, a in runs.items():
-        for name in ("eta", "eta_norm", "sigma", "omega"):
+        for name in ("eta", "eta_norm", "sigma", "omega", "g", "G"):
             traj[f"{k}_{name}"] = a[name]
     s, p, n = m["spin"], m["b1_plus"], m["b1_minus"]
     rows = [
@@ -315,6 +339,17 @@ FIGURES: tuple[FigureSpec, ...] = (
             Panel("eta of the spin off b1 (no switch)", ("spin_eta",), "eta"),
             Panel("short-set MRPs of the same spin (switching at |sigma| = 1)", ("spin_sigma",), "sigma"),
             Panel("body angular velocity omega", ("*_omega",), "omega (rad/s)"),
+        ),
+    ),
+)
+
+FIGURES += (
+    FigureSpec(
+        "2.7",
+        "Attitude penalty functions vs. the principal rotation angle, along the +b1 spin (Phi = omega_b1 t)",
+        (
+            Panel("g = (3 - tr C) / 4 (2.91) = sin^2(Phi/2) (2.93)", ("b1_plus_g",), "g"),
+            Panel("G = sigma^T sigma (2.94) = tan^2(Phi/4) (2.95), short-set MRPs", ("b1_plus_G",), "G"),
         ),
     ),
 )
