@@ -162,3 +162,38 @@ def euler_rate_feedback(I: np.ndarray, omega0: np.ndarray, gain: float, t_eval: 
         method="DOP853",
     )
     return sol.y.T
+
+
+def tracking_error_dynamics(
+    inertia: Callable[[float], np.ndarray],
+    inertia_rate: Callable[[float], np.ndarray],
+    K: float,
+    P: np.ndarray,
+    sigma0: np.ndarray,
+    delta_omega0: np.ndarray,
+    t_eval: np.ndarray,
+    *,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> dict[str, np.ndarray]:
+    """The closed-loop tracking errors of a body with a time-varying inertia, by the designed error dynamics.
+
+    [I(t)] delta omega-dot = -K sigma - [P] delta omega - 1/2 [I-dot(t)] delta omega (4.50), with the MRP
+    kinematics of sigma = sigma_B/R (2.61) and the shadow switch (2.36) at |sigma| = 1. ``inertia(t)`` and
+    ``inertia_rate(t)`` give [I] and its body-frame derivative (e.g. from a recorded gimbal motion, (4.36) and
+    (4.48)); no reference trajectory and no VSCMG command enters.
+
+    Returns ``sigma``, ``delta_omega`` at ``t_eval`` and the switch times.
+    """
+    Pm = np.asarray(P, float)
+
+    def rhs(t: float, x: np.ndarray) -> np.ndarray:
+        s, w = x[:3], x[3:]
+        out = np.empty(6)
+        out[:3] = 0.25 * ((1.0 - s @ s) * w + 2.0 * _cross(s, w) + 2.0 * (s @ w) * s)  # (2.61)
+        out[3:] = np.linalg.solve(inertia(t), -K * s - Pm @ w - 0.5 * inertia_rate(t) @ w)  # (4.50)
+        return out
+
+    x0 = np.r_[att.mrp_switch(np.asarray(sigma0, float)), delta_omega0]
+    sig, dw, switches, _ = _switched_attitude(rhs, x0, t_eval, 1.0, att.mrp_shadow, rtol, atol)  # (2.36)
+    return {"sigma": sig, "delta_omega": dw, "switch_times": switches}

@@ -180,3 +180,59 @@ def test_rigid_body_near_diagonal_claim():
     assert nd["max_T_factor_range"][0] < 2.0 < nd["max_T_factor_range"][1]
     sweep = {d["coupling"]: d["max_T_factor_between_laws"] for d in res.metrics["coupling_sweep"]}
     assert sweep[0.0] < sweep[1.0]  # the coupling is part of the gap, not all of it
+
+
+# ----------------------------------------------------------------------------------------
+# 4.2.1: VSCMG tracking (4.41)-(4.57), vscmg-tracking
+def test_inertia_rate_4_48_is_the_derivative_of_4_36():
+    from eqv.lab.studies.chapter4 import NUMERICS, pyramid_model_params
+    from eqv.vscmg.closed_loop import make_plant
+    from eqv.vscmg.model import inertia_rate, total_inertia
+
+    par = make_plant(pyramid_model_params(NUMERICS["pyramid"])).params
+    rng = np.random.default_rng(21)
+    g, gd = rng.uniform(-3, 3, size=(2, 10, 4))
+    h = 1e-6
+    fd = (total_inertia(par, g + h * gd) - total_inertia(par, g - h * gd)) / (2 * h)
+    np.testing.assert_allclose(inertia_rate(par, g, gd), fd, rtol=0, atol=1e-8)
+
+
+def test_tracking_error_dynamics_with_constant_inertia_is_2_75():
+    """With [I] constant, (4.50) is (2.75) with (2.61): the MRP reference integration with gyroscopic=False."""
+    from eqv.reference import rigid_body_mrp, tracking_error_dynamics
+
+    I = np.array([[10.0, 1.0, 0.5], [1.0, 8.0, 0.2], [0.5, 0.2, 6.0]])
+    K, P = 1.5, np.diag([2.0, 3.0, 4.0])
+    t = np.linspace(0.0, 30.0, 301)
+    s0, w0 = np.array([0.6, -0.4, 0.2]), np.array([0.3, 0.2, -0.5])
+    a = tracking_error_dynamics(lambda _: I, lambda _: np.zeros((3, 3)), K, P, s0, w0, t)
+    b = rigid_body_mrp(I, lambda s, w: -K * s - P @ w, s0, w0, t, gyroscopic=False)
+    np.testing.assert_allclose(a["sigma"], b["sigma"], atol=1e-9)
+    np.testing.assert_allclose(a["delta_omega"], b["omega"], atol=1e-9)
+
+
+def test_vscmg_tracking_quick_run():
+    st = STUDIES["vscmg-tracking"]
+    res = st.run({**st.params, **st.quick}, Context(progress=False))
+    for c in res.checks:
+        if c.kind == "verification":
+            assert c.passed, (c.name, c.detail)
+    by = {c.name: c for c in res.checks}
+    assert by["V-dot = -delta omega^T [P] delta omega <= 0 along the tracking motion (4.49): V never increases"].passed
+    m = res.metrics
+    assert m["constraint_4_53_max_residual"] < 1e-10 * m["max_abs_L_r"]
+    assert min(m["convergence"]["ratio"]) >= 4.0
+    decay = [c for c in res.checks if c.name.startswith("(4.53) gives global asymptotic stability")]
+    assert len(decay) == 1 and decay[0].passed is None and decay[0].expected == "not evaluable"
+    for name in ("sigma_BR", "delta_omega", "V", "Omega"):
+        assert name in res.trajectory
+
+
+def test_tracking_law_refuses_bad_gains():
+    from eqv.lab.studies.chapter4 import NUMERICS, pyramid_model_params
+    from eqv.trajectories import SlewingReference
+    from eqv.vscmg.closed_loop import TrackingLaw, make_plant
+
+    par = make_plant(pyramid_model_params(NUMERICS["pyramid"])).params
+    with pytest.raises(InputError, match="K_gd"):
+        TrackingLaw(par, SlewingReference(), K=1.0, P=[1.0, 1.0, 1.0], K_gd=0.0, Ws0=1.0, Wg=1.0, mu=0.0)

@@ -25,12 +25,14 @@ import numpy as np
 import numpy.typing as npt
 
 from controllers import vscmg as laws
+from eqv import attitude as att
 from eqv.errors import InputError
 from eqv.sim import Sink, State, simulate
 from eqv.system import System
+from eqv.trajectories import relative_tracking_state
 from eqv.vscmg import kernels
 from eqv.vscmg.bridge import SpacecraftVSCMG
-from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames
+from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames, total_inertia
 
 __all__ = [
     "Plant",
@@ -41,6 +43,7 @@ __all__ = [
     "acceleration_law",
     "cmg_law",
     "null_law",
+    "TrackingLaw",
     "NULL_MOTION_KINDS",
     "start_state",
     "servo_gamma_ddot",
@@ -325,6 +328,66 @@ def cmg_law(
         return Command(np.zeros(n), L_r, L_a, delta, O, gamma_dot=gd, extra={"alpha": alpha, "dP": dP})
 
     return SteeringLaw(law, "cmg", (gs0, gt0, Js, K, Pd, a0, o0, dp0, hb))
+
+
+class TrackingLaw:
+    """The tracking stability constraint (4.53) met exactly, a steering law ``law(t, st) -> Command`` of k runs.
+
+    At each state: the errors relative to ``reference`` (sigma_B/R, omega_r and its body-frame derivative,
+    (4.41)-(4.44)), the required torque (4.54) and the matrices (4.52) with [D] = D1 - D2 + D3 + D4; the
+    gimbals are steered toward the velocity law's rates (4.69) (gamma_ddot = K_gd (gamma_dot_d - gamma_dot),
+    the preference x0 with the velocity law's Omega_dot), and the commanded accelerations are the ones
+    nearest to x0 in the metric diag(1 per wheel, ``gimbal_weight`` per gimbal) that satisfy
+    [D0] Omega_dot + [B] gamma_ddot = L_r - [D] gamma_dot (4.53) exactly. The dissertation's velocity and
+    acceleration laws drop [B] gamma_ddot (and the servo's lag); this one keeps it, so the hub follows the
+    error dynamics (4.50) up to the integration error. Ours: the text states the constraint, not a law.
+    """
+
+    def __init__(
+        self,
+        params: VSCMGParams,
+        reference: Any,
+        *,
+        K: float,
+        P: npt.ArrayLike,
+        K_gd: float,
+        Ws0: npt.ArrayLike,
+        Wg: npt.ArrayLike,
+        mu: float,
+        gimbal_weight: float = 1e-2,
+    ) -> None:
+        n = params.N
+        self.params, self.reference = params, reference
+        self.K, self.P, w0, wg, self.mu, _ = _steering_gains(n, K, P, Ws0, Wg, mu, 1.0)
+        self.Ws0, self.Wg = w0, wg
+        if not (K_gd > 0 and gimbal_weight > 0):
+            raise InputError(f"K_gd and gimbal_weight must be positive, got {K_gd}, {gimbal_weight}")
+        self.K_gd = float(K_gd)
+        self.metric = np.r_[np.ones(n), np.full(n, float(gimbal_weight))]
+
+    def command(self, t: float, st: VSCMGState) -> Command:
+        """The command at one state (fields without a leading axis)."""
+        p, n = self.params, self.params.N
+        gs, gt, gg = gimbal_frames(p, st.gamma)
+        q = att.quat_from_mrp(st.sigma)[None]
+        s, w_r, wd_r, dw = (x[0] for x in relative_tracking_state(q, st.omega[None], self.reference, np.array([t])))
+        I_tot = total_inertia(p, st.gamma)
+        L_r = laws.tracking_required_torque(
+            s, st.omega, w_r, wd_r, I_tot, gs, gt, gg, p.J_s, st.Omega, K=self.K, P=self.P
+        )
+        m = laws.tracking_matrices(gs, gt, gg, p.J_s, p.J_t, p.J_g, st.Omega, st.omega, w_r)  # (4.52)
+        vel = laws.velocity_steering(gs, gt, gg, p.J_s, st.Omega, st.omega, L_r, Ws0=self.Ws0, Wg=self.Wg, mu=self.mu)
+        x0 = np.concatenate([vel.Omega_dot, self.K_gd * (vel.gamma_dot - st.gamma_dot)])
+        A = np.hstack([m.D0, m.B])
+        b = L_r - m.D @ st.gamma_dot  # (4.53)
+        x = x0 + self.metric * (A.T @ np.linalg.solve((A * self.metric) @ A.T, b - A @ x0))
+        L_a = m.D0 @ x[:n] + m.B @ x[n:] + m.D @ st.gamma_dot
+        extra = {"sigma_BR": s, "delta_omega": dw, "omega_r": w_r, "omega_r_dot": wd_r}
+        return Command(x[:n], L_r, L_a, vel.delta, vel.O, gamma_ddot=x[n:], extra=extra)
+
+    def __call__(self, t: np.ndarray, st: VSCMGState) -> Command:
+        ts = np.broadcast_to(np.asarray(t, float), (len(st.sigma),))
+        return _stack([self.command(float(tt), one) for tt, one in zip(ts, states_of(st))])
 
 
 def null_law(

@@ -67,6 +67,7 @@ __all__ = [
     "gimbal_frames",
     "frame_rates",
     "total_inertia",
+    "inertia_rate",
     "effective_torques",
     "omega_dot",
     "motor_torques",
@@ -358,6 +359,18 @@ def total_inertia(p: VSCMGParams, gamma: npt.ArrayLike) -> np.ndarray:
         + np.einsum("...ni,n,...nj->...ij", gt, p.J_t, gt)
         + np.einsum("...ni,n,...nj->...ij", gg, p.J_g, gg)
     )
+
+
+def inertia_rate(p: VSCMGParams, gamma: npt.ArrayLike, gamma_dot: npt.ArrayLike) -> np.ndarray:
+    """Body-frame derivative of the total inertia, shape (..., 3, 3).
+
+    ``d/dt_B [I] = sum_i gamma_dot_i (J_s - J_t) (g_s g_t^T + g_t g_s^T)`` ((4.48) corrected: the print's
+    ``g_t^T g_s^T`` is ``g_t g_s^T``, docs/reference.md).
+    """
+    gs, gt, _ = gimbal_frames(p, gamma)
+    c = np.asarray(gamma_dot, float) * (p.J_s - p.J_t)
+    # (4.48)
+    return np.einsum("...n,...ni,...nj->...ij", c, gs, gt) + np.einsum("...n,...ni,...nj->...ij", c, gt, gs)
 
 
 def effective_torques(
