@@ -23,7 +23,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from eqv.lab.studies.chapter4 import NUMERICS, TABLE_4_1, pyramid_model_params
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, param, register, require
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, limit, param, register, require
 from eqv.metrics import rate_identity_errors
 from eqv.reference import tracking_error_dynamics
 from eqv.trajectories import SlewingReference
@@ -58,6 +58,9 @@ class Params:
     t_verify: float = param(5.0, "s: window of the convergence check (the run again at dt / 2)")
     record_every: int = param(1, "steps between recorded states")
     pyramid: str = param(NUMERICS["pyramid"], "reading of the missing Fig 4.3 (chapter 4's best-scoring)")
+    wheel_speed_limit: float = param(
+        NUMERICS["wheel_speed_limit"], "rad/s: wheel-speed limit (reported, never clipped)"
+    )
     rest_ratio: float = param(0.05, "|error(t_f)| / |error(0)| below which the errors count as decayed")
     independent_tolerance: float = param(1e-5, "1, rad/s: agreement asked at dt / 2 of MuJoCo against (4.50)")
 
@@ -229,6 +232,12 @@ def _checks(p: dict[str, Any], m: dict[str, Any]) -> list[Check]:
             c["V_identity_at_half_dt"] <= tol and c["V_identity_at_dt"] >= 4.0 * c["V_identity_at_half_dt"],
             f"over the first {float(p['t_verify']):g} s: {c['V_identity_at_dt']:.1e} -> {c['V_identity_at_half_dt']:.1e} "
             f"of V(0); over the whole run at dt {fine:.1e} ({coarse:.1e} on every other sample)",
+        ),
+        limit(
+            f"wheel speeds within {float(p['wheel_speed_limit']):g} rad/s (chapter 4's limit)",
+            m["max_abs_Omega"] <= float(p["wheel_speed_limit"]),
+            f"max |Omega| {m['max_abs_Omega']:.1f} rad/s: the correction that meets (4.53) exactly puts what the "
+            "gimbals do not deliver on the wheels",
         ),
         claim(
             "V-dot = -delta omega^T [P] delta omega <= 0 along the tracking motion (4.49): V never increases",
