@@ -1303,6 +1303,7 @@ register(
 register(
     Study(
         name="eqv-rigid-body",
+        cost=10.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 5.0, "late_from": 3.0, "search_samples": 200, "near_diagonal_samples": 50},
         ref="3.6.3.2, Table 3.5, Fig 3.11",
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
