@@ -33,14 +33,13 @@ from eqv.lab.studies.registry import (
     Study,
     StudyResult,
     claim,
-    failed_run,
     param,
     register,
     require,
+    simulate_runs,
 )
 from eqv.metrics import shadow_switch_count
 from eqv.reference import rigid_body_eta
-from eqv.sim import simulate_batch
 from eqv.system import System
 from viz.figures import FigureSpec, Panel
 
@@ -101,25 +100,21 @@ def _simulate(params: dict[str, Any], ctx: Context) -> dict[str, dict[str, np.nd
         for k in RUNS
     ]
     states = [s.initial_state() for s in systems]
-    trajs = simulate_batch(
+    results = simulate_runs(
         systems[0],
         None,
-        q0=np.array([q for q, _ in states]),
-        v0=np.array([v for _, v in states]),
-        t_final=params["t_final"],
-        dt=params["dt"],
-        record_every=params["record_every"],
+        np.array([q for q, _ in states]),
+        np.array([v for _, v in states]),
+        params,
+        ctx,
         signals=_signals,
-        sinks=ctx.sinks_for("mujoco"),
-        progress=ctx.progress,
-        label="mujoco",
+        keys=("quat", "omega", "eta", "eta_norm", "sigma", "g", "G"),
     )
     out: dict[str, dict[str, np.ndarray]] = {}
-    for k, traj in zip(RUNS, trajs):
-        if not traj.complete:
-            raise failed_run(traj)
-        out[k] = {name: traj[name] for name in ("quat", "omega", "eta", "eta_norm", "sigma", "g", "G")}
-        out[k]["t"] = traj.t
+    for k, res in zip(RUNS, results):
+        if isinstance(res, Exception):
+            raise res
+        out[k] = res[0]
     return out
 
 
