@@ -122,8 +122,7 @@ class SlewingReference:
 def relative_quat(q_BN: np.ndarray, reference: SlewingReference, t: np.ndarray) -> np.ndarray:
     """Euler parameters beta_{B/R} of [BR] = [BN][NR] at times t, (k, 4) (the sign that follows from
     beta_{B/N} and the reference's beta_0 >= 0)."""
-    s_R = reference.sigma(t)
-    return _compose_conj(np.asarray(q_BN, float), _quat_from_mrp(s_R))
+    return att.quat_multiply(q_BN, att.quat_conjugate(att.quat_from_mrp(reference.sigma(t))))
 
 
 def relative_tracking_state(
@@ -156,36 +155,11 @@ def relative_tracking_state(
         delta omega (2.60).
     """
     s_R, w_R, wd_R = reference.omega(t)
-    q_RN = _quat_from_mrp(s_R)
-    q_BR = _compose_conj(np.asarray(q_BN, float), q_RN)  # [BR] = [BN][NR]
+    q_BR = att.quat_multiply(q_BN, att.quat_conjugate(att.quat_from_mrp(s_R)))  # [BR] = [BN][NR]
     if sign is None:
         sign = np.where(q_BR[..., :1] < 0, -1.0, 1.0)  # the short set, |sigma| <= 1 (2.37)
     sigma = sign * q_BR[..., 1:] / (1.0 + sign * q_BR[..., :1])  # (2.27) / (2.35)
-    w_r = _rotate(q_BR, w_R)
-    wd_r = _rotate(q_BR, wd_R) - cross3(omega, w_r)  # body-frame derivative of [BR] omega_r
+    BR = att.dcm_from_quat(q_BR)
+    w_r = np.einsum("...ij,...j->...i", BR, w_R)
+    wd_r = np.einsum("...ij,...j->...i", BR, wd_R) - cross3(omega, w_r)  # body-frame derivative of [BR] omega_r
     return sigma, w_r, wd_r, omega - w_r  # (2.60)
-
-
-def _quat_from_mrp(s: np.ndarray) -> np.ndarray:
-    """(2.28) on (..., 3) MRPs: beta = ((1 - s^2), 2 s) / (1 + s^2)."""
-    s2 = np.sum(s * s, -1)[..., None]
-    return np.concatenate([1.0 - s2, 2.0 * s], -1) / (1.0 + s2)
-
-
-def _compose_conj(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Euler parameters of [A][B]^T from those of [A] and [B] (the product of attitude.quat_multiply
-    with the conjugate of b)."""
-    a0, av = a[..., :1], a[..., 1:]
-    b0, bv = b[..., :1], -b[..., 1:]
-    s = b0 * a0 - np.sum(bv * av, -1)[..., None]
-    return np.concatenate([s, b0 * av + a0 * bv + cross3(bv, av)], -1)
-
-
-def _rotate(q: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """[C(q)] x for the DCM of attitude.dcm_from_quat: (b0^2 - bv.bv) x + 2 bv (bv.x) - 2 b0 bv x x."""
-    b0, bv = q[..., :1], q[..., 1:]
-    return (
-        (b0 * b0 - np.sum(bv * bv, -1)[..., None]) * x
-        + 2.0 * bv * np.sum(bv * x, -1)[..., None]
-        - 2.0 * b0 * cross3(bv, x)
-    )
