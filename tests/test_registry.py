@@ -89,7 +89,7 @@ def test_a_parameter_dataclass_carries_its_units_meaning_and_dissertation_value(
     from dataclasses import dataclass
 
     from eqv.errors import InputError
-    from eqv.lab.studies.registry import Study, param
+    from eqv.lab.studies.registry import Study, describe_param, param
 
     @dataclass(frozen=True)
     class P:
@@ -101,16 +101,10 @@ def test_a_parameter_dataclass_carries_its_units_meaning_and_dissertation_value(
     assert s.params == {"gain": 0.5, "theta0_deg": [10.0, 20.0], "t_final": 5.0}
     assert s.describe("gain") == "1/s: damping gain (dissertation: 0.7)"
     assert s.describe("theta0_deg") == "deg: initial angles"
-    assert s.describe("t_final") == describe_shared("t_final") != ""  # falls back to the shared glossary
+    assert s.describe("t_final") == describe_param("t_final") != ""  # falls back to the shared glossary
     assert P().theta0_deg is not P().theta0_deg  # a mutable default is copied per instance
     with pytest.raises(InputError, match="params must be a dict or a dataclass"):
         Study("y", "ref", "summary", [1, 2], lambda p, c: None)  # type: ignore[arg-type,return-value]
-
-
-def describe_shared(key):
-    from eqv.lab.studies.registry import describe_param
-
-    return describe_param(key)
 
 
 def test_table35_rows_file_is_the_enumeration():

@@ -259,8 +259,6 @@ class Study:
 
     def __post_init__(self) -> None:
         params: Any = self.params
-        if isinstance(params, type) and dataclasses.is_dataclass(params):
-            params = params()
         if dataclasses.is_dataclass(params) and not isinstance(params, type):
             docs = {f.name: _field_doc(f) for f in dataclasses.fields(params)}
             object.__setattr__(self, "params", dataclasses.asdict(params))
