@@ -363,3 +363,27 @@ def test_a_row_has_a_column_per_check_kind_and_an_exceeded_limit_is_ok():
     assert row["v.identity"] == "passed" and row["c.tumbles"] == "not reproduced"
     assert row["l.wheel speeds within the limit"] == "exceeded" and row["status"] == "ok"
     assert row["m.x"] == 1.0 and row["failed_checks"] == [] and row["claims_changed"] == []
+
+
+SHIPPED_SPECS = sorted(
+    p for p in (Path(__file__).parent.parent / "sweeps").glob("*.json") if not p.name.endswith(".rows.json")
+)
+
+
+@pytest.mark.parametrize("path", SHIPPED_SPECS, ids=[p.stem for p in SHIPPED_SPECS])
+def test_every_shipped_spec_expands_to_runs_the_study_accepts(path):
+    """Each spec in sweeps/ reads, names a registered study and expands to runs whose every value the
+    schema and the study's requirements accept (nothing runs): a spec edited into an invalid one fails here."""
+    spec = sweep.SweepSpec.from_file(path)
+    runs = sweep.expand(spec)
+    assert len(runs) == sweep.count_runs(spec) >= 1
+    assert all(set(r) >= {"run_id", "params"} for r in runs)
+
+
+def test_a_shipped_spec_with_an_unknown_key_is_refused(tmp_path):
+    doc = json.loads((Path(__file__).parent.parent / "sweeps" / "vscmg-tracking-reference.json").read_text())
+    doc["grid"]["ref_amplitudes"] = doc["grid"].pop("ref_amplitude")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="ref_amplitudes"):
+        sweep.expand(sweep.SweepSpec.from_file(bad))

@@ -131,8 +131,21 @@ RANGES: dict[str, Range] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "delta": ("eigen", "direct"),
     "penalty": ("g", "G"),
-    "pyramid": ("reference", "mirrored"),
 }
+
+
+def _pyramid_reading(where: str, value: str) -> None:
+    """A reading of the missing Fig 4.3 (:func:`eqv.vscmg.pyramid.reading`: 64 names and their aliases)."""
+    from eqv.vscmg.pyramid import reading  # lazily: the VSCMG package imports MuJoCo
+
+    try:
+        reading(value)
+    except InputError as e:
+        raise InputError(f"{where}: {e}") from None
+
+
+#: Parameters whose string value a function checks (``check(where, value)`` raises InputError).
+STRING_CHECKS: dict[str, Callable[[str, str], None]] = {"pyramid": _pyramid_reading}
 
 #: Kinds of parameters not told by their default: weights given as 0 / 1 are real numbers; an inertia is
 #: 3 principal moments or a 3x3 matrix whichever form the default has.
@@ -188,6 +201,8 @@ def check_value(where: str, key: str, value: Any, default: Any, kinds: Mapping[s
             raise bad("a string")
         if key in CHOICES and value not in CHOICES[key]:
             raise InputError(f"{where}: expected one of {', '.join(map(repr, CHOICES[key]))}, got {value!r}")
+        if key in STRING_CHECKS:
+            STRING_CHECKS[key](where, value)
         return value
     if kind in ("int", "real"):
         if not _is_number(value) or not math.isfinite(float(value)):

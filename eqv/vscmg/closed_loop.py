@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Sequence, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -141,7 +141,11 @@ def _stack(cmds: Sequence[Command]) -> Command:
     """One command of k rows from k one-state commands."""
 
     def rows(xs: Sequence[Any]) -> Any:
-        return None if xs[0] is None else np.stack([np.asarray(x, dtype=float) for x in xs])
+        if xs[0] is None:
+            return None
+        if len(xs) == 1:  # one run (the single runs' hot path): a copy with a leading axis, as np.stack gives
+            return np.array(xs[0], dtype=float)[None]
+        return np.stack([np.asarray(x, dtype=float) for x in xs])
 
     c0 = cmds[0]
     return Command(
@@ -165,11 +169,26 @@ def states_of(st: VSCMGState) -> list[VSCMGState]:
 
 def rows_of(*states: VSCMGState) -> VSCMGState:
     """One VSCMGState of k rows from k one-state VSCMGStates."""
+    if len(states) == 1:  # one run (the single runs' hot path): copies with a leading axis, as np.stack gives
+        one = states[0]
+        return VSCMGState(*(np.array(getattr(one, f))[None] for f in VSCMGState.__dataclass_fields__))
     return VSCMGState(*(np.stack([getattr(x, f) for x in states]) for f in VSCMGState.__dataclass_fields__))
 
 
 #: A steering law ``law(t, st) -> Command`` of k runs (leading axis = run; see the module docstring).
 Law = Callable[[np.ndarray, VSCMGState], Command]
+
+
+def command_at(law: Law, t: float, st: VSCMGState) -> Command:
+    """The command of ``law`` at one state (fields without a leading axis) at time ``t``.
+
+    A law of this module answers from its per-state method (``at_state``) directly; any other law is
+    called with one row and its row taken out: the same numbers either way.
+    """
+    one = getattr(law, "at_state", None)
+    if one is not None:
+        return cast(Command, one(t, st))
+    return law(np.array([float(t)]), rows_of(st)).row(0)
 
 
 class SteeringLaw:
@@ -193,6 +212,10 @@ class SteeringLaw:
         self.command = command
         self.kind, self.null_code = kernels.FACE_KINDS.index(kind), int(null_code)
         self.params = np.concatenate([np.asarray(p, dtype=float).ravel() for p in params])
+
+    def at_state(self, t: float, st: VSCMGState) -> Command:
+        """The command at one state (fields without a leading axis); these laws do not depend on t."""
+        return self.command(st)
 
     def __call__(self, t: np.ndarray, st: VSCMGState) -> Command:
         if np.ndim(st.sigma) != 2:
@@ -385,6 +408,10 @@ class TrackingLaw:
         extra = {"sigma_BR": s, "delta_omega": dw, "omega_r": w_r, "omega_r_dot": wd_r}
         return Command(x[:n], L_r, L_a, vel.delta, vel.O, gamma_ddot=x[n:], extra=extra)
 
+    def at_state(self, t: float, st: VSCMGState) -> Command:
+        """The command at one state (fields without a leading axis) at time t."""
+        return self.command(float(t), st)
+
     def __call__(self, t: np.ndarray, st: VSCMGState) -> Command:
         ts = np.broadcast_to(np.asarray(t, float), (len(st.sigma),))
         return _stack([self.command(float(tt), one) for tt, one in zip(ts, states_of(st))])
@@ -547,12 +574,9 @@ def run_mujoco(
 
     controller = SteeringLoop(plant, law, k)
 
-    t1 = np.zeros(1)
-
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
         st = sc.state_of(q, v)
-        t1[0] = t
-        cmd = law(t1, rows_of(st)).row(0)
+        cmd = command_at(law, t, st)
         u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
         # with the *actual* gimbal rates: the torque the VSCMGs produce in the sense of the constraint;
         # the momentum split of the null-motion bound; [I] omega_dot + omega x [I] omega of (4.38) with

@@ -22,7 +22,7 @@ from eqv import attitude as att
 from eqv.errors import InputError
 from eqv.sim import simulate
 from eqv.vscmg import kernels
-from eqv.vscmg.closed_loop import Command, Law, rows_of
+from eqv.vscmg.closed_loop import Command, Law, command_at
 from eqv.vscmg.model import VSCMGParams, VSCMGState, gimbal_frames
 
 __all__ = ["velocity_level_rhs", "VelocityLevelModel", "run_velocity_level"]
@@ -98,7 +98,6 @@ class VelocityLevelModel:
         if self.L.shape != (3,):
             raise InputError(f"L must be a (3,) body-frame torque, got shape {self.L.shape}")
         self._zero = np.zeros(self.N)
-        self._t = np.zeros(1)
         self._frames = (np.ascontiguousarray(params.g_s0, float), params.g_t0, np.ascontiguousarray(params.g_g, float))
 
     def state(
@@ -121,8 +120,7 @@ class VelocityLevelModel:
     def evaluate(self, y: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, Command, np.ndarray]:
         """(y-dot, the law's command, omega-dot) at y and time t; the law sees the imposed gimbal rates as 0."""
         s, w, g, Om = self.split(y)
-        self._t[0] = t
-        cmd = self.law(self._t, rows_of(VSCMGState(s, w, g, self._zero, Om))).row(0)
+        cmd = command_at(self.law, t, VSCMGState(s, w, g, self._zero, Om))
         if cmd.gamma_dot is None:
             raise InputError("the velocity-level model needs a velocity-type law (a command with gamma_dot)")
         # the compiled face of velocity_level_rhs and (2.41)

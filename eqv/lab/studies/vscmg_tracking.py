@@ -65,11 +65,11 @@ class Params:
     independent_tolerance: float = param(1e-5, "1, rad/s: agreement asked at dt / 2 of MuJoCo against (4.50)")
 
 
-#: Why the decay claim is not evaluable at the default length (measured once with t_final = 75 s, dt = 0.05).
+#: Why the decay claim is not evaluable at the default length (the long runs: sweeps/vscmg-tracking-reference.json).
 WHY_SHORT = (
-    "the default run (20 s, kept short for eqv run all) ends before the errors reach 5 % of their initial size: "
-    "in a 75 s run |delta omega| does after ~33 s and |sigma_B/R| after ~68 s, but the law (ours) then fails at "
-    "70.45 s (its command turns non-finite; not resolved), so a run long enough to decide it is not available"
+    "the default run (20 s, kept short for eqv run all) ends before the errors, which decay at the slow mode of "
+    "(4.50) + (2.61) with Table 4.1's gains, can reach 5 % of their initial size; the sweep "
+    "vscmg-tracking-reference runs 120 s over the reference's amplitude (ours), docs/sweeps.md reports what it measured"
 )
 
 
@@ -187,7 +187,10 @@ def _metrics(plant: Any, p: dict[str, Any], r: dict[str, np.ndarray]) -> dict[st
     V, Vdot = _lyapunov(plant, p, r)
     sn, wn = np.linalg.norm(s, axis=1), np.linalg.norm(dw, axis=1)
     half = t >= t[-1] / 2
+    above = np.flatnonzero((sn >= float(p["rest_ratio"]) * sn[0]) | (wn >= float(p["rest_ratio"]) * wn[0]))
+    rest_from = None if len(above) and above[-1] == len(t) - 1 else float(t[above[-1] + 1] if len(above) else t[0])
     return {
+        "errors_below_rest_from_s": rest_from,  # both below rest_ratio of their initial size from then on
         "constraint_4_53_max_residual": float(np.abs(r["L_a"] - r["L_r"]).max()),
         "max_abs_L_r": float(np.abs(r["L_r"]).max()),
         "V_identity_4_49": list(rate_identity_errors(t, V, Vdot)),
@@ -253,7 +256,8 @@ def _checks(p: dict[str, Any], m: dict[str, Any]) -> list[Check]:
             f"|sigma_B/R(t_f)| / |sigma_B/R(0)| = {m['sigma_final_over_initial']:.3f}, |delta omega(t_f)| / "
             f"|delta omega(0)| = {m['delta_omega_final_over_initial']:.3f}; over the second half |sigma| decays at "
             f"{m['late_decay_rate_sigma']:.4f} 1/s, |delta omega| at {m['late_decay_rate_delta_omega']:.4f} 1/s, the "
-            f"slow mode of (4.50) + (2.61) linearised at [I](t_f) at {m['linearised_slow_mode_rate']:.4f} 1/s"
+            f"slow mode of (4.50) + (2.61) linearised at [I](t_f) at {m['linearised_slow_mode_rate']:.4f} 1/s (at that "
+            f"rate {rest:g} of the initial size takes {np.log(1 / rest) / m['linearised_slow_mode_rate']:.0f} s)"
             + ("" if decayed else " (not evaluable: the run ends first, the errors still decaying)"),
             ref="4.2.1, (4.55)-(4.57)",
             expected="not evaluable",
