@@ -1,14 +1,15 @@
-"""Tests of the chapter-4 closed loop (eqv.vscmg.closed_loop, eqv.vscmg.velocity_level) and of
-eqv/lab/studies/chapter4.py: the velocity-level model, the laws on MuJoCo (short runs), the registered
-studies and their bad-input handling. Long (500 s) runs are the studies themselves."""
+"""Tests of the chapter-4 closed loop (eqv.vscmg.closed_loop, eqv.vscmg.velocity_level) and of the
+chapter's studies (eqv/lab/studies/chapter4.py and vscmg_velocity, vscmg_acceleration, vscmg_null): the
+velocity-level model, the laws on MuJoCo (short runs), the registered studies and their bad-input
+handling. Long (500 s) runs are the studies themselves."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from eqv.lab.studies import chapter4 as ch4  # noqa: F401  (registers the studies)
-from eqv.lab.studies.registry import REGISTRY, Context
+from eqv.lab.studies import load_all
+from eqv.lab.studies.registry import Context
 from eqv.vscmg import (
     Plant,
     VSCMGParams,
@@ -23,6 +24,7 @@ from eqv.vscmg import (
 )
 
 CTX = Context(progress=False)
+STUDIES = load_all()
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +33,7 @@ def plant() -> Plant:
 
 
 def _params(name: str, **over) -> dict:
-    return {**REGISTRY[name].params, **over}
+    return {**STUDIES[name].params, **over}
 
 
 def _velocity_law(plant: Plant, p: dict):
@@ -56,9 +58,9 @@ def _velocity_level(plant: Plant, law, p: dict) -> dict:
 
 def test_registered() -> None:
     names = {"vscmg-velocity", "vscmg-acceleration", *(f"vscmg-null-{i}" for i in range(1, 7))}
-    assert names <= set(REGISTRY)
+    assert names <= set(STUDIES)
     for n in names:
-        s = REGISTRY[n]
+        s = STUDIES[n]
         assert s.ref.startswith("4.") and s.figures and isinstance(s.params, dict)
 
 
@@ -140,7 +142,7 @@ def test_velocity_law_on_mujoco_short(plant: Plant) -> None:
 
 
 def test_null_motion_1_equals_cmg_and_stays_in_null_space() -> None:
-    res = REGISTRY["vscmg-null-1"].run(_params("vscmg-null-1", t_final=8.0), CTX)
+    res = STUDIES["vscmg-null-1"].run(_params("vscmg-null-1", t_final=8.0), CTX)
     checks = {c.name: c for c in res.checks}
     assert checks["commanded motion lies in the null space of [Q]"].passed
     assert res.metrics["vscmg"]["max_null_residual"] < 1e-9
@@ -150,7 +152,7 @@ def test_null_motion_1_equals_cmg_and_stays_in_null_space() -> None:
 
 
 def test_wheel_speed_limit_is_reported_not_clipped() -> None:
-    res = REGISTRY["vscmg-velocity"].run(_params("vscmg-velocity", t_final=1.0, wheel_speed_limit=15.0), CTX)
+    res = STUDIES["vscmg-velocity"].run(_params("vscmg-velocity", t_final=1.0, wheel_speed_limit=15.0), CTX)
     sat = res.metrics["vscmg"]["wheel_saturation"]
     assert sat["saturated"] and sat["max_abs_Omega"] > 15.0 and sat["first_time"] < 1.0
     assert np.max(np.abs(res.trajectory["Omega"])) > 15.0  # the law ran on unclipped
@@ -168,7 +170,7 @@ def test_wheel_speed_limit_is_reported_not_clipped() -> None:
 )
 def test_bad_parameters(name: str, over: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        REGISTRY[name].run(_params(name, **over), CTX)
+        STUDIES[name].run(_params(name, **over), CTX)
 
 
 def test_velocity_level_model_shadow_switch_and_velocity_type_laws(plant: Plant) -> None:

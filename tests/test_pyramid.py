@@ -9,6 +9,7 @@ import pytest
 
 from eqv.errors import InputError
 from eqv.lab.studies import chapter4 as ch4
+from eqv.lab.studies import chapter4_claims as claims4
 from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.registry import REGISTRY, Context
 from eqv.vscmg import gimbal_frames, make_plant, pyramid_geometry
@@ -129,11 +130,11 @@ def test_geometric_statements_tell_the_readings_apart() -> None:
 
 
 def test_every_statement_is_one_studys_claim() -> None:
-    claimed = list(ch4.VELOCITY_CLAIMS) + list(ch4.ACCELERATION_CLAIMS)
-    for keys in ch4.NULL_CLAIMS.values():
+    claimed = list(claims4.VELOCITY_CLAIMS) + list(claims4.ACCELERATION_CLAIMS)
+    for keys in claims4.NULL_CLAIMS.values():
         claimed += list(keys)
     assert sorted(claimed) == sorted(s.key for s in text.STATEMENTS)
-    assert set(ch4.NOT_REPRODUCED) <= set(claimed)
+    assert set(claims4.NOT_REPRODUCED) <= set(claimed)
     assert {"vscmg-velocity", "vscmg-acceleration", "vscmg-pyramid-score"} <= set(REGISTRY)
 
 
