@@ -71,8 +71,10 @@ def _problem(params: dict[str, Any]) -> opt.OptimalProblem:
     )
 
 
-def run(params: dict[str, Any], ctx: Context) -> StudyResult:
-    t_start = time.perf_counter()
+def _solve_all(
+    params: dict[str, Any],
+) -> tuple[opt.OptimalProblem, Any, dict[str, opt.OptimalSolution], dict[str, float]]:
+    """The direct first stage and the three formulations solved from it, with their run times."""
     problem = _problem(params)
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -88,43 +90,59 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         )
         sols[form] = opt.solve(problem, form, guess=guess, nodes=int(params["nodes"]), n_out=int(params["n_out"]))
         timing[form] = time.perf_counter() - t0
+    return problem, direct, sols, timing
+
+
+def _measure(params: dict[str, Any], sols: dict[str, opt.OptimalSolution], timing: dict[str, float]) -> dict[str, Any]:
+    """The quantities the metrics, checks and rows are made of."""
     sw = sols["switching"]
-
     J = {f: s.J for f, s in sols.items()}
-    J_rel = max(abs(J[a] - J[b]) for a, b in PAIRS) / abs(J["switching"])
     att_diff = {f"{a}-{b}": opt.attitude_difference(sols[a], sols[b]) for a, b in PAIRS}
-    att_max = max(att_diff.values())
-    jump_ind = opt.independent_costate_jump(sw, sols["sigma"], sols["shadow"]) if sw.switches else {}
-    jump_int = max((e.costate_jump_error for e in sw.switches), default=0.0)
-    H_jump = max((e.H_jump for e in sw.switches), default=0.0)
-    lam_norm_jump = max((e.lam_sigma_norm_jump for e in sw.switches), default=0.0)
-
-    # principal angle, continuous through 180 deg: Phi = 4 atan|sigma| of the pure sigma solution (2.29)
-    Phi = 4.0 * np.arctan(np.linalg.norm(sols["sigma"].sigma, axis=1))
-    t_180 = opt.first_surface_crossing(sols["sigma"], 1.0)  # Phi = 180 deg (2.37)
-
     t0 = time.perf_counter()
     grad = opt.gradient_check(sw, n_directions=int(params["gradient_directions"]), eps=float(params["gradient_eps"]))
     timing["gradient_check"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
     phi0, phif = np.deg2rad(np.asarray(params["single_axis_phi_deg"], dtype=float))
     single = {f"c={c:g}": opt.single_axis_errors(float(phi0), float(phif), float(c)) for c in params["single_axis_c"]}
-    single_max = max(v["max_error"] for v in single.values())
     timing["single_axis"] = time.perf_counter() - t0
-    timing["total"] = time.perf_counter() - t_start
-
-    idx = np.linspace(0, sw.t.size - 1, 101).round().astype(int)
-    metrics: dict[str, Any] = {
+    return {
+        "sw": sw,
         "J": J,
-        "J_max_rel_diff": J_rel,
+        "J_rel": max(abs(J[a] - J[b]) for a, b in PAIRS) / abs(J["switching"]),
+        "att_diff": att_diff,
+        "att_max": max(att_diff.values()),
+        "jump_ind": opt.independent_costate_jump(sw, sols["sigma"], sols["shadow"]) if sw.switches else {},
+        "jump_int": max((e.costate_jump_error for e in sw.switches), default=0.0),
+        "H_jump": max((e.H_jump for e in sw.switches), default=0.0),
+        "lam_norm_jump": max((e.lam_sigma_norm_jump for e in sw.switches), default=0.0),
+        # principal angle, continuous through 180 deg: Phi = 4 atan|sigma| of the pure sigma solution (2.29)
+        "Phi": 4.0 * np.arctan(np.linalg.norm(sols["sigma"].sigma, axis=1)),
+        "t_180": opt.first_surface_crossing(sols["sigma"], 1.0),  # Phi = 180 deg (2.37)
+        "grad": grad,
+        "single": single,
+        "single_max": max(v["max_error"] for v in single.values()),
+    }
+
+
+def _metrics(
+    x: dict[str, Any],
+    params: dict[str, Any],
+    direct: Any,
+    sols: dict[str, opt.OptimalSolution],
+    timing: dict[str, float],
+) -> dict[str, Any]:
+    sw, J, Phi, grad = x["sw"], x["J"], x["Phi"], x["grad"]
+    idx = np.linspace(0, sw.t.size - 1, 101).round().astype(int)
+    return {
+        "J": J,
+        "J_max_rel_diff": x["J_rel"],
         "J_direct_first_stage": direct.J,
         "J_direct_rel_diff": abs(direct.J - J["switching"]) / J["switching"],
-        "attitude_diff_rad": att_diff,
-        "attitude_max_diff_rad": att_max,
+        "attitude_diff_rad": x["att_diff"],
+        "attitude_max_diff_rad": x["att_max"],
         "switch_times": [e.t for e in sw.switches],
-        "costate_jump_error_2121": jump_int,
-        "costate_jump_independent": jump_ind,
+        "costate_jump_error_2121": x["jump_int"],
+        "costate_jump_independent": x["jump_ind"],
         "lam_sigma_at_switch": [
             {
                 "minus": e.z_minus[6:9].tolist(),
@@ -133,15 +151,15 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
             }
             for e in sw.switches
         ],
-        "H_jump_2125": H_jump,
+        "H_jump_2125": x["H_jump"],
         "H": {f: float(np.mean(s.H)) for f, s in sols.items()},
         "H_spread_along_trajectory": {f: float(np.ptp(s.H)) for f, s in sols.items()},
-        "lam_sigma_norm_jump": lam_norm_jump,
+        "lam_sigma_norm_jump": x["lam_norm_jump"],
         "Phi_deg": {
             "initial": float(np.rad2deg(Phi[0])),
             "max": float(np.rad2deg(Phi.max())),
             "final": float(np.rad2deg(Phi[-1])),
-            "t_180_s": t_180,
+            "t_180_s": x["t_180"],
         },
         "gradient_check": {
             "max_relative": grad.max_relative,
@@ -150,8 +168,8 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
             "control_term_dJ_deps": list(grad.control_terms),
             "eps": float(params["gradient_eps"]),
         },
-        "single_axis": single,
-        "single_axis_max_error": single_max,
+        "single_axis": x["single"],
+        "single_axis_max_error": x["single_max"],
         "u": {"t": sw.t[idx].tolist(), "u": sw.u[idx].tolist()},
         "u_max_abs": np.max(np.abs(sw.u), axis=0).tolist(),
         "u_initial": sw.u[0].tolist(),
@@ -165,15 +183,26 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         },
         "runtime_s": timing,
     }
-    reference = {
-        "formulations": "sigma/sigma^S, sigma and sigma^S converge to the same optimal trajectory",
-        "Phi": "rotates through Phi = 180 deg",
-        "costate_jump": "Lambda_sigma switches from the pure sigma to the pure sigma^S costate by (2.121)",
-        "H": "continuous across the switch (Theorem 2.2, (2.125))",
-        "lam_sigma_norm": "continuous on sigma^2 = 1 (Corollary 2.1)",
-        "single_axis": "Lambda^S = sigma^2 Lambda (2.136)",
-        "J": None,
-    }
+
+
+#: What the text states (for comparison in results.json).
+REFERENCE = {
+    "formulations": "sigma/sigma^S, sigma and sigma^S converge to the same optimal trajectory",
+    "Phi": "rotates through Phi = 180 deg",
+    "costate_jump": "Lambda_sigma switches from the pure sigma to the pure sigma^S costate by (2.121)",
+    "H": "continuous across the switch (Theorem 2.2, (2.125))",
+    "lam_sigma_norm": "continuous on sigma^2 = 1 (Corollary 2.1)",
+    "single_axis": "Lambda^S = sigma^2 Lambda (2.136)",
+    "J": None,
+}
+
+
+def _checks(
+    x: dict[str, Any], problem: opt.OptimalProblem, sols: dict[str, opt.OptimalSolution], params: dict[str, Any]
+) -> list[Check]:
+    sw, J, J_rel, att_max, Phi = x["sw"], x["J"], x["J_rel"], x["att_max"], x["Phi"]
+    H_jump, jump_int, jump_ind, single_max, grad = x["H_jump"], x["jump_int"], x["jump_ind"], x["single_max"], x["grad"]
+    lam_norm_jump = x["lam_norm_jump"]
     same_problem = problem.penalty == "g"
     note_G = "" if same_problem else " (penalty G: the formulations are different problems)"
     checks = [
@@ -237,6 +266,12 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
                 ref="Corollary 2.1",
             )
         )
+    return checks
+
+
+def _rows(x: dict[str, Any], problem: opt.OptimalProblem, direct: Any, timing: dict[str, float]) -> list[Row]:
+    sw, J, att_max, Phi, jump_int, jump_ind = x["sw"], x["J"], x["att_max"], x["Phi"], x["jump_int"], x["jump_ind"]
+    H_jump, lam_norm_jump, grad, single_max = x["H_jump"], x["lam_norm_jump"], x["grad"], x["single_max"]
     rows = [Row(f"J ({f})", v, "same for all three", "") for f, v in J.items()]
     rows += [
         Row("J direct first stage (20 PL intervals)", direct.J, None, "discretisation error of the direct stage"),
@@ -257,6 +292,11 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("single-axis max error vs (2.130)-(2.136)", single_max, "0 (2.136)"),
         Row("runtime (s)", timing["total"], None),
     ]
+    return rows
+
+
+def _trajectory(x: dict[str, Any], sols: dict[str, opt.OptimalSolution]) -> dict[str, np.ndarray]:
+    sw, Phi = x["sw"], x["Phi"]
     traj: dict[str, np.ndarray] = {
         "t": sw.t,
         "Phi": Phi,
@@ -270,7 +310,19 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         traj[f"{f}_costate"] = s.lam_sigma
         traj[f"{f}_H"] = s.H
     traj["lambda_w"] = sw.lam_omega  # (not "*_omega": the figure pattern for |omega|)
-    return StudyResult(metrics, reference, checks, traj, rows)
+    return traj
+
+
+def run(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """mrp-optimal: the three formulations solved, compared and checked against (2.121)-(2.136)."""
+    t_start = time.perf_counter()
+    problem, direct, sols, timing = _solve_all(params)
+    x = _measure(params, sols, timing)
+    timing["total"] = time.perf_counter() - t_start
+    metrics = _metrics(x, params, direct, sols, timing)
+    return StudyResult(
+        metrics, REFERENCE, _checks(x, problem, sols, params), _trajectory(x, sols), _rows(x, problem, direct, timing)
+    )
 
 
 # ----------------------------------------------------------------------------- figures
