@@ -30,7 +30,7 @@ import numpy as np
 
 from eqv.errors import InputError
 from eqv.lab.studies import chapter4_text as text
-from eqv.lab.studies.registry import Check, Context, get, limit
+from eqv.lab.studies.registry import Check, Context, Row, get, limit
 from eqv.vscmg import (
     Law,
     Plant,
@@ -166,6 +166,11 @@ def saturation_check(name: str, rep: dict[str, Any]) -> Check:
     else:
         detail = f"max |Omega| = {rep['max_abs_Omega']:.3f} rad/s <= limit {rep['limit']:g}"
     return limit(f"{name}: wheel speeds within the limit", not rep["saturated"], detail)
+
+
+def pyramid_row(name: str) -> Row:
+    """The report row naming the pyramid reading a study ran (Fig 4.3 is missing)."""
+    return Row("pyramid reading", name, "Fig 4.3 missing", "docs/pyramid.md")
 
 
 def common_params(params: dict[str, Any]) -> dict[str, Any]:

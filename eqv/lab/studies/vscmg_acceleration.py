@@ -13,7 +13,15 @@ import numpy as np
 
 from controllers import vscmg as laws
 from eqv.lab.studies import chapter4_text as text
-from eqv.lab.studies.chapter4 import VEL_PARAMS, TextRuns, common_params, prefixed, rel_diff, saturation_check
+from eqv.lab.studies.chapter4 import (
+    VEL_PARAMS,
+    TextRuns,
+    common_params,
+    prefixed,
+    pyramid_row,
+    rel_diff,
+    saturation_check,
+)
 from eqv.lab.studies.chapter4_claims import ACCELERATION_CLAIMS, needs, text_claims
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
 from eqv.metrics import energy_used
@@ -83,7 +91,7 @@ def _checks(m: dict[str, Any], R: text.Runs, p: dict[str, Any]) -> list[Check]:
 
 def _rows(m: dict[str, Any]) -> list[Row]:
     return [
-        Row("pyramid reading", m["pyramid"], "Fig 4.3 missing", "docs/pyramid.md"),
+        pyramid_row(m["pyramid"]),
         Row(
             "max |gd_acc - gd_vel| after 20 s (rad/s)",
             f"{m['acc_vs_vel']['max_gamma_dot_diff_after_rad_s']:.3g}",

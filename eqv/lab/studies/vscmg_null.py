@@ -28,6 +28,7 @@ from eqv.lab.studies.chapter4 import (
     TextRuns,
     common_params,
     prefixed,
+    pyramid_row,
     saturation_check,
 )
 from eqv.lab.studies.chapter4_claims import NULL_CLAIMS, needs, text_claims
@@ -94,7 +95,7 @@ def _checks(m: dict[str, Any], R: text.Runs, p: dict[str, Any], case: int) -> li
 def _rows(m: dict[str, Any], p: dict[str, Any], spec: dict[str, Any], Omega_f: np.ndarray) -> list[Row]:
     v = m["vscmg"]
     rows = [
-        Row("pyramid reading", m["pyramid"], "Fig 4.3 missing", "docs/pyramid.md"),
+        pyramid_row(m["pyramid"]),
         Row(
             "final gamma (deg) VSCMG",
             str(np.round(v["final_gamma_deg"], 2).tolist()),

@@ -23,6 +23,7 @@ from eqv.lab.studies.chapter4 import (
     TextRuns,
     common_params,
     prefixed,
+    pyramid_row,
     rel_diff,
     saturation_check,
     velocity_law_from,
@@ -140,7 +141,7 @@ def _checks(m: dict[str, Any], R: text.Runs, p: dict[str, Any]) -> list[Check]:
 def _rows(m: dict[str, Any]) -> list[Row]:
     v, c, delta_scale = m["vscmg"], m["cmg"], m["delta_scale_Nms6"]
     return [
-        Row("pyramid reading", m["pyramid"], "Fig 4.3 missing", "docs/pyramid.md"),
+        pyramid_row(m["pyramid"]),
         Row(
             "final |sigma| VSCMG / CMG",
             f"{v['final_sigma_norm']:.2e} / {c['final_sigma_norm']:.2e}",
