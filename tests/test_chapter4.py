@@ -190,3 +190,19 @@ def test_velocity_level_model_shadow_switch_and_velocity_type_laws(plant: Plant)
     )
     with pytest.raises(ValueError, match="velocity-type"):
         acc.rhs(0.0, np.zeros(0), inside)
+
+
+def test_velocity_study_without_the_velocity_level_model_keeps_the_mujoco_runs() -> None:
+    """ideal = false (Monte Carlo sweeps) drops the velocity-level model and its checks; the MuJoCo runs'
+    metrics are the same numbers, and the pseudo-inverse identity is still checked on MuJoCo's commands."""
+    study = STUDIES["vscmg-velocity"]
+    both = study.run(_params("vscmg-velocity", t_final=6.0), CTX)
+    mujoco = study.run(_params("vscmg-velocity", t_final=6.0, ideal=False), CTX)
+    assert mujoco.metrics["vscmg"] == both.metrics["vscmg"] and mujoco.metrics["cmg"] == both.metrics["cmg"]
+    assert "ideal" not in mujoco.metrics and "ideal_vs_mujoco" not in mujoco.metrics
+    assert not any(k.startswith("ideal_") for k in mujoco.trajectory)
+    names = [c.name for c in mujoco.checks]
+    assert names[0].startswith("weighted pseudo-inverse") and "(velocity-level model)" not in mujoco.checks[0].detail
+    assert [c.name for c in both.checks if c.name not in names] == [
+        "velocity-level model: V - V(0) = int -omega^T P omega dt (4.49)"
+    ]

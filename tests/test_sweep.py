@@ -339,6 +339,8 @@ def test_cli_errors_are_one_line(tmp_path):
         (["sweep", "mrp-tumble", "--out", str(tmp_path / "b"), "--grid", "K=5"], "non-empty JSON list"),
         (["sweep", "mrp-tumble", "--out", str(tmp_path / "c"), "--random", "K=beta(1,2)"], "not a distribution"),
         (["sweep", "--spec", "no-such-sweep", "--out", str(tmp_path / "d")], "no shipped sweep"),
+        (["sweep", "--spec", "vscmg-vs-cmg-random", "--out", str(tmp_path / "e"), "--grid", "K=[1,2]"], "--spec"),
+        (["sweep", "--spec", "vscmg-alpha0-pyramid", "--out", str(tmp_path / "f"), "--set", "alpha0=0.1"], "alpha0"),
         (["compare", str(tmp_path)], "holds no sweep results"),
     ]:
         r = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120)
@@ -387,3 +389,30 @@ def test_a_shipped_spec_with_an_unknown_key_is_refused(tmp_path):
     bad.write_text(json.dumps(doc))
     with pytest.raises(InputError, match="ref_amplitudes"):
         sweep.expand(sweep.SweepSpec.from_file(bad))
+
+
+def test_set_and_seed_apply_on_top_of_a_spec(tmp_path):
+    """--set and --seed with --spec change the runs (they were once accepted and ignored)."""
+    out = tmp_path / "sw"
+    args = ["sweep", "--spec", "saturated-tumbles-vs-rate", "--out", str(out), "--workers", "1"]
+    r = subprocess.run(
+        [*CLI, *args, "--set", "t_final=5", "--set", "record_every=5"], capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    rows = sweep.read_table(out).to_pylist()
+    assert rows and all(row["p.t_final"] == 5.0 and row["p.record_every"] == 5 for row in rows)
+    draws = []
+    for seed in ("0", "3"):
+        d = tmp_path / f"seed{seed}"
+        extra = ["--samples", "1", "--seed", seed, "--set", "t_final=1.0", "--set", "ideal=false", "--workers", "1"]
+        r = subprocess.run(
+            [*CLI, "sweep", "--spec", "vscmg-vs-cmg-random", "--out", str(d), *extra],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert r.returncode == 0, r.stderr
+        (row,) = sweep.read_table(d).to_pylist()
+        assert row["p.ideal"] is False
+        draws.append(row["p.sigma0"])
+    assert draws[0] != draws[1]

@@ -179,6 +179,19 @@ def _run_parallel(names: list[str], args: argparse.Namespace, mode: str, url: st
     return 0
 
 
+def _fixed_values(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` of eqv sweep as fixed values: JSON, or a bare word (a string parameter's value)."""
+    from eqv.lab import schema, sweep
+
+    fixed: dict[str, Any] = {}
+    for k, v in sweep.parse_assignments(items, "--set").items():
+        try:
+            fixed[k] = schema.loads(v, f"--set {k}")
+        except InputError:
+            fixed[k] = v  # a bare word: a string parameter's value (the schema checks it)
+    return fixed
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from eqv.lab import schema, sweep
 
@@ -189,6 +202,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             raise InputError(f"the spec is a sweep of {spec.study!r}, not {args.study!r}")
         if args.samples is not None:  # e.g. a short look at a large Monte Carlo spec
             spec = dataclasses.replace(spec, samples=args.samples)
+        if args.seed is not None:
+            spec = dataclasses.replace(spec, seed=args.seed)
+        for option, given in (("--grid", args.grid), ("--random", args.random), ("--from", args.rows_from)):
+            if given:
+                raise InputError(
+                    f"{option} cannot be combined with --spec: put it in the spec file (its {option[2:]!r} key)"
+                )
+        if args.set:  # fixed overrides on top of the spec's (a key the spec sweeps is refused by the schema)
+            spec = dataclasses.replace(spec, fixed={**spec.fixed, **_fixed_values(args.set)})
     else:
         if not args.study:
             raise InputError("eqv sweep needs a STUDY or --spec FILE")
@@ -198,12 +220,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 grid[k] = schema.loads(v, f"--grid {k}")
             except InputError:
                 raise InputError(f"--grid {k}: {v!r} is not a JSON list of values") from None
-        fixed = {}
-        for k, v in sweep.parse_assignments(args.set or [], "--set").items():
-            try:
-                fixed[k] = schema.loads(v, f"--set {k}")
-            except InputError:
-                fixed[k] = v  # a bare word: a string parameter's value (the schema checks it)
+        fixed = _fixed_values(args.set or [])
         rows = sweep.read_rows(args.rows_from) if args.rows_from else []
         spec = sweep.SweepSpec(
             study=args.study,
@@ -211,7 +228,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             grid=grid,
             random=sweep.parse_assignments(args.random or [], "--random"),
             samples=1 if args.samples is None else args.samples,
-            seed=args.seed,
+            seed=0 if args.seed is None else args.seed,
             rows=rows,
         )
     view, live = _live_view(args, spec)
@@ -422,9 +439,11 @@ def _add_sweep_parser(sub: Any) -> None:
         help="Monte Carlo: uniform(a,b), normal(mu,sigma), loguniform(a,b), inertia(lo,hi), mrp_uniform, quat_uniform",
     )
     sp.add_argument("--samples", type=int, default=None, help="draws per grid point with --random (overrides a spec's)")
-    sp.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    sp.add_argument("--seed", type=int, default=None, help="seed of the draws (default 0, or the spec's)")
     sp.add_argument("--from", dest="rows_from", metavar="FILE", help="rows of parameters (CSV, Parquet, JSON)")
-    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="a fixed override, as in eqv run")
+    sp.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="a fixed override, as in eqv run (also on top of --spec)"
+    )
     sp.add_argument(
         "--workers", type=int, default=None, metavar="N", help="local worker processes (default: all cores)"
     )

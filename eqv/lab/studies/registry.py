@@ -352,6 +352,7 @@ PARAMETERS: dict[str, str] = {
     "h_bar": "N m s: momentum scale of the singularity index",
     "wheel_speed_limit": "rad/s: wheel-speed limit (reported, never clipped)",
     "delta_tol": "threshold below which delta counts as ~0",
+    "ideal": "also integrate the dissertation's velocity-level simulation of 4.3.1 (false: the MuJoCo runs only)",
     "pyramid": "reading of the missing Fig 4.3: <skew>-<sense>-<spin signs> (eqv.vscmg.pyramid), or reference, mirrored, wie",
     "readings": "pyramid readings to score: all, or comma-separated names (eqv.vscmg.pyramid)",
     "t_final_scale": "multiplies every run's registered t_final (1: as registered)",

@@ -96,14 +96,15 @@ def _ideal_vs_mujoco(ideal: dict[str, np.ndarray], mj: dict[str, np.ndarray]) ->
 def _metrics(
     tr: TextRuns, p: dict[str, Any], runs: dict[str, dict[str, np.ndarray]], delta_scale: float
 ) -> dict[str, Any]:
-    mj, ideal, cm = runs["vscmg"], runs["ideal"], runs["cmg"]
+    mj, ideal, cm = runs["vscmg"], runs.get("ideal"), runs["cmg"]
     plant = tr.plant
     Omega0 = np.full(plant.params.N, float(p["Omega0"]))
     m: dict[str, Any] = {name: _run_metrics(r, p, delta_scale, Omega0) for name, r in runs.items()}
     _cmg_shortfall(m["cmg"], cm)
     _vscmg_metrics(m["vscmg"], mj, p, delta_scale)
-    m["ideal_vs_mujoco"] = _ideal_vs_mujoco(ideal, mj)
-    m["ideal"]["lyapunov_balance_error"] = text.lyapunov_balance(ideal)
+    if ideal is not None:
+        m["ideal_vs_mujoco"] = _ideal_vs_mujoco(ideal, mj)
+        m["ideal"]["lyapunov_balance_error"] = text.lyapunov_balance(ideal)
     for name, r in (("vscmg", mj), ("cmg", cm)):
         H = r["H_N"]
         m[name]["momentum_drift_rel"] = float(np.max(np.linalg.norm(H - H[0], axis=1)) / np.linalg.norm(H[0]))
@@ -119,20 +120,27 @@ def _metrics(
 
 
 def _checks(m: dict[str, Any], R: text.Runs, p: dict[str, Any]) -> list[Check]:
-    return [
+    v, ideal = m["vscmg"]["max_rel_Lr_minus_La"], m.get("ideal")  # ideal: None with ideal = false
+    model = "" if ideal is None else f", {ideal['max_rel_Lr_minus_La']:.2e} (velocity-level model)"
+    checks = [
         Check(
             "weighted pseudo-inverse: the commanded [D0] Omega_dot + [D1] gammadot_cmd equals L_r (4.69)",
-            m["vscmg"]["max_rel_Lr_minus_La"] <= 1e-9 and m["ideal"]["max_rel_Lr_minus_La"] <= 1e-9,
-            f"max |L_a - L_r| / |L_r| = {m['vscmg']['max_rel_Lr_minus_La']:.2e} (MuJoCo commands), "
-            f"{m['ideal']['max_rel_Lr_minus_La']:.2e} (velocity-level model) (bound 1e-9): an identity of the "
+            v <= 1e-9 and (ideal is None or ideal["max_rel_Lr_minus_La"] <= 1e-9),
+            f"max |L_a - L_r| / |L_r| = {v:.2e} (MuJoCo commands){model} (bound 1e-9): an identity of the "
             "weighted pseudo-inverse, it proves our algebra",
-        ),
-        Check(
-            "velocity-level model: V - V(0) = int -omega^T P omega dt (4.49)",
-            m["ideal"]["lyapunov_balance_error"] <= 1e-4,
-            f"max |V - V(0) - int Vdot_design dt| = {m['ideal']['lyapunov_balance_error']:.2e} V(0) (bound 1e-4: "
-            "trapezoid on the 0.1 s record)",
-        ),
+        )
+    ]
+    if ideal is not None:
+        checks.append(
+            Check(
+                "velocity-level model: V - V(0) = int -omega^T P omega dt (4.49)",
+                ideal["lyapunov_balance_error"] <= 1e-4,
+                f"max |V - V(0) - int Vdot_design dt| = {ideal['lyapunov_balance_error']:.2e} V(0) (bound 1e-4: "
+                "trapezoid on the 0.1 s record)",
+            )
+        )
+    return [
+        *checks,
         *text_claims(VELOCITY_CLAIMS, R, p["pyramid"]),
         saturation_check("VSCMG", m["vscmg"]["wheel_saturation"]),
     ]
@@ -167,7 +175,7 @@ def _rows(m: dict[str, Any]) -> list[Row]:
         Row("energy used VSCMG / CMG (J)", f"{v['energy_used_J']:.3g} / {c['energy_used_J']:.3g}", None),
         Row(
             "ideal vs MuJoCo max |d sigma|",
-            f"{m['ideal_vs_mujoco']['max_sigma_diff']:.2e}",
+            f"{m['ideal_vs_mujoco']['max_sigma_diff']:.2e}" if "ideal_vs_mujoco" in m else "not run (ideal = false)",
             None,
             "velocity-level model neglects J_t, J_g and the servo lag",
         ),
@@ -193,22 +201,24 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     plant = tr.plant
     mj, cm = tr.get("vel", "vscmg"), tr.get("cmg", "cmg")
     R = tr.bundle(needs(VELOCITY_CLAIMS))
-    ideal = run_velocity_level(
-        plant.params,
-        velocity_law_from(plant, p),
-        sigma0=p["sigma0"],
-        omega0=p["omega0"],
-        gamma0=np.radians(np.asarray(p["gamma0_deg"], float)),
-        Omega0=np.full(plant.params.N, float(p["Omega0"])),
-        t_final=p["t_final"],
-        dt=p["dt"],
-        record_every=p["record_every"],
-        K=p["K"],
-        P=p["P"],
-        label="ideal",
-    )
-    m = _metrics(tr, p, {"vscmg": mj, "ideal": ideal, "cmg": cm}, R.delta_scale)
-    traj = {**{k: v_ for k, v_ in mj.items()}, **prefixed(ideal, "ideal_"), **prefixed(cm, "cmg_")}
+    runs = {"vscmg": mj, "cmg": cm}
+    if p["ideal"]:  # the dissertation's own velocity-level simulation
+        runs["ideal"] = run_velocity_level(
+            plant.params,
+            velocity_law_from(plant, p),
+            sigma0=p["sigma0"],
+            omega0=p["omega0"],
+            gamma0=np.radians(np.asarray(p["gamma0_deg"], float)),
+            Omega0=np.full(plant.params.N, float(p["Omega0"])),
+            t_final=p["t_final"],
+            dt=p["dt"],
+            record_every=p["record_every"],
+            K=p["K"],
+            P=p["P"],
+            label="ideal",
+        )
+    m = _metrics(tr, p, {k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs}, R.delta_scale)
+    traj = {**mj, **prefixed(runs.get("ideal", {}), "ideal_"), **prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=REFERENCE, checks=_checks(m, R, p), trajectory=traj, rows=_rows(m))
 
 
@@ -244,7 +254,7 @@ register(
         ref="4.3.1, Table 4.1, Figs 4.4-4.5",
         summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
         "velocity-level simulation",
-        params=VEL_PARAMS,
+        params={**VEL_PARAMS, "ideal": True},
         run=run,
         figures=FIGURES,
     )
