@@ -8,7 +8,7 @@ one run:
 * ``sweep``: :func:`eqv.lab.sweep.run` on all cores (local worker processes; runs grouped into
   batches on :func:`eqv.sim.simulate_batch`), wall time including start-up and writing the table;
 * ``batch``: one ``run_batch`` of the study in this process, one thread;
-* ``single``: the study's single-run function (:func:`eqv.lab.studies.feedback.run_compare`), a few
+* ``single``: the study's single-run function (:func:`eqv.lab.studies.feedback_comparison.run_compare`), a few
   runs one after another, one thread (what a sweep cost before runs were batched).
 
 An environment-step is one RK4 step of one run of one law (a comparison run has two laws). The
@@ -45,7 +45,7 @@ STUDY = "eqv-three-link-compare"
 
 def bare_three_link() -> float:
     """CPU seconds of one bare RK4 mj_step of the spring-free three-link at the study's step."""
-    from eqv.lab.studies.feedback import three_link_system
+    from eqv.lab.eqv_feedback import three_link_system
 
     system = three_link_system(get(STUDY).params)
     q, v = system.initial_state()

@@ -1,4 +1,4 @@
-"""Closed-loop tests of the EQV feedback laws on MuJoCo (eqv.lab.studies.feedback) and of the studies.
+"""Closed-loop tests of the EQV feedback laws on MuJoCo (eqv.lab.eqv_feedback) and of the studies.
 
 Acceptance: with scalar P^eta the kinetic energy follows T0 exp(-2 P^eta t) to within the
 integration error on every chain model (two_link, three_link, forked_chain unconstrained, springs
@@ -19,10 +19,13 @@ import numpy as np
 import pytest
 
 from eqv import laws, metrics
-from eqv.lab.studies import feedback as fb
-from eqv.lab.studies.registry import REGISTRY, Context
+from eqv.lab import eqv_feedback as fb
+from eqv.lab.studies import load_all
+from eqv.lab.studies.registry import Context
 from eqv.sim import StageData, State, simulate, simulate_batch
 from eqv.system import System
+
+REGISTRY = load_all()  # the 3.6.3 studies live in one module each
 
 CHAINS = {
     "two_link": {"thetadot0": (1.0, -1.5)},

@@ -158,13 +158,13 @@ def test_asp_study_refuses_bad_parameters():
 def test_near_diagonal_factor_is_one_only_for_equal_moments():
     """For [I] = J 1 the matched rate gain is P_eta J and the laws coincide (factor 1 to the matching's
     tolerance); for diag(4, 7, 7) they differ per axis although nothing is coupled."""
-    from eqv.lab.studies import feedback as F
+    from eqv.lab import inertia_search as F
 
     p = {**STUDIES["eqv-rigid-body"].params, "near_diagonal_samples": 3}
-    iso = F._near_diagonal_search(p, 5.0 * np.eye(3))
+    iso = F.near_diagonal_search(p, 5.0 * np.eye(3))
     assert iso["factor"][0] == pytest.approx(1.0, abs=1e-8)
     assert iso["P_x_matched"][0] == pytest.approx(p["P_eta"] * 5.0, rel=1e-9)
-    spread = F._near_diagonal_search(p, np.diag([4.0, 7.0, 7.0]))
+    spread = F.near_diagonal_search(p, np.diag([4.0, 7.0, 7.0]))
     assert spread["factor"][0] > 2.0 and np.all(np.isfinite(spread["factor"]))
 
 

@@ -26,7 +26,7 @@ def test_every_study_module_is_discovered():
     import eqv.lab.studies as pkg
 
     modules = {f"eqv.lab.studies.{m.name}" for m in pkgutil.iter_modules(pkg.__path__)}
-    assert {"eqv.lab.studies.chapter2", "eqv.lab.studies.chapter4", "eqv.lab.studies.feedback"} <= modules
+    assert {"eqv.lab.studies.chapter2", "eqv.lab.studies.chapter4", "eqv.lab.studies.large_rotation"} <= modules
     assert modules <= set(sys.modules)
     assert {"mrp-tumble", "two-link", "vscmg-velocity"} <= set(STUDIES)
 
@@ -111,7 +111,7 @@ def test_table35_rows_file_is_the_enumeration():
     """sweeps/table35-readings.rows.json is exactly table35_readings() (no stale data shipped)."""
     from pathlib import Path
 
-    from eqv.lab.studies.feedback import table35_readings
+    from eqv.lab.studies.rigid_body_euler import table35_readings
 
     rows = json.loads((Path(__file__).resolve().parents[1] / "sweeps" / "table35-readings.rows.json").read_text())
     assert rows == table35_readings() and len(rows) == 180

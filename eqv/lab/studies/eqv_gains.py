@@ -12,7 +12,7 @@ violated".
 Four runs of the spring-free three-link of 3.6.3 (Table 3.3's chain and initial state): (3.87) with per-mode
 gains, (3.87) with a fully populated gain (both chosen by us: eigenvalues 0.4, 0.7, 1.0 1/s), (3.89) with
 Table 3.3's P^xdot = 1 (violating (3.104)) and with a P^xdot meeting (3.104) (chosen). The runs are
-``feedback.run_chain``'s (MuJoCo, RK4, eigenfactors of M_theta warm-started; eta recorded from a separate
+``eqv_feedback.run_chain``'s (MuJoCo, RK4, eigenfactors of M_theta warm-started; eta recorded from a separate
 factorisation of MuJoCo's M). Every bound is checked between consecutive samples in its integrated form
 (T_k+1 / T_k against exp(-2 lambda h)), so no finite difference enters.
 """
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from eqv.eigenfactors import eigenfactors
-from eqv.lab.studies.feedback import _CHAIN, _trajectory, run_chain, three_link_system
+from eqv.lab.eqv_feedback import CHAIN, flat_trajectory, run_chain, three_link_system
 from eqv.lab.studies.registry import (
     Check,
     Context,
@@ -282,7 +282,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("(3.104) run: min -T-dot / 2T", m["xdot_large"]["min_step_rate"], ">= 1 (3.106)"),
         Row("P^xdot = 1 run: late rate of T / 2", m["xdot"]["late_rate_half"], "exponential in the endgame"),
     ]
-    traj = _trajectory(runs)
+    traj = flat_trajectory(runs)
     traj["modes_abs_eta"] = np.abs(runs["modes"]["eta"])
     for label, tr in runs.items():
         traj[f"{label}_step_rate"] = np.r_[step_rates(tr.t, tr["T"]), np.nan]
@@ -333,7 +333,7 @@ register(
         ref="3.6.1-3.6.2, (3.85)-(3.87), (3.99)-(3.106)",
         summary="three-link: EQV feedback (3.87) with per-mode and matrix gains, bounds (3.99)-(3.106)",
         params={
-            **_CHAIN,
+            **CHAIN,
             "thetadot0_deg": [93.0, -110.0, -73.0],
             "P_eta_modes": [0.4, 0.7, 1.0],
             "P_eta_matrix": P_ETA_MATRIX,
