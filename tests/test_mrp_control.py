@@ -15,7 +15,8 @@ from controllers.mrp import (
 )
 from eqv import attitude as att
 from eqv import laws, metrics
-from eqv.lab.studies import chapter2 as c2
+from eqv.lab import mrp_feedback
+from eqv.lab.studies.mrp_saturated import toward_180
 from eqv.sim import State
 from eqv.system import System
 
@@ -110,10 +111,10 @@ def test_mujoco_loop_matches_independent_integration(name):
     from eqv.lab.studies.registry import Context
 
     params = dict(get(name).params, t_final=40.0)
-    (loop,) = c2._run_loops([params], Context(progress=False))
+    (loop,) = mrp_feedback.run_loops([params], Context(progress=False))
     assert not isinstance(loop, Exception)
     arrays, ind = loop
-    cmp = c2._compare(arrays, ind)
+    cmp = mrp_feedback.compare_independent(arrays, ind)
     assert len(ind["switch_times"]) >= 1
     assert cmp["max_attitude_difference_rad"] < 1e-7 and cmp["max_omega_difference"] < 1e-7
     assert metrics.shadow_switch_count(arrays["sigma"]) == len(ind["switch_times"])
@@ -165,7 +166,7 @@ def test_toward_180_reads_the_growth_of_the_mrp_norm():
     phi = np.where(t <= 1.0, np.radians(100 + 70 * t), np.radians(170 + 70 * (t - 1.0)))  # passes 180 deg
     short = np.where(phi <= np.pi, phi, phi - 2 * np.pi)  # the short set switches at 180 deg
     sigma = np.tan(short / 4)[:, None] * e
-    out = c2._toward_180(t, sigma)
+    out = toward_180(t, sigma)
     k = int(np.argmax(short < 0))  # first sample after the switch
     assert out[1 : k - 1].all() and not out[k - 1 : k + 1].any() and not out[k + 1 : -1].any()
     assert not out[0] and not out[-1]

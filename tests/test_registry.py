@@ -26,7 +26,7 @@ def test_every_study_module_is_discovered():
     import eqv.lab.studies as pkg
 
     modules = {f"eqv.lab.studies.{m.name}" for m in pkgutil.iter_modules(pkg.__path__)}
-    assert {"eqv.lab.studies.chapter2", "eqv.lab.studies.chapter4", "eqv.lab.studies.large_rotation"} <= modules
+    assert {"eqv.lab.studies.mrp_tumble", "eqv.lab.studies.chapter4", "eqv.lab.studies.large_rotation"} <= modules
     assert modules <= set(sys.modules)
     assert {"mrp-tumble", "two-link", "vscmg-velocity"} <= set(STUDIES)
 

@@ -9,7 +9,7 @@ indeed be locally violated for finite periods of time", yet the body typically s
 
 Three runs of the Table 2.1 body and gains with u_max = 1 N m (the dissertation's): K = 0, a K below u_max
 and a K above it (both chosen by us: the dissertation's own run, K = 7.11, is ``mrp-saturated``). Each run
-is chapter 2's loop (:func:`eqv.lab.studies.chapter2._run_loops`: MuJoCo with located kinks and shadow
+is chapter 2's loop (:func:`eqv.lab.mrp_feedback.run_loops`: MuJoCo with located kinks and shadow
 switches, and the independent scipy integration).
 """
 
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from eqv.lab.studies.chapter2 import TABLE_2_1, Loop, _run_loops
+from eqv.lab.mrp_feedback import TABLE_2_1, Loop, run_loops
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require
 from viz.figures import FigureSpec, Panel
 
@@ -45,7 +45,7 @@ def _gain(params: dict[str, Any], key: str | None) -> float:
 def _loops(params: dict[str, Any], ctx: Context) -> dict[str, Loop]:
     out: dict[str, Loop] = {}
     for label, key in RUNS.items():
-        (res,) = _run_loops([{**params, "K": _gain(params, key)}], _run_ctx(ctx, label))
+        (res,) = run_loops([{**params, "K": _gain(params, key)}], _run_ctx(ctx, label))
         if isinstance(res, Exception):
             raise res
         out[label] = res

@@ -24,7 +24,7 @@ import numpy as np
 
 from controllers.mrp import linear_design, mrp_lyapunov
 from eqv import attitude as att
-from eqv.lab.studies.chapter2 import TABLE_2_1, _inertia, _pct, _unmeasured
+from eqv.lab.mrp_feedback import TABLE_2_1, Loop, inertia_matrix, pct, unmeasured, with_independent
 from eqv.lab.studies.registry import (
     Check,
     Context,
@@ -91,14 +91,11 @@ def _initial_body_state(params: dict[str, Any], ref: SlewingReference) -> tuple[
     return att.mrp_from_quat(q_BN), omega0
 
 
-Loop = tuple[dict[str, np.ndarray], dict[str, np.ndarray]]
-
-
 def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exception]:
     """The tracking loops of runs differing only in their initial errors, in one batch, each with the
     independent integration of its error dynamics (2.61) + (2.75)."""
     p0 = runs[0]
-    I = _inertia(p0)
+    I = inertia_matrix(p0)
     ref = reference_of(p0)
     K, P = float(p0["K"]), np.asarray(p0["P"], float)
     states = [_initial_body_state(p, ref) for p in runs]
@@ -134,21 +131,15 @@ def _run_loops(runs: list[dict[str, Any]], ctx: Context) -> list[Loop | Exceptio
         signals=signals,
         keys=("sigma", "delta_omega", "omega", "omega_r", "u", "sigma_r", "V", "Vdot_closed_form"),
     )
-    out: list[Loop | Exception] = []
-    for p, res in zip(runs, runs_out):
-        if isinstance(res, Exception):
-            out.append(res)
-            continue
-        arrays, traj = res
 
-        def error_law(s: np.ndarray, w: np.ndarray) -> np.ndarray:
-            return -K * s - Pm @ w  # (2.75): [I] delta omega-dot = -[P] delta omega - K sigma
+    def error_law(s: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return -K * s - Pm @ w  # (2.75): [I] delta omega-dot = -[P] delta omega - K sigma
 
-        ind = rigid_body_mrp(
-            I, error_law, np.asarray(p["sigma0"], float), np.asarray(p["delta_omega0"], float), traj.t, gyroscopic=False
-        )
-        out.append((arrays, ind))
-    return out
+    def independent(p: dict[str, Any], t: np.ndarray) -> dict[str, np.ndarray]:
+        s0, w0 = np.asarray(p["sigma0"], float), np.asarray(p["delta_omega0"], float)
+        return rigid_body_mrp(I, error_law, s0, w0, t, gyroscopic=False)
+
+    return with_independent(runs, runs_out, independent)
 
 
 def _lyapunov_identity(t: np.ndarray, sigma: np.ndarray, V: np.ndarray, Vdot: np.ndarray) -> tuple[float, float]:
@@ -183,7 +174,7 @@ def tracking_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     """mrp-tracking: the checks and rows of one tracking run."""
     arrays, ind = loop
     t, sigma, dw, V = arrays["t"], arrays["sigma"], arrays["delta_omega"], arrays["V"]
-    I, K = _inertia(params), float(params["K"])
+    I, K = inertia_matrix(params), float(params["K"])
     P = np.diag(np.asarray(params["P"], float)) if np.ndim(params["P"]) == 1 else np.asarray(params["P"], float)
     ref = reference_of(params)
     gen = generator_errors(ref, t)
@@ -197,7 +188,7 @@ def tracking_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     big = np.where(np.linalg.norm(sigma, axis=1) > 0.2)[0]
     start = float(t[big[-1]]) if len(big) else 0.0
     meas = measure_decay(t, sigma, dw, start=start)
-    dev_T = [_pct(a, b) for a, b in zip(meas["T"], lin.T)]
+    dev_T = [pct(a, b) for a, b in zip(meas["T"], lin.T)]
     n_sw = shadow_switch_count(sigma)
     tol = float(params["independent_tolerance"])
     metrics = {
@@ -284,7 +275,7 @@ def _tracking_checks(params: dict[str, Any], m: dict[str, Any], tol: float) -> l
             "decay times of the tracking error within 4 % of the linear design T_i = 2 I_i / P_i (2.82)",
             None if not measured else bool(np.all(np.abs(dev_T) <= 4.0)),
             f"percent differences {np.round(dev_T, 2).tolist()}, fits of ln|sigma_i| at the extrema of MuJoCo's "
-            "tracking error after |sigma| < 0.2" + _unmeasured(dev_T),
+            "tracking error after |sigma| < 0.2" + unmeasured(dev_T),
             ref="2.3.4.1, (2.77)-(2.82), Table 2.2",
         ),
     ]
