@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from eqv.lab.studies import (
-    chapter3,  # noqa: F401  (registers)
+    constrained_multi_link,  # noqa: F401  (registers)
     registry,
+    three_link_manipulator,  # noqa: F401  (registers)
+    unconstrained_two_link,  # noqa: F401  (registers)
 )
 
 SHORT = {
@@ -42,7 +44,8 @@ def test_chain_xy_points_are_the_point_masses():
     import numpy as np
 
     from eqv import models
-    from eqv.lab.studies.chapter3 import FORKED_PATH, chain_xy
+    from eqv.lab.eqv_layer import chain_xy
+    from eqv.lab.studies.constrained_multi_link import FORKED_PATH
     from eqv.system import System
 
     s = System("two_link")
