@@ -324,7 +324,7 @@ EXP_TOL = 1e-6
 
 
 def about(value: float | None, target: float) -> bool | None:
-    """'about target', read as within 30 % (the convention of this module's 'about' claims)."""
+    """'about target', read as within 30 % (the 3.6.3 studies' reading of the text's 'about'); None if not measured."""
     return None if value is None else abs(value / target - 1) <= 0.3
 
 
@@ -346,7 +346,7 @@ def flat_trajectory(runs: dict[str, Trajectory]) -> dict[str, np.ndarray]:
 
 
 def jsonable(x: Any) -> Any:
-    """JSON-able floats/lists."""
+    """``x`` with numpy arrays and scalars turned into lists and Python numbers (JSON-able metrics)."""
     if isinstance(x, dict):
         return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
