@@ -35,6 +35,7 @@ from eqv import mjc
 from eqv import models as _models
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
 from eqv.errors import InputError, SimulationError
+from eqv.nbcopy import copy1, copy2
 from eqv.rk4 import A_SUB as _RK4_A
 from eqv.rk4 import B as _RK4_B
 from eqv.rk4 import C as _RK4_C
@@ -313,7 +314,7 @@ def _stage_input(
     qs: np.ndarray, ys: np.ndarray,
 ) -> None:  # fmt: skip
     """An RK4 stage's state: qs = mj_integratePos(q, v, c), ys = y + c k."""
-    qs[:] = q
+    copy1(qs, q)
     mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, qs.ctypes.data, v.ctypes.data, c)
     for i in range(y.shape[0]):
         ys[i] = y[i] + c * k[i]
@@ -330,7 +331,7 @@ def _combine(
     vbar = np.empty(V.shape[1])
     for i in range(V.shape[1]):
         vbar[i] = V[0, i] * b0 + V[1, i] * b1 + V[2, i] * b2 + V[3, i] * b3
-    q1[:] = q
+    copy1(q1, q)
     mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, q1.ctypes.data, vbar.ctypes.data, h)
     for i in range(y.shape[0]):
         y1[i] = y[i] + (K[0, i] * b0 + K[1, i] * b1 + K[2, i] * b2 + K[3, i] * b3) * h
@@ -387,12 +388,12 @@ def _crates(
         C, S, eta, Md, f, A, Ad, err, alpha, beta, CD, SD, eps, fb, nh > 0
     )
     yd = np.empty(y.shape[0])
-    yd[:n] = eta_dot
-    yd[n : n + n * n] = Cd.ravel()
-    yd[n + n * n : nb] = Sd
+    copy1(yd[:n], eta_dot)
+    copy1(yd[n : n + n * n], Cd.ravel())
+    copy1(yd[n + n * n : nb], Sd)
     if md > 0:
-        yd[nb : nb + md * md] = CDd.ravel()
-        yd[nb + md * md :] = SDd
+        copy1(yd[nb : nb + md * md], CDd.ravel())
+        copy1(yd[nb + md * md :], SDd)
     return v, yd, Om, near, _DEPENDENT if dependent else 0
 
 
@@ -421,14 +422,14 @@ def _constrained_step(
             return code, near_any
         near_any = near_any or near
         if st == 0:  # the accepted state: its Omega joins the extrapolation (EQVModel.rates)
-            Oh[0] = Oh[1]
+            copy2(Oh[0], Oh[1])
             th[0] = th[1]
-            Oh[1] = Om
+            copy2(Oh[1], Om)
             th[1] = t
             nh = min(nh + 1, 2)
-            om0[:, :] = Om
-        V[st] = v
-        K[st] = yd
+            copy2(om0, Om)
+        copy1(V[st], v)
+        copy1(K[st], yd)
     _combine(fns, m, q, y, V, K, h, q1, y1)
     return 0, near_any
 
@@ -450,15 +451,15 @@ def _dae_rhs(
         w = np.dot(X, v)
     A, Ad, g = _rows(ctx, q, v, Xi, ident, sites, jp)
     K = np.zeros((n + mm, n + mm))
-    K[:n, :n] = M
-    K[:n, n:] = A.T
-    K[n:, :n] = A
+    copy2(K[:n, :n], M)
+    copy2(K[:n, n:], A.T)
+    copy2(K[n:, :n], A)
     rhs2 = _mv(-Ad, w)
     if alpha != 0.0 or beta != 0.0:
         rhs2 = rhs2 - 2 * alpha * _mv(A, w) - beta**2 * (g - p0)
     b = np.empty(n + mm)
-    b[:n] = f
-    b[n:] = rhs2
+    copy1(b[:n], f)
+    copy1(b[n:], rhs2)
     sol = np.linalg.solve(K, b)  # LU
     return np.dot(Xi, sol[:n].copy()) if not ident else sol[:n].copy()
 
@@ -476,8 +477,8 @@ def _dae_step(
     for st in range(4):
         if st > 0:
             _stage_input(fns, m, q, y, V[st - 1], K[st - 1], _RK4_A[st - 1] * h, qs, ys)
-        V[st] = ys
-        K[st] = _dae_rhs(ctx, qs, ys, X, Xi, ident, sites, p0, alpha, beta, jp)
+        copy1(V[st], ys)
+        copy1(K[st], _dae_rhs(ctx, qs, ys, X, Xi, ident, sites, p0, alpha, beta, jp))
     _combine(fns, m, q, y, V, K, h, q1, y1)
 
 

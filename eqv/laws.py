@@ -31,6 +31,7 @@ from eqv.eigenfactors import (
     eigenfactors,
 )
 from eqv.errors import InputError
+from eqv.nbcopy import copy1, copy2
 from eqv.sim.batch_law import State
 from eqv.system import System
 from eqv.trajectories import SlewingReference, relative_quat, relative_tracking_state
@@ -245,8 +246,8 @@ def _warm_batch_py(
     sweeps = np.empty(k, dtype=np.int64)
     for r in range(k):
         c, lm, sw = _warm_kernel(M[r], C0[r], tol, max_sweeps)  # (A.5)-(A.7)
-        C[r] = c
-        lam[r] = lm
+        copy2(C[r], c)
+        copy1(lam[r], lm)
         sweeps[r] = sw
     return C, lam, sweeps
 

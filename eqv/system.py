@@ -44,6 +44,7 @@ from eqv import mjc
 from eqv import models as _models
 from eqv import validate as V
 from eqv.errors import InputError, InputTypeError, SimulationError
+from eqv.nbcopy import copy1
 
 #: Step (along the unit direction of v) of the five-point difference for Mdot: error ~1e-12
 #: relative at 1e-3 (the three-point rule at its best step, 1e-5, gives ~1e-10; docs/mujoco-facts.md sec. 3).
@@ -75,9 +76,9 @@ def _mass_dot_py(
     M = np.empty((nv, nv))
     for p in range(4):
         coef, step = _FIVE_POINT[p]
-        qs[:] = q
+        copy1(qs, q)
         mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, qs.ctypes.data, u.ctypes.data, step * h)
-        qpos[:] = qs
+        copy1(qpos, qs)
         mjc.call_pp(fns[mjc.FWD_POSITION], m, d)  # MuJoCo's position stage (M included)
         mjc.call_ppp(fns[mjc.FULL_M], m, d, M.ctypes.data)
         for i in range(nv):
@@ -111,9 +112,9 @@ def _forces_py(
     ``mj_fwdActuation``) on the MjData at ``d`` whose arrays are ``dv`` = (qpos, qvel, qfrc_applied,
     qfrc_bias, qfrc_passive, qfrc_actuator); ``fns`` is :func:`eqv.mjc.table`."""
     qpos, qvel, applied, bias, passive, act = dv
-    qpos[:] = q
-    qvel[:] = v
-    applied[:] = tau
+    copy1(qpos, q)
+    copy1(qvel, v)
+    copy1(applied, tau)
     mjc.call_pp(fns[mjc.FWD_POSITION], m, d)
     if need_mass:
         mjc.call_ppp(fns[mjc.FULL_M], m, d, M.ctypes.data)
@@ -132,16 +133,16 @@ def _site_rows_py(
     ``mj_jacDot`` per row), on the MjData at ``d`` whose arrays are ``sv`` = (qpos, qvel, site_xpos
     raveled); ``sites`` rows are (site id, axis, body id), ``jp`` a (3, nv) scratch."""
     qpos, qvel, site_xpos = sv
-    qpos[:] = q
-    qvel[:] = v
+    copy1(qpos, q)
+    copy1(qvel, v)
     mjc.call_pp(fns[mjc.FWD_POSITION], m, d)
     mjc.call_pp(fns[mjc.FWD_VELOCITY], m, d)  # cvel and cdof_dot for mj_jacDot
     for r in range(sites.shape[0]):
         sid, axis, body = sites[r, 0], sites[r, 1], sites[r, 2]
         mjc.call_ppppi(fns[mjc.JAC_SITE], m, d, jp.ctypes.data, 0, sid)
-        A[r, :] = jp[axis]
+        copy1(A[r], jp[axis])
         mjc.call_pppppi(fns[mjc.JAC_DOT], m, d, jp.ctypes.data, 0, site_xpos[3 * sid :].ctypes.data, body)
-        Ad[r, :] = jp[axis]
+        copy1(Ad[r], jp[axis])
         g[r] = site_xpos[3 * sid + axis]
 
 

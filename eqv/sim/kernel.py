@@ -15,6 +15,7 @@ import numpy as np
 
 from eqv import mjc
 from eqv.lie import _correct_into
+from eqv.nbcopy import copy1
 from eqv.rk4 import A_SUB as _RK4_A
 from eqv.rk4 import B as _RK4_B
 from eqv.rk4 import C as _RK4_C
@@ -333,8 +334,8 @@ def _steps_py(
         r = rows[k]
         row = params[r].ctypes.data
         m = models[model_of[r]]
-        qc[:] = Q[k]
-        vc[:] = V[k]
+        copy1(qc, Q[k])
+        copy1(vc, V[k])
         bad[k] = -1
         evals[k] = 0
         done_steps[k] = 0
@@ -344,14 +345,14 @@ def _steps_py(
                 quat_dofs, qa, va, F[k], f0, f1, fs, fe, f, s0,
             )  # fmt: skip
             evals[k] += n_ev
-            qc[:] = qa
-            vc[:] = va
+            copy1(qc, qa)
+            copy1(vc, va)
             if b >= 0 or not math.isfinite(qa.sum() + va.sum()):
                 bad[k] = b if b >= 0 else 4
                 break
             done_steps[k] += 1
-        Qo[k] = qc
-        Vo[k] = vc
+        copy1(Qo[k], qc)
+        copy1(Vo[k], vc)
 
 
 def _step_py(
@@ -398,8 +399,8 @@ def _step_py(
         if not _same_signs(f1, s0, nf) and math.isfinite(qa.sum() + va.sum()):
             # BatchPlant._split: bracket the earliest crossing, switch branch, take the rest
             done = 0.0
-            fs[:nf] = f0[:nf]
-            fe[:nf] = f1[:nf]
+            copy1(fs[:nf], f0[:nf])
+            copy1(fe[:nf], f1[:nf])
             while True:
                 # BatchPlant._bracket on [0, dt - done] from t0 + done
                 tb, hb = t0 + done, h - done
@@ -440,8 +441,8 @@ def _step_py(
                 b = _one(force, row, r, qc, vc, hi, tb, hold, m, mj, W, quat_dofs, qa, va, Fk)
                 n_ev += per
                 done += hi
-                qc[:] = qa
-                vc[:] = va
+                copy1(qc, qa)
+                copy1(vc, va)
                 if b >= 0:
                     break
                 mjc.call_select(select, row, nq, nv, qc.ctypes.data, vc.ctypes.data)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from controllers.vscmg import RANK_TOL
+from eqv.nbcopy import copy1
 
 try:  # numba is a core dependency; the numpy fallback keeps an install without it working
     import numba as _numba
@@ -295,7 +296,7 @@ def _mixed_qfrc(
         for j in range(6, nv):
             s -= M[h, j] * a[j]
         r[h] = s
-    a[:6] = np.linalg.solve(M[:6, :6].copy(), r)
+    copy1(a[:6], np.linalg.solve(M[:6, :6].copy(), r))
     f = np.zeros(nv)
     for j in range(6, nv):
         s = 0.0

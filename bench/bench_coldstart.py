@@ -1,0 +1,151 @@
+"""Cold start of ``eqv run all``: a run with an empty numba cache against the warm run right after it.
+
+Run: ``python bench/bench_coldstart.py [--workers N] [--json] [-- EXTRA eqv run ARGS]``. Points
+``NUMBA_CACHE_DIR`` at a fresh empty directory, runs ``eqv run all --out DIR`` there (cold), then the same
+again with the cache that run filled (warm), one after the other. Prints the wall time and the CPU time
+(user + sys of the run and all its worker processes, as ``/usr/bin/time`` counts them) of both, and the
+compilation the cold run did: numba's ``numba:compile`` events (:mod:`numba.core.event`) of every process,
+per kernel its own time (nested compiles of other kernels subtracted) and its inclusive time, summed
+over processes. ``--study NAME`` (repeatable) runs those studies instead of ``all``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from typing import Any
+
+_LOG_ENV = "EQV_BENCH_COMPILE_LOG"
+
+
+def _install_listener(path: str) -> None:
+    """Append one JSON line per finished top-level or nested compile to ``path`` (any process, forked
+    workers included): pid, kernel, inclusive and own seconds."""
+    from numba.core import event
+
+    local = threading.local()
+
+    class _Log(event.Listener):  # type: ignore[misc]
+        def on_start(self, ev: Any) -> None:
+            stack = getattr(local, "stack", None)
+            if stack is None:
+                stack = local.stack = []
+            stack.append([time.perf_counter(), 0.0])
+
+        def on_end(self, ev: Any) -> None:
+            t0, nested = local.stack.pop()
+            dt = time.perf_counter() - t0
+            if local.stack:
+                local.stack[-1][1] += dt
+            disp = ev.data["dispatcher"]
+            name = f"{disp.py_func.__module__}.{disp.py_func.__qualname__}"
+            rec = {"pid": os.getpid(), "kernel": name, "incl": dt, "own": dt - nested, "top": not local.stack}
+            with open(path, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+
+    event.register("numba:compile", _Log())
+
+
+def _child(argv: list[str]) -> int:
+    """The ``eqv`` command line with the compile log listening (this process and its forked workers)."""
+    _install_listener(os.environ[_LOG_ENV])
+    from eqv.lab.cli import main
+
+    return main(argv)
+
+
+def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, float, int]:
+    """(wall s, CPU s of the command and its waited descendants, return code)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    rc = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL).returncode
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), rc
+
+
+def _compiles(path: str) -> dict[str, Any]:
+    """Per kernel (own s, inclusive s of its top-level compiles, count) summed over processes."""
+    own: dict[str, float] = defaultdict(float)
+    incl: dict[str, float] = defaultdict(float)
+    count: dict[str, int] = defaultdict(int)
+    pids = set()
+    if os.path.exists(path):
+        for line in open(path):
+            r = json.loads(line)
+            own[r["kernel"]] += r["own"]
+            count[r["kernel"]] += 1
+            pids.add(r["pid"])
+            if r["top"]:
+                incl[r["kernel"]] += r["incl"]
+    rows = sorted(own, key=lambda k: -own[k])
+    return {
+        "own_total_s": sum(own.values()),
+        "processes": len(pids),
+        "kernels": [{"kernel": k, "own_s": own[k], "top_incl_s": incl.get(k, 0.0), "compiles": count[k]} for k in rows],
+    }
+
+
+def _study_walls(out_dir: str) -> dict[str, float]:
+    """Each study's ``wall_time_s`` from its results.json."""
+    walls = {}
+    for name in sorted(os.listdir(out_dir)) if os.path.isdir(out_dir) else []:
+        path = os.path.join(out_dir, name, "results.json")
+        if os.path.exists(path):
+            with open(path) as fh:
+                walls[name] = float(json.load(fh).get("wall_time_s", float("nan")))
+    return walls
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--study", action="append", default=None, help="studies to run (default: all)")
+    p.add_argument("--top", type=int, default=25, help="kernels to print")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--keep", default=None, metavar="DIR", help="keep the runs' output in DIR/cold, DIR/warm")
+    p.add_argument("extra", nargs="*", help="more `eqv run` arguments (after --)")
+    a = p.parse_args()
+    out: dict[str, Any] = {"workers": a.workers, "studies": a.study or ["all"], "extra": a.extra}
+    with tempfile.TemporaryDirectory(prefix="eqv-cold-") as tmp:
+        keep = a.keep or tmp
+        env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba"))
+        os.makedirs(env["NUMBA_CACHE_DIR"])
+        for phase in ("cold", "warm"):
+            env[_LOG_ENV] = os.path.join(tmp, f"{phase}.jsonl")
+            cmd = [sys.executable, __file__, "--child", "run", *(a.study or ["all"])]
+            cmd += ["--out", os.path.join(keep, phase), "--workers", str(a.workers), *a.extra]
+            wall, cpu, rc = _run(cmd, env)
+            out[phase] = {"wall_s": wall, "cpu_s": cpu, "rc": rc, "compile": _compiles(env[_LOG_ENV])}
+            out[phase]["study_wall_s"] = _study_walls(os.path.join(keep, phase))
+    out["cold_minus_warm_wall_s"] = out["cold"]["wall_s"] - out["warm"]["wall_s"]
+    out["cold_minus_warm_cpu_s"] = out["cold"]["cpu_s"] - out["warm"]["cpu_s"]
+    if a.json:
+        print(json.dumps(out, indent=1))
+        return
+    for phase in ("cold", "warm"):
+        r = out[phase]
+        print(f"{phase}: wall {r['wall_s']:.1f} s, CPU {r['cpu_s']:.1f} s, rc {r['rc']}, "
+              f"compile {r['compile']['own_total_s']:.1f} s in {r['compile']['processes']} processes")  # fmt: skip
+    print(f"cold - warm: wall {out['cold_minus_warm_wall_s']:.1f} s, CPU {out['cold_minus_warm_cpu_s']:.1f} s")
+    cold, warm = out["cold"]["study_wall_s"], out["warm"]["study_wall_s"]
+    print("studies, cold - warm wall s (cold s):")
+    for name in sorted(cold, key=lambda k: -(cold[k] - warm.get(k, 0.0)))[: a.top]:
+        print(f"  {cold[name] - warm.get(name, float('nan')):7.2f} ({cold[name]:6.2f})  {name}")
+    print("cold compiles (own s, top-level inclusive s, count):")
+    for k in out["cold"]["compile"]["kernels"][: a.top]:
+        print(f"  {k['own_s']:7.2f} {k['top_incl_s']:7.2f} {k['compiles']:3d}  {k['kernel']}")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        sys.exit(_child(sys.argv[2:]))
+    main()
