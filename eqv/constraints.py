@@ -443,7 +443,7 @@ def _dae_rhs(
     m, d, s, dv, sv, fns = _unpack_context(ctx)
     n, mm = v.shape[0], sites.shape[0]
     M, f = np.empty((n, n)), np.empty(n)
-    _forces_kernel(m, d, dv, fns, q, v, np.zeros(n), True, M, f)
+    _forces_kernel(m, d, dv, fns, q, v, np.zeros(n), np.bool_(True), M, f)  # (not a literal: one compile)
     w = v
     if not ident:
         M = np.dot(np.dot(Xi.T, M), Xi)

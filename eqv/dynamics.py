@@ -151,7 +151,7 @@ def _terms_py(
     if speed != 0.0:
         _mass_dot_kernel(m, s, sv[0], q, v / speed, speed, hdot, np.empty(q.shape[0]), Md, fns)
     f = np.empty(n)
-    _forces_kernel(m, d, dv, fns, q, v, tau, False, Md, f)
+    _forces_kernel(m, d, dv, fns, q, v, tau, np.bool_(False), Md, f)  # (not a literal: one compile)
     if not ident:
         Md = np.dot(np.dot(Xi.T, Md), Xi)
         f = np.dot(Xi.T, f)

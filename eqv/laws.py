@@ -372,7 +372,8 @@ def _chain_eqv_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: A
     for i in range(nv):
         for j in range(nv):
             C0[i, j] = Cp[i * nv + j]
-    C, lam, sweeps = _warm_kernel(Mt, C0, JACOBI_TOL, MAX_SWEEPS)  # (A.5)-(A.7)
+    cap: Any = np.int64(MAX_SWEEPS)  # a runtime int64, not a literal: the Python path's compile of _warm_kernel
+    C, lam, sweeps = _warm_kernel(Mt, C0, JACOBI_TOL, cap)  # (A.5)-(A.7)
     worst = 1.0
     for i in range(nv):
         c = 0.0
