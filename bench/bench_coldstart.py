@@ -5,8 +5,10 @@ Run: ``python bench/bench_coldstart.py [--workers N] [--json] [-- EXTRA eqv run 
 again with the cache that run filled (warm), one after the other. Prints the wall time and the CPU time
 (user + sys of the run and all its worker processes, as ``/usr/bin/time`` counts them) of both, and the
 compilation the cold run did: numba's ``numba:compile`` events (:mod:`numba.core.event`) of every process,
-per kernel its own time (nested compiles of other kernels subtracted) and its inclusive time, summed
-over processes. ``--study NAME`` (repeatable) runs those studies instead of ``all``.
+per kernel its own CPU time (the compiling thread's, nested compiles of other kernels subtracted) and its
+inclusive time, summed over processes; and each study's cold and warm ``wall_time_s``. ``--study NAME``
+(repeatable) runs those studies instead of ``all``; ``--keep DIR`` keeps both runs' output (to compare
+their metrics, e.g. with a run of another tree).
 """
 
 from __future__ import annotations
@@ -38,11 +40,11 @@ def _install_listener(path: str) -> None:
             stack = getattr(local, "stack", None)
             if stack is None:
                 stack = local.stack = []
-            stack.append([time.perf_counter(), 0.0])
+            stack.append([time.thread_time(), 0.0])
 
         def on_end(self, ev: Any) -> None:
             t0, nested = local.stack.pop()
-            dt = time.perf_counter() - t0
+            dt = time.thread_time() - t0
             if local.stack:
                 local.stack[-1][1] += dt
             disp = ev.data["dispatcher"]
@@ -94,6 +96,18 @@ def _compiles(path: str) -> dict[str, Any]:
     }
 
 
+def _clear_in_tree() -> None:
+    """Delete numba's cache files next to the sources of the eqv package this interpreter imports."""
+    import eqv
+
+    root = os.path.dirname(eqv.__file__)
+    for folder, _, files in os.walk(root):
+        if os.path.basename(folder) == "__pycache__":
+            for name in files:
+                if ".nbi" in name or ".nbc" in name:
+                    os.remove(os.path.join(folder, name))
+
+
 def _study_walls(out_dir: str) -> dict[str, float]:
     """Each study's ``wall_time_s`` from its results.json."""
     walls = {}
@@ -112,13 +126,21 @@ def main() -> None:
     p.add_argument("--top", type=int, default=25, help="kernels to print")
     p.add_argument("--json", action="store_true")
     p.add_argument("--keep", default=None, metavar="DIR", help="keep the runs' output in DIR/cold, DIR/warm")
+    p.add_argument(
+        "--in-tree",
+        action="store_true",
+        help="cold = the imported eqv's __pycache__/*.nb* deleted (no NUMBA_CACHE_DIR)",
+    )
     p.add_argument("extra", nargs="*", help="more `eqv run` arguments (after --)")
     a = p.parse_args()
-    out: dict[str, Any] = {"workers": a.workers, "studies": a.study or ["all"], "extra": a.extra}
+    out: dict[str, Any] = {"workers": a.workers, "studies": a.study or ["all"], "extra": a.extra, "in_tree": a.in_tree}
     with tempfile.TemporaryDirectory(prefix="eqv-cold-") as tmp:
         keep = a.keep or tmp
         env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba"))
         os.makedirs(env["NUMBA_CACHE_DIR"])
+        if a.in_tree:
+            del env["NUMBA_CACHE_DIR"]
+            _clear_in_tree()
         for phase in ("cold", "warm"):
             env[_LOG_ENV] = os.path.join(tmp, f"{phase}.jsonl")
             cmd = [sys.executable, __file__, "--child", "run", *(a.study or ["all"])]
