@@ -31,6 +31,7 @@ from eqv.eigenfactors import (
     eigenfactors,
 )
 from eqv.errors import InputError
+from eqv.nbcopy import copy1, copy2
 from eqv.sim.batch_law import State
 from eqv.system import System
 from eqv.trajectories import SlewingReference, relative_quat, relative_tracking_state
@@ -245,8 +246,8 @@ def _warm_batch_py(
     sweeps = np.empty(k, dtype=np.int64)
     for r in range(k):
         c, lm, sw = _warm_kernel(M[r], C0[r], tol, max_sweeps)  # (A.5)-(A.7)
-        C[r] = c
-        lam[r] = lm
+        copy2(C[r], c)
+        copy1(lam[r], lm)
         sweeps[r] = sw
     return C, lam, sweeps
 
@@ -371,7 +372,8 @@ def _chain_eqv_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: A
     for i in range(nv):
         for j in range(nv):
             C0[i, j] = Cp[i * nv + j]
-    C, lam, sweeps = _warm_kernel(Mt, C0, JACOBI_TOL, MAX_SWEEPS)  # (A.5)-(A.7)
+    cap: Any = np.int64(MAX_SWEEPS)  # a runtime int64, not a literal: the Python path's compile of _warm_kernel
+    C, lam, sweeps = _warm_kernel(Mt, C0, JACOBI_TOL, cap)  # (A.5)-(A.7)
     worst = 1.0
     for i in range(nv):
         c = 0.0
