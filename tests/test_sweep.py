@@ -416,3 +416,33 @@ def test_set_and_seed_apply_on_top_of_a_spec(tmp_path):
         assert row["p.ideal"] is False
         draws.append(row["p.sigma0"])
     assert draws[0] != draws[1]
+
+
+def test_batched_vscmg_rows_equal_single_runs(tmp_path):
+    """vscmg-velocity batches its VSCMG and CMG MuJoCo runs over the initial state (run_batch): every row
+    is the single `eqv run --set` bit for bit (metrics, and each check's status), with and without the
+    velocity-level model."""
+    from eqv.lab.studies import get
+    from eqv.lab.studies.registry import CHECK_KINDS
+
+    assert get("vscmg-velocity").run_batch is not None  # the rows below come from it
+    states = [
+        ([0.414, 0.3, 0.2], [0.01, 0.05, -0.01], True),
+        ([-0.2, 0.5, 0.1], [0.02, -0.03, 0.01], False),
+        ([0.7, -0.1, 0.2], [0.05, 0.0, -0.05], False),
+    ]
+    rows_in = [{"sigma0": s0, "omega0": w0, "ideal": ideal} for s0, w0, ideal in states]
+    spec = sweep.SweepSpec("vscmg-velocity", fixed={"t_final": 30.0}, rows=rows_in)
+    rows = sweep.run(spec, tmp_path / "sw", workers=1, progress=False, echo=lambda *a: None).to_pylist()
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    for r, (s0, w0, ideal) in zip(rows, states):
+        d = tmp_path / f"single{r['run_id']}"
+        sets = [f"sigma0={json.dumps(s0)}", f"omega0={json.dumps(w0)}", "t_final=30.0", f"ideal={json.dumps(ideal)}"]
+        run_study(
+            "vscmg-velocity", d, overrides=sets, rerun="none", progress=False, figures=False, echo=lambda *a: None
+        )
+        res = json.loads((d / "vscmg-velocity" / "results.json").read_text())
+        single = _metrics(res)
+        assert single and all(r.get(k) == v for k, v in single.items()), [k for k, v in single.items() if r.get(k) != v]
+        assert all(r[f"{CHECK_KINDS[c['kind']]}.{c['name']}"] == c["status"] for c in res["checks"])
+        assert ("m.ideal.final_sigma_norm" in r and r["m.ideal.final_sigma_norm"] is not None) == ideal

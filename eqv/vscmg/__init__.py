@@ -43,6 +43,7 @@ from eqv.vscmg.closed_loop import (
     make_plant,
     null_law,
     run_mujoco,
+    run_mujoco_batch,
     servo_gamma_ddot,
     start_state,
     velocity_law,
@@ -107,6 +108,7 @@ __all__ = [
     "start_state",
     "servo_gamma_ddot",
     "run_mujoco",
+    "run_mujoco_batch",
     # pyramid readings
     "PyramidReading",
     "all_readings",

@@ -27,7 +27,7 @@ import numpy.typing as npt
 from controllers import vscmg as laws
 from eqv import attitude as att
 from eqv.errors import InputError
-from eqv.sim import Sink, State, simulate
+from eqv.sim import Sink, State, Trajectory, simulate, simulate_batch
 from eqv.system import System
 from eqv.trajectories import relative_tracking_state
 from eqv.vscmg import kernels
@@ -48,6 +48,7 @@ __all__ = [
     "start_state",
     "servo_gamma_ddot",
     "run_mujoco",
+    "run_mujoco_batch",
     "SteeringLaw",
     "SteeringLoop",
     "VelocitySteeringLoop",
@@ -515,6 +516,60 @@ def servo_gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndar
     return servo_gain * (cmd.gamma_dot - st.gamma_dot)  # gimbal-rate servo
 
 
+def _signal_row(plant: Plant, law: Law) -> Callable[..., dict[str, Any]]:
+    """The recorded signals of one run at one sample, ``row(t, q, v, tau, qacc)`` (MuJoCo's state, the motor
+    forces and MuJoCo's qacc there): the state, the law's command, what the constraint and (4.38) say the
+    VSCMGs produce, the work rate (4.96) and MuJoCo's momentum and energy (see :func:`run_mujoco`)."""
+    sc, par = plant.sc, plant.params
+    frames = (
+        np.ascontiguousarray(par.I_s, dtype=float),
+        par.g_s0,
+        par.g_t0,
+        np.ascontiguousarray(par.g_g, dtype=float),
+        par.J_s,
+        par.J_t,
+        par.J_g,
+        par.I_Ws,
+    )
+
+    def row(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, qacc: np.ndarray) -> dict[str, Any]:
+        st = sc.state_of(q, v)
+        cmd = command_at(law, t, st)
+        u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
+        # with the *actual* gimbal rates: the torque the VSCMGs produce in the sense of the constraint;
+        # the momentum split of the null-motion bound; [I] omega_dot + omega x [I] omega of (4.38) with
+        # MuJoCo's omega_dot (the compiled face of regulator_matrices, gimbal_frames and total_inertia)
+        L_act, h_spin, h_gimbal, hub_torque = kernels.recorded_terms(
+            *frames, st.omega, st.gamma, st.gamma_dot, st.Omega, cmd.Omega_dot, qacc[3:6].copy()
+        )
+        out = {
+            "sigma": st.sigma,
+            "omega": st.omega,
+            "gamma": st.gamma,
+            "gamma_dot": st.gamma_dot,
+            "Omega": st.Omega,
+            "L_r": cmd.L_r,
+            "L_a": cmd.L_a,
+            "u_s": u_s,
+            "u_g": u_g,
+            "delta": cmd.delta,
+            "O": cmd.O,
+            "Omega_dot": cmd.Omega_dot,
+            "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
+            "L_a_actual": L_act,
+            "work_rate_abs": laws.absolute_work_rate(st.Omega, st.gamma_dot, u_s, u_g),  # (4.96)
+            "H_N": sc.angular_momentum(q, v),
+            "T": sc.kinetic_energy(q, v),
+            "h_spin": h_spin,
+            "h_gimbal": h_gimbal,
+            "hub_torque": hub_torque,
+        }
+        out.update(cmd.extra)
+        return out
+
+    return row
+
+
 def run_mujoco(
     plant: Plant,
     law: Law,
@@ -560,54 +615,11 @@ def run_mujoco(
         (VSCMG momentum split, body frame), ``hub_torque`` ([I] omega_dot + omega x [I] omega of (4.38)
         with MuJoCo's omega_dot) and the law's ``extra`` signals.
     """
-    sc, par, k = plant.sc, plant.params, float(servo_gain)
-    frames = (
-        np.ascontiguousarray(par.I_s, dtype=float),
-        par.g_s0,
-        par.g_t0,
-        np.ascontiguousarray(par.g_g, dtype=float),
-        par.J_s,
-        par.J_t,
-        par.J_g,
-        par.I_Ws,
-    )
-
-    controller = SteeringLoop(plant, law, k)
+    controller = SteeringLoop(plant, law, float(servo_gain))
+    row = _signal_row(plant, law)
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
-        st = sc.state_of(q, v)
-        cmd = command_at(law, t, st)
-        u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
-        # with the *actual* gimbal rates: the torque the VSCMGs produce in the sense of the constraint;
-        # the momentum split of the null-motion bound; [I] omega_dot + omega x [I] omega of (4.38) with
-        # MuJoCo's omega_dot (the compiled face of regulator_matrices, gimbal_frames and total_inertia)
-        L_act, h_spin, h_gimbal, hub_torque = kernels.recorded_terms(
-            *frames, st.omega, st.gamma, st.gamma_dot, st.Omega, cmd.Omega_dot, data.qacc[3:6].copy()
-        )
-        row = {
-            "sigma": st.sigma,
-            "omega": st.omega,
-            "gamma": st.gamma,
-            "gamma_dot": st.gamma_dot,
-            "Omega": st.Omega,
-            "L_r": cmd.L_r,
-            "L_a": cmd.L_a,
-            "u_s": u_s,
-            "u_g": u_g,
-            "delta": cmd.delta,
-            "O": cmd.O,
-            "Omega_dot": cmd.Omega_dot,
-            "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
-            "L_a_actual": L_act,
-            "work_rate_abs": laws.absolute_work_rate(st.Omega, st.gamma_dot, u_s, u_g),  # (4.96)
-            "H_N": sc.angular_momentum(q, v),
-            "T": sc.kinetic_energy(q, v),
-            "h_spin": h_spin,
-            "h_gimbal": h_gimbal,
-            "hub_torque": hub_torque,
-        }
-        row.update(cmd.extra)
-        return row
+        return row(t, q, v, tau, data.qacc)
 
     traj = simulate(
         plant.system,
@@ -623,6 +635,50 @@ def run_mujoco(
         label=label,
     )
     return {k_: v_ for k_, v_ in traj.arrays().items() if k_ not in ("q", "v", "tau")}
+
+
+def run_mujoco_batch(
+    plant: Plant,
+    law: Law,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    *,
+    t_final: float,
+    dt: float,
+    record_every: int,
+    servo_gain: float,
+) -> list[dict[str, np.ndarray] | Trajectory]:
+    """:func:`run_mujoco` for B initial states at once (:func:`eqv.sim.simulate_batch`, the law's compiled
+    face): each run's recorded signals as :func:`run_mujoco` gives them (the same run alone to rounding),
+    or, for a run that failed, its partial :class:`~eqv.sim.Trajectory` (``complete`` False, ``error``).
+
+    Parameters
+    ----------
+    q0, v0 : ndarray (B, nq), (B, nv)
+        The runs' initial MuJoCo states.
+    plant, law, t_final, dt, record_every, servo_gain
+        As in :func:`run_mujoco`.
+    """
+    row = _signal_row(plant, law)
+
+    def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, fields: Any) -> dict[str, Any]:
+        qacc = fields.qacc
+        rows = [row(t, q[i], v[i], tau[i], qacc[i]) for i in range(len(q))]
+        return {name: np.stack([np.asarray(r[name], dtype=float) for r in rows]) for name in rows[0]}
+
+    trajs = simulate_batch(
+        plant.system,
+        SteeringLoop(plant, law, float(servo_gain)),
+        t_final=float(t_final),
+        q0=np.asarray(q0, dtype=float),
+        v0=np.asarray(v0, dtype=float),
+        dt=float(dt),
+        record_every=int(record_every),
+        signals=signals,
+    )
+    return [
+        {k_: v_ for k_, v_ in tr.arrays().items() if k_ not in ("q", "v", "tau")} if tr.complete else tr for tr in trajs
+    ]
 
 
 # ----------------------------------------------------------------------------- laws as MuJoCo controllers

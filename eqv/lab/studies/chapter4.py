@@ -97,7 +97,8 @@ def _acceleration_law(plant: Plant, p: dict[str, Any]) -> Law:
     )
 
 
-def _cmg_law(plant: Plant, p: dict[str, Any]) -> Law:
+def cmg_law_from(plant: Plant, p: dict[str, Any]) -> Law:
+    """The classical CMG law (4.92)-(4.95) with a study's gains ``p``."""
     return cmg_law(plant.params, K=p["K"], P=p["P"], alpha0=p["alpha0"], O0=p["O0"], dP0=p["dP0"], h_bar=p["h_bar"])
 
 
@@ -117,9 +118,10 @@ def _null_law(plant: Plant, p: dict[str, Any], Omega_f: np.ndarray, gamma_f: np.
     )
 
 
-def _start(
+def start_of(
     plant: Plant, law: Law, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
+    """The MuJoCo initial state of a run of ``p`` (gimbal rates at the law's, :func:`eqv.vscmg.start_state`)."""
     return start_state(plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=gamma0, Omega0=Omega0)
 
 
@@ -222,10 +224,16 @@ class TextRuns:
     """
 
     def __init__(
-        self, pyramid: str, ctx: Context, own: tuple[str, dict[str, Any]] | None = None, *, t_final_scale: float = 1.0
+        self,
+        pyramid: str,
+        ctx: Context,
+        own: tuple[str, dict[str, Any]] | None = None,
+        *,
+        t_final_scale: float = 1.0,
+        plant: Plant | None = None,
     ) -> None:
         self.pyramid, self.ctx, self.own, self.scale = pyramid, ctx, own, float(t_final_scale)
-        self.plant = make_plant(pyramid_model_params(pyramid))
+        self.plant = make_plant(pyramid_model_params(pyramid)) if plant is None else plant
         self.done: dict[str, dict[str, np.ndarray]] = {}
 
     def params(self, study: str) -> dict[str, Any]:
@@ -271,14 +279,19 @@ class TextRuns:
             if run == "vel":
                 law = velocity_law_from(plant, p)
             elif run == "cmg":
-                law = _cmg_law(plant, p)
+                law = cmg_law_from(plant, p)
             else:
                 kind = run.split("_")[1] if "_" in run else "vscmg"
                 law = _null_law(plant, p, *self.targets(run), kind)
-            q0, v0 = _start(plant, law, p, gamma0, Omega0)
-        r = _run(plant, law, q0, v0, p, self.ctx, label)
+            q0, v0 = start_of(plant, law, p, gamma0, Omega0)
+        return self.adopt(run, _run(plant, law, q0, v0, p, self.ctx, label))
+
+    def adopt(self, run: str, r: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Keep ``r``, the recorded run ``run`` made elsewhere (e.g. in a batch), as :meth:`get` would have
+        made it: the regulators' runs get their Lyapunov function (4.58) and its design rate (4.49)."""
         if run in ("vel", "acc"):
-            r.update(_lyapunov(plant, p, r))
+            r.update(_lyapunov(self.plant, self.params(_scenario_study(run)), r))
+        self.done[run] = r
         return r
 
     def bundle(self, runs: tuple[str, ...] | list[str]) -> text.Runs:

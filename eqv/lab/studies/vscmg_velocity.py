@@ -21,17 +21,20 @@ from eqv.lab.studies.chapter4 import (
     VEL_PARAMS,
     WHEEL,
     TextRuns,
+    cmg_law_from,
     common_params,
     prefixed,
     pyramid_row,
     rel_diff,
     saturation_check,
+    start_of,
     velocity_law_from,
 )
 from eqv.lab.studies.chapter4_claims import VELOCITY_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, failed_run, register
 from eqv.metrics import energy_used, settle_time
-from eqv.vscmg import run_velocity_level
+from eqv.sim import Trajectory
+from eqv.vscmg import run_mujoco_batch, run_velocity_level
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel
 
@@ -194,10 +197,9 @@ REFERENCE = {
 }
 
 
-def run(params: dict[str, Any], ctx: Context) -> StudyResult:
-    """vscmg-velocity: the velocity law and the CMG law on MuJoCo, the velocity-level simulation, the claims."""
-    p = common_params(params)
-    tr = TextRuns(p["pyramid"], ctx, own=("vscmg-velocity", p))
+def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
+    """The study's result from its runs in ``tr`` (the velocity law's and the CMG law's on MuJoCo), with the
+    velocity-level simulation of 4.3.1 run here when ``ideal``."""
     plant = tr.plant
     mj, cm = tr.get("vel", "vscmg"), tr.get("cmg", "cmg")
     R = tr.bundle(needs(VELOCITY_CLAIMS))
@@ -220,6 +222,60 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     m = _metrics(tr, p, {k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs}, R.delta_scale)
     traj = {**mj, **prefixed(runs.get("ideal", {}), "ideal_"), **prefixed(cm, "cmg_")}
     return StudyResult(metrics=m, reference=REFERENCE, checks=_checks(m, R, p), trajectory=traj, rows=_rows(m))
+
+
+def run(params: dict[str, Any], ctx: Context) -> StudyResult:
+    """vscmg-velocity: the velocity law and the CMG law on MuJoCo, the velocity-level simulation, the claims."""
+    p = common_params(params)
+    return _result(TextRuns(p["pyramid"], ctx, own=("vscmg-velocity", p)), p)
+
+
+def run_batch(params: list[dict[str, Any]], ctx: Context) -> list[StudyResult | Exception]:
+    """vscmg-velocity for runs that differ in their initial state (:data:`BATCH_OVER`): the velocity law's and
+    the CMG law's MuJoCo runs of all of them in two batches (:func:`eqv.vscmg.run_mujoco_batch`, each run
+    equal to the run alone), then each run's result as :func:`run` makes it."""
+    ps = [common_params(q) for q in params]
+    plant = TextRuns(ps[0]["pyramid"], ctx).plant
+    recorded: dict[str, list[Any]] = {}
+    for run_name, law in (("vel", velocity_law_from(plant, ps[0])), ("cmg", cmg_law_from(plant, ps[0]))):
+        starts = [
+            start_of(
+                plant,
+                law,
+                q,
+                np.radians(np.asarray(q["gamma0_deg"], float)),
+                np.full(plant.params.N, float(q["Omega0"])),
+            )
+            for q in ps
+        ]
+        recorded[run_name] = run_mujoco_batch(
+            plant,
+            law,
+            np.array([s[0] for s in starts]),
+            np.array([s[1] for s in starts]),
+            t_final=ps[0]["t_final"],
+            dt=ps[0]["dt"],
+            record_every=ps[0]["record_every"],
+            servo_gain=ps[0]["servo_gain"],
+        )
+    out: list[StudyResult | Exception] = []
+    for i, q in enumerate(ps):
+        failed = [r[i] for r in recorded.values() if isinstance(r[i], Trajectory)]
+        if failed:
+            out.append(failed_run(failed[0]))
+            continue
+        tr = TextRuns(q["pyramid"], ctx, own=("vscmg-velocity", q), plant=plant)
+        for run_name, r in recorded.items():
+            tr.adopt(run_name, r[i])
+        try:
+            out.append(_result(tr, q))
+        except Exception as exc:  # noqa: BLE001  (one run's error is that run's row, as in a sweep of run)
+            out.append(exc)
+    return out
+
+
+#: The parameters a batch's runs may differ in (their initial states).
+BATCH_OVER = ("sigma0", "omega0", "gamma0_deg")
 
 
 def _after_last(t: np.ndarray, near: np.ndarray, Omega: np.ndarray) -> float:
@@ -256,6 +312,8 @@ register(
         "velocity-level simulation",
         params={**VEL_PARAMS, "ideal": True},
         run=run,
+        run_batch=run_batch,
+        batch_over=BATCH_OVER,
         figures=FIGURES,
     )
 )
