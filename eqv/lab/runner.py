@@ -15,7 +15,7 @@ from eqv.lab import manifest
 from eqv.lab.format import fmt as _fmt
 from eqv.lab.rundir import OutputError, RunDirectory, describe_os_error, write_text_atomic
 from eqv.lab.schema import parse_overrides
-from eqv.lab.studies.registry import Context, StudyResult, get
+from eqv.lab.studies.registry import Context, Study, StudyResult, get
 
 
 def _jsonable(x: Any) -> Any:
@@ -115,19 +115,36 @@ def run_study(
     study.check_params(params)  # metrics defined for these parameters, or a clear error before anything runs
     final = Path(out_dir) / name
     with RunDirectory(Path(out_dir), name) as rd:
-        out = rd.path
-        ctx = Context(out_dir=out, progress=progress)
-        finish = None
-        if rerun != "none":
-            try:
-                from viz.rerun_sink import make_sink_factory
-            except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
-                echo(f"note: Rerun recording skipped ({exc})")
-            else:
-                ctx.sink_factory, finish = make_sink_factory(
-                    out, name, mode=rerun, url=url, figures=study.figures, final_dir=final
-                )
-        header = {
+        run = _Run(name, study, params, rd, echo, progress=progress)
+        run.open_recording(rerun, url)
+        result = run.compute()
+        wall = time.perf_counter() - run.t0
+        run.write_complete(result, wall, figures)
+        where = run.commit("complete")
+    for e in run.write_errors:
+        echo(f"eqv: {e}")
+    passed = _print_summary(name, study, result, wall, echo)
+    if where != final:
+        raise OutputError(f"{name}: a file could not be written; the run is kept in {where}, {final} is unchanged")
+    return passed
+
+
+class _Run:
+    """The steps of one :func:`run_study` inside its open :class:`~eqv.lab.rundir.RunDirectory`.
+
+    ``out`` is the temporary directory being written, ``final`` the directory a complete run takes;
+    ``write_errors`` collects the files that could not be written (reported in ``results.json``).
+    """
+
+    def __init__(
+        self, name: str, study: Study, params: dict[str, Any], rd: RunDirectory, echo: Any, *, progress: bool
+    ) -> None:
+        self.name, self.study, self.params, self.rd, self.echo = name, study, params, rd, echo
+        self.out = rd.path
+        self.final = rd.final  # == out_dir/name
+        self.ctx = Context(out_dir=self.out, progress=progress)
+        self.finish: Any = None
+        self.header = {
             "study": study.name,
             "dissertation_ref": study.ref,
             "summary": study.summary,
@@ -135,97 +152,108 @@ def run_study(
             "run_id": rd.run_id,
             "manifest": manifest.NAME,  # a reader flags this run if the file is missing
         }
-        t0 = time.perf_counter()
-        write_errors: list[str] = []
+        self.t0 = time.perf_counter()
+        self.write_errors: list[str] = []
 
-        def close_recording(trajectory: dict[str, np.ndarray] | None) -> None:
-            if finish is not None:
-                try:
-                    finish(trajectory)
-                except OSError as err:  # the recording could not be written whole (viz.rerun_sink.RecordingError)
-                    write_errors.append(describe_os_error(err, final / "recording.rrd"))
-
-        def commit(status: str) -> Path:
-            """Write the manifest and commit: in place, or beside the complete run for a run not whole."""
-            whole = status == "complete" and not write_errors
-            previous = _run_id(final)
-            try:
-                manifest.write(out, run_id=rd.run_id, status=status, whole=whole)
-            except OSError as err:
-                raise OutputError(describe_os_error(err, final / manifest.NAME)) from None
-            label = "incomplete" if status == "complete" else status  # complete, but a file was not written
-            where = rd.commit(whole=whole, status=label)
-            if rd.kept_beside:
-                echo(
-                    f"eqv: this run did not complete ({label}); it is kept in {where}, "
-                    f"and {final} still holds the complete run {previous}"
-                )
-            if (where / "recording.rrd").is_file():
-                echo(f"recording: {where / 'recording.rrd'}")
-            return where
-
-        def keep_partial(exc: BaseException, status: str, partial: Any) -> None:
-            close_recording(None)
-            t_reached = None
-            if partial is not None and len(partial.t):
-                t_reached = float(partial.t[-1])
-                try:
-                    write_npz(out / "trajectory.partial.npz", {**partial.arrays(), "run_id": np.array(rd.run_id)})
-                except OSError as err:
-                    write_errors.append(describe_os_error(err, final / "trajectory.partial.npz"))
-            write_text_atomic(
-                out / "results.json",
-                _document(
-                    header,
-                    status=status,
-                    error=f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__,
-                    t_reached=t_reached,
-                    metrics={},
-                    reference={},
-                    checks=[],
-                    write_errors=write_errors,
-                    wall_time_s=time.perf_counter() - t0,
-                ),
-            )
-            commit(status)
-
+    def open_recording(self, rerun: str, url: str | None) -> None:
+        """Give the study's context the Rerun recording (none when ``rerun == "none"``)."""
+        if rerun == "none":
+            return
         try:
-            result = study.run(params, ctx)
+            from viz.rerun_sink import make_sink_factory
+        except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
+            self.echo(f"note: Rerun recording skipped ({exc})")
+        else:
+            self.ctx.sink_factory, self.finish = make_sink_factory(
+                self.out, self.name, mode=rerun, url=url, figures=self.study.figures, final_dir=self.final
+            )
+
+    def close_recording(self, trajectory: dict[str, np.ndarray] | None) -> None:
+        """Finish the recording (a write failure is recorded, not raised)."""
+        if self.finish is not None:
+            try:
+                self.finish(trajectory)
+            except OSError as err:  # the recording could not be written whole (viz.rerun_sink.RecordingError)
+                self.write_errors.append(describe_os_error(err, self.final / "recording.rrd"))
+
+    def commit(self, status: str) -> Path:
+        """Write the manifest and commit: in place, or beside the complete run for a run not whole."""
+        whole = status == "complete" and not self.write_errors
+        previous = _run_id(self.final)
+        try:
+            manifest.write(self.out, run_id=self.rd.run_id, status=status, whole=whole)
+        except OSError as err:
+            raise OutputError(describe_os_error(err, self.final / manifest.NAME)) from None
+        label = "incomplete" if status == "complete" else status  # complete, but a file was not written
+        where = self.rd.commit(whole=whole, status=label)
+        if self.rd.kept_beside:
+            self.echo(
+                f"eqv: this run did not complete ({label}); it is kept in {where}, "
+                f"and {self.final} still holds the complete run {previous}"
+            )
+        if (where / "recording.rrd").is_file():
+            self.echo(f"recording: {where / 'recording.rrd'}")
+        return where
+
+    def keep_partial(self, exc: BaseException, status: str, partial: Any) -> None:
+        """Write and commit what a failed or interrupted run computed (partial trajectory, ``results.json``)."""
+        self.close_recording(None)
+        t_reached = None
+        if partial is not None and len(partial.t):
+            t_reached = float(partial.t[-1])
+            try:
+                write_npz(self.out / "trajectory.partial.npz", {**partial.arrays(), "run_id": np.array(self.rd.run_id)})
+            except OSError as err:
+                self.write_errors.append(describe_os_error(err, self.final / "trajectory.partial.npz"))
+        write_text_atomic(
+            self.out / "results.json",
+            _document(
+                self.header,
+                status=status,
+                error=f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__,
+                t_reached=t_reached,
+                metrics={},
+                reference={},
+                checks=[],
+                write_errors=self.write_errors,
+                wall_time_s=time.perf_counter() - self.t0,
+            ),
+        )
+        self.commit(status)
+
+    def compute(self) -> StudyResult:
+        """Run the study; on failure or interruption keep the partial run, then re-raise."""
+        self.t0 = time.perf_counter()
+        try:
+            return self.study.run(self.params, self.ctx)
         except RunInterrupted as exc:
-            keep_partial(exc, "interrupted", _one_run(exc))
+            self.keep_partial(exc, "interrupted", _one_run(exc))
             raise
         except PartialRunError as exc:
-            keep_partial(exc, "failed", _one_run(exc))
+            self.keep_partial(exc, "failed", _one_run(exc))
             raise
         except InputError:
-            close_recording(None)
+            self.close_recording(None)
             raise  # nothing ran that is worth keeping; the previous run stays
         except KeyboardInterrupt as exc:
-            keep_partial(exc, "interrupted", None)
+            self.keep_partial(exc, "interrupted", None)
             raise
         except Exception as exc:  # e.g. a solver that did not converge, or memory
-            keep_partial(exc, "failed", None)
+            self.keep_partial(exc, "failed", None)
             raise
-        wall = time.perf_counter() - t0
-        close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
-        if "t" not in result.trajectory:
-            raise InputError(f"study {name!r} returned a trajectory without 't'")
-        try:
-            write_npz(out / "trajectory.npz", {**result.trajectory, "run_id": np.array(rd.run_id)})
-        except OSError as err:
-            write_errors.append(describe_os_error(err, final / "trajectory.npz"))
-        fig_paths: list[str] = []
-        if figures and study.figures:
-            from viz import figures as figs
 
-            if figs.available():
-                made, errs = figs.make_figures(study.figures, result.trajectory, out, study=name)
-                fig_paths = [p.name for p in made]
-                write_errors += errs
-            else:
-                echo("note: figures need matplotlib: pip install 'eqv-testbed[plots]'")
+    def write_complete(self, result: StudyResult, wall: float, figures: bool) -> None:
+        """Write a complete run's recording, trajectory, figures and ``results.json``."""
+        self.close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
+        if "t" not in result.trajectory:
+            raise InputError(f"study {self.name!r} returned a trajectory without 't'")
+        try:
+            write_npz(self.out / "trajectory.npz", {**result.trajectory, "run_id": np.array(self.rd.run_id)})
+        except OSError as err:
+            self.write_errors.append(describe_os_error(err, self.final / "trajectory.npz"))
+        fig_paths = self.write_figures(result) if figures and self.study.figures else []
         doc = _document(
-            header,
+            self.header,
             status="complete",
             metrics=result.metrics,
             reference=result.reference,
@@ -239,13 +267,25 @@ def run_study(
                 for r in result.rows
             ],
             figures=fig_paths,
-            write_errors=write_errors,
+            write_errors=self.write_errors,
             wall_time_s=wall,
         )
-        write_text_atomic(out / "results.json", doc)
-        where = commit("complete")
-    for e in write_errors:
-        echo(f"eqv: {e}")
+        write_text_atomic(self.out / "results.json", doc)
+
+    def write_figures(self, result: StudyResult) -> list[str]:
+        """The study's figures (file names); write failures go to ``write_errors``."""
+        from viz import figures as figs
+
+        if not figs.available():
+            self.echo("note: figures need matplotlib: pip install 'eqv-testbed[plots]'")
+            return []
+        made, errs = figs.make_figures(self.study.figures, result.trajectory, self.out, study=self.name)
+        self.write_errors += errs
+        return [p.name for p in made]
+
+
+def _print_summary(name: str, study: Study, result: StudyResult, wall: float, echo: Any) -> bool:
+    """Print the verdict line and the table; True when every check is as expected."""
     passed = all(c.ok for c in result.checks)
     n_claims = sum(c.kind == "claim" for c in result.checks)
     failed = sum(c.kind == "verification" and not c.passed for c in result.checks)
@@ -257,8 +297,6 @@ def run_study(
     )
     echo(f"\n== {name} ({study.ref}) - {wall:.1f} s - {verdict} ({n_claims} claims)")
     echo(table(result))
-    if where != final:
-        raise OutputError(f"{name}: a file could not be written; the run is kept in {where}, {final} is unchanged")
     return passed
 
 
