@@ -131,8 +131,7 @@ def _attempts(runs_dir: Path) -> dict[str, list[str]]:
 
 
 def _section(d: Path, res: dict[str, Any], runs_dir: Path, v: manifest.Verification, attempts: list[str]) -> list[str]:
-    rel = d.relative_to(runs_dir).as_posix()
-    ok, n = _checks(res)
+    """The Markdown lines of one study's section of REPORT.md."""
     out = [f"## {md_name(res['study'])}", ""]
     if attempts:
         out += ["Runs that did not complete, kept beside this one:", ""] + attempts + [""]
@@ -143,8 +142,14 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path, v: manifest.Verificat
             "",
         ]
         return out + [f"- {fmt(p)}" for p in v.problems] + [""]
-    if res.get("summary"):
-        out += [fmt(res["summary"]), ""]
+    out += _section_head(res, v) + _section_numbers(res) + _section_checks(res)
+    return out + _section_files(d, res, d.relative_to(runs_dir).as_posix(), v) + _section_params(res)
+
+
+def _section_head(res: dict[str, Any], v: manifest.Verification) -> list[str]:
+    """Summary, reference, checks passed, wall time, file notes, the run's error and write problems."""
+    ok, n = _checks(res)
+    out = [fmt(res["summary"]), ""] if res.get("summary") else []
     out += [
         f"Dissertation: {fmt(res.get('dissertation_ref', '—'))}. "
         f"Checks passed: {ok}/{n}. Wall time: {fmt(res.get('wall_time_s'))} s. Files: {v.summary()}.",
@@ -156,6 +161,12 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path, v: manifest.Verificat
         out += [f"**The run is {res.get('status', 'failed')}**{reached}: {fmt(res['error'])}", ""]
     for e in res.get("write_errors") or []:
         out += [f"- write problem: {fmt(e)}"]
+    return out
+
+
+def _section_numbers(res: dict[str, Any]) -> list[str]:
+    """The dissertation's reference numbers, then ours beside them (or the bare metrics)."""
+    out: list[str] = []
     ref = res.get("reference") or {}
     if ref:
         out += ["**The dissertation's claim**", ""]
@@ -177,6 +188,12 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path, v: manifest.Verificat
         out.append("")
     elif res.get("metrics"):
         out += ["**Measured**", ""] + [f"- {fmt(k)}: {fmt(value)}" for k, value in res["metrics"].items()] + [""]
+    return out
+
+
+def _section_checks(res: dict[str, Any]) -> list[str]:
+    """The tables of verifications, claims and limits."""
+    out: list[str] = []
     checks = res.get("checks") or []
     ver = [c for c in checks if c.get("kind", "verification") == "verification"]
     cla = [c for c in checks if c.get("kind") == "claim"]
@@ -208,10 +225,16 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path, v: manifest.Verificat
         ]
         out += [f"| {fmt(c.get('status'))} | {fmt(c.get('name'))} | {fmt(c.get('detail'))} |" for c in lim]
         out.append("")
+    return out
+
+
+def _section_files(d: Path, res: dict[str, Any], rel: str, v: manifest.Verification) -> list[str]:
+    """Links to the run's figures and recording (only files committed with the run)."""
 
     def checked(f: str) -> bool:  # a file of the run: committed with it (or no manifest to say)
         return (d / f).is_file() and (not v.manifest or f in v.listed)
 
+    out: list[str] = []
     listed = [d / f for f in res.get("figures") or [] if checked(f)]
     figs = listed or sorted(
         (p for p in d.glob("fig*.png") if checked(p.name)),
@@ -226,19 +249,24 @@ def _section(d: Path, res: dict[str, Any], runs_dir: Path, v: manifest.Verificat
             f"({rrd.stat().st_size / 1e6:.1f} MB; open with `eqv view {_code(rel)}/recording.rrd`)",
             "",
         ]
-    params = res.get("params")
-    if params:
-        out += [
-            "<details><summary>parameters</summary>",
-            "",
-            "```json",
-            json.dumps(params, indent=1),
-            "```",
-            "",
-            "</details>",
-            "",
-        ]
     return out
+
+
+def _section_params(res: dict[str, Any]) -> list[str]:
+    """The run's parameters, folded."""
+    params = res.get("params")
+    if not params:
+        return []
+    return [
+        "<details><summary>parameters</summary>",
+        "",
+        "```json",
+        json.dumps(params, indent=1),
+        "```",
+        "",
+        "</details>",
+        "",
+    ]
 
 
 def _claim_status(c: dict[str, Any]) -> str:
