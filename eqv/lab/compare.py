@@ -81,6 +81,28 @@ def compare(
     rows = table.to_pylist()
     meta = read_manifest(d / "sweep.json") if (d / "sweep.json").exists() else {}
     study = (meta.get("spec") or {}).get("study", "?")
+    spec = meta.get("spec") or {}
+    mcols = _chosen_metrics(d, rows, by, metrics)
+    ccols = sorted({k for r in rows for k in r if k.startswith("c.")})
+    lines = [f"# Sweep of `{study}`: {len(rows)} runs", ""] + _spec_lines(spec)
+    status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "error")}
+    lines += [f"Runs: {status['ok']} ok, {status['failed']} with a failed verification, {status['error']} errors.", ""]
+    lines += _group_lines(rows, by, mcols, ccols)
+    if every_run:
+        lines += _every_run_lines(rows, mcols, ccols)
+    fig_names: list[str] = []
+    if figures:
+        fig_names = _figures(d, rows, mcols, spec)
+    if fig_names:
+        lines += ["## Figures", ""] + [f"![{n}]({n})" for n in fig_names] + [""]
+    lines += _worst_lines(rows, study, mcols, worst)
+    path = d / "COMPARE.md"
+    write_text_atomic(path, "\n".join(lines).rstrip() + "\n")
+    return path
+
+
+def _chosen_metrics(d: Path, rows: list[dict[str, Any]], by: Sequence[str], metrics: Sequence[str]) -> list[str]:
+    """The metric columns to show; InputError for no runs, an unknown ``--by`` key or ``--metric`` prefix."""
     if not rows:
         raise InputError(f"{str(d)!r}: the sweep has no finished runs")
     for k in by:
@@ -94,22 +116,27 @@ def compare(
             f"--metric {', '.join(unknown)}: no metric of the sweep starts with "
             f"{'it' if len(unknown) == 1 else 'them'}; metrics: {', '.join(c[2:] for c in all_metrics) or '(none)'}"
         )
-    mcols = [c for c in all_metrics if not metrics or any(c[2:].startswith(m) for m in metrics)]
+    return [c for c in all_metrics if not metrics or any(c[2:].startswith(m) for m in metrics)]
+
+
+def _spec_lines(spec: dict[str, Any]) -> list[str]:
+    """The sweep's spec as a JSON block (a long list of parameter rows abbreviated)."""
+    if not spec:
+        return []
+    shown = {k: v for k, v in spec.items() if v not in ({}, [], 0) or k == "seed"}
+    if len(spec.get("rows") or []) > 5:
+        shown["rows"] = f"{len(spec['rows'])} parameter rows"
+    return ["```json", json.dumps(shown, indent=1), "```", ""]
+
+
+def _group_lines(rows: list[dict[str, Any]], by: Sequence[str], mcols: list[str], ccols: list[str]) -> list[str]:
+    """Per group of runs: metric quantiles, verification pass rates, limit and claim status shares."""
     vcols = sorted({k for r in rows for k in r if k.startswith("v.")})
-    ccols = sorted({k for r in rows for k in r if k.startswith("c.")})
     lcols = sorted({k for r in rows for k in r if k.startswith("l.")})
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault(_group_key(r, by), []).append(r)
-    lines = [f"# Sweep of `{study}`: {len(rows)} runs", ""]
-    spec = meta.get("spec") or {}
-    if spec:
-        shown = {k: v for k, v in spec.items() if v not in ({}, [], 0) or k == "seed"}
-        if len(spec.get("rows") or []) > 5:
-            shown["rows"] = f"{len(spec['rows'])} parameter rows"
-        lines += ["```json", json.dumps(shown, indent=1), "```", ""]
-    status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "error")}
-    lines += [f"Runs: {status['ok']} ok, {status['failed']} with a failed verification, {status['error']} errors.", ""]
+    lines: list[str] = []
     for key, grp in sorted(groups.items()):
         title = ", ".join(f"{k} = {json.loads(v)}" for k, v in zip(by, key)) or "all runs"
         lines += [f"## {title} ({len(grp)} runs)", ""]
@@ -130,29 +157,32 @@ def compare(
             (ccols, "claim", ("reproduced", "not reproduced", "not evaluable")),
         ):
             lines += _share_table(grp, cols, kind, statuses)
-    if every_run:
-        show = mcols[:6]
-        lines += [
-            "## Every run",
-            "",
-            "| run | overrides | status | "
-            + " | ".join(_f(c[2:]) for c in ccols)
-            + "".join(f" | {_f(c[2:])}" for c in show)
-            + " |",
-            "|" + "---|" * (3 + len(ccols) + len(show)),
-        ]
-        for r in rows:
-            cells = [str(r["run_id"]), f"`{r.get('overrides') or ''}`", r["status"]]
-            cells += [str(r.get(c) or "—") for c in ccols] + [_f(r.get(c)) for c in show]
-            lines.append("| " + " | ".join(cells) + " |")
-        lines.append("")
-    fig_names: list[str] = []
-    if figures:
-        fig_names = _figures(d, rows, mcols, spec)
-    if fig_names:
-        lines += ["## Figures", ""] + [f"![{n}]({n})" for n in fig_names] + [""]
+    return lines
+
+
+def _every_run_lines(rows: list[dict[str, Any]], mcols: list[str], ccols: list[str]) -> list[str]:
+    """One table row per run: overrides, status, every claim's status, the first six metrics."""
+    show = mcols[:6]
+    lines = [
+        "## Every run",
+        "",
+        "| run | overrides | status | "
+        + " | ".join(_f(c[2:]) for c in ccols)
+        + "".join(f" | {_f(c[2:])}" for c in show)
+        + " |",
+        "|" + "---|" * (3 + len(ccols) + len(show)),
+    ]
+    for r in rows:
+        cells = [str(r["run_id"]), f"`{r.get('overrides') or ''}`", r["status"]]
+        cells += [str(r.get(c) or "—") for c in ccols] + [_f(r.get(c)) for c in show]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _worst_lines(rows: list[dict[str, Any]], study: str, mcols: list[str], worst: int) -> list[str]:
+    """The runs to look at: the first ``worst`` not ok, then the largest of the first three metrics."""
     bad = [r for r in rows if r["status"] != "ok"]
-    lines += ["## Runs to look at", "", "| run | status | why | rerun alone |", "|---|---|---|---|"]
+    lines = ["## Runs to look at", "", "| run | status | why | rerun alone |", "|---|---|---|---|"]
     for r in bad[:worst]:
         why = r.get("error") or ", ".join(r.get("failed_checks") or [])
         lines.append(f"| {r['run_id']} | {r['status']} | {_f(why)} | `{rerun_command(study, r)}` |")
@@ -161,10 +191,7 @@ def compare(
         if extremes:
             v, r = max(extremes, key=lambda x: x[0])
             lines.append(f"| {r['run_id']} | largest {c[2:]} = {_f(v)} | | `{rerun_command(study, r)}` |")
-    lines.append("")
-    path = d / "COMPARE.md"
-    write_text_atomic(path, "\n".join(lines).rstrip() + "\n")
-    return path
+    return lines + [""]
 
 
 def _figures(d: Path, rows: list[dict[str, Any]], mcols: list[str], spec: dict[str, Any]) -> list[str]:
