@@ -248,7 +248,6 @@ def expand(spec: SweepSpec, *, progress: bool = False) -> list[dict[str, Any]]:
     :class:`~eqv.errors.RunInterrupted` (nothing has been written then).
     """
     from eqv.lab.studies import get
-    from eqv.sim import STOP
 
     src = spec.source
     schema.check_spec_fields(spec.as_dict(), src)
@@ -269,6 +268,21 @@ def expand(spec: SweepSpec, *, progress: bool = False) -> list[dict[str, Any]]:
         {k: schema.parameter(f"{name(src, 'rows', i)}: {k}", study, k, v) for k, v in row.items()}
         for i, row in enumerate(spec.rows)
     ] or [{}]
+    total = _check_count(spec)
+    bar = None
+    if progress and total >= 20_000:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=f"expanding {spec.study}", unit="run", leave=False, mininterval=0.5)
+    try:
+        return _expand_runs(spec, study, bases, fixed, grid, dists, total, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _check_count(spec: SweepSpec) -> int:
+    """The number of runs of ``spec``; InputError when it is more than :data:`MAX_RUNS`."""
     total = count_runs(spec)
     if total > MAX_RUNS:
         sizes = " x ".join(
@@ -282,45 +296,53 @@ def expand(spec: SweepSpec, *, progress: bool = False) -> list[dict[str, Any]]:
             f"the sweep would have {total:,} runs ({sizes}), more than the {MAX_RUNS:,} a sweep may have "
             f"(its runs are expanded in memory first); lower --samples or the grid, or split it into several sweeps"
         )
+    return total
+
+
+def _expand_runs(
+    spec: SweepSpec,
+    study: Any,
+    bases: list[dict[str, Any]],
+    fixed: dict[str, Any],
+    grid: dict[str, list[Any]],
+    dists: dict[str, Any],
+    total: int,
+    bar: Any,
+) -> list[dict[str, Any]]:
+    """The runs: rows x grid points x samples, each with its seed, its draws and its checked parameters."""
+    from eqv.sim import STOP
+
+    src, name = spec.source, schema.field_name
     reps = spec.samples if spec.random else 1
     keys = list(grid)
-    bar = None
-    if progress and total >= 20_000:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, desc=f"expanding {spec.study}", unit="run", leave=False, mininterval=0.5)
     runs = []
-    try:
-        points = [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
-        for i, (base, point, _) in enumerate(itertools.product(bases, points, range(reps))):
-            if i % 1024 == 0:
-                if STOP.is_set():
-                    raise RunInterrupted(
-                        f"interrupted by {signal.Signals(STOP.signum).name} while expanding the sweep's runs "
-                        f"({i:,} of {total:,}); nothing was run or written",
-                        None,
-                        STOP.signum,
-                    )
-                if bar is not None:
-                    bar.update(i - bar.n)
-            # SeedSequence(seed).spawn(n)[i], without making the n children first
-            seed = int(np.random.SeedSequence(spec.seed, spawn_key=(i,)).generate_state(1)[0])
-            values: dict[str, Any] = {**base, **fixed, **point}
-            if dists:
-                rng = np.random.default_rng(seed)
-                for k, dist in dists.items():
-                    values[k] = schema.parameter(f"{name(src, 'random', k)} (run {i})", study, k, _draw(dist, rng, k))
-            params = {**study.params, **values}
-            try:
-                study.check_params(params)
-            except InputError as exc:
-                shown = json.dumps(values, separators=(",", ":"))
-                shown = shown if len(shown) <= 160 else shown[:157] + "..."
-                raise InputError(f"{f'sweep spec {src!r}' if src else 'the sweep'}: run {i} {shown}: {exc}") from None
-            runs.append({"run_id": i, "seed": seed, "params": params, "set": values})
-    finally:
-        if bar is not None:
-            bar.close()
+    points = [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+    for i, (base, point, _) in enumerate(itertools.product(bases, points, range(reps))):
+        if i % 1024 == 0:
+            if STOP.is_set():
+                raise RunInterrupted(
+                    f"interrupted by {signal.Signals(STOP.signum).name} while expanding the sweep's runs "
+                    f"({i:,} of {total:,}); nothing was run or written",
+                    None,
+                    STOP.signum,
+                )
+            if bar is not None:
+                bar.update(i - bar.n)
+        # SeedSequence(seed).spawn(n)[i], without making the n children first
+        seed = int(np.random.SeedSequence(spec.seed, spawn_key=(i,)).generate_state(1)[0])
+        values: dict[str, Any] = {**base, **fixed, **point}
+        if dists:
+            rng = np.random.default_rng(seed)
+            for k, dist in dists.items():
+                values[k] = schema.parameter(f"{name(src, 'random', k)} (run {i})", study, k, _draw(dist, rng, k))
+        params = {**study.params, **values}
+        try:
+            study.check_params(params)
+        except InputError as exc:
+            shown = json.dumps(values, separators=(",", ":"))
+            shown = shown if len(shown) <= 160 else shown[:157] + "..."
+            raise InputError(f"{f'sweep spec {src!r}' if src else 'the sweep'}: run {i} {shown}: {exc}") from None
+        runs.append({"run_id": i, "seed": seed, "params": params, "set": values})
     return runs
 
 
@@ -600,9 +622,7 @@ def run(
         collected here (:mod:`eqv.lab.sweep_rerun`); made once the directory is this sweep's (locked,
         manifest written), handed the rows of a resumed sweep's earlier runs first, closed at the end.
     """
-    from eqv.lab.executor import Executor, check_workers
-    from eqv.lab.studies import get
-    from eqv.sim import STOP
+    from eqv.lab.executor import check_workers
 
     check_workers(workers)  # before anything is expanded or written
     runs = expand(spec, progress=progress)
@@ -615,47 +635,67 @@ def run(
     lock = DirectoryLock(d / ".sweep.lock")
     lock.acquire(what=str(d))
     try:
-        meta_path, parts = d / "sweep.json", d / "parts"
-        doc = {
-            "spec": spec.as_dict(),
-            "runs": len(runs),
-            "environment": environment(),
-            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-        }
-        _recognise(d, spec, resume)  # again under the lock: another sweep may have started meanwhile
-        write_text_atomic(meta_path, json.dumps(doc, indent=2, default=str))  # the manifest first: it names the dir
-        parts.mkdir(exist_ok=True)
-        done = _done_ids(parts) if resume else set()
-        todo = [r for r in runs if r["run_id"] not in done]
-        if done:
-            echo(f"resuming: {len(done)} of {len(runs)} runs already done")
-        traj_dir = str(d / "trajectories") if keep_trajectories else None
-        live = view() if view is not None else None
-        if live is not None and done:
-            live.add(read_table_parts(parts).to_pylist())
-        with Executor(workers=workers, scheduler=scheduler, on_signal="stop") as ex:
-            size = spec.chunk or _chunk_size(len(todo), ex.workers, get(spec.study).run_batch is not None)
-            chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
-            tasks = [(run_chunk, (spec.study, [_plain(r) for r in c], traj_dir)) for c in chunks]
-            bar = None
-            if progress:
-                from tqdm import tqdm
-
-                bar = tqdm(total=len(runs), initial=len(done), desc=f"sweep {spec.study}", unit="run")
-            _collect(ex.map_unordered(tasks, stop=STOP), parts, live, bar)
-        if live is not None:
-            live.close()
-        table = read_table_parts(parts)
-        if STOP.is_set():
-            echo(
-                f"sweep stopped by {signal.Signals(STOP.signum).name}: {table.num_rows} of {len(runs)} runs kept in "
-                f"{parts}; finish with --resume"
-            )
-            return table
-        _write_table(d / "runs.parquet", table)
-        return table
+        return _run_locked(spec, d, runs, workers, scheduler, resume, keep_trajectories, progress, echo, view)
     finally:
         lock.release()
+
+
+def _run_locked(
+    spec: SweepSpec,
+    d: Path,
+    runs: list[dict[str, Any]],
+    workers: int | None,
+    scheduler: str | None,
+    resume: bool,
+    keep_trajectories: bool,
+    progress: bool,
+    echo: Any,
+    view: Any,
+) -> Any:
+    """:func:`run` once ``d`` is locked: the manifest, the runs not yet done, the run table."""
+    from eqv.lab.executor import Executor
+    from eqv.lab.studies import get
+    from eqv.sim import STOP
+
+    meta_path, parts = d / "sweep.json", d / "parts"
+    doc = {
+        "spec": spec.as_dict(),
+        "runs": len(runs),
+        "environment": environment(),
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    _recognise(d, spec, resume)  # again under the lock: another sweep may have started meanwhile
+    write_text_atomic(meta_path, json.dumps(doc, indent=2, default=str))  # the manifest first: it names the dir
+    parts.mkdir(exist_ok=True)
+    done = _done_ids(parts) if resume else set()
+    todo = [r for r in runs if r["run_id"] not in done]
+    if done:
+        echo(f"resuming: {len(done)} of {len(runs)} runs already done")
+    traj_dir = str(d / "trajectories") if keep_trajectories else None
+    live = view() if view is not None else None
+    if live is not None and done:
+        live.add(read_table_parts(parts).to_pylist())
+    with Executor(workers=workers, scheduler=scheduler, on_signal="stop") as ex:
+        size = spec.chunk or _chunk_size(len(todo), ex.workers, get(spec.study).run_batch is not None)
+        chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
+        tasks = [(run_chunk, (spec.study, [_plain(r) for r in c], traj_dir)) for c in chunks]
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(runs), initial=len(done), desc=f"sweep {spec.study}", unit="run")
+        _collect(ex.map_unordered(tasks, stop=STOP), parts, live, bar)
+    if live is not None:
+        live.close()
+    table = read_table_parts(parts)
+    if STOP.is_set():
+        echo(
+            f"sweep stopped by {signal.Signals(STOP.signum).name}: {table.num_rows} of {len(runs)} runs kept in "
+            f"{parts}; finish with --resume"
+        )
+        return table
+    _write_table(d / "runs.parquet", table)
+    return table
 
 
 def _collect(results: Any, parts: Path, live: Any, bar: Any) -> None:
