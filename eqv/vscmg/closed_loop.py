@@ -634,7 +634,7 @@ def run_mujoco(
         progress=progress,
         label=label,
     )
-    return {k_: v_ for k_, v_ in traj.arrays().items() if k_ not in ("q", "v", "tau")}
+    return _signals_of(traj)
 
 
 def run_mujoco_batch(
@@ -676,9 +676,12 @@ def run_mujoco_batch(
         record_every=int(record_every),
         signals=signals,
     )
-    return [
-        {k_: v_ for k_, v_ in tr.arrays().items() if k_ not in ("q", "v", "tau")} if tr.complete else tr for tr in trajs
-    ]
+    return [_signals_of(tr) if tr.complete else tr for tr in trajs]
+
+
+def _signals_of(traj: Trajectory) -> dict[str, np.ndarray]:
+    """A run's recorded signals and ``t`` (the loop's own q, v and tau left out)."""
+    return {k: v for k, v in traj.arrays().items() if k not in ("q", "v", "tau")}
 
 
 # ----------------------------------------------------------------------------- laws as MuJoCo controllers
