@@ -18,12 +18,10 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 WIDTH_IN, HEIGHT_IN, DPI = 10.0, 7.5, 100  # every figure: 1000 x 750 pixels
-#: Subplot margins by the number of grid rows (fractions of the figure; room for titles, labels, the suptitle).
-_MARGINS = {
-    1: {"left": 0.09, "right": 0.97, "bottom": 0.08, "top": 0.9, "wspace": 0.22, "hspace": 0.3},
-    2: {"left": 0.09, "right": 0.97, "bottom": 0.07, "top": 0.9, "wspace": 0.22, "hspace": 0.38},
-    3: {"left": 0.09, "right": 0.97, "bottom": 0.07, "top": 0.9, "wspace": 0.22, "hspace": 0.55},
-}
+#: Subplot margins (fractions of the figure: room for titles, labels, the suptitle) and the vertical gap
+#: between panels by the number of grid rows.
+_MARGINS = {"left": 0.09, "right": 0.97, "top": 0.9, "wspace": 0.22}
+_HSPACE = {1: 0.3, 2: 0.38, 3: 0.55}
 PIXELS = (int(WIDTH_IN * DPI), int(HEIGHT_IN * DPI))
 _STYLES = ("-", "--", ":", "-.")
 RUN_NAMES = {"": "", "ind": "scipy", "lin": "linear"}  # legend names of run prefixes
@@ -284,7 +282,8 @@ def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Pa
     if not any_drawn:
         return False, missing
     fig.suptitle(f"Fig. {spec.number}: {spec.caption} (reproduced)", fontsize=10)
-    fig.subplots_adjust(**_MARGINS[min(rows, 3)])  # fixed: tight_layout would draw every figure twice to measure it
+    # fixed margins: tight_layout would draw every figure twice to measure it
+    fig.subplots_adjust(**_MARGINS, bottom=0.08 if rows == 1 else 0.07, hspace=_HSPACE[min(rows, 3)])
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI)
     return True, missing

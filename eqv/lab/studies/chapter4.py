@@ -118,10 +118,14 @@ def _null_law(plant: Plant, p: dict[str, Any], Omega_f: np.ndarray, gamma_f: np.
     )
 
 
-def start_of(
-    plant: Plant, law: Law, p: dict[str, Any], gamma0: np.ndarray, Omega0: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def initial_gimbals_wheels(plant: Plant, p: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """gamma(0) (rad) and Omega(0) (rad/s, every wheel) of a run of ``p``."""
+    return np.radians(np.asarray(p["gamma0_deg"], float)), np.full(plant.params.N, float(p["Omega0"]))
+
+
+def start_of(plant: Plant, law: Law, p: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """The MuJoCo initial state of a run of ``p`` (gimbal rates at the law's, :func:`eqv.vscmg.start_state`)."""
+    gamma0, Omega0 = initial_gimbals_wheels(plant, p)
     return start_state(plant, law, sigma0=p["sigma0"], omega0=p["omega0"], gamma0=gamma0, Omega0=Omega0)
 
 
@@ -263,11 +267,9 @@ class TextRuns:
     def _make(self, run: str, label: str | None) -> dict[str, np.ndarray]:
         plant = self.plant
         p = self.params(_scenario_study(run))
-        n = plant.params.N
-        gamma0 = np.radians(np.asarray(p["gamma0_deg"], float))
-        Omega0 = np.full(n, float(p["Omega0"]))
         if run == "acc":
             law = _acceleration_law(plant, p)
+            gamma0, Omega0 = initial_gimbals_wheels(plant, p)
             q0, v0 = plant.sc.state_to_mujoco(
                 np.asarray(p["sigma0"], float),
                 np.asarray(p["omega0"], float),
@@ -283,7 +285,7 @@ class TextRuns:
             else:
                 kind = run.split("_")[1] if "_" in run else "vscmg"
                 law = _null_law(plant, p, *self.targets(run), kind)
-            q0, v0 = start_of(plant, law, p, gamma0, Omega0)
+            q0, v0 = start_of(plant, law, p)
         return self.adopt(run, _run(plant, law, q0, v0, p, self.ctx, label))
 
     def adopt(self, run: str, r: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -23,7 +23,9 @@ from eqv.lab.studies.chapter4 import (
     TextRuns,
     cmg_law_from,
     common_params,
+    initial_gimbals_wheels,
     prefixed,
+    pyramid_model_params,
     pyramid_row,
     rel_diff,
     saturation_check,
@@ -34,7 +36,7 @@ from eqv.lab.studies.chapter4_claims import VELOCITY_CLAIMS, needs, text_claims
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, failed_run, register
 from eqv.metrics import energy_used, settle_time
 from eqv.sim import Trajectory
-from eqv.vscmg import run_mujoco_batch, run_velocity_level
+from eqv.vscmg import make_plant, run_mujoco_batch, run_velocity_level
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel
 
@@ -101,7 +103,7 @@ def _metrics(
 ) -> dict[str, Any]:
     mj, ideal, cm = runs["vscmg"], runs.get("ideal"), runs["cmg"]
     plant = tr.plant
-    Omega0 = np.full(plant.params.N, float(p["Omega0"]))
+    _, Omega0 = initial_gimbals_wheels(plant, p)
     m: dict[str, Any] = {name: _run_metrics(r, p, delta_scale, Omega0) for name, r in runs.items()}
     _cmg_shortfall(m["cmg"], cm)
     _vscmg_metrics(m["vscmg"], mj, p, delta_scale)
@@ -205,13 +207,14 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
     R = tr.bundle(needs(VELOCITY_CLAIMS))
     runs = {"vscmg": mj, "cmg": cm}
     if p["ideal"]:  # the dissertation's own velocity-level simulation
+        gamma0, Omega0 = initial_gimbals_wheels(plant, p)
         runs["ideal"] = run_velocity_level(
             plant.params,
             velocity_law_from(plant, p),
             sigma0=p["sigma0"],
             omega0=p["omega0"],
-            gamma0=np.radians(np.asarray(p["gamma0_deg"], float)),
-            Omega0=np.full(plant.params.N, float(p["Omega0"])),
+            gamma0=gamma0,
+            Omega0=Omega0,
             t_final=p["t_final"],
             dt=p["dt"],
             record_every=p["record_every"],
@@ -235,19 +238,10 @@ def run_batch(params: list[dict[str, Any]], ctx: Context) -> list[StudyResult | 
     the CMG law's MuJoCo runs of all of them in two batches (:func:`eqv.vscmg.run_mujoco_batch`, each run
     equal to the run alone), then each run's result as :func:`run` makes it."""
     ps = [common_params(q) for q in params]
-    plant = TextRuns(ps[0]["pyramid"], ctx).plant
+    plant = make_plant(pyramid_model_params(ps[0]["pyramid"]))
     recorded: dict[str, list[Any]] = {}
     for run_name, law in (("vel", velocity_law_from(plant, ps[0])), ("cmg", cmg_law_from(plant, ps[0]))):
-        starts = [
-            start_of(
-                plant,
-                law,
-                q,
-                np.radians(np.asarray(q["gamma0_deg"], float)),
-                np.full(plant.params.N, float(q["Omega0"])),
-            )
-            for q in ps
-        ]
+        starts = [start_of(plant, law, q) for q in ps]
         recorded[run_name] = run_mujoco_batch(
             plant,
             law,
