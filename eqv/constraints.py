@@ -31,10 +31,10 @@ import mujoco
 import numpy as np
 
 from eqv import eigenfactors as ef
-from eqv import mjc
+from eqv import mjc, rk23
 from eqv import models as _models
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
-from eqv.errors import InputError, SimulationError
+from eqv.errors import InputError, RunInterrupted, SimulationError
 from eqv.nbcopy import copy1, copy2
 from eqv.rk4 import A_SUB as _RK4_A
 from eqv.rk4 import B as _RK4_B
@@ -482,6 +482,153 @@ def _dae_step(
     _combine(fns, m, q, y, V, K, h, q1, y1)
 
 
+# ----------------------------------------------------------------------------- compiled RK23
+# The adaptive integration of the dissertation's constrained runs (3.5: a variable-step RK3/4) in compiled
+# chunks: scipy RK23's steps (eqv.rk23) around the right-hand sides above, z = (q, y), hinge/slide q-dot = v.
+_EQV, _DAE = 0, 1
+_TOO_SMALL = -1  # scipy's "Required step size is less than spacing between numbers."
+
+
+@_jit
+def _zdot(
+    kind: int, t: float, z: np.ndarray, nq: int, ctx: Any, X: np.ndarray, Xi: np.ndarray, ident: bool,
+    sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, md: int, eps: float, Oh: np.ndarray,
+    th: np.ndarray, nh: int, hdot: float, jp: np.ndarray, out: np.ndarray,
+) -> tuple[int, bool]:  # fmt: skip
+    """z-dot of ConstrainedEQVModel (kind 0, ``_crates``) or DAEModel (kind 1, ``_dae_rhs``) at (t, z) into
+    ``out``, as their adaptive ``rhs`` gives it; returns (error code, whether the near-equal branch was taken)."""
+    q, y = z[:nq].copy(), z[nq:].copy()
+    if kind == _EQV:
+        v, yd, _, near, code = _crates(
+            ctx, t, q, y, nq, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
+        )
+        if code != 0:
+            return code, near
+        copy1(out[:nq], v)
+        copy1(out[nq:], yd)
+        return 0, near
+    copy1(out[:nq], y)
+    copy1(out[nq:], _dae_rhs(ctx, q, y, X, Xi, ident, sites, p0, alpha, beta, jp))
+    return 0, False
+
+
+@_jit
+def _rk23_steps(
+    kind: int, t: float, z: np.ndarray, f: np.ndarray, h_abs: float, t_bound: float, rtol: float, atol: float,
+    max_step: float, t_eval: np.ndarray, k: int, rows: np.ndarray, max_steps: int, nq: int, ctx: Any,
+    X: np.ndarray, Xi: np.ndarray, ident: bool, sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float,
+    md: int, eps: float, Oh: np.ndarray, th: np.ndarray, nh: int, hdot: float,
+) -> tuple[float, float, int, int, int, int, bool]:  # fmt: skip
+    """Up to ``max_steps`` accepted RK23 steps (scipy's ``_step_impl``, eqv.rk23) of :func:`_zdot` from (t, z)
+    with z-dot ``f`` (both advanced in place), the rows at the ``t_eval`` points from index k that the steps
+    cover written to ``rows`` (scipy's dense output). Returns (t, h_abs, steps, evaluations, k, error code,
+    near-equal branch taken)."""
+    n = z.shape[0]
+    K, K3 = np.empty((4, n)), np.empty((3, n))
+    ys, y_new, y_old, f_new = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    jp = np.zeros((3, nq))
+    steps, nfev, near_any = 0, 0, False
+    args = (nq, ctx, X, Xi, ident, sites, p0, alpha, beta, md, eps, Oh, th, nh, hdot, jp)
+    while steps < max_steps and t < t_bound:
+        min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+        h_abs = max_step if h_abs > max_step else (min_step if h_abs < min_step else h_abs)
+        accepted, rejected, h, t_new = False, False, 0.0, t
+        while not accepted:
+            if h_abs < min_step:
+                return t, h_abs, steps, nfev, k, _TOO_SMALL, near_any
+            t_new = min(t + h_abs, t_bound)
+            h = t_new - t
+            h_abs = abs(h)
+            copy1(K[0], f)
+            for s in range(1, 3):  # rk_step: y + (sum_j K_j a_sj) h, whose single non-zero a_sj is exact
+                for i in range(n):
+                    ys[i] = z[i] + (K[s - 1, i] * rk23.A[s, s - 1]) * h
+                code, near = _zdot(kind, t + rk23.C[s] * h, ys, *args, K[s])
+                near_any = near_any or near
+                if code != 0:
+                    return t, h_abs, steps, nfev, k, code, near_any
+            rk23.combine(K, z, h, K3, y_new)
+            code, near = _zdot(kind, t + h, y_new, *args, f_new)
+            near_any = near_any or near
+            nfev += 3
+            if code != 0:
+                return t, h_abs, steps, nfev, k, code, near_any
+            copy1(K[3], f_new)
+            norm = rk23.error_norm(K, h, z, y_new, rtol, atol)
+            accepted = norm < 1.0
+            h_abs *= rk23.factor(norm, rejected)
+            rejected = not accepted
+        t_old = t
+        copy1(y_old, z)
+        t = t_new
+        copy1(z, y_new)
+        copy1(f, f_new)
+        steps += 1
+        while k < t_eval.shape[0] and t_eval[k] <= t:  # the t_eval points the step covers
+            rk23.dense(K, y_old, t_old, h, t_eval[k], rows[k])
+            k += 1
+    return t, h_abs, steps, nfev, k, 0, near_any
+
+
+def _solve_rk23(
+    kind: int, fixed: tuple[Any, ...], eqv_args: tuple[Any, ...], z0: np.ndarray, t_final: float,
+    t_eval: np.ndarray, *, rtol: float, atol: float, max_step: float = np.inf, request: Any = None,
+    label: str = "run",
+) -> tuple[list[tuple[float, np.ndarray]], int, int, bool] | None:  # fmt: skip
+    """scipy's ``solve_ivp(..., method="RK23", t_eval=t_eval)`` of a constrained model in compiled chunks
+    (:func:`_rk23_steps`): (rows at t_eval, accepted steps, evaluations, near-equal branch taken), or None
+    where the compiled right-hand side refuses a state (the caller integrates with scipy, whose Python
+    right-hand side raises the model's error) or the tolerances are outside what scipy takes unchanged."""
+    if not (rtol >= 100 * np.finfo(float).eps and atol >= 0.0):
+        return None
+    ctx, X, Xi, ident, rows_, p0 = fixed
+    nq = int(ctx[3])
+    args = (nq, ctx, X, Xi, ident, rows_, p0, *eqv_args, np.zeros((3, nq)))
+    calls, near = 0, False
+
+    def fun(t: float, z: np.ndarray) -> np.ndarray:
+        nonlocal calls, near
+        out = np.empty_like(z)
+        code, nr = _zdot(kind, float(t), np.ascontiguousarray(z, dtype=float), *args, out)
+        calls += 1
+        if code != 0:
+            raise _Refused
+        near = near or nr
+        return out
+
+    z = np.array(z0, dtype=float)
+    try:
+        f = fun(0.0, z)
+        h_abs = rk23.initial_step(fun, 0.0, z, f, t_final, max_step, rtol, atol)
+    except _Refused:
+        return None
+    rows = np.empty((len(t_eval), z.size))
+    t, k, steps, nfev = 0.0, 0, 0, calls
+    t_eval = np.ascontiguousarray(t_eval, dtype=float)
+    while t < t_final:
+        if request is not None and request.is_set():
+            raise RunInterrupted(f"{label} run interrupted at t = {t:.6g} s", None, request.signum)
+        t, h_abs, s, e, k, code, nr = _rk23_steps(
+            kind, t, z, f, h_abs, t_final, rtol, atol, max_step, t_eval, k, rows, _RK23_CHUNK, *args[:-1]
+        )
+        steps, nfev, near = steps + s, nfev + e, near or nr
+        if code == _TOO_SMALL:
+            raise SimulationError(
+                f"RK23 failed at t = {t:.6g}: Required step size is less than spacing between numbers."
+            )
+        if code != 0:
+            return None
+    return list(zip(t_eval[:k].tolist(), rows[:k])), steps, nfev, near
+
+
+class _Refused(Exception):
+    """The compiled right-hand side refused a state (:func:`_solve_rk23` hands the run back to scipy)."""
+
+
+#: Accepted steps per compiled call of an RK23 run (a stop request is seen between calls: ~0.1 s apart).
+_RK23_CHUNK = 1024
+
+
 class ConstrainedEQVModel(EQVModel):
     """EQV with Pfaffian constraints; state y = [eta, C, S] (+ [C_Delta, S_Delta] for ``delta="eigen"``).
 
@@ -597,10 +744,8 @@ class ConstrainedEQVModel(EQVModel):
         fixed = _compiled_context(self.system, self.controller, self.con) if stage == -1 else None
         if fixed is not None:
             ctx, _, Xi, ident, rows, p0 = fixed
-            n, md = self.system.nv, (0 if self.delta == "direct" else self.con.m)
-            Oh, th = np.zeros((2, n, n)), np.zeros(2)
-            for i, (ti, Oi) in enumerate(self._hist[-2:]):  # in the last rows
-                Oh[2 - len(self._hist) + i], th[2 - len(self._hist) + i] = Oi, ti
+            n, md = self.system.nv, self._md()
+            Oh, th = self._extrapolation()
             q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
             v, yd, _, near, code = _crates(
                 ctx, float(t), q, y, n, md, Xi, ident, rows, p0, self.alpha, self.beta, self.eps, Oh, th,
@@ -620,10 +765,8 @@ class ConstrainedEQVModel(EQVModel):
         if fixed is None:
             return super().step(t, q, y, h)
         ctx, _, Xi, ident, rows, p0 = fixed
-        n, md = self.system.nv, (0 if self.delta == "direct" else self.con.m)
-        Oh, th = np.zeros((2, n, n)), np.zeros(2)
-        for i, (ti, Oi) in enumerate(self._hist[-2:]):  # in the last rows
-            Oh[2 - len(self._hist) + i], th[2 - len(self._hist) + i] = Oi, ti
+        n, md = self.system.nv, self._md()
+        Oh, th = self._extrapolation()
         q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
         q1, y1, om0 = np.empty_like(q), np.empty_like(y), np.empty((n, n))
         code, near = _constrained_step(
@@ -635,6 +778,37 @@ class ConstrainedEQVModel(EQVModel):
         self._hist = (self._hist + [(t, om0)])[-2:]
         self._branch_in_step = self._branch_in_step or near
         return q1, self.after_step(t + h, q1, y1)
+
+    def solve_rk23(
+        self, z0: np.ndarray, t_final: float, t_eval: np.ndarray, **options: Any
+    ) -> tuple[list[tuple[float, np.ndarray]], int, int] | None:
+        """``solve_ivp(..., method="RK23")`` of z = (q, y) from z0 in compiled chunks (scipy's steps, :mod:`eqv.rk23`):
+        (rows at t_eval, accepted steps, evaluations), or None where it does not apply (then scipy integrates).
+        ``options``: rtol, atol, max_step, request (a stop request), label. The (3.33) extrapolation stays as
+        at the start, as in scipy's integration of :meth:`rhs`."""
+        fixed = _compiled_context(self.system, self.controller, self.con)
+        if fixed is None:
+            return None
+        Oh, th = self._extrapolation()
+        extra = (self.alpha, self.beta, self._md(), float(self.eps), Oh, th, len(self._hist), MDOT_STEP)
+        out = _solve_rk23(_EQV, fixed, extra, z0, t_final, t_eval, **options)
+        if out is None:
+            return None
+        self._branch_in_step = self._branch_in_step or out[3]
+        return out[:3]
+
+    def _md(self) -> int:
+        """The size of Delta's eigenfactors in the state (0 for ``delta="direct"``)."""
+        return 0 if self.delta == "direct" else self.con.m
+
+    def _extrapolation(self) -> tuple[np.ndarray, np.ndarray]:
+        """The (3.33) extrapolation's last accepted (t, Omega) for the kernels: (Oh (2, n, n), th (2,)), the
+        history in the last rows."""
+        n, h = self.system.nv, self._hist[-2:]
+        Oh, th = np.zeros((2, n, n)), np.zeros(2)
+        for i, (ti, Oi) in enumerate(h):
+            Oh[2 - len(h) + i], th[2 - len(h) + i] = Oi, ti
+        return Oh, th
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         base, DF = self.split(y)
@@ -697,6 +871,19 @@ class DAEModel:
             q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
             return y, _dae_rhs(ctx, q, y, X, Xi, ident, rows, p0, self.alpha, self.beta, np.zeros((3, q.shape[0])))
         return y, self.solve(t, q, y)[0]
+
+    def solve_rk23(
+        self, z0: np.ndarray, t_final: float, t_eval: np.ndarray, **options: Any
+    ) -> tuple[list[tuple[float, np.ndarray]], int, int] | None:
+        """``solve_ivp(..., method="RK23")`` of z = (q, v) in compiled chunks: see
+        :meth:`ConstrainedEQVModel.solve_rk23`."""
+        fixed = _compiled_context(self.system, self.controller, self.con)
+        if fixed is None:
+            return None
+        n = self.system.nv
+        extra = (self.alpha, self.beta, 0, 0.0, np.zeros((2, n, n)), np.zeros(2), 0, 0.0)  # (EQV's only)
+        out = _solve_rk23(_DAE, fixed, extra, z0, t_final, t_eval, **options)
+        return None if out is None else out[:3]
 
     def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
         """One fixed RK4 step (:func:`eqv.sim.rk4_step`): in one compiled call (``_dae_step``, the Python

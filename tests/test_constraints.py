@@ -262,3 +262,53 @@ def test_adaptive_evaluations_are_the_python_path(forked, delta):
         _, a_c = dae.rhs(0.3, q1, v, -1)
         a_py = dae.solve(0.3, q1, v)[0]
         assert np.abs(a_c - a_py).max() <= 1e-13 * np.abs(a_py).max()
+
+
+@pytest.mark.parametrize(
+    ("kind", "delta", "baumgarte"), [("eqv", "eigen", False), ("eqv", "direct", True), ("dae", "", True)]
+)
+def test_compiled_rk23_takes_scipys_steps(forked, kind, delta, baumgarte, monkeypatch):
+    # the compiled RK23 (eqv.rk23 around _crates / _dae_rhs) against scipy.integrate.RK23 stepping the same
+    # right-hand sides: the same accepted steps and evaluations, the rows at t_eval to 1e-12 relative (the
+    # same bits on the development machine, where numba's BLAS rounds as numpy's)
+    mech, con = forked
+    q0, v0 = mech.initial_state()
+    gains = {"alpha": 1.0, "beta": 2.0} if baumgarte else {}
+
+    def run(compiled: bool):
+        model = (
+            cs.ConstrainedEQVModel(mech, con, delta=delta, **gains)
+            if kind == "eqv"
+            else cs.DAEModel(mech, con, **gains)
+        )
+        if not compiled:
+            monkeypatch.setattr(model, "solve_rk23", lambda *a, **k: None)
+        t_eval = np.linspace(0.0, 3.0, 112)
+        return simulate(model, q0=q0, v0=v0, dt=3.0, t_final=3.0, method="RK23", rtol=1e-8, atol=1e-8, t_eval=t_eval)
+
+    a, b = run(True), run(False)
+    assert a.steps == b.steps > 100 and a.evaluations == b.evaluations == 2 + 3 * (a.steps + _rejected(a))
+    assert np.array_equal(a.t, b.t)
+    for name in ("q", "y"):
+        assert np.abs(a[name] - b[name]).max() <= 1e-12 * np.abs(b[name]).max()
+
+
+def _rejected(tr) -> int:
+    """Rejected RK23 attempts of a run: (evaluations - 2) / 3 - accepted steps."""
+    return (tr.evaluations - 2) // 3 - tr.steps
+
+
+def test_compiled_rk23_stops_on_request_and_hands_odd_tolerances_to_scipy(forked, monkeypatch):
+    from eqv.errors import RunInterrupted
+    from eqv.sim.stops import StopRequest
+
+    mech, con = forked
+    q0, v0 = mech.initial_state()
+    req = StopRequest()
+    req.set(15)
+    with pytest.raises(RunInterrupted) as exc:
+        simulate(cs.DAEModel(mech, con), q0=q0, v0=v0, dt=1.0, t_final=1.0, method="RK23", stop_request=req)
+    assert exc.value.signum == 15
+    # below 100 eps scipy raises rtol itself (with a warning): the compiled path declines, scipy integrates
+    model = cs.DAEModel(mech, con)
+    assert model.solve_rk23(np.concatenate([q0, v0]), 1.0, np.array([0.0, 1.0]), rtol=1e-17, atol=0.0) is None

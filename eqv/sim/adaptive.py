@@ -4,6 +4,8 @@
 The solver is stepped here as ``solve_ivp`` steps it (each accepted step's dense output evaluated at the
 ``t_eval`` points it covers, so the rows are ``solve_ivp``'s), which also counts the accepted steps:
 the trajectory's ``steps`` (its mean step is ``t_final / steps``) and ``evaluations`` (right-hand sides).
+A model with a compiled RK23 (``solve_rk23``, the constrained models of :mod:`eqv.constraints`) takes
+``method="RK23"`` there: scipy's steps and rows without its Python per evaluation (:mod:`eqv.rk23`).
 """
 
 from __future__ import annotations
@@ -97,7 +99,10 @@ def _adaptive(
     z0 = np.concatenate([p.q(), p._y])
     solver_class(method)  # a bad method name is the caller's error, not a failed run
     try:
-        rows, steps, nfev = _solve(f, z0, t_final, t_eval, method=method, rtol=rtol, atol=atol, max_step=max_step)
+        solve_rk23 = getattr(ode, "solve_rk23", None) if method == "RK23" and not quats else None
+        options = {"rtol": rtol, "atol": atol, "max_step": max_step}
+        fast = None if solve_rk23 is None else solve_rk23(z0, t_final, t_eval, **options, request=request, label=label)
+        rows, steps, nfev = fast if fast is not None else _solve(f, z0, t_final, t_eval, method=method, **options)
         stopped = False
         for t, z in rows:
             q = sys_.normalize(z[:nq]) if quats else z[:nq]  # type: ignore[union-attr]
