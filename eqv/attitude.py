@@ -57,6 +57,7 @@ import numpy.typing as npt
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
+from controllers.mrp import cross3
 from eqv.errors import InputError, SingularityError
 from eqv.validate import InputTypeError
 
@@ -295,7 +296,7 @@ def quat_multiply(q1: npt.ArrayLike, q2: npt.ArrayLike) -> np.ndarray:
     # Hamilton product b * a: scalar b0 a0 - bv.av, vector b0 av + a0 bv + bv x av
     with np.errstate(over="ignore", invalid="ignore"):
         s = b0 * a0 - _dot(bv, av)[..., None]
-        v = b0 * av + a0 * bv + np.cross(bv, av)
+        v = b0 * av + a0 * bv + cross3(bv, av)
     return _finite_result(np.concatenate([s, v], axis=-1), "the product q1 (x) q2")
 
 
@@ -319,7 +320,7 @@ def quat_rate(q: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
     # (2.11): beta_dot = 1/2 [[-bv^T], [b0 I + [bv~]]] omega
     with np.errstate(over="ignore", invalid="ignore"):
         s = -0.5 * _dot(bv, w)[..., None]
-        v = 0.5 * (b0 * w + np.cross(bv, w))
+        v = 0.5 * (b0 * w + cross3(bv, w))
     return _finite_result(np.concatenate([s, v], axis=-1), "beta_dot for this omega")
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.mrp import cross3
 from controllers.velocity import control_effort, momentum_feedback, rate_feedback
 from eqv import rk4
 from eqv.errors import InputError
@@ -118,7 +119,7 @@ def euler_feedback_runs(
 
     def rate(_: int, w: np.ndarray) -> np.ndarray:
         Iw = np.einsum("kij,kj->ki", I, w)
-        return np.einsum("kij,kj->ki", I_inv, -np.cross(w, Iw) + torque(w))  # (3.73)
+        return np.einsum("kij,kj->ki", I_inv, -cross3(w, Iw) + torque(w))  # (3.73)
 
     steps = int(round(t_final / dt))
     omega = np.empty((len(I), steps + 1, 3))
