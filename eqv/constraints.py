@@ -540,20 +540,19 @@ def _rk23_steps(
             h = t_new - t
             h_abs = abs(h)
             copy1(K[0], f)
-            for s in range(1, 3):  # rk_step: y + (sum_j K_j a_sj) h, whose single non-zero a_sj is exact
-                for i in range(n):
-                    ys[i] = z[i] + (K[s - 1, i] * rk23.A[s, s - 1]) * h
-                code, near = _zdot(kind, t + rk23.C[s] * h, ys, *args, K[s])
+            for s in range(1, 4):  # rk_step: the stages y + (sum_j K_j a_sj) h, whose single non-zero a_sj is
+                if s < 3:  # exact, then y_new and its rate (FSAL)
+                    for i in range(n):
+                        ys[i] = z[i] + (K[s - 1, i] * rk23.A[s, s - 1]) * h
+                else:
+                    rk23.combine(K, z, h, K3, y_new)
+                    copy1(ys, y_new)
+                code, near = _zdot(kind, t + (rk23.C[s] if s < 3 else 1.0) * h, ys, *args, K[s])
                 near_any = near_any or near
                 if code != 0:
                     return t, h_abs, steps, nfev, k, code, near_any
-            rk23.combine(K, z, h, K3, y_new)
-            code, near = _zdot(kind, t + h, y_new, *args, f_new)
-            near_any = near_any or near
             nfev += 3
-            if code != 0:
-                return t, h_abs, steps, nfev, k, code, near_any
-            copy1(K[3], f_new)
+            copy1(f_new, K[3])
             norm = rk23.error_norm(K, h, z, y_new, rtol, atol)
             accepted = norm < 1.0
             h_abs *= rk23.factor(norm, rejected)
