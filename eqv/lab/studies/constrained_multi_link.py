@@ -373,7 +373,7 @@ FIGURES_FORKED_CHAIN: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="forked-chain",
-        cost=22.0,  # s on the 2-core development machine (scheduling only)
+        cost=13.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 1.0},
         ref="3.5.2, Table 3.2, Figs 3.5-3.7",
         summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",

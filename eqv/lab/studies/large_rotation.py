@@ -318,7 +318,7 @@ FIGURES_EQV_THREE_LINK_LARGE: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="eqv-three-link-large",
-        cost=12.0,  # s on the 2-core development machine (scheduling only)
+        cost=14.0,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.3, Fig 3.9",
         summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",

@@ -353,7 +353,7 @@ FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (FigureSpec("3.11", "Rigid Body
 register(
     Study(
         name="eqv-rigid-body",
-        cost=10.0,  # s on the 2-core development machine (scheduling only)
+        cost=4.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 5.0, "late_from": 3.0, "search_samples": 200, "near_diagonal_samples": 50},
         ref="3.6.3.2, Table 3.5, Fig 3.11",
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",

@@ -311,7 +311,7 @@ FIGURES: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="mrp-tracking",
-        cost=4.0,  # s on the 2-core development machine (scheduling only)
+        cost=5.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 40.0},
         ref="2.3.4.1, (2.60)-(2.75), (2.82)",
         summary="MRP tracking law (2.70) follows a slewing reference: V-dot (2.68), linear closed loop (2.75)",

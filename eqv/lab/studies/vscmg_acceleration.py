@@ -138,7 +138,7 @@ FIGURES: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="vscmg-acceleration",
-        cost=7.0,  # s on the 2-core development machine (scheduling only)
+        cost=5.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 22.0},
         ref="4.2.4, 4.3.1, Fig 4.6",
         summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",

@@ -299,7 +299,7 @@ FIGURES: tuple[FigureSpec, ...] = (
 register(
     Study(
         name="vscmg-velocity",
-        cost=9.0,  # s on the 2-core development machine (scheduling only)
+        cost=5.5,  # s on the 2-core development machine (scheduling only)
         quick={"t_final": 5.0},
         ref="4.3.1, Table 4.1, Figs 4.4-4.5",
         summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
