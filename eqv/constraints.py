@@ -31,12 +31,11 @@ import mujoco
 import numpy as np
 
 from eqv import eigenfactors as ef
-from eqv import mjc, rk23
 from eqv import models as _models
+from eqv import rk23
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
 from eqv.errors import InputError, RunInterrupted, SimulationError
 from eqv.nbcopy import copy1, copy2
-from eqv.rk4 import A_SUB as _RK4_A
 from eqv.rk4 import B as _RK4_B
 from eqv.rk4 import C as _RK4_C
 from eqv.system import MDOT_STEP, System, _forces_kernel, _site_rows_kernel, _unpack_context
@@ -309,35 +308,6 @@ def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 @_jit
-def _stage_input(
-    fns: np.ndarray, m: int, q: np.ndarray, y: np.ndarray, v: np.ndarray, k: np.ndarray, c: float,
-    qs: np.ndarray, ys: np.ndarray,
-) -> None:  # fmt: skip
-    """An RK4 stage's state: qs = mj_integratePos(q, v, c), ys = y + c k."""
-    copy1(qs, q)
-    mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, qs.ctypes.data, v.ctypes.data, c)
-    for i in range(y.shape[0]):
-        ys[i] = y[i] + c * k[i]
-
-
-@_jit
-def _combine(
-    fns: np.ndarray, m: int, q: np.ndarray, y: np.ndarray, V: np.ndarray, K: np.ndarray, h: float,
-    q1: np.ndarray, y1: np.ndarray,
-) -> None:  # fmt: skip
-    """The RK4 step's end (eqv.rk4's weights and rounding): q1 = mj_integratePos(q, sum_i V_i b_i, h),
-    y1 = y + (sum_i K_i b_i) h."""
-    b0, b1, b2, b3 = _RK4_B
-    vbar = np.empty(V.shape[1])
-    for i in range(V.shape[1]):
-        vbar[i] = V[0, i] * b0 + V[1, i] * b1 + V[2, i] * b2 + V[3, i] * b3
-    copy1(q1, q)
-    mjc.call_pppd(fns[mjc.INTEGRATE_POS], m, q1.ctypes.data, vbar.ctypes.data, h)
-    for i in range(y.shape[0]):
-        y1[i] = y[i] + (K[0, i] * b0 + K[1, i] * b1 + K[2, i] * b2 + K[3, i] * b3) * h
-
-
-@_jit
 def _rows(ctx: Any, q: np.ndarray, v: np.ndarray, Xi: np.ndarray, ident: bool, sites: np.ndarray, jp: np.ndarray):
     """Pfaffian.evaluate compiled: (A_x, Adot_x, g) at (q, v) on the scratch data (System.site_rows'
     MuJoCo calls: mj_fwdPosition, mj_fwdVelocity, then mj_jacSite / mj_jacDot per row)."""
@@ -398,43 +368,6 @@ def _crates(
 
 
 @_jit
-def _constrained_step(
-    ctx: Any, t: float, q: np.ndarray, y: np.ndarray, h: float, n: int, md: int, Xi: np.ndarray, ident: bool,
-    sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, eps: float, Oh: np.ndarray, th: np.ndarray,
-    nh: int, hdot: float, q1: np.ndarray, y1: np.ndarray, om0: np.ndarray,
-) -> tuple[int, bool]:  # fmt: skip
-    """One RK4 step of ConstrainedEQVModel (rk4_step's stages and combination). ``Oh``, ``th`` hold the
-    (3.33) extrapolation's last ``nh`` accepted (t, Omega) in their last rows; stage 0's Omega is
-    appended (and written to ``om0``). Returns (error code, whether a stage took the near-equal branch)."""
-    m, fns = ctx[0], ctx[15:]
-    V, K = np.empty((4, q.shape[0])), np.empty((4, y.shape[0]))
-    qs, ys = q.copy(), y.copy()
-    jp = np.zeros((3, q.shape[0]))
-    near_any = False
-    for st in range(4):
-        c = _RK4_C[st] * h  # the stage's node (eqv.rk4; c_i = a_{i,i-1}, so also its position increment)
-        if st > 0:
-            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], c, qs, ys)
-        v, yd, Om, near, code = _crates(
-            ctx, t + c, qs, ys, n, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
-        )
-        if code != 0:
-            return code, near_any
-        near_any = near_any or near
-        if st == 0:  # the accepted state: its Omega joins the extrapolation (EQVModel.rates)
-            copy2(Oh[0], Oh[1])
-            th[0] = th[1]
-            copy2(Oh[1], Om)
-            th[1] = t
-            nh = min(nh + 1, 2)
-            copy2(om0, Om)
-        copy1(V[st], v)
-        copy1(K[st], yd)
-    _combine(fns, m, q, y, V, K, h, q1, y1)
-    return 0, near_any
-
-
-@_jit
 def _dae_rhs(
     ctx: Any, q: np.ndarray, v: np.ndarray, X: np.ndarray, Xi: np.ndarray, ident: bool, sites: np.ndarray,
     p0: np.ndarray, alpha: float, beta: float, jp: np.ndarray,
@@ -464,27 +397,10 @@ def _dae_rhs(
     return np.dot(Xi, sol[:n].copy()) if not ident else sol[:n].copy()
 
 
-@_jit
-def _dae_step(
-    ctx: Any, q: np.ndarray, y: np.ndarray, h: float, X: np.ndarray, Xi: np.ndarray, ident: bool,
-    sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, q1: np.ndarray, y1: np.ndarray,
-) -> None:  # fmt: skip
-    """One RK4 step of DAEModel (state (q, v); rk4_step's stages and combination)."""
-    m, fns = ctx[0], ctx[15:]
-    V, K = np.empty((4, q.shape[0])), np.empty((4, y.shape[0]))
-    qs, ys = q.copy(), y.copy()
-    jp = np.zeros((3, q.shape[0]))
-    for st in range(4):
-        if st > 0:
-            _stage_input(fns, m, q, y, V[st - 1], K[st - 1], _RK4_A[st - 1] * h, qs, ys)
-        copy1(V[st], ys)
-        copy1(K[st], _dae_rhs(ctx, qs, ys, X, Xi, ident, sites, p0, alpha, beta, jp))
-    _combine(fns, m, q, y, V, K, h, q1, y1)
-
-
-# ----------------------------------------------------------------------------- compiled RK23
-# The adaptive integration of the dissertation's constrained runs (3.5: a variable-step RK3/4) in compiled
-# chunks: scipy RK23's steps (eqv.rk23) around the right-hand sides above, z = (q, y), hinge/slide q-dot = v.
+# ----------------------------------------------------------------------------- compiled integrations
+# The constrained models' fixed RK4 steps and their adaptive RK23 (3.5: the dissertation's variable-step
+# RK3/4) in compiled chunks around one right-hand side (_zdot) of z = (q, y), hinge/slide q-dot = v (for
+# which mj_integratePos(q, v, h) is q + v h: rk4_step's stage positions and combination, the same bits).
 _EQV, _DAE = 0, 1
 _TOO_SMALL = -1  # scipy's "Required step size is less than spacing between numbers."
 
@@ -493,23 +409,89 @@ _TOO_SMALL = -1  # scipy's "Required step size is less than spacing between numb
 def _zdot(
     kind: int, t: float, z: np.ndarray, nq: int, ctx: Any, X: np.ndarray, Xi: np.ndarray, ident: bool,
     sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, md: int, eps: float, Oh: np.ndarray,
-    th: np.ndarray, nh: int, hdot: float, jp: np.ndarray, out: np.ndarray,
+    th: np.ndarray, nh: int, hdot: float, jp: np.ndarray, om: np.ndarray, out: np.ndarray,
 ) -> tuple[int, bool]:  # fmt: skip
-    """z-dot of ConstrainedEQVModel (kind 0, ``_crates``) or DAEModel (kind 1, ``_dae_rhs``) at (t, z) into
-    ``out``, as their adaptive ``rhs`` gives it; returns (error code, whether the near-equal branch was taken)."""
+    """z-dot of ConstrainedEQVModel (kind 0, ``_crates``; its Omega into ``om``) or DAEModel (kind 1,
+    ``_dae_rhs``) at (t, z) into ``out``, as their ``rhs`` gives it; returns (error code, whether the
+    near-equal branch was taken)."""
     q, y = z[:nq].copy(), z[nq:].copy()
     if kind == _EQV:
-        v, yd, _, near, code = _crates(
+        v, yd, Om, near, code = _crates(
             ctx, t, q, y, nq, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
         )
         if code != 0:
             return code, near
+        copy2(om, Om)
         copy1(out[:nq], v)
         copy1(out[nq:], yd)
         return 0, near
     copy1(out[:nq], y)
     copy1(out[nq:], _dae_rhs(ctx, q, y, X, Xi, ident, sites, p0, alpha, beta, jp))
     return 0, False
+
+
+@_jit
+def _finite(x: np.ndarray) -> bool:
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+@_jit
+def _rk4_steps(
+    kind: int, ts: np.ndarray, h: float, z: np.ndarray, nq: int, ctx: Any, X: np.ndarray, Xi: np.ndarray,
+    ident: bool, sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, md: int, eps: float,
+    Oh: np.ndarray, th: np.ndarray, nh: int, hdot: float,
+) -> tuple[int, int, bool]:  # fmt: skip
+    """Fixed RK4 steps h of :func:`_zdot` from the times ``ts`` (rk4_step's stages and combination, eqv.rk4),
+    z = (q, y) and, for ConstrainedEQVModel, the (3.33) extrapolation's last ``nh`` accepted (t, Omega) in
+    the last rows of (Oh, th) advanced in place: each step's stage-0 Omega joins them. Ends early after a
+    step that took the near-equal branch (its re-sweep is Python's ``after_step``) and before a step that
+    fails (an error code, a non-finite state or S_Delta <= 0: the Python step takes it again and raises).
+    Returns (steps taken, nh, whether the last step took the near-equal branch)."""
+    n = z.shape[0]
+    Z, zs, z1 = np.empty((4, n)), np.empty(n), np.empty(n)
+    om, Oh0, th0 = np.empty((nq, nq)), Oh.copy(), th.copy()
+    jp = np.zeros((3, nq))
+    sd = nq + nq * (nq + 2) + md * md  # where S_Delta starts in z
+    b0, b1, b2, b3 = _RK4_B
+    for i in range(ts.shape[0]):
+        t, nh0, near_any, code = ts[i], nh, False, 0
+        copy2(Oh0[0], Oh[0])
+        copy2(Oh0[1], Oh[1])
+        copy1(th0, th)
+        for st in range(4):
+            c = _RK4_C[st] * h  # the stage's node (c_i = a_{i,i-1}, so also its increment)
+            for j in range(n):
+                zs[j] = z[j] if st == 0 else z[j] + c * Z[st - 1, j]
+            code, near = _zdot(
+                kind, t + c, zs, nq, ctx, X, Xi, ident, sites, p0, alpha, beta, md, eps, Oh, th, nh, hdot, jp, om,
+                Z[st],
+            )  # fmt: skip
+            if code != 0:
+                break
+            near_any = near_any or near
+            if st == 0 and kind == _EQV:  # the accepted state: its Omega joins the extrapolation
+                copy2(Oh[0], Oh[1])
+                th[0] = th[1]
+                copy2(Oh[1], om)
+                th[1] = t
+                nh = min(nh + 1, 2)
+        for j in range(n):
+            z1[j] = z[j] + (Z[0, j] * b0 + Z[1, j] * b1 + Z[2, j] * b2 + Z[3, j] * b3) * h
+        ok = code == 0 and _finite(z1)
+        for j in range(sd, sd + md if kind == _EQV else sd):
+            ok = ok and z1[j] > 0
+        if not ok:  # the history as before the step
+            copy2(Oh[0], Oh0[0])
+            copy2(Oh[1], Oh0[1])
+            copy1(th, th0)
+            return i, nh0, False
+        copy1(z, z1)
+        if near_any:
+            return i + 1, nh, True
+    return ts.shape[0], nh, False
 
 
 @_jit
@@ -526,9 +508,9 @@ def _rk23_steps(
     n = z.shape[0]
     K, K3 = np.empty((4, n)), np.empty((3, n))
     ys, y_new, y_old, f_new = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    jp = np.zeros((3, nq))
+    jp, om = np.zeros((3, nq)), np.empty((nq, nq))
     steps, nfev, near_any = 0, 0, False
-    args = (nq, ctx, X, Xi, ident, sites, p0, alpha, beta, md, eps, Oh, th, nh, hdot, jp)
+    args = (nq, ctx, X, Xi, ident, sites, p0, alpha, beta, md, eps, Oh, th, nh, hdot, jp, om)
     while steps < max_steps and t < t_bound:
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         h_abs = max_step if h_abs > max_step else (min_step if h_abs < min_step else h_abs)
@@ -569,6 +551,19 @@ def _rk23_steps(
     return t, h_abs, steps, nfev, k, 0, near_any
 
 
+def _compiled_rk4(
+    kind: int, fixed: tuple[Any, ...], extra: tuple[Any, ...], ts: np.ndarray, h: float, q: np.ndarray,
+    y: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, int, int, bool]:  # fmt: skip
+    """:func:`_rk4_steps` of a constrained model from (q, y) at the step times ts: (q, y, steps taken, the
+    history's length, whether the last step took the near-equal branch); ``extra`` as in :func:`_solve_rk23`."""
+    ctx, X, Xi, ident, rows, p0 = fixed
+    nq = q.shape[0]
+    z = np.concatenate([q, y]).astype(float)
+    taken, nh, near = _rk4_steps(kind, ts, float(h), z, nq, ctx, X, Xi, ident, rows, p0, *extra)
+    return z[:nq].copy(), z[nq:].copy(), int(taken), int(nh), bool(near)
+
+
 def _solve_rk23(
     kind: int, fixed: tuple[Any, ...], eqv_args: tuple[Any, ...], z0: np.ndarray, t_final: float,
     t_eval: np.ndarray, *, rtol: float, atol: float, max_step: float = np.inf, request: Any = None,
@@ -582,7 +577,7 @@ def _solve_rk23(
         return None
     ctx, X, Xi, ident, rows_, p0 = fixed
     nq = int(ctx[3])
-    args = (nq, ctx, X, Xi, ident, rows_, p0, *eqv_args, np.zeros((3, nq)))
+    args = (nq, ctx, X, Xi, ident, rows_, p0, *eqv_args, np.zeros((3, nq)), np.empty((nq, nq)))
     calls, near = 0, False
 
     def fun(t: float, z: np.ndarray) -> np.ndarray:
@@ -608,7 +603,7 @@ def _solve_rk23(
         if request is not None and request.is_set():
             raise RunInterrupted(f"{label} run interrupted at t = {t:.6g} s", None, request.signum)
         t, h_abs, s, e, k, code, nr = _rk23_steps(
-            kind, t, z, f, h_abs, t_final, rtol, atol, max_step, t_eval, k, rows, _RK23_CHUNK, *args[:-1]
+            kind, t, z, f, h_abs, t_final, rtol, atol, max_step, t_eval, k, rows, _RK23_CHUNK, *args[:-2]
         )
         steps, nfev, near = steps + s, nfev + e, near or nr
         if code == _TOO_SMALL:
@@ -757,26 +752,33 @@ class ConstrainedEQVModel(EQVModel):
         return r.v, yd
 
     def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """One fixed RK4 step, then :meth:`after_step`: in one compiled call (``_constrained_step``, the
-        Python path's step to round-off) where it applies (:func:`_compiled_context`). A step the kernel cannot
-        finish is taken again by the Python path, which raises its error."""
+        """One fixed RK4 step, then :meth:`after_step`: compiled (:meth:`steps`' kernel, the Python path's
+        step to round-off) where it applies (:func:`_compiled_context`). A step the kernel cannot finish is
+        taken again by the Python path, which raises its error."""
+        q1, y1, taken = self._fixed_rk4(np.array([float(t)]), h, q, y)
+        return (q1, y1) if taken else super().step(t, q, y, h)
+
+    def steps(self, step0: int, dt: float, q: np.ndarray, y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Up to k fixed RK4 steps dt from t = step0 dt in one compiled call (``_rk4_steps``), the same as k
+        calls of :meth:`step`; returns (q, y, steps taken >= 1)."""
+        ts = np.arange(step0, step0 + (1 if self._branch_in_step else k)) * dt
+        q1, y1, taken = self._fixed_rk4(ts, dt, q, y)
+        return (q1, y1, taken) if taken else (*self.step(step0 * dt, q, y, dt), 1)
+
+    def _fixed_rk4(self, ts: np.ndarray, h: float, q: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """``_rk4_steps`` from the times ts, the (3.33) history carried, then :meth:`after_step` of the last
+        step (the re-sweep of a step that took the near-equal branch): (q, y, steps taken; 0: none)."""
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
-            return super().step(t, q, y, h)
-        ctx, _, Xi, ident, rows, p0 = fixed
-        n, md = self.system.nv, self._md()
+            return q, y, 0
         Oh, th = self._extrapolation()
-        q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
-        q1, y1, om0 = np.empty_like(q), np.empty_like(y), np.empty((n, n))
-        code, near = _constrained_step(
-            ctx, float(t), q, y, float(h), n, md, Xi, ident, rows, p0, self.alpha, self.beta, self.eps, Oh, th,
-            len(self._hist), MDOT_STEP, q1, y1, om0,
-        )  # fmt: skip
-        if code != 0:
-            return super().step(t, q, y, h)
-        self._hist = (self._hist + [(t, om0)])[-2:]
-        self._branch_in_step = self._branch_in_step or near
-        return q1, self.after_step(t + h, q1, y1)
+        extra = (self.alpha, self.beta, self._md(), float(self.eps), Oh, th, len(self._hist), MDOT_STEP)
+        q1, y1, taken, nh, near = _compiled_rk4(_EQV, fixed, extra, ts, h, q, y)
+        if taken:
+            self._hist = [(float(th[i]), Oh[i].copy()) for i in range(2 - nh, 2)]
+            self._branch_in_step = self._branch_in_step or near
+            y1 = self.after_step(float(ts[taken - 1]) + h, q1, y1)
+        return q1, y1, taken
 
     def solve_rk23(
         self, z0: np.ndarray, t_final: float, t_eval: np.ndarray, **options: Any
@@ -885,18 +887,29 @@ class DAEModel:
         return None if out is None else out[:3]
 
     def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """One fixed RK4 step (:func:`eqv.sim.rk4_step`): in one compiled call (``_dae_step``, the Python
-        path's step to round-off) where it applies (:func:`_compiled_context`)."""
+        """One fixed RK4 step (:func:`eqv.sim.rk4_step`): compiled (:meth:`steps`' kernel, the Python path's
+        step to round-off) where it applies (:func:`_compiled_context`)."""
+        q1, y1, taken = self._fixed_rk4(np.array([float(t)]), h, q, y)
+        if taken:
+            return q1, y1
+        from eqv.sim import rk4_step
+
+        return rk4_step(self, t, q, y, h)
+
+    def steps(self, step0: int, dt: float, q: np.ndarray, y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Up to k fixed RK4 steps dt from t = step0 dt in one compiled call: see
+        :meth:`ConstrainedEQVModel.steps`."""
+        q1, y1, taken = self._fixed_rk4(np.arange(step0, step0 + k) * dt, dt, q, y)
+        return (q1, y1, taken) if taken else (*self.step(step0 * dt, q, y, dt), 1)
+
+    def _fixed_rk4(self, ts: np.ndarray, h: float, q: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
-            from eqv.sim import rk4_step
-
-            return rk4_step(self, t, q, y, h)
-        ctx, X, Xi, ident, rows, p0 = fixed
-        q, y = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(y, dtype=float)
-        q1, y1 = np.empty_like(q), np.empty_like(y)
-        _dae_step(ctx, q, y, float(h), X, Xi, ident, rows, p0, self.alpha, self.beta, q1, y1)
-        return q1, y1
+            return q, y, 0
+        n = self.system.nv
+        extra = (self.alpha, self.beta, 0, 0.0, np.zeros((2, n, n)), np.zeros(2), 0, 0.0)  # (EQV's only)
+        q1, y1, taken, _, _ = _compiled_rk4(_DAE, fixed, extra, ts, h, q, y)
+        return q1, y1, taken
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         return y

@@ -312,3 +312,24 @@ def test_compiled_rk23_stops_on_request_and_hands_odd_tolerances_to_scipy(forked
     # below 100 eps scipy raises rtol itself (with a warning): the compiled path declines, scipy integrates
     model = cs.DAEModel(mech, con)
     assert model.solve_rk23(np.concatenate([q0, v0]), 1.0, np.array([0.0, 1.0]), rtol=1e-17, atol=0.0) is None
+
+
+@pytest.mark.parametrize("kind", ["eqv", "dae"])
+def test_fixed_steps_in_one_call_are_the_single_steps(forked, kind, monkeypatch):
+    # the loop takes the steps between two records in one compiled call (steps); they are the steps one
+    # call each takes (step), the (3.33) history carried: the same bits, the same evaluations
+    mech, con = forked
+    q0, v0 = mech.initial_state()
+
+    def run(many: bool):
+        model = cs.ConstrainedEQVModel(mech, con, delta="eigen") if kind == "eqv" else cs.DAEModel(mech, con)
+        if not many:
+            monkeypatch.setattr(model, "steps", None)
+        tr = simulate(model, q0=q0, v0=v0, dt=0.0027, t_final=0.5, record_every=7)
+        return tr, getattr(model, "_hist", None)
+
+    (a, ha), (b, hb) = run(True), run(False)
+    assert a.steps == b.steps == 185 and a.evaluations == b.evaluations
+    assert np.array_equal(a.t, b.t) and np.array_equal(a["q"], b["q"]) and np.array_equal(a["y"], b["y"])
+    if kind == "eqv":
+        assert [t for t, _ in ha] == [t for t, _ in hb] and all(np.array_equal(x, y) for (_, x), (_, y) in zip(ha, hb))

@@ -548,13 +548,18 @@ def simulate(
         if switched is not None:
             switched.select(p.q(), p.v())
         stopped = record(0.0, p.observe(0.0))
+        many = getattr(p, "advance_steps", None) if switched is None else None  # the steps to the next record
+        shown = 0
         while step < nsteps and not stopped:
             t = step * dt
-            if switched is None:
-                p.advance(t, dt)
+            if many is not None:
+                step += many(step, dt, min(record_every - step % record_every, nsteps - step))
             else:
-                _step_across(p, t, dt, switched)
-            step += 1
+                if switched is None:
+                    p.advance(t, dt)
+                else:
+                    _step_across(p, t, dt, switched)
+                step += 1
             p.check(step * dt)
             if step % record_every == 0 or step == nsteps:
                 if switched is not None:
@@ -566,8 +571,9 @@ def simulate(
                 raise RunInterrupted(
                     f"{label} run interrupted at step {step} (t = {step * dt:.6g} s)", None, request.signum
                 )
-            if bar is not None and step % 1000 == 0:
-                bar.update(1000)
+            if bar is not None and step - shown >= 1000:
+                bar.update(step - shown)
+                shown = step
     except RunInterrupted as exc:
         recorder.close()
         exc.partial = recorder.trajectory(step, complete=False, evaluations=p.evaluations)

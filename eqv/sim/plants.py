@@ -284,6 +284,21 @@ class ODEPlant:
             raise SimulationError(f"the state became non-finite at t = {t + h:.6g}")
         self._q, self._y = q, (y if step is not None else self.ode.after_step(t + h, q, y))
 
+    def advance_steps(self, step0: int, h: float, k: int) -> int:
+        """Up to k steps h from t = step0 h (at least one): the model's ``steps(step0, h, q, y, k) -> (q, y,
+        taken)`` where it has one (the same steps as k calls of :meth:`advance`), else one :meth:`advance`.
+        Returns the steps taken."""
+        steps = getattr(self.ode, "steps", None)
+        if steps is None or k < 2:
+            self.advance(step0 * h, h)
+            return 1
+        q, y, taken = steps(step0, h, self._q, self._y, k)
+        self.evaluations += 4 * taken
+        if not (np.isfinite(q).all() and np.isfinite(y).all()):
+            raise SimulationError(f"the state became non-finite at t = {(step0 + taken) * h:.6g}")
+        self._q, self._y = q, y
+        return int(taken)
+
     def check(self, t: float) -> None:
         pass
 
