@@ -446,3 +446,41 @@ def test_batched_vscmg_rows_equal_single_runs(tmp_path):
         assert single and all(r.get(k) == v for k, v in single.items()), [k for k, v in single.items() if r.get(k) != v]
         assert all(r[f"{CHECK_KINDS[c['kind']]}.{c['name']}"] == c["status"] for c in res["checks"])
         assert ("m.ideal.final_sigma_norm" in r and r["m.ideal.final_sigma_norm"] is not None) == ideal
+
+
+@pytest.mark.parametrize(
+    ("study", "fixed", "states"),
+    [
+        (
+            "vscmg-acceleration",
+            {"t_final": 22.0},
+            [([0.414, 0.3, 0.2], [0.01, 0.05, -0.01]), ([-0.2, 0.5, 0.1], [0.0, 0.02, 0.0])],
+        ),
+        ("vscmg-null-3", {"t_final": 6.0}, [([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]), ([0.1, 0.0, -0.1], [0.0, 0.0, 0.0])]),
+    ],
+)
+def test_batched_chapter4_rows_equal_single_runs(tmp_path, study, fixed, states):
+    """The other Chapter IV studies batch their own MuJoCo runs over the initial state too (chapter4_batch),
+    and take another scenario's run (null-3's null-2) at its registered parameters: every row is the single
+    `eqv run --set` bit for bit (metrics and check statuses). A set the study's input check refuses is that
+    row's error alone."""
+    from eqv.lab.studies import get
+    from eqv.lab.studies.registry import CHECK_KINDS
+
+    assert get(study).run_batch is not None
+    rows_in = [{"sigma0": s0, "omega0": w0} for s0, w0 in states]
+    if study == "vscmg-null-3":
+        rows_in.append({"sigma0": [0.0, 0.0, 0.0], "omega0": [0.0, 0.0, 0.0], "a_RW": 2})
+    spec = sweep.SweepSpec(study, fixed=fixed, rows=rows_in)
+    rows = sweep.run(spec, tmp_path / "sw", workers=1, progress=False, echo=lambda *a: None).to_pylist()
+    assert [r["status"] for r in rows[: len(states)]] == ["ok"] * len(states)
+    if study == "vscmg-null-3":
+        assert rows[-1]["status"] == "error" and "a_RW must be 0 or 1" in rows[-1]["error"]
+    for r, (s0, w0) in zip(rows, states):
+        d = tmp_path / f"single{r['run_id']}"
+        sets = [f"sigma0={json.dumps(s0)}", f"omega0={json.dumps(w0)}"] + [f"{k}={v}" for k, v in fixed.items()]
+        run_study(study, d, overrides=sets, rerun="none", progress=False, figures=False, echo=lambda *a: None)
+        res = json.loads((d / study / "results.json").read_text())
+        single = _metrics(res)
+        assert single and all(r.get(k) == v for k, v in single.items()), [k for k, v in single.items() if r.get(k) != v]
+        assert all(r[f"{CHECK_KINDS[c['kind']]}.{c['name']}"] == c["status"] for c in res["checks"])

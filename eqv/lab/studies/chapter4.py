@@ -242,10 +242,8 @@ class TextRuns:
 
     def params(self, study: str) -> dict[str, Any]:
         """The parameters a run of ``study``'s scenario uses."""
-        if self.own is not None:
-            name, p = self.own
-            if study == name or (study in _SECTION_431 and name in _SECTION_431):
-                return p
+        if self.own is not None and self._owned(study):
+            return self.own[1]
         p = get(study).params  # the registered study (discovered if not imported yet)
         return common_params({**p, "pyramid": self.pyramid, "t_final": self.scale * float(p["t_final"])})
 
@@ -265,6 +263,11 @@ class TextRuns:
         return self.done[run]
 
     def _make(self, run: str, label: str | None) -> dict[str, np.ndarray]:
+        law, q0, v0 = self.start(run)
+        return self.adopt(run, _run(self.plant, law, q0, v0, self.params(_scenario_study(run)), self.ctx, label))
+
+    def start(self, run: str) -> tuple[Law, np.ndarray, np.ndarray]:
+        """The law and the MuJoCo initial state (q0, v0) of the run ``run``."""
         plant = self.plant
         p = self.params(_scenario_study(run))
         if run == "acc":
@@ -286,7 +289,17 @@ class TextRuns:
                 kind = run.split("_")[1] if "_" in run else "vscmg"
                 law = _null_law(plant, p, *self.targets(run), kind)
             q0, v0 = start_of(plant, law, p)
-        return self.adopt(run, _run(plant, law, q0, v0, p, self.ctx, label))
+        return law, q0, v0
+
+    def owns(self, run: str) -> bool:
+        """Whether the run ``run`` uses the calling study's own parameters (else its scenario's registered ones)."""
+        return self._owned(_scenario_study(run))
+
+    def _owned(self, study: str) -> bool:
+        if self.own is None:
+            return False
+        name = self.own[0]
+        return study == name or (study in _SECTION_431 and name in _SECTION_431)
 
     def adopt(self, run: str, r: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Keep ``r``, the recorded run ``run`` made elsewhere (e.g. in a batch), as :meth:`get` would have

@@ -22,6 +22,7 @@ from eqv.lab.studies.chapter4 import (
     rel_diff,
     saturation_check,
 )
+from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import ACCELERATION_CLAIMS, needs, text_claims
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
 from eqv.metrics import energy_used
@@ -114,7 +115,11 @@ REFERENCE = {"gimbal_rates_converge_after_s": "10-20", "K_gd": 1.0}
 def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     """vscmg-acceleration: the acceleration law on MuJoCo beside 4.3.1's velocity-law and CMG runs, the claims."""
     p = common_params(params)
-    tr = TextRuns(p["pyramid"], ctx, own=("vscmg-acceleration", p))
+    return _result(TextRuns(p["pyramid"], ctx, own=("vscmg-acceleration", p)), p)
+
+
+def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
+    """The study's result from its runs in ``tr`` (the acceleration law's, the velocity law's, the CMG law's)."""
     acc, vel, cm = tr.get("acc", "vscmg_acc"), tr.get("vel", "vscmg_vel"), tr.get("cmg", "cmg")
     R = tr.bundle(needs(ACCELERATION_CLAIMS))
     m = _metrics(acc, vel, cm, R, p)
@@ -144,6 +149,8 @@ register(
         summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
         params={**VEL_PARAMS, "track_after": 20.0},
         run=run,
+        run_batch=batched("vscmg-acceleration", needs(ACCELERATION_CLAIMS), _result),
+        batch_over=BATCH_OVER,
         figures=FIGURES,
         requires=later_window("track_after"),
     )

@@ -31,6 +31,7 @@ from eqv.lab.studies.chapter4 import (
     pyramid_row,
     saturation_check,
 )
+from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import NULL_CLAIMS, needs, text_claims
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.metrics import energy_used
@@ -117,21 +118,30 @@ def _rows(m: dict[str, Any], p: dict[str, Any], spec: dict[str, Any], Omega_f: n
     return rows
 
 
-def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
-    """The run of ``vscmg-null-<case>``."""
+def _check(p: dict[str, Any]) -> None:
+    """The null-motion switches a_RW, a_CMG of (4.91): 0 or 1."""
+    for key in ("a_RW", "a_CMG"):
+        if p[key] not in (0, 1):
+            raise InputError(f"parameter {key} must be 0 or 1, got {p[key]!r}")
 
-    def run(params: dict[str, Any], ctx: Context) -> StudyResult:
-        p = common_params(params)
-        for key in ("a_RW", "a_CMG"):
-            if p[key] not in (0, 1):
-                raise InputError(f"parameter {key} must be 0 or 1, got {p[key]!r}")
-        spec = NULL_CASES[case]
-        tr = TextRuns(p["pyramid"], ctx, own=(f"vscmg-null-{case}", p))
+
+def _null_runs(case: int) -> list[str]:
+    """The recorded runs ``vscmg-null-<case>`` and its statements need (:meth:`TextRuns.get`'s names)."""
+    compare = NULL_CASES[case]["compare"]
+    own = {f"null{case}"} | ({f"null{case}_{compare}"} if compare else set())
+    return sorted(set(needs(NULL_CLAIMS[case])) | own)
+
+
+def null_result(case: int) -> Callable[[TextRuns, dict[str, Any]], StudyResult]:
+    """The result of ``vscmg-null-<case>`` from its runs in a :class:`TextRuns` and its checked parameters."""
+    spec = NULL_CASES[case]
+
+    def result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
         Omega_f, gamma_f = tr.targets(f"null{case}")
         results = {"vscmg": tr.get(f"null{case}", "vscmg")}
         if spec["compare"]:
             results[spec["compare"]] = tr.get(f"null{case}_{spec['compare']}", spec["compare"])
-        R = tr.bundle(sorted(set(needs(NULL_CLAIMS[case])) | {f"null{case}"}))
+        R = tr.bundle(_null_runs(case))
         I_inv_norm = float(np.linalg.norm(np.linalg.inv(np.asarray(tr.plant.params.I_s)), 2))
         m: dict[str, Any] = {"pyramid": reading(p["pyramid"]).name}
         for label, res in results.items():
@@ -147,6 +157,18 @@ def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
             trajectory=traj,
             rows=_rows(m, p, spec, Omega_f),
         )
+
+    return result
+
+
+def run_null(case: int) -> Callable[[dict[str, Any], Context], StudyResult]:
+    """The run of ``vscmg-null-<case>``."""
+    result = null_result(case)
+
+    def run(params: dict[str, Any], ctx: Context) -> StudyResult:
+        p = common_params(params)
+        _check(p)
+        return result(TextRuns(p["pyramid"], ctx, own=(f"vscmg-null-{case}", p)), p)
 
     return run
 
@@ -211,6 +233,8 @@ for _case, _spec in NULL_CASES.items():
                 "t_final": 100.0 if _case == 6 else 60.0,
             },
             run=run_null(_case),
+            run_batch=batched(f"vscmg-null-{_case}", _null_runs(_case), null_result(_case), _check),
+            batch_over=BATCH_OVER,
             figures=NULL_FIGURES[_case],
         )
     )

@@ -21,22 +21,19 @@ from eqv.lab.studies.chapter4 import (
     VEL_PARAMS,
     WHEEL,
     TextRuns,
-    cmg_law_from,
     common_params,
     initial_gimbals_wheels,
     prefixed,
-    pyramid_model_params,
     pyramid_row,
     rel_diff,
     saturation_check,
-    start_of,
     velocity_law_from,
 )
+from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import VELOCITY_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, failed_run, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.metrics import energy_used, settle_time
-from eqv.sim import Trajectory
-from eqv.vscmg import make_plant, run_mujoco_batch, run_velocity_level
+from eqv.vscmg import run_velocity_level
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel
 
@@ -233,45 +230,6 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     return _result(TextRuns(p["pyramid"], ctx, own=("vscmg-velocity", p)), p)
 
 
-def run_batch(params: list[dict[str, Any]], ctx: Context) -> list[StudyResult | Exception]:
-    """vscmg-velocity for runs that differ in their initial state (:data:`BATCH_OVER`): the velocity law's and
-    the CMG law's MuJoCo runs of all of them in two batches (:func:`eqv.vscmg.run_mujoco_batch`, each run
-    equal to the run alone), then each run's result as :func:`run` makes it."""
-    ps = [common_params(q) for q in params]
-    plant = make_plant(pyramid_model_params(ps[0]["pyramid"]))
-    recorded: dict[str, list[Any]] = {}
-    for run_name, law in (("vel", velocity_law_from(plant, ps[0])), ("cmg", cmg_law_from(plant, ps[0]))):
-        starts = [start_of(plant, law, q) for q in ps]
-        recorded[run_name] = run_mujoco_batch(
-            plant,
-            law,
-            np.array([s[0] for s in starts]),
-            np.array([s[1] for s in starts]),
-            t_final=ps[0]["t_final"],
-            dt=ps[0]["dt"],
-            record_every=ps[0]["record_every"],
-            servo_gain=ps[0]["servo_gain"],
-        )
-    out: list[StudyResult | Exception] = []
-    for i, q in enumerate(ps):
-        failed = [r[i] for r in recorded.values() if isinstance(r[i], Trajectory)]
-        if failed:
-            out.append(failed_run(failed[0]))
-            continue
-        tr = TextRuns(q["pyramid"], ctx, own=("vscmg-velocity", q), plant=plant)
-        for run_name, r in recorded.items():
-            tr.adopt(run_name, r[i])
-        try:
-            out.append(_result(tr, q))
-        except Exception as exc:  # noqa: BLE001  (one run's error is that run's row, as in a sweep of run)
-            out.append(exc)
-    return out
-
-
-#: The parameters a batch's runs may differ in (their initial states).
-BATCH_OVER = ("sigma0", "omega0", "gamma0_deg")
-
-
 def _after_last(t: np.ndarray, near: np.ndarray, Omega: np.ndarray) -> float:
     idx = np.flatnonzero(near)
     start = 0 if idx.size == 0 else min(idx[-1] + 1, len(t) - 1)
@@ -306,7 +264,7 @@ register(
         "velocity-level simulation",
         params={**VEL_PARAMS, "ideal": True},
         run=run,
-        run_batch=run_batch,
+        run_batch=batched("vscmg-velocity", needs(VELOCITY_CLAIMS), _result),
         batch_over=BATCH_OVER,
         figures=FIGURES,
     )
