@@ -16,13 +16,19 @@ ratio divides the core-seconds per environment-step (wall x cores for the sweep,
 process otherwise) by a bare single-thread RK4 ``mj_step`` of the three-link (CPU time, min of 5).
 
 ``--json`` prints ``{"rows": [{"path", "runs", "cores", "runs_per_s", "env_steps_per_s", "ratio"}, ...],
-"bare_us": ..., "live_view": {...}}``.
+"bare_us": ..., "live_view": {...}, "chapter4": {...}}``.
 
 The live view (``eqv sweep --record``, :mod:`eqv.lab.sweep_rerun`): the same sweep of ``--view-runs``
 runs (default 200) with the view logging to a file sink and without, alternating, min of
 ``--view-repeats`` (default 2) wall times each; ``live_view`` holds both, their ratio (target: at most
 1.10), the parent process's CPU seconds (where the view's logging runs) and the recording's size.
 ``--view-only`` skips the throughput rows.
+
+Chapter IV (``chapter4`` in the JSON): runs per second of a VSCMG sweep, vscmg-velocity over random
+initial attitudes and rates (the spec of ``sweeps/vscmg-vs-cmg-random.json`` with ``--ch4-t-final``,
+default 20 s; each run a VSCMG and a CMG MuJoCo run, recorded every 0.1 s), ``--ch4-batch`` runs
+(default 32) in one ``run_batch`` against ``--ch4-single`` (default 4) single runs one after another,
+both in this process on one thread (CPU time), and the ratio of their runs/s. ``--ch4-only`` runs only it.
 """
 
 from __future__ import annotations
@@ -75,6 +81,52 @@ def row(path: str, runs: int, cores: int, seconds: float, bare: float) -> dict[s
     }
 
 
+def chapter4_params(n: int, t_final: float, seed: int = 2) -> list[dict[str, Any]]:
+    """The parameters of ``n`` runs of the Chapter IV sweep (vscmg-velocity, random sigma0 and omega0,
+    no velocity-level model) ending at ``t_final``."""
+    spec = sweep.SweepSpec(
+        study="vscmg-velocity",
+        random={"sigma0": "mrp_uniform", "omega0": "uniform(-0.05, 0.05)"},
+        fixed={"t_final": float(t_final), "ideal": False},
+        samples=n,
+        seed=seed,
+    )
+    base = get("vscmg-velocity").params
+    return [{**base, **r["params"]} for r in sweep.expand(spec)]
+
+
+def chapter4_case(batch: int, single: int, t_final: float) -> dict[str, Any]:
+    """Runs per second (CPU time, this process, one thread) of vscmg-velocity over random attitudes:
+    ``batch`` runs in one ``run_batch`` and ``single`` runs one at a time with ``run``."""
+    study = get("vscmg-velocity")
+    ctx = Context(progress=False)
+    assert study.run_batch is not None
+    study.run_batch(chapter4_params(2, 1.0), ctx)  # warm up (compiled kernels)
+    out: dict[str, Any] = {"study": study.name, "t_final_s": t_final}
+    t0 = time.process_time()
+    done = study.run_batch(chapter4_params(batch, t_final), ctx)
+    cpu = time.process_time() - t0
+    if any(isinstance(r, Exception) for r in done):
+        raise SystemExit("bench_sweep: a Chapter IV batched run failed")
+    out["batch"] = {"runs": batch, "cpu_s": round(cpu, 3), "runs_per_s": round(batch / cpu, 3)}
+    t0 = time.process_time()
+    for p in chapter4_params(single, t_final, seed=3):
+        study.run(p, ctx)
+    cpu = time.process_time() - t0
+    out["single"] = {"runs": single, "cpu_s": round(cpu, 3), "runs_per_s": round(single / cpu, 3)}
+    out["ratio"] = round(out["batch"]["runs_per_s"] / out["single"]["runs_per_s"], 2)
+    return out
+
+
+def _chapter4_text(c: dict[str, Any]) -> str:
+    b, s = c["batch"], c["single"]
+    return (
+        f"Chapter IV ({c['study']}, t_final {c['t_final_s']:g} s, VSCMG + CMG run each, one core): batched "
+        f"{b['runs']} runs {b['runs_per_s']:.2f} runs/s, single {s['runs']} runs {s['runs_per_s']:.2f} runs/s; "
+        f"batched vs single {c['ratio']:.1f}x the runs/s"
+    )
+
+
 def live_view_overhead(runs: int, repeats: int) -> dict[str, Any]:
     """Wall and parent CPU seconds of one sweep with and without the live view (file sink), min of ``repeats``."""
     from eqv.lab.sweep_rerun import live_view
@@ -117,7 +169,15 @@ def main() -> None:
     ap.add_argument("--view-runs", type=int, default=200, help="runs of the live-view comparison (default 200)")
     ap.add_argument("--view-repeats", type=int, default=2, help="repeats of the live-view comparison (default 2)")
     ap.add_argument("--view-only", action="store_true", help="only the live-view comparison")
+    ap.add_argument("--ch4-batch", type=int, default=32, help="Chapter IV runs in one batch (default 32)")
+    ap.add_argument("--ch4-single", type=int, default=4, help="Chapter IV single runs (default 4)")
+    ap.add_argument("--ch4-t-final", type=float, default=20.0, help="Chapter IV runs' t_final (default 20 s)")
+    ap.add_argument("--ch4-only", action="store_true", help="only the Chapter IV case")
     args = ap.parse_args()
+    if args.ch4_only:
+        ch4 = chapter4_case(args.ch4_batch, args.ch4_single, args.ch4_t_final)
+        print(json.dumps({"chapter4": ch4}) if args.json else _chapter4_text(ch4))
+        return
     if args.view_only:
         live = live_view_overhead(args.view_runs, args.view_repeats)
         print(json.dumps({"live_view": live}) if args.json else _live_text(live))
@@ -147,9 +207,10 @@ def main() -> None:
         raise SystemExit(f"bench_sweep: only {ok} of {args.runs} runs ok")
     rows.append(row("sweep", args.runs, cores, wall, bare))
     live = live_view_overhead(args.view_runs, args.view_repeats)
+    ch4 = chapter4_case(args.ch4_batch, args.ch4_single, args.ch4_t_final)
 
     if args.json:
-        print(json.dumps({"rows": rows, "bare_us": round(bare * 1e6, 3), "live_view": live}))
+        print(json.dumps({"rows": rows, "bare_us": round(bare * 1e6, 3), "live_view": live, "chapter4": ch4}))
         return
     print(f"bare RK4 mj_step, three-link: {bare * 1e6:.2f} us; {env_steps_per_run()} env-steps per run")
     for r in rows:
@@ -161,6 +222,7 @@ def main() -> None:
     batch = next(r for r in rows if r["path"] == "batch")
     print(f"batched vs single runs, one core: {batch['runs_per_s'] / single['runs_per_s']:.1f}x the runs/s")
     print(_live_text(live))
+    print(_chapter4_text(ch4))
 
 
 def _live_text(live: dict[str, Any]) -> str:

@@ -624,6 +624,37 @@ class System:
         mujoco.mj_subtreeVel(m, d)
         return d.subtree_angmom[bid].copy()
 
+    def momentum_and_energy_rows(self, body: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`subtree_angular_momentum` of ``body`` and :meth:`kinetic_energy` at k states in one pass.
+
+        For each row: ``mj_fwdPosition``, ``mj_fwdVelocity``, then ``mj_subtreeVel`` and ``mj_energyVel``
+        on the scratch data (one position and velocity stage for both queries: the same numbers as the
+        two queries, bit for bit). Without the queries' checks: for the float states the loop produces.
+
+        Parameters
+        ----------
+        body : int
+            Body id (the subtree's root).
+        q, v : ndarray, (k, nq), (k, nv)
+
+        Returns
+        -------
+        H : ndarray, (k, 3)
+            Angular momentum of the subtree about its centre of mass, world frame.
+        T : ndarray, (k,)
+            Kinetic energy.
+        """
+        m, d = self.model, self._scratch
+        H, T = np.empty((len(q), 3)), np.empty(len(q))
+        for r in range(len(q)):
+            d.qpos[:], d.qvel[:] = q[r], v[r]
+            mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_fwdVelocity(m, d)
+            mujoco.mj_subtreeVel(m, d)
+            mujoco.mj_energyVel(m, d)
+            H[r], T[r] = d.subtree_angmom[body], d.energy[1]
+        return H, T
+
     def body_com_positions(self, q: np.ndarray) -> np.ndarray:
         """World positions of the bodies' centres of mass (``xipos``, (nbody, 3)) at q (``mj_kinematics``)."""
         q, _ = self.check_state(q)

@@ -304,3 +304,59 @@ def test_steering_face_failure_names_the_singular_matrix(plant) -> None:  # type
     q0, v0 = plant.sc.state_to_mujoco(np.zeros(3), np.zeros(3), np.zeros(4), np.zeros(4), np.full(4, 10.0))
     with pytest.raises(Exception, match="singular"):
         simulate(plant.system, SteeringLoop(plant, law, 10.0), q0=q0, v0=v0, t_final=0.1, dt=0.01)
+
+
+def _null_laws(plant):  # type: ignore[no-untyped-def]
+    from eqv.vscmg.closed_loop import null_law
+
+    n = plant.params.N
+    kw = dict(Ws=2.0, Wg=1.0, k_e=0.7, a_RW=1, a_CMG=1, alpha0=0.02, h_bar=1.5)
+    g_f = np.radians([40.0, -30.0, 20.0, 10.0])
+    return {
+        f"null-{k}": null_law(plant.params, kind=k, Omega_f=np.full(n, 12.0), gamma_f=g_f, **kw)
+        for k in ("vscmg", "rw")
+    }
+
+
+def test_row_kernels_are_the_one_state_kernels_bit_for_bit(plant) -> None:  # type: ignore[no-untyped-def]
+    """A law of k rows (its compiled row kernel, what the loop and the batched recording call) gives each row
+    the one-state command (``at_state``) exactly, for every law kind; an odd row differs from its neighbours."""
+    states = list(_states(plant.params.N, count=7, seed=5))
+    rows = VSCMGState(*(np.array([s[i] for s in states]) for i in range(5)))
+    for name, law in {**_loop_laws(plant), **_null_laws(plant)}.items():
+        many = law(np.zeros(len(states)), rows)
+        for r, s in enumerate(states):
+            one, got = law.at_state(0.0, VSCMGState(*s)), many.row(r)
+            for f in ("Omega_dot", "L_r", "L_a", "delta", "O", "gamma_dot", "gamma_ddot"):
+                a, b = getattr(got, f), getattr(one, f)
+                assert (a is None) == (b is None), (name, f)
+                assert a is None or np.array_equal(np.asarray(a, float), np.asarray(b, float)), (name, f, r)
+            assert set(got.extra) == set(one.extra)
+            assert all(np.array_equal(got.extra[k], np.asarray(one.extra[k], float)) for k in one.extra), name
+        assert not np.array_equal(many.Omega_dot[0], many.Omega_dot[1]) or not np.array_equal(many.L_a[0], many.L_a[1])
+
+
+def test_recorded_rows_and_hub_states_are_the_one_state_kernels_bit_for_bit(plant) -> None:  # type: ignore[no-untyped-def]
+    """:func:`kernels.recorded_rows`, :func:`kernels.hub_states` and the bridge's one-pass momentum and energy
+    of k rows: each row what the one-state kernel / MuJoCo query gives, exactly."""
+    par, sc = plant.params, plant.sc
+    rng = np.random.default_rng(17)
+    states = list(_states(par.N, count=6, seed=9))
+    qv = [sc.state_to_mujoco(*s) for s in states]
+    q, v = np.array([x[0] for x in qv]), np.array([x[1] for x in qv])
+    v[:, :3] = rng.normal(size=(len(q), 3))  # hub translation too (the energy includes it)
+    frames = (np.asarray(par.I_s, float), par.g_s0, par.g_t0, np.ascontiguousarray(par.g_g), par.J_s, par.J_t)
+    frames += (par.J_g, par.I_Ws)
+    st = sc.states_of(q, v)
+    Od, wd = rng.normal(size=(len(q), par.N)), rng.normal(size=(len(q), 3))
+    many = kernels.recorded_rows(*frames, st.omega, st.gamma, st.gamma_dot, st.Omega, Od, wd)
+    H, T = sc.momentum_and_energy(q, v)
+    for r in range(len(q)):
+        one = sc.state_of(q[r], v[r])
+        for f in ("sigma", "omega", "gamma", "gamma_dot", "Omega"):
+            assert np.array_equal(getattr(st, f)[r], getattr(one, f)), f
+        ref = kernels.recorded_terms(*frames, one.omega, one.gamma, one.gamma_dot, one.Omega, Od[r], wd[r])
+        assert all(np.array_equal(m[r], x) for m, x in zip(many, ref))
+        assert np.array_equal(H[r], sc.angular_momentum(q[r], v[r]))
+        assert T[r] == sc.kinetic_energy(q[r], v[r])
+    assert len(set(T.tolist())) == len(T)  # the rows are different states

@@ -274,6 +274,11 @@ class SpacecraftVSCMG:
             sigma=sigma, omega=omega, gamma=q[self.gimbal_qpos], gamma_dot=v[self.gimbal_dofs], Omega=v[self.wheel_dofs]
         )
 
+    def states_of(self, q: np.ndarray, v: np.ndarray) -> VSCMGState:
+        """:meth:`state_of` of k rows q (k, nq), v (k, nv): a VSCMGState of k rows (leading axis = run)."""
+        sigma, omega = kernels.hub_states(q, v)  # the short MRP set of each row's qpos[3:7], (2.31)
+        return VSCMGState(sigma, omega, q[:, self.gimbal_qpos], v[:, self.gimbal_dofs], v[:, self.wheel_dofs])
+
     def state_to_mujoco(
         self,
         sigma: npt.ArrayLike,
@@ -408,6 +413,11 @@ class SpacecraftVSCMG:
         q = np.asarray(qpos, float)
         quat = q[self.root_qpos + 3 : self.root_qpos + 7]
         return _quat_to_mat(quat / np.linalg.norm(quat))
+
+    def momentum_and_energy(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`angular_momentum` (k, 3) and :meth:`kinetic_energy` (k,) of k rows q (k, nq), v (k, nv) in one
+        pass over the rows (:meth:`eqv.system.System.momentum_and_energy_rows`; no checks)."""
+        return self.system.momentum_and_energy_rows(self.hub_body, q, v)
 
     def kinetic_energy(self, qpos: npt.ArrayLike, qvel: npt.ArrayLike) -> float:
         """MuJoCo's kinetic energy (mj_energyVel), translation of the hub included."""

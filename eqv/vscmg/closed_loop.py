@@ -193,9 +193,10 @@ def command_at(law: Law, t: float, st: VSCMGState) -> Command:
 
 
 class SteeringLaw:
-    """A law of the factories below: ``law(t, st) -> Command`` of k runs, each row by the law's compiled
-    per-state kernel, with its parameters also packed for the compiled variant of the closed loop
-    (:func:`eqv.vscmg.kernels.steering_face`, through :class:`SteeringLoop`).
+    """A law of the factories below: ``law(t, st) -> Command`` of k runs, all rows in one call of the law's
+    compiled row kernel (each row the per-state kernel's, bit for bit), with its parameters also packed for
+    the compiled variant of the closed loop (:func:`eqv.vscmg.kernels.steering_face`, through
+    :class:`SteeringLoop`).
 
     Parameters
     ----------
@@ -207,10 +208,20 @@ class SteeringLaw:
         The law's parameters in the face's order (frames g_s0, g_t0, J_s first).
     null_code : int
         The null-motion kind (``kernels.NULL_KINDS`` index) of a ``"null"`` law.
+    rows : callable VSCMGState -> Command
+        The command at k states (leading axis = run); the law's compiled row kernel.
     """
 
-    def __init__(self, command: Callable[[VSCMGState], Command], kind: str, params: Sequence[Any], null_code: int = 0):
-        self.command = command
+    def __init__(
+        self,
+        command: Callable[[VSCMGState], Command],
+        kind: str,
+        params: Sequence[Any],
+        null_code: int = 0,
+        *,
+        rows: Callable[[VSCMGState], Command],
+    ):
+        self.command, self.rows = command, rows
         self.kind, self.null_code = kernels.FACE_KINDS.index(kind), int(null_code)
         self.params = np.concatenate([np.asarray(p, dtype=float).ravel() for p in params])
 
@@ -221,7 +232,7 @@ class SteeringLaw:
     def __call__(self, t: np.ndarray, st: VSCMGState) -> Command:
         if np.ndim(st.sigma) != 2:
             raise InputError(f"a steering law takes states of k runs, sigma (k, 3); got shape {np.shape(st.sigma)}")
-        return _stack([self.command(one) for one in states_of(st)])
+        return self.rows(st)
 
 
 def _own(*arrays: Any) -> tuple[np.ndarray, ...]:
@@ -259,14 +270,19 @@ def velocity_law(
     n, (Js, gs0, gt0) = params.N, _own(params.J_s, params.g_s0, params.g_t0)
     K, Pm, w0, wg, mu_, hb = _steering_gains(n, K, P, Ws0, Wg, mu, h_bar)
 
-    def law(st: VSCMGState) -> Command:
-        # the compiled face of laws.regulator_required_torque and laws.velocity_steering (4.61), (4.69)
-        Od, gd, L_r, L_a, delta, O, W_s = kernels.velocity_command(
-            gs0, gt0, Js, K, Pm, w0, wg, mu_, hb, st.sigma, st.omega, st.gamma, st.Omega
-        )
+    consts = (gs0, gt0, Js, K, Pm, w0, wg, mu_, hb)
+
+    def cmd(Od: Any, gd: Any, L_r: Any, L_a: Any, delta: Any, O: Any, W_s: Any) -> Command:  # noqa: E741
         return Command(Od, L_r, L_a, delta, O, gamma_dot=gd, extra={"W_s": W_s})
 
-    return SteeringLaw(law, "velocity", (gs0, gt0, Js, K, Pm, w0, wg, mu_, hb))
+    def law(st: VSCMGState) -> Command:
+        # the compiled face of laws.regulator_required_torque and laws.velocity_steering (4.61), (4.69)
+        return cmd(*kernels.velocity_command(*consts, st.sigma, st.omega, st.gamma, st.Omega))
+
+    def rows(st: VSCMGState) -> Command:
+        return cmd(*kernels.velocity_rows(*consts, st.sigma, st.omega, st.gamma, st.Omega))
+
+    return SteeringLaw(law, "velocity", consts, rows=rows)
 
 
 def _steering_gains(
@@ -310,15 +326,20 @@ def acceleration_law(
         raise InputError(f"K_gd must be positive, got {K_gd}")
     kgd = float(K_gd)
 
+    consts = (gs0, gt0, gg, Js, Jt, Jg, K, Pm, kgd, w0, wg, mu_, hb)
+
+    def cmd(Od: Any, gdd: Any, L_r: Any, L_a: Any, delta: Any, O: Any, gd_d: Any) -> Command:  # noqa: E741
+        return Command(Od, L_r, L_a, delta, O, gamma_ddot=gdd, extra={"gamma_dot_d": gd_d})
+
     def law(st: VSCMGState) -> Command:
         # the compiled face of laws.acceleration_steering (4.83); L_a is the realised torque of the
         # constraint (4.75) with the actual gimbal rates ([B] gamma_ddot included)
-        Od, gdd, L_r, L_a, delta, O, gd_d = kernels.acceleration_command(
-            gs0, gt0, gg, Js, Jt, Jg, K, Pm, kgd, w0, wg, mu_, hb, st.sigma, st.omega, st.gamma, st.gamma_dot, st.Omega
-        )
-        return Command(Od, L_r, L_a, delta, O, gamma_ddot=gdd, extra={"gamma_dot_d": gd_d})
+        return cmd(*kernels.acceleration_command(*consts, st.sigma, st.omega, st.gamma, st.gamma_dot, st.Omega))
 
-    return SteeringLaw(law, "acceleration", (gs0, gt0, Js, gg, Jt, Jg, K, Pm, kgd, w0, wg, mu_, hb))
+    def rows(st: VSCMGState) -> Command:
+        return cmd(*kernels.acceleration_rows(*consts, st.sigma, st.omega, st.gamma, st.gamma_dot, st.Omega))
+
+    return SteeringLaw(law, "acceleration", (gs0, gt0, Js, gg, Jt, Jg, K, Pm, kgd, w0, wg, mu_, hb), rows=rows)
 
 
 def cmg_law(
@@ -336,7 +357,7 @@ def cmg_law(
     O0, dP0 : float
         Orthogonality threshold and skew gain of the variable rate gain (4.94)-(4.95).
     """
-    n, (Js, gs0, gt0) = params.N, _own(params.J_s, params.g_s0, params.g_t0)
+    Js, gs0, gt0 = _own(params.J_s, params.g_s0, params.g_t0)
     Pd = np.asarray(P, float)
     if Pd.shape != (3,):
         raise InputError(f"P must be the (3,) diagonal of the nominal gain, got shape {Pd.shape}")
@@ -344,14 +365,19 @@ def cmg_law(
         raise InputError(f"O0 and h_bar must be positive and alpha0 non-negative, got {O0}, {h_bar}, {alpha0}")
     K, a0, o0, dp0, hb = float(K), float(alpha0), float(O0), float(dP0), float(h_bar)
 
+    consts = (gs0, gt0, Js, K, Pd, a0, o0, dp0, hb)
+
+    def cmd(gd: Any, L_r: Any, L_a: Any, delta: Any, O: Any, alpha: Any, dP: Any) -> Command:  # noqa: E741
+        return Command(np.zeros(np.shape(gd)), L_r, L_a, delta, O, gamma_dot=gd, extra={"alpha": alpha, "dP": dP})
+
     def law(st: VSCMGState) -> Command:
         # the compiled face of cmg_laws.cmg_steering (4.92)-(4.95)
-        gd, L_r, L_a, delta, O, alpha, dP = kernels.cmg_command(
-            gs0, gt0, Js, K, Pd, a0, o0, dp0, hb, st.sigma, st.omega, st.gamma, st.Omega
-        )
-        return Command(np.zeros(n), L_r, L_a, delta, O, gamma_dot=gd, extra={"alpha": alpha, "dP": dP})
+        return cmd(*kernels.cmg_command(*consts, st.sigma, st.omega, st.gamma, st.Omega))
 
-    return SteeringLaw(law, "cmg", (gs0, gt0, Js, K, Pd, a0, o0, dp0, hb))
+    def rows(st: VSCMGState) -> Command:
+        return cmd(*kernels.cmg_rows(*consts, st.sigma, st.omega, st.gamma, st.Omega))
+
+    return SteeringLaw(law, "cmg", consts, rows=rows)
 
 
 class TrackingLaw:
@@ -468,15 +494,19 @@ def null_law(
     w = np.concatenate([np.full(n, float(Ws)), np.full(n, float(Wg))])
     consts = (float(k_e), float(a_RW), float(a_CMG), float(alpha0), float(h_bar))
     zero3 = np.zeros(3)
+    args = (code, gs0, gt0, Js, w, Om_f, g_f, *consts)
 
     def law(st: VSCMGState) -> Command:
         # the compiled face of laws.null_motion (4.91), cmg_laws.cmg_null_motion and laws.rw_null_motion
-        Od, gd, L_a, delta, residual = kernels.null_command(
-            code, gs0, gt0, Js, w, Om_f, g_f, *consts, st.omega, st.gamma, st.Omega
-        )
+        Od, gd, L_a, delta, residual = kernels.null_command(*args, st.omega, st.gamma, st.Omega)
         return Command(Od, zero3, L_a, delta, 0.0, gamma_dot=gd, extra={"null_residual": residual})
 
-    return SteeringLaw(law, "null", (gs0, gt0, Js, w, Om_f, g_f, *consts), null_code=code)
+    def rows(st: VSCMGState) -> Command:
+        Od, gd, L_a, delta, residual = kernels.null_rows(*args, st.omega, st.gamma, st.Omega)
+        k = len(delta)
+        return Command(Od, np.zeros((k, 3)), L_a, delta, np.zeros(k), gamma_dot=gd, extra={"null_residual": residual})
+
+    return SteeringLaw(law, "null", (gs0, gt0, Js, w, Om_f, g_f, *consts), null_code=code, rows=rows)
 
 
 # ----------------------------------------------------------------------------- running a law on MuJoCo
@@ -516,10 +546,12 @@ def servo_gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndar
     return servo_gain * (cmd.gamma_dot - st.gamma_dot)  # gimbal-rate servo
 
 
-def _signal_row(plant: Plant, law: Law) -> Callable[..., dict[str, Any]]:
-    """The recorded signals of one run at one sample, ``row(t, q, v, tau, qacc)`` (MuJoCo's state, the motor
-    forces and MuJoCo's qacc there): the state, the law's command, what the constraint and (4.38) say the
-    VSCMGs produce, the work rate (4.96) and MuJoCo's momentum and energy (see :func:`run_mujoco`)."""
+def _signal_rows(plant: Plant, law: Law) -> Callable[..., dict[str, np.ndarray]]:
+    """The recorded signals of k runs at one sample, ``rows(t, q, v, tau, qacc)`` (MuJoCo's states (k, nq),
+    (k, nv), the motor forces and MuJoCo's qacc there, leading axis = run), each signal (k, ...): the
+    states, the law's command for the k rows in one call, what the constraint and (4.38) say the VSCMGs
+    produce, the work rate (4.96) and MuJoCo's momentum and energy (see :func:`run_mujoco`). Each row is
+    the same numbers as the run alone (a run alone is k = 1)."""
     sc, par = plant.sc, plant.params
     frames = (
         np.ascontiguousarray(par.I_s, dtype=float),
@@ -532,16 +564,17 @@ def _signal_row(plant: Plant, law: Law) -> Callable[..., dict[str, Any]]:
         par.I_Ws,
     )
 
-    def row(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, qacc: np.ndarray) -> dict[str, Any]:
-        st = sc.state_of(q, v)
-        cmd = command_at(law, t, st)
-        u_s, u_g = tau[sc.wheel_dofs], tau[sc.gimbal_dofs]
+    def rows(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, qacc: np.ndarray) -> dict[str, np.ndarray]:
+        st = sc.states_of(q, v)
+        cmd = law(np.full(len(q), float(t)), st)
+        u_s, u_g = tau[:, sc.wheel_dofs], tau[:, sc.gimbal_dofs]
         # with the *actual* gimbal rates: the torque the VSCMGs produce in the sense of the constraint;
         # the momentum split of the null-motion bound; [I] omega_dot + omega x [I] omega of (4.38) with
         # MuJoCo's omega_dot (the compiled face of regulator_matrices, gimbal_frames and total_inertia)
-        L_act, h_spin, h_gimbal, hub_torque = kernels.recorded_terms(
-            *frames, st.omega, st.gamma, st.gamma_dot, st.Omega, cmd.Omega_dot, qacc[3:6].copy()
+        L_act, h_spin, h_gimbal, hub_torque = kernels.recorded_rows(
+            *frames, st.omega, st.gamma, st.gamma_dot, st.Omega, cmd.Omega_dot, np.ascontiguousarray(qacc[:, 3:6])
         )
+        H_N, T = sc.momentum_and_energy(q, v)
         out = {
             "sigma": st.sigma,
             "omega": st.omega,
@@ -558,16 +591,16 @@ def _signal_row(plant: Plant, law: Law) -> Callable[..., dict[str, Any]]:
             "gamma_dot_cmd": cmd.gamma_dot if cmd.gamma_dot is not None else st.gamma_dot,
             "L_a_actual": L_act,
             "work_rate_abs": laws.absolute_work_rate(st.Omega, st.gamma_dot, u_s, u_g),  # (4.96)
-            "H_N": sc.angular_momentum(q, v),
-            "T": sc.kinetic_energy(q, v),
+            "H_N": H_N,
+            "T": T,
             "h_spin": h_spin,
             "h_gimbal": h_gimbal,
             "hub_torque": hub_torque,
         }
         out.update(cmd.extra)
-        return out
+        return {k: np.asarray(x, dtype=float) for k, x in out.items()}
 
-    return row
+    return rows
 
 
 def run_mujoco(
@@ -616,10 +649,11 @@ def run_mujoco(
         with MuJoCo's omega_dot) and the law's ``extra`` signals.
     """
     controller = SteeringLoop(plant, law, float(servo_gain))
-    row = _signal_row(plant, law)
+    rows = _signal_rows(plant, law)
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
-        return row(t, q, v, tau, data.qacc)
+        one = rows(t, q[None], v[None], tau[None], np.asarray(data.qacc)[None])  # the batch's function, k = 1
+        return {name: x[0] for name, x in one.items()}
 
     traj = simulate(
         plant.system,
@@ -659,12 +693,10 @@ def run_mujoco_batch(
     plant, law, t_final, dt, record_every, servo_gain
         As in :func:`run_mujoco`.
     """
-    row = _signal_row(plant, law)
+    rows = _signal_rows(plant, law)
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, fields: Any) -> dict[str, Any]:
-        qacc = fields.qacc
-        rows = [row(t, q[i], v[i], tau[i], qacc[i]) for i in range(len(q))]
-        return {name: np.stack([np.asarray(r[name], dtype=float) for r in rows]) for name in rows[0]}
+        return rows(t, q, v, tau, fields.qacc)
 
     trajs = simulate_batch(
         plant.system,

@@ -35,6 +35,12 @@ __all__ = [
     "velocity_level_rates",
     "null_command",
     "recorded_terms",
+    "hub_states",
+    "recorded_rows",
+    "velocity_rows",
+    "acceleration_rows",
+    "cmg_rows",
+    "null_rows",
     "NULL_KINDS",
     "FACE_KINDS",
     "face_row",
@@ -514,6 +520,164 @@ hub_state = _compile(_hub_state)
 velocity_level_rates = _compile(_velocity_level_rates)
 null_command = _compile(_null_command)
 recorded_terms = _compile(_recorded_terms)
+
+
+# ----------------------------------------------------------------------------- the same kernels over k rows
+# One compiled call for the k rows of a batch (leading axis = run): each row is the one-state kernel's,
+# called on that row, so the numbers are the one-state kernel's bit for bit.
+def _hub_states(q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`hub_state` of k rows q (k, nq), v (k, nv): sigma (k, 3) (2.31) and omega (k, 3)."""
+    k = q.shape[0]
+    sigma, omega = np.empty((k, 3)), np.empty((k, 3))
+    for r in range(k):
+        sigma[r], omega[r] = hub_state(q[r], v[r])
+    return sigma, omega
+
+
+def _recorded_rows(
+    I_s: np.ndarray,
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    g_g: np.ndarray,
+    Js: np.ndarray,
+    Jt: np.ndarray,
+    Jg: np.ndarray,
+    I_Ws: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    gamma_dot: np.ndarray,
+    Omega: np.ndarray,
+    Omega_dot: np.ndarray,
+    omega_dot: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`recorded_terms` of k rows (state and rate arguments (k, 3) or (k, N)), each (k, 3)."""
+    k = omega.shape[0]
+    L_a, h_s, h_g, tq = np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3))
+    for r in range(k):
+        L_a[r], h_s[r], h_g[r], tq[r] = recorded_terms(
+            I_s, g_s0, g_t0, g_g, Js, Jt, Jg, I_Ws, omega[r], gamma[r], gamma_dot[r], Omega[r], Omega_dot[r],
+            omega_dot[r],
+        )  # fmt: skip
+    return L_a, h_s, h_g, tq
+
+
+def _velocity_rows(
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    Js: np.ndarray,
+    K: float,
+    P: np.ndarray,
+    Ws0: np.ndarray,
+    Wg: np.ndarray,
+    mu: float,
+    h_bar: float,
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`velocity_command` (4.69) of k rows: the same outputs with a leading axis k."""
+    k, n = gamma.shape
+    Od, gd, Ws = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
+    L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
+    for r in range(k):
+        Od[r], gd[r], L_r[r], L_a[r], delta[r], O[r], Ws[r] = velocity_command(
+            g_s0, g_t0, Js, K, P, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], Omega[r]
+        )
+    return Od, gd, L_r, L_a, delta, O, Ws
+
+
+def _acceleration_rows(
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    g_g: np.ndarray,
+    Js: np.ndarray,
+    Jt: np.ndarray,
+    Jg: np.ndarray,
+    K: float,
+    P: np.ndarray,
+    K_gd: float,
+    Ws0: np.ndarray,
+    Wg: np.ndarray,
+    mu: float,
+    h_bar: float,
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    gamma_dot: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`acceleration_command` (4.83) of k rows: the same outputs with a leading axis k."""
+    k, n = gamma.shape
+    Od, gdd, gd_d = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
+    L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
+    for r in range(k):
+        Od[r], gdd[r], L_r[r], L_a[r], delta[r], O[r], gd_d[r] = acceleration_command(
+            g_s0, g_t0, g_g, Js, Jt, Jg, K, P, K_gd, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], gamma_dot[r],
+            Omega[r],
+        )  # fmt: skip
+    return Od, gdd, L_r, L_a, delta, O, gd_d
+
+
+def _cmg_rows(
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    Js: np.ndarray,
+    K: float,
+    P: np.ndarray,
+    alpha0: float,
+    O0: float,
+    dP0: float,
+    h_bar: float,
+    sigma: np.ndarray,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cmg_command` (4.92)-(4.95) of k rows: the same outputs with a leading axis k."""
+    k, n = gamma.shape
+    gd, L_r, L_a = np.empty((k, n)), np.empty((k, 3)), np.empty((k, 3))
+    delta, O, alpha, dP = np.empty(k), np.empty(k), np.empty(k), np.empty(k)
+    for r in range(k):
+        gd[r], L_r[r], L_a[r], delta[r], O[r], alpha[r], dP[r] = cmg_command(
+            g_s0, g_t0, Js, K, P, alpha0, O0, dP0, h_bar, sigma[r], omega[r], gamma[r], Omega[r]
+        )
+    return gd, L_r, L_a, delta, O, alpha, dP
+
+
+def _null_rows(
+    kind: int,
+    g_s0: np.ndarray,
+    g_t0: np.ndarray,
+    Js: np.ndarray,
+    w: np.ndarray,
+    Omega_f: np.ndarray,
+    gamma_f: np.ndarray,
+    k_e: float,
+    a_RW: float,
+    a_CMG: float,
+    alpha0: float,
+    h_bar: float,
+    omega: np.ndarray,
+    gamma: np.ndarray,
+    Omega: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`null_command` (4.91) of k rows: the same outputs with a leading axis k."""
+    k, n = gamma.shape
+    Od, gd, L_a, delta, res = np.empty((k, n)), np.empty((k, n)), np.empty((k, 3)), np.empty(k), np.empty(k)
+    for r in range(k):
+        Od[r], gd[r], L_a[r], delta[r], res[r] = null_command(
+            kind, g_s0, g_t0, Js, w, Omega_f, gamma_f, k_e, a_RW, a_CMG, alpha0, h_bar, omega[r], gamma[r], Omega[r]
+        )
+    return Od, gd, L_a, delta, res
+
+
+hub_states = _compile(_hub_states)
+recorded_rows = _compile(_recorded_rows)
+velocity_rows = _compile(_velocity_rows)
+acceleration_rows = _compile(_acceleration_rows)
+cmg_rows = _compile(_cmg_rows)
+null_rows = _compile(_null_rows)
 
 
 # ----------------------------------------------------------------------------- the laws' batch face
