@@ -21,7 +21,8 @@ takes its path through the public Python API (the same MuJoCo functions, so the 
 
 The kernels call MuJoCo's composite functions only (``mj_fwdPosition``, ``mj_fwdVelocity``,
 ``mj_fwdActuation``, ``mj_forwardSkip``, then ``mj_fullM``, ``mj_jacSite``, ``mj_jacDot``,
-``mj_integratePos``), as the public path does: never a replay of their internal steps.
+``mj_integratePos``, ``mj_subtreeVel``, ``mj_energyVel``), as the public path does: never a replay of
+their internal steps.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ SIGNATURES: dict[str, list[Any]] = {
     "mj_fwdActuation": [_P, _P],  # (m, d)
     "mj_jacSite": [_P, _P, _P, _P, _I],  # (m, d, jacp, jacr, site)
     "mj_jacDot": [_P, _P, _P, _P, _P, _I],  # (m, d, jacp, jacr, point, body)
+    "mj_subtreeVel": [_P, _P],  # (m, d)
+    "mj_energyVel": [_P, _P],  # (m, d)
 }
 #: Index of each function in :func:`table` (compile-time constants in the kernels that use the table).
 #: Reordering them changes compiled code: numba's disk cache of a kernel is keyed on its own file only,
@@ -63,6 +66,7 @@ FORWARD_SKIP, INTEGRATE_POS, FWD_POSITION, FULL_M = (
 FWD_VELOCITY, FWD_ACTUATION, JAC_SITE, JAC_DOT = (
     IX[k] for k in ("mj_fwdVelocity", "mj_fwdActuation", "mj_jacSite", "mj_jacDot")
 )
+SUBTREE_VEL, ENERGY_VEL = (IX[k] for k in ("mj_subtreeVel", "mj_energyVel"))
 
 #: The leading members of the C structs that :func:`model_pointer` / :func:`data_pointer` read back
 #: (checked in the installed headers at first use; ``mjtSize`` is int64_t).

@@ -159,12 +159,34 @@ def _unpack_context_py(ctx: np.ndarray) -> tuple[Any, ...]:
     return ctx[0], ctx[1], ctx[2], dv, sv, ctx[15:]
 
 
+def _momentum_energy_py(
+    ctx: np.ndarray, body: int, q: np.ndarray, v: np.ndarray, angmom: np.ndarray, energy: np.ndarray,
+    H: np.ndarray, T: np.ndarray,
+) -> None:  # fmt: skip
+    """:meth:`System.momentum_and_energy_rows` compiled: per row ``mj_fwdPosition``, ``mj_fwdVelocity``,
+    ``mj_subtreeVel``, ``mj_energyVel`` on the scratch data (``angmom``, ``energy``: its subtree_angmom and
+    energy), then H[r] = subtree_angmom[body], T[r] = energy[1]."""
+    m, _, s, _, sv, fns = _unpack_context(ctx)
+    qpos, qvel = sv[0], sv[1]
+    for r in range(q.shape[0]):
+        copy1(qpos, q[r])
+        copy1(qvel, v[r])
+        mjc.call_pp(fns[mjc.FWD_POSITION], m, s)
+        mjc.call_pp(fns[mjc.FWD_VELOCITY], m, s)
+        mjc.call_pp(fns[mjc.SUBTREE_VEL], m, s)
+        mjc.call_pp(fns[mjc.ENERGY_VEL], m, s)
+        for k in range(3):
+            H[r, k] = angmom[body, k]
+        T[r] = energy[1]
+
+
 try:
     _unpack_context: Any = _numba.njit(cache=True, inline="always")(_unpack_context_py)
     _forces_kernel: Any = _numba.njit(cache=True, nogil=True)(_forces_py)
     _site_rows_kernel: Any = _numba.njit(cache=True, nogil=True)(_site_rows_py)
+    _momentum_energy_kernel: Any = _numba.njit(cache=True, nogil=True)(_momentum_energy_py)
 except NameError:  # pragma: no cover  (no numba)
-    _unpack_context = _forces_kernel = _site_rows_kernel = None
+    _unpack_context = _forces_kernel = _site_rows_kernel = _momentum_energy_kernel = None
 
 
 def _as_model(model: mujoco.MjModel | mujoco.MjSpec | str | os.PathLike, params: dict[str, Any]) -> mujoco.MjModel:
@@ -629,7 +651,9 @@ class System:
 
         For each row: ``mj_fwdPosition``, ``mj_fwdVelocity``, then ``mj_subtreeVel`` and ``mj_energyVel``
         on the scratch data (one position and velocity stage for both queries: the same numbers as the
-        two queries, bit for bit). Without the queries' checks: for the float states the loop produces.
+        two queries, bit for bit), in one compiled call over the rows where :mod:`eqv.mjc` is usable (else
+        the same calls through the Python API). Without the queries' checks: for the float states the loop
+        produces.
 
         Parameters
         ----------
@@ -646,6 +670,11 @@ class System:
         """
         m, d = self.model, self._scratch
         H, T = np.empty((len(q), 3)), np.empty(len(q))
+        ctx = self.kernel_context()
+        if ctx is not None:  # the same calls from compiled code (eqv.mjc), no Python per row
+            qq, vv = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(v, dtype=float)
+            _momentum_energy_kernel(ctx, int(body), qq, vv, d.subtree_angmom, d.energy, H, T)
+            return H, T
         for r in range(len(q)):
             d.qpos[:], d.qvel[:] = q[r], v[r]
             mujoco.mj_fwdPosition(m, d)

@@ -336,9 +336,10 @@ def test_row_kernels_are_the_one_state_kernels_bit_for_bit(plant) -> None:  # ty
         assert not np.array_equal(many.Omega_dot[0], many.Omega_dot[1]) or not np.array_equal(many.L_a[0], many.L_a[1])
 
 
-def test_recorded_rows_and_hub_states_are_the_one_state_kernels_bit_for_bit(plant) -> None:  # type: ignore[no-untyped-def]
+def test_recorded_rows_and_hub_states_are_the_one_state_kernels_bit_for_bit(plant, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """:func:`kernels.recorded_rows`, :func:`kernels.hub_states` and the bridge's one-pass momentum and energy
-    of k rows: each row what the one-state kernel / MuJoCo query gives, exactly."""
+    of k rows (compiled, and through the Python API where eqv.mjc is not usable): each row what the
+    one-state kernel / MuJoCo query gives, exactly."""
     par, sc = plant.params, plant.sc
     rng = np.random.default_rng(17)
     states = list(_states(par.N, count=6, seed=9))
@@ -360,3 +361,6 @@ def test_recorded_rows_and_hub_states_are_the_one_state_kernels_bit_for_bit(plan
         assert np.array_equal(H[r], sc.angular_momentum(q[r], v[r]))
         assert T[r] == sc.kinetic_energy(q[r], v[r])
     assert len(set(T.tolist())) == len(T)  # the rows are different states
+    monkeypatch.setattr(type(plant.system), "kernel_context", lambda self: None)
+    H2, T2 = sc.momentum_and_energy(q, v)
+    assert np.array_equal(H2, H) and np.array_equal(T2, T)
