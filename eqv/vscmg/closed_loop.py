@@ -546,7 +546,7 @@ def servo_gamma_ddot(cmd: Command, st: VSCMGState, servo_gain: float) -> np.ndar
     return servo_gain * (cmd.gamma_dot - st.gamma_dot)  # gimbal-rate servo
 
 
-def _signal_rows(plant: Plant, law: Law) -> Callable[..., dict[str, np.ndarray]]:
+def _signal_rows(plant: Plant, law: Law) -> Callable[..., dict[str, Any]]:
     """The recorded signals of k runs at one sample, ``rows(t, q, v, tau, qacc)`` (MuJoCo's states (k, nq),
     (k, nv), the motor forces and MuJoCo's qacc there, leading axis = run), each signal (k, ...): the
     states, the law's command for the k rows in one call, what the constraint and (4.38) say the VSCMGs
@@ -564,7 +564,7 @@ def _signal_rows(plant: Plant, law: Law) -> Callable[..., dict[str, np.ndarray]]
         par.I_Ws,
     )
 
-    def rows(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, qacc: np.ndarray) -> dict[str, np.ndarray]:
+    def rows(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, qacc: np.ndarray) -> dict[str, Any]:
         st = sc.states_of(q, v)
         cmd = law(np.full(len(q), float(t)), st)
         u_s, u_g = tau[:, sc.wheel_dofs], tau[:, sc.gimbal_dofs]
@@ -598,7 +598,7 @@ def _signal_rows(plant: Plant, law: Law) -> Callable[..., dict[str, np.ndarray]]
             "hub_torque": hub_torque,
         }
         out.update(cmd.extra)
-        return {k: np.asarray(x, dtype=float) for k, x in out.items()}
+        return out
 
     return rows
 
@@ -653,7 +653,7 @@ def run_mujoco(
 
     def signals(t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, data: Any) -> dict[str, Any]:
         one = rows(t, q[None], v[None], tau[None], np.asarray(data.qacc)[None])  # the batch's function, k = 1
-        return {name: x[0] for name, x in one.items()}
+        return {name: np.asarray(x, dtype=float)[0] for name, x in one.items()}
 
     traj = simulate(
         plant.system,
