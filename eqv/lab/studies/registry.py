@@ -534,7 +534,8 @@ def get(name: str) -> Study:
     """The registered study called ``name``; ValueError listing the known names otherwise."""
     from eqv.lab.studies import load_all
 
-    load_all()
+    if name not in REGISTRY:  # discovery (a scan of the package) only for a study not imported yet
+        load_all()
     try:
         return REGISTRY[name]
     except KeyError:
