@@ -771,10 +771,10 @@ class ConstrainedEQVModel(EQVModel):
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
             return q, y, 0
-        Oh, th = self._extrapolation()
-        extra = (self.alpha, self.beta, self._md(), float(self.eps), Oh, th, len(self._hist), MDOT_STEP)
+        extra = self._kernel_args()
         q1, y1, taken, nh, near = _compiled_rk4(_EQV, fixed, extra, ts, h, q, y)
         if taken:
+            Oh, th = extra[4], extra[5]  # advanced by the kernel
             self._hist = [(float(th[i]), Oh[i].copy()) for i in range(2 - nh, 2)]
             self._branch_in_step = self._branch_in_step or near
             y1 = self.after_step(float(ts[taken - 1]) + h, q1, y1)
@@ -790,13 +790,17 @@ class ConstrainedEQVModel(EQVModel):
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
             return None
-        Oh, th = self._extrapolation()
-        extra = (self.alpha, self.beta, self._md(), float(self.eps), Oh, th, len(self._hist), MDOT_STEP)
-        out = _solve_rk23(_EQV, fixed, extra, z0, t_final, t_eval, **options)
+        out = _solve_rk23(_EQV, fixed, self._kernel_args(), z0, t_final, t_eval, **options)
         if out is None:
             return None
         self._branch_in_step = self._branch_in_step or out[3]
         return out[:3]
+
+    def _kernel_args(self) -> tuple[Any, ...]:
+        """The compiled integrations' model arguments (alpha, beta, md, eps, Oh, th, nh, hdot): the Baumgarte
+        gains, Delta's factors, the near-equal tolerance and the (3.33) history (:meth:`_extrapolation`)."""
+        Oh, th = self._extrapolation()
+        return self.alpha, self.beta, self._md(), float(self.eps), Oh, th, len(self._hist), MDOT_STEP
 
     def _md(self) -> int:
         """The size of Delta's eigenfactors in the state (0 for ``delta="direct"``)."""
@@ -881,9 +885,7 @@ class DAEModel:
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
             return None
-        n = self.system.nv
-        extra = (self.alpha, self.beta, 0, 0.0, np.zeros((2, n, n)), np.zeros(2), 0, 0.0)  # (EQV's only)
-        out = _solve_rk23(_DAE, fixed, extra, z0, t_final, t_eval, **options)
+        out = _solve_rk23(_DAE, fixed, self._kernel_args(), z0, t_final, t_eval, **options)
         return None if out is None else out[:3]
 
     def step(self, t: float, q: np.ndarray, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -906,10 +908,13 @@ class DAEModel:
         fixed = _compiled_context(self.system, self.controller, self.con)
         if fixed is None:
             return q, y, 0
-        n = self.system.nv
-        extra = (self.alpha, self.beta, 0, 0.0, np.zeros((2, n, n)), np.zeros(2), 0, 0.0)  # (EQV's only)
-        q1, y1, taken, _, _ = _compiled_rk4(_DAE, fixed, extra, ts, h, q, y)
+        q1, y1, taken, _, _ = _compiled_rk4(_DAE, fixed, self._kernel_args(), ts, h, q, y)
         return q1, y1, taken
+
+    def _kernel_args(self) -> tuple[Any, ...]:
+        """The compiled integrations' model arguments: the Baumgarte gains, and placeholders for EQV's."""
+        n = self.system.nv
+        return self.alpha, self.beta, 0, 0.0, np.zeros((2, n, n)), np.zeros(2), 0, 0.0
 
     def after_step(self, t: float, q: np.ndarray, y: np.ndarray) -> np.ndarray:
         return y

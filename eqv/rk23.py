@@ -5,7 +5,7 @@
 Python per right-hand side around a compiled right-hand side of about the same cost. The pieces here do its
 arithmetic in the order scipy does (its BLAS products are numba's ``np.dot`` on the same shapes and layouts,
 the same OpenBLAS kernels on the development machine), so a compiled driver built from them
-(:func:`eqv.constraints.ConstrainedEQVModel.rk23`) takes scipy's steps: ``tests/test_constraints.py``
+(``solve_rk23`` of the constrained models in :mod:`eqv.constraints`) takes scipy's steps: ``tests/test_constraints.py``
 checks its rows and step counts against ``scipy.integrate.RK23`` on the same model. :func:`initial_step`
 is scipy's ``select_initial_step`` (Hairer, Norsett and Wanner, II.4), for the first step.
 
