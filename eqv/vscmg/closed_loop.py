@@ -757,8 +757,11 @@ class SteeringLoop:
         (:func:`eqv.vscmg.kernels.face_row`); None for a law that is not a :class:`SteeringLaw`."""
         from eqv.sim.kernel import no_switches
 
-        face, none, law = kernels.steering_face(), no_switches(), self.law
-        if face is None or none is None or not isinstance(law, SteeringLaw):
+        law = self.law
+        if not isinstance(law, SteeringLaw):
+            return None
+        face, none = kernels.steering_face(kernels.FACE_KINDS[law.kind]), no_switches()
+        if face is None or none is None:
             return None
         sc = self.sc
         row = kernels.face_row(

@@ -74,6 +74,41 @@ def _det3(A: np.ndarray) -> float:
     )
 
 
+_NOT_SPD = "a matrix that must be symmetric positive definite is not (numerically): a singular configuration"
+
+
+def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    """``x = A^-1 b`` of the leading n x n block of a symmetric positive-definite A by Cholesky,
+    ``A = L L^T`` from A's lower triangle (no copy of A; a small system costs tens of ns, LAPACK's call
+    about 0.7 us here). ValueError where a pivot is not positive (A singular or indefinite)."""
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            raise ValueError(_NOT_SPD)
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    x = np.empty(n)
+    for i in range(n):  # L y = b
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+    return x
+
+
 def _gram(D: np.ndarray) -> np.ndarray:
     """``D D^T`` (3, 3) of a (3, m) matrix."""
     G = np.zeros((3, 3))
@@ -111,7 +146,7 @@ def _min_norm(Q: np.ndarray, w: np.ndarray, L_r: np.ndarray) -> np.ndarray:
     tr = A[0, 0] + A[1, 1] + A[2, 2]
     if not (tr > 0 and _det3(A) > RANK_TOL * tr**3):
         raise ValueError(_SINGULAR)
-    y = np.linalg.solve(A, L_r)
+    y = _spd_solve(A, L_r, 3)
     eta = np.empty(m)
     for j in range(m):
         eta[j] = w[j] * (Q[0, j] * y[0] + Q[1, j] * y[1] + Q[2, j] * y[2])  # (4.69)
@@ -276,7 +311,7 @@ def _cmg_command(
     alpha = alpha0 * math.exp(-delta)  # (4.93)
     for a in range(3):
         G[a, a] += alpha
-    y = np.linalg.solve(G, L_r)
+    y = _spd_solve(G, L_r, 3)  # G + alpha [I], alpha > 0
     gd = np.empty(n)
     for i in range(n):
         gd[i] = D1[0, i] * y[0] + D1[1, i] * y[1] + D1[2, i] * y[2]  # (4.92)
@@ -302,7 +337,7 @@ def _mixed_qfrc(
         for j in range(6, nv):
             s -= M[h, j] * a[j]
         r[h] = s
-    copy1(a[:6], np.linalg.solve(M[:6, :6].copy(), r))
+    copy1(a[:6], _spd_solve(M, r, 6))  # the hub block of M
     f = np.zeros(nv)
     for j in range(6, nv):
         s = 0.0
@@ -369,7 +404,7 @@ def _velocity_level_rates(
     )
     for a in range(3):
         sd[a] = 0.25 * ((1.0 - s2) * omega[a] + 2.0 * cr[a] + 2.0 * sigma[a] * sw)  # (2.41)
-    return sd, np.linalg.solve(I_tot, rhs)
+    return sd, _spd_solve(I_tot, rhs, 3)
 
 
 def _recorded_terms(
@@ -474,7 +509,7 @@ def _null_command(
         eg = np.empty(n)
         for i in range(n):
             eg[i] = gamma_f[i] - gamma[i]
-        y = np.linalg.solve(G, _times(Dc, eg, 0, n))
+        y = _spd_solve(G, _times(Dc, eg, 0, n), 3)
         for i in range(n):
             gd[i] = k_e * (eg[i] - (Dc[0, i] * y[0] + Dc[1, i] * y[1] + Dc[2, i] * y[2]))
     else:
@@ -504,6 +539,7 @@ def _compile(f: Any) -> Any:
 if _numba is not None:
     _frames = _numba.njit(cache=True, inline="always")(_frames)
     _det3 = _numba.njit(cache=True, inline="always")(_det3)
+    _spd_solve = _numba.njit(cache=True)(_spd_solve)
     _gram = _numba.njit(cache=True, inline="always")(_gram)
     _orthogonality = _numba.njit(cache=True)(_orthogonality)
     _min_norm = _numba.njit(cache=True)(_min_norm)
@@ -703,79 +739,153 @@ def face_failure(row: np.ndarray) -> str | None:
     return f"{_SINGULAR} (or another singular solve), in the law's compiled face" if row[5] != 0.0 else None
 
 
-def _take(row: np.ndarray, o: int, k: int) -> np.ndarray:
-    return row[o : o + k].copy()
-
-
-if _numba is not None:
-    _take = _numba.njit(cache=True, inline="always")(_take)
-
-
-def _steering_force_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
-    """The batch face's force of a steering law with the gimbal-rate servo and the mixed dynamics: the
-    arithmetic of :class:`eqv.vscmg.closed_loop.SteeringLoop` called as a scalar law (``state_of``, the
-    law's compiled command, ``servo_gamma_ddot``, ``motor_forces`` with M, qfrc_bias and qfrc_passive from
-    the kernel). A law that raises (a singular [Q][W][Q]^T) sets the row's error flag and a NaN force."""
+def _face_io(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> tuple[Any, ...]:
+    """A face call's arrays, views of the kernel's buffers (no copies): the run's row, q, v, M (nv, nv),
+    ``net = passive - bias``, the force out, the gimbal qpos / gimbal dof / wheel dof indices, the
+    frames g_s0, g_t0 (N, 3), J_s, the hub's (sigma, omega), (gamma, gamma_dot, Omega) and where the
+    law's own parameters start in the row."""
     width = int(_numba.carray(row_p, (FACE_HEAD,), np.float64)[0])
     row = _numba.carray(row_p, (width,), np.float64)
     q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
     buf, out = _numba.carray(M_p, (nv * (nv + 2),), np.float64), _numba.carray(out_p, (nv,), np.float64)
-    kind, n, k, code = int(row[1]), int(row[2]), row[3], int(row[4])
-    M = buf[: nv * nv].copy().reshape((nv, nv))
+    n, o = int(row[2]), FACE_HEAD
+    M = buf[: nv * nv].reshape((nv, nv))
     net = np.empty(nv)
     for j in range(nv):
         net[j] = buf[nv * nv + nv + j] - buf[nv * nv + j]  # passive - bias
-    o = FACE_HEAD
-    gq = _take(row, o, n).astype(np.int64)
-    gdof = _take(row, o + n, n).astype(np.int64)
-    wdof = _take(row, o + 2 * n, n).astype(np.int64)
+    gq, gdof, wdof = (
+        row[o : o + n].astype(np.int64),
+        row[o + n : o + 2 * n].astype(np.int64),
+        row[o + 2 * n : o + 3 * n].astype(np.int64),
+    )
     o += 3 * n
-    gs0, gt0 = _take(row, o, 3 * n).reshape((n, 3)), _take(row, o + 3 * n, 3 * n).reshape((n, 3))
-    Js = _take(row, o + 6 * n, n)
-    o += 7 * n
+    gs0, gt0, Js = (
+        row[o : o + 3 * n].reshape((n, 3)),
+        row[o + 3 * n : o + 6 * n].reshape((n, 3)),
+        row[o + 6 * n : o + 7 * n],
+    )
     sigma, omega = hub_state(q, v)
-    gamma, gamma_dot, Omega = q[gq], v[gdof], v[wdof]
+    return row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, q[gq], v[gdof], v[wdof], o + 7 * n
+
+
+def _face_force(
+    row: np.ndarray,
+    out: np.ndarray,
+    M: np.ndarray,
+    net: np.ndarray,
+    gdof: np.ndarray,
+    wdof: np.ndarray,
+    gdd: np.ndarray,
+    Od: np.ndarray,
+) -> None:
+    """The motor forces of the commanded accelerations with the hub free (``mixed_qfrc``) into ``out``."""
+    f, _ = mixed_qfrc(M, net, gdof, wdof, gdd, Od)
+    for j in range(out.shape[0]):
+        out[j] = f[j]
+
+
+def _face_failed(row: np.ndarray, out: np.ndarray) -> None:
+    """A law that raised (a singular [Q][W][Q]^T): the row's error flag and a NaN force (a C function
+    cannot raise: the kernel fails the run by the NaN)."""
+    row[5] = 1.0
+    for j in range(out.shape[0]):
+        out[j] = np.nan
+
+
+if _numba is not None:
+    _face_io = _numba.njit(cache=True, inline="always")(_face_io)
+    _face_force = _numba.njit(cache=True)(_face_force)
+    _face_failed = _numba.njit(cache=True, inline="always")(_face_failed)
+
+
+# One C function per law kind, so that a study compiles only the law it runs. Each is the arithmetic of
+# :class:`eqv.vscmg.closed_loop.SteeringLoop` called as a scalar law (``state_of``, the law's compiled
+# command, ``servo_gamma_ddot``, ``motor_forces`` with M, qfrc_bias and qfrc_passive from the kernel).
+def _velocity_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face of velocity steering (4.69) with the gimbal-rate servo."""
+    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
+        row_p, nq, nv, q_p, v_p, M_p, out_p
+    )
+    n = gamma.shape[0]
     try:
-        if kind == 0:  # velocity_law (4.69)
-            P, w0, wg = _take(row, o + 1, 9).reshape((3, 3)), _take(row, o + 10, n), _take(row, o + 10 + n, n)
-            mu, hb = row[o + 10 + 2 * n], row[o + 11 + 2 * n]
-            res = velocity_command(gs0, gt0, Js, row[o], P, w0, wg, mu, hb, sigma, omega, gamma, Omega)
-            Od, gdd = res[0], k * (res[1] - gamma_dot)  # servo_gamma_ddot
-        elif kind == 1:  # acceleration_law (4.83)
-            gg, Jt, Jg = _take(row, o, 3 * n).reshape((n, 3)), _take(row, o + 3 * n, n), _take(row, o + 4 * n, n)
-            o += 5 * n
-            P, kgd = _take(row, o + 1, 9).reshape((3, 3)), row[o + 10]
-            w0, wg, mu, hb = _take(row, o + 11, n), _take(row, o + 11 + n, n), row[o + 11 + 2 * n], row[o + 12 + 2 * n]
-            res2 = acceleration_command(
-                gs0, gt0, gg, Js, Jt, Jg, row[o], P, kgd, w0, wg, mu, hb, sigma, omega, gamma, gamma_dot, Omega
-            )
-            Od, gdd = res2[0], res2[1]
-        elif kind == 2:  # cmg_law (4.92)-(4.95), wheel speeds held
-            Pd = _take(row, o + 1, 3)
-            res3 = cmg_command(
-                gs0, gt0, Js, row[o], Pd, row[o + 4], row[o + 5], row[o + 6], row[o + 7], sigma, omega, gamma, Omega
-            )
-            Od, gdd = np.zeros(n), k * (res3[0] - gamma_dot)
-        else:  # null_law (4.91)
-            w, Om_f, g_f = _take(row, o, 2 * n), _take(row, o + 2 * n, n), _take(row, o + 3 * n, n)
-            c = row[o + 4 * n : o + 4 * n + 5]
-            res4 = null_command(code, gs0, gt0, Js, w, Om_f, g_f, c[0], c[1], c[2], c[3], c[4], omega, gamma, Omega)
-            Od, gdd = res4[0], k * (res4[1] - gamma_dot)
-        f, _ = mixed_qfrc(M, net, gdof, wdof, gdd, Od)
-        for j in range(nv):
-            out[j] = f[j]
-    except Exception:  # noqa: BLE001  (a C function cannot raise: the kernel fails the run by the NaN)
-        row[5] = 1.0
-        for j in range(nv):
-            out[j] = np.nan
+        P, w0, wg = row[o + 1 : o + 10].reshape((3, 3)), row[o + 10 : o + 10 + n], row[o + 10 + n : o + 10 + 2 * n]
+        res = velocity_command(
+            gs0, gt0, Js, row[o], P, w0, wg, row[o + 10 + 2 * n], row[o + 11 + 2 * n], sigma, omega, gamma, Omega
+        )
+        _face_force(row, out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])  # servo_gamma_ddot
+    except Exception:  # noqa: BLE001
+        _face_failed(row, out)
 
 
-@functools.lru_cache(maxsize=1)
-def steering_face() -> Any:
-    """The steering laws' batch-face force (a ctypes function, compiled and cached on first use), or None
-    without numba. It reads M, qfrc_bias and qfrc_passive (``face_reads_dynamics``)."""
+def _acceleration_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face of acceleration steering (4.83)."""
+    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
+        row_p, nq, nv, q_p, v_p, M_p, out_p
+    )
+    n = gamma.shape[0]
+    try:
+        gg, Jt, Jg = row[o : o + 3 * n].reshape((n, 3)), row[o + 3 * n : o + 4 * n], row[o + 4 * n : o + 5 * n]
+        o += 5 * n
+        P, kgd = row[o + 1 : o + 10].reshape((3, 3)), row[o + 10]
+        w0, wg, mu, hb = (
+            row[o + 11 : o + 11 + n],
+            row[o + 11 + n : o + 11 + 2 * n],
+            row[o + 11 + 2 * n],
+            row[o + 12 + 2 * n],
+        )
+        res = acceleration_command(
+            gs0, gt0, gg, Js, Jt, Jg, row[o], P, kgd, w0, wg, mu, hb, sigma, omega, gamma, gamma_dot, Omega
+        )
+        _face_force(row, out, M, net, gdof, wdof, res[1], res[0])
+    except Exception:  # noqa: BLE001
+        _face_failed(row, out)
+
+
+def _cmg_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face of the CMG SRSL (4.92)-(4.95), wheel speeds held, with the gimbal-rate servo."""
+    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
+        row_p, nq, nv, q_p, v_p, M_p, out_p
+    )
+    try:
+        res = cmg_command(
+            gs0, gt0, Js, row[o], row[o + 1 : o + 4], row[o + 4], row[o + 5], row[o + 6], row[o + 7], sigma, omega,
+            gamma, Omega,
+        )  # fmt: skip
+        _face_force(row, out, M, net, gdof, wdof, row[3] * (res[0] - gamma_dot), np.zeros(gamma.shape[0]))
+    except Exception:  # noqa: BLE001
+        _face_failed(row, out)
+
+
+def _null_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
+    """The batch face of the null motion (4.91) with the gimbal-rate servo."""
+    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
+        row_p, nq, nv, q_p, v_p, M_p, out_p
+    )
+    n = gamma.shape[0]
+    try:
+        w, Om_f, g_f = row[o : o + 2 * n], row[o + 2 * n : o + 3 * n], row[o + 3 * n : o + 4 * n]
+        c = row[o + 4 * n : o + 4 * n + 5]
+        res = null_command(int(row[4]), gs0, gt0, Js, w, Om_f, g_f, c[0], c[1], c[2], c[3], c[4], omega, gamma, Omega)
+        _face_force(row, out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])
+    except Exception:  # noqa: BLE001
+        _face_failed(row, out)
+
+
+_FACES = {
+    "velocity": _velocity_face_py,
+    "acceleration": _acceleration_face_py,
+    "cmg": _cmg_face_py,
+    "null": _null_face_py,
+}
+
+
+@functools.lru_cache(maxsize=None)
+def steering_face(kind: str) -> Any:
+    """The batch-face force of the steering law ``kind`` (one of :data:`FACE_KINDS`; a ctypes function,
+    compiled and cached on first use, one per kind), or None without numba. It reads M, qfrc_bias and
+    qfrc_passive (``face_reads_dynamics``)."""
     if _numba is None:  # pragma: no cover
         return None
     from eqv.sim.kernel import FACE_SIGNATURES
 
-    return _numba.cfunc(FACE_SIGNATURES["force"], cache=True)(_steering_force_py).ctypes
+    return _numba.cfunc(FACE_SIGNATURES["force"], cache=True)(_FACES[kind]).ctypes
