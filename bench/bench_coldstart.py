@@ -6,7 +6,7 @@ again with the cache that run filled (warm), one after the other. Prints the wal
 (user + sys of the run and all its worker processes, as ``/usr/bin/time`` counts them) of both, and the
 compilation the cold run did: numba's ``numba:compile`` events (:mod:`numba.core.event`) of every process,
 per kernel its own CPU time (the compiling thread's, nested compiles of other kernels subtracted) and its
-inclusive time, summed over processes; and each study's cold and warm ``wall_time_s``. ``--study NAME``
+inclusive time, summed over processes (a C callback's, ``numba.cfunc``, as ``cfunc NAME``: it fires no event, so its compile is timed around ``CFunc.compile``, a cache load when warm); and each study's cold and warm ``wall_time_s``. ``--study NAME``
 (repeatable) runs those studies instead of ``all``; ``--keep DIR`` keeps both runs' output (to compare
 their metrics, e.g. with a run of another tree).
 """
@@ -30,30 +30,47 @@ _LOG_ENV = "EQV_BENCH_COMPILE_LOG"
 
 def _install_listener(path: str) -> None:
     """Append one JSON line per finished top-level or nested compile to ``path`` (any process, forked
-    workers included): pid, kernel, inclusive and own seconds."""
-    from numba.core import event
+    workers included): pid, kernel, inclusive and own seconds. A C callback's compile (``numba.cfunc``:
+    the laws' batch faces) fires no ``numba:compile`` event, so ``CFunc.compile`` (a cache load when
+    warm) is timed on the same stack, as ``cfunc NAME``."""
+    from numba.core import ccallback, event
 
     local = threading.local()
 
+    def start() -> None:
+        stack = getattr(local, "stack", None)
+        if stack is None:
+            stack = local.stack = []
+        stack.append([time.thread_time(), 0.0])
+
+    def end(name: str) -> None:
+        t0, nested = local.stack.pop()
+        dt = time.thread_time() - t0
+        if local.stack:
+            local.stack[-1][1] += dt
+        rec = {"pid": os.getpid(), "kernel": name, "incl": dt, "own": dt - nested, "top": not local.stack}
+        with open(path, "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+
     class _Log(event.Listener):  # type: ignore[misc]
         def on_start(self, ev: Any) -> None:
-            stack = getattr(local, "stack", None)
-            if stack is None:
-                stack = local.stack = []
-            stack.append([time.thread_time(), 0.0])
+            start()
 
         def on_end(self, ev: Any) -> None:
-            t0, nested = local.stack.pop()
-            dt = time.thread_time() - t0
-            if local.stack:
-                local.stack[-1][1] += dt
             disp = ev.data["dispatcher"]
-            name = f"{disp.py_func.__module__}.{disp.py_func.__qualname__}"
-            rec = {"pid": os.getpid(), "kernel": name, "incl": dt, "own": dt - nested, "top": not local.stack}
-            with open(path, "a") as fh:
-                fh.write(json.dumps(rec) + "\n")
+            end(f"{disp.py_func.__module__}.{disp.py_func.__qualname__}")
 
     event.register("numba:compile", _Log())
+    plain = ccallback.CFunc.compile
+
+    def compile_timed(self: Any) -> Any:
+        start()
+        try:
+            return plain(self)
+        finally:
+            end(f"cfunc {self._pyfunc.__module__}.{self.__qualname__}")
+
+    setattr(ccallback.CFunc, "compile", compile_timed)  # noqa: B010  (the bench's own process only)
 
 
 def _child(argv: list[str]) -> int:
