@@ -1,7 +1,7 @@
 """The study registry: a study is a named entry (dissertation reference, parameters, a run
 function that measures metrics and checks), not a script.
 
-A study's ``run(params, ctx)`` returns a :class:`StudyResult`. The runner (:func:`eqv.lab.runner.run_study`)
+A study's ``run(params, ctx)`` returns a :class:`StudyResult` (:mod:`eqv.lab.studies.results`, re-exported here). The runner (:func:`eqv.lab.runner.run_study`)
 writes ``results.json`` and ``trajectory.npz`` and prints the side-by-side table.
 """
 
@@ -12,168 +12,23 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import numpy as np
 
 from eqv.errors import InputError, PartialRunError
+from eqv.lab.studies.glossary import PARAMETERS
+from eqv.lab.studies.results import (
+    CHECK_KINDS,
+    CLAIM_STATUSES,
+    Check,
+    Row,
+    StudyResult,
+    claim,
+    claim_over,
+    limit,
+)
 from viz.figures import FigureSpec
-
-#: Statuses of a claim: the dissertation's statement holds in our measurement, does not, or cannot be
-#: measured with these parameters (the run does not reach what the claim is about).
-CLAIM_STATUSES = ("reproduced", "not reproduced", "not evaluable")
-
-
-@dataclass(frozen=True)
-class Check:
-    """A verification, a claim or a limit, measured by the program.
-
-    A *verification* (``kind="verification"``) proves our implementation (an identity, MuJoCo against
-    an independent integration, a bound, a convergence order): it must pass. A *claim*
-    (``kind="claim"``, made with :func:`claim`) is a statement of the dissertation, measured: its
-    ``status`` is ``reproduced``, ``not reproduced`` or ``not evaluable``, and the study declares the
-    status it ``expected`` (with ``why`` when that is not ``reproduced``), like a strict expected failure.
-    A *limit* (``kind="limit"``, made with :func:`limit`) reports whether a run stayed within a physical
-    limit that is an assumption of ours, not of the dissertation (the wheel-speed limit): status
-    ``within`` or ``exceeded``; it says something about the run, not about our code, so it never fails one.
-    """
-
-    name: str
-    passed: bool | None
-    detail: str
-    kind: str = "verification"
-    ref: str = ""
-    expected: str = "reproduced"
-    why: str = ""
-    evidence: str = ""  # the sweep (and its summary) that supports the verdict, e.g. "sweeps/x.json, docs/x.md"
-
-    @property
-    def status(self) -> str:
-        """``passed`` / ``failed`` for a verification; the claim status for a claim."""
-        if self.kind == "verification":
-            return "passed" if self.passed else "failed"
-        if self.kind == "limit":
-            return "within" if self.passed else "exceeded"
-        return "not evaluable" if self.passed is None else "reproduced" if self.passed else "not reproduced"
-
-    @property
-    def ok(self) -> bool:
-        """A verification passed, a claim has the status the study expects; a limit is always ok."""
-        if self.kind == "limit":
-            return True
-        return bool(self.passed) if self.kind == "verification" else self.status == self.expected
-
-    def as_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "name": self.name,
-            "kind": self.kind,
-            "passed": self.passed,
-            "status": self.status,
-            "detail": self.detail,
-        }
-        if self.kind == "claim":
-            out.update(ref=self.ref, expected=self.expected, why=self.why, evidence=self.evidence, changed=not self.ok)
-        return out
-
-
-def claim(
-    name: str,
-    holds: bool | None,
-    detail: str,
-    *,
-    ref: str,
-    expected: str = "reproduced",
-    why: str = "",
-    evidence: str = "",
-) -> Check:
-    """A claim of the dissertation (see :class:`Check`): ``holds`` None when it is not evaluable.
-
-    ``expected`` is the status the study declares (``reproduced`` unless a reason, ``why``, is known).
-    """
-    if expected not in CLAIM_STATUSES:
-        raise ValueError(f"expected must be one of {CLAIM_STATUSES}, got {expected!r}")
-    if expected != "reproduced" and not why:
-        raise ValueError(f"claim {name!r}: an expected status {expected!r} needs its reason (why)")
-    return Check(name, None if holds is None else bool(holds), detail, "claim", ref, expected, why, evidence)
-
-
-def claim_over(
-    name: str,
-    outcomes: Mapping[str, tuple[bool | None, str]],
-    *,
-    ref: str,
-    expected: str = "reproduced",
-    why: str = "",
-    evidence: str = "",
-) -> Check:
-    """A claim measured under each of several readings of a lost or ambiguous parameter (see :func:`claim`).
-
-    Parameters
-    ----------
-    name : str
-        The dissertation's statement.
-    outcomes : mapping of reading -> (holds, detail)
-        The claim measured under each reading (``holds`` None: not evaluable under that reading).
-    ref, expected, why, evidence
-        As for :func:`claim`.
-
-    Returns
-    -------
-    Check
-        Reproduced when every reading reproduces it, not reproduced when none does, and not evaluable
-        when the outcome hangs on the reading; the detail lists every reading's outcome.
-    """
-    if not outcomes:
-        raise InputError(f"claim {name!r}: no readings to measure it under (expected at least one)")
-    verdicts = {None if h is None else bool(h) for h, _ in outcomes.values()}
-    holds = verdicts.pop() if len(verdicts) == 1 else None
-    word = {True: "yes", False: "no", None: "n/e"}
-    detail = "; ".join(f"{label}: {word[None if h is None else bool(h)]}, {d}" for label, (h, d) in outcomes.items())
-    return claim(name, holds, detail, ref=ref, expected=expected, why=why, evidence=evidence)
-
-
-def limit(name: str, within: bool, detail: str) -> Check:
-    """A limit of ours (see :class:`Check`): whether the run stayed ``within`` it; reported, never a failure."""
-    return Check(name, bool(within), detail, "limit")
-
-
-#: The kinds of :class:`Check` and their column prefixes in a sweep's run table.
-CHECK_KINDS = {"verification": "v", "claim": "c", "limit": "l"}
-
-
-@dataclass(frozen=True)
-class Row:
-    """One line of the side-by-side table: our measured value next to the dissertation's."""
-
-    quantity: str
-    ours: Any
-    dissertation: Any = None
-    note: str = ""
-
-
-@dataclass
-class StudyResult:
-    """What a study measured.
-
-    Attributes
-    ----------
-    metrics : dict
-        Our measured numbers (JSON-serialisable: floats, ints, lists, nested dicts).
-    reference : dict
-        The dissertation's numbers for the same quantities.
-    checks : list of Check
-        Verifications and claims (see :class:`Check`).
-    trajectory : dict of str -> ndarray
-        Signals the dissertation's figures plot; must contain ``t``.
-    rows : list of Row
-        The side-by-side table.
-    """
-
-    metrics: dict[str, Any]
-    reference: dict[str, Any]
-    checks: list[Check]
-    trajectory: dict[str, np.ndarray]
-    rows: list[Row] = field(default_factory=list)
 
 
 @dataclass
@@ -282,79 +137,6 @@ class Study:
         check_sampling(params)
         if self.requires is not None:
             self.requires(params)
-
-
-#: Units and meaning of the studies' parameters (``eqv list STUDY``); names follow the dissertation.
-PARAMETERS: dict[str, str] = {
-    "inertia": "kg m^2: body inertia [I] (principal moments, or the full 3x3 matrix)",
-    "sigma0": "initial MRP attitude sigma(0) (2.31)",
-    "omega0": "rad/s: initial body angular velocity omega(0)",
-    "omega0_deg": "deg/s: initial body angular velocity omega(0)",
-    "delta_omega0": "rad/s: initial rate error delta omega(0) = omega(0) - omega_r(0) (2.60), body components",
-    "ref_amplitude": "amplitudes of the reference MRPs sigma_r,i(t) = offset_i + amplitude_i sin(frequency_i t + phase_i)",
-    "ref_frequency": "rad/s: angular frequencies of the reference MRPs",
-    "ref_phase": "rad: phases of the reference MRPs",
-    "ref_offset": "offsets of the reference MRPs",
-    "P": "N m s: rate gains [P] (diagonal) of (2.71) / (4.61)",
-    "K": "N m: MRP attitude gain K of (2.71) / (4.61); for the chains, the spring stiffness",
-    "u_max": "N m: control saturation per axis of (2.88)",
-    "K_below": "N m: attitude gain K of the run that meets the stability condition K <= u_max (2.90)",
-    "K_above": "N m: attitude gain K of the run that violates K <= u_max (2.90)",
-    "rest_ratio": "|omega(t_f)| / |omega(0)| below which the K = 0 run counts as detumbled",
-    "dt": "s: fixed RK4 step",
-    "t_final": "s: simulated time",
-    "tf": "s: final time of the optimal control problem",
-    "record_every": "steps between recorded states",
-    "independent_tolerance": "rad, rad/s: agreement asked of MuJoCo against the independent integration",
-    "K1": "terminal attitude weight of (2.102)",
-    "K2": "terminal rate weight of (2.102)",
-    "K3": "running attitude weight of (2.102)",
-    "K4": "running rate weight of (2.102)",
-    "R": "control weight [R] of (2.102)",
-    "penalty": "attitude penalty: g (2.92) or G (2.94)",
-    "c": "MRP switching surface |sigma| = c of the optimal control (2.121)",
-    "nodes": "multiple-shooting intervals",
-    "direct_intervals": "intervals of the direct (L-BFGS) first guess",
-    "gradient_directions": "random directions of the dJ/du check",
-    "gradient_eps": "finite-difference step of the dJ/du check",
-    "n_out": "recorded samples of the optimal trajectory",
-    "l": "m: link lengths",
-    "m": "kg: link (tip) masses",
-    "theta0_deg": "deg: initial absolute link angles theta(0)",
-    "thetadot0_deg": "deg/s: initial link rates",
-    "P_xdot": "N m s: rate gain of the theta-dot law (3.89)",
-    "P_xdot_large": "N m s: rate gain of the theta-dot law (3.89) chosen to meet lambda_min(P^xdot) >= lambda_max(M) (3.104)",
-    "P_eta_modes": "1/s: per-mode EQV gains p_i of (3.87), [P^eta] = diag(p_i) on eta_i",
-    "P_eta_matrix": "1/s: fully populated symmetric positive-definite EQV gain [P^eta] of (3.87)",
-    "late_from": "s: start of the late window of the decay-rate fits",
-    "Omega0": "rad/s: initial wheel speed",
-    "Ws0": "weight W_s0 of the RW modes (4.72)",
-    "Wg": "weight W_g of the gimbals",
-    "mu": "RW-mode weight decay mu of (4.72)",
-    "K_gd": "1/s: gimbal-rate gain of the acceleration law (4.83)",
-    "alpha0": "SR-inverse gain alpha_0 of the CMG law (4.93) (not given in the text)",
-    "O0": "orthogonality threshold O_0 of (4.94)",
-    "dP0": "dither amplitude of (4.95)",
-    "servo_gain": "1/s: gimbal-rate servo on MuJoCo",
-    "h_bar": "N m s: momentum scale of the singularity index",
-    "wheel_speed_limit": "rad/s: wheel-speed limit (reported, never clipped)",
-    "delta_tol": "threshold below which delta counts as ~0",
-    "ideal": "also integrate the dissertation's velocity-level simulation of 4.3.1 (false: the MuJoCo runs only)",
-    "pyramid": "reading of the missing Fig 4.3: <skew>-<sense>-<spin signs> (eqv.vscmg.pyramid), or reference, mirrored, wie",
-    "readings": "pyramid readings to score: all, or comma-separated names (eqv.vscmg.pyramid)",
-    "t_final_scale": "multiplies every run's registered t_final (1: as registered)",
-    "track_after": "s: start of the window where (4.76) tracking is judged",
-    "gamma0_deg": "deg: initial gimbal angles",
-    "gamma_f_deg": "deg: target gimbal angles of the null motion",
-    "Omega_f_factor": "target wheel speeds as a multiple of Omega0",
-    "a_RW": "weight of the wheel-speed target (4.91)",
-    "a_CMG": "weight of the gimbal-angle target (4.91)",
-    "k_e": "1/s: null-motion gain k_e of (4.91)",
-    "Ws": "weight W_s of the RW modes in the null motion",
-    "gamma_dot0": "rad/s: initial gimbal rates",
-    "single_axis_c": "switching surfaces c of the single-axis check (2.130)-(2.136)",
-    "single_axis_phi_deg": "deg: initial and final angles of the single-axis check",
-}
 
 
 def describe_param(key: str) -> str:
@@ -540,3 +322,32 @@ def get(name: str) -> Study:
         return REGISTRY[name]
     except KeyError:
         raise InputError(f"unknown study {name!r}; expected one of: {', '.join(sorted(REGISTRY))}") from None
+
+
+__all__ = [
+    "CHECK_KINDS",
+    "CLAIM_STATUSES",
+    "Check",
+    "Context",
+    "MIN_SAMPLES",
+    "PARAMETERS",
+    "REGISTRY",
+    "Row",
+    "Study",
+    "StudyResult",
+    "check_sampling",
+    "claim",
+    "claim_over",
+    "describe_param",
+    "failed_run",
+    "get",
+    "later_window",
+    "limit",
+    "param",
+    "recorded_samples",
+    "register",
+    "require",
+    "results_per_run",
+    "simulate_runs",
+    "single_run",
+]
