@@ -349,6 +349,7 @@ def test_cli_errors_are_one_line(tmp_path):
 
 def test_a_row_has_a_column_per_check_kind_and_an_exceeded_limit_is_ok():
     from eqv.lab.studies.registry import Check, StudyResult, claim, limit
+    from eqv.sim import Trajectory
 
     res = StudyResult(
         {"x": 1.0},
@@ -358,7 +359,7 @@ def test_a_row_has_a_column_per_check_kind_and_an_exceeded_limit_is_ok():
             claim("tumbles", False, "0", ref="Fig 2.5", expected="not reproduced", why="a reason"),
             limit("wheel speeds within the limit", False, "SATURATION"),
         ],
-        {},
+        {"run": Trajectory.of("run", [0.0, 1.0])},
     )
     row = sweep._row({"run_id": 0, "seed": 0, "params": {"K": 1.0}})
     sweep._finish(row, res, 0, None)

@@ -328,21 +328,24 @@ def about(value: float | None, target: float) -> bool | None:
     return None if value is None else abs(value / target - 1) <= 0.3
 
 
-def flat_trajectory(runs: dict[str, Trajectory]) -> dict[str, np.ndarray]:
-    """The study's trajectory from its named runs: ``t`` and each run's signals as ``<run>_<signal>`` (the runs
-    share one time grid; ``x-dot`` also as ``<run>_xdot``, the name of Fig 3.10(i))."""
+def study_runs(runs: dict[str, Trajectory]) -> dict[str, Trajectory]:
+    """The runs a chain study returns: each run's signals without the loop's state and the law's sweep
+    count, x-dot also as ``xdot`` (the name of Fig 3.10(i)); the runs share one time grid."""
     first = next(iter(runs.values()))
-    out: dict[str, np.ndarray] = {"t": first.t}
-    for prefix, tr in runs.items():
+    out: dict[str, Trajectory] = {}
+    for name, tr in runs.items():
         if len(tr.t) != len(first.t):
             raise ValueError("runs of one study must share their time grid")
-        for k, v in tr.signals.items():
-            if k in ("max_sweeps", "q", "v", "tau"):
-                continue
-            out[f"{prefix}_{k}"] = v
-        if "thetadot" in tr.signals:  # the dissertation's x-dot (Fig 3.10(i)); viz.figures reads "xdot"
-            out[f"{prefix}_xdot"] = tr.signals["thetadot"]
+        signals = {k: v for k, v in tr.signals.items() if k not in ("max_sweeps", "q", "v", "tau")}
+        if "thetadot" in signals:  # the dissertation's x-dot (Fig 3.10(i))
+            signals["xdot"] = signals["thetadot"]
+        out[name] = dataclasses.replace(tr, signals=signals)
     return out
+
+
+def matched_run(name: str, tr: Trajectory) -> Trajectory:
+    """The energy and effort of a gain-matched run (``T``, ``effort``), the only signals its figures draw."""
+    return Trajectory.of(name, tr.t, T=tr["T"], effort=tr["effort"])
 
 
 def jsonable(x: Any) -> Any:

@@ -244,11 +244,10 @@ class _Run:
 
     def write_complete(self, result: StudyResult, wall: float, figures: bool) -> None:
         """Write a complete run's recording, trajectory, figures and ``results.json``."""
-        self.close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
-        if "t" not in result.trajectory:
-            raise InputError(f"study {self.name!r} returned a trajectory without 't'")
+        flat = result.trajectory  # the runs under their flat names (eqv.lab.flat)
+        self.close_recording(flat)  # also logs the study's signals that no simulation run streamed
         try:
-            write_npz(self.out / "trajectory.npz", {**result.trajectory, "run_id": np.array(self.rd.run_id)})
+            write_npz(self.out / "trajectory.npz", {**flat, "run_id": np.array(self.rd.run_id)})
         except OSError as err:
             self.write_errors.append(describe_os_error(err, self.final / "trajectory.npz"))
         fig_paths = self.write_figures(result) if figures and self.study.figures else []

@@ -65,6 +65,7 @@ import numpy as np
 
 from eqv.errors import InputError, RunInterrupted
 from eqv.lab import schema
+from eqv.lab.flat import flat_columns
 from eqv.lab.rundir import DirectoryLock, OutputError, describe_os_error, write_text_atomic
 
 #: Columns every run row has, before the parameters (``p.<key>``) and metrics (``m.<path>``).
@@ -453,30 +454,12 @@ def run_chunk(study_name: str, runs: list[dict[str, Any]], traj_dir: str | None 
     return [rows[i] for i in finished]
 
 
-def flat_trajectory(traj: dict[str, Any]) -> dict[str, np.ndarray]:
-    """A trajectory dict as flat float columns: ``t``, each signal with ``len(t)`` rows as ``name`` (one
-    component) or ``name[j]`` (components of the row flattened, row-major)."""
-    t = np.asarray(traj["t"], float)
-    cols: dict[str, np.ndarray] = {"t": t}
-    for k, v in traj.items():
-        a = np.asarray(v)
-        if k == "t" or a.dtype.kind not in "fiub" or a.ndim == 0 or a.shape[0] != t.shape[0]:
-            continue
-        flat = a.reshape(a.shape[0], -1).astype(float)
-        if flat.shape[1] == 1:
-            cols[k] = flat[:, 0]
-        else:
-            for j in range(flat.shape[1]):
-                cols[f"{k}[{j}]"] = flat[:, j]
-    return cols
-
-
 def write_trajectory(root: Path, run_id: int, traj: dict[str, np.ndarray]) -> None:
-    """One run's trajectory as ``root/run_id=N/part.parquet`` (Hive-partitioned; wide, components flattened)."""
+    """One run's flat trajectory (:func:`eqv.lab.flat.flat_arrays`) as ``root/run_id=N/part.parquet`` (Hive-partitioned; wide, components flattened)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    cols = flat_trajectory(traj)
+    cols = flat_columns(traj)
     d = root / f"run_id={run_id}"
     d.mkdir(parents=True, exist_ok=True)
     tmp = d / f".part.parquet.tmp-{os.getpid()}"

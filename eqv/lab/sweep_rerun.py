@@ -22,7 +22,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from eqv.errors import InputError
-from eqv.lab.sweep import SweepSpec, expand, flat_trajectory, read_manifest, read_table, rerun_command
+from eqv.lab.flat import flat_columns
+from eqv.lab.sweep import SweepSpec, expand, read_manifest, read_table, rerun_command
 
 VIEW_FILE = "sweep.rrd"
 RECORDINGS = "recordings"
@@ -142,7 +143,7 @@ def _num(v: Any) -> bool:
 # ----------------------------------------------------------------------------- a run's signals
 def signal_arrays(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(t, signals) from a flat trajectory table (``t``, ``name`` and ``name[j]`` columns, as
-    :func:`eqv.lab.sweep.flat_trajectory`): ``name[j]`` columns become one (n, k) signal."""
+    :func:`eqv.lab.flat.flat_columns`): ``name[j]`` columns become one (n, k) signal."""
     t = np.asarray(columns["t"], float)
     parts: dict[str, dict[int, np.ndarray]] = {}
     for k, v in columns.items():
@@ -174,7 +175,7 @@ def run_trajectory(
     if params is None:
         raise InputError(f"run {run_id} is not a run of the sweep's spec ({len(runs)} runs)")
     res = get(spec.study).run(params, Context(progress=False))
-    return flat_trajectory(res.trajectory)
+    return flat_columns(res.trajectory)
 
 
 def write_recordings(

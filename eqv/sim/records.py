@@ -102,6 +102,27 @@ class Trajectory:
     evaluations: int = 0
     error: str | None = None
 
+    @classmethod
+    def of(cls, label: str, t: Any, **signals: Any) -> Trajectory:
+        """A trajectory of signals computed rather than simulated (an ODE study, a table over a gain):
+        ``t`` and named arrays with ``len(t)`` rows, no body poses, one step per recorded interval.
+
+        Examples
+        --------
+        >>> tr = Trajectory.of("reference", [0.0, 1.0], V=[2.0, 1.0])
+        >>> tr["V"].tolist(), tr.xpos.shape
+        ([2.0, 1.0], (2, 0, 3))
+        """
+        t = np.asarray(t, dtype=float)
+        if t.ndim != 1:
+            raise InputError(f"run {label!r}: t must be a 1-d array of times, got shape {t.shape}")
+        arrays = {k: np.asarray(v) for k, v in signals.items()}
+        bad = {k: a.shape for k, a in arrays.items() if a.ndim == 0 or a.shape[0] != len(t)}
+        if bad:
+            raise InputError(f"run {label!r}: every signal needs len(t) = {len(t)} rows, got shapes {bad}")
+        n = len(t)
+        return cls(label, t, arrays, np.zeros((n, 0, 3)), np.zeros((n, 0, 4)), (), max(n - 1, 0))
+
     def __getitem__(self, name: str) -> np.ndarray:
         if name == "t":
             return self.t

@@ -40,6 +40,7 @@ from eqv.lab.studies.registry import (
 )
 from eqv.metrics import shadow_switch_count
 from eqv.reference import rigid_body_eta
+from eqv.sim import Trajectory
 from eqv.system import System
 from viz.figures import FigureSpec, Panel
 
@@ -284,10 +285,10 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         "independent": {k: _independent(params, a) for k, a in runs.items()},
     }
     checks = _verifications(m, float(params["independent_tolerance"])) + _claims(m, float(params["switch_norm"]))
-    traj: dict[str, np.ndarray] = {"t": runs["spin"]["t"]}
-    for k, a in runs.items():
-        for name in ("eta", "eta_norm", "sigma", "omega", "g", "G"):
-            traj[f"{k}_{name}"] = a[name]
+    out = {
+        k: Trajectory.of(k, a["t"], **{name: a[name] for name in ("eta", "eta_norm", "sigma", "omega", "g", "G")})
+        for k, a in runs.items()
+    }
     s, p, n = m["spin"], m["b1_plus"], m["b1_minus"]
     rows = [
         Row("spin: max |eta|", s["max_eta_norm"], f"<= {s['eta_norm_bound_2_138']:.3f} (2.138)"),
@@ -298,7 +299,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("-b1: rotation at the peak of |eta| (deg)", n["phi_at_peak_deg"], -180.0),
     ]
     ref = {"Phi_s1_deg": -180.0, "Phi_s2_deg": 540.0, "singular_only_about": "b1"}
-    return StudyResult(m, ref, checks, traj, rows)
+    return StudyResult(m, ref, checks, out, rows)
 
 
 def _requires(params: dict[str, Any]) -> None:

@@ -31,6 +31,7 @@ import numpy as np
 from eqv.errors import InputError
 from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.registry import Check, Context, Row, get, limit
+from eqv.sim import Trajectory
 from eqv.vscmg import (
     Law,
     Plant,
@@ -156,9 +157,9 @@ def rel_diff(a: np.ndarray, b: np.ndarray, floor: float = 1e-300) -> np.ndarray:
     return np.linalg.norm(a - b, axis=-1) / np.maximum(np.linalg.norm(b, axis=-1), floor)
 
 
-def prefixed(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
-    """The arrays of one run named ``<prefix><name>`` in a study's trajectory."""
-    return {f"{prefix}{k}": v for k, v in arrays.items()}
+def as_runs(arrays: dict[str, dict[str, np.ndarray]]) -> dict[str, Trajectory]:
+    """A study's runs from each run's recorded arrays (``t`` and its signals), by run name."""
+    return {name: Trajectory.of(name, **a) for name, a in arrays.items()}
 
 
 def saturation_check(name: str, rep: dict[str, Any]) -> Check:

@@ -336,21 +336,24 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     r = _forked_runs(params, ctx)
     metrics = _forked_metrics(r, params)
     sig = r["sig"]
-    traj = {
-        "t": sig["t"],
-        "theta": sig["theta"],
-        "eta": sig["eta"],
-        "lam": sig["lam"],
-        "omega": sig["omega"],
-        "E": sig["E"],
-        "chain_xy": chain_xy(r["eq"].system, sig["q"], FORKED_PATH),
-        "constraint_error_eqv": r["dy_eqv"],
-        "constraint_error_dae": r["dy_dae"],
-        "energy_error_dae": r["E_dae"] - r["E_dae"][0],
-        "lambda_constraint": sig["lam_multiplier"],
-    }
+    run = Trajectory.of(
+        "mujoco",
+        t=sig["t"],
+        theta=sig["theta"],
+        eta=sig["eta"],
+        lam=sig["lam"],
+        omega=sig["omega"],
+        E=sig["E"],
+        chain_xy=chain_xy(r["eq"].system, sig["q"], FORKED_PATH),
+        constraint_error_eqv=r["dy_eqv"],
+        constraint_error_dae=r["dy_dae"],
+        energy_error_dae=r["E_dae"] - r["E_dae"][0],
+        lambda_constraint=sig["lam_multiplier"],
+    )
     checks = _forked_checks(metrics, params)
-    return StudyResult(metrics, dict(FORKED_REFERENCE), checks, traj, _forked_rows(metrics, params))
+    return StudyResult(
+        metrics, dict(FORKED_REFERENCE), checks, {"mujoco": run}, _forked_rows(metrics, params), main="mujoco"
+    )
 
 
 FIGURES_FORKED_CHAIN: tuple[FigureSpec, ...] = (

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from eqv.eigenfactors import eigenfactors
-from eqv.lab.eqv_feedback import CHAIN, flat_trajectory, run_chain, three_link_system
+from eqv.lab.eqv_feedback import CHAIN, run_chain, study_runs, three_link_system
 from eqv.lab.studies.registry import (
     Check,
     Context,
@@ -282,16 +282,16 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("(3.104) run: min -T-dot / 2T", m["xdot_large"]["min_step_rate"], ">= 1 (3.106)"),
         Row("P^xdot = 1 run: late rate of T / 2", m["xdot"]["late_rate_half"], "exponential in the endgame"),
     ]
-    traj = flat_trajectory(runs)
-    traj["modes_abs_eta"] = np.abs(runs["modes"]["eta"])
-    for label, tr in runs.items():
-        traj[f"{label}_step_rate"] = np.r_[step_rates(tr.t, tr["T"]), np.nan]
+    out = study_runs(runs)
+    out["modes"].signals["abs_eta"] = np.abs(runs["modes"]["eta"])
+    for tr in out.values():
+        tr.signals["step_rate"] = np.r_[step_rates(tr.t, tr["T"]), np.nan]
     ref = {
         "modes": "each mode decays at its own rate p_i (3.87)",
         "bounds": "-2 lambda_max T <= T-dot <= -2 lambda_min T (3.99)-(3.101)",
         "classical": "T-dot <= -2T if lambda_min(P^xdot) >= lambda_max(M) (3.104)-(3.106)",
     }
-    return StudyResult(m, ref, checks, traj, rows)
+    return StudyResult(m, ref, checks, out, rows)
 
 
 def _requires(params: dict[str, Any]) -> None:

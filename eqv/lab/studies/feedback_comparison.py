@@ -15,9 +15,9 @@ from eqv.lab.eqv_feedback import (
     EXP_TOL,
     Table33Params,
     chain_law_metrics,
-    flat_trajectory,
     jsonable,
     run_chains,
+    study_runs,
     three_link_system,
 )
 from eqv.lab.studies.large_rotation import FIGURES_EQV_THREE_LINK_LARGE
@@ -76,7 +76,7 @@ def _compare_result(eqv: Trajectory, xd: Trajectory, params: dict[str, Any]) -> 
         jsonable(metrics),
         {"eqv_s_per_decade": 1.5, "xdot_s_per_decade": 5.0},
         checks,
-        flat_trajectory({"eqv": eqv, "xdot": xd}),
+        study_runs({"eqv": eqv, "xdot": xd}),
         rows,
     )
 

@@ -20,9 +20,9 @@ from eqv.lab.eqv_feedback import (
     chain_peak_effort,
     eqv_exactness,
     exact_check,
-    flat_trajectory,
     jsonable,
     run_chain,
+    study_runs,
     three_link_system,
 )
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, param, register
@@ -173,7 +173,7 @@ def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
     }
     checks = _isolated_checks(metrics, params)
     rows = _isolated_rows(metrics, Pe)
-    return StudyResult(jsonable(metrics), reference, checks, flat_trajectory({"eqv": eqv, "xdot": xd}), rows)
+    return StudyResult(jsonable(metrics), reference, checks, study_runs({"eqv": eqv, "xdot": xd}), rows)
 
 
 FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (

@@ -24,10 +24,11 @@ from eqv.lab.eqv_feedback import (
     chain_peak_effort,
     eqv_exactness,
     exact_outcome,
-    flat_trajectory,
     jsonable,
+    matched_run,
     run_chain,
     run_chains,
+    study_runs,
     three_link_system,
 )
 from eqv.lab.format import fmt
@@ -291,17 +292,10 @@ def run_large(params: dict[str, Any], ctx: Context) -> StudyResult:
     }
     first, _, eqv, xd = runs[0]
     eqv_m, xd_m = matched[first]
-    traj = flat_trajectory({"eqv": eqv, "xdot": xd})
-    traj.update(
-        {
-            "eqv_matched_T": eqv_m["T"],
-            "eqv_matched_effort": eqv_m["effort"],
-            "xdot_matched_T": xd_m["T"],
-            "xdot_matched_effort": xd_m["effort"],
-        }
-    )
+    out = study_runs({"eqv": eqv, "xdot": xd})
+    out.update(eqv_matched=matched_run("eqv_matched", eqv_m), xdot_matched=matched_run("xdot_matched", xd_m))
     metrics = {"readings": list(per), "by_reading": per}
-    return StudyResult(jsonable(metrics), reference, checks, traj, _large_rows(per, Pe, late))
+    return StudyResult(jsonable(metrics), reference, checks, out, _large_rows(per, Pe, late))
 
 
 FIGURES_EQV_THREE_LINK_LARGE: tuple[FigureSpec, ...] = (

@@ -15,6 +15,7 @@ import numpy as np
 from eqv.lab.mrp_feedback import Loop, Table21Params, batched, compare_independent
 from eqv.lab.studies.registry import Check, Row, Study, StudyResult, claim, param, register, single_run
 from eqv.metrics import shadow_switch_count
+from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel
 
 
@@ -157,9 +158,11 @@ def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     arrays, ind = loop
     metrics, final_error = _saturated_metrics(params, loop)
     checks = _saturated_checks(metrics, final_error, params)
-    traj = dict(arrays)
-    traj["ind_sigma"], traj["ind_omega"] = ind["sigma"], ind["omega"]
-    return StudyResult(metrics, dict(SATURATED_REFERENCE), checks, traj, _saturated_rows(metrics))
+    runs = {
+        "mujoco": Trajectory.of("mujoco", **arrays),
+        "ind": Trajectory.of("ind", arrays["t"], sigma=ind["sigma"], omega=ind["omega"]),
+    }
+    return StudyResult(metrics, dict(SATURATED_REFERENCE), checks, runs, _saturated_rows(metrics), main="mujoco")
 
 
 FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (

@@ -17,6 +17,7 @@ from controllers.mrp import linear_design
 from eqv.lab.mrp_feedback import Loop, Table21Params, batched, compare_independent, pct, unmeasured
 from eqv.lab.studies.registry import Check, Row, Study, StudyResult, claim, param, register, single_run
 from eqv.metrics import measure_decay, shadow_switch_count
+from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel
 
 
@@ -123,10 +124,14 @@ def tumble_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     """mrp-tumble: decay times and damped frequencies of (2.71) vs the linear design (Table 2.2)."""
     arrays, ind = loop
     metrics = _tumble_metrics(params, loop)
-    traj = {k: v for k, v in arrays.items()}
-    traj["eps"] = np.sqrt(arrays["sigma"] ** 2 + arrays["omega"] ** 2)  # (2.84)
-    traj["ind_sigma"], traj["ind_omega"] = ind["sigma"], ind["omega"]
-    return StudyResult(metrics, dict(TUMBLE_REFERENCE), _tumble_checks(metrics), traj, _tumble_rows(metrics))
+    eps = np.sqrt(arrays["sigma"] ** 2 + arrays["omega"] ** 2)  # (2.84)
+    runs = {
+        "mujoco": Trajectory.of("mujoco", **arrays, eps=eps),
+        "ind": Trajectory.of("ind", arrays["t"], sigma=ind["sigma"], omega=ind["omega"]),
+    }
+    return StudyResult(
+        metrics, dict(TUMBLE_REFERENCE), _tumble_checks(metrics), runs, _tumble_rows(metrics), main="mujoco"
+    )
 
 
 FIGURES_MRP_TUMBLE: tuple[FigureSpec, ...] = (

@@ -19,6 +19,7 @@ import numpy as np
 from eqv import attitude as att
 from eqv import optimal as opt
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
+from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel
 
 PARAMS: dict[str, Any] = {
@@ -295,22 +296,21 @@ def _rows(x: dict[str, Any], problem: opt.OptimalProblem, direct: Any, timing: d
     return rows
 
 
-def _trajectory(x: dict[str, Any], sols: dict[str, opt.OptimalSolution]) -> dict[str, np.ndarray]:
-    sw, Phi = x["sw"], x["Phi"]
-    traj: dict[str, np.ndarray] = {
-        "t": sw.t,
-        "Phi": Phi,
-        "Phi_short": att.principal_angle(att.quat_from_mrp(sw.sigma)),
-        "omega": sw.omega,
-        "omega_norm": np.linalg.norm(sw.omega, axis=1),
-        "u": sw.u,
-    }
-    for f, s in sols.items():
-        traj[f"{f}_sigma"] = s.sigma
-        traj[f"{f}_costate"] = s.lam_sigma
-        traj[f"{f}_H"] = s.H
-    traj["lambda_w"] = sw.lam_omega  # (not "*_omega": the figure pattern for |omega|)
-    return traj
+def _runs(x: dict[str, Any], sols: dict[str, opt.OptimalSolution]) -> dict[str, Trajectory]:
+    """The switching solution's motion (the main run) and each formulation's attitude, costate and H."""
+    sw = x["sw"]
+    main = Trajectory.of(
+        "optimal",
+        sw.t,
+        Phi=x["Phi"],
+        Phi_short=att.principal_angle(att.quat_from_mrp(sw.sigma)),
+        omega=sw.omega,
+        omega_norm=np.linalg.norm(sw.omega, axis=1),
+        u=sw.u,
+        lambda_w=sw.lam_omega,  # (not "*_omega": the figure pattern for |omega|)
+    )
+    runs = {f: Trajectory.of(f, s.t, sigma=s.sigma, costate=s.lam_sigma, H=s.H) for f, s in sols.items()}
+    return {"optimal": main, **runs}
 
 
 def run(params: dict[str, Any], ctx: Context) -> StudyResult:
@@ -321,7 +321,12 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     timing["total"] = time.perf_counter() - t_start
     metrics = _metrics(x, params, direct, sols, timing)
     return StudyResult(
-        metrics, REFERENCE, _checks(x, problem, sols, params), _trajectory(x, sols), _rows(x, problem, direct, timing)
+        metrics,
+        REFERENCE,
+        _checks(x, problem, sols, params),
+        _runs(x, sols),
+        _rows(x, problem, direct, timing),
+        main="optimal",
     )
 
 

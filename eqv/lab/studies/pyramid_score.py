@@ -22,6 +22,7 @@ from eqv.lab.format import fmt
 from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.chapter4 import NUMERICS, TextRuns
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.sim import Trajectory
 from eqv.vscmg import gimbal_frames
 from eqv.vscmg.pyramid import PyramidReading, all_readings, physical_key, reading
 from viz.figures import FigureSpec, Panel
@@ -84,7 +85,7 @@ def run_score(params: dict[str, Any], ctx: Context) -> StudyResult:
     keys: dict[str, tuple[float, ...]] = {}
     default = reading(NUMERICS["pyramid"]).name
     shown = next((r for r in readings if r.name == default), readings[0])
-    traj: dict[str, np.ndarray] = {}
+    shown_runs: dict[str, Trajectory] = {}
     for rd in readings:
         tr = TextRuns(rd.name, quiet, t_final_scale=scale)
         key = keys[rd.name] = _key_431(tr)
@@ -99,7 +100,10 @@ def run_score(params: dict[str, Any], ctx: Context) -> StudyResult:
             holds[rd.name][st.key], details[rd.name][st.key] = res
         if rd is shown:
             r1 = R.runs["null1"]
-            traj = {"t": r1["t"], "gamma": r1["gamma"], "delta": r1["delta"], "cmg_delta": R.runs["null1_cmg"]["delta"]}
+            shown_runs = {
+                "vscmg": Trajectory.of("vscmg", r1["t"], gamma=r1["gamma"], delta=r1["delta"]),
+                "cmg": Trajectory.of("cmg", r1["t"], delta=R.runs["null1_cmg"]["delta"]),
+            }
     names = [r.name for r in readings]
     scores = {n: int(sum(holds[n].values())) for n in names}
     misses = {n: [k for k, v in holds[n].items() if not v] for n in names}
@@ -145,7 +149,9 @@ def run_score(params: dict[str, Any], ctx: Context) -> StudyResult:
         )
         for n in sorted(names, key=lambda x: (-scores[x], names.index(x)))
     ]
-    return StudyResult(metrics=m, reference={"fig_4_3": "missing"}, checks=checks, trajectory=traj, rows=rows)
+    return StudyResult(
+        metrics=m, reference={"fig_4_3": "missing"}, checks=checks, runs=shown_runs, rows=rows, main="vscmg"
+    )
 
 
 register(

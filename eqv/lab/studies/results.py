@@ -13,6 +13,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from eqv.errors import InputError
+from eqv.lab.flat import flat_arrays, shared_time
+from eqv.sim.records import Trajectory
 
 #: Statuses of a claim: the dissertation's statement holds in our measurement, does not, or cannot be
 #: measured with these parameters (the run does not reach what the claim is about).
@@ -158,14 +160,31 @@ class StudyResult:
         The dissertation's numbers for the same quantities.
     checks : list of Check
         Verifications and claims (see :class:`Check`).
-    trajectory : dict of str -> ndarray
-        Signals the dissertation's figures plot; must contain ``t``.
+    runs : dict of str -> Trajectory
+        The runs the dissertation's figures plot, by name (``"eqv"``, ``"xdot"``, ``"cmg"``); signals a
+        study computes rather than simulates are a run too (:meth:`eqv.sim.Trajectory.of`).
     rows : list of Row
         The side-by-side table.
+    main : str or None
+        The run whose signals keep their own names in the flat files (``sigma``, not ``mujoco_sigma``);
+        None: every run's are prefixed (:mod:`eqv.lab.flat`).
     """
 
     metrics: dict[str, Any]
     reference: dict[str, Any]
     checks: list[Check]
-    trajectory: dict[str, np.ndarray]
+    runs: dict[str, Trajectory]
     rows: list[Row] = field(default_factory=list)
+    main: str | None = None
+
+    def __post_init__(self) -> None:
+        bad = sorted(k for k, v in self.runs.items() if not isinstance(v, Trajectory))
+        if bad:
+            raise InputError(f"runs {bad} of a study result must be Trajectory objects (eqv.sim.Trajectory.of)")
+        shared_time(self.runs, self.main)
+
+    @property
+    def trajectory(self) -> dict[str, np.ndarray]:
+        """The runs as flat arrays (``t``, ``sigma``, ``eqv_T``: :func:`eqv.lab.flat.flat_arrays`), the
+        names of ``trajectory.npz`` and of a sweep's Parquet trajectories."""
+        return flat_arrays(self.runs, self.main)

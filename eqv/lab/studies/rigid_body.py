@@ -23,10 +23,11 @@ from eqv.lab.eqv_feedback import (
     decay_summary,
     eqv_exactness,
     exact_check,
-    flat_trajectory,
     jsonable,
+    matched_run,
     rigid_body_system,
     run_rigid,
+    study_runs,
 )
 from eqv.lab.format import fmt
 from eqv.lab.inertia_search import (
@@ -343,9 +344,9 @@ def run_rigid_body(params: dict[str, Any], ctx: Context) -> StudyResult:
         + _rigid_claims(metrics, s, params)
         + _near_diagonal_checks(sweep, nd, params)
     )
-    traj = flat_trajectory({"eqv": runs["eqv"], "rate": runs["rate"]})
-    traj.update({"rate_matched_T": runs["rate_matched"]["T"], "rate_matched_effort": runs["rate_matched"]["effort"]})
-    return StudyResult(jsonable(metrics), reference, checks, traj, _rigid_rows(metrics, s, sweep, params))
+    out = study_runs({"eqv": runs["eqv"], "rate": runs["rate"]})
+    out["rate_matched"] = matched_run("rate_matched", runs["rate_matched"])
+    return StudyResult(jsonable(metrics), reference, checks, out, _rigid_rows(metrics, s, sweep, params))
 
 
 FIGURES_EQV_RIGID_BODY: tuple[FigureSpec, ...] = (FigureSpec("3.11", "Rigid Body Stabilization", RIGID_BODY_PANELS),)

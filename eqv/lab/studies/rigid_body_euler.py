@@ -144,7 +144,9 @@ def _classify(I: np.ndarray) -> dict[str, Any]:
 def _not_evaluable(metrics: dict[str, Any], tf: float, detail: str, why: str, row: Row) -> StudyResult:
     """A reading whose claims cannot be evaluated: each claim ``not evaluable`` with ``detail``."""
     checks = [claim(name, None, detail, ref=ref, expected="not evaluable", why=why) for name, ref in _T35_CLAIMS]
-    return StudyResult(jsonable(metrics), _T35_REFERENCE, checks, {"t": np.array([0.0, tf])}, [row])
+    return StudyResult(
+        jsonable(metrics), _T35_REFERENCE, checks, {"none": Trajectory.of("none", [0.0, tf])}, [row], main="none"
+    )
 
 
 def _euler_measure(params: dict[str, Any], runs: dict[str, Trajectory], ctx: Context) -> dict[str, Any]:
@@ -239,10 +241,10 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
         return _not_evaluable(metrics, tf, why, "the reading is stiff at dt", Row("RK4 stable at dt", False, "yes"))
     metrics["diverges_at_dt"] = False
     metrics.update(_euler_measure(params, runs, ctx))
-    traj = {"t": runs["eqv"].t}
-    for kind, tr in runs.items():
-        for k in ("T", "omega_norm", "effort"):
-            traj[f"{kind}_{k}"] = tr[k]
+    out = {
+        kind: Trajectory.of(kind, tr.t, **{k: tr[k] for k in ("T", "omega_norm", "effort")})
+        for kind, tr in runs.items()
+    }
     rows = [
         Row("inertia eigenvalues", np.round(metrics["eigenvalues"], 4).tolist(), "lost (digits 5 7 4 3 4 5)"),
         Row("physical (triangle inequality)", metrics["physical"], "yes"),
@@ -251,7 +253,7 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("|omega| momentum < rate after (s)", metrics["omega_eqv_below_rate_after_s"], 6.0),
         Row("rate-law T log-linear after (s)", metrics["rate_T_log_linear_after_s"], 2.0),
     ]
-    return StudyResult(jsonable(metrics), _T35_REFERENCE, _euler_checks(metrics, params), traj, rows)
+    return StudyResult(jsonable(metrics), _T35_REFERENCE, _euler_checks(metrics, params), out, rows)
 
 
 #: Fig 3.11's panels, here drawn from Euler's equations (3.73) integrated with RK4 at 0.1 s.

@@ -21,6 +21,7 @@ import numpy as np
 
 from eqv.lab.mrp_feedback import TABLE_2_1, Loop, run_loops
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require
+from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel
 
 #: The runs: label -> the parameter holding its K (None: K = 0).
@@ -153,10 +154,10 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     """mrp-saturated-stability: the three runs, their metrics, checks and rows."""
     loops = _loops(params, ctx)
     m = {k: _run_metrics(params, loop) for k, loop in loops.items()}
-    traj: dict[str, np.ndarray] = {"t": loops["K0"][0]["t"]}
-    for k, (arrays, _) in loops.items():
-        for name in ("sigma", "omega", "u", "V", "Vdot", "Phi"):
-            traj[f"{k}_{name}"] = arrays[name]
+    runs = {
+        k: Trajectory.of(k, arrays["t"], **{name: arrays[name] for name in ("sigma", "omega", "u", "V", "Vdot", "Phi")})
+        for k, (arrays, _) in loops.items()
+    }
     rows = []
     for k, key in RUNS.items():
         r = m[k]
@@ -176,7 +177,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         "above": "K > u_max: V-dot > 0 for finite periods, still asymptotically stable",
     }
     return StudyResult(
-        {"runs": m, "K": {k: _gain(params, key) for k, key in RUNS.items()}}, ref, _checks(params, m), traj, rows
+        {"runs": m, "K": {k: _gain(params, key) for k, key in RUNS.items()}}, ref, _checks(params, m), runs, rows
     )
 
 

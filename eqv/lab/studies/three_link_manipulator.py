@@ -185,9 +185,12 @@ def run_three_link_eigen(params: dict[str, Any], ctx: Context) -> StudyResult:
     model, sol, sig = _eigen_run(params, ctx)
     metrics = _eigen_metrics(model, sol, sig)
     n_minima = len(local_minima(sig["lam_sorted"][:, 1] - sig["lam_sorted"][:, 0]))
-    traj = {k: sig[k] for k in ("t", "theta", "thetadot", "eta", "lam", "lam_sorted", "omega", "E")}
+    run = Trajectory.of(
+        "mujoco", **{k: sig[k] for k in ("t", "theta", "thetadot", "eta", "lam", "lam_sorted", "omega", "E")}
+    )
+    checks = _eigen_checks(metrics, n_minima)
     return StudyResult(
-        metrics, dict(EIGEN_REFERENCE), _eigen_checks(metrics, n_minima), traj, _eigen_rows(metrics, params)
+        metrics, dict(EIGEN_REFERENCE), checks, {"mujoco": run}, _eigen_rows(metrics, params), main="mujoco"
     )
 
 

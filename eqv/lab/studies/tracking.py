@@ -41,6 +41,7 @@ from eqv.lab.studies.registry import (
 from eqv.laws import TrackingLoop
 from eqv.metrics import identity_holds, measure_decay, rate_identity_errors, shadow_switch_count
 from eqv.reference import rigid_body_mrp
+from eqv.sim import Trajectory
 from eqv.system import System
 from eqv.trajectories import SlewingReference
 from viz.figures import FigureSpec, Panel
@@ -228,9 +229,11 @@ def tracking_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     ]
     for i in range(3):
         rows.append(Row(f"T_{i + 1} of the tracking error (s)", meas["T"][i], f"{lin.T[i]:.2f} (2.82)"))
-    traj = dict(arrays)
-    traj["ind_sigma"], traj["ind_delta_omega"] = ind["sigma"], ind["omega"]
-    return StudyResult(metrics, ref_d, checks, traj, rows)
+    runs = {
+        "mujoco": Trajectory.of("mujoco", **arrays),
+        "ind": Trajectory.of("ind", arrays["t"], sigma=ind["sigma"], delta_omega=ind["omega"]),
+    }
+    return StudyResult(metrics, ref_d, checks, runs, rows, main="mujoco")
 
 
 def _tracking_checks(params: dict[str, Any], m: dict[str, Any], tol: float) -> list[Check]:

@@ -18,7 +18,7 @@ from eqv import dynamics as dy
 from eqv.lab.eqv_layer import chain_xy, deg, eqv_signals
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, param, register
 from eqv.metrics import energy_error_stats, local_minima, roughness
-from eqv.sim import simulate
+from eqv.sim import Trajectory, simulate
 from eqv.system import System
 from viz.figures import FigureSpec, Panel
 
@@ -207,19 +207,16 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
     """3.5.1, Table 3.1, Figs 3.3-3.4: snap-through, smoothness of eta-dot, energy error of three methods."""
     mech, eq, sig, energy, hist = _two_link_runs(params, ctx)
     metrics = _two_link_metrics(mech, sig, energy)
-    traj = {
-        "t": sig["t"],
-        "theta": sig["theta"],
-        "thetadot": sig["thetadot"],
-        "theta_ddot": sig["theta_ddot"],
-        "eta": sig["eta"],
-        "eta_dot": sig["eta_dot"],
-        "lam": sig["lam"],
-        "omega": sig["omega"],
-        "chain_xy": chain_xy(eq.system, sig["q"]),
+    run = Trajectory.of(
+        "mujoco",
+        **{k: sig[k] for k in ("t", "theta", "thetadot", "theta_ddot", "eta", "eta_dot", "lam", "omega")},
+        chain_xy=chain_xy(eq.system, sig["q"]),
         **{f"energy_error_{k}": v for k, v in hist.items()},
-    }
-    return StudyResult(metrics, dict(TWO_LINK_REFERENCE), _two_link_checks(metrics), traj, _two_link_rows(metrics))
+    )
+    checks = _two_link_checks(metrics)
+    return StudyResult(
+        metrics, dict(TWO_LINK_REFERENCE), checks, {"mujoco": run}, _two_link_rows(metrics), main="mujoco"
+    )
 
 
 FIGURES_TWO_LINK: tuple[FigureSpec, ...] = (

@@ -16,8 +16,8 @@ from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.chapter4 import (
     VEL_PARAMS,
     TextRuns,
+    as_runs,
     common_params,
-    prefixed,
     pyramid_row,
     rel_diff,
     saturation_check,
@@ -123,8 +123,8 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
     acc, vel, cm = tr.get("acc", "vscmg_acc"), tr.get("vel", "vscmg_vel"), tr.get("cmg", "cmg")
     R = tr.bundle(needs(ACCELERATION_CLAIMS))
     m = _metrics(acc, vel, cm, R, p)
-    traj = {**acc, **prefixed(vel, "vel_"), **prefixed(cm, "cmg_")}
-    return StudyResult(metrics=m, reference=REFERENCE, checks=_checks(m, R, p), trajectory=traj, rows=_rows(m))
+    runs = as_runs({"acc": acc, "vel": vel, "cmg": cm})
+    return StudyResult(m, REFERENCE, _checks(m, R, p), runs, _rows(m), main="acc")
 
 
 FIGURES: tuple[FigureSpec, ...] = (

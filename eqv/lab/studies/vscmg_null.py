@@ -26,8 +26,8 @@ from eqv.lab.studies.chapter4 import (
     US,
     WHEEL,
     TextRuns,
+    as_runs,
     common_params,
-    prefixed,
     pyramid_row,
     saturation_check,
 )
@@ -146,16 +146,13 @@ def null_result(case: int) -> Callable[[TextRuns, dict[str, Any]], StudyResult]:
         m: dict[str, Any] = {"pyramid": reading(p["pyramid"]).name}
         for label, res in results.items():
             m[label] = _run_metrics(res, p, Omega_f, gamma_f, I_inv_norm)
-        traj = dict(results["vscmg"])
-        for label, res in results.items():
-            if label != "vscmg":
-                traj.update(prefixed(res, f"{label}_"))
         return StudyResult(
             metrics=m,
             reference={"claim": spec["claim"], "figure": spec["figure"]},
             checks=_checks(m, R, p, case),
-            trajectory=traj,
+            runs=as_runs(results),
             rows=_rows(m, p, spec, Omega_f),
+            main="vscmg",
         )
 
     return result

@@ -26,6 +26,7 @@ from eqv.lab.studies.chapter4 import NUMERICS, TABLE_4_1, pyramid_model_params
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, limit, param, register, require
 from eqv.metrics import rate_identity_errors
 from eqv.reference import tracking_error_dynamics
+from eqv.sim import Trajectory
 from eqv.trajectories import SlewingReference
 from eqv.vscmg.closed_loop import TrackingLaw, make_plant, run_mujoco, start_state
 from eqv.vscmg.model import inertia_rate, total_inertia
@@ -272,8 +273,8 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     m = _metrics(plant, params, r)
     m["convergence"] = _convergence(plant, params, r, ctx)
     V, Vdot = m.pop("V"), m.pop("Vdot")
-    traj = {k: r[k] for k in ("t", "sigma_BR", "delta_omega", "omega_r", "gamma", "gamma_dot", "Omega", "L_r")}
-    traj.update({"V": V, "Vdot": Vdot})
+    keep = ("t", "sigma_BR", "delta_omega", "omega_r", "gamma", "gamma_dot", "Omega", "L_r")
+    run = Trajectory.of("vscmg", **{k: r[k] for k in keep}, V=V, Vdot=Vdot)
     rows = [
         Row("constraint (4.53) residual (N m)", m["constraint_4_53_max_residual"], 0.0),
         Row("|sigma(t_f)| / |sigma(0)|", m["sigma_final_over_initial"], "-> 0"),
@@ -283,7 +284,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("max |Omega| (rad/s)", m["max_abs_Omega"], None, "wheels absorb what the gimbals do not"),
     ]
     ref = {"V_dot": "-delta omega^T [P] delta omega (4.49)", "stability": "global asymptotic (4.57)"}
-    return StudyResult(m, ref, _checks(params, m), traj, rows)
+    return StudyResult(m, ref, _checks(params, m), {"vscmg": run}, rows, main="vscmg")
 
 
 def _requires(params: dict[str, Any]) -> None:

@@ -21,9 +21,9 @@ from eqv.lab.studies.chapter4 import (
     VEL_PARAMS,
     WHEEL,
     TextRuns,
+    as_runs,
     common_params,
     initial_gimbals_wheels,
-    prefixed,
     pyramid_row,
     rel_diff,
     saturation_check,
@@ -220,8 +220,8 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
             label="ideal",
         )
     m = _metrics(tr, p, {k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs}, R.delta_scale)
-    traj = {**mj, **prefixed(runs.get("ideal", {}), "ideal_"), **prefixed(cm, "cmg_")}
-    return StudyResult(metrics=m, reference=REFERENCE, checks=_checks(m, R, p), trajectory=traj, rows=_rows(m))
+    out = as_runs({k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs})
+    return StudyResult(m, REFERENCE, _checks(m, R, p), out, _rows(m), main="vscmg")
 
 
 def run(params: dict[str, Any], ctx: Context) -> StudyResult:
