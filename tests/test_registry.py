@@ -13,7 +13,7 @@ import pytest
 
 from eqv.lab.runner import _jsonable, parse_overrides
 from eqv.lab.studies import Check, Context, Row, StudyResult, load_all
-from viz.figures import FigureSpec, panel_signals
+from viz.figures import FigureSpec, panel_series
 
 STUDIES = load_all()
 
@@ -63,12 +63,11 @@ def test_short_run_produces_what_the_study_declares(name):
     assert isinstance(result, StudyResult)
     traj = result.trajectory
     assert "t" in traj and np.ndim(traj["t"]) == 1 and len(traj["t"]) >= 2
+    assert all(len(tr.t) >= 2 for tr in result.runs.values())
     for fig in study.figures:
         for panel in fig.panels:
-            found = panel_signals(panel, [k for k in traj if k != "t"])
-            assert found, (
-                f"{name}: Fig {fig.number} panel {panel.title!r} finds none of {panel.signals} in the trajectory"
-            )
+            found = panel_series(panel, result.runs)
+            assert found, f"{name}: Fig {fig.number} panel {panel.title!r} finds none of {panel.signals} in the runs"
     doc = json.loads(json.dumps(_jsonable(result.metrics)))  # JSON-able; NaN/inf become None ("not measured")
     for key, value in _flat(doc):
         assert value is None or isinstance(value, (bool, int, str)) or math.isfinite(value), (name, key)

@@ -21,7 +21,7 @@ import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from eqv.lab.studies import get
-from eqv.sim import simulate
+from eqv.sim import Trajectory, simulate
 from eqv.system import System
 from viz import figures, rerun_sink
 from viz.blueprints import panel_entities, study_blueprint
@@ -381,11 +381,16 @@ def _tumble_like(n: int = 400) -> dict[str, np.ndarray]:
     }
 
 
+def _tumble_runs(run: str = "mujoco") -> dict[str, Trajectory]:
+    """The tumble-like signals as the one run ``run`` of a study."""
+    return {run: Trajectory.of(run, **_tumble_like())}
+
+
 @pytest.mark.skipif(not figures.available(), reason="matplotlib not installed")
 def test_figures_pixel_size(tmp_path):
     from PIL import Image
 
-    traj = _tumble_like()
+    traj = _tumble_runs()
     paths, _ = figures.make_figures(_figs("mrp-tumble"), traj, tmp_path)
     assert paths == [tmp_path / "fig2_5.png"]
     paths += figures.make_figures(_figs("mrp-saturated"), traj, tmp_path)[0]
@@ -398,31 +403,43 @@ def test_figures_pixel_size(tmp_path):
 
 @pytest.mark.skipif(not figures.available(), reason="matplotlib not installed")
 def test_figures_missing_signals_skip_with_note(tmp_path):
-    traj = _tumble_like()
+    traj = _tumble_runs("vscmg")
     made, notes = figures.make_figures(_figs("vscmg-velocity"), traj, tmp_path, study="vscmg-velocity")
     assert made == [tmp_path / "fig4_4.png"]
     assert any("4.5 skipped" in n for n in notes) and any("4.4 panels without data" in n for n in notes)
     assert figures.make_figures((), traj, tmp_path) == ([], [])
-    assert figures.make_figures(_figs("mrp-tumble"), {"t": np.arange(3.0)}, tmp_path)[0] == []
+    assert (
+        figures.make_figures(_figs("mrp-tumble"), {"mujoco": Trajectory.of("mujoco", np.arange(3.0))}, tmp_path)[0]
+        == []
+    )
     with pytest.raises(TypeError, match="mapping"):
         figures.make_figures(_figs("mrp-tumble"), [1, 2], tmp_path)  # type: ignore[arg-type]
 
 
-def test_series_prefixed_runs():
+def test_series_of_runs():
     t = np.arange(4.0)
-    traj = {"t": t, "eqv_T": t**2, "xdot_T": t, "xdot_t": t * 2, "bad_T": np.zeros(3), "T_x": t}
-    runs = {r: (tt, v) for r, tt, v in figures._series(traj, "*_T")}
-    assert set(runs) == {"eqv", "xdot"}  # bad_T has no time of its length; T_x does not match
-    assert [r for r, _, _ in figures._series(traj, "energy_*")] == []
-    assert [r for r, _, _ in figures._series({"t": t, "energy_error_lu": t}, "energy_error_*")] == ["lu"]
-    assert figures._series(traj, "T") == []
-    assert np.array_equal(runs["xdot"][0], t * 2) and np.array_equal(runs["eqv"][0], t)
-    assert figures.panel_signals(_figs("eqv-three-link-large")[0].panels[1], traj) == ["eqv_T", "xdot_T"]
+    bad = Trajectory.of("bad", t, T_x=t)
+    bad.signals["T"] = np.zeros(3)  # not one row per time of its run
+    runs = {
+        "eqv": Trajectory.of("eqv", t, T=t**2),
+        "xdot": Trajectory.of("xdot", t * 2, T=t),
+        "bad": bad,
+        "ind": Trajectory.of("ind", t, T=-t, energy_error_lu=t),
+    }
+    found = {r: (tt, v) for r, _, tt, v in figures.series(runs, ("*", "T"))}
+    assert list(found) == ["eqv", "xdot", "scipy"]  # bad's T has no time of its length; T_x does not match
+    assert np.array_equal(found["xdot"][0], t * 2) and np.array_equal(found["eqv"][0], t)  # each run's own time
+    assert [r for r, _, _, _ in figures.series(runs, ("eqv", "energy_*"))] == []  # eqv records none
+    assert [(r, k) for r, k, _, _ in figures.series(runs, ("ind", "energy_error_*"))] == [("lu", "energy_error_lu")]
+    assert [r for r, _, _, _ in figures.series(runs, ("eqv", "T"))] == ["eqv"]
+    assert figures.panel_series(_figs("eqv-three-link-large")[0].panels[1], runs) == [("eqv", "T"), ("xdot", "T")]
+    with pytest.raises(ValueError, match="not a \\(run, signal\\) pair"):
+        figures.Panel("T", ("eqv_T",), "T")  # type: ignore[arg-type]
 
 
 def test_figures_unavailable_returns_empty(tmp_path, monkeypatch):
     monkeypatch.setattr(figures, "available", lambda: False)
-    assert figures.make_figures(_figs("mrp-tumble"), _tumble_like(), tmp_path) == ([], [])
+    assert figures.make_figures(_figs("mrp-tumble"), _tumble_runs(), tmp_path) == ([], [])
     assert list(tmp_path.iterdir()) == []
 
 
@@ -500,18 +517,13 @@ def test_figures_3d_and_snapshot_panels(tmp_path):
     t = np.linspace(0, 10, 50)
     path3 = np.c_[np.cos(t), np.sin(t), t / 10]
     traj = {
-        "t": t,
-        "mixed_sigma": path3,
-        "sigma_sigma": -path3,
-        "mixed_costate": path3 * 2,
-        "mixed_Phi": t,
-        "mixed_omega": path3,
-        "mixed_u": path3,
+        "mixed": Trajectory.of("mixed", t, sigma=path3, costate=path3 * 2, Phi=t, omega=path3, u=path3),
+        "sigma": Trajectory.of("sigma", t, sigma=-path3),
     }
     out, _ = figures.make_figures(_figs("mrp-optimal"), traj, tmp_path)
     assert [p.name for p in out] == ["fig2_9.png", "fig2_10.png"]
     chain = np.stack([np.zeros((50, 2)), np.c_[np.cos(t), np.sin(t)], np.c_[np.cos(t) + 1, np.sin(t)]], axis=1)
-    out, _ = figures.make_figures(_figs("two-link"), {"t": t, "chain_xy": chain}, tmp_path)
+    out, _ = figures.make_figures(_figs("two-link"), {"mujoco": Trajectory.of("mujoco", t, chain_xy=chain)}, tmp_path)
     assert [p.name for p in out] == ["fig3_3.png"]
     for p in tmp_path.iterdir():
         with Image.open(p) as im:

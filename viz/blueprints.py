@@ -7,12 +7,13 @@ none of the logged signals, gets one view per logged signal.
 
 from __future__ import annotations
 
+from fnmatch import fnmatchcase
 from typing import Mapping, Sequence
 
 import numpy as np
 import rerun.blueprint as rrb
 
-from viz.figures import FigureSpec, Panel, panel_signals
+from viz.figures import FigureSpec, Panel, name_match, panel_pairs
 from viz.rerun_sink import TIMELINE
 from viz.scene import entity_part
 
@@ -36,14 +37,26 @@ def _plot(name: str, contents: list[str], t_end: float | None) -> rrb.TimeSeries
     return rrb.TimeSeriesView(origin="/plots", contents=contents, name=name, axis_x=_axis(t_end))
 
 
+def _shows(pair: tuple[str, str], label: str, name: str) -> bool:
+    """Whether a panel's (run, signal) ``pair`` shows signal ``name`` logged under ``label``: a live
+    run's signal by the signal part of the pair (a live label need not be the run's name: ``vscmg_acc``
+    streams the ``acc`` run) or by its flat name ``<run>_<signal>`` (a sweep run's); the study's own entries (flat names, :mod:`eqv.lab.flat`) by exact name
+    only, ``<run>_<signal>`` or the main run's ``<signal>``."""
+    run, sig = pair
+    if label != STUDY_LABEL:  # a live run's own names, or a sweep run's flat ones (viz.sweep_view)
+        return name_match(sig, name) is not None or fnmatchcase(name, f"{run}_{sig}")
+    return "*" not in run + sig and name in (sig, f"{run}_{sig}")
+
+
 def panel_entities(panel: Panel, signals: Mapping[str, Sequence[str]]) -> list[str]:
     """The ``/plots/<label>/<signal>`` entities a panel shows, given label -> logged signal names."""
     out = []
     for label, names in signals.items():
-        for name in panel_signals(panel, names):
-            if label == STUDY_LABEL and name not in panel.signals + panel.right:
-                continue  # "*" patterns are for runs; the study's own entries match by exact name only
-            out.append(f"/plots/{entity_part(label)}/{entity_part(name)}")
+        for pair in panel_pairs(panel):
+            for name in names:
+                entity = f"/plots/{entity_part(label)}/{entity_part(name)}"
+                if _shows(pair, label, name) and entity not in out:
+                    out.append(entity)
     return out
 
 

@@ -1,11 +1,13 @@
-"""The dissertation's figures, redrawn from a study's trajectory (optional: needs matplotlib).
+"""The dissertation's figures, redrawn from a study's runs (optional: needs matplotlib).
 
 Each study declares its figures (:class:`FigureSpec`, on the study's registry entry); each figure
-lists its panels in the dissertation's order with the quantity, axis label and scale. A panel finds its signals in the
-trajectory dict by exact name or by a ``*`` pattern for a study that compares runs (``"*_T"`` finds
-``eqv_T`` and ``xdot_T``, drawn as separate line styles; a run's time is ``<run>_t`` when present,
-else ``t``). A panel with none of its signals shows a note; a figure with no signal at all is
-skipped (reported by :func:`make_figures` through ``notes``).
+lists its panels in the dissertation's order with the quantity, axis label and scale. A panel names
+its signals as (run, signal) pairs in the study's runs (``dict[str, Trajectory]``, or anything whose
+values have ``t`` and ``signals``): ``("eqv", "T")``; ``"*"`` as the run finds every run that records
+the signal (``("*", "T")`` draws ``eqv``'s and ``xdot``'s T, one line style per run, the legend
+naming the run), a ``*`` in the signal the rest of a name (``("mujoco", "energy_error_*")``). Each
+run is drawn against its own time. A panel with none of its signals shows a note; a figure with no
+signal at all is skipped (reported by :func:`make_figures` through ``notes``).
 """
 
 from __future__ import annotations
@@ -13,9 +15,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Protocol
 
 import numpy as np
+
+#: A panel's signal: (run, signal), either with ``*`` patterns (:func:`series`).
+Signal = tuple[str, str]
+
+
+class Run(Protocol):
+    """What a figure reads of a run (an :class:`eqv.sim.Trajectory`): its times and named signals."""
+
+    @property
+    def t(self) -> np.ndarray: ...
+
+    @property
+    def signals(self) -> Mapping[str, np.ndarray]: ...
+
 
 WIDTH_IN, HEIGHT_IN, DPI = 10.0, 7.5, 100  # every figure: 1000 x 750 pixels
 #: Subplot margins (fractions of the figure: room for titles, labels, the suptitle) and the vertical gap
@@ -31,7 +47,8 @@ RUN_NAMES = {"": "", "ind": "scipy", "lin": "linear"}  # legend names of run pre
 class Panel:
     """One panel of a figure.
 
-    ``signals`` are names or ``*`` patterns (``"*_T"``); every one found is drawn, one line style per run. ``transform``:
+    ``signals`` are (run, signal) pairs (module docstring); every series found is drawn, one line style
+    per series. ``transform``:
     ``""`` as is, ``"deg"`` radians to degrees, ``"ln"`` natural log, ``"log10"``, ``"norm"`` the
     row norm, ``"log10norm"`` log10 of the row norm. ``kind``: ``"time"`` (vs t), ``"3d"`` (a 3-vector
     path), ``"snapshots"`` (rows of points (N, P, 2|3) drawn at a few instants, x-y plane).
@@ -41,18 +58,25 @@ class Panel:
     """
 
     title: str
-    signals: tuple[str, ...]
+    signals: tuple[Signal, ...]
     ylabel: str = ""
     transform: str = ""
     kind: str = "time"
     xmax: float | None = None
     xmin: float | None = None
     offdiag: bool = False
-    right: tuple[str, ...] = ()
+    right: tuple[Signal, ...] = ()
     right_transform: str = ""
     right_label: str = ""
-    shade: str | None = None
+    shade: Signal | None = None
     symbol: str = ""  # legend name of the components when it differs from the signal's (Omega for omega)
+
+    def __post_init__(self) -> None:
+        for pair in panel_pairs(self):
+            if not (isinstance(pair, tuple) and len(pair) == 2 and all(isinstance(x, str) and x for x in pair)):
+                raise ValueError(
+                    f"panel {self.title!r}: {pair!r} is not a (run, signal) pair of names, e.g. ('eqv', 'T') or ('*', 'T')"
+                )
 
 
 @dataclass(frozen=True)
@@ -66,9 +90,9 @@ class FigureSpec:
         return f"fig{self.number.replace('.', '_')}.png"
 
 
-def run_signals(name: str, *runs: str) -> tuple[str, ...]:
-    """``name`` (a run's own signal in Rerun) and ``<run>_<name>`` for each compared run (trajectory)."""
-    return (name,) + tuple(f"{r}_{name}" for r in runs)
+def of_runs(signal: str, *runs: str) -> tuple[Signal, ...]:
+    """``signal`` of each of ``runs``, as a panel's (run, signal) pairs: ``of_runs("T", "eqv", "xdot")``."""
+    return tuple((r, signal) for r in runs)
 
 
 def available() -> bool:
@@ -80,7 +104,7 @@ def available() -> bool:
     return True
 
 
-def _match(pattern: str, key: str) -> str | None:
+def name_match(pattern: str, key: str) -> str | None:
     """The run a key belongs to under ``pattern`` ("" for an exact name, the "*" part otherwise), or None."""
     if "*" not in pattern:
         return "" if key == pattern else None
@@ -90,34 +114,42 @@ def _match(pattern: str, key: str) -> str | None:
     return None
 
 
-def panel_signals(panel: Panel, names: Iterable[str]) -> list[str]:
-    """Names among ``names`` that a panel draws (by its exact names and ``*`` patterns), in panel order."""
-    names = list(names)
-    out: list[str] = []
-    for s in panel.signals + panel.right + ((panel.shade,) if panel.shade else ()):
-        out += [n for n in names if _match(s, n) is not None and n not in out]
+def series(runs: Mapping[str, Run], sig: Signal) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """(legend name, signal name, t, values) of every series ``sig`` finds in ``runs``, in run order.
+
+    The legend name is the run's (:data:`RUN_NAMES`), or the part of the signal's name a ``*`` in the
+    signal stands for. A signal that is not numeric or has not one row per time of its run is left out.
+    """
+    run_pattern, signal_pattern = sig
+    out = []
+    for run, tr in runs.items():
+        if name_match(run_pattern, run) is None:
+            continue
+        t = np.asarray(tr.t, dtype=float)
+        for key, val in tr.signals.items():
+            part = name_match(signal_pattern, key)
+            if part is None:
+                continue
+            val = np.asarray(val)
+            if val.dtype.kind not in "fiub" or val.ndim == 0 or val.shape[0] != t.shape[0]:
+                continue
+            out.append((part if "*" in signal_pattern else RUN_NAMES.get(run, run), key, t, val.astype(float)))
     return out
 
 
-def _series(traj: Mapping[str, np.ndarray], pattern: str) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(run, t, values) for every trajectory entry matching ``pattern`` that has a usable time.
+def panel_pairs(panel: Panel) -> tuple[Signal, ...]:
+    """Every (run, signal) pair a panel names: its signals, right-axis signals and shade."""
+    return panel.signals + panel.right + ((panel.shade,) if panel.shade else ())
 
-    A run's time is ``<run>_t`` when the trajectory has it with the right length, else ``t``.
-    """
-    out = []
-    for key, val in traj.items():
-        run = _match(pattern, key)
-        if run is None or key == "t" or key.endswith("_t"):
-            continue
-        val = np.asarray(val)
-        if val.dtype.kind not in "fiub" or val.ndim == 0:
-            continue
-        t = traj.get(f"{run}_t") if run else None
-        if t is None or np.shape(t)[:1] != val.shape[:1]:
-            t = traj.get("t")
-        if t is None or np.shape(t)[:1] != val.shape[:1]:
-            continue
-        out.append((run, np.asarray(t, dtype=float), val.astype(float)))
+
+def panel_series(panel: Panel, runs: Mapping[str, Run]) -> list[tuple[str, str]]:
+    """The (run, signal) pairs of ``runs`` a panel draws, in panel order."""
+    out: list[tuple[str, str]] = []
+    for run_pattern, signal_pattern in panel_pairs(panel):
+        for run, tr in runs.items():
+            if name_match(run_pattern, run) is None:
+                continue
+            out += [(run, key) for _, key, _, _ in series({run: tr}, (run, signal_pattern)) if (run, key) not in out]
     return out
 
 
@@ -153,28 +185,35 @@ def _columns(name: str, values: np.ndarray, offdiag: bool) -> list[tuple[str, np
 _STYLE_NAMES = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot"}
 
 
-def _display(pattern: str, key_run: str) -> str:
-    """Legend name of one series: the run for a pattern, else the signal's own name."""
-    if "*" in pattern:
-        return RUN_NAMES.get(key_run, key_run)
-    return pattern
+def _legend_names(panel: Panel, runs: Mapping[str, Run]) -> tuple[bool, Any]:
+    """How a panel's series are named in the legend: by run when it draws more than one run's (or by the
+    part of a name a ``*`` in the signal stands for), else by the signal's name; (named by run, namer)."""
+    found = [(sig, s) for sig in panel.signals + panel.right for s in series(runs, sig)]
+    several = len({name for sig, (name, *_) in found if "*" not in sig[1]}) > 1
+    by_run = several or any("*" in sig[1] for sig, _ in found)
+
+    def name(sig: Signal, legend: str, key: str) -> str:
+        return legend if "*" in sig[1] or several else key
+
+    return by_run, name
 
 
-def _draw_time(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> bool:
-    """Lines vs time: colour = component, line style = series (run); the first series' components
-    and one entry per further series go in the legend."""
+def _draw_time(ax: Any, panel: Panel, runs: Mapping[str, Run]) -> bool:
+    """Lines vs time: colour = component, line style = series; the first series' components (with the
+    series' name when the legend names runs) and one entry per further series go in the legend."""
     n_series = 0
+    by_run, legend = _legend_names(panel, runs)
     for names, transform, axis in ((panel.signals, panel.transform, ax), (panel.right, panel.right_transform, None)):
         if not names:
             continue
         if axis is None:
-            if not any(_series(traj, n) for n in names):
+            if not any(series(runs, n) for n in names):
                 continue
             axis = ax.twinx()
             axis.set_ylabel(panel.right_label)
         for name in names:
-            base = panel.symbol or name.replace("*_", "").replace("_*", "")
-            for run, t, v in _series(traj, name):
+            base = panel.symbol or name[1].replace("*_", "").replace("_*", "")
+            for run, key, t, v in series(runs, name):
                 style = _STYLES[n_series % len(_STYLES)]
                 y = _apply(v, transform)
                 cols = _columns(base, y, panel.offdiag)
@@ -183,15 +222,16 @@ def _draw_time(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> bool:
                     keep &= t <= panel.xmax
                 if panel.xmin is not None:
                     keep &= t >= panel.xmin
+                shown = legend(name, run, key)
                 for ci, (lab, c) in enumerate(cols):
                     if n_series == 0:
-                        label = (f"{_display(name, run)}: {lab}" if "*" in name else lab) if len(cols) <= 8 else None
+                        label = (f"{shown}: {lab}" if by_run else lab) if len(cols) <= 8 else None
                     else:
-                        label = f"{_display(name, run)} ({_STYLE_NAMES[style]})" if ci == 0 else None
+                        label = f"{shown} ({_STYLE_NAMES[style]})" if ci == 0 else None
                     axis.plot(t[keep], c[keep], style, lw=1.0, color=f"C{ci % 10}", label=label)
                 n_series += 1
     if panel.shade:
-        for run, t, v in _series(traj, panel.shade)[:1]:
+        for _, _, t, v in series(runs, panel.shade)[:1]:
             pos = v.reshape(len(v), -1)[:, 0] > 0
             if panel.xmax is not None:
                 pos &= t <= panel.xmax
@@ -213,23 +253,23 @@ def _draw_time(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> bool:
     return n_series > 0
 
 
-def _draw_3d(fig: Any, slot: Any, panel: Panel, traj: Mapping[str, np.ndarray]) -> Any:
+def _draw_3d(fig: Any, slot: Any, panel: Panel, runs: Mapping[str, Run]) -> Any:
     ax = fig.add_subplot(slot, projection="3d")
     drawn = False
     for name in panel.signals:
-        for i, (run, t, v) in enumerate(_series(traj, name)):
+        for i, (run, _, t, v) in enumerate(series(runs, name)):
             if v.ndim == 2 and v.shape[1] == 3:
-                ax.plot(v[:, 0], v[:, 1], v[:, 2], _STYLES[i % len(_STYLES)], lw=1.0, label=run or name)
+                ax.plot(v[:, 0], v[:, 1], v[:, 2], _STYLES[i % len(_STYLES)], lw=1.0, label=run)
                 drawn = True
     if drawn:
         ax.legend(fontsize=7)
     return ax, drawn
 
 
-def _draw_snapshots(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray], count: int = 12) -> bool:
+def _draw_snapshots(ax: Any, panel: Panel, runs: Mapping[str, Run], count: int = 12) -> bool:
     drawn = False
     for name in panel.signals:
-        for run, t, v in _series(traj, name)[:1]:
+        for _, _, t, v in series(runs, name)[:1]:
             if v.ndim != 3 or v.shape[2] not in (2, 3):
                 continue
             idx = np.unique(np.linspace(0, len(t) - 1, count).round().astype(int))
@@ -243,7 +283,7 @@ def _draw_snapshots(ax: Any, panel: Panel, traj: Mapping[str, np.ndarray], count
     return drawn
 
 
-def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Path) -> tuple[bool, list[str]]:
+def draw_figure(spec: FigureSpec, runs: Mapping[str, Run], path: Path) -> tuple[bool, list[str]]:
     """Draw one figure to ``path``; returns (written, names of panels without data)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -257,21 +297,17 @@ def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Pa
     for i, panel in enumerate(spec.panels):
         slot = grid[i // cols, i % cols]
         if panel.kind == "3d":
-            ax, ok = _draw_3d(fig, slot, panel, trajectory)
+            ax, ok = _draw_3d(fig, slot, panel, runs)
         else:
             ax = fig.add_subplot(slot)
-            ok = (
-                _draw_snapshots(ax, panel, trajectory)
-                if panel.kind == "snapshots"
-                else _draw_time(ax, panel, trajectory)
-            )
+            ok = _draw_snapshots(ax, panel, runs) if panel.kind == "snapshots" else _draw_time(ax, panel, runs)
         ax.set_title(f"({('i', 'ii', 'iii', 'iv', 'v', 'vi')[i]}) {panel.title}", fontsize=9)
         if not ok:
             missing.append(panel.title)
             ax.text(
                 0.5,
                 0.5,
-                "not recorded: " + ", ".join(panel.signals),
+                "not recorded: " + ", ".join(f"{r}/{n}" for r, n in panel.signals),
                 transform=ax.transAxes,
                 ha="center",
                 va="center",
@@ -290,16 +326,16 @@ def draw_figure(spec: FigureSpec, trajectory: Mapping[str, np.ndarray], path: Pa
 
 
 def make_figures(
-    specs: Iterable[FigureSpec], trajectory: Mapping[str, np.ndarray], out_dir: Path, *, study: str = ""
+    specs: Iterable[FigureSpec], runs: Mapping[str, Run], out_dir: Path, *, study: str = ""
 ) -> tuple[list[Path], list[str]]:
     """Write ``specs`` as PNGs (``fig2_5.png``, ...) into ``out_dir``; returns (paths written, problems).
 
     Without matplotlib returns ``([], [])`` (see :func:`available`). A figure none of whose signals
-    is in ``trajectory`` is skipped, a figure that cannot be saved (disk full, read-only) is reported:
+    is in ``runs`` is skipped, a figure that cannot be saved (disk full, read-only) is reported:
     both as one line each in the problems list, never raised.
     """
-    if not isinstance(trajectory, Mapping):
-        raise TypeError(f"trajectory must be a mapping of signal name -> array, got {type(trajectory).__name__}")
+    if not isinstance(runs, Mapping) or not all(hasattr(r, "t") and hasattr(r, "signals") for r in runs.values()):
+        raise TypeError(f"runs must be a mapping of run name -> Trajectory, got {type(runs).__name__}")
     if not available():
         return [], []
     out: list[Path] = []
@@ -307,7 +343,7 @@ def make_figures(
     for spec in specs:
         path = Path(out_dir) / spec.filename
         try:
-            written, missing = draw_figure(spec, trajectory, path)
+            written, missing = draw_figure(spec, runs, path)
         except OSError as exc:
             problems.append(f"{study}: Fig {spec.number} not saved: {exc.strerror or exc}")
             continue
@@ -322,4 +358,18 @@ def make_figures(
     return out, problems
 
 
-__all__ = ["FigureSpec", "Panel", "PIXELS", "available", "draw_figure", "make_figures", "panel_signals", "run_signals"]
+__all__ = [
+    "FigureSpec",
+    "Panel",
+    "PIXELS",
+    "Run",
+    "Signal",
+    "available",
+    "draw_figure",
+    "make_figures",
+    "name_match",
+    "of_runs",
+    "panel_pairs",
+    "panel_series",
+    "series",
+]

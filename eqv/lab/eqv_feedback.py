@@ -33,7 +33,7 @@ from eqv.laws import ChainLaw, RigidBodyLaw
 from eqv.metrics import exponential_error, log_rate
 from eqv.sim import Trajectory, simulate, simulate_batch
 from eqv.system import System
-from viz.figures import Panel, run_signals
+from viz.figures import Panel, of_runs
 
 LN10 = math.log(10.0)
 
@@ -96,9 +96,9 @@ class RigidBodyParams:
 
 #: Fig 3.11's panels (the MuJoCo runs of eqv-rigid-body, Euler's equations in eqv-rigid-body-euler).
 RIGID_BODY_PANELS: tuple[Panel, ...] = (
-    Panel("control magnitude |u|", run_signals("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
-    Panel("kinetic energy T", run_signals("T", "eqv", "rate"), "log10 T (J)", "log10"),
-    Panel("body rate magnitude |omega|", run_signals("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"),
+    Panel("control magnitude |u|", of_runs("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
+    Panel("kinetic energy T", of_runs("T", "eqv", "rate"), "log10 T (J)", "log10"),
+    Panel("body rate magnitude |omega|", of_runs("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"),
 )
 
 

@@ -278,7 +278,7 @@ class _Run:
         if not figs.available():
             self.echo("note: figures need matplotlib: pip install 'eqv-testbed[plots]'")
             return []
-        made, errs = figs.make_figures(self.study.figures, result.trajectory, self.out, study=self.name)
+        made, errs = figs.make_figures(self.study.figures, result.runs, self.out, study=self.name)
         self.write_errors += errs
         return [p.name for p in made]
 

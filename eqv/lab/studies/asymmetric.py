@@ -328,13 +328,13 @@ FIGURES: tuple[FigureSpec, ...] = (
         (
             Panel(
                 "|eta| of each run (singular only about b1: +540 deg, -180 deg)",
-                ("*_eta_norm",),
+                (("*", "eta_norm"),),
                 "log10 |eta|",
                 "log10",
             ),
-            Panel("eta of the spin off b1 (no switch)", ("spin_eta",), "eta"),
-            Panel("short-set MRPs of the same spin (switching at |sigma| = 1)", ("spin_sigma",), "sigma"),
-            Panel("body angular velocity omega", ("*_omega",), "omega (rad/s)"),
+            Panel("eta of the spin off b1 (no switch)", (("spin", "eta"),), "eta"),
+            Panel("short-set MRPs of the same spin (switching at |sigma| = 1)", (("spin", "sigma"),), "sigma"),
+            Panel("body angular velocity omega", (("*", "omega"),), "omega (rad/s)"),
         ),
     ),
 )
@@ -344,8 +344,8 @@ FIGURES += (
         "2.7",
         "Attitude penalty functions vs. the principal rotation angle, along the +b1 spin (Phi = omega_b1 t)",
         (
-            Panel("g = (3 - tr C) / 4 (2.91) = sin^2(Phi/2) (2.93)", ("b1_plus_g",), "g"),
-            Panel("G = sigma^T sigma (2.94) = tan^2(Phi/4) (2.95), short-set MRPs", ("b1_plus_G",), "G"),
+            Panel("g = (3 - tr C) / 4 (2.91) = sin^2(Phi/2) (2.93)", (("b1_plus", "g"),), "g"),
+            Panel("G = sigma^T sigma (2.94) = tan^2(Phi/4) (2.95), short-set MRPs", (("b1_plus", "G"),), "G"),
         ),
     ),
 )

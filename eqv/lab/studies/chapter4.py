@@ -45,7 +45,7 @@ from eqv.vscmg import (
     velocity_law,
 )
 from eqv.vscmg.pyramid import reading
-from viz.figures import Panel
+from viz.figures import Panel, of_runs
 
 # ----------------------------------------------------------------------------- parameters
 TABLE_4_1: dict[str, Any] = {
@@ -387,10 +387,9 @@ VEL_PARAMS: dict[str, Any] = {**TABLE_4_1, **CMG_BASELINE, **NUMERICS, "t_final"
 
 
 # ----------------------------------------------------------------------------- figures
-# Panels shared by the chapter's figures: they name the recorded signals (a run's signals are
-# ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
-CMP = ("cmg_", "rw_")
-GAMMA = Panel("gimbal angles gamma", ("gamma",) + tuple(c + "gamma" for c in CMP), "gamma (deg)", "deg")
-GDOT = Panel("gimbal rates gammadot", ("gamma_dot",) + tuple(c + "gamma_dot" for c in CMP), "gammadot (rad/s)")
-WHEEL = Panel("RW spin speeds Omega", ("Omega",) + tuple(c + "Omega" for c in CMP), "Omega (rad/s)")
-US = Panel("RW motor torques u_s", ("u_s",) + tuple(c + "u_s" for c in CMP), "u_s (N m)")
+# Panels shared by the chapter's figures: the VSCMG run's signal and the compared runs' (see viz.figures.Panel).
+CMP = ("vscmg", "cmg", "rw")
+GAMMA = Panel("gimbal angles gamma", of_runs("gamma", *CMP), "gamma (deg)", "deg")
+GDOT = Panel("gimbal rates gammadot", of_runs("gamma_dot", *CMP), "gammadot (rad/s)")
+WHEEL = Panel("RW spin speeds Omega", of_runs("Omega", *CMP), "Omega (rad/s)")
+US = Panel("RW motor torques u_s", of_runs("u_s", *CMP), "u_s (N m)")

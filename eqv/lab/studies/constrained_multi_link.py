@@ -358,17 +358,23 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 FIGURES_FORKED_CHAIN: tuple[FigureSpec, ...] = (
     FigureSpec(
-        "3.6", "Constrained Multi-Link Motion", (Panel("link configurations", ("chain_xy",), kind="snapshots"),)
+        "3.6",
+        "Constrained Multi-Link Motion",
+        (Panel("link configurations", (("mujoco", "chain_xy"),), kind="snapshots"),),
     ),
     FigureSpec(
         "3.7",
         "Constrained Multi-Link Simulation Results",
         (
-            Panel("eigenvalues lambda_i", ("lam",), "lambda_i", symbol="lambda"),
+            Panel("eigenvalues lambda_i", (("mujoco", "lam"),), "lambda_i", symbol="lambda"),
             Panel(
-                "eigenaxis angular velocities Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True, symbol="Omega"
+                "eigenaxis angular velocities Omega_ij",
+                (("mujoco", "omega"),),
+                "Omega_ij (rad/s)",
+                offdiag=True,
+                symbol="Omega",
             ),
-            Panel("constraint error |y(t) - y(t0)|", ("constraint_error_*",), "dy (m)"),
+            Panel("constraint error |y(t) - y(t0)|", (("mujoco", "constraint_error_*"),), "dy (m)"),
         ),
     ),
 )

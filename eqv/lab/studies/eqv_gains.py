@@ -39,7 +39,7 @@ from eqv.lab.studies.registry import (
 from eqv.laws import ChainLaw
 from eqv.metrics import identity_holds, log_rate, rate_identity_errors
 from eqv.sim import Trajectory
-from viz.figures import FigureSpec, Panel, run_signals
+from viz.figures import FigureSpec, Panel, of_runs
 
 #: Slack of the stepwise bounds: ln(T_k+1 / T_k) is RK4's to ~1e-10 over a sample interval at dt = 0.01 (the chain
 #: studies measure max |ln T - ln T0 + 2 P t| = 1.2e-7 over 3000 steps at dt = 0.005).
@@ -312,12 +312,12 @@ FIGURES: tuple[FigureSpec, ...] = (
         "matrix-gains",
         "EQV feedback (3.87) with matrix gains and the bounds (3.99)-(3.106) (no figure in the dissertation)",
         (
-            Panel("kinetic energy T of each run", ("*_T",), "log10 T (J)", "log10"),
-            Panel("per-mode run: |eta_i| (slopes p_i, or 2 p_min)", ("modes_abs_eta",), "log10 |eta_i|", "log10"),
-            Panel("-T-dot / 2T over each step", ("*_step_rate",), "1/s"),
+            Panel("kinetic energy T of each run", (("*", "T"),), "log10 T (J)", "log10"),
+            Panel("per-mode run: |eta_i| (slopes p_i, or 2 p_min)", (("modes", "abs_eta"),), "log10 |eta_i|", "log10"),
+            Panel("-T-dot / 2T over each step", (("*", "step_rate"),), "1/s"),
             Panel(
                 "control magnitude |Q|",
-                run_signals("effort", "modes", "matrix", "xdot", "xdot_large"),
+                of_runs("effort", "modes", "matrix", "xdot", "xdot_large"),
                 "log10 |Q|",
                 "log10",
             ),

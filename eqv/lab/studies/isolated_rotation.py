@@ -30,7 +30,7 @@ from eqv.metrics import first_crossing
 from eqv.sim import Trajectory
 from eqv.system import System
 from eqv.tuning import match_gain
-from viz.figures import FigureSpec, Panel, run_signals
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 @dataclass(frozen=True)
@@ -181,9 +181,9 @@ FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (
         "3.10",
         "Isolated Initial Rotation Stabilization",
         (
-            Panel("joint rates xdot", ("thetadot", "eqv_xdot", "xdot_xdot"), "xdot (deg/s)", "deg"),
-            Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
-            Panel("control components Q_i", run_signals("Q", "eqv", "xdot"), "Q_i (N m)"),
+            Panel("joint rates xdot", of_runs("xdot", "eqv", "xdot"), "xdot (deg/s)", "deg"),
+            Panel("control magnitude |Q|", of_runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+            Panel("control components Q_i", of_runs("Q", "eqv", "xdot"), "Q_i (N m)"),
         ),
     ),
 )

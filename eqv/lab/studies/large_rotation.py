@@ -48,7 +48,7 @@ from eqv.metrics import first_crossing, onset_of_linear_decay
 from eqv.sim import Trajectory
 from eqv.system import System
 from eqv.tuning import match_gain
-from viz.figures import FigureSpec, Panel, run_signals
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 @dataclass(frozen=True)
@@ -303,8 +303,8 @@ FIGURES_EQV_THREE_LINK_LARGE: tuple[FigureSpec, ...] = (
         "3.9",
         "Large Initial Rotation Stabilization",
         (
-            Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
-            Panel("kinetic energy T", run_signals("T", "eqv", "xdot"), "log10 T (J)", "log10"),
+            Panel("control magnitude |Q|", of_runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+            Panel("kinetic energy T", of_runs("T", "eqv", "xdot"), "log10 T (J)", "log10"),
         ),
     ),
 )

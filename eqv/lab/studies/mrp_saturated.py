@@ -170,10 +170,16 @@ FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (
         "2.6",
         "Saturated MRP Feedback Control Law Simulation",
         (
-            Panel("MRP attitude sigma", ("sigma",), "sigma"),
-            Panel("body angular velocity omega", ("omega",), "omega (rad/s)"),
-            Panel("control torque u (saturated)", ("u",), "u (N m)"),
-            Panel("sigma, first 120 s; grey: Vdot > 0", ("sigma",), "sigma", xmax=120.0, shade="Vdot"),
+            Panel("MRP attitude sigma", (("mujoco", "sigma"),), "sigma"),
+            Panel("body angular velocity omega", (("mujoco", "omega"),), "omega (rad/s)"),
+            Panel("control torque u (saturated)", (("mujoco", "u"),), "u (N m)"),
+            Panel(
+                "sigma, first 120 s; grey: Vdot > 0",
+                (("mujoco", "sigma"),),
+                "sigma",
+                xmax=120.0,
+                shade=("mujoco", "Vdot"),
+            ),
         ),
     ),
 )

@@ -18,7 +18,7 @@ from eqv.lab.mrp_feedback import Loop, Table21Params, batched, compare_independe
 from eqv.lab.studies.registry import Check, Row, Study, StudyResult, claim, param, register, single_run
 from eqv.metrics import measure_decay, shadow_switch_count
 from eqv.sim import Trajectory
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 @dataclass(frozen=True)
@@ -139,10 +139,10 @@ FIGURES_MRP_TUMBLE: tuple[FigureSpec, ...] = (
         "2.5",
         "MRP Feedback Control Law Simulation Without Control Constraints",
         (
-            Panel("MRP attitude sigma", ("sigma", "ind_sigma"), "sigma"),
-            Panel("body angular velocity omega", ("omega", "ind_omega"), "omega (rad/s)"),
-            Panel("control torque u", ("u",), "u (N m)"),
-            Panel("state error ln eps_i (2.84)", ("eps",), "ln eps_i", "ln"),
+            Panel("MRP attitude sigma", of_runs("sigma", "mujoco", "ind"), "sigma"),
+            Panel("body angular velocity omega", of_runs("omega", "mujoco", "ind"), "omega (rad/s)"),
+            Panel("control torque u", (("mujoco", "u"),), "u (N m)"),
+            Panel("state error ln eps_i (2.84)", (("mujoco", "eps"),), "ln eps_i", "ln"),
         ),
     ),
 )

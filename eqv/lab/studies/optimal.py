@@ -332,7 +332,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 # ----------------------------------------------------------------------------- figures
 # The dissertation's figures this module's studies redraw: panels name the recorded signals
-# (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
+# (runs and signals as (run, signal) pairs; see viz.figures.Panel).
 FIGURES_MRP_OPTIMAL: tuple[FigureSpec, ...] = (
     FigureSpec(
         "2.9",
@@ -340,22 +340,22 @@ FIGURES_MRP_OPTIMAL: tuple[FigureSpec, ...] = (
         (
             Panel(
                 "principal angle Phi and |omega|",
-                ("Phi", "*_Phi"),
+                (("*", "Phi"),),
                 "Phi (deg)",
                 "deg",
-                right=("omega", "*_omega"),
+                right=(("*", "omega"),),
                 right_transform="norm",
                 right_label="|omega| (rad/s)",
             ),
-            Panel("optimal control torque u", ("u", "*_u"), "u (N m)"),
+            Panel("optimal control torque u", (("*", "u"),), "u (N m)"),
         ),
     ),
     FigureSpec(
         "2.10",
         "Three-Dimensional Illustration of sigma and Lambda_sigma for All Three Cases",
         (
-            Panel("MRP sigma", ("sigma", "*_sigma"), kind="3d"),
-            Panel("costate Lambda_sigma", ("lambda_sigma", "*_lambda_sigma", "costate", "*_costate"), kind="3d"),
+            Panel("MRP sigma", (("*", "sigma"),), kind="3d"),
+            Panel("costate Lambda_sigma", (("*", "costate"),), kind="3d"),
         ),
     ),
 )

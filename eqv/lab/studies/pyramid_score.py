@@ -25,7 +25,7 @@ from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, re
 from eqv.sim import Trajectory
 from eqv.vscmg import gimbal_frames
 from eqv.vscmg.pyramid import PyramidReading, all_readings, physical_key, reading
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 #: The runs the statements need.
 ALL_RUNS = tuple(sorted({k for st in text.STATEMENTS for k in st.needs}))
@@ -169,8 +169,8 @@ register(
                 "4.7",
                 "VSCMG Null Motion Simulation No. 1 (default reading)",
                 (
-                    Panel("gimbal angles gamma", ("gamma",), "gamma (deg)", "deg"),
-                    Panel("determinant delta", ("delta", "cmg_delta"), "delta"),
+                    Panel("gimbal angles gamma", (("vscmg", "gamma"),), "gamma (deg)", "deg"),
+                    Panel("determinant delta", of_runs("delta", "vscmg", "cmg"), "delta"),
                 ),
             ),
         ),

@@ -196,10 +196,10 @@ FIGURES: tuple[FigureSpec, ...] = (
         "saturated-stability",
         "Saturated MRP law (2.88) at K = 0, K <= u_max and K > u_max (no figure in the dissertation)",
         (
-            Panel("Lyapunov function V (2.62) of each run", ("*_V",), "ln V", "ln"),
-            Panel("V-dot (2.86) of each run", ("*_Vdot",), "V-dot"),
-            Panel("body angular velocity omega", ("*_omega",), "omega (rad/s)"),
-            Panel("control torque u", ("*_u",), "u (N m)"),
+            Panel("Lyapunov function V (2.62) of each run", (("*", "V"),), "ln V", "ln"),
+            Panel("V-dot (2.86) of each run", (("*", "Vdot"),), "V-dot"),
+            Panel("body angular velocity omega", (("*", "omega"),), "omega (rad/s)"),
+            Panel("control torque u", (("*", "u"),), "u (N m)"),
         ),
     ),
 )

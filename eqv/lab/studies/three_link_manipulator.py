@@ -199,10 +199,10 @@ FIGURES_THREE_LINK_EIGEN: tuple[FigureSpec, ...] = (
         "3.2",
         "Three-Link Manipulator Simulation",
         (
-            Panel("eigenvalues of the system mass matrix", ("lam",), "lambda_i (kg m^2)", symbol="lambda"),
+            Panel("eigenvalues of the system mass matrix", (("mujoco", "lam"),), "lambda_i (kg m^2)", symbol="lambda"),
             Panel(
                 "eigenvector axis angular velocity Omega_ij",
-                ("omega",),
+                (("mujoco", "omega"),),
                 "Omega_ij (rad/s)",
                 offdiag=True,
                 symbol="Omega",

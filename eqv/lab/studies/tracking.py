@@ -44,7 +44,7 @@ from eqv.reference import rigid_body_mrp
 from eqv.sim import Trajectory
 from eqv.system import System
 from eqv.trajectories import SlewingReference
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 #: Generator tolerances: central differences with step h = 1e-4 s have truncation error ~h^2 |x'''| / 6
 #: (< 1e-10 for these slow references) and round-off ~1e-16 / h = 1e-12.
@@ -302,11 +302,15 @@ FIGURES: tuple[FigureSpec, ...] = (
         "tracking",
         "MRP tracking law (2.70) following a slewing reference (no figure in the dissertation)",
         (
-            Panel("tracking error sigma_B/R", ("sigma", "ind_sigma"), "sigma"),
-            Panel("rate error delta omega", ("delta_omega", "ind_delta_omega"), "delta omega (rad/s)"),
-            Panel("reference sigma_r and its rate omega_r (body)", ("sigma_r", "omega_r"), "sigma_r, omega_r"),
-            Panel("control torque u", ("u",), "u (N m)"),
-            Panel("Lyapunov function V (2.62)", ("V",), "ln V", "ln"),
+            Panel("tracking error sigma_B/R", of_runs("sigma", "mujoco", "ind"), "sigma"),
+            Panel("rate error delta omega", of_runs("delta_omega", "mujoco", "ind"), "delta omega (rad/s)"),
+            Panel(
+                "reference sigma_r and its rate omega_r (body)",
+                of_runs("sigma_r", "mujoco") + of_runs("omega_r", "mujoco"),
+                "sigma_r, omega_r",
+            ),
+            Panel("control torque u", (("mujoco", "u"),), "u (N m)"),
+            Panel("Lyapunov function V (2.62)", (("mujoco", "V"),), "ln V", "ln"),
         ),
     ),
 )

@@ -221,15 +221,21 @@ def run_two_link(params: dict[str, Any], ctx: Context) -> StudyResult:
 
 FIGURES_TWO_LINK: tuple[FigureSpec, ...] = (
     FigureSpec(
-        "3.3", "Initial Motion of Two-Link System", (Panel("link configurations", ("chain_xy",), kind="snapshots"),)
+        "3.3",
+        "Initial Motion of Two-Link System",
+        (Panel("link configurations", (("mujoco", "chain_xy"),), kind="snapshots"),),
     ),
     FigureSpec(
         "3.4",
         "Unconstrained Two-Link Simulation Results",
         (
-            Panel("configuration angles theta", ("theta",), "theta (deg)", "deg"),
-            Panel("accelerations thetaddot and EQV rates etadot", ("theta_ddot", "eta_dot"), "thetaddot, etadot"),
-            Panel("energy error dE of the three methods", ("energy_error_*",), "dE (J)"),
+            Panel("configuration angles theta", (("mujoco", "theta"),), "theta (deg)", "deg"),
+            Panel(
+                "accelerations thetaddot and EQV rates etadot",
+                (("mujoco", "theta_ddot"), ("mujoco", "eta_dot")),
+                "thetaddot, etadot",
+            ),
+            Panel("energy error dE of the three methods", (("mujoco", "energy_error_*"),), "dE (J)"),
         ),
     ),
 )

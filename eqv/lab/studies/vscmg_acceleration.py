@@ -27,7 +27,7 @@ from eqv.lab.studies.chapter4_claims import ACCELERATION_CLAIMS, needs, text_cla
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 def _metrics(
@@ -132,10 +132,12 @@ FIGURES: tuple[FigureSpec, ...] = (
         "4.6",
         "Gimbal Acceleration Based Steering Law Simulation",
         (
-            Panel("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
-            Panel("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
-            Panel("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
-            Panel("absolute work rate Wdot (4.96)", ("work_rate_abs", "cmg_work_rate_abs"), "Wdot (W)"),
+            Panel("gimbal rates gammadot (start)", of_runs("gamma_dot", "acc", "vel"), "gammadot (rad/s)", xmax=20.0),
+            Panel(
+                "gimbal rates gammadot (after 10 s)", of_runs("gamma_dot", "acc", "vel"), "gammadot (rad/s)", xmin=10.0
+            ),
+            Panel("gimbal angles gamma", of_runs("gamma", "acc", "vel"), "gamma (deg)", "deg"),
+            Panel("absolute work rate Wdot (4.96)", of_runs("work_rate_abs", "acc", "cmg"), "Wdot (W)"),
         ),
     ),
 )

@@ -36,7 +36,7 @@ from eqv.lab.studies.chapter4_claims import NULL_CLAIMS, needs, text_claims
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 def _run_metrics(
@@ -174,7 +174,7 @@ FIGURES_VSCMG_NULL_1: tuple[FigureSpec, ...] = (
     FigureSpec(
         "4.7",
         "VSCMG Null Motion Simulation No. 1",
-        (GAMMA, Panel("determinant delta", ("delta", "cmg_delta"), "delta")),
+        (GAMMA, Panel("determinant delta", of_runs("delta", "vscmg", "cmg"), "delta")),
     ),
 )
 FIGURES_VSCMG_NULL_2: tuple[FigureSpec, ...] = (

@@ -304,10 +304,10 @@ FIGURES: tuple[FigureSpec, ...] = (
         "vscmg-tracking",
         "VSCMG tracking (4.53) of a slewing reference (no figure in the dissertation)",
         (
-            Panel("MRP tracking error sigma_B/R", ("sigma_BR",), "sigma"),
-            Panel("rate error delta omega (4.41)", ("delta_omega",), "delta omega (rad/s)"),
-            Panel("Lyapunov function V (4.45)", ("V",), "ln V", "ln"),
-            Panel("wheel speeds Omega", ("Omega",), "Omega (rad/s)"),
+            Panel("MRP tracking error sigma_B/R", (("vscmg", "sigma_BR"),), "sigma"),
+            Panel("rate error delta omega (4.41)", (("vscmg", "delta_omega"),), "delta omega (rad/s)"),
+            Panel("Lyapunov function V (4.45)", (("vscmg", "V"),), "ln V", "ln"),
+            Panel("wheel speeds Omega", (("vscmg", "Omega"),), "Omega (rad/s)"),
         ),
     ),
 )

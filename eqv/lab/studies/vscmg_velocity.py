@@ -35,7 +35,7 @@ from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, re
 from eqv.metrics import energy_used, settle_time
 from eqv.vscmg import run_velocity_level
 from eqv.vscmg.pyramid import reading
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 def _run_metrics(r: dict[str, np.ndarray], p: dict[str, Any], delta_scale: float, Omega0: np.ndarray) -> dict[str, Any]:
@@ -241,16 +241,21 @@ FIGURES: tuple[FigureSpec, ...] = (
         "4.4",
         "Spacecraft Information of gammadot Based Steering Law",
         (
-            Panel("determinant delta", ("delta", "cmg_delta"), "delta"),
-            Panel("orthogonality index O", ("O", "cmg_O"), "O"),
-            Panel("MRP attitude sigma", ("sigma", "cmg_sigma"), "sigma"),
-            Panel("body angular velocity omega", ("omega", "cmg_omega"), "omega (rad/s)"),
+            Panel("determinant delta", of_runs("delta", "vscmg", "cmg"), "delta"),
+            Panel("orthogonality index O", of_runs("O", "vscmg", "cmg"), "O"),
+            Panel("MRP attitude sigma", of_runs("sigma", "vscmg", "cmg"), "sigma"),
+            Panel("body angular velocity omega", of_runs("omega", "vscmg", "cmg"), "omega (rad/s)"),
         ),
     ),
     FigureSpec(
         "4.5",
         "VSCMG Information of gamma Based Steering Law",
-        (GAMMA, GDOT, Panel("CMG law: required L_r and actual L_a", ("cmg_L_r", "cmg_L_a"), "L (N m)"), WHEEL),
+        (
+            GAMMA,
+            GDOT,
+            Panel("CMG law: required L_r and actual L_a", (("cmg", "L_r"), ("cmg", "L_a")), "L (N m)"),
+            WHEEL,
+        ),
     ),
 )
 
