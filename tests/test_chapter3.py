@@ -26,7 +26,10 @@ def test_study_runs_and_its_checks_pass(name):
     res = st.run(params, registry.Context(progress=False))
     json.dumps(res.metrics)
     json.dumps(res.reference)
-    assert "t" in res.trajectory and all(np.all(np.isfinite(v)) for v in res.trajectory.values())
+    assert res.runs and all(
+        np.all(np.isfinite(tr.t)) and all(np.all(np.isfinite(v)) for v in tr.signals.values())
+        for tr in res.runs.values()
+    )
     failed = [c for c in res.checks if c.kind == "verification" and not c.passed]  # claims are about the defaults
     if name == "three-link-eigen":  # the first near-miss is at 4.6 s; all claims hold on 6 s
         assert not failed, failed

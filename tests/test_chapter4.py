@@ -146,8 +146,8 @@ def test_null_motion_1_equals_cmg_and_stays_in_null_space() -> None:
     checks = {c.name: c for c in res.checks}
     assert checks["commanded motion lies in the null space of [Q]"].passed
     assert res.metrics["vscmg"]["max_null_residual"] < 1e-9
-    assert np.max(np.abs(res.trajectory["gamma"] - res.trajectory["cmg_gamma"])) < 1e-9
-    assert np.max(np.abs(res.trajectory["Omega"] - 14.4)) < 1e-9  # the RW mode is not used
+    assert np.max(np.abs(res.runs["vscmg"]["gamma"] - res.runs["cmg"]["gamma"])) < 1e-9
+    assert np.max(np.abs(res.runs["vscmg"]["Omega"] - 14.4)) < 1e-9  # the RW mode is not used
     assert res.metrics["vscmg"]["max_hub_omega_rad_s"] <= res.metrics["vscmg"]["omega_bound_rad_s"]
 
 
@@ -155,7 +155,7 @@ def test_wheel_speed_limit_is_reported_not_clipped() -> None:
     res = STUDIES["vscmg-velocity"].run(_params("vscmg-velocity", t_final=1.0, wheel_speed_limit=15.0), CTX)
     sat = res.metrics["vscmg"]["wheel_saturation"]
     assert sat["saturated"] and sat["max_abs_Omega"] > 15.0 and sat["first_time"] < 1.0
-    assert np.max(np.abs(res.trajectory["Omega"])) > 15.0  # the law ran on unclipped
+    assert np.max(np.abs(res.runs["vscmg"]["Omega"])) > 15.0  # the law ran on unclipped
     exceeded = [c for c in res.checks if c.kind == "limit" and c.status == "exceeded"]
     assert exceeded and all("SATURATION" in c.detail and c.ok for c in exceeded)  # reported, not a failure
 
@@ -200,7 +200,7 @@ def test_velocity_study_without_the_velocity_level_model_keeps_the_mujoco_runs()
     mujoco = study.run(_params("vscmg-velocity", t_final=6.0, ideal=False), CTX)
     assert mujoco.metrics["vscmg"] == both.metrics["vscmg"] and mujoco.metrics["cmg"] == both.metrics["cmg"]
     assert "ideal" not in mujoco.metrics and "ideal_vs_mujoco" not in mujoco.metrics
-    assert not any(k.startswith("ideal_") for k in mujoco.trajectory)
+    assert list(mujoco.runs) == ["vscmg", "cmg"] and list(both.runs) == ["vscmg", "ideal", "cmg"]
     names = [c.name for c in mujoco.checks]
     assert names[0].startswith("weighted pseudo-inverse") and "(velocity-level model)" not in mujoco.checks[0].detail
     assert [c.name for c in both.checks if c.name not in names] == [

@@ -166,9 +166,8 @@ def test_studies_registered_and_rigid_body_runs() -> None:
     res = st.run(dict(st.params, coupling_sweep=[1.0]), Context(progress=False))
     names = {c.name: c.passed for c in res.checks}
     assert names["kinetic energy is T0 exp(-2 P^eta t) to within RK4 integration error (3.98)"]
-    assert len(res.trajectory["t"]) == 151
-    for k in ("eqv_T", "rate_T", "eqv_omega", "rate_omega", "eqv_u", "rate_u", "eqv_eta"):
-        assert len(res.trajectory[k]) == 151
+    for run, k in [(r, k) for r in ("eqv", "rate") for k in ("t", "T", "omega", "u")] + [("eqv", "eta")]:
+        assert len(res.runs[run][k]) == 151
     assert res.metrics["max_rel_diff_3_87_vs_3_107"] < 1e-13
     assert math.isfinite(res.metrics["residual_T_ratio_rate_over_eqv"])
 
@@ -180,8 +179,8 @@ def test_isolated_study_short_run() -> None:
     assert m["eqv_decoupling"]["peak_Q1_over_Q3"] < 0.05
     assert m["eqv_exponential"]["max_ln_deviation"] < 1e-10
     assert m["eqv"]["max_T_eta_err_rel"] < 1e-10  # 1/2 eta^T eta = MuJoCo's kinetic energy
-    for k in ("t", "eqv_theta", "eqv_thetadot", "eqv_eta", "eqv_Q", "eqv_T", "xdot_Q", "xdot_T", "xdot_thetadot"):
-        assert k in res.trajectory
+    eqv, xdot = res.runs["eqv"].signals, res.runs["xdot"].signals
+    assert {"theta", "thetadot", "eta", "Q", "T"} <= set(eqv) and {"Q", "T", "thetadot"} <= set(xdot)
 
 
 def _mass_3_109(theta: np.ndarray) -> np.ndarray:

@@ -60,6 +60,6 @@ def test_trajectory_of_checks_its_rows():
 
 def test_a_study_result_holds_trajectories():
     res = StudyResult({}, {}, [], {"m": Trajectory.of("m", T, V=T)}, main="m")
-    assert set(res.trajectory) == {"t", "V"}
+    assert set(flat_arrays(res.runs, res.main)) == {"t", "V"}
     with pytest.raises(InputError, match="must be Trajectory objects"):
         StudyResult({}, {}, [], {"m": {"t": T}})  # type: ignore[dict-item]

@@ -116,8 +116,8 @@ def test_asp_study_quick_run():
     m = res.metrics
     assert abs(m["b1_plus"]["phi_at_peak_deg"] - 540) < 0.6 and abs(m["b1_minus"]["phi_at_peak_deg"] + 180) < 0.6
     assert m["spin"]["mrp_shadow_switches"] >= 2 and m["spin"]["max_eta_norm"] < 1.2
-    for name in ("spin_eta", "spin_sigma", "b1_plus_eta_norm", "b1_minus_eta_norm", "spin_omega"):
-        assert name in res.trajectory
+    for run, name in [("spin", "eta"), ("spin", "sigma"), ("b1_plus", "eta_norm"), ("b1_minus", "eta_norm")]:
+        assert name in res.runs[run].signals
 
 
 def test_fig_2_7_signals_along_the_b1_spin():
@@ -126,14 +126,13 @@ def test_fig_2_7_signals_along_the_b1_spin():
     st = STUDIES["asp-spinning-body"]
     (fig,) = [f for f in st.figures if f.number == "2.7"]
     res = _run()
-    tr = res.trajectory
     for panel in fig.panels:
-        for name in panel.signals:
-            assert name in tr, name
-    phi = st.params["omega_b1"] * tr["t"]
-    np.testing.assert_allclose(tr["b1_plus_g"], np.sin(phi / 2) ** 2, atol=1e-12)
-    np.testing.assert_allclose(tr["b1_plus_G"], np.tan(np.angle(np.exp(1j * phi)) / 4) ** 2, atol=1e-12)
-    assert 0.99 < tr["b1_plus_G"].max() <= 1.0 and tr["b1_plus_g"].max() <= 1.0
+        assert panel.signals == (("b1_plus", panel.signals[0][1]),)
+    tr = res.runs["b1_plus"]
+    phi = st.params["omega_b1"] * tr.t
+    np.testing.assert_allclose(tr["g"], np.sin(phi / 2) ** 2, atol=1e-12)
+    np.testing.assert_allclose(tr["G"], np.tan(np.angle(np.exp(1j * phi)) / 4) ** 2, atol=1e-12)
+    assert 0.99 < tr["G"].max() <= 1.0 and tr["g"].max() <= 1.0
 
 
 def test_asp_study_claim_fails_for_a_spin_near_b1():
@@ -224,8 +223,7 @@ def test_vscmg_tracking_quick_run():
     assert min(m["convergence"]["ratio"]) >= 4.0
     decay = [c for c in res.checks if c.name.startswith("(4.53) gives global asymptotic stability")]
     assert len(decay) == 1 and decay[0].passed is None and decay[0].expected == "not evaluable"
-    for name in ("sigma_BR", "delta_omega", "V", "Omega"):
-        assert name in res.trajectory
+    assert {"sigma_BR", "delta_omega", "V", "Omega"} <= set(res.runs["vscmg"].signals)
 
 
 def test_tracking_law_refuses_bad_gains():

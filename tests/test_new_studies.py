@@ -130,7 +130,7 @@ def test_saturated_stability_quick_run():
     assert all(c.passed for c in res.checks if c.kind == "verification"), [c.detail for c in res.checks]
     statuses = [c.status for c in res.checks if c.kind == "claim"]
     assert statuses == ["reproduced", "reproduced", "not evaluable", "not evaluable"]
-    assert {"K0_V", "below_V", "above_V", "t"} <= set(res.trajectory)
+    assert list(res.runs) == ["K0", "below", "above"] and all("V" in tr.signals for tr in res.runs.values())
 
 
 @pytest.mark.parametrize(
@@ -151,7 +151,8 @@ def test_eqv_matrix_gains_quick_run():
     assert all(c.passed for c in res.checks if c.kind == "verification"), [c.detail for c in res.checks]
     statuses = [c.status for c in res.checks if c.kind == "claim"]
     assert statuses == ["reproduced", "not evaluable", "not evaluable", "reproduced", "not evaluable"]
-    assert {"modes_T", "matrix_T", "xdot_T", "xdot_large_T", "modes_eta"} <= set(res.trajectory)
+    assert list(res.runs) == ["modes", "matrix", "xdot", "xdot_large"] and "eta" in res.runs["modes"].signals
+    assert all("T" in tr.signals for tr in res.runs.values())
 
 
 def test_step_rates_of_an_exponential():
@@ -211,4 +212,4 @@ def test_tracking_batch_equals_single_runs():
     both = _run_batch([a, b], Context(progress=False))
     for p, res in zip((a, b), both):
         (alone,) = _run_batch([p], Context(progress=False))
-        np.testing.assert_allclose(res.trajectory["sigma"], alone.trajectory["sigma"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(res.runs["mujoco"]["sigma"], alone.runs["mujoco"]["sigma"], rtol=0, atol=1e-12)

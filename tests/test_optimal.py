@@ -336,19 +336,13 @@ def test_study_acceptance(study_result):
 
 def test_study_trajectory(study_result):
     _, res = study_result
-    tr = res.trajectory
-    n = tr["t"].size
-    for key in (
-        "Phi",
-        "omega",
-        "u",
-        "switching_sigma",
-        "sigma_sigma",
-        "shadow_sigma",
-        "switching_costate",
-        "sigma_costate",
-        "shadow_costate",
-    ):
-        assert tr[key].shape[0] == n, key
-    assert np.all(np.linalg.norm(tr["switching_sigma"], axis=1) <= 1.0 + 1e-9)  # combined set stays in the unit sphere
-    assert np.max(np.linalg.norm(tr["sigma_sigma"], axis=1)) > 1.0
+    runs = res.runs
+    n = runs["optimal"].t.size
+    keys = [("optimal", k) for k in ("Phi", "omega", "u")]
+    keys += [(f, k) for f in ("switching", "sigma", "shadow") for k in ("sigma", "costate")]
+    for run, key in keys:
+        assert runs[run][key].shape[0] == n == runs[run].t.size, (run, key)
+    assert np.all(
+        np.linalg.norm(runs["switching"]["sigma"], axis=1) <= 1.0 + 1e-9
+    )  # combined set stays in the unit sphere
+    assert np.max(np.linalg.norm(runs["sigma"]["sigma"], axis=1)) > 1.0

@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 
+from eqv.lab.flat import flat_arrays
 from eqv.lab.runner import _jsonable, parse_overrides
 from eqv.lab.studies import Check, Context, Row, StudyResult, load_all
 from viz.figures import FigureSpec, panel_series
@@ -61,7 +62,7 @@ def test_short_run_produces_what_the_study_declares(name):
     result = study.run(params, Context(progress=False))
     wall = time.perf_counter() - t0
     assert isinstance(result, StudyResult)
-    traj = result.trajectory
+    traj = flat_arrays(result.runs, result.main)  # the names of trajectory.npz: one rule, no collision
     assert "t" in traj and np.ndim(traj["t"]) == 1 and len(traj["t"]) >= 2
     assert all(len(tr.t) >= 2 for tr in result.runs.values())
     for fig in study.figures:

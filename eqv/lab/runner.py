@@ -12,6 +12,7 @@ import numpy as np
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted
 from eqv.lab import manifest
+from eqv.lab.flat import flat_arrays
 from eqv.lab.format import fmt as _fmt
 from eqv.lab.rundir import OutputError, RunDirectory, describe_os_error, write_text_atomic
 from eqv.lab.schema import parse_overrides
@@ -244,7 +245,7 @@ class _Run:
 
     def write_complete(self, result: StudyResult, wall: float, figures: bool) -> None:
         """Write a complete run's recording, trajectory, figures and ``results.json``."""
-        flat = result.trajectory  # the runs under their flat names (eqv.lab.flat)
+        flat = flat_arrays(result.runs, result.main)  # the runs under their flat names
         self.close_recording(flat)  # also logs the study's signals that no simulation run streamed
         try:
             write_npz(self.out / "trajectory.npz", {**flat, "run_id": np.array(self.rd.run_id)})

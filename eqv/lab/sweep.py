@@ -65,7 +65,7 @@ import numpy as np
 
 from eqv.errors import InputError, RunInterrupted
 from eqv.lab import schema
-from eqv.lab.flat import flat_columns
+from eqv.lab.flat import flat_arrays, flat_columns
 from eqv.lab.rundir import DirectoryLock, OutputError, describe_os_error, write_text_atomic
 
 #: Columns every run row has, before the parameters (``p.<key>``) and metrics (``m.<path>``).
@@ -401,7 +401,7 @@ def _finish(row: dict[str, Any], res: Any, run_id: int, traj_dir: str | None) ->
         row[f"{CHECK_KINDS[c.kind]}.{c.name}"] = c.status
     row["status"] = "failed" if failed else "ok"
     if traj_dir is not None:
-        write_trajectory(Path(traj_dir), run_id, res.trajectory)
+        write_trajectory(Path(traj_dir), run_id, flat_arrays(res.runs, res.main))
 
 
 def run_chunk(study_name: str, runs: list[dict[str, Any]], traj_dir: str | None = None) -> list[dict[str, Any]]:

@@ -22,7 +22,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from eqv.errors import InputError
-from eqv.lab.flat import flat_columns
+from eqv.lab.flat import flat_arrays, flat_columns
 from eqv.lab.sweep import SweepSpec, expand, read_manifest, read_table, rerun_command
 
 VIEW_FILE = "sweep.rrd"
@@ -175,7 +175,7 @@ def run_trajectory(
     if params is None:
         raise InputError(f"run {run_id} is not a run of the sweep's spec ({len(runs)} runs)")
     res = get(spec.study).run(params, Context(progress=False))
-    return flat_columns(res.trajectory)
+    return flat_columns(flat_arrays(res.runs, res.main))
 
 
 def write_recordings(

@@ -36,11 +36,11 @@ from eqv.lab.studies.registry import (
     param,
     register,
     require,
+    runs_of,
     simulate_runs,
 )
 from eqv.metrics import shadow_switch_count
 from eqv.reference import rigid_body_eta
-from eqv.sim import Trajectory
 from eqv.system import System
 from viz.figures import FigureSpec, Panel
 
@@ -285,10 +285,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         "independent": {k: _independent(params, a) for k, a in runs.items()},
     }
     checks = _verifications(m, float(params["independent_tolerance"])) + _claims(m, float(params["switch_norm"]))
-    out = {
-        k: Trajectory.of(k, a["t"], **{name: a[name] for name in ("eta", "eta_norm", "sigma", "omega", "g", "G")})
-        for k, a in runs.items()
-    }
+    out = runs_of(runs, ("eta", "eta_norm", "sigma", "omega", "g", "G"))
     s, p, n = m["spin"], m["b1_plus"], m["b1_minus"]
     rows = [
         Row("spin: max |eta|", s["max_eta_norm"], f"<= {s['eta_norm_bound_2_138']:.3f} (2.138)"),

@@ -31,7 +31,6 @@ import numpy as np
 from eqv.errors import InputError
 from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.registry import Check, Context, Row, get, limit
-from eqv.sim import Trajectory
 from eqv.vscmg import (
     Law,
     Plant,
@@ -155,11 +154,6 @@ def _run(
 def rel_diff(a: np.ndarray, b: np.ndarray, floor: float = 1e-300) -> np.ndarray:
     """|a - b| / max(|b|, floor) over the last axis."""
     return np.linalg.norm(a - b, axis=-1) / np.maximum(np.linalg.norm(b, axis=-1), floor)
-
-
-def as_runs(arrays: dict[str, dict[str, np.ndarray]]) -> dict[str, Trajectory]:
-    """A study's runs from each run's recorded arrays (``t`` and its signals), by run name."""
-    return {name: Trajectory.of(name, **a) for name, a in arrays.items()}
 
 
 def saturation_check(name: str, rep: dict[str, Any]) -> Check:

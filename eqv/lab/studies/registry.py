@@ -27,6 +27,7 @@ from eqv.lab.studies.results import (
     claim,
     claim_over,
     limit,
+    runs_of,
 )
 from viz.figures import FigureSpec
 
@@ -348,6 +349,7 @@ __all__ = [
     "register",
     "require",
     "results_per_run",
+    "runs_of",
     "simulate_runs",
     "single_run",
 ]

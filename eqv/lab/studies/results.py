@@ -8,12 +8,10 @@ Re-exported by :mod:`eqv.lab.studies.registry` and :mod:`eqv.lab.studies`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping
-
-import numpy as np
+from typing import Any, Mapping, Sequence
 
 from eqv.errors import InputError
-from eqv.lab.flat import flat_arrays, shared_time
+from eqv.lab.flat import flat_arrays
 from eqv.sim.records import Trajectory
 
 #: Statuses of a claim: the dissertation's statement holds in our measurement, does not, or cannot be
@@ -181,10 +179,22 @@ class StudyResult:
         bad = sorted(k for k, v in self.runs.items() if not isinstance(v, Trajectory))
         if bad:
             raise InputError(f"runs {bad} of a study result must be Trajectory objects (eqv.sim.Trajectory.of)")
-        shared_time(self.runs, self.main)
+        flat_arrays(self.runs, self.main)  # a main run that is not a run, or two runs writing one flat name
 
-    @property
-    def trajectory(self) -> dict[str, np.ndarray]:
-        """The runs as flat arrays (``t``, ``sigma``, ``eqv_T``: :func:`eqv.lab.flat.flat_arrays`), the
-        names of ``trajectory.npz`` and of a sweep's Parquet trajectories."""
-        return flat_arrays(self.runs, self.main)
+
+def runs_of(recorded: Mapping[str, Any], keep: Sequence[str] | None = None) -> dict[str, Trajectory]:
+    """A study's runs from each run's recorded arrays (a mapping with ``t``, or a Trajectory), by run name.
+
+    ``keep``: the signals each run keeps (None: all of them).
+
+    Examples
+    --------
+    >>> runs = runs_of({"K0": {"t": [0.0, 1.0], "V": [2.0, 1.0], "u": [0.0, 0.0]}}, keep=("V",))
+    >>> list(runs["K0"].signals)
+    ['V']
+    """
+    out: dict[str, Trajectory] = {}
+    for name, arrays in recorded.items():
+        names = keep if keep is not None else [k for k in getattr(arrays, "signals", arrays) if k != "t"]
+        out[name] = Trajectory.of(name, arrays["t"], **{k: arrays[k] for k in names})
+    return out

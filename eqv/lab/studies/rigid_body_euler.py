@@ -22,7 +22,18 @@ from eqv.errors import PartialRunError
 from eqv.lab.eqv_feedback import LN10, RIGID_BODY_INERTIA, RIGID_BODY_PANELS, RigidBodyParams, decay_summary, jsonable
 from eqv.lab.format import fmt
 from eqv.lab.inertia_search import T35_EVIDENCE
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, param, register
+from eqv.lab.studies.registry import (
+    Check,
+    Context,
+    Row,
+    Study,
+    StudyResult,
+    claim,
+    later_window,
+    param,
+    register,
+    runs_of,
+)
 from eqv.metrics import exponential_error, first_crossing, onset_of_linear_decay
 from eqv.sim import Trajectory, simulate
 from viz.figures import FigureSpec
@@ -241,10 +252,7 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
         return _not_evaluable(metrics, tf, why, "the reading is stiff at dt", Row("RK4 stable at dt", False, "yes"))
     metrics["diverges_at_dt"] = False
     metrics.update(_euler_measure(params, runs, ctx))
-    out = {
-        kind: Trajectory.of(kind, tr.t, **{k: tr[k] for k in ("T", "omega_norm", "effort")})
-        for kind, tr in runs.items()
-    }
+    out = runs_of(runs, ("T", "omega_norm", "effort"))
     rows = [
         Row("inertia eigenvalues", np.round(metrics["eigenvalues"], 4).tolist(), "lost (digits 5 7 4 3 4 5)"),
         Row("physical (triangle inequality)", metrics["physical"], "yes"),

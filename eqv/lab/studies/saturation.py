@@ -20,8 +20,7 @@ from typing import Any
 import numpy as np
 
 from eqv.lab.mrp_feedback import TABLE_2_1, Loop, run_loops
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require
-from eqv.sim import Trajectory
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require, runs_of
 from viz.figures import FigureSpec, Panel
 
 #: The runs: label -> the parameter holding its K (None: K = 0).
@@ -154,10 +153,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     """mrp-saturated-stability: the three runs, their metrics, checks and rows."""
     loops = _loops(params, ctx)
     m = {k: _run_metrics(params, loop) for k, loop in loops.items()}
-    runs = {
-        k: Trajectory.of(k, arrays["t"], **{name: arrays[name] for name in ("sigma", "omega", "u", "V", "Vdot", "Phi")})
-        for k, (arrays, _) in loops.items()
-    }
+    runs = runs_of({k: arrays for k, (arrays, _) in loops.items()}, ("sigma", "omega", "u", "V", "Vdot", "Phi"))
     rows = []
     for k, key in RUNS.items():
         r = m[k]

@@ -16,7 +16,6 @@ from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.chapter4 import (
     VEL_PARAMS,
     TextRuns,
-    as_runs,
     common_params,
     pyramid_row,
     rel_diff,
@@ -24,7 +23,7 @@ from eqv.lab.studies.chapter4 import (
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import ACCELERATION_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register, runs_of
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel, of_runs
@@ -123,7 +122,7 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
     acc, vel, cm = tr.get("acc", "vscmg_acc"), tr.get("vel", "vscmg_vel"), tr.get("cmg", "cmg")
     R = tr.bundle(needs(ACCELERATION_CLAIMS))
     m = _metrics(acc, vel, cm, R, p)
-    runs = as_runs({"acc": acc, "vel": vel, "cmg": cm})
+    runs = runs_of({"acc": acc, "vel": vel, "cmg": cm})
     return StudyResult(m, REFERENCE, _checks(m, R, p), runs, _rows(m), main="acc")
 
 

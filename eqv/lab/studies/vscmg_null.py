@@ -26,14 +26,13 @@ from eqv.lab.studies.chapter4 import (
     US,
     WHEEL,
     TextRuns,
-    as_runs,
     common_params,
     pyramid_row,
     saturation_check,
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import NULL_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, runs_of
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel, of_runs
@@ -150,7 +149,7 @@ def null_result(case: int) -> Callable[[TextRuns, dict[str, Any]], StudyResult]:
             metrics=m,
             reference={"claim": spec["claim"], "figure": spec["figure"]},
             checks=_checks(m, R, p, case),
-            runs=as_runs(results),
+            runs=runs_of(results),
             rows=_rows(m, p, spec, Omega_f),
             main="vscmg",
         )

@@ -21,7 +21,6 @@ from eqv.lab.studies.chapter4 import (
     VEL_PARAMS,
     WHEEL,
     TextRuns,
-    as_runs,
     common_params,
     initial_gimbals_wheels,
     pyramid_row,
@@ -31,7 +30,7 @@ from eqv.lab.studies.chapter4 import (
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import VELOCITY_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, runs_of
 from eqv.metrics import energy_used, settle_time
 from eqv.vscmg import run_velocity_level
 from eqv.vscmg.pyramid import reading
@@ -220,7 +219,7 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
             label="ideal",
         )
     m = _metrics(tr, p, {k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs}, R.delta_scale)
-    out = as_runs({k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs})
+    out = runs_of({k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs})
     return StudyResult(m, REFERENCE, _checks(m, R, p), out, _rows(m), main="vscmg")
 
 
