@@ -330,15 +330,13 @@ def about(value: float | None, target: float) -> bool | None:
 
 def study_runs(runs: dict[str, Trajectory]) -> dict[str, Trajectory]:
     """The runs a chain study returns: each run's signals without the loop's state and the law's sweep
-    count, x-dot also as ``xdot`` (the name of Fig 3.10(i)); the runs share one time grid."""
+    count; the runs share one time grid."""
     first = next(iter(runs.values()))
     out: dict[str, Trajectory] = {}
     for name, tr in runs.items():
         if len(tr.t) != len(first.t):
             raise ValueError("runs of one study must share their time grid")
         signals = {k: v for k, v in tr.signals.items() if k not in ("max_sweeps", "q", "v", "tau")}
-        if "thetadot" in signals:  # the dissertation's x-dot (Fig 3.10(i))
-            signals["xdot"] = signals["thetadot"]
         out[name] = dataclasses.replace(tr, signals=signals)
     return out
 

@@ -181,7 +181,7 @@ FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (
         "3.10",
         "Isolated Initial Rotation Stabilization",
         (
-            Panel("joint rates xdot", of_runs("xdot", "eqv", "xdot"), "xdot (deg/s)", "deg"),
+            Panel("joint rates xdot", of_runs("thetadot", "eqv", "xdot"), "xdot (deg/s)", "deg", symbol="xdot"),
             Panel("control magnitude |Q|", of_runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
             Panel("control components Q_i", of_runs("Q", "eqv", "xdot"), "Q_i (N m)"),
         ),

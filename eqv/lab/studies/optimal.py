@@ -307,7 +307,7 @@ def _runs(x: dict[str, Any], sols: dict[str, opt.OptimalSolution]) -> dict[str, 
         omega=sw.omega,
         omega_norm=np.linalg.norm(sw.omega, axis=1),
         u=sw.u,
-        lambda_w=sw.lam_omega,  # (not "*_omega": the figure pattern for |omega|)
+        lambda_omega=sw.lam_omega,
     )
     runs = {f: Trajectory.of(f, s.t, sigma=s.sigma, costate=s.lam_sigma, H=s.H) for f, s in sols.items()}
     return {"optimal": main, **runs}
