@@ -33,7 +33,7 @@ from eqv.laws import ChainLaw, RigidBodyLaw
 from eqv.metrics import exponential_error, log_rate
 from eqv.sim import Trajectory, simulate, simulate_batch
 from eqv.system import System
-from viz.figures import Panel, run_signals
+from viz.figures import Panel, of_runs
 
 LN10 = math.log(10.0)
 
@@ -96,9 +96,9 @@ class RigidBodyParams:
 
 #: Fig 3.11's panels (the MuJoCo runs of eqv-rigid-body, Euler's equations in eqv-rigid-body-euler).
 RIGID_BODY_PANELS: tuple[Panel, ...] = (
-    Panel("control magnitude |u|", run_signals("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
-    Panel("kinetic energy T", run_signals("T", "eqv", "rate"), "log10 T (J)", "log10"),
-    Panel("body rate magnitude |omega|", run_signals("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"),
+    Panel("control magnitude |u|", of_runs("effort", "eqv", "rate"), "log10 |u| (N m)", "log10"),
+    Panel("kinetic energy T", of_runs("T", "eqv", "rate"), "log10 T (J)", "log10"),
+    Panel("body rate magnitude |omega|", of_runs("omega_norm", "eqv", "rate"), "log10 |omega| (rad/s)", "log10"),
 )
 
 
@@ -328,21 +328,22 @@ def about(value: float | None, target: float) -> bool | None:
     return None if value is None else abs(value / target - 1) <= 0.3
 
 
-def flat_trajectory(runs: dict[str, Trajectory]) -> dict[str, np.ndarray]:
-    """The study's trajectory from its named runs: ``t`` and each run's signals as ``<run>_<signal>`` (the runs
-    share one time grid; ``x-dot`` also as ``<run>_xdot``, the name of Fig 3.10(i))."""
+def study_runs(runs: dict[str, Trajectory]) -> dict[str, Trajectory]:
+    """The runs a chain study returns: each run's signals without the loop's state and the law's sweep
+    count; the runs share one time grid."""
     first = next(iter(runs.values()))
-    out: dict[str, np.ndarray] = {"t": first.t}
-    for prefix, tr in runs.items():
+    out: dict[str, Trajectory] = {}
+    for name, tr in runs.items():
         if len(tr.t) != len(first.t):
             raise ValueError("runs of one study must share their time grid")
-        for k, v in tr.signals.items():
-            if k in ("max_sweeps", "q", "v", "tau"):
-                continue
-            out[f"{prefix}_{k}"] = v
-        if "thetadot" in tr.signals:  # the dissertation's x-dot (Fig 3.10(i)); viz.figures reads "xdot"
-            out[f"{prefix}_xdot"] = tr.signals["thetadot"]
+        signals = {k: v for k, v in tr.signals.items() if k not in ("max_sweeps", "q", "v", "tau")}
+        out[name] = dataclasses.replace(tr, signals=signals)
     return out
+
+
+def matched_run(name: str, tr: Trajectory) -> Trajectory:
+    """The energy and effort of a gain-matched run (``T``, ``effort``), the only signals its figures draw."""
+    return Trajectory.of(name, tr.t, T=tr["T"], effort=tr["effort"])
 
 
 def jsonable(x: Any) -> Any:

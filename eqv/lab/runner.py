@@ -12,6 +12,7 @@ import numpy as np
 
 from eqv.errors import InputError, PartialRunError, RunInterrupted
 from eqv.lab import manifest
+from eqv.lab.flat import flat_arrays
 from eqv.lab.format import fmt as _fmt
 from eqv.lab.rundir import OutputError, RunDirectory, describe_os_error, write_text_atomic
 from eqv.lab.schema import parse_overrides
@@ -244,11 +245,10 @@ class _Run:
 
     def write_complete(self, result: StudyResult, wall: float, figures: bool) -> None:
         """Write a complete run's recording, trajectory, figures and ``results.json``."""
-        self.close_recording(result.trajectory)  # also logs the study's signals that no simulation run streamed
-        if "t" not in result.trajectory:
-            raise InputError(f"study {self.name!r} returned a trajectory without 't'")
+        flat = flat_arrays(result.runs, result.main)  # the runs under their flat names
+        self.close_recording(flat)  # also logs the study's signals that no simulation run streamed
         try:
-            write_npz(self.out / "trajectory.npz", {**result.trajectory, "run_id": np.array(self.rd.run_id)})
+            write_npz(self.out / "trajectory.npz", {**flat, "run_id": np.array(self.rd.run_id)})
         except OSError as err:
             self.write_errors.append(describe_os_error(err, self.final / "trajectory.npz"))
         fig_paths = self.write_figures(result) if figures and self.study.figures else []
@@ -279,7 +279,7 @@ class _Run:
         if not figs.available():
             self.echo("note: figures need matplotlib: pip install 'eqv-testbed[plots]'")
             return []
-        made, errs = figs.make_figures(self.study.figures, result.trajectory, self.out, study=self.name)
+        made, errs = figs.make_figures(self.study.figures, result.runs, self.out, study=self.name)
         self.write_errors += errs
         return [p.name for p in made]
 

@@ -36,6 +36,7 @@ from eqv.lab.studies.registry import (
     param,
     register,
     require,
+    runs_of,
     simulate_runs,
 )
 from eqv.metrics import shadow_switch_count
@@ -284,10 +285,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         "independent": {k: _independent(params, a) for k, a in runs.items()},
     }
     checks = _verifications(m, float(params["independent_tolerance"])) + _claims(m, float(params["switch_norm"]))
-    traj: dict[str, np.ndarray] = {"t": runs["spin"]["t"]}
-    for k, a in runs.items():
-        for name in ("eta", "eta_norm", "sigma", "omega", "g", "G"):
-            traj[f"{k}_{name}"] = a[name]
+    out = runs_of(runs, ("eta", "eta_norm", "sigma", "omega", "g", "G"))
     s, p, n = m["spin"], m["b1_plus"], m["b1_minus"]
     rows = [
         Row("spin: max |eta|", s["max_eta_norm"], f"<= {s['eta_norm_bound_2_138']:.3f} (2.138)"),
@@ -298,7 +296,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("-b1: rotation at the peak of |eta| (deg)", n["phi_at_peak_deg"], -180.0),
     ]
     ref = {"Phi_s1_deg": -180.0, "Phi_s2_deg": 540.0, "singular_only_about": "b1"}
-    return StudyResult(m, ref, checks, traj, rows)
+    return StudyResult(m, ref, checks, out, rows)
 
 
 def _requires(params: dict[str, Any]) -> None:
@@ -327,13 +325,13 @@ FIGURES: tuple[FigureSpec, ...] = (
         (
             Panel(
                 "|eta| of each run (singular only about b1: +540 deg, -180 deg)",
-                ("*_eta_norm",),
+                (("*", "eta_norm"),),
                 "log10 |eta|",
                 "log10",
             ),
-            Panel("eta of the spin off b1 (no switch)", ("spin_eta",), "eta"),
-            Panel("short-set MRPs of the same spin (switching at |sigma| = 1)", ("spin_sigma",), "sigma"),
-            Panel("body angular velocity omega", ("*_omega",), "omega (rad/s)"),
+            Panel("eta of the spin off b1 (no switch)", (("spin", "eta"),), "eta"),
+            Panel("short-set MRPs of the same spin (switching at |sigma| = 1)", (("spin", "sigma"),), "sigma"),
+            Panel("body angular velocity omega", (("*", "omega"),), "omega (rad/s)"),
         ),
     ),
 )
@@ -343,8 +341,8 @@ FIGURES += (
         "2.7",
         "Attitude penalty functions vs. the principal rotation angle, along the +b1 spin (Phi = omega_b1 t)",
         (
-            Panel("g = (3 - tr C) / 4 (2.91) = sin^2(Phi/2) (2.93)", ("b1_plus_g",), "g"),
-            Panel("G = sigma^T sigma (2.94) = tan^2(Phi/4) (2.95), short-set MRPs", ("b1_plus_G",), "G"),
+            Panel("g = (3 - tr C) / 4 (2.91) = sin^2(Phi/2) (2.93)", (("b1_plus", "g"),), "g"),
+            Panel("G = sigma^T sigma (2.94) = tan^2(Phi/4) (2.95), short-set MRPs", (("b1_plus", "G"),), "G"),
         ),
     ),
 )

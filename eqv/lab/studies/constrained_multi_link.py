@@ -336,36 +336,45 @@ def run_forked_chain(params: dict[str, Any], ctx: Context) -> StudyResult:
     r = _forked_runs(params, ctx)
     metrics = _forked_metrics(r, params)
     sig = r["sig"]
-    traj = {
-        "t": sig["t"],
-        "theta": sig["theta"],
-        "eta": sig["eta"],
-        "lam": sig["lam"],
-        "omega": sig["omega"],
-        "E": sig["E"],
-        "chain_xy": chain_xy(r["eq"].system, sig["q"], FORKED_PATH),
-        "constraint_error_eqv": r["dy_eqv"],
-        "constraint_error_dae": r["dy_dae"],
-        "energy_error_dae": r["E_dae"] - r["E_dae"][0],
-        "lambda_constraint": sig["lam_multiplier"],
-    }
+    run = Trajectory.of(
+        "mujoco",
+        t=sig["t"],
+        theta=sig["theta"],
+        eta=sig["eta"],
+        lam=sig["lam"],
+        omega=sig["omega"],
+        E=sig["E"],
+        chain_xy=chain_xy(r["eq"].system, sig["q"], FORKED_PATH),
+        constraint_error_eqv=r["dy_eqv"],
+        constraint_error_dae=r["dy_dae"],
+        energy_error_dae=r["E_dae"] - r["E_dae"][0],
+        lambda_constraint=sig["lam_multiplier"],
+    )
     checks = _forked_checks(metrics, params)
-    return StudyResult(metrics, dict(FORKED_REFERENCE), checks, traj, _forked_rows(metrics, params))
+    return StudyResult(
+        metrics, dict(FORKED_REFERENCE), checks, {"mujoco": run}, _forked_rows(metrics, params), main="mujoco"
+    )
 
 
 FIGURES_FORKED_CHAIN: tuple[FigureSpec, ...] = (
     FigureSpec(
-        "3.6", "Constrained Multi-Link Motion", (Panel("link configurations", ("chain_xy",), kind="snapshots"),)
+        "3.6",
+        "Constrained Multi-Link Motion",
+        (Panel("link configurations", (("mujoco", "chain_xy"),), kind="snapshots"),),
     ),
     FigureSpec(
         "3.7",
         "Constrained Multi-Link Simulation Results",
         (
-            Panel("eigenvalues lambda_i", ("lam",), "lambda_i", symbol="lambda"),
+            Panel("eigenvalues lambda_i", (("mujoco", "lam"),), "lambda_i", symbol="lambda"),
             Panel(
-                "eigenaxis angular velocities Omega_ij", ("omega",), "Omega_ij (rad/s)", offdiag=True, symbol="Omega"
+                "eigenaxis angular velocities Omega_ij",
+                (("mujoco", "omega"),),
+                "Omega_ij (rad/s)",
+                offdiag=True,
+                symbol="Omega",
             ),
-            Panel("constraint error |y(t) - y(t0)|", ("constraint_error_*",), "dy (m)"),
+            Panel("constraint error |y(t) - y(t0)|", (("mujoco", "constraint_error_*"),), "dy (m)"),
         ),
     ),
 )

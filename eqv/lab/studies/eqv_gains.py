@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from eqv.eigenfactors import eigenfactors
-from eqv.lab.eqv_feedback import CHAIN, flat_trajectory, run_chain, three_link_system
+from eqv.lab.eqv_feedback import CHAIN, run_chain, study_runs, three_link_system
 from eqv.lab.studies.registry import (
     Check,
     Context,
@@ -39,7 +39,7 @@ from eqv.lab.studies.registry import (
 from eqv.laws import ChainLaw
 from eqv.metrics import identity_holds, log_rate, rate_identity_errors
 from eqv.sim import Trajectory
-from viz.figures import FigureSpec, Panel, run_signals
+from viz.figures import FigureSpec, Panel, of_runs
 
 #: Slack of the stepwise bounds: ln(T_k+1 / T_k) is RK4's to ~1e-10 over a sample interval at dt = 0.01 (the chain
 #: studies measure max |ln T - ln T0 + 2 P t| = 1.2e-7 over 3000 steps at dt = 0.005).
@@ -282,16 +282,16 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("(3.104) run: min -T-dot / 2T", m["xdot_large"]["min_step_rate"], ">= 1 (3.106)"),
         Row("P^xdot = 1 run: late rate of T / 2", m["xdot"]["late_rate_half"], "exponential in the endgame"),
     ]
-    traj = flat_trajectory(runs)
-    traj["modes_abs_eta"] = np.abs(runs["modes"]["eta"])
-    for label, tr in runs.items():
-        traj[f"{label}_step_rate"] = np.r_[step_rates(tr.t, tr["T"]), np.nan]
+    out = study_runs(runs)
+    out["modes"].signals["abs_eta"] = np.abs(runs["modes"]["eta"])
+    for tr in out.values():
+        tr.signals["step_rate"] = np.r_[step_rates(tr.t, tr["T"]), np.nan]
     ref = {
         "modes": "each mode decays at its own rate p_i (3.87)",
         "bounds": "-2 lambda_max T <= T-dot <= -2 lambda_min T (3.99)-(3.101)",
         "classical": "T-dot <= -2T if lambda_min(P^xdot) >= lambda_max(M) (3.104)-(3.106)",
     }
-    return StudyResult(m, ref, checks, traj, rows)
+    return StudyResult(m, ref, checks, out, rows)
 
 
 def _requires(params: dict[str, Any]) -> None:
@@ -312,12 +312,12 @@ FIGURES: tuple[FigureSpec, ...] = (
         "matrix-gains",
         "EQV feedback (3.87) with matrix gains and the bounds (3.99)-(3.106) (no figure in the dissertation)",
         (
-            Panel("kinetic energy T of each run", ("*_T",), "log10 T (J)", "log10"),
-            Panel("per-mode run: |eta_i| (slopes p_i, or 2 p_min)", ("modes_abs_eta",), "log10 |eta_i|", "log10"),
-            Panel("-T-dot / 2T over each step", ("*_step_rate",), "1/s"),
+            Panel("kinetic energy T of each run", (("*", "T"),), "log10 T (J)", "log10"),
+            Panel("per-mode run: |eta_i| (slopes p_i, or 2 p_min)", (("modes", "abs_eta"),), "log10 |eta_i|", "log10"),
+            Panel("-T-dot / 2T over each step", (("*", "step_rate"),), "1/s"),
             Panel(
                 "control magnitude |Q|",
-                run_signals("effort", "modes", "matrix", "xdot", "xdot_large"),
+                of_runs("effort", "modes", "matrix", "xdot", "xdot_large"),
                 "log10 |Q|",
                 "log10",
             ),

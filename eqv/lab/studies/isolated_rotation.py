@@ -20,9 +20,9 @@ from eqv.lab.eqv_feedback import (
     chain_peak_effort,
     eqv_exactness,
     exact_check,
-    flat_trajectory,
     jsonable,
     run_chain,
+    study_runs,
     three_link_system,
 )
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, param, register
@@ -30,7 +30,7 @@ from eqv.metrics import first_crossing
 from eqv.sim import Trajectory
 from eqv.system import System
 from eqv.tuning import match_gain
-from viz.figures import FigureSpec, Panel, run_signals
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 @dataclass(frozen=True)
@@ -173,7 +173,7 @@ def run_isolated(params: dict[str, Any], ctx: Context) -> StudyResult:
     }
     checks = _isolated_checks(metrics, params)
     rows = _isolated_rows(metrics, Pe)
-    return StudyResult(jsonable(metrics), reference, checks, flat_trajectory({"eqv": eqv, "xdot": xd}), rows)
+    return StudyResult(jsonable(metrics), reference, checks, study_runs({"eqv": eqv, "xdot": xd}), rows)
 
 
 FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (
@@ -181,9 +181,9 @@ FIGURES_EQV_THREE_LINK_ISOLATED: tuple[FigureSpec, ...] = (
         "3.10",
         "Isolated Initial Rotation Stabilization",
         (
-            Panel("joint rates xdot", ("thetadot", "eqv_xdot", "xdot_xdot"), "xdot (deg/s)", "deg"),
-            Panel("control magnitude |Q|", run_signals("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
-            Panel("control components Q_i", run_signals("Q", "eqv", "xdot"), "Q_i (N m)"),
+            Panel("joint rates xdot", of_runs("thetadot", "eqv", "xdot"), "xdot (deg/s)", "deg", symbol="xdot"),
+            Panel("control magnitude |Q|", of_runs("effort", "eqv", "xdot"), "log10 |Q| (N m)", "log10"),
+            Panel("control components Q_i", of_runs("Q", "eqv", "xdot"), "Q_i (N m)"),
         ),
     ),
 )

@@ -15,6 +15,7 @@ import numpy as np
 from eqv.lab.mrp_feedback import Loop, Table21Params, batched, compare_independent
 from eqv.lab.studies.registry import Check, Row, Study, StudyResult, claim, param, register, single_run
 from eqv.metrics import shadow_switch_count
+from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel
 
 
@@ -157,9 +158,11 @@ def saturated_result(params: dict[str, Any], loop: Loop) -> StudyResult:
     arrays, ind = loop
     metrics, final_error = _saturated_metrics(params, loop)
     checks = _saturated_checks(metrics, final_error, params)
-    traj = dict(arrays)
-    traj["ind_sigma"], traj["ind_omega"] = ind["sigma"], ind["omega"]
-    return StudyResult(metrics, dict(SATURATED_REFERENCE), checks, traj, _saturated_rows(metrics))
+    runs = {
+        "mujoco": Trajectory.of("mujoco", **arrays),
+        "ind": Trajectory.of("ind", arrays["t"], sigma=ind["sigma"], omega=ind["omega"]),
+    }
+    return StudyResult(metrics, dict(SATURATED_REFERENCE), checks, runs, _saturated_rows(metrics), main="mujoco")
 
 
 FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (
@@ -167,10 +170,16 @@ FIGURES_MRP_SATURATED: tuple[FigureSpec, ...] = (
         "2.6",
         "Saturated MRP Feedback Control Law Simulation",
         (
-            Panel("MRP attitude sigma", ("sigma",), "sigma"),
-            Panel("body angular velocity omega", ("omega",), "omega (rad/s)"),
-            Panel("control torque u (saturated)", ("u",), "u (N m)"),
-            Panel("sigma, first 120 s; grey: Vdot > 0", ("sigma",), "sigma", xmax=120.0, shade="Vdot"),
+            Panel("MRP attitude sigma", (("mujoco", "sigma"),), "sigma"),
+            Panel("body angular velocity omega", (("mujoco", "omega"),), "omega (rad/s)"),
+            Panel("control torque u (saturated)", (("mujoco", "u"),), "u (N m)"),
+            Panel(
+                "sigma, first 120 s; grey: Vdot > 0",
+                (("mujoco", "sigma"),),
+                "sigma",
+                xmax=120.0,
+                shade=("mujoco", "Vdot"),
+            ),
         ),
     ),
 )

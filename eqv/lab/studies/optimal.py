@@ -19,6 +19,7 @@ import numpy as np
 from eqv import attitude as att
 from eqv import optimal as opt
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
+from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel
 
 PARAMS: dict[str, Any] = {
@@ -295,22 +296,21 @@ def _rows(x: dict[str, Any], problem: opt.OptimalProblem, direct: Any, timing: d
     return rows
 
 
-def _trajectory(x: dict[str, Any], sols: dict[str, opt.OptimalSolution]) -> dict[str, np.ndarray]:
-    sw, Phi = x["sw"], x["Phi"]
-    traj: dict[str, np.ndarray] = {
-        "t": sw.t,
-        "Phi": Phi,
-        "Phi_short": att.principal_angle(att.quat_from_mrp(sw.sigma)),
-        "omega": sw.omega,
-        "omega_norm": np.linalg.norm(sw.omega, axis=1),
-        "u": sw.u,
-    }
-    for f, s in sols.items():
-        traj[f"{f}_sigma"] = s.sigma
-        traj[f"{f}_costate"] = s.lam_sigma
-        traj[f"{f}_H"] = s.H
-    traj["lambda_w"] = sw.lam_omega  # (not "*_omega": the figure pattern for |omega|)
-    return traj
+def _runs(x: dict[str, Any], sols: dict[str, opt.OptimalSolution]) -> dict[str, Trajectory]:
+    """The switching solution's motion (the main run) and each formulation's attitude, costate and H."""
+    sw = x["sw"]
+    main = Trajectory.of(
+        "optimal",
+        sw.t,
+        Phi=x["Phi"],
+        Phi_short=att.principal_angle(att.quat_from_mrp(sw.sigma)),
+        omega=sw.omega,
+        omega_norm=np.linalg.norm(sw.omega, axis=1),
+        u=sw.u,
+        lambda_omega=sw.lam_omega,
+    )
+    runs = {f: Trajectory.of(f, s.t, sigma=s.sigma, costate=s.lam_sigma, H=s.H) for f, s in sols.items()}
+    return {"optimal": main, **runs}
 
 
 def run(params: dict[str, Any], ctx: Context) -> StudyResult:
@@ -321,13 +321,18 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     timing["total"] = time.perf_counter() - t_start
     metrics = _metrics(x, params, direct, sols, timing)
     return StudyResult(
-        metrics, REFERENCE, _checks(x, problem, sols, params), _trajectory(x, sols), _rows(x, problem, direct, timing)
+        metrics,
+        REFERENCE,
+        _checks(x, problem, sols, params),
+        _runs(x, sols),
+        _rows(x, problem, direct, timing),
+        main="optimal",
     )
 
 
 # ----------------------------------------------------------------------------- figures
 # The dissertation's figures this module's studies redraw: panels name the recorded signals
-# (a run's signals are ``<run>_<name>`` in the study's trajectory; see viz.figures.Panel).
+# (runs and signals as (run, signal) pairs; see viz.figures.Panel).
 FIGURES_MRP_OPTIMAL: tuple[FigureSpec, ...] = (
     FigureSpec(
         "2.9",
@@ -335,22 +340,22 @@ FIGURES_MRP_OPTIMAL: tuple[FigureSpec, ...] = (
         (
             Panel(
                 "principal angle Phi and |omega|",
-                ("Phi", "*_Phi"),
+                (("*", "Phi"),),
                 "Phi (deg)",
                 "deg",
-                right=("omega", "*_omega"),
+                right=(("*", "omega"),),
                 right_transform="norm",
                 right_label="|omega| (rad/s)",
             ),
-            Panel("optimal control torque u", ("u", "*_u"), "u (N m)"),
+            Panel("optimal control torque u", (("*", "u"),), "u (N m)"),
         ),
     ),
     FigureSpec(
         "2.10",
         "Three-Dimensional Illustration of sigma and Lambda_sigma for All Three Cases",
         (
-            Panel("MRP sigma", ("sigma", "*_sigma"), kind="3d"),
-            Panel("costate Lambda_sigma", ("lambda_sigma", "*_lambda_sigma", "costate", "*_costate"), kind="3d"),
+            Panel("MRP sigma", (("*", "sigma"),), kind="3d"),
+            Panel("costate Lambda_sigma", (("*", "costate"),), kind="3d"),
         ),
     ),
 )

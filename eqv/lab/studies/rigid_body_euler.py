@@ -22,7 +22,18 @@ from eqv.errors import PartialRunError
 from eqv.lab.eqv_feedback import LN10, RIGID_BODY_INERTIA, RIGID_BODY_PANELS, RigidBodyParams, decay_summary, jsonable
 from eqv.lab.format import fmt
 from eqv.lab.inertia_search import T35_EVIDENCE
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, later_window, param, register
+from eqv.lab.studies.registry import (
+    Check,
+    Context,
+    Row,
+    Study,
+    StudyResult,
+    claim,
+    later_window,
+    param,
+    register,
+    runs_of,
+)
 from eqv.metrics import exponential_error, first_crossing, onset_of_linear_decay
 from eqv.sim import Trajectory, simulate
 from viz.figures import FigureSpec
@@ -144,7 +155,9 @@ def _classify(I: np.ndarray) -> dict[str, Any]:
 def _not_evaluable(metrics: dict[str, Any], tf: float, detail: str, why: str, row: Row) -> StudyResult:
     """A reading whose claims cannot be evaluated: each claim ``not evaluable`` with ``detail``."""
     checks = [claim(name, None, detail, ref=ref, expected="not evaluable", why=why) for name, ref in _T35_CLAIMS]
-    return StudyResult(jsonable(metrics), _T35_REFERENCE, checks, {"t": np.array([0.0, tf])}, [row])
+    return StudyResult(
+        jsonable(metrics), _T35_REFERENCE, checks, {"none": Trajectory.of("none", [0.0, tf])}, [row], main="none"
+    )
 
 
 def _euler_measure(params: dict[str, Any], runs: dict[str, Trajectory], ctx: Context) -> dict[str, Any]:
@@ -239,10 +252,7 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
         return _not_evaluable(metrics, tf, why, "the reading is stiff at dt", Row("RK4 stable at dt", False, "yes"))
     metrics["diverges_at_dt"] = False
     metrics.update(_euler_measure(params, runs, ctx))
-    traj = {"t": runs["eqv"].t}
-    for kind, tr in runs.items():
-        for k in ("T", "omega_norm", "effort"):
-            traj[f"{kind}_{k}"] = tr[k]
+    out = runs_of(runs, ("T", "omega_norm", "effort"))
     rows = [
         Row("inertia eigenvalues", np.round(metrics["eigenvalues"], 4).tolist(), "lost (digits 5 7 4 3 4 5)"),
         Row("physical (triangle inequality)", metrics["physical"], "yes"),
@@ -251,7 +261,7 @@ def run_rigid_body_euler(params: dict[str, Any], ctx: Context) -> StudyResult:
         Row("|omega| momentum < rate after (s)", metrics["omega_eqv_below_rate_after_s"], 6.0),
         Row("rate-law T log-linear after (s)", metrics["rate_T_log_linear_after_s"], 2.0),
     ]
-    return StudyResult(jsonable(metrics), _T35_REFERENCE, _euler_checks(metrics, params), traj, rows)
+    return StudyResult(jsonable(metrics), _T35_REFERENCE, _euler_checks(metrics, params), out, rows)
 
 
 #: Fig 3.11's panels, here drawn from Euler's equations (3.73) integrated with RK4 at 0.1 s.

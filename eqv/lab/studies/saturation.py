@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from eqv.lab.mrp_feedback import TABLE_2_1, Loop, run_loops
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require, runs_of
 from viz.figures import FigureSpec, Panel
 
 #: The runs: label -> the parameter holding its K (None: K = 0).
@@ -153,10 +153,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
     """mrp-saturated-stability: the three runs, their metrics, checks and rows."""
     loops = _loops(params, ctx)
     m = {k: _run_metrics(params, loop) for k, loop in loops.items()}
-    traj: dict[str, np.ndarray] = {"t": loops["K0"][0]["t"]}
-    for k, (arrays, _) in loops.items():
-        for name in ("sigma", "omega", "u", "V", "Vdot", "Phi"):
-            traj[f"{k}_{name}"] = arrays[name]
+    runs = runs_of({k: arrays for k, (arrays, _) in loops.items()}, ("sigma", "omega", "u", "V", "Vdot", "Phi"))
     rows = []
     for k, key in RUNS.items():
         r = m[k]
@@ -176,7 +173,7 @@ def run(params: dict[str, Any], ctx: Context) -> StudyResult:
         "above": "K > u_max: V-dot > 0 for finite periods, still asymptotically stable",
     }
     return StudyResult(
-        {"runs": m, "K": {k: _gain(params, key) for k, key in RUNS.items()}}, ref, _checks(params, m), traj, rows
+        {"runs": m, "K": {k: _gain(params, key) for k, key in RUNS.items()}}, ref, _checks(params, m), runs, rows
     )
 
 
@@ -195,10 +192,10 @@ FIGURES: tuple[FigureSpec, ...] = (
         "saturated-stability",
         "Saturated MRP law (2.88) at K = 0, K <= u_max and K > u_max (no figure in the dissertation)",
         (
-            Panel("Lyapunov function V (2.62) of each run", ("*_V",), "ln V", "ln"),
-            Panel("V-dot (2.86) of each run", ("*_Vdot",), "V-dot"),
-            Panel("body angular velocity omega", ("*_omega",), "omega (rad/s)"),
-            Panel("control torque u", ("*_u",), "u (N m)"),
+            Panel("Lyapunov function V (2.62) of each run", (("*", "V"),), "ln V", "ln"),
+            Panel("V-dot (2.86) of each run", (("*", "Vdot"),), "V-dot"),
+            Panel("body angular velocity omega", (("*", "omega"),), "omega (rad/s)"),
+            Panel("control torque u", (("*", "u"),), "u (N m)"),
         ),
     ),
 )

@@ -17,17 +17,16 @@ from eqv.lab.studies.chapter4 import (
     VEL_PARAMS,
     TextRuns,
     common_params,
-    prefixed,
     pyramid_row,
     rel_diff,
     saturation_check,
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import ACCELERATION_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register, runs_of
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 def _metrics(
@@ -123,8 +122,8 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
     acc, vel, cm = tr.get("acc", "vscmg_acc"), tr.get("vel", "vscmg_vel"), tr.get("cmg", "cmg")
     R = tr.bundle(needs(ACCELERATION_CLAIMS))
     m = _metrics(acc, vel, cm, R, p)
-    traj = {**acc, **prefixed(vel, "vel_"), **prefixed(cm, "cmg_")}
-    return StudyResult(metrics=m, reference=REFERENCE, checks=_checks(m, R, p), trajectory=traj, rows=_rows(m))
+    runs = runs_of({"acc": acc, "vel": vel, "cmg": cm})
+    return StudyResult(m, REFERENCE, _checks(m, R, p), runs, _rows(m), main="acc")
 
 
 FIGURES: tuple[FigureSpec, ...] = (
@@ -132,10 +131,12 @@ FIGURES: tuple[FigureSpec, ...] = (
         "4.6",
         "Gimbal Acceleration Based Steering Law Simulation",
         (
-            Panel("gimbal rates gammadot (start)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmax=20.0),
-            Panel("gimbal rates gammadot (after 10 s)", ("gamma_dot", "vel_gamma_dot"), "gammadot (rad/s)", xmin=10.0),
-            Panel("gimbal angles gamma", ("gamma", "vel_gamma"), "gamma (deg)", "deg"),
-            Panel("absolute work rate Wdot (4.96)", ("work_rate_abs", "cmg_work_rate_abs"), "Wdot (W)"),
+            Panel("gimbal rates gammadot (start)", of_runs("gamma_dot", "acc", "vel"), "gammadot (rad/s)", xmax=20.0),
+            Panel(
+                "gimbal rates gammadot (after 10 s)", of_runs("gamma_dot", "acc", "vel"), "gammadot (rad/s)", xmin=10.0
+            ),
+            Panel("gimbal angles gamma", of_runs("gamma", "acc", "vel"), "gamma (deg)", "deg"),
+            Panel("absolute work rate Wdot (4.96)", of_runs("work_rate_abs", "acc", "cmg"), "Wdot (W)"),
         ),
     ),
 )

@@ -27,16 +27,15 @@ from eqv.lab.studies.chapter4 import (
     WHEEL,
     TextRuns,
     common_params,
-    prefixed,
     pyramid_row,
     saturation_check,
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import NULL_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, runs_of
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 def _run_metrics(
@@ -146,16 +145,13 @@ def null_result(case: int) -> Callable[[TextRuns, dict[str, Any]], StudyResult]:
         m: dict[str, Any] = {"pyramid": reading(p["pyramid"]).name}
         for label, res in results.items():
             m[label] = _run_metrics(res, p, Omega_f, gamma_f, I_inv_norm)
-        traj = dict(results["vscmg"])
-        for label, res in results.items():
-            if label != "vscmg":
-                traj.update(prefixed(res, f"{label}_"))
         return StudyResult(
             metrics=m,
             reference={"claim": spec["claim"], "figure": spec["figure"]},
             checks=_checks(m, R, p, case),
-            trajectory=traj,
+            runs=runs_of(results),
             rows=_rows(m, p, spec, Omega_f),
+            main="vscmg",
         )
 
     return result
@@ -177,7 +173,7 @@ FIGURES_VSCMG_NULL_1: tuple[FigureSpec, ...] = (
     FigureSpec(
         "4.7",
         "VSCMG Null Motion Simulation No. 1",
-        (GAMMA, Panel("determinant delta", ("delta", "cmg_delta"), "delta")),
+        (GAMMA, Panel("determinant delta", of_runs("delta", "vscmg", "cmg"), "delta")),
     ),
 )
 FIGURES_VSCMG_NULL_2: tuple[FigureSpec, ...] = (

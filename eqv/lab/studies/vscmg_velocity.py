@@ -23,7 +23,6 @@ from eqv.lab.studies.chapter4 import (
     TextRuns,
     common_params,
     initial_gimbals_wheels,
-    prefixed,
     pyramid_row,
     rel_diff,
     saturation_check,
@@ -31,11 +30,11 @@ from eqv.lab.studies.chapter4 import (
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import VELOCITY_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, runs_of
 from eqv.metrics import energy_used, settle_time
 from eqv.vscmg import run_velocity_level
 from eqv.vscmg.pyramid import reading
-from viz.figures import FigureSpec, Panel
+from viz.figures import FigureSpec, Panel, of_runs
 
 
 def _run_metrics(r: dict[str, np.ndarray], p: dict[str, Any], delta_scale: float, Omega0: np.ndarray) -> dict[str, Any]:
@@ -220,8 +219,8 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
             label="ideal",
         )
     m = _metrics(tr, p, {k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs}, R.delta_scale)
-    traj = {**mj, **prefixed(runs.get("ideal", {}), "ideal_"), **prefixed(cm, "cmg_")}
-    return StudyResult(metrics=m, reference=REFERENCE, checks=_checks(m, R, p), trajectory=traj, rows=_rows(m))
+    out = runs_of({k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs})
+    return StudyResult(m, REFERENCE, _checks(m, R, p), out, _rows(m), main="vscmg")
 
 
 def run(params: dict[str, Any], ctx: Context) -> StudyResult:
@@ -241,16 +240,21 @@ FIGURES: tuple[FigureSpec, ...] = (
         "4.4",
         "Spacecraft Information of gammadot Based Steering Law",
         (
-            Panel("determinant delta", ("delta", "cmg_delta"), "delta"),
-            Panel("orthogonality index O", ("O", "cmg_O"), "O"),
-            Panel("MRP attitude sigma", ("sigma", "cmg_sigma"), "sigma"),
-            Panel("body angular velocity omega", ("omega", "cmg_omega"), "omega (rad/s)"),
+            Panel("determinant delta", of_runs("delta", "vscmg", "cmg"), "delta"),
+            Panel("orthogonality index O", of_runs("O", "vscmg", "cmg"), "O"),
+            Panel("MRP attitude sigma", of_runs("sigma", "vscmg", "cmg"), "sigma"),
+            Panel("body angular velocity omega", of_runs("omega", "vscmg", "cmg"), "omega (rad/s)"),
         ),
     ),
     FigureSpec(
         "4.5",
         "VSCMG Information of gamma Based Steering Law",
-        (GAMMA, GDOT, Panel("CMG law: required L_r and actual L_a", ("cmg_L_r", "cmg_L_a"), "L (N m)"), WHEEL),
+        (
+            GAMMA,
+            GDOT,
+            Panel("CMG law: required L_r and actual L_a", (("cmg", "L_r"), ("cmg", "L_a")), "L (N m)"),
+            WHEEL,
+        ),
     ),
 )
 
