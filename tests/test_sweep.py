@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from eqv.errors import InputError
-from eqv.lab import sweep
+from eqv.lab import sweep, sweep_table
 from eqv.lab.runner import run_study
 
 CLI = [sys.executable, "-m", "eqv.lab.cli"]
@@ -69,7 +69,7 @@ def test_expand_grid_random_rows_and_validation(tmp_path):
 
 def _metrics(res: dict) -> dict:
     out: dict = {}
-    sweep._flatten(res["metrics"], "m", out)
+    sweep_table.flatten(res["metrics"], "m", out)
     return out
 
 
@@ -361,8 +361,8 @@ def test_a_row_has_a_column_per_check_kind_and_an_exceeded_limit_is_ok():
         ],
         {"run": Trajectory.of("run", [0.0, 1.0])},
     )
-    row = sweep._row({"run_id": 0, "seed": 0, "params": {"K": 1.0}})
-    sweep._finish(row, res, 0, None)
+    row = sweep_table.row_of({"run_id": 0, "seed": 0, "params": {"K": 1.0}})
+    sweep_table.finish_row(row, res, 0, None)
     assert row["v.identity"] == "passed" and row["c.tumbles"] == "not reproduced"
     assert row["l.wheel speeds within the limit"] == "exceeded" and row["status"] == "ok"
     assert row["m.x"] == 1.0 and row["failed_checks"] == [] and row["claims_changed"] == []
