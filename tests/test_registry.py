@@ -82,14 +82,15 @@ def test_short_run_produces_what_the_study_declares(name):
 
 def test_every_parameter_has_units_and_meaning():
     missing = sorted({f"{s.name}.{k}" for s in STUDIES.values() for k in s.params if not s.describe(k)})
-    assert not missing, f"parameters without units and meaning (param(...) or registry.PARAMETERS): {missing}"
+    assert not missing, f"parameters without units and meaning (param(...) of the study's dataclass): {missing}"
 
 
 def test_a_parameter_dataclass_carries_its_units_meaning_and_dissertation_value():
     from dataclasses import dataclass
 
     from eqv.errors import InputError
-    from eqv.lab.studies.registry import Study, describe_param, param
+    from eqv.lab.studies import registry
+    from eqv.lab.studies.registry import Study, param
 
     @dataclass(frozen=True)
     class P:
@@ -101,7 +102,10 @@ def test_a_parameter_dataclass_carries_its_units_meaning_and_dissertation_value(
     assert s.params == {"gain": 0.5, "theta0_deg": [10.0, 20.0], "t_final": 5.0}
     assert s.describe("gain") == "1/s: damping gain (dissertation: 0.7)"
     assert s.describe("theta0_deg") == "deg: initial angles"
-    assert s.describe("t_final") == describe_param("t_final") != ""  # falls back to the shared glossary
+    assert s.describe("t_final") == ""  # no shared glossary to fall back on: a field without a doc has none
+    assert not hasattr(registry, "PARAMETERS") and not hasattr(registry, "describe_param")
+    d = Study("d", "ref", "summary", {"gain": 0.5, "t_final": 5.0}, lambda p, c: None, param_docs={"gain": "1/s: c"})  # type: ignore[arg-type,return-value]
+    assert (d.describe("gain"), d.describe("t_final")) == ("1/s: c", "")  # a dict study: only the docs it gives
     assert P().theta0_deg is not P().theta0_deg  # a mutable default is copied per instance
     with pytest.raises(InputError, match="params must be a dict or a dataclass"):
         Study("y", "ref", "summary", [1, 2], lambda p, c: None)  # type: ignore[arg-type,return-value]

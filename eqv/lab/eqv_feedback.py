@@ -67,9 +67,6 @@ class Table33Params(ChainParams):
     P_eta: float = param(0.7, "1/s: EQV feedback gain P^eta of (3.87)", dissertation=0.7)
 
 
-#: :class:`ChainParams`' defaults as a dict (for studies that still take dict parameters).
-CHAIN: dict[str, Any] = dataclasses.asdict(ChainParams())
-
 #: Table 3.5's inertia was lost in the OCR. Our choice: fully populated, positive definite
 #: (eigenvalues 1.28, 7.83, 8.89 kg m^2), with |I omega0| / |omega0| = 6.06 = P^x / P^eta of the
 #: table (2.0 / 0.33), so the table's gains give equal control effort at t0, the study's own rule.

@@ -10,7 +10,6 @@ with rtol 1e-10: :func:`eqv.reference.rigid_body_mrp`) and compared with MuJoCo'
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -27,8 +26,9 @@ Law = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
-class Table21Params:
-    """Table 2.1 (2.3.4.1): the body's principal inertias, its initial attitude and rates, and the gains of (2.71)."""
+class Table21Body:
+    """Table 2.1 (2.3.4.1) but its attitude gain K: the body's principal inertias, its initial attitude and rates,
+    and the rate gains of (2.71) (for a study that sets K itself, as ``mrp-saturated-stability``)."""
 
     inertia: list = param(
         [140.0, 100.0, 80.0],
@@ -42,11 +42,14 @@ class Table21Params:
     P: list = param(
         [18.67, 2.67, 10.67], "N m s: rate gains [P] (diagonal) of (2.71)", dissertation=[18.67, 2.67, 10.67]
     )
+
+
+@dataclass(frozen=True)
+class Table21Params(Table21Body):
+    """Table 2.1 (2.3.4.1): the body's principal inertias, its initial attitude and rates, and the gains of (2.71)."""
+
     K: float = param(7.11, "N m: MRP attitude gain K of (2.71)", dissertation=7.11)
 
-
-#: :class:`Table21Params`' defaults as a dict (for studies that still take dict parameters).
-TABLE_2_1: dict[str, Any] = dataclasses.asdict(Table21Params())
 
 #: A run's recorded arrays (with ``t``) and its independent integration.
 Loop = tuple[dict[str, np.ndarray], dict[str, np.ndarray]]

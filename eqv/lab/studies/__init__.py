@@ -12,7 +12,7 @@ from eqv.lab.studies.registry import REGISTRY, Check, Context, Row, Study, Study
 def load_all() -> dict[str, Study]:
     """Every registered study: imports each module of this package, which registers its studies."""
     for info in pkgutil.iter_modules(__path__):
-        if info.name not in ("registry", "results", "glossary"):
+        if info.name not in ("registry", "results"):
             importlib.import_module(f"{__name__}.{info.name}")
     return REGISTRY
 

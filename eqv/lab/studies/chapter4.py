@@ -23,6 +23,7 @@ pyramid is a reading of :mod:`eqv.vscmg.pyramid` (Fig 4.3 is missing); the defau
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -30,6 +31,7 @@ import numpy as np
 
 from eqv.errors import InputError
 from eqv.lab.studies import chapter4_text as text
+from eqv.lab.studies.chapter4_params import Chapter4Numerics, CMGBaselineParams, Section431Params, Table41Params
 from eqv.lab.studies.registry import Check, Context, Row, get, limit
 from eqv.vscmg import (
     Law,
@@ -47,37 +49,14 @@ from eqv.vscmg.pyramid import reading
 from viz.figures import Panel, of_runs
 
 # ----------------------------------------------------------------------------- parameters
-TABLE_4_1: dict[str, Any] = {
-    "sigma0": [0.414, 0.3, 0.2],
-    "omega0": [0.01, 0.05, -0.01],
-    "gamma0_deg": [0.0, 0.0, 90.0, -90.0],
-    "gamma_dot0": [0.0, 0.0, 0.0, 0.0],
-    "Omega0": 14.4,
-    "P": [13.13, 13.04, 15.08],
-    "K": 1.70,
-    "K_gd": 1.0,
-    "Ws0": 2.0,
-    "Wg": 1.0,
-    "mu": 1e-9,
-}
-
-#: Numerical settings shared by the chapter's runs (not the dissertation's; chosen and checked here).
-NUMERICS: dict[str, Any] = {
-    "dt": 0.05,  # RK4 step (s); vs dt = 0.01 over 30 s of vscmg-velocity: |d sigma| 2e-7, |d gamma| 1e-4 rad, |d Omega| 3e-4 rad/s
-    "record_every": 2,  # one row per 0.1 s
-    "servo_gain": 20.0,  # gimbal-rate servo bandwidth (1/s); k dt = 1, inside RK4's stability region (2.78)
-    "h_bar": 1.0,  # 1: dimensional delta (4.70) and O (4.73), as in Fig 4.4
-    "wheel_speed_limit": 30.0,  # rad/s, |Omega_i| above it is reported as saturation (never clipped)
-    "delta_tol": 1e-3,  # "delta near 0": delta / (J_s Omega0)^6 below this
-    # Fig 4.3 (the pyramid) is missing from the text: the reading of eqv.vscmg.pyramid that scores best
-    # against the statements of 4.3.1-4.3.2 (vscmg-pyramid-score, docs/pyramid.md)
-    "pyramid": "axis-lh-++++",
-}
+#: The defaults of :mod:`eqv.lab.studies.chapter4_params`' dataclasses as dicts: Table 4.1, the chapter's
+#: numerics (ours) and the classical CMG baseline.
+TABLE_4_1: dict[str, Any] = dataclasses.asdict(Table41Params())
+NUMERICS: dict[str, Any] = dataclasses.asdict(Chapter4Numerics())
+CMG_BASELINE: dict[str, Any] = dataclasses.asdict(CMGBaselineParams())
 
 #: Round-off floor (rad/s) added to the null-motion hub-rate bound (the symmetric null-1 keeps |omega| ~ 1e-17).
 OMEGA_ROUNDOFF = 1e-12
-
-CMG_BASELINE: dict[str, Any] = {"alpha0": 0.01, "O0": 0.01, "dP0": 0.1}
 
 
 # ----------------------------------------------------------------------------- model, laws and runs from the params
@@ -324,11 +303,16 @@ class TextRuns:
 
 
 # ----------------------------------------------------------------------------- the null-motion scenarios of 4.3.2
+#: Per case: the parameters it sets over :class:`~eqv.lab.studies.chapter4_params.NullParams`' (``gamma0_deg`` to
+#: ``t_final``; ``stated``: those the text gives), the compared run, the figure and the claim.
 NULL_CASES: dict[int, dict[str, Any]] = {
     1: {
         "gamma0_deg": [0, 0, 0, 0],
         "a_RW": 0,
         "a_CMG": 1,
+        "Omega_f_factor": 1.0,
+        "t_final": 60.0,
+        "stated": ("gamma0_deg",),
         "compare": "cmg",
         "figure": "4.7",
         "claim": "identical to the CMG null motion; reaches (45, 45, -45, -45)",
@@ -337,6 +321,9 @@ NULL_CASES: dict[int, dict[str, Any]] = {
         "gamma0_deg": [0, 0, 0, 2],
         "a_RW": 0,
         "a_CMG": 1,
+        "Omega_f_factor": 1.0,
+        "t_final": 60.0,
+        "stated": ("gamma0_deg", "a_RW", "a_CMG"),
         "compare": "cmg",
         "figure": "4.8",
         "claim": "VSCMG reaches the target; CMG stops short",
@@ -345,6 +332,9 @@ NULL_CASES: dict[int, dict[str, Any]] = {
         "gamma0_deg": [0, 0, 0, 2],
         "a_RW": 1,
         "a_CMG": 1,
+        "Omega_f_factor": 1.0,
+        "t_final": 60.0,
+        "stated": ("gamma0_deg", "a_RW", "Omega_f_factor"),
         "compare": None,
         "figure": "4.9",
         "claim": "close to the target, not as close as null-2; wheel speeds return toward Omega0",
@@ -353,6 +343,9 @@ NULL_CASES: dict[int, dict[str, Any]] = {
         "gamma0_deg": [0, 0, 0, 20],
         "a_RW": 0,
         "a_CMG": 1,
+        "Omega_f_factor": 1.0,
+        "t_final": 60.0,
+        "stated": ("gamma0_deg", "a_RW"),
         "compare": "cmg",
         "figure": "4.10",
         "claim": "VSCMG reaches close to the target, CMG does not",
@@ -361,6 +354,9 @@ NULL_CASES: dict[int, dict[str, Any]] = {
         "gamma0_deg": [0, 0, 0, 20],
         "a_RW": 1,
         "a_CMG": 1,
+        "Omega_f_factor": 1.0,
+        "t_final": 60.0,
+        "stated": ("gamma0_deg", "a_RW", "Omega_f_factor"),
         "compare": None,
         "figure": "4.11",
         "claim": "gimbals stall far from the target; wheel speeds stay near Omega0",
@@ -369,6 +365,9 @@ NULL_CASES: dict[int, dict[str, Any]] = {
         "gamma0_deg": [0, 0, 0, 20],
         "a_RW": 1,
         "a_CMG": 0,
+        "Omega_f_factor": -1.0,
+        "t_final": 100.0,
+        "stated": ("a_CMG", "Omega_f_factor"),
         "compare": "rw",
         "figure": "4.12",
         "claim": "all wheel speeds reversed after ~60 s; pure RW null motion cannot do it",
@@ -377,7 +376,7 @@ NULL_CASES: dict[int, dict[str, Any]] = {
 
 
 #: The parameters of the 4.3.1 studies (vscmg-velocity, vscmg-acceleration): Table 4.1's, the CMG baseline's, the numerics.
-VEL_PARAMS: dict[str, Any] = {**TABLE_4_1, **CMG_BASELINE, **NUMERICS, "t_final": 500.0}
+VEL_PARAMS: dict[str, Any] = dataclasses.asdict(Section431Params())
 
 
 # ----------------------------------------------------------------------------- figures

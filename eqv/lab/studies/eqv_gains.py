@@ -19,12 +19,13 @@ factorisation of MuJoCo's M). Every bound is checked between consecutive samples
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
 from eqv.eigenfactors import eigenfactors
-from eqv.lab.eqv_feedback import CHAIN, run_chain, study_runs, three_link_system
+from eqv.lab.eqv_feedback import ChainParams, run_chain, study_runs, three_link_system
 from eqv.lab.studies.registry import (
     Check,
     Context,
@@ -33,6 +34,7 @@ from eqv.lab.studies.registry import (
     StudyResult,
     claim,
     later_window,
+    param,
     register,
     require,
 )
@@ -56,8 +58,30 @@ ENDGAME = 1e-3
 #: A mode's late decay rate "is" p_i within this fraction (the fits' own spread over the window is < 1 %).
 RATE_TOL = 0.05
 
-#: Our fully populated [P^eta] (1/s): symmetric, eigenvalues 0.4, 0.7 and 1.0 (those of the per-mode gains).
-P_ETA_MATRIX = [[0.6, -0.1, -0.2], [-0.1, 0.9, 0.1], [-0.2, 0.1, 0.6]]
+
+@dataclass(frozen=True)
+class Params(ChainParams):
+    """eqv-matrix-gains' parameters: Table 3.3's chain and initial state, the gains of the four runs (ours but
+    Table 3.3's P^xdot), and a longer run than the table's (ours) so the late window is the endgame."""
+
+    dt: float = param(0.01, "s: fixed RK4 step (Table 3.3's is 0.005)")
+    t_final: float = param(30.0, "s: simulated time (Table 3.3's run is 15 s)")
+    late_from: float = param(20.0, "s: start of the late window of the decay-rate fits (ours)")
+    thetadot0_deg: list = param(
+        [93.0, -110.0, -73.0],
+        "deg/s: initial link rates x-dot(t0), Table 3.3's dashes read as minus signs",
+        dissertation="[93 - 110 - 73]",
+    )
+    P_eta_modes: list = param([0.4, 0.7, 1.0], "1/s: per-mode EQV gains p_i of (3.87), [P^eta] = diag(p_i) on eta_i")
+    P_eta_matrix: list = param(
+        [[0.6, -0.1, -0.2], [-0.1, 0.9, 0.1], [-0.2, 0.1, 0.6]],
+        "1/s: fully populated symmetric positive-definite EQV gain [P^eta] of (3.87) (eigenvalues 0.4, 0.7, 1.0: "
+        "those of the per-mode gains)",
+    )
+    P_xdot_large: float = param(
+        6.0, "N m s: rate gain of the theta-dot law (3.89) chosen to meet lambda_min(P^xdot) >= lambda_max(M) (3.104)"
+    )
+    record_every: int = param(2, "steps between recorded states")
 
 
 def _gains(params: dict[str, Any]) -> dict[str, tuple[str, Any]]:
@@ -332,17 +356,7 @@ register(
         quick={"t_final": 3.0, "late_from": 2.0},
         ref="3.6.1-3.6.2, (3.85)-(3.87), (3.99)-(3.106)",
         summary="three-link: EQV feedback (3.87) with per-mode and matrix gains, bounds (3.99)-(3.106)",
-        params={
-            **CHAIN,
-            "thetadot0_deg": [93.0, -110.0, -73.0],
-            "P_eta_modes": [0.4, 0.7, 1.0],
-            "P_eta_matrix": P_ETA_MATRIX,
-            "P_xdot_large": 6.0,
-            "dt": 0.01,
-            "record_every": 2,
-            "t_final": 30.0,
-            "late_from": 20.0,
-        },
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=run,
         figures=FIGURES,
         requires=_requires,

@@ -12,36 +12,43 @@ parameters, and the single-axis problem (2.126)-(2.136) against its analytic sol
 from __future__ import annotations
 
 import time
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
 from eqv import attitude as att
 from eqv import optimal as opt
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, param, register
 from eqv.sim import Trajectory
 from viz.figures import FigureSpec, Panel
 
-PARAMS: dict[str, Any] = {
-    "inertia": [0.5, 1.0, 0.7],  # kg m^2, principal axes (Table 2.3)
-    "K1": 2.0,
-    "K2": 10.0,
-    "K3": 1.0,
-    "K4": 5.0,
-    "R": 20.0,
-    "sigma0": [0.87, 0.0, 0.0],
-    "omega0_deg": [80.21, 51.57, 45.84],  # deg/s
-    "tf": 10.0,
-    "penalty": "g",  # (2.92); "G" (2.94) makes the three formulations different problems
-    "c": 1.0,  # switching surface |sigma| = c
-    "nodes": 20,  # multiple-shooting intervals
-    "direct_intervals": 20,  # piecewise-linear control intervals of the direct first stage
-    "gradient_directions": 3,
-    "gradient_eps": 1e-4,
-    "single_axis_phi_deg": [100.0, 300.0],  # phi0, phif of (2.129), through 180 deg
-    "single_axis_c": [1.0, 0.8, 1.5],
-    "n_out": 501,
-}
+
+@dataclass(frozen=True)
+class Params:
+    """mrp-optimal's parameters: Table 2.3's problem (2.96)-(2.98), and the solvers' and checks' settings (ours)."""
+
+    inertia: list = param([0.5, 1.0, 0.7], "kg m^2: principal inertias [I]", dissertation=[0.5, 1.0, 0.7])
+    K1: float = param(2.0, "final attitude weight K_1 of h(t_f) (2.97)", dissertation=2)
+    K2: float = param(10.0, "final rate weight [K_2] of (2.97) (a scalar: times the identity)", dissertation=10)
+    K3: float = param(1.0, "running attitude weight K_3 of (2.98)", dissertation=1)
+    K4: float = param(5.0, "running rate weight [K_4] of (2.98) (a scalar: times the identity)", dissertation=5)
+    R: float = param(20.0, "control weight [R] of (2.98) (a scalar: times the identity)", dissertation=20)
+    sigma0: list = param([0.87, 0.0, 0.0], "initial MRP attitude sigma(t0) (2.31)", dissertation=[0.87, 0.0, 0.0])
+    omega0_deg: list = param(
+        [80.21, 51.57, 45.84], "deg/s: initial body angular velocity omega(t0)", dissertation=[80.21, 51.57, 45.84]
+    )
+    tf: float = param(10.0, "s: fixed final time of the optimal control problem", dissertation=10.0)
+    penalty: str = param("g", "attitude penalty: g (2.92); G (2.94) makes the three formulations different problems")
+    c: float = param(1.0, "MRP switching surface |sigma| = c of the costate switching (2.121)")
+    nodes: int = param(20, "multiple-shooting intervals")
+    direct_intervals: int = param(20, "piecewise-linear control intervals of the direct (L-BFGS) first guess")
+    gradient_directions: int = param(3, "random directions of the dJ/du check")
+    gradient_eps: float = param(1e-4, "finite-difference step of the dJ/du check")
+    single_axis_phi_deg: list = param([100.0, 300.0], "deg: phi0, phif of the single-axis check (2.129), through 180")
+    single_axis_c: list = param([1.0, 0.8, 1.5], "switching surfaces c of the single-axis check (2.130)-(2.136)")
+    n_out: int = param(501, "recorded samples of the optimal trajectory")
+
 
 TOL = {
     "J_rel": 1e-6,
@@ -367,7 +374,7 @@ STUDY = register(
         quick={"nodes": 10},
         ref="2.3.5, Table 2.3, Figs 2.9-2.10",
         summary="MRP optimal control, costate switching (2.121): sigma/sigma^S, sigma and sigma^S agree",
-        params=PARAMS,
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=run,
         figures=FIGURES_MRP_OPTIMAL,
     )

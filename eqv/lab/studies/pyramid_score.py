@@ -13,7 +13,8 @@ its markdown (``table_md``, ``statements_md``), which docs/pyramid.md shows.
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
@@ -21,11 +22,20 @@ from eqv.errors import InputError
 from eqv.lab.format import fmt
 from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.chapter4 import NUMERICS, TextRuns
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, param, register
 from eqv.sim import Trajectory
 from eqv.vscmg import gimbal_frames
 from eqv.vscmg.pyramid import PyramidReading, all_readings, physical_key, reading
 from viz.figures import FigureSpec, Panel, of_runs
+
+
+@dataclass(frozen=True)
+class Params:
+    """vscmg-pyramid-score's parameters: which readings to score, and how long the Chapter IV runs last."""
+
+    readings: str = param("all", "pyramid readings to score: all, or comma-separated names (eqv.vscmg.pyramid)")
+    t_final_scale: float = param(1.0, "multiplies every run's registered t_final, in (0, 1] (1: as registered)")
+
 
 #: The runs the statements need.
 ALL_RUNS = tuple(sorted({k for st in text.STATEMENTS for k in st.needs}))
@@ -162,7 +172,7 @@ register(
         quick={"readings": "reference,axis-lh-++++", "t_final_scale": 0.1},
         ref="4.3.1, 4.3.2, Fig 4.3 (missing), Table 4.1",
         summary="every reading of the missing pyramid figure scored against the statements of 4.3.1-4.3.2",
-        params={"readings": "all", "t_final_scale": 1.0},
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=run_score,
         figures=(
             FigureSpec(

@@ -17,7 +17,6 @@ from typing import Any, Callable
 import numpy as np
 
 from eqv.errors import InputError, PartialRunError
-from eqv.lab.studies.glossary import PARAMETERS
 from eqv.lab.studies.results import (
     CHECK_KINDS,
     CLAIM_STATUSES,
@@ -64,10 +63,12 @@ class Study:
         Dissertation reference, e.g. ``"2.3.4.1, Table 2.1, Fig 2.5, Table 2.2"``.
     summary : str
         One line for ``eqv list``.
-    params : dict or a dataclass instance
+    params : a dataclass instance, or dict
         Default parameters (the dissertation's); ``--set KEY=VALUE`` overrides them. A (frozen)
         dataclass instance whose fields are :func:`param` carries each parameter's units, meaning and
-        the dissertation's value with it (``eqv list NAME`` shows them); it is stored as its dict.
+        the dissertation's value with it (``eqv list NAME`` shows them); it is stored as its dict. A plain
+        dict has no docs but the ones :attr:`param_docs` gives (there is no shared glossary: a name means
+        what its study says, e.g. ``K`` an MRP gain or a spring stiffness).
     run : callable
         ``run(params, ctx) -> StudyResult``.
     figures : tuple of viz.figures.FigureSpec
@@ -94,8 +95,8 @@ class Study:
         Kinds of parameters other than the schema's (:mod:`eqv.lab.schema`), e.g. ``{"inertia":
         "matrix3"}``: any finite 3x3 matrix, for a study that classifies readings of an inertia itself.
     param_docs : dict of str -> str
-        Units and meaning of the study's own parameters (filled from a parameter dataclass's
-        :func:`param` fields); :meth:`describe` falls back to the shared glossary :data:`PARAMETERS`.
+        Units and meaning of the study's parameters (filled from a parameter dataclass's :func:`param`
+        fields; given by hand for dict parameters): what :meth:`describe` returns.
     """
 
     name: str
@@ -125,8 +126,8 @@ class Study:
             )
 
     def describe(self, key: str) -> str:
-        """Units and meaning of parameter ``key`` (the study's own, else the shared glossary; '' if none)."""
-        return self.param_docs.get(key) or PARAMETERS.get(key, "")
+        """Units and meaning of the study's parameter ``key`` ('' if the study gives none)."""
+        return self.param_docs.get(key, "")
 
     def batch_key(self, params: dict[str, Any]) -> str:
         """Runs with equal keys can share one :attr:`run_batch` call (their other parameters agree)."""
@@ -138,12 +139,6 @@ class Study:
         check_sampling(params)
         if self.requires is not None:
             self.requires(params)
-
-
-def describe_param(key: str) -> str:
-    """Units and meaning of a parameter in the shared glossary ('' when it has none); a study's own
-    parameters are described by :meth:`Study.describe`."""
-    return PARAMETERS.get(key, "")
 
 
 def param(default: Any, doc: str, *, dissertation: Any = None) -> Any:
@@ -331,7 +326,6 @@ __all__ = [
     "Check",
     "Context",
     "MIN_SAMPLES",
-    "PARAMETERS",
     "REGISTRY",
     "Row",
     "Study",
@@ -339,7 +333,6 @@ __all__ = [
     "check_sampling",
     "claim",
     "claim_over",
-    "describe_param",
     "failed_run",
     "get",
     "later_window",

@@ -15,13 +15,32 @@ switches, and the independent scipy integration).
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
-from eqv.lab.mrp_feedback import TABLE_2_1, Loop, run_loops
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, register, require, runs_of
+from eqv.lab.mrp_feedback import Loop, Table21Body, run_loops
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, claim, param, register, require, runs_of
 from viz.figures import FigureSpec, Panel
+
+
+@dataclass(frozen=True)
+class Params(Table21Body):
+    """mrp-saturated-stability's parameters: Table 2.1's body, state and rate gains, the saturation of Fig 2.6,
+    the two attitude gains about it and the rest criterion (ours), and the RK4 step and run (ours)."""
+
+    u_max: float = param(1.0, "N m: control saturation per axis of (2.88)", dissertation=1.0)
+    K_below: float = param(0.5, "N m: attitude gain K of the run that meets the stability condition K <= u_max (2.90)")
+    K_above: float = param(2.0, "N m: attitude gain K of the run that violates K <= u_max (2.90)")
+    rest_ratio: float = param(1e-4, "|omega(t_f)| / |omega(0)| below which the K = 0 run counts as detumbled")
+    dt: float = param(0.05, "s: fixed RK4 step")
+    t_final: float = param(150.0, "s: simulated time")
+    record_every: int = param(2, "steps between recorded states")
+    independent_tolerance: float = param(
+        1e-6, "rad, rad/s: agreement asked of MuJoCo against the independent integration"
+    )
+
 
 #: The runs: label -> the parameter holding its K (None: K = 0).
 RUNS: dict[str, str | None] = {"K0": None, "below": "K_below", "above": "K_above"}
@@ -207,17 +226,7 @@ register(
         quick={"t_final": 40.0},
         ref="2.3.4.2, (2.86)-(2.90)",
         summary="saturated MRP law (2.88): V-dot <= 0 for K <= u_max (2.90), violations above it, K = 0 detumbling",
-        params={
-            **{k: v for k, v in TABLE_2_1.items() if k != "K"},
-            "u_max": 1.0,
-            "K_below": 0.5,
-            "K_above": 2.0,
-            "rest_ratio": 1e-4,
-            "dt": 0.05,
-            "t_final": 150.0,
-            "record_every": 2,
-            "independent_tolerance": 1e-6,
-        },
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=run,
         figures=FIGURES,
         requires=_requires,

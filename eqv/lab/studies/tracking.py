@@ -18,13 +18,14 @@ delta omega and sigma (2.75); the linear design's decay times (2.82) hold for th
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
 from controllers.mrp import linear_design, mrp_lyapunov
 from eqv import attitude as att
-from eqv.lab.mrp_feedback import TABLE_2_1, Loop, inertia_matrix, pct, unmeasured, with_independent
+from eqv.lab.mrp_feedback import Loop, Table21Params, inertia_matrix, pct, unmeasured, with_independent
 from eqv.lab.studies.registry import (
     Check,
     Context,
@@ -32,6 +33,7 @@ from eqv.lab.studies.registry import (
     Study,
     StudyResult,
     claim,
+    param,
     register,
     require,
     results_per_run,
@@ -53,6 +55,41 @@ GENERATOR_TOL = 1e-8
 #: The identity (2.68) on the recorded samples (between shadow switches) carries Simpson's quadrature error:
 #: about 2e-7 of V(0) at the default 0.2 s sampling.
 IDENTITY_TOL = 1e-5
+
+
+@dataclass(frozen=True)
+class Params(Table21Params):
+    """mrp-tracking's parameters: Table 2.1's body and gains, its initial state read as the tracking error, the
+    reference (ours) and the RK4 step and run (ours)."""
+
+    sigma0: list = param(
+        [0.6, -0.4, 0.2],
+        "initial tracking error sigma_B/R(0) (2.60) (Table 2.1's sigma(0))",
+        dissertation=[0.6, -0.4, 0.2],
+    )
+    omega0: list = param(
+        [0.7, 0.2, -0.15],
+        "rad/s: Table 2.1's omega(0), unused here: the body starts at delta omega(0) + omega_r(0) (2.60)",
+        dissertation=[0.7, 0.2, -0.15],
+    )
+    delta_omega0: list = param(
+        [0.7, 0.2, -0.15],
+        "rad/s: initial rate error delta omega(0) = omega(0) - omega_r(0) (2.60), body components (Table 2.1's omega(0))",
+        dissertation=[0.7, 0.2, -0.15],
+    )
+    ref_amplitude: list = param(
+        [0.3, 0.2, 0.25],
+        "amplitudes of the reference MRPs sigma_R/N,i(t) = offset_i + amplitude_i sin(frequency_i t + phase_i) (ours)",
+    )
+    ref_frequency: list = param([0.05, 0.08, 0.03], "rad/s: angular frequencies of the reference MRPs")
+    ref_phase: list = param([0.0, 1.0, 2.0], "rad: phases of the reference MRPs")
+    ref_offset: list = param([0.0, 0.0, 0.0], "offsets of the reference MRPs")
+    dt: float = param(0.2, "s: fixed RK4 step")
+    t_final: float = param(300.0, "s: simulated time")
+    record_every: int = param(1, "steps between recorded states")
+    independent_tolerance: float = param(
+        1e-6, "rad, rad/s: agreement asked of MuJoCo's tracking errors against the independent (2.61) + (2.75)"
+    )
 
 
 def reference_of(params: dict[str, Any]) -> SlewingReference:
@@ -322,19 +359,7 @@ register(
         quick={"t_final": 40.0},
         ref="2.3.4.1, (2.60)-(2.75), (2.82)",
         summary="MRP tracking law (2.70) follows a slewing reference: V-dot (2.68), linear closed loop (2.75)",
-        params={
-            **TABLE_2_1,
-            "sigma0": [0.6, -0.4, 0.2],
-            "delta_omega0": [0.7, 0.2, -0.15],
-            "ref_amplitude": [0.3, 0.2, 0.25],
-            "ref_frequency": [0.05, 0.08, 0.03],
-            "ref_phase": [0.0, 1.0, 2.0],
-            "ref_offset": [0.0, 0.0, 0.0],
-            "dt": 0.2,
-            "t_final": 300.0,
-            "record_every": 1,
-            "independent_tolerance": 1e-6,
-        },
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=single_run(_run_batch),
         run_batch=_run_batch,
         batch_over=("sigma0", "delta_omega0"),

@@ -7,14 +7,14 @@ Fig 4.6 (:data:`eqv.lab.studies.chapter4_claims.ACCELERATION_CLAIMS`).
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
 from controllers import vscmg as laws
 from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.chapter4 import (
-    VEL_PARAMS,
     TextRuns,
     common_params,
     pyramid_row,
@@ -23,10 +23,22 @@ from eqv.lab.studies.chapter4 import (
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import ACCELERATION_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, register, runs_of
+from eqv.lab.studies.chapter4_params import Section431Params
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, later_window, param, register, runs_of
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel, of_runs
+
+
+@dataclass(frozen=True)
+class Params(Section431Params):
+    """vscmg-acceleration's parameters: the 4.3.1 maneuver's, and the window of the tracking claims (ours)."""
+
+    track_after: float = param(
+        20.0,
+        "s: start of the window where the gimbal rates are judged against their target (4.76) and the velocity "
+        "law's (ours; the text: they approach after 10-20 s)",
+    )
 
 
 def _metrics(
@@ -148,7 +160,7 @@ register(
         quick={"t_final": 22.0},
         ref="4.2.4, 4.3.1, Fig 4.6",
         summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
-        params={**VEL_PARAMS, "track_after": 20.0},
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=run,
         run_batch=batched("vscmg-acceleration", needs(ACCELERATION_CLAIMS), _result),
         batch_over=BATCH_OVER,

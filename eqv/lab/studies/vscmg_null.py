@@ -9,7 +9,8 @@ feedback (K = P = 0); the scenario (initial gimbal angles, weights, the compared
 
 from __future__ import annotations
 
-from typing import Any, Callable
+import dataclasses
+from typing import Any, Callable, cast
 
 import numpy as np
 
@@ -17,11 +18,9 @@ from controllers import vscmg as laws
 from eqv.errors import InputError
 from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.chapter4 import (
-    CMG_BASELINE,
     GAMMA,
     GDOT,
     NULL_CASES,
-    NUMERICS,
     OMEGA_ROUNDOFF,
     US,
     WHEEL,
@@ -32,7 +31,8 @@ from eqv.lab.studies.chapter4 import (
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import NULL_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, runs_of
+from eqv.lab.studies.chapter4_params import NullParams
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, param, register, runs_of
 from eqv.metrics import energy_used
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel, of_runs
@@ -201,6 +201,17 @@ NULL_FIGURES = {
 }
 
 
+def case_params(case: int) -> NullParams:
+    """vscmg-null-<case>'s parameters: :class:`NullParams` with the case's start, weights, targets and run of
+    :data:`~eqv.lab.studies.chapter4.NULL_CASES` (the dissertation's value where the text gives it)."""
+    spec, base = NULL_CASES[case], {f.name: f for f in dataclasses.fields(NullParams)}
+    keys = ("gamma0_deg", "Omega_f_factor", "a_RW", "a_CMG", "t_final")
+    stated = {k: spec[k] if k in spec["stated"] else None for k in keys}
+    fields = [(k, base[k].type, param(spec[k], base[k].metadata["doc"], dissertation=stated[k])) for k in keys]
+    cls = dataclasses.make_dataclass(f"Null{case}Params", fields, bases=(NullParams,), frozen=True)
+    return cast(NullParams, cls())
+
+
 for _case, _spec in NULL_CASES.items():
     register(
         Study(
@@ -210,24 +221,8 @@ for _case, _spec in NULL_CASES.items():
             quick={"t_final": 4.0},
             ref=f"4.3.2, Fig {_spec['figure']}",
             summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",
-            params={
-                "sigma0": [0.0, 0.0, 0.0],
-                "omega0": [0.0, 0.0, 0.0],
-                "gamma0_deg": _spec["gamma0_deg"],
-                "gamma_f_deg": [45.0, 45.0, -45.0, -45.0],
-                "Omega0": 14.4,
-                "Omega_f_factor": -1.0 if _case == 6 else 1.0,
-                "a_RW": _spec["a_RW"],
-                "a_CMG": _spec["a_CMG"],
-                "k_e": 0.1,
-                "Ws": 2.0,
-                "Wg": 1.0,
-                "K": 0.0,
-                "P": [0.0, 0.0, 0.0],
-                **CMG_BASELINE,
-                **NUMERICS,
-                "t_final": 100.0 if _case == 6 else 60.0,
-            },
+            # Study.__post_init__ makes it a dict (its annotation: dict only)
+            params=cast(dict[str, Any], case_params(_case)),
             run=run_null(_case),
             run_batch=batched(f"vscmg-null-{_case}", _null_runs(_case), null_result(_case), _check),
             batch_over=BATCH_OVER,

@@ -9,7 +9,8 @@ statements of 4.3.1 about Figs 4.4-4.5 (:data:`eqv.lab.studies.chapter4_claims.V
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
@@ -18,7 +19,6 @@ from eqv.lab.studies import chapter4_text as text
 from eqv.lab.studies.chapter4 import (
     GAMMA,
     GDOT,
-    VEL_PARAMS,
     WHEEL,
     TextRuns,
     common_params,
@@ -30,11 +30,21 @@ from eqv.lab.studies.chapter4 import (
 )
 from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
 from eqv.lab.studies.chapter4_claims import VELOCITY_CLAIMS, needs, text_claims
-from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, register, runs_of
+from eqv.lab.studies.chapter4_params import Section431Params
+from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, param, register, runs_of
 from eqv.metrics import energy_used, settle_time
 from eqv.vscmg import run_velocity_level
 from eqv.vscmg.pyramid import reading
 from viz.figures import FigureSpec, Panel, of_runs
+
+
+@dataclass(frozen=True)
+class Params(Section431Params):
+    """vscmg-velocity's parameters: the 4.3.1 maneuver's, and whether to add the velocity-level simulation."""
+
+    ideal: bool = param(
+        True, "also integrate the dissertation's velocity-level simulation of 4.3.1 (false: MuJoCo only)"
+    )
 
 
 def _run_metrics(r: dict[str, np.ndarray], p: dict[str, Any], delta_scale: float, Omega0: np.ndarray) -> dict[str, Any]:
@@ -266,7 +276,7 @@ register(
         ref="4.3.1, Table 4.1, Figs 4.4-4.5",
         summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
         "velocity-level simulation",
-        params={**VEL_PARAMS, "ideal": True},
+        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
         run=run,
         run_batch=batched("vscmg-velocity", needs(VELOCITY_CLAIMS), _result),
         batch_over=BATCH_OVER,
