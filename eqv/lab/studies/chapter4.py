@@ -334,7 +334,7 @@ NULL_CASES: dict[int, dict[str, Any]] = {
         "a_CMG": 1,
         "Omega_f_factor": 1.0,
         "t_final": 60.0,
-        "stated": ("gamma0_deg", "a_RW", "Omega_f_factor"),
+        "stated": ("gamma0_deg", "a_RW", "a_CMG", "Omega_f_factor"),
         "compare": None,
         "figure": "4.9",
         "claim": "close to the target, not as close as null-2; wheel speeds return toward Omega0",
