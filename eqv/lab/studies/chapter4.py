@@ -10,8 +10,8 @@ come from :meth:`eqv.vscmg.SpacecraftVSCMG.mixed_dynamics` (MuJoCo's M and bias,
 (:mod:`eqv.vscmg.velocity_level`: (4.38) with the transverse and gimbal inertias neglected, gimbal
 rates and wheel accelerations imposed, fixed-step RK4 on the same grid), so the two can be compared.
 
-This module holds what the chapter's studies share: Table 4.1's parameters and the chapter's numerics,
-the laws' gains from them, the runs (:class:`TextRuns`: a study makes the other scenarios' runs a statement
+This module holds what the chapter's studies share: the defaults of their parameter dataclasses
+(:mod:`eqv.lab.studies.chapter4_params`) as dicts, the null-motion cases, the laws' gains, the runs (:class:`TextRuns`: a study makes the other scenarios' runs a statement
 compares with, e.g. null-3 against null-2, or the null motions' RW torques against the CMG run of 4.3.1) and
 the panels of the figures. The studies are ``vscmg_velocity``, ``vscmg_acceleration`` and ``vscmg_null``; their
 claims are the statements of 4.3.1-4.3.2 of :mod:`eqv.lab.studies.chapter4_text`, declared per study in
