@@ -19,7 +19,7 @@ written through the quaternion, switching to the shadow set (2.139) at |eta| = `
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
@@ -354,7 +354,7 @@ register(
         quick={"t_final": 10.0, "omega_b1": 1.0},
         ref="2.4, (2.137)-(2.141)",
         summary="asymmetric SPs eta (2.137): singular only about b1 (+540 / -180 deg), no switching for a spin off b1",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run,
         figures=FIGURES,
         requires=_requires,

@@ -10,7 +10,7 @@ and EQV's energy error (3.69) about 10x the DAE's. Signals: :func:`eqv.lab.eqv_l
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -386,7 +386,7 @@ register(
         quick={"t_final": 1.0},
         ref="3.5.2, Table 3.2, Figs 3.5-3.7",
         summary="constrained forked chain: lambda_1 constant, Omega_1j = 0, constraint and energy error of EQV vs brute-force DAE",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_forked_chain,
         figures=FIGURES_FORKED_CHAIN,
     )

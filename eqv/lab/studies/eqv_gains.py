@@ -20,7 +20,7 @@ factorisation of MuJoCo's M). Every bound is checked between consecutive samples
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -356,7 +356,7 @@ register(
         quick={"t_final": 3.0, "late_from": 2.0},
         ref="3.6.1-3.6.2, (3.85)-(3.87), (3.99)-(3.106)",
         summary="three-link: EQV feedback (3.87) with per-mode and matrix gains, bounds (3.99)-(3.106)",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run,
         figures=FIGURES,
         requires=_requires,

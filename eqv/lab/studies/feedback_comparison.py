@@ -7,7 +7,7 @@ share one ``simulate_batch`` per law). The shared runs and measurements are :mod
 
 from __future__ import annotations
 
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -108,7 +108,7 @@ register(
         quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.3, Fig 3.9 (for sweeps)",
         summary="EQV (3.87) vs theta-dot (3.89) feedback from one initial state, table gains: the comparison to sweep",
-        params=cast(dict[str, Any], Table33Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Table33Params(),
         run=run_compare,
         run_batch=run_compare_batch,
         batch_over=("theta0_deg", "thetadot0_deg"),

@@ -8,7 +8,7 @@ the table's equal maximum effort. The shared runs and measurements are :mod:`eqv
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -195,7 +195,7 @@ register(
         quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.4, Fig 3.10",
         summary="three-link, only link 3 moving: EQV feedback decouples the links",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_isolated,
         figures=FIGURES_EQV_THREE_LINK_ISOLATED,
         requires=later_window("late_from"),

@@ -9,7 +9,7 @@ measurements are :mod:`eqv.lab.eqv_feedback`'s.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, cast
+from typing import Any, Callable
 
 import numpy as np
 
@@ -316,7 +316,7 @@ register(
         quick={"t_final": 2.0, "late_from": 1.0},
         ref="3.6.3.1, Table 3.3, Fig 3.9",
         summary="three-link, large initial rates: EQV feedback (3.87) vs theta-dot feedback (3.89)",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_large,
         figures=FIGURES_EQV_THREE_LINK_LARGE,
         requires=later_window("late_from"),

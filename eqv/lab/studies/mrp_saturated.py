@@ -8,7 +8,7 @@ rotates toward 180 deg. The loop and its independent integration are :mod:`eqv.l
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -193,7 +193,7 @@ register(
         quick={"t_final": 40.0},
         ref="2.3.4.2, Fig 2.6",
         summary="saturated MRP law (2.88), u_max = 1 N m: tumbles, saturation, Vdot > 0 intervals",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_saturated,
         run_batch=run_saturated_batch,
         batch_over=("sigma0", "omega0"),

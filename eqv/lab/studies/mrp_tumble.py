@@ -9,7 +9,7 @@ times and damped frequencies of the near-linear regime are measured and compared
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -155,7 +155,7 @@ register(
         quick={"t_final": 40.0},
         ref="2.3.4.1, Table 2.1, Fig 2.5, Table 2.2",
         summary="MRP regulator (2.71) stops a tumbling body; decay times/frequencies vs the linear design",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_tumble,
         run_batch=run_tumble_batch,
         batch_over=("sigma0", "omega0"),

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -374,7 +374,7 @@ STUDY = register(
         quick={"nodes": 10},
         ref="2.3.5, Table 2.3, Figs 2.9-2.10",
         summary="MRP optimal control, costate switching (2.121): sigma/sigma^S, sigma and sigma^S agree",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run,
         figures=FIGURES_MRP_OPTIMAL,
     )

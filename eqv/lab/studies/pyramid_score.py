@@ -14,7 +14,7 @@ its markdown (``table_md``, ``statements_md``), which docs/pyramid.md shows.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -172,7 +172,7 @@ register(
         quick={"readings": "reference,axis-lh-++++", "t_final_scale": 0.1},
         ref="4.3.1, 4.3.2, Fig 4.3 (missing), Table 4.1",
         summary="every reading of the missing pyramid figure scored against the statements of 4.3.1-4.3.2",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_score,
         figures=(
             FigureSpec(

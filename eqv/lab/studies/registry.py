@@ -102,7 +102,7 @@ class Study:
     name: str
     ref: str
     summary: str
-    params: dict[str, Any]
+    params: Any  # a parameter dataclass instance or a dict; a dict once constructed (__post_init__)
     run: Callable[[dict[str, Any], Context], StudyResult]
     figures: tuple[FigureSpec, ...] = ()
     quick: dict[str, Any] = field(default_factory=dict)

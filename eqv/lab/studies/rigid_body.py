@@ -11,7 +11,7 @@ equations (3.73) integrated by scipy and to the search's batched integration.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, cast
+from typing import Any, Callable
 
 import numpy as np
 
@@ -358,7 +358,7 @@ register(
         quick={"t_final": 5.0, "late_from": 3.0, "search_samples": 200, "near_diagonal_samples": 50},
         ref="3.6.3.2, Table 3.5, Fig 3.11",
         summary="tumbling rigid body, full inertia: momentum feedback (3.107) vs rate feedback (3.76)",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_rigid_body,
         figures=FIGURES_EQV_RIGID_BODY,
         requires=later_window("late_from"),

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -276,7 +276,7 @@ register(
         quick={"t_final": 5.0, "late_from": 3.0},
         ref="3.6.3.2, Table 3.5, Fig 3.11 (Euler's equations)",
         summary="Table 3.5's claims for one reading of the lost inertia, on Euler's equations (3.73) with RK4 at 0.1 s",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_rigid_body_euler,
         figures=FIGURES_EQV_RIGID_BODY_EULER,
         requires=later_window("late_from"),

@@ -16,7 +16,7 @@ switches, and the independent scipy integration).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -226,7 +226,7 @@ register(
         quick={"t_final": 40.0},
         ref="2.3.4.2, (2.86)-(2.90)",
         summary="saturated MRP law (2.88): V-dot <= 0 for K <= u_max (2.90), violations above it, K = 0 detumbling",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run,
         figures=FIGURES,
         requires=_requires,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -217,7 +217,7 @@ register(
         quick={"t_final": 2.0, "samples": 200},
         ref="3.3, Fig 3.1-3.2",
         summary="three-link eigenvalue near-misses of lambda_2, lambda_3 and Omega_23 spikes (EQV-integrated eigenfactors)",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_three_link_eigen,
         figures=FIGURES_THREE_LINK_EIGEN,
     )

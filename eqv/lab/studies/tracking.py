@@ -19,7 +19,7 @@ delta omega and sigma (2.75); the linear design's decay times (2.82) hold for th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -359,7 +359,7 @@ register(
         quick={"t_final": 40.0},
         ref="2.3.4.1, (2.60)-(2.75), (2.82)",
         summary="MRP tracking law (2.70) follows a slewing reference: V-dot (2.68), linear closed loop (2.75)",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=single_run(_run_batch),
         run_batch=_run_batch,
         batch_over=("sigma0", "delta_omega0"),

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -247,7 +247,7 @@ register(
         quick={"t_final": 2.0},
         ref="3.5.1, Table 3.1, Figs 3.3-3.4",
         summary="two-link snap-through: eta-dot vs theta-ddot and energy error of EQV / spectral inverse / LU at fixed RK4 step",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run_two_link,
         figures=FIGURES_TWO_LINK,
     )

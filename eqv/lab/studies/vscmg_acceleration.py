@@ -8,7 +8,7 @@ Fig 4.6 (:data:`eqv.lab.studies.chapter4_claims.ACCELERATION_CLAIMS`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -160,7 +160,7 @@ register(
         quick={"t_final": 22.0},
         ref="4.2.4, 4.3.1, Fig 4.6",
         summary="VSCMG acceleration steering (4.83), K_gd = 1, full inertias, on MuJoCo",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run,
         run_batch=batched("vscmg-acceleration", needs(ACCELERATION_CLAIMS), _result),
         batch_over=BATCH_OVER,

@@ -221,8 +221,7 @@ for _case, _spec in NULL_CASES.items():
             quick={"t_final": 4.0},
             ref=f"4.3.2, Fig {_spec['figure']}",
             summary=f"VSCMG null motion (4.91) no. {_case}: {_spec['claim']}",
-            # Study.__post_init__ makes it a dict (its annotation: dict only)
-            params=cast(dict[str, Any], case_params(_case)),
+            params=case_params(_case),
             run=run_null(_case),
             run_batch=batched(f"vscmg-null-{_case}", _null_runs(_case), null_result(_case), _check),
             batch_over=BATCH_OVER,

@@ -17,7 +17,7 @@ integrated independently (``eqv.reference.tracking_error_dynamics``: scipy, with
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -319,7 +319,7 @@ register(
         quick={"t_final": 4.0, "t_verify": 2.0},
         ref="4.2.1, (4.41)-(4.57)",
         summary="VSCMG tracking constraint (4.53) met exactly on MuJoCo: error dynamics (4.50), V-dot (4.49)",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run,
         figures=FIGURES,
         requires=_requires,

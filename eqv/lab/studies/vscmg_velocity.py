@@ -10,7 +10,7 @@ statements of 4.3.1 about Figs 4.4-4.5 (:data:`eqv.lab.studies.chapter4_claims.V
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -276,7 +276,7 @@ register(
         ref="4.3.1, Table 4.1, Figs 4.4-4.5",
         summary="VSCMG velocity steering (4.69) vs classical CMG SRSL (4.92)-(4.95) on MuJoCo, plus the "
         "velocity-level simulation",
-        params=cast(dict[str, Any], Params()),  # Study.__post_init__ makes it a dict (its annotation: dict only)
+        params=Params(),
         run=run,
         run_batch=batched("vscmg-velocity", needs(VELOCITY_CLAIMS), _result),
         batch_over=BATCH_OVER,
