@@ -327,12 +327,9 @@ def about(value: float | None, target: float) -> bool | None:
 
 def study_runs(runs: dict[str, Trajectory]) -> dict[str, Trajectory]:
     """The runs a chain study returns: each run's signals without the loop's state and the law's sweep
-    count; the runs share one time grid."""
-    first = next(iter(runs.values()))
+    count."""
     out: dict[str, Trajectory] = {}
     for name, tr in runs.items():
-        if len(tr.t) != len(first.t):
-            raise ValueError("runs of one study must share their time grid")
         signals = {k: v for k, v in tr.signals.items() if k not in ("max_sweeps", "q", "v", "tau")}
         out[name] = dataclasses.replace(tr, signals=signals)
     return out

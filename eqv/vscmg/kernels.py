@@ -769,19 +769,10 @@ def _face_io(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: 
 
 
 def _face_force(
-    row: np.ndarray,
-    out: np.ndarray,
-    M: np.ndarray,
-    net: np.ndarray,
-    gdof: np.ndarray,
-    wdof: np.ndarray,
-    gdd: np.ndarray,
-    Od: np.ndarray,
+    out: np.ndarray, M: np.ndarray, net: np.ndarray, gdof: np.ndarray, wdof: np.ndarray, gdd: np.ndarray, Od: np.ndarray
 ) -> None:
     """The motor forces of the commanded accelerations with the hub free (``mixed_qfrc``) into ``out``."""
-    f, _ = mixed_qfrc(M, net, gdof, wdof, gdd, Od)
-    for j in range(out.shape[0]):
-        out[j] = f[j]
+    copy1(out, mixed_qfrc(M, net, gdof, wdof, gdd, Od)[0])
 
 
 def _face_failed(row: np.ndarray, out: np.ndarray) -> None:
@@ -812,7 +803,7 @@ def _velocity_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any
         res = velocity_command(
             gs0, gt0, Js, row[o], P, w0, wg, row[o + 10 + 2 * n], row[o + 11 + 2 * n], sigma, omega, gamma, Omega
         )
-        _face_force(row, out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])  # servo_gamma_ddot
+        _face_force(out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])  # servo_gamma_ddot
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 
@@ -836,7 +827,7 @@ def _acceleration_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p:
         res = acceleration_command(
             gs0, gt0, gg, Js, Jt, Jg, row[o], P, kgd, w0, wg, mu, hb, sigma, omega, gamma, gamma_dot, Omega
         )
-        _face_force(row, out, M, net, gdof, wdof, res[1], res[0])
+        _face_force(out, M, net, gdof, wdof, res[1], res[0])
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 
@@ -851,7 +842,7 @@ def _cmg_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p
             gs0, gt0, Js, row[o], row[o + 1 : o + 4], row[o + 4], row[o + 5], row[o + 6], row[o + 7], sigma, omega,
             gamma, Omega,
         )  # fmt: skip
-        _face_force(row, out, M, net, gdof, wdof, row[3] * (res[0] - gamma_dot), np.zeros(gamma.shape[0]))
+        _face_force(out, M, net, gdof, wdof, row[3] * (res[0] - gamma_dot), np.zeros(gamma.shape[0]))
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 
@@ -866,7 +857,7 @@ def _null_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_
         w, Om_f, g_f = row[o : o + 2 * n], row[o + 2 * n : o + 3 * n], row[o + 3 * n : o + 4 * n]
         c = row[o + 4 * n : o + 4 * n + 5]
         res = null_command(int(row[4]), gs0, gt0, Js, w, Om_f, g_f, c[0], c[1], c[2], c[3], c[4], omega, gamma, Omega)
-        _face_force(row, out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])
+        _face_force(out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 
