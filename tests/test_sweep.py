@@ -449,6 +449,45 @@ def test_batched_vscmg_rows_equal_single_runs(tmp_path):
         assert ("m.ideal.final_sigma_norm" in r and r["m.ideal.final_sigma_norm"] is not None) == ideal
 
 
+def test_chapter4_batch_over_a_law_constant_runs_each_law_once(monkeypatch):
+    """A Chapter IV batch whose sets differ in the CMG's alpha0 (4.93) and repeat an initial state: the
+    VSCMG law, which alpha0 does not enter, is run once per distinct initial state, the CMG law once per
+    (alpha0, state), and every set's result equals its study's run alone bit for bit."""
+    from eqv.lab.studies import chapter4_batch, get
+    from eqv.lab.studies.registry import Context
+
+    made: list[int] = []
+    plain = chapter4_batch.run_mujoco_batch
+
+    def counted(plant, law, q0, v0, **kw):  # type: ignore[no-untyped-def]
+        made.append(len(q0))
+        return plain(plant, law, q0, v0, **kw)
+
+    monkeypatch.setattr(chapter4_batch, "run_mujoco_batch", counted)
+    study = get("vscmg-velocity")
+    assert "alpha0" in study.batch_over
+    base = {**study.params, "t_final": 8.0, "ideal": False}
+    sets = [
+        {**base, "alpha0": 0.01},
+        {**base, "alpha0": 0.1},
+        {**base, "alpha0": 0.1, "omega0": [0.02, -0.03, 0.01]},
+        {**base, "alpha0": 0.01},
+    ]
+    assert len({study.batch_key(q) for q in sets}) == 1
+    rows = study.run_batch(sets, Context(progress=False))
+    # vel: its two initial states in one batch; cmg at 0.01: one run (sets 0 and 3 share it); at 0.1: two states
+    assert sorted(made) == [1, 2, 2]
+    for q, row in zip(sets, rows):
+        alone = study.run(q, Context(progress=False))
+        assert not isinstance(row, Exception)
+        flat_row, flat_alone = {}, {}  # type: ignore[var-annotated]
+        sweep_table.flatten(row.metrics, "m", flat_row)
+        sweep_table.flatten(alone.metrics, "m", flat_alone)
+        assert flat_row and json.dumps(flat_row, sort_keys=True) == json.dumps(flat_alone, sort_keys=True)
+        assert [c.status for c in row.checks] == [c.status for c in alone.checks]
+    assert rows[1].metrics != rows[0].metrics  # alpha0 changes the CMG run
+
+
 @pytest.mark.parametrize(
     ("study", "fixed", "states"),
     [

@@ -306,6 +306,35 @@ def test_steering_face_failure_names_the_singular_matrix(plant) -> None:  # type
         simulate(plant.system, SteeringLoop(plant, law, 10.0), q0=q0, v0=v0, t_final=0.1, dt=0.01)
 
 
+def test_steering_face_refuses_a_row_built_for_fewer_dofs(plant) -> None:  # type: ignore[no-untyped-def]
+    """The face's workspace is the tail of the run's row (the face allocates nothing): a row sized for a
+    model with fewer dofs is flagged (NaN force, its own reason) instead of written past its end; the row
+    built for the model gives the scalar law's force."""
+    law = velocity_law(plant.params, K=1.0, P=3.0, Ws0=2.0, Wg=1.0, mu=1e-9)
+    sc, system = plant.sc, plant.system
+    nq, nv = system.model.nq, system.model.nv
+    q0, v0 = sc.state_to_mujoco(
+        np.array([0.1, -0.2, 0.3]),
+        np.array([0.01, 0.02, -0.01]),
+        np.radians([10.0, 20, 30, 40]),
+        np.zeros(4),
+        np.full(4, 14.4),
+    )
+    ev = system._evaluate(q0, v0, need_mass=True)
+    buf = np.concatenate([np.asarray(ev["M"], float).ravel(), ev["bias"], ev["passive"]])
+    face = kernels.steering_face("velocity")
+    dofs = (sc.gimbal_qpos, sc.gimbal_dofs, sc.wheel_dofs)
+    forces = {}
+    for built_for in (nv - 1, nv):
+        row = kernels.face_row(law.kind, 0, law.params, 10.0, dofs, built_for)
+        out = np.zeros(nv)
+        q, v = np.ascontiguousarray(q0, float), np.ascontiguousarray(v0, float)
+        face(row.ctypes.data, 0.0, nq, nv, q.ctypes.data, v.ctypes.data, buf.ctypes.data, out.ctypes.data)
+        forces[built_for] = (out, kernels.face_failure(row))
+    assert np.isnan(forces[nv - 1][0]).all() and "fewer dofs" in str(forces[nv - 1][1])
+    assert forces[nv][1] is None and np.isfinite(forces[nv][0]).all() and np.abs(forces[nv][0][6:]).max() > 0
+
+
 def _null_laws(plant):  # type: ignore[no-untyped-def]
     from eqv.vscmg.closed_loop import null_law
 

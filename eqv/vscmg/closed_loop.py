@@ -765,7 +765,12 @@ class SteeringLoop:
             return None
         sc = self.sc
         row = kernels.face_row(
-            law.kind, law.null_code, law.params, self.k_servo, (sc.gimbal_qpos, sc.gimbal_dofs, sc.wheel_dofs)
+            law.kind,
+            law.null_code,
+            law.params,
+            self.k_servo,
+            (sc.gimbal_qpos, sc.gimbal_dofs, sc.wheel_dofs),
+            sc.system.nv,
         )
         return (face, *none, np.tile(row, (self._n, 1)))
 

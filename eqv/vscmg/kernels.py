@@ -54,15 +54,20 @@ _SINGULAR = (
 )
 
 
-def _frames(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Spin and transverse axes (N, 3) at gimbal angles ``gamma``.  # (4.1), (4.2)"""
-    n = gamma.shape[0]
-    gs, gt = np.empty((n, 3)), np.empty((n, 3))
-    for i in range(n):
+def _frames_into(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray, gs: np.ndarray, gt: np.ndarray) -> None:
+    """Spin and transverse axes (N, 3) at gimbal angles ``gamma`` into gs, gt.  # (4.1), (4.2)"""
+    for i in range(gamma.shape[0]):
         c, s = math.cos(gamma[i]), math.sin(gamma[i])
         for k in range(3):
             gs[i, k] = c * g_s0[i, k] + s * g_t0[i, k]  # (4.1)
             gt[i, k] = -s * g_s0[i, k] + c * g_t0[i, k]  # (4.2)
+
+
+def _frames(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_frames_into` into new arrays."""
+    n = gamma.shape[0]
+    gs, gt = np.empty((n, 3)), np.empty((n, 3))
+    _frames_into(g_s0, g_t0, gamma, gs, gt)
     return gs, gt
 
 
@@ -77,11 +82,11 @@ def _det3(A: np.ndarray) -> float:
 _NOT_SPD = "a matrix that must be symmetric positive definite is not (numerically): a singular configuration"
 
 
-def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+def _spd_solve_into(A: np.ndarray, b: np.ndarray, n: int, L: np.ndarray, x: np.ndarray) -> None:
     """``x = A^-1 b`` of the leading n x n block of a symmetric positive-definite A by Cholesky,
-    ``A = L L^T`` from A's lower triangle (no copy of A; a small system costs tens of ns, LAPACK's call
-    about 0.7 us here). ValueError where a pivot is not positive (A singular or indefinite)."""
-    L = np.zeros((n, n))
+    ``A = L L^T`` from A's lower triangle into the scratch L (n, n; its lower triangle written before it
+    is read), x (n,) (a small system costs tens of ns, LAPACK's call about 0.7 us here). ValueError where
+    a pivot is not positive (A singular or indefinite)."""
     for j in range(n):
         s = A[j, j]
         for k in range(j):
@@ -95,7 +100,6 @@ def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / d
-    x = np.empty(n)
     for i in range(n):  # L y = b
         s = b[i]
         for k in range(i):
@@ -106,18 +110,29 @@ def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
         for k in range(i + 1, n):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
+
+
+def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    """:func:`_spd_solve_into` into a new x."""
+    x = np.empty(n)
+    _spd_solve_into(A, b, n, np.empty((n, n)), x)
     return x
 
 
-def _gram(D: np.ndarray) -> np.ndarray:
-    """``D D^T`` (3, 3) of a (3, m) matrix."""
-    G = np.zeros((3, 3))
+def _gram_into(D: np.ndarray, G: np.ndarray) -> None:
+    """``G = D D^T`` (3, 3) of a (3, m) matrix."""
     for a in range(3):
         for b in range(3):
             s = 0.0
             for j in range(D.shape[1]):
                 s += D[a, j] * D[b, j]
             G[a, b] = s
+
+
+def _gram(D: np.ndarray) -> np.ndarray:
+    """:func:`_gram_into` into a new G."""
+    G = np.empty((3, 3))
+    _gram_into(D, G)
     return G
 
 
@@ -133,10 +148,11 @@ def _orthogonality(D1: np.ndarray, L_r: np.ndarray, h_bar: float) -> float:
     return p2 / (n2 * h_bar * h_bar)
 
 
-def _min_norm(Q: np.ndarray, w: np.ndarray, L_r: np.ndarray) -> np.ndarray:
-    """``[W][Q]^T ([Q][W][Q]^T)^{-1} L_r``; ValueError when [Q][W][Q]^T is singular.  # (4.69)"""
+def _min_norm_into(Q: np.ndarray, w: np.ndarray, L_r: np.ndarray, eta: np.ndarray, tmp: np.ndarray) -> None:
+    """``eta = [W][Q]^T ([Q][W][Q]^T)^{-1} L_r`` (tmp: 21 floats of scratch); ValueError when
+    [Q][W][Q]^T is singular.  # (4.69)"""
     m = Q.shape[1]
-    A = np.zeros((3, 3))
+    A, L, y = tmp[:9].reshape((3, 3)), tmp[9:18].reshape((3, 3)), tmp[18:21]
     for a in range(3):
         for b in range(3):
             s = 0.0
@@ -146,38 +162,53 @@ def _min_norm(Q: np.ndarray, w: np.ndarray, L_r: np.ndarray) -> np.ndarray:
     tr = A[0, 0] + A[1, 1] + A[2, 2]
     if not (tr > 0 and _det3(A) > RANK_TOL * tr**3):
         raise ValueError(_SINGULAR)
-    y = _spd_solve(A, L_r, 3)
-    eta = np.empty(m)
+    _spd_solve_into(A, L_r, 3, L, y)
     for j in range(m):
         eta[j] = w[j] * (Q[0, j] * y[0] + Q[1, j] * y[1] + Q[2, j] * y[2])  # (4.69)
+
+
+def _min_norm(Q: np.ndarray, w: np.ndarray, L_r: np.ndarray) -> np.ndarray:
+    """:func:`_min_norm_into` into a new eta."""
+    eta = np.empty(Q.shape[1])
+    _min_norm_into(Q, w, L_r, eta, np.empty(21))
     return eta
 
 
-def _regulator_torque(K: float, P: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """``L_r = K sigma + [P] omega`` with a (3, 3) gain.  # (4.61)"""
-    L = np.empty(3)
+def _regulator_torque_into(K: float, P: np.ndarray, sigma: np.ndarray, omega: np.ndarray, L: np.ndarray) -> None:
+    """``L = K sigma + [P] omega`` with a (3, 3) gain.  # (4.61)"""
     for a in range(3):
         L[a] = K * sigma[a] + (P[a, 0] * omega[0] + P[a, 1] * omega[1] + P[a, 2] * omega[2])
+
+
+def _regulator_torque(K: float, P: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """:func:`_regulator_torque_into` into a new L_r."""
+    L = np.empty(3)
+    _regulator_torque_into(K, P, sigma, omega, L)
     return L
 
 
-def _times(Q: np.ndarray, x: np.ndarray, lo: int, hi: int) -> np.ndarray:
-    """``Q[:, lo:hi] @ x`` (3,)."""
-    out = np.zeros(3)
+def _times_into(Q: np.ndarray, x: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
+    """``out = Q[:, lo:hi] @ x`` (3,)."""
     for a in range(3):
         s = 0.0
         for j in range(lo, hi):
             s += Q[a, j] * x[j - lo]
         out[a] = s
+
+
+def _times(Q: np.ndarray, x: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """:func:`_times_into` into a new (3,) array."""
+    out = np.empty(3)
+    _times_into(Q, x, lo, hi, out)
     return out
 
 
-def _regulator_Q(
-    gs: np.ndarray, gt: np.ndarray, Js: np.ndarray, Jt: np.ndarray, Omega: np.ndarray, omega: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``[Q] = [D0  D1 - D2]`` (3, 2N) and ``[D1]`` of the regulator matrices.  # (4.62), (4.63)"""
+def _regulator_Q_into(
+    gs: np.ndarray, gt: np.ndarray, Js: np.ndarray, Jt: np.ndarray, Omega: np.ndarray, omega: np.ndarray,
+    Q: np.ndarray, D1: np.ndarray,
+) -> None:  # fmt: skip
+    """``[Q] = [D0  D1 - D2]`` (3, 2N) and ``[D1]`` of the regulator matrices into Q, D1.  # (4.62), (4.63)"""
     n = gs.shape[0]
-    Q, D1 = np.empty((3, 2 * n)), np.empty((3, n))
     for i in range(n):
         ws = gs[i, 0] * omega[0] + gs[i, 1] * omega[1] + gs[i, 2] * omega[2]  # (4.18)
         d1 = Js[i] * (Omega[i] + ws)  # (4.62b)
@@ -186,24 +217,37 @@ def _regulator_Q(
             Q[a, i] = gs[i, a] * Js[i]  # (4.62a)
             D1[a, i] = gt[i, a] * d1
             Q[a, n + i] = gt[i, a] * d1 - gt[i, a] * d2  # (4.63)
+
+
+def _regulator_Q(
+    gs: np.ndarray, gt: np.ndarray, Js: np.ndarray, Jt: np.ndarray, Omega: np.ndarray, omega: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_regulator_Q_into` into new arrays."""
+    n = gs.shape[0]
+    Q, D1 = np.empty((3, 2 * n)), np.empty((3, n))
+    _regulator_Q_into(gs, gt, Js, Jt, Omega, omega, Q, D1)
     return Q, D1
 
 
-def _steering(
-    Q: np.ndarray, D1: np.ndarray, L_r: np.ndarray, Ws0: np.ndarray, Wg: np.ndarray, mu: float, h_bar: float
-) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """``eta_dot`` of (4.69) with the weights (4.72), the weights, delta (4.70) and O (4.73)."""
+def _steering_into(
+    Q: np.ndarray, D1: np.ndarray, L_r: np.ndarray, Ws0: np.ndarray, Wg: np.ndarray, mu: float, h_bar: float,
+    eta: np.ndarray, w: np.ndarray, tmp: np.ndarray,
+) -> tuple[float, float]:  # fmt: skip
+    """``eta_dot`` of (4.69) and the weights (4.72) into eta, w (2N each; tmp: 21 floats of scratch);
+    returns delta (4.70) and O (4.73)."""
     n = D1.shape[1]
-    delta = _det3(_gram(D1)) / (h_bar * h_bar)  # (4.70), (4.71)
-    w = np.empty(2 * n)
+    G = tmp[:9].reshape((3, 3))
+    _gram_into(D1, G)
+    delta = _det3(G) / (h_bar * h_bar)  # (4.70), (4.71)
     e = math.exp(-mu * delta)
     for i in range(n):
         w[i] = Ws0[i] * e  # (4.72)
         w[n + i] = Wg[i]
-    return _min_norm(Q, w, L_r), w, delta, _orthogonality(D1, L_r, h_bar)
+    _min_norm_into(Q, w, L_r, eta, tmp)
+    return delta, _orthogonality(D1, L_r, h_bar)
 
 
-def _velocity_command(
+def velocity_command(
     g_s0: np.ndarray,
     g_t0: np.ndarray,
     Js: np.ndarray,
@@ -220,17 +264,47 @@ def _velocity_command(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray]:
     """Velocity steering (4.69) of the regulator (4.61) with [Q] = [D0 D1] (J_t, J_g neglected).
 
-    Returns ``(Omega_dot, gamma_dot, L_r, L_a, delta, O, W_s)``.
+    Returns ``(Omega_dot, gamma_dot, L_r, L_a, delta, O, W_s)``: row 0 of :func:`velocity_rows`.
     """
+    r = velocity_rows(g_s0, g_t0, Js, K, P, Ws0, Wg, mu, h_bar, *_one_row(sigma, omega, gamma, Omega))
+    return r[0][0], r[1][0], r[2][0], r[3][0], float(r[4][0]), float(r[5][0]), r[6][0]
+
+
+def _one_row(*state: np.ndarray) -> tuple[np.ndarray, ...]:
+    """One state's arrays as the one row of the rows kernels (float, C-contiguous, (1, ...))."""
+    return tuple(np.ascontiguousarray(x, dtype=float)[None] for x in state)
+
+
+def _velocity_ws(n: int) -> int:
+    """The workspace of :func:`_velocity_into` (floats) for N wheels."""
+    return 20 * n + 27
+
+
+def _velocity_into(
+    g_s0: np.ndarray, g_t0: np.ndarray, Js: np.ndarray, K: float, P: np.ndarray, Ws0: np.ndarray, Wg: np.ndarray,
+    mu: float, h_bar: float, sigma: np.ndarray, omega: np.ndarray, gamma: np.ndarray, Omega: np.ndarray,
+    ws: np.ndarray,
+) -> tuple[float, float]:  # fmt: skip
+    """:func:`velocity_command` into the workspace ws (:func:`_velocity_ws` floats; no allocation):
+    eta = (Omega_dot, gamma_dot) in ws[:2N], L_r in ws[2N:2N+3], L_a in ws[2N+3:2N+6], the weights
+    (W_s, W_g) in ws[2N+6:4N+6]; returns (delta, O)."""
     n = gamma.shape[0]
-    gs, gt = _frames(g_s0, g_t0, gamma)
-    L_r = _regulator_torque(K, P, sigma, omega)  # (4.61)
-    Q, D1 = _regulator_Q(gs, gt, Js, np.zeros(n), Omega, omega)  # (4.66)
-    eta, w, delta, O = _steering(Q, D1, L_r, Ws0, Wg, mu, h_bar)
-    return eta[:n].copy(), eta[n:].copy(), L_r, _times(Q, eta, 0, 2 * n), delta, O, w[:n].copy()
+    eta, L_r, L_a, w = ws[: 2 * n], ws[2 * n : 2 * n + 3], ws[2 * n + 3 : 2 * n + 6], ws[2 * n + 6 : 4 * n + 6]
+    o = 4 * n + 6
+    gs, gt = ws[o : o + 3 * n].reshape((n, 3)), ws[o + 3 * n : o + 6 * n].reshape((n, 3))
+    Q, D1 = ws[o + 6 * n : o + 12 * n].reshape((3, 2 * n)), ws[o + 12 * n : o + 15 * n].reshape((3, n))
+    Jt, tmp = ws[o + 15 * n : o + 16 * n], ws[o + 16 * n : o + 16 * n + 21]
+    for i in range(n):
+        Jt[i] = 0.0
+    _frames_into(g_s0, g_t0, gamma, gs, gt)
+    _regulator_torque_into(K, P, sigma, omega, L_r)  # (4.61)
+    _regulator_Q_into(gs, gt, Js, Jt, Omega, omega, Q, D1)  # (4.66)
+    delta, O = _steering_into(Q, D1, L_r, Ws0, Wg, mu, h_bar, eta, w, tmp)
+    _times_into(Q, eta, 0, 2 * n, L_a)
+    return delta, O
 
 
-def _acceleration_command(
+def acceleration_command(
     g_s0: np.ndarray,
     g_t0: np.ndarray,
     g_g: np.ndarray,
@@ -253,24 +327,48 @@ def _acceleration_command(
     """Acceleration steering (4.83) with [Q] = [D0 D], [D] = D1 - D2 (erratum).
 
     Returns ``(Omega_dot, gamma_ddot, L_r, L_a, delta, O, gamma_dot_d)``; ``L_a`` is the torque of the
-    constraint (4.75) with the actual gimbal rates and ``[B] gamma_ddot``.
+    constraint (4.75) with the actual gimbal rates and ``[B] gamma_ddot``; row 0 of :func:`acceleration_rows`.
     """
+    state = _one_row(sigma, omega, gamma, gamma_dot, Omega)
+    r = acceleration_rows(g_s0, g_t0, g_g, Js, Jt, Jg, K, P, K_gd, Ws0, Wg, mu, h_bar, *state)
+    return r[0][0], r[1][0], r[2][0], r[3][0], float(r[4][0]), float(r[5][0]), r[6][0]
+
+
+def _acceleration_ws(n: int) -> int:
+    """The workspace of :func:`_acceleration_into` (floats) for N wheels."""
+    return 20 * n + 30
+
+
+def _acceleration_into(
+    g_s0: np.ndarray, g_t0: np.ndarray, g_g: np.ndarray, Js: np.ndarray, Jt: np.ndarray, Jg: np.ndarray, K: float,
+    P: np.ndarray, K_gd: float, Ws0: np.ndarray, Wg: np.ndarray, mu: float, h_bar: float, sigma: np.ndarray,
+    omega: np.ndarray, gamma: np.ndarray, gamma_dot: np.ndarray, Omega: np.ndarray, ws: np.ndarray,
+) -> tuple[float, float]:  # fmt: skip
+    """:func:`acceleration_command` into the workspace ws (:func:`_acceleration_ws` floats; no
+    allocation): eta = (Omega_dot, gamma_dot_d) in ws[:2N], gamma_ddot in ws[2N:3N], L_r in
+    ws[3N:3N+3], L_a in ws[3N+3:3N+6]; returns (delta, O)."""
     n = gamma.shape[0]
-    gs, gt = _frames(g_s0, g_t0, gamma)
-    L_r = _regulator_torque(K, P, sigma, omega)  # (4.61)
-    Q, D1 = _regulator_Q(gs, gt, Js, Jt, Omega, omega)  # (4.77)
-    eta, _, delta, O = _steering(Q, D1, L_r, Ws0, Wg, mu, h_bar)  # (4.76)
-    Omega_dot, gdd = eta[:n].copy(), np.empty(n)
+    eta, gdd, L_r, L_a = ws[: 2 * n], ws[2 * n : 3 * n], ws[3 * n : 3 * n + 3], ws[3 * n + 3 : 3 * n + 6]
+    o = 3 * n + 6
+    gs, gt = ws[o : o + 3 * n].reshape((n, 3)), ws[o + 3 * n : o + 6 * n].reshape((n, 3))
+    Q, D1 = ws[o + 6 * n : o + 12 * n].reshape((3, 2 * n)), ws[o + 12 * n : o + 15 * n].reshape((3, n))
+    w, t2, tmp = ws[o + 15 * n : o + 17 * n], ws[o + 17 * n : o + 17 * n + 3], ws[o + 17 * n + 3 : o + 17 * n + 24]
+    _frames_into(g_s0, g_t0, gamma, gs, gt)
+    _regulator_torque_into(K, P, sigma, omega, L_r)  # (4.61)
+    _regulator_Q_into(gs, gt, Js, Jt, Omega, omega, Q, D1)  # (4.77)
+    delta, O = _steering_into(Q, D1, L_r, Ws0, Wg, mu, h_bar, eta, w, tmp)  # (4.76)
     for i in range(n):
         gdd[i] = K_gd * (eta[n + i] - gamma_dot[i])  # (4.83)
-    L_a = _times(Q, Omega_dot, 0, n) + _times(Q, gamma_dot, n, 2 * n)
+    _times_into(Q, eta, 0, n, L_a)
+    _times_into(Q, gamma_dot, n, 2 * n, t2)
     for a in range(3):
+        L_a[a] = L_a[a] + t2[a]
         for i in range(n):
             L_a[a] += g_g[i, a] * Jg[i] * gdd[i]  # [B] gamma_ddot, (4.62d), (4.75)
-    return Omega_dot, gdd, L_r, L_a, delta, O, eta[n:].copy()
+    return delta, O
 
 
-def _cmg_command(
+def cmg_command(
     g_s0: np.ndarray,
     g_t0: np.ndarray,
     Js: np.ndarray,
@@ -287,35 +385,59 @@ def _cmg_command(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float, float]:
     """Oh and Vadali's modified SRSL (4.92)-(4.95) for the regulator (4.61); ``P`` the (3,) nominal diagonal.
 
-    Returns ``(gamma_dot, L_r, L_a, delta, O, alpha, dP)``.
+    Returns ``(gamma_dot, L_r, L_a, delta, O, alpha, dP)``: row 0 of :func:`cmg_rows`.
     """
+    r = cmg_rows(g_s0, g_t0, Js, K, P, alpha0, O0, dP0, h_bar, *_one_row(sigma, omega, gamma, Omega))
+    return r[0][0], r[1][0], r[2][0], float(r[3][0]), float(r[4][0]), float(r[5][0]), float(r[6][0])
+
+
+def _cmg_ws(n: int) -> int:
+    """The workspace of :func:`_cmg_into` (floats) for N wheels."""
+    return 10 * n + 39
+
+
+def _cmg_into(
+    g_s0: np.ndarray, g_t0: np.ndarray, Js: np.ndarray, K: float, P: np.ndarray, alpha0: float, O0: float,
+    dP0: float, h_bar: float, sigma: np.ndarray, omega: np.ndarray, gamma: np.ndarray, Omega: np.ndarray,
+    ws: np.ndarray,
+) -> tuple[float, float, float, float]:  # fmt: skip
+    """:func:`cmg_command` into the workspace ws (:func:`_cmg_ws` floats; no allocation): gamma_dot in
+    ws[:N], L_r in ws[N:N+3], L_a in ws[N+3:N+6]; returns (delta, O, alpha, dP)."""
     n = gamma.shape[0]
-    _, gt = _frames(g_s0, g_t0, gamma)
-    D1 = np.empty((3, n))
+    gd, L_r, L_a = ws[:n], ws[n : n + 3], ws[n + 3 : n + 6]
+    o = n + 6
+    gs, gt = ws[o : o + 3 * n].reshape((n, 3)), ws[o + 3 * n : o + 6 * n].reshape((n, 3))
+    D1, G = ws[o + 6 * n : o + 9 * n].reshape((3, n)), ws[o + 9 * n : o + 9 * n + 9].reshape((3, 3))
+    o += 9 * n + 9
+    L0, Pm, L, y = (
+        ws[o : o + 3],
+        ws[o + 3 : o + 12].reshape((3, 3)),
+        ws[o + 12 : o + 21].reshape((3, 3)),
+        ws[o + 21 : o + 24],
+    )
+    _frames_into(g_s0, g_t0, gamma, gs, gt)
     for i in range(n):
         h = Js[i] * Omega[i]
         for a in range(3):
             D1[a, i] = gt[i, a] * h  # classical [D1]
-    G = _gram(D1)
+    _gram_into(D1, G)
     delta = _det3(G) / (h_bar * h_bar)  # (4.70), (4.71)
-    L0 = np.empty(3)
     for a in range(3):
         L0[a] = K * sigma[a] + P[a] * omega[a]  # (4.61) with the nominal gain
     O = _orthogonality(D1, L0, h_bar)  # (4.73)
     dP = dP0 * (O0 - O) / O0 if O < O0 else 0.0  # (4.95)
-    Pm = np.empty((3, 3))  # (4.94)
     Pm[0, 0], Pm[0, 1], Pm[0, 2] = P[0], -dP, dP
     Pm[1, 0], Pm[1, 1], Pm[1, 2] = dP, P[1], -dP
     Pm[2, 0], Pm[2, 1], Pm[2, 2] = -dP, dP, P[2]
-    L_r = _regulator_torque(K, Pm, sigma, omega)
+    _regulator_torque_into(K, Pm, sigma, omega, L_r)  # (4.94)
     alpha = alpha0 * math.exp(-delta)  # (4.93)
     for a in range(3):
         G[a, a] += alpha
-    y = _spd_solve(G, L_r, 3)  # G + alpha [I], alpha > 0
-    gd = np.empty(n)
+    _spd_solve_into(G, L_r, 3, L, y)  # G + alpha [I], alpha > 0
     for i in range(n):
         gd[i] = D1[0, i] * y[0] + D1[1, i] * y[1] + D1[2, i] * y[2]  # (4.92)
-    return gd, L_r, _times(D1, gd, 0, n), delta, O, alpha, dP
+    _times_into(D1, gd, 0, n, L_a)
+    return delta, O, alpha, dP
 
 
 def _mixed_qfrc(
@@ -324,38 +446,58 @@ def _mixed_qfrc(
     """Motor forces of prescribed gimbal/wheel accelerations with the hub (dofs 0-5) free and unloaded.
 
     ``qacc_h = M_hh^-1 (net_h - M_hj qacc_j)``, ``f_j = M_jh qacc_h + M_jj qacc_j - net_j`` with
-    ``net = passive - bias``. Returns ``(qfrc, qacc)``, each (nv,).
+    ``net = passive - bias``. Returns ``(qfrc, qacc)``, each (nv,) (:func:`_mixed_qfrc_into`).
     """
     nv = net.shape[0]
-    a = np.zeros(nv)
+    f, a = np.empty(nv), np.empty(nv)
+    gi, wi = gimbal_dofs.astype(np.float64), wheel_dofs.astype(np.float64)  # the faces' dofs are their rows' floats
+    _mixed_qfrc_into(M, net, gi, wi, gdd, Omd, f, a, np.empty(48))
+    return f, a
+
+
+def _mixed_qfrc_into(
+    M: np.ndarray, net: np.ndarray, gimbal_dofs: np.ndarray, wheel_dofs: np.ndarray, gdd: np.ndarray, Omd: np.ndarray,
+    f: np.ndarray, a: np.ndarray, tmp: np.ndarray,
+) -> None:  # fmt: skip
+    """:func:`_mixed_qfrc` into f (the motor forces), a (qacc) (tmp: 48 floats of scratch; the dof indices
+    as floats)."""
+    nv = net.shape[0]
+    r, L, x = tmp[:6], tmp[6:42].reshape((6, 6)), tmp[42:48]
+    for j in range(nv):
+        a[j] = 0.0
+        f[j] = 0.0
     for i in range(gdd.shape[0]):
-        a[gimbal_dofs[i]] = gdd[i]
-        a[wheel_dofs[i]] = Omd[i]
-    r = np.empty(6)
+        a[int(gimbal_dofs[i])] = gdd[i]
+        a[int(wheel_dofs[i])] = Omd[i]
     for h in range(6):
         s = net[h]
         for j in range(6, nv):
             s -= M[h, j] * a[j]
         r[h] = s
-    copy1(a[:6], _spd_solve(M, r, 6))  # the hub block of M
-    f = np.zeros(nv)
+    _spd_solve_into(M, r, 6, L, x)  # the hub block of M
+    copy1(a[:6], x)
     for j in range(6, nv):
         s = 0.0
         for k in range(nv):
             s += M[j, k] * a[k]
         f[j] = s - net[j]
-    return f, a
 
 
 def _hub_state(q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The short MRP set (2.31) of the hub quaternion ``q[3:7]`` (|sigma| <= 1) and omega = ``v[3:6]``."""
+    sigma, omega = np.empty(3), np.empty(3)
+    _hub_state_into(q, v, sigma, omega)
+    return sigma, omega
+
+
+def _hub_state_into(q: np.ndarray, v: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> None:
+    """:func:`_hub_state` into sigma, omega."""
     nb = math.sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6])
     b0 = q[3] / nb
     sgn = -1.0 if b0 < 0 else 1.0  # the same attitude; the short set
-    sigma = np.empty(3)
     for k in range(3):
         sigma[k] = (sgn * q[4 + k] / nb) / (1.0 + sgn * b0)  # (2.31)
-    return sigma, v[3:6].copy()
+        omega[k] = v[3 + k]
 
 
 def _velocity_level_rates(
@@ -537,20 +679,23 @@ def _compile(f: Any) -> Any:
 
 
 if _numba is not None:
-    _frames = _numba.njit(cache=True, inline="always")(_frames)
-    _det3 = _numba.njit(cache=True, inline="always")(_det3)
-    _spd_solve = _numba.njit(cache=True)(_spd_solve)
-    _gram = _numba.njit(cache=True, inline="always")(_gram)
-    _orthogonality = _numba.njit(cache=True)(_orthogonality)
-    _min_norm = _numba.njit(cache=True)(_min_norm)
-    _regulator_torque = _numba.njit(cache=True, inline="always")(_regulator_torque)
-    _times = _numba.njit(cache=True, inline="always")(_times)
-    _regulator_Q = _numba.njit(cache=True)(_regulator_Q)
-    _steering = _numba.njit(cache=True)(_steering)
+    _always = _numba.njit(cache=True, inline="always")
+    _jit = _numba.njit(cache=True)
+    _frames_into, _frames, _det3 = _always(_frames_into), _always(_frames), _always(_det3)
+    _spd_solve_into, _spd_solve = _jit(_spd_solve_into), _always(_spd_solve)
+    _gram_into, _gram, _orthogonality = _always(_gram_into), _always(_gram), _jit(_orthogonality)
+    _min_norm_into, _min_norm = _jit(_min_norm_into), _always(_min_norm)
+    _regulator_torque_into, _regulator_torque = _always(_regulator_torque_into), _always(_regulator_torque)
+    _times_into, _times = _always(_times_into), _always(_times)
+    _regulator_Q_into, _regulator_Q, _steering_into = (
+        _jit(_regulator_Q_into),
+        _always(_regulator_Q),
+        _jit(_steering_into),
+    )
+    _velocity_ws, _acceleration_ws, _cmg_ws = _always(_velocity_ws), _always(_acceleration_ws), _always(_cmg_ws)
+    _velocity_into, _acceleration_into, _cmg_into = _jit(_velocity_into), _jit(_acceleration_into), _jit(_cmg_into)
+    _mixed_qfrc_into, _hub_state_into = _jit(_mixed_qfrc_into), _always(_hub_state_into)
 
-velocity_command = _compile(_velocity_command)
-acceleration_command = _compile(_acceleration_command)
-cmg_command = _compile(_cmg_command)
 mixed_qfrc = _compile(_mixed_qfrc)
 hub_state = _compile(_hub_state)
 velocity_level_rates = _compile(_velocity_level_rates)
@@ -566,7 +711,7 @@ def _hub_states(q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     k = q.shape[0]
     sigma, omega = np.empty((k, 3)), np.empty((k, 3))
     for r in range(k):
-        sigma[r], omega[r] = hub_state(q[r], v[r])
+        _hub_state_into(q[r], v[r], sigma[r], omega[r])
     return sigma, omega
 
 
@@ -590,10 +735,14 @@ def _recorded_rows(
     k = omega.shape[0]
     L_a, h_s, h_g, tq = np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3))
     for r in range(k):
-        L_a[r], h_s[r], h_g[r], tq[r] = recorded_terms(
+        La_r, hs_r, hg_r, tq_r = recorded_terms(
             I_s, g_s0, g_t0, g_g, Js, Jt, Jg, I_Ws, omega[r], gamma[r], gamma_dot[r], Omega[r], Omega_dot[r],
             omega_dot[r],
         )  # fmt: skip
+        copy1(L_a[r], La_r)  # element copies (no shape-checked assignment)
+        copy1(h_s[r], hs_r)
+        copy1(h_g[r], hg_r)
+        copy1(tq[r], tq_r)
     return L_a, h_s, h_g, tq
 
 
@@ -612,14 +761,21 @@ def _velocity_rows(
     gamma: np.ndarray,
     Omega: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`velocity_command` (4.69) of k rows: the same outputs with a leading axis k."""
+    """Velocity steering (4.69) of k states (:func:`_velocity_into` of each row): the outputs of
+    :func:`velocity_command` with a leading axis k."""
     k, n = gamma.shape
     Od, gd, Ws = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
     L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
+    ws = np.empty(_velocity_ws(n))
     for r in range(k):
-        Od[r], gd[r], L_r[r], L_a[r], delta[r], O[r], Ws[r] = velocity_command(
-            g_s0, g_t0, Js, K, P, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], Omega[r]
+        delta[r], O[r] = _velocity_into(
+            g_s0, g_t0, Js, K, P, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
         )
+        copy1(Od[r], ws[:n])
+        copy1(gd[r], ws[n : 2 * n])
+        copy1(L_r[r], ws[2 * n : 2 * n + 3])
+        copy1(L_a[r], ws[2 * n + 3 : 2 * n + 6])
+        copy1(Ws[r], ws[2 * n + 6 : 3 * n + 6])
     return Od, gd, L_r, L_a, delta, O, Ws
 
 
@@ -643,15 +799,22 @@ def _acceleration_rows(
     gamma_dot: np.ndarray,
     Omega: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`acceleration_command` (4.83) of k rows: the same outputs with a leading axis k."""
+    """Acceleration steering (4.83) of k states (:func:`_acceleration_into` of each row): the outputs of
+    :func:`acceleration_command` with a leading axis k."""
     k, n = gamma.shape
     Od, gdd, gd_d = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
     L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
+    ws = np.empty(_acceleration_ws(n))
     for r in range(k):
-        Od[r], gdd[r], L_r[r], L_a[r], delta[r], O[r], gd_d[r] = acceleration_command(
+        delta[r], O[r] = _acceleration_into(
             g_s0, g_t0, g_g, Js, Jt, Jg, K, P, K_gd, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], gamma_dot[r],
-            Omega[r],
+            Omega[r], ws,
         )  # fmt: skip
+        copy1(Od[r], ws[:n])
+        copy1(gd_d[r], ws[n : 2 * n])
+        copy1(gdd[r], ws[2 * n : 3 * n])
+        copy1(L_r[r], ws[3 * n : 3 * n + 3])
+        copy1(L_a[r], ws[3 * n + 3 : 3 * n + 6])
     return Od, gdd, L_r, L_a, delta, O, gd_d
 
 
@@ -670,14 +833,19 @@ def _cmg_rows(
     gamma: np.ndarray,
     Omega: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`cmg_command` (4.92)-(4.95) of k rows: the same outputs with a leading axis k."""
+    """The CMG SRSL (4.92)-(4.95) of k states (:func:`_cmg_into` of each row): the outputs of
+    :func:`cmg_command` with a leading axis k."""
     k, n = gamma.shape
     gd, L_r, L_a = np.empty((k, n)), np.empty((k, 3)), np.empty((k, 3))
     delta, O, alpha, dP = np.empty(k), np.empty(k), np.empty(k), np.empty(k)
+    ws = np.empty(_cmg_ws(n))
     for r in range(k):
-        gd[r], L_r[r], L_a[r], delta[r], O[r], alpha[r], dP[r] = cmg_command(
-            g_s0, g_t0, Js, K, P, alpha0, O0, dP0, h_bar, sigma[r], omega[r], gamma[r], Omega[r]
+        delta[r], O[r], alpha[r], dP[r] = _cmg_into(
+            g_s0, g_t0, Js, K, P, alpha0, O0, dP0, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
         )
+        copy1(gd[r], ws[:n])
+        copy1(L_r[r], ws[n : n + 3])
+        copy1(L_a[r], ws[n + 3 : n + 6])
     return gd, L_r, L_a, delta, O, alpha, dP
 
 
@@ -702,9 +870,12 @@ def _null_rows(
     k, n = gamma.shape
     Od, gd, L_a, delta, res = np.empty((k, n)), np.empty((k, n)), np.empty((k, 3)), np.empty(k), np.empty(k)
     for r in range(k):
-        Od[r], gd[r], L_a[r], delta[r], res[r] = null_command(
+        Od_r, gd_r, L_r, delta[r], res[r] = null_command(
             kind, g_s0, g_t0, Js, w, Omega_f, gamma_f, k_e, a_RW, a_CMG, alpha0, h_bar, omega[r], gamma[r], Omega[r]
         )
+        copy1(Od[r], Od_r)  # element copies (no shape-checked assignment)
+        copy1(gd[r], gd_r)
+        copy1(L_a[r], L_r)
     return Od, gd, L_a, delta, res
 
 
@@ -719,72 +890,103 @@ null_rows = _compile(_null_rows)
 # ----------------------------------------------------------------------------- the laws' batch face
 #: Law kinds of a face row (the factories of :mod:`eqv.vscmg.closed_loop`).
 FACE_KINDS = ("velocity", "acceleration", "cmg", "null")
-#: Head of a face row: width, kind, N, servo gain, null-motion code, error flag.
-FACE_HEAD = 6
+#: Head of a face row: width, kind, N, servo gain, null-motion code, error flag, workspace start.
+FACE_HEAD = 7
+#: A face row's error flags (``row[5]``): a law's solve failed; the row's workspace is too small for the model.
+_FACE_SINGULAR, _FACE_WORKSPACE = 1.0, 2.0
 
 
 def face_row(
-    kind: int, null_code: int, law_params: np.ndarray, servo_gain: float, dofs: tuple[np.ndarray, ...]
+    kind: int, null_code: int, law_params: np.ndarray, servo_gain: float, dofs: tuple[np.ndarray, ...], nv: int
 ) -> np.ndarray:
-    """One run's row of :func:`steering_face`: the head, the gimbal qpos / gimbal dof / wheel dof indices
-    (N each), then the law's packed parameters (frames g_s0, g_t0 (N, 3), J_s, and its gains)."""
+    """One run's row of :func:`steering_face` for a model of nv dofs: the head, the gimbal qpos / gimbal
+    dof / wheel dof indices (N each), the law's packed parameters (frames g_s0, g_t0 (N, 3), J_s, and its
+    gains), then the face's workspace (:func:`_face_workspace` floats: the face allocates nothing, and the
+    workspace is the run's own, so threads never share one)."""
     n = len(dofs[0])
     body = np.concatenate([np.asarray(x, dtype=float).ravel() for x in (*dofs, law_params)])
-    head = np.array([FACE_HEAD + body.size, kind, n, float(servo_gain), null_code, 0.0])
-    return np.concatenate([head, body])
+    start = FACE_HEAD + body.size
+    head = np.array([start + _face_workspace(n, int(nv)), kind, n, float(servo_gain), null_code, 0.0, start])
+    return np.concatenate([head, body, np.zeros(_face_workspace(n, int(nv)))])
 
 
 def face_failure(row: np.ndarray) -> str | None:
     """Why :func:`steering_face` failed for a run (its row's error flag), or None."""
+    if row[5] == _FACE_WORKSPACE:
+        return "the law's compiled face was given a row built for a model with fewer dofs (its workspace is too small)"
     return f"{_SINGULAR} (or another singular solve), in the law's compiled face" if row[5] != 0.0 else None
 
 
-def _face_io(row_p: Any, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> tuple[Any, ...]:
-    """A face call's arrays, views of the kernel's buffers (no copies): the run's row, q, v, M (nv, nv),
-    ``net = passive - bias``, the force out, the gimbal qpos / gimbal dof / wheel dof indices, the
-    frames g_s0, g_t0 (N, 3), J_s, the hub's (sigma, omega), (gamma, gamma_dot, Omega) and where the
-    law's own parameters start in the row."""
+def _face_workspace(n: int, nv: int) -> int:
+    """The floats of a face's workspace: :func:`_face_io`'s nv + 5N + 6, the law's <= 20N + 39
+    (:func:`_velocity_ws`, :func:`_acceleration_ws`, :func:`_cmg_ws`), :func:`_face_force`'s nv + 48."""
+    return 2 * nv + 25 * n + 93
+
+
+def _face_failed(row: np.ndarray, out: np.ndarray) -> None:
+    """A law that raised (a singular [Q][W][Q]^T): the row's error flag and a NaN force (a C function
+    cannot raise: the kernel fails the run by the NaN)."""
+    if row[5] == 0.0:
+        row[5] = _FACE_SINGULAR
+    for j in range(out.shape[0]):
+        out[j] = np.nan
+
+
+def _face_row(row_p: Any, nv: int, out_p: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The run's row and the force out of a face call (views of the kernel's buffers), and whether the
+    row's workspace fits the model (else the row is flagged and the force NaN: the face must return)."""
     width = int(_numba.carray(row_p, (FACE_HEAD,), np.float64)[0])
-    row = _numba.carray(row_p, (width,), np.float64)
+    row, out = _numba.carray(row_p, (width,), np.float64), _numba.carray(out_p, (nv,), np.float64)
+    fits = width - int(row[6]) >= _face_workspace(int(row[2]), nv)
+    if not fits:
+        row[5] = _FACE_WORKSPACE
+        _face_failed(row, out)
+    return row, out, fits
+
+
+def _face_io(row: np.ndarray, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any) -> tuple[Any, ...]:
+    """A face call's arrays, all views, nothing allocated: of the kernel's buffers (M (nv, nv)) and of the
+    run's row (the gimbal / wheel dof indices as floats, the frames g_s0, g_t0 (N, 3), J_s, where the law's
+    own parameters start, and the row's workspace: ``net = passive - bias``, the hub's (sigma, omega),
+    (gamma, gamma_dot, Omega), (gamma_ddot, Omega_dot) for the commanded accelerations (Omega_dot zeroed),
+    and the rest for the law and :func:`_face_force`), which fits (:func:`_face_row`)."""
     q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
-    buf, out = _numba.carray(M_p, (nv * (nv + 2),), np.float64), _numba.carray(out_p, (nv,), np.float64)
-    n, o = int(row[2]), FACE_HEAD
-    M = buf[: nv * nv].reshape((nv, nv))
-    net = np.empty(nv)
+    buf = _numba.carray(M_p, (nv * (nv + 2),), np.float64)
+    n, o, start = int(row[2]), FACE_HEAD, int(row[6])
+    M, ws = buf[: nv * nv].reshape((nv, nv)), row[start:]
+    net, sigma, omega = ws[:nv], ws[nv : nv + 3], ws[nv + 3 : nv + 6]
+    k = nv + 6
+    gamma, gamma_dot, Omega = ws[k : k + n], ws[k + n : k + 2 * n], ws[k + 2 * n : k + 3 * n]
+    gdd, Od = ws[k + 3 * n : k + 4 * n], ws[k + 4 * n : k + 5 * n]
     for j in range(nv):
         net[j] = buf[nv * nv + nv + j] - buf[nv * nv + j]  # passive - bias
-    gq, gdof, wdof = (
-        row[o : o + n].astype(np.int64),
-        row[o + n : o + 2 * n].astype(np.int64),
-        row[o + 2 * n : o + 3 * n].astype(np.int64),
-    )
+    gdof, wdof = row[o + n : o + 2 * n], row[o + 2 * n : o + 3 * n]
+    for i in range(n):
+        gamma[i], gamma_dot[i], Omega[i], Od[i] = q[int(row[o + i])], v[int(gdof[i])], v[int(wdof[i])], 0.0
     o += 3 * n
     gs0, gt0, Js = (
         row[o : o + 3 * n].reshape((n, 3)),
         row[o + 3 * n : o + 6 * n].reshape((n, 3)),
         row[o + 6 * n : o + 7 * n],
     )
-    sigma, omega = hub_state(q, v)
-    return row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, q[gq], v[gdof], v[wdof], o + 7 * n
+    _hub_state_into(q, v, sigma, omega)
+    return M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o + 7 * n, gdd, Od, ws[k + 5 * n :]
 
 
 def _face_force(
-    out: np.ndarray, M: np.ndarray, net: np.ndarray, gdof: np.ndarray, wdof: np.ndarray, gdd: np.ndarray, Od: np.ndarray
-) -> None:
-    """The motor forces of the commanded accelerations with the hub free (``mixed_qfrc``) into ``out``."""
-    copy1(out, mixed_qfrc(M, net, gdof, wdof, gdd, Od)[0])
-
-
-def _face_failed(row: np.ndarray, out: np.ndarray) -> None:
-    """A law that raised (a singular [Q][W][Q]^T): the row's error flag and a NaN force (a C function
-    cannot raise: the kernel fails the run by the NaN)."""
-    row[5] = 1.0
-    for j in range(out.shape[0]):
-        out[j] = np.nan
+    out: np.ndarray, M: np.ndarray, net: np.ndarray, gdof: np.ndarray, wdof: np.ndarray, gdd: np.ndarray,
+    Od: np.ndarray, ws: np.ndarray,
+) -> None:  # fmt: skip
+    """The motor forces of the commanded accelerations with the hub free (``mixed_qfrc``) into ``out``,
+    with the last nv + 48 floats of the workspace ws as its scratch."""
+    nv, m = out.shape[0], ws.shape[0]
+    _mixed_qfrc_into(M, net, gdof, wdof, gdd, Od, out, ws[m - nv - 48 : m - 48], ws[m - 48 :])
 
 
 if _numba is not None:
     _face_io = _numba.njit(cache=True, inline="always")(_face_io)
+    _face_row = _numba.njit(cache=True, inline="always")(_face_row)
+    _face_workspace = _numba.njit(cache=True, inline="always")(_face_workspace)
     _face_force = _numba.njit(cache=True)(_face_force)
     _face_failed = _numba.njit(cache=True, inline="always")(_face_failed)
 
@@ -794,27 +996,35 @@ if _numba is not None:
 # command, ``servo_gamma_ddot``, ``motor_forces`` with M, qfrc_bias and qfrc_passive from the kernel).
 def _velocity_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
     """The batch face of velocity steering (4.69) with the gimbal-rate servo."""
-    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
-        row_p, nq, nv, q_p, v_p, M_p, out_p
-    )
-    n = gamma.shape[0]
+    row, out, fits = _face_row(row_p, nv, out_p)
+    if not fits:
+        return
     try:
-        P, w0, wg = row[o + 1 : o + 10].reshape((3, 3)), row[o + 10 : o + 10 + n], row[o + 10 + n : o + 10 + 2 * n]
-        res = velocity_command(
-            gs0, gt0, Js, row[o], P, w0, wg, row[o + 10 + 2 * n], row[o + 11 + 2 * n], sigma, omega, gamma, Omega
+        M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o, gdd, Od, ws = _face_io(
+            row, nq, nv, q_p, v_p, M_p
         )
-        _face_force(out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])  # servo_gamma_ddot
+        n = gamma.shape[0]
+        P, w0, wg = row[o + 1 : o + 10].reshape((3, 3)), row[o + 10 : o + 10 + n], row[o + 10 + n : o + 10 + 2 * n]
+        _velocity_into(
+            gs0, gt0, Js, row[o], P, w0, wg, row[o + 10 + 2 * n], row[o + 11 + 2 * n], sigma, omega, gamma, Omega, ws
+        )
+        for i in range(n):
+            gdd[i] = row[3] * (ws[n + i] - gamma_dot[i])  # servo_gamma_ddot
+        _face_force(out, M, net, gdof, wdof, gdd, ws[:n], ws)
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 
 
 def _acceleration_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
     """The batch face of acceleration steering (4.83)."""
-    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
-        row_p, nq, nv, q_p, v_p, M_p, out_p
-    )
-    n = gamma.shape[0]
+    row, out, fits = _face_row(row_p, nv, out_p)
+    if not fits:
+        return
     try:
+        M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o, gdd, Od, ws = _face_io(
+            row, nq, nv, q_p, v_p, M_p
+        )
+        n = gamma.shape[0]
         gg, Jt, Jg = row[o : o + 3 * n].reshape((n, 3)), row[o + 3 * n : o + 4 * n], row[o + 4 * n : o + 5 * n]
         o += 5 * n
         P, kgd = row[o + 1 : o + 10].reshape((3, 3)), row[o + 10]
@@ -824,40 +1034,50 @@ def _acceleration_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p:
             row[o + 11 + 2 * n],
             row[o + 12 + 2 * n],
         )
-        res = acceleration_command(
-            gs0, gt0, gg, Js, Jt, Jg, row[o], P, kgd, w0, wg, mu, hb, sigma, omega, gamma, gamma_dot, Omega
+        _acceleration_into(
+            gs0, gt0, gg, Js, Jt, Jg, row[o], P, kgd, w0, wg, mu, hb, sigma, omega, gamma, gamma_dot, Omega, ws
         )
-        _face_force(out, M, net, gdof, wdof, res[1], res[0])
+        _face_force(out, M, net, gdof, wdof, ws[2 * n : 3 * n], ws[:n], ws)
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 
 
 def _cmg_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
     """The batch face of the CMG SRSL (4.92)-(4.95), wheel speeds held, with the gimbal-rate servo."""
-    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
-        row_p, nq, nv, q_p, v_p, M_p, out_p
-    )
+    row, out, fits = _face_row(row_p, nv, out_p)
+    if not fits:
+        return
     try:
-        res = cmg_command(
+        M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o, gdd, Od, ws = _face_io(
+            row, nq, nv, q_p, v_p, M_p
+        )
+        _cmg_into(
             gs0, gt0, Js, row[o], row[o + 1 : o + 4], row[o + 4], row[o + 5], row[o + 6], row[o + 7], sigma, omega,
-            gamma, Omega,
+            gamma, Omega, ws,
         )  # fmt: skip
-        _face_force(out, M, net, gdof, wdof, row[3] * (res[0] - gamma_dot), np.zeros(gamma.shape[0]))
+        for i in range(gamma.shape[0]):
+            gdd[i] = row[3] * (ws[i] - gamma_dot[i])  # servo_gamma_ddot
+        _face_force(out, M, net, gdof, wdof, gdd, Od, ws)
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 
 
 def _null_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any, out_p: Any) -> None:
     """The batch face of the null motion (4.91) with the gimbal-rate servo."""
-    row, out, M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o = _face_io(
-        row_p, nq, nv, q_p, v_p, M_p, out_p
-    )
-    n = gamma.shape[0]
+    row, out, fits = _face_row(row_p, nv, out_p)
+    if not fits:
+        return
     try:
+        M, net, gdof, wdof, gs0, gt0, Js, sigma, omega, gamma, gamma_dot, Omega, o, gdd, Od, ws = _face_io(
+            row, nq, nv, q_p, v_p, M_p
+        )
+        n = gamma.shape[0]
         w, Om_f, g_f = row[o : o + 2 * n], row[o + 2 * n : o + 3 * n], row[o + 3 * n : o + 4 * n]
         c = row[o + 4 * n : o + 4 * n + 5]
         res = null_command(int(row[4]), gs0, gt0, Js, w, Om_f, g_f, c[0], c[1], c[2], c[3], c[4], omega, gamma, Omega)
-        _face_force(out, M, net, gdof, wdof, row[3] * (res[1] - gamma_dot), res[0])
+        for i in range(n):
+            gdd[i] = row[3] * (res[1][i] - gamma_dot[i])  # servo_gamma_ddot
+        _face_force(out, M, net, gdof, wdof, gdd, res[0], ws)
     except Exception:  # noqa: BLE001
         _face_failed(row, out)
 

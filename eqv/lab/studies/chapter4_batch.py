@@ -1,10 +1,13 @@
 """Chapter IV studies for many parameter sets at once: a study's ``run_batch`` (:attr:`Study.run_batch`).
 
-The parameter sets of one call differ only in their initial state (:data:`BATCH_OVER`), so every run of
-the study's own scenario has one law for all of them: each such run is made for all the sets in one
-batch (:func:`eqv.vscmg.run_mujoco_batch`, each row the run alone, bit for bit), the runs of the other
-scenarios its statements compare with (their registered parameters, the same for every set) once, and
-then each set's result as the study's ``run`` makes it from its :class:`~eqv.lab.studies.chapter4.TextRuns`.
+The parameter sets of one call differ only in their initial state and the laws' gains and constants
+(:data:`BATCH_OVER`; the model, the step, the duration and the servo are the same). Each run of the
+study's own scenario is made for all the sets in batches (:func:`eqv.vscmg.run_mujoco_batch`, each row the
+run alone, bit for bit): one batch per law (the sets whose law of that run is the same, packed parameters
+and all: a sweep over the CMG's alpha0 runs the VSCMG law once per initial state, not once per alpha0), and
+a set whose law and initial state equal another's shares that run. The runs of the other scenarios its
+statements compare with (their registered parameters, the same for every set) are made once; then each
+set's result as the study's ``run`` makes it from its :class:`~eqv.lab.studies.chapter4.TextRuns`.
 """
 
 from __future__ import annotations
@@ -18,8 +21,13 @@ from eqv.lab.studies.registry import Context, StudyResult, failed_run
 from eqv.sim import Trajectory
 from eqv.vscmg import make_plant, run_mujoco_batch
 
-#: The parameters a Chapter IV batch may differ in: the initial state.
-BATCH_OVER = ("sigma0", "omega0", "gamma0_deg", "gamma_dot0")
+#: The parameters a Chapter IV batch may differ in: the initial state and the laws' gains and constants
+#: (Table 4.1's, the CMG baseline's (4.93)-(4.95), the null motions' (4.91)).
+BATCH_OVER = (
+    *("sigma0", "omega0", "gamma0_deg", "gamma_dot0", "Omega0"),
+    *("K", "P", "K_gd", "Ws0", "Wg", "mu", "alpha0", "O0", "dP0"),
+    *("Ws", "k_e", "a_RW", "a_CMG", "Omega_f_factor", "gamma_f_deg"),
+)
 
 Result = Callable[[TextRuns, dict[str, Any]], StudyResult]
 Rows = list[StudyResult | Exception]
@@ -62,23 +70,27 @@ def _batch(name: str, runs: Sequence[str], result: Result, ps: list[dict[str, An
             for tr in trs[1:]:
                 tr.adopt(run, trs[0].get(run))
             continue
-        starts = [tr.start(run) for tr in trs]  # one law: the sets differ in their initial state only
+        starts = [tr.start(run) for tr in trs]
         p = trs[0].params(_scenario_study(run))
-        recorded = run_mujoco_batch(
-            plant,
-            starts[0][0],
-            np.array([s[1] for s in starts]),
-            np.array([s[2] for s in starts]),
-            t_final=p["t_final"],
-            dt=p["dt"],
-            record_every=p["record_every"],
-            servo_gain=p["servo_gain"],
-        )
-        for i, (tr, r) in enumerate(zip(trs, recorded)):
-            if isinstance(r, Trajectory):
-                failed.setdefault(i, r)
-            else:
-                tr.adopt(run, r)
+        for law_sets in _by_law(starts).values():
+            firsts = list(dict.fromkeys(law_sets.values()))  # a set's run: its law's first set of its start
+            recorded = run_mujoco_batch(
+                plant,
+                starts[firsts[0]][0],
+                np.array([starts[i][1] for i in firsts]),
+                np.array([starts[i][2] for i in firsts]),
+                t_final=p["t_final"],
+                dt=p["dt"],
+                record_every=p["record_every"],
+                servo_gain=p["servo_gain"],
+            )
+            made = dict(zip(firsts, recorded))
+            for i, first in law_sets.items():
+                r = made[first]
+                if isinstance(r, Trajectory):
+                    failed.setdefault(i, r)
+                else:
+                    trs[i].adopt(run, dict(r))
     out: Rows = []
     for i, (tr, q) in enumerate(zip(trs, ps)):
         if i in failed:
@@ -89,3 +101,20 @@ def _batch(name: str, runs: Sequence[str], result: Result, ps: list[dict[str, An
         except Exception as exc:  # noqa: BLE001  (one set's error is that row's, as in a sweep of run)
             out.append(exc)
     return out
+
+
+def _by_law(starts: list[tuple[Any, np.ndarray, np.ndarray]]) -> dict[Any, dict[int, int]]:
+    """The sets of one run grouped by law (a steering law's kind and packed parameters; any other law is
+    its own group), each set mapped to the first set of its group with the same initial state (q0, v0)."""
+    groups: dict[Any, dict[int, int]] = {}
+    firsts: dict[Any, int] = {}
+    for i, (law, q0, v0) in enumerate(starts):
+        params = getattr(law, "params", None)
+        key = (
+            (getattr(law, "kind", None), getattr(law, "null_code", None), params.tobytes())
+            if isinstance(params, np.ndarray)
+            else id(law)
+        )
+        start = (key, np.asarray(q0, float).tobytes(), np.asarray(v0, float).tobytes())
+        groups.setdefault(key, {})[i] = firsts.setdefault(start, i)
+    return groups
