@@ -451,22 +451,29 @@ def test_batched_vscmg_rows_equal_single_runs(tmp_path):
 
 def test_chapter4_batch_over_a_law_constant_runs_each_law_once(monkeypatch):
     """A Chapter IV batch whose sets differ in the CMG's alpha0 (4.93) and repeat an initial state: the
-    VSCMG law, which alpha0 does not enter, is run once per distinct initial state, the CMG law once per
-    (alpha0, state), and every set's result equals its study's run alone bit for bit."""
-    from eqv.lab.studies import chapter4_batch, get
+    VSCMG law, which alpha0 does not enter, is run once per distinct initial state on MuJoCo and in the
+    velocity-level model, the CMG law once per (alpha0, state), and every set's result equals its study's
+    run alone bit for bit."""
+    from eqv.lab.studies import chapter4_batch, get, vscmg_velocity
     from eqv.lab.studies.registry import Context
 
     made: list[int] = []
-    plain = chapter4_batch.run_mujoco_batch
+    ideal: list[int] = []
+    plain, plain_ideal = chapter4_batch.run_mujoco_batch, vscmg_velocity.run_velocity_level
 
     def counted(plant, law, q0, v0, **kw):  # type: ignore[no-untyped-def]
         made.append(len(q0))
         return plain(plant, law, q0, v0, **kw)
 
+    def counted_ideal(*a, **kw):  # type: ignore[no-untyped-def]
+        ideal.append(1)
+        return plain_ideal(*a, **kw)
+
     monkeypatch.setattr(chapter4_batch, "run_mujoco_batch", counted)
+    monkeypatch.setattr(vscmg_velocity, "run_velocity_level", counted_ideal)
     study = get("vscmg-velocity")
     assert "alpha0" in study.batch_over
-    base = {**study.params, "t_final": 8.0, "ideal": False}
+    base = {**study.params, "t_final": 8.0, "ideal": True}
     sets = [
         {**base, "alpha0": 0.01},
         {**base, "alpha0": 0.1},
@@ -476,7 +483,8 @@ def test_chapter4_batch_over_a_law_constant_runs_each_law_once(monkeypatch):
     assert len({study.batch_key(q) for q in sets}) == 1
     rows = study.run_batch(sets, Context(progress=False))
     # vel: its two initial states in one batch; cmg at 0.01: one run (sets 0 and 3 share it); at 0.1: two states
-    assert sorted(made) == [1, 2, 2]
+    assert sorted(made) == [1, 2, 2] and len(ideal) == 2
+    made.clear()
     for q, row in zip(sets, rows):
         alone = study.run(q, Context(progress=False))
         assert not isinstance(row, Exception)

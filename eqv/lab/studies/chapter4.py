@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -199,6 +199,10 @@ class TextRuns:
         others use their study's registered parameters with this pyramid.
     t_final_scale : float
         Shortens the runs of the registered parameters (their ``t_final`` times this; 1: as registered).
+    plant : Plant, optional
+        The pyramid's plant (made here if not given).
+    shared : dict, optional
+        Values computed once for several TextRuns (the sets of one batch, :meth:`once`).
     """
 
     def __init__(
@@ -209,10 +213,19 @@ class TextRuns:
         *,
         t_final_scale: float = 1.0,
         plant: Plant | None = None,
+        shared: dict[Any, Any] | None = None,
     ) -> None:
         self.pyramid, self.ctx, self.own, self.scale = pyramid, ctx, own, float(t_final_scale)
         self.plant = make_plant(pyramid_model_params(pyramid)) if plant is None else plant
         self.done: dict[str, dict[str, np.ndarray]] = {}
+        self._shared: dict[Any, Any] = {} if shared is None else shared
+
+    def once(self, key: Any, make: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        """``make()``, computed once for every TextRuns sharing this one's ``shared`` dict (the sets of a
+        batch) and asking with an equal ``key`` (everything ``make`` depends on); a copy each time."""
+        if key not in self._shared:
+            self._shared[key] = make()
+        return dict(self._shared[key])
 
     def params(self, study: str) -> dict[str, Any]:
         """The parameters a run of ``study``'s scenario uses."""

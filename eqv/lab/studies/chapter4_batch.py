@@ -5,7 +5,8 @@ The parameter sets of one call differ only in their initial state and the laws' 
 study's own scenario is made for all the sets in batches (:func:`eqv.vscmg.run_mujoco_batch`, each row the
 run alone, bit for bit): one batch per law (the sets whose law of that run is the same, packed parameters
 and all: a sweep over the CMG's alpha0 runs the VSCMG law once per initial state, not once per alpha0), and
-a set whose law and initial state equal another's shares that run. The runs of the other scenarios its
+a set whose law and initial state equal another's shares that run (and what the results compute alike,
+:meth:`~eqv.lab.studies.chapter4.TextRuns.once`: the velocity-level model's run). The runs of the other scenarios its
 statements compare with (their registered parameters, the same for every set) are made once; then each
 set's result as the study's ``run`` makes it from its :class:`~eqv.lab.studies.chapter4.TextRuns`.
 """
@@ -63,7 +64,8 @@ def batched(
 def _batch(name: str, runs: Sequence[str], result: Result, ps: list[dict[str, Any]], ctx: Context) -> Rows:
     """:func:`batched`'s runs and results for the checked parameter sets ``ps``."""
     plant = make_plant(pyramid_model_params(ps[0]["pyramid"]))
-    trs = [TextRuns(q["pyramid"], ctx, own=(name, q), plant=plant) for q in ps]
+    shared: dict[Any, Any] = {}  # what the sets' results compute alike (TextRuns.once)
+    trs = [TextRuns(q["pyramid"], ctx, own=(name, q), plant=plant, shared=shared) for q in ps]
     failed: dict[int, Trajectory] = {}
     for run in runs:
         if not trs[0].owns(run):  # another scenario's registered run: the same for every set
@@ -109,12 +111,16 @@ def _by_law(starts: list[tuple[Any, np.ndarray, np.ndarray]]) -> dict[Any, dict[
     groups: dict[Any, dict[int, int]] = {}
     firsts: dict[Any, int] = {}
     for i, (law, q0, v0) in enumerate(starts):
-        params = getattr(law, "params", None)
-        key = (
-            (getattr(law, "kind", None), getattr(law, "null_code", None), params.tobytes())
-            if isinstance(params, np.ndarray)
-            else id(law)
-        )
+        key = law_key(law)
         start = (key, np.asarray(q0, float).tobytes(), np.asarray(v0, float).tobytes())
         groups.setdefault(key, {})[i] = firsts.setdefault(start, i)
     return groups
+
+
+def law_key(law: Any) -> Any:
+    """What tells two laws apart: a steering law's kind, null-motion code and packed parameters (all its
+    command depends on); any other law is only equal to itself."""
+    params = getattr(law, "params", None)
+    if isinstance(params, np.ndarray) and hasattr(law, "kind"):
+        return (law.kind, getattr(law, "null_code", 0), params.tobytes())
+    return id(law)

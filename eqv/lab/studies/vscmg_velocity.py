@@ -9,6 +9,7 @@ statements of 4.3.1 about Figs 4.4-4.5 (:data:`eqv.lab.studies.chapter4_claims.V
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,7 +29,7 @@ from eqv.lab.studies.chapter4 import (
     saturation_check,
     velocity_law_from,
 )
-from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched
+from eqv.lab.studies.chapter4_batch import BATCH_OVER, batched, law_key
 from eqv.lab.studies.chapter4_claims import VELOCITY_CLAIMS, needs, text_claims
 from eqv.lab.studies.chapter4_params import Section431Params
 from eqv.lab.studies.registry import Check, Context, Row, Study, StudyResult, param, register, runs_of
@@ -214,20 +215,12 @@ def _result(tr: TextRuns, p: dict[str, Any]) -> StudyResult:
     runs = {"vscmg": mj, "cmg": cm}
     if p["ideal"]:  # the dissertation's own velocity-level simulation
         gamma0, Omega0 = initial_gimbals_wheels(plant, p)
-        runs["ideal"] = run_velocity_level(
-            plant.params,
-            velocity_law_from(plant, p),
-            sigma0=p["sigma0"],
-            omega0=p["omega0"],
-            gamma0=gamma0,
-            Omega0=Omega0,
-            t_final=p["t_final"],
-            dt=p["dt"],
-            record_every=p["record_every"],
-            K=p["K"],
-            P=p["P"],
-            label="ideal",
-        )
+        law = velocity_law_from(plant, p)
+        kw: dict[str, Any] = dict(sigma0=p["sigma0"], omega0=p["omega0"], gamma0=gamma0, Omega0=Omega0, K=p["K"])
+        kw.update(P=p["P"], t_final=p["t_final"], dt=p["dt"], record_every=p["record_every"])
+        key = ("ideal", law_key(law), json.dumps({k: np.asarray(x).tolist() for k, x in kw.items()}))
+        # one run for the sets of a batch that it does not tell apart (e.g. a sweep over the CMG's alpha0)
+        runs["ideal"] = tr.once(key, lambda: run_velocity_level(plant.params, law, **kw, label="ideal"))
     m = _metrics(tr, p, {k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs}, R.delta_scale)
     out = runs_of({k: runs[k] for k in ("vscmg", "ideal", "cmg") if k in runs})
     return StudyResult(m, REFERENCE, _checks(m, R, p), out, _rows(m), main="vscmg")
