@@ -4,8 +4,12 @@ The laws of :mod:`eqv.vscmg.closed_loop` run at every RK4 stage of a 500 s study
 per run. The reference formulas are the validated numpy functions of :mod:`controllers.vscmg` and
 :mod:`controllers.cmg`; the kernels here compute the same quantities from the raw state in one
 compiled call, without validation (the law factories validate their parameters once, the loop checks
-its states), and the tests hold them to the reference at 1e-12 relative. Each kernel returns the
-command's arrays; :mod:`eqv.vscmg.closed_loop` wraps them into a :class:`~eqv.vscmg.closed_loop.Command`.
+its states), and the tests hold them to the reference at 1e-12 relative. Each law's arithmetic is
+written once, into a workspace (``_velocity_into``, ``_acceleration_into``, ``_cmg_into``,
+``_mixed_qfrc_into``): the batch faces take theirs from the run's row and allocate nothing, the rows
+kernels (k states) one array a call, and the one-state commands are row 0 of the rows kernels, so the
+three give the same bits. The commands return arrays; :mod:`eqv.vscmg.closed_loop` wraps them into a
+:class:`~eqv.vscmg.closed_loop.Command`.
 
 Frames are rows, as in :func:`eqv.vscmg.model.gimbal_frames`: ``g_s0``, ``g_t0``, ``g_g`` are (N, 3).
 """
