@@ -70,7 +70,8 @@ def _frames_into(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray, gs: np.n
 def _frames(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_frames_into` into new arrays."""
     n = gamma.shape[0]
-    gs, gt = np.empty((n, 3)), np.empty((n, 3))
+    buf = np.empty(6 * n)
+    gs, gt = _mat(buf, 0, n, 3), _mat(buf, 3 * n, n, 3)
     _frames_into(g_s0, g_t0, gamma, gs, gt)
     return gs, gt
 
@@ -81,6 +82,12 @@ def _det3(A: np.ndarray) -> float:
         - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
         + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])
     )
+
+
+def _mat(buf: np.ndarray, o: int, r: int, c: int) -> np.ndarray:
+    """The (r, c) row-major matrix at ``buf[o : o + r c]`` of a contiguous float array, as a view. Not
+    ``reshape``: numba's reshape calls a C helper each time (~35 ns; a face took a dozen a call)."""
+    return np.lib.stride_tricks.as_strided(buf[o:], (r, c), (8 * c, 8))
 
 
 _NOT_SPD = "a matrix that must be symmetric positive definite is not (numerically): a singular configuration"
@@ -119,7 +126,7 @@ def _spd_solve_into(A: np.ndarray, b: np.ndarray, n: int, L: np.ndarray, x: np.n
 def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
     """:func:`_spd_solve_into` into a new x."""
     x = np.empty(n)
-    _spd_solve_into(A, b, n, np.empty((n, n)), x)
+    _spd_solve_into(A, b, n, _mat(np.empty(n * n), 0, n, n), x)
     return x
 
 
@@ -135,7 +142,7 @@ def _gram_into(D: np.ndarray, G: np.ndarray) -> None:
 
 def _gram(D: np.ndarray) -> np.ndarray:
     """:func:`_gram_into` into a new G."""
-    G = np.empty((3, 3))
+    G = _mat(np.empty(9), 0, 3, 3)
     _gram_into(D, G)
     return G
 
@@ -156,7 +163,7 @@ def _min_norm_into(Q: np.ndarray, w: np.ndarray, L_r: np.ndarray, eta: np.ndarra
     """``eta = [W][Q]^T ([Q][W][Q]^T)^{-1} L_r`` (tmp: 21 floats of scratch); ValueError when
     [Q][W][Q]^T is singular.  # (4.69)"""
     m = Q.shape[1]
-    A, L, y = tmp[:9].reshape((3, 3)), tmp[9:18].reshape((3, 3)), tmp[18:21]
+    A, L, y = _mat(tmp, 0, 3, 3), _mat(tmp, 9, 3, 3), tmp[18:21]
     for a in range(3):
         for b in range(3):
             s = 0.0
@@ -228,7 +235,8 @@ def _regulator_Q(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_regulator_Q_into` into new arrays."""
     n = gs.shape[0]
-    Q, D1 = np.empty((3, 2 * n)), np.empty((3, n))
+    buf = np.empty(9 * n)
+    Q, D1 = _mat(buf, 0, 3, 2 * n), _mat(buf, 6 * n, 3, n)
     _regulator_Q_into(gs, gt, Js, Jt, Omega, omega, Q, D1)
     return Q, D1
 
@@ -240,7 +248,7 @@ def _steering_into(
     """``eta_dot`` of (4.69) and the weights (4.72) into eta, w (2N each; tmp: 21 floats of scratch);
     returns delta (4.70) and O (4.73)."""
     n = D1.shape[1]
-    G = tmp[:9].reshape((3, 3))
+    G = _mat(tmp, 0, 3, 3)
     _gram_into(D1, G)
     delta = _det3(G) / (h_bar * h_bar)  # (4.70), (4.71)
     e = math.exp(-mu * delta)
@@ -295,8 +303,8 @@ def _velocity_into(
     n = gamma.shape[0]
     eta, L_r, L_a, w = ws[: 2 * n], ws[2 * n : 2 * n + 3], ws[2 * n + 3 : 2 * n + 6], ws[2 * n + 6 : 4 * n + 6]
     o = 4 * n + 6
-    gs, gt = ws[o : o + 3 * n].reshape((n, 3)), ws[o + 3 * n : o + 6 * n].reshape((n, 3))
-    Q, D1 = ws[o + 6 * n : o + 12 * n].reshape((3, 2 * n)), ws[o + 12 * n : o + 15 * n].reshape((3, n))
+    gs, gt = _mat(ws, o, n, 3), _mat(ws, o + 3 * n, n, 3)
+    Q, D1 = _mat(ws, o + 6 * n, 3, 2 * n), _mat(ws, o + 12 * n, 3, n)
     Jt, tmp = ws[o + 15 * n : o + 16 * n], ws[o + 16 * n : o + 16 * n + 21]
     for i in range(n):
         Jt[i] = 0.0
@@ -354,8 +362,8 @@ def _acceleration_into(
     n = gamma.shape[0]
     eta, gdd, L_r, L_a = ws[: 2 * n], ws[2 * n : 3 * n], ws[3 * n : 3 * n + 3], ws[3 * n + 3 : 3 * n + 6]
     o = 3 * n + 6
-    gs, gt = ws[o : o + 3 * n].reshape((n, 3)), ws[o + 3 * n : o + 6 * n].reshape((n, 3))
-    Q, D1 = ws[o + 6 * n : o + 12 * n].reshape((3, 2 * n)), ws[o + 12 * n : o + 15 * n].reshape((3, n))
+    gs, gt = _mat(ws, o, n, 3), _mat(ws, o + 3 * n, n, 3)
+    Q, D1 = _mat(ws, o + 6 * n, 3, 2 * n), _mat(ws, o + 12 * n, 3, n)
     w, t2, tmp = ws[o + 15 * n : o + 17 * n], ws[o + 17 * n : o + 17 * n + 3], ws[o + 17 * n + 3 : o + 17 * n + 24]
     _frames_into(g_s0, g_t0, gamma, gs, gt)
     _regulator_torque_into(K, P, sigma, omega, L_r)  # (4.61)
@@ -410,13 +418,13 @@ def _cmg_into(
     n = gamma.shape[0]
     gd, L_r, L_a = ws[:n], ws[n : n + 3], ws[n + 3 : n + 6]
     o = n + 6
-    gs, gt = ws[o : o + 3 * n].reshape((n, 3)), ws[o + 3 * n : o + 6 * n].reshape((n, 3))
-    D1, G = ws[o + 6 * n : o + 9 * n].reshape((3, n)), ws[o + 9 * n : o + 9 * n + 9].reshape((3, 3))
+    gs, gt = _mat(ws, o, n, 3), _mat(ws, o + 3 * n, n, 3)
+    D1, G = _mat(ws, o + 6 * n, 3, n), _mat(ws, o + 9 * n, 3, 3)
     o += 9 * n + 9
     L0, Pm, L, y = (
         ws[o : o + 3],
-        ws[o + 3 : o + 12].reshape((3, 3)),
-        ws[o + 12 : o + 21].reshape((3, 3)),
+        _mat(ws, o + 3, 3, 3),
+        _mat(ws, o + 12, 3, 3),
         ws[o + 21 : o + 24],
     )
     _frames_into(g_s0, g_t0, gamma, gs, gt)
@@ -466,7 +474,7 @@ def _mixed_qfrc_into(
     """:func:`_mixed_qfrc` into f (the motor forces), a (qacc) (tmp: 48 floats of scratch; the dof indices
     as floats)."""
     nv = net.shape[0]
-    r, L, x = tmp[:6], tmp[6:42].reshape((6, 6)), tmp[42:48]
+    r, L, x = tmp[:6], _mat(tmp, 6, 6, 6), tmp[42:48]
     for j in range(nv):
         a[j] = 0.0
         f[j] = 0.0
@@ -685,7 +693,7 @@ def _compile(f: Any) -> Any:
 if _numba is not None:
     _always = _numba.njit(cache=True, inline="always")
     _jit = _numba.njit(cache=True)
-    _frames_into, _frames, _det3 = _always(_frames_into), _always(_frames), _always(_det3)
+    _frames_into, _frames, _det3, _mat = _always(_frames_into), _always(_frames), _always(_det3), _always(_mat)
     _spd_solve_into, _spd_solve = _jit(_spd_solve_into), _always(_spd_solve)
     _gram_into, _gram, _orthogonality = _always(_gram_into), _always(_gram), _jit(_orthogonality)
     _min_norm_into, _min_norm = _jit(_min_norm_into), _always(_min_norm)
