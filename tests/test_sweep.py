@@ -484,7 +484,6 @@ def test_chapter4_batch_over_a_law_constant_runs_each_law_once(monkeypatch):
     rows = study.run_batch(sets, Context(progress=False))
     # vel: its two initial states in one batch; cmg at 0.01: one run (sets 0 and 3 share it); at 0.1: two states
     assert sorted(made) == [1, 2, 2] and len(ideal) == 2
-    made.clear()
     for q, row in zip(sets, rows):
         alone = study.run(q, Context(progress=False))
         assert not isinstance(row, Exception)

@@ -235,7 +235,7 @@ class SpacecraftVSCMG:
         self.hub_body = int(model.body(HUB_BODY).id)
         self.root_qpos = int(j.qposadr[0])
         self.hub_dofs = np.arange(int(j.dofadr[0]), int(j.dofadr[0]) + 6)
-        # int64, as the compiled face's dof rows: kernels.mixed_qfrc compiles once for both
+        # int64 indices (kernels.mixed_qfrc passes them to the faces' kernel as floats, as the faces' rows hold them)
         self.gimbal_dofs = np.array([model.joint(gimbal_name(i)).dofadr[0] for i in range(self.N)], dtype=np.int64)
         self.wheel_dofs = np.array([model.joint(wheel_name(i)).dofadr[0] for i in range(self.N)], dtype=np.int64)
         self.gimbal_qpos = np.array([model.joint(gimbal_name(i)).qposadr[0] for i in range(self.N)])

@@ -191,13 +191,6 @@ def _regulator_torque_into(K: float, P: np.ndarray, sigma: np.ndarray, omega: np
         L[a] = K * sigma[a] + (P[a, 0] * omega[0] + P[a, 1] * omega[1] + P[a, 2] * omega[2])
 
 
-def _regulator_torque(K: float, P: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """:func:`_regulator_torque_into` into a new L_r."""
-    L = np.empty(3)
-    _regulator_torque_into(K, P, sigma, omega, L)
-    return L
-
-
 def _times_into(Q: np.ndarray, x: np.ndarray, lo: int, hi: int, out: np.ndarray) -> None:
     """``out = Q[:, lo:hi] @ x`` (3,)."""
     for a in range(3):
@@ -697,7 +690,7 @@ if _numba is not None:
     _spd_solve_into, _spd_solve = _jit(_spd_solve_into), _always(_spd_solve)
     _gram_into, _gram, _orthogonality = _always(_gram_into), _always(_gram), _jit(_orthogonality)
     _min_norm_into, _min_norm = _jit(_min_norm_into), _always(_min_norm)
-    _regulator_torque_into, _regulator_torque = _always(_regulator_torque_into), _always(_regulator_torque)
+    _regulator_torque_into = _always(_regulator_torque_into)
     _times_into, _times = _always(_times_into), _always(_times)
     _regulator_Q_into, _regulator_Q, _steering_into = (
         _jit(_regulator_Q_into),
