@@ -6,7 +6,7 @@ again with the cache that run filled (warm), one after the other. Prints the wal
 (user + sys of the run and all its worker processes, as ``/usr/bin/time`` counts them) of both, and the
 compilation the cold run did: numba's ``numba:compile`` events (:mod:`numba.core.event`) of every process,
 per kernel its own CPU time (the compiling thread's, nested compiles of other kernels subtracted) and its
-inclusive time, summed over processes (a C callback's, ``numba.cfunc``, as ``cfunc NAME``: it fires no event, so its compile is timed around ``CFunc.compile``, a cache load when warm); and each study's cold and warm ``wall_time_s``. ``--study NAME``
+inclusive time, summed over processes, and the part repeated by a process other than the kernel's first (two workers compiling one kernel at once) (a C callback's, ``numba.cfunc``, as ``cfunc NAME``: it fires no event, so its compile is timed around ``CFunc.compile``, a cache load when warm); and each study's cold and warm ``wall_time_s``. ``--study NAME``
 (repeatable) runs those studies instead of ``all``; ``--keep DIR`` keeps both runs' output (to compare
 their metrics, e.g. with a run of another tree).
 """
@@ -92,10 +92,14 @@ def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, float, int]:
 
 
 def _compiles(path: str) -> dict[str, Any]:
-    """Per kernel (own s, inclusive s of its top-level compiles, count) summed over processes."""
+    """Per kernel (own s, inclusive s of its top-level compiles, count) summed over processes, and the
+    own seconds of compiles repeated by a process other than the kernel's first (``repeated_s``: the
+    workers compiling the same kernel at once, what a shared compile would save)."""
     own: dict[str, float] = defaultdict(float)
     incl: dict[str, float] = defaultdict(float)
     count: dict[str, int] = defaultdict(int)
+    first: dict[str, int] = {}
+    repeated = 0.0
     pids = set()
     if os.path.exists(path):
         for line in open(path):
@@ -103,11 +107,14 @@ def _compiles(path: str) -> dict[str, Any]:
             own[r["kernel"]] += r["own"]
             count[r["kernel"]] += 1
             pids.add(r["pid"])
+            if first.setdefault(r["kernel"], r["pid"]) != r["pid"]:
+                repeated += r["own"]
             if r["top"]:
                 incl[r["kernel"]] += r["incl"]
     rows = sorted(own, key=lambda k: -own[k])
     return {
         "own_total_s": sum(own.values()),
+        "repeated_s": repeated,
         "processes": len(pids),
         "kernels": [{"kernel": k, "own_s": own[k], "top_incl_s": incl.get(k, 0.0), "compiles": count[k]} for k in rows],
     }
@@ -173,7 +180,8 @@ def main() -> None:
     for phase in ("cold", "warm"):
         r = out[phase]
         print(f"{phase}: wall {r['wall_s']:.1f} s, CPU {r['cpu_s']:.1f} s, rc {r['rc']}, "
-              f"compile {r['compile']['own_total_s']:.1f} s in {r['compile']['processes']} processes")  # fmt: skip
+              f"compile {r['compile']['own_total_s']:.1f} s in {r['compile']['processes']} processes "
+              f"({r['compile']['repeated_s']:.1f} s of it repeated by another process)")  # fmt: skip
     print(f"cold - warm: wall {out['cold_minus_warm_wall_s']:.1f} s, CPU {out['cold_minus_warm_cpu_s']:.1f} s")
     cold, warm = out["cold"]["study_wall_s"], out["warm"]["study_wall_s"]
     print("studies, cold - warm wall s (cold s):")
