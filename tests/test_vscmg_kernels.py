@@ -335,6 +335,35 @@ def test_steering_face_refuses_a_row_built_for_fewer_dofs(plant) -> None:  # typ
     assert forces[nv][1] is None and np.isfinite(forces[nv][0]).all() and np.abs(forces[nv][0][6:]).max() > 0
 
 
+@pytest.mark.parametrize("kind", kernels.FACE_KINDS)
+def test_steering_face_writes_nothing_past_its_row(plant, kind) -> None:  # type: ignore[no-untyped-def]
+    """Each face's scratch (the laws' views carved by _mat, which checks no bounds) stays inside the row
+    face_row sized: the row at the head of a longer buffer, the floats after it unchanged, the force
+    finite and the row's head and parameters as built."""
+    law = _loop_laws(plant)[kind]
+    sc, system = plant.sc, plant.system
+    nq, nv = system.model.nq, system.model.nv
+    q0, v0 = sc.state_to_mujoco(
+        np.array([0.1, -0.2, 0.3]), np.array([0.01, 0.02, -0.01]), np.radians([10.0, 20, 30, 40]),
+        np.array([0.1, -0.1, 0.2, 0.0]), np.full(4, 14.4),
+    )  # fmt: skip
+    ev = system._evaluate(q0, v0, need_mass=True)
+    buf = np.concatenate([np.asarray(ev["M"], float).ravel(), ev["bias"], ev["passive"]])
+    row = kernels.face_row(
+        law.kind, law.null_code, law.params, 10.0, (sc.gimbal_qpos, sc.gimbal_dofs, sc.wheel_dofs), nv
+    )
+    start = int(row[6])
+    padded = np.concatenate([row, np.full(64, 1.2345e300)])
+    out = np.zeros(nv)
+    q, v = np.ascontiguousarray(q0, float), np.ascontiguousarray(v0, float)
+    kernels.steering_face(kind)(
+        padded.ctypes.data, 0.0, nq, nv, q.ctypes.data, v.ctypes.data, buf.ctypes.data, out.ctypes.data
+    )
+    assert kernels.face_failure(padded) is None and np.isfinite(out).all()
+    assert np.array_equal(padded[row.size :], np.full(64, 1.2345e300))
+    assert np.array_equal(padded[:start], row[:start])
+
+
 def _null_laws(plant):  # type: ignore[no-untyped-def]
     from eqv.vscmg.closed_loop import null_law
 

@@ -6,7 +6,8 @@ per run. The reference formulas are the validated numpy functions of :mod:`contr
 compiled call, without validation (the law factories validate their parameters once, the loop checks
 its states), and the tests hold them to the reference at 1e-12 relative. Each law's arithmetic is
 written once, into a workspace (``_velocity_into``, ``_acceleration_into``, ``_cmg_into``,
-``_mixed_qfrc_into``): the batch faces take theirs from the run's row and allocate nothing, the rows
+``_mixed_qfrc_into``): the velocity, acceleration and CMG faces take theirs from the run's row and
+allocate nothing (the null-motion face calls :func:`null_command`, which allocates its arrays), the rows
 kernels (k states) one array a call, and the one-state commands are row 0 of the rows kernels, so the
 three give the same bits. The commands return arrays; :mod:`eqv.vscmg.closed_loop` wraps them into a
 :class:`~eqv.vscmg.closed_loop.Command`.
@@ -906,8 +907,8 @@ def face_row(
 ) -> np.ndarray:
     """One run's row of :func:`steering_face` for a model of nv dofs: the head, the gimbal qpos / gimbal
     dof / wheel dof indices (N each), the law's packed parameters (frames g_s0, g_t0 (N, 3), J_s, and its
-    gains), then the face's workspace (:func:`_face_workspace` floats: the face allocates nothing, and the
-    workspace is the run's own, so threads never share one)."""
+    gains), then the face's workspace (:func:`_face_workspace` floats: the velocity, acceleration and CMG
+    faces allocate nothing, and the workspace is the run's own, so threads never share one)."""
     n = len(dofs[0])
     body = np.concatenate([np.asarray(x, dtype=float).ravel() for x in (*dofs, law_params)])
     start = FACE_HEAD + body.size

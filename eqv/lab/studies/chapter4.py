@@ -222,7 +222,8 @@ class TextRuns:
 
     def once(self, key: Any, make: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
         """``make()``, computed once for every TextRuns sharing this one's ``shared`` dict (the sets of a
-        batch) and asking with an equal ``key`` (everything ``make`` depends on); a copy each time."""
+        batch) and asking with an equal ``key`` (everything ``make`` depends on); each time a new dict over
+        the same arrays (shared: not to be written in place)."""
         if key not in self._shared:
             self._shared[key] = make()
         return dict(self._shared[key])
