@@ -407,6 +407,8 @@ def test_recorded_rows_and_hub_states_are_the_one_state_kernels_bit_for_bit(plan
     frames = (np.asarray(par.I_s, float), par.g_s0, par.g_t0, np.ascontiguousarray(par.g_g), par.J_s, par.J_t)
     frames += (par.J_g, par.I_Ws)
     st = sc.states_of(q, v)
+    # C-order rows whatever k (numpy's column index gives F order): the rows kernels compile one variant
+    assert all(getattr(st, f).flags.c_contiguous for f in ("sigma", "omega", "gamma", "gamma_dot", "Omega"))
     Od, wd = rng.normal(size=(len(q), par.N)), rng.normal(size=(len(q), 3))
     many = kernels.recorded_rows(*frames, st.omega, st.gamma, st.gamma_dot, st.Omega, Od, wd)
     H, T = sc.momentum_and_energy(q, v)

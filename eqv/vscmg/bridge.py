@@ -277,7 +277,9 @@ class SpacecraftVSCMG:
     def states_of(self, q: np.ndarray, v: np.ndarray) -> VSCMGState:
         """:meth:`state_of` of k rows q (k, nq), v (k, nv): a VSCMGState of k rows (leading axis = run)."""
         sigma, omega = kernels.hub_states(q, v)  # the short MRP set of each row's qpos[3:7], (2.31)
-        return VSCMGState(sigma, omega, q[:, self.gimbal_qpos], v[:, self.gimbal_dofs], v[:, self.wheel_dofs])
+        c = np.ascontiguousarray  # the columns in C order whatever k (numpy's fancy index gives F for k > 1):
+        # one compiled variant of the rows kernels, not a second for the layout
+        return VSCMGState(sigma, omega, c(q[:, self.gimbal_qpos]), c(v[:, self.gimbal_dofs]), c(v[:, self.wheel_dofs]))
 
     def state_to_mujoco(
         self,
