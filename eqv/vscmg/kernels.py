@@ -87,7 +87,8 @@ def _det3(A: np.ndarray) -> float:
 
 def _mat(buf: np.ndarray, o: int, r: int, c: int) -> np.ndarray:
     """The (r, c) row-major matrix at ``buf[o : o + r c]`` of a contiguous float array, as a view. Not
-    ``reshape``: numba's reshape calls a C helper each time (~35 ns; a face took a dozen a call)."""
+    ``reshape``: numba's reshape calls a C helper each time (~35 ns; a face took a dozen a call). The
+    faces read the kernel's M and their row's parameter matrices this way too."""
     return np.lib.stride_tricks.as_strided(buf[o:], (r, c), (8 * c, 8))
 
 
@@ -959,7 +960,7 @@ def _face_io(row: np.ndarray, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any) ->
     q, v = _numba.carray(q_p, (nq,), np.float64), _numba.carray(v_p, (nv,), np.float64)
     buf = _numba.carray(M_p, (nv * (nv + 2),), np.float64)
     n, o, start = int(row[2]), FACE_HEAD, int(row[6])
-    M, ws = buf[: nv * nv].reshape((nv, nv)), row[start:]
+    M, ws = _mat(buf, 0, nv, nv), row[start:]
     net, sigma, omega = ws[:nv], ws[nv : nv + 3], ws[nv + 3 : nv + 6]
     k = nv + 6
     gamma, gamma_dot, Omega = ws[k : k + n], ws[k + n : k + 2 * n], ws[k + 2 * n : k + 3 * n]
@@ -971,8 +972,8 @@ def _face_io(row: np.ndarray, nq: int, nv: int, q_p: Any, v_p: Any, M_p: Any) ->
         gamma[i], gamma_dot[i], Omega[i], Od[i] = q[int(row[o + i])], v[int(gdof[i])], v[int(wdof[i])], 0.0
     o += 3 * n
     gs0, gt0, Js = (
-        row[o : o + 3 * n].reshape((n, 3)),
-        row[o + 3 * n : o + 6 * n].reshape((n, 3)),
+        _mat(row, o, n, 3),
+        _mat(row, o + 3 * n, n, 3),
         row[o + 6 * n : o + 7 * n],
     )
     _hub_state_into(q, v, sigma, omega)
@@ -1010,7 +1011,7 @@ def _velocity_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p: Any
             row, nq, nv, q_p, v_p, M_p
         )
         n = gamma.shape[0]
-        P, w0, wg = row[o + 1 : o + 10].reshape((3, 3)), row[o + 10 : o + 10 + n], row[o + 10 + n : o + 10 + 2 * n]
+        P, w0, wg = _mat(row, o + 1, 3, 3), row[o + 10 : o + 10 + n], row[o + 10 + n : o + 10 + 2 * n]
         _velocity_into(
             gs0, gt0, Js, row[o], P, w0, wg, row[o + 10 + 2 * n], row[o + 11 + 2 * n], sigma, omega, gamma, Omega, ws
         )
@@ -1031,9 +1032,9 @@ def _acceleration_face_py(row_p: Any, t: float, nq: int, nv: int, q_p: Any, v_p:
             row, nq, nv, q_p, v_p, M_p
         )
         n = gamma.shape[0]
-        gg, Jt, Jg = row[o : o + 3 * n].reshape((n, 3)), row[o + 3 * n : o + 4 * n], row[o + 4 * n : o + 5 * n]
+        gg, Jt, Jg = _mat(row, o, n, 3), row[o + 3 * n : o + 4 * n], row[o + 4 * n : o + 5 * n]
         o += 5 * n
-        P, kgd = row[o + 1 : o + 10].reshape((3, 3)), row[o + 10]
+        P, kgd = _mat(row, o + 1, 3, 3), row[o + 10]
         w0, wg, mu, hb = (
             row[o + 11 : o + 11 + n],
             row[o + 11 + n : o + 11 + 2 * n],
