@@ -92,6 +92,13 @@ def _mat(buf: np.ndarray, o: int, r: int, c: int) -> np.ndarray:
     return np.lib.stride_tricks.as_strided(buf[o:], (r, c), (8 * c, 8))
 
 
+def _strided(a: np.ndarray) -> np.ndarray:
+    """The matrix ``a`` as a view of numba's "any" layout, the type of a :func:`_mat` view: the rows
+    kernels pass the laws their constant matrices this way, so a law called by its face (which reads
+    its matrices out of the run's row) and by its rows kernel compiles for one signature, not two."""
+    return np.lib.stride_tricks.as_strided(a, a.shape, a.strides)
+
+
 _NOT_SPD = "a matrix that must be symmetric positive definite is not (numerically): a singular configuration"
 
 
@@ -128,7 +135,7 @@ def _spd_solve_into(A: np.ndarray, b: np.ndarray, n: int, L: np.ndarray, x: np.n
 def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
     """:func:`_spd_solve_into` into a new x."""
     x = np.empty(n)
-    _spd_solve_into(A, b, n, _mat(np.empty(n * n), 0, n, n), x)
+    _spd_solve_into(_strided(A), b, n, _mat(np.empty(n * n), 0, n, n), x)
     return x
 
 
@@ -458,7 +465,7 @@ def _mixed_qfrc(
     nv = net.shape[0]
     f, a = np.empty(nv), np.empty(nv)
     gi, wi = gimbal_dofs.astype(np.float64), wheel_dofs.astype(np.float64)  # the faces' dofs are their rows' floats
-    _mixed_qfrc_into(M, net, gi, wi, gdd, Omd, f, a, np.empty(48))
+    _mixed_qfrc_into(_strided(M), net, gi, wi, gdd, Omd, f, a, np.empty(48))
     return f, a
 
 
@@ -689,6 +696,7 @@ if _numba is not None:
     _always = _numba.njit(cache=True, inline="always")
     _jit = _numba.njit(cache=True)
     _frames_into, _frames, _det3, _mat = _always(_frames_into), _always(_frames), _always(_det3), _always(_mat)
+    _strided = _always(_strided)
     _spd_solve_into, _spd_solve = _jit(_spd_solve_into), _always(_spd_solve)
     _gram_into, _gram, _orthogonality = _always(_gram_into), _always(_gram), _jit(_orthogonality)
     _min_norm_into, _min_norm = _jit(_min_norm_into), _always(_min_norm)
@@ -774,9 +782,10 @@ def _velocity_rows(
     Od, gd, Ws = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
     L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
     ws = np.empty(_velocity_ws(n))
+    gs0, gt0, Pm = _strided(g_s0), _strided(g_t0), _strided(P)
     for r in range(k):
         delta[r], O[r] = _velocity_into(
-            g_s0, g_t0, Js, K, P, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
+            gs0, gt0, Js, K, Pm, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
         )
         copy1(Od[r], ws[:n])
         copy1(gd[r], ws[n : 2 * n])
@@ -812,9 +821,10 @@ def _acceleration_rows(
     Od, gdd, gd_d = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
     L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
     ws = np.empty(_acceleration_ws(n))
+    gs0, gt0, gg, Pm = _strided(g_s0), _strided(g_t0), _strided(g_g), _strided(P)
     for r in range(k):
         delta[r], O[r] = _acceleration_into(
-            g_s0, g_t0, g_g, Js, Jt, Jg, K, P, K_gd, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], gamma_dot[r],
+            gs0, gt0, gg, Js, Jt, Jg, K, Pm, K_gd, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], gamma_dot[r],
             Omega[r], ws,
         )  # fmt: skip
         copy1(Od[r], ws[:n])
@@ -846,9 +856,10 @@ def _cmg_rows(
     gd, L_r, L_a = np.empty((k, n)), np.empty((k, 3)), np.empty((k, 3))
     delta, O, alpha, dP = np.empty(k), np.empty(k), np.empty(k), np.empty(k)
     ws = np.empty(_cmg_ws(n))
+    gs0, gt0 = _strided(g_s0), _strided(g_t0)
     for r in range(k):
         delta[r], O[r], alpha[r], dP[r] = _cmg_into(
-            g_s0, g_t0, Js, K, P, alpha0, O0, dP0, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
+            gs0, gt0, Js, K, P, alpha0, O0, dP0, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
         )
         copy1(gd[r], ws[:n])
         copy1(L_r[r], ws[n : n + 3])
@@ -876,9 +887,10 @@ def _null_rows(
     """:func:`null_command` (4.91) of k rows: the same outputs with a leading axis k."""
     k, n = gamma.shape
     Od, gd, L_a, delta, res = np.empty((k, n)), np.empty((k, n)), np.empty((k, 3)), np.empty(k), np.empty(k)
+    gs0, gt0 = _strided(g_s0), _strided(g_t0)
     for r in range(k):
         Od_r, gd_r, L_r, delta[r], res[r] = null_command(
-            kind, g_s0, g_t0, Js, w, Omega_f, gamma_f, k_e, a_RW, a_CMG, alpha0, h_bar, omega[r], gamma[r], Omega[r]
+            kind, gs0, gt0, Js, w, Omega_f, gamma_f, k_e, a_RW, a_CMG, alpha0, h_bar, omega[r], gamma[r], Omega[r]
         )
         copy1(Od[r], Od_r)  # element copies (no shape-checked assignment)
         copy1(gd[r], gd_r)
