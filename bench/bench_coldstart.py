@@ -6,7 +6,12 @@ again with the cache that run filled (warm), one after the other. Prints the wal
 (user + sys of the run and all its worker processes, as ``/usr/bin/time`` counts them) of both, and the
 compilation the cold run did: numba's ``numba:compile`` events (:mod:`numba.core.event`) of every process,
 per kernel its own CPU time (the compiling thread's, nested compiles of other kernels subtracted) and its
-inclusive time, summed over processes, and the part repeated by a process other than the kernel's first (two workers compiling one kernel at once) (a C callback's, ``numba.cfunc``, as ``cfunc NAME``: it fires no event, so its compile is timed around ``CFunc.compile``, a cache load when warm); and each study's cold and warm ``wall_time_s``. ``--study NAME``
+inclusive time, summed over processes, and the part repeated by a process other than the kernel's first
+(two workers compiling one kernel at once) (a C callback's, ``numba.cfunc``, as ``cfunc NAME``: it fires no
+event, so its compile is timed around ``CFunc.compile``, a cache load when warm); the kernels of this
+project that one process compiled for more than one signature (``variants``: the arguments that differ,
+e.g. a C- against an A-layout matrix, each a whole second compile); and each study's cold and warm
+``wall_time_s``. ``--study NAME``
 (repeatable) runs those studies instead of ``all``; ``--keep DIR`` keeps both runs' output (to compare
 their metrics, e.g. with a run of another tree).
 """
@@ -43,12 +48,19 @@ def _install_listener(path: str) -> None:
             stack = local.stack = []
         stack.append([time.thread_time(), 0.0])
 
-    def end(name: str) -> None:
+    def end(name: str, sig: list[str] | None = None) -> None:
         t0, nested = local.stack.pop()
         dt = time.thread_time() - t0
         if local.stack:
             local.stack[-1][1] += dt
-        rec = {"pid": os.getpid(), "kernel": name, "incl": dt, "own": dt - nested, "top": not local.stack}
+        rec = {
+            "pid": os.getpid(),
+            "kernel": name,
+            "incl": dt,
+            "own": dt - nested,
+            "top": not local.stack,
+            "sig": sig or [],
+        }
         with open(path, "a") as fh:
             fh.write(json.dumps(rec) + "\n")
 
@@ -58,7 +70,7 @@ def _install_listener(path: str) -> None:
 
         def on_end(self, ev: Any) -> None:
             disp = ev.data["dispatcher"]
-            end(f"{disp.py_func.__module__}.{disp.py_func.__qualname__}")
+            end(f"{disp.py_func.__module__}.{disp.py_func.__qualname__}", [str(a) for a in ev.data.get("args") or ()])
 
     event.register("numba:compile", _Log())
     plain = ccallback.CFunc.compile
@@ -101,12 +113,15 @@ def _compiles(path: str) -> dict[str, Any]:
     first: dict[str, int] = {}
     repeated = 0.0
     pids = set()
+    sigs: dict[tuple[int, str], list[list[str]]] = defaultdict(list)
     if os.path.exists(path):
         for line in open(path):
             r = json.loads(line)
             own[r["kernel"]] += r["own"]
             count[r["kernel"]] += 1
             pids.add(r["pid"])
+            if r.get("sig") and r["sig"] not in sigs[r["pid"], r["kernel"]]:
+                sigs[r["pid"], r["kernel"]].append(r["sig"])
             if first.setdefault(r["kernel"], r["pid"]) != r["pid"]:
                 repeated += r["own"]
             if r["top"]:
@@ -115,9 +130,26 @@ def _compiles(path: str) -> dict[str, Any]:
     return {
         "own_total_s": sum(own.values()),
         "repeated_s": repeated,
+        "variants": _variants(sigs),
         "processes": len(pids),
         "kernels": [{"kernel": k, "own_s": own[k], "top_incl_s": incl.get(k, 0.0), "compiles": count[k]} for k in rows],
     }
+
+
+def _variants(sigs: dict[tuple[int, str], list[list[str]]]) -> dict[str, list[str]]:
+    """This project's kernels that one process compiled for several signatures: per kernel, the
+    arguments (``#position: one type / the other``) in which its signatures differ."""
+    out: dict[str, list[str]] = {}
+    for (_, kernel), found in sigs.items():
+        if len(found) < 2 or not kernel.startswith(("eqv.", "controllers.")):
+            continue
+        diffs = out.setdefault(kernel, [])
+        for other in found[1:]:
+            for i, (x, y) in enumerate(zip(found[0], other)):
+                d = f"#{i}: {x} / {y}"
+                if x != y and d not in diffs:
+                    diffs.append(d)
+    return out
 
 
 def _clear_in_tree() -> None:
@@ -183,6 +215,10 @@ def main() -> None:
               f"compile {r['compile']['own_total_s']:.1f} s in {r['compile']['processes']} processes "
               f"({r['compile']['repeated_s']:.1f} s of it repeated by another process)")  # fmt: skip
     print(f"cold - warm: wall {out['cold_minus_warm_wall_s']:.1f} s, CPU {out['cold_minus_warm_cpu_s']:.1f} s")
+    variants = out["cold"]["compile"]["variants"]
+    print(f"kernels compiled for more than one signature in one process: {len(variants) or 'none'}")
+    for kernel, diffs in sorted(variants.items()):
+        print(f"  {kernel}: {'; '.join(diffs)[:300]}")
     cold, warm = out["cold"]["study_wall_s"], out["warm"]["study_wall_s"]
     print("studies, cold - warm wall s (cold s):")
     for name in sorted(cold, key=lambda k: -(cold[k] - warm.get(k, 0.0)))[: a.top]:

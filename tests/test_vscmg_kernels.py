@@ -424,3 +424,43 @@ def test_recorded_rows_and_hub_states_are_the_one_state_kernels_bit_for_bit(plan
     monkeypatch.setattr(type(plant.system), "kernel_context", lambda self: None)
     H2, T2 = sc.momentum_and_energy(q, v)
     assert np.array_equal(H2, H) and np.array_equal(T2, T)
+
+
+_ONE_VARIANT_SCRIPT = """
+import numpy as np
+from numba.core import types
+from numba.core.registry import CPUDispatcher
+from eqv.vscmg import kernels
+from eqv.vscmg.closed_loop import make_plant, rows_of
+from eqv.vscmg.model import VSCMGState
+import tests.test_vscmg_kernels as t
+
+plant = make_plant()
+states = [VSCMGState(*s) for s in t._states(plant.params.N, count=2, seed=4)]
+for kind in ("velocity", "cmg"):
+    kernels.steering_face(kind)  # the face: the law reading its matrices out of the run's row
+    t._loop_laws(plant)[kind](np.zeros(2), rows_of(*states))  # the rows kernel of the recording
+for name, d in sorted(vars(kernels).items()):
+    if isinstance(d, CPUDispatcher):
+        sigs = {tuple(types.unliteral(a) for a in s) for s in d.signatures}
+        print(name, len(sigs))
+"""
+
+
+def test_face_and_rows_kernel_compile_a_law_once(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A law called by its compiled face and by its rows kernel compiles for one signature (up to literal
+    values), in a process with an empty numba cache: a second variant (e.g. C- against A-layout frames)
+    is a whole second compile of the law. Without ``_strided`` in the rows kernels, ``_velocity_into`` and
+    ``_cmg_into`` count 2."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), PYTHONPATH=root)
+    out = subprocess.run(
+        [sys.executable, "-c", _ONE_VARIANT_SCRIPT], env=env, cwd=root, capture_output=True, text=True, check=True
+    ).stdout
+    counts = dict((name, int(n)) for name, n in (line.split() for line in out.splitlines()))
+    assert counts["_velocity_into"] == 1 and counts["_cmg_into"] == 1, counts
+    assert {k for k, n in counts.items() if n > 1} == set(), counts
