@@ -450,8 +450,8 @@ for name, d in sorted(vars(kernels).items()):
 def test_face_and_rows_kernel_compile_a_law_once(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A law called by its compiled face and by its rows kernel compiles for one signature (up to literal
     values), in a process with an empty numba cache: a second variant (e.g. C- against A-layout frames)
-    is a whole second compile of the law. Without ``_strided`` in the rows kernels, ``_velocity_into`` and
-    ``_cmg_into`` count 2."""
+    is a whole second compile of the law. With the faces' matrices as A-layout views and the rows kernels'
+    C arrays (the tree before c4b88bc), ``_velocity_into`` and ``_cmg_into`` count 2."""
     import os
     import subprocess
     import sys

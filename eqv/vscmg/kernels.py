@@ -71,8 +71,7 @@ def _frames_into(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray, gs: np.n
 def _frames(g_s0: np.ndarray, g_t0: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_frames_into` into new arrays."""
     n = gamma.shape[0]
-    buf = np.empty(6 * n)
-    gs, gt = _mat(buf, 0, n, 3), _mat(buf, 3 * n, n, 3)
+    gs, gt = np.empty((n, 3)), np.empty((n, 3))
     _frames_into(g_s0, g_t0, gamma, gs, gt)
     return gs, gt
 
@@ -86,17 +85,18 @@ def _det3(A: np.ndarray) -> float:
 
 
 def _mat(buf: np.ndarray, o: int, r: int, c: int) -> np.ndarray:
-    """The (r, c) row-major matrix at ``buf[o : o + r c]`` of a contiguous float array, as a view. Not
-    ``reshape``: numba's reshape calls a C helper each time (~35 ns; a face took a dozen a call). The
-    faces read the kernel's M and their row's parameter matrices this way too."""
-    return np.lib.stride_tricks.as_strided(buf[o:], (r, c), (8 * c, 8))
+    """The (r, c) row-major matrix at ``buf[o : o + r c]`` of a contiguous float array, as a view (compiled:
+    :func:`_mat_nb`)."""
+    return buf[o : o + r * c].reshape(r, c)
 
 
-def _strided(a: np.ndarray) -> np.ndarray:
-    """The matrix ``a`` as a view of numba's "any" layout, the type of a :func:`_mat` view: the rows
-    kernels pass the laws their constant matrices this way, so a law called by its face (which reads
-    its matrices out of the run's row) and by its rows kernel compiles for one signature, not two."""
-    return np.lib.stride_tricks.as_strided(a, a.shape, a.strides)
+def _mat_nb(buf: np.ndarray, o: int, r: int, c: int) -> np.ndarray:
+    """:func:`_mat` in compiled code: ``numba.carray`` at the address, a C-contiguous view, not ``reshape``
+    (numba's reshape calls a C helper each time, ~35 ns, and a face took a dozen a call). C, the layout
+    of the laws' own arrays, so that a law compiles for one signature whether its face (matrices read out
+    of the run's row), its rows kernel or Python calls it. The view does not own ``buf``: buf must outlive
+    it (an argument or the caller's array, never a temporary)."""
+    return _numba.carray(f64_pointer(buf.ctypes.data + 8 * o), (r, c))
 
 
 _NOT_SPD = "a matrix that must be symmetric positive definite is not (numerically): a singular configuration"
@@ -135,7 +135,7 @@ def _spd_solve_into(A: np.ndarray, b: np.ndarray, n: int, L: np.ndarray, x: np.n
 def _spd_solve(A: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
     """:func:`_spd_solve_into` into a new x."""
     x = np.empty(n)
-    _spd_solve_into(_strided(A), b, n, _mat(np.empty(n * n), 0, n, n), x)
+    _spd_solve_into(A, b, n, np.empty((n, n)), x)
     return x
 
 
@@ -151,7 +151,7 @@ def _gram_into(D: np.ndarray, G: np.ndarray) -> None:
 
 def _gram(D: np.ndarray) -> np.ndarray:
     """:func:`_gram_into` into a new G."""
-    G = _mat(np.empty(9), 0, 3, 3)
+    G = np.empty((3, 3))
     _gram_into(D, G)
     return G
 
@@ -237,8 +237,7 @@ def _regulator_Q(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_regulator_Q_into` into new arrays."""
     n = gs.shape[0]
-    buf = np.empty(9 * n)
-    Q, D1 = _mat(buf, 0, 3, 2 * n), _mat(buf, 6 * n, 3, n)
+    Q, D1 = np.empty((3, 2 * n)), np.empty((3, n))
     _regulator_Q_into(gs, gt, Js, Jt, Omega, omega, Q, D1)
     return Q, D1
 
@@ -465,7 +464,7 @@ def _mixed_qfrc(
     nv = net.shape[0]
     f, a = np.empty(nv), np.empty(nv)
     gi, wi = gimbal_dofs.astype(np.float64), wheel_dofs.astype(np.float64)  # the faces' dofs are their rows' floats
-    _mixed_qfrc_into(_strided(M), net, gi, wi, gdd, Omd, f, a, np.empty(48))
+    _mixed_qfrc_into(M, net, gi, wi, gdd, Omd, f, a, np.empty(48))
     return f, a
 
 
@@ -695,8 +694,9 @@ def _compile(f: Any) -> Any:
 if _numba is not None:
     _always = _numba.njit(cache=True, inline="always")
     _jit = _numba.njit(cache=True)
-    _frames_into, _frames, _det3, _mat = _always(_frames_into), _always(_frames), _always(_det3), _always(_mat)
-    _strided = _always(_strided)
+    from eqv.mjc import f64_pointer
+
+    _frames_into, _frames, _det3, _mat = _always(_frames_into), _always(_frames), _always(_det3), _always(_mat_nb)
     _spd_solve_into, _spd_solve = _jit(_spd_solve_into), _always(_spd_solve)
     _gram_into, _gram, _orthogonality = _always(_gram_into), _always(_gram), _jit(_orthogonality)
     _min_norm_into, _min_norm = _jit(_min_norm_into), _always(_min_norm)
@@ -782,10 +782,9 @@ def _velocity_rows(
     Od, gd, Ws = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
     L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
     ws = np.empty(_velocity_ws(n))
-    gs0, gt0, Pm = _strided(g_s0), _strided(g_t0), _strided(P)
     for r in range(k):
         delta[r], O[r] = _velocity_into(
-            gs0, gt0, Js, K, Pm, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
+            g_s0, g_t0, Js, K, P, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
         )
         copy1(Od[r], ws[:n])
         copy1(gd[r], ws[n : 2 * n])
@@ -821,10 +820,9 @@ def _acceleration_rows(
     Od, gdd, gd_d = np.empty((k, n)), np.empty((k, n)), np.empty((k, n))
     L_r, L_a, delta, O = np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k)
     ws = np.empty(_acceleration_ws(n))
-    gs0, gt0, gg, Pm = _strided(g_s0), _strided(g_t0), _strided(g_g), _strided(P)
     for r in range(k):
         delta[r], O[r] = _acceleration_into(
-            gs0, gt0, gg, Js, Jt, Jg, K, Pm, K_gd, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], gamma_dot[r],
+            g_s0, g_t0, g_g, Js, Jt, Jg, K, P, K_gd, Ws0, Wg, mu, h_bar, sigma[r], omega[r], gamma[r], gamma_dot[r],
             Omega[r], ws,
         )  # fmt: skip
         copy1(Od[r], ws[:n])
@@ -856,10 +854,9 @@ def _cmg_rows(
     gd, L_r, L_a = np.empty((k, n)), np.empty((k, 3)), np.empty((k, 3))
     delta, O, alpha, dP = np.empty(k), np.empty(k), np.empty(k), np.empty(k)
     ws = np.empty(_cmg_ws(n))
-    gs0, gt0 = _strided(g_s0), _strided(g_t0)
     for r in range(k):
         delta[r], O[r], alpha[r], dP[r] = _cmg_into(
-            gs0, gt0, Js, K, P, alpha0, O0, dP0, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
+            g_s0, g_t0, Js, K, P, alpha0, O0, dP0, h_bar, sigma[r], omega[r], gamma[r], Omega[r], ws
         )
         copy1(gd[r], ws[:n])
         copy1(L_r[r], ws[n : n + 3])
@@ -887,10 +884,9 @@ def _null_rows(
     """:func:`null_command` (4.91) of k rows: the same outputs with a leading axis k."""
     k, n = gamma.shape
     Od, gd, L_a, delta, res = np.empty((k, n)), np.empty((k, n)), np.empty((k, 3)), np.empty(k), np.empty(k)
-    gs0, gt0 = _strided(g_s0), _strided(g_t0)
     for r in range(k):
         Od_r, gd_r, L_r, delta[r], res[r] = null_command(
-            kind, gs0, gt0, Js, w, Omega_f, gamma_f, k_e, a_RW, a_CMG, alpha0, h_bar, omega[r], gamma[r], Omega[r]
+            kind, g_s0, g_t0, Js, w, Omega_f, gamma_f, k_e, a_RW, a_CMG, alpha0, h_bar, omega[r], gamma[r], Omega[r]
         )
         copy1(Od[r], Od_r)  # element copies (no shape-checked assignment)
         copy1(gd[r], gd_r)
