@@ -376,9 +376,13 @@ def _null_laws(plant):  # type: ignore[no-untyped-def]
     }
 
 
-def test_row_kernels_are_the_one_state_kernels_bit_for_bit(plant) -> None:  # type: ignore[no-untyped-def]
-    """A law of k rows (its compiled row kernel, what the loop and the batched recording call) gives each row
-    the one-state command (``at_state``) exactly, for every law kind; an odd row differs from its neighbours."""
+@pytest.mark.parametrize("tier", ["python", "compiled"])
+def test_row_kernels_are_the_one_state_kernels_bit_for_bit(plant, tier, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A law of k rows (its row kernel, what the loop and the batched recording call: its Python loop over the
+    compiled one-state kernel, or once the process has computed ``ROWS_BEFORE_COMPILING`` rows, its compiled
+    loop) gives each row the one-state command (``at_state``) exactly, for every law kind; an odd row differs
+    from its neighbours."""
+    monkeypatch.setattr(kernels, "ROWS_BEFORE_COMPILING", 0 if tier == "compiled" else 10**9)
     states = list(_states(plant.params.N, count=7, seed=5))
     rows = VSCMGState(*(np.array([s[i] for s in states]) for i in range(5)))
     for name, law in {**_loop_laws(plant), **_null_laws(plant)}.items():
@@ -411,6 +415,8 @@ def test_recorded_rows_and_hub_states_are_the_one_state_kernels_bit_for_bit(plan
     assert all(getattr(st, f).flags.c_contiguous for f in ("sigma", "omega", "gamma", "gamma_dot", "Omega"))
     Od, wd = rng.normal(size=(len(q), par.N)), rng.normal(size=(len(q), 3))
     many = kernels.recorded_rows(*frames, st.omega, st.gamma, st.gamma_dot, st.Omega, Od, wd)
+    compiled = kernels.recorded_rows.compiled(*frames, st.omega, st.gamma, st.gamma_dot, st.Omega, Od, wd)
+    assert all(np.array_equal(a, b) for a, b in zip(many, compiled))
     H, T = sc.momentum_and_energy(q, v)
     for r in range(len(q)):
         one = sc.state_of(q[r], v[r])
@@ -439,7 +445,9 @@ plant = make_plant()
 states = [VSCMGState(*s) for s in t._states(plant.params.N, count=2, seed=4)]
 for kind in ("velocity", "cmg"):
     kernels.steering_face(kind)  # the face: the law reading its matrices out of the run's row
-    t._loop_laws(plant)[kind](np.zeros(2), rows_of(*states))  # the rows kernel of the recording
+    for budget in (10**9, 0):  # the rows kernel of the recording: its Python loop, then compiled
+        kernels.ROWS_BEFORE_COMPILING = budget
+        t._loop_laws(plant)[kind](np.zeros(2), rows_of(*states))
 for name, d in sorted(vars(kernels).items()):
     if isinstance(d, CPUDispatcher):
         sigs = {tuple(types.unliteral(a) for a in s) for s in d.signatures}
@@ -448,8 +456,8 @@ for name, d in sorted(vars(kernels).items()):
 
 
 def test_face_and_rows_kernel_compile_a_law_once(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """A law called by its compiled face and by its rows kernel compiles for one signature (up to literal
-    values), in a process with an empty numba cache: a second variant (e.g. C- against A-layout frames)
+    """A law called by its compiled face, by its rows kernel's Python loop and by its compiled rows kernel
+    compiles for one signature (up to literal values), in a process with an empty numba cache: a second variant (e.g. C- against A-layout frames)
     is a whole second compile of the law. With the faces' matrices as A-layout views and the rows kernels'
     C arrays (the tree before c4b88bc), ``_velocity_into`` and ``_cmg_into`` count 2."""
     import os
@@ -464,3 +472,18 @@ def test_face_and_rows_kernel_compile_a_law_once(tmp_path) -> None:  # type: ign
     counts = dict((name, int(n)) for name, n in (line.split() for line in out.splitlines()))
     assert counts["_velocity_into"] == 1 and counts["_cmg_into"] == 1, counts
     assert {k for k, n in counts.items() if n > 1} == set(), counts
+
+
+def test_rows_kernel_compiles_after_its_budget_of_rows(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A rows kernel runs its Python loop until the process has computed ``ROWS_BEFORE_COMPILING`` rows with
+    it, then its compiled loop; the same numbers either way."""
+    calls: list[str] = []
+    tiered = kernels._Tiered(kernels._hub_states)
+    monkeypatch.setattr(tiered, "loop", lambda *a: calls.append("python") or kernels._hub_states(*a))
+    monkeypatch.setattr(tiered, "compiled", lambda *a: calls.append("compiled") or kernels.hub_states(*a))
+    monkeypatch.setattr(kernels, "ROWS_BEFORE_COMPILING", 5)
+    q, v = np.zeros((3, 7)), np.zeros((3, 6))
+    q[:, 3] = 1.0
+    outs = [tiered(q, v) for _ in range(3)]
+    assert calls == ["python", "python", "compiled"]  # 3 rows, 6 rows (>= 5): compiled from the third call
+    assert all(np.array_equal(a, b) for o in outs[1:] for a, b in zip(outs[0], o))

@@ -894,12 +894,33 @@ def _null_rows(
     return Od, gd, L_a, delta, res
 
 
+#: Rows a rows kernel computes by calling its one-state kernel from Python (about 5 us a row) before it
+#: compiles: about the CPU its compilation costs (1-2 s each, the law's code linked in again), so a study
+#: of a few runs never compiles it and a sweep's batches pay at most that much before they do.
+ROWS_BEFORE_COMPILING = 200_000
+
+
+class _Tiered:
+    """A rows kernel that runs its Python loop (each row a call of the compiled one-state kernel, so the
+    same numbers bit for bit) until the process has computed ``ROWS_BEFORE_COMPILING`` rows with it, then
+    its compiled loop (``compiled``). The rows are the leading axis of the last argument."""
+
+    def __init__(self, loop: Any):
+        self.loop, self.compiled, self.rows = loop, _compile(loop), 0
+
+    def __call__(self, *args: Any) -> Any:
+        if self.rows >= ROWS_BEFORE_COMPILING:
+            return self.compiled(*args)
+        self.rows += len(args[-1])
+        return self.loop(*args)
+
+
 hub_states = _compile(_hub_states)
-recorded_rows = _compile(_recorded_rows)
-velocity_rows = _compile(_velocity_rows)
-acceleration_rows = _compile(_acceleration_rows)
-cmg_rows = _compile(_cmg_rows)
-null_rows = _compile(_null_rows)
+recorded_rows = _Tiered(_recorded_rows)
+velocity_rows = _Tiered(_velocity_rows)
+acceleration_rows = _Tiered(_acceleration_rows)
+cmg_rows = _Tiered(_cmg_rows)
+null_rows = _Tiered(_null_rows)
 
 
 # ----------------------------------------------------------------------------- the laws' batch face
