@@ -457,9 +457,10 @@ for name, d in sorted(vars(kernels).items()):
 
 def test_face_and_rows_kernel_compile_a_law_once(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A law called by its compiled face, by its rows kernel's Python loop and by its compiled rows kernel
-    compiles for one signature (up to literal values), in a process with an empty numba cache: a second variant (e.g. C- against A-layout frames)
-    is a whole second compile of the law. With the faces' matrices as A-layout views and the rows kernels'
-    C arrays (the tree before c4b88bc), ``_velocity_into`` and ``_cmg_into`` count 2."""
+    compiles for one signature (up to literal values), in a process with an empty numba cache: a second
+    variant (e.g. C- against A-layout frames) is a whole second compile of the law. With the faces'
+    matrices as A-layout views and the rows kernels' C arrays (the tree before c4b88bc), ``_velocity_into``
+    and ``_cmg_into`` count 2."""
     import os
     import subprocess
     import sys
@@ -469,7 +470,7 @@ def test_face_and_rows_kernel_compile_a_law_once(tmp_path) -> None:  # type: ign
     out = subprocess.run(
         [sys.executable, "-c", _ONE_VARIANT_SCRIPT], env=env, cwd=root, capture_output=True, text=True, check=True
     ).stdout
-    counts = dict((name, int(n)) for name, n in (line.split() for line in out.splitlines()))
+    counts = {name: int(n) for name, n in (line.split() for line in out.splitlines())}
     assert counts["_velocity_into"] == 1 and counts["_cmg_into"] == 1, counts
     assert {k for k, n in counts.items() if n > 1} == set(), counts
 
