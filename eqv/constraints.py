@@ -24,6 +24,7 @@ solved by LU at every evaluation.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -31,6 +32,7 @@ import mujoco
 import numpy as np
 
 from eqv import eigenfactors as ef
+from eqv import mjc
 from eqv import models as _models
 from eqv import rk23
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
@@ -401,33 +403,84 @@ def _dae_rhs(
 # The constrained models' fixed RK4 steps and their adaptive RK23 (3.5: the dissertation's variable-step
 # RK3/4) in compiled chunks around one right-hand side (_zdot) of z = (q, y), hinge/slide q-dot = v (for
 # which mj_integratePos(q, v, h) is q + v h: rk4_step's stage positions and combination, the same bits).
+# The integrators call the right-hand side by its address (a C function, as the batch kernel calls a law's
+# face), not as a numba function: numba links a callee's whole compiled tree into each caller, and LLVM
+# optimises and generates it again at every level (docs/architecture.md, *Compilation*), so both
+# integrators linking it took about 7 CPU-s of a cold forked-chain.
 _EQV, _DAE = 0, 1
 _TOO_SMALL = -1  # scipy's "Required step size is less than spacing between numbers."
+_RAISED = 4  # the right-hand side raised (a C function cannot): the Python path takes the step again
+_NEAR = 8  # added to _zdot's code where the near-equal branch was taken
+
+#: The right-hand side's C signature: ``zdot(block, t, z, out, nh) -> code (+ _NEAR)`` (block:
+#: :func:`_zdot_block`; z, out: float64 arrays of the state's size; nh: the (3.33) history's length).
+ZDOT_SIGNATURE = "int64(voidptr, float64, voidptr, voidptr, int64)"
+#: Slots of the right-hand side's block (int64; the floats' bits from slot 20).
+_BLOCK = 24
 
 
-@_jit
-def _zdot(
-    kind: int, t: float, z: np.ndarray, nq: int, ctx: Any, X: np.ndarray, Xi: np.ndarray, ident: bool,
-    sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, md: int, eps: float, Oh: np.ndarray,
-    th: np.ndarray, nh: int, hdot: float, jp: np.ndarray, om: np.ndarray, out: np.ndarray,
-) -> tuple[int, bool]:  # fmt: skip
+def _zdot_block(
+    kind: int, fixed: tuple[Any, ...], alpha: float, beta: float, md: int, eps: float, Oh: np.ndarray,
+    th: np.ndarray, hdot: float, nz: int, jp: np.ndarray, om: np.ndarray,
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:  # fmt: skip
+    """The right-hand side's block: kind, nq, nz, identity, md, then (address, shape) of the context, X,
+    Xi, the rows, p0, Oh (2, nq, nq), th, jp (3, nq) and om (nq, nq) (Oh, th, jp, om: the caller's, read
+    and written in place), then alpha, beta, eps, hdot as float64 bits; and the arrays it points into,
+    which the caller keeps alive while the block is used."""
+    ctx, X, Xi, ident, rows, p0 = fixed
+    nq = int(ctx[3])
+    ctx, X, Xi = np.ascontiguousarray(ctx, np.int64), np.ascontiguousarray(X, float), np.ascontiguousarray(Xi, float)
+    rows, p0 = np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(p0, float)
+    for a, shape in ((Oh, (2, nq, nq)), (th, (2,)), (jp, (3, nq)), (om, (nq, nq))):
+        if a.shape != shape or a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise ValueError(f"the right-hand side's arrays must be C float64 {shape}, got {a.dtype} {a.shape}")
+    block = np.zeros(_BLOCK, np.int64)
+    block[:5] = kind, nq, nz, bool(ident), md
+    block[5:20] = (
+        ctx.ctypes.data, ctx.shape[0], X.ctypes.data, *X.shape, Xi.ctypes.data, *Xi.shape, rows.ctypes.data,
+        rows.shape[0], p0.ctypes.data, Oh.ctypes.data, th.ctypes.data, jp.ctypes.data, om.ctypes.data,
+    )  # fmt: skip
+    block.view(np.float64)[20:] = alpha, beta, eps, hdot
+    return block, (ctx, X, Xi, rows, p0, Oh, th, jp, om)
+
+
+def _zdot_py(block_p: Any, t: float, z_p: Any, out_p: Any, nh: int) -> int:
     """z-dot of ConstrainedEQVModel (kind 0, ``_crates``; its Omega into ``om``) or DAEModel (kind 1,
-    ``_dae_rhs``) at (t, z) into ``out``, as their ``rhs`` gives it; returns (error code, whether the
-    near-equal branch was taken)."""
+    ``_dae_rhs``) at (t, z) into ``out``, as their ``rhs`` gives it (the model's arrays: the block,
+    :func:`_zdot_block`); returns the error code, plus _NEAR where the near-equal branch was taken."""
+    b = _numba.carray(block_p, (_BLOCK,), np.int64)
+    f = b.view(np.float64)
+    kind, nq, nz, ident, md = b[0], b[1], b[2], b[3] != 0, b[4]
+    z, out = _numba.carray(z_p, (nz,), np.float64), _numba.carray(out_p, (nz,), np.float64)
+    ctx = _numba.carray(mjc.i64_pointer(b[5]), (b[6],))
+    X, Xi = _numba.carray(mjc.f64_pointer(b[7]), (b[8], b[9])), _numba.carray(mjc.f64_pointer(b[10]), (b[11], b[12]))
+    sites, p0 = _numba.carray(mjc.i64_pointer(b[13]), (b[14], 3)), _numba.carray(mjc.f64_pointer(b[15]), (b[14],))
+    Oh, th = _numba.carray(mjc.f64_pointer(b[16]), (2, nq, nq)), _numba.carray(mjc.f64_pointer(b[17]), (2,))
+    jp, om = _numba.carray(mjc.f64_pointer(b[18]), (3, nq)), _numba.carray(mjc.f64_pointer(b[19]), (nq, nq))
+    alpha, beta, eps, hdot = f[20], f[21], f[22], f[23]
     q, y = z[:nq].copy(), z[nq:].copy()
-    if kind == _EQV:
-        v, yd, Om, near, code = _crates(
-            ctx, t, q, y, nq, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
-        )
-        if code != 0:
-            return code, near
-        copy2(om, Om)
-        copy1(out[:nq], v)
-        copy1(out[nq:], yd)
-        return 0, near
-    copy1(out[:nq], y)
-    copy1(out[nq:], _dae_rhs(ctx, q, y, X, Xi, ident, sites, p0, alpha, beta, jp))
-    return 0, False
+    try:
+        if kind == _EQV:
+            v, yd, Om, near, code = _crates(
+                ctx, t, q, y, nq, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
+            )
+            if code != 0:
+                return code + (_NEAR if near else 0)
+            copy2(om, Om)
+            copy1(out[:nq], v)
+            copy1(out[nq:], yd)
+            return _NEAR if near else 0
+        copy1(out[:nq], y)
+        copy1(out[nq:], _dae_rhs(ctx, q, y, X, Xi, ident, sites, p0, alpha, beta, jp))
+    except Exception:  # (a singular or non-finite matrix in a solve)
+        return _RAISED
+    return 0
+
+
+@functools.lru_cache(maxsize=1)
+def _zdot_c() -> Any:
+    """The right-hand side as a C function (compiled on first use, cached on disk)."""
+    return _numba.cfunc(ZDOT_SIGNATURE, cache=True)(_zdot_py)
 
 
 @_jit
@@ -440,22 +493,22 @@ def _finite(x: np.ndarray) -> bool:
 
 @_jit
 def _rk4_steps(
-    kind: int, ts: np.ndarray, h: float, z: np.ndarray, nq: int, ctx: Any, X: np.ndarray, Xi: np.ndarray,
-    ident: bool, sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float, md: int, eps: float,
-    Oh: np.ndarray, th: np.ndarray, nh: int, hdot: float,
+    zdot: int, block: np.ndarray, kind: int, ts: np.ndarray, h: float, z: np.ndarray, nq: int, md: int,
+    Oh: np.ndarray, th: np.ndarray, nh: int, om: np.ndarray,
 ) -> tuple[int, int, bool]:  # fmt: skip
-    """Fixed RK4 steps h of :func:`_zdot` from the times ``ts`` (rk4_step's stages and combination, eqv.rk4),
-    z = (q, y) and, for ConstrainedEQVModel, the (3.33) extrapolation's last ``nh`` accepted (t, Omega) in
-    the last rows of (Oh, th) advanced in place: each step's stage-0 Omega joins them. Ends early after a
-    step that took the near-equal branch (its re-sweep is Python's ``after_step``) and before a step that
-    fails (an error code, a non-finite state or S_Delta <= 0: the Python step takes it again and raises).
+    """Fixed RK4 steps h of the right-hand side at address ``zdot`` (:func:`_zdot_py`, its ``block``) from
+    the times ``ts`` (rk4_step's stages and combination, eqv.rk4), z = (q, y) and, for ConstrainedEQVModel,
+    the (3.33) extrapolation's last ``nh`` accepted (t, Omega) in the last rows of (Oh, th) (the block's)
+    advanced in place: each step's stage-0 Omega (``om``, the block's) joins them. Ends early after a step
+    that took the near-equal branch (its re-sweep is Python's ``after_step``) and before a step that fails
+    (an error code, a non-finite state or S_Delta <= 0: the Python step takes it again and raises).
     Returns (steps taken, nh, whether the last step took the near-equal branch)."""
     n = z.shape[0]
     Z, zs, z1 = np.empty((4, n)), np.empty(n), np.empty(n)
-    om, Oh0, th0 = np.empty((nq, nq)), Oh.copy(), th.copy()
-    jp = np.zeros((3, nq))
+    Oh0, th0 = Oh.copy(), th.copy()
     sd = nq + nq * (nq + 2) + md * md  # where S_Delta starts in z
     b0, b1, b2, b3 = _RK4_B
+    bp = block.ctypes.data
     for i in range(ts.shape[0]):
         t, nh0, near_any, code = ts[i], nh, False, 0
         copy2(Oh0[0], Oh[0])
@@ -465,13 +518,10 @@ def _rk4_steps(
             c = _RK4_C[st] * h  # the stage's node (c_i = a_{i,i-1}, so also its increment)
             for j in range(n):
                 zs[j] = z[j] if st == 0 else z[j] + c * Z[st - 1, j]
-            code, near = _zdot(
-                kind, t + c, zs, nq, ctx, X, Xi, ident, sites, p0, alpha, beta, md, eps, Oh, th, nh, hdot, jp, om,
-                Z[st],
-            )  # fmt: skip
+            r = mjc.call_pdppl(zdot, bp, t + c, zs.ctypes.data, Z[st].ctypes.data, nh)
+            code, near_any = r % _NEAR, near_any or r >= _NEAR
             if code != 0:
                 break
-            near_any = near_any or near
             if st == 0 and kind == _EQV:  # the accepted state: its Omega joins the extrapolation
                 copy2(Oh[0], Oh[1])
                 th[0] = th[1]
@@ -496,21 +546,20 @@ def _rk4_steps(
 
 @_jit
 def _rk23_steps(
-    kind: int, t: float, z: np.ndarray, f: np.ndarray, h_abs: float, t_bound: float, rtol: float, atol: float,
-    max_step: float, t_eval: np.ndarray, k: int, rows: np.ndarray, max_steps: int, nq: int, ctx: Any,
-    X: np.ndarray, Xi: np.ndarray, ident: bool, sites: np.ndarray, p0: np.ndarray, alpha: float, beta: float,
-    md: int, eps: float, Oh: np.ndarray, th: np.ndarray, nh: int, hdot: float,
+    zdot: int, block: np.ndarray, nh: int, t: float, z: np.ndarray, f: np.ndarray, h_abs: float,
+    t_bound: float, rtol: float, atol: float, max_step: float, t_eval: np.ndarray, k: int, rows: np.ndarray,
+    max_steps: int,
 ) -> tuple[float, float, int, int, int, int, bool]:  # fmt: skip
-    """Up to ``max_steps`` accepted RK23 steps (scipy's ``_step_impl``, eqv.rk23) of :func:`_zdot` from (t, z)
-    with z-dot ``f`` (both advanced in place), the rows at the ``t_eval`` points from index k that the steps
-    cover written to ``rows`` (scipy's dense output). Returns (t, h_abs, steps, evaluations, k, error code,
+    """Up to ``max_steps`` accepted RK23 steps (scipy's ``_step_impl``, eqv.rk23) of the right-hand side at
+    address ``zdot`` (:func:`_zdot_py`, its ``block``; the history's length ``nh``) from (t, z) with z-dot
+    ``f`` (both advanced in place), the rows at the ``t_eval`` points from index k that the steps cover
+    written to ``rows`` (scipy's dense output). Returns (t, h_abs, steps, evaluations, k, error code,
     near-equal branch taken)."""
     n = z.shape[0]
     K, K3 = np.empty((4, n)), np.empty((3, n))
     ys, y_new, y_old, f_new = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    jp, om = np.zeros((3, nq)), np.empty((nq, nq))
     steps, nfev, near_any = 0, 0, False
-    args = (nq, ctx, X, Xi, ident, sites, p0, alpha, beta, md, eps, Oh, th, nh, hdot, jp, om)
+    bp = block.ctypes.data
     while steps < max_steps and t < t_bound:
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         h_abs = max_step if h_abs > max_step else (min_step if h_abs < min_step else h_abs)
@@ -529,8 +578,8 @@ def _rk23_steps(
                 else:
                     rk23.combine(K, z, h, K3, y_new)
                     copy1(ys, y_new)
-                code, near = _zdot(kind, t + (rk23.C[s] if s < 3 else 1.0) * h, ys, *args, K[s])
-                near_any = near_any or near
+                r = mjc.call_pdppl(zdot, bp, t + (rk23.C[s] if s < 3 else 1.0) * h, ys.ctypes.data, K[s].ctypes.data, nh)
+                code, near_any = r % _NEAR, near_any or r >= _NEAR
                 if code != 0:
                     return t, h_abs, steps, nfev, k, code, near_any
             nfev += 3
@@ -556,11 +605,16 @@ def _compiled_rk4(
     y: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, int, int, bool]:  # fmt: skip
     """:func:`_rk4_steps` of a constrained model from (q, y) at the step times ts: (q, y, steps taken, the
-    history's length, whether the last step took the near-equal branch); ``extra`` as in :func:`_solve_rk23`."""
-    ctx, X, Xi, ident, rows, p0 = fixed
+    history's length, whether the last step took the near-equal branch); ``extra`` as in :func:`_solve_rk23`
+    (its Oh, th advanced in place)."""
     nq = q.shape[0]
     z = np.concatenate([q, y]).astype(float)
-    taken, nh, near = _rk4_steps(kind, ts, float(h), z, nq, ctx, X, Xi, ident, rows, p0, *extra)
+    alpha, beta, md, eps, Oh, th, nh, hdot = extra
+    om = np.empty((nq, nq))
+    block, keep = _zdot_block(kind, fixed, alpha, beta, md, eps, Oh, th, hdot, z.size, np.zeros((3, nq)), om)
+    zdot = _zdot_c().address
+    taken, nh, near = _rk4_steps(zdot, block, kind, np.ascontiguousarray(ts, float), float(h), z, nq, md, Oh, th, nh, om)
+    del keep
     return z[:nq].copy(), z[nq:].copy(), int(taken), int(nh), bool(near)
 
 
@@ -572,25 +626,29 @@ def _solve_rk23(
     """scipy's ``solve_ivp(..., method="RK23", t_eval=t_eval)`` of a constrained model in compiled chunks
     (:func:`_rk23_steps`): (rows at t_eval, accepted steps, evaluations, near-equal branch taken), or None
     where the compiled right-hand side refuses a state (the caller integrates with scipy, whose Python
-    right-hand side raises the model's error) or the tolerances are outside what scipy takes unchanged."""
+    right-hand side raises the model's error) or the tolerances are outside what scipy takes unchanged.
+    ``eqv_args``: the model's (alpha, beta, md, eps, Oh, th, nh, hdot)."""
     if not (rtol >= 100 * np.finfo(float).eps and atol >= 0.0):
         return None
-    ctx, X, Xi, ident, rows_, p0 = fixed
-    nq = int(ctx[3])
-    args = (nq, ctx, X, Xi, ident, rows_, p0, *eqv_args, np.zeros((3, nq)), np.empty((nq, nq)))
+    nq = int(fixed[0][3])
+    alpha, beta, md, eps, Oh, th, nh, hdot = eqv_args
+    z = np.array(z0, dtype=float)
+    jp, om = np.zeros((3, nq)), np.empty((nq, nq))
+    block, keep = _zdot_block(kind, fixed, alpha, beta, md, eps, Oh, th, hdot, z.size, jp, om)
+    zdot_c = _zdot_c()
+    zdot, bp = zdot_c.address, block.ctypes.data
     calls, near = 0, False
 
     def fun(t: float, z: np.ndarray) -> np.ndarray:
         nonlocal calls, near
-        out = np.empty_like(z)
-        code, nr = _zdot(kind, float(t), np.ascontiguousarray(z, dtype=float), *args, out)
+        zc, out = np.ascontiguousarray(z, dtype=float), np.empty(z.shape[0])
+        r = zdot_c.ctypes(bp, float(t), zc.ctypes.data, out.ctypes.data, nh)
         calls += 1
-        if code != 0:
+        if r % _NEAR != 0:
             raise _Refused
-        near = near or nr
+        near = near or r >= _NEAR
         return out
 
-    z = np.array(z0, dtype=float)
     try:
         f = fun(0.0, z)
         h_abs = rk23.initial_step(fun, 0.0, z, f, t_final, max_step, rtol, atol)
@@ -603,7 +661,7 @@ def _solve_rk23(
         if request is not None and request.is_set():
             raise RunInterrupted(f"{label} run interrupted at t = {t:.6g} s", None, request.signum)
         t, h_abs, s, e, k, code, nr = _rk23_steps(
-            kind, t, z, f, h_abs, t_final, rtol, atol, max_step, t_eval, k, rows, _RK23_CHUNK, *args[:-2]
+            zdot, block, nh, t, z, f, h_abs, t_final, rtol, atol, max_step, t_eval, k, rows, _RK23_CHUNK
         )
         steps, nfev, near = steps + s, nfev + e, near or nr
         if code == _TOO_SMALL:
@@ -612,6 +670,7 @@ def _solve_rk23(
             )
         if code != 0:
             return None
+    del keep
     return list(zip(t_eval[:k].tolist(), rows[:k])), steps, nfev, near
 
 

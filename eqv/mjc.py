@@ -406,19 +406,23 @@ def _caller(ret: str, params: str) -> Any:
     return intrinsic(scope["call"])
 
 
-def _pointer_intrinsic() -> Any:
-    """A numba intrinsic ``f64_pointer(addr)``: the int64 address as a ``float64*`` (for ``numba.carray``)."""
+def _pointer_intrinsic(dtype: str) -> Any:
+    """A numba intrinsic ``<dtype>_pointer(addr)``: the int64 address as a ``float64*`` or ``int64*`` (for
+    ``numba.carray``)."""
     from llvmlite import ir
     from numba import types
     from numba.extending import intrinsic
 
-    def f64_pointer(typingctx: Any, addr: Any) -> Any:
+    nb, ll = {"f64": (types.float64, ir.DoubleType()), "i64": (types.int64, ir.IntType(64))}[dtype]
+
+    def pointer(typingctx: Any, addr: Any) -> Any:
         def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
-            return builder.inttoptr(llargs[0], ir.DoubleType().as_pointer())
+            return builder.inttoptr(llargs[0], ll.as_pointer())
 
-        return types.CPointer(types.float64)(addr), codegen
+        return types.CPointer(nb)(addr), codegen
 
-    return intrinsic(f64_pointer)
+    pointer.__name__ = pointer.__qualname__ = f"{dtype}_pointer"
+    return intrinsic(pointer)
 
 
 def _doubles_py(addr: int, n: int) -> Any:
@@ -429,7 +433,8 @@ def _doubles_py(addr: int, n: int) -> Any:
 try:
     import numba as _numba  # (the callers are numba intrinsics)
 
-    f64_pointer = _pointer_intrinsic()
+    f64_pointer = _pointer_intrinsic("f64")
+    i64_pointer = _pointer_intrinsic("i64")
     doubles = _numba.njit(cache=True, inline="always")(_doubles_py)
 
     call_pp = _caller("v", "pp")  # (m, d): mj_fwdPosition, mj_fwdVelocity, mj_fwdActuation
@@ -441,5 +446,6 @@ try:
     call_force = _caller("v", "pdllpppp")  # a batch face's force(row, t, nq, nv, q, v, M, out)
     call_switch = _caller("l", "pllppp")  # switch(row, nq, nv, q, v, out) -> m
     call_select = _caller("v", "pllpp")  # select(row, nq, nv, q, v)
+    call_pdppl = _caller("l", "pdppl")  # a constrained model's z-dot(block, t, z, out, nh) -> code
 except ImportError:  # pragma: no cover
     pass
