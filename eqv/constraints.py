@@ -461,7 +461,7 @@ def _zdot_py(block_p: Any, t: float, z_p: Any, out_p: Any, nh: int) -> int:
     q, y = z[:nq].copy(), z[nq:].copy()
     try:
         if kind == _EQV:
-            v, yd, Om, near, code = _crates(
+            v, yd, Om, near, code = _crates_in(
                 ctx, t, q, y, nq, md, Xi, ident, sites, p0, alpha, beta, eps, Oh, th, nh, hdot, jp
             )
             if code != 0:
@@ -471,10 +471,17 @@ def _zdot_py(block_p: Any, t: float, z_p: Any, out_p: Any, nh: int) -> int:
             copy1(out[nq:], yd)
             return _NEAR if near else 0
         copy1(out[:nq], y)
-        copy1(out[nq:], _dae_rhs(ctx, q, y, X, Xi, ident, sites, p0, alpha, beta, jp))
+        copy1(out[nq:], _dae_rhs_in(ctx, q, y, X, Xi, ident, sites, p0, alpha, beta, jp))
     except Exception:  # (a singular or non-finite matrix in a solve)
         return _RAISED
     return 0
+
+
+try:  # (its callees, numba-inlined into it: compiled once as one tree, not also on their own and linked)
+    _crates_in = _numba.njit(cache=True, inline="always")(_crates.py_func)
+    _dae_rhs_in = _numba.njit(cache=True, inline="always")(_dae_rhs.py_func)
+except NameError:  # pragma: no cover  (no numba)
+    _crates_in, _dae_rhs_in = _crates, _dae_rhs
 
 
 @functools.lru_cache(maxsize=1)
