@@ -164,6 +164,25 @@ def test_compiled_rates_refuse_dependent_constraints(forked):
         eq.crates(0.0, q, y)
 
 
+def test_compiled_step_hands_a_raising_right_hand_side_back_to_python(forked):
+    # The compiled steps call the right-hand side as a C function, which cannot raise: where its LU solve
+    # fails (the DAE's augmented matrix singular: the same row twice), the kernel refuses the step
+    # (no step taken, nothing printed) and the Python path takes it again and raises numpy's error.
+    mech, _ = forked
+    con = cs.Pfaffian(mech)
+    con.rows = con.rows + con.rows
+    con.m = len(con.rows)
+    dae = cs.DAEModel(mech, con)
+    q, v = mech.initial_state()
+    y = dae.initial(q, v)
+    fixed = cs._compiled_context(mech, None, con)
+    assert fixed is not None
+    _, y1, taken, _, _ = cs._compiled_rk4(cs._DAE, fixed, dae._kernel_args(), np.array([0.0]), 1e-3, q, y)
+    assert taken == 0 and np.array_equal(y1, y)
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
+        dae.step(0.0, q, y, 1e-3)
+
+
 def _python_step(model, t, q, y, h):
     """The Python path of a model's fixed step: rk4_step (stage by stage through rhs), then after_step."""
     from eqv.sim import rk4_step
