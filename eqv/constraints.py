@@ -32,9 +32,8 @@ import mujoco
 import numpy as np
 
 from eqv import eigenfactors as ef
-from eqv import mjc
+from eqv import mjc, rk23
 from eqv import models as _models
-from eqv import rk23
 from eqv.dynamics import Controller, EQVModel, EQVState, _core, _terms, eqv_rates
 from eqv.errors import InputError, RunInterrupted, SimulationError
 from eqv.nbcopy import copy1, copy2
@@ -585,7 +584,9 @@ def _rk23_steps(
                 else:
                     rk23.combine(K, z, h, K3, y_new)
                     copy1(ys, y_new)
-                r = mjc.call_pdppl(zdot, bp, t + (rk23.C[s] if s < 3 else 1.0) * h, ys.ctypes.data, K[s].ctypes.data, nh)
+                r = mjc.call_pdppl(
+                    zdot, bp, t + (rk23.C[s] if s < 3 else 1.0) * h, ys.ctypes.data, K[s].ctypes.data, nh
+                )
                 code, near_any = r % _NEAR, near_any or r >= _NEAR
                 if code != 0:
                     return t, h_abs, steps, nfev, k, code, near_any
@@ -620,7 +621,9 @@ def _compiled_rk4(
     om = np.empty((nq, nq))
     block, keep = _zdot_block(kind, fixed, alpha, beta, md, eps, Oh, th, hdot, z.size, np.zeros((3, nq)), om)
     zdot = _zdot_c().address
-    taken, nh, near = _rk4_steps(zdot, block, kind, np.ascontiguousarray(ts, float), float(h), z, nq, md, Oh, th, nh, om)
+    taken, nh, near = _rk4_steps(
+        zdot, block, kind, np.ascontiguousarray(ts, float), float(h), z, nq, md, Oh, th, nh, om
+    )
     del keep
     return z[:nq].copy(), z[nq:].copy(), int(taken), int(nh), bool(near)
 
