@@ -14,13 +14,3 @@ import os as _os
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 __version__ = "0.1.0"
-
-# Processes compiling the same numba kernel at once: one compiles, the others wait and load its cache
-# (eqv.compile_lock; EQV_COMPILE_LOCK=0 leaves numba as it is).
-if _os.environ.get("EQV_COMPILE_LOCK", "1") != "0":
-    try:
-        from eqv import compile_lock as _compile_lock
-
-        _compile_lock.install()
-    except ImportError:  # pragma: no cover  (no numba)
-        pass

@@ -12,7 +12,8 @@ never takes longer than compiling again: the holder started first.
 No deadlock: a process takes numba's own compiler lock first (so its threads take these locks one at a
 time), then the kernels' locks down the call tree (a kernel compiles its callees while it holds its own),
 which has no cycles; a kernel already held by this process (a recursive compile) is not locked again.
-Installed on ``import eqv`` (``EQV_COMPILE_LOCK=0``: not). Without ``fcntl`` (Windows) or with numba's
+Installed by :mod:`eqv.lab.executor` in the processes that run tasks (local workers, the parent, Dask
+workers); a program of its own calls :func:`install` (``EQV_COMPILE_LOCK=0``: never installed). Without ``fcntl`` (Windows) or with numba's
 internals not as expected, nothing is installed.
 """
 
@@ -111,7 +112,7 @@ def install() -> bool:
     with _guard:
         if _installed:
             return True
-        if fcntl is None:  # pragma: no cover
+        if fcntl is None or os.environ.get("EQV_COMPILE_LOCK", "1") == "0":
             return False
         try:
             from numba.core.ccallback import CFunc

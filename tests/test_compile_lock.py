@@ -25,8 +25,8 @@ def f(x):
 
 HOLDER = """
 import sys, numpy as np
-import eqv
 from eqv import compile_lock
+compile_lock.install()
 import kern
 with compile_lock.kernel_lock(kern.f.py_func):
     print("locked", flush=True)
@@ -38,7 +38,8 @@ print("holder", sum(d.cache_hits.values()), sum(d.cache_misses.values()), flush=
 
 WAITER = """
 import numpy as np
-import eqv
+from eqv import compile_lock
+compile_lock.install()
 import kern
 print("calling", flush=True)
 kern.f(np.ones(3))
@@ -80,11 +81,25 @@ def test_a_second_process_waits_for_the_compile_and_loads_the_cache(tmp_path):
 
 
 def test_install_is_idempotent_and_can_be_left_out(tmp_path):
-    code = "import eqv, numba.core.dispatcher as d; print(d.Dispatcher.compile.__name__)"
-    for flag, name in (("1", "compile_jit"), ("0", "compile")):
+    code = (
+        "from eqv import compile_lock; import numba.core.dispatcher as d; "
+        "print(compile_lock.install(), compile_lock.install(), d.Dispatcher.compile.__name__)"
+    )
+    for flag, said in (("1", "True True compile_jit"), ("0", "False False compile")):
         env = dict(os.environ, EQV_COMPILE_LOCK=flag, NUMBA_CACHE_DIR=str(tmp_path))
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-        assert out.stdout.strip() == name
-    from eqv import compile_lock
+        assert out.stdout.strip() == said
 
-    assert compile_lock.install() and compile_lock.install()
+
+def test_the_executor_installs_it_in_its_workers(tmp_path):
+    from eqv.lab.executor import Executor
+
+    with Executor(workers=2) as ex:
+        names = set(ex.map_unordered([(_compile_name, ()), (_compile_name, ())]))
+    assert names == {"compile_jit"}
+
+
+def _compile_name() -> str:
+    import numba.core.dispatcher as d
+
+    return str(d.Dispatcher.compile.__name__)

@@ -108,8 +108,23 @@ def _worker_signal(signum: int, frame: Any) -> None:
         STOP.set(signum)
 
 
+def _compile_once() -> None:
+    """Processes running tasks compile a numba kernel one at a time (:mod:`eqv.compile_lock`)."""
+    from eqv import compile_lock
+
+    compile_lock.install()
+
+
+def _dask_task(fn: Callable[..., Any], *args: Any) -> Any:
+    """A task on a Dask worker: :func:`_compile_once`, then the task."""
+    _compile_once()
+    return fn(*args)
+
+
 def _worker_init(parent_pid: int, on_signal: str) -> None:
-    """Initializer of every local worker process: die with the parent, handle SIGINT / SIGTERM."""
+    """Initializer of every local worker process: die with the parent, handle SIGINT / SIGTERM, one
+    compile of a kernel at a time."""
+    _compile_once()
     global _parent_pid, _on_signal
     _parent_pid, _on_signal = parent_pid, on_signal
     signal.signal(signal.SIGINT, _worker_signal)
@@ -225,6 +240,7 @@ class Executor:
             yield from self._dask(tasks, stop)
             return
         if self.workers == 1:  # no processes to start for one worker: the tasks run here, in order
+            _compile_once()
             for fn, args in tasks:
                 if stop is not None and stop.is_set():
                     return
@@ -262,7 +278,7 @@ class Executor:
     def _dask(self, tasks: Sequence[Task], stop: Any) -> Iterator[Any]:
         from distributed import as_completed
 
-        futures = [self._client.submit(fn, *args, retries=RETRIES, pure=False) for fn, args in tasks]
+        futures = [self._client.submit(_dask_task, fn, *args, retries=RETRIES, pure=False) for fn, args in tasks]
         yielded: set[str] = set()
         for f in as_completed(futures):
             yielded.add(f.key)
