@@ -38,11 +38,9 @@ _guard = threading.Lock()
 
 
 def lock_dir() -> str:
-    """Where the lock files are: numba's cache directory if set, else the system's temporary directory."""
-    from numba.core import config
-
-    base = getattr(config, "CACHE_DIR", "") or tempfile.gettempdir()
-    return os.path.join(base, f"eqv-compile-locks-{os.getuid() if hasattr(os, 'getuid') else 0}")
+    """Where the lock files are: the system's temporary directory (this machine's; a cache shared by
+    machines on a network file system is not locked across them, whose CPUs may differ anyway)."""
+    return os.path.join(tempfile.gettempdir(), f"eqv-compile-locks-{os.getuid() if hasattr(os, 'getuid') else 0}")
 
 
 def _key(py_func: Any) -> str:
