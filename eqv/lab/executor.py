@@ -32,6 +32,7 @@ import signal
 import sys
 import threading
 import time
+import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from types import TracebackType
 from typing import Any, Callable, Iterator, Sequence
@@ -113,6 +114,11 @@ def _compile_once() -> None:
     from eqv import compile_lock
 
     compile_lock.install()
+
+
+def _name(fn: Callable[..., Any]) -> str:
+    """A task function's name (for its Dask key)."""
+    return str(getattr(fn, "__name__", type(fn).__name__))
 
 
 def _dask_task(fn: Callable[..., Any], *args: Any) -> Any:
@@ -278,7 +284,10 @@ class Executor:
     def _dask(self, tasks: Sequence[Task], stop: Any) -> Iterator[Any]:
         from distributed import as_completed
 
-        futures = [self._client.submit(_dask_task, fn, *args, retries=RETRIES, pure=False) for fn, args in tasks]
+        futures = [  # (keyed by the task's own name, as the dashboard shows it)
+            self._client.submit(_dask_task, fn, *args, key=f"{_name(fn)}-{uuid.uuid4().hex}", retries=RETRIES)
+            for fn, args in tasks
+        ]
         yielded: set[str] = set()
         for f in as_completed(futures):
             yielded.add(f.key)
