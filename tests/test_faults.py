@@ -124,7 +124,8 @@ def test_a_kill_at_any_moment_leaves_the_previous_or_the_new_run(tmp_path):
 
 
 def test_second_writer_stops_at_once_naming_the_holder(tmp_path):
-    proc = _start(tmp_path)
+    # (a first run long enough to outlast the second command's start on a slow machine: it is stopped)
+    proc = _start(tmp_path, "--set", "t_final=8000")
     _wait_for_simulation(tmp_path, proc)
     second = subprocess.run(
         [*CLI, "run", "mrp-saturated", "--out", str(tmp_path), "--no-progress"],
