@@ -99,8 +99,10 @@ def kernel_lock(py_func: Any) -> Iterator[None]:
 
 def _cached(obj: Any) -> bool:
     """Whether the dispatcher or C function has numba's disk cache (``cache=True``)."""
+    from numba.core.caching import NullCache
+
     cache = getattr(obj, "_cache", None)
-    return cache is not None and type(cache).__name__ != "NullCache"
+    return cache is not None and not isinstance(cache, NullCache)
 
 
 def install() -> bool:
@@ -113,6 +115,7 @@ def install() -> bool:
         if fcntl is None or os.environ.get("EQV_COMPILE_LOCK", "1") == "0":
             return False
         try:
+            from numba.core import sigutils
             from numba.core.ccallback import CFunc
             from numba.core.compiler_lock import global_compiler_lock
             from numba.core.dispatcher import Dispatcher
@@ -123,7 +126,8 @@ def install() -> bool:
         jit_compile, cfunc_compile = Dispatcher.compile, CFunc.compile
 
         def compile_jit(self: Any, sig: Any) -> Any:
-            if not _cached(self):
+            # (typing a caller asks again for every call site: a signature already here takes no lock)
+            if not _cached(self) or tuple(sigutils.normalize_signature(sig)[0]) in self.overloads:
                 return jit_compile(self, sig)
             with global_compiler_lock, kernel_lock(self.py_func):
                 return jit_compile(self, sig)

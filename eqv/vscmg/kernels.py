@@ -10,8 +10,8 @@ written once, into a workspace (``_velocity_into``, ``_acceleration_into``, ``_c
 allocate nothing (the null-motion face calls :func:`null_command`, which allocates its arrays), the rows
 kernels (k states) one array a call, and the one-state commands are row 0 of the rows kernels, so the
 three give the same bits. A rows kernel runs as a Python loop over the compiled one-state kernel until
-its process has computed ``ROWS_BEFORE_COMPILING`` rows, then compiled (:class:`_Tiered`). The commands return arrays; :mod:`eqv.vscmg.closed_loop` wraps them into a
-:class:`~eqv.vscmg.closed_loop.Command`.
+its process has computed ``ROWS_BEFORE_COMPILING`` rows, then compiled (:class:`_Tiered`). The commands
+return arrays; :mod:`eqv.vscmg.closed_loop` wraps them into a :class:`~eqv.vscmg.closed_loop.Command`.
 
 Frames are rows, as in :func:`eqv.vscmg.model.gimbal_frames`: ``g_s0``, ``g_t0``, ``g_g`` are (N, 3).
 """
