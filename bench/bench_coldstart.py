@@ -14,6 +14,13 @@ e.g. a C- against an A-layout matrix, each a whole second compile); and each stu
 ``wall_time_s``. ``--study NAME``
 (repeatable) runs those studies instead of ``all``; ``--keep DIR`` keeps both runs' output (to compare
 their metrics, e.g. with a run of another tree).
+
+``--prebuilt`` measures the lever of a kernel cache built once elsewhere: it copies this project's packages
+(``eqv``, ``controllers``, ``viz``, and ``models``, ``sweeps``) twice into fresh directories, runs there with
+numba's in-tree cache (``__pycache__`` next to the sources) and ``NUMBA_CPU_NAME`` (``--cpu``, default
+``generic``: any x86-64), fills the first copy's cache (the ``build`` run), copies its cache files into
+the second copy, and runs that (``prebuilt``) and again (``warm``): the gap of a first run that finds a
+cache built in another checkout, and the cache's size.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -175,6 +183,80 @@ def _study_walls(out_dir: str) -> dict[str, float]:
     return walls
 
 
+#: What ``--prebuilt`` copies of the project (the packages a run imports, and the folders it reads).
+_TREE = ("eqv", "controllers", "viz", "models", "sweeps")
+
+
+def _copy_tree(dest: str) -> str:
+    """Copy :data:`_TREE` of the project the imported eqv belongs to into ``dest`` (no caches)."""
+    import eqv
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(eqv.__file__)))
+    for name in _TREE:
+        if os.path.isdir(os.path.join(root, name)):
+            shutil.copytree(
+                os.path.join(root, name), os.path.join(dest, name), ignore=shutil.ignore_patterns("__pycache__")
+            )
+    return dest
+
+
+def _copy_cache(src: str, dest: str) -> tuple[int, int]:
+    """Copy numba's cache files (``__pycache__/*.nbi``, ``*.nbc``) of tree ``src`` into tree ``dest``;
+    returns (files, bytes)."""
+    files = size = 0
+    for folder, _, names in os.walk(src):
+        if os.path.basename(folder) != "__pycache__":
+            continue
+        for name in names:
+            if name.endswith((".nbi", ".nbc")):
+                target = os.path.join(dest, os.path.relpath(folder, src))
+                os.makedirs(target, exist_ok=True)
+                shutil.copy2(os.path.join(folder, name), target)
+                files, size = files + 1, size + os.path.getsize(os.path.join(folder, name))
+    return files, size
+
+
+def _phase(name: str, a: argparse.Namespace, env: dict[str, str], tmp: str, keep: str) -> dict[str, Any]:
+    """Run ``eqv run`` once with the compile log; its wall and CPU time, return code, compiles, studies."""
+    env = dict(env, **{_LOG_ENV: os.path.join(tmp, f"{name}.jsonl")})
+    cmd = [sys.executable, __file__, "--child", "run", *(a.study or ["all"])]
+    cmd += ["--out", os.path.join(keep, name), "--workers", str(a.workers), *a.extra]
+    wall, cpu, rc = _run(cmd, env)
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "rc": rc,
+        "compile": _compiles(env[_LOG_ENV]),
+        "study_wall_s": _study_walls(os.path.join(keep, name)),
+    }
+
+
+def _prebuilt(a: argparse.Namespace, out: dict[str, Any]) -> None:
+    """``--prebuilt``: build a cache in one copy of the project, find it from another."""
+    with tempfile.TemporaryDirectory(prefix="eqv-prebuilt-") as tmp:
+        keep = a.keep or tmp
+        build, fresh = _copy_tree(os.path.join(tmp, "build")), _copy_tree(os.path.join(tmp, "fresh"))
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        env["NUMBA_CPU_NAME"] = a.cpu
+        out["build"] = _phase("build", a, dict(env, PYTHONPATH=build), tmp, keep)
+        out["cache_files"], size = _copy_cache(build, fresh)
+        out["cache_mb"] = size / 1e6
+        for phase in ("prebuilt", "warm"):
+            out[phase] = _phase(phase, a, dict(env, PYTHONPATH=fresh), tmp, keep)
+    out["prebuilt_minus_warm_wall_s"] = out["prebuilt"]["wall_s"] - out["warm"]["wall_s"]
+    if a.json:
+        print(json.dumps(out, indent=1))
+        return
+    for phase in ("build", "prebuilt", "warm"):
+        r = out[phase]
+        print(f"{phase}: wall {r['wall_s']:.1f} s, CPU {r['cpu_s']:.1f} s, rc {r['rc']}, "
+              f"compile {r['compile']['own_total_s']:.1f} s in {r['compile']['processes']} processes")  # fmt: skip
+    print(
+        f"cache built by the first copy: {out['cache_files']} files, {out['cache_mb']:.1f} MB (NUMBA_CPU_NAME={a.cpu})"
+    )
+    print(f"prebuilt - warm: wall {out['prebuilt_minus_warm_wall_s']:.1f} s")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
@@ -187,9 +269,19 @@ def main() -> None:
         action="store_true",
         help="cold = the imported eqv's __pycache__/*.nb* deleted (no NUMBA_CACHE_DIR)",
     )
+    p.add_argument(
+        "--prebuilt",
+        action="store_true",
+        help="build the cache in one copy of the project and run another copy that finds it",
+    )
+    p.add_argument("--cpu", default="generic", help="NUMBA_CPU_NAME of --prebuilt's runs")
     p.add_argument("extra", nargs="*", help="more `eqv run` arguments (after --)")
     a = p.parse_args()
     out: dict[str, Any] = {"workers": a.workers, "studies": a.study or ["all"], "extra": a.extra, "in_tree": a.in_tree}
+    if a.prebuilt:
+        out["cpu"] = a.cpu
+        _prebuilt(a, out)
+        return
     with tempfile.TemporaryDirectory(prefix="eqv-cold-") as tmp:
         keep = a.keep or tmp
         env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba"))
@@ -198,12 +290,7 @@ def main() -> None:
             del env["NUMBA_CACHE_DIR"]
             _clear_in_tree()
         for phase in ("cold", "warm"):
-            env[_LOG_ENV] = os.path.join(tmp, f"{phase}.jsonl")
-            cmd = [sys.executable, __file__, "--child", "run", *(a.study or ["all"])]
-            cmd += ["--out", os.path.join(keep, phase), "--workers", str(a.workers), *a.extra]
-            wall, cpu, rc = _run(cmd, env)
-            out[phase] = {"wall_s": wall, "cpu_s": cpu, "rc": rc, "compile": _compiles(env[_LOG_ENV])}
-            out[phase]["study_wall_s"] = _study_walls(os.path.join(keep, phase))
+            out[phase] = _phase(phase, a, env, tmp, keep)
     out["cold_minus_warm_wall_s"] = out["cold"]["wall_s"] - out["warm"]["wall_s"]
     out["cold_minus_warm_cpu_s"] = out["cold"]["cpu_s"] - out["warm"]["cpu_s"]
     if a.json:
