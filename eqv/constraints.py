@@ -419,18 +419,21 @@ _BLOCK = 24
 
 
 def _zdot_block(
-    kind: int, fixed: tuple[Any, ...], alpha: float, beta: float, md: int, eps: float, Oh: np.ndarray,
-    th: np.ndarray, hdot: float, nz: int, jp: np.ndarray, om: np.ndarray,
-) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:  # fmt: skip
-    """The right-hand side's block: kind, nq, nz, identity, md, then (address, shape) of the context, X,
-    Xi, the rows, p0, Oh (2, nq, nq), th, jp (3, nq) and om (nq, nq) (Oh, th, jp, om: the caller's, read
-    and written in place), then alpha, beta, eps, hdot as float64 bits; and the arrays it points into,
-    which the caller keeps alive while the block is used."""
+    kind: int, fixed: tuple[Any, ...], extra: tuple[Any, ...], nz: int
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """The right-hand side's block for a state of size ``nz`` (``fixed``: the model's (ctx, X, Xi,
+    identity, rows, p0); ``extra``: its (alpha, beta, md, eps, Oh, th, nh, hdot)): kind, nq, nz, identity,
+    md, then (address, shape) of the context, X, Xi, the rows, p0, Oh (2, nq, nq), th, jp (3, nq) and om
+    (nq, nq) (Oh, th: the caller's, read and written in place; jp, om: work arrays made here), then alpha,
+    beta, eps, hdot as float64 bits. Returns the block, om (each evaluation's Omega) and the arrays the
+    block points into, which the caller keeps alive while the block is used."""
     ctx, X, Xi, ident, rows, p0 = fixed
+    alpha, beta, md, eps, Oh, th, _, hdot = extra
     nq = int(ctx[3])
     ctx, X, Xi = np.ascontiguousarray(ctx, np.int64), np.ascontiguousarray(X, float), np.ascontiguousarray(Xi, float)
     rows, p0 = np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(p0, float)
-    for a, shape in ((Oh, (2, nq, nq)), (th, (2,)), (jp, (3, nq)), (om, (nq, nq))):
+    jp, om = np.zeros((3, nq)), np.empty((nq, nq))
+    for a, shape in ((Oh, (2, nq, nq)), (th, (2,))):
         if a.shape != shape or a.dtype != np.float64 or not a.flags.c_contiguous:
             raise ValueError(f"the right-hand side's arrays must be C float64 {shape}, got {a.dtype} {a.shape}")
     block = np.zeros(_BLOCK, np.int64)
@@ -440,7 +443,7 @@ def _zdot_block(
         rows.shape[0], p0.ctypes.data, Oh.ctypes.data, th.ctypes.data, jp.ctypes.data, om.ctypes.data,
     )  # fmt: skip
     block.view(np.float64)[20:] = alpha, beta, eps, hdot
-    return block, (ctx, X, Xi, rows, p0, Oh, th, jp, om)
+    return block, om, (ctx, X, Xi, rows, p0, Oh, th, jp, om)
 
 
 def _zdot_py(block_p: Any, t: float, z_p: Any, out_p: Any, nh: int) -> int:
@@ -617,12 +620,10 @@ def _compiled_rk4(
     (its Oh, th advanced in place)."""
     nq = q.shape[0]
     z = np.concatenate([q, y]).astype(float)
-    alpha, beta, md, eps, Oh, th, nh, hdot = extra
-    om = np.empty((nq, nq))
-    block, keep = _zdot_block(kind, fixed, alpha, beta, md, eps, Oh, th, hdot, z.size, np.zeros((3, nq)), om)
-    zdot = _zdot_c().address
+    _, _, md, _, Oh, th, nh, _ = extra
+    block, om, keep = _zdot_block(kind, fixed, extra, z.size)
     taken, nh, near = _rk4_steps(
-        zdot, block, kind, np.ascontiguousarray(ts, float), float(h), z, nq, md, Oh, th, nh, om
+        _zdot_c().address, block, kind, np.ascontiguousarray(ts, float), float(h), z, nq, md, Oh, th, nh, om
     )
     del keep
     return z[:nq].copy(), z[nq:].copy(), int(taken), int(nh), bool(near)
@@ -640,11 +641,9 @@ def _solve_rk23(
     ``eqv_args``: the model's (alpha, beta, md, eps, Oh, th, nh, hdot)."""
     if not (rtol >= 100 * np.finfo(float).eps and atol >= 0.0):
         return None
-    nq = int(fixed[0][3])
-    alpha, beta, md, eps, Oh, th, nh, hdot = eqv_args
+    nh = eqv_args[6]
     z = np.array(z0, dtype=float)
-    jp, om = np.zeros((3, nq)), np.empty((nq, nq))
-    block, keep = _zdot_block(kind, fixed, alpha, beta, md, eps, Oh, th, hdot, z.size, jp, om)
+    block, _, keep = _zdot_block(kind, fixed, eqv_args, z.size)
     zdot_c = _zdot_c()
     zdot, bp = zdot_c.address, block.ctypes.data
     calls, near = 0, False
